@@ -1,0 +1,24 @@
+"""pebc_torchrl: pseudo-expert regularised offline RL (PEBC) for end-to-end driving, on TorchRL."""
+from pebc_torchrl.modules import ActionQueryActorCritic, MLPActorCritic, MLPTokenEncoder
+from pebc_torchrl.objectives import (
+    ActorWeightRamp,
+    PEBCLoss,
+    WeightedDiscreteCQLLoss,
+    actor_weight,
+    make_discrete_cql_loss,
+    make_discrete_iql_loss,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ActionQueryActorCritic",
+    "ActorWeightRamp",
+    "MLPActorCritic",
+    "MLPTokenEncoder",
+    "PEBCLoss",
+    "WeightedDiscreteCQLLoss",
+    "actor_weight",
+    "make_discrete_cql_loss",
+    "make_discrete_iql_loss",
+]

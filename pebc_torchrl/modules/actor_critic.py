@@ -1,0 +1,178 @@
+"""Actor-critic networks over a discrete vocabulary of K trajectory prototypes.
+
+Both modules map ``observation`` [*B, obs_dim] to ``(logits, action_value)``, each [*B, K]; wrap
+them in a ``TensorDictModule(..., in_keys=["observation"], out_keys=["logits", "action_value"])``
+to use them with :class:`~pebc_torchrl.PEBCLoss` or the baselines.
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["ActionQueryActorCritic", "MLPActorCritic", "MLPTokenEncoder"]
+
+
+def _mlp(in_dim: int, hidden_dim: int, out_dim: int, num_hidden: int = 1) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    dim = in_dim
+    for _ in range(num_hidden):
+        layers += [nn.Linear(dim, hidden_dim), nn.GELU()]
+        dim = hidden_dim
+    layers.append(nn.Linear(dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+def _flatten_batch(observation: torch.Tensor, obs_dim: int) -> tuple[torch.Tensor, torch.Size]:
+    if observation.shape[-1] != obs_dim:
+        raise ValueError(
+            f"expected an observation with last dimension {obs_dim}, got shape {tuple(observation.shape)}."
+        )
+    return observation.reshape(-1, obs_dim), observation.shape[:-1]
+
+
+class MLPTokenEncoder(nn.Module):
+    """Default scene encoder: an MLP from the flat observation [B, obs_dim] to ``num_tokens`` tokens [B, N, D].
+
+    Examples:
+        >>> import torch
+        >>> MLPTokenEncoder(10, num_tokens=4, embed_dim=16)(torch.randn(3, 10)).shape
+        torch.Size([3, 4, 16])
+    """
+
+    def __init__(self, obs_dim: int, *, num_tokens: int = 4, embed_dim: int = 32, hidden_dim: int = 128) -> None:
+        super().__init__()
+        self.num_tokens, self.embed_dim = num_tokens, embed_dim
+        self.net = nn.Sequential(_mlp(obs_dim, hidden_dim, num_tokens * embed_dim), nn.LayerNorm(num_tokens * embed_dim))
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.net(observation).unflatten(-1, (self.num_tokens, self.embed_dim))
+
+
+class _CrossAttentionBlock(nn.Module):
+    """Pre-norm block: queries attend to scene tokens, then a feed-forward layer (both residual)."""
+
+    def __init__(self, embed_dim: int, num_heads: int, hidden_dim: int, dropout: float) -> None:
+        super().__init__()
+        self.norm_query = nn.LayerNorm(embed_dim)
+        self.attention = nn.MultiheadAttention(embed_dim, num_heads, dropout=dropout, batch_first=True)
+        self.norm_ff = nn.LayerNorm(embed_dim)
+        self.feed_forward = _mlp(embed_dim, hidden_dim, embed_dim)
+
+    def forward(self, queries: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        attended, _ = self.attention(self.norm_query(queries), tokens, tokens, need_weights=False)
+        queries = queries + attended
+        return queries + self.feed_forward(self.norm_ff(queries))
+
+
+class ActionQueryActorCritic(nn.Module):
+    """The paper's policy head at small scale: K action queries cross-attend to scene tokens.
+
+    ``tokens = encoder(observation)`` [B, N, D]; the query of action k is
+    ``q_k = E_action[k] + MLP_traj(prototype_k / trajectory_scale)`` [K, D]; ``num_layers``
+    cross-attention blocks (``torch.nn.MultiheadAttention``) turn the queries into h_k, and
+    ``logits_k = MLP_act(h_k)``, ``action_value_k = MLP_q(h_k)``. The encoder is shared by the
+    actor and the critic, as in the paper.
+
+    Args:
+        obs_dim (int): size of the flat ``observation``.
+        prototypes (Tensor): the vocabulary, float [K, T, 2] (ego frame, metres).
+
+    Keyword Args:
+        embed_dim (int): token and query width D. Defaults to 32.
+        num_heads (int): attention heads (must divide ``embed_dim``). Defaults to 2.
+        num_layers (int): cross-attention blocks. Defaults to 1.
+        num_tokens (int): tokens of the default encoder. Defaults to 4.
+        hidden_dim (int): width of the MLPs. Defaults to 64.
+        encoder (nn.Module, optional): maps [B, obs_dim] to tokens [B, N, embed_dim]; defaults to
+            :class:`MLPTokenEncoder`. Plug in your own to tokenise the observation differently.
+        trajectory_scale (float): metres per unit of the prototype embedding's input. Defaults to 10.
+        dropout (float): attention dropout. Defaults to 0.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> net = ActionQueryActorCritic(obs_dim=10, prototypes=torch.randn(256, 6, 2))
+        >>> module = TensorDictModule(net, in_keys=["observation"], out_keys=["logits", "action_value"])
+        >>> td = module(TensorDict({"observation": torch.randn(5, 3, 10)}, batch_size=[5, 3]))
+        >>> td["logits"].shape, td["action_value"].shape
+        (torch.Size([5, 3, 256]), torch.Size([5, 3, 256]))
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        prototypes: torch.Tensor,
+        *,
+        embed_dim: int = 32,
+        num_heads: int = 2,
+        num_layers: int = 1,
+        num_tokens: int = 4,
+        hidden_dim: int = 64,
+        encoder: nn.Module | None = None,
+        trajectory_scale: float = 10.0,
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__()
+        if prototypes.ndim != 3 or prototypes.shape[-1] != 2:
+            raise ValueError(f"prototypes must have shape [K, T, 2], got {tuple(prototypes.shape)}.")
+        if embed_dim % num_heads:
+            raise ValueError(f"embed_dim ({embed_dim}) must be divisible by num_heads ({num_heads}).")
+        num_actions, horizon, _ = prototypes.shape
+        self.obs_dim, self.num_actions = obs_dim, num_actions
+        self.register_buffer("prototypes", prototypes.detach().float().clone() / trajectory_scale)
+        self.encoder = encoder if encoder is not None else MLPTokenEncoder(
+            obs_dim, num_tokens=num_tokens, embed_dim=embed_dim, hidden_dim=hidden_dim
+        )
+        self.action_embedding = nn.Embedding(num_actions, embed_dim)
+        nn.init.normal_(self.action_embedding.weight, std=0.02)
+        self.trajectory_embedding = _mlp(horizon * 2, hidden_dim, embed_dim)
+        self.blocks = nn.ModuleList(
+            _CrossAttentionBlock(embed_dim, num_heads, hidden_dim, dropout) for _ in range(num_layers)
+        )
+        self.norm = nn.LayerNorm(embed_dim)
+        self.actor_head = _mlp(embed_dim, hidden_dim, 1)
+        self.critic_head = _mlp(embed_dim, hidden_dim, 1)
+
+    def action_queries(self) -> torch.Tensor:
+        """The state-independent queries [K, D]."""
+        return self.action_embedding.weight + self.trajectory_embedding(self.prototypes.flatten(1))
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        flat, batch_shape = _flatten_batch(observation, self.obs_dim)
+        tokens = self.encoder(flat)
+        queries = self.action_queries().expand(flat.shape[0], -1, -1)
+        for block in self.blocks:
+            queries = block(queries, tokens)
+        hidden = self.norm(queries)
+        logits = self.actor_head(hidden).squeeze(-1)
+        action_value = self.critic_head(hidden).squeeze(-1)
+        return logits.reshape(*batch_shape, -1), action_value.reshape(*batch_shape, -1)
+
+
+class MLPActorCritic(nn.Module):
+    """A shared MLP trunk with two K-wide linear heads: ``logits`` and ``action_value``.
+
+    Fast, for tests and as a simple baseline architecture.
+
+    Examples:
+        >>> import torch
+        >>> logits, q = MLPActorCritic(obs_dim=4, num_actions=7)(torch.randn(2, 4))
+        >>> logits.shape, q.shape
+        (torch.Size([2, 7]), torch.Size([2, 7]))
+    """
+
+    def __init__(self, obs_dim: int, num_actions: int, *, hidden_dim: int = 64, num_hidden: int = 2) -> None:
+        super().__init__()
+        self.obs_dim, self.num_actions = obs_dim, num_actions
+        self.trunk = nn.Sequential(_mlp(obs_dim, hidden_dim, hidden_dim, num_hidden - 1), nn.GELU())
+        self.actor_head = nn.Linear(hidden_dim, num_actions)
+        self.critic_head = nn.Linear(hidden_dim, num_actions)
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        flat, batch_shape = _flatten_batch(observation, self.obs_dim)
+        hidden = self.trunk(flat)
+        return (
+            self.actor_head(hidden).reshape(*batch_shape, -1),
+            self.critic_head(hidden).reshape(*batch_shape, -1),
+        )

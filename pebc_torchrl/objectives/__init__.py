@@ -1,0 +1,17 @@
+"""Losses: PEBC, its actor-weight ramp, and the baselines on the same network and batches."""
+from pebc_torchrl.objectives.baselines import (
+    WeightedDiscreteCQLLoss,
+    make_discrete_cql_loss,
+    make_discrete_iql_loss,
+)
+from pebc_torchrl.objectives.pebc import PEBCLoss
+from pebc_torchrl.objectives.ramp import ActorWeightRamp, actor_weight
+
+__all__ = [
+    "ActorWeightRamp",
+    "PEBCLoss",
+    "WeightedDiscreteCQLLoss",
+    "actor_weight",
+    "make_discrete_cql_loss",
+    "make_discrete_iql_loss",
+]

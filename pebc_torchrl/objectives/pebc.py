@@ -1,0 +1,418 @@
+"""PEBC: pseudo-expert regularised offline actor-critic over a discrete trajectory vocabulary.
+
+Paper: Noguchi & Yamamoto, "Pseudo-Expert Regularized Offline RL for End-to-End Autonomous
+Driving in Photorealistic Closed-Loop Environments", CVPR 2026 Findings (arXiv 2512.18662).
+
+Every formula of the loss is in this file (DESIGN.md §1). Notation: pi = softmax(logits), Q the
+online critic, pi' and Q' the target (EMA) network, d = terminated.
+
+    y        = r + gamma * (1 - d) * V'(s')
+    V'(s')   = sum_a pi'(a|s') Q'(s', a)                 target_value="expected" (default)
+             = Q'(s', a'),  a' ~ pi'(.|s')               target_value="sampled" (paper's form)
+    L_critic = mean_s (Q(s, a) - y)^2                    (y without gradient)
+    A(s, a)  = Q(s, a) - sum_a' pi(a'|s) Q(s, a')        (without gradient)
+    L_rl     = - mean_s sum_a pi(a|s) A(s, a) log pi(a|s)    actor_objective="expected" (default;
+                                                              pi in the weight detached)
+             = - mean_s A(s, a_pi) log pi(a_pi|s)            "sampled", a_pi ~ pi(.|s)
+    L_bc     = - mean_s log pi(a_bc | s),  a_bc = a_E(s) ("pseudo_expert") or a ("behavior")
+    output:    loss_critic = L_critic, loss_actor = w_actor * L_rl, loss_bc = w_actor * alpha * L_bc
+
+Where this deviates from the paper's text, and why:
+
+1. Sign of the RL term. The paper writes the actor objective with ``+ A log pi``; that is the
+   quantity to *maximise*, so the loss to minimise is its negative.
+2. Expected forms by default. Over a vocabulary of K actions both expectations (the target
+   value and the policy gradient) are exact sums, with the same expectation as the paper's
+   single-sample forms and no sampling variance. The sampled forms are kept for fidelity.
+3. ``w_actor`` multiplies both actor terms (the appendix's ramp scales the whole actor loss);
+   it is a buffer of the loss driven by :class:`~pebc_torchrl.objectives.ramp.ActorWeightRamp`,
+   1.0 when no ramp is used.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey, unravel_key
+from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators, distance_loss
+from torchrl.objectives.value import TD0Estimator, ValueEstimatorBase
+
+__all__ = ["PEBCLoss"]
+
+_BC_TARGETS = ("pseudo_expert", "behavior", None)
+_ACTOR_OBJECTIVES = ("expected", "sampled", None)
+_TARGET_VALUES = ("expected", "sampled")
+_LOSS_FUNCTIONS = ("l2", "smooth_l1")
+_REDUCTIONS = ("mean", "sum", "none")
+DEFAULT_GAMMA = 0.9
+
+
+def _check_choice(name: str, value, choices) -> None:
+    if value not in choices:
+        raise ValueError(f"PEBCLoss: {name} must be one of {choices}, got {value!r}.")
+
+
+def _sample_index(log_probs: torch.Tensor) -> torch.Tensor:
+    """One index per row of ``log_probs`` [..., K] drawn from softmax(log_probs) (Gumbel-max)."""
+    exponential = torch.empty_like(log_probs).exponential_()
+    return (log_probs - exponential.log()).argmax(-1)
+
+
+class PEBCLoss(LossModule):
+    """TorchRL loss of PEBC: TD critic, off-policy policy gradient and pseudo-expert BC.
+
+    The formulas are in this module's docstring (and DESIGN.md §1). One network, with a shared
+    encoder, writes both ``logits`` [*B, K] and ``action_value`` [*B, K]; its EMA copy (the
+    target network, made by ``convert_to_functional(..., create_target_params=True)``) gives the
+    bootstrap value and is updated by :class:`torchrl.objectives.SoftUpdate`. Separate actor and
+    critic networks are one ``TensorDictSequential`` of the two.
+
+    Args:
+        network (TensorDictModuleBase): reads the observation keys and writes ``logits`` and
+            ``action_value`` (both [*B, K]).
+
+    Keyword Args:
+        alpha (float): weight of the BC term relative to the RL term. Defaults to ``0.1``.
+        bc_target (str or None): ``"pseudo_expert"`` (BC toward ``pseudo_expert_action``),
+            ``"behavior"`` (toward the dataset ``action``; the "standard BC" ablation) or ``None``
+            (no BC term; ``loss_bc`` is 0). Defaults to ``"pseudo_expert"``.
+        actor_objective (str or None): ``"expected"``, ``"sampled"`` or ``None`` (no RL term;
+            ``loss_actor`` is 0, for the expert-BC baseline). Defaults to ``"expected"``.
+        target_value (str): ``"expected"`` or ``"sampled"``. Defaults to ``"expected"``.
+        loss_function (str): critic distance, ``"l2"`` or ``"smooth_l1"``. Defaults to ``"l2"``.
+        reduction (str or None): ``"mean"`` (default when ``None``), ``"sum"`` or ``"none"``
+            (per-sample losses of shape [*B]); diagnostics are always batch means.
+
+    Batch keys (rename with :meth:`set_keys`): ``action`` int64 [*B] or [*B, 1],
+    ``pseudo_expert_action`` int64 (needed when ``bc_target="pseudo_expert"``),
+    ``("next", "reward")`` float [*B, 1], ``("next", "terminated")`` and ``("next", "done")``
+    bool [*B, 1], and the network's inputs at the root and under ``"next"``. Gamma is set with
+    ``loss.make_value_estimator(ValueEstimators.TD0, gamma=...)``; it is 0.9 when not called.
+
+    Output (a ``TensorDict(batch_size=[])``): the differentiable ``loss_critic``, ``loss_actor``
+    and ``loss_bc`` (their sum is the objective) and the detached diagnostics ``actor_weight``,
+    ``td_error`` (mean |Q(s,a) - y|), ``q_value`` (mean Q(s,a)), ``target_value`` (mean y),
+    ``entropy`` (mean entropy of pi), ``bc_accuracy`` (share of argmax pi == BC target; the
+    pseudo-expert action, or the dataset action when ``bc_target`` is not "pseudo_expert") and
+    ``policy_value`` (mean sum_a pi Q). The per-sample |TD error| [*B, 1] is also written into the
+    input batch under the ``priority`` key.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.objectives import SoftUpdate
+        >>> from pebc_torchrl import ActorWeightRamp, MLPActorCritic, PEBCLoss
+        >>> _ = torch.manual_seed(0)
+        >>> net = TensorDictModule(MLPActorCritic(obs_dim=4, num_actions=7),
+        ...                        in_keys=["observation"], out_keys=["logits", "action_value"])
+        >>> loss = PEBCLoss(net, alpha=0.1)
+        >>> updater, ramp = SoftUpdate(loss, tau=1e-4), ActorWeightRamp(loss)
+        >>> batch = TensorDict({
+        ...     "observation": torch.randn(16, 4),
+        ...     "action": torch.randint(7, (16,)),
+        ...     "pseudo_expert_action": torch.randint(7, (16,)),
+        ...     "next": {"observation": torch.randn(16, 4), "reward": torch.randn(16, 1),
+        ...              "done": torch.zeros(16, 1, dtype=torch.bool),
+        ...              "terminated": torch.zeros(16, 1, dtype=torch.bool)},
+        ... }, batch_size=[16])
+        >>> out = loss(batch)
+        >>> sorted(out.keys())  # doctest: +NORMALIZE_WHITESPACE
+        ['actor_weight', 'bc_accuracy', 'entropy', 'loss_actor', 'loss_bc', 'loss_critic',
+         'policy_value', 'q_value', 'target_value', 'td_error']
+        >>> (out["loss_critic"] + out["loss_actor"] + out["loss_bc"]).backward()
+        >>> updater.step(); ramp.step()
+        >>> batch["td_error"].shape
+        torch.Size([16, 1])
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Batch keys of :class:`PEBCLoss`, renamable with ``loss.set_keys(name=key)``.
+
+        Attributes:
+            action: the dataset (behaviour) action index. Defaults to ``"action"``.
+            pseudo_expert_action: the pseudo-expert action index a_E(s).
+                Defaults to ``"pseudo_expert_action"``.
+            reward: the reward, read under ``"next"``. Defaults to ``"reward"``.
+            done: episode end (terminated or truncated), read under ``"next"``. Defaults to ``"done"``.
+            terminated: true terminal (no bootstrap), read under ``"next"``.
+                Defaults to ``"terminated"``.
+            logits: the network's policy logits. Defaults to ``"logits"``.
+            action_value: the network's Q-values. Defaults to ``"action_value"``.
+            priority: where the per-sample |TD error| is written. Defaults to ``"td_error"``.
+        """
+
+        action: NestedKey = "action"
+        pseudo_expert_action: NestedKey = "pseudo_expert_action"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        logits: NestedKey = "logits"
+        action_value: NestedKey = "action_value"
+        priority: NestedKey = "td_error"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
+    out_keys = [
+        "loss_critic",
+        "loss_actor",
+        "loss_bc",
+        "actor_weight",
+        "td_error",
+        "q_value",
+        "target_value",
+        "entropy",
+        "bc_accuracy",
+        "policy_value",
+    ]
+
+    network: TensorDictModuleBase
+    network_params: TensorDictBase
+    target_network_params: TensorDictBase
+
+    def __init__(
+        self,
+        network: TensorDictModuleBase,
+        *,
+        alpha: float = 0.1,
+        bc_target: str | None = "pseudo_expert",
+        actor_objective: str | None = "expected",
+        target_value: str = "expected",
+        loss_function: str = "l2",
+        reduction: str | None = None,
+    ) -> None:
+        if not isinstance(network, TensorDictModuleBase):
+            raise TypeError(
+                "PEBCLoss: network must be a TensorDictModule (or TensorDictSequential) writing "
+                f"'logits' and 'action_value', got {type(network).__name__}."
+            )
+        reduction = "mean" if reduction is None else reduction
+        _check_choice("bc_target", bc_target, _BC_TARGETS)
+        _check_choice("actor_objective", actor_objective, _ACTOR_OBJECTIVES)
+        _check_choice("target_value", target_value, _TARGET_VALUES)
+        _check_choice("loss_function", loss_function, _LOSS_FUNCTIONS)
+        _check_choice("reduction", reduction, _REDUCTIONS)
+        if not (isinstance(alpha, (int, float)) and alpha >= 0):
+            raise ValueError(f"PEBCLoss: alpha must be a number >= 0, got {alpha!r}.")
+        self._in_keys = None
+        super().__init__()
+        self.alpha = float(alpha)
+        self.bc_target = bc_target
+        self.actor_objective = actor_objective
+        self.target_value = target_value
+        self.loss_function = loss_function
+        self.reduction = reduction
+        self.convert_to_functional(network, "network", create_target_params=True)
+        self.register_buffer("actor_weight", torch.ones(()))
+        self.register_buffer("actor_weight_step", torch.zeros((), dtype=torch.long))
+
+    # ------------------------------------------------------------------ keys and value estimator
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        if self._value_estimator is not None:
+            self._value_estimator.set_keys(
+                reward=self.tensor_keys.reward,
+                done=self.tensor_keys.done,
+                terminated=self.tensor_keys.terminated,
+            )
+        self._set_in_keys()
+
+    def _set_in_keys(self) -> None:
+        keys = self.tensor_keys
+        in_keys = {
+            unravel_key(keys.action),
+            unravel_key(("next", keys.reward)),
+            unravel_key(("next", keys.done)),
+            unravel_key(("next", keys.terminated)),
+            *self.network.in_keys,
+            *[unravel_key(("next", key)) for key in self.network.in_keys],
+        }
+        if self.bc_target == "pseudo_expert":
+            in_keys.add(unravel_key(keys.pseudo_expert_action))
+        self._in_keys = sorted(in_keys, key=str)
+
+    @property
+    def in_keys(self):
+        if self._in_keys is None:
+            self._set_in_keys()
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values):
+        self._in_keys = values
+
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
+        """Builds the TD(0) target estimator; ``gamma`` defaults to 0.9 (the paper's).
+
+        Only TD(0) is supported: the loss bootstraps a one-step transition with the target
+        network's expected (or sampled) value, which it computes itself and hands to the
+        estimator as ``next_value``.
+        """
+        if isinstance(value_type, ValueEstimatorBase):
+            self._value_estimator = value_type
+            self.value_type = type(value_type)
+        else:
+            value_type = self.default_value_estimator if value_type is None else value_type
+            if value_type not in (ValueEstimators.TD0, "td0", "TD0"):
+                raise NotImplementedError(
+                    f"PEBCLoss supports only ValueEstimators.TD0, got {value_type!r}."
+                )
+            hyperparams.setdefault("gamma", DEFAULT_GAMMA)
+            hyperparams.setdefault("value_network", None)
+            if self._default_device is not None:
+                hyperparams.setdefault("device", self._default_device)
+            self._value_estimator = TD0Estimator(**hyperparams)
+            self.value_type = ValueEstimators.TD0
+        self._forward_value_estimator_keys()
+        return self
+
+    # ------------------------------------------------------------------ input checks
+    def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(f"PEBCLoss: the batch has no key {key!r} (batch keys: "
+                           f"{sorted(tensordict.keys(True, True), key=str)}).")
+        return value
+
+    def _get_index(self, tensordict: TensorDictBase, key: NestedKey, batch_shape) -> torch.Tensor:
+        index = self._get(tensordict, key)
+        if index.dtype != torch.long:
+            raise TypeError(f"PEBCLoss: {key!r} must be int64 action indices, got {index.dtype}.")
+        if index.shape == (*batch_shape, 1):
+            index = index.squeeze(-1)
+        if index.shape != batch_shape:
+            raise ValueError(
+                f"PEBCLoss: {key!r} must have shape {tuple(batch_shape)} or "
+                f"{(*batch_shape, 1)}, got {tuple(index.shape)}."
+            )
+        return index
+
+    def _get_flag(self, tensordict: TensorDictBase, name: str, key: NestedKey, shape) -> torch.Tensor:
+        value = self._get(tensordict, ("next", key))
+        if value.shape != shape:
+            raise ValueError(
+                f"PEBCLoss: ('next', {key!r}) must have shape {tuple(shape)}, got {tuple(value.shape)}."
+            )
+        if name == "reward" and not value.is_floating_point():
+            raise TypeError(f"PEBCLoss: ('next', {key!r}) must be a float tensor, got {value.dtype}.")
+        return value
+
+    def _run_network(self, tensordict: TensorDictBase, params: TensorDictBase):
+        keys = self.tensor_keys
+        for key in self.network.in_keys:
+            self._get(tensordict, key)
+        td = tensordict.select(*self.network.in_keys)
+        with params.to_module(self.network):
+            td = self.network(td)
+        for key in (keys.logits, keys.action_value):
+            if key not in td.keys(True):
+                raise KeyError(
+                    f"PEBCLoss: the network did not write {key!r}; it writes {self.network.out_keys}."
+                )
+        logits, action_value = td.get(keys.logits), td.get(keys.action_value)
+        if logits.shape != action_value.shape or logits.ndim == 0:
+            raise ValueError(
+                f"PEBCLoss: {keys.logits!r} and {keys.action_value!r} must have the same shape "
+                f"[*B, K], got {tuple(logits.shape)} and {tuple(action_value.shape)}."
+            )
+        return logits, action_value
+
+    @staticmethod
+    def _check_ranges(num_actions: int, indices: dict, reward: torch.Tensor) -> None:
+        # One host synchronisation for every range check of the batch.
+        stats = [torch.isfinite(reward).all().to(torch.long)]
+        for index in indices.values():
+            stats += [index.min(), index.max()]
+        stats = torch.stack(stats).tolist()
+        if not stats[0]:
+            raise ValueError("PEBCLoss: ('next', reward) holds non-finite values.")
+        for i, key in enumerate(indices):
+            low, high = stats[1 + 2 * i], stats[2 + 2 * i]
+            if low < 0 or high >= num_actions:
+                raise ValueError(
+                    f"PEBCLoss: {key!r} must lie in [0, {num_actions}), found values in [{low}, {high}]."
+                )
+
+    # ------------------------------------------------------------------ the loss
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Computes the PEBC losses and diagnostics for a batch of transitions."""
+        keys = self.tensor_keys
+        next_td = self._get(tensordict, "next")
+
+        logits, action_value = self._run_network(tensordict, self.network_params)
+        batch_shape, num_actions = logits.shape[:-1], logits.shape[-1]
+        reward = self._get_flag(tensordict, "reward", keys.reward, (*batch_shape, 1))
+        self._get_flag(tensordict, "done", keys.done, (*batch_shape, 1))
+        self._get_flag(tensordict, "terminated", keys.terminated, (*batch_shape, 1))
+        indices = {keys.action: self._get_index(tensordict, keys.action, batch_shape)}
+        if self.bc_target == "pseudo_expert":
+            indices[keys.pseudo_expert_action] = self._get_index(
+                tensordict, keys.pseudo_expert_action, batch_shape
+            )
+        self._check_ranges(num_actions, indices, reward)
+        action = indices[keys.action]
+        bc_action = indices.get(keys.pseudo_expert_action, action)
+
+        # ---- critic: y = r + gamma (1 - d) V'(s') with the target network
+        with torch.no_grad():
+            next_logits, next_q = self._run_network(next_td, self.target_network_params)
+            if self.target_value == "expected":
+                next_value = (next_logits.softmax(-1) * next_q).sum(-1, keepdim=True)
+            else:
+                next_action = _sample_index(next_logits.log_softmax(-1)).unsqueeze(-1)
+                next_value = next_q.gather(-1, next_action)
+            target = self.value_estimator.value_estimate(tensordict, next_value=next_value)
+        chosen_q = action_value.gather(-1, action.unsqueeze(-1))
+        loss_critic = distance_loss(chosen_q, target, self.loss_function).squeeze(-1)
+
+        # ---- actor: off-policy policy gradient with a detached advantage
+        log_pi = logits.log_softmax(-1)
+        with torch.no_grad():
+            pi = log_pi.exp()
+            q = action_value.detach()
+            policy_value = (pi * q).sum(-1, keepdim=True)
+            advantage = q - policy_value
+        if self.actor_objective == "expected":
+            loss_rl = -(pi * advantage * log_pi).sum(-1)
+        elif self.actor_objective == "sampled":
+            policy_action = _sample_index(log_pi.detach()).unsqueeze(-1)
+            loss_rl = -(advantage.gather(-1, policy_action) * log_pi.gather(-1, policy_action)).squeeze(-1)
+        else:
+            loss_rl = torch.zeros_like(loss_critic)
+
+        # ---- BC toward the pseudo-expert (or the behaviour) action
+        if self.bc_target is None:
+            loss_bc = torch.zeros_like(loss_critic)
+        else:
+            loss_bc = -log_pi.gather(-1, bc_action.unsqueeze(-1)).squeeze(-1)
+
+        weight = self.actor_weight
+        with torch.no_grad():
+            td_error = (chosen_q - target).abs()
+            tensordict.set(keys.priority, td_error)
+            entropy = -(pi * log_pi).sum(-1)
+            bc_accuracy = (logits.argmax(-1) == bc_action).float()
+        out = {
+            "loss_critic": self._reduce(loss_critic),
+            "loss_actor": weight * self._reduce(loss_rl),
+            "loss_bc": weight * self.alpha * self._reduce(loss_bc),
+            "actor_weight": weight.detach().clone(),
+            "td_error": td_error.mean(),
+            "q_value": chosen_q.detach().mean(),
+            "target_value": target.mean(),
+            "entropy": entropy.mean(),
+            "bc_accuracy": bc_accuracy.mean(),
+            "policy_value": policy_value.mean(),
+        }
+        return TensorDict(out, batch_size=[])
+
+    def _reduce(self, loss: torch.Tensor) -> torch.Tensor:
+        if self.reduction == "mean":
+            return loss.mean()
+        if self.reduction == "sum":
+            return loss.sum()
+        return loss

@@ -1,0 +1,129 @@
+"""The exponential actor-weight ramp of the paper's appendix.
+
+The actor terms of PEBC are switched on slowly, so that the critic learns a
+usable Q before the policy follows it:
+
+    w_actor(t) = w_base * min(w_max, w_max * w_init * rho ** t)
+
+``rho ** t`` overflows a float64 for t > ~1.8e6 at rho = 1.0004, so the weight is
+computed in log space: ``log(w_max) + log(w_init) + t * log(rho)``, clipped at
+``log(w_max)`` before the exponential.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = ["ActorWeightRamp", "actor_weight"]
+
+
+def actor_weight(
+    step: int | float,
+    *,
+    w_base: float = 10.0,
+    w_max: float = 1.0,
+    w_init: float = 1e-4,
+    rho: float = 1.0004,
+) -> float:
+    """The ramp value ``w_base * min(w_max, w_max * w_init * rho ** step)``, overflow-free.
+
+    Examples:
+        >>> round(actor_weight(0), 12), round(actor_weight(1000), 6)
+        (0.001, 0.001492)
+        >>> actor_weight(10_000_000)
+        10.0
+    """
+    log_growth = step * math.log1p(rho - 1.0)
+    if math.log(w_init) + log_growth >= 0.0:
+        return w_base * w_max
+    return w_base * w_max * w_init * math.exp(log_growth)
+
+
+class ActorWeightRamp:
+    """Schedules ``loss.actor_weight`` by the paper's exponential ramp; ``.step()`` once per update.
+
+    Like :class:`torchrl.objectives.SoftUpdate`, it is built around a loss and stepped
+    after each optimiser step. The step count and the weight live in the loss's
+    buffers ``actor_weight_step`` (int64) and ``actor_weight`` (float), so they are
+    saved and restored with ``loss.state_dict()``. Building the ramp sets the weight
+    for the loss's current step, so it may be built before or after
+    ``load_state_dict``.
+
+    Args:
+        loss: a loss with ``actor_weight`` and ``actor_weight_step`` buffers
+            (:class:`~pebc_torchrl.PEBCLoss`).
+
+    Keyword Args:
+        w_base (float): overall scale. Defaults to ``10.0`` (paper).
+        w_max (float): saturation of the ramp (> 0). Defaults to ``1.0``.
+        w_init (float): ramp value at step 0, relative to ``w_max`` (> 0). Defaults to ``1e-4``.
+        rho (float): growth factor per step (> 0). Defaults to ``1.0004``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict.nn import TensorDictModule
+        >>> from pebc_torchrl import ActorWeightRamp, MLPActorCritic, PEBCLoss
+        >>> net = TensorDictModule(MLPActorCritic(4, 5), in_keys=["observation"],
+        ...                        out_keys=["logits", "action_value"])
+        >>> loss = PEBCLoss(net)
+        >>> ramp = ActorWeightRamp(loss)
+        >>> round(ramp.weight, 6), ramp.num_steps
+        (0.001, 0)
+        >>> ramp.step(25_000)
+        >>> ramp.weight, ramp.num_steps
+        (10.0, 25000)
+    """
+
+    def __init__(
+        self,
+        loss: torch.nn.Module,
+        *,
+        w_base: float = 10.0,
+        w_max: float = 1.0,
+        w_init: float = 1e-4,
+        rho: float = 1.0004,
+    ) -> None:
+        for name, value in (("w_max", w_max), ("w_init", w_init), ("rho", rho)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ActorWeightRamp: {name} must be a finite number > 0, got {value!r}.")
+        if not math.isfinite(w_base):
+            raise ValueError(f"ActorWeightRamp: w_base must be finite, got {w_base!r}.")
+        for buffer in ("actor_weight", "actor_weight_step"):
+            if not isinstance(getattr(loss, buffer, None), torch.Tensor):
+                raise TypeError(
+                    f"ActorWeightRamp: the loss {type(loss).__name__} has no '{buffer}' buffer."
+                )
+        self.loss = loss
+        self.w_base, self.w_max, self.w_init, self.rho = w_base, w_max, w_init, rho
+        self._write()
+
+    @property
+    def num_steps(self) -> int:
+        """Updates taken so far (read from the loss's buffer)."""
+        return int(self.loss.actor_weight_step)
+
+    @property
+    def weight(self) -> float:
+        """The current ``w_actor``."""
+        return self.value_at(self.num_steps)
+
+    def value_at(self, step: int | float) -> float:
+        """``w_actor`` at an arbitrary step."""
+        return actor_weight(step, w_base=self.w_base, w_max=self.w_max, w_init=self.w_init, rho=self.rho)
+
+    def step(self, num_steps: int = 1) -> None:
+        """Advance the ramp by ``num_steps`` updates and write the new weight into the loss."""
+        if num_steps < 0:
+            raise ValueError(f"ActorWeightRamp.step: num_steps must be >= 0, got {num_steps}.")
+        self.loss.actor_weight_step.add_(num_steps)
+        self._write()
+
+    def _write(self) -> None:
+        self.loss.actor_weight.fill_(self.weight)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(w_base={self.w_base}, w_max={self.w_max}, w_init={self.w_init}, "
+            f"rho={self.rho}, step={self.num_steps}, weight={self.weight:.6g})"
+        )

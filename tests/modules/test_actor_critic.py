@@ -1,0 +1,93 @@
+"""ActionQueryActorCritic and MLPActorCritic: shapes, batch shapes, K=4096, custom encoders, gradients."""
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.objectives import SoftUpdate
+
+from pebc_torchrl import ActionQueryActorCritic, MLPActorCritic, PEBCLoss
+
+
+@pytest.mark.parametrize("num_actions", [256, 4096])
+def test_action_query_shapes(num_actions):
+    net = ActionQueryActorCritic(obs_dim=10, prototypes=torch.randn(num_actions, 6, 2), num_layers=2)
+    logits, q = net(torch.randn(3, 10))
+    assert logits.shape == q.shape == (3, num_actions)
+    assert torch.isfinite(logits).all() and torch.isfinite(q).all()
+
+
+def test_any_batch_shape_is_the_flat_computation():
+    net = ActionQueryActorCritic(obs_dim=6, prototypes=torch.randn(16, 6, 2))
+    obs = torch.randn(2, 3, 6)
+    logits, q = net(obs)
+    flat_logits, flat_q = net(obs.reshape(6, 6))
+    torch.testing.assert_close(logits.reshape(6, 16), flat_logits)
+    torch.testing.assert_close(q.reshape(6, 16), flat_q)
+    single, _ = net(obs[0, 0])
+    assert single.shape == (16,)
+    torch.testing.assert_close(single, logits[0, 0], rtol=1e-5, atol=1e-6)
+
+
+def test_samples_are_independent():
+    """Each sample's output depends on its own observation only (no leak across the batch)."""
+    net = ActionQueryActorCritic(obs_dim=6, prototypes=torch.randn(16, 6, 2))
+    obs = torch.randn(4, 6, requires_grad=True)
+    logits, _ = net(obs)
+    (grad,) = torch.autograd.grad(logits[1].sum(), obs)
+    assert grad[1].abs().sum() > 0 and grad[[0, 2, 3]].abs().sum() == 0
+
+
+def test_prototypes_shape_the_queries():
+    """Two actions with the same prototype differ only through their learned embedding."""
+    prototypes = torch.randn(8, 6, 2)
+    prototypes[5] = prototypes[2]
+    net = ActionQueryActorCritic(obs_dim=4, prototypes=prototypes)
+    with torch.no_grad():
+        net.action_embedding.weight.zero_()
+    logits, q = net(torch.randn(3, 4))
+    torch.testing.assert_close(logits[:, 5], logits[:, 2])
+    assert not torch.allclose(logits[:, 5], logits[:, 3])
+
+
+def test_custom_encoder():
+    class Tokens(torch.nn.Module):
+        def forward(self, obs):  # [B, 12] -> 3 tokens of width 4
+            return obs.unflatten(-1, (3, 4))
+
+    net = ActionQueryActorCritic(obs_dim=12, prototypes=torch.randn(32, 6, 2), embed_dim=4, num_heads=1,
+                                 encoder=Tokens())
+    logits, q = net(torch.randn(5, 12))
+    assert logits.shape == (5, 32)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match=r"\[K, T, 2\]"):
+        ActionQueryActorCritic(4, torch.randn(8, 6))
+    with pytest.raises(ValueError, match="divisible"):
+        ActionQueryActorCritic(4, torch.randn(8, 6, 2), embed_dim=30, num_heads=4)
+    with pytest.raises(ValueError, match="last dimension 4"):
+        MLPActorCritic(4, 3)(torch.randn(2, 5))
+
+
+@pytest.mark.parametrize("make", [
+    lambda: ActionQueryActorCritic(obs_dim=5, prototypes=torch.randn(9, 6, 2)),
+    lambda: MLPActorCritic(obs_dim=5, num_actions=9),
+])
+def test_trains_with_pebc_loss(make, make_batch):
+    torch.manual_seed(0)
+    net = TensorDictModule(make(), in_keys=["observation"], out_keys=["logits", "action_value"])
+    loss = PEBCLoss(net)
+    updater = SoftUpdate(loss, tau=0.1)
+    optim = torch.optim.Adam(loss.parameters(), lr=1e-2)
+    batch = make_batch(32, 9)
+    first = None
+    for _ in range(60):
+        out = loss(batch.clone())
+        total = out["loss_critic"] + out["loss_bc"]
+        first = total.item() if first is None else first
+        optim.zero_grad()
+        total.backward()
+        optim.step()
+        updater.step()
+    assert total.item() < 0.5 * first  # it can fit a fixed batch
+    assert isinstance(net(TensorDict({"observation": torch.randn(2, 5)}, [2]))["logits"], torch.Tensor)
