@@ -134,6 +134,7 @@ def make_discrete_iql_loss(
     expectile: float = 0.7,
     gamma: float = DEFAULT_GAMMA,
     loss_function: str = "l2",
+    deactivate_vmap: bool = True,
 ) -> DiscreteIQLLoss:
     """Discrete IQL (TorchRL's ``DiscreteIQLLoss``) with actor, Q and V copies of one architecture.
 
@@ -144,6 +145,10 @@ def make_discrete_iql_loss(
     ``loss_actor + loss_qvalue + loss_value`` with the expectile regression of V toward min Q,
     ``y = r + gamma (1 - d) V(s')`` and the advantage-weighted actor
     ``- exp(temperature (min Q(s,a) - V(s))) log pi(a|s)``.
+
+    ``deactivate_vmap=True`` (default) evaluates the Q ensemble in a loop instead of ``torch.vmap``:
+    torch has no vmap batching rule for the scaled-dot-product attention inside
+    ``nn.MultiheadAttention`` on CPU, and its fallback is several times slower than the loop.
 
     Examples:
         >>> import torch
@@ -175,5 +180,8 @@ def make_discrete_iql_loss(
         expectile=expectile,
         loss_function=loss_function,
     )
+    if deactivate_vmap:
+        loss.deactivate_vmap = True
+        loss._make_vmap()
     loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
     return loss

@@ -1,0 +1,287 @@
+"""Updates per second of PEBC against fixed/stock DiscreteCQL and DiscreteIQL on one network.
+
+One update = loss forward, backward, AdamW step, SoftUpdate (and, for PEBC, the actor-weight ramp),
+on batches pre-drawn from an in-memory replay buffer. Every loss wraps the same
+``ActionQueryActorCritic`` size. The losses are timed side by side: each round runs every loss in
+turn, and a loss's time is the median over rounds, so machine noise hits all of them alike.
+
+PEBC's own overhead is its update time minus that of a plain-torch update with the same network
+work (online forward on s with gradient, target forward on s' without, backward of a trivial
+objective, AdamW, EMA of the target): what the loss adds on top of the network.
+
+    python benchmarks/loss_throughput.py --quick
+    python benchmarks/loss_throughput.py --out benchmarks/results/loss_throughput.json
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import SoftUpdate, ValueEstimators
+
+from pebc_torchrl import (
+    ActionQueryActorCritic,
+    ActorWeightRamp,
+    PEBCLoss,
+    make_discrete_cql_loss,
+    make_discrete_iql_loss,
+)
+
+LOSSES = ("pebc", "dcql_fixed", "dcql_stock", "diql")
+
+
+@dataclass
+class Config:
+    num_actions: list[int] = field(default_factory=lambda: [256, 4096])
+    """vocabulary sizes K to time"""
+    batch_size: int = 256
+    """transitions per update"""
+    obs_dim: int = 64
+    """size of the flat observation"""
+    rounds: int = 3
+    """timing rounds (each runs every loss once); the median round counts"""
+    iters: int = 3
+    """updates per loss per round"""
+    warmup: int = 1
+    """untimed updates per loss before the first round"""
+    compile: bool = True
+    """also time torch.compile'd networks"""
+    devices: list[str] = field(default_factory=lambda: ["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
+    """devices to time"""
+    out: str | None = None
+    """write the rows as JSON to this file"""
+    seed: int = 0
+    """random seed of networks and data"""
+
+
+def parse_config() -> Config:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="a run of under a minute on 2 cores")
+    parser.add_argument("--num-actions", type=int, nargs="+", default=[256, 4096])
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--iters", type=int, default=3)
+    parser.add_argument("--no-compile", action="store_true")
+    parser.add_argument("--devices", nargs="+", default=None)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    cfg = Config(num_actions=args.num_actions, batch_size=args.batch_size, rounds=args.rounds,
+                 iters=args.iters, compile=not args.no_compile, out=args.out)
+    if args.devices:
+        cfg.devices = args.devices
+    if args.quick:
+        # Under a minute on 2 CPU cores: eager only, few updates, and a smaller batch at K=4096
+        # (one eager update there takes seconds on a CPU); the table says which batch was used.
+        cfg.rounds, cfg.iters, cfg.warmup, cfg.compile = 3, 1, 1, False
+    return cfg
+
+
+def batch_size_for(cfg: Config, num_actions: int, quick: bool) -> int:
+    return 32 if quick and num_actions > 1024 and cfg.devices == ["cpu"] else cfg.batch_size
+
+
+def make_batches(cfg: Config, num_actions: int, batch_size: int, count: int, device: str) -> list[TensorDict]:
+    generator = torch.Generator().manual_seed(cfg.seed)
+    size = max(4 * batch_size, 1024)
+    done = torch.rand(size, 1, generator=generator) < 0.1
+    data = TensorDict({
+        "observation": torch.randn(size, cfg.obs_dim, generator=generator),
+        "action": torch.randint(num_actions, (size,), generator=generator),
+        "pseudo_expert_action": torch.randint(num_actions, (size,), generator=generator),
+        "next": {
+            "observation": torch.randn(size, cfg.obs_dim, generator=generator),
+            "reward": -torch.rand(size, 1, generator=generator),
+            "done": done, "terminated": done,
+        },
+    }, batch_size=[size])
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(size), batch_size=batch_size)
+    buffer.extend(data)
+    torch.manual_seed(cfg.seed)
+    return [buffer.sample().exclude("index").to(device) for _ in range(count)]
+
+
+def make_network(cfg: Config, num_actions: int, device: str, compiled: bool) -> TensorDictModule:
+    torch.manual_seed(cfg.seed)
+    prototypes = torch.randn(num_actions, 6, 2).cumsum(1)
+    module = ActionQueryActorCritic(cfg.obs_dim, prototypes).to(device)
+    if compiled:
+        module = torch.compile(module)
+    return TensorDictModule(module, in_keys=["observation"], out_keys=["logits", "action_value"])
+
+
+def make_update(name: str, cfg: Config, num_actions: int, device: str, compiled: bool):
+    """A closure doing one full update of ``name`` on a batch."""
+    network = make_network(cfg, num_actions, device, compiled)
+    ramp = None
+    if name in ("network_only", "network_q_only"):
+        return _network_only_update(network.module, q_only=name == "network_q_only")
+    if name == "pebc":
+        loss = PEBCLoss(network).to(device)
+        loss.make_value_estimator(ValueEstimators.TD0, gamma=0.9)
+        keys = ("loss_critic", "loss_actor", "loss_bc")
+    elif name in ("dcql_fixed", "dcql_stock"):
+        loss = make_discrete_cql_loss(network, num_actions, fix_target=name == "dcql_fixed").to(device)
+        keys = ("loss_qvalue", "loss_cql")
+    elif name == "diql":
+        loss = make_discrete_iql_loss(network).to(device)
+        keys = ("loss_actor", "loss_qvalue", "loss_value")
+    else:
+        raise ValueError(f"unknown loss {name!r}")
+    updater = SoftUpdate(loss, tau=1e-4)
+    if name == "pebc":
+        ramp = ActorWeightRamp(loss)
+    optimizer = torch.optim.AdamW(loss.parameters(), lr=3e-5, weight_decay=0.01)
+
+    def update(batch: TensorDict) -> None:
+        out = loss(batch.copy())  # a shallow copy: what the loss writes stays out of the stored batch
+        total = sum(out[key] for key in keys)
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        optimizer.step()
+        updater.step()
+        if ramp is not None:
+            ramp.step()
+
+    return update
+
+
+def _network_only_update(module: torch.nn.Module, q_only: bool = False):
+    """Plain torch, no TorchRL: the network work of a PEBC update and nothing else.
+
+    With ``q_only`` the objective reads only the Q head, as a critic-only loss (CQL) does: the
+    actor head then gets no backward pass.
+    """
+    target = copy.deepcopy(module).requires_grad_(False)
+    params, target_params = list(module.parameters()), list(target.parameters())
+    optimizer = torch.optim.AdamW(params, lr=3e-5, weight_decay=0.01)
+
+    def update(batch: TensorDict) -> None:
+        logits, action_value = module(batch["observation"])
+        with torch.no_grad():
+            target(batch["next", "observation"])
+        total = action_value.mean() if q_only else logits.mean() + action_value.mean()
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        optimizer.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(target_params, params, 1e-4)
+
+    return update
+
+
+def synchronize(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def time_side_by_side(names, cfg: Config, num_actions: int, batch_size: int, device: str, compiled: bool):
+    """Median seconds per update of each name, measured in interleaved rounds."""
+    batches = make_batches(cfg, num_actions, batch_size, cfg.iters, device)
+    updates, errors = {}, {}
+    for name in names:
+        try:
+            update = make_update(name, cfg, num_actions, device, compiled)
+            for i in range(cfg.warmup):
+                update(batches[i % len(batches)])
+            synchronize(device)
+            updates[name] = update
+        except Exception as err:  # torch.compile may not support a loss: report, go on
+            errors[name] = f"{type(err).__name__}: {str(err).splitlines()[0][:120]}"
+    samples = {name: [] for name in updates}
+    for round_index in range(cfg.rounds):
+        order = list(updates)
+        order = order[round_index % len(order):] + order[:round_index % len(order)]
+        for name in order:
+            synchronize(device)
+            start = time.perf_counter()
+            for batch in batches:
+                updates[name](batch)
+            synchronize(device)
+            samples[name].append((time.perf_counter() - start) / len(batches))
+    return {name: statistics.median(values) for name, values in samples.items()}, errors
+
+
+def machine() -> str:
+    gpu = f", {torch.cuda.get_device_name()}" if torch.cuda.is_available() else ""
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}{gpu}"
+
+
+def main(cfg: Config, quick: bool = False) -> list[dict]:
+    rows, notes = [], []
+    for device in cfg.devices:
+        for compiled in (False, True) if cfg.compile else (False,):
+            for num_actions in cfg.num_actions:
+                batch_size = batch_size_for(cfg, num_actions, quick)
+                times, errors = time_side_by_side(
+                    (*LOSSES, "network_only", "network_q_only"), cfg, num_actions, batch_size, device, compiled
+                )
+                for name, err in errors.items():
+                    notes.append(f"{name} K={num_actions} {device} compiled={compiled}: {err}")
+                if "pebc" not in times:
+                    continue
+                for name in LOSSES:
+                    if name not in times:
+                        continue
+                    row = {
+                        "loss": name, "num_actions": num_actions, "device": device, "compiled": compiled,
+                        "updates_per_s": 1.0 / times[name], "batch_size": batch_size,
+                        "ratio_to_pebc": times["pebc"] / times[name],
+                    }
+                    if name == "pebc" and "network_only" in times:
+                        row["network_only_updates_per_s"] = 1.0 / times["network_only"]
+                        row["network_q_only_updates_per_s"] = 1.0 / times["network_q_only"]
+                        row["overhead_share"] = max(0.0, 1.0 - times["network_only"] / times["pebc"])
+                    rows.append(row)
+    print_table(rows, notes)
+    if cfg.out:
+        write_json(cfg.out, rows)
+    return rows
+
+
+def print_table(rows: list[dict], notes: list[str]) -> None:
+    print(f"machine: {machine()}")
+    print(f"command: {' '.join(['python'] + sys.argv)}")
+    header = f"| {'loss':<11} | {'K':>5} | {'device':<6} | {'compiled':<8} | {'batch':>5} | " \
+             f"{'updates/s':>9} | {'vs PEBC':>7} | {'PEBC overhead':>13} |"
+    print(header)
+    print("|" + "|".join("-" * (len(part)) for part in header.split("|")[1:-1]) + "|")
+    for row in rows:
+        overhead = f"{100 * row['overhead_share']:.1f}%" if "overhead_share" in row else ""
+        print(f"| {row['loss']:<11} | {row['num_actions']:>5} | {row['device']:<6} | {str(row['compiled']):<8} | "
+              f"{row['batch_size']:>5} | {row['updates_per_s']:>9.2f} | {row['ratio_to_pebc']:>6.2f}x | "
+              f"{overhead:>13} |")
+    print("vs PEBC: the row's updates/s over PEBC's (same K, device, compile). PEBC overhead: the share "
+          "of its update outside the network's own forward/backward/optimizer work.")
+    for row in rows:
+        if "network_only_updates_per_s" in row:
+            print(f"network work alone, K={row['num_actions']} {row['device']} compiled={row['compiled']}: "
+                  f"both heads {row['network_only_updates_per_s']:.2f} updates/s, Q head only "
+                  f"{row['network_q_only_updates_per_s']:.2f} updates/s (a critic-only loss trains no actor head)")
+    for note in notes:
+        print(f"skipped: {note}")
+
+
+def write_json(path: str, rows: list[dict]) -> None:
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(rows, f, indent=2)
+    os.replace(tmp, path)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    config = parse_config()
+    main(config, quick="--quick" in sys.argv)
