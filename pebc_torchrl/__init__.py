@@ -1,5 +1,14 @@
 """pebc_torchrl: pseudo-expert regularised offline RL (PEBC) for end-to-end driving, on TorchRL."""
 from pebc_torchrl.modules import ActionQueryActorCritic, MLPActorCritic, MLPTokenEncoder
+from pebc_torchrl.pseudo_expert import (
+    EVENT_CODES,
+    PseudoExpert,
+    PseudoExpertOutput,
+    PseudoExpertTransform,
+    RewardTransform,
+    label_rewards,
+)
+from pebc_torchrl.vocabulary import ActionVocabulary
 from pebc_torchrl.objectives import (
     ActorWeightRamp,
     PEBCLoss,
@@ -12,7 +21,14 @@ from pebc_torchrl.objectives import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "EVENT_CODES",
     "ActionQueryActorCritic",
+    "ActionVocabulary",
+    "PseudoExpert",
+    "PseudoExpertOutput",
+    "PseudoExpertTransform",
+    "RewardTransform",
+    "label_rewards",
     "ActorWeightRamp",
     "MLPActorCritic",
     "MLPTokenEncoder",
