@@ -1,0 +1,37 @@
+"""The benchmark scripts run end to end on tiny sizes and write the JSON they promise."""
+import json
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+def run(script, *args):
+    return subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args],
+                          capture_output=True, text=True, timeout=300, check=True)
+
+
+def test_loss_throughput_writes_rows(tmp_path):
+    out = tmp_path / "loss.json"
+    result = run("loss_throughput.py", "--num-actions", "16", "--batch-size", "8", "--rounds", "1",
+                 "--iters", "1", "--no-compile", "--devices", "cpu", "--out", str(out))
+    rows = json.loads(out.read_text())
+    assert {row["loss"] for row in rows} == {"pebc", "dcql_fixed", "dcql_stock", "diql"}
+    for row in rows:
+        assert row["num_actions"] == 16 and row["device"] == "cpu" and row["compiled"] is False
+        assert row["updates_per_s"] > 0
+    pebc = next(row for row in rows if row["loss"] == "pebc")
+    assert 0.0 <= pebc["overhead_share"] <= 1.0 and pebc["ratio_to_pebc"] == 1.0
+    assert "| pebc" in result.stdout and "machine:" in result.stdout
+
+
+def test_pipeline_throughput_writes_rows(tmp_path):
+    out = tmp_path / "pipe.json"
+    run("pipeline_throughput.py", "--num-actions", "32", "--num-trajectories", "2000", "--batch", "1024",
+        "--scenes", "16", "--max-iter", "10", "--repeats", "1", "--out", str(out))
+    payload = json.loads(out.read_text())
+    sections = {row["section"] for row in payload["rows"]}
+    assert sections == {"vocabulary", "labelling"}
+    label = next(row for row in payload["rows"] if row["section"] == "labelling")
+    assert label["transitions_per_s"] > 0 and label["batch"] == 1024
