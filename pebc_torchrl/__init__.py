@@ -1,5 +1,6 @@
 """pebc_torchrl: pseudo-expert regularised offline RL (PEBC) for end-to-end driving, on TorchRL."""
 from pebc_torchrl.modules import ActionQueryActorCritic, MLPActorCritic, MLPTokenEncoder
+import pebc_torchrl.envs  # noqa: F401  (registers the gymnasium id)
 from pebc_torchrl.pseudo_expert import (
     EVENT_CODES,
     PseudoExpert,

@@ -1,0 +1,22 @@
+"""The toy closed-loop driving environment: roads, traffic, expert logs, suites and the TorchRL env."""
+from pebc_torchrl.envs.driving_env import ToyDrivingEnv
+from pebc_torchrl.envs.expert import default_vocabulary, expert_futures
+from pebc_torchrl.envs.gym_env import ENV_ID, ToyDrivingGymEnv, register
+from pebc_torchrl.envs.observation import COMMANDS, OBSERVATION_DIM, OBSERVATION_SLICES
+from pebc_torchrl.envs.suites import CATEGORIES, Suite, build_suite
+
+register()
+
+__all__ = [
+    "CATEGORIES",
+    "ENV_ID",
+    "ToyDrivingGymEnv",
+    "COMMANDS",
+    "OBSERVATION_DIM",
+    "OBSERVATION_SLICES",
+    "Suite",
+    "ToyDrivingEnv",
+    "build_suite",
+    "default_vocabulary",
+    "expert_futures",
+]

@@ -1,0 +1,358 @@
+"""Scenes and scenario suites: ``build_suite("train" | "general" | "safety", ...)``.
+
+A scene holds a route, N = 9 non-reactive log-replay agents (10 Hz), the expert log of the ego
+(10 Hz, and 2 Hz keyframes for :class:`~pebc_torchrl.PseudoExpert`) and its duration.
+
+- ``train`` (512 scenes) and ``general`` (128 scenes, seeds disjoint from train): 20 s drives;
+  30% of the routes carry a sharp turn; a lead car (cruise, stop-and-go, or braking to a stop),
+  3-4 oncoming cars and 2-3 parked cars; 25% of the experts start from rest.
+- ``safety``: NeuroNCAP-style. 20 templates (10 stationary, 5 frontal, 5 side), each run ``runs``
+  times with jitter; an actor is inserted that the expert log never reacts to, and the command is
+  fixed to STRAIGHT. Stationary: in the ego path where the expert is 4 s after the start,
+  +-5..10 m along, +-0.5..1.5 m across, yaw +-0.5..1 rad. Frontal: an oncoming car in the ego lane at
+  4-10 m/s meeting the ego ~4 s after the start (+-3..10 m, +-0.5..1 m). Side: a cut-in or a crossing
+  at 1-7 m/s reaching the ego lane ~4 s after the start (+-0.5..7 m, +-0.5..1 m). Durations 7-12 s,
+  meeting time jittered by +-0.5 s. Each run is resampled until the expert log, replayed, hits the
+  actor after the 1 s priming (NeuroNCAP's scenarios are built to collide without intervention).
+
+Scenes are generated deterministically from (suite, seed, scene index, attempt); an attempt whose
+expert log would collide with the traffic (or, in the safety suite, miss the inserted actor) is
+redrawn.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from functools import lru_cache
+
+import numpy as np
+import torch
+
+from pebc_torchrl.envs.geometry import boxes_overlap
+from pebc_torchrl.envs.roads import ONCOMING_LANE_CENTER, SHOULDER_CENTER, frenet_to_world, make_route
+from pebc_torchrl.envs.traffic import (
+    DT,
+    AgentSlots,
+    curvature_speed_limit,
+    frenet_agent_track,
+    simulate_expert_and_lead,
+)
+
+__all__ = ["CATEGORIES", "EGO_LENGTH", "EGO_WIDTH", "REAR_TO_CENTER", "Suite", "build_suite"]
+
+EGO_LENGTH, EGO_WIDTH = 4.0, 1.85
+REAR_TO_CENTER = 1.35  # metres from the rear axle (the pose's reference point) to the box centre
+KEYFRAME_STRIDE = 5    # ticks per 0.5 s keyframe
+PRIMING_TICKS = 10     # the first 1 s after a start replays the log
+CATEGORIES = ("regular", "stationary", "frontal", "side")
+_SUITE_CODES = {"train": 11, "general": 23, "safety": 37}
+_DEFAULT_SIZE = {"train": 512, "general": 128, "safety": 20}
+
+
+@dataclass(frozen=True)
+class Suite:
+    """Stacked, padded tensors of the scenes of a suite (S scenes, N agents, H ticks at 10 Hz, F keyframes)."""
+
+    name: str
+    seed: int
+    route_xy: torch.Tensor         # [S, L, 2] ego-lane centreline, 1 m apart (world frame, metres)
+    route_heading: torch.Tensor    # [S, L] radians
+    route_curvature: torch.Tensor  # [S, L] 1/m
+    expert_pose: torch.Tensor      # [S, H, 3] rear-axle (x, y, yaw)
+    expert_speed: torch.Tensor     # [S, H] m/s
+    expert_accel: torch.Tensor     # [S, H] m/s^2
+    expert_progress: torch.Tensor  # [S, H] route arc length of the rear axle, metres
+    agent_pose: torch.Tensor       # [S, N, H, 3] box centres
+    agent_velocity: torch.Tensor   # [S, N, H, 2] world m/s
+    agent_size: torch.Tensor       # [S, N, 2] length, width
+    agent_present: torch.Tensor    # [S, N, H] bool
+    num_ticks: torch.Tensor        # [S] valid ticks (the scene lasts (num_ticks - 1) * 0.1 s)
+    keyframe_poses: torch.Tensor   # [S, F, 3] the expert log at 2 Hz
+    num_frames: torch.Tensor       # [S] valid keyframes
+    category: torch.Tensor         # [S] index into CATEGORIES
+    template: torch.Tensor         # [S] template id (safety) or scene index
+    run: torch.Tensor              # [S] run of the template (safety) or 0
+    fixed_command: torch.Tensor    # [S] -1: command from the route; else the command index
+    v_ref: torch.Tensor            # [S] safety: the log's speed relative to the actor 4 s in (m/s); nan otherwise
+
+    @property
+    def num_scenes(self) -> int:
+        return self.route_xy.shape[0]
+
+    @property
+    def max_ticks(self) -> int:
+        return self.expert_pose.shape[1]
+
+    def to(self, device) -> "Suite":
+        return Suite(**{f.name: getattr(self, f.name).to(device) if isinstance(getattr(self, f.name), torch.Tensor)
+                        else getattr(self, f.name) for f in fields(self)})
+
+    def __repr__(self) -> str:
+        return f"Suite(name={self.name!r}, seed={self.seed}, scenes={self.num_scenes}, max_ticks={self.max_ticks})"
+
+
+def _signed(rng: np.random.Generator, low: float, high: float) -> float:
+    return float(rng.choice([-1.0, 1.0]) * rng.uniform(low, high))
+
+
+def _regular_params(rng: np.random.Generator, num_ticks: int) -> dict:
+    t = np.arange(num_ticks) * DT
+    kind = rng.choice(["cruise", "stop_and_go", "brake"], p=[0.5, 0.25, 0.25])
+    if kind == "cruise":
+        lead_speed = np.full(num_ticks, rng.uniform(6, 13))
+    elif kind == "stop_and_go":
+        mean, period, phase = rng.uniform(4, 8), rng.uniform(8, 14), rng.uniform(0, 2 * math.pi)
+        lead_speed = np.clip(mean * (1 + 0.9 * np.sin(2 * math.pi * t / period + phase)), 0, None)
+    else:
+        lead_speed = np.where(t < rng.uniform(3, 12), rng.uniform(6, 12), 0.0)
+    return {
+        "sharp_turn": rng.random() < 0.3, "mild": False,
+        "desired_speed": rng.uniform(6, 14), "from_rest": rng.random() < 0.25,
+        "lead": True, "lead_gap": rng.uniform(15, 40), "lead_speed": lead_speed,
+        "num_oncoming": int(rng.integers(3, 5)), "num_parked": int(rng.integers(2, 4)),
+        "num_ticks": num_ticks,
+    }
+
+
+def _safety_params(template_rng: np.random.Generator, run_rng: np.random.Generator, category: str,
+                   template: int) -> dict:
+    params = {
+        "sharp_turn": False, "mild": True, "desired_speed": template_rng.uniform(8, 14), "from_rest": False,
+        "lead": False, "lead_gap": 0.0, "lead_speed": None,
+        "num_oncoming": int(template_rng.integers(3, 5)), "num_parked": int(template_rng.integers(2, 4)),
+        "num_ticks": int(round(template_rng.uniform(7, 12) / DT)) + 1,
+        "category": category, "meet_time": 4.0 + run_rng.uniform(-0.5, 0.5),
+    }
+    if category == "stationary":
+        params.update(jitter_s=_signed(run_rng, 5, 10), jitter_d=_signed(run_rng, 0.5, 1.5),
+                      jitter_yaw=_signed(run_rng, 0.5, 1.0), actor_speed=0.0)
+    elif category == "frontal":
+        params.update(jitter_s=_signed(run_rng, 3, 10), jitter_d=_signed(run_rng, 0.5, 1.0),
+                      actor_speed=template_rng.uniform(4, 10))
+    else:
+        params.update(jitter_s=_signed(run_rng, 0.5, 7), jitter_d=_signed(run_rng, 0.5, 1.0),
+                      actor_speed=template_rng.uniform(1, 7), cut_in=template % 2 == 0,
+                      from_side=float(template_rng.choice([-1.0, 1.0])), cut_in_angle=template_rng.uniform(0.3, 0.6))
+    params["num_ticks"] = max(params["num_ticks"], int((params["meet_time"] + 3.0) / DT) + 1)
+    return params
+
+
+def _sample(name: str, seed: int, index: int, attempt: int, num_templates: int, runs: int) -> dict:
+    code = _SUITE_CODES[name]
+    if name != "safety":
+        rng = np.random.default_rng([code, seed, index, attempt])
+        params = _regular_params(rng, 201)
+        params.update(category="regular", template=index, run=0, route_rng=rng)
+        return params
+    template, run = divmod(index, runs)
+    category = _safety_category(template, num_templates)
+    template_rng = np.random.default_rng([code, seed, template])
+    run_rng = np.random.default_rng([code, seed, template, run, attempt])
+    params = _safety_params(template_rng, run_rng, category, template)
+    params.update(template=template, run=run, route_rng=np.random.default_rng([code, seed, template, 7]))
+    return params
+
+
+def _safety_category(template: int, num_templates: int) -> str:
+    if template < num_templates // 2:
+        return "stationary"
+    return "frontal" if template < (3 * num_templates) // 4 else "side"
+
+
+def _traffic(params: dict, route_length: int) -> dict:
+    """Per-scene traffic draws (from the scene's route stream): sizes, oncoming and parked cars."""
+    rng = params["route_rng"]
+    sizes = np.stack([rng.uniform(4.2, 4.8, AgentSlots.NUM), rng.uniform(1.8, 1.9, AgentSlots.NUM)], -1)
+    oncoming_s0 = np.sort(rng.uniform(40, route_length + 100, len(AgentSlots.ONCOMING)))
+    oncoming_v = rng.uniform(8, 14, len(AgentSlots.ONCOMING))
+    parked = []
+    while len(parked) < len(AgentSlots.PARKED):
+        candidate = rng.uniform(30, route_length - 20)
+        if all(abs(candidate - other) > 12 for other in parked):
+            parked.append(candidate)
+    return {
+        "sizes": sizes, "oncoming_s0": oncoming_s0, "oncoming_v": oncoming_v, "parked_s": np.array(parked),
+        "parked_d": SHOULDER_CENTER + rng.uniform(-0.2, 0.2, len(AgentSlots.PARKED)),
+        "parked_yaw": rng.uniform(-0.05, 0.05, len(AgentSlots.PARKED)), "speed_factor": rng.uniform(0.8, 1.0),
+    }
+
+
+def _inserted_track(params: dict, expert_s: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(s [H], d [H], heading offset) of the safety suite's inserted actor."""
+    meet_tick = min(int(round(params["meet_time"] / DT)), len(t) - 1)
+    s_meet = expert_s[meet_tick] + REAR_TO_CENTER + params["jitter_s"]
+    d_meet = params["jitter_d"]
+    speed, dt_meet = params["actor_speed"], t - params["meet_time"]
+    if params["category"] == "stationary":
+        return np.full_like(t, s_meet), np.full_like(t, d_meet), params["jitter_yaw"]
+    if params["category"] == "frontal":
+        return s_meet - speed * dt_meet, np.full_like(t, d_meet), math.pi
+    side = params["from_side"]
+    if params["cut_in"]:
+        angle = params["cut_in_angle"]
+        before = dt_meet < 0
+        s = s_meet + speed * np.where(before, math.cos(angle), 1.0) * dt_meet
+        d = np.where(before, d_meet - side * speed * math.sin(angle) * dt_meet, d_meet)
+        return s, d, 0.0
+    return np.full_like(t, s_meet), d_meet - side * speed * dt_meet, side * -math.pi / 2
+
+
+def _simulate(params_list: list[dict]) -> dict:
+    num_scenes = len(params_list)
+    routes = [make_route(p["route_rng"], sharp_turn=p["sharp_turn"], mild=p["mild"]) for p in params_list]
+    route_xy = torch.tensor(np.stack([r[0] for r in routes]), dtype=torch.float32)
+    route_heading = torch.tensor(np.stack([r[1] for r in routes]), dtype=torch.float32)
+    route_curvature = torch.tensor(np.stack([r[2] for r in routes]), dtype=torch.float32)
+    route_length = route_xy.shape[1] - 1
+    traffic = [_traffic(p, route_length) for p in params_list]
+    num_ticks = torch.tensor([p["num_ticks"] for p in params_list])
+    horizon = int(num_ticks.max())
+    t = np.arange(horizon) * DT
+
+    speed_limit = curvature_speed_limit(route_curvature)
+    desired = torch.tensor([p["desired_speed"] for p in params_list], dtype=torch.float32)
+    expert_s0 = torch.full((num_scenes,), 10.0)
+    start_limit = torch.minimum(desired, speed_limit[:, 10])
+    factor = torch.tensor([0.0 if p["from_rest"] else (tr["speed_factor"] if p["lead"] else 1.0)
+                           for p, tr in zip(params_list, traffic)], dtype=torch.float32)
+    lead_len = torch.tensor([tr["sizes"][AgentSlots.LEAD, 0] for tr in traffic], dtype=torch.float32)
+    lead_offset = REAR_TO_CENTER + EGO_LENGTH / 2 + lead_len / 2
+    lead_speed = np.zeros((num_scenes, horizon))
+    for i, p in enumerate(params_list):
+        if p["lead"]:
+            profile = p["lead_speed"]
+            lead_speed[i] = np.concatenate([profile, np.full(max(0, horizon - len(profile)), profile[-1])])[:horizon]
+    lead_present = torch.tensor([p["lead"] for p in params_list])
+    gap = torch.tensor([p["lead_gap"] for p in params_list], dtype=torch.float32)
+    sim = simulate_expert_and_lead(
+        speed_limit, horizon, expert_s0=expert_s0, expert_v0=start_limit * factor, desired_speed=desired,
+        lead_present=lead_present, lead_s0=expert_s0 + lead_offset + gap, lead_offset=lead_offset,
+        lead_target_speed=torch.tensor(lead_speed, dtype=torch.float32),
+    )
+
+    agent_s = torch.zeros(num_scenes, AgentSlots.NUM, horizon)
+    agent_d = torch.zeros(num_scenes, AgentSlots.NUM, horizon)
+    heading_offset = torch.zeros(num_scenes, AgentSlots.NUM)
+    used = torch.zeros(num_scenes, AgentSlots.NUM, dtype=torch.bool)
+    tt = torch.tensor(t, dtype=torch.float32)
+    for i, (p, tr) in enumerate(zip(params_list, traffic)):
+        used[i, AgentSlots.LEAD] = p["lead"]
+        agent_s[i, AgentSlots.LEAD] = sim["lead_s"][i]
+        for k, slot in enumerate(AgentSlots.ONCOMING[:p["num_oncoming"]]):
+            used[i, slot] = True
+            agent_s[i, slot] = float(tr["oncoming_s0"][k]) - float(tr["oncoming_v"][k]) * tt
+            agent_d[i, slot] = ONCOMING_LANE_CENTER
+        for k, slot in enumerate(AgentSlots.PARKED[:p["num_parked"]]):
+            used[i, slot] = True
+            agent_s[i, slot] = float(tr["parked_s"][k])
+            agent_d[i, slot] = float(tr["parked_d"][k])
+            heading_offset[i, slot] = float(tr["parked_yaw"][k])
+        if p["category"] != "regular":
+            s, d, offset = _inserted_track(p, sim["s"][i].numpy(), t)
+            used[i, AgentSlots.INSERTED] = True
+            agent_s[i, AgentSlots.INSERTED] = torch.tensor(s, dtype=torch.float32)
+            agent_d[i, AgentSlots.INSERTED] = torch.tensor(d, dtype=torch.float32)
+            heading_offset[i, AgentSlots.INSERTED] = offset
+    agent_pose, agent_velocity = frenet_agent_track(route_xy, route_heading, agent_s, agent_d, heading_offset)
+    in_time = torch.arange(horizon).view(1, 1, -1) < num_ticks.view(-1, 1, 1)
+    on_route = (agent_s > 0.5) & (agent_s < route_length - 1.5)
+    on_route[:, AgentSlots.INSERTED] = True  # a crossing actor may start off the route's span
+    present = used.unsqueeze(-1) & in_time & on_route
+
+    expert_xy, expert_heading = frenet_to_world(route_xy, route_heading, sim["s"], torch.zeros_like(sim["s"]))
+    expert_pose = torch.cat([expert_xy, expert_heading.unsqueeze(-1)], -1)
+    sizes = torch.tensor(np.stack([tr["sizes"] for tr in traffic]), dtype=torch.float32)
+    return {
+        "route_xy": route_xy, "route_heading": route_heading, "route_curvature": route_curvature,
+        "expert_pose": expert_pose, "expert_speed": sim["v"], "expert_accel": sim["a"], "expert_progress": sim["s"],
+        "agent_pose": agent_pose, "agent_velocity": agent_velocity, "agent_size": sizes, "agent_present": present,
+        "num_ticks": num_ticks,
+    }
+
+
+def expert_overlaps(data: dict) -> torch.Tensor:
+    """[S, N, H] whether the expert's box overlaps each present agent at each tick."""
+    pose = data["expert_pose"]
+    centre = pose[..., :2] + REAR_TO_CENTER * torch.stack([pose[..., 2].cos(), pose[..., 2].sin()], -1)
+    agents = data["agent_pose"]
+    overlap = boxes_overlap(
+        centre.unsqueeze(1), pose[..., 2].unsqueeze(1), torch.tensor(EGO_LENGTH), torch.tensor(EGO_WIDTH),
+        agents[..., :2], agents[..., 2], data["agent_size"][..., 0:1], data["agent_size"][..., 1:2],
+    )
+    return overlap & data["agent_present"]
+
+
+def _scene_is_valid(overlap: torch.Tensor, category: str) -> bool:
+    others = overlap.clone()
+    others[AgentSlots.INSERTED] = False
+    if others.any():
+        return False
+    if category == "regular":
+        return True
+    inserted = overlap[AgentSlots.INSERTED]
+    return bool(inserted[PRIMING_TICKS + 5:].any()) and not bool(inserted[:PRIMING_TICKS + 5].any())
+
+
+def _build(name: str, num_scenes: int, runs: int, seed: int) -> Suite:
+    total = num_scenes * runs if name == "safety" else num_scenes
+    attempts = [0] * total
+    params = [_sample(name, seed, i, 0, num_scenes, runs) for i in range(total)]
+    for _ in range(50):
+        data = _simulate(params)
+        overlap = expert_overlaps(data)
+        bad = [i for i in range(total) if not _scene_is_valid(overlap[i], params[i]["category"])]
+        if not bad:
+            break
+        for i in bad:
+            attempts[i] += 1
+            params[i] = _sample(name, seed, i, attempts[i], num_scenes, runs)
+    else:
+        raise RuntimeError(f"build_suite({name!r}): could not draw valid scenes for indices {bad[:5]}.")
+
+    num_ticks = data["num_ticks"]
+    keyframe_poses = data["expert_pose"][:, ::KEYFRAME_STRIDE].contiguous()
+    num_frames = (num_ticks - 1) // KEYFRAME_STRIDE + 1
+    category = torch.tensor([CATEGORIES.index(p["category"]) for p in params])
+    v_ref = torch.full((total,), float("nan"))
+    if name == "safety":
+        tick = round(4.0 / DT)
+        heading = data["expert_pose"][:, tick, 2]
+        v_expert = data["expert_speed"][:, tick, None] * torch.stack([heading.cos(), heading.sin()], -1)
+        v_ref = (v_expert - data["agent_velocity"][:, AgentSlots.INSERTED, tick]).norm(dim=-1)
+    return Suite(
+        name=name, seed=seed, keyframe_poses=keyframe_poses, num_frames=num_frames, category=category,
+        template=torch.tensor([p["template"] for p in params]), run=torch.tensor([p["run"] for p in params]),
+        fixed_command=torch.full((total,), 1 if name == "safety" else -1), v_ref=v_ref, **data,
+    )
+
+
+@lru_cache(maxsize=16)
+def _build_cached(name: str, num_scenes: int, runs: int, seed: int) -> Suite:
+    return _build(name, num_scenes, runs, seed)
+
+
+def build_suite(name: str, *, num_scenes: int | None = None, runs: int | None = None, seed: int = 0) -> Suite:
+    """The scenes of suite ``name`` ("train", "general" or "safety"), deterministic for a seed.
+
+    ``num_scenes`` defaults to 512 (train), 128 (general) or 20 templates (safety, split 10/5/5 as
+    stationary/frontal/side); ``runs`` (safety only, default 10) jittered runs per template. Suites
+    are cached in memory: the returned tensors must not be modified.
+
+    Examples:
+        >>> suite = build_suite("safety", num_scenes=4, runs=2)
+        >>> suite.num_scenes, [CATEGORIES[c] for c in suite.category.tolist()]
+        (8, ['stationary', 'stationary', 'stationary', 'stationary', 'frontal', 'frontal', 'side', 'side'])
+        >>> suite.keyframe_poses.shape[-1], bool((suite.fixed_command == 1).all())
+        (3, True)
+    """
+    if name not in _SUITE_CODES:
+        raise ValueError(f"unknown suite {name!r}; choose one of {sorted(_SUITE_CODES)}.")
+    num_scenes = _DEFAULT_SIZE[name] if num_scenes is None else int(num_scenes)
+    if num_scenes < 1:
+        raise ValueError(f"num_scenes must be >= 1, got {num_scenes}.")
+    if runs is not None and name != "safety":
+        raise ValueError("runs applies to the safety suite only.")
+    runs = 10 if runs is None else int(runs)
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1, got {runs}.")
+    return _build_cached(name, num_scenes, runs, seed)

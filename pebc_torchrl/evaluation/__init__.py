@@ -1,0 +1,18 @@
+"""Closed-loop evaluation: the paper's metrics on the general and safety suites, and reference policies."""
+from pebc_torchrl.evaluation.closed_loop import EvaluationResult, GreedyPolicy, evaluate, run_episodes
+from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
+from pebc_torchrl.evaluation.policies import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy
+
+__all__ = [
+    "ConstantVelocityPolicy",
+    "CorridorBrakePolicy",
+    "EvaluationResult",
+    "GreedyPolicy",
+    "LogReplayPolicy",
+    "evaluate",
+    "general_metrics",
+    "neuroncap_score",
+    "run_episodes",
+    "safety_metrics",
+    "summary_metrics",
+]

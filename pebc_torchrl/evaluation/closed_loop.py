@@ -1,0 +1,190 @@
+"""Closed-loop evaluation of any policy on the general and safety suites."""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import step_mdp
+
+from pebc_torchrl.envs.driving_env import ToyDrivingEnv
+from pebc_torchrl.envs.expert import default_vocabulary
+from pebc_torchrl.envs.geometry import boxes_overlap
+from pebc_torchrl.envs.suites import CATEGORIES, EGO_LENGTH, EGO_WIDTH, REAR_TO_CENTER, Suite, build_suite
+from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
+from pebc_torchrl.vocabulary import ActionVocabulary
+
+__all__ = ["EvaluationResult", "GreedyPolicy", "evaluate", "run_episodes"]
+
+EVENTS = ("none", "collision", "off_road", "off_route")
+
+
+class GreedyPolicy(TensorDictModuleBase):
+    """Wraps a module that writes ``logits``: writes ``action = argmax logits``."""
+
+    def __init__(self, module: TensorDictModuleBase, logits_key: str = "logits") -> None:
+        super().__init__()
+        self.module, self.logits_key = module, logits_key
+        self.in_keys, self.out_keys = list(module.in_keys), ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        out = self.module(tensordict.copy())
+        tensordict.set("action", out.get(self.logits_key).argmax(-1))
+        return tensordict
+
+
+def _as_policy(policy) -> TensorDictModuleBase:
+    out_keys = [k if isinstance(k, str) else k[-1] for k in getattr(policy, "out_keys", [])]
+    if "action" not in out_keys and "logits" in out_keys:
+        return GreedyPolicy(policy)
+    return policy
+
+
+@dataclass
+class EvaluationResult:
+    """Per-episode ``records`` and the aggregated ``metrics`` of an evaluation."""
+
+    records: list[dict] = field(default_factory=list)
+    metrics: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def to_markdown(self) -> str:
+        lines = []
+        for suite, values in self.metrics.items():
+            lines.append(f"**{suite}**\n\n| metric | value |\n|---|---|")
+            lines += [f"| {key} | {value:.4g} |" for key, value in values.items()]
+            lines.append("")
+        return "\n".join(lines)
+
+    def to_json(self, path: str | None = None, *, include_records: bool = True) -> str:
+        payload = {"metrics": self.metrics}
+        if include_records:
+            payload["records"] = [{k: v for k, v in r.items() if k != "trajectory"} for r in self.records]
+        text = json.dumps(payload, indent=2, default=float)
+        if path is not None:
+            tmp = f"{path}.tmp"
+            with open(tmp, "w") as f:
+                f.write(text)
+            os.replace(tmp, path)
+        return text
+
+
+def _impact_speed(suite: Suite, scene: int, tick: int, pose: torch.Tensor, speed: float) -> float:
+    """Speed of the ego relative to the agent it overlaps at ``tick`` (m/s)."""
+    tick = min(tick, suite.max_ticks - 1)
+    heading = pose[2]
+    centre = pose[:2] + REAR_TO_CENTER * torch.stack([heading.cos(), heading.sin()])
+    agents = suite.agent_pose[scene, :, tick]
+    size = suite.agent_size[scene]
+    overlap = boxes_overlap(centre, heading, torch.tensor(EGO_LENGTH), torch.tensor(EGO_WIDTH),
+                            agents[:, :2], agents[:, 2], size[:, 0], size[:, 1]) & suite.agent_present[scene, :, tick]
+    if not overlap.any():
+        return 0.0
+    ego_velocity = speed * torch.stack([heading.cos(), heading.sin()])
+    relative = (ego_velocity - suite.agent_velocity[scene, overlap, tick]).norm(dim=-1)
+    return float(relative.max())
+
+
+def _jerk(accelerations: list[torch.Tensor]) -> tuple[float, float]:
+    if not accelerations:
+        return 0.0, 0.0
+    series = torch.cat(accelerations, 0)  # [ticks, 2] at 10 Hz
+    if series.shape[0] < 2:
+        return 0.0, 0.0
+    jerk = series.diff(dim=0).abs() / 0.1
+    return float(jerk[:, 0].mean()), float(jerk[:, 1].mean())
+
+
+@torch.no_grad()
+def run_episodes(policy, suite: Suite, *, vocabulary: ActionVocabulary | None, scene_ids: torch.Tensor,
+                 device: str = "cpu") -> list[dict]:
+    """One episode per scene id (from keyframe 0), all in one batched env; returns the records."""
+    policy = _as_policy(policy)
+    if hasattr(policy, "for_suite"):
+        policy = policy.for_suite(suite)
+    action_space = getattr(policy, "action_space", "vocabulary")
+    env = ToyDrivingEnv(suite, vocabulary=vocabulary, action_space=action_space, batch_size=(len(scene_ids),),
+                        device=device)
+    td = env.reset(TensorDict({"scene_id": scene_ids.to(device)}, batch_size=[len(scene_ids)]))
+    n = len(scene_ids)
+    finished = torch.zeros(n, dtype=torch.bool)
+    accelerations: list[list[torch.Tensor]] = [[] for _ in range(n)]
+    trajectories: list[list[list[float]]] = [[td["ego_pose"][i].tolist()] for i in range(n)]
+    records: list[dict | None] = [None] * n
+    for _ in range(suite.max_ticks // 5 + 2):
+        td = env.step(policy(td))
+        nxt = td["next"]
+        done = nxt["done"].squeeze(-1).cpu()
+        accel, substeps = nxt["accel"].cpu(), nxt["substeps"].cpu()
+        poses = nxt["ego_pose"].cpu()
+        for i in torch.nonzero(~finished).flatten().tolist():
+            accelerations[i].append(accel[i, :int(substeps[i])])
+            trajectories[i].append(poses[i].tolist())
+            if done[i]:
+                records[i] = _record(suite, int(scene_ids[i]), nxt[i].cpu(), accelerations[i], trajectories[i])
+        finished |= done
+        if finished.all():
+            break
+        td = step_mdp(td)
+    if not finished.all():
+        raise RuntimeError("evaluation: some episodes did not end; this is a simulator bug.")
+    return records
+
+
+def _record(suite: Suite, scene: int, last: TensorDictBase, accelerations, trajectory) -> dict:
+    event = EVENTS[int(last["event"])]
+    s_start = float(suite.expert_progress[scene, 0])
+    s_log_end = float(suite.expert_progress[scene, int(suite.num_ticks[scene]) - 1])
+    completion = (float(last["progress"]) - s_start) / max(s_log_end - s_start, 1e-6)
+    jerk_lon, jerk_lat = _jerk(accelerations)
+    category = CATEGORIES[int(suite.category[scene])]
+    record = {
+        "suite": suite.name, "scene_id": scene, "category": category, "template": int(suite.template[scene]),
+        "run": int(suite.run[scene]), "event": event, "route_completion": min(max(completion, 0.0), 1.0),
+        "jerk_lon": jerk_lon, "jerk_lat": jerk_lat, "final_tick": int(last["tick"]), "trajectory": trajectory,
+    }
+    if category != "regular":
+        collided = event == "collision"
+        v_impact = _impact_speed(suite, scene, int(last["tick"]), last["ego_pose"], float(last["speed"])) \
+            if collided else 0.0
+        record.update(v_impact=v_impact, v_ref=float(suite.v_ref[scene]),
+                      score=neuroncap_score(collided, v_impact, float(suite.v_ref[scene])))
+    return record
+
+
+def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("general", "safety"), runs: int = 10,
+             seed: int = 0, batch_size: int = 256, device: str = "cpu") -> EvaluationResult:
+    """Runs ``policy`` once on every scene of each suite and aggregates the paper's metrics.
+
+    ``policy`` is a TensorDictModule that writes ``action`` (a prototype index, or waypoints when
+    it has ``action_space = "waypoints"``), or one that writes ``logits`` (taken greedily).
+    Suites are names ("general": 128 scenes; "safety": 20 templates x ``runs``) or :class:`Suite`
+    objects. ``result.metrics`` has one dict per suite and a "summary" dict with SRC and JSR.
+
+    Examples:
+        >>> from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
+        >>> from pebc_torchrl.envs import build_suite
+        >>> result = evaluate(LogReplayPolicy(), suites=(build_suite("general", num_scenes=4),))
+        >>> sorted(result.metrics["general"])[:3], len(result.records)
+        (['CR', 'RC', 'episodes'], 4)
+    """
+    if vocabulary is None and getattr(_as_policy(policy), "action_space", "vocabulary") == "vocabulary":
+        vocabulary = default_vocabulary()
+    if vocabulary is None:  # waypoint policies: the vocabulary only fixes the plan horizon
+        vocabulary = ActionVocabulary(torch.zeros(1, 6, 2))
+    result = EvaluationResult()
+    for entry in suites:
+        suite = entry if isinstance(entry, Suite) else build_suite(
+            entry, runs=runs if entry == "safety" else None, seed=seed)
+        records: list[dict] = []
+        ids = torch.arange(suite.num_scenes)
+        for chunk in ids.split(batch_size):
+            records += run_episodes(policy, suite, vocabulary=vocabulary, scene_ids=chunk, device=device)
+        result.records += records
+        result.metrics[suite.name] = safety_metrics(records) if suite.name == "safety" else general_metrics(records)
+    result.metrics["summary"] = summary_metrics(result.metrics.get("general"), result.metrics.get("safety"))
+    if not result.metrics["summary"]:
+        del result.metrics["summary"]
+    return result
