@@ -21,12 +21,13 @@ from pebc_torchrl.vocabulary import ActionVocabulary
 __all__ = ["ENV_ID", "ToyDrivingGymEnv", "register"]
 
 ENV_ID = "pebc_torchrl/ToyDriving-v0"
+OBSERVATION_BOUND = 1000.0
 
 
 class ToyDrivingGymEnv(gymnasium.Env):
     """Gymnasium view of :class:`ToyDrivingEnv` (one environment, vocabulary actions).
 
-    Observation: ``Box(-inf, inf, (100,), float32)`` (layout in
+    Observation: ``Box(-1000, 1000, (100,), float32)`` (layout in
     :mod:`~pebc_torchrl.envs.observation`); action: ``Discrete(K)``, the prototype index. The
     scene of each episode is drawn with the seeded ``np_random``, or given as
     ``reset(options={"scene_id": i, "start_frame": k})``. ``info`` carries ``scene_id``, ``frame``,
@@ -51,7 +52,8 @@ class ToyDrivingGymEnv(gymnasium.Env):
     def __init__(self, suite: str | Suite = "general", *, vocabulary: ActionVocabulary | None = None,
                  ego_status: bool = True, device: str = "cpu") -> None:
         self._core = ToyDrivingEnv(suite, vocabulary=vocabulary, ego_status=ego_status, device=device)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBSERVATION_DIM,), np.float32)
+        # Every entry is a metric quantity of the scene around the ego: |value| < 1000 by far.
+        self.observation_space = spaces.Box(-OBSERVATION_BOUND, OBSERVATION_BOUND, (OBSERVATION_DIM,), np.float32)
         self.action_space = spaces.Discrete(len(self._core.vocabulary))
 
     @property
