@@ -99,27 +99,36 @@ def _pixel_centres(device) -> torch.Tensor:
 
 
 def raster(*, route_xy, route_heading, progress, pose, agent_pose, agent_size, agent_present) -> torch.Tensor:
-    """uint8 [B, 3, 32, 32] bird's-eye view around the ego: drivable area, route (+-1 m), agents."""
+    """uint8 [B, 3, 32, 32] bird's-eye view around the ego: drivable area, route (+-1 m), agents.
+
+    Each pixel centre is located against the route samples 3 m apart from 21 m behind to 66 m ahead
+    (nearest sample, then the tangent there), and tested against every agent box.
+    """
     batch = pose.shape[0]
-    pixels = _pixel_centres(pose.device)
+    pixels = _pixel_centres(pose.device)                                                # [P, 2] ego frame
     cos, sin = pose[:, 2].cos().view(-1, 1), pose[:, 2].sin().view(-1, 1)
-    world = torch.stack([pose[:, :1] + cos * pixels[:, 0] - sin * pixels[:, 1],
-                         pose[:, 1:2] + sin * pixels[:, 0] + cos * pixels[:, 1]], -1)  # [B, P, 2]
-    samples_s = progress.unsqueeze(-1) + torch.arange(-24.0, 66.0, 2.0, device=pose.device)
+    samples_s = (progress.unsqueeze(-1) + torch.arange(-21.0, 67.0, 3.0, device=pose.device))
     samples_s = samples_s.clamp(0, route_xy.shape[1] - 1)
-    samples = route_points(route_xy, samples_s)                                         # [B, M, 2]
-    index = samples_s.round().long()
-    heading = torch.gather(route_heading, 1, index)
-    nearest = (world.unsqueeze(2) - samples.unsqueeze(1)).pow(2).sum(-1).argmin(-1)     # [B, P]
+    samples = to_frame(route_points(route_xy, samples_s), pose[:, None, :2], pose[:, None, 2])  # [B, M, 2]
+    heading = torch.gather(route_heading, 1, samples_s.round().long()) - pose[:, None, 2]
+    # squared distances pixel-sample as |p|^2 - 2 p.q + |q|^2 (one batched matmul)
+    sqdist = torch.baddbmm(samples.pow(2).sum(-1).unsqueeze(1), pixels.expand(batch, -1, -1),
+                           samples.transpose(1, 2), alpha=-2.0)                          # [B, P, M]
+    nearest = sqdist.argmin(-1)
     base = torch.gather(samples, 1, nearest.unsqueeze(-1).expand(-1, -1, 2))
     base_heading = torch.gather(heading, 1, nearest)
-    local = to_frame(world, base, base_heading)
-    near = local[..., 0].abs() <= 1.5
-    drivable = near & (local[..., 1] >= DRIVABLE[0]) & (local[..., 1] <= DRIVABLE[1])
-    on_route = near & (local[..., 1].abs() <= 1.0)
-    in_agent = to_frame(world.unsqueeze(2), agent_pose[:, None, :, :2], agent_pose[:, None, :, 2])  # [B, P, N, 2]
-    inside = (in_agent[..., 0].abs() <= 0.5 * agent_size[:, None, :, 0]) & \
-             (in_agent[..., 1].abs() <= 0.5 * agent_size[:, None, :, 1]) & agent_present[:, None, :]
+    dx, dy = pixels[None, :, 0] - base[..., 0], pixels[None, :, 1] - base[..., 1]
+    along = base_heading.cos() * dx + base_heading.sin() * dy
+    lateral = base_heading.cos() * dy - base_heading.sin() * dx
+    near = along.abs() <= 2.0
+    drivable = near & (lateral >= DRIVABLE[0]) & (lateral <= DRIVABLE[1])
+    on_route = near & (lateral.abs() <= 1.0)
+    agents = to_frame(agent_pose[..., :2], pose[:, None, :2], pose[:, None, 2])          # [B, N, 2]
+    rel_yaw = agent_pose[..., 2] - pose[:, None, 2]
+    a_cos, a_sin = rel_yaw.cos().unsqueeze(1), rel_yaw.sin().unsqueeze(1)                # [B, 1, N]
+    px, py = pixels[None, :, 0, None] - agents[:, None, :, 0], pixels[None, :, 1, None] - agents[:, None, :, 1]
+    inside = ((a_cos * px + a_sin * py).abs() <= 0.5 * agent_size[:, None, :, 0]) & \
+             ((a_cos * py - a_sin * px).abs() <= 0.5 * agent_size[:, None, :, 1]) & agent_present[:, None, :]
     image = torch.stack([drivable, on_route, inside.any(-1)], 1).to(torch.uint8) * 255
     return image.reshape(batch, 3, RASTER_SIZE, RASTER_SIZE)
 

@@ -1,0 +1,133 @@
+"""Simulator throughput: decisions/s of ToyDrivingEnv, and the time to evaluate both suites.
+
+- ``decisions``: batch sizes 1, 64, 256, 1024, vector observations and vector+pixels, uniformly
+  random vocabulary actions (K = 256), through TorchRL's ``step_and_maybe_reset`` (finished
+  episodes restart, their resets included in the time). One decision = 0.5 s of driving (5 physics
+  ticks with collision, road and route checks at each).
+- ``evaluation``: ``evaluate`` of a greedy ``MLPActorCritic`` on the general (128 episodes) and
+  safety (200 episodes) suites, suites and vocabulary already built (warm caches).
+- ``peer``: highway-env's ``highway-fast-v0`` steps/s (random actions, one env) when highway-env is
+  installed (``pip install highway-env``); a peer of a different scope, shown for scale.
+
+    python benchmarks/env_throughput.py --quick
+    python benchmarks/env_throughput.py --out benchmarks/results/env_throughput.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import torch
+from tensordict.nn import TensorDictModule
+
+from pebc_torchrl import MLPActorCritic
+from pebc_torchrl.envs import OBSERVATION_DIM, ToyDrivingEnv, build_suite, default_vocabulary
+from pebc_torchrl.evaluation import evaluate
+
+
+def bench_decisions(batch_sizes, observations, steps: int, vocab) -> list[dict]:
+    rows = []
+    suite = build_suite("train")
+    for observation in observations:
+        for batch in batch_sizes:
+            env = ToyDrivingEnv(suite, vocabulary=vocab, batch_size=(batch,), observation=observation, seed=0)
+            torch.manual_seed(0)
+            actions = [env.action_spec.rand() for _ in range(steps + 2)]
+            td = env.reset()
+            for i in range(2):  # warm-up
+                td["action"] = actions[i]
+                _, td = env.step_and_maybe_reset(td)
+            start = time.perf_counter()
+            for i in range(steps):
+                td["action"] = actions[i + 2]
+                _, td = env.step_and_maybe_reset(td)
+            seconds = time.perf_counter() - start
+            rows.append({"section": "decisions", "observation": observation, "batch_size": batch,
+                         "decisions_per_s": batch * steps / seconds, "steps": steps})
+    return rows
+
+
+def bench_evaluation(vocab, repeats: int) -> dict:
+    torch.manual_seed(0)
+    policy = TensorDictModule(MLPActorCritic(OBSERVATION_DIM, len(vocab)), in_keys=["observation"],
+                              out_keys=["logits", "action_value"])
+    build_suite("general"), build_suite("safety")  # warm the suite cache
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = evaluate(policy, vocabulary=vocab)
+        times.append(time.perf_counter() - start)
+    episodes = result.metrics["general"]["episodes"] + result.metrics["safety"]["episodes"]
+    return {"section": "evaluation", "episodes": episodes, "seconds": min(times)}
+
+
+def bench_peer(steps: int) -> dict | None:
+    try:
+        import gymnasium
+        import highway_env  # noqa: F401
+    except ImportError:
+        return None
+    env = gymnasium.make("highway-fast-v0")
+    env.reset(seed=0)
+    start, done_steps = time.perf_counter(), 0
+    while done_steps < steps:
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        done_steps += 1
+        if terminated or truncated:
+            env.reset()
+    seconds = time.perf_counter() - start
+    return {"section": "peer", "env": "highway-env highway-fast-v0", "batch_size": 1, "decisions_per_s": steps / seconds}
+
+
+def machine() -> str:
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, " \
+           f"{torch.get_num_threads()} torch threads"
+
+
+def print_tables(rows: list[dict]) -> None:
+    print(f"machine: {machine()}")
+    print(f"command: {' '.join(['python'] + sys.argv)}")
+    print("\n| env | observation | batch | decisions/s |\n|---|---|---:|---:|")
+    for r in rows:
+        if r["section"] == "decisions":
+            print(f"| ToyDrivingEnv | {r['observation']} | {r['batch_size']} | {r['decisions_per_s']:,.0f} |")
+        elif r["section"] == "peer":
+            print(f"| {r['env']} | kinematics | 1 | {r['decisions_per_s']:,.0f} |")
+    for r in rows:
+        if r["section"] == "evaluation":
+            print(f"\nevaluate(MLP policy) on general + safety ({r['episodes']} episodes): {r['seconds']:.2f} s")
+
+
+def main() -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 256, 1024])
+    parser.add_argument("--steps", type=int, default=40)
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    if args.quick:
+        args.steps, args.repeats = 10, 1
+    vocab = default_vocabulary()
+    rows = bench_decisions(args.batch_sizes, ("vector", "vector+pixels"), args.steps, vocab)
+    rows.append(bench_evaluation(vocab, args.repeats))
+    peer = bench_peer(200 if args.quick else 1000)
+    if peer is not None:
+        rows.append(peer)
+    print_tables(rows)
+    if args.out:
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        tmp = f"{args.out}.tmp"
+        with open(tmp, "w") as f:
+            json.dump({"machine": machine(), "command": " ".join(["python"] + sys.argv), "rows": rows}, f, indent=2)
+        os.replace(tmp, args.out)
+        print(f"wrote {args.out}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
