@@ -4,8 +4,9 @@
   random vocabulary actions (K = 256), through TorchRL's ``step_and_maybe_reset`` (finished
   episodes restart, their resets included in the time). One decision = 0.5 s of driving (5 physics
   ticks with collision, road and route checks at each).
-- ``evaluation``: ``evaluate`` of a greedy ``MLPActorCritic`` on the general (128 episodes) and
-  safety (200 episodes) suites, suites and vocabulary already built (warm caches).
+- ``evaluation``: ``evaluate`` on the general (128 episodes) and safety (200 episodes) suites of a
+  greedy, untrained ``MLPActorCritic`` (its episodes are short: it soon leaves the road) and of log
+  replay (full-length episodes), suites and vocabulary already built (warm caches).
 - ``peer``: highway-env's ``highway-fast-v0`` steps/s (random actions, one env) when highway-env is
   installed (``pip install highway-env``); a peer of a different scope, shown for scale.
 
@@ -26,7 +27,7 @@ from tensordict.nn import TensorDictModule
 
 from pebc_torchrl import MLPActorCritic
 from pebc_torchrl.envs import OBSERVATION_DIM, ToyDrivingEnv, build_suite, default_vocabulary
-from pebc_torchrl.evaluation import evaluate
+from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
 
 
 def bench_decisions(batch_sizes, observations, steps: int, vocab) -> list[dict]:
@@ -51,18 +52,24 @@ def bench_decisions(batch_sizes, observations, steps: int, vocab) -> list[dict]:
     return rows
 
 
-def bench_evaluation(vocab, repeats: int) -> dict:
+def bench_evaluation(vocab, repeats: int) -> list[dict]:
+    """An untrained MLP (short episodes: it soon leaves the road) and log replay (full-length episodes)."""
     torch.manual_seed(0)
-    policy = TensorDictModule(MLPActorCritic(OBSERVATION_DIM, len(vocab)), in_keys=["observation"],
-                              out_keys=["logits", "action_value"])
+    mlp = TensorDictModule(MLPActorCritic(OBSERVATION_DIM, len(vocab)), in_keys=["observation"],
+                           out_keys=["logits", "action_value"])
     build_suite("general"), build_suite("safety")  # warm the suite cache
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = evaluate(policy, vocabulary=vocab)
-        times.append(time.perf_counter() - start)
-    episodes = result.metrics["general"]["episodes"] + result.metrics["safety"]["episodes"]
-    return {"section": "evaluation", "episodes": episodes, "seconds": min(times)}
+    rows = []
+    for name, policy in (("MLP policy (untrained)", mlp), ("log replay", LogReplayPolicy())):
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            result = evaluate(policy, vocabulary=vocab)
+            times.append(time.perf_counter() - start)
+        episodes = result.metrics["general"]["episodes"] + result.metrics["safety"]["episodes"]
+        driven = sum(0.1 * (r["final_tick"] - 10) for r in result.records)  # closed loop starts at tick 10
+        rows.append({"section": "evaluation", "policy": name, "episodes": episodes, "seconds": min(times),
+                     "mean_episode_s": driven / episodes})
+    return rows
 
 
 def bench_peer(steps: int) -> dict | None:
@@ -97,9 +104,11 @@ def print_tables(rows: list[dict]) -> None:
             print(f"| ToyDrivingEnv | {r['observation']} | {r['batch_size']} | {r['decisions_per_s']:,.0f} |")
         elif r["section"] == "peer":
             print(f"| {r['env']} | kinematics | 1 | {r['decisions_per_s']:,.0f} |")
+    print()
     for r in rows:
         if r["section"] == "evaluation":
-            print(f"\nevaluate(MLP policy) on general + safety ({r['episodes']} episodes): {r['seconds']:.2f} s")
+            print(f"evaluate({r['policy']}) on general + safety ({r['episodes']} episodes, mean "
+                  f"{r['mean_episode_s']:.1f} s of driving each): {r['seconds']:.2f} s")
 
 
 def main() -> list[dict]:
@@ -114,7 +123,7 @@ def main() -> list[dict]:
         args.steps, args.repeats = 10, 1
     vocab = default_vocabulary()
     rows = bench_decisions(args.batch_sizes, ("vector", "vector+pixels"), args.steps, vocab)
-    rows.append(bench_evaluation(vocab, args.repeats))
+    rows += bench_evaluation(vocab, args.repeats)
     peer = bench_peer(200 if args.quick else 1000)
     if peer is not None:
         rows.append(peer)

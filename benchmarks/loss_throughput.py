@@ -116,6 +116,9 @@ def make_network(cfg: Config, num_actions: int, device: str, compiled: bool) -> 
     prototypes = torch.randn(num_actions, 6, 2).cumsum(1)
     module = ActionQueryActorCritic(cfg.obs_dim, prototypes).to(device)
     if compiled:
+        # One graph per (parameter set, grad mode): online, target and CQL's estimator copy, with and
+        # without grad, exceed dynamo's default limit of 8 recompilations.
+        torch._dynamo.config.recompile_limit = 64
         module = torch.compile(module)
     return TensorDictModule(module, in_keys=["observation"], out_keys=["logits", "action_value"])
 
