@@ -16,15 +16,12 @@
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import sys
 import time
 
 import torch
 from tensordict.nn import TensorDictModule
 
+from bench_utils import command, machine, print_header, write_json
 from pebc_torchrl import MLPActorCritic
 from pebc_torchrl.envs import OBSERVATION_DIM, ToyDrivingEnv, build_suite, default_vocabulary
 from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
@@ -90,14 +87,8 @@ def bench_peer(steps: int) -> dict | None:
     return {"section": "peer", "env": "highway-env highway-fast-v0", "batch_size": 1, "decisions_per_s": steps / seconds}
 
 
-def machine() -> str:
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, " \
-           f"{torch.get_num_threads()} torch threads"
-
-
 def print_tables(rows: list[dict]) -> None:
-    print(f"machine: {machine()}")
-    print(f"command: {' '.join(['python'] + sys.argv)}")
+    print_header()
     print("\n| env | observation | batch | decisions/s |\n|---|---|---:|---:|")
     for r in rows:
         if r["section"] == "decisions":
@@ -129,12 +120,7 @@ def main() -> list[dict]:
         rows.append(peer)
     print_tables(rows)
     if args.out:
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        tmp = f"{args.out}.tmp"
-        with open(tmp, "w") as f:
-            json.dump({"machine": machine(), "command": " ".join(["python"] + sys.argv), "rows": rows}, f, indent=2)
-        os.replace(tmp, args.out)
-        print(f"wrote {args.out}")
+        write_json(args.out, {"machine": machine(), "command": command(), "rows": rows})
     return rows
 
 

@@ -16,9 +16,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -30,6 +27,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
+from bench_utils import print_header, write_json
 from pebc_torchrl import (
     ActionQueryActorCritic,
     ActorWeightRamp,
@@ -57,6 +55,8 @@ class Config:
     """untimed updates per loss before the first round"""
     compile: bool = True
     """also time torch.compile'd networks"""
+    compile_max_actions: int = 1024
+    """compile only up to this K on CPU: compiling the K=4096 network takes many minutes on 2 cores"""
     devices: list[str] = field(default_factory=lambda: ["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
     """devices to time"""
     out: str | None = None
@@ -215,16 +215,15 @@ def time_side_by_side(names, cfg: Config, num_actions: int, batch_size: int, dev
     return {name: statistics.median(values) for name, values in samples.items()}, errors
 
 
-def machine() -> str:
-    gpu = f", {torch.cuda.get_device_name()}" if torch.cuda.is_available() else ""
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}{gpu}"
-
-
 def main(cfg: Config, quick: bool = False) -> list[dict]:
     rows, notes = [], []
     for device in cfg.devices:
         for compiled in (False, True) if cfg.compile else (False,):
             for num_actions in cfg.num_actions:
+                if compiled and device == "cpu" and num_actions > cfg.compile_max_actions:
+                    notes.append(f"K={num_actions} cpu compiled: not timed (compile_max_actions="
+                                 f"{cfg.compile_max_actions})")
+                    continue
                 batch_size = batch_size_for(cfg, num_actions, quick)
                 times, errors = time_side_by_side(
                     (*LOSSES, "network_only", "network_q_only"), cfg, num_actions, batch_size, device, compiled
@@ -253,8 +252,7 @@ def main(cfg: Config, quick: bool = False) -> list[dict]:
 
 
 def print_table(rows: list[dict], notes: list[str]) -> None:
-    print(f"machine: {machine()}")
-    print(f"command: {' '.join(['python'] + sys.argv)}")
+    print_header()
     header = f"| {'loss':<11} | {'K':>5} | {'device':<6} | {'compiled':<8} | {'batch':>5} | " \
              f"{'updates/s':>9} | {'vs PEBC':>7} | {'PEBC overhead':>13} |"
     print(header)
@@ -275,14 +273,6 @@ def print_table(rows: list[dict], notes: list[str]) -> None:
         print(f"skipped: {note}")
 
 
-def write_json(path: str, rows: list[dict]) -> None:
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(rows, f, indent=2)
-    os.replace(tmp, path)
-    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -1,12 +1,21 @@
 """Data-pipeline throughput: pseudo-expert labelling and vocabulary fitting.
 
-Sections (``--sections``; later issues add collection and replay sampling):
+Sections (``--sections``):
 
 - ``labelling``: PseudoExpert transitions/s (S=512 logs of 40 keyframes, B=65,536 states near the
   logs, K=256 and 4096), trajectory blending and snapping to the vocabulary included.
 - ``vocabulary``: ActionVocabulary.fit time and inertia on N=60k expert futures (K=256, 4096)
   against scikit-learn's ``KMeans`` (greedy k-means++, one init, same max_iter and tol) on the same
   data, when scikit-learn is installed (``pip install -e ".[benchmark]"``).
+
+- ``collection``: transitions/s of ``collect`` (one sweep per behaviour of ``--collect-mixture``
+  over ``--collect-scenes`` train scenes, IL planner trained first, K=256), and the mean rollout
+  length per behaviour policy beside the paper's (VAD sigma 0.2: about 11.3 frames; random: about 7.6).
+- ``sampling``: a 1M-transition dataset on disk (collected transitions tiled to ``--dataset-size``
+  rows), batches of 256 sampled from its memmap replay buffer: transitions/s, and the resident
+  memory of a fresh process while sampling (private/anonymous and file-backed separately: the
+  memory map's pages are page cache the kernel can reclaim, not memory the process owns) against
+  an empty process that imports the library and holds one batch.
 
 The synthetic logs are smooth drives (6-14 m/s, slowly varying curvature); the expert futures are
 the pseudo-expert trajectories of states scattered around them, so the data look like the
@@ -20,13 +29,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
+import subprocess
 import sys
+import tempfile
 import time
 
 import torch
 
+from bench_utils import command, machine, print_header, write_json
 from pebc_torchrl import ActionVocabulary, PseudoExpert
+
+PAPER_ROLLOUT_LENGTH = {"vad:0.2": 11.3, "random": 7.6}  # frames, the paper's data section
 
 
 def synthetic_logs(num_scenes: int, num_frames: int, seed: int, dt: float = 0.5) -> torch.Tensor:
@@ -111,14 +124,102 @@ def bench_vocabulary(cfg, futures: torch.Tensor) -> tuple[list[dict], dict[int, 
     return rows, vocabularies
 
 
-def machine() -> str:
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, " \
-           f"{torch.get_num_threads()} torch threads"
+def bench_collection(cfg) -> tuple[list[dict], object]:
+    from pebc_torchrl.data import collect, parse_mixture, train_il_planner
+    from pebc_torchrl.envs import build_suite, default_vocabulary
+
+    suite = build_suite("train", num_scenes=cfg.collect_scenes, seed=cfg.seed)
+    vocab = default_vocabulary(256)
+    start = time.perf_counter()
+    planner = train_il_planner(build_suite("train", seed=cfg.seed), steps=cfg.il_steps, seed=cfg.seed)
+    il_seconds = time.perf_counter() - start
+    entries = parse_mixture(cfg.collect_mixture)
+    mixture = ",".join(f"{e.spec}=1" for e in entries)
+    start = time.perf_counter()
+    transitions = collect(mixture, sweeps=len(entries), suite=suite, vocabulary=vocab, bases={"vad": planner},
+                          seed=cfg.seed, progress=False)
+    seconds = time.perf_counter() - start
+    rows = [{"section": "collection", "transitions": transitions.shape[0], "seconds": seconds,
+             "transitions_per_s": transitions.shape[0] / seconds, "scenes": cfg.collect_scenes,
+             "sweeps": len(entries), "il_train_seconds": il_seconds, "il_steps": cfg.il_steps}]
+    for behavior_id, entry in enumerate(entries):
+        mask = transitions["behavior_id"] == behavior_id
+        rollouts = torch.unique(transitions["rollout_id"][mask]).numel()
+        ends = transitions["next", "event"][mask & transitions["next", "done"].squeeze(-1)]
+        rows.append({"section": "rollouts", "behavior": entry.spec, "rollouts": rollouts,
+                     "mean_rollout_length": float(mask.sum()) / rollouts,
+                     "paper_mean_rollout_length": PAPER_ROLLOUT_LENGTH.get(entry.spec),
+                     "collision_rate": float((ends == 1).sum()) / rollouts,
+                     "off_road_rate": float((ends == 2).sum()) / rollouts,
+                     "off_route_rate": float((ends == 3).sum()) / rollouts})
+    return rows, (transitions, suite, vocab)
+
+
+def _tiled(transitions, size: int):
+    repeats = -(-size // transitions.shape[0])
+    rollouts = int(transitions["rollout_id"].max()) + 1
+    parts = []
+    for r in range(repeats):
+        part = transitions.clone()
+        part["rollout_id"] = part["rollout_id"] + r * rollouts
+        parts.append(part)
+    return torch.cat(parts, 0)[:size]
+
+
+MEMORY_CHILD = """
+import json, sys, time
+import torch
+from pebc_torchrl.data import OfflineDataset
+def status():
+    fields = {}
+    for line in open("/proc/self/status"):
+        key, _, value = line.partition(":")
+        if key in ("VmRSS", "RssAnon", "RssFile"):
+            fields[key] = int(value.split()[0]) / 1024
+    return fields
+path, batches, mode = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+if mode == "empty":
+    ds = OfflineDataset.load(path)
+    batch = ds.transitions[:256].clone()   # one batch in memory
+    del ds
+    print(json.dumps(status()))
+else:
+    buffer = OfflineDataset.load(path).replay_buffer(256, seed=0)
+    start = time.perf_counter()
+    for _ in range(batches):
+        batch = buffer.sample()
+    seconds = time.perf_counter() - start
+    print(json.dumps({**status(), "transitions_per_s": 256 * batches / seconds}))
+"""
+
+
+def bench_sampling(cfg, collected) -> list[dict]:
+    from pebc_torchrl.data import OfflineDataset
+
+    transitions, suite, vocab = collected
+    with tempfile.TemporaryDirectory(dir=cfg.scratch) as tmp:
+        path = os.path.join(tmp, "dataset")
+        OfflineDataset.write(path, _tiled(transitions, cfg.dataset_size),
+                             expert_logs=(suite.keyframe_poses, suite.num_frames), vocabulary=vocab,
+                             metadata={"dataset_id": "benchmark"})
+        size_mb = sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(path) for f in fs) / 2**20
+
+        def child(mode):
+            out = subprocess.run([sys.executable, "-c", MEMORY_CHILD, path, str(cfg.sample_batches), mode],
+                                 capture_output=True, text=True, check=True)
+            return json.loads(out.stdout.strip().splitlines()[-1])
+
+        empty, sampling = child("empty"), child("sample")
+    return [{"section": "sampling", "dataset_transitions": cfg.dataset_size, "dataset_mb": size_mb,
+             "batch_size": 256, "batches": cfg.sample_batches, "transitions_per_s": sampling["transitions_per_s"],
+             "empty_rss_mb": empty["VmRSS"], "empty_anon_mb": empty["RssAnon"],
+             "sampling_rss_mb": sampling["VmRSS"], "sampling_anon_mb": sampling["RssAnon"],
+             "sampling_file_mb": sampling["RssFile"], "anon_ratio": sampling["RssAnon"] / empty["RssAnon"],
+             "rss_ratio": sampling["VmRSS"] / empty["VmRSS"]}]
 
 
 def print_tables(rows: list[dict]) -> None:
-    print(f"machine: {machine()}")
-    print(f"command: {' '.join(['python'] + sys.argv)}")
+    print_header()
     vocab_rows = [r for r in rows if r["section"] == "vocabulary"]
     if vocab_rows:
         print("\nvocabulary fit (k-means, no stop prototype, N trajectories of T=6 waypoints)")
@@ -139,21 +240,40 @@ def print_tables(rows: list[dict]) -> None:
         for r in label_rows:
             print(f"| {r['num_actions']:>5} | {r['batch']:>6} | {r['num_scenes']:>8} x {r['num_frames']:<7} | "
                   f"{r['transitions_per_s']:>13,.0f} |")
+    for r in rows:
+        if r["section"] == "collection":
+            print(f"\ncollection: {r['transitions']} transitions ({r['sweeps']} sweeps x {r['scenes']} scenes) in "
+                  f"{r['seconds']:.1f} s = {r['transitions_per_s']:,.0f} transitions/s "
+                  f"(IL planner: {r['il_steps']} updates in {r['il_train_seconds']:.1f} s, not included)")
+    rollout_rows = [r for r in rows if r["section"] == "rollouts"]
+    if rollout_rows:
+        print("\n| behaviour | rollouts | mean length (frames) | paper | collision | off-road | off-route |")
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for r in rollout_rows:
+            paper = "" if r["paper_mean_rollout_length"] is None else f"{r['paper_mean_rollout_length']:.1f}"
+            print(f"| {r['behavior']} | {r['rollouts']} | {r['mean_rollout_length']:.2f} | {paper} | "
+                  f"{r['collision_rate']:.3f} | {r['off_road_rate']:.3f} | {r['off_route_rate']:.3f} |")
+    for r in rows:
+        if r["section"] == "sampling":
+            print(f"\nsampling a {r['dataset_transitions']:,}-transition memmap dataset ({r['dataset_mb']:.0f} MB), "
+                  f"batch 256: {r['transitions_per_s']:,.0f} transitions/s")
+            print("| process | RSS MB | private (anon) MB | file-backed MB |\n|---|---:|---:|---:|")
+            print(f"| empty + one batch | {r['empty_rss_mb']:.0f} | {r['empty_anon_mb']:.0f} | |")
+            print(f"| sampling {r['batches']} batches | {r['sampling_rss_mb']:.0f} | {r['sampling_anon_mb']:.0f} | "
+                  f"{r['sampling_file_mb']:.0f} |")
+            print(f"private-memory ratio {r['anon_ratio']:.2f}x, total-RSS ratio {r['rss_ratio']:.2f}x")
 
-
-def write_json(path: str, rows: list[dict]) -> None:
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    payload = {"machine": machine(), "command": " ".join(["python"] + sys.argv), "rows": rows}
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(payload, f, indent=2)
-    os.replace(tmp, path)
-    print(f"wrote {path}")
 
 
 def main() -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sections", nargs="+", default=["vocabulary", "labelling"])
+    parser.add_argument("--sections", nargs="+", default=["vocabulary", "labelling", "collection", "sampling"])
+    parser.add_argument("--collect-mixture", default="vad:0.2,vad:0.4,random")
+    parser.add_argument("--collect-scenes", type=int, default=128)
+    parser.add_argument("--il-steps", type=int, default=3000)
+    parser.add_argument("--dataset-size", type=int, default=1_000_000)
+    parser.add_argument("--sample-batches", type=int, default=400)
+    parser.add_argument("--scratch", default=None, help="directory for the temporary sampling dataset")
     parser.add_argument("--num-actions", type=int, nargs="+", default=[256, 4096])
     parser.add_argument("--num-trajectories", type=int, default=60_000)
     parser.add_argument("--batch", type=int, default=65_536)
@@ -169,6 +289,7 @@ def main() -> list[dict]:
     if cfg.quick:
         cfg.num_trajectories, cfg.batch, cfg.repeats, cfg.max_iter = 10_000, 16_384, 1, 50
         cfg.num_actions = [256, 1024]
+        cfg.collect_scenes, cfg.il_steps, cfg.dataset_size, cfg.sample_batches = 16, 300, 100_000, 100
 
     logs = synthetic_logs(cfg.scenes, cfg.keyframes, cfg.seed)
     futures = expert_futures(logs, cfg.num_trajectories, cfg.seed)
@@ -181,9 +302,14 @@ def main() -> list[dict]:
         if not vocabularies:
             vocabularies = {k: ActionVocabulary.fit(futures, k, seed=cfg.seed, iters=20) for k in cfg.num_actions}
         rows += bench_labelling(cfg, logs, vocabularies)
+    if "collection" in cfg.sections or "sampling" in cfg.sections:
+        collection_rows, collected = bench_collection(cfg)
+        rows += collection_rows
+        if "sampling" in cfg.sections:
+            rows += bench_sampling(cfg, collected)
     print_tables(rows)
     if cfg.out:
-        write_json(cfg.out, rows)
+        write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
     return rows
 
 

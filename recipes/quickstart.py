@@ -1,113 +1,90 @@
-"""Quickstart: train PEBCLoss for a few steps on random transitions and print the losses.
+"""Quickstart, the main job: from nothing to an IL-vs-PEBC comparison on the toy environment.
 
-This is the package's smoke job until the toy driving environment and its datasets land: it
-shows the whole update a user writes around :class:`pebc_torchrl.PEBCLoss` (loss, backward,
-AdamW, ``SoftUpdate``, actor-weight ramp) on an ``ActionQueryActorCritic``.
+    python recipes/quickstart.py            # about 5 minutes on 2 CPU cores; outputs in runs/quickstart/
 
-    python recipes/quickstart.py --steps 20
+1. builds the scenes and the K=256 action vocabulary (k-means over the train expert futures);
+2. trains the regression IL planner ("VAD-like") and collects its sigma 0.2 + sigma 0.4 dataset;
+3. labels pseudo-expert actions and rewards (the paper's weights);
+4. pre-trains the classification IL policy (il_cls) and trains PEBC from it, as the paper does;
+5. evaluates IL and PEBC (and log replay, for reference) on the general and safety suites, prints
+   the comparison and writes plots.
+
+A toy stand-in for the paper's photorealistic study: the numbers say how the method behaves here,
+not what it does in NeuroNCAP.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import json
+import sys
 import time
-from dataclasses import dataclass
+from pathlib import Path
 
-import torch
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-from torchrl.objectives import SoftUpdate, ValueEstimators
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import build_dataset  # noqa: E402
+import evaluate as evaluate_recipe  # noqa: E402
+import plot  # noqa: E402
+import train  # noqa: E402
 
-from pebc_torchrl import ActionQueryActorCritic, ActorWeightRamp, PEBCLoss
-
-
-@dataclass
-class Config:
-    steps: int = 20
-    """number of updates"""
-    batch_size: int = 64
-    """transitions per update"""
-    num_actions: int = 64
-    """vocabulary size K"""
-    obs_dim: int = 32
-    """size of the flat observation"""
-    gamma: float = 0.9
-    """discount"""
-    alpha: float = 0.1
-    """weight of the pseudo-expert BC term"""
-    lr: float = 3e-4
-    """AdamW learning rate"""
-    tau: float = 1e-2
-    """target-network EMA rate"""
-    seed: int = 0
-    """random seed"""
-    log_every: int = 5
-    """print every this many updates"""
+ROWS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon", "general", "jerk_lon"),
+        ("jerk_lat", "general", "jerk_lat"), ("CR_safe", "safety", "CR"), ("score", "safety", "score"),
+        ("SRC", "summary", "SRC"), ("JSR", "summary", "JSR"))
 
 
-def parse_config() -> Config:
+def comparison(evals: dict[str, dict]) -> str:
+    names = list(evals)
+    lines = ["| metric | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]
+    for label, suite, key in ROWS:
+        lines.append(f"| {label} | " + " | ".join(f"{evals[n][suite][key]:.3f}" for n in names) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict[str, dict]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    for field in dataclasses.fields(Config):
-        parser.add_argument(f"--{field.name.replace('_', '-')}", type=type(field.default), default=field.default)
-    return Config(**vars(parser.parse_args()))
+    parser.add_argument("--out", default="runs/quickstart")
+    parser.add_argument("--scenes", type=int, default=256, help="train scenes collected")
+    parser.add_argument("--sweeps", type=int, default=4, help="sweeps, half sigma 0.2, half sigma 0.4")
+    parser.add_argument("--il-steps", type=int, default=3000, help="updates of each IL policy")
+    parser.add_argument("--steps", type=int, default=3000, help="PEBC updates")
+    parser.add_argument("--runs", type=int, default=3, help="runs per safety template")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    start, out = time.perf_counter(), Path(args.out)
 
+    print("== 1-3. vocabulary, IL planner, sigma 0.2 + 0.4 dataset, labels")
+    data = out / "data"
+    build_dataset.main(build_dataset.Config(
+        mixture="vad:0.2=1,vad:0.4=1", sweeps=args.sweeps, scenes=args.scenes, num_actions=256,
+        il_steps=args.il_steps, seed=args.seed, out=str(data), cache=str(out / "cache")))
 
-def random_batch(cfg: Config, generator: torch.Generator) -> TensorDict:
-    def randint(*shape):
-        return torch.randint(cfg.num_actions, shape, generator=generator)
+    print("== 4. IL pre-training (il_cls), then PEBC from the IL checkpoint")
+    common = dict(dataset=str(data), preset="toy", out=str(out), seed=args.seed, eval_every=0, final_eval=False,
+                  checkpoint_every=1000, log_every=50)
+    train.main(train.Config(**{**train.PRESETS["toy"], **common, "algo": "il_cls", "steps": args.il_steps,
+                               "run_name": "il_cls"}))
+    train.main(train.Config(**{**train.PRESETS["toy"], **common, "algo": "pebc", "steps": args.steps,
+                               "run_name": "pebc", "init": str(out / "il_cls" / "checkpoint.pt")}))
 
-    done = torch.rand(cfg.batch_size, 1, generator=generator) < 0.1
-    return TensorDict(
-        {
-            "observation": torch.randn(cfg.batch_size, cfg.obs_dim, generator=generator),
-            "action": randint(cfg.batch_size),
-            "pseudo_expert_action": randint(cfg.batch_size),
-            "next": {
-                "observation": torch.randn(cfg.batch_size, cfg.obs_dim, generator=generator),
-                "reward": -torch.rand(cfg.batch_size, 1, generator=generator),
-                "done": done,
-                "terminated": done,
-            },
-        },
-        batch_size=[cfg.batch_size],
-    )
-
-
-def main(cfg: Config) -> dict[str, float]:
-    torch.manual_seed(cfg.seed)
-    generator = torch.Generator().manual_seed(cfg.seed)
-    prototypes = torch.randn(cfg.num_actions, 6, 2, generator=generator).cumsum(1)
-    network = TensorDictModule(
-        ActionQueryActorCritic(cfg.obs_dim, prototypes),
-        in_keys=["observation"],
-        out_keys=["logits", "action_value"],
-    )
-    loss = PEBCLoss(network, alpha=cfg.alpha)
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
-    target_updater = SoftUpdate(loss, tau=cfg.tau)
-    ramp = ActorWeightRamp(loss)
-    optimizer = torch.optim.AdamW(loss.parameters(), lr=cfg.lr, weight_decay=0.01)
-
-    start = time.perf_counter()
-    metrics: dict[str, float] = {}
-    for step in range(1, cfg.steps + 1):
-        # ---- the PEBC update
-        out = loss(random_batch(cfg, generator))
-        total = out["loss_critic"] + out["loss_actor"] + out["loss_bc"]
-        optimizer.zero_grad()
-        total.backward()
-        optimizer.step()
-        target_updater.step()
-        ramp.step()
-        # ---- logging
-        metrics = {f"train/{key}": value.item() for key, value in out.items()}
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            print(f"step {step:4d}  " + "  ".join(
-                f"{key.removeprefix('train/')}={value:.4f}" for key, value in metrics.items()
-                if key.startswith("train/loss_") or key == "train/actor_weight"))
-    print(f"{cfg.steps} updates in {time.perf_counter() - start:.2f} s")
-    return metrics
+    print("== 5. closed-loop evaluation")
+    evals = {}
+    for name, source in (("log replay", ["--policy", "log_replay"]),
+                         ("IL (il_cls)", ["--checkpoint", str(out / "il_cls" / "checkpoint.pt")]),
+                         ("PEBC", ["--checkpoint", str(out / "pebc" / "checkpoint.pt")])):
+        path = out / f"evaluation_{name.split()[0].lower()}.json"
+        evaluate_recipe.main([*source, "--runs", str(args.runs), "--seed", str(args.seed), "--out", str(path)])
+        evals[name] = json.loads(path.read_text())["metrics"]
+    plots = out / "plots"
+    plot.main(["--evals", *[f"{n}={out / f'evaluation_{n.split()[0].lower()}.json'}" for n in evals],
+               "--runs", str(out / "pebc"), "--trajectories",
+               str((out / "evaluation_pebc.json").with_suffix(".trajectories.json")), "--out", str(plots)])
+    table = comparison(evals)
+    (out / "comparison.md").write_text(
+        f"Command: python recipes/quickstart.py {' '.join(argv or sys.argv[1:])}\n\n{table}\n")
+    print(f"\n{table}\n")
+    print(f"done in {time.perf_counter() - start:.0f} s. Outputs in {out}/: data/ (dataset), il_cls/ and pebc/ "
+          f"(runs: config, checkpoint, logs), evaluation_*.json, comparison.md, plots/*.png")
+    return evals
 
 
 if __name__ == "__main__":
-    main(parse_config())
+    main()

@@ -33,12 +33,13 @@ from torchrl.data import (
     TensorDictReplayBuffer,
     TensorStorage,
 )
+from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import Compose
 
 from pebc_torchrl.pseudo_expert import PseudoExpert, label_rewards
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["FORMAT_VERSION", "DatasetError", "OfflineDataset"]
+__all__ = ["FORMAT_VERSION", "DatasetError", "OfflineDataset", "SubsetSampler"]
 
 FORMAT_VERSION = 1
 INT_KEYS = ("action", "scene_id", "frame", "rollout_id", "behavior_id")
@@ -58,6 +59,35 @@ LABEL_KEYS = {"pseudo_expert_action": torch.int64, "pseudo_expert_traj": torch.f
 
 class DatasetError(ValueError):
     """A dataset on disk is missing, incomplete, corrupt or inconsistent; the message says what."""
+
+
+class SubsetSampler(Sampler):
+    """Uniform sampling with replacement over a fixed subset of storage indices (a data split)."""
+
+    def __init__(self, indices: torch.Tensor) -> None:
+        super().__init__()
+        if indices.numel() == 0:
+            raise ValueError("SubsetSampler needs at least one index.")
+        self.indices = indices.long()
+
+    def sample(self, storage, batch_size: int):
+        position = torch.randint(self.indices.numel(), (batch_size,), generator=self._rng)
+        return self.indices[position], {}
+
+    def _empty(self) -> None:
+        pass
+
+    def dumps(self, path) -> None:
+        pass
+
+    def loads(self, path) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        pass
 
 
 def _fsync_write(path: Path, text: str) -> None:
@@ -202,14 +232,30 @@ class OfflineDataset:
         return OfflineDataset(path, transitions, logs["keyframe_poses"], logs["num_frames"], vocabulary, metadata)
 
     # ------------------------------------------------------------------ sampling
+    def split(self, heldout_fraction: float, *, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+        """(train, held-out) row indices; whole rollouts are held out, ``heldout_fraction`` of them."""
+        if not 0.0 <= heldout_fraction < 1.0:
+            raise ValueError(f"heldout_fraction must lie in [0, 1), got {heldout_fraction}.")
+        rollouts, inverse = torch.unique(self.transitions["rollout_id"], return_inverse=True)
+        order = torch.randperm(rollouts.numel(), generator=torch.Generator().manual_seed(seed))
+        heldout = torch.zeros(rollouts.numel(), dtype=torch.bool)
+        heldout[order[:int(round(heldout_fraction * rollouts.numel()))]] = True
+        rows = heldout[inverse]
+        return torch.nonzero(~rows).flatten(), torch.nonzero(rows).flatten()
+
     def replay_buffer(self, batch_size: int, *, sampler: str = "random", prefetch: int | None = None,
-                      transforms=(), seed: int = 0) -> TensorDictReplayBuffer:
+                      transforms=(), seed: int = 0, indices: torch.Tensor | None = None) -> TensorDictReplayBuffer:
         """A ``TensorDictReplayBuffer`` over ``TensorStorage(memmap)``: nothing is loaded into memory.
 
         ``sampler`` is "random" (with replacement) or "without_replacement" (epochs, last partial
-        batch dropped); ``transforms`` run on each sampled batch (e.g. a ``RewardTransform``).
+        batch dropped); ``indices`` restricts random sampling to a split (see :meth:`split`);
+        ``transforms`` run on each sampled batch (e.g. a ``RewardTransform``).
         """
-        if sampler == "random":
+        if indices is not None:
+            if sampler != "random":
+                raise ValueError("indices (a split) work with sampler='random' only.")
+            chosen = SubsetSampler(indices)
+        elif sampler == "random":
             chosen = RandomSampler()
         elif sampler == "without_replacement":
             chosen = SamplerWithoutReplacement(drop_last=True)

@@ -106,7 +106,6 @@ def raster(*, route_xy, route_heading, progress, pose, agent_pose, agent_size, a
     """
     batch = pose.shape[0]
     pixels = _pixel_centres(pose.device)                                                # [P, 2] ego frame
-    cos, sin = pose[:, 2].cos().view(-1, 1), pose[:, 2].sin().view(-1, 1)
     samples_s = (progress.unsqueeze(-1) + torch.arange(-21.0, 67.0, 3.0, device=pose.device))
     samples_s = samples_s.clamp(0, route_xy.shape[1] - 1)
     samples = to_frame(route_points(route_xy, samples_s), pose[:, None, :2], pose[:, None, 2])  # [B, M, 2]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 
@@ -59,10 +60,16 @@ class EvaluationResult:
         return "\n".join(lines)
 
     def to_json(self, path: str | None = None, *, include_records: bool = True) -> str:
-        payload = {"metrics": self.metrics}
+        """JSON of the metrics (and the records, without trajectories); NaN (an empty category) is null."""
+        def clean(value):
+            if isinstance(value, dict):
+                return {k: clean(v) for k, v in value.items()}
+            return None if isinstance(value, float) and math.isnan(value) else value
+
+        payload = {"metrics": clean(self.metrics)}
         if include_records:
-            payload["records"] = [{k: v for k, v in r.items() if k != "trajectory"} for r in self.records]
-        text = json.dumps(payload, indent=2, default=float)
+            payload["records"] = [clean({k: v for k, v in r.items() if k != "trajectory"}) for r in self.records]
+        text = json.dumps(payload, indent=2)
         if path is not None:
             tmp = f"{path}.tmp"
             with open(tmp, "w") as f:

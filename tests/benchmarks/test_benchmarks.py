@@ -29,9 +29,12 @@ def test_loss_throughput_writes_rows(tmp_path):
 def test_pipeline_throughput_writes_rows(tmp_path):
     out = tmp_path / "pipe.json"
     run("pipeline_throughput.py", "--num-actions", "32", "--num-trajectories", "2000", "--batch", "1024",
-        "--scenes", "16", "--max-iter", "10", "--repeats", "1", "--out", str(out))
+        "--scenes", "16", "--max-iter", "10", "--repeats", "1", "--collect-scenes", "2", "--il-steps", "20",
+        "--dataset-size", "3000", "--sample-batches", "5", "--scratch", str(tmp_path), "--out", str(out))
     payload = json.loads(out.read_text())
     sections = {row["section"] for row in payload["rows"]}
-    assert sections == {"vocabulary", "labelling"}
+    assert sections == {"vocabulary", "labelling", "collection", "rollouts", "sampling"}
+    sampling = next(row for row in payload["rows"] if row["section"] == "sampling")
+    assert sampling["transitions_per_s"] > 0 and sampling["sampling_anon_mb"] > 0
     label = next(row for row in payload["rows"] if row["section"] == "labelling")
     assert label["transitions_per_s"] > 0 and label["batch"] == 1024

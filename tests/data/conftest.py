@@ -3,7 +3,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from pebc_torchrl import ActionVocabulary
-from pebc_torchrl.data import WaypointPlanner, collect
+from pebc_torchrl.data import collect
 from pebc_torchrl.envs import build_suite, expert_futures
 
 
