@@ -107,7 +107,7 @@ class Config:
     num_actions: int = 0
     """expected vocabulary size K (0: the dataset's)"""
     network: str = "action_query"
-    """action_query (the paper's head) or mlp"""
+    """action_query (the paper's head), mlp_prototype (MLP trunk, trajectory-embedding heads) or mlp"""
     embed_dim: int = 32
     """token / query width of the action-query network"""
     hidden_dim: int = 64
@@ -137,11 +137,11 @@ class Config:
 
 
 PRESETS = {
-    # smoke and toy train the MLP actor-critic: the action-query network costs ~100x more per update,
-    # too much for minutes on 2 CPU cores; paper keeps the paper's head.
+    # smoke and toy train an MLP trunk with trajectory-embedding heads: the action-query network
+    # costs ~100x more per update, too much for minutes on 2 CPU cores; paper keeps the paper's head.
     "smoke": dict(steps=20, batch_size=32, eval_every=0, eval_runs=1, eval_scenes=2, log_every=5,
-                  checkpoint_every=10, network="mlp", hidden_dim=32, heldout=0.1),
-    "toy": dict(network="mlp"),
+                  checkpoint_every=10, network="mlp_prototype", hidden_dim=32, heldout=0.1),
+    "toy": dict(network="mlp_prototype"),
     "paper": dict(gamma=0.9, alpha=0.1, w_imitation=0.1, c_event=-10.0, lr=3e-5, weight_decay=0.01, cosine=True,
                   tau=1e-4, ramp_base=10.0, ramp_max=1.0, ramp_init=1e-4, ramp_rho=1.0004, num_actions=4096,
                   steps=114_000, batch_size=8, eval_every=10_000, eval_runs=10, checkpoint_every=2000),
@@ -181,13 +181,14 @@ def make_network(cfg: Config, vocabulary: ActionVocabulary) -> TensorDictModule:
     if cfg.algo == "il_reg":
         return TensorDictModule(WaypointPlanner(OBSERVATION_DIM, vocabulary.horizon, cfg.hidden_dim * 4),
                                 in_keys=["observation"], out_keys=["waypoints"])
-    if cfg.network == "mlp":
-        module = MLPActorCritic(OBSERVATION_DIM, len(vocabulary), hidden_dim=cfg.hidden_dim * 4)
+    if cfg.network in ("mlp", "mlp_prototype"):
+        module = MLPActorCritic(OBSERVATION_DIM, len(vocabulary), hidden_dim=cfg.hidden_dim * 4,
+                                prototypes=vocabulary.prototypes if cfg.network == "mlp_prototype" else None)
     elif cfg.network == "action_query":
         module = ActionQueryActorCritic(OBSERVATION_DIM, vocabulary.prototypes, embed_dim=cfg.embed_dim,
                                         hidden_dim=cfg.hidden_dim, num_layers=cfg.num_layers)
     else:
-        raise ValueError(f"--network must be action_query or mlp, got {cfg.network!r}")
+        raise ValueError(f"--network must be action_query, mlp_prototype or mlp, got {cfg.network!r}")
     return TensorDictModule(module, in_keys=["observation"], out_keys=["logits", "action_value"])
 
 

@@ -151,28 +151,54 @@ class ActionQueryActorCritic(nn.Module):
 
 
 class MLPActorCritic(nn.Module):
-    """A shared MLP trunk with two K-wide linear heads: ``logits`` and ``action_value``.
+    """A shared MLP trunk with two K-wide heads: ``logits`` and ``action_value``.
 
-    Fast, for tests and as a simple baseline architecture.
+    Without ``prototypes`` the heads are linear layers (independent outputs per action). With
+    ``prototypes`` [K, T, 2] each head scores an action by the dot product of a state feature and
+    an MLP embedding of that action's trajectory, plus a per-action bias:
+    ``head(s)_k = <u(s), phi(prototype_k)> + b_k``. Like the action-query network, similar
+    trajectories then get similar values, so the critic generalises across the vocabulary, at the
+    cost of a matrix product (B x K x D) instead of K cross-attention queries per state.
 
     Examples:
         >>> import torch
         >>> logits, q = MLPActorCritic(obs_dim=4, num_actions=7)(torch.randn(2, 4))
         >>> logits.shape, q.shape
         (torch.Size([2, 7]), torch.Size([2, 7]))
+        >>> net = MLPActorCritic(obs_dim=4, num_actions=7, prototypes=torch.randn(7, 6, 2))
+        >>> net(torch.randn(3, 5, 4))[1].shape
+        torch.Size([3, 5, 7])
     """
 
-    def __init__(self, obs_dim: int, num_actions: int, *, hidden_dim: int = 64, num_hidden: int = 2) -> None:
+    def __init__(self, obs_dim: int, num_actions: int, *, hidden_dim: int = 64, num_hidden: int = 2,
+                 prototypes: torch.Tensor | None = None, trajectory_scale: float = 10.0) -> None:
         super().__init__()
         self.obs_dim, self.num_actions = obs_dim, num_actions
         self.trunk = nn.Sequential(_mlp(obs_dim, hidden_dim, hidden_dim, num_hidden - 1), nn.GELU())
-        self.actor_head = nn.Linear(hidden_dim, num_actions)
-        self.critic_head = nn.Linear(hidden_dim, num_actions)
+        if prototypes is None:
+            self.prototypes = None
+            self.actor_head = nn.Linear(hidden_dim, num_actions)
+            self.critic_head = nn.Linear(hidden_dim, num_actions)
+            return
+        if prototypes.ndim != 3 or prototypes.shape[0] != num_actions or prototypes.shape[-1] != 2:
+            raise ValueError(f"prototypes must have shape [{num_actions}, T, 2], got {tuple(prototypes.shape)}.")
+        self.register_buffer("prototypes", prototypes.detach().float().flatten(1) / trajectory_scale)
+        self.actor_head = nn.Linear(hidden_dim, hidden_dim)
+        self.critic_head = nn.Linear(hidden_dim, hidden_dim)
+        self.actor_embedding = _mlp(self.prototypes.shape[1], hidden_dim, hidden_dim)
+        self.critic_embedding = _mlp(self.prototypes.shape[1], hidden_dim, hidden_dim)
+        self.actor_bias = nn.Parameter(torch.zeros(num_actions))
+        self.critic_bias = nn.Parameter(torch.zeros(num_actions))
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         flat, batch_shape = _flatten_batch(observation, self.obs_dim)
         hidden = self.trunk(flat)
-        return (
-            self.actor_head(hidden).reshape(*batch_shape, -1),
-            self.critic_head(hidden).reshape(*batch_shape, -1),
-        )
+        if self.prototypes is None:
+            logits, action_value = self.actor_head(hidden), self.critic_head(hidden)
+        else:
+            scale = self.actor_head.out_features ** -0.5
+            logits = torch.addmm(self.actor_bias, self.actor_head(hidden),
+                                 self.actor_embedding(self.prototypes).T, alpha=scale)
+            action_value = torch.addmm(self.critic_bias, self.critic_head(hidden),
+                                       self.critic_embedding(self.prototypes).T, alpha=scale)
+        return logits.reshape(*batch_shape, -1), action_value.reshape(*batch_shape, -1)

@@ -1,4 +1,5 @@
-"""The README's main job runs as a subprocess and honours its budget."""
+"""The README's main job runs end to end as a subprocess (tiny budget) and writes what it promises."""
+import json
 import pathlib
 import subprocess
 import sys
@@ -6,13 +7,16 @@ import sys
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
-def test_quickstart_runs_and_prints_losses():
+def test_quickstart_end_to_end(tmp_path):
+    out = tmp_path / "qs"
     result = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "quickstart.py"), "--steps", "3", "--log-every", "1",
-         "--num-actions", "16", "--batch-size", "8"],
-        capture_output=True, text=True, timeout=120, check=True,
-    )
-    lines = [line for line in result.stdout.splitlines() if line.startswith("step")]
-    assert [line.split()[1] for line in lines] == ["1", "2", "3"]
-    assert all("loss_critic=" in line and "loss_bc=" in line for line in lines)
-    assert "3 updates in" in result.stdout
+        [sys.executable, str(ROOT / "recipes" / "quickstart.py"), "--out", str(out), "--scenes", "3", "--sweeps", "2",
+         "--il-steps", "30", "--steps", "30", "--runs", "1"],
+        capture_output=True, text=True, timeout=900, check=True)
+    assert "| SRC |" in result.stdout and "| metric | log replay | IL (il_cls) | PEBC |" in result.stdout
+    for name in ("comparison.md", "evaluation_pebc.json", "evaluation_il.json", "evaluation_log.json",
+                 "plots/tradeoff.png", "plots/src_jsr.png", "plots/curves_pebc.png", "plots/safety_runs.png",
+                 "pebc/checkpoint.pt", "il_cls/checkpoint.pt", "data/metadata.json"):
+        assert (out / name).exists(), name
+    assert json.loads((out / "pebc" / "metrics.json").read_text())["step"] == 30
+    assert json.loads((out / "pebc" / "config.json").read_text())["init"].endswith("il_cls/checkpoint.pt")

@@ -1,0 +1,116 @@
+"""train.py / evaluate.py / plot.py as subprocesses in the smoke preset; resume, the non-finite guard, errors."""
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+import torch
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+RECIPES = ROOT / "recipes"
+
+
+def run(script, *args, check=True, env=None):
+    return subprocess.run([sys.executable, str(RECIPES / script), *args], capture_output=True, text=True,
+                          timeout=600, check=check, env=env)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    out = root / "ds"
+    run("build_dataset.py", "--mixture", "vad:0.2=1,random=1", "--sweeps", "2", "--scenes", "3",
+        "--num-actions", "16", "--il-steps", "20", "--out", str(out), "--cache", str(root / "cache"))
+    return out
+
+
+def train(dataset, out, *args, check=True):
+    return run("train.py", "--dataset", str(dataset), "--preset", "smoke", "--out", str(out), *args, check=check)
+
+
+@pytest.mark.parametrize("algo", ["pebc", "expert_bc", "std_bc", "cql", "cql_stock", "iql", "il_cls", "il_reg"])
+def test_every_algorithm_runs_in_the_smoke_preset(dataset, tmp_path, algo):
+    train(dataset, tmp_path, "--algo", algo, "--run-name", algo)
+    run_dir = tmp_path / algo
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["step"] == 20  # the budget is honoured
+    assert "eval/SRC" in metrics and "eval/JSR" in metrics
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["algo"] == algo and config["steps"] == 20
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert {"loss", "network", "optimizer", "scheduler", "rng", "config", "step"} <= set(state)
+    assert (run_dir / "logs" / "scalars" / "train").is_dir()
+
+
+def test_resume_gives_the_uninterrupted_result(dataset, tmp_path):
+    common = ("--algo", "pebc", "--steps", "20", "--checkpoint-every", "5", "--final-eval", "false")
+    train(dataset, tmp_path, *common, "--run-name", "full")
+    train(dataset, tmp_path, *common, "--run-name", "cut", "--stop-after", "12")  # checkpoint at step 10
+    assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["step"] == 10
+    run("train.py", "--resume", str(tmp_path / "cut"))
+    full = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)
+    resumed = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)
+    assert resumed["step"] == full["step"] == 20
+    for key, value in full["loss"].items():
+        assert torch.equal(value, resumed["loss"][key]), key
+
+
+def test_non_finite_loss_stops_with_the_step_and_term(dataset, tmp_path):
+    train(dataset, tmp_path, "--algo", "pebc", "--run-name", "nan", "--steps", "20", "--checkpoint-every", "5",
+          "--stop-after", "10", "--final-eval", "false")
+    path = tmp_path / "nan" / "checkpoint.pt"
+    state = torch.load(path, weights_only=False)
+    key = next(k for k in state["loss"] if k.startswith("network_params") and k.endswith("critic_bias"))
+    state["loss"][key] = torch.full_like(state["loss"][key], float("inf"))  # a diverged critic
+    torch.save(state, path)
+    before = path.read_bytes()
+    result = run("train.py", "--resume", str(tmp_path / "nan"), check=False)
+    assert result.returncode != 0
+    assert "non-finite loss_critic" in result.stderr and "at step 10" in result.stderr
+    assert path.read_bytes() == before  # the last checkpoint is kept, not overwritten
+
+
+def test_evaluate_and_plot(dataset, tmp_path):
+    train(dataset, tmp_path, "--algo", "pebc", "--run-name", "pebc")
+    out = tmp_path / "eval.json"
+    result = run("evaluate.py", "--checkpoint", str(tmp_path / "pebc" / "checkpoint.pt"), "--runs", "1",
+                 "--scenes", "2", "--out", str(out))
+    assert "| SRC |" in result.stdout
+    metrics = json.loads(out.read_text())["metrics"]
+    assert metrics["general"]["episodes"] == 2 and metrics["safety"]["episodes"] == 2
+    plots = tmp_path / "plots"
+    run("plot.py", "--evals", f"PEBC={out}", "--runs", str(tmp_path / "pebc"), "--trajectories",
+        str(out.with_suffix(".trajectories.json")), "--out", str(plots))
+    for name in ("tradeoff.png", "src_jsr.png", "curves_pebc.png", "safety_runs.png"):
+        assert (plots / name).stat().st_size > 1000
+
+
+def test_bad_arguments(dataset, tmp_path):
+    bad = run("train.py", "--algo", "dqn", "--dataset", str(dataset), check=False)
+    assert bad.returncode != 0 and "--algo must be one of" in bad.stderr
+    missing = run("train.py", "--algo", "pebc", "--dataset", str(tmp_path / "nope"), "--preset", "smoke",
+                  "--out", str(tmp_path), check=False)
+    assert missing.returncode != 0 and "no dataset directory" in missing.stderr
+    wrong_k = run("train.py", "--algo", "pebc", "--dataset", str(dataset), "--preset", "smoke", "--num-actions",
+                  "32", "--out", str(tmp_path), check=False)
+    assert wrong_k.returncode != 0 and "K=16" in wrong_k.stderr
+    train(dataset, tmp_path, "--algo", "il_cls", "--run-name", "il")
+    other = tmp_path / "other_k"
+    run("build_dataset.py", "--mixture", "random=1", "--sweeps", "1", "--scenes", "2", "--num-actions", "24",
+        "--out", str(other), "--cache", str(tmp_path / "cache"))
+    mismatch = train(other, tmp_path, "--algo", "pebc", "--init", str(tmp_path / "il" / "checkpoint.pt"), check=False)
+    assert mismatch.returncode != 0 and "does not fit" in mismatch.stderr
+
+
+def test_ddp_two_processes_keep_identical_parameters(dataset, tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+         "--master_port", "29533", str(RECIPES / "train.py"), "--algo", "pebc", "--dataset", str(dataset),
+         "--preset", "smoke", "--steps", "6", "--final-eval", "false", "--out", str(tmp_path), "--run-name", "ddp"],
+        capture_output=True, text=True, timeout=600, env=env)
+    assert result.returncode == 0, result.stderr[-2000:]
+    metrics = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
+    assert metrics["ddp/max_param_diff"] == 0.0 and metrics["step"] == 6
