@@ -82,7 +82,10 @@ class ActionQueryActorCritic(nn.Module):
         num_heads (int): attention heads (must divide ``embed_dim``). Defaults to 2.
         num_layers (int): cross-attention blocks. Defaults to 1.
         num_tokens (int): tokens of the default encoder. Defaults to 4.
-        hidden_dim (int): width of the MLPs. Defaults to 64.
+        hidden_dim (int): width of the encoder, trajectory-embedding and feed-forward MLPs. Defaults to 64.
+        head_dim (int, optional): hidden width of the logits and Q heads; defaults to ``embed_dim``.
+            The heads run on all K queries of every state, so their width is a large share of the
+            cost at K = 4096.
         encoder (nn.Module, optional): maps [B, obs_dim] to tokens [B, N, embed_dim]; defaults to
             :class:`MLPTokenEncoder`. Plug in your own to tokenise the observation differently.
         trajectory_scale (float): metres per unit of the prototype embedding's input. Defaults to 10.
@@ -109,6 +112,7 @@ class ActionQueryActorCritic(nn.Module):
         num_layers: int = 1,
         num_tokens: int = 4,
         hidden_dim: int = 64,
+        head_dim: int | None = None,
         encoder: nn.Module | None = None,
         trajectory_scale: float = 10.0,
         dropout: float = 0.0,
@@ -131,8 +135,9 @@ class ActionQueryActorCritic(nn.Module):
             _CrossAttentionBlock(embed_dim, num_heads, hidden_dim, dropout) for _ in range(num_layers)
         )
         self.norm = nn.LayerNorm(embed_dim)
-        self.actor_head = _mlp(embed_dim, hidden_dim, 1)
-        self.critic_head = _mlp(embed_dim, hidden_dim, 1)
+        head_dim = embed_dim if head_dim is None else head_dim
+        self.actor_head = _mlp(embed_dim, head_dim, 1)
+        self.critic_head = _mlp(embed_dim, head_dim, 1)
 
     def action_queries(self) -> torch.Tensor:
         """The state-independent queries [K, D]."""
