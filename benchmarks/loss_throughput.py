@@ -5,9 +5,10 @@ on batches pre-drawn from an in-memory replay buffer. Every loss wraps the same
 ``ActionQueryActorCritic`` size. The losses are timed side by side: each round runs every loss in
 turn, and a loss's time is the median over rounds, so machine noise hits all of them alike.
 
-PEBC's own overhead is its update time minus that of a plain-torch update with the same network
-work (online forward on s with gradient, target forward on s' without, backward of a trivial
-objective, AdamW, EMA of the target): what the loss adds on top of the network.
+PEBC's own overhead is measured two ways: its update time minus that of a plain-torch update with
+the same network work (online forward on s with gradient, target forward on s' without, backward
+of a trivial objective, AdamW, EMA of the target), and directly, as the time of a PEBC update whose
+network costs nothing (precomputed logits and Q), over the full PEBC update.
 
     python benchmarks/loss_throughput.py --quick
     python benchmarks/loss_throughput.py --out benchmarks/results/loss_throughput.json
@@ -183,6 +184,47 @@ def _network_only_update(module: torch.nn.Module, q_only: bool = False):
     return update
 
 
+class _Passthrough(torch.nn.Module):
+    """A stand-in network of negligible cost: splits precomputed features into logits and Q."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.scale = torch.nn.Parameter(torch.ones(()))
+
+    def forward(self, features: torch.Tensor):
+        logits, action_value = (features * self.scale).chunk(2, dim=-1)
+        return logits, action_value
+
+
+def time_loss_only(cfg: Config, num_actions: int, batch_size: int, device: str, repeats: int = 20) -> float:
+    """Seconds per PEBC update when the network costs nothing: the loss's own work, measured directly."""
+    generator = torch.Generator().manual_seed(cfg.seed)
+    batch = make_batches(cfg, num_actions, batch_size, 1, device)[0]
+    batch["features"] = torch.randn(batch_size, 2 * num_actions, generator=generator).to(device)
+    batch["next", "features"] = torch.randn(batch_size, 2 * num_actions, generator=generator).to(device)
+    network = TensorDictModule(_Passthrough().to(device), in_keys=["features"], out_keys=["logits", "action_value"])
+    loss = PEBCLoss(network).to(device)
+    updater, ramp = SoftUpdate(loss, tau=1e-4), ActorWeightRamp(loss)
+    optimizer = torch.optim.AdamW(loss.parameters(), lr=3e-5)
+
+    def update():
+        out = loss(batch.copy())
+        optimizer.zero_grad(set_to_none=True)
+        (out["loss_critic"] + out["loss_actor"] + out["loss_bc"]).backward()
+        optimizer.step()
+        updater.step()
+        ramp.step()
+
+    for _ in range(3):
+        update()
+    synchronize(device)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        update()
+    synchronize(device)
+    return (time.perf_counter() - start) / repeats
+
+
 def synchronize(device: str) -> None:
     if device.startswith("cuda"):
         torch.cuda.synchronize()
@@ -244,6 +286,8 @@ def main(cfg: Config, quick: bool = False) -> list[dict]:
                         row["network_only_updates_per_s"] = 1.0 / times["network_only"]
                         row["network_q_only_updates_per_s"] = 1.0 / times["network_q_only"]
                         row["overhead_share"] = max(0.0, 1.0 - times["network_only"] / times["pebc"])
+                        row["loss_only_s"] = time_loss_only(cfg, num_actions, batch_size, device)
+                        row["loss_only_share"] = row["loss_only_s"] / times["pebc"]
                     rows.append(row)
     print_table(rows, notes)
     if cfg.out:
@@ -254,16 +298,18 @@ def main(cfg: Config, quick: bool = False) -> list[dict]:
 def print_table(rows: list[dict], notes: list[str]) -> None:
     print_header()
     header = f"| {'loss':<11} | {'K':>5} | {'device':<6} | {'compiled':<8} | {'batch':>5} | " \
-             f"{'updates/s':>9} | {'vs PEBC':>7} | {'PEBC overhead':>13} |"
+             f"{'updates/s':>9} | {'vs PEBC':>7} | {'PEBC overhead':>13} | {'loss-only share':>15} |"
     print(header)
     print("|" + "|".join("-" * (len(part)) for part in header.split("|")[1:-1]) + "|")
     for row in rows:
         overhead = f"{100 * row['overhead_share']:.1f}%" if "overhead_share" in row else ""
+        direct = f"{100 * row['loss_only_share']:.1f}%" if "loss_only_share" in row else ""
         print(f"| {row['loss']:<11} | {row['num_actions']:>5} | {row['device']:<6} | {str(row['compiled']):<8} | "
               f"{row['batch_size']:>5} | {row['updates_per_s']:>9.2f} | {row['ratio_to_pebc']:>6.2f}x | "
-              f"{overhead:>13} |")
-    print("vs PEBC: the row's updates/s over PEBC's (same K, device, compile). PEBC overhead: the share "
-          "of its update outside the network's own forward/backward/optimizer work.")
+              f"{overhead:>13} | {direct:>15} |")
+    print("vs PEBC: the row's updates/s over PEBC's (same K, device, compile). PEBC overhead: 1 - (plain-torch "
+          "update with the same network work) / (PEBC update), a difference of two noisy timings. Loss-only share: "
+          "a PEBC update with a network of negligible cost (the loss's own work, timed directly) over the PEBC update.")
     for row in rows:
         if "network_only_updates_per_s" in row:
             print(f"network work alone, K={row['num_actions']} {row['device']} compiled={row['compiled']}: "

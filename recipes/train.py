@@ -288,7 +288,7 @@ def distributed() -> tuple[int, int]:
 
 
 def data_source(cfg: Config, rank: int):
-    """(vocabulary, train buffer, fixed held-out batch or None, buffer generator, dataset metadata)."""
+    """(vocabulary, train buffer, fixed held-out batch or None, the buffer's generator)."""
     generator = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     if cfg.algo.startswith("il_"):
         vocabulary = OfflineDataset.load(cfg.dataset).vocabulary if cfg.dataset else \
@@ -298,7 +298,7 @@ def data_source(cfg: Config, rank: int):
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
                                         generator=generator)
         buffer.extend(states)
-        return vocabulary, buffer, None, generator, {}
+        return vocabulary, buffer, None, generator
     dataset = OfflineDataset.load(cfg.dataset)
     vocabulary = dataset.vocabulary
     if cfg.num_actions and cfg.num_actions != len(vocabulary):
@@ -317,7 +317,7 @@ def data_source(cfg: Config, rank: int):
         heldout = dataset.transitions[heldout_rows[:2048]]
         for transform in transforms:
             heldout = transform(heldout)
-    return vocabulary, buffer, heldout, generator, dataset.metadata
+    return vocabulary, buffer, heldout, generator
 
 
 @torch.no_grad()
@@ -351,7 +351,7 @@ def main(cfg: Config) -> dict[str, float]:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.json").write_text(json.dumps(asdict(cfg), indent=2))
 
-    vocabulary, buffer, heldout, generator, _ = data_source(cfg, rank)
+    vocabulary, buffer, heldout, generator = data_source(cfg, rank)
     network = make_network(cfg, vocabulary).to(device)
     if cfg.init:
         load_network_weights(network, cfg.init)  # before the loss: the EMA target starts as this copy
@@ -373,7 +373,7 @@ def main(cfg: Config) -> dict[str, float]:
         torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
     step = 0
     if cfg.resume and checkpoint_path.exists():
-        state = torch.load(checkpoint_path, map_location=device, weights_only=False)
+        state = torch.load(checkpoint_path, map_location=device, weights_only=True)
         loss.load_state_dict(state["loss"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
