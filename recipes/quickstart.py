@@ -1,6 +1,6 @@
 """Quickstart, the main job: from nothing to an IL-vs-PEBC comparison on the toy environment.
 
-    python recipes/quickstart.py            # about 5 minutes on 2 CPU cores; outputs in runs/quickstart/
+    python recipes/quickstart.py            # a few minutes on 2 CPU cores; outputs in runs/quickstart/
 
 1. builds the scenes and the K=256 action vocabulary (k-means over the train expert futures);
 2. trains the regression IL planner ("VAD-like") and collects its sigma 0.2 + sigma 0.4 dataset;
