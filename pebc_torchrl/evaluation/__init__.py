@@ -2,6 +2,7 @@
 from pebc_torchrl.evaluation.closed_loop import EvaluationResult, GreedyPolicy, evaluate, run_episodes
 from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
 from pebc_torchrl.evaluation.policies import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy
+from pebc_torchrl.evaluation.statistics import interquartile_mean, stratified_bootstrap_ci, summarize
 
 __all__ = [
     "ConstantVelocityPolicy",
@@ -11,8 +12,11 @@ __all__ = [
     "LogReplayPolicy",
     "evaluate",
     "general_metrics",
+    "interquartile_mean",
     "neuroncap_score",
     "run_episodes",
     "safety_metrics",
+    "stratified_bootstrap_ci",
+    "summarize",
     "summary_metrics",
 ]
