@@ -423,7 +423,7 @@ def main(cfg: Config) -> dict[str, float]:
         progress.update(1)
         # ---- logging, evaluation, checkpoints
         if step % cfg.log_every == 0 or step == cfg.steps:
-            metrics = {f"train/{k}": float(v.mean()) for k, v in out.items()}
+            metrics = {f"train/{k}": float(v.detach().mean()) for k, v in out.items()}
             metrics["train/lr"] = scheduler.get_last_lr()[0]
             progress.set_postfix({k.split("/")[1]: f"{v:.3g}" for k, v in metrics.items() if "loss_" in k})
         if rank == 0 and ((cfg.eval_every and step % cfg.eval_every == 0) or (cfg.final_eval and step == cfg.steps)):
