@@ -174,6 +174,7 @@ class ToyDrivingEnv(EnvBase):
         arc, lateral, heading, index = project_on_route(
             points, self._route_xy_flat, self._route_heading_flat, self._route_points, state["route_index"],
             state["scene"] * self._route_points)
+        state["centre"] = centre
         state["route_index"] = index[:, 0]
         state["progress"] = arc[:, 0]
         state["lateral"] = lateral[:, 1]
@@ -183,8 +184,8 @@ class ToyDrivingEnv(EnvBase):
                              (state["heading_error"].abs() > math.pi / 2)
 
     def _collides(self, state: dict) -> torch.Tensor:
-        pose = state["pose"]
-        centre = pose[:, :2] + REAR_TO_CENTER * torch.stack([pose[:, 2].cos(), pose[:, 2].sin()], -1)
+        """Ego box (centred at ``state["centre"]``, set by ``_locate``) against the agents at the tick."""
+        pose, centre = state["pose"], state["centre"]
         agent_pose, _, agent_size, present = self._agents_at(state["scene"], state["tick"])
         overlap = boxes_overlap(centre[:, None], pose[:, None, 2], self._ego_length, self._ego_width,
                                 agent_pose[..., :2], agent_pose[..., 2], agent_size[..., 0], agent_size[..., 1])

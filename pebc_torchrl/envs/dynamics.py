@@ -54,8 +54,7 @@ class PlanTracker:
 
     def speed_at(self, time: float) -> torch.Tensor:
         """The plan's speed [B] at ``time`` seconds after the decision."""
-        midpoints = (torch.arange(self.segment_speed.shape[1], dtype=torch.float32) + 0.5) * self.dt
-        position = float((time - midpoints[0]) / self.dt)
+        position = time / self.dt - 0.5  # segment k's speed holds at its midpoint, (k + 0.5) dt
         low = min(max(int(position // 1), 0), self.segment_speed.shape[1] - 1)
         high = min(low + 1, self.segment_speed.shape[1] - 1)
         frac = min(max(position - low, 0.0), 1.0)

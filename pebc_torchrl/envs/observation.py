@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import torch
 
-from pebc_torchrl.envs.geometry import to_frame, wrap_angle
+from pebc_torchrl.envs.geometry import to_frame
 from pebc_torchrl.envs.roads import DRIVABLE
 
 __all__ = ["COMMANDS", "OBSERVATION_DIM", "OBSERVATION_SLICES", "navigation_command", "raster", "vector_observation"]
@@ -130,7 +130,3 @@ def raster(*, route_xy, route_heading, progress, pose, agent_pose, agent_size, a
              ((a_cos * py - a_sin * px).abs() <= 0.5 * agent_size[:, None, :, 1]) & agent_present[:, None, :]
     image = torch.stack([drivable, on_route, inside.any(-1)], 1).to(torch.uint8) * 255
     return image.reshape(batch, 3, RASTER_SIZE, RASTER_SIZE)
-
-
-def heading_error(yaw: torch.Tensor, route_heading: torch.Tensor) -> torch.Tensor:
-    return wrap_angle(yaw - route_heading)
