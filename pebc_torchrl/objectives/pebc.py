@@ -3,7 +3,7 @@
 Paper: Noguchi & Yamamoto, "Pseudo-Expert Regularized Offline RL for End-to-End Autonomous
 Driving in Photorealistic Closed-Loop Environments", CVPR 2026 Findings (arXiv 2512.18662).
 
-Every formula of the loss is in this file (DESIGN.md §1). Notation: pi = softmax(logits), Q the
+Every formula of the loss is in this file. Notation: pi = softmax(logits), Q the
 online critic, pi' and Q' the target (EMA) network, d = terminated.
 
     y        = r + gamma * (1 - d) * V'(s')
@@ -31,11 +31,13 @@ Where this deviates from the paper's text, and why:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
+from torch.compiler import is_compiling
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 from torchrl.objectives.value import TD0Estimator, ValueEstimatorBase
@@ -47,12 +49,23 @@ _ACTOR_OBJECTIVES = ("expected", "sampled", None)
 _TARGET_VALUES = ("expected", "sampled")
 _LOSS_FUNCTIONS = ("l2", "smooth_l1")
 _REDUCTIONS = ("mean", "sum", "none")
+_CHECK_INPUTS = ("first", "always", "never")
 DEFAULT_GAMMA = 0.9
 
 
 def _check_choice(name: str, value, choices) -> None:
     if value not in choices:
         raise ValueError(f"PEBCLoss: {name} must be one of {choices}, got {value!r}.")
+
+
+class _Online(NamedTuple):
+    """The online network's outputs on a batch, shared by the three terms of one forward."""
+
+    logits: torch.Tensor
+    action_value: torch.Tensor
+    log_pi: torch.Tensor
+    action: torch.Tensor
+    bc_action: torch.Tensor
 
 
 def _sample_index(log_probs: torch.Tensor) -> torch.Tensor:
@@ -64,7 +77,7 @@ def _sample_index(log_probs: torch.Tensor) -> torch.Tensor:
 class PEBCLoss(LossModule):
     """TorchRL loss of PEBC: TD critic, off-policy policy gradient and pseudo-expert BC.
 
-    The formulas are in this module's docstring (and DESIGN.md §1). One network, with a shared
+    The formulas are in this module's docstring. One network, with a shared
     encoder, writes both ``logits`` [*B, K] and ``action_value`` [*B, K]; its EMA copy (the
     target network, made by ``convert_to_functional(..., create_target_params=True)``) gives the
     bootstrap value and is updated by :class:`torchrl.objectives.SoftUpdate`. Separate actor and
@@ -85,6 +98,20 @@ class PEBCLoss(LossModule):
         loss_function (str): critic distance, ``"l2"`` or ``"smooth_l1"``. Defaults to ``"l2"``.
         reduction (str or None): ``"mean"`` (default when ``None``), ``"sum"`` or ``"none"``
             (per-sample losses of shape [*B]); diagnostics are always batch means.
+        check_inputs (str): when the values of a batch are checked (action indices in [0, K),
+            finite rewards): ``"first"`` batch only (default), ``"always"`` or ``"never"``. These
+            checks read the batch on the host, a synchronisation that stalls a GPU; they are
+            skipped while ``torch.compile`` traces. Keys, shapes and dtypes are checked on every
+            batch.
+
+    Reduction is TorchRL's (:meth:`LossModule._reduce_loss`), for every term: a
+    ``priority_weight`` entry (prioritized replay, ``use_prioritized_weights="auto"``) weights
+    the per-sample losses as sum(w l) / sum(w), and the loss masks TorchRL writes
+    (``loss_mask_key="auto"``: ``("collector", "mask")`` of a padded ``SliceSampler``,
+    ``"shifted_valid"``) drop the masked samples. The terms can be called alone
+    (:meth:`critic_loss`, :meth:`actor_loss`, :meth:`bc_loss`, each returning
+    ``(loss, metadata)``), e.g. for separate actor and critic optimisers; ``forward`` composes
+    them with one forward pass of the online network.
 
     Batch keys (rename with :meth:`set_keys`): ``action`` int64 [*B] or [*B, 1],
     ``pseudo_expert_action`` int64 (needed when ``bc_target="pseudo_expert"``),
@@ -94,11 +121,11 @@ class PEBCLoss(LossModule):
 
     Output (a ``TensorDict(batch_size=[])``): the differentiable ``loss_critic``, ``loss_actor``
     and ``loss_bc`` (their sum is the objective) and the detached diagnostics ``actor_weight``,
-    ``td_error`` (mean |Q(s,a) - y|), ``q_value`` (mean Q(s,a)), ``target_value`` (mean y),
+    ``td_error`` (mean (Q(s,a) - y)^2), ``q_value`` (mean Q(s,a)), ``target_value`` (mean y),
     ``entropy`` (mean entropy of pi), ``bc_accuracy`` (share of argmax pi == BC target; the
     pseudo-expert action, or the dataset action when ``bc_target`` is not "pseudo_expert") and
-    ``policy_value`` (mean sum_a pi Q). The per-sample |TD error| [*B, 1] is also written into the
-    input batch under the ``priority`` key.
+    ``policy_value`` (mean sum_a pi Q). The per-sample squared TD error [*B, 1] is also written
+    into the input batch under the ``priority`` key (as TorchRL's Q losses write it).
 
     Examples:
         >>> import torch
@@ -143,7 +170,9 @@ class PEBCLoss(LossModule):
                 Defaults to ``"terminated"``.
             logits: the network's policy logits. Defaults to ``"logits"``.
             action_value: the network's Q-values. Defaults to ``"action_value"``.
-            priority: where the per-sample |TD error| is written. Defaults to ``"td_error"``.
+            priority: where the per-sample squared TD error is written. Defaults to ``"td_error"``.
+            priority_weight: importance weights of a prioritized replay buffer, read when
+                present. Defaults to ``"priority_weight"``.
         """
 
         action: NestedKey = "action"
@@ -154,6 +183,7 @@ class PEBCLoss(LossModule):
         logits: NestedKey = "logits"
         action_value: NestedKey = "action_value"
         priority: NestedKey = "td_error"
+        priority_weight: NestedKey = "priority_weight"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -185,6 +215,7 @@ class PEBCLoss(LossModule):
         target_value: str = "expected",
         loss_function: str = "l2",
         reduction: str | None = None,
+        check_inputs: str = "first",
     ) -> None:
         if not isinstance(network, TensorDictModuleBase):
             raise TypeError(
@@ -197,6 +228,7 @@ class PEBCLoss(LossModule):
         _check_choice("target_value", target_value, _TARGET_VALUES)
         _check_choice("loss_function", loss_function, _LOSS_FUNCTIONS)
         _check_choice("reduction", reduction, _REDUCTIONS)
+        _check_choice("check_inputs", check_inputs, _CHECK_INPUTS)
         if not (isinstance(alpha, (int, float)) and alpha >= 0):
             raise ValueError(f"PEBCLoss: alpha must be a number >= 0, got {alpha!r}.")
         self._in_keys = None
@@ -207,6 +239,8 @@ class PEBCLoss(LossModule):
         self.target_value = target_value
         self.loss_function = loss_function
         self.reduction = reduction
+        self.check_inputs = check_inputs
+        self._values_checked = False
         self.convert_to_functional(network, "network", create_target_params=True)
         self.register_buffer("actor_weight", torch.ones(()))
         self.register_buffer("actor_weight_step", torch.zeros((), dtype=torch.long))
@@ -321,6 +355,13 @@ class PEBCLoss(LossModule):
             )
         return logits, action_value
 
+    def _should_check_values(self) -> bool:
+        # Value checks need the values on the host: a synchronisation, and a graph break under
+        # torch.compile. Keys, shapes and dtypes are checked on every batch (they cost nothing).
+        if is_compiling() or self.check_inputs == "never":
+            return False
+        return self.check_inputs == "always" or not self._values_checked
+
     @staticmethod
     def _check_ranges(num_actions: int, indices: dict, reward: torch.Tensor) -> None:
         # One host synchronisation for every range check of the batch.
@@ -337,12 +378,9 @@ class PEBCLoss(LossModule):
                     f"PEBCLoss: {key!r} must lie in [0, {num_actions}), found values in [{low}, {high}]."
                 )
 
-    # ------------------------------------------------------------------ the loss
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Computes the PEBC losses and diagnostics for a batch of transitions."""
+    def _online(self, tensordict: TensorDictBase) -> _Online:
+        """The online network's outputs and the batch's checked action indices."""
         keys = self.tensor_keys
-        next_td = self._get(tensordict, "next")
-
         logits, action_value = self._run_network(tensordict, self.network_params)
         batch_shape, num_actions = logits.shape[:-1], logits.shape[-1]
         reward = self._get_flag(tensordict, "reward", keys.reward, (*batch_shape, 1))
@@ -353,66 +391,96 @@ class PEBCLoss(LossModule):
             indices[keys.pseudo_expert_action] = self._get_index(
                 tensordict, keys.pseudo_expert_action, batch_shape
             )
-        self._check_ranges(num_actions, indices, reward)
+        if self._should_check_values():
+            self._check_ranges(num_actions, indices, reward)
+            self._values_checked = True
         action = indices[keys.action]
-        bc_action = indices.get(keys.pseudo_expert_action, action)
+        return _Online(logits, action_value, logits.log_softmax(-1), action,
+                       indices.get(keys.pseudo_expert_action, action))
 
+    def _reduce_term(self, loss: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
+        # TorchRL's reduction: priority weights (sum w l / sum w) and loss masks, e.g. a padded
+        # SliceSampler's ("collector", "mask"), apply to every term alike.
+        return self._reduce_loss(loss, tensordict, weights=self._maybe_get_priority_weight(tensordict))
+
+    # ------------------------------------------------------------------ the terms
+    def critic_loss(self, tensordict: TensorDictBase, online: _Online | None = None):
+        """``(loss_critic, metadata)``: the TD loss (Q(s, a) - y)^2 against the target network.
+
+        Writes the per-sample squared TD error [*B, 1] into ``tensordict`` under the ``priority``
+        key, as TorchRL's Q losses do. Metadata: ``td_error``, ``q_value``, ``target_value``.
+        """
+        online = self._online(tensordict) if online is None else online
         # ---- critic: y = r + gamma (1 - d) V'(s') with the target network
         with torch.no_grad():
-            next_logits, next_q = self._run_network(next_td, self.target_network_params)
+            next_logits, next_q = self._run_network(self._get(tensordict, "next"), self.target_network_params)
             if self.target_value == "expected":
                 next_value = (next_logits.softmax(-1) * next_q).sum(-1, keepdim=True)
             else:
                 next_action = _sample_index(next_logits.log_softmax(-1)).unsqueeze(-1)
                 next_value = next_q.gather(-1, next_action)
             target = self.value_estimator.value_estimate(tensordict, next_value=next_value)
-        chosen_q = action_value.gather(-1, action.unsqueeze(-1))
-        loss_critic = distance_loss(chosen_q, target, self.loss_function).squeeze(-1)
+        chosen_q = online.action_value.gather(-1, online.action.unsqueeze(-1))
+        loss = distance_loss(chosen_q, target, self.loss_function).squeeze(-1)
+        with torch.no_grad():
+            td_error = (chosen_q - target).pow(2)
+            tensordict.set(self.tensor_keys.priority, td_error, inplace=True)
+        metadata = {"td_error": td_error.mean(), "q_value": chosen_q.detach().mean(),
+                    "target_value": target.mean()}
+        return self._reduce_term(loss, tensordict), metadata
 
-        # ---- actor: off-policy policy gradient with a detached advantage
-        log_pi = logits.log_softmax(-1)
+    def actor_loss(self, tensordict: TensorDictBase, online: _Online | None = None):
+        """``(loss_actor, metadata)``: w_actor * L_rl, the off-policy policy gradient.
+
+        Zero (without gradient) when ``actor_objective=None``. Metadata: ``policy_value``
+        (mean sum_a pi Q), ``entropy`` (mean entropy of pi), ``actor_weight``.
+        """
+        online = self._online(tensordict) if online is None else online
+        log_pi = online.log_pi
         with torch.no_grad():
             pi = log_pi.exp()
-            q = action_value.detach()
+            q = online.action_value.detach()
             policy_value = (pi * q).sum(-1, keepdim=True)
             advantage = q - policy_value
         if self.actor_objective == "expected":
-            loss_rl = -(pi * advantage * log_pi).sum(-1)
+            loss = -(pi * advantage * log_pi).sum(-1)
         elif self.actor_objective == "sampled":
             policy_action = _sample_index(log_pi.detach()).unsqueeze(-1)
-            loss_rl = -(advantage.gather(-1, policy_action) * log_pi.gather(-1, policy_action)).squeeze(-1)
+            loss = -(advantage.gather(-1, policy_action) * log_pi.gather(-1, policy_action)).squeeze(-1)
         else:
-            loss_rl = torch.zeros_like(loss_critic)
-
-        # ---- BC toward the pseudo-expert (or the behaviour) action
-        if self.bc_target is None:
-            loss_bc = torch.zeros_like(loss_critic)
-        else:
-            loss_bc = -log_pi.gather(-1, bc_action.unsqueeze(-1)).squeeze(-1)
-
-        weight = self.actor_weight
+            loss = torch.zeros(log_pi.shape[:-1], device=log_pi.device)
         with torch.no_grad():
-            td_error = (chosen_q - target).abs()
-            tensordict.set(keys.priority, td_error)
             entropy = -(pi * log_pi).sum(-1)
-            bc_accuracy = (logits.argmax(-1) == bc_action).float()
-        out = {
-            "loss_critic": self._reduce(loss_critic),
-            "loss_actor": weight * self._reduce(loss_rl),
-            "loss_bc": weight * self.alpha * self._reduce(loss_bc),
-            "actor_weight": weight.detach().clone(),
-            "td_error": td_error.mean(),
-            "q_value": chosen_q.detach().mean(),
-            "target_value": target.mean(),
-            "entropy": entropy.mean(),
-            "bc_accuracy": bc_accuracy.mean(),
-            "policy_value": policy_value.mean(),
-        }
-        return TensorDict(out, batch_size=[])
+        metadata = {"policy_value": policy_value.mean(), "entropy": entropy.mean(),
+                    "actor_weight": self.actor_weight.detach().clone()}
+        return self.actor_weight * self._reduce_term(loss, tensordict), metadata
 
-    def _reduce(self, loss: torch.Tensor) -> torch.Tensor:
-        if self.reduction == "mean":
-            return loss.mean()
-        if self.reduction == "sum":
-            return loss.sum()
-        return loss
+    def bc_loss(self, tensordict: TensorDictBase, online: _Online | None = None):
+        """``(loss_bc, metadata)``: w_actor * alpha * L_bc, cross-entropy toward the BC target.
+
+        Zero (without gradient) when ``bc_target=None``. Metadata: ``bc_accuracy``.
+        """
+        online = self._online(tensordict) if online is None else online
+        if self.bc_target is None:
+            loss = torch.zeros(online.log_pi.shape[:-1], device=online.log_pi.device)
+        else:
+            loss = -online.log_pi.gather(-1, online.bc_action.unsqueeze(-1)).squeeze(-1)
+        with torch.no_grad():
+            bc_accuracy = (online.logits.argmax(-1) == online.bc_action).float().mean()
+        return self.actor_weight * self.alpha * self._reduce_term(loss, tensordict), {"bc_accuracy": bc_accuracy}
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Computes the PEBC losses and diagnostics for a batch of transitions.
+
+        The three terms of :meth:`critic_loss`, :meth:`actor_loss` and :meth:`bc_loss`, sharing
+        one forward pass of the online network.
+        """
+        online = self._online(tensordict)
+        out = {}
+        metadata = {}
+        for name, term in (("loss_critic", self.critic_loss), ("loss_actor", self.actor_loss),
+                           ("loss_bc", self.bc_loss)):
+            out[name], meta = term(tensordict, online)
+            metadata.update(meta)
+        out.update(metadata)
+        return TensorDict(out, batch_size=[])

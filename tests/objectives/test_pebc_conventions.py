@@ -1,0 +1,123 @@
+"""PEBCLoss on TorchRL's loss conventions: weighted and masked reduction, per-term methods, input checks, compile."""
+import pytest
+import torch
+from torchrl.objectives import SoftUpdate
+
+from pebc_torchrl import PEBCLoss
+
+K = 7
+TERMS = ("loss_critic", "loss_actor", "loss_bc")
+
+
+def make(make_network, **kwargs):
+    loss = PEBCLoss(make_network(K), **kwargs)
+    SoftUpdate(loss, tau=0.05)
+    return loss
+
+
+def test_priority_weights_give_the_weighted_mean(make_network, make_batch):
+    loss = make(make_network)
+    per_sample = make(make_network, reduction="none")
+    batch = make_batch(16, K)
+    weights = torch.rand(16, generator=torch.Generator().manual_seed(3)) + 0.1
+    expected = per_sample(batch.clone())
+    weighted = batch.clone()
+    weighted["priority_weight"] = weights
+    out = loss(weighted)
+    for key in TERMS:
+        torch.testing.assert_close(out[key], (weights * expected[key]).sum() / weights.sum())
+    loss.use_prioritized_weights = False  # TorchRL's switch turns them off
+    for key in TERMS:
+        torch.testing.assert_close(loss(weighted.clone())[key], expected[key].mean())
+
+
+@pytest.mark.parametrize("mask_key", [("collector", "mask"), "shifted_valid"])
+def test_loss_masks_drop_masked_samples(make_network, make_batch, mask_key):
+    loss = make(make_network)
+    batch = make_batch(12, K)
+    mask = torch.arange(12) % 3 != 0
+    masked = batch.clone()
+    masked[mask_key] = mask[:, None]  # masks carry a trailing singleton, as TorchRL writes them
+    masked["next", "reward"][~mask] = 1e6  # what a masked sample holds must not matter
+    out = loss(masked)
+    kept = loss(batch[mask].clone())
+    for key in TERMS:
+        torch.testing.assert_close(out[key], kept[key])
+    loss.loss_mask_key = None
+    assert loss(masked.clone())["loss_critic"] > 1e3 * out["loss_critic"]
+
+
+def test_terms_alone_equal_forward(make_network, make_batch):
+    loss = make(make_network, alpha=0.3)
+    batch = make_batch(10, K)
+    out = loss(batch.clone())
+    for name, term in (("loss_critic", loss.critic_loss), ("loss_actor", loss.actor_loss),
+                       ("loss_bc", loss.bc_loss)):
+        value, metadata = term(batch.clone())
+        torch.testing.assert_close(value, out[name])
+        for key, meta in metadata.items():
+            torch.testing.assert_close(meta, out[key])
+    # separate optimisers: the actor term alone reaches the actor head, not the critic head
+    value, _ = loss.actor_loss(batch.clone())
+    grads = torch.autograd.grad(value, [loss.network_params["module", "actor_head", "weight"],
+                                        loss.network_params["module", "critic_head", "weight"]], allow_unused=True)
+    assert grads[0] is not None and grads[0].abs().sum() > 0 and grads[1] is None
+
+
+def test_priority_is_the_squared_td_error(make_network, make_batch):
+    loss = make(make_network)
+    batch = make_batch(8, K)
+    out = loss(batch)
+    with torch.no_grad(), loss.network_params.to_module(loss.network):
+        q = loss.network(batch.select("observation").clone())["action_value"]
+    chosen = q.gather(-1, batch["action"][:, None])
+    target = batch.clone()
+    target["next", "terminated"] = torch.ones(8, 1, dtype=torch.bool)  # y = r: the priority then is (Q - r)^2
+    loss(target)
+    torch.testing.assert_close(target["td_error"], (chosen - target["next", "reward"]).pow(2))
+    assert out["td_error"].item() == pytest.approx(batch["td_error"].mean().item())
+
+
+def test_value_checks_on_the_first_batch_or_always(make_network, make_batch):
+    bad = make_batch(8, K)
+    bad["action"][0] = K
+    first = make(make_network)
+    with pytest.raises(ValueError, match=r"'action' must lie in \[0, 7\)"):
+        first(bad.clone())
+    first(make_batch(8, K))  # the first good batch is checked...
+    with pytest.raises(RuntimeError, match="out of bounds"):  # ...later ones are not: it reaches gather
+        first(bad.clone())
+    always = make(make_network, check_inputs="always")
+    always(make_batch(8, K))
+    with pytest.raises(ValueError, match="must lie in"):
+        always(bad.clone())
+    nan = make_batch(8, K)
+    nan["next", "reward"][2] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        always(nan)
+    never = make(make_network, check_inputs="never")
+    assert torch.isnan(never(nan.clone())["loss_critic"])
+    with pytest.raises(ValueError, match="check_inputs"):
+        PEBCLoss(make_network(K), check_inputs="sometimes")
+
+
+def test_shapes_still_checked_after_the_first_batch(make_network, make_batch):
+    loss = make(make_network)
+    loss(make_batch(8, K))
+    bad = make_batch(8, K)
+    bad["next", "reward"] = bad["next", "reward"].squeeze(-1)
+    with pytest.raises(ValueError, match="reward"):
+        loss(bad)
+
+
+def test_compiles_without_graph_breaks(make_network, make_batch):
+    """fullgraph=True fails on any graph break inside the loss (the eager backend keeps it cheap)."""
+    torch._dynamo.reset()
+    loss = make(make_network)
+    batch = make_batch(16, K)
+    eager = loss(batch.clone())  # the first batch's value checks run eagerly
+    compiled = torch.compile(loss, fullgraph=True, backend="eager")
+    out = compiled(batch.clone())
+    for key in TERMS:
+        torch.testing.assert_close(out[key], eager[key])
+    torch._dynamo.reset()
