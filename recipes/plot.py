@@ -10,124 +10,48 @@ Needs matplotlib (``pip install -e ".[plots]"``).
 """
 from __future__ import annotations
 
-import argparse
-import csv
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import torch  # noqa: E402
+from pebc_torchrl.cli import fail, parse
 
 
-def save_figure(fig, path: Path) -> Path:
-    """Writes ``fig`` to ``path`` (creating its folder), closes it and says so."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    print(f"wrote {path}")
-    return path
-
-
-def plot_tradeoff(evals: dict[str, dict], out: Path) -> list[Path]:
-    """RC_gen vs 1 - CR_safe scatter and SRC / JSR bars."""
-    names = list(evals)
-    rc = [evals[n]["general"]["RC"] for n in names]
-    safe = [1 - evals[n]["safety"]["CR"] for n in names]
-    fig, ax = plt.subplots(figsize=(5, 4))
-    ax.scatter(rc, safe, s=60)
-    for name, x, y in zip(names, rc, safe):
-        ax.annotate(name, (x, y), textcoords="offset points", xytext=(5, 5))
-    ax.set(xlabel="RC (general)", ylabel="1 - CR (safety)", xlim=(0, 1.05), ylim=(0, 1.05),
-           title="route completion vs safety")
-    ax.grid(alpha=0.3)
-    paths = [save_figure(fig, out / "tradeoff.png")]
-    fig, ax = plt.subplots(figsize=(max(4, 1.2 * len(names)), 3.5))
-    width = 0.38
-    positions = range(len(names))
-    ax.bar([p - width / 2 for p in positions], [evals[n]["summary"]["SRC"] for n in names], width, label="SRC")
-    ax.bar([p + width / 2 for p in positions], [evals[n]["summary"]["JSR"] for n in names], width, label="JSR")
-    ax.set_xticks(list(positions), names, rotation=20)
-    ax.set(ylim=(0, 1), title="SRC = RC_gen (1 - CR_safe), JSR = (1 - CR_gen)(1 - CR_safe)")
-    ax.legend()
-    paths.append(save_figure(fig, out / "src_jsr.png"))
-    return paths
-
-
-def plot_curves(run: Path, out: Path) -> Path:
-    """Training curves: every train/ and eval/ scalar of a run's CSV logs."""
-    files = sorted((run / "logs" / "scalars").rglob("*.csv"))
-    keep = [f for f in files if f.parent.name == "train" and f.stem.startswith("loss_")] + \
-           [f for f in files if f.stem in ("SRC", "JSR", "CR", "RC") or f.stem.startswith("agree")]
-    if not keep:
-        raise FileNotFoundError(f"{run}: no CSV logs under logs/scalars.")
-    columns = 3
-    rows = -(-len(keep) // columns)
-    fig, axes = plt.subplots(rows, columns, figsize=(4 * columns, 2.6 * rows), squeeze=False)
-    for ax, path in zip(axes.flat, keep):
-        with open(path) as f:
-            points = [(float(step), float(value)) for step, value in csv.reader(f)]
-        ax.plot(*zip(*points), marker="." if len(points) < 30 else None)
-        ax.set_title(str(path.relative_to(run / "logs" / "scalars").with_suffix("")), fontsize=9)
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(keep):]:
-        ax.axis("off")
-    return save_figure(fig, out / f"curves_{run.name}.png")
-
-
-def plot_safety_runs(trajectories_file: Path, out: Path, *, limit: int = 6) -> Path:
-    """Bird's-eye views of safety runs: the ego's path, the expert log, the inserted actor."""
-    records = [r for r in json.loads(trajectories_file.read_text()) if r["suite"] == "safety"]
-    if not records:
-        raise ValueError(f"{trajectories_file}: no safety episodes.")
-    # one run of each template first, so every category shows
-    seen, chosen = set(), []
-    for record in records:
-        if record["category"] not in seen or len(chosen) < limit // 2:
-            seen.add(record["category"])
-            chosen.append(record)
-        if len(chosen) == limit:
-            break
-    fig, axes = plt.subplots(1, len(chosen), figsize=(3.2 * len(chosen), 3.6), squeeze=False)
-    for ax, record in zip(axes[0], chosen):
-        ego, log, actor = (torch.tensor(record[k])[..., :2] for k in ("trajectory", "expert_log", "actor"))
-        ax.plot(log[:, 0], log[:, 1], "--", color="gray", label="expert log")
-        ax.plot(ego[:, 0], ego[:, 1], "-", color="tab:blue", label="ego")
-        ax.plot(actor[:, 0], actor[:, 1], "-", color="tab:red", label="inserted actor")
-        ax.scatter(ego[-1:, 0], ego[-1:, 1], color="tab:blue", s=15)
-        ax.scatter(actor[-1:, 0], actor[-1:, 1], color="tab:red", s=15)
-        ax.set_title(f"{record['category']} #{record['scene_id']}: {record['event']}", fontsize=9)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.tick_params(labelsize=7)
-    axes[0][0].legend(fontsize=7)
-    return save_figure(fig, out / "safety_runs.png")
+@dataclass
+class PlotConfig:
+    evals: list[str] = field(default_factory=list)
+    """evaluation JSON files, as NAME=PATH"""
+    runs: list[str] = field(default_factory=list)
+    """train.py run directories (training curves)"""
+    trajectories: str = ""
+    """an evaluation's .trajectories.json (bird's-eye views of safety runs)"""
+    out: str = "runs/plots"
+    """folder of the PNG files"""
 
 
 def main(argv=None) -> list[Path]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--evals", nargs="*", default=[], metavar="NAME=PATH", help="evaluation JSON files")
-    parser.add_argument("--runs", nargs="*", default=[], help="train.py run directories")
-    parser.add_argument("--trajectories", default="", help="an evaluation's .trajectories.json")
-    parser.add_argument("--out", default="runs/plots")
-    args = parser.parse_args(argv)
-    out, paths = Path(args.out), []
-    if args.evals:
-        evals = {}
-        for item in args.evals:
-            name, sep, path = item.partition("=")
-            if not sep:
-                parser.error(f"--evals takes NAME=PATH, got {item!r}")
-            evals[name] = json.loads(Path(path).read_text())["metrics"]
-        paths += plot_tradeoff(evals, out)
-    for run in args.runs:
-        paths.append(plot_curves(Path(run), out))
-    if args.trajectories:
-        paths.append(plot_safety_runs(Path(args.trajectories), out))
-    if not paths:
-        parser.error("nothing to plot: give --evals, --runs or --trajectories")
+    cfg = parse(PlotConfig, argv, description=__doc__)
+    from pebc_torchrl.evaluation.plots import plot_curves, plot_safety_runs, plot_tradeoff
+
+    evals = {}
+    for item in cfg.evals:
+        name, sep, path = item.partition("=")
+        if not sep:
+            fail(f"--evals takes NAME=PATH, got {item!r}", 2)
+        if not Path(path).is_file():
+            fail(f"--evals {item}: no such file", 1)
+        evals[name] = json.loads(Path(path).read_text())["metrics"]
+    if not (evals or cfg.runs or cfg.trajectories):
+        fail("nothing to plot: give --evals, --runs or --trajectories", 2)
+    out, paths = Path(cfg.out), []
+    try:
+        if evals:
+            paths += plot_tradeoff(evals, out)
+        paths += [plot_curves(Path(run), out) for run in cfg.runs]
+        if cfg.trajectories:
+            paths.append(plot_safety_runs(Path(cfg.trajectories), out))
+    except (FileNotFoundError, ValueError) as err:
+        fail(str(err), 1)
     return paths
 
 

@@ -14,21 +14,38 @@ not what it does in NeuroNCAP.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import build_dataset  # noqa: E402
-import evaluate as evaluate_recipe  # noqa: E402
-import plot  # noqa: E402
-import train  # noqa: E402
+from pebc_torchrl.cli import bounded, fail, parse
+from pebc_torchrl.data.build import DatasetConfig, build_dataset
+from pebc_torchrl.envs import build_suite
+from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
+from pebc_torchrl.training import load_policy, resolve_config, train
 
 ROWS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon", "general", "jerk_lon"),
         ("jerk_lat", "general", "jerk_lat"), ("CR_safe", "safety", "CR"), ("score", "safety", "score"),
         ("SRC", "summary", "SRC"), ("JSR", "summary", "JSR"))
+
+
+@dataclass
+class QuickstartConfig:
+    out: str = "runs/quickstart"
+    """output folder (must not hold an earlier quickstart's runs)"""
+    scenes: int = bounded(256, ge=1)
+    """train scenes collected"""
+    sweeps: int = bounded(4, ge=2)
+    """sweeps, half sigma 0.2, half sigma 0.4 (even)"""
+    il_steps: int = bounded(3000, ge=1)
+    """updates of each IL policy"""
+    steps: int = bounded(3000, ge=1)
+    """PEBC updates"""
+    runs: int = bounded(3, ge=1)
+    """runs per safety template"""
+    seed: int = bounded(0, ge=0)
+    """seed of the data, the networks and the suites"""
 
 
 def comparison(evals: dict[str, dict]) -> str:
@@ -40,46 +57,47 @@ def comparison(evals: dict[str, dict]) -> str:
 
 
 def main(argv=None) -> dict[str, dict]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", default="runs/quickstart")
-    parser.add_argument("--scenes", type=int, default=256, help="train scenes collected")
-    parser.add_argument("--sweeps", type=int, default=4, help="sweeps, half sigma 0.2, half sigma 0.4")
-    parser.add_argument("--il-steps", type=int, default=3000, help="updates of each IL policy")
-    parser.add_argument("--steps", type=int, default=3000, help="PEBC updates")
-    parser.add_argument("--runs", type=int, default=3, help="runs per safety template")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    start, out = time.perf_counter(), Path(args.out)
+    cfg = parse(QuickstartConfig, argv, description=__doc__)
+    if cfg.sweeps % 2:
+        fail(f"--sweeps must be even (half sigma 0.2, half sigma 0.4), got {cfg.sweeps}", 2)
+    out = Path(cfg.out)
+    if any((out / name).exists() for name in ("il_cls", "pebc")):
+        fail(f"{out} holds an earlier quickstart's runs: choose another --out", 2)
+    start = time.perf_counter()
 
     print("== 1-3. vocabulary, IL planner, sigma 0.2 + 0.4 dataset, labels")
     data = out / "data"
-    build_dataset.main(build_dataset.Config(
-        mixture="vad:0.2=1,vad:0.4=1", sweeps=args.sweeps, scenes=args.scenes, num_actions=256,
-        il_steps=args.il_steps, seed=args.seed, out=str(data), cache=str(out / "cache")))
+    build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=cfg.sweeps, scenes=cfg.scenes,
+                                num_actions=256, il_steps=cfg.il_steps, seed=cfg.seed, out=str(data),
+                                cache=str(out / "cache")))
 
     print("== 4. IL pre-training (il_cls), then PEBC from the IL checkpoint")
-    common = dict(dataset=str(data), preset="toy", out=str(out), seed=args.seed, eval_every=0, final_eval=False,
+    common = dict(dataset=str(data), out=str(out), seed=cfg.seed, eval_every=0, final_eval=False,
                   checkpoint_every=1000, log_every=50)
-    train.main(train.Config(**{**train.PRESETS["toy"], **common, "algo": "il_cls", "steps": args.il_steps,
-                               "run_name": "il_cls"}))
-    train.main(train.Config(**{**train.PRESETS["toy"], **common, "algo": "pebc", "steps": args.steps,
-                               "run_name": "pebc", "init": str(out / "il_cls" / "checkpoint.pt")}))
+    train(resolve_config("toy", **common, algo="il_cls", steps=cfg.il_steps, run_name="il_cls"))
+    train(resolve_config("toy", **common, algo="pebc", steps=cfg.steps, run_name="pebc",
+                         init=str(out / "il_cls" / "checkpoint.pt")))
 
     print("== 5. closed-loop evaluation")
+    suites = [build_suite("general", seed=cfg.seed), build_suite("safety", runs=cfg.runs, seed=cfg.seed)]
     evals = {}
-    for name, source in (("log replay", ["--policy", "log_replay"]),
-                         ("IL (il_cls)", ["--checkpoint", str(out / "il_cls" / "checkpoint.pt")]),
-                         ("PEBC", ["--checkpoint", str(out / "pebc" / "checkpoint.pt")])):
-        path = out / f"evaluation_{name.split()[0].lower()}.json"
-        evaluate_recipe.main([*source, "--runs", str(args.runs), "--seed", str(args.seed), "--out", str(path)])
-        evals[name] = json.loads(path.read_text())["metrics"]
+    for name, file in (("log replay", "log"), ("IL (il_cls)", "il"), ("PEBC", "pebc")):
+        if name == "log replay":
+            policy, vocabulary = LogReplayPolicy(), None
+        else:
+            policy, vocabulary, _ = load_policy(out / ("il_cls" if file == "il" else "pebc") / "checkpoint.pt")
+        result = evaluate(policy, vocabulary=vocabulary, suites=suites)
+        result.save(out / f"evaluation_{file}.json", suites)
+        evals[name] = result.metrics
+    from pebc_torchrl.evaluation.plots import plot_curves, plot_safety_runs, plot_tradeoff
+
     plots = out / "plots"
-    plot.main(["--evals", *[f"{n}={out / f'evaluation_{n.split()[0].lower()}.json'}" for n in evals],
-               "--runs", str(out / "pebc"), "--trajectories",
-               str((out / "evaluation_pebc.json").with_suffix(".trajectories.json")), "--out", str(plots)])
+    plot_tradeoff(evals, plots)
+    plot_curves(out / "pebc", plots)
+    plot_safety_runs(out / "evaluation_pebc.trajectories.json", plots)
     table = comparison(evals)
     (out / "comparison.md").write_text(
-        f"Command: python recipes/quickstart.py {' '.join(argv or sys.argv[1:])}\n\n{table}\n")
+        f"Command: python recipes/quickstart.py {' '.join(argv if argv is not None else sys.argv[1:])}\n\n{table}\n")
     print(f"\n{table}\n")
     print(f"done in {time.perf_counter() - start:.0f} s. Outputs in {out}/: data/ (dataset), il_cls/ and pebc/ "
           f"(runs: config, checkpoint, logs), evaluation_*.json, comparison.md, plots/*.png")

@@ -6,26 +6,41 @@
 """
 from __future__ import annotations
 
-import argparse
+from dataclasses import dataclass
 
-from pebc_torchrl.data import OfflineDataset
+import tyro
+
+from pebc_torchrl.cli import bounded, fail, parse
+from pebc_torchrl.data import DatasetError, OfflineDataset
+
+
+@dataclass
+class RelabelConfig:
+    path: tyro.conf.Positional[str]
+    """dataset directory"""
+    w_imitation: float = bounded(0.1, ge=0)
+    """weight of the imitation reward"""
+    w_event: float = bounded(1.0, ge=0)
+    """weight of the event reward"""
+    c_event: float = bounded(-10.0, le=0)
+    """cost of every terminal event"""
+    c_collision: float | None = bounded(None, le=0)
+    """cost of a collision (default: --c-event)"""
+    c_off_road: float | None = bounded(None, le=0)
+    """cost of leaving the road (default: --c-event)"""
+    c_off_route: float | None = bounded(None, le=0)
+    """cost of leaving the route (default: --c-event)"""
 
 
 def main(argv=None) -> OfflineDataset:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("path", help="dataset directory")
-    parser.add_argument("--w-imitation", type=float, default=0.1, help="weight of the imitation reward")
-    parser.add_argument("--w-event", type=float, default=1.0, help="weight of the event reward")
-    parser.add_argument("--c-event", type=float, default=-10.0, help="cost of every terminal event")
-    parser.add_argument("--c-collision", type=float, default=None)
-    parser.add_argument("--c-off-road", type=float, default=None)
-    parser.add_argument("--c-off-route", type=float, default=None)
-    args = parser.parse_args(argv)
-    dataset = OfflineDataset.load(args.path)
-    costs = {name: args.c_event if value is None else value
-             for name, value in (("c_collision", args.c_collision), ("c_off_road", args.c_off_road),
-                                 ("c_off_route", args.c_off_route))}
-    dataset = dataset.label(w_imitation=args.w_imitation, w_event=args.w_event, **costs)
+    cfg = parse(RelabelConfig, argv, description=__doc__)
+    costs = {name: cfg.c_event if value is None else value
+             for name, value in (("c_collision", cfg.c_collision), ("c_off_road", cfg.c_off_road),
+                                 ("c_off_route", cfg.c_off_route))}
+    try:
+        dataset = OfflineDataset.load(cfg.path).label(w_imitation=cfg.w_imitation, w_event=cfg.w_event, **costs)
+    except DatasetError as err:
+        fail(str(err), 1)
     reward = dataset.transitions["next", "reward"]
     print(dataset)
     print(f"reward weights: {dataset.metadata['reward']}")

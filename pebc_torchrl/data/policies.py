@@ -23,7 +23,7 @@ from tqdm.auto import tqdm
 from pebc_torchrl.envs import ToyDrivingEnv, build_suite
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
 from pebc_torchrl.envs.suites import Suite
-from pebc_torchrl.evaluation.policies import LogReplayPolicy
+from pebc_torchrl.envs.reference_policies import LogReplayPolicy
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = [

@@ -1,7 +1,7 @@
 """Closed-loop evaluation: the paper's metrics on the general and safety suites, and reference policies."""
 from pebc_torchrl.evaluation.closed_loop import EvaluationResult, GreedyPolicy, evaluate, run_episodes
 from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
-from pebc_torchrl.evaluation.policies import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy
+from pebc_torchrl.envs.reference_policies import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy
 from pebc_torchrl.evaluation.statistics import interquartile_mean, stratified_bootstrap_ci, summarize
 
 __all__ = [

@@ -5,6 +5,7 @@ import json
 import math
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -76,6 +77,31 @@ class EvaluationResult:
                 f.write(text)
             os.replace(tmp, path)
         return text
+
+    def trajectories(self, suites) -> list[dict]:
+        """Each episode's ego trajectory beside its expert log (and, in the safety suite, the inserted
+        actor's path), every 0.5 s: what the bird's-eye plots draw. ``suites``: the Suite objects run."""
+        from pebc_torchrl.envs.traffic import AgentSlots
+
+        by_name = {suite.name: suite for suite in suites}
+        entries = []
+        for record in self.records:
+            entry = {k: record[k] for k in ("suite", "scene_id", "category", "event", "trajectory")}
+            suite, scene = by_name[record["suite"]], record["scene_id"]
+            ticks = int(suite.num_ticks[scene])
+            entry["expert_log"] = suite.expert_pose[scene, :ticks:5, :2].tolist()
+            if record["suite"] == "safety":
+                entry["actor"] = suite.agent_pose[scene, AgentSlots.INSERTED, :ticks:5, :2].tolist()
+            entries.append(entry)
+        return entries
+
+    def save(self, path: str | os.PathLike, suites) -> None:
+        """Writes ``path`` (:meth:`to_json`) and, beside it, ``.trajectories.json`` (:meth:`trajectories`)."""
+        self.to_json(str(path))
+        trajectories = Path(path).with_suffix(".trajectories.json")
+        tmp = trajectories.with_name(trajectories.name + ".tmp")
+        tmp.write_text(json.dumps(self.trajectories(suites)))
+        os.replace(tmp, trajectories)
 
 
 def _impact_speed(suite: Suite, scene: int, tick: int, pose: torch.Tensor, speed: float) -> float:

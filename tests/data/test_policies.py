@@ -5,7 +5,7 @@ from tensordict.nn import TensorDictModule
 
 from pebc_torchrl import ActionVocabulary, MLPActorCritic
 from pebc_torchrl.data import NoisyPolicy, RandomPolicy, expert_states, train_il_classifier, train_il_planner
-from pebc_torchrl.evaluation.policies import LogReplayPolicy
+from pebc_torchrl.envs.reference_policies import LogReplayPolicy
 
 
 def constant_base(waypoints):

@@ -1,0 +1,113 @@
+"""Building a dataset in the paper's protocol: IL behaviour bases, vocabulary, sweeps, write, label.
+
+Examples:
+    >>> import tempfile
+    >>> from pebc_torchrl.data.build import DatasetConfig, build_dataset
+    >>> root = tempfile.mkdtemp()
+    >>> cfg = DatasetConfig(mixture="random=1", sweeps=1, scenes=2, num_actions=8, out=f"{root}/ds",
+    ...                     cache=f"{root}/cache")
+    >>> dataset = build_dataset(cfg, verbose=False)
+    >>> dataset.labelled, len(dataset.vocabulary)
+    (True, 8)
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule
+
+from pebc_torchrl.cli import bounded
+from pebc_torchrl.data.collect import collect, parse_mixture
+from pebc_torchrl.data.dataset import OfflineDataset
+from pebc_torchrl.data.policies import WaypointPlanner, train_il_classifier, train_il_planner
+from pebc_torchrl.envs import build_suite, default_vocabulary
+from pebc_torchrl.envs.observation import OBSERVATION_DIM
+from pebc_torchrl.modules import MLPActorCritic
+from pebc_torchrl.vocabulary import ActionVocabulary
+
+__all__ = ["DatasetConfig", "build_dataset"]
+
+
+@dataclass
+class DatasetConfig:
+    """What a dataset is collected from (``recipes/build_dataset.py``'s flags)."""
+
+    mixture: str = "vad:0.2=1,vad:0.4=1"
+    """behaviour policies and ratios, e.g. 'vad:0.2=5,vad:0.4=5,random=2'"""
+    sweeps: int = bounded(12, ge=1)
+    """passes over the train scenes, split by the mixture's ratios"""
+    scenes: int = bounded(512, ge=1)
+    """train scenes used"""
+    num_actions: int = bounded(256, ge=2)
+    """vocabulary size K (ignored with --vocabulary)"""
+    vocabulary: str = ""
+    """path of a saved ActionVocabulary to use instead of the default k-means one"""
+    il_steps: int = bounded(3000, ge=1)
+    """training updates of each IL planner"""
+    seed: int = bounded(0, ge=0)
+    """seed of the scenes' choice, the IL planners and the behaviour noise"""
+    out: str = "data/dataset"
+    """dataset directory: absent, empty, or an existing dataset (replaced atomically)"""
+    cache: str = "data/cache"
+    """where trained IL planners are cached"""
+    label: bool = True
+    """label pseudo-expert actions and rewards (the paper's weights) after collection"""
+
+
+def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, suite, verbose: bool = True) -> dict:
+    """The IL base policies the mixture needs, trained once and cached by (kind, scenes, K, steps, seed)."""
+    bases = {}
+    cache = Path(cfg.cache)
+    if kinds & {"vad", "vadv2"}:
+        cache.mkdir(parents=True, exist_ok=True)
+    if "vad" in kinds:
+        path = cache / f"vad_s{cfg.scenes}_t{cfg.il_steps}_seed{cfg.seed}.pt"
+        planner = WaypointPlanner()
+        if path.exists():
+            planner.load_state_dict(torch.load(path, weights_only=True))
+            bases["vad"] = TensorDictModule(planner.eval(), in_keys=["observation"], out_keys=["waypoints"])
+        else:
+            bases["vad"] = train_il_planner(suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
+            torch.save(bases["vad"].module.state_dict(), path)
+    if "vadv2" in kinds:
+        path = cache / f"vadv2_s{cfg.scenes}_k{len(vocabulary)}_t{cfg.il_steps}_seed{cfg.seed}.pt"
+        torch.manual_seed(cfg.seed)
+        network = TensorDictModule(MLPActorCritic(OBSERVATION_DIM, len(vocabulary), hidden_dim=256),
+                                   in_keys=["observation"], out_keys=["logits", "action_value"])
+        if path.exists():
+            network.module.load_state_dict(torch.load(path, weights_only=True))
+        else:
+            train_il_classifier(network, vocabulary, suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
+            torch.save(network.module.state_dict(), path)
+        bases["vadv2"] = network.eval()
+    return bases
+
+
+def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset:
+    """Collects ``cfg.mixture`` over ``cfg.sweeps`` sweeps, writes it to ``cfg.out`` atomically and labels it."""
+    start = time.perf_counter()
+    entries = parse_mixture(cfg.mixture)
+    suite = build_suite("train", num_scenes=cfg.scenes, seed=cfg.seed)
+    vocabulary = ActionVocabulary.load(cfg.vocabulary) if cfg.vocabulary else default_vocabulary(cfg.num_actions)
+    bases = il_bases({e.kind for e in entries}, cfg, vocabulary, suite, verbose)
+    transitions = collect(cfg.mixture, sweeps=cfg.sweeps, suite=suite, vocabulary=vocabulary, bases=bases,
+                          seed=cfg.seed)
+    metadata = {
+        "dataset_id": Path(cfg.out).name, "algorithm_name": cfg.mixture, "mixture": cfg.mixture,
+        "behaviors": [e.spec for e in entries], "sweeps": cfg.sweeps, "seed": cfg.seed,
+        "env_spec": {"id": "pebc_torchrl/ToyDriving-v0", "suite": "train", "num_scenes": cfg.scenes,
+                     "suite_seed": cfg.seed, "action_space": "vocabulary", "observation": "vector"},
+        "il_steps": cfg.il_steps,
+    }
+    dataset = OfflineDataset.write(cfg.out, transitions, expert_logs=(suite.keyframe_poses, suite.num_frames),
+                                   vocabulary=vocabulary, metadata=metadata)
+    if cfg.label:
+        dataset = dataset.label()
+    if verbose:
+        print(dataset)
+        print(dataset.summary_markdown())
+        print(f"wrote {cfg.out} in {time.perf_counter() - start:.1f} s")
+    return dataset

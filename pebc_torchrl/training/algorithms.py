@@ -1,0 +1,129 @@
+"""The registry of training algorithms: one entry per ``--algo``.
+
+Each :class:`Algorithm` says how its objective is built from a config, a network and the
+vocabulary, which output keys are summed into the objective, which module acts (and with which
+head, greedily), whether it has a target network and a ramp, and whether it trains on an offline
+dataset. Nothing else in the package or the recipes matches algorithm names.
+
+Examples:
+    >>> from pebc_torchrl.training import ALGORITHMS, get_algorithm
+    >>> list(ALGORITHMS)
+    ['pebc', 'expert_bc', 'std_bc', 'cql', 'cql_stock', 'iql', 'il_cls', 'il_reg']
+    >>> get_algorithm("cql").acting_key, get_algorithm("il_reg").needs_dataset
+    ('action_value', False)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Literal
+
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.objectives import ValueEstimators
+
+from pebc_torchrl.objectives import PEBCLoss, make_discrete_cql_loss, make_discrete_iql_loss
+from pebc_torchrl.training.config import TrainConfig
+from pebc_torchrl.training.imitation import ImitationLoss
+from pebc_torchrl.vocabulary import ActionVocabulary
+
+__all__ = ["ALGORITHMS", "Algorithm", "get_algorithm", "register_algorithm"]
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """How one algorithm is assembled.
+
+    Attributes:
+        name: the ``--algo`` value.
+        make_loss: ``(config, network, vocabulary) -> loss module``.
+        loss_keys: output keys of the loss summed into the objective.
+        acting: ``(loss, network) -> module`` whose ``acting_key`` head is taken greedily.
+        acting_key: the head the greedy policy takes the argmax of (``"waypoints"``: snapped).
+        has_target: builds a ``SoftUpdate`` of the loss's target parameters.
+        uses_ramp: the actor-weight ramp applies (when ``config.ramp``).
+        needs_dataset: trains on an offline dataset (else on the expert logs).
+        network: ``"actor_critic"`` (logits + Q over the vocabulary) or ``"waypoints"``.
+        description: one line for ``--help`` and the README.
+    """
+
+    name: str
+    make_loss: Callable[[TrainConfig, TensorDictModule, ActionVocabulary], torch.nn.Module]
+    loss_keys: tuple[str, ...]
+    acting: Callable[[torch.nn.Module, TensorDictModule], TensorDictModule] = lambda loss, network: network
+    acting_key: str = "logits"
+    has_target: bool = True
+    uses_ramp: bool = False
+    needs_dataset: bool = True
+    network: Literal["actor_critic", "waypoints"] = "actor_critic"
+    description: str = ""
+
+
+ALGORITHMS: dict[str, Algorithm] = {}
+
+
+def register_algorithm(algorithm: Algorithm) -> Algorithm:
+    """Adds ``algorithm`` to the registry (``--algo`` accepts its name from then on)."""
+    if algorithm.name in ALGORITHMS:
+        raise ValueError(f"algorithm {algorithm.name!r} is already registered")
+    ALGORITHMS[algorithm.name] = algorithm
+    return algorithm
+
+
+def get_algorithm(name: str) -> Algorithm:
+    """The registered algorithm ``name``; a ``KeyError`` lists the registered ones."""
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise KeyError(f"--algo must be one of {', '.join(ALGORITHMS)}; got {name!r}") from None
+
+
+def _pebc(bc_target: str, rl: bool, alpha: Callable[[TrainConfig], float]):
+    def make(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary) -> PEBCLoss:
+        loss = PEBCLoss(network, alpha=alpha(cfg), bc_target=bc_target,
+                        actor_objective=cfg.actor_objective if rl else None)
+        loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+        return loss
+
+    return make
+
+
+def _cql(fix_target: bool):
+    def make(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary):
+        return make_discrete_cql_loss(network, len(vocabulary), cql_weight=cfg.cql_weight, fix_target=fix_target,
+                                      gamma=cfg.gamma)
+
+    return make
+
+
+def _iql(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary):
+    return make_discrete_iql_loss(network, temperature=cfg.iql_temperature, expectile=cfg.iql_expectile,
+                                  gamma=cfg.gamma)
+
+
+def _imitation(regression: bool):
+    return lambda cfg, network, vocabulary: ImitationLoss(network, regression=regression)
+
+
+_RL_KEYS = ("loss_critic", "loss_actor", "loss_bc")
+for _algorithm in (
+    Algorithm("pebc", _pebc("pseudo_expert", True, lambda cfg: cfg.alpha), _RL_KEYS, uses_ramp=True,
+              description="RL + BC toward the pseudo-expert action (the paper's method)"),
+    Algorithm("expert_bc", _pebc("pseudo_expert", False, lambda cfg: 1.0), ("loss_bc",),
+              description="BC toward the pseudo-expert action only"),
+    Algorithm("std_bc", _pebc("behavior", True, lambda cfg: cfg.alpha), _RL_KEYS, uses_ramp=True,
+              description="RL + BC toward the dataset action (standard BC)"),
+    Algorithm("cql", _cql(True), ("loss_qvalue", "loss_cql"), acting_key="action_value",
+              description="TorchRL DiscreteCQL, TD target from the target network (fixed)"),
+    Algorithm("cql_stock", _cql(False), ("loss_qvalue", "loss_cql"), acting_key="action_value",
+              description="TorchRL DiscreteCQL as shipped (TD target from the online network)"),
+    # IQL's actor is a copy of the network inside the loss: that copy holds the trained weights
+    Algorithm("iql", _iql, ("loss_actor", "loss_qvalue", "loss_value"),
+              acting=lambda loss, network: loss.actor_network.module[0],
+              description="TorchRL DiscreteIQL (actor, Q ensemble and V copies of the network)"),
+    Algorithm("il_cls", _imitation(False), ("loss_il",), has_target=False, needs_dataset=False,
+              description="imitation of the expert logs: classification over the vocabulary"),
+    Algorithm("il_reg", _imitation(True), ("loss_il",), acting_key="waypoints", has_target=False,
+              needs_dataset=False, network="waypoints",
+              description="imitation of the expert logs: waypoint regression, snapped to the vocabulary"),
+):
+    register_algorithm(_algorithm)

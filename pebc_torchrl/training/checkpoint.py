@@ -1,0 +1,144 @@
+"""Self-contained checkpoints: the weights, the config and the vocabulary in one file.
+
+A checkpoint (``checkpoint.pt``, written by :func:`save_checkpoint` through a temporary file and a
+rename) holds ``format``, ``step``, ``config`` (the resolved :class:`TrainConfig` as a dict),
+``vocabulary`` (the prototypes, float32 [K, T, 2]) and ``vocabulary_dt``, ``obs_dim``, ``network`` (the acting
+network's state dict), and for resuming ``loss``, ``optimizer``, ``scheduler`` and ``rng``.
+:func:`load_policy` rebuilds the greedy policy from it alone: the dataset it was trained on may
+be moved or deleted. Files are read with ``weights_only=True`` (a pickle that runs code is
+refused).
+
+Examples:
+    >>> import tempfile, torch
+    >>> from pebc_torchrl import ActionVocabulary
+    >>> from pebc_torchrl.training import load_policy, make_network, resolve_config, save_checkpoint
+    >>> cfg = resolve_config("smoke", algo="il_cls")
+    >>> vocabulary = ActionVocabulary(torch.randn(8, 6, 2))
+    >>> net = make_network(cfg, vocabulary)
+    >>> path = tempfile.mkdtemp() + "/checkpoint.pt"
+    >>> save_checkpoint(path, step=0, config=cfg, vocabulary=vocabulary, network=net.state_dict())
+    >>> policy, vocab, config = load_policy(path)
+    >>> len(vocab), config.algo, policy.out_keys
+    (8, 'il_cls', ['action'])
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import pickle
+import zipfile
+from pathlib import Path
+from typing import NamedTuple
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+
+from pebc_torchrl.envs.observation import OBSERVATION_DIM
+from pebc_torchrl.evaluation import GreedyPolicy
+from pebc_torchrl.training.algorithms import get_algorithm
+from pebc_torchrl.training.config import TrainConfig
+from pebc_torchrl.training.imitation import SnappedPlanner
+from pebc_torchrl.training.networks import make_network
+from pebc_torchrl.vocabulary import ActionVocabulary
+
+__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "LoadedPolicy", "load_checkpoint", "load_policy", "make_policy",
+           "save_checkpoint"]
+
+CHECKPOINT_FORMAT = 2  # 1: the checkpoints of version 0.1, without the vocabulary
+_POLICY_KEYS = ("format", "config", "vocabulary", "network")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that is missing, corrupt, foreign or of an older format."""
+
+
+class LoadedPolicy(NamedTuple):
+    """What :func:`load_policy` returns."""
+
+    policy: TensorDictModuleBase
+    vocabulary: ActionVocabulary
+    config: TrainConfig
+
+
+def save_checkpoint(path: str | os.PathLike, *, step: int, config: TrainConfig, vocabulary: ActionVocabulary,
+                    network: dict, obs_dim: int = OBSERVATION_DIM, **state) -> None:
+    """Writes a checkpoint atomically (a temporary file in the same folder, then a rename)."""
+    path = Path(path)
+    payload = {"format": CHECKPOINT_FORMAT, "step": step, "config": dataclasses.asdict(config),
+               "vocabulary": vocabulary.prototypes.detach().cpu().clone(), "vocabulary_dt": float(vocabulary.dt),
+               "obs_dim": obs_dim,
+               "network": network, **state}
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLICY_KEYS) -> dict:
+    """Reads a checkpoint; a missing, corrupt, foreign or old file raises a one-line :class:`CheckpointError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        if "weights_only" in str(err) or "Unsupported global" in str(err):
+            raise CheckpointError(f"{path}: refused, it holds objects other than tensors and plain data "
+                                  f"(loading it could run code): {first}") from None
+        raise CheckpointError(f"{path}: not a readable checkpoint (corrupt or truncated): {first}") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(f"{path}: not a readable checkpoint (corrupt or truncated): {first}") from None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: not a pebc_torchrl checkpoint (holds a {type(state).__name__})")
+    missing = [key for key in required if key not in state]
+    if missing:
+        old = "format" in missing and "network" in state and "config" in state
+        hint = (" (a checkpoint of pebc_torchrl 0.1, which did not store its vocabulary: retrain, or rebuild it "
+                "with the dataset it was trained on)") if old else " (not a pebc_torchrl training checkpoint)"
+        raise CheckpointError(f"{path}: missing {', '.join(missing)}{hint}")
+    if state["format"] != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: checkpoint format {state['format']!r}, this version reads "
+                              f"{CHECKPOINT_FORMAT}")
+    return state
+
+
+def config_of(state: dict, path: str | os.PathLike = "checkpoint") -> TrainConfig:
+    """The :class:`TrainConfig` stored in a checkpoint (unknown or missing fields are named)."""
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = set(state["config"]) - known
+    if unknown:
+        raise CheckpointError(f"{path}: config fields this version does not know: {', '.join(sorted(unknown))}")
+    return TrainConfig(**state["config"])
+
+
+def make_policy(cfg: TrainConfig, acting: TensorDictModuleBase, vocabulary: ActionVocabulary):
+    """The greedy policy evaluated in closed loop: argmax of the algorithm's acting head, or snapped waypoints."""
+    key = get_algorithm(cfg.algo).acting_key
+    if key == "waypoints":
+        return SnappedPlanner(acting, vocabulary)
+    return GreedyPolicy(acting, logits_key=key)
+
+
+def load_policy(path: str | os.PathLike, map_location="cpu") -> LoadedPolicy:
+    """``(policy, vocabulary, config)`` from a checkpoint alone (the network in eval mode)."""
+    state = load_checkpoint(path, map_location)
+    cfg = config_of(state, path)
+    vocabulary = ActionVocabulary(state["vocabulary"], dt=float(state.get("vocabulary_dt", 0.5)))
+    network = make_network(cfg, vocabulary, obs_dim=int(state.get("obs_dim", OBSERVATION_DIM)))
+    try:
+        network.load_state_dict(state["network"])
+    except RuntimeError as err:
+        raise CheckpointError(f"{path}: its weights do not fit the network its config describes: "
+                              f"{str(err).splitlines()[0]}") from None
+    return LoadedPolicy(make_policy(cfg, network.eval(), vocabulary), vocabulary, cfg)
+
+
+def load_network_weights(network: torch.nn.Module, path: str | os.PathLike) -> None:
+    """Loads a checkpoint's acting network (e.g. an il_cls run, for ``--init``) into ``network``."""
+    state = load_checkpoint(path, required=("network",))
+    try:
+        network.load_state_dict(state["network"])
+    except RuntimeError as err:
+        raise CheckpointError(f"{path}: its network does not fit this one (a different K or size?): "
+                              f"{str(err).splitlines()[0]}") from None

@@ -1,0 +1,152 @@
+"""The training config, its presets and its documented ranges.
+
+Examples:
+    >>> cfg = resolve_config("smoke", algo="pebc", dataset="data/ds")
+    >>> cfg.steps, cfg.network, cfg.batch_size
+    (20, 'mlp_prototype', 32)
+    >>> resolve_config("toy", steps=0)
+    Traceback (most recent call last):
+    ...
+    pebc_torchrl.cli.ConfigError: --steps must be >= 1, got 0
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal
+
+from pebc_torchrl.cli import ConfigError, bounded, choice_field, validate
+
+__all__ = ["PRESETS", "TrainConfig", "resolve_config", "run_fields"]
+
+
+def _algorithm_names() -> tuple[str, ...]:
+    from pebc_torchrl.training.algorithms import ALGORITHMS
+
+    return tuple(ALGORITHMS)
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run computes from, saved as ``config.json`` beside its checkpoint."""
+
+    algo: str = choice_field("pebc", _algorithm_names)
+    """one of pebc, expert_bc, std_bc, cql, cql_stock, iql, il_cls, il_reg (see the algorithm registry)"""
+    dataset: str = ""
+    """offline dataset directory (recipes/build_dataset.py); not needed by il_cls / il_reg"""
+    preset: Literal["smoke", "toy", "paper"] = "toy"
+    """smoke (seconds), toy (minutes on 2 CPU cores) or paper (the paper's hyperparameters)"""
+    init: str = ""
+    """checkpoint of an IL run (il_cls) to start from, as the paper does"""
+    out: str = "runs"
+    """parent directory of the run directory"""
+    run_name: str = ""
+    """run directory name; default {env}__{algo}__{seed}__{time}"""
+    resume: str = ""
+    """run directory to continue from its last checkpoint"""
+    seed: int = bounded(0, ge=0)
+    """seed of the network, the sampling and the held-out split"""
+    steps: int = bounded(3000, ge=1)
+    """gradient updates"""
+    batch_size: int = bounded(128, ge=1)
+    """transitions per update (per process under DDP)"""
+    lr: float = bounded(3e-4, gt=0)
+    """AdamW learning rate"""
+    weight_decay: float = bounded(0.01, ge=0)
+    """AdamW weight decay"""
+    cosine: bool = True
+    """cosine learning-rate decay over the run"""
+    grad_clip: float = bounded(10.0, ge=0)
+    """max gradient norm (0: no clipping)"""
+    gamma: float = bounded(0.9, ge=0, lt=1)
+    """discount"""
+    alpha: float = bounded(0.1, ge=0)
+    """BC weight relative to the RL term"""
+    tau: float = bounded(5e-3, gt=0, le=1)
+    """target-network EMA rate"""
+    actor_objective: Literal["expected", "sampled"] = "expected"
+    """expected (exact over the vocabulary) or sampled (the paper's single-sample form)"""
+    ramp: bool = True
+    """use the exponential actor-weight ramp (pebc, std_bc)"""
+    ramp_base: float = bounded(10.0, gt=0)
+    """w_base"""
+    ramp_max: float = bounded(1.0, gt=0)
+    """w_max"""
+    ramp_init: float = bounded(1e-2, gt=0)
+    """w_init"""
+    ramp_rho: float = bounded(1.005, gt=0)
+    """rho, growth per update"""
+    w_imitation: float = bounded(0.1, ge=0)
+    """weight of the imitation reward when the dataset is labelled on the fly"""
+    c_event: float = bounded(-10.0, le=0)
+    """event cost when the dataset is labelled on the fly"""
+    cql_weight: float = bounded(1.0, ge=0)
+    """weight of the CQL regulariser"""
+    iql_temperature: float = bounded(3.0, gt=0)
+    """IQL inverse temperature"""
+    iql_expectile: float = bounded(0.7, gt=0, lt=1)
+    """IQL expectile"""
+    num_actions: int = bounded(0, ge=0)
+    """expected vocabulary size K (0: the dataset's)"""
+    network: Literal["action_query", "mlp_prototype", "mlp"] = "action_query"
+    """action_query (the paper's head), mlp_prototype (MLP trunk, trajectory-embedding heads) or mlp"""
+    embed_dim: int = bounded(32, ge=1)
+    """token / query width of the action-query network"""
+    hidden_dim: int = bounded(64, ge=1)
+    """MLP width"""
+    num_layers: int = bounded(1, ge=1)
+    """cross-attention blocks"""
+    heldout: float = bounded(0.05, ge=0, lt=1)
+    """share of rollouts held out for offline diagnostics"""
+    eval_every: int = bounded(1000, ge=0)
+    """closed-loop evaluation period in updates (0: only at the end)"""
+    final_eval: bool = True
+    """evaluate in closed loop after the last update"""
+    eval_runs: int = bounded(3, ge=1)
+    """runs per safety template"""
+    eval_scenes: int = bounded(0, ge=0)
+    """general scenes / safety templates evaluated (0: all: 128 and 20)"""
+    log_every: int = bounded(50, ge=1)
+    """logging period in updates"""
+    checkpoint_every: int = bounded(500, ge=1)
+    """checkpoint period in updates"""
+    logger: Literal["csv", "tensorboard", "wandb"] = "csv"
+    """csv, tensorboard or wandb (offline)"""
+    stop_after: int = bounded(0, ge=0)
+    """stop after this many updates of this invocation (simulates an interruption; 0: never)"""
+    device: str = "cpu"
+    """cpu or cuda"""
+
+
+PRESETS: dict[str, dict] = {
+    # smoke and toy train an MLP trunk with trajectory-embedding heads: the action-query network
+    # costs ~100x more per update, too much for minutes on 2 CPU cores; paper keeps the paper's head.
+    "smoke": dict(steps=20, batch_size=32, eval_every=0, eval_runs=1, eval_scenes=2, log_every=5,
+                  checkpoint_every=10, network="mlp_prototype", hidden_dim=32, heldout=0.1),
+    "toy": dict(network="mlp_prototype"),
+    "paper": dict(gamma=0.9, alpha=0.1, w_imitation=0.1, c_event=-10.0, lr=3e-5, weight_decay=0.01, cosine=True,
+                  tau=1e-4, ramp_base=10.0, ramp_max=1.0, ramp_init=1e-4, ramp_rho=1.0004, num_actions=4096,
+                  steps=114_000, batch_size=8, eval_every=10_000, eval_runs=10, checkpoint_every=2000),
+}
+
+#: Fields that say where and how a run executes, not what it computes (a study's cache key leaves them out).
+EXECUTION_FIELDS = ("out", "run_name", "resume", "stop_after")
+
+
+def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
+    """The preset's values, then ``overrides``; raises :class:`ConfigError` for a value out of range."""
+    if preset not in PRESETS:
+        raise ConfigError(f"--preset must be one of {', '.join(PRESETS)}; got {preset!r}")
+    cfg = TrainConfig(**{**PRESETS[preset], "preset": preset, **overrides})
+    errors = validate(cfg)
+    if errors:
+        raise ConfigError("; ".join(errors))
+    return cfg
+
+
+def run_fields(cfg: TrainConfig) -> dict:
+    """The config as a dict without its execution fields: what a run's result depends on."""
+    values = dataclasses.asdict(cfg)
+    for key in EXECUTION_FIELDS:
+        values.pop(key)
+    return values

@@ -1,0 +1,337 @@
+"""The training loop: data, network, objective, updates, logging, closed-loop evaluation, checkpoints.
+
+:func:`train` runs one configuration of any registered algorithm, on one process or under
+``torchrun`` (DDP: gloo on CPU, nccl on GPU; gradients averaged with one bucketed all-reduce per
+update). A run directory holds ``config.json``, ``checkpoint.pt`` (self-contained, see
+:mod:`pebc_torchrl.training.checkpoint`), ``metrics.json`` and ``logs/``. A killed run continues
+with ``resume=<run dir>`` and gives weights bit-identical to an uninterrupted run.
+
+Implementation notes against the paper:
+
+1. The RL actor term is the negative of the paper's (+) term: the loss is minimised.
+2. Exact expectations over the vocabulary by default (``actor_objective="sampled"`` for the paper's form).
+3. ``init`` loads the network weights before the loss exists, so the EMA target starts as a copy.
+4. The ramp scales the whole actor loss (RL + alpha BC); expert BC trains with a constant weight of 1.
+
+Examples:
+    >>> import tempfile
+    >>> from pebc_torchrl.training import resolve_config, train
+    >>> cfg = resolve_config("smoke", algo="il_cls", steps=3, final_eval=False, num_actions=16,
+    ...                      out=tempfile.mkdtemp(), run_name="il")
+    >>> result = train(cfg, progress=False)  # doctest: +ELLIPSIS
+    run directory: ...
+    >>> result.step, sorted(p.name for p in result.run_dir.iterdir())
+    (3, ['checkpoint.pt', 'config.json', 'logs', 'metrics.json'])
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import random
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import SoftUpdate
+from torchrl.record.loggers import get_logger
+
+from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
+from pebc_torchrl.envs import build_suite, default_vocabulary
+from pebc_torchrl.evaluation import evaluate
+from pebc_torchrl.objectives import ActorWeightRamp
+from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
+from pebc_torchrl.training.algorithms import get_algorithm
+from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
+from pebc_torchrl.training.config import TrainConfig
+from pebc_torchrl.training.networks import make_network
+from pebc_torchrl.training.progress import progress_bar
+from pebc_torchrl.vocabulary import ActionVocabulary
+
+__all__ = ["RunDirectoryError", "TrainResult", "closed_loop_metrics", "train"]
+
+
+class RunDirectoryError(ValueError):
+    """A run directory that would be silently reused (exists without ``resume``) or cannot be resumed."""
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns: the run directory, the last step and the last metrics."""
+
+    run_dir: Path
+    step: int
+    metrics: dict[str, float]
+
+
+# ---------------------------------------------------------------------------------------------- state
+def _rng_state(generator: torch.Generator) -> dict:
+    return {"torch": torch.get_rng_state(), "buffer": generator.get_state(), "python": random.getstate()}
+
+
+def _set_rng_state(state: dict, generator: torch.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    generator.set_state(state["buffer"])
+    random.setstate(state["python"])
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size), initialising the process group under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def _all_reduce_mean(grads: list[torch.Tensor], world: int) -> None:
+    """Averages the gradients over ranks with one collective (one flat bucket)."""
+    flat = torch.cat([g.flatten() for g in grads])
+    dist.all_reduce(flat)
+    flat /= world
+    offset = 0
+    for g in grads:
+        g.copy_(flat[offset:offset + g.numel()].view_as(g))
+        offset += g.numel()
+
+
+# ---------------------------------------------------------------------------------------------- data
+def _data_source(cfg: TrainConfig, rank: int):
+    """(vocabulary, train buffer, fixed held-out batch or None, the buffer's generator)."""
+    generator = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
+    if not get_algorithm(cfg.algo).needs_dataset:
+        vocabulary = OfflineDataset.load(cfg.dataset).vocabulary if cfg.dataset else \
+            default_vocabulary(cfg.num_actions or 256)
+        states = expert_states(build_suite("train"), horizon=vocabulary.horizon)
+        states["target"] = vocabulary.nearest(states["expert_traj"])
+        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
+                                        generator=generator)
+        buffer.extend(states)
+        return vocabulary, buffer, None, generator
+    dataset = OfflineDataset.load(cfg.dataset)
+    vocabulary = dataset.vocabulary
+    if cfg.num_actions and cfg.num_actions != len(vocabulary):
+        raise DatasetError(f"{cfg.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
+                           f"K={cfg.num_actions} (--num-actions, or the preset).")
+    transforms = []
+    if not dataset.labelled:  # label each batch on the fly
+        transforms = [PseudoExpertTransform(dataset.pseudo_expert()),
+                      RewardTransform(vocabulary, w_imitation=cfg.w_imitation, c_collision=cfg.c_event,
+                                      c_off_road=cfg.c_event, c_off_route=cfg.c_event)]
+    train_rows, heldout_rows = dataset.split(cfg.heldout, seed=cfg.seed)
+    buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms)
+    buffer.set_rng(generator)
+    heldout = None
+    if heldout_rows.numel():
+        heldout = dataset.transitions[heldout_rows[:2048]]
+        for transform in transforms:
+            heldout = transform(heldout)
+    return vocabulary, buffer, heldout, generator
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
+@torch.no_grad()
+def _diagnostics(loss, policy, heldout: TensorDict | None) -> dict[str, float]:
+    """Offline diagnostics on held-out rollouts: the loss's own detached outputs, action agreement."""
+    if heldout is None:
+        return {}
+    out = loss(heldout.clone())
+    metrics = {f"heldout/{k}": float(v.mean()) for k, v in out.items()}
+    action = policy(heldout.select(*policy.in_keys).clone())["action"]
+    metrics["heldout/agree_pseudo_expert"] = float((action == heldout["pseudo_expert_action"]).float().mean())
+    metrics["heldout/agree_behavior"] = float((action == heldout["action"]).float().mean())
+    return metrics
+
+
+def closed_loop_metrics(cfg: TrainConfig, policy, vocabulary: ActionVocabulary) -> dict[str, float]:
+    """The closed-loop evaluation hook: ``eval/<suite>/<metric>`` and ``eval/SRC``, ``eval/JSR``."""
+    scenes = cfg.eval_scenes or None
+    suites = [build_suite("general", num_scenes=scenes), build_suite("safety", num_scenes=scenes, runs=cfg.eval_runs)]
+    result = evaluate(policy, vocabulary=vocabulary, suites=suites)
+    return {f"eval/{suite}/{k}" if suite != "summary" else f"eval/{k}": v
+            for suite, values in result.metrics.items() for k, v in values.items()}
+
+
+# ---------------------------------------------------------------------------------------------- run directory
+def _run_dir(cfg: TrainConfig) -> Path:
+    if cfg.resume:
+        run_dir = Path(cfg.resume)
+        if not (run_dir / "config.json").is_file():
+            raise RunDirectoryError(f"--resume {run_dir}: not a run directory (no config.json)")
+        return run_dir
+    run_dir = Path(cfg.out) / (cfg.run_name or f"ToyDriving__{cfg.algo}__{cfg.seed}__{int(time.time())}")
+    if run_dir.exists():
+        raise RunDirectoryError(f"run directory {run_dir} exists: choose another --run-name, or continue it "
+                                f"with --resume {run_dir}")
+    return run_dir
+
+
+def _trim_logs(run_dir: Path, step: int) -> None:
+    """Drops the CSV rows logged after ``step`` (the checkpoint a resumed run continues from)."""
+    for path in (run_dir / "logs" / "scalars").rglob("*.csv"):
+        lines = path.read_text().splitlines(keepends=True)
+        kept = [line for line in lines if line.strip() and int(float(line.split(",", 1)[0])) <= step]
+        if len(kept) != len(lines):
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text("".join(kept))
+            os.replace(tmp, path)
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2))
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------------------- the loop
+def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
+    """Trains ``cfg`` (a resolved :class:`TrainConfig`) and returns its run directory and last metrics.
+
+    Refuses (:class:`RunDirectoryError`) to reuse an existing run directory unless ``cfg.resume``
+    names it; resuming a finished run changes nothing and returns its saved metrics. A run that
+    fails before its first checkpoint leaves no run directory behind.
+    """
+    algorithm = get_algorithm(cfg.algo)
+    if algorithm.needs_dataset and not cfg.dataset:
+        raise DatasetError(f"--algo {cfg.algo} trains on an offline dataset: pass --dataset DIR")
+    rank, world = _distributed()
+    device = torch.device(cfg.device)
+    run_dir = _run_dir(cfg)
+    checkpoint_path = run_dir / "checkpoint.pt"
+    state = load_checkpoint(checkpoint_path, device, required=("step", "loss", "optimizer", "scheduler", "rng")) \
+        if cfg.resume and checkpoint_path.exists() else None
+    if state is not None and state["step"] >= cfg.steps:
+        metrics_file = run_dir / "metrics.json"
+        saved = json.loads(metrics_file.read_text()) if metrics_file.exists() else {"step": state["step"]}
+        if rank == 0:
+            print(f"{run_dir}: finished at step {state['step']}; nothing to do")
+        return TrainResult(run_dir, int(state["step"]), {k: v for k, v in saved.items() if k != "step"})
+
+    # ---- assembly: everything that can fail on bad input happens before the run directory exists
+    vocabulary, buffer, heldout, generator = _data_source(cfg, rank)
+    network = make_network(cfg, vocabulary).to(device)
+    if cfg.init:
+        load_network_weights(network, cfg.init)  # before the loss: the EMA target starts as this copy
+    loss = algorithm.make_loss(cfg, network, vocabulary).to(device)
+    acting = algorithm.acting(loss, network)
+    policy = make_policy(cfg, acting, vocabulary)
+    updater = SoftUpdate(loss, tau=cfg.tau) if algorithm.has_target else None
+    ramp = None
+    if cfg.ramp and algorithm.uses_ramp:
+        ramp = ActorWeightRamp(loss, w_base=cfg.ramp_base, w_max=cfg.ramp_max, w_init=cfg.ramp_init, rho=cfg.ramp_rho)
+    params = list(loss.parameters())
+    if world > 1:  # every rank starts from rank 0's weights
+        for p in params:
+            dist.broadcast(p.data, 0)
+        if updater is not None:
+            updater.init_()
+    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.steps) if cfg.cosine else \
+        torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
+    step = 0
+    if state is not None:
+        loss.load_state_dict(state["loss"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        _set_rng_state(state["rng"][rank] if isinstance(state["rng"], list) else state["rng"], generator)
+        step = int(state["step"])
+
+    created = not run_dir.exists()
+    if rank == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        _write_json(run_dir / "config.json", dataclasses.asdict(cfg))
+        if state is not None:
+            _trim_logs(run_dir, step)
+    try:
+        return _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, vocabulary, buffer, heldout,
+                     generator, updater, ramp, params, optimizer, scheduler, acting, progress)
+    except BaseException:
+        if rank == 0 and created and not checkpoint_path.exists():
+            shutil.rmtree(run_dir, ignore_errors=True)  # nothing worth keeping: no checkpoint was written
+        raise
+    finally:
+        if world > 1 and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, vocabulary, buffer, heldout, generator,
+          updater, ramp, params, optimizer, scheduler, acting, progress) -> TrainResult:
+    checkpoint_path = run_dir / "checkpoint.pt"
+    logger = get_logger(cfg.logger, logger_name=str(run_dir), experiment_name="logs") if rank == 0 else None
+
+    def checkpoint():
+        rngs = [_rng_state(generator)]
+        if world > 1:
+            rngs = [None] * world
+            dist.all_gather_object(rngs, _rng_state(generator))
+        if rank == 0:
+            save_checkpoint(checkpoint_path, step=step, config=cfg, vocabulary=vocabulary,
+                            network=acting.state_dict(), loss=loss.state_dict(), optimizer=optimizer.state_dict(),
+                            scheduler=scheduler.state_dict(), rng=rngs if world > 1 else rngs[0])
+
+    metrics: dict[str, float] = {}
+    bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not progress)
+    updates_this_run = 0
+    with contextlib.closing(bar):
+        while step < cfg.steps:
+            # ---- the update: sample, loss, backward, (all-reduce), clip, step, EMA target, ramp
+            batch = buffer.sample().to(device)
+            try:
+                out = loss(batch)
+            except ValueError as err:  # the loss's input checks: say where training stopped
+                raise FloatingPointError(f"{err} (term inputs at step {step}; the last good checkpoint is "
+                                         f"{checkpoint_path if checkpoint_path.exists() else 'none'})") from None
+            for key in algorithm.loss_keys:
+                if not torch.isfinite(out[key]).all():
+                    raise FloatingPointError(
+                        f"non-finite {key} = {out[key].item()} at step {step}; the last good checkpoint is "
+                        f"{checkpoint_path if checkpoint_path.exists() else 'none'}.")
+            total = sum(out[key] for key in algorithm.loss_keys)
+            optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            if world > 1:
+                _all_reduce_mean([p.grad for p in params if p.grad is not None], world)
+            if cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+            optimizer.step()
+            scheduler.step()
+            if updater is not None:
+                updater.step()
+            if ramp is not None:
+                ramp.step()
+            step += 1
+            updates_this_run += 1
+            bar.update(1)
+            # ---- logging, evaluation, checkpoints
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                metrics = {f"train/{k}": float(v.detach().mean()) for k, v in out.items()}
+                metrics["train/lr"] = scheduler.get_last_lr()[0]
+                bar.set_postfix({k.split("/")[1]: f"{v:.3g}" for k, v in metrics.items() if "loss_" in k},
+                                refresh=False)
+            if rank == 0 and ((cfg.eval_every and step % cfg.eval_every == 0) or
+                              (cfg.final_eval and step == cfg.steps)):
+                metrics.update(_diagnostics(loss, policy, heldout))
+                metrics.update(closed_loop_metrics(cfg, policy, vocabulary))
+            if logger is not None and (step % cfg.log_every == 0 or step == cfg.steps):
+                for key, value in metrics.items():
+                    logger.log_scalar(key, value, step=step)
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                checkpoint()
+            if cfg.stop_after and updates_this_run >= cfg.stop_after:
+                break
+    if world > 1:
+        flat = torch.cat([p.detach().flatten() for p in params])
+        gathered = [torch.empty_like(flat) for _ in range(world)]
+        dist.all_gather(gathered, flat)
+        metrics["ddp/max_param_diff"] = max(float((g - flat).abs().max()) for g in gathered)
+    if rank == 0:
+        clean = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in metrics.items()}
+        _write_json(run_dir / "metrics.json", {"step": step, **clean})
+        print(f"run directory: {run_dir} (config.json, checkpoint.pt, metrics.json, logs/)")
+    return TrainResult(run_dir, step, metrics)

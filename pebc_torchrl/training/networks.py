@@ -1,0 +1,40 @@
+"""The networks a config builds: an actor-critic over the vocabulary, or a waypoint planner (il_reg).
+
+Examples:
+    >>> import torch
+    >>> from pebc_torchrl import ActionVocabulary
+    >>> from pebc_torchrl.training import make_network, resolve_config
+    >>> vocabulary = ActionVocabulary(torch.randn(8, 6, 2))
+    >>> net = make_network(resolve_config("smoke", algo="pebc", dataset="ds"), vocabulary)
+    >>> net.out_keys
+    ['logits', 'action_value']
+"""
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule
+
+from pebc_torchrl.data.policies import WaypointPlanner
+from pebc_torchrl.envs.observation import OBSERVATION_DIM
+from pebc_torchrl.modules import ActionQueryActorCritic, MLPActorCritic
+from pebc_torchrl.training.config import TrainConfig
+from pebc_torchrl.vocabulary import ActionVocabulary
+
+__all__ = ["make_network"]
+
+
+def make_network(cfg: TrainConfig, vocabulary: ActionVocabulary, obs_dim: int = OBSERVATION_DIM) -> TensorDictModule:
+    """The run's network, initialised from ``cfg.seed``: what the algorithm's ``network`` kind asks for."""
+    from pebc_torchrl.training.algorithms import get_algorithm
+
+    torch.manual_seed(cfg.seed)
+    if get_algorithm(cfg.algo).network == "waypoints":
+        return TensorDictModule(WaypointPlanner(obs_dim, vocabulary.horizon, cfg.hidden_dim * 4),
+                                in_keys=["observation"], out_keys=["waypoints"])
+    if cfg.network in ("mlp", "mlp_prototype"):
+        module = MLPActorCritic(obs_dim, len(vocabulary), hidden_dim=cfg.hidden_dim * 4,
+                                prototypes=vocabulary.prototypes if cfg.network == "mlp_prototype" else None)
+    else:
+        module = ActionQueryActorCritic(obs_dim, vocabulary.prototypes, embed_dim=cfg.embed_dim,
+                                        hidden_dim=cfg.hidden_dim, num_layers=cfg.num_layers)
+    return TensorDictModule(module, in_keys=["observation"], out_keys=["logits", "action_value"])
