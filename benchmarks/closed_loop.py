@@ -23,33 +23,31 @@ configuration, so an interrupted study continues where it stopped and a rerun re
 unchanged. ``--workers`` runs train + evaluate jobs in parallel processes of one torch thread each
 (the networks are small: one thread per run, one run per core). The datasets are collected
 once (data seed 0); seeds vary the training. Each cell: the mean over seeds, its 95%
-stratified-bootstrap interval and the interquartile mean.
+percentile-bootstrap interval over seeds and the interquartile mean (25% trimmed mean).
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
-import dataclasses
 import hashlib
 import json
 import multiprocessing
 import shutil
 import subprocess
-import sys
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-import build_dataset  # noqa: E402
-import evaluate as evaluate_recipe  # noqa: E402
-import train  # noqa: E402
-from bench_utils import command, machine, write_json  # noqa: E402
-from tqdm.auto import tqdm  # noqa: E402
+from bench_utils import command, machine, write_json
 
-from pebc_torchrl.data import OfflineDataset  # noqa: E402
-from pebc_torchrl.envs import build_suite  # noqa: E402
-from pebc_torchrl.evaluation import evaluate, summarize  # noqa: E402
+from pebc_torchrl.cli import bounded, fail, parse
+from pebc_torchrl.data import OfflineDataset
+from pebc_torchrl.data.build import DatasetConfig, build_dataset
+from pebc_torchrl.envs import build_suite
+from pebc_torchrl.evaluation import evaluate, summarize
+from pebc_torchrl.training import (TrainConfig, get_algorithm, load_policy, progress_bar, resolve_config, run_fields,
+                                   train)
 
 DATA = {  # data group -> behaviour mixture
     "*": "vad:0.2=1,vad:0.4=1",
@@ -100,8 +98,8 @@ def dataset(group: str, size: dict, cache: Path, only_cached: bool = False) -> P
         if only_cached:
             raise FileNotFoundError(f"{path}: the {group} dataset of this study size is not in the cache; "
                                     "run benchmarks/closed_loop.py first.")
-        build_dataset.main(build_dataset.Config(mixture=spec["mixture"], sweeps=spec["sweeps"], scenes=spec["scenes"],
-                                                il_steps=spec["il_steps"], out=str(path), cache=str(cache / "il")))
+        build_dataset(DatasetConfig(mixture=spec["mixture"], sweeps=spec["sweeps"], scenes=spec["scenes"],
+                                    il_steps=spec["il_steps"], out=str(path), cache=str(cache / "il")))
     return path
 
 
@@ -126,14 +124,12 @@ def job(algo: str, data: Path | None, seed: int, init: str = "", **overrides) ->
 
 
 def _config(spec: dict, size: dict) -> dict:
-    """The run's whole train.Config (so an override equal to the default hashes like no override)."""
-    steps = size["il_steps"] if spec["algo"].startswith("il_") else size["steps"]
-    cfg = dataclasses.asdict(train.Config(**{
-        **train.PRESETS["toy"], "algo": spec["algo"], "dataset": spec["data"], "seed": spec["seed"], "steps": steps,
-        "eval_every": 0, "final_eval": False, "checkpoint_every": steps, "init": spec["init"], **spec["overrides"]}))
-    for key in ("out", "run_name", "resume", "stop_after"):  # where and how it runs, not what it computes
-        cfg.pop(key)
-    return cfg
+    """The run's whole resolved TrainConfig, without where and how it runs (so an override equal to the
+    default hashes like no override)."""
+    steps = size["steps"] if get_algorithm(spec["algo"]).needs_dataset else size["il_steps"]
+    return run_fields(resolve_config("toy", algo=spec["algo"], dataset=spec["data"], seed=spec["seed"], steps=steps,
+                                     eval_every=0, final_eval=False, checkpoint_every=steps, init=spec["init"],
+                                     **spec["overrides"]))
 
 
 def _result_file(spec: dict, size: dict, cache: Path) -> Path:
@@ -155,8 +151,10 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
     log.parent.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with open(log, "w") as stream, contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
-        train.main(train.Config(**cfg, out=str(run_dir.parent), run_name=key))
-        policy, vocabulary, _ = evaluate_recipe.load_policy(str(run_dir / "checkpoint.pt"))
+        # a run killed before its result was written continues from its last checkpoint
+        resume = str(run_dir) if (run_dir / "config.json").exists() else ""
+        train(TrainConfig(**cfg, out=str(run_dir.parent), run_name=key, resume=resume))
+        policy, vocabulary, _ = load_policy(run_dir / "checkpoint.pt")
         suites = (build_suite("general"), build_suite("safety", runs=size["runs"]))
         metrics = evaluate(policy, vocabulary=vocabulary, suites=suites).metrics
     result = {"config": cfg, "metrics": metrics, "checkpoint": str(run_dir / "checkpoint.pt"),
@@ -191,7 +189,7 @@ def run_all(specs: list[dict], size: dict, cache: Path, executor: Executor | Non
     if pending and only_cached:
         raise FileNotFoundError(f"{len(pending)} {desc} of this study are not in {cache}; "
                                 "run benchmarks/closed_loop.py first.")
-    with tqdm(total=len(pending), desc=desc, disable=not pending) as progress:
+    with progress_bar(total=len(pending), desc=desc, disable=not pending, log_interval=0) as progress:
         if executor is None:
             for indices in pending.values():
                 result = run(specs[indices[0]], size, cache)
@@ -323,34 +321,44 @@ def markdown(tables: dict, chosen: dict, header: list[str]) -> str:
             lines += markdown_table(table, ("general_score",) + COMPACT, chosen.get(section, {}).get("label"))
         else:
             lines += markdown_table(table, COMPACT)
-    lines.append("\nEach cell: mean over seeds [95% stratified-bootstrap interval] (interquartile mean). "
+    lines.append("\nEach cell: mean over seeds [95% percentile-bootstrap interval over seeds] (interquartile mean, "
+                 "the 25% trimmed mean). "
                  "general_score = RC_gen (1 - CR_gen), the tuning criterion.")
     return "\n".join(lines)
 
 
+@dataclass
+class StudyConfig:
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
+    """training seeds of the main table"""
+    ablation_seeds: list[int] | None = None
+    """seeds of the ablations and the tuning sweep (default: the first three --seeds)"""
+    quick: bool = False
+    """the quick sizes (<= 15 min on 2 CPU cores) instead of the full study"""
+    parts: list[Literal["main", "ablations", "tuning"]] = field(default_factory=lambda: list(PARTS))
+    """parts of the study to run"""
+    workers: int = bounded(2, ge=1)
+    """parallel runs (1: in this process)"""
+    cache: str = "benchmarks/cache/closed_loop"
+    """cache of datasets, runs and results (a rerun recomputes nothing cached)"""
+    out: str | None = None
+    """prefix of the .json/.md/.png files (default benchmarks/results/closed_loop, or closed_loop_quick)"""
+    rows: list[str] | None = None
+    """only these main-table rows"""
+    plots: bool = True
+    """draw the study's figures"""
+    size: str = ""
+    """JSON overrides of the study sizes (for tests)"""
+
+
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    parser.add_argument("--ablation-seeds", type=int, nargs="+", default=None,
-                        help="seeds of the ablations and the tuning sweep (default: the first three --seeds)")
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
-    parser.add_argument("--workers", type=int, default=2, help="parallel runs (1: in this process)")
-    parser.add_argument("--cache", default="benchmarks/cache/closed_loop")
-    parser.add_argument("--out", default=None, help="prefix of the .json/.md/.png files "
-                        "(default benchmarks/results/closed_loop, or closed_loop_quick with --quick)")
-    parser.add_argument("--rows", nargs="+", default=None, help="only these main-table rows")
-    parser.add_argument("--no-plots", action="store_true")
-    parser.add_argument("--size", default=None, help=argparse.SUPPRESS)  # JSON overrides of the sizes, for tests
-    args = parser.parse_args(argv)
+    args = parse(StudyConfig, argv, description=__doc__)
     size = dict(SIZES["quick" if args.quick else "full"], **(json.loads(args.size) if args.size else {}))
     args.out = args.out or ("benchmarks/results/closed_loop_quick" if args.quick else "benchmarks/results/closed_loop")
     ablation_seeds = args.ablation_seeds or args.seeds[:3]
     unknown = set(args.rows or ()) - {name for name, *_ in MAIN}
     if unknown:
-        parser.error(f"unknown --rows {sorted(unknown)}; choose from {[name for name, *_ in MAIN]}")
-    if args.workers < 1:
-        parser.error(f"--workers must be >= 1, got {args.workers}")
+        fail(f"unknown --rows {sorted(unknown)}; choose from {[name for name, *_ in MAIN]}", 2)
     start = time.perf_counter()
     cache = Path(args.cache)
     with contextlib.ExitStack() as stack:
@@ -376,7 +384,7 @@ def main(argv=None) -> dict:
                "chosen": outcome["chosen"]}
     write_json(f"{args.out}.json", payload)
     Path(f"{args.out}.md").write_text(text + "\n")
-    if not args.no_plots and "main" in tables:
+    if args.plots and "main" in tables:
         from study_plots import plot_study
 
         plot_study(payload, args.out)

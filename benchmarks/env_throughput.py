@@ -15,13 +15,15 @@
 """
 from __future__ import annotations
 
-import argparse
 import time
+from dataclasses import dataclass, field
 
 import torch
 from tensordict.nn import TensorDictModule
 
 from bench_utils import command, machine, print_header, write_json
+
+from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl import MLPActorCritic
 from pebc_torchrl.envs import OBSERVATION_DIM, ToyDrivingEnv, build_suite, default_vocabulary
 from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
@@ -102,14 +104,22 @@ def print_tables(rows: list[dict]) -> None:
                   f"{r['mean_episode_s']:.1f} s of driving each): {r['seconds']:.2f} s")
 
 
-def main() -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 256, 1024])
-    parser.add_argument("--steps", type=int, default=40)
-    parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--out", default=None)
-    args = parser.parse_args()
+@dataclass
+class EnvBenchConfig:
+    batch_sizes: list[int] = field(default_factory=lambda: [1, 64, 256, 1024])
+    """env batch sizes to time"""
+    steps: int = bounded(40, ge=1)
+    """decisions per timing"""
+    repeats: int = bounded(2, ge=1)
+    """evaluation timings (the best counts)"""
+    quick: bool = False
+    """10 decisions, 1 repeat"""
+    out: str | None = None
+    """write the rows as JSON to this file"""
+
+
+def main(argv=None) -> list[dict]:
+    args = parse(EnvBenchConfig, argv, description=__doc__)
     if args.quick:
         args.steps, args.repeats = 10, 1
     vocab = default_vocabulary()

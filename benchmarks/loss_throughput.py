@@ -15,10 +15,8 @@ network costs nothing (precomputed logits and Q), over the full PEBC update.
 """
 from __future__ import annotations
 
-import argparse
 import copy
 import statistics
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -29,6 +27,8 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from bench_utils import print_header, write_json
+
+from pebc_torchrl.cli import parse
 from pebc_torchrl import (
     ActionQueryActorCritic,
     ActorWeightRamp,
@@ -64,24 +64,13 @@ class Config:
     """write the rows as JSON to this file"""
     seed: int = 0
     """random seed of networks and data"""
+    quick: bool = False
+    """a run of under a minute on 2 cores (eager only, few updates)"""
 
 
-def parse_config() -> Config:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="a run of under a minute on 2 cores")
-    parser.add_argument("--num-actions", type=int, nargs="+", default=[256, 4096])
-    parser.add_argument("--batch-size", type=int, default=256)
-    parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--iters", type=int, default=3)
-    parser.add_argument("--no-compile", action="store_true")
-    parser.add_argument("--devices", nargs="+", default=None)
-    parser.add_argument("--out", default=None)
-    args = parser.parse_args()
-    cfg = Config(num_actions=args.num_actions, batch_size=args.batch_size, rounds=args.rounds,
-                 iters=args.iters, compile=not args.no_compile, out=args.out)
-    if args.devices:
-        cfg.devices = args.devices
-    if args.quick:
+def parse_config(argv=None) -> Config:
+    cfg = parse(Config, argv, description=__doc__)
+    if cfg.quick:
         # Under a minute on 2 CPU cores: eager only, few updates, and a smaller batch at K=4096
         # (one eager update there takes seconds on a CPU); the table says which batch was used.
         cfg.rounds, cfg.iters, cfg.warmup, cfg.compile = 3, 1, 1, False
@@ -323,4 +312,4 @@ def print_table(rows: list[dict], notes: list[str]) -> None:
 
 if __name__ == "__main__":
     config = parse_config()
-    main(config, quick="--quick" in sys.argv)
+    main(config, quick=config.quick)

@@ -26,17 +26,20 @@ vocabulary's real input.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
+from typing import Literal
 
 import torch
 
 from bench_utils import command, machine, print_header, write_json
+
+from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl import ActionVocabulary, PseudoExpert
 
 PAPER_ROLLOUT_LENGTH = {"vad:0.2": 11.3, "random": 7.6}  # frames, the paper's data section
@@ -265,27 +268,49 @@ def print_tables(rows: list[dict]) -> None:
 
 
 
-def main() -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sections", nargs="+", default=["vocabulary", "labelling", "collection", "sampling"])
-    parser.add_argument("--collect-mixture", default="vad:0.2,vad:0.4,random")
-    parser.add_argument("--collect-scenes", type=int, default=128)
-    parser.add_argument("--il-steps", type=int, default=3000)
-    parser.add_argument("--dataset-size", type=int, default=1_000_000)
-    parser.add_argument("--sample-batches", type=int, default=400)
-    parser.add_argument("--scratch", default=None, help="directory for the temporary sampling dataset")
-    parser.add_argument("--num-actions", type=int, nargs="+", default=[256, 4096])
-    parser.add_argument("--num-trajectories", type=int, default=60_000)
-    parser.add_argument("--batch", type=int, default=65_536)
-    parser.add_argument("--scenes", type=int, default=512)
-    parser.add_argument("--keyframes", type=int, default=40)
-    parser.add_argument("--max-iter", type=int, default=300)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--stop-vocab", action="store_true", help="label with stop-prototype vocabularies")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--quick", action="store_true", help="smaller sizes, under a minute")
-    parser.add_argument("--out", default=None)
-    cfg = parser.parse_args()
+@dataclass
+class PipelineConfig:
+    sections: list[Literal["vocabulary", "labelling", "collection", "sampling"]] = field(
+        default_factory=lambda: ["vocabulary", "labelling", "collection", "sampling"])
+    """what to time"""
+    collect_mixture: str = "vad:0.2,vad:0.4,random"
+    """behaviour mixture of the collection timing"""
+    collect_scenes: int = bounded(128, ge=1)
+    """train scenes collected"""
+    il_steps: int = bounded(3000, ge=1)
+    """updates of the IL planner the collection uses"""
+    dataset_size: int = bounded(1_000_000, ge=1)
+    """transitions of the on-disk dataset the sampling timing reads"""
+    sample_batches: int = bounded(400, ge=1)
+    """batches sampled"""
+    scratch: str | None = None
+    """directory for the temporary sampling dataset"""
+    num_actions: list[int] = field(default_factory=lambda: [256, 4096])
+    """vocabulary sizes K"""
+    num_trajectories: int = bounded(60_000, ge=1)
+    """expert futures k-means is fitted to"""
+    batch: int = bounded(65_536, ge=1)
+    """transitions per labelling batch"""
+    scenes: int = bounded(512, ge=1)
+    """synthetic expert logs"""
+    keyframes: int = bounded(40, ge=2)
+    """keyframes per synthetic log"""
+    max_iter: int = bounded(300, ge=1)
+    """k-means iterations"""
+    repeats: int = bounded(3, ge=1)
+    """timings per measurement (the best counts)"""
+    stop_vocab: bool = False
+    """label with stop-prototype vocabularies"""
+    seed: int = 0
+    """random seed"""
+    quick: bool = False
+    """smaller sizes, under a minute"""
+    out: str | None = None
+    """write the rows as JSON to this file"""
+
+
+def main(argv=None) -> list[dict]:
+    cfg = parse(PipelineConfig, argv, description=__doc__)
     if cfg.quick:
         cfg.num_trajectories, cfg.batch, cfg.repeats, cfg.max_iter = 10_000, 16_384, 1, 50
         cfg.num_actions = [256, 1024]

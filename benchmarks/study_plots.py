@@ -14,8 +14,7 @@ import math
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-from plot import plt, save_figure  # noqa: E402  (plot selects the Agg backend)
+from pebc_torchrl.evaluation.plots import plt, save_figure  # selects the Agg backend
 
 GROUP_COLOURS = {None: "tab:gray", "*": "tab:blue", "†": "tab:orange", "σ0.2": "tab:green",
                  "σ0.2+σ0.4+random": "tab:purple"}

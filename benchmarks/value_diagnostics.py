@@ -17,23 +17,20 @@ states, and reports (means over states, then over seeds):
 """
 from __future__ import annotations
 
-import argparse
 import functools
 import json
-import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import closed_loop
 import torch
+from bench_utils import command, machine, write_json
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-import closed_loop  # noqa: E402
-import evaluate as evaluate_recipe  # noqa: E402
-from bench_utils import command, machine, write_json  # noqa: E402
+from pebc_torchrl.cli import bounded, parse
+from pebc_torchrl.data import OfflineDataset
+from pebc_torchrl.evaluation import summarize
+from pebc_torchrl.training import get_algorithm, load_policy
 
-from pebc_torchrl.data import OfflineDataset  # noqa: E402
-from pebc_torchrl.evaluation import summarize  # noqa: E402
-
-CRITIC_ALGOS = ("pebc", "std_bc", "cql", "cql_stock")
 COLUMNS = ("rare", "plan_ratio", "imitation_err", "q_gap")
 
 
@@ -48,15 +45,15 @@ def _states(path: str, states: int, num_actions: int, seed: int = 0):
 
 @torch.no_grad()
 def diagnose(checkpoint: str, states: int) -> dict[str, float]:
-    policy, vocabulary, cfg = evaluate_recipe.load_policy(checkpoint)
+    policy, vocabulary, cfg = load_policy(checkpoint)
     batch, counts, size = _states(cfg.dataset, states, len(vocabulary))
-    if cfg.algo == "il_reg":
+    if get_algorithm(cfg.algo).acting_key == "waypoints":
         greedy = policy(batch.select("observation").clone())["action"]
         values = None
     else:
         out = policy.module(batch.select("observation").clone())
         greedy = out[policy.logits_key].argmax(-1)
-        values = out["action_value"] if cfg.algo in CRITIC_ALGOS else None
+        values = out["action_value"] if get_algorithm(cfg.algo).acting_has_critic else None
     prototypes = vocabulary.prototypes
     expert = batch["pseudo_expert_action"].flatten()
     result = {
@@ -70,15 +67,24 @@ def diagnose(checkpoint: str, states: int) -> dict[str, float]:
     return result
 
 
+@dataclass
+class DiagnosticsConfig:
+    quick: bool = False
+    """the --quick study's runs"""
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
+    """the study's main-table seeds"""
+    cache: str = "benchmarks/cache/closed_loop"
+    """the study's cache"""
+    states: int = bounded(4096, ge=1)
+    """dataset states per run"""
+    out: str | None = None
+    """prefix of the .json/.md files (default benchmarks/results/value_diagnostics[_quick])"""
+    size: str = ""
+    """JSON overrides of the study sizes (for tests)"""
+
+
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="the --quick study's runs")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    parser.add_argument("--cache", default="benchmarks/cache/closed_loop")
-    parser.add_argument("--states", type=int, default=4096)
-    parser.add_argument("--out", default=None)
-    parser.add_argument("--size", default=None, help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
+    args = parse(DiagnosticsConfig, argv, description=__doc__)
     size = dict(closed_loop.SIZES["quick" if args.quick else "full"], **(json.loads(args.size) if args.size else {}))
     out = args.out or f"benchmarks/results/value_diagnostics{'_quick' if args.quick else ''}"
     outcome = closed_loop.study(args.seeds, args.seeds[:3], size, Path(args.cache), None, parts=("main", "tuning"),

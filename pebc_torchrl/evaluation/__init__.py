@@ -2,7 +2,7 @@
 from pebc_torchrl.evaluation.closed_loop import EvaluationResult, GreedyPolicy, evaluate, run_episodes
 from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
 from pebc_torchrl.envs.reference_policies import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy
-from pebc_torchrl.evaluation.statistics import interquartile_mean, stratified_bootstrap_ci, summarize
+from pebc_torchrl.evaluation.statistics import interquartile_mean, percentile_bootstrap_ci, summarize
 
 __all__ = [
     "ConstantVelocityPolicy",
@@ -14,9 +14,9 @@ __all__ = [
     "general_metrics",
     "interquartile_mean",
     "neuroncap_score",
+    "percentile_bootstrap_ci",
     "run_episodes",
     "safety_metrics",
-    "stratified_bootstrap_ci",
     "summarize",
     "summary_metrics",
 ]

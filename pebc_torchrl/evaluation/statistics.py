@@ -1,43 +1,45 @@
-"""Aggregates over seeds: mean, interquartile mean, stratified-bootstrap confidence intervals.
+"""Aggregates over seeds: the mean, the interquartile mean, and percentile-bootstrap intervals.
 
-Following Agarwal et al. 2021 ("Deep RL at the edge of the statistical precipice", rliable):
-scores are [runs, strata] (e.g. seeds x scene categories); a bootstrap replicate resamples the runs
-independently within each stratum, and the interval is the percentile interval of the statistic
-over replicates.
+Following Agarwal et al. 2021 ("Deep RL at the edge of the statistical precipice", rliable): the
+IQM is the 25% trimmed mean (rliable computes it as ``scipy.stats.trim_mean(x, 0.25)``: sort,
+drop ``floor(n / 4)`` values at each end, average the rest), and an interval is the percentile
+interval of the statistic over bootstrap replicates of the runs. Scores are [runs] (one task: a
+plain bootstrap over seeds) or [runs, strata] (e.g. seeds x suite draws): then each replicate
+resamples the runs independently within each stratum, rliable's stratified bootstrap.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["interquartile_mean", "stratified_bootstrap_ci", "summarize"]
+__all__ = ["interquartile_mean", "percentile_bootstrap_ci", "summarize"]
 
 
 def interquartile_mean(values) -> float:
-    """Mean of the middle 50% of the values (the 25%-trimmed mean, as in rliable).
+    """The 25% trimmed mean of all values: drop ``floor(n / 4)`` from each end of the sorted values.
 
     Examples:
         >>> interquartile_mean([0.0, 1.0, 2.0, 3.0, 100.0, -100.0, 4.0, 5.0])
         2.5
+        >>> interquartile_mean([10.0, 1.0, 2.0, 3.0, 4.0])  # n = 5: drop one at each end
+        3.0
     """
     x = np.sort(np.asarray(values, dtype=np.float64).ravel())
-    n = x.size
-    if n == 0:
+    if x.size == 0:
         return float("nan")
-    low, high = n / 4, 3 * n / 4
-    # fractional weights at the quartile boundaries keep the estimator exact for any n
-    weights = np.clip(np.minimum(np.arange(1, n + 1), high) - np.maximum(np.arange(n), low), 0, 1)
-    return float((weights * x).sum() / weights.sum())
+    cut = x.size // 4
+    return float(x[cut:x.size - cut].mean())
 
 
-def stratified_bootstrap_ci(scores, statistic=np.mean, *, confidence: float = 0.95, reps: int = 2000,
+def percentile_bootstrap_ci(scores, statistic=np.mean, *, confidence: float = 0.95, reps: int = 2000,
                             seed: int = 0) -> tuple[float, float]:
-    """Percentile interval of ``statistic`` under resampling of runs within each stratum.
+    """Percentile interval of ``statistic`` over bootstrap replicates of the runs.
 
-    ``scores`` is [runs] or [runs, strata]; ``statistic`` maps a resampled array of the same shape
-    to a number (default: the mean of all entries).
+    ``scores`` is [runs] or [runs, strata]; with strata, runs are resampled within each stratum
+    (a stratified bootstrap). ``statistic`` maps a resampled array of the same shape to a number
+    (default: the mean of all entries).
 
     Examples:
-        >>> low, high = stratified_bootstrap_ci([1.0, 2.0, 3.0, 4.0, 5.0])
+        >>> low, high = percentile_bootstrap_ci([1.0, 2.0, 3.0, 4.0, 5.0])
         >>> 1.0 <= low < 3.0 < high <= 5.0
         True
     """
@@ -56,8 +58,8 @@ def stratified_bootstrap_ci(scores, statistic=np.mean, *, confidence: float = 0.
 
 
 def summarize(scores, *, reps: int = 2000, seed: int = 0) -> dict[str, float]:
-    """Mean, 95% stratified-bootstrap interval of the mean, and IQM of [runs] or [runs, strata] scores."""
+    """Mean, 95% percentile-bootstrap interval of the mean, IQM and run count of [runs] or [runs, strata] scores."""
     x = np.asarray(scores, dtype=np.float64)
-    low, high = stratified_bootstrap_ci(x, reps=reps, seed=seed)
+    low, high = percentile_bootstrap_ci(x, reps=reps, seed=seed)
     return {"mean": float(x.mean()) if x.size else float("nan"), "ci_low": low, "ci_high": high,
             "iqm": interquartile_mean(x), "n": int(x.shape[0]) if x.ndim else 0}

@@ -43,6 +43,7 @@ class Algorithm:
         uses_ramp: the actor-weight ramp applies (when ``config.ramp``).
         needs_dataset: trains on an offline dataset (else on the expert logs).
         network: ``"actor_critic"`` (logits + Q over the vocabulary) or ``"waypoints"``.
+        acting_has_critic: the acting network's ``action_value`` head is trained (diagnostics read it).
         description: one line for ``--help`` and the README.
     """
 
@@ -55,6 +56,7 @@ class Algorithm:
     uses_ramp: bool = False
     needs_dataset: bool = True
     network: Literal["actor_critic", "waypoints"] = "actor_critic"
+    acting_has_critic: bool = True
     description: str = ""
 
 
@@ -108,7 +110,7 @@ _RL_KEYS = ("loss_critic", "loss_actor", "loss_bc")
 for _algorithm in (
     Algorithm("pebc", _pebc("pseudo_expert", True, lambda cfg: cfg.alpha), _RL_KEYS, uses_ramp=True,
               description="RL + BC toward the pseudo-expert action (the paper's method)"),
-    Algorithm("expert_bc", _pebc("pseudo_expert", False, lambda cfg: 1.0), ("loss_bc",),
+    Algorithm("expert_bc", _pebc("pseudo_expert", False, lambda cfg: 1.0), ("loss_bc",), acting_has_critic=False,
               description="BC toward the pseudo-expert action only"),
     Algorithm("std_bc", _pebc("behavior", True, lambda cfg: cfg.alpha), _RL_KEYS, uses_ramp=True,
               description="RL + BC toward the dataset action (standard BC)"),
@@ -118,12 +120,12 @@ for _algorithm in (
               description="TorchRL DiscreteCQL as shipped (TD target from the online network)"),
     # IQL's actor is a copy of the network inside the loss: that copy holds the trained weights
     Algorithm("iql", _iql, ("loss_actor", "loss_qvalue", "loss_value"),
-              acting=lambda loss, network: loss.actor_network.module[0],
+              acting=lambda loss, network: loss.actor_network.module[0], acting_has_critic=False,
               description="TorchRL DiscreteIQL (actor, Q ensemble and V copies of the network)"),
-    Algorithm("il_cls", _imitation(False), ("loss_il",), has_target=False, needs_dataset=False,
+    Algorithm("il_cls", _imitation(False), ("loss_il",), has_target=False, needs_dataset=False, acting_has_critic=False,
               description="imitation of the expert logs: classification over the vocabulary"),
     Algorithm("il_reg", _imitation(True), ("loss_il",), acting_key="waypoints", has_target=False,
-              needs_dataset=False, network="waypoints",
+              needs_dataset=False, network="waypoints", acting_has_critic=False,
               description="imitation of the expert logs: waypoint regression, snapped to the vocabulary"),
 ):
     register_algorithm(_algorithm)

@@ -6,9 +6,9 @@ import sys
 
 import pytest
 
+import render_results  # benchmarks/ is on pytest's pythonpath (setup.cfg)
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import render_results  # noqa: E402
 
 TINY = '{"scenes": 2, "sweeps": 6, "il_steps": 10, "steps": 10, "runs": 1}'
 
@@ -38,6 +38,7 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
     assert json.loads((tmp_path / "study.json").read_text())["tables"]["main"] == table
 
 
+@pytest.mark.slow
 def test_whole_study_ablations_tuning_and_figures(tmp_path):
     study(tmp_path, "--workers", "2")
     payload = json.loads((tmp_path / "study.json").read_text())

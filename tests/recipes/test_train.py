@@ -45,7 +45,7 @@ def test_every_algorithm_runs_in_the_smoke_preset(dataset, tmp_path, algo):
 
 
 def test_resume_gives_the_uninterrupted_result(dataset, tmp_path):
-    common = ("--algo", "pebc", "--steps", "20", "--checkpoint-every", "5", "--final-eval", "false")
+    common = ("--algo", "pebc", "--steps", "20", "--checkpoint-every", "5", "--no-final-eval")
     train(dataset, tmp_path, *common, "--run-name", "full")
     train(dataset, tmp_path, *common, "--run-name", "cut", "--stop-after", "12")  # checkpoint at step 10
     assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["step"] == 10
@@ -59,7 +59,7 @@ def test_resume_gives_the_uninterrupted_result(dataset, tmp_path):
 
 def test_non_finite_loss_stops_with_the_step_and_term(dataset, tmp_path):
     train(dataset, tmp_path, "--algo", "pebc", "--run-name", "nan", "--steps", "20", "--checkpoint-every", "5",
-          "--stop-after", "10", "--final-eval", "false")
+          "--stop-after", "10", "--no-final-eval")
     path = tmp_path / "nan" / "checkpoint.pt"
     state = torch.load(path, weights_only=False)
     key = next(k for k in state["loss"] if k.startswith("network_params") and k.endswith("critic_bias"))
@@ -109,7 +109,7 @@ def test_ddp_two_processes_keep_identical_parameters(dataset, tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
          "--master_port", "29533", str(RECIPES / "train.py"), "--algo", "pebc", "--dataset", str(dataset),
-         "--preset", "smoke", "--steps", "6", "--final-eval", "false", "--out", str(tmp_path), "--run-name", "ddp"],
+         "--preset", "smoke", "--steps", "6", "--no-final-eval", "--out", str(tmp_path), "--run-name", "ddp"],
         capture_output=True, text=True, timeout=600, env=env)
     assert result.returncode == 0, result.stderr[-2000:]
     metrics = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
