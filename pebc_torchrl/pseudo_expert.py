@@ -31,6 +31,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
+from pebc_torchrl.envs.events import EVENT_CODES, EVENT_NAMES, Event
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = [
@@ -42,7 +43,6 @@ __all__ = [
     "label_rewards",
 ]
 
-EVENT_CODES = {"none": 0, "collision": 1, "off_road": 2, "off_route": 3}
 
 
 class PseudoExpertOutput(NamedTuple):
@@ -223,7 +223,8 @@ def label_rewards(
     """Writes ``("next", "reward")`` [*B, 1] and its parts ``reward_imitation``, ``reward_event``.
 
     Reads ``action`` and ``pseudo_expert_action`` (int64 [*B]) and ``("next", "event")`` (int64
-    [*B] or [*B, 1]; 0 none, 1 collision, 2 off-road, 3 off-route). Returns ``td``, modified in place.
+    [*B] or [*B, 1], an :class:`~pebc_torchrl.envs.events.Event` code: 0 none, 1 collision,
+    2 off-road, 3 off-route). Returns ``td``, modified in place.
 
     Examples:
         >>> import torch
@@ -248,11 +249,12 @@ def label_rewards(
         event = event.squeeze(-1)
     if action.shape == (*batch_shape, 1):
         action = action.squeeze(-1)
-    if event.numel() and (int(event.min()) < 0 or int(event.max()) > 3):
-        raise ValueError(f"{who}: ('next', 'event') codes must lie in 0..3 (none, collision, off_road, off_route); "
-                         f"found [{int(event.min())}, {int(event.max())}].")
+    if event.numel() and (int(event.min()) < 0 or int(event.max()) > max(Event)):
+        raise ValueError(f"{who}: ('next', 'event') codes must lie in 0..{int(max(Event))} "
+                         f"({', '.join(EVENT_NAMES)}); found [{int(event.min())}, {int(event.max())}].")
     r_imitation = -vocabulary.distance(action, expert_action.reshape(action.shape))
-    costs = torch.tensor([0.0, c_collision, c_off_road, c_off_route], device=event.device)
+    costs = torch.zeros(len(Event), device=event.device)
+    costs[Event.COLLISION], costs[Event.OFF_ROAD], costs[Event.OFF_ROUTE] = c_collision, c_off_road, c_off_route
     r_event = costs[event]
     reward = w_imitation * r_imitation + w_event * r_event
     td.set(("next", "reward_imitation"), r_imitation.unsqueeze(-1).to(torch.float32))
@@ -315,7 +317,13 @@ class PseudoExpertTransform(Transform):
 
 
 class RewardTransform(Transform):
-    """Relabels ``("next", "reward")`` with :func:`label_rewards` on each batch: re-weight rewards on the fly.
+    """The training reward of :func:`label_rewards`, on replay-buffer batches or online in a ``TransformedEnv``.
+
+    On a batch of transitions it relabels ``("next", "reward")`` (re-weight rewards on the fly). In a
+    ``TransformedEnv`` placed after a :class:`PseudoExpertTransform`, each step's reward becomes the
+    training reward of (``action``, ``pseudo_expert_action`` of the state it was taken in, the step's
+    ``event``), and ``reward_imitation`` / ``reward_event`` are written beside it; both are in the
+    transformed observation spec (0 after a reset), so ``check_env_specs`` passes.
 
     Examples:
         >>> import torch
@@ -333,10 +341,41 @@ class RewardTransform(Transform):
         unknown = set(weights) - allowed
         if unknown:
             raise TypeError(f"RewardTransform: unknown reward weights {sorted(unknown)}; allowed: {sorted(allowed)}.")
-        super().__init__(in_keys=["action", "pseudo_expert_action", ("next", "event")],
-                         out_keys=[("next", "reward"), ("next", "reward_imitation"), ("next", "reward_event")])
+        # keys as a step's "next" holds them (a batch of transitions holds them under "next")
+        super().__init__(in_keys=["action", "pseudo_expert_action", "event"],
+                         out_keys=["reward", "reward_imitation", "reward_event"])
         self.vocabulary = vocabulary
         self.weights = weights
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return label_rewards(tensordict, self.vocabulary, **self.weights)
+
+    _PARTS = ("reward_imitation", "reward_event")
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        who = type(self).__name__
+        action = _get(tensordict, "action", who)
+        if action.dtype != torch.long:
+            raise ValueError(f"{who}: online rewards need vocabulary (index) actions, got {action.dtype}.")
+        step = tensordict.empty()
+        step.set("action", action)
+        step.set("pseudo_expert_action", _get(tensordict, "pseudo_expert_action", who))
+        step.set(("next", "event"), _get(next_tensordict, "event", who))
+        labelled = label_rewards(step, self.vocabulary, **self.weights)["next"]
+        reward = next_tensordict.get("reward")
+        for key in ("reward", *self._PARTS):
+            value = labelled.get(key)
+            next_tensordict.set(key, value.reshape(reward.shape) if reward is not None else value)
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        shape = (*tensordict_reset.batch_size, 1)
+        for key in self._PARTS:
+            tensordict_reset.set(key, torch.zeros(shape, device=tensordict_reset.device))
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for key in self._PARTS:
+            observation_spec[key] = Unbounded(shape=(*observation_spec.shape, 1), dtype=torch.float32,
+                                              device=observation_spec.device)
+        return observation_spec

@@ -18,7 +18,8 @@ import tempfile
 from typing import Any
 
 import torch
-from tqdm.auto import tqdm
+
+from pebc_torchrl.progress import progress_bar
 
 __all__ = ["ActionVocabulary"]
 
@@ -211,7 +212,7 @@ class ActionVocabulary:
         threshold = tol * float(points.var(0).mean())
         iterations = range(iters)
         if progress:
-            iterations = tqdm(iterations, desc=f"k-means K={num_actions}", leave=False)
+            iterations = progress_bar(iterable=iterations, desc=f"k-means K={num_actions}", leave=False)
         num_iters = 0
         for num_iters in iterations:
             assignment, sqdist = _nearest_sqdist(points, centres, centres.pow(2).sum(-1))
@@ -292,7 +293,7 @@ def _kmeans_plus_plus(points: torch.Tensor, num_centres: int, num_fixed: int,
     num_trials = 2 + int(math.log(num_centres))
     steps = range(start, num_centres)
     if progress:
-        steps = tqdm(steps, desc="k-means++", leave=False)
+        steps = progress_bar(iterable=steps, desc="k-means++", leave=False)
     for k in steps:
         potential = closest.sum()
         if potential <= 0:  # every point already sits on a centre: duplicate the first point

@@ -20,11 +20,11 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import step_mdp
-from tqdm.auto import tqdm
 
 from pebc_torchrl.data.policies import NoisyPolicy, RandomPolicy, parse_policy_spec
 from pebc_torchrl.envs import ToyDrivingEnv
 from pebc_torchrl.envs.suites import Suite
+from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["ROLLOUT_START_FRAMES", "MixtureEntry", "allocate_sweeps", "collect", "parse_mixture"]
@@ -139,7 +139,7 @@ def collect(mixture: str, *, sweeps: int, suite: Suite, vocabulary: ActionVocabu
             for _ in range(count)]
     rollouts_per_sweep = suite.num_scenes * len(ROLLOUT_START_FRAMES)
     parts = []
-    for sweep, (behavior_id, entry) in enumerate(tqdm(plan, desc=f"collect {mixture}", disable=not progress)):
+    for sweep, (behavior_id, entry) in enumerate(progress_bar(iterable=plan, desc=f"collect {mixture}", disable=not progress)):
         generator = torch.Generator().manual_seed(seed * 1_000_003 + sweep)
         policy = _behaviour(entry, bases, vocabulary, generator)
         parts.append(run_sweep(policy, suite, vocabulary, rollout_offset=sweep * rollouts_per_sweep,

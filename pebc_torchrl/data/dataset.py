@@ -36,6 +36,7 @@ from torchrl.data import (
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import Compose
 
+from pebc_torchrl.envs.events import EVENT_NAMES, Event
 from pebc_torchrl.pseudo_expert import PseudoExpert, label_rewards
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -364,8 +365,9 @@ def _validate_transitions(td: TensorDictBase, num_actions: int, num_scenes: int,
                 raise DatasetError(f"{where}: {key!r} must lie in [0, {num_actions}), found [{low}, {high}].")
     if n:
         event = td.get(("next", "event"))
-        if int(event.min()) < 0 or int(event.max()) > 3:
-            raise DatasetError(f"{where}: ('next', 'event') codes must lie in 0..3.")
+        if int(event.min()) < 0 or int(event.max()) > max(Event):
+            raise DatasetError(f"{where}: ('next', 'event') codes must lie in 0..{int(max(Event))} "
+                               f"({', '.join(EVENT_NAMES)}).")
         done, terminated, truncated = (td.get(("next", k)) for k in ("done", "terminated", "truncated"))
         if not torch.equal(done, terminated | truncated):
             raise DatasetError(f"{where}: ('next', 'done') != terminated | truncated.")

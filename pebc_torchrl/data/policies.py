@@ -18,12 +18,12 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
-from tqdm.auto import tqdm
 
 from pebc_torchrl.envs import ToyDrivingEnv, build_suite
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
-from pebc_torchrl.envs.suites import Suite
 from pebc_torchrl.envs.reference_policies import LogReplayPolicy
+from pebc_torchrl.envs.suites import Suite
+from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = [
@@ -100,7 +100,7 @@ def _fit(module: nn.Module, data: TensorDict, loss_fn, *, steps: int, batch_size
     optimizer = torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, steps)
     losses = []
-    iterator = tqdm(range(steps), desc=desc, disable=not progress, leave=False)
+    iterator = progress_bar(iterable=range(steps), desc=desc, disable=not progress, leave=False)
     for _ in iterator:
         index = torch.randint(data.shape[0], (batch_size,), generator=generator)
         loss = loss_fn(data[index])

@@ -1,5 +1,6 @@
 """The toy closed-loop driving environment: roads, traffic, expert logs, suites and the TorchRL env."""
 from pebc_torchrl.envs.driving_env import ToyDrivingEnv
+from pebc_torchrl.envs.events import EVENT_CODES, EVENT_NAMES, Event
 from pebc_torchrl.envs.expert import default_vocabulary, expert_futures
 from pebc_torchrl.envs.gym_env import ENV_ID, ToyDrivingGymEnv, register
 from pebc_torchrl.envs.observation import COMMANDS, OBSERVATION_DIM, OBSERVATION_SLICES
@@ -9,6 +10,9 @@ register()
 
 __all__ = [
     "CATEGORIES",
+    "EVENT_CODES",
+    "EVENT_NAMES",
+    "Event",
     "ENV_ID",
     "ToyDrivingGymEnv",
     "COMMANDS",

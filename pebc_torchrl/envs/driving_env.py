@@ -26,6 +26,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from pebc_torchrl.envs.dynamics import PlanTracker, bicycle_step
+from pebc_torchrl.envs.events import Event
 from pebc_torchrl.envs.geometry import box_corners, boxes_overlap, project_on_route, wrap_angle
 from pebc_torchrl.envs.observation import (
     OBSERVATION_DIM,
@@ -131,7 +132,7 @@ class ToyDrivingEnv(EnvBase):
             "scene_id": Unbounded(shape=shape, dtype=torch.long, device=device),
             "frame": Unbounded(shape=shape, dtype=torch.long, device=device),
             "progress": Unbounded(shape=shape, device=device),
-            "event": Bounded(0, 3, shape=shape, dtype=torch.long, device=device),
+            "event": Bounded(0, max(Event), shape=shape, dtype=torch.long, device=device),
             "accel": Unbounded(shape=(*shape, SUBSTEPS, 2), device=device),
             "substeps": Bounded(0, SUBSTEPS, shape=shape, dtype=torch.long, device=device),
             "speed": Unbounded(shape=shape, device=device),
@@ -307,13 +308,15 @@ class ToyDrivingEnv(EnvBase):
             accel_log[:, j] = torch.stack([accel, speed * yaw_rate], -1) * live
             substeps = substeps + alive.long()
             self._locate(state)
+            # precedence when several happen in one substep: collision, then off-road, then off-route
             event = torch.zeros_like(state["event"])
-            event = torch.where(state["off_route"], 3, event)
-            event = torch.where(state["off_road"], 2, event)
-            event = torch.where(self._collides(state), 1, event)
-            state["event"] = torch.where(alive & (state["event"] == 0), event, state["event"])
-            alive = alive & (state["event"] == 0) & (state["tick"] < s.num_ticks[state["scene"]] - 1)
-        terminated = state["event"] > 0
+            event = torch.where(state["off_route"], int(Event.OFF_ROUTE), event)
+            event = torch.where(state["off_road"], int(Event.OFF_ROAD), event)
+            event = torch.where(self._collides(state), int(Event.COLLISION), event)
+            running = state["event"] == Event.NONE
+            state["event"] = torch.where(alive & running, event, state["event"])
+            alive = alive & (state["event"] == Event.NONE) & (state["tick"] < s.num_ticks[state["scene"]] - 1)
+        terminated = state["event"] != Event.NONE
         route_end = s.route_xy.shape[1] - 12
         truncated = ~terminated & ((state["tick"] >= s.num_ticks[state["scene"]] - 1) | (state["progress"] > route_end))
         state["finished"] = state["finished"] | terminated | truncated

@@ -13,6 +13,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import step_mdp
 
 from pebc_torchrl.envs.driving_env import ToyDrivingEnv
+from pebc_torchrl.envs.events import EVENT_NAMES
 from pebc_torchrl.envs.expert import default_vocabulary
 from pebc_torchrl.envs.geometry import boxes_overlap
 from pebc_torchrl.envs.suites import CATEGORIES, EGO_LENGTH, EGO_WIDTH, REAR_TO_CENTER, Suite, build_suite
@@ -21,7 +22,6 @@ from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["EvaluationResult", "GreedyPolicy", "evaluate", "run_episodes"]
 
-EVENTS = ("none", "collision", "off_road", "off_route")
 
 
 class GreedyPolicy(TensorDictModuleBase):
@@ -167,7 +167,7 @@ def run_episodes(policy, suite: Suite, *, vocabulary: ActionVocabulary | None, s
 
 
 def _record(suite: Suite, scene: int, last: TensorDictBase, accelerations, trajectory) -> dict:
-    event = EVENTS[int(last["event"])]
+    event = EVENT_NAMES[int(last["event"])]
     s_start = float(suite.expert_progress[scene, 0])
     s_log_end = float(suite.expert_progress[scene, int(suite.num_ticks[scene]) - 1])
     completion = (float(last["progress"]) - s_start) / max(s_log_end - s_start, 1e-6)

@@ -18,7 +18,7 @@ from pebc_torchrl.training.config import PRESETS, TrainConfig, resolve_config, r
 from pebc_torchrl.training.imitation import ImitationLoss, SnappedPlanner
 from pebc_torchrl.training.loop import RunDirectoryError, TrainResult, closed_loop_metrics, train
 from pebc_torchrl.training.networks import make_network
-from pebc_torchrl.training.progress import progress_bar
+from pebc_torchrl.progress import progress_bar
 
 __all__ = [
     "ALGORITHMS",

@@ -81,11 +81,12 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLIC
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        if "weights_only" in str(err) or "Unsupported global" in str(err):
+        detail = next((line.strip() for line in str(err).splitlines() if "Unsupported" in line), "")
+        if "Unsupported global" in detail:
             raise CheckpointError(f"{path}: refused, it holds objects other than tensors and plain data "
-                                  f"(loading it could run code): {first}") from None
-        raise CheckpointError(f"{path}: not a readable checkpoint (corrupt or truncated): {first}") from None
+                                  f"(loading it could run code): {detail}") from None
+        raise CheckpointError(f"{path}: not a readable checkpoint (corrupt or truncated): "
+                              f"{detail or type(err).__name__}") from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CheckpointError(f"{path}: not a readable checkpoint (corrupt or truncated): {first}") from None

@@ -52,7 +52,7 @@ from pebc_torchrl.training.algorithms import get_algorithm
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.networks import make_network
-from pebc_torchrl.training.progress import progress_bar
+from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["RunDirectoryError", "TrainResult", "closed_loop_metrics", "train"]

@@ -1,0 +1,90 @@
+"""Typed command lines: every flag documented, one-line errors with exit 2, nothing created on a bad flag."""
+import pathlib
+import runpy
+import subprocess
+import sys
+
+import pytest
+
+from pebc_torchrl.cli import ConfigError, replace_checked, validate
+from pebc_torchrl.training import TrainConfig
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def run(script, *args, cwd=None):
+    """The script as a user runs it: a subprocess (slow: a fresh interpreter imports torch)."""
+    return subprocess.run([sys.executable, str(ROOT / script), *args], capture_output=True, text=True, timeout=120,
+                          cwd=cwd)
+
+
+def run_in_process(script, args, monkeypatch, capsys, cwd):
+    """The script's ``__main__`` in this process (fast); returns (exit status, stderr)."""
+    monkeypatch.chdir(cwd)
+    monkeypatch.setattr(sys, "argv", [str(ROOT / script), *args])
+    with pytest.raises(SystemExit) as exit_:
+        runpy.run_path(str(ROOT / script), run_name="__main__")
+    return exit_.value.code, capsys.readouterr().err
+
+
+def test_validate_names_the_flag_and_the_range():
+    assert validate(TrainConfig()) == []
+    assert validate(TrainConfig(gamma=1.0)) == ["--gamma must be a finite number >= 0 and < 1, got 1.0"]
+    assert validate(TrainConfig(batch_size=0, lr=float("inf"))) == [
+        "--batch-size must be >= 1, got 0", "--lr must be a finite number > 0, got inf"]
+    with pytest.raises(ConfigError, match="--tau"):
+        replace_checked(TrainConfig(), tau=0.0)
+
+
+BAD_TRAIN_FLAGS = [
+    (["--ramp", "fals"], "fals"), (["--ramp", "on"], "on"), (["--steps", "-5"], "--steps must be >= 1"),
+    (["--batch-size", "0"], "--batch-size"), (["--checkpoint-every", "0"], "--checkpoint-every"),
+    (["--lr", "nan"], "--lr must be a finite number > 0, got nan"), (["--lr", "-1"], "--lr"),
+    (["--alpha", "-1"], "--alpha must be a finite number >= 0"), (["--algo", "dqn"], "--algo must be one of"),
+    (["--network", "cnn"], "--network"), (["--steps", "many"], "--steps"),
+    (["--resume", "no/such/run"], "--resume no/such/run: not a run directory"),
+]
+
+
+@pytest.mark.parametrize("flags,expected", BAD_TRAIN_FLAGS)
+def test_bad_train_flags_exit_2_with_one_line(tmp_path, monkeypatch, capsys, flags, expected):
+    status, stderr = run_in_process("recipes/train.py", ["--dataset", "ds", "--out", str(tmp_path / "runs"), *flags],
+                                    monkeypatch, capsys, tmp_path)
+    lines = stderr.strip().splitlines()
+    assert status == 2 and len(lines) == 1 and lines[0].startswith("error: ") and expected in lines[0], stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing created
+
+
+def test_a_bad_flag_as_a_user_sees_it(tmp_path):
+    result = run("recipes/train.py", "--dataset", "ds", "--steps", "-5", cwd=tmp_path)
+    assert result.returncode == 2 and result.stderr == "error: --steps must be >= 1, got -5\n"
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("script,flags,expected", [
+    ("recipes/build_dataset.py", ["--mixture", "vad:abc"], "--mixture 'vad:abc'"),
+    ("recipes/build_dataset.py", ["--sweeps", "0"], "--sweeps must be >= 1"),
+    ("recipes/build_dataset.py", ["--scenes", "-1"], "--scenes must be >= 1"),
+    ("recipes/build_dataset.py", ["--mixture", "vad:0.2=5,random=2", "--sweeps", "3"], "--sweeps 3"),
+    ("recipes/evaluate.py", ["--policy", "log_replay", "--runs", "0"], "--runs must be >= 1"),
+    ("recipes/evaluate.py", ["--policy", "log_replay", "--suites", "general,city"], "--suites"),
+    ("recipes/relabel.py", ["ds", "--w-imitation", "nan"], "--w-imitation must be a finite number >= 0"),
+    ("benchmarks/closed_loop.py", ["--workers", "0"], "--workers must be >= 1"),
+    ("benchmarks/closed_loop.py", ["--parts", "main", "everything"], "everything"),
+])
+def test_bad_flags_of_other_scripts(tmp_path, monkeypatch, capsys, script, flags, expected):
+    out = [] if script.endswith("relabel.py") else ["--out", str(tmp_path / "out")]
+    status, stderr = run_in_process(script, [*out, *flags], monkeypatch, capsys, tmp_path)
+    lines = stderr.strip().splitlines()
+    assert status == 2 and len(lines) == 1 and expected in lines[0], stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_help_shows_every_flag_with_its_docstring(tmp_path, monkeypatch, capsys):
+    status, _ = run_in_process("recipes/train.py", ["--help"], monkeypatch, capsys, tmp_path)
+    assert status == 0
+    monkeypatch.undo()
+    text = run("recipes/train.py", "--help").stdout
+    assert "--ramp, --no-ramp" in text and "--final-eval, --no-final-eval" in text
+    for needle in ("AdamW learning rate", "target-network EMA rate", "share of rollouts held out"):
+        assert needle in " ".join(text.split()), needle

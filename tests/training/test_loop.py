@@ -1,0 +1,65 @@
+"""The training loop's run directory: never silently reused, a finished run is kept, logs hold each step once."""
+import csv
+
+import pytest
+import torch
+
+from pebc_torchrl.data import DatasetError
+from pebc_torchrl.training import RunDirectoryError, resolve_config, train
+
+
+def config(dataset, out, **overrides):
+    values = dict(algo="pebc", dataset=str(dataset), out=str(out), run_name="run", steps=20, checkpoint_every=5,
+                  log_every=1, final_eval=False)
+    return resolve_config("smoke", **{**values, **overrides})
+
+
+def snapshot(run_dir):
+    return {p.relative_to(run_dir): p.read_bytes() for p in sorted(run_dir.rglob("*")) if p.is_file()}
+
+
+def logged_steps(run_dir, name="loss_critic"):
+    with open(run_dir / "logs" / "scalars" / "train" / f"{name}.csv") as f:
+        return [int(row[0]) for row in csv.reader(f)]
+
+
+def test_an_existing_run_directory_is_refused(tiny_dataset, tmp_path):
+    first = train(config(tiny_dataset, tmp_path), progress=False).run_dir
+    before = snapshot(first)
+    with pytest.raises(RunDirectoryError, match="exists.*--resume"):
+        train(config(tiny_dataset, tmp_path, seed=1), progress=False)
+    assert snapshot(first) == before
+
+
+def test_resuming_a_finished_run_changes_nothing(tiny_dataset, tmp_path):
+    result = train(config(tiny_dataset, tmp_path), progress=False)
+    before = snapshot(result.run_dir)
+    again = train(config(tiny_dataset, tmp_path, resume=str(result.run_dir)), progress=False)
+    assert snapshot(result.run_dir) == before
+    assert again.step == 20 and again.metrics == {k: v for k, v in result.metrics.items()}
+
+
+def test_logs_after_a_resume_hold_each_step_once(tiny_dataset, tmp_path):
+    full = train(config(tiny_dataset, tmp_path, run_name="full"), progress=False).run_dir
+    cut = train(config(tiny_dataset, tmp_path, run_name="cut", stop_after=12), progress=False).run_dir
+    assert logged_steps(cut) == list(range(1, 13))  # logged to 12, checkpointed at 10
+    train(config(tiny_dataset, tmp_path, run_name="cut", resume=str(cut)), progress=False)
+    assert logged_steps(cut) == logged_steps(full) == list(range(1, 21))
+    with open(full / "logs" / "scalars" / "train" / "loss_critic.csv") as f, \
+            open(cut / "logs" / "scalars" / "train" / "loss_critic.csv") as g:
+        assert f.read() == g.read()  # the same values, too: the resumed run is the uninterrupted one
+
+
+def test_a_failed_run_leaves_no_run_directory(tiny_dataset, tmp_path):
+    with pytest.raises(DatasetError):
+        train(config(tmp_path / "no_dataset", tmp_path), progress=False)
+    assert not (tmp_path / "run").exists()
+    # a failure inside the loop before the first checkpoint: an initialisation whose critic diverged
+    init = train(config(tiny_dataset, tmp_path, algo="il_cls", run_name="il", steps=2), progress=False).run_dir
+    state = torch.load(init / "checkpoint.pt", weights_only=True)
+    key = next(k for k in state["network"] if k.endswith("critic_bias"))
+    state["network"][key] = torch.full_like(state["network"][key], float("inf"))
+    torch.save(state, init / "diverged.pt")
+    with pytest.raises(FloatingPointError, match="non-finite loss_critic .* at step 0; the last good checkpoint is none"):
+        train(config(tiny_dataset, tmp_path, init=str(init / "diverged.pt")), progress=False)
+    assert not (tmp_path / "run").exists()
