@@ -24,6 +24,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torch._dynamo.utils import counters
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from bench_utils import print_header, write_json
@@ -56,8 +57,8 @@ class Config:
     """untimed updates per loss before the first round"""
     compile: bool = True
     """also time torch.compile'd networks"""
-    compile_max_actions: int = 1024
-    """compile only up to this K on CPU: compiling the K=4096 network takes many minutes on 2 cores"""
+    compile_max_actions: int = 4096
+    """compile only up to this K on CPU (compiling takes minutes on 2 cores)"""
     devices: list[str] = field(default_factory=lambda: ["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
     """devices to time"""
     out: str | None = None
@@ -101,24 +102,25 @@ def make_batches(cfg: Config, num_actions: int, batch_size: int, count: int, dev
     return [buffer.sample().exclude("index").to(device) for _ in range(count)]
 
 
-def make_network(cfg: Config, num_actions: int, device: str, compiled: bool) -> TensorDictModule:
+def make_network(cfg: Config, num_actions: int, device: str) -> TensorDictModule:
     torch.manual_seed(cfg.seed)
     prototypes = torch.randn(num_actions, 6, 2).cumsum(1)
     module = ActionQueryActorCritic(cfg.obs_dim, prototypes).to(device)
-    if compiled:
-        # One graph per (parameter set, grad mode): online, target and CQL's estimator copy, with and
-        # without grad, exceed dynamo's default limit of 8 recompilations.
-        torch._dynamo.config.recompile_limit = 64
-        module = torch.compile(module)
     return TensorDictModule(module, in_keys=["observation"], out_keys=["logits", "action_value"])
 
 
 def make_update(name: str, cfg: Config, num_actions: int, device: str, compiled: bool):
-    """A closure doing one full update of ``name`` on a batch."""
-    network = make_network(cfg, num_actions, device, compiled)
+    """A closure doing one full update of ``name`` on a batch.
+
+    Compiled, the whole loss module is compiled (its network calls included; the backward through
+    AOT autograd); PEBC with ``fullgraph=True``, so a graph break inside it is an error, the
+    baselines without (their graph breaks are counted in the row).
+    """
+    network = make_network(cfg, num_actions, device)
     ramp = None
     if name in ("network_only", "network_q_only"):
-        return _network_only_update(network.module, q_only=name == "network_q_only")
+        module = torch.compile(network.module) if compiled else network.module
+        return _network_only_update(module, network.module, q_only=name == "network_q_only")
     if name == "pebc":
         loss = PEBCLoss(network).to(device)
         loss.make_value_estimator(ValueEstimators.TD0, gamma=0.9)
@@ -135,9 +137,14 @@ def make_update(name: str, cfg: Config, num_actions: int, device: str, compiled:
     if name == "pebc":
         ramp = ActorWeightRamp(loss)
     optimizer = torch.optim.AdamW(loss.parameters(), lr=3e-5, weight_decay=0.01)
+    forward = loss
+    if compiled:
+        # the online, target (and CQL's estimator) parameter sets and grad modes are separate graphs
+        torch._dynamo.config.recompile_limit = 64
+        forward = torch.compile(loss, fullgraph=name == "pebc")
 
     def update(batch: TensorDict) -> None:
-        out = loss(batch.copy())  # a shallow copy: what the loss writes stays out of the stored batch
+        out = forward(batch.copy())  # a shallow copy: what the loss writes stays out of the stored batch
         total = sum(out[key] for key in keys)
         optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -149,14 +156,16 @@ def make_update(name: str, cfg: Config, num_actions: int, device: str, compiled:
     return update
 
 
-def _network_only_update(module: torch.nn.Module, q_only: bool = False):
+def _network_only_update(module: torch.nn.Module, parameters_of: torch.nn.Module, q_only: bool = False):
     """Plain torch, no TorchRL: the network work of a PEBC update and nothing else.
 
     With ``q_only`` the objective reads only the Q head, as a critic-only loss (CQL) does: the
     actor head then gets no backward pass.
     """
-    target = copy.deepcopy(module).requires_grad_(False)
-    params, target_params = list(module.parameters()), list(target.parameters())
+    target = copy.deepcopy(parameters_of).requires_grad_(False)
+    if module is not parameters_of:  # compiled: the target is compiled alike
+        target = torch.compile(target)
+    params, target_params = list(parameters_of.parameters()), list(target.parameters())
     optimizer = torch.optim.AdamW(params, lr=3e-5, weight_decay=0.01)
 
     def update(batch: TensorDict) -> None:
@@ -222,14 +231,16 @@ def synchronize(device: str) -> None:
 def time_side_by_side(names, cfg: Config, num_actions: int, batch_size: int, device: str, compiled: bool):
     """Median seconds per update of each name, measured in interleaved rounds."""
     batches = make_batches(cfg, num_actions, batch_size, cfg.iters, device)
-    updates, errors = {}, {}
+    updates, errors, graph_breaks = {}, {}, {}
     for name in names:
         try:
+            counters.clear()
             update = make_update(name, cfg, num_actions, device, compiled)
-            for i in range(cfg.warmup):
+            for i in range(max(cfg.warmup, 2 if compiled else 0)):  # compiled: every graph is built by now
                 update(batches[i % len(batches)])
             synchronize(device)
             updates[name] = update
+            graph_breaks[name] = sum(counters["graph_break"].values()) if compiled else None
         except Exception as err:  # torch.compile may not support a loss: report, go on
             errors[name] = f"{type(err).__name__}: {str(err).splitlines()[0][:120]}"
     samples = {name: [] for name in updates}
@@ -243,7 +254,7 @@ def time_side_by_side(names, cfg: Config, num_actions: int, batch_size: int, dev
                 updates[name](batch)
             synchronize(device)
             samples[name].append((time.perf_counter() - start) / len(batches))
-    return {name: statistics.median(values) for name, values in samples.items()}, errors
+    return {name: statistics.median(values) for name, values in samples.items()}, errors, graph_breaks
 
 
 def main(cfg: Config, quick: bool = False) -> list[dict]:
@@ -256,7 +267,7 @@ def main(cfg: Config, quick: bool = False) -> list[dict]:
                                  f"{cfg.compile_max_actions})")
                     continue
                 batch_size = batch_size_for(cfg, num_actions, quick)
-                times, errors = time_side_by_side(
+                times, errors, graph_breaks = time_side_by_side(
                     (*LOSSES, "network_only", "network_q_only"), cfg, num_actions, batch_size, device, compiled
                 )
                 for name, err in errors.items():
@@ -269,7 +280,7 @@ def main(cfg: Config, quick: bool = False) -> list[dict]:
                     row = {
                         "loss": name, "num_actions": num_actions, "device": device, "compiled": compiled,
                         "updates_per_s": 1.0 / times[name], "batch_size": batch_size,
-                        "ratio_to_pebc": times["pebc"] / times[name],
+                        "ratio_to_pebc": times["pebc"] / times[name], "graph_breaks": graph_breaks[name],
                     }
                     if name == "pebc" and "network_only" in times:
                         row["network_only_updates_per_s"] = 1.0 / times["network_only"]
@@ -287,7 +298,8 @@ def main(cfg: Config, quick: bool = False) -> list[dict]:
 def print_table(rows: list[dict], notes: list[str]) -> None:
     print_header()
     header = f"| {'loss':<11} | {'K':>5} | {'device':<6} | {'compiled':<8} | {'batch':>5} | " \
-             f"{'updates/s':>9} | {'vs PEBC':>7} | {'PEBC overhead':>13} | {'loss-only share':>15} |"
+             f"{'updates/s':>9} | {'vs PEBC':>7} | {'PEBC overhead':>13} | {'loss-only share':>15} | " \
+             f"{'graph breaks':>12} |"
     print(header)
     print("|" + "|".join("-" * (len(part)) for part in header.split("|")[1:-1]) + "|")
     for row in rows:
@@ -295,10 +307,11 @@ def print_table(rows: list[dict], notes: list[str]) -> None:
         direct = f"{100 * row['loss_only_share']:.1f}%" if "loss_only_share" in row else ""
         print(f"| {row['loss']:<11} | {row['num_actions']:>5} | {row['device']:<6} | {str(row['compiled']):<8} | "
               f"{row['batch_size']:>5} | {row['updates_per_s']:>9.2f} | {row['ratio_to_pebc']:>6.2f}x | "
-              f"{overhead:>13} | {direct:>15} |")
+              f"{overhead:>13} | {direct:>15} | {'' if row['graph_breaks'] is None else row['graph_breaks']:>12} |")
     print("vs PEBC: the row's updates/s over PEBC's (same K, device, compile). PEBC overhead: 1 - (plain-torch "
           "update with the same network work) / (PEBC update), a difference of two noisy timings. Loss-only share: "
-          "a PEBC update with a network of negligible cost (the loss's own work, timed directly) over the PEBC update.")
+          "a PEBC update with a network of negligible cost (the loss's own work, timed directly) over the PEBC update. "
+          "Graph breaks (compiled rows): inside the compiled loss module; PEBC is compiled with fullgraph=True.")
     for row in rows:
         if "network_only_updates_per_s" in row:
             print(f"network work alone, K={row['num_actions']} {row['device']} compiled={row['compiled']}: "

@@ -1,4 +1,4 @@
-"""The pseudo-expert action a_E(s) and the reward labelling of stored transitions (DESIGN.md §1).
+"""The pseudo-expert action a_E(s) and the reward labelling of stored transitions.
 
 Pseudo-expert (paper §3; spatial, not time-indexed):
 

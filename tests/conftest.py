@@ -46,5 +46,5 @@ def make_network_fixture():
 
 @pytest.fixture(name="make_batch")
 def make_batch_fixture():
-    """Factory of random transition batches in the dataset layout of DESIGN §3."""
+    """Factory of random transition batches in the dataset layout of pebc_torchrl.data (one row per transition)."""
     return make_batch

@@ -6,7 +6,7 @@ an error). A sweep starts a rollout from the log state every 3 s of each scene (
 6, ..., 30: 0, 3, ..., 15 s) and runs it to the scene end or a terminal event, all rollouts of the
 sweep batched in one :class:`~pebc_torchrl.envs.ToyDrivingEnv`.
 
-Each transition carries the keys of DESIGN.md §3: ``observation``, ``action``, ``ego_pose``,
+Each transition carries (TorchRL's layout, one row per transition): ``observation``, ``action``, ``ego_pose``,
 ``scene_id``, ``frame``, ``rollout_id``, ``behavior_id`` and, under ``"next"``, ``observation``,
 ``ego_pose``, ``reward`` (the simulator's event cost; datasets are relabelled), ``done``,
 ``terminated``, ``truncated`` and ``event``.

@@ -5,7 +5,7 @@ Layout of a dataset directory::
     metadata.json       format version, env config, mixture, sweeps, seed, counts (Minari's field
                         names where one exists: dataset_id, algorithm_name, env_spec, total_steps,
                         total_episodes); written last: a directory without it is not a dataset
-    transitions/        TensorDict memmap, one row per transition (DESIGN.md §3 keys)
+    transitions/        TensorDict memmap, one row per transition (keys: see pebc_torchrl.data.collect)
     labels/             TensorDict memmap written by ``label()``: pseudo_expert_action,
                         pseudo_expert_traj, ("next", "reward" | "reward_imitation" | "reward_event")
     expert_logs/        TensorDict memmap: keyframe_poses [S, F, 3], num_frames [S]

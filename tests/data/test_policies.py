@@ -34,6 +34,14 @@ def test_noisy_classifier_perturbs_its_argmax_prototype():
                               ["observation"], ["logits"])
     out = NoisyPolicy(logits, vocab, sigma=0.0)(TensorDict({"observation": torch.zeros(5, 2)}, [5]))
     assert out["action"].tolist() == [1] * 5
+    # with noise, the argmax prototype (all ones) is perturbed: sigma = 1 m per coordinate moves the plan to
+    # the zero prototype (mean squared offset below 1/2) about as often as the per-waypoint means allow
+    noisy = NoisyPolicy(logits, vocab, sigma=1.0, generator=torch.Generator().manual_seed(0))
+    actions = noisy(TensorDict({"observation": torch.zeros(4000, 2)}, [4000]))["action"]
+    share = torch.bincount(actions, minlength=3).float() / 4000
+    # snapping ones + N(0, 1) over 12 coordinates: the mean of 12 N(1, 1) offsets lies below 1/2 with
+    # probability Phi(-0.5 sqrt(12)) = 0.042; the far prototype (5) is never nearer in practice
+    assert 0.025 < share[0] < 0.06 and share[2] == 0 and share[1] > 0.9
 
 
 def test_random_policy_is_uniform_and_seeded():

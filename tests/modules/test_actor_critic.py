@@ -54,10 +54,20 @@ def test_custom_encoder():
         def forward(self, obs):  # [B, 12] -> 3 tokens of width 4
             return obs.unflatten(-1, (3, 4))
 
+    class FirstTwoTokens(torch.nn.Module):
+        def forward(self, obs):  # only the first 8 observation entries reach the heads
+            return obs[..., :8].unflatten(-1, (2, 4))
+
     net = ActionQueryActorCritic(obs_dim=12, prototypes=torch.randn(32, 6, 2), embed_dim=4, num_heads=1,
                                  encoder=Tokens())
     logits, q = net(torch.randn(5, 12))
-    assert logits.shape == (5, 32)
+    assert logits.shape == q.shape == (5, 32)
+    net = ActionQueryActorCritic(obs_dim=12, prototypes=torch.randn(32, 6, 2), embed_dim=4, num_heads=1,
+                                 encoder=FirstTwoTokens())
+    obs = torch.randn(5, 12, requires_grad=True)
+    logits, q = net(obs)
+    (grad,) = torch.autograd.grad(logits.sum() + q.sum(), obs)
+    assert grad[:, :8].abs().sum() > 0 and grad[:, 8:].abs().sum() == 0  # the encoder given is the one used
 
 
 def test_bad_arguments():

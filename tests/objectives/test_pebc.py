@@ -26,7 +26,7 @@ def perturb_(params, scale=0.3, seed=123):
 
 
 def reference_losses(online, target, batch, *, alpha, bc_target, actor_objective, weight=1.0):
-    """Plain-torch PEBC (expected forms), written per sample from DESIGN §1."""
+    """Plain-torch PEBC (expected forms), written per sample from the formulas of pebc_torchrl/objectives/pebc.py."""
     logits, q = online(batch["observation"])
     with torch.no_grad():
         next_logits, next_q = target(batch["next", "observation"])

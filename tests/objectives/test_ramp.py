@@ -1,4 +1,4 @@
-"""ActorWeightRamp against the formula of DESIGN §1, evaluated independently with numpy in float128/longdouble."""
+"""ActorWeightRamp against the formula of its docstring, evaluated independently with numpy in float128/longdouble."""
 import math
 
 import numpy as np
