@@ -38,7 +38,9 @@ def main(argv=None) -> OfflineDataset:
              for name, value in (("c_collision", cfg.c_collision), ("c_off_road", cfg.c_off_road),
                                  ("c_off_route", cfg.c_off_route))}
     try:
-        dataset = OfflineDataset.load(cfg.path).label(w_imitation=cfg.w_imitation, w_event=cfg.w_event, **costs)
+        # the stored labels are not read: they are what is replaced (and may be what is broken)
+        dataset = OfflineDataset.load(cfg.path, with_labels=False).label(w_imitation=cfg.w_imitation,
+                                                                         w_event=cfg.w_event, **costs)
     except DatasetError as err:
         fail(str(err), 1)
     reward = dataset.transitions["next", "reward"]

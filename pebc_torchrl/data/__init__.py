@@ -1,6 +1,6 @@
 """Offline data: behaviour policies, collection by sweeps, on-disk datasets and replay buffers."""
 from pebc_torchrl.data.collect import ROLLOUT_START_FRAMES, allocate_sweeps, collect, parse_mixture, run_sweep
-from pebc_torchrl.data.dataset import FORMAT_VERSION, DatasetError, OfflineDataset
+from pebc_torchrl.data.dataset import FORMAT_VERSION, DatasetError, OfflineDataset, check_writable, is_dataset
 from pebc_torchrl.data.policies import (
     NoisyPolicy,
     RandomPolicy,
@@ -20,8 +20,10 @@ __all__ = [
     "RandomPolicy",
     "WaypointPlanner",
     "allocate_sweeps",
+    "check_writable",
     "collect",
     "expert_states",
+    "is_dataset",
     "parse_mixture",
     "parse_policy_spec",
     "run_sweep",

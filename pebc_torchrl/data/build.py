@@ -21,7 +21,7 @@ from tensordict.nn import TensorDictModule
 
 from pebc_torchrl.cli import bounded
 from pebc_torchrl.data.collect import collect, parse_mixture
-from pebc_torchrl.data.dataset import OfflineDataset
+from pebc_torchrl.data.dataset import OfflineDataset, check_writable
 from pebc_torchrl.data.policies import WaypointPlanner, train_il_classifier, train_il_planner
 from pebc_torchrl.envs import build_suite, default_vocabulary
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
@@ -50,7 +50,9 @@ class DatasetConfig:
     seed: int = bounded(0, ge=0)
     """seed of the scenes' choice, the IL planners and the behaviour noise"""
     out: str = "data/dataset"
-    """dataset directory: absent, empty, or an existing dataset (replaced atomically)"""
+    """dataset directory: absent, empty, or an existing dataset (replaced atomically with --overwrite)"""
+    overwrite: bool = False
+    """replace the dataset at --out (never anything that is not a dataset)"""
     cache: str = "data/cache"
     """where trained IL planners are cached"""
     label: bool = True
@@ -89,6 +91,7 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
 def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset:
     """Collects ``cfg.mixture`` over ``cfg.sweeps`` sweeps, writes it to ``cfg.out`` atomically and labels it."""
     start = time.perf_counter()
+    check_writable(cfg.out, overwrite=cfg.overwrite)  # before minutes of collection, not after
     entries = parse_mixture(cfg.mixture)
     suite = build_suite("train", num_scenes=cfg.scenes, seed=cfg.seed)
     vocabulary = ActionVocabulary.load(cfg.vocabulary) if cfg.vocabulary else default_vocabulary(cfg.num_actions)
@@ -103,7 +106,7 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
         "il_steps": cfg.il_steps,
     }
     dataset = OfflineDataset.write(cfg.out, transitions, expert_logs=(suite.keyframe_poses, suite.num_frames),
-                                   vocabulary=vocabulary, metadata=metadata)
+                                   vocabulary=vocabulary, metadata=metadata, overwrite=cfg.overwrite)
     if cfg.label:
         dataset = dataset.label()
     if verbose:

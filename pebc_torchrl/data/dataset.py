@@ -11,14 +11,19 @@ Layout of a dataset directory::
     expert_logs/        TensorDict memmap: keyframe_poses [S, F, 3], num_frames [S]
     vocabulary.pt       the ActionVocabulary
 
-Every write goes to a temporary sibling and is renamed into place, so an interrupted write leaves
-the previous dataset (or nothing) at the path, never a half-written dataset.
+Every write goes to a temporary sibling (named with the writer's process id) and is renamed into
+place, so an interrupted write leaves the previous dataset (or nothing) at the path, never a
+half-written dataset; the temporaries of a killed writer are removed by the next write. A write
+never replaces what it did not make: the path must be absent, an empty directory, or a dataset
+(replaced only with ``overwrite=True``). Relabelling writes the new labels beside the old ones,
+checks them, and swaps them in only when they are valid.
 """
 from __future__ import annotations
 
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -36,31 +41,20 @@ from torchrl.data import (
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import Compose
 
-from pebc_torchrl.envs.events import EVENT_NAMES, Event
+from pebc_torchrl.data.validation import (
+    FORMAT_VERSION,
+    LABEL_KEYS,
+    DatasetError,
+    check_memmap_files,
+    read_metadata,
+    validate_counts,
+    validate_transitions,
+)
+from pebc_torchrl.envs.events import Event
 from pebc_torchrl.pseudo_expert import PseudoExpert, label_rewards
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["FORMAT_VERSION", "DatasetError", "OfflineDataset", "SubsetSampler"]
-
-FORMAT_VERSION = 1
-INT_KEYS = ("action", "scene_id", "frame", "rollout_id", "behavior_id")
-REQUIRED = {
-    "observation": torch.float32, "action": torch.int64, "ego_pose": torch.float32, "scene_id": torch.int64,
-    "frame": torch.int64, "rollout_id": torch.int64, "behavior_id": torch.int64,
-    ("next", "observation"): torch.float32, ("next", "ego_pose"): torch.float32, ("next", "reward"): torch.float32,
-    ("next", "done"): torch.bool, ("next", "terminated"): torch.bool, ("next", "truncated"): torch.bool,
-    ("next", "event"): torch.int64,
-}
-TRAILING_SHAPES = {"ego_pose": (3,), ("next", "ego_pose"): (3,), ("next", "reward"): (1,), ("next", "done"): (1,),
-                   ("next", "terminated"): (1,), ("next", "truncated"): (1,)}
-LABEL_KEYS = {"pseudo_expert_action": torch.int64, "pseudo_expert_traj": torch.float32,
-              ("next", "reward"): torch.float32, ("next", "reward_imitation"): torch.float32,
-              ("next", "reward_event"): torch.float32}
-
-
-class DatasetError(ValueError):
-    """A dataset on disk is missing, incomplete, corrupt or inconsistent; the message says what."""
-
+__all__ = ["FORMAT_VERSION", "DatasetError", "OfflineDataset", "SubsetSampler", "check_writable", "is_dataset"]
 
 class SubsetSampler(Sampler):
     """Uniform sampling with replacement over a fixed subset of storage indices (a data split)."""
@@ -98,10 +92,65 @@ def _fsync_write(path: Path, text: str) -> None:
         os.fsync(f.fileno())
 
 
+_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-")
+
+
+def _temporary_dir(path: Path, kind: str = "tmp") -> Path:
+    """A fresh hidden sibling of ``path``, ``.{name}.{kind}-{pid}-XXXX``: the pid says who may remove it."""
+    return Path(tempfile.mkdtemp(prefix=f".{path.name}.{kind}-{os.getpid()}-", dir=path.parent))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    """Removes the temporaries of ``path`` whose writer process is gone (a killed write)."""
+    if not path.parent.is_dir():
+        return
+    for entry in path.parent.iterdir():
+        match = _TEMPORARY.match(entry.name)
+        if match and match["name"] == path.name and entry.is_dir() and not _alive(int(match["pid"])):
+            shutil.rmtree(entry, ignore_errors=True)
+
+
+def is_dataset(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a dataset directory (it has metadata.json with a format_version and transitions/)."""
+    path = Path(path)
+    try:
+        metadata = json.loads((path / "metadata.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(metadata, dict) and "format_version" in metadata and (path / "transitions").is_dir()
+
+
+def check_writable(path: str | os.PathLike, *, overwrite: bool = False) -> None:
+    """Raises :class:`DatasetError` unless a dataset may be written at ``path``: absent, an empty
+    directory, or a dataset (only with ``overwrite``). Call it before expensive work."""
+    path = Path(path)
+    if not path.exists():
+        return
+    if not path.is_dir():
+        raise DatasetError(f"{path}: exists and is not a directory; refusing to replace it")
+    if not any(path.iterdir()):
+        return
+    if not is_dataset(path):
+        raise DatasetError(f"{path}: a non-empty directory that is not a dataset; refusing to replace what "
+                           f"this library did not write (choose an empty or new --out)")
+    if not overwrite:
+        raise DatasetError(f"{path}: a dataset exists there; pass --overwrite to replace it")
+
+
 def _replace_dir(tmp: Path, path: Path) -> None:
     """Moves the finished ``tmp`` directory to ``path``, replacing what was there."""
     if path.exists():
-        backup = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
+        backup = _temporary_dir(path, "old")
         backup.rmdir()
         os.rename(path, backup)
         os.rename(tmp, path)
@@ -110,29 +159,10 @@ def _replace_dir(tmp: Path, path: Path) -> None:
         os.rename(tmp, path)
 
 
-def _check_memmap_files(directory: Path) -> None:
-    """Every file named in the memmap's meta.json exists with at least the bytes its shape needs."""
-    for meta_path in sorted(directory.rglob("meta.json")):
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise DatasetError(f"{meta_path}: unreadable memmap metadata ({err}).") from None
-        for key, entry in meta.items():
-            if not isinstance(entry, dict) or "shape" not in entry or "dtype" not in entry:
-                continue
-            file = meta_path.parent / f"{key}.memmap"
-            dtype = getattr(torch, entry["dtype"].removeprefix("torch."))
-            expected = math.prod(entry["shape"]) * torch.empty((), dtype=dtype).element_size()
-            if not file.exists():
-                raise DatasetError(f"{file}: missing memmap file.")
-            if file.stat().st_size < expected:
-                raise DatasetError(f"{file}: truncated memmap file ({file.stat().st_size} of {expected} bytes).")
-
-
 def _load_memmap(directory: Path) -> TensorDict:
     if not (directory / "meta.json").exists():
         raise DatasetError(f"{directory}: missing (no meta.json).")
-    _check_memmap_files(directory)
+    check_memmap_files(directory)
     try:
         return TensorDict.load_memmap(directory)
     except Exception as err:
@@ -166,17 +196,21 @@ class OfflineDataset:
     # ------------------------------------------------------------------ write
     @staticmethod
     def write(path: str | os.PathLike, transitions: TensorDictBase, *, expert_logs: tuple[torch.Tensor, torch.Tensor],
-              vocabulary: ActionVocabulary, metadata: dict[str, Any]) -> "OfflineDataset":
-        """Writes a dataset atomically to ``path`` (replacing a dataset there) and returns it, loaded.
+              vocabulary: ActionVocabulary, metadata: dict[str, Any], overwrite: bool = False) -> "OfflineDataset":
+        """Writes a dataset atomically to ``path`` and returns it, loaded.
 
-        ``expert_logs`` is ``(keyframe_poses [S, F, 3], num_frames [S])``; ``metadata`` is stored with
-        ``format_version``, ``total_steps`` and ``total_episodes`` added.
+        ``path`` must be absent, an empty directory or (with ``overwrite=True``) a dataset, see
+        :func:`check_writable`. ``expert_logs`` is ``(keyframe_poses [S, F, 3], num_frames [S])``;
+        ``metadata`` is stored with ``format_version``, ``total_steps``, ``total_episodes``,
+        ``num_actions`` and ``labelled`` added.
         """
         path = Path(path)
+        check_writable(path, overwrite=overwrite)
         path.parent.mkdir(parents=True, exist_ok=True)
-        _validate_transitions(transitions, len(vocabulary), int(expert_logs[0].shape[0]), labelled=False,
-                              where="transitions")
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+        _remove_stale_temporaries(path)
+        validate_transitions(transitions, len(vocabulary), int(expert_logs[0].shape[0]), labelled=False,
+                             where="transitions")
+        tmp = _temporary_dir(path)
         try:
             transitions.memmap(tmp / "transitions")
             TensorDict({"keyframe_poses": expert_logs[0].float(), "num_frames": expert_logs[1].long()},
@@ -195,23 +229,18 @@ class OfflineDataset:
 
     # ------------------------------------------------------------------ load
     @staticmethod
-    def load(path: str | os.PathLike) -> "OfflineDataset":
-        """Loads and validates a dataset; raises :class:`DatasetError` naming any problem."""
+    def load(path: str | os.PathLike, *, with_labels: bool = True) -> "OfflineDataset":
+        """Loads and validates a dataset; raises :class:`DatasetError` naming any problem.
+
+        ``with_labels=False`` skips the stored labels (to relabel a dataset whose labels are broken).
+        """
         path = Path(path)
         if not path.is_dir():
             raise DatasetError(f"{path}: no dataset directory there.")
         meta_file = path / "metadata.json"
         if not meta_file.exists():
             raise DatasetError(f"{path}: no metadata.json (an incomplete or interrupted write?).")
-        try:
-            metadata = json.loads(meta_file.read_text())
-        except json.JSONDecodeError as err:
-            raise DatasetError(f"{meta_file}: not valid JSON ({err}).") from None
-        version = metadata.get("format_version")
-        if not isinstance(version, int):
-            raise DatasetError(f"{meta_file}: missing format_version.")
-        if version > FORMAT_VERSION:
-            raise DatasetError(f"{meta_file}: format version {version} is newer than this library's ({FORMAT_VERSION}).")
+        metadata = read_metadata(meta_file)
         transitions = _load_memmap(path / "transitions")
         logs = _load_memmap(path / "expert_logs")
         for key in ("keyframe_poses", "num_frames"):
@@ -221,16 +250,21 @@ class OfflineDataset:
             vocabulary = ActionVocabulary.load(path / "vocabulary.pt")
         except (OSError, ValueError) as err:
             raise DatasetError(f"{path / 'vocabulary.pt'}: {err}") from None
-        if metadata.get("labelled"):
+        validate_counts(meta_file, metadata, transitions, len(vocabulary))
+        labelled = metadata["labelled"] and with_labels
+        if labelled:
             labels = _load_memmap(path / "labels")
             if labels.shape != transitions.shape:
                 raise DatasetError(f"{path / 'labels'}: {labels.shape[0]} rows for {transitions.shape[0]} transitions.")
             transitions = transitions.clone(False)
             transitions.update(labels)
-        _validate_transitions(transitions, len(vocabulary), int(logs["keyframe_poses"].shape[0]),
-                              labelled=bool(metadata.get("labelled")), where=str(path / "transitions"),
-                              num_frames=logs["num_frames"])
-        return OfflineDataset(path, transitions, logs["keyframe_poses"], logs["num_frames"], vocabulary, metadata)
+        elif not metadata["labelled"] and (path / "labels").exists():
+            raise DatasetError(f"{meta_file}: 'labelled' is false, but {path / 'labels'} exists (a relabelling "
+                               f"that did not finish?); relabel the dataset")
+        validate_transitions(transitions, len(vocabulary), int(logs["keyframe_poses"].shape[0]), labelled=labelled,
+                             where=str(path / "transitions"), num_frames=logs["num_frames"])
+        return OfflineDataset(path, transitions, logs["keyframe_poses"], logs["num_frames"], vocabulary,
+                              dict(metadata, labelled=labelled))
 
     # ------------------------------------------------------------------ sampling
     def split(self, heldout_fraction: float, *, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -275,9 +309,18 @@ class OfflineDataset:
 
     def label(self, *, w_imitation: float = 0.1, w_event: float = 1.0, c_collision: float = -10.0,
               c_off_road: float = -10.0, c_off_route: float = -10.0, chunk_size: int = 65_536) -> "OfflineDataset":
-        """Writes pseudo-expert labels and rewards (atomically) and returns the reloaded dataset."""
+        """Writes pseudo-expert labels and rewards and returns the reloaded dataset.
+
+        The weights are checked first (finite numbers); the new labels are written beside the old
+        ones, checked (finite rewards, actions in range), and only then swapped in, with the metadata.
+        """
         weights = dict(w_imitation=w_imitation, w_event=w_event, c_collision=c_collision, c_off_road=c_off_road,
                        c_off_route=c_off_route)
+        for name, value in weights.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise DatasetError(f"{self.path}: reward weight {name} must be a finite number, got {value!r}; "
+                                   f"nothing was written")
+        weights = {name: float(value) for name, value in weights.items()}
         pe = self.pseudo_expert()
         parts = []
         for start in range(0, len(self), chunk_size):
@@ -289,13 +332,20 @@ class OfflineDataset:
             label_rewards(chunk, self.vocabulary, **weights)
             parts.append(chunk.select(*LABEL_KEYS))
         labels = torch.cat(parts, 0)
-        tmp = Path(tempfile.mkdtemp(prefix=".labels.tmp-", dir=self.path))
+        candidate = self.transitions.clone(False)
+        candidate.update(labels)
+        validate_transitions(candidate, len(self.vocabulary), int(self.keyframe_poses.shape[0]), labelled=True,
+                             where=f"{self.path}: new labels")
+        labels_path = self.path / "labels"
+        _remove_stale_temporaries(labels_path)
+        tmp = _temporary_dir(labels_path)
         try:
             labels.memmap(tmp / "labels")
-            _replace_dir(tmp / "labels", self.path / "labels")
+            check_memmap_files(tmp / "labels")
             metadata = dict(self.metadata, labelled=True, reward=weights)
-            meta_tmp = self.path / ".metadata.json.tmp"
+            meta_tmp = tmp / "metadata.json"
             _fsync_write(meta_tmp, json.dumps(metadata, indent=2, sort_keys=True))
+            _replace_dir(tmp / "labels", labels_path)
             os.replace(meta_tmp, self.path / "metadata.json")
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -318,9 +368,9 @@ class OfflineDataset:
             out[name] = {
                 "transitions": int(mask.sum()), "rollouts": rollouts,
                 "mean_rollout_length": float(mask.sum()) / max(rollouts, 1),
-                "collision_rate": float((ends == 1).sum()) / max(rollouts, 1),
-                "off_road_rate": float((ends == 2).sum()) / max(rollouts, 1),
-                "off_route_rate": float((ends == 3).sum()) / max(rollouts, 1),
+                "collision_rate": float((ends == Event.COLLISION).sum()) / max(rollouts, 1),
+                "off_road_rate": float((ends == Event.OFF_ROAD).sum()) / max(rollouts, 1),
+                "off_route_rate": float((ends == Event.OFF_ROUTE).sum()) / max(rollouts, 1),
             }
         return out
 
@@ -331,49 +381,3 @@ class OfflineDataset:
             rows.append(f"| {name} | {s['transitions']} | {s['rollouts']} | {s['mean_rollout_length']:.2f} | "
                         f"{s['collision_rate']:.3f} | {s['off_road_rate']:.3f} | {s['off_route_rate']:.3f} |")
         return "\n".join(rows)
-
-
-def _validate_transitions(td: TensorDictBase, num_actions: int, num_scenes: int, *, labelled: bool, where: str,
-                          num_frames: torch.Tensor | None = None) -> None:
-    keys = set(td.keys(True, True))
-    required = dict(REQUIRED)
-    if labelled:
-        required.update(LABEL_KEYS)
-    n = td.shape[0] if td.batch_dims else None
-    if td.batch_dims != 1:
-        raise DatasetError(f"{where}: transitions must have one batch dimension, got batch size {tuple(td.shape)}.")
-    for key, dtype in required.items():
-        if key not in keys:
-            raise DatasetError(f"{where}: missing key {key!r}.")
-        value = td.get(key)
-        if value.dtype != dtype:
-            raise DatasetError(f"{where}: {key!r} has dtype {value.dtype}, expected {dtype}.")
-        trailing = TRAILING_SHAPES.get(key)
-        if trailing is not None and tuple(value.shape[1:]) != trailing:
-            raise DatasetError(f"{where}: {key!r} has shape {tuple(value.shape)}, expected ({n}, *{trailing}).")
-        if key in INT_KEYS or key == ("next", "event") or key == "pseudo_expert_action":
-            if value.ndim != 1:
-                raise DatasetError(f"{where}: {key!r} has shape {tuple(value.shape)}, expected ({n},).")
-        if value.is_floating_point() and not torch.isfinite(value).all():
-            raise DatasetError(f"{where}: {key!r} holds non-finite values.")
-    if td.get("observation").shape[1:] != td.get(("next", "observation")).shape[1:]:
-        raise DatasetError(f"{where}: observation and ('next', 'observation') differ in shape.")
-    for key in ("action", "pseudo_expert_action"):
-        if key in keys and n:
-            low, high = int(td.get(key).min()), int(td.get(key).max())
-            if low < 0 or high >= num_actions:
-                raise DatasetError(f"{where}: {key!r} must lie in [0, {num_actions}), found [{low}, {high}].")
-    if n:
-        event = td.get(("next", "event"))
-        if int(event.min()) < 0 or int(event.max()) > max(Event):
-            raise DatasetError(f"{where}: ('next', 'event') codes must lie in 0..{int(max(Event))} "
-                               f"({', '.join(EVENT_NAMES)}).")
-        done, terminated, truncated = (td.get(("next", k)) for k in ("done", "terminated", "truncated"))
-        if not torch.equal(done, terminated | truncated):
-            raise DatasetError(f"{where}: ('next', 'done') != terminated | truncated.")
-        scene = td.get("scene_id")
-        if int(scene.min()) < 0 or int(scene.max()) >= num_scenes:
-            raise DatasetError(f"{where}: scene_id values [{int(scene.min())}, {int(scene.max())}] lack an expert "
-                               f"log (logs for scenes 0..{num_scenes - 1}).")
-        if num_frames is not None and bool((num_frames[scene] == 0).any()):
-            raise DatasetError(f"{where}: a scene_id has an empty expert log.")

@@ -1,6 +1,7 @@
 """OfflineDataset: round trip, every corruption case, atomic writes, replay buffers, labelling."""
 import json
 import os
+import shutil
 
 import pytest
 import torch
@@ -15,10 +16,10 @@ META = {"dataset_id": "tiny", "algorithm_name": "vad:0.2=1,random=1", "behaviors
 
 @pytest.fixture
 def write(tmp_path, tiny_transitions, tiny_suite, tiny_vocab):
-    def _write(transitions=None, name="ds"):
+    def _write(transitions=None, name="ds", overwrite=False):
         return OfflineDataset.write(tmp_path / name, tiny_transitions if transitions is None else transitions,
                                     expert_logs=(tiny_suite.keyframe_poses, tiny_suite.num_frames),
-                                    vocabulary=tiny_vocab, metadata=META)
+                                    vocabulary=tiny_vocab, metadata=META, overwrite=overwrite)
     return _write
 
 
@@ -75,7 +76,8 @@ def test_loading_corrupted_datasets(write, tiny_transitions):
     ds = write()
     # a valid dataset whose stored arrays are then corrupted on disk
     for name, td, message in corrupt_cases(tiny_transitions):
-        td.memmap(ds.path / "transitions", existsok=True)
+        shutil.rmtree(ds.path / "transitions")  # a fresh memmap: a narrower dtype would leave the old bytes
+        td.memmap(ds.path / "transitions")
         with pytest.raises(DatasetError, match=message):
             OfflineDataset.load(ds.path)
     tiny_transitions.memmap(ds.path / "transitions", existsok=True)
@@ -87,10 +89,10 @@ def test_files_and_versions(write):
     meta_path = ds.path / "metadata.json"
     meta = json.loads(meta_path.read_text())
     meta_path.write_text(json.dumps({**meta, "format_version": 2}))
-    with pytest.raises(DatasetError, match="newer"):
+    with pytest.raises(DatasetError, match="format_version 2 is not one this library reads"):
         OfflineDataset.load(ds.path)
     meta_path.write_text(json.dumps({k: v for k, v in meta.items() if k != "format_version"}))
-    with pytest.raises(DatasetError, match="missing format_version"):
+    with pytest.raises(DatasetError, match="missing 'format_version'"):
         OfflineDataset.load(ds.path)
     meta_path.write_text(json.dumps(meta))
     action_file = ds.path / "transitions" / "action.memmap"
@@ -115,7 +117,7 @@ def test_interrupted_write_keeps_the_previous_dataset(write, tiny_transitions, m
 
     monkeypatch.setattr(ActionVocabulary, "save", crash)
     with pytest.raises(KeyboardInterrupt):
-        write(tiny_transitions[:100])
+        write(tiny_transitions[:100], overwrite=True)
     monkeypatch.undo()
     again = OfflineDataset.load(first.path)
     assert torch.equal(again.transitions["action"], before)
