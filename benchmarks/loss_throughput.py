@@ -229,10 +229,12 @@ def synchronize(device: str) -> None:
 
 
 def time_side_by_side(names, cfg: Config, num_actions: int, batch_size: int, device: str, compiled: bool):
-    """Median seconds per update of each name, measured in interleaved rounds."""
+    """Median seconds per update of each name, measured in interleaved rounds (compiled: back to back)."""
     batches = make_batches(cfg, num_actions, batch_size, cfg.iters, device)
     updates, errors, graph_breaks = {}, {}, {}
-    for name in names:
+    samples = {}
+
+    def prepare(name: str) -> None:
         try:
             counters.clear()
             update = make_update(name, cfg, num_actions, device, compiled)
@@ -240,20 +242,34 @@ def time_side_by_side(names, cfg: Config, num_actions: int, batch_size: int, dev
                 update(batches[i % len(batches)])
             synchronize(device)
             updates[name] = update
+            samples[name] = []
             graph_breaks[name] = sum(counters["graph_break"].values()) if compiled else None
         except Exception as err:  # torch.compile may not support a loss: report, go on
             errors[name] = f"{type(err).__name__}: {str(err).splitlines()[0][:120]}"
-    samples = {name: [] for name in updates}
-    for round_index in range(cfg.rounds):
+
+    def time_round(name: str) -> None:
+        synchronize(device)
+        start = time.perf_counter()
+        for batch in batches:
+            updates[name](batch)
+        synchronize(device)
+        samples[name].append((time.perf_counter() - start) / len(batches))
+
+    if compiled:
+        # Compiled, each loss is warmed up and timed back to back: tensordict's functional calls, run
+        # eagerly in a loss with graph breaks (IQL), change a global that every compiled graph guards
+        # on, so interleaving would time recompilations of the others, not their updates.
+        for name in names:
+            prepare(name)
+            for _ in range(cfg.rounds if name in updates else 0):
+                time_round(name)
+    else:
+        for name in names:
+            prepare(name)
         order = list(updates)
-        order = order[round_index % len(order):] + order[:round_index % len(order)]
-        for name in order:
-            synchronize(device)
-            start = time.perf_counter()
-            for batch in batches:
-                updates[name](batch)
-            synchronize(device)
-            samples[name].append((time.perf_counter() - start) / len(batches))
+        for round_index in range(cfg.rounds):
+            for name in order[round_index % len(order):] + order[:round_index % len(order)]:
+                time_round(name)
     return {name: statistics.median(values) for name, values in samples.items()}, errors, graph_breaks
 
 

@@ -113,7 +113,7 @@ def render(payload: dict, diagnostics: dict | None = None) -> str:
              f"{payload['wall_s'] / 60:.1f} min. Full tables with interquartile means: "
              "[benchmarks/results/closed_loop.md](benchmarks/results/closed_loop.md).", ""]
     if "main" in tables:
-        lines += ["Mean over seeds [95% stratified-bootstrap interval]; CR = collision rate, RC = route completion, "
+        lines += ["Mean over seeds [95% percentile-bootstrap interval over seeds]; CR = collision rate, RC = route completion, "
                   "score = NeuroNCAP score (0-5), SRC = RC_gen (1 - CR_safe), JSR = (1 - CR_gen)(1 - CR_safe).", ""]
         lines += _table(tables["main"], MAIN_COLUMNS)
     for section, title in (("alpha", "BC weight alpha"), ("reward", "rewards (relabelled copies of the * data)"),

@@ -61,8 +61,8 @@ def main(argv=None) -> dict[str, dict]:
     if cfg.sweeps % 2:
         fail(f"--sweeps must be even (half sigma 0.2, half sigma 0.4), got {cfg.sweeps}", 2)
     out = Path(cfg.out)
-    if any((out / name).exists() for name in ("il_cls", "pebc")):
-        fail(f"{out} holds an earlier quickstart's runs: choose another --out", 2)
+    if any((out / name).exists() for name in ("data", "il_cls", "pebc")):
+        fail(f"{out} holds an earlier quickstart's outputs (data/, il_cls/ or pebc/): choose another --out", 2)
     start = time.perf_counter()
 
     print("== 1-3. vocabulary, IL planner, sigma 0.2 + 0.4 dataset, labels")

@@ -284,9 +284,11 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
             batch = buffer.sample().to(device)
             try:
                 out = loss(batch)
-            except ValueError as err:  # the loss's input checks: say where training stopped
-                raise FloatingPointError(f"{err} (term inputs at step {step}; the last good checkpoint is "
-                                         f"{checkpoint_path if checkpoint_path.exists() else 'none'})") from None
+            except ValueError as err:  # the loss's input checks: say where training stopped, as below
+                term = "loss_critic's TD target" if "reward" in str(err) else "the loss"
+                raise FloatingPointError(
+                    f"{str(err).rstrip('.')}, in the batch of step {step} (read by {term}); the last good "
+                    f"checkpoint is {checkpoint_path if checkpoint_path.exists() else 'none'}.") from None
             for key in algorithm.loss_keys:
                 if not torch.isfinite(out[key]).all():
                     raise FloatingPointError(
