@@ -121,6 +121,14 @@ def make_policy(cfg: TrainConfig, acting: TensorDictModuleBase, vocabulary: Acti
     return GreedyPolicy(acting, logits_key=key)
 
 
+def _state_dict_mismatch(err: RuntimeError) -> str:
+    """The first informative line of ``load_state_dict``'s error (which key, which shapes)."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    detail = next((line for line in lines if line.startswith(("size mismatch", "Missing key", "Unexpected key"))),
+                  lines[0] if lines else type(err).__name__)
+    return detail.rstrip(".")
+
+
 def load_policy(path: str | os.PathLike, map_location="cpu") -> LoadedPolicy:
     """``(policy, vocabulary, config)`` from a checkpoint alone (the network in eval mode)."""
     state = load_checkpoint(path, map_location)
@@ -131,7 +139,7 @@ def load_policy(path: str | os.PathLike, map_location="cpu") -> LoadedPolicy:
         network.load_state_dict(state["network"])
     except RuntimeError as err:
         raise CheckpointError(f"{path}: its weights do not fit the network its config describes: "
-                              f"{str(err).splitlines()[0]}") from None
+                              f"{_state_dict_mismatch(err)}") from None
     return LoadedPolicy(make_policy(cfg, network.eval(), vocabulary), vocabulary, cfg)
 
 
@@ -142,4 +150,4 @@ def load_network_weights(network: torch.nn.Module, path: str | os.PathLike) -> N
         network.load_state_dict(state["network"])
     except RuntimeError as err:
         raise CheckpointError(f"{path}: its network does not fit this one (a different K or size?): "
-                              f"{str(err).splitlines()[0]}") from None
+                              f"{_state_dict_mismatch(err)}") from None

@@ -2,6 +2,7 @@
 import json
 import os
 import pathlib
+import runpy
 import subprocess
 import sys
 
@@ -26,22 +27,40 @@ def dataset(tmp_path_factory):
     return out
 
 
+def in_process(script, args, monkeypatch):
+    """Runs a recipe's __main__ in this process (no interpreter start-up); returns its exit status."""
+    monkeypatch.setattr(sys, "argv", [str(RECIPES / script), *args])
+    try:
+        runpy.run_path(str(RECIPES / script), run_name="__main__")
+    except SystemExit as exit_:
+        return exit_.code
+    return None
+
+
 def train(dataset, out, *args, check=True):
     return run("train.py", "--dataset", str(dataset), "--preset", "smoke", "--out", str(out), *args, check=check)
 
 
 @pytest.mark.parametrize("algo", ["pebc", "expert_bc", "std_bc", "cql", "cql_stock", "iql", "il_cls", "il_reg"])
-def test_every_algorithm_runs_in_the_smoke_preset(dataset, tmp_path, algo):
-    train(dataset, tmp_path, "--algo", algo, "--run-name", algo)
+def test_every_algorithm_runs_in_the_smoke_preset(dataset, tmp_path, algo, monkeypatch, capsys):
+    status = in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path),
+                                     "--algo", algo, "--run-name", algo], monkeypatch)
+    assert status in (None, 0), capsys.readouterr().err
     run_dir = tmp_path / algo
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["step"] == 20  # the budget is honoured
     assert "eval/SRC" in metrics and "eval/JSR" in metrics
     config = json.loads((run_dir / "config.json").read_text())
     assert config["algo"] == algo and config["steps"] == 20
-    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
-    assert {"loss", "network", "optimizer", "scheduler", "rng", "config", "step"} <= set(state)
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    assert {"loss", "network", "optimizer", "scheduler", "rng", "config", "step", "vocabulary"} <= set(state)
     assert (run_dir / "logs" / "scalars" / "train").is_dir()
+
+
+def test_the_recipe_as_a_subprocess(dataset, tmp_path):
+    result = train(dataset, tmp_path, "--algo", "pebc", "--run-name", "sub", "--steps", "5", "--no-final-eval")
+    assert "run directory:" in result.stdout
+    assert json.loads((tmp_path / "sub" / "metrics.json").read_text())["step"] == 5
 
 
 def test_resume_gives_the_uninterrupted_result(dataset, tmp_path):
@@ -87,21 +106,27 @@ def test_evaluate_and_plot(dataset, tmp_path):
         assert (plots / name).stat().st_size > 1000
 
 
-def test_bad_arguments(dataset, tmp_path):
-    bad = run("train.py", "--algo", "dqn", "--dataset", str(dataset), check=False)
-    assert bad.returncode != 0 and "--algo must be one of" in bad.stderr
-    missing = run("train.py", "--algo", "pebc", "--dataset", str(tmp_path / "nope"), "--preset", "smoke",
-                  "--out", str(tmp_path), check=False)
-    assert missing.returncode != 0 and "no dataset directory" in missing.stderr
-    wrong_k = run("train.py", "--algo", "pebc", "--dataset", str(dataset), "--preset", "smoke", "--num-actions",
-                  "32", "--out", str(tmp_path), check=False)
-    assert wrong_k.returncode != 0 and "K=16" in wrong_k.stderr
-    train(dataset, tmp_path, "--algo", "il_cls", "--run-name", "il")
+def test_bad_arguments(dataset, tmp_path, monkeypatch, capsys):
+    def error(*args):
+        status = in_process("train.py", list(args), monkeypatch)
+        message = capsys.readouterr().err
+        assert status in (1, 2) and len(message.strip().splitlines()) == 1, message
+        return message
+
+    assert "--algo must be one of" in error("--algo", "dqn", "--dataset", str(dataset))
+    assert "no dataset directory" in error("--algo", "pebc", "--dataset", str(tmp_path / "nope"), "--preset", "smoke",
+                                           "--out", str(tmp_path))
+    assert "K=16" in error("--algo", "pebc", "--dataset", str(dataset), "--preset", "smoke", "--num-actions", "32",
+                           "--out", str(tmp_path))
+    in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo",
+                            "il_cls", "--run-name", "il", "--steps", "2", "--no-final-eval"], monkeypatch)
     other = tmp_path / "other_k"
-    run("build_dataset.py", "--mixture", "random=1", "--sweeps", "1", "--scenes", "2", "--num-actions", "24",
-        "--out", str(other), "--cache", str(tmp_path / "cache"))
-    mismatch = train(other, tmp_path, "--algo", "pebc", "--init", str(tmp_path / "il" / "checkpoint.pt"), check=False)
-    assert mismatch.returncode != 0 and "does not fit" in mismatch.stderr
+    in_process("build_dataset.py", ["--mixture", "random=1", "--sweeps", "1", "--scenes", "2", "--num-actions", "24",
+                                    "--out", str(other), "--cache", str(tmp_path / "cache")], monkeypatch)
+    capsys.readouterr()  # the progress of the two good runs
+    assert "does not fit" in error("--dataset", str(other), "--preset", "smoke", "--out", str(tmp_path), "--algo",
+                                   "pebc", "--init", str(tmp_path / "il" / "checkpoint.pt"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["il", "other_k"]  # the failed runs left nothing
 
 
 def test_ddp_two_processes_keep_identical_parameters(dataset, tmp_path):
@@ -114,3 +139,16 @@ def test_ddp_two_processes_keep_identical_parameters(dataset, tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     metrics = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
     assert metrics["ddp/max_param_diff"] == 0.0 and metrics["step"] == 6
+
+
+def test_a_corrupt_checkpoint_is_a_one_line_error(dataset, tmp_path, monkeypatch, capsys):
+    in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo", "pebc",
+                            "--run-name", "cut", "--steps", "20", "--stop-after", "10", "--no-final-eval"], monkeypatch)
+    checkpoint = tmp_path / "cut" / "checkpoint.pt"
+    checkpoint.write_bytes(checkpoint.read_bytes()[:2000])
+    capsys.readouterr()
+    for script, args in (("train.py", ["--resume", str(tmp_path / "cut")]),
+                         ("evaluate.py", ["--checkpoint", str(checkpoint), "--scenes", "1", "--runs", "1"])):
+        assert in_process(script, args, monkeypatch) == 1
+        message = capsys.readouterr().err.strip()
+        assert message.startswith("error: ") and "corrupt or truncated" in message and "\n" not in message
