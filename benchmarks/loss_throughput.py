@@ -57,6 +57,9 @@ class Config:
     """untimed updates per loss before the first round"""
     compile: bool = True
     """also time torch.compile'd networks"""
+    compile_skip: list[str] = field(default_factory=lambda: ["diql"])
+    """losses not timed compiled: TorchRL's DiscreteIQLLoss breaks its graph 14 times, and its eager parts
+    (tensordict's functional calls) invalidate its own graphs, so it recompiles on every update"""
     compile_max_actions: int = 4096
     """compile only up to this K on CPU (compiling takes minutes on 2 cores)"""
     devices: list[str] = field(default_factory=lambda: ["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
@@ -283,9 +286,11 @@ def main(cfg: Config, quick: bool = False) -> list[dict]:
                                  f"{cfg.compile_max_actions})")
                     continue
                 batch_size = batch_size_for(cfg, num_actions, quick)
-                times, errors, graph_breaks = time_side_by_side(
-                    (*LOSSES, "network_only", "network_q_only"), cfg, num_actions, batch_size, device, compiled
-                )
+                names = [n for n in (*LOSSES, "network_only", "network_q_only")
+                         if not (compiled and n in cfg.compile_skip)]
+                notes += [f"{n} K={num_actions} {device} compiled: not timed (compile_skip)"
+                          for n in LOSSES if compiled and n in cfg.compile_skip]
+                times, errors, graph_breaks = time_side_by_side(names, cfg, num_actions, batch_size, device, compiled)
                 for name, err in errors.items():
                     notes.append(f"{name} K={num_actions} {device} compiled={compiled}: {err}")
                 if "pebc" not in times:

@@ -1,4 +1,5 @@
 """Networks: encoder-agnostic actor-critics over a discrete trajectory vocabulary."""
 from pebc_torchrl.modules.actor_critic import ActionQueryActorCritic, MLPActorCritic, MLPTokenEncoder
+from pebc_torchrl.modules.ensemble import SeedEnsemble
 
-__all__ = ["ActionQueryActorCritic", "MLPActorCritic", "MLPTokenEncoder"]
+__all__ = ["ActionQueryActorCritic", "MLPActorCritic", "MLPTokenEncoder", "SeedEnsemble"]

@@ -92,6 +92,7 @@ def make_discrete_cql_loss(
     fix_target: bool = True,
     gamma: float = DEFAULT_GAMMA,
     loss_function: str = "l2",
+    reduction: str | None = None,
 ) -> WeightedDiscreteCQLLoss:
     """Discrete CQL (TorchRL's ``DiscreteCQLLoss``) on a network that writes ``action_value`` [*B, K].
 
@@ -120,6 +121,7 @@ def make_discrete_cql_loss(
         loss_function=loss_function,
         action_space="categorical",
         delay_value=True,
+        reduction=reduction,
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
     return loss

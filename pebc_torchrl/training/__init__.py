@@ -18,6 +18,7 @@ from pebc_torchrl.training.config import PRESETS, TrainConfig, resolve_config, r
 from pebc_torchrl.training.imitation import ImitationLoss, SnappedPlanner
 from pebc_torchrl.training.loop import RunDirectoryError, TrainResult, closed_loop_metrics, train
 from pebc_torchrl.training.networks import make_network
+from pebc_torchrl.training.seeds import train_seeds
 from pebc_torchrl.progress import progress_bar
 
 __all__ = [
@@ -47,5 +48,6 @@ __all__ = [
     "run_fields",
     "save_checkpoint",
     "train",
+    "train_seeds",
     "validate",
 ]

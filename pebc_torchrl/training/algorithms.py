@@ -44,6 +44,8 @@ class Algorithm:
         needs_dataset: trains on an offline dataset (else on the expert logs).
         network: ``"actor_critic"`` (logits + Q over the vocabulary) or ``"waypoints"``.
         acting_has_critic: the acting network's ``action_value`` head is trained (diagnostics read it).
+        seed_batching: ``None`` when :func:`~pebc_torchrl.training.train_seeds` can train several seeds
+            of it as one batched computation, else the reason it cannot.
         description: one line for ``--help`` and the README.
     """
 
@@ -57,6 +59,7 @@ class Algorithm:
     needs_dataset: bool = True
     network: Literal["actor_critic", "waypoints"] = "actor_critic"
     acting_has_critic: bool = True
+    seed_batching: str | None = None
     description: str = ""
 
 
@@ -121,11 +124,15 @@ for _algorithm in (
     # IQL's actor is a copy of the network inside the loss: that copy holds the trained weights
     Algorithm("iql", _iql, ("loss_actor", "loss_qvalue", "loss_value"),
               acting=lambda loss, network: loss.actor_network.module[0], acting_has_critic=False,
+              seed_batching="TorchRL re-initialises IQL's Q ensemble with its own random stream, so a batched "
+                            "run could not reproduce each seed's single run",
               description="TorchRL DiscreteIQL (actor, Q ensemble and V copies of the network)"),
     Algorithm("il_cls", _imitation(False), ("loss_il",), has_target=False, needs_dataset=False, acting_has_critic=False,
+              seed_batching="the imitation losses take flat batches (seconds per run: batching gains little)",
               description="imitation of the expert logs: classification over the vocabulary"),
     Algorithm("il_reg", _imitation(True), ("loss_il",), acting_key="waypoints", has_target=False,
               needs_dataset=False, network="waypoints", acting_has_critic=False,
+              seed_batching="the imitation losses take flat batches (seconds per run: batching gains little)",
               description="imitation of the expert logs: waypoint regression, snapped to the vocabulary"),
 ):
     register_algorithm(_algorithm)
