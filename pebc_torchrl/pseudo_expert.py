@@ -40,6 +40,7 @@ __all__ = [
     "PseudoExpertOutput",
     "PseudoExpertTransform",
     "RewardTransform",
+    "imitation_distance",
     "label_rewards",
 ]
 
@@ -56,6 +57,8 @@ class PseudoExpertOutput(NamedTuple):
     """int64 [*B]: the lower keyframe of the blended segment."""
     blend: torch.Tensor
     """float [*B]: lambda, the position along the segment in [0, 1]."""
+    extrapolated: torch.Tensor
+    """bool [*B]: the future runs past the end of the log (completed by constant-velocity extrapolation)."""
 
 
 def world_to_ego(points: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
@@ -200,6 +203,8 @@ class PseudoExpert:
             action=action.reshape(batch_shape),
             keyframe=low.reshape(batch_shape),
             blend=blend.reshape(batch_shape),
+            extrapolated=((low + self.horizon > last) | ((blend > 0) & (high + self.horizon > last)))
+            .reshape(batch_shape),
         )
 
 
@@ -208,6 +213,38 @@ def _get(td: TensorDictBase, key: NestedKey, who: str) -> torch.Tensor:
     if value is None:
         raise KeyError(f"{who}: the tensordict has no key {key!r}.")
     return value
+
+
+def imitation_distance(vocabulary: ActionVocabulary, action: torch.Tensor, expert_action: torch.Tensor, *,
+                       huber_delta: float | None = None, d_max: float | None = None) -> torch.Tensor:
+    """D(a, a_E) (m^2) of :func:`label_rewards`: squared waypoint distance, or its Huber / clipped variants.
+
+    Examples:
+        >>> import torch
+        >>> from pebc_torchrl import ActionVocabulary
+        >>> vocab = ActionVocabulary(torch.stack([torch.zeros(6, 2), torch.full((6, 2), 3.0)]))
+        >>> a, e = torch.tensor([0]), torch.tensor([1])           # every waypoint 3 * sqrt(2) m apart
+        >>> imitation_distance(vocab, a, e), imitation_distance(vocab, a, e, d_max=10.0)
+        (tensor([18.]), tensor([10.]))
+        >>> imitation_distance(vocab, a, e, huber_delta=1.0)      # 2 * 1 * 4.243 - 1
+        tensor([7.4853])
+    """
+    if huber_delta is None:
+        distance = vocabulary.distance(action, expert_action)
+    else:
+        if not huber_delta > 0:
+            raise ValueError(f"huber_delta must be > 0 (metres), got {huber_delta!r}.")
+        prototypes = vocabulary.prototypes.to(action.device)
+        for name, index in (("action", action), ("pseudo_expert_action", expert_action)):
+            if index.numel() and (index.min() < 0 or index.max() >= len(vocabulary)):
+                raise ValueError(f"imitation_distance: {name} must lie in [0, {len(vocabulary)}).")
+        gap = (prototypes[action] - prototypes[expert_action]).norm(dim=-1)
+        distance = torch.where(gap <= huber_delta, gap.pow(2), 2 * huber_delta * gap - huber_delta ** 2).mean(-1)
+    if d_max is not None:
+        if not d_max > 0:
+            raise ValueError(f"d_max must be > 0 (m^2), got {d_max!r}.")
+        distance = distance.clamp(max=d_max)
+    return distance
 
 
 def label_rewards(
@@ -219,8 +256,17 @@ def label_rewards(
     c_collision: float = -10.0,
     c_off_road: float = -10.0,
     c_off_route: float = -10.0,
+    huber_delta: float | None = None,
+    d_max: float | None = None,
 ) -> TensorDictBase:
     """Writes ``("next", "reward")`` [*B, 1] and its parts ``reward_imitation``, ``reward_event``.
+
+    r_imitation = -D, D the mean over waypoints of the squared distance (m^2) between
+    ``prototypes[action]`` and ``prototypes[pseudo_expert_action]`` (the paper's). Two robust
+    variants for a heavy-tailed D, beyond the paper and off by default: ``huber_delta`` (metres)
+    replaces each waypoint's squared distance d^2 by Huber's 2 delta |d| - delta^2 beyond |d| > delta
+    (quadratic near the pseudo-expert, linear far from it; Huber 1964), and ``d_max`` (m^2) clips D
+    at d_max (as reward clipping bounds rewards in DQN, Mnih et al. 2015). With both, Huber first.
 
     Reads ``action`` and ``pseudo_expert_action`` (int64 [*B]) and ``("next", "event")`` (int64
     [*B] or [*B, 1], an :class:`~pebc_torchrl.envs.events.Event` code: 0 none, 1 collision,
@@ -252,7 +298,8 @@ def label_rewards(
     if event.numel() and (int(event.min()) < 0 or int(event.max()) > max(Event)):
         raise ValueError(f"{who}: ('next', 'event') codes must lie in 0..{int(max(Event))} "
                          f"({', '.join(EVENT_NAMES)}); found [{int(event.min())}, {int(event.max())}].")
-    r_imitation = -vocabulary.distance(action, expert_action.reshape(action.shape))
+    r_imitation = -imitation_distance(vocabulary, action, expert_action.reshape(action.shape),
+                                      huber_delta=huber_delta, d_max=d_max)
     costs = torch.zeros(len(Event), device=event.device)
     costs[Event.COLLISION], costs[Event.OFF_ROAD], costs[Event.OFF_ROUTE] = c_collision, c_off_road, c_off_route
     r_event = costs[event]
@@ -337,7 +384,7 @@ class RewardTransform(Transform):
     """
 
     def __init__(self, vocabulary: ActionVocabulary, **weights: float) -> None:
-        allowed = {"w_imitation", "w_event", "c_collision", "c_off_road", "c_off_route"}
+        allowed = {"w_imitation", "w_event", "c_collision", "c_off_road", "c_off_route", "huber_delta", "d_max"}
         unknown = set(weights) - allowed
         if unknown:
             raise TypeError(f"RewardTransform: unknown reward weights {sorted(unknown)}; allowed: {sorted(allowed)}.")

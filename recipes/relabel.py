@@ -30,6 +30,10 @@ class RelabelConfig:
     """cost of leaving the road (default: --c-event)"""
     c_off_route: float | None = bounded(None, le=0)
     """cost of leaving the route (default: --c-event)"""
+    huber_delta: float | None = bounded(None, gt=0)
+    """robust imitation distance: Huber's delta in metres per waypoint (default: the paper's squared distance)"""
+    d_max: float | None = bounded(None, gt=0)
+    """robust imitation distance: clip D at this many m^2 (default: no clipping)"""
 
 
 def main(argv=None) -> OfflineDataset:
@@ -39,8 +43,8 @@ def main(argv=None) -> OfflineDataset:
                                  ("c_off_route", cfg.c_off_route))}
     try:
         # the stored labels are not read: they are what is replaced (and may be what is broken)
-        dataset = OfflineDataset.load(cfg.path, with_labels=False).label(w_imitation=cfg.w_imitation,
-                                                                         w_event=cfg.w_event, **costs)
+        dataset = OfflineDataset.load(cfg.path, with_labels=False).label(
+            w_imitation=cfg.w_imitation, w_event=cfg.w_event, huber_delta=cfg.huber_delta, d_max=cfg.d_max, **costs)
     except DatasetError as err:
         fail(str(err), 1)
     reward = dataset.transitions["next", "reward"]

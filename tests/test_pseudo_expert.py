@@ -198,3 +198,14 @@ def test_transforms_on_a_replay_buffer():
     assert "pseudo_expert_action" not in buffer.storage[:].keys()  # stored data untouched
     with pytest.raises(TypeError, match="unknown reward weights"):
         RewardTransform(vocab, w_bonus=1.0)
+
+
+def test_extrapolated_marks_futures_past_the_log_end():
+    t = torch.arange(20.0)
+    log = torch.stack([5.0 * t, torch.zeros(20), torch.zeros(20)], -1)  # 20 keyframes, 5 m apart
+    vocab = ActionVocabulary(torch.randn(8, 6, 2))
+    pe = PseudoExpert(log[None], torch.tensor([20]), vocab)
+    x = torch.tensor([0.0, 50.0, 65.0, 67.5, 95.0])  # keyframes 0, 10, 13, 13.5, 19
+    out = pe(torch.zeros(5, dtype=torch.long), torch.stack([x, torch.zeros(5), torch.zeros(5)], -1))
+    # the future of keyframe k is k+1..k+6: inside the log (last keyframe 19) while k + 6 <= 19
+    assert out.extrapolated.tolist() == [False, False, False, True, True]

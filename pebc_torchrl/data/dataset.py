@@ -41,6 +41,7 @@ from torchrl.data import (
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import Compose
 
+from pebc_torchrl.data.regime import reward_regime
 from pebc_torchrl.data.validation import (
     FORMAT_VERSION,
     LABEL_KEYS,
@@ -308,8 +309,12 @@ class OfflineDataset:
         return PseudoExpert(self.keyframe_poses.clone(), self.num_frames.clone(), self.vocabulary)
 
     def label(self, *, w_imitation: float = 0.1, w_event: float = 1.0, c_collision: float = -10.0,
-              c_off_road: float = -10.0, c_off_route: float = -10.0, chunk_size: int = 65_536) -> "OfflineDataset":
+              c_off_road: float = -10.0, c_off_route: float = -10.0, huber_delta: float | None = None,
+              d_max: float | None = None, chunk_size: int = 65_536) -> "OfflineDataset":
         """Writes pseudo-expert labels and rewards and returns the reloaded dataset.
+
+        ``huber_delta`` / ``d_max``: the robust imitation distances of :func:`~pebc_torchrl.label_rewards`
+        (off by default; when set they are stored with the weights in the metadata).
 
         The weights are checked first (finite numbers); the new labels are written beside the old
         ones, checked (finite rewards, actions in range), and only then swapped in, with the metadata.
@@ -320,6 +325,13 @@ class OfflineDataset:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise DatasetError(f"{self.path}: reward weight {name} must be a finite number, got {value!r}; "
                                    f"nothing was written")
+        for name, value in (("huber_delta", huber_delta), ("d_max", d_max)):
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise DatasetError(f"{self.path}: {name} must be a finite number > 0, got {value!r}; nothing was "
+                                   f"written")
+            weights[name] = value
         weights = {name: float(value) for name, value in weights.items()}
         pe = self.pseudo_expert()
         parts = []
@@ -352,8 +364,11 @@ class OfflineDataset:
         return OfflineDataset.load(self.path)
 
     # ------------------------------------------------------------------ statistics
-    def summary(self) -> dict[str, dict[str, float]]:
-        """Per behaviour policy: transitions, rollouts, mean rollout length (decisions), event rates."""
+    def summary(self, *, gamma: float = 0.9, chunk_size: int = 65_536) -> dict[str, dict[str, float]]:
+        """Per behaviour policy: transitions, rollouts, mean rollout length (decisions), event rates per
+        rollout and, for a labelled dataset, its reward regime (:mod:`pebc_torchrl.data.regime`: the
+        imitation share of the discounted return at ``gamma``, quantiles of D, pseudo-expert stop /
+        backwards / extrapolated shares, events per transition)."""
         names = self.metadata.get("behaviors") or []
         behavior = self.transitions["behavior_id"]
         rollout = self.transitions["rollout_id"]
@@ -372,12 +387,35 @@ class OfflineDataset:
                 "off_road_rate": float((ends == Event.OFF_ROAD).sum()) / max(rollouts, 1),
                 "off_route_rate": float((ends == Event.OFF_ROUTE).sum()) / max(rollouts, 1),
             }
+        if self.labelled:
+            weights = {"w_imitation": 0.1, "w_event": 1.0, "c_collision": -10.0, **self.metadata.get("reward", {})}
+            pe = self.pseudo_expert()
+            extrapolated = torch.cat([pe(self.transitions["scene_id"][i:i + chunk_size],
+                                         self.transitions["ego_pose"][i:i + chunk_size]).extrapolated
+                                      for i in range(0, len(self), chunk_size)]) if len(self) else torch.zeros(0)
+            stop = 0 if bool((self.vocabulary.prototypes[0] == 0).all()) else None
+            keys = ["rollout_id", "frame", "behavior_id", "pseudo_expert_action", "pseudo_expert_traj",
+                    ("next", "reward_imitation"), ("next", "reward_event"), ("next", "event")]
+            regime = reward_regime(self.transitions.select(*keys), w_imitation=weights["w_imitation"],
+                                   w_event=weights["w_event"], c_collision=weights["c_collision"], stop_action=stop,
+                                   extrapolated=extrapolated, gamma=gamma, names=names)
+            for name, values in regime.items():
+                out[name].update(values)
         return out
 
     def summary_markdown(self) -> str:
-        rows = ["| behaviour | transitions | rollouts | mean length | collision | off-road | off-route |",
-                "|---|---:|---:|---:|---:|---:|---:|"]
-        for name, s in self.summary().items():
-            rows.append(f"| {name} | {s['transitions']} | {s['rollouts']} | {s['mean_rollout_length']:.2f} | "
-                        f"{s['collision_rate']:.3f} | {s['off_road_rate']:.3f} | {s['off_route_rate']:.3f} |")
+        summary = self.summary()
+        regime = self.labelled
+        rows = ["| behaviour | transitions | rollouts | mean length | collision | off-road | off-route |"
+                + (" imitation share | ending cheaper | D p50 / p90 / p99 (m^2) | PE stop | PE backwards | "
+                   "PE extrapolated | events / step |" if regime else ""),
+                "|---|---:|---:|---:|---:|---:|---:|" + ("---:|" * 7 if regime else "")]
+        for name, s in summary.items():
+            row = (f"| {name} | {s['transitions']} | {s['rollouts']} | {s['mean_rollout_length']:.2f} | "
+                   f"{s['collision_rate']:.3f} | {s['off_road_rate']:.3f} | {s['off_route_rate']:.3f} |")
+            if regime:
+                row += (f" {s['imitation_share']:.3f} | {s['ending_cheaper']:.3f} | {s['d_p50']:.1f} / "
+                        f"{s['d_p90']:.1f} / {s['d_p99']:.1f} | {s['pe_stop']:.3f} | {s['pe_backwards']:.3f} | "
+                        f"{s['pe_extrapolated']:.3f} | {s['event_rate']:.4f} |")
+            rows.append(row)
         return "\n".join(rows)

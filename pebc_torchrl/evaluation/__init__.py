@@ -1,6 +1,12 @@
 """Closed-loop evaluation: the paper's metrics on the general and safety suites, and reference policies."""
 from pebc_torchrl.evaluation.closed_loop import EvaluationResult, GreedyPolicy, evaluate, run_episodes
-from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
+from pebc_torchrl.evaluation.metrics import (
+    collision_metrics,
+    general_metrics,
+    neuroncap_score,
+    safety_metrics,
+    summary_metrics,
+)
 from pebc_torchrl.envs.reference_policies import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy
 from pebc_torchrl.evaluation.statistics import interquartile_mean, percentile_bootstrap_ci, summarize
 
@@ -11,6 +17,7 @@ __all__ = [
     "GreedyPolicy",
     "LogReplayPolicy",
     "evaluate",
+    "collision_metrics",
     "general_metrics",
     "interquartile_mean",
     "neuroncap_score",

@@ -17,6 +17,7 @@ from pebc_torchrl.envs.events import EVENT_NAMES
 from pebc_torchrl.envs.expert import default_vocabulary
 from pebc_torchrl.envs.geometry import boxes_overlap
 from pebc_torchrl.envs.suites import CATEGORIES, EGO_LENGTH, EGO_WIDTH, REAR_TO_CENTER, Suite, build_suite
+from pebc_torchrl.envs.traffic import AgentSlots
 from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -81,8 +82,6 @@ class EvaluationResult:
     def trajectories(self, suites) -> list[dict]:
         """Each episode's ego trajectory beside its expert log (and, in the safety suite, the inserted
         actor's path), every 0.5 s: what the bird's-eye plots draw. ``suites``: the Suite objects run."""
-        from pebc_torchrl.envs.traffic import AgentSlots
-
         by_name = {suite.name: suite for suite in suites}
         entries = []
         for record in self.records:
@@ -104,8 +103,19 @@ class EvaluationResult:
         os.replace(tmp, trajectories)
 
 
-def _impact_speed(suite: Suite, scene: int, tick: int, pose: torch.Tensor, speed: float) -> float:
-    """Speed of the ego relative to the agent it overlaps at ``tick`` (m/s)."""
+def _partner(slot: int) -> str:
+    if slot == AgentSlots.LEAD:
+        return "lead"
+    if slot in AgentSlots.ONCOMING:
+        return "oncoming"
+    if slot in AgentSlots.PARKED:
+        return "parked"
+    return "inserted"
+
+
+def _impact(suite: Suite, scene: int, tick: int, pose: torch.Tensor, speed: float) -> tuple[str, float]:
+    """(the agent the ego overlaps at ``tick``, the ego's speed relative to it in m/s): of the overlapped
+    agents, the one hit hardest; ("none", 0.0) when none overlaps (a collision with no agent)."""
     tick = min(tick, suite.max_ticks - 1)
     heading = pose[2]
     centre = pose[:2] + REAR_TO_CENTER * torch.stack([heading.cos(), heading.sin()])
@@ -114,10 +124,11 @@ def _impact_speed(suite: Suite, scene: int, tick: int, pose: torch.Tensor, speed
     overlap = boxes_overlap(centre, heading, torch.tensor(EGO_LENGTH), torch.tensor(EGO_WIDTH),
                             agents[:, :2], agents[:, 2], size[:, 0], size[:, 1]) & suite.agent_present[scene, :, tick]
     if not overlap.any():
-        return 0.0
+        return "none", 0.0
     ego_velocity = speed * torch.stack([heading.cos(), heading.sin()])
-    relative = (ego_velocity - suite.agent_velocity[scene, overlap, tick]).norm(dim=-1)
-    return float(relative.max())
+    relative = (ego_velocity - suite.agent_velocity[scene, :, tick]).norm(dim=-1).masked_fill(~overlap, -1.0)
+    slot = int(relative.argmax())
+    return _partner(slot), float(relative[slot])
 
 
 def _jerk(accelerations: list[torch.Tensor]) -> tuple[float, float]:
@@ -178,10 +189,11 @@ def _record(suite: Suite, scene: int, last: TensorDictBase, accelerations, traje
         "run": int(suite.run[scene]), "event": event, "route_completion": min(max(completion, 0.0), 1.0),
         "jerk_lon": jerk_lon, "jerk_lat": jerk_lat, "final_tick": int(last["tick"]), "trajectory": trajectory,
     }
+    collided = event == "collision"
+    partner, v_impact = _impact(suite, scene, int(last["tick"]), last["ego_pose"], float(last["speed"])) \
+        if collided else (None, 0.0)
+    record.update(collided_with=partner, ego_speed_at_impact=float(last["speed"]) if collided else None)
     if category != "regular":
-        collided = event == "collision"
-        v_impact = _impact_speed(suite, scene, int(last["tick"]), last["ego_pose"], float(last["speed"])) \
-            if collided else 0.0
         record.update(v_impact=v_impact, v_ref=float(suite.v_ref[scene]),
                       score=neuroncap_score(collided, v_impact, float(suite.v_ref[scene])))
     return record

@@ -5,15 +5,20 @@ RC = clip((s_end - s_start) / (s_log_end - s_start), 0, 1)), mean |longitudinal|
 (m/s^3, from the applied 10 Hz accelerations), off-road and off-route rates.
 Safety suite: CR overall and per category, NeuroNCAP score (5 without collision, else
 4 * max(0, 1 - v_impact / v_ref)), overall and per category.
-Both: SRC = RC_gen * (1 - CR_safe) and JSR = (1 - CR_gen) * (1 - CR_safe).
+Both: SRC = RC_gen * (1 - CR_safe) and JSR = (1 - CR_gen) * (1 - CR_safe); and collision
+diagnostics: ``stopped_collision_share`` (share of the collisions where the ego was (nearly) stopped,
+below 0.5 m/s at impact: it was hit rather than hitting) and ``collided_with_<partner>`` (share of the
+collisions with the lead car, an oncoming car, a parked car, or the inserted safety actor).
 """
 from __future__ import annotations
 
 from statistics import fmean
 
-__all__ = ["general_metrics", "neuroncap_score", "safety_metrics", "summary_metrics"]
+__all__ = ["collision_metrics", "general_metrics", "neuroncap_score", "safety_metrics", "summary_metrics"]
 
 SAFETY_CATEGORIES = ("stationary", "frontal", "side")
+PARTNERS = ("lead", "oncoming", "parked", "inserted")
+STOPPED_SPEED = 0.5  # m/s: an ego slower than this at impact counts as stopped
 
 
 def neuroncap_score(collided: bool, v_impact: float, v_ref: float) -> float:
@@ -33,6 +38,24 @@ def _mean(values) -> float:
     return fmean(values) if values else float("nan")
 
 
+def collision_metrics(records: list[dict]) -> dict[str, float]:
+    """Stopped-ego share and partner shares among the collisions of ``records`` (NaN without collisions;
+    records without the diagnostics, e.g. written by an older version, are left out).
+
+    Examples:
+        >>> records = [{"event": "collision", "collided_with": "oncoming", "ego_speed_at_impact": 0.1},
+        ...            {"event": "collision", "collided_with": "lead", "ego_speed_at_impact": 6.0},
+        ...            {"event": "none", "collided_with": None, "ego_speed_at_impact": None}]
+        >>> m = collision_metrics(records)
+        >>> m["stopped_collision_share"], m["collided_with_oncoming"], m["collided_with_parked"]
+        (0.5, 0.5, 0.0)
+    """
+    hits = [r for r in records if r["event"] == "collision" and r.get("ego_speed_at_impact") is not None]
+    out = {"stopped_collision_share": _mean(r["ego_speed_at_impact"] < STOPPED_SPEED for r in hits)}
+    out.update({f"collided_with_{partner}": _mean(r["collided_with"] == partner for r in hits) for partner in PARTNERS})
+    return out
+
+
 def general_metrics(records: list[dict]) -> dict[str, float]:
     return {
         "CR": _mean(r["event"] == "collision" for r in records),
@@ -42,6 +65,7 @@ def general_metrics(records: list[dict]) -> dict[str, float]:
         "off_road_rate": _mean(r["event"] == "off_road" for r in records),
         "off_route_rate": _mean(r["event"] == "off_route" for r in records),
         "episodes": len(records),
+        **collision_metrics(records),
     }
 
 
@@ -55,6 +79,7 @@ def safety_metrics(records: list[dict]) -> dict[str, float]:
         subset = [r for r in records if r["category"] == category]
         out[f"CR_{category}"] = _mean(r["event"] == "collision" for r in subset)
         out[f"score_{category}"] = _mean(r["score"] for r in subset)
+    out.update(collision_metrics(records))
     return out
 
 

@@ -24,6 +24,12 @@ Where this deviates from the paper's text, and why:
 2. Expected forms by default. Over a vocabulary of K actions both expectations (the target
    value and the policy gradient) are exact sums, with the same expectation as the paper's
    single-sample forms and no sampling variance. The sampled forms are kept for fidelity.
+Options beyond the paper (off by default):
+
+- ``normalize_rl=True``: L_rl / mean_s |sum_a pi(a|s) Q(s, a)| (the scale detached), as TD3+BC
+  (Fujimoto & Gu 2021) normalises its actor's Q term, so that alpha weighs the BC term against an
+  RL term of order one whatever the reward scale.
+
 3. ``w_actor`` multiplies both actor terms (the appendix's ramp scales the whole actor loss);
    it is a buffer of the loss driven by :class:`~pebc_torchrl.objectives.ramp.ActorWeightRamp`,
    1.0 when no ramp is used.
@@ -98,6 +104,8 @@ class PEBCLoss(LossModule):
         loss_function (str): critic distance, ``"l2"`` or ``"smooth_l1"``. Defaults to ``"l2"``.
         reduction (str or None): ``"mean"`` (default when ``None``), ``"sum"`` or ``"none"``
             (per-sample losses of shape [*B]); diagnostics are always batch means.
+        normalize_rl (bool): divide the RL term by the batch's mean |V_pi(s)| = |sum_a pi Q| (TD3+BC's
+            normalisation; beyond the paper). Defaults to ``False``.
         check_inputs (str): when the values of a batch are checked (action indices in [0, K),
             finite rewards): ``"first"`` batch only (default), ``"always"`` or ``"never"``. These
             checks read the batch on the host, a synchronisation that stalls a GPU; they are
@@ -215,6 +223,7 @@ class PEBCLoss(LossModule):
         target_value: str = "expected",
         loss_function: str = "l2",
         reduction: str | None = None,
+        normalize_rl: bool = False,
         check_inputs: str = "first",
     ) -> None:
         if not isinstance(network, TensorDictModuleBase):
@@ -240,6 +249,7 @@ class PEBCLoss(LossModule):
         self.loss_function = loss_function
         self.reduction = reduction
         self.check_inputs = check_inputs
+        self.normalize_rl = bool(normalize_rl)
         self._values_checked = False
         self.convert_to_functional(network, "network", create_target_params=True)
         self.register_buffer("actor_weight", torch.ones(()))
@@ -449,6 +459,8 @@ class PEBCLoss(LossModule):
             loss = -(advantage.gather(-1, policy_action) * log_pi.gather(-1, policy_action)).squeeze(-1)
         else:
             loss = torch.zeros(log_pi.shape[:-1], device=log_pi.device)
+        if self.normalize_rl:
+            loss = loss / policy_value.abs().mean().clamp_min(1e-6)
         with torch.no_grad():
             entropy = -(pi * log_pi).sum(-1)
         metadata = {"policy_value": policy_value.mean(), "entropy": entropy.mean(),

@@ -80,6 +80,12 @@ class TrainConfig:
     """weight of the imitation reward when the dataset is labelled on the fly"""
     c_event: float = bounded(-10.0, le=0)
     """event cost when the dataset is labelled on the fly"""
+    huber_delta: float | None = bounded(None, gt=0)
+    """robust imitation distance when labelled on the fly: Huber's delta, metres (beyond the paper)"""
+    d_max: float | None = bounded(None, gt=0)
+    """robust imitation distance when labelled on the fly: clip D at d_max m^2 (beyond the paper)"""
+    normalize_rl: bool = False
+    """divide the actor's RL term by the batch's mean |V_pi| (TD3+BC's normalisation; beyond the paper)"""
     cql_weight: float = bounded(1.0, ge=0)
     """weight of the CQL regulariser"""
     iql_temperature: float = bounded(3.0, gt=0)

@@ -123,7 +123,8 @@ def _data_source(cfg: TrainConfig, rank: int):
     if not dataset.labelled:  # label each batch on the fly
         transforms = [PseudoExpertTransform(dataset.pseudo_expert()),
                       RewardTransform(vocabulary, w_imitation=cfg.w_imitation, c_collision=cfg.c_event,
-                                      c_off_road=cfg.c_event, c_off_route=cfg.c_event)]
+                                      c_off_road=cfg.c_event, c_off_route=cfg.c_event, huber_delta=cfg.huber_delta,
+                                      d_max=cfg.d_max)]
     train_rows, heldout_rows = dataset.split(cfg.heldout, seed=cfg.seed)
     buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms)
     buffer.set_rng(generator)

@@ -75,6 +75,9 @@ def _check_configs(configs: Sequence[TrainConfig]) -> None:
     if reason is not None:
         raise ValueError(f"--algo {configs[0].algo} does not support seed batching: {reason}; train its seeds one "
                          f"by one with train()")
+    if configs[0].normalize_rl:
+        raise ValueError("seed batching with --normalize-rl is not supported: the RL scale would pool the seeds' "
+                         "batches")
     if configs[0].network == "action_query":
         raise ValueError("seed batching of the action-query network is not supported: torch has no vmap rule for "
                          "the attention inside nn.MultiheadAttention on CPU; use the mlp or mlp_prototype network")

@@ -1,0 +1,101 @@
+"""The reward regime of a labelled dataset: how large the imitation term is against the event costs.
+
+The method's reward is r = w_imitation r_imitation + w_event r_event with r_imitation = -D, D the mean
+squared waypoint distance (m^2) between the behaviour's plan and the pseudo-expert's. Whether the
+critic learns "drive safely" or "end the episode" depends on the balance of the two over the
+discount horizon. :func:`reward_regime` measures it per behaviour policy:
+
+- ``imitation_share``: sum over transitions of |G_imitation| / (|G_imitation| + |G_event|), with G
+  the discounted return-to-go within the rollout (gamma, default 0.9): the share of the values a
+  critic learns that comes from the imitation term, in [0, 1];
+- ``ending_cheaper``: share of transitions whose imitation return-to-go alone is below the collision
+  cost (w_event C_collision): from there, crashing at once would have cost the critic less than
+  driving on as the behaviour did;
+- ``d_p50``, ``d_p90``, ``d_p99``: quantiles of D (m^2), and ``d_mean``;
+- ``pe_stop``: share of transitions whose pseudo-expert action is the stop prototype;
+  ``pe_backwards``: whose pseudo-expert trajectory ends behind the ego (last waypoint x < 0);
+  ``pe_extrapolated``: whose pseudo-expert future runs past the end of the expert log (completed
+  by constant-velocity extrapolation);
+- ``event_rate``: terminal events per transition.
+
+Examples:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> td = TensorDict({"rollout_id": torch.tensor([0, 0, 0]), "frame": torch.tensor([0, 1, 2]),
+    ...                  "behavior_id": torch.zeros(3, dtype=torch.long),
+    ...                  "next": {"reward_imitation": torch.tensor([[-1.0], [-1.0], [-1.0]]),
+    ...                           "reward_event": torch.tensor([[0.0], [0.0], [-10.0]])}}, [3])
+    >>> returns = discounted_returns(td, ("next", "reward_event"), gamma=0.5)
+    >>> returns.tolist()
+    [-2.5, -5.0, -10.0]
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+__all__ = ["discounted_returns", "reward_regime"]
+
+REGIME_FIELDS = ("imitation_share", "ending_cheaper", "d_p50", "d_p90", "d_p99", "d_mean", "pe_stop", "pe_backwards",
+                 "pe_extrapolated", "event_rate")
+
+
+def discounted_returns(transitions: TensorDictBase, key, *, gamma: float) -> torch.Tensor:
+    """Discounted return-to-go of ``key`` [N] or [N, 1] within each rollout (``rollout_id``, ordered by ``frame``)."""
+    values = transitions.get(key).reshape(-1).to(torch.float64)
+    rollout = transitions.get("rollout_id").reshape(-1)
+    frame = transitions.get("frame").reshape(-1)
+    order = torch.argsort(rollout * (int(frame.max()) + 1 if frame.numel() else 1) + frame)
+    sorted_rollout = rollout[order]
+    _, start_index, counts = torch.unique_consecutive(sorted_rollout, return_inverse=True, return_counts=True)
+    starts = torch.cumsum(counts, 0) - counts
+    position = torch.arange(values.numel()) - starts[start_index]
+    table = torch.zeros(counts.numel(), int(counts.max()) + 1 if counts.numel() else 1, dtype=torch.float64)
+    table[start_index, position] = values[order]
+    returns = torch.zeros_like(table)
+    running = torch.zeros(table.shape[0], dtype=torch.float64)
+    for column in range(table.shape[1] - 1, -1, -1):  # the rollouts' padding is 0: it adds nothing
+        running = table[:, column] + gamma * running
+        returns[:, column] = running
+    out = torch.empty_like(values)
+    out[order] = returns[start_index, position]
+    return out.to(torch.float32)
+
+
+def _quantile(x: torch.Tensor, q: float) -> float:
+    return float(torch.quantile(x.to(torch.float64), q)) if x.numel() else float("nan")
+
+
+@torch.no_grad()
+def reward_regime(transitions: TensorDictBase, *, w_imitation: float, w_event: float, c_collision: float,
+                  stop_action: int | None, extrapolated: torch.Tensor, gamma: float = 0.9,
+                  names: list[str] | None = None) -> dict[str, dict[str, float]]:
+    """The regime fields (module docstring) per behaviour of labelled ``transitions``.
+
+    ``extrapolated`` (bool [N]) marks the transitions whose pseudo-expert future passes the log end;
+    ``stop_action`` is the stop prototype's index (``None`` when the vocabulary has none).
+    """
+    imitation = discounted_returns(transitions, ("next", "reward_imitation"), gamma=gamma) * w_imitation
+    event = discounted_returns(transitions, ("next", "reward_event"), gamma=gamma) * w_event
+    distance = -transitions.get(("next", "reward_imitation")).reshape(-1)
+    final = transitions.get("pseudo_expert_traj")[:, -1]
+    expert_action = transitions.get("pseudo_expert_action").reshape(-1)
+    events = transitions.get(("next", "event")).reshape(-1)
+    behavior = transitions.get("behavior_id").reshape(-1)
+    out = {}
+    for b in torch.unique(behavior).tolist():
+        mask = behavior == b
+        g_imitation, g_event = imitation[mask].abs().sum(), event[mask].abs().sum()
+        d = distance[mask]
+        name = names[b] if names is not None and b < len(names) else str(b)
+        out[name] = {
+            "imitation_share": float(g_imitation / (g_imitation + g_event)) if g_imitation + g_event > 0 else 0.0,
+            "ending_cheaper": float((imitation[mask] < w_event * c_collision).float().mean()),
+            "d_p50": _quantile(d, 0.5), "d_p90": _quantile(d, 0.9), "d_p99": _quantile(d, 0.99),
+            "d_mean": float(d.mean()),
+            "pe_stop": float((expert_action[mask] == stop_action).float().mean()) if stop_action is not None else 0.0,
+            "pe_backwards": float((final[mask, 0] < 0).float().mean()),
+            "pe_extrapolated": float(extrapolated[mask].float().mean()),
+            "event_rate": float((events[mask] != 0).float().mean()),
+        }
+    return out
