@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import multiprocessing
 import shutil
 import subprocess
@@ -77,7 +78,8 @@ COLUMNS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon"
            ("jerk_lat", "general", "jerk_lat"), ("CR_safe", "safety", "CR"),
            ("CR_stationary", "safety", "CR_stationary"), ("CR_frontal", "safety", "CR_frontal"),
            ("CR_side", "safety", "CR_side"), ("score", "safety", "score"), ("SRC", "summary", "SRC"),
-           ("JSR", "summary", "JSR"))
+           ("JSR", "summary", "JSR"), ("stopped_hits_gen", "general", "stopped_collision_share"),
+           ("oncoming_hits_gen", "general", "collided_with_oncoming"))
 COMPACT = ("CR_gen", "RC_gen", "jerk_lon", "CR_safe", "score", "SRC", "JSR")
 SIZES = {
     "quick": dict(scenes=64, sweeps=6, il_steps=600, steps=600, runs=2),
@@ -273,7 +275,10 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     for table in (sections, checkpoints):  # the table's order, not the order the rows were planned in
         if "main" in table:
             table["main"] = {name: table["main"][name] for name, *_ in MAIN if name in table["main"]}
-    return {"sections": sections, "checkpoints": checkpoints, "chosen": chosen, "runs": len(seconds),
+    # the reward regime of every dataset the study trained on (relabelled copies included)
+    regime = {str(path.name): OfflineDataset.load(path).summary() for path in
+              sorted({Path(spec["data"]) for *_, spec in planned if spec["data"]} | set(data.values()))}
+    return {"sections": sections, "checkpoints": checkpoints, "chosen": chosen, "regime": regime, "runs": len(seconds),
             "run_seconds": sum(seconds.values())}
 
 
@@ -283,7 +288,8 @@ def aggregate(runs: dict[str, list[dict]]) -> dict[str, dict[str, dict]]:
     for label, per_seed in runs.items():
         table[label] = {}
         for column, suite, key in COLUMNS:
-            values = [m[suite][key] for m in per_seed if m[suite].get(key) is not None]
+            values = [m[suite][key] for m in per_seed
+                      if m[suite].get(key) is not None and not math.isnan(m[suite][key])]
             table[label][column] = summarize(values)
         table[label]["general_score"] = summarize([general_score(m) for m in per_seed])
     return table
@@ -311,8 +317,24 @@ TITLES = {
 }
 
 
-def markdown(tables: dict, chosen: dict, header: list[str]) -> str:
+REGIME_COLUMNS = ("imitation_share", "ending_cheaper", "d_p50", "d_p90", "d_p99", "pe_stop", "pe_backwards",
+                  "pe_extrapolated", "event_rate")
+
+
+def regime_table(regime: dict) -> list[str]:
+    """The reward regime of each dataset and behaviour (``OfflineDataset.summary``)."""
+    lines = ["| dataset | behaviour | " + " | ".join(REGIME_COLUMNS) + " |", "|---|---|" + "---:|" * len(REGIME_COLUMNS)]
+    for name, behaviours in regime.items():
+        for behaviour, values in behaviours.items():
+            if "imitation_share" in values:
+                lines.append(f"| {name} | {behaviour} | " + " | ".join(f"{values[c]:.3g}" for c in REGIME_COLUMNS) + " |")
+    return lines
+
+
+def markdown(tables: dict, chosen: dict, header: list[str], regime: dict | None = None) -> str:
     lines = list(header)
+    if regime:
+        lines += ["", "### Reward regime of the datasets (gamma 0.9; D in m^2)", ""] + regime_table(regime)
     for section, table in tables.items():
         lines += ["", f"### {TITLES[section]}", ""]
         if section == "main":
@@ -375,13 +397,13 @@ def main(argv=None) -> dict:
               f"sizes: {size}", f"wall time: {wall:.0f} s (this invocation; cached runs cost nothing)",
               f"runs: {outcome['runs']} distinct (configuration, seed) runs, {outcome['run_seconds']:.0f} s of "
               f"train + evaluate time in their worker processes"]
-    text = markdown(tables, outcome["chosen"], header)
+    text = markdown(tables, outcome["chosen"], header, outcome["regime"])
     print(text)
     payload = {"command": command(), "seeds": args.seeds, "ablation_seeds": ablation_seeds, "machine": machine(),
                "workers": args.workers, "commit": commit, "sizes": size, "wall_s": wall, "runs": outcome["runs"],
                "run_seconds": outcome["run_seconds"], "parts": args.parts,
                "data": DATA, "main_rows": {name: group for name, _, group, _ in MAIN}, "tables": tables,
-               "chosen": outcome["chosen"]}
+               "chosen": outcome["chosen"], "regime": outcome["regime"]}
     write_json(f"{args.out}.json", payload)
     Path(f"{args.out}.md").write_text(text + "\n")
     if args.plots and "main" in tables:

@@ -11,6 +11,13 @@ Pseudo-expert (paper §3; spatial, not time-indexed):
    constant-velocity extrapolation of the last two keyframes.
 4. Express F in the ego frame of the current pose (x forward, y left) and snap it to the nearest
    prototype of the vocabulary (Euclidean over all waypoints).
+5. (``forward_only=True``, the default) Never behind the ego: each waypoint's forward coordinate
+   is x_t = max(0, x_1, ..., x_t). Where the ego has passed a spot at which the expert stopped (or
+   the log ends behind it), the blended world-frame future lies behind the ego, and step 4 alone
+   would ask it to reverse, which no expert did: the expert's own future there is "stay", and the
+   paper's pseudo-expert, an interpolation of the expert's future trajectories, is a stop. With
+   ``forward_only=False`` the labels are those of pebc_torchrl 0.1 (1.3% of the quickstart
+   dataset's transitions pointed backwards, and carried 7% of its imitation penalty).
 
 Because the keyframe is chosen by position, an ego that lags the log in time is told where the
 expert went *from where the ego is*, never to catch up with where the expert was at that time.
@@ -80,6 +87,7 @@ class PseudoExpert:
 
     Keyword Args:
         dt (float): seconds between keyframes; must equal the vocabulary's. Defaults to 0.5.
+        forward_only (bool): step 5 of the module docstring. Defaults to ``True``.
 
     Examples:
         >>> import torch
@@ -97,7 +105,7 @@ class PseudoExpert:
     """
 
     def __init__(self, keyframe_poses: torch.Tensor, num_frames: torch.Tensor, vocabulary: ActionVocabulary,
-                 *, dt: float = 0.5) -> None:
+                 *, dt: float = 0.5, forward_only: bool = True) -> None:
         if not isinstance(keyframe_poses, torch.Tensor) or keyframe_poses.ndim != 3 or keyframe_poses.shape[-1] != 3:
             raise ValueError(f"keyframe_poses must be a float tensor [S, F, 3], got "
                              f"{tuple(getattr(keyframe_poses, 'shape', ()))}.")
@@ -114,6 +122,7 @@ class PseudoExpert:
         if not torch.isfinite(keyframe_poses[valid]).all():
             raise ValueError("keyframe_poses holds NaN or infinite values in its valid frames.")
         self.vocabulary = vocabulary
+        self.forward_only = bool(forward_only)
         self.horizon = vocabulary.horizon
         self.dt = dt
         self.num_frames = num_frames
@@ -197,6 +206,9 @@ class PseudoExpert:
         future_high = self.futures[scene, high]
         future = torch.lerp(future_low, future_high, blend.view(-1, 1, 1))
         trajectory = world_to_ego(future, pose)
+        if self.forward_only:
+            forward = trajectory[..., 0].clamp_min(0.0).cummax(-1).values
+            trajectory = torch.stack((forward, trajectory[..., 1]), -1)
         action = self.vocabulary.nearest(trajectory)
         return PseudoExpertOutput(
             trajectory=trajectory.reshape(*batch_shape, self.horizon, 2),

@@ -34,6 +34,8 @@ class RelabelConfig:
     """robust imitation distance: Huber's delta in metres per waypoint (default: the paper's squared distance)"""
     d_max: float | None = bounded(None, gt=0)
     """robust imitation distance: clip D at this many m^2 (default: no clipping)"""
+    forward_only: bool = True
+    """pseudo-expert waypoints never behind the ego (--no-forward-only: the labels of version 0.1)"""
 
 
 def main(argv=None) -> OfflineDataset:
@@ -44,7 +46,8 @@ def main(argv=None) -> OfflineDataset:
     try:
         # the stored labels are not read: they are what is replaced (and may be what is broken)
         dataset = OfflineDataset.load(cfg.path, with_labels=False).label(
-            w_imitation=cfg.w_imitation, w_event=cfg.w_event, huber_delta=cfg.huber_delta, d_max=cfg.d_max, **costs)
+            w_imitation=cfg.w_imitation, w_event=cfg.w_event, huber_delta=cfg.huber_delta, d_max=cfg.d_max,
+            forward_only=cfg.forward_only, **costs)
     except DatasetError as err:
         fail(str(err), 1)
     reward = dataset.transitions["next", "reward"]

@@ -209,3 +209,22 @@ def test_extrapolated_marks_futures_past_the_log_end():
     out = pe(torch.zeros(5, dtype=torch.long), torch.stack([x, torch.zeros(5), torch.zeros(5)], -1))
     # the future of keyframe k is k+1..k+6: inside the log (last keyframe 19) while k + 6 <= 19
     assert out.extrapolated.tolist() == [False, False, False, True, True]
+
+
+def test_an_ego_past_a_stopped_expert_is_told_to_stop_not_to_reverse():
+    # the expert drives 5 m per keyframe to x = 50 m, then waits there for the rest of the log
+    x = torch.cat([5.0 * torch.arange(11.0), torch.full((9,), 50.0)])
+    log = torch.stack([x, torch.zeros(20), torch.zeros(20)], -1)
+    stop = torch.zeros(6, 2)
+    cruise = torch.stack([2.5 * torch.arange(1.0, 7.0), torch.zeros(6)], -1)
+    vocab = ActionVocabulary(torch.stack([stop, cruise, -cruise]))  # stop, forward, reverse
+    ego = torch.tensor([[54.0, 0.0, 0.0]])  # 4 m past the expert's waiting spot
+    old = PseudoExpert(log[None], torch.tensor([20]), vocab, forward_only=False)(torch.tensor([0]), ego)
+    new = PseudoExpert(log[None], torch.tensor([20]), vocab)(torch.tensor([0]), ego)
+    assert (old.trajectory[0, :, 0] == -4.0).all()  # 0.1 asked it to go back 4 m: standing still cost D = 16 m^2
+    assert (new.trajectory[0, :, 0] == 0).all() and int(new.action) == 0  # the fix: stay, the stop prototype
+    # before the waiting spot nothing changes: the future there is ahead of the ego anyway
+    ahead = torch.tensor([[20.0, 0.3, 0.05]])
+    a = PseudoExpert(log[None], torch.tensor([20]), vocab, forward_only=False)(torch.tensor([0]), ahead)
+    b = PseudoExpert(log[None], torch.tensor([20]), vocab)(torch.tensor([0]), ahead)
+    torch.testing.assert_close(a.trajectory, b.trajectory)

@@ -305,16 +305,20 @@ class OfflineDataset:
         )
 
     # ------------------------------------------------------------------ labelling
-    def pseudo_expert(self) -> PseudoExpert:
-        return PseudoExpert(self.keyframe_poses.clone(), self.num_frames.clone(), self.vocabulary)
+    def pseudo_expert(self, *, forward_only: bool = True) -> PseudoExpert:
+        """The :class:`~pebc_torchrl.PseudoExpert` of the dataset's expert logs and vocabulary."""
+        return PseudoExpert(self.keyframe_poses.clone(), self.num_frames.clone(), self.vocabulary,
+                            forward_only=forward_only)
 
     def label(self, *, w_imitation: float = 0.1, w_event: float = 1.0, c_collision: float = -10.0,
               c_off_road: float = -10.0, c_off_route: float = -10.0, huber_delta: float | None = None,
-              d_max: float | None = None, chunk_size: int = 65_536) -> "OfflineDataset":
+              d_max: float | None = None, forward_only: bool = True, chunk_size: int = 65_536) -> "OfflineDataset":
         """Writes pseudo-expert labels and rewards and returns the reloaded dataset.
 
         ``huber_delta`` / ``d_max``: the robust imitation distances of :func:`~pebc_torchrl.label_rewards`
         (off by default; when set they are stored with the weights in the metadata).
+        ``forward_only``: the pseudo-expert's step 5 (:mod:`pebc_torchrl.pseudo_expert`); stored in
+        the metadata under ``pseudo_expert``.
 
         The weights are checked first (finite numbers); the new labels are written beside the old
         ones, checked (finite rewards, actions in range), and only then swapped in, with the metadata.
@@ -333,7 +337,7 @@ class OfflineDataset:
                                    f"written")
             weights[name] = value
         weights = {name: float(value) for name, value in weights.items()}
-        pe = self.pseudo_expert()
+        pe = self.pseudo_expert(forward_only=forward_only)
         parts = []
         for start in range(0, len(self), chunk_size):
             rows = self.transitions[start:start + chunk_size]
@@ -354,7 +358,8 @@ class OfflineDataset:
         try:
             labels.memmap(tmp / "labels")
             check_memmap_files(tmp / "labels")
-            metadata = dict(self.metadata, labelled=True, reward=weights)
+            metadata = dict(self.metadata, labelled=True, reward=weights,
+                            pseudo_expert={"forward_only": bool(forward_only)})
             meta_tmp = tmp / "metadata.json"
             _fsync_write(meta_tmp, json.dumps(metadata, indent=2, sort_keys=True))
             _replace_dir(tmp / "labels", labels_path)

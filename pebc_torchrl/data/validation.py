@@ -53,7 +53,7 @@ REQUIRED_METADATA: dict[str, type | tuple[type, ...]] = {
 #: fields that may be present (the recipes write them), with their types
 OPTIONAL_METADATA: dict[str, type | tuple[type, ...]] = {
     "dataset_id": str, "algorithm_name": str, "mixture": str, "behaviors": list, "sweeps": int, "seed": int,
-    "env_spec": dict, "il_steps": int, "reward": dict}
+    "env_spec": dict, "il_steps": int, "reward": dict, "pseudo_expert": dict}
 
 
 def _type_name(types) -> str:

@@ -1,0 +1,206 @@
+"""Why a trained policy turns and stops: its critic's values against the data's returns, per action class.
+
+    python benchmarks/turn_and_stop.py --dataset runs/quickstart/data \\
+        --checkpoints PEBC=runs/quickstart/pebc/checkpoint.pt --out benchmarks/results/turn_and_stop
+
+Reads a labelled dataset and trained checkpoints (it trains nothing) and measures, on the dataset's
+own states:
+
+- ``choice``: the share of first-decision states (each rollout's first transition) and of all
+  states where the greedy action is a hard-left prototype (final waypoint > 5 m to the left), the
+  stop prototype, or another;
+- per action class (of the *dataset's* action): its share of the data (support), the Monte Carlo
+  return-to-go of the data after it (discounted at gamma with the dataset's reward) split into its
+  imitation and event parts, and the critic's Q(s, a) on those transitions: Q - MC is the critic's
+  error where the class is supported;
+- at every state, Q(s, a) of the greedy, the stop, the best hard-left and the pseudo-expert action:
+  how far above the pseudo-expert's value the critic ranks the turn and the stop;
+- ``linearity``: R^2 of a least-squares fit of Q(s, .) over the K prototypes by an affine function of
+  the prototype's waypoints, averaged over states: near 1, the critic's values are (close to) linear
+  in the trajectory, so their argmax lies at an extreme prototype (the hardest turn, the stop),
+  wherever the data is.
+
+Writes ``<out>.json``, ``<out>.md`` and ``<out>_q_by_lateral.png`` (Q over prototypes against their final
+lateral offset at representative states, the data's support as colour).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from bench_utils import command, machine, write_json
+
+from pebc_torchrl.cli import bounded, fail, parse
+from pebc_torchrl.data import DatasetError, OfflineDataset
+from pebc_torchrl.data.regime import discounted_returns
+from pebc_torchrl.training import CheckpointError, load_policy
+
+HARD_LEFT_M = 5.0  # final lateral offset (m, left positive) of a hard-left prototype
+CLASSES = ("hard_left", "stop", "other")
+
+
+@dataclass
+class DiagnosisConfig:
+    dataset: str
+    """a labelled dataset (what the checkpoints were trained on)"""
+    checkpoints: list[str] = field(default_factory=list)
+    """NAME=PATH of trained checkpoints with a critic head (pebc, std_bc, cql)"""
+    states: int = bounded(8192, ge=16)
+    """dataset states sampled for the per-state measures"""
+    gamma: float = bounded(0.9, ge=0, lt=1)
+    """discount of the Monte Carlo returns (the critic's)"""
+    out: str = "benchmarks/results/turn_and_stop"
+    """prefix of the .json / .md / .png files"""
+
+
+def action_class(vocabulary, actions: torch.Tensor) -> torch.Tensor:
+    """0 hard-left, 1 stop, 2 other, per action index."""
+    final = vocabulary.prototypes[actions][..., -1, :]
+    stop = actions == 0
+    left = final[..., 1] > HARD_LEFT_M
+    return torch.where(stop, 1, torch.where(left, 0, 2))
+
+
+def _r2(values: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+    """R^2 per row of ``values`` [N, K] fitted by an affine function of ``features`` [K, F]."""
+    design = torch.cat([features, torch.ones(features.shape[0], 1)], 1).double()
+    coef = torch.linalg.lstsq(design, values.double().T).solution
+    fitted = (design @ coef).T
+    residual = (values.double() - fitted).pow(2).sum(1)
+    total = (values.double() - values.double().mean(1, keepdim=True)).pow(2).sum(1).clamp_min(1e-12)
+    return (1 - residual / total).float()
+
+
+@torch.no_grad()
+def diagnose(name: str, checkpoint: str, dataset: OfflineDataset, rows: torch.Tensor, returns: dict) -> dict:
+    policy, vocabulary, cfg = load_policy(checkpoint)
+    network = policy.module
+    t = dataset.transitions
+    batch = t[rows]
+    out = network(batch.select("observation").clone())
+    if "action_value" not in out.keys():
+        raise ValueError(f"{checkpoint}: its network has no critic head to diagnose")
+    q, logits = out["action_value"], out[policy.logits_key]
+    greedy = logits.argmax(-1)
+    classes = action_class(vocabulary, torch.arange(len(vocabulary)))
+    left = classes == 0
+    first = batch["frame"] == returns["first_frame"][batch["rollout_id"]]  # a rollout's first decision
+    data_action, expert = batch["action"], batch["pseudo_expert_action"]
+    pick = lambda index: q.gather(-1, index[:, None]).squeeze(-1)  # noqa: E731
+    best_left = q.masked_fill(~left, -float("inf")).argmax(-1)
+    greedy_class = classes[greedy]
+    result = {
+        "algo": cfg.algo, "network": cfg.network,
+        "choice_first_decision": {c: float((greedy_class[first] == i).float().mean()) for i, c in enumerate(CLASSES)},
+        "choice_all_states": {c: float((greedy_class == i).float().mean()) for i, c in enumerate(CLASSES)},
+        "q_vs_pseudo_expert": {
+            "greedy": float((pick(greedy) - pick(expert)).mean()),
+            "stop": float((q[:, 0] - pick(expert)).mean()),
+            "best_hard_left": float((pick(best_left) - pick(expert)).mean()),
+            "data_action": float((pick(data_action) - pick(expert)).mean()),
+        },
+        "linearity_r2": float(_r2(q, vocabulary.prototypes.flatten(1)).mean()),
+    }
+    # where each class is in the data: the critic's Q against the data's own Monte Carlo return
+    data_class = action_class(vocabulary, data_action)
+    q_data = pick(data_action)
+    mc = returns["total"][rows]
+    result["by_data_action"] = {}
+    for i, c in enumerate(CLASSES):
+        mask = data_class == i
+        result["by_data_action"][c] = {
+            "support": float((action_class(vocabulary, t["action"][:]) == i).float().mean()),
+            "n": int(mask.sum()),
+            "mc_return": float(mc[mask].mean()) if mask.any() else float("nan"),
+            "mc_imitation": float(returns["imitation"][rows][mask].mean()) if mask.any() else float("nan"),
+            "mc_event": float(returns["event"][rows][mask].mean()) if mask.any() else float("nan"),
+            "q": float(q_data[mask].mean()) if mask.any() else float("nan"),
+            "q_minus_mc": float((q_data[mask] - mc[mask]).mean()) if mask.any() else float("nan"),
+        }
+    result["_plot"] = {"q": q[:3].tolist(), "data_action": data_action[:3].tolist(), "expert": expert[:3].tolist(),
+                       "greedy": greedy[:3].tolist()}
+    return result
+
+
+def plot(results: dict, vocabulary, counts: torch.Tensor, path: Path) -> None:
+    from pebc_torchrl.evaluation.plots import plt, save_figure
+
+    lateral = vocabulary.prototypes[:, -1, 1]
+    names = list(results)
+    fig, axes = plt.subplots(len(names), 3, figsize=(12, 3.2 * len(names)), squeeze=False)
+    for row, name in enumerate(names):
+        info = results[name]["_plot"]
+        for col in range(3):
+            ax = axes[row][col]
+            q = torch.tensor(info["q"][col])
+            points = ax.scatter(lateral, q, c=(counts + 1).log10(), s=10, cmap="viridis")
+            for key, marker, colour in (("expert", "*", "tab:red"), ("data_action", "s", "tab:orange"),
+                                        ("greedy", "^", "black")):
+                k = info[key][col]
+                ax.scatter([lateral[k]], [q[k]], marker=marker, s=90, color=colour, label=key)
+            ax.set(title=f"{name}: state {col}", xlabel="prototype final lateral offset (m, left +)",
+                   ylabel="Q(s, prototype)")
+            ax.grid(alpha=0.3)
+        axes[row][0].legend(fontsize=7)
+    fig.colorbar(points, ax=axes.ravel().tolist(), label="log10(1 + data count of the prototype)")
+    save_figure(fig, path)
+
+
+def main(argv=None) -> dict:
+    cfg = parse(DiagnosisConfig, argv, description=__doc__)
+    if not cfg.checkpoints:
+        fail("give at least one --checkpoints NAME=PATH", 2)
+    try:
+        dataset = OfflineDataset.load(cfg.dataset)
+    except DatasetError as err:
+        fail(str(err), 1)
+    if not dataset.labelled:
+        fail(f"{cfg.dataset}: not labelled (its rewards are what the critic is compared with)", 1)
+    t = dataset.transitions
+    weights = {"w_imitation": 0.1, "w_event": 1.0, **dataset.metadata.get("reward", {})}
+    returns = {"imitation": discounted_returns(t, ("next", "reward_imitation"), gamma=cfg.gamma) * weights["w_imitation"],
+               "event": discounted_returns(t, ("next", "reward_event"), gamma=cfg.gamma) * weights["w_event"]}
+    returns["total"] = discounted_returns(t, ("next", "reward"), gamma=cfg.gamma)
+    rollout = t["rollout_id"][:]
+    returns["first_frame"] = torch.full((int(rollout.max()) + 1,), 10**9, dtype=torch.long).scatter_reduce(
+        0, rollout, t["frame"][:], reduce="amin")
+    rows = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(0))[:cfg.states]
+    results = {}
+    for item in cfg.checkpoints:
+        name, sep, path = item.partition("=")
+        if not sep:
+            fail(f"--checkpoints takes NAME=PATH, got {item!r}", 2)
+        try:
+            results[name] = diagnose(name, path, dataset, rows, returns)
+        except (CheckpointError, ValueError) as err:
+            fail(str(err), 1)
+    counts = torch.bincount(t["action"][:], minlength=len(dataset.vocabulary)).float()
+    out = Path(cfg.out)
+    plot(results, dataset.vocabulary, counts, out.with_name(out.name + "_q_by_lateral.png"))
+    for result in results.values():
+        result.pop("_plot")
+    lines = [f"command: `{command()}`", f"machine: {machine()}", f"dataset: {cfg.dataset}; {cfg.states} states", ""]
+    lines += ["| checkpoint | greedy at first decision: hard-left / stop / other | Q - Q(a_E): greedy, stop, "
+              "best hard-left, data action | linearity R^2 |", "|---|---|---|---:|"]
+    for name, r in results.items():
+        c, g = r["choice_first_decision"], r["q_vs_pseudo_expert"]
+        lines.append(f"| {name} | {c['hard_left']:.2f} / {c['stop']:.2f} / {c['other']:.2f} | {g['greedy']:.2f}, "
+                     f"{g['stop']:.2f}, {g['best_hard_left']:.2f}, {g['data_action']:.2f} | {r['linearity_r2']:.3f} |")
+    lines += ["", "| checkpoint | data action class | support | MC return (imitation + event) | Q | Q - MC |",
+              "|---|---|---:|---:|---:|---:|"]
+    for name, r in results.items():
+        for c, v in r["by_data_action"].items():
+            lines.append(f"| {name} | {c} | {v['support']:.3f} | {v['mc_return']:.2f} ({v['mc_imitation']:.2f} + "
+                         f"{v['mc_event']:.2f}) | {v['q']:.2f} | {v['q_minus_mc']:.2f} |")
+    text = "\n".join(lines)
+    print(text)
+    write_json(f"{cfg.out}.json", {"command": command(), "machine": machine(), "dataset": cfg.dataset,
+                                   "states": cfg.states, "gamma": cfg.gamma, "results": results})
+    Path(f"{cfg.out}.md").write_text(text + "\n")
+    return results
+
+
+if __name__ == "__main__":
+    main()
