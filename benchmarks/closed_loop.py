@@ -16,6 +16,12 @@ Parts (``--parts``):
   expectile) in {1, 3, 10} x {0.7, 0.9} — on the ablation seeds, chosen by the general-suite score
   RC_gen (1 - CR_gen) only (the safety suite is the test set; a tie goes to the first in grid order);
   the main table's CQL (fixed and stock) and IQL rows use the chosen values.
+- ``options``: what goes beyond the paper, with the same budget of three values chosen on the general
+  suite: PEBC* with the TD3+BC-normalised RL term (alpha in {0.1, 0.4, 1}) and on labels with D
+  clipped at d_max in {10, 30, 100} m^2; and the before / after of the pseudo-expert fix (its 0.1
+  labels, which may point behind the ego, against the default).
+
+The JSON also holds each dataset's reward regime (``OfflineDataset.summary``).
 
 PEBC keeps the paper's alpha = 0.1 and rewards in the main table (its ablations are reported, not
 used to choose). Every (configuration, seed) run is cached under ``--cache`` by the hash of its
@@ -73,7 +79,10 @@ PAPER_REWARD = (0.1, -10.0)  # what build_dataset labels with
 MIXTURES = ("σ0.2", "*", "†", "σ0.2+σ0.4+random")
 CQL_WEIGHTS = (0.1, 1.0, 5.0)
 IQL_GRID = tuple((t, e) for t in (1.0, 3.0, 10.0) for e in (0.7, 0.9))  # (temperature, expectile)
-PARTS = ("main", "ablations", "tuning")
+PARTS = ("main", "ablations", "tuning", "options")
+# options beyond the paper, each with the baselines' tuning budget (three values, chosen on the general suite)
+NORMALIZED_ALPHAS = (0.1, 0.4, 1.0)  # PEBC with the TD3+BC-normalised RL term
+D_MAX = (10.0, 30.0, 100.0)  # m^2: PEBC on labels with D clipped (about D's p80, p90 and p99 on the * data)
 COLUMNS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon", "general", "jerk_lon"),
            ("jerk_lat", "general", "jerk_lat"), ("CR_safe", "safety", "CR"),
            ("CR_stationary", "safety", "CR_stationary"), ("CR_frontal", "safety", "CR_frontal"),
@@ -105,17 +114,22 @@ def dataset(group: str, size: dict, cache: Path, only_cached: bool = False) -> P
     return path
 
 
-def relabelled(source: Path, w_imitation: float, c_event: float, cache: Path) -> Path:
-    """A copy of ``source`` with its rewards relabelled (no new rollouts); the source is untouched."""
-    if (w_imitation, c_event) == PAPER_REWARD:
+def relabelled(source: Path, w_imitation: float, c_event: float, cache: Path, **labelling) -> Path:
+    """A copy of ``source`` with its rewards relabelled (no new rollouts); the source is untouched.
+
+    ``labelling``: further arguments of ``OfflineDataset.label`` (``d_max``, ``huber_delta``,
+    ``forward_only``).
+    """
+    if (w_imitation, c_event) == PAPER_REWARD and not labelling:
         return source
-    path = cache / "data" / f"{source.name}__relabel_{_hash({'w': w_imitation, 'c': c_event})}"
+    key = {"w": w_imitation, "c": c_event, **labelling} if labelling else {"w": w_imitation, "c": c_event}
+    path = cache / "data" / f"{source.name}__relabel_{_hash(key)}"
     if not (path / "metadata.json").exists():
         work = path.with_name(path.name + ".work")
         shutil.rmtree(work, ignore_errors=True)
         shutil.copytree(source, work)
-        OfflineDataset.load(work).label(w_imitation=w_imitation, c_collision=c_event, c_off_road=c_event,
-                                        c_off_route=c_event)
+        OfflineDataset.load(work, with_labels=False).label(w_imitation=w_imitation, c_collision=c_event,
+                                                           c_off_road=c_event, c_off_route=c_event, **labelling)
         work.replace(path)
     return path
 
@@ -219,7 +233,7 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
     groups = {"*"} | {g for _, _, g, _ in main_rows if g} | (set(MIXTURES) if "ablations" in parts else set())
     data = {group: dataset(group, size, cache, only_cached) for group in sorted(groups)}
-    all_seeds = sorted(set(seeds) | (set(ablation_seeds) if {"ablations", "tuning"} & set(parts) else set()))
+    all_seeds = sorted(set(seeds) | (set(ablation_seeds) if {"ablations", "tuning", "options"} & set(parts) else set()))
     il = dict(zip(all_seeds, run_all([job("il_cls", data["*"], s) for s in all_seeds], size, cache, executor,
                                      "IL classifiers", only_cached)))
     init = {seed: result["checkpoint"] for seed, result in il.items()}
@@ -243,6 +257,17 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
                         for w in CQL_WEIGHTS]
             planned += [("tuning_iql", f"temperature={t:g}, expectile={e:g}",
                          job("iql", data["*"], s, iql_temperature=t, iql_expectile=e)) for t, e in IQL_GRID]
+    if "options" in parts:
+        for s in ablation_seeds:
+            planned += [("option_normalize_rl", f"normalize_rl, alpha={a:g}",
+                         job("pebc", data["*"], s, init[s], normalize_rl=True, alpha=a)) for a in NORMALIZED_ALPHAS]
+            planned += [("option_d_max", f"d_max={d:g}",
+                         job("pebc", relabelled(data["*"], *PAPER_REWARD, cache, d_max=d), s, init[s]))
+                        for d in D_MAX]
+            planned += [("fix_forward_only", label, job("pebc", path, s, init[s])) for label, path in (
+                ("pseudo-expert of 0.1 (may point backwards)",
+                 relabelled(data["*"], *PAPER_REWARD, cache, forward_only=False)),
+                ("pseudo-expert never behind the ego (default)", data["*"]))]
     results = run_all([spec for *_, spec in planned], size, cache, executor, "runs", only_cached)
     seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
     sections: dict[str, dict[str, list[dict]]] = {}
@@ -256,6 +281,11 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
         record(section, label, result)
 
     chosen = {}
+    for section, values in (("option_normalize_rl", NORMALIZED_ALPHAS), ("option_d_max", D_MAX)):
+        if section in sections:
+            scores = {label: sum(map(general_score, runs)) / len(runs) for label, runs in sections[section].items()}
+            best = max(scores, key=scores.get)
+            chosen[section] = {"label": best, "value": values[list(scores).index(best)], "general_score": scores}
     if "tuning" in parts:
         for section, values in (("tuning_cql", CQL_WEIGHTS), ("tuning_iql", IQL_GRID)):
             scores = {label: sum(map(general_score, runs)) / len(runs) for label, runs in sections[section].items()}
@@ -314,6 +344,9 @@ TITLES = {
     "mixture": "Ablation: behaviour-policy mixture of the dataset (PEBC)",
     "tuning_cql": "Tuning: DiscreteCQL (fixed target) weight, chosen on the general suite",
     "tuning_iql": "Tuning: DiscreteIQL temperature and expectile, chosen on the general suite",
+    "option_normalize_rl": "Option beyond the paper: TD3+BC-normalised RL term, alpha chosen on the general suite",
+    "option_d_max": "Option beyond the paper: imitation distance D clipped at d_max (m^2), chosen on the general suite",
+    "fix_forward_only": "Fix: the pseudo-expert never points behind the ego (before / after, PEBC*)",
 }
 
 
@@ -339,7 +372,7 @@ def markdown(tables: dict, chosen: dict, header: list[str], regime: dict | None 
         lines += ["", f"### {TITLES[section]}", ""]
         if section == "main":
             lines += markdown_table(table, [c for c, *_ in COLUMNS])
-        elif section.startswith("tuning"):
+        elif section.startswith(("tuning", "option")):
             lines += markdown_table(table, ("general_score",) + COMPACT, chosen.get(section, {}).get("label"))
         else:
             lines += markdown_table(table, COMPACT)
@@ -357,7 +390,7 @@ class StudyConfig:
     """seeds of the ablations and the tuning sweep (default: the first three --seeds)"""
     quick: bool = False
     """the quick sizes (<= 15 min on 2 CPU cores) instead of the full study"""
-    parts: list[Literal["main", "ablations", "tuning"]] = field(default_factory=lambda: list(PARTS))
+    parts: list[Literal["main", "ablations", "tuning", "options"]] = field(default_factory=lambda: list(PARTS))
     """parts of the study to run"""
     workers: int = bounded(2, ge=1)
     """parallel runs (1: in this process)"""

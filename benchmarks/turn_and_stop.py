@@ -9,12 +9,17 @@ own states:
 - ``choice``: the share of first-decision states (each rollout's first transition) and of all
   states where the greedy action is a hard-left prototype (final waypoint > 5 m to the left), the
   stop prototype, or another;
-- per action class (of the *dataset's* action): its share of the data (support), the Monte Carlo
+- per action class (of the *dataset's* action): its share of the data (support; and where the
+  pseudo-expert does not say stop), the Monte Carlo
   return-to-go of the data after it (discounted at gamma with the dataset's reward) split into its
   imitation and event parts, and the critic's Q(s, a) on those transitions: Q - MC is the critic's
   error where the class is supported;
 - at every state, Q(s, a) of the greedy, the stop, the best hard-left and the pseudo-expert action:
   how far above the pseudo-expert's value the critic ranks the turn and the stop;
+- ``bound``: every reward is <= 0, so Q(s, a) <= r(s, a) <= -w_imitation D(a, a_E(s)) for any action: the
+  critic's excess over that bound, mean and share of states above it, for the greedy, the stop, the
+  best hard-left and the pseudo-expert action; an excess is an overestimation, and its size says by
+  how much the critic ignores what choosing the action costs at once;
 - ``linearity``: R^2 of a least-squares fit of Q(s, .) over the K prototypes by an affine function of
   the prototype's waypoints, averaged over states: near 1, the critic's values are (close to) linear
   in the trajectory, so their argmax lies at an extreme prototype (the hardest turn, the stop),
@@ -35,6 +40,7 @@ from bench_utils import command, machine, write_json
 from pebc_torchrl.cli import bounded, fail, parse
 from pebc_torchrl.data import DatasetError, OfflineDataset
 from pebc_torchrl.data.regime import discounted_returns
+from pebc_torchrl.pseudo_expert import imitation_distance
 from pebc_torchrl.training import CheckpointError, load_policy
 
 HARD_LEFT_M = 5.0  # final lateral offset (m, left positive) of a hard-left prototype
@@ -103,15 +109,24 @@ def diagnose(name: str, checkpoint: str, dataset: OfflineDataset, rows: torch.Te
         },
         "linearity_r2": float(_r2(q, vocabulary.prototypes.flatten(1)).mean()),
     }
+    bound = lambda index: -returns["w_imitation"] * imitation_distance(vocabulary, index, expert)  # noqa: E731
+    result["over_bound"] = {}
+    for label, index in (("greedy", greedy), ("stop", torch.zeros_like(greedy)), ("best_hard_left", best_left),
+                         ("pseudo_expert", expert)):
+        excess = pick(index) - bound(index)
+        result["over_bound"][label] = {"mean": float(excess.mean()), "share": float((excess > 0).float().mean())}
     # where each class is in the data: the critic's Q against the data's own Monte Carlo return
     data_class = action_class(vocabulary, data_action)
+    all_classes = action_class(vocabulary, t["action"][:])
+    expert_drives = t["pseudo_expert_action"][:] != 0
     q_data = pick(data_action)
     mc = returns["total"][rows]
     result["by_data_action"] = {}
     for i, c in enumerate(CLASSES):
         mask = data_class == i
         result["by_data_action"][c] = {
-            "support": float((action_class(vocabulary, t["action"][:]) == i).float().mean()),
+            "support": float((all_classes == i).float().mean()),
+            "support_where_expert_drives": float((all_classes[expert_drives] == i).float().mean()),
             "n": int(mask.sum()),
             "mc_return": float(mc[mask].mean()) if mask.any() else float("nan"),
             "mc_imitation": float(returns["imitation"][rows][mask].mean()) if mask.any() else float("nan"),
@@ -137,14 +152,14 @@ def plot(results: dict, vocabulary, counts: torch.Tensor, path: Path) -> None:
             q = torch.tensor(info["q"][col])
             points = ax.scatter(lateral, q, c=(counts + 1).log10(), s=10, cmap="viridis")
             for key, marker, colour in (("expert", "*", "tab:red"), ("data_action", "s", "tab:orange"),
-                                        ("greedy", "^", "black")):
-                k = info[key][col]
+                                        ("greedy", "^", "black"), ("stop", "x", "tab:purple")):
+                k = 0 if key == "stop" else info[key][col]
                 ax.scatter([lateral[k]], [q[k]], marker=marker, s=90, color=colour, label=key)
             ax.set(title=f"{name}: state {col}", xlabel="prototype final lateral offset (m, left +)",
                    ylabel="Q(s, prototype)")
             ax.grid(alpha=0.3)
         axes[row][0].legend(fontsize=7)
-    fig.colorbar(points, ax=axes.ravel().tolist(), label="log10(1 + data count of the prototype)")
+        fig.colorbar(points, ax=axes[row][-1], label="log10(1 + data count)")
     save_figure(fig, path)
 
 
@@ -163,6 +178,7 @@ def main(argv=None) -> dict:
     returns = {"imitation": discounted_returns(t, ("next", "reward_imitation"), gamma=cfg.gamma) * weights["w_imitation"],
                "event": discounted_returns(t, ("next", "reward_event"), gamma=cfg.gamma) * weights["w_event"]}
     returns["total"] = discounted_returns(t, ("next", "reward"), gamma=cfg.gamma)
+    returns["w_imitation"] = weights["w_imitation"]
     rollout = t["rollout_id"][:]
     returns["first_frame"] = torch.full((int(rollout.max()) + 1,), 10**9, dtype=torch.long).scatter_reduce(
         0, rollout, t["frame"][:], reduce="amin")
@@ -188,11 +204,18 @@ def main(argv=None) -> dict:
         c, g = r["choice_first_decision"], r["q_vs_pseudo_expert"]
         lines.append(f"| {name} | {c['hard_left']:.2f} / {c['stop']:.2f} / {c['other']:.2f} | {g['greedy']:.2f}, "
                      f"{g['stop']:.2f}, {g['best_hard_left']:.2f}, {g['data_action']:.2f} | {r['linearity_r2']:.3f} |")
-    lines += ["", "| checkpoint | data action class | support | MC return (imitation + event) | Q | Q - MC |",
-              "|---|---|---:|---:|---:|---:|"]
+    lines += ["", "Q(s, a) above its bound -w_imitation D(a, a_E(s)) (all rewards are <= 0): mean excess (share of states "
+              "above)", "", "| checkpoint | greedy | stop | best hard-left | pseudo-expert |", "|---|---:|---:|---:|---:|"]
+    for name, r in results.items():
+        b = r["over_bound"]
+        lines.append(f"| {name} | " + " | ".join(f"{b[k]['mean']:.2f} ({b[k]['share']:.2f})" for k in
+                                                 ("greedy", "stop", "best_hard_left", "pseudo_expert")) + " |")
+    lines += ["", "| checkpoint | data action class | support (where a_E is not the stop) | MC return (imitation + "
+              "event) | Q | Q - MC |", "|---|---|---:|---:|---:|---:|"]
     for name, r in results.items():
         for c, v in r["by_data_action"].items():
-            lines.append(f"| {name} | {c} | {v['support']:.3f} | {v['mc_return']:.2f} ({v['mc_imitation']:.2f} + "
+            lines.append(f"| {name} | {c} | {v['support']:.3f} ({v['support_where_expert_drives']:.3f}) | "
+                         f"{v['mc_return']:.2f} ({v['mc_imitation']:.2f} + "
                          f"{v['mc_event']:.2f}) | {v['q']:.2f} | {v['q_minus_mc']:.2f} |")
     text = "\n".join(lines)
     print(text)

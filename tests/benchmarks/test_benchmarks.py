@@ -4,6 +4,8 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
@@ -38,3 +40,22 @@ def test_pipeline_throughput_writes_rows(tmp_path):
     assert sampling["transitions_per_s"] > 0 and sampling["sampling_anon_mb"] > 0
     label = next(row for row in payload["rows"] if row["section"] == "labelling")
     assert label["transitions_per_s"] > 0 and label["batch"] == 1024
+
+
+def test_turn_and_stop_diagnosis(tmp_path):
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+    from pebc_torchrl.training import resolve_config, train
+
+    data = tmp_path / "ds"
+    build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=2, num_actions=16, out=str(data)), verbose=False)
+    run_dir = train(resolve_config("smoke", algo="pebc", dataset=str(data), steps=3, final_eval=False,
+                                   out=str(tmp_path), run_name="pebc"), progress=False).run_dir
+    out = tmp_path / "diag"
+    result = run("turn_and_stop.py", "--dataset", str(data), "--checkpoints", f"PEBC={run_dir / 'checkpoint.pt'}",
+                 "--states", "64", "--out", str(out))
+    assert "| PEBC |" in result.stdout
+    payload = json.loads((tmp_path / "diag.json").read_text())["results"]["PEBC"]
+    assert abs(sum(payload["choice_all_states"].values()) - 1.0) < 1e-6
+    assert set(payload["over_bound"]) == {"greedy", "stop", "best_hard_left", "pseudo_expert"}
+    assert sum(v["support"] for v in payload["by_data_action"].values()) == pytest.approx(1.0)
+    assert (tmp_path / "diag_q_by_lateral.png").stat().st_size > 10_000

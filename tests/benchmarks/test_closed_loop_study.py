@@ -56,14 +56,25 @@ def test_whole_study_ablations_tuning_and_figures(tmp_path):
     stock = [r["config"]["cql_weight"] for r in results if r["config"]["algo"] == "cql_stock"]
     assert stock == [payload["chosen"]["tuning_cql"]["value"]]  # stock CQL runs with the chosen weight
     # runs shared between parts run once: 2 IL, 4 main, 4 alpha (0.1 is PEBC*), 3 rewards (the paper's is
-    # PEBC*), 2 mixtures (* and † are in the main table), 3 CQL, 6 IQL, 1 stock CQL with the chosen weight
-    assert len(results) == 25
+    # PEBC*), 2 mixtures (* and † are in the main table), 3 CQL, 6 IQL, 1 stock CQL with the chosen weight,
+    # 3 normalised-RL alphas, 3 d_max, 1 run on the 0.1 pseudo-expert labels (the default's is PEBC*)
+    assert len(results) == 32
+    assert list(tables["option_normalize_rl"]) == ["normalize_rl, alpha=0.1", "normalize_rl, alpha=0.4",
+                                                   "normalize_rl, alpha=1"]
+    assert len(tables["option_d_max"]) == 3 and len(tables["fix_forward_only"]) == 2
+    assert payload["chosen"]["option_d_max"]["value"] in (10.0, 30.0, 100.0)
+    for behaviours in payload["regime"].values():
+        for values in behaviours.values():
+            assert 0.0 <= values["imitation_share"] <= 1.0
     # the reward ablation relabels copies; the source dataset keeps the paper's rewards
     datasets = {p.name: json.loads((p / "metadata.json").read_text()) for p in (cache / "data").iterdir()
                 if (p / "metadata.json").exists()}
-    relabelled = [m["reward"] for name, m in datasets.items() if "__relabel_" in name]
-    assert sorted((m["w_imitation"], m["c_collision"]) for m in relabelled) == [(0.0, -10.0), (0.1, -20.0),
-                                                                               (0.1, -5.0)]
+    relabelled = [m for name, m in datasets.items() if "__relabel_" in name]
+    found = sorted((m["reward"]["w_imitation"], m["reward"]["c_collision"], m["reward"].get("d_max", 0.0),
+                    m["pseudo_expert"]["forward_only"]) for m in relabelled)
+    assert found == [(0.0, -10.0, 0.0, True), (0.1, -20.0, 0.0, True), (0.1, -10.0, 0.0, False),
+                     (0.1, -10.0, 10.0, True), (0.1, -10.0, 30.0, True), (0.1, -10.0, 100.0, True),
+                     (0.1, -5.0, 0.0, True)]
     assert all(m["reward"]["c_collision"] == -10.0 for name, m in datasets.items() if "__relabel_" not in name)
     for name in ("tradeoff", "src_jsr", "radar"):
         assert (tmp_path / f"study_{name}.png").stat().st_size > 10_000
