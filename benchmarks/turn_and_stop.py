@@ -1,10 +1,10 @@
 """Why a trained policy turns and stops: its critic's values against the data's returns, per action class.
 
-    python benchmarks/turn_and_stop.py --dataset runs/quickstart/data \\
-        --checkpoints PEBC=runs/quickstart/pebc/checkpoint.pt --out benchmarks/results/turn_and_stop
+    python benchmarks/turn_and_stop.py --checkpoints PEBC=runs/quickstart/pebc/checkpoint.pt
+    python benchmarks/turn_and_stop.py --study --quick --out benchmarks/results/turn_and_stop_quick
 
-Reads a labelled dataset and trained checkpoints (it trains nothing) and measures, on the dataset's
-own states:
+Reads trained checkpoints and the labelled datasets they were trained on (it trains nothing) and
+measures, on each dataset's own states:
 
 - ``choice``: the share of first-decision states (each rollout's first transition) and of all
   states where the greedy action is a hard-left prototype (final waypoint > 5 m to the left), the
@@ -30,6 +30,7 @@ lateral offset at representative states, the data's support as colour).
 """
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,12 +48,26 @@ HARD_LEFT_M = 5.0  # final lateral offset (m, left positive) of a hard-left prot
 CLASSES = ("hard_left", "stop", "other")
 
 
+STUDY_ROWS = ("PEBC*", "offline RL + standard BC*", "DiscreteCQL fixed*")
+
+
 @dataclass
 class DiagnosisConfig:
-    dataset: str
-    """a labelled dataset (what the checkpoints were trained on)"""
     checkpoints: list[str] = field(default_factory=list)
     """NAME=PATH of trained checkpoints with a critic head (pebc, std_bc, cql)"""
+    dataset: str = ""
+    """the labelled dataset to measure on (default: each checkpoint's own)"""
+    study: bool = False
+    """also diagnose the cached closed-loop study's runs (seed --seeds[0]): PEBC*, standard BC, CQL, and the
+    options' chosen values"""
+    quick: bool = False
+    """with --study: the --quick study's runs"""
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
+    """with --study: the study's main-table seeds"""
+    cache: str = "benchmarks/cache/closed_loop"
+    """with --study: the study's cache"""
+    size: str = ""
+    """with --study: JSON overrides of the study sizes (for tests)"""
     states: int = bounded(8192, ge=16)
     """dataset states sampled for the per-state measures"""
     gamma: float = bounded(0.9, ge=0, lt=1)
@@ -79,9 +94,29 @@ def _r2(values: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
     return (1 - residual / total).float()
 
 
+@functools.lru_cache(maxsize=None)
+def context(path: str, states: int, gamma: float):
+    """(dataset, sampled rows, its returns-to-go and first frames): shared by the checkpoints trained on it."""
+    dataset = OfflineDataset.load(path)
+    if not dataset.labelled:
+        raise DatasetError(f"{path}: not labelled (its rewards are what the critic is compared with)")
+    t = dataset.transitions
+    weights = {"w_imitation": 0.1, "w_event": 1.0, **dataset.metadata.get("reward", {})}
+    returns = {"imitation": discounted_returns(t, ("next", "reward_imitation"), gamma=gamma) * weights["w_imitation"],
+               "event": discounted_returns(t, ("next", "reward_event"), gamma=gamma) * weights["w_event"],
+               "total": discounted_returns(t, ("next", "reward"), gamma=gamma), "weights": weights}
+    rollout = t["rollout_id"][:]
+    returns["first_frame"] = torch.full((int(rollout.max()) + 1,), 10**9, dtype=torch.long).scatter_reduce(
+        0, rollout, t["frame"][:], reduce="amin")
+    rows = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(0))[:states]
+    return dataset, rows, returns
+
+
 @torch.no_grad()
-def diagnose(name: str, checkpoint: str, dataset: OfflineDataset, rows: torch.Tensor, returns: dict) -> dict:
+def diagnose(checkpoint: str, states: int, gamma: float, dataset_path: str = "") -> dict:
+    """The measures of the module docstring for one checkpoint, on its own dataset (or ``dataset_path``)."""
     policy, vocabulary, cfg = load_policy(checkpoint)
+    dataset, rows, returns = context(dataset_path or cfg.dataset, states, gamma)
     network = policy.module
     t = dataset.transitions
     batch = t[rows]
@@ -109,7 +144,10 @@ def diagnose(name: str, checkpoint: str, dataset: OfflineDataset, rows: torch.Te
         },
         "linearity_r2": float(_r2(q, vocabulary.prototypes.flatten(1)).mean()),
     }
-    bound = lambda index: -returns["w_imitation"] * imitation_distance(vocabulary, index, expert)  # noqa: E731
+    weights = returns["weights"]
+    labelling = {k: weights[k] for k in ("huber_delta", "d_max") if k in weights}  # the labels' own distance
+    bound = lambda index: -weights["w_imitation"] * imitation_distance(vocabulary, index, expert,  # noqa: E731
+                                                                       **labelling)
     result["over_bound"] = {}
     for label, index in (("greedy", greedy), ("stop", torch.zeros_like(greedy)), ("best_hard_left", best_left),
                          ("pseudo_expert", expert)):
@@ -134,19 +172,22 @@ def diagnose(name: str, checkpoint: str, dataset: OfflineDataset, rows: torch.Te
             "q": float(q_data[mask].mean()) if mask.any() else float("nan"),
             "q_minus_mc": float((q_data[mask] - mc[mask]).mean()) if mask.any() else float("nan"),
         }
+    counts = torch.bincount(t["action"][:], minlength=len(vocabulary)).float()
+    result["dataset"] = str(dataset.path)
     result["_plot"] = {"q": q[:3].tolist(), "data_action": data_action[:3].tolist(), "expert": expert[:3].tolist(),
-                       "greedy": greedy[:3].tolist()}
+                       "greedy": greedy[:3].tolist(), "lateral": vocabulary.prototypes[:, -1, 1].tolist(),
+                       "counts": counts.tolist()}
     return result
 
 
-def plot(results: dict, vocabulary, counts: torch.Tensor, path: Path) -> None:
+def plot(results: dict, path: Path) -> None:
     from pebc_torchrl.evaluation.plots import plt, save_figure
 
-    lateral = vocabulary.prototypes[:, -1, 1]
     names = list(results)
     fig, axes = plt.subplots(len(names), 3, figsize=(12, 3.2 * len(names)), squeeze=False)
     for row, name in enumerate(names):
         info = results[name]["_plot"]
+        lateral, counts = torch.tensor(info["lateral"]), torch.tensor(info["counts"])
         for col in range(3):
             ax = axes[row][col]
             q = torch.tensor(info["q"][col])
@@ -163,41 +204,43 @@ def plot(results: dict, vocabulary, counts: torch.Tensor, path: Path) -> None:
     save_figure(fig, path)
 
 
+def study_checkpoints(cfg: "DiagnosisConfig") -> list[str]:
+    """NAME=PATH of seed ``cfg.seeds[0]``'s run of each diagnosed row of the cached study (trains nothing)."""
+    import closed_loop
+
+    size = dict(closed_loop.SIZES["quick" if cfg.quick else "full"], **(json.loads(cfg.size) if cfg.size else {}))
+    outcome = closed_loop.study(cfg.seeds, cfg.seeds[:3], size, Path(cfg.cache), None, parts=("main", "tuning", "options"),
+                                rows=list(STUDY_ROWS), only_cached=True)
+    chosen = outcome["chosen"]
+    picks = [("main", row) for row in STUDY_ROWS if row in outcome["checkpoints"].get("main", {})]
+    picks += [(section, chosen[section]["label"]) for section in ("option_normalize_rl", "option_d_max")
+              if section in chosen]
+    return [f"{label}={outcome['checkpoints'][section][label][0]}" for section, label in picks]
+
+
 def main(argv=None) -> dict:
     cfg = parse(DiagnosisConfig, argv, description=__doc__)
-    if not cfg.checkpoints:
-        fail("give at least one --checkpoints NAME=PATH", 2)
     try:
-        dataset = OfflineDataset.load(cfg.dataset)
-    except DatasetError as err:
+        checkpoints = list(cfg.checkpoints) + (study_checkpoints(cfg) if cfg.study else [])
+    except FileNotFoundError as err:
         fail(str(err), 1)
-    if not dataset.labelled:
-        fail(f"{cfg.dataset}: not labelled (its rewards are what the critic is compared with)", 1)
-    t = dataset.transitions
-    weights = {"w_imitation": 0.1, "w_event": 1.0, **dataset.metadata.get("reward", {})}
-    returns = {"imitation": discounted_returns(t, ("next", "reward_imitation"), gamma=cfg.gamma) * weights["w_imitation"],
-               "event": discounted_returns(t, ("next", "reward_event"), gamma=cfg.gamma) * weights["w_event"]}
-    returns["total"] = discounted_returns(t, ("next", "reward"), gamma=cfg.gamma)
-    returns["w_imitation"] = weights["w_imitation"]
-    rollout = t["rollout_id"][:]
-    returns["first_frame"] = torch.full((int(rollout.max()) + 1,), 10**9, dtype=torch.long).scatter_reduce(
-        0, rollout, t["frame"][:], reduce="amin")
-    rows = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(0))[:cfg.states]
+    if not checkpoints:
+        fail("give --checkpoints NAME=PATH, or --study (the cached closed-loop study's runs)", 2)
     results = {}
-    for item in cfg.checkpoints:
+    for item in checkpoints:
         name, sep, path = item.partition("=")
         if not sep:
             fail(f"--checkpoints takes NAME=PATH, got {item!r}", 2)
         try:
-            results[name] = diagnose(name, path, dataset, rows, returns)
-        except (CheckpointError, ValueError) as err:
+            results[name] = diagnose(path, cfg.states, cfg.gamma, cfg.dataset)
+        except (CheckpointError, DatasetError, ValueError) as err:
             fail(str(err), 1)
-    counts = torch.bincount(t["action"][:], minlength=len(dataset.vocabulary)).float()
     out = Path(cfg.out)
-    plot(results, dataset.vocabulary, counts, out.with_name(out.name + "_q_by_lateral.png"))
+    plot(results, out.with_name(out.name + "_q_by_lateral.png"))
     for result in results.values():
         result.pop("_plot")
-    lines = [f"command: `{command()}`", f"machine: {machine()}", f"dataset: {cfg.dataset}; {cfg.states} states", ""]
+    lines = [f"command: `{command()}`", f"machine: {machine()}", f"{cfg.states} states of each checkpoint's dataset "
+             f"({', '.join(sorted({r['dataset'] for r in results.values()}))})", ""]
     lines += ["| checkpoint | greedy at first decision: hard-left / stop / other | Q - Q(a_E): greedy, stop, "
               "best hard-left, data action | linearity R^2 |", "|---|---|---|---:|"]
     for name, r in results.items():
@@ -219,8 +262,8 @@ def main(argv=None) -> dict:
                          f"{v['mc_event']:.2f}) | {v['q']:.2f} | {v['q_minus_mc']:.2f} |")
     text = "\n".join(lines)
     print(text)
-    write_json(f"{cfg.out}.json", {"command": command(), "machine": machine(), "dataset": cfg.dataset,
-                                   "states": cfg.states, "gamma": cfg.gamma, "results": results})
+    write_json(f"{cfg.out}.json", {"command": command(), "machine": machine(), "states": cfg.states,
+                                   "gamma": cfg.gamma, "results": results})
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return results
 
