@@ -356,11 +356,13 @@ REGIME_COLUMNS = ("imitation_share", "ending_cheaper", "d_p50", "d_p90", "d_p99"
 
 def regime_table(regime: dict) -> list[str]:
     """The reward regime of each dataset and behaviour (``OfflineDataset.summary``)."""
-    lines = ["| dataset | behaviour | " + " | ".join(REGIME_COLUMNS) + " |", "|---|---|" + "---:|" * len(REGIME_COLUMNS)]
+    lines = ["| dataset | behaviour | " + " | ".join(REGIME_COLUMNS) + " |",
+             "|---|---|" + "---:|" * len(REGIME_COLUMNS)]
     for name, behaviours in regime.items():
         for behaviour, values in behaviours.items():
             if "imitation_share" in values:
-                lines.append(f"| {name} | {behaviour} | " + " | ".join(f"{values[c]:.3g}" for c in REGIME_COLUMNS) + " |")
+                cells = " | ".join(f"{values[c]:.3g}" for c in REGIME_COLUMNS)
+                lines.append(f"| {name} | {behaviour} | {cells} |")
     return lines
 
 

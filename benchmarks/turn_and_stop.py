@@ -209,8 +209,8 @@ def study_checkpoints(cfg: "DiagnosisConfig") -> list[str]:
     import closed_loop
 
     size = dict(closed_loop.SIZES["quick" if cfg.quick else "full"], **(json.loads(cfg.size) if cfg.size else {}))
-    outcome = closed_loop.study(cfg.seeds, cfg.seeds[:3], size, Path(cfg.cache), None, parts=("main", "tuning", "options"),
-                                rows=list(STUDY_ROWS), only_cached=True)
+    outcome = closed_loop.study(cfg.seeds, cfg.seeds[:3], size, Path(cfg.cache), None,
+                                parts=("main", "tuning", "options"), rows=list(STUDY_ROWS), only_cached=True)
     chosen = outcome["chosen"]
     picks = [("main", row) for row in STUDY_ROWS if row in outcome["checkpoints"].get("main", {})]
     picks += [(section, chosen[section]["label"]) for section in ("option_normalize_rl", "option_d_max")
@@ -246,9 +246,11 @@ def main(argv=None) -> dict:
     for name, r in results.items():
         c, g = r["choice_first_decision"], r["q_vs_pseudo_expert"]
         lines.append(f"| {name} | {c['hard_left']:.2f} / {c['stop']:.2f} / {c['other']:.2f} | {g['greedy']:.2f}, "
-                     f"{g['stop']:.2f}, {g['best_hard_left']:.2f}, {g['data_action']:.2f} | {r['linearity_r2']:.3f} |")
-    lines += ["", "Q(s, a) above its bound -w_imitation D(a, a_E(s)) (all rewards are <= 0): mean excess (share of states "
-              "above)", "", "| checkpoint | greedy | stop | best hard-left | pseudo-expert |", "|---|---:|---:|---:|---:|"]
+                     f"{g['stop']:.2f}, {g['best_hard_left']:.2f}, {g['data_action']:.2f} | "
+                     f"{r['linearity_r2']:.3f} |")
+    lines += ["", "Q(s, a) above its bound -w_imitation D(a, a_E(s)) (all rewards are <= 0): mean excess (share of "
+              "states above)", "", "| checkpoint | greedy | stop | best hard-left | pseudo-expert |",
+              "|---|---:|---:|---:|---:|"]
     for name, r in results.items():
         b = r["over_bound"]
         lines.append(f"| {name} | " + " | ".join(f"{b[k]['mean']:.2f} ({b[k]['share']:.2f})" for k in

@@ -139,7 +139,8 @@ def collect(mixture: str, *, sweeps: int, suite: Suite, vocabulary: ActionVocabu
             for _ in range(count)]
     rollouts_per_sweep = suite.num_scenes * len(ROLLOUT_START_FRAMES)
     parts = []
-    for sweep, (behavior_id, entry) in enumerate(progress_bar(iterable=plan, desc=f"collect {mixture}", disable=not progress)):
+    bar = progress_bar(iterable=plan, desc=f"collect {mixture}", disable=not progress)
+    for sweep, (behavior_id, entry) in enumerate(bar):
         generator = torch.Generator().manual_seed(seed * 1_000_003 + sweep)
         policy = _behaviour(entry, bases, vocabulary, generator)
         parts.append(run_sweep(policy, suite, vocabulary, rollout_offset=sweep * rollouts_per_sweep,

@@ -23,8 +23,8 @@ from tensordict import TensorDictBase
 
 from pebc_torchrl.envs.events import EVENT_NAMES, Event
 
-__all__ = ["FORMAT_VERSION", "DatasetError", "check_memmap_files", "read_metadata", "validate_counts", "validate_metadata",
-           "validate_transitions"]
+__all__ = ["FORMAT_VERSION", "DatasetError", "check_memmap_files", "read_metadata", "validate_counts",
+           "validate_metadata", "validate_transitions"]
 
 FORMAT_VERSION = 1
 INT_KEYS = ("action", "scene_id", "frame", "rollout_id", "behavior_id")

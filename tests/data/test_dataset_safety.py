@@ -111,7 +111,8 @@ def test_relabelling_repairs_broken_labels(write, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["relabel.py", str(ds.path), "--c-event", "-5"])
     runpy.run_path(str(ROOT / "recipes" / "relabel.py"), run_name="__main__")
     repaired = OfflineDataset.load(ds.path)
-    assert repaired.metadata["reward"]["c_collision"] == -5.0 and int(repaired.transitions["pseudo_expert_action"][0]) < 24
+    assert repaired.metadata["reward"]["c_collision"] == -5.0
+    assert int(repaired.transitions["pseudo_expert_action"][0]) < 24
 
 
 def test_a_killed_relabelling_keeps_the_old_labels(write, monkeypatch):

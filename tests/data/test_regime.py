@@ -66,7 +66,8 @@ def test_regime_fields_by_hand():
             float((td["pseudo_expert_traj"][mask][:, -1, 0] < 0).float().mean()))
         assert regime[name]["pe_extrapolated"] == pytest.approx(float(extrapolated[mask].float().mean()))
         assert regime[name]["event_rate"] == pytest.approx(float((td["next", "event"][mask] != 0).float().mean()))
-    assert regime["b"]["event_rate"] == 0.0 and regime["b"]["imitation_share"] == 1.0  # odd rollouts never end in events
+    # the odd rollouts never end in an event
+    assert regime["b"]["event_rate"] == 0.0 and regime["b"]["imitation_share"] == 1.0
 
 
 def test_the_summary_of_a_labelled_dataset(tiny_transitions, tiny_suite, tiny_vocab, tmp_path):

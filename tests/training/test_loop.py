@@ -60,6 +60,7 @@ def test_a_failed_run_leaves_no_run_directory(tiny_dataset, tmp_path):
     key = next(k for k in state["network"] if k.endswith("critic_bias"))
     state["network"][key] = torch.full_like(state["network"][key], float("inf"))
     torch.save(state, init / "diverged.pt")
-    with pytest.raises(FloatingPointError, match="non-finite loss_critic .* at step 0; the last good checkpoint is none"):
+    with pytest.raises(FloatingPointError, match="non-finite loss_critic .* at step 0; the last good checkpoint is "
+                                                 "none"):
         train(config(tiny_dataset, tmp_path, init=str(init / "diverged.pt")), progress=False)
     assert not (tmp_path / "run").exists()
