@@ -90,6 +90,16 @@ def _distributed() -> tuple[int, int]:
     return (dist.get_rank(), world) if world > 1 else (0, 1)
 
 
+def step_schedules(optimizer, scheduler, updater, ramp) -> None:
+    """After the gradients are final: the optimizer, the LR schedule, the EMA target, the actor-weight ramp."""
+    optimizer.step()
+    scheduler.step()
+    if updater is not None:
+        updater.step()
+    if ramp is not None:
+        ramp.step()
+
+
 def _all_reduce_mean(grads: list[torch.Tensor], world: int) -> None:
     """Averages the gradients over ranks with one collective (one flat bucket)."""
     flat = torch.cat([g.flatten() for g in grads])
@@ -302,12 +312,7 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
                 _all_reduce_mean([p.grad for p in params if p.grad is not None], world)
             if cfg.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            optimizer.step()
-            scheduler.step()
-            if updater is not None:
-                updater.step()
-            if ramp is not None:
-                ramp.step()
+            step_schedules(optimizer, scheduler, updater, ramp)
             step += 1
             updates_this_run += 1
             bar.update(1)

@@ -51,7 +51,8 @@ from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.training.algorithms import get_algorithm
 from pebc_torchrl.training.checkpoint import load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
-from pebc_torchrl.training.loop import TrainResult, _data_source, _run_dir, _write_json, closed_loop_metrics
+from pebc_torchrl.training.loop import (TrainResult, _data_source, _run_dir, _write_json, closed_loop_metrics,
+                                        step_schedules)
 from pebc_torchrl.training.networks import make_network
 
 __all__ = ["train_seeds"]
@@ -176,12 +177,7 @@ def _loop(configs, algorithm, device, run_dirs, loss, ensemble, vocabulary, buff
             total.backward()
             if cfg.grad_clip > 0:
                 _clip_per_seed(params, cfg.grad_clip)
-            optimizer.step()
-            scheduler.step()
-            if updater is not None:
-                updater.step()
-            if ramp is not None:
-                ramp.step()
+            step_schedules(optimizer, scheduler, updater, ramp)
             step += 1
             bar.update(1)
             # ---- logging, checkpoints, per seed
