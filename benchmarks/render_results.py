@@ -93,7 +93,6 @@ def findings(tables: dict) -> list[tuple[str, str, str]]:
             verdict += " (clearly)" if clear else " (within the intervals of another row)"
         out.append((finding, verdict,
                     f"SRC {measured}; the {'worst' if worst_or_best is min else 'best'}: {pick}"))
-    out += testbed_findings(tables)
     baselines = [r for r in ("DiscreteCQL fixed*", "DiscreteCQL stock*", "DiscreteIQL*") if r in main]
     if "PEBC*" in main and baselines:
         parts = [f"PEBC* SRC {compare(main['PEBC*']['SRC'], main[b]['SRC'])} {b} "
@@ -104,7 +103,7 @@ def findings(tables: dict) -> list[tuple[str, str, str]]:
         verdict = "PEBC* ahead" if all("above" in c for c in sides) else \
             "PEBC* behind" if all("below" in c for c in sides) else "mixed"
         out.append(("(e) PEBC against tuned DiscreteCQL and DiscreteIQL", verdict, "; ".join(parts)))
-    return out
+    return out + testbed_findings(tables)
 
 
 def testbed_findings(tables: dict) -> list[tuple[str, str, str]]:
@@ -148,7 +147,24 @@ def regime_lines(regime: dict) -> list[str]:
     return lines
 
 
-def render(payload: dict, diagnostics: dict | None = None) -> str:
+def turn_and_stop_lines(diagnosis: dict) -> list[str]:
+    """The mechanism table of ``benchmarks/turn_and_stop.py``'s JSON."""
+    lines = ["", f"Why PEBC* turns and stops (`{diagnosis['command']}`, {diagnosis['states']} dataset states per "
+                 "checkpoint): the greedy choice at each rollout's first decision; how far Q(s, a) lies above its "
+                 "bound -w_imitation D(a, a_E(s)) (every reward is <= 0, so any excess is an overestimation), mean "
+                 "excess (share of states above it); and Q - MC, the critic's error against the data's own "
+                 "discounted return on the data's ordinary actions.", "",
+             "| checkpoint | first decision: hard-left / stop / other | greedy over its bound | stop over its bound | "
+             "Q - MC (ordinary actions) |", "|---|---|---:|---:|---:|"]
+    for name, r in diagnosis["results"].items():
+        c, b = r["choice_first_decision"], r["over_bound"]
+        lines.append(f"| {name} | {c['hard_left']:.2f} / {c['stop']:.2f} / {c['other']:.2f} | "
+                     f"{b['greedy']['mean']:.2f} ({b['greedy']['share']:.2f}) | {b['stop']['mean']:.2f} "
+                     f"({b['stop']['share']:.2f}) | {r['by_data_action']['other']['q_minus_mc']:.2f} |")
+    return lines
+
+
+def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | None = None) -> str:
     tables = payload["tables"]
     lines = [BEGIN, "", "### Closed-loop results on the toy environment", "",
              f"Command: `{payload['command']}`; seeds {payload['seeds']} (ablations and tuning "
@@ -192,6 +208,8 @@ def render(payload: dict, diagnostics: dict | None = None) -> str:
               "Which of the paper's qualitative findings reproduce here:", "",
               "| finding | here | measured |", "|---|---|---|"]
     lines += [f"| {finding} | {verdict} | {measured} |" for finding, verdict, measured in findings(tables)]
+    if diagnosis is not None:
+        lines += turn_and_stop_lines(diagnosis)
     if diagnostics is not None:
         lines += ["", "What the trained networks choose on their own datasets' states "
                       f"(`{diagnostics['command']}`, seeds {diagnostics['seeds']}): rare = share of choices that "
@@ -220,6 +238,8 @@ class RenderConfig:
     """benchmarks/closed_loop.py's JSON"""
     diagnostics: str = "benchmarks/results/value_diagnostics.json"
     """benchmarks/value_diagnostics.py's JSON, rendered too when it exists"""
+    turn_and_stop: str = ""
+    """benchmarks/turn_and_stop.py's JSON, rendered too when given and present"""
     readme: str = "README.md"
     """the README whose results section is replaced"""
     check: bool = False
@@ -229,9 +249,10 @@ class RenderConfig:
 def main(argv=None) -> int:
     args = parse(RenderConfig, argv, description=__doc__)
     readme = Path(args.readme).read_text()
-    diagnostics = Path(args.diagnostics)
+    diagnostics, diagnosis = Path(args.diagnostics), Path(args.turn_and_stop)
     section = render(json.loads(Path(args.results).read_text()),
-                     json.loads(diagnostics.read_text()) if diagnostics.exists() else None)
+                     json.loads(diagnostics.read_text()) if diagnostics.exists() else None,
+                     json.loads(diagnosis.read_text()) if args.turn_and_stop and diagnosis.exists() else None)
     updated = splice(readme, section)
     if args.check:
         if updated != readme:

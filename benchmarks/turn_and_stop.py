@@ -204,8 +204,8 @@ def plot(results: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
-def study_checkpoints(cfg: "DiagnosisConfig") -> list[str]:
-    """NAME=PATH of seed ``cfg.seeds[0]``'s run of each diagnosed row of the cached study (trains nothing)."""
+def study_checkpoints(cfg: "DiagnosisConfig") -> list[tuple[str, str]]:
+    """(name, path) of seed ``cfg.seeds[0]``'s run of each diagnosed row of the cached study (trains nothing)."""
     import closed_loop
 
     size = dict(closed_loop.SIZES["quick" if cfg.quick else "full"], **(json.loads(cfg.size) if cfg.size else {}))
@@ -215,22 +215,25 @@ def study_checkpoints(cfg: "DiagnosisConfig") -> list[str]:
     picks = [("main", row) for row in STUDY_ROWS if row in outcome["checkpoints"].get("main", {})]
     picks += [(section, chosen[section]["label"]) for section in ("option_normalize_rl", "option_d_max")
               if section in chosen]
-    return [f"{label}={outcome['checkpoints'][section][label][0]}" for section, label in picks]
+    return [(label, outcome["checkpoints"][section][label][0]) for section, label in picks]
 
 
 def main(argv=None) -> dict:
     cfg = parse(DiagnosisConfig, argv, description=__doc__)
+    checkpoints = []
+    for item in cfg.checkpoints:
+        name, sep, path = item.partition("=")
+        if not sep:
+            fail(f"--checkpoints takes NAME=PATH, got {item!r}", 2)
+        checkpoints.append((name, path))
     try:
-        checkpoints = list(cfg.checkpoints) + (study_checkpoints(cfg) if cfg.study else [])
+        checkpoints += study_checkpoints(cfg) if cfg.study else []
     except FileNotFoundError as err:
         fail(str(err), 1)
     if not checkpoints:
         fail("give --checkpoints NAME=PATH, or --study (the cached closed-loop study's runs)", 2)
     results = {}
-    for item in checkpoints:
-        name, sep, path = item.partition("=")
-        if not sep:
-            fail(f"--checkpoints takes NAME=PATH, got {item!r}", 2)
+    for name, path in checkpoints:
         try:
             results[name] = diagnose(path, cfg.states, cfg.gamma, cfg.dataset)
         except (CheckpointError, DatasetError, ValueError) as err:
