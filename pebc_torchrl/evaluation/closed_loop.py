@@ -212,8 +212,8 @@ def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("gen
         >>> from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
         >>> from pebc_torchrl.envs import build_suite
         >>> result = evaluate(LogReplayPolicy(), suites=(build_suite("general", num_scenes=4),))
-        >>> sorted(result.metrics["general"])[:3], len(result.records)
-        (['CR', 'RC', 'episodes'], 4)
+        >>> result.metrics["general"]["CR"], result.metrics["general"]["episodes"], len(result.records)
+        (0.0, 4, 4)
     """
     if vocabulary is None and getattr(_as_policy(policy), "action_space", "vocabulary") == "vocabulary":
         vocabulary = default_vocabulary()
