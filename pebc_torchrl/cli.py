@@ -29,11 +29,11 @@ import dataclasses
 import io
 import math
 import sys
-from typing import Any, Callable, Sequence, TypeVar
+from typing import Callable, Sequence, TypeVar
 
 import tyro
 
-__all__ = ["ConfigError", "bounded", "choice_field", "flag", "parse", "validate"]
+__all__ = ["ConfigError", "bounded", "choice_field", "fail", "flag", "parse", "validate"]
 
 T = TypeVar("T")
 
@@ -129,12 +129,3 @@ def parse(config_type: type[T], argv: Sequence[str] | None = None, *, default: T
     if errors:
         fail("; ".join(errors), 2)
     return cfg
-
-
-def replace_checked(cfg: T, **changes: Any) -> T:
-    """``dataclasses.replace`` followed by :func:`validate`; raises :class:`ConfigError`."""
-    new = dataclasses.replace(cfg, **changes)
-    errors = validate(new)
-    if errors:
-        raise ConfigError("; ".join(errors))
-    return new

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from pebc_torchrl.cli import ConfigError, replace_checked, validate
+from pebc_torchrl.cli import validate
 from pebc_torchrl.training import TrainConfig
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -32,8 +32,6 @@ def test_validate_names_the_flag_and_the_range():
     assert validate(TrainConfig(gamma=1.0)) == ["--gamma must be a finite number >= 0 and < 1, got 1.0"]
     assert validate(TrainConfig(batch_size=0, lr=float("inf"))) == [
         "--batch-size must be >= 1, got 0", "--lr must be a finite number > 0, got inf"]
-    with pytest.raises(ConfigError, match="--tau"):
-        replace_checked(TrainConfig(), tau=0.0)
 
 
 BAD_TRAIN_FLAGS = [

@@ -36,10 +36,6 @@ from tensordict import TensorDictBase
 
 __all__ = ["discounted_returns", "reward_regime"]
 
-REGIME_FIELDS = ("imitation_share", "ending_cheaper", "d_p50", "d_p90", "d_p99", "d_mean", "pe_stop", "pe_backwards",
-                 "pe_extrapolated", "event_rate")
-
-
 def discounted_returns(transitions: TensorDictBase, key, *, gamma: float) -> torch.Tensor:
     """Discounted return-to-go of ``key`` [N] or [N, 1] within each rollout (``rollout_id``, ordered by ``frame``)."""
     values = transitions.get(key).reshape(-1).to(torch.float64)

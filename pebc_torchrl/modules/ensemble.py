@@ -81,7 +81,3 @@ class SeedEnsemble(nn.Module):
         module = copy.deepcopy(self._skeleton[0]).to_empty(device=next(iter(state.values())).device)
         module.load_state_dict(state)
         return module
-
-    def stacked_name(self, name: str) -> str:
-        """The ensemble's parameter or buffer name of the original module's ``name``."""
-        return _flat(name)
