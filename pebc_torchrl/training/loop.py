@@ -257,7 +257,7 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
     if rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
         _write_json(run_dir / "config.json", dataclasses.asdict(cfg))
-        if state is not None:
+        if cfg.resume:  # a run killed before its first checkpoint restarts from step 0
             _trim_logs(run_dir, step)
     try:
         return _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, vocabulary, buffer, heldout,

@@ -64,3 +64,10 @@ def test_a_failed_run_leaves_no_run_directory(tiny_dataset, tmp_path):
                                                  "none"):
         train(config(tiny_dataset, tmp_path, init=str(init / "diverged.pt")), progress=False)
     assert not (tmp_path / "run").exists()
+
+
+def test_a_run_stopped_before_its_first_checkpoint_resumes_from_scratch(tiny_dataset, tmp_path):
+    cut = train(config(tiny_dataset, tmp_path, run_name="early", stop_after=3), progress=False).run_dir
+    assert not (cut / "checkpoint.pt").exists() and logged_steps(cut) == [1, 2, 3]
+    train(config(tiny_dataset, tmp_path, run_name="early", resume=str(cut)), progress=False)
+    assert logged_steps(cut) == list(range(1, 21))
