@@ -97,7 +97,7 @@ _TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-")
 
 
 def _temporary_dir(path: Path, kind: str = "tmp") -> Path:
-    """A fresh hidden sibling of ``path``, ``.{name}.{kind}-{pid}-XXXX``: the pid says who may remove it."""
+    """A fresh hidden sibling of ``path``, ``.{name}.{kind}-{pid}-<random>``: the pid says who may remove it."""
     return Path(tempfile.mkdtemp(prefix=f".{path.name}.{kind}-{os.getpid()}-", dir=path.parent))
 
 
