@@ -164,14 +164,16 @@ def turn_and_stop_lines(diagnosis: dict) -> list[str]:
     return lines
 
 
-def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | None = None) -> str:
+def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | None = None,
+           prefix: str = "benchmarks/results/closed_loop") -> str:
+    """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them."""
     tables = payload["tables"]
     lines = [BEGIN, "", "### Closed-loop results on the toy environment", "",
              f"Command: `{payload['command']}`; seeds {payload['seeds']} (ablations and tuning "
              f"{payload['ablation_seeds']}); machine: {payload['machine']}, {payload['workers']} worker processes; "
              f"git commit `{payload['commit'][:12]}`; sizes {payload['sizes']}; wall time "
              f"{payload['wall_s'] / 60:.1f} min. Full tables with interquartile means: "
-             "[benchmarks/results/closed_loop.md](benchmarks/results/closed_loop.md).", ""]
+             f"[{prefix}.md]({prefix}.md).", ""]
     if "main" in tables:
         lines += ["Mean over seeds [95% percentile-bootstrap interval over seeds]; CR = collision rate, RC = route "
                   "completion, score = NeuroNCAP score (0-5), SRC = RC_gen (1 - CR_safe), JSR = (1 - CR_gen)"
@@ -202,9 +204,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
             scores = ", ".join(f"{label}: {score:.3f}" for label, score in chosen["general_score"].items())
             lines += ["", f"Tuning of the {name} on the general suite only (score RC_gen (1 - CR_gen)): {scores}; "
                           f"chosen **{chosen['label']}**."]
-    lines += ["", "![RC vs safety](benchmarks/results/closed_loop_tradeoff.png)",
-              "![SRC and JSR](benchmarks/results/closed_loop_src_jsr.png)",
-              "![radar](benchmarks/results/closed_loop_radar.png)", "",
+    lines += ["", f"![RC vs safety]({prefix}_tradeoff.png)", f"![SRC and JSR]({prefix}_src_jsr.png)",
+              f"![radar]({prefix}_radar.png)", "",
               "Which of the paper's qualitative findings reproduce here:", "",
               "| finding | here | measured |", "|---|---|---|"]
     lines += [f"| {finding} | {verdict} | {measured} |" for finding, verdict, measured in findings(tables)]
@@ -252,7 +253,9 @@ def main(argv=None) -> int:
     diagnostics, diagnosis = Path(args.diagnostics), Path(args.turn_and_stop)
     section = render(json.loads(Path(args.results).read_text()),
                      json.loads(diagnostics.read_text()) if diagnostics.exists() else None,
-                     json.loads(diagnosis.read_text()) if args.turn_and_stop and diagnosis.exists() else None)
+                     json.loads(diagnosis.read_text()) if args.turn_and_stop and diagnosis.exists() else None,
+                     prefix=Path(os.path.relpath(Path(args.results).with_suffix(""), Path(args.readme).parent))
+                     .as_posix())
     updated = splice(readme, section)
     if args.check:
         if updated != readme:
