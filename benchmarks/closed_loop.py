@@ -27,7 +27,10 @@ PEBC keeps the paper's alpha = 0.1 and rewards in the main table (its ablations 
 used to choose). Every (configuration, seed) run is cached under ``--cache`` by the hash of its
 configuration, so an interrupted study continues where it stopped and a rerun recomputes nothing
 unchanged. ``--workers`` runs train + evaluate jobs in parallel processes of one torch thread each
-(the networks are small: one thread per run, one run per core). The datasets are collected
+(the networks are small: one thread per run, one run per core); ``--executor ray`` sends each run to a
+Ray cluster instead (``--ray-address``; a local instance when empty; ``pip install -e ".[ray]"``), results
+into the same cache (on a cluster, the repository and the cache on a shared file system at the same path).
+The datasets are collected
 once (data seed 0); seeds vary the training. Each cell: the mean over seeds, its 95%
 percentile-bootstrap interval over seeds and the interquartile mean (25% trimmed mean).
 """
@@ -38,6 +41,7 @@ import hashlib
 import json
 import math
 import multiprocessing
+import os
 import shutil
 import subprocess
 import time
@@ -180,6 +184,43 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
     tmp.write_text(json.dumps(result, indent=2))
     tmp.replace(result_file)
     return result
+
+
+def _ray_job(cwd: str, spec: dict, size: dict, cache: str) -> dict:
+    """One run on a Ray worker, in the driver's working directory (the cache's relative paths, and so the
+    configs' hashes, stay the same); the workers' PYTHONPATH holds this script's directory."""
+    import os
+
+    os.chdir(cwd)
+    import closed_loop
+
+    closed_loop._init_worker()
+    return closed_loop.run(spec, size, Path(cache))
+
+
+class RayExecutor(Executor):
+    """Each ``submit(run, spec, size, cache)`` as a Ray task (one CPU) on ``ray.init(address)`` (local when
+    ``address`` is empty); results land in the same cache. On a cluster, the repository and the cache must be
+    at the same path on every node (a shared file system)."""
+
+    def __init__(self, address: str = "", num_cpus: int | None = None) -> None:
+        import ray
+
+        self._ray = ray
+        paths = [str(Path(__file__).resolve().parent), os.environ.get("PYTHONPATH", "")]
+        ray.init(address=address or None, num_cpus=None if address else num_cpus, ignore_reinit_error=True,
+                 log_to_driver=False, include_dashboard=False,
+                 runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in paths if p)}})
+        self._remote = ray.remote(num_cpus=1)(_ray_job)
+        self._cwd = str(Path.cwd())
+
+    def submit(self, fn, spec, size, cache):
+        if fn is not run:
+            raise ValueError("RayExecutor runs the study's run() jobs only")
+        return self._remote.remote(self._cwd, spec, size, str(cache)).future()
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._ray.shutdown()
 
 
 def _init_worker() -> None:
@@ -395,7 +436,11 @@ class StudyConfig:
     parts: list[Literal["main", "ablations", "tuning", "options"]] = field(default_factory=lambda: list(PARTS))
     """parts of the study to run"""
     workers: int = bounded(2, ge=1)
-    """parallel runs (1: in this process)"""
+    """parallel runs (1: in this process); with --executor ray on a local instance, its CPUs"""
+    executor: Literal["local", "ray"] = "local"
+    """local processes, or Ray tasks (a job per configuration and seed, results into the same cache)"""
+    ray_address: str = ""
+    """with --executor ray: the cluster's address for ray.init (empty: start a local instance)"""
     cache: str = "benchmarks/cache/closed_loop"
     """cache of datasets, runs and results (a rerun recomputes nothing cached)"""
     out: str | None = None
@@ -420,7 +465,12 @@ def main(argv=None) -> dict:
     cache = Path(args.cache)
     with contextlib.ExitStack() as stack:
         executor = None
-        if args.workers > 1:
+        if args.executor == "ray":
+            try:
+                executor = stack.enter_context(RayExecutor(args.ray_address, num_cpus=args.workers))
+            except ImportError:
+                fail("--executor ray needs Ray: pip install -e \".[ray]\"", 2)
+        elif args.workers > 1:
             executor = stack.enter_context(ProcessPoolExecutor(
                 args.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker))
         outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows)

@@ -153,3 +153,22 @@ def test_readme_results_section_is_what_the_committed_json_renders():
                                 str(results / "value_diagnostics_quick.json"), "--turn-and-stop",
                                 str(results / "turn_and_stop_quick.json"), "--readme", str(ROOT / "README.md"),
                                 "--check"]) == 0
+
+
+@pytest.mark.slow
+def test_the_ray_executor_fills_the_same_cache(tmp_path):
+    """Needs the ray extra (pip install -e ".[ray]"): a local Ray instance runs the jobs."""
+    import ray  # noqa: F401  (the extra is installed)
+
+    args = ("--parts", "main", "--rows", "IL classification (VADv2-like)", "PEBC*")
+    (tmp_path / "ray").mkdir()
+    (tmp_path / "local").mkdir()
+    study(tmp_path / "ray", *args, "--executor", "ray", "--workers", "2")
+    study(tmp_path / "local", *args, "--workers", "1")
+    tables = {name: json.loads((tmp_path / name / "study.json").read_text())["tables"] for name in ("ray", "local")}
+    assert tables["ray"] == tables["local"]  # the same runs, whoever ran them
+    # as many cached runs, the IL classifier and PEBC* (their keys differ: the dataset paths are in the configs)
+    assert len(stamps(tmp_path / "ray" / "cache")) == len(stamps(tmp_path / "local" / "cache")) == 2
+    before = stamps(tmp_path / "ray" / "cache")
+    study(tmp_path / "ray", *args, "--workers", "1")  # a local rerun over the Ray-filled cache recomputes nothing
+    assert stamps(tmp_path / "ray" / "cache") == before
