@@ -295,7 +295,9 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
             batch = buffer.sample().to(device)
             try:
                 out = loss(batch)
-            except ValueError as err:  # the loss's input checks: say where training stopped, as below
+            except ValueError as err:  # a non-finite input the loss caught: say where training stopped, as below
+                if "non-finite" not in str(err):
+                    raise
                 term = "loss_critic's TD target" if "reward" in str(err) else "the loss"
                 raise FloatingPointError(
                     f"{str(err).rstrip('.')}, in the batch of step {step} (read by {term}); the last good "
