@@ -121,6 +121,7 @@ class ToyDrivingEnv(EnvBase):
         self._make_specs()
         self._generator = torch.Generator()
         self._state: dict[str, torch.Tensor] | None = None
+        self._observed: dict[str, torch.Tensor] = {}  # the observation of ``_state``, for partial resets
         self.set_seed(seed)
 
     # ------------------------------------------------------------------ specs and seeding
@@ -192,7 +193,8 @@ class ToyDrivingEnv(EnvBase):
                                 agent_pose[..., :2], agent_pose[..., 2], agent_size[..., 0], agent_size[..., 1])
         return (overlap & present).any(-1)
 
-    def _observe(self, state: dict, accel_log: torch.Tensor, substeps: torch.Tensor) -> TensorDict:
+    def _observe_flat(self, state: dict) -> dict[str, torch.Tensor]:
+        """What the ego sees and the state it reports, [n, ...] for the n rows of ``state``."""
         s = self.suite
         scene = state["scene"]
         route_xy = s.route_xy[scene]
@@ -207,12 +209,16 @@ class ToyDrivingEnv(EnvBase):
         out = {
             "observation": observation, "ego_pose": state["pose"], "scene_id": scene,
             "frame": state["tick"] // KEYFRAME_STRIDE, "progress": state["progress"], "event": state["event"],
-            "accel": accel_log, "substeps": substeps, "speed": state["speed"], "tick": state["tick"],
+            "speed": state["speed"], "tick": state["tick"],
         }
         if self.pixels:
             out["pixels"] = raster(route_xy=route_xy, route_heading=s.route_heading[scene], progress=state["progress"],
                                    pose=state["pose"], agent_pose=agent_pose, agent_size=agent_size,
                                    agent_present=present)
+        return out
+
+    def _output(self, observed: dict, accel_log: torch.Tensor, substeps: torch.Tensor) -> TensorDict:
+        out = dict(observed, accel=accel_log, substeps=substeps)
         return TensorDict({key: self._shaped(value) for key, value in out.items()}, batch_size=self.batch_size,
                           device=self.device)
 
@@ -230,7 +236,12 @@ class ToyDrivingEnv(EnvBase):
             start_frame = self._flat(tensordict.get("start_frame")).to(device=device, dtype=torch.long)
         else:
             start_frame = torch.zeros(n, dtype=torch.long, device=device)
-        chosen, frames = scene[mask], start_frame[mask]
+        if self._state is None:
+            mask = torch.ones_like(mask)
+        full = bool(mask.all())
+        rows = None if full else mask.nonzero().squeeze(-1)
+        # only the restarted rows are computed: at large batches some episode ends at nearly every step
+        chosen, frames = (scene, start_frame) if full else (scene[rows], start_frame[rows])
         if chosen.numel():
             if int(chosen.min()) < 0 or int(chosen.max()) >= s.num_scenes:
                 raise ValueError(f"scene_id must lie in [0, {s.num_scenes}) for suite {s.name!r}, "
@@ -241,31 +252,31 @@ class ToyDrivingEnv(EnvBase):
                 bad = int(too_late.nonzero()[0, 0])
                 raise ValueError(f"start_frame {int(frames[bad])} leaves no closed-loop step in scene "
                                  f"{int(chosen[bad])} ({int(s.num_ticks[chosen[bad]])} ticks, 1 s of priming).")
-        tick = start_frame * KEYFRAME_STRIDE + PRIMING_TICKS
-        start_tick = start_frame * KEYFRAME_STRIDE
-        scene_c = scene.clamp(0, s.num_scenes - 1)
-        tick_c = tick.clamp(0, s.max_ticks - 2)
-        pose = s.expert_pose[scene_c, tick_c]
-        speed = s.expert_speed[scene_c, tick_c]
-        yaw_rate = wrap_angle(s.expert_pose[scene_c, tick_c + 1, 2] - pose[:, 2]) / 0.1
+        n_fresh = chosen.shape[0]
+        tick = (frames * KEYFRAME_STRIDE + PRIMING_TICKS).clamp(0, s.max_ticks - 2)
+        start_tick = (frames * KEYFRAME_STRIDE).clamp(0, s.max_ticks - 1)
+        pose = s.expert_pose[chosen, tick]
         fresh = {
-            "scene": scene_c, "tick": tick_c, "pose": pose, "speed": speed, "accel": s.expert_accel[scene_c, tick_c],
-            "yaw_rate": yaw_rate, "route_index": s.expert_progress[scene_c, tick_c].round().long(),
-            "start_progress": s.expert_progress[scene_c, start_tick.clamp(0, s.max_ticks - 1)],
-            "event": torch.zeros(n, dtype=torch.long, device=device),
-            "finished": torch.zeros(n, dtype=torch.bool, device=device),
+            "scene": chosen, "tick": tick, "pose": pose, "speed": s.expert_speed[chosen, tick],
+            "accel": s.expert_accel[chosen, tick],
+            "yaw_rate": wrap_angle(s.expert_pose[chosen, tick + 1, 2] - pose[:, 2]) / 0.1,
+            "route_index": s.expert_progress[chosen, tick].round().long(),
+            "start_progress": s.expert_progress[chosen, start_tick],
+            "event": torch.zeros(n_fresh, dtype=torch.long, device=device),
+            "finished": torch.zeros(n_fresh, dtype=torch.bool, device=device),
         }
         self._locate(fresh)
-        if self._state is None:
+        if full:
             self._state = fresh
+            observed = self._observe_flat(fresh)
         else:
             for key, value in fresh.items():
-                keep = self._state[key]
-                m = mask.view(-1, *([1] * (value.ndim - 1)))
-                self._state[key] = torch.where(m, value, keep)
-        state = self._state
-        out = self._observe(state, torch.zeros(n, SUBSTEPS, 2, device=device),
-                            torch.zeros(n, dtype=torch.long, device=device))
+                self._state[key] = self._state[key].index_put((rows,), value)
+            observed = {key: value.index_put((rows,), fresh_value) for (key, value), fresh_value in
+                        zip(self._observed.items(), self._observe_flat(fresh).values())}
+        self._observed = observed
+        out = self._output(observed, torch.zeros(n, SUBSTEPS, 2, device=device),
+                           torch.zeros(n, dtype=torch.long, device=device))
         flags = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=device)
         out.update({"done": flags, "terminated": flags.clone(), "truncated": flags.clone()})
         return out
@@ -320,7 +331,8 @@ class ToyDrivingEnv(EnvBase):
         route_end = s.route_xy.shape[1] - 12
         truncated = ~terminated & ((state["tick"] >= s.num_ticks[state["scene"]] - 1) | (state["progress"] > route_end))
         state["finished"] = state["finished"] | terminated | truncated
-        out = self._observe(state, accel_log, substeps)
+        self._observed = self._observe_flat(state)
+        out = self._output(self._observed, accel_log, substeps)
         reward = torch.where(terminated, EVENT_COST, 0.0).unsqueeze(-1)
         out.update({
             "reward": self._shaped(reward),

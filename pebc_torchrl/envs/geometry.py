@@ -72,12 +72,14 @@ def project_on_route(points: torch.Tensor, route_xy: torch.Tensor, route_heading
     """
     window = (guess.unsqueeze(-1) + torch.arange(-back, ahead + 1, device=guess.device)).clamp(0, num_points - 2)
     flat = window + offset.unsqueeze(-1)                                                # [B, W]
-    samples = route_xy[flat]                                                            # [B, W, 2]
-    sqdist = (points.unsqueeze(2) - samples.unsqueeze(1)).pow(2).sum(-1)               # [B, P, W]
-    best = sqdist.argmin(-1)                                                             # [B, P]
+    samples = route_xy.index_select(0, flat.flatten()).view(*flat.shape, 2)            # [B, W, 2]
+    # per coordinate (a reduction over a trailing dimension of 2 is slow); min's index is argmin's
+    dx = points[..., 0].unsqueeze(2) - samples[..., 0].unsqueeze(1)                    # [B, P, W]
+    dy = points[..., 1].unsqueeze(2) - samples[..., 1].unsqueeze(1)
+    best = (dx * dx + dy * dy).min(-1).indices                                           # [B, P]
     index = torch.gather(window, 1, best)
     flat_index = torch.gather(flat, 1, best)
-    heading = route_heading[flat_index]
-    local = to_frame(points, route_xy[flat_index], heading)
+    heading = torch.take(route_heading, flat_index)
+    local = to_frame(points, route_xy.index_select(0, flat_index.flatten()).view(*flat_index.shape, 2), heading)
     along = local[..., 0].clamp(-1.0, 1.0)
     return index.to(points.dtype) + along, local[..., 1], heading, index

@@ -165,6 +165,10 @@ class MLPActorCritic(nn.Module):
     trajectories then get similar values, so the critic generalises across the vocabulary, at the
     cost of a matrix product (B x K x D) instead of K cross-attention queries per state.
 
+    ``outputs`` names what ``forward`` returns, in that order (a single tensor for one name): a copy
+    that serves one head only (the actor, the Q or the V copy of TorchRL's IQL) skips the other
+    head's arithmetic; what it returns is bit for bit what the full forward returns.
+
     Examples:
         >>> import torch
         >>> logits, q = MLPActorCritic(obs_dim=4, num_actions=7)(torch.randn(2, 4))
@@ -173,12 +177,18 @@ class MLPActorCritic(nn.Module):
         >>> net = MLPActorCritic(obs_dim=4, num_actions=7, prototypes=torch.randn(7, 6, 2))
         >>> net(torch.randn(3, 5, 4))[1].shape
         torch.Size([3, 5, 7])
+        >>> net.outputs = ("action_value",)
+        >>> net(torch.randn(3, 4)).shape
+        torch.Size([3, 7])
     """
+
+    OUTPUTS = ("logits", "action_value")
 
     def __init__(self, obs_dim: int, num_actions: int, *, hidden_dim: int = 64, num_hidden: int = 2,
                  prototypes: torch.Tensor | None = None, trajectory_scale: float = 10.0) -> None:
         super().__init__()
         self.obs_dim, self.num_actions = obs_dim, num_actions
+        self.outputs: tuple[str, ...] = self.OUTPUTS
         self.trunk = nn.Sequential(_mlp(obs_dim, hidden_dim, hidden_dim, num_hidden - 1), nn.GELU())
         if prototypes is None:
             self.prototypes = None
@@ -195,15 +205,18 @@ class MLPActorCritic(nn.Module):
         self.actor_bias = nn.Parameter(torch.zeros(num_actions))
         self.critic_bias = nn.Parameter(torch.zeros(num_actions))
 
-    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _head(self, name: str, hidden: torch.Tensor) -> torch.Tensor:
+        head, embedding, bias = {"logits": (self.actor_head, "actor_embedding", "actor_bias"),
+                                 "action_value": (self.critic_head, "critic_embedding", "critic_bias")}[name]
+        if self.prototypes is None:
+            return head(hidden)
+        scale = head.out_features ** -0.5
+        return torch.addmm(getattr(self, bias), head(hidden), getattr(self, embedding)(self.prototypes).T, alpha=scale)
+
+    def forward(self, observation: torch.Tensor):
+        if not self.outputs or set(self.outputs) - set(self.OUTPUTS):
+            raise ValueError(f"MLPActorCritic.outputs must name some of {self.OUTPUTS}, got {self.outputs}.")
         flat, batch_shape = _flatten_batch(observation, self.obs_dim)
         hidden = self.trunk(flat)
-        if self.prototypes is None:
-            logits, action_value = self.actor_head(hidden), self.critic_head(hidden)
-        else:
-            scale = self.actor_head.out_features ** -0.5
-            logits = torch.addmm(self.actor_bias, self.actor_head(hidden),
-                                 self.actor_embedding(self.prototypes).T, alpha=scale)
-            action_value = torch.addmm(self.critic_bias, self.critic_head(hidden),
-                                       self.critic_embedding(self.prototypes).T, alpha=scale)
-        return logits.reshape(*batch_shape, -1), action_value.reshape(*batch_shape, -1)
+        out = tuple(self._head(name, hidden).reshape(*batch_shape, -1) for name in self.outputs)
+        return out[0] if len(out) == 1 else out

@@ -27,6 +27,8 @@ from torchrl.data import Categorical
 from torchrl.modules import ProbabilisticActor, QValueModule
 from torchrl.objectives import DiscreteCQLLoss, DiscreteIQLLoss, ValueEstimators
 
+from pebc_torchrl.modules.actor_critic import MLPActorCritic
+
 __all__ = ["WeightedDiscreteCQLLoss", "make_discrete_cql_loss", "make_discrete_iql_loss"]
 
 DEFAULT_GAMMA = 0.9
@@ -77,6 +79,17 @@ def _with_key(module: TensorDictModuleBase, source: str, target: str, fn=None) -
         module,
         TensorDictModule(fn if fn is not None else torch.nn.Identity(), in_keys=[source], out_keys=[target]),
     )
+
+
+def _copy_serving(network: TensorDictModuleBase, key: str) -> TensorDictModuleBase:
+    """A copy of ``network`` for a loss that reads ``key`` only; an ``MLPActorCritic`` copy computes only that
+    head (the same values, about half the arithmetic of its heads). Other networks are copied whole."""
+    duplicate = copy.deepcopy(network)
+    module = getattr(duplicate, "module", None)
+    if isinstance(duplicate, TensorDictModule) and isinstance(module, MLPActorCritic) and key in duplicate.out_keys:
+        module.outputs = (key,)
+        return TensorDictModule(module, in_keys=duplicate.in_keys, out_keys=[key])
+    return duplicate
 
 
 class _MeanOverActions(torch.nn.Module):
@@ -163,15 +176,16 @@ def make_discrete_iql_loss(
         ['loss_actor', 'loss_qvalue', 'loss_value']
     """
     actor = ProbabilisticActor(
-        module=copy.deepcopy(network),
+        module=_copy_serving(network, "logits"),
         in_keys=["logits"],
         out_keys=["action"],
         distribution_class=torch.distributions.Categorical,
         return_log_prob=False,
     )
-    qvalue_network = _with_key(copy.deepcopy(network), "action_value", "state_action_value")
+    qvalue_network = _with_key(_copy_serving(network, "action_value"), "action_value", "state_action_value")
     if value_network is None:
-        value_network = _with_key(copy.deepcopy(network), "action_value", "state_value", _MeanOverActions())
+        value_network = _with_key(_copy_serving(network, "action_value"), "action_value", "state_value",
+                                  _MeanOverActions())
     loss = DiscreteIQLLoss(
         actor,
         qvalue_network,
