@@ -27,7 +27,7 @@ from torchrl.envs import EnvBase
 
 from pebc_torchrl.envs.dynamics import PlanTracker, bicycle_step
 from pebc_torchrl.envs.events import Event
-from pebc_torchrl.envs.geometry import box_corners, boxes_overlap, project_on_route, wrap_angle
+from pebc_torchrl.envs.geometry import boxes_overlap, project_on_route, wrap_angle
 from pebc_torchrl.envs.observation import (
     OBSERVATION_DIM,
     OBSERVATION_SLICES,
@@ -109,6 +109,11 @@ class ToyDrivingEnv(EnvBase):
         self._route_heading_flat = self.suite.route_heading.reshape(-1)
         self._ego_length = torch.tensor(EGO_LENGTH, device=self.device)
         self._ego_width = torch.tensor(EGO_WIDTH, device=self.device)
+        # half extents of the four corners, counter-clockwise from front-left (see box_corners)
+        self._corner_along = 0.5 * self._ego_length.unsqueeze(-1) * torch.tensor([1.0, -1.0, -1.0, 1.0],
+                                                                                 device=self.device)
+        self._corner_across = 0.5 * self._ego_width.unsqueeze(-1) * torch.tensor([1.0, 1.0, -1.0, -1.0],
+                                                                                device=self.device)
         if vocabulary is None:
             from pebc_torchrl.envs.expert import default_vocabulary
 
@@ -170,8 +175,12 @@ class ToyDrivingEnv(EnvBase):
     def _locate(self, state: dict) -> None:
         """Route progress, lateral offset and heading error of the ego (box centre), in place."""
         pose = state["pose"]
-        centre = pose[:, :2] + REAR_TO_CENTER * torch.stack([pose[:, 2].cos(), pose[:, 2].sin()], -1)
-        corners = box_corners(centre, pose[:, 2], self._ego_length, self._ego_width)
+        cos, sin = pose[:, 2].cos(), pose[:, 2].sin()
+        centre = pose[:, :2] + REAR_TO_CENTER * torch.stack([cos, sin], -1)
+        # the corners as box_corners computes them, with this yaw's cos and sin
+        cos, sin = cos.unsqueeze(-1), sin.unsqueeze(-1)
+        corners = torch.stack((centre[:, 0:1] + cos * self._corner_along - sin * self._corner_across,
+                               centre[:, 1:2] + sin * self._corner_along + cos * self._corner_across), -1)
         points = torch.cat([pose[:, None, :2], centre[:, None], corners], 1)               # [B, 6, 2]
         arc, lateral, heading, index = project_on_route(
             points, self._route_xy_flat, self._route_heading_flat, self._route_points, state["route_index"],
@@ -187,8 +196,10 @@ class ToyDrivingEnv(EnvBase):
 
     def _collides(self, state: dict) -> torch.Tensor:
         """Ego box (centred at ``state["centre"]``, set by ``_locate``) against the agents at the tick."""
-        pose, centre = state["pose"], state["centre"]
-        agent_pose, _, agent_size, present = self._agents_at(state["scene"], state["tick"])
+        pose, centre, scene = state["pose"], state["centre"], state["scene"]
+        tick = state["tick"].clamp(max=self.suite.max_ticks - 1)
+        agent_pose, agent_size, present = self._agent_pose[scene, tick], self.suite.agent_size[scene], \
+            self._agent_present[scene, tick]
         overlap = boxes_overlap(centre[:, None], pose[:, None, 2], self._ego_length, self._ego_width,
                                 agent_pose[..., :2], agent_pose[..., 2], agent_size[..., 0], agent_size[..., 1])
         return (overlap & present).any(-1)
@@ -296,16 +307,14 @@ class ToyDrivingEnv(EnvBase):
             raise ValueError(f"waypoint actions must be finite floats of shape {(self.vocabulary.horizon, 2)}.")
         return plan
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._state is None:
-            raise RuntimeError("ToyDrivingEnv.step() called before reset().")
-        plan = self._plans(tensordict.get("action"))
-        state = self._state
+    def _simulate(self, plan: torch.Tensor, state: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """The decision's physics ticks, in place on ``state``: (accel log [n, 5, 2], ticks simulated [n])."""
         s, n = self.suite, self.num_envs
         tracker = PlanTracker(plan, state["pose"])
         alive = ~state["finished"]
         accel_log = torch.zeros(n, SUBSTEPS, 2, device=self.device)
         substeps = torch.zeros(n, dtype=torch.long, device=self.device)
+        last_tick = s.num_ticks[state["scene"]] - 1
         for j in range(SUBSTEPS):
             accel_cmd, steer = tracker.command(state["pose"], state["speed"], 0.1 * j)
             pose, speed, accel, yaw_rate = bicycle_step(state["pose"], state["speed"], accel_cmd, steer)
@@ -315,9 +324,10 @@ class ToyDrivingEnv(EnvBase):
             state["speed"] = torch.where(alive, speed, state["speed"])
             state["accel"] = torch.where(alive, accel, state["accel"])
             state["yaw_rate"] = torch.where(alive, yaw_rate, state["yaw_rate"])
-            state["tick"] = state["tick"] + alive.long()
+            ticking = alive.long()
+            state["tick"] = state["tick"] + ticking
             accel_log[:, j] = torch.stack([accel, speed * yaw_rate], -1) * live
-            substeps = substeps + alive.long()
+            substeps = substeps + ticking
             self._locate(state)
             # precedence when several happen in one substep: collision, then off-road, then off-route
             event = torch.zeros_like(state["event"])
@@ -326,7 +336,16 @@ class ToyDrivingEnv(EnvBase):
             event = torch.where(self._collides(state), int(Event.COLLISION), event)
             running = state["event"] == Event.NONE
             state["event"] = torch.where(alive & running, event, state["event"])
-            alive = alive & (state["event"] == Event.NONE) & (state["tick"] < s.num_ticks[state["scene"]] - 1)
+            alive = alive & (state["event"] == Event.NONE) & (state["tick"] < last_tick)
+        return accel_log, substeps
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._state is None:
+            raise RuntimeError("ToyDrivingEnv.step() called before reset().")
+        plan = self._plans(tensordict.get("action"))
+        state = self._state
+        s = self.suite
+        accel_log, substeps = self._simulate(plan, state)
         terminated = state["event"] != Event.NONE
         route_end = s.route_xy.shape[1] - 12
         truncated = ~terminated & ((state["tick"] >= s.num_ticks[state["scene"]] - 1) | (state["progress"] > route_end))

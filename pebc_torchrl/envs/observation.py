@@ -98,12 +98,26 @@ def _pixel_centres(device) -> torch.Tensor:
     return torch.stack([grid_x, grid_y], -1).reshape(-1, 2)  # [P, 2] ego frame
 
 
+RASTER_CHUNK = 32  # scenes rasterised together: their [chunk, pixels, samples] work stays in the CPU's cache
+
+
 def raster(*, route_xy, route_heading, progress, pose, agent_pose, agent_size, agent_present) -> torch.Tensor:
     """uint8 [B, 3, 32, 32] bird's-eye view around the ego: drivable area, route (+-1 m), agents.
 
     Each pixel centre is located against the route samples 3 m apart from 21 m behind to 66 m ahead
-    (nearest sample, then the tangent there), and tested against every agent box.
+    (nearest sample, then the tangent there), and tested against every agent box. Computed
+    ``RASTER_CHUNK`` scenes at a time (each scene's image depends on its own inputs only), so the
+    time per scene does not grow with the batch.
     """
+    batch = pose.shape[0]
+    if batch > RASTER_CHUNK:
+        inputs = (route_xy, route_heading, progress, pose, agent_pose, agent_size, agent_present)
+        return torch.cat([_raster(*(value[start:start + RASTER_CHUNK] for value in inputs))
+                          for start in range(0, batch, RASTER_CHUNK)])
+    return _raster(route_xy, route_heading, progress, pose, agent_pose, agent_size, agent_present)
+
+
+def _raster(route_xy, route_heading, progress, pose, agent_pose, agent_size, agent_present) -> torch.Tensor:
     batch = pose.shape[0]
     pixels = _pixel_centres(pose.device)                                                # [P, 2] ego frame
     samples_s = (progress.unsqueeze(-1) + torch.arange(-21.0, 67.0, 3.0, device=pose.device))
@@ -113,7 +127,7 @@ def raster(*, route_xy, route_heading, progress, pose, agent_pose, agent_size, a
     # squared distances pixel-sample as |p|^2 - 2 p.q + |q|^2 (one batched matmul)
     sqdist = torch.baddbmm(samples.pow(2).sum(-1).unsqueeze(1), pixels.expand(batch, -1, -1),
                            samples.transpose(1, 2), alpha=-2.0)                          # [B, P, M]
-    nearest = sqdist.argmin(-1)
+    nearest = sqdist.min(-1).indices  # argmin's index (the first minimum), faster
     base = torch.gather(samples, 1, nearest.unsqueeze(-1).expand(-1, -1, 2))
     base_heading = torch.gather(heading, 1, nearest)
     dx, dy = pixels[None, :, 0] - base[..., 0], pixels[None, :, 1] - base[..., 1]
