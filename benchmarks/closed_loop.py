@@ -1,6 +1,6 @@
 """Closed-loop study on the toy environment: the paper's Table 1, ablations and tuned baselines over seeds.
 
-    python benchmarks/closed_loop.py --quick                 # <= 15 min on 2 CPU cores
+    python benchmarks/closed_loop.py --quick                 # the quick sizes, <= 15 min on 2 CPU cores
     python benchmarks/closed_loop.py                         # the full study, <= 2 h on 2 CPU cores
     python benchmarks/render_results.py                      # the README results section from its JSON
 
@@ -8,10 +8,10 @@ Parts (``--parts``):
 - ``main``: IL regression ("VAD-like"), IL classification ("VADv2-like"), IL + expert BC, offline RL
   with standard BC, PEBC* (data VAD sigma 0.2 + 0.4), PEBC† (VAD sigma 0.2 + random), DiscreteCQL fixed
   and stock, DiscreteIQL (* data), on ``--seeds`` (>= 5).
-- ``ablations``: PEBC* with alpha in {0, 0.1, 0.2, 0.4, 1}; rewards (w_imitation, C_event) in
-  {(0, -10), (0.1, -5), (0.1, -10), (0.1, -20)} by relabelling copies of the same * dataset; the
-  behaviour-policy mixture (sigma 0.2 alone, *, †, sigma 0.2 + 0.4 + random 1:1:1), on
-  ``--ablation-seeds`` (default: the first three seeds).
+- ``ablations``: the paper's Tables 2-4: PEBC* with alpha in {0, 0.1, 0.2, 0.4, 1}; rewards
+  (w_imitation, C_event) in {(0, -10), (0.1, -5), (0.1, -10), (0.1, -20)} by relabelling copies of the
+  same * dataset (alpha 0.2, as the paper); the behaviour policy, Table 4's rows M4, M5, M6, M3, M2 and
+  M10 of the appendix (alpha 0.2), on ``--ablation-seeds`` (default: the first three seeds).
 - ``tuning``: the same budget for both baselines — CQL weight in {0.1, 1, 5} and IQL (temperature,
   expectile) in {1, 3, 10} x {0.7, 0.9} — on the ablation seeds, chosen by the general-suite score
   RC_gen (1 - CR_gen) only (the safety suite is the test set; a tie goes to the first in grid order);
@@ -20,8 +20,15 @@ Parts (``--parts``):
   suite: PEBC* with the TD3+BC-normalised RL term (alpha in {0.1, 0.4, 1}) and on labels with D
   clipped at d_max in {10, 30, 100} m^2; and the before / after of the pseudo-expert fix (its 0.1
   labels, which may point behind the ego, against the default).
+- ``paper_mixtures``: the appendix's 22 behaviour mixtures M1-M22 exactly as it lists them (VAD / VADv2
+  at sigma 0.1, 0.2, 0.4 and Random, its mixing ratios over 12 sweeps; alpha 0.2, w_imitation 0.1,
+  C_event -10), PEBC on each from the IL classifier, on the ablation seeds; M20 ("IL") is the IL
+  classification baseline itself. The JSON adds ``paper_mixtures_analysis`` (``paper_compare.py``): rank
+  correlations with the paper's per-mixture numbers, the RC_gen / safety trade-off and the group trend.
 
-The JSON also holds each dataset's reward regime (``OfflineDataset.summary``).
+Every run is evaluated on ``draws`` (3) draws of the two suites, built with suite seeds 0, 1, 2 (the same
+sizes), so the intervals hold the sampling of the scenes as well as the training seeds. The JSON also
+holds each dataset's reward regime (``OfflineDataset.summary``).
 
 PEBC keeps the paper's alpha = 0.1 and rewards in the main table (its ablations are reported, not
 used to choose). Every (configuration, seed) run is cached under ``--cache`` by the hash of its
@@ -31,8 +38,9 @@ unchanged. ``--workers`` runs train + evaluate jobs in parallel processes of one
 Ray cluster instead (``--ray-address``; a local instance when empty; ``pip install -e ".[ray]"``), results
 into the same cache (on a cluster, the repository and the cache on a shared file system at the same path).
 The datasets are collected
-once (data seed 0); seeds vary the training. Each cell: the mean over seeds, its 95%
-percentile-bootstrap interval over seeds and the interquartile mean (25% trimmed mean).
+once (data seed 0); seeds vary the training. Each cell: the mean over seeds and suite draws, its 95%
+percentile-bootstrap interval (seeds resampled within each draw: rliable's stratified bootstrap) and the
+interquartile mean (25% trimmed mean) of the seed x draw values.
 """
 from __future__ import annotations
 
@@ -52,6 +60,8 @@ from typing import Literal
 
 from bench_utils import command, machine, write_json
 
+from paper_compare import mixture_analysis
+from paper_reference import IL_MIXTURE, PAPER_MIXTURE_ALPHA, PAPER_MIXTURES
 from pebc_torchrl.cli import bounded, fail, parse
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
@@ -60,11 +70,9 @@ from pebc_torchrl.evaluation import evaluate, summarize
 from pebc_torchrl.training import (TrainConfig, get_algorithm, load_policy, progress_bar, resolve_config, run_fields,
                                    train)
 
-DATA = {  # data group -> behaviour mixture
-    "*": "vad:0.2=1,vad:0.4=1",
-    "†": "vad:0.2=1,random=1",
-    "σ0.2": "vad:0.2=1",
-    "σ0.2+σ0.4+random": "vad:0.2=1,vad:0.4=1,random=1",
+DATA = {  # data group of the main table -> behaviour mixture (the appendix's M2 and M3)
+    "*": PAPER_MIXTURES["M2"][1],
+    "†": PAPER_MIXTURES["M3"][1],
 }
 MAIN = (  # (row, algo, data group or None, initialised from the IL classifier of the same seed)
     ("IL regression (VAD-like)", "il_reg", None, False),
@@ -80,10 +88,10 @@ MAIN = (  # (row, algo, data group or None, initialised from the IL classifier o
 ALPHAS = (0.0, 0.1, 0.2, 0.4, 1.0)
 REWARDS = ((0.0, -10.0), (0.1, -5.0), (0.1, -10.0), (0.1, -20.0))  # (w_imitation, C_event)
 PAPER_REWARD = (0.1, -10.0)  # what build_dataset labels with
-MIXTURES = ("σ0.2", "*", "†", "σ0.2+σ0.4+random")
+TABLE4_MIXTURES = ("M4", "M5", "M6", "M3", "M2", "M10")  # Table 4's rows, in its order
 CQL_WEIGHTS = (0.1, 1.0, 5.0)
 IQL_GRID = tuple((t, e) for t in (1.0, 3.0, 10.0) for e in (0.7, 0.9))  # (temperature, expectile)
-PARTS = ("main", "ablations", "tuning", "options")
+PARTS = ("main", "ablations", "tuning", "options", "paper_mixtures")
 # options beyond the paper, each with the baselines' tuning budget (three values, chosen on the general suite)
 NORMALIZED_ALPHAS = (0.1, 0.4, 1.0)  # PEBC with the TD3+BC-normalised RL term
 D_MAX = (10.0, 30.0, 100.0)  # m^2: PEBC on labels with D clipped (about D's p80, p90 and p99 on the * data)
@@ -93,10 +101,11 @@ COLUMNS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon"
            ("CR_side", "safety", "CR_side"), ("score", "safety", "score"), ("SRC", "summary", "SRC"),
            ("JSR", "summary", "JSR"), ("stopped_hits_gen", "general", "stopped_collision_share"),
            ("oncoming_hits_gen", "general", "collided_with_oncoming"))
+COLUMN_KEYS = {column: (suite, key) for column, suite, key in COLUMNS}
 COMPACT = ("CR_gen", "RC_gen", "jerk_lon", "CR_safe", "score", "SRC", "JSR")
-SIZES = {
-    "quick": dict(scenes=64, sweeps=6, il_steps=600, steps=600, runs=2),
-    "full": dict(scenes=512, sweeps=12, il_steps=3000, steps=3000, runs=10),
+SIZES = {  # 12 sweeps: every mixing ratio of the appendix splits them (5:5:2, 1:1:1:1, ...)
+    "quick": dict(scenes=64, sweeps=12, il_steps=600, steps=600, runs=2, draws=3),
+    "full": dict(scenes=512, sweeps=12, il_steps=3000, steps=3000, runs=10, draws=3),
 }
 
 
@@ -105,17 +114,40 @@ def _hash(payload: dict) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- data
-def dataset(group: str, size: dict, cache: Path, only_cached: bool = False) -> Path:
-    """The dataset of a data group at this size, collected once (data seed 0)."""
-    spec = {"mixture": DATA[group], "scenes": size["scenes"], "sweeps": size["sweeps"], "il_steps": size["il_steps"]}
+def dataset(mixture: str, size: dict, cache: Path, only_cached: bool = False, verbose: bool = True) -> Path:
+    """The dataset of a behaviour mixture at this size, collected once (data seed 0)."""
+    spec = {"mixture": mixture, "scenes": size["scenes"], "sweeps": size["sweeps"], "il_steps": size["il_steps"]}
     path = cache / "data" / _hash(spec)
     if not (path / "metadata.json").exists():
         if only_cached:
-            raise FileNotFoundError(f"{path}: the {group} dataset of this study size is not in the cache; "
+            raise FileNotFoundError(f"{path}: the {mixture} dataset of this study size is not in the cache; "
                                     "run benchmarks/closed_loop.py first.")
         build_dataset(DatasetConfig(mixture=spec["mixture"], sweeps=spec["sweeps"], scenes=spec["scenes"],
-                                    il_steps=spec["il_steps"], out=str(path), cache=str(cache / "il")))
+                                    il_steps=spec["il_steps"], out=str(path), cache=str(cache / "il")),
+                      verbose=verbose)
     return path
+
+
+def datasets(mixtures: set[str], size: dict, cache: Path, executor: Executor | None,
+             only_cached: bool = False) -> dict[str, Path]:
+    """The datasets of ``mixtures``: one per IL base kind first, here (it trains and caches that base), the
+    rest on the local worker processes when there are some."""
+    paths = {}
+    for kind in ("vad:", "vadv2:"):  # the first mixture using each base trains it; the others load it
+        first = next((m for m in sorted(mixtures) if kind in m and m not in paths), None)
+        if first is not None:
+            paths[first] = dataset(first, size, cache, only_cached)
+    rest = sorted(mixtures - set(paths))
+    if isinstance(executor, ProcessPoolExecutor) and not only_cached:
+        futures = {m: executor.submit(dataset, m, size, cache, verbose=False) for m in rest}
+        with progress_bar(total=len(futures), desc="datasets", log_interval=0) as progress:
+            for future in as_completed(futures.values()):
+                future.result()
+                progress.update()
+        paths.update({m: future.result() for m, future in futures.items()})
+    else:
+        paths.update({m: dataset(m, size, cache, only_cached) for m in rest})
+    return paths
 
 
 def relabelled(source: Path, w_imitation: float, c_event: float, cache: Path, **labelling) -> Path:
@@ -153,11 +185,19 @@ def _config(spec: dict, size: dict) -> dict:
 
 
 def _result_file(spec: dict, size: dict, cache: Path) -> Path:
-    return cache / "results" / f"{_hash({'config': _config(spec, size), 'runs': size['runs']})}.json"
+    key = {"config": _config(spec, size), "runs": size["runs"], "draws": size["draws"]}
+    return cache / "results" / f"{_hash(key)}.json"
+
+
+def suite_draws(size: dict) -> list[tuple]:
+    """The evaluation suites, one (general, safety) pair per draw; draw d is built with suite seed d."""
+    return [(build_suite("general", seed=d), build_suite("safety", runs=size["runs"], seed=d))
+            for d in range(size["draws"])]
 
 
 def run(spec: dict, size: dict, cache: Path) -> dict:
-    """Trains one configuration for one seed and evaluates it in closed loop; cached by config hash.
+    """Trains one configuration for one seed and evaluates it in closed loop on every suite draw (``metrics``:
+    one dict per draw); cached by config hash.
 
     The training output goes to ``cache/logs/<hash>.log`` (parallel runs would interleave it).
     """
@@ -175,8 +215,7 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
         resume = str(run_dir) if (run_dir / "config.json").exists() else ""
         train(TrainConfig(**cfg, out=str(run_dir.parent), run_name=key, resume=resume))
         policy, vocabulary, _ = load_policy(run_dir / "checkpoint.pt")
-        suites = (build_suite("general"), build_suite("safety", runs=size["runs"]))
-        metrics = evaluate(policy, vocabulary=vocabulary, suites=suites).metrics
+        metrics = [evaluate(policy, vocabulary=vocabulary, suites=suites).metrics for suites in suite_draws(size)]
     result = {"config": cfg, "metrics": metrics, "checkpoint": str(run_dir / "checkpoint.pt"),
               "seconds": time.perf_counter() - start}
     result_file.parent.mkdir(parents=True, exist_ok=True)
@@ -264,17 +303,27 @@ def run_all(specs: list[dict], size: dict, cache: Path, executor: Executor | Non
 
 # ---------------------------------------------------------------------------------------------- study
 def general_score(metrics: dict) -> float:
-    """The tuning criterion, on the general suite only: RC_gen (1 - CR_gen)."""
+    """The tuning criterion, on the general suite only: RC_gen (1 - CR_gen) of one draw's metrics."""
     return metrics["general"]["RC"] * (1 - metrics["general"]["CR"])
+
+
+def mean_general_score(runs: list[list[dict]]) -> float:
+    """``general_score`` averaged over the runs (seeds) and their suite draws."""
+    scores = [general_score(m) for draws in runs for m in draws]
+    return sum(scores) / len(scores)
 
 
 def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
           parts=PARTS, rows: list[str] | None = None, only_cached: bool = False) -> dict:
     """Runs the chosen parts: {section: {label: [metrics per seed]}}, the checkpoints alike, the tuning choices."""
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
-    groups = {"*"} | {g for _, _, g, _ in main_rows if g} | (set(MIXTURES) if "ablations" in parts else set())
-    data = {group: dataset(group, size, cache, only_cached) for group in sorted(groups)}
-    all_seeds = sorted(set(seeds) | (set(ablation_seeds) if {"ablations", "tuning", "options"} & set(parts) else set()))
+    mixture_ids = (list(TABLE4_MIXTURES) if "ablations" in parts else []) + \
+        ([m for m in PAPER_MIXTURES if m not in TABLE4_MIXTURES] if "paper_mixtures" in parts else [])
+    mixtures = {DATA[g] for g in {"*"} | {g for _, _, g, _ in main_rows if g}} | \
+        {PAPER_MIXTURES[m][1] for m in mixture_ids if PAPER_MIXTURES[m][1]}
+    data = datasets(mixtures, size, cache, executor, only_cached)
+    data.update({group: data[mixture] for group, mixture in DATA.items() if mixture in data})
+    all_seeds = sorted(set(seeds) | (set(ablation_seeds) if set(parts) - {"main"} else set()))
     il = dict(zip(all_seeds, run_all([job("il_cls", data["*"], s) for s in all_seeds], size, cache, executor,
                                      "IL classifiers", only_cached)))
     init = {seed: result["checkpoint"] for seed, result in il.items()}
@@ -289,9 +338,17 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     if "ablations" in parts:
         for s in ablation_seeds:
             planned += [("alpha", f"alpha={a:g}", job("pebc", data["*"], s, init[s], alpha=a)) for a in ALPHAS]
+            # Tables 3 and 4 of the paper train with alpha = 0.2
             planned += [("reward", f"w_imitation={w:g}, C_event={c:g}",
-                         job("pebc", relabelled(data["*"], w, c, cache), s, init[s])) for w, c in REWARDS]
-            planned += [("mixture", f"{g} ({DATA[g]})", job("pebc", data[g], s, init[s])) for g in MIXTURES]
+                         job("pebc", relabelled(data["*"], w, c, cache), s, init[s], alpha=PAPER_MIXTURE_ALPHA))
+                        for w, c in REWARDS]
+            planned += [("mixture", f"{m}: {PAPER_MIXTURES[m][0]}", job("pebc", data[PAPER_MIXTURES[m][1]], s, init[s],
+                                                                         alpha=PAPER_MIXTURE_ALPHA))
+                        for m in TABLE4_MIXTURES]
+    if "paper_mixtures" in parts:  # the appendix's 22 mixtures (M20, the IL baseline, is recorded below)
+        for s in ablation_seeds:
+            planned += [("paper_mixtures", m, job("pebc", data[mixture], s, init[s], alpha=PAPER_MIXTURE_ALPHA))
+                        for m, (_, mixture, _, _) in PAPER_MIXTURES.items() if mixture]
     if "tuning" in parts:
         for s in ablation_seeds:
             planned += [("tuning_cql", f"cql_weight={w:g}", job("cql", data["*"], s, cql_weight=w))
@@ -320,16 +377,22 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
 
     for (section, label, _), result in zip(planned, results):
         record(section, label, result)
+    if "paper_mixtures" in parts:
+        for s in ablation_seeds:
+            record("paper_mixtures", IL_MIXTURE, il[s])
+        order = {m: i for i, m in enumerate(PAPER_MIXTURES)}
+        for table in (sections, checkpoints):
+            table["paper_mixtures"] = dict(sorted(table["paper_mixtures"].items(), key=lambda kv: order[kv[0]]))
 
     chosen = {}
     for section, values in (("option_normalize_rl", NORMALIZED_ALPHAS), ("option_d_max", D_MAX)):
         if section in sections:
-            scores = {label: sum(map(general_score, runs)) / len(runs) for label, runs in sections[section].items()}
+            scores = {label: mean_general_score(runs) for label, runs in sections[section].items()}
             best = max(scores, key=scores.get)
             chosen[section] = {"label": best, "value": values[list(scores).index(best)], "general_score": scores}
     if "tuning" in parts:
         for section, values in (("tuning_cql", CQL_WEIGHTS), ("tuning_iql", IQL_GRID)):
-            scores = {label: sum(map(general_score, runs)) / len(runs) for label, runs in sections[section].items()}
+            scores = {label: mean_general_score(runs) for label, runs in sections[section].items()}
             best = max(scores, key=scores.get)
             chosen[section] = {"label": best, "value": values[list(scores).index(best)], "general_score": scores}
         weight = chosen["tuning_cql"]["value"]
@@ -353,16 +416,27 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
             "run_seconds": sum(seconds.values())}
 
 
-def aggregate(runs: dict[str, list[dict]]) -> dict[str, dict[str, dict]]:
-    """{label: {column: summary over seeds}} (a column a run lacks, e.g. a category it never met, is skipped)."""
+def _value(metrics: dict, column: str) -> float | None:
+    if column == "jerk":  # Tables 2-4's single jerk: the mean of the longitudinal and lateral jerk
+        return 0.5 * (metrics["general"]["jerk_lon"] + metrics["general"]["jerk_lat"])
+    if column == "general_score":
+        return general_score(metrics)
+    suite, key = COLUMN_KEYS[column]
+    value = metrics[suite].get(key)
+    return None if value is None or math.isnan(value) else value
+
+
+def aggregate(runs: dict[str, list[list[dict]]]) -> dict[str, dict[str, dict]]:
+    """{label: {column: summary}} of [seeds, suite draws] values: the mean of all, the bootstrap resampling seeds
+    within each draw (stratified), the IQM of all; ``n`` seeds and ``draws``. A seed whose value is undefined in a
+    draw (e.g. a share of collisions when it never collided) is left out of that column."""
     table = {}
     for label, per_seed in runs.items():
         table[label] = {}
-        for column, suite, key in COLUMNS:
-            values = [m[suite][key] for m in per_seed
-                      if m[suite].get(key) is not None and not math.isnan(m[suite][key])]
-            table[label][column] = summarize(values)
-        table[label]["general_score"] = summarize([general_score(m) for m in per_seed])
+        for column in (*COLUMN_KEYS, "jerk", "general_score"):
+            values = [[_value(m, column) for m in draws] for draws in per_seed]
+            table[label][column] = dict(summarize([v for v in values if None not in v]),
+                                        draws=len(per_seed[0]) if per_seed else 0)
     return table
 
 
@@ -381,8 +455,9 @@ def markdown_table(table: dict, columns, chosen: str | None = None) -> list[str]
 TITLES = {
     "main": "Main table (the paper's Table 1 on the toy environment)",
     "alpha": "Ablation: BC weight alpha (PEBC*, initialised from IL)",
-    "reward": "Ablation: rewards (w_imitation, C_event), by relabelling the same * dataset",
-    "mixture": "Ablation: behaviour-policy mixture of the dataset (PEBC)",
+    "reward": "Ablation: rewards (w_imitation, C_event), by relabelling the same * dataset (alpha 0.2)",
+    "mixture": "Ablation: behaviour-policy mixture of the dataset (the paper's Table 4 rows; PEBC, alpha 0.2)",
+    "paper_mixtures": "The appendix's 22 behaviour mixtures M1-M22 (PEBC, alpha 0.2; M20 is the IL classifier)",
     "tuning_cql": "Tuning: DiscreteCQL (fixed target) weight, chosen on the general suite",
     "tuning_iql": "Tuning: DiscreteIQL temperature and expectile, chosen on the general suite",
     "option_normalize_rl": "Option beyond the paper: TD3+BC-normalised RL term, alpha chosen on the general suite",
@@ -419,8 +494,8 @@ def markdown(tables: dict, chosen: dict, header: list[str], regime: dict | None 
             lines += markdown_table(table, ("general_score",) + COMPACT, chosen.get(section, {}).get("label"))
         else:
             lines += markdown_table(table, COMPACT)
-    lines.append("\nEach cell: mean over seeds [95% percentile-bootstrap interval over seeds] (interquartile mean, "
-                 "the 25% trimmed mean). "
+    lines.append("\nEach cell: mean over seeds and suite draws [95% percentile-bootstrap interval, seeds resampled "
+                 "within each draw] (interquartile mean, the 25% trimmed mean). "
                  "general_score = RC_gen (1 - CR_gen), the tuning criterion.")
     return "\n".join(lines)
 
@@ -433,7 +508,8 @@ class StudyConfig:
     """seeds of the ablations and the tuning sweep (default: the first three --seeds)"""
     quick: bool = False
     """the quick sizes (<= 15 min on 2 CPU cores) instead of the full study"""
-    parts: list[Literal["main", "ablations", "tuning", "options"]] = field(default_factory=lambda: list(PARTS))
+    parts: list[Literal["main", "ablations", "tuning", "options", "paper_mixtures"]] = field(
+        default_factory=lambda: list(PARTS))
     """parts of the study to run"""
     workers: int = bounded(2, ge=1)
     """parallel runs (1: in this process); with --executor ray on a local instance, its CPUs"""
@@ -475,6 +551,7 @@ def main(argv=None) -> dict:
                 args.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker))
         outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows)
     tables = {section: aggregate(runs) for section, runs in outcome["sections"].items()}
+    analysis = mixture_analysis(outcome["sections"]["paper_mixtures"]) if "paper_mixtures" in tables else None
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip() or "unknown"
     wall = time.perf_counter() - start
     header = [f"command: `{command()}`", f"seeds: main {args.seeds}, ablations and tuning {ablation_seeds}",
@@ -488,7 +565,9 @@ def main(argv=None) -> dict:
                "workers": args.workers, "commit": commit, "sizes": size, "wall_s": wall, "runs": outcome["runs"],
                "run_seconds": outcome["run_seconds"], "parts": args.parts,
                "data": DATA, "main_rows": {name: group for name, _, group, _ in MAIN}, "tables": tables,
-               "chosen": outcome["chosen"], "regime": outcome["regime"]}
+               "chosen": outcome["chosen"], "regime": outcome["regime"], "draw_seeds": list(range(size["draws"]))}
+    if analysis is not None:
+        payload["paper_mixtures_analysis"] = analysis
     write_json(f"{args.out}.json", payload)
     Path(f"{args.out}.md").write_text(text + "\n")
     if args.plots and "main" in tables:

@@ -4,6 +4,8 @@
   the ablation), coloured by data group, with the 95% intervals as error bars.
 - ``<out>_src_jsr.png``: SRC and JSR bars with their intervals.
 - ``<out>_radar.png``: every metric of the main table on [0, 1], larger is better.
+- ``<out>_mixtures.png`` (with the ``paper_mixtures`` part): the appendix's 22 mixtures, RC_gen against
+  1 - CR_safe, coloured by the paper's four groups: the paper's numbers beside ours.
 
     python benchmarks/study_plots.py benchmarks/results/closed_loop.json
 """
@@ -16,10 +18,12 @@ from pathlib import Path
 
 from pebc_torchrl.evaluation.plots import plt, save_figure  # selects the Agg backend
 
-GROUP_COLOURS = {None: "tab:gray", "*": "tab:blue", "†": "tab:orange", "σ0.2": "tab:green",
-                 "σ0.2+σ0.4+random": "tab:purple"}
+from paper_reference import GROUPS, PAPER_MIXTURES
+
+GROUP_COLOURS = {None: "tab:gray", "*": "tab:blue", "†": "tab:orange", "mixture": "tab:green"}
 GROUP_NAMES = {None: "expert logs only (IL)", "*": "* = VAD σ0.2 + σ0.4", "†": "† = VAD σ0.2 + random",
-               "σ0.2": "VAD σ0.2", "σ0.2+σ0.4+random": "VAD σ0.2 + σ0.4 + random"}
+               "mixture": "Table 4's mixtures (alpha 0.2)"}
+MIXTURE_COLOURS = dict(zip(GROUPS, ("tab:blue", "tab:orange", "tab:green", "tab:gray")))
 
 
 def _err(cell: dict) -> list[list[float]]:
@@ -30,8 +34,7 @@ def plot_tradeoff(payload: dict, path: Path) -> Path:
     main, groups = payload["tables"]["main"], payload["main_rows"]
     points = [(name, groups[name], cells, "o") for name, cells in main.items()]
     for label, cells in payload["tables"].get("mixture", {}).items():
-        group = label.split(" (")[0]
-        points.append((f"PEBC on {group}", group, cells, "^"))
+        points.append((f"PEBC on {label.split(':')[0]}", "mixture", cells, "^"))
     fig, ax = plt.subplots(figsize=(7, 5.5))
     seen = set()
     for name, group, cells, marker in points:
@@ -94,10 +97,41 @@ def plot_radar(payload: dict, path: Path) -> Path:
     return save_figure(fig, path)
 
 
+def plot_mixtures(payload: dict, path: Path) -> Path:
+    """The 22 mixtures: the paper's (left) and ours (right, with 95% intervals), by the paper's groups."""
+    ours = payload["tables"]["paper_mixtures"]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5), sharex=True, sharey=True)
+    for ax, side in zip(axes, ("paper", "here")):
+        seen = set()
+        for m, (_, _, group, paper) in PAPER_MIXTURES.items():
+            if side == "paper":
+                x, y, err = paper["RC_gen"], 1 - paper["CR_safe"], {}
+            elif m in ours:
+                rc, cr = ours[m]["RC_gen"], ours[m]["CR_safe"]
+                flipped = {"mean": 1 - cr["mean"], "ci_low": 1 - cr["ci_high"], "ci_high": 1 - cr["ci_low"]}
+                x, y, err = rc["mean"], flipped["mean"], {"xerr": _err(rc), "yerr": _err(flipped), "capsize": 2}
+            else:
+                continue
+            ax.errorbar(x, y, fmt="o", ms=6, color=MIXTURE_COLOURS[group], label=group if group not in seen else None,
+                        **err)
+            seen.add(group)
+            ax.annotate(m, (x, y), textcoords="offset points", xytext=(3, 3), fontsize=7)
+        ax.set(xlabel="RC (general suite)", title=f"{'the paper (appendix)' if side == 'paper' else 'this testbed'}",
+               xlim=(0, 1.05), ylim=(0, 1.05))
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("1 - CR (safety suite)")
+    axes[0].legend(fontsize=8, title="behaviour data", title_fontsize=8, loc="lower left")
+    fig.suptitle("the 22 behaviour mixtures M1-M22: route completion against safety")
+    return save_figure(fig, path)
+
+
 def plot_study(payload: dict, out: str) -> list[Path]:
-    """The three figures of a study payload, at ``<out>_tradeoff.png`` etc."""
-    return [plot_tradeoff(payload, Path(f"{out}_tradeoff.png")), plot_src_jsr(payload, Path(f"{out}_src_jsr.png")),
-            plot_radar(payload, Path(f"{out}_radar.png"))]
+    """The figures of a study payload, at ``<out>_tradeoff.png`` etc."""
+    paths = [plot_tradeoff(payload, Path(f"{out}_tradeoff.png")), plot_src_jsr(payload, Path(f"{out}_src_jsr.png")),
+             plot_radar(payload, Path(f"{out}_radar.png"))]
+    if "paper_mixtures" in payload["tables"]:
+        paths.append(plot_mixtures(payload, Path(f"{out}_mixtures.png")))
+    return paths
 
 
 if __name__ == "__main__":

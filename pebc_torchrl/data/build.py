@@ -12,6 +12,7 @@ Examples:
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,6 +60,13 @@ class DatasetConfig:
     """label pseudo-expert actions and rewards (the paper's weights) after collection"""
 
 
+def _save(state: dict, path: Path) -> None:
+    """Atomically: a reader (another process building a dataset) never loads a half-written base."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
 def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, suite, verbose: bool = True) -> dict:
     """The IL base policies the mixture needs, trained once and cached by (kind, scenes, K, steps, seed)."""
     bases = {}
@@ -73,7 +81,7 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
             bases["vad"] = TensorDictModule(planner.eval(), in_keys=["observation"], out_keys=["waypoints"])
         else:
             bases["vad"] = train_il_planner(suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
-            torch.save(bases["vad"].module.state_dict(), path)
+            _save(bases["vad"].module.state_dict(), path)
     if "vadv2" in kinds:
         path = cache / f"vadv2_s{cfg.scenes}_k{len(vocabulary)}_t{cfg.il_steps}_seed{cfg.seed}.pt"
         torch.manual_seed(cfg.seed)
@@ -83,7 +91,7 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
             network.module.load_state_dict(torch.load(path, weights_only=True))
         else:
             train_il_classifier(network, vocabulary, suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
-            torch.save(network.module.state_dict(), path)
+            _save(network.module.state_dict(), path)
         bases["vadv2"] = network.eval()
     return bases
 

@@ -8,7 +8,8 @@ from pebc_torchrl.evaluation.metrics import (
     summary_metrics,
 )
 from pebc_torchrl.envs.reference_policies import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy
-from pebc_torchrl.evaluation.statistics import interquartile_mean, percentile_bootstrap_ci, summarize
+from pebc_torchrl.evaluation.statistics import (interquartile_mean, percentile_bootstrap_ci, rank_correlation, spearman,
+                                                summarize)
 
 __all__ = [
     "ConstantVelocityPolicy",
@@ -22,8 +23,10 @@ __all__ = [
     "interquartile_mean",
     "neuroncap_score",
     "percentile_bootstrap_ci",
+    "rank_correlation",
     "run_episodes",
     "safety_metrics",
+    "spearman",
     "summarize",
     "summary_metrics",
 ]

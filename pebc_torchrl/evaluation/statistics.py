@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["interquartile_mean", "percentile_bootstrap_ci", "summarize"]
+__all__ = ["interquartile_mean", "percentile_bootstrap_ci", "rank_correlation", "spearman", "summarize"]
 
 
 def interquartile_mean(values) -> float:
@@ -52,7 +52,10 @@ def percentile_bootstrap_ci(scores, statistic=np.mean, *, confidence: float = 0.
     rng = np.random.default_rng(seed)
     index = rng.integers(0, runs, size=(reps, runs, strata))
     replicates = np.take_along_axis(np.broadcast_to(x, (reps, runs, strata)), index, axis=1)
-    values = np.array([statistic(r) for r in replicates])
+    if statistic is np.mean:  # the common case, in one vectorised reduction
+        values = replicates.mean(axis=(1, 2))
+    else:
+        values = np.array([statistic(r) for r in replicates])
     tail = (1 - confidence) / 2
     return float(np.quantile(values, tail)), float(np.quantile(values, 1 - tail))
 
@@ -63,3 +66,66 @@ def summarize(scores, *, reps: int = 2000, seed: int = 0) -> dict[str, float]:
     low, high = percentile_bootstrap_ci(x, reps=reps, seed=seed)
     return {"mean": float(x.mean()) if x.size else float("nan"), "ci_low": low, "ci_high": high,
             "iqm": interquartile_mean(x), "n": int(x.shape[0]) if x.ndim else 0}
+
+
+def _average_ranks(values: np.ndarray) -> np.ndarray:
+    """Ranks 1..n of a vector, ties sharing their average rank."""
+    ranks = np.empty(values.size, dtype=np.float64)
+    ranks[np.argsort(values, kind="stable")] = np.arange(1, values.size + 1)
+    unique, inverse = np.unique(values, return_inverse=True)
+    if unique.size < values.size:
+        ranks = (np.bincount(inverse, weights=ranks) / np.bincount(inverse))[inverse]
+    return ranks
+
+
+def spearman(x, y) -> float:
+    """Spearman's rank correlation: the Pearson correlation of the average ranks of ``x`` and ``y`` [n].
+
+    NaN when either side is constant (its ranks have no spread).
+
+    Examples:
+        >>> spearman([1.0, 2.0, 3.0, 4.0], [10.0, 20.0, 30.0, 40.0]), spearman([1, 2, 3], [3, 2, 1])
+        (1.0, -1.0)
+        >>> round(spearman([1.0, 2.0, 3.0, 4.0], [1.0, 3.0, 2.0, 4.0]), 3)
+        0.8
+    """
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"spearman needs two vectors of the same length, got shapes {x.shape} and {y.shape}.")
+    rx, ry = _average_ranks(x) - (x.size + 1) / 2, _average_ranks(y) - (y.size + 1) / 2
+    denominator = np.sqrt((rx * rx).sum() * (ry * ry).sum())
+    return float((rx * ry).sum() / denominator) if denominator > 0 else float("nan")
+
+
+def rank_correlation(reference, scores, *, confidence: float = 0.95, reps: int = 2000, seed: int = 0) -> dict:
+    """Spearman's rho between ``reference`` [items] (e.g. a paper's per-item numbers) and the mean of
+    ``scores`` [items][runs, strata] (ours, per item: seeds x suite draws), with a percentile-bootstrap interval.
+
+    Each replicate resamples the items (pairs) with replacement and, for each drawn item, our runs within
+    each stratum (as :func:`percentile_bootstrap_ci`), so the interval holds both the choice of items and
+    our training and evaluation noise. Returns {"rho", "ci_low", "ci_high", "n"}.
+
+    Examples:
+        >>> out = rank_correlation([1.0, 2.0, 3.0, 4.0, 5.0], [[[1.1], [0.9]], [[2.0], [2.2]], [[2.9], [3.1]],
+        ...                                                  [[4.2], [3.8]], [[5.0], [5.1]]])
+        >>> out["rho"], out["n"], out["ci_high"]
+        (1.0, 5, 1.0)
+    """
+    reference = np.asarray(reference, dtype=np.float64)
+    matrices = [np.asarray(s, dtype=np.float64).reshape(len(s), -1) for s in scores]
+    if len(matrices) != reference.size:
+        raise ValueError(f"{reference.size} reference values but scores for {len(matrices)} items.")
+    rng = np.random.default_rng(seed)
+    means = np.array([m.mean() for m in matrices])
+    replicate_means = np.empty((len(matrices), reps))
+    for i, m in enumerate(matrices):  # each item's bootstrap means: its runs resampled within each stratum
+        runs, strata = m.shape
+        index = rng.integers(0, runs, size=(reps, runs, strata))
+        replicate_means[i] = np.take_along_axis(np.broadcast_to(m, (reps, runs, strata)), index, 1).mean((1, 2))
+    items = rng.integers(0, reference.size, size=(reps, reference.size))
+    rhos = np.array([spearman(reference[pick], replicate_means[pick, r]) for r, pick in enumerate(items)])
+    rhos = rhos[~np.isnan(rhos)]
+    tail = (1 - confidence) / 2
+    low, high = (np.quantile(rhos, tail), np.quantile(rhos, 1 - tail)) if rhos.size else (np.nan, np.nan)
+    return {"rho": spearman(reference, means), "ci_low": float(low), "ci_high": float(high),
+            "n": int(reference.size)}

@@ -10,7 +10,7 @@ import render_results  # benchmarks/ is on pytest's pythonpath (setup.cfg)
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
-TINY = '{"scenes": 2, "sweeps": 6, "il_steps": 10, "steps": 10, "runs": 1}'
+TINY = '{"scenes": 2, "sweeps": 12, "il_steps": 10, "steps": 10, "runs": 1, "draws": 2}'
 
 
 def study(tmp_path, *args):
@@ -30,7 +30,12 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
     table = payload["tables"]["main"]
     assert set(table) == {"IL classification (VADv2-like)", "PEBC*"}
     cell = table["PEBC*"]["SRC"]
-    assert cell["ci_low"] <= cell["mean"] <= cell["ci_high"] and cell["n"] == 1
+    assert cell["ci_low"] <= cell["mean"] <= cell["ci_high"] and cell["n"] == 1 and cell["draws"] == 2
+    # each run is evaluated on two suite draws (suite seeds 0 and 1): the cell is their mean
+    result = next(json.loads(p.read_text()) for p in (tmp_path / "cache" / "results").iterdir()
+                  if json.loads(p.read_text())["config"]["algo"] == "pebc")
+    assert len(result["metrics"]) == 2 and payload["draw_seeds"] == [0, 1]
+    assert cell["mean"] == pytest.approx(sum(m["summary"]["SRC"] for m in result["metrics"]) / 2)
     assert "git commit:" in (tmp_path / "study.md").read_text()
     before = stamps(tmp_path / "cache")
     study(tmp_path, *args)
@@ -45,20 +50,28 @@ def test_whole_study_ablations_tuning_and_figures(tmp_path):
     tables, cache = payload["tables"], tmp_path / "cache"
     assert len(tables["main"]) == 9
     assert list(tables["alpha"]) == ["alpha=0", "alpha=0.1", "alpha=0.2", "alpha=0.4", "alpha=1"]
-    assert len(tables["reward"]) == 4 and len(tables["mixture"]) == 4
+    assert len(tables["reward"]) == 4
+    assert [label.split(":")[0] for label in tables["mixture"]] == ["M4", "M5", "M6", "M3", "M2", "M10"]
+    assert list(tables["paper_mixtures"]) == [f"M{i}" for i in range(1, 23)]
+    assert tables["paper_mixtures"]["M20"] == tables["main"]["IL classification (VADv2-like)"]  # the IL baseline
+    assert tables["paper_mixtures"]["M4"] == tables["mixture"]["M4: VAD(0.2)"]  # the same runs
+    analysis = payload["paper_mixtures_analysis"]
+    assert set(analysis["spearman"]) == {"SRC", "RC_gen", "CR_safe"} and analysis["beat_il"]["here"]["of"] == 21
+    assert (tmp_path / "study_mixtures.png").stat().st_size > 10_000
     assert len(tables["tuning_cql"]) == 3 and len(tables["tuning_iql"]) == 6
     results = [json.loads(p.read_text()) for p in (cache / "results").iterdir()]
     # the CQL choice is the best general-suite score of the sweep, recomputed from the cached runs
-    scores = {r["config"]["cql_weight"]: r["metrics"]["general"]["RC"] * (1 - r["metrics"]["general"]["CR"])
+    scores = {r["config"]["cql_weight"]: sum(m["general"]["RC"] * (1 - m["general"]["CR"]) for m in r["metrics"]) / 2
               for r in results if r["config"]["algo"] == "cql"}
     assert scores[payload["chosen"]["tuning_cql"]["value"]] == max(scores.values())
     assert payload["chosen"]["tuning_cql"]["general_score"] == {f"cql_weight={w:g}": v for w, v in scores.items()}
     stock = [r["config"]["cql_weight"] for r in results if r["config"]["algo"] == "cql_stock"]
     assert stock == [payload["chosen"]["tuning_cql"]["value"]]  # stock CQL runs with the chosen weight
-    # runs shared between parts run once: 2 IL, 4 main, 4 alpha (0.1 is PEBC*), 3 rewards (the paper's is
-    # PEBC*), 2 mixtures (* and † are in the main table), 3 CQL, 6 IQL, 1 stock CQL with the chosen weight,
-    # 3 normalised-RL alphas, 3 d_max, 1 run on the 0.1 pseudo-expert labels (the default's is PEBC*)
-    assert len(results) == 32
+    # runs shared between parts run once: 2 IL, 4 main, 4 alpha (0.1 is PEBC*), 3 rewards at alpha 0.2 (the
+    # paper's is alpha=0.2), 5 Table 4 mixtures (M2 is alpha=0.2), 15 more appendix mixtures (M20 is the IL
+    # classifier), 3 CQL, 6 IQL, 1 stock CQL with the chosen weight, 3 normalised-RL alphas, 3 d_max, 1 run
+    # on the 0.1 pseudo-expert labels (the default's is PEBC*)
+    assert len(results) == 50
     assert list(tables["option_normalize_rl"]) == ["normalize_rl, alpha=0.1", "normalize_rl, alpha=0.4",
                                                    "normalize_rl, alpha=1"]
     assert len(tables["option_d_max"]) == 3 and len(tables["fix_forward_only"]) == 2
@@ -122,7 +135,7 @@ def test_findings_follow_the_numbers():
             "offline RL + standard BC*": row(RC_gen=0.3), "PEBC*": row(SRC=0.4, JSR=0.3, RC_gen=0.8),
             "DiscreteCQL fixed*": row(SRC=0.3, JSR=0.2), "DiscreteIQL*": row(SRC=0.5, JSR=0.1)}
     tables = {"main": main, "alpha": {"alpha=0": row(SRC=0.1), "alpha=0.1": row(SRC=0.4)},
-              "mixture": {"σ0.2 (vad:0.2=1)": row(SRC=0.5), "* (vad:0.2=1,vad:0.4=1)": row(SRC=0.4)}}
+              "mixture": {"M4: VAD(0.2)": row(SRC=0.5), "M2: VAD(0.2) + VAD(0.4) 1:1": row(SRC=0.4)}}
     got = verdicts(tables)
     assert got == {"(a)": "reproduces", "(b)": "reproduces", "(c)": "reproduces (clearly)", "(d)": "does not reproduce",
                    "(e)": "mixed"}

@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from pebc_torchrl.evaluation.statistics import interquartile_mean, percentile_bootstrap_ci, summarize
+from pebc_torchrl.evaluation.statistics import (interquartile_mean, percentile_bootstrap_ci, rank_correlation, spearman,
+                                                summarize)
 
 
 def trimmed_mean_by_hand(values, proportion=0.25):
@@ -51,3 +52,39 @@ def test_stratification_resamples_within_strata():
     assert percentile_bootstrap_ci(scores) == (0.5, 0.5)
     out = summarize(scores)
     assert out["mean"] == 0.5 and out["n"] == 6 and out["ci_low"] == out["ci_high"] == 0.5
+
+
+def brute_force_spearman(x, y):
+    """Pearson correlation of ranks counted by hand: 1 + (# smaller) + (# equal others) / 2."""
+    def ranks(v):
+        return [1 + sum(w < u for w in v) + 0.5 * (sum(w == u for w in v) - 1) for u in v]
+    return float(np.corrcoef(ranks(list(x)), ranks(list(y)))[0, 1])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_spearman_is_the_correlation_of_average_ranks(seed):
+    rng = np.random.default_rng(seed)
+    x = rng.integers(0, 6, size=15).astype(float)  # ties on purpose
+    y = x + rng.normal(size=15)
+    assert spearman(x, y) == pytest.approx(brute_force_spearman(x, y), abs=1e-12)
+    assert spearman(x, np.exp(y)) == pytest.approx(spearman(x, y))  # ranks only: any increasing map
+    assert spearman(x, -y) == pytest.approx(-spearman(x, y))
+    assert np.isnan(spearman(x, np.ones(15)))
+    with pytest.raises(ValueError, match="same length"):
+        spearman(x, y[:3])
+
+
+def test_rank_correlation_interval_holds_item_and_seed_noise():
+    reference = np.arange(12.0)
+    exact = rank_correlation(reference, [[[v, v], [v, v]] for v in reference])
+    assert exact["rho"] == exact["ci_low"] == exact["ci_high"] == 1.0 and exact["n"] == 12
+    rng = np.random.default_rng(0)
+    noisy = rank_correlation(reference, [v + rng.normal(0, 3.0, size=(3, 2)) for v in reference])
+    assert noisy["ci_low"] < noisy["rho"] <= noisy["ci_high"] and noisy["ci_low"] < 0.9
+    means = [float(np.mean(v)) for v in [v + np.random.default_rng(0).normal(0, 3.0, size=(3, 2)) for v in reference]]
+    assert rank_correlation(reference, [[[m]] for m in means])["rho"] == pytest.approx(spearman(reference, means))
+
+
+def test_vectorised_mean_bootstrap_equals_the_generic_path():
+    x = np.random.default_rng(1).normal(size=(7, 3))
+    assert percentile_bootstrap_ci(x) == percentile_bootstrap_ci(x, statistic=lambda r: float(np.mean(r)))

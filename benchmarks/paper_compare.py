@@ -1,0 +1,115 @@
+"""The paper's behaviour-policy analysis, measured on the study's 22 mixtures beside the paper's own numbers.
+
+``mixture_analysis(runs)`` takes the study's raw runs of the ``paper_mixtures`` part ({"M1": [per seed:
+[per suite draw: metrics]]}, M20 being the IL classification baseline) and returns:
+
+- ``spearman``: for SRC, RC_gen and CR_safe, Spearman's rho between our per-mixture means and the
+  paper's, with a bootstrap interval over mixtures and, within each, over seeds per suite draw;
+- ``tradeoff``: rho between RC_gen and 1 - CR_safe across the mixtures, the paper's and ours (the
+  paper: an inverse relation, rho < 0);
+- ``groups`` and ``trend``: the mean RC_gen and CR_safe of the paper's four groups, and the gaps
+  (mixtures with Random or VADv2 data) - (VAD only) in RC_gen and CR_safe, which the paper finds both
+  positive (efficiency-focused against safety-focused policies);
+- ``beat_il``: how many of the 21 offline-RL mixtures have a higher SRC / JSR than the IL baseline.
+
+Intervals are 95% percentile-bootstrap intervals (2000 replicates, seed 0).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from paper_reference import GROUPS, IL_MIXTURE, PAPER_MIXTURES
+from pebc_torchrl.evaluation import rank_correlation, spearman
+
+METRICS = {"SRC": ("summary", "SRC"), "JSR": ("summary", "JSR"), "RC_gen": ("general", "RC"),
+           "CR_safe": ("safety", "CR")}
+REPS = 2000
+EFFICIENT_GROUPS = ("including Random", "including VADv2")
+
+
+def _matrices(runs: dict) -> dict[str, dict[str, np.ndarray]]:
+    """{metric: {mixture: [seeds, draws]}}."""
+    return {name: {m: np.array([[d[suite][key] for d in draws] for draws in per_seed]) for m, per_seed in runs.items()}
+            for name, (suite, key) in METRICS.items()}
+
+
+def _replicate_means(values: dict[str, dict[str, np.ndarray]], rng) -> dict[str, dict[str, np.ndarray]]:
+    """Each mixture's bootstrap means [REPS] per metric, the same seeds drawn for every metric of a mixture."""
+    out = {name: {} for name in values}
+    for mixture in next(iter(values.values())):
+        runs, strata = values["SRC"][mixture].shape
+        index = rng.integers(0, runs, size=(REPS, runs, strata))
+        for name in values:
+            m = values[name][mixture]
+            out[name][mixture] = np.take_along_axis(np.broadcast_to(m, (REPS, runs, strata)), index, 1).mean((1, 2))
+    return out
+
+
+def _interval(samples) -> tuple[float, float]:
+    samples = np.asarray(samples, dtype=np.float64)
+    samples = samples[~np.isnan(samples)]
+    if not samples.size:
+        return float("nan"), float("nan")
+    return float(np.quantile(samples, 0.025)), float(np.quantile(samples, 0.975))
+
+
+def _group_gaps(rc: dict, cr: dict, mixtures: list[str]) -> tuple[float, float]:
+    """(RC_gen gap, CR_safe gap) = mean over the efficient groups' mixtures - mean over the VAD-only ones."""
+    groups = {m: PAPER_MIXTURES[m][2] for m in mixtures}
+    safe = [m for m in mixtures if groups[m] == "VAD only"]
+    efficient = [m for m in mixtures if groups[m] in EFFICIENT_GROUPS]
+    return (float(np.mean([rc[m] for m in efficient]) - np.mean([rc[m] for m in safe])),
+            float(np.mean([cr[m] for m in efficient]) - np.mean([cr[m] for m in safe])))
+
+
+def mixture_analysis(runs: dict) -> dict:
+    """The analysis of the module docstring; ``runs`` must hold every mixture of ``PAPER_MIXTURES``."""
+    missing = set(PAPER_MIXTURES) - set(runs)
+    if missing:
+        raise ValueError(f"the paper_mixtures runs lack {sorted(missing)}")
+    ids = list(PAPER_MIXTURES)
+    paper = {name: {m: PAPER_MIXTURES[m][3][name] for m in ids} for name in METRICS}
+    values = _matrices({m: runs[m] for m in ids})
+    ours = {name: {m: float(values[name][m].mean()) for m in ids} for name in METRICS}
+    rng = np.random.default_rng(0)
+    replicates = _replicate_means(values, rng)
+    analysis = {"mixtures": {m: {"group": PAPER_MIXTURES[m][2], "paper": {n: paper[n][m] for n in METRICS},
+                                 "here": {n: ours[n][m] for n in METRICS}} for m in ids}}
+    analysis["spearman"] = {name: rank_correlation([paper[name][m] for m in ids], [values[name][m] for m in ids])
+                            for name in ("SRC", "RC_gen", "CR_safe")}
+
+    # the trade-off across mixtures: rho(RC_gen, 1 - CR_safe), and its bootstrap over mixtures (and our seeds)
+    picks = rng.integers(0, len(ids), size=(REPS, len(ids)))
+    here_rho = [spearman([replicates["RC_gen"][ids[i]][r] for i in pick],
+                         [1 - replicates["CR_safe"][ids[i]][r] for i in pick]) for r, pick in enumerate(picks)]
+    paper_rho = [spearman([paper["RC_gen"][ids[i]] for i in pick], [1 - paper["CR_safe"][ids[i]] for i in pick])
+                 for pick in picks]
+    analysis["tradeoff"] = {
+        "paper": dict(zip(("ci_low", "ci_high"), _interval(paper_rho)),
+                      rho=spearman([paper["RC_gen"][m] for m in ids], [1 - paper["CR_safe"][m] for m in ids])),
+        "here": dict(zip(("ci_low", "ci_high"), _interval(here_rho)),
+                     rho=spearman([ours["RC_gen"][m] for m in ids], [1 - ours["CR_safe"][m] for m in ids]))}
+
+    # the group trend: group means, and the efficient-minus-VAD-only gaps (bootstrap: mixtures within groups, seeds)
+    analysis["groups"] = {side: {g: {"mixtures": [m for m in ids if PAPER_MIXTURES[m][2] == g],
+                                     **{n: float(np.mean([src[n][m] for m in ids if PAPER_MIXTURES[m][2] == g]))
+                                        for n in ("RC_gen", "CR_safe")}} for g in GROUPS}
+                          for side, src in (("paper", paper), ("here", ours))}
+    by_group = {g: [m for m in ids if PAPER_MIXTURES[m][2] == g] for g in GROUPS}
+    gaps = []
+    for r in range(REPS):
+        drawn = [members[i] for members in by_group.values() for i in rng.integers(0, len(members), len(members))]
+        gaps.append(_group_gaps({m: replicates["RC_gen"][m][r] for m in set(drawn)},
+                                {m: replicates["CR_safe"][m][r] for m in set(drawn)}, drawn))
+    gaps = np.array(gaps)
+    trend = {}
+    for side, src in (("paper", paper), ("here", ours)):
+        rc_gap, cr_gap = _group_gaps(src["RC_gen"], src["CR_safe"], ids)
+        trend[side] = {"RC_gen_gap": rc_gap, "CR_safe_gap": cr_gap, "holds": bool(rc_gap > 0 and cr_gap > 0)}
+    trend["here"].update(RC_gen_gap_ci=_interval(gaps[:, 0]), CR_safe_gap_ci=_interval(gaps[:, 1]))
+    analysis["trend"] = trend
+
+    rl = [m for m in ids if m != IL_MIXTURE]
+    analysis["beat_il"] = {side: {**{n: sum(src[n][m] > src[n][IL_MIXTURE] for m in rl) for n in ("SRC", "JSR")},
+                                  "of": len(rl)} for side, src in (("paper", paper), ("here", ours))}
+    return analysis
