@@ -65,6 +65,7 @@ from paper_reference import IL_MIXTURE, PAPER_MIXTURE_ALPHA, PAPER_MIXTURES
 from pebc_torchrl.cli import bounded, fail, parse
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
+from pebc_torchrl.data.collect import parse_mixture
 from pebc_torchrl.envs import build_suite
 from pebc_torchrl.evaluation import evaluate, summarize
 from pebc_torchrl.training import (TrainConfig, get_algorithm, load_policy, progress_bar, resolve_config, run_fields,
@@ -130,23 +131,23 @@ def dataset(mixture: str, size: dict, cache: Path, only_cached: bool = False, ve
 
 def datasets(mixtures: set[str], size: dict, cache: Path, executor: Executor | None,
              only_cached: bool = False) -> dict[str, Path]:
-    """The datasets of ``mixtures``: one per IL base kind first, here (it trains and caches that base), the
-    rest on the local worker processes when there are some."""
+    """The datasets of ``mixtures``, on the local worker processes when there are some: first one that
+    trains (and caches) the VAD base and one that trains the VADv2 base, side by side, then the rest (they
+    load the bases)."""
+    kinds = {m: {entry.kind for entry in parse_mixture(m)} for m in mixtures}
+    firsts = [first for first in (next((m for m in sorted(mixtures) if kinds[m] & {"vad", "vadv2"} == {base}), None)
+                                  for base in ("vad", "vadv2")) if first is not None]
     paths = {}
-    for kind in ("vad:", "vadv2:"):  # the first mixture using each base trains it; the others load it
-        first = next((m for m in sorted(mixtures) if kind in m and m not in paths), None)
-        if first is not None:
-            paths[first] = dataset(first, size, cache, only_cached)
-    rest = sorted(mixtures - set(paths))
-    if isinstance(executor, ProcessPoolExecutor) and not only_cached:
-        futures = {m: executor.submit(dataset, m, size, cache, verbose=False) for m in rest}
-        with progress_bar(total=len(futures), desc="datasets", log_interval=0) as progress:
-            for future in as_completed(futures.values()):
-                future.result()
-                progress.update()
-        paths.update({m: future.result() for m, future in futures.items()})
-    else:
-        paths.update({m: dataset(m, size, cache, only_cached) for m in rest})
+    for batch in (firsts, sorted(mixtures - set(firsts))):
+        if isinstance(executor, ProcessPoolExecutor) and not only_cached:
+            futures = {m: executor.submit(dataset, m, size, cache, verbose=False) for m in batch}
+            with progress_bar(total=len(futures), desc="datasets", disable=not futures, log_interval=0) as progress:
+                for future in as_completed(futures.values()):
+                    future.result()
+                    progress.update()
+            paths.update({m: future.result() for m, future in futures.items()})
+        else:
+            paths.update({m: dataset(m, size, cache, only_cached) for m in batch})
     return paths
 
 
@@ -293,7 +294,9 @@ def run_all(specs: list[dict], size: dict, cache: Path, executor: Executor | Non
                     results[i] = result
                 progress.update()
         else:
-            futures = {executor.submit(run, specs[indices[0]], size, cache): indices for indices in pending.values()}
+            # the slowest runs (IQL: several network copies per update) first, so no worker idles at the end
+            ordered = sorted(pending.values(), key=lambda indices: specs[indices[0]]["algo"] != "iql")
+            futures = {executor.submit(run, specs[indices[0]], size, cache): indices for indices in ordered}
             for future in as_completed(futures):
                 for i in futures[future]:
                     results[i] = future.result()

@@ -175,6 +175,13 @@ def testbed_findings(tables: dict) -> list[tuple[str, str, str]]:
     return out
 
 
+def _theirs(values: dict | None, column: str) -> str:
+    """A number of Tables 1-4 as the paper prints it: percentages to 0.1, jerk to 0.01."""
+    if values is None:
+        return "-"
+    return f"{values[column]:.1f}" if column in PERCENT else f"{values[column]:.2f}"
+
+
 def _ours(cell: dict | None, column: str) -> str:
     if cell is None:
         return "-"
@@ -186,7 +193,7 @@ def beside_table(rows: list[tuple[str, dict | None, dict | None]], columns) -> l
     lines = ["| | " + " | ".join(f"{c}{' (%)' if c in PERCENT else ''}" for c in columns) + " |",
              "|---|" + "---:|" * len(columns)]
     for label, theirs, ours in rows:
-        cells = [f"{theirs[c] if theirs else '-'} / {_ours(ours.get(c) if ours else None, c)}" for c in columns]
+        cells = [f"{_theirs(theirs, c)} / {_ours(ours.get(c) if ours else None, c)}" for c in columns]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return lines
 

@@ -105,7 +105,7 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
     vocabulary = ActionVocabulary.load(cfg.vocabulary) if cfg.vocabulary else default_vocabulary(cfg.num_actions)
     bases = il_bases({e.kind for e in entries}, cfg, vocabulary, suite, verbose)
     transitions = collect(cfg.mixture, sweeps=cfg.sweeps, suite=suite, vocabulary=vocabulary, bases=bases,
-                          seed=cfg.seed)
+                          seed=cfg.seed, progress=verbose)
     metadata = {
         "dataset_id": Path(cfg.out).name, "algorithm_name": cfg.mixture, "mixture": cfg.mixture,
         "behaviors": [e.spec for e in entries], "sweeps": cfg.sweeps, "seed": cfg.seed,

@@ -66,6 +66,47 @@ def test_partial_reset_keeps_the_other_envs(vocab, general):
     assert again["scene_id"].tolist() == [0, 3, 2] and again["frame"][1] == 2
 
 
+def test_partial_reset_rows_equal_a_fresh_reset_and_the_others_the_last_step(vocab, general):
+    """Only the restarted rows are recomputed: they equal a full reset of the same starts; the other rows are the
+    step's own observation, including pixels (what TorchRL's data would hold for them either way)."""
+    starts = TensorDict({"scene_id": torch.tensor([0, 1, 2, 3]), "start_frame": torch.tensor([0, 2, 4, 6])}, [4])
+    env = ToyDrivingEnv(general, vocabulary=vocab, batch_size=(4,), observation="vector+pixels")
+    td = env.reset(starts.clone())
+    torch.manual_seed(0)
+    stepped = env.rand_step(td)["next"]
+    mask = torch.tensor([True, False, True, False])
+    partial = env._reset(TensorDict({"_reset": mask.unsqueeze(-1), "scene_id": torch.tensor([5, 0, 6, 0]),
+                                     "start_frame": torch.tensor([2, 0, 0, 0])}, [4]))
+    restarts = TensorDict({"scene_id": torch.tensor([5, 1, 6, 3]), "start_frame": torch.tensor([2, 2, 0, 6])}, [4])
+    fresh = ToyDrivingEnv(general, vocabulary=vocab, batch_size=(4,), observation="vector+pixels").reset(
+        restarts.clone())
+    for key in ("observation", "pixels", "ego_pose", "scene_id", "frame", "progress", "speed", "tick"):
+        assert torch.equal(partial[key][mask], fresh[key][mask]), key
+        assert torch.equal(partial[key][~mask], stepped[key][~mask]), key
+    # and the state goes on from there: one more step equals the fresh env's where both restarted
+    torch.manual_seed(1)
+    action = env.action_spec.rand()
+    other = ToyDrivingEnv(general, vocabulary=vocab, batch_size=(4,), observation="vector+pixels")
+    other.reset(restarts.clone())
+    a = env.step(partial.set("action", action))["next"]
+    b = other.step(TensorDict({"action": action}, [4]))["next"]
+    assert torch.equal(a["observation"][mask], b["observation"][mask])
+
+
+def test_raster_in_chunks_equals_each_scene_alone(vocab):
+    """The raster is computed RASTER_CHUNK scenes at a time: every image equals that scene's image alone."""
+    from pebc_torchrl.envs import observation
+
+    suite = build_suite("general", num_scenes=40)
+    env = ToyDrivingEnv(suite, vocabulary=vocab, batch_size=(40,), observation="vector+pixels")
+    td = env.reset(TensorDict({"scene_id": torch.arange(40)}, [40]))
+    assert 40 > observation.RASTER_CHUNK
+    for i in (0, observation.RASTER_CHUNK - 1, observation.RASTER_CHUNK, 39):
+        alone = ToyDrivingEnv(suite, vocabulary=vocab, batch_size=(1,), observation="vector+pixels")
+        single = alone.reset(TensorDict({"scene_id": torch.tensor([i])}, [1]))
+        assert torch.equal(td["pixels"][i], single["pixels"][0]), i
+
+
 def straight_env(vocab):
     """A general-suite scene whose start is straight, traffic moved far away."""
     suite = build_suite("general", num_scenes=32)

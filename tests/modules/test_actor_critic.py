@@ -101,3 +101,18 @@ def test_trains_with_pebc_loss(make, make_batch):
         updater.step()
     assert total.item() < 0.5 * first  # it can fit a fixed batch
     assert isinstance(net(TensorDict({"observation": torch.randn(2, 5)}, [2]))["logits"], torch.Tensor)
+
+
+@pytest.mark.parametrize("prototypes", [None, torch.randn(7, 6, 2)])
+def test_mlp_outputs_selects_heads_bit_for_bit(prototypes):
+    net = MLPActorCritic(obs_dim=5, num_actions=7, prototypes=prototypes)
+    observation = torch.randn(3, 4, 5)
+    logits, q = net(observation)
+    net.outputs = ("action_value",)
+    assert torch.equal(net(observation), q)
+    net.outputs = ("action_value", "logits")
+    q_again, logits_again = net(observation)
+    assert torch.equal(q_again, q) and torch.equal(logits_again, logits)
+    net.outputs = ("values",)
+    with pytest.raises(ValueError, match="outputs must name some of"):
+        net(observation)

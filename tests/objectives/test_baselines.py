@@ -81,6 +81,27 @@ def test_iql_runs_on_the_same_batch(make_network, make_batch):
     assert loss.qvalue_network_params.batch_size == torch.Size([2])
 
 
+def test_iql_copies_compute_only_their_head_with_the_same_result(make_network, make_batch):
+    """The actor copy computes only logits, the Q and V copies only action values: the losses and gradients
+    equal those of whole copies (a network wrapped so that it is copied whole)."""
+    from tensordict.nn import TensorDictSequential
+
+    losses = []
+    for network in (make_network(K), TensorDictSequential(make_network(K))):
+        torch.manual_seed(0)  # TorchRL re-initialises the Q ensemble from the global stream
+        loss = make_discrete_iql_loss(network, temperature=3.0, expectile=0.7)
+        SoftUpdate(loss, tau=0.1)
+        out = loss(make_batch(16, K))
+        (out["loss_actor"] + out["loss_qvalue"] + out["loss_value"]).backward()
+        losses.append((out, [p.grad for p in loss.parameters() if p.grad is not None]))
+    (narrow, narrow_grads), (whole, whole_grads) = losses
+    assert narrow.get("loss_actor").item() != 0.0
+    for key in ("loss_actor", "loss_qvalue", "loss_value"):
+        assert torch.equal(narrow[key], whole[key]), key
+    assert len(narrow_grads) == len(whole_grads)
+    assert all(torch.equal(a, b) for a, b in zip(narrow_grads, whole_grads))
+
+
 def test_bc_baselines_are_pebc_configurations(make_network, make_batch):
     batch = make_batch(16, K)
     expert_bc = PEBCLoss(make_network(K), actor_objective=None)
