@@ -53,3 +53,18 @@ def test_noise_widens_the_intervals_and_missing_mixtures_are_refused():
     del runs[IL_MIXTURE]
     with pytest.raises(ValueError, match="M20"):
         paper_compare.mixture_analysis(runs)
+
+
+def test_the_findings_follow_the_analysis():
+    import render_results
+
+    def verdicts(transform):
+        findings = render_results.mixture_findings(paper_compare.mixture_analysis(study(transform)))
+        return {finding[:3]: verdict for finding, verdict, _ in findings}
+
+    same = verdicts(lambda v: v)
+    assert same["(i)"] == "reproduces" and same["(k)"] == "reproduces" and same["(l)"] == "the rankings agree"
+    assert same["(j)"].startswith("reproduces")
+    flipped = verdicts(lambda v: 1.0 - v)
+    assert flipped["(k)"] == "does not reproduce" and flipped["(l)"] == "the rankings disagree"
+    assert flipped["(j)"] == "does not reproduce"
