@@ -318,7 +318,8 @@ def mean_general_score(runs: list[list[dict]]) -> float:
 
 def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
           parts=PARTS, rows: list[str] | None = None, only_cached: bool = False) -> dict:
-    """Runs the chosen parts: {section: {label: [metrics per seed]}}, the checkpoints alike, the tuning choices."""
+    """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
+    ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes."""
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
     mixture_ids = (list(TABLE4_MIXTURES) if "ablations" in parts else []) + \
         ([m for m in PAPER_MIXTURES if m not in TABLE4_MIXTURES] if "paper_mixtures" in parts else [])
