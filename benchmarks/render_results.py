@@ -354,8 +354,8 @@ class RenderConfig:
     """benchmarks/closed_loop.py's JSON"""
     diagnostics: str = "benchmarks/results/value_diagnostics.json"
     """benchmarks/value_diagnostics.py's JSON, rendered too when it exists"""
-    turn_and_stop: str = ""
-    """benchmarks/turn_and_stop.py's JSON, rendered too when given and present"""
+    turn_and_stop: str = "benchmarks/results/turn_and_stop.json"
+    """benchmarks/turn_and_stop.py's JSON, rendered too when it exists (empty: not rendered)"""
     readme: str = "README.md"
     """the README whose results section is replaced"""
     check: bool = False

@@ -162,9 +162,9 @@ def test_splice_replaces_only_the_section():
 
 def test_readme_results_section_is_what_the_committed_json_renders():
     results = ROOT / "benchmarks" / "results"
-    assert render_results.main(["--results", str(results / "closed_loop_quick.json"), "--diagnostics",
-                                str(results / "value_diagnostics_quick.json"), "--turn-and-stop",
-                                str(results / "turn_and_stop_quick.json"), "--readme", str(ROOT / "README.md"),
+    assert render_results.main(["--results", str(results / "closed_loop.json"), "--diagnostics",
+                                str(results / "value_diagnostics.json"), "--turn-and-stop",
+                                str(results / "turn_and_stop.json"), "--readme", str(ROOT / "README.md"),
                                 "--check"]) == 0
 
 
