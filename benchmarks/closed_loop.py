@@ -316,16 +316,21 @@ def mean_general_score(runs: list[list[dict]]) -> float:
     return sum(scores) / len(scores)
 
 
+def study_mixtures(parts, main_rows) -> set[str]:
+    """The behaviour mixtures whose datasets the chosen parts train on (the * data always: the IL runs use its
+    vocabulary)."""
+    ids = (list(TABLE4_MIXTURES) if "ablations" in parts else []) + \
+        (list(PAPER_MIXTURES) if "paper_mixtures" in parts else [])
+    return {DATA[g] for g in {"*"} | {g for _, _, g, _ in main_rows if g}} | \
+        {PAPER_MIXTURES[m][1] for m in ids if PAPER_MIXTURES[m][1]}
+
+
 def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
           parts=PARTS, rows: list[str] | None = None, only_cached: bool = False) -> dict:
     """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
     ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes."""
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
-    mixture_ids = (list(TABLE4_MIXTURES) if "ablations" in parts else []) + \
-        ([m for m in PAPER_MIXTURES if m not in TABLE4_MIXTURES] if "paper_mixtures" in parts else [])
-    mixtures = {DATA[g] for g in {"*"} | {g for _, _, g, _ in main_rows if g}} | \
-        {PAPER_MIXTURES[m][1] for m in mixture_ids if PAPER_MIXTURES[m][1]}
-    data = datasets(mixtures, size, cache, executor, only_cached)
+    data = datasets(study_mixtures(parts, main_rows), size, cache, executor, only_cached)
     data.update({group: data[mixture] for group, mixture in DATA.items() if mixture in data})
     all_seeds = sorted(set(seeds) | (set(ablation_seeds) if set(parts) - {"main"} else set()))
     il = dict(zip(all_seeds, run_all([job("il_cls", data["*"], s) for s in all_seeds], size, cache, executor,

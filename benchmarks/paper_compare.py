@@ -20,6 +20,7 @@ import numpy as np
 
 from paper_reference import GROUPS, IL_MIXTURE, PAPER_MIXTURES
 from pebc_torchrl.evaluation import rank_correlation, spearman
+from pebc_torchrl.evaluation.statistics import resample_runs
 
 METRICS = {"SRC": ("summary", "SRC"), "JSR": ("summary", "JSR"), "RC_gen": ("general", "RC"),
            "CR_safe": ("safety", "CR")}
@@ -37,11 +38,10 @@ def _replicate_means(values: dict[str, dict[str, np.ndarray]], rng) -> dict[str,
     """Each mixture's bootstrap means [REPS] per metric, the same seeds drawn for every metric of a mixture."""
     out = {name: {} for name in values}
     for mixture in next(iter(values.values())):
-        runs, strata = values["SRC"][mixture].shape
-        index = rng.integers(0, runs, size=(REPS, runs, strata))
-        for name in values:
-            m = values[name][mixture]
-            out[name][mixture] = np.take_along_axis(np.broadcast_to(m, (REPS, runs, strata)), index, 1).mean((1, 2))
+        stacked = np.stack([values[name][mixture] for name in values], -1)        # [seeds, draws, metrics]
+        replicates = resample_runs(stacked, REPS, rng)                            # [REPS, seeds, draws, metrics]
+        for j, name in enumerate(values):
+            out[name][mixture] = np.ascontiguousarray(replicates[..., j]).mean((1, 2))
     return out
 
 
@@ -73,8 +73,7 @@ def mixture_analysis(runs: dict) -> dict:
     ours = {name: {m: float(values[name][m].mean()) for m in ids} for name in METRICS}
     rng = np.random.default_rng(0)
     replicates = _replicate_means(values, rng)
-    analysis = {"mixtures": {m: {"group": PAPER_MIXTURES[m][2], "paper": {n: paper[n][m] for n in METRICS},
-                                 "here": {n: ours[n][m] for n in METRICS}} for m in ids}}
+    analysis = {}
     analysis["spearman"] = {name: rank_correlation([paper[name][m] for m in ids], [values[name][m] for m in ids])
                             for name in ("SRC", "RC_gen", "CR_safe")}
 

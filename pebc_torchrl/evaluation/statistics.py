@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["interquartile_mean", "percentile_bootstrap_ci", "rank_correlation", "spearman", "summarize"]
+__all__ = ["interquartile_mean", "percentile_bootstrap_ci", "rank_correlation", "resample_runs", "spearman",
+           "summarize"]
 
 
 def interquartile_mean(values) -> float:
@@ -28,6 +29,15 @@ def interquartile_mean(values) -> float:
         return float("nan")
     cut = x.size // 4
     return float(x[cut:x.size - cut].mean())
+
+
+def resample_runs(scores: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
+    """``reps`` bootstrap replicates [reps, runs, strata, ...] of ``scores`` [runs, strata, ...]: the runs
+    drawn with replacement within each stratum, the same draw for every trailing entry (e.g. several metrics
+    of one run)."""
+    runs, strata = scores.shape[:2]
+    index = rng.integers(0, runs, size=(reps, runs, strata)).reshape((reps, runs, strata) + (1,) * (scores.ndim - 2))
+    return np.take_along_axis(np.broadcast_to(scores, (reps,) + scores.shape), index, axis=1)
 
 
 def percentile_bootstrap_ci(scores, statistic=np.mean, *, confidence: float = 0.95, reps: int = 2000,
@@ -49,9 +59,7 @@ def percentile_bootstrap_ci(scores, statistic=np.mean, *, confidence: float = 0.
     runs, strata = x.shape
     if runs == 0:
         return float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    index = rng.integers(0, runs, size=(reps, runs, strata))
-    replicates = np.take_along_axis(np.broadcast_to(x, (reps, runs, strata)), index, axis=1)
+    replicates = resample_runs(x, reps, np.random.default_rng(seed))
     if statistic is np.mean:  # the common case, in one vectorised reduction
         values = replicates.mean(axis=(1, 2))
     else:
@@ -119,9 +127,7 @@ def rank_correlation(reference, scores, *, confidence: float = 0.95, reps: int =
     means = np.array([m.mean() for m in matrices])
     replicate_means = np.empty((len(matrices), reps))
     for i, m in enumerate(matrices):  # each item's bootstrap means: its runs resampled within each stratum
-        runs, strata = m.shape
-        index = rng.integers(0, runs, size=(reps, runs, strata))
-        replicate_means[i] = np.take_along_axis(np.broadcast_to(m, (reps, runs, strata)), index, 1).mean((1, 2))
+        replicate_means[i] = resample_runs(m, reps, rng).mean((1, 2))
     items = rng.integers(0, reference.size, size=(reps, reference.size))
     rhos = np.array([spearman(reference[pick], replicate_means[pick, r]) for r, pick in enumerate(items)])
     rhos = rhos[~np.isnan(rhos)]

@@ -68,3 +68,13 @@ def test_the_findings_follow_the_analysis():
     flipped = verdicts(lambda v: 1.0 - v)
     assert flipped["(k)"] == "does not reproduce" and flipped["(l)"] == "the rankings disagree"
     assert flipped["(j)"] == "does not reproduce"
+
+
+def test_each_part_collects_the_datasets_it_trains_on():
+    import closed_loop
+
+    every = {spec for _, spec, _, _ in PAPER_MIXTURES.values() if spec}
+    assert closed_loop.study_mixtures(("paper_mixtures",), []) == every  # all 21, without the ablations too
+    table4 = {PAPER_MIXTURES[m][1] for m in closed_loop.TABLE4_MIXTURES}
+    assert closed_loop.study_mixtures(("ablations",), []) == table4 | {closed_loop.DATA["*"]}
+    assert closed_loop.study_mixtures(("main",), closed_loop.MAIN) == set(closed_loop.DATA.values())
