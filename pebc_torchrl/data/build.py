@@ -20,12 +20,13 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModule
 
-from pebc_torchrl.cli import bounded
+from pebc_torchrl.cli import bounded, choice_field
 from pebc_torchrl.data.collect import collect, parse_mixture
 from pebc_torchrl.data.dataset import OfflineDataset, check_writable
 from pebc_torchrl.data.policies import WaypointPlanner, train_il_classifier, train_il_planner
 from pebc_torchrl.envs import build_suite, default_vocabulary
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
+from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 from pebc_torchrl.modules import MLPActorCritic
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -58,6 +59,8 @@ class DatasetConfig:
     """where trained IL planners are cached"""
     label: bool = True
     """label pseudo-expert actions and rewards (the paper's weights) after collection"""
+    testbed: str = choice_field(DEFAULT_TESTBED, lambda: tuple(TESTBEDS))
+    """the toy testbed version the rollouts are collected on (recorded in the metadata)"""
 
 
 def _save(state: dict, path: Path) -> None:
@@ -67,6 +70,10 @@ def _save(state: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _testbed_tag(cfg: DatasetConfig) -> str:
+    return "" if cfg.testbed == "v1" else f"_{cfg.testbed}"  # v1's cached bases keep their names
+
+
 def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, suite, verbose: bool = True) -> dict:
     """The IL base policies the mixture needs, trained once and cached by (kind, scenes, K, steps, seed)."""
     bases = {}
@@ -74,7 +81,7 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
     if kinds & {"vad", "vadv2"}:
         cache.mkdir(parents=True, exist_ok=True)
     if "vad" in kinds:
-        path = cache / f"vad_s{cfg.scenes}_t{cfg.il_steps}_seed{cfg.seed}.pt"
+        path = cache / f"vad_s{cfg.scenes}_t{cfg.il_steps}_seed{cfg.seed}{_testbed_tag(cfg)}.pt"
         planner = WaypointPlanner()
         if path.exists():
             planner.load_state_dict(torch.load(path, weights_only=True))
@@ -83,7 +90,7 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
             bases["vad"] = train_il_planner(suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
             _save(bases["vad"].module.state_dict(), path)
     if "vadv2" in kinds:
-        path = cache / f"vadv2_s{cfg.scenes}_k{len(vocabulary)}_t{cfg.il_steps}_seed{cfg.seed}.pt"
+        path = cache / f"vadv2_s{cfg.scenes}_k{len(vocabulary)}_t{cfg.il_steps}_seed{cfg.seed}{_testbed_tag(cfg)}.pt"
         torch.manual_seed(cfg.seed)
         network = TensorDictModule(MLPActorCritic(OBSERVATION_DIM, len(vocabulary), hidden_dim=256),
                                    in_keys=["observation"], out_keys=["logits", "action_value"])
@@ -101,8 +108,9 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
     start = time.perf_counter()
     check_writable(cfg.out, overwrite=cfg.overwrite)  # before minutes of collection, not after
     entries = parse_mixture(cfg.mixture)
-    suite = build_suite("train", num_scenes=cfg.scenes, seed=cfg.seed)
-    vocabulary = ActionVocabulary.load(cfg.vocabulary) if cfg.vocabulary else default_vocabulary(cfg.num_actions)
+    suite = build_suite("train", num_scenes=cfg.scenes, seed=cfg.seed, testbed=cfg.testbed)
+    vocabulary = ActionVocabulary.load(cfg.vocabulary) if cfg.vocabulary else \
+        default_vocabulary(cfg.num_actions, testbed=cfg.testbed)
     bases = il_bases({e.kind for e in entries}, cfg, vocabulary, suite, verbose)
     transitions = collect(cfg.mixture, sweeps=cfg.sweeps, suite=suite, vocabulary=vocabulary, bases=bases,
                           seed=cfg.seed, progress=verbose)
@@ -110,7 +118,8 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
         "dataset_id": Path(cfg.out).name, "algorithm_name": cfg.mixture, "mixture": cfg.mixture,
         "behaviors": [e.spec for e in entries], "sweeps": cfg.sweeps, "seed": cfg.seed,
         "env_spec": {"id": "pebc_torchrl/ToyDriving-v0", "suite": "train", "num_scenes": cfg.scenes,
-                     "suite_seed": cfg.seed, "action_space": "vocabulary", "observation": "vector"},
+                     "suite_seed": cfg.seed, "action_space": "vocabulary", "observation": "vector",
+                     "testbed": cfg.testbed},
         "il_steps": cfg.il_steps,
     }
     dataset = OfflineDataset.write(cfg.out, transitions, expert_logs=(suite.keyframe_poses, suite.num_frames),

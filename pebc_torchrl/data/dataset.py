@@ -194,6 +194,11 @@ class OfflineDataset:
     def labelled(self) -> bool:
         return "pseudo_expert_action" in self.transitions.keys()
 
+    @property
+    def testbed(self) -> str:
+        """The testbed version the rollouts were collected on (``env_spec.testbed``; "v1" before versions)."""
+        return str(self.metadata.get("env_spec", {}).get("testbed", "v1"))
+
     # ------------------------------------------------------------------ write
     @staticmethod
     def write(path: str | os.PathLike, transitions: TensorDictBase, *, expert_logs: tuple[torch.Tensor, torch.Tensor],

@@ -7,6 +7,7 @@ import torch
 
 from pebc_torchrl.envs.geometry import to_frame
 from pebc_torchrl.envs.suites import KEYFRAME_STRIDE, Suite, build_suite
+from pebc_torchrl.envs.testbed import DEFAULT_TESTBED
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["default_vocabulary", "expert_futures"]
@@ -29,11 +30,11 @@ def expert_futures(suite: Suite, horizon: int = 6) -> torch.Tensor:
 
 
 @lru_cache(maxsize=4)
-def default_vocabulary(num_actions: int = 256, seed: int = 0) -> ActionVocabulary:
+def default_vocabulary(num_actions: int = 256, seed: int = 0, testbed: str = DEFAULT_TESTBED) -> ActionVocabulary:
     """k-means vocabulary (with the stop prototype) over the expert futures of the train suite.
 
-    Cached per (num_actions, seed). About a second for K = 256.
+    Cached per (num_actions, seed, testbed). About a second for K = 256.
     """
-    futures = expert_futures(build_suite("train", seed=seed))
+    futures = expert_futures(build_suite("train", seed=seed, testbed=testbed))
     subset = futures[torch.randperm(futures.shape[0], generator=torch.Generator().manual_seed(seed))[:60_000]]
     return ActionVocabulary.fit(subset, num_actions, seed=seed)

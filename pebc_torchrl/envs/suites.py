@@ -30,12 +30,15 @@ import torch
 
 from pebc_torchrl.envs.geometry import boxes_overlap
 from pebc_torchrl.envs.roads import ONCOMING_LANE_CENTER, SHOULDER_CENTER, frenet_to_world, make_route
+from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, Testbed, get_testbed
 from pebc_torchrl.envs.traffic import (
     DT,
+    IDM,
     AgentSlots,
     curvature_speed_limit,
     frenet_agent_track,
     simulate_expert_and_lead,
+    simulate_follower,
 )
 
 __all__ = ["CATEGORIES", "EGO_LENGTH", "EGO_WIDTH", "REAR_TO_CENTER", "Suite", "build_suite"]
@@ -55,6 +58,7 @@ class Suite:
 
     name: str
     seed: int
+    testbed: Testbed               # the testbed version (see :mod:`~pebc_torchrl.envs.testbed`)
     route_xy: torch.Tensor         # [S, L, 2] ego-lane centreline, 1 m apart (world frame, metres)
     route_heading: torch.Tensor    # [S, L] radians
     route_curvature: torch.Tensor  # [S, L] 1/m
@@ -88,7 +92,8 @@ class Suite:
                         else getattr(self, f.name) for f in fields(self)})
 
     def __repr__(self) -> str:
-        return f"Suite(name={self.name!r}, seed={self.seed}, scenes={self.num_scenes}, max_ticks={self.max_ticks})"
+        return (f"Suite(name={self.name!r}, seed={self.seed}, testbed={self.testbed.name!r}, scenes={self.num_scenes}, "
+                f"max_ticks={self.max_ticks})")
 
 
 def _signed(rng: np.random.Generator, low: float, high: float) -> float:
@@ -137,12 +142,34 @@ def _safety_params(template_rng: np.random.Generator, run_rng: np.random.Generat
     return params
 
 
-def _sample(name: str, seed: int, index: int, attempt: int, num_templates: int, runs: int) -> dict:
+def _world_params(testbed: Testbed, rng: np.random.Generator, num_ticks: int) -> dict:
+    """The testbed's draws for a regular scene, from their own stream (v1's draws stay as they were):
+    the follower (present, headway, gap factor, size) and the expert's desired-speed factor [H]."""
+    follower = bool(rng.random() < testbed.follower_share)
+    headway, gap_factor = rng.uniform(*testbed.follower_headway), rng.uniform(1.0, 1.5)
+    size = (rng.uniform(4.2, 4.8), rng.uniform(1.8, 1.9))
+    factor = np.ones(num_ticks)
+    if testbed.expert_speed_variation > 0:  # OU with stationary std sigma and correlation time tau
+        decay = math.exp(-DT / testbed.expert_speed_timescale)
+        noise = rng.standard_normal(num_ticks)
+        x = np.empty(num_ticks)
+        x[0] = testbed.expert_speed_variation * noise[0]
+        for k in range(1, num_ticks):
+            x[k] = decay * x[k - 1] + testbed.expert_speed_variation * math.sqrt(1 - decay**2) * noise[k]
+        factor = np.clip(1.0 + x, 0.4, 1.6)
+    return {"follower": follower, "follower_headway": headway, "follower_gap_factor": gap_factor,
+            "follower_size": size, "desired_factor": factor}
+
+
+def _sample(name: str, seed: int, index: int, attempt: int, num_templates: int, runs: int,
+            testbed: Testbed) -> dict:
     code = _SUITE_CODES[name]
     if name != "safety":
         rng = np.random.default_rng([code, seed, index, attempt])
         params = _regular_params(rng, 201)
         params.update(category="regular", template=index, run=0, route_rng=rng)
+        if testbed.num_agents > AgentSlots.NUM or testbed.expert_speed_variation > 0:
+            params.update(_world_params(testbed, np.random.default_rng([code, seed, index, attempt, 1009]), 201))
         return params
     template, run = divmod(index, runs)
     category = _safety_category(template, num_templates)
@@ -197,8 +224,9 @@ def _inserted_track(params: dict, expert_s: np.ndarray, t: np.ndarray) -> tuple[
     return np.full_like(t, s_meet), d_meet - side * speed * dt_meet, side * -math.pi / 2
 
 
-def _simulate(params_list: list[dict]) -> dict:
+def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
     num_scenes = len(params_list)
+    num_agents = testbed.num_agents
     routes = [make_route(p["route_rng"], sharp_turn=p["sharp_turn"], mild=p["mild"]) for p in params_list]
     route_xy = torch.tensor(np.stack([r[0] for r in routes]), dtype=torch.float32)
     route_heading = torch.tensor(np.stack([r[1] for r in routes]), dtype=torch.float32)
@@ -211,6 +239,14 @@ def _simulate(params_list: list[dict]) -> dict:
 
     speed_limit = curvature_speed_limit(route_curvature)
     desired = torch.tensor([p["desired_speed"] for p in params_list], dtype=torch.float32)
+    expert_desired = desired
+    if any("desired_factor" in p for p in params_list):  # [S, H]: the human's drifting choice of speed
+        factor = np.ones((num_scenes, horizon))
+        for i, p in enumerate(params_list):
+            if "desired_factor" in p:
+                values = p["desired_factor"][:horizon]
+                factor[i] = np.concatenate([values, np.full(horizon - len(values), values[-1])])
+        expert_desired = desired.unsqueeze(-1) * torch.tensor(factor, dtype=torch.float32)
     expert_s0 = torch.full((num_scenes,), 10.0)
     start_limit = torch.minimum(desired, speed_limit[:, 10])
     factor = torch.tensor([0.0 if p["from_rest"] else (tr["speed_factor"] if p["lead"] else 1.0)
@@ -225,15 +261,15 @@ def _simulate(params_list: list[dict]) -> dict:
     lead_present = torch.tensor([p["lead"] for p in params_list])
     gap = torch.tensor([p["lead_gap"] for p in params_list], dtype=torch.float32)
     sim = simulate_expert_and_lead(
-        speed_limit, horizon, expert_s0=expert_s0, expert_v0=start_limit * factor, desired_speed=desired,
+        speed_limit, horizon, expert_s0=expert_s0, expert_v0=start_limit * factor, desired_speed=expert_desired,
         lead_present=lead_present, lead_s0=expert_s0 + lead_offset + gap, lead_offset=lead_offset,
         lead_target_speed=torch.tensor(lead_speed, dtype=torch.float32),
     )
 
-    agent_s = torch.zeros(num_scenes, AgentSlots.NUM, horizon)
-    agent_d = torch.zeros(num_scenes, AgentSlots.NUM, horizon)
-    heading_offset = torch.zeros(num_scenes, AgentSlots.NUM)
-    used = torch.zeros(num_scenes, AgentSlots.NUM, dtype=torch.bool)
+    agent_s = torch.zeros(num_scenes, num_agents, horizon)
+    agent_d = torch.zeros(num_scenes, num_agents, horizon)
+    heading_offset = torch.zeros(num_scenes, num_agents)
+    used = torch.zeros(num_scenes, num_agents, dtype=torch.bool)
     tt = torch.tensor(t, dtype=torch.float32)
     for i, (p, tr) in enumerate(zip(params_list, traffic)):
         used[i, AgentSlots.LEAD] = p["lead"]
@@ -253,6 +289,20 @@ def _simulate(params_list: list[dict]) -> dict:
             agent_s[i, AgentSlots.INSERTED] = torch.tensor(s, dtype=torch.float32)
             agent_d[i, AgentSlots.INSERTED] = torch.tensor(d, dtype=torch.float32)
             heading_offset[i, AgentSlots.INSERTED] = offset
+    sizes = np.stack([tr["sizes"] for tr in traffic])
+    if num_agents > AgentSlots.NUM:  # the logged vehicle behind the expert: IDM behind the expert log
+        follower_size = np.array([p.get("follower_size", (4.5, 1.85)) for p in params_list])
+        sizes = np.concatenate([sizes, follower_size[:, None]], 1)
+        has_follower = torch.tensor([bool(p.get("follower", False)) for p in params_list])
+        headway = torch.tensor([p.get("follower_headway", 1.5) for p in params_list], dtype=torch.float32)
+        offset = torch.tensor(follower_size[:, 0] / 2 + EGO_LENGTH / 2 - REAR_TO_CENTER, dtype=torch.float32)
+        gap0 = (IDM().min_gap + sim["v"][:, 0] * headway) * torch.tensor(
+            [p.get("follower_gap_factor", 1.0) for p in params_list], dtype=torch.float32)
+        follower_s = simulate_follower(speed_limit, sim["s"], sim["v"], follower_s0=sim["s"][:, 0] - offset - gap0,
+                                       follower_v0=sim["v"][:, 0], desired_speed=1.2 * desired,
+                                       time_headway=headway, offset=offset)
+        used[:, AgentSlots.FOLLOWER] = has_follower
+        agent_s[:, AgentSlots.FOLLOWER] = follower_s
     agent_pose, agent_velocity = frenet_agent_track(route_xy, route_heading, agent_s, agent_d, heading_offset)
     in_time = torch.arange(horizon).view(1, 1, -1) < num_ticks.view(-1, 1, 1)
     on_route = (agent_s > 0.5) & (agent_s < route_length - 1.5)
@@ -261,7 +311,7 @@ def _simulate(params_list: list[dict]) -> dict:
 
     expert_xy, expert_heading = frenet_to_world(route_xy, route_heading, sim["s"], torch.zeros_like(sim["s"]))
     expert_pose = torch.cat([expert_xy, expert_heading.unsqueeze(-1)], -1)
-    sizes = torch.tensor(np.stack([tr["sizes"] for tr in traffic]), dtype=torch.float32)
+    sizes = torch.tensor(sizes, dtype=torch.float32)
     return {
         "route_xy": route_xy, "route_heading": route_heading, "route_curvature": route_curvature,
         "expert_pose": expert_pose, "expert_speed": sim["v"], "expert_accel": sim["a"], "expert_progress": sim["s"],
@@ -293,19 +343,19 @@ def _scene_is_valid(overlap: torch.Tensor, category: str) -> bool:
     return bool(inserted[PRIMING_TICKS + 5:].any()) and not bool(inserted[:PRIMING_TICKS + 5].any())
 
 
-def _build(name: str, num_scenes: int, runs: int, seed: int) -> Suite:
+def _build(name: str, num_scenes: int, runs: int, seed: int, testbed: Testbed) -> Suite:
     total = num_scenes * runs if name == "safety" else num_scenes
     attempts = [0] * total
-    params = [_sample(name, seed, i, 0, num_scenes, runs) for i in range(total)]
+    params = [_sample(name, seed, i, 0, num_scenes, runs, testbed) for i in range(total)]
     for _ in range(50):
-        data = _simulate(params)
+        data = _simulate(params, testbed)
         overlap = expert_overlaps(data)
         bad = [i for i in range(total) if not _scene_is_valid(overlap[i], params[i]["category"])]
         if not bad:
             break
         for i in bad:
             attempts[i] += 1
-            params[i] = _sample(name, seed, i, attempts[i], num_scenes, runs)
+            params[i] = _sample(name, seed, i, attempts[i], num_scenes, runs, testbed)
     else:
         raise RuntimeError(f"build_suite({name!r}): could not draw valid scenes for indices {bad[:5]}.")
 
@@ -320,20 +370,23 @@ def _build(name: str, num_scenes: int, runs: int, seed: int) -> Suite:
         v_expert = data["expert_speed"][:, tick, None] * torch.stack([heading.cos(), heading.sin()], -1)
         v_ref = (v_expert - data["agent_velocity"][:, AgentSlots.INSERTED, tick]).norm(dim=-1)
     return Suite(
-        name=name, seed=seed, keyframe_poses=keyframe_poses, num_frames=num_frames, category=category,
+        name=name, seed=seed, testbed=testbed, keyframe_poses=keyframe_poses, num_frames=num_frames, category=category,
         template=torch.tensor([p["template"] for p in params]), run=torch.tensor([p["run"] for p in params]),
         fixed_command=torch.full((total,), 1 if name == "safety" else -1), v_ref=v_ref, **data,
     )
 
 
 @lru_cache(maxsize=16)
-def _build_cached(name: str, num_scenes: int, runs: int, seed: int) -> Suite:
-    return _build(name, num_scenes, runs, seed)
+def _build_cached(name: str, num_scenes: int, runs: int, seed: int, testbed: Testbed) -> Suite:
+    return _build(name, num_scenes, runs, seed, testbed)
 
 
-def build_suite(name: str, *, num_scenes: int | None = None, runs: int | None = None, seed: int = 0) -> Suite:
-    """The scenes of suite ``name`` ("train", "general" or "safety"), deterministic for a seed.
+def build_suite(name: str, *, num_scenes: int | None = None, runs: int | None = None, seed: int = 0,
+                testbed: str | Testbed = DEFAULT_TESTBED) -> Suite:
+    """The scenes of suite ``name`` ("train", "general" or "safety"), deterministic for a seed and testbed.
 
+    ``testbed``: a version name ("v1", "v2") or a :class:`~pebc_torchrl.envs.testbed.Testbed` (a
+    calibration sweep's variant); ``suite.testbed`` holds it.
     ``num_scenes`` defaults to 512 (train), 128 (general) or 20 templates (safety, split 10/5/5 as
     stationary/frontal/side); ``runs`` (safety only, default 10) jittered runs per template. Suites
     are cached in memory: the returned tensors must not be modified.
@@ -355,4 +408,4 @@ def build_suite(name: str, *, num_scenes: int | None = None, runs: int | None = 
     runs = 10 if runs is None else int(runs)
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs}.")
-    return _build_cached(name, num_scenes, runs, seed)
+    return _build_cached(name, num_scenes, runs, seed, get_testbed(testbed))

@@ -14,7 +14,7 @@ import torch
 
 from pebc_torchrl.envs.roads import frenet_to_world
 
-__all__ = ["DT", "IDM", "AgentSlots", "simulate_expert_and_lead", "curvature_speed_limit"]
+__all__ = ["DT", "IDM", "AgentSlots", "curvature_speed_limit", "simulate_expert_and_lead", "simulate_follower"]
 
 DT = 0.1  # seconds per physics tick
 LAT_ACCEL_MAX = 2.0  # m/s^2, the expert's comfort limit in curves
@@ -33,13 +33,15 @@ class IDM:
 
 
 class AgentSlots:
-    """Fixed slot layout of the N = 9 traffic agents of a scene."""
+    """Fixed slot layout of the traffic agents of a scene: N = 9, and a tenth slot, the follower, on testbeds
+    with followers (``Testbed.num_agents``)."""
 
     LEAD = 0
     ONCOMING = (1, 2, 3, 4)
     PARKED = (5, 6, 7)
     INSERTED = 8
     NUM = 9
+    FOLLOWER = 9
 
 
 def curvature_speed_limit(route_curvature: torch.Tensor) -> torch.Tensor:
@@ -70,7 +72,8 @@ def simulate_expert_and_lead(
     """Arc length, speed and acceleration of the expert and the lead car, each [S, H].
 
     ``lead_offset`` [S] is the distance from the expert's reference point to the lead's centre at
-    zero bumper gap. ``lead_target_speed`` [S, H] is the lead's speed profile; it tracks it with a proportional
+    zero bumper gap. ``desired_speed`` is [S] or [S, H] (a desired speed that changes over the drive).
+    ``lead_target_speed`` [S, H] is the lead's speed profile; it tracks it with a proportional
     controller (accel in [-3.5, 2] m/s^2) under the same curvature limit as the expert.
     """
     num_scenes = expert_s0.shape[0]
@@ -80,7 +83,8 @@ def simulate_expert_and_lead(
     out = {key: torch.zeros(num_scenes, num_ticks) for key in ("s", "v", "a", "lead_s", "lead_v")}
     sqrt_ab = (idm.accel_max * idm.comfort_brake) ** 0.5
     for tick in range(num_ticks):
-        desired = torch.minimum(desired_speed, _lookup(speed_limit, s_e))
+        wanted = desired_speed[:, tick] if desired_speed.ndim == 2 else desired_speed
+        desired = torch.minimum(wanted, _lookup(speed_limit, s_e))
         free = idm.accel_max * (1 - (v_e / desired.clamp_min(0.1)) ** 4)
         free = free.clamp_min(-idm.comfort_brake)
         gap = (s_l - s_e - lead_offset).clamp_min(0.1)
@@ -98,6 +102,32 @@ def simulate_expert_and_lead(
         lead_accel = torch.maximum(lead_accel, -v_l / DT)
         s_l = s_l + v_l * DT + 0.5 * lead_accel * DT**2
         v_l = (v_l + lead_accel * DT).clamp_min(0.0)
+    return out
+
+
+def simulate_follower(speed_limit: torch.Tensor, leader_s: torch.Tensor, leader_v: torch.Tensor, *,
+                      follower_s0: torch.Tensor, follower_v0: torch.Tensor, desired_speed: torch.Tensor,
+                      time_headway: torch.Tensor, offset: torch.Tensor, idm: IDM = IDM()) -> torch.Tensor:
+    """Arc length [S, H] of a vehicle driving IDM behind a logged leader (``leader_s``/``leader_v`` [S, H]).
+
+    It reacts to the log only, never to the ego: an ego that stops where the log drove is hit from
+    behind. ``offset`` [S]: the leader reference point minus the follower's centre at zero bumper gap;
+    ``time_headway`` [S] seconds; ``desired_speed`` [S] under the route's curvature limit.
+    """
+    s_f, v_f = follower_s0.clone(), follower_v0.clone()
+    out = torch.zeros_like(leader_s)
+    sqrt_ab = (idm.accel_max * idm.comfort_brake) ** 0.5
+    for tick in range(leader_s.shape[1]):
+        out[:, tick] = s_f
+        desired = torch.minimum(desired_speed, _lookup(speed_limit, s_f.clamp_min(0)))
+        free = (idm.accel_max * (1 - (v_f / desired.clamp_min(0.1)) ** 4)).clamp_min(-idm.comfort_brake)
+        gap = (leader_s[:, tick] - s_f - offset).clamp_min(0.1)
+        v_l = leader_v[:, tick]
+        wanted_gap = idm.min_gap + v_f * time_headway + v_f * (v_f - v_l) / (2 * sqrt_ab)
+        accel = (free - idm.accel_max * (wanted_gap.clamp_min(0) / gap) ** 2).clamp(-idm.hard_brake, idm.accel_max)
+        accel = torch.maximum(accel, -v_f / DT)
+        s_f = s_f + v_f * DT + 0.5 * accel * DT**2
+        v_f = (v_f + accel * DT).clamp_min(0.0)
     return out
 
 

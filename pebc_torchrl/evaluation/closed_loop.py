@@ -16,6 +16,7 @@ from pebc_torchrl.envs.driving_env import ToyDrivingEnv
 from pebc_torchrl.envs.events import EVENT_NAMES
 from pebc_torchrl.envs.expert import default_vocabulary
 from pebc_torchrl.envs.geometry import boxes_overlap
+from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, check_same_testbed
 from pebc_torchrl.envs.suites import CATEGORIES, EGO_LENGTH, EGO_WIDTH, REAR_TO_CENTER, Suite, build_suite
 from pebc_torchrl.envs.traffic import AgentSlots
 from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
@@ -110,7 +111,7 @@ def _partner(slot: int) -> str:
         return "oncoming"
     if slot in AgentSlots.PARKED:
         return "parked"
-    return "inserted"
+    return "inserted" if slot == AgentSlots.INSERTED else "follower"
 
 
 def _impact(suite: Suite, scene: int, tick: int, pose: torch.Tensor, speed: float) -> tuple[str, float]:
@@ -190,6 +191,8 @@ def _record(suite: Suite, scene: int, last: TensorDictBase, accelerations, traje
         "jerk_lon": jerk_lon, "jerk_lat": jerk_lat, "final_tick": int(last["tick"]), "trajectory": trajectory,
     }
     collided = event == "collision"
+    # the paper's CR: a collision with an agent or (on testbeds that count it) with the road boundary
+    record["crashed"] = collided or (event == "off_road" and suite.testbed.boundary_collisions)
     partner, v_impact = _impact(suite, scene, int(last["tick"]), last["ego_pose"], float(last["speed"])) \
         if collided else (None, 0.0)
     record.update(collided_with=partner, ego_speed_at_impact=float(last["speed"]) if collided else None)
@@ -200,13 +203,16 @@ def _record(suite: Suite, scene: int, last: TensorDictBase, accelerations, traje
 
 
 def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("general", "safety"), runs: int = 10,
-             seed: int = 0, batch_size: int = 256, device: str = "cpu") -> EvaluationResult:
+             seed: int = 0, batch_size: int = 256, device: str = "cpu", testbed: str = DEFAULT_TESTBED,
+             expected_testbed: str | None = None) -> EvaluationResult:
     """Runs ``policy`` once on every scene of each suite and aggregates the paper's metrics.
 
     ``policy`` is a TensorDictModule that writes ``action`` (a prototype index, or waypoints when
     it has ``action_space = "waypoints"``), or one that writes ``logits`` (taken greedily).
     Suites are names ("general": 128 scenes; "safety": 20 templates x ``runs``) or :class:`Suite`
-    objects. ``result.metrics`` has one dict per suite and a "summary" dict with SRC and JSR.
+    objects (named suites are built on ``testbed``). ``expected_testbed``: the testbed the policy was
+    trained on (a checkpoint's ``config.testbed``); a suite of another testbed is refused, naming both.
+    ``result.metrics`` has one dict per suite and a "summary" dict with SRC and JSR.
 
     Examples:
         >>> from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
@@ -219,10 +225,13 @@ def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("gen
         vocabulary = default_vocabulary()
     if vocabulary is None:  # waypoint policies: the vocabulary only fixes the plan horizon
         vocabulary = ActionVocabulary(torch.zeros(1, 6, 2))
+    expected_testbed = expected_testbed or getattr(policy, "testbed", None)
     result = EvaluationResult()
     for entry in suites:
         suite = entry if isinstance(entry, Suite) else build_suite(
-            entry, runs=runs if entry == "safety" else None, seed=seed)
+            entry, runs=runs if entry == "safety" else None, seed=seed, testbed=testbed)
+        if expected_testbed is not None:
+            check_same_testbed(expected_testbed, suite.testbed.name, "the policy")
         records: list[dict] = []
         ids = torch.arange(suite.num_scenes)
         for chunk in ids.split(batch_size):

@@ -1,6 +1,7 @@
 """The paper's closed-loop metrics, from per-episode records.
 
-General suite: CR (share of episodes ending in a collision), RC (mean route completion,
+General suite: CR (share of episodes ending in a collision: with an agent or, on testbeds that count it
+as the paper does, with the road boundary, i.e. leaving the drivable area; ``CR_agents``: agents only), RC (mean route completion,
 RC = clip((s_end - s_start) / (s_log_end - s_start), 0, 1)), mean |longitudinal| and |lateral| jerk
 (m/s^3, from the applied 10 Hz accelerations), off-road and off-route rates.
 Safety suite: CR overall and per category, NeuroNCAP score (5 without collision, else
@@ -14,10 +15,10 @@ from __future__ import annotations
 
 from statistics import fmean
 
-__all__ = ["collision_metrics", "general_metrics", "neuroncap_score", "safety_metrics", "summary_metrics"]
+__all__ = ["collision_metrics", "crashed", "general_metrics", "neuroncap_score", "safety_metrics", "summary_metrics"]
 
 SAFETY_CATEGORIES = ("stationary", "frontal", "side")
-PARTNERS = ("lead", "oncoming", "parked", "inserted")
+PARTNERS = ("lead", "oncoming", "parked", "inserted", "follower")
 STOPPED_SPEED = 0.5  # m/s: an ego slower than this at impact counts as stopped
 
 
@@ -56,9 +57,21 @@ def collision_metrics(records: list[dict]) -> dict[str, float]:
     return out
 
 
+def crashed(record: dict) -> bool:
+    """Whether an episode counts in CR: ``record["crashed"]`` (the evaluation writes it from the testbed's
+    rule), else a collision with an agent (records of older versions).
+
+    Examples:
+        >>> crashed({"event": "off_road", "crashed": True}), crashed({"event": "off_road"})
+        (True, False)
+    """
+    return bool(record.get("crashed", record["event"] == "collision"))
+
+
 def general_metrics(records: list[dict]) -> dict[str, float]:
     return {
-        "CR": _mean(r["event"] == "collision" for r in records),
+        "CR": _mean(crashed(r) for r in records),
+        "CR_agents": _mean(r["event"] == "collision" for r in records),
         "RC": _mean(r["route_completion"] for r in records),
         "jerk_lon": _mean(r["jerk_lon"] for r in records),
         "jerk_lat": _mean(r["jerk_lat"] for r in records),
@@ -71,13 +84,14 @@ def general_metrics(records: list[dict]) -> dict[str, float]:
 
 def safety_metrics(records: list[dict]) -> dict[str, float]:
     out = {
-        "CR": _mean(r["event"] == "collision" for r in records),
+        "CR": _mean(crashed(r) for r in records),
+        "CR_agents": _mean(r["event"] == "collision" for r in records),
         "score": _mean(r["score"] for r in records),
         "episodes": len(records),
     }
     for category in SAFETY_CATEGORIES:
         subset = [r for r in records if r["category"] == category]
-        out[f"CR_{category}"] = _mean(r["event"] == "collision" for r in subset)
+        out[f"CR_{category}"] = _mean(crashed(r) for r in subset)
         out[f"score_{category}"] = _mean(r["score"] for r in subset)
     out.update(collision_metrics(records))
     return out

@@ -29,6 +29,9 @@ Options beyond the paper (off by default):
 - ``normalize_rl=True``: L_rl / mean_s |sum_a pi(a|s) Q(s, a)| (the scale detached), as TD3+BC
   (Fujimoto & Gu 2021) normalises its actor's Q term, so that alpha weighs the BC term against an
   RL term of order one whatever the reward scale.
+- ``cql_weight=c > 0``: a conservative critic, L_critic + c * mean_s (logsumexp_a Q(s, a) - Q(s, a_data))
+  (CQL's penalty, Kumar et al. 2020), which pushes down the values of actions the data does not hold:
+  the remedy for an out-of-support overestimate such as a stop the data never shows being punished.
 
 3. ``w_actor`` multiplies both actor terms (the appendix's ramp scales the whole actor loss);
    it is a buffer of the loss driven by :class:`~pebc_torchrl.objectives.ramp.ActorWeightRamp`,
@@ -106,6 +109,8 @@ class PEBCLoss(LossModule):
             (per-sample losses of shape [*B]); diagnostics are always batch means.
         normalize_rl (bool): divide the RL term by the batch's mean |V_pi(s)| = |sum_a pi Q| (TD3+BC's
             normalisation; beyond the paper). Defaults to ``False``.
+        cql_weight (float): weight c of the CQL penalty c (logsumexp_a Q(s,a) - Q(s,a_data)) added to the
+            critic term (a conservative critic; beyond the paper). Defaults to ``0.0`` (none).
         check_inputs (str): when the values of a batch are checked (action indices in [0, K),
             finite rewards): ``"first"`` batch only (default), ``"always"`` or ``"never"``. These
             checks read the batch on the host, a synchronisation that stalls a GPU; they are
@@ -224,6 +229,7 @@ class PEBCLoss(LossModule):
         loss_function: str = "l2",
         reduction: str | None = None,
         normalize_rl: bool = False,
+        cql_weight: float = 0.0,
         check_inputs: str = "first",
     ) -> None:
         if not isinstance(network, TensorDictModuleBase):
@@ -240,6 +246,8 @@ class PEBCLoss(LossModule):
         _check_choice("check_inputs", check_inputs, _CHECK_INPUTS)
         if not (isinstance(alpha, (int, float)) and alpha >= 0):
             raise ValueError(f"PEBCLoss: alpha must be a number >= 0, got {alpha!r}.")
+        if not (isinstance(cql_weight, (int, float)) and cql_weight >= 0):
+            raise ValueError(f"PEBCLoss: cql_weight must be a number >= 0, got {cql_weight!r}.")
         self._in_keys = None
         super().__init__()
         self.alpha = float(alpha)
@@ -250,6 +258,7 @@ class PEBCLoss(LossModule):
         self.reduction = reduction
         self.check_inputs = check_inputs
         self.normalize_rl = bool(normalize_rl)
+        self.cql_weight = float(cql_weight)
         self._values_checked = False
         self.convert_to_functional(network, "network", create_target_params=True)
         self.register_buffer("actor_weight", torch.ones(()))
@@ -415,7 +424,8 @@ class PEBCLoss(LossModule):
 
     # ------------------------------------------------------------------ the terms
     def critic_loss(self, tensordict: TensorDictBase, online: _Online | None = None):
-        """``(loss_critic, metadata)``: the TD loss (Q(s, a) - y)^2 against the target network.
+        """``(loss_critic, metadata)``: the TD loss (Q(s, a) - y)^2 against the target network
+        (+ the CQL penalty when ``cql_weight > 0``).
 
         Writes the per-sample squared TD error [*B, 1] into ``tensordict`` under the ``priority``
         key, as TorchRL's Q losses do. Metadata: ``td_error``, ``q_value``, ``target_value``.
@@ -432,6 +442,8 @@ class PEBCLoss(LossModule):
             target = self.value_estimator.value_estimate(tensordict, next_value=next_value)
         chosen_q = online.action_value.gather(-1, online.action.unsqueeze(-1))
         loss = distance_loss(chosen_q, target, self.loss_function).squeeze(-1)
+        if self.cql_weight > 0:  # conservative critic: values of actions outside the data pushed down
+            loss = loss + self.cql_weight * (online.action_value.logsumexp(-1) - chosen_q.squeeze(-1))
         with torch.no_grad():
             td_error = (chosen_q - target).pow(2)
             tensordict.set(self.tensor_keys.priority, td_error, inplace=True)

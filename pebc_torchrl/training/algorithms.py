@@ -85,7 +85,8 @@ def get_algorithm(name: str) -> Algorithm:
 def _pebc(bc_target: str, rl: bool, alpha: Callable[[TrainConfig], float]):
     def make(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary) -> PEBCLoss:
         loss = PEBCLoss(network, alpha=alpha(cfg), bc_target=bc_target,
-                        actor_objective=cfg.actor_objective if rl else None, normalize_rl=cfg.normalize_rl and rl)
+                        actor_objective=cfg.actor_objective if rl else None, normalize_rl=cfg.normalize_rl and rl,
+                        cql_weight=cfg.critic_cql_weight if rl else 0.0)
         loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
         return loss
 

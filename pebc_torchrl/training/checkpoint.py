@@ -110,15 +110,16 @@ def config_of(state: dict, path: str | os.PathLike = "checkpoint") -> TrainConfi
     unknown = set(state["config"]) - known
     if unknown:
         raise CheckpointError(f"{path}: config fields this version does not know: {', '.join(sorted(unknown))}")
-    return TrainConfig(**state["config"])
+    # checkpoints written before testbed versions existed were trained on v1
+    return TrainConfig(**{"testbed": "v1", **state["config"]})
 
 
 def make_policy(cfg: TrainConfig, acting: TensorDictModuleBase, vocabulary: ActionVocabulary):
     """The greedy policy evaluated in closed loop: argmax of the algorithm's acting head, or snapped waypoints."""
     key = get_algorithm(cfg.algo).acting_key
-    if key == "waypoints":
-        return SnappedPlanner(acting, vocabulary)
-    return GreedyPolicy(acting, logits_key=key)
+    policy = SnappedPlanner(acting, vocabulary) if key == "waypoints" else GreedyPolicy(acting, logits_key=key)
+    policy.testbed = cfg.testbed  # evaluate() refuses suites of another testbed
+    return policy
 
 
 def _state_dict_mismatch(err: RuntimeError) -> str:

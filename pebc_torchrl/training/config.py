@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from pebc_torchrl.cli import ConfigError, bounded, choice_field, validate
+from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 
 __all__ = ["PRESETS", "TrainConfig", "resolve_config", "run_fields"]
 
@@ -34,6 +35,8 @@ class TrainConfig:
     """one of pebc, expert_bc, std_bc, cql, cql_stock, iql, il_cls, il_reg (see the algorithm registry)"""
     dataset: str = ""
     """offline dataset directory (recipes/build_dataset.py); not needed by il_cls / il_reg"""
+    testbed: str = choice_field(DEFAULT_TESTBED, lambda: tuple(TESTBEDS))
+    """the toy testbed version (v1, v2); a dataset of another version is refused"""
     preset: Literal["smoke", "toy", "paper"] = "toy"
     """smoke (seconds), toy (minutes on 2 CPU cores) or paper (the paper's hyperparameters)"""
     init: str = ""
@@ -87,7 +90,9 @@ class TrainConfig:
     normalize_rl: bool = False
     """divide the actor's RL term by the batch's mean |V_pi| (TD3+BC's normalisation; beyond the paper)"""
     cql_weight: float = bounded(1.0, ge=0)
-    """weight of the CQL regulariser"""
+    """weight of the CQL regulariser (cql, cql_stock)"""
+    critic_cql_weight: float = bounded(0.0, ge=0)
+    """pebc, std_bc: weight of a CQL penalty on the critic (a conservative critic; beyond the paper; 0: none)"""
     iql_temperature: float = bounded(3.0, gt=0)
     """IQL inverse temperature"""
     iql_expectile: float = bounded(0.7, gt=0, lt=1)

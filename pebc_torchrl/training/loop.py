@@ -45,6 +45,7 @@ from torchrl.record.loggers import get_logger
 
 from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
 from pebc_torchrl.envs import build_suite, default_vocabulary
+from pebc_torchrl.envs.testbed import check_same_testbed
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.objectives import ActorWeightRamp
 from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
@@ -117,14 +118,18 @@ def _data_source(cfg: TrainConfig, rank: int):
     generator = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     if not get_algorithm(cfg.algo).needs_dataset:
         vocabulary = OfflineDataset.load(cfg.dataset).vocabulary if cfg.dataset else \
-            default_vocabulary(cfg.num_actions or 256)
-        states = expert_states(build_suite("train"), horizon=vocabulary.horizon)
+            default_vocabulary(cfg.num_actions or 256, testbed=cfg.testbed)
+        states = expert_states(build_suite("train", testbed=cfg.testbed), horizon=vocabulary.horizon)
         states["target"] = vocabulary.nearest(states["expert_traj"])
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
                                         generator=generator)
         buffer.extend(states)
         return vocabulary, buffer, None, generator
     dataset = OfflineDataset.load(cfg.dataset)
+    try:
+        check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
+    except ValueError as err:
+        raise DatasetError(str(err)) from None
     vocabulary = dataset.vocabulary
     if cfg.num_actions and cfg.num_actions != len(vocabulary):
         raise DatasetError(f"{cfg.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
@@ -163,7 +168,8 @@ def _diagnostics(loss, policy, heldout: TensorDict | None) -> dict[str, float]:
 def closed_loop_metrics(cfg: TrainConfig, policy, vocabulary: ActionVocabulary) -> dict[str, float]:
     """The closed-loop evaluation hook: ``eval/<suite>/<metric>`` and ``eval/SRC``, ``eval/JSR``."""
     scenes = cfg.eval_scenes or None
-    suites = [build_suite("general", num_scenes=scenes), build_suite("safety", num_scenes=scenes, runs=cfg.eval_runs)]
+    suites = [build_suite("general", num_scenes=scenes, testbed=cfg.testbed),
+              build_suite("safety", num_scenes=scenes, runs=cfg.eval_runs, testbed=cfg.testbed)]
     result = evaluate(policy, vocabulary=vocabulary, suites=suites)
     return {f"eval/{suite}/{k}" if suite != "summary" else f"eval/{k}": v
             for suite, values in result.metrics.items() for k, v in values.items()}

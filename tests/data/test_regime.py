@@ -70,12 +70,18 @@ def test_regime_fields_by_hand():
     assert regime["b"]["event_rate"] == 0.0 and regime["b"]["imitation_share"] == 1.0
 
 
-def test_the_summary_of_a_labelled_dataset(tiny_transitions, tiny_suite, tiny_vocab, tmp_path):
-    from pebc_torchrl.data import OfflineDataset
+def test_the_summary_of_a_labelled_dataset(log_planner, tmp_path):
+    from pebc_torchrl import ActionVocabulary
+    from pebc_torchrl.data import OfflineDataset, collect
+    from pebc_torchrl.envs import build_suite, expert_futures
 
-    ds = OfflineDataset.write(tmp_path / "ds", tiny_transitions, expert_logs=(tiny_suite.keyframe_poses,
-                              tiny_suite.num_frames), vocabulary=tiny_vocab,
-                              metadata={"behaviors": ["vad:0.2", "random"]}).label()
+    # 16 scenes: on 4 a straight-ahead stand-in planner can be as far from the log as random actions
+    suite = build_suite("train", num_scenes=16)
+    vocab = ActionVocabulary.fit(expert_futures(suite), 24, seed=0)
+    transitions = collect("vad:0.2=1,random=1", sweeps=2, suite=suite, vocabulary=vocab, bases={"vad": log_planner},
+                          seed=0, progress=False)
+    ds = OfflineDataset.write(tmp_path / "ds", transitions, expert_logs=(suite.keyframe_poses, suite.num_frames),
+                              vocabulary=vocab, metadata={"behaviors": ["vad:0.2", "random"]}).label()
     summary = ds.summary()
     for values in summary.values():
         assert 0.0 <= values["imitation_share"] <= 1.0 and values["d_p50"] <= values["d_p90"] <= values["d_p99"]

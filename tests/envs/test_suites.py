@@ -1,16 +1,39 @@
 """Scenes and suites: determinism, layout, and properties of the expert logs."""
+import pytest
 import torch
 
 from pebc_torchrl.envs import CATEGORIES, build_suite
 from pebc_torchrl.envs.suites import PRIMING_TICKS, _build, expert_overlaps
+from pebc_torchrl.envs.testbed import get_testbed
 from pebc_torchrl.envs.traffic import AgentSlots
 
 
-def test_deterministic_and_seeded():
-    a, b = _build("general", 6, 1, 0), _build("general", 6, 1, 0)
+@pytest.mark.parametrize("testbed", ["v1", "v2"])
+def test_deterministic_and_seeded(testbed):
+    testbed = get_testbed(testbed)
+    a, b = _build("general", 6, 1, 0, testbed), _build("general", 6, 1, 0, testbed)
     assert torch.equal(a.expert_pose, b.expert_pose) and torch.equal(a.agent_pose, b.agent_pose)
-    c = _build("general", 6, 1, 1)
+    c = _build("general", 6, 1, 1, testbed)
     assert not torch.equal(a.route_curvature, c.route_curvature)
+
+
+def test_followers_drive_behind_the_expert_in_train_and_general_only():
+    v1, v2 = build_suite("general", testbed="v1"), build_suite("general", testbed="v2")
+    assert v1.agent_pose.shape[1] == AgentSlots.NUM and v2.agent_pose.shape[1] == AgentSlots.NUM + 1
+    # the routes and the logged traffic v1 has are drawn from the same streams
+    assert torch.equal(v1.route_xy, v2.route_xy)
+    has_follower = v2.agent_present[:, AgentSlots.FOLLOWER].any(-1)
+    share = get_testbed("v2").follower_share
+    assert abs(float(has_follower.float().mean()) - share) < 0.12
+    # the follower stays behind the expert in its lane: its arc length never passes the expert's
+    follower = v2.agent_present[:, AgentSlots.FOLLOWER]
+    heading = v2.expert_pose[..., 2]
+    rel = v2.agent_pose[:, AgentSlots.FOLLOWER, :, :2] - v2.expert_pose[..., :2]
+    along = rel[..., 0] * heading.cos() + rel[..., 1] * heading.sin()
+    assert bool((along[follower] < -2.0).all())
+    assert not expert_overlaps(v2.__dict__).any()  # log replay is never hit from behind
+    safety = build_suite("safety", num_scenes=4, runs=2, testbed="v2")
+    assert not safety.agent_present[:, AgentSlots.FOLLOWER].any()
 
 
 def test_train_and_general_are_disjoint():

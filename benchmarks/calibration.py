@@ -1,0 +1,238 @@
+"""Calibration of the toy testbed on the paper's method-independent statistics, and the sweep that chose v2.
+
+    python benchmarks/calibration.py                      # v1 and v2 side by side (3 IL seeds, 3 suite draws)
+    python benchmarks/calibration.py --sweep              # and the knob sweep that chose v2's values
+    python benchmarks/calibration.py --quick              # small sizes (a smoke run, seconds)
+
+Statistics (none touches an offline RL method; this script never trains one):
+
+- frames (decisions, 0.5 s each) per rollout of the VAD(sigma 0.2) and Random behaviour policies, and the
+  share of VAD(sigma 0.2) rollouts that end in an event, over one sweep of the train scenes each (a
+  rollout every 3 s, as the data protocol); paper (appendix, Data Collection Details): ~11.3 and ~7.6;
+- the IL baselines' closed-loop CR_gen / RC_gen / CR_safe (the study's IL regression "VAD" and IL
+  classification "VADv2" rows, trained by the training library as the study trains them), on 3 draws
+  of the general and safety suites; paper (Table 1): 67.2 / 55.8 / 83.1 and 73.0 / 34.1 / 65.9 (%);
+- the IL regression planner's open-loop L2 at 1 / 2 / 3 s on the general suite's expert states (the
+  displacement at that time); VAD's nuScenes figures: 0.41 / 0.70 / 1.05 m.
+
+Each cell: the mean over IL seeds x suite draws with a 95% stratified bootstrap interval (rollout statistics:
+over the rollouts). The score of a testbed is its largest relative error over the scored statistics; the
+target is every one within 20%.
+
+The sweep varies only properties of the world (follower share, follower headway, the expert's speed
+variation); each point is scored on the statistics above alone and the rule picks the point with the
+smallest largest relative error (ties: the fewer statistics outside 20%, then the first in grid order).
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import itertools
+import math
+import tempfile
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import torch
+from bench_utils import command, machine, write_json
+
+from pebc_torchrl.cli import bounded, parse
+from pebc_torchrl.data import expert_states
+from pebc_torchrl.data.build import DatasetConfig, il_bases
+from pebc_torchrl.data.collect import collect
+from pebc_torchrl.envs import build_suite, default_vocabulary
+from pebc_torchrl.envs.testbed import TESTBEDS, Testbed, get_testbed
+from pebc_torchrl.evaluation import evaluate, summarize
+from pebc_torchrl.progress import progress_bar
+from pebc_torchrl.training import load_policy, resolve_config, train
+
+PAPER = {  # the paper's (and VAD's) figures; percentages as shares
+    "frames_vad02": 11.3, "frames_random": 7.6,
+    "il_vad_CR_gen": 0.672, "il_vad_RC_gen": 0.558, "il_vad_CR_safe": 0.831,
+    "il_vadv2_CR_gen": 0.730, "il_vadv2_RC_gen": 0.341, "il_vadv2_CR_safe": 0.659,
+    "l2_1s": 0.41, "l2_2s": 0.70, "l2_3s": 1.05,
+}
+TOLERANCE = 0.2
+SIZES = {
+    "full": dict(scenes=512, il_steps=3000, general=128, safety=20, runs=10, draws=3, seeds=3),
+    "quick": dict(scenes=16, il_steps=50, general=8, safety=4, runs=1, draws=1, seeds=1),
+}
+# the sweep: properties of the world only (followers, the expert's speed variation)
+SWEEP = {
+    "follower_share": (0.5, 0.8, 1.0),
+    "follower_headway": ((0.8, 1.6), (1.2, 2.4)),
+    "expert_speed_variation": (0.0, 0.15, 0.25),
+}
+
+
+def _quiet():
+    return contextlib.redirect_stdout(io.StringIO())
+
+
+@contextlib.contextmanager
+def registered(testbed: Testbed):
+    """``testbed`` known by its name for the duration (the library builds suites by version name); a
+    registered version is used as it is."""
+    known = testbed.name in TESTBEDS
+    if known and TESTBEDS[testbed.name] != testbed:
+        raise ValueError(f"a different testbed is already registered as {testbed.name!r}")
+    TESTBEDS[testbed.name] = testbed
+    try:
+        yield testbed.name
+    finally:
+        if not known:
+            del TESTBEDS[testbed.name]
+
+
+def rollout_statistics(testbed: str, size: dict, work: Path) -> dict:
+    """Frames per rollout of VAD(0.2) and Random over one sweep each, and the share ending in an event."""
+    suite = build_suite("train", num_scenes=size["scenes"], testbed=testbed)
+    vocabulary = default_vocabulary(256, testbed=testbed)
+    cfg = DatasetConfig(scenes=size["scenes"], il_steps=size["il_steps"], cache=str(work / "il"), testbed=testbed)
+    bases = il_bases({"vad"}, cfg, vocabulary, suite, verbose=False)
+    out = {}
+    for spec, key in (("vad:0.2", "vad02"), ("random", "random")):
+        data = collect(f"{spec}=1", sweeps=1, suite=suite, vocabulary=vocabulary, bases=bases, seed=0, progress=False)
+        _, frames = torch.unique(data["rollout_id"], return_counts=True)
+        out[f"frames_{key}"] = summarize(frames.double().numpy(), reps=500)
+        out[f"event_share_{key}"] = float(data["next", "terminated"].sum()) / len(frames)
+    return out
+
+
+def il_statistics(testbed: str, size: dict, work: Path) -> dict:
+    """The IL rows (regression, classification) in closed loop, seeds x draws, and the planner's open-loop L2."""
+    values: dict[str, list[list[float]]] = {}
+    draws = [(build_suite("general", num_scenes=size["general"], seed=d, testbed=testbed),
+              build_suite("safety", num_scenes=size["safety"], runs=size["runs"], seed=d, testbed=testbed))
+             for d in range(size["draws"])]
+    states = expert_states(draws[0][0])
+    for seed in range(size["seeds"]):
+        for algo, name in (("il_reg", "il_vad"), ("il_cls", "il_vadv2")):
+            cfg = resolve_config("toy", algo=algo, steps=size["il_steps"], seed=seed, eval_every=0, final_eval=False,
+                                 checkpoint_every=size["il_steps"], out=str(work / "runs"),
+                                 run_name=f"{algo}_{seed}", testbed=testbed)
+            with _quiet():
+                train(cfg)
+            policy, vocabulary, _ = load_policy(Path(cfg.out) / cfg.run_name / "checkpoint.pt")
+            per_draw = [evaluate(policy, vocabulary=vocabulary, suites=suites).metrics for suites in draws]
+            for stat, suite, key in (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"),
+                                     ("CR_safe", "safety", "CR"), ("CR_agents_gen", "general", "CR_agents"),
+                                     ("off_road_gen", "general", "off_road_rate")):
+                values.setdefault(f"{name}_{stat}", []).append([m[suite][key] for m in per_draw])
+            if algo == "il_reg":
+                with torch.no_grad():
+                    plan = policy.planner(states.select("observation").clone())["waypoints"]
+                error = (plan - states["expert_traj"]).norm(dim=-1)  # [M, 6], 0.5 s apart
+                for horizon, index in (("l2_1s", 1), ("l2_2s", 3), ("l2_3s", 5)):
+                    values.setdefault(horizon, []).append([float(error[:, index].mean())])
+    return {key: summarize(v) for key, v in values.items()}
+
+
+def measure(testbed: Testbed, size: dict) -> dict:
+    with tempfile.TemporaryDirectory() as work, registered(testbed) as name:
+        stats = rollout_statistics(name, size, Path(work))
+        stats.update(il_statistics(name, size, Path(work)))
+    return stats
+
+
+def score(stats: dict) -> dict:
+    errors = {key: abs(_mean(stats[key]) - paper) / paper for key, paper in PAPER.items()}
+    return {"relative_error": errors, "max_relative_error": max(errors.values()),
+            "outside_tolerance": sorted(k for k, e in errors.items() if e > TOLERANCE)}
+
+
+def _mean(value) -> float:
+    return value["mean"] if isinstance(value, dict) else float(value)
+
+
+def table(columns: dict[str, dict]) -> str:
+    names = list(columns)
+    lines = ["| statistic | paper | " + " | ".join(names) + " |", "|---|---:|" + "---:|" * len(names)]
+    keys = list(PAPER) + ["event_share_vad02", "event_share_random", "il_vad_CR_agents_gen", "il_vad_off_road_gen",
+                          "il_vadv2_CR_agents_gen", "il_vadv2_off_road_gen"]
+    for key in keys:
+        cells = []
+        for name in names:
+            value = columns[name]["stats"][key]
+            cells.append(f"{value['mean']:.3f} [{value['ci_low']:.3f}, {value['ci_high']:.3f}]"
+                         if isinstance(value, dict) else f"{value:.3f}")
+        paper = f"{PAPER[key]:g}" if key in PAPER else "-"
+        lines.append(f"| {key} | {paper} | " + " | ".join(cells) + " |")
+    lines.append("| max relative error | | " + " | ".join(f"{columns[n]['score']['max_relative_error']:.2f}"
+                                                     for n in names) + " |")
+    lines.append("| outside 20% | | " + " | ".join(", ".join(columns[n]["score"]["outside_tolerance"]) or "none"
+                                              for n in names) + " |")
+    return "\n".join(lines)
+
+
+def sweep_points() -> list[Testbed]:
+    base = get_testbed("v2")
+    keys = list(SWEEP)
+    return [replace(base, name="sweep" + "".join(f"_{k}={v}" for k, v in zip(keys, values)).replace(" ", ""),
+                    **dict(zip(keys, values)))
+            for values in itertools.product(*(SWEEP[k] for k in keys))]
+
+
+@dataclass
+class CalibrationConfig:
+    quick: bool = False
+    """the small sizes (a smoke run)"""
+    sweep: bool = False
+    """also run the knob sweep that chose v2 (the grid in this script)"""
+    testbeds: list[str] | None = None
+    """versions measured (default: every registered one)"""
+    out: str = "benchmarks/results/calibration"
+    """prefix of the .json and .md files"""
+    seeds: int = bounded(0, ge=0)
+    """IL seeds (0: the size's default, 3 at full size)"""
+
+
+def main(argv=None) -> dict:
+    cfg = parse(CalibrationConfig, argv, description=__doc__)
+    size = dict(SIZES["quick" if cfg.quick else "full"])
+    if cfg.seeds:
+        size["seeds"] = cfg.seeds
+    start = time.perf_counter()
+    columns = {}
+    for name in cfg.testbeds or list(TESTBEDS):
+        stats = measure(get_testbed(name), size)
+        columns[name] = {"knobs": get_testbed(name).knobs(), "stats": stats, "score": score(stats)}
+    sweep = []
+    if cfg.sweep:
+        for point in progress_bar(iterable=sweep_points(), desc="sweep"):
+            stats = measure(point, size)
+            sweep.append({"knobs": point.knobs(), "stats": stats, "score": score(stats)})
+    wall = time.perf_counter() - start
+    header = [f"command: `{command()}`", f"machine: {machine()}", f"sizes: {size}", f"wall time: {wall:.0f} s"]
+    text = "\n".join(header) + "\n\n" + table(columns)
+    if sweep:
+        ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"],
+                                                          len(sweep[i]["score"]["outside_tolerance"]), i))
+        lines = ["", "### Sweep (ranked by the rule: smallest largest relative error)", "",
+                 "| rank | " + " | ".join(SWEEP) + " | max rel. error | outside 20% |",
+                 "|---:|" + "---|" * len(SWEEP) + "---:|---|"]
+        for rank, i in enumerate(ranked, 1):
+            knobs, s = sweep[i]["knobs"], sweep[i]["score"]
+            lines.append(f"| {rank} | " + " | ".join(str(knobs[k]) for k in SWEEP) +
+                         f" | {s['max_relative_error']:.2f} | {', '.join(s['outside_tolerance']) or 'none'} |")
+        text += "\n" + "\n".join(lines)
+    print(text)
+    payload = {"command": command(), "machine": machine(), "sizes": size, "wall_s": wall, "paper": PAPER,
+               "tolerance": TOLERANCE, "testbeds": columns, "sweep_grid": {k: list(v) for k, v in SWEEP.items()},
+               "sweep": sweep}
+    write_json(f"{cfg.out}.json", _finite(payload))
+    Path(f"{cfg.out}.md").write_text(text + "\n")
+    return payload
+
+
+def _finite(value):
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return None if isinstance(value, float) and math.isnan(value) else value
+
+
+if __name__ == "__main__":
+    main()

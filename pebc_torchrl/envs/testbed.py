@@ -1,0 +1,91 @@
+"""Versions of the toy testbed: the world's knobs, each set under a name that datasets, checkpoints and caches record.
+
+A testbed is judged by statistics that no offline RL method touches (behaviour rollouts, IL baselines);
+``benchmarks/calibration.py`` measures them and the sweep that chose ``v2``'s knobs.
+
+- ``v1``: the testbed of versions <= 0.2 (a lead car, oncoming and parked cars, nothing behind the ego;
+  CR counts collisions with agents only). Kept bit for bit, so every number computed on it reproduces.
+- ``v2`` (the default): calibrated on the paper's method-independent statistics. Logged traffic follows
+  the expert in the ego lane in a share of the ``train`` and ``general`` scenes (non-reactive: it drives
+  IDM behind the expert log, so an ego that stops where the log drove is hit from behind, as in
+  NeuroNCAP's replay of nuScenes logs); the expert's desired speed drifts as a human's does (an
+  Ornstein-Uhlenbeck factor the observation does not show); CR counts collisions with the road boundary
+  (leaving the drivable area) as the paper's extended NeuroNCAP does. The safety suite has no follower
+  (NeuroNCAP's scenario files replace the logged actors with the ones they name).
+
+Examples:
+    >>> get_testbed("v1").follower_share, get_testbed("v2").boundary_collisions
+    (0.0, True)
+    >>> get_testbed("v3")
+    Traceback (most recent call last):
+    ...
+    ValueError: unknown testbed 'v3'; choose one of v1, v2
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+__all__ = ["DEFAULT_TESTBED", "TESTBEDS", "Testbed", "check_same_testbed", "get_testbed"]
+
+
+@dataclass(frozen=True)
+class Testbed:
+    """The knobs of one testbed version (all properties of the world, none of a learning method).
+
+    Attributes:
+        name: the version's name, recorded in datasets, checkpoints and study caches.
+        follower_share: share of ``train``/``general`` scenes with a logged vehicle behind the expert.
+        follower_headway: (low, high) IDM time headway of the follower, seconds, drawn per scene.
+        expert_speed_variation: std of the OU factor on the expert's desired speed (relative; 0: none).
+        expert_speed_timescale: correlation time of that factor, seconds.
+        boundary_collisions: CR counts leaving the drivable area (the paper's CR); else agents only.
+    """
+
+    name: str
+    follower_share: float = 0.0
+    follower_headway: tuple[float, float] = (1.0, 2.0)
+    expert_speed_variation: float = 0.0
+    expert_speed_timescale: float = 3.0
+    boundary_collisions: bool = False
+
+    @property
+    def num_agents(self) -> int:
+        """Agent slots of a scene: 9, and a follower slot when the testbed has followers."""
+        return 10 if self.follower_share > 0 else 9
+
+    def knobs(self) -> dict:
+        return asdict(self)
+
+
+TESTBEDS: dict[str, Testbed] = {
+    "v1": Testbed("v1"),
+    # chosen by `python benchmarks/calibration.py` (its sweep and rule are in its docstring and JSON)
+    "v2": Testbed("v2", follower_share=0.8, follower_headway=(0.8, 1.6), expert_speed_variation=0.25,
+                  boundary_collisions=True),
+}
+DEFAULT_TESTBED = "v2"
+
+
+def get_testbed(testbed: str | Testbed) -> Testbed:
+    """The :class:`Testbed` named ``testbed`` (a :class:`Testbed` is returned as it is)."""
+    if isinstance(testbed, Testbed):
+        return testbed
+    try:
+        return TESTBEDS[testbed]
+    except KeyError:
+        raise ValueError(f"unknown testbed {testbed!r}; choose one of {', '.join(TESTBEDS)}") from None
+
+
+def check_same_testbed(found: str, expected: str, what: str) -> None:
+    """Raises ``ValueError`` naming both versions when ``found`` differs from ``expected``.
+
+    Examples:
+        >>> check_same_testbed("v1", "v1", "dataset data/ds")
+        >>> check_same_testbed("v1", "v2", "dataset data/ds")
+        Traceback (most recent call last):
+        ...
+        ValueError: dataset data/ds is from testbed v1, but testbed v2 was asked for (--testbed v1 to use it)
+    """
+    if found != expected:
+        raise ValueError(f"{what} is from testbed {found}, but testbed {expected} was asked for "
+                         f"(--testbed {found} to use it)")
