@@ -19,18 +19,22 @@ Each cell: the mean over IL seeds x suite draws with a 95% stratified bootstrap 
 over the rollouts). The score of a testbed is its largest relative error over the scored statistics; the
 target is every one within 20%.
 
-The sweep varies only properties of the world (follower share, follower headway, the expert's speed
-variation); each point is scored on the statistics above alone and the rule picks the point with the
-smallest largest relative error (ties: the fewer statistics outside 20%, then the first in grid order).
+The sweep varies only properties of the world (``SWEEP``: follower share and headway, the expert's speed
+variation and lateral wander, the share of lead vehicles standing in the lane); each point is measured at
+the ``sweep`` size (1 IL seed, 1 suite draw, 3 runs per safety template) and scored on the statistics above
+alone; the rule picks the point with the smallest largest relative error (ties: the fewer statistics
+outside 20%, then the first in grid order). ``--workers 2`` measures two points at a time.
 """
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import io
 import itertools
 import math
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -57,12 +61,15 @@ TOLERANCE = 0.2
 SIZES = {
     "full": dict(scenes=512, il_steps=3000, general=128, safety=20, runs=10, draws=3, seeds=3),
     "quick": dict(scenes=16, il_steps=50, general=8, safety=4, runs=1, draws=1, seeds=1),
+    "sweep": dict(scenes=512, il_steps=3000, general=128, safety=20, runs=3, draws=1, seeds=1),
 }
 # the sweep: properties of the world only (followers, the expert's speed variation)
 SWEEP = {
-    "follower_share": (0.5, 0.8, 1.0),
-    "follower_headway": ((0.8, 1.6), (1.2, 2.4)),
-    "expert_speed_variation": (0.0, 0.15, 0.25),
+    "follower_share": (0.6, 1.0),
+    "follower_headway": ((0.8, 1.6), (0.5, 1.0)),
+    "expert_speed_variation": (0.1, 0.25),
+    "expert_lateral_wander": (0.0, 0.3),
+    "stopped_lead_share": (0.0, 0.3),
 }
 
 
@@ -186,6 +193,8 @@ class CalibrationConfig:
     """prefix of the .json and .md files"""
     seeds: int = bounded(0, ge=0)
     """IL seeds (0: the size's default, 3 at full size)"""
+    workers: int = bounded(1, ge=1)
+    """sweep points measured in parallel (processes of one torch thread each)"""
 
 
 def main(argv=None) -> dict:
@@ -200,8 +209,16 @@ def main(argv=None) -> dict:
         columns[name] = {"knobs": get_testbed(name).knobs(), "stats": stats, "score": score(stats)}
     sweep = []
     if cfg.sweep:
-        for point in progress_bar(iterable=sweep_points(), desc="sweep"):
-            stats = measure(point, size)
+        points = sweep_points()
+        sweep_size = SIZES["quick" if cfg.quick else "sweep"]
+        with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=torch.set_num_threads, initargs=(1,)) as pool:
+            futures = [pool.submit(measure, point, sweep_size) for point in points]
+            with progress_bar(total=len(futures), desc="sweep") as bar:
+                for future in as_completed(futures):
+                    bar.update()
+        for point, future in zip(points, futures):
+            stats = future.result()
             sweep.append({"knobs": point.knobs(), "stats": stats, "score": score(stats)})
     wall = time.perf_counter() - start
     header = [f"command: `{command()}`", f"machine: {machine()}", f"sizes: {size}", f"wall time: {wall:.0f} s"]

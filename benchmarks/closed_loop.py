@@ -19,12 +19,19 @@ Parts (``--parts``):
 - ``options``: what goes beyond the paper, with the same budget of three values chosen on the general
   suite: PEBC* with the TD3+BC-normalised RL term (alpha in {0.1, 0.4, 1}) and on labels with D
   clipped at d_max in {10, 30, 100} m^2; and the before / after of the pseudo-expert fix (its 0.1
-  labels, which may point behind the ego, against the default).
+  labels, which may point behind the ego, against the default); a conservative critic for PEBC* (the CQL
+  penalty on PEBCLoss's critic term, ``critic_cql_weight`` in {0.1, 1, 5}).
+- ``network``: the RL rows (PEBC*, standard BC*, DiscreteCQL fixed*, DiscreteIQL*) with the plain per-action
+  output head (``--network mlp``; PEBC and standard BC from an IL classifier of the same network) beside the
+  toy preset's trajectory-embedding head (the main table's rows), CQL and IQL at the tuned values.
 - ``paper_mixtures``: the appendix's 22 behaviour mixtures M1-M22 exactly as it lists them (VAD / VADv2
   at sigma 0.1, 0.2, 0.4 and Random, its mixing ratios over 12 sweeps; alpha 0.2, w_imitation 0.1,
   C_event -10), PEBC on each from the IL classifier, on the ablation seeds; M20 ("IL") is the IL
   classification baseline itself. The JSON adds ``paper_mixtures_analysis`` (``paper_compare.py``): rank
   correlations with the paper's per-mixture numbers, the RC_gen / safety trade-off and the group trend.
+
+``--testbed`` (default: the calibrated v2) names the testbed version the datasets are collected on and
+the runs are evaluated on; it is part of every cache key, so one ``--cache`` holds both versions.
 
 Every run is evaluated on ``draws`` (3) draws of the two suites, built with suite seeds 0, 1, 2 (the same
 sizes), so the intervals hold the sampling of the scenes as well as the training seeds. The JSON also
@@ -62,11 +69,13 @@ from bench_utils import command, machine, write_json
 
 from paper_compare import mixture_analysis
 from paper_reference import IL_MIXTURE, PAPER_MIXTURE_ALPHA, PAPER_MIXTURES
-from pebc_torchrl.cli import bounded, fail, parse
+from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.data.collect import parse_mixture
+from pebc_torchrl.data.regime import regime_by_behaviour
 from pebc_torchrl.envs import build_suite
+from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 from pebc_torchrl.evaluation import evaluate, summarize
 from pebc_torchrl.training import (TrainConfig, get_algorithm, load_policy, progress_bar, resolve_config, run_fields,
                                    train)
@@ -92,10 +101,12 @@ PAPER_REWARD = (0.1, -10.0)  # what build_dataset labels with
 TABLE4_MIXTURES = ("M4", "M5", "M6", "M3", "M2", "M10")  # Table 4's rows, in its order
 CQL_WEIGHTS = (0.1, 1.0, 5.0)
 IQL_GRID = tuple((t, e) for t in (1.0, 3.0, 10.0) for e in (0.7, 0.9))  # (temperature, expectile)
-PARTS = ("main", "ablations", "tuning", "options", "paper_mixtures")
+PARTS = ("main", "ablations", "tuning", "options", "network", "paper_mixtures")
 # options beyond the paper, each with the baselines' tuning budget (three values, chosen on the general suite)
 NORMALIZED_ALPHAS = (0.1, 0.4, 1.0)  # PEBC with the TD3+BC-normalised RL term
 D_MAX = (10.0, 30.0, 100.0)  # m^2: PEBC on labels with D clipped (about D's p80, p90 and p99 on the * data)
+CRITIC_CQL_WEIGHTS = (0.1, 1.0, 5.0)  # PEBC with a conservative critic
+NETWORK_ROWS = ("offline RL + standard BC*", "PEBC*", "DiscreteCQL fixed*", "DiscreteIQL*")
 COLUMNS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon", "general", "jerk_lon"),
            ("jerk_lat", "general", "jerk_lat"), ("CR_safe", "safety", "CR"),
            ("CR_stationary", "safety", "CR_stationary"), ("CR_frontal", "safety", "CR_frontal"),
@@ -117,14 +128,16 @@ def _hash(payload: dict) -> str:
 # ---------------------------------------------------------------------------------------------- data
 def dataset(mixture: str, size: dict, cache: Path, only_cached: bool = False, verbose: bool = True) -> Path:
     """The dataset of a behaviour mixture at this size, collected once (data seed 0)."""
-    spec = {"mixture": mixture, "scenes": size["scenes"], "sweeps": size["sweeps"], "il_steps": size["il_steps"]}
+    spec = {"mixture": mixture, "scenes": size["scenes"], "sweeps": size["sweeps"], "il_steps": size["il_steps"],
+            "testbed": size["testbed"]}
     path = cache / "data" / _hash(spec)
     if not (path / "metadata.json").exists():
         if only_cached:
             raise FileNotFoundError(f"{path}: the {mixture} dataset of this study size is not in the cache; "
                                     "run benchmarks/closed_loop.py first.")
         build_dataset(DatasetConfig(mixture=spec["mixture"], sweeps=spec["sweeps"], scenes=spec["scenes"],
-                                    il_steps=spec["il_steps"], out=str(path), cache=str(cache / "il")),
+                                    il_steps=spec["il_steps"], out=str(path), cache=str(cache / "il"),
+                                    testbed=spec["testbed"]),
                       verbose=verbose)
     return path
 
@@ -182,7 +195,7 @@ def _config(spec: dict, size: dict) -> dict:
     steps = size["steps"] if get_algorithm(spec["algo"]).needs_dataset else size["il_steps"]
     return run_fields(resolve_config("toy", algo=spec["algo"], dataset=spec["data"], seed=spec["seed"], steps=steps,
                                      eval_every=0, final_eval=False, checkpoint_every=steps, init=spec["init"],
-                                     **spec["overrides"]))
+                                     testbed=size["testbed"], **spec["overrides"]))
 
 
 def _result_file(spec: dict, size: dict, cache: Path) -> Path:
@@ -192,8 +205,8 @@ def _result_file(spec: dict, size: dict, cache: Path) -> Path:
 
 def suite_draws(size: dict) -> list[tuple]:
     """The evaluation suites, one (general, safety) pair per draw; draw d is built with suite seed d."""
-    return [(build_suite("general", seed=d), build_suite("safety", runs=size["runs"], seed=d))
-            for d in range(size["draws"])]
+    return [(build_suite("general", seed=d, testbed=size["testbed"]),
+             build_suite("safety", runs=size["runs"], seed=d, testbed=size["testbed"])) for d in range(size["draws"])]
 
 
 def run(spec: dict, size: dict, cache: Path) -> dict:
@@ -371,6 +384,9 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
             planned += [("option_d_max", f"d_max={d:g}",
                          job("pebc", relabelled(data["*"], *PAPER_REWARD, cache, d_max=d), s, init[s]))
                         for d in D_MAX]
+            planned += [("option_critic_cql", f"critic_cql_weight={w:g}", job("pebc", data["*"], s, init[s],
+                                                                              critic_cql_weight=w))
+                        for w in CRITIC_CQL_WEIGHTS]
             planned += [("fix_forward_only", label, job("pebc", path, s, init[s])) for label, path in (
                 ("pseudo-expert of 0.1 (may point backwards)",
                  relabelled(data["*"], *PAPER_REWARD, cache, forward_only=False)),
@@ -394,7 +410,8 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
             table["paper_mixtures"] = dict(sorted(table["paper_mixtures"].items(), key=lambda kv: order[kv[0]]))
 
     chosen = {}
-    for section, values in (("option_normalize_rl", NORMALIZED_ALPHAS), ("option_d_max", D_MAX)):
+    for section, values in (("option_normalize_rl", NORMALIZED_ALPHAS), ("option_d_max", D_MAX),
+                            ("option_critic_cql", CRITIC_CQL_WEIGHTS)):
         if section in sections:
             scores = {label: mean_general_score(runs) for label, runs in sections[section].items()}
             best = max(scores, key=scores.get)
@@ -415,6 +432,28 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
         seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
         for (name, _), result in zip(planned, results):
             record("main", name, result)
+    if "network" in parts:  # the RL rows with the plain per-action head (--network mlp)
+        tuned_kw = {"DiscreteCQL fixed*": {"cql_weight": chosen["tuning_cql"]["value"]} if "tuning_cql" in chosen else {},
+                    "DiscreteIQL*": dict(zip(("iql_temperature", "iql_expectile"), chosen["tuning_iql"]["value"]))
+                    if "tuning_iql" in chosen else {}}
+        il_mlp = dict(zip(ablation_seeds, run_all([job("il_cls", data["*"], s, network="mlp") for s in ablation_seeds],
+                                                  size, cache, executor, "IL classifiers (mlp)", only_cached)))
+        planned = [(name, job(algo, data["*"], s, il_mlp[s]["checkpoint"] if from_il else "", network="mlp",
+                              **tuned_kw.get(name, {})))
+                   for name, algo, _, from_il in MAIN if name in NETWORK_ROWS for s in ablation_seeds]
+        results = run_all([spec for _, spec in planned], size, cache, executor, "network ablation", only_cached)
+        seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
+        for (name, _), result in zip(planned, results):
+            record("network", f"{name} (mlp head)", result)
+        for name in NETWORK_ROWS:  # the prototype-head rows of the main table, on the same seeds
+            if name in sections.get("main", {}):
+                for s in ablation_seeds:
+                    index = seeds.index(s) if s in seeds else None
+                    if index is not None:
+                        sections.setdefault("network", {}).setdefault(f"{name} (prototype head)", []).append(
+                            sections["main"][name][index])
+                        checkpoints.setdefault("network", {}).setdefault(f"{name} (prototype head)", []).append(
+                            checkpoints["main"][name][index])
     for table in (sections, checkpoints):  # the table's order, not the order the rows were planned in
         if "main" in table:
             table["main"] = {name: table["main"][name] for name, *_ in MAIN if name in table["main"]}
@@ -472,6 +511,9 @@ TITLES = {
     "option_normalize_rl": "Option beyond the paper: TD3+BC-normalised RL term, alpha chosen on the general suite",
     "option_d_max": "Option beyond the paper: imitation distance D clipped at d_max (m^2), chosen on the general suite",
     "fix_forward_only": "Fix: the pseudo-expert never points behind the ego (before / after, PEBC*)",
+    "option_critic_cql": "Option beyond the paper: a conservative critic for PEBC* (CQL penalty weight), chosen on the "
+                         "general suite",
+    "network": "Network ablation: the plain per-action head (--network mlp) beside the trajectory-embedding head",
 }
 
 
@@ -479,15 +521,19 @@ REGIME_COLUMNS = ("imitation_share", "ending_cheaper", "d_p50", "d_p90", "d_p99"
                   "pe_extrapolated", "event_rate")
 
 
+def paper_reward_regime(regime: dict) -> dict[str, dict[str, float]]:
+    """One row per behaviour over the datasets labelled with the paper's reward (relabelled copies left out)."""
+    return regime_by_behaviour({name: s for name, s in regime.items() if "__relabel_" not in name})
+
+
 def regime_table(regime: dict) -> list[str]:
-    """The reward regime of each dataset and behaviour (``OfflineDataset.summary``)."""
-    lines = ["| dataset | behaviour | " + " | ".join(REGIME_COLUMNS) + " |",
-             "|---|---|" + "---:|" * len(REGIME_COLUMNS)]
-    for name, behaviours in regime.items():
-        for behaviour, values in behaviours.items():
-            if "imitation_share" in values:
-                cells = " | ".join(f"{values[c]:.3g}" for c in REGIME_COLUMNS)
-                lines.append(f"| {name} | {behaviour} | {cells} |")
+    """The reward regime of each behaviour (``OfflineDataset.summary``, merged over the datasets)."""
+    lines = ["| behaviour | datasets | " + " | ".join(REGIME_COLUMNS) + " |",
+             "|---|---:|" + "---:|" * len(REGIME_COLUMNS)]
+    for behaviour, values in paper_reward_regime(regime).items():
+        if "imitation_share" in values:
+            cells = " | ".join(f"{values[c]:.3g}" for c in REGIME_COLUMNS)
+            lines.append(f"| {behaviour} | {values['datasets']} | {cells} |")
     return lines
 
 
@@ -517,7 +563,9 @@ class StudyConfig:
     """seeds of the ablations and the tuning sweep (default: the first three --seeds)"""
     quick: bool = False
     """the quick sizes (<= 15 min on 2 CPU cores) instead of the full study"""
-    parts: list[Literal["main", "ablations", "tuning", "options", "paper_mixtures"]] = field(
+    testbed: str = choice_field(DEFAULT_TESTBED, lambda: tuple(TESTBEDS))
+    """the testbed version (v1: the testbed of 0.2; v2: calibrated), part of every cache key"""
+    parts: list[Literal["main", "ablations", "tuning", "options", "network", "paper_mixtures"]] = field(
         default_factory=lambda: list(PARTS))
     """parts of the study to run"""
     workers: int = bounded(2, ge=1)
@@ -540,8 +588,10 @@ class StudyConfig:
 
 def main(argv=None) -> dict:
     args = parse(StudyConfig, argv, description=__doc__)
-    size = dict(SIZES["quick" if args.quick else "full"], **(json.loads(args.size) if args.size else {}))
-    args.out = args.out or ("benchmarks/results/closed_loop_quick" if args.quick else "benchmarks/results/closed_loop")
+    size = dict(SIZES["quick" if args.quick else "full"], testbed=args.testbed,
+                **(json.loads(args.size) if args.size else {}))
+    tag = "" if args.testbed == "v1" else f"_{args.testbed}"  # v1's committed results keep their names
+    args.out = args.out or f"benchmarks/results/closed_loop{'_quick' if args.quick else ''}{tag}"
     ablation_seeds = args.ablation_seeds or args.seeds[:3]
     unknown = set(args.rows or ()) - {name for name, *_ in MAIN}
     if unknown:
@@ -570,7 +620,7 @@ def main(argv=None) -> dict:
               f"train + evaluate time in their worker processes"]
     text = markdown(tables, outcome["chosen"], header, outcome["regime"])
     print(text)
-    payload = {"command": command(), "seeds": args.seeds, "ablation_seeds": ablation_seeds, "machine": machine(),
+    payload = {"command": command(), "testbed": args.testbed, "seeds": args.seeds, "ablation_seeds": ablation_seeds, "machine": machine(),
                "workers": args.workers, "commit": commit, "sizes": size, "wall_s": wall, "runs": outcome["runs"],
                "run_seconds": outcome["run_seconds"], "parts": args.parts,
                "data": DATA, "main_rows": {name: group for name, _, group, _ in MAIN}, "tables": tables,

@@ -34,7 +34,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["discounted_returns", "reward_regime"]
+__all__ = ["discounted_returns", "regime_by_behaviour", "reward_regime"]
 
 def discounted_returns(transitions: TensorDictBase, key, *, gamma: float) -> torch.Tensor:
     """Discounted return-to-go of ``key`` [N] or [N, 1] within each rollout (``rollout_id``, ordered by ``frame``)."""
@@ -95,3 +95,29 @@ def reward_regime(transitions: TensorDictBase, *, w_imitation: float, w_event: f
             "event_rate": float((events[mask] != 0).float().mean()),
         }
     return out
+
+
+def regime_by_behaviour(summaries: dict[str, dict[str, dict]]) -> dict[str, dict[str, float]]:
+    """One row per behaviour policy from the summaries of several datasets (``{dataset: summary}``, each
+    :meth:`~pebc_torchrl.data.OfflineDataset.summary`): every value the transition-weighted mean over the
+    datasets that hold that behaviour (a behaviour's rollouts in two mixtures differ only by their draws),
+    with ``datasets``, the count. Pass datasets labelled alike: the regime depends on the reward weights.
+
+    Examples:
+        >>> a = {"vad:0.2": {"transitions": 30, "event_rate": 0.01}, "random": {"transitions": 10, "event_rate": 0.1}}
+        >>> b = {"vad:0.2": {"transitions": 10, "event_rate": 0.03}}
+        >>> rows = regime_by_behaviour({"a": a, "b": b})
+        >>> round(rows["vad:0.2"]["event_rate"], 3), rows["vad:0.2"]["datasets"], rows["random"]["datasets"]
+        (0.015, 2, 1)
+    """
+    grouped: dict[str, list[dict]] = {}
+    for summary in summaries.values():
+        for behaviour, values in summary.items():
+            grouped.setdefault(behaviour, []).append(values)
+    rows = {}
+    for behaviour, entries in grouped.items():
+        weights = [float(e.get("transitions", 1)) for e in entries]
+        keys = [k for k in entries[0] if all(isinstance(e.get(k), (int, float)) for e in entries)]
+        rows[behaviour] = {k: sum(w * float(e[k]) for w, e in zip(weights, entries)) / sum(weights) for k in keys}
+        rows[behaviour]["datasets"] = len(entries)
+    return dict(sorted(rows.items()))

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from pebc_torchrl.envs.geometry import boxes_overlap
-from pebc_torchrl.envs.roads import ONCOMING_LANE_CENTER, SHOULDER_CENTER, frenet_to_world, make_route
+from pebc_torchrl.envs.roads import ONCOMING_LANE_CENTER, ROUTE_LENGTH_M, SHOULDER_CENTER, frenet_to_world, make_route
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, Testbed, get_testbed
 from pebc_torchrl.envs.traffic import (
     DT,
@@ -149,16 +149,28 @@ def _world_params(testbed: Testbed, rng: np.random.Generator, num_ticks: int) ->
     headway, gap_factor = rng.uniform(*testbed.follower_headway), rng.uniform(1.0, 1.5)
     size = (rng.uniform(4.2, 4.8), rng.uniform(1.8, 1.9))
     factor = np.ones(num_ticks)
+    # drawn whatever the knobs, so that changing one knob leaves the other draws of a scene as they were
+    speed_noise, lateral_noise = rng.standard_normal(num_ticks), rng.standard_normal(ROUTE_LENGTH_M + 1)
+    stopped = {"stopped_lead": bool(rng.random() < testbed.stopped_lead_share), "stopped_gap": rng.uniform(20, 60),
+               "stopped_d": rng.uniform(-0.6, 0.6), "stopped_yaw": float(rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 0.6)),
+               "stopped_until": rng.uniform(4, 12), "stopped_then": rng.uniform(6, 12)}
     if testbed.expert_speed_variation > 0:  # OU with stationary std sigma and correlation time tau
         decay = math.exp(-DT / testbed.expert_speed_timescale)
-        noise = rng.standard_normal(num_ticks)
+        noise = speed_noise
         x = np.empty(num_ticks)
         x[0] = testbed.expert_speed_variation * noise[0]
         for k in range(1, num_ticks):
             x[k] = decay * x[k - 1] + testbed.expert_speed_variation * math.sqrt(1 - decay**2) * noise[k]
         factor = np.clip(1.0 + x, 0.4, 1.6)
+    lateral = np.zeros(ROUTE_LENGTH_M + 1)  # [L]: offset from the lane centre per metre of the route
+    if testbed.expert_lateral_wander > 0:
+        decay = math.exp(-1.0 / testbed.expert_lateral_length)
+        lateral[0] = testbed.expert_lateral_wander * lateral_noise[0]
+        for k in range(1, len(lateral)):
+            lateral[k] = decay * lateral[k - 1] + testbed.expert_lateral_wander * math.sqrt(1 - decay**2) * \
+                lateral_noise[k]
     return {"follower": follower, "follower_headway": headway, "follower_gap_factor": gap_factor,
-            "follower_size": size, "desired_factor": factor}
+            "follower_size": size, "desired_factor": factor, "expert_lateral": lateral, **stopped}
 
 
 def _sample(name: str, seed: int, index: int, attempt: int, num_templates: int, runs: int,
@@ -168,7 +180,7 @@ def _sample(name: str, seed: int, index: int, attempt: int, num_templates: int, 
         rng = np.random.default_rng([code, seed, index, attempt])
         params = _regular_params(rng, 201)
         params.update(category="regular", template=index, run=0, route_rng=rng)
-        if testbed.num_agents > AgentSlots.NUM or testbed.expert_speed_variation > 0:
+        if testbed != Testbed(testbed.name):  # a testbed with knobs beyond v1's
             params.update(_world_params(testbed, np.random.default_rng([code, seed, index, attempt, 1009]), 201))
         return params
     template, run = divmod(index, runs)
@@ -255,6 +267,9 @@ def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
     lead_offset = REAR_TO_CENTER + EGO_LENGTH / 2 + lead_len / 2
     lead_speed = np.zeros((num_scenes, horizon))
     for i, p in enumerate(params_list):
+        if p.get("stopped_lead"):  # standing in the lane, then pulling away
+            p["lead_speed"] = np.where(t[:p["num_ticks"]] < p["stopped_until"], 0.0, p["stopped_then"])
+            p["lead_gap"] = p["stopped_gap"]
         if p["lead"]:
             profile = p["lead_speed"]
             lead_speed[i] = np.concatenate([profile, np.full(max(0, horizon - len(profile)), profile[-1])])[:horizon]
@@ -274,6 +289,9 @@ def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
     for i, (p, tr) in enumerate(zip(params_list, traffic)):
         used[i, AgentSlots.LEAD] = p["lead"]
         agent_s[i, AgentSlots.LEAD] = sim["lead_s"][i]
+        if p.get("stopped_lead"):
+            agent_d[i, AgentSlots.LEAD] = p["stopped_d"]
+            heading_offset[i, AgentSlots.LEAD] = p["stopped_yaw"]
         for k, slot in enumerate(AgentSlots.ONCOMING[:p["num_oncoming"]]):
             used[i, slot] = True
             agent_s[i, slot] = float(tr["oncoming_s0"][k]) - float(tr["oncoming_v"][k]) * tt
@@ -309,7 +327,15 @@ def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
     on_route[:, AgentSlots.INSERTED] = True  # a crossing actor may start off the route's span
     present = used.unsqueeze(-1) & in_time & on_route
 
-    expert_xy, expert_heading = frenet_to_world(route_xy, route_heading, sim["s"], torch.zeros_like(sim["s"]))
+    expert_d = torch.zeros_like(sim["s"])
+    if any("expert_lateral" in p for p in params_list):  # the human's offset in the lane, over the distance driven
+        lateral = torch.tensor(np.stack([p.get("expert_lateral", np.zeros(route_length + 1)) for p in params_list]),
+                               dtype=torch.float32)
+        expert_d = _interpolate(lateral, sim["s"])
+    expert_xy, expert_heading = frenet_to_world(route_xy, route_heading, sim["s"], expert_d)
+    if any("expert_lateral" in p for p in params_list):  # heading along the offset path: atan(dd/ds)
+        slope = _interpolate(lateral.diff(dim=1, append=lateral[:, -1:]), sim["s"])
+        expert_heading = expert_heading + torch.atan(slope)
     expert_pose = torch.cat([expert_xy, expert_heading.unsqueeze(-1)], -1)
     sizes = torch.tensor(sizes, dtype=torch.float32)
     return {
@@ -318,6 +344,14 @@ def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
         "agent_pose": agent_pose, "agent_velocity": agent_velocity, "agent_size": sizes, "agent_present": present,
         "num_ticks": num_ticks,
     }
+
+
+def _interpolate(table: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """Linear interpolation of ``table`` [S, L] (one value per metre) at arc lengths ``s`` [S, H]."""
+    s = s.clamp(0, table.shape[1] - 1 - 1e-4)
+    low = s.floor().long()
+    frac = s - low
+    return torch.gather(table, 1, low) * (1 - frac) + torch.gather(table, 1, low + 1) * frac
 
 
 def expert_overlaps(data: dict) -> torch.Tensor:

@@ -38,6 +38,12 @@ class Testbed:
         follower_headway: (low, high) IDM time headway of the follower, seconds, drawn per scene.
         expert_speed_variation: std of the OU factor on the expert's desired speed (relative; 0: none).
         expert_speed_timescale: correlation time of that factor, seconds.
+        expert_lateral_wander: std (m) of the expert's offset from the lane centre, an OU process over the
+            distance driven (correlation length ``expert_lateral_length`` m; a standing car does not drift).
+        expert_lateral_length: that correlation length, metres.
+        stopped_lead_share: share of ``train``/``general`` scenes whose lead vehicle stands in the lane
+            (slightly across it, at an angle: a car waiting to turn, double-parked) and pulls away after
+            4-12 s; the expert waits behind it.
         boundary_collisions: CR counts leaving the drivable area (the paper's CR); else agents only.
     """
 
@@ -46,6 +52,9 @@ class Testbed:
     follower_headway: tuple[float, float] = (1.0, 2.0)
     expert_speed_variation: float = 0.0
     expert_speed_timescale: float = 3.0
+    expert_lateral_wander: float = 0.0
+    expert_lateral_length: float = 30.0
+    stopped_lead_share: float = 0.0
     boundary_collisions: bool = False
 
     @property
