@@ -121,6 +121,16 @@ SIZES = {  # 12 sweeps: every mixing ratio of the appendix splits them (5:5:2, 1
 }
 
 
+def study_size(quick: bool, testbed: str, overrides: str = "") -> dict:
+    """The study's sizes (``SIZES``) on ``testbed``, with ``overrides`` (JSON, for tests)."""
+    return dict(SIZES["quick" if quick else "full"], testbed=testbed, **(json.loads(overrides) if overrides else {}))
+
+
+def results_suffix(quick: bool, testbed: str) -> str:
+    """``_quick`` and the testbed's tag of a results file (v1's committed results keep their names)."""
+    return ("_quick" if quick else "") + ("" if testbed == "v1" else f"_{testbed}")
+
+
 def _hash(payload: dict) -> str:
     return hashlib.sha1(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -588,10 +598,8 @@ class StudyConfig:
 
 def main(argv=None) -> dict:
     args = parse(StudyConfig, argv, description=__doc__)
-    size = dict(SIZES["quick" if args.quick else "full"], testbed=args.testbed,
-                **(json.loads(args.size) if args.size else {}))
-    tag = "" if args.testbed == "v1" else f"_{args.testbed}"  # v1's committed results keep their names
-    args.out = args.out or f"benchmarks/results/closed_loop{'_quick' if args.quick else ''}{tag}"
+    size = study_size(args.quick, args.testbed, args.size)
+    args.out = args.out or f"benchmarks/results/closed_loop{results_suffix(args.quick, args.testbed)}"
     ablation_seeds = args.ablation_seeds or args.seeds[:3]
     unknown = set(args.rows or ()) - {name for name, *_ in MAIN}
     if unknown:

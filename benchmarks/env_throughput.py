@@ -1,5 +1,8 @@
 """Simulator throughput: decisions/s of ToyDrivingEnv, and the time to evaluate both suites.
 
+Every row is measured on each ``--testbeds`` version (default v1 and v2, side by side in one run: v2 adds a
+follower slot to every scene).
+
 - ``decisions``: batch sizes 1, 64, 256, 1024, vector observations and vector+pixels, uniformly
   random vocabulary actions (K = 256), through TorchRL's ``step_and_maybe_reset`` (finished
   episodes restart, their resets included in the time). One decision = 0.5 s of driving (5 physics
@@ -29,9 +32,9 @@ from pebc_torchrl.envs import OBSERVATION_DIM, ToyDrivingEnv, build_suite, defau
 from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
 
 
-def bench_decisions(batch_sizes, observations, steps: int, vocab) -> list[dict]:
+def bench_decisions(batch_sizes, observations, steps: int, vocab, testbed: str) -> list[dict]:
     rows = []
-    suite = build_suite("train")
+    suite = build_suite("train", testbed=testbed)
     for observation in observations:
         for batch in batch_sizes:
             env = ToyDrivingEnv(suite, vocabulary=vocab, batch_size=(batch,), observation=observation, seed=0)
@@ -46,27 +49,27 @@ def bench_decisions(batch_sizes, observations, steps: int, vocab) -> list[dict]:
                 td["action"] = actions[i + 2]
                 _, td = env.step_and_maybe_reset(td)
             seconds = time.perf_counter() - start
-            rows.append({"section": "decisions", "observation": observation, "batch_size": batch,
+            rows.append({"section": "decisions", "testbed": testbed, "observation": observation, "batch_size": batch,
                          "decisions_per_s": batch * steps / seconds, "steps": steps})
     return rows
 
 
-def bench_evaluation(vocab, repeats: int) -> list[dict]:
+def bench_evaluation(vocab, repeats: int, testbed: str) -> list[dict]:
     """An untrained MLP (short episodes: it soon leaves the road) and log replay (full-length episodes)."""
     torch.manual_seed(0)
     mlp = TensorDictModule(MLPActorCritic(OBSERVATION_DIM, len(vocab)), in_keys=["observation"],
                            out_keys=["logits", "action_value"])
-    build_suite("general"), build_suite("safety")  # warm the suite cache
+    build_suite("general", testbed=testbed), build_suite("safety", testbed=testbed)  # warm the suite cache
     rows = []
     for name, policy in (("MLP policy (untrained)", mlp), ("log replay", LogReplayPolicy())):
         times = []
         for _ in range(repeats):
             start = time.perf_counter()
-            result = evaluate(policy, vocabulary=vocab)
+            result = evaluate(policy, vocabulary=vocab, testbed=testbed)
             times.append(time.perf_counter() - start)
         episodes = result.metrics["general"]["episodes"] + result.metrics["safety"]["episodes"]
         driven = sum(0.1 * (r["final_tick"] - 10) for r in result.records)  # closed loop starts at tick 10
-        rows.append({"section": "evaluation", "policy": name, "episodes": episodes, "seconds": min(times),
+        rows.append({"section": "evaluation", "testbed": testbed, "policy": name, "episodes": episodes, "seconds": min(times),
                      "mean_episode_s": driven / episodes})
     return rows
 
@@ -91,16 +94,17 @@ def bench_peer(steps: int) -> dict | None:
 
 def print_tables(rows: list[dict]) -> None:
     print_header()
-    print("\n| env | observation | batch | decisions/s |\n|---|---|---:|---:|")
+    print("\n| env | testbed | observation | batch | decisions/s |\n|---|---|---|---:|---:|")
     for r in rows:
         if r["section"] == "decisions":
-            print(f"| ToyDrivingEnv | {r['observation']} | {r['batch_size']} | {r['decisions_per_s']:,.0f} |")
+            print(f"| ToyDrivingEnv | {r['testbed']} | {r['observation']} | {r['batch_size']} | "
+                  f"{r['decisions_per_s']:,.0f} |")
         elif r["section"] == "peer":
-            print(f"| {r['env']} | kinematics | 1 | {r['decisions_per_s']:,.0f} |")
+            print(f"| {r['env']} | - | kinematics | 1 | {r['decisions_per_s']:,.0f} |")
     print()
     for r in rows:
         if r["section"] == "evaluation":
-            print(f"evaluate({r['policy']}) on general + safety ({r['episodes']} episodes, mean "
+            print(f"[{r['testbed']}] evaluate({r['policy']}) on general + safety ({r['episodes']} episodes, mean "
                   f"{r['mean_episode_s']:.1f} s of driving each): {r['seconds']:.2f} s")
 
 
@@ -112,6 +116,8 @@ class EnvBenchConfig:
     """decisions per timing"""
     repeats: int = bounded(2, ge=1)
     """evaluation timings (the best counts)"""
+    testbeds: list[str] = field(default_factory=lambda: ["v1", "v2"])
+    """testbed versions, timed side by side"""
     quick: bool = False
     """10 decisions, 1 repeat"""
     out: str | None = None
@@ -122,9 +128,11 @@ def main(argv=None) -> list[dict]:
     args = parse(EnvBenchConfig, argv, description=__doc__)
     if args.quick:
         args.steps, args.repeats = 10, 1
-    vocab = default_vocabulary()
-    rows = bench_decisions(args.batch_sizes, ("vector", "vector+pixels"), args.steps, vocab)
-    rows += bench_evaluation(vocab, args.repeats)
+    rows = []
+    for testbed in args.testbeds:
+        vocab = default_vocabulary(testbed=testbed)
+        rows += bench_decisions(args.batch_sizes, ("vector", "vector+pixels"), args.steps, vocab, testbed)
+        rows += bench_evaluation(vocab, args.repeats, testbed)
     peer = bench_peer(200 if args.quick else 1000)
     if peer is not None:
         rows.append(peer)

@@ -38,7 +38,8 @@ from pathlib import Path
 import torch
 from bench_utils import command, machine, write_json
 
-from pebc_torchrl.cli import bounded, fail, parse
+from pebc_torchrl.cli import bounded, choice_field, fail, parse
+from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 from pebc_torchrl.data import DatasetError, OfflineDataset
 from pebc_torchrl.data.regime import discounted_returns
 from pebc_torchrl.pseudo_expert import imitation_distance
@@ -66,6 +67,8 @@ class DiagnosisConfig:
     """with --study: the study's main-table seeds"""
     cache: str = "benchmarks/cache/closed_loop"
     """with --study: the study's cache"""
+    testbed: str = choice_field(DEFAULT_TESTBED, lambda: tuple(TESTBEDS))
+    """with --study: the study's testbed version"""
     size: str = ""
     """with --study: JSON overrides of the study sizes (for tests)"""
     states: int = bounded(8192, ge=16)
@@ -208,13 +211,13 @@ def study_checkpoints(cfg: "DiagnosisConfig") -> list[tuple[str, str]]:
     """(name, path) of seed ``cfg.seeds[0]``'s run of each diagnosed row of the cached study (trains nothing)."""
     import closed_loop
 
-    size = dict(closed_loop.SIZES["quick" if cfg.quick else "full"], **(json.loads(cfg.size) if cfg.size else {}))
+    size = closed_loop.study_size(cfg.quick, cfg.testbed, cfg.size)
     outcome = closed_loop.study(cfg.seeds, cfg.seeds[:3], size, Path(cfg.cache), None,
                                 parts=("main", "tuning", "options"), rows=list(STUDY_ROWS), only_cached=True)
     chosen = outcome["chosen"]
     picks = [("main", row) for row in STUDY_ROWS if row in outcome["checkpoints"].get("main", {})]
-    picks += [(section, chosen[section]["label"]) for section in ("option_normalize_rl", "option_d_max")
-              if section in chosen]
+    picks += [(section, chosen[section]["label"]) for section in ("option_normalize_rl", "option_d_max",
+                                                                  "option_critic_cql") if section in chosen]
     return [(label, outcome["checkpoints"][section][label][0]) for section, label in picks]
 
 

@@ -26,7 +26,8 @@ import closed_loop
 import torch
 from bench_utils import command, machine, write_json
 
-from pebc_torchrl.cli import bounded, parse
+from pebc_torchrl.cli import bounded, choice_field, parse
+from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.evaluation import summarize
 from pebc_torchrl.training import get_algorithm, load_policy
@@ -81,12 +82,14 @@ class DiagnosticsConfig:
     """prefix of the .json/.md files (default benchmarks/results/value_diagnostics[_quick])"""
     size: str = ""
     """JSON overrides of the study sizes (for tests)"""
+    testbed: str = choice_field(DEFAULT_TESTBED, lambda: tuple(TESTBEDS))
+    """the study's testbed version"""
 
 
 def main(argv=None) -> dict:
     args = parse(DiagnosticsConfig, argv, description=__doc__)
-    size = dict(closed_loop.SIZES["quick" if args.quick else "full"], **(json.loads(args.size) if args.size else {}))
-    out = args.out or f"benchmarks/results/value_diagnostics{'_quick' if args.quick else ''}"
+    size = closed_loop.study_size(args.quick, args.testbed, args.size)
+    out = args.out or f"benchmarks/results/value_diagnostics{closed_loop.results_suffix(args.quick, args.testbed)}"
     outcome = closed_loop.study(args.seeds, args.seeds[:3], size, Path(args.cache), None, parts=("main", "tuning"),
                                 only_cached=True)
     table = {}

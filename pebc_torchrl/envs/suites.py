@@ -169,6 +169,10 @@ def _world_params(testbed: Testbed, rng: np.random.Generator, num_ticks: int) ->
         for k in range(1, len(lateral)):
             lateral[k] = decay * lateral[k - 1] + testbed.expert_lateral_wander * math.sqrt(1 - decay**2) * \
                 lateral_noise[k]
+        # a driver's path is smooth: a 15 m moving average (the OU path is rough at the metre scale), rescaled
+        # to the OU's spread
+        smooth = np.convolve(np.pad(lateral, 7, mode="reflect"), np.full(15, 1 / 15), mode="valid")
+        lateral = smooth * (lateral.std() / max(smooth.std(), 1e-9))
     return {"follower": follower, "follower_headway": headway, "follower_gap_factor": gap_factor,
             "follower_size": size, "desired_factor": factor, "expert_lateral": lateral, **stopped}
 

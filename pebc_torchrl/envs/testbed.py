@@ -39,7 +39,8 @@ class Testbed:
         expert_speed_variation: std of the OU factor on the expert's desired speed (relative; 0: none).
         expert_speed_timescale: correlation time of that factor, seconds.
         expert_lateral_wander: std (m) of the expert's offset from the lane centre, an OU process over the
-            distance driven (correlation length ``expert_lateral_length`` m; a standing car does not drift).
+            distance driven (correlation length ``expert_lateral_length`` m; a standing car does not drift),
+            smoothed over 15 m.
         expert_lateral_length: that correlation length, metres.
         stopped_lead_share: share of ``train``/``general`` scenes whose lead vehicle stands in the lane
             (slightly across it, at an angle: a car waiting to turn, double-parked) and pulls away after

@@ -351,3 +351,23 @@ def test_learns_best_action_of_a_bandit(make_network, actor_objective):
     with loss.network_params.to_module(loss.network):
         logits = loss.network(batch[:1].clone())["logits"]
     assert logits.argmax(-1).item() == 3
+
+
+def test_conservative_critic_matches_a_plain_torch_reference(make_network, make_batch):
+    network = make_network(K)
+    loss, _ = make_loss(network, cql_weight=2.0)
+    plain, _ = make_loss(copy.deepcopy(network))
+    plain.load_state_dict(loss.state_dict())
+    with torch.no_grad():
+        perturb_(loss.network_params, scale=0.2, seed=7)
+        perturb_(plain.network_params, scale=0.2, seed=7)
+    batch = make_batch(16, K)
+    out, base = loss(batch.clone()), plain(batch.clone())
+    logits, q = network.module(batch["observation"])
+    penalty = torch.stack([torch.log(torch.exp(q[i]).sum()) - q[i, int(batch["action"][i])]
+                           for i in range(batch.shape[0])]).mean()
+    torch.testing.assert_close(out["loss_critic"], base["loss_critic"] + 2.0 * penalty, rtol=1e-5, atol=1e-6)
+    for key in ("loss_actor", "loss_bc"):  # only the critic term changes
+        torch.testing.assert_close(out[key], base[key])
+    with pytest.raises(ValueError, match="cql_weight"):
+        PEBCLoss(network, cql_weight=-1.0)

@@ -1,0 +1,87 @@
+"""Testbed versions: the knobs' effects on the scenes, and the version checks of datasets, checkpoints and runs."""
+import dataclasses
+
+import pytest
+import torch
+
+from pebc_torchrl.envs import build_suite
+from pebc_torchrl.envs.suites import expert_overlaps
+from pebc_torchrl.envs import testbed as testbeds
+from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS, check_same_testbed, get_testbed
+from pebc_torchrl.envs.traffic import AgentSlots
+
+
+def test_registry_and_default():
+    assert DEFAULT_TESTBED == "v2" and set(TESTBEDS) >= {"v1", "v2"}
+    assert get_testbed("v1") == testbeds.Testbed("v1") and get_testbed(get_testbed("v2")) is get_testbed("v2")
+    with pytest.raises(ValueError, match="v1, v2"):
+        get_testbed("v0")
+    with pytest.raises(ValueError, match="testbed v1.*testbed v2"):
+        check_same_testbed("v1", "v2", "dataset d")
+
+
+def _lateral(suite):
+    """The expert's signed offset from the route (left positive), per tick."""
+    pose = suite.expert_pose[..., :2]
+    route = suite.route_xy
+    d = torch.cdist(pose, route)                      # [S, H, L]
+    nearest = d.argmin(-1)
+    base = torch.gather(route, 1, nearest.unsqueeze(-1).expand(-1, -1, 2))
+    heading = torch.gather(suite.route_heading, 1, nearest)
+    rel = pose - base
+    return heading.cos() * rel[..., 1] - heading.sin() * rel[..., 0]
+
+
+def test_the_expert_wanders_in_its_lane_and_faces_where_it_drives():
+    wander = dataclasses.replace(get_testbed("v1"), name="wander-test", expert_lateral_wander=0.3)
+    v1, wandering = build_suite("general", num_scenes=16, testbed="v1"), build_suite("general", num_scenes=16,
+                                                                                       testbed=wander)
+    assert _lateral(v1).abs().max() < 0.05
+    offset = _lateral(wandering)
+    assert 0.15 < float(offset.std()) < 0.45 and float(offset.abs().max()) < 1.5
+    # the yaw follows the direction of motion (where the expert moves more than 0.3 m in a tick)
+    step = wandering.expert_pose[:, 1:, :2] - wandering.expert_pose[:, :-1, :2]
+    moving = step.norm(dim=-1) > 0.3
+    motion = torch.atan2(step[..., 1], step[..., 0])
+    error = torch.remainder(motion - wandering.expert_pose[:, :-1, 2] + torch.pi, 2 * torch.pi) - torch.pi
+    assert float(error[moving].abs().max()) < 0.05
+    assert not expert_overlaps(wandering.__dict__).any()
+
+
+def test_lead_vehicles_standing_in_the_lane_pull_away_and_the_expert_waits():
+    knobs = dataclasses.replace(get_testbed("v1"), name="stopped-test", stopped_lead_share=1.0)
+    suite = build_suite("general", num_scenes=16, testbed=knobs)
+    lead_speed = suite.agent_velocity[:, AgentSlots.LEAD].norm(dim=-1)
+    assert bool((lead_speed[:, 5] < 0.1).all())          # standing at the start
+    assert bool((lead_speed[:, -1] > 1.0).all())         # gone after 4-12 s
+    assert not expert_overlaps(suite.__dict__).any()     # the expert waits behind it
+
+
+def test_a_dataset_of_another_testbed_is_refused(tmp_path):
+    from pebc_torchrl.data import DatasetError
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+    from pebc_torchrl.training import resolve_config, train
+
+    data = tmp_path / "ds"
+    dataset = build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=2, num_actions=8, out=str(data),
+                                          cache=str(tmp_path / "cache"), testbed="v1"), verbose=False)
+    assert dataset.testbed == "v1"
+    with pytest.raises(DatasetError, match=r"is from testbed v1, but testbed v2 was asked for"):
+        train(resolve_config("smoke", algo="pebc", dataset=str(data), out=str(tmp_path), final_eval=False), progress=False)
+    run = train(resolve_config("smoke", algo="pebc", dataset=str(data), out=str(tmp_path), final_eval=False,
+                               testbed="v1", run_name="v1run"), progress=False)
+    from pebc_torchrl.evaluation import evaluate
+    from pebc_torchrl.training import load_policy
+
+    policy, vocabulary, cfg = load_policy(run.run_dir / "checkpoint.pt")
+    assert cfg.testbed == "v1"
+    with pytest.raises(ValueError, match="the policy is from testbed v1, but testbed v2"):
+        evaluate(policy, vocabulary=vocabulary, suites=(build_suite("general", num_scenes=2),))
+    result = evaluate(policy, vocabulary=vocabulary, suites=(build_suite("general", num_scenes=2, testbed="v1"),))
+    assert result.metrics["general"]["episodes"] == 2
+
+
+def test_checkpoints_from_before_versions_are_v1():
+    from pebc_torchrl.training.checkpoint import config_of
+
+    assert config_of({"config": {"algo": "pebc"}}).testbed == "v1"
