@@ -155,7 +155,9 @@ def testbed_findings(tables: dict) -> list[tuple[str, str, str]]:
     pebc = main["PEBC*"]
     for key, finding in (("option_normalize_rl", "(f) the TD3+BC-normalised RL term (alpha tuned on the general "
                                                   "suite) against PEBC*"),
-                         ("option_d_max", "(g) D clipped at d_max (tuned on the general suite) against PEBC*")):
+                         ("option_d_max", "(g) D clipped at d_max (tuned on the general suite) against PEBC*"),
+                         ("option_critic_cql", "(m) a conservative critic (CQL penalty on PEBC's critic, weight tuned "
+                                               "on the general suite) against PEBC*")):
         if key not in tables:
             continue
         rows = tables[key]
@@ -276,11 +278,66 @@ def turn_and_stop_lines(diagnosis: dict) -> list[str]:
     return lines
 
 
+def calibration_lines(calibration: dict) -> list[str]:
+    """The testbeds' method-independent statistics beside the paper's (``benchmarks/calibration.py``)."""
+    names = list(calibration["testbeds"])
+    lines = ["", "#### The testbeds against the paper's method-independent statistics", "",
+             f"`{calibration['command']}` ({calibration['sizes']['seeds']} IL seeds, {calibration['sizes']['draws']} "
+             "suite draws; no offline RL method is trained). Frames = decisions per behaviour rollout; IL = the "
+             "regression (VAD) and classification (VADv2) baselines; L2 = the regression planner's open-loop "
+             "displacement error. Each cell: mean [95% bootstrap interval].", "",
+             "| statistic | paper | " + " | ".join(names) + " |", "|---|---:|" + "---:|" * len(names)]
+    for key, paper in calibration["paper"].items():
+        cells = [calibration["testbeds"][n]["stats"][key] for n in names]
+        lines.append(f"| {key} | {paper:g} | " + " | ".join(
+            f"{c['mean']:.3f} [{c['ci_low']:.3f}, {c['ci_high']:.3f}]" for c in cells) + " |")
+    lines.append("| largest relative error (target 0.20) | | " + " | ".join(
+        f"{calibration['testbeds'][n]['score']['max_relative_error']:.2f}" for n in names) + " |")
+    lines.append("| outside 20% | | " + " | ".join(
+        ", ".join(calibration["testbeds"][n]["score"]["outside_tolerance"]) or "none" for n in names) + " |")
+    return lines
+
+
+def side_by_side_lines(payload: dict, baseline: dict) -> list[str]:
+    """Table 1, the findings' verdicts and the rank correlations on this testbed and on ``baseline``'s."""
+    here, there = payload.get("testbed", "v1"), baseline.get("testbed", "v1")
+    main, old = payload["tables"].get("main", {}), baseline["tables"].get("main", {})
+    columns = ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")
+    lines = ["", f"#### Testbed {here} beside {there}", "",
+             f"Each cell: {here} / {there} (means over seeds and suite draws; {there} from its committed JSON, "
+             f"`{baseline['command']}`). On v2, CR counts road-boundary collisions as the paper's CR does; v1's "
+             "counts agents only.", "",
+             "| | " + " | ".join(columns) + " |", "|---|" + "---:|" * len(columns)]
+    for row in dict.fromkeys([*main, *old]):
+        cells = [f"{main[row][c]['mean']:.3f}" if row in main else "-" for c in columns]
+        cells = [f"{a} / {old[row][c]['mean']:.3f}" if row in old else f"{a} / -" for a, c in zip(cells, columns)]
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
+
+    def verdicts(p: dict) -> dict[str, str]:
+        analysis = p.get("paper_mixtures_analysis")
+        return {f: v for f, v, _ in findings(p["tables"]) + (mixture_findings(analysis) if analysis else [])}
+
+    mine, theirs = verdicts(payload), verdicts(baseline)
+    lines += ["", f"| finding | {here} | {there} | changed |", "|---|---|---|---|"]
+    for finding in dict.fromkeys([*mine, *theirs]):
+        a, b = mine.get(finding, "-"), theirs.get(finding, "-")
+        lines.append(f"| {finding} | {a} | {b} | {'**yes**' if a != b else 'no'} |")
+    for name, p in ((here, payload), (there, baseline)):
+        analysis = p.get("paper_mixtures_analysis")
+        if analysis:
+            lines += ["", f"Rank agreement with the paper ({name}): " + "; ".join(
+                f"{k} {r['rho']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]" for k, r in analysis["spearman"].items())
+                + "."]
+    return lines
+
+
 def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | None = None,
-           prefix: str = "benchmarks/results/closed_loop") -> str:
-    """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them."""
+           prefix: str = "benchmarks/results/closed_loop", baseline: dict | None = None,
+           calibration: dict | None = None) -> str:
+    """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
+    ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON."""
     tables = payload["tables"]
-    lines = [BEGIN, "", "### Closed-loop results on the toy environment", "",
+    lines = [BEGIN, "", f"### Closed-loop results on the toy environment (testbed {payload.get('testbed', 'v1')})", "",
              f"Command: `{payload['command']}`; seeds {payload['seeds']} (ablations and tuning "
              f"{payload['ablation_seeds']}); machine: {payload['machine']}, {payload['workers']} worker processes; "
              f"git commit `{payload['commit'][:12]}`; sizes {payload['sizes']}; wall time "
@@ -304,18 +361,24 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
             lines += _table(tables[section], ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR"))
     for section, title in (("option_normalize_rl", "beyond the paper, the TD3+BC-normalised RL term"),
                            ("option_d_max", "beyond the paper, D clipped at d_max (m^2, relabelled copies)"),
+                           ("option_critic_cql", "beyond the paper, a conservative critic (CQL penalty weight)"),
                            ("fix_forward_only", "the pseudo-expert fix, before / after")):
         if section in tables:
             lines += ["", f"PEBC*, {title}:", ""]
             lines += _table(tables[section], ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR", "stopped_hits_gen",
                                               "oncoming_hits_gen"))
+    if "network" in tables:
+        lines += ["", "Network ablation (the RL rows, seeds " f"{payload['ablation_seeds']}): the plain per-action "
+                      "output head (`--network mlp`) beside the toy preset's trajectory-embedding head:", ""]
+        lines += _table(tables["network"], ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR", "stopped_hits_gen"))
     if payload.get("regime"):
         lines += ["", "Reward regime of the datasets (`OfflineDataset.summary()`, gamma 0.9): imitation share = "
                       "share of the discounted return from the imitation term; ending cheaper = share of states "
                       "whose imitation return-to-go alone is below the collision cost; PE = pseudo-expert.", ""]
         lines += regime_lines(payload["regime"])
     for section, name in (("tuning_cql", "DiscreteCQL weight"), ("tuning_iql", "DiscreteIQL temperature, expectile"),
-                          ("option_normalize_rl", "normalised-RL alpha"), ("option_d_max", "d_max")):
+                          ("option_normalize_rl", "normalised-RL alpha"), ("option_d_max", "d_max"),
+                          ("option_critic_cql", "conservative-critic weight")):
         if section in payload.get("chosen", {}):
             chosen = payload["chosen"][section]
             scores = ", ".join(f"{label}: {score:.3f}" for label, score in chosen["general_score"].items())
@@ -329,6 +392,10 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     claims = findings(tables) + (mixture_findings(analysis) if analysis else [])
     lines += [f"| {finding} | {verdict} | {measured} |" for finding, verdict, measured in claims]
     lines += paper_lines(tables, analysis, prefix)
+    if calibration is not None:
+        lines += calibration_lines(calibration)
+    if baseline is not None:
+        lines += side_by_side_lines(payload, baseline)
     if diagnosis is not None:
         lines += turn_and_stop_lines(diagnosis)
     if diagnostics is not None:
@@ -358,6 +425,10 @@ class RenderConfig:
     """benchmarks/value_diagnostics.py's JSON, rendered too when it exists"""
     turn_and_stop: str = "benchmarks/results/turn_and_stop.json"
     """benchmarks/turn_and_stop.py's JSON, rendered too when it exists (empty: not rendered)"""
+    baseline: str = ""
+    """a study's JSON on another testbed (e.g. v1's benchmarks/results/closed_loop.json), set side by side"""
+    calibration: str = "benchmarks/results/calibration.json"
+    """benchmarks/calibration.py's JSON, rendered too when it exists"""
     readme: str = "README.md"
     """the README whose results section is replaced"""
     check: bool = False
@@ -367,12 +438,15 @@ class RenderConfig:
 def main(argv=None) -> int:
     args = parse(RenderConfig, argv, description=__doc__)
     readme = Path(args.readme).read_text()
-    diagnostics, diagnosis = Path(args.diagnostics), Path(args.turn_and_stop)
+    diagnostics, diagnosis, calibration = Path(args.diagnostics), Path(args.turn_and_stop), Path(args.calibration)
     section = render(json.loads(Path(args.results).read_text()),
                      json.loads(diagnostics.read_text()) if diagnostics.exists() else None,
                      json.loads(diagnosis.read_text()) if args.turn_and_stop and diagnosis.exists() else None,
                      prefix=Path(os.path.relpath(Path(args.results).with_suffix(""), Path(args.readme).parent))
-                     .as_posix())
+                     .as_posix(),
+                     baseline=json.loads(Path(args.baseline).read_text()) if args.baseline else None,
+                     calibration=json.loads(calibration.read_text()) if args.calibration and calibration.exists()
+                     else None)
     updated = splice(readme, section)
     if args.check:
         if updated != readme:

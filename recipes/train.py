@@ -23,7 +23,7 @@ from pathlib import Path
 from pebc_torchrl.cli import fail, parse
 from pebc_torchrl.data import DatasetError
 from pebc_torchrl.training import (PRESETS, CheckpointError, ConfigError, RunDirectoryError, TrainConfig,
-                                   TrainResult, get_algorithm, resolve_config, train)
+                                   TrainingInterrupted, TrainResult, get_algorithm, resolve_config, train)
 
 
 def parse_config(argv=None) -> TrainConfig:
@@ -56,6 +56,8 @@ def main(cfg: TrainConfig) -> TrainResult:
         fail(str(err), 2)
     except (DatasetError, CheckpointError, FloatingPointError) as err:
         fail(str(err), 1)
+    except TrainingInterrupted as err:  # the checkpoint is saved and the line printed: no traceback
+        raise SystemExit(err.exit_code) from None
 
 
 if __name__ == "__main__":

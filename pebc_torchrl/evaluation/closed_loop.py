@@ -186,7 +186,7 @@ def _record(suite: Suite, scene: int, last: TensorDictBase, accelerations, traje
     jerk_lon, jerk_lat = _jerk(accelerations)
     category = CATEGORIES[int(suite.category[scene])]
     record = {
-        "suite": suite.name, "scene_id": scene, "category": category, "template": int(suite.template[scene]),
+        "suite": suite.name, "testbed": suite.testbed.name, "scene_id": scene, "category": category, "template": int(suite.template[scene]),
         "run": int(suite.run[scene]), "event": event, "route_completion": min(max(completion, 0.0), 1.0),
         "jerk_lon": jerk_lon, "jerk_lat": jerk_lat, "final_tick": int(last["tick"]), "trajectory": trajectory,
     }

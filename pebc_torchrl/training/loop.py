@@ -4,7 +4,9 @@
 ``torchrun`` (DDP: gloo on CPU, nccl on GPU; gradients averaged with one bucketed all-reduce per
 update). A run directory holds ``config.json``, ``checkpoint.pt`` (self-contained, see
 :mod:`pebc_torchrl.training.checkpoint`), ``metrics.json`` and ``logs/``. A killed run continues
-with ``resume=<run dir>`` and gives weights bit-identical to an uninterrupted run.
+with ``resume=<run dir>`` and gives weights bit-identical to an uninterrupted run. SIGINT (Ctrl-C) and
+SIGTERM (a scheduler's preemption) end the update in progress, save a checkpoint at that step and raise
+:class:`TrainingInterrupted` (a second signal aborts at once; the last checkpoint stays whole).
 
 Implementation notes against the paper:
 
@@ -32,6 +34,8 @@ import math
 import os
 import random
 import shutil
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,11 +60,48 @@ from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["RunDirectoryError", "TrainResult", "closed_loop_metrics", "train"]
+__all__ = ["RunDirectoryError", "TrainResult", "TrainingInterrupted", "closed_loop_metrics", "train"]
 
 
 class RunDirectoryError(ValueError):
     """A run directory that would be silently reused (exists without ``resume``) or cannot be resumed."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped a run after a whole update; its checkpoint is at ``step``.
+
+    ``exit_code`` is the shell's convention, 128 + the signal (130 for SIGINT, 143 for SIGTERM).
+    """
+
+    def __init__(self, signum: int, step: int, run_dir: Path) -> None:
+        self.signum, self.step, self.run_dir = signum, step, run_dir
+        self.exit_code = 128 + signum
+        super().__init__(f"interrupted at step {step}; continue with: python recipes/train.py --resume {run_dir}")
+
+
+class _StopSignals:
+    """While active (main thread only): SIGINT and SIGTERM set ``received`` instead of killing the process,
+    so the loop can finish its update and checkpoint; a second signal raises ``KeyboardInterrupt`` at once."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._previous: dict = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.received is not None:
+            raise KeyboardInterrupt
+        self.received = signum
+
+    def __enter__(self) -> "_StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
 
 
 @dataclass
@@ -292,10 +333,18 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
                             network=acting.state_dict(), loss=loss.state_dict(), optimizer=optimizer.state_dict(),
                             scheduler=scheduler.state_dict(), rng=rngs if world > 1 else rngs[0])
 
+    def stop_requested(signals: _StopSignals) -> int:
+        """The signal received (0: none); under DDP rank 0's decides, so every rank stops at the same step."""
+        if world == 1:
+            return signals.received or 0
+        flag = torch.tensor([signals.received or 0 if rank == 0 else 0], device=device)
+        dist.broadcast(flag, 0)
+        return int(flag)
+
     metrics: dict[str, float] = {}
     bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not progress)
     updates_this_run = 0
-    with contextlib.closing(bar):
+    with contextlib.closing(bar), _StopSignals() as signals:
         while step < cfg.steps:
             # ---- the update: sample, loss, backward, (all-reduce), clip, step, EMA target, ramp
             batch = buffer.sample().to(device)
@@ -341,6 +390,15 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
                 checkpoint()
             if cfg.stop_after and updates_this_run >= cfg.stop_after:
                 break
+            received = stop_requested(signals)
+            if received and step < cfg.steps:
+                if step % cfg.checkpoint_every != 0:
+                    checkpoint()
+                bar.close()
+                interrupted = TrainingInterrupted(received, step, run_dir)
+                if rank == 0:
+                    print(interrupted, flush=True)
+                raise interrupted
     if world > 1:
         flat = torch.cat([p.detach().flatten() for p in params])
         gathered = [torch.empty_like(flat) for _ in range(world)]

@@ -59,3 +59,36 @@ def test_turn_and_stop_diagnosis(tmp_path):
     assert set(payload["over_bound"]) == {"greedy", "stop", "best_hard_left", "pseudo_expert"}
     assert sum(v["support"] for v in payload["by_data_action"].values()) == pytest.approx(1.0)
     assert (tmp_path / "diag_q_by_lateral.png").stat().st_size > 10_000
+
+
+def test_calibration_score_and_rule():
+    import calibration
+
+    paper = calibration.PAPER
+    exact = {key: {"mean": value} for key, value in paper.items()}
+    assert calibration.score(exact) == {"relative_error": {k: 0.0 for k in paper}, "max_relative_error": 0.0,
+                                        "outside_tolerance": []}
+    off = dict(exact, frames_vad02={"mean": paper["frames_vad02"] * 1.5}, l2_1s={"mean": paper["l2_1s"] * 0.9})
+    scored = calibration.score(off)
+    assert scored["max_relative_error"] == pytest.approx(0.5) and scored["outside_tolerance"] == ["frames_vad02"]
+    points = calibration.sweep_points()
+    assert len(points) == len({p.name for p in points}) == 32
+    # only the swept knobs differ from v2's; nothing of a learning method is a knob
+    base = calibration.get_testbed("v2").knobs()
+    for point in points:
+        changed = {k for k, v in point.knobs().items() if v != base[k]} - {"name"}
+        assert changed <= set(calibration.SWEEP)
+    with calibration.registered(points[0]) as name:
+        assert calibration.get_testbed(name) is points[0]
+    assert points[0].name not in calibration.TESTBEDS
+
+
+@pytest.mark.slow
+def test_calibration_measures_every_statistic(tmp_path):
+    out = tmp_path / "calib"
+    result = run("calibration.py", "--quick", "--testbeds", "v1", "--out", str(out))
+    payload = json.loads((tmp_path / "calib.json").read_text())
+    stats = payload["testbeds"]["v1"]["stats"]
+    assert set(payload["paper"]) <= set(stats)
+    assert stats["frames_vad02"]["mean"] >= 1 and 0 <= stats["il_vad_CR_gen"]["mean"] <= 1
+    assert "| frames_vad02 | 11.3 |" in result.stdout

@@ -6,7 +6,8 @@ import sys
 
 import pytest
 
-import render_results  # benchmarks/ is on pytest's pythonpath (setup.cfg)
+import closed_loop  # benchmarks/ is on pytest's pythonpath (setup.cfg)
+import render_results
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -69,9 +70,16 @@ def test_whole_study_ablations_tuning_and_figures(tmp_path):
     assert stock == [payload["chosen"]["tuning_cql"]["value"]]  # stock CQL runs with the chosen weight
     # runs shared between parts run once: 2 IL, 4 main, 4 alpha (0.1 is PEBC*), 3 rewards at alpha 0.2 (the
     # paper's is alpha=0.2), 5 Table 4 mixtures (M2 is alpha=0.2), 15 more appendix mixtures (M20 is the IL
-    # classifier), 3 CQL, 6 IQL, 1 stock CQL with the chosen weight, 3 normalised-RL alphas, 3 d_max, 1 run
-    # on the 0.1 pseudo-expert labels (the default's is PEBC*)
-    assert len(results) == 50
+    # classifier), 3 CQL, 6 IQL, 1 stock CQL with the chosen weight, 3 normalised-RL alphas, 3 d_max, 3
+    # conservative-critic weights, 1 run on the 0.1 pseudo-expert labels (the default's is PEBC*), and the
+    # network ablation's IL classifier and 4 RL rows with the mlp head
+    assert len(results) == 58
+    assert len(tables["option_critic_cql"]) == 3
+    assert sorted(tables["network"]) == sorted(f"{row} ({head} head)" for row in closed_loop.NETWORK_ROWS
+                                               for head in ("mlp", "prototype"))
+    assert tables["network"]["PEBC* (prototype head)"] == tables["main"]["PEBC*"]  # the same seed's run
+    mlp = [r for r in results if r["config"]["network"] == "mlp"]
+    assert len(mlp) == 5 and all(r["config"]["testbed"] == "v2" for r in results)
     assert list(tables["option_normalize_rl"]) == ["normalize_rl, alpha=0.1", "normalize_rl, alpha=0.4",
                                                    "normalize_rl, alpha=1"]
     assert len(tables["option_d_max"]) == 3 and len(tables["fix_forward_only"]) == 2

@@ -19,9 +19,9 @@ from pebc_torchrl.evaluation import (
 )
 
 
-@pytest.fixture(scope="module")
-def log_replay():
-    return evaluate(LogReplayPolicy())
+@pytest.fixture(scope="module", params=["v1", "v2"])
+def log_replay(request):
+    return evaluate(LogReplayPolicy(), testbed=request.param)
 
 
 def test_log_replay_is_safe_and_complete_on_the_general_suite(log_replay):
@@ -32,7 +32,7 @@ def test_log_replay_is_safe_and_complete_on_the_general_suite(log_replay):
 
 def test_log_replay_collides_in_every_safety_run(log_replay):
     safety = [r for r in log_replay.records if r["suite"] == "safety"]
-    assert len(safety) == 200 and all(r["event"] == "collision" for r in safety)
+    assert len(safety) == 200 and all(r["event"] == "collision" and r["collided_with"] == "inserted" for r in safety)
     assert log_replay.metrics["safety"]["CR"] == 1.0
     assert log_replay.metrics["summary"]["JSR"] == 0.0
 
@@ -47,7 +47,7 @@ def test_constant_velocity_leaves_the_road_on_curved_scenes():
 
 
 def test_corridor_brake_collides_less_than_log_replay_on_stationary(log_replay):
-    result = evaluate(CorridorBrakePolicy(), suites=("safety",))
+    result = evaluate(CorridorBrakePolicy(), suites=("safety",), testbed=log_replay.records[0]["testbed"])
     brake = result.metrics["safety"]["CR_stationary"]
     assert brake < log_replay.metrics["safety"]["CR_stationary"]
     assert result.metrics["safety"]["score_stationary"] > log_replay.metrics["safety"]["score_stationary"]

@@ -1,0 +1,72 @@
+"""Faults during training: SIGINT / SIGTERM save the step they arrive at, and the run resumes bit for bit."""
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from pebc_torchrl.training import TrainingInterrupted, load_checkpoint, resolve_config, train
+from pebc_torchrl.training import loop
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+def config(dataset, out, run_name, **overrides):
+    values = dict(algo="pebc", dataset=str(dataset), out=str(out), run_name=run_name, steps=40, checkpoint_every=1000,
+                  log_every=1, final_eval=False)
+    return resolve_config("smoke", **{**values, **overrides})
+
+
+def weights(run_dir):
+    return load_checkpoint(run_dir / "checkpoint.pt", required=("loss", "step"))
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_saves_its_step_and_the_resumed_run_is_bit_identical(tiny_dataset, tmp_path, monkeypatch, capsys,
+                                                                        signum):
+    full = train(config(tiny_dataset, tmp_path, "full"), progress=False)
+    calls = {"n": 0}
+    real = loop.step_schedules
+
+    def signalling(*args):  # a real signal to this process, delivered during update 23
+        real(*args)
+        calls["n"] += 1
+        if calls["n"] == 23:
+            os.kill(os.getpid(), signum)
+
+    monkeypatch.setattr(loop, "step_schedules", signalling)
+    with pytest.raises(TrainingInterrupted) as info:
+        train(config(tiny_dataset, tmp_path, "cut"), progress=False)
+    assert info.value.step == 23 and info.value.exit_code == 128 + signum
+    assert "interrupted at step 23; continue with: python recipes/train.py --resume" in capsys.readouterr().out
+    run_dir = tmp_path / "cut"
+    assert weights(run_dir)["step"] == 23  # saved at the step, though no periodic checkpoint was due
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    monkeypatch.setattr(loop, "step_schedules", real)
+    train(config(tiny_dataset, tmp_path, "cut", resume=str(run_dir)), progress=False)
+    a, b = weights(tmp_path / "full")["loss"], weights(run_dir)["loss"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert full.step == 40
+
+
+@pytest.mark.slow
+def test_sigterm_to_the_recipe_exits_143_with_a_checkpoint(tiny_dataset, tmp_path):
+    args = [sys.executable, str(ROOT / "recipes" / "train.py"), "--preset", "smoke", "--algo", "pebc", "--dataset",
+            str(tiny_dataset), "--out", str(tmp_path), "--run-name", "run", "--steps", "200000",
+            "--checkpoint-every", "100000", "--no-final-eval"]
+    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    logs = tmp_path / "run" / "logs"
+    deadline = time.time() + 120
+    while not logs.exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    process.send_signal(signal.SIGTERM)
+    out, err = process.communicate(timeout=120)
+    assert process.returncode == 143, err
+    assert "interrupted at step" in out and "Traceback" not in err
+    step = weights(tmp_path / "run")["step"]
+    assert 0 < step < 200000 and f"interrupted at step {step};" in out
