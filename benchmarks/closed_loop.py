@@ -52,13 +52,16 @@ interquartile mean (25% trimmed mean) of the seed x draw values.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import math
 import multiprocessing
 import os
 import shutil
+import signal
 import subprocess
+import sys
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -69,6 +72,7 @@ from bench_utils import command, machine, write_json
 
 from paper_compare import mixture_analysis
 from paper_reference import IL_MIXTURE, PAPER_MIXTURE_ALPHA, PAPER_MIXTURES
+from pebc_torchrl import __version__
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
@@ -139,7 +143,7 @@ def _hash(payload: dict) -> str:
 def dataset(mixture: str, size: dict, cache: Path, only_cached: bool = False, verbose: bool = True) -> Path:
     """The dataset of a behaviour mixture at this size, collected once (data seed 0)."""
     spec = {"mixture": mixture, "scenes": size["scenes"], "sweeps": size["sweeps"], "il_steps": size["il_steps"],
-            "testbed": size["testbed"]}
+            "testbed": size["testbed"], "version": __version__}
     path = cache / "data" / _hash(spec)
     if not (path / "metadata.json").exists():
         if only_cached:
@@ -208,9 +212,33 @@ def _config(spec: dict, size: dict) -> dict:
                                      testbed=size["testbed"], **spec["overrides"]))
 
 
+@functools.lru_cache(maxsize=256)
+def _fingerprint(data: str) -> str:
+    return OfflineDataset.load(data).fingerprint if data else ""
+
+
 def _result_file(spec: dict, size: dict, cache: Path) -> Path:
-    key = {"config": _config(spec, size), "runs": size["runs"], "draws": size["draws"]}
+    """Keyed by what determines the result: the resolved config (the testbed included), the evaluation sizes,
+    the package version and the dataset's content (a rerun after a change of any of them recomputes; the old
+    entries stay beside the new ones)."""
+    key = {"config": _config(spec, size), "runs": size["runs"], "draws": size["draws"], "version": __version__,
+           "data": _fingerprint(spec["data"])}
     return cache / "results" / f"{_hash(key)}.json"
+
+
+def read_result(result_file: Path) -> dict | None:
+    """A cached result, or None when there is none or it does not parse (said in one line; it is recomputed)."""
+    if not result_file.exists():
+        return None
+    try:
+        result = json.loads(result_file.read_text())
+        if not isinstance(result, dict) or not {"config", "metrics", "checkpoint"} <= set(result):
+            raise ValueError("not a study result")
+        return result
+    except (OSError, ValueError) as err:
+        print(f"warning: {result_file}: unreadable cached result ({type(err).__name__}: {err}); recomputing it",
+              file=sys.stderr)
+        return None
 
 
 def suite_draws(size: dict) -> list[tuple]:
@@ -226,8 +254,9 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
     The training output goes to ``cache/logs/<hash>.log`` (parallel runs would interleave it).
     """
     result_file = _result_file(spec, size, cache)
-    if result_file.exists():
-        return json.loads(result_file.read_text())
+    cached = read_result(result_file)
+    if cached is not None:
+        return cached
     cfg = _config(spec, size)
     key = result_file.stem
     run_dir = cache / "runs" / key
@@ -286,6 +315,32 @@ class RayExecutor(Executor):
         self._ray.shutdown()
 
 
+class _Terminated(KeyboardInterrupt):
+    exit_code = 143
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM (a scheduler's preemption) ends the study as Ctrl-C does, with exit code 143."""
+    def handle(signum, frame):
+        raise _Terminated
+    previous = signal.signal(signal.SIGTERM, handle)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupt_workers(executor) -> None:
+    """Sends SIGINT to the local worker processes (each saves its run's checkpoint at that step) and stops the
+    pool without waiting for queued runs; their results are not cached, so a rerun does them."""
+    if isinstance(executor, ProcessPoolExecutor):
+        for process in list(getattr(executor, "_processes", {}).values()):
+            with contextlib.suppress(ProcessLookupError, OSError):
+                os.kill(process.pid, signal.SIGINT)
+        executor.shutdown(wait=True, cancel_futures=True)
+
+
 def _init_worker() -> None:
     import logging
 
@@ -302,8 +357,9 @@ def run_all(specs: list[dict], size: dict, cache: Path, executor: Executor | Non
     pending: dict[Path, list[int]] = {}
     for i, spec in enumerate(specs):
         result_file = _result_file(spec, size, cache)
-        if result_file.exists():
-            results[i] = json.loads(result_file.read_text())
+        cached = read_result(result_file) if result_file not in pending else None
+        if cached is not None:
+            results[i] = cached
         else:
             pending.setdefault(result_file, []).append(i)
     if pending and only_cached:
@@ -616,7 +672,16 @@ def main(argv=None) -> dict:
         elif args.workers > 1:
             executor = stack.enter_context(ProcessPoolExecutor(
                 args.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker))
-        outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows)
+        try:
+            with _sigterm_as_interrupt():
+                outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows)
+        except KeyboardInterrupt as err:  # Ctrl-C or SIGTERM: the workers checkpoint their runs and stop
+            _interrupt_workers(executor)
+            code = getattr(err, "exit_code", 130)
+            done = len(list((cache / "results").glob("*.json"))) if (cache / "results").is_dir() else 0
+            print(f"interrupted: {done} whole runs are cached in {cache} (unfinished ones continue from their "
+                  f"checkpoints); continue with: {command()}", flush=True)
+            raise SystemExit(code) from None
     tables = {section: aggregate(runs) for section, runs in outcome["sections"].items()}
     analysis = mixture_analysis(outcome["sections"]["paper_mixtures"]) if "paper_mixtures" in tables else None
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip() or "unknown"

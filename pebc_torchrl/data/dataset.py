@@ -20,6 +20,8 @@ checks them, and swaps them in only when they are valid.
 """
 from __future__ import annotations
 
+import errno
+import hashlib
 import json
 import math
 import os
@@ -148,6 +150,32 @@ def check_writable(path: str | os.PathLike, *, overwrite: bool = False) -> None:
         raise DatasetError(f"{path}: a dataset exists there; pass --overwrite to replace it")
 
 
+SPACE_MARGIN = 8 * 2**20  # bytes kept free beyond a write's own size (metadata, the file system's blocks)
+
+
+def _nbytes(td: TensorDictBase) -> int:
+    return sum(value.numel() * value.element_size() for value in td.values(True, True))
+
+
+def check_space(path: Path, nbytes: int) -> None:
+    """Raises :class:`DatasetError` unless the file system of ``path`` has ``nbytes`` (+ a margin) free: a
+    memory-mapped write past the end of a full disk would kill the process (SIGBUS), not raise."""
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if nbytes + SPACE_MARGIN > free:
+        raise DatasetError(f"{path}: not enough disk space: the write needs {(nbytes + SPACE_MARGIN) / 2**20:.1f} "
+                           f"MiB, {free / 2**20:.1f} MiB are free; nothing was written")
+
+
+def os_error(path: Path, err: OSError) -> DatasetError:
+    """One line naming the path and the cause (ENOSPC, EROFS, EACCES, a quota, ...)."""
+    cause = errno.errorcode.get(err.errno, "") if err.errno else ""
+    return DatasetError(f"{path}: cannot write: {err.strerror or err}{f' ({cause})' if cause else ''}; "
+                        f"nothing was changed")
+
+
 def _replace_dir(tmp: Path, path: Path) -> None:
     """Moves the finished ``tmp`` directory to ``path``, replacing what was there."""
     if path.exists():
@@ -195,6 +223,25 @@ class OfflineDataset:
         return "pseudo_expert_action" in self.transitions.keys()
 
     @property
+    def fingerprint(self) -> str:
+        """16 hex digits that change with the dataset's content: a hash of its metadata (mixture, seeds, counts,
+        reward weights), every array's key, dtype and shape, and 64 rows spread over it (labels included).
+        Cheap (it reads 64 rows); a run records it, and a resumed run refuses a dataset whose fingerprint
+        differs."""
+        digest = hashlib.sha256(json.dumps({k: v for k, v in self.metadata.items() if k != "dataset_id"},
+                                           sort_keys=True, default=str).encode())
+        rows = torch.linspace(0, max(len(self) - 1, 0), 64).round().long().unique() if len(self) else \
+            torch.zeros(0, dtype=torch.long)
+        for tensors in (self.transitions, TensorDict({"poses": self.keyframe_poses, "frames": self.num_frames}, [])):
+            for key in sorted(tensors.keys(True, True), key=str):
+                value = tensors.get(key)
+                digest.update(f"{key}|{value.dtype}|{tuple(value.shape)}".encode())
+                sample = value[rows] if tensors is self.transitions else value
+                digest.update(sample.contiguous().numpy().tobytes())
+        digest.update(self.vocabulary.prototypes.contiguous().numpy().tobytes())
+        return digest.hexdigest()[:16]
+
+    @property
     def testbed(self) -> str:
         """The testbed version the rollouts were collected on (``env_spec.testbed``; "v1" before versions)."""
         return str(self.metadata.get("env_spec", {}).get("testbed", "v1"))
@@ -216,7 +263,11 @@ class OfflineDataset:
         _remove_stale_temporaries(path)
         validate_transitions(transitions, len(vocabulary), int(expert_logs[0].shape[0]), labelled=False,
                              where="transitions")
-        tmp = _temporary_dir(path)
+        check_space(path, _nbytes(transitions) + expert_logs[0].numel() * 4 + expert_logs[1].numel() * 8)
+        try:
+            tmp = _temporary_dir(path)
+        except OSError as err:
+            raise os_error(path, err) from None
         try:
             transitions.memmap(tmp / "transitions")
             TensorDict({"keyframe_poses": expert_logs[0].float(), "num_frames": expert_logs[1].long()},
@@ -228,6 +279,9 @@ class OfflineDataset:
                         num_actions=len(vocabulary), labelled=False)
             _fsync_write(tmp / "metadata.json", json.dumps(meta, indent=2, sort_keys=True))
             _replace_dir(tmp, path)
+        except OSError as err:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise os_error(path, err) from None
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -359,7 +413,11 @@ class OfflineDataset:
                              where=f"{self.path}: new labels")
         labels_path = self.path / "labels"
         _remove_stale_temporaries(labels_path)
-        tmp = _temporary_dir(labels_path)
+        check_space(labels_path, _nbytes(labels))
+        try:
+            tmp = _temporary_dir(labels_path)
+        except OSError as err:
+            raise os_error(labels_path, err) from None
         try:
             labels.memmap(tmp / "labels")
             check_memmap_files(tmp / "labels")
@@ -369,6 +427,8 @@ class OfflineDataset:
             _fsync_write(meta_tmp, json.dumps(metadata, indent=2, sort_keys=True))
             _replace_dir(tmp / "labels", labels_path)
             os.replace(meta_tmp, self.path / "metadata.json")
+        except OSError as err:
+            raise os_error(labels_path, err) from None
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         return OfflineDataset.load(self.path)

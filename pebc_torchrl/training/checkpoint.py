@@ -69,8 +69,14 @@ def save_checkpoint(path: str | os.PathLike, *, step: int, config: TrainConfig, 
                "obs_dim": obs_dim,
                "network": network, **state}
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as err:  # torch.save reports a full disk as a RuntimeError
+        tmp.unlink(missing_ok=True)
+        cause = getattr(err, "strerror", None) or str(err).splitlines()[0]
+        raise CheckpointError(f"{path}: cannot write the checkpoint: {cause}; the previous checkpoint "
+                              f"{'is kept' if path.exists() else 'does not exist'}") from None
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLICY_KEYS) -> dict:

@@ -155,7 +155,8 @@ def _all_reduce_mean(grads: list[torch.Tensor], world: int) -> None:
 
 # ---------------------------------------------------------------------------------------------- data
 def _data_source(cfg: TrainConfig, rank: int):
-    """(vocabulary, train buffer, fixed held-out batch or None, the buffer's generator)."""
+    """(vocabulary, train buffer, fixed held-out batch or None, the buffer's generator, the dataset's
+    fingerprint or None)."""
     generator = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     if not get_algorithm(cfg.algo).needs_dataset:
         vocabulary = OfflineDataset.load(cfg.dataset).vocabulary if cfg.dataset else \
@@ -165,7 +166,7 @@ def _data_source(cfg: TrainConfig, rank: int):
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
                                         generator=generator)
         buffer.extend(states)
-        return vocabulary, buffer, None, generator
+        return vocabulary, buffer, None, generator, None
     dataset = OfflineDataset.load(cfg.dataset)
     try:
         check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
@@ -189,7 +190,7 @@ def _data_source(cfg: TrainConfig, rank: int):
         heldout = dataset.transitions[heldout_rows[:2048]]
         for transform in transforms:
             heldout = transform(heldout)
-    return vocabulary, buffer, heldout, generator
+    return vocabulary, buffer, heldout, generator, dataset.fingerprint
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
@@ -272,7 +273,10 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
         return TrainResult(run_dir, int(state["step"]), {k: v for k, v in saved.items() if k != "step"})
 
     # ---- assembly: everything that can fail on bad input happens before the run directory exists
-    vocabulary, buffer, heldout, generator = _data_source(cfg, rank)
+    vocabulary, buffer, heldout, generator, fingerprint = _data_source(cfg, rank)
+    if state is not None and state.get("dataset_fingerprint") not in (None, fingerprint):
+        raise DatasetError(f"--dataset {cfg.dataset} is not the dataset run {run_dir} was trained on (fingerprint "
+                           f"{fingerprint}, the run's {state['dataset_fingerprint']}): restore it, or start a new run")
     network = make_network(cfg, vocabulary).to(device)
     if cfg.init:
         load_network_weights(network, cfg.init)  # before the loss: the EMA target starts as this copy
@@ -308,7 +312,7 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
             _trim_logs(run_dir, step)
     try:
         return _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, vocabulary, buffer, heldout,
-                     generator, updater, ramp, params, optimizer, scheduler, acting, progress)
+                     generator, updater, ramp, params, optimizer, scheduler, acting, progress, fingerprint)
     except BaseException:
         if rank == 0 and created and not checkpoint_path.exists():
             shutil.rmtree(run_dir, ignore_errors=True)  # nothing worth keeping: no checkpoint was written
@@ -319,7 +323,7 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
 
 
 def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, vocabulary, buffer, heldout, generator,
-          updater, ramp, params, optimizer, scheduler, acting, progress) -> TrainResult:
+          updater, ramp, params, optimizer, scheduler, acting, progress, fingerprint) -> TrainResult:
     checkpoint_path = run_dir / "checkpoint.pt"
     logger = get_logger(cfg.logger, logger_name=str(run_dir), experiment_name="logs") if rank == 0 else None
 
@@ -331,7 +335,8 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
         if rank == 0:
             save_checkpoint(checkpoint_path, step=step, config=cfg, vocabulary=vocabulary,
                             network=acting.state_dict(), loss=loss.state_dict(), optimizer=optimizer.state_dict(),
-                            scheduler=scheduler.state_dict(), rng=rngs if world > 1 else rngs[0])
+                            scheduler=scheduler.state_dict(), rng=rngs if world > 1 else rngs[0],
+                            dataset_fingerprint=fingerprint)
 
     def stop_requested(signals: _StopSignals) -> int:
         """The signal received (0: none); under DDP rank 0's decides, so every rank stops at the same step."""

@@ -70,3 +70,26 @@ def test_sigterm_to_the_recipe_exits_143_with_a_checkpoint(tiny_dataset, tmp_pat
     assert "interrupted at step" in out and "Traceback" not in err
     step = weights(tmp_path / "run")["step"]
     assert 0 < step < 200000 and f"interrupted at step {step};" in out
+
+
+def test_resuming_on_a_dataset_swapped_under_the_run_is_refused(tiny_dataset, tmp_path):
+    import shutil
+
+    from pebc_torchrl.data import DatasetError, OfflineDataset
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    train(config(data, tmp_path, "run", stop_after=10, checkpoint_every=5), progress=False)
+    fingerprint = OfflineDataset.load(data).fingerprint
+    assert weights(tmp_path / "run")["dataset_fingerprint"] == fingerprint
+    other = build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=3, num_actions=16, out=str(data),
+                                        cache=str(tmp_path / "cache"), overwrite=True), verbose=False)
+    assert other.fingerprint != fingerprint
+    with pytest.raises(DatasetError, match=r"is not the dataset run .* was trained on \(fingerprint"):
+        train(config(data, tmp_path, "run", resume=str(tmp_path / "run")), progress=False)
+    # relabelling changes the data the run sees: a different fingerprint too
+    shutil.rmtree(data)
+    shutil.copytree(tiny_dataset, data)
+    assert OfflineDataset.load(data).fingerprint == fingerprint
+    assert OfflineDataset.load(data, with_labels=False).label(w_imitation=0.0).fingerprint != fingerprint

@@ -1,0 +1,98 @@
+"""Faults on the write paths: a full disk or another OS error is one line naming the path, nothing half-written
+is left, and what was there before is intact."""
+import errno
+import os
+import shutil
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from pebc_torchrl.data import DatasetError, OfflineDataset
+from pebc_torchrl.data import dataset as dataset_module
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def write(path, transitions, suite, vocab, **kwargs):
+    return OfflineDataset.write(path, transitions, expert_logs=(suite.keyframe_poses, suite.num_frames),
+                                vocabulary=vocab, metadata={"behaviors": ["vad:0.2", "random"]}, **kwargs)
+
+
+def leftovers(parent: Path) -> list[str]:
+    return sorted(p.name for p in parent.iterdir() if p.name.startswith("."))
+
+
+def test_a_write_that_would_fill_the_disk_is_refused_before_it_starts(tiny_transitions, tiny_suite, tiny_vocab,
+                                                                      tmp_path, monkeypatch):
+    before = write(tmp_path / "ds", tiny_transitions, tiny_suite, tiny_vocab)
+    fingerprint = before.fingerprint
+    monkeypatch.setattr(dataset_module.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**9, 10**9, 1000))
+    with pytest.raises(DatasetError, match=r"ds: not enough disk space: the write needs .* MiB, 0\.0 MiB are free"):
+        write(tmp_path / "ds", tiny_transitions, tiny_suite, tiny_vocab, overwrite=True)
+    with pytest.raises(DatasetError, match=r"labels: not enough disk space"):
+        OfflineDataset.load(tmp_path / "ds").label()
+    monkeypatch.undo()
+    assert leftovers(tmp_path) == [] and OfflineDataset.load(tmp_path / "ds").fingerprint == fingerprint
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EDQUOT])
+def test_an_os_error_during_the_write_is_one_line_and_keeps_the_old_dataset(tiny_transitions, tiny_suite, tiny_vocab,
+                                                                            tmp_path, monkeypatch, code):
+    fingerprint = write(tmp_path / "ds", tiny_transitions, tiny_suite, tiny_vocab).fingerprint
+    real = TensorDict.memmap
+
+    def failing(self, prefix=None, *args, **kwargs):
+        if "transitions" in str(prefix) or "labels" in str(prefix):
+            raise OSError(code, os.strerror(code))
+        return real(self, prefix, *args, **kwargs)
+
+    monkeypatch.setattr(TensorDict, "memmap", failing)
+    with pytest.raises(DatasetError, match=rf"ds: cannot write: {os.strerror(code)} \({errno.errorcode[code]}\)"):
+        write(tmp_path / "ds", tiny_transitions, tiny_suite, tiny_vocab, overwrite=True)
+    with pytest.raises(DatasetError, match=rf"labels: cannot write: .*\({errno.errorcode[code]}\)"):
+        OfflineDataset.load(tmp_path / "ds").label(w_imitation=0.0)
+    monkeypatch.undo()
+    assert leftovers(tmp_path) == [] and leftovers(tmp_path / "ds") == []
+    assert OfflineDataset.load(tmp_path / "ds").fingerprint == fingerprint
+
+
+def test_a_checkpoint_that_cannot_be_written_keeps_the_previous_one(tmp_path, monkeypatch):
+    from pebc_torchrl import ActionVocabulary
+    from pebc_torchrl.training import CheckpointError, load_checkpoint, resolve_config, save_checkpoint
+
+    cfg, vocab = resolve_config("smoke", algo="il_cls"), ActionVocabulary(torch.zeros(2, 6, 2))
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, step=5, config=cfg, vocabulary=vocab, network={})
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(torch, "save", full)
+    with pytest.raises(CheckpointError, match="checkpoint.pt: cannot write the checkpoint: No space left on device; "
+                                              "the previous checkpoint is kept"):
+        save_checkpoint(path, step=6, config=cfg, vocabulary=vocab, network={})
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]
+    assert load_checkpoint(path, required=("step",))["step"] == 5
+
+
+@pytest.mark.slow
+def test_building_a_dataset_on_a_full_tmpfs_fails_with_one_line(tmp_path):
+    """A real 3 MB file system (needs root for mount: CI and the developers' machines run as root)."""
+    mount = tmp_path / f"tiny-{uuid.uuid4().hex[:6]}"
+    mount.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)], check=True)
+    try:
+        result = subprocess.run([sys.executable, str(ROOT / "recipes" / "build_dataset.py"), "--mixture", "random=1",
+                                 "--sweeps", "2", "--scenes", "64", "--num-actions", "16", "--out", str(mount / "ds"),
+                                 "--cache", str(tmp_path / "cache")], capture_output=True, text=True, timeout=300)
+        assert result.returncode == 1, result.stderr  # not -7 (SIGBUS)
+        assert "not enough disk space" in result.stderr and "Traceback" not in result.stderr
+        assert list(mount.iterdir()) == []
+    finally:
+        subprocess.run(["umount", str(mount)], check=True)
