@@ -39,6 +39,7 @@ Options beyond the paper (off by default):
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -126,7 +127,8 @@ class PEBCLoss(LossModule):
     ``(loss, metadata)``), e.g. for separate actor and critic optimisers; ``forward`` composes
     them with one forward pass of the online network.
 
-    Batch keys (rename with :meth:`set_keys`): ``action`` int64 [*B] or [*B, 1],
+    Batch keys (rename with :meth:`set_keys`; the observation is the network's ``in_keys``): ``action``
+    int64 [*B] or [*B, 1], or one-hot [*B, K] (TorchRL's ``GymEnv`` default; read as its argmax),
     ``pseudo_expert_action`` int64 (needed when ``bc_target="pseudo_expert"``),
     ``("next", "reward")`` float [*B, 1], ``("next", "terminated")`` and ``("next", "done")``
     bool [*B, 1], and the network's inputs at the root and under ``"next"``. Gamma is set with
@@ -265,6 +267,18 @@ class PEBCLoss(LossModule):
         self.register_buffer("actor_weight_step", torch.zeros((), dtype=torch.long))
 
     # ------------------------------------------------------------------ keys and value estimator
+    def set_keys(self, **kwargs) -> None:
+        """Renames batch keys (``_AcceptedKeys``); the observation is not among them: it is the network's
+        ``in_keys`` (e.g. ``TensorDictModule(net, in_keys=["obs"], ...)``)."""
+        known = [f.name for f in dataclasses.fields(self._AcceptedKeys)]
+        unknown = [k for k in kwargs if k not in known]
+        if unknown:
+            hint = "; the observation is the network's in_keys: rename it there" if any(
+                k in ("observation", "obs", "pixels") for k in unknown) else ""
+            raise ValueError(f"PEBCLoss.set_keys: unknown key name(s) {', '.join(unknown)}; the names are "
+                             f"{', '.join(known)}{hint}") from None
+        super().set_keys(**kwargs)
+
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         if self._value_estimator is not None:
             self._value_estimator.set_keys(
@@ -331,8 +345,15 @@ class PEBCLoss(LossModule):
                            f"{sorted(tensordict.keys(True, True), key=str)}).")
         return value
 
-    def _get_index(self, tensordict: TensorDictBase, key: NestedKey, batch_shape) -> torch.Tensor:
+    def _get_index(self, tensordict: TensorDictBase, key: NestedKey, batch_shape, num_actions: int) -> torch.Tensor:
         index = self._get(tensordict, key)
+        if num_actions > 1 and index.shape == (*batch_shape, num_actions):
+            # one-hot actions, as TorchRL's GymEnv writes them by default (DQNLoss's "one_hot" action space)
+            if not is_compiling() and self._should_check_values():
+                if not bool(((index != 0).sum(-1) == 1).all()):
+                    raise ValueError(f"PEBCLoss: {key!r} of shape {tuple(index.shape)} is read as one-hot actions, "
+                                     f"but some rows do not hold exactly one non-zero entry.")
+            return index.to(torch.float32).argmax(-1)
         if index.dtype != torch.long:
             raise TypeError(f"PEBCLoss: {key!r} must be int64 action indices, got {index.dtype}.")
         if index.shape == (*batch_shape, 1):
@@ -340,7 +361,7 @@ class PEBCLoss(LossModule):
         if index.shape != batch_shape:
             raise ValueError(
                 f"PEBCLoss: {key!r} must have shape {tuple(batch_shape)} or "
-                f"{(*batch_shape, 1)}, got {tuple(index.shape)}."
+                f"{(*batch_shape, 1)} (indices) or {(*batch_shape, num_actions)} (one-hot), got {tuple(index.shape)}."
             )
         return index
 
@@ -405,10 +426,10 @@ class PEBCLoss(LossModule):
         reward = self._get_flag(tensordict, "reward", keys.reward, (*batch_shape, 1))
         self._get_flag(tensordict, "done", keys.done, (*batch_shape, 1))
         self._get_flag(tensordict, "terminated", keys.terminated, (*batch_shape, 1))
-        indices = {keys.action: self._get_index(tensordict, keys.action, batch_shape)}
+        indices = {keys.action: self._get_index(tensordict, keys.action, batch_shape, num_actions)}
         if self.bc_target == "pseudo_expert":
             indices[keys.pseudo_expert_action] = self._get_index(
-                tensordict, keys.pseudo_expert_action, batch_shape
+                tensordict, keys.pseudo_expert_action, batch_shape, num_actions
             )
         if self._should_check_values():
             self._check_ranges(num_actions, indices, reward)

@@ -58,7 +58,12 @@ class ActorWeightRamp:
         w_base (float): overall scale. Defaults to ``10.0`` (paper).
         w_max (float): saturation of the ramp (> 0). Defaults to ``1.0``.
         w_init (float): ramp value at step 0, relative to ``w_max`` (> 0). Defaults to ``1e-4``.
-        rho (float): growth factor per step (> 0). Defaults to ``1.0004``.
+        rho (float): growth factor per step (> 0). Defaults to ``1.0004``: with ``w_init=1e-4`` the
+            paper's ramp reaches its full weight after ln(1e4) / ln(1.0004) ~ 23,000 updates, so a run of
+            1,000 updates ends with w_actor ~ 0.0015 w_base, an actor barely trained: give a short run
+            ``full_weight_at``.
+        full_weight_at (int, optional): the step at which the ramp reaches ``w_base * w_max``; sets
+            ``rho = w_init ** (-1 / full_weight_at)`` (the paper's shape, compressed to the run).
 
     Examples:
         >>> import torch
@@ -73,6 +78,9 @@ class ActorWeightRamp:
         >>> ramp.step(25_000)
         >>> ramp.weight, ramp.num_steps
         (10.0, 25000)
+        >>> short = ActorWeightRamp(PEBCLoss(net), full_weight_at=1000)
+        >>> round(short.value_at(500), 6), short.value_at(1000)
+        (0.1, 10.0)
     """
 
     def __init__(
@@ -83,7 +91,14 @@ class ActorWeightRamp:
         w_max: float = 1.0,
         w_init: float = 1e-4,
         rho: float = 1.0004,
+        full_weight_at: int | None = None,
     ) -> None:
+        if full_weight_at is not None:
+            if isinstance(full_weight_at, bool) or not isinstance(full_weight_at, int) or full_weight_at < 1:
+                raise ValueError(f"ActorWeightRamp: full_weight_at must be an int >= 1, got {full_weight_at!r}.")
+            if not (math.isfinite(w_init) and 0 < w_init < 1):
+                raise ValueError(f"ActorWeightRamp: full_weight_at needs 0 < w_init < 1, got {w_init!r}.")
+            rho = w_init ** (-1.0 / full_weight_at)
         for name, value in (("w_max", w_max), ("w_init", w_init), ("rho", rho)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ActorWeightRamp: {name} must be a finite number > 0, got {value!r}.")

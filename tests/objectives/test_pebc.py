@@ -258,7 +258,7 @@ def test_set_keys(make_network, make_batch):
     torch.testing.assert_close(out2["loss_bc"], out["loss_bc"])
     torch.testing.assert_close(out2["loss_critic"], out["loss_critic"])
     assert "prio" in renamed.keys()
-    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+    with pytest.raises(ValueError, match="unknown key name.s. qvalue; the names are action, "):
         loss.set_keys(qvalue="q")
 
 

@@ -121,3 +121,39 @@ def test_compiles_without_graph_breaks(make_network, make_batch):
     for key in TERMS:
         torch.testing.assert_close(out[key], eager[key])
     torch._dynamo.reset()
+
+
+def test_one_hot_actions_as_torchrl_gym_envs_write_them(make_network, make_batch):
+    from pebc_torchrl import PEBCLoss
+
+    network = make_network(7)
+    loss = PEBCLoss(network)
+    SoftUpdate(loss, tau=0.1)  # TorchRL warns (an error here) about a target without an updater
+    batch = make_batch(12, 7)
+    one_hot = batch.clone()
+    one_hot["action"] = torch.nn.functional.one_hot(batch["action"].reshape(-1), 7).bool()
+    one_hot["pseudo_expert_action"] = torch.nn.functional.one_hot(batch["pseudo_expert_action"].reshape(-1), 7).long()
+    other = PEBCLoss(network)
+    SoftUpdate(other, tau=0.1)
+    a, b = loss(batch.clone()), other(one_hot)
+    for key in ("loss_critic", "loss_actor", "loss_bc"):
+        torch.testing.assert_close(a[key], b[key])
+    bad = one_hot.clone()
+    bad["action"] = torch.ones(12, 7, dtype=torch.bool)
+    third = PEBCLoss(network)
+    SoftUpdate(third, tau=0.1)
+    with pytest.raises(ValueError, match="one-hot actions, but some rows"):
+        third(bad)
+
+
+def test_set_keys_names_what_can_be_renamed(make_network):
+    from pebc_torchrl import PEBCLoss
+
+    loss = PEBCLoss(make_network(7))
+    with pytest.raises(ValueError) as info:
+        loss.set_keys(observation="obs")
+    message = str(info.value)
+    assert "\n" not in message and "unknown key name(s) observation" in message
+    assert "the observation is the network's in_keys" in message and "pseudo_expert_action" in message
+    loss.set_keys(action="act")
+    assert loss.tensor_keys.action == "act"
