@@ -322,6 +322,9 @@ def side_by_side_lines(payload: dict, baseline: dict) -> list[str]:
     for finding in dict.fromkeys([*mine, *theirs]):
         a, b = mine.get(finding, "-"), theirs.get(finding, "-")
         lines.append(f"| {finding} | {a} | {b} | {'**yes**' if a != b else 'no'} |")
+    if baseline.get("regime"):
+        lines += ["", f"Reward regime on {there} (one row per behaviour, as the table above for {here}):", ""]
+        lines += regime_lines(baseline["regime"])
     for name, p in ((here, payload), (there, baseline)):
         analysis = p.get("paper_mixtures_analysis")
         if analysis:

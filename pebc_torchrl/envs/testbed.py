@@ -5,13 +5,16 @@ A testbed is judged by statistics that no offline RL method touches (behaviour r
 
 - ``v1``: the testbed of versions <= 0.2 (a lead car, oncoming and parked cars, nothing behind the ego;
   CR counts collisions with agents only). Kept bit for bit, so every number computed on it reproduces.
-- ``v2`` (the default): calibrated on the paper's method-independent statistics. Logged traffic follows
-  the expert in the ego lane in a share of the ``train`` and ``general`` scenes (non-reactive: it drives
-  IDM behind the expert log, so an ego that stops where the log drove is hit from behind, as in
-  NeuroNCAP's replay of nuScenes logs); the expert's desired speed drifts as a human's does (an
-  Ornstein-Uhlenbeck factor the observation does not show); CR counts collisions with the road boundary
-  (leaving the drivable area) as the paper's extended NeuroNCAP does. The safety suite has no follower
-  (NeuroNCAP's scenario files replace the logged actors with the ones they name).
+- ``v2`` (the default): calibrated on the paper's method-independent statistics. A logged vehicle follows
+  the expert in the ego lane in the ``train`` and ``general`` scenes (non-reactive: it drives IDM behind
+  the expert log at a 0.5-1 s headway, so an ego that stops or lags where the log drove is hit from
+  behind, as in NeuroNCAP's replay of nuScenes logs); the expert's desired speed drifts and its path
+  wanders in the lane as a human's do (Ornstein-Uhlenbeck processes the observation does not show); in
+  30% of the scenes the lead vehicle stands in the lane at an angle (waiting to turn, double-parked) and
+  pulls away after 4-12 s; CR counts collisions with the road boundary (leaving the drivable area) as the
+  paper's extended NeuroNCAP does. The safety suite has no follower (NeuroNCAP's scenario files replace
+  the logged actors with the ones they name). The sweep's best point (every knob at the grid's value
+  that scored best); the statistics it leaves outside 20% are in ``benchmarks/results/calibration.md``.
 
 Examples:
     >>> get_testbed("v1").follower_share, get_testbed("v2").boundary_collisions
@@ -70,8 +73,8 @@ class Testbed:
 TESTBEDS: dict[str, Testbed] = {
     "v1": Testbed("v1"),
     # chosen by `python benchmarks/calibration.py` (its sweep and rule are in its docstring and JSON)
-    "v2": Testbed("v2", follower_share=0.8, follower_headway=(0.8, 1.6), expert_speed_variation=0.25,
-                  boundary_collisions=True),
+    "v2": Testbed("v2", follower_share=1.0, follower_headway=(0.5, 1.0), expert_speed_variation=0.25,
+                  expert_lateral_wander=0.3, stopped_lead_share=0.3, boundary_collisions=True),
 }
 DEFAULT_TESTBED = "v2"
 
