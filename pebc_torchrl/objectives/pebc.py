@@ -423,9 +423,12 @@ class PEBCLoss(LossModule):
         keys = self.tensor_keys
         logits, action_value = self._run_network(tensordict, self.network_params)
         batch_shape, num_actions = logits.shape[:-1], logits.shape[-1]
-        reward = self._get_flag(tensordict, "reward", keys.reward, (*batch_shape, 1))
-        self._get_flag(tensordict, "done", keys.done, (*batch_shape, 1))
-        self._get_flag(tensordict, "terminated", keys.terminated, (*batch_shape, 1))
+        if self._needs_rl_keys(tensordict):
+            reward = self._get_flag(tensordict, "reward", keys.reward, (*batch_shape, 1))
+            self._get_flag(tensordict, "done", keys.done, (*batch_shape, 1))
+            self._get_flag(tensordict, "terminated", keys.terminated, (*batch_shape, 1))
+        else:  # BC only, on a batch of demonstrations: no reward, no next state
+            reward = torch.zeros((*batch_shape, 1), device=logits.device)
         indices = {keys.action: self._get_index(tensordict, keys.action, batch_shape, num_actions)}
         if self.bc_target == "pseudo_expert":
             indices[keys.pseudo_expert_action] = self._get_index(
@@ -437,6 +440,11 @@ class PEBCLoss(LossModule):
         action = indices[keys.action]
         return _Online(logits, action_value, logits.log_softmax(-1), action,
                        indices.get(keys.pseudo_expert_action, action))
+
+    def _needs_rl_keys(self, tensordict: TensorDictBase) -> bool:
+        """The critic runs unless the loss is BC only (``actor_objective=None``) and the batch has no reward:
+        demonstrations without rewards train expert BC as they are."""
+        return self.actor_objective is not None or ("next", self.tensor_keys.reward) in tensordict.keys(True)
 
     def _reduce_term(self, loss: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
         # TorchRL's reduction: priority weights (sum w l / sum w) and loss masks, e.g. a padded
@@ -523,8 +531,13 @@ class PEBCLoss(LossModule):
         online = self._online(tensordict)
         out = {}
         metadata = {}
-        for name, term in (("loss_critic", self.critic_loss), ("loss_actor", self.actor_loss),
-                           ("loss_bc", self.bc_loss)):
+        terms = (("loss_critic", self.critic_loss), ("loss_actor", self.actor_loss), ("loss_bc", self.bc_loss))
+        for name, term in terms:
+            if name == "loss_critic" and not self._needs_rl_keys(tensordict):
+                nan = torch.full((), float("nan"), device=online.logits.device)
+                out[name] = torch.zeros((), device=online.logits.device)
+                metadata.update(td_error=nan, q_value=nan, target_value=nan)
+                continue
             out[name], meta = term(tensordict, online)
             metadata.update(meta)
         out.update(metadata)

@@ -157,3 +157,22 @@ def test_set_keys_names_what_can_be_renamed(make_network):
     assert "the observation is the network's in_keys" in message and "pseudo_expert_action" in message
     loss.set_keys(action="act")
     assert loss.tensor_keys.action == "act"
+
+
+def test_bc_only_trains_on_demonstrations_without_rewards(make_network, make_batch):
+    from pebc_torchrl import PEBCLoss
+
+    network = make_network(7)
+    loss = PEBCLoss(network, actor_objective=None)
+    SoftUpdate(loss, tau=0.1)
+    batch = make_batch(12, 7)
+    full = loss(batch.clone())
+    demos = batch.select("observation", "action", "pseudo_expert_action")  # no reward, no next state
+    out = loss(demos)
+    torch.testing.assert_close(out["loss_bc"], full["loss_bc"])
+    assert out["loss_critic"] == 0 and torch.isnan(out["td_error"])
+    out["loss_bc"].backward()
+    with pytest.raises(KeyError, match="next"):  # with an RL term the transition keys stay required
+        rl = PEBCLoss(network)
+        SoftUpdate(rl, tau=0.1)
+        rl(demos)
