@@ -16,8 +16,10 @@ Examples:
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import os
 from pathlib import Path
 
 import matplotlib
@@ -30,11 +32,22 @@ __all__ = ["plot_curves", "plot_safety_runs", "plot_tradeoff", "save_figure"]
 
 
 def save_figure(fig, path: Path) -> Path:
-    """Writes ``fig`` to ``path`` (creating its folder), closes it and says so."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    """Writes ``fig`` to ``path`` atomically (a temporary file, then a rename; creating its folder), closes it
+    and says so. An OS error (a full disk, a read-only folder) is an ``OSError`` naming the path, and the
+    figure that was there is kept."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.tight_layout()
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
+        os.replace(tmp, path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise OSError(err.errno, f"{path}: cannot write the figure: {err.strerror or err}") from None
+    finally:
+        plt.close(fig)
     print(f"wrote {path}")
     return path
 

@@ -23,6 +23,7 @@ Examples:
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import pickle
@@ -73,7 +74,8 @@ def save_checkpoint(path: str | os.PathLike, *, step: int, config: TrainConfig, 
         torch.save(payload, tmp)
         os.replace(tmp, path)
     except (OSError, RuntimeError) as err:  # torch.save reports a full disk as a RuntimeError
-        tmp.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
         cause = getattr(err, "strerror", None) or str(err).splitlines()[0]
         raise CheckpointError(f"{path}: cannot write the checkpoint: {cause}; the previous checkpoint "
                               f"{'is kept' if path.exists() else 'does not exist'}") from None

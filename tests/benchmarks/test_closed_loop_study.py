@@ -1,5 +1,6 @@
 """The closed-loop study runs end to end on tiny sizes, caches every run, and renders the README section."""
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -193,3 +194,64 @@ def test_the_ray_executor_fills_the_same_cache(tmp_path):
     before = stamps(tmp_path / "ray" / "cache")
     study(tmp_path / "ray", *args, "--workers", "1")  # a local rerun over the Ray-filled cache recomputes nothing
     assert stamps(tmp_path / "ray" / "cache") == before
+
+
+def test_the_cache_key_holds_the_version_the_testbed_and_the_data(tmp_path, monkeypatch, capsys):
+    size = closed_loop.study_size(True, "v2")
+    spec = closed_loop.job("il_cls", None, 0)
+    key = closed_loop._result_file(spec, size, tmp_path)
+    assert closed_loop._result_file(spec, closed_loop.study_size(True, "v1"), tmp_path) != key
+    monkeypatch.setattr(closed_loop, "__version__", "0.0.0")
+    assert closed_loop._result_file(spec, size, tmp_path) != key  # another version's entry is not reused
+    monkeypatch.undo()
+    # an unreadable cached result is recomputed, with one line saying so
+    key.parent.mkdir(parents=True)
+    key.write_text('{"config": ')
+    assert closed_loop.read_result(key) is None
+    assert f"warning: {key}: unreadable cached result (JSONDecodeError" in capsys.readouterr().err
+    key.write_text('{"config": {}, "metrics": [], "checkpoint": "c"}')
+    assert closed_loop.read_result(key) == {"config": {}, "metrics": [], "checkpoint": "c"}
+
+
+def test_a_figure_that_cannot_be_written_names_its_path(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from pebc_torchrl.evaluation.plots import save_figure
+
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    save_figure(plt.figure(), locked / "a.png")
+    before = (locked / "a.png").read_bytes()
+    locked.chmod(0o500)
+    try:
+        if os.access(locked, os.W_OK):  # root writes anywhere: a read-only path inside a file instead
+            target = locked / "a.png" / "b.png"
+        else:
+            target = locked / "a.png"
+        with pytest.raises(OSError, match="cannot write the figure"):
+            save_figure(plt.figure(), target)
+    finally:
+        locked.chmod(0o700)
+    assert (locked / "a.png").read_bytes() == before and sorted(p.name for p in locked.iterdir()) == ["a.png"]
+
+
+@pytest.mark.slow
+def test_an_interrupted_study_leaves_whole_runs_and_says_how_to_continue(tmp_path):
+    import signal
+    import time
+
+    args = [sys.executable, str(ROOT / "benchmarks" / "closed_loop.py"), "--seeds", "0", "--cache",
+            str(tmp_path / "cache"), "--out", str(tmp_path / "study"), "--parts", "main", "--workers", "2",
+            "--size", '{"scenes": 2, "sweeps": 12, "il_steps": 10, "steps": 20000, "runs": 1, "draws": 1}']
+    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    runs = tmp_path / "cache" / "runs"
+    deadline = time.time() + 300
+    while time.time() < deadline and not any(runs.glob("*/checkpoint.pt")) and process.poll() is None:
+        time.sleep(0.5)
+    time.sleep(2)
+    process.send_signal(signal.SIGTERM)
+    out, err = process.communicate(timeout=300)
+    assert process.returncode == 143, err[-2000:]
+    assert "interrupted:" in out and "continue with: python" in out
+    for result in (tmp_path / "cache" / "results").glob("*"):
+        assert result.suffix == ".json" and json.loads(result.read_text())["metrics"]  # whole results only
