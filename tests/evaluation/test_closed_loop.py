@@ -37,13 +37,15 @@ def test_log_replay_collides_in_every_safety_run(log_replay):
     assert log_replay.metrics["summary"]["JSR"] == 0.0
 
 
-def test_constant_velocity_leaves_the_road_on_curved_scenes():
-    suite = build_suite("general")
+@pytest.mark.parametrize("testbed", ["v1", "v2"])
+def test_constant_velocity_leaves_the_road_on_curved_scenes(testbed):
+    suite = build_suite("general", testbed=testbed)
     sharp = torch.nonzero(suite.route_curvature.abs().amax(1) > 1 / 36).flatten().tolist()
-    result = evaluate(ConstantVelocityPolicy(), suites=("general",))
-    on_sharp = [r for r in result.records if r["scene_id"] in sharp]
+    result = evaluate(ConstantVelocityPolicy(), suites=(suite,))
+    # on v2 a constant speed also runs into traffic (a lead standing in the lane) before some curves
+    on_sharp = [r for r in result.records if r["scene_id"] in sharp and r["event"] != "collision"]
     left = sum(r["event"] in ("off_road", "off_route") for r in on_sharp)
-    assert left >= 0.5 * len(on_sharp)
+    assert len(on_sharp) >= 10 and left >= 0.5 * len(on_sharp)
 
 
 def test_corridor_brake_collides_less_than_log_replay_on_stationary(log_replay):
