@@ -51,3 +51,24 @@ def test_normalized_rl_term(make_network, make_batch):
     torch.testing.assert_close(out_normal["loss_actor"], out_plain["loss_actor"] / scale)
     torch.testing.assert_close(out_normal["loss_critic"], out_plain["loss_critic"])
     torch.testing.assert_close(out_normal["loss_bc"], out_plain["loss_bc"])
+
+
+def test_the_normalised_rl_scale_honours_masks_and_priority_weights(make_network, make_batch):
+    batch = make_batch(12, 7)
+    network = make_network(7)
+    normal = PEBCLoss(network, normalize_rl=True)
+    plain = PEBCLoss(network)
+    SoftUpdate(normal, tau=0.1), SoftUpdate(plain, tau=0.1)
+    with plain.network_params.to_module(plain.network), torch.no_grad():
+        td = plain.network(batch.select("observation").clone())
+    v = (td["logits"].softmax(-1) * td["action_value"]).sum(-1).abs()
+    weights = torch.rand(12, generator=torch.Generator().manual_seed(1)) + 0.1
+    weighted = batch.clone()
+    weighted["priority_weight"] = weights
+    expected = plain(weighted.clone())["loss_actor"] / ((weights * v).sum() / weights.sum())
+    torch.testing.assert_close(normal(weighted)["loss_actor"], expected)
+    mask = torch.arange(12) % 3 != 0
+    masked = batch.clone()
+    masked[("collector", "mask")] = mask[:, None]
+    # the masked samples count neither in the RL term nor in its scale: as if they were not in the batch
+    torch.testing.assert_close(normal(masked)["loss_actor"], normal(batch[mask].clone())["loss_actor"])

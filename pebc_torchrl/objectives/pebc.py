@@ -26,7 +26,8 @@ Where this deviates from the paper's text, and why:
    single-sample forms and no sampling variance. The sampled forms are kept for fidelity.
 Options beyond the paper (off by default):
 
-- ``normalize_rl=True``: L_rl / mean_s |sum_a pi(a|s) Q(s, a)| (the scale detached), as TD3+BC
+- ``normalize_rl=True``: L_rl / mean_s |sum_a pi(a|s) Q(s, a)| (the scale detached, its mean weighted as
+  every term's: loss masks and priority weights), as TD3+BC
   (Fujimoto & Gu 2021) normalises its actor's Q term, so that alpha weighs the BC term against an
   RL term of order one whatever the reward scale.
 - ``cql_weight=c > 0``: a conservative critic, L_critic + c * mean_s (logsumexp_a Q(s, a) - Q(s, a_data))
@@ -500,8 +501,10 @@ class PEBCLoss(LossModule):
             loss = -(advantage.gather(-1, policy_action) * log_pi.gather(-1, policy_action)).squeeze(-1)
         else:
             loss = torch.zeros(log_pi.shape[:-1], device=log_pi.device)
-        if self.normalize_rl:
-            loss = loss / policy_value.abs().mean().clamp_min(1e-6)
+        if self.normalize_rl:  # the scale weighs the samples as every term does (masks, priority weights)
+            scale = self._reduce_loss(policy_value.abs().squeeze(-1), tensordict, reduction="mean",
+                                      weights=self._maybe_get_priority_weight(tensordict))
+            loss = loss / scale.clamp_min(1e-6)
         with torch.no_grad():
             entropy = -(pi * log_pi).sum(-1)
         metadata = {"policy_value": policy_value.mean(), "entropy": entropy.mean(),
