@@ -111,12 +111,19 @@ class ActorWeightRamp:
                 )
         self.loss = loss
         self.w_base, self.w_max, self.w_init, self.rho = w_base, w_max, w_init, rho
+        # the step count is mirrored on the host, so that step() never reads the device back (no
+        # synchronisation per update); loading a state dict into the loss re-reads it
+        self._sync()
+        loss.register_load_state_dict_post_hook(lambda module, keys: self._sync())
+
+    def _sync(self) -> None:
+        self._steps = int(self.loss.actor_weight_step)
         self._write()
 
     @property
     def num_steps(self) -> int:
-        """Updates taken so far (read from the loss's buffer)."""
-        return int(self.loss.actor_weight_step)
+        """Updates taken so far (the loss's ``actor_weight_step`` buffer, mirrored on the host)."""
+        return self._steps
 
     @property
     def weight(self) -> float:
@@ -132,6 +139,7 @@ class ActorWeightRamp:
         if num_steps < 0:
             raise ValueError(f"ActorWeightRamp.step: num_steps must be >= 0, got {num_steps}.")
         self.loss.actor_weight_step.add_(num_steps)
+        self._steps += num_steps
         self._write()
 
     def _write(self) -> None:

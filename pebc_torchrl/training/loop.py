@@ -346,6 +346,23 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
         dist.broadcast(flag, 0)
         return int(flag)
 
+    unchecked: list[tuple[int, torch.Tensor]] = []  # (step, loss values) not yet read on the host
+
+    def check_finite() -> None:
+        """Reads the losses of the updates since the last check (one synchronisation); raises at the first
+        non-finite one, naming its step and term."""
+        if not unchecked:
+            return
+        values = torch.stack([v for _, v in unchecked]).cpu()
+        bad = (~torch.isfinite(values)).nonzero()
+        if bad.numel():
+            row, column = (int(i) for i in bad[0])
+            key, value = algorithm.loss_keys[column], float(values[row, column])
+            raise FloatingPointError(
+                f"non-finite {key} = {value} at step {unchecked[row][0]}; the last good checkpoint is "
+                f"{checkpoint_path if checkpoint_path.exists() else 'none'}.")
+        unchecked.clear()
+
     metrics: dict[str, float] = {}
     bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not progress)
     updates_this_run = 0
@@ -362,11 +379,10 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
                 raise FloatingPointError(
                     f"{str(err).rstrip('.')}, in the batch of step {step} (read by {term}); the last good "
                     f"checkpoint is {checkpoint_path if checkpoint_path.exists() else 'none'}.") from None
-            for key in algorithm.loss_keys:
-                if not torch.isfinite(out[key]).all():
-                    raise FloatingPointError(
-                        f"non-finite {key} = {out[key].item()} at step {step}; the last good checkpoint is "
-                        f"{checkpoint_path if checkpoint_path.exists() else 'none'}.")
+            # the finiteness check stays on the device and is read at the next logging or checkpoint step
+            # (no host synchronisation per update): a non-finite loss stops the run at most log_every
+            # updates late, and never after a checkpoint that holds its consequences
+            unchecked.append((step, torch.stack([out[key].detach().float().mean() for key in algorithm.loss_keys])))
             total = sum(out[key] for key in algorithm.loss_keys)
             optimizer.zero_grad(set_to_none=True)
             total.backward()
@@ -378,6 +394,11 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
             step += 1
             updates_this_run += 1
             bar.update(1)
+            received = stop_requested(signals)
+            stopping = bool(received) or step == cfg.steps or (cfg.stop_after and updates_this_run >= cfg.stop_after)
+            if stopping or step % cfg.log_every == 0 or step % cfg.checkpoint_every == 0 or \
+                    (cfg.eval_every and step % cfg.eval_every == 0):
+                check_finite()
             # ---- logging, evaluation, checkpoints
             if step % cfg.log_every == 0 or step == cfg.steps:
                 metrics = {f"train/{k}": float(v.detach().mean()) for k, v in out.items()}
@@ -395,7 +416,6 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
                 checkpoint()
             if cfg.stop_after and updates_this_run >= cfg.stop_after:
                 break
-            received = stop_requested(signals)
             if received and step < cfg.steps:
                 if step % cfg.checkpoint_every != 0:
                     checkpoint()

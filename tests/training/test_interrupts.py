@@ -93,3 +93,20 @@ def test_resuming_on_a_dataset_swapped_under_the_run_is_refused(tiny_dataset, tm
     shutil.copytree(tiny_dataset, data)
     assert OfflineDataset.load(data).fingerprint == fingerprint
     assert OfflineDataset.load(data, with_labels=False).label(w_imitation=0.0).fingerprint != fingerprint
+
+
+def test_the_finiteness_check_reads_the_device_only_at_log_and_checkpoint_steps(tiny_dataset, tmp_path, monkeypatch):
+    every = train(config(tiny_dataset, tmp_path, "every", log_every=1), progress=False)
+    reads = {"n": 0}
+    real = torch.Tensor.cpu
+
+    def counting(self, *args, **kwargs):
+        reads["n"] += 1
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.Tensor, "cpu", counting)
+    sparse = train(config(tiny_dataset, tmp_path, "sparse", log_every=20), progress=False)
+    monkeypatch.undo()
+    assert reads["n"] <= 4  # 40 updates, checked at steps 20 and 40 (and the checkpoint's copies)
+    a, b = weights(every.run_dir)["loss"], weights(sparse.run_dir)["loss"]
+    assert all(torch.equal(a[k], b[k]) for k in a)  # when it is read changes no number
