@@ -74,14 +74,14 @@ from paper_compare import mixture_analysis
 from paper_reference import IL_MIXTURE, PAPER_MIXTURE_ALPHA, PAPER_MIXTURES
 from pebc_torchrl import __version__
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
-from pebc_torchrl.data import OfflineDataset
+from pebc_torchrl.data import DatasetError, OfflineDataset
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.data.collect import parse_mixture
 from pebc_torchrl.data.regime import regime_by_behaviour
 from pebc_torchrl.envs import build_suite
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 from pebc_torchrl.evaluation import evaluate, summarize
-from pebc_torchrl.training import (TrainConfig, get_algorithm, load_policy, progress_bar, resolve_config, run_fields,
+from pebc_torchrl.training import (CheckpointError, TrainConfig, get_algorithm, load_policy, progress_bar, resolve_config, run_fields,
                                    train)
 
 DATA = {  # data group of the main table -> behaviour mixture (the appendix's M2 and M3)
@@ -271,10 +271,15 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
         metrics = [evaluate(policy, vocabulary=vocabulary, suites=suites).metrics for suites in suite_draws(size)]
     result = {"config": cfg, "metrics": metrics, "checkpoint": str(run_dir / "checkpoint.pt"),
               "seconds": time.perf_counter() - start}
-    result_file.parent.mkdir(parents=True, exist_ok=True)
     tmp = result_file.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(result_file)
+    try:
+        result_file.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(result, indent=2))
+        tmp.replace(result_file)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise OSError(err.errno, f"{result_file}: cannot write the study result: {err.strerror or err}") from None
     return result
 
 
@@ -675,6 +680,9 @@ def main(argv=None) -> dict:
         try:
             with _sigterm_as_interrupt():
                 outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows)
+        except (OSError, DatasetError, CheckpointError) as err:  # a full disk, a bad file: one line
+            _interrupt_workers(executor)
+            fail(str(err).splitlines()[0] if str(err) else type(err).__name__, 1)
         except KeyboardInterrupt as err:  # Ctrl-C or SIGTERM: the workers checkpoint their runs and stop
             _interrupt_workers(executor)
             code = getattr(err, "exit_code", 130)

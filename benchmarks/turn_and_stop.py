@@ -44,6 +44,7 @@ from pebc_torchrl.data import DatasetError, OfflineDataset
 from pebc_torchrl.data.regime import discounted_returns
 from pebc_torchrl.pseudo_expert import imitation_distance
 from pebc_torchrl.training import CheckpointError, load_policy
+from pebc_torchrl.training.checkpoint import check_dataset
 
 HARD_LEFT_M = 5.0  # final lateral offset (m, left positive) of a hard-left prototype
 CLASSES = ("hard_left", "stop", "other")
@@ -120,6 +121,8 @@ def diagnose(checkpoint: str, states: int, gamma: float, dataset_path: str = "")
     """The measures of the module docstring for one checkpoint, on its own dataset (or ``dataset_path``)."""
     policy, vocabulary, cfg = load_policy(checkpoint)
     dataset, rows, returns = context(dataset_path or cfg.dataset, states, gamma)
+    if not dataset_path:  # its own dataset: the one it was trained on, or an error
+        check_dataset(checkpoint, dataset)
     network = policy.module
     t = dataset.transitions
     batch = t[rows]

@@ -31,14 +31,18 @@ from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.evaluation import summarize
 from pebc_torchrl.training import get_algorithm, load_policy
+from pebc_torchrl.training.checkpoint import check_dataset
 
 COLUMNS = ("rare", "plan_ratio", "imitation_err", "q_gap")
 
 
 @functools.lru_cache(maxsize=None)
-def _states(path: str, states: int, num_actions: int, seed: int = 0):
-    """(a fixed sample of a dataset's transitions, its action counts, its size): shared by the rows that use it."""
-    transitions = OfflineDataset.load(path).transitions
+def _states(path: str, states: int, num_actions: int, checkpoint: str, seed: int = 0):
+    """(a fixed sample of a dataset's transitions, its action counts, its size), after checking that the
+    checkpoint was trained on this dataset."""
+    dataset = OfflineDataset.load(path)
+    check_dataset(checkpoint, dataset)
+    transitions = dataset.transitions
     rows = torch.randperm(len(transitions), generator=torch.Generator().manual_seed(seed))[:states]
     counts = torch.bincount(transitions["action"].flatten(), minlength=num_actions)
     return transitions[rows], counts, len(transitions)
@@ -47,7 +51,7 @@ def _states(path: str, states: int, num_actions: int, seed: int = 0):
 @torch.no_grad()
 def diagnose(checkpoint: str, states: int) -> dict[str, float]:
     policy, vocabulary, cfg = load_policy(checkpoint)
-    batch, counts, size = _states(cfg.dataset, states, len(vocabulary))
+    batch, counts, size = _states(cfg.dataset, states, len(vocabulary), checkpoint)
     if get_algorithm(cfg.algo).acting_key == "waypoints":
         greedy = policy(batch.select("observation").clone())["action"]
         values = None

@@ -152,6 +152,16 @@ def load_policy(path: str | os.PathLike, map_location="cpu") -> LoadedPolicy:
     return LoadedPolicy(make_policy(cfg, network.eval(), vocabulary), vocabulary, cfg)
 
 
+def check_dataset(checkpoint: str | os.PathLike, dataset) -> None:
+    """Raises :class:`CheckpointError` when ``dataset`` (an :class:`~pebc_torchrl.data.OfflineDataset`) is not
+    the one the checkpoint's run trained on (its recorded fingerprint differs; checkpoints written before
+    fingerprints existed are not checked)."""
+    recorded = load_checkpoint(checkpoint, required=()).get("dataset_fingerprint")
+    if recorded is not None and recorded != dataset.fingerprint:
+        raise CheckpointError(f"{checkpoint}: trained on another dataset than {dataset.path} (fingerprint "
+                              f"{recorded}, the dataset's {dataset.fingerprint})")
+
+
 def load_network_weights(network: torch.nn.Module, path: str | os.PathLike) -> None:
     """Loads a checkpoint's acting network (e.g. an il_cls run, for ``--init``) into ``network``."""
     state = load_checkpoint(path, required=("network",))

@@ -110,3 +110,19 @@ def test_the_finiteness_check_reads_the_device_only_at_log_and_checkpoint_steps(
     assert reads["n"] <= 4  # 40 updates, checked at steps 20 and 40 (and the checkpoint's copies)
     a, b = weights(every.run_dir)["loss"], weights(sparse.run_dir)["loss"]
     assert all(torch.equal(a[k], b[k]) for k in a)  # when it is read changes no number
+
+
+def test_a_checkpoint_diagnosed_on_another_dataset_is_refused(tiny_dataset, tmp_path):
+    import shutil
+
+    from pebc_torchrl.data import OfflineDataset
+    from pebc_torchrl.training import CheckpointError
+    from pebc_torchrl.training.checkpoint import check_dataset
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    run = train(config(data, tmp_path, "run", steps=5), progress=False)
+    check_dataset(run.run_dir / "checkpoint.pt", OfflineDataset.load(data))  # its own: fine
+    relabelled = OfflineDataset.load(data, with_labels=False).label(w_imitation=0.0)
+    with pytest.raises(CheckpointError, match="trained on another dataset"):
+        check_dataset(run.run_dir / "checkpoint.pt", relabelled)
