@@ -305,8 +305,10 @@ def side_by_side_lines(payload: dict, baseline: dict) -> list[str]:
     columns = ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")
     lines = ["", f"#### Testbed {here} beside {there}", "",
              f"Each cell: {here} / {there} (means over seeds and suite draws; {there} from its committed JSON, "
-             f"`{baseline['command']}`). On v2, CR counts road-boundary collisions as the paper's CR does; v1's "
-             "counts agents only.", "",
+             f"`{baseline['command']}`" + (" at a version before testbed versions, when v1 was the only testbed: "
+                                            "today `python benchmarks/closed_loop.py --testbed v1`"
+                                            if "testbed" not in baseline else "") +
+             "). On v2, CR counts road-boundary collisions as the paper's CR does; v1's counts agents only.", "",
              "| | " + " | ".join(columns) + " |", "|---|" + "---:|" * len(columns)]
     for row in dict.fromkeys([*main, *old]):
         cells = [f"{main[row][c]['mean']:.3f}" if row in main else "-" for c in columns]
