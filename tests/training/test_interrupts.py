@@ -39,13 +39,14 @@ def test_a_signal_saves_its_step_and_the_resumed_run_is_bit_identical(tiny_datas
             os.kill(os.getpid(), signum)
 
     monkeypatch.setattr(loop, "step_schedules", signalling)
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with pytest.raises(TrainingInterrupted) as info:
         train(config(tiny_dataset, tmp_path, "cut"), progress=False)
     assert info.value.step == 23 and info.value.exit_code == 128 + signum
     assert "interrupted at step 23; continue with: python recipes/train.py --resume" in capsys.readouterr().out
     run_dir = tmp_path / "cut"
     assert weights(run_dir)["step"] == 23  # saved at the step, though no periodic checkpoint was due
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    assert {s: signal.getsignal(s) for s in before} == before  # the handlers are restored
     monkeypatch.setattr(loop, "step_schedules", real)
     train(config(tiny_dataset, tmp_path, "cut", resume=str(run_dir)), progress=False)
     a, b = weights(tmp_path / "full")["loss"], weights(run_dir)["loss"]
