@@ -15,6 +15,9 @@ A scene holds a route, N = 9 non-reactive log-replay agents (10 Hz), the expert 
   meeting time jittered by +-0.5 s. Each run is resampled until the expert log, replayed, hits the
   actor after the 1 s priming (NeuroNCAP's scenarios are built to collide without intervention).
 
+On testbeds beyond v1 (:mod:`~pebc_torchrl.envs.testbed`) a regular scene also holds a follower (slot 9, IDM
+behind the expert log), a drifting and wandering expert and, in a share of scenes, a lead standing in the lane.
+
 Scenes are generated deterministically from (suite, seed, scene index, attempt); an attempt whose
 expert log would collide with the traffic (or, in the safety suite, miss the inserted actor) is
 redrawn.
@@ -143,8 +146,9 @@ def _safety_params(template_rng: np.random.Generator, run_rng: np.random.Generat
 
 
 def _world_params(testbed: Testbed, rng: np.random.Generator, num_ticks: int) -> dict:
-    """The testbed's draws for a regular scene, from their own stream (v1's draws stay as they were):
-    the follower (present, headway, gap factor, size) and the expert's desired-speed factor [H]."""
+    """The testbed's draws for a regular scene, from their own stream (v1's draws stay as they were): the
+    follower (present, headway, gap factor, size), the expert's desired-speed factor [H] and lateral offset
+    per metre of route [L], and the standing lead (present, gap, offset, yaw, when and how fast it leaves)."""
     follower = bool(rng.random() < testbed.follower_share)
     headway, gap_factor = rng.uniform(*testbed.follower_headway), rng.uniform(1.0, 1.5)
     size = (rng.uniform(4.2, 4.8), rng.uniform(1.8, 1.9))
