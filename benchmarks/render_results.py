@@ -1,7 +1,7 @@
-"""Renders the README's results section from the closed-loop study's JSON, between its markers.
+"""Renders the results page (docs/results.md) from the closed-loop study's JSON, between its markers.
 
-    python benchmarks/render_results.py                 # rewrite the section in README.md
-    python benchmarks/render_results.py --check         # exit 1 if README.md is not what the JSON renders
+    python benchmarks/render_results.py                 # rewrite the section in docs/results.md
+    python benchmarks/render_results.py --check         # exit 1 if docs/results.md is not what the JSON renders
 
 Nothing in the section is typed by hand: the tables, the provenance, the verdict on each of the
 paper's qualitative findings (a)-(e), of the testbed's options and fix (f)-(h) and of the paper's
@@ -424,7 +424,7 @@ def splice(readme: str, section: str) -> str:
 
 @dataclass
 class RenderConfig:
-    results: str = "benchmarks/results/closed_loop.json"
+    results: str = "benchmarks/results/closed_loop_v2.json"
     """benchmarks/closed_loop.py's JSON"""
     diagnostics: str = "benchmarks/results/value_diagnostics.json"
     """benchmarks/value_diagnostics.py's JSON, rendered too when it exists"""
@@ -434,8 +434,8 @@ class RenderConfig:
     """a study's JSON on another testbed (e.g. v1's benchmarks/results/closed_loop.json), set side by side"""
     calibration: str = "benchmarks/results/calibration.json"
     """benchmarks/calibration.py's JSON, rendered too when it exists"""
-    readme: str = "README.md"
-    """the README whose results section is replaced"""
+    readme: str = "docs/results.md"
+    """the page whose results section is replaced"""
     check: bool = False
     """only check that the README is up to date"""
 

@@ -160,11 +160,10 @@ def _world_params(testbed: Testbed, rng: np.random.Generator, num_ticks: int) ->
                "stopped_until": rng.uniform(4, 12), "stopped_then": rng.uniform(6, 12)}
     if testbed.expert_speed_variation > 0:  # OU with stationary std sigma and correlation time tau
         decay = math.exp(-DT / testbed.expert_speed_timescale)
-        noise = speed_noise
         x = np.empty(num_ticks)
-        x[0] = testbed.expert_speed_variation * noise[0]
+        x[0] = testbed.expert_speed_variation * speed_noise[0]
         for k in range(1, num_ticks):
-            x[k] = decay * x[k - 1] + testbed.expert_speed_variation * math.sqrt(1 - decay**2) * noise[k]
+            x[k] = decay * x[k - 1] + testbed.expert_speed_variation * math.sqrt(1 - decay**2) * speed_noise[k]
         factor = np.clip(1.0 + x, 0.4, 1.6)
     lateral = np.zeros(ROUTE_LENGTH_M + 1)  # [L]: offset from the lane centre per metre of the route
     if testbed.expert_lateral_wander > 0:

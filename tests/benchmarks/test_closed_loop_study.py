@@ -169,13 +169,13 @@ def test_splice_replaces_only_the_section():
         render_results.splice("no markers", new)
 
 
-def test_readme_results_section_is_what_the_committed_json_renders():
+def test_the_results_page_is_what_the_committed_json_renders():
     results = ROOT / "benchmarks" / "results"
     assert render_results.main(["--results", str(results / "closed_loop_v2.json"), "--baseline",
                                 str(results / "closed_loop.json"), "--diagnostics",
                                 str(results / "value_diagnostics_v2.json"), "--turn-and-stop",
                                 str(results / "turn_and_stop_v2.json"), "--calibration",
-                                str(results / "calibration.json"), "--readme", str(ROOT / "README.md"),
+                                str(results / "calibration.json"), "--readme", str(ROOT / "docs" / "results.md"),
                                 "--check"]) == 0
 
 
