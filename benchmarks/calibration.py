@@ -1,7 +1,7 @@
 """Calibration of the toy testbed on the paper's method-independent statistics, and the sweep that chose v2.
 
     python benchmarks/calibration.py                      # v1 and v2 side by side (3 IL seeds, 3 suite draws)
-    python benchmarks/calibration.py --sweep              # and the knob sweep that chose v2's values
+    python benchmarks/calibration.py --sweep round2       # and a knob sweep (round1 chose v2, round2 v3)
     python benchmarks/calibration.py --quick              # small sizes (a smoke run, seconds)
 
 Statistics (none touches an offline RL method; this script never trains one):
@@ -19,8 +19,9 @@ Each cell: the mean over IL seeds x suite draws with a 95% stratified bootstrap 
 over the rollouts). The score of a testbed is its largest relative error over the scored statistics; the
 target is every one within 20%.
 
-The sweep varies only properties of the world (``SWEEP``: follower share and headway, the expert's speed
-variation and lateral wander, the share of lead vehicles standing in the lane); each point is measured at
+A sweep varies only properties of the world (``SWEEPS``; round 1: follower share and headway, the expert's
+speed variation and lateral wander, the share of lead vehicles standing in the lane; round 2: the standing
+leads and the speed variation again, and the perception error); each point is measured at
 the ``sweep`` size (1 IL seed, 1 suite draw, 3 runs per safety template) and scored on the statistics above
 alone; the rule picks the point with the smallest largest relative error (ties: the fewer statistics
 outside 20%, then the first in grid order). ``--workers 2`` measures two points at a time.
@@ -63,13 +64,24 @@ SIZES = {
     "quick": dict(scenes=16, il_steps=50, general=8, safety=4, runs=1, draws=1, seeds=1),
     "sweep": dict(scenes=512, il_steps=3000, general=128, safety=20, runs=3, draws=1, seeds=1),
 }
-# the sweep: properties of the world only (followers, the expert's speed variation)
-SWEEP = {
-    "follower_share": (0.6, 1.0),
-    "follower_headway": ((0.8, 1.6), (0.5, 1.0)),
-    "expert_speed_variation": (0.1, 0.25),
-    "expert_lateral_wander": (0.0, 0.3),
-    "stopped_lead_share": (0.0, 0.3),
+# the sweeps, in rounds: properties of the world only. Round 1 (it chose v2) varied traffic and the expert;
+# its best point sat at the grid's edge in every knob, so round 2 starts from v2 and widens the two knobs that
+# still moved the statistics (the standing leads; the expert's speed drift, down as well as up) and adds the
+# one the open-loop L2 asked for (perception error: VAD's L2 grows about linearly with the horizon, a speed or
+# position error, where v2's drift alone grows it quadratically). Headways stay >= 0.5 s (human IDM range).
+SWEEPS = {
+    "round1": {
+        "follower_share": (0.6, 1.0),
+        "follower_headway": ((0.8, 1.6), (0.5, 1.0)),
+        "expert_speed_variation": (0.1, 0.25),
+        "expert_lateral_wander": (0.0, 0.3),
+        "stopped_lead_share": (0.0, 0.3),
+    },
+    "round2": {
+        "expert_speed_variation": (0.1, 0.25),
+        "stopped_lead_share": (0.3, 0.5),
+        "perception_noise": (0.0, 0.3, 0.6, 1.0),
+    },
 }
 
 
@@ -173,22 +185,23 @@ def table(columns: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def sweep_points() -> list[Testbed]:
-    base = get_testbed("v2")
-    keys = list(SWEEP)
-    return [replace(base, name="sweep" + "".join(f"_{k}={v}" for k, v in zip(keys, values)).replace(" ", ""),
+def sweep_points(round: str = "round2") -> list[Testbed]:
+    """The points of sweep ``round``: v2 with the round's knobs set to every combination of their values."""
+    base, grid = get_testbed("v2"), SWEEPS[round]
+    keys = list(grid)
+    return [replace(base, name=f"{round}" + "".join(f"_{k}={v}" for k, v in zip(keys, values)).replace(" ", ""),
                     **dict(zip(keys, values)))
-            for values in itertools.product(*(SWEEP[k] for k in keys))]
+            for values in itertools.product(*(grid[k] for k in keys))]
 
 
 @dataclass
 class CalibrationConfig:
     quick: bool = False
     """the small sizes (a smoke run)"""
-    sweep: bool = False
-    """also run the knob sweep that chose v2 (the grid in this script)"""
+    sweep: str | None = None
+    """also run a knob sweep: "round1" (it chose v2) or "round2" (its grids are SWEEPS in this script)"""
     testbeds: list[str] | None = None
-    """versions measured (default: every registered one)"""
+    """versions measured at full size (default: every registered one; none with --sweep)"""
     out: str = "benchmarks/results/calibration"
     """prefix of the .json and .md files"""
     seeds: int = bounded(0, ge=0)
@@ -204,12 +217,15 @@ def main(argv=None) -> dict:
         size["seeds"] = cfg.seeds
     start = time.perf_counter()
     columns = {}
-    for name in cfg.testbeds or list(TESTBEDS):
+    names = cfg.testbeds if cfg.testbeds is not None else [] if cfg.sweep else list(TESTBEDS)
+    for name in names:
         stats = measure(get_testbed(name), size)
         columns[name] = {"knobs": get_testbed(name).knobs(), "stats": stats, "score": score(stats)}
     sweep = []
     if cfg.sweep:
-        points = sweep_points()
+        if cfg.sweep not in SWEEPS:
+            raise SystemExit(f"--sweep: unknown round {cfg.sweep!r}; choose one of {', '.join(SWEEPS)}")
+        points, grid = sweep_points(cfg.sweep), SWEEPS[cfg.sweep]
         sweep_size = SIZES["quick" if cfg.quick else "sweep"]
         with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn"),
                                  initializer=torch.set_num_threads, initargs=(1,)) as pool:
@@ -222,22 +238,22 @@ def main(argv=None) -> dict:
             sweep.append({"knobs": point.knobs(), "stats": stats, "score": score(stats)})
     wall = time.perf_counter() - start
     header = [f"command: `{command()}`", f"machine: {machine()}", f"sizes: {size}", f"wall time: {wall:.0f} s"]
-    text = "\n".join(header) + "\n\n" + table(columns)
+    text = "\n".join(header) + ("\n\n" + table(columns) if columns else "")
     if sweep:
         ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"],
                                                           len(sweep[i]["score"]["outside_tolerance"]), i))
         lines = ["", "### Sweep (ranked by the rule: smallest largest relative error)", "",
-                 "| rank | " + " | ".join(SWEEP) + " | max rel. error | outside 20% |",
-                 "|---:|" + "---|" * len(SWEEP) + "---:|---|"]
+                 "| rank | " + " | ".join(grid) + " | max rel. error | outside 20% |",
+                 "|---:|" + "---|" * len(grid) + "---:|---|"]
         for rank, i in enumerate(ranked, 1):
             knobs, s = sweep[i]["knobs"], sweep[i]["score"]
-            lines.append(f"| {rank} | " + " | ".join(str(knobs[k]) for k in SWEEP) +
+            lines.append(f"| {rank} | " + " | ".join(str(knobs[k]) for k in grid) +
                          f" | {s['max_relative_error']:.2f} | {', '.join(s['outside_tolerance']) or 'none'} |")
         text += "\n" + "\n".join(lines)
     print(text)
     payload = {"command": command(), "machine": machine(), "sizes": size, "wall_s": wall, "paper": PAPER,
-               "tolerance": TOLERANCE, "testbeds": columns, "sweep_grid": {k: list(v) for k, v in SWEEP.items()},
-               "sweep": sweep}
+               "tolerance": TOLERANCE, "testbeds": columns, "sweep_round": cfg.sweep,
+               "sweep_grid": {k: list(v) for k, v in grid.items()} if sweep else None, "sweep": sweep}
     write_json(f"{cfg.out}.json", _finite(payload))
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return payload

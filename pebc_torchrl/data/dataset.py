@@ -406,7 +406,11 @@ class OfflineDataset:
                                batch_size=rows.shape)
             label_rewards(chunk, self.vocabulary, **weights)
             parts.append(chunk.select(*LABEL_KEYS))
-        labels = torch.cat(parts, 0)
+        return self._write_labels(torch.cat(parts, 0), reward=weights, pseudo_expert={"forward_only": bool(forward_only)})
+
+    def _write_labels(self, labels: TensorDict, **metadata) -> "OfflineDataset":
+        """Checks ``labels`` (the LABEL_KEYS, one row per transition), swaps them in with ``metadata`` merged into
+        the dataset's, and returns the reloaded dataset."""
         candidate = self.transitions.clone(False)
         candidate.update(labels)
         validate_transitions(candidate, len(self.vocabulary), int(self.keyframe_poses.shape[0]), labelled=True,
@@ -421,8 +425,7 @@ class OfflineDataset:
         try:
             labels.memmap(tmp / "labels")
             check_memmap_files(tmp / "labels")
-            metadata = dict(self.metadata, labelled=True, reward=weights,
-                            pseudo_expert={"forward_only": bool(forward_only)})
+            metadata = dict(self.metadata, labelled=True, **metadata)
             meta_tmp = tmp / "metadata.json"
             _fsync_write(meta_tmp, json.dumps(metadata, indent=2, sort_keys=True))
             _replace_dir(tmp / "labels", labels_path)

@@ -212,9 +212,15 @@ class ToyDrivingEnv(EnvBase):
         command = navigation_command(route_xy, state["progress"], state["pose"], state["speed"],
                                      s.fixed_command[scene])
         agent_pose, agent_velocity, agent_size, present = self._agents_at(scene, state["tick"])
+        speed = state["speed"]
+        if s.perception_error is not None:  # what a camera stack perceives; the true state drives everything else
+            error = s.perception_error[scene, state["tick"].clamp(max=s.max_ticks - 1)]
+            speed = (speed + error[:, 0]).clamp_min(0.0)
+            agent_pose = torch.cat([agent_pose[..., :2] + error[:, 1:].view(-1, agent_pose.shape[1], 2),
+                                    agent_pose[..., 2:]], -1)
         observation = vector_observation(
             route_xy=route_xy, progress=state["progress"], lateral=state["lateral"],
-            heading_error=state["heading_error"], pose=state["pose"], speed=state["speed"], accel=state["accel"],
+            heading_error=state["heading_error"], pose=state["pose"], speed=speed, accel=state["accel"],
             yaw_rate=state["yaw_rate"], command=command, agent_pose=agent_pose, agent_velocity=agent_velocity,
             agent_size=agent_size, agent_present=present, ego_status=self.ego_status)
         out = {

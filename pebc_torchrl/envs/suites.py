@@ -16,7 +16,8 @@ A scene holds a route, N = 9 non-reactive log-replay agents (10 Hz), the expert 
   actor after the 1 s priming (NeuroNCAP's scenarios are built to collide without intervention).
 
 On testbeds beyond v1 (:mod:`~pebc_torchrl.envs.testbed`) a regular scene also holds a follower (slot 9, IDM
-behind the expert log), a drifting and wandering expert and, in a share of scenes, a lead standing in the lane.
+behind the expert log), a drifting and wandering expert and, in a share of scenes, a lead standing in the lane;
+a testbed with perception noise gives every scene of every suite its perception errors (``perception_error``).
 
 Scenes are generated deterministically from (suite, seed, scene index, attempt); an attempt whose
 expert log would collide with the traffic (or, in the safety suite, miss the inserted actor) is
@@ -81,6 +82,8 @@ class Suite:
     run: torch.Tensor              # [S] run of the template (safety) or 0
     fixed_command: torch.Tensor    # [S] -1: command from the route; else the command index
     v_ref: torch.Tensor            # [S] safety: the log's speed relative to the actor 4 s in (m/s); nan otherwise
+    perception_error: torch.Tensor | None = None  # [S, H, 1 + 2N]: the perceived ego speed's error, then every
+    #                                               agent's (x, y) error; None: exact perception
 
     @property
     def num_scenes(self) -> int:
@@ -178,6 +181,22 @@ def _world_params(testbed: Testbed, rng: np.random.Generator, num_ticks: int) ->
         lateral = smooth * (lateral.std() / max(smooth.std(), 1e-9))
     return {"follower": follower, "follower_headway": headway, "follower_gap_factor": gap_factor,
             "follower_size": size, "desired_factor": factor, "expert_lateral": lateral, **stopped}
+
+
+def _perception_error(name: str, seed: int, total: int, horizon: int, num_agents: int,
+                      testbed: Testbed) -> torch.Tensor | None:
+    """[S, H, 1 + 2N] AR(1) errors of stationary std ``testbed.perception_noise`` and 1 s correlation time, from
+    their own stream per scene (the scene draws stay as they are)."""
+    if testbed.perception_noise <= 0:
+        return None
+    decay = math.exp(-DT / 1.0)
+    error = np.empty((total, horizon, 1 + 2 * num_agents))
+    for i in range(total):
+        noise = np.random.default_rng([_SUITE_CODES[name], seed, i, 2003]).standard_normal((horizon, 1 + 2 * num_agents))
+        error[i, 0] = noise[0]
+        for k in range(1, horizon):
+            error[i, k] = decay * error[i, k - 1] + math.sqrt(1 - decay**2) * noise[k]
+    return torch.tensor(testbed.perception_noise * error, dtype=torch.float32)
 
 
 def _sample(name: str, seed: int, index: int, attempt: int, num_templates: int, runs: int,
@@ -413,7 +432,9 @@ def _build(name: str, num_scenes: int, runs: int, seed: int, testbed: Testbed) -
     return Suite(
         name=name, seed=seed, testbed=testbed, keyframe_poses=keyframe_poses, num_frames=num_frames, category=category,
         template=torch.tensor([p["template"] for p in params]), run=torch.tensor([p["run"] for p in params]),
-        fixed_command=torch.full((total,), 1 if name == "safety" else -1), v_ref=v_ref, **data,
+        fixed_command=torch.full((total,), 1 if name == "safety" else -1), v_ref=v_ref,
+        perception_error=_perception_error(name, seed, total, data["expert_pose"].shape[1],
+                                           data["agent_pose"].shape[1], testbed), **data,
     )
 
 

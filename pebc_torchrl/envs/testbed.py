@@ -1,7 +1,7 @@
 """Versions of the toy testbed: the world's knobs, each set under a name that datasets, checkpoints and caches record.
 
 A testbed is judged by statistics that no offline RL method touches (behaviour rollouts, IL baselines);
-``benchmarks/calibration.py`` measures them and the sweep that chose ``v2``'s knobs.
+``benchmarks/calibration.py`` measures them and runs the sweeps that chose ``v2``'s knobs.
 
 - ``v1``: the testbed of versions <= 0.2 (a lead car, oncoming and parked cars, nothing behind the ego;
   CR counts collisions with agents only). Kept bit for bit, so every number computed on it reproduces.
@@ -13,8 +13,9 @@ A testbed is judged by statistics that no offline RL method touches (behaviour r
   30% of the scenes the lead vehicle stands in the lane at an angle (waiting to turn, double-parked) and
   pulls away after 4-12 s; CR counts collisions with the road boundary (leaving the drivable area) as the
   paper's extended NeuroNCAP does. The safety suite has no follower (NeuroNCAP's scenario files replace
-  the logged actors with the ones they name). The sweep's best point (every knob at the grid's value
-  that scored best); the statistics it leaves outside 20% are in ``benchmarks/results/calibration.md``.
+  the logged actors with the ones they name). The best point of both sweeps (round 2 widened round 1's
+  edges and added ``perception_noise``, which v2 leaves at 0); the statistics it leaves outside 20% are in
+  ``benchmarks/results/calibration.md``.
 
 Examples:
     >>> get_testbed("v1").follower_share, get_testbed("v2").boundary_collisions
@@ -49,6 +50,10 @@ class Testbed:
             (slightly across it, at an angle: a car waiting to turn, double-parked) and pulls away after
             4-12 s; the expert waits behind it.
         boundary_collisions: CR counts leaving the drivable area (the paper's CR); else agents only.
+        perception_noise: a camera-based stack's perception error, in the observation only (dynamics,
+            collisions and metrics use the true state): the ego's perceived speed is off by an error of this
+            std (m/s) and every agent's perceived position by one of this std (m) per axis, each an AR(1)
+            process with a 1 s correlation time (a tracker's error persists); 0: exact perception.
     """
 
     name: str
@@ -60,6 +65,7 @@ class Testbed:
     expert_lateral_length: float = 30.0
     stopped_lead_share: float = 0.0
     boundary_collisions: bool = False
+    perception_noise: float = 0.0
 
     @property
     def num_agents(self) -> int:

@@ -71,13 +71,15 @@ def test_calibration_score_and_rule():
     off = dict(exact, frames_vad02={"mean": paper["frames_vad02"] * 1.5}, l2_1s={"mean": paper["l2_1s"] * 0.9})
     scored = calibration.score(off)
     assert scored["max_relative_error"] == pytest.approx(0.5) and scored["outside_tolerance"] == ["frames_vad02"]
-    points = calibration.sweep_points()
-    assert len(points) == len({p.name for p in points}) == 32
-    # only the swept knobs differ from v2's; nothing of a learning method is a knob
     base = calibration.get_testbed("v2").knobs()
-    for point in points:
-        changed = {k for k, v in point.knobs().items() if v != base[k]} - {"name"}
-        assert changed <= set(calibration.SWEEP)
+    for round, size in (("round1", 32), ("round2", 16)):
+        points = calibration.sweep_points(round)
+        assert len(points) == len({p.name for p in points}) == size
+        # only the round's knobs differ from v2's; nothing of a learning method is a knob
+        for point in points:
+            changed = {k for k, v in point.knobs().items() if v != base[k]} - {"name"}
+            assert changed <= set(calibration.SWEEPS[round])
+        assert any(point.knobs() == dict(base, name=point.name) for point in points)  # v2 is on every grid
     with calibration.registered(points[0]) as name:
         assert calibration.get_testbed(name) is points[0]
     assert points[0].name not in calibration.TESTBEDS

@@ -85,3 +85,35 @@ def test_checkpoints_from_before_versions_are_v1():
     from pebc_torchrl.training.checkpoint import config_of
 
     assert config_of({"config": {"algo": "pebc"}}).testbed == "v1"
+
+
+def test_perception_noise_changes_what_the_ego_sees_and_nothing_else():
+    from pebc_torchrl.data.policies import LogReplayPolicy
+    from pebc_torchrl.envs import ToyDrivingEnv
+    from pebc_torchrl.envs.observation import OBSERVATION_SLICES
+    from pebc_torchrl.vocabulary import ActionVocabulary
+
+    noisy = dataclasses.replace(get_testbed("v2"), name="noisy", perception_noise=0.5)
+    exact, perceived = build_suite("general", num_scenes=6), build_suite("general", num_scenes=6, testbed=noisy)
+    assert exact.perception_error is None and get_testbed("v1").perception_noise == 0
+    for name in ("expert_pose", "agent_pose", "agent_present", "route_xy"):  # the same world
+        assert torch.equal(getattr(exact, name), getattr(perceived, name))
+    error = perceived.perception_error
+    assert error.shape == (6, exact.max_ticks, 1 + 2 * exact.agent_pose.shape[1])
+    assert error.std().item() == pytest.approx(0.5, rel=0.1)
+    # an AR(1) with a 1 s correlation time: lag-10-tick (1 s) autocorrelation exp(-1)
+    lagged = (error[:, 10:] * error[:, :-10]).mean() / error.var()
+    assert lagged.item() == pytest.approx(float(torch.exp(torch.tensor(-1.0))), abs=0.08)
+
+    rollouts = {}
+    for suite in (exact, perceived):
+        env = ToyDrivingEnv(suite, vocabulary=ActionVocabulary(torch.zeros(1, 6, 2)), action_space="waypoints",
+                            batch_size=(6,))
+        rollouts[suite.testbed.name] = env.rollout(30, LogReplayPolicy(suite), break_when_any_done=False)
+    a, b = rollouts["v2"], rollouts["noisy"]
+    assert torch.equal(a["next", "ego_pose"], b["next", "ego_pose"]) and torch.equal(a["next", "done"], b["next", "done"])
+    speed = OBSERVATION_SLICES["ego_status"].start
+    difference = b["observation"][..., speed] - a["observation"][..., speed]
+    assert 0.2 < difference.std().item() < 0.8  # the perceived speed is off by the error (clamped at 0)
+    command = OBSERVATION_SLICES["command"]
+    assert torch.equal(a["observation"][..., command], b["observation"][..., command])

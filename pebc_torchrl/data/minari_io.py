@@ -1,0 +1,230 @@
+"""Offline datasets as Minari datasets (minari 0.5, HDF5): :func:`to_minari` and :func:`from_minari`.
+
+One Minari episode per rollout, its steps in time order (the dataset's rows interleave rollouts):
+
+- ``observations`` [T + 1, obs_dim] (the last is the final next-observation, so a timed-out episode keeps
+  its last transition), ``actions`` [T] (vocabulary indices), ``rewards`` [T] (the labelled reward when the
+  dataset is labelled, else the simulator's), ``terminations`` / ``truncations`` [T];
+- ``infos``, one entry per observation ([T + 1]; Minari's and TorchRL's convention, so
+  ``MinariExperienceReplay`` puts entry t at the root and t + 1 under ``"next"``): ``ego_pose``,
+  ``scene_id``, ``frame``, ``rollout_id``, ``behavior_id``, ``row`` (the transition's row in the dataset, to
+  restore its order); the labels ``pseudo_expert_action`` / ``pseudo_expert_traj`` of the state (the final
+  observation's: -1 / zeros); and per transition t, at entry t + 1 (entry 0: zeros), ``event``,
+  ``simulator_reward`` and the reward parts ``reward_imitation`` / ``reward_event``.
+
+The metadata keeps what the rest of this package needs: ``pebc_metadata`` (the dataset's own metadata:
+mixture, testbed, reward weights), ``pebc_vocabulary`` (prototypes and dt) and ``pebc_expert_logs``
+(the keyframe poses the pseudo-expert interpolates), so :func:`from_minari` rebuilds the dataset exactly.
+
+Examples:
+    >>> import tempfile
+    >>> from pebc_torchrl.data.build import DatasetConfig, build_dataset
+    >>> with tempfile.TemporaryDirectory() as tmp:  # doctest: +SKIP
+    ...     ds = build_dataset(DatasetConfig(scenes=2, sweeps=1, mixture="random=1", out=f"{tmp}/ds"))
+    ...     ds.to_minari("pebc/toy-random-v0", root=f"{tmp}/minari")
+    ...     back = from_minari("pebc/toy-random-v0", f"{tmp}/back", root=f"{tmp}/minari")
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from pebc_torchrl.data.validation import LABEL_KEYS, DatasetError
+from pebc_torchrl.vocabulary import ActionVocabulary
+
+__all__ = ["from_minari", "minari_root", "to_minari"]
+
+_STATE_INFOS = ("scene_id", "frame", "rollout_id", "behavior_id")
+_STEP_INFOS = {"event": ("next", "event"), "simulator_reward": ("next", "reward")}
+_REWARD_PARTS = {"reward_imitation": ("next", "reward_imitation"), "reward_event": ("next", "reward_event")}
+
+
+def minari_root(root: str | os.PathLike | None = None) -> Path:
+    """The Minari datasets directory: ``root``, else ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets``."""
+    if root is not None:
+        return Path(root)
+    return Path(os.environ.get("MINARI_DATASETS_PATH", Path.home() / ".minari" / "datasets"))
+
+
+@contextlib.contextmanager
+def _datasets_path(path: Path):
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(path)
+    try:
+        yield
+    finally:
+        if previous is None:
+            del os.environ["MINARI_DATASETS_PATH"]
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+
+
+def _import_minari():
+    try:
+        import minari
+        import h5py  # noqa: F401  (minari's HDF5 storage, the format TorchRL reads)
+    except ImportError as err:
+        raise ImportError(f"Minari export needs the minari extra (pip install 'pebc_torchrl[minari]'): {err}") from None
+    return minari
+
+
+def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *, overwrite: bool = False) -> Path:
+    """Writes ``dataset`` (an :class:`~pebc_torchrl.data.OfflineDataset`) as the local Minari dataset
+    ``dataset_id`` under ``root`` (see :func:`minari_root`) and returns its directory.
+
+    Written under a temporary directory and renamed into place; an existing dataset of that id is an
+    error unless ``overwrite``.
+    """
+    minari = _import_minari()
+    import gymnasium as gym
+    from minari.data_collector import EpisodeBuffer
+
+    root = minari_root(root)
+    target = root / dataset_id
+    if target.exists() and not overwrite:
+        raise FileExistsError(f"{target}: a Minari dataset {dataset_id!r} exists there (overwrite=True to replace it)")
+    td = dataset.transitions
+    labelled = dataset.labelled
+    order = torch.argsort(td["rollout_id"], stable=True)  # rows of a rollout stay in time order
+    _, counts = torch.unique_consecutive(td["rollout_id"][order], return_counts=True)
+    keys = ["observation", "action", "ego_pose", *_STATE_INFOS, ("next", "observation"), ("next", "ego_pose"),
+            ("next", "reward"), ("next", "terminated"), ("next", "truncated"), ("next", "event")]
+    if labelled:
+        keys += list(LABEL_KEYS)
+    data = td.select(*keys)[order].to_tensordict()
+    episodes = []
+    for rows in torch.arange(len(order)).split(counts.tolist()):
+        ep = data[rows]
+        n = len(rows)
+        infos = {
+            "row": _pad_last(order[rows], -1),
+            "ego_pose": torch.cat([ep["ego_pose"], ep["next", "ego_pose"][-1:]]).numpy(),
+            **{key: _pad_last(ep[key], ep[key][-1]) for key in _STATE_INFOS},
+        }
+        infos["frame"][-1] = int(ep["frame"][-1]) + 1
+        for name, key in _STEP_INFOS.items():
+            infos[name] = _pad_first(ep[key].reshape(n))
+        if labelled:
+            infos["pseudo_expert_action"] = _pad_last(ep["pseudo_expert_action"], -1)
+            infos["pseudo_expert_traj"] = torch.cat([ep["pseudo_expert_traj"],
+                                                     torch.zeros_like(ep["pseudo_expert_traj"][:1])]).numpy()
+            infos["simulator_reward"] = _pad_first(dataset_simulator_reward(dataset, order[rows]))
+            for name, key in _REWARD_PARTS.items():
+                infos[name] = _pad_first(ep[key].reshape(n))
+        episodes.append(EpisodeBuffer(
+            observations=torch.cat([ep["observation"], ep["next", "observation"][-1:]]).numpy(),
+            actions=ep["action"].numpy(), rewards=ep["next", "reward"].reshape(n).numpy(),
+            terminations=ep["next", "terminated"].reshape(n).numpy(),
+            truncations=ep["next", "truncated"].reshape(n).numpy(), infos=infos))
+    obs_dim = int(td["observation"].shape[-1])
+    metadata = {key: value for key, value in dataset.metadata.items()}
+    root.mkdir(parents=True, exist_ok=True)
+    staging = Path(root / f".{dataset_id.replace('/', '_')}.tmp-{os.getpid()}")
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        with _datasets_path(staging):
+            written = minari.create_dataset_from_buffers(
+                dataset_id, episodes, algorithm_name=str(metadata.get("mixture", "pebc_torchrl")),
+                observation_space=gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32),
+                action_space=gym.spaces.Discrete(len(dataset.vocabulary)), data_format="hdf5",
+                description=f"pebc_torchrl offline driving dataset ({metadata.get('mixture', '?')}, testbed "
+                            f"{dataset.testbed})")
+            written.storage.update_metadata({
+                "pebc_metadata": metadata,
+                "pebc_vocabulary": {"prototypes": dataset.vocabulary.prototypes.tolist(), "dt": dataset.vocabulary.dt},
+                "pebc_expert_logs": {"keyframe_poses": dataset.keyframe_poses.tolist(),
+                                     "num_frames": dataset.num_frames.tolist()},
+            })
+        if target.exists():
+            shutil.rmtree(target)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(staging / dataset_id, target)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return target
+
+
+def dataset_simulator_reward(dataset, rows: torch.Tensor) -> torch.Tensor:
+    """The simulator's reward of ``rows`` (a labelled dataset's transitions carry the labelled one)."""
+    from pebc_torchrl.data.dataset import _load_memmap
+
+    raw = _load_memmap(dataset.path / "transitions")
+    return raw["next", "reward"][rows].reshape(-1)
+
+
+def _pad_last(values: torch.Tensor, fill) -> np.ndarray:
+    values = values.reshape(-1)
+    return torch.cat([values, torch.as_tensor([fill], dtype=values.dtype)]).numpy()
+
+
+def _pad_first(values: torch.Tensor) -> np.ndarray:
+    return torch.cat([torch.zeros_like(values[:1]), values]).numpy()
+
+
+def from_minari(dataset_id: str, path: str | os.PathLike, root: str | os.PathLike | None = None, *,
+                overwrite: bool = False):
+    """Reads the local Minari dataset ``dataset_id`` (written by :func:`to_minari`) into an
+    :class:`~pebc_torchrl.data.OfflineDataset` at ``path``, rows in their original order, labels included."""
+    minari = _import_minari()
+    from pebc_torchrl.data.dataset import OfflineDataset
+
+    with _datasets_path(minari_root(root)):
+        try:
+            source = minari.load_dataset(dataset_id)
+        except (FileNotFoundError, ValueError) as err:
+            raise DatasetError(f"Minari dataset {dataset_id!r} under {minari_root(root)}: {err}") from None
+        meta = source.storage.metadata
+        missing = [k for k in ("pebc_metadata", "pebc_vocabulary", "pebc_expert_logs") if k not in meta]
+        if missing:
+            raise DatasetError(f"Minari dataset {dataset_id!r} was not written by to_minari: no {', '.join(missing)} "
+                               f"in its metadata")
+        episodes = list(source.iterate_episodes())
+    parts = []
+    for ep in episodes:
+        info = ep.infos
+        n = len(ep.actions)
+        obs = torch.as_tensor(ep.observations)
+        pose = torch.as_tensor(info["ego_pose"])
+        step = {"observation": obs[:-1], "action": torch.as_tensor(ep.actions, dtype=torch.int64), "ego_pose": pose[:-1],
+                "row": torch.as_tensor(info["row"][:-1], dtype=torch.int64),
+                **{key: torch.as_tensor(info[key][:-1], dtype=torch.int64) for key in _STATE_INFOS},
+                "next": {"observation": obs[1:], "ego_pose": pose[1:],
+                         "reward": torch.as_tensor(info["simulator_reward"][1:], dtype=torch.float32).view(n, 1),
+                         "terminated": torch.as_tensor(ep.terminations).view(n, 1),
+                         "truncated": torch.as_tensor(ep.truncations).view(n, 1),
+                         "event": torch.as_tensor(info["event"][1:], dtype=torch.int64)}}
+        step["next"]["done"] = step["next"]["terminated"] | step["next"]["truncated"]
+        labels = None
+        if "pseudo_expert_action" in info:
+            labels = {"pseudo_expert_action": torch.as_tensor(info["pseudo_expert_action"][:-1], dtype=torch.int64),
+                      "pseudo_expert_traj": torch.as_tensor(info["pseudo_expert_traj"][:-1], dtype=torch.float32),
+                      "next": {"reward": torch.as_tensor(ep.rewards, dtype=torch.float32).view(n, 1),
+                               **{key[1]: torch.as_tensor(info[name][1:], dtype=torch.float32).view(n, 1)
+                                  for name, key in _REWARD_PARTS.items()}}}
+        parts.append((TensorDict(step, batch_size=[n]), None if labels is None else TensorDict(labels, batch_size=[n])))
+    steps = torch.cat([p[0] for p in parts])
+    order = torch.argsort(steps["row"])
+    if not torch.equal(steps["row"][order], torch.arange(len(order))):
+        raise DatasetError(f"Minari dataset {dataset_id!r}: its 'row' infos are not a permutation of the rows")
+    transitions = steps[order].exclude("row")
+    vocab = meta["pebc_vocabulary"]
+    logs = meta["pebc_expert_logs"]
+    metadata = {k: v for k, v in meta["pebc_metadata"].items()
+                if k not in ("format_version", "total_steps", "total_episodes", "num_actions", "labelled",
+                             "reward", "pseudo_expert")}
+    dataset = OfflineDataset.write(
+        path, transitions, expert_logs=(torch.tensor(logs["keyframe_poses"], dtype=torch.float32),
+                                        torch.tensor(logs["num_frames"], dtype=torch.int64)),
+        vocabulary=ActionVocabulary(torch.tensor(vocab["prototypes"], dtype=torch.float32), dt=float(vocab["dt"])),
+        metadata=metadata, overwrite=overwrite)
+    if parts[0][1] is None:
+        return dataset
+    labels = torch.cat([p[1] for p in parts])[order]
+    extra = {k: meta["pebc_metadata"][k] for k in ("reward", "pseudo_expert") if k in meta["pebc_metadata"]}
+    return dataset._write_labels(labels, **extra)

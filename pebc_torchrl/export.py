@@ -1,0 +1,196 @@
+"""A trained policy outside this package: a ``torch.export`` program or an ONNX file of the greedy policy.
+
+The exported function maps ``observation`` float32 [B, obs_dim] (any B) to
+
+- ``scores`` float32 [B, K]: the head the algorithm acts on (the actor's logits; the Q-values of the
+  value-based baselines; for the waypoint planner ``il_reg``, minus the squared distance of its plan to each
+  prototype);
+- ``action`` int64 [B]: ``argmax(scores)``, the vocabulary index the closed loop executes;
+- ``trajectory`` float32 [B, T, 2]: that action's prototype, ego-frame waypoints 0.5 s apart.
+
+Both files record the run's metadata (algorithm, testbed, K, T, obs_dim): ``torch.export`` in the
+archive's extra files, ONNX in the model's ``metadata_props``. An ONNX file runs in onnxruntime alone::
+
+    import numpy as np, onnxruntime as ort
+    session = ort.InferenceSession("policy.onnx")
+    scores, action, trajectory = session.run(None, {"observation": np.zeros((4, 100), np.float32)})
+
+:class:`ExportedPolicy` wraps either file as a TorchRL policy (``observation`` -> ``action``, the
+trajectory: it needs no vocabulary), so :func:`~pebc_torchrl.evaluation.evaluate` runs it in closed loop.
+
+Examples:
+    >>> import tempfile, torch
+    >>> from pebc_torchrl import ActionVocabulary, MLPActorCritic
+    >>> vocabulary = ActionVocabulary(torch.randn(5, 6, 2))
+    >>> greedy = GreedyExport(MLPActorCritic(100, 5), vocabulary.prototypes)
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     path = save_export(greedy, f"{tmp}/policy.pt2", metadata={"algo": "pebc", "testbed": "v2"})
+    ...     policy = ExportedPolicy(path)
+    ...     out = policy.run(torch.randn(3, 100))
+    >>> out["action"].shape, out["trajectory"].shape, policy.metadata["algo"]
+    (torch.Size([3]), torch.Size([3, 6, 2]), 'pebc')
+"""
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+
+__all__ = ["FORMATS", "ExportedPolicy", "GreedyExport", "export_checkpoint", "greedy_export", "save_export"]
+
+FORMATS = ("pt2", "onnx")
+OUTPUT_NAMES = ("scores", "action", "trajectory")
+_METADATA_FILE = "pebc_metadata.json"
+
+
+class GreedyExport(nn.Module):
+    """``observation -> (scores, action, trajectory)`` of a network's acting head (see the module docstring).
+
+    ``network`` returns a tuple (``head`` picks the acting entry: 0 logits, 1 action_value) or, with
+    ``waypoints=True``, a plan [B, T, 2] that is scored by minus its squared distance to every prototype.
+    """
+
+    def __init__(self, network: nn.Module, prototypes: torch.Tensor, *, head: int = 0, waypoints: bool = False) -> None:
+        super().__init__()
+        self.network, self.head, self.waypoints = network, head, waypoints
+        self.register_buffer("prototypes", prototypes.detach().float().clone())
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = self.network(observation)
+        if self.waypoints:
+            plan = out.flatten(1)
+            flat = self.prototypes.flatten(1)
+            scores = 2 * plan @ flat.T - (flat * flat).sum(-1)  # = -|plan - p_k|^2 + |plan|^2 (same argmax)
+        else:
+            scores = out[self.head] if isinstance(out, (tuple, list)) else out
+        action = scores.argmax(-1)
+        return scores, action, self.prototypes[action]
+
+
+def greedy_export(checkpoint: str | os.PathLike) -> tuple[GreedyExport, dict]:
+    """The :class:`GreedyExport` of a training checkpoint and its metadata (algorithm, testbed, sizes)."""
+    from pebc_torchrl.training import load_policy
+    from pebc_torchrl.training.algorithms import get_algorithm
+
+    policy, vocabulary, cfg = load_policy(checkpoint)
+    key = get_algorithm(cfg.algo).acting_key
+    if key == "waypoints":
+        greedy = GreedyExport(policy.planner.module, vocabulary.prototypes, waypoints=True)
+    else:
+        greedy = GreedyExport(policy.module.module, vocabulary.prototypes, head=["logits", "action_value"].index(key))
+    metadata = {"algo": cfg.algo, "testbed": cfg.testbed, "network": cfg.network, "num_actions": len(vocabulary),
+                "horizon": vocabulary.horizon, "obs_dim": _obs_dim(greedy), "acting_key": key,
+                "checkpoint": str(checkpoint)}
+    return greedy.eval(), metadata
+
+
+def _replace_atomically(write, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def save_export(greedy: GreedyExport, path: str | os.PathLike, *, format: str | None = None,
+                metadata: dict | None = None) -> Path:
+    """Exports ``greedy`` with a dynamic batch dimension to ``path`` (``format`` from its suffix when None:
+    ``.onnx`` -> ONNX, else ``torch.export``). Written to a temporary file, then renamed."""
+    path = Path(path)
+    format = format or ("onnx" if path.suffix == ".onnx" else "pt2")
+    if format not in FORMATS:
+        raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {format!r}")
+    metadata = {key: str(value) for key, value in (metadata or {}).items()}
+    obs_dim = int(metadata.get("obs_dim", 0)) or _obs_dim(greedy)
+    example = (torch.zeros(2, obs_dim),)
+    batch = torch.export.Dim("batch", min=1)
+    greedy = greedy.eval()
+    if format == "pt2":
+        with torch.no_grad():
+            program = torch.export.export(greedy, example, dynamic_shapes=({0: batch},))
+        return _replace_atomically(lambda tmp: torch.export.save(
+            program, tmp, extra_files={_METADATA_FILE: json.dumps(metadata)}), path)
+
+    def write_onnx(tmp: Path) -> None:
+        import onnx
+
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # the exporter's own use of a deprecated pytree API
+            torch.onnx.export(greedy, example, str(tmp), dynamo=True, input_names=["observation"],
+                              output_names=list(OUTPUT_NAMES), dynamic_shapes=({0: batch},), verbose=False)
+        model = onnx.load(str(tmp))
+        for key, value in metadata.items():
+            model.metadata_props.add(key=key, value=value)
+        onnx.save(model, str(tmp))  # one self-contained file (the weights inline)
+
+    return _replace_atomically(write_onnx, path)
+
+
+def _obs_dim(greedy: GreedyExport) -> int:
+    net = greedy.network
+    return int(getattr(net, "obs_dim", 0) or next(p for p in net.parameters() if p.ndim == 2).shape[1])
+
+
+def export_checkpoint(checkpoint: str | os.PathLike, out: str | os.PathLike, format: str | None = None) -> Path:
+    """Exports a training checkpoint's greedy policy to ``out`` (see :func:`save_export`)."""
+    greedy, metadata = greedy_export(checkpoint)
+    return save_export(greedy, out, format=format, metadata=metadata)
+
+
+class ExportedPolicy(TensorDictModuleBase):
+    """A TorchRL policy (``observation`` -> ``action``) running an exported file: a ``torch.export``
+    archive (``.pt2``) or an ONNX model run by onnxruntime (``.onnx``). Its ``action`` is the chosen
+    prototype's trajectory (``action_space = "waypoints"``), which the environment executes as it would the
+    index.
+
+    :meth:`run` returns the three outputs as tensors; ``metadata`` is what the file recorded; ``testbed``
+    (from it) lets :func:`~pebc_torchrl.evaluation.evaluate` refuse suites of another testbed.
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        super().__init__()
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"no exported policy at {self.path}")
+        self.in_keys, self.out_keys = ["observation"], ["action"]
+        self.action_space = "waypoints"
+        if self.path.suffix == ".onnx":
+            import onnxruntime
+
+            self._session = onnxruntime.InferenceSession(str(self.path), providers=["CPUExecutionProvider"])
+            self.metadata = dict(self._session.get_modelmeta().custom_metadata_map)
+        else:
+            extra = {_METADATA_FILE: ""}
+            try:
+                self._program = torch.export.load(self.path, extra_files=extra).module()
+            except Exception as err:  # a truncated or foreign file: name it
+                raise ValueError(f"{self.path} is not a torch.export archive ({type(err).__name__}: {err})") from None
+            self._session = None
+            self.metadata = json.loads(extra[_METADATA_FILE] or "{}")
+        if "testbed" in self.metadata:
+            self.testbed = self.metadata["testbed"]
+
+    def run(self, observation: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``{"scores", "action", "trajectory"}`` for ``observation`` [B, obs_dim]."""
+        flat = observation.reshape(-1, observation.shape[-1]).float()
+        if self._session is not None:
+            outputs = [torch.from_numpy(x) for x in self._session.run(None, {"observation": flat.cpu().numpy()})]
+        else:
+            with torch.no_grad():
+                outputs = self._program(flat)
+        batch = observation.shape[:-1]
+        return {name: value.reshape(*batch, *value.shape[1:]).to(observation.device)
+                for name, value in zip(OUTPUT_NAMES, outputs)}
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set("action", self.run(tensordict.get("observation"))["trajectory"])
+        return tensordict

@@ -1,0 +1,105 @@
+import contextlib
+import io
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from pebc_torchrl.data import expert_states
+from pebc_torchrl.envs import build_suite
+from pebc_torchrl.evaluation import evaluate
+from pebc_torchrl.export import ExportedPolicy, export_checkpoint, greedy_export
+from pebc_torchrl.training import load_policy, resolve_config, train
+
+
+@pytest.fixture(scope="module")
+def states():
+    """1,000 states along the expert logs of the general suite."""
+    observation = expert_states(build_suite("general", num_scenes=40))["observation"]
+    assert len(observation) >= 1000
+    return observation[:1000]
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tiny_dataset, tmp_path_factory):
+    root = tmp_path_factory.mktemp("export_runs")
+    out = {}
+    for algo, network in (("pebc", "action_query"), ("pebc", "mlp"), ("cql", "mlp_prototype"), ("il_reg", "mlp")):
+        cfg = resolve_config("smoke", algo=algo, dataset=str(tiny_dataset), steps=20, eval_every=0, final_eval=False,
+                             checkpoint_every=20, network=network, out=str(root), run_name=f"{algo}_{network}")
+        with contextlib.redirect_stdout(io.StringIO()):
+            train(cfg)
+        out[(algo, network)] = root / cfg.run_name / "checkpoint.pt"
+    return out
+
+
+def _check_against_eager(checkpoint, path, states):
+    greedy, _ = greedy_export(checkpoint)
+    with torch.no_grad():
+        scores, action, trajectory = greedy(states)
+    out = ExportedPolicy(path).run(states)
+    scale = scores.abs().amax(-1, keepdim=True)
+    assert float(((out["scores"] - scores).abs() / scale).max()) < 1e-5
+    assert torch.equal(out["action"], action) and torch.equal(out["trajectory"], trajectory)
+    # the action is the acting head's argmax, as the checkpoint's own greedy policy takes it
+    policy, vocabulary, _ = load_policy(checkpoint)
+    from tensordict import TensorDict
+
+    td = policy(TensorDict({"observation": states}, batch_size=[len(states)]))
+    assert torch.equal(td["action"], out["action"])
+    assert torch.equal(vocabulary.prototypes[td["action"]], out["trajectory"])
+
+
+@pytest.mark.parametrize("key", [("pebc", "action_query"), ("pebc", "mlp"), ("cql", "mlp_prototype"),
+                                 ("il_reg", "mlp")])
+def test_torch_export_matches_eager(checkpoints, states, tmp_path, key):
+    path = export_checkpoint(checkpoints[key], tmp_path / "policy.pt2")
+    _check_against_eager(checkpoints[key], path, states)
+    assert ExportedPolicy(path).metadata["algo"] == key[0]
+    assert not list(tmp_path.glob(".*"))  # no temporary file left
+
+
+@pytest.mark.parametrize("key", [("pebc", "action_query"), ("il_reg", "mlp")])
+def test_onnx_matches_eager_and_runs_without_torch(checkpoints, states, tmp_path, key):
+    path = export_checkpoint(checkpoints[key], tmp_path / "policy.onnx")
+    _check_against_eager(checkpoints[key], path, states)
+    np.save(tmp_path / "obs.npy", states[:300].numpy())
+    script = f"""
+import sys, json
+sys.modules["torch"] = None  # importing torch (or pebc_torchrl, which needs it) would fail
+import numpy as np, onnxruntime as ort
+session = ort.InferenceSession({str(path)!r})
+scores, action, trajectory = session.run(None, {{"observation": np.load({str(tmp_path / 'obs.npy')!r})}})
+meta = session.get_modelmeta().custom_metadata_map
+print(json.dumps({{"action": action.tolist(), "shape": list(trajectory.shape), "algo": meta["algo"]}}))
+"""
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    payload = json.loads(result.stdout)
+    greedy, _ = greedy_export(checkpoints[key])
+    with torch.no_grad():
+        expected = greedy(states[:300])[1].tolist()
+    assert payload["action"] == expected and payload["shape"] == [300, 6, 2] and payload["algo"] == key[0]
+
+
+def test_exported_policy_in_closed_loop_gives_the_checkpoints_metrics(checkpoints, tmp_path):
+    checkpoint = checkpoints[("pebc", "action_query")]
+    suites = (build_suite("general", num_scenes=8), build_suite("safety", num_scenes=4, runs=2))
+    policy, vocabulary, _ = load_policy(checkpoint)
+    expected = evaluate(policy, vocabulary=vocabulary, suites=suites).metrics
+    for suffix in (".pt2", ".onnx"):
+        exported = ExportedPolicy(export_checkpoint(checkpoint, tmp_path / f"policy{suffix}"))
+        assert evaluate(exported, suites=suites).metrics == expected
+    with pytest.raises(ValueError, match="testbed v2, but testbed v1"):
+        evaluate(exported, suites=(build_suite("general", num_scenes=2, testbed="v1"),))
+
+
+def test_a_broken_file_is_named(tmp_path):
+    bad = tmp_path / "policy.pt2"
+    bad.write_bytes(b"not an archive")
+    with pytest.raises(ValueError, match="policy.pt2 is not a torch.export archive"):
+        ExportedPolicy(bad)
+    with pytest.raises(FileNotFoundError, match="no exported policy"):
+        ExportedPolicy(tmp_path / "missing.onnx")
