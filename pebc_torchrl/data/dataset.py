@@ -363,6 +363,21 @@ class OfflineDataset:
             generator=torch.Generator().manual_seed(seed),
         )
 
+    def to_minari(self, dataset_id: str, root: str | os.PathLike | None = None, *, overwrite: bool = False) -> Path:
+        """Writes the dataset as a local Minari dataset (see :mod:`pebc_torchrl.data.minari_io`); returns its
+        directory. :meth:`from_minari` reads it back, field for field."""
+        from pebc_torchrl.data.minari_io import to_minari
+
+        return to_minari(self, dataset_id, root, overwrite=overwrite)
+
+    @staticmethod
+    def from_minari(dataset_id: str, path: str | os.PathLike, root: str | os.PathLike | None = None, *,
+                    overwrite: bool = False) -> "OfflineDataset":
+        """The local Minari dataset ``dataset_id`` (written by :meth:`to_minari`) as a dataset at ``path``."""
+        from pebc_torchrl.data.minari_io import from_minari
+
+        return from_minari(dataset_id, path, root, overwrite=overwrite)
+
     # ------------------------------------------------------------------ labelling
     def pseudo_expert(self, *, forward_only: bool = True) -> PseudoExpert:
         """The :class:`~pebc_torchrl.PseudoExpert` of the dataset's expert logs and vocabulary."""

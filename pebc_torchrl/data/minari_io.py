@@ -12,6 +12,10 @@ One Minari episode per rollout, its steps in time order (the dataset's rows inte
   observation's: -1 / zeros); and per transition t, at entry t + 1 (entry 0: zeros), ``event``,
   ``simulator_reward`` and the reward parts ``reward_imitation`` / ``reward_event``.
 
+:func:`minari_replay_buffer` opens one as TorchRL's ``MinariExperienceReplay`` (and repairs what TorchRL
+0.15.0 loses on the way: its local-Minari preprocessing fills an in-memory TensorDict, then writes
+``memmap_like`` of it, which keeps the structure and zeros every value).
+
 The metadata keeps what the rest of this package needs: ``pebc_metadata`` (the dataset's own metadata:
 mixture, testbed, reward weights), ``pebc_vocabulary`` (prototypes and dt) and ``pebc_expert_logs``
 (the keyframe poses the pseudo-expert interpolates), so :func:`from_minari` rebuilds the dataset exactly.
@@ -29,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +43,7 @@ from tensordict import TensorDict
 from pebc_torchrl.data.validation import LABEL_KEYS, DatasetError
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["from_minari", "minari_root", "to_minari"]
+__all__ = ["from_minari", "minari_replay_buffer", "minari_root", "to_minari"]
 
 _STATE_INFOS = ("scene_id", "frame", "rollout_id", "behavior_id")
 _STEP_INFOS = {"event": ("next", "event"), "simulator_reward": ("next", "reward")}
@@ -47,9 +52,9 @@ _REWARD_PARTS = {"reward_imitation": ("next", "reward_imitation"), "reward_event
 
 def minari_root(root: str | os.PathLike | None = None) -> Path:
     """The Minari datasets directory: ``root``, else ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets``."""
-    if root is not None:
-        return Path(root)
-    return Path(os.environ.get("MINARI_DATASETS_PATH", Path.home() / ".minari" / "datasets"))
+    if root is None:
+        root = os.environ.get("MINARI_DATASETS_PATH", Path.home() / ".minari" / "datasets")
+    return Path(root).absolute()  # Minari joins relative paths onto themselves
 
 
 @contextlib.contextmanager
@@ -74,12 +79,14 @@ def _import_minari():
     return minari
 
 
-def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *, overwrite: bool = False) -> Path:
+def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *, overwrite: bool = False,
+              **minari_fields) -> Path:
     """Writes ``dataset`` (an :class:`~pebc_torchrl.data.OfflineDataset`) as the local Minari dataset
     ``dataset_id`` under ``root`` (see :func:`minari_root`) and returns its directory.
 
-    Written under a temporary directory and renamed into place; an existing dataset of that id is an
-    error unless ``overwrite``.
+    ``minari_fields``: Minari's descriptive fields (``author``, ``author_email``, ``code_permalink``, ...),
+    passed to ``minari.create_dataset_from_buffers``. Written under a temporary directory and renamed into
+    place; an existing dataset of that id is an error unless ``overwrite``.
     """
     minari = _import_minari()
     import gymnasium as gym
@@ -127,14 +134,18 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
     root.mkdir(parents=True, exist_ok=True)
     staging = Path(root / f".{dataset_id.replace('/', '_')}.tmp-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)
+    minari_fields.setdefault("code_permalink", f"pebc_torchrl {_version()}")
     try:
-        with _datasets_path(staging):
+        with _datasets_path(staging), warnings.catch_warnings():
+            # Minari warns for every descriptive field left None (author, email: the user's to give) and for the
+            # missing env spec (the toy env needs the dataset's vocabulary and testbed, kept in pebc_metadata)
+            warnings.filterwarnings("ignore", message=".*(is set to None|env_spec is None)", category=UserWarning)
             written = minari.create_dataset_from_buffers(
                 dataset_id, episodes, algorithm_name=str(metadata.get("mixture", "pebc_torchrl")),
                 observation_space=gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32),
                 action_space=gym.spaces.Discrete(len(dataset.vocabulary)), data_format="hdf5",
                 description=f"pebc_torchrl offline driving dataset ({metadata.get('mixture', '?')}, testbed "
-                            f"{dataset.testbed})")
+                            f"{dataset.testbed})", **minari_fields)
             written.storage.update_metadata({
                 "pebc_metadata": metadata,
                 "pebc_vocabulary": {"prototypes": dataset.vocabulary.prototypes.tolist(), "dt": dataset.vocabulary.dt},
@@ -148,6 +159,12 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return target
+
+
+def _version() -> str:
+    from pebc_torchrl import __version__
+
+    return __version__
 
 
 def dataset_simulator_reward(dataset, rows: torch.Tensor) -> torch.Tensor:
@@ -228,3 +245,42 @@ def from_minari(dataset_id: str, path: str | os.PathLike, root: str | os.PathLik
     labels = torch.cat([p[1] for p in parts])[order]
     extra = {k: meta["pebc_metadata"][k] for k in ("reward", "pseudo_expert") if k in meta["pebc_metadata"]}
     return dataset._write_labels(labels, **extra)
+
+
+def minari_replay_buffer(dataset_id: str, root: str | os.PathLike | None = None, *, batch_size: int,
+                         torchrl_root: str | os.PathLike, **kwargs):
+    """TorchRL's ``MinariExperienceReplay`` over the local Minari dataset ``dataset_id`` (under ``root``), its
+    preprocessed copy written under ``torchrl_root``; ``kwargs`` go to ``MinariExperienceReplay``.
+
+    Where TorchRL's preprocessing lost the data (torchrl 0.15.0 writes a zero-filled copy), the copy is
+    refilled from the Minari episodes in TorchRL's own layout (episodes in id order; infos entry t at the
+    root, t + 1 under ``"next"``), so later ``MinariExperienceReplay(dataset_id, root=torchrl_root)`` loads
+    read it too.
+    """
+    minari = _import_minari()
+    from torchrl.data.datasets import MinariExperienceReplay
+
+    with _datasets_path(minari_root(root)):
+        buffer = MinariExperienceReplay(dataset_id, batch_size=batch_size, root=str(torchrl_root),
+                                        load_from_local_minari=True, **kwargs)
+        episodes = sorted(minari.load_dataset(dataset_id).iterate_episodes(), key=lambda ep: ep.id)
+    data = buffer._storage._storage
+    first = torch.as_tensor(episodes[0].observations[:1])
+    if torch.equal(data["observation"][:1], first):
+        return buffer
+    start = 0
+    for ep in episodes:
+        rows = slice(start, start + len(ep.actions))
+        n = len(ep.actions)
+        values = {"observation": ep.observations[:-1], ("next", "observation"): ep.observations[1:],
+                  "action": ep.actions, "episode": np.full(n, ep.id), ("next", "reward"): ep.rewards[:, None],
+                  ("next", "terminated"): ep.terminations[:, None], ("next", "truncated"): ep.truncations[:, None],
+                  ("next", "done"): (ep.terminations | ep.truncations)[:, None]}
+        for name, value in ep.infos.items():
+            values[("info", name)], values[("next", "info", name)] = value[:-1], value[1:]
+        for key, value in values.items():
+            if key in data.keys(True, True):
+                target = data.get(key)
+                target[rows] = torch.as_tensor(np.asarray(value)).to(target.dtype).reshape(target[rows].shape)
+        start += n
+    return buffer
