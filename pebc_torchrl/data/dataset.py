@@ -54,6 +54,7 @@ from pebc_torchrl.data.validation import (
     validate_transitions,
 )
 from pebc_torchrl.envs.events import Event
+from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
 from pebc_torchrl.pseudo_expert import PseudoExpert, label_rewards
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -452,7 +453,7 @@ class OfflineDataset:
         return OfflineDataset.load(self.path)
 
     # ------------------------------------------------------------------ statistics
-    def summary(self, *, gamma: float = 0.9, chunk_size: int = 65_536) -> dict[str, dict[str, float]]:
+    def summary(self, *, gamma: float = DEFAULT_GAMMA, chunk_size: int = 65_536) -> dict[str, dict[str, float]]:
         """Per behaviour policy: transitions, rollouts, mean rollout length (decisions), event rates per
         rollout and, for a labelled dataset, its reward regime (:mod:`pebc_torchrl.data.regime`: the
         imitation share of the discounted return at ``gamma``, quantiles of D, pseudo-expert stop /

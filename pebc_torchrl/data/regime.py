@@ -34,6 +34,8 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
+from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
+
 __all__ = ["discounted_returns", "regime_by_behaviour", "reward_regime"]
 
 def discounted_returns(transitions: TensorDictBase, key, *, gamma: float) -> torch.Tensor:
@@ -64,7 +66,7 @@ def _quantile(x: torch.Tensor, q: float) -> float:
 
 @torch.no_grad()
 def reward_regime(transitions: TensorDictBase, *, w_imitation: float, w_event: float, c_collision: float,
-                  stop_action: int | None, extrapolated: torch.Tensor, gamma: float = 0.9,
+                  stop_action: int | None, extrapolated: torch.Tensor, gamma: float = DEFAULT_GAMMA,
                   names: list[str] | None = None) -> dict[str, dict[str, float]]:
     """The regime fields (module docstring) per behaviour of labelled ``transitions``.
 

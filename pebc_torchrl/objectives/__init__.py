@@ -4,14 +4,18 @@ from pebc_torchrl.objectives.baselines import (
     make_discrete_cql_loss,
     make_discrete_iql_loss,
 )
-from pebc_torchrl.objectives.pebc import PEBCLoss
+from pebc_torchrl.objectives.fqe import FQELoss, greedy_probabilities
+from pebc_torchrl.objectives.pebc import NonFiniteInputError, PEBCLoss
 from pebc_torchrl.objectives.ramp import ActorWeightRamp, actor_weight
 
 __all__ = [
     "ActorWeightRamp",
+    "FQELoss",
+    "NonFiniteInputError",
     "PEBCLoss",
     "WeightedDiscreteCQLLoss",
     "actor_weight",
+    "greedy_probabilities",
     "make_discrete_cql_loss",
     "make_discrete_iql_loss",
 ]

@@ -28,10 +28,10 @@ from torchrl.modules import ProbabilisticActor, QValueModule
 from torchrl.objectives import DiscreteCQLLoss, DiscreteIQLLoss, ValueEstimators
 
 from pebc_torchrl.modules.actor_critic import MLPActorCritic
+from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
 
 __all__ = ["WeightedDiscreteCQLLoss", "make_discrete_cql_loss", "make_discrete_iql_loss"]
 
-DEFAULT_GAMMA = 0.9
 
 
 class WeightedDiscreteCQLLoss(DiscreteCQLLoss):

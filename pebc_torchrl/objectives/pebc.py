@@ -53,7 +53,9 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 from torchrl.objectives.value import TD0Estimator, ValueEstimatorBase
 
-__all__ = ["PEBCLoss"]
+from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
+
+__all__ = ["NonFiniteInputError", "PEBCLoss"]
 
 _BC_TARGETS = ("pseudo_expert", "behavior", None)
 _ACTOR_OBJECTIVES = ("expected", "sampled", None)
@@ -61,7 +63,10 @@ _TARGET_VALUES = ("expected", "sampled")
 _LOSS_FUNCTIONS = ("l2", "smooth_l1")
 _REDUCTIONS = ("mean", "sum", "none")
 _CHECK_INPUTS = ("first", "always", "never")
-DEFAULT_GAMMA = 0.9
+
+
+class NonFiniteInputError(ValueError):
+    """A batch the loss was given holds NaN or infinite values where it needs finite ones."""
 
 
 def _check_choice(name: str, value, choices) -> None:
@@ -411,7 +416,7 @@ class PEBCLoss(LossModule):
             stats += [index.min(), index.max()]
         stats = torch.stack(stats).tolist()
         if not stats[0]:
-            raise ValueError("PEBCLoss: ('next', reward) holds non-finite values.")
+            raise NonFiniteInputError("PEBCLoss: ('next', reward) holds non-finite values.")
         for i, key in enumerate(indices):
             low, high = stats[1 + 2 * i], stats[2 + 2 * i]
             if low < 0 or high >= num_actions:

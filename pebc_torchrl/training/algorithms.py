@@ -8,7 +8,7 @@ dataset. Nothing else in the package or the recipes matches algorithm names.
 Examples:
     >>> from pebc_torchrl.training import ALGORITHMS, get_algorithm
     >>> list(ALGORITHMS)
-    ['pebc', 'expert_bc', 'std_bc', 'cql', 'cql_stock', 'iql', 'il_cls', 'il_reg']
+    ['pebc', 'expert_bc', 'std_bc', 'cql', 'cql_stock', 'iql', 'fqe', 'il_cls', 'il_reg']
     >>> get_algorithm("cql").acting_key, get_algorithm("il_reg").needs_dataset
     ('action_value', False)
 """
@@ -21,7 +21,9 @@ import torch
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import ValueEstimators
 
-from pebc_torchrl.objectives import PEBCLoss, make_discrete_cql_loss, make_discrete_iql_loss
+from pebc_torchrl.cli import ConfigError
+from pebc_torchrl.envs.testbed import check_same_testbed
+from pebc_torchrl.objectives import FQELoss, PEBCLoss, greedy_probabilities, make_discrete_cql_loss, make_discrete_iql_loss
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.imitation import ImitationLoss
 from pebc_torchrl.vocabulary import ActionVocabulary
@@ -44,6 +46,7 @@ class Algorithm:
         needs_dataset: trains on an offline dataset (else on the expert logs).
         network: ``"actor_critic"`` (logits + Q over the vocabulary) or ``"waypoints"``.
         acting_has_critic: the acting network's ``action_value`` head is trained (diagnostics read it).
+        closed_loop: the run's greedy policy is evaluated in closed loop (``eval_every``, ``final_eval``).
         seed_batching: ``None`` when :func:`~pebc_torchrl.training.train_seeds` can train several seeds
             of it as one batched computation, else the reason it cannot.
         description: one line for ``--help`` and the README.
@@ -59,6 +62,7 @@ class Algorithm:
     needs_dataset: bool = True
     network: Literal["actor_critic", "waypoints"] = "actor_critic"
     acting_has_critic: bool = True
+    closed_loop: bool = True
     seed_batching: str | None = None
     description: str = ""
 
@@ -106,6 +110,20 @@ def _iql(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabula
                                   gamma=cfg.gamma)
 
 
+def _fqe(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary) -> FQELoss:
+    from pebc_torchrl.export import greedy_export  # the evaluated checkpoint's greedy policy, any algorithm
+
+    if not cfg.policy:
+        raise ConfigError("--algo fqe evaluates a policy: pass --policy CHECKPOINT")
+    greedy, metadata = greedy_export(cfg.policy)
+    if int(metadata["num_actions"]) != len(vocabulary):
+        raise ConfigError(f"--policy {cfg.policy} acts over K={metadata['num_actions']} actions, the dataset's "
+                          f"vocabulary has K={len(vocabulary)}")
+    check_same_testbed(metadata["testbed"], cfg.testbed, f"--policy {cfg.policy}")
+    greedy.requires_grad_(False).to(next(network.parameters()).device)
+    return FQELoss(network, greedy_probabilities(greedy, len(vocabulary)), gamma=cfg.gamma)
+
+
 def _imitation(regression: bool):
     return lambda cfg, network, vocabulary: ImitationLoss(network, regression=regression)
 
@@ -128,6 +146,9 @@ for _algorithm in (
               seed_batching="TorchRL re-initialises IQL's Q ensemble with its own random stream, so a batched "
                             "run could not reproduce each seed's single run",
               description="TorchRL DiscreteIQL (actor, Q ensemble and V copies of the network)"),
+    Algorithm("fqe", _fqe, ("loss_fqe",), acting_key="action_value", closed_loop=False,
+              seed_batching="each FQE run evaluates its own --policy",
+              description="fitted Q evaluation of --policy (off-policy evaluation; heldout/initial_value)"),
     Algorithm("il_cls", _imitation(False), ("loss_il",), has_target=False, needs_dataset=False, acting_has_critic=False,
               seed_batching="the imitation losses take flat batches (seconds per run: batching gains little)",
               description="imitation of the expert logs: classification over the vocabulary"),

@@ -17,6 +17,7 @@ from typing import Literal
 
 from pebc_torchrl.cli import ConfigError, bounded, choice_field, validate
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
+from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
 
 __all__ = ["PRESETS", "TrainConfig", "resolve_config", "run_fields"]
 
@@ -41,6 +42,8 @@ class TrainConfig:
     """smoke (seconds), toy (minutes on 2 CPU cores) or paper (the paper's hyperparameters)"""
     init: str = ""
     """checkpoint of an IL run (il_cls) to start from, as the paper does"""
+    policy: str = ""
+    """checkpoint of the policy --algo fqe evaluates"""
     out: str = "runs"
     """parent directory of the run directory"""
     run_name: str = ""
@@ -61,7 +64,7 @@ class TrainConfig:
     """cosine learning-rate decay over the run"""
     grad_clip: float = bounded(10.0, ge=0)
     """max gradient norm (0: no clipping)"""
-    gamma: float = bounded(0.9, ge=0, lt=1)
+    gamma: float = bounded(DEFAULT_GAMMA, ge=0, lt=1)
     """discount"""
     alpha: float = bounded(0.1, ge=0)
     """BC weight relative to the RL term"""
@@ -135,7 +138,7 @@ PRESETS: dict[str, dict] = {
     "smoke": dict(steps=20, batch_size=32, eval_every=0, eval_runs=1, eval_scenes=2, log_every=5,
                   checkpoint_every=10, network="mlp_prototype", hidden_dim=32, heldout=0.1),
     "toy": dict(network="mlp_prototype"),
-    "paper": dict(gamma=0.9, alpha=0.1, w_imitation=0.1, c_event=-10.0, lr=3e-5, weight_decay=0.01, cosine=True,
+    "paper": dict(gamma=DEFAULT_GAMMA, alpha=0.1, w_imitation=0.1, c_event=-10.0, lr=3e-5, weight_decay=0.01, cosine=True,
                   tau=1e-4, ramp_base=10.0, ramp_max=1.0, ramp_init=1e-4, ramp_rho=1.0004, num_actions=4096,
                   steps=114_000, batch_size=8, eval_every=10_000, eval_runs=10, checkpoint_every=2000),
 }

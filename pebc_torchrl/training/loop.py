@@ -51,9 +51,9 @@ from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
 from pebc_torchrl.envs import build_suite, default_vocabulary
 from pebc_torchrl.envs.testbed import check_same_testbed
 from pebc_torchrl.evaluation import evaluate
-from pebc_torchrl.objectives import ActorWeightRamp
+from pebc_torchrl.objectives import ActorWeightRamp, NonFiniteInputError
 from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
-from pebc_torchrl.training.algorithms import get_algorithm
+from pebc_torchrl.training.algorithms import Algorithm, get_algorithm
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.networks import make_network
@@ -154,9 +154,21 @@ def _all_reduce_mean(grads: list[torch.Tensor], world: int) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- data
-def _data_source(cfg: TrainConfig, rank: int):
-    """(vocabulary, train buffer, fixed held-out batch or None, the buffer's generator, the dataset's
-    fingerprint or None)."""
+@dataclass
+class _Data:
+    """What a run trains and checks on: the vocabulary, the train buffer and its generator, a fixed held-out
+    batch and the first transitions of the held-out rollouts (None without held-out rollouts), the dataset's
+    fingerprint (None for the imitation baselines)."""
+
+    vocabulary: ActionVocabulary
+    buffer: TensorDictReplayBuffer
+    generator: torch.Generator
+    heldout: TensorDict | None = None
+    heldout_initial: TensorDict | None = None
+    fingerprint: str | None = None
+
+
+def _data_source(cfg: TrainConfig, rank: int) -> _Data:
     generator = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     if not get_algorithm(cfg.algo).needs_dataset:
         vocabulary = OfflineDataset.load(cfg.dataset).vocabulary if cfg.dataset else \
@@ -166,7 +178,7 @@ def _data_source(cfg: TrainConfig, rank: int):
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
                                         generator=generator)
         buffer.extend(states)
-        return vocabulary, buffer, None, generator, None
+        return _Data(vocabulary, buffer, generator)
     dataset = OfflineDataset.load(cfg.dataset)
     try:
         check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
@@ -185,18 +197,28 @@ def _data_source(cfg: TrainConfig, rank: int):
     train_rows, heldout_rows = dataset.split(cfg.heldout, seed=cfg.seed)
     buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms)
     buffer.set_rng(generator)
-    heldout = None
+    data = _Data(vocabulary, buffer, generator, fingerprint=dataset.fingerprint)
     if heldout_rows.numel():
-        heldout = dataset.transitions[heldout_rows[:2048]]
+        data.heldout = dataset.transitions[heldout_rows[:2048]]
+        data.heldout_initial = dataset.transitions[first_rows(dataset.transitions["rollout_id"], heldout_rows)]
         for transform in transforms:
-            heldout = transform(heldout)
-    return vocabulary, buffer, heldout, generator, dataset.fingerprint
+            data.heldout, data.heldout_initial = transform(data.heldout), transform(data.heldout_initial)
+    return data
+
+
+def first_rows(rollout_id: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """The first of ``rows`` (ascending row indices) of every rollout among them: its initial transition (a
+    rollout's rows are in time order; rows of different rollouts interleave)."""
+    ids, inverse = torch.unique(rollout_id[rows], return_inverse=True)
+    return torch.full((len(ids),), len(rollout_id), dtype=rows.dtype).scatter_reduce(0, inverse, rows, "amin")
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
 @torch.no_grad()
-def _diagnostics(loss, policy, heldout: TensorDict | None) -> dict[str, float]:
-    """Offline diagnostics on held-out rollouts: the loss's own detached outputs, action agreement."""
+def _diagnostics(loss, policy, data: _Data) -> dict[str, float]:
+    """Offline diagnostics on held-out rollouts: the loss's own detached outputs, action agreement and, for a
+    loss that estimates a policy's value (``state_value``), its mean over the rollouts' initial states."""
+    heldout = data.heldout
     if heldout is None:
         return {}
     out = loss(heldout.clone())
@@ -204,6 +226,8 @@ def _diagnostics(loss, policy, heldout: TensorDict | None) -> dict[str, float]:
     action = policy(heldout.select(*policy.in_keys).clone())["action"]
     metrics["heldout/agree_pseudo_expert"] = float((action == heldout["pseudo_expert_action"]).float().mean())
     metrics["heldout/agree_behavior"] = float((action == heldout["action"]).float().mean())
+    if hasattr(loss, "state_value"):
+        metrics["heldout/initial_value"] = float(loss.state_value(data.heldout_initial["observation"]).mean())
     return metrics
 
 
@@ -273,10 +297,12 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
         return TrainResult(run_dir, int(state["step"]), {k: v for k, v in saved.items() if k != "step"})
 
     # ---- assembly: everything that can fail on bad input happens before the run directory exists
-    vocabulary, buffer, heldout, generator, fingerprint = _data_source(cfg, rank)
-    if state is not None and state.get("dataset_fingerprint") not in (None, fingerprint):
+    data = _data_source(cfg, rank)
+    vocabulary = data.vocabulary
+    if state is not None and state.get("dataset_fingerprint") not in (None, data.fingerprint):
         raise DatasetError(f"--dataset {cfg.dataset} is not the dataset run {run_dir} was trained on (fingerprint "
-                           f"{fingerprint}, the run's {state['dataset_fingerprint']}): restore it, or start a new run")
+                           f"{data.fingerprint}, the run's {state['dataset_fingerprint']}): restore it, or start a "
+                           f"new run")
     network = make_network(cfg, vocabulary).to(device)
     if cfg.init:
         load_network_weights(network, cfg.init)  # before the loss: the EMA target starts as this copy
@@ -301,7 +327,7 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
         loss.load_state_dict(state["loss"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
-        _set_rng_state(state["rng"][rank] if isinstance(state["rng"], list) else state["rng"], generator)
+        _set_rng_state(state["rng"][rank] if isinstance(state["rng"], list) else state["rng"], data.generator)
         step = int(state["step"])
 
     created = not run_dir.exists()
@@ -311,8 +337,8 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
         if cfg.resume:  # a run killed before its first checkpoint restarts from step 0
             _trim_logs(run_dir, step)
     try:
-        return _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, vocabulary, buffer, heldout,
-                     generator, updater, ramp, params, optimizer, scheduler, acting, progress, fingerprint)
+        return _loop(_Run(cfg, algorithm, data, rank, world, device, run_dir, step, loss, acting, policy, updater,
+                          ramp, params, optimizer, scheduler, progress))
     except BaseException:
         if rank == 0 and created and not checkpoint_path.exists():
             shutil.rmtree(run_dir, ignore_errors=True)  # nothing worth keeping: no checkpoint was written
@@ -322,8 +348,36 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
             dist.destroy_process_group()
 
 
-def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, vocabulary, buffer, heldout, generator,
-          updater, ramp, params, optimizer, scheduler, acting, progress, fingerprint) -> TrainResult:
+@dataclass
+class _Run:
+    """Everything the loop reads: the config and algorithm, the data, the process group, where the run is
+    (directory, step), the modules (loss, acting network, greedy policy, EMA updater, ramp) and the
+    optimisation (parameters, optimiser, schedule)."""
+
+    cfg: TrainConfig
+    algorithm: Algorithm
+    data: _Data
+    rank: int
+    world: int
+    device: torch.device
+    run_dir: Path
+    step: int
+    loss: torch.nn.Module
+    acting: torch.nn.Module
+    policy: torch.nn.Module
+    updater: SoftUpdate | None
+    ramp: ActorWeightRamp | None
+    params: list
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    progress: bool
+
+
+def _loop(run: _Run) -> TrainResult:
+    cfg, algorithm, data, rank, world, device, run_dir = (run.cfg, run.algorithm, run.data, run.rank, run.world,
+                                                          run.device, run.run_dir)
+    loss, policy, optimizer, scheduler, params = run.loss, run.policy, run.optimizer, run.scheduler, run.params
+    step, generator, vocabulary = run.step, data.generator, data.vocabulary
     checkpoint_path = run_dir / "checkpoint.pt"
     logger = get_logger(cfg.logger, logger_name=str(run_dir), experiment_name="logs") if rank == 0 else None
 
@@ -334,9 +388,9 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
             dist.all_gather_object(rngs, _rng_state(generator))
         if rank == 0:
             save_checkpoint(checkpoint_path, step=step, config=cfg, vocabulary=vocabulary,
-                            network=acting.state_dict(), loss=loss.state_dict(), optimizer=optimizer.state_dict(),
+                            network=run.acting.state_dict(), loss=loss.state_dict(), optimizer=optimizer.state_dict(),
                             scheduler=scheduler.state_dict(), rng=rngs if world > 1 else rngs[0],
-                            dataset_fingerprint=fingerprint)
+                            dataset_fingerprint=data.fingerprint)
 
     def stop_requested(signals: _StopSignals) -> int:
         """The signal received (0: none); under DDP rank 0's decides, so every rank stops at the same step."""
@@ -364,17 +418,15 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
         unchecked.clear()
 
     metrics: dict[str, float] = {}
-    bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not progress)
+    bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not run.progress)
     updates_this_run = 0
     with contextlib.closing(bar), _StopSignals() as signals:
         while step < cfg.steps:
             # ---- the update: sample, loss, backward, (all-reduce), clip, step, EMA target, ramp
-            batch = buffer.sample().to(device)
+            batch = data.buffer.sample().to(device)
             try:
                 out = loss(batch)
-            except ValueError as err:  # a non-finite input the loss caught: say where training stopped, as below
-                if "non-finite" not in str(err):
-                    raise
+            except NonFiniteInputError as err:  # a non-finite input the loss caught: say where training stopped
                 term = "loss_critic's TD target" if "reward" in str(err) else "the loss"
                 raise FloatingPointError(
                     f"{str(err).rstrip('.')}, in the batch of step {step} (read by {term}); the last good "
@@ -390,7 +442,7 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
                 _all_reduce_mean([p.grad for p in params if p.grad is not None], world)
             if cfg.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            step_schedules(optimizer, scheduler, updater, ramp)
+            step_schedules(optimizer, scheduler, run.updater, run.ramp)
             step += 1
             updates_this_run += 1
             bar.update(1)
@@ -407,8 +459,9 @@ def _loop(cfg, algorithm, rank, world, device, run_dir, step, loss, policy, voca
                                 refresh=False)
             if rank == 0 and ((cfg.eval_every and step % cfg.eval_every == 0) or
                               (cfg.final_eval and step == cfg.steps)):
-                metrics.update(_diagnostics(loss, policy, heldout))
-                metrics.update(closed_loop_metrics(cfg, policy, vocabulary))
+                metrics.update(_diagnostics(loss, policy, data))
+                if algorithm.closed_loop:
+                    metrics.update(closed_loop_metrics(cfg, policy, vocabulary))
             if logger is not None and (step % cfg.log_every == 0 or step == cfg.steps):
                 for key, value in metrics.items():
                     logger.log_scalar(key, value, step=step)

@@ -112,8 +112,8 @@ def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> lis
 
     # ---- assembly, per seed: data streams, held-out splits, initial networks
     sources = [_data_source(c, 0) for c in configs]
-    vocabulary = sources[0][0]
-    buffers = [source[1] for source in sources]
+    vocabulary = sources[0].vocabulary
+    buffers = [source.buffer for source in sources]
     networks = []
     for c in configs:
         network = make_network(c, vocabulary)

@@ -1,5 +1,6 @@
 """The benchmark scripts run end to end on tiny sizes and write the JSON they promise."""
 import json
+import math
 import pathlib
 import subprocess
 import sys
@@ -94,3 +95,41 @@ def test_calibration_measures_every_statistic(tmp_path):
     assert set(payload["paper"]) <= set(stats)
     assert stats["frames_vad02"]["mean"] >= 1 and 0 <= stats["il_vad_CR_gen"]["mean"] <= 1
     assert "| frames_vad02 | 11.3 |" in result.stdout
+
+
+def test_offline_selection_ranks_cached_runs(tiny_dataset, tmp_path):
+    import contextlib
+    import io
+
+    import offline_selection
+
+    from pebc_torchrl.training import resolve_config, train
+
+    cache = tmp_path / "cache"
+    (cache / "results").mkdir(parents=True)
+    for i, (algo, src) in enumerate((("pebc", 0.2), ("cql", 0.5), ("std_bc", 0.1), ("il_cls", 0.3))):
+        cfg = resolve_config("smoke", algo=algo, dataset=str(tiny_dataset), steps=5, eval_every=0, final_eval=False,
+                             heldout=0.3, out=str(cache / "runs"), run_name=algo)
+        with contextlib.redirect_stdout(io.StringIO()):
+            run = train(cfg)
+        metrics = [{"general": {"RC": 0.5 + 0.1 * i, "CR": 0.4}, "safety": {"CR": 0.6 - 0.1 * i},
+                    "summary": {"SRC": src + d, "JSR": src / 2}} for d in (0.0, 0.01, 0.02)]
+        (cache / "results" / f"{algo}.json").write_text(json.dumps(
+            {"config": json.loads((run.run_dir / "config.json").read_text()), "metrics": metrics,
+             "checkpoint": str(run.run_dir / "checkpoint.pt")}))
+    out = tmp_path / "sel"
+    with contextlib.redirect_stdout(io.StringIO()):
+        payload = offline_selection.main(["--cache", str(cache), "--study", str(tmp_path / "none.json"),
+                                          "--fqe-steps", "20", "--workers", "1", "--reps", "50", "--out", str(out)])
+    rows = {r["algo"]: r for r in payload["rows"]}
+    assert set(rows) == {"pebc", "cql", "std_bc", "il_cls"}
+    assert all(math.isfinite(r["fqe"]) and math.isfinite(r["behavior_return"]) for r in rows.values())
+    assert rows["pebc"]["SRC"] == pytest.approx(0.21) and rows["il_cls"]["CR_safe"] == pytest.approx(0.3)
+    # an imitation run has no trained critic: no TD error for it; the behaviour's return is the dataset's
+    assert rows["il_cls"]["heldout_td_error"] is None and math.isfinite(rows["cql"]["heldout_td_error"])
+    assert len({round(r["behavior_return"], 9) for r in rows.values()}) == 1
+    correlations = {(c["signal"], c["metric"]): c for c in payload["correlations"]}
+    assert correlations[("fqe", "SRC")]["n"] == 4 and correlations[("heldout_td_error", "SRC")]["n"] == 3
+    assert "| fqe (n=4) |" in (tmp_path / "sel.md").read_text()
+    cached = sorted((cache / "fqe").glob("*.json"))
+    assert len(cached) == 4  # a rerun reads these instead of training again

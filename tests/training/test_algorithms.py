@@ -12,12 +12,21 @@ def test_every_algorithm_declares_keys_its_loss_writes(tiny_dataset, tmp_path):
     from pebc_torchrl.data import OfflineDataset
     from pebc_torchrl.training import make_network
 
+    import contextlib
+    import io
+
+    from pebc_torchrl.training import train
+
     dataset = OfflineDataset.load(tiny_dataset)
     batch = dataset.transitions[:8].clone()
+    with contextlib.redirect_stdout(io.StringIO()):  # a policy for FQE to evaluate
+        evaluated = train(resolve_config("smoke", algo="expert_bc", dataset=str(tiny_dataset), steps=2,
+                                         final_eval=False, eval_every=0, out=str(tmp_path), run_name="evaluated"))
     for name, algorithm in ALGORITHMS.items():
         if not algorithm.needs_dataset:
             continue
-        cfg = resolve_config("smoke", algo=name, dataset=str(tiny_dataset))
+        policy = str(evaluated.run_dir / "checkpoint.pt") if name == "fqe" else ""
+        cfg = resolve_config("smoke", algo=name, dataset=str(tiny_dataset), policy=policy)
         loss = algorithm.make_loss(cfg, make_network(cfg, dataset.vocabulary), dataset.vocabulary)
         if algorithm.has_target:
             SoftUpdate(loss, tau=0.1)

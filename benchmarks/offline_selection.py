@@ -1,0 +1,260 @@
+"""Offline model selection: does FQE (or a simpler offline signal) rank the study's runs as the closed loop does?
+
+    python benchmarks/offline_selection.py                     # every run of the study's cache (v2, full size)
+    python benchmarks/offline_selection.py --limit 6 --fqe-steps 50 --out /tmp/sel   # a smoke run
+
+For every run cached by ``benchmarks/closed_loop.py`` (``--cache``), with the run's own dataset, seed and
+held-out split (whole rollouts the run never trained on):
+
+- ``fqe``: fitted Q evaluation of the run's greedy policy (``--algo fqe --policy CHECKPOINT`` of the training
+  library: the toy preset's network, ``--fqe-steps`` updates, the run's reward labels and gamma), its estimate
+  of the policy's discounted return averaged over the initial states of the held-out rollouts;
+- simpler signals on the held-out rollouts: the run's own critic's TD error (r + gamma (1 - terminated)
+  Q(s', pi(s')) against Q(s, a); runs whose acting network has no trained critic get none), its mean Q at
+  the data's actions, the greedy policy's agreement with the pseudo-expert action, and the behaviour policy's
+  own discounted return from those initial states (a property of the dataset, not of the run);
+
+then Spearman's rho (95% bootstrap interval over runs) between each signal and the closed-loop SRC, JSR,
+RC_gen, CR_gen and CR_safe (means over the study's 3 suite draws). Finally the study's tuning rule once more
+with FQE in place of the general suite: per tuned group (CQL weight, IQL temperature/expectile, the options'
+alpha, d_max and critic CQL weight), the value FQE picks (largest mean estimate over seeds) beside the
+general-suite choice, and both choices' safety-suite results. FQE results are cached per run (``--cache``'s
+``fqe/``), so a rerun recomputes nothing.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import math
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from bench_utils import command, machine, write_json
+
+from pebc_torchrl.cli import bounded, parse
+from pebc_torchrl.data import OfflineDataset
+from pebc_torchrl.evaluation.statistics import rank_correlation
+from pebc_torchrl.progress import progress_bar
+from pebc_torchrl.training import TrainConfig, load_policy, resolve_config, train
+from pebc_torchrl.training.algorithms import get_algorithm
+
+CLOSED_LOOP = {"SRC": ("summary", "SRC"), "JSR": ("summary", "JSR"), "RC_gen": ("general", "RC"),
+               "CR_gen": ("general", "CR"), "CR_safe": ("safety", "CR")}
+SIGNALS = ("fqe", "heldout_td_error", "mean_q", "agree_pseudo_expert", "behavior_return")
+# the study's tuned groups: which runs belong (algo and the config fields that name a value), the label of a value
+GROUPS = {
+    "tuning_cql": ("cql", ("cql_weight",), lambda c: f"cql_weight={c['cql_weight']:g}"),
+    "tuning_iql": ("iql", ("iql_temperature", "iql_expectile"),
+                   lambda c: f"temperature={c['iql_temperature']:g}, expectile={c['iql_expectile']:g}"),
+    "option_normalize_rl": ("pebc", ("normalize_rl",), lambda c: f"normalize_rl, alpha={c['alpha']:g}"),
+    "option_d_max": ("pebc", ("d_max",), lambda c: f"d_max={c['d_max']:g}"),
+    "option_critic_cql": ("pebc", ("critic_cql_weight",), lambda c: f"critic_cql_weight={c['critic_cql_weight']:g}"),
+}
+
+
+@dataclass
+class Config:
+    cache: str = "benchmarks/cache/closed_loop"
+    """the study's cache (its results/ and runs/)"""
+    study: str = "benchmarks/results/closed_loop_v2.json"
+    """the study's JSON (its tables and general-suite choices)"""
+    testbed: str = "v2"
+    """the runs of this testbed"""
+    fqe_steps: int = bounded(1500, ge=1)
+    """FQE updates per run"""
+    fqe_tau: float = bounded(0.02, gt=0, le=1)
+    """FQE's EMA rate (faster than the study's 0.005: FQE only propagates values)"""
+    limit: int = bounded(0, ge=0)
+    """at most this many runs (0: all)"""
+    workers: int = bounded(2, ge=1)
+    """runs in parallel (processes of one torch thread each)"""
+    reps: int = bounded(2000, ge=1)
+    """bootstrap replicates of each rank correlation"""
+    out: str = "benchmarks/results/offline_selection"
+    """prefix of the .json and .md files"""
+    skip_algos: list[str] = field(default_factory=list)
+    """algorithms left out"""
+
+
+def _mean_metric(metrics: list[dict], where: tuple[str, str]) -> float:
+    values = [m.get(where[0], {}).get(where[1]) for m in metrics]
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else float("nan")
+
+
+@torch.no_grad()
+def _simple_signals(cfg: TrainConfig, checkpoint: str) -> dict:
+    """On the run's held-out rollouts: its own critic's TD error and mean Q at the data's actions, its agreement
+    with the pseudo-expert, the behaviour's discounted return from the rollouts' first transitions."""
+    dataset = OfflineDataset.load(cfg.dataset)
+    if not dataset.labelled:
+        raise ValueError(f"{cfg.dataset}: the offline signals need a labelled dataset (recipes/relabel.py)")
+    _, rows = dataset.split(cfg.heldout, seed=cfg.seed)
+    held = dataset.transitions[rows]
+    policy, _, _ = load_policy(checkpoint)
+    action = policy(held.select("observation").clone())["action"]
+    out = {"agree_pseudo_expert": float((action == held["pseudo_expert_action"]).double().mean()),
+           "heldout_td_error": float("nan"), "mean_q": float("nan")}
+    algorithm = get_algorithm(cfg.algo)
+    if algorithm.acting_has_critic and algorithm.network == "actor_critic":
+        q = policy.module(held.select("observation").clone())["action_value"]
+        next_q = policy.module(held["next"].select("observation").clone())["action_value"]
+        next_action = policy(held["next"].select("observation").clone())["action"]
+        chosen = q.gather(-1, held["action"].unsqueeze(-1)).squeeze(-1)
+        target = held["next", "reward"].squeeze(-1) + cfg.gamma * (~held["next", "terminated"].squeeze(-1)).float() * \
+            next_q.gather(-1, next_action.unsqueeze(-1)).squeeze(-1)
+        out["heldout_td_error"] = float((chosen - target).pow(2).mean())
+        out["mean_q"] = float(chosen.mean())
+    # the behaviour's return: discounted by the decision within each rollout (one per keyframe)
+    _, inverse = torch.unique(held["rollout_id"], return_inverse=True)
+    start = torch.full((int(inverse.max()) + 1,), 1 << 30).scatter_reduce(0, inverse, held["frame"], "amin")
+    discount = cfg.gamma ** (held["frame"] - start[inverse]).double()
+    returns = torch.zeros(len(start), dtype=torch.float64).index_add_(
+        0, inverse, held["next", "reward"].squeeze(-1).double() * discount)
+    out["behavior_return"] = float(returns.mean())
+    return out
+
+
+def evaluate_run(result_file: str, cfg_: dict) -> dict:
+    """One run: its FQE estimate (cached) and simpler signals, beside its closed-loop metrics."""
+    torch.set_num_threads(1)
+    result = json.loads(Path(result_file).read_text())
+    run_cfg = TrainConfig(**result["config"])
+    checkpoint = result["checkpoint"]
+    cache = Path(cfg_["cache"]) / "fqe"
+    fqe_cfg = resolve_config("toy", algo="fqe", dataset=run_cfg.dataset, policy=checkpoint, seed=run_cfg.seed,
+                             heldout=run_cfg.heldout, steps=cfg_["fqe_steps"], tau=cfg_["fqe_tau"], gamma=run_cfg.gamma,
+                             w_imitation=run_cfg.w_imitation, c_event=run_cfg.c_event, huber_delta=run_cfg.huber_delta,
+                             d_max=run_cfg.d_max, testbed=run_cfg.testbed, eval_every=0, final_eval=True,
+                             checkpoint_every=cfg_["fqe_steps"], out=str(cache / "runs"))
+    key = hashlib.sha256(json.dumps({k: v for k, v in vars(fqe_cfg).items() if k not in ("out", "run_name")},
+                                    sort_keys=True).encode()).hexdigest()[:16]
+    fqe_file = cache / f"{key}.json"
+    start = time.perf_counter()
+    if fqe_file.exists():
+        fqe = json.loads(fqe_file.read_text())
+    else:
+        fqe_cfg.run_name = key
+        run_dir = cache / "runs" / key
+        if run_dir.exists():  # an unfinished FQE run of an earlier call
+            fqe_cfg.resume = str(run_dir)
+        with contextlib.redirect_stdout(io.StringIO()):
+            metrics = train(fqe_cfg, progress=False).metrics
+        fqe = {"initial_value": metrics["heldout/initial_value"], "td_error": metrics["heldout/td_error"],
+               "seconds": time.perf_counter() - start}
+        fqe_file.parent.mkdir(parents=True, exist_ok=True)
+        fqe_file.write_text(json.dumps(fqe))
+    row = {"result": Path(result_file).stem, "algo": run_cfg.algo, "seed": run_cfg.seed, "config": result["config"],
+           "fqe": fqe["initial_value"], "fqe_td_error": fqe["td_error"], "fqe_seconds": fqe.get("seconds")}
+    row.update(_simple_signals(run_cfg, checkpoint))
+    row.update({name: _mean_metric(result["metrics"], where) for name, where in CLOSED_LOOP.items()})
+    return row
+
+
+def correlations(rows: list[dict], reps: int) -> dict:
+    table = {}
+    for signal in SIGNALS:
+        for metric in CLOSED_LOOP:
+            pairs = [(r[metric], r[signal]) for r in rows if _finite(r[metric]) and _finite(r[signal])]
+            if len(pairs) < 3:
+                table[(signal, metric)] = {"rho": float("nan"), "ci_low": float("nan"), "ci_high": float("nan"),
+                                           "n": len(pairs)}
+                continue
+            reference, scores = zip(*pairs)
+            table[(signal, metric)] = rank_correlation(list(reference), [[[s]] for s in scores], reps=reps)
+    return table
+
+
+def tuning_with_fqe(rows: list[dict], study: dict) -> dict:
+    """Per tuned group: the general-suite choice (the study's) and FQE's, with both choices' safety results."""
+    out = {}
+    for section, (algo, fields, label_of) in GROUPS.items():
+        chosen = study.get("chosen", {}).get(section)
+        table = study.get("tables", {}).get(section)
+        if chosen is None or table is None:
+            continue
+        estimates: dict[str, list[float]] = {}
+        default_network = resolve_config("toy").network  # the head ablation's mlp runs are not tuning runs
+        for r in rows:
+            c = r["config"]
+            if c["algo"] != algo or c["network"] != default_network:
+                continue
+            label = label_of(c) if all(c.get(f) not in (None, False, 0.0) for f in fields) else None
+            if label in table:
+                estimates.setdefault(label, []).append(r["fqe"])
+        if not estimates:
+            continue
+        by_fqe = max(estimates, key=lambda label: np.mean(estimates[label]))
+        safety = {label: {k: table[label][k]["mean"] for k in ("CR_safe", "SRC", "JSR", "RC_gen", "CR_gen")
+                          if k in table[label]} for label in (chosen["label"], by_fqe)}
+        out[section] = {"by_general": chosen["label"], "by_fqe": by_fqe,
+                        "fqe_estimates": {k: float(np.mean(v)) for k, v in estimates.items()},
+                        "runs": {k: len(v) for k, v in estimates.items()}, "results": safety}
+    return out
+
+
+def _finite(value) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def main(argv=None) -> dict:
+    cfg = parse(Config, argv, description=__doc__)
+    start = time.perf_counter()
+    files = []
+    for path in sorted((Path(cfg.cache) / "results").glob("*.json")):
+        result = json.loads(path.read_text())
+        c = result["config"]
+        if c.get("testbed", "v1") == cfg.testbed and c.get("dataset") and c["algo"] not in cfg.skip_algos:
+            files.append(str(path))
+    files = files[:cfg.limit] if cfg.limit else files
+    settings = {"cache": cfg.cache, "fqe_steps": cfg.fqe_steps, "fqe_tau": cfg.fqe_tau}
+    rows = []
+    with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(evaluate_run, f, settings) for f in files]
+        with progress_bar(total=len(futures), desc="runs") as bar:
+            for future in futures:
+                rows.append(future.result())
+                bar.update()
+    study = json.loads(Path(cfg.study).read_text()) if Path(cfg.study).exists() else {}
+    table = correlations(rows, cfg.reps)
+    tuning = tuning_with_fqe(rows, study)
+    wall = time.perf_counter() - start
+    lines = [f"command: `{command()}`", f"machine: {machine()}", f"runs: {len(rows)} (testbed {cfg.testbed}); FQE "
+             f"{cfg.fqe_steps} updates, tau {cfg.fqe_tau}; wall time {wall:.0f} s", "",
+             "Spearman's rho over runs [95% bootstrap interval] (CR: lower is better, so a good signal's rho is "
+             "negative there)", "",
+             "| signal | " + " | ".join(CLOSED_LOOP) + " |", "|---|" + "---:|" * len(CLOSED_LOOP)]
+    for signal in SIGNALS:
+        cells = []
+        for metric in CLOSED_LOOP:
+            t = table[(signal, metric)]
+            cells.append(f"{t['rho']:+.2f} [{t['ci_low']:+.2f}, {t['ci_high']:+.2f}]" if _finite(t["rho"]) else "-")
+        lines.append(f"| {signal} (n={table[(signal, 'SRC')]['n']}) | " + " | ".join(cells) + " |")
+    if tuning:
+        lines += ["", "The study's tuning rule with FQE in place of the general suite", "",
+                  "| group | general-suite choice | FQE choice | CR_safe (general / FQE) | SRC (general / FQE) |",
+                  "|---|---|---|---:|---:|"]
+        for section, t in tuning.items():
+            g, f = t["results"][t["by_general"]], t["results"][t["by_fqe"]]
+            lines.append(f"| {section} | {t['by_general']} | {t['by_fqe']} | {g.get('CR_safe', float('nan')):.3f} / "
+                         f"{f.get('CR_safe', float('nan')):.3f} | {g.get('SRC', float('nan')):.3f} / "
+                         f"{f.get('SRC', float('nan')):.3f} |")
+    text = "\n".join(lines)
+    print(text)
+    payload = {"command": command(), "machine": machine(), "wall_s": wall, "settings": settings, "rows": rows,
+               "correlations": [{"signal": s, "metric": m, **v} for (s, m), v in table.items()], "tuning": tuning}
+    payload = json.loads(json.dumps(payload, default=float).replace("NaN", "null"))  # JSON has no NaN
+    write_json(f"{cfg.out}.json", payload)
+    Path(f"{cfg.out}.md").write_text(text + "\n")
+    return payload
+
+
+if __name__ == "__main__":
+    main()
