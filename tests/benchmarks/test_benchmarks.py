@@ -5,6 +5,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -133,3 +134,45 @@ def test_offline_selection_ranks_cached_runs(tiny_dataset, tmp_path):
     assert "| fqe (n=4) |" in (tmp_path / "sel.md").read_text()
     cached = sorted((cache / "fqe").glob("*.json"))
     assert len(cached) == 4  # a rerun reads these instead of training again
+
+
+def test_the_d3rlpy_layout_keeps_every_transition(tiny_dataset):
+    """d3rlpy's rule (its BasicTransitionPicker): an episode ends at a terminal or timeout flag; transition t
+    pairs steps t and t + 1, the last step of a terminated episode pairs with a zero observation, and a timed-out
+    episode's last step makes none. Under that rule the layout gives back every transition of the dataset."""
+    import peers
+    import torch
+
+    from pebc_torchrl.data import OfflineDataset
+
+    dataset = OfflineDataset.load(tiny_dataset)
+    arrays = peers.d3rlpy_arrays(dataset)
+    ends = np.nonzero((arrays["terminals"] > 0) | (arrays["timeouts"] > 0))[0]
+    picked = []
+    start = 0
+    for end in ends:
+        for t in range(start, end + 1):
+            if arrays["terminals"][end] and t == end:
+                picked.append((t, None, True))
+            elif t < end:
+                picked.append((t, t + 1, False))
+        start = end + 1
+    assert start == len(arrays["actions"]) and len(picked) == len(dataset)
+    td = dataset.transitions
+    order = torch.argsort(td["rollout_id"], stable=True)
+    for (t, nxt, terminal), row in zip(picked, order.tolist()):
+        assert np.array_equal(arrays["observations"][t], td["observation"][row].numpy())
+        assert arrays["actions"][t] == int(td["action"][row]) and arrays["rewards"][t, 0] == float(td["next", "reward"][row])
+        assert terminal == bool(td["next", "terminated"][row])
+        if nxt is not None:
+            assert np.array_equal(arrays["observations"][nxt], td["next", "observation"][row].numpy())
+
+
+@pytest.mark.slow
+def test_peers_quick_trains_and_evaluates_d3rlpy(tmp_path):
+    """Needs the benchmark extra (d3rlpy): pip install -e ".[benchmark]"."""
+    result = run("peers.py", "--quick", "--out", str(tmp_path / "peers"))
+    payload = json.loads((tmp_path / "peers.json").read_text())
+    assert set(payload["rows"]) == {"d3rlpy DiscreteCQL", "d3rlpy DiscreteBC"}
+    assert 0 <= payload["rows"]["d3rlpy DiscreteCQL"]["CR_safe"]["mean"] <= 1
+    assert "| d3rlpy DiscreteCQL |" in result.stdout

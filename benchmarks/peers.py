@@ -1,0 +1,221 @@
+"""d3rlpy as a peer: its DiscreteCQL and DiscreteBC on the study's M2 dataset, in the same closed loop.
+
+    pip install -e ".[benchmark]"   # d3rlpy 2.8 (it pins gymnasium 1.0.0)
+    python benchmarks/peers.py                   # 3 seeds x 3 suite draws, beside the study's rows
+    python benchmarks/peers.py --quick           # a smoke run on a tiny dataset
+
+The dataset is converted exactly (:func:`d3rlpy_arrays`): its rows interleave rollouts, so each rollout's
+rows are gathered in time order; d3rlpy drops the last transition of an episode that ends by timeout (it
+has no next observation there), so such an episode gets its final next-observation appended as one more
+step (its action and reward unused); a terminated episode's last transition bootstraps from nothing, as
+ours. The encoder matches the study's ``--network mlp`` (two hidden layers of 4 x hidden_dim = 256, a
+linear head per action); learning rate, batch size, gamma and updates are the study's; the CQL weight is
+the study's tuned one. d3rlpy's DiscreteCQL is DoubleDQN-based with a hard target copy: every
+``--target-update-interval`` updates (200 = 1 / tau, the study's EMA time constant). Updates per second:
+d3rlpy's fit against our training library (DiscreteCQL, both heads), side by side in interleaved rounds.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from bench_utils import command, machine, write_json
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from pebc_torchrl.cli import bounded, parse
+from pebc_torchrl.data import OfflineDataset
+from pebc_torchrl.envs import build_suite
+from pebc_torchrl.evaluation import evaluate
+from pebc_torchrl.evaluation.statistics import summarize
+from pebc_torchrl.training import resolve_config, train
+
+STUDY_ROWS = ("IL regression (VAD-like)", "IL classification (VADv2-like)", "PEBC*", "DiscreteCQL fixed*")
+METRICS = ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")
+
+
+def d3rlpy_arrays(dataset: OfflineDataset) -> dict[str, np.ndarray]:
+    """(observations, actions, rewards, terminals, timeouts) in d3rlpy's episode layout (see the docstring):
+    every transition of ``dataset`` becomes exactly one d3rlpy transition, in rollout order."""
+    td = dataset.transitions
+    order = torch.argsort(td["rollout_id"], stable=True)
+    _, counts = torch.unique_consecutive(td["rollout_id"][order], return_counts=True)
+    parts: dict[str, list] = {k: [] for k in ("observations", "actions", "rewards", "terminals", "timeouts")}
+    for rows in order.split(counts.tolist()):
+        n = len(rows)
+        terminated = bool(td["next", "terminated"][rows[-1]])
+        obs, actions, rewards = td["observation"][rows], td["action"][rows], td["next", "reward"][rows].reshape(n)
+        terminals, timeouts = torch.zeros(n), torch.zeros(n)
+        if terminated:
+            terminals[-1] = 1.0
+        else:  # the final next-observation as one more step: it closes the episode, its own action unused
+            obs = torch.cat([obs, td["next", "observation"][rows[-1:]]])
+            actions, rewards = torch.cat([actions, actions[-1:]]), torch.cat([rewards, torch.zeros(1)])
+            terminals, timeouts = torch.zeros(n + 1), torch.cat([timeouts, torch.ones(1)])
+        for key, value in zip(parts, (obs, actions, rewards, terminals, timeouts)):
+            parts[key].append(value)
+    out = {key: torch.cat(values).numpy() for key, values in parts.items()}
+    out["observations"] = out["observations"].astype(np.float32)
+    out["rewards"] = out["rewards"].astype(np.float32)[:, None]
+    return out
+
+
+class D3rlpyPolicy(TensorDictModuleBase):
+    """A fitted d3rlpy algorithm as a TorchRL policy: ``observation`` -> ``action`` (its greedy action)."""
+
+    def __init__(self, algo, testbed: str) -> None:
+        super().__init__()
+        self.algo, self.testbed = algo, testbed
+        self.in_keys, self.out_keys = ["observation"], ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        observation = tensordict.get("observation")
+        action = self.algo.predict(observation.reshape(-1, observation.shape[-1]).cpu().numpy())
+        tensordict.set("action", torch.as_tensor(action, dtype=torch.long).reshape(observation.shape[:-1]))
+        return tensordict
+
+
+@dataclass
+class Config:
+    dataset: str = "benchmarks/cache/closed_loop/data/073d1b9cbd277f7b"
+    """the offline dataset (default: the study's M2, VAD(0.2) + VAD(0.4) 1:1, cached by benchmarks/closed_loop.py)"""
+    study: str = "benchmarks/results/closed_loop_v2.json"
+    """the study's JSON (our rows on that dataset)"""
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    """training seeds"""
+    draws: int = bounded(3, ge=1)
+    """suite draws (seeds 0..draws-1, as the study's)"""
+    steps: int = bounded(3000, ge=1)
+    """updates per run (the study's)"""
+    cql_alpha: float = bounded(5.0, ge=0)
+    """d3rlpy DiscreteCQL's alpha (the study's tuned CQL weight)"""
+    target_update_interval: int = bounded(200, ge=1)
+    """d3rlpy's hard target copy period"""
+    timing_steps: int = bounded(300, ge=1)
+    """updates per timing round"""
+    timing_rounds: int = bounded(3, ge=1)
+    """timing rounds (the median counts)"""
+    quick: bool = False
+    """a smoke run: a tiny dataset built here, 20 updates, 1 seed, 1 small draw"""
+    out: str = "benchmarks/results/peers"
+    """prefix of the .json and .md files"""
+
+
+def _make(name: str, cfg: Config, train_cfg, seed: int):
+    import d3rlpy
+
+    d3rlpy.seed(seed)
+    encoder = d3rlpy.models.VectorEncoderFactory(hidden_units=[train_cfg.hidden_dim * 4] * 2)
+    common = dict(learning_rate=train_cfg.lr, batch_size=train_cfg.batch_size, encoder_factory=encoder)
+    if name == "d3rlpy DiscreteCQL":
+        config = d3rlpy.algos.DiscreteCQLConfig(gamma=train_cfg.gamma, alpha=cfg.cql_alpha,
+                                                target_update_interval=cfg.target_update_interval, **common)
+    else:
+        config = d3rlpy.algos.DiscreteBCConfig(**common)
+    return config.create(device="cpu:0")
+
+
+def _fit(algo, dataset, steps: int) -> float:
+    import d3rlpy
+
+    start = time.perf_counter()
+    with contextlib.redirect_stdout(io.StringIO()):
+        algo.fit(dataset, n_steps=steps, n_steps_per_epoch=steps, show_progress=False,
+                 logger_adapter=d3rlpy.logging.NoopAdapterFactory(), save_interval=10**9)
+    return time.perf_counter() - start
+
+
+def main(argv=None) -> dict:
+    cfg = parse(Config, argv, description=__doc__)
+    try:
+        import d3rlpy
+    except ImportError:
+        raise SystemExit('error: benchmarks/peers.py needs d3rlpy: pip install -e ".[benchmark]"') from None
+    work = Path(cfg.out).parent / "peers_work"
+    if cfg.quick:
+        from pebc_torchrl.data.build import DatasetConfig, build_dataset
+
+        cfg.dataset = str(work / "quick_dataset")
+        if not Path(cfg.dataset).exists():
+            build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=2, scenes=4, il_steps=20,
+                                        out=cfg.dataset, cache=str(work / "cache")), verbose=False)
+        cfg.seeds, cfg.draws, cfg.steps, cfg.timing_steps, cfg.timing_rounds = [0], 1, 20, 10, 1
+    dataset = OfflineDataset.load(cfg.dataset)
+    arrays = d3rlpy_arrays(dataset)
+    mdp = d3rlpy.dataset.MDPDataset(**arrays, action_space=d3rlpy.ActionSpace.DISCRETE,
+                                    action_size=len(dataset.vocabulary))
+    assert mdp.transition_count == len(dataset), (mdp.transition_count, len(dataset))
+    train_cfg = resolve_config("toy", algo="cql", dataset=cfg.dataset, testbed=dataset.testbed)
+    size = {"general": 8, "safety": 2, "runs": 1} if cfg.quick else {"general": None, "safety": None, "runs": 10}
+    draws = [(build_suite("general", num_scenes=size["general"], seed=d, testbed=dataset.testbed),
+              build_suite("safety", num_scenes=size["safety"], runs=size["runs"], seed=d, testbed=dataset.testbed))
+             for d in range(cfg.draws)]
+
+    rows: dict[str, dict] = {}
+    for name in ("d3rlpy DiscreteCQL", "d3rlpy DiscreteBC"):
+        per_seed = []
+        for seed in cfg.seeds:
+            algo = _make(name, cfg, train_cfg, seed)
+            seconds = _fit(algo, mdp, cfg.steps)
+            policy = D3rlpyPolicy(algo, dataset.testbed)
+            metrics = [evaluate(policy, vocabulary=dataset.vocabulary, suites=suites).metrics for suites in draws]
+            per_seed.append({"seed": seed, "train_seconds": seconds, "metrics": metrics})
+        rows[name] = {"runs": per_seed, **{m: summarize(_metric(per_seed, m)) for m in METRICS}}
+
+    # updates per second, side by side: d3rlpy's fit against our training library, interleaved rounds
+    timings: dict[str, list[float]] = {"d3rlpy DiscreteCQL": [], "ours DiscreteCQL (mlp head)": [],
+                                       "ours DiscreteCQL (prototype head)": []}
+    for r in range(cfg.timing_rounds):
+        timings["d3rlpy DiscreteCQL"].append(cfg.timing_steps / _fit(_make("d3rlpy DiscreteCQL", cfg, train_cfg, r),
+                                                                     mdp, cfg.timing_steps))
+        for label, network in (("ours DiscreteCQL (mlp head)", "mlp"), ("ours DiscreteCQL (prototype head)",
+                                                                        train_cfg.network)):
+            ours = resolve_config("toy", algo="cql", dataset=cfg.dataset, testbed=dataset.testbed, network=network,
+                                  steps=cfg.timing_steps, cql_weight=cfg.cql_alpha, eval_every=0, final_eval=False,
+                                  checkpoint_every=cfg.timing_steps, out=str(work / "timing"),
+                                  run_name=f"{network}_{r}_{time.time_ns()}")
+            start = time.perf_counter()
+            with contextlib.redirect_stdout(io.StringIO()):
+                train(ours, progress=False)
+            timings[label].append(cfg.timing_steps / (time.perf_counter() - start))
+    speed = {label: statistics.median(values) for label, values in timings.items()}
+
+    study = json.loads(Path(cfg.study).read_text()) if Path(cfg.study).exists() and not cfg.quick else {}
+    tables = study.get("tables", {})
+    ours = {label: tables["main"][label] for label in STUDY_ROWS if label in tables.get("main", {})}
+    if "DiscreteCQL fixed* (mlp head)" in tables.get("network", {}):
+        ours["DiscreteCQL fixed* (mlp head)"] = tables["network"]["DiscreteCQL fixed* (mlp head)"]
+    lines = [f"command: `{command()}`", f"machine: {machine()}",
+             f"dataset: {cfg.dataset} ({len(dataset)} transitions, {dataset.metadata.get('mixture')}, testbed "
+             f"{dataset.testbed}); seeds {cfg.seeds}, {cfg.draws} suite draws, {cfg.steps} updates", "",
+             "| method | " + " | ".join(METRICS) + " |", "|---|" + "---:|" * len(METRICS)]
+    for label, row in {**rows, **{f"{k} (study)": v for k, v in ours.items()}}.items():
+        lines.append(f"| {label} | " + " | ".join(f"{row[m]['mean']:.3f} [{row[m]['ci_low']:.3f}, {row[m]['ci_high']:.3f}]"
+                                                   if m in row else "-" for m in METRICS) + " |")
+    lines += ["", "| trainer | updates / s (median of rounds) |", "|---|---:|"]
+    lines += [f"| {label} | {value:.0f} |" for label, value in speed.items()]
+    text = "\n".join(lines)
+    print(text)
+    payload = {"command": command(), "machine": machine(), "dataset": cfg.dataset, "d3rlpy": d3rlpy.__version__,
+               "config": {k: getattr(cfg, k) for k in ("seeds", "draws", "steps", "cql_alpha", "target_update_interval")},
+               "rows": rows, "study_rows": ours, "updates_per_second": speed, "timings": timings}
+    write_json(f"{cfg.out}.json", payload)
+    Path(f"{cfg.out}.md").write_text(text + "\n")
+    return payload
+
+
+def _metric(per_seed: list[dict], name: str) -> list[list[float]]:
+    where = {"CR_gen": ("general", "CR"), "RC_gen": ("general", "RC"), "CR_safe": ("safety", "CR"),
+             "SRC": ("summary", "SRC"), "JSR": ("summary", "JSR")}[name]
+    return [[m[where[0]][where[1]] for m in run["metrics"]] for run in per_seed]
+
+
+if __name__ == "__main__":
+    main()
