@@ -270,9 +270,10 @@ class OfflineDataset:
         except OSError as err:
             raise os_error(path, err) from None
         try:
-            transitions.memmap(tmp / "transitions")
+            # copy_existing: tensors that are another dataset's memory maps are copied, not moved
+            transitions.memmap(tmp / "transitions", copy_existing=True)
             TensorDict({"keyframe_poses": expert_logs[0].float(), "num_frames": expert_logs[1].long()},
-                       batch_size=[]).memmap(tmp / "expert_logs")
+                       batch_size=[]).memmap(tmp / "expert_logs", copy_existing=True)
             vocabulary.save(tmp / "vocabulary.pt")
             meta = dict(metadata)
             meta.update(format_version=FORMAT_VERSION, total_steps=transitions.shape[0],

@@ -39,6 +39,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import torch
 import torch.distributed as dist
@@ -48,7 +49,7 @@ from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import get_logger
 
 from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
-from pebc_torchrl.envs import build_suite, default_vocabulary
+from pebc_torchrl.envs import OBSERVATION_DIM, build_suite, default_vocabulary
 from pebc_torchrl.envs.testbed import check_same_testbed
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.objectives import ActorWeightRamp, NonFiniteInputError
@@ -166,6 +167,7 @@ class _Data:
     heldout: TensorDict | None = None
     heldout_initial: TensorDict | None = None
     fingerprint: str | None = None
+    obs_dim: int = OBSERVATION_DIM
 
 
 def _data_source(cfg: TrainConfig, rank: int) -> _Data:
@@ -197,7 +199,8 @@ def _data_source(cfg: TrainConfig, rank: int) -> _Data:
     train_rows, heldout_rows = dataset.split(cfg.heldout, seed=cfg.seed)
     buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms)
     buffer.set_rng(generator)
-    data = _Data(vocabulary, buffer, generator, fingerprint=dataset.fingerprint)
+    data = _Data(vocabulary, buffer, generator, fingerprint=dataset.fingerprint,
+                 obs_dim=int(dataset.transitions["observation"].shape[-1]))
     if heldout_rows.numel():
         data.heldout = dataset.transitions[heldout_rows[:2048]]
         data.heldout_initial = dataset.transitions[first_rows(dataset.transitions["rollout_id"], heldout_rows)]
@@ -273,8 +276,12 @@ def _write_json(path: Path, payload: dict) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- the loop
-def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
+def train(cfg: TrainConfig, *, progress: bool = True,
+          evaluation: Callable[[torch.nn.Module], dict[str, float]] | None = None) -> TrainResult:
     """Trains ``cfg`` (a resolved :class:`TrainConfig`) and returns its run directory and last metrics.
+
+    ``evaluation(policy) -> {name: value}`` replaces the toy closed loop at ``eval_every`` and at the end
+    (``final_eval``): any simulator's, for a dataset of any observation size (the network reads the dataset's).
 
     Refuses (:class:`RunDirectoryError`) to reuse an existing run directory unless ``cfg.resume``
     names it; resuming a finished run changes nothing and returns its saved metrics. A run that
@@ -303,7 +310,7 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
         raise DatasetError(f"--dataset {cfg.dataset} is not the dataset run {run_dir} was trained on (fingerprint "
                            f"{data.fingerprint}, the run's {state['dataset_fingerprint']}): restore it, or start a "
                            f"new run")
-    network = make_network(cfg, vocabulary).to(device)
+    network = make_network(cfg, vocabulary, obs_dim=data.obs_dim).to(device)
     if cfg.init:
         load_network_weights(network, cfg.init)  # before the loss: the EMA target starts as this copy
     loss = algorithm.make_loss(cfg, network, vocabulary).to(device)
@@ -338,7 +345,7 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainResult:
             _trim_logs(run_dir, step)
     try:
         return _loop(_Run(cfg, algorithm, data, rank, world, device, run_dir, step, loss, acting, policy, updater,
-                          ramp, params, optimizer, scheduler, progress))
+                          ramp, params, optimizer, scheduler, progress, evaluation))
     except BaseException:
         if rank == 0 and created and not checkpoint_path.exists():
             shutil.rmtree(run_dir, ignore_errors=True)  # nothing worth keeping: no checkpoint was written
@@ -371,6 +378,7 @@ class _Run:
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LRScheduler
     progress: bool
+    evaluation: Callable[[torch.nn.Module], dict[str, float]] | None = None
 
 
 def _loop(run: _Run) -> TrainResult:
@@ -390,7 +398,7 @@ def _loop(run: _Run) -> TrainResult:
             save_checkpoint(checkpoint_path, step=step, config=cfg, vocabulary=vocabulary,
                             network=run.acting.state_dict(), loss=loss.state_dict(), optimizer=optimizer.state_dict(),
                             scheduler=scheduler.state_dict(), rng=rngs if world > 1 else rngs[0],
-                            dataset_fingerprint=data.fingerprint)
+                            dataset_fingerprint=data.fingerprint, obs_dim=data.obs_dim)
 
     def stop_requested(signals: _StopSignals) -> int:
         """The signal received (0: none); under DDP rank 0's decides, so every rank stops at the same step."""
@@ -460,7 +468,10 @@ def _loop(run: _Run) -> TrainResult:
             if rank == 0 and ((cfg.eval_every and step % cfg.eval_every == 0) or
                               (cfg.final_eval and step == cfg.steps)):
                 metrics.update(_diagnostics(loss, policy, data))
-                if algorithm.closed_loop:
+                if run.evaluation is not None:
+                    metrics.update({k if k.startswith("eval/") else f"eval/{k}": float(v)
+                                    for k, v in run.evaluation(policy).items()})
+                elif algorithm.closed_loop:
                     metrics.update(closed_loop_metrics(cfg, policy, vocabulary))
             if logger is not None and (step % cfg.log_every == 0 or step == cfg.steps):
                 for key, value in metrics.items():

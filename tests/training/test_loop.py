@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from pebc_torchrl.data import DatasetError
-from pebc_torchrl.training import RunDirectoryError, resolve_config, train
+from pebc_torchrl.training import RunDirectoryError, load_policy, resolve_config, train
 
 
 def config(dataset, out, **overrides):
@@ -71,3 +71,36 @@ def test_a_run_stopped_before_its_first_checkpoint_resumes_from_scratch(tiny_dat
     assert not (cut / "checkpoint.pt").exists() and logged_steps(cut) == [1, 2, 3]
     train(config(tiny_dataset, tmp_path, run_name="early", resume=str(cut)), progress=False)
     assert logged_steps(cut) == list(range(1, 21))
+
+
+def test_any_observation_size_and_any_evaluation(tiny_dataset, tmp_path):
+    """The training library outside the toy world: a dataset of another observation size, a user's evaluation."""
+    import contextlib
+    import io
+
+    from pebc_torchrl.data import OfflineDataset
+
+    source = OfflineDataset.load(tiny_dataset)
+    transitions = source.transitions.exclude("pseudo_expert_action", "pseudo_expert_traj", ("next", "reward_imitation"),
+                                             ("next", "reward_event")).clone()
+    transitions["observation"] = transitions["observation"][:, :10].clone()
+    transitions["next", "observation"] = transitions["next", "observation"][:, :10].clone()
+    small = OfflineDataset.write(tmp_path / "small", transitions, expert_logs=(source.keyframe_poses, source.num_frames),
+                                 vocabulary=source.vocabulary, metadata={"mixture": "sliced"}).label()
+    calls = []
+
+    def evaluation(policy):
+        from tensordict import TensorDict
+
+        action = policy(TensorDict({"observation": small.transitions["observation"][:5]}, [5]))["action"]
+        calls.append(action)
+        return {"custom": float(action.float().mean()), "eval/already_prefixed": 1.0}
+
+    cfg = resolve_config("smoke", algo="pebc", dataset=str(tmp_path / "small"), steps=4, eval_every=2,
+                         out=str(tmp_path / "runs"), run_name="small", testbed=small.testbed)
+    with contextlib.redirect_stdout(io.StringIO()):
+        result = train(cfg, evaluation=evaluation)
+    assert len(calls) == 2 and result.metrics["eval/custom"] == float(calls[-1].float().mean())
+    assert result.metrics["eval/already_prefixed"] == 1.0 and "eval/general/CR" not in result.metrics
+    policy, _, _ = load_policy(result.run_dir / "checkpoint.pt")  # the checkpoint knows its observation size
+    assert policy.module.module.obs_dim == 10
