@@ -32,7 +32,8 @@ class NearestDemonstrationLabeller:
     Keyword Args:
         scale: per-feature divisor [D] of the distance (default: each feature's standard deviation over the
             demonstrations, so that no feature dominates by its units; 1 for a constant feature).
-        in_key / out_key: the observation read and the label written.
+        in_key: the observation read.
+        out_key: the label written.
         chunk_size: batch rows compared at a time (memory: chunk_size x N distances).
     """
 

@@ -107,7 +107,7 @@ def spearman(x, y) -> float:
 
 def rank_correlation(reference, scores, *, confidence: float = 0.95, reps: int = 2000, seed: int = 0) -> dict:
     """Spearman's rho between ``reference`` [items] (e.g. a paper's per-item numbers) and the mean of
-    ``scores`` [items][runs, strata] (ours, per item: seeds x suite draws), with a percentile-bootstrap interval.
+    ``scores`` ``[items][runs, strata]`` (ours, per item: seeds x suite draws), with a percentile-bootstrap interval.
 
     Each replicate resamples the items (pairs) with replacement and, for each drawn item, our runs within
     each stratum (as :func:`percentile_bootstrap_ci`), so the interval holds both the choice of items and
