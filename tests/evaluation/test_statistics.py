@@ -88,3 +88,34 @@ def test_rank_correlation_interval_holds_item_and_seed_noise():
 def test_vectorised_mean_bootstrap_equals_the_generic_path():
     x = np.random.default_rng(1).normal(size=(7, 3))
     assert percentile_bootstrap_ci(x) == percentile_bootstrap_ci(x, statistic=lambda r: float(np.mean(r)))
+
+
+# ---------------------------------------------------------------------------------------------- scipy.stats
+def test_interquartile_mean_is_scipys_25_percent_trimmed_mean():
+    from scipy import stats
+
+    rng = np.random.default_rng(3)
+    for n in (4, 5, 7, 8, 13, 40, 101):
+        x = rng.standard_t(2, size=n)  # heavy tails: the trimming matters
+        assert interquartile_mean(x) == pytest.approx(stats.trim_mean(x, 0.25), rel=1e-12, abs=1e-12)
+
+
+def test_spearman_is_scipys_with_ties():
+    from scipy import stats
+
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        x, y = rng.integers(0, 5, size=12).astype(float), rng.normal(size=12)  # many ties in x
+        assert spearman(x, y) == pytest.approx(stats.spearmanr(x, y).statistic, abs=1e-12)
+
+
+def test_percentile_bootstrap_agrees_with_scipy():
+    """An unstratified mean: our interval and scipy's percentile bootstrap differ only by Monte Carlo noise."""
+    from scipy import stats
+
+    x = np.random.default_rng(5).exponential(size=60)
+    low, high = percentile_bootstrap_ci(x, reps=20000, seed=1)
+    ref = stats.bootstrap((x,), np.mean, n_resamples=20000, method="percentile", confidence_level=0.95,
+                          random_state=np.random.default_rng(2)).confidence_interval
+    width = ref.high - ref.low
+    assert abs(low - ref.low) < 0.05 * width and abs(high - ref.high) < 0.05 * width
