@@ -5,11 +5,8 @@
     python recipes/train.py --resume runs/<run>                      # continue an interrupted run
     torchrun --nproc_per_node 2 recipes/train.py --algo pebc ...     # DDP (gloo on CPU, nccl on GPU)
 
-Algorithms (``--algo``), all on the same network architecture and the same dataset batches:
-``pebc`` (RL + pseudo-expert BC), ``expert_bc`` (pseudo-expert BC only), ``std_bc`` (RL + BC toward
-the dataset action), ``cql`` / ``cql_stock`` (TorchRL DiscreteCQL with / without the target fix),
-``iql`` (TorchRL DiscreteIQL), ``il_cls`` / ``il_reg`` (imitation of the expert logs by
-classification over the vocabulary / regression of waypoints; they need no dataset).
+Algorithms (``--algo``): those of the registry (``pebc_torchrl.training.ALGORITHMS``), listed by ``--help``
+with what each trains; all on the same network architecture and the same dataset batches.
 
 The preset (``--preset``) fills every flag the command line leaves unset; with ``--resume`` the
 run's saved config does. What the run computes lives in ``pebc_torchrl.training``.
@@ -22,7 +19,7 @@ from pathlib import Path
 
 from pebc_torchrl.cli import fail, parse
 from pebc_torchrl.data import DatasetError
-from pebc_torchrl.training import (PRESETS, CheckpointError, ConfigError, RunDirectoryError, TrainConfig,
+from pebc_torchrl.training import (ALGORITHMS, PRESETS, CheckpointError, ConfigError, RunDirectoryError, TrainConfig,
                                    TrainingInterrupted, TrainResult, get_algorithm, resolve_config, train)
 
 
@@ -43,7 +40,8 @@ def parse_config(argv=None) -> TrainConfig:
         if known.preset not in PRESETS:
             fail(f"--preset must be one of {', '.join(PRESETS)}; got {known.preset!r}", 2)
         default = resolve_config(known.preset)
-    cfg = parse(TrainConfig, argv, default=default, description=__doc__)
+    listing = "\n".join(f"  {a.name:<10} {a.description}" for a in ALGORITHMS.values())
+    cfg = parse(TrainConfig, argv, default=default, description=f"{__doc__}\nAlgorithms:\n{listing}")
     if get_algorithm(cfg.algo).needs_dataset and not cfg.dataset:
         fail(f"--algo {cfg.algo} trains on an offline dataset: pass --dataset DIR", 2)
     return cfg

@@ -17,13 +17,18 @@ online critic, pi' and Q' the target (EMA) network, d = terminated.
     L_bc     = - mean_s log pi(a_bc | s),  a_bc = a_E(s) ("pseudo_expert") or a ("behavior")
     output:    loss_critic = L_critic, loss_actor = w_actor * L_rl, loss_bc = w_actor * alpha * L_bc
 
-Where this deviates from the paper's text, and why:
+Where this deviates from the paper's text, and why (the one list of departures; the docs render it):
 
 1. Sign of the RL term. The paper writes the actor objective with ``+ A log pi``; that is the
    quantity to *maximise*, so the loss to minimise is its negative.
 2. Expected forms by default. Over a vocabulary of K actions both expectations (the target
    value and the policy gradient) are exact sums, with the same expectation as the paper's
-   single-sample forms and no sampling variance. The sampled forms are kept for fidelity.
+   single-sample forms and no sampling variance. The sampled forms are kept for fidelity (a test
+   checks them by Monte Carlo against the exact forms).
+3. ``w_actor`` multiplies both actor terms (the appendix's ramp scales the whole actor loss);
+   it is a buffer of the loss (``actor_weight``, ``actor_weight_step``, saved in ``state_dict``) driven
+   by :class:`~pebc_torchrl.objectives.ramp.ActorWeightRamp`, 1.0 when no ramp is used.
+
 Options beyond the paper (off by default):
 
 - ``normalize_rl=True``: L_rl / mean_s |sum_a pi(a|s) Q(s, a)| (the scale detached, its mean weighted as
@@ -33,10 +38,6 @@ Options beyond the paper (off by default):
 - ``cql_weight=c > 0``: a conservative critic, L_critic + c * mean_s (logsumexp_a Q(s, a) - Q(s, a_data))
   (CQL's penalty, Kumar et al. 2020), which pushes down the values of actions the data does not hold:
   the remedy for an out-of-support overestimate such as a stop the data never shows being punished.
-
-3. ``w_actor`` multiplies both actor terms (the appendix's ramp scales the whole actor loss);
-   it is a buffer of the loss driven by :class:`~pebc_torchrl.objectives.ramp.ActorWeightRamp`,
-   1.0 when no ramp is used.
 """
 from __future__ import annotations
 

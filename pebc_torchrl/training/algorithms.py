@@ -15,7 +15,7 @@ Examples:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Literal
+from typing import TYPE_CHECKING, Callable, Literal
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -24,11 +24,13 @@ from torchrl.objectives import ValueEstimators
 from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.envs.testbed import check_same_testbed
 from pebc_torchrl.objectives import FQELoss, PEBCLoss, greedy_probabilities, make_discrete_cql_loss, make_discrete_iql_loss
-from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.imitation import ImitationLoss
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["ALGORITHMS", "Algorithm", "get_algorithm", "register_algorithm"]
+if TYPE_CHECKING:  # the config imports this registry (its --algo help lists it), not the other way round
+    from pebc_torchrl.training.config import TrainConfig
+
+__all__ = ["ALGORITHMS", "Algorithm", "algorithm_table", "get_algorithm", "register_algorithm"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +86,15 @@ def get_algorithm(name: str) -> Algorithm:
         return ALGORITHMS[name]
     except KeyError:
         raise KeyError(f"--algo must be one of {', '.join(ALGORITHMS)}; got {name!r}") from None
+
+
+def algorithm_table() -> str:
+    """The registry as a Markdown table (``--algo``, what it trains, whether it needs a dataset); the docs hold it
+    and a test keeps them equal."""
+    lines = ["| `--algo` | what it trains | offline dataset |", "|---|---|---|"]
+    lines += [f"| `{a.name}` | {a.description} | {'yes' if a.needs_dataset else 'no (the expert logs)'} |"
+              for a in ALGORITHMS.values()]
+    return "\n".join(lines)
 
 
 def _pebc(bc_target: str, rl: bool, alpha: Callable[[TrainConfig], float]):

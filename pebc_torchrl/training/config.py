@@ -13,18 +13,19 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
+
+import tyro
 
 from pebc_torchrl.cli import ConfigError, bounded, choice_field, validate
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
+from pebc_torchrl.training.algorithms import ALGORITHMS
 
 __all__ = ["PRESETS", "TrainConfig", "resolve_config", "run_fields"]
 
 
 def _algorithm_names() -> tuple[str, ...]:
-    from pebc_torchrl.training.algorithms import ALGORITHMS
-
     return tuple(ALGORITHMS)
 
 
@@ -32,10 +33,10 @@ def _algorithm_names() -> tuple[str, ...]:
 class TrainConfig:
     """Everything a training run computes from, saved as ``config.json`` beside its checkpoint."""
 
-    algo: str = choice_field("pebc", _algorithm_names)
-    """one of pebc, expert_bc, std_bc, cql, cql_stock, iql, il_cls, il_reg (see the algorithm registry)"""
+    algo: Annotated[str, tyro.conf.arg(help=f"one of {', '.join(ALGORITHMS)} (the algorithm registry)")] = \
+        choice_field("pebc", _algorithm_names)
     dataset: str = ""
-    """offline dataset directory (recipes/build_dataset.py); not needed by il_cls / il_reg"""
+    """offline dataset directory (recipes/build_dataset.py); the imitation baselines need none"""
     testbed: str = choice_field(DEFAULT_TESTBED, lambda: tuple(TESTBEDS))
     """the toy testbed version (v1, v2); a dataset of another version is refused"""
     preset: Literal["smoke", "toy", "paper"] = "toy"

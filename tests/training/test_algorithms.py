@@ -61,3 +61,12 @@ def test_a_registered_algorithm_trains_without_other_changes(tiny_dataset, tmp_p
         assert result.step == 3 and made == ["pebc_no_bc"] and result.metrics["train/loss_bc"] == 0.0
     finally:
         del ALGORITHMS["pebc_no_bc"]
+
+
+def test_the_docs_list_the_registry():
+    from pathlib import Path
+
+    from pebc_torchrl.training.algorithms import algorithm_table
+
+    docs = (Path(__file__).resolve().parents[2] / "docs" / "training.md").read_text()
+    assert algorithm_table() in docs, "docs/training.md: paste pebc_torchrl.training.algorithms.algorithm_table()"
