@@ -341,12 +341,15 @@ class OfflineDataset:
         return torch.nonzero(~rows).flatten(), torch.nonzero(rows).flatten()
 
     def replay_buffer(self, batch_size: int, *, sampler: str = "random", prefetch: int | None = None,
-                      transforms=(), seed: int = 0, indices: torch.Tensor | None = None) -> TensorDictReplayBuffer:
-        """A ``TensorDictReplayBuffer`` over ``TensorStorage(memmap)``: nothing is loaded into memory.
+                      transforms=(), seed: int = 0, indices: torch.Tensor | None = None,
+                      device: str | torch.device | None = None, pin_memory: bool = False) -> TensorDictReplayBuffer:
+        """A ``TensorDictReplayBuffer`` over ``TensorStorage(memmap)``: nothing is loaded into memory, unless
+        ``device`` names where the whole dataset is copied to be sampled (e.g. ``"cuda"``).
 
         ``sampler`` is "random" (with replacement) or "without_replacement" (epochs, last partial
         batch dropped); ``indices`` restricts random sampling to a split (see :meth:`split`);
-        ``transforms`` run on each sampled batch (e.g. a ``RewardTransform``).
+        ``transforms`` run on each sampled batch (e.g. a ``RewardTransform``); ``prefetch`` batches are
+        sampled ahead in a background thread, in pinned host memory with ``pin_memory``.
         """
         if indices is not None:
             if sampler != "random":
@@ -359,9 +362,10 @@ class OfflineDataset:
         else:
             raise ValueError(f"sampler must be 'random' or 'without_replacement', got {sampler!r}.")
         transform = Compose(*transforms) if transforms else None
+        data = self.transitions if device is None else self.transitions.to(device)
         return TensorDictReplayBuffer(
-            storage=TensorStorage(self.transitions), sampler=chosen, writer=ImmutableDatasetWriter(),
-            batch_size=batch_size, prefetch=prefetch, transform=transform,
+            storage=TensorStorage(data), sampler=chosen, writer=ImmutableDatasetWriter(),
+            batch_size=batch_size, prefetch=prefetch, transform=transform, pin_memory=pin_memory,
             generator=torch.Generator().manual_seed(seed),
         )
 

@@ -131,6 +131,15 @@ class TrainConfig:
     """stop after this many updates of this invocation (simulates an interruption; 0: never)"""
     device: str = "cpu"
     """cpu or cuda"""
+    storage_device: str = ""
+    """where the dataset lives while training: "" (memory-mapped on disk, each batch copied to --device) or a
+    device that holds it all (e.g. cuda: sampling without host copies)"""
+    prefetch: int = bounded(0, ge=0)
+    """batches sampled ahead by a background thread (pinned in host memory when --device is cuda); 0: none"""
+    compile: bool = False
+    """compile the loss (forward and backward) with torch.compile (CUDA graphs on cuda)"""
+    bf16: bool = False
+    """run the loss under bfloat16 autocast"""
 
 
 PRESETS: dict[str, dict] = {
@@ -145,7 +154,7 @@ PRESETS: dict[str, dict] = {
 }
 
 #: Fields that say where and how a run executes, not what it computes (a study's cache key leaves them out).
-EXECUTION_FIELDS = ("out", "run_name", "resume", "stop_after")
+EXECUTION_FIELDS = ("out", "run_name", "resume", "stop_after", "storage_device", "prefetch")
 
 
 def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:

@@ -197,7 +197,9 @@ def _data_source(cfg: TrainConfig, rank: int) -> _Data:
                                       c_off_road=cfg.c_event, c_off_route=cfg.c_event, huber_delta=cfg.huber_delta,
                                       d_max=cfg.d_max)]
     train_rows, heldout_rows = dataset.split(cfg.heldout, seed=cfg.seed)
-    buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms)
+    buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms,
+                                   device=cfg.storage_device or None, prefetch=cfg.prefetch or None,
+                                   pin_memory=bool(cfg.prefetch) and torch.device(cfg.device).type == "cuda")
     buffer.set_rng(generator)
     data = _Data(vocabulary, buffer, generator, fingerprint=dataset.fingerprint,
                  obs_dim=int(dataset.transitions["observation"].shape[-1]))
@@ -425,15 +427,19 @@ def _loop(run: _Run) -> TrainResult:
                 f"{checkpoint_path if checkpoint_path.exists() else 'none'}.")
         unchecked.clear()
 
+    # the update's loss: compiled (forward and backward; CUDA graphs where the device has them), under bf16
+    loss_fn = torch.compile(loss, mode="reduce-overhead" if device.type == "cuda" else None) if cfg.compile else loss
+    precision = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
     metrics: dict[str, float] = {}
     bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not run.progress)
     updates_this_run = 0
     with contextlib.closing(bar), _StopSignals() as signals:
         while step < cfg.steps:
             # ---- the update: sample, loss, backward, (all-reduce), clip, step, EMA target, ramp
-            batch = data.buffer.sample().to(device)
+            batch = data.buffer.sample().to(device, non_blocking=True)
             try:
-                out = loss(batch)
+                with precision():
+                    out = loss_fn(batch)
             except NonFiniteInputError as err:  # a non-finite input the loss caught: say where training stopped
                 term = "loss_critic's TD target" if "reward" in str(err) else "the loss"
                 raise FloatingPointError(

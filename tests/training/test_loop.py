@@ -104,3 +104,86 @@ def test_any_observation_size_and_any_evaluation(tiny_dataset, tmp_path):
     assert result.metrics["eval/already_prefixed"] == 1.0 and "eval/general/CR" not in result.metrics
     policy, _, _ = load_policy(result.run_dir / "checkpoint.pt")  # the checkpoint knows its observation size
     assert policy.module.module.obs_dim == 10
+
+
+def _final_parameters(run_dir):
+    return torch.load(run_dir / "checkpoint.pt", weights_only=False)["loss"]
+
+
+def test_the_default_update_is_the_plain_one(tiny_dataset, tmp_path):
+    """train()'s default path against a hand-written loop on the same batches: loss, backward, clip, AdamW,
+    cosine schedule, EMA target, ramp; the same parameters to float precision."""
+    import contextlib
+    import io
+
+    from torchrl.objectives import SoftUpdate
+
+    from pebc_torchrl.objectives import ActorWeightRamp
+    from pebc_torchrl.training import get_algorithm, make_network
+    from pebc_torchrl.training.loop import _data_source
+
+    cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=12, final_eval=False, eval_every=0,
+                         out=str(tmp_path), run_name="lib")
+    with contextlib.redirect_stdout(io.StringIO()):
+        run = train(cfg)
+    data = _data_source(cfg, 0)  # the same buffer and generator the run sampled from
+    network = make_network(cfg, data.vocabulary, obs_dim=data.obs_dim)
+    loss = get_algorithm("pebc").make_loss(cfg, network, data.vocabulary)
+    updater = SoftUpdate(loss, tau=cfg.tau)
+    ramp = ActorWeightRamp(loss, w_base=cfg.ramp_base, w_max=cfg.ramp_max, w_init=cfg.ramp_init, rho=cfg.ramp_rho)
+    params = list(loss.parameters())
+    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.steps)
+    for _ in range(cfg.steps):
+        out = loss(data.buffer.sample())
+        optimizer.zero_grad()
+        (out["loss_critic"] + out["loss_actor"] + out["loss_bc"]).backward()
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        updater.step()
+        ramp.step()
+    saved = _final_parameters(run.run_dir)
+    for key, value in loss.state_dict().items():
+        assert torch.allclose(saved[key].float(), value.float(), atol=1e-6), key
+
+
+def test_the_dataset_on_a_device_samples_the_same_batches(tiny_dataset, tmp_path):
+    import contextlib
+    import io
+
+    runs = {}
+    for name, storage in (("memmap", ""), ("in_memory", "cpu")):
+        cfg = resolve_config("smoke", algo="cql", dataset=str(tiny_dataset), steps=6, final_eval=False, eval_every=0,
+                             out=str(tmp_path), run_name=name, storage_device=storage, prefetch=2 if storage else 0)
+        with contextlib.redirect_stdout(io.StringIO()):
+            runs[name] = _final_parameters(train(cfg).run_dir)
+    for key, value in runs["memmap"].items():
+        assert torch.equal(value, runs["in_memory"][key]), key
+
+
+def test_bf16_autocast_trains(tiny_dataset, tmp_path):
+    import contextlib
+    import io
+    import math
+
+    cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=5, final_eval=False, eval_every=0,
+                         out=str(tmp_path), run_name="bf16", bf16=True, log_every=5)
+    with contextlib.redirect_stdout(io.StringIO()):
+        metrics = train(cfg).metrics
+    assert all(math.isfinite(metrics[f"train/{k}"]) for k in ("loss_critic", "loss_actor", "loss_bc"))
+
+
+@pytest.mark.slow
+def test_compiled_update_matches_eager(tiny_dataset, tmp_path):
+    import contextlib
+    import io
+
+    runs = {}
+    for compiled in (False, True):
+        cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=6, final_eval=False, eval_every=0,
+                             out=str(tmp_path), run_name=f"compile_{compiled}", compile=compiled)
+        with contextlib.redirect_stdout(io.StringIO()):
+            runs[compiled] = _final_parameters(train(cfg).run_dir)
+    for key, value in runs[False].items():
+        assert torch.allclose(value.float(), runs[True][key].float(), atol=1e-4), key
