@@ -176,3 +176,18 @@ def test_peers_quick_trains_and_evaluates_d3rlpy(tmp_path):
     assert set(payload["rows"]) == {"d3rlpy DiscreteCQL", "d3rlpy DiscreteBC"}
     assert 0 <= payload["rows"]["d3rlpy DiscreteCQL"]["CR_safe"]["mean"] <= 1
     assert "| d3rlpy DiscreteCQL |" in result.stdout
+
+
+def test_device_check_smoke_writes_every_section(tmp_path):
+    import contextlib
+    import io
+
+    import device_check
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        payload = device_check.main(["--smoke", "--out", str(tmp_path / "dc.json")])
+    assert payload["device"] == "cpu" and payload["device_name"] == "cpu"
+    sections = {row["section"] for row in payload["rows"]}
+    assert sections == {"loss", "training", "paper_network", "environment", "seed_batching"}
+    assert all(row.get("updates_per_s", 1) > 0 and "error" not in row for row in payload["rows"])
+    assert json.loads((tmp_path / "dc.json").read_text())["rows"] == payload["rows"]
