@@ -87,18 +87,39 @@ def validate(cfg) -> list[str]:
     return errors
 
 
-_BOX_CHARS = "│╭╮╰╯─┤├-— \t"
+class _Rejected(Exception):
+    """tyro rejected the command line; ``message`` says why in one line."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        self.message = message
 
 
-def _one_line(text: str) -> str:
-    """The message of tyro's boxed error output (title, rule, message, ...) as one line."""
-    lines = [line.strip(_BOX_CHARS) for line in text.splitlines()]
-    lines = [line for line in lines if line]
-    body = [line for line in lines[1:] if not line.startswith(("For full helptext", "Argument helptext"))]
-    message = body[0] if body else lines[0] if lines else text.strip()
-    if message.startswith("Unrecognized options"):
-        message += " (booleans are --flag / --no-flag; see --help)"
-    return message
+def _rejection(event) -> str:
+    """One line for a tyro parse-failure event (tyro's ``_errors`` hook, its interception API since 1.0)."""
+    from tyro import _errors as events
+
+    def name(argument) -> str:
+        return argument.display_name() if argument is not None else "the command line"
+
+    if isinstance(event, events.UnrecognizedArgs):
+        return f"unrecognized options: {' '.join(event.tokens)} (booleans are --flag / --no-flag; see --help)"
+    if isinstance(event, events.InvalidChoice):
+        return f"{name(event.argument)} must be one of {', '.join(map(str, event.choices))}; got {event.value!r}"
+    if isinstance(event, events.BadValue):
+        value = f" {event.offending_value!r}" if event.offending_value is not None else ""
+        return f"{name(event.argument)} cannot take the value{value} (see --help)" if value else \
+            f"{name(event.argument)} needs a value (see --help)"
+    if isinstance(event, events.MissingArgs):
+        return "missing " + ", ".join(a.arg.display_name() for a in event.missing_arguments)
+    if isinstance(event, events.InstantiationFailure):
+        lines = [line.strip() for line in str(event.message).splitlines() if line.strip()]
+        return f"{name(event.argument)}: {lines[0] if lines else 'invalid value'}"
+    return f"the command line was rejected ({type(event).__name__}; see --help)"
+
+
+def _raise_rejection(event) -> None:
+    raise _Rejected(_rejection(event))
 
 
 def fail(message: str, status: int = 2) -> None:
@@ -117,14 +138,13 @@ def parse(config_type: type[T], argv: Sequence[str] | None = None, *, default: T
     args = list(sys.argv[1:] if argv is None else argv)
     if "-h" in args or "--help" in args:
         return tyro.cli(config_type, args=args, default=default, description=description, prog=prog)
-    stderr = io.StringIO()
+    from tyro import _errors
+
     try:
-        with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(stderr):
+        with _errors.on_parse_error(_raise_rejection), contextlib.redirect_stdout(io.StringIO()):
             cfg = tyro.cli(config_type, args=args, default=default, description=description, prog=prog)
-    except SystemExit as exit_:
-        if exit_.code:
-            fail(_one_line(stderr.getvalue()), 2)
-        raise
+    except _Rejected as rejected:
+        fail(rejected.message, 2)
     errors = validate(cfg)
     if errors:
         fail("; ".join(errors), 2)
