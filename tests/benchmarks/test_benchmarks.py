@@ -191,3 +191,11 @@ def test_device_check_smoke_writes_every_section(tmp_path):
     assert sections == {"loss", "training", "paper_network", "environment", "seed_batching"}
     assert all(row.get("updates_per_s", 1) > 0 and "error" not in row for row in payload["rows"])
     assert json.loads((tmp_path / "dc.json").read_text())["rows"] == payload["rows"]
+
+
+@pytest.mark.slow
+def test_training_throughput_rows(tmp_path):
+    result = run("training_throughput.py", "--quick", "--out", str(tmp_path / "tt.json"))
+    rows = {r["variant"]: r for r in json.loads((tmp_path / "tt.json").read_text())["rows"]}
+    assert rows["default"]["vs_default"] == 1.0 and all(r["updates_per_s"] > 0 for r in rows.values())
+    assert "| prefetch 2 |" in result.stdout
