@@ -19,7 +19,9 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import shutil
 import statistics
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -138,7 +140,14 @@ def main(argv=None) -> dict:
         import d3rlpy
     except ImportError:
         raise SystemExit('error: benchmarks/peers.py needs d3rlpy: pip install -e ".[benchmark]"') from None
-    work = Path(cfg.out).parent / "peers_work"
+    work = Path(tempfile.mkdtemp(prefix="peers_"))  # the quick dataset, the timing runs: removed at the end
+    try:
+        return _run(cfg, d3rlpy, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _run(cfg: Config, d3rlpy, work: Path) -> dict:
     if cfg.quick:
         from pebc_torchrl.data.build import DatasetConfig, build_dataset
 
