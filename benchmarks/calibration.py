@@ -221,7 +221,7 @@ def main(argv=None) -> dict:
     for name in names:
         stats = measure(get_testbed(name), size)
         columns[name] = {"knobs": get_testbed(name).knobs(), "stats": stats, "score": score(stats)}
-    sweep = []
+    sweep, sweep_size = [], None
     if cfg.sweep:
         if cfg.sweep not in SWEEPS:
             raise SystemExit(f"--sweep: unknown round {cfg.sweep!r}; choose one of {', '.join(SWEEPS)}")
@@ -237,7 +237,9 @@ def main(argv=None) -> dict:
             stats = future.result()
             sweep.append({"knobs": point.knobs(), "stats": stats, "score": score(stats)})
     wall = time.perf_counter() - start
-    header = [f"command: `{command()}`", f"machine: {machine()}", f"sizes: {size}", f"wall time: {wall:.0f} s"]
+    header = [f"command: `{command()}`", f"machine: {machine()}", f"sizes: {size}" if columns else "",
+              f"sweep sizes (every point): {sweep_size}" if sweep else "", f"wall time: {wall:.0f} s"]
+    header = [line for line in header if line]
     text = "\n".join(header) + ("\n\n" + table(columns) if columns else "")
     if sweep:
         ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"],
@@ -251,7 +253,8 @@ def main(argv=None) -> dict:
                          f" | {s['max_relative_error']:.2f} | {', '.join(s['outside_tolerance']) or 'none'} |")
         text += "\n" + "\n".join(lines)
     print(text)
-    payload = {"command": command(), "machine": machine(), "sizes": size, "wall_s": wall, "paper": PAPER,
+    payload = {"command": command(), "machine": machine(), "sizes": size, "sweep_sizes": sweep_size, "wall_s": wall,
+               "paper": PAPER,
                "tolerance": TOLERANCE, "testbeds": columns, "sweep_round": cfg.sweep,
                "sweep_grid": {k: list(v) for k, v in grid.items()} if sweep else None, "sweep": sweep}
     write_json(f"{cfg.out}.json", _finite(payload))
