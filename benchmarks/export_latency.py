@@ -79,12 +79,12 @@ def main(argv=None) -> list[dict]:
                 for name, seconds in medians.items():
                     rows.append({"network": network, "batch": batch, "runtime": name, "ms_per_call": 1e3 * seconds,
                                  "states_per_s": batch / seconds, "vs_eager": medians["eager"] / seconds})
-    print(f"machine: {machine()}\ncommand: `{command()}`\n")
-    print("| network | batch | runtime | ms / call | states / s | speed-up vs eager |")
-    print("|---|---:|---|---:|---:|---:|")
-    for r in rows:
-        print(f"| {r['network']} | {r['batch']} | {r['runtime']} | {r['ms_per_call']:.3f} | {r['states_per_s']:,.0f} | "
-              f"{r['vs_eager']:.2f}x |")
+    lines = [f"machine: {machine()}", f"command: `{command()}`", "",
+             "| network | batch | runtime | ms / call | states / s | speed-up vs eager |", "|---|---:|---|---:|---:|---:|"]
+    lines += [f"| {r['network']} | {r['batch']} | {r['runtime']} | {r['ms_per_call']:.3f} | {r['states_per_s']:,.0f} | "
+              f"{r['vs_eager']:.2f}x |" for r in rows]
+    print("\n".join(lines))
+    Path(cfg.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     write_json(cfg.out, {"command": command(), "machine": machine(), "rounds": rounds, "calls": calls, "rows": rows})
     return rows
 

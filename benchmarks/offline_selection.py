@@ -151,11 +151,20 @@ def evaluate_run(result_file: str, cfg_: dict) -> dict:
                "seconds": time.perf_counter() - start}
         fqe_file.parent.mkdir(parents=True, exist_ok=True)
         fqe_file.write_text(json.dumps(fqe))
+    reward = OfflineDataset.load(run_cfg.dataset).metadata.get("reward", {})  # the labels FQE's values are in
     row = {"result": Path(result_file).stem, "algo": run_cfg.algo, "seed": run_cfg.seed, "config": result["config"],
+           "reward": reward,
            "fqe": fqe["initial_value"], "fqe_td_error": fqe["td_error"], "fqe_seconds": fqe.get("seconds")}
     row.update(_simple_signals(run_cfg, checkpoint))
     row.update({name: _mean_metric(result["metrics"], where) for name, where in CLOSED_LOOP.items()})
     return row
+
+
+def paper_reward_rows(rows: list[dict]) -> list[dict]:
+    """The runs whose dataset carries the paper's reward (w_imitation 0.1, C_event -10, no robust D): values of
+    one reward function, so their FQE estimates are on one scale (the reward ablations' are not)."""
+    paper = {"c_collision": -10.0, "c_off_road": -10.0, "c_off_route": -10.0, "w_event": 1.0, "w_imitation": 0.1}
+    return [r for r in rows if r["reward"] == paper]
 
 
 def correlations(rows: list[dict], reps: int) -> dict:
@@ -183,7 +192,7 @@ def tuning_with_fqe(rows: list[dict], study: dict) -> dict:
         estimates: dict[str, list[float]] = {}
         default_network = resolve_config("toy").network  # the head ablation's mlp runs are not tuning runs
         for r in rows:
-            c = r["config"]
+            c = {**r["config"], **{k: v for k, v in r["reward"].items() if k in ("d_max", "huber_delta")}}
             if c["algo"] != algo or c["network"] != default_network:
                 continue
             label = label_of(c) if all(c.get(f) not in (None, False, 0.0) for f in fields) else None
@@ -223,20 +232,24 @@ def main(argv=None) -> dict:
                 rows.append(future.result())
                 bar.update()
     study = json.loads(Path(cfg.study).read_text()) if Path(cfg.study).exists() else {}
-    table = correlations(rows, cfg.reps)
+    tables = {"all runs": correlations(rows, cfg.reps), "the paper's reward": correlations(paper_reward_rows(rows),
+                                                                                           cfg.reps)}
     tuning = tuning_with_fqe(rows, study)
     wall = time.perf_counter() - start
     lines = [f"command: `{command()}`", f"machine: {machine()}", f"runs: {len(rows)} (testbed {cfg.testbed}); FQE "
              f"{cfg.fqe_steps} updates, tau {cfg.fqe_tau}; wall time {wall:.0f} s", "",
              "Spearman's rho over runs [95% bootstrap interval] (CR: lower is better, so a good signal's rho is "
-             "negative there)", "",
-             "| signal | " + " | ".join(CLOSED_LOOP) + " |", "|---|" + "---:|" * len(CLOSED_LOOP)]
-    for signal in SIGNALS:
-        cells = []
-        for metric in CLOSED_LOOP:
-            t = table[(signal, metric)]
-            cells.append(f"{t['rho']:+.2f} [{t['ci_low']:+.2f}, {t['ci_high']:+.2f}]" if _finite(t["rho"]) else "-")
-        lines.append(f"| {signal} (n={table[(signal, 'SRC')]['n']}) | " + " | ".join(cells) + " |")
+             "negative there). FQE's values are returns under each run's own reward labels: across the reward "
+             "ablations they are on different scales, so the second table keeps the runs of one reward."]
+    for title, table in tables.items():
+        lines += ["", f"{title}:", "", "| signal | " + " | ".join(CLOSED_LOOP) + " |",
+                  "|---|" + "---:|" * len(CLOSED_LOOP)]
+        for signal in SIGNALS:
+            cells = []
+            for metric in CLOSED_LOOP:
+                t = table[(signal, metric)]
+                cells.append(f"{t['rho']:+.2f} [{t['ci_low']:+.2f}, {t['ci_high']:+.2f}]" if _finite(t["rho"]) else "-")
+            lines.append(f"| {signal} (n={table[(signal, 'SRC')]['n']}) | " + " | ".join(cells) + " |")
     if tuning:
         lines += ["", "The study's tuning rule with FQE in place of the general suite", "",
                   "| group | general-suite choice | FQE choice | CR_safe (general / FQE) | SRC (general / FQE) |",
@@ -249,7 +262,8 @@ def main(argv=None) -> dict:
     text = "\n".join(lines)
     print(text)
     payload = {"command": command(), "machine": machine(), "wall_s": wall, "settings": settings, "rows": rows,
-               "correlations": [{"signal": s, "metric": m, **v} for (s, m), v in table.items()], "tuning": tuning}
+               "correlations": {title: [{"signal": s, "metric": m, **v} for (s, m), v in table.items()]
+                                for title, table in tables.items()}, "tuning": tuning}
     payload = json.loads(json.dumps(payload, default=float).replace("NaN", "null"))  # JSON has no NaN
     write_json(f"{cfg.out}.json", payload)
     Path(f"{cfg.out}.md").write_text(text + "\n")

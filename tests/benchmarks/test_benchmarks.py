@@ -129,7 +129,7 @@ def test_offline_selection_ranks_cached_runs(tiny_dataset, tmp_path):
     # an imitation run has no trained critic: no TD error for it; the behaviour's return is the dataset's
     assert rows["il_cls"]["heldout_td_error"] is None and math.isfinite(rows["cql"]["heldout_td_error"])
     assert len({round(r["behavior_return"], 9) for r in rows.values()}) == 1
-    correlations = {(c["signal"], c["metric"]): c for c in payload["correlations"]}
+    correlations = {(c["signal"], c["metric"]): c for c in payload["correlations"]["all runs"]}
     assert correlations[("fqe", "SRC")]["n"] == 4 and correlations[("heldout_td_error", "SRC")]["n"] == 3
     assert "| fqe (n=4) |" in (tmp_path / "sel.md").read_text()
     cached = sorted((cache / "fqe").glob("*.json"))
@@ -199,3 +199,11 @@ def test_training_throughput_rows(tmp_path):
     rows = {r["variant"]: r for r in json.loads((tmp_path / "tt.json").read_text())["rows"]}
     assert rows["default"]["vs_default"] == 1.0 and all(r["updates_per_s"] > 0 for r in rows.values())
     assert "| prefetch 2 |" in result.stdout
+
+
+@pytest.mark.slow
+def test_export_latency_rows(tmp_path):
+    run("export_latency.py", "--quick", "--networks", "mlp", "--out", str(tmp_path / "lat.json"))
+    rows = json.loads((tmp_path / "lat.json").read_text())["rows"]
+    assert {r["runtime"] for r in rows} == {"eager", "compiled", "torch.export", "onnxruntime"}
+    assert (tmp_path / "lat.md").exists()
