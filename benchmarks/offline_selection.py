@@ -134,7 +134,9 @@ def evaluate_run(result_file: str, cfg_: dict) -> dict:
                              w_imitation=run_cfg.w_imitation, c_event=run_cfg.c_event, huber_delta=run_cfg.huber_delta,
                              d_max=run_cfg.d_max, testbed=run_cfg.testbed, eval_every=0, final_eval=True,
                              checkpoint_every=cfg_["fqe_steps"], out=str(cache / "runs"))
-    key = hashlib.sha256(json.dumps({k: v for k, v in vars(fqe_cfg).items() if k not in ("out", "run_name")},
+    # what the FQE estimate depends on (not where or how it runs: the execution fields, compile and bf16 off)
+    skip = {"out", "run_name", "storage_device", "prefetch", "compile", "bf16"}
+    key = hashlib.sha256(json.dumps({k: v for k, v in vars(fqe_cfg).items() if k not in skip},
                                     sort_keys=True).encode()).hexdigest()[:16]
     fqe_file = cache / f"{key}.json"
     start = time.perf_counter()

@@ -168,9 +168,18 @@ def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
     return cfg
 
 
+#: Fields newer than the study's cache keys: left out of :func:`run_fields` while at their defaults, so a run that
+#: does not use them keeps the key it had before they existed.
+OPTIONAL_FIELDS = ("policy", "compile", "bf16")
+
+
 def run_fields(cfg: TrainConfig) -> dict:
     """The config as a dict without its execution fields: what a run's result depends on."""
     values = dataclasses.asdict(cfg)
     for key in EXECUTION_FIELDS:
         values.pop(key)
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    for key in OPTIONAL_FIELDS:
+        if values[key] == defaults[key]:
+            values.pop(key)
     return values
