@@ -353,6 +353,8 @@ def train(cfg: TrainConfig, *, progress: bool = True,
             shutil.rmtree(run_dir, ignore_errors=True)  # nothing worth keeping: no checkpoint was written
         raise
     finally:
+        if cfg.prefetch:  # its sampling threads would outlive the run (and compete with whatever runs next)
+            data.buffer.shutdown()
         if world > 1 and dist.is_initialized():
             dist.destroy_process_group()
 

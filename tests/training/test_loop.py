@@ -162,6 +162,19 @@ def test_the_dataset_on_a_device_samples_the_same_batches(tiny_dataset, tmp_path
         assert torch.equal(value, runs["in_memory"][key]), key
 
 
+def test_prefetch_threads_end_with_the_run(tiny_dataset, tmp_path):
+    import contextlib
+    import io
+    import threading
+
+    before = threading.active_count()
+    cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=4, final_eval=False, eval_every=0,
+                         out=str(tmp_path), run_name="prefetch", prefetch=3)
+    with contextlib.redirect_stdout(io.StringIO()):
+        train(cfg)
+    assert threading.active_count() == before
+
+
 def test_bf16_autocast_trains(tiny_dataset, tmp_path):
     import contextlib
     import io
