@@ -46,7 +46,7 @@ from pebc_torchrl.vocabulary import ActionVocabulary
 __all__ = ["from_minari", "minari_replay_buffer", "minari_root", "to_minari"]
 
 _STATE_INFOS = ("scene_id", "frame", "rollout_id", "behavior_id")
-_STEP_INFOS = {"event": ("next", "event"), "simulator_reward": ("next", "reward")}
+_STEP_INFOS = {"event": ("next", "event")}
 _REWARD_PARTS = {"reward_imitation": ("next", "reward_imitation"), "reward_event": ("next", "reward_event")}
 
 
@@ -92,6 +92,8 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
     import gymnasium as gym
     from minari.data_collector import EpisodeBuffer
 
+    from pebc_torchrl.data.dataset import OfflineDataset
+
     root = minari_root(root)
     target = root / dataset_id
     if target.exists() and not overwrite:
@@ -105,6 +107,9 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
     if labelled:
         keys += list(LABEL_KEYS)
     data = td.select(*keys)[order].to_tensordict()
+    # the simulator's reward: a labelled dataset's transitions carry the labelled one, its own file the first
+    simulator_reward = (OfflineDataset.load(dataset.path, with_labels=False).transitions if labelled else td)[
+        "next", "reward"][order].reshape(-1)
     episodes = []
     for rows in torch.arange(len(order)).split(counts.tolist()):
         ep = data[rows]
@@ -117,11 +122,11 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
         infos["frame"][-1] = int(ep["frame"][-1]) + 1
         for name, key in _STEP_INFOS.items():
             infos[name] = _pad_first(ep[key].reshape(n))
+        infos["simulator_reward"] = _pad_first(simulator_reward[rows])
         if labelled:
             infos["pseudo_expert_action"] = _pad_last(ep["pseudo_expert_action"], -1)
             infos["pseudo_expert_traj"] = torch.cat([ep["pseudo_expert_traj"],
                                                      torch.zeros_like(ep["pseudo_expert_traj"][:1])]).numpy()
-            infos["simulator_reward"] = _pad_first(dataset_simulator_reward(dataset, order[rows]))
             for name, key in _REWARD_PARTS.items():
                 infos[name] = _pad_first(ep[key].reshape(n))
         episodes.append(EpisodeBuffer(
@@ -165,14 +170,6 @@ def _version() -> str:
     from pebc_torchrl import __version__
 
     return __version__
-
-
-def dataset_simulator_reward(dataset, rows: torch.Tensor) -> torch.Tensor:
-    """The simulator's reward of ``rows`` (a labelled dataset's transitions carry the labelled one)."""
-    from pebc_torchrl.data.dataset import _load_memmap
-
-    raw = _load_memmap(dataset.path / "transitions")
-    return raw["next", "reward"][rows].reshape(-1)
 
 
 def _pad_last(values: torch.Tensor, fill) -> np.ndarray:
