@@ -103,3 +103,20 @@ def test_a_broken_file_is_named(tmp_path):
         ExportedPolicy(bad)
     with pytest.raises(FileNotFoundError, match="no exported policy"):
         ExportedPolicy(tmp_path / "missing.onnx")
+
+
+def test_the_export_recipe_writes_and_checks(checkpoints, tmp_path, capsys):
+    import importlib.util
+    import pathlib
+
+    spec = importlib.util.spec_from_file_location("export_recipe", pathlib.Path(__file__).parents[1] / "recipes" / "export.py")
+    recipe = importlib.util.module_from_spec(spec)
+    sys.modules["export_recipe"] = recipe  # its dataclass looks its module up there
+    spec.loader.exec_module(recipe)
+    report = recipe.main(["--checkpoint", str(checkpoints[("pebc", "mlp")]), "--format", "pt2",
+                          "--out", str(tmp_path / "p.pt2"), "--check", "200"])
+    assert report["check"]["states"] == 200 and report["check"]["equal_actions"] == 1.0
+    assert report["check"]["max_relative_difference"] < 1e-5 and (tmp_path / "p.pt2").is_file()
+    with pytest.raises(SystemExit) as exit_:
+        recipe.main(["--checkpoint", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "x.onnx")])
+    assert exit_.value.code == 1 and "missing.pt" in capsys.readouterr().err
