@@ -1,6 +1,7 @@
 """Offline model selection: does FQE (or a simpler offline signal) rank the study's runs as the closed loop does?
 
     python benchmarks/offline_selection.py                     # every run of the study's cache (v2, full size)
+    python benchmarks/offline_selection.py --size quick --fqe-steps 600 --out benchmarks/results/offline_selection_quick
     python benchmarks/offline_selection.py --limit 6 --fqe-steps 50 --out /tmp/sel   # a smoke run
 
 For every run cached by ``benchmarks/closed_loop.py`` (``--cache``), with the run's own dataset, seed and
@@ -33,10 +34,12 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
 from bench_utils import command, machine, write_json
+from closed_loop import SIZES
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data import OfflineDataset
@@ -67,6 +70,8 @@ class Config:
     """the study's JSON (its tables and general-suite choices)"""
     testbed: str = "v2"
     """the runs of this testbed"""
+    size: Literal["full", "quick", "any"] = "full"
+    """the runs of the study at this size (``closed_loop.py`` or ``closed_loop.py --quick``; any: every run)"""
     fqe_steps: int = bounded(1500, ge=1)
     """FQE updates per run"""
     fqe_tau: float = bounded(0.02, gt=0, le=1)
@@ -218,11 +223,13 @@ def _finite(value) -> bool:
 def main(argv=None) -> dict:
     cfg = parse(Config, argv, description=__doc__)
     start = time.perf_counter()
+    steps = None if cfg.size == "any" else (SIZES[cfg.size]["steps"], SIZES[cfg.size]["il_steps"])
     files = []
     for path in sorted((Path(cfg.cache) / "results").glob("*.json")):
         result = json.loads(path.read_text())
         c = result["config"]
-        if c.get("testbed", "v1") == cfg.testbed and c.get("dataset") and c["algo"] not in cfg.skip_algos:
+        if c.get("testbed", "v1") == cfg.testbed and c.get("dataset") and c["algo"] not in cfg.skip_algos and \
+                (steps is None or c["steps"] in steps):
             files.append(str(path))
     files = files[:cfg.limit] if cfg.limit else files
     settings = {"cache": cfg.cache, "fqe_steps": cfg.fqe_steps, "fqe_tau": cfg.fqe_tau}
@@ -238,7 +245,8 @@ def main(argv=None) -> dict:
                                                                                            cfg.reps)}
     tuning = tuning_with_fqe(rows, study)
     wall = time.perf_counter() - start
-    lines = [f"command: `{command()}`", f"machine: {machine()}", f"runs: {len(rows)} (testbed {cfg.testbed}); FQE "
+    lines = [f"command: `{command()}`", f"machine: {machine()}", f"runs: {len(rows)} (testbed {cfg.testbed}, "
+             f"{cfg.size} size); FQE "
              f"{cfg.fqe_steps} updates, tau {cfg.fqe_tau}; wall time {wall:.0f} s", "",
              "Spearman's rho over runs [95% bootstrap interval] (CR: lower is better, so a good signal's rho is "
              "negative there). FQE's values are returns under each run's own reward labels: across the reward "

@@ -120,7 +120,7 @@ def test_offline_selection_ranks_cached_runs(tiny_dataset, tmp_path):
              "checkpoint": str(run.run_dir / "checkpoint.pt")}))
     out = tmp_path / "sel"
     with contextlib.redirect_stdout(io.StringIO()):
-        payload = offline_selection.main(["--cache", str(cache), "--study", str(tmp_path / "none.json"),
+        payload = offline_selection.main(["--cache", str(cache), "--study", str(tmp_path / "none.json"), "--size", "any",
                                           "--fqe-steps", "20", "--workers", "1", "--reps", "50", "--out", str(out)])
     rows = {r["algo"]: r for r in payload["rows"]}
     assert set(rows) == {"pebc", "cql", "std_bc", "il_cls"}
