@@ -4,7 +4,7 @@ The exported function maps ``observation`` float32 [B, obs_dim] (any B) to
 
 - ``scores`` float32 [B, K]: the head the algorithm acts on (the actor's logits; the Q-values of the
   value-based baselines; for the waypoint planner ``il_reg``, minus the squared distance of its plan to each
-  prototype);
+  prototype, up to a constant per state);
 - ``action`` int64 [B]: ``argmax(scores)``, the vocabulary index the closed loop executes;
 - ``trajectory`` float32 [B, T, 2]: that action's prototype, ego-frame waypoints 0.5 s apart.
 
