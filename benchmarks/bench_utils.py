@@ -26,6 +26,16 @@ def print_header() -> None:
     print(f"command: {command()}")
 
 
+def m2_dataset(work, *, scenes: int, il_steps: int) -> str:
+    """A small labelled VAD(0.2) + VAD(0.4) 1:1 dataset (the study's * mixture, 2 sweeps) under ``work``; its path."""
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+
+    out = os.path.join(str(work), "dataset")
+    build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=2, scenes=scenes, il_steps=il_steps, out=out,
+                                cache=os.path.join(str(work), "il")), verbose=False)
+    return out
+
+
 def write_json(path: str, payload) -> None:
     """Writes ``payload`` to ``path`` through a temporary file and a rename."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)

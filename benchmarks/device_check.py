@@ -25,10 +25,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from bench_utils import command, machine, write_json
+from bench_utils import command, m2_dataset, machine, write_json
 
 from pebc_torchrl.cli import parse
-from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.envs import OBSERVATION_DIM, ToyDrivingEnv, build_suite, default_vocabulary
 from pebc_torchrl.training import resolve_config, train, train_seeds
 
@@ -151,10 +150,7 @@ def main(argv=None) -> dict:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        dataset = str(work / "dataset")
-        build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=2, scenes=4 if cfg.smoke else 128,
-                                    il_steps=20 if cfg.smoke else 1000, out=dataset, cache=str(work / "il")),
-                      verbose=False)
+        dataset = m2_dataset(work, scenes=4 if cfg.smoke else 128, il_steps=20 if cfg.smoke else 1000)
         rows += loss_rows(device, cfg.smoke)
         rows += training_rows(device, cfg.smoke, dataset, work)
         rows += paper_network_rows(device, cfg.smoke)

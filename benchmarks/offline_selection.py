@@ -39,7 +39,7 @@ from typing import Literal
 import numpy as np
 import torch
 from bench_utils import command, machine, write_json
-from closed_loop import SIZES
+from closed_loop import COLUMN_KEYS, SIZES
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data import OfflineDataset
@@ -48,8 +48,7 @@ from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.training import TrainConfig, load_policy, resolve_config, train
 from pebc_torchrl.training.algorithms import get_algorithm
 
-CLOSED_LOOP = {"SRC": ("summary", "SRC"), "JSR": ("summary", "JSR"), "RC_gen": ("general", "RC"),
-               "CR_gen": ("general", "CR"), "CR_safe": ("safety", "CR")}
+CLOSED_LOOP = {name: COLUMN_KEYS[name] for name in ("SRC", "JSR", "RC_gen", "CR_gen", "CR_safe")}
 SIGNALS = ("fqe", "heldout_td_error", "mean_q", "agree_pseudo_expert", "behavior_return")
 # the study's tuned groups: which runs belong (algo and the config fields that name a value), the label of a value
 GROUPS = {
@@ -95,10 +94,9 @@ def _mean_metric(metrics: list[dict], where: tuple[str, str]) -> float:
 
 
 @torch.no_grad()
-def _simple_signals(cfg: TrainConfig, checkpoint: str) -> dict:
+def _simple_signals(cfg: TrainConfig, checkpoint: str, dataset: OfflineDataset) -> dict:
     """On the run's held-out rollouts: its own critic's TD error and mean Q at the data's actions, its agreement
     with the pseudo-expert, the behaviour's discounted return from the rollouts' first transitions."""
-    dataset = OfflineDataset.load(cfg.dataset)
     if not dataset.labelled:
         raise ValueError(f"{cfg.dataset}: the offline signals need a labelled dataset (recipes/relabel.py)")
     _, rows = dataset.split(cfg.heldout, seed=cfg.seed)
@@ -158,11 +156,12 @@ def evaluate_run(result_file: str, cfg_: dict) -> dict:
                "seconds": time.perf_counter() - start}
         fqe_file.parent.mkdir(parents=True, exist_ok=True)
         fqe_file.write_text(json.dumps(fqe))
-    reward = OfflineDataset.load(run_cfg.dataset).metadata.get("reward", {})  # the labels FQE's values are in
+    dataset = OfflineDataset.load(run_cfg.dataset)
+    reward = dataset.metadata.get("reward", {})  # the labels FQE's values are in
     row = {"result": Path(result_file).stem, "algo": run_cfg.algo, "seed": run_cfg.seed, "config": result["config"],
            "reward": reward,
            "fqe": fqe["initial_value"], "fqe_td_error": fqe["td_error"], "fqe_seconds": fqe.get("seconds")}
-    row.update(_simple_signals(run_cfg, checkpoint))
+    row.update(_simple_signals(run_cfg, checkpoint, dataset))
     row.update({name: _mean_metric(result["metrics"], where) for name, where in CLOSED_LOOP.items()})
     return row
 
@@ -191,13 +190,13 @@ def correlations(rows: list[dict], reps: int) -> dict:
 def tuning_with_fqe(rows: list[dict], study: dict) -> dict:
     """Per tuned group: the general-suite choice (the study's) and FQE's, with both choices' safety results."""
     out = {}
+    default_network = resolve_config("toy").network  # the head ablation's mlp runs are not tuning runs
     for section, (algo, fields, label_of) in GROUPS.items():
         chosen = study.get("chosen", {}).get(section)
         table = study.get("tables", {}).get(section)
         if chosen is None or table is None:
             continue
         estimates: dict[str, list[float]] = {}
-        default_network = resolve_config("toy").network  # the head ablation's mlp runs are not tuning runs
         for r in rows:
             c = {**r["config"], **{k: v for k, v in r["reward"].items() if k in ("d_max", "huber_delta")}}
             if c["algo"] != algo or c["network"] != default_network:

@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from bench_utils import command, machine, write_json
+from bench_utils import command, m2_dataset, machine, write_json
+from closed_loop import COLUMN_KEYS
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
@@ -149,12 +150,7 @@ def main(argv=None) -> dict:
 
 def _run(cfg: Config, d3rlpy, work: Path) -> dict:
     if cfg.quick:
-        from pebc_torchrl.data.build import DatasetConfig, build_dataset
-
-        cfg.dataset = str(work / "quick_dataset")
-        if not Path(cfg.dataset).exists():
-            build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=2, scenes=4, il_steps=20,
-                                        out=cfg.dataset, cache=str(work / "cache")), verbose=False)
+        cfg.dataset = m2_dataset(work, scenes=4, il_steps=20)
         cfg.seeds, cfg.draws, cfg.steps, cfg.timing_steps, cfg.timing_rounds = [0], 1, 20, 10, 1
     dataset = OfflineDataset.load(cfg.dataset)
     arrays = d3rlpy_arrays(dataset)
@@ -221,10 +217,8 @@ def _run(cfg: Config, d3rlpy, work: Path) -> dict:
 
 
 def _metric(per_seed: list[dict], name: str) -> list[list[float]]:
-    where = {"CR_gen": ("general", "CR"), "RC_gen": ("general", "RC"), "CR_safe": ("safety", "CR"),
-             "SRC": ("summary", "SRC"), "JSR": ("summary", "JSR")}[name]
-    return [[m[where[0]][where[1]] for m in run["metrics"]] for run in per_seed]
-
+    suite, key = COLUMN_KEYS[name]
+    return [[m[suite][key] for m in run["metrics"]] for run in per_seed]
 
 if __name__ == "__main__":
     main()

@@ -21,10 +21,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench_utils import command, machine, write_json
+from bench_utils import command, m2_dataset, machine, write_json
 
 from pebc_torchrl.cli import bounded, parse
-from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.training import resolve_config, train
 
 VARIANTS = {"default": {}, "dataset in memory (--storage-device cpu)": {"storage_device": "cpu"},
@@ -62,10 +61,7 @@ def main(argv=None) -> list[dict]:
     rates: dict[str, list[float]] = {name: [] for name in VARIANTS}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        dataset = str(work / "dataset")
-        build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=2, scenes=8 if cfg.quick else 64,
-                                    il_steps=20 if cfg.quick else 500, out=dataset, cache=str(work / "il")),
-                      verbose=False)
+        dataset = m2_dataset(work, scenes=8 if cfg.quick else 64, il_steps=20 if cfg.quick else 500)
         other = None
         if cfg.compare_rev:
             other = work / "other"

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from pebc_torchrl.data.validation import LABEL_KEYS, DatasetError
+from pebc_torchrl.data.validation import LABEL_KEYS, REQUIRED_METADATA, DatasetError
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["from_minari", "minari_replay_buffer", "minari_root", "to_minari"]
@@ -229,9 +229,9 @@ def from_minari(dataset_id: str, path: str | os.PathLike, root: str | os.PathLik
     transitions = steps[order].exclude("row")
     vocab = meta["pebc_vocabulary"]
     logs = meta["pebc_expert_logs"]
+    # what the write and the labelling set again: the required fields, and the labels' own
     metadata = {k: v for k, v in meta["pebc_metadata"].items()
-                if k not in ("format_version", "total_steps", "total_episodes", "num_actions", "labelled",
-                             "reward", "pseudo_expert")}
+                if k not in {*REQUIRED_METADATA, "reward", "pseudo_expert"}}
     dataset = OfflineDataset.write(
         path, transitions, expert_logs=(torch.tensor(logs["keyframe_poses"], dtype=torch.float32),
                                         torch.tensor(logs["num_frames"], dtype=torch.int64)),
