@@ -4,7 +4,8 @@ A mixture ``"vad:0.2=1,vad:0.4=1"`` names behaviour policies and their ratios; `
 over all train scenes are split between them in proportion to the ratios (an impossible split is
 an error). A sweep starts a rollout from the log state every 3 s of each scene (start keyframes 0,
 6, ..., 30: 0, 3, ..., 15 s) and runs it to the scene end or a terminal event, all rollouts of the
-sweep batched in one :class:`~pebc_torchrl.envs.ToyDrivingEnv`.
+sweep batched in one env of the suite's world (a world stepped one scene at a time runs a sweep in chunks of
+scenes, each with its own noise stream, so the transitions do not depend on how many worker processes ran them).
 
 Each transition carries (TorchRL's layout, one row per transition): ``observation``, ``action``, ``ego_pose``,
 ``scene_id``, ``frame``, ``rollout_id``, ``behavior_id`` and, under ``"next"``, ``observation``,
@@ -22,10 +23,10 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import step_mdp
 
 from pebc_torchrl.data.policies import NoisyPolicy, RandomPolicy, parse_policy_spec
-from pebc_torchrl.envs import ToyDrivingEnv
-from pebc_torchrl.envs.suites import Suite
+from pebc_torchrl.envs.world import world_of
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
+from pebc_torchrl.workers import run_jobs
 
 __all__ = ["ROLLOUT_START_FRAMES", "MixtureEntry", "allocate_sweeps", "collect", "parse_mixture"]
 
@@ -99,17 +100,17 @@ def _behaviour(entry: MixtureEntry, bases: dict[str, TensorDictModuleBase], voca
 
 
 @torch.no_grad()
-def run_sweep(policy: TensorDictModuleBase, suite: Suite, vocabulary: ActionVocabulary, *,
-              rollout_offset: int, behavior_id: int) -> TensorDict:
-    """One sweep: a rollout from every start frame of every scene; returns its transitions [M]."""
-    starts = [(s, f) for s in range(suite.num_scenes) for f in ROLLOUT_START_FRAMES
-              if f * 5 + 10 < int(suite.num_ticks[s]) - 1]
-    scene_ids = torch.tensor([s for s, _ in starts])
-    frames = torch.tensor([f for _, f in starts])
+def run_sweep(policy: TensorDictModuleBase, suite, vocabulary: ActionVocabulary, *,
+              rollout_offset: int, behavior_id: int, scenes: range | None = None) -> TensorDict:
+    """One sweep: a rollout from every start frame of every scene (of ``scenes``, default all); returns its
+    transitions [M]. Rollout ids count from ``rollout_offset`` in (scene, start frame) order over the suite."""
+    starts = [(i, s, f) for i, (s, f) in enumerate(_starts(suite)) if scenes is None or s in scenes]
+    scene_ids = torch.tensor([s for _, s, _ in starts])
+    frames = torch.tensor([f for _, _, f in starts])
     n = len(starts)
-    env = ToyDrivingEnv(suite, vocabulary=vocabulary, batch_size=(n,))
+    env = world_of(suite).make_env(suite, vocabulary=vocabulary, batch_size=(n,))
     td = env.reset(TensorDict({"scene_id": scene_ids, "start_frame": frames}, batch_size=[n]))
-    rollout_id = rollout_offset + torch.arange(n)
+    rollout_id = rollout_offset + torch.tensor([i for i, _, _ in starts])
     alive = torch.ones(n, dtype=torch.bool)
     chunks = []
     for _ in range(suite.max_ticks // 5 + 2):
@@ -125,12 +126,20 @@ def run_sweep(policy: TensorDictModuleBase, suite: Suite, vocabulary: ActionVoca
     return torch.cat(chunks, 0)
 
 
-def collect(mixture: str, *, sweeps: int, suite: Suite, vocabulary: ActionVocabulary,
-            bases: dict[str, TensorDictModuleBase], seed: int = 0, progress: bool = True) -> TensorDict:
+def _starts(suite) -> list[tuple[int, int]]:
+    """(scene, start keyframe) of every rollout of a sweep: each start that leaves a closed-loop step."""
+    return [(s, f) for s in range(suite.num_scenes) for f in ROLLOUT_START_FRAMES
+            if f * 5 + 10 < int(suite.num_ticks[s]) - 1]
+
+
+def collect(mixture: str, *, sweeps: int, suite, vocabulary: ActionVocabulary,
+            bases: dict[str, TensorDictModuleBase], seed: int = 0, progress: bool = True,
+            workers: int = 1) -> TensorDict:
     """All transitions of ``sweeps`` sweeps of ``mixture`` over ``suite`` (deterministic for a seed).
 
     ``bases`` maps a policy kind ("vad", "vadv2") to its base policy (see
-    :mod:`~pebc_torchrl.data.policies`); transitions are ordered by sweep, then by time step.
+    :mod:`~pebc_torchrl.data.policies`); transitions are ordered by sweep, then by time step (by chunk of
+    scenes, then by time step, in a world stepped one scene at a time; ``workers`` processes run its chunks).
     ``behavior_id`` indexes the mixture's entries in order.
     """
     entries = parse_mixture(mixture)
@@ -141,8 +150,19 @@ def collect(mixture: str, *, sweeps: int, suite: Suite, vocabulary: ActionVocabu
     parts = []
     bar = progress_bar(iterable=plan, desc=f"collect {mixture}", disable=not progress)
     for sweep, (behavior_id, entry) in enumerate(bar):
-        generator = torch.Generator().manual_seed(seed * 1_000_003 + sweep)
-        policy = _behaviour(entry, bases, vocabulary, generator)
-        parts.append(run_sweep(policy, suite, vocabulary, rollout_offset=sweep * rollouts_per_sweep,
-                               behavior_id=behavior_id))
+        chunk = world_of(suite).ROLLOUT_CHUNK_SCENES
+        if chunk is None:  # one batched env, one noise stream per sweep
+            generator = torch.Generator().manual_seed(seed * 1_000_003 + sweep)
+            policy = _behaviour(entry, bases, vocabulary, generator)
+            parts.append(run_sweep(policy, suite, vocabulary, rollout_offset=sweep * rollouts_per_sweep,
+                                   behavior_id=behavior_id))
+            continue
+
+        def job(first: int, sweep=sweep, behavior_id=behavior_id, entry=entry) -> TensorDict:
+            generator = torch.Generator().manual_seed((seed * 1_000_003 + sweep) * 10_007 + first)
+            policy = _behaviour(entry, bases, vocabulary, generator)
+            return run_sweep(policy, suite, vocabulary, rollout_offset=sweep * rollouts_per_sweep,
+                             behavior_id=behavior_id, scenes=range(first, min(first + chunk, suite.num_scenes)))
+
+        parts += run_jobs(job, [(first,) for first in range(0, suite.num_scenes, chunk)], workers=workers)
     return torch.cat(parts, 0)

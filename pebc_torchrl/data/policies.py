@@ -19,10 +19,9 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
-from pebc_torchrl.envs import ToyDrivingEnv, build_suite
+from pebc_torchrl.envs import build_suite
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
-from pebc_torchrl.envs.reference_policies import LogReplayPolicy
-from pebc_torchrl.envs.suites import Suite
+from pebc_torchrl.envs.world import world_of
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -75,23 +74,15 @@ class WaypointPlanner(nn.Module):
         return self.net(observation).unflatten(-1, (self.horizon, 2))
 
 
-@torch.no_grad()
-def expert_states(suite: Suite | str = "train", *, horizon: int = 6) -> TensorDict:
+def expert_states(suite="train", *, horizon: int = 6) -> TensorDict:
     """The observation at every keyframe along every expert log, with the log's future there.
 
     Returns a TensorDict [M] with ``observation``, ``expert_traj`` [T, 2] (ego frame), ``scene_id``
-    and ``frame``; one entry per (scene, start keyframe) that leaves a closed-loop step.
+    and ``frame``; one entry per (scene, start keyframe) that leaves a closed-loop step. ``suite``: a suite of
+    any world, or a toy suite's name.
     """
     suite = build_suite(suite) if isinstance(suite, str) else suite
-    last_start = (suite.num_frames - 8).clamp_min(0)  # the state (k + 2) and its 6 future keyframes in the log
-    scenes = torch.repeat_interleave(torch.arange(suite.num_scenes), last_start)
-    frames = torch.cat([torch.arange(int(n)) for n in last_start])
-    env = ToyDrivingEnv(suite, vocabulary=ActionVocabulary(torch.zeros(1, horizon, 2)), action_space="waypoints",
-                        batch_size=(len(scenes),))
-    td = env.reset(TensorDict({"scene_id": scenes, "start_frame": frames}, batch_size=[len(scenes)]))
-    td = LogReplayPolicy(suite, horizon=horizon)(td)
-    return TensorDict({"observation": td["observation"], "expert_traj": td["action"], "scene_id": scenes,
-                       "frame": td["frame"]}, batch_size=[len(scenes)])
+    return world_of(suite).expert_states(suite, horizon=horizon)
 
 
 def _fit(module: nn.Module, data: TensorDict, loss_fn, *, steps: int, batch_size: int, lr: float, seed: int,
@@ -112,7 +103,7 @@ def _fit(module: nn.Module, data: TensorDict, loss_fn, *, steps: int, batch_size
     return losses
 
 
-def train_il_planner(suite: Suite | str = "train", *, steps: int = 3000, batch_size: int = 256, lr: float = 1e-3,
+def train_il_planner(suite="train", *, steps: int = 3000, batch_size: int = 256, lr: float = 1e-3,
                      hidden_dim: int = 256, seed: int = 0, progress: bool = False) -> TensorDictModule:
     """The regression IL planner: MSE on the log's future waypoints at states along the expert logs.
 
@@ -127,7 +118,7 @@ def train_il_planner(suite: Suite | str = "train", *, steps: int = 3000, batch_s
     return TensorDictModule(planner, in_keys=["observation"], out_keys=["waypoints"])
 
 
-def train_il_classifier(network: TensorDictModuleBase, vocabulary: ActionVocabulary, suite: Suite | str = "train",
+def train_il_classifier(network: TensorDictModuleBase, vocabulary: ActionVocabulary, suite="train",
                         *, steps: int = 3000, batch_size: int = 256, lr: float = 1e-3, seed: int = 0,
                         logits_key: str = "logits", progress: bool = False) -> TensorDictModuleBase:
     """Trains ``network`` in place with cross-entropy toward the prototype nearest the log's future."""

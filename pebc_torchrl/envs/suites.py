@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 from functools import lru_cache
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -84,6 +85,7 @@ class Suite:
     v_ref: torch.Tensor            # [S] safety: the log's speed relative to the actor 4 s in (m/s); nan otherwise
     perception_error: torch.Tensor | None = None  # [S, H, 1 + 2N]: the perceived ego speed's error, then every
     #                                               agent's (x, y) error; None: exact perception
+    world: ClassVar[str] = "toy"   # the world interface's name of this simulator
 
     @property
     def num_scenes(self) -> int:

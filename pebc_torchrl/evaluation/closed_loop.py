@@ -12,15 +12,13 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import step_mdp
 
-from pebc_torchrl.envs.driving_env import ToyDrivingEnv
 from pebc_torchrl.envs.events import EVENT_NAMES
-from pebc_torchrl.envs.expert import default_vocabulary
-from pebc_torchrl.envs.geometry import boxes_overlap
-from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, check_same_testbed
-from pebc_torchrl.envs.suites import CATEGORIES, EGO_LENGTH, EGO_WIDTH, REAR_TO_CENTER, Suite, build_suite
-from pebc_torchrl.envs.traffic import AgentSlots
+from pebc_torchrl.envs.suites import CATEGORIES
+from pebc_torchrl.envs.testbed import check_same_testbed
+from pebc_torchrl.envs.world import DEFAULT_WORLD, check_same_world, get_world, resolve_testbed, world_of
 from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
 from pebc_torchrl.vocabulary import ActionVocabulary
+from pebc_torchrl.workers import run_jobs
 
 __all__ = ["EvaluationResult", "GreedyPolicy", "evaluate", "run_episodes"]
 
@@ -87,11 +85,8 @@ class EvaluationResult:
         entries = []
         for record in self.records:
             entry = {k: record[k] for k in ("suite", "scene_id", "category", "event", "trajectory")}
-            suite, scene = by_name[record["suite"]], record["scene_id"]
-            ticks = int(suite.num_ticks[scene])
-            entry["expert_log"] = suite.expert_pose[scene, :ticks:5, :2].tolist()
-            if record["suite"] == "safety":
-                entry["actor"] = suite.agent_pose[scene, AgentSlots.INSERTED, :ticks:5, :2].tolist()
+            suite = by_name[record["suite"]]
+            entry.update(world_of(suite).reference_paths(suite, record["scene_id"]))
             entries.append(entry)
         return entries
 
@@ -102,34 +97,6 @@ class EvaluationResult:
         tmp = trajectories.with_name(trajectories.name + ".tmp")
         tmp.write_text(json.dumps(self.trajectories(suites)))
         os.replace(tmp, trajectories)
-
-
-def _partner(slot: int) -> str:
-    if slot == AgentSlots.LEAD:
-        return "lead"
-    if slot in AgentSlots.ONCOMING:
-        return "oncoming"
-    if slot in AgentSlots.PARKED:
-        return "parked"
-    return "inserted" if slot == AgentSlots.INSERTED else "follower"
-
-
-def _impact(suite: Suite, scene: int, tick: int, pose: torch.Tensor, speed: float) -> tuple[str, float]:
-    """(the agent the ego overlaps at ``tick``, the ego's speed relative to it in m/s): of the overlapped
-    agents, the one hit hardest; ("none", 0.0) when none overlaps (a collision with no agent)."""
-    tick = min(tick, suite.max_ticks - 1)
-    heading = pose[2]
-    centre = pose[:2] + REAR_TO_CENTER * torch.stack([heading.cos(), heading.sin()])
-    agents = suite.agent_pose[scene, :, tick]
-    size = suite.agent_size[scene]
-    overlap = boxes_overlap(centre, heading, torch.tensor(EGO_LENGTH), torch.tensor(EGO_WIDTH),
-                            agents[:, :2], agents[:, 2], size[:, 0], size[:, 1]) & suite.agent_present[scene, :, tick]
-    if not overlap.any():
-        return "none", 0.0
-    ego_velocity = speed * torch.stack([heading.cos(), heading.sin()])
-    relative = (ego_velocity - suite.agent_velocity[scene, :, tick]).norm(dim=-1).masked_fill(~overlap, -1.0)
-    slot = int(relative.argmax())
-    return _partner(slot), float(relative[slot])
 
 
 def _jerk(accelerations: list[torch.Tensor]) -> tuple[float, float]:
@@ -143,15 +110,15 @@ def _jerk(accelerations: list[torch.Tensor]) -> tuple[float, float]:
 
 
 @torch.no_grad()
-def run_episodes(policy, suite: Suite, *, vocabulary: ActionVocabulary | None, scene_ids: torch.Tensor,
+def run_episodes(policy, suite, *, vocabulary: ActionVocabulary | None, scene_ids: torch.Tensor,
                  device: str = "cpu") -> list[dict]:
     """One episode per scene id (from keyframe 0), all in one batched env; returns the records."""
     policy = _as_policy(policy)
     if hasattr(policy, "for_suite"):
         policy = policy.for_suite(suite)
     action_space = getattr(policy, "action_space", "vocabulary")
-    env = ToyDrivingEnv(suite, vocabulary=vocabulary, action_space=action_space, batch_size=(len(scene_ids),),
-                        device=device)
+    env = world_of(suite).make_env(suite, vocabulary=vocabulary, action_space=action_space,
+                                   batch_size=(len(scene_ids),), device=device)
     td = env.reset(TensorDict({"scene_id": scene_ids.to(device)}, batch_size=[len(scene_ids)]))
     n = len(scene_ids)
     finished = torch.zeros(n, dtype=torch.bool)
@@ -178,40 +145,38 @@ def run_episodes(policy, suite: Suite, *, vocabulary: ActionVocabulary | None, s
     return records
 
 
-def _record(suite: Suite, scene: int, last: TensorDictBase, accelerations, trajectory) -> dict:
+def _record(suite, scene: int, last: TensorDictBase, accelerations, trajectory) -> dict:
     event = EVENT_NAMES[int(last["event"])]
-    s_start = float(suite.expert_progress[scene, 0])
-    s_log_end = float(suite.expert_progress[scene, int(suite.num_ticks[scene]) - 1])
-    completion = (float(last["progress"]) - s_start) / max(s_log_end - s_start, 1e-6)
+    outcome = world_of(suite).episode_outcome(suite, scene, last)
     jerk_lon, jerk_lat = _jerk(accelerations)
     category = CATEGORIES[int(suite.category[scene])]
+    collided = event == "collision"
     record = {
         "suite": suite.name, "testbed": suite.testbed.name, "scene_id": scene, "category": category, "template": int(suite.template[scene]),
-        "run": int(suite.run[scene]), "event": event, "route_completion": min(max(completion, 0.0), 1.0),
+        "run": int(suite.run[scene]), "event": event, "route_completion": outcome["route_completion"],
         "jerk_lon": jerk_lon, "jerk_lat": jerk_lat, "final_tick": int(last["tick"]), "trajectory": trajectory,
+        "crashed": outcome["crashed"], "collided_with": outcome["collided_with"],
+        "ego_speed_at_impact": float(last["speed"]) if collided else None,
     }
-    collided = event == "collision"
-    # the paper's CR: a collision with an agent or (on testbeds that count it) with the road boundary
-    record["crashed"] = collided or (event == "off_road" and suite.testbed.boundary_collisions)
-    partner, v_impact = _impact(suite, scene, int(last["tick"]), last["ego_pose"], float(last["speed"])) \
-        if collided else (None, 0.0)
-    record.update(collided_with=partner, ego_speed_at_impact=float(last["speed"]) if collided else None)
     if category != "regular":
-        record.update(v_impact=v_impact, v_ref=float(suite.v_ref[scene]),
-                      score=neuroncap_score(collided, v_impact, float(suite.v_ref[scene])))
+        record.update(v_impact=outcome["v_impact"], v_ref=float(suite.v_ref[scene]),
+                      score=neuroncap_score(collided, outcome["v_impact"], float(suite.v_ref[scene])))
     return record
 
 
 def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("general", "safety"), runs: int = 10,
-             seed: int = 0, batch_size: int = 256, device: str = "cpu", testbed: str = DEFAULT_TESTBED,
-             expected_testbed: str | None = None) -> EvaluationResult:
+             seed: int = 0, batch_size: int = 256, device: str = "cpu", testbed: str | None = None,
+             expected_testbed: str | None = None, world: str = DEFAULT_WORLD, expected_world: str | None = None,
+             workers: int = 1) -> EvaluationResult:
     """Runs ``policy`` once on every scene of each suite and aggregates the paper's metrics.
 
     ``policy`` is a TensorDictModule that writes ``action`` (a prototype index, or waypoints when
     it has ``action_space = "waypoints"``), or one that writes ``logits`` (taken greedily).
-    Suites are names ("general": 128 scenes; "safety": 20 templates x ``runs``) or :class:`Suite`
-    objects (named suites are built on ``testbed``). ``expected_testbed``: the testbed the policy was
-    trained on (a checkpoint's ``config.testbed``); a suite of another testbed is refused, naming both.
+    Suites are names ("general": 128 scenes; "safety": 20 templates x ``runs`` on the toy world) or suite
+    objects (named suites are built by ``world`` on ``testbed``, its default when None).
+    ``expected_testbed`` / ``expected_world``: what the policy was trained on (a checkpoint's config; by
+    default the policy's ``testbed`` / ``world`` attributes); a suite of another one is refused, naming both.
+    ``workers``: processes for a world stepped one scene at a time (its suites run in chunks of scenes).
     ``result.metrics`` has one dict per suite and a "summary" dict with SRC and JSR.
 
     Examples:
@@ -221,24 +186,35 @@ def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("gen
         >>> result.metrics["general"]["CR"], result.metrics["general"]["episodes"], len(result.records)
         (0.0, 4, 4)
     """
+    named = get_world(world)
     if vocabulary is None and getattr(_as_policy(policy), "action_space", "vocabulary") == "vocabulary":
-        vocabulary = default_vocabulary()
+        vocabulary = named.default_vocabulary()
     if vocabulary is None:  # waypoint policies: the vocabulary only fixes the plan horizon
         vocabulary = ActionVocabulary(torch.zeros(1, 6, 2))
     expected_testbed = expected_testbed or getattr(policy, "testbed", None)
+    expected_world = expected_world or getattr(policy, "world", None)
     result = EvaluationResult()
     for entry in suites:
-        suite = entry if isinstance(entry, Suite) else build_suite(
-            entry, runs=runs if entry == "safety" else None, seed=seed, testbed=testbed)
+        suite = entry if not isinstance(entry, str) else named.build_suite(
+            entry, runs=runs if entry == "safety" else None, seed=seed, testbed=resolve_testbed(named.name, testbed))
+        if expected_world is not None:
+            check_same_world(expected_world, world_of(suite).name, "the policy")
         if expected_testbed is not None:
             check_same_testbed(expected_testbed, suite.testbed.name, "the policy")
-        records: list[dict] = []
-        ids = torch.arange(suite.num_scenes)
-        for chunk in ids.split(batch_size):
-            records += run_episodes(policy, suite, vocabulary=vocabulary, scene_ids=chunk, device=device)
+        records = _run_suite(policy, suite, vocabulary, batch_size=batch_size, device=device, workers=workers)
         result.records += records
         result.metrics[suite.name] = safety_metrics(records) if suite.name == "safety" else general_metrics(records)
     result.metrics["summary"] = summary_metrics(result.metrics.get("general"), result.metrics.get("safety"))
     if not result.metrics["summary"]:
         del result.metrics["summary"]
     return result
+
+
+def _run_suite(policy, suite, vocabulary, *, batch_size: int, device: str, workers: int) -> list[dict]:
+    """Every scene of ``suite`` in chunks: ``batch_size`` scenes per batched env, or the world's chunk size for a
+    world stepped one scene at a time (those chunks in ``workers`` processes)."""
+    chunk = world_of(suite).ROLLOUT_CHUNK_SCENES or batch_size
+    chunks = torch.arange(suite.num_scenes).split(chunk)
+    parts = run_jobs(lambda i: run_episodes(policy, suite, vocabulary=vocabulary, scene_ids=chunks[i], device=device),
+                     [(i,) for i in range(len(chunks))], workers=workers if world_of(suite).ROLLOUT_CHUNK_SCENES else 1)
+    return [record for part in parts for record in part]
