@@ -84,7 +84,7 @@ def greedy_export(checkpoint: str | os.PathLike) -> tuple[GreedyExport, dict]:
         greedy = GreedyExport(policy.planner.module, vocabulary.prototypes, waypoints=True)
     else:
         greedy = GreedyExport(policy.module.module, vocabulary.prototypes, head=["logits", "action_value"].index(key))
-    metadata = {"algo": cfg.algo, "testbed": cfg.testbed, "network": cfg.network, "num_actions": len(vocabulary),
+    metadata = {"algo": cfg.algo, "testbed": cfg.testbed, "world": cfg.world, "network": cfg.network, "num_actions": len(vocabulary),
                 "horizon": vocabulary.horizon, "obs_dim": _obs_dim(greedy), "acting_key": key,
                 "checkpoint": str(checkpoint)}
     return greedy.eval(), metadata
@@ -178,6 +178,7 @@ class ExportedPolicy(TensorDictModuleBase):
             self.metadata = json.loads(extra[_METADATA_FILE] or "{}")
         if "testbed" in self.metadata:
             self.testbed = self.metadata["testbed"]
+        self.world = self.metadata.get("world", "toy")
 
     def run(self, observation: torch.Tensor) -> dict[str, torch.Tensor]:
         """``{"scores", "action", "trajectory"}`` for ``observation`` [B, obs_dim]."""

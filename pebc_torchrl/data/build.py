@@ -24,9 +24,8 @@ from pebc_torchrl.cli import bounded, choice_field
 from pebc_torchrl.data.collect import collect, parse_mixture
 from pebc_torchrl.data.dataset import OfflineDataset, check_writable
 from pebc_torchrl.data.policies import WaypointPlanner, train_il_classifier, train_il_planner
-from pebc_torchrl.envs import build_suite, default_vocabulary
-from pebc_torchrl.envs.observation import OBSERVATION_DIM
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
+from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed
 from pebc_torchrl.modules import MLPActorCritic
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -59,8 +58,12 @@ class DatasetConfig:
     """where trained IL planners are cached"""
     label: bool = True
     """label pseudo-expert actions and rewards (the paper's weights) after collection"""
-    testbed: str = choice_field(DEFAULT_TESTBED, lambda: tuple(TESTBEDS))
-    """the toy testbed version the rollouts are collected on (recorded in the metadata)"""
+    testbed: str = choice_field(DEFAULT_TESTBED, lambda: (*TESTBEDS, "h1"))
+    """the world's version the rollouts are collected on (toy: v1, v2; highway: h1; recorded in the metadata)"""
+    world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
+    """the world the rollouts are collected in (toy, highway; recorded in the metadata)"""
+    workers: int = bounded(1, ge=1)
+    """processes that collect (a world stepped one scene at a time: highway)"""
 
 
 def _save(state: dict, path: Path) -> None:
@@ -71,6 +74,8 @@ def _save(state: dict, path: Path) -> None:
 
 
 def _testbed_tag(cfg: DatasetConfig) -> str:
+    if cfg.world != DEFAULT_WORLD:
+        return f"_{cfg.world}_{resolve_testbed(cfg.world, cfg.testbed)}"
     return "" if cfg.testbed == "v1" else f"_{cfg.testbed}"  # v1's cached bases keep their names
 
 
@@ -82,7 +87,7 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
         cache.mkdir(parents=True, exist_ok=True)
     if "vad" in kinds:
         path = cache / f"vad_s{cfg.scenes}_t{cfg.il_steps}_seed{cfg.seed}{_testbed_tag(cfg)}.pt"
-        planner = WaypointPlanner()
+        planner = WaypointPlanner(get_world(cfg.world).observation_dim)
         if path.exists():
             planner.load_state_dict(torch.load(path, weights_only=True))
             bases["vad"] = TensorDictModule(planner.eval(), in_keys=["observation"], out_keys=["waypoints"])
@@ -92,7 +97,7 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
     if "vadv2" in kinds:
         path = cache / f"vadv2_s{cfg.scenes}_k{len(vocabulary)}_t{cfg.il_steps}_seed{cfg.seed}{_testbed_tag(cfg)}.pt"
         torch.manual_seed(cfg.seed)
-        network = TensorDictModule(MLPActorCritic(OBSERVATION_DIM, len(vocabulary), hidden_dim=256),
+        network = TensorDictModule(MLPActorCritic(get_world(cfg.world).observation_dim, len(vocabulary), hidden_dim=256),
                                    in_keys=["observation"], out_keys=["logits", "action_value"])
         if path.exists():
             network.module.load_state_dict(torch.load(path, weights_only=True))
@@ -108,18 +113,20 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
     start = time.perf_counter()
     check_writable(cfg.out, overwrite=cfg.overwrite)  # before minutes of collection, not after
     entries = parse_mixture(cfg.mixture)
-    suite = build_suite("train", num_scenes=cfg.scenes, seed=cfg.seed, testbed=cfg.testbed)
+    world = get_world(cfg.world)
+    testbed = resolve_testbed(world.name, cfg.testbed)
+    suite = world.build_suite("train", num_scenes=cfg.scenes, seed=cfg.seed, testbed=testbed)
     vocabulary = ActionVocabulary.load(cfg.vocabulary) if cfg.vocabulary else \
-        default_vocabulary(cfg.num_actions, testbed=cfg.testbed)
+        world.default_vocabulary(cfg.num_actions, testbed=testbed)
     bases = il_bases({e.kind for e in entries}, cfg, vocabulary, suite, verbose)
     transitions = collect(cfg.mixture, sweeps=cfg.sweeps, suite=suite, vocabulary=vocabulary, bases=bases,
-                          seed=cfg.seed, progress=verbose)
+                          seed=cfg.seed, progress=verbose, workers=cfg.workers)
     metadata = {
         "dataset_id": Path(cfg.out).name, "algorithm_name": cfg.mixture, "mixture": cfg.mixture,
         "behaviors": [e.spec for e in entries], "sweeps": cfg.sweeps, "seed": cfg.seed,
-        "env_spec": {"id": "pebc_torchrl/ToyDriving-v0", "suite": "train", "num_scenes": cfg.scenes,
+        "env_spec": {"id": world.env_id, "suite": "train", "num_scenes": cfg.scenes,
                      "suite_seed": cfg.seed, "action_space": "vocabulary", "observation": "vector",
-                     "testbed": cfg.testbed},
+                     "testbed": testbed, **({"world": world.name} if world.name != DEFAULT_WORLD else {})},
         "il_steps": cfg.il_steps,
     }
     dataset = OfflineDataset.write(cfg.out, transitions, expert_logs=(suite.keyframe_poses, suite.num_frames),

@@ -247,6 +247,11 @@ class OfflineDataset:
         """The testbed version the rollouts were collected on (``env_spec.testbed``; "v1" before versions)."""
         return str(self.metadata.get("env_spec", {}).get("testbed", "v1"))
 
+    @property
+    def world(self) -> str:
+        """The world the rollouts were collected in (``env_spec.world``; "toy" when absent)."""
+        return str(self.metadata.get("env_spec", {}).get("world", "toy"))
+
     # ------------------------------------------------------------------ write
     @staticmethod
     def write(path: str | os.PathLike, transitions: TensorDictBase, *, expert_logs: tuple[torch.Tensor, torch.Tensor],

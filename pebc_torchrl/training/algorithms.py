@@ -23,6 +23,7 @@ from torchrl.objectives import ValueEstimators
 
 from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.envs.testbed import check_same_testbed
+from pebc_torchrl.envs.world import check_same_world
 from pebc_torchrl.objectives import FQELoss, PEBCLoss, greedy_probabilities, make_discrete_cql_loss, make_discrete_iql_loss
 from pebc_torchrl.training.imitation import ImitationLoss
 from pebc_torchrl.vocabulary import ActionVocabulary
@@ -130,6 +131,7 @@ def _fqe(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabula
     if int(metadata["num_actions"]) != len(vocabulary):
         raise ConfigError(f"--policy {cfg.policy} acts over K={metadata['num_actions']} actions, the dataset's "
                           f"vocabulary has K={len(vocabulary)}")
+    check_same_world(metadata.get("world", "toy"), cfg.world, f"--policy {cfg.policy}")
     check_same_testbed(metadata["testbed"], cfg.testbed, f"--policy {cfg.policy}")
     greedy.requires_grad_(False).to(next(network.parameters()).device)
     return FQELoss(network, greedy_probabilities(greedy, len(vocabulary)), gamma=cfg.gamma)

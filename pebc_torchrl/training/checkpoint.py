@@ -126,7 +126,7 @@ def make_policy(cfg: TrainConfig, acting: TensorDictModuleBase, vocabulary: Acti
     """The greedy policy evaluated in closed loop: argmax of the algorithm's acting head, or snapped waypoints."""
     key = get_algorithm(cfg.algo).acting_key
     policy = SnappedPlanner(acting, vocabulary) if key == "waypoints" else GreedyPolicy(acting, logits_key=key)
-    policy.testbed = cfg.testbed  # evaluate() refuses suites of another testbed
+    policy.testbed, policy.world = cfg.testbed, cfg.world  # evaluate() refuses suites of another testbed or world
     return policy
 
 

@@ -19,6 +19,7 @@ import tyro
 
 from pebc_torchrl.cli import ConfigError, bounded, choice_field, validate
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
+from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, resolve_testbed
 from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
 from pebc_torchrl.training.algorithms import ALGORITHMS
 
@@ -37,8 +38,11 @@ class TrainConfig:
         choice_field("pebc", _algorithm_names)
     dataset: str = ""
     """offline dataset directory (recipes/build_dataset.py); the imitation baselines need none"""
-    testbed: str = choice_field(DEFAULT_TESTBED, lambda: tuple(TESTBEDS))
-    """the toy testbed version (v1, v2); a dataset of another version is refused"""
+    testbed: str = choice_field(DEFAULT_TESTBED, lambda: (*TESTBEDS, "h1"))
+    """the world's version (toy: v1, v2; highway: h1, which the default resolves to); a dataset of another
+    version is refused"""
+    world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
+    """the world (toy, highway) the dataset comes from and the closed loop runs in; a dataset of another is refused"""
     preset: Literal["smoke", "toy", "paper"] = "toy"
     """smoke (seconds), toy (minutes on 2 CPU cores) or paper (the paper's hyperparameters)"""
     init: str = ""
@@ -119,6 +123,8 @@ class TrainConfig:
     """evaluate in closed loop after the last update"""
     eval_runs: int = bounded(3, ge=1)
     """runs per safety template"""
+    eval_workers: int = bounded(1, ge=1)
+    """processes of the closed-loop evaluation (a world stepped one scene at a time: highway)"""
     eval_scenes: int = bounded(0, ge=0)
     """general scenes / safety templates evaluated (0: all: 128 and 20)"""
     log_every: int = bounded(50, ge=1)
@@ -154,7 +160,7 @@ PRESETS: dict[str, dict] = {
 }
 
 #: Fields that say where and how a run executes, not what it computes (a study's cache key leaves them out).
-EXECUTION_FIELDS = ("out", "run_name", "resume", "stop_after", "storage_device", "prefetch")
+EXECUTION_FIELDS = ("out", "run_name", "resume", "stop_after", "storage_device", "prefetch", "eval_workers")
 
 
 def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
@@ -162,6 +168,10 @@ def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
     if preset not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)}; got {preset!r}")
     cfg = TrainConfig(**{**PRESETS[preset], "preset": preset, **overrides})
+    try:
+        cfg.testbed = resolve_testbed(cfg.world, cfg.testbed)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     errors = validate(cfg)
     if errors:
         raise ConfigError("; ".join(errors))
@@ -170,7 +180,7 @@ def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
 
 #: Fields newer than the study's cache keys: left out of :func:`run_fields` while at their defaults, so a run that
 #: does not use them keeps the key it had before they existed.
-OPTIONAL_FIELDS = ("policy", "compile", "bf16")
+OPTIONAL_FIELDS = ("policy", "compile", "bf16", "world")
 
 
 def run_fields(cfg: TrainConfig) -> dict:

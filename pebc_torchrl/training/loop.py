@@ -49,8 +49,9 @@ from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import get_logger
 
 from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
-from pebc_torchrl.envs import OBSERVATION_DIM, build_suite, default_vocabulary
+from pebc_torchrl.envs import OBSERVATION_DIM
 from pebc_torchrl.envs.testbed import check_same_testbed
+from pebc_torchrl.envs.world import check_same_world, get_world
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.objectives import ActorWeightRamp, NonFiniteInputError
 from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
@@ -173,16 +174,18 @@ class _Data:
 def _data_source(cfg: TrainConfig, rank: int) -> _Data:
     generator = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     if not get_algorithm(cfg.algo).needs_dataset:
+        world = get_world(cfg.world)
         vocabulary = OfflineDataset.load(cfg.dataset).vocabulary if cfg.dataset else \
-            default_vocabulary(cfg.num_actions or 256, testbed=cfg.testbed)
-        states = expert_states(build_suite("train", testbed=cfg.testbed), horizon=vocabulary.horizon)
+            world.default_vocabulary(cfg.num_actions or 256, testbed=cfg.testbed)
+        states = expert_states(world.build_suite("train", testbed=cfg.testbed), horizon=vocabulary.horizon)
         states["target"] = vocabulary.nearest(states["expert_traj"])
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
                                         generator=generator)
         buffer.extend(states)
-        return _Data(vocabulary, buffer, generator)
+        return _Data(vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]))
     dataset = OfflineDataset.load(cfg.dataset)
     try:
+        check_same_world(dataset.world, cfg.world, f"dataset {cfg.dataset}")
         check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
     except ValueError as err:
         raise DatasetError(str(err)) from None
@@ -239,9 +242,10 @@ def _diagnostics(loss, policy, data: _Data) -> dict[str, float]:
 def closed_loop_metrics(cfg: TrainConfig, policy, vocabulary: ActionVocabulary) -> dict[str, float]:
     """The closed-loop evaluation hook: ``eval/<suite>/<metric>`` and ``eval/SRC``, ``eval/JSR``."""
     scenes = cfg.eval_scenes or None
-    suites = [build_suite("general", num_scenes=scenes, testbed=cfg.testbed),
-              build_suite("safety", num_scenes=scenes, runs=cfg.eval_runs, testbed=cfg.testbed)]
-    result = evaluate(policy, vocabulary=vocabulary, suites=suites)
+    world = get_world(cfg.world)
+    suites = [world.build_suite("general", num_scenes=scenes, testbed=cfg.testbed),
+              world.build_suite("safety", num_scenes=scenes, runs=cfg.eval_runs, testbed=cfg.testbed)]
+    result = evaluate(policy, vocabulary=vocabulary, suites=suites, world=cfg.world, workers=cfg.eval_workers)
     return {f"eval/{suite}/{k}" if suite != "summary" else f"eval/{k}": v
             for suite, values in result.metrics.items() for k, v in values.items()}
 
@@ -253,7 +257,7 @@ def _run_dir(cfg: TrainConfig) -> Path:
         if not (run_dir / "config.json").is_file():
             raise RunDirectoryError(f"--resume {run_dir}: not a run directory (no config.json)")
         return run_dir
-    run_dir = Path(cfg.out) / (cfg.run_name or f"ToyDriving__{cfg.algo}__{cfg.seed}__{int(time.time())}")
+    run_dir = Path(cfg.out) / (cfg.run_name or f"{'ToyDriving' if cfg.world == 'toy' else cfg.world.capitalize()}__{cfg.algo}__{cfg.seed}__{int(time.time())}")
     if run_dir.exists():
         raise RunDirectoryError(f"run directory {run_dir} exists: choose another --run-name, or continue it "
                                 f"with --resume {run_dir}")

@@ -88,7 +88,7 @@ def test_checkpoints_from_before_versions_are_v1():
 
 
 def test_perception_noise_changes_what_the_ego_sees_and_nothing_else():
-    from pebc_torchrl.data.policies import LogReplayPolicy
+    from pebc_torchrl.envs.reference_policies import LogReplayPolicy
     from pebc_torchrl.envs import ToyDrivingEnv
     from pebc_torchrl.envs.observation import OBSERVATION_SLICES
     from pebc_torchrl.vocabulary import ActionVocabulary

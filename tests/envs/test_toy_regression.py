@@ -1,14 +1,16 @@
 """The toy world through the world interface computes exactly what 0.3's direct calls did (bit for bit).
 
-The digests were computed by this file's ``digests()`` on 0.3's main (d4e2dff), the commit before the world
+The digests were computed by running this file as a script on 0.3's main (d4e2dff), the commit before the world
 interface existed; any change in a suite, a collected transition, an evaluation record or a trained weight
 changes them.
 """
 import hashlib
 import json
 
+import pytest
 import torch
 
+from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.envs import build_suite
 from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
@@ -27,33 +29,52 @@ def _digest(tensors) -> str:
     return sha.hexdigest()[:16]
 
 
-def digests(root) -> dict[str, str]:
-    out = {}
-    for name, kwargs in (("train", {"num_scenes": 6}), ("general", {"num_scenes": 4}), ("safety", {"runs": 1})):
-        suite = build_suite(name, **kwargs)
-        out[f"suite_{name}"] = _digest({f: getattr(suite, f) for f in vars(suite) if isinstance(getattr(suite, f), torch.Tensor)})
-    dataset = build_dataset(DatasetConfig(mixture="vad:0.2=1,random=1", sweeps=2, scenes=3, num_actions=16, il_steps=20,
-                                          out=f"{root}/ds", cache=f"{root}/cache"), verbose=False)
-    out["dataset"] = _digest({"/".join(k) if isinstance(k, tuple) else k: v for k, v in
-                              dataset.transitions.items(include_nested=True, leaves_only=True)})
+def suite_digest(name: str) -> str:
+    kwargs = {"train": {"num_scenes": 6}, "general": {"num_scenes": 4}, "safety": {"runs": 1}}[name]
+    suite = build_suite(name, **kwargs)
+    return _digest({f: getattr(suite, f) for f in vars(suite) if isinstance(getattr(suite, f), torch.Tensor)})
+
+
+def dataset_digest(path) -> str:
+    dataset = OfflineDataset.load(path)
+    return _digest({"/".join(k) if isinstance(k, tuple) else k: v for k, v in
+                    dataset.transitions.items(include_nested=True, leaves_only=True)})
+
+
+def log_replay_digest() -> str:
     replay = evaluate(LogReplayPolicy(), suites=(build_suite("general", num_scenes=3), build_suite("safety", runs=1)))
-    out["log_replay"] = hashlib.sha256(replay.to_json().encode()).hexdigest()[:16]
-    for algo in ("pebc", "cql", "iql"):
-        cfg = resolve_config("smoke", algo=algo, dataset=f"{root}/ds", steps=60, out=f"{root}/runs", run_name=algo,
-                             final_eval=False)
-        result = train(cfg, progress=False)
-        network = torch.load(result.run_dir / "checkpoint.pt", weights_only=False)["network"]
-        out[algo] = _digest(dict(network))
-    return out
+    return hashlib.sha256(replay.to_json().encode()).hexdigest()[:16]
 
 
-def test_toy_world_bit_for_bit(tmp_path):
-    assert digests(tmp_path) == EXPECTED
+def weights_digest(algo: str, dataset, root) -> str:
+    cfg = resolve_config("smoke", algo=algo, dataset=str(dataset), steps=60, out=f"{root}/runs", run_name=algo,
+                         final_eval=False)
+    result = train(cfg, progress=False)
+    return _digest(dict(torch.load(result.run_dir / "checkpoint.pt", weights_only=False)["network"]))
 
 
-if __name__ == "__main__":
-    import sys
+@pytest.mark.parametrize("name", ["train", "general", "safety"])
+def test_suites_bit_for_bit(name):
+    assert suite_digest(name) == EXPECTED[f"suite_{name}"]
+
+
+def test_dataset_and_log_replay_bit_for_bit(tiny_dataset):
+    assert dataset_digest(tiny_dataset) == EXPECTED["dataset"]
+    assert log_replay_digest() == EXPECTED["log_replay"]
+
+
+@pytest.mark.parametrize("algo", ["pebc", "cql", "iql"])
+def test_training_bit_for_bit(algo, tiny_dataset, tmp_path):
+    assert weights_digest(algo, tiny_dataset, tmp_path) == EXPECTED[algo]
+
+
+if __name__ == "__main__":  # prints the digests of this checkout (how EXPECTED was made on d4e2dff)
     import tempfile
 
-    print(json.dumps(digests(tempfile.mkdtemp()), indent=1))
-    sys.exit(0)
+    root = tempfile.mkdtemp()
+    build_dataset(DatasetConfig(mixture="vad:0.2=1,random=1", sweeps=2, scenes=3, num_actions=16, il_steps=20,
+                                out=f"{root}/ds", cache=f"{root}/cache"), verbose=False)  # conftest's tiny_dataset
+    out = {f"suite_{name}": suite_digest(name) for name in ("train", "general", "safety")}
+    out.update(dataset=dataset_digest(f"{root}/ds"), log_replay=log_replay_digest())
+    out.update({algo: weights_digest(algo, f"{root}/ds", root) for algo in ("pebc", "cql", "iql")})
+    print(json.dumps(out, indent=1))

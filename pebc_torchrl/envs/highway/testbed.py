@@ -1,0 +1,75 @@
+"""Versions of the highway world: its knobs under a name that datasets, checkpoints and caches record.
+
+Nothing here imports highway-env, so a version can be resolved (and a dataset's world checked) without it.
+
+``h1``, fixed before any offline RL method was trained on it (``benchmarks/calibration.py --world highway``
+measures its method-independent statistics; the table is in ``benchmarks/results/calibration_highway.md``):
+highway-fast-v0's road and traffic (3 lanes, 20 vehicles, density 1, IDM + MOBIL drivers with randomised
+behaviour, the collision check of the ego only), 10 Hz simulation and 2 Hz decisions (the paper's keyframes;
+the frequencies divide, so a decision is 0.5 s), scenes of 20 s (the paper's nuScenes scenes, and what its
+rollout protocol, a start every 3 s up to 15 s, is built for; highway-fast's 30 s would make every dataset
+1.5x as costly without a new start), off-road terminal.
+
+Examples:
+    >>> get_highway_testbed("h1").lanes, get_highway_testbed("h1").duration_s
+    (3, 20.0)
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+__all__ = ["DEFAULT_HIGHWAY_TESTBED", "HIGHWAY_TESTBEDS", "HighwayTestbed", "SPLIT_SEEDS", "SUPPORTED_VERSIONS",
+           "get_highway_testbed"]
+
+#: the highway-env releases this adapter is tested with: [low, high)
+SUPPORTED_VERSIONS = ("1.12", "1.13")
+#: first scene seed of each split; a split holds 100,000 consecutive seeds (disjoint by construction)
+SPLIT_SEEDS = {"train": 0, "general": 100_000, "safety": 200_000}
+SPLIT_SIZE = 100_000
+
+
+@dataclass(frozen=True)
+class HighwayTestbed:
+    """The knobs of one highway world version (properties of the world, none of a learning method).
+
+    Attributes:
+        name: the version's name.
+        lanes: lanes of the straight road (4 m wide).
+        vehicles: other vehicles placed at reset (highway-env's ``vehicles_count``).
+        density: highway-env's ``vehicles_density`` (1 / spacing).
+        duration_s: scene length, seconds (the expert log's length; the scene end truncates).
+        observed_vehicles: nearest vehicles in the observation (in front and behind).
+        perception_range_m: vehicles farther than this are not observed.
+        safety_clear_ahead_m: safety scenes start with the ego lane empty this far ahead of the ego (NeuroNCAP's
+            scenarios replace the logged actors with the ones they name), so the inserted actor is what the log meets.
+        meet_time_s: when the inserted actor meets the expert log (seconds after the start; jittered by +-0.5 s).
+        safety_templates: templates per category (stationary, frontal, side).
+    """
+
+    name: str
+    lanes: int = 3
+    vehicles: int = 20
+    density: float = 1.0
+    duration_s: float = 20.0
+    observed_vehicles: int = 8
+    perception_range_m: float = 100.0
+    safety_clear_ahead_m: float = 200.0
+    meet_time_s: float = 4.0
+    safety_templates: tuple[int, int, int] = (4, 3, 3)
+
+    def knobs(self) -> dict:
+        return asdict(self)
+
+
+HIGHWAY_TESTBEDS: dict[str, HighwayTestbed] = {"h1": HighwayTestbed("h1")}
+DEFAULT_HIGHWAY_TESTBED = "h1"
+
+
+def get_highway_testbed(name: str | HighwayTestbed | None = None) -> HighwayTestbed:
+    """The :class:`HighwayTestbed` named ``name`` (None: the default)."""
+    if isinstance(name, HighwayTestbed):
+        return name
+    try:
+        return HIGHWAY_TESTBEDS[name or DEFAULT_HIGHWAY_TESTBED]
+    except KeyError:
+        raise ValueError(f"unknown highway testbed {name!r}; choose one of {', '.join(HIGHWAY_TESTBEDS)}") from None

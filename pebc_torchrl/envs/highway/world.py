@@ -1,0 +1,80 @@
+"""The highway world behind the :class:`~pebc_torchrl.envs.world.World` interface.
+
+The worked example of a world of someone else's: suites of highway-env seeds with expert logs of its own IDM +
+MOBIL driver (:mod:`~pebc_torchrl.envs.highway.suites`), an env that follows vocabulary trajectories with a
+tracking controller (:mod:`~pebc_torchrl.envs.highway.env`), and the metric inputs read from its last step.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+
+from pebc_torchrl.envs.expert import expert_futures
+from pebc_torchrl.envs.highway import sim
+from pebc_torchrl.envs.highway.env import HighwayDrivingEnv
+from pebc_torchrl.envs.highway.suites import PRIMING_TICKS, HighwaySuite, build_highway_suite
+from pebc_torchrl.envs.highway.testbed import DEFAULT_HIGHWAY_TESTBED, HIGHWAY_TESTBEDS, get_highway_testbed
+from pebc_torchrl.envs.world import World
+from pebc_torchrl.vocabulary import ActionVocabulary
+
+__all__ = ["HighwayWorld"]
+
+
+class HighwayWorld(World):
+    """highway-env's highway-fast road and traffic (see :mod:`~pebc_torchrl.envs.highway.testbed` for the knobs)."""
+
+    name = "highway"
+    versions = tuple(HIGHWAY_TESTBEDS)
+    default_version = DEFAULT_HIGHWAY_TESTBED
+    observation_dim = sim.observation_dim(get_highway_testbed())
+    env_id = "pebc_torchrl/Highway-v0 (highway-env highway-fast-v0)"
+    ROLLOUT_CHUNK_SCENES = 2
+
+    def build_suite(self, name, *, num_scenes=None, runs=None, seed=0, testbed=None) -> HighwaySuite:
+        return build_highway_suite(name, num_scenes=num_scenes, runs=runs, seed=seed, testbed=testbed)
+
+    def make_env(self, suite, *, vocabulary, action_space="vocabulary", batch_size=(), device="cpu"):
+        return HighwayDrivingEnv(suite, vocabulary=vocabulary, action_space=action_space, batch_size=batch_size,
+                                 device=device)
+
+    def episode_outcome(self, suite: HighwaySuite, scene: int, last: TensorDict) -> dict:
+        x_start = float(suite.expert_pose[scene, 0, 0])
+        x_end = float(suite.expert_pose[scene, int(suite.num_ticks[scene]) - 1, 0])
+        completion = (float(last["progress"]) - x_start) / max(x_end - x_start, 1e-6)
+        partner = int(last["partner"])
+        return {"route_completion": min(max(completion, 0.0), 1.0), "crashed": int(last["event"]) in (1, 2),
+                "collided_with": sim.PARTNERS[partner] if partner >= 0 else None,
+                "v_impact": float(last["impact_speed"])}
+
+    def reference_paths(self, suite: HighwaySuite, scene: int) -> dict:
+        ticks = int(suite.num_ticks[scene])
+        paths = {"expert_log": suite.expert_pose[scene, :ticks:5, :2].tolist()}
+        if suite.name == "safety":
+            paths["actor"] = suite.actor_path(scene)
+        return paths
+
+    @torch.no_grad()
+    def expert_states(self, suite: HighwaySuite, *, horizon: int = 6) -> TensorDict:
+        observations, futures, scenes, frames = [], [], [], []
+        for scene in range(suite.num_scenes):
+            num_frames = int(suite.num_frames[scene])
+            if num_frames - 8 <= 0:
+                continue
+            road = sim.make_scenario(suite.testbed, int(suite.scene_seed[scene]), clear_ahead=suite.name == "safety")
+            pose = suite.expert_pose[scene]
+            for tick in range(PRIMING_TICKS + 5 * (num_frames - 8)):
+                if tick >= PRIMING_TICKS and tick % 5 == 0:
+                    future = pose[tick + 5 * torch.arange(1, horizon + 1), :2] - pose[tick, :2]
+                    observations.append(torch.from_numpy(sim.observe(road, suite.testbed)))
+                    futures.append(future)
+                    scenes.append(scene)
+                    frames.append(tick // 5)
+                sim.advance(road)
+        return TensorDict({"observation": torch.stack(observations), "expert_traj": torch.stack(futures),
+                           "scene_id": torch.tensor(scenes), "frame": torch.tensor(frames)},
+                          batch_size=[len(scenes)])
+
+    def default_vocabulary(self, num_actions=256, seed=0, testbed=None) -> ActionVocabulary:
+        futures = expert_futures(build_highway_suite("train", seed=seed, testbed=testbed))
+        subset = futures[torch.randperm(futures.shape[0], generator=torch.Generator().manual_seed(seed))[:60_000]]
+        return ActionVocabulary.fit(subset, num_actions, seed=seed)

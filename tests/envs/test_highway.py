@@ -1,0 +1,117 @@
+"""The highway world (highway-env) behind the world interface: a few decisions only (the study is a benchmark)."""
+import dataclasses
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+pytest.importorskip("highway_env", reason="the highway world needs the highway extra")  # in the test extra: CI has it
+
+from pebc_torchrl import ActionVocabulary, PseudoExpert  # noqa: E402
+from pebc_torchrl.envs.highway import HighwayDrivingEnv, build_highway_suite, sim  # noqa: E402
+from pebc_torchrl.envs.highway.suites import scene_seeds  # noqa: E402
+from pebc_torchrl.envs.highway.testbed import get_highway_testbed  # noqa: E402
+from pebc_torchrl.envs.world import get_world  # noqa: E402
+from pebc_torchrl.evaluation import evaluate  # noqa: E402
+
+# a short scene and one template per safety category keep the tests to a few hundred frames
+SHORT = dataclasses.replace(get_highway_testbed("h1"), name="h1-test", duration_s=6.0, safety_templates=(1, 1, 1))
+
+
+@pytest.fixture(autouse=True)
+def _private_cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("PEBC_CACHE", str(tmp_path_factory.getbasetemp() / "highway_cache"))
+
+
+@pytest.fixture(scope="module")
+def general():
+    return build_highway_suite("general", num_scenes=1, testbed=SHORT)
+
+
+def _cruise_vocabulary() -> ActionVocabulary:
+    times = torch.arange(1.0, 7.0) * 0.5
+    return ActionVocabulary(torch.stack([torch.zeros(6, 2), torch.stack([25 * times, torch.zeros(6)], -1)]))
+
+
+def test_scenes_are_seeds_reproducible_in_any_order():
+    first = sim.expert_drive(SHORT, 100_003, 12)[0]
+    sim.expert_drive(SHORT, 100_001, 12)
+    again = sim.expert_drive(SHORT, 100_003, 12)[0]
+    assert (first == again).all()
+    assert first[-1, 0] > first[0, 0] + 10  # the IDM expert drives on (about 25 m/s)
+    assert (first[:, 2] == 0).all()         # poses carry the lane heading
+
+
+def test_splits_are_disjoint_and_a_seed_outside_its_range_is_named():
+    train, general, safety = (set(scene_seeds(n, 9, 10_000)) for n in ("train", "general", "safety"))
+    assert not (train & general or train & safety or general & safety)
+    with pytest.raises(ValueError, match=r"suite 'train' seed 10 .* leaves the split's seed range \[0, 100000\)"):
+        scene_seeds("train", 10, 5)
+
+
+def test_expert_log_is_what_the_env_replays(general):
+    """The snapshot a reset restores is the expert's state on the log, and the log's keyframes are its 2 Hz part."""
+    env = HighwayDrivingEnv(general, vocabulary=_cruise_vocabulary(), batch_size=(1,))
+    td = env.reset(TensorDict({"scene_id": torch.tensor([0]), "start_frame": torch.tensor([1])}, [1]))
+    assert td["tick"].tolist() == [15] and td["frame"].tolist() == [3]
+    torch.testing.assert_close(td["ego_pose"][0], general.expert_pose[0, 15])
+    torch.testing.assert_close(general.keyframe_poses[0, :general.num_frames[0]], general.expert_pose[0, ::5])
+    states = get_world("highway").expert_states(general)
+    assert states["observation"].shape == (int(general.num_frames[0]) - 8, get_world("highway").observation_dim)
+
+
+def test_env_executes_prototypes_and_names_bad_actions(general):
+    env = HighwayDrivingEnv(general, vocabulary=_cruise_vocabulary(), batch_size=(2,))
+    td = env.reset(TensorDict({"scene_id": torch.tensor([0, 0])}, [2]))
+    td = env.step(td.set("action", torch.tensor([0, 1])))["next"]
+    stop, cruise = td["speed"].tolist()
+    assert stop < general.expert_speed[0, 10] - 2 and cruise > stop  # the stop prototype brakes
+    assert td["substeps"].tolist() == [5, 5] and td["accel"][0, :, 0].lt(0).all()
+    assert td["observation"].shape == (2, env.obs_dim) and torch.isfinite(td["observation"]).all()
+    with pytest.raises(ValueError, match=r"action must lie in \[0, 2\), found \[0, 5\]"):
+        env.step(td.set("action", torch.tensor([0, 5])))
+    with pytest.raises(ValueError, match="scene_id must lie in"):
+        env.reset(TensorDict({"scene_id": torch.tensor([3, 0])}, [2]))
+    with pytest.raises(ValueError, match="start_frame 10 leaves no closed-loop step"):
+        env.reset(TensorDict({"scene_id": torch.tensor([0, 0]), "start_frame": torch.tensor([10, 0])}, [2]))
+
+
+def test_replaying_the_expert_log_hits_every_inserted_actor():
+    safety = build_highway_suite("safety", runs=1, testbed=SHORT)
+    assert sorted(safety.category.tolist()) == [1, 2, 3]  # stationary, frontal, side
+    world = get_world("highway")
+    result = evaluate(world.log_replay_policy(safety), suites=(safety,), world="highway")
+    assert [r["collided_with"] for r in result.records] == ["inserted"] * 3
+    assert result.metrics["safety"]["CR"] == 1.0
+    assert all(r["score"] < 5 and r["v_ref"] > 0 for r in result.records)
+
+
+def test_pseudo_expert_reads_the_highway_logs(general):
+    """The project's PseudoExpert, unchanged, on a highway log: on a keyframe it is the log's future from there,
+    in the lane frame, snapped to the nearest prototype."""
+    vocabulary = _cruise_vocabulary()
+    expert = PseudoExpert(general.keyframe_poses, general.num_frames, vocabulary)
+    keyframes = general.keyframe_poses[0]
+    out = expert(torch.tensor([0]), keyframes[2:3])
+    torch.testing.assert_close(out.trajectory[0], keyframes[3:9, :2] - keyframes[2, :2])
+    assert out.action.tolist() == vocabulary.nearest(out.trajectory).tolist() == [1]
+
+
+def test_highway_env_version_outside_the_range_is_one_line(monkeypatch):
+    monkeypatch.setattr(sim, "version", lambda name: "1.9.3")
+    with pytest.raises(ImportError, match=r"^highway-env 1.9.3 is installed, but the highway world supports >= 1.12, "
+                                          r"< 1.13 \(pip install 'highway-env>=1.12,<1.13'\)$"):
+        sim.check_highway_env()
+
+
+def test_observation_sees_vehicles_behind(general):
+    road = sim.make_scenario(SHORT, int(general.scene_seed[0]))
+    ego = road.vehicle
+    sim.insert_actor(road, ego.position + [-10.0, 4.0], 0.0, ego.speed - 5.0)
+    agents = sim.observe(road, SHORT)[sim.EGO_FEATURES:].reshape(-1, sim.AGENT_FEATURES)
+    present = agents[agents[:, 0] > 0]
+    behind = [row for row in present if abs(row[1] + 0.2) < 1e-5]
+    assert len(behind) == 1 and abs(behind[0][2] - 0.5) < 1e-5 and abs(behind[0][3] + 0.25) < 1e-5
+    distance = [math.hypot(50 * row[1], 8 * row[2]) for row in present]
+    assert distance == sorted(distance)  # nearest first
