@@ -78,8 +78,8 @@ from pebc_torchrl.data import DatasetError, OfflineDataset
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.data.collect import parse_mixture
 from pebc_torchrl.data.regime import regime_by_behaviour
-from pebc_torchrl.envs import build_suite
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
+from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed
 from pebc_torchrl.evaluation import evaluate, summarize
 from pebc_torchrl.training import (CheckpointError, TrainConfig, get_algorithm, load_policy, progress_bar, resolve_config, run_fields,
                                    train)
@@ -123,15 +123,28 @@ SIZES = {  # 12 sweeps: every mixing ratio of the appendix splits them (5:5:2, 1
     "quick": dict(scenes=64, sweeps=12, il_steps=600, steps=600, runs=2, draws=3),
     "full": dict(scenes=512, sweeps=12, il_steps=3000, steps=3000, runs=10, draws=3),
 }
+# highway-env steps ~25 decisions/s per core (the toy world batches thousands): its study is smaller; the
+# evaluation suites are the world's defaults (24 general scenes, 10 safety templates) with ``runs`` per template
+HIGHWAY_SIZES = {
+    "quick": dict(scenes=16, sweeps=2, il_steps=600, steps=600, runs=1, draws=1),
+    "full": dict(scenes=48, sweeps=4, il_steps=1500, steps=1500, runs=2, draws=2),
+}
 
 
-def study_size(quick: bool, testbed: str, overrides: str = "") -> dict:
-    """The study's sizes (``SIZES``) on ``testbed``, with ``overrides`` (JSON, for tests)."""
-    return dict(SIZES["quick" if quick else "full"], testbed=testbed, **(json.loads(overrides) if overrides else {}))
+def study_size(quick: bool, testbed: str, overrides: str = "", world: str = DEFAULT_WORLD) -> dict:
+    """The study's sizes (``SIZES``; ``HIGHWAY_SIZES`` on highway) on ``testbed`` of ``world``, with ``overrides``
+    (JSON, for tests). The toy world's sizes carry no ``world`` (its cache keys stay as they were)."""
+    sizes = SIZES if world == DEFAULT_WORLD else HIGHWAY_SIZES
+    extra = {} if world == DEFAULT_WORLD else {"world": world}
+    return dict(sizes["quick" if quick else "full"], testbed=resolve_testbed(world, testbed), **extra,
+                **(json.loads(overrides) if overrides else {}))
 
 
-def results_suffix(quick: bool, testbed: str) -> str:
-    """``_quick`` and the testbed's tag of a results file (v1's committed results keep their names)."""
+def results_suffix(quick: bool, testbed: str, world: str = DEFAULT_WORLD) -> str:
+    """``_quick`` and the testbed's (or the world's) tag of a results file (v1's committed results keep their
+    names)."""
+    if world != DEFAULT_WORLD:
+        return ("_quick" if quick else "") + f"_{world}"
     return ("_quick" if quick else "") + ("" if testbed == "v1" else f"_{testbed}")
 
 
@@ -143,7 +156,7 @@ def _hash(payload: dict) -> str:
 def dataset(mixture: str, size: dict, cache: Path, only_cached: bool = False, verbose: bool = True) -> Path:
     """The dataset of a behaviour mixture at this size, collected once (data seed 0)."""
     spec = {"mixture": mixture, "scenes": size["scenes"], "sweeps": size["sweeps"], "il_steps": size["il_steps"],
-            "testbed": size["testbed"], "version": __version__}
+            "testbed": size["testbed"], "version": __version__, **({"world": size["world"]} if "world" in size else {})}
     path = cache / "data" / _hash(spec)
     if not (path / "metadata.json").exists():
         if only_cached:
@@ -151,7 +164,7 @@ def dataset(mixture: str, size: dict, cache: Path, only_cached: bool = False, ve
                                     "run benchmarks/closed_loop.py first.")
         build_dataset(DatasetConfig(mixture=spec["mixture"], sweeps=spec["sweeps"], scenes=spec["scenes"],
                                     il_steps=spec["il_steps"], out=str(path), cache=str(cache / "il"),
-                                    testbed=spec["testbed"]),
+                                    testbed=spec["testbed"], world=size.get("world", DEFAULT_WORLD)),
                       verbose=verbose)
     return path
 
@@ -209,7 +222,8 @@ def _config(spec: dict, size: dict) -> dict:
     steps = size["steps"] if get_algorithm(spec["algo"]).needs_dataset else size["il_steps"]
     return run_fields(resolve_config("toy", algo=spec["algo"], dataset=spec["data"], seed=spec["seed"], steps=steps,
                                      eval_every=0, final_eval=False, checkpoint_every=steps, init=spec["init"],
-                                     testbed=size["testbed"], **spec["overrides"]))
+                                     testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD),
+                                     **spec["overrides"]))
 
 
 @functools.lru_cache(maxsize=256)
@@ -243,8 +257,10 @@ def read_result(result_file: Path) -> dict | None:
 
 def suite_draws(size: dict) -> list[tuple]:
     """The evaluation suites, one (general, safety) pair per draw; draw d is built with suite seed d."""
-    return [(build_suite("general", seed=d, testbed=size["testbed"]),
-             build_suite("safety", runs=size["runs"], seed=d, testbed=size["testbed"])) for d in range(size["draws"])]
+    world = get_world(size.get("world", DEFAULT_WORLD))
+    return [(world.build_suite("general", seed=d, testbed=size["testbed"]),
+             world.build_suite("safety", runs=size["runs"], seed=d, testbed=size["testbed"]))
+            for d in range(size["draws"])]
 
 
 def run(spec: dict, size: dict, cache: Path) -> dict:
@@ -268,7 +284,8 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
         resume = str(run_dir) if (run_dir / "config.json").exists() else ""
         train(TrainConfig(**cfg, out=str(run_dir.parent), run_name=key, resume=resume))
         policy, vocabulary, _ = load_policy(run_dir / "checkpoint.pt")
-        metrics = [evaluate(policy, vocabulary=vocabulary, suites=suites).metrics for suites in suite_draws(size)]
+        metrics = [evaluate(policy, vocabulary=vocabulary, suites=suites, world=size.get("world", DEFAULT_WORLD)).metrics
+                   for suites in suite_draws(size)]
     result = {"config": cfg, "metrics": metrics, "checkpoint": str(run_dir / "checkpoint.pt"),
               "seconds": time.perf_counter() - start}
     tmp = result_file.with_suffix(".tmp")
@@ -634,8 +651,10 @@ class StudyConfig:
     """seeds of the ablations and the tuning sweep (default: the first three --seeds)"""
     quick: bool = False
     """the quick sizes (<= 15 min on 2 CPU cores) instead of the full study"""
-    testbed: str = choice_field(DEFAULT_TESTBED, lambda: tuple(TESTBEDS))
-    """the testbed version (v1: the testbed of 0.2; v2: calibrated), part of every cache key"""
+    testbed: str = choice_field(DEFAULT_TESTBED, lambda: (*TESTBEDS, "h1"))
+    """the testbed version (toy: v1, the testbed of 0.2, or v2, calibrated; highway: h1), part of every cache key"""
+    world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
+    """the world (toy, highway), part of every cache key"""
     parts: list[Literal["main", "ablations", "tuning", "options", "network", "paper_mixtures"]] = field(
         default_factory=lambda: list(PARTS))
     """parts of the study to run"""
@@ -659,8 +678,11 @@ class StudyConfig:
 
 def main(argv=None) -> dict:
     args = parse(StudyConfig, argv, description=__doc__)
-    size = study_size(args.quick, args.testbed, args.size)
-    args.out = args.out or f"benchmarks/results/closed_loop{results_suffix(args.quick, args.testbed)}"
+    try:
+        size = study_size(args.quick, args.testbed, args.size, args.world)
+    except ValueError as err:
+        fail(str(err), 2)
+    args.out = args.out or f"benchmarks/results/closed_loop{results_suffix(args.quick, args.testbed, args.world)}"
     ablation_seeds = args.ablation_seeds or args.seeds[:3]
     unknown = set(args.rows or ()) - {name for name, *_ in MAIN}
     if unknown:
@@ -701,7 +723,7 @@ def main(argv=None) -> dict:
               f"train + evaluate time in their worker processes"]
     text = markdown(tables, outcome["chosen"], header, outcome["regime"])
     print(text)
-    payload = {"command": command(), "testbed": args.testbed, "seeds": args.seeds, "ablation_seeds": ablation_seeds, "machine": machine(),
+    payload = {"command": command(), "testbed": size["testbed"], "world": args.world, "seeds": args.seeds, "ablation_seeds": ablation_seeds, "machine": machine(),
                "workers": args.workers, "commit": commit, "sizes": size, "wall_s": wall, "runs": outcome["runs"],
                "run_seconds": outcome["run_seconds"], "parts": args.parts,
                "data": DATA, "main_rows": {name: group for name, _, group, _ in MAIN}, "tables": tables,

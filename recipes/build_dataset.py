@@ -1,6 +1,7 @@
 """Collect an offline dataset in the paper's protocol and write it to disk.
 
     python recipes/build_dataset.py --mixture "vad:0.2=1,vad:0.4=1" --sweeps 12 --scenes 512 --seed 0 --out data/vad02_04
+    python recipes/build_dataset.py --world highway --scenes 16 --sweeps 2 --workers 2 --out data/highway_m2
 
 Trains (or loads from ``--cache``) the IL planners the mixture needs, fits (or loads) the action
 vocabulary, collects the sweeps, writes the dataset atomically and labels it with the paper's
@@ -21,8 +22,8 @@ def main(argv=None):
         fail(f"--mixture {cfg.mixture!r} / --sweeps {cfg.sweeps}: {err}", 2)
     try:
         return build_dataset(cfg)
-    except DatasetError as err:
-        fail(str(err), 1)
+    except (DatasetError, ImportError) as err:  # ImportError: highway-env missing or outside the supported range
+        fail(str(err).splitlines()[0], 1)
 
 
 if __name__ == "__main__":

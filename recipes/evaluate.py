@@ -2,6 +2,7 @@
 
     python recipes/evaluate.py --checkpoint runs/<run>/checkpoint.pt --suites general,safety --runs 10
     python recipes/evaluate.py --policy log_replay --out runs/log_replay_eval.json
+    python recipes/evaluate.py --policy log_replay --world highway --runs 2
 
 A checkpoint carries its vocabulary and network config: the dataset it was trained on is not read.
 Writes ``--out`` (default: ``evaluation.json`` beside the checkpoint) and ``.trajectories.json``
@@ -13,8 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from pebc_torchrl.cli import bounded, fail, parse
-from pebc_torchrl.envs import build_suite
+from pebc_torchrl.cli import bounded, choice_field, fail, parse
+from pebc_torchrl.envs.world import WORLDS, get_world
 from pebc_torchrl.evaluation import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy, evaluate
 from pebc_torchrl.training import CheckpointError, load_policy
 
@@ -38,6 +39,10 @@ class EvaluateConfig:
     """suite seed"""
     out: str = ""
     """JSON output (default: evaluation.json beside the checkpoint)"""
+    world: str = choice_field("", lambda: ("", *WORLDS))
+    """the world (default: the checkpoint's, or toy)"""
+    workers: int = bounded(1, ge=1)
+    """processes (a world stepped one scene at a time: highway)"""
 
 
 def main(argv=None) -> dict:
@@ -56,9 +61,15 @@ def main(argv=None) -> dict:
     else:
         policy, vocabulary = REFERENCE[cfg.policy](), None
     scenes = cfg.scenes or None
-    suites = [build_suite("general", num_scenes=scenes, seed=cfg.seed) if name == "general" else
-              build_suite("safety", num_scenes=scenes, runs=cfg.runs, seed=cfg.seed) for name in names]
-    result = evaluate(policy, vocabulary=vocabulary, suites=suites)
+    try:
+        world = get_world(cfg.world or getattr(policy, "world", "toy"))
+        testbed = getattr(policy, "testbed", None) or world.default_version
+        suites = [world.build_suite("general", num_scenes=scenes, seed=cfg.seed, testbed=testbed) if name == "general"
+                  else world.build_suite("safety", num_scenes=scenes, runs=cfg.runs, seed=cfg.seed, testbed=testbed)
+                  for name in names]
+        result = evaluate(policy, vocabulary=vocabulary, suites=suites, world=world.name, workers=cfg.workers)
+    except (ImportError, ValueError) as err:  # highway-env missing or out of range, another world's checkpoint
+        fail(str(err).splitlines()[0], 1)
     print(result.to_markdown())
     out = cfg.out or (str(Path(cfg.checkpoint).with_name("evaluation.json")) if cfg.checkpoint else "")
     if out:

@@ -23,6 +23,7 @@ from tensordict.nn import TensorDictModule
 from pebc_torchrl.cli import bounded, choice_field
 from pebc_torchrl.data.collect import collect, parse_mixture
 from pebc_torchrl.data.dataset import OfflineDataset, check_writable
+from pebc_torchrl.data.validation import DatasetError
 from pebc_torchrl.data.policies import WaypointPlanner, train_il_classifier, train_il_planner
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed
@@ -111,10 +112,13 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
 def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset:
     """Collects ``cfg.mixture`` over ``cfg.sweeps`` sweeps, writes it to ``cfg.out`` atomically and labels it."""
     start = time.perf_counter()
+    try:  # the world (highway-env's version checked) and its version first: nothing is written on an error
+        world = get_world(cfg.world)
+        testbed = resolve_testbed(world.name, cfg.testbed)
+    except ValueError as err:
+        raise DatasetError(str(err)) from None
     check_writable(cfg.out, overwrite=cfg.overwrite)  # before minutes of collection, not after
     entries = parse_mixture(cfg.mixture)
-    world = get_world(cfg.world)
-    testbed = resolve_testbed(world.name, cfg.testbed)
     suite = world.build_suite("train", num_scenes=cfg.scenes, seed=cfg.seed, testbed=testbed)
     vocabulary = ActionVocabulary.load(cfg.vocabulary) if cfg.vocabulary else \
         world.default_vocabulary(cfg.num_actions, testbed=testbed)
