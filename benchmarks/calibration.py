@@ -3,6 +3,7 @@
     python benchmarks/calibration.py                      # v1 and v2 side by side (3 IL seeds, 3 suite draws)
     python benchmarks/calibration.py --sweep round2       # and a knob sweep (round1 chose v2, round2 v3)
     python benchmarks/calibration.py --quick              # small sizes (a smoke run, seconds)
+    python benchmarks/calibration.py --world highway      # the highway world's version h1 (no sweep: see below)
 
 Statistics (none touches an offline RL method; this script never trains one):
 
@@ -25,6 +26,11 @@ leads and the speed variation again, and the perception error); each point is me
 the ``sweep`` size (1 IL seed, 1 suite draw, 3 runs per safety template) and scored on the statistics above
 alone; the rule picks the point with the smallest largest relative error (ties: the fewer statistics
 outside 20%, then the first in grid order). ``--workers 2`` measures two points at a time.
+
+``--world highway`` measures the same statistics on the highway world's versions (``HIGHWAY_SIZES``). Its one
+version, h1, was fixed before any offline RL method was trained on highway: highway-fast's own road and traffic
+(nothing of it tuned), the paper's 2 Hz decisions and ~20 s scenes; the table says how far highway-env's world is
+from the paper's statistics, and no sweep moves it toward them (highway-env's traffic is its authors', not ours).
 """
 from __future__ import annotations
 
@@ -42,12 +48,12 @@ from pathlib import Path
 import torch
 from bench_utils import command, machine, write_json
 
-from pebc_torchrl.cli import bounded, parse
+from pebc_torchrl.cli import bounded, choice_field, parse
 from pebc_torchrl.data import expert_states
 from pebc_torchrl.data.build import DatasetConfig, il_bases
 from pebc_torchrl.data.collect import collect
-from pebc_torchrl.envs import build_suite, default_vocabulary
 from pebc_torchrl.envs.testbed import TESTBEDS, Testbed, get_testbed
+from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world
 from pebc_torchrl.evaluation import evaluate, summarize
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.training import load_policy, resolve_config, train
@@ -63,6 +69,10 @@ SIZES = {
     "full": dict(scenes=512, il_steps=3000, general=128, safety=20, runs=10, draws=3, seeds=3),
     "quick": dict(scenes=16, il_steps=50, general=8, safety=4, runs=1, draws=1, seeds=1),
     "sweep": dict(scenes=512, il_steps=3000, general=128, safety=20, runs=3, draws=1, seeds=1),
+}
+HIGHWAY_SIZES = {  # highway-env steps ~25 decisions/s per core
+    "full": dict(scenes=32, il_steps=1500, general=24, safety=10, runs=2, draws=2, seeds=2),
+    "quick": dict(scenes=2, il_steps=20, general=2, safety=3, runs=1, draws=1, seeds=1),
 }
 # the sweeps, in rounds: properties of the world only. Round 1 (it chose v2) varied traffic and the expert;
 # its best point sat at the grid's edge in every knob, so round 2 starts from v2 and widens the two knobs that
@@ -104,24 +114,27 @@ def registered(testbed: Testbed):
             del TESTBEDS[testbed.name]
 
 
-def rollout_statistics(testbed: str, size: dict, work: Path) -> dict:
+def rollout_statistics(testbed: str, size: dict, work: Path, world: str = DEFAULT_WORLD, workers: int = 1) -> dict:
     """Frames per rollout of VAD(0.2) and Random over one sweep each, and the share ending in an event."""
-    suite = build_suite("train", num_scenes=size["scenes"], testbed=testbed)
-    vocabulary = default_vocabulary(256, testbed=testbed)
-    cfg = DatasetConfig(scenes=size["scenes"], il_steps=size["il_steps"], cache=str(work / "il"), testbed=testbed)
+    suite = get_world(world).build_suite("train", num_scenes=size["scenes"], testbed=testbed)
+    vocabulary = get_world(world).default_vocabulary(256, testbed=testbed)
+    cfg = DatasetConfig(scenes=size["scenes"], il_steps=size["il_steps"], cache=str(work / "il"), testbed=testbed,
+                        world=world)
     bases = il_bases({"vad"}, cfg, vocabulary, suite, verbose=False)
     out = {}
     for spec, key in (("vad:0.2", "vad02"), ("random", "random")):
-        data = collect(f"{spec}=1", sweeps=1, suite=suite, vocabulary=vocabulary, bases=bases, seed=0, progress=False)
+        data = collect(f"{spec}=1", sweeps=1, suite=suite, vocabulary=vocabulary, bases=bases, seed=0, progress=False,
+                       workers=workers)
         _, frames = torch.unique(data["rollout_id"], return_counts=True)
         out[f"frames_{key}"] = summarize(frames.double().numpy(), reps=500)
         out[f"event_share_{key}"] = float(data["next", "terminated"].sum()) / len(frames)
     return out
 
 
-def il_statistics(testbed: str, size: dict, work: Path) -> dict:
+def il_statistics(testbed: str, size: dict, work: Path, world: str = DEFAULT_WORLD, workers: int = 1) -> dict:
     """The IL rows (regression, classification) in closed loop, seeds x draws, and the planner's open-loop L2."""
     values: dict[str, list[list[float]]] = {}
+    build_suite = get_world(world).build_suite
     draws = [(build_suite("general", num_scenes=size["general"], seed=d, testbed=testbed),
               build_suite("safety", num_scenes=size["safety"], runs=size["runs"], seed=d, testbed=testbed))
              for d in range(size["draws"])]
@@ -130,11 +143,12 @@ def il_statistics(testbed: str, size: dict, work: Path) -> dict:
         for algo, name in (("il_reg", "il_vad"), ("il_cls", "il_vadv2")):
             cfg = resolve_config("toy", algo=algo, steps=size["il_steps"], seed=seed, eval_every=0, final_eval=False,
                                  checkpoint_every=size["il_steps"], out=str(work / "runs"),
-                                 run_name=f"{algo}_{seed}", testbed=testbed)
+                                 run_name=f"{algo}_{seed}", testbed=testbed, world=world)
             with _quiet():
                 train(cfg)
             policy, vocabulary, _ = load_policy(Path(cfg.out) / cfg.run_name / "checkpoint.pt")
-            per_draw = [evaluate(policy, vocabulary=vocabulary, suites=suites).metrics for suites in draws]
+            per_draw = [evaluate(policy, vocabulary=vocabulary, suites=suites, world=world, workers=workers).metrics
+                        for suites in draws]
             for stat, suite, key in (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"),
                                      ("CR_safe", "safety", "CR"), ("CR_agents_gen", "general", "CR_agents"),
                                      ("off_road_gen", "general", "off_road_rate")):
@@ -152,6 +166,14 @@ def measure(testbed: Testbed, size: dict) -> dict:
     with tempfile.TemporaryDirectory() as work, registered(testbed) as name:
         stats = rollout_statistics(name, size, Path(work))
         stats.update(il_statistics(name, size, Path(work)))
+    return stats
+
+
+def measure_world(world: str, testbed: str, size: dict, workers: int) -> dict:
+    """The statistics of a version of another world (its versions are its own; nothing to register)."""
+    with tempfile.TemporaryDirectory() as work:
+        stats = rollout_statistics(testbed, size, Path(work), world, workers)
+        stats.update(il_statistics(testbed, size, Path(work), world, workers))
     return stats
 
 
@@ -207,18 +229,29 @@ class CalibrationConfig:
     seeds: int = bounded(0, ge=0)
     """IL seeds (0: the size's default, 3 at full size)"""
     workers: int = bounded(1, ge=1)
-    """sweep points measured in parallel (processes of one torch thread each)"""
+    """sweep points measured in parallel (processes of one torch thread each); on highway, the processes that
+    collect and evaluate"""
+    world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
+    """the world whose versions are measured (toy, highway)"""
 
 
 def main(argv=None) -> dict:
     cfg = parse(CalibrationConfig, argv, description=__doc__)
-    size = dict(SIZES["quick" if cfg.quick else "full"])
+    size = dict((SIZES if cfg.world == DEFAULT_WORLD else HIGHWAY_SIZES)["quick" if cfg.quick else "full"])
     if cfg.seeds:
         size["seeds"] = cfg.seeds
     start = time.perf_counter()
     columns = {}
+    if cfg.world != DEFAULT_WORLD:
+        if cfg.sweep:
+            raise SystemExit(f"--sweep: the {cfg.world} world's versions are not swept (see --help)")
+        world = get_world(cfg.world)
+        for name in cfg.testbeds or world.versions:
+            knobs = world.build_suite("general", num_scenes=1, testbed=name).testbed.knobs()
+            stats = measure_world(cfg.world, name, size, cfg.workers)
+            columns[name] = {"knobs": knobs, "stats": stats, "score": score(stats)}
     names = cfg.testbeds if cfg.testbeds is not None else [] if cfg.sweep else list(TESTBEDS)
-    for name in names:
+    for name in names if cfg.world == DEFAULT_WORLD else ():
         stats = measure(get_testbed(name), size)
         columns[name] = {"knobs": get_testbed(name).knobs(), "stats": stats, "score": score(stats)}
     sweep, sweep_size = [], None
@@ -253,7 +286,7 @@ def main(argv=None) -> dict:
                          f" | {s['max_relative_error']:.2f} | {', '.join(s['outside_tolerance']) or 'none'} |")
         text += "\n" + "\n".join(lines)
     print(text)
-    payload = {"command": command(), "machine": machine(), "sizes": size, "sweep_sizes": sweep_size, "wall_s": wall,
+    payload = {"command": command(), "machine": machine(), "world": cfg.world, "sizes": size, "sweep_sizes": sweep_size, "wall_s": wall,
                "paper": PAPER,
                "tolerance": TOLERANCE, "testbeds": columns, "sweep_round": cfg.sweep,
                "sweep_grid": {k: list(v) for k, v in grid.items()} if sweep else None, "sweep": sweep}

@@ -123,11 +123,11 @@ SIZES = {  # 12 sweeps: every mixing ratio of the appendix splits them (5:5:2, 1
     "quick": dict(scenes=64, sweeps=12, il_steps=600, steps=600, runs=2, draws=3),
     "full": dict(scenes=512, sweeps=12, il_steps=3000, steps=3000, runs=10, draws=3),
 }
-# highway-env steps ~25 decisions/s per core (the toy world batches thousands): its study is smaller; the
-# evaluation suites are the world's defaults (24 general scenes, 10 safety templates) with ``runs`` per template
+# highway-env steps ~25 decisions/s per core (the toy world batches thousands): its study is smaller (``general``
+# scenes per draw; all 10 safety templates with ``runs`` each)
 HIGHWAY_SIZES = {
-    "quick": dict(scenes=16, sweeps=2, il_steps=600, steps=600, runs=1, draws=1),
-    "full": dict(scenes=48, sweeps=4, il_steps=1500, steps=1500, runs=2, draws=2),
+    "quick": dict(scenes=16, sweeps=2, il_steps=600, steps=600, runs=1, draws=2, general=16),
+    "full": dict(scenes=48, sweeps=4, il_steps=1500, steps=1500, runs=2, draws=3, general=24),
 }
 
 
@@ -236,7 +236,7 @@ def _result_file(spec: dict, size: dict, cache: Path) -> Path:
     the package version and the dataset's content (a rerun after a change of any of them recomputes; the old
     entries stay beside the new ones)."""
     key = {"config": _config(spec, size), "runs": size["runs"], "draws": size["draws"], "version": __version__,
-           "data": _fingerprint(spec["data"])}
+           "data": _fingerprint(spec["data"]), **({"general": size["general"]} if "general" in size else {})}
     return cache / "results" / f"{_hash(key)}.json"
 
 
@@ -258,7 +258,7 @@ def read_result(result_file: Path) -> dict | None:
 def suite_draws(size: dict) -> list[tuple]:
     """The evaluation suites, one (general, safety) pair per draw; draw d is built with suite seed d."""
     world = get_world(size.get("world", DEFAULT_WORLD))
-    return [(world.build_suite("general", seed=d, testbed=size["testbed"]),
+    return [(world.build_suite("general", num_scenes=size.get("general"), seed=d, testbed=size["testbed"]),
              world.build_suite("safety", runs=size["runs"], seed=d, testbed=size["testbed"]))
             for d in range(size["draws"])]
 

@@ -12,6 +12,10 @@ follower slot to every scene).
   replay (full-length episodes), suites and vocabulary already built (warm caches).
 - ``peer``: highway-env's ``highway-fast-v0`` steps/s (random actions, one env) when highway-env is
   installed (``pip install highway-env``); a peer of a different scope, shown for scale.
+- ``highway`` (``--highway``): the highway world's env (batch 1, uniformly random vocabulary actions, resets
+  included) beside raw highway-fast-v0 with the same config (10 Hz / 2 Hz, 3 lanes, 20 vehicles, 20 s,
+  off-road terminal) and random continuous actions, in interleaved rounds (the adapter's cost is the ratio);
+  and the closed-loop evaluation of log replay on the highway general suite in 1 and in 2 worker processes.
 
     python benchmarks/env_throughput.py --quick
     python benchmarks/env_throughput.py --out benchmarks/results/env_throughput.json
@@ -92,6 +96,62 @@ def bench_peer(steps: int) -> dict | None:
     return {"section": "peer", "env": "highway-env highway-fast-v0", "batch_size": 1, "decisions_per_s": steps / seconds}
 
 
+def bench_highway(steps: int, rounds: int) -> list[dict]:
+    """Our highway env vs raw highway-fast-v0 (same config), then the evaluation in 1 vs 2 processes."""
+    import gymnasium
+    import numpy as np
+
+    from pebc_torchrl.data.policies import RandomPolicy
+    from pebc_torchrl.envs.highway import HighwayDrivingEnv, sim
+    from pebc_torchrl.envs.world import get_world
+
+    world = get_world("highway")
+    testbed = world.build_suite("general").testbed
+    suite = world.build_suite("general")
+    vocab = world.default_vocabulary()
+    raw = gymnasium.make("highway-fast-v0", config={
+        "simulation_frequency": sim.SIM_HZ, "policy_frequency": sim.POLICY_HZ, "lanes_count": testbed.lanes,
+        "vehicles_count": testbed.vehicles, "vehicles_density": testbed.density, "duration": testbed.duration_s,
+        "offroad_terminal": True, "action": {"type": "ContinuousAction"},
+        "observation": {"type": "Kinematics", "vehicles_count": testbed.observed_vehicles + 1, "see_behind": True}})
+    rng = np.random.default_rng(0)
+
+    def time_raw() -> float:
+        raw.reset(seed=int(rng.integers(1 << 20)))
+        start = time.perf_counter()
+        for _ in range(steps):
+            _, _, terminated, truncated, _ = raw.step(raw.action_space.sample())
+            if terminated or truncated:
+                raw.reset(seed=int(rng.integers(1 << 20)))
+        return steps / (time.perf_counter() - start)
+
+    ours = HighwayDrivingEnv(suite, vocabulary=vocab, batch_size=(1,))
+    policy = RandomPolicy(len(vocab))
+
+    def time_ours() -> float:
+        td = ours.reset()
+        start = time.perf_counter()
+        for _ in range(steps):
+            _, td = ours.step_and_maybe_reset(policy(td))
+        return steps / (time.perf_counter() - start)
+
+    raw_rates, our_rates = [], []
+    for _ in range(rounds):
+        raw_rates.append(time_raw())
+        our_rates.append(time_ours())
+    rows = [{"section": "highway", "env": "raw highway-fast-v0 (same config)", "decisions_per_s": max(raw_rates)},
+            {"section": "highway", "env": "HighwayDrivingEnv (ours)", "decisions_per_s": max(our_rates),
+             "ratio_to_raw": max(our_rates) / max(raw_rates)}]
+    replay = world.log_replay_policy(suite)
+    for workers in (1, 2):
+        start = time.perf_counter()
+        evaluate(replay, suites=(suite,), world="highway", workers=workers)
+        rows.append({"section": "highway_evaluation", "workers": workers, "episodes": suite.num_scenes,
+                     "seconds": time.perf_counter() - start})
+    rows[-1]["speedup"] = rows[-2]["seconds"] / rows[-1]["seconds"]
+    return rows
+
+
 def print_tables(rows: list[dict]) -> None:
     print_header()
     print("\n| env | testbed | observation | batch | decisions/s |\n|---|---|---|---:|---:|")
@@ -101,6 +161,17 @@ def print_tables(rows: list[dict]) -> None:
                   f"{r['decisions_per_s']:,.0f} |")
         elif r["section"] == "peer":
             print(f"| {r['env']} | - | kinematics | 1 | {r['decisions_per_s']:,.0f} |")
+    highway = [r for r in rows if r["section"] == "highway"]
+    if highway:
+        print("\n| highway world | decisions/s | ratio to raw |\n|---|---:|---:|")
+        for r in highway:
+            ratio = f"{r['ratio_to_raw']:.2f}" if "ratio_to_raw" in r else "1"
+            print(f"| {r['env']} | {r['decisions_per_s']:,.1f} | {ratio} |")
+        for r in rows:
+            if r["section"] == "highway_evaluation":
+                extra = f" ({r['speedup']:.2f}x one process)" if "speedup" in r else ""
+                print(f"evaluate(log replay) on the highway general suite ({r['episodes']} episodes), "
+                      f"{r['workers']} process(es): {r['seconds']:.1f} s{extra}")
     print()
     for r in rows:
         if r["section"] == "evaluation":
@@ -120,6 +191,10 @@ class EnvBenchConfig:
     """testbed versions, timed side by side"""
     quick: bool = False
     """10 decisions, 1 repeat"""
+    highway: bool = False
+    """add the highway world's rows (needs highway-env)"""
+    highway_steps: int = bounded(300, ge=1)
+    """decisions per highway timing round (3 interleaved rounds)"""
     out: str | None = None
     """write the rows as JSON to this file"""
 
@@ -136,6 +211,8 @@ def main(argv=None) -> list[dict]:
     peer = bench_peer(200 if args.quick else 1000)
     if peer is not None:
         rows.append(peer)
+    if args.highway:
+        rows += bench_highway(args.highway_steps, 3)
     print_tables(rows)
     if args.out:
         write_json(args.out, {"machine": machine(), "command": command(), "rows": rows})

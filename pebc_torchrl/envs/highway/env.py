@@ -75,7 +75,7 @@ class HighwayDrivingEnv(EnvBase):
         vocabulary (ActionVocabulary): the action vocabulary (prototypes in the lane frame).
         action_space (str): "vocabulary" (``Categorical(K)``) or "waypoints" (float [T, 2]).
         batch_size (tuple): episodes simulated together.
-        device: where the outputs live (the simulation is highway-env's, on the CPU).
+        device (str or torch.device): where the outputs live (the simulation is highway-env's, on the CPU).
     """
 
     batch_locked = True
