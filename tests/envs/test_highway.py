@@ -11,7 +11,7 @@ pytest.importorskip("highway_env", reason="the highway world needs the highway e
 from pebc_torchrl import ActionVocabulary, PseudoExpert  # noqa: E402
 from pebc_torchrl.envs.highway import HighwayDrivingEnv, build_highway_suite, sim  # noqa: E402
 from pebc_torchrl.envs.highway.suites import scene_seeds  # noqa: E402
-from pebc_torchrl.envs.highway.testbed import get_highway_testbed  # noqa: E402
+from pebc_torchrl.envs.highway.testbed import HIGHWAY_TESTBEDS, get_highway_testbed  # noqa: E402
 from pebc_torchrl.envs.world import get_world  # noqa: E402
 from pebc_torchrl.evaluation import evaluate  # noqa: E402
 
@@ -115,3 +115,66 @@ def test_observation_sees_vehicles_behind(general):
     assert len(behind) == 1 and abs(behind[0][2] - 0.5) < 1e-5 and abs(behind[0][3] + 0.25) < 1e-5
     distance = [math.hypot(50 * row[1], 8 * row[2]) for row in present]
     assert distance == sorted(distance)  # nearest first
+
+
+def test_a_dataset_or_checkpoint_of_another_world_is_one_line(tiny_dataset, tmp_path, general):
+    import json
+    import shutil
+
+    from pebc_torchrl.data import DatasetError
+    from pebc_torchrl.training import load_policy, resolve_config, train
+
+    # a toy dataset relabelled as a highway one (only the metadata is read before the refusal)
+    data = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, data)
+    metadata = json.loads((data / "metadata.json").read_text())
+    metadata["env_spec"]["world"] = "highway"
+    (data / "metadata.json").write_text(json.dumps(metadata))
+    with pytest.raises(DatasetError, match=r"^dataset .* is from world highway, but world toy was asked for "
+                                           r"\(--world highway to use it\)$"):
+        train(resolve_config("smoke", algo="pebc", dataset=str(data), out=str(tmp_path), final_eval=False),
+              progress=False)
+    assert not (tmp_path / "runs").exists()
+    run = train(resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), out=str(tmp_path / "runs"),
+                               final_eval=False, steps=2, run_name="toy"), progress=False)
+    policy, vocabulary, cfg = load_policy(run.run_dir / "checkpoint.pt")
+    assert (cfg.world, policy.world) == ("toy", "toy")
+    with pytest.raises(ValueError, match=r"^the policy is from world toy, but world highway was asked for"):
+        evaluate(policy, vocabulary=vocabulary, suites=(general,), world="highway")
+
+
+def test_unknown_world_and_a_version_of_another_world_are_one_line(tmp_path):
+    from pebc_torchrl.cli import ConfigError, parse
+    from pebc_torchrl.data import DatasetError
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+    from pebc_torchrl.training import TrainConfig, resolve_config
+
+    with pytest.raises(SystemExit):
+        parse(TrainConfig, ["--world", "carla"])
+    with pytest.raises(ConfigError, match=r"testbed 'v1' is not a version of world 'highway' \(its versions: h1\)"):
+        resolve_config("smoke", algo="pebc", world="highway", testbed="v1")
+    assert resolve_config("smoke", algo="pebc", world="highway").testbed == "h1"
+    with pytest.raises(DatasetError, match="testbed 'v1' is not a version of world 'highway'"):
+        build_dataset(DatasetConfig(world="highway", testbed="v1", out=str(tmp_path / "ds")), verbose=False)
+    assert not (tmp_path / "ds").exists()  # nothing written
+
+
+def test_an_interrupted_highway_collection_leaves_no_dataset(tmp_path, monkeypatch, general):
+    from pebc_torchrl.data import build
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+
+    vocabulary = tmp_path / "vocab.pt"
+    _cruise_vocabulary().save(vocabulary)
+    calls = []
+
+    def interrupted(*args, **kwargs):
+        calls.append(kwargs["suite"].world)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(build, "collect", interrupted)
+    monkeypatch.setitem(HIGHWAY_TESTBEDS, SHORT.name, SHORT)
+    with pytest.raises(KeyboardInterrupt):
+        build_dataset(DatasetConfig(world="highway", testbed=SHORT.name, mixture="random=1", sweeps=1, scenes=1,
+                                    vocabulary=str(vocabulary),
+                                    out=str(tmp_path / "ds"), cache=str(tmp_path / "cache")), verbose=False)
+    assert calls == ["highway"] and not (tmp_path / "ds").exists()
