@@ -19,7 +19,7 @@ from pebc_torchrl.objectives import (
     make_discrete_iql_loss,
 )
 
-__version__ = "0.3.0"
+from pebc_torchrl.version import __version__
 
 __all__ = [
     "EVENT_CODES",

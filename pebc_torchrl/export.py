@@ -42,52 +42,13 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
+from pebc_torchrl.training.greedy import GreedyExport, greedy_export, obs_dim_of
+
 __all__ = ["FORMATS", "ExportedPolicy", "GreedyExport", "export_checkpoint", "greedy_export", "save_export"]
 
 FORMATS = ("pt2", "onnx")
 OUTPUT_NAMES = ("scores", "action", "trajectory")
 _METADATA_FILE = "pebc_metadata.json"
-
-
-class GreedyExport(nn.Module):
-    """``observation -> (scores, action, trajectory)`` of a network's acting head (see the module docstring).
-
-    ``network`` returns a tuple (``head`` picks the acting entry: 0 logits, 1 action_value) or, with
-    ``waypoints=True``, a plan [B, T, 2] that is scored by minus its squared distance to every prototype.
-    """
-
-    def __init__(self, network: nn.Module, prototypes: torch.Tensor, *, head: int = 0, waypoints: bool = False) -> None:
-        super().__init__()
-        self.network, self.head, self.waypoints = network, head, waypoints
-        self.register_buffer("prototypes", prototypes.detach().float().clone())
-
-    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        out = self.network(observation)
-        if self.waypoints:
-            plan = out.flatten(1)
-            flat = self.prototypes.flatten(1)
-            scores = 2 * plan @ flat.T - (flat * flat).sum(-1)  # = -|plan - p_k|^2 + |plan|^2 (same argmax)
-        else:
-            scores = out[self.head] if isinstance(out, (tuple, list)) else out
-        action = scores.argmax(-1)
-        return scores, action, self.prototypes[action]
-
-
-def greedy_export(checkpoint: str | os.PathLike) -> tuple[GreedyExport, dict]:
-    """The :class:`GreedyExport` of a training checkpoint and its metadata (algorithm, testbed, sizes)."""
-    from pebc_torchrl.training import load_policy
-    from pebc_torchrl.training.algorithms import get_algorithm
-
-    policy, vocabulary, cfg = load_policy(checkpoint)
-    key = get_algorithm(cfg.algo).acting_key
-    if key == "waypoints":
-        greedy = GreedyExport(policy.planner.module, vocabulary.prototypes, waypoints=True)
-    else:
-        greedy = GreedyExport(policy.module.module, vocabulary.prototypes, head=["logits", "action_value"].index(key))
-    metadata = {"algo": cfg.algo, "testbed": cfg.testbed, "world": cfg.world, "network": cfg.network, "num_actions": len(vocabulary),
-                "horizon": vocabulary.horizon, "obs_dim": _obs_dim(greedy), "acting_key": key,
-                "checkpoint": str(checkpoint)}
-    return greedy.eval(), metadata
 
 
 def _replace_atomically(write, path: Path) -> Path:
@@ -110,7 +71,7 @@ def save_export(greedy: GreedyExport, path: str | os.PathLike, *, format: str | 
     if format not in FORMATS:
         raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {format!r}")
     metadata = {key: str(value) for key, value in (metadata or {}).items()}
-    obs_dim = int(metadata.get("obs_dim", 0)) or _obs_dim(greedy)
+    obs_dim = int(metadata.get("obs_dim", 0)) or obs_dim_of(greedy)
     example = (torch.zeros(2, obs_dim),)
     batch = torch.export.Dim("batch", min=1)
     greedy = greedy.eval()
@@ -134,10 +95,6 @@ def save_export(greedy: GreedyExport, path: str | os.PathLike, *, format: str | 
 
     return _replace_atomically(write_onnx, path)
 
-
-def _obs_dim(greedy: GreedyExport) -> int:
-    net = greedy.network
-    return int(getattr(net, "obs_dim", 0) or next(p for p in net.parameters() if p.ndim == 2).shape[1])
 
 
 def export_checkpoint(checkpoint: str | os.PathLike, out: str | os.PathLike, format: str | None = None) -> Path:

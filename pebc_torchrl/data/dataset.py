@@ -43,6 +43,7 @@ from torchrl.data import (
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import Compose
 
+from pebc_torchrl.data import minari_io
 from pebc_torchrl.data.regime import reward_regime
 from pebc_torchrl.data.validation import (
     FORMAT_VERSION,
@@ -377,17 +378,19 @@ class OfflineDataset:
     def to_minari(self, dataset_id: str, root: str | os.PathLike | None = None, *, overwrite: bool = False) -> Path:
         """Writes the dataset as a local Minari dataset (see :mod:`pebc_torchrl.data.minari_io`); returns its
         directory. :meth:`from_minari` reads it back, field for field."""
-        from pebc_torchrl.data.minari_io import to_minari
-
-        return to_minari(self, dataset_id, root, overwrite=overwrite)
+        return minari_io.to_minari(self, dataset_id, root, overwrite=overwrite)
 
     @staticmethod
     def from_minari(dataset_id: str, path: str | os.PathLike, root: str | os.PathLike | None = None, *,
                     overwrite: bool = False) -> "OfflineDataset":
-        """The local Minari dataset ``dataset_id`` (written by :meth:`to_minari`) as a dataset at ``path``."""
-        from pebc_torchrl.data.minari_io import from_minari
-
-        return from_minari(dataset_id, path, root, overwrite=overwrite)
+        """The local Minari dataset ``dataset_id`` (written by :meth:`to_minari`) as a dataset at ``path``, rows in
+        their original order, labels included."""
+        contents = minari_io.read_minari(dataset_id, root)
+        dataset = OfflineDataset.write(path, contents.transitions, expert_logs=contents.expert_logs,
+                                       vocabulary=contents.vocabulary, metadata=contents.metadata, overwrite=overwrite)
+        if contents.labels is None:
+            return dataset
+        return dataset._write_labels(contents.labels, **contents.label_metadata)
 
     # ------------------------------------------------------------------ labelling
     def pseudo_expert(self, *, forward_only: bool = True) -> PseudoExpert:

@@ -35,11 +35,13 @@ import os
 import shutil
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
 from tensordict import TensorDict
 
+from pebc_torchrl.version import __version__
 from pebc_torchrl.data.validation import LABEL_KEYS, REQUIRED_METADATA, DatasetError
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -92,8 +94,6 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
     import gymnasium as gym
     from minari.data_collector import EpisodeBuffer
 
-    from pebc_torchrl.data.dataset import OfflineDataset
-
     root = minari_root(root)
     target = root / dataset_id
     if target.exists() and not overwrite:
@@ -108,7 +108,7 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
         keys += list(LABEL_KEYS)
     data = td.select(*keys)[order].to_tensordict()
     # the simulator's reward: a labelled dataset's transitions carry the labelled one, its own file the first
-    simulator_reward = (OfflineDataset.load(dataset.path, with_labels=False).transitions if labelled else td)[
+    simulator_reward = (type(dataset).load(dataset.path, with_labels=False).transitions if labelled else td)[
         "next", "reward"][order].reshape(-1)
     episodes = []
     for rows in torch.arange(len(order)).split(counts.tolist()):
@@ -167,8 +167,6 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
 
 
 def _version() -> str:
-    from pebc_torchrl import __version__
-
     return __version__
 
 
@@ -181,12 +179,22 @@ def _pad_first(values: torch.Tensor) -> np.ndarray:
     return torch.cat([torch.zeros_like(values[:1]), values]).numpy()
 
 
-def from_minari(dataset_id: str, path: str | os.PathLike, root: str | os.PathLike | None = None, *,
-                overwrite: bool = False):
-    """Reads the local Minari dataset ``dataset_id`` (written by :func:`to_minari`) into an
-    :class:`~pebc_torchrl.data.OfflineDataset` at ``path``, rows in their original order, labels included."""
+class MinariContents(NamedTuple):
+    """What :func:`read_minari` reads: the fields :meth:`~pebc_torchrl.data.OfflineDataset.write` takes, and the
+    labels (None when the dataset had none) with their metadata."""
+
+    transitions: TensorDict
+    expert_logs: tuple[torch.Tensor, torch.Tensor]
+    vocabulary: ActionVocabulary
+    metadata: dict
+    labels: TensorDict | None
+    label_metadata: dict
+
+
+def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> MinariContents:
+    """Reads the local Minari dataset ``dataset_id`` (written by :func:`to_minari`), rows in their original
+    order, labels included; :meth:`~pebc_torchrl.data.OfflineDataset.from_minari` writes it as a dataset."""
     minari = _import_minari()
-    from pebc_torchrl.data.dataset import OfflineDataset
 
     with _datasets_path(minari_root(root)):
         try:
@@ -232,16 +240,12 @@ def from_minari(dataset_id: str, path: str | os.PathLike, root: str | os.PathLik
     # what the write and the labelling set again: the required fields, and the labels' own
     metadata = {k: v for k, v in meta["pebc_metadata"].items()
                 if k not in {*REQUIRED_METADATA, "reward", "pseudo_expert"}}
-    dataset = OfflineDataset.write(
-        path, transitions, expert_logs=(torch.tensor(logs["keyframe_poses"], dtype=torch.float32),
-                                        torch.tensor(logs["num_frames"], dtype=torch.int64)),
-        vocabulary=ActionVocabulary(torch.tensor(vocab["prototypes"], dtype=torch.float32), dt=float(vocab["dt"])),
-        metadata=metadata, overwrite=overwrite)
-    if parts[0][1] is None:
-        return dataset
-    labels = torch.cat([p[1] for p in parts])[order]
-    extra = {k: meta["pebc_metadata"][k] for k in ("reward", "pseudo_expert") if k in meta["pebc_metadata"]}
-    return dataset._write_labels(labels, **extra)
+    labels = None if parts[0][1] is None else torch.cat([p[1] for p in parts])[order]
+    return MinariContents(
+        transitions, (torch.tensor(logs["keyframe_poses"], dtype=torch.float32),
+                      torch.tensor(logs["num_frames"], dtype=torch.int64)),
+        ActionVocabulary(torch.tensor(vocab["prototypes"], dtype=torch.float32), dt=float(vocab["dt"])), metadata,
+        labels, {k: meta["pebc_metadata"][k] for k in ("reward", "pseudo_expert") if k in meta["pebc_metadata"]})
 
 
 def minari_replay_buffer(dataset_id: str, root: str | os.PathLike | None = None, *, batch_size: int,

@@ -10,6 +10,22 @@ from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, World, check_same_wor
 
 register()
 
+
+def _toy() -> World:
+    from pebc_torchrl.envs.toy_world import ToyWorld
+
+    return ToyWorld()
+
+
+def _highway() -> World:  # highway-env is imported (and its version checked) when the world is first asked for
+    from pebc_torchrl.envs.highway.world import HighwayWorld
+
+    return HighwayWorld()
+
+
+register_world("toy", _toy)
+register_world("highway", _highway)
+
 __all__ = [
     "DEFAULT_WORLD",
     "WORLDS",

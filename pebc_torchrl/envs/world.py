@@ -24,7 +24,8 @@ a :class:`World` (``get_world("toy")``, ``get_world("highway")``) for:
 
 ``ROLLOUT_CHUNK_SCENES`` says how a world is run: ``None`` (one batched env over a whole sweep: the toy world's
 torch simulation) or a number of scenes per env (a world stepped one scene at a time, whose chunks run in
-worker processes). A user's own simulator is a third implementation (``register_world``); see
+worker processes). The package registers the toy and the highway worlds (``pebc_torchrl.envs``); a user's own
+simulator is a third implementation (``register_world``); see
 ``docs/architecture.md`` for the worked example of the highway world.
 
 Examples:
@@ -161,19 +162,3 @@ def check_same_world(found: str, expected: str, what: str) -> None:
     """Raises ``ValueError`` naming both worlds when ``found`` differs from ``expected``."""
     if found != expected:
         raise ValueError(f"{what} is from world {found}, but world {expected} was asked for (--world {found} to use it)")
-
-
-def _toy() -> World:
-    from pebc_torchrl.envs.toy_world import ToyWorld
-
-    return ToyWorld()
-
-
-def _highway() -> World:
-    from pebc_torchrl.envs.highway.world import HighwayWorld
-
-    return HighwayWorld()
-
-
-register_world("toy", _toy)
-register_world("highway", _highway)

@@ -40,7 +40,8 @@ class Algorithm:
 
     Attributes:
         name: the ``--algo`` value.
-        make_loss: ``(config, network, vocabulary) -> loss module``.
+        make_loss: ``(config, network, vocabulary) -> loss module``; with ``evaluates_policy``, a fourth argument:
+            ``(greedy module, metadata)`` of the ``--policy`` checkpoint (``training.greedy.greedy_export``).
         loss_keys: output keys of the loss summed into the objective.
         acting: ``(loss, network) -> module`` whose ``acting_key`` head is taken greedily.
         acting_key: the head the greedy policy takes the argmax of (``"waypoints"``: snapped).
@@ -52,11 +53,12 @@ class Algorithm:
         closed_loop: the run's greedy policy is evaluated in closed loop (``eval_every``, ``final_eval``).
         seed_batching: ``None`` when :func:`~pebc_torchrl.training.train_seeds` can train several seeds
             of it as one batched computation, else the reason it cannot.
+        evaluates_policy: the loss evaluates the ``--policy`` checkpoint (off-policy evaluation).
         description: one line for ``--help`` and the README.
     """
 
     name: str
-    make_loss: Callable[[TrainConfig, TensorDictModule, ActionVocabulary], torch.nn.Module]
+    make_loss: Callable[..., torch.nn.Module]
     loss_keys: tuple[str, ...]
     acting: Callable[[torch.nn.Module, TensorDictModule], TensorDictModule] = lambda loss, network: network
     acting_key: str = "logits"
@@ -67,6 +69,7 @@ class Algorithm:
     acting_has_critic: bool = True
     closed_loop: bool = True
     seed_batching: str | None = None
+    evaluates_policy: bool = False
     description: str = ""
 
 
@@ -122,12 +125,8 @@ def _iql(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabula
                                   gamma=cfg.gamma)
 
 
-def _fqe(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary) -> FQELoss:
-    from pebc_torchrl.export import greedy_export  # the evaluated checkpoint's greedy policy, any algorithm
-
-    if not cfg.policy:
-        raise ConfigError("--algo fqe evaluates a policy: pass --policy CHECKPOINT")
-    greedy, metadata = greedy_export(cfg.policy)
+def _fqe(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary, evaluated) -> FQELoss:
+    greedy, metadata = evaluated  # the evaluated checkpoint's greedy policy (training.greedy), any algorithm
     if int(metadata["num_actions"]) != len(vocabulary):
         raise ConfigError(f"--policy {cfg.policy} acts over K={metadata['num_actions']} actions, the dataset's "
                           f"vocabulary has K={len(vocabulary)}")
@@ -159,7 +158,7 @@ for _algorithm in (
               seed_batching="TorchRL re-initialises IQL's Q ensemble with its own random stream, so a batched "
                             "run could not reproduce each seed's single run",
               description="TorchRL DiscreteIQL (actor, Q ensemble and V copies of the network)"),
-    Algorithm("fqe", _fqe, ("loss_fqe",), acting_key="action_value", closed_loop=False,
+    Algorithm("fqe", _fqe, ("loss_fqe",), acting_key="action_value", closed_loop=False, evaluates_policy=True,
               seed_batching="each FQE run evaluates its own --policy",
               description="fitted Q evaluation of --policy (off-policy evaluation; heldout/initial_value)"),
     Algorithm("il_cls", _imitation(False), ("loss_il",), has_target=False, needs_dataset=False, acting_has_critic=False,

@@ -55,9 +55,11 @@ from pebc_torchrl.envs.world import check_same_world, get_world
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.objectives import ActorWeightRamp, NonFiniteInputError
 from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
+from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.training.algorithms import Algorithm, get_algorithm
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
+from pebc_torchrl.training.greedy import greedy_export
 from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
@@ -319,7 +321,12 @@ def train(cfg: TrainConfig, *, progress: bool = True,
     network = make_network(cfg, vocabulary, obs_dim=data.obs_dim).to(device)
     if cfg.init:
         load_network_weights(network, cfg.init)  # before the loss: the EMA target starts as this copy
-    loss = algorithm.make_loss(cfg, network, vocabulary).to(device)
+    evaluated = ()
+    if algorithm.evaluates_policy:
+        if not cfg.policy:
+            raise ConfigError(f"--algo {cfg.algo} evaluates a policy: pass --policy CHECKPOINT")
+        evaluated = (greedy_export(cfg.policy),)
+    loss = algorithm.make_loss(cfg, network, vocabulary, *evaluated).to(device)
     acting = algorithm.acting(loss, network)
     policy = make_policy(cfg, acting, vocabulary)
     updater = SoftUpdate(loss, tau=cfg.tau) if algorithm.has_target else None

@@ -1,0 +1,60 @@
+"""A checkpoint's greedy policy as one plain module: ``observation -> (scores, action, trajectory)``.
+
+What :mod:`pebc_torchrl.export` exports and what ``--algo fqe`` evaluates (see the export module's docstring for
+the outputs).
+"""
+from __future__ import annotations
+
+import os
+
+import torch
+from torch import nn
+
+from pebc_torchrl.training.algorithms import get_algorithm
+from pebc_torchrl.training.checkpoint import load_policy
+
+__all__ = ["GreedyExport", "greedy_export", "obs_dim_of"]
+
+
+class GreedyExport(nn.Module):
+    """``observation -> (scores, action, trajectory)`` of a network's acting head (see the module docstring).
+
+    ``network`` returns a tuple (``head`` picks the acting entry: 0 logits, 1 action_value) or, with
+    ``waypoints=True``, a plan [B, T, 2] that is scored by minus its squared distance to every prototype.
+    """
+
+    def __init__(self, network: nn.Module, prototypes: torch.Tensor, *, head: int = 0, waypoints: bool = False) -> None:
+        super().__init__()
+        self.network, self.head, self.waypoints = network, head, waypoints
+        self.register_buffer("prototypes", prototypes.detach().float().clone())
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = self.network(observation)
+        if self.waypoints:
+            plan = out.flatten(1)
+            flat = self.prototypes.flatten(1)
+            scores = 2 * plan @ flat.T - (flat * flat).sum(-1)  # = -|plan - p_k|^2 + |plan|^2 (same argmax)
+        else:
+            scores = out[self.head] if isinstance(out, (tuple, list)) else out
+        action = scores.argmax(-1)
+        return scores, action, self.prototypes[action]
+
+
+def greedy_export(checkpoint: str | os.PathLike) -> tuple[GreedyExport, dict]:
+    """The :class:`GreedyExport` of a training checkpoint and its metadata (algorithm, testbed, sizes)."""
+    policy, vocabulary, cfg = load_policy(checkpoint)
+    key = get_algorithm(cfg.algo).acting_key
+    if key == "waypoints":
+        greedy = GreedyExport(policy.planner.module, vocabulary.prototypes, waypoints=True)
+    else:
+        greedy = GreedyExport(policy.module.module, vocabulary.prototypes, head=["logits", "action_value"].index(key))
+    metadata = {"algo": cfg.algo, "testbed": cfg.testbed, "world": cfg.world, "network": cfg.network, "num_actions": len(vocabulary),
+                "horizon": vocabulary.horizon, "obs_dim": obs_dim_of(greedy), "acting_key": key,
+                "checkpoint": str(checkpoint)}
+    return greedy.eval(), metadata
+
+
+def obs_dim_of(greedy: GreedyExport) -> int:
+    """The observation size the greedy module reads."""
+    net = greedy.network
+    return int(getattr(net, "obs_dim", 0) or next(p for p in net.parameters() if p.ndim == 2).shape[1])
