@@ -336,9 +336,57 @@ def side_by_side_lines(payload: dict, baseline: dict) -> list[str]:
     return lines
 
 
+def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = None) -> list[str]:
+    """The study on another world (``study``, e.g. highway-env's) beside the toy world's (``toy``): its tables,
+    its tuning choices, and the verdict on each of the paper's findings on both worlds."""
+    world, tables = study.get("world", "?"), study["tables"]
+    lines = ["", f"### The same study on a world nobody here wrote: {world} (version {study.get('testbed', '?')})", "",
+             f"Command: `{study['command']}`; seeds {study['seeds']} (tuning and options {study['ablation_seeds']}); "
+             f"machine: {study['machine']}, {study['workers']} worker processes; git commit `{study['commit'][:12]}`; "
+             f"sizes {study['sizes']}; wall time {study['wall_s'] / 60:.1f} min; {len(study.get('draw_seeds', [0]))} "
+             f"suite draw(s). Full tables: [{prefix}.md]({prefix}.md). The same pipeline, the same rows and the same "
+             "tuning rule as on the toy world, on much smaller data (highway-env steps ~25 decisions/s per core).", ""]
+    columns = ("CR_gen", "RC_gen", "jerk_lon", "CR_safe", "score", "SRC", "JSR", "stopped_hits_gen")
+    if "main" in tables:
+        lines += _table(tables["main"], columns)
+    for section, title in (("option_normalize_rl", "the TD3+BC-normalised RL term"),
+                           ("option_d_max", "D clipped at d_max (m^2)"),
+                           ("option_critic_cql", "a conservative critic (CQL penalty weight)"),
+                           ("fix_forward_only", "the pseudo-expert fix, before / after"),
+                           ("alpha", "BC weight alpha")):
+        if section in tables:
+            lines += ["", f"PEBC*, {title}:", ""]
+            lines += _table(tables[section], ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR"))
+    for section, name in (("tuning_cql", "DiscreteCQL weight"), ("tuning_iql", "DiscreteIQL temperature, expectile"),
+                          ("option_normalize_rl", "normalised-RL alpha"), ("option_d_max", "d_max"),
+                          ("option_critic_cql", "conservative-critic weight")):
+        if section in study.get("chosen", {}):
+            chosen = study["chosen"][section]
+            scores = ", ".join(f"{label}: {score:.3f}" for label, score in chosen["general_score"].items())
+            lines += ["", f"Tuning of the {name} on the general suite only: {scores}; chosen **{chosen['label']}**."]
+    if study.get("regime"):
+        lines += ["", "Reward regime of its datasets:", ""]
+        lines += regime_lines(study["regime"])
+    here = {f: (v, m) for f, v, m in findings(tables)}
+    there = {f: v for f, v, _ in findings(toy["tables"])}
+    lines += ["", f"Each of the paper's findings on both worlds (toy: testbed {toy.get('testbed', 'v1')}, "
+                  f"`{toy['command']}`):", "", f"| finding | toy {toy.get('testbed', 'v1')} | {world} | same verdict | "
+                  f"measured on {world} |", "|---|---|---|---|---|"]
+    for finding in dict.fromkeys([*here, *there]):
+        verdict, measured = here.get(finding, ("not run", ""))
+        toy_verdict = there.get(finding, "not run")
+        lines.append(f"| {finding} | {toy_verdict} | {verdict} | {'yes' if verdict == toy_verdict else '**no**'} | "
+                     f"{measured} |")
+    if calibration is not None:
+        lines += ["", f"The {world} world's method-independent statistics (its knobs are highway-env's own, fixed "
+                      "before any offline RL method ran on it: this table measures the world, it did not choose it):"]
+        lines += calibration_lines(calibration)[3:]
+    return lines
+
+
 def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | None = None,
            prefix: str = "benchmarks/results/closed_loop", baseline: dict | None = None,
-           calibration: dict | None = None) -> str:
+           calibration: dict | None = None, world_study: tuple[dict, str, dict | None] | None = None) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON."""
     tables = payload["tables"]
@@ -403,6 +451,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
         lines += side_by_side_lines(payload, baseline)
     if diagnosis is not None:
         lines += turn_and_stop_lines(diagnosis)
+    if world_study is not None:
+        lines += world_lines(world_study[0], payload, world_study[1], world_study[2])
     if diagnostics is not None:
         lines += ["", "What the trained networks choose on their own datasets' states "
                       f"(`{diagnostics['command']}`, seeds {diagnostics['seeds']}): rare = share of choices that "
@@ -434,10 +484,23 @@ class RenderConfig:
     """a study's JSON on another testbed (e.g. v1's benchmarks/results/closed_loop.json), set side by side"""
     calibration: str = "benchmarks/results/calibration.json"
     """benchmarks/calibration.py's JSON, rendered too when it exists"""
+    world_study: str = "benchmarks/results/closed_loop_quick_highway.json"
+    """the study on another world (benchmarks/closed_loop.py --world highway), set beside, when it exists"""
+    world_calibration: str = "benchmarks/results/calibration_highway.json"
+    """that world's calibration.py JSON, rendered with it when it exists"""
     readme: str = "docs/results.md"
     """the page whose results section is replaced"""
     check: bool = False
     """only check that the README is up to date"""
+
+
+def _world_study(args) -> tuple[dict, str, dict | None] | None:
+    study, calibration = Path(args.world_study), Path(args.world_calibration)
+    if not args.world_study or not study.exists():
+        return None
+    prefix = Path(os.path.relpath(study.with_suffix(""), Path(args.readme).parent)).as_posix()
+    return (json.loads(study.read_text()), prefix,
+            json.loads(calibration.read_text()) if args.world_calibration and calibration.exists() else None)
 
 
 def main(argv=None) -> int:
@@ -451,7 +514,8 @@ def main(argv=None) -> int:
                      .as_posix(),
                      baseline=json.loads(Path(args.baseline).read_text()) if args.baseline else None,
                      calibration=json.loads(calibration.read_text()) if args.calibration and calibration.exists()
-                     else None)
+                     else None,
+                     world_study=_world_study(args))
     updated = splice(readme, section)
     if args.check:
         if updated != readme:
