@@ -32,7 +32,9 @@ Examples:
 """
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
 import warnings
 from pathlib import Path
@@ -49,6 +51,19 @@ __all__ = ["FORMATS", "ExportedPolicy", "GreedyExport", "export_checkpoint", "gr
 FORMATS = ("pt2", "onnx")
 OUTPUT_NAMES = ("scores", "action", "trajectory")
 _METADATA_FILE = "pebc_metadata.json"
+
+
+@contextlib.contextmanager
+def _quiet_registry():
+    """Silences the ONNX exporter's registry while it runs: without torchvision it logs one warning per
+    torchvision operator it skips, operators no policy here uses."""
+    registry = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registry.level
+    registry.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        registry.setLevel(level)
 
 
 def _replace_atomically(write, path: Path) -> Path:
@@ -84,7 +99,7 @@ def save_export(greedy: GreedyExport, path: str | os.PathLike, *, format: str | 
     def write_onnx(tmp: Path) -> None:
         import onnx
 
-        with torch.no_grad(), warnings.catch_warnings():
+        with torch.no_grad(), warnings.catch_warnings(), _quiet_registry():
             warnings.simplefilter("ignore", FutureWarning)  # the exporter's own use of a deprecated pytree API
             torch.onnx.export(greedy, example, str(tmp), dynamo=True, input_names=["observation"],
                               output_names=list(OUTPUT_NAMES), dynamic_shapes=({0: batch},), verbose=False)

@@ -5,8 +5,9 @@
 
 The file maps ``observation`` [B, obs_dim] (any B) to ``scores`` [B, K], ``action`` [B] and ``trajectory``
 [B, T, 2] (see ``pebc_torchrl.export``). ``--check N`` compares the file against the checkpoint on N
-states of the expert logs of the checkpoint's testbed (largest relative difference of the scores, share
-of equal actions). ONNX needs the ``export`` extra (``pip install -e ".[export]"``).
+states (largest relative difference of the scores, share of equal actions): of ``--dataset``, else of the
+dataset the run trained on, else of the expert logs of the checkpoint's world (the imitation baselines). ONNX
+needs the ``export`` extra (``pip install -e ".[export]"``).
 """
 from __future__ import annotations
 
@@ -17,8 +18,8 @@ from typing import Literal
 import torch
 
 from pebc_torchrl.cli import bounded, fail, parse
-from pebc_torchrl.data import expert_states
-from pebc_torchrl.envs import build_suite
+from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
+from pebc_torchrl.envs import get_world
 from pebc_torchrl.export import ExportedPolicy, greedy_export, save_export
 from pebc_torchrl.training import CheckpointError
 
@@ -32,7 +33,9 @@ class ExportConfig:
     format: Literal["pt2", "onnx"] = "onnx"
     """torch.export archive or ONNX model"""
     check: int = bounded(0, ge=0)
-    """compare the file against the checkpoint on this many expert-log states (0: no check)"""
+    """compare the file against the checkpoint on this many states (0: no check)"""
+    dataset: str = ""
+    """the dataset whose states --check uses (default: the run's own dataset)"""
 
 
 def compare(greedy, exported: ExportedPolicy, observation: torch.Tensor) -> dict:
@@ -43,6 +46,27 @@ def compare(greedy, exported: ExportedPolicy, observation: torch.Tensor) -> dict
     scale = scores.abs().amax(-1, keepdim=True).clamp_min(1e-12)
     return {"states": len(observation), "max_relative_difference": float(((out["scores"] - scores).abs() / scale).max()),
             "equal_actions": float((out["action"] == action).double().mean())}
+
+
+def check_states(dataset: str, metadata: dict, count: int) -> torch.Tensor:
+    """``count`` observations for --check: the dataset's, else the expert logs' of the checkpoint's world; one
+    line when neither fits the policy's observation size."""
+    obs_dim = int(metadata["obs_dim"])
+    if dataset:
+        try:
+            observation = OfflineDataset.load(dataset, with_labels=False).transitions["observation"][:count]
+        except DatasetError as err:
+            fail(f"--check: {err}", 1)
+    else:
+        world = get_world(metadata.get("world", "toy"))
+        if world.observation_dim != obs_dim:
+            fail(f"--check: the policy reads {obs_dim} observation features and has no dataset to draw states from "
+                 f"(the {world.name} world's are {world.observation_dim}): pass --dataset PATH", 2)
+        suite = world.build_suite("general", testbed=metadata["testbed"])
+        observation = expert_states(suite)["observation"][:count]
+    if observation.shape[-1] != obs_dim:
+        fail(f"--check: {dataset} has {observation.shape[-1]} observation features, the policy reads {obs_dim}", 2)
+    return observation.float()
 
 
 def main(argv=None) -> dict:
@@ -63,7 +87,7 @@ def main(argv=None) -> dict:
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB; {metadata['algo']}, K = {metadata['num_actions']})")
     report = {"path": str(path), **metadata}
     if cfg.check:
-        states = expert_states(build_suite("general", testbed=metadata["testbed"]))["observation"][:cfg.check]
+        states = check_states(cfg.dataset or metadata.get("dataset", ""), metadata, cfg.check)
         report["check"] = compare(greedy, ExportedPolicy(path), states)
         print("check: {states} states, largest relative score difference {max_relative_difference:.2e}, "
               "equal actions {equal_actions:.4f}".format(**report["check"]))

@@ -120,3 +120,42 @@ def test_the_export_recipe_writes_and_checks(checkpoints, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:
         recipe.main(["--checkpoint", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "x.onnx")])
     assert exit_.value.code == 1 and "missing.pt" in capsys.readouterr().err
+
+
+def test_the_export_recipe_checks_off_the_toy_world(tiny_dataset, tmp_path, capsys):
+    """A run on another observation size: --check draws its states from the run's own dataset (or says it needs
+    --dataset), the run directory stands for its checkpoint and the ONNX export prints nothing of torch's."""
+    import contextlib
+    import importlib.util
+    import io
+    import pathlib
+    import shutil
+
+    from pebc_torchrl.data import OfflineDataset
+    from pebc_torchrl.training import resolve_config, train
+
+    source = OfflineDataset.load(tiny_dataset)
+    transitions = source.transitions.exclude("pseudo_expert_action", "pseudo_expert_traj", ("next", "reward_imitation"),
+                                             ("next", "reward_event")).clone()
+    for key in ("observation", ("next", "observation")):
+        transitions[key] = transitions[key][:, :6].clone()
+    small = OfflineDataset.write(tmp_path / "small", transitions, expert_logs=(source.keyframe_poses, source.num_frames),
+                                 vocabulary=source.vocabulary, metadata={"mixture": "sliced"}).label()
+    cfg = resolve_config("smoke", algo="pebc", dataset=str(tmp_path / "small"), steps=2, final_eval=False,
+                         out=str(tmp_path / "runs"), run_name="small", testbed=small.testbed)
+    with contextlib.redirect_stdout(io.StringIO()):
+        run_dir = train(cfg, progress=False).run_dir
+    spec = importlib.util.spec_from_file_location("export_recipe_2", pathlib.Path(__file__).parents[1] / "recipes" / "export.py")
+    recipe = importlib.util.module_from_spec(spec)
+    sys.modules["export_recipe_2"] = recipe
+    spec.loader.exec_module(recipe)
+    capsys.readouterr()
+    report = recipe.main(["--checkpoint", str(run_dir), "--format", "onnx", "--out", str(tmp_path / "p.onnx"),
+                          "--check", "50"])
+    assert report["check"]["states"] == 50 and report["check"]["equal_actions"] == 1.0
+    assert "torchvision" not in capsys.readouterr().err
+    shutil.rmtree(tmp_path / "small")  # no dataset left to draw states from: one line asking for one
+    with pytest.raises(SystemExit) as exit_:
+        recipe.main(["--checkpoint", str(run_dir), "--format", "pt2", "--out", str(tmp_path / "p.pt2"), "--check", "5"])
+    message = capsys.readouterr().err.strip()
+    assert exit_.value.code == 1 and message.count("\n") == 0 and "--check" in message

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
@@ -41,8 +41,8 @@ class DatasetConfig:
     """behaviour policies and ratios, e.g. 'vad:0.2=5,vad:0.4=5,random=2'"""
     sweeps: int = bounded(12, ge=1)
     """passes over the train scenes, split by the mixture's ratios"""
-    scenes: int = bounded(512, ge=1)
-    """train scenes used"""
+    scenes: int = bounded(0, ge=0)
+    """train scenes used (0: the world's whole train suite: 512 on toy, 48 on highway)"""
     num_actions: int = bounded(256, ge=2)
     """vocabulary size K (ignored with --vocabulary)"""
     vocabulary: str = ""
@@ -119,7 +119,8 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
         raise DatasetError(str(err)) from None
     check_writable(cfg.out, overwrite=cfg.overwrite)  # before minutes of collection, not after
     entries = parse_mixture(cfg.mixture)
-    suite = world.build_suite("train", num_scenes=cfg.scenes, seed=cfg.seed, testbed=testbed)
+    suite = world.build_suite("train", num_scenes=cfg.scenes or None, seed=cfg.seed, testbed=testbed)
+    cfg = replace(cfg, scenes=suite.num_scenes)  # the IL caches and the metadata name the number
     vocabulary = ActionVocabulary.load(cfg.vocabulary) if cfg.vocabulary else \
         world.default_vocabulary(cfg.num_actions, testbed=testbed)
     bases = il_bases({e.kind for e in entries}, cfg, vocabulary, suite, verbose)

@@ -82,8 +82,14 @@ def save_checkpoint(path: str | os.PathLike, *, step: int, config: TrainConfig, 
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLICY_KEYS) -> dict:
-    """Reads a checkpoint; a missing, corrupt, foreign or old file raises a one-line :class:`CheckpointError`."""
+    """Reads a checkpoint (a run directory stands for its ``checkpoint.pt``); a missing, corrupt, foreign or old
+    file raises a one-line :class:`CheckpointError`."""
     path = Path(path)
+    if path.is_dir():
+        if not (path / "checkpoint.pt").is_file():
+            raise CheckpointError(f"{path}: a directory without a checkpoint.pt (give a run directory or its "
+                                  f"checkpoint file)")
+        path = path / "checkpoint.pt"
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
     try:
@@ -97,6 +103,7 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLIC
                               f"{detail or type(err).__name__}") from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        first = first.split(". ")[0].removesuffix(".")  # PyTorch's zip errors go on for three more sentences
         raise CheckpointError(f"{path}: not a readable checkpoint (corrupt or truncated): {first}") from None
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: not a pebc_torchrl checkpoint (holds a {type(state).__name__})")

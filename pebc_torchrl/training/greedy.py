@@ -50,7 +50,7 @@ def greedy_export(checkpoint: str | os.PathLike) -> tuple[GreedyExport, dict]:
         greedy = GreedyExport(policy.module.module, vocabulary.prototypes, head=["logits", "action_value"].index(key))
     metadata = {"algo": cfg.algo, "testbed": cfg.testbed, "world": cfg.world, "network": cfg.network, "num_actions": len(vocabulary),
                 "horizon": vocabulary.horizon, "obs_dim": obs_dim_of(greedy), "acting_key": key,
-                "checkpoint": str(checkpoint)}
+                "checkpoint": str(checkpoint), "dataset": cfg.dataset}
     return greedy.eval(), metadata
 
 

@@ -57,7 +57,11 @@ def test_bad_files_get_one_line_errors(tiny_dataset, tmp_path):
     assert "no such checkpoint" in error_of(tmp_path / "missing.pt")
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(good.read_bytes()[:1000])
-    assert "corrupt or truncated" in error_of(truncated)
+    message = error_of(truncated)
+    assert "corrupt or truncated" in message and len(message) < len(str(truncated)) + 150  # not PyTorch's paragraph
+    assert "miniz" not in message
+    assert load_policy(good.parent).config == load_policy(good).config  # a run directory names its checkpoint
+    assert "a directory without a checkpoint.pt" in error_of(tmp_path)
     noise = tmp_path / "noise.pt"
     noise.write_bytes(torch.randint(0, 256, (5000,), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
                       .numpy().tobytes())
