@@ -51,7 +51,7 @@ from torchrl.record.loggers import get_logger
 from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
 from pebc_torchrl.envs import OBSERVATION_DIM
 from pebc_torchrl.envs.testbed import check_same_testbed
-from pebc_torchrl.envs.world import check_same_world, get_world
+from pebc_torchrl.envs.world import check_same_world, get_world, resolve_testbed
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.objectives import ActorWeightRamp, NonFiniteInputError
 from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
@@ -298,6 +298,10 @@ def train(cfg: TrainConfig, *, progress: bool = True,
     algorithm = get_algorithm(cfg.algo)
     if algorithm.needs_dataset and not cfg.dataset:
         raise DatasetError(f"--algo {cfg.algo} trains on an offline dataset: pass --dataset DIR")
+    try:  # --world highway with --testbed left at the toy default means the highway world's default
+        cfg = dataclasses.replace(cfg, testbed=resolve_testbed(cfg.world, cfg.testbed))
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     rank, world = _distributed()
     device = torch.device(cfg.device)
     run_dir = _run_dir(cfg)

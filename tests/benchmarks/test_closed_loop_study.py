@@ -176,7 +176,20 @@ def test_the_results_page_is_what_the_committed_json_renders():
                                 str(results / "value_diagnostics_v2.json"), "--turn-and-stop",
                                 str(results / "turn_and_stop_v2.json"), "--calibration",
                                 str(results / "calibration.json"), "--readme", str(ROOT / "docs" / "results.md"),
-                                "--check"]) == 0
+                                "--headline", str(ROOT / "README.md"),
+                                "--world-study", str(results / "closed_loop_quick_highway.json"),
+                                "--world-calibration", str(results / "calibration_highway.json"), "--check"]) == 0
+
+
+def test_the_readme_headline_is_the_studys():
+    """README's headline rows are the results page's numbers (one JSON renders both)."""
+    payload = json.loads((ROOT / "benchmarks" / "results" / "closed_loop_v2.json").read_text())
+    text = render_results.headline(payload, "closed_loop_v2.json")
+    pebc = payload["tables"]["main"]["PEBC*"]
+    assert f"| PEBC* | {render_results._pm(pebc['CR_gen'])} |" in text and "| 37.0 / 34.3 |" in text
+    label = payload["chosen"]["option_normalize_rl"]["label"]
+    assert f"normalised RL term ({label})" in text
+    assert text in (ROOT / "README.md").read_text()
 
 
 @pytest.mark.slow
