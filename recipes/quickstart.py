@@ -5,15 +5,19 @@
 1. builds the scenes and the K=256 action vocabulary (k-means over the train expert futures);
 2. trains the regression IL planner ("VAD-like") and collects its sigma 0.2 + sigma 0.4 dataset;
 3. labels pseudo-expert actions and rewards (the paper's weights);
-4. pre-trains the classification IL policy (il_cls) and trains PEBC from it, as the paper does;
-5. evaluates IL and PEBC (and log replay, for reference) on the general and safety suites, prints
-   the comparison and writes plots.
+4. pre-trains the classification IL policy (il_cls) and trains from it, as the paper does, PEBC in the
+   paper's form (alpha 0.1) and PEBC with the option the full study chose on the general suite (the
+   TD3+BC-normalised RL term, alpha 1: ``--option-alpha``), on the same data;
+5. evaluates IL and both PEBCs (and log replay, for reference) on the general and safety suites, prints
+   the comparison and what it reads (sentences made from the numbers measured, set beside the committed
+   full study's) and writes plots.
 
 A toy stand-in for the paper's photorealistic study: the numbers say how the method behaves here,
 not what it does in NeuroNCAP.
 """
 from __future__ import annotations
 
+import json
 import sys
 import time
 from dataclasses import dataclass
@@ -46,6 +50,8 @@ class QuickstartConfig:
     """runs per safety template"""
     seed: int = bounded(0, ge=0)
     """seed of the data, the networks and the suites"""
+    option_alpha: float = bounded(1.0, ge=0)
+    """alpha of PEBC with the normalised RL term (the full study's choice on the general suite: docs/results.md)"""
 
 
 def comparison(evals: dict[str, dict]) -> str:
@@ -56,13 +62,53 @@ def comparison(evals: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+STUDY = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "closed_loop_v2.json"
+PAPER, OPTION = "PEBC (paper, alpha 0.1)", "PEBC (normalised RL)"
+
+
+def behaviour(name: str, m: dict) -> str:
+    """One sentence on what a policy did, from its metrics."""
+    general, safety = m["general"], m["safety"]
+    stopped = general.get("stopped_collision_share", float("nan"))
+    if general["RC"] < 0.3:
+        hit = f", {stopped:.0%} of those with the ego (nearly) stopped: hit from behind" if stopped == stopped else ""
+        return (f"{name} stops: route completion {general['RC']:.2f}, a collision in {general['CR']:.0%} of the general "
+                f"scenes{hit}; it avoids {1 - safety['CR']:.0%} of the safety-critical actors by not reaching them.")
+    return (f"{name} drives: route completion {general['RC']:.2f}, a collision in {general['CR']:.0%} of the general "
+            f"scenes and in {safety['CR']:.0%} of the safety-critical runs (SRC {m['summary']['SRC']:.2f}, JSR "
+            f"{m['summary']['JSR']:.2f}).")
+
+
+def reading(evals: dict[str, dict], study: Path = STUDY) -> str:
+    """What the comparison says, in sentences made from ``evals`` (and the committed full study, when present)."""
+    il = evals["IL (il_cls)"]["summary"]
+    lines = [behaviour(name, evals[name]) for name in (PAPER, OPTION)]
+    best = max((PAPER, OPTION), key=lambda n: evals[n]["summary"]["SRC"])
+    lines.append(f"Against IL (SRC {il['SRC']:.2f}, JSR {il['JSR']:.2f}), {best} scores "
+                 f"SRC {evals[best]['summary']['SRC']:.2f}, JSR {evals[best]['summary']['JSR']:.2f}.")
+    if study.is_file():
+        payload = json.loads(study.read_text())
+        main_rows, chosen = payload["tables"]["main"], payload.get("chosen", {}).get("option_normalize_rl")
+        full = f"The full study ({payload['command']}, {len(payload['seeds'])} seeds, docs/results.md) measured PEBC* " \
+               f"SRC {main_rows['PEBC*']['SRC']['mean']:.2f} (RC_gen {main_rows['PEBC*']['RC_gen']['mean']:.2f})"
+        if chosen:
+            option = payload["tables"]["option_normalize_rl"][chosen["label"]]
+            full += f" and, with the normalised RL term ({chosen['label']}), SRC {option['SRC']['mean']:.2f}"
+        lines.append(full + f", against IL classification's {main_rows['IL classification (VADv2-like)']['SRC']['mean']:.2f}"
+                            "; these minutes-long runs are smaller (fewer scenes, one seed, one suite draw).")
+    lines.append("Next: python benchmarks/closed_loop.py --quick (the paper's tables over seeds, ~15 min); "
+                 "python benchmarks/closed_loop.py --world highway --quick (the same study on highway-env); "
+                 "docs/results.md (every finding's verdict).")
+    return "\n".join(f"- {line}" for line in lines)
+
+
 def main(argv=None) -> dict[str, dict]:
     cfg = parse(QuickstartConfig, argv, description=__doc__)
     if cfg.sweeps % 2:
         fail(f"--sweeps must be even (half sigma 0.2, half sigma 0.4), got {cfg.sweeps}", 2)
     out = Path(cfg.out)
-    if any((out / name).exists() for name in ("data", "il_cls", "pebc")):
-        fail(f"{out} holds an earlier quickstart's outputs (data/, il_cls/ or pebc/): choose another --out", 2)
+    if any((out / name).exists() for name in ("data", "il_cls", "pebc", "pebc_normalized")):
+        fail(f"{out} holds an earlier quickstart's outputs (data/, il_cls/, pebc/ ...): choose another --out", 2)
     start = time.perf_counter()
 
     print("== 1-3. vocabulary, IL planner, sigma 0.2 + 0.4 dataset, labels")
@@ -71,21 +117,24 @@ def main(argv=None) -> dict[str, dict]:
                                 num_actions=256, il_steps=cfg.il_steps, seed=cfg.seed, out=str(data),
                                 cache=str(out / "cache")))
 
-    print("== 4. IL pre-training (il_cls), then PEBC from the IL checkpoint")
+    print("== 4. IL pre-training (il_cls), then PEBC (the paper's, and with the normalised RL term) from it")
     common = dict(dataset=str(data), out=str(out), seed=cfg.seed, eval_every=0, final_eval=False,
                   checkpoint_every=1000, log_every=50)
     train(resolve_config("toy", **common, algo="il_cls", steps=cfg.il_steps, run_name="il_cls"))
-    train(resolve_config("toy", **common, algo="pebc", steps=cfg.steps, run_name="pebc",
-                         init=str(out / "il_cls" / "checkpoint.pt")))
+    init = str(out / "il_cls" / "checkpoint.pt")
+    train(resolve_config("toy", **common, algo="pebc", steps=cfg.steps, run_name="pebc", init=init))
+    train(resolve_config("toy", **common, algo="pebc", steps=cfg.steps, run_name="pebc_normalized", init=init,
+                         normalize_rl=True, alpha=cfg.option_alpha))
 
     print("== 5. closed-loop evaluation")
     suites = [build_suite("general", seed=cfg.seed), build_suite("safety", runs=cfg.runs, seed=cfg.seed)]
     evals = {}
-    for name, file in (("log replay", "log"), ("IL (il_cls)", "il"), ("PEBC", "pebc")):
-        if name == "log replay":
+    for name, run in (("log replay", None), ("IL (il_cls)", "il_cls"), (PAPER, "pebc"), (OPTION, "pebc_normalized")):
+        file = {"il_cls": "il", None: "log"}.get(run, run)
+        if run is None:
             policy, vocabulary = LogReplayPolicy(), None
         else:
-            policy, vocabulary, _ = load_policy(out / ("il_cls" if file == "il" else "pebc") / "checkpoint.pt")
+            policy, vocabulary, _ = load_policy(out / run / "checkpoint.pt")
         result = evaluate(policy, vocabulary=vocabulary, suites=suites)
         result.save(out / f"evaluation_{file}.json", suites)
         evals[name] = result.metrics
@@ -95,12 +144,13 @@ def main(argv=None) -> dict[str, dict]:
     plot_tradeoff(evals, plots)
     plot_curves(out / "pebc", plots)
     plot_safety_runs(out / "evaluation_pebc.trajectories.json", plots)
-    table = comparison(evals)
+    table, text = comparison(evals), reading(evals)
     (out / "comparison.md").write_text(
-        f"Command: python recipes/quickstart.py {' '.join(argv if argv is not None else sys.argv[1:])}\n\n{table}\n")
-    print(f"\n{table}\n")
-    print(f"done in {time.perf_counter() - start:.0f} s. Outputs in {out}/: data/ (dataset), il_cls/ and pebc/ "
-          f"(runs: config, checkpoint, logs), evaluation_*.json, comparison.md, plots/*.png")
+        f"Command: python recipes/quickstart.py {' '.join(argv if argv is not None else sys.argv[1:])}\n\n{table}\n\n"
+        f"What it reads:\n\n{text}\n")
+    print(f"\n{table}\n\nWhat it reads:\n{text}\n")
+    print(f"done in {time.perf_counter() - start:.0f} s. Outputs in {out}/: data/ (dataset), il_cls/, pebc/ and "
+          f"pebc_normalized/ (runs: config, checkpoint, logs), evaluation_*.json, comparison.md, plots/*.png")
     return evals
 
 

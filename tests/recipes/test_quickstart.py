@@ -13,10 +13,45 @@ def test_quickstart_end_to_end(tmp_path):
         [sys.executable, str(ROOT / "recipes" / "quickstart.py"), "--out", str(out), "--scenes", "3", "--sweeps", "2",
          "--il-steps", "30", "--steps", "30", "--runs", "1"],
         capture_output=True, text=True, timeout=900, check=True)
-    assert "| SRC |" in result.stdout and "| metric | log replay | IL (il_cls) | PEBC |" in result.stdout
+    header = "| metric | log replay | IL (il_cls) | PEBC (paper, alpha 0.1) | PEBC (normalised RL) |"
+    assert "| SRC |" in result.stdout and header in result.stdout
+    assert "What it reads:" in result.stdout and "- PEBC (paper, alpha 0.1) " in result.stdout
+    assert "What it reads:" in (out / "comparison.md").read_text()
     for name in ("comparison.md", "evaluation_pebc.json", "evaluation_il.json", "evaluation_log.json",
+                 "evaluation_pebc_normalized.json", "pebc_normalized/checkpoint.pt",
                  "plots/tradeoff.png", "plots/src_jsr.png", "plots/curves_pebc.png", "plots/safety_runs.png",
                  "pebc/checkpoint.pt", "il_cls/checkpoint.pt", "data/metadata.json"):
         assert (out / name).exists(), name
     assert json.loads((out / "pebc" / "metrics.json").read_text())["step"] == 30
     assert json.loads((out / "pebc" / "config.json").read_text())["init"].endswith("il_cls/checkpoint.pt")
+
+
+def _recipe():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("quickstart_recipe", ROOT / "recipes" / "quickstart.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["quickstart_recipe"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_reading_is_made_from_the_numbers(tmp_path):
+    recipe = _recipe()
+
+    def metrics(rc, cr, cr_safe, stopped=float("nan")):
+        return {"general": {"RC": rc, "CR": cr, "stopped_collision_share": stopped}, "safety": {"CR": cr_safe},
+                "summary": {"SRC": rc * (1 - cr_safe), "JSR": (1 - cr) * (1 - cr_safe)}}
+
+    evals = {"IL (il_cls)": metrics(0.6, 0.8, 0.85), recipe.PAPER: metrics(0.09, 1.0, 0.2, 0.95),
+             recipe.OPTION: metrics(0.8, 0.4, 0.25)}
+    text = recipe.reading(evals, study=tmp_path / "no_study.json")
+    assert ("- PEBC (paper, alpha 0.1) stops: route completion 0.09, a collision in 100% of the general scenes, 95% "
+            "of those with the ego (nearly) stopped: hit from behind") in text
+    assert "- PEBC (normalised RL) drives: route completion 0.80, a collision in 40% of the general scenes and in " \
+           "25% of the safety-critical runs (SRC 0.60, JSR 0.45)." in text
+    assert "Against IL (SRC 0.09, JSR 0.03), PEBC (normalised RL) scores SRC 0.60" in text
+    assert "The full study" not in text  # no committed study: nothing said of it
+    study = recipe.reading(evals)  # the committed study's numbers, from its JSON
+    payload = json.loads(recipe.STUDY.read_text())
+    assert f"PEBC* SRC {payload['tables']['main']['PEBC*']['SRC']['mean']:.2f}" in study
