@@ -71,7 +71,7 @@ SIZES = {
     "sweep": dict(scenes=512, il_steps=3000, general=128, safety=20, runs=3, draws=1, seeds=1),
 }
 HIGHWAY_SIZES = {  # highway-env steps ~25 decisions/s per core
-    "full": dict(scenes=32, il_steps=1500, general=24, safety=10, runs=2, draws=2, seeds=2),
+    "full": dict(scenes=16, il_steps=600, general=16, safety=10, runs=1, draws=2, seeds=2),  # the study's sizes
     "quick": dict(scenes=2, il_steps=20, general=2, safety=3, runs=1, draws=1, seeds=1),
 }
 # the sweeps, in rounds: properties of the world only. Round 1 (it chose v2) varied traffic and the expert;
