@@ -106,6 +106,7 @@ TABLE4_MIXTURES = ("M4", "M5", "M6", "M3", "M2", "M10")  # Table 4's rows, in it
 CQL_WEIGHTS = (0.1, 1.0, 5.0)
 IQL_GRID = tuple((t, e) for t in (1.0, 3.0, 10.0) for e in (0.7, 0.9))  # (temperature, expectile)
 PARTS = ("main", "ablations", "tuning", "options", "network", "paper_mixtures")
+OPTIONS = ("normalize_rl", "d_max", "critic_cql", "fix")  # the options part's groups
 # options beyond the paper, each with the baselines' tuning budget (three values, chosen on the general suite)
 NORMALIZED_ALPHAS = (0.1, 0.4, 1.0)  # PEBC with the TD3+BC-normalised RL term
 D_MAX = (10.0, 30.0, 100.0)  # m^2: PEBC on labels with D clipped (about D's p80, p90 and p99 on the * data)
@@ -427,7 +428,7 @@ def study_mixtures(parts, main_rows) -> set[str]:
 
 
 def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
-          parts=PARTS, rows: list[str] | None = None, only_cached: bool = False) -> dict:
+          parts=PARTS, rows: list[str] | None = None, only_cached: bool = False, options=OPTIONS) -> dict:
     """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
     ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes."""
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
@@ -467,18 +468,22 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
                          job("iql", data["*"], s, iql_temperature=t, iql_expectile=e)) for t, e in IQL_GRID]
     if "options" in parts:
         for s in ablation_seeds:
-            planned += [("option_normalize_rl", f"normalize_rl, alpha={a:g}",
-                         job("pebc", data["*"], s, init[s], normalize_rl=True, alpha=a)) for a in NORMALIZED_ALPHAS]
-            planned += [("option_d_max", f"d_max={d:g}",
-                         job("pebc", relabelled(data["*"], *PAPER_REWARD, cache, d_max=d), s, init[s]))
-                        for d in D_MAX]
-            planned += [("option_critic_cql", f"critic_cql_weight={w:g}", job("pebc", data["*"], s, init[s],
-                                                                              critic_cql_weight=w))
-                        for w in CRITIC_CQL_WEIGHTS]
-            planned += [("fix_forward_only", label, job("pebc", path, s, init[s])) for label, path in (
-                ("pseudo-expert of 0.1 (may point backwards)",
-                 relabelled(data["*"], *PAPER_REWARD, cache, forward_only=False)),
-                ("pseudo-expert never behind the ego (default)", data["*"]))]
+            if "normalize_rl" in options:
+                planned += [("option_normalize_rl", f"normalize_rl, alpha={a:g}",
+                             job("pebc", data["*"], s, init[s], normalize_rl=True, alpha=a)) for a in NORMALIZED_ALPHAS]
+            if "d_max" in options:
+                planned += [("option_d_max", f"d_max={d:g}",
+                             job("pebc", relabelled(data["*"], *PAPER_REWARD, cache, d_max=d), s, init[s]))
+                            for d in D_MAX]
+            if "critic_cql" in options:
+                planned += [("option_critic_cql", f"critic_cql_weight={w:g}", job("pebc", data["*"], s, init[s],
+                                                                                  critic_cql_weight=w))
+                            for w in CRITIC_CQL_WEIGHTS]
+            if "fix" in options:
+                planned += [("fix_forward_only", label, job("pebc", path, s, init[s])) for label, path in (
+                    ("pseudo-expert of 0.1 (may point backwards)",
+                     relabelled(data["*"], *PAPER_REWARD, cache, forward_only=False)),
+                    ("pseudo-expert never behind the ego (default)", data["*"]))]
     results = run_all([spec for *_, spec in planned], size, cache, executor, "runs", only_cached)
     seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
     sections: dict[str, dict[str, list[dict]]] = {}
@@ -658,6 +663,8 @@ class StudyConfig:
     parts: list[Literal["main", "ablations", "tuning", "options", "network", "paper_mixtures"]] = field(
         default_factory=lambda: list(PARTS))
     """parts of the study to run"""
+    options: list[Literal["normalize_rl", "d_max", "critic_cql", "fix"]] = field(default_factory=lambda: list(OPTIONS))
+    """groups of the options part to run"""
     workers: int = bounded(2, ge=1)
     """parallel runs (1: in this process); with --executor ray on a local instance, its CPUs"""
     executor: Literal["local", "ray"] = "local"
@@ -701,7 +708,8 @@ def main(argv=None) -> dict:
                 args.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker))
         try:
             with _sigterm_as_interrupt():
-                outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows)
+                outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows,
+                                options=args.options)
         except (OSError, DatasetError, CheckpointError) as err:  # a full disk, a bad file: one line
             _interrupt_workers(executor)
             fail(str(err).splitlines()[0] if str(err) else type(err).__name__, 1)
@@ -725,7 +733,7 @@ def main(argv=None) -> dict:
     print(text)
     payload = {"command": command(), "testbed": size["testbed"], "world": args.world, "seeds": args.seeds, "ablation_seeds": ablation_seeds, "machine": machine(),
                "workers": args.workers, "commit": commit, "sizes": size, "wall_s": wall, "runs": outcome["runs"],
-               "run_seconds": outcome["run_seconds"], "parts": args.parts,
+               "run_seconds": outcome["run_seconds"], "parts": args.parts, "options": args.options,
                "data": DATA, "main_rows": {name: group for name, _, group, _ in MAIN}, "tables": tables,
                "chosen": outcome["chosen"], "regime": outcome["regime"], "draw_seeds": list(range(size["draws"]))}
     if analysis is not None:
