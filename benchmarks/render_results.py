@@ -471,7 +471,7 @@ HEADLINE_ROWS = ("IL regression (VAD-like)", "IL classification (VADv2-like)", "
 HEADLINE_OPTIONS = (("option_normalize_rl", "PEBC*, normalised RL term"), ("option_critic_cql", "PEBC*, conservative critic"))
 
 
-def headline(payload: dict, results_path: str) -> str:
+def headline(payload: dict) -> str:
     """README's "Main results": the study's headline rows (IL, expert BC*, PEBC*, the options chosen on the
     general suite, CQL, IQL) with intervals, and the paper's Table 1 SRC / JSR beside, from the same JSON as
     docs/results.md."""
@@ -487,7 +487,7 @@ def headline(payload: dict, results_path: str) -> str:
              f"`{payload['command']}` (testbed {payload.get('testbed', 'v1')}; seeds {payload['seeds']}, "
              f"{len(payload.get('draw_seeds', [0]))} suite draws; {payload['machine']}): mean [95% stratified "
              f"bootstrap interval]; the paper's Table 1 SRC / JSR (%, NeuroNCAP) beside. Full tables, the findings' "
-             f"verdicts and the highway-env study: [docs/results.md](docs/results.md) ({results_path}).", "",
+             f"verdicts and the highway-env study: [docs/results.md](docs/results.md).", "",
              "| | " + " | ".join(columns) + " | paper SRC / JSR |", "|---|" + "---:|" * (len(columns) + 1)]
     for name, cells, theirs in rows:
         paper_cell = f"{theirs['SRC']:.1f} / {theirs['JSR']:.1f}" if theirs else "-"
@@ -553,7 +553,7 @@ def main(argv=None) -> int:
     pages = {args.readme: (readme, splice(readme, section))}
     if args.headline:
         page = Path(args.headline).read_text()
-        pages[args.headline] = (page, splice(page, headline(json.loads(Path(args.results).read_text()), args.results),
+        pages[args.headline] = (page, splice(page, headline(json.loads(Path(args.results).read_text())),
                                              HEADLINE_BEGIN, HEADLINE_END))
     if args.check:
         stale = [path for path, (old, new) in pages.items() if old != new]

@@ -184,7 +184,7 @@ def test_the_results_page_is_what_the_committed_json_renders():
 def test_the_readme_headline_is_the_studys():
     """README's headline rows are the results page's numbers (one JSON renders both)."""
     payload = json.loads((ROOT / "benchmarks" / "results" / "closed_loop_v2.json").read_text())
-    text = render_results.headline(payload, "closed_loop_v2.json")
+    text = render_results.headline(payload)
     pebc = payload["tables"]["main"]["PEBC*"]
     assert f"| PEBC* | {render_results._pm(pebc['CR_gen'])} |" in text and "| 37.0 / 34.3 |" in text
     label = payload["chosen"]["option_normalize_rl"]["label"]
