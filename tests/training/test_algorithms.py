@@ -11,6 +11,7 @@ from pebc_torchrl.training import ALGORITHMS, get_algorithm, register_algorithm,
 def test_every_algorithm_declares_keys_its_loss_writes(tiny_dataset, tmp_path):
     from pebc_torchrl.data import OfflineDataset
     from pebc_torchrl.training import make_network
+    from pebc_torchrl.training.greedy import greedy_export
 
     import contextlib
     import io
@@ -25,9 +26,10 @@ def test_every_algorithm_declares_keys_its_loss_writes(tiny_dataset, tmp_path):
     for name, algorithm in ALGORITHMS.items():
         if not algorithm.needs_dataset:
             continue
-        policy = str(evaluated.run_dir / "checkpoint.pt") if name == "fqe" else ""
+        policy = str(evaluated.run_dir / "checkpoint.pt") if algorithm.evaluates_policy else ""
         cfg = resolve_config("smoke", algo=name, dataset=str(tiny_dataset), policy=policy)
-        loss = algorithm.make_loss(cfg, make_network(cfg, dataset.vocabulary), dataset.vocabulary)
+        extra = (greedy_export(policy),) if algorithm.evaluates_policy else ()
+        loss = algorithm.make_loss(cfg, make_network(cfg, dataset.vocabulary), dataset.vocabulary, *extra)
         if algorithm.has_target:
             SoftUpdate(loss, tau=0.1)
         out = loss(batch.clone())
