@@ -143,7 +143,10 @@ def bench_highway(steps: int, rounds: int) -> list[dict]:
             {"section": "highway", "env": "HighwayDrivingEnv (ours)", "decisions_per_s": max(our_rates),
              "ratio_to_raw": max(our_rates) / max(raw_rates)}]
     replay = world.log_replay_policy(suite)
+    from pebc_torchrl.envs.highway import env as highway_env_module
+
     for workers in (1, 2):
+        highway_env_module._SNAPSHOTS.clear()  # each timing drives its own experts (forked workers would inherit)
         start = time.perf_counter()
         evaluate(replay, suites=(suite,), world="highway", workers=workers)
         rows.append({"section": "highway_evaluation", "workers": workers, "episodes": suite.num_scenes,

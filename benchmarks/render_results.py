@@ -375,8 +375,8 @@ def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = 
     for finding in dict.fromkeys([*here, *there]):
         verdict, measured = here.get(finding, ("not run", ""))
         toy_verdict = there.get(finding, "not run")
-        lines.append(f"| {finding} | {toy_verdict} | {verdict} | {'yes' if verdict == toy_verdict else '**no**'} | "
-                     f"{measured} |")
+        same = "-" if "not run" in (verdict, toy_verdict) else "yes" if verdict == toy_verdict else "**no**"
+        lines.append(f"| {finding} | {toy_verdict} | {verdict} | {same} | {measured} |")
     if calibration is not None:
         lines += ["", f"The {world} world's method-independent statistics (its knobs are highway-env's own, fixed "
                       "before any offline RL method ran on it: this table measures the world, it did not choose it):"]
