@@ -336,6 +336,20 @@ def side_by_side_lines(payload: dict, baseline: dict) -> list[str]:
     return lines
 
 
+def tuning_lines(payload: dict) -> list[str]:
+    """One line per tuned value: each candidate's general-suite score and the choice."""
+    lines = []
+    for section, name in (("tuning_cql", "DiscreteCQL weight"), ("tuning_iql", "DiscreteIQL temperature, expectile"),
+                          ("option_normalize_rl", "normalised-RL alpha"), ("option_d_max", "d_max"),
+                          ("option_critic_cql", "conservative-critic weight")):
+        if section in payload.get("chosen", {}):
+            chosen = payload["chosen"][section]
+            scores = ", ".join(f"{label}: {score:.3f}" for label, score in chosen["general_score"].items())
+            lines += ["", f"Tuning of the {name} on the general suite only (score RC_gen (1 - CR_gen)): {scores}; "
+                          f"chosen **{chosen['label']}**."]
+    return lines
+
+
 def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = None) -> list[str]:
     """The study on another world (``study``, e.g. highway-env's) beside the toy world's (``toy``): its tables,
     its tuning choices, and the verdict on each of the paper's findings on both worlds."""
@@ -357,13 +371,7 @@ def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = 
         if section in tables:
             lines += ["", f"PEBC*, {title}:", ""]
             lines += _table(tables[section], ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR"))
-    for section, name in (("tuning_cql", "DiscreteCQL weight"), ("tuning_iql", "DiscreteIQL temperature, expectile"),
-                          ("option_normalize_rl", "normalised-RL alpha"), ("option_d_max", "d_max"),
-                          ("option_critic_cql", "conservative-critic weight")):
-        if section in study.get("chosen", {}):
-            chosen = study["chosen"][section]
-            scores = ", ".join(f"{label}: {score:.3f}" for label, score in chosen["general_score"].items())
-            lines += ["", f"Tuning of the {name} on the general suite only: {scores}; chosen **{chosen['label']}**."]
+    lines += tuning_lines(study)
     if study.get("regime"):
         lines += ["", "Reward regime of its datasets:", ""]
         lines += regime_lines(study["regime"])
@@ -429,14 +437,7 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
                       "share of the discounted return from the imitation term; ending cheaper = share of states "
                       "whose imitation return-to-go alone is below the collision cost; PE = pseudo-expert.", ""]
         lines += regime_lines(payload["regime"])
-    for section, name in (("tuning_cql", "DiscreteCQL weight"), ("tuning_iql", "DiscreteIQL temperature, expectile"),
-                          ("option_normalize_rl", "normalised-RL alpha"), ("option_d_max", "d_max"),
-                          ("option_critic_cql", "conservative-critic weight")):
-        if section in payload.get("chosen", {}):
-            chosen = payload["chosen"][section]
-            scores = ", ".join(f"{label}: {score:.3f}" for label, score in chosen["general_score"].items())
-            lines += ["", f"Tuning of the {name} on the general suite only (score RC_gen (1 - CR_gen)): {scores}; "
-                          f"chosen **{chosen['label']}**."]
+    lines += tuning_lines(payload)
     lines += ["", f"![RC vs safety]({prefix}_tradeoff.png)", f"![SRC and JSR]({prefix}_src_jsr.png)",
               f"![radar]({prefix}_radar.png)", "",
               "Which of the paper's qualitative findings reproduce here:", "",

@@ -42,7 +42,6 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import nn
 
 from pebc_torchrl.training.greedy import GreedyExport, greedy_export, obs_dim_of
 

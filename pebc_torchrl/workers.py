@@ -24,9 +24,8 @@ __all__ = ["run_jobs"]
 _JOB: dict[str, Any] = {}
 
 
-def _init(fn: Callable) -> None:
+def _init() -> None:
     torch.set_num_threads(1)
-    _JOB["fn"] = fn
 
 
 def _call(args: tuple) -> Any:
@@ -47,8 +46,7 @@ def run_jobs(fn: Callable, jobs: Sequence[tuple], *, workers: int = 1, progress=
         return results
     _JOB["fn"] = fn  # inherited by the forked workers
     context = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context, initializer=_init,
-                             initargs=(fn,)) as pool:
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context, initializer=_init) as pool:
         futures = [pool.submit(_call, tuple(job)) for job in jobs]
         results = []
         for future in futures:
