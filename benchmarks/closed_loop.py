@@ -11,7 +11,8 @@ Parts (``--parts``):
 - ``ablations``: the paper's Tables 2-4: PEBC* with alpha in {0, 0.1, 0.2, 0.4, 1}; rewards
   (w_imitation, C_event) in {(0, -10), (0.1, -5), (0.1, -10), (0.1, -20)} by relabelling copies of the
   same * dataset (alpha 0.2, as the paper); the behaviour policy, Table 4's rows M4, M5, M6, M3, M2 and
-  M10 of the appendix (alpha 0.2), on ``--ablation-seeds`` (default: the first three seeds).
+  M10 of the appendix (alpha 0.2), on ``--ablation-seeds`` (default: the first three seeds). ``--ablations``
+  picks among the three groups (alpha, reward, mixture) and ``--mixtures`` the mixtures of the last.
 - ``tuning``: the same budget for both baselines — CQL weight in {0.1, 1, 5} and IQL (temperature,
   expectile) in {1, 3, 10} x {0.7, 0.9} — on the ablation seeds, chosen by the general-suite score
   RC_gen (1 - CR_gen) only (the safety suite is the test set; a tie goes to the first in grid order);
@@ -107,6 +108,7 @@ CQL_WEIGHTS = (0.1, 1.0, 5.0)
 IQL_GRID = tuple((t, e) for t in (1.0, 3.0, 10.0) for e in (0.7, 0.9))  # (temperature, expectile)
 PARTS = ("main", "ablations", "tuning", "options", "network", "paper_mixtures")
 OPTIONS = ("normalize_rl", "d_max", "critic_cql", "fix")  # the options part's groups
+ABLATIONS = ("alpha", "reward", "mixture")  # the ablations part's groups (the paper's Tables 2, 3, 4)
 # options beyond the paper, each with the baselines' tuning budget (three values, chosen on the general suite)
 NORMALIZED_ALPHAS = (0.1, 0.4, 1.0)  # PEBC with the TD3+BC-normalised RL term
 D_MAX = (10.0, 30.0, 100.0)  # m^2: PEBC on labels with D clipped (about D's p80, p90 and p99 on the * data)
@@ -418,21 +420,22 @@ def mean_general_score(runs: list[list[dict]]) -> float:
     return sum(scores) / len(scores)
 
 
-def study_mixtures(parts, main_rows) -> set[str]:
+def study_mixtures(parts, main_rows, ablations=ABLATIONS, mixtures=TABLE4_MIXTURES) -> set[str]:
     """The behaviour mixtures whose datasets the chosen parts train on (the * data always: the IL runs use its
     vocabulary)."""
-    ids = (list(TABLE4_MIXTURES) if "ablations" in parts else []) + \
+    ids = (list(mixtures) if "ablations" in parts and "mixture" in ablations else []) + \
         (list(PAPER_MIXTURES) if "paper_mixtures" in parts else [])
     return {DATA[g] for g in {"*"} | {g for _, _, g, _ in main_rows if g}} | \
         {PAPER_MIXTURES[m][1] for m in ids if PAPER_MIXTURES[m][1]}
 
 
 def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
-          parts=PARTS, rows: list[str] | None = None, only_cached: bool = False, options=OPTIONS) -> dict:
+          parts=PARTS, rows: list[str] | None = None, only_cached: bool = False, options=OPTIONS,
+          ablations=ABLATIONS, mixtures=TABLE4_MIXTURES) -> dict:
     """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
     ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes."""
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
-    data = datasets(study_mixtures(parts, main_rows), size, cache, executor, only_cached)
+    data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor, only_cached)
     data.update({group: data[mixture] for group, mixture in DATA.items() if mixture in data})
     all_seeds = sorted(set(seeds) | (set(ablation_seeds) if set(parts) - {"main"} else set()))
     il = dict(zip(all_seeds, run_all([job("il_cls", data["*"], s) for s in all_seeds], size, cache, executor,
@@ -448,14 +451,17 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
                         for s in seeds]
     if "ablations" in parts:
         for s in ablation_seeds:
-            planned += [("alpha", f"alpha={a:g}", job("pebc", data["*"], s, init[s], alpha=a)) for a in ALPHAS]
+            if "alpha" in ablations:
+                planned += [("alpha", f"alpha={a:g}", job("pebc", data["*"], s, init[s], alpha=a)) for a in ALPHAS]
             # Tables 3 and 4 of the paper train with alpha = 0.2
-            planned += [("reward", f"w_imitation={w:g}, C_event={c:g}",
-                         job("pebc", relabelled(data["*"], w, c, cache), s, init[s], alpha=PAPER_MIXTURE_ALPHA))
-                        for w, c in REWARDS]
-            planned += [("mixture", f"{m}: {PAPER_MIXTURES[m][0]}", job("pebc", data[PAPER_MIXTURES[m][1]], s, init[s],
-                                                                         alpha=PAPER_MIXTURE_ALPHA))
-                        for m in TABLE4_MIXTURES]
+            if "reward" in ablations:
+                planned += [("reward", f"w_imitation={w:g}, C_event={c:g}",
+                             job("pebc", relabelled(data["*"], w, c, cache), s, init[s], alpha=PAPER_MIXTURE_ALPHA))
+                            for w, c in REWARDS]
+            if "mixture" in ablations:
+                planned += [("mixture", f"{m}: {PAPER_MIXTURES[m][0]}",
+                             job("pebc", data[PAPER_MIXTURES[m][1]], s, init[s], alpha=PAPER_MIXTURE_ALPHA))
+                            for m in mixtures]
     if "paper_mixtures" in parts:  # the appendix's 22 mixtures (M20, the IL baseline, is recorded below)
         for s in ablation_seeds:
             planned += [("paper_mixtures", m, job("pebc", data[mixture], s, init[s], alpha=PAPER_MIXTURE_ALPHA))
@@ -665,6 +671,10 @@ class StudyConfig:
     """parts of the study to run"""
     options: list[Literal["normalize_rl", "d_max", "critic_cql", "fix"]] = field(default_factory=lambda: list(OPTIONS))
     """groups of the options part to run"""
+    ablations: list[Literal["alpha", "reward", "mixture"]] = field(default_factory=lambda: list(ABLATIONS))
+    """groups of the ablations part to run"""
+    mixtures: list[str] = field(default_factory=lambda: list(TABLE4_MIXTURES))
+    """the behaviour mixtures (M1-M22 of the paper's appendix) of the ablations' mixture group"""
     workers: int = bounded(2, ge=1)
     """parallel runs (1: in this process); with --executor ray on a local instance, its CPUs"""
     executor: Literal["local", "ray"] = "local"
@@ -691,6 +701,9 @@ def main(argv=None) -> dict:
         fail(str(err), 2)
     args.out = args.out or f"benchmarks/results/closed_loop{results_suffix(args.quick, args.testbed, args.world)}"
     ablation_seeds = args.ablation_seeds or args.seeds[:3]
+    collected = [m for m, entry in PAPER_MIXTURES.items() if entry[1]]  # M20 is the IL baseline, not a dataset
+    if set(args.mixtures) - set(collected):
+        fail(f"unknown --mixtures {sorted(set(args.mixtures) - set(collected))}; choose from {collected}", 2)
     unknown = set(args.rows or ()) - {name for name, *_ in MAIN}
     if unknown:
         fail(f"unknown --rows {sorted(unknown)}; choose from {[name for name, *_ in MAIN]}", 2)
@@ -709,7 +722,7 @@ def main(argv=None) -> dict:
         try:
             with _sigterm_as_interrupt():
                 outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows,
-                                options=args.options)
+                                options=args.options, ablations=args.ablations, mixtures=args.mixtures)
         except (OSError, DatasetError, CheckpointError) as err:  # a full disk, a bad file: one line
             _interrupt_workers(executor)
             fail(str(err).splitlines()[0] if str(err) else type(err).__name__, 1)
@@ -734,6 +747,7 @@ def main(argv=None) -> dict:
     payload = {"command": command(), "testbed": size["testbed"], "world": args.world, "seeds": args.seeds, "ablation_seeds": ablation_seeds, "machine": machine(),
                "workers": args.workers, "commit": commit, "sizes": size, "wall_s": wall, "runs": outcome["runs"],
                "run_seconds": outcome["run_seconds"], "parts": args.parts, "options": args.options,
+               "ablations": args.ablations, "mixtures": args.mixtures,
                "data": DATA, "main_rows": {name: group for name, _, group, _ in MAIN}, "tables": tables,
                "chosen": outcome["chosen"], "regime": outcome["regime"], "draw_seeds": list(range(size["draws"]))}
     if analysis is not None:
