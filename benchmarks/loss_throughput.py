@@ -205,6 +205,7 @@ def time_loss_only(cfg: Config, num_actions: int, batch_size: int, device: str, 
     batch["next", "features"] = torch.randn(batch_size, 2 * num_actions, generator=generator).to(device)
     network = TensorDictModule(_Passthrough().to(device), in_keys=["features"], out_keys=["logits", "action_value"])
     loss = PEBCLoss(network).to(device)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=0.9)
     updater, ramp = SoftUpdate(loss, tau=1e-4), ActorWeightRamp(loss)
     optimizer = torch.optim.AdamW(loss.parameters(), lr=3e-5)
 

@@ -6,6 +6,8 @@ from torchrl.objectives import SoftUpdate
 from pebc_torchrl import ActionVocabulary, PEBCLoss, label_rewards
 from pebc_torchrl.pseudo_expert import imitation_distance
 
+from conftest import td0_loss
+
 
 def vocabulary():
     return ActionVocabulary(torch.randn(9, 6, 2, generator=torch.Generator().manual_seed(0)) * 4)
@@ -40,7 +42,7 @@ def test_label_rewards_uses_the_robust_distance(make_batch):
 
 def test_normalized_rl_term(make_network, make_batch):
     batch = make_batch(16, 7)
-    plain, normal = PEBCLoss(make_network(7)), PEBCLoss(make_network(7), normalize_rl=True)
+    plain, normal = td0_loss(make_network(7)), td0_loss(make_network(7), normalize_rl=True)
     SoftUpdate(plain, tau=0.1), SoftUpdate(normal, tau=0.1)
     out_plain, out_normal = plain(batch.clone()), normal(batch.clone())
     scale = out_plain["policy_value"].abs()  # the batch mean of V_pi(s) ...
@@ -56,8 +58,8 @@ def test_normalized_rl_term(make_network, make_batch):
 def test_the_normalised_rl_scale_honours_masks_and_priority_weights(make_network, make_batch):
     batch = make_batch(12, 7)
     network = make_network(7)
-    normal = PEBCLoss(network, normalize_rl=True)
-    plain = PEBCLoss(network)
+    normal = td0_loss(network, normalize_rl=True)
+    plain = td0_loss(network)
     SoftUpdate(normal, tau=0.1), SoftUpdate(plain, tau=0.1)
     with plain.network_params.to_module(plain.network), torch.no_grad():
         td = plain.network(batch.select("observation").clone())

@@ -118,7 +118,11 @@ class ActionQueryActorCritic(nn.Module):
         dropout: float = 0.0,
     ) -> None:
         super().__init__()
-        if prototypes.ndim != 3 or prototypes.shape[-1] != 2:
+        if not isinstance(prototypes, torch.Tensor):
+            raise TypeError(f"ActionQueryActorCritic: prototypes must be the vocabulary's trajectories, a float tensor "
+                            f"[K, T, 2], got {type(prototypes).__name__}; a task without trajectories (plain "
+                            f"discrete actions) takes MLPActorCritic(obs_dim, num_actions).")
+        if prototypes.ndim != 3 or prototypes.shape[-1] != 2 or prototypes.shape[1] == 0:
             raise ValueError(f"prototypes must have shape [K, T, 2], got {tuple(prototypes.shape)}.")
         if embed_dim % num_heads:
             raise ValueError(f"embed_dim ({embed_dim}) must be divisible by num_heads ({num_heads}).")

@@ -23,14 +23,44 @@ import copy
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
-from torchrl.data import Categorical
-from torchrl.modules import ProbabilisticActor, QValueModule
+from torchrl.data import Categorical, OneHot
+from torchrl.modules import OneHotCategorical, ProbabilisticActor, QValueModule
 from torchrl.objectives import DiscreteCQLLoss, DiscreteIQLLoss, ValueEstimators
 
 from pebc_torchrl.modules.actor_critic import MLPActorCritic
 from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
 
-__all__ = ["WeightedDiscreteCQLLoss", "make_discrete_cql_loss", "make_discrete_iql_loss"]
+__all__ = ["ACTION_SPACES", "CheckedDiscreteIQLLoss", "WeightedDiscreteCQLLoss", "make_discrete_cql_loss",
+           "make_discrete_iql_loss"]
+
+#: the action encodings of TorchRL's discrete losses that these baselines take: indices [*B] (or [*B, 1]), or
+#: one-hot [*B, K] (TorchRL's ``GymEnv`` default), as :class:`~pebc_torchrl.PEBCLoss` reads both
+ACTION_SPACES = ("categorical", "one_hot")
+
+
+def _check_action_space(action_space: str) -> str:
+    if action_space not in ACTION_SPACES:
+        raise ValueError(f"action_space must be one of {ACTION_SPACES} (index or one-hot actions), got {action_space!r}.")
+    return action_space
+
+
+def _check_action_encoding(loss, tensordict: TensorDictBase) -> None:
+    """One line when the batch's actions are not in the loss's encoding (TorchRL would fail deep inside on a
+    broadcast)."""
+    action = tensordict.get(loss.tensor_keys.action, None)
+    if action is None:
+        return
+    batch = tuple(tensordict.shape)
+    name = type(loss).__name__
+    if loss.action_space == "categorical":
+        if action.is_floating_point() or tuple(action.shape) not in (batch, (*batch, 1)):
+            raise ValueError(f"{name}: {loss.tensor_keys.action!r} has shape {tuple(action.shape)} and dtype "
+                             f"{action.dtype}; a loss built with action_space='categorical' takes int64 indices of "
+                             f"shape {batch} (one-hot actions: build it with action_space='one_hot').")
+    elif action.ndim != len(batch) + 1 or tuple(action.shape[:-1]) != batch:
+        raise ValueError(f"{name}: {loss.tensor_keys.action!r} has shape {tuple(action.shape)}; a loss built with "
+                         f"action_space='one_hot' takes one-hot actions of shape {(*batch, 'K')} (index actions: "
+                         f"build it with action_space='categorical').")
 
 
 
@@ -68,9 +98,18 @@ class WeightedDiscreteCQLLoss(DiscreteCQLLoss):
         return out
 
     def forward(self, tensordict: TensorDictBase):
+        _check_action_encoding(self, tensordict)
         out = super().forward(tensordict)
         out.set("loss_cql", out.get("loss_cql") * self.cql_weight)
         return out
+
+
+class CheckedDiscreteIQLLoss(DiscreteIQLLoss):
+    """TorchRL's ``DiscreteIQLLoss`` that names a batch whose actions are not in its ``action_space`` encoding."""
+
+    def forward(self, tensordict: TensorDictBase):
+        _check_action_encoding(self, tensordict)
+        return super().forward(tensordict)
 
 
 def _with_key(module: TensorDictModuleBase, source: str, target: str, fn=None) -> TensorDictSequential:
@@ -106,12 +145,15 @@ def make_discrete_cql_loss(
     gamma: float = DEFAULT_GAMMA,
     loss_function: str = "l2",
     reduction: str | None = None,
+    action_space: str = "categorical",
 ) -> WeightedDiscreteCQLLoss:
     """Discrete CQL (TorchRL's ``DiscreteCQLLoss``) on a network that writes ``action_value`` [*B, K].
 
     Objective: ``loss_qvalue + loss_cql`` with ``loss_qvalue = 0.5 (Q(s,a) - y)^2`` (TorchRL's
     scaling), ``y = r + gamma (1 - d) max_a' Q'(s', a')`` and
     ``loss_cql = cql_weight * (logsumexp_a Q(s, a) - Q(s, a))``. The network's ``logits`` are unused.
+    ``action_space``: ``"categorical"`` (int64 action indices [*B], the default) or ``"one_hot"`` ([*B, K]),
+    TorchRL's encodings; a batch in the other one is a one-line ``ValueError``.
 
     Examples:
         >>> import torch
@@ -125,14 +167,16 @@ def make_discrete_cql_loss(
     """
     value_network = TensorDictSequential(
         network,
-        QValueModule(action_space="categorical", spec=Categorical(num_actions), action_value_key="action_value"),
+        QValueModule(action_space=_check_action_space(action_space),
+                     spec=Categorical(num_actions) if action_space == "categorical" else OneHot(num_actions),
+                     action_value_key="action_value"),
     )
     loss = WeightedDiscreteCQLLoss(
         value_network,
         cql_weight=cql_weight,
         fix_target=fix_target,
         loss_function=loss_function,
-        action_space="categorical",
+        action_space=action_space,
         delay_value=True,
         reduction=reduction,
     )
@@ -150,7 +194,8 @@ def make_discrete_iql_loss(
     gamma: float = DEFAULT_GAMMA,
     loss_function: str = "l2",
     deactivate_vmap: bool = True,
-) -> DiscreteIQLLoss:
+    action_space: str = "categorical",
+) -> CheckedDiscreteIQLLoss:
     """Discrete IQL (TorchRL's ``DiscreteIQLLoss``) with actor, Q and V copies of one architecture.
 
     The actor is ``network``'s ``logits`` under a categorical distribution; the Q ensemble
@@ -159,7 +204,8 @@ def make_discrete_iql_loss(
     vocabulary (any scalar function of s, on the same architecture). Objective:
     ``loss_actor + loss_qvalue + loss_value`` with the expectile regression of V toward min Q,
     ``y = r + gamma (1 - d) V(s')`` and the advantage-weighted actor
-    ``- exp(temperature (min Q(s,a) - V(s))) log pi(a|s)``.
+    ``- exp(temperature (min Q(s,a) - V(s))) log pi(a|s)``. ``action_space``: ``"categorical"`` (int64 indices
+    [*B], the default; the actor a ``Categorical``) or ``"one_hot"`` ([*B, K]; a ``OneHotCategorical``).
 
     ``deactivate_vmap=True`` (default) evaluates the Q ensemble in a loop instead of ``torch.vmap``:
     torch has no vmap batching rule for the scaled-dot-product attention inside
@@ -179,18 +225,19 @@ def make_discrete_iql_loss(
         module=_copy_serving(network, "logits"),
         in_keys=["logits"],
         out_keys=["action"],
-        distribution_class=torch.distributions.Categorical,
+        distribution_class=torch.distributions.Categorical if _check_action_space(action_space) == "categorical"
+        else OneHotCategorical,
         return_log_prob=False,
     )
     qvalue_network = _with_key(_copy_serving(network, "action_value"), "action_value", "state_action_value")
     if value_network is None:
         value_network = _with_key(_copy_serving(network, "action_value"), "action_value", "state_value",
                                   _MeanOverActions())
-    loss = DiscreteIQLLoss(
+    loss = CheckedDiscreteIQLLoss(
         actor,
         qvalue_network,
         value_network,
-        action_space="categorical",
+        action_space=action_space,
         num_qvalue_nets=num_qvalue_nets,
         temperature=temperature,
         expectile=expectile,

@@ -42,6 +42,7 @@ Options beyond the paper (off by default):
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -138,8 +139,10 @@ class PEBCLoss(LossModule):
     int64 [*B] or [*B, 1], or one-hot [*B, K] (TorchRL's ``GymEnv`` default; read as its argmax),
     ``pseudo_expert_action`` int64 (needed when ``bc_target="pseudo_expert"``),
     ``("next", "reward")`` float [*B, 1], ``("next", "terminated")`` and ``("next", "done")``
-    bool [*B, 1], and the network's inputs at the root and under ``"next"``. Gamma is set with
-    ``loss.make_value_estimator(ValueEstimators.TD0, gamma=...)``; it is 0.9 when not called.
+    bool [*B, 1], and the network's inputs at the root and under ``"next"``; a key of another dtype is a one-line
+    ``TypeError``. Gamma is set with ``loss.make_value_estimator(ValueEstimators.TD0, gamma=...)``; a loss used
+    without it warns once and takes the paper's 0.9 (TorchRL's losses default to 0.99). BC only
+    (``actor_objective=None``) trains no critic: ``loss_critic`` is 0 without gradient, whatever the batch holds.
 
     Output (a ``TensorDict(batch_size=[])``): the differentiable ``loss_critic``, ``loss_actor``
     and ``loss_bc`` (their sum is the objective) and the detached diagnostics ``actor_weight``,
@@ -153,12 +156,13 @@ class PEBCLoss(LossModule):
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import TensorDictModule
-        >>> from torchrl.objectives import SoftUpdate
+        >>> from torchrl.objectives import SoftUpdate, ValueEstimators
         >>> from pebc_torchrl import ActorWeightRamp, MLPActorCritic, PEBCLoss
         >>> _ = torch.manual_seed(0)
         >>> net = TensorDictModule(MLPActorCritic(obs_dim=4, num_actions=7),
         ...                        in_keys=["observation"], out_keys=["logits", "action_value"])
         >>> loss = PEBCLoss(net, alpha=0.1)
+        >>> loss = loss.make_value_estimator(ValueEstimators.TD0, gamma=0.9)
         >>> updater, ramp = SoftUpdate(loss, tau=1e-4), ActorWeightRamp(loss)
         >>> batch = TensorDict({
         ...     "observation": torch.randn(16, 4),
@@ -319,6 +323,14 @@ class PEBCLoss(LossModule):
     def in_keys(self, values):
         self._in_keys = values
 
+    def _default_value_estimator(self) -> None:
+        # TorchRL builds the estimator on first use when make_value_estimator was not called: say so once, since
+        # TorchRL's losses default to gamma 0.99 and a silent 0.9 would surprise.
+        warnings.warn("PEBCLoss: make_value_estimator() was not called; using TD(0) with gamma=0.9 (the paper's; "
+                      "TorchRL's losses default to 0.99). Call loss.make_value_estimator(ValueEstimators.TD0, "
+                      "gamma=...) to choose.", UserWarning, stacklevel=4)
+        self.make_value_estimator()
+
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
         """Builds the TD(0) target estimator; ``gamma`` defaults to 0.9 (the paper's).
 
@@ -380,6 +392,9 @@ class PEBCLoss(LossModule):
             )
         if name == "reward" and not value.is_floating_point():
             raise TypeError(f"PEBCLoss: ('next', {key!r}) must be a float tensor, got {value.dtype}.")
+        if name != "reward" and value.dtype != torch.bool:
+            raise TypeError(f"PEBCLoss: ('next', {key!r}) must be a bool tensor, got {value.dtype} (convert it with "
+                            f".bool()).")
         return value
 
     def _run_network(self, tensordict: TensorDictBase, params: TensorDictBase):
@@ -449,9 +464,9 @@ class PEBCLoss(LossModule):
                        indices.get(keys.pseudo_expert_action, action))
 
     def _needs_rl_keys(self, tensordict: TensorDictBase) -> bool:
-        """The critic runs unless the loss is BC only (``actor_objective=None``) and the batch has no reward:
-        demonstrations without rewards train expert BC as they are."""
-        return self.actor_objective is not None or ("next", self.tensor_keys.reward) in tensordict.keys(True)
+        """The critic runs unless the loss is BC only (``actor_objective=None``): BC only trains no critic, on
+        demonstrations with or without rewards."""
+        return self.actor_objective is not None
 
     def _reduce_term(self, loss: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
         # TorchRL's reduction: priority weights (sum w l / sum w) and loss masks, e.g. a padded

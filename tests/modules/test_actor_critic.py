@@ -7,6 +7,8 @@ from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import ActionQueryActorCritic, MLPActorCritic, PEBCLoss
 
+from conftest import td0_loss
+
 
 @pytest.mark.parametrize("num_actions", [256, 4096])
 def test_action_query_shapes(num_actions):
@@ -86,7 +88,7 @@ def test_bad_arguments():
 def test_trains_with_pebc_loss(make, make_batch):
     torch.manual_seed(0)
     net = TensorDictModule(make(), in_keys=["observation"], out_keys=["logits", "action_value"])
-    loss = PEBCLoss(net)
+    loss = td0_loss(net)
     updater = SoftUpdate(loss, tau=0.1)
     optim = torch.optim.Adam(loss.parameters(), lr=1e-2)
     batch = make_batch(32, 9)
@@ -116,3 +118,10 @@ def test_mlp_outputs_selects_heads_bit_for_bit(prototypes):
     net.outputs = ("values",)
     with pytest.raises(ValueError, match="outputs must name some of"):
         net(observation)
+
+
+def test_action_query_network_without_prototypes_is_one_line():
+    with pytest.raises(TypeError, match=r"prototypes must be .* got NoneType; .* MLPActorCritic\(obs_dim, num_actions\)"):
+        ActionQueryActorCritic(obs_dim=6, prototypes=None)
+    with pytest.raises(ValueError, match=r"prototypes must have shape \[K, T, 2\], got \(4, 0, 2\)"):
+        ActionQueryActorCritic(obs_dim=6, prototypes=torch.zeros(4, 0, 2))

@@ -5,6 +5,8 @@ from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import PEBCLoss, make_discrete_cql_loss, make_discrete_iql_loss
 
+from conftest import td0_loss
+
 K = 7
 
 
@@ -104,8 +106,8 @@ def test_iql_copies_compute_only_their_head_with_the_same_result(make_network, m
 
 def test_bc_baselines_are_pebc_configurations(make_network, make_batch):
     batch = make_batch(16, K)
-    expert_bc = PEBCLoss(make_network(K), actor_objective=None)
-    std_bc = PEBCLoss(make_network(K), bc_target="behavior")
+    expert_bc = td0_loss(make_network(K), actor_objective=None)
+    std_bc = td0_loss(make_network(K), bc_target="behavior")
     for loss in (expert_bc, std_bc):
         SoftUpdate(loss, tau=0.1)
     assert expert_bc(batch.clone())["loss_actor"] == 0
@@ -114,3 +116,33 @@ def test_bc_baselines_are_pebc_configurations(make_network, make_batch):
         logits = std_bc.network(batch.clone())["logits"]
     ref = -logits.log_softmax(-1).gather(-1, batch["action"][:, None]).mean() * 0.1
     assert out["loss_bc"].item() == pytest.approx(ref.item(), rel=1e-5)
+
+
+@pytest.mark.parametrize("algo", ["cql", "iql"])
+def test_one_hot_actions_give_the_index_losses(make_network, make_batch, algo):
+    """action_space="one_hot" on one-hot actions computes what "categorical" computes on their indices (the batches
+    PEBCLoss takes, both encodings); a batch in the other encoding is one line."""
+    def build(action_space):
+        torch.manual_seed(3)  # TorchRL re-initialises IQL's Q ensemble from the global stream
+        network = make_network(K)
+        if algo == "cql":
+            loss = make_discrete_cql_loss(network, num_actions=K, action_space=action_space)
+        else:
+            loss = make_discrete_iql_loss(network, temperature=3.0, expectile=0.7, action_space=action_space)
+        SoftUpdate(loss, tau=0.1)
+        return loss
+
+    index_batch = make_batch(16, K)
+    one_hot_batch = index_batch.clone()
+    one_hot_batch["action"] = torch.nn.functional.one_hot(index_batch["action"], K)
+    by_index, by_one_hot = build("categorical")(index_batch.clone()), build("one_hot")(one_hot_batch.clone())
+    keys = [k for k in by_index.keys() if k.startswith("loss_")]
+    assert len(keys) >= 2
+    for key in keys:
+        torch.testing.assert_close(by_one_hot[key], by_index[key], msg=key)
+    with pytest.raises(ValueError, match=r"'action' has shape \(16, 7\).*action_space='one_hot'"):
+        build("categorical")(one_hot_batch.clone())
+    with pytest.raises(ValueError, match=r"'action' has shape \(16,\).*action_space='categorical'"):
+        build("one_hot")(index_batch.clone())
+    with pytest.raises(ValueError, match="action_space must be one of"):
+        make_discrete_cql_loss(make_network(K), num_actions=K, action_space="one-hot-ish")

@@ -1,6 +1,7 @@
 """PEBCLoss against a plain-torch reference, target-network use, masking, gradients, errors, learning."""
 import copy
 import itertools
+import warnings
 
 import pytest
 import torch
@@ -9,12 +10,14 @@ from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from pebc_torchrl import ActorWeightRamp, PEBCLoss
 
+from conftest import td0_loss
+
 GAMMA = 0.9
 K = 7
 
 
 def make_loss(network, **kwargs):
-    loss = PEBCLoss(network, **kwargs)
+    loss = td0_loss(network, **kwargs)
     updater = SoftUpdate(loss, tau=0.05)
     return loss, updater
 
@@ -38,7 +41,8 @@ def reference_losses(online, target, batch, *, alpha, bc_target, actor_objective
             v_next = sum(pi_next[j] * next_q[i, j] for j in range(K))
             not_terminal = 1.0 - float(batch["next", "terminated"][i])
             y = batch["next", "reward"][i, 0] + GAMMA * not_terminal * v_next
-        terms["critic"].append((q[i, a] - y) ** 2)
+        # BC only (no RL term) trains no critic
+        terms["critic"].append(torch.zeros(()) if actor_objective is None else (q[i, a] - y) ** 2)
         log_pi = torch.log_softmax(logits[i], 0)
         pi = torch.softmax(logits[i].detach(), 0)
         q_d = q[i].detach()
@@ -194,8 +198,14 @@ def test_terminal_masking(make_network, make_batch):
 
 
 def test_gamma(make_network, make_batch):
-    loss, _ = make_loss(make_network(K))
+    loss = PEBCLoss(make_network(K))
+    SoftUpdate(loss, tau=0.05)
+    with pytest.warns(UserWarning, match=r"make_value_estimator\(\) was not called; using TD\(0\) with gamma=0.9"):
+        out = loss(make_batch(8, K))
     assert loss.value_estimator.gamma.item() == pytest.approx(0.9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once: the estimator now exists
+        assert loss(make_batch(8, K))["target_value"].item() == pytest.approx(out["target_value"].item())
     loss.make_value_estimator(ValueEstimators.TD0, gamma=0.5)
     assert loss.value_estimator.gamma.item() == pytest.approx(0.5)
     with pytest.raises(NotImplementedError, match="TD0"):
@@ -289,10 +299,15 @@ def test_errors(make_network, make_batch):
     bad["action"] = bad["action"].float()
     with pytest.raises(TypeError, match="int64"):
         loss(bad)
+    for flag in ("terminated", "done"):  # a float flag would be inverted by ~ deep inside: named instead
+        bad = batch.clone()
+        bad["next", flag] = bad["next", flag].float()
+        with pytest.raises(TypeError, match=rf"\('next', '{flag}'\) must be a bool tensor, got torch.float32"):
+            loss(bad)
     with pytest.raises(ValueError, match="bc_target"):
-        PEBCLoss(make_network(K), bc_target="expert")
+        td0_loss(make_network(K), bc_target="expert")
     with pytest.raises(TypeError, match="TensorDictModule"):
-        PEBCLoss(torch.nn.Linear(3, 3))
+        td0_loss(torch.nn.Linear(3, 3))
 
 
 def test_network_contract_errors(make_batch):
@@ -370,4 +385,4 @@ def test_conservative_critic_matches_a_plain_torch_reference(make_network, make_
     for key in ("loss_actor", "loss_bc"):  # only the critic term changes
         torch.testing.assert_close(out[key], base[key])
     with pytest.raises(ValueError, match="cql_weight"):
-        PEBCLoss(network, cql_weight=-1.0)
+        td0_loss(network, cql_weight=-1.0)

@@ -5,12 +5,14 @@ from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import PEBCLoss
 
+from conftest import td0_loss
+
 K = 7
 TERMS = ("loss_critic", "loss_actor", "loss_bc")
 
 
 def make(make_network, **kwargs):
-    loss = PEBCLoss(make_network(K), **kwargs)
+    loss = td0_loss(make_network(K), **kwargs)
     SoftUpdate(loss, tau=0.05)
     return loss
 
@@ -127,20 +129,20 @@ def test_one_hot_actions_as_torchrl_gym_envs_write_them(make_network, make_batch
     from pebc_torchrl import PEBCLoss
 
     network = make_network(7)
-    loss = PEBCLoss(network)
+    loss = td0_loss(network)
     SoftUpdate(loss, tau=0.1)  # TorchRL warns (an error here) about a target without an updater
     batch = make_batch(12, 7)
     one_hot = batch.clone()
     one_hot["action"] = torch.nn.functional.one_hot(batch["action"].reshape(-1), 7).bool()
     one_hot["pseudo_expert_action"] = torch.nn.functional.one_hot(batch["pseudo_expert_action"].reshape(-1), 7).long()
-    other = PEBCLoss(network)
+    other = td0_loss(network)
     SoftUpdate(other, tau=0.1)
     a, b = loss(batch.clone()), other(one_hot)
     for key in ("loss_critic", "loss_actor", "loss_bc"):
         torch.testing.assert_close(a[key], b[key])
     bad = one_hot.clone()
     bad["action"] = torch.ones(12, 7, dtype=torch.bool)
-    third = PEBCLoss(network)
+    third = td0_loss(network)
     SoftUpdate(third, tau=0.1)
     with pytest.raises(ValueError, match="one-hot actions, but some rows"):
         third(bad)
@@ -149,7 +151,7 @@ def test_one_hot_actions_as_torchrl_gym_envs_write_them(make_network, make_batch
 def test_set_keys_names_what_can_be_renamed(make_network):
     from pebc_torchrl import PEBCLoss
 
-    loss = PEBCLoss(make_network(7))
+    loss = td0_loss(make_network(7))
     with pytest.raises(ValueError) as info:
         loss.set_keys(observation="obs")
     message = str(info.value)
@@ -159,11 +161,33 @@ def test_set_keys_names_what_can_be_renamed(make_network):
     assert loss.tensor_keys.action == "act"
 
 
-def test_bc_only_trains_on_demonstrations_without_rewards(make_network, make_batch):
-    from pebc_torchrl import PEBCLoss
-
+def test_bc_only_trains_no_critic(make_network, make_batch):
+    """actor_objective=None is plain BC even on a batch with rewards: the objective's gradient is the cross-entropy's
+    (an independent computation) and the critic head gets none."""
     network = make_network(7)
-    loss = PEBCLoss(network, actor_objective=None)
+    loss = td0_loss(network, actor_objective=None, alpha=1.0)
+    SoftUpdate(loss, tau=0.1)
+    batch = make_batch(12, 7)
+    out = loss(batch)
+    assert out["loss_critic"] == 0 and not out["loss_critic"].requires_grad and torch.isnan(out["td_error"])
+    objective = out["loss_critic"] + out["loss_actor"] + out["loss_bc"]
+    params = dict(loss.network_params.flatten_keys(".").items())
+    got = dict(zip(params, torch.autograd.grad(objective, list(params.values()), allow_unused=True)))
+    module = network.module
+    logits = module(batch["observation"])[0]
+    reference = torch.nn.functional.cross_entropy(logits, batch["pseudo_expert_action"])
+    expected = dict(zip(params, torch.autograd.grad(reference, [module.get_parameter(n.removeprefix("module."))
+                                                                 for n in params], allow_unused=True)))
+    for name in params:
+        if "critic_head" in name:
+            assert got[name] is None, name
+        else:
+            torch.testing.assert_close(got[name], expected[name])
+
+
+def test_bc_only_trains_on_demonstrations_without_rewards(make_network, make_batch):
+    network = make_network(7)
+    loss = td0_loss(network, actor_objective=None)
     SoftUpdate(loss, tau=0.1)
     batch = make_batch(12, 7)
     full = loss(batch.clone())
@@ -173,6 +197,6 @@ def test_bc_only_trains_on_demonstrations_without_rewards(make_network, make_bat
     assert out["loss_critic"] == 0 and torch.isnan(out["td_error"])
     out["loss_bc"].backward()
     with pytest.raises(KeyError, match="next"):  # with an RL term the transition keys stay required
-        rl = PEBCLoss(network)
+        rl = td0_loss(network)
         SoftUpdate(rl, tau=0.1)
         rl(demos)

@@ -8,6 +8,8 @@ from pebc_torchrl import ActorWeightRamp, PEBCLoss
 from pebc_torchrl.objectives.ramp import actor_weight
 from torchrl.objectives import SoftUpdate
 
+from conftest import td0_loss
+
 
 def formula(t, w_base=10.0, w_max=1.0, w_init=1e-4, rho=1.0004):
     # Direct power in extended precision, saturated; no overflow handling needed below t ~ 1e6,
@@ -35,7 +37,7 @@ def test_other_hyperparameters():
 
 
 def test_ramp_writes_the_loss_buffer(make_network):
-    loss = PEBCLoss(make_network())
+    loss = td0_loss(make_network())
     SoftUpdate(loss, tau=0.01)
     assert loss.actor_weight.item() == 1.0  # no ramp: constant weight 1
     ramp = ActorWeightRamp(loss)
@@ -49,7 +51,7 @@ def test_ramp_writes_the_loss_buffer(make_network):
 
 
 def test_bad_arguments(make_network):
-    loss = PEBCLoss(make_network())
+    loss = td0_loss(make_network())
     SoftUpdate(loss, tau=0.01)
     for kwargs in ({"rho": 0.0}, {"w_init": -1.0}, {"w_max": float("nan")}):
         with pytest.raises(ValueError):
