@@ -101,6 +101,31 @@ class ActionVocabulary:
         self.metadata = dict(metadata or {})
         self._cache: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
 
+    @classmethod
+    def discrete(cls, num_actions: int) -> "ActionVocabulary":
+        """``num_actions`` actions without trajectories (T = 0): the action set of a plain discrete task (a dataset
+        of your own, :meth:`~pebc_torchrl.data.OfflineDataset.from_replay_buffer`). What needs trajectories (the
+        pseudo-expert, :meth:`nearest`, the trajectory-embedding networks) refuses it in one line.
+
+        Examples:
+            >>> vocab = ActionVocabulary.discrete(3)
+            >>> len(vocab), vocab.horizon, vocab.has_trajectories
+            (3, 0, False)
+        """
+        if isinstance(num_actions, bool) or not isinstance(num_actions, int) or num_actions < 1:
+            raise ValueError(f"num_actions must be an int >= 1, got {num_actions!r}.")
+        return cls(torch.zeros(num_actions, 0, 2), metadata={"kind": "discrete"})
+
+    @property
+    def has_trajectories(self) -> bool:
+        """Whether the actions are trajectories (T > 0), not only indices (:meth:`discrete`)."""
+        return self.horizon > 0
+
+    def _require_trajectories(self, use: str) -> None:
+        if not self.has_trajectories:
+            raise ValueError(f"{use} needs a trajectory vocabulary; this one has K={len(self)} actions without "
+                             f"trajectories (ActionVocabulary.discrete).")
+
     # ------------------------------------------------------------------ basic properties
     def __len__(self) -> int:
         return self.prototypes.shape[0]
@@ -136,6 +161,7 @@ class ActionVocabulary:
         ``trajectories`` is float [*B, T, 2]. The argmin is exact: distances are computed in
         float64, in chunks.
         """
+        self._require_trajectories("ActionVocabulary.nearest")
         _check_trajectories(trajectories, "trajectories", self.horizon)
         batch_shape = trajectories.shape[:-2]
         flat = trajectories.reshape(-1, self.horizon * 2).to(torch.float64)
@@ -145,6 +171,7 @@ class ActionVocabulary:
 
     def distance(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """Mean over waypoints of the squared distance between ``prototypes[a]`` and ``prototypes[b]`` (m^2)."""
+        self._require_trajectories("ActionVocabulary.distance")
         for name, index in (("a", a), ("b", b)):
             if index.dtype != torch.long:
                 raise ValueError(f"distance: {name} must be int64 action indices, got {index.dtype}.")

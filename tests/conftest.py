@@ -2,9 +2,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
-from torchrl.objectives import ValueEstimators
 
-from pebc_torchrl import MLPActorCritic, PEBCLoss
+from pebc_torchrl import MLPActorCritic
 
 OBS_DIM = 5
 
@@ -16,11 +15,6 @@ def make_network(num_actions: int = 7, obs_dim: int = OBS_DIM, seed: int = 0) ->
         in_keys=["observation"],
         out_keys=["logits", "action_value"],
     )
-
-
-def td0_loss(network, **kwargs) -> PEBCLoss:
-    """``PEBCLoss(network, **kwargs)`` with its TD(0) estimator at gamma 0.9 (a loss without one warns)."""
-    return PEBCLoss(network, **kwargs).make_value_estimator(ValueEstimators.TD0, gamma=0.9)
 
 
 def make_batch(batch_size: int = 16, num_actions: int = 7, obs_dim: int = OBS_DIM, seed: int = 1,

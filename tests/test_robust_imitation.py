@@ -6,7 +6,7 @@ from torchrl.objectives import SoftUpdate
 from pebc_torchrl import ActionVocabulary, PEBCLoss, label_rewards
 from pebc_torchrl.pseudo_expert import imitation_distance
 
-from conftest import td0_loss
+from support import td0_loss
 
 
 def vocabulary():

@@ -46,6 +46,7 @@ from torchrl.envs import Compose
 from pebc_torchrl.data import minari_io
 from pebc_torchrl.data.regime import reward_regime
 from pebc_torchrl.data.validation import (
+    DRIVING_KEYS,
     FORMAT_VERSION,
     LABEL_KEYS,
     DatasetError,
@@ -222,7 +223,29 @@ class OfflineDataset:
 
     @property
     def labelled(self) -> bool:
-        return "pseudo_expert_action" in self.transitions.keys()
+        """Whether the project's labels are stored (:meth:`label`: pseudo-expert actions and the driving reward)."""
+        return bool(self.metadata.get("labelled"))
+
+    @property
+    def reward_source(self) -> str:
+        """Where ``("next", "reward")`` comes from: ``"labels"`` (:meth:`label`'s driving reward), ``"collection"``
+        (a world's collection, labelled by :meth:`label` or on the fly by ``train``) or ``"user"`` (a dataset of
+        your own, :meth:`from_replay_buffer` or :meth:`write` without a mixture: its rewards are never
+        relabelled unless asked)."""
+        if self.labelled:
+            return "labels"
+        if self.metadata.get("rewards") == "user" or "mixture" not in self.metadata:
+            return "user"
+        return "collection"
+
+    def require(self, keys, use: str) -> None:
+        """Raises :class:`DatasetError` naming the keys among ``keys`` the transitions lack, which ``use`` needs
+        (the driving fields are required only by what reads them)."""
+        have = set(self.transitions.keys(True, True))
+        missing = [key for key in keys if key not in have]
+        if missing:
+            raise DatasetError(f"{self.path}: {use} needs {', '.join(map(repr, missing))}, which the dataset lacks "
+                               f"(a dataset of your own holds the TorchRL transition only)")
 
     @property
     def fingerprint(self) -> str:
@@ -244,26 +267,36 @@ class OfflineDataset:
         return digest.hexdigest()[:16]
 
     @property
-    def testbed(self) -> str:
-        """The testbed version the rollouts were collected on (``env_spec.testbed``; "v1" before versions)."""
-        return str(self.metadata.get("env_spec", {}).get("testbed", "v1"))
+    def testbed(self) -> str | None:
+        """The testbed version the rollouts were collected on (``env_spec.testbed``; "v1" before versions; None for a
+        dataset of no world's)."""
+        return None if self.world is None else str(self.metadata.get("env_spec", {}).get("testbed", "v1"))
 
     @property
-    def world(self) -> str:
-        """The world the rollouts were collected in (``env_spec.world``; "toy" when absent)."""
-        return str(self.metadata.get("env_spec", {}).get("world", "toy"))
+    def world(self) -> str | None:
+        """The world the rollouts were collected in (``env_spec.world``; "toy" when absent; None for a dataset of
+        your own, :meth:`from_replay_buffer`)."""
+        spec = self.metadata.get("env_spec", {})
+        if "world" in spec and spec["world"] is None:
+            return None
+        return str(spec.get("world", "toy"))
 
     # ------------------------------------------------------------------ write
     @staticmethod
-    def write(path: str | os.PathLike, transitions: TensorDictBase, *, expert_logs: tuple[torch.Tensor, torch.Tensor],
-              vocabulary: ActionVocabulary, metadata: dict[str, Any], overwrite: bool = False) -> "OfflineDataset":
+    def write(path: str | os.PathLike, transitions: TensorDictBase, *,
+              expert_logs: tuple[torch.Tensor, torch.Tensor] | None = None, vocabulary: ActionVocabulary,
+              metadata: dict[str, Any], overwrite: bool = False) -> "OfflineDataset":
         """Writes a dataset atomically to ``path`` and returns it, loaded.
 
         ``path`` must be absent, an empty directory or (with ``overwrite=True``) a dataset, see
-        :func:`check_writable`. ``expert_logs`` is ``(keyframe_poses [S, F, 3], num_frames [S])``;
+        :func:`check_writable`. ``transitions``: the keys of ``validation.REQUIRED`` (a TorchRL transition with
+        ``rollout_id``), and the driving fields (``validation.DRIVING_KEYS``) where the data has them.
+        ``expert_logs`` is ``(keyframe_poses [S, F, 3], num_frames [S])`` (None: none, S = 0);
         ``metadata`` is stored with ``format_version``, ``total_steps``, ``total_episodes``,
-        ``num_actions`` and ``labelled`` added.
+        ``num_actions`` and ``labelled`` added. A dataset of your own is easier made by :meth:`from_replay_buffer`.
         """
+        if expert_logs is None:
+            expert_logs = (torch.zeros(0, 0, 3), torch.zeros(0, dtype=torch.long))
         path = Path(path)
         check_writable(path, overwrite=overwrite)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -294,6 +327,63 @@ class OfflineDataset:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         return OfflineDataset.load(path)
+
+    @staticmethod
+    def from_replay_buffer(source, path: str | os.PathLike, *, num_actions: int | None = None,
+                           pseudo_expert_action=None, vocabulary: ActionVocabulary | None = None,
+                           metadata: dict[str, Any] | None = None, overwrite: bool = False) -> "OfflineDataset":
+        """Writes any TorchRL transitions as a dataset at ``path``: ``source`` is a replay buffer (its stored
+        transitions, in storage order) or a TensorDict (any batch shape).
+
+        What it needs is a TorchRL transition: ``observation``, ``action`` (int64 indices, or one-hot [N, K]) and
+        under ``"next"``: ``observation``, ``reward``, ``done``, ``terminated`` (``truncated`` optional); see
+        :func:`~pebc_torchrl.data.torchrl_transitions.to_dataset_layout`. Its rewards are yours: ``train`` never
+        relabels them (``--relabel`` asks for the driving reward, which needs the driving fields).
+        ``pseudo_expert_action``: the BC target of PEBC and expert BC (a key of the transitions or a tensor; e.g.
+        a scripted expert's action); without it, std_bc, cql and iql train. ``vocabulary``: a trajectory
+        vocabulary when the actions are trajectories, else :meth:`ActionVocabulary.discrete` of K actions
+        (train it with ``network="mlp"``). The dataset records no world (``world`` is None): the closed-loop
+        evaluation of ``train`` needs ``evaluation=fn`` for it.
+
+        Examples:
+            >>> import tempfile, torch
+            >>> from tensordict import TensorDict
+            >>> from torchrl.data import LazyTensorStorage, ReplayBuffer
+            >>> done = torch.arange(20).remainder(5).eq(4).unsqueeze(-1)
+            >>> steps = TensorDict({"observation": torch.randn(20, 3), "action": torch.randint(2, (20,)),
+            ...                     "next": {"observation": torch.randn(20, 3), "reward": -torch.ones(20, 1),
+            ...                              "done": done, "terminated": done}}, batch_size=[20])
+            >>> buffer = ReplayBuffer(storage=LazyTensorStorage(100))
+            >>> _ = buffer.extend(steps)
+            >>> ds = OfflineDataset.from_replay_buffer(buffer, f"{tempfile.mkdtemp()}/ds", num_actions=2,
+            ...                                        pseudo_expert_action=steps["action"])
+            >>> len(ds), ds.reward_source, ds.world, ds.metadata["total_episodes"]
+            (20, 'user', None, 4)
+        """
+        from pebc_torchrl.data.torchrl_transitions import to_dataset_layout
+
+        if isinstance(source, TensorDictBase):
+            data = source
+        elif hasattr(source, "storage") and hasattr(source, "__len__"):
+            if not len(source):
+                raise DatasetError(f"{path}: the replay buffer is empty; nothing was written")
+            data = source.storage.get(torch.arange(len(source)))
+        else:
+            raise TypeError(f"from_replay_buffer: expected a TorchRL replay buffer or a TensorDict, got "
+                            f"{type(source).__name__}.")
+        if vocabulary is not None:
+            num_actions = num_actions or len(vocabulary)
+            if num_actions != len(vocabulary):
+                raise DatasetError(f"{path}: num_actions={num_actions}, but the vocabulary has K={len(vocabulary)}")
+        try:
+            transitions, num_actions = to_dataset_layout(data, num_actions=num_actions,
+                                                         pseudo_expert_action=pseudo_expert_action)
+        except ValueError as err:
+            raise DatasetError(f"{path}: {err} Nothing was written.") from None
+        meta = {"dataset_id": Path(path).name, "source": "replay_buffer", "rewards": "user",
+                "env_spec": {"world": None, "action_space": "discrete"}, **(metadata or {})}
+        return OfflineDataset.write(path, transitions, vocabulary=vocabulary or ActionVocabulary.discrete(num_actions),
+                                    metadata=meta, overwrite=overwrite)
 
     # ------------------------------------------------------------------ load
     @staticmethod
@@ -395,6 +485,11 @@ class OfflineDataset:
     # ------------------------------------------------------------------ labelling
     def pseudo_expert(self, *, forward_only: bool = True) -> PseudoExpert:
         """The :class:`~pebc_torchrl.PseudoExpert` of the dataset's expert logs and vocabulary."""
+        if not self.keyframe_poses.shape[0] or not self.vocabulary.has_trajectories:
+            raise DatasetError(f"{self.path}: the pseudo-expert needs the expert logs and a trajectory vocabulary, "
+                               f"which the dataset lacks (a dataset of your own: give its pseudo_expert_action to "
+                               f"from_replay_buffer)")
+        self.require(("scene_id", "ego_pose"), "the pseudo-expert")
         return PseudoExpert(self.keyframe_poses.clone(), self.num_frames.clone(), self.vocabulary,
                             forward_only=forward_only)
 
@@ -425,6 +520,7 @@ class OfflineDataset:
                                    f"written")
             weights[name] = value
         weights = {name: float(value) for name, value in weights.items()}
+        self.require((("next", "event"),), "labelling rewards")
         pe = self.pseudo_expert(forward_only=forward_only)
         parts = []
         for start in range(0, len(self), chunk_size):
@@ -471,6 +567,7 @@ class OfflineDataset:
         rollout and, for a labelled dataset, its reward regime (:mod:`pebc_torchrl.data.regime`: the
         imitation share of the discounted return at ``gamma``, quantiles of D, pseudo-expert stop /
         backwards / extrapolated shares, events per transition)."""
+        self.require(("behavior_id", ("next", "event")), "the per-behaviour summary")
         names = self.metadata.get("behaviors") or []
         behavior = self.transitions["behavior_id"]
         rollout = self.transitions["rollout_id"]

@@ -9,10 +9,13 @@ One Minari episode per rollout, its steps in time order (the dataset's rows inte
   ``MinariExperienceReplay`` puts entry t at the root and t + 1 under ``"next"``): ``ego_pose``,
   ``scene_id``, ``frame``, ``rollout_id``, ``behavior_id``, ``row`` (the transition's row in the dataset, to
   restore its order); the labels ``pseudo_expert_action`` / ``pseudo_expert_traj`` of the state (the final
-  observation's: -1 / zeros); and per transition t, at entry t + 1 (entry 0: zeros), ``event``,
+  observation repeats the last state's: a label in range, never trained on, since a final observation is only a
+  next state); and per transition t, at entry t + 1 (entry 0: zeros), ``event``,
   ``simulator_reward`` and the reward parts ``reward_imitation`` / ``reward_event``.
 
-:func:`minari_replay_buffer` opens one as TorchRL's ``MinariExperienceReplay`` (and repairs what TorchRL
+:func:`minari_replay_buffer` opens one as TorchRL's ``MinariExperienceReplay`` whose batches
+:class:`~pebc_torchrl.PEBCLoss` reads as they are: TorchRL keeps the infos under ``"info"``, so the buffer copies
+``("info", "pseudo_expert_action")`` to ``pseudo_expert_action`` (and repairs what TorchRL
 0.15.0 loses on the way: its local-Minari preprocessing fills an in-memory TensorDict, then writes
 ``memmap_like`` of it, which keeps the structure and zeros every value).
 
@@ -99,6 +102,7 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
     if target.exists() and not overwrite:
         raise FileExistsError(f"{target}: a Minari dataset {dataset_id!r} exists there (overwrite=True to replace it)")
     td = dataset.transitions
+    dataset.require(("ego_pose", *_STATE_INFOS, ("next", "ego_pose"), ("next", "event")), "the Minari export")
     labelled = dataset.labelled
     order = torch.argsort(td["rollout_id"], stable=True)  # rows of a rollout stay in time order
     _, counts = torch.unique_consecutive(td["rollout_id"][order], return_counts=True)
@@ -124,9 +128,8 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
             infos[name] = _pad_first(ep[key].reshape(n))
         infos["simulator_reward"] = _pad_first(simulator_reward[rows])
         if labelled:
-            infos["pseudo_expert_action"] = _pad_last(ep["pseudo_expert_action"], -1)
-            infos["pseudo_expert_traj"] = torch.cat([ep["pseudo_expert_traj"],
-                                                     torch.zeros_like(ep["pseudo_expert_traj"][:1])]).numpy()
+            infos["pseudo_expert_action"] = _pad_last(ep["pseudo_expert_action"], ep["pseudo_expert_action"][-1])
+            infos["pseudo_expert_traj"] = torch.cat([ep["pseudo_expert_traj"], ep["pseudo_expert_traj"][-1:]]).numpy()
             for name, key in _REWARD_PARTS.items():
                 infos[name] = _pad_first(ep[key].reshape(n))
         episodes.append(EpisodeBuffer(
@@ -256,16 +259,21 @@ def minari_replay_buffer(dataset_id: str, root: str | os.PathLike | None = None,
     Where TorchRL's preprocessing lost the data (torchrl 0.15.0 writes a zero-filled copy), the copy is
     refilled from the Minari episodes in TorchRL's own layout (episodes in id order; infos entry t at the
     root, t + 1 under ``"next"``), so later ``MinariExperienceReplay(dataset_id, root=torchrl_root)`` loads
-    read it too.
+    read it too. A labelled dataset's batches hold ``pseudo_expert_action`` at the root (a copy of
+    ``("info", "pseudo_expert_action")``, where TorchRL puts it), so ``PEBCLoss`` needs no ``set_keys``.
     """
     minari = _import_minari()
     from torchrl.data.datasets import MinariExperienceReplay
+    from torchrl.envs import RenameTransform
 
     with _datasets_path(minari_root(root)):
         buffer = MinariExperienceReplay(dataset_id, batch_size=batch_size, root=str(torchrl_root),
                                         load_from_local_minari=True, **kwargs)
         episodes = sorted(minari.load_dataset(dataset_id).iterate_episodes(), key=lambda ep: ep.id)
     data = buffer._storage._storage
+    if ("info", "pseudo_expert_action") in data.keys(True, True):
+        buffer.append_transform(RenameTransform([("info", "pseudo_expert_action")], ["pseudo_expert_action"],
+                                                create_copy=True))
     first = torch.as_tensor(episodes[0].observations[:1])
     if torch.equal(data["observation"][:1], first):
         return buffer

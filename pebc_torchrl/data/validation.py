@@ -23,17 +23,22 @@ from tensordict import TensorDictBase
 
 from pebc_torchrl.envs.events import EVENT_NAMES, Event
 
-__all__ = ["FORMAT_VERSION", "DatasetError", "check_memmap_files", "read_metadata", "validate_counts",
+__all__ = ["DRIVING_KEYS", "FORMAT_VERSION", "DatasetError", "check_memmap_files", "read_metadata", "validate_counts",
            "validate_metadata", "validate_transitions"]
 
 FORMAT_VERSION = 1
 INT_KEYS = ("action", "scene_id", "frame", "rollout_id", "behavior_id")
+#: what every dataset holds: a TorchRL transition (and the rollout it belongs to)
 REQUIRED = {
-    "observation": torch.float32, "action": torch.int64, "ego_pose": torch.float32, "scene_id": torch.int64,
-    "frame": torch.int64, "rollout_id": torch.int64, "behavior_id": torch.int64,
-    ("next", "observation"): torch.float32, ("next", "ego_pose"): torch.float32, ("next", "reward"): torch.float32,
+    "observation": torch.float32, "action": torch.int64, "rollout_id": torch.int64,
+    ("next", "observation"): torch.float32, ("next", "reward"): torch.float32,
     ("next", "done"): torch.bool, ("next", "terminated"): torch.bool, ("next", "truncated"): torch.bool,
-    ("next", "event"): torch.int64,
+}
+#: what a world's collection adds, checked where present and required only by what uses it (pseudo-expert
+#: labelling, the reward regime, the per-behaviour summary)
+DRIVING_KEYS = {
+    "ego_pose": torch.float32, "scene_id": torch.int64, "frame": torch.int64, "behavior_id": torch.int64,
+    ("next", "ego_pose"): torch.float32, ("next", "event"): torch.int64,
 }
 TRAILING_SHAPES = {"ego_pose": (3,), ("next", "ego_pose"): (3,), ("next", "reward"): (1,), ("next", "done"): (1,),
                    ("next", "terminated"): (1,), ("next", "truncated"): (1,)}
@@ -53,7 +58,7 @@ REQUIRED_METADATA: dict[str, type | tuple[type, ...]] = {
 #: fields that may be present (the recipes write them), with their types
 OPTIONAL_METADATA: dict[str, type | tuple[type, ...]] = {
     "dataset_id": str, "algorithm_name": str, "mixture": str, "behaviors": list, "sweeps": int, "seed": int,
-    "env_spec": dict, "il_steps": int, "reward": dict, "pseudo_expert": dict}
+    "env_spec": dict, "il_steps": int, "reward": dict, "pseudo_expert": dict, "rewards": str, "source": str}
 
 
 def _type_name(types) -> str:
@@ -134,6 +139,8 @@ def check_memmap_files(directory: Path) -> None:
                 raise DatasetError(f"{meta_path}: {key!r} has an unknown dtype {entry['dtype']!r}.")
             expected = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
             if not file.exists():
+                if expected == 0:  # tensordict writes no file for an empty tensor (a dataset without expert logs)
+                    continue
                 raise DatasetError(f"{file}: missing memmap file.")
             size = file.stat().st_size
             if size < expected:
@@ -149,10 +156,13 @@ def validate_transitions(td: TensorDictBase, num_actions: int, num_scenes: int, 
     required = dict(REQUIRED)
     if labelled:
         required.update(LABEL_KEYS)
+    checked = {**required, **{key: dtype for key, dtype in DRIVING_KEYS.items() if key in keys}}
+    if "pseudo_expert_action" in keys:  # a user's own label (from_replay_buffer) is checked as the project's
+        checked["pseudo_expert_action"] = torch.int64
     n = td.shape[0] if td.batch_dims else None
     if td.batch_dims != 1:
         raise DatasetError(f"{where}: transitions must have one batch dimension, got batch size {tuple(td.shape)}.")
-    for key, dtype in required.items():
+    for key, dtype in checked.items():
         if key not in keys:
             raise DatasetError(f"{where}: missing key {key!r}.")
         value = td.get(key)
@@ -174,13 +184,16 @@ def validate_transitions(td: TensorDictBase, num_actions: int, num_scenes: int, 
             if low < 0 or high >= num_actions:
                 raise DatasetError(f"{where}: {key!r} must lie in [0, {num_actions}), found [{low}, {high}].")
     if n:
-        event = td.get(("next", "event"))
-        if int(event.min()) < 0 or int(event.max()) > max(Event):
-            raise DatasetError(f"{where}: ('next', 'event') codes must lie in 0..{int(max(Event))} "
-                               f"({', '.join(EVENT_NAMES)}).")
         done, terminated, truncated = (td.get(("next", k)) for k in ("done", "terminated", "truncated"))
         if not torch.equal(done, terminated | truncated):
             raise DatasetError(f"{where}: ('next', 'done') != terminated | truncated.")
+        if ("next", "event") in keys:
+            event = td.get(("next", "event"))
+            if int(event.min()) < 0 or int(event.max()) > max(Event):
+                raise DatasetError(f"{where}: ('next', 'event') codes must lie in 0..{int(max(Event))} "
+                                   f"({', '.join(EVENT_NAMES)}).")
+        if "scene_id" not in keys:
+            return
         scene = td.get("scene_id")
         if int(scene.min()) < 0 or int(scene.max()) >= num_scenes:
             raise DatasetError(f"{where}: scene_id values [{int(scene.min())}, {int(scene.max())}] lack an expert "

@@ -54,6 +54,7 @@ class Algorithm:
         seed_batching: ``None`` when :func:`~pebc_torchrl.training.train_seeds` can train several seeds
             of it as one batched computation, else the reason it cannot.
         evaluates_policy: the loss evaluates the ``--policy`` checkpoint (off-policy evaluation).
+        needs_pseudo_expert: the loss reads ``pseudo_expert_action`` (its BC target).
         description: one line for ``--help`` and the README.
     """
 
@@ -70,6 +71,7 @@ class Algorithm:
     closed_loop: bool = True
     seed_batching: str | None = None
     evaluates_policy: bool = False
+    needs_pseudo_expert: bool = False
     description: str = ""
 
 
@@ -143,9 +145,9 @@ def _imitation(regression: bool):
 _RL_KEYS = ("loss_critic", "loss_actor", "loss_bc")
 for _algorithm in (
     Algorithm("pebc", _pebc("pseudo_expert", True, lambda cfg: cfg.alpha), _RL_KEYS, uses_ramp=True,
-              description="RL + BC toward the pseudo-expert action (the paper's method)"),
+              needs_pseudo_expert=True, description="RL + BC toward the pseudo-expert action (the paper's method)"),
     Algorithm("expert_bc", _pebc("pseudo_expert", False, lambda cfg: 1.0), ("loss_bc",), acting_has_critic=False,
-              description="BC toward the pseudo-expert action only"),
+              needs_pseudo_expert=True, description="BC toward the pseudo-expert action only"),
     Algorithm("std_bc", _pebc("behavior", True, lambda cfg: cfg.alpha), _RL_KEYS, uses_ramp=True,
               description="RL + BC toward the dataset action (standard BC)"),
     Algorithm("cql", _cql(True), ("loss_qvalue", "loss_cql"), acting_key="action_value",

@@ -87,6 +87,11 @@ class TrainConfig:
     """w_init"""
     ramp_rho: float = bounded(1.005, gt=0)
     """rho, growth per update"""
+    full_weight_at: int = bounded(0, ge=0)
+    """the update at which the ramp reaches its full weight: sets rho = ramp_init^(-1/N) (0: --ramp-rho as given)"""
+    relabel: bool = False
+    """label every batch with the pseudo-expert and the driving reward (--w-imitation, --c-event), whatever the
+    dataset's rewards; a world's unlabelled collection is labelled so anyway, a dataset of your own never unasked"""
     w_imitation: float = bounded(0.1, ge=0)
     """weight of the imitation reward when the dataset is labelled on the fly"""
     c_event: float = bounded(-10.0, le=0)
@@ -180,7 +185,7 @@ def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
 
 #: Fields newer than the study's cache keys: left out of :func:`run_fields` while at their defaults, so a run that
 #: does not use them keeps the key it had before they existed.
-OPTIONAL_FIELDS = ("policy", "compile", "bf16", "world")
+OPTIONAL_FIELDS = ("policy", "compile", "bf16", "world", "full_weight_at", "relabel")
 
 
 def run_fields(cfg: TrainConfig) -> dict:

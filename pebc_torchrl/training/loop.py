@@ -171,6 +171,7 @@ class _Data:
     heldout_initial: TensorDict | None = None
     fingerprint: str | None = None
     obs_dim: int = OBSERVATION_DIM
+    world: str | None = "toy"  # the dataset's world (None: a dataset of your own)
 
 
 def _data_source(cfg: TrainConfig, rank: int) -> _Data:
@@ -187,27 +188,41 @@ def _data_source(cfg: TrainConfig, rank: int) -> _Data:
         return _Data(vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]))
     dataset = OfflineDataset.load(cfg.dataset)
     try:
-        check_same_world(dataset.world, cfg.world, f"dataset {cfg.dataset}")
-        check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
+        if dataset.world is not None:  # a dataset of your own belongs to no world
+            check_same_world(dataset.world, cfg.world, f"dataset {cfg.dataset}")
+            check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
     except ValueError as err:
         raise DatasetError(str(err)) from None
     vocabulary = dataset.vocabulary
     if cfg.num_actions and cfg.num_actions != len(vocabulary):
         raise DatasetError(f"{cfg.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
                            f"K={cfg.num_actions} (--num-actions, or the preset).")
+    if not vocabulary.has_trajectories and cfg.network != "mlp":
+        raise DatasetError(f"{cfg.dataset}: its K={len(vocabulary)} actions have no trajectories (a dataset of plain "
+                           f"discrete actions), which network {cfg.network!r} embeds: train it with network='mlp' "
+                           f"(--network mlp)")
     transforms = []
-    if not dataset.labelled:  # label each batch on the fly
+    # the driving reward replaces the dataset's only when asked, or on a world's unlabelled collection (whose stored
+    # reward is the simulator's event cost, meant to be labelled): never a user's own rewards unasked
+    if cfg.relabel or dataset.reward_source == "collection":
+        if cfg.relabel and dataset.reward_source == "user":
+            dataset.require(("scene_id", "ego_pose", ("next", "event")), "--relabel")
         transforms = [PseudoExpertTransform(dataset.pseudo_expert()),
                       RewardTransform(vocabulary, w_imitation=cfg.w_imitation, c_collision=cfg.c_event,
                                       c_off_road=cfg.c_event, c_off_route=cfg.c_event, huber_delta=cfg.huber_delta,
                                       d_max=cfg.d_max)]
+    elif get_algorithm(cfg.algo).needs_pseudo_expert and "pseudo_expert_action" not in dataset.transitions.keys():
+        raise DatasetError(f"{cfg.dataset}: --algo {cfg.algo} trains toward pseudo_expert_action, which the dataset "
+                           f"lacks, and its rewards are its own (not relabelled unasked): give the label to "
+                           f"OfflineDataset.from_replay_buffer(..., pseudo_expert_action=...), train std_bc, cql or "
+                           f"iql, or pass --relabel to label it with the driving world's pseudo-expert and reward")
     train_rows, heldout_rows = dataset.split(cfg.heldout, seed=cfg.seed)
     buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms,
                                    device=cfg.storage_device or None, prefetch=cfg.prefetch or None,
                                    pin_memory=bool(cfg.prefetch) and torch.device(cfg.device).type == "cuda")
     buffer.set_rng(generator)
     data = _Data(vocabulary, buffer, generator, fingerprint=dataset.fingerprint,
-                 obs_dim=int(dataset.transitions["observation"].shape[-1]))
+                 obs_dim=int(dataset.transitions["observation"].shape[-1]), world=dataset.world)
     if heldout_rows.numel():
         data.heldout = dataset.transitions[heldout_rows[:2048]]
         data.heldout_initial = dataset.transitions[first_rows(dataset.transitions["rollout_id"], heldout_rows)]
@@ -234,7 +249,8 @@ def _diagnostics(loss, policy, data: _Data) -> dict[str, float]:
     out = loss(heldout.clone())
     metrics = {f"heldout/{k}": float(v.mean()) for k, v in out.items()}
     action = policy(heldout.select(*policy.in_keys).clone())["action"]
-    metrics["heldout/agree_pseudo_expert"] = float((action == heldout["pseudo_expert_action"]).float().mean())
+    if "pseudo_expert_action" in heldout.keys():
+        metrics["heldout/agree_pseudo_expert"] = float((action == heldout["pseudo_expert_action"]).float().mean())
     metrics["heldout/agree_behavior"] = float((action == heldout["action"]).float().mean())
     if hasattr(loss, "state_value"):
         metrics["heldout/initial_value"] = float(loss.state_value(data.heldout_initial["observation"]).mean())
@@ -317,6 +333,10 @@ def train(cfg: TrainConfig, *, progress: bool = True,
 
     # ---- assembly: everything that can fail on bad input happens before the run directory exists
     data = _data_source(cfg, rank)
+    if data.world is None and evaluation is None and algorithm.closed_loop and (cfg.final_eval or cfg.eval_every):
+        raise ConfigError(f"dataset {cfg.dataset} holds no world's rollouts (a dataset of your own): the closed loop "
+                          f"has no simulator to drive; pass evaluation=fn to train(), or final_eval=False and "
+                          f"eval_every=0 (--no-final-eval --eval-every 0)")
     vocabulary = data.vocabulary
     if state is not None and state.get("dataset_fingerprint") not in (None, data.fingerprint):
         raise DatasetError(f"--dataset {cfg.dataset} is not the dataset run {run_dir} was trained on (fingerprint "
@@ -336,7 +356,8 @@ def train(cfg: TrainConfig, *, progress: bool = True,
     updater = SoftUpdate(loss, tau=cfg.tau) if algorithm.has_target else None
     ramp = None
     if cfg.ramp and algorithm.uses_ramp:
-        ramp = ActorWeightRamp(loss, w_base=cfg.ramp_base, w_max=cfg.ramp_max, w_init=cfg.ramp_init, rho=cfg.ramp_rho)
+        ramp = ActorWeightRamp(loss, w_base=cfg.ramp_base, w_max=cfg.ramp_max, w_init=cfg.ramp_init, rho=cfg.ramp_rho,
+                               full_weight_at=cfg.full_weight_at or None)
     params = list(loss.parameters())
     if world > 1:  # every rank starts from rank 0's weights
         for p in params:

@@ -55,7 +55,7 @@ def corrupt_cases(tiny_transitions):
         td["scene_id"][0] = 99
 
     return [
-        ("missing key", edit(lambda td: td.del_("ego_pose")), "missing key 'ego_pose'"),
+        ("missing key", edit(lambda td: td.del_(("next", "reward"))), r"missing key \('next', 'reward'\)"),
         ("wrong dtype", edit(lambda td: td.set("action", td["action"].int())), "'action' has dtype torch.int32"),
         ("wrong shape", edit(lambda td: td.set("ego_pose", td["ego_pose"][:, :2])), "'ego_pose' has shape"),
         ("non-finite", edit(nan), "'observation' holds non-finite"),

@@ -41,6 +41,8 @@ def test_minari_reads_the_export(exported):
         assert bool(ep.truncations[-1]) == bool(td["next", "truncated"][rows[-1]])
         assert bool(ep.terminations[-1]) != bool(ep.truncations[-1])
         assert torch.equal(torch.as_tensor(ep.infos["pseudo_expert_action"][:-1]), td["pseudo_expert_action"][rows])
+        # the final observation repeats the last state's label: in range, so TorchRL's "next" copy is too
+        assert ep.infos["pseudo_expert_action"][-1] == td["pseudo_expert_action"][rows[-1]]
     assert loaded.storage.metadata["pebc_metadata"]["reward"] == dataset.metadata["reward"]
 
 
@@ -83,6 +85,22 @@ def test_torchrl_samples_the_export(exported, tmp_path):
         assert torch.equal(batch["next", "terminated"], td["next", "terminated"][rows])
         assert torch.equal(batch["info", "pseudo_expert_action"], td["pseudo_expert_action"][rows])
         assert torch.equal(batch["next", "info", "reward_imitation"], td["next", "reward_imitation"][rows].flatten())
+        assert batch["next", "info", "pseudo_expert_action"].min() >= 0
+    # PEBCLoss reads the buffer's batches as they are (the label copied to the root, where PEBCLoss looks)
+    batch = buffer.sample()
+    assert torch.equal(batch["pseudo_expert_action"], batch["info", "pseudo_expert_action"])
+    from tensordict.nn import TensorDictModule
+    from torchrl.objectives import SoftUpdate
+
+    from pebc_torchrl import MLPActorCritic
+    from support import td0_loss
+
+    network = TensorDictModule(MLPActorCritic(td["observation"].shape[-1], len(dataset.vocabulary)),
+                               in_keys=["observation"], out_keys=["logits", "action_value"])
+    loss = td0_loss(network, check_inputs="always")
+    SoftUpdate(loss, tau=0.1)
+    out = loss(batch)
+    assert torch.isfinite(out["loss_critic"] + out["loss_actor"] + out["loss_bc"])
 
 
 def test_existing_and_foreign_datasets_are_refused(exported, tmp_path):

@@ -7,7 +7,7 @@ from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import ActionQueryActorCritic, MLPActorCritic, PEBCLoss
 
-from conftest import td0_loss
+from support import td0_loss
 
 
 @pytest.mark.parametrize("num_actions", [256, 4096])

@@ -5,7 +5,7 @@ from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import PEBCLoss, make_discrete_cql_loss, make_discrete_iql_loss
 
-from conftest import td0_loss
+from support import td0_loss
 
 K = 7
 

@@ -10,7 +10,7 @@ from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from pebc_torchrl import ActorWeightRamp, PEBCLoss
 
-from conftest import td0_loss
+from support import td0_loss
 
 GAMMA = 0.9
 K = 7

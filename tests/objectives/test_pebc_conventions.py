@@ -5,7 +5,7 @@ from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import PEBCLoss
 
-from conftest import td0_loss
+from support import td0_loss
 
 K = 7
 TERMS = ("loss_critic", "loss_actor", "loss_bc")

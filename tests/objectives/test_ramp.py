@@ -8,7 +8,7 @@ from pebc_torchrl import ActorWeightRamp, PEBCLoss
 from pebc_torchrl.objectives.ramp import actor_weight
 from torchrl.objectives import SoftUpdate
 
-from conftest import td0_loss
+from support import td0_loss
 
 
 def formula(t, w_base=10.0, w_max=1.0, w_init=1e-4, rho=1.0004):
