@@ -109,7 +109,7 @@ def main(argv=None) -> dict[str, float]:
     loss = PEBCLoss(network, alpha=cfg.alpha)  # one-hot actions are read as their argmax
     loss.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
     updater = SoftUpdate(loss, tau=0.01)
-    ramp = ActorWeightRamp(loss, w_base=1.0, full_weight_at=cfg.steps // 2)
+    ramp = ActorWeightRamp(loss, full_weight_at=cfg.steps // 2)  # the defaults of the README and TrainConfig
     optim = torch.optim.Adam(loss.parameters(), lr=1e-3)
     for step in range(cfg.steps):
         out = loss(buffer.sample())

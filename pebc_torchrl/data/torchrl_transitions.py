@@ -5,7 +5,8 @@ A TorchRL buffer (a ``Collector``'s output, a ``LazyTensorStorage`` of ``GymEnv`
 ``done``, ``terminated`` (``truncated`` optional). :func:`to_dataset_layout` turns it into the columns every
 dataset has (``validation.REQUIRED``): index actions int64 [N], rewards float32 [N, 1], flags bool [N, 1],
 ``truncated = done & ~terminated`` where absent, and ``rollout_id`` from the collector's trajectory ids
-(``("collector", "traj_ids")``) or, without them, from the done flags in storage order. Every problem is one
+(``("collector", "traj_ids")``) or, without them, from the done flags in storage order (and the rows of a
+[envs, T] batch). Every problem is one
 ``ValueError`` naming the key.
 
 Examples:
@@ -69,6 +70,9 @@ def to_dataset_layout(td: TensorDictBase, *, num_actions: int | None = None,
     if td.batch_dims == 0 or td.numel() == 0:
         raise ValueError(f"the transitions must hold at least one row, got batch size {tuple(td.shape)}.")
     dims = td.batch_dims
+    # a rollout also ends where a row of a collector's [envs, T] batch does (the next row is another environment)
+    row_end = torch.zeros(td.shape, dtype=torch.bool)
+    row_end[..., -1] = dims > 1
     td = td.reshape(-1)
     n = td.shape[0]
     keys = set(td.keys(True, True))
@@ -109,8 +113,9 @@ def to_dataset_layout(td: TensorDictBase, *, num_actions: int | None = None,
     out.update({("next", "done"): done, ("next", "terminated"): terminated, ("next", "truncated"): truncated})
     if ("collector", "traj_ids") in keys:
         out["rollout_id"] = torch.unique(td.get(("collector", "traj_ids")).reshape(n), return_inverse=True)[1]
-    else:  # storage order: a new rollout after every done
-        out["rollout_id"] = torch.cat([torch.zeros(1, dtype=torch.long), done.reshape(n)[:-1].long().cumsum(0)])
+    else:  # storage order: a new rollout after every done (and every row of a batch of environments)
+        ends = done.reshape(n) | row_end.reshape(n)
+        out["rollout_id"] = torch.cat([torch.zeros(1, dtype=torch.long), ends[:-1].long().cumsum(0)])
     if pseudo_expert_action is not None:
         if isinstance(pseudo_expert_action, torch.Tensor):
             label = pseudo_expert_action

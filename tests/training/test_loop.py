@@ -200,3 +200,23 @@ def test_compiled_update_matches_eager(tiny_dataset, tmp_path):
             runs[compiled] = _final_parameters(train(cfg).run_dir)
     for key, value in runs[False].items():
         assert torch.allclose(value.float(), runs[True][key].float(), atol=1e-4), key
+
+
+def test_full_weight_at_compresses_the_ramp_to_the_run(tiny_dataset, tmp_path):
+    """TrainConfig.full_weight_at = N: the actor weight is w_init w_base at step 0 and w_base w_max from update N on
+    (the ramp's rho derived as ActorWeightRamp(full_weight_at=N) derives it)."""
+    import contextlib
+    import io
+
+    from pebc_torchrl.objectives import actor_weight
+
+    cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=8, log_every=1, final_eval=False,
+                         eval_every=0, full_weight_at=6, out=str(tmp_path), run_name="ramp")
+    with contextlib.redirect_stdout(io.StringIO()):
+        run = train(cfg, progress=False)
+    state = torch.load(run.run_dir / "checkpoint.pt", weights_only=False)["loss"]
+    assert float(state["actor_weight"]) == pytest.approx(cfg.ramp_base * cfg.ramp_max)
+    rho = cfg.ramp_init ** (-1 / 6)
+    assert actor_weight(5, w_base=cfg.ramp_base, w_init=cfg.ramp_init, rho=rho) < cfg.ramp_base  # not before N
+    with pytest.raises(Exception, match="full-weight-at must be >= 0"):
+        resolve_config("smoke", full_weight_at=-1)

@@ -1,0 +1,71 @@
+"""train() on a dataset of your own: its rewards as they are, every algorithm, and one line for what cannot run."""
+import contextlib
+import io
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from pebc_torchrl.cli import ConfigError
+from pebc_torchrl.data import DatasetError, OfflineDataset
+from pebc_torchrl.training import resolve_config, train
+from pebc_torchrl.training.loop import _data_source
+
+
+@pytest.fixture(scope="module")
+def own_dataset(tmp_path_factory):
+    gen = torch.Generator().manual_seed(0)
+    n = 240
+    done = (torch.arange(n).remainder(20) == 19).unsqueeze(-1)
+    steps = TensorDict({"observation": torch.randn(n, 6, generator=gen), "action": torch.randint(3, (n,), generator=gen),
+                        "next": {"observation": torch.randn(n, 6, generator=gen),
+                                 "reward": -torch.randint(2, (n, 1), generator=gen).float(),
+                                 "done": done, "terminated": done}}, batch_size=[n])
+    root = tmp_path_factory.mktemp("own")
+    labelled = OfflineDataset.from_replay_buffer(steps, root / "with_label", num_actions=3,
+                                                 pseudo_expert_action=steps["action"].flip(0))
+    plain = OfflineDataset.from_replay_buffer(steps, root / "plain", num_actions=3)
+    return labelled, plain, steps
+
+
+def config(dataset, tmp_path, **kw):
+    return resolve_config("smoke", dataset=str(dataset.path), network="mlp", out=str(tmp_path), steps=4,
+                          final_eval=False, **kw)
+
+
+@pytest.mark.parametrize("algo", ["pebc", "std_bc", "expert_bc", "cql", "iql"])
+def test_every_algorithm_trains_on_the_users_rewards(own_dataset, tmp_path, algo):
+    labelled, _, steps = own_dataset
+    cfg = config(labelled, tmp_path, algo=algo, run_name=algo)
+    batch = _data_source(cfg, 0).buffer.sample()  # what the loop samples: the user's rows as they are, not relabelled
+    rows = labelled.transitions[batch["index"]]
+    for key in ("action", "pseudo_expert_action", ("next", "reward")):
+        assert torch.equal(batch[key], rows[key]), key
+    assert torch.equal(rows["next", "reward"], steps["next", "reward"][batch["index"]])
+    calls = []
+    with contextlib.redirect_stdout(io.StringIO()):
+        result = train(dataclass_replace(cfg, final_eval=True), progress=False,
+                       evaluation=lambda policy: calls.append(1) or {"return": -1.0})
+    assert result.step == 4 and calls == [1] and result.metrics["eval/return"] == -1.0
+
+
+def dataclass_replace(cfg, **kw):
+    import dataclasses
+
+    return dataclasses.replace(cfg, **kw)
+
+
+def test_what_cannot_run_is_one_line(own_dataset, tmp_path):
+    labelled, plain, _ = own_dataset
+    with pytest.raises(DatasetError, match=r"--algo pebc trains toward pseudo_expert_action, which the dataset lacks.*"
+                                           r"--relabel"):
+        train(config(plain, tmp_path, algo="pebc", run_name="a"), progress=False)
+    with pytest.raises(DatasetError, match=r"--relabel needs 'scene_id', 'ego_pose', \('next', 'event'\)"):
+        train(config(plain, tmp_path, algo="cql", run_name="b", relabel=True), progress=False)
+    with pytest.raises(DatasetError, match=r"network 'mlp_prototype' embeds: train it with network='mlp'"):
+        train(dataclass_replace(config(labelled, tmp_path, algo="cql", run_name="c"), network="mlp_prototype"),
+              progress=False)
+    with pytest.raises(ConfigError, match=r"holds no world's rollouts.*evaluation=fn"):
+        train(dataclass_replace(config(labelled, tmp_path, algo="cql", run_name="d"), final_eval=True),
+              progress=False)
+    assert not any(tmp_path.iterdir())  # nothing was written
