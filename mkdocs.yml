@@ -35,6 +35,7 @@ nav:
   - The loss: loss.md
   - Environment: environment.md
   - Training and datasets: training.md
+  - Your own data: own_data.md
   - Benchmarks: benchmarks.md
   - Results: results.md
   - Architecture: architecture.md

@@ -32,3 +32,29 @@ def test_the_docs_site_builds_strictly(tmp_path):
     api = (tmp_path / "site" / "api" / "objectives" / "index.html").read_text()
     assert "PEBCLoss" in api and "FQELoss" in api
     assert (tmp_path / "site" / "benchmarks" / "results" / "closed_loop_v2_tradeoff.png").exists()
+
+
+def _page_code(page: pathlib.Path, heading: str) -> str:
+    """The first ```python block after ``heading`` in ``page``."""
+    text = page.read_text()
+    return text[text.index(heading):].split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_the_own_data_page_runs_as_written(capsys):
+    """docs/own_data.md's example, executed verbatim: a TorchRL buffer of Acrobot-v1 becomes a dataset with its own
+    rewards, and PEBC and DiscreteCQL train on it through train() with the page's evaluation."""
+    exec(compile(_page_code(ROOT / "docs" / "own_data.md", "## A runnable example"), "own_data.md", "exec"), {})
+    lines = capsys.readouterr().out.splitlines()
+    assert any(line.endswith("labelled=False) user") for line in lines)
+    returns = {line.split()[0]: float(line.split()[1]) for line in lines if line.split()[0] in ("pebc", "cql")}
+    assert set(returns) == {"pebc", "cql"} and all(-500 <= r < 0 for r in returns.values())
+
+
+def test_the_own_data_page_quotes_the_committed_benchmark():
+    import json
+
+    import own_data
+
+    payload = json.loads((ROOT / "benchmarks" / "results" / "own_data.json").read_text())
+    page = (ROOT / "docs" / "own_data.md").read_text()
+    assert f"{own_data.BEGIN}\n{own_data.table(payload)}\n{own_data.END}" in page

@@ -83,10 +83,10 @@ class TrainConfig:
     """w_base"""
     ramp_max: float = bounded(1.0, gt=0)
     """w_max"""
-    ramp_init: float = bounded(1e-2, gt=0)
-    """w_init"""
-    ramp_rho: float = bounded(1.005, gt=0)
-    """rho, growth per update"""
+    ramp_init: float = bounded(1e-4, gt=0)
+    """w_init (the paper's 1e-4, ActorWeightRamp's default; the smoke and toy presets: 1e-2)"""
+    ramp_rho: float = bounded(1.0004, gt=0)
+    """rho, growth per update (the paper's 1.0004; the smoke and toy presets: 1.005, full weight after ~920)"""
     full_weight_at: int = bounded(0, ge=0)
     """the update at which the ramp reaches its full weight: sets rho = ramp_init^(-1/N) (0: --ramp-rho as given)"""
     relabel: bool = False
@@ -156,9 +156,11 @@ class TrainConfig:
 PRESETS: dict[str, dict] = {
     # smoke and toy train an MLP trunk with trajectory-embedding heads: the action-query network
     # costs ~100x more per update, too much for minutes on 2 CPU cores; paper keeps the paper's head.
+    # the short presets compress the paper's ramp (full weight after ~23k updates) to ~920 updates
     "smoke": dict(steps=20, batch_size=32, eval_every=0, eval_runs=1, eval_scenes=2, log_every=5,
-                  checkpoint_every=10, network="mlp_prototype", hidden_dim=32, heldout=0.1),
-    "toy": dict(network="mlp_prototype"),
+                  checkpoint_every=10, network="mlp_prototype", hidden_dim=32, heldout=0.1, ramp_init=1e-2,
+                  ramp_rho=1.005),
+    "toy": dict(network="mlp_prototype", ramp_init=1e-2, ramp_rho=1.005),
     "paper": dict(gamma=DEFAULT_GAMMA, alpha=0.1, w_imitation=0.1, c_event=-10.0, lr=3e-5, weight_decay=0.01, cosine=True,
                   tau=1e-4, ramp_base=10.0, ramp_max=1.0, ramp_init=1e-4, ramp_rho=1.0004, num_actions=4096,
                   steps=114_000, batch_size=8, eval_every=10_000, eval_runs=10, checkpoint_every=2000),
