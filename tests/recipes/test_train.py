@@ -1,4 +1,5 @@
-"""train.py / evaluate.py / plot.py as subprocesses in the smoke preset; resume, the non-finite guard, errors."""
+"""train.py / evaluate.py / plot.py in the smoke preset (in this process; as a subprocess where the process is the
+point: the command line itself, torchrun); resume, the non-finite guard, errors."""
 import json
 import os
 import pathlib
@@ -18,27 +19,29 @@ def run(script, *args, check=True, env=None):
                           timeout=600, check=check, env=env)
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("data")
-    out = root / "ds"
-    run("build_dataset.py", "--mixture", "vad:0.2=1,random=1", "--sweeps", "2", "--scenes", "3",
-        "--num-actions", "16", "--il-steps", "20", "--out", str(out), "--cache", str(root / "cache"))
-    return out
+@pytest.fixture(name="dataset")
+def dataset_fixture(tiny_dataset):
+    """The session's tiny dataset (recipes/build_dataset.py's own run is tested in test_data_recipes.py)."""
+    return tiny_dataset
 
 
-def in_process(script, args, monkeypatch):
+def in_process(script, args, monkeypatch=None):
     """Runs a recipe's __main__ in this process (no interpreter start-up); returns its exit status."""
-    monkeypatch.setattr(sys, "argv", [str(RECIPES / script), *args])
+    argv = sys.argv
+    sys.argv = [str(RECIPES / script), *args]
     try:
         runpy.run_path(str(RECIPES / script), run_name="__main__")
     except SystemExit as exit_:
         return exit_.code
+    finally:
+        sys.argv = argv
     return None
 
 
 def train(dataset, out, *args, check=True):
-    return run("train.py", "--dataset", str(dataset), "--preset", "smoke", "--out", str(out), *args, check=check)
+    status = in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(out), *args])
+    assert not check or status in (None, 0), status
+    return status
 
 
 @pytest.mark.parametrize("algo", ["pebc", "expert_bc", "std_bc", "cql", "cql_stock", "iql", "il_cls", "il_reg"])
@@ -58,7 +61,8 @@ def test_every_algorithm_runs_in_the_smoke_preset(dataset, tmp_path, algo, monke
 
 
 def test_the_recipe_as_a_subprocess(dataset, tmp_path):
-    result = train(dataset, tmp_path, "--algo", "pebc", "--run-name", "sub", "--steps", "5", "--no-final-eval")
+    result = run("train.py", "--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo", "pebc",
+                 "--run-name", "sub", "--steps", "5", "--no-final-eval")
     assert "run directory:" in result.stdout
     assert json.loads((tmp_path / "sub" / "metrics.json").read_text())["step"] == 5
 
@@ -68,7 +72,7 @@ def test_resume_gives_the_uninterrupted_result(dataset, tmp_path):
     train(dataset, tmp_path, *common, "--run-name", "full")
     train(dataset, tmp_path, *common, "--run-name", "cut", "--stop-after", "12")  # checkpoint at step 10
     assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["step"] == 10
-    run("train.py", "--resume", str(tmp_path / "cut"))
+    assert in_process("train.py", ["--resume", str(tmp_path / "cut")]) in (None, 0)
     full = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)
     resumed = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)
     assert resumed["step"] == full["step"] == 20
@@ -76,7 +80,7 @@ def test_resume_gives_the_uninterrupted_result(dataset, tmp_path):
         assert torch.equal(value, resumed["loss"][key]), key
 
 
-def test_non_finite_loss_stops_with_the_step_and_term(dataset, tmp_path):
+def test_non_finite_loss_stops_with_the_step_and_term(dataset, tmp_path, capsys):
     train(dataset, tmp_path, "--algo", "pebc", "--run-name", "nan", "--steps", "20", "--checkpoint-every", "5",
           "--stop-after", "10", "--no-final-eval")
     path = tmp_path / "nan" / "checkpoint.pt"
@@ -85,23 +89,25 @@ def test_non_finite_loss_stops_with_the_step_and_term(dataset, tmp_path):
     state["loss"][key] = torch.full_like(state["loss"][key], float("inf"))  # a diverged critic
     torch.save(state, path)
     before = path.read_bytes()
-    result = run("train.py", "--resume", str(tmp_path / "nan"), check=False)
-    assert result.returncode != 0
-    assert "non-finite loss_critic" in result.stderr and "at step 10" in result.stderr
+    capsys.readouterr()
+    assert in_process("train.py", ["--resume", str(tmp_path / "nan")]) not in (None, 0)
+    stderr = capsys.readouterr().err
+    assert "non-finite loss_critic" in stderr and "at step 10" in stderr
     assert path.read_bytes() == before  # the last checkpoint is kept, not overwritten
 
 
-def test_evaluate_and_plot(dataset, tmp_path):
+def test_evaluate_and_plot(dataset, tmp_path, capsys):
     train(dataset, tmp_path, "--algo", "pebc", "--run-name", "pebc")
     out = tmp_path / "eval.json"
-    result = run("evaluate.py", "--checkpoint", str(tmp_path / "pebc" / "checkpoint.pt"), "--runs", "1",
-                 "--scenes", "2", "--out", str(out))
-    assert "| SRC |" in result.stdout
+    capsys.readouterr()
+    assert in_process("evaluate.py", ["--checkpoint", str(tmp_path / "pebc" / "checkpoint.pt"), "--runs", "1",
+                                      "--scenes", "2", "--out", str(out)]) in (None, 0)
+    assert "| SRC |" in capsys.readouterr().out
     metrics = json.loads(out.read_text())["metrics"]
     assert metrics["general"]["episodes"] == 2 and metrics["safety"]["episodes"] == 2
     plots = tmp_path / "plots"
-    run("plot.py", "--evals", f"PEBC={out}", "--runs", str(tmp_path / "pebc"), "--trajectories",
-        str(out.with_suffix(".trajectories.json")), "--out", str(plots))
+    assert in_process("plot.py", ["--evals", f"PEBC={out}", "--runs", str(tmp_path / "pebc"), "--trajectories",
+                                  str(out.with_suffix(".trajectories.json")), "--out", str(plots)]) in (None, 0)
     for name in ("tradeoff.png", "src_jsr.png", "curves_pebc.png", "safety_runs.png"):
         assert (plots / name).stat().st_size > 1000
 
