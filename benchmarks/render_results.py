@@ -363,13 +363,14 @@ def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = 
     columns = ("CR_gen", "RC_gen", "jerk_lon", "CR_safe", "score", "SRC", "JSR", "stopped_hits_gen")
     if "main" in tables:
         lines += _table(tables["main"], columns)
-    for section, title in (("option_normalize_rl", "the TD3+BC-normalised RL term"),
-                           ("option_d_max", "D clipped at d_max (m^2)"),
-                           ("option_critic_cql", "a conservative critic (CQL penalty weight)"),
-                           ("fix_forward_only", "the pseudo-expert fix, before / after"),
-                           ("alpha", "BC weight alpha")):
+    for section, title in (("option_normalize_rl", "PEBC*, the TD3+BC-normalised RL term"),
+                           ("option_d_max", "PEBC*, D clipped at d_max (m^2)"),
+                           ("option_critic_cql", "PEBC*, a conservative critic (CQL penalty weight)"),
+                           ("fix_forward_only", "PEBC*, the pseudo-expert fix, before / after"),
+                           ("alpha", "PEBC*, BC weight alpha (the paper's Table 2)"),
+                           ("mixture", "PEBC (alpha 0.2) on each behaviour mixture (the paper's Table 4 rows)")):
         if section in tables:
-            lines += ["", f"PEBC*, {title}:", ""]
+            lines += ["", f"{title}:", ""]
             lines += _table(tables[section], ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR"))
     lines += tuning_lines(study)
     if study.get("regime"):

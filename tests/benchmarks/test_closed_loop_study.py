@@ -21,13 +21,23 @@ def study(tmp_path, *args):
                            *args], capture_output=True, text=True, timeout=600, check=True, cwd=ROOT)
 
 
+def study_here(tmp_path, *args):
+    """``study`` in this process (no interpreter start-up; ``--workers 1`` runs every job here too)."""
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        return closed_loop.main(["--seeds", "0", "--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "study"),
+                                 "--size", TINY, *args])
+
+
 def stamps(cache):
     return {p.name: p.stat().st_mtime_ns for p in (cache / "results").iterdir()}
 
 
 def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
     args = ("--parts", "main", "--workers", "1", "--rows", "IL classification (VADv2-like)", "PEBC*")
-    study(tmp_path, *args)
+    study_here(tmp_path, *args)
     payload = json.loads((tmp_path / "study.json").read_text())
     table = payload["tables"]["main"]
     assert set(table) == {"IL classification (VADv2-like)", "PEBC*"}
@@ -40,7 +50,7 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
     assert cell["mean"] == pytest.approx(sum(m["summary"]["SRC"] for m in result["metrics"]) / 2)
     assert "git commit:" in (tmp_path / "study.md").read_text()
     before = stamps(tmp_path / "cache")
-    study(tmp_path, *args)
+    study_here(tmp_path, *args)
     assert stamps(tmp_path / "cache") == before
     assert json.loads((tmp_path / "study.json").read_text())["tables"]["main"] == table
 
