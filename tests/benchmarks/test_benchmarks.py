@@ -16,10 +16,26 @@ def run(script, *args):
                           capture_output=True, text=True, timeout=300, check=True)
 
 
+def run_here(script, *args) -> str:
+    """The benchmark's ``__main__`` in this process (no interpreter start-up); returns what it printed."""
+    import contextlib
+    import io
+    import runpy
+
+    argv, sys.argv = sys.argv, [str(ROOT / "benchmarks" / script), *args]
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+            runpy.run_path(str(ROOT / "benchmarks" / script), run_name="__main__")
+    finally:
+        sys.argv = argv
+    return out.getvalue()
+
+
 def test_loss_throughput_writes_rows(tmp_path):
     out = tmp_path / "loss.json"
-    result = run("loss_throughput.py", "--num-actions", "16", "--batch-size", "8", "--rounds", "1",
-                 "--iters", "1", "--no-compile", "--devices", "cpu", "--out", str(out))
+    stdout = run_here("loss_throughput.py", "--num-actions", "16", "--batch-size", "8", "--rounds", "1",
+                      "--iters", "1", "--no-compile", "--devices", "cpu", "--out", str(out))
     rows = json.loads(out.read_text())
     assert {row["loss"] for row in rows} == {"pebc", "dcql_fixed", "dcql_stock", "diql"}
     for row in rows:
@@ -27,12 +43,12 @@ def test_loss_throughput_writes_rows(tmp_path):
         assert row["updates_per_s"] > 0
     pebc = next(row for row in rows if row["loss"] == "pebc")
     assert 0.0 <= pebc["overhead_share"] <= 1.0 and pebc["ratio_to_pebc"] == 1.0
-    assert "| pebc" in result.stdout and "machine:" in result.stdout
+    assert "| pebc" in stdout and "machine:" in stdout
 
 
 def test_pipeline_throughput_writes_rows(tmp_path):
     out = tmp_path / "pipe.json"
-    run("pipeline_throughput.py", "--num-actions", "32", "--num-trajectories", "2000", "--batch", "1024",
+    run_here("pipeline_throughput.py", "--num-actions", "32", "--num-trajectories", "2000", "--batch", "1024",
         "--scenes", "16", "--max-iter", "10", "--repeats", "1", "--collect-scenes", "2", "--il-steps", "20",
         "--dataset-size", "3000", "--sample-batches", "5", "--scratch", str(tmp_path), "--out", str(out))
     payload = json.loads(out.read_text())
@@ -53,9 +69,9 @@ def test_turn_and_stop_diagnosis(tmp_path):
     run_dir = train(resolve_config("smoke", algo="pebc", dataset=str(data), steps=3, final_eval=False,
                                    out=str(tmp_path), run_name="pebc"), progress=False).run_dir
     out = tmp_path / "diag"
-    result = run("turn_and_stop.py", "--dataset", str(data), "--checkpoints", f"PEBC={run_dir / 'checkpoint.pt'}",
-                 "--states", "64", "--out", str(out))
-    assert "| PEBC |" in result.stdout
+    stdout = run_here("turn_and_stop.py", "--dataset", str(data), "--checkpoints",
+                      f"PEBC={run_dir / 'checkpoint.pt'}", "--states", "64", "--out", str(out))
+    assert "| PEBC |" in stdout
     payload = json.loads((tmp_path / "diag.json").read_text())["results"]["PEBC"]
     assert abs(sum(payload["choice_all_states"].values()) - 1.0) < 1e-6
     assert set(payload["over_bound"]) == {"greedy", "stop", "best_hard_left", "pseudo_expert"}
