@@ -49,7 +49,7 @@ class OwnDataConfig:
     """offline transitions collected"""
     epsilon: float = bounded(0.4, ge=0, le=1)
     """share of random actions in the behaviour policy"""
-    steps: int = bounded(5000, ge=1)
+    steps: int = bounded(3000, ge=1)
     """updates of every algorithm"""
     gamma: float = bounded(0.99, ge=0, lt=1)
     """the task's discount"""

@@ -205,7 +205,7 @@ def _data_source(cfg: TrainConfig, rank: int) -> _Data:
     # the driving reward replaces the dataset's only when asked, or on a world's unlabelled collection (whose stored
     # reward is the simulator's event cost, meant to be labelled): never a user's own rewards unasked
     if cfg.relabel or dataset.reward_source == "collection":
-        if cfg.relabel and dataset.reward_source == "user":
+        if cfg.relabel:
             dataset.require(("scene_id", "ego_pose", ("next", "event")), "--relabel")
         transforms = [PseudoExpertTransform(dataset.pseudo_expert()),
                       RewardTransform(vocabulary, w_imitation=cfg.w_imitation, c_collision=cfg.c_event,

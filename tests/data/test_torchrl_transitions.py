@@ -69,6 +69,9 @@ def test_from_replay_buffer_keeps_the_users_data(tmp_path):
     assert torch.equal(ds.transitions["pseudo_expert_action"], batch["expert"])
     again = OfflineDataset.load(tmp_path / "ds")  # what was written reads back, fingerprint included
     assert again.fingerprint == ds.fingerprint and again.metadata["source"] == "replay_buffer"
+    # written by hand with neither a mixture nor an env_spec: a dataset of no world's, its rewards the user's
+    by_hand = OfflineDataset.write(tmp_path / "by_hand", ds.transitions, vocabulary=ds.vocabulary, metadata={})
+    assert (by_hand.world, by_hand.testbed, by_hand.reward_source) == (None, None, "user")
     # what needs the driving fields says so, in one line each
     with pytest.raises(DatasetError, match=r"labelling rewards needs \('next', 'event'\), which the dataset lacks"):
         ds.label()
