@@ -48,6 +48,8 @@ class QuickstartConfig:
     """PEBC updates"""
     runs: int = bounded(3, ge=1)
     """runs per safety template"""
+    eval_scenes: int = bounded(0, ge=0)
+    """general scenes and safety templates evaluated (0: all, 128 and 20)"""
     seed: int = bounded(0, ge=0)
     """seed of the data, the networks and the suites"""
     option_alpha: float = bounded(1.0, ge=0)
@@ -127,7 +129,9 @@ def main(argv=None) -> dict[str, dict]:
                          normalize_rl=True, alpha=cfg.option_alpha))
 
     print("== 5. closed-loop evaluation")
-    suites = [build_suite("general", seed=cfg.seed), build_suite("safety", runs=cfg.runs, seed=cfg.seed)]
+    scenes = cfg.eval_scenes or None
+    suites = [build_suite("general", num_scenes=scenes, seed=cfg.seed),
+              build_suite("safety", num_scenes=scenes, runs=cfg.runs, seed=cfg.seed)]
     evals = {}
     for name, run in (("log replay", None), ("IL (il_cls)", "il_cls"), (PAPER, "pebc"), (OPTION, "pebc_normalized")):
         file = {"il_cls": "il", None: "log"}.get(run, run)

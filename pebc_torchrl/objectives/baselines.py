@@ -44,14 +44,22 @@ def _check_action_space(action_space: str) -> str:
     return action_space
 
 
-def _check_action_encoding(loss, tensordict: TensorDictBase) -> None:
-    """One line when the batch's actions are not in the loss's encoding (TorchRL would fail deep inside on a
-    broadcast)."""
+def _check_batch(loss, tensordict: TensorDictBase) -> None:
+    """One line when the batch's actions are not in the loss's encoding, or a flag or the reward has another dtype
+    (TorchRL would fail deep inside, on a broadcast or on ``~`` of a float)."""
+    name = type(loss).__name__
+    for key in ("done", "terminated"):
+        flag = tensordict.get(("next", getattr(loss.tensor_keys, key)), None)
+        if flag is not None and flag.dtype != torch.bool:
+            raise TypeError(f"{name}: ('next', {getattr(loss.tensor_keys, key)!r}) must be a bool tensor, got "
+                            f"{flag.dtype} (convert it with .bool()).")
+    reward = tensordict.get(("next", loss.tensor_keys.reward), None)
+    if reward is not None and not reward.is_floating_point():
+        raise TypeError(f"{name}: ('next', {loss.tensor_keys.reward!r}) must be a float tensor, got {reward.dtype}.")
     action = tensordict.get(loss.tensor_keys.action, None)
     if action is None:
         return
     batch = tuple(tensordict.shape)
-    name = type(loss).__name__
     if loss.action_space == "categorical":
         if action.is_floating_point() or tuple(action.shape) not in (batch, (*batch, 1)):
             raise ValueError(f"{name}: {loss.tensor_keys.action!r} has shape {tuple(action.shape)} and dtype "
@@ -98,7 +106,7 @@ class WeightedDiscreteCQLLoss(DiscreteCQLLoss):
         return out
 
     def forward(self, tensordict: TensorDictBase):
-        _check_action_encoding(self, tensordict)
+        _check_batch(self, tensordict)
         out = super().forward(tensordict)
         out.set("loss_cql", out.get("loss_cql") * self.cql_weight)
         return out
@@ -108,7 +116,7 @@ class CheckedDiscreteIQLLoss(DiscreteIQLLoss):
     """TorchRL's ``DiscreteIQLLoss`` that names a batch whose actions are not in its ``action_space`` encoding."""
 
     def forward(self, tensordict: TensorDictBase):
-        _check_action_encoding(self, tensordict)
+        _check_batch(self, tensordict)
         return super().forward(tensordict)
 
 

@@ -144,5 +144,9 @@ def test_one_hot_actions_give_the_index_losses(make_network, make_batch, algo):
         build("categorical")(one_hot_batch.clone())
     with pytest.raises(ValueError, match=r"'action' has shape \(16,\).*action_space='categorical'"):
         build("one_hot")(index_batch.clone())
+    bad = index_batch.clone()
+    bad["next", "terminated"] = bad["next", "terminated"].float()
+    with pytest.raises(TypeError, match=r"\('next', 'terminated'\) must be a bool tensor, got torch.float32"):
+        build("categorical")(bad)
     with pytest.raises(ValueError, match="action_space must be one of"):
         make_discrete_cql_loss(make_network(K), num_actions=K, action_space="one-hot-ish")

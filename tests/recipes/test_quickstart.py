@@ -1,21 +1,21 @@
-"""The README's main job runs end to end as a subprocess (tiny budget) and writes what it promises."""
+"""The README's main job runs end to end (its __main__, in this process; tiny budget) and writes what it promises."""
 import json
 import pathlib
-import subprocess
+import runpy
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
-def test_quickstart_end_to_end(tmp_path):
+def test_quickstart_end_to_end(tmp_path, monkeypatch, capsys):
     out = tmp_path / "qs"
-    result = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "quickstart.py"), "--out", str(out), "--scenes", "3", "--sweeps", "2",
-         "--il-steps", "30", "--steps", "30", "--runs", "1"],
-        capture_output=True, text=True, timeout=900, check=True)
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "recipes" / "quickstart.py"), "--out", str(out), "--scenes", "3",
+                                      "--sweeps", "2", "--il-steps", "30", "--steps", "30", "--runs", "1", "--eval-scenes", "4"])
+    runpy.run_path(str(ROOT / "recipes" / "quickstart.py"), run_name="__main__")
+    stdout = capsys.readouterr().out
     header = "| metric | log replay | IL (il_cls) | PEBC (paper, alpha 0.1) | PEBC (normalised RL) |"
-    assert "| SRC |" in result.stdout and header in result.stdout
-    assert "What it reads:" in result.stdout and "- PEBC (paper, alpha 0.1) " in result.stdout
+    assert "| SRC |" in stdout and header in stdout
+    assert "What it reads:" in stdout and "- PEBC (paper, alpha 0.1) " in stdout
     assert "What it reads:" in (out / "comparison.md").read_text()
     for name in ("comparison.md", "evaluation_pebc.json", "evaluation_il.json", "evaluation_log.json",
                  "evaluation_pebc_normalized.json", "pebc_normalized/checkpoint.pt",
