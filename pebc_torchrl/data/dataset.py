@@ -45,6 +45,7 @@ from torchrl.envs import Compose
 
 from pebc_torchrl.data import minari_io
 from pebc_torchrl.data.regime import reward_regime
+from pebc_torchrl.data.torchrl_transitions import to_dataset_layout
 from pebc_torchrl.data.validation import (
     DRIVING_KEYS,
     FORMAT_VERSION,
@@ -361,8 +362,6 @@ class OfflineDataset:
             >>> len(ds), ds.reward_source, ds.world, ds.metadata["total_episodes"]
             (20, 'user', None, 4)
         """
-        from pebc_torchrl.data.torchrl_transitions import to_dataset_layout
-
         if isinstance(source, TensorDictBase):
             data = source
         elif hasattr(source, "storage") and hasattr(source, "__len__"):
