@@ -3,7 +3,7 @@ import pytest
 import torch
 from torchrl.objectives import SoftUpdate
 
-from pebc_torchrl import ActionVocabulary, PEBCLoss, label_rewards
+from pebc_torchrl import ActionVocabulary, label_rewards
 from pebc_torchrl.pseudo_expert import imitation_distance
 
 from support import td0_loss

@@ -47,7 +47,6 @@ from pebc_torchrl.data import minari_io
 from pebc_torchrl.data.regime import reward_regime
 from pebc_torchrl.data.torchrl_transitions import to_dataset_layout
 from pebc_torchrl.data.validation import (
-    DRIVING_KEYS,
     FORMAT_VERSION,
     LABEL_KEYS,
     DatasetError,

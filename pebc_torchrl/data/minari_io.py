@@ -48,7 +48,7 @@ from pebc_torchrl.version import __version__
 from pebc_torchrl.data.validation import LABEL_KEYS, REQUIRED_METADATA, DatasetError
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["from_minari", "minari_replay_buffer", "minari_root", "to_minari"]
+__all__ = ["MinariContents", "minari_replay_buffer", "minari_root", "read_minari", "to_minari"]
 
 _STATE_INFOS = ("scene_id", "frame", "rollout_id", "behavior_id")
 _STEP_INFOS = {"event": ("next", "event")}

@@ -5,7 +5,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import SoftUpdate
 
-from pebc_torchrl import ActionQueryActorCritic, MLPActorCritic, PEBCLoss
+from pebc_torchrl import ActionQueryActorCritic, MLPActorCritic
 
 from support import td0_loss
 

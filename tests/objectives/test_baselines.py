@@ -3,7 +3,7 @@ import pytest
 import torch
 from torchrl.objectives import SoftUpdate
 
-from pebc_torchrl import PEBCLoss, make_discrete_cql_loss, make_discrete_iql_loss
+from pebc_torchrl import make_discrete_cql_loss, make_discrete_iql_loss
 
 from support import td0_loss
 

@@ -126,7 +126,6 @@ def test_compiles_without_graph_breaks(make_network, make_batch):
 
 
 def test_one_hot_actions_as_torchrl_gym_envs_write_them(make_network, make_batch):
-    from pebc_torchrl import PEBCLoss
 
     network = make_network(7)
     loss = td0_loss(network)
@@ -149,7 +148,6 @@ def test_one_hot_actions_as_torchrl_gym_envs_write_them(make_network, make_batch
 
 
 def test_set_keys_names_what_can_be_renamed(make_network):
-    from pebc_torchrl import PEBCLoss
 
     loss = td0_loss(make_network(7))
     with pytest.raises(ValueError) as info:

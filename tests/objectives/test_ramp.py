@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from pebc_torchrl import ActorWeightRamp, PEBCLoss
+from pebc_torchrl import ActorWeightRamp
 from pebc_torchrl.objectives.ramp import actor_weight
 from torchrl.objectives import SoftUpdate
 
