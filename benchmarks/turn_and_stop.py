@@ -31,7 +31,6 @@ lateral offset at representative states, the data's support as colour).
 from __future__ import annotations
 
 import functools
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 

@@ -18,7 +18,6 @@ states, and reports (means over states, then over seeds):
 from __future__ import annotations
 
 import functools
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
