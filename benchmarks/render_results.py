@@ -357,7 +357,9 @@ def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = 
     lines = ["", f"### The same study on a world nobody here wrote: {world} (version {study.get('testbed', '?')})", "",
              f"Command: `{study['command']}`; seeds {study['seeds']} (tuning and options {study['ablation_seeds']}); "
              f"machine: {study['machine']}, {study['workers']} worker processes; git commit `{study['commit'][:12]}`; "
-             f"sizes {study['sizes']}; wall time {study['wall_s'] / 60:.1f} min; {len(study.get('draw_seeds', [0]))} "
+             f"sizes {study['sizes']}; {study['runs']} runs, {study['run_seconds'] / 3600:.1f} h of train + evaluate "
+             f"time in the worker processes (the last invocation, over a cache, {study['wall_s'] / 60:.1f} min); "
+             f"{len(study.get('draw_seeds', [0]))} "
              f"suite draw(s). Full tables: [{prefix}.md]({prefix}.md). The same pipeline, the same rows and the same "
              "tuning rule as on the toy world, on much smaller data (highway-env steps ~25 decisions/s per core).", ""]
     columns = ("CR_gen", "RC_gen", "jerk_lon", "CR_safe", "score", "SRC", "JSR", "stopped_hits_gen")
