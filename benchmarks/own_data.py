@@ -1,6 +1,6 @@
 """The training library on a dataset of your own: PEBC, BC, DiscreteCQL and DiscreteIQL through ``train()``.
 
-    python benchmarks/own_data.py                      # Acrobot-v1, 3 seeds: ~10 min on 2 CPU cores
+    python benchmarks/own_data.py                      # Acrobot-v1, 3 seeds: ~35 min on 2 shared CPU cores
 
 A TorchRL user's task, nothing driving-specific: Acrobot-v1 through TorchRL's ``GymEnv`` (one-hot actions, its
 default), ``transitions`` steps of a scripted expert (torque along the second joint's angular velocity) with
