@@ -125,9 +125,12 @@ def _simple_signals(cfg: TrainConfig, checkpoint: str, dataset: OfflineDataset) 
     return out
 
 
+def _worker_init() -> None:
+    torch.set_num_threads(1)  # one run per core
+
+
 def evaluate_run(result_file: str, cfg_: dict) -> dict:
     """One run: its FQE estimate (cached) and simpler signals, beside its closed-loop metrics."""
-    torch.set_num_threads(1)
     result = json.loads(Path(result_file).read_text())
     run_cfg = TrainConfig(**result["config"])
     checkpoint = result["checkpoint"]
@@ -233,12 +236,16 @@ def main(argv=None) -> dict:
     files = files[:cfg.limit] if cfg.limit else files
     settings = {"cache": cfg.cache, "fqe_steps": cfg.fqe_steps, "fqe_tau": cfg.fqe_tau}
     rows = []
-    with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(evaluate_run, f, settings) for f in files]
-        with progress_bar(total=len(futures), desc="runs") as bar:
-            for future in futures:
-                rows.append(future.result())
-                bar.update()
+    with contextlib.ExitStack() as stack, progress_bar(total=len(files), desc="runs") as bar:
+        if cfg.workers == 1:  # in this process: a worker's start-up (its imports) costs more than a small run
+            results = (evaluate_run(f, settings) for f in files)
+        else:
+            pool = stack.enter_context(ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn"),
+                                                          initializer=_worker_init))
+            results = (future.result() for future in [pool.submit(evaluate_run, f, settings) for f in files])
+        for row in results:
+            rows.append(row)
+            bar.update()
     study = json.loads(Path(cfg.study).read_text()) if Path(cfg.study).exists() else {}
     tables = {"all runs": correlations(rows, cfg.reps), "the paper's reward": correlations(paper_reward_rows(rows),
                                                                                            cfg.reps)}

@@ -15,7 +15,7 @@ Sections (``--sections``):
   rows), batches of 256 sampled from its memmap replay buffer: transitions/s, and the resident
   memory of a fresh process while sampling (private/anonymous and file-backed separately: the
   memory map's pages are page cache the kernel can reclaim, not memory the process owns) against
-  an empty process that imports the library and holds one batch.
+  the same process before it samples (the library imported, one batch held).
 
 The synthetic logs are smooth drives (6-14 m/s, slowly varying curvature); the expert futures are
 the pseudo-expert trajectories of states scattered around them, so the data look like the
@@ -180,19 +180,17 @@ def status():
         if key in ("VmRSS", "RssAnon", "RssFile"):
             fields[key] = int(value.split()[0]) / 1024
     return fields
-path, batches, mode = sys.argv[1], int(sys.argv[2]), sys.argv[3]
-if mode == "empty":
-    ds = OfflineDataset.load(path)
-    batch = ds.transitions[:256].clone()   # one batch in memory
-    del ds
-    print(json.dumps(status()))
-else:
-    buffer = OfflineDataset.load(path).replay_buffer(256, seed=0)
-    start = time.perf_counter()
-    for _ in range(batches):
-        batch = buffer.sample()
-    seconds = time.perf_counter() - start
-    print(json.dumps({**status(), "transitions_per_s": 256 * batches / seconds}))
+path, batches = sys.argv[1], int(sys.argv[2])
+ds = OfflineDataset.load(path)
+batch = ds.transitions[:256].clone()   # one batch in memory: the process before it samples
+del ds
+empty = status()
+buffer = OfflineDataset.load(path).replay_buffer(256, seed=0)
+start = time.perf_counter()
+for _ in range(batches):
+    batch = buffer.sample()
+seconds = time.perf_counter() - start
+print(json.dumps({"empty": empty, "sampling": {**status(), "transitions_per_s": 256 * batches / seconds}}))
 """
 
 
@@ -207,12 +205,11 @@ def bench_sampling(cfg, collected) -> list[dict]:
                              metadata={"dataset_id": "benchmark"})
         size_mb = sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(path) for f in fs) / 2**20
 
-        def child(mode):
-            out = subprocess.run([sys.executable, "-c", MEMORY_CHILD, path, str(cfg.sample_batches), mode],
-                                 capture_output=True, text=True, check=True)
-            return json.loads(out.stdout.strip().splitlines()[-1])
-
-        empty, sampling = child("empty"), child("sample")
+        # a fresh process (its memory is the point): measured after loading, then after sampling
+        out = subprocess.run([sys.executable, "-c", MEMORY_CHILD, path, str(cfg.sample_batches)],
+                             capture_output=True, text=True, check=True)
+        measured = json.loads(out.stdout.strip().splitlines()[-1])
+        empty, sampling = measured["empty"], measured["sampling"]
     return [{"section": "sampling", "dataset_transitions": cfg.dataset_size, "dataset_mb": size_mb,
              "batch_size": 256, "batches": cfg.sample_batches, "transitions_per_s": sampling["transitions_per_s"],
              "empty_rss_mb": empty["VmRSS"], "empty_anon_mb": empty["RssAnon"],

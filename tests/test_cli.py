@@ -1,6 +1,5 @@
 """Typed command lines: every flag documented, one-line errors with exit 2, nothing created on a bad flag."""
 import pathlib
-import runpy
 import subprocess
 import sys
 
@@ -8,6 +7,7 @@ import pytest
 
 from pebc_torchrl.cli import validate
 from pebc_torchrl.training import TrainConfig
+from support import run_script
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -21,10 +21,8 @@ def run(script, *args, cwd=None):
 def run_in_process(script, args, monkeypatch, capsys, cwd):
     """The script's ``__main__`` in this process (fast); returns (exit status, stderr)."""
     monkeypatch.chdir(cwd)
-    monkeypatch.setattr(sys, "argv", [str(ROOT / script), *args])
-    with pytest.raises(SystemExit) as exit_:
-        runpy.run_path(str(ROOT / script), run_name="__main__")
-    return exit_.value.code, capsys.readouterr().err
+    result = run_script(ROOT / script, *args)
+    return result.status, result.stderr
 
 
 def test_validate_names_the_flag_and_the_range():
@@ -78,11 +76,9 @@ def test_bad_flags_of_other_scripts(tmp_path, monkeypatch, capsys, script, flags
     assert list(tmp_path.iterdir()) == []
 
 
-def test_help_shows_every_flag_with_its_docstring(tmp_path, monkeypatch, capsys):
-    status, _ = run_in_process("recipes/train.py", ["--help"], monkeypatch, capsys, tmp_path)
+def test_help_shows_every_flag_with_its_docstring():
+    status, text, _ = run_script(ROOT / "recipes" / "train.py", "--help")
     assert status == 0
-    monkeypatch.undo()
-    text = run("recipes/train.py", "--help").stdout
     assert "--ramp, --no-ramp" in text and "--final-eval, --no-final-eval" in text
     for needle in ("AdamW learning rate", "target-network EMA rate", "share of rollouts held out"):
         assert needle in " ".join(text.split()), needle

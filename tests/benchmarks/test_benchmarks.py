@@ -8,6 +8,8 @@ import sys
 import numpy as np
 import pytest
 
+from support import run_script
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
@@ -17,19 +19,10 @@ def run(script, *args):
 
 
 def run_here(script, *args) -> str:
-    """The benchmark's ``__main__`` in this process (no interpreter start-up); returns what it printed."""
-    import contextlib
-    import io
-    import runpy
-
-    argv, sys.argv = sys.argv, [str(ROOT / "benchmarks" / script), *args]
-    out = io.StringIO()
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
-            runpy.run_path(str(ROOT / "benchmarks" / script), run_name="__main__")
-    finally:
-        sys.argv = argv
-    return out.getvalue()
+    """The benchmark's ``__main__`` in this process; returns what it printed."""
+    result = run_script(ROOT / "benchmarks" / script, *args)
+    assert result.status in (None, 0), result.stderr[-2000:]
+    return result.stdout
 
 
 def test_loss_throughput_writes_rows(tmp_path):

@@ -1,18 +1,19 @@
-"""build_dataset.py and relabel.py run as subprocesses with a tiny budget and leave a valid dataset."""
+"""build_dataset.py and relabel.py run (their __main__, in this process) with a tiny budget and leave a valid
+dataset."""
 import pathlib
-import subprocess
-import sys
 
 import torch
 
 from pebc_torchrl.data import OfflineDataset
+from support import run_script
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
 def run(script, *args):
-    return subprocess.run([sys.executable, str(ROOT / "recipes" / script), *args], capture_output=True, text=True,
-                          timeout=600, check=True)
+    result = run_script(ROOT / "recipes" / script, *args)
+    assert result.status in (None, 0), result.stderr[-2000:]
+    return result
 
 
 def test_build_and_relabel(tmp_path):

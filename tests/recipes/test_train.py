@@ -3,12 +3,13 @@ point: the command line itself, torchrun); resume, the non-finite guard, errors.
 import json
 import os
 import pathlib
-import runpy
 import subprocess
 import sys
 
 import pytest
 import torch
+
+from support import run_script
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 RECIPES = ROOT / "recipes"
@@ -26,16 +27,12 @@ def dataset_fixture(tiny_dataset):
 
 
 def in_process(script, args, monkeypatch=None):
-    """Runs a recipe's __main__ in this process (no interpreter start-up); returns its exit status."""
-    argv = sys.argv
-    sys.argv = [str(RECIPES / script), *args]
-    try:
-        runpy.run_path(str(RECIPES / script), run_name="__main__")
-    except SystemExit as exit_:
-        return exit_.code
-    finally:
-        sys.argv = argv
-    return None
+    """Runs a recipe's __main__ in this process (no interpreter start-up); returns its exit status, its output
+    printed as it went (pytest's capsys reads it)."""
+    result = run_script(RECIPES / script, *args)
+    sys.stdout.write(result.stdout)
+    sys.stderr.write(result.stderr)
+    return result.status
 
 
 def train(dataset, out, *args, check=True):
