@@ -1,3 +1,5 @@
+import os
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -6,6 +8,9 @@ from tensordict.nn import TensorDictModule
 from pebc_torchrl import MLPActorCritic
 
 OBS_DIM = 5
+
+if os.environ.get("PYTEST_XDIST_WORKER"):  # the default run: two workers on two cores, one torch thread each
+    torch.set_num_threads(1)
 
 
 def make_network(num_actions: int = 7, obs_dim: int = OBS_DIM, seed: int = 0) -> TensorDictModule:

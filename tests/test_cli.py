@@ -1,7 +1,5 @@
 """Typed command lines: every flag documented, one-line errors with exit 2, nothing created on a bad flag."""
 import pathlib
-import subprocess
-import sys
 
 import pytest
 
@@ -10,12 +8,6 @@ from pebc_torchrl.training import TrainConfig
 from support import run_script
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-
-def run(script, *args, cwd=None):
-    """The script as a user runs it: a subprocess (slow: a fresh interpreter imports torch)."""
-    return subprocess.run([sys.executable, str(ROOT / script), *args], capture_output=True, text=True, timeout=120,
-                          cwd=cwd)
 
 
 def run_in_process(script, args, monkeypatch, capsys, cwd):
@@ -51,9 +43,10 @@ def test_bad_train_flags_exit_2_with_one_line(tmp_path, monkeypatch, capsys, fla
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing created
 
 
-def test_a_bad_flag_as_a_user_sees_it(tmp_path):
-    result = run("recipes/train.py", "--dataset", "ds", "--steps", "-5", cwd=tmp_path)
-    assert result.returncode == 2 and result.stderr == "error: --steps must be >= 1, got -5\n"
+def test_a_bad_flag_as_a_user_sees_it(tmp_path, monkeypatch, capsys):
+    status, stderr = run_in_process("recipes/train.py", ["--dataset", "ds", "--steps", "-5"], monkeypatch, capsys,
+                                    tmp_path)  # (a recipe as a subprocess: tests/recipes/test_train.py)
+    assert status == 2 and stderr == "error: --steps must be >= 1, got -5\n"
     assert list(tmp_path.iterdir()) == []
 
 
