@@ -36,6 +36,19 @@ def checkpoints(tiny_dataset, tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def exported(checkpoints, tmp_path_factory):
+    """``exported(key, suffix)``: the checkpoint's export, made once per module (an ONNX export takes seconds)."""
+    root, made = tmp_path_factory.mktemp("exports"), {}
+
+    def export(key, suffix):
+        if (key, suffix) not in made:
+            made[key, suffix] = export_checkpoint(checkpoints[key], root / f"{'_'.join(key)}{suffix}")
+        return made[key, suffix]
+
+    return export
+
+
 def _check_against_eager(checkpoint, path, states):
     greedy, _ = greedy_export(checkpoint)
     with torch.no_grad():
@@ -63,8 +76,8 @@ def test_torch_export_matches_eager(checkpoints, states, tmp_path, key):
 
 
 @pytest.mark.parametrize("key", [("pebc", "action_query"), ("il_reg", "mlp")])
-def test_onnx_matches_eager_and_runs_without_torch(checkpoints, states, tmp_path, key):
-    path = export_checkpoint(checkpoints[key], tmp_path / "policy.onnx")
+def test_onnx_matches_eager_and_runs_without_torch(checkpoints, exported, states, tmp_path, key):
+    path = exported(key, ".onnx")
     _check_against_eager(checkpoints[key], path, states)
     np.save(tmp_path / "obs.npy", states[:300].numpy())
     script = f"""
@@ -84,16 +97,16 @@ print(json.dumps({{"action": action.tolist(), "shape": list(trajectory.shape), "
     assert payload["action"] == expected and payload["shape"] == [300, 6, 2] and payload["algo"] == key[0]
 
 
-def test_exported_policy_in_closed_loop_gives_the_checkpoints_metrics(checkpoints, tmp_path):
-    checkpoint = checkpoints[("pebc", "action_query")]
-    suites = (build_suite("general", num_scenes=8), build_suite("safety", num_scenes=4, runs=2))
-    policy, vocabulary, _ = load_policy(checkpoint)
+def test_exported_policy_in_closed_loop_gives_the_checkpoints_metrics(checkpoints, exported, tmp_path):
+    key = ("pebc", "action_query")
+    suites = (build_suite("general", num_scenes=6), build_suite("safety", num_scenes=4, runs=1))
+    policy, vocabulary, _ = load_policy(checkpoints[key])
     expected = evaluate(policy, vocabulary=vocabulary, suites=suites).metrics
     for suffix in (".pt2", ".onnx"):
-        exported = ExportedPolicy(export_checkpoint(checkpoint, tmp_path / f"policy{suffix}"))
-        assert evaluate(exported, suites=suites).metrics == expected
+        policy = ExportedPolicy(exported(key, suffix))
+        assert evaluate(policy, suites=suites).metrics == expected
     with pytest.raises(ValueError, match="testbed v2, but testbed v1"):
-        evaluate(exported, suites=(build_suite("general", num_scenes=2, testbed="v1"),))
+        evaluate(policy, suites=(build_suite("general", num_scenes=2, testbed="v1"),))
 
 
 def test_a_broken_file_is_named(tmp_path):

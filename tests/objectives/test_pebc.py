@@ -73,8 +73,12 @@ def grads(loss_value, params):
     return [torch.zeros_like(p) if g is None else g for p, g in zip(params, out)]
 
 
-COMBOS = list(itertools.product(("pseudo_expert", "behavior", None), ("expected", "sampled", None),
-                                ("expected", "sampled")))
+# the Monte Carlo checks of the sampled forms (seconds each) run in the default suite for the pseudo-expert BC target;
+# with the other BC targets they run under -m slow: the sampled terms are the same code whatever the BC target, and
+# those targets' BC terms are checked exactly by their expected-form cases
+COMBOS = [pytest.param(*combo, marks=[pytest.mark.slow] if combo[0] != "pseudo_expert" and "sampled" in combo[1:]
+                       else []) for combo in itertools.product(("pseudo_expert", "behavior", None),
+                                                              ("expected", "sampled", None), ("expected", "sampled"))]
 
 
 @pytest.mark.parametrize("bc_target,actor_objective,target_value", COMBOS)
