@@ -10,7 +10,7 @@ from support import run_script
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def run_in_process(script, args, monkeypatch, capsys, cwd):
+def run_in_process(script, args, monkeypatch, cwd):
     """The script's ``__main__`` in this process (fast); returns (exit status, stderr)."""
     monkeypatch.chdir(cwd)
     result = run_script(ROOT / script, *args)
@@ -35,16 +35,16 @@ BAD_TRAIN_FLAGS = [
 
 
 @pytest.mark.parametrize("flags,expected", BAD_TRAIN_FLAGS)
-def test_bad_train_flags_exit_2_with_one_line(tmp_path, monkeypatch, capsys, flags, expected):
+def test_bad_train_flags_exit_2_with_one_line(tmp_path, monkeypatch, flags, expected):
     status, stderr = run_in_process("recipes/train.py", ["--dataset", "ds", "--out", str(tmp_path / "runs"), *flags],
-                                    monkeypatch, capsys, tmp_path)
+                                    monkeypatch, tmp_path)
     lines = stderr.strip().splitlines()
     assert status == 2 and len(lines) == 1 and lines[0].startswith("error: ") and expected in lines[0], stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing created
 
 
-def test_a_bad_flag_as_a_user_sees_it(tmp_path, monkeypatch, capsys):
-    status, stderr = run_in_process("recipes/train.py", ["--dataset", "ds", "--steps", "-5"], monkeypatch, capsys,
+def test_a_bad_flag_as_a_user_sees_it(tmp_path, monkeypatch):
+    status, stderr = run_in_process("recipes/train.py", ["--dataset", "ds", "--steps", "-5"], monkeypatch,
                                     tmp_path)  # (a recipe as a subprocess: tests/recipes/test_train.py)
     assert status == 2 and stderr == "error: --steps must be >= 1, got -5\n"
     assert list(tmp_path.iterdir()) == []
@@ -61,9 +61,9 @@ def test_a_bad_flag_as_a_user_sees_it(tmp_path, monkeypatch, capsys):
     ("benchmarks/closed_loop.py", ["--workers", "0"], "--workers must be >= 1"),
     ("benchmarks/closed_loop.py", ["--parts", "main", "everything"], "everything"),
 ])
-def test_bad_flags_of_other_scripts(tmp_path, monkeypatch, capsys, script, flags, expected):
+def test_bad_flags_of_other_scripts(tmp_path, monkeypatch, script, flags, expected):
     out = [] if script.endswith("relabel.py") else ["--out", str(tmp_path / "out")]
-    status, stderr = run_in_process(script, [*out, *flags], monkeypatch, capsys, tmp_path)
+    status, stderr = run_in_process(script, [*out, *flags], monkeypatch, tmp_path)
     lines = stderr.strip().splitlines()
     assert status == 2 and len(lines) == 1 and expected in lines[0], stderr
     assert list(tmp_path.iterdir()) == []

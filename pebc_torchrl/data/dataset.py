@@ -277,9 +277,10 @@ class OfflineDataset:
         """The world the rollouts were collected in (``env_spec.world``; "toy" when absent; None for a dataset of
         your own: :meth:`from_replay_buffer`, or :meth:`write` with neither ``env_spec`` nor a mixture)."""
         spec = self.metadata.get("env_spec")
-        if spec is None and "mixture" not in self.metadata or spec is not None and spec.get("world", "") is None:
+        if spec is None:  # the collections of this project always name their mixture
+            return "toy" if "mixture" in self.metadata else None
+        if "world" in spec and spec["world"] is None:
             return None
-        spec = spec or {}
         return str(spec.get("world", "toy"))
 
     # ------------------------------------------------------------------ write

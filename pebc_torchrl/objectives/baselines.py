@@ -38,10 +38,9 @@ __all__ = ["ACTION_SPACES", "CheckedDiscreteIQLLoss", "WeightedDiscreteCQLLoss",
 ACTION_SPACES = ("categorical", "one_hot")
 
 
-def _check_action_space(action_space: str) -> str:
+def _check_action_space(action_space: str) -> None:
     if action_space not in ACTION_SPACES:
         raise ValueError(f"action_space must be one of {ACTION_SPACES} (index or one-hot actions), got {action_space!r}.")
-    return action_space
 
 
 def _check_batch(loss, tensordict: TensorDictBase) -> None:
@@ -173,9 +172,10 @@ def make_discrete_cql_loss(
         >>> loss.fix_target, loss.cql_weight
         (True, 1.0)
     """
+    _check_action_space(action_space)
     value_network = TensorDictSequential(
         network,
-        QValueModule(action_space=_check_action_space(action_space),
+        QValueModule(action_space=action_space,
                      spec=Categorical(num_actions) if action_space == "categorical" else OneHot(num_actions),
                      action_value_key="action_value"),
     )
@@ -229,12 +229,12 @@ def make_discrete_iql_loss(
         >>> sorted(k for k in loss.out_keys if k.startswith("loss_"))
         ['loss_actor', 'loss_qvalue', 'loss_value']
     """
+    _check_action_space(action_space)
     actor = ProbabilisticActor(
         module=_copy_serving(network, "logits"),
         in_keys=["logits"],
         out_keys=["action"],
-        distribution_class=torch.distributions.Categorical if _check_action_space(action_space) == "categorical"
-        else OneHotCategorical,
+        distribution_class=torch.distributions.Categorical if action_space == "categorical" else OneHotCategorical,
         return_log_prob=False,
     )
     qvalue_network = _with_key(_copy_serving(network, "action_value"), "action_value", "state_action_value")

@@ -171,7 +171,7 @@ class _Data:
     heldout_initial: TensorDict | None = None
     fingerprint: str | None = None
     obs_dim: int = OBSERVATION_DIM
-    world: str | None = "toy"  # the dataset's world (None: a dataset of your own)
+    world: str | None = None  # the data's world (None: a dataset of your own, which no closed loop can drive)
 
 
 def _data_source(cfg: TrainConfig, rank: int) -> _Data:
@@ -185,7 +185,7 @@ def _data_source(cfg: TrainConfig, rank: int) -> _Data:
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
                                         generator=generator)
         buffer.extend(states)
-        return _Data(vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]))
+        return _Data(vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]), world=cfg.world)
     dataset = OfflineDataset.load(cfg.dataset)
     try:
         if dataset.world is not None:  # a dataset of your own belongs to no world

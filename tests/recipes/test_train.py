@@ -26,7 +26,7 @@ def dataset_fixture(tiny_dataset):
     return tiny_dataset
 
 
-def in_process(script, args, monkeypatch=None):
+def in_process(script, args):
     """Runs a recipe's __main__ in this process (no interpreter start-up); returns its exit status, its output
     printed as it went (pytest's capsys reads it)."""
     result = run_script(RECIPES / script, *args)
@@ -42,9 +42,9 @@ def train(dataset, out, *args, check=True):
 
 
 @pytest.mark.parametrize("algo", ["pebc", "expert_bc", "std_bc", "cql", "cql_stock", "iql", "il_cls", "il_reg"])
-def test_every_algorithm_runs_in_the_smoke_preset(dataset, tmp_path, algo, monkeypatch, capsys):
+def test_every_algorithm_runs_in_the_smoke_preset(dataset, tmp_path, algo, capsys):
     status = in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path),
-                                     "--algo", algo, "--run-name", algo], monkeypatch)
+                                     "--algo", algo, "--run-name", algo])
     assert status in (None, 0), capsys.readouterr().err
     run_dir = tmp_path / algo
     metrics = json.loads((run_dir / "metrics.json").read_text())
@@ -109,9 +109,9 @@ def test_evaluate_and_plot(dataset, tmp_path, capsys):
         assert (plots / name).stat().st_size > 1000
 
 
-def test_bad_arguments(dataset, tmp_path, monkeypatch, capsys):
+def test_bad_arguments(dataset, tmp_path, capsys):
     def error(*args):
-        status = in_process("train.py", list(args), monkeypatch)
+        status = in_process("train.py", list(args))
         message = capsys.readouterr().err
         assert status in (1, 2) and len(message.strip().splitlines()) == 1, message
         return message
@@ -122,10 +122,10 @@ def test_bad_arguments(dataset, tmp_path, monkeypatch, capsys):
     assert "K=16" in error("--algo", "pebc", "--dataset", str(dataset), "--preset", "smoke", "--num-actions", "32",
                            "--out", str(tmp_path))
     in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo",
-                            "il_cls", "--run-name", "il", "--steps", "2", "--no-final-eval"], monkeypatch)
+                            "il_cls", "--run-name", "il", "--steps", "2", "--no-final-eval"])
     other = tmp_path / "other_k"
     in_process("build_dataset.py", ["--mixture", "random=1", "--sweeps", "1", "--scenes", "2", "--num-actions", "24",
-                                    "--out", str(other), "--cache", str(tmp_path / "cache")], monkeypatch)
+                                    "--out", str(other), "--cache", str(tmp_path / "cache")])
     capsys.readouterr()  # the progress of the two good runs
     assert "does not fit" in error("--dataset", str(other), "--preset", "smoke", "--out", str(tmp_path), "--algo",
                                    "pebc", "--init", str(tmp_path / "il" / "checkpoint.pt"))
@@ -144,14 +144,14 @@ def test_ddp_two_processes_keep_identical_parameters(dataset, tmp_path):
     assert metrics["ddp/max_param_diff"] == 0.0 and metrics["step"] == 6
 
 
-def test_a_corrupt_checkpoint_is_a_one_line_error(dataset, tmp_path, monkeypatch, capsys):
+def test_a_corrupt_checkpoint_is_a_one_line_error(dataset, tmp_path, capsys):
     in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo", "pebc",
-                            "--run-name", "cut", "--steps", "20", "--stop-after", "10", "--no-final-eval"], monkeypatch)
+                            "--run-name", "cut", "--steps", "20", "--stop-after", "10", "--no-final-eval"])
     checkpoint = tmp_path / "cut" / "checkpoint.pt"
     checkpoint.write_bytes(checkpoint.read_bytes()[:2000])
     capsys.readouterr()
     for script, args in (("train.py", ["--resume", str(tmp_path / "cut")]),
                          ("evaluate.py", ["--checkpoint", str(checkpoint), "--scenes", "1", "--runs", "1"])):
-        assert in_process(script, args, monkeypatch) == 1
+        assert in_process(script, args) == 1
         message = capsys.readouterr().err.strip()
         assert message.startswith("error: ") and "corrupt or truncated" in message and "\n" not in message

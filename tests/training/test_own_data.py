@@ -1,5 +1,6 @@
 """train() on a dataset of your own: its rewards as they are, every algorithm, and one line for what cannot run."""
 import contextlib
+import dataclasses
 import io
 
 import pytest
@@ -44,15 +45,9 @@ def test_every_algorithm_trains_on_the_users_rewards(own_dataset, tmp_path, algo
     assert torch.equal(rows["next", "reward"], steps["next", "reward"][batch["index"]])
     calls = []
     with contextlib.redirect_stdout(io.StringIO()):
-        result = train(dataclass_replace(cfg, final_eval=True), progress=False,
+        result = train(dataclasses.replace(cfg, final_eval=True), progress=False,
                        evaluation=lambda policy: calls.append(1) or {"return": -1.0})
     assert result.step == 4 and calls == [1] and result.metrics["eval/return"] == -1.0
-
-
-def dataclass_replace(cfg, **kw):
-    import dataclasses
-
-    return dataclasses.replace(cfg, **kw)
 
 
 def test_what_cannot_run_is_one_line(own_dataset, tmp_path):
@@ -63,9 +58,9 @@ def test_what_cannot_run_is_one_line(own_dataset, tmp_path):
     with pytest.raises(DatasetError, match=r"--relabel needs 'scene_id', 'ego_pose', \('next', 'event'\)"):
         train(config(plain, tmp_path, algo="cql", run_name="b", relabel=True), progress=False)
     with pytest.raises(DatasetError, match=r"network 'mlp_prototype' embeds: train it with network='mlp'"):
-        train(dataclass_replace(config(labelled, tmp_path, algo="cql", run_name="c"), network="mlp_prototype"),
+        train(dataclasses.replace(config(labelled, tmp_path, algo="cql", run_name="c"), network="mlp_prototype"),
               progress=False)
     with pytest.raises(ConfigError, match=r"holds no world's rollouts.*evaluation=fn"):
-        train(dataclass_replace(config(labelled, tmp_path, algo="cql", run_name="d"), final_eval=True),
+        train(dataclasses.replace(config(labelled, tmp_path, algo="cql", run_name="d"), final_eval=True),
               progress=False)
     assert not any(tmp_path.iterdir())  # nothing was written
