@@ -1,19 +1,36 @@
+# torch and the package are imported where they are used: the xdist controller, which runs no test, starts its
+# workers without them (seconds of start-up)
 import os
+import tempfile
 
 import pytest
-import torch
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-
-from pebc_torchrl import MLPActorCritic
 
 OBS_DIM = 5
 
-if os.environ.get("PYTEST_XDIST_WORKER"):  # the default run: two workers on two cores, one torch thread each
-    torch.set_num_threads(1)
+
+def pytest_configure(config):
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # the default run: two workers on two cores, one torch thread each
+        import torch
+
+        torch.set_num_threads(1)
+    else:
+        # one private on-disk cache per test session, shared by its xdist workers (they inherit the variable):
+        # what one worker fits or drives the other reads, and the user's cache is never touched
+        config._pebc_cache = tempfile.TemporaryDirectory(prefix="pebc-test-cache-")
+        os.environ["PEBC_CACHE"] = config._pebc_cache.name
 
 
-def make_network(num_actions: int = 7, obs_dim: int = OBS_DIM, seed: int = 0) -> TensorDictModule:
+def pytest_unconfigure(config):
+    if hasattr(config, "_pebc_cache"):
+        config._pebc_cache.cleanup()
+
+
+def make_network(num_actions: int = 7, obs_dim: int = OBS_DIM, seed: int = 0):
+    import torch
+    from tensordict.nn import TensorDictModule
+
+    from pebc_torchrl import MLPActorCritic
+
     torch.manual_seed(seed)
     return TensorDictModule(
         MLPActorCritic(obs_dim, num_actions, hidden_dim=32),
@@ -23,7 +40,10 @@ def make_network(num_actions: int = 7, obs_dim: int = OBS_DIM, seed: int = 0) ->
 
 
 def make_batch(batch_size: int = 16, num_actions: int = 7, obs_dim: int = OBS_DIM, seed: int = 1,
-               terminated_share: float = 0.3) -> TensorDict:
+               terminated_share: float = 0.3):
+    import torch
+    from tensordict import TensorDict
+
     gen = torch.Generator().manual_seed(seed)
     terminated = torch.rand(batch_size, 1, generator=gen) < terminated_share
     truncated = (torch.rand(batch_size, 1, generator=gen) < 0.3) & ~terminated

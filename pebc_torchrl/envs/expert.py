@@ -1,16 +1,23 @@
 """Expert-log futures and the default action vocabulary fitted on them."""
 from __future__ import annotations
 
+import hashlib
+import json
 from functools import lru_cache
+from pathlib import Path
 
 import torch
 
+from pebc_torchrl import vocabulary as vocabulary_module
+from pebc_torchrl.cache import cache_dir, locked
 from pebc_torchrl.envs.geometry import to_frame
 from pebc_torchrl.envs.suites import KEYFRAME_STRIDE, Suite, build_suite
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["default_vocabulary", "expert_futures"]
+__all__ = ["default_vocabulary", "expert_futures", "fit_cached"]
+
+MAX_FUTURES = 60_000  # the expert futures a default vocabulary is fitted on (a seeded subset)
 
 
 def expert_futures(suite: Suite, horizon: int = 6) -> torch.Tensor:
@@ -29,12 +36,46 @@ def expert_futures(suite: Suite, horizon: int = 6) -> torch.Tensor:
     return local[valid]
 
 
-@lru_cache(maxsize=4)
+def fit_cached(futures: torch.Tensor, num_actions: int, seed: int = 0, *, name: str = "vocabulary") -> ActionVocabulary:
+    """``ActionVocabulary.fit`` on a seeded subset of at most 60,000 of ``futures`` [M, T, 2], cached on disk.
+
+    The entry (``$PEBC_CACHE/vocabularies``, see :mod:`pebc_torchrl.cache`) is keyed by the futures' bytes,
+    ``num_actions``, ``seed``, torch's version and the source of the fitting module: the same inputs give the
+    vocabulary of the same fit, read back in milliseconds instead of seconds of k-means.
+
+    Examples:
+        >>> futures = torch.randn(400, 6, 2, generator=torch.Generator().manual_seed(0)).cumsum(1)
+        >>> vocab = fit_cached(futures, 8, name="doctest")
+        >>> torch.equal(vocab.prototypes, fit_cached(futures, 8, name="doctest").prototypes)
+        True
+    """
+    subset = futures[torch.randperm(futures.shape[0], generator=torch.Generator().manual_seed(seed))[:MAX_FUTURES]]
+    digest = hashlib.sha256(subset.contiguous().numpy().tobytes())
+    digest.update(json.dumps({"K": num_actions, "seed": seed, "torch": torch.__version__}).encode())
+    digest.update(Path(vocabulary_module.__file__).read_bytes())  # an edit of the fit is a new entry
+    path = cache_dir("vocabularies") / f"{name}_K{num_actions}_s{seed}_{digest.hexdigest()[:16]}.pt"
+    with locked(path):
+        if path.is_file():
+            try:
+                return ActionVocabulary.load(path)
+            except ValueError:  # a broken entry is refitted, never trusted
+                pass
+        vocab = ActionVocabulary.fit(subset, num_actions, seed=seed)
+        vocab.save(path)
+    return vocab
+
+
 def default_vocabulary(num_actions: int = 256, seed: int = 0, testbed: str = DEFAULT_TESTBED) -> ActionVocabulary:
     """k-means vocabulary (with the stop prototype) over the expert futures of the train suite.
 
-    Cached per (num_actions, seed, testbed). About a second for K = 256.
+    Cached in the process per (num_actions, seed, testbed) and on disk (:func:`fit_cached`): the first fit of
+    K = 256 takes a few seconds.
     """
-    futures = expert_futures(build_suite("train", seed=seed, testbed=testbed))
-    subset = futures[torch.randperm(futures.shape[0], generator=torch.Generator().manual_seed(seed))[:60_000]]
-    return ActionVocabulary.fit(subset, num_actions, seed=seed)
+    return _default_vocabulary(num_actions, seed, testbed)
+
+
+@lru_cache(maxsize=16)
+def _default_vocabulary(num_actions: int, seed: int, testbed: str) -> ActionVocabulary:
+    # one key per vocabulary, however the caller spelled the arguments
+    return fit_cached(expert_futures(build_suite("train", seed=seed, testbed=testbed)), num_actions, seed,
+                      name=f"toy_{testbed}")

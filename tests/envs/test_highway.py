@@ -19,11 +19,6 @@ from pebc_torchrl.evaluation import evaluate  # noqa: E402
 SHORT = dataclasses.replace(get_highway_testbed("h1"), name="h1-test", duration_s=6.0, safety_templates=(1, 1, 1))
 
 
-@pytest.fixture(autouse=True)
-def _private_cache(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("PEBC_CACHE", str(tmp_path_factory.getbasetemp() / "highway_cache"))
-
-
 @pytest.fixture(scope="module")
 def general():
     return build_highway_suite("general", num_scenes=1, testbed=SHORT)

@@ -1,5 +1,5 @@
-"""train.py / evaluate.py / plot.py in the smoke preset (in this process; as a subprocess where the process is the
-point: the command line itself, torchrun); resume, the non-finite guard, errors."""
+"""train.py / evaluate.py / plot.py in the smoke preset (in this process; as a subprocess under torchrun, which
+also runs the script as a user's shell does); resume, the non-finite guard, errors."""
 import json
 import os
 import pathlib
@@ -13,11 +13,6 @@ from support import run_script
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 RECIPES = ROOT / "recipes"
-
-
-def run(script, *args, check=True, env=None):
-    return subprocess.run([sys.executable, str(RECIPES / script), *args], capture_output=True, text=True,
-                          timeout=600, check=check, env=env)
 
 
 @pytest.fixture(name="dataset")
@@ -55,13 +50,6 @@ def test_every_algorithm_runs_in_the_smoke_preset(dataset, tmp_path, algo, capsy
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert {"loss", "network", "optimizer", "scheduler", "rng", "config", "step", "vocabulary"} <= set(state)
     assert (run_dir / "logs" / "scalars" / "train").is_dir()
-
-
-def test_the_recipe_as_a_subprocess(dataset, tmp_path):
-    result = run("train.py", "--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo", "pebc",
-                 "--run-name", "sub", "--steps", "5", "--no-final-eval")
-    assert "run directory:" in result.stdout
-    assert json.loads((tmp_path / "sub" / "metrics.json").read_text())["step"] == 5
 
 
 def test_resume_gives_the_uninterrupted_result(dataset, tmp_path):
@@ -133,6 +121,7 @@ def test_bad_arguments(dataset, tmp_path, capsys):
 
 
 def test_ddp_two_processes_keep_identical_parameters(dataset, tmp_path):
+    # also the recipe as a user's shell runs it: torchrun starts `recipes/train.py` as a script
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     result = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
@@ -140,6 +129,7 @@ def test_ddp_two_processes_keep_identical_parameters(dataset, tmp_path):
          "--preset", "smoke", "--steps", "6", "--no-final-eval", "--out", str(tmp_path), "--run-name", "ddp"],
         capture_output=True, text=True, timeout=600, env=env)
     assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.count("run directory:") == 1  # rank 0 reports, rank 1 does not
     metrics = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
     assert metrics["ddp/max_param_diff"] == 0.0 and metrics["step"] == 6
 

@@ -13,7 +13,7 @@ replace the logged ones), the expert log never sees the actor (it is computed wi
 until replaying the log hits the actor. The actor is inserted at the first decision (1 s: the priming replays the
 log), non-reactive; the traffic reacts to it as to any vehicle.
 
-Suites are cached on disk (``$PEBC_CACHE`` or ``~/.cache/pebc_torchrl``), keyed by the testbed's knobs, the
+Suites are cached on disk (:mod:`pebc_torchrl.cache`: ``$PEBC_CACHE`` or ``~/.cache/pebc_torchrl``), keyed by the testbed's knobs, the
 split, seed, sizes and highway-env's version: the expert drives cost ~1.5 s per scene.
 """
 from __future__ import annotations
@@ -31,6 +31,7 @@ from typing import ClassVar
 import numpy as np
 import torch
 
+from pebc_torchrl.cache import cache_dir, locked
 from pebc_torchrl.envs.highway.testbed import SPLIT_SEEDS, SPLIT_SIZE, HighwayTestbed, get_highway_testbed
 from pebc_torchrl.envs.suites import CATEGORIES
 
@@ -165,8 +166,7 @@ def _categories(testbed: HighwayTestbed) -> list[str]:
 def _cache_path(name: str, seed: int, count: int, runs: int, testbed: HighwayTestbed) -> Path:
     key = json.dumps({"knobs": testbed.knobs(), "name": name, "seed": seed, "count": count, "runs": runs,
                       "highway_env": version("highway-env"), "format": 1}, sort_keys=True)
-    root = Path(os.environ.get("PEBC_CACHE") or Path.home() / ".cache" / "pebc_torchrl") / "highway_suites"
-    return root / f"{testbed.name}_{name}_s{seed}_{hashlib.sha256(key.encode()).hexdigest()[:12]}.pt"
+    return cache_dir("highway_suites") / f"{testbed.name}_{name}_s{seed}_{hashlib.sha256(key.encode()).hexdigest()[:12]}.pt"
 
 
 def _generate(name: str, seed: int, count: int, runs: int, testbed: HighwayTestbed) -> dict:
@@ -251,15 +251,15 @@ def build_highway_suite(name: str = "train", *, num_scenes: int | None = None, r
     scene_seeds(name, seed, count)  # the range check, before minutes of driving
     path = _cache_path(name, seed, count, runs, testbed)
     data = None
-    if path.is_file():
-        try:
-            data = torch.load(path, weights_only=True)
-        except Exception:  # a broken cache file is recomputed, never trusted
-            data = None
-    if data is None:
-        data = _generate(name, seed, count, runs, testbed)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        torch.save(data, tmp)
-        os.replace(tmp, path)
+    with locked(path):  # parallel workers wait for the first one's drives
+        if path.is_file():
+            try:
+                data = torch.load(path, weights_only=True)
+            except Exception:  # a broken cache file is recomputed, never trusted
+                data = None
+        if data is None:
+            data = _generate(name, seed, count, runs, testbed)
+            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+            torch.save(data, tmp)
+            os.replace(tmp, path)
     return HighwaySuite(name=name, seed=seed, testbed=testbed, **data)

@@ -6,10 +6,12 @@ tracking controller (:mod:`~pebc_torchrl.envs.highway.env`), and the metric inpu
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import torch
 from tensordict import TensorDict
 
-from pebc_torchrl.envs.expert import expert_futures
+from pebc_torchrl.envs.expert import expert_futures, fit_cached
 from pebc_torchrl.envs.highway import sim
 from pebc_torchrl.envs.highway.env import HighwayDrivingEnv
 from pebc_torchrl.envs.highway.suites import PRIMING_TICKS, HighwaySuite, build_highway_suite
@@ -75,6 +77,10 @@ class HighwayWorld(World):
                           batch_size=[len(scenes)])
 
     def default_vocabulary(self, num_actions=256, seed=0, testbed=None) -> ActionVocabulary:
-        futures = expert_futures(build_highway_suite("train", seed=seed, testbed=testbed))
-        subset = futures[torch.randperm(futures.shape[0], generator=torch.Generator().manual_seed(seed))[:60_000]]
-        return ActionVocabulary.fit(subset, num_actions, seed=seed)
+        return _default_vocabulary(num_actions, seed, get_highway_testbed(testbed))
+
+
+@lru_cache(maxsize=16)
+def _default_vocabulary(num_actions: int, seed: int, testbed: HighwayTestbed) -> ActionVocabulary:
+    return fit_cached(expert_futures(build_highway_suite("train", seed=seed, testbed=testbed)), num_actions, seed,
+                      name=f"highway_{testbed.name}")

@@ -1,0 +1,43 @@
+"""The on-disk cache of results that are slow to compute and fully determined by their inputs.
+
+``$PEBC_CACHE`` or ``~/.cache/pebc_torchrl``: the highway world's suites (its expert drives) and the worlds'
+default vocabularies (k-means over the train suite's expert futures). Each entry's name carries a digest of
+what determines it, so a change of inputs or code is a new entry, never a stale one; a broken entry is
+recomputed, never trusted. Deleting the directory only costs the time to recompute.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+from pathlib import Path
+from typing import Iterator
+
+__all__ = ["cache_dir", "locked"]
+
+
+def cache_dir(kind: str) -> Path:
+    """The cache directory of ``kind`` (created on first use by the writer): ``$PEBC_CACHE/<kind>``.
+
+    Examples:
+        >>> cache_dir("vocabularies").name
+        'vocabularies'
+    """
+    return Path(os.environ.get("PEBC_CACHE") or Path.home() / ".cache" / "pebc_torchrl") / kind
+
+
+@contextlib.contextmanager
+def locked(path: Path) -> Iterator[None]:
+    """Holds an exclusive lock on ``path``'s ``.lock`` sibling: processes computing the same entry wait for the
+    first instead of computing it twice (no lock where ``fcntl`` is missing: both compute, the rename is atomic)."""
+    try:
+        import fcntl
+    except ImportError:  # Windows
+        yield
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(f"{path.name}.lock"), "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
