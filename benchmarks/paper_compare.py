@@ -79,10 +79,12 @@ def mixture_analysis(runs: dict) -> dict:
 
     # the trade-off across mixtures: rho(RC_gen, 1 - CR_safe), and its bootstrap over mixtures (and our seeds)
     picks = rng.integers(0, len(ids), size=(REPS, len(ids)))
-    here_rho = [spearman([replicates["RC_gen"][ids[i]][r] for i in pick],
-                         [1 - replicates["CR_safe"][ids[i]][r] for i in pick]) for r, pick in enumerate(picks)]
-    paper_rho = [spearman([paper["RC_gen"][ids[i]] for i in pick], [1 - paper["CR_safe"][ids[i]] for i in pick])
-                 for pick in picks]
+    rows = np.arange(REPS)[:, None]
+    replicate_rc = np.stack([replicates["RC_gen"][m] for m in ids])            # [mixtures, REPS]
+    replicate_cr = np.stack([replicates["CR_safe"][m] for m in ids])
+    here_rho = spearman(replicate_rc[picks, rows], 1 - replicate_cr[picks, rows])
+    paper_rho = spearman(np.array([paper["RC_gen"][m] for m in ids])[picks],
+                         1 - np.array([paper["CR_safe"][m] for m in ids])[picks])
     analysis["tradeoff"] = {
         "paper": dict(zip(("ci_low", "ci_high"), _interval(paper_rho)),
                       rho=spearman([paper["RC_gen"][m] for m in ids], [1 - paper["CR_safe"][m] for m in ids])),

@@ -25,7 +25,7 @@ import closed_loop
 import torch
 from bench_utils import command, machine, write_json
 
-from pebc_torchrl.cli import bounded, choice_field, parse
+from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.evaluation import summarize
@@ -93,8 +93,11 @@ def main(argv=None) -> dict:
     args = parse(DiagnosticsConfig, argv, description=__doc__)
     size = closed_loop.study_size(args.quick, args.testbed, args.size)
     out = args.out or f"benchmarks/results/value_diagnostics{closed_loop.results_suffix(args.quick, args.testbed)}"
-    outcome = closed_loop.study(args.seeds, args.seeds[:3], size, Path(args.cache), None, parts=("main", "tuning"),
-                                only_cached=True)
+    try:
+        outcome = closed_loop.study(args.seeds, args.seeds[:3], size, Path(args.cache), None,
+                                    parts=("main", "tuning"), only_cached=True)
+    except FileNotFoundError as err:  # a run or dataset the study has not made: say which, train nothing
+        fail(str(err), 1)
     table = {}
     for label, checkpoints in outcome["checkpoints"]["main"].items():
         per_seed = [diagnose(path, args.states) for path in checkpoints]

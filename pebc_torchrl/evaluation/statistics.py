@@ -77,32 +77,45 @@ def summarize(scores, *, reps: int = 2000, seed: int = 0) -> dict[str, float]:
 
 
 def _average_ranks(values: np.ndarray) -> np.ndarray:
-    """Ranks 1..n of a vector, ties sharing their average rank."""
-    ranks = np.empty(values.size, dtype=np.float64)
-    ranks[np.argsort(values, kind="stable")] = np.arange(1, values.size + 1)
-    unique, inverse = np.unique(values, return_inverse=True)
-    if unique.size < values.size:
-        ranks = (np.bincount(inverse, weights=ranks) / np.bincount(inverse))[inverse]
+    """Ranks 1..n along the last axis, ties sharing their average rank (each row of a batch on its own)."""
+    order = np.argsort(values, axis=-1, kind="stable")
+    ordered = np.take_along_axis(values, order, -1)
+    size = ordered.shape[-1]
+    position = np.broadcast_to(np.arange(size), ordered.shape)
+    starts = np.ones(ordered.shape, dtype=bool)             # where a run of equal values begins ...
+    starts[..., 1:] = ordered[..., 1:] != ordered[..., :-1]
+    ends = np.ones(ordered.shape, dtype=bool)               # ... and where it ends
+    ends[..., :-1] = starts[..., 1:]
+    first = np.maximum.accumulate(np.where(starts, position, 0), axis=-1)
+    last = np.flip(np.minimum.accumulate(np.flip(np.where(ends, position, size - 1), -1), axis=-1), -1)
+    ranks = np.empty(ordered.shape, dtype=np.float64)
+    np.put_along_axis(ranks, order, (first + last) / 2 + 1, -1)
     return ranks
 
 
-def spearman(x, y) -> float:
+def spearman(x, y):
     """Spearman's rank correlation: the Pearson correlation of the average ranks of ``x`` and ``y`` [n].
 
-    NaN when either side is constant (its ranks have no spread).
+    NaN when either side is constant (its ranks have no spread). Batches ``[..., n]`` give one rho per row
+    (an array), as fast as one call: what a bootstrap over thousands of replicates needs.
 
     Examples:
         >>> spearman([1.0, 2.0, 3.0, 4.0], [10.0, 20.0, 30.0, 40.0]), spearman([1, 2, 3], [3, 2, 1])
         (1.0, -1.0)
         >>> round(spearman([1.0, 2.0, 3.0, 4.0], [1.0, 3.0, 2.0, 4.0]), 3)
         0.8
+        >>> spearman([[1, 2, 3], [1, 1, 1]], [[1, 2, 3], [1, 2, 3]]).tolist()
+        [1.0, nan]
     """
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
-    if x.shape != y.shape or x.ndim != 1:
-        raise ValueError(f"spearman needs two vectors of the same length, got shapes {x.shape} and {y.shape}.")
-    rx, ry = _average_ranks(x) - (x.size + 1) / 2, _average_ranks(y) - (y.size + 1) / 2
-    denominator = np.sqrt((rx * rx).sum() * (ry * ry).sum())
-    return float((rx * ry).sum() / denominator) if denominator > 0 else float("nan")
+    if x.shape != y.shape or x.ndim < 1:
+        raise ValueError(f"spearman needs two vectors (or batches [..., n]) of the same shape, got shapes "
+                         f"{x.shape} and {y.shape}.")
+    rx, ry = _average_ranks(x) - (x.shape[-1] + 1) / 2, _average_ranks(y) - (y.shape[-1] + 1) / 2
+    denominator = np.sqrt((rx * rx).sum(-1) * (ry * ry).sum(-1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = np.where(denominator > 0, (rx * ry).sum(-1) / np.where(denominator > 0, denominator, 1.0), np.nan)
+    return float(rho) if x.ndim == 1 else rho
 
 
 def rank_correlation(reference, scores, *, confidence: float = 0.95, reps: int = 2000, seed: int = 0) -> dict:
@@ -129,7 +142,7 @@ def rank_correlation(reference, scores, *, confidence: float = 0.95, reps: int =
     for i, m in enumerate(matrices):  # each item's bootstrap means: its runs resampled within each stratum
         replicate_means[i] = resample_runs(m, reps, rng).mean((1, 2))
     items = rng.integers(0, reference.size, size=(reps, reference.size))
-    rhos = np.array([spearman(reference[pick], replicate_means[pick, r]) for r, pick in enumerate(items)])
+    rhos = spearman(reference[items], replicate_means[items, np.arange(reps)[:, None]])
     rhos = rhos[~np.isnan(rhos)]
     tail = (1 - confidence) / 2
     low, high = (np.quantile(rhos, tail), np.quantile(rhos, 1 - tail)) if rhos.size else (np.nan, np.nan)

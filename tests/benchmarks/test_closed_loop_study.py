@@ -7,12 +7,16 @@ import sys
 
 import pytest
 
+from support import run_script
+
 import closed_loop  # benchmarks/ is on pytest's pythonpath (setup.cfg)
 import render_results
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 TINY = '{"scenes": 2, "sweeps": 12, "il_steps": 10, "steps": 10, "runs": 1, "draws": 2}'
+# the main rows' 1:1 mixtures need 2 sweeps, not the 12 that every ratio of the appendix needs
+TINY_MAIN = TINY.replace('"sweeps": 12', '"sweeps": 2, "general": 8')
 
 
 def study(tmp_path, *args):
@@ -21,14 +25,14 @@ def study(tmp_path, *args):
                            *args], capture_output=True, text=True, timeout=600, check=True, cwd=ROOT)
 
 
-def study_here(tmp_path, *args):
+def study_here(tmp_path, *args, size=TINY):
     """``study`` in this process (no interpreter start-up; ``--workers 1`` runs every job here too)."""
     import contextlib
     import io
 
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         return closed_loop.main(["--seeds", "0", "--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "study"),
-                                 "--size", TINY, *args])
+                                 "--size", size, *args])
 
 
 def stamps(cache):
@@ -37,7 +41,7 @@ def stamps(cache):
 
 def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
     args = ("--parts", "main", "--workers", "1", "--rows", "IL classification (VADv2-like)", "PEBC*")
-    study_here(tmp_path, *args)
+    study_here(tmp_path, *args, size=TINY_MAIN)
     payload = json.loads((tmp_path / "study.json").read_text())
     table = payload["tables"]["main"]
     assert set(table) == {"IL classification (VADv2-like)", "PEBC*"}
@@ -50,7 +54,7 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
     assert cell["mean"] == pytest.approx(sum(m["summary"]["SRC"] for m in result["metrics"]) / 2)
     assert "git commit:" in (tmp_path / "study.md").read_text()
     before = stamps(tmp_path / "cache")
-    study_here(tmp_path, *args)
+    study_here(tmp_path, *args, size=TINY_MAIN)
     assert stamps(tmp_path / "cache") == before
     assert json.loads((tmp_path / "study.json").read_text())["tables"]["main"] == table
 
@@ -125,14 +129,15 @@ def test_whole_study_ablations_tuning_and_figures(tmp_path):
 
 
 def diagnostics(tmp_path, *args):
-    return subprocess.run([sys.executable, str(ROOT / "benchmarks" / "value_diagnostics.py"), "--seeds", "0",
-                           "--size", TINY, "--states", "64", *args], capture_output=True, text=True, timeout=300,
-                          cwd=ROOT)
+    """value_diagnostics.py's ``__main__`` in this process."""
+    return run_script(ROOT / "benchmarks" / "value_diagnostics.py", "--seeds", "0", "--size", TINY, "--states", "64",
+                      *args)
 
 
 def test_diagnostics_refuse_to_train(tmp_path):
     result = diagnostics(tmp_path, "--cache", str(tmp_path / "empty"), "--out", str(tmp_path / "diag"))
-    assert result.returncode != 0 and "run benchmarks/closed_loop.py first" in result.stderr
+    assert result.status == 1 and result.stderr.startswith("error: ") and result.stderr.count("\n") == 1
+    assert "run benchmarks/closed_loop.py first" in result.stderr
     assert not (tmp_path / "empty" / "results").exists()
 
 

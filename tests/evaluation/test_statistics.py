@@ -70,8 +70,19 @@ def test_spearman_is_the_correlation_of_average_ranks(seed):
     assert spearman(x, np.exp(y)) == pytest.approx(spearman(x, y))  # ranks only: any increasing map
     assert spearman(x, -y) == pytest.approx(-spearman(x, y))
     assert np.isnan(spearman(x, np.ones(15)))
-    with pytest.raises(ValueError, match="same length"):
+    with pytest.raises(ValueError, match="same shape"):
         spearman(x, y[:3])
+
+
+def test_a_batch_of_rows_is_each_rows_spearman():
+    rng = np.random.default_rng(5)
+    x = rng.integers(0, 4, size=(3, 50, 9)).astype(float)  # many ties, and whole tied rows
+    y = x + rng.normal(size=(3, 50, 9))
+    x[0, 0] = 2.0
+    rho = spearman(x, y)
+    assert rho.shape == (3, 50) and np.isnan(rho[0, 0])
+    for index in [(0, 1), (0, 33), (1, 0), (1, 7), (2, 12), (2, 49)]:
+        assert rho[index] == pytest.approx(brute_force_spearman(x[index], y[index]), abs=1e-12), index
 
 
 def test_rank_correlation_interval_holds_item_and_seed_noise():
