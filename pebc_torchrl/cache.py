@@ -28,14 +28,20 @@ def cache_dir(kind: str) -> Path:
 @contextlib.contextmanager
 def locked(path: Path) -> Iterator[None]:
     """Holds an exclusive lock on ``path``'s ``.lock`` sibling: processes computing the same entry wait for the
-    first instead of computing it twice (no lock where ``fcntl`` is missing: both compute, the rename is atomic)."""
+    first instead of computing it twice (no lock where ``fcntl`` is missing or the directory cannot be written:
+    both compute, the rename is atomic)."""
     try:
         import fcntl
     except ImportError:  # Windows
         yield
         return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(f"{path.name}.lock"), "a") as handle:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(path.with_name(f"{path.name}.lock"), "a")
+    except OSError:  # an unwritable cache: nothing to share, the caller computes (and says it cannot store)
+        yield
+        return
+    with handle:
         fcntl.flock(handle, fcntl.LOCK_EX)
         try:
             yield

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from functools import lru_cache
 from pathlib import Path
 
@@ -61,7 +62,11 @@ def fit_cached(futures: torch.Tensor, num_actions: int, seed: int = 0, *, name: 
             except ValueError:  # a broken entry is refitted, never trusted
                 pass
         vocab = ActionVocabulary.fit(subset, num_actions, seed=seed)
-        vocab.save(path)
+        try:
+            vocab.save(path)
+        except OSError as err:
+            warnings.warn(f"cannot cache the vocabulary at {path} ({err}); it is refitted next time (set "
+                          f"PEBC_CACHE to a writable directory)", stacklevel=2)
     return vocab
 
 

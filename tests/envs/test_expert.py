@@ -53,3 +53,13 @@ def test_at_most_max_futures_are_fitted(private_cache):
 
 def test_one_vocabulary_however_the_arguments_are_spelled():
     assert default_vocabulary(8) is default_vocabulary(8, 0, "v2") is default_vocabulary(num_actions=8, testbed="v2")
+
+
+def test_an_unwritable_cache_fits_and_says_so(tmp_path, monkeypatch):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("PEBC_CACHE", str(blocker / "cache"))  # a directory inside a file: never writable
+    with pytest.warns(UserWarning, match="cannot cache the vocabulary .* PEBC_CACHE"):
+        vocab = fit_cached(futures(), 8, name="t")
+    assert torch.equal(vocab.prototypes, ActionVocabulary.fit(futures()[torch.randperm(
+        300, generator=torch.Generator().manual_seed(0))], 8, seed=0).prototypes)

@@ -45,6 +45,24 @@ def test_splits_are_disjoint_and_a_seed_outside_its_range_is_named():
         scene_seeds("train", 10, 5)
 
 
+def test_a_suite_is_read_back_from_the_cache_and_an_unwritable_cache_still_builds(tmp_path, monkeypatch):
+    tiny = dataclasses.replace(SHORT, duration_s=2.0)
+    monkeypatch.setenv("PEBC_CACHE", str(tmp_path))
+    built = build_highway_suite.__wrapped__("general", num_scenes=1, testbed=tiny)  # past the in-process cache
+    [entry] = (tmp_path / "highway_suites").glob("*.pt")
+    monkeypatch.setattr(sim, "expert_drive", None)  # a second build must not drive
+    torch.testing.assert_close(build_highway_suite.__wrapped__("general", num_scenes=1, testbed=tiny).expert_pose,
+                               built.expert_pose)
+    monkeypatch.undo()
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("PEBC_CACHE", str(blocker / "cache"))
+    with pytest.warns(UserWarning, match="cannot cache the suite .* PEBC_CACHE"):
+        again = build_highway_suite.__wrapped__("general", num_scenes=1, testbed=tiny)
+    torch.testing.assert_close(again.expert_pose, built.expert_pose)
+    assert entry.exists()
+
+
 def test_expert_log_is_what_the_env_replays(general):
     """The snapshot a reset restores is the expert's state on the log, and the log's keyframes are its 2 Hz part."""
     env = HighwayDrivingEnv(general, vocabulary=_cruise_vocabulary(), batch_size=(1,))

@@ -18,10 +18,12 @@ split, seed, sizes and highway-env's version: the expert drives cost ~1.5 s per 
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib.metadata import version
@@ -260,6 +262,12 @@ def build_highway_suite(name: str = "train", *, num_scenes: int | None = None, r
         if data is None:
             data = _generate(name, seed, count, runs, testbed)
             tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-            torch.save(data, tmp)
-            os.replace(tmp, path)
+            try:
+                torch.save(data, tmp)
+                os.replace(tmp, path)
+            except (OSError, RuntimeError) as err:  # torch.save reports an unwritable file as a RuntimeError
+                with contextlib.suppress(OSError):
+                    tmp.unlink(missing_ok=True)
+                warnings.warn(f"cannot cache the suite at {path} ({err}); it is driven again next time (set "
+                              f"PEBC_CACHE to a writable directory)", stacklevel=2)
     return HighwaySuite(name=name, seed=seed, testbed=testbed, **data)
