@@ -93,7 +93,7 @@ def _average_ranks(values: np.ndarray) -> np.ndarray:
     return ranks
 
 
-def spearman(x, y):
+def spearman(x, y) -> float | np.ndarray:
     """Spearman's rank correlation: the Pearson correlation of the average ranks of ``x`` and ``y`` [n].
 
     NaN when either side is constant (its ranks have no spread). Batches ``[..., n]`` give one rho per row
@@ -113,8 +113,7 @@ def spearman(x, y):
                          f"{x.shape} and {y.shape}.")
     rx, ry = _average_ranks(x) - (x.shape[-1] + 1) / 2, _average_ranks(y) - (y.shape[-1] + 1) / 2
     denominator = np.sqrt((rx * rx).sum(-1) * (ry * ry).sum(-1))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rho = np.where(denominator > 0, (rx * ry).sum(-1) / np.where(denominator > 0, denominator, 1.0), np.nan)
+    rho = np.where(denominator > 0, (rx * ry).sum(-1) / np.where(denominator > 0, denominator, 1.0), np.nan)
     return float(rho) if x.ndim == 1 else rho
 
 

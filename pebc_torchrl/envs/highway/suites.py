@@ -13,8 +13,8 @@ replace the logged ones), the expert log never sees the actor (it is computed wi
 until replaying the log hits the actor. The actor is inserted at the first decision (1 s: the priming replays the
 log), non-reactive; the traffic reacts to it as to any vehicle.
 
-Suites are cached on disk (:mod:`pebc_torchrl.cache`: ``$PEBC_CACHE`` or ``~/.cache/pebc_torchrl``), keyed by the testbed's knobs, the
-split, seed, sizes and highway-env's version: the expert drives cost ~1.5 s per scene.
+Suites are cached on disk (:mod:`pebc_torchrl.cache`: ``$PEBC_CACHE`` or ``~/.cache/pebc_torchrl``), keyed by
+the testbed's knobs, the split, seed, sizes and highway-env's version: the expert drives cost ~1.5 s per scene.
 """
 from __future__ import annotations
 
@@ -168,7 +168,8 @@ def _categories(testbed: HighwayTestbed) -> list[str]:
 def _cache_path(name: str, seed: int, count: int, runs: int, testbed: HighwayTestbed) -> Path:
     key = json.dumps({"knobs": testbed.knobs(), "name": name, "seed": seed, "count": count, "runs": runs,
                       "highway_env": version("highway-env"), "format": 1}, sort_keys=True)
-    return cache_dir("highway_suites") / f"{testbed.name}_{name}_s{seed}_{hashlib.sha256(key.encode()).hexdigest()[:12]}.pt"
+    digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+    return cache_dir("highway_suites") / f"{testbed.name}_{name}_s{seed}_{digest}.pt"
 
 
 def _generate(name: str, seed: int, count: int, runs: int, testbed: HighwayTestbed) -> dict:
