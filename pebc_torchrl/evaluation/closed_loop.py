@@ -166,14 +166,16 @@ def _record(suite, scene: int, last: TensorDictBase, accelerations, trajectory) 
 
 def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("general", "safety"), runs: int = 10,
              seed: int = 0, batch_size: int = 256, device: str = "cpu", testbed: str | None = None,
-             expected_testbed: str | None = None, world: str = DEFAULT_WORLD, expected_world: str | None = None,
+             expected_testbed: str | None = None, world: str | None = None, expected_world: str | None = None,
              workers: int = 1) -> EvaluationResult:
     """Runs ``policy`` once on every scene of each suite and aggregates the paper's metrics.
 
     ``policy`` is a TensorDictModule that writes ``action`` (a prototype index, or waypoints when
     it has ``action_space = "waypoints"``), or one that writes ``logits`` (taken greedily).
     Suites are names ("general": 128 scenes; "safety": 20 templates x ``runs`` on the toy world) or suite
-    objects (named suites are built by ``world`` on ``testbed``, its default when None).
+    objects (named suites are built by ``world`` on ``testbed``, its default when None; ``world`` None: the
+    suite objects' world, else the toy world). A policy that writes vocabulary indices and comes without a
+    ``vocabulary`` runs on the world's default vocabulary of the suites' testbed.
     ``expected_testbed`` / ``expected_world``: what the policy was trained on (a checkpoint's config; by
     default the policy's ``testbed`` / ``world`` attributes); a suite of another one is refused, naming both.
     ``workers``: processes for a world stepped one scene at a time (its suites run in chunks of scenes).
@@ -186,9 +188,13 @@ def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("gen
         >>> result.metrics["general"]["CR"], result.metrics["general"]["episodes"], len(result.records)
         (0.0, 4, 4)
     """
-    named = get_world(world)
+    objects = [entry for entry in suites if not isinstance(entry, str)]
+    for suite in objects if world is not None else ():
+        check_same_world(world_of(suite).name, world, f"the {suite.name} suite")
+    named = get_world(world or (world_of(objects[0]).name if objects else DEFAULT_WORLD))
     if vocabulary is None and getattr(_as_policy(policy), "action_space", "vocabulary") == "vocabulary":
-        vocabulary = named.default_vocabulary()
+        version = objects[0].testbed.name if objects else resolve_testbed(named.name, testbed)
+        vocabulary = named.default_vocabulary(testbed=version)
     if vocabulary is None:  # waypoint policies: the vocabulary only fixes the plan horizon
         vocabulary = ActionVocabulary(torch.zeros(1, 6, 2))
     expected_testbed = expected_testbed or getattr(policy, "testbed", None)

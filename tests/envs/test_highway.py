@@ -5,6 +5,7 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
 
 pytest.importorskip("highway_env", reason="the highway world needs the highway extra")  # in the test extra: CI has it
 
@@ -61,6 +62,24 @@ def test_a_suite_is_read_back_from_the_cache_and_an_unwritable_cache_still_build
         again = build_highway_suite.__wrapped__("general", num_scenes=1, testbed=tiny)
     torch.testing.assert_close(again.expert_pose, built.expert_pose)
     assert entry.exists()
+
+
+def test_evaluate_takes_the_suites_world_and_its_default_vocabulary(general, monkeypatch):
+    from pebc_torchrl.envs.highway.world import HighwayWorld
+
+    asked = []
+
+    def default_vocabulary(self, num_actions=256, seed=0, testbed=None):
+        asked.append(testbed)
+        return _cruise_vocabulary()
+
+    monkeypatch.setattr(HighwayWorld, "default_vocabulary", default_vocabulary)
+    cruise = TensorDictModule(lambda obs: torch.ones(obs.shape[0], dtype=torch.long), ["observation"], ["action"])
+    result = evaluate(cruise, suites=(general,))  # no world=, no vocabulary=: the suite's
+    assert asked == ["h1-test"] and result.metrics["general"]["episodes"] == general.num_scenes
+    assert result.metrics["general"]["RC"] > 0.2
+    with pytest.raises(ValueError, match="the general suite is from world highway, but world toy was asked for"):
+        evaluate(cruise, suites=(general,), world="toy")
 
 
 def test_expert_log_is_what_the_env_replays(general):
