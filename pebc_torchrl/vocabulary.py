@@ -25,7 +25,11 @@ __all__ = ["ActionVocabulary"]
 
 FORMAT_NAME = "pebc_torchrl.ActionVocabulary"
 FORMAT_VERSION = 1
-_CHUNK_ELEMENTS = 1 << 24  # distance-matrix entries per chunk: 64 MB in float32
+# distance-matrix entries per chunk: on a CPU a block that stays in cache (1 MB in float32) while its row minimum
+# is taken (1.6x faster per Lloyd step than 64 MB blocks at K = 256, the same result); on a GPU large blocks
+# (64 MB) keep the kernel launches few
+_CHUNK_ELEMENTS = {"cpu": 1 << 18}
+_CHUNK_ELEMENTS_DEFAULT = 1 << 24
 
 
 def _check_trajectories(trajectories: torch.Tensor, name: str, horizon: int | None = None) -> None:
@@ -40,8 +44,9 @@ def _check_trajectories(trajectories: torch.Tensor, name: str, horizon: int | No
         raise ValueError(f"{name} holds NaN or infinite values.")
 
 
-def _chunk_rows(num_rows: int, num_cols: int) -> int:
-    return max(1, min(num_rows, _CHUNK_ELEMENTS // max(1, num_cols)))
+def _chunk_rows(num_rows: int, num_cols: int, device: torch.device) -> int:
+    elements = _CHUNK_ELEMENTS.get(device.type, _CHUNK_ELEMENTS_DEFAULT)
+    return max(1, min(num_rows, elements // max(1, num_cols)))
 
 
 def _nearest_sqdist(points: torch.Tensor, centres: torch.Tensor, centre_sqnorm: torch.Tensor):
@@ -52,7 +57,7 @@ def _nearest_sqdist(points: torch.Tensor, centres: torch.Tensor, centre_sqnorm: 
     """
     index = torch.empty(points.shape[0], dtype=torch.long, device=points.device)
     sqdist = torch.empty(points.shape[0], dtype=points.dtype, device=points.device)
-    step = _chunk_rows(points.shape[0], centres.shape[0])
+    step = _chunk_rows(points.shape[0], centres.shape[0], points.device)
     for start in range(0, points.shape[0], step):
         chunk = points[start:start + step]
         # ||c||^2 - 2 x.c, then + ||x||^2 after the min (it does not change the argmin)

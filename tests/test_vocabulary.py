@@ -79,6 +79,18 @@ def test_nearest_and_distance_match_brute_force():
     assert torch.equal(vocab.nearest(vocab.prototypes), torch.arange(300))
 
 
+@pytest.mark.parametrize("elements", [1, 12 * 7, 1 << 18, 1 << 24])
+def test_the_fit_is_the_same_in_any_chunking(monkeypatch, elements):
+    """Chunks of one row, of 7 rows, the CPU's cache-sized and the GPU's 64 MB blocks: the same vocabulary."""
+    from pebc_torchrl import vocabulary
+
+    _, points = clustered(num_clusters=12, per_cluster=100, noise=2.0)
+    reference = ActionVocabulary.fit(points, 12, seed=0)
+    monkeypatch.setattr(vocabulary, "_CHUNK_ELEMENTS", {"cpu": elements})
+    assert vocabulary._chunk_rows(len(points), 12, torch.device("cpu")) == max(1, min(len(points), elements // 12))
+    assert torch.equal(ActionVocabulary.fit(points, 12, seed=0).prototypes, reference.prototypes)
+
+
 def test_save_load_round_trip(tmp_path):
     _, points = clustered()
     vocab = ActionVocabulary.fit(points, num_actions=6, seed=2)
