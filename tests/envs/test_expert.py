@@ -34,6 +34,13 @@ def test_the_cached_fit_is_the_fit_and_a_rerun_reads_it(private_cache, monkeypat
         fit_cached(futures(seed=1), 8, 3, name="t")
     with pytest.raises(AssertionError, match="refitted"):
         fit_cached(data, 9, 3, name="t")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(threads + 1)  # another thread count fits another vocabulary: another entry
+    try:
+        with pytest.raises(AssertionError, match="refitted"):
+            fit_cached(data, 8, 3, name="t")
+    finally:
+        torch.set_num_threads(threads)
     assert list(private_cache.glob("t_*.pt")) == [entry]
 
 
