@@ -118,13 +118,13 @@ def to_dataset_layout(td: TensorDictBase, *, num_actions: int | None = None,
         out["rollout_id"] = torch.cat([torch.zeros(1, dtype=torch.long), ends[:-1].long().cumsum(0)])
     if pseudo_expert_action is not None:
         if isinstance(pseudo_expert_action, torch.Tensor):
-            label = pseudo_expert_action
+            label, label_dims = pseudo_expert_action, dims  # shaped like the batch
         elif pseudo_expert_action in keys:
-            label, dims = td.get(pseudo_expert_action), 1  # flattened with the transitions
+            label, label_dims = td.get(pseudo_expert_action), 1  # flattened with the transitions
         else:
             raise ValueError(f"pseudo_expert_action: the transitions have no key {pseudo_expert_action!r}.")
-        if label.numel() % n or label.shape[:dims].numel() != n:
+        if label.numel() % n or label.shape[:label_dims].numel() != n:
             raise ValueError(f"pseudo_expert_action has shape {tuple(label.shape)}, not one per transition ({n}).")
-        label = label.reshape(n, *label.shape[dims:])
+        label = label.reshape(n, *label.shape[label_dims:])
         out["pseudo_expert_action"] = _index_actions(label, "pseudo_expert_action", n, num_actions)[0]
     return TensorDict(out, batch_size=[n]), num_actions

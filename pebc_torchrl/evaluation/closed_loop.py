@@ -189,8 +189,9 @@ def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("gen
         (0.0, 4, 4)
     """
     objects = [entry for entry in suites if not isinstance(entry, str)]
-    for suite in objects if world is not None else ():
-        check_same_world(world_of(suite).name, world, f"the {suite.name} suite")
+    if world is not None:
+        for suite in objects:
+            check_same_world(world_of(suite).name, world, f"the {suite.name} suite")
     named = get_world(world or (world_of(objects[0]).name if objects else DEFAULT_WORLD))
     if vocabulary is None and getattr(_as_policy(policy), "action_space", "vocabulary") == "vocabulary":
         version = objects[0].testbed.name if objects else resolve_testbed(named.name, testbed)
