@@ -214,8 +214,16 @@ class MLPActorCritic(nn.Module):
                                  "action_value": (self.critic_head, "critic_embedding", "critic_bias")}[name]
         if self.prototypes is None:
             return head(hidden)
+        # <u, W2 g + b2> = <u W2, g> + <u, b2>: the product with the embedding's last layer is taken on the
+        # batch's side, so its cost grows with B, not K (the embedding alone was B-independent K x H x H work)
+        *inner, last = getattr(self, embedding)
+        features = head(hidden)
+        inner_embedding = self.prototypes
+        for layer in inner:
+            inner_embedding = layer(inner_embedding)
         scale = head.out_features ** -0.5
-        return torch.addmm(getattr(self, bias), head(hidden), getattr(self, embedding)(self.prototypes).T, alpha=scale)
+        shift = (features @ last.bias).unsqueeze(-1) * scale
+        return torch.addmm(getattr(self, bias), features @ last.weight, inner_embedding.T, alpha=scale) + shift
 
     def forward(self, observation: torch.Tensor):
         if not self.outputs or set(self.outputs) - set(self.OUTPUTS):

@@ -7,10 +7,12 @@ from pebc_torchrl.objectives.baselines import (
 from pebc_torchrl.objectives.fqe import FQELoss, greedy_probabilities
 from pebc_torchrl.objectives.pebc import NonFiniteInputError, PEBCLoss
 from pebc_torchrl.objectives.ramp import ActorWeightRamp, actor_weight
+from pebc_torchrl.objectives.soft_update import ForeachSoftUpdate
 
 __all__ = [
     "ActorWeightRamp",
     "FQELoss",
+    "ForeachSoftUpdate",
     "NonFiniteInputError",
     "PEBCLoss",
     "WeightedDiscreteCQLLoss",

@@ -45,7 +45,6 @@ import torch
 import torch.distributed as dist
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import get_logger
 
 from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
@@ -53,7 +52,7 @@ from pebc_torchrl.envs import OBSERVATION_DIM
 from pebc_torchrl.envs.testbed import check_same_testbed
 from pebc_torchrl.envs.world import check_same_world, get_world, resolve_testbed
 from pebc_torchrl.evaluation import evaluate
-from pebc_torchrl.objectives import ActorWeightRamp, NonFiniteInputError
+from pebc_torchrl.objectives import ActorWeightRamp, ForeachSoftUpdate, NonFiniteInputError
 from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
 from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.training.algorithms import Algorithm, get_algorithm
@@ -144,6 +143,25 @@ def step_schedules(optimizer, scheduler, updater, ramp) -> None:
         updater.step()
     if ramp is not None:
         ramp.step()
+
+
+def _fused_kernel(params) -> bool:
+    """Whether torch's fused AdamW kernel takes these parameters (floating point, on a CPU or a CUDA device)."""
+    return all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
+
+
+def make_optimizer(params: list[torch.Tensor], cfg: TrainConfig) -> torch.optim.AdamW:
+    """The run's AdamW (``cfg.lr``, ``cfg.weight_decay``), on torch's fused kernel where the parameters allow it:
+    one call per update instead of a Python loop over the tensors (3x faster at ~330k parameters on one CPU core;
+    the same update to float rounding)."""
+    return torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=_fused_kernel(params) or None)
+
+
+def use_fused_kernel(optimizer: torch.optim.Optimizer) -> None:
+    """After ``load_state_dict``, which restores each group's saved kernel choice: the fused kernel again."""
+    for group in optimizer.param_groups:
+        if _fused_kernel(group["params"]):
+            group["fused"], group["foreach"] = True, None
 
 
 def _all_reduce_mean(grads: list[torch.Tensor], world: int) -> None:
@@ -353,7 +371,7 @@ def train(cfg: TrainConfig, *, progress: bool = True,
     loss = algorithm.make_loss(cfg, network, vocabulary, *evaluated).to(device)
     acting = algorithm.acting(loss, network)
     policy = make_policy(cfg, acting, vocabulary)
-    updater = SoftUpdate(loss, tau=cfg.tau) if algorithm.has_target else None
+    updater = ForeachSoftUpdate(loss, tau=cfg.tau) if algorithm.has_target else None
     ramp = None
     if cfg.ramp and algorithm.uses_ramp:
         ramp = ActorWeightRamp(loss, w_base=cfg.ramp_base, w_max=cfg.ramp_max, w_init=cfg.ramp_init, rho=cfg.ramp_rho,
@@ -364,13 +382,14 @@ def train(cfg: TrainConfig, *, progress: bool = True,
             dist.broadcast(p.data, 0)
         if updater is not None:
             updater.init_()
-    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    optimizer = make_optimizer(params, cfg)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.steps) if cfg.cosine else \
         torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
     step = 0
     if state is not None:
         loss.load_state_dict(state["loss"])
         optimizer.load_state_dict(state["optimizer"])
+        use_fused_kernel(optimizer)  # a checkpoint of an older version saved the per-tensor path
         scheduler.load_state_dict(state["scheduler"])
         _set_rng_state(state["rng"][rank] if isinstance(state["rng"], list) else state["rng"], data.generator)
         step = int(state["step"])
@@ -412,7 +431,7 @@ class _Run:
     loss: torch.nn.Module
     acting: torch.nn.Module
     policy: torch.nn.Module
-    updater: SoftUpdate | None
+    updater: ForeachSoftUpdate | None
     ramp: ActorWeightRamp | None
     params: list
     optimizer: torch.optim.Optimizer
@@ -471,6 +490,7 @@ def _loop(run: _Run) -> TrainResult:
     metrics: dict[str, float] = {}
     bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not run.progress)
     updates_this_run = 0
+    window_start, window_step = time.perf_counter(), step  # updates/s over the updates since the last log
     with contextlib.closing(bar), _StopSignals() as signals:
         while step < cfg.steps:
             # ---- the update: sample, loss, backward, (all-reduce), clip, step, EMA target, ramp
@@ -493,7 +513,7 @@ def _loop(run: _Run) -> TrainResult:
             if world > 1:
                 _all_reduce_mean([p.grad for p in params if p.grad is not None], world)
             if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip, foreach=True)
             step_schedules(optimizer, scheduler, run.updater, run.ramp)
             step += 1
             updates_this_run += 1
@@ -504,9 +524,11 @@ def _loop(run: _Run) -> TrainResult:
                     (cfg.eval_every and step % cfg.eval_every == 0):
                 check_finite()
             # ---- logging, evaluation, checkpoints
-            if step % cfg.log_every == 0 or step == cfg.steps:
+            logging = step % cfg.log_every == 0 or step == cfg.steps
+            if logging:
                 metrics = {f"train/{k}": float(v.detach().mean()) for k, v in out.items()}
                 metrics["train/lr"] = scheduler.get_last_lr()[0]
+                metrics["train/updates_per_s"] = (step - window_step) / max(time.perf_counter() - window_start, 1e-9)
                 bar.set_postfix({k.split("/")[1]: f"{v:.3g}" for k, v in metrics.items() if "loss_" in k},
                                 refresh=False)
             if rank == 0 and ((cfg.eval_every and step % cfg.eval_every == 0) or
@@ -517,11 +539,13 @@ def _loop(run: _Run) -> TrainResult:
                                     for k, v in run.evaluation(policy).items()})
                 elif algorithm.closed_loop:
                     metrics.update(closed_loop_metrics(cfg, policy, vocabulary))
-            if logger is not None and (step % cfg.log_every == 0 or step == cfg.steps):
+            if logger is not None and logging:
                 for key, value in metrics.items():
                     logger.log_scalar(key, value, step=step)
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
                 checkpoint()
+            if logging:  # the next window starts after this step's evaluation and checkpoint
+                window_start, window_step = time.perf_counter(), step
             if cfg.stop_after and updates_this_run >= cfg.stop_after:
                 break
             if received and step < cfg.steps:

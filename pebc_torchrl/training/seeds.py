@@ -41,18 +41,17 @@ from typing import Sequence
 
 import torch
 from tensordict.nn import TensorDictModule
-from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import get_logger
 
 from pebc_torchrl.data import DatasetError
 from pebc_torchrl.modules import SeedEnsemble
-from pebc_torchrl.objectives import ActorWeightRamp
+from pebc_torchrl.objectives import ActorWeightRamp, ForeachSoftUpdate
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.training.algorithms import get_algorithm
 from pebc_torchrl.training.checkpoint import load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.loop import (TrainResult, _data_source, _run_dir, _write_json, closed_loop_metrics,
-                                        step_schedules)
+                                        make_optimizer, step_schedules)
 from pebc_torchrl.training.networks import make_network
 
 __all__ = ["train_seeds"]
@@ -124,12 +123,12 @@ def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> lis
                                 out_keys=networks[0].out_keys).to(device)
     loss = algorithm.make_loss(cfg, ensemble, vocabulary).to(device)
     loss.reduction = "none"  # per-seed losses [S, B]: each seed's mean is its own objective
-    updater = SoftUpdate(loss, tau=cfg.tau) if algorithm.has_target else None
+    updater = ForeachSoftUpdate(loss, tau=cfg.tau) if algorithm.has_target else None
     ramp = None
     if cfg.ramp and algorithm.uses_ramp:
         ramp = ActorWeightRamp(loss, w_base=cfg.ramp_base, w_max=cfg.ramp_max, w_init=cfg.ramp_init, rho=cfg.ramp_rho)
     params = list(loss.parameters())
-    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    optimizer = make_optimizer(params, cfg)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.steps) if cfg.cosine else \
         torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
 

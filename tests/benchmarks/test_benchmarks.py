@@ -204,10 +204,11 @@ def test_device_check_smoke_writes_every_section(tmp_path):
 
 @pytest.mark.slow
 def test_training_throughput_rows(tmp_path):
-    result = run("training_throughput.py", "--quick", "--out", str(tmp_path / "tt.json"))
+    result = run("training_throughput.py", "--quick", "--batch-sizes", "8", "--out", str(tmp_path / "tt.json"))
     rows = {r["variant"]: r for r in json.loads((tmp_path / "tt.json").read_text())["rows"]}
     assert rows["default"]["vs_default"] == 1.0 and all(r["updates_per_s"] > 0 for r in rows.values())
-    assert "| prefetch 2 |" in result.stdout
+    assert all(r["batch_size"] == 8 and r["steady_updates_per_s"] > 0 for r in rows.values())
+    assert "| 8 | prefetch 2 |" in result.stdout and "compilation" in result.stdout
 
 
 @pytest.mark.slow

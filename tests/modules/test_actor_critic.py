@@ -125,3 +125,34 @@ def test_action_query_network_without_prototypes_is_one_line():
         ActionQueryActorCritic(obs_dim=6, prototypes=None)
     with pytest.raises(ValueError, match=r"prototypes must have shape \[K, T, 2\], got \(4, 0, 2\)"):
         ActionQueryActorCritic(obs_dim=6, prototypes=torch.zeros(4, 0, 2))
+
+
+def test_trajectory_heads_are_the_dot_product_of_their_docstring():
+    """head(s)_k = <u(s), phi(prototype_k)> / sqrt(H) + b_k, computed here literally (phi on every prototype, then
+    the product): the module takes the embedding's last layer on the batch's side, the same value to rounding."""
+    torch.manual_seed(0)
+    net = MLPActorCritic(obs_dim=5, num_actions=9, hidden_dim=16, prototypes=torch.randn(9, 6, 2))
+    with torch.no_grad():
+        for p in net.parameters():
+            p.normal_(std=0.3)  # biases non-zero too, so the shift term is exercised
+    observation = torch.randn(4, 5)
+    hidden = net.trunk(observation)
+    literal = [net.actor_head(hidden) @ net.actor_embedding(net.prototypes).T / 16 ** 0.5 + net.actor_bias,
+               net.critic_head(hidden) @ net.critic_embedding(net.prototypes).T / 16 ** 0.5 + net.critic_bias]
+    for got, want in zip(net(observation), literal):
+        assert torch.allclose(got, want, rtol=1e-5, atol=1e-4)
+    # and its gradients are the literal form's
+    weights = torch.randn(2, 4, 9)
+    grads = []
+    for form in ("module", "literal"):
+        net.zero_grad()
+        if form == "module":
+            out = net(observation)
+        else:
+            hidden = net.trunk(observation)
+            out = (net.actor_head(hidden) @ net.actor_embedding(net.prototypes).T / 4 + net.actor_bias,
+                   net.critic_head(hidden) @ net.critic_embedding(net.prototypes).T / 4 + net.critic_bias)
+        ((out[0] * weights[0]).sum() + (out[1] * weights[1]).sum()).backward()
+        grads.append([p.grad.clone() for p in net.parameters()])
+    for got, want in zip(*grads):
+        assert torch.allclose(got, want, rtol=1e-4, atol=1e-4)
