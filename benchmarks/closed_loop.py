@@ -303,22 +303,22 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
     return result
 
 
-def _ray_job(cwd: str, spec: dict, size: dict, cache: str) -> dict:
+def _ray_job(cwd: str, module: str, name: str, spec: dict, size: dict, cache: str) -> dict:
     """One run on a Ray worker, in the driver's working directory (the cache's relative paths, and so the
     configs' hashes, stay the same); the workers' PYTHONPATH holds this script's directory."""
+    import importlib
     import os
 
     os.chdir(cwd)
-    import closed_loop
-
-    closed_loop._init_worker()
-    return closed_loop.run(spec, size, Path(cache))
+    _init_worker()
+    return getattr(importlib.import_module(module), name)(spec, size, Path(cache))
 
 
 class RayExecutor(Executor):
-    """Each ``submit(run, spec, size, cache)`` as a Ray task (one CPU) on ``ray.init(address)`` (local when
-    ``address`` is empty); results land in the same cache. On a cluster, the repository and the cache must be
-    at the same path on every node (a shared file system)."""
+    """Each ``submit(fn, spec, size, cache)`` of a study's run function (``run`` here, or another benchmark's
+    of the same signature) as a Ray task (one CPU) on ``ray.init(address)`` (local when ``address`` is empty);
+    results land in the same cache. On a cluster, the repository and the cache must be at the same path on
+    every node (a shared file system)."""
 
     def __init__(self, address: str = "", num_cpus: int | None = None) -> None:
         import ray
@@ -332,9 +332,8 @@ class RayExecutor(Executor):
         self._cwd = str(Path.cwd())
 
     def submit(self, fn, spec, size, cache):
-        if fn is not run:
-            raise ValueError("RayExecutor runs the study's run() jobs only")
-        return self._remote.remote(self._cwd, spec, size, str(cache)).future()
+        module = "closed_loop" if fn.__module__ == "__main__" else fn.__module__
+        return self._remote.remote(self._cwd, module, fn.__name__, spec, size, str(cache)).future()
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         self._ray.shutdown()

@@ -134,6 +134,93 @@ def plot_study(payload: dict, out: str) -> list[Path]:
     return paths
 
 
+def mean_curve(curves: dict[str, dict], metric: str) -> tuple[list[int], list[float]]:
+    """(steps, mean over the seeds that logged ``metric`` at that step) of a ladder entry's per-seed curves."""
+    per_step: dict[int, list[float]] = {}
+    for curve in curves.values():
+        for step, value in curve.get(metric, {}).items():
+            if value == value:  # NaN (undefined at that step) left out
+                per_step.setdefault(int(step), []).append(value)
+    steps = sorted(per_step)
+    return steps, [sum(per_step[s]) / len(per_step[s]) for s in steps]
+
+
+def collapse_onset(curve: dict, start_rc: float) -> int | None:
+    """The first evaluated update at which RC_gen fell below half of the initial policy's (``start_rc``)."""
+    for step, value in sorted(((int(s), v) for s, v in curve.get("eval/general/RC", {}).items())):
+        if value < 0.5 * start_rc:
+            return step
+    return None
+
+
+def plot_ladder_curves(payload: dict, path: Path) -> Path:
+    """One panel per row: SRC (solid) and RC_gen (dashed) against updates, a colour per schedule, the ramp's
+    w_actor on a second axis (dotted)."""
+    rows = list(payload["ladder"])
+    columns = min(3, len(rows))
+    fig, axes = plt.subplots(math.ceil(len(rows) / columns), columns, figsize=(5 * columns, 3.6 * math.ceil(
+        len(rows) / columns)), squeeze=False)
+    colours = dict(zip(sorted({name for schedules in payload["ladder"].values() for name in schedules}),
+                       plt.rcParams["axes.prop_cycle"].by_key()["color"] * 2))
+    for ax, row in zip(axes.flat, rows):
+        weight_ax = None
+        for name, entry in payload["ladder"][row].items():
+            for metric, style in (("eval/SRC", "-"), ("eval/general/RC", "--")):
+                steps, values = mean_curve(entry["curves"], metric)
+                ax.plot(steps, values, style, color=colours[name], marker=".",
+                        label=f"{name} {'SRC' if 'SRC' in metric else 'RC_gen'}")
+            steps, weights = mean_curve(entry["curves"], "diag/actor_weight")
+            if steps:
+                weight_ax = weight_ax or ax.twinx()
+                weight_ax.plot(steps, weights, ":", color=colours[name], alpha=0.7)
+        if weight_ax is not None:
+            weight_ax.set_ylabel("w_actor (dotted)", fontsize=8)
+        ax.set(title=row, xlabel="updates", xscale="log", ylim=(0, 1))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="lower left")
+    for ax in list(axes.flat)[len(rows):]:
+        ax.axis("off")
+    fig.suptitle("learning curves in closed loop (mean over seeds; draw 0 of both suites)")
+    return save_figure(fig, path)
+
+
+def plot_ladder_onset(payload: dict, path: Path) -> Path:
+    """Where each run's collapse begins (RC_gen below half of its IL start): the actor weight and the held-out
+    TD error at that update, a marker per schedule; runs that never collapse are left out (counted in the
+    legend)."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    start_rc = payload.get("il_start_rc", {})
+    for row, schedules in payload["ladder"].items():
+        if row not in payload.get("from_il", []):
+            continue
+        for name, entry in schedules.items():
+            points, never = [], 0
+            for seed, curve in entry["curves"].items():
+                onset = collapse_onset(curve, start_rc.get(seed, 0.0))
+                if onset is None:
+                    never += 1
+                    continue
+                weight = curve.get("diag/actor_weight", {}).get(str(onset), curve.get("diag/actor_weight", {}).get(onset))
+                error = curve.get("heldout/td_error", {}).get(str(onset), curve.get("heldout/td_error", {}).get(onset))
+                points.append((onset / entry["steps"], weight, error))
+            if points:
+                label = f"{row}, {name} ({never} of {len(entry['curves'])} never)"
+                axes[0].scatter([p[1] for p in points], [p[0] for p in points], label=label, s=18)
+                axes[1].scatter([p[2] for p in points], [p[0] for p in points], label=label, s=18)
+    axes[0].set(xlabel="w_actor at the onset", ylabel="onset (share of the run)", xscale="log")
+    axes[1].set(xlabel="held-out TD error at the onset", xscale="log")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=6)
+    fig.suptitle("where the collapse begins (RC_gen below half of the IL start)")
+    return save_figure(fig, path)
+
+
+def plot_ladder(payload: dict, out: str) -> list[Path]:
+    """The ladder's figures: ``<out>_curves.png`` and ``<out>_onset.png``."""
+    return [plot_ladder_curves(payload, Path(f"{out}_curves.png")), plot_ladder_onset(payload, Path(f"{out}_onset.png"))]
+
+
 if __name__ == "__main__":
     source = Path(sys.argv[1] if len(sys.argv) > 1 else "benchmarks/results/closed_loop.json")
     plot_study(json.loads(source.read_text()), str(source.with_suffix("")))

@@ -30,8 +30,9 @@ from bench_utils import command, m2_dataset, machine, write_json
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.training import resolve_config, train
 
-VARIANTS = {"default": {}, "compile": {"compile": True}, "dataset in memory (--storage-device cpu)":
-            {"storage_device": "cpu"}, "prefetch 2": {"prefetch": 2}, "bf16 autocast": {"bf16": True}}
+VARIANTS = {"default": {}, "compile": {"compile": True}, "compile + prefetch 2": {"compile": True, "prefetch": 2},
+            "dataset in memory (--storage-device cpu)": {"storage_device": "cpu"}, "prefetch 2": {"prefetch": 2},
+            "bf16 autocast": {"bf16": True}}
 ROOT = Path(__file__).resolve().parents[1]
 # what a worktree of another revision runs: the same config, its own train(), the updates per second printed
 _OTHER = """
@@ -49,8 +50,8 @@ print(cfg.steps / (time.perf_counter() - start))
 
 @dataclass
 class Config:
-    steps: int = bounded(300, ge=1)
-    """updates per run"""
+    steps: int = bounded(400, ge=1)
+    """updates per run (rounded down to a multiple of 4: four logging windows)"""
     rounds: int = bounded(3, ge=1)
     """interleaved rounds (the median counts)"""
     batch_sizes: list[int] = field(default_factory=lambda: [8, 128])
@@ -67,8 +68,9 @@ class Config:
 
 def _train(dataset: str, runs: Path, name: str, steps: int, batch_size: int, extra: dict) -> tuple[float, float]:
     """(updates/s of the whole call, the run's steady updates/s)."""
+    # four logging windows of equal length: the last one is the steady rate
     cfg = resolve_config("toy", algo="pebc", dataset=dataset, steps=steps, batch_size=batch_size, eval_every=0,
-                         final_eval=False, checkpoint_every=steps, log_every=max(1, steps // 3), out=str(runs),
+                         final_eval=False, checkpoint_every=steps, log_every=max(1, steps // 4), out=str(runs),
                          run_name=name, **extra)
     start = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
@@ -79,7 +81,7 @@ def _train(dataset: str, runs: Path, name: str, steps: int, batch_size: int, ext
 def main(argv=None) -> list[dict]:
     cfg = parse(Config, argv, description=__doc__)
     torch.set_num_threads(cfg.threads)
-    steps, rounds = (20, 1) if cfg.quick else (cfg.steps, cfg.rounds)
+    steps, rounds = (20, 1) if cfg.quick else (cfg.steps - cfg.steps % 4 or cfg.steps, cfg.rounds)
     other_name = f"default at {cfg.compare_rev}"
     names = list(VARIANTS) + ([other_name] if cfg.compare_rev else [])
     rates = {(b, name): [] for b in cfg.batch_sizes for name in names}

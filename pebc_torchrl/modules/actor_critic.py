@@ -90,6 +90,8 @@ class ActionQueryActorCritic(nn.Module):
             :class:`MLPTokenEncoder`. Plug in your own to tokenise the observation differently.
         trajectory_scale (float): metres per unit of the prototype embedding's input. Defaults to 10.
         dropout (float): attention dropout. Defaults to 0.
+        detach_critic_trunk (bool): stop the critic's gradient at the shared body (encoder, queries and
+            cross-attention): the critic then trains its head only. Defaults to False.
 
     Examples:
         >>> import torch
@@ -116,8 +118,10 @@ class ActionQueryActorCritic(nn.Module):
         encoder: nn.Module | None = None,
         trajectory_scale: float = 10.0,
         dropout: float = 0.0,
+        detach_critic_trunk: bool = False,
     ) -> None:
         super().__init__()
+        self.detach_critic_trunk = detach_critic_trunk
         if not isinstance(prototypes, torch.Tensor):
             raise TypeError(f"ActionQueryActorCritic: prototypes must be the vocabulary's trajectories, a float tensor "
                             f"[K, T, 2], got {type(prototypes).__name__}; a task without trajectories (plain "
@@ -155,7 +159,7 @@ class ActionQueryActorCritic(nn.Module):
             queries = block(queries, tokens)
         hidden = self.norm(queries)
         logits = self.actor_head(hidden).squeeze(-1)
-        action_value = self.critic_head(hidden).squeeze(-1)
+        action_value = self.critic_head(hidden.detach() if self.detach_critic_trunk else hidden).squeeze(-1)
         return logits.reshape(*batch_shape, -1), action_value.reshape(*batch_shape, -1)
 
 
@@ -168,6 +172,10 @@ class MLPActorCritic(nn.Module):
     ``head(s)_k = <u(s), phi(prototype_k)> + b_k``. Like the action-query network, similar
     trajectories then get similar values, so the critic generalises across the vocabulary, at the
     cost of a matrix product (B x K x D) instead of K cross-attention queries per state.
+
+    ``detach_critic_trunk=True`` stops the critic's gradient at the shared trunk: the trunk then learns from the
+    actor's terms only, and the critic its own head and embedding on the actor's features (the values are the
+    same; only the gradient changes).
 
     ``outputs`` names what ``forward`` returns, in that order (a single tensor for one name): a copy
     that serves one head only (the actor, the Q or the V copy of TorchRL's IQL) skips the other
@@ -189,9 +197,11 @@ class MLPActorCritic(nn.Module):
     OUTPUTS = ("logits", "action_value")
 
     def __init__(self, obs_dim: int, num_actions: int, *, hidden_dim: int = 64, num_hidden: int = 2,
-                 prototypes: torch.Tensor | None = None, trajectory_scale: float = 10.0) -> None:
+                 prototypes: torch.Tensor | None = None, trajectory_scale: float = 10.0,
+                 detach_critic_trunk: bool = False) -> None:
         super().__init__()
         self.obs_dim, self.num_actions = obs_dim, num_actions
+        self.detach_critic_trunk = detach_critic_trunk
         self.outputs: tuple[str, ...] = self.OUTPUTS
         self.trunk = nn.Sequential(_mlp(obs_dim, hidden_dim, hidden_dim, num_hidden - 1), nn.GELU())
         if prototypes is None:
@@ -230,5 +240,6 @@ class MLPActorCritic(nn.Module):
             raise ValueError(f"MLPActorCritic.outputs must name some of {self.OUTPUTS}, got {self.outputs}.")
         flat, batch_shape = _flatten_batch(observation, self.obs_dim)
         hidden = self.trunk(flat)
-        out = tuple(self._head(name, hidden).reshape(*batch_shape, -1) for name in self.outputs)
+        out = tuple(self._head(name, hidden.detach() if name == "action_value" and self.detach_critic_trunk
+                               else hidden).reshape(*batch_shape, -1) for name in self.outputs)
         return out[0] if len(out) == 1 else out

@@ -35,6 +35,9 @@ Options beyond the paper (off by default):
   every term's: loss masks and priority weights), as TD3+BC
   (Fujimoto & Gu 2021) normalises its actor's Q term, so that alpha weighs the BC term against an
   RL term of order one whatever the reward scale.
+- ``bc_weight=w``: L_bc weighted by a constant w instead of w_actor * alpha (the BC term outside the ramp, at
+  its full weight w = w_base * w_max * alpha from the first update; only the RL term ramps), so that nothing
+  but BC moves the actor while the critic is immature.
 - ``cql_weight=c > 0``: a conservative critic, L_critic + c * mean_s (logsumexp_a Q(s, a) - Q(s, a_data))
   (CQL's penalty, Kumar et al. 2020), which pushes down the values of actions the data does not hold:
   the remedy for an out-of-support overestimate such as a stop the data never shows being punished.
@@ -118,6 +121,8 @@ class PEBCLoss(LossModule):
             (per-sample losses of shape [*B]); diagnostics are always batch means.
         normalize_rl (bool): divide the RL term by the batch's mean |V_pi(s)| = |sum_a pi Q| (TD3+BC's
             normalisation; beyond the paper). Defaults to ``False``.
+        bc_weight (float, optional): a constant weight of L_bc in place of ``w_actor * alpha`` (the BC term
+            outside the ramp; beyond the paper). Defaults to ``None`` (the paper's ``w_actor * alpha``).
         cql_weight (float): weight c of the CQL penalty c (logsumexp_a Q(s,a) - Q(s,a_data)) added to the
             critic term (a conservative critic; beyond the paper). Defaults to ``0.0`` (none).
         check_inputs (str): when the values of a batch are checked (action indices in [0, K),
@@ -242,6 +247,7 @@ class PEBCLoss(LossModule):
         loss_function: str = "l2",
         reduction: str | None = None,
         normalize_rl: bool = False,
+        bc_weight: float | None = None,
         cql_weight: float = 0.0,
         check_inputs: str = "first",
     ) -> None:
@@ -259,6 +265,8 @@ class PEBCLoss(LossModule):
         _check_choice("check_inputs", check_inputs, _CHECK_INPUTS)
         if not (isinstance(alpha, (int, float)) and alpha >= 0):
             raise ValueError(f"PEBCLoss: alpha must be a number >= 0, got {alpha!r}.")
+        if bc_weight is not None and not (isinstance(bc_weight, (int, float)) and bc_weight >= 0):
+            raise ValueError(f"PEBCLoss: bc_weight must be None or a number >= 0, got {bc_weight!r}.")
         if not (isinstance(cql_weight, (int, float)) and cql_weight >= 0):
             raise ValueError(f"PEBCLoss: cql_weight must be a number >= 0, got {cql_weight!r}.")
         self._in_keys = None
@@ -272,6 +280,7 @@ class PEBCLoss(LossModule):
         self.check_inputs = check_inputs
         self.normalize_rl = bool(normalize_rl)
         self.cql_weight = float(cql_weight)
+        self.bc_weight = None if bc_weight is None else float(bc_weight)
         self._values_checked = False
         self.convert_to_functional(network, "network", create_target_params=True)
         self.register_buffer("actor_weight", torch.ones(()))
@@ -533,7 +542,8 @@ class PEBCLoss(LossModule):
         return self.actor_weight * self._reduce_term(loss, tensordict), metadata
 
     def bc_loss(self, tensordict: TensorDictBase, online: _Online | None = None):
-        """``(loss_bc, metadata)``: w_actor * alpha * L_bc, cross-entropy toward the BC target.
+        """``(loss_bc, metadata)``: w_actor * alpha * L_bc (``bc_weight * L_bc`` when given), cross-entropy toward
+        the BC target.
 
         Zero (without gradient) when ``bc_target=None``. Metadata: ``bc_accuracy``.
         """
@@ -544,7 +554,8 @@ class PEBCLoss(LossModule):
             loss = -online.log_pi.gather(-1, online.bc_action.unsqueeze(-1)).squeeze(-1)
         with torch.no_grad():
             bc_accuracy = (online.logits.argmax(-1) == online.bc_action).float().mean()
-        return self.actor_weight * self.alpha * self._reduce_term(loss, tensordict), {"bc_accuracy": bc_accuracy}
+        weight = self.actor_weight * self.alpha if self.bc_weight is None else self.bc_weight
+        return weight * self._reduce_term(loss, tensordict), {"bc_accuracy": bc_accuracy}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Computes the PEBC losses and diagnostics for a batch of transitions.

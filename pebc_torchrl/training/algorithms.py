@@ -105,9 +105,12 @@ def algorithm_table() -> str:
 
 def _pebc(bc_target: str, rl: bool, alpha: Callable[[TrainConfig], float]):
     def make(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary) -> PEBCLoss:
+        # BC outside the ramp: at the weight the ramp would give it at full weight, from the first update
+        bc_weight = alpha(cfg) * (cfg.ramp_base * cfg.ramp_max if cfg.ramp else 1.0) \
+            if rl and cfg.bc_outside_ramp else None
         loss = PEBCLoss(network, alpha=alpha(cfg), bc_target=bc_target,
                         actor_objective=cfg.actor_objective if rl else None, normalize_rl=cfg.normalize_rl and rl,
-                        cql_weight=cfg.critic_cql_weight if rl else 0.0)
+                        bc_weight=bc_weight, cql_weight=cfg.critic_cql_weight if rl else 0.0)
         loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
         return loss
 

@@ -106,6 +106,12 @@ class TrainConfig:
     """weight of the CQL regulariser (cql, cql_stock)"""
     critic_cql_weight: float = bounded(0.0, ge=0)
     """pebc, std_bc: weight of a CQL penalty on the critic (a conservative critic; beyond the paper; 0: none)"""
+    detach_critic_trunk: bool = False
+    """stop the critic's gradient at the network's shared trunk: the trunk learns from the actor's terms only
+    (beyond the paper)"""
+    bc_outside_ramp: bool = False
+    """pebc, std_bc: the BC term at its full weight (ramp_base * ramp_max * alpha) from the first update; only the
+    RL term ramps (beyond the paper)"""
     iql_temperature: float = bounded(3.0, gt=0)
     """IQL inverse temperature"""
     iql_expectile: float = bounded(0.7, gt=0, lt=1)
@@ -151,6 +157,9 @@ class TrainConfig:
     """compile the loss (forward and backward) with torch.compile (CUDA graphs on cuda)"""
     bf16: bool = False
     """run the loss under bfloat16 autocast"""
+    snapshots: int = bounded(0, ge=0)
+    """keep this many snapshots of the loss (network, EMA target, ramp) spread evenly over the run, and one of
+    the start, under snapshots/step_<N>.pt (learning curves; 0: none)"""
 
 
 PRESETS: dict[str, dict] = {
@@ -167,7 +176,8 @@ PRESETS: dict[str, dict] = {
 }
 
 #: Fields that say where and how a run executes, not what it computes (a study's cache key leaves them out).
-EXECUTION_FIELDS = ("out", "run_name", "resume", "stop_after", "storage_device", "prefetch", "eval_workers")
+EXECUTION_FIELDS = ("out", "run_name", "resume", "stop_after", "storage_device", "prefetch", "eval_workers",
+                    "snapshots")
 
 
 def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
@@ -187,7 +197,8 @@ def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
 
 #: Fields newer than the study's cache keys: left out of :func:`run_fields` while at their defaults, so a run that
 #: does not use them keeps the key it had before they existed.
-OPTIONAL_FIELDS = ("policy", "compile", "bf16", "world", "full_weight_at", "relabel")
+OPTIONAL_FIELDS = ("policy", "compile", "bf16", "world", "full_weight_at", "relabel", "detach_critic_trunk",
+                   "bc_outside_ramp")
 
 
 def run_fields(cfg: TrainConfig) -> dict:

@@ -37,6 +37,7 @@ import shutil
 import signal
 import threading
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -58,6 +59,7 @@ from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.training.algorithms import Algorithm, get_algorithm
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
+from pebc_torchrl.training.diagnostics import CollapseGuard, collapse_signals, rare_actions
 from pebc_torchrl.training.greedy import greedy_export
 from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.progress import progress_bar
@@ -190,6 +192,7 @@ class _Data:
     fingerprint: str | None = None
     obs_dim: int = OBSERVATION_DIM
     world: str | None = None  # the data's world (None: a dataset of your own, which no closed loop can drive)
+    rare: torch.Tensor | None = None  # bool [K]: the train split's rare actions (the collapse signals')
 
 
 def _data_source(cfg: TrainConfig, rank: int) -> _Data:
@@ -240,7 +243,8 @@ def _data_source(cfg: TrainConfig, rank: int) -> _Data:
                                    pin_memory=bool(cfg.prefetch) and torch.device(cfg.device).type == "cuda")
     buffer.set_rng(generator)
     data = _Data(vocabulary, buffer, generator, fingerprint=dataset.fingerprint,
-                 obs_dim=int(dataset.transitions["observation"].shape[-1]), world=dataset.world)
+                 obs_dim=int(dataset.transitions["observation"].shape[-1]), world=dataset.world,
+                 rare=rare_actions(dataset.transitions["action"][train_rows], len(vocabulary)))
     if heldout_rows.numel():
         data.heldout = dataset.transitions[heldout_rows[:2048]]
         data.heldout_initial = dataset.transitions[first_rows(dataset.transitions["rollout_id"], heldout_rows)]
@@ -258,20 +262,31 @@ def first_rows(rollout_id: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
 
 # ---------------------------------------------------------------------------------------------- evaluation
 @torch.no_grad()
-def _diagnostics(loss, policy, data: _Data) -> dict[str, float]:
-    """Offline diagnostics on held-out rollouts: the loss's own detached outputs, action agreement and, for a
-    loss that estimates a policy's value (``state_value``), its mean over the rollouts' initial states."""
+def _diagnostics(run: "_Run") -> dict[str, float]:
+    """Offline diagnostics on held-out rollouts: the loss's own detached outputs, action agreement, the collapse
+    signals (``diag/...``, :mod:`pebc_torchrl.training.diagnostics`) and, for a loss that estimates a policy's
+    value (``state_value``), its mean over the rollouts' initial states."""
+    loss, data, algorithm = run.loss, run.data, run.algorithm
     heldout = data.heldout
     if heldout is None:
         return {}
     out = loss(heldout.clone())
     metrics = {f"heldout/{k}": float(v.mean()) for k, v in out.items()}
-    action = policy(heldout.select(*policy.in_keys).clone())["action"]
+    action = run.policy(heldout.select(*run.policy.in_keys).clone())["action"]
     if "pseudo_expert_action" in heldout.keys():
         metrics["heldout/agree_pseudo_expert"] = float((action == heldout["pseudo_expert_action"]).float().mean())
     metrics["heldout/agree_behavior"] = float((action == heldout["action"]).float().mean())
     if hasattr(loss, "state_value"):
         metrics["heldout/initial_value"] = float(loss.state_value(data.heldout_initial["observation"]).mean())
+    if algorithm.network == "actor_critic" and algorithm.closed_loop:
+        heads = run.acting(heldout.select(*run.acting.in_keys).clone())
+        weight = getattr(loss, "actor_weight", None)
+        metrics.update(collapse_signals(
+            heldout, action, logits=heads.get("logits") if algorithm.acting_key == "logits" else None,
+            action_value=heads.get("action_value") if algorithm.acting_has_critic else None, rare=data.rare,
+            prototypes=data.vocabulary.prototypes if data.vocabulary.has_trajectories else None,
+            w_imitation=run.cfg.w_imitation if data.world is not None else None,
+            actor_weight=None if weight is None else float(weight)))
     return metrics
 
 
@@ -402,7 +417,8 @@ def train(cfg: TrainConfig, *, progress: bool = True,
             _trim_logs(run_dir, step)
     try:
         return _loop(_Run(cfg, algorithm, data, rank, world, device, run_dir, step, loss, acting, policy, updater,
-                          ramp, params, optimizer, scheduler, progress, evaluation))
+                          ramp, params, optimizer, scheduler, progress, evaluation,
+                          state.get("diag_start") if state is not None else None))
     except BaseException:
         if rank == 0 and created and not checkpoint_path.exists():
             shutil.rmtree(run_dir, ignore_errors=True)  # nothing worth keeping: no checkpoint was written
@@ -438,6 +454,7 @@ class _Run:
     scheduler: torch.optim.lr_scheduler.LRScheduler
     progress: bool
     evaluation: Callable[[torch.nn.Module], dict[str, float]] | None = None
+    diag_start: dict[str, float] | None = None  # the collapse signals before the first update
 
 
 def _loop(run: _Run) -> TrainResult:
@@ -457,6 +474,17 @@ def _loop(run: _Run) -> TrainResult:
             save_checkpoint(checkpoint_path, step=step, config=cfg, vocabulary=vocabulary,
                             network=run.acting.state_dict(), loss=loss.state_dict(), optimizer=optimizer.state_dict(),
                             scheduler=scheduler.state_dict(), rng=rngs if world > 1 else rngs[0],
+                            dataset_fingerprint=data.fingerprint, obs_dim=data.obs_dim, diag_start=run.diag_start)
+
+    snapshot_steps = {round(i * cfg.steps / cfg.snapshots) for i in range(cfg.snapshots + 1)} if cfg.snapshots \
+        else set()
+
+    def snapshot():
+        """The loss (network, EMA target, ramp) at this step, as a checkpoint ``load_policy`` reads."""
+        if rank == 0 and step in snapshot_steps:
+            (run_dir / "snapshots").mkdir(exist_ok=True)
+            save_checkpoint(run_dir / "snapshots" / f"step_{step}.pt", step=step, config=cfg, vocabulary=vocabulary,
+                            network=run.acting.state_dict(), loss=loss.state_dict(),
                             dataset_fingerprint=data.fingerprint, obs_dim=data.obs_dim)
 
     def stop_requested(signals: _StopSignals) -> int:
@@ -490,6 +518,14 @@ def _loop(run: _Run) -> TrainResult:
     metrics: dict[str, float] = {}
     bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not run.progress)
     updates_this_run = 0
+    snapshot()
+    # the collapse guard compares each evaluation's signals with the run's start (kept in the checkpoint, so a
+    # resumed run compares with its true start)
+    guard = None
+    if rank == 0 and data.heldout is not None and (cfg.eval_every or cfg.final_eval):
+        if run.diag_start is None:
+            run.diag_start = {k: v for k, v in _diagnostics(run).items() if k.startswith("diag/")}
+        guard = CollapseGuard(run.diag_start)
     window_start, window_step = time.perf_counter(), step  # updates/s over the updates since the last log
     with contextlib.closing(bar), _StopSignals() as signals:
         while step < cfg.steps:
@@ -533,7 +569,10 @@ def _loop(run: _Run) -> TrainResult:
                                 refresh=False)
             if rank == 0 and ((cfg.eval_every and step % cfg.eval_every == 0) or
                               (cfg.final_eval and step == cfg.steps)):
-                metrics.update(_diagnostics(loss, policy, data))
+                metrics.update(_diagnostics(run))
+                message = guard.check(step, metrics) if guard is not None else None
+                if message:
+                    warnings.warn(message, UserWarning, stacklevel=3)
                 if run.evaluation is not None:
                     metrics.update({k if k.startswith("eval/") else f"eval/{k}": float(v)
                                     for k, v in run.evaluation(policy).items()})
@@ -544,6 +583,7 @@ def _loop(run: _Run) -> TrainResult:
                     logger.log_scalar(key, value, step=step)
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
                 checkpoint()
+            snapshot()
             if logging:  # the next window starts after this step's evaluation and checkpoint
                 window_start, window_step = time.perf_counter(), step
             if cfg.stop_after and updates_this_run >= cfg.stop_after:

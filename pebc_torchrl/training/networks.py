@@ -33,8 +33,10 @@ def make_network(cfg: TrainConfig, vocabulary: ActionVocabulary, obs_dim: int = 
                                 in_keys=["observation"], out_keys=["waypoints"])
     if cfg.network in ("mlp", "mlp_prototype"):
         module = MLPActorCritic(obs_dim, len(vocabulary), hidden_dim=cfg.hidden_dim * 4,
-                                prototypes=vocabulary.prototypes if cfg.network == "mlp_prototype" else None)
+                                prototypes=vocabulary.prototypes if cfg.network == "mlp_prototype" else None,
+                                detach_critic_trunk=cfg.detach_critic_trunk)
     else:
         module = ActionQueryActorCritic(obs_dim, vocabulary.prototypes, embed_dim=cfg.embed_dim,
-                                        hidden_dim=cfg.hidden_dim, num_layers=cfg.num_layers)
+                                        hidden_dim=cfg.hidden_dim, num_layers=cfg.num_layers,
+                                        detach_critic_trunk=cfg.detach_critic_trunk)
     return TensorDictModule(module, in_keys=["observation"], out_keys=["logits", "action_value"])

@@ -156,3 +156,31 @@ def test_trajectory_heads_are_the_dot_product_of_their_docstring():
         grads.append([p.grad.clone() for p in net.parameters()])
     for got, want in zip(*grads):
         assert torch.allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("make", [
+    lambda detach: MLPActorCritic(5, 7, hidden_dim=8, prototypes=torch.randn(7, 6, 2), detach_critic_trunk=detach),
+    lambda detach: ActionQueryActorCritic(5, torch.randn(7, 6, 2), detach_critic_trunk=detach)])
+def test_detached_critic_trunk_changes_the_gradient_only(make):
+    """The critic's gradient stops at the shared body: its loss reaches none of the trunk's (encoder's)
+    parameters, the same values as the shared network, and the actor's gradient unchanged."""
+    torch.manual_seed(0)
+    shared = make(False)
+    detached = make(True)
+    detached.load_state_dict(shared.state_dict())
+    observation = torch.randn(4, 5)
+    body = "trunk" if isinstance(shared, MLPActorCritic) else "encoder"
+    grads = {}
+    for name, net in (("shared", shared), ("detached", detached)):
+        logits, q = net(observation)
+        grads[name, "values"] = (logits.detach(), q.detach())
+        for head, out in (("critic", q), ("actor", logits)):
+            net.zero_grad()
+            out.square().sum().backward(retain_graph=True)
+            grads[name, head] = {k: None if p.grad is None else p.grad.clone()
+                                 for k, p in net.named_parameters() if k.startswith(body)}
+    assert all(torch.equal(a, b) for a, b in zip(grads["shared", "values"], grads["detached", "values"]))
+    assert all(g is None or not g.any() for g in grads["detached", "critic"].values())
+    assert any(g is not None and g.abs().sum() > 0 for g in grads["shared", "critic"].values())
+    for key, g in grads["shared", "actor"].items():
+        assert torch.allclose(g, grads["detached", "actor"][key])

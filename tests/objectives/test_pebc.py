@@ -390,3 +390,24 @@ def test_conservative_critic_matches_a_plain_torch_reference(make_network, make_
         torch.testing.assert_close(out[key], base[key])
     with pytest.raises(ValueError, match="cql_weight"):
         td0_loss(network, cql_weight=-1.0)
+
+
+def test_bc_outside_the_ramp_is_a_constant_weight(make_network, make_batch):
+    """``bc_weight=w``: loss_bc = w L_bc whatever w_actor is; the other terms are the paper's."""
+    network = make_network(K)
+    loss, _ = make_loss(network, bc_weight=0.7)
+    plain, _ = make_loss(copy.deepcopy(network))
+    plain.load_state_dict(loss.state_dict())
+    batch = make_batch(16, K)
+    for weight in (1e-3, 10.0):
+        loss.actor_weight.fill_(weight)
+        plain.actor_weight.fill_(weight)
+        out, base = loss(batch.clone()), plain(batch.clone())
+        logits, _ = network.module(batch["observation"])
+        l_bc = -torch.log_softmax(logits, -1).gather(-1, batch["pseudo_expert_action"].unsqueeze(-1)).mean()
+        torch.testing.assert_close(out["loss_bc"], 0.7 * l_bc)
+        torch.testing.assert_close(base["loss_bc"], weight * 0.1 * l_bc)
+        for key in ("loss_critic", "loss_actor"):
+            torch.testing.assert_close(out[key], base[key])
+    with pytest.raises(ValueError, match="bc_weight"):
+        td0_loss(network, bc_weight=-1.0)

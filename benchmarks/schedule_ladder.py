@@ -1,0 +1,330 @@
+"""The budget ladder: the study's rows trained for longer, with closed-loop learning curves.
+
+    python benchmarks/schedule_ladder.py --workers 2                          # toy v2, the main study's data
+    python benchmarks/schedule_ladder.py --world highway --workers 2          # highway h1, the quick study's data
+    python benchmarks/schedule_ladder.py --rows "PEBC*" --budgets 12k paper   # a part of it
+    python benchmarks/render_results.py                                       # docs/results.md from its JSON
+
+Is PEBC's collapse the method or the budget? Every run of the closed-loop study trains ``steps`` updates (3,000
+on the toy world, 600 on highway) with the paper's ramp, EMA rate and cosine learning rate compressed to that
+budget; the paper trains 114,000. The ladder trains the same rows, data, network and seeds at:
+
+- ``3k``, ``12k``, ``48k``, ``114k`` (toy) or ``600``, ``3k``, ``12k`` (highway) updates with the schedule
+  scaled to the budget by one rule: tau and ln(rho) divided by budget / steps, the cosine over the run, so the
+  EMA's time constant and the ramp's share of the run (full weight at ~31% on the toy preset) stay as in the
+  study; at the study's own budget the schedule is exactly the study's configuration;
+- ``paper``: the paper's literal schedule, 114,000 updates at batch 8, AdamW lr 3e-5 with cosine decay, tau 1e-4,
+  w_actor = 10 min(1, 1e-4 * 1.0004^t) (full weight after ~23,000 updates); ``paper_b128``: the same at batch 128.
+
+Rows (``ROWS``): the study's PEBC*, PEBC with the normalised RL term (alpha 1), PEBC with the conservative critic
+(weight 5), PEBC† (the Random mixture), DiscreteCQL fixed (the study's tuned weight), IL classification,
+IL + expert BC*, and two options that hold the actor while its weight is small: the critic's gradient stopped
+at the shared trunk (``detach_critic_trunk``) and the BC term outside the ramp (``bc_outside_ramp``). PEBC
+rows start from the IL classifier of the same seed at the study's budget (the same start for every budget).
+
+Each run keeps ``--points`` snapshots spread over it (``snapshots/``) and is evaluated at each of them inside
+``train()`` on one fixed draw of both suites (draw 0) and on its held-out dataset states (the collapse signals
+``diag/...``: agreement with the pseudo-expert, loss_bc / ln K, the greedy plan's length over the
+pseudo-expert's, the share of rare actions, the stop's Q over its bound, the actor weight, the critic's TD
+error); its final checkpoint is evaluated on every draw, as the study's runs. Results are cached per run under
+``--cache`` (shared with ``closed_loop.py``: the same datasets and IL classifiers), so the ladder runs in parts
+and resumes where it stopped; ``--workers`` / ``--executor ray`` as in ``closed_loop.py``.
+"""
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import multiprocessing
+import sys
+import time
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from bench_utils import command, machine, write_json
+
+import closed_loop
+from closed_loop import DATA, RayExecutor, _hash, _init_worker, _interrupt_workers, _sigterm_as_interrupt
+from pebc_torchrl import __version__
+from pebc_torchrl.cli import bounded, choice_field, fail, parse
+from pebc_torchrl.data import DatasetError
+from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
+from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS
+from pebc_torchrl.evaluation import evaluate
+from pebc_torchrl.training import CheckpointError, TrainConfig, load_policy, progress_bar, resolve_config, run_fields, train
+from pebc_torchrl.training.config import PRESETS
+
+#: row -> (algo, data group or None, initialised from the IL classifier, overrides); "tuned" is the study's CQL weight
+ROWS = {
+    "PEBC*": ("pebc", "*", True, {}),
+    "PEBC* normalised (alpha 1)": ("pebc", "*", True, {"normalize_rl": True, "alpha": 1.0}),
+    "PEBC* conservative critic (5)": ("pebc", "*", True, {"critic_cql_weight": 5.0}),
+    "PEBC†": ("pebc", "†", True, {}),
+    "DiscreteCQL fixed*": ("cql", "*", False, {"cql_weight": "tuned"}),
+    "IL classification": ("il_cls", None, False, {}),
+    "IL + expert BC*": ("expert_bc", "*", True, {}),
+    "PEBC* critic detached": ("pebc", "*", True, {"detach_critic_trunk": True}),
+    "PEBC* BC outside the ramp": ("pebc", "*", True, {"bc_outside_ramp": True}),
+}
+#: each world's budgets as multiples of its study's ``steps`` (3,000 on the toy world, 600 on highway)
+LADDERS = {"toy": {"3k": 1, "12k": 4, "48k": 16, "114k": 38}, "highway": {"600": 1, "3k": 5, "12k": 20}}
+LITERAL = ("paper", "paper_b128")
+#: (row, schedules) in the order they run: the central question first (PEBC* at every budget), then the rest
+PLAN = {
+    "toy": [("PEBC*", ("12k", "48k", "paper", "114k", "3k", "paper_b128")),
+            ("PEBC* normalised (alpha 1)", ("12k", "48k", "paper", "114k", "3k")),
+            ("DiscreteCQL fixed*", ("12k", "48k", "paper", "114k", "3k")),
+            ("PEBC* critic detached", ("12k", "paper")), ("PEBC* BC outside the ramp", ("12k", "paper")),
+            ("PEBC* conservative critic (5)", ("12k", "48k", "114k", "3k")),
+            ("IL classification", ("12k", "48k", "114k", "3k")), ("IL + expert BC*", ("12k", "48k", "114k", "3k")),
+            ("PEBC†", ("12k", "48k", "114k", "3k"))],
+    "highway": [("PEBC*", ("3k", "12k", "600")), ("PEBC* normalised (alpha 1)", ("3k", "12k", "600")),
+                ("DiscreteCQL fixed*", ("3k", "12k", "600")), ("IL classification", ("3k", "12k", "600"))],
+}
+#: the committed study whose tuned CQL weight the ladder's CQL row uses, per world
+STUDY_RESULTS = {"toy": "benchmarks/results/closed_loop_v2.json",
+                 "highway": "benchmarks/results/closed_loop_quick_highway.json"}
+PAPER_SCHEDULE = dict(steps=114_000, batch_size=8, lr=3e-5, cosine=True, tau=1e-4, ramp_base=10.0, ramp_max=1.0,
+                      ramp_init=1e-4, ramp_rho=1.0004)
+
+
+def schedule(name: str, study_steps: int, world: str) -> dict:
+    """The config overrides of a schedule: a budget scaled from the study's ``study_steps`` by one rule (tau and
+    ln(rho) over the budget ratio; at the study's budget, the study's own config), or the paper's literal one."""
+    if name in LITERAL:
+        return dict(PAPER_SCHEDULE, batch_size=128 if name == "paper_b128" else 8)
+    ratio = LADDERS[world][name]
+    if ratio == 1:
+        return {"steps": study_steps}
+    return {"steps": study_steps * ratio, "tau": resolve_config("toy").tau / ratio,
+            "ramp_rho": math.exp(math.log(PRESETS["toy"]["ramp_rho"]) / ratio)}
+
+
+def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dict[str, Path], init: dict[int, str],
+                  tuned_cql: float, points: int) -> dict:
+    """The run's resolved config (as ``closed_loop._config``: without where it runs), with its in-loop
+    evaluation on draw 0 every 1/points of the run."""
+    algo, group, from_il, overrides = ROWS[row]
+    overrides = {k: tuned_cql if v == "tuned" else v for k, v in overrides.items()}
+    values = {**schedule(schedule_name, size["steps"], size.get("world", DEFAULT_WORLD)), **overrides}
+    steps = values["steps"]
+    return run_fields(resolve_config(
+        "toy", algo=algo, dataset=str(data[group]) if group else str(data["*"]) if algo == "il_cls" else "",
+        seed=seed, init=init[seed] if from_il else "", testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD),
+        eval_every=max(1, steps // points), final_eval=True, eval_runs=size["runs"],
+        eval_scenes=size.get("general", 0), checkpoint_every=max(1, steps // points), log_every=max(1, steps // points),
+        **values))
+
+
+def _result_file(cfg: dict, size: dict, cache: Path) -> Path:
+    key = {"ladder": 1, "config": cfg, "runs": size["runs"], "draws": size["draws"], "version": __version__,
+           "data": closed_loop._fingerprint(cfg["dataset"]), **({"general": size["general"]} if "general" in size else {})}
+    return cache / "ladder" / f"{_hash(key)}.json"
+
+
+def read_curve(run_dir: Path) -> dict[str, dict[int, float]]:
+    """{metric: {step: value}} of a run's CSV logs for the eval/, diag/ and heldout/ metrics."""
+    curve: dict[str, dict[int, float]] = {}
+    scalars = run_dir / "logs" / "scalars"
+    for group in ("eval", "diag", "heldout"):
+        for path in sorted((scalars / group).rglob("*.csv")):
+            name = f"{group}/{path.relative_to(scalars / group).with_suffix('').as_posix()}"
+            with open(path) as f:
+                curve[name] = {int(float(r[0])): float(r[1]) for r in csv.reader(f) if r}
+    return curve
+
+
+def run(spec: dict, size: dict, cache: Path) -> dict:
+    """Trains one ladder run (its curve logged inside ``train()``) and evaluates its final checkpoint on every
+    suite draw; cached by config hash. Training output goes to ``cache/logs/<hash>.log``."""
+    cfg = spec["config"]
+    result_file = _result_file(cfg, size, cache)
+    cached = closed_loop.read_result(result_file)
+    if cached is not None:
+        return cached
+    key = result_file.stem
+    run_dir = cache / "ladder_runs" / key
+    log = cache / "logs" / f"ladder_{key}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with open(log, "a") as stream, contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
+        resume = str(run_dir) if (run_dir / "config.json").exists() else ""
+        trained = train(TrainConfig(**cfg, out=str(run_dir.parent), run_name=key, resume=resume, snapshots=spec["points"]),
+                        progress=False)
+        train_seconds = time.perf_counter() - start
+        policy, vocabulary, _ = load_policy(run_dir / "checkpoint.pt")
+        metrics = [evaluate(policy, vocabulary=vocabulary, suites=suites, world=size.get("world", DEFAULT_WORLD)).metrics
+                   for suites in closed_loop.suite_draws(size)]
+    result = {"config": cfg, "metrics": metrics, "checkpoint": str(run_dir / "checkpoint.pt"),
+              "curve": read_curve(run_dir), "seconds": time.perf_counter() - start, "train_seconds": train_seconds,
+              "updates_per_s": trained.metrics.get("train/updates_per_s")}
+    result_file.parent.mkdir(parents=True, exist_ok=True)
+    tmp = result_file.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    tmp.replace(result_file)
+    return result
+
+
+def plan(world: str, rows: list[str] | None, schedules: list[str] | None, seeds: list[int]) -> list[tuple[str, str, int]]:
+    """(row, schedule, seed) in running order: each (row, schedule) on every seed before the next."""
+    return [(row, name, seed) for row, names in PLAN[world] if not rows or row in rows
+            for name in names if not schedules or name in schedules for seed in seeds]
+
+
+def summarize_ladder(planned, results) -> dict:
+    """{row: {schedule: {"final": aggregate of the final metrics, "curve": per-seed curves, "seconds": [...]}}}."""
+    table: dict[str, dict[str, dict]] = {}
+    for (row, name, seed), result in zip(planned, results):
+        entry = table.setdefault(row, {}).setdefault(name, {"runs": [], "curves": {}, "seconds": [], "seeds": []})
+        entry["runs"].append(result["metrics"])
+        entry["curves"][str(seed)] = result["curve"]
+        entry["seconds"].append(result["seconds"])
+        entry["seeds"].append(seed)
+        entry["steps"] = result["config"]["steps"]
+        entry["updates_per_s"] = entry.get("updates_per_s", []) + [result.get("updates_per_s")]
+    for row, schedules in table.items():
+        for name, entry in schedules.items():
+            entry["final"] = closed_loop.aggregate({row: entry.pop("runs")})[row]
+    return table
+
+
+@dataclass
+class LadderConfig:
+    world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
+    """the world (toy: the full study's sizes on v2; highway: the quick study's sizes on h1)"""
+    testbed: str = choice_field(DEFAULT_TESTBED, lambda: (*TESTBEDS, "h1"))
+    """the testbed version (the toy world's default v2; highway: h1)"""
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    """training seeds"""
+    rows: list[str] | None = None
+    """only these rows (ROWS)"""
+    budgets: list[str] | None = None
+    """only these schedules (toy: 3k 12k 48k 114k paper paper_b128; highway: 600 3k 12k)"""
+    points: int = bounded(10, ge=1)
+    """snapshots and in-loop evaluations per run (its learning curve)"""
+    workers: int = bounded(2, ge=1)
+    """parallel runs (1: in this process)"""
+    executor: Literal["local", "ray"] = "local"
+    """local processes, or Ray tasks"""
+    ray_address: str = ""
+    """with --executor ray: the cluster's address (empty: a local instance)"""
+    cache: str = "benchmarks/cache/closed_loop"
+    """cache of datasets, runs and results, shared with closed_loop.py"""
+    out: str | None = None
+    """prefix of the .json/.md/.png files (default benchmarks/results/schedule_ladder_<world>)"""
+    only_cached: bool = False
+    """summarise the cached runs only (no training): a ladder in progress"""
+    size: str = ""
+    """JSON overrides of the study sizes (for tests)"""
+
+
+def main(argv=None) -> dict:
+    args = parse(LadderConfig, argv, description=__doc__)
+    try:
+        size = closed_loop.study_size(args.world != DEFAULT_WORLD, args.testbed, args.size, args.world)
+    except ValueError as err:
+        fail(str(err), 2)
+    known = {name for _, names in PLAN[args.world] for name in names}
+    for flag, given, choices in (("--rows", args.rows, set(ROWS)), ("--budgets", args.budgets, known)):
+        unknown = sorted(set(given or ()) - choices)
+        if unknown:
+            fail(f"unknown {flag} {unknown}; choose from {sorted(choices)}", 2)
+    args.out = args.out or f"benchmarks/results/schedule_ladder_{args.world}"
+    planned = plan(args.world, args.rows, args.budgets, args.seeds)
+    if not planned:
+        fail("nothing to run: no planned (row, schedule) matches --rows and --budgets", 2)
+    tuned_cql = json.loads(Path(STUDY_RESULTS[args.world]).read_text())["chosen"]["tuning_cql"]["value"]
+    start = time.perf_counter()
+    cache = Path(args.cache)
+    with contextlib.ExitStack() as stack:
+        executor: Executor | None = None
+        if args.executor == "ray":
+            try:
+                executor = stack.enter_context(RayExecutor(args.ray_address, num_cpus=args.workers))
+            except ImportError:
+                fail("--executor ray needs Ray: pip install -e \".[ray]\"", 2)
+        elif args.workers > 1:
+            executor = stack.enter_context(ProcessPoolExecutor(
+                args.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker))
+        try:
+            with _sigterm_as_interrupt():
+                groups = {group for row, *_ in planned for group in [ROWS[row][1] or "*"]}
+                data = closed_loop.datasets({DATA[g] for g in groups}, size, cache, executor, args.only_cached)
+                data.update({g: data[DATA[g]] for g in groups})
+                seeds = sorted({seed for *_, seed in planned})
+                il = closed_loop.run_all([closed_loop.job("il_cls", data["*"], s) for s in seeds], size, cache,
+                                         executor, "IL classifiers", args.only_cached)
+                init = {s: r["checkpoint"] for s, r in zip(seeds, il)}
+                il_start_rc = {str(s): r["metrics"][0]["general"]["RC"] for s, r in zip(seeds, il)}
+                specs = [{"config": ladder_config(row, name, seed, size, data, init, tuned_cql, args.points),
+                          "points": args.points} for row, name, seed in planned]
+                results = _run_specs(specs, size, cache, executor, args.only_cached)
+        except (OSError, DatasetError, CheckpointError) as err:
+            _interrupt_workers(executor)
+            fail(str(err).splitlines()[0] if str(err) else type(err).__name__, 1)
+        except KeyboardInterrupt as err:
+            _interrupt_workers(executor)
+            print(f"interrupted; the finished runs are cached in {cache}; continue with: {command()}", flush=True)
+            raise SystemExit(getattr(err, "exit_code", 130)) from None
+    done = [(p, r) for p, r in zip(planned, results) if r is not None]
+    table = summarize_ladder([p for p, _ in done], [r for _, r in done])
+    payload = {"command": command(), "machine": machine(), "world": args.world, "testbed": size["testbed"],
+               "sizes": size, "seeds": args.seeds, "points": args.points, "workers": args.workers,
+               "wall_s": time.perf_counter() - start, "planned": len(planned), "done": len(done),
+               "tuned_cql_weight": tuned_cql, "paper_schedule": PAPER_SCHEDULE, "il_start_rc": il_start_rc,
+               "from_il": [row for row, (_, _, from_il, _) in ROWS.items() if from_il], "ladder": table}
+    write_json(f"{args.out}.json", payload)
+    text = markdown(payload)
+    Path(f"{args.out}.md").write_text(text + "\n")
+    print(text)
+    if done:
+        from study_plots import plot_ladder
+
+        plot_ladder(payload, args.out)
+    return payload
+
+
+def _run_specs(specs, size, cache, executor, only_cached) -> list[dict | None]:
+    """Results in order: cached ones read, the rest run (in plan order) unless ``only_cached`` (then None)."""
+    results: list[dict | None] = [closed_loop.read_result(_result_file(s["config"], size, cache)) for s in specs]
+    pending = [i for i, r in enumerate(results) if r is None]
+    if only_cached:
+        return results
+    with progress_bar(total=len(pending), desc="ladder runs", disable=not pending, log_interval=0) as bar:
+        if executor is None:
+            for i in pending:
+                results[i] = run(specs[i], size, cache)
+                bar.update()
+        else:
+            futures = {executor.submit(run, specs[i], size, cache): i for i in pending}
+            for future in as_completed(futures):
+                results[futures[future]] = future.result()
+                bar.update()
+    return results
+
+
+COLUMNS = ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")
+
+
+def markdown(payload: dict) -> str:
+    lines = [f"command: `{payload['command']}`", f"machine: {payload['machine']}, {payload['workers']} worker(s)",
+             f"sizes: {payload['sizes']}; seeds {payload['seeds']}; {payload['done']} of {payload['planned']} "
+             f"planned runs done", "",
+             "| row | schedule | updates | seeds | " + " | ".join(COLUMNS) + " | train min / run |",
+             "|---|---|---:|---:|" + "---:|" * (len(COLUMNS) + 1)]
+    for row, schedules in payload["ladder"].items():
+        for name, entry in schedules.items():
+            cells = " | ".join(f"{entry['final'][c]['mean']:.3f} [{entry['final'][c]['ci_low']:.3f}, "
+                               f"{entry['final'][c]['ci_high']:.3f}]" for c in COLUMNS)
+            minutes = sum(entry["seconds"]) / len(entry["seconds"]) / 60
+            lines.append(f"| {row} | {name} | {entry['steps']} | {len(entry['seeds'])} | {cells} | {minutes:.1f} |")
+    lines.append("\nEach cell: mean over seeds and suite draws of the final checkpoint [95% bootstrap interval]; "
+                 "minutes: train + in-loop evaluations + the final evaluation, per run, in its worker process.")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main() and 0)
