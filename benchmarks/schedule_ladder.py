@@ -26,9 +26,11 @@ Each run keeps ``--points`` snapshots spread over it (``snapshots/``) and is eva
 ``train()`` on one fixed draw of both suites (draw 0) and on its held-out dataset states (the collapse signals
 ``diag/...``: agreement with the pseudo-expert, loss_bc / ln K, the greedy plan's length over the
 pseudo-expert's, the share of rare actions, the stop's Q over its bound, the actor weight, the critic's TD
-error); its final checkpoint is evaluated on every draw, as the study's runs. Results are cached per run under
-``--cache`` (shared with ``closed_loop.py``: the same datasets and IL classifiers), so the ladder runs in parts
-and resumes where it stopped; ``--workers`` / ``--executor ray`` as in ``closed_loop.py``.
+error); its final checkpoint is evaluated on every draw, as the study's runs. Each run's result (final
+metrics and curve, a few kB) is kept under ``<out>_runs/`` and committed with the ladder's JSON, so the ladder
+runs in parts, across sessions and machines, and resumes where it stopped; the datasets, IL classifiers and
+run directories live in ``--cache`` (shared with ``closed_loop.py``). ``--workers`` / ``--executor ray`` as in
+``closed_loop.py``.
 """
 from __future__ import annotations
 
@@ -74,7 +76,7 @@ LADDERS = {"toy": {"3k": 1, "12k": 4, "48k": 16, "114k": 38}, "highway": {"600":
 LITERAL = ("paper", "paper_b128")
 #: (row, schedules) in the order they run: the central question first (PEBC* at every budget), then the rest
 PLAN = {
-    "toy": [("PEBC*", ("12k", "48k", "paper", "114k", "3k", "paper_b128")),
+    "toy": [("PEBC*", ("12k", "paper", "48k", "114k", "3k", "paper_b128")),
             ("PEBC* normalised (alpha 1)", ("12k", "48k", "paper", "114k", "3k")),
             ("DiscreteCQL fixed*", ("12k", "48k", "paper", "114k", "3k")),
             ("PEBC* critic detached", ("12k", "paper")), ("PEBC* BC outside the ramp", ("12k", "paper")),
@@ -104,9 +106,10 @@ def schedule(name: str, study_steps: int, world: str) -> dict:
 
 
 def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dict[str, Path], init: dict[int, str],
-                  tuned_cql: float, points: int) -> dict:
-    """The run's resolved config (as ``closed_loop._config``: without where it runs), with its in-loop
-    evaluation on draw 0 every 1/points of the run."""
+                  tuned_cql: float, points: int, compile: bool = True) -> dict:
+    """The run's resolved config (as ``closed_loop._config``: without where it runs), compiled (``torch.compile``:
+    the same update to float rounding, ~1.2-1.4x the updates/s), with its in-loop evaluation on draw 0 every
+    1/points of the run (on highway the in-loop suites are its defaults: 24 general scenes, the 10 templates)."""
     algo, group, from_il, overrides = ROWS[row]
     overrides = {k: tuned_cql if v == "tuned" else v for k, v in overrides.items()}
     values = {**schedule(schedule_name, size["steps"], size.get("world", DEFAULT_WORLD)), **overrides}
@@ -114,15 +117,19 @@ def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dic
     return run_fields(resolve_config(
         "toy", algo=algo, dataset=str(data[group]) if group else str(data["*"]) if algo == "il_cls" else "",
         seed=seed, init=init[seed] if from_il else "", testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD),
-        eval_every=max(1, steps // points), final_eval=True, eval_runs=size["runs"],
-        eval_scenes=size.get("general", 0), checkpoint_every=max(1, steps // points), log_every=max(1, steps // points),
+        compile=compile, eval_every=max(1, steps // points), final_eval=True, eval_runs=size["runs"],
+        eval_scenes=size.get("general", 0) if size.get("world", DEFAULT_WORLD) == DEFAULT_WORLD else 0,
+        checkpoint_every=max(1, steps // points), log_every=max(1, steps // points),
         **values))
 
 
-def _result_file(cfg: dict, size: dict, cache: Path) -> Path:
+def _result_file(spec: dict, size: dict) -> Path:
+    """Under the spec's ``results`` folder (committed beside the ladder's JSON, so that a later session on a new
+    machine continues from them: the datasets and IL classifiers are rebuilt identically from data seed 0)."""
+    cfg = spec["config"]
     key = {"ladder": 1, "config": cfg, "runs": size["runs"], "draws": size["draws"], "version": __version__,
            "data": closed_loop._fingerprint(cfg["dataset"]), **({"general": size["general"]} if "general" in size else {})}
-    return cache / "ladder" / f"{_hash(key)}.json"
+    return Path(spec["results"]) / f"{_hash(key)}.json"
 
 
 def read_curve(run_dir: Path) -> dict[str, dict[int, float]]:
@@ -141,7 +148,7 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
     """Trains one ladder run (its curve logged inside ``train()``) and evaluates its final checkpoint on every
     suite draw; cached by config hash. Training output goes to ``cache/logs/<hash>.log``."""
     cfg = spec["config"]
-    result_file = _result_file(cfg, size, cache)
+    result_file = _result_file(spec, size)
     cached = closed_loop.read_result(result_file)
     if cached is not None:
         return cached
@@ -205,6 +212,8 @@ class LadderConfig:
     """only these schedules (toy: 3k 12k 48k 114k paper paper_b128; highway: 600 3k 12k)"""
     points: int = bounded(10, ge=1)
     """snapshots and in-loop evaluations per run (its learning curve)"""
+    compile: bool = True
+    """train with torch.compile (part of each run's key)"""
     workers: int = bounded(2, ge=1)
     """parallel runs (1: in this process)"""
     executor: Literal["local", "ray"] = "local"
@@ -259,8 +268,8 @@ def main(argv=None) -> dict:
                                          executor, "IL classifiers", args.only_cached)
                 init = {s: r["checkpoint"] for s, r in zip(seeds, il)}
                 il_start_rc = {str(s): r["metrics"][0]["general"]["RC"] for s, r in zip(seeds, il)}
-                specs = [{"config": ladder_config(row, name, seed, size, data, init, tuned_cql, args.points),
-                          "points": args.points} for row, name, seed in planned]
+                specs = [{"config": ladder_config(row, name, seed, size, data, init, tuned_cql, args.points, args.compile),
+                          "points": args.points, "results": f"{args.out}_runs"} for row, name, seed in planned]
                 results = _run_specs(specs, size, cache, executor, args.only_cached)
         except (OSError, DatasetError, CheckpointError) as err:
             _interrupt_workers(executor)
@@ -289,7 +298,7 @@ def main(argv=None) -> dict:
 
 def _run_specs(specs, size, cache, executor, only_cached) -> list[dict | None]:
     """Results in order: cached ones read, the rest run (in plan order) unless ``only_cached`` (then None)."""
-    results: list[dict | None] = [closed_loop.read_result(_result_file(s["config"], size, cache)) for s in specs]
+    results: list[dict | None] = [closed_loop.read_result(_result_file(s, size)) for s in specs]
     pending = [i for i, r in enumerate(results) if r is None]
     if only_cached:
         return results

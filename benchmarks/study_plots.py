@@ -211,7 +211,10 @@ def plot_ladder_onset(payload: dict, path: Path) -> Path:
     axes[1].set(xlabel="held-out TD error at the onset", xscale="log")
     for ax in axes:
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=6)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=6)
+    else:
+        axes[0].text(0.5, 0.5, "no run collapsed", transform=axes[0].transAxes, ha="center")
     fig.suptitle("where the collapse begins (RC_gen below half of the IL start)")
     return save_figure(fig, path)
 

@@ -102,8 +102,8 @@ def main(argv=None) -> list[dict]:
                 compile_s[b] = time.perf_counter() - start
             for r in range(rounds):
                 for b in cfg.batch_sizes:
-                    for name, extra in VARIANTS.items():
-                        rate, steady_rate = _train(dataset, work / "runs", f"{r}_{b}_{name.split()[0]}", steps, b, extra)
+                    for v, (name, extra) in enumerate(VARIANTS.items()):
+                        rate, steady_rate = _train(dataset, work / "runs", f"{r}_{b}_{v}", steps, b, extra)
                         rates[b, name].append(rate)
                         steady[b, name].append(steady_rate)
                     if other is not None:

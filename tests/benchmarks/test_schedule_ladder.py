@@ -1,0 +1,65 @@
+"""The budget ladder on tiny sizes: its schedules scale by one rule, each run logs its curve, results are kept
+per run and a rerun trains nothing."""
+import contextlib
+import io
+import json
+import math
+
+import pytest
+
+import schedule_ladder  # benchmarks/ is on pytest's pythonpath (setup.cfg)
+from pebc_torchrl.training import resolve_config
+
+TINY = json.dumps({"scenes": 2, "sweeps": 2, "il_steps": 10, "steps": 10, "runs": 1, "draws": 1, "general": 4})
+
+
+def ladder(tmp_path, *args):
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        return schedule_ladder.main(["--seeds", "0", "--workers", "1", "--cache", str(tmp_path / "cache"),
+                                     "--out", str(tmp_path / "ladder"), "--size", TINY, "--points", "2", "--no-compile", *args])
+
+
+def test_the_schedules_scale_by_one_rule():
+    toy = resolve_config("toy")
+    assert schedule_ladder.schedule("3k", 3000, "toy") == {"steps": 3000}  # the study's own configuration
+    scaled = schedule_ladder.schedule("48k", 3000, "toy")
+    assert scaled["steps"] == 48_000 and scaled["tau"] == pytest.approx(toy.tau / 16)
+    # the ramp reaches its full weight at the same share of the run: ln(1 / w_init) / ln(rho) over the steps
+    full = lambda rho, steps: math.log(1 / toy.ramp_init) / math.log(rho) / steps  # noqa: E731
+    assert full(scaled["ramp_rho"], 48_000) == pytest.approx(full(toy.ramp_rho, 3000))
+    assert schedule_ladder.schedule("12k", 600, "highway")["steps"] == 12_000
+    paper = schedule_ladder.schedule("paper", 3000, "toy")
+    assert (paper["steps"], paper["batch_size"], paper["lr"], paper["tau"], paper["ramp_init"], paper["ramp_rho"]) == \
+        (114_000, 8, 3e-5, 1e-4, 1e-4, 1.0004)
+    assert schedule_ladder.schedule("paper_b128", 3000, "toy")["batch_size"] == 128
+
+
+def test_runs_log_their_curves_and_a_rerun_trains_nothing(tmp_path):
+    args = ("--rows", "PEBC*", "IL classification", "--budgets", "3k", "12k")
+    payload = ladder(tmp_path, *args)
+    assert payload["done"] == payload["planned"] == 4
+    entry = payload["ladder"]["PEBC*"]["12k"]
+    assert entry["steps"] == 40 and entry["final"]["SRC"]["n"] == 1
+    curve = entry["curves"]["0"]
+    assert sorted(curve["eval/SRC"]) == [20, 40]  # --points 2: halfway and at the end
+    assert sorted(curve["diag/actor_weight"]) == [20, 40] and "diag/agree_pseudo_expert" in curve
+    assert curve["diag/actor_weight"][40] > curve["diag/actor_weight"][20]
+    assert "eval/SRC" in payload["ladder"]["IL classification"]["3k"]["curves"]["0"]
+    runs = sorted((tmp_path / "ladder_runs").iterdir())
+    assert len(runs) == 4
+    for run_dir in (tmp_path / "cache" / "ladder_runs").iterdir():  # the start, halfway and the end
+        steps = json.loads((run_dir / "config.json").read_text())["steps"]
+        assert {p.name for p in (run_dir / "snapshots").iterdir()} == {f"step_{s}.pt" for s in (0, steps // 2, steps)}
+    before = {p.name: p.stat().st_mtime_ns for p in runs}
+    again = ladder(tmp_path, *args)
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "ladder_runs").iterdir()} == before
+    assert again["ladder"]["PEBC*"]["12k"]["final"] == entry["final"]
+    assert (tmp_path / "ladder_curves.png").exists() and (tmp_path / "ladder_onset.png").exists()
+
+
+def test_unknown_rows_and_budgets_are_one_line(tmp_path, capsys):
+    for flag, value in (("--rows", "PEBC**"), ("--budgets", "7k")):
+        with pytest.raises(SystemExit) as exit_:
+            schedule_ladder.main(["--cache", str(tmp_path), flag, value])
+        assert exit_.value.code == 2
+        assert f"unknown {flag} ['{value}']" in capsys.readouterr().err
