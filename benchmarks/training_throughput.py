@@ -78,6 +78,30 @@ def _train(dataset: str, runs: Path, name: str, steps: int, batch_size: int, ext
     return steps / (time.perf_counter() - start), result.metrics["train/updates_per_s"]
 
 
+def guard_cost(dataset: str, repeats: int = 20) -> float:
+    """Milliseconds of the collapse signals per evaluation: the acting network's heads and greedy action on a
+    held-out batch of 2,048 states (what ``train()`` reads) and :func:`collapse_signals` over them."""
+    from pebc_torchrl.data import OfflineDataset
+    from pebc_torchrl.training import make_network
+    from pebc_torchrl.training.diagnostics import collapse_signals, rare_actions
+
+    ds = OfflineDataset.load(dataset)
+    cfg = resolve_config("toy", algo="pebc", dataset=dataset)
+    network = make_network(cfg, ds.vocabulary, obs_dim=int(ds.transitions["observation"].shape[-1]))
+    batch = ds.transitions[:2048]
+    rare = rare_actions(ds.transitions["action"], len(ds.vocabulary))
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        with torch.no_grad():
+            heads = network(batch.select("observation").clone())
+            collapse_signals(batch, heads["logits"].argmax(-1), logits=heads["logits"],
+                             action_value=heads["action_value"], rare=rare, prototypes=ds.vocabulary.prototypes,
+                             w_imitation=0.1, actor_weight=1.0)
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
 def main(argv=None) -> list[dict]:
     cfg = parse(Config, argv, description=__doc__)
     torch.set_num_threads(cfg.threads)
@@ -114,6 +138,7 @@ def main(argv=None) -> list[dict]:
                                                 cwd=other, check=True, capture_output=True, text=True,
                                                 env={**os.environ, "PYTHONPATH": str(other)})
                         rates[b, other_name].append(float(result.stdout.strip().splitlines()[-1]))
+            guard_ms = guard_cost(dataset)
         finally:
             if other is not None:
                 subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=ROOT, capture_output=True)
@@ -138,7 +163,9 @@ def main(argv=None) -> list[dict]:
               f"{row['vs_default']:.2f}x |{extra}")
     print("\ncompilation (the first compiled run of 20 updates, wall time): " +
           ", ".join(f"batch {b}: {s:.1f} s" for b, s in compile_s.items()))
+    print(f"collapse signals per evaluation (2,048 held-out states): {guard_ms:.1f} ms")
     write_json(cfg.out, {"command": command(), "machine": machine(), "steps": steps, "threads": cfg.threads,
+                         "collapse_signals_ms": guard_ms,
                          "compile_s": {str(b): s for b, s in compile_s.items()}, "rows": rows})
     return rows
 

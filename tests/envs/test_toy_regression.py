@@ -2,7 +2,9 @@
 
 The digests were computed by running this file as a script on 0.3's main (d4e2dff), the commit before the world
 interface existed; any change in a suite, a collected transition, an evaluation record or a trained weight
-changes them.
+changes them. The three training digests were recomputed once since, when the update became the same to float
+rounding but not bit for bit (0.4: the trajectory heads' product reassociated, AdamW on its fused kernel;
+tests/training/test_loop.py compares that update with the plain one).
 """
 import hashlib
 import json
@@ -17,8 +19,8 @@ from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
 from pebc_torchrl.training import resolve_config, train
 
 EXPECTED = {"suite_train": "cf1411c0904a2a3f", "suite_general": "0a463cbb70a93a36", "suite_safety": "26aac078d511db33",
-            "dataset": "4625d5f7fec2844d", "log_replay": "812dd207811c697f", "pebc": "f83d219aa7561692",
-            "cql": "68b1dada1738c43e", "iql": "4a25d35340040463"}
+            "dataset": "4625d5f7fec2844d", "log_replay": "812dd207811c697f", "pebc": "aaedc3b8a0582ac6",
+            "cql": "f0f58191c8909e30", "iql": "79584d83ac9836cc"}
 
 
 def _digest(tensors) -> str:

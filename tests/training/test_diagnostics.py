@@ -80,3 +80,71 @@ def test_the_guard_fires_once_on_either_sign():
     # without a pseudo-expert the dataset's own actions are the reference
     own = CollapseGuard({"diag/agree_behavior": 0.9})
     assert "the dataset's on 20%" in own.check(5, {"diag/agree_behavior": 0.2})
+
+
+def _train_recording(cfg):
+    import contextlib
+    import io
+    import warnings
+
+    from pebc_torchrl.training import train
+
+    with warnings.catch_warnings(record=True) as caught, contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("always")
+        result = train(cfg, progress=False, evaluation=lambda policy: {})
+    return result, [str(w.message) for w in caught if "left the data" in str(w.message)]
+
+
+@pytest.fixture(scope="module")
+def il_start(tiny_dataset, tmp_path_factory):
+    import contextlib
+    import io
+
+    from pebc_torchrl.training import resolve_config, train
+
+    out = tmp_path_factory.mktemp("il")
+    with contextlib.redirect_stdout(io.StringIO()):
+        run = train(resolve_config("smoke", algo="il_cls", dataset=str(tiny_dataset), steps=200, final_eval=False,
+                                   out=str(out), run_name="il"), progress=False)
+    return str(run.run_dir / "checkpoint.pt")
+
+
+@pytest.mark.parametrize("name,overrides,fires", [
+    ("PEBC*, paper's form", {}, True),
+    ("normalised RL term, alpha 1", {"normalize_rl": True, "alpha": 1.0}, False),
+    ("IL + expert BC", {"algo": "expert_bc"}, False)])
+def test_the_guard_fires_on_a_run_that_leaves_the_data_only(tiny_dataset, il_start, tmp_path, name, overrides, fires):
+    """From the same IL start, 200 updates with the ramp at full weight after 20: PEBC in the paper's form leaves
+    the pseudo-expert (it warns once, naming the options), the normalised term and expert BC stay (silent)."""
+    from pebc_torchrl.training import resolve_config
+
+    cfg = resolve_config("smoke", **{"algo": "pebc", **overrides}, dataset=str(tiny_dataset), steps=200,
+                         init=il_start, eval_every=50, full_weight_at=20, log_every=50, checkpoint_every=200,
+                         out=str(tmp_path), run_name="run")
+    result, messages = _train_recording(cfg)
+    assert len(messages) == (1 if fires else 0), messages
+    if fires:
+        assert messages[0].startswith("train(): at update ") and "--normalize-rl --alpha 1" in messages[0]
+        assert result.metrics["diag/agree_pseudo_expert"] < 0.1
+    assert {"diag/agree_pseudo_expert", "diag/rare_share", "diag/plan_length_ratio"} <= set(result.metrics)
+
+
+def test_the_signals_run_on_a_dataset_of_your_own(tmp_path):
+    """No trajectories, no pseudo-expert: agreement with the data, the rare actions and the critic's gap."""
+    from tensordict import TensorDict
+
+    from pebc_torchrl.data import OfflineDataset
+    from pebc_torchrl.training import resolve_config
+
+    gen = torch.Generator().manual_seed(0)
+    n = 200
+    done = (torch.arange(n).remainder(20) == 19).unsqueeze(-1)
+    steps = TensorDict({"observation": torch.randn(n, 4, generator=gen), "action": torch.randint(3, (n,), generator=gen),
+                        "next": {"observation": torch.randn(n, 4, generator=gen), "reward": torch.randn(n, 1, generator=gen),
+                                 "done": done, "terminated": done}}, batch_size=[n])
+    dataset = OfflineDataset.from_replay_buffer(steps, tmp_path / "own", num_actions=3)
+    cfg = resolve_config("smoke", algo="cql", dataset=str(dataset.path), network="mlp", steps=10, out=str(tmp_path),
+                         run_name="cql", heldout=0.2)
+    result, _ = _train_recording(cfg)
+    assert {"diag/agree_behavior", "diag/rare_share", "diag/q_gap"} <= set(result.metrics)
+    assert not {"diag/agree_pseudo_expert", "diag/plan_length_ratio"} & set(result.metrics)

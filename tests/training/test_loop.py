@@ -220,3 +220,26 @@ def test_full_weight_at_compresses_the_ramp_to_the_run(tiny_dataset, tmp_path):
     assert actor_weight(5, w_base=cfg.ramp_base, w_init=cfg.ramp_init, rho=rho) < cfg.ramp_base  # not before N
     with pytest.raises(Exception, match="full-weight-at must be >= 0"):
         resolve_config("smoke", full_weight_at=-1)
+
+
+def test_snapshots_updates_per_s_and_the_guards_start_across_a_resume(tiny_dataset, tmp_path):
+    """``snapshots=2``: the start, halfway and the end, each a checkpoint load_policy reads; the run reports its
+    updates/s; a resumed run keeps the collapse signals of its true start."""
+    import contextlib
+    import dataclasses
+    import io
+
+    cfg = config(tiny_dataset, tmp_path, steps=10, snapshots=2, eval_every=5, final_eval=True, stop_after=5)
+    with contextlib.redirect_stdout(io.StringIO()):
+        train(cfg, evaluation=lambda policy: {})
+        start = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["diag_start"]
+        result = train(dataclasses.replace(cfg, stop_after=0, resume=str(tmp_path / "run")), evaluation=lambda policy: {})
+    assert start and set(start) >= {"diag/agree_pseudo_expert", "diag/actor_weight"}
+    assert torch.load(result.run_dir / "checkpoint.pt", weights_only=False)["diag_start"] == start
+    assert result.metrics["train/updates_per_s"] > 0
+    snapshots = sorted(p.name for p in (result.run_dir / "snapshots").iterdir())
+    assert snapshots == ["step_0.pt", "step_10.pt", "step_5.pt"]
+    policy, _, _ = load_policy(result.run_dir / "snapshots" / "step_5.pt")
+    assert policy is not None
+    first = torch.load(result.run_dir / "snapshots" / "step_0.pt", weights_only=False)
+    assert first["step"] == 0 and "target_network_params.module.trunk.0.0.weight" in first["loss"]
