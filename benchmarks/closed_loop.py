@@ -374,6 +374,20 @@ def _init_worker() -> None:
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # its INFO lines would interleave across workers
 
 
+def make_executor(stack: contextlib.ExitStack, kind: str, workers: int, ray_address: str = "") -> Executor | None:
+    """The study's executor, closed with ``stack``: Ray tasks (``kind="ray"``), ``workers`` local processes of
+    one torch thread each, or None (every job in this process)."""
+    if kind == "ray":
+        try:
+            return stack.enter_context(RayExecutor(ray_address, num_cpus=workers))
+        except ImportError:
+            fail("--executor ray needs Ray: pip install -e \".[ray]\"", 2)
+    if workers > 1:
+        return stack.enter_context(ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                                       initializer=_init_worker))
+    return None
+
+
 def run_all(specs: list[dict], size: dict, cache: Path, executor: Executor | None, desc: str,
             only_cached: bool = False) -> list[dict]:
     """Results of ``specs`` in order: cached ones read, identical ones run once, the rest on ``executor``."""
@@ -709,15 +723,7 @@ def main(argv=None) -> dict:
     start = time.perf_counter()
     cache = Path(args.cache)
     with contextlib.ExitStack() as stack:
-        executor = None
-        if args.executor == "ray":
-            try:
-                executor = stack.enter_context(RayExecutor(args.ray_address, num_cpus=args.workers))
-            except ImportError:
-                fail("--executor ray needs Ray: pip install -e \".[ray]\"", 2)
-        elif args.workers > 1:
-            executor = stack.enter_context(ProcessPoolExecutor(
-                args.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker))
+        executor = make_executor(stack, args.executor, args.workers, args.ray_address)
         try:
             with _sigterm_as_interrupt():
                 outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows,

@@ -38,10 +38,9 @@ import contextlib
 import csv
 import json
 import math
-import multiprocessing
 import sys
 import time
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -49,7 +48,7 @@ from typing import Literal
 from bench_utils import command, machine, write_json
 
 import closed_loop
-from closed_loop import DATA, RayExecutor, _hash, _init_worker, _interrupt_workers, _sigterm_as_interrupt
+from closed_loop import DATA, _hash, _interrupt_workers, _sigterm_as_interrupt
 from pebc_torchrl import __version__
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.data import DatasetError
@@ -249,15 +248,7 @@ def main(argv=None) -> dict:
     start = time.perf_counter()
     cache = Path(args.cache)
     with contextlib.ExitStack() as stack:
-        executor: Executor | None = None
-        if args.executor == "ray":
-            try:
-                executor = stack.enter_context(RayExecutor(args.ray_address, num_cpus=args.workers))
-            except ImportError:
-                fail("--executor ray needs Ray: pip install -e \".[ray]\"", 2)
-        elif args.workers > 1:
-            executor = stack.enter_context(ProcessPoolExecutor(
-                args.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker))
+        executor = closed_loop.make_executor(stack, args.executor, args.workers, args.ray_address)
         try:
             with _sigterm_as_interrupt():
                 groups = {group for row, *_ in planned for group in [ROWS[row][1] or "*"]}
@@ -318,20 +309,80 @@ def _run_specs(specs, size, cache, executor, only_cached) -> list[dict | None]:
 COLUMNS = ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")
 
 
+def collapse_counts(payload: dict, row: str, name: str) -> tuple[int, int, float | None, float | None]:
+    """(runs whose curve collapsed, runs, the median onset as a share of the run, the median w_actor there): a
+    collapse is RC_gen below half of the seed's IL start on the in-loop draw (``study_plots.collapse_onset``)."""
+    from study_plots import collapse_onset
+
+    entry = payload["ladder"][row][name]
+    onsets, weights = [], []
+    for seed, curve in entry["curves"].items():
+        onset = collapse_onset(curve, payload["il_start_rc"].get(seed, 0.0))
+        if onset is not None:
+            onsets.append(onset / entry["steps"])
+            weight = curve.get("diag/actor_weight", {})
+            weights.append(weight.get(onset, weight.get(str(onset), float("nan"))))
+    median = lambda values: sorted(values)[len(values) // 2] if values else None  # noqa: E731
+    return len(onsets), len(entry["curves"]), median(onsets), median(weights)
+
+
+def verdict_lines(payload: dict) -> list[str]:
+    """Sentences made from the ladder's numbers: does PEBC* stop at the paper's schedule, at which budgets does
+    it collapse, and do the rows keep their order as the budget grows."""
+    ladder, lines = payload["ladder"], []
+    il_rc = sum(payload["il_start_rc"].values()) / max(1, len(payload["il_start_rc"]))
+    pebc = ladder.get("PEBC*", {})
+    for name in LITERAL:
+        if name in pebc:
+            cell = pebc[name]["final"]["RC_gen"]
+            stops = cell["ci_high"] < 0.5 * il_rc
+            k, n, onset, weight = collapse_counts(payload, "PEBC*", name)
+            lines.append(f"- PEBC* at the paper's literal schedule ({name}: {pebc[name]['steps']:,} updates, batch "
+                         f"{8 if name == 'paper' else 128}): RC_gen {cell['mean']:.3f} [{cell['ci_low']:.3f}, "
+                         f"{cell['ci_high']:.3f}] against its IL start's {il_rc:.3f}: "
+                         + ("**it stops**" if stops else "it keeps driving" if cell["ci_low"] >= 0.5 * il_rc else
+                            "between the two") +
+                         (f"; its curve collapsed in {k} of {n} runs, at a median {onset:.0%} of the run (w_actor "
+                          f"{weight:.3g})." if k else f"; no run's curve collapsed ({n} runs)."))
+    scaled = [name for name in pebc if name not in LITERAL]
+    if scaled:
+        parts = []
+        for name in sorted(scaled, key=lambda x: pebc[x]["steps"]):
+            k, n, onset, weight = collapse_counts(payload, "PEBC*", name)
+            parts.append(f"{name}: {k} of {n}" + (f" (onset at {onset:.0%} of the run, w_actor {weight:.3g})" if k
+                                                   else ""))
+        lines.append("- PEBC* with the schedule scaled to the budget, runs whose curve collapsed: " + "; ".join(parts)
+                     + ".")
+    by_schedule: dict[str, list[tuple[float, str]]] = {}
+    for row, schedules in ladder.items():
+        for name, entry in schedules.items():
+            by_schedule.setdefault(name, []).append((entry["final"]["SRC"]["mean"], row))
+    orders = [f"{name}: " + " > ".join(row for _, row in sorted(rows, reverse=True))
+              for name, rows in by_schedule.items() if len(rows) > 1]
+    if orders:
+        lines.append("- Order by SRC at each schedule: " + "; ".join(orders) + ".")
+    return lines
+
+
 def markdown(payload: dict) -> str:
     lines = [f"command: `{payload['command']}`", f"machine: {payload['machine']}, {payload['workers']} worker(s)",
              f"sizes: {payload['sizes']}; seeds {payload['seeds']}; {payload['done']} of {payload['planned']} "
              f"planned runs done", "",
-             "| row | schedule | updates | seeds | " + " | ".join(COLUMNS) + " | train min / run |",
-             "|---|---|---:|---:|" + "---:|" * (len(COLUMNS) + 1)]
+             "| row | schedule | updates | seeds | " + " | ".join(COLUMNS) + " | collapsed | min / run |",
+             "|---|---|---:|---:|" + "---:|" * (len(COLUMNS) + 2)]
     for row, schedules in payload["ladder"].items():
         for name, entry in schedules.items():
             cells = " | ".join(f"{entry['final'][c]['mean']:.3f} [{entry['final'][c]['ci_low']:.3f}, "
                                f"{entry['final'][c]['ci_high']:.3f}]" for c in COLUMNS)
             minutes = sum(entry["seconds"]) / len(entry["seconds"]) / 60
-            lines.append(f"| {row} | {name} | {entry['steps']} | {len(entry['seeds'])} | {cells} | {minutes:.1f} |")
+            k, n, _, _ = collapse_counts(payload, row, name)
+            collapsed = f"{k} of {n}" if row in payload["from_il"] else "-"
+            lines.append(f"| {row} | {name} | {entry['steps']:,} | {len(entry['seeds'])} | {cells} | {collapsed} | "
+                         f"{minutes:.1f} |")
     lines.append("\nEach cell: mean over seeds and suite draws of the final checkpoint [95% bootstrap interval]; "
+                 "collapsed: runs whose in-loop RC_gen fell below half of their IL start's (rows initialised from IL); "
                  "minutes: train + in-loop evaluations + the final evaluation, per run, in its worker process.")
+    lines += [""] + verdict_lines(payload)
     return "\n".join(lines)
 
 

@@ -266,7 +266,7 @@ def _diagnostics(run: "_Run") -> dict[str, float]:
     """Offline diagnostics on held-out rollouts: the loss's own detached outputs, action agreement, the collapse
     signals (``diag/...``, :mod:`pebc_torchrl.training.diagnostics`) and, for a loss that estimates a policy's
     value (``state_value``), its mean over the rollouts' initial states."""
-    loss, data, algorithm = run.loss, run.data, run.algorithm
+    loss, data = run.loss, run.data
     heldout = data.heldout
     if heldout is None:
         return {}
@@ -278,16 +278,26 @@ def _diagnostics(run: "_Run") -> dict[str, float]:
     metrics["heldout/agree_behavior"] = float((action == heldout["action"]).float().mean())
     if hasattr(loss, "state_value"):
         metrics["heldout/initial_value"] = float(loss.state_value(data.heldout_initial["observation"]).mean())
-    if algorithm.network == "actor_critic" and algorithm.closed_loop:
-        heads = run.acting(heldout.select(*run.acting.in_keys).clone())
-        weight = getattr(loss, "actor_weight", None)
-        metrics.update(collapse_signals(
-            heldout, action, logits=heads.get("logits") if algorithm.acting_key == "logits" else None,
-            action_value=heads.get("action_value") if algorithm.acting_has_critic else None, rare=data.rare,
-            prototypes=data.vocabulary.prototypes if data.vocabulary.has_trajectories else None,
-            w_imitation=run.cfg.w_imitation if data.world is not None else None,
-            actor_weight=None if weight is None else float(weight)))
-    return metrics
+    return {**metrics, **_collapse_signals(run, action)}
+
+
+@torch.no_grad()
+def _collapse_signals(run: "_Run", action: torch.Tensor | None = None) -> dict[str, float]:
+    """``diag/...`` on the held-out states (the greedy ``action`` computed when not given), for the algorithms whose
+    greedy policy acts over the vocabulary."""
+    algorithm, data, heldout = run.algorithm, run.data, run.data.heldout
+    if heldout is None or algorithm.network != "actor_critic" or not algorithm.closed_loop:
+        return {}
+    if action is None:
+        action = run.policy(heldout.select(*run.policy.in_keys).clone())["action"]
+    heads = run.acting(heldout.select(*run.acting.in_keys).clone())
+    weight = getattr(run.loss, "actor_weight", None)
+    return collapse_signals(heldout, action, logits=heads.get("logits") if algorithm.acting_key == "logits" else None,
+                            action_value=heads.get("action_value") if algorithm.acting_has_critic else None,
+                            rare=data.rare,
+                            prototypes=data.vocabulary.prototypes if data.vocabulary.has_trajectories else None,
+                            w_imitation=run.cfg.w_imitation if data.world is not None else None,
+                            actor_weight=None if weight is None else float(weight))
 
 
 def closed_loop_metrics(cfg: TrainConfig, policy, vocabulary: ActionVocabulary) -> dict[str, float]:
@@ -524,7 +534,7 @@ def _loop(run: _Run) -> TrainResult:
     guard = None
     if rank == 0 and data.heldout is not None and (cfg.eval_every or cfg.final_eval):
         if run.diag_start is None:
-            run.diag_start = {k: v for k, v in _diagnostics(run).items() if k.startswith("diag/")}
+            run.diag_start = _collapse_signals(run)
         guard = CollapseGuard(run.diag_start)
     window_start, window_step = time.perf_counter(), step  # updates/s over the updates since the last log
     with contextlib.closing(bar), _StopSignals() as signals:
@@ -560,8 +570,8 @@ def _loop(run: _Run) -> TrainResult:
                     (cfg.eval_every and step % cfg.eval_every == 0):
                 check_finite()
             # ---- logging, evaluation, checkpoints
-            logging = step % cfg.log_every == 0 or step == cfg.steps
-            if logging:
+            log_now = step % cfg.log_every == 0 or step == cfg.steps
+            if log_now:
                 metrics = {f"train/{k}": float(v.detach().mean()) for k, v in out.items()}
                 metrics["train/lr"] = scheduler.get_last_lr()[0]
                 metrics["train/updates_per_s"] = (step - window_step) / max(time.perf_counter() - window_start, 1e-9)
@@ -578,13 +588,13 @@ def _loop(run: _Run) -> TrainResult:
                                     for k, v in run.evaluation(policy).items()})
                 elif algorithm.closed_loop:
                     metrics.update(closed_loop_metrics(cfg, policy, vocabulary))
-            if logger is not None and logging:
+            if logger is not None and log_now:
                 for key, value in metrics.items():
                     logger.log_scalar(key, value, step=step)
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
                 checkpoint()
             snapshot()
-            if logging:  # the next window starts after this step's evaluation and checkpoint
+            if log_now:  # the next window starts after this step's evaluation and checkpoint
                 window_start, window_step = time.perf_counter(), step
             if cfg.stop_after and updates_this_run >= cfg.stop_after:
                 break

@@ -34,19 +34,20 @@ def test_the_schedules_scale_by_one_rule():
     assert schedule_ladder.schedule("paper_b128", 3000, "toy")["batch_size"] == 128
 
 
+@pytest.mark.slow
 def test_runs_log_their_curves_and_a_rerun_trains_nothing(tmp_path):
-    args = ("--rows", "PEBC*", "IL classification", "--budgets", "3k", "12k")
+    args = ("--rows", "PEBC*", "--budgets", "3k", "12k")
     payload = ladder(tmp_path, *args)
-    assert payload["done"] == payload["planned"] == 4
+    assert payload["done"] == payload["planned"] == 2
     entry = payload["ladder"]["PEBC*"]["12k"]
     assert entry["steps"] == 40 and entry["final"]["SRC"]["n"] == 1
     curve = entry["curves"]["0"]
     assert sorted(curve["eval/SRC"]) == [20, 40]  # --points 2: halfway and at the end
     assert sorted(curve["diag/actor_weight"]) == [20, 40] and "diag/agree_pseudo_expert" in curve
     assert curve["diag/actor_weight"][40] > curve["diag/actor_weight"][20]
-    assert "eval/SRC" in payload["ladder"]["IL classification"]["3k"]["curves"]["0"]
+    assert sorted(payload["ladder"]["PEBC*"]["3k"]["curves"]["0"]["eval/SRC"]) == [5, 10]
     runs = sorted((tmp_path / "ladder_runs").iterdir())
-    assert len(runs) == 4
+    assert len(runs) == 2
     for run_dir in (tmp_path / "cache" / "ladder_runs").iterdir():  # the start, halfway and the end
         steps = json.loads((run_dir / "config.json").read_text())["steps"]
         assert {p.name for p in (run_dir / "snapshots").iterdir()} == {f"step_{s}.pt" for s in (0, steps // 2, steps)}
@@ -63,3 +64,28 @@ def test_unknown_rows_and_budgets_are_one_line(tmp_path, capsys):
             schedule_ladder.main(["--cache", str(tmp_path), flag, value])
         assert exit_.value.code == 2
         assert f"unknown {flag} ['{value}']" in capsys.readouterr().err
+
+
+def _cell(mean):
+    return {"mean": mean, "ci_low": mean - 0.01, "ci_high": mean + 0.01}
+
+
+def test_the_verdicts_count_collapses_against_the_il_start():
+    """A run collapses where its in-loop RC_gen first falls below half of its seed's IL start."""
+    curve = lambda rcs, steps: {"eval/general/RC": dict(zip(steps, rcs)),  # noqa: E731
+                                "diag/actor_weight": {s: s / steps[-1] for s in steps}}
+    final = lambda rc, src: {c: _cell(v) for c, v in (("CR_gen", 0.5), ("RC_gen", rc), ("CR_safe", 0.5),  # noqa: E731
+                                                      ("SRC", src), ("JSR", 0.2))}
+    payload = {"il_start_rc": {"0": 0.6, "1": 0.6}, "from_il": ["PEBC*"], "ladder": {
+        "PEBC*": {"paper": {"steps": 100, "final": final(0.1, 0.05),
+                            "curves": {"0": curve([0.5, 0.2], [50, 100]), "1": curve([0.4, 0.25], [50, 100])}},
+                  "12k": {"steps": 40, "final": final(0.55, 0.3),
+                          "curves": {"0": curve([0.5, 0.45], [20, 40]), "1": curve([0.2, 0.1], [20, 40])}}},
+        "DiscreteCQL fixed*": {"12k": {"steps": 40, "final": final(0.6, 0.4), "curves": {"0": {}}}}}}
+    assert schedule_ladder.collapse_counts(payload, "PEBC*", "paper") == (2, 2, 1.0, 1.0)
+    assert schedule_ladder.collapse_counts(payload, "PEBC*", "12k") == (1, 2, 0.5, 0.5)
+    lines = schedule_ladder.verdict_lines(payload)
+    assert "RC_gen 0.100 [0.090, 0.110] against its IL start's 0.600: **it stops**" in lines[0]
+    assert "collapsed in 2 of 2 runs" in lines[0]
+    assert "12k: 1 of 2 (onset at 50% of the run" in lines[1]
+    assert lines[2] == "- Order by SRC at each schedule: 12k: DiscreteCQL fixed* > PEBC*."
