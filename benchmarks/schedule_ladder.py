@@ -73,13 +73,14 @@ ROWS = {
 #: each world's budgets as multiples of its study's ``steps`` (3,000 on the toy world, 600 on highway)
 LADDERS = {"toy": {"3k": 1, "12k": 4, "48k": 16, "114k": 38}, "highway": {"600": 1, "3k": 5, "12k": 20}}
 LITERAL = ("paper", "paper_b128")
-#: (row, schedules) in the order they run: the central question first (PEBC* at every budget), then the rest
+#: (row, schedules) in the order they run: the central question first (PEBC*, its options and CQL at 12k and at the
+#: paper's schedule), then the longer budgets and the other rows
 PLAN = {
-    "toy": [("PEBC*", ("12k", "paper", "48k", "114k", "3k", "paper_b128")),
-            ("PEBC* normalised (alpha 1)", ("12k", "48k", "paper", "114k", "3k")),
-            ("DiscreteCQL fixed*", ("12k", "48k", "paper", "114k", "3k")),
+    "toy": [("PEBC*", ("12k", "paper")), ("PEBC* normalised (alpha 1)", ("12k", "paper")),
+            ("DiscreteCQL fixed*", ("12k", "paper")), ("PEBC*", ("48k",)),
             ("PEBC* critic detached", ("12k", "paper")), ("PEBC* BC outside the ramp", ("12k", "paper")),
-            ("PEBC* conservative critic (5)", ("12k", "48k", "114k", "3k")),
+            ("PEBC*", ("114k", "3k", "paper_b128")), ("PEBC* normalised (alpha 1)", ("48k", "114k", "3k")),
+            ("DiscreteCQL fixed*", ("48k", "114k", "3k")), ("PEBC* conservative critic (5)", ("12k", "48k", "114k", "3k")),
             ("IL classification", ("12k", "48k", "114k", "3k")), ("IL + expert BC*", ("12k", "48k", "114k", "3k")),
             ("PEBC†", ("12k", "48k", "114k", "3k"))],
     "highway": [("PEBC*", ("3k", "12k", "600")), ("PEBC* normalised (alpha 1)", ("3k", "12k", "600")),
@@ -267,7 +268,8 @@ def main(argv=None) -> dict:
             fail(str(err).splitlines()[0] if str(err) else type(err).__name__, 1)
         except KeyboardInterrupt as err:
             _interrupt_workers(executor)
-            print(f"interrupted; the finished runs are cached in {cache}; continue with: {command()}", flush=True)
+            print(f"interrupted; the finished runs are kept in {args.out}_runs (unfinished ones continue from their "
+                  f"checkpoints in {cache}); continue with: {command()}", flush=True)
             raise SystemExit(getattr(err, "exit_code", 130)) from None
     done = [(p, r) for p, r in zip(planned, results) if r is not None]
     table = summarize_ladder([p for p, _ in done], [r for _, r in done])

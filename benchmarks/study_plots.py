@@ -16,6 +16,8 @@ import math
 import sys
 from pathlib import Path
 
+from matplotlib import ticker
+
 from pebc_torchrl.evaluation.plots import plt, save_figure  # selects the Agg backend
 
 from paper_reference import GROUPS, PAPER_MIXTURES
@@ -175,9 +177,14 @@ def plot_ladder_curves(payload: dict, path: Path) -> Path:
                 weight_ax.plot(steps, weights, ":", color=colours[name], alpha=0.7)
         if weight_ax is not None:
             weight_ax.set_ylabel("w_actor (dotted)", fontsize=8)
+        start = payload.get("il_start_rc", {})
+        if start and row in payload.get("from_il", []):
+            ax.axhline(sum(start.values()) / len(start), color="tab:gray", lw=0.8, ls="--", label="IL start RC_gen")
         ax.set(title=row, xlabel="updates", xscale="log", ylim=(0, 1))
+        ax.xaxis.set_major_formatter(ticker.FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x >= 1000 else f"{x:g}"))
+        ax.xaxis.set_minor_formatter(ticker.NullFormatter())
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, loc="lower left")
+        ax.legend(fontsize=6, loc="best")
     for ax in list(axes.flat)[len(rows):]:
         ax.axis("off")
     fig.suptitle("learning curves in closed loop (mean over seeds; draw 0 of both suites)")
