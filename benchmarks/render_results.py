@@ -451,7 +451,7 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     lines += [f"| {finding} | {verdict} | {measured} |" for finding, verdict, measured in claims]
     lines += paper_lines(tables, analysis, prefix)
     if ladder is not None:
-        lines += ladder_lines(*ladder)
+        lines += ladder_lines(*ladder, main=tables.get("main"))
     if calibration is not None:
         lines += calibration_lines(calibration)
     if baseline is not None:
@@ -471,17 +471,23 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     return "\n".join(lines)
 
 
-def ladder_lines(ladder: dict, prefix: str) -> list[str]:
-    """The budget ladder (benchmarks/schedule_ladder.py): its table, the verdicts made from it, its figures."""
+def ladder_lines(ladder: dict, prefix: str, main: dict | None = None) -> list[str]:
+    """The budget ladder (benchmarks/schedule_ladder.py): its table, the verdicts made from it, its figures;
+    ``main``: the study's main table, whose PEBC* is the ladder's 3k rung on 5 seeds."""
     from schedule_ladder import markdown
 
+    study = []
+    if main and "PEBC*" in main:
+        cells = main["PEBC*"]
+        study = [f"- In the study above (3k updates, 5 seeds) PEBC* ends at RC_gen {_pm(cells['RC_gen'])}, SRC "
+                 f"{_pm(cells['SRC'])}."]
     return ["", f"### At the paper's schedule: the budget ladder ({ladder['world']}, testbed {ladder['testbed']})", "",
             "Every run above trains the study's budget with the paper's schedule compressed to it (on the toy world "
             "3,000 updates at batch 128, the ramp at full weight after ~920); the paper trains 114,000 at batch 8. "
             "The ladder trains the same rows, data, network and seeds for longer, with the schedule scaled to the "
             "budget by one rule (tau and ln(rho) over the budget ratio, the cosine over the run) and at the paper's "
             "literal schedule, and evaluates each run at 10 points of its curve on draw 0 of both suites "
-            f"([{prefix}.md]({prefix}.md)).", ""] + markdown(ladder).splitlines() + \
+            f"([{prefix}.md]({prefix}.md)).", ""] + markdown(ladder).splitlines() + study + \
         ["", f"![learning curves]({prefix}_curves.png)", f"![collapse onset]({prefix}_onset.png)"]
 
 

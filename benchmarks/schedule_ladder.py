@@ -367,9 +367,9 @@ def verdict_lines(payload: dict) -> list[str]:
 
 
 def markdown(payload: dict) -> str:
-    lines = [f"command: `{payload['command']}`", f"machine: {payload['machine']}, {payload['workers']} worker(s)",
-             f"sizes: {payload['sizes']}; seeds {payload['seeds']}; {payload['done']} of {payload['planned']} "
-             f"planned runs done", "",
+    lines = [f"Command: `{payload['command']}` (the runs: `python benchmarks/schedule_ladder.py --workers 2`); "
+             f"machine: {payload['machine']}, {payload['workers']} worker(s); sizes {payload['sizes']}; seeds "
+             f"{payload['seeds']}; {payload['done']} of {payload['planned']} planned runs done.", "",
              "| row | schedule | updates | seeds | " + " | ".join(COLUMNS) + " | collapsed | min / run |",
              "|---|---|---:|---:|" + "---:|" * (len(COLUMNS) + 2)]
     for row, schedules in payload["ladder"].items():

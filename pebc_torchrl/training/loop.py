@@ -523,7 +523,10 @@ def _loop(run: _Run) -> TrainResult:
         unchecked.clear()
 
     # the update's loss: compiled (forward and backward; CUDA graphs where the device has them), under bf16
-    loss_fn = torch.compile(loss, mode="reduce-overhead" if device.type == "cuda" else None) if cfg.compile else loss
+    # static shapes: a process that trains at several batch sizes (a study worker) gets one graph per size, not a
+    # dynamic-shape graph that is slower at each
+    loss_fn = torch.compile(loss, mode="reduce-overhead" if device.type == "cuda" else None, dynamic=False) \
+        if cfg.compile else loss
     precision = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
     metrics: dict[str, float] = {}
     bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not run.progress)
