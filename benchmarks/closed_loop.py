@@ -728,7 +728,7 @@ def main(argv=None) -> dict:
             with _sigterm_as_interrupt():
                 outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows,
                                 options=args.options, ablations=args.ablations, mixtures=args.mixtures)
-        except (OSError, DatasetError, CheckpointError) as err:  # a full disk, a bad file: one line
+        except (OSError, DatasetError, CheckpointError, ImportError) as err:  # a full disk, a bad file, no simulator
             _interrupt_workers(executor)
             fail(str(err).splitlines()[0] if str(err) else type(err).__name__, 1)
         except KeyboardInterrupt as err:  # Ctrl-C or SIGTERM: the workers checkpoint their runs and stop

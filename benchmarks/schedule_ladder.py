@@ -263,7 +263,7 @@ def main(argv=None) -> dict:
                 specs = [{"config": ladder_config(row, name, seed, size, data, init, tuned_cql, args.points, args.compile),
                           "points": args.points, "results": f"{args.out}_runs"} for row, name, seed in planned]
                 results = _run_specs(specs, size, cache, executor, args.only_cached)
-        except (OSError, DatasetError, CheckpointError) as err:
+        except (OSError, DatasetError, CheckpointError, ImportError) as err:
             _interrupt_workers(executor)
             fail(str(err).splitlines()[0] if str(err) else type(err).__name__, 1)
         except KeyboardInterrupt as err:

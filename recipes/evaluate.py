@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Literal
 
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
-from pebc_torchrl.envs.world import WORLDS, get_world
+from pebc_torchrl.envs.world import WORLDS, check_same_world, get_world
 from pebc_torchrl.evaluation import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy, evaluate
 from pebc_torchrl.training import CheckpointError, load_policy
 
@@ -62,6 +62,8 @@ def main(argv=None) -> dict:
         policy, vocabulary = REFERENCE[cfg.policy](), None
     scenes = cfg.scenes or None
     try:
+        if cfg.world and cfg.checkpoint:
+            check_same_world(getattr(policy, "world", "toy"), cfg.world, f"checkpoint {cfg.checkpoint}")
         world = get_world(cfg.world or getattr(policy, "world", "toy"))
         testbed = getattr(policy, "testbed", None) or world.default_version
         suites = [world.build_suite("general", num_scenes=scenes, seed=cfg.seed, testbed=testbed) if name == "general"

@@ -54,6 +54,8 @@ def main(cfg: TrainConfig) -> TrainResult:
         fail(str(err), 2)
     except (DatasetError, CheckpointError, FloatingPointError) as err:
         fail(str(err), 1)
+    except ImportError as err:  # a world's simulator missing or outside its supported range (highway-env)
+        fail(str(err).splitlines()[0], 1)
     except TrainingInterrupted as err:  # the checkpoint is saved and the line printed: no traceback
         raise SystemExit(err.exit_code) from None
 

@@ -23,7 +23,7 @@ Examples:
     >>> get_testbed("v3")
     Traceback (most recent call last):
     ...
-    ValueError: unknown testbed 'v3'; choose one of v1, v2
+    ValueError: unknown testbed 'v3' of the toy world; choose one of v1, v2
 """
 from __future__ import annotations
 
@@ -92,7 +92,11 @@ def get_testbed(testbed: str | Testbed) -> Testbed:
     try:
         return TESTBEDS[testbed]
     except KeyError:
-        raise ValueError(f"unknown testbed {testbed!r}; choose one of {', '.join(TESTBEDS)}") from None
+        from pebc_torchrl.envs.highway.testbed import HIGHWAY_TESTBEDS
+
+        other = f" ({testbed} is a version of world highway: --world highway)" if testbed in HIGHWAY_TESTBEDS else ""
+        raise ValueError(f"unknown testbed {testbed!r} of the toy world; choose one of {', '.join(TESTBEDS)}"
+                         f"{other}") from None
 
 
 def check_same_testbed(found: str, expected: str, what: str) -> None:

@@ -145,3 +145,47 @@ def test_a_corrupt_checkpoint_is_a_one_line_error(dataset, tmp_path, capsys):
         assert in_process(script, args) == 1
         message = capsys.readouterr().err.strip()
         assert message.startswith("error: ") and "corrupt or truncated" in message and "\n" not in message
+
+
+def test_the_highway_world_without_highway_env_is_one_line(dataset, tmp_path, capsys, monkeypatch):
+    """A world whose simulator is missing (highway-env not installed): train.py says so in one line, exit 1."""
+    from pebc_torchrl.envs import world
+
+    def missing():
+        raise ImportError('the highway world needs highway-env: pip install -e ".[highway]"')
+
+    monkeypatch.setitem(world.WORLDS, "highway", missing)
+    monkeypatch.setattr(world, "_INSTANCES", {})
+    status = in_process("train.py", ["--world", "highway", "--algo", "il_cls", "--preset", "smoke", "--steps", "2",
+                                     "--out", str(tmp_path)])
+    message = capsys.readouterr().err.strip().splitlines()
+    assert status == 1 and message == ['error: the highway world needs highway-env: pip install -e ".[highway]"']
+
+
+def test_the_highway_versions_resolve_without_highway_env():
+    """Importing the highway package (its versions, a dataset's world check) imports nothing of highway-env."""
+    code = ("import sys; sys.modules['highway_env'] = None\n"
+            "from pebc_torchrl.envs.world import resolve_testbed\n"
+            "import pebc_torchrl.envs.highway as highway\n"
+            "print(resolve_testbed('highway', ''), highway.DEFAULT_HIGHWAY_TESTBED)\n"
+            "try:\n    highway.HighwayDrivingEnv\nexcept ImportError:\n    print('the env needs it')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    assert out.split() == ["h1", "h1", "the", "env", "needs", "it"]
+
+
+def test_another_worlds_checkpoint_names_both_worlds(dataset, tmp_path, capsys):
+    in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo", "il_cls",
+                            "--run-name", "il", "--steps", "2", "--no-final-eval"])
+    state = torch.load(tmp_path / "il" / "checkpoint.pt", weights_only=False)
+    state["config"].update(world="highway", testbed="h1")  # as a highway run's checkpoint records it
+    torch.save(state, tmp_path / "highway.pt")
+    capsys.readouterr()
+    status = in_process("evaluate.py", ["--checkpoint", str(tmp_path / "highway.pt"), "--world", "toy"])
+    message = capsys.readouterr().err.strip().splitlines()
+    assert status == 1 and message == [f"error: checkpoint {tmp_path / 'highway.pt'} is from world highway, but world "
+                                       f"toy was asked for (--world highway to use it)"]
+    from pebc_torchrl.envs.testbed import get_testbed
+
+    with pytest.raises(ValueError, match=r"unknown testbed 'h1' of the toy world; choose one of v1, v2 \(h1 is a "
+                                         r"version of world highway: --world highway\)"):
+        get_testbed("h1")
