@@ -46,26 +46,28 @@ class ForeachSoftUpdate(SoftUpdate):
     """
 
     _pairs: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
+    _probes: tuple = ()  # ((source TD, target TD, leaf key, source pointer, target pointer), ...)
 
     def _gather(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        sources, targets = [], []
+        sources, targets, probes = [], [], []
         for key, source in self._sources.items():
             target = self._targets.get(f"target_{key}")
-            for leaf in source.keys(True, True):
+            leaves = list(source.keys(True, True))
+            for leaf in leaves:
                 if target.get(leaf).requires_grad:
                     raise RuntimeError("the target parameter is part of a graph.")
                 sources.append(source.get(leaf).data)
                 targets.append(target.get(leaf).data)
+            probes += [(source, target, leaf, source.get(leaf).data_ptr(), target.get(leaf).data_ptr())
+                       for leaf in {leaves[0], leaves[-1]}] if leaves else []
+        self._probes = tuple(probes)
         return sources, targets
 
     def _current(self) -> bool:
-        """Whether the gathered pairs are still the loss's tensors (a cheap check of the storages)."""
-        sources, targets = self._pairs
-        fresh_sources = [p.data for p in self.loss_module.parameters()]
-        if len(fresh_sources) < len(sources):
-            return False
-        known = {t.data_ptr() for t in fresh_sources} | {b.data_ptr() for b in self.loss_module.buffers()}
-        return all(t.data_ptr() in known for t in (*sources, *targets))
+        """Whether the gathered pairs are still the loss's tensors: the first and last leaf of each parameter
+        group still hold the storages they held (``.to(...)`` and reassignments replace them all)."""
+        return all(source.get(leaf).data_ptr() == source_ptr and target.get(leaf).data_ptr() == target_ptr
+                   for source, target, leaf, source_ptr, target_ptr in self._probes)
 
     def step(self) -> None:
         if not self.initialized:

@@ -522,11 +522,13 @@ def _loop(run: _Run) -> TrainResult:
                 f"{checkpoint_path if checkpoint_path.exists() else 'none'}.")
         unchecked.clear()
 
-    # the update's loss: compiled (forward and backward; CUDA graphs where the device has them), under bf16
-    # static shapes: a process that trains at several batch sizes (a study worker) gets one graph per size, not a
-    # dynamic-shape graph that is slower at each
-    loss_fn = torch.compile(loss, mode="reduce-overhead" if device.type == "cuda" else None, dynamic=False) \
-        if cfg.compile else loss
+    # the update's loss: compiled (forward and backward; CUDA graphs where the device has them), under bf16.
+    # Its forward is called directly: TorchRL's losses carry a forward pre-hook (a warning when no target updater
+    # exists; this loop has one) that sends every call down nn.Module's slow hook path, ~0.1 ms an update.
+    # Static shapes: a process that trains at several batch sizes (a study worker) gets one graph per size, not
+    # a dynamic-shape graph that is slower at each.
+    loss_fn = torch.compile(loss.forward, mode="reduce-overhead" if device.type == "cuda" else None,
+                            dynamic=False) if cfg.compile else loss.forward
     precision = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
     metrics: dict[str, float] = {}
     bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not run.progress)
