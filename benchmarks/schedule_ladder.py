@@ -73,12 +73,13 @@ ROWS = {
 #: each world's budgets as multiples of its study's ``steps`` (3,000 on the toy world, 600 on highway)
 LADDERS = {"toy": {"3k": 1, "12k": 4, "48k": 16, "114k": 38}, "highway": {"600": 1, "3k": 5, "12k": 20}}
 LITERAL = ("paper", "paper_b128")
-#: (row, schedules) in the order they run: the central question first (PEBC*, its options and CQL at 12k and at the
-#: paper's schedule), then the longer budgets and the other rows
+#: (row, schedules) in the order they run: the central question first (PEBC*, the options that hold the actor, the
+#: normalised term and CQL at 12k, then at the paper's schedule), then the longer budgets and the other rows
 PLAN = {
-    "toy": [("PEBC*", ("12k", "paper")), ("PEBC* normalised (alpha 1)", ("12k", "paper")),
-            ("DiscreteCQL fixed*", ("12k", "paper")), ("PEBC*", ("48k",)),
-            ("PEBC* critic detached", ("12k", "paper")), ("PEBC* BC outside the ramp", ("12k", "paper")),
+    "toy": [("PEBC*", ("12k",)), ("PEBC* critic detached", ("12k",)), ("PEBC* BC outside the ramp", ("12k",)),
+            ("PEBC* normalised (alpha 1)", ("12k",)), ("DiscreteCQL fixed*", ("12k",)),
+            ("PEBC*", ("paper",)), ("PEBC* critic detached", ("paper",)), ("PEBC* BC outside the ramp", ("paper",)),
+            ("PEBC* normalised (alpha 1)", ("paper",)), ("DiscreteCQL fixed*", ("paper",)), ("PEBC*", ("48k",)),
             ("PEBC*", ("114k", "3k", "paper_b128")), ("PEBC* normalised (alpha 1)", ("48k", "114k", "3k")),
             ("DiscreteCQL fixed*", ("48k", "114k", "3k")), ("PEBC* conservative critic (5)", ("12k", "48k", "114k", "3k")),
             ("IL classification", ("12k", "48k", "114k", "3k")), ("IL + expert BC*", ("12k", "48k", "114k", "3k")),

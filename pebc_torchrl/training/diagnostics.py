@@ -42,8 +42,8 @@ from tensordict import TensorDictBase
 __all__ = ["ADVICE", "CollapseGuard", "collapse_signals", "rare_actions"]
 
 #: What kept PEBC driving in the committed toy v2 study (docs/results.md), named as train()'s options.
-ADVICE = ("the study kept PEBC driving with normalize_rl=True, alpha=1 (--normalize-rl --alpha 1) or "
-          "critic_cql_weight=5 (--critic-cql-weight 5)")
+ADVICE = ("on the toy world the study kept PEBC driving with normalize_rl=True, alpha=1 (--normalize-rl --alpha 1) "
+          "or critic_cql_weight=5 (--critic-cql-weight 5)")
 
 
 def rare_actions(actions: torch.Tensor, num_actions: int, share: float = 0.01) -> torch.Tensor:
