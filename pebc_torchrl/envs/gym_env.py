@@ -83,7 +83,12 @@ class ToyDrivingGymEnv(gymnasium.Env):
 
 
 def register() -> None:
-    """Registers ``pebc_torchrl/ToyDriving-v0`` with gymnasium (idempotent)."""
+    """Registers ``pebc_torchrl/ToyDriving-v0`` and ``pebc_torchrl/Highway-v0`` with gymnasium (idempotent; the
+    highway id imports highway-env only when made)."""
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="pebc_torchrl.envs.gym_env:ToyDrivingGymEnv",
+                           disable_env_checker=True)
+    if "pebc_torchrl/Highway-v0" not in gymnasium.registry:
+        gymnasium.register(id="pebc_torchrl/Highway-v0",
+                           entry_point="pebc_torchrl.envs.highway.gym_env:HighwayDrivingGymEnv",
                            disable_env_checker=True)

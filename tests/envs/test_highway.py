@@ -210,3 +210,30 @@ def test_an_interrupted_highway_collection_leaves_no_dataset(tmp_path, monkeypat
                                     vocabulary=str(vocabulary),
                                     out=str(tmp_path / "ds"), cache=str(tmp_path / "cache")), verbose=False)
     assert calls == ["highway"] and not (tmp_path / "ds").exists()
+
+
+def test_the_gymnasium_id_steps_renders_and_shows_its_highway_env(general):
+    """``gymnasium.make("pebc_torchrl/Highway-v0")``: the same episode as the TorchRL env, a drawn frame (not
+    blank), and the episode's highway-env environment in public."""
+    import gymnasium
+    import numpy as np
+    from highway_env.envs.highway_env import HighwayEnvFast
+
+    from pebc_torchrl.envs.highway import HighwayDrivingGymEnv
+
+    env = gymnasium.make("pebc_torchrl/Highway-v0", suite=general, vocabulary=_cruise_vocabulary(),
+                         render_mode="rgb_array")
+    observation, info = env.reset(seed=0, options={"scene_id": 0})
+    assert observation.shape == env.observation_space.shape and observation.dtype == np.float32
+    assert info["frame"] == 2 and isinstance(env.unwrapped.highway_env, HighwayEnvFast)  # after 1 s of priming
+    observation, reward, terminated, truncated, info = env.step(1)
+    core = HighwayDrivingEnv(general, vocabulary=_cruise_vocabulary(), batch_size=(1,))
+    td = core.reset(TensorDict({"scene_id": torch.tensor([0]), "start_frame": torch.tensor([0])}, [1]))
+    td = core.step(td.set("action", torch.tensor([1])))["next"]
+    assert np.allclose(observation, td["observation"][0].numpy()) and info["frame"] == int(td["frame"][0]) == 3
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[-1] == 3 and frame.std() > 1
+    with pytest.raises(ValueError, match=r"action must be an integer in \[0, 2\)"):
+        env.step(5)
+    with pytest.raises(ValueError, match="render_mode must be None or 'rgb_array'"):
+        HighwayDrivingGymEnv(general, vocabulary=_cruise_vocabulary(), render_mode="human")

@@ -114,6 +114,13 @@ class HighwayDrivingEnv(EnvBase):
                                    truncated=Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device),
                                    shape=shape, device=device)
 
+    @property
+    def highway_envs(self) -> list:
+        """The highway-env environments of the batch's episodes (``HighwayEnvFast``: road, vehicles, config), one per
+        batch entry in flat order; empty before the first reset. ``env.render()`` on one draws it (with its
+        ``render_mode = "rgb_array"``)."""
+        return [slot["env"] for slot in self._slots]
+
     def _set_seed(self, seed: int | None) -> None:
         self._generator.manual_seed(int(seed or 0))
 
