@@ -525,8 +525,11 @@ def _loop(run: _Run) -> TrainResult:
     # the update's loss: compiled (forward and backward; CUDA graphs where the device has them), under bf16.
     # Its forward is called directly: TorchRL's losses carry a forward pre-hook (a warning when no target updater
     # exists; this loop has one) that sends every call down nn.Module's slow hook path, ~0.1 ms an update.
-    # Static shapes: a process that trains at several batch sizes (a study worker) gets one graph per size, not
-    # a dynamic-shape graph that is slower at each.
+    # Static shapes, and torch.compile's caches cleared first: a process that trains one run after another (a
+    # study worker) would otherwise reach dynamo's recompile limit (TorchRL's losses share one forward wrapper,
+    # each run a new loss, batch size or class) and silently train eagerly from its ninth run on.
+    if cfg.compile:
+        torch.compiler.reset()
     loss_fn = torch.compile(loss.forward, mode="reduce-overhead" if device.type == "cuda" else None,
                             dynamic=False) if cfg.compile else loss.forward
     precision = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
