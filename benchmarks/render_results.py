@@ -451,7 +451,7 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     lines += [f"| {finding} | {verdict} | {measured} |" for finding, verdict, measured in claims]
     lines += paper_lines(tables, analysis, prefix)
     if ladder is not None:
-        lines += ladder_lines(*ladder, main=tables.get("main"))
+        lines += ladder_lines(*ladder, tables=tables)
     if calibration is not None:
         lines += calibration_lines(calibration)
     if baseline is not None:
@@ -471,16 +471,27 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     return "\n".join(lines)
 
 
-def ladder_lines(ladder: dict, prefix: str, main: dict | None = None) -> list[str]:
+#: the ladder's rows in the study's tables (section, label): their values at the study's budget
+LADDER_IN_STUDY = {"PEBC*": ("main", "PEBC*"), "PEBC* normalised (alpha 1)": ("option_normalize_rl", "normalize_rl, alpha=1"),
+                   "PEBC* conservative critic (5)": ("option_critic_cql", "critic_cql_weight=5"),
+                   "PEBC†": ("main", "PEBC†"), "DiscreteCQL fixed*": ("main", "DiscreteCQL fixed*"),
+                   "IL classification": ("main", "IL classification (VADv2-like)"),
+                   "IL + expert BC*": ("main", "IL + expert BC*")}
+
+
+def ladder_lines(ladder: dict, prefix: str, tables: dict | None = None) -> list[str]:
     """The budget ladder (benchmarks/schedule_ladder.py): its table, the verdicts made from it, its figures;
-    ``main``: the study's main table, whose PEBC* is the ladder's 3k rung on 5 seeds."""
+    ``tables``: the study's, whose rows at its own budget (3k updates; the main rows on 5 seeds, the options on
+    3) are set beside the ladder's."""
     from schedule_ladder import markdown
 
     study = []
-    if main and "PEBC*" in main:
-        cells = main["PEBC*"]
-        study = [f"- In the study above (3k updates, 5 seeds) PEBC* ends at RC_gen {_pm(cells['RC_gen'])}, SRC "
-                 f"{_pm(cells['SRC'])}."]
+    found = {row: tables[section][label] for row, (section, label) in LADDER_IN_STUDY.items()
+             if row in ladder["ladder"] and tables and label in tables.get(section, {})}
+    if found:
+        values = "; ".join(f"{row} SRC {_pm(cells['SRC'])} (RC_gen {_pm(cells['RC_gen'])})" for row, cells in found.items())
+        order = " > ".join(sorted(found, key=lambda row: -found[row]["SRC"]["mean"]))
+        study = [f"- The same rows in the study above, at its budget (3k updates): {values}; order by SRC: {order}."]
     return ["", f"### At the paper's schedule: the budget ladder ({ladder['world']}, testbed {ladder['testbed']})", "",
             "Every run above trains the study's budget with the paper's schedule compressed to it (on the toy world "
             "3,000 updates at batch 128, the ramp at full weight after ~920); the paper trains 114,000 at batch 8. "
