@@ -167,6 +167,7 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
         metrics = [evaluate(policy, vocabulary=vocabulary, suites=suites, world=size.get("world", DEFAULT_WORLD)).metrics
                    for suites in closed_loop.suite_draws(size)]
     result = {"config": cfg, "metrics": metrics, "checkpoint": str(run_dir / "checkpoint.pt"),
+              "diag_start": _diag_start(run_dir / "checkpoint.pt"),
               "curve": read_curve(run_dir), "seconds": time.perf_counter() - start, "train_seconds": train_seconds,
               "updates_per_s": trained.metrics.get("train/updates_per_s")}
     result_file.parent.mkdir(parents=True, exist_ok=True)
@@ -182,6 +183,28 @@ def plan(world: str, rows: list[str] | None, schedules: list[str] | None, seeds:
             for name in names if not schedules or name in schedules for seed in seeds]
 
 
+def _diag_start(checkpoint: Path) -> dict | None:
+    """The collapse signals a run started from (kept in its checkpoint), or None without the checkpoint."""
+    import torch
+
+    return torch.load(checkpoint, map_location="cpu", weights_only=False).get("diag_start") if checkpoint.exists() \
+        else None
+
+
+def guard_step(result: dict) -> int | None:
+    """The first in-loop evaluation at which today's :class:`CollapseGuard` warns, replayed on the run's curve
+    (None: it never does, or the run has no start signals)."""
+    from pebc_torchrl.training.diagnostics import CollapseGuard
+
+    if not result.get("diag_start"):
+        return None
+    guard, curve = CollapseGuard(result["diag_start"]), result["curve"]
+    for step in sorted(curve.get("eval/general/RC", {}), key=int):
+        if guard.check(int(step), {k: v[step] for k, v in curve.items() if k.startswith("diag/") and step in v}):
+            return int(step)
+    return None
+
+
 def summarize_ladder(planned, results) -> dict:
     """{row: {schedule: {"final": aggregate of the final metrics, "curve": per-seed curves, "seconds": [...]}}}."""
     table: dict[str, dict[str, dict]] = {}
@@ -189,6 +212,7 @@ def summarize_ladder(planned, results) -> dict:
         entry = table.setdefault(row, {}).setdefault(name, {"runs": [], "curves": {}, "seconds": [], "seeds": []})
         entry["runs"].append(result["metrics"])
         entry["curves"][str(seed)] = result["curve"]
+        entry.setdefault("guard", {})[str(seed)] = guard_step(result) if result.get("diag_start") else "no start"
         entry["seconds"].append(result["seconds"])
         entry["seeds"].append(seed)
         entry["steps"] = result["config"]["steps"]
@@ -293,6 +317,12 @@ def main(argv=None) -> dict:
 def _run_specs(specs, size, cache, executor, only_cached) -> list[dict | None]:
     """Results in order: cached ones read, the rest run (in plan order) unless ``only_cached`` (then None)."""
     results: list[dict | None] = [closed_loop.read_result(_result_file(s, size)) for s in specs]
+    for spec, result in zip(specs, results):  # results written before they kept their start signals
+        if result is not None and "diag_start" not in result and Path(result["checkpoint"]).exists():
+            result["diag_start"] = _diag_start(Path(result["checkpoint"]))
+            path = _result_file(spec, size)
+            path.with_suffix(".tmp").write_text(json.dumps(result, indent=2))
+            path.with_suffix(".tmp").replace(path)
     pending = [i for i, r in enumerate(results) if r is None]
     if only_cached:
         return results
@@ -364,6 +394,25 @@ def verdict_lines(payload: dict) -> list[str]:
               for name, rows in by_schedule.items() if len(rows) > 1]
     if orders:
         lines.append("- Order by SRC at each schedule: " + "; ".join(orders) + ".")
+    from study_plots import collapse_onset
+
+    hits = misses = alarms = kept = at_onset = 0
+    for row, schedules in ladder.items():
+        for entry in schedules.values():
+            for seed, step in entry.get("guard", {}).items():
+                if not isinstance(step, int) and step is not None:
+                    continue  # no start signals to replay
+                onset = collapse_onset(entry["curves"][seed], payload["il_start_rc"].get(seed, 0.0)) \
+                    if row in payload["from_il"] else None
+                if onset is not None:
+                    hits, misses, at_onset = hits + (step is not None), misses + (step is None), \
+                        at_onset + (step == onset)
+                else:
+                    alarms, kept = alarms + (step is not None), kept + 1
+    if hits or misses or kept:
+        lines.append(f"- The collapse guard, replayed on the curves (its rule was set from these runs' curves, so "
+                     f"this is in-sample): it warns on {hits} of {hits + misses} runs that collapsed ({at_onset} at the "
+                     f"onset's evaluation) and on {alarms} of {kept} that did not.")
     return lines
 
 
@@ -371,8 +420,8 @@ def markdown(payload: dict) -> str:
     lines = [f"Command: `{payload['command']}` (the runs: `python benchmarks/schedule_ladder.py --workers 2`); "
              f"machine: {payload['machine']}, {payload['workers']} worker(s); sizes {payload['sizes']}; seeds "
              f"{payload['seeds']}; {payload['done']} of {payload['planned']} planned runs done.", "",
-             "| row | schedule | updates | seeds | " + " | ".join(COLUMNS) + " | collapsed | min / run |",
-             "|---|---|---:|---:|" + "---:|" * (len(COLUMNS) + 2)]
+             "| row | schedule | updates | seeds | " + " | ".join(COLUMNS) + " | collapsed | guard | min / run |",
+             "|---|---|---:|---:|" + "---:|" * (len(COLUMNS) + 3)]
     for row, schedules in payload["ladder"].items():
         for name, entry in schedules.items():
             cells = " | ".join(f"{entry['final'][c]['mean']:.3f} [{entry['final'][c]['ci_low']:.3f}, "
@@ -380,10 +429,13 @@ def markdown(payload: dict) -> str:
             minutes = sum(entry["seconds"]) / len(entry["seconds"]) / 60
             k, n, _, _ = collapse_counts(payload, row, name)
             collapsed = f"{k} of {n}" if row in payload["from_il"] else "-"
+            warned = [step for step in entry.get("guard", {}).values() if isinstance(step, int)]
+            guard = f"{len(warned)} of {len(entry.get('guard', {}))}"
             lines.append(f"| {row} | {name} | {entry['steps']:,} | {len(entry['seeds'])} | {cells} | {collapsed} | "
-                         f"{minutes:.1f} |")
+                         f"{guard} | {minutes:.1f} |")
     lines.append("\nEach cell: mean over seeds and suite draws of the final checkpoint [95% bootstrap interval]; "
                  "collapsed: runs whose in-loop RC_gen fell below half of their IL start's (rows initialised from IL); "
+                 "guard: runs on which train()'s collapse guard, replayed on the curve, warns; "
                  "minutes: train + in-loop evaluations + the final evaluation, per run, in its worker process.")
     lines += [""] + verdict_lines(payload)
     return "\n".join(lines)

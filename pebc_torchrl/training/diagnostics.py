@@ -23,13 +23,13 @@ Examples:
     >>> from pebc_torchrl.training.diagnostics import CollapseGuard, rare_actions
     >>> rare_actions(torch.tensor([0, 0, 0, 1, 1, 1, 2]), 4, share=0.2).tolist()
     [False, False, True, True]
-    >>> guard = CollapseGuard({"diag/agree_pseudo_expert": 0.30, "diag/rare_share": 0.02})
-    >>> guard.check(1000, {"diag/agree_pseudo_expert": 0.28, "diag/rare_share": 0.03}) is None
+    >>> guard = CollapseGuard({"diag/agree_pseudo_expert": 0.08, "diag/rare_share": 0.02})
+    >>> guard.check(1000, {"diag/agree_pseudo_expert": 0.07, "diag/rare_share": 0.03, "diag/q_gap": 0.4}) is None
     True
-    >>> print(guard.check(2000, {"diag/agree_pseudo_expert": 0.04, "diag/rare_share": 0.9, "diag/q_gap": 1.5}))
+    >>> print(guard.check(2000, {"diag/agree_pseudo_expert": 0.02, "diag/rare_share": 0.9, "diag/q_gap": 1.5}))
     ... # doctest: +ELLIPSIS
-    train(): at update 2000 the actor left the data: its greedy action is the pseudo-expert's on 4% of held-out states (30% at the start); 90% of its choices are actions the dataset rarely holds (2% at the start), rated 1.5 above the data's own by the critic; ...
-    >>> guard.check(3000, {"diag/agree_pseudo_expert": 0.01}) is None  # once
+    train(): at update 2000 the actor left the data: its greedy action is the pseudo-expert's on 2.0% of held-out states (8.0% at the start); 90% of its choices are actions the dataset rarely holds (2% at the start); the critic rates its choices 1.5 above the data's own; ...
+    >>> guard.check(3000, {"diag/agree_pseudo_expert": 0.01, "diag/q_gap": 2.0}) is None  # once
     True
 """
 from __future__ import annotations
@@ -97,12 +97,17 @@ def collapse_signals(batch: TensorDictBase, greedy: torch.Tensor, *, logits: tor
 
 
 class CollapseGuard:
-    """Fires once (:meth:`check` returns its one-line message, then ``None`` forever) when the actor left the data:
+    """Fires once (:meth:`check` returns its one-line message, then ``None`` forever) when the actor left the data
+    and the critic rates where it went above the data's own choices (``q_gap`` > 0), by either sign:
 
     - its agreement with the pseudo-expert (with the dataset's actions, where there is no pseudo-expert) fell
-      below half of where the run started, by at least 0.1; or
-    - at least half of its greedy choices are the dataset's rare actions (0.25 more than at the start) and the
-      critic rates them above the data's own (``q_gap`` > 0).
+      below half of where the run started (a start of at least 0.02); or
+    - at least half of its greedy choices are the dataset's rare actions (0.25 more than at the start).
+
+    On the budget ladder's toy runs (benchmarks/schedule_ladder.py) the first sign is the one that sees PEBC's
+    collapse to the stop: agreement with a_E falls from ~0.08 to ~0.02 while the critic rates the stop 1-2.6
+    above the data's actions, and the stop is no rare action there; runs that keep driving (the normalised RL
+    term, CQL, PEBC before its collapse) keep their agreement or a q_gap near 0.
 
     ``start``: the signals before the first update; ``advice``: what to try instead, ending the message.
     """
@@ -115,18 +120,21 @@ class CollapseGuard:
             return None
         key = "diag/agree_pseudo_expert" if "diag/agree_pseudo_expert" in self.start else "diag/agree_behavior"
         target = "the pseudo-expert's" if key.endswith("pseudo_expert") else "the dataset's"
+        q_gap = signals.get("diag/q_gap")
+        if q_gap is None or q_gap <= 0:  # no critic, or one that does not prefer where the actor went
+            return None
         seen = []
         if key in self.start and key in signals:
             before, now = self.start[key], signals[key]
-            if now < 0.5 * before and before - now >= 0.1:
-                seen.append(f"its greedy action is {target} on {now:.0%} of held-out states ({before:.0%} at the "
+            if before >= 0.02 and now < 0.5 * before:
+                seen.append(f"its greedy action is {target} on {now:.1%} of held-out states ({before:.1%} at the "
                             f"start)")
         rare_before, rare_now = self.start.get("diag/rare_share"), signals.get("diag/rare_share")
-        if rare_before is not None and rare_now is not None and rare_now >= 0.5 and \
-                rare_now >= rare_before + 0.25 and signals.get("diag/q_gap", 0.0) > 0:
+        if rare_before is not None and rare_now is not None and rare_now >= 0.5 and rare_now >= rare_before + 0.25:
             seen.append(f"{rare_now:.0%} of its choices are actions the dataset rarely holds ({rare_before:.0%} at "
-                        f"the start), rated {signals['diag/q_gap']:.2g} above the data's own by the critic")
+                        f"the start)")
         if not seen:
             return None
         self.fired = True
-        return f"train(): at update {step} the actor left the data: {'; '.join(seen)}; {self.advice}"
+        return (f"train(): at update {step} the actor left the data: {'; '.join(seen)}; the critic rates its choices "
+                f"{q_gap:.2g} above the data's own; {self.advice}")

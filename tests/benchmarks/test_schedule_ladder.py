@@ -89,3 +89,12 @@ def test_the_verdicts_count_collapses_against_the_il_start():
     assert "collapsed in 2 of 2 runs" in lines[0]
     assert "12k: 1 of 2 (onset at 50% of the run" in lines[1]
     assert lines[2] == "- Order by SRC at each schedule: 12k: DiscreteCQL fixed* > PEBC*."
+
+
+def test_the_guard_is_replayed_on_a_runs_curve():
+    curve = {"eval/general/RC": {"20": 0.5, "40": 0.1},
+             "diag/agree_pseudo_expert": {"20": 0.07, "40": 0.02}, "diag/q_gap": {"20": 0.3, "40": 2.0}}
+    result = {"curve": curve, "diag_start": {"diag/agree_pseudo_expert": 0.08}}
+    assert schedule_ladder.guard_step(result) == 40
+    assert schedule_ladder.guard_step({**result, "diag_start": {"diag/agree_pseudo_expert": 0.03}}) is None
+    assert schedule_ladder.guard_step({**result, "diag_start": None}) is None

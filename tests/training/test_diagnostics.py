@@ -63,23 +63,28 @@ def test_a_dataset_without_labels_or_trajectories_gets_the_signals_it_can():
     assert got == {"diag/agree_behavior": 0.75, "diag/rare_share": 0.5, "diag/q_gap": 0.0}
 
 
-def test_the_guard_fires_once_on_either_sign():
-    start = {"diag/agree_pseudo_expert": 0.30, "diag/rare_share": 0.05}
-    assert CollapseGuard(start).check(1, {"diag/agree_pseudo_expert": 0.2, "diag/rare_share": 0.4,
+def test_the_guard_fires_once_on_either_sign_when_the_critic_prefers_it():
+    start = {"diag/agree_pseudo_expert": 0.08, "diag/rare_share": 0.05}
+    assert CollapseGuard(start).check(1, {"diag/agree_pseudo_expert": 0.05, "diag/rare_share": 0.4,
                                           "diag/q_gap": 3.0}) is None  # neither far enough
+    for q_gap in (None, 0.0, -0.5):  # the actor left, but no critic prefers where it went
+        signals = {"diag/agree_pseudo_expert": 0.01, "diag/rare_share": 0.9}
+        assert CollapseGuard(start).check(1, signals if q_gap is None else {**signals, "diag/q_gap": q_gap}) is None
     dropped = CollapseGuard(start)
-    message = dropped.check(7, {"diag/agree_pseudo_expert": 0.1, "diag/rare_share": 0.05})
+    message = dropped.check(7, {"diag/agree_pseudo_expert": 0.02, "diag/rare_share": 0.05, "diag/q_gap": 2.1})
     assert message.startswith("train(): at update 7 the actor left the data: its greedy action is the "
-                              "pseudo-expert's on 10% of held-out states (30% at the start)")
+                              "pseudo-expert's on 2.0% of held-out states (8.0% at the start); the critic rates its "
+                              "choices 2.1 above the data's own")
     assert "normalize_rl=True" in message and "\n" not in message
-    assert dropped.check(8, {"diag/agree_pseudo_expert": 0.0}) is None
+    assert dropped.check(8, {"diag/agree_pseudo_expert": 0.0, "diag/q_gap": 3.0}) is None  # once
     overrated = CollapseGuard(start)
-    assert overrated.check(2, {"diag/agree_pseudo_expert": 0.3, "diag/rare_share": 0.8, "diag/q_gap": -0.1}) is None
-    assert "80% of its choices" in overrated.check(3, {"diag/agree_pseudo_expert": 0.3, "diag/rare_share": 0.8,
+    assert "80% of its choices" in overrated.check(3, {"diag/agree_pseudo_expert": 0.08, "diag/rare_share": 0.8,
                                                       "diag/q_gap": 0.4})
-    # without a pseudo-expert the dataset's own actions are the reference
+    # a start near chance (an untrained network's) is no reference; without a pseudo-expert the data's actions are
+    assert CollapseGuard({"diag/agree_pseudo_expert": 0.01}).check(1, {"diag/agree_pseudo_expert": 0.0,
+                                                                      "diag/q_gap": 1.0}) is None
     own = CollapseGuard({"diag/agree_behavior": 0.9})
-    assert "the dataset's on 20%" in own.check(5, {"diag/agree_behavior": 0.2})
+    assert "the dataset's on 20.0%" in own.check(5, {"diag/agree_behavior": 0.2, "diag/q_gap": 0.1})
 
 
 def _train_recording(cfg):
