@@ -27,7 +27,7 @@ Each run keeps ``--points`` snapshots spread over it (``snapshots/``) and is eva
 ``diag/...``: agreement with the pseudo-expert, loss_bc / ln K, the greedy plan's length over the
 pseudo-expert's, the share of rare actions, the stop's Q over its bound, the actor weight, the critic's TD
 error); its final checkpoint is evaluated on every draw, as the study's runs. Each run's result (final
-metrics and curve, a few kB) is kept under ``<out>_runs/`` and committed with the ladder's JSON, so the ladder
+metrics and curve, ~25 kB) is kept under ``<out>_runs/`` and committed with the ladder's JSON, so the ladder
 runs in parts, across sessions and machines, and resumes where it stopped; the datasets, IL classifiers and
 run directories live in ``--cache`` (shared with ``closed_loop.py``). ``--workers`` / ``--executor ray`` as in
 ``closed_loop.py``.
@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+import torch
 from bench_utils import command, machine, write_json
 
 import closed_loop
@@ -57,6 +58,7 @@ from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.training import CheckpointError, TrainConfig, load_policy, progress_bar, resolve_config, run_fields, train
 from pebc_torchrl.training.config import PRESETS
+from pebc_torchrl.training.diagnostics import CollapseGuard
 
 #: row -> (algo, data group or None, initialised from the IL classifier, overrides); "tuned" is the study's CQL weight
 ROWS = {
@@ -185,8 +187,6 @@ def plan(world: str, rows: list[str] | None, schedules: list[str] | None, seeds:
 
 def _diag_start(checkpoint: Path) -> dict | None:
     """The collapse signals a run started from (kept in its checkpoint), or None without the checkpoint."""
-    import torch
-
     return torch.load(checkpoint, map_location="cpu", weights_only=False).get("diag_start") if checkpoint.exists() \
         else None
 
@@ -194,8 +194,6 @@ def _diag_start(checkpoint: Path) -> dict | None:
 def guard_step(result: dict) -> int | None:
     """The first in-loop evaluation at which today's :class:`CollapseGuard` warns, replayed on the run's curve
     (None: it never does, or the run has no start signals)."""
-    from pebc_torchrl.training.diagnostics import CollapseGuard
-
     if not result.get("diag_start"):
         return None
     guard, curve = CollapseGuard(result["diag_start"]), result["curve"]
