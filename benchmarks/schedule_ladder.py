@@ -38,7 +38,6 @@ import contextlib
 import csv
 import json
 import math
-import sys
 import time
 from concurrent.futures import as_completed
 from dataclasses import dataclass, field
@@ -118,7 +117,7 @@ def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dic
     values = {**schedule(schedule_name, size["steps"], size.get("world", DEFAULT_WORLD)), **overrides}
     steps = values["steps"]
     return run_fields(resolve_config(
-        "toy", algo=algo, dataset=str(data[group]) if group else str(data["*"]) if algo == "il_cls" else "",
+        "toy", algo=algo, dataset=str(data[group or "*"]),  # IL reads the * data's vocabulary
         seed=seed, init=init[seed] if from_il else "", testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD),
         compile=compile, eval_every=max(1, steps // points), final_eval=True, eval_runs=size["runs"],
         eval_scenes=size.get("general", 0) if size.get("world", DEFAULT_WORLD) == DEFAULT_WORLD else 0,
@@ -440,4 +439,4 @@ def markdown(payload: dict) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main() and 0)
+    main()
