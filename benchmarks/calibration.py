@@ -169,10 +169,24 @@ def measure(testbed: Testbed, size: dict) -> dict:
     return stats
 
 
+def log_statistics(world: str, testbed: str) -> dict:
+    """What the world's expert drives, from its whole train suite's logs (0.5 s keyframes): the 5th / 95th
+    percentile of the speed and the longest default prototype's reach (m in 3 s, K = 256). Not scored."""
+    named = get_world(world)
+    suite = named.build_suite("train", testbed=testbed)
+    poses = suite.keyframe_poses[..., :2]
+    frames = torch.arange(poses.shape[1] - 1) < (suite.num_frames[:, None] - 1)
+    speeds = ((poses[:, 1:] - poses[:, :-1]).norm(dim=-1) / 0.5)[frames]
+    low, high = torch.quantile(speeds, torch.tensor([0.05, 0.95])).tolist()
+    reach = named.default_vocabulary(256, testbed=testbed).prototypes[:, -1].norm(dim=-1).max()
+    return {"log_speed_p5": low, "log_speed_p95": high, "prototype_reach_3s": float(reach)}
+
+
 def measure_world(world: str, testbed: str, size: dict, workers: int) -> dict:
     """The statistics of a version of another world (its versions are its own; nothing to register)."""
     with tempfile.TemporaryDirectory() as work:
-        stats = rollout_statistics(testbed, size, Path(work), world, workers)
+        stats = log_statistics(world, testbed)
+        stats.update(rollout_statistics(testbed, size, Path(work), world, workers))
         stats.update(il_statistics(testbed, size, Path(work), world, workers))
     return stats
 
@@ -191,8 +205,9 @@ def table(columns: dict[str, dict]) -> str:
     names = list(columns)
     lines = ["| statistic | paper | " + " | ".join(names) + " |", "|---|---:|" + "---:|" * len(names)]
     keys = list(PAPER) + ["event_share_vad02", "event_share_random", "il_vad_CR_agents_gen", "il_vad_off_road_gen",
-                          "il_vadv2_CR_agents_gen", "il_vadv2_off_road_gen"]
-    for key in keys:
+                          "il_vadv2_CR_agents_gen", "il_vadv2_off_road_gen", "log_speed_p5", "log_speed_p95",
+                          "prototype_reach_3s"]
+    for key in (k for k in keys if all(k in c["stats"] for c in columns.values())):
         cells = []
         for name in names:
             value = columns[name]["stats"][key]

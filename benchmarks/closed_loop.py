@@ -79,8 +79,7 @@ from pebc_torchrl.data import DatasetError, OfflineDataset
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.data.collect import parse_mixture
 from pebc_torchrl.data.regime import regime_by_behaviour
-from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
-from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed
+from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed, testbed_choices
 from pebc_torchrl.evaluation import evaluate, summarize
 from pebc_torchrl.training import (CheckpointError, TrainConfig, get_algorithm, load_policy, progress_bar, resolve_config, run_fields,
                                    train)
@@ -675,8 +674,9 @@ class StudyConfig:
     """seeds of the ablations and the tuning sweep (default: the first three --seeds)"""
     quick: bool = False
     """the quick sizes (<= 15 min on 2 CPU cores) instead of the full study"""
-    testbed: str = choice_field(DEFAULT_TESTBED, lambda: (*TESTBEDS, "h1"))
-    """the testbed version (toy: v1, the testbed of 0.2, or v2, calibrated; highway: h1), part of every cache key"""
+    testbed: str = choice_field("", testbed_choices)
+    """the testbed version (toy: v1, the testbed of 0.2, or v2, calibrated; highway: h1; empty: the world's
+    default), part of every cache key"""
     world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
     """the world (toy, highway), part of every cache key"""
     parts: list[Literal["main", "ablations", "tuning", "options", "network", "paper_mixtures"]] = field(
@@ -712,7 +712,7 @@ def main(argv=None) -> dict:
         size = study_size(args.quick, args.testbed, args.size, args.world)
     except ValueError as err:
         fail(str(err), 2)
-    args.out = args.out or f"benchmarks/results/closed_loop{results_suffix(args.quick, args.testbed, args.world)}"
+    args.out = args.out or f"benchmarks/results/closed_loop{results_suffix(args.quick, size['testbed'], args.world)}"
     ablation_seeds = args.ablation_seeds or args.seeds[:3]
     collected = [m for m, entry in PAPER_MIXTURES.items() if entry[1]]  # M20 is the IL baseline, not a dataset
     if set(args.mixtures) - set(collected):

@@ -52,8 +52,7 @@ from closed_loop import DATA, _hash, _interrupt_workers, _sigterm_as_interrupt
 from pebc_torchrl import __version__
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.data import DatasetError
-from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
-from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS
+from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, testbed_choices
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.training import CheckpointError, TrainConfig, load_policy, progress_bar, resolve_config, run_fields, train
 from pebc_torchrl.training.config import PRESETS
@@ -75,14 +74,16 @@ ROWS = {
 LADDERS = {"toy": {"3k": 1, "12k": 4, "48k": 16, "114k": 38}, "highway": {"600": 1, "3k": 5, "12k": 20}}
 LITERAL = ("paper", "paper_b128")
 #: (row, schedules) in the order they run: the central question first (PEBC*, the options that hold the actor, the
-#: normalised term and CQL at 12k, then at the paper's schedule), then the longer budgets and the other rows
+#: normalised term and CQL at 12k, then at the paper's schedule), then PEBC*, the normalised term and CQL at each
+#: longer budget together (their order is the question), then the other rows
 PLAN = {
     "toy": [("PEBC*", ("12k",)), ("PEBC* critic detached", ("12k",)), ("PEBC* BC outside the ramp", ("12k",)),
             ("PEBC* normalised (alpha 1)", ("12k",)), ("DiscreteCQL fixed*", ("12k",)),
             ("PEBC*", ("paper",)), ("PEBC* critic detached", ("paper",)), ("PEBC* BC outside the ramp", ("paper",)),
-            ("PEBC* normalised (alpha 1)", ("paper",)), ("DiscreteCQL fixed*", ("paper",)), ("PEBC*", ("48k",)),
-            ("PEBC*", ("114k", "3k", "paper_b128")), ("PEBC* normalised (alpha 1)", ("48k", "114k", "3k")),
-            ("DiscreteCQL fixed*", ("48k", "114k", "3k")), ("PEBC* conservative critic (5)", ("12k", "48k", "114k", "3k")),
+            ("PEBC* normalised (alpha 1)", ("paper",)), ("DiscreteCQL fixed*", ("paper",)),
+            ("PEBC*", ("48k", "3k")), ("PEBC* normalised (alpha 1)", ("48k", "3k")), ("DiscreteCQL fixed*", ("48k", "3k")),
+            ("PEBC*", ("114k",)), ("PEBC* normalised (alpha 1)", ("114k",)), ("DiscreteCQL fixed*", ("114k",)),
+            ("PEBC*", ("paper_b128",)), ("PEBC* conservative critic (5)", ("12k", "48k", "114k", "3k")),
             ("IL classification", ("12k", "48k", "114k", "3k")), ("IL + expert BC*", ("12k", "48k", "114k", "3k")),
             ("PEBC†", ("12k", "48k", "114k", "3k"))],
     "highway": [("PEBC*", ("3k", "12k", "600")), ("PEBC* normalised (alpha 1)", ("3k", "12k", "600")),
@@ -224,8 +225,8 @@ def summarize_ladder(planned, results) -> dict:
 class LadderConfig:
     world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
     """the world (toy: the full study's sizes on v2; highway: the quick study's sizes on h1)"""
-    testbed: str = choice_field(DEFAULT_TESTBED, lambda: (*TESTBEDS, "h1"))
-    """the testbed version (the toy world's default v2; highway: h1)"""
+    testbed: str = choice_field("", testbed_choices)
+    """the testbed version (empty: the world's default, v2 on the toy world, h1 on highway)"""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     """training seeds"""
     rows: list[str] | None = None

@@ -70,7 +70,8 @@ def validate(cfg) -> list[str]:
         value = getattr(cfg, field.name)
         choices = field.metadata.get("choices")
         if choices is not None and value not in choices():
-            errors.append(f"{flag(field.name)} must be one of {', '.join(choices())}; got {value!r}")
+            named = ", ".join(c if c else '"" (the default)' for c in choices())
+            errors.append(f"{flag(field.name)} must be one of {named}; got {value!r}")
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             continue
         bounds = field.metadata.get("bounds", (None, None, None, None))

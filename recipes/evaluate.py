@@ -31,8 +31,8 @@ class EvaluateConfig:
     """a reference policy instead of a checkpoint"""
     suites: str = "general,safety"
     """comma-separated: general, safety"""
-    runs: int = bounded(10, ge=1)
-    """runs per safety template"""
+    runs: int = bounded(0, ge=0)
+    """runs per safety template (0: the world's default: 10 on the toy world, 2 on highway)"""
     scenes: int = bounded(0, ge=0)
     """general scenes / safety templates (0: all)"""
     seed: int = bounded(0, ge=0)
@@ -67,9 +67,10 @@ def main(argv=None) -> dict:
         world = get_world(cfg.world or getattr(policy, "world", "toy"))
         testbed = getattr(policy, "testbed", None) or world.default_version
         suites = [world.build_suite("general", num_scenes=scenes, seed=cfg.seed, testbed=testbed) if name == "general"
-                  else world.build_suite("safety", num_scenes=scenes, runs=cfg.runs, seed=cfg.seed, testbed=testbed)
+                  else world.build_suite("safety", num_scenes=scenes, runs=cfg.runs or None, seed=cfg.seed, testbed=testbed)
                   for name in names]
-        result = evaluate(policy, vocabulary=vocabulary, suites=suites, world=world.name, workers=cfg.workers)
+        result = evaluate(policy, vocabulary=vocabulary, suites=suites, world=world.name, workers=cfg.workers,
+                          progress=True)
     except (ImportError, ValueError) as err:  # highway-env missing or out of range, another world's checkpoint
         fail(str(err).splitlines()[0], 1)
     print(result.to_markdown())

@@ -14,6 +14,7 @@ run's saved config does. What the run computes lives in ``pebc_torchrl.training`
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -39,7 +40,7 @@ def parse_config(argv=None) -> TrainConfig:
     else:
         if known.preset not in PRESETS:
             fail(f"--preset must be one of {', '.join(PRESETS)}; got {known.preset!r}", 2)
-        default = resolve_config(known.preset)
+        default = dataclasses.replace(resolve_config(known.preset), testbed="")  # --world's default, resolved by train()
     listing = "\n".join(f"  {a.name:<10} {a.description}" for a in ALGORITHMS.values())
     cfg = parse(TrainConfig, argv, default=default, description=f"{__doc__}\nAlgorithms:\n{listing}")
     if get_algorithm(cfg.algo).needs_dataset and not cfg.dataset:

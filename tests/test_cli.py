@@ -55,7 +55,7 @@ def test_a_bad_flag_as_a_user_sees_it(tmp_path, monkeypatch):
     ("recipes/build_dataset.py", ["--sweeps", "0"], "--sweeps must be >= 1"),
     ("recipes/build_dataset.py", ["--scenes", "-1"], "--scenes must be >= 0"),
     ("recipes/build_dataset.py", ["--mixture", "vad:0.2=5,random=2", "--sweeps", "3"], "--sweeps 3"),
-    ("recipes/evaluate.py", ["--policy", "log_replay", "--runs", "0"], "--runs must be >= 1"),
+    ("recipes/evaluate.py", ["--policy", "log_replay", "--runs", "-1"], "--runs must be >= 0"),
     ("recipes/evaluate.py", ["--policy", "log_replay", "--suites", "general,city"], "--suites"),
     ("recipes/relabel.py", ["ds", "--w-imitation", "nan"], "--w-imitation must be a finite number >= 0"),
     ("benchmarks/closed_loop.py", ["--workers", "0"], "--workers must be >= 1"),

@@ -25,8 +25,7 @@ from pebc_torchrl.data.collect import collect, parse_mixture
 from pebc_torchrl.data.dataset import OfflineDataset, check_writable
 from pebc_torchrl.data.validation import DatasetError
 from pebc_torchrl.data.policies import WaypointPlanner, train_il_classifier, train_il_planner
-from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
-from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed
+from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed, testbed_choices
 from pebc_torchrl.modules import MLPActorCritic
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -59,8 +58,9 @@ class DatasetConfig:
     """where trained IL planners are cached"""
     label: bool = True
     """label pseudo-expert actions and rewards (the paper's weights) after collection"""
-    testbed: str = choice_field(DEFAULT_TESTBED, lambda: (*TESTBEDS, "h1"))
-    """the world's version the rollouts are collected on (toy: v1, v2; highway: h1; recorded in the metadata)"""
+    testbed: str = choice_field("", testbed_choices)
+    """the world's version the rollouts are collected on (toy: v1, v2; highway: h1; empty: the world's default;
+    recorded in the metadata)"""
     world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
     """the world the rollouts are collected in (toy, highway; recorded in the metadata)"""
     workers: int = bounded(1, ge=1)
@@ -75,9 +75,10 @@ def _save(state: dict, path: Path) -> None:
 
 
 def _testbed_tag(cfg: DatasetConfig) -> str:
+    testbed = resolve_testbed(cfg.world, cfg.testbed)
     if cfg.world != DEFAULT_WORLD:
-        return f"_{cfg.world}_{resolve_testbed(cfg.world, cfg.testbed)}"
-    return "" if cfg.testbed == "v1" else f"_{cfg.testbed}"  # v1's cached bases keep their names
+        return f"_{cfg.world}_{testbed}"
+    return "" if testbed == "v1" else f"_{testbed}"  # v1's cached bases keep their names
 
 
 def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, suite, verbose: bool = True) -> dict:

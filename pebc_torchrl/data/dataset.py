@@ -603,18 +603,30 @@ class OfflineDataset:
         return out
 
     def summary_markdown(self) -> str:
+        """:meth:`summary` as a table, with a column per event that the dataset's world has (``World.EVENTS``)."""
         summary = self.summary()
         regime = self.labelled
-        rows = ["| behaviour | transitions | rollouts | mean length | collision | off-road | off-route |"
+        events = self._world_events()
+        rows = ["| behaviour | transitions | rollouts | mean length | "
+                + " | ".join(e.replace("_", "-") for e in events) + " |"
                 + (" imitation share | ending cheaper | D p50 / p90 / p99 (m^2) | PE stop | PE backwards | "
                    "PE extrapolated | events / step |" if regime else ""),
-                "|---|---:|---:|---:|---:|---:|---:|" + ("---:|" * 7 if regime else "")]
+                "|---|---:|---:|---:|" + "---:|" * len(events) + ("---:|" * 7 if regime else "")]
         for name, s in summary.items():
             row = (f"| {name} | {s['transitions']} | {s['rollouts']} | {s['mean_rollout_length']:.2f} | "
-                   f"{s['collision_rate']:.3f} | {s['off_road_rate']:.3f} | {s['off_route_rate']:.3f} |")
+                   + "".join(f"{s[f'{e}_rate']:.3f} | " for e in events)).rstrip()
             if regime:
                 row += (f" {s['imitation_share']:.3f} | {s['ending_cheaper']:.3f} | {s['d_p50']:.1f} / "
                         f"{s['d_p90']:.1f} / {s['d_p99']:.1f} | {s['pe_stop']:.3f} | {s['pe_backwards']:.3f} | "
                         f"{s['pe_extrapolated']:.3f} | {s['event_rate']:.4f} |")
             rows.append(row)
         return "\n".join(rows)
+
+    def _world_events(self) -> tuple[str, ...]:
+        # a dataset of no registered world (or of one whose dependencies are missing) shows every event
+        from pebc_torchrl.envs.world import get_world
+
+        try:
+            return get_world(self.world).EVENTS
+        except (ImportError, ValueError):
+            return ("collision", "off_road", "off_route")

@@ -74,15 +74,16 @@ class WaypointPlanner(nn.Module):
         return self.net(observation).unflatten(-1, (self.horizon, 2))
 
 
-def expert_states(suite="train", *, horizon: int = 6) -> TensorDict:
+def expert_states(suite="train", *, horizon: int = 6, progress: bool = False) -> TensorDict:
     """The observation at every keyframe along every expert log, with the log's future there.
 
     Returns a TensorDict [M] with ``observation``, ``expert_traj`` [T, 2] (ego frame), ``scene_id``
     and ``frame``; one entry per (scene, start keyframe) that leaves a closed-loop step. ``suite``: a suite of
-    any world, or a toy suite's name.
+    any world, or a toy suite's name; ``progress``: the world's progress bar, where it has one.
     """
     suite = build_suite(suite) if isinstance(suite, str) else suite
-    return world_of(suite).expert_states(suite, horizon=horizon)
+    # a world of a user's own may predate the progress argument
+    return world_of(suite).expert_states(suite, horizon=horizon, **({"progress": True} if progress else {}))
 
 
 def _fit(module: nn.Module, data: TensorDict, loss_fn, *, steps: int, batch_size: int, lr: float, seed: int,
@@ -91,7 +92,7 @@ def _fit(module: nn.Module, data: TensorDict, loss_fn, *, steps: int, batch_size
     optimizer = torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, steps)
     losses = []
-    iterator = progress_bar(iterable=range(steps), desc=desc, disable=not progress, leave=False)
+    iterator = progress_bar(iterable=range(steps), desc=desc, disable=not progress)
     for _ in iterator:
         index = torch.randint(data.shape[0], (batch_size,), generator=generator)
         loss = loss_fn(data[index])
@@ -109,7 +110,7 @@ def train_il_planner(suite="train", *, steps: int = 3000, batch_size: int = 256,
 
     Returns a ``TensorDictModule`` reading ``observation`` and writing ``waypoints`` [*B, T, 2].
     """
-    data = expert_states(suite)
+    data = expert_states(suite, progress=progress)
     torch.manual_seed(seed)
     planner = WaypointPlanner(data["observation"].shape[-1], data["expert_traj"].shape[-2], hidden_dim)
     _fit(planner, data, lambda b: (planner(b["observation"]) - b["expert_traj"]).pow(2).mean(),
@@ -122,7 +123,7 @@ def train_il_classifier(network: TensorDictModuleBase, vocabulary: ActionVocabul
                         *, steps: int = 3000, batch_size: int = 256, lr: float = 1e-3, seed: int = 0,
                         logits_key: str = "logits", progress: bool = False) -> TensorDictModuleBase:
     """Trains ``network`` in place with cross-entropy toward the prototype nearest the log's future."""
-    data = expert_states(suite, horizon=vocabulary.horizon)
+    data = expert_states(suite, horizon=vocabulary.horizon, progress=progress)
     data["target"] = vocabulary.nearest(data["expert_traj"])
     torch.manual_seed(seed)
 

@@ -93,7 +93,7 @@ class ToyWorld(World):
         return paths
 
     @torch.no_grad()
-    def expert_states(self, suite: Suite, *, horizon: int = 6) -> TensorDict:
+    def expert_states(self, suite: Suite, *, horizon: int = 6, progress: bool = False) -> TensorDict:
         last_start = (suite.num_frames - 8).clamp_min(0)  # the state (k + 2) and its 6 future keyframes in the log
         scenes = torch.repeat_interleave(torch.arange(suite.num_scenes), last_start)
         frames = torch.cat([torch.arange(int(n)) for n in last_start])

@@ -31,8 +31,12 @@ simulator is a third implementation (``register_world``); see
 Examples:
     >>> get_world("toy").name, get_world("toy").observation_dim
     ('toy', 100)
-    >>> resolve_testbed("highway", "v2"), resolve_testbed("toy", "v1")
+    >>> resolve_testbed("highway", ""), resolve_testbed("toy", "v1")
     ('h1', 'v1')
+    >>> resolve_testbed("highway", "v2")
+    Traceback (most recent call last):
+    ...
+    ValueError: testbed 'v2' is not a version of world 'highway' (its versions: h1)
     >>> get_world("carla")
     Traceback (most recent call last):
     ...
@@ -51,11 +55,11 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import EnvBase
 
-from pebc_torchrl.envs.testbed import DEFAULT_TESTBED
+from pebc_torchrl.envs.testbed import TESTBEDS
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["DEFAULT_WORLD", "World", "WORLDS", "check_same_world", "get_world", "register_world", "resolve_testbed",
-           "world_of"]
+           "testbed_choices", "world_of"]
 
 DEFAULT_WORLD = "toy"
 
@@ -73,6 +77,12 @@ class World(ABC):
     env_id: ClassVar[str]
     #: scenes per env when collecting or evaluating (None: all in one batched env)
     ROLLOUT_CHUNK_SCENES: ClassVar[int | None] = None
+    #: the events an episode can end in (the metrics' ``<event>_rate`` keys) and whom a collision can hit
+    #: (``collided_with_<partner>``); the toy world's by default
+    EVENTS: ClassVar[tuple[str, ...]] = ("collision", "off_road", "off_route")
+    #: runs per safety template when none is asked for (``build_suite("safety")``, evaluate, train's evaluation)
+    SAFETY_RUNS: ClassVar[int] = 10
+    PARTNERS: ClassVar[tuple[str, ...]] = ("lead", "oncoming", "parked", "inserted", "follower")
 
     @abstractmethod
     def build_suite(self, name: str, *, num_scenes: int | None = None, runs: int | None = None, seed: int = 0,
@@ -92,11 +102,14 @@ class World(ABC):
 
     @abstractmethod
     def reference_paths(self, suite, scene: int) -> dict:
-        """``{"expert_log": [[x, y], ...]}`` every 0.5 s, and ``"actor"`` in the safety suite (for plots)."""
+        """``{"expert_log": [[x, y], ...]}`` every 0.5 s, and ``"actor"`` in the safety suite (for plots); a world
+        whose road is straight along x may add ``"road": {"edges": [y_low, y_high], "lane_lines": [y, ...]}``
+        (drawn, with y stretched: a long straight road would be a line at equal aspect)."""
 
     @abstractmethod
-    def expert_states(self, suite, *, horizon: int = 6) -> TensorDict:
-        """TensorDict [M] of ``observation``, ``expert_traj`` [T, 2] (ego frame), ``scene_id``, ``frame``."""
+    def expert_states(self, suite, *, horizon: int = 6, progress: bool = False) -> TensorDict:
+        """TensorDict [M] of ``observation``, ``expert_traj`` [T, 2] (ego frame), ``scene_id``, ``frame``
+        (``progress``: a progress bar, for a world that replays its logs slowly)."""
 
     @abstractmethod
     def default_vocabulary(self, num_actions: int = 256, seed: int = 0, testbed: str | None = None) -> ActionVocabulary:
@@ -139,13 +152,20 @@ def world_of(suite) -> World:
 
 def resolve_testbed(world: str, testbed: str | None) -> str:
     """The version of ``world`` that ``testbed`` names: itself when the world has it; the world's default when
-    ``testbed`` is empty or the toy world's default (a flag left at its default); else an error naming both."""
+    ``testbed`` is empty or None (the ``--testbed`` flags' default); else an error naming both."""
     versions, default = _versions(world)
     if testbed in versions:
         return testbed
-    if not testbed or testbed == DEFAULT_TESTBED:
+    if not testbed:
         return default
     raise ValueError(f"testbed {testbed!r} is not a version of world {world!r} (its versions: {', '.join(versions)})")
+
+
+def testbed_choices() -> tuple[str, ...]:
+    """What a ``--testbed`` flag accepts: "" (the world's default version) or a version of a bundled world."""
+    from pebc_torchrl.envs.highway.testbed import HIGHWAY_TESTBEDS
+
+    return ("", *TESTBEDS, *HIGHWAY_TESTBEDS)
 
 
 def _versions(world: str) -> tuple[tuple[str, ...], str]:

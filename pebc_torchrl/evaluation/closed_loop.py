@@ -17,6 +17,7 @@ from pebc_torchrl.envs.suites import CATEGORIES
 from pebc_torchrl.envs.testbed import check_same_testbed
 from pebc_torchrl.envs.world import DEFAULT_WORLD, check_same_world, get_world, resolve_testbed, world_of
 from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
+from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
 from pebc_torchrl.workers import run_jobs
 
@@ -53,10 +54,12 @@ class EvaluationResult:
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def to_markdown(self) -> str:
+        """One table per suite; the collision diagnostics are shares of the suite's collisions (n/a: none)."""
         lines = []
         for suite, values in self.metrics.items():
             lines.append(f"**{suite}**\n\n| metric | value |\n|---|---|")
-            lines += [f"| {key} | {value:.4g} |" for key, value in values.items()]
+            lines += [f"| {key}{' (share of collisions)' if key.startswith(('collided_with_', 'stopped_')) else ''}"
+                      f" | {'n/a' if math.isnan(value) else f'{value:.4g}'} |" for key, value in values.items()]
             lines.append("")
         return "\n".join(lines)
 
@@ -164,21 +167,23 @@ def _record(suite, scene: int, last: TensorDictBase, accelerations, trajectory) 
     return record
 
 
-def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("general", "safety"), runs: int = 10,
+def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("general", "safety"), runs: int | None = None,
              seed: int = 0, batch_size: int = 256, device: str = "cpu", testbed: str | None = None,
              expected_testbed: str | None = None, world: str | None = None, expected_world: str | None = None,
-             workers: int = 1) -> EvaluationResult:
+             workers: int = 1, progress: bool = False) -> EvaluationResult:
     """Runs ``policy`` once on every scene of each suite and aggregates the paper's metrics.
 
     ``policy`` is a TensorDictModule that writes ``action`` (a prototype index, or waypoints when
     it has ``action_space = "waypoints"``), or one that writes ``logits`` (taken greedily).
-    Suites are names ("general": 128 scenes; "safety": 20 templates x ``runs`` on the toy world) or suite
+    Suites are names ("general": 128 scenes; "safety": 20 templates x ``runs`` on the toy world; ``runs`` None:
+    the world's ``SAFETY_RUNS``) or suite
     objects (named suites are built by ``world`` on ``testbed``, its default when None; ``world`` None: the
     suite objects' world, else the toy world). A policy that writes vocabulary indices and comes without a
     ``vocabulary`` runs on the world's default vocabulary of the suites' testbed.
     ``expected_testbed`` / ``expected_world``: what the policy was trained on (a checkpoint's config; by
     default the policy's ``testbed`` / ``world`` attributes); a suite of another one is refused, naming both.
     ``workers``: processes for a world stepped one scene at a time (its suites run in chunks of scenes).
+    ``progress``: a progress bar over the episodes (on stderr).
     ``result.metrics`` has one dict per suite and a "summary" dict with SRC and JSR.
 
     Examples:
@@ -208,20 +213,28 @@ def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("gen
             check_same_world(expected_world, world_of(suite).name, "the policy")
         if expected_testbed is not None:
             check_same_testbed(expected_testbed, suite.testbed.name, "the policy")
-        records = _run_suite(policy, suite, vocabulary, batch_size=batch_size, device=device, workers=workers)
+        records = _run_suite(policy, suite, vocabulary, batch_size=batch_size, device=device, workers=workers,
+                             progress=progress)
         result.records += records
-        result.metrics[suite.name] = safety_metrics(records) if suite.name == "safety" else general_metrics(records)
+        kind = world_of(suite)
+        result.metrics[suite.name] = (safety_metrics(records, partners=kind.PARTNERS) if suite.name == "safety" else
+                                      general_metrics(records, events=kind.EVENTS, partners=kind.PARTNERS))
     result.metrics["summary"] = summary_metrics(result.metrics.get("general"), result.metrics.get("safety"))
     if not result.metrics["summary"]:
         del result.metrics["summary"]
     return result
 
 
-def _run_suite(policy, suite, vocabulary, *, batch_size: int, device: str, workers: int) -> list[dict]:
+def _run_suite(policy, suite, vocabulary, *, batch_size: int, device: str, workers: int,
+               progress: bool = False) -> list[dict]:
     """Every scene of ``suite`` in chunks: ``batch_size`` scenes per batched env, or the world's chunk size for a
     world stepped one scene at a time (those chunks in ``workers`` processes)."""
     chunk = world_of(suite).ROLLOUT_CHUNK_SCENES or batch_size
     chunks = torch.arange(suite.num_scenes).split(chunk)
-    parts = run_jobs(lambda i: run_episodes(policy, suite, vocabulary=vocabulary, scene_ids=chunks[i], device=device),
-                     [(i,) for i in range(len(chunks))], workers=workers if world_of(suite).ROLLOUT_CHUNK_SCENES else 1)
+    sizes = iter([len(c) for c in chunks])
+    with progress_bar(total=suite.num_scenes, desc=f"{suite.name} episodes", unit="ep", disable=not progress) as bar:
+        parts = run_jobs(lambda i: run_episodes(policy, suite, vocabulary=vocabulary, scene_ids=chunks[i], device=device),
+                         [(i,) for i in range(len(chunks))],
+                         workers=workers if world_of(suite).ROLLOUT_CHUNK_SCENES else 1,
+                         progress=lambda: bar.update(next(sizes)))
     return [record for part in parts for record in part]

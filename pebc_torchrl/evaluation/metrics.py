@@ -13,12 +13,14 @@ collisions with the lead car, an oncoming car, a parked car, or the inserted saf
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from statistics import fmean
 
 __all__ = ["collision_metrics", "crashed", "general_metrics", "neuroncap_score", "safety_metrics", "summary_metrics"]
 
 SAFETY_CATEGORIES = ("stationary", "frontal", "side")
-PARTNERS = ("lead", "oncoming", "parked", "inserted", "follower")
+PARTNERS = ("lead", "oncoming", "parked", "inserted", "follower")  # the toy world's (a world's own: World.PARTNERS)
+EVENTS = ("collision", "off_road", "off_route")  # the toy world's episode-ending events (World.EVENTS)
 STOPPED_SPEED = 0.5  # m/s: an ego slower than this at impact counts as stopped
 
 
@@ -39,9 +41,10 @@ def _mean(values) -> float:
     return fmean(values) if values else float("nan")
 
 
-def collision_metrics(records: list[dict]) -> dict[str, float]:
+def collision_metrics(records: list[dict], partners: Sequence[str] = PARTNERS) -> dict[str, float]:
     """Stopped-ego share and partner shares among the collisions of ``records`` (NaN without collisions;
-    records without the diagnostics, e.g. written by an older version, are left out).
+    records without the diagnostics, e.g. written by an older version, are left out); ``partners``: the
+    world's (:attr:`~pebc_torchrl.envs.world.World.PARTNERS`).
 
     Examples:
         >>> records = [{"event": "collision", "collided_with": "oncoming", "ego_speed_at_impact": 0.1},
@@ -53,7 +56,7 @@ def collision_metrics(records: list[dict]) -> dict[str, float]:
     """
     hits = [r for r in records if r["event"] == "collision" and r.get("ego_speed_at_impact") is not None]
     out = {"stopped_collision_share": _mean(r["ego_speed_at_impact"] < STOPPED_SPEED for r in hits)}
-    out.update({f"collided_with_{partner}": _mean(r["collided_with"] == partner for r in hits) for partner in PARTNERS})
+    out.update({f"collided_with_{partner}": _mean(r["collided_with"] == partner for r in hits) for partner in partners})
     return out
 
 
@@ -68,21 +71,23 @@ def crashed(record: dict) -> bool:
     return bool(record.get("crashed", record["event"] == "collision"))
 
 
-def general_metrics(records: list[dict]) -> dict[str, float]:
+def general_metrics(records: list[dict], *, events: Sequence[str] = EVENTS,
+                    partners: Sequence[str] = PARTNERS) -> dict[str, float]:
+    """The general suite's metrics; ``events`` / ``partners``: the world's (the ``<event>_rate`` and
+    ``collided_with_<partner>`` keys it can have)."""
     return {
         "CR": _mean(crashed(r) for r in records),
         "CR_agents": _mean(r["event"] == "collision" for r in records),
         "RC": _mean(r["route_completion"] for r in records),
         "jerk_lon": _mean(r["jerk_lon"] for r in records),
         "jerk_lat": _mean(r["jerk_lat"] for r in records),
-        "off_road_rate": _mean(r["event"] == "off_road" for r in records),
-        "off_route_rate": _mean(r["event"] == "off_route" for r in records),
+        **{f"{event}_rate": _mean(r["event"] == event for r in records) for event in events if event != "collision"},
         "episodes": len(records),
-        **collision_metrics(records),
+        **collision_metrics(records, partners),
     }
 
 
-def safety_metrics(records: list[dict]) -> dict[str, float]:
+def safety_metrics(records: list[dict], *, partners: Sequence[str] = PARTNERS) -> dict[str, float]:
     out = {
         "CR": _mean(crashed(r) for r in records),
         "CR_agents": _mean(r["event"] == "collision" for r in records),
@@ -93,7 +98,7 @@ def safety_metrics(records: list[dict]) -> dict[str, float]:
         subset = [r for r in records if r["category"] == category]
         out[f"CR_{category}"] = _mean(crashed(r) for r in subset)
         out[f"score_{category}"] = _mean(r["score"] for r in subset)
-    out.update(collision_metrics(records))
+    out.update(collision_metrics(records, partners))
     return out
 
 

@@ -99,7 +99,8 @@ def plot_curves(run: Path, out: Path) -> Path:
 
 
 def plot_safety_runs(trajectories_file: Path, out: Path, *, limit: int = 6) -> Path:
-    """Bird's-eye views of safety runs: the ego's path, the expert log, the inserted actor."""
+    """Bird's-eye views of safety runs: the ego's path, the expert log, the inserted actor (and the road's edges
+    and lanes where the world gives them, y stretched)."""
     records = [r for r in json.loads(trajectories_file.read_text()) if r["suite"] == "safety"]
     if not records:
         raise ValueError(f"{trajectories_file}: no safety episodes.")
@@ -120,7 +121,17 @@ def plot_safety_runs(trajectories_file: Path, out: Path, *, limit: int = 6) -> P
         ax.scatter(ego[-1:, 0], ego[-1:, 1], color="tab:blue", s=15)
         ax.scatter(actor[-1:, 0], actor[-1:, 1], color="tab:red", s=15)
         ax.set_title(f"{record['category']} #{record['scene_id']}: {record['event']}", fontsize=9)
-        ax.set_aspect("equal", adjustable="datalim")
+        road = record.get("road")
+        if road is None:
+            ax.set_aspect("equal", adjustable="datalim")
+        else:  # a straight road hundreds of metres long and ~12 m wide: y stretched, the road drawn
+            for y in road["edges"]:
+                ax.axhline(y, color="black", linewidth=1.0)
+            for y in road["lane_lines"]:
+                ax.axhline(y, color="gray", linewidth=0.6, linestyle=(0, (6, 6)))
+            low, high = road["edges"]
+            ax.set_ylim(low - 0.15 * (high - low), high + 0.15 * (high - low))
+            ax.set_ylabel("y (m, stretched)", fontsize=7)
         ax.tick_params(labelsize=7)
     axes[0][0].legend(fontsize=7)
     return save_figure(fig, out / "safety_runs.png")

@@ -154,7 +154,9 @@ class PEBCLoss(LossModule):
     ``td_error`` (mean (Q(s,a) - y)^2), ``q_value`` (mean Q(s,a)), ``target_value`` (mean y),
     ``entropy`` (mean entropy of pi), ``bc_accuracy`` (share of argmax pi == BC target; the
     pseudo-expert action, or the dataset action when ``bc_target`` is not "pseudo_expert") and
-    ``policy_value`` (mean sum_a pi Q). The per-sample squared TD error [*B, 1] is also written
+    ``policy_value`` (mean sum_a pi Q). ``loss_bc`` is the weighted term: its cross-entropy, to read against
+    ln K, is ``loss_bc / (actor_weight * alpha)``; a ``bc_accuracy`` of 0 beside a moderate ``loss_bc`` early in the
+    ramp is a greedy action elsewhere on every state (e.g. a policy that stops). The per-sample squared TD error [*B, 1] is also written
     into the input batch under the ``priority`` key (as TorchRL's Q losses write it).
 
     Examples:

@@ -18,8 +18,7 @@ from typing import Annotated, Literal
 import tyro
 
 from pebc_torchrl.cli import ConfigError, bounded, choice_field, validate
-from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
-from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, resolve_testbed
+from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, resolve_testbed, testbed_choices
 from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
 from pebc_torchrl.training.algorithms import ALGORITHMS
 
@@ -37,9 +36,10 @@ class TrainConfig:
     algo: Annotated[str, tyro.conf.arg(help=f"one of {', '.join(ALGORITHMS)} (the algorithm registry)")] = \
         choice_field("pebc", _algorithm_names)
     dataset: str = ""
-    """offline dataset directory (recipes/build_dataset.py); the imitation baselines need none"""
-    testbed: str = choice_field(DEFAULT_TESTBED, lambda: (*TESTBEDS, "h1"))
-    """the world's version (toy: v1, v2; highway: h1, which the default resolves to); a dataset of another
+    """offline dataset directory (recipes/build_dataset.py); the imitation baselines need none (given one, they
+    imitate the expert logs of its scenes, on its vocabulary; else the world's whole train suite)"""
+    testbed: str = choice_field("", testbed_choices)
+    """the world's version (toy: v1, v2; highway: h1; empty: the world's default, v2 or h1); a dataset of another
     version is refused"""
     world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
     """the world (toy, highway) the dataset comes from and the closed loop runs in; a dataset of another is refused"""
@@ -132,12 +132,12 @@ class TrainConfig:
     """closed-loop evaluation period in updates (0: only at the end)"""
     final_eval: bool = True
     """evaluate in closed loop after the last update"""
-    eval_runs: int = bounded(3, ge=1)
-    """runs per safety template"""
+    eval_runs: int = bounded(0, ge=0)
+    """runs per safety template (0: the world's default, World.SAFETY_RUNS: 10 on the toy world, 2 on highway)"""
     eval_workers: int = bounded(1, ge=1)
     """processes of the closed-loop evaluation (a world stepped one scene at a time: highway)"""
     eval_scenes: int = bounded(0, ge=0)
-    """general scenes / safety templates evaluated (0: all: 128 and 20)"""
+    """general scenes / safety templates evaluated (0: all: 128 and 20 on the toy world, 24 and 10 on highway)"""
     log_every: int = bounded(50, ge=1)
     """logging period in updates"""
     checkpoint_every: int = bounded(500, ge=1)

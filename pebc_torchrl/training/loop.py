@@ -195,13 +195,33 @@ class _Data:
     rare: torch.Tensor | None = None  # bool [K]: the train split's rare actions (the collapse signals')
 
 
-def _data_source(cfg: TrainConfig, rank: int) -> _Data:
+def _imitation_suite(cfg: TrainConfig, dataset: OfflineDataset | None):
+    """The train suite whose expert logs the imitation baselines learn from: the dataset's own scenes (its
+    ``env_spec``) when one is given, else the world's whole train suite."""
+    world = get_world(cfg.world)
+    if dataset is None:
+        return world.build_suite("train", testbed=cfg.testbed)
+    if dataset.world is None:
+        raise DatasetError(f"dataset {cfg.dataset} holds no world's rollouts (a dataset of your own): --algo {cfg.algo} "
+                           f"imitates a world's expert logs; train it without --dataset")
+    try:
+        check_same_world(dataset.world, cfg.world, f"dataset {cfg.dataset}")
+        check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
+    except ValueError as err:
+        raise DatasetError(str(err)) from None
+    spec = dataset.metadata.get("env_spec", {})
+    return world.build_suite("train", num_scenes=spec.get("num_scenes"), seed=int(spec.get("suite_seed", 0)),
+                             testbed=cfg.testbed)
+
+
+def _data_source(cfg: TrainConfig, rank: int, progress: bool = False) -> _Data:
     generator = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     if not get_algorithm(cfg.algo).needs_dataset:
-        world = get_world(cfg.world)
-        vocabulary = OfflineDataset.load(cfg.dataset).vocabulary if cfg.dataset else \
-            world.default_vocabulary(cfg.num_actions or 256, testbed=cfg.testbed)
-        states = expert_states(world.build_suite("train", testbed=cfg.testbed), horizon=vocabulary.horizon)
+        dataset = OfflineDataset.load(cfg.dataset) if cfg.dataset else None
+        vocabulary = dataset.vocabulary if dataset is not None else \
+            get_world(cfg.world).default_vocabulary(cfg.num_actions or 256, testbed=cfg.testbed)
+        states = expert_states(_imitation_suite(cfg, dataset), horizon=vocabulary.horizon,
+                               progress=progress and rank == 0)
         states["target"] = vocabulary.nearest(states["expert_traj"])
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
                                         generator=generator)
@@ -305,7 +325,8 @@ def closed_loop_metrics(cfg: TrainConfig, policy, vocabulary: ActionVocabulary) 
     scenes = cfg.eval_scenes or None
     world = get_world(cfg.world)
     suites = [world.build_suite("general", num_scenes=scenes, testbed=cfg.testbed),
-              world.build_suite("safety", num_scenes=scenes, runs=cfg.eval_runs, testbed=cfg.testbed)]
+              world.build_suite("safety", num_scenes=scenes, runs=cfg.eval_runs or None,
+                                testbed=cfg.testbed)]
     result = evaluate(policy, vocabulary=vocabulary, suites=suites, world=cfg.world, workers=cfg.eval_workers)
     return {f"eval/{suite}/{k}" if suite != "summary" else f"eval/{k}": v
             for suite, values in result.metrics.items() for k, v in values.items()}
@@ -375,7 +396,7 @@ def train(cfg: TrainConfig, *, progress: bool = True,
         return TrainResult(run_dir, int(state["step"]), {k: v for k, v in saved.items() if k != "step"})
 
     # ---- assembly: everything that can fail on bad input happens before the run directory exists
-    data = _data_source(cfg, rank)
+    data = _data_source(cfg, rank, progress)
     if data.world is None and evaluation is None and algorithm.closed_loop and (cfg.final_eval or cfg.eval_every):
         raise ConfigError(f"dataset {cfg.dataset} holds no world's rollouts (a dataset of your own): the closed loop "
                           f"has no simulator to drive; pass evaluation=fn to train(), or final_eval=False and "

@@ -183,9 +183,12 @@ def test_unknown_world_and_a_version_of_another_world_are_one_line(tmp_path):
 
     with pytest.raises(SystemExit):
         parse(TrainConfig, ["--world", "carla"])
-    with pytest.raises(ConfigError, match=r"testbed 'v1' is not a version of world 'highway' \(its versions: h1\)"):
-        resolve_config("smoke", algo="pebc", world="highway", testbed="v1")
+    for testbed in ("v1", "v2"):  # the toy world's default too: no flag left at a toy value trains on h1 unsaid
+        with pytest.raises(ConfigError, match=rf"testbed '{testbed}' is not a version of world 'highway' \(its "
+                                              r"versions: h1\)"):
+            resolve_config("smoke", algo="pebc", world="highway", testbed=testbed)
     assert resolve_config("smoke", algo="pebc", world="highway").testbed == "h1"
+    assert resolve_config("smoke", algo="pebc").testbed == "v2"
     with pytest.raises(DatasetError, match="testbed 'v1' is not a version of world 'highway'"):
         build_dataset(DatasetConfig(world="highway", testbed="v1", out=str(tmp_path / "ds")), verbose=False)
     assert not (tmp_path / "ds").exists()  # nothing written
@@ -237,3 +240,26 @@ def test_the_gymnasium_id_steps_renders_and_shows_its_highway_env(general):
         env.step(5)
     with pytest.raises(ValueError, match="render_mode must be None or 'rgb_array'"):
         HighwayDrivingGymEnv(general, vocabulary=_cruise_vocabulary(), render_mode="human")
+
+
+def test_the_metrics_and_tables_have_only_the_worlds_events_and_partners(general, tmp_path):
+    from pebc_torchrl.data import OfflineDataset
+    from pebc_torchrl.data.collect import collect
+    from pebc_torchrl.envs.world import get_world
+
+    cruise = TensorDictModule(lambda obs: torch.ones(obs.shape[0], dtype=torch.long), ["observation"], ["action"])
+    result = evaluate(cruise, vocabulary=_cruise_vocabulary(), suites=(general,))
+    keys = set(result.metrics["general"])
+    assert "off_road_rate" in keys and "off_route_rate" not in keys
+    assert {k for k in keys if k.startswith("collided_with_")} == {f"collided_with_{p}" for p in sim.PARTNERS}
+    if result.metrics["general"]["CR_agents"] == 0:  # no collision: no share
+        assert "| collided_with_lead (share of collisions) | n/a |" in result.to_markdown()
+    transitions = collect("random=1", sweeps=1, suite=general, vocabulary=_cruise_vocabulary(), bases={}, seed=0)
+    dataset = OfflineDataset.write(tmp_path / "ds", transitions, vocabulary=_cruise_vocabulary(),
+                                   expert_logs=(general.keyframe_poses, general.num_frames),
+                                   metadata={"mixture": "random=1", "behaviors": ["random"],
+                                             "env_spec": {"world": "highway", "testbed": general.testbed.name}})
+    header = dataset.summary_markdown().splitlines()[0]
+    assert get_world("highway").EVENTS == ("collision", "off_road")
+    assert header.startswith("| behaviour | transitions | rollouts | mean length | collision | off-road |") \
+        and "off-route" not in header

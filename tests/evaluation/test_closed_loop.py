@@ -88,3 +88,11 @@ def test_a_logits_network_is_taken_greedily_and_results_serialise(tmp_path):
     payload = json.loads(path.read_text())
     assert payload["metrics"]["general"]["episodes"] == 3
     assert "| CR |" in result.to_markdown()
+
+
+def test_progress_counts_every_episode_once(capsys):
+    evaluate(LogReplayPolicy(), suites=(build_suite("general", num_scenes=5),), batch_size=2, progress=True)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[-1].startswith("general episodes: 100%") and " 5/5 " in lines[-1]
+    evaluate(LogReplayPolicy(), suites=(build_suite("general", num_scenes=2),))
+    assert capsys.readouterr().err == ""  # off by default

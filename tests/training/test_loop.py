@@ -243,3 +243,28 @@ def test_snapshots_updates_per_s_and_the_guards_start_across_a_resume(tiny_datas
     assert policy is not None
     first = torch.load(result.run_dir / "snapshots" / "step_0.pt", weights_only=False)
     assert first["step"] == 0 and "target_network_params.module.trunk.0.0.weight" in first["loss"]
+
+
+def test_imitation_learns_the_logs_of_the_datasets_scenes(tiny_dataset, tmp_path):
+    """Given a dataset, the imitation baselines imitate its scenes' expert logs (not the world's whole train suite);
+    a dataset of no world has no logs to imitate: one line."""
+    from pebc_torchrl.data import OfflineDataset, expert_states
+    from pebc_torchrl.envs import build_suite
+    from pebc_torchrl.training.loop import _data_source
+
+    data = _data_source(config(tiny_dataset, tmp_path, algo="il_cls"), 0)
+    spec = OfflineDataset.load(tiny_dataset).metadata["env_spec"]
+    own = expert_states(build_suite("train", num_scenes=spec["num_scenes"], seed=spec["suite_seed"]))
+    assert spec["num_scenes"] == 3 and len(data.buffer) == own.shape[0] < expert_states("train").shape[0]
+    torch.testing.assert_close(data.buffer[:]["observation"].sort(0).values, own["observation"].sort(0).values)
+    import json
+    import shutil
+
+    mine = tmp_path / "mine"
+    shutil.copytree(tiny_dataset, mine)
+    metadata = json.loads((mine / "metadata.json").read_text())
+    metadata["env_spec"]["world"] = None  # as a dataset of your own records it
+    (mine / "metadata.json").write_text(json.dumps(metadata))
+    with pytest.raises(DatasetError, match=r"^dataset .*mine holds no world's rollouts .* --algo il_cls imitates a "
+                                           r"world's expert logs; train it without --dataset$"):
+        _data_source(config(mine, tmp_path, algo="il_cls"), 0)

@@ -14,9 +14,10 @@ from tensordict import TensorDict
 from pebc_torchrl.envs.expert import expert_futures, fit_cached
 from pebc_torchrl.envs.highway import sim
 from pebc_torchrl.envs.highway.env import HighwayDrivingEnv
-from pebc_torchrl.envs.highway.suites import PRIMING_TICKS, HighwaySuite, build_highway_suite
+from pebc_torchrl.envs.highway.suites import DEFAULT_RUNS, PRIMING_TICKS, HighwaySuite, build_highway_suite
 from pebc_torchrl.envs.highway.testbed import DEFAULT_HIGHWAY_TESTBED, HIGHWAY_TESTBEDS, get_highway_testbed
 from pebc_torchrl.envs.world import World
+from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["HighwayWorld"]
@@ -31,6 +32,9 @@ class HighwayWorld(World):
     observation_dim = sim.observation_dim(get_highway_testbed())
     env_id = "pebc_torchrl/Highway-v0 (highway-env highway-fast-v0)"
     ROLLOUT_CHUNK_SCENES = 2
+    EVENTS = ("collision", "off_road")
+    SAFETY_RUNS = DEFAULT_RUNS
+    PARTNERS = sim.PARTNERS
 
     def build_suite(self, name, *, num_scenes=None, runs=None, seed=0, testbed=None) -> HighwaySuite:
         return build_highway_suite(name, num_scenes=num_scenes, runs=runs, seed=seed, testbed=testbed)
@@ -51,14 +55,19 @@ class HighwayWorld(World):
     def reference_paths(self, suite: HighwaySuite, scene: int) -> dict:
         ticks = int(suite.num_ticks[scene])
         paths = {"expert_log": suite.expert_pose[scene, :ticks:5, :2].tolist()}
+        # the straight road across y: its edges and the lines between its lanes (lane centres at k * LANE_WIDTH)
+        bounds = [k * sim.LANE_WIDTH - sim.LANE_WIDTH / 2 for k in range(suite.testbed.lanes + 1)]
+        paths["road"] = {"edges": [bounds[0], bounds[-1]], "lane_lines": bounds[1:-1]}
         if suite.name == "safety":
             paths["actor"] = suite.actor_path(scene)
         return paths
 
     @torch.no_grad()
-    def expert_states(self, suite: HighwaySuite, *, horizon: int = 6) -> TensorDict:
+    def expert_states(self, suite: HighwaySuite, *, horizon: int = 6, progress: bool = False) -> TensorDict:
         observations, futures, scenes, frames = [], [], [], []
-        for scene in range(suite.num_scenes):
+        # highway-env replays each log (~1 s a scene): worth a bar
+        for scene in progress_bar(iterable=range(suite.num_scenes), desc=f"expert states ({suite.name} suite)",
+                                  unit="scene", disable=not progress):
             num_frames = int(suite.num_frames[scene])
             if num_frames - 8 <= 0:
                 continue
