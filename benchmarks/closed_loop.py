@@ -380,7 +380,7 @@ def make_executor(stack: contextlib.ExitStack, kind: str, workers: int, ray_addr
         try:
             return stack.enter_context(RayExecutor(ray_address, num_cpus=workers))
         except ImportError:
-            fail("--executor ray needs Ray: pip install -e \".[ray]\"", 2)
+            fail("--executor ray needs Ray: pip install -e \".[ray]\"", 1)
     if workers > 1:
         return stack.enter_context(ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                                        initializer=_init_worker))

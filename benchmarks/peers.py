@@ -8,7 +8,7 @@ The dataset is converted exactly (:func:`d3rlpy_arrays`): its rows interleave ro
 rows are gathered in time order; d3rlpy drops the last transition of an episode that ends by timeout (it
 has no next observation there), so such an episode gets its final next-observation appended as one more
 step (its action and reward unused); a terminated episode's last transition bootstraps from nothing, as
-ours. The encoder matches the study's ``--network mlp`` (two hidden layers of 4 x hidden_dim = 256, a
+ours. The encoder matches the study's ``--network mlp`` (two hidden layers of hidden_dim = 256, a
 linear head per action); learning rate, batch size, gamma and updates are the study's; the CQL weight is
 the study's tuned one. d3rlpy's DiscreteCQL is DoubleDQN-based with a hard target copy: every
 ``--target-update-interval`` updates (200 = 1 / tau, the study's EMA time constant). Updates per second:
@@ -115,7 +115,7 @@ def _make(name: str, cfg: Config, train_cfg, seed: int):
     import d3rlpy
 
     d3rlpy.seed(seed)
-    encoder = d3rlpy.models.VectorEncoderFactory(hidden_units=[train_cfg.hidden_dim * 4] * 2)
+    encoder = d3rlpy.models.VectorEncoderFactory(hidden_units=[train_cfg.hidden_dim] * 2)
     common = dict(learning_rate=train_cfg.lr, batch_size=train_cfg.batch_size, encoder_factory=encoder)
     if name == "d3rlpy DiscreteCQL":
         config = d3rlpy.algos.DiscreteCQLConfig(gamma=train_cfg.gamma, alpha=cfg.cql_alpha,

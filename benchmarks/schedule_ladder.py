@@ -49,7 +49,6 @@ from bench_utils import command, machine, write_json
 
 import closed_loop
 from closed_loop import DATA, _hash, _interrupt_workers, _sigterm_as_interrupt
-from pebc_torchrl import __version__
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.data import DatasetError
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, testbed_choices
@@ -126,13 +125,26 @@ def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dic
         **values))
 
 
+#: the training code the committed runs come from: bumped when a change alters what a ladder run learns (not at
+#: every release: the runs take hours, and a release that leaves training alone keeps them)
+TRAINING_VERSION = "0.3.0"
+
+
+def result_key(cfg: dict, size: dict, fingerprint: str) -> str:
+    """What a run's result depends on: its config without where its inputs lie (the dataset by its content's
+    ``fingerprint``, the IL start by its seed: the study's IL classifier on the same data and sizes), the
+    evaluation sizes and ``TRAINING_VERSION``."""
+    config = dict(cfg, dataset="", init=f"the study's il_cls, seed {cfg['seed']}" if cfg["init"] else "")
+    key = {"ladder": 2, "config": config, "runs": size["runs"], "draws": size["draws"], "training": TRAINING_VERSION,
+           "data": fingerprint, **({"general": size["general"]} if "general" in size else {})}
+    return _hash(key)
+
+
 def _result_file(spec: dict, size: dict) -> Path:
     """Under the spec's ``results`` folder (committed beside the ladder's JSON, so that a later session on a new
     machine continues from them: the datasets and IL classifiers are rebuilt identically from data seed 0)."""
     cfg = spec["config"]
-    key = {"ladder": 1, "config": cfg, "runs": size["runs"], "draws": size["draws"], "version": __version__,
-           "data": closed_loop._fingerprint(cfg["dataset"]), **({"general": size["general"]} if "general" in size else {})}
-    return Path(spec["results"]) / f"{_hash(key)}.json"
+    return Path(spec["results"]) / f"{result_key(cfg, size, closed_loop._fingerprint(cfg['dataset']))}.json"
 
 
 def read_curve(run_dir: Path) -> dict[str, dict[int, float]]:

@@ -12,6 +12,7 @@ from __future__ import annotations
 from pebc_torchrl.cli import fail, parse
 from pebc_torchrl.data import DatasetError, allocate_sweeps, parse_mixture
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
+from pebc_torchrl.envs.world import resolve_testbed
 
 
 def main(argv=None):
@@ -20,6 +21,10 @@ def main(argv=None):
         allocate_sweeps(parse_mixture(cfg.mixture), cfg.sweeps)
     except ValueError as err:
         fail(f"--mixture {cfg.mixture!r} / --sweeps {cfg.sweeps}: {err}", 2)
+    try:  # the flags alone: exit 2 (nothing read yet)
+        resolve_testbed(cfg.world, cfg.testbed)
+    except ValueError as err:
+        fail(str(err), 2)
     try:
         return build_dataset(cfg)
     except (DatasetError, ImportError) as err:  # ImportError: highway-env missing or outside the supported range

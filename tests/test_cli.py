@@ -60,6 +60,10 @@ def test_a_bad_flag_as_a_user_sees_it(tmp_path, monkeypatch):
     ("recipes/relabel.py", ["ds", "--w-imitation", "nan"], "--w-imitation must be a finite number >= 0"),
     ("benchmarks/closed_loop.py", ["--workers", "0"], "--workers must be >= 1"),
     ("benchmarks/closed_loop.py", ["--parts", "main", "everything"], "everything"),
+    # a toy testbed on highway is the flags' fault (exit 2) in every command, never h1 unsaid
+    ("recipes/build_dataset.py", ["--world", "highway", "--testbed", "v2"], "'v2' is not a version of world 'highway'"),
+    ("recipes/train.py", ["--world", "highway", "--testbed", "v2", "--algo", "il_cls"], "'v2' is not a version"),
+    ("benchmarks/closed_loop.py", ["--world", "highway", "--testbed", "v1"], "'v1' is not a version"),
 ])
 def test_bad_flags_of_other_scripts(tmp_path, monkeypatch, script, flags, expected):
     out = [] if script.endswith("relabel.py") else ["--out", str(tmp_path / "out")]

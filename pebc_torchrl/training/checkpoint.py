@@ -45,7 +45,8 @@ from pebc_torchrl.vocabulary import ActionVocabulary
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "LoadedPolicy", "load_checkpoint", "load_policy", "make_policy",
            "save_checkpoint"]
 
-CHECKPOINT_FORMAT = 2  # 1: the checkpoints of version 0.1, without the vocabulary
+CHECKPOINT_FORMAT = 3  # 1: version 0.1's, without the vocabulary; 2: 0.2-0.3's, MLP widths 4 x hidden_dim
+READABLE_FORMATS = (2, 3)
 _POLICY_KEYS = ("format", "config", "vocabulary", "network")
 
 
@@ -113,9 +114,9 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLIC
         hint = (" (a checkpoint of pebc_torchrl 0.1, which did not store its vocabulary: retrain, or rebuild it "
                 "with the dataset it was trained on)") if old else " (not a pebc_torchrl training checkpoint)"
         raise CheckpointError(f"{path}: missing {', '.join(missing)}{hint}")
-    if state["format"] != CHECKPOINT_FORMAT:
+    if state["format"] not in READABLE_FORMATS:
         raise CheckpointError(f"{path}: checkpoint format {state['format']!r}, this version reads "
-                              f"{CHECKPOINT_FORMAT}")
+                              f"{', '.join(map(str, READABLE_FORMATS))}")
     return state
 
 
@@ -126,7 +127,10 @@ def config_of(state: dict, path: str | os.PathLike = "checkpoint") -> TrainConfi
     if unknown:
         raise CheckpointError(f"{path}: config fields this version does not know: {', '.join(sorted(unknown))}")
     # checkpoints written before testbed versions existed were trained on v1
-    return TrainConfig(**{"testbed": "v1", **state["config"]})
+    cfg = TrainConfig(**{"testbed": "v1", **state["config"]})
+    if state.get("format") == 2 and (cfg.network != "action_query" or get_algorithm(cfg.algo).network == "waypoints"):
+        cfg.hidden_dim *= 4  # format 2's MLP networks were 4 x hidden_dim wide
+    return cfg
 
 
 def make_policy(cfg: TrainConfig, acting: TensorDictModuleBase, vocabulary: ActionVocabulary):

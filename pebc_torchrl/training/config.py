@@ -123,7 +123,8 @@ class TrainConfig:
     embed_dim: int = bounded(32, ge=1)
     """token / query width of the action-query network"""
     hidden_dim: int = bounded(64, ge=1)
-    """MLP width"""
+    """width of the network's hidden layers (the MLP trunks and heads; the action-query network's MLPs; il_reg's
+    planner)"""
     num_layers: int = bounded(1, ge=1)
     """cross-attention blocks"""
     heldout: float = bounded(0.05, ge=0, lt=1)
@@ -167,9 +168,9 @@ PRESETS: dict[str, dict] = {
     # costs ~100x more per update, too much for minutes on 2 CPU cores; paper keeps the paper's head.
     # the short presets compress the paper's ramp (full weight after ~23k updates) to ~920 updates
     "smoke": dict(steps=20, batch_size=32, eval_every=0, eval_runs=1, eval_scenes=2, log_every=5,
-                  checkpoint_every=10, network="mlp_prototype", hidden_dim=32, heldout=0.1, ramp_init=1e-2,
+                  checkpoint_every=10, network="mlp_prototype", hidden_dim=128, heldout=0.1, ramp_init=1e-2,
                   ramp_rho=1.005),
-    "toy": dict(network="mlp_prototype", ramp_init=1e-2, ramp_rho=1.005),
+    "toy": dict(network="mlp_prototype", hidden_dim=256, ramp_init=1e-2, ramp_rho=1.005),
     "paper": dict(gamma=DEFAULT_GAMMA, alpha=0.1, w_imitation=0.1, c_event=-10.0, lr=3e-5, weight_decay=0.01, cosine=True,
                   tau=1e-4, ramp_base=10.0, ramp_max=1.0, ramp_init=1e-4, ramp_rho=1.0004, num_actions=4096,
                   steps=114_000, batch_size=8, eval_every=10_000, eval_runs=10, checkpoint_every=2000),

@@ -29,10 +29,10 @@ def make_network(cfg: TrainConfig, vocabulary: ActionVocabulary, obs_dim: int = 
 
     torch.manual_seed(cfg.seed)
     if get_algorithm(cfg.algo).network == "waypoints":
-        return TensorDictModule(WaypointPlanner(obs_dim, vocabulary.horizon, cfg.hidden_dim * 4),
+        return TensorDictModule(WaypointPlanner(obs_dim, vocabulary.horizon, cfg.hidden_dim),
                                 in_keys=["observation"], out_keys=["waypoints"])
     if cfg.network in ("mlp", "mlp_prototype"):
-        module = MLPActorCritic(obs_dim, len(vocabulary), hidden_dim=cfg.hidden_dim * 4,
+        module = MLPActorCritic(obs_dim, len(vocabulary), hidden_dim=cfg.hidden_dim,
                                 prototypes=vocabulary.prototypes if cfg.network == "mlp_prototype" else None,
                                 detach_critic_trunk=cfg.detach_critic_trunk)
     else:

@@ -91,3 +91,20 @@ def test_a_pickle_that_runs_code_is_refused(tmp_path, capsys):
     with pytest.raises(CheckpointError, match="refused"):
         load_policy(path)
     assert "this must not run" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("algo", ["pebc", "il_reg"])
+def test_a_checkpoint_of_0_3_reads_its_width_as_it_was(tiny_dataset, tmp_path, algo):
+    """0.2-0.3 (format 2) built MLP networks 4 x hidden_dim wide; hidden_dim is now the width itself."""
+    checkpoint = smoke(tiny_dataset, tmp_path, algo)
+    state = torch.load(checkpoint, weights_only=False)
+    assert state["format"] == 3 and state["config"]["hidden_dim"] == 128
+    state.update(format=2, config=dict(state["config"], hidden_dim=32))  # as 0.3 wrote the same run
+    old = tmp_path / "old.pt"
+    torch.save(state, old)
+    policy, _, cfg = load_policy(old)
+    assert cfg.hidden_dim == 128 and json.dumps(metrics_of(old)) == json.dumps(metrics_of(checkpoint))
+    state["format"] = 1
+    torch.save(state, old)
+    with pytest.raises(CheckpointError, match=r"checkpoint format 1, this version reads 2, 3$"):
+        load_policy(old)
