@@ -149,4 +149,7 @@ def parse(config_type: type[T], argv: Sequence[str] | None = None, *, default: T
     errors = validate(cfg)
     if errors:
         fail("; ".join(errors), 2)
+    from pebc_torchrl.progress import plain_torchrl_logs
+
+    plain_torchrl_logs()  # every command parses its flags here
     return cfg

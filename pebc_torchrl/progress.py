@@ -14,11 +14,14 @@ Examples:
 """
 from __future__ import annotations
 
+import contextlib
+import logging
+import os
 import sys
 
 from tqdm.auto import tqdm
 
-__all__ = ["progress_bar"]
+__all__ = ["plain_torchrl_logs", "progress_bar", "quiet_torchrl"]
 
 
 class _LineWriter:
@@ -43,3 +46,26 @@ def progress_bar(*, file=None, log_interval: float = 30.0, **kwargs) -> tqdm:
         kwargs = {"mininterval": log_interval, "ascii": True, "dynamic_ncols": False, "ncols": 100, **kwargs}
         stream = _LineWriter(stream)
     return tqdm(file=stream, **kwargs)
+
+
+def plain_torchrl_logs() -> None:
+    """TorchRL's console lines as plain text (its handler colours them with ANSI codes, unreadable in a log file)
+    and from WARNING up, unless the user chose a level with TorchRL's own ``RL_LOGGING_LEVEL``: its INFO lines
+    (a storage initialised, specs checked) say nothing to a user of this package's commands, which call this."""
+    logger = logging.getLogger("torchrl")
+    for handler in logger.handlers:
+        handler.setFormatter(logging.Formatter("[torchrl][%(levelname)s] %(message)s"))
+    if "RL_LOGGING_LEVEL" not in os.environ:
+        logger.setLevel(logging.WARNING)
+
+
+@contextlib.contextmanager
+def quiet_torchrl():
+    """TorchRL's INFO lines off inside the block (``train(progress=False)`` prints nothing)."""
+    logger = logging.getLogger("torchrl")
+    level = logger.level
+    logger.setLevel(max(level, logging.WARNING))
+    try:
+        yield
+    finally:
+        logger.setLevel(level)

@@ -58,3 +58,27 @@ def test_the_own_data_page_quotes_the_committed_benchmark():
     payload = json.loads((ROOT / "benchmarks" / "results" / "own_data.json").read_text())
     page = (ROOT / "docs" / "own_data.md").read_text()
     assert f"{own_data.BEGIN}\n{own_data.table(payload)}\n{own_data.END}" in page
+
+
+def test_the_readme_loop_is_the_toy_preset():
+    """The README's hand-written loop and train()'s toy preset: one set of settings (a user copies the loop)."""
+    import re
+
+    from pebc_torchrl.training import resolve_config
+
+    text = (ROOT / "README.md").read_text()
+    loop = text[text.index("## Use the loss in your own pipeline"):]
+    loop = loop[loop.index("```python"):loop.index("```\n", loop.index("```python") + 9)]
+    cfg = resolve_config("toy")
+
+    def number(pattern):
+        return float(re.search(pattern, loop).group(1))
+
+    assert cfg.network == "mlp_prototype" and "prototypes=prototypes" in loop
+    assert number(r"hidden_dim=(\d+)") == cfg.hidden_dim and number(r"alpha=([\d.e-]+)") == cfg.alpha
+    assert number(r"gamma=([\d.e-]+)") == cfg.gamma and number(r"tau=([\d.e-]+)") == cfg.tau
+    assert number(r"w_init=([\d.e-]+)") == cfg.ramp_init and number(r"rho=([\d.e-]+)") == cfg.ramp_rho
+    assert number(r"lr=([\d.e-]+)") == cfg.lr and number(r"weight_decay=([\d.e-]+)") == cfg.weight_decay
+    assert cfg.cosine and number(r"T_max=(\d+)") == number(r"range\((\d+)\)") == cfg.steps
+    assert number(r"replay_buffer\((\d+)\)") == cfg.batch_size and number(r"clip_grad_norm_\(.*?, ([\d.]+)\)") \
+        == cfg.grad_clip

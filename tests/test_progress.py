@@ -34,3 +34,26 @@ def test_a_terminal_gets_the_live_bar():
     with progress_bar(total=5, desc="train", file=stream) as bar:
         bar.update(5)
     assert "\r" in stream.getvalue()
+
+
+def test_torchrl_lines_reach_a_log_file_plain_and_only_from_warning_up(monkeypatch):
+    import io
+    import logging
+
+    from pebc_torchrl.progress import plain_torchrl_logs
+
+    logger = logging.getLogger("torchrl")
+    stream = io.StringIO()
+    handler = logging.StreamHandler(stream)
+    monkeypatch.setattr(logger, "handlers", [handler])
+    monkeypatch.setattr(logger, "level", logging.INFO)
+    monkeypatch.delenv("RL_LOGGING_LEVEL", raising=False)
+    plain_torchrl_logs()
+    logger.info("Initialized LazyTensorStorage")
+    logger.warning("a warning")
+    assert stream.getvalue() == "[torchrl][WARNING] a warning\n"  # no ANSI colour code, no INFO line
+    monkeypatch.setenv("RL_LOGGING_LEVEL", "INFO")  # the user's own choice of level is kept
+    logger.setLevel(logging.INFO)
+    plain_torchrl_logs()
+    logger.info("kept")
+    assert stream.getvalue().endswith("[torchrl][INFO] kept\n")

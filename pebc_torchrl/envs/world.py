@@ -152,7 +152,12 @@ def world_of(suite) -> World:
 
 def resolve_testbed(world: str, testbed: str | None) -> str:
     """The version of ``world`` that ``testbed`` names: itself when the world has it; the world's default when
-    ``testbed`` is empty or None (the ``--testbed`` flags' default); else an error naming both."""
+    ``testbed`` is empty or None (the ``--testbed`` flags' default); else an error naming both. No world (""): no
+    version."""
+    if not world:
+        if testbed:
+            raise ValueError(f"testbed {testbed!r} given without a world (--world)")
+        return ""
     versions, default = _versions(world)
     if testbed in versions:
         return testbed

@@ -8,6 +8,7 @@ from pebc_torchrl.evaluation.metrics import (
     summary_metrics,
 )
 from pebc_torchrl.envs.reference_policies import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy
+from pebc_torchrl.evaluation.gym import gym_evaluation
 from pebc_torchrl.evaluation.statistics import (interquartile_mean, percentile_bootstrap_ci, rank_correlation, spearman,
                                                 summarize)
 
@@ -20,6 +21,7 @@ __all__ = [
     "evaluate",
     "collision_metrics",
     "general_metrics",
+    "gym_evaluation",
     "interquartile_mean",
     "neuroncap_score",
     "percentile_bootstrap_ci",

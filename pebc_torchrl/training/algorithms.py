@@ -8,7 +8,7 @@ dataset. Nothing else in the package or the recipes matches algorithm names.
 Examples:
     >>> from pebc_torchrl.training import ALGORITHMS, get_algorithm
     >>> list(ALGORITHMS)
-    ['pebc', 'expert_bc', 'std_bc', 'cql', 'cql_stock', 'iql', 'fqe', 'il_cls', 'il_reg']
+    ['pebc', 'expert_bc', 'bc', 'std_bc', 'cql', 'cql_stock', 'iql', 'fqe', 'il_cls', 'il_reg']
     >>> get_algorithm("cql").acting_key, get_algorithm("il_reg").needs_dataset
     ('action_value', False)
 """
@@ -151,6 +151,8 @@ for _algorithm in (
               needs_pseudo_expert=True, description="RL + BC toward the pseudo-expert action (the paper's method)"),
     Algorithm("expert_bc", _pebc("pseudo_expert", False, lambda cfg: 1.0), ("loss_bc",), acting_has_critic=False,
               needs_pseudo_expert=True, description="BC toward the pseudo-expert action only"),
+    Algorithm("bc", _pebc("behavior", False, lambda cfg: 1.0), ("loss_bc",), acting_has_critic=False,
+              description="BC toward the dataset's own actions only (plain behaviour cloning)"),
     Algorithm("std_bc", _pebc("behavior", True, lambda cfg: cfg.alpha), _RL_KEYS, uses_ramp=True,
               description="RL + BC toward the dataset action (standard BC)"),
     Algorithm("cql", _cql(True), ("loss_qvalue", "loss_cql"), acting_key="action_value",

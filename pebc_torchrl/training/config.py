@@ -41,10 +41,12 @@ class TrainConfig:
     testbed: str = choice_field("", testbed_choices)
     """the world's version (toy: v1, v2; highway: h1; empty: the world's default, v2 or h1); a dataset of another
     version is refused"""
-    world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
-    """the world (toy, highway) the dataset comes from and the closed loop runs in; a dataset of another is refused"""
-    preset: Literal["smoke", "toy", "paper"] = "toy"
-    """smoke (seconds), toy (minutes on 2 CPU cores) or paper (the paper's hyperparameters)"""
+    world: str = choice_field(DEFAULT_WORLD, lambda: ("", *WORLDS))
+    """the world (toy, highway) the dataset comes from and the closed loop runs in; a dataset of another is refused
+    (empty: none, a dataset of your own: the own preset)"""
+    preset: Literal["smoke", "toy", "paper", "own"] = "toy"
+    """smoke (seconds), toy (minutes on 2 CPU cores), paper (the paper's hyperparameters) or own (a dataset of no
+    world: the toy preset's optimisation on the MLP network, no driving fields)"""
     init: str = ""
     """checkpoint of an IL run (il_cls) to start from, as the paper does"""
     policy: str = ""
@@ -171,10 +173,18 @@ PRESETS: dict[str, dict] = {
                   checkpoint_every=10, network="mlp_prototype", hidden_dim=128, heldout=0.1, ramp_init=1e-2,
                   ramp_rho=1.005),
     "toy": dict(network="mlp_prototype", hidden_dim=256, ramp_init=1e-2, ramp_rho=1.005),
+    # a dataset of your own (from_replay_buffer): no world, no closed loop (train(cfg, evaluation=fn) evaluates),
+    # plain discrete actions
+    "own": dict(world="", network="mlp", hidden_dim=256, ramp_init=1e-2, ramp_rho=1.005, eval_every=0),
     "paper": dict(gamma=DEFAULT_GAMMA, alpha=0.1, w_imitation=0.1, c_event=-10.0, lr=3e-5, weight_decay=0.01, cosine=True,
                   tau=1e-4, ramp_base=10.0, ramp_max=1.0, ramp_init=1e-4, ramp_rho=1.0004, num_actions=4096,
                   steps=114_000, batch_size=8, eval_every=10_000, eval_runs=10, checkpoint_every=2000),
 }
+
+#: Fields that only a world's run reads (its closed loop, the driving reward labelled on the fly): a run of no world
+#: leaves them out of its config.json
+DRIVING_FIELDS = ("testbed", "relabel", "w_imitation", "c_event", "huber_delta", "d_max", "eval_runs", "eval_workers",
+                  "eval_scenes")
 
 #: Fields that say where and how a run executes, not what it computes (a study's cache key leaves them out).
 EXECUTION_FIELDS = ("out", "run_name", "resume", "stop_after", "storage_device", "prefetch", "eval_workers",

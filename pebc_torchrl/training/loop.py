@@ -20,8 +20,7 @@ Examples:
     >>> from pebc_torchrl.training import resolve_config, train
     >>> cfg = resolve_config("smoke", algo="il_cls", steps=3, final_eval=False, num_actions=16,
     ...                      out=tempfile.mkdtemp(), run_name="il")
-    >>> result = train(cfg, progress=False)  # doctest: +ELLIPSIS
-    run directory: ...
+    >>> result = train(cfg, progress=False)  # prints nothing
     >>> result.step, sorted(p.name for p in result.run_dir.iterdir())
     (3, ['checkpoint.pt', 'config.json', 'logs', 'metrics.json'])
 """
@@ -58,11 +57,11 @@ from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
 from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.training.algorithms import Algorithm, get_algorithm
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
-from pebc_torchrl.training.config import TrainConfig
+from pebc_torchrl.training.config import DRIVING_FIELDS, TrainConfig
 from pebc_torchrl.training.diagnostics import CollapseGuard, collapse_signals, rare_actions
 from pebc_torchrl.training.greedy import greedy_export
 from pebc_torchrl.training.networks import make_network
-from pebc_torchrl.progress import progress_bar
+from pebc_torchrl.progress import progress_bar, quiet_torchrl
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["RunDirectoryError", "TrainResult", "TrainingInterrupted", "closed_loop_metrics", "train"]
@@ -198,6 +197,8 @@ class _Data:
 def _imitation_suite(cfg: TrainConfig, dataset: OfflineDataset | None):
     """The train suite whose expert logs the imitation baselines learn from: the dataset's own scenes (its
     ``env_spec``) when one is given, else the world's whole train suite."""
+    if not cfg.world:
+        raise ConfigError(f"--algo {cfg.algo} imitates a world's expert logs: it needs --world (toy, highway)")
     world = get_world(cfg.world)
     if dataset is None:
         return world.build_suite("train", testbed=cfg.testbed)
@@ -228,6 +229,9 @@ def _data_source(cfg: TrainConfig, rank: int, progress: bool = False) -> _Data:
         buffer.extend(states)
         return _Data(vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]), world=cfg.world)
     dataset = OfflineDataset.load(cfg.dataset)
+    if dataset.world is not None and not cfg.world:
+        raise DatasetError(f"dataset {cfg.dataset} is from world {dataset.world}, but no world was asked for (the own "
+                           f"preset is for a dataset of your own): --preset toy --world {dataset.world} to use it")
     try:
         if dataset.world is not None:  # a dataset of your own belongs to no world
             check_same_world(dataset.world, cfg.world, f"dataset {cfg.dataset}")
@@ -339,7 +343,8 @@ def _run_dir(cfg: TrainConfig) -> Path:
         if not (run_dir / "config.json").is_file():
             raise RunDirectoryError(f"--resume {run_dir}: not a run directory (no config.json)")
         return run_dir
-    run_dir = Path(cfg.out) / (cfg.run_name or f"{'ToyDriving' if cfg.world == 'toy' else cfg.world.capitalize()}__{cfg.algo}__{cfg.seed}__{int(time.time())}")
+    prefix = {"toy": "ToyDriving", "": "Own"}.get(cfg.world, cfg.world.capitalize())
+    run_dir = Path(cfg.out) / (cfg.run_name or f"{prefix}__{cfg.algo}__{cfg.seed}__{int(time.time())}")
     if run_dir.exists():
         raise RunDirectoryError(f"run directory {run_dir} exists: choose another --run-name, or continue it "
                                 f"with --resume {run_dir}")
@@ -373,8 +378,14 @@ def train(cfg: TrainConfig, *, progress: bool = True,
 
     Refuses (:class:`RunDirectoryError`) to reuse an existing run directory unless ``cfg.resume``
     names it; resuming a finished run changes nothing and returns its saved metrics. A run that
-    fails before its first checkpoint leaves no run directory behind.
+    fails before its first checkpoint leaves no run directory behind. ``progress=False``: nothing printed (no
+    bar, no TorchRL INFO line).
     """
+    with contextlib.nullcontext() if progress else quiet_torchrl():
+        return _train(cfg, progress, evaluation)
+
+
+def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
     algorithm = get_algorithm(cfg.algo)
     if algorithm.needs_dataset and not cfg.dataset:
         raise DatasetError(f"--algo {cfg.algo} trains on an offline dataset: pass --dataset DIR")
@@ -391,13 +402,14 @@ def train(cfg: TrainConfig, *, progress: bool = True,
     if state is not None and state["step"] >= cfg.steps:
         metrics_file = run_dir / "metrics.json"
         saved = json.loads(metrics_file.read_text()) if metrics_file.exists() else {"step": state["step"]}
-        if rank == 0:
+        if rank == 0 and progress:
             print(f"{run_dir}: finished at step {state['step']}; nothing to do")
         return TrainResult(run_dir, int(state["step"]), {k: v for k, v in saved.items() if k != "step"})
 
     # ---- assembly: everything that can fail on bad input happens before the run directory exists
     data = _data_source(cfg, rank, progress)
-    if data.world is None and evaluation is None and algorithm.closed_loop and (cfg.final_eval or cfg.eval_every):
+    if cfg.world and data.world is None and evaluation is None and algorithm.closed_loop and \
+            (cfg.final_eval or cfg.eval_every):
         raise ConfigError(f"dataset {cfg.dataset} holds no world's rollouts (a dataset of your own): the closed loop "
                           f"has no simulator to drive; pass evaluation=fn to train(), or final_eval=False and "
                           f"eval_every=0 (--no-final-eval --eval-every 0)")
@@ -443,7 +455,8 @@ def train(cfg: TrainConfig, *, progress: bool = True,
     created = not run_dir.exists()
     if rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
-        _write_json(run_dir / "config.json", dataclasses.asdict(cfg))
+        _write_json(run_dir / "config.json", {k: v for k, v in dataclasses.asdict(cfg).items()
+                                              if cfg.world or k not in DRIVING_FIELDS})
         if cfg.resume:  # a run killed before its first checkpoint restarts from step 0
             _trim_logs(run_dir, step)
     try:
@@ -615,7 +628,7 @@ def _loop(run: _Run) -> TrainResult:
                 if run.evaluation is not None:
                     metrics.update({k if k.startswith("eval/") else f"eval/{k}": float(v)
                                     for k, v in run.evaluation(policy).items()})
-                elif algorithm.closed_loop:
+                elif algorithm.closed_loop and cfg.world:  # no world, no evaluation given: the diagnostics only
                     metrics.update(closed_loop_metrics(cfg, policy, vocabulary))
             if logger is not None and log_now:
                 for key, value in metrics.items():
@@ -643,5 +656,6 @@ def _loop(run: _Run) -> TrainResult:
     if rank == 0:
         clean = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in metrics.items()}
         _write_json(run_dir / "metrics.json", {"step": step, **clean})
-        print(f"run directory: {run_dir} (config.json, checkpoint.pt, metrics.json, logs/)")
+        if run.progress:
+            print(f"run directory: {run_dir} (config.json, checkpoint.pt, metrics.json, logs/)")
     return TrainResult(run_dir, step, metrics)

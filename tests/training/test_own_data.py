@@ -64,3 +64,43 @@ def test_what_cannot_run_is_one_line(own_dataset, tmp_path):
         train(dataclasses.replace(config(labelled, tmp_path, algo="cql", run_name="d"), final_eval=True),
               progress=False)
     assert not any(tmp_path.iterdir())  # nothing was written
+
+
+def test_the_own_preset_records_no_driving_fields_and_trains_plain_bc(own_dataset, tiny_dataset, tmp_path, capfd):
+    import json
+
+    from pebc_torchrl.training.config import DRIVING_FIELDS
+
+    labelled, _, _ = own_dataset
+    cfg = resolve_config("own", algo="bc", dataset=str(labelled.path), out=str(tmp_path), run_name="bc", steps=30,
+                         lr=1e-2)
+    assert (cfg.world, cfg.testbed, cfg.network) == ("", "", "mlp")
+    result = train(cfg, progress=False)  # no world, no evaluation given: the held-out diagnostics only
+    assert capfd.readouterr().out == ""  # progress=False prints nothing, TorchRL's INFO lines included
+    saved = json.loads((result.run_dir / "config.json").read_text())
+    assert saved["world"] == "" and saved["algo"] == "bc" and not set(DRIVING_FIELDS) & set(saved)
+    assert not any(k.startswith("eval/") for k in result.metrics) and "train/updates_per_s" in result.metrics
+    # plain BC learns the dataset's own actions (not the flipped pseudo-expert labels), without a critic
+    assert result.metrics["heldout/agree_behavior"] > result.metrics["heldout/agree_pseudo_expert"]
+    assert result.metrics["train/loss_critic"] == 0.0
+    with pytest.raises(DatasetError, match=r"is from world toy, but no world was asked for .* --preset toy --world toy"):
+        train(resolve_config("own", algo="bc", dataset=str(tiny_dataset), out=str(tmp_path), run_name="x"),
+              progress=False)
+
+
+def test_gym_evaluation_is_the_hook_train_takes(tmp_path):
+    from torchrl.envs import GymEnv
+
+    from pebc_torchrl.evaluation import gym_evaluation
+
+    env = GymEnv("CartPole-v1")
+    env.set_seed(0)
+    steps = env.rollout(300, break_when_any_done=False)
+    steps["action"] = steps["action"].argmax(-1)
+    data = OfflineDataset.from_replay_buffer(steps, tmp_path / "cartpole", num_actions=2)
+    hook = gym_evaluation("CartPole-v1", episodes=2, seed=5)
+    result = train(resolve_config("own", algo="bc", dataset=str(data.path), out=str(tmp_path), run_name="r", steps=5),
+                   progress=False, evaluation=hook)
+    assert result.metrics["eval/episode_length"] == result.metrics["eval/return"] > 0  # CartPole: +1 a step
+    with pytest.raises(Exception, match="NoSuchEnv|not found|doesn't exist"):
+        gym_evaluation("NoSuchEnv-v0")
