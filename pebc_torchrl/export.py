@@ -6,7 +6,8 @@ The exported function maps ``observation`` float32 [B, obs_dim] (any B) to
   value-based baselines; for the waypoint planner ``il_reg``, minus the squared distance of its plan to each
   prototype, up to a constant per state);
 - ``action`` int64 [B]: ``argmax(scores)``, the vocabulary index the closed loop executes;
-- ``trajectory`` float32 [B, T, 2]: that action's prototype, ego-frame waypoints 0.5 s apart.
+- ``trajectory`` float32 [B, T, 2]: that action's prototype, ego-frame waypoints 0.5 s apart (absent for a
+  vocabulary of plain discrete actions, a dataset of your own: the policy's action is then the index).
 
 Both files record the run's metadata (algorithm, testbed, K, T, obs_dim): ``torch.export`` in the
 archive's extra files, ONNX in the model's ``metadata_props``. An ONNX file runs in onnxruntime alone::
@@ -101,7 +102,8 @@ def save_export(greedy: GreedyExport, path: str | os.PathLike, *, format: str | 
         with torch.no_grad(), warnings.catch_warnings(), _quiet_registry():
             warnings.simplefilter("ignore", FutureWarning)  # the exporter's own use of a deprecated pytree API
             torch.onnx.export(greedy, example, str(tmp), dynamo=True, input_names=["observation"],
-                              output_names=list(OUTPUT_NAMES), dynamic_shapes=({0: batch},), verbose=False)
+                              output_names=list(OUTPUT_NAMES[:3 if greedy.trajectories else 2]),
+                              dynamic_shapes=({0: batch},), verbose=False)
         model = onnx.load(str(tmp))
         for key, value in metadata.items():
             model.metadata_props.add(key=key, value=value)
@@ -121,9 +123,10 @@ class ExportedPolicy(TensorDictModuleBase):
     """A TorchRL policy (``observation`` -> ``action``) running an exported file: a ``torch.export``
     archive (``.pt2``) or an ONNX model run by onnxruntime (``.onnx``). Its ``action`` is the chosen
     prototype's trajectory (``action_space = "waypoints"``), which the environment executes as it would the
-    index.
+    index; for a vocabulary of plain discrete actions (no trajectory output), the action index
+    (``action_space = "vocabulary"``: a policy of a gymnasium task as TorchRL's envs take it).
 
-    :meth:`run` returns the three outputs as tensors; ``metadata`` is what the file recorded; ``testbed``
+    :meth:`run` returns the outputs as tensors; ``metadata`` is what the file recorded; ``testbed``
     (from it) lets :func:`~pebc_torchrl.evaluation.evaluate` refuse suites of another testbed.
     """
 
@@ -133,7 +136,6 @@ class ExportedPolicy(TensorDictModuleBase):
         if not self.path.is_file():
             raise FileNotFoundError(f"no exported policy at {self.path}")
         self.in_keys, self.out_keys = ["observation"], ["action"]
-        self.action_space = "waypoints"
         if self.path.suffix == ".onnx":
             import onnxruntime
 
@@ -147,7 +149,9 @@ class ExportedPolicy(TensorDictModuleBase):
                 raise ValueError(f"{self.path} is not a torch.export archive ({type(err).__name__}: {err})") from None
             self._session = None
             self.metadata = json.loads(extra[_METADATA_FILE] or "{}")
-        if "testbed" in self.metadata:
+        # a file of 0.3 has no "horizon" of 0 for a discrete vocabulary: its trajectories are [B, 0, 2] then
+        self.action_space = "waypoints" if int(self.metadata.get("horizon", 1)) > 0 else "vocabulary"
+        if self.metadata.get("testbed"):
             self.testbed = self.metadata["testbed"]
         self.world = self.metadata.get("world", "toy")
 
@@ -160,9 +164,10 @@ class ExportedPolicy(TensorDictModuleBase):
             with torch.no_grad():
                 outputs = self._program(flat)
         batch = observation.shape[:-1]
-        return {name: value.reshape(*batch, *value.shape[1:]).to(observation.device)
+        return {name: value.reshape((*batch, *value.shape[1:])).to(observation.device)
                 for name, value in zip(OUTPUT_NAMES, outputs)}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set("action", self.run(tensordict.get("observation"))["trajectory"])
+        out = self.run(tensordict.get("observation"))
+        tensordict.set("action", out["trajectory"] if self.action_space == "waypoints" else out["action"])
         return tensordict

@@ -41,7 +41,7 @@ class ExportConfig:
 def compare(greedy, exported: ExportedPolicy, observation: torch.Tensor) -> dict:
     """Largest relative difference of the scores and the share of equal actions, file vs eager."""
     with torch.no_grad():
-        scores, action, _ = greedy(observation)
+        scores, action, *_ = greedy(observation)
     out = exported.run(observation)
     scale = scores.abs().amax(-1, keepdim=True).clamp_min(1e-12)
     return {"states": len(observation), "max_relative_difference": float(((out["scores"] - scores).abs() / scale).max()),

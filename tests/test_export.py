@@ -172,3 +172,28 @@ def test_the_export_recipe_checks_off_the_toy_world(tiny_dataset, tmp_path, caps
         recipe.main(["--checkpoint", str(run_dir), "--format", "pt2", "--out", str(tmp_path / "p.pt2"), "--check", "5"])
     message = capsys.readouterr().err.strip()
     assert exit_.value.code == 1 and message.count("\n") == 0 and "--check" in message
+
+
+@pytest.mark.parametrize("suffix", ["pt2", "onnx"])
+def test_a_discrete_policy_exports_its_action_index_and_acts_in_a_gym_env(tmp_path, suffix):
+    """A vocabulary of plain actions (a gymnasium task): no trajectory output; the exported policy's action is the
+    index, which TorchRL's GymEnv takes."""
+    pytest.importorskip("onnxruntime") if suffix == "onnx" else None
+    from torchrl.envs import GymEnv
+
+    from pebc_torchrl.data import OfflineDataset
+    from pebc_torchrl.export import export_checkpoint
+    from pebc_torchrl.training import resolve_config, train
+
+    env = GymEnv("CartPole-v1", categorical_action_encoding=True)
+    env.set_seed(0)
+    steps = env.rollout(200, break_when_any_done=False)
+    data = OfflineDataset.from_replay_buffer(steps, tmp_path / "data", num_actions=2)
+    run = train(resolve_config("own", algo="bc", dataset=str(data.path), out=str(tmp_path), run_name="bc", steps=3),
+                progress=False)
+    policy = ExportedPolicy(export_checkpoint(run.run_dir / "checkpoint.pt", tmp_path / f"policy.{suffix}"))
+    out = policy.run(steps["observation"][:5])
+    assert sorted(out) == ["action", "scores"] and policy.action_space == "vocabulary"
+    torch.testing.assert_close(out["action"], out["scores"].argmax(-1))
+    rollout = env.rollout(20, policy)
+    assert rollout["action"].dtype == torch.int64 and rollout.shape[0] >= 1

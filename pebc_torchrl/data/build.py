@@ -22,7 +22,7 @@ from tensordict.nn import TensorDictModule
 
 from pebc_torchrl.cli import bounded, choice_field
 from pebc_torchrl.data.collect import collect, parse_mixture
-from pebc_torchrl.data.dataset import OfflineDataset, check_writable
+from pebc_torchrl.data.dataset import OfflineDataset, _writes, check_writable
 from pebc_torchrl.data.validation import DatasetError
 from pebc_torchrl.data.policies import WaypointPlanner, train_il_classifier, train_il_planner
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed, testbed_choices
@@ -110,6 +110,7 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
     return bases
 
 
+@_writes
 def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset:
     """Collects ``cfg.mixture`` over ``cfg.sweeps`` sweeps, writes it to ``cfg.out`` atomically and labels it."""
     start = time.perf_counter()

@@ -21,6 +21,7 @@ checks them, and swaps them in only when they are valid.
 from __future__ import annotations
 
 import errno
+import functools
 import hashlib
 import json
 import math
@@ -136,6 +137,28 @@ def is_dataset(path: str | os.PathLike) -> bool:
     return isinstance(metadata, dict) and "format_version" in metadata and (path / "transitions").is_dir()
 
 
+NOTHING_WRITTEN = "nothing was written"
+
+
+def _nothing_written(message: str) -> str:
+    """``message`` ending in the one wording of a refused or failed write (writes are atomic: nothing is left)."""
+    message = re.sub(r"[;.,]?\s*(nothing was (written|changed)|the dataset is unchanged)\.?$", "", message.rstrip())
+    return f"{message.rstrip('.')}; {NOTHING_WRITTEN}"
+
+
+def _writes(fn):
+    """Every :class:`DatasetError` of a write says, in one wording, that nothing was written."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except DatasetError as err:
+            raise DatasetError(_nothing_written(str(err))) from None
+
+    return wrapper
+
+
+@_writes
 def check_writable(path: str | os.PathLike, *, overwrite: bool = False) -> None:
     """Raises :class:`DatasetError` unless a dataset may be written at ``path``: absent, an empty
     directory, or a dataset (only with ``overwrite``). Call it before expensive work."""
@@ -148,28 +171,33 @@ def check_writable(path: str | os.PathLike, *, overwrite: bool = False) -> None:
         return
     if not is_dataset(path):
         raise DatasetError(f"{path}: a non-empty directory that is not a dataset; refusing to replace what "
-                           f"this library did not write (choose an empty or new --out)")
+                           f"this library did not write (choose an empty or new path: --out)")
     if not overwrite:
-        raise DatasetError(f"{path}: a dataset exists there; pass --overwrite to replace it")
+        raise DatasetError(f"{path}: a dataset exists there; pass overwrite=True (--overwrite) to replace it")
 
 
-SPACE_MARGIN = 8 * 2**20  # bytes kept free beyond a write's own size (metadata, the file system's blocks)
+BLOCK = 4096  # a file system block: each memory-mapped array rounds up to whole blocks, plus its metadata
+METADATA_BYTES = 64 * 2**10  # metadata.json, the vocabulary, TensorDict's meta.json files
 
 
-def _nbytes(td: TensorDictBase) -> int:
-    return sum(value.numel() * value.element_size() for value in td.values(True, True))
+def _nbytes(*tds: TensorDictBase) -> int:
+    """What writing ``tds`` as memory maps takes on disk: each array rounded up to whole blocks, one more block of
+    its own metadata each, and the dataset's metadata files."""
+    arrays = [value.numel() * value.element_size() for td in tds for value in td.values(True, True)]
+    return sum(-(-n // BLOCK) * BLOCK + BLOCK for n in arrays) + METADATA_BYTES
 
 
 def check_space(path: Path, nbytes: int) -> None:
-    """Raises :class:`DatasetError` unless the file system of ``path`` has ``nbytes`` (+ a margin) free: a
-    memory-mapped write past the end of a full disk would kill the process (SIGBUS), not raise."""
+    """Raises :class:`DatasetError` unless the file system of ``path`` has ``nbytes`` free (:func:`_nbytes`): a
+    memory-mapped write past the end of a full disk would kill the process (SIGBUS), not raise. Called once the
+    write's temporary directory exists (a read-only file system is named as such, not as a full one)."""
     probe = path
     while not probe.exists():
         probe = probe.parent
     free = shutil.disk_usage(probe).free
-    if nbytes + SPACE_MARGIN > free:
-        raise DatasetError(f"{path}: not enough disk space: the write needs {(nbytes + SPACE_MARGIN) / 2**20:.1f} "
-                           f"MiB, {free / 2**20:.1f} MiB are free; nothing was written")
+    if nbytes > free:
+        raise DatasetError(f"{path}: not enough disk space: the write needs {nbytes / 2**20:.2f} MiB, "
+                           f"{free / 2**20:.2f} MiB are free; nothing was written")
 
 
 def os_error(path: Path, err: OSError) -> DatasetError:
@@ -285,6 +313,7 @@ class OfflineDataset:
 
     # ------------------------------------------------------------------ write
     @staticmethod
+    @_writes
     def write(path: str | os.PathLike, transitions: TensorDictBase, *,
               expert_logs: tuple[torch.Tensor, torch.Tensor] | None = None, vocabulary: ActionVocabulary,
               metadata: dict[str, Any], overwrite: bool = False) -> "OfflineDataset":
@@ -305,11 +334,15 @@ class OfflineDataset:
         _remove_stale_temporaries(path)
         validate_transitions(transitions, len(vocabulary), int(expert_logs[0].shape[0]), labelled=False,
                              where="transitions")
-        check_space(path, _nbytes(transitions) + expert_logs[0].numel() * 4 + expert_logs[1].numel() * 8)
-        try:
+        try:  # writable first: then big enough
             tmp = _temporary_dir(path)
         except OSError as err:
             raise os_error(path, err) from None
+        try:
+            check_space(path, _nbytes(transitions, TensorDict({"poses": expert_logs[0], "frames": expert_logs[1]})))
+        except DatasetError:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
         try:
             # copy_existing: tensors that are another dataset's memory maps are copied, not moved
             transitions.memmap(tmp / "transitions", copy_existing=True)
@@ -331,6 +364,7 @@ class OfflineDataset:
         return OfflineDataset.load(path)
 
     @staticmethod
+    @_writes
     def from_replay_buffer(source, path: str | os.PathLike, *, num_actions: int | None = None,
                            pseudo_expert_action=None, vocabulary: ActionVocabulary | None = None,
                            metadata: dict[str, Any] | None = None, overwrite: bool = False) -> "OfflineDataset":
@@ -465,6 +499,7 @@ class OfflineDataset:
             generator=torch.Generator().manual_seed(seed),
         )
 
+    @_writes
     def to_minari(self, dataset_id: str, root: str | os.PathLike | None = None, *, overwrite: bool = False) -> Path:
         """Writes the dataset as a local Minari dataset (see :mod:`pebc_torchrl.data.minari_io`); returns its
         directory. :meth:`from_minari` reads it back, field for field."""
@@ -493,6 +528,7 @@ class OfflineDataset:
         return PseudoExpert(self.keyframe_poses.clone(), self.num_frames.clone(), self.vocabulary,
                             forward_only=forward_only)
 
+    @_writes
     def label(self, *, w_imitation: float = 0.1, w_event: float = 1.0, c_collision: float = -10.0,
               c_off_road: float = -10.0, c_off_route: float = -10.0, huber_delta: float | None = None,
               d_max: float | None = None, forward_only: bool = True, chunk_size: int = 65_536) -> "OfflineDataset":
@@ -542,11 +578,15 @@ class OfflineDataset:
                              where=f"{self.path}: new labels")
         labels_path = self.path / "labels"
         _remove_stale_temporaries(labels_path)
-        check_space(labels_path, _nbytes(labels))
         try:
             tmp = _temporary_dir(labels_path)
         except OSError as err:
             raise os_error(labels_path, err) from None
+        try:
+            check_space(labels_path, _nbytes(labels))
+        except DatasetError:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
         try:
             labels.memmap(tmp / "labels")
             check_memmap_files(tmp / "labels")

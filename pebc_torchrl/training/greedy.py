@@ -17,7 +17,8 @@ __all__ = ["GreedyExport", "greedy_export", "obs_dim_of"]
 
 
 class GreedyExport(nn.Module):
-    """``observation -> (scores, action, trajectory)`` of a network's acting head (see the module docstring).
+    """``observation -> (scores, action, trajectory)`` of a network's acting head (see the module docstring);
+    ``(scores, action)`` for a vocabulary of plain discrete actions (prototypes [K, 0, 2]: no trajectory).
 
     ``network`` returns a tuple (``head`` picks the acting entry: 0 logits, 1 action_value) or, with
     ``waypoints=True``, a plan [B, T, 2] that is scored by minus its squared distance to every prototype.
@@ -27,8 +28,9 @@ class GreedyExport(nn.Module):
         super().__init__()
         self.network, self.head, self.waypoints = network, head, waypoints
         self.register_buffer("prototypes", prototypes.detach().float().clone())
+        self.trajectories = prototypes.shape[1] > 0
 
-    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, ...]:
         out = self.network(observation)
         if self.waypoints:
             plan = out.flatten(1)
@@ -37,7 +39,7 @@ class GreedyExport(nn.Module):
         else:
             scores = out[self.head] if isinstance(out, (tuple, list)) else out
         action = scores.argmax(-1)
-        return scores, action, self.prototypes[action]
+        return (scores, action, self.prototypes[action]) if self.trajectories else (scores, action)
 
 
 def greedy_export(checkpoint: str | os.PathLike) -> tuple[GreedyExport, dict]:

@@ -257,10 +257,12 @@ def _data_source(cfg: TrainConfig, rank: int, progress: bool = False) -> _Data:
                                       c_off_road=cfg.c_event, c_off_route=cfg.c_event, huber_delta=cfg.huber_delta,
                                       d_max=cfg.d_max)]
     elif get_algorithm(cfg.algo).needs_pseudo_expert and "pseudo_expert_action" not in dataset.transitions.keys():
-        raise DatasetError(f"{cfg.dataset}: --algo {cfg.algo} trains toward pseudo_expert_action, which the dataset "
+        relabel = (f", or relabel=True (--relabel) to label it with the {dataset.world} world's pseudo-expert and "
+                   f"reward") if dataset.world is not None else ""
+        raise DatasetError(f"{cfg.dataset}: algo {cfg.algo!r} trains toward pseudo_expert_action, which the dataset "
                            f"lacks, and its rewards are its own (not relabelled unasked): give the label to "
-                           f"OfflineDataset.from_replay_buffer(..., pseudo_expert_action=...), train std_bc, cql or "
-                           f"iql, or pass --relabel to label it with the driving world's pseudo-expert and reward")
+                           f"OfflineDataset.from_replay_buffer(..., pseudo_expert_action=...), or train bc, std_bc, "
+                           f"cql or iql{relabel}")
     train_rows, heldout_rows = dataset.split(cfg.heldout, seed=cfg.seed)
     buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms,
                                    device=cfg.storage_device or None, prefetch=cfg.prefetch or None,

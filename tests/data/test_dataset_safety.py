@@ -59,7 +59,8 @@ def test_write_refuses_what_it_did_not_make(write, tmp_path):
 def test_an_existing_dataset_is_replaced_only_with_overwrite(write, tmp_path, tiny_transitions):
     first = write()
     before = fingerprint(first.path)
-    with pytest.raises(DatasetError, match="pass --overwrite"):
+    with pytest.raises(DatasetError, match=r"a dataset exists there; pass overwrite=True \(--overwrite\) to replace "
+                                           r"it; nothing was written$"):
         write(transitions=tiny_transitions[:100])
     assert fingerprint(first.path) == before
     assert len(write(overwrite=True, transitions=tiny_transitions[:100])) == 100

@@ -32,7 +32,8 @@ def test_a_write_that_would_fill_the_disk_is_refused_before_it_starts(tiny_trans
     before = write(tmp_path / "ds", tiny_transitions, tiny_suite, tiny_vocab)
     fingerprint = before.fingerprint
     monkeypatch.setattr(dataset_module.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**9, 10**9, 1000))
-    with pytest.raises(DatasetError, match=r"ds: not enough disk space: the write needs .* MiB, 0\.0 MiB are free"):
+    with pytest.raises(DatasetError, match=r"ds: not enough disk space: the write needs .* MiB, 0\.00 MiB are free; "
+                                           r"nothing was written$"):
         write(tmp_path / "ds", tiny_transitions, tiny_suite, tiny_vocab, overwrite=True)
     with pytest.raises(DatasetError, match=r"labels: not enough disk space"):
         OfflineDataset.load(tmp_path / "ds").label()
@@ -96,3 +97,27 @@ def test_building_a_dataset_on_a_full_tmpfs_fails_with_one_line(tmp_path):
         assert list(mount.iterdir()) == []
     finally:
         subprocess.run(["umount", str(mount)], check=True)
+
+
+def test_the_space_asked_for_is_the_write_and_a_read_only_parent_is_named_so(tmp_path, monkeypatch):
+    from pebc_torchrl.data.dataset import _nbytes
+
+    steps = TensorDict({"observation": torch.zeros(300, 6), "action": torch.zeros(300, dtype=torch.long)}, [300])
+    needed = _nbytes(steps)
+    assert 300 * 6 * 4 + 300 * 8 < needed < 100 * 2**10  # the arrays, their blocks and metadata: not 8 MiB
+    parent = tmp_path / "readonly"
+    parent.mkdir()
+    calls = []
+    monkeypatch.setattr(dataset_module.shutil, "disk_usage",
+                        lambda path: calls.append(path) or shutil._ntuple_diskusage(10**9, 10**9, 0))
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr(dataset_module.tempfile, "mkdtemp", read_only)
+    done = (torch.arange(300) % 50 == 49).unsqueeze(-1)
+    steps["next"] = TensorDict({"observation": torch.zeros(300, 6), "reward": torch.zeros(300, 1), "done": done,
+                                "terminated": done}, [300])
+    with pytest.raises(DatasetError, match=r"ds: cannot write: .*\(EROFS\); nothing was written$"):
+        OfflineDataset.from_replay_buffer(steps, parent / "ds", num_actions=3)
+    assert calls == [] and list(parent.iterdir()) == []  # writability before space: no full disk reported

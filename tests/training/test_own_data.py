@@ -52,8 +52,8 @@ def test_every_algorithm_trains_on_the_users_rewards(own_dataset, tmp_path, algo
 
 def test_what_cannot_run_is_one_line(own_dataset, tmp_path):
     labelled, plain, _ = own_dataset
-    with pytest.raises(DatasetError, match=r"--algo pebc trains toward pseudo_expert_action, which the dataset lacks.*"
-                                           r"--relabel"):
+    with pytest.raises(DatasetError, match=r"algo 'pebc' trains toward pseudo_expert_action, which the dataset lacks.*"
+                                           r"or train bc, std_bc, cql or iql$"):  # no --relabel: it has no world
         train(config(plain, tmp_path, algo="pebc", run_name="a"), progress=False)
     with pytest.raises(DatasetError, match=r"--relabel needs 'scene_id', 'ego_pose', \('next', 'event'\)"):
         train(config(plain, tmp_path, algo="cql", run_name="b", relabel=True), progress=False)
