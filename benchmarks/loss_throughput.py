@@ -197,6 +197,21 @@ class _Passthrough(torch.nn.Module):
         return logits, action_value
 
 
+def network_passes(name: str, cfg: Config, num_actions: int, device: str) -> int:
+    """Forward calls of the network (any of the loss's copies) in one eager update of ``name``: the work an
+    update does, independent of the machine (DiscreteIQL: actor, two Q copies and V, some computed twice)."""
+    update = make_update(name, cfg, num_actions, device, compiled=False)
+    batch = make_batches(cfg, num_actions, batch_size_for(cfg, num_actions, True), 1, device)[0]
+    calls = []
+    handle = torch.nn.modules.module.register_module_forward_hook(
+        lambda module, args, out: calls.append(1) if isinstance(module, ActionQueryActorCritic) else None)
+    try:
+        update(batch)
+    finally:
+        handle.remove()
+    return len(calls)
+
+
 def time_loss_only(cfg: Config, num_actions: int, batch_size: int, device: str, repeats: int = 20) -> float:
     """Seconds per PEBC update when the network costs nothing: the loss's own work, measured directly."""
     generator = torch.Generator().manual_seed(cfg.seed)
@@ -303,6 +318,7 @@ def main(cfg: Config, quick: bool = False) -> list[dict]:
                         "loss": name, "num_actions": num_actions, "device": device, "compiled": compiled,
                         "updates_per_s": 1.0 / times[name], "batch_size": batch_size,
                         "ratio_to_pebc": times["pebc"] / times[name], "graph_breaks": graph_breaks[name],
+                        "network_passes": network_passes(name, cfg, num_actions, device),
                     }
                     if name == "pebc" and "network_only" in times:
                         row["network_only_updates_per_s"] = 1.0 / times["network_only"]
@@ -321,7 +337,7 @@ def print_table(rows: list[dict], notes: list[str]) -> None:
     print_header()
     header = f"| {'loss':<11} | {'K':>5} | {'device':<6} | {'compiled':<8} | {'batch':>5} | " \
              f"{'updates/s':>9} | {'vs PEBC':>7} | {'PEBC overhead':>13} | {'loss-only share':>15} | " \
-             f"{'graph breaks':>12} |"
+             f"{'graph breaks':>12} | {'network passes':>14} |"
     print(header)
     print("|" + "|".join("-" * (len(part)) for part in header.split("|")[1:-1]) + "|")
     for row in rows:
@@ -329,11 +345,15 @@ def print_table(rows: list[dict], notes: list[str]) -> None:
         direct = f"{100 * row['loss_only_share']:.1f}%" if "loss_only_share" in row else ""
         print(f"| {row['loss']:<11} | {row['num_actions']:>5} | {row['device']:<6} | {str(row['compiled']):<8} | "
               f"{row['batch_size']:>5} | {row['updates_per_s']:>9.2f} | {row['ratio_to_pebc']:>6.2f}x | "
-              f"{overhead:>13} | {direct:>15} | {'' if row['graph_breaks'] is None else row['graph_breaks']:>12} |")
+              f"{overhead:>13} | {direct:>15} | {'' if row['graph_breaks'] is None else row['graph_breaks']:>12} | "
+              f"{row.get('network_passes', ''):>14} |")
     print("vs PEBC: the row's updates/s over PEBC's (same K, device, compile). PEBC overhead: 1 - (plain-torch "
           "update with the same network work) / (PEBC update), a difference of two noisy timings. Loss-only share: "
           "a PEBC update with a network of negligible cost (the loss's own work, timed directly) over the PEBC update. "
-          "Graph breaks (compiled rows): inside the compiled loss module; PEBC is compiled with fullgraph=True.")
+          "Graph breaks (compiled rows): inside the compiled loss module; PEBC is compiled with fullgraph=True. "
+          "Network passes: forward calls of the network's copies in one update (DiscreteIQL: its actor, two Q "
+          "copies and V; TorchRL's loss evaluates the target Q pair and V(s) once in its actor term and again in "
+          "its value term).")
     for row in rows:
         if "network_only_updates_per_s" in row:
             print(f"network work alone, K={row['num_actions']} {row['device']} compiled={row['compiled']}: "
