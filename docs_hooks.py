@@ -1,4 +1,4 @@
-"""MkDocs hooks: the README is the site's home page, and the results files the docs link to
+"""MkDocs hooks: the README is the site's home page (the CHANGELOG a page beside it), and the results files the docs link to
 (``../benchmarks/results/...``, paths that work on the repository as well) are published beside them.
 
 The Markdown sources stay as they are (their links resolve in the repository, a test checks it); only the
@@ -16,6 +16,7 @@ RESULTS = "benchmarks/results"
 
 def on_files(files, config):
     files.append(File.generated(config, "index.md", content=_home_page()))
+    files.append(File.generated(config, "CHANGELOG.md", content=(ROOT / "CHANGELOG.md").read_text()))
     for path in sorted((ROOT / RESULTS).glob("*")):
         if path.suffix in (".md", ".png", ".json"):
             files.append(File(f"{RESULTS}/{path.name}", src_dir=str(ROOT), dest_dir=config["site_dir"],

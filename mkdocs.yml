@@ -39,6 +39,7 @@ nav:
   - Benchmarks: benchmarks.md
   - Results: results.md
   - Architecture: architecture.md
+  - Changelog: CHANGELOG.md
   - API reference:
       - Objectives: api/objectives.md
       - Networks and vocabulary: api/modules.md

@@ -1,2 +1,2 @@
 """The package version (one place: setup.cfg reads the same number)."""
-__version__ = "0.3.0"
+__version__ = "0.4.0"

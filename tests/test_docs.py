@@ -82,3 +82,14 @@ def test_the_readme_loop_is_the_toy_preset():
     assert cfg.cosine and number(r"T_max=(\d+)") == number(r"range\((\d+)\)") == cfg.steps
     assert number(r"replay_buffer\((\d+)\)") == cfg.batch_size and number(r"clip_grad_norm_\(.*?, ([\d.]+)\)") \
         == cfg.grad_clip
+
+
+def test_the_release_is_one_number_in_the_package_the_readme_and_the_changelog():
+    import re
+
+    from pebc_torchrl import __version__
+
+    readme = (ROOT / "README.md").read_text()
+    assert re.search(r"version = \{([\d.]+)\}", readme).group(1) == __version__
+    changelog = (ROOT / "CHANGELOG.md").read_text()
+    assert re.findall(r"^## \[([\d.]+)\]", changelog, flags=re.M)[0] == __version__  # the newest entry
