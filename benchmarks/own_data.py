@@ -1,156 +1,213 @@
-"""The training library on a dataset of your own: PEBC, BC, DiscreteCQL and DiscreteIQL through ``train()``.
+"""PEBC on anyone's reward scale: the training library on plain gymnasium tasks, against BC, DiscreteCQL and IQL.
 
-    python benchmarks/own_data.py                      # Acrobot-v1, 3 seeds: ~35 min on 2 shared CPU cores
+    python benchmarks/own_data.py                                  # 3 tasks x 2 noise levels x 2 budgets x 3 seeds
+    python benchmarks/own_data.py --tasks Acrobot-v1 --seeds 0     # a part of it
+    python benchmarks/own_data.py --only-cached                    # the table of what has run
 
-A TorchRL user's task, nothing driving-specific: Acrobot-v1 through TorchRL's ``GymEnv`` (one-hot actions, its
-default), ``transitions`` steps of a scripted expert (torque along the second joint's angular velocity) with
-``epsilon`` random actions, in a ``LazyTensorStorage`` replay buffer, the expert's own action as the pseudo-expert
-label; ``OfflineDataset.from_replay_buffer`` writes it (the -1 per step rewards are the data's own: nothing is
-relabelled). Every algorithm trains from scratch with ``train()`` on the same dataset, network (``--network mlp``)
-and budget, at the library's defaults (the ramp included) except the task's discount; its greedy policy is scored
-by the mean return of ``episodes`` evaluation episodes (``train(cfg, evaluation=fn)``). Prints a table, writes
-``<out>.json`` / ``<out>.md`` and the table into docs/own_data.md (between its markers).
+A TorchRL user's tasks, nothing driving-specific: Acrobot-v1, CartPole-v1 and MountainCar-v0 (gymnasium's classic
+control, no extra engine) through TorchRL's ``GymEnv``. Each dataset is ``transitions`` steps of a scripted expert
+(``EXPERTS``: not tuned per algorithm) with a share ``epsilon`` of uniform random actions, at two noise levels,
+written by ``OfflineDataset.from_replay_buffer`` with the expert's own action as the pseudo-expert label; the
+rewards are the task's own (Acrobot -1 a step, CartPole +1, MountainCar -1): nothing is relabelled.
+
+Every row trains from scratch with ``train()`` on the ``own`` preset (the toy preset's optimisation on the plain
+MLP actor-critic; the ramp compressed to the run, full weight at ~31% of it), the same network and budget, with
+the task's discount 0.99 and nothing tuned per task:
+
+- PEBC at the paper's settings (alpha 0.1, w_base 10);
+- PEBC with the normalised RL term at the alpha the toy study chose (``normalize_rl``, alpha 1);
+- BC toward the pseudo-expert (``expert_bc``) and BC on the dataset's own actions (``bc``);
+- TorchRL's DiscreteCQL (the fixed target, weight 1) and DiscreteIQL (temperature 3, expectile 0.7).
+
+Each run's greedy policy is scored by its mean return over ``episodes`` episodes (``gym_evaluation``, reset seeds
+1000 + 100 * seed + i: every row meets the same episodes); the collapse guard's warning, if one fired, is recorded.
+Every run is cached under ``--cache`` by its content (task, noise, row, budget, seed), so the table is built in
+parts. Prints the tables, writes ``<out>.json`` / ``<out>.md`` and the tables into docs/own_data.md (between its
+markers).
 """
 from __future__ import annotations
 
 import contextlib
-import dataclasses
+import hashlib
 import io
+import json
 import statistics
 import tempfile
 import time
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule
-from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import GymEnv
 
-from pebc_torchrl.cli import bounded, parse
-from pebc_torchrl.data import OfflineDataset
-from pebc_torchrl.training import resolve_config, train
+from bench_utils import command, machine, write_json
 
-from bench_utils import machine, write_json
+from pebc_torchrl.cli import bounded, fail, parse
+from pebc_torchrl.data import OfflineDataset
+from pebc_torchrl.evaluation import gym_evaluation
+from pebc_torchrl.progress import progress_bar
+from pebc_torchrl.training import resolve_config, train
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs" / "own_data.md"
 BEGIN, END = "<!-- BEGIN own_data (benchmarks/own_data.py writes this table) -->", "<!-- END own_data -->"
-NAMES = {"pebc": "PEBC (alpha 0.1)", "expert_bc": "BC (toward the expert's action)", "cql": "DiscreteCQL",
-         "iql": "DiscreteIQL"}
+
+#: scripted experts: observation -> action index (the standard heuristics of each task)
+EXPERTS = {
+    # torque along the second joint's angular velocity
+    "Acrobot-v1": (3, lambda obs: torch.where(obs[..., 5] > 0, 2, 0)),
+    # push toward where the pole falls (its angle plus its angular velocity)
+    "CartPole-v1": (2, lambda obs: (obs[..., 2] + obs[..., 3] > 0).long()),
+    # push along the velocity (energy pumping)
+    "MountainCar-v0": (3, lambda obs: torch.where(obs[..., 1] > 0, 2, 0)),
+}
+#: row -> train() overrides
+ROWS = {
+    "PEBC (paper: alpha 0.1)": {"algo": "pebc"},
+    "PEBC normalised (alpha 1)": {"algo": "pebc", "normalize_rl": True, "alpha": 1.0},
+    "BC toward the pseudo-expert": {"algo": "expert_bc"},
+    "BC on the dataset's actions": {"algo": "bc"},
+    "DiscreteCQL": {"algo": "cql"},
+    "DiscreteIQL": {"algo": "iql"},
+}
 
 
 @dataclass
 class OwnDataConfig:
-    env: str = "Acrobot-v1"
-    """the gymnasium task"""
-    transitions: int = bounded(20_000, ge=100)
-    """offline transitions collected"""
-    epsilon: float = bounded(0.4, ge=0, le=1)
-    """share of random actions in the behaviour policy"""
-    steps: int = bounded(3000, ge=1)
-    """updates of every algorithm"""
-    gamma: float = bounded(0.99, ge=0, lt=1)
-    """the task's discount"""
+    tasks: list[str] = field(default_factory=lambda: list(EXPERTS))
+    """the gymnasium tasks (EXPERTS)"""
+    epsilons: list[float] = field(default_factory=lambda: [0.2, 0.5])
+    """shares of random actions in the behaviour policy (the noise levels)"""
+    budgets: list[int] = field(default_factory=lambda: [1000, 3000])
+    """updates per run"""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
-    """training seeds (the dataset is collected once, with seed 0)"""
-    algos: list[str] = field(default_factory=lambda: list(NAMES))
-    """the algorithms (train's --algo)"""
+    """training seeds (each dataset is collected once, with seed 0)"""
+    rows: list[str] | None = None
+    """only these rows (ROWS)"""
+    transitions: int = bounded(10_000, ge=100)
+    """offline transitions per dataset"""
+    gamma: float = bounded(0.99, ge=0, lt=1)
+    """the tasks' discount"""
     episodes: int = bounded(10, ge=1)
     """evaluation episodes per policy"""
+    cache: str = "benchmarks/cache/own_data"
+    """cached datasets and run results"""
     out: str = "benchmarks/results/own_data"
     """prefix of the .json / .md files"""
     docs: bool = True
-    """write the table into docs/own_data.md"""
+    """write the tables into docs/own_data.md"""
+    only_cached: bool = False
+    """the tables of the cached runs only (no training)"""
 
 
-def expert_action(observation: torch.Tensor) -> torch.Tensor:
-    """Acrobot: +1 torque when the second joint turns positively, else -1 (actions 2 and 0); ~-85 per episode."""
-    return torch.where(observation[..., 5] > 0, 2, 0)
+def _hash(value) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()[:16]
 
 
-class Behaviour(torch.nn.Module):
-    """The expert with ``epsilon`` uniform random actions; writes the one-hot action and the expert's index."""
+def behaviour(task: str, epsilon: float, generator: torch.Generator) -> TensorDictModule:
+    """The expert with ``epsilon`` uniform random actions; writes the action index and the expert's."""
+    num_actions, expert = EXPERTS[task]
 
-    def __init__(self, epsilon: float, generator: torch.Generator) -> None:
-        super().__init__()
-        self.epsilon, self.generator = epsilon, generator
+    def act(observation):
+        chosen = expert(observation)
+        noisy = torch.rand(chosen.shape, generator=generator) < epsilon
+        return torch.where(noisy, torch.randint(num_actions, chosen.shape, generator=generator), chosen), chosen
 
-    def forward(self, observation: torch.Tensor):
-        expert = expert_action(observation)
-        noisy = torch.rand(expert.shape, generator=self.generator) < self.epsilon
-        action = torch.where(noisy, torch.randint(3, expert.shape, generator=self.generator), expert)
-        return torch.nn.functional.one_hot(action, 3), expert
+    return TensorDictModule(act, in_keys=["observation"], out_keys=["action", "expert_action"])
 
 
-def mean_return(env_name: str, policy: TensorDictModule, episodes: int, seed: int) -> float:
-    """Mean undiscounted return of ``policy`` (reads ``observation``, writes the action index) over ``episodes``."""
-    env = GymEnv(env_name, categorical_action_encoding=True)
-    env.set_seed(seed)
-    with torch.no_grad():
-        returns = [float(env.rollout(1000, policy)["next", "reward"].sum()) for _ in range(episodes)]
-    return sum(returns) / len(returns)
-
-
-def acting(fn) -> TensorDictModule:
-    return TensorDictModule(fn, in_keys=["observation"], out_keys=["action"])
-
-
-def collect(cfg: OwnDataConfig, path: Path) -> OfflineDataset:
-    env = GymEnv(cfg.env)
+def dataset(cfg: OwnDataConfig, task: str, epsilon: float) -> OfflineDataset:
+    """The (task, noise) dataset, collected once (seed 0) and cached."""
+    path = Path(cfg.cache) / "data" / _hash({"task": task, "epsilon": epsilon, "transitions": cfg.transitions})
+    if (path / "metadata.json").exists():
+        return OfflineDataset.load(path)
+    env = GymEnv(task, categorical_action_encoding=True)
     env.set_seed(0)
-    behaviour = TensorDictModule(Behaviour(cfg.epsilon, torch.Generator().manual_seed(0)), in_keys=["observation"],
-                                 out_keys=["action", "expert_action"])
-    steps = env.rollout(cfg.transitions, behaviour, break_when_any_done=False)
-    buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.transitions))
-    buffer.extend(steps)
-    return OfflineDataset.from_replay_buffer(buffer, path, pseudo_expert_action="expert_action")
+    with torch.no_grad():
+        steps = env.rollout(cfg.transitions, behaviour(task, epsilon, torch.Generator().manual_seed(0)),
+                            break_when_any_done=False)
+    return OfflineDataset.from_replay_buffer(steps, path, num_actions=EXPERTS[task][0],
+                                             pseudo_expert_action="expert_action",
+                                             metadata={"task": task, "epsilon": epsilon})
 
 
-def run(cfg: OwnDataConfig) -> dict:
+def run(cfg: OwnDataConfig, task: str, epsilon: float, row: str, steps: int, seed: int) -> dict | None:
+    """One run's result (mean return, the guard's warning), cached by content; None when not cached and
+    ``only_cached``."""
+    key = {"task": task, "epsilon": epsilon, "row": ROWS[row], "steps": steps, "seed": seed, "gamma": cfg.gamma,
+           "transitions": cfg.transitions, "episodes": cfg.episodes}
+    result_file = Path(cfg.cache) / "runs" / f"{_hash(key)}.json"
+    if result_file.exists():
+        return json.loads(result_file.read_text())
+    if cfg.only_cached:
+        return None
+    data = dataset(cfg, task, epsilon)
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        dataset = collect(cfg, Path(tmp) / "data")
-        results: dict[str, list[float]] = {}
-        for algo in cfg.algos:
-            for seed in cfg.seeds:
-                train_cfg = resolve_config("toy", algo=algo, dataset=str(dataset.path), network="mlp", seed=seed,
-                                           steps=cfg.steps, gamma=cfg.gamma, eval_every=0, out=tmp,
-                                           run_name=f"{algo}_{seed}")
-
-                def evaluation(policy, seed=seed):  # the run's greedy policy: observation -> action index
-                    return {"return": mean_return(cfg.env, policy, cfg.episodes, 1000 + seed)}
-
-                with contextlib.redirect_stdout(io.StringIO()):
-                    result = train(train_cfg, progress=False, evaluation=evaluation)
-                results.setdefault(algo, []).append(result.metrics["eval/return"])
-                print(f"{algo} seed {seed}: {results[algo][-1]:.1f}", flush=True)
-        noisy = Behaviour(cfg.epsilon, torch.Generator().manual_seed(1))
-        references = {
-            "expert": mean_return(cfg.env, acting(expert_action), cfg.episodes, 1000),
-            f"behaviour (epsilon {cfg.epsilon:g})": mean_return(cfg.env, acting(lambda obs: noisy(obs)[0].argmax(-1)),
-                                                              cfg.episodes, 1000),
-            "random": mean_return(cfg.env, acting(lambda obs: torch.randint(3, obs.shape[:-1])), cfg.episodes, 1000),
-        }
-        transitions, episodes = len(dataset), dataset.metadata["total_episodes"]
-    return {"config": dataclasses.asdict(cfg), "results": results, "references": references,
-            "dataset": {"transitions": transitions, "episodes": episodes}, "wall_s": time.perf_counter() - start}
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings(record=True) as caught, \
+            contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("always", UserWarning)
+        train_cfg = resolve_config("own", dataset=str(data.path), seed=seed, steps=steps, gamma=cfg.gamma, out=tmp,
+                                   run_name="run", **ROWS[row])
+        result = train(train_cfg, progress=False,
+                       evaluation=gym_evaluation(task, episodes=cfg.episodes, seed=1000 + 100 * seed))
+    guard = [str(w.message) for w in caught if "the actor left the data" in str(w.message)]
+    out = {"key": key, "return": result.metrics["eval/return"], "return_std": result.metrics["eval/return_std"],
+           "agree_pseudo_expert": result.metrics.get("heldout/agree_pseudo_expert"),
+           "updates_per_s": result.metrics.get("train/updates_per_s"), "guard": guard[0] if guard else None,
+           "seconds": time.perf_counter() - start}
+    result_file.parent.mkdir(parents=True, exist_ok=True)
+    result_file.with_suffix(".tmp").write_text(json.dumps(out, indent=2))
+    result_file.with_suffix(".tmp").replace(result_file)
+    return out
 
 
-def table(payload: dict) -> str:
-    cfg = payload["config"]
-    lines = ["| algorithm | mean return ± std over seeds | per seed |", "|---|---:|---|"]
-    for algo, values in payload["results"].items():
-        spread = statistics.stdev(values) if len(values) > 1 else 0.0
-        lines.append(f"| {NAMES.get(algo, algo)} | {statistics.mean(values):.1f} ± {spread:.1f} | "
-                     f"{', '.join(f'{v:.1f}' for v in values)} |")
-    for name, value in payload["references"].items():
-        lines.append(f"| {name} (reference) | {value:.1f} | |")
+def references(cfg: OwnDataConfig, task: str, epsilon: float) -> dict[str, float]:
+    """The expert's, the behaviour policy's and a uniform random policy's mean return on the evaluation episodes."""
+    num_actions, expert = EXPERTS[task]
+    score = gym_evaluation(task, episodes=cfg.episodes, seed=1000)
+    generator = torch.Generator().manual_seed(1)
+    noisy = behaviour(task, epsilon, generator)
+    return {
+        "expert": score(TensorDictModule(expert, ["observation"], ["action"]))["return"],
+        f"behaviour (epsilon {epsilon:g})": score(TensorDictModule(lambda o: noisy.module(o)[0], ["observation"],
+                                                                  ["action"]))["return"],
+        "random": score(TensorDictModule(lambda o: torch.randint(num_actions, o.shape[:-1], generator=generator),
+                                         ["observation"], ["action"]))["return"],
+    }
+
+
+def _cell(values: list[float]) -> str:
+    if not values:
+        return "-"
+    spread = statistics.stdev(values) if len(values) > 1 else 0.0
+    return f"{statistics.fmean(values):.1f} ± {spread:.1f}"
+
+
+def tables(payload: dict) -> str:
+    cfg, lines = payload["config"], []
+    for task in cfg["tasks"]:
+        for epsilon in cfg["epsilons"]:
+            name = f"{task} epsilon {epsilon:g}"
+            lines += [f"**{name}** (mean return ± std over seeds; [guard warnings / runs])", "",
+                      "| row | " + " | ".join(f"{b} updates" for b in cfg["budgets"]) + " |",
+                      "|---|" + "---:|" * len(cfg["budgets"])]
+            for row in payload["rows"]:
+                cells = []
+                for budget in cfg["budgets"]:
+                    runs = payload["results"].get(f"{name}|{row}|{budget}", [])
+                    warned = sum(r["guard"] is not None for r in runs)
+                    cells.append(f"{_cell([r['return'] for r in runs])} [{warned}/{len(runs)}]" if runs else "-")
+                lines.append(f"| {row} | " + " | ".join(cells) + " |")
+            for ref, value in payload["references"].get(name, {}).items():
+                lines.append(f"| {ref} (reference) | " + " | ".join(f"{value:.1f}" for _ in cfg["budgets"]) + " |")
+            lines.append("")
     return "\n".join([
-        f"{cfg['env']}, {payload['dataset']['transitions']} transitions ({payload['dataset']['episodes']} episodes) of "
-        f"the scripted expert with epsilon {cfg['epsilon']:g}; {cfg['steps']} updates per run, gamma {cfg['gamma']:g}, "
-        f"seeds {cfg['seeds']}, {cfg['episodes']} evaluation episodes per policy. "
-        f"Command: `python benchmarks/own_data.py`; machine: {payload['machine']}.", "", *lines])
+        f"{cfg['transitions']} transitions per dataset of the scripted expert with epsilon random actions; "
+        f"gamma {cfg['gamma']:g}, the own preset, seeds {cfg['seeds']}, {cfg['episodes']} evaluation episodes per "
+        f"policy; {payload['done']} of {payload['planned']} runs. Command: `{payload['command']}`; machine: "
+        f"{payload['machine']}.", "", *lines]).rstrip()
 
 
 def render_docs(text: str, docs: Path = DOCS) -> None:
@@ -162,9 +219,27 @@ def render_docs(text: str, docs: Path = DOCS) -> None:
 
 def main(argv=None) -> dict:
     cfg = parse(OwnDataConfig, argv, description=__doc__)
-    payload = run(cfg)
-    payload["machine"] = machine()
-    text = table(payload)
+    for flag, given, known in (("--tasks", cfg.tasks, EXPERTS), ("--rows", cfg.rows or [], ROWS)):
+        unknown = sorted(set(given) - set(known))
+        if unknown:
+            fail(f"unknown {flag} {unknown}; choose from {sorted(known)}", 2)
+    rows = cfg.rows or list(ROWS)
+    planned = [(t, e, r, b, s) for t in cfg.tasks for e in cfg.epsilons for b in sorted(cfg.budgets) for s in cfg.seeds
+               for r in rows]
+    start = time.perf_counter()
+    results: dict[str, list[dict]] = {}
+    done = 0
+    with progress_bar(total=len(planned), desc="own-data runs", log_interval=0) as bar:
+        for task, epsilon, row, budget, seed in planned:
+            result = run(cfg, task, epsilon, row, budget, seed)
+            bar.update()
+            if result is not None:
+                done += 1
+                results.setdefault(f"{task} epsilon {epsilon:g}|{row}|{budget}", []).append(result)
+    refs = {f"{t} epsilon {e:g}": references(cfg, t, e) for t in cfg.tasks for e in cfg.epsilons}
+    payload = {"command": command(), "machine": machine(), "config": asdict(cfg), "rows": rows, "results": results,
+               "references": refs, "planned": len(planned), "done": done, "wall_s": time.perf_counter() - start}
+    text = tables(payload)
     print(text)
     write_json(f"{cfg.out}.json", payload)
     Path(f"{cfg.out}.md").write_text(text + "\n")
