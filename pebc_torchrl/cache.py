@@ -10,9 +10,12 @@ from __future__ import annotations
 import contextlib
 import os
 from pathlib import Path
-from typing import Iterator
+import warnings
+from typing import Callable, Iterator
 
-__all__ = ["cache_dir", "locked"]
+import torch
+
+__all__ = ["cache_dir", "cached_tensors", "locked"]
 
 
 def cache_dir(kind: str) -> Path:
@@ -47,3 +50,26 @@ def locked(path: Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def cached_tensors(path: Path, compute: Callable[[], dict], what: str) -> dict:
+    """The dict of tensors stored at ``path``, else ``compute()``, stored there atomically; under :func:`locked`
+    (parallel workers wait for the first). A broken entry is recomputed; an unwritable cache warns (``what`` is
+    computed again next time)."""
+    with locked(path):
+        if path.is_file():
+            try:
+                return torch.load(path, weights_only=True)
+            except Exception:  # a broken cache file is recomputed, never trusted
+                pass
+        data = compute()
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        try:
+            torch.save(data, tmp)
+            os.replace(tmp, path)
+        except (OSError, RuntimeError) as err:  # torch.save reports an unwritable file as a RuntimeError
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+            warnings.warn(f"cannot cache {what} at {path} ({err}); it is computed again next time (set "
+                          f"PEBC_CACHE to a writable directory)", stacklevel=3)
+        return data

@@ -263,3 +263,18 @@ def test_the_metrics_and_tables_have_only_the_worlds_events_and_partners(general
     assert get_world("highway").EVENTS == ("collision", "off_road")
     assert header.startswith("| behaviour | transitions | rollouts | mean length | collision | off-road |") \
         and "off-route" not in header
+
+
+def test_the_expert_states_are_replayed_once_and_read_back_the_same(general, monkeypatch, tmp_path):
+    from pebc_torchrl.envs.highway.world import HighwayWorld
+
+    monkeypatch.setenv("PEBC_CACHE", str(tmp_path))
+    world = HighwayWorld()
+    first = world.expert_states(general)
+    replays = []
+    monkeypatch.setattr(HighwayWorld, "_replay_logs", lambda *a: replays.append(1))
+    again = world.expert_states(general)  # from the cache: no replay
+    assert replays == [] and sorted(again.keys()) == sorted(first.keys())
+    for key in first.keys():
+        assert torch.equal(again[key], first[key]), key
+    assert len(list((tmp_path / "highway_expert_states").glob("*.pt"))) == 1

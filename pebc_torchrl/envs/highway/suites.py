@@ -18,12 +18,9 @@ the testbed's knobs, the split, seed, sizes and highway-env's version: the exper
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
-import os
-import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib.metadata import version
@@ -33,7 +30,7 @@ from typing import ClassVar
 import numpy as np
 import torch
 
-from pebc_torchrl.cache import cache_dir, locked
+from pebc_torchrl.cache import cache_dir, cached_tensors
 from pebc_torchrl.envs.highway.testbed import SPLIT_SEEDS, SPLIT_SIZE, HighwayTestbed, get_highway_testbed
 from pebc_torchrl.envs.suites import CATEGORIES
 
@@ -252,23 +249,6 @@ def build_highway_suite(name: str = "train", *, num_scenes: int | None = None, r
         if count < 1:
             raise ValueError(f"a suite needs >= 1 scene, got {count}")
     scene_seeds(name, seed, count)  # the range check, before minutes of driving
-    path = _cache_path(name, seed, count, runs, testbed)
-    data = None
-    with locked(path):  # parallel workers wait for the first one's drives
-        if path.is_file():
-            try:
-                data = torch.load(path, weights_only=True)
-            except Exception:  # a broken cache file is recomputed, never trusted
-                data = None
-        if data is None:
-            data = _generate(name, seed, count, runs, testbed)
-            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-            try:
-                torch.save(data, tmp)
-                os.replace(tmp, path)
-            except (OSError, RuntimeError) as err:  # torch.save reports an unwritable file as a RuntimeError
-                with contextlib.suppress(OSError):
-                    tmp.unlink(missing_ok=True)
-                warnings.warn(f"cannot cache the suite at {path} ({err}); it is driven again next time (set "
-                              f"PEBC_CACHE to a writable directory)", stacklevel=2)
+    data = cached_tensors(_cache_path(name, seed, count, runs, testbed),
+                          lambda: _generate(name, seed, count, runs, testbed), "the suite")
     return HighwaySuite(name=name, seed=seed, testbed=testbed, **data)

@@ -6,11 +6,15 @@ tracking controller (:mod:`~pebc_torchrl.envs.highway.env`), and the metric inpu
 """
 from __future__ import annotations
 
+import hashlib
+import json
 from functools import lru_cache
+from importlib.metadata import version
 
 import torch
 from tensordict import TensorDict
 
+from pebc_torchrl.cache import cache_dir, cached_tensors
 from pebc_torchrl.envs.expert import expert_futures, fit_cached
 from pebc_torchrl.envs.highway import sim
 from pebc_torchrl.envs.highway.env import HighwayDrivingEnv
@@ -62,8 +66,17 @@ class HighwayWorld(World):
             paths["actor"] = suite.actor_path(scene)
         return paths
 
-    @torch.no_grad()
     def expert_states(self, suite: HighwaySuite, *, horizon: int = 6, progress: bool = False) -> TensorDict:
+        """Replays each log in highway-env (~1 s a scene), once: cached by the suite's scenes (``$PEBC_CACHE``)."""
+        key = json.dumps({"knobs": suite.testbed.knobs(), "name": suite.name, "seeds": suite.scene_seed.tolist(),
+                          "horizon": horizon, "highway_env": version("highway-env"), "format": 1}, sort_keys=True)
+        path = cache_dir("highway_expert_states") / \
+            f"{suite.testbed.name}_{suite.name}_{hashlib.sha256(key.encode()).hexdigest()[:12]}.pt"
+        data = cached_tensors(path, lambda: self._replay_logs(suite, horizon, progress).to_dict(), "the expert states")
+        return TensorDict(data, batch_size=[len(data["scene_id"])])
+
+    @torch.no_grad()
+    def _replay_logs(self, suite: HighwaySuite, horizon: int, progress: bool) -> TensorDict:
         observations, futures, scenes, frames = [], [], [], []
         # highway-env replays each log (~1 s a scene): worth a bar
         for scene in progress_bar(iterable=range(suite.num_scenes), desc=f"expert states ({suite.name} suite)",
