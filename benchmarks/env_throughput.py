@@ -152,7 +152,40 @@ def bench_highway(steps: int, rounds: int) -> list[dict]:
         rows.append({"section": "highway_evaluation", "workers": workers, "episodes": suite.num_scenes,
                      "seconds": time.perf_counter() - start})
     rows[-1]["speedup"] = rows[-2]["seconds"] / rows[-1]["seconds"]
+    rows.append(highway_time_split(replay, suite))
     return rows
+
+
+def highway_time_split(policy, suite) -> dict:
+    """Where a decision's time goes in one evaluation (cProfile, one process): highway-env's frames (``road.act``
+    and ``road.step`` of every vehicle, our ego's tracking controller left out) against the adapter's own work
+    (the plan, the observation, the TensorDicts, the policy), and the expert states replayed against cached."""
+    import cProfile
+    import pstats
+
+    from pebc_torchrl.envs.highway import sim
+    from pebc_torchrl.envs.highway.world import HighwayWorld
+
+    profile = cProfile.Profile()
+    profile.enable()
+    start = time.perf_counter()
+    evaluate(policy, suites=(suite,), world="highway")
+    total = time.perf_counter() - start
+    profile.disable()
+    stats = pstats.Stats(profile).stats
+    cumulative = {fn: ct for (file, _, fn), (_, _, _, ct, _) in stats.items() if file == sim.__file__}
+    traffic = cumulative["advance"] - cumulative.get("act", 0.0)  # the ego's controller is ours
+    world = HighwayWorld()
+    start = time.perf_counter()
+    world._replay_logs(suite, 6, False)
+    replay = time.perf_counter() - start
+    world.expert_states(suite)  # stores it
+    start = time.perf_counter()
+    world.expert_states(suite)
+    cached = time.perf_counter() - start
+    return {"section": "highway_split", "episodes": suite.num_scenes, "profiled_s": total,
+            "highway_env_share": traffic / total, "adapter_share": 1 - traffic / total,
+            "expert_states_replay_s": replay, "expert_states_cached_s": cached}
 
 
 def print_tables(rows: list[dict]) -> None:
@@ -175,6 +208,11 @@ def print_tables(rows: list[dict]) -> None:
                 extra = f" ({r['speedup']:.2f}x one process)" if "speedup" in r else ""
                 print(f"evaluate(log replay) on the highway general suite ({r['episodes']} episodes), "
                       f"{r['workers']} process(es): {r['seconds']:.1f} s{extra}")
+            if r["section"] == "highway_split":
+                print(f"where the time goes (cProfile of one evaluation, {r['profiled_s']:.1f} s): highway-env's "
+                      f"frames {r['highway_env_share']:.0%}, the adapter {r['adapter_share']:.0%}; the general suite's "
+                      f"expert states: {r['expert_states_replay_s']:.1f} s replayed, "
+                      f"{1000 * r['expert_states_cached_s']:.0f} ms from the cache")
     print()
     for r in rows:
         if r["section"] == "evaluation":
