@@ -57,7 +57,7 @@ def test_the_own_data_page_quotes_the_committed_benchmark():
 
     payload = json.loads((ROOT / "benchmarks" / "results" / "own_data.json").read_text())
     page = (ROOT / "docs" / "own_data.md").read_text()
-    assert f"{own_data.BEGIN}\n{own_data.table(payload)}\n{own_data.END}" in page
+    assert f"{own_data.BEGIN}\n{own_data.tables(payload)}\n{own_data.END}" in page
 
 
 def test_the_readme_loop_is_the_toy_preset():
