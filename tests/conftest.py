@@ -84,3 +84,13 @@ def tiny_dataset(tmp_path_factory):
     build_dataset(DatasetConfig(mixture="vad:0.2=1,random=1", sweeps=2, scenes=3, num_actions=16, il_steps=20,
                                 out=str(root / "ds"), cache=str(root / "cache")), verbose=False)
     return root / "ds"
+
+
+@pytest.fixture(scope="session")
+def pixel_dataset(tmp_path_factory):
+    """A labelled dataset from pixels: 3 scenes, random actions, K = 16 (each raster stored once)."""
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+
+    root = tmp_path_factory.mktemp("pixels")
+    return build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=3, num_actions=16, observation="pixels",
+                                       out=str(root / "ds"), cache=str(root / "cache")), verbose=False)

@@ -16,6 +16,7 @@ import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Literal
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -23,6 +24,7 @@ from tensordict.nn import TensorDictModule
 from pebc_torchrl.cli import bounded, choice_field
 from pebc_torchrl.data.collect import collect, parse_mixture
 from pebc_torchrl.data.dataset import OfflineDataset, _writes, check_writable
+from pebc_torchrl.data.pixels import PROPRIO, store_frames_once
 from pebc_torchrl.data.validation import DatasetError
 from pebc_torchrl.data.policies import WaypointPlanner, train_il_classifier, train_il_planner
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed, testbed_choices
@@ -65,6 +67,9 @@ class DatasetConfig:
     """the world the rollouts are collected in (toy, highway; recorded in the metadata)"""
     workers: int = bounded(1, ge=1)
     """processes that collect (a world stepped one scene at a time: highway)"""
+    observation: Literal["vector", "pixels"] = "vector"
+    """vector (the 100-float observation) or pixels (the toy world's bird's-eye raster, each frame stored once,
+    and the ego's proprioception: speed, acceleration, yaw rate, command; no agents' vector)"""
 
 
 def _save(state: dict, path: Path) -> None:
@@ -119,6 +124,8 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
         testbed = resolve_testbed(world.name, cfg.testbed)
     except ValueError as err:
         raise DatasetError(str(err)) from None
+    if cfg.observation == "pixels" and world.name != DEFAULT_WORLD:
+        raise DatasetError(f"--observation pixels: the {world.name} world renders no raster (the toy world does)")
     check_writable(cfg.out, overwrite=cfg.overwrite)  # before minutes of collection, not after
     entries = parse_mixture(cfg.mixture)
     suite = world.build_suite("train", num_scenes=cfg.scenes or None, seed=cfg.seed, testbed=testbed)
@@ -127,17 +134,22 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
         world.default_vocabulary(cfg.num_actions, testbed=testbed)
     bases = il_bases({e.kind for e in entries}, cfg, vocabulary, suite, verbose)
     transitions = collect(cfg.mixture, sweeps=cfg.sweeps, suite=suite, vocabulary=vocabulary, bases=bases,
-                          seed=cfg.seed, progress=verbose, workers=cfg.workers)
+                          seed=cfg.seed, progress=verbose, workers=cfg.workers, pixels=cfg.observation == "pixels")
+    frames = None
+    if cfg.observation == "pixels":  # each raster once; the agents' vector is not kept
+        transitions, frames = store_frames_once(transitions)
+        for key in ("observation", ("next", "observation")):
+            transitions[key] = transitions[key][..., PROPRIO].contiguous()
     metadata = {
         "dataset_id": Path(cfg.out).name, "algorithm_name": cfg.mixture, "mixture": cfg.mixture,
         "behaviors": [e.spec for e in entries], "sweeps": cfg.sweeps, "seed": cfg.seed,
         "env_spec": {"id": world.env_id, "suite": "train", "num_scenes": cfg.scenes,
-                     "suite_seed": cfg.seed, "action_space": "vocabulary", "observation": "vector",
+                     "suite_seed": cfg.seed, "action_space": "vocabulary", "observation": cfg.observation,
                      "testbed": testbed, **({"world": world.name} if world.name != DEFAULT_WORLD else {})},
         "il_steps": cfg.il_steps,
     }
     dataset = OfflineDataset.write(cfg.out, transitions, expert_logs=(suite.keyframe_poses, suite.num_frames),
-                                   vocabulary=vocabulary, metadata=metadata, overwrite=cfg.overwrite)
+                                   vocabulary=vocabulary, metadata=metadata, overwrite=cfg.overwrite, frames=frames)
     if cfg.label:
         dataset = dataset.label()
     if verbose:

@@ -101,21 +101,23 @@ def _behaviour(entry: MixtureEntry, bases: dict[str, TensorDictModuleBase], voca
 
 @torch.no_grad()
 def run_sweep(policy: TensorDictModuleBase, suite, vocabulary: ActionVocabulary, *,
-              rollout_offset: int, behavior_id: int, scenes: range | None = None) -> TensorDict:
+              rollout_offset: int, behavior_id: int, scenes: range | None = None, pixels: bool = False) -> TensorDict:
     """One sweep: a rollout from every start frame of every scene (of ``scenes``, default all); returns its
     transitions [M]. Rollout ids count from ``rollout_offset`` in (scene, start frame) order over the suite."""
     starts = [(i, s, f) for i, (s, f) in enumerate(_starts(suite)) if scenes is None or s in scenes]
     scene_ids = torch.tensor([s for _, s, _ in starts])
     frames = torch.tensor([f for _, _, f in starts])
     n = len(starts)
-    env = world_of(suite).make_env(suite, vocabulary=vocabulary, batch_size=(n,))
+    env = world_of(suite).make_env(suite, vocabulary=vocabulary, batch_size=(n,),
+                                   **({"observation": "vector+pixels"} if pixels else {}))
+    extra = ("pixels", ("next", "pixels")) if pixels else ()
     td = env.reset(TensorDict({"scene_id": scene_ids, "start_frame": frames}, batch_size=[n]))
     rollout_id = rollout_offset + torch.tensor([i for i, _, _ in starts])
     alive = torch.ones(n, dtype=torch.bool)
     chunks = []
     for _ in range(suite.max_ticks // 5 + 2):
         td = env.step(policy(td))
-        step = td.select(*ROOT_KEYS, *[("next", k) for k in NEXT_KEYS])[alive]
+        step = td.select(*ROOT_KEYS, *[("next", k) for k in NEXT_KEYS], *extra)[alive]
         step["rollout_id"] = rollout_id[alive]
         step["behavior_id"] = torch.full((int(alive.sum()),), behavior_id)
         chunks.append(step)
@@ -134,13 +136,14 @@ def _starts(suite) -> list[tuple[int, int]]:
 
 def collect(mixture: str, *, sweeps: int, suite, vocabulary: ActionVocabulary,
             bases: dict[str, TensorDictModuleBase], seed: int = 0, progress: bool = True,
-            workers: int = 1) -> TensorDict:
+            workers: int = 1, pixels: bool = False) -> TensorDict:
     """All transitions of ``sweeps`` sweeps of ``mixture`` over ``suite`` (deterministic for a seed).
 
     ``bases`` maps a policy kind ("vad", "vadv2") to its base policy (see
     :mod:`~pebc_torchrl.data.policies`); transitions are ordered by sweep, then by time step (by chunk of
     scenes, then by time step, in a world stepped one scene at a time; ``workers`` processes run its chunks).
-    ``behavior_id`` indexes the mixture's entries in order.
+    ``behavior_id`` indexes the mixture's entries in order. ``pixels``: the transitions also hold the raster of
+    both states (``pixels``, ``("next", "pixels")``; a world that renders one: the toy world).
     """
     entries = parse_mixture(mixture)
     allocation = allocate_sweeps(entries, sweeps)
@@ -155,14 +158,15 @@ def collect(mixture: str, *, sweeps: int, suite, vocabulary: ActionVocabulary,
             generator = torch.Generator().manual_seed(seed * 1_000_003 + sweep)
             policy = _behaviour(entry, bases, vocabulary, generator)
             parts.append(run_sweep(policy, suite, vocabulary, rollout_offset=sweep * rollouts_per_sweep,
-                                   behavior_id=behavior_id))
+                                   behavior_id=behavior_id, pixels=pixels))
             continue
 
         def job(first: int, sweep=sweep, behavior_id=behavior_id, entry=entry) -> TensorDict:
             generator = torch.Generator().manual_seed((seed * 1_000_003 + sweep) * 10_007 + first)
             policy = _behaviour(entry, bases, vocabulary, generator)
             return run_sweep(policy, suite, vocabulary, rollout_offset=sweep * rollouts_per_sweep,
-                             behavior_id=behavior_id, scenes=range(first, min(first + chunk, suite.num_scenes)))
+                             behavior_id=behavior_id, scenes=range(first, min(first + chunk, suite.num_scenes)),
+                             pixels=pixels)
 
         parts += run_jobs(job, [(first,) for first in range(0, suite.num_scenes, chunk)], workers=workers)
     return torch.cat(parts, 0)

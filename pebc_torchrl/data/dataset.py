@@ -42,7 +42,7 @@ from torchrl.data import (
     TensorStorage,
 )
 from torchrl.data.replay_buffers.samplers import Sampler
-from torchrl.envs import Compose
+from torchrl.envs import Compose, Transform
 
 from pebc_torchrl.data import minari_io
 from pebc_torchrl.data.regime import reward_regime
@@ -238,9 +238,27 @@ class OfflineDataset:
     """
 
     def __init__(self, path: Path, transitions: TensorDict, keyframe_poses: torch.Tensor, num_frames: torch.Tensor,
-                 vocabulary: ActionVocabulary, metadata: dict[str, Any]) -> None:
+                 vocabulary: ActionVocabulary, metadata: dict[str, Any], frames: torch.Tensor | None = None) -> None:
         self.path, self.transitions, self.vocabulary, self.metadata = path, transitions, vocabulary, metadata
         self.keyframe_poses, self.num_frames = keyframe_poses, num_frames
+        #: a pixel dataset's rasters, uint8 [M, 3, 32, 32], each stored once (:mod:`pebc_torchrl.data.pixels`)
+        self.frames = frames
+
+    @property
+    def observation_kind(self) -> str:
+        """``"pixels"`` (rasters in :attr:`frames`, ``observation`` the ego's proprioception) or ``"vector"``."""
+        return "pixels" if self.frames is not None else "vector"
+
+    def frame_stack(self, stack: int) -> "Transform":
+        """The replay-buffer transform that writes ``pixels`` / ``("next", "pixels")``: stacks of ``stack`` rasters
+        (:class:`~pebc_torchrl.data.pixels.FrameStack`); a :class:`DatasetError` on a dataset of vectors."""
+        if self.frames is None:
+            raise DatasetError(f"{self.path}: a dataset of vectors holds no rasters (build one with --observation "
+                               f"pixels)")
+        from pebc_torchrl.data.pixels import FrameStack, previous_rows
+
+        return FrameStack(self.frames, previous_rows=previous_rows(self.transitions["rollout_id"],
+                                                                   self.transitions["frame"]), stack=stack)
 
     def __len__(self) -> int:
         return self.transitions.shape[0]
@@ -316,7 +334,7 @@ class OfflineDataset:
     @_writes
     def write(path: str | os.PathLike, transitions: TensorDictBase, *,
               expert_logs: tuple[torch.Tensor, torch.Tensor] | None = None, vocabulary: ActionVocabulary,
-              metadata: dict[str, Any], overwrite: bool = False) -> "OfflineDataset":
+              metadata: dict[str, Any], overwrite: bool = False, frames: torch.Tensor | None = None) -> "OfflineDataset":
         """Writes a dataset atomically to ``path`` and returns it, loaded.
 
         ``path`` must be absent, an empty directory or (with ``overwrite=True``) a dataset, see
@@ -325,6 +343,7 @@ class OfflineDataset:
         ``expert_logs`` is ``(keyframe_poses [S, F, 3], num_frames [S])`` (None: none, S = 0);
         ``metadata`` is stored with ``format_version``, ``total_steps``, ``total_episodes``,
         ``num_actions`` and ``labelled`` added. A dataset of your own is easier made by :meth:`from_replay_buffer`.
+        ``frames``: a pixel dataset's rasters (uint8 [M, 3, 32, 32], rows of the transitions' ``pixel_index``).
         """
         if expert_logs is None:
             expert_logs = (torch.zeros(0, 0, 3), torch.zeros(0, dtype=torch.long))
@@ -339,7 +358,8 @@ class OfflineDataset:
         except OSError as err:
             raise os_error(path, err) from None
         try:
-            check_space(path, _nbytes(transitions, TensorDict({"poses": expert_logs[0], "frames": expert_logs[1]})))
+            check_space(path, _nbytes(transitions, TensorDict({"poses": expert_logs[0], "frames": expert_logs[1]}),
+                                      *([TensorDict({"pixels": frames})] if frames is not None else [])))
         except DatasetError:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -349,6 +369,8 @@ class OfflineDataset:
             TensorDict({"keyframe_poses": expert_logs[0].float(), "num_frames": expert_logs[1].long()},
                        batch_size=[]).memmap(tmp / "expert_logs", copy_existing=True)
             vocabulary.save(tmp / "vocabulary.pt")
+            if frames is not None:
+                TensorDict({"pixels": frames}, batch_size=[frames.shape[0]]).memmap(tmp / "frames", copy_existing=True)
             meta = dict(metadata)
             meta.update(format_version=FORMAT_VERSION, total_steps=transitions.shape[0],
                         total_episodes=int(torch.unique(transitions["rollout_id"]).numel()),
@@ -455,8 +477,14 @@ class OfflineDataset:
                                f"that did not finish?); relabel the dataset")
         validate_transitions(transitions, len(vocabulary), int(logs["keyframe_poses"].shape[0]), labelled=labelled,
                              where=str(path / "transitions"), num_frames=logs["num_frames"])
+        frames = None
+        if (path / "frames").exists():
+            from pebc_torchrl.data.pixels import validate_frames
+
+            frames = _load_memmap(path / "frames").get("pixels", None)
+            validate_frames(frames, transitions, where=str(path / "frames"))
         return OfflineDataset(path, transitions, logs["keyframe_poses"], logs["num_frames"], vocabulary,
-                              dict(metadata, labelled=labelled))
+                              dict(metadata, labelled=labelled), frames)
 
     # ------------------------------------------------------------------ sampling
     def split(self, heldout_fraction: float, *, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:

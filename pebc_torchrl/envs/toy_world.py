@@ -68,9 +68,10 @@ class ToyWorld(World):
     def build_suite(self, name, *, num_scenes=None, runs=None, seed=0, testbed=None) -> Suite:
         return build_suite(name, num_scenes=num_scenes, runs=runs, seed=seed, testbed=testbed or DEFAULT_TESTBED)
 
-    def make_env(self, suite, *, vocabulary, action_space="vocabulary", batch_size=(), device="cpu") -> ToyDrivingEnv:
+    def make_env(self, suite, *, vocabulary, action_space="vocabulary", batch_size=(), device="cpu",
+                 observation="vector") -> ToyDrivingEnv:
         return ToyDrivingEnv(suite, vocabulary=vocabulary, action_space=action_space, batch_size=batch_size,
-                             device=device)
+                             device=device, observation=observation)
 
     def episode_outcome(self, suite: Suite, scene: int, last: TensorDict) -> dict:
         s_start = float(suite.expert_progress[scene, 0])

@@ -120,8 +120,20 @@ def run_episodes(policy, suite, *, vocabulary: ActionVocabulary | None, scene_id
     if hasattr(policy, "for_suite"):
         policy = policy.for_suite(suite)
     action_space = getattr(policy, "action_space", "vocabulary")
-    env = world_of(suite).make_env(suite, vocabulary=vocabulary, action_space=action_space,
-                                   batch_size=(len(scene_ids),), device=device)
+    stack = getattr(policy, "frame_stack", None)  # a pixel policy: the raster's last ``stack`` frames
+    extra = {"observation": "vector+pixels"} if stack else {}
+    try:
+        env = world_of(suite).make_env(suite, vocabulary=vocabulary, action_space=action_space,
+                                       batch_size=(len(scene_ids),), device=device, **extra)
+    except TypeError:  # a world whose env takes no observation argument renders no raster
+        raise ValueError(f"a pixel policy needs rasters, which the {world_of(suite).name} world does not render "
+                         f"(the toy world does)") from None
+    if stack:
+        from torchrl.envs import CatFrames, Compose, TransformedEnv
+
+        from pebc_torchrl.data.pixels import Proprioception
+
+        env = TransformedEnv(env, Compose(CatFrames(N=stack, dim=-3, in_keys=["pixels"]), Proprioception()))
     td = env.reset(TensorDict({"scene_id": scene_ids.to(device)}, batch_size=[len(scene_ids)]))
     n = len(scene_ids)
     finished = torch.zeros(n, dtype=torch.bool)

@@ -138,6 +138,8 @@ def make_policy(cfg: TrainConfig, acting: TensorDictModuleBase, vocabulary: Acti
     key = get_algorithm(cfg.algo).acting_key
     policy = SnappedPlanner(acting, vocabulary) if key == "waypoints" else GreedyPolicy(acting, logits_key=key)
     policy.testbed, policy.world = cfg.testbed, cfg.world  # evaluate() refuses suites of another testbed or world
+    if cfg.network.startswith("pixel_"):
+        policy.frame_stack = cfg.frame_stack  # evaluate() renders the rasters and stacks them as the dataset did
     return policy
 
 

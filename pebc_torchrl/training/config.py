@@ -120,8 +120,12 @@ class TrainConfig:
     """IQL expectile"""
     num_actions: int = bounded(0, ge=0)
     """expected vocabulary size K (0: the dataset's)"""
-    network: Literal["action_query", "mlp_prototype", "mlp"] = "action_query"
-    """action_query (the paper's head), mlp_prototype (MLP trunk, trajectory-embedding heads) or mlp"""
+    network: Literal["action_query", "mlp_prototype", "mlp", "pixel_action_query", "pixel_mlp_prototype"] = \
+        "action_query"
+    """action_query (the paper's head), mlp_prototype (MLP trunk, trajectory-embedding heads), mlp, or one of the
+    first two under a bird's-eye-view CNN encoder (pixel_...: a dataset of --observation pixels)"""
+    frame_stack: int = bounded(2, ge=1)
+    """pixel networks: the rasters a state shows, oldest first (the current and the previous decisions')"""
     embed_dim: int = bounded(32, ge=1)
     """token / query width of the action-query network"""
     hidden_dim: int = bounded(64, ge=1)
@@ -209,7 +213,7 @@ def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
 #: Fields newer than the study's cache keys: left out of :func:`run_fields` while at their defaults, so a run that
 #: does not use them keeps the key it had before they existed.
 OPTIONAL_FIELDS = ("policy", "compile", "bf16", "world", "full_weight_at", "relabel", "detach_critic_trunk",
-                   "bc_outside_ramp")
+                   "bc_outside_ramp", "frame_stack")
 
 
 def run_fields(cfg: TrainConfig) -> dict:

@@ -246,6 +246,12 @@ def _data_source(cfg: TrainConfig, rank: int, progress: bool = False) -> _Data:
         raise DatasetError(f"{cfg.dataset}: its K={len(vocabulary)} actions have no trajectories (a dataset of plain "
                            f"discrete actions), which network {cfg.network!r} embeds: train it with network='mlp' "
                            f"(--network mlp)")
+    pixel_network = cfg.network.startswith("pixel_")
+    if pixel_network != (dataset.observation_kind == "pixels"):
+        held = "rasters" if dataset.observation_kind == "pixels" else "vectors"
+        raise DatasetError(f"{cfg.dataset}: a dataset of {held}, but network {cfg.network!r} reads "
+                           + ("rasters: build one with --observation pixels" if pixel_network else
+                              "vectors: train it with a pixel network (--network pixel_mlp_prototype)"))
     transforms = []
     # the driving reward replaces the dataset's only when asked, or on a world's unlabelled collection (whose stored
     # reward is the simulator's event cost, meant to be labelled): never a user's own rewards unasked
@@ -263,6 +269,8 @@ def _data_source(cfg: TrainConfig, rank: int, progress: bool = False) -> _Data:
                            f"lacks, and its rewards are its own (not relabelled unasked): give the label to "
                            f"OfflineDataset.from_replay_buffer(..., pseudo_expert_action=...), or train bc, std_bc, "
                            f"cql or iql{relabel}")
+    if pixel_network:  # the stacks are assembled per batch: each frame is stored once
+        transforms.append(dataset.frame_stack(cfg.frame_stack))
     train_rows, heldout_rows = dataset.split(cfg.heldout, seed=cfg.seed)
     buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms,
                                    device=cfg.storage_device or None, prefetch=cfg.prefetch or None,

@@ -16,7 +16,7 @@ from tensordict.nn import TensorDictModule
 
 from pebc_torchrl.data.policies import WaypointPlanner
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
-from pebc_torchrl.modules import ActionQueryActorCritic, MLPActorCritic
+from pebc_torchrl.modules import ActionQueryActorCritic, MLPActorCritic, PixelActorCritic, PixelEncoder
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -31,12 +31,18 @@ def make_network(cfg: TrainConfig, vocabulary: ActionVocabulary, obs_dim: int = 
     if get_algorithm(cfg.algo).network == "waypoints":
         return TensorDictModule(WaypointPlanner(obs_dim, vocabulary.horizon, cfg.hidden_dim),
                                 in_keys=["observation"], out_keys=["waypoints"])
-    if cfg.network in ("mlp", "mlp_prototype"):
-        module = MLPActorCritic(obs_dim, len(vocabulary), hidden_dim=cfg.hidden_dim,
-                                prototypes=vocabulary.prototypes if cfg.network == "mlp_prototype" else None,
+    kind = cfg.network.removeprefix("pixel_")
+    encoder = PixelEncoder(stack=cfg.frame_stack) if kind != cfg.network else None
+    features = obs_dim + (encoder.out_dim if encoder is not None else 0)  # a pixel head reads both
+    if kind in ("mlp", "mlp_prototype"):
+        module = MLPActorCritic(features, len(vocabulary), hidden_dim=cfg.hidden_dim,
+                                prototypes=vocabulary.prototypes if kind == "mlp_prototype" else None,
                                 detach_critic_trunk=cfg.detach_critic_trunk)
     else:
-        module = ActionQueryActorCritic(obs_dim, vocabulary.prototypes, embed_dim=cfg.embed_dim,
+        module = ActionQueryActorCritic(features, vocabulary.prototypes, embed_dim=cfg.embed_dim,
                                         hidden_dim=cfg.hidden_dim, num_layers=cfg.num_layers,
                                         detach_critic_trunk=cfg.detach_critic_trunk)
+    if encoder is not None:
+        return TensorDictModule(PixelActorCritic(encoder, module), in_keys=["pixels", "observation"],
+                                out_keys=["logits", "action_value"])
     return TensorDictModule(module, in_keys=["observation"], out_keys=["logits", "action_value"])

@@ -1,0 +1,81 @@
+"""Datasets from pixels: each raster stored once, stacked by the rollout's order, the same stacks in closed loop."""
+import json
+
+import pytest
+import torch
+
+from pebc_torchrl.data import DatasetError, OfflineDataset
+from pebc_torchrl.data.pixels import FRAME_SHAPE, PROPRIO, previous_rows
+
+
+def test_each_raster_is_stored_once_and_no_agents_vector(pixel_dataset):
+    data = pixel_dataset
+    rollouts = int(torch.unique(data.transitions["rollout_id"]).numel())
+    assert data.observation_kind == "pixels" and data.frames.dtype == torch.uint8
+    assert tuple(data.frames.shape) == (len(data) + rollouts, *FRAME_SHAPE)  # one more frame per rollout: its last
+    assert data.transitions["observation"].shape[-1] == PROPRIO.stop - PROPRIO.start == 6
+    assert data.metadata["env_spec"]["observation"] == "pixels"
+    frames_bytes = (data.path / "frames").stat().st_size if (data.path / "frames").is_file() else \
+        sum(p.stat().st_size for p in (data.path / "frames").rglob("*") if p.is_file())
+    assert frames_bytes < 1.1 * (len(data) + rollouts) * 3 * 32 * 32  # ~3 KB a transition, not two copies
+
+
+def test_a_stack_is_the_rollouts_last_frames_and_the_next_state_continues_it(pixel_dataset):
+    data = pixel_dataset
+    transitions = data.transitions[:].clone()
+    stacked = data.frame_stack(3)(transitions.clone())
+    previous = previous_rows(transitions["rollout_id"], transitions["frame"])
+    for row in range(len(data)):
+        earlier = previous[row]
+        expected = [data.frames[previous[earlier]], data.frames[earlier], data.frames[row]]
+        assert torch.equal(stacked["pixels"][row], torch.cat(expected, 0))
+        if earlier == row:  # a rollout's start repeats its first frame, as CatFrames pads in closed loop
+            assert torch.equal(stacked["pixels"][row, :3], stacked["pixels"][row, 6:])
+    # the next state's stack is the next decision's stack wherever the rollout goes on
+    following = {int(p): i for i, p in enumerate(previous.tolist()) if p != i}
+    assert following
+    for row, after in following.items():
+        assert torch.equal(stacked["next", "pixels"][row], stacked["pixels"][after])
+
+
+def test_the_closed_loop_stacks_the_raster_as_the_dataset(pixel_dataset):
+    from torchrl.envs import CatFrames, Compose, TransformedEnv
+
+    from pebc_torchrl.data.pixels import Proprioception
+    from pebc_torchrl.envs import ToyDrivingEnv, build_suite
+
+    env = TransformedEnv(ToyDrivingEnv(build_suite("general", num_scenes=2), vocabulary=pixel_dataset.vocabulary,
+                                       batch_size=(2,), observation="vector+pixels"),
+                         Compose(CatFrames(N=2, dim=-3, in_keys=["pixels"]), Proprioception()))
+    td = env.reset()
+    assert td["pixels"].shape == (2, 6, 32, 32) and td["observation"].shape == (2, 6)
+    assert torch.equal(td["pixels"][:, :3], td["pixels"][:, 3:])  # the first frame repeated, as in the dataset
+    step = env.rand_step(td)
+    assert torch.equal(step["next", "pixels"][:, :3], td["pixels"][:, 3:])  # the previous decision's frame first
+
+
+def test_what_cannot_read_pixels_is_one_line(pixel_dataset, tiny_dataset, tmp_path):
+    import shutil
+
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+    from pebc_torchrl.training import resolve_config, train
+
+    with pytest.raises(DatasetError, match=r"a dataset of vectors, but network 'pixel_mlp_prototype' reads rasters: "
+                                           r"build one with --observation pixels"):
+        train(resolve_config("smoke", dataset=str(tiny_dataset), network="pixel_mlp_prototype", out=str(tmp_path)),
+              progress=False)
+    with pytest.raises(DatasetError, match=r"a dataset of rasters, but network 'mlp_prototype' reads vectors"):
+        train(resolve_config("smoke", dataset=str(pixel_dataset.path), out=str(tmp_path)), progress=False)
+    with pytest.raises(DatasetError, match="renders no raster"):
+        build_dataset(DatasetConfig(world="highway", observation="pixels", out=str(tmp_path / "hw")), verbose=False)
+    broken = tmp_path / "broken"
+    shutil.copytree(pixel_dataset.path, broken)
+    meta = json.loads((broken / "frames" / "meta.json").read_text())
+    assert meta  # a TensorDict memmap: its rasters re-saved as float are refused on load
+    from tensordict import TensorDict
+
+    shutil.rmtree(broken / "frames")
+    TensorDict({"pixels": pixel_dataset.frames.float()}, [pixel_dataset.frames.shape[0]]).memmap(broken / "frames")
+    with pytest.raises(DatasetError, match=r"frames: 'pixels' must be uint8 \[M, 3, 32, 32\], got \('torch.float32'"):
+        OfflineDataset.load(broken)
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "hw").exists()
