@@ -21,8 +21,8 @@ the task's discount 0.99 and nothing tuned per task:
 
 Each run's greedy policy is scored by its mean return over ``episodes`` episodes (``gym_evaluation``, reset seeds
 1000 + 100 * seed + i: every row meets the same episodes); the collapse guard's warning, if one fired, is recorded.
-Every run is cached under ``--cache`` by its content (task, noise, row, budget, seed), so the table is built in
-parts. Prints the tables, writes ``<out>.json`` / ``<out>.md`` and the tables into docs/own_data.md (between its
+Every run's result is kept under ``<out>_runs/`` by its content (task, noise, row, budget, seed), so the table is
+built in parts. Prints the tables, writes ``<out>.json`` / ``<out>.md`` and the tables into docs/own_data.md (between its
 markers).
 """
 from __future__ import annotations
@@ -93,9 +93,10 @@ class OwnDataConfig:
     episodes: int = bounded(10, ge=1)
     """evaluation episodes per policy"""
     cache: str = "benchmarks/cache/own_data"
-    """cached datasets and run results"""
+    """the datasets (rebuilt identically from seed 0)"""
     out: str = "benchmarks/results/own_data"
-    """prefix of the .json / .md files"""
+    """prefix of the .json / .md files; each run's result under <out>_runs/ (committed: the table runs in parts,
+    across sessions and machines)"""
     docs: bool = True
     """write the tables into docs/own_data.md"""
     only_cached: bool = False
@@ -138,7 +139,7 @@ def run(cfg: OwnDataConfig, task: str, epsilon: float, row: str, steps: int, see
     ``only_cached``."""
     key = {"task": task, "epsilon": epsilon, "row": ROWS[row], "steps": steps, "seed": seed, "gamma": cfg.gamma,
            "transitions": cfg.transitions, "episodes": cfg.episodes}
-    result_file = Path(cfg.cache) / "runs" / f"{_hash(key)}.json"
+    result_file = Path(f"{cfg.out}_runs") / f"{_hash(key)}.json"
     if result_file.exists():
         return json.loads(result_file.read_text())
     if cfg.only_cached:

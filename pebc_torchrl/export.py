@@ -44,6 +44,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from pebc_torchrl.envs.observation import RASTER_SIZE
 from pebc_torchrl.training.greedy import GreedyExport, greedy_export, obs_dim_of
 
 __all__ = ["FORMATS", "ExportedPolicy", "GreedyExport", "export_checkpoint", "greedy_export", "save_export"]
@@ -87,12 +88,15 @@ def save_export(greedy: GreedyExport, path: str | os.PathLike, *, format: str | 
         raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {format!r}")
     metadata = {key: str(value) for key, value in (metadata or {}).items()}
     obs_dim = int(metadata.get("obs_dim", 0)) or obs_dim_of(greedy)
-    example = (torch.zeros(2, obs_dim),)
+    inputs = getattr(greedy, "inputs", ("observation",))
+    example = tuple(torch.zeros(2, 3 * greedy.frame_stack, RASTER_SIZE, RASTER_SIZE, dtype=torch.uint8)
+                    if name == "pixels" else torch.zeros(2, obs_dim) for name in inputs)
     batch = torch.export.Dim("batch", min=1)
+    dynamic = (tuple({0: batch} for _ in inputs),)  # GreedyExport.forward(*inputs): one varargs tuple
     greedy = greedy.eval()
     if format == "pt2":
         with torch.no_grad():
-            program = torch.export.export(greedy, example, dynamic_shapes=({0: batch},))
+            program = torch.export.export(greedy, example, dynamic_shapes=dynamic)
         return _replace_atomically(lambda tmp: torch.export.save(
             program, tmp, extra_files={_METADATA_FILE: json.dumps(metadata)}), path)
 
@@ -101,9 +105,11 @@ def save_export(greedy: GreedyExport, path: str | os.PathLike, *, format: str | 
 
         with torch.no_grad(), warnings.catch_warnings(), _quiet_registry():
             warnings.simplefilter("ignore", FutureWarning)  # the exporter's own use of a deprecated pytree API
-            torch.onnx.export(greedy, example, str(tmp), dynamo=True, input_names=["observation"],
+            # a pixel policy's two inputs share the batch axis: the exporter says it names it once
+            warnings.filterwarnings("ignore", message="# The axis name: batch will not be used")
+            torch.onnx.export(greedy, example, str(tmp), dynamo=True, input_names=list(inputs),
                               output_names=list(OUTPUT_NAMES[:3 if greedy.trajectories else 2]),
-                              dynamic_shapes=({0: batch},), verbose=False)
+                              dynamic_shapes=dynamic, verbose=False)
         model = onnx.load(str(tmp))
         for key, value in metadata.items():
             model.metadata_props.add(key=key, value=value)
@@ -154,20 +160,31 @@ class ExportedPolicy(TensorDictModuleBase):
         if self.metadata.get("testbed"):
             self.testbed = self.metadata["testbed"]
         self.world = self.metadata.get("world", "toy")
+        # a pixel policy reads the raster stack beside the proprioception (a file of 0.3: the observation alone)
+        self.in_keys = self.metadata.get("inputs", "observation").split(",")
+        if "pixels" in self.in_keys:
+            self.frame_stack = int(self.metadata["frame_stack"])  # evaluate() renders and stacks the rasters
 
-    def run(self, observation: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``{"scores", "action", "trajectory"}`` for ``observation`` [B, obs_dim]."""
-        flat = observation.reshape(-1, observation.shape[-1]).float()
+    def run(self, observation: torch.Tensor, pixels: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """``{"scores", "action", "trajectory"}`` for ``observation`` [B, obs_dim] (and, for a pixel policy, the
+        uint8 raster stack ``pixels`` [B, 3 * frame_stack, 32, 32])."""
+        batch = observation.shape[:-1]
+        given = {"observation": observation.reshape(-1, observation.shape[-1]).float()}
+        if "pixels" in self.in_keys:
+            if pixels is None or pixels.dtype != torch.uint8:
+                raise ValueError(f"{self.path} reads uint8 pixels [B, {3 * self.frame_stack}, 32, 32] beside the "
+                                 f"observation, got {None if pixels is None else pixels.dtype}")
+            given["pixels"] = pixels.reshape(-1, *pixels.shape[-3:])
         if self._session is not None:
-            outputs = [torch.from_numpy(x) for x in self._session.run(None, {"observation": flat.cpu().numpy()})]
+            outputs = [torch.from_numpy(x) for x in self._session.run(
+                None, {name: given[name].cpu().numpy() for name in self.in_keys})]
         else:
             with torch.no_grad():
-                outputs = self._program(flat)
-        batch = observation.shape[:-1]
+                outputs = self._program(*(given[name] for name in self.in_keys))
         return {name: value.reshape((*batch, *value.shape[1:])).to(observation.device)
                 for name, value in zip(OUTPUT_NAMES, outputs)}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        out = self.run(tensordict.get("observation"))
+        out = self.run(tensordict.get("observation"), tensordict.get("pixels", None))
         tensordict.set("action", out["trajectory"] if self.action_space == "waypoints" else out["action"])
         return tensordict

@@ -38,25 +38,35 @@ class ExportConfig:
     """the dataset whose states --check uses (default: the run's own dataset)"""
 
 
-def compare(greedy, exported: ExportedPolicy, observation: torch.Tensor) -> dict:
+def compare(greedy, exported: ExportedPolicy, states: dict[str, torch.Tensor]) -> dict:
     """Largest relative difference of the scores and the share of equal actions, file vs eager."""
+    observation = states["observation"]
     with torch.no_grad():
-        scores, action, *_ = greedy(observation)
-    out = exported.run(observation)
+        scores, action, *_ = greedy(*(states[name] for name in greedy.inputs))
+    out = exported.run(observation, states.get("pixels"))
     scale = scores.abs().amax(-1, keepdim=True).clamp_min(1e-12)
     return {"states": len(observation), "max_relative_difference": float(((out["scores"] - scores).abs() / scale).max()),
             "equal_actions": float((out["action"] == action).double().mean())}
 
 
-def check_states(dataset: str, metadata: dict, count: int) -> torch.Tensor:
-    """``count`` observations for --check: the dataset's, else the expert logs' of the checkpoint's world; one
-    line when neither fits the policy's observation size."""
+def check_states(dataset: str, metadata: dict, count: int) -> dict[str, torch.Tensor]:
+    """``count`` states for --check (``observation``, and a pixel policy's ``pixels``): the dataset's, else the
+    expert logs' of the checkpoint's world; one line when neither fits the policy's inputs."""
     obs_dim = int(metadata["obs_dim"])
+    stack = int(metadata.get("frame_stack", 0) or 0)
     if dataset:
         try:
-            observation = OfflineDataset.load(dataset, with_labels=False).transitions["observation"][:count]
+            data = OfflineDataset.load(dataset, with_labels=False)
+            rows = data.transitions[:count].clone()
+            if stack:
+                rows = data.frame_stack(stack)(rows)
         except DatasetError as err:
             fail(f"--check: {err}", 1)
+        observation = rows["observation"]
+        if stack:
+            return {"observation": observation.float(), "pixels": rows["pixels"]}
+    elif stack:
+        fail("--check: a pixel policy's states come from its dataset's rasters: pass --dataset PATH", 2)
     else:
         world = get_world(metadata.get("world", "toy"))
         if world.observation_dim != obs_dim:
@@ -66,7 +76,7 @@ def check_states(dataset: str, metadata: dict, count: int) -> torch.Tensor:
         observation = expert_states(suite)["observation"][:count]
     if observation.shape[-1] != obs_dim:
         fail(f"--check: {dataset} has {observation.shape[-1]} observation features, the policy reads {obs_dim}", 2)
-    return observation.float()
+    return {"observation": observation.float()}
 
 
 def main(argv=None) -> dict:

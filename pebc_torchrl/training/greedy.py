@@ -10,6 +10,7 @@ import os
 import torch
 from torch import nn
 
+from pebc_torchrl.modules import PixelActorCritic
 from pebc_torchrl.training.algorithms import get_algorithm
 from pebc_torchrl.training.checkpoint import load_policy
 
@@ -24,14 +25,18 @@ class GreedyExport(nn.Module):
     ``waypoints=True``, a plan [B, T, 2] that is scored by minus its squared distance to every prototype.
     """
 
-    def __init__(self, network: nn.Module, prototypes: torch.Tensor, *, head: int = 0, waypoints: bool = False) -> None:
+    def __init__(self, network: nn.Module, prototypes: torch.Tensor, *, head: int = 0, waypoints: bool = False,
+                 inputs: tuple[str, ...] = ("observation",), frame_stack: int = 0) -> None:
         super().__init__()
         self.network, self.head, self.waypoints = network, head, waypoints
         self.register_buffer("prototypes", prototypes.detach().float().clone())
         self.trajectories = prototypes.shape[1] > 0
+        #: the network's inputs, in order (a pixel network: the uint8 raster stack of ``frame_stack`` frames, then
+        #: the proprioception)
+        self.inputs, self.frame_stack = tuple(inputs), frame_stack
 
-    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        out = self.network(observation)
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        out = self.network(*inputs)
         if self.waypoints:
             plan = out.flatten(1)
             flat = self.prototypes.flatten(1)
@@ -49,14 +54,21 @@ def greedy_export(checkpoint: str | os.PathLike) -> tuple[GreedyExport, dict]:
     if key == "waypoints":
         greedy = GreedyExport(policy.planner.module, vocabulary.prototypes, waypoints=True)
     else:
-        greedy = GreedyExport(policy.module.module, vocabulary.prototypes, head=["logits", "action_value"].index(key))
+        pixels = cfg.network.startswith("pixel_")
+        greedy = GreedyExport(policy.module.module, vocabulary.prototypes, head=["logits", "action_value"].index(key),
+                              inputs=("pixels", "observation") if pixels else ("observation",),
+                              frame_stack=cfg.frame_stack if pixels else 0)
     metadata = {"algo": cfg.algo, "testbed": cfg.testbed, "world": cfg.world, "network": cfg.network, "num_actions": len(vocabulary),
                 "horizon": vocabulary.horizon, "obs_dim": obs_dim_of(greedy), "acting_key": key,
-                "checkpoint": str(checkpoint), "dataset": cfg.dataset}
+                "checkpoint": str(checkpoint), "dataset": cfg.dataset, "inputs": ",".join(greedy.inputs),
+                "frame_stack": greedy.frame_stack}
     return greedy.eval(), metadata
 
 
 def obs_dim_of(greedy: GreedyExport) -> int:
-    """The observation size the greedy module reads."""
+    """The observation size the greedy module reads (a pixel network's: its proprioception's)."""
     net = greedy.network
+    if isinstance(net, PixelActorCritic):  # its head reads the encoder's features, then the observation
+        first = next(p for p in net.head.parameters() if p.ndim == 2)
+        return int(first.shape[1]) - net.encoder.out_dim
     return int(getattr(net, "obs_dim", 0) or next(p for p in net.parameters() if p.ndim == 2).shape[1])

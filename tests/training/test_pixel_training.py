@@ -33,3 +33,39 @@ def test_a_pixel_checkpoint_renders_its_rasters_in_closed_loop(pixel_dataset, tm
         pytest.importorskip("highway_env")
         evaluate(policy, vocabulary=vocabulary, suites=(get_world("highway").build_suite("general", num_scenes=1),),
                  expected_world="highway", expected_testbed="h1")
+
+
+@pytest.mark.parametrize("suffix", ["onnx", "pt2"])
+def test_a_pixel_policy_exports_with_its_two_inputs(pixel_dataset, tiny_dataset, tmp_path, suffix):
+    """The file reads the raster stack and the proprioception; onnxruntime / torch.export give the checkpoint's
+    actions on the dataset's states, and the exported policy drives the closed loop; without rasters: one line."""
+    import importlib.util
+    import pathlib
+    import sys
+
+    if suffix == "onnx":
+        pytest.importorskip("onnxruntime")
+    from pebc_torchrl.export import ExportedPolicy
+
+    cfg = resolve_config("smoke", algo="pebc", dataset=str(pixel_dataset.path), network="pixel_mlp_prototype",
+                         steps=2, final_eval=False, out=str(tmp_path), run_name="p", hidden_dim=32)
+    run = train(cfg, progress=False)
+    spec = importlib.util.spec_from_file_location(f"export_pixels_{suffix}",
+                                                  pathlib.Path(__file__).parents[2] / "recipes" / "export.py")
+    recipe = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = recipe
+    spec.loader.exec_module(recipe)
+    out = tmp_path / f"policy.{suffix}"
+    report = recipe.main(["--checkpoint", str(run.run_dir / "checkpoint.pt"), "--format", suffix, "--out", str(out),
+                          "--check", "100"])
+    assert report["check"]["states"] == 100 and report["check"]["equal_actions"] == 1.0
+    assert report["check"]["max_relative_difference"] < 1e-4
+    policy = ExportedPolicy(out)
+    assert policy.in_keys == ["pixels", "observation"] and policy.frame_stack == 2
+    result = evaluate(policy, suites=(build_suite("general", num_scenes=1),))
+    assert result.metrics["general"]["episodes"] == 1
+    with pytest.raises(ValueError, match=r"reads uint8 pixels \[B, 6, 32, 32\] beside the observation, got None"):
+        policy.run(torch.zeros(2, 6))
+    with pytest.raises(SystemExit):  # a dataset of vectors has no rasters for --check: one line, exit 1
+        recipe.main(["--checkpoint", str(run.run_dir / "checkpoint.pt"), "--format", suffix,
+                     "--out", str(tmp_path / f"again.{suffix}"), "--check", "5", "--dataset", str(tiny_dataset)])
