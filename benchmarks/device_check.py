@@ -84,6 +84,21 @@ def training_rows(device: str, smoke: bool, dataset: str, work: Path) -> list[di
                          checkpoint_every=steps, **extra)} for i, (label, extra) in enumerate(variants)]
 
 
+def pixel_rows(device: str, smoke: bool, work: Path) -> list[dict]:
+    """The pixel network (``pixel_mlp_prototype``, stack 2) trained from the raster, the frames on the device, at
+    batch 8 and 128: where a GPU's convolutions pay (a small random-action dataset: the cost is the network's)."""
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+
+    path = work / "pixels"
+    build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=2 if smoke else 64, observation="pixels",
+                                num_actions=16 if smoke else 256, out=str(path), cache=str(work / "il")), verbose=False)
+    steps = 4 if smoke else 300
+    return [{"section": "pixels", "batch_size": batch, "steps": steps, "updates_per_s":
+             _train_rate(device, work, f"pixels_{batch}", smoke=smoke, dataset=str(path), network="pixel_mlp_prototype",
+                         batch_size=batch, steps=steps, checkpoint_every=steps, storage_device=device)}
+            for batch in ((8, 32) if smoke else (8, 128))]
+
+
 def paper_network_rows(device: str, smoke: bool) -> list[dict]:
     """The paper preset's network (the action-query actor-critic at the preset's sizes, K = 4096), PEBC updates
     at the paper's batch 8 and at 256, on synthetic batches (the update's cost does not depend on the data)."""
@@ -156,6 +171,7 @@ def main(argv=None) -> dict:
         rows += paper_network_rows(device, cfg.smoke)
         rows += environment_rows(device, cfg.smoke)
         rows += seed_rows(device, cfg.smoke, dataset, work)
+        rows += pixel_rows(device, cfg.smoke, work)
     name = torch.cuda.get_device_name() if device.startswith("cuda") else "cpu"
     payload = {"command": command(), "machine": machine(), "device": device, "device_name": name,
                "smoke": cfg.smoke, "wall_s": time.perf_counter() - start, "rows": rows}

@@ -197,7 +197,7 @@ def test_device_check_smoke_writes_every_section(tmp_path):
         payload = device_check.main(["--smoke", "--out", str(tmp_path / "dc.json")])
     assert payload["device"] == "cpu" and payload["device_name"] == "cpu"
     sections = {row["section"] for row in payload["rows"]}
-    assert sections == {"loss", "training", "paper_network", "environment", "seed_batching"}
+    assert sections == {"loss", "training", "paper_network", "environment", "seed_batching", "pixels"}
     assert all(row.get("updates_per_s", 1) > 0 and "error" not in row for row in payload["rows"])
     assert json.loads((tmp_path / "dc.json").read_text())["rows"] == payload["rows"]
 
@@ -217,3 +217,14 @@ def test_export_latency_rows(tmp_path):
     rows = json.loads((tmp_path / "lat.json").read_text())["rows"]
     assert {r["runtime"] for r in rows} == {"eager", "compiled", "torch.export", "onnxruntime"}
     assert (tmp_path / "lat.md").exists()
+
+
+@pytest.mark.slow
+def test_pixel_throughput_rows(tmp_path):
+    out = tmp_path / "pixels.json"
+    run("pixel_throughput.py", "--quick", "--out", str(out))
+    rows = json.loads(out.read_text())["rows"]
+    sizes = {r["observation"]: r["bytes_per_transition"] for r in rows if r["section"] == "dataset"}
+    assert 3 * 32 * 32 < sizes["pixels"] < 2 * 3 * 32 * 32 + sizes["vector"]  # each raster once, not twice
+    assert {(r["observation"], r["batch_size"]) for r in rows if r["section"] == "updates"} == \
+        {(o, b) for o in ("vector", "pixels") for b in (8, 128)}

@@ -1,0 +1,162 @@
+"""From pixels against the vector, side by side: updates/s, a step's activation memory, closed-loop decisions/s,
+dataset bytes.
+
+    python benchmarks/pixel_throughput.py                    # batch 8 and 128, one torch thread
+    python benchmarks/pixel_throughput.py --quick            # a smoke run
+
+One dataset of the study's M2 mixture is collected twice, from the same scenes and seeds: as vectors and as
+pixels (``--observation pixels``). PEBC (the toy preset) then trains the toy preset's network on the vectors and
+its pixel variant (``pixel_mlp_prototype``, stack 2) on the rasters, in interleaved rounds (the median counts).
+A step's activation memory is what autograd keeps for the backward (the bytes of the tensors it saves, counted
+by ``torch.autograd.graph.saved_tensors_hooks``: the same on any device, unlike a CPU process's peak RSS).
+Decisions/s: the greedy policy of each network with the env in closed loop (the raster rendered and stacked for
+the pixel one), at batch 1 and 256. Prints a table; ``--out`` writes JSON.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import statistics
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from bench_utils import command, machine, write_json
+
+from pebc_torchrl.cli import bounded, parse
+from pebc_torchrl.data import OfflineDataset
+from pebc_torchrl.data.build import DatasetConfig, build_dataset
+from pebc_torchrl.envs import build_suite
+from pebc_torchrl.evaluation import run_episodes
+from pebc_torchrl.training import get_algorithm, load_policy, make_network, resolve_config, train
+from pebc_torchrl.training.loop import _data_source
+
+NETWORKS = {"vector": "mlp_prototype", "pixels": "pixel_mlp_prototype"}
+
+
+@dataclass
+class Config:
+    steps: int = bounded(200, ge=4)
+    """updates per timed run"""
+    rounds: int = bounded(3, ge=1)
+    """interleaved rounds (the median counts)"""
+    batch_sizes: list[int] = field(default_factory=lambda: [8, 128])
+    """batch sizes of the update rows"""
+    scenes: int = bounded(32, ge=1)
+    """train scenes of the two datasets"""
+    threads: int = bounded(1, ge=1)
+    """torch threads"""
+    quick: bool = False
+    """small sizes (a smoke run)"""
+    out: str | None = None
+    """write the rows as JSON to this file"""
+
+
+def datasets(work: Path, scenes: int, il_steps: int) -> dict[str, str]:
+    out = {}
+    for kind in NETWORKS:
+        path = work / kind
+        build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=2, scenes=scenes, il_steps=il_steps,
+                                    observation=kind, out=str(path), cache=str(work / "il")), verbose=False)
+        out[kind] = str(path)
+    return out
+
+
+def bytes_per_transition(path: str) -> float:
+    data = OfflineDataset.load(path)
+    total = sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
+    return total / len(data)
+
+
+def updates_per_s(dataset: str, network: str, batch_size: int, steps: int, work: Path, name: str) -> float:
+    cfg = resolve_config("toy", algo="pebc", dataset=dataset, network=network, batch_size=batch_size, steps=steps,
+                         eval_every=0, final_eval=False, checkpoint_every=steps, log_every=steps, out=str(work),
+                         run_name=name)
+    start = time.perf_counter()
+    with contextlib.redirect_stdout(io.StringIO()):
+        train(cfg, progress=False)
+    return steps / (time.perf_counter() - start)
+
+
+def activation_bytes(dataset: str, network: str, batch_size: int) -> int:
+    """Bytes of the tensors autograd saves for the backward of one PEBC update."""
+    cfg = resolve_config("toy", algo="pebc", dataset=dataset, network=network, batch_size=batch_size)
+    data = _data_source(cfg, 0)
+    net = make_network(cfg, data.vocabulary, obs_dim=data.obs_dim)
+    loss = get_algorithm("pebc").make_loss(cfg, net, data.vocabulary)
+    batch = data.buffer.sample()
+    saved = {}
+
+    def pack(tensor):
+        saved[tensor.untyped_storage().data_ptr()] = tensor.untyped_storage().nbytes()
+        return tensor
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda tensor: tensor):
+        out = loss(batch)
+        total = out["loss_critic"] + out["loss_actor"] + out["loss_bc"]
+    total.backward()
+    return sum(saved.values())
+
+
+def decisions_per_s(checkpoint: Path, batch: int, repeats: int) -> float:
+    policy, vocabulary, _ = load_policy(checkpoint)
+    suite = build_suite("general", num_scenes=batch)
+    best = 0.0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        records = run_episodes(policy, suite, vocabulary=vocabulary, scene_ids=torch.arange(batch))
+        decisions = sum(r["final_tick"] // 5 for r in records)
+        best = max(best, decisions / (time.perf_counter() - start))
+    return best
+
+
+def main(argv=None) -> list[dict]:
+    cfg = parse(Config, argv, description=__doc__)
+    torch.set_num_threads(cfg.threads)
+    if cfg.quick:
+        cfg.steps, cfg.rounds, cfg.scenes = 8, 1, 4
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        data = datasets(work, cfg.scenes, 50 if cfg.quick else 600)
+        for kind, path in data.items():
+            rows.append({"section": "dataset", "observation": kind, "bytes_per_transition": bytes_per_transition(path),
+                         "transitions": len(OfflineDataset.load(path))})
+        for batch_size in cfg.batch_sizes:
+            rates = {kind: [] for kind in NETWORKS}
+            for round_ in range(cfg.rounds):
+                for kind, network in NETWORKS.items():
+                    rates[kind].append(updates_per_s(data[kind], network, batch_size, cfg.steps, work,
+                                                     f"{kind}_{batch_size}_{round_}"))
+            for kind, network in NETWORKS.items():
+                rows.append({"section": "updates", "observation": kind, "network": network, "batch_size": batch_size,
+                             "updates_per_s": statistics.median(rates[kind]),
+                             "activation_bytes": activation_bytes(data[kind], network, batch_size)})
+        for kind in NETWORKS:
+            checkpoint = work / f"{kind}_{cfg.batch_sizes[0]}_0" / "checkpoint.pt"
+            for batch in (1, 4 if cfg.quick else 256):
+                rows.append({"section": "closed_loop", "observation": kind, "batch": batch,
+                             "decisions_per_s": decisions_per_s(checkpoint, batch, 1 if cfg.quick else 2)})
+    print(f"command: `{command()}`; machine: {machine()}; torch threads {cfg.threads}")
+    print("\n| observation | network | batch | updates/s | vs vector | activations of a step (MiB) |\n"
+          "|---|---|---:|---:|---:|---:|")
+    for row in (r for r in rows if r["section"] == "updates"):
+        vector = next(r for r in rows if r["section"] == "updates" and r["observation"] == "vector"
+                      and r["batch_size"] == row["batch_size"])
+        print(f"| {row['observation']} | {row['network']} | {row['batch_size']} | {row['updates_per_s']:.1f} | "
+              f"{row['updates_per_s'] / vector['updates_per_s']:.2f}x | {row['activation_bytes'] / 2**20:.2f} |")
+    print("\n| observation | closed-loop batch | decisions/s |\n|---|---:|---:|")
+    for row in (r for r in rows if r["section"] == "closed_loop"):
+        print(f"| {row['observation']} | {row['batch']} | {row['decisions_per_s']:,.0f} |")
+    print("\n| dataset | transitions | bytes per transition |\n|---|---:|---:|")
+    for row in (r for r in rows if r["section"] == "dataset"):
+        print(f"| {row['observation']} | {row['transitions']} | {row['bytes_per_transition']:,.0f} |")
+    if cfg.out:
+        write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
+    return rows
+
+
+if __name__ == "__main__":
+    main()
