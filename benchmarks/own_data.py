@@ -230,7 +230,7 @@ def main(argv=None) -> dict:
     start = time.perf_counter()
     results: dict[str, list[dict]] = {}
     done = 0
-    with progress_bar(total=len(planned), desc="own-data runs", log_interval=0) as bar:
+    with progress_bar(total=len(planned), desc="own-data runs") as bar:
         for task, epsilon, row, budget, seed in planned:
             result = run(cfg, task, epsilon, row, budget, seed)
             bar.update()

@@ -291,10 +291,19 @@ def main(argv=None) -> dict:
                 data = closed_loop.datasets({DATA[g] for g in groups}, size, cache, executor, args.only_cached)
                 data.update({g: data[DATA[g]] for g in groups})
                 seeds = sorted({seed for *_, seed in planned})
-                il = closed_loop.run_all([closed_loop.job("il_cls", data["*"], s) for s in seeds], size, cache,
-                                         executor, "IL classifiers", args.only_cached)
-                init = {s: r["checkpoint"] for s, r in zip(seeds, il)}
-                il_start_rc = {str(s): r["metrics"][0]["general"]["RC"] for s, r in zip(seeds, il)}
+                try:
+                    il = closed_loop.run_all([closed_loop.job("il_cls", data["*"], s) for s in seeds], size, cache,
+                                             executor, "IL classifiers", args.only_cached)
+                    init = {s: r["checkpoint"] for s, r in zip(seeds, il)}
+                    il_start_rc = {str(s): r["metrics"][0]["general"]["RC"] for s, r in zip(seeds, il)}
+                except FileNotFoundError:
+                    if not args.only_cached:
+                        raise
+                    # a summary needs no IL checkpoint (the run keys name the start by its seed): the start's RC
+                    # from the last summary
+                    init = {s: f"the study's il_cls, seed {s}" for s in seeds}
+                    previous = Path(f"{args.out}.json")
+                    il_start_rc = json.loads(previous.read_text()).get("il_start_rc", {}) if previous.exists() else {}
                 specs = [{"config": ladder_config(row, name, seed, size, data, init, tuned_cql, args.points, args.compile),
                           "points": args.points, "results": f"{args.out}_runs"} for row, name, seed in planned]
                 results = _run_specs(specs, size, cache, executor, args.only_cached)

@@ -194,6 +194,18 @@ class _Data:
     rare: torch.Tensor | None = None  # bool [K]: the train split's rare actions (the collapse signals')
 
 
+def _check_world(cfg: TrainConfig, dataset: OfflineDataset) -> None:
+    """A world's dataset under the config's world and testbed, or a :class:`DatasetError` naming both."""
+    if not cfg.world:
+        raise DatasetError(f"dataset {cfg.dataset} is from world {dataset.world}, but no world was asked for (the own "
+                           f"preset is for a dataset of your own): --preset toy --world {dataset.world} to use it")
+    try:
+        check_same_world(dataset.world, cfg.world, f"dataset {cfg.dataset}")
+        check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
+    except ValueError as err:
+        raise DatasetError(str(err)) from None
+
+
 def _imitation_suite(cfg: TrainConfig, dataset: OfflineDataset | None):
     """The train suite whose expert logs the imitation baselines learn from: the dataset's own scenes (its
     ``env_spec``) when one is given, else the world's whole train suite."""
@@ -205,11 +217,7 @@ def _imitation_suite(cfg: TrainConfig, dataset: OfflineDataset | None):
     if dataset.world is None:
         raise DatasetError(f"dataset {cfg.dataset} holds no world's rollouts (a dataset of your own): --algo {cfg.algo} "
                            f"imitates a world's expert logs; train it without --dataset")
-    try:
-        check_same_world(dataset.world, cfg.world, f"dataset {cfg.dataset}")
-        check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
-    except ValueError as err:
-        raise DatasetError(str(err)) from None
+    _check_world(cfg, dataset)
     spec = dataset.metadata.get("env_spec", {})
     return world.build_suite("train", num_scenes=spec.get("num_scenes"), seed=int(spec.get("suite_seed", 0)),
                              testbed=cfg.testbed)
@@ -229,15 +237,8 @@ def _data_source(cfg: TrainConfig, rank: int, progress: bool = False) -> _Data:
         buffer.extend(states)
         return _Data(vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]), world=cfg.world)
     dataset = OfflineDataset.load(cfg.dataset)
-    if dataset.world is not None and not cfg.world:
-        raise DatasetError(f"dataset {cfg.dataset} is from world {dataset.world}, but no world was asked for (the own "
-                           f"preset is for a dataset of your own): --preset toy --world {dataset.world} to use it")
-    try:
-        if dataset.world is not None:  # a dataset of your own belongs to no world
-            check_same_world(dataset.world, cfg.world, f"dataset {cfg.dataset}")
-            check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
-    except ValueError as err:
-        raise DatasetError(str(err)) from None
+    if dataset.world is not None:  # a dataset of your own belongs to no world
+        _check_world(cfg, dataset)
     vocabulary = dataset.vocabulary
     if cfg.num_actions and cfg.num_actions != len(vocabulary):
         raise DatasetError(f"{cfg.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
