@@ -12,6 +12,7 @@
 """
 from __future__ import annotations
 
+import inspect
 import math
 
 import torch
@@ -74,16 +75,22 @@ class WaypointPlanner(nn.Module):
         return self.net(observation).unflatten(-1, (self.horizon, 2))
 
 
-def expert_states(suite="train", *, horizon: int = 6, progress: bool = False) -> TensorDict:
+def expert_states(suite="train", *, horizon: int = 6, progress: bool = False, pixel_stack: int = 0) -> TensorDict:
     """The observation at every keyframe along every expert log, with the log's future there.
 
     Returns a TensorDict [M] with ``observation``, ``expert_traj`` [T, 2] (ego frame), ``scene_id``
     and ``frame``; one entry per (scene, start keyframe) that leaves a closed-loop step. ``suite``: a suite of
-    any world, or a toy suite's name; ``progress``: the world's progress bar, where it has one.
+    any world, or a toy suite's name; ``progress``: the world's progress bar, where it has one; ``pixel_stack``
+    k > 0: as a pixel dataset holds them (the toy world's rasters of the last k keyframes, the proprioception).
     """
     suite = build_suite(suite) if isinstance(suite, str) else suite
-    # a world of a user's own may predate the progress argument
-    return world_of(suite).expert_states(suite, horizon=horizon, **({"progress": True} if progress else {}))
+    world = world_of(suite)
+    extra = {"progress": True} if progress else {}  # a world of a user's own may predate these arguments
+    if pixel_stack:
+        if "pixel_stack" not in inspect.signature(world.expert_states).parameters:
+            raise ValueError(f"the {world.name} world renders no raster: its expert states have no pixels")
+        extra["pixel_stack"] = pixel_stack
+    return world.expert_states(suite, horizon=horizon, **extra)
 
 
 def _fit(module: nn.Module, data: TensorDict, loss_fn, *, steps: int, batch_size: int, lr: float, seed: int,

@@ -94,16 +94,31 @@ class ToyWorld(World):
         return paths
 
     @torch.no_grad()
-    def expert_states(self, suite: Suite, *, horizon: int = 6, progress: bool = False) -> TensorDict:
+    def expert_states(self, suite: Suite, *, horizon: int = 6, progress: bool = False,
+                      pixel_stack: int = 0) -> TensorDict:
+        """See :meth:`World.expert_states`; ``pixel_stack`` k > 0: the states as a pixel dataset holds them, the
+        rasters of the log's last k keyframes (oldest first, the log's first repeated before it starts) in
+        ``pixels`` uint8 [M, 3k, 32, 32] and the proprioception as ``observation``."""
         last_start = (suite.num_frames - 8).clamp_min(0)  # the state (k + 2) and its 6 future keyframes in the log
         scenes = torch.repeat_interleave(torch.arange(suite.num_scenes), last_start)
         frames = torch.cat([torch.arange(int(n)) for n in last_start])
-        env = ToyDrivingEnv(suite, vocabulary=ActionVocabulary(torch.zeros(1, horizon, 2)), action_space="waypoints",
-                            batch_size=(len(scenes),))
-        td = env.reset(TensorDict({"scene_id": scenes, "start_frame": frames}, batch_size=[len(scenes)]))
-        td = LogReplayPolicy(suite, horizon=horizon)(td)
-        return TensorDict({"observation": td["observation"], "expert_traj": td["action"], "scene_id": scenes,
-                           "frame": td["frame"]}, batch_size=[len(scenes)])
+
+        def reset(start: torch.Tensor, observation: str = "vector") -> TensorDict:
+            env = ToyDrivingEnv(suite, vocabulary=ActionVocabulary(torch.zeros(1, horizon, 2)),
+                                action_space="waypoints", batch_size=(len(scenes),), observation=observation)
+            return env.reset(TensorDict({"scene_id": scenes, "start_frame": start}, batch_size=[len(scenes)]))
+
+        td = LogReplayPolicy(suite, horizon=horizon)(reset(frames))
+        out = TensorDict({"observation": td["observation"], "expert_traj": td["action"], "scene_id": scenes,
+                          "frame": td["frame"]}, batch_size=[len(scenes)])
+        if pixel_stack:
+            from pebc_torchrl.data.pixels import PROPRIO
+
+            rasters = [reset((frames - back).clamp_min(0), "vector+pixels")["pixels"]
+                       for back in range(pixel_stack - 1, -1, -1)]
+            out["pixels"] = torch.cat(rasters, -3)
+            out["observation"] = out["observation"][..., PROPRIO].contiguous()
+        return out
 
     def default_vocabulary(self, num_actions=256, seed=0, testbed=None) -> ActionVocabulary:
         return default_vocabulary(num_actions, seed, testbed or DEFAULT_TESTBED)

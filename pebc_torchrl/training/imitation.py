@@ -31,7 +31,7 @@ class ImitationLoss(torch.nn.Module):
         self.network, self.regression = network, regression
 
     def forward(self, batch: TensorDictBase) -> TensorDict:
-        out = self.network(batch.select("observation").copy())
+        out = self.network(batch.select(*self.network.in_keys).copy())  # observation, and a pixel network's pixels
         if self.regression:
             return TensorDict({"loss_il": (out["waypoints"] - batch["expert_traj"]).pow(2).mean()}, [])
         loss = torch.nn.functional.cross_entropy(out["logits"], batch["target"])

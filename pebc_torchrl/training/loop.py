@@ -229,8 +229,9 @@ def _data_source(cfg: TrainConfig, rank: int, progress: bool = False) -> _Data:
         dataset = OfflineDataset.load(cfg.dataset) if cfg.dataset else None
         vocabulary = dataset.vocabulary if dataset is not None else \
             get_world(cfg.world).default_vocabulary(cfg.num_actions or 256, testbed=cfg.testbed)
+        pixels = cfg.network.startswith("pixel_") and get_algorithm(cfg.algo).network != "waypoints"
         states = expert_states(_imitation_suite(cfg, dataset), horizon=vocabulary.horizon,
-                               progress=progress and rank == 0)
+                               progress=progress and rank == 0, pixel_stack=cfg.frame_stack if pixels else 0)
         states["target"] = vocabulary.nearest(states["expert_traj"])
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
                                         generator=generator)

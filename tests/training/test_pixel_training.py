@@ -69,3 +69,25 @@ def test_a_pixel_policy_exports_with_its_two_inputs(pixel_dataset, tiny_dataset,
     with pytest.raises(SystemExit):  # a dataset of vectors has no rasters for --check: one line, exit 1
         recipe.main(["--checkpoint", str(run.run_dir / "checkpoint.pt"), "--format", suffix,
                      "--out", str(tmp_path / f"again.{suffix}"), "--check", "5", "--dataset", str(tiny_dataset)])
+
+
+def test_il_pretrains_a_pixel_network_on_the_logs_rasters(pixel_dataset, tmp_path):
+    """The IL start of the pixel rows: the expert states with the rasters of the log's last keyframes, as a pixel
+    dataset stacks them; the checkpoint initialises PEBC from pixels."""
+    from pebc_torchrl.data import expert_states
+
+    suite = build_suite("train", num_scenes=2)
+    states = expert_states(suite, pixel_stack=2)
+    vector = expert_states(suite)
+    assert states["pixels"].dtype == torch.uint8 and states["pixels"].shape[1:] == (6, 32, 32)
+    torch.testing.assert_close(states["observation"], vector["observation"][:, :6])
+    first = states["frame"] == states["frame"].min()
+    assert torch.equal(states["pixels"][first, :3], states["pixels"][first, 3:])  # before the log: its first frame
+    later = states["scene_id"] == states["scene_id"][0]
+    assert torch.equal(states["pixels"][later][1:, :3], states["pixels"][later][:-1, 3:])  # the previous keyframe's
+    il = train(resolve_config("smoke", algo="il_cls", dataset=str(pixel_dataset.path), network="pixel_mlp_prototype",
+                              steps=3, final_eval=False, out=str(tmp_path), run_name="il", hidden_dim=32), progress=False)
+    pebc = train(resolve_config("smoke", algo="pebc", dataset=str(pixel_dataset.path), network="pixel_mlp_prototype",
+                                steps=2, final_eval=False, out=str(tmp_path), run_name="pebc", hidden_dim=32,
+                                init=str(il.run_dir / "checkpoint.pt")), progress=False)
+    assert pebc.step == 2
