@@ -3,7 +3,8 @@
     python benchmarks/calibration.py                      # v1 and v2 side by side (3 IL seeds, 3 suite draws)
     python benchmarks/calibration.py --sweep round2       # and a knob sweep (round1 chose v2, round2 v3)
     python benchmarks/calibration.py --quick              # small sizes (a smoke run, seconds)
-    python benchmarks/calibration.py --world highway      # the highway world's version h1 (no sweep: see below)
+    python benchmarks/calibration.py --world highway      # the highway world's version h1
+    python benchmarks/calibration.py --world highway --sweep hround1 --workers 2   # h2's first stage: highway-env's knobs
 
 Statistics (none touches an offline RL method; this script never trains one):
 
@@ -31,6 +32,10 @@ outside 20%, then the first in grid order). ``--workers 2`` measures two points 
 version, h1, was fixed before any offline RL method was trained on highway: highway-fast's own road and traffic
 (nothing of it tuned), the paper's 2 Hz decisions and ~20 s scenes; the table says how far highway-env's world is
 from the paper's statistics, and no sweep moves it toward them (highway-env's traffic is its authors', not ours).
+h2 is sought with highway-env's own knobs only (``HIGHWAY_SWEEPS``: traffic density and count, lanes, the other
+drivers' class), in stages: ``--sweep hround1`` scores every point on the rollout statistics alone (VAD(0.2) and
+Random frames per rollout; the event shares reported), each point at the highway sizes with its own vocabulary
+(k-means over its train suite: minutes a point); the best points then get the IL rows.
 """
 from __future__ import annotations
 
@@ -93,6 +98,48 @@ SWEEPS = {
         "perception_noise": (0.0, 0.3, 0.6, 1.0),
     },
 }
+
+
+# the highway world's sweeps: highway-env's own knobs (traffic density and count, lanes, the other drivers' class),
+# scored first on the rollout statistics alone (a point costs minutes there, hours with the IL rows)
+HIGHWAY_SWEEPS = {
+    "hround1": {
+        "density": (1.0, 1.5, 2.0),
+        "vehicles": (20, 40),
+        "lanes": (3, 2),
+        "other_vehicles": ("IDMVehicle", "AggressiveVehicle"),
+    },
+}
+ROLLOUT_STATISTICS = ("frames_vad02", "frames_random")
+
+
+def highway_sweep_points(round: str) -> list:
+    """The points of highway sweep ``round``: h1 with the round's knobs set to every combination of their values."""
+    from pebc_torchrl.envs.highway.testbed import get_highway_testbed
+
+    base, grid = get_highway_testbed("h1"), HIGHWAY_SWEEPS[round]
+    keys = list(grid)
+    return [replace(base, name=f"{round}" + "".join(f"_{k}={v}" for k, v in zip(keys, values)), **dict(zip(keys, values)))
+            for values in itertools.product(*(grid[k] for k in keys))]
+
+
+def measure_highway_rollouts(point, size: dict, workers: int = 1) -> dict:
+    """A highway sweep point's rollout statistics (its version registered by name in this process)."""
+    from pebc_torchrl.envs.highway.testbed import HIGHWAY_TESTBEDS
+
+    HIGHWAY_TESTBEDS[point.name] = point
+    try:
+        with tempfile.TemporaryDirectory() as work:
+            return rollout_statistics(point.name, size, Path(work), "highway", workers)
+    finally:
+        del HIGHWAY_TESTBEDS[point.name]
+
+
+def score_rollouts(stats: dict) -> dict:
+    """:func:`score` on the rollout statistics alone (a highway sweep's first stage)."""
+    errors = {key: abs(_mean(stats[key]) - PAPER[key]) / PAPER[key] for key in ROLLOUT_STATISTICS}
+    return {"relative_error": errors, "max_relative_error": max(errors.values()),
+            "outside_tolerance": sorted(k for k, e in errors.items() if e > TOLERANCE)}
 
 
 def _quiet():
@@ -236,7 +283,8 @@ class CalibrationConfig:
     quick: bool = False
     """the small sizes (a smoke run)"""
     sweep: str | None = None
-    """also run a knob sweep: "round1" (it chose v2) or "round2" (its grids are SWEEPS in this script)"""
+    """also run a knob sweep: "round1" (it chose v2) or "round2" (its grids are SWEEPS in this script); with --world
+    highway: "hround1" (HIGHWAY_SWEEPS, rollout statistics only)"""
     testbeds: list[str] | None = None
     """versions measured at full size (default: every registered one; none with --sweep)"""
     out: str = "benchmarks/results/calibration"
@@ -259,7 +307,7 @@ def main(argv=None) -> dict:
     columns = {}
     if cfg.world != DEFAULT_WORLD:
         if cfg.sweep:
-            raise SystemExit(f"--sweep: the {cfg.world} world's versions are not swept (see --help)")
+            return highway_sweep(cfg, size, start)
         world = get_world(cfg.world)
         for name in cfg.testbeds or world.versions:
             knobs = world.build_suite("general", num_scenes=1, testbed=name).testbed.knobs()
@@ -305,6 +353,45 @@ def main(argv=None) -> dict:
                "paper": PAPER,
                "tolerance": TOLERANCE, "testbeds": columns, "sweep_round": cfg.sweep,
                "sweep_grid": {k: list(v) for k, v in grid.items()} if sweep else None, "sweep": sweep}
+    write_json(f"{cfg.out}.json", _finite(payload))
+    Path(f"{cfg.out}.md").write_text(text + "\n")
+    return payload
+
+
+def highway_sweep(cfg, size: dict, start: float) -> dict:
+    """``--world highway --sweep hround1``: every point's rollout statistics, ranked by the rule on them."""
+    if cfg.sweep not in HIGHWAY_SWEEPS:
+        raise SystemExit(f"--sweep: unknown highway round {cfg.sweep!r}; choose one of {', '.join(HIGHWAY_SWEEPS)}")
+    points, grid = highway_sweep_points(cfg.sweep), HIGHWAY_SWEEPS[cfg.sweep]
+    sweep = []
+    with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=torch.set_num_threads, initargs=(1,)) as pool:
+        futures = [pool.submit(measure_highway_rollouts, point, size) for point in points]
+        with progress_bar(total=len(futures), desc="highway sweep") as bar:
+            for future in as_completed(futures):
+                bar.update()
+    for point, future in zip(points, futures):
+        stats = future.result()
+        sweep.append({"knobs": point.knobs(), "stats": stats, "score": score_rollouts(stats)})
+    ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"], i))
+    keys = list(grid)
+    lines = [f"command: `{command()}`", f"machine: {machine()}", f"sizes (every point): {size}",
+             f"wall time: {time.perf_counter() - start:.0f} s", "",
+             f"### Highway sweep {cfg.sweep} (rollout statistics; ranked by the largest relative error of "
+             f"{', '.join(ROLLOUT_STATISTICS)})", "",
+             "| rank | " + " | ".join(keys) + " | frames VAD(0.2) | frames Random | event share VAD(0.2) | "
+             "event share Random | max rel. error |", "|---:|" + "---|" * len(keys) + "---:|---:|---:|---:|---:|"]
+    for rank, i in enumerate(ranked, 1):
+        knobs, s = sweep[i]["knobs"], sweep[i]["stats"]
+        lines.append(f"| {rank} | " + " | ".join(str(knobs[k]) for k in keys) +
+                     f" | {_mean(s['frames_vad02']):.1f} | {_mean(s['frames_random']):.1f} | "
+                     f"{s['event_share_vad02']:.3f} | {s['event_share_random']:.3f} | "
+                     f"{sweep[i]['score']['max_relative_error']:.2f} |")
+    text = "\n".join(lines)
+    print(text)
+    payload = {"command": command(), "machine": machine(), "world": cfg.world, "sizes": size, "paper": PAPER,
+               "sweep_round": cfg.sweep, "sweep_grid": {k: list(v) for k, v in grid.items()}, "sweep": sweep,
+               "wall_s": time.perf_counter() - start}
     write_json(f"{cfg.out}.json", _finite(payload))
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return payload

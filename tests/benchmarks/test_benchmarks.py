@@ -228,3 +228,21 @@ def test_pixel_throughput_rows(tmp_path):
     assert 3 * 32 * 32 < sizes["pixels"] < 2 * 3 * 32 * 32 + sizes["vector"]  # each raster once, not twice
     assert {(r["observation"], r["batch_size"]) for r in rows if r["section"] == "updates"} == \
         {(o, b) for o in ("vector", "pixels") for b in (8, 128)}
+
+
+def test_the_highway_sweep_varies_highway_envs_knobs_only():
+    pytest.importorskip("highway_env")
+    import calibration
+
+    from pebc_torchrl.envs.highway.testbed import get_highway_testbed
+
+    points = calibration.highway_sweep_points("hround1")
+    grid = calibration.HIGHWAY_SWEEPS["hround1"]
+    assert len(points) == math.prod(len(v) for v in grid.values()) and len({p.name for p in points}) == len(points)
+    h1 = get_highway_testbed("h1").knobs()
+    for point in points:  # every other knob is h1's; h1's own knobs (and caches) are unchanged by the new knob
+        assert {k: v for k, v in point.knobs().items() if k not in grid and k != "name"} == \
+            {k: v for k, v in h1.items() if k not in grid and k != "name"}
+    assert "other_vehicles" not in h1
+    score = calibration.score_rollouts({"frames_vad02": 11.3, "frames_random": 7.6 * 1.5})
+    assert score["max_relative_error"] == pytest.approx(0.5) and score["outside_tolerance"] == ["frames_random"]

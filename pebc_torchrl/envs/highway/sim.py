@@ -165,6 +165,7 @@ def make_scenario(testbed: HighwayTestbed, seed: int, *, clear_ahead: bool = Fal
         "vehicles_count": testbed.vehicles, "vehicles_density": testbed.density, "duration": testbed.duration_s,
         "offroad_terminal": True, "action": {"type": "ContinuousAction"},
         "observation": {"type": "Kinematics", "vehicles_count": testbed.observed_vehicles + 1, "see_behind": True},
+        "other_vehicles_type": f"highway_env.vehicle.behavior.{testbed.other_vehicles}",
     })
     env.clear_ahead_m = testbed.safety_clear_ahead_m if clear_ahead else 0.0
     env.reset(seed=int(seed))

@@ -44,6 +44,8 @@ class HighwayTestbed:
             scenarios replace the logged actors with the ones they name), so the inserted actor is what the log meets.
         meet_time_s: when the inserted actor meets the expert log (seconds after the start; jittered by +-0.5 s).
         safety_templates: templates per category (stationary, frontal, side).
+        other_vehicles: the other drivers' class in ``highway_env.vehicle.behavior`` (``IDMVehicle``, highway-fast's;
+            ``AggressiveVehicle``, ``DefensiveVehicle``: its IDM + MOBIL parameter sets).
     """
 
     name: str
@@ -56,11 +58,16 @@ class HighwayTestbed:
     safety_clear_ahead_m: float = 200.0
     meet_time_s: float = 4.0
     safety_templates: tuple[int, int, int] = (4, 3, 3)
+    other_vehicles: str = "IDMVehicle"
 
     def knobs(self) -> dict:
-        return asdict(self)
+        """The knobs that define the version (what caches are keyed by): a knob at h1's value is left out, so h1's
+        caches keep their keys as knobs are added."""
+        return {k: v for k, v in asdict(self).items() if k not in _ADDED or v != _ADDED[k]}
 
 
+#: knobs added after h1, at the values h1 has
+_ADDED = {"other_vehicles": "IDMVehicle"}
 HIGHWAY_TESTBEDS: dict[str, HighwayTestbed] = {"h1": HighwayTestbed("h1")}
 DEFAULT_HIGHWAY_TESTBED = "h1"
 
