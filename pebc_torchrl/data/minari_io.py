@@ -93,6 +93,11 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
     passed to ``minari.create_dataset_from_buffers``. Written under a temporary directory and renamed into
     place; an existing dataset of that id is an error unless ``overwrite``.
     """
+    if getattr(dataset, "frames", None) is not None:  # before Minari is imported or anything written
+        from pebc_torchrl.data.validation import DatasetError
+
+        raise DatasetError(f"{dataset.path}: a dataset of rasters has no Minari export yet (its observations would lose "
+                           f"the frames); nothing was written")
     minari = _import_minari()
     import gymnasium as gym
     from minari.data_collector import EpisodeBuffer

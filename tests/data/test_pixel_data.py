@@ -79,3 +79,9 @@ def test_what_cannot_read_pixels_is_one_line(pixel_dataset, tiny_dataset, tmp_pa
     with pytest.raises(DatasetError, match=r"frames: 'pixels' must be uint8 \[M, 3, 32, 32\], got \('torch.float32'"):
         OfflineDataset.load(broken)
     assert not (tmp_path / "runs").exists() and not (tmp_path / "hw").exists()
+
+
+def test_a_pixel_dataset_is_not_exported_to_minari_without_its_frames(pixel_dataset, tmp_path):
+    with pytest.raises(DatasetError, match=r"a dataset of rasters has no Minari export yet .* nothing was written$"):
+        pixel_dataset.to_minari("pixels-v0", root=tmp_path)
+    assert list(tmp_path.iterdir()) == []
