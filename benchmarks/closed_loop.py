@@ -158,7 +158,8 @@ def _hash(payload: dict) -> str:
 def dataset(mixture: str, size: dict, cache: Path, only_cached: bool = False, verbose: bool = True) -> Path:
     """The dataset of a behaviour mixture at this size, collected once (data seed 0)."""
     spec = {"mixture": mixture, "scenes": size["scenes"], "sweeps": size["sweeps"], "il_steps": size["il_steps"],
-            "testbed": size["testbed"], "version": __version__, **({"world": size["world"]} if "world" in size else {})}
+            "testbed": size["testbed"], "version": __version__, **({"world": size["world"]} if "world" in size else {}),
+            **({"observation": size["observation"]} if "observation" in size else {})}
     path = cache / "data" / _hash(spec)
     if not (path / "metadata.json").exists():
         if only_cached:
@@ -166,7 +167,8 @@ def dataset(mixture: str, size: dict, cache: Path, only_cached: bool = False, ve
                                     "run benchmarks/closed_loop.py first.")
         build_dataset(DatasetConfig(mixture=spec["mixture"], sweeps=spec["sweeps"], scenes=spec["scenes"],
                                     il_steps=spec["il_steps"], out=str(path), cache=str(cache / "il"),
-                                    testbed=spec["testbed"], world=size.get("world", DEFAULT_WORLD)),
+                                    testbed=spec["testbed"], world=size.get("world", DEFAULT_WORLD),
+                                    observation=size.get("observation", "vector")),
                       verbose=verbose)
     return path
 
@@ -222,10 +224,13 @@ def _config(spec: dict, size: dict) -> dict:
     """The run's whole resolved TrainConfig, without where and how it runs (so an override equal to the
     default hashes like no override)."""
     steps = size["steps"] if get_algorithm(spec["algo"]).needs_dataset else size["il_steps"]
+    overrides = dict(spec["overrides"])
+    if size.get("observation") == "pixels" and get_algorithm(spec["algo"]).network == "actor_critic":
+        # from pixels: the same network under the raster's encoder (il_reg's planner stays on the vector)
+        overrides["network"] = "pixel_" + overrides.get("network", resolve_config("toy").network)
     return run_fields(resolve_config("toy", algo=spec["algo"], dataset=spec["data"], seed=spec["seed"], steps=steps,
                                      eval_every=0, final_eval=False, checkpoint_every=steps, init=spec["init"],
-                                     testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD),
-                                     **spec["overrides"]))
+                                     testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD), **overrides))
 
 
 @functools.lru_cache(maxsize=256)
@@ -679,6 +684,9 @@ class StudyConfig:
     default), part of every cache key"""
     world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
     """the world (toy, highway), part of every cache key"""
+    observation: Literal["vector", "pixels"] = "vector"
+    """vector, or pixels: the datasets of the toy world's raster and the rows' networks under its CNN encoder
+    (pixel_mlp_prototype; results suffixed _pixels)"""
     parts: list[Literal["main", "ablations", "tuning", "options", "network", "paper_mixtures"]] = field(
         default_factory=lambda: list(PARTS))
     """parts of the study to run"""
@@ -712,7 +720,12 @@ def main(argv=None) -> dict:
         size = study_size(args.quick, args.testbed, args.size, args.world)
     except ValueError as err:
         fail(str(err), 2)
-    args.out = args.out or f"benchmarks/results/closed_loop{results_suffix(args.quick, size['testbed'], args.world)}"
+    if args.observation == "pixels":
+        if args.world != DEFAULT_WORLD:
+            fail(f"--observation pixels: the {args.world} world renders no raster (the toy world does)", 2)
+        size["observation"] = "pixels"  # in every dataset's and run's cache key (the vector study's keys unchanged)
+    suffix = results_suffix(args.quick, size['testbed'], args.world) + ("_pixels" if args.observation == "pixels" else "")
+    args.out = args.out or f"benchmarks/results/closed_loop{suffix}"
     ablation_seeds = args.ablation_seeds or args.seeds[:3]
     collected = [m for m, entry in PAPER_MIXTURES.items() if entry[1]]  # M20 is the IL baseline, not a dataset
     if set(args.mixtures) - set(collected):

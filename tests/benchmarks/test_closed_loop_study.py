@@ -61,6 +61,20 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.slow
+def test_the_main_rows_from_pixels(tmp_path):
+    """--observation pixels: the datasets hold rasters, the rows train the pixel variant of the toy network (IL
+    pre-trained on the logs' rasters), every key apart from the vector study's."""
+    study_here(tmp_path, "--parts", "main", "--workers", "1", "--observation", "pixels", "--rows",
+               "IL classification (VADv2-like)", "PEBC*", size=TINY_MAIN)
+    results = [json.loads(p.read_text()) for p in (tmp_path / "cache" / "results").iterdir()]
+    assert {r["config"]["algo"]: r["config"]["network"] for r in results} == \
+        {"il_cls": "pixel_mlp_prototype", "pebc": "pixel_mlp_prototype"}
+    assert all((pathlib.Path(d) / "frames").is_dir() for d in (tmp_path / "cache" / "data").iterdir())
+    assert set(json.loads((tmp_path / "study.json").read_text())["tables"]["main"]) == \
+        {"IL classification (VADv2-like)", "PEBC*"}
+
+
 def test_whole_study_ablations_tuning_and_figures(tmp_path):
     study(tmp_path, "--workers", "2")
     payload = json.loads((tmp_path / "study.json").read_text())
