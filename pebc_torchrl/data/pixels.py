@@ -28,14 +28,12 @@ from tensordict import TensorDictBase
 from torchrl.data import Unbounded
 from torchrl.envs import Transform
 
-from pebc_torchrl.envs.observation import OBSERVATION_SLICES, RASTER_SIZE
+from pebc_torchrl.envs.observation import PROPRIO, RASTER_SIZE
 
 __all__ = ["FRAME_SHAPE", "PROPRIO", "FrameStack", "Proprioception", "previous_rows", "store_frames_once",
            "validate_frames"]
 
 FRAME_SHAPE = (3, RASTER_SIZE, RASTER_SIZE)
-#: the observation vector's entries a pixel network reads beside the raster: ego status and navigation command
-PROPRIO = slice(OBSERVATION_SLICES["ego_status"].start, OBSERVATION_SLICES["command"].stop)
 
 
 def previous_rows(rollout_id: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:
@@ -115,14 +113,16 @@ class FrameStack(Transform):
         self.frames, self.previous, self.stack = frames, previous_rows, stack
 
     def _gather(self, index: torch.Tensor) -> torch.Tensor:
-        out = self.frames[index.reshape(-1)]
+        # the frames stay where the dataset keeps them (a memory map); the stack goes to the batch's device
+        out = self.frames[index.reshape(-1).to(self.frames.device)].to(index.device)
         return out.reshape(*index.shape[:-1], self.stack * FRAME_SHAPE[0], *FRAME_SHAPE[1:])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         row = tensordict["pixel_index"]
         history = [row]
+        previous = self.previous.to(row.device)
         for _ in range(self.stack - 1):
-            history.append(self.previous[history[-1]])
+            history.append(previous[history[-1]])
         current = torch.stack(history[::-1], -1)
         # the next state's history: the current state's latest (stack - 1) frames, then its own
         following = torch.cat([current[..., 1:], tensordict["next", "pixel_index"].unsqueeze(-1)], -1)

@@ -21,7 +21,8 @@ import torch
 from pebc_torchrl.envs.geometry import to_frame
 from pebc_torchrl.envs.roads import DRIVABLE
 
-__all__ = ["COMMANDS", "OBSERVATION_DIM", "OBSERVATION_SLICES", "navigation_command", "raster", "vector_observation"]
+__all__ = ["COMMANDS", "OBSERVATION_DIM", "OBSERVATION_SLICES", "PROPRIO", "navigation_command", "raster",
+           "vector_observation"]
 
 COMMANDS = ("LEFT", "STRAIGHT", "RIGHT")
 NUM_OBSERVED_AGENTS = 8
@@ -35,6 +36,9 @@ OBSERVATION_SLICES = {
     "agents": slice(28, 28 + NUM_OBSERVED_AGENTS * AGENT_FEATURES),
 }
 OBSERVATION_DIM = OBSERVATION_SLICES["agents"].stop
+#: the entries a pixel network reads beside the raster (what the paper's encoder gets beside its images): the ego's
+#: status and the navigation command
+PROPRIO = slice(OBSERVATION_SLICES["ego_status"].start, OBSERVATION_SLICES["command"].stop)
 RASTER_SIZE = 32
 RASTER_RESOLUTION_M = 2.0  # metres per pixel: x in [-16, 48) m, y in [-32, 32) m
 

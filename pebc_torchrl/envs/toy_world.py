@@ -16,7 +16,7 @@ from tensordict import TensorDict
 from pebc_torchrl.envs.driving_env import ToyDrivingEnv
 from pebc_torchrl.envs.expert import default_vocabulary
 from pebc_torchrl.envs.geometry import boxes_overlap
-from pebc_torchrl.envs.observation import OBSERVATION_DIM
+from pebc_torchrl.envs.observation import OBSERVATION_DIM, PROPRIO
 from pebc_torchrl.envs.reference_policies import LogReplayPolicy
 from pebc_torchrl.envs.suites import EGO_LENGTH, EGO_WIDTH, REAR_TO_CENTER, Suite, build_suite
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
@@ -112,8 +112,6 @@ class ToyWorld(World):
         out = TensorDict({"observation": td["observation"], "expert_traj": td["action"], "scene_id": scenes,
                           "frame": td["frame"]}, batch_size=[len(scenes)])
         if pixel_stack:
-            from pebc_torchrl.data.pixels import PROPRIO
-
             rasters = [reset((frames - back).clamp_min(0), "vector+pixels")["pixels"]
                        for back in range(pixel_stack - 1, -1, -1)]
             out["pixels"] = torch.cat(rasters, -3)

@@ -78,6 +78,9 @@ def _check_configs(configs: Sequence[TrainConfig]) -> None:
     if configs[0].normalize_rl:
         raise ValueError("seed batching with --normalize-rl is not supported: the RL scale would pool the seeds' "
                          "batches")
+    if configs[0].network.startswith("pixel_"):
+        raise ValueError("seed batching of the pixel networks is not supported (their convolutions are not stacked "
+                         "across seeds); train their seeds one by one with train()")
     if configs[0].network == "action_query":
         raise ValueError("seed batching of the action-query network is not supported: torch has no vmap rule for "
                          "the attention inside nn.MultiheadAttention on CPU; use the mlp or mlp_prototype network")
