@@ -22,6 +22,7 @@ follower slot to every scene).
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -156,6 +157,65 @@ def bench_highway(steps: int, rounds: int) -> list[dict]:
     return rows
 
 
+# what a worktree of another revision runs: its highway env stepped with random vocabulary actions and its
+# evaluation of log replay on the general suite, in this process's rounds (decisions/s and seconds printed)
+_HIGHWAY_OTHER = """
+import sys, time, json
+import torch
+torch.set_num_threads(1)
+from pebc_torchrl.data.policies import RandomPolicy
+from pebc_torchrl.envs.highway import HighwayDrivingEnv
+from pebc_torchrl.envs.world import get_world
+from pebc_torchrl.evaluation import evaluate
+steps = int(sys.argv[1])
+world = get_world("highway")
+suite = world.build_suite("general")
+vocab = world.default_vocabulary()
+env = HighwayDrivingEnv(suite, vocabulary=vocab, batch_size=(1,))
+policy = RandomPolicy(len(vocab))
+td = env.reset()
+start = time.perf_counter()
+for _ in range(steps):
+    _, td = env.step_and_maybe_reset(policy(td))
+rate = steps / (time.perf_counter() - start)
+start = time.perf_counter()
+evaluate(world.log_replay_policy(suite), suites=(suite,), world="highway")
+print(json.dumps({"decisions_per_s": rate, "evaluation_s": time.perf_counter() - start}))
+"""
+
+
+def highway_side_by_side(revision: str, steps: int, rounds: int) -> list[dict]:
+    """This tree's highway env and evaluation beside ``revision``'s (a git worktree), each in a fresh process (one
+    torch thread), in interleaved rounds (the median counts): what this revision changed in the world's speed."""
+    import json
+    import statistics
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    results: dict[str, list[dict]] = {"this tree": [], revision: []}
+    with tempfile.TemporaryDirectory() as tmp:
+        other = Path(tmp) / "other"
+        subprocess.run(["git", "worktree", "add", "--detach", str(other), revision], cwd=root, check=True,
+                       capture_output=True)
+        try:
+            for _ in range(rounds):
+                for name, tree in (("this tree", root), (revision, other)):
+                    out = subprocess.run([sys.executable, "-c", _HIGHWAY_OTHER, str(steps)], cwd=tree, check=True,
+                                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(tree)})
+                    results[name].append(json.loads(out.stdout.strip().splitlines()[-1]))
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=root, capture_output=True)
+    rows = []
+    for name, values in results.items():
+        rows.append({"section": "highway_compare", "tree": name, "rounds": rounds, "steps": steps,
+                     "decisions_per_s": statistics.median(v["decisions_per_s"] for v in values),
+                     "evaluation_s": statistics.median(v["evaluation_s"] for v in values)})
+    return rows
+
+
 def highway_time_split(policy, suite) -> dict:
     """Where a decision's time goes in one evaluation (cProfile, one process): highway-env's frames (``road.act``
     and ``road.step`` of every vehicle, our ego's tracking controller left out) against the adapter's own work
@@ -208,6 +268,10 @@ def print_tables(rows: list[dict]) -> None:
                 extra = f" ({r['speedup']:.2f}x one process)" if "speedup" in r else ""
                 print(f"evaluate(log replay) on the highway general suite ({r['episodes']} episodes), "
                       f"{r['workers']} process(es): {r['seconds']:.1f} s{extra}")
+            if r["section"] == "highway_compare":
+                print(f"{r['tree']}: HighwayDrivingEnv {r['decisions_per_s']:.1f} decisions/s, evaluate(log replay) "
+                      f"on the general suite {r['evaluation_s']:.1f} s (median of {r['rounds']} interleaved rounds, "
+                      f"fresh processes)")
             if r["section"] == "highway_split":
                 print(f"where the time goes (cProfile of one evaluation, {r['profiled_s']:.1f} s): highway-env's "
                       f"frames {r['highway_env_share']:.0%}, the adapter {r['adapter_share']:.0%}; the general suite's "
@@ -236,6 +300,8 @@ class EnvBenchConfig:
     """add the highway world's rows (needs highway-env)"""
     highway_steps: int = bounded(300, ge=1)
     """decisions per highway timing round (3 interleaved rounds)"""
+    compare_rev: str = ""
+    """with --highway: a git revision whose highway env and evaluation run beside this tree's (from a worktree)"""
     out: str | None = None
     """write the rows as JSON to this file"""
 
@@ -254,6 +320,8 @@ def main(argv=None) -> list[dict]:
         rows.append(peer)
     if args.highway:
         rows += bench_highway(args.highway_steps, 3)
+        if args.compare_rev:
+            rows += highway_side_by_side(args.compare_rev, args.highway_steps, 3)
     print_tables(rows)
     if args.out:
         write_json(args.out, {"machine": machine(), "command": command(), "rows": rows})
