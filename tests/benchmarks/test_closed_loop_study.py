@@ -92,8 +92,9 @@ def test_whole_study_ablations_tuning_and_figures(tmp_path):
     assert len(tables["tuning_cql"]) == 3 and len(tables["tuning_iql"]) == 6
     results = [json.loads(p.read_text()) for p in (cache / "results").iterdir()]
     # the CQL choice is the best general-suite score of the sweep, recomputed from the cached runs
+    # (the network part's CQL row, on the mlp network at the chosen weight, is not a tuning run)
     scores = {r["config"]["cql_weight"]: sum(m["general"]["RC"] * (1 - m["general"]["CR"]) for m in r["metrics"]) / 2
-              for r in results if r["config"]["algo"] == "cql"}
+              for r in results if r["config"]["algo"] == "cql" and r["config"]["network"] != "mlp"}
     assert scores[payload["chosen"]["tuning_cql"]["value"]] == max(scores.values())
     assert payload["chosen"]["tuning_cql"]["general_score"] == {f"cql_weight={w:g}": v for w, v in scores.items()}
     stock = [r["config"]["cql_weight"] for r in results if r["config"]["algo"] == "cql_stock"]
