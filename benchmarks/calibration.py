@@ -137,9 +137,7 @@ def measure_highway_rollouts(point, size: dict, workers: int = 1) -> dict:
 
 def score_rollouts(stats: dict) -> dict:
     """:func:`score` on the rollout statistics alone (a highway sweep's first stage)."""
-    errors = {key: abs(_mean(stats[key]) - PAPER[key]) / PAPER[key] for key in ROLLOUT_STATISTICS}
-    return {"relative_error": errors, "max_relative_error": max(errors.values()),
-            "outside_tolerance": sorted(k for k, e in errors.items() if e > TOLERANCE)}
+    return score(stats, ROLLOUT_STATISTICS)
 
 
 def _quiet():
@@ -238,8 +236,9 @@ def measure_world(world: str, testbed: str, size: dict, workers: int) -> dict:
     return stats
 
 
-def score(stats: dict) -> dict:
-    errors = {key: abs(_mean(stats[key]) - paper) / paper for key, paper in PAPER.items()}
+def score(stats: dict, keys=tuple(PAPER)) -> dict:
+    """The relative error of each statistic of ``keys`` against the paper's, the largest, those outside 20%."""
+    errors = {key: abs(_mean(stats[key]) - PAPER[key]) / PAPER[key] for key in keys}
     return {"relative_error": errors, "max_relative_error": max(errors.values()),
             "outside_tolerance": sorted(k for k, e in errors.items() if e > TOLERANCE)}
 
@@ -323,15 +322,7 @@ def main(argv=None) -> dict:
             raise SystemExit(f"--sweep: unknown round {cfg.sweep!r}; choose one of {', '.join(SWEEPS)}")
         points, grid = sweep_points(cfg.sweep), SWEEPS[cfg.sweep]
         sweep_size = SIZES["quick" if cfg.quick else "sweep"]
-        with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=torch.set_num_threads, initargs=(1,)) as pool:
-            futures = [pool.submit(measure, point, sweep_size) for point in points]
-            with progress_bar(total=len(futures), desc="sweep") as bar:
-                for future in as_completed(futures):
-                    bar.update()
-        for point, future in zip(points, futures):
-            stats = future.result()
-            sweep.append({"knobs": point.knobs(), "stats": stats, "score": score(stats)})
+        sweep = run_sweep(measure, points, sweep_size, cfg.workers, score, "sweep")
     wall = time.perf_counter() - start
     header = [f"command: `{command()}`", f"machine: {machine()}", f"sizes: {size}" if columns else "",
               f"sweep sizes (every point): {sweep_size}" if sweep else "", f"wall time: {wall:.0f} s"]
@@ -358,21 +349,25 @@ def main(argv=None) -> dict:
     return payload
 
 
+def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str) -> list[dict]:
+    """``measure_point(point, size)`` of every point in ``workers`` processes of one torch thread, in order, with
+    its knobs and ``scorer``'s score."""
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=torch.set_num_threads, initargs=(1,)) as pool:
+        futures = [pool.submit(measure_point, point, size) for point in points]
+        with progress_bar(total=len(futures), desc=desc) as bar:
+            for future in as_completed(futures):
+                bar.update()
+    return [{"knobs": point.knobs(), "stats": future.result(), "score": scorer(future.result())}
+            for point, future in zip(points, futures)]
+
+
 def highway_sweep(cfg, size: dict, start: float) -> dict:
     """``--world highway --sweep hround1``: every point's rollout statistics, ranked by the rule on them."""
     if cfg.sweep not in HIGHWAY_SWEEPS:
         raise SystemExit(f"--sweep: unknown highway round {cfg.sweep!r}; choose one of {', '.join(HIGHWAY_SWEEPS)}")
     points, grid = highway_sweep_points(cfg.sweep), HIGHWAY_SWEEPS[cfg.sweep]
-    sweep = []
-    with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=torch.set_num_threads, initargs=(1,)) as pool:
-        futures = [pool.submit(measure_highway_rollouts, point, size) for point in points]
-        with progress_bar(total=len(futures), desc="highway sweep") as bar:
-            for future in as_completed(futures):
-                bar.update()
-    for point, future in zip(points, futures):
-        stats = future.result()
-        sweep.append({"knobs": point.knobs(), "stats": stats, "score": score_rollouts(stats)})
+    sweep = run_sweep(measure_highway_rollouts, points, size, cfg.workers, score_rollouts, "highway sweep")
     ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"], i))
     keys = list(grid)
     lines = [f"command: `{command()}`", f"machine: {machine()}", f"sizes (every point): {size}",

@@ -141,7 +141,7 @@ class ExportedPolicy(TensorDictModuleBase):
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(f"no exported policy at {self.path}")
-        self.in_keys, self.out_keys = ["observation"], ["action"]
+        self.out_keys = ["action"]
         if self.path.suffix == ".onnx":
             import onnxruntime
 

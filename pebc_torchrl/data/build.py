@@ -124,7 +124,7 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
         testbed = resolve_testbed(world.name, cfg.testbed)
     except ValueError as err:
         raise DatasetError(str(err)) from None
-    if cfg.observation == "pixels" and world.name != DEFAULT_WORLD:
+    if cfg.observation == "pixels" and not world.RASTER:
         raise DatasetError(f"--observation pixels: the {world.name} world renders no raster (the toy world does)")
     check_writable(cfg.out, overwrite=cfg.overwrite)  # before minutes of collection, not after
     entries = parse_mixture(cfg.mixture)

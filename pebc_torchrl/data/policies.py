@@ -12,7 +12,6 @@
 """
 from __future__ import annotations
 
-import inspect
 import math
 
 import torch
@@ -87,7 +86,7 @@ def expert_states(suite="train", *, horizon: int = 6, progress: bool = False, pi
     world = world_of(suite)
     extra = {"progress": True} if progress else {}  # a world of a user's own may predate these arguments
     if pixel_stack:
-        if "pixel_stack" not in inspect.signature(world.expert_states).parameters:
+        if not world.RASTER:
             raise ValueError(f"the {world.name} world renders no raster: its expert states have no pixels")
         extra["pixel_stack"] = pixel_stack
     return world.expert_states(suite, horizon=horizon, **extra)

@@ -61,6 +61,7 @@ class ToyWorld(World):
     name = "toy"
     versions = tuple(TESTBEDS)
     default_version = DEFAULT_TESTBED
+    RASTER = True
     observation_dim = OBSERVATION_DIM
     env_id = "pebc_torchrl/ToyDriving-v0"
     ROLLOUT_CHUNK_SCENES = None

@@ -80,6 +80,9 @@ class World(ABC):
     #: the events an episode can end in (the metrics' ``<event>_rate`` keys) and whom a collision can hit
     #: (``collided_with_<partner>``); the toy world's by default
     EVENTS: ClassVar[tuple[str, ...]] = ("collision", "off_road", "off_route")
+    #: whether the world renders the bird's-eye raster (``make_env(..., observation="vector+pixels")``,
+    #: ``expert_states(..., pixel_stack=k)``): what the pixel datasets, networks and evaluation need
+    RASTER: ClassVar[bool] = False
     #: runs per safety template when none is asked for (``build_suite("safety")``, evaluate, train's evaluation)
     SAFETY_RUNS: ClassVar[int] = 10
     PARTNERS: ClassVar[tuple[str, ...]] = ("lead", "oncoming", "parked", "inserted", "follower")

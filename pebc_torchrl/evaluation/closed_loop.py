@@ -121,13 +121,12 @@ def run_episodes(policy, suite, *, vocabulary: ActionVocabulary | None, scene_id
         policy = policy.for_suite(suite)
     action_space = getattr(policy, "action_space", "vocabulary")
     stack = getattr(policy, "frame_stack", None)  # a pixel policy: the raster's last ``stack`` frames
-    extra = {"observation": "vector+pixels"} if stack else {}
-    try:
-        env = world_of(suite).make_env(suite, vocabulary=vocabulary, action_space=action_space,
-                                       batch_size=(len(scene_ids),), device=device, **extra)
-    except TypeError:  # a world whose env takes no observation argument renders no raster
+    if stack and not world_of(suite).RASTER:
         raise ValueError(f"a pixel policy needs rasters, which the {world_of(suite).name} world does not render "
-                         f"(the toy world does)") from None
+                         f"(the toy world does)")
+    extra = {"observation": "vector+pixels"} if stack else {}
+    env = world_of(suite).make_env(suite, vocabulary=vocabulary, action_space=action_space,
+                                   batch_size=(len(scene_ids),), device=device, **extra)
     if stack:
         from torchrl.envs import CatFrames, Compose, TransformedEnv
 
