@@ -83,6 +83,7 @@ from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_te
 from pebc_torchrl.evaluation import evaluate, summarize
 from pebc_torchrl.training import (CheckpointError, TrainConfig, get_algorithm, load_policy, progress_bar, resolve_config, run_fields,
                                    train)
+from pebc_torchrl.training.config import PRESETS
 
 DATA = {  # data group of the main table -> behaviour mixture (the appendix's M2 and M3)
     "*": PAPER_MIXTURES["M2"][1],
@@ -131,6 +132,26 @@ HIGHWAY_SIZES = {
     "quick": dict(scenes=16, sweeps=2, il_steps=600, steps=600, runs=1, draws=2, general=16),
     "full": dict(scenes=48, sweeps=4, il_steps=1500, steps=1500, runs=2, draws=3, general=24),
 }
+
+
+#: each world's budgets as multiples of its study's ``steps`` (3,000 on the toy world, 600 on highway)
+LADDERS = {"toy": {"3k": 1, "12k": 4, "48k": 16, "114k": 38}, "highway": {"600": 1, "3k": 5, "12k": 20}}
+LITERAL = ("paper", "paper_b128")
+PAPER_SCHEDULE = dict(steps=114_000, batch_size=8, lr=3e-5, cosine=True, tau=1e-4, ramp_base=10.0, ramp_max=1.0,
+                      ramp_init=1e-4, ramp_rho=1.0004)
+
+
+def schedule(name: str, study_steps: int, world: str) -> dict:
+    """The config overrides of a schedule: a budget scaled from the study's ``study_steps`` by one rule (tau and
+    ln(rho) over the budget ratio, the cosine over the run: the EMA's time constant and the ramp's share of the run
+    stay the study's; at the study's budget, the study's own config), or the paper's literal one."""
+    if name in LITERAL:
+        return dict(PAPER_SCHEDULE, batch_size=128 if name == "paper_b128" else 8)
+    ratio = LADDERS[world][name]
+    if ratio == 1:
+        return {"steps": study_steps}
+    return {"steps": study_steps * ratio, "tau": resolve_config("toy").tau / ratio,
+            "ramp_rho": math.exp(math.log(PRESETS["toy"]["ramp_rho"]) / ratio)}
 
 
 def study_size(quick: bool, testbed: str, overrides: str = "", world: str = DEFAULT_WORLD) -> dict:
@@ -224,11 +245,12 @@ def _config(spec: dict, size: dict) -> dict:
     """The run's whole resolved TrainConfig, without where and how it runs (so an override equal to the
     default hashes like no override)."""
     steps = size["steps"] if get_algorithm(spec["algo"]).needs_dataset else size["il_steps"]
-    overrides = dict(spec["overrides"])
+    overrides = {"steps": steps, **spec["overrides"]}
+    steps = overrides["steps"]
     if size.get("observation") == "pixels" and get_algorithm(spec["algo"]).network == "actor_critic":
         # from pixels: the same network under the raster's encoder (il_reg's planner stays on the vector)
         overrides["network"] = "pixel_" + overrides.get("network", resolve_config("toy").network)
-    return run_fields(resolve_config("toy", algo=spec["algo"], dataset=spec["data"], seed=spec["seed"], steps=steps,
+    return run_fields(resolve_config("toy", algo=spec["algo"], dataset=spec["data"], seed=spec["seed"],
                                      eval_every=0, final_eval=False, checkpoint_every=steps, init=spec["init"],
                                      testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD), **overrides))
 
@@ -462,9 +484,11 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
 
     planned: list[tuple[str, str, dict]] = []  # (section, label, job)
     tuned = {"DiscreteCQL fixed*", "DiscreteCQL stock*", "DiscreteIQL*"} if "tuning" in parts else set()
+    # the main table at its budget (the ladder's rule); its IL starts and every other part at the study's
+    budget = schedule(size["budget"], size["steps"], size.get("world", DEFAULT_WORLD)) if "budget" in size else {}
     for name, algo, group, from_il in main_rows:
         if name not in tuned:
-            planned += [("main", name, job(algo, data[group or "*"], s, init[s] if from_il else ""))
+            planned += [("main", name, job(algo, data[group or "*"], s, init[s] if from_il else "", **budget))
                         for s in seeds]
     if "ablations" in parts:
         for s in ablation_seeds:
@@ -542,7 +566,7 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
         final = {"DiscreteCQL fixed*": ("cql", {"cql_weight": weight}),
                  "DiscreteCQL stock*": ("cql_stock", {"cql_weight": weight}),
                  "DiscreteIQL*": ("iql", {"iql_temperature": temperature, "iql_expectile": expectile})}
-        planned = [(name, job(algo, data["*"], s, **kw)) for name, *_ in main_rows if name in final
+        planned = [(name, job(algo, data["*"], s, **kw, **budget)) for name, *_ in main_rows if name in final
                    for algo, kw in [final[name]] for s in seeds]
         results = run_all([spec for _, spec in planned], size, cache, executor, "tuned baselines", only_cached)
         seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
@@ -687,6 +711,10 @@ class StudyConfig:
     observation: Literal["vector", "pixels"] = "vector"
     """vector, or pixels: the datasets of the toy world's raster and the rows' networks under its CNN encoder
     (pixel_mlp_prototype; results suffixed _pixels)"""
+    budget: str = ""
+    """the main table's training budget, a budget of the ladder (toy: 3k 12k 48k 114k; highway: 600 3k 12k) with
+    the schedule scaled to it as the ladder does; empty: the study's own (3k, 600). The IL starts of PEBC, the
+    ablations, the tuning and the options stay at the study's budget; results suffixed _<budget>"""
     parts: list[Literal["main", "ablations", "tuning", "options", "network", "paper_mixtures"]] = field(
         default_factory=lambda: list(PARTS))
     """parts of the study to run"""
@@ -724,7 +752,16 @@ def main(argv=None) -> dict:
         if args.world != DEFAULT_WORLD:
             fail(f"--observation pixels: the {args.world} world renders no raster (the toy world does)", 2)
         size["observation"] = "pixels"  # in every dataset's and run's cache key (the vector study's keys unchanged)
-    suffix = results_suffix(args.quick, size['testbed'], args.world) + ("_pixels" if args.observation == "pixels" else "")
+    budgets = LADDERS[args.world]
+    if args.budget and args.budget not in budgets:
+        fail(f"unknown --budget {args.budget!r}; choose from {list(budgets)} (the {args.world} world's ladder)", 2)
+    if args.budget and set(args.parts) - {"main", "tuning"}:
+        fail(f"--budget trains the main table's rows at it (the tuning choices read at the study's budget); run "
+             f"{sorted(set(args.parts) - {'main', 'tuning'})} without it: --parts main tuning", 2)
+    if args.budget and budgets[args.budget] != 1:
+        size["budget"] = args.budget  # the main rows' configs change; the datasets and every other run stay
+    suffix = results_suffix(args.quick, size['testbed'], args.world) + ("_pixels" if args.observation == "pixels" else "") \
+        + (f"_{args.budget}" if "budget" in size else "")
     args.out = args.out or f"benchmarks/results/closed_loop{suffix}"
     ablation_seeds = args.ablation_seeds or args.seeds[:3]
     collected = [m for m, entry in PAPER_MIXTURES.items() if entry[1]]  # M20 is the IL baseline, not a dataset

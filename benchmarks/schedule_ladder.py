@@ -37,7 +37,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
-import math
 import time
 from concurrent.futures import as_completed
 from dataclasses import dataclass, field
@@ -48,13 +47,12 @@ import torch
 from bench_utils import command, machine, write_json
 
 import closed_loop
-from closed_loop import DATA, _hash, _interrupt_workers, _sigterm_as_interrupt
+from closed_loop import DATA, LADDERS, LITERAL, PAPER_SCHEDULE, _hash, _interrupt_workers, _sigterm_as_interrupt, schedule
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.data import DatasetError
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, testbed_choices
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.training import CheckpointError, TrainConfig, load_policy, progress_bar, resolve_config, run_fields, train
-from pebc_torchrl.training.config import PRESETS
 from pebc_torchrl.training.diagnostics import CollapseGuard
 
 #: row -> (algo, data group or None, initialised from the IL classifier, overrides); "tuned" is the study's CQL weight
@@ -69,9 +67,6 @@ ROWS = {
     "PEBC* critic detached": ("pebc", "*", True, {"detach_critic_trunk": True}),
     "PEBC* BC outside the ramp": ("pebc", "*", True, {"bc_outside_ramp": True}),
 }
-#: each world's budgets as multiples of its study's ``steps`` (3,000 on the toy world, 600 on highway)
-LADDERS = {"toy": {"3k": 1, "12k": 4, "48k": 16, "114k": 38}, "highway": {"600": 1, "3k": 5, "12k": 20}}
-LITERAL = ("paper", "paper_b128")
 #: (row, schedules) in the order they run: the central question first (PEBC*, the options that hold the actor, the
 #: normalised term and CQL at 12k, then at the paper's schedule), then PEBC*, the normalised term and CQL at each
 #: longer budget together (their order is the question), then the other rows
@@ -81,32 +76,19 @@ PLAN = {
             ("PEBC*", ("paper",)), ("PEBC* critic detached", ("paper",)), ("PEBC* BC outside the ramp", ("paper",)),
             ("PEBC* normalised (alpha 1)", ("paper",)), ("DiscreteCQL fixed*", ("paper",)),
             ("PEBC*", ("48k", "3k")), ("PEBC* normalised (alpha 1)", ("48k", "3k")), ("DiscreteCQL fixed*", ("48k", "3k")),
+            ("PEBC* conservative critic (5)", ("3k", "12k")), ("IL classification", ("3k", "12k")),
+            ("IL + expert BC*", ("3k", "12k")), ("PEBC†", ("3k", "12k")),
+            ("PEBC* conservative critic (5)", ("48k",)), ("IL classification", ("48k",)),
+            ("IL + expert BC*", ("48k",)), ("PEBC†", ("48k",)),
             ("PEBC*", ("114k",)), ("PEBC* normalised (alpha 1)", ("114k",)), ("DiscreteCQL fixed*", ("114k",)),
-            ("PEBC*", ("paper_b128",)), ("PEBC* conservative critic (5)", ("12k", "48k", "114k", "3k")),
-            ("IL classification", ("12k", "48k", "114k", "3k")), ("IL + expert BC*", ("12k", "48k", "114k", "3k")),
-            ("PEBC†", ("12k", "48k", "114k", "3k"))],
+            ("PEBC* conservative critic (5)", ("114k",)), ("IL classification", ("114k",)),
+            ("IL + expert BC*", ("114k",)), ("PEBC†", ("114k",)), ("PEBC*", ("paper_b128",))],
     "highway": [("PEBC*", ("3k", "12k", "600")), ("PEBC* normalised (alpha 1)", ("3k", "12k", "600")),
                 ("DiscreteCQL fixed*", ("3k", "12k", "600")), ("IL classification", ("3k", "12k", "600"))],
 }
 #: the committed study whose tuned CQL weight the ladder's CQL row uses, per world
 STUDY_RESULTS = {"toy": "benchmarks/results/closed_loop_v2.json",
                  "highway": "benchmarks/results/closed_loop_quick_highway.json"}
-PAPER_SCHEDULE = dict(steps=114_000, batch_size=8, lr=3e-5, cosine=True, tau=1e-4, ramp_base=10.0, ramp_max=1.0,
-                      ramp_init=1e-4, ramp_rho=1.0004)
-
-
-def schedule(name: str, study_steps: int, world: str) -> dict:
-    """The config overrides of a schedule: a budget scaled from the study's ``study_steps`` by one rule (tau and
-    ln(rho) over the budget ratio; at the study's budget, the study's own config), or the paper's literal one."""
-    if name in LITERAL:
-        return dict(PAPER_SCHEDULE, batch_size=128 if name == "paper_b128" else 8)
-    ratio = LADDERS[world][name]
-    if ratio == 1:
-        return {"steps": study_steps}
-    return {"steps": study_steps * ratio, "tau": resolve_config("toy").tau / ratio,
-            "ramp_rho": math.exp(math.log(PRESETS["toy"]["ramp_rho"]) / ratio)}
-
-
 def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dict[str, Path], init: dict[int, str],
                   tuned_cql: float, points: int, compile: bool = True) -> dict:
     """The run's resolved config (as ``closed_loop._config``: without where it runs), compiled (``torch.compile``:

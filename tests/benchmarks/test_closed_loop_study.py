@@ -1,5 +1,6 @@
 """The closed-loop study runs end to end on tiny sizes, caches every run, and renders the README section."""
 import json
+import math
 import os
 import pathlib
 import subprocess
@@ -59,8 +60,20 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
     assert stamps(tmp_path / "cache") == before
     assert json.loads((tmp_path / "study.json").read_text())["tables"]["main"] == table
 
+    # --budget 12k: the main rows at 4x the updates with the schedule scaled (tau and ln(rho) / 4); PEBC still
+    # starts from the study's IL classifier; nothing cached before is touched
+    study_here(tmp_path, *args, "--budget", "12k", size=TINY_MAIN)
+    results = {p.name: json.loads(p.read_text()) for p in (tmp_path / "cache" / "results").iterdir()}
+    new = {r["config"]["algo"]: r["config"] for name, r in results.items() if name not in before}
+    old = {r["config"]["algo"]: r for name, r in results.items() if name in before}
+    assert set(new) == {"il_cls", "pebc"} and {c["steps"] for c in new.values()} == {40}
+    assert new["pebc"]["tau"] == pytest.approx(old["pebc"]["config"]["tau"] / 4)
+    assert math.log(new["pebc"]["ramp_rho"]) == pytest.approx(math.log(old["pebc"]["config"]["ramp_rho"]) / 4)
+    assert new["pebc"]["init"] == old["il_cls"]["checkpoint"]
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cache" / "results").iterdir() if p.name in before} \
+        == before
 
-@pytest.mark.slow
+
 @pytest.mark.slow
 def test_the_main_rows_from_pixels(tmp_path):
     """--observation pixels: the datasets hold rasters, the rows train the pixel variant of the toy network (IL
