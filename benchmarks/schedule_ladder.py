@@ -360,6 +360,81 @@ def collapse_counts(payload: dict, row: str, name: str) -> tuple[int, int, float
     return len(onsets), len(entry["curves"]), median(onsets), median(weights)
 
 
+#: SRC moves smaller than this between budgets count as none (about twice the half-width of a 3-seed interval)
+SETTLED = 0.05
+#: the headline's claims that the ladder rechecks: (claim, row above, row below; None: "most runs collapsed")
+CLAIMS = (("PEBC* collapses (most runs' curves)", "PEBC*", None),
+          ("the normalised term above PEBC* (intervals apart)", "PEBC* normalised (alpha 1)", "PEBC*"),
+          ("DiscreteCQL fixed* above PEBC* (intervals apart)", "DiscreteCQL fixed*", "PEBC*"),
+          ("IL classification above PEBC* (intervals apart)", "IL classification", "PEBC*"))
+
+
+def _by_steps(schedules: dict) -> list[str]:
+    return sorted((name for name in schedules if name not in LITERAL), key=lambda name: schedules[name]["steps"])
+
+
+def settled_budget(schedules: dict) -> str | None:
+    """The smallest scaled budget from which a row's SRC stays within ``SETTLED`` of every longer budget's (None:
+    it does not settle within the budgets run, or fewer than two are in)."""
+    names = _by_steps(schedules)
+    src = [schedules[name]["final"]["SRC"]["mean"] for name in names]
+    return next((name for i, name in enumerate(names[:-1])
+                 if all(abs(later - src[i]) <= SETTLED for later in src[i + 1:])), None)
+
+
+def claim_holds(payload: dict, above: str, below: str | None, name: str) -> bool | None:
+    """Whether a claim of ``CLAIMS`` holds at a schedule (None: a row is not run there)."""
+    ladder = payload["ladder"]
+    if below is None:
+        if name not in ladder.get(above, {}):
+            return None
+        k, n, _, _ = collapse_counts(payload, above, name)
+        return 2 * k > n
+    if name not in ladder.get(above, {}) or name not in ladder.get(below, {}):
+        return None
+    return ladder[above][name]["final"]["SRC"]["ci_low"] > ladder[below][name]["final"]["SRC"]["ci_high"]
+
+
+def convergence_lines(payload: dict, study_budget: str) -> list[str]:
+    """Where each row's SRC stops moving with the budget, whether the study's budget is past it, how the rows'
+    order at each schedule differs from the study's budget, and the headline's claims at each schedule."""
+    ladder, lines = payload["ladder"], []
+    settled = {}
+    for row, schedules in ladder.items():
+        if len(_by_steps(schedules)) > 1:
+            settled[row] = settled_budget(schedules)
+    if settled:
+        def values(row):
+            return ", ".join(f"{name} {ladder[row][name]['final']['SRC']['mean']:.2f}" for name in _by_steps(ladder[row]))
+        lines.append(f"- Where each row's SRC stops moving (within {SETTLED} of every longer budget's): " + "; ".join(
+            f"{row}: {budget or 'not within the budgets run'} ({values(row)})" for row, budget in settled.items()) + ".")
+        unsettled = [row for row, budget in settled.items() if budget != study_budget]
+        lines.append(f"- The study's budget ({study_budget}) is "
+                     + (f"settled for every row run at several budgets." if not unsettled else
+                        f"not settled for {', '.join(unsettled)}."))
+    base = {row: s[study_budget]["final"]["SRC"]["mean"] for row, s in ladder.items() if study_budget in s}
+    names = sorted({name for s in ladder.values() for name in s} - {study_budget},
+                   key=lambda name: next(s[name]["steps"] for s in ladder.values() if name in s))
+    changes = []
+    for name in names:
+        here = {row: s[name]["final"]["SRC"]["mean"] for row, s in ladder.items() if name in s and row in base}
+        if len(here) < 2:
+            continue
+        swaps = [f"{a} {'below' if here[a] < here[b] else 'above'} {b}" for i, a in enumerate(here) for b in list(here)[i + 1:]
+                 if (base[a] - base[b]) * (here[a] - here[b]) < 0]
+        changes.append(f"{name}: " + ("; ".join(swaps) if swaps else f"the same order ({len(here)} rows)"))
+    if changes:
+        lines.append(f"- Order by SRC against the study's budget ({study_budget}), the pairs that swap: "
+                     + " | ".join(changes) + ".")
+    order = [study_budget] + names
+    for claim, above, below in CLAIMS:
+        held = [(name, claim_holds(payload, above, below, name)) for name in order]
+        held = [f"{name} {'yes' if ok else 'no'}" for name, ok in held if ok is not None]
+        if held:
+            lines.append(f"- Headline claim \"{claim}\": " + ", ".join(held) + ".")
+    return lines
+
+
 def verdict_lines(payload: dict) -> list[str]:
     """Sentences made from the ladder's numbers: does PEBC* stop at the paper's schedule, at which budgets does
     it collapse, and do the rows keep their order as the budget grows."""
@@ -414,7 +489,8 @@ def verdict_lines(payload: dict) -> list[str]:
         lines.append(f"- The collapse guard, replayed on the curves (its rule was set from these runs' curves, so "
                      f"this is in-sample): it warns on {hits} of {hits + misses} runs that collapsed ({at_onset} at the "
                      f"onset's evaluation) and on {alarms} of {kept} that did not.")
-    return lines
+    study_budget = next(name for name, ratio in LADDERS[payload.get("world", DEFAULT_WORLD)].items() if ratio == 1)
+    return lines + convergence_lines(payload, study_budget)
 
 
 def markdown(payload: dict) -> str:

@@ -98,3 +98,23 @@ def test_the_guard_is_replayed_on_a_runs_curve():
     assert schedule_ladder.guard_step(result) == 40
     assert schedule_ladder.guard_step({**result, "diag_start": {"diag/agree_pseudo_expert": 0.03}}) is None
     assert schedule_ladder.guard_step({**result, "diag_start": None}) is None
+
+
+def test_the_verdict_says_where_each_row_settles_and_which_claims_change():
+    """Settled: the first budget whose SRC stays within SETTLED of every longer one's; a swap: two rows whose SRC
+    order differs from the study's budget; a claim: an interval above another (or most runs collapsed)."""
+    entry = lambda steps, src: {"steps": steps, "curves": {}, "final": {"SRC": _cell(src)}}  # noqa: E731
+    payload = {"world": "toy", "il_start_rc": {}, "from_il": ["PEBC*"], "ladder": {
+        "PEBC*": {"3k": entry(3, 0.07), "12k": entry(12, 0.30), "48k": entry(48, 0.29), "paper": entry(114, 0.13)},
+        "DiscreteCQL fixed*": {"3k": entry(3, 0.37), "12k": entry(12, 0.22), "48k": entry(48, 0.10)}}}
+    assert schedule_ladder.settled_budget(payload["ladder"]["PEBC*"]) == "12k"
+    assert schedule_ladder.settled_budget(payload["ladder"]["DiscreteCQL fixed*"]) is None
+    assert schedule_ladder.settled_budget({"3k": entry(3, 0.5)}) is None
+    lines = schedule_ladder.convergence_lines(payload, "3k")
+    assert lines[0].startswith("- Where each row's SRC stops moving") and "PEBC*: 12k (3k 0.07, 12k 0.30, 48k 0.29)" \
+        in lines[0] and "DiscreteCQL fixed*: not within the budgets run" in lines[0]
+    assert lines[1] == "- The study's budget (3k) is not settled for PEBC*, DiscreteCQL fixed*."
+    assert lines[2].endswith("swap: 12k: PEBC* above DiscreteCQL fixed* | 48k: PEBC* above DiscreteCQL fixed*.")
+    cql = next(line for line in lines if "DiscreteCQL fixed* above PEBC*" in line)
+    assert cql.endswith("3k yes, 12k no, 48k no.")
+    assert not any("normalised" in line for line in lines)  # a claim on a row not run is left out
