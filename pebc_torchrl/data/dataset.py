@@ -540,7 +540,8 @@ class OfflineDataset:
         their original order, labels included."""
         contents = minari_io.read_minari(dataset_id, root)
         dataset = OfflineDataset.write(path, contents.transitions, expert_logs=contents.expert_logs,
-                                       vocabulary=contents.vocabulary, metadata=contents.metadata, overwrite=overwrite)
+                                       vocabulary=contents.vocabulary, metadata=contents.metadata, overwrite=overwrite,
+                                       frames=contents.frames)
         if contents.labels is None:
             return dataset
         return dataset._write_labels(contents.labels, **contents.label_metadata)

@@ -4,7 +4,10 @@ One Minari episode per rollout, its steps in time order (the dataset's rows inte
 
 - ``observations`` [T + 1, obs_dim] (the last is the final next-observation, so a timed-out episode keeps
   its last transition), ``actions`` [T] (vocabulary indices), ``rewards`` [T] (the labelled reward when the
-  dataset is labelled, else the simulator's), ``terminations`` / ``truncations`` [T];
+  dataset is labelled, else the simulator's), ``terminations`` / ``truncations`` [T]; a dataset of rasters
+  (``observation="pixels"``) has Dict observations: ``observation`` (the proprioception [T + 1, 6]) and
+  ``pixels`` (uint8 [T + 1, 3, 32, 32], each decision's own raster, unstacked: stack them as you read, as
+  :meth:`~pebc_torchrl.data.OfflineDataset.frame_stack` does), and comes back with its frames stored once;
 - ``infos``, one entry per observation ([T + 1]; Minari's and TorchRL's convention, so
   ``MinariExperienceReplay`` puts entry t at the root and t + 1 under ``"next"``): ``ego_pose``,
   ``scene_id``, ``frame``, ``rollout_id``, ``behavior_id``, ``row`` (the transition's row in the dataset, to
@@ -93,11 +96,6 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
     passed to ``minari.create_dataset_from_buffers``. Written under a temporary directory and renamed into
     place; an existing dataset of that id is an error unless ``overwrite``.
     """
-    if getattr(dataset, "frames", None) is not None:  # before Minari is imported or anything written
-        from pebc_torchrl.data.validation import DatasetError
-
-        raise DatasetError(f"{dataset.path}: a dataset of rasters has no Minari export yet (its observations would lose "
-                           f"the frames); nothing was written")
     minari = _import_minari()
     import gymnasium as gym
     from minari.data_collector import EpisodeBuffer
@@ -119,10 +117,17 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
     # the simulator's reward: a labelled dataset's transitions carry the labelled one, its own file the first
     simulator_reward = (type(dataset).load(dataset.path, with_labels=False).transitions if labelled else td)[
         "next", "reward"][order].reshape(-1)
+    frames = getattr(dataset, "frames", None)
+    if frames is not None:  # each decision's raster beside its proprioception
+        data["pixel_index"], data["next", "pixel_index"] = td["pixel_index"][order], td["next", "pixel_index"][order]
     episodes = []
     for rows in torch.arange(len(order)).split(counts.tolist()):
         ep = data[rows]
         n = len(rows)
+        observations = torch.cat([ep["observation"], ep["next", "observation"][-1:]]).numpy()
+        if frames is not None:
+            index = torch.cat([ep["pixel_index"], ep["next", "pixel_index"][-1:]])
+            observations = {"observation": observations, "pixels": frames[index].numpy()}
         infos = {
             "row": _pad_last(order[rows], -1),
             "ego_pose": torch.cat([ep["ego_pose"], ep["next", "ego_pose"][-1:]]).numpy(),
@@ -138,11 +143,15 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
             for name, key in _REWARD_PARTS.items():
                 infos[name] = _pad_first(ep[key].reshape(n))
         episodes.append(EpisodeBuffer(
-            observations=torch.cat([ep["observation"], ep["next", "observation"][-1:]]).numpy(),
+            observations=observations,
             actions=ep["action"].numpy(), rewards=ep["next", "reward"].reshape(n).numpy(),
             terminations=ep["next", "terminated"].reshape(n).numpy(),
             truncations=ep["next", "truncated"].reshape(n).numpy(), infos=infos))
     obs_dim = int(td["observation"].shape[-1])
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+    if frames is not None:
+        observation_space = gym.spaces.Dict({"observation": observation_space, "pixels": gym.spaces.Box(
+            0, 255, tuple(frames.shape[1:]), np.uint8)})
     metadata = {key: value for key, value in dataset.metadata.items()}
     root.mkdir(parents=True, exist_ok=True)
     staging = Path(root / f".{dataset_id.replace('/', '_')}.tmp-{os.getpid()}")
@@ -155,7 +164,7 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
             warnings.filterwarnings("ignore", message=".*(is set to None|env_spec is None)", category=UserWarning)
             written = minari.create_dataset_from_buffers(
                 dataset_id, episodes, algorithm_name=str(metadata.get("mixture", "pebc_torchrl")),
-                observation_space=gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32),
+                observation_space=observation_space,
                 action_space=gym.spaces.Discrete(len(dataset.vocabulary)), data_format="hdf5",
                 description=f"pebc_torchrl offline driving dataset ({metadata.get('mixture', '?')}, testbed "
                             f"{dataset.testbed})", **minari_fields)
@@ -188,8 +197,8 @@ def _pad_first(values: torch.Tensor) -> np.ndarray:
 
 
 class MinariContents(NamedTuple):
-    """What :func:`read_minari` reads: the fields :meth:`~pebc_torchrl.data.OfflineDataset.write` takes, and the
-    labels (None when the dataset had none) with their metadata."""
+    """What :func:`read_minari` reads: the fields :meth:`~pebc_torchrl.data.OfflineDataset.write` takes (``frames``:
+    a dataset of rasters' frames, else None), and the labels (None when the dataset had none) with their metadata."""
 
     transitions: TensorDict
     expert_logs: tuple[torch.Tensor, torch.Tensor]
@@ -197,6 +206,7 @@ class MinariContents(NamedTuple):
     metadata: dict
     labels: TensorDict | None
     label_metadata: dict
+    frames: torch.Tensor | None = None
 
 
 def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> MinariContents:
@@ -219,7 +229,10 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
     for ep in episodes:
         info = ep.infos
         n = len(ep.actions)
-        obs = torch.as_tensor(ep.observations)
+        pixels = None
+        if isinstance(ep.observations, dict):  # a dataset of rasters: each decision's raster beside its proprioception
+            pixels = torch.as_tensor(ep.observations["pixels"])
+        obs = torch.as_tensor(ep.observations["observation"] if pixels is not None else ep.observations)
         pose = torch.as_tensor(info["ego_pose"])
         step = {"observation": obs[:-1], "action": torch.as_tensor(ep.actions, dtype=torch.int64), "ego_pose": pose[:-1],
                 "row": torch.as_tensor(info["row"][:-1], dtype=torch.int64),
@@ -230,6 +243,8 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
                          "truncated": torch.as_tensor(ep.truncations).view(n, 1),
                          "event": torch.as_tensor(info["event"][1:], dtype=torch.int64)}}
         step["next"]["done"] = step["next"]["terminated"] | step["next"]["truncated"]
+        if pixels is not None:
+            step["pixels"], step["next"]["pixels"] = pixels[:-1], pixels[1:]
         labels = None
         if "pseudo_expert_action" in info:
             labels = {"pseudo_expert_action": torch.as_tensor(info["pseudo_expert_action"][:-1], dtype=torch.int64),
@@ -243,6 +258,11 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
     if not torch.equal(steps["row"][order], torch.arange(len(order))):
         raise DatasetError(f"Minari dataset {dataset_id!r}: its 'row' infos are not a permutation of the rows")
     transitions = steps[order].exclude("row")
+    frames = None
+    if "pixels" in transitions.keys():  # each raster once again, as the dataset's build stores them
+        from pebc_torchrl.data.pixels import store_frames_once
+
+        transitions, frames = store_frames_once(transitions)
     vocab = meta["pebc_vocabulary"]
     logs = meta["pebc_expert_logs"]
     # what the write and the labelling set again: the required fields, and the labels' own
@@ -253,7 +273,8 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
         transitions, (torch.tensor(logs["keyframe_poses"], dtype=torch.float32),
                       torch.tensor(logs["num_frames"], dtype=torch.int64)),
         ActionVocabulary(torch.tensor(vocab["prototypes"], dtype=torch.float32), dt=float(vocab["dt"])), metadata,
-        labels, {k: meta["pebc_metadata"][k] for k in ("reward", "pseudo_expert") if k in meta["pebc_metadata"]})
+        labels, {k: meta["pebc_metadata"][k] for k in ("reward", "pseudo_expert") if k in meta["pebc_metadata"]},
+        frames)
 
 
 def minari_replay_buffer(dataset_id: str, root: str | os.PathLike | None = None, *, batch_size: int,
@@ -279,14 +300,17 @@ def minari_replay_buffer(dataset_id: str, root: str | os.PathLike | None = None,
     if ("info", "pseudo_expert_action") in data.keys(True, True):
         buffer.append_transform(RenameTransform([("info", "pseudo_expert_action")], ["pseudo_expert_action"],
                                                 create_copy=True))
-    first = torch.as_tensor(episodes[0].observations[:1])
-    if torch.equal(data["observation"][:1], first):
+    first = len(episodes[0].actions)
+    if all(torch.equal(data[key][:first], torch.as_tensor(value[:-1]).to(data[key].dtype))
+           for key, value in _observations(episodes[0].observations).items()):
         return buffer
     start = 0
     for ep in episodes:
         rows = slice(start, start + len(ep.actions))
         n = len(ep.actions)
-        values = {"observation": ep.observations[:-1], ("next", "observation"): ep.observations[1:],
+        observations = _observations(ep.observations)
+        values = {**{key: value[:-1] for key, value in observations.items()},
+                  **{("next", *((key,) if isinstance(key, str) else key)): value[1:] for key, value in observations.items()},
                   "action": ep.actions, "episode": np.full(n, ep.id), ("next", "reward"): ep.rewards[:, None],
                   ("next", "terminated"): ep.terminations[:, None], ("next", "truncated"): ep.truncations[:, None],
                   ("next", "done"): (ep.terminations | ep.truncations)[:, None]}
@@ -298,3 +322,11 @@ def minari_replay_buffer(dataset_id: str, root: str | os.PathLike | None = None,
                 target[rows] = torch.as_tensor(np.asarray(value)).to(target.dtype).reshape(target[rows].shape)
         start += n
     return buffer
+
+
+def _observations(observations) -> dict:
+    """An episode's observations by the key TorchRL stores them under (a Dict space's entries nested under
+    ``"observation"``)."""
+    if isinstance(observations, dict):
+        return {("observation", name): value for name, value in observations.items()}
+    return {"observation": observations}

@@ -1,6 +1,8 @@
 """Datasets from pixels: each raster stored once, stacked by the rollout's order, the same stacks in closed loop."""
 import json
+import os
 
+import numpy as np
 import pytest
 import torch
 
@@ -81,7 +83,36 @@ def test_what_cannot_read_pixels_is_one_line(pixel_dataset, tiny_dataset, tmp_pa
     assert not (tmp_path / "runs").exists() and not (tmp_path / "hw").exists()
 
 
-def test_a_pixel_dataset_is_not_exported_to_minari_without_its_frames(pixel_dataset, tmp_path):
-    with pytest.raises(DatasetError, match=r"a dataset of rasters has no Minari export yet .* nothing was written$"):
-        pixel_dataset.to_minari("pixels-v0", root=tmp_path)
-    assert list(tmp_path.iterdir()) == []
+def test_a_pixel_dataset_goes_to_minari_and_back_with_its_frames(pixel_dataset, tmp_path):
+    """Minari holds each decision's raster beside its proprioception (Dict observations, unstacked); reading it
+    back stores each raster once again: the same transitions, frames and fingerprint."""
+    import minari
+
+    from pebc_torchrl.data import OfflineDataset
+
+    pixel_dataset.to_minari("pebc/pixels-v0", root=tmp_path / "minari")
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "minari")
+    try:
+        episode = next(minari.load_dataset("pebc/pixels-v0").iterate_episodes())
+    finally:
+        del os.environ["MINARI_DATASETS_PATH"]
+    td, frames = pixel_dataset.transitions, pixel_dataset.frames
+    rows = torch.nonzero(td["rollout_id"] == int(episode.infos["rollout_id"][0])).flatten()
+    assert episode.observations["pixels"].dtype == np.uint8
+    assert torch.equal(torch.as_tensor(episode.observations["pixels"][:-1]), frames[td["pixel_index"][rows]])
+    assert torch.equal(torch.as_tensor(episode.observations["pixels"][-1]), frames[td["next", "pixel_index"][rows[-1]]])
+    assert torch.equal(torch.as_tensor(episode.observations["observation"][:-1]), td["observation"][rows])
+    back = OfflineDataset.from_minari("pebc/pixels-v0", tmp_path / "back", root=tmp_path / "minari")
+    assert back.observation_kind == "pixels" and torch.equal(back.frames, frames)
+    for key in td.keys(True, True):
+        assert torch.equal(back.transitions[key], td[key]), key
+    assert back.fingerprint == pixel_dataset.fingerprint
+    # TorchRL's MinariExperienceReplay nests the Dict observation: ("observation", "pixels"), one raster a row
+    from pebc_torchrl.data.minari_io import minari_replay_buffer
+
+    batch = minari_replay_buffer("pebc/pixels-v0", tmp_path / "minari", batch_size=16,
+                                 torchrl_root=tmp_path / "torchrl").sample()
+    rows = batch["info", "row"]
+    assert torch.equal(batch["observation", "pixels"], frames[td["pixel_index"][rows]])
+    assert torch.equal(batch["next", "observation", "pixels"], frames[td["next", "pixel_index"][rows]])
+    assert torch.equal(batch["observation", "observation"], td["observation"][rows])
