@@ -45,6 +45,7 @@ from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import Compose, Transform
 
 from pebc_torchrl.data import minari_io
+from pebc_torchrl.data.pixels import FrameStack, previous_rows, store_frames_once, validate_frames
 from pebc_torchrl.data.regime import reward_regime
 from pebc_torchrl.data.torchrl_transitions import to_dataset_layout
 from pebc_torchrl.data.validation import (
@@ -255,8 +256,6 @@ class OfflineDataset:
         if self.frames is None:
             raise DatasetError(f"{self.path}: a dataset of vectors holds no rasters (build one with --observation "
                                f"pixels)")
-        from pebc_torchrl.data.pixels import FrameStack, previous_rows
-
         return FrameStack(self.frames, previous_rows=previous_rows(self.transitions["rollout_id"],
                                                                    self.transitions["frame"]), stack=stack)
 
@@ -438,8 +437,11 @@ class OfflineDataset:
             raise DatasetError(f"{path}: {err} Nothing was written.") from None
         meta = {"dataset_id": Path(path).name, "source": "replay_buffer", "rewards": "user",
                 "env_spec": {"world": None, "action_space": "discrete"}, **(metadata or {})}
+        frames = None
+        if "pixels" in transitions.keys():  # each raster once (a pixel network trains on it: network="pixel_mlp")
+            transitions, frames = store_frames_once(transitions)
         return OfflineDataset.write(path, transitions, vocabulary=vocabulary or ActionVocabulary.discrete(num_actions),
-                                    metadata=meta, overwrite=overwrite)
+                                    metadata=meta, overwrite=overwrite, frames=frames)
 
     # ------------------------------------------------------------------ load
     @staticmethod
@@ -479,12 +481,12 @@ class OfflineDataset:
                              where=str(path / "transitions"), num_frames=logs["num_frames"])
         frames = None
         if (path / "frames").exists():
-            from pebc_torchrl.data.pixels import validate_frames
-
             frames = _load_memmap(path / "frames").get("pixels", None)
-            validate_frames(frames, transitions, where=str(path / "frames"))
-        return OfflineDataset(path, transitions, logs["keyframe_poses"], logs["num_frames"], vocabulary,
-                              dict(metadata, labelled=labelled), frames)
+        dataset = OfflineDataset(path, transitions, logs["keyframe_poses"], logs["num_frames"], vocabulary,
+                                 dict(metadata, labelled=labelled), frames)
+        if (path / "frames").exists():  # the proprioception beside the raster: the toy world's; yours may be any
+            validate_frames(frames, transitions, where=str(path / "frames"), proprioception=dataset.world == "toy")
+        return dataset
 
     # ------------------------------------------------------------------ sampling
     def split(self, heldout_fraction: float, *, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:

@@ -48,6 +48,7 @@ import torch
 from tensordict import TensorDict
 
 from pebc_torchrl.version import __version__
+from pebc_torchrl.data.pixels import store_frames_once
 from pebc_torchrl.data.validation import LABEL_KEYS, REQUIRED_METADATA, DatasetError
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -260,8 +261,6 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
     transitions = steps[order].exclude("row")
     frames = None
     if "pixels" in transitions.keys():  # each raster once again, as the dataset's build stores them
-        from pebc_torchrl.data.pixels import store_frames_once
-
         transitions, frames = store_frames_once(transitions)
     vocab = meta["pebc_vocabulary"]
     logs = meta["pebc_expert_logs"]

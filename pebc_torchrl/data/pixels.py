@@ -75,10 +75,11 @@ def store_frames_once(transitions: TensorDictBase) -> tuple[TensorDictBase, torc
     return out, torch.cat([pixels, nexts[extra]], 0)
 
 
-def validate_frames(frames, transitions: TensorDictBase, where: str) -> None:
+def validate_frames(frames, transitions: TensorDictBase, where: str, *, proprioception: bool = True) -> None:
     """Raises :class:`~pebc_torchrl.data.DatasetError` naming what is wrong: rasters that are not uint8
     [M, 3, 32, 32], transitions without ``pixel_index`` / ``("next", "pixel_index")``, a transition's own frame that
-    is not its row, an index outside the frames, an observation that is not the proprioception."""
+    is not its row, an index outside the frames, and (``proprioception``: a toy-world dataset) an observation that
+    is not the ego's proprioception."""
     from pebc_torchrl.data.validation import DatasetError
 
     if frames is None or frames.dtype != torch.uint8 or tuple(frames.shape[1:]) != FRAME_SHAPE:
@@ -93,7 +94,7 @@ def validate_frames(frames, transitions: TensorDictBase, where: str) -> None:
     if not torch.equal(transitions["pixel_index"], torch.arange(transitions.shape[0])):
         raise DatasetError(f"{where}: a transition's own frame must be its row (pixel_index[i] == i)")
     width = PROPRIO.stop - PROPRIO.start
-    if transitions["observation"].shape[-1] != width:
+    if proprioception and transitions["observation"].shape[-1] != width:
         raise DatasetError(f"{where}: a pixel dataset's observation is the ego's proprioception ({width} floats), "
                            f"got {transitions['observation'].shape[-1]}")
 

@@ -6,8 +6,9 @@ A TorchRL buffer (a ``Collector``'s output, a ``LazyTensorStorage`` of ``GymEnv`
 dataset has (``validation.REQUIRED``): index actions int64 [N], rewards float32 [N, 1], flags bool [N, 1],
 ``truncated = done & ~terminated`` where absent, and ``rollout_id`` from the collector's trajectory ids
 (``("collector", "traj_ids")``) or, without them, from the done flags in storage order (and the rows of a
-[envs, T] batch). Every problem is one
-``ValueError`` naming the key.
+[envs, T] batch). Rasters ``pixels`` / ``("next", "pixels")`` (uint8 [N, 3, 32, 32], the toy world's
+bird's-eye raster or a user's own of that size) travel along, with ``frame`` (each step's place in its rollout,
+the order a frame stack walks back). Every problem is one ``ValueError`` naming the key.
 
 Examples:
     >>> import torch
@@ -25,6 +26,8 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
+
+from pebc_torchrl.data.pixels import FRAME_SHAPE
 
 __all__ = ["to_dataset_layout"]
 
@@ -116,6 +119,18 @@ def to_dataset_layout(td: TensorDictBase, *, num_actions: int | None = None,
     else:  # storage order: a new rollout after every done (and every row of a batch of environments)
         ends = done.reshape(n) | row_end.reshape(n)
         out["rollout_id"] = torch.cat([torch.zeros(1, dtype=torch.long), ends[:-1].long().cumsum(0)])
+    if "pixels" in keys:
+        for key in ("pixels", ("next", "pixels")):
+            value = td.get(key, None)
+            if value is None or value.dtype != torch.uint8 or tuple(value.shape[1:]) != FRAME_SHAPE:
+                raise ValueError(f"{key!r} must be uint8 [N, {', '.join(map(str, FRAME_SHAPE))}] rasters, got "
+                                 f"{'none' if value is None else f'{value.dtype} {tuple(value.shape)}'}.")
+            out[key] = value
+        order = torch.argsort(out["rollout_id"], stable=True)
+        starts = torch.ones(n, dtype=torch.bool)
+        starts[1:] = out["rollout_id"][order][1:] != out["rollout_id"][order][:-1]
+        position = torch.arange(n) - torch.cummax(torch.where(starts, torch.arange(n), 0), 0).values
+        out["frame"] = torch.empty(n, dtype=torch.long).scatter_(0, order, position)
     if pseudo_expert_action is not None:
         if isinstance(pseudo_expert_action, torch.Tensor):
             label, label_dims = pseudo_expert_action, dims  # shaped like the batch

@@ -120,10 +120,10 @@ class TrainConfig:
     """IQL expectile"""
     num_actions: int = bounded(0, ge=0)
     """expected vocabulary size K (0: the dataset's)"""
-    network: Literal["action_query", "mlp_prototype", "mlp", "pixel_action_query", "pixel_mlp_prototype"] = \
-        "action_query"
-    """action_query (the paper's head), mlp_prototype (MLP trunk, trajectory-embedding heads), mlp, or one of the
-    first two under a bird's-eye-view CNN encoder (pixel_...: a dataset of --observation pixels)"""
+    network: Literal["action_query", "mlp_prototype", "mlp", "pixel_action_query", "pixel_mlp_prototype",
+                     "pixel_mlp"] = "action_query"
+    """action_query (the paper's head), mlp_prototype (MLP trunk, trajectory-embedding heads), mlp, or one of them
+    under a bird's-eye-view CNN encoder (pixel_...: a dataset of rasters)"""
     frame_stack: int = bounded(2, ge=1)
     """pixel networks: the rasters a state shows, oldest first (the current and the previous decisions')"""
     embed_dim: int = bounded(32, ge=1)

@@ -244,10 +244,10 @@ def _data_source(cfg: TrainConfig, rank: int, progress: bool = False) -> _Data:
     if cfg.num_actions and cfg.num_actions != len(vocabulary):
         raise DatasetError(f"{cfg.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
                            f"K={cfg.num_actions} (--num-actions, or the preset).")
-    if not vocabulary.has_trajectories and cfg.network != "mlp":
+    if not vocabulary.has_trajectories and cfg.network.removeprefix("pixel_") != "mlp":
         raise DatasetError(f"{cfg.dataset}: its K={len(vocabulary)} actions have no trajectories (a dataset of plain "
                            f"discrete actions), which network {cfg.network!r} embeds: train it with network='mlp' "
-                           f"(--network mlp)")
+                           f"(--network mlp, or pixel_mlp on rasters)")
     pixel_network = cfg.network.startswith("pixel_")
     if pixel_network != (dataset.observation_kind == "pixels"):
         held = "rasters" if dataset.observation_kind == "pixels" else "vectors"

@@ -116,3 +116,34 @@ def test_a_pixel_dataset_goes_to_minari_and_back_with_its_frames(pixel_dataset, 
     assert torch.equal(batch["observation", "pixels"], frames[td["pixel_index"][rows]])
     assert torch.equal(batch["next", "observation", "pixels"], frames[td["next", "pixel_index"][rows]])
     assert torch.equal(batch["observation", "observation"], td["observation"][rows])
+
+def test_a_torchrl_buffer_of_rasters_becomes_a_pixel_dataset(tmp_path):
+    """from_replay_buffer carries pixels: each raster stored once (a rollout's next frame is its next decision's),
+    ``frame`` counts the steps of each rollout, the stacks walk back within a rollout, a pixel_mlp trains on it;
+    rasters of another dtype are one line and nothing is written."""
+    from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+    from pebc_torchrl.training import resolve_config, train
+
+    n = 20
+    done = (torch.arange(n) % 10 == 9).unsqueeze(-1)
+    frames = torch.randint(0, 256, (n + 1, *FRAME_SHAPE), dtype=torch.uint8)
+    steps = TensorDict({"observation": torch.randn(n, 3), "action": torch.randint(3, (n,)), "pixels": frames[:-1],
+                        "next": {"observation": torch.randn(n, 3), "reward": -torch.ones(n, 1), "pixels": frames[1:],
+                                 "done": done, "terminated": done}}, batch_size=[n])
+    buffer = ReplayBuffer(storage=LazyTensorStorage(n))
+    buffer.extend(steps)
+    ds = OfflineDataset.from_replay_buffer(buffer, tmp_path / "ds", num_actions=3, pseudo_expert_action=steps["action"])
+    ds = OfflineDataset.load(tmp_path / "ds")
+    assert ds.observation_kind == "pixels" and ds.frames.shape[0] == n + 2  # + each rollout's last next frame
+    assert ds.transitions["frame"].tolist() == list(range(10)) * 2
+    batch = ds.frame_stack(2)(ds.transitions.clone())
+    assert torch.equal(batch["pixels"][:, 3:], frames[:-1]) and torch.equal(batch["next", "pixels"][:, 3:], frames[1:])
+    assert torch.equal(batch["pixels"][1:10, :3], frames[:9])  # the previous decision's raster
+    assert torch.equal(batch["pixels"][10, :3], frames[10])  # a rollout's first repeats itself
+    train(resolve_config("own", algo="pebc", dataset=str(tmp_path / "ds"), network="pixel_mlp", steps=2,
+                         out=str(tmp_path / "runs")), progress=False)
+    with pytest.raises(DatasetError, match=r"'pixels' must be uint8 \[N, 3, 32, 32\] rasters, got torch.float32"):
+        OfflineDataset.from_replay_buffer(steps.set("pixels", frames[:-1].float()), tmp_path / "bad", num_actions=3)
+    assert not (tmp_path / "bad").exists()
