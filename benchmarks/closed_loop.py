@@ -106,6 +106,7 @@ PAPER_REWARD = (0.1, -10.0)  # what build_dataset labels with
 TABLE4_MIXTURES = ("M4", "M5", "M6", "M3", "M2", "M10")  # Table 4's rows, in its order
 CQL_WEIGHTS = (0.1, 1.0, 5.0)
 IQL_GRID = tuple((t, e) for t in (1.0, 3.0, 10.0) for e in (0.7, 0.9))  # (temperature, expectile)
+TUNING = ("tuning_cql", "tuning_iql")  # the tuning part's choices
 PARTS = ("main", "ablations", "tuning", "options", "network", "paper_mixtures")
 OPTIONS = ("normalize_rl", "d_max", "critic_cql", "fix")  # the options part's groups
 ABLATIONS = ("alpha", "reward", "mixture")  # the ablations part's groups (the paper's Tables 2, 3, 4)
@@ -470,9 +471,11 @@ def study_mixtures(parts, main_rows, ablations=ABLATIONS, mixtures=TABLE4_MIXTUR
 
 def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
           parts=PARTS, rows: list[str] | None = None, only_cached: bool = False, options=OPTIONS,
-          ablations=ABLATIONS, mixtures=TABLE4_MIXTURES) -> dict:
+          ablations=ABLATIONS, mixtures=TABLE4_MIXTURES, tuned_from: dict | None = None) -> dict:
     """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
-    ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes."""
+    ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes.
+    ``tuned_from``: another study's tuning choices ({"tuning_cql": ..., "tuning_iql": ...}), used by the main
+    table's baselines instead of the tuning part."""
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
     data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor, only_cached)
     data.update({group: data[mixture] for group, mixture in DATA.items() if mixture in data})
@@ -483,7 +486,7 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     seconds = {r["checkpoint"]: r.get("seconds", float("nan")) for r in il.values()}  # per distinct run
 
     planned: list[tuple[str, str, dict]] = []  # (section, label, job)
-    tuned = {"DiscreteCQL fixed*", "DiscreteCQL stock*", "DiscreteIQL*"} if "tuning" in parts else set()
+    tuned = {"DiscreteCQL fixed*", "DiscreteCQL stock*", "DiscreteIQL*"} if "tuning" in parts or tuned_from else set()
     # the main table at its budget (the ladder's rule); its IL starts and every other part at the study's
     budget = schedule(size["budget"], size["steps"], size.get("world", DEFAULT_WORLD)) if "budget" in size else {}
     for name, algo, group, from_il in main_rows:
@@ -561,6 +564,9 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
             scores = {label: mean_general_score(runs) for label, runs in sections[section].items()}
             best = max(scores, key=scores.get)
             chosen[section] = {"label": best, "value": values[list(scores).index(best)], "general_score": scores}
+    elif tuned_from:
+        chosen.update({section: tuned_from[section] for section in TUNING})
+    if "tuning_cql" in chosen:
         weight = chosen["tuning_cql"]["value"]
         temperature, expectile = chosen["tuning_iql"]["value"]
         final = {"DiscreteCQL fixed*": ("cql", {"cql_weight": weight}),
@@ -711,6 +717,9 @@ class StudyConfig:
     observation: Literal["vector", "pixels"] = "vector"
     """vector, or pixels: the datasets of the toy world's raster and the rows' networks under its CNN encoder
     (pixel_mlp_prototype; results suffixed _pixels)"""
+    tuned_from: str = ""
+    """a study's JSON whose tuning choices (CQL weight, IQL temperature and expectile) the main table's baselines
+    use instead of running the tuning part (e.g. benchmarks/results/closed_loop_v2.json with --budget)"""
     budget: str = ""
     """the main table's training budget, a budget of the ladder (toy: 3k 12k 48k 114k; highway: 600 3k 12k) with
     the schedule scaled to it as the ladder does; empty: the study's own (3k, 600). The IL starts of PEBC, the
@@ -758,6 +767,15 @@ def main(argv=None) -> dict:
     if args.budget and set(args.parts) - {"main", "tuning"}:
         fail(f"--budget trains the main table's rows at it (the tuning choices read at the study's budget); run "
              f"{sorted(set(args.parts) - {'main', 'tuning'})} without it: --parts main tuning", 2)
+    tuned_from = None
+    if args.tuned_from:
+        if "tuning" in args.parts:
+            fail("--tuned-from replaces the tuning part: leave 'tuning' out of --parts", 2)
+        try:
+            tuned_from = {section: dict(json.loads(Path(args.tuned_from).read_text())["chosen"][section],
+                                        source=args.tuned_from) for section in TUNING}
+        except (OSError, ValueError, KeyError) as err:
+            fail(f"--tuned-from {args.tuned_from}: no tuning choices there ({type(err).__name__}: {err})", 2)
     if args.budget and budgets[args.budget] != 1:
         size["budget"] = args.budget  # the main rows' configs change; the datasets and every other run stay
     suffix = results_suffix(args.quick, size['testbed'], args.world) + ("_pixels" if args.observation == "pixels" else "") \
@@ -777,7 +795,8 @@ def main(argv=None) -> dict:
         try:
             with _sigterm_as_interrupt():
                 outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows,
-                                options=args.options, ablations=args.ablations, mixtures=args.mixtures)
+                                options=args.options, ablations=args.ablations, mixtures=args.mixtures,
+                                tuned_from=tuned_from)
         except (OSError, DatasetError, CheckpointError, ImportError) as err:  # a full disk, a bad file, no simulator
             _interrupt_workers(executor)
             fail(str(err).splitlines()[0] if str(err) else type(err).__name__, 1)

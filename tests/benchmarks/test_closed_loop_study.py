@@ -72,6 +72,15 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
     assert new["pebc"]["init"] == old["il_cls"]["checkpoint"]
     assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cache" / "results").iterdir() if p.name in before} \
         == before
+    # --tuned-from: the baselines at another study's tuning choices, without the tuning part
+    (tmp_path / "tuned.json").write_text(json.dumps({"chosen": {
+        "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1}, "tuning_iql": {"label": "t", "value": [3.0, 0.7]}}}))
+    seen = set(results)
+    study_here(tmp_path, "--parts", "main", "--workers", "1", "--rows", "DiscreteCQL fixed*", "--budget", "12k",
+               "--tuned-from", str(tmp_path / "tuned.json"), size=TINY_MAIN)
+    cql = [json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen]
+    assert [(c["algo"], c["cql_weight"], c["steps"]) for c in cql] == [("cql", 0.1, 40)]
+    assert json.loads((tmp_path / "study.json").read_text())["chosen"]["tuning_cql"]["source"] == str(tmp_path / "tuned.json")
 
 
 @pytest.mark.slow
