@@ -323,3 +323,28 @@ def test_an_interrupted_study_leaves_whole_runs_and_says_how_to_continue(tmp_pat
     assert "interrupted:" in out and "continue with: python" in out
     for result in (tmp_path / "cache" / "results").glob("*"):
         assert result.suffix == ".json" and json.loads(result.read_text())["metrics"]  # whole results only
+
+
+def test_a_main_table_at_a_longer_budget_is_set_beside_the_studys():
+    """closed_loop.py --budget's JSON: its table, each row's SRC against the study's budget, the main table's
+    findings judged again; README's headline then reports it, its options from the ladder at that budget."""
+    results = ROOT / "benchmarks" / "results"
+    study = json.loads((results / "closed_loop_v2.json").read_text())
+    main = {row: {column: dict(cell, mean=cell["mean"] + (0.2 if row == "PEBC*" and column == "SRC" else 0.0),
+                               ci_low=cell["ci_low"] + (0.2 if row == "PEBC*" and column == "SRC" else 0.0),
+                               ci_high=cell["ci_high"] + (0.2 if row == "PEBC*" and column == "SRC" else 0.0))
+                  for column, cell in cells.items()} for row, cells in study["tables"]["main"].items()}
+    budgeted = dict(study, sizes=dict(study["sizes"], budget="12k"), tables={"main": main},
+                    chosen={"tuning_cql": {"label": "cql_weight=5", "value": 5.0, "source": "x.json"}})
+    lines = render_results.budgeted_lines(budgeted, "prefix", study)
+    assert lines[1] == "### The main table at 12k updates" and "from `x.json`" in lines[3]
+    pebc = next(line for line in lines if line.startswith("| PEBC* | ") and "clearly above" in line)
+    assert render_results._pm(study["tables"]["main"]["PEBC*"]["SRC"]) in pebc  # the 3k cell beside
+    assert not any(line.startswith("| IL regression") and "clearly" in line for line in lines)
+    cell = lambda m: {"mean": m, "ci_low": m - 0.01, "ci_high": m + 0.01}  # noqa: E731
+    final = {c: cell(0.5) for c in ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")}
+    ladder = {"ladder": {"PEBC* normalised (alpha 1)": {"12k": {"seeds": [0, 1, 2], "final": final}}}}
+    text = render_results.headline(budgeted, ladder)
+    assert "12k updates with the schedule scaled" in text
+    assert "| PEBC*, normalised RL term (alpha 1) (the ladder, 3 seeds) | 0.50 [0.49, 0.51] |" in text
+    assert "conservative" not in text  # no ladder row at 12k: left out
