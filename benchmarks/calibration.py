@@ -35,14 +35,18 @@ from the paper's statistics, and no sweep moves it toward them (highway-env's tr
 h2 is sought with highway-env's own knobs only (``HIGHWAY_SWEEPS``: traffic density and count, lanes, the other
 drivers' class), in stages: ``--sweep hround1`` scores every point on the rollout statistics alone (VAD(0.2) and
 Random frames per rollout; the event shares reported), each point at the highway sizes with its own vocabulary
-(k-means over its train suite: minutes a point); the best points then get the IL rows.
+(k-means over its train suite: minutes a point; each point's statistics are kept under ``<out>_points/`` as it
+finishes, so the sweep runs in parts and a rerun measures only what is missing); the best points then get the IL
+rows. Results go to ``calibration_highway`` (``_<sweep>`` for a sweep) unless ``--out`` says otherwise.
 """
 from __future__ import annotations
 
 import contextlib
 import multiprocessing
 import io
+import hashlib
 import itertools
+import json
 import math
 import tempfile
 import time
@@ -286,8 +290,9 @@ class CalibrationConfig:
     highway: "hround1" (HIGHWAY_SWEEPS, rollout statistics only)"""
     testbeds: list[str] | None = None
     """versions measured at full size (default: every registered one; none with --sweep)"""
-    out: str = "benchmarks/results/calibration"
-    """prefix of the .json and .md files"""
+    out: str = ""
+    """prefix of the .json and .md files (empty: benchmarks/results/calibration, calibration_highway on highway,
+    with _<sweep> for a highway sweep)"""
     seeds: int = bounded(0, ge=0)
     """IL seeds (0: the size's default, 3 at full size)"""
     workers: int = bounded(1, ge=1)
@@ -299,6 +304,9 @@ class CalibrationConfig:
 
 def main(argv=None) -> dict:
     cfg = parse(CalibrationConfig, argv, description=__doc__)
+    if not cfg.out:  # never one world's or one stage's results over another's
+        cfg.out = "benchmarks/results/calibration" + ("" if cfg.world == DEFAULT_WORLD else f"_{cfg.world}") + \
+            (f"_{cfg.sweep}" if cfg.sweep and cfg.world != DEFAULT_WORLD else "")
     size = dict((SIZES if cfg.world == DEFAULT_WORLD else HIGHWAY_SIZES)["quick" if cfg.quick else "full"])
     if cfg.seeds:
         size["seeds"] = cfg.seeds
@@ -349,17 +357,37 @@ def main(argv=None) -> dict:
     return payload
 
 
-def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str) -> list[dict]:
-    """``measure_point(point, size)`` of every point in ``workers`` processes of one torch thread, in order, with
-    its knobs and ``scorer``'s score."""
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=torch.set_num_threads, initargs=(1,)) as pool:
-        futures = [pool.submit(measure_point, point, size) for point in points]
-        with progress_bar(total=len(futures), desc=desc) as bar:
-            for future in as_completed(futures):
-                bar.update()
-    return [{"knobs": point.knobs(), "stats": future.result(), "score": scorer(future.result())}
-            for point, future in zip(points, futures)]
+def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str,
+              cache: Path | None = None) -> list[dict]:
+    """``measure_point(point, size)`` of every point in ``workers`` processes of one torch thread (1: in this
+    process), in order, with
+    its knobs and ``scorer``'s score. ``cache``: a folder of one JSON per measured point (keyed by its knobs and
+    ``size``), read instead of measuring and written as each point finishes, so a sweep runs in parts."""
+    def file(point) -> Path | None:
+        key = json.dumps({"knobs": point.knobs(), "size": size}, sort_keys=True, default=str)
+        return cache / f"{hashlib.sha1(key.encode()).hexdigest()[:16]}.json" if cache else None
+
+    stats = {i: json.loads(file(p).read_text())["stats"] for i, p in enumerate(points) if cache and file(p).exists()}
+    todo = [i for i in range(len(points)) if i not in stats]
+
+    def done(i: int, result: dict) -> None:
+        stats[i] = result
+        if cache:
+            cache.mkdir(parents=True, exist_ok=True)
+            write_json(file(points[i]), _finite({"knobs": points[i].knobs(), "size": size, "stats": result}))
+        bar.update()
+
+    with progress_bar(total=len(points), initial=len(stats), desc=desc) as bar:
+        if workers == 1 or len(todo) <= 1:  # in this process
+            for i in todo:
+                done(i, measure_point(points[i], size))
+        else:
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                     initializer=torch.set_num_threads, initargs=(1,)) as pool:
+                futures = {pool.submit(measure_point, points[i], size): i for i in todo}
+                for future in as_completed(futures):
+                    done(futures[future], future.result())
+    return [{"knobs": point.knobs(), "stats": stats[i], "score": scorer(stats[i])} for i, point in enumerate(points)]
 
 
 def highway_sweep(cfg, size: dict, start: float) -> dict:
@@ -367,7 +395,8 @@ def highway_sweep(cfg, size: dict, start: float) -> dict:
     if cfg.sweep not in HIGHWAY_SWEEPS:
         raise SystemExit(f"--sweep: unknown highway round {cfg.sweep!r}; choose one of {', '.join(HIGHWAY_SWEEPS)}")
     points, grid = highway_sweep_points(cfg.sweep), HIGHWAY_SWEEPS[cfg.sweep]
-    sweep = run_sweep(measure_highway_rollouts, points, size, cfg.workers, score_rollouts, "highway sweep")
+    sweep = run_sweep(measure_highway_rollouts, points, size, cfg.workers, score_rollouts, "highway sweep",
+                      cache=Path(f"{cfg.out}_points"))
     ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"], i))
     keys = list(grid)
     lines = [f"command: `{command()}`", f"machine: {machine()}", f"sizes (every point): {size}",

@@ -1,4 +1,5 @@
 """The benchmark scripts run end to end on tiny sizes and write the JSON they promise."""
+import dataclasses
 import json
 import math
 import pathlib
@@ -246,3 +247,35 @@ def test_the_highway_sweep_varies_highway_envs_knobs_only():
     assert "other_vehicles" not in h1
     score = calibration.score_rollouts({"frames_vad02": 11.3, "frames_random": 7.6 * 1.5})
     assert score["max_relative_error"] == pytest.approx(0.5) and score["outside_tolerance"] == ["frames_random"]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Point:
+    density: float
+
+    def knobs(self) -> dict:
+        return {"density": self.density}
+
+
+def _measure(point, size):
+    return {"frames_vad02": point.density * size["scenes"], "frames_random": 7.6}
+
+
+def _never(point, size):
+    raise AssertionError("a cached point was measured again")
+
+
+def test_a_sweep_runs_in_parts_through_its_cache(tmp_path):
+    """Each measured point is kept under the cache, keyed by its knobs and the size; a rerun measures only what
+    is missing, and a point of another size is measured anew."""
+    import calibration
+
+    points, size = [_Point(1.0), _Point(2.0)], {"scenes": 4}
+    first = calibration.run_sweep(_measure, points[:1], size, 1, calibration.score_rollouts, "t", cache=tmp_path)
+    assert first[0]["stats"]["frames_vad02"] == 4.0 and len(list(tmp_path.glob("*.json"))) == 1
+    both = calibration.run_sweep(_measure, points, size, 1, calibration.score_rollouts, "t", cache=tmp_path)
+    assert [r["stats"]["frames_vad02"] for r in both] == [4.0, 8.0] and len(list(tmp_path.glob("*.json"))) == 2
+    again = calibration.run_sweep(_never, points, size, 1, calibration.score_rollouts, "t", cache=tmp_path)
+    assert again == both
+    other = calibration.run_sweep(_measure, points[:1], {"scenes": 5}, 1, calibration.score_rollouts, "t", cache=tmp_path)
+    assert other[0]["stats"]["frames_vad02"] == 5.0
