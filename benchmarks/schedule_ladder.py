@@ -69,7 +69,8 @@ ROWS = {
 }
 #: (row, schedules) in the order they run: the central question first (PEBC*, the options that hold the actor, the
 #: normalised term and CQL at 12k, then at the paper's schedule), then PEBC*, the normalised term and CQL at each
-#: longer budget together (their order is the question), then the other rows
+#: longer budget together (their order is the question), then the other rows at 3k and 12k, at 48k, and 114k last
+#: (a 114k run at batch 128 takes ~1.5 h on one core here)
 PLAN = {
     "toy": [("PEBC*", ("12k",)), ("PEBC* critic detached", ("12k",)), ("PEBC* BC outside the ramp", ("12k",)),
             ("PEBC* normalised (alpha 1)", ("12k",)), ("DiscreteCQL fixed*", ("12k",)),
@@ -410,7 +411,7 @@ def convergence_lines(payload: dict, study_budget: str) -> list[str]:
             f"{row}: {budget or 'not within the budgets run'} ({values(row)})" for row, budget in settled.items()) + ".")
         unsettled = [row for row, budget in settled.items() if budget != study_budget]
         lines.append(f"- The study's budget ({study_budget}) is "
-                     + (f"settled for every row run at several budgets." if not unsettled else
+                     + ("settled for every row run at several budgets." if not unsettled else
                         f"not settled for {', '.join(unsettled)}."))
     base = {row: s[study_budget]["final"]["SRC"]["mean"] for row, s in ladder.items() if study_budget in s}
     names = sorted({name for s in ladder.values() for name in s} - {study_budget},
