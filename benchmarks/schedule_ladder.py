@@ -70,7 +70,7 @@ ROWS = {
 #: (row, schedules) in the order they run: the central question first (PEBC*, the options that hold the actor, the
 #: normalised term and CQL at 12k, then at the paper's schedule), then PEBC*, the normalised term and CQL at each
 #: longer budget together (their order is the question), then the other rows at 3k and 12k, at 48k, and 114k last
-#: (a 114k run at batch 128 takes ~1.5 h on one core here)
+#: (a 48k run at batch 128 took 16-33 min here, two runs sharing the 2 cores)
 PLAN = {
     "toy": [("PEBC*", ("12k",)), ("PEBC* critic detached", ("12k",)), ("PEBC* BC outside the ramp", ("12k",)),
             ("PEBC* normalised (alpha 1)", ("12k",)), ("DiscreteCQL fixed*", ("12k",)),

@@ -235,13 +235,17 @@ def test_the_results_page_is_what_the_committed_json_renders():
 
 
 def test_the_readme_headline_is_the_studys():
-    """README's headline rows are the results page's numbers (one JSON renders both)."""
-    payload = json.loads((ROOT / "benchmarks" / "results" / "closed_loop_v2.json").read_text())
-    text = render_results.headline(payload)
+    """README's headline rows are the results page's numbers: the main table at the ladder's settled budget
+    (closed_loop.py --budget), its options from the ladder's runs at that budget."""
+    results = ROOT / "benchmarks" / "results"
+    payload = json.loads((results / "closed_loop_v2_12k.json").read_text())
+    ladder = json.loads((results / "schedule_ladder_toy.json").read_text())
+    text = render_results.headline(payload, ladder)
     pebc = payload["tables"]["main"]["PEBC*"]
     assert f"| PEBC* | {render_results._pm(pebc['CR_gen'])} |" in text and "| 37.0 / 34.3 |" in text
-    label = payload["chosen"]["option_normalize_rl"]["label"]
-    assert f"normalised RL term ({label})" in text
+    normalised = ladder["ladder"]["PEBC* normalised (alpha 1)"]["12k"]["final"]
+    assert f"normalised RL term (alpha 1) (the ladder, 3 seeds) | {render_results._pm(normalised['CR_gen'])} |" in text
+    assert "12k updates with the schedule scaled" in text
     assert text in (ROOT / "README.md").read_text()
 
 
