@@ -270,26 +270,7 @@ def main(argv=None) -> dict:
         executor = closed_loop.make_executor(stack, args.executor, args.workers, args.ray_address)
         try:
             with _sigterm_as_interrupt():
-                groups = {group for row, *_ in planned for group in [ROWS[row][1] or "*"]}
-                data = closed_loop.datasets({DATA[g] for g in groups}, size, cache, executor, args.only_cached)
-                data.update({g: data[DATA[g]] for g in groups})
-                seeds = sorted({seed for *_, seed in planned})
-                try:
-                    il = closed_loop.run_all([closed_loop.job("il_cls", data["*"], s) for s in seeds], size, cache,
-                                             executor, "IL classifiers", args.only_cached)
-                    init = {s: r["checkpoint"] for s, r in zip(seeds, il)}
-                    il_start_rc = {str(s): r["metrics"][0]["general"]["RC"] for s, r in zip(seeds, il)}
-                except FileNotFoundError:
-                    if not args.only_cached:
-                        raise
-                    # a summary needs no IL checkpoint (the run keys name the start by its seed): the start's RC
-                    # from the last summary
-                    init = {s: f"the study's il_cls, seed {s}" for s in seeds}
-                    previous = Path(f"{args.out}.json")
-                    il_start_rc = json.loads(previous.read_text()).get("il_start_rc", {}) if previous.exists() else {}
-                specs = [{"config": ladder_config(row, name, seed, size, data, init, tuned_cql, args.points, args.compile),
-                          "points": args.points, "results": f"{args.out}_runs"} for row, name, seed in planned]
-                results = _run_specs(specs, size, cache, executor, args.only_cached)
+                results, il_start_rc = _gather(planned, args, size, cache, executor, tuned_cql, args.only_cached)
         except (OSError, DatasetError, CheckpointError, ImportError) as err:
             _interrupt_workers(executor)
             fail(str(err).splitlines()[0] if str(err) else type(err).__name__, 1)
@@ -298,6 +279,10 @@ def main(argv=None) -> dict:
             print(f"interrupted; the finished runs are kept in {args.out}_runs (unfinished ones continue from their "
                   f"checkpoints in {cache}); continue with: {command()}", flush=True)
             raise SystemExit(getattr(err, "exit_code", 130)) from None
+    whole = plan(args.world, None, None, args.seeds)
+    if len(whole) > len(planned):  # a part was run: the summary is still the whole ladder's cached runs
+        planned = whole
+        results, il_start_rc = _gather(whole, args, size, cache, None, tuned_cql, only_cached=True)
     done = [(p, r) for p, r in zip(planned, results) if r is not None]
     table = summarize_ladder([p for p, _ in done], [r for _, r in done])
     payload = {"command": command(), "machine": machine(), "world": args.world, "testbed": size["testbed"],
@@ -314,6 +299,42 @@ def main(argv=None) -> dict:
 
         plot_ladder(payload, args.out)
     return payload
+
+
+def _gather(planned, args, size: dict, cache: Path, executor, tuned_cql: float, only_cached: bool):
+    """(the results of ``planned`` in order, None where not cached and ``only_cached``; the IL starts' RC_gen per
+    seed): their datasets and IL starts built (or read), then the runs. With ``only_cached``, the rows of a dataset
+    that is not in the cache are None."""
+    groups = {group for row, *_ in planned for group in [ROWS[row][1] or "*"]}
+    if only_cached:
+        data = {}
+        for group in sorted(groups | {"*"}):  # IL reads the * data's vocabulary
+            with contextlib.suppress(FileNotFoundError):
+                data[group] = closed_loop.dataset(DATA[group], size, cache, only_cached=True)
+        if "*" not in data:
+            return [None] * len(planned), {}
+    else:
+        data = closed_loop.datasets({DATA[g] for g in groups}, size, cache, executor)
+        data.update({g: data[DATA[g]] for g in groups})
+    seeds = sorted({seed for *_, seed in planned})
+    try:
+        il = closed_loop.run_all([closed_loop.job("il_cls", data["*"], s) for s in seeds], size, cache,
+                                 executor, "IL classifiers", only_cached)
+        init = {s: r["checkpoint"] for s, r in zip(seeds, il)}
+        il_start_rc = {str(s): r["metrics"][0]["general"]["RC"] for s, r in zip(seeds, il)}
+    except FileNotFoundError:
+        if not only_cached:
+            raise
+        # a summary needs no IL checkpoint (the run keys name the start by its seed): the start's RC from the
+        # last summary
+        init = {s: f"the study's il_cls, seed {s}" for s in seeds}
+        previous = Path(f"{args.out}.json")
+        il_start_rc = json.loads(previous.read_text()).get("il_start_rc", {}) if previous.exists() else {}
+    present = [(row, name, seed) for row, name, seed in planned if (ROWS[row][1] or "*") in data]
+    specs = [{"config": ladder_config(row, name, seed, size, data, init, tuned_cql, args.points, args.compile),
+              "points": args.points, "results": f"{args.out}_runs"} for row, name, seed in present]
+    found = dict(zip(present, _run_specs(specs, size, cache, executor, only_cached)))
+    return [found.get(entry) for entry in planned], il_start_rc
 
 
 def _run_specs(specs, size, cache, executor, only_cached) -> list[dict | None]:

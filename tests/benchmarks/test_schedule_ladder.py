@@ -38,21 +38,23 @@ def test_the_schedules_scale_by_one_rule():
 def test_runs_log_their_curves_and_a_rerun_trains_nothing(tmp_path):
     args = ("--rows", "PEBC*", "--budgets", "3k", "12k")
     payload = ladder(tmp_path, *args)
-    assert payload["done"] == payload["planned"] == 2
+    # a part runs; the summary is the whole ladder's (its other rows not run yet)
+    assert payload["done"] == 2 and payload["planned"] == len(schedule_ladder.plan("toy", None, None, [0]))
     entry = payload["ladder"]["PEBC*"]["12k"]
     assert entry["steps"] == 40 and entry["final"]["SRC"]["n"] == 1
     curve = entry["curves"]["0"]
-    assert sorted(curve["eval/SRC"]) == [20, 40]  # --points 2: halfway and at the end
-    assert sorted(curve["diag/actor_weight"]) == [20, 40] and "diag/agree_pseudo_expert" in curve
-    assert curve["diag/actor_weight"][40] > curve["diag/actor_weight"][20]
-    assert sorted(payload["ladder"]["PEBC*"]["3k"]["curves"]["0"]["eval/SRC"]) == [5, 10]
+    steps = lambda values: sorted(map(int, values))  # noqa: E731  (JSON keys: the summary reads the kept results)
+    assert steps(curve["eval/SRC"]) == [20, 40]  # --points 2: halfway and at the end
+    assert steps(curve["diag/actor_weight"]) == [20, 40] and "diag/agree_pseudo_expert" in curve
+    assert curve["diag/actor_weight"]["40"] > curve["diag/actor_weight"]["20"]
+    assert steps(payload["ladder"]["PEBC*"]["3k"]["curves"]["0"]["eval/SRC"]) == [5, 10]
     runs = sorted((tmp_path / "ladder_runs").iterdir())
     assert len(runs) == 2
     for run_dir in (tmp_path / "cache" / "ladder_runs").iterdir():  # the start, halfway and the end
         steps = json.loads((run_dir / "config.json").read_text())["steps"]
         assert {p.name for p in (run_dir / "snapshots").iterdir()} == {f"step_{s}.pt" for s in (0, steps // 2, steps)}
     before = {p.name: p.stat().st_mtime_ns for p in runs}
-    again = ladder(tmp_path, *args)
+    again = ladder(tmp_path, "--rows", "PEBC*", "--budgets", "3k")  # another part: the summary keeps the 12k runs
     assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "ladder_runs").iterdir()} == before
     assert again["ladder"]["PEBC*"]["12k"]["final"] == entry["final"]
     assert (tmp_path / "ladder_curves.png").exists() and (tmp_path / "ladder_onset.png").exists()
