@@ -245,15 +245,14 @@ def job(algo: str, data: Path | None, seed: int, init: str = "", **overrides) ->
 def _config(spec: dict, size: dict) -> dict:
     """The run's whole resolved TrainConfig, without where and how it runs (so an override equal to the
     default hashes like no override)."""
-    steps = size["steps"] if get_algorithm(spec["algo"]).needs_dataset else size["il_steps"]
-    overrides = {"steps": steps, **spec["overrides"]}
-    steps = overrides["steps"]
+    overrides = {"steps": size["steps"] if get_algorithm(spec["algo"]).needs_dataset else size["il_steps"],
+                 **spec["overrides"]}  # a budget's schedule overrides the steps
     if size.get("observation") == "pixels" and get_algorithm(spec["algo"]).network == "actor_critic":
         # from pixels: the same network under the raster's encoder (il_reg's planner stays on the vector)
         overrides["network"] = "pixel_" + overrides.get("network", resolve_config("toy").network)
     return run_fields(resolve_config("toy", algo=spec["algo"], dataset=spec["data"], seed=spec["seed"],
-                                     eval_every=0, final_eval=False, checkpoint_every=steps, init=spec["init"],
-                                     testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD), **overrides))
+                                     eval_every=0, final_eval=False, checkpoint_every=overrides["steps"],
+                                     init=spec["init"], testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD), **overrides))
 
 
 @functools.lru_cache(maxsize=256)
@@ -778,8 +777,8 @@ def main(argv=None) -> dict:
             fail(f"--tuned-from {args.tuned_from}: no tuning choices there ({type(err).__name__}: {err})", 2)
     if args.budget and budgets[args.budget] != 1:
         size["budget"] = args.budget  # the main rows' configs change; the datasets and every other run stay
-    suffix = results_suffix(args.quick, size['testbed'], args.world) + ("_pixels" if args.observation == "pixels" else "") \
-        + (f"_{args.budget}" if "budget" in size else "")
+    suffix = results_suffix(args.quick, size['testbed'], args.world) \
+        + ("_pixels" if args.observation == "pixels" else "") + (f"_{args.budget}" if "budget" in size else "")
     args.out = args.out or f"benchmarks/results/closed_loop{suffix}"
     ablation_seeds = args.ablation_seeds or args.seeds[:3]
     collected = [m for m, entry in PAPER_MIXTURES.items() if entry[1]]  # M20 is the IL baseline, not a dataset
