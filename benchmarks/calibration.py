@@ -360,9 +360,9 @@ def main(argv=None) -> dict:
 def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str,
               cache: Path | None = None) -> list[dict]:
     """``measure_point(point, size)`` of every point in ``workers`` processes of one torch thread (1: in this
-    process), in order, with
-    its knobs and ``scorer``'s score. ``cache``: a folder of one JSON per measured point (keyed by its knobs and
-    ``size``), read instead of measuring and written as each point finishes, so a sweep runs in parts."""
+    process), in order, with its knobs, ``scorer``'s score and whether this call measured it (``measured``).
+    ``cache``: a folder of one JSON per measured point (keyed by its knobs and ``size``), read instead of measuring
+    and written as each point finishes, so a sweep runs in parts."""
     def file(point) -> Path | None:
         key = json.dumps({"knobs": point.knobs(), "size": size}, sort_keys=True, default=str)
         return cache / f"{hashlib.sha1(key.encode()).hexdigest()[:16]}.json" if cache else None
@@ -387,7 +387,8 @@ def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str
                 futures = {pool.submit(measure_point, points[i], size): i for i in todo}
                 for future in as_completed(futures):
                     done(futures[future], future.result())
-    return [{"knobs": point.knobs(), "stats": stats[i], "score": scorer(stats[i])} for i, point in enumerate(points)]
+    return [{"knobs": point.knobs(), "stats": stats[i], "score": scorer(stats[i]), "measured": i in todo}
+            for i, point in enumerate(points)]
 
 
 def highway_sweep(cfg, size: dict, start: float) -> dict:
@@ -399,15 +400,17 @@ def highway_sweep(cfg, size: dict, start: float) -> dict:
                       cache=Path(f"{cfg.out}_points"))
     ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"], i))
     keys = list(grid)
+    measured = sum(point["measured"] for point in sweep)
     lines = [f"command: `{command()}`", f"machine: {machine()}", f"sizes (every point): {size}",
-             f"wall time: {time.perf_counter() - start:.0f} s", "",
+             f"wall time: {time.perf_counter() - start:.0f} s (this invocation, which measured {measured} of "
+             f"{len(sweep)} points; the others were kept in {cfg.out}_points/ by an earlier one)", "",
              f"### Highway sweep {cfg.sweep} (rollout statistics; ranked by the largest relative error of "
              f"{', '.join(ROLLOUT_STATISTICS)})", "",
              "| rank | " + " | ".join(keys) + " | frames VAD(0.2) | frames Random | event share VAD(0.2) | "
              "event share Random | max rel. error |", "|---:|" + "---|" * len(keys) + "---:|---:|---:|---:|---:|"]
     for rank, i in enumerate(ranked, 1):
-        knobs, s = sweep[i]["knobs"], sweep[i]["stats"]
-        lines.append(f"| {rank} | " + " | ".join(str(knobs[k]) for k in keys) +
+        s = sweep[i]["stats"]  # the point's own values (its knobs leave out those at h1's)
+        lines.append(f"| {rank} | " + " | ".join(str(getattr(points[i], k)) for k in keys) +
                      f" | {_mean(s['frames_vad02']):.1f} | {_mean(s['frames_random']):.1f} | "
                      f"{s['event_share_vad02']:.3f} | {s['event_share_random']:.3f} | "
                      f"{sweep[i]['score']['max_relative_error']:.2f} |")

@@ -275,7 +275,25 @@ def test_a_sweep_runs_in_parts_through_its_cache(tmp_path):
     assert first[0]["stats"]["frames_vad02"] == 4.0 and len(list(tmp_path.glob("*.json"))) == 1
     both = calibration.run_sweep(_measure, points, size, 1, calibration.score_rollouts, "t", cache=tmp_path)
     assert [r["stats"]["frames_vad02"] for r in both] == [4.0, 8.0] and len(list(tmp_path.glob("*.json"))) == 2
+    assert [r["measured"] for r in both] == [False, True]
     again = calibration.run_sweep(_never, points, size, 1, calibration.score_rollouts, "t", cache=tmp_path)
-    assert again == both
+    assert [dict(r, measured=True) for r in again] == [dict(r, measured=True) for r in both]
+    assert not any(r["measured"] for r in again)
     other = calibration.run_sweep(_measure, points[:1], {"scenes": 5}, 1, calibration.score_rollouts, "t", cache=tmp_path)
     assert other[0]["stats"]["frames_vad02"] == 5.0
+
+
+def test_the_highway_sweep_table_names_every_knob(tmp_path, monkeypatch):
+    """A point at h1's value of a knob added later (other_vehicles) leaves it out of its knobs (h1's cache keys);
+    the sweep's table still shows it."""
+    import calibration
+
+    def fake(point, size):
+        return {"frames_vad02": 11.3, "frames_random": 7.6, "event_share_vad02": 0.1, "event_share_random": 0.4}
+
+    monkeypatch.setattr(calibration, "measure_highway_rollouts", fake)
+    cfg = calibration.CalibrationConfig(world="highway", sweep="hround1", out=str(tmp_path / "sweep"))
+    payload = calibration.highway_sweep(cfg, {"scenes": 1}, 0.0)
+    assert len(payload["sweep"]) == 24 and len(list((tmp_path / "sweep_points").glob("*.json"))) == 24
+    text = (tmp_path / "sweep.md").read_text()
+    assert "| IDMVehicle |" in text and "| AggressiveVehicle |" in text
