@@ -5,6 +5,7 @@
     python benchmarks/calibration.py --quick              # small sizes (a smoke run, seconds)
     python benchmarks/calibration.py --world highway      # the highway world's version h1
     python benchmarks/calibration.py --world highway --sweep hround1 --workers 2   # h2's first stage: highway-env's knobs
+    python benchmarks/calibration.py --world highway --sweep hround2 --workers 2   # its second: the IL planner's updates
 
 Statistics (none touches an offline RL method; this script never trains one):
 
@@ -34,8 +35,9 @@ version, h1, was fixed before any offline RL method was trained on highway: high
 from the paper's statistics, and no sweep moves it toward them (highway-env's traffic is its authors', not ours).
 h2 is sought with highway-env's own knobs only (``HIGHWAY_SWEEPS``: traffic density and count, lanes, the other
 drivers' class), in stages: ``--sweep hround1`` scores every point on the rollout statistics alone (VAD(0.2) and
-Random frames per rollout; the event shares reported), each point at the highway sizes with its own vocabulary
-(k-means over its train suite: minutes a point; each point's statistics are kept under ``<out>_points/`` as it
+Random frames per rollout; the event shares reported), ``--sweep hround2`` the same for hround1's traffic nearest
+the paper's with the behaviour data's IL planner trained for fewer updates; each point at the highway sizes with its
+own vocabulary (k-means over its train suite: minutes a point; each point's statistics are kept under ``<out>_points/`` as it
 finishes, so the sweep runs in parts and a rerun measures only what is missing); the best points then get the IL
 rows. Results go to ``calibration_highway`` (``_<sweep>`` for a sweep) unless ``--out`` says otherwise.
 """
@@ -105,7 +107,9 @@ SWEEPS = {
 
 
 # the highway world's sweeps: highway-env's own knobs (traffic density and count, lanes, the other drivers' class),
-# scored first on the rollout statistics alone (a point costs minutes there, hours with the IL rows)
+# scored first on the rollout statistics alone (a point costs minutes there, hours with the IL rows). A knob of
+# SIZE_KNOBS is the behaviour data's IL planner, not the world: its updates (the VAD base of VAD(0.2) is the IL
+# regression planner, whose competence in closed loop sets how soon a rollout ends in an event)
 HIGHWAY_SWEEPS = {
     "hround1": {
         "density": (1.0, 1.5, 2.0),
@@ -113,25 +117,59 @@ HIGHWAY_SWEEPS = {
         "lanes": (3, 2),
         "other_vehicles": ("IDMVehicle", "AggressiveVehicle"),
     },
+    # hround1's traffic nearest the paper's rollouts (2 lanes, aggressive drivers), at two densities, with the
+    # IL planner trained for fewer updates (the paper's VAD collides in 67% of its general scenes, h1's in 6%)
+    "hround2": {
+        "density": (1.5, 2.0),
+        "lanes": (2,),
+        "other_vehicles": ("AggressiveVehicle",),
+        "il_steps": (150, 50),  # at 600 (the study's): hround1's points
+    },
 }
+SIZE_KNOBS = ("il_steps",)
 ROLLOUT_STATISTICS = ("frames_vad02", "frames_random")
 
 
-def highway_sweep_points(round: str) -> list:
+@dataclass(frozen=True)
+class HighwayPoint:
+    """A highway sweep point: a version of the world and the IL planner's updates (None: the size's)."""
+
+    testbed: object  # a HighwayTestbed (its module imports nothing of highway-env, but this script's top may not)
+    il_steps: int | None = None
+
+    @property
+    def name(self) -> str:
+        return self.testbed.name
+
+    def knobs(self) -> dict:
+        """The testbed's knobs, and the IL planner's updates where the point sets them (hround1's keys unchanged)."""
+        return {**self.testbed.knobs(), **({"il_steps": self.il_steps} if self.il_steps is not None else {})}
+
+    def value(self, knob: str):
+        return self.il_steps if knob in SIZE_KNOBS else getattr(self.testbed, knob)
+
+
+def highway_sweep_points(round: str) -> list[HighwayPoint]:
     """The points of highway sweep ``round``: h1 with the round's knobs set to every combination of their values."""
     from pebc_torchrl.envs.highway.testbed import get_highway_testbed
 
     base, grid = get_highway_testbed("h1"), HIGHWAY_SWEEPS[round]
     keys = list(grid)
-    return [replace(base, name=f"{round}" + "".join(f"_{k}={v}" for k, v in zip(keys, values)), **dict(zip(keys, values)))
-            for values in itertools.product(*(grid[k] for k in keys))]
+    points = []
+    for values in itertools.product(*(grid[k] for k in keys)):
+        chosen = dict(zip(keys, values))
+        world = {k: v for k, v in chosen.items() if k not in SIZE_KNOBS}
+        name = f"{round}" + "".join(f"_{k}={v}" for k, v in chosen.items())
+        points.append(HighwayPoint(replace(base, name=name, **world), chosen.get("il_steps")))
+    return points
 
 
-def measure_highway_rollouts(point, size: dict, workers: int = 1) -> dict:
+def measure_highway_rollouts(point: HighwayPoint, size: dict, workers: int = 1) -> dict:
     """A highway sweep point's rollout statistics (its version registered by name in this process)."""
     from pebc_torchrl.envs.highway.testbed import HIGHWAY_TESTBEDS
 
-    HIGHWAY_TESTBEDS[point.name] = point
+    HIGHWAY_TESTBEDS[point.name] = point.testbed
+    size = dict(size, **({"il_steps": point.il_steps} if point.il_steps is not None else {}))
     try:
         with tempfile.TemporaryDirectory() as work:
             return rollout_statistics(point.name, size, Path(work), "highway", workers)
@@ -287,7 +325,7 @@ class CalibrationConfig:
     """the small sizes (a smoke run)"""
     sweep: str | None = None
     """also run a knob sweep: "round1" (it chose v2) or "round2" (its grids are SWEEPS in this script); with --world
-    highway: "hround1" (HIGHWAY_SWEEPS, rollout statistics only)"""
+    highway: "hround1", "hround2" (HIGHWAY_SWEEPS, rollout statistics only)"""
     testbeds: list[str] | None = None
     """versions measured at full size (default: every registered one; none with --sweep)"""
     out: str = ""
@@ -410,7 +448,7 @@ def highway_sweep(cfg, size: dict, start: float) -> dict:
              "event share Random | max rel. error |", "|---:|" + "---|" * len(keys) + "---:|---:|---:|---:|---:|"]
     for rank, i in enumerate(ranked, 1):
         s = sweep[i]["stats"]  # the point's own values (its knobs leave out those at h1's)
-        lines.append(f"| {rank} | " + " | ".join(str(getattr(points[i], k)) for k in keys) +
+        lines.append(f"| {rank} | " + " | ".join(str(points[i].value(k)) for k in keys) +
                      f" | {_mean(s['frames_vad02']):.1f} | {_mean(s['frames_random']):.1f} | "
                      f"{s['event_share_vad02']:.3f} | {s['event_share_random']:.3f} | "
                      f"{sweep[i]['score']['max_relative_error']:.2f} |")

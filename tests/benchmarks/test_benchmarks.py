@@ -249,6 +249,25 @@ def test_the_highway_sweep_varies_highway_envs_knobs_only():
     assert score["max_relative_error"] == pytest.approx(0.5) and score["outside_tolerance"] == ["frames_random"]
 
 
+def test_the_second_highway_sweep_trains_the_behaviour_planner_for_its_updates(monkeypatch):
+    """hround2's size knob (the IL planner's updates) reaches the rollout statistics as the size, is in the point's
+    knobs (its cache key) and not in its world version."""
+    pytest.importorskip("highway_env")
+    import calibration
+
+    seen = []
+    monkeypatch.setattr(calibration, "rollout_statistics", lambda name, size, work, world, workers: seen.append(
+        (name, size["il_steps"], world)) or {})
+    points = calibration.highway_sweep_points("hround2")
+    assert len(points) == 4 and {p.il_steps for p in points} == {150, 50}
+    for point in points:
+        calibration.measure_highway_rollouts(point, {"il_steps": 600})
+        assert point.knobs()["il_steps"] == point.il_steps and not hasattr(point.testbed, "il_steps")
+        assert point.value("il_steps") == point.il_steps and point.value("lanes") == 2
+    assert [s[1] for s in seen] == [p.il_steps for p in points] and {s[2] for s in seen} == {"highway"}
+    assert all("il_steps" not in p.knobs() for p in calibration.highway_sweep_points("hround1"))
+
+
 @dataclasses.dataclass(frozen=True)
 class _Point:
     density: float
