@@ -429,6 +429,23 @@ def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str
             for i, point in enumerate(points)]
 
 
+def highway_sweep_table(payload: dict) -> list[str]:
+    """A highway sweep's points ranked by the rule on the rollout statistics (from its JSON alone)."""
+    sweep, keys = payload["sweep"], list(payload["sweep_grid"])
+    ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"], i))
+    lines = [f"### Highway sweep {payload['sweep_round']} (rollout statistics; ranked by the largest relative error "
+             f"of {', '.join(ROLLOUT_STATISTICS)})", "",
+             "| rank | " + " | ".join(keys) + " | frames VAD(0.2) | frames Random | event share VAD(0.2) | "
+             "event share Random | max rel. error |", "|---:|" + "---|" * len(keys) + "---:|---:|---:|---:|---:|"]
+    for rank, i in enumerate(ranked, 1):
+        s = sweep[i]["stats"]
+        lines.append(f"| {rank} | " + " | ".join(str(sweep[i]["values"][k]) for k in keys) +
+                     f" | {_mean(s['frames_vad02']):.1f} | {_mean(s['frames_random']):.1f} | "
+                     f"{s['event_share_vad02']:.3f} | {s['event_share_random']:.3f} | "
+                     f"{sweep[i]['score']['max_relative_error']:.2f} |")
+    return lines
+
+
 def highway_sweep(cfg, size: dict, start: float) -> dict:
     """``--world highway --sweep hround1``: every point's rollout statistics, ranked by the rule on them."""
     if cfg.sweep not in HIGHWAY_SWEEPS:
@@ -436,27 +453,17 @@ def highway_sweep(cfg, size: dict, start: float) -> dict:
     points, grid = highway_sweep_points(cfg.sweep), HIGHWAY_SWEEPS[cfg.sweep]
     sweep = run_sweep(measure_highway_rollouts, points, size, cfg.workers, score_rollouts, "highway sweep",
                       cache=Path(f"{cfg.out}_points"))
-    ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"], i))
-    keys = list(grid)
+    for entry, point in zip(sweep, points):  # every knob's value, those at h1's included (its knobs leave them out)
+        entry["values"] = {k: point.value(k) for k in grid}
     measured = sum(point["measured"] for point in sweep)
-    lines = [f"command: `{command()}`", f"machine: {machine()}", f"sizes (every point): {size}",
-             f"wall time: {time.perf_counter() - start:.0f} s (this invocation, which measured {measured} of "
-             f"{len(sweep)} points; the others were kept in {cfg.out}_points/ by an earlier one)", "",
-             f"### Highway sweep {cfg.sweep} (rollout statistics; ranked by the largest relative error of "
-             f"{', '.join(ROLLOUT_STATISTICS)})", "",
-             "| rank | " + " | ".join(keys) + " | frames VAD(0.2) | frames Random | event share VAD(0.2) | "
-             "event share Random | max rel. error |", "|---:|" + "---|" * len(keys) + "---:|---:|---:|---:|---:|"]
-    for rank, i in enumerate(ranked, 1):
-        s = sweep[i]["stats"]  # the point's own values (its knobs leave out those at h1's)
-        lines.append(f"| {rank} | " + " | ".join(str(points[i].value(k)) for k in keys) +
-                     f" | {_mean(s['frames_vad02']):.1f} | {_mean(s['frames_random']):.1f} | "
-                     f"{s['event_share_vad02']:.3f} | {s['event_share_random']:.3f} | "
-                     f"{sweep[i]['score']['max_relative_error']:.2f} |")
-    text = "\n".join(lines)
-    print(text)
     payload = {"command": command(), "machine": machine(), "world": cfg.world, "sizes": size, "paper": PAPER,
                "sweep_round": cfg.sweep, "sweep_grid": {k: list(v) for k, v in grid.items()}, "sweep": sweep,
                "wall_s": time.perf_counter() - start}
+    text = "\n".join([f"command: `{command()}`", f"machine: {machine()}", f"sizes (every point): {size}",
+                      f"wall time: {payload['wall_s']:.0f} s (this invocation, which measured {measured} of "
+                      f"{len(sweep)} points; the others were kept in {cfg.out}_points/ by an earlier one)", "",
+                      *highway_sweep_table(payload)])
+    print(text)
     write_json(f"{cfg.out}.json", _finite(payload))
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return payload

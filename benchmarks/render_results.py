@@ -14,11 +14,12 @@ from __future__ import annotations
 import json
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from paper_reference import (ABLATION_COLUMNS, NO_COUNTERPART, ONLY_HERE, PAPER_MIXTURES, PERCENT, TABLE1,
                              TABLE1_COLUMNS, TABLE2, TABLE3, TABLE4)
+from calibration import highway_sweep_table
 from closed_loop import paper_reward_regime
 from pebc_torchrl.cli import parse
 
@@ -350,9 +351,11 @@ def tuning_lines(payload: dict) -> list[str]:
     return lines
 
 
-def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = None) -> list[str]:
+def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = None,
+                sweeps: tuple[dict, ...] = ()) -> list[str]:
     """The study on another world (``study``, e.g. highway-env's) beside the toy world's (``toy``): its tables,
-    its tuning choices, and the verdict on each of the paper's findings on both worlds."""
+    its tuning choices, the verdict on each of the paper's findings on both worlds, the world's calibration and
+    the ``sweeps`` (calibration.py's highway sweeps) that seek its next version."""
     world, tables = study.get("world", "?"), study["tables"]
     lines = ["", f"### The same study on a world nobody here wrote: {world} (version {study.get('testbed', '?')})", "",
              f"Command: `{study['command']}`; seeds {study['seeds']} (tuning and options {study['ablation_seeds']}); "
@@ -392,15 +395,21 @@ def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = 
         lines += ["", f"The {world} world's method-independent statistics (its knobs are highway-env's own, fixed "
                       "before any offline RL method ran on it: this table measures the world, it did not choose it):"]
         lines += calibration_lines(calibration)[3:]
+    for sweep in sweeps:
+        lines += ["", f"Seeking the next version with highway-env's own knobs (`{sweep['command']}`, sizes "
+                      f"{sweep['sizes']}; machine: {sweep['machine']}; paper: VAD(0.2) "
+                      f"{sweep['paper']['frames_vad02']:g} frames, Random {sweep['paper']['frames_random']:g}):", ""]
+        lines += highway_sweep_table(sweep)[2:]
     return lines
 
 
 def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | None = None,
            prefix: str = "benchmarks/results/closed_loop", baseline: dict | None = None,
-           calibration: dict | None = None, world_study: tuple[dict, str, dict | None] | None = None,
+           calibration: dict | None = None, world_study: tuple | None = None,
            ladder: tuple[dict, str] | None = None, budgeted: tuple[dict, str] | None = None) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON;
+    ``world_study``: (a study on another world, its prefix, its calibration or None, its sweeps) (:func:`world_lines`);
     ``budgeted``: the main table rerun at a longer budget (``closed_loop.py --budget``) and its prefix."""
     tables = payload["tables"]
     lines = [BEGIN, "", f"### Closed-loop results on the toy environment (testbed {payload.get('testbed', 'v1')})", "",
@@ -462,7 +471,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     if diagnosis is not None:
         lines += turn_and_stop_lines(diagnosis)
     if world_study is not None:
-        lines += world_lines(world_study[0], payload, world_study[1], world_study[2])
+        study, prefix, calibration_there, sweeps = world_study
+        lines += world_lines(study, payload, prefix, calibration_there, sweeps)
     if diagnostics is not None:
         lines += ["", "What the trained networks choose on their own datasets' states "
                       f"(`{diagnostics['command']}`, seeds {diagnostics['seeds']}): rare = share of choices that "
@@ -608,6 +618,9 @@ class RenderConfig:
     """the study on another world (benchmarks/closed_loop.py --world highway), set beside, when it exists"""
     world_calibration: str = "benchmarks/results/calibration_highway.json"
     """that world's calibration.py JSON, rendered with it when it exists"""
+    world_sweeps: list[str] = field(default_factory=lambda: [f"benchmarks/results/calibration_highway_{r}.json"
+                                                             for r in ("hround1", "hround2")])
+    """that world's calibration sweeps (calibration.py --sweep), rendered with it, those that exist"""
     ladder: str = "benchmarks/results/schedule_ladder_toy.json"
     """benchmarks/schedule_ladder.py's JSON, rendered when it exists (empty: not rendered)"""
     budgeted: str = "benchmarks/results/closed_loop_v2_12k.json"
@@ -621,13 +634,14 @@ class RenderConfig:
     """only check that the README is up to date"""
 
 
-def _world_study(args) -> tuple[dict, str, dict | None] | None:
+def _world_study(args) -> tuple[dict, str, dict | None, tuple[dict, ...]] | None:
     study, calibration = Path(args.world_study), Path(args.world_calibration)
     if not args.world_study or not study.exists():
         return None
     prefix = Path(os.path.relpath(study.with_suffix(""), Path(args.readme).parent)).as_posix()
     return (json.loads(study.read_text()), prefix,
-            json.loads(calibration.read_text()) if args.world_calibration and calibration.exists() else None)
+            json.loads(calibration.read_text()) if args.world_calibration and calibration.exists() else None,
+            tuple(json.loads(Path(s).read_text()) for s in args.world_sweeps if Path(s).exists()))
 
 
 def _optional(name: str, readme: str) -> tuple[dict, str] | None:

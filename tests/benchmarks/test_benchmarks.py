@@ -316,3 +316,6 @@ def test_the_highway_sweep_table_names_every_knob(tmp_path, monkeypatch):
     assert len(payload["sweep"]) == 24 and len(list((tmp_path / "sweep_points").glob("*.json"))) == 24
     text = (tmp_path / "sweep.md").read_text()
     assert "| IDMVehicle |" in text and "| AggressiveVehicle |" in text
+    saved = json.loads((tmp_path / "sweep.json").read_text())  # the results page renders it from the JSON alone
+    assert calibration.highway_sweep_table(saved) == calibration.highway_sweep_table(payload)
+    assert calibration.highway_sweep_table(saved)[2:] == [line for line in text.splitlines() if line.startswith("|")]
