@@ -33,13 +33,14 @@ outside 20%, then the first in grid order). ``--workers 2`` measures two points 
 version, h1, was fixed before any offline RL method was trained on highway: highway-fast's own road and traffic
 (nothing of it tuned), the paper's 2 Hz decisions and ~20 s scenes; the table says how far highway-env's world is
 from the paper's statistics, and no sweep moves it toward them (highway-env's traffic is its authors', not ours).
-h2 is sought with highway-env's own knobs only (``HIGHWAY_SWEEPS``: traffic density and count, lanes, the other
-drivers' class), in stages: ``--sweep hround1`` scores every point on the rollout statistics alone (VAD(0.2) and
-Random frames per rollout; the event shares reported), ``--sweep hround2`` the same for hround1's traffic nearest
-the paper's with the behaviour data's IL planner trained for fewer updates; each point at the highway sizes with its
-own vocabulary (k-means over its train suite: minutes a point; each point's statistics are kept under ``<out>_points/`` as it
-finishes, so the sweep runs in parts and a rerun measures only what is missing); the best points then get the IL
-rows. Results go to ``calibration_highway`` (``_<sweep>`` for a sweep) unless ``--out`` says otherwise.
+h2 is sought with highway-env's own knobs (``HIGHWAY_SWEEPS``: traffic density and count, lanes, the other drivers'
+class) and the behaviour data's IL planner, in stages: ``--sweep hround1`` scores every point on the rollout
+statistics alone (VAD(0.2) and Random frames per rollout; the event shares reported), ``--sweep hround2`` the same
+for hround1's traffic nearest the paper's with the IL planner trained for fewer updates; each point at the highway
+sizes with its own vocabulary (k-means over its train suite: minutes a point; each point's statistics are kept
+under ``<out>_points/`` as it finishes, so the sweep runs in parts and a rerun measures only what is missing); the
+best points then get the IL rows. Results go to ``calibration_highway`` (``_<sweep>`` for a sweep) unless
+``--out`` says otherwise.
 """
 from __future__ import annotations
 
