@@ -36,11 +36,11 @@ from the paper's statistics, and no sweep moves it toward them (highway-env's tr
 h2 is sought with highway-env's own knobs (``HIGHWAY_SWEEPS``: traffic density and count, lanes, the other drivers'
 class) and the behaviour data's IL planner, in stages: ``--sweep hround1`` scores every point on the rollout
 statistics alone (VAD(0.2) and Random frames per rollout; the event shares reported), ``--sweep hround2`` the same
-for hround1's traffic nearest the paper's with the IL planner trained for fewer updates; each point at the highway
-sizes with its own vocabulary (k-means over its train suite: minutes a point; each point's statistics are kept
-under ``<out>_points/`` as it finishes, so the sweep runs in parts and a rerun measures only what is missing); the
-best points then get the IL rows. Results go to ``calibration_highway`` (``_<sweep>`` for a sweep) unless
-``--out`` says otherwise.
+for hround1's traffic nearest the paper's, denser, with the IL planner trained for fewer updates too; each point at
+the highway sizes with its own vocabulary (k-means over its train suite: minutes a point; each point's statistics
+are kept under ``<out>_points/`` as it finishes, so the sweep runs in parts and a rerun measures only what is
+missing); the best points then get the IL rows. Results go to ``calibration_highway`` (``_<sweep>`` for a sweep)
+unless ``--out`` says otherwise.
 """
 from __future__ import annotations
 
@@ -118,13 +118,14 @@ HIGHWAY_SWEEPS = {
         "lanes": (3, 2),
         "other_vehicles": ("IDMVehicle", "AggressiveVehicle"),
     },
-    # hround1's traffic nearest the paper's rollouts (2 lanes, aggressive drivers), at two densities, with the
-    # IL planner trained for fewer updates (the paper's VAD collides in 67% of its general scenes, h1's in 6%)
+    # hround1's traffic nearest the paper's rollouts (2 lanes, aggressive drivers; its VAD(0.2) frames fell from 19.2
+    # to 16.3 as the density went from 1.5 to 2.0) at denser traffic, with the IL planner trained for the study's 600
+    # updates and for fewer (the paper's VAD collides in 67% of its general scenes, h1's in 6%)
     "hround2": {
-        "density": (1.5, 2.0),
+        "density": (2.5, 3.0),
         "lanes": (2,),
         "other_vehicles": ("AggressiveVehicle",),
-        "il_steps": (150, 50),  # at 600 (the study's): hround1's points
+        "il_steps": (600, 150),
     },
 }
 SIZE_KNOBS = ("il_steps",)

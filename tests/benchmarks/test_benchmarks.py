@@ -259,7 +259,7 @@ def test_the_second_highway_sweep_trains_the_behaviour_planner_for_its_updates(m
     monkeypatch.setattr(calibration, "rollout_statistics", lambda name, size, work, world, workers: seen.append(
         (name, size["il_steps"], world)) or {})
     points = calibration.highway_sweep_points("hround2")
-    assert len(points) == 4 and {p.il_steps for p in points} == {150, 50}
+    assert len(points) == 4 and {p.il_steps for p in points} == {600, 150}
     for point in points:
         calibration.measure_highway_rollouts(point, {"il_steps": 600})
         assert point.knobs()["il_steps"] == point.il_steps and not hasattr(point.testbed, "il_steps")
