@@ -396,7 +396,8 @@ def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = 
                       "before any offline RL method ran on it: this table measures the world, it did not choose it):"]
         lines += calibration_lines(calibration)[3:]
     for sweep in sweeps:
-        lines += ["", f"Seeking the next version with highway-env's own knobs (`{sweep['command']}`, sizes "
+        lines += ["", f"Seeking the next version, sweep {sweep['sweep_round']} of highway-env's knobs and the "
+                      f"behaviour data's IL planner, ranked on the rollout statistics (`{sweep['command']}`, sizes "
                       f"{sweep['sizes']}; machine: {sweep['machine']}; paper: VAD(0.2) "
                       f"{sweep['paper']['frames_vad02']:g} frames, Random {sweep['paper']['frames_random']:g}):", ""]
         lines += highway_sweep_table(sweep)[2:]
