@@ -36,7 +36,8 @@ from the paper's statistics, and no sweep moves it toward them (highway-env's tr
 h2 is sought with highway-env's own knobs (``HIGHWAY_SWEEPS``: traffic density and count, lanes, the other drivers'
 class) and the behaviour data's IL planner, in stages: ``--sweep hround1`` scores every point on the rollout
 statistics alone (VAD(0.2) and Random frames per rollout; the event shares reported), ``--sweep hround2`` the same
-for hround1's traffic nearest the paper's, denser, with the IL planner trained for fewer updates too; each point at
+for hround1's traffic nearest the paper's, denser, with the IL planner trained for fewer updates too (``hround3``:
+denser still); each point at
 the highway sizes with its own vocabulary (k-means over its train suite: minutes a point; each point's statistics
 are kept under ``<out>_points/`` as it finishes, so the sweep runs in parts and a rerun measures only what is
 missing); the best points then get the IL rows. Results go to ``calibration_highway`` (``_<sweep>`` for a sweep)
@@ -126,6 +127,13 @@ HIGHWAY_SWEEPS = {
         "lanes": (2,),
         "other_vehicles": ("AggressiveVehicle",),
         "il_steps": (600, 150),
+    },
+    # hround2: the planner's updates moved the rollouts little (and not one way), the density did (3.0: VAD(0.2)
+    # 12.9 frames, Random 9.5): denser still, the planner at the study's updates
+    "hround3": {
+        "density": (3.5, 4.0),
+        "lanes": (2,),
+        "other_vehicles": ("AggressiveVehicle",),
     },
 }
 SIZE_KNOBS = ("il_steps",)
@@ -327,7 +335,7 @@ class CalibrationConfig:
     """the small sizes (a smoke run)"""
     sweep: str | None = None
     """also run a knob sweep: "round1" (it chose v2) or "round2" (its grids are SWEEPS in this script); with --world
-    highway: "hround1", "hround2" (HIGHWAY_SWEEPS, rollout statistics only)"""
+    highway: "hround1", "hround2", "hround3" (HIGHWAY_SWEEPS, rollout statistics only)"""
     testbeds: list[str] | None = None
     """versions measured at full size (default: every registered one; none with --sweep)"""
     out: str = ""

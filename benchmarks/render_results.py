@@ -620,7 +620,7 @@ class RenderConfig:
     world_calibration: str = "benchmarks/results/calibration_highway.json"
     """that world's calibration.py JSON, rendered with it when it exists"""
     world_sweeps: list[str] = field(default_factory=lambda: [f"benchmarks/results/calibration_highway_{r}.json"
-                                                             for r in ("hround1", "hround2")])
+                                                             for r in ("hround1", "hround2", "hround3")])
     """that world's calibration sweeps (calibration.py --sweep), rendered with it, those that exist"""
     ladder: str = "benchmarks/results/schedule_ladder_toy.json"
     """benchmarks/schedule_ladder.py's JSON, rendered when it exists (empty: not rendered)"""
