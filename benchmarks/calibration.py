@@ -37,11 +37,10 @@ h2 is sought with highway-env's own knobs (``HIGHWAY_SWEEPS``: traffic density a
 class) and the behaviour data's IL planner, in stages: ``--sweep hround1`` scores every point on the rollout
 statistics alone (VAD(0.2) and Random frames per rollout; the event shares reported), ``--sweep hround2`` the same
 for hround1's traffic nearest the paper's, denser, with the IL planner trained for fewer updates too (``hround3``:
-denser still); each point at
-the highway sizes with its own vocabulary (k-means over its train suite: minutes a point; each point's statistics
-are kept under ``<out>_points/`` as it finishes, so the sweep runs in parts and a rerun measures only what is
-missing); the best points then get the IL rows. Results go to ``calibration_highway`` (``_<sweep>`` for a sweep)
-unless ``--out`` says otherwise.
+denser still); each point at the highway sizes with its own vocabulary (k-means over its train suite: minutes a
+point; each point's statistics are kept under ``<out>_points/`` as it finishes, so the sweep runs in parts and a
+rerun measures only what is missing); the best points then get the IL rows. Results go to ``calibration_highway``
+(``_<sweep>`` for a sweep) unless ``--out`` says otherwise.
 """
 from __future__ import annotations
 
@@ -151,9 +150,13 @@ class HighwayPoint:
     def name(self) -> str:
         return self.testbed.name
 
+    def sizes(self) -> dict:
+        """The sizes the point sets (none where it leaves the IL planner's updates to the size)."""
+        return {"il_steps": self.il_steps} if self.il_steps is not None else {}
+
     def knobs(self) -> dict:
-        """The testbed's knobs, and the IL planner's updates where the point sets them (hround1's keys unchanged)."""
-        return {**self.testbed.knobs(), **({"il_steps": self.il_steps} if self.il_steps is not None else {})}
+        """The testbed's knobs and :meth:`sizes` (hround1's keys unchanged)."""
+        return {**self.testbed.knobs(), **self.sizes()}
 
     def value(self, knob: str):
         return self.il_steps if knob in SIZE_KNOBS else getattr(self.testbed, knob)
@@ -179,7 +182,7 @@ def measure_highway_rollouts(point: HighwayPoint, size: dict, workers: int = 1) 
     from pebc_torchrl.envs.highway.testbed import HIGHWAY_TESTBEDS
 
     HIGHWAY_TESTBEDS[point.name] = point.testbed
-    size = dict(size, **({"il_steps": point.il_steps} if point.il_steps is not None else {}))
+    size = {**size, **point.sizes()}
     try:
         with tempfile.TemporaryDirectory() as work:
             return rollout_statistics(point.name, size, Path(work), "highway", workers)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from paper_reference import (ABLATION_COLUMNS, NO_COUNTERPART, ONLY_HERE, PAPER_MIXTURES, PERCENT, TABLE1,
                              TABLE1_COLUMNS, TABLE2, TABLE3, TABLE4)
-from calibration import highway_sweep_table
+from calibration import HIGHWAY_SWEEPS, highway_sweep_table
 from closed_loop import paper_reward_regime
 from pebc_torchrl.cli import parse
 
@@ -620,7 +620,7 @@ class RenderConfig:
     world_calibration: str = "benchmarks/results/calibration_highway.json"
     """that world's calibration.py JSON, rendered with it when it exists"""
     world_sweeps: list[str] = field(default_factory=lambda: [f"benchmarks/results/calibration_highway_{r}.json"
-                                                             for r in ("hround1", "hround2", "hround3")])
+                                                             for r in HIGHWAY_SWEEPS])
     """that world's calibration sweeps (calibration.py --sweep), rendered with it, those that exist"""
     ladder: str = "benchmarks/results/schedule_ladder_toy.json"
     """benchmarks/schedule_ladder.py's JSON, rendered when it exists (empty: not rendered)"""
