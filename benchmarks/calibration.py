@@ -383,7 +383,12 @@ def main(argv=None) -> dict:
         sweep_size = SIZES["quick" if cfg.quick else "sweep"]
         sweep = run_sweep(measure, points, sweep_size, cfg.workers, score, "sweep")
     wall = time.perf_counter() - start
+    for column in columns.values():
+        column.update(command=command(), wall_s=wall)
+    kept = kept_columns(Path(f"{cfg.out}.json"), size, columns) if cfg.testbeds and not cfg.sweep else {}
+    columns = {**kept, **columns}
     header = [f"command: `{command()}`", f"machine: {machine()}", f"sizes: {size}" if columns else "",
+              *(f"column {name} kept from an earlier run: `{c.get('command', '?')}`" for name, c in kept.items()),
               f"sweep sizes (every point): {sweep_size}" if sweep else "", f"wall time: {wall:.0f} s"]
     header = [line for line in header if line]
     text = "\n".join(header) + ("\n\n" + table(columns) if columns else "")
@@ -406,6 +411,17 @@ def main(argv=None) -> dict:
     write_json(f"{cfg.out}.json", _finite(payload))
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return payload
+
+
+def kept_columns(path: Path, size: dict, measured: dict) -> dict:
+    """The columns of ``path`` (an earlier run's JSON at the same sizes) that this run did not measure, so that
+    ``--testbeds h2`` adds a column without re-measuring (or losing) the others. Other sizes: none kept."""
+    if not path.exists():
+        return {}
+    earlier = json.loads(path.read_text())
+    if earlier.get("sizes") != size:
+        return {}
+    return {name: c for name, c in earlier.get("testbeds", {}).items() if name not in measured}
 
 
 def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str,

@@ -268,6 +268,30 @@ def test_the_second_highway_sweep_trains_the_behaviour_planner_for_its_updates(m
     assert all("il_steps" not in p.knobs() for p in calibration.highway_sweep_points("hround1"))
 
 
+def test_h2_is_the_sweep_point_that_reached_the_rollout_statistics():
+    """h2's knobs are exactly those of hround3's density-3.5 point (its committed rollout statistics are h2's)."""
+    import calibration
+
+    from pebc_torchrl.envs.highway.testbed import get_highway_testbed
+
+    chosen = [p for p in calibration.highway_sweep_points("hround3") if p.testbed.density == 3.5]
+    assert len(chosen) == 1
+    strip = lambda knobs: {k: v for k, v in knobs.items() if k != "name"}  # noqa: E731
+    assert strip(get_highway_testbed("h2").knobs()) == strip(chosen[0].knobs())
+    assert strip(get_highway_testbed("h2").knobs()) != strip(get_highway_testbed("h1").knobs())
+
+
+def test_a_calibration_column_is_added_without_losing_the_others(tmp_path):
+    import calibration
+
+    path = tmp_path / "calib.json"
+    size = {"scenes": 16}
+    path.write_text(json.dumps({"sizes": size, "testbeds": {"h1": {"stats": 1}, "h2": {"stats": 2}}}))
+    assert calibration.kept_columns(path, size, {"h2": {"stats": 3}}) == {"h1": {"stats": 1}}
+    assert calibration.kept_columns(path, {"scenes": 2}, {"h2": {}}) == {}  # other sizes: nothing is kept
+    assert calibration.kept_columns(tmp_path / "missing.json", size, {}) == {}
+
+
 @dataclasses.dataclass(frozen=True)
 class _Point:
     density: float

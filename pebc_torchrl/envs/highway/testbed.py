@@ -10,9 +10,17 @@ the frequencies divide, so a decision is 0.5 s), scenes of 20 s (the paper's nuS
 rollout protocol, a start every 3 s up to 15 s, is built for; highway-fast's 30 s would make every dataset
 1.5x as costly without a new start), off-road terminal.
 
+``h2``, h1's road narrowed to 2 lanes with 3.5x the traffic density and highway-env's ``AggressiveVehicle`` drivers,
+chosen by ``benchmarks/calibration.py --world highway --sweep hround1|hround2|hround3`` on the behaviour policy's
+rollout statistics alone (VAD(0.2) and Random frames per rollout: 11.6 and 7.3, the paper's data 11.3 and 7.6), so
+that its behaviour data ends in collisions and off-road events as often as the paper's (about two in three VAD(0.2)
+rollouts; h1: one in a hundred). No offline RL method was trained on it before the choice.
+
 Examples:
     >>> get_highway_testbed("h1").lanes, get_highway_testbed("h1").duration_s
     (3, 20.0)
+    >>> h2 = get_highway_testbed("h2"); h2.lanes, h2.density, h2.other_vehicles
+    (2, 3.5, 'AggressiveVehicle')
 """
 from __future__ import annotations
 
@@ -68,7 +76,10 @@ class HighwayTestbed:
 
 #: knobs added after h1, at the values h1 has
 _ADDED = {"other_vehicles": "IDMVehicle"}
-HIGHWAY_TESTBEDS: dict[str, HighwayTestbed] = {"h1": HighwayTestbed("h1")}
+HIGHWAY_TESTBEDS: dict[str, HighwayTestbed] = {
+    "h1": HighwayTestbed("h1"),
+    "h2": HighwayTestbed("h2", lanes=2, density=3.5, other_vehicles="AggressiveVehicle"),
+}
 DEFAULT_HIGHWAY_TESTBED = "h1"
 
 
