@@ -168,7 +168,7 @@ def results_suffix(quick: bool, testbed: str, world: str = DEFAULT_WORLD) -> str
     """``_quick`` and the testbed's (or the world's) tag of a results file (v1's committed results keep their
     names)."""
     if world != DEFAULT_WORLD:
-        return ("_quick" if quick else "") + f"_{world}"
+        return ("_quick" if quick else "") + f"_{world}" + ("" if testbed == "h1" else f"_{testbed}")
     return ("_quick" if quick else "") + ("" if testbed == "v1" else f"_{testbed}")
 
 
@@ -709,7 +709,7 @@ class StudyConfig:
     quick: bool = False
     """the quick sizes (<= 15 min on 2 CPU cores) instead of the full study"""
     testbed: str = choice_field("", testbed_choices)
-    """the testbed version (toy: v1, the testbed of 0.2, or v2, calibrated; highway: h1; empty: the world's
+    """the testbed version (toy: v1, the testbed of 0.2, or v2, calibrated; highway: h1, or h2, calibrated; empty: the world's
     default), part of every cache key"""
     world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
     """the world (toy, highway), part of every cache key"""

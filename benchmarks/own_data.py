@@ -65,7 +65,7 @@ EXPERTS = {
 }
 #: row -> train() overrides
 ROWS = {
-    "PEBC (paper: alpha 0.1)": {"algo": "pebc"},
+    "PEBC (paper: alpha 0.1)": {"algo": "pebc", "normalize_rl": False, "alpha": 0.1},
     "PEBC normalised (alpha 1)": {"algo": "pebc", "normalize_rl": True, "alpha": 1.0},
     "BC toward the pseudo-expert": {"algo": "expert_bc"},
     "BC on the dataset's actions": {"algo": "bc"},

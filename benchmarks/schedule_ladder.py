@@ -1,7 +1,7 @@
 """The budget ladder: the study's rows trained for longer, with closed-loop learning curves.
 
     python benchmarks/schedule_ladder.py --workers 2                          # toy v2, the main study's data
-    python benchmarks/schedule_ladder.py --world highway --workers 2          # highway h1, the quick study's data
+    python benchmarks/schedule_ladder.py --world highway --workers 2          # highway h2 (or --testbed h1), the quick study's data
     python benchmarks/schedule_ladder.py --rows "PEBC*" --budgets 12k paper   # a part of it
     python benchmarks/render_results.py                                       # docs/results.md from its JSON
 
@@ -87,9 +87,10 @@ PLAN = {
     "highway": [("PEBC*", ("3k", "12k", "600")), ("PEBC* normalised (alpha 1)", ("3k", "12k", "600")),
                 ("DiscreteCQL fixed*", ("3k", "12k", "600")), ("IL classification", ("3k", "12k", "600"))],
 }
-#: the committed study whose tuned CQL weight the ladder's CQL row uses, per world
-STUDY_RESULTS = {"toy": "benchmarks/results/closed_loop_v2.json",
-                 "highway": "benchmarks/results/closed_loop_quick_highway.json"}
+def study_results(world: str, testbed: str) -> Path:
+    """The committed study whose tuned CQL weight the ladder's CQL row uses: the full one on the toy world, the quick
+    one on highway (the ladder's data)."""
+    return Path(f"benchmarks/results/closed_loop{closed_loop.results_suffix(world != DEFAULT_WORLD, testbed, world)}.json")
 def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dict[str, Path], init: dict[int, str],
                   tuned_cql: float, points: int, compile: bool = True) -> dict:
     """The run's resolved config (as ``closed_loop._config``: without where it runs), compiled (``torch.compile``:
@@ -219,9 +220,10 @@ def summarize_ladder(planned, results) -> dict:
 @dataclass
 class LadderConfig:
     world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
-    """the world (toy: the full study's sizes on v2; highway: the quick study's sizes on h1)"""
+    """the world (toy: the full study's sizes on v2; highway: the quick study's sizes)"""
     testbed: str = choice_field("", testbed_choices)
-    """the testbed version (empty: the world's default, v2 on the toy world, h1 on highway)"""
+    """the testbed version (empty: the world's default, v2 on the toy world, h2 on highway; the ladders on v2 and h1 keep their
+    files' names, another version's get _<version>)"""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     """training seeds"""
     rows: list[str] | None = None
@@ -259,11 +261,16 @@ def main(argv=None) -> dict:
         unknown = sorted(set(given or ()) - choices)
         if unknown:
             fail(f"unknown {flag} {unknown}; choose from {sorted(choices)}", 2)
-    args.out = args.out or f"benchmarks/results/schedule_ladder_{args.world}"
+    args.out = args.out or f"benchmarks/results/schedule_ladder_{args.world}" + \
+        ("" if size["testbed"] in ("v2", "h1") else f"_{size['testbed']}")  # the first ladders keep their names
     planned = plan(args.world, args.rows, args.budgets, args.seeds)
     if not planned:
         fail("nothing to run: no planned (row, schedule) matches --rows and --budgets", 2)
-    tuned_cql = json.loads(Path(STUDY_RESULTS[args.world]).read_text())["chosen"]["tuning_cql"]["value"]
+    try:
+        tuned_cql = json.loads(study_results(args.world, size["testbed"]).read_text())["chosen"]["tuning_cql"]["value"]
+    except (OSError, KeyError, ValueError) as err:
+        fail(f"{study_results(args.world, size['testbed'])}: no tuned CQL weight for the ladder's CQL row "
+             f"({type(err).__name__}); run that world's study (benchmarks/closed_loop.py) first", 1)
     start = time.perf_counter()
     cache = Path(args.cache)
     with contextlib.ExitStack() as stack:

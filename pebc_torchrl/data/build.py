@@ -61,7 +61,7 @@ class DatasetConfig:
     label: bool = True
     """label pseudo-expert actions and rewards (the paper's weights) after collection"""
     testbed: str = choice_field("", testbed_choices)
-    """the world's version the rollouts are collected on (toy: v1, v2; highway: h1; empty: the world's default;
+    """the world's version the rollouts are collected on (toy: v1, v2; highway: h1, h2; empty: the world's default;
     recorded in the metadata)"""
     world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
     """the world the rollouts are collected in (toy, highway; recorded in the metadata)"""

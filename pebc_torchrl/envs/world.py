@@ -32,11 +32,11 @@ Examples:
     >>> get_world("toy").name, get_world("toy").observation_dim
     ('toy', 100)
     >>> resolve_testbed("highway", ""), resolve_testbed("toy", "v1")
-    ('h1', 'v1')
+    ('h2', 'v1')
     >>> resolve_testbed("highway", "v2")
     Traceback (most recent call last):
     ...
-    ValueError: testbed 'v2' is not a version of world 'highway' (its versions: h1)
+    ValueError: testbed 'v2' is not a version of world 'highway' (its versions: h1, h2)
     >>> get_world("carla")
     Traceback (most recent call last):
     ...

@@ -39,14 +39,14 @@ class TrainConfig:
     """offline dataset directory (recipes/build_dataset.py); the imitation baselines need none (given one, they
     imitate the expert logs of its scenes, on its vocabulary; else the world's whole train suite)"""
     testbed: str = choice_field("", testbed_choices)
-    """the world's version (toy: v1, v2; highway: h1; empty: the world's default, v2 or h1); a dataset of another
+    """the world's version (toy: v1, v2; highway: h1, h2; empty: the world's default, v2 or h2); a dataset of another
     version is refused"""
     world: str = choice_field(DEFAULT_WORLD, lambda: ("", *WORLDS))
     """the world (toy, highway) the dataset comes from and the closed loop runs in; a dataset of another is refused
     (empty: none, a dataset of your own: the own preset)"""
     preset: Literal["smoke", "toy", "paper", "own"] = "toy"
     """smoke (seconds), toy (minutes on 2 CPU cores), paper (the paper's hyperparameters) or own (a dataset of no
-    world: the toy preset's optimisation on the MLP network, no driving fields)"""
+    world: the toy preset's optimisation on the MLP network, the normalised RL term at alpha 1, no driving fields)"""
     init: str = ""
     """checkpoint of an IL run (il_cls) to start from, as the paper does"""
     policy: str = ""
@@ -179,7 +179,10 @@ PRESETS: dict[str, dict] = {
     "toy": dict(network="mlp_prototype", hidden_dim=256, ramp_init=1e-2, ramp_rho=1.005),
     # a dataset of your own (from_replay_buffer): no world, no closed loop (train(cfg, evaluation=fn) evaluates),
     # plain discrete actions
-    "own": dict(world="", network="mlp", hidden_dim=256, ramp_init=1e-2, ramp_rho=1.005, eval_every=0),
+    # a dataset of no world: the RL term normalised (alpha 1), which matched or beat the paper's alpha 0.1 on every
+    # task of benchmarks/own_data.py (docs/own_data.md); the driving worlds' presets keep the paper's
+    "own": dict(world="", network="mlp", hidden_dim=256, ramp_init=1e-2, ramp_rho=1.005, eval_every=0,
+                normalize_rl=True, alpha=1.0),
     "paper": dict(gamma=DEFAULT_GAMMA, alpha=0.1, w_imitation=0.1, c_event=-10.0, lr=3e-5, weight_decay=0.01, cosine=True,
                   tau=1e-4, ramp_base=10.0, ramp_max=1.0, ramp_init=1e-4, ramp_rho=1.0004, num_actions=4096,
                   steps=114_000, batch_size=8, eval_every=10_000, eval_runs=10, checkpoint_every=2000),

@@ -285,6 +285,18 @@ def test_the_cache_key_holds_the_version_the_testbed_and_the_data(tmp_path, monk
     assert closed_loop.read_result(key) == {"config": {}, "metrics": [], "checkpoint": "c"}
 
 
+def test_results_files_keep_their_names_as_the_highway_default_moves():
+    """h1's committed files keep their names; another highway version's get its tag, so a rerun on the new default
+    never overwrites h1's study (nor the ladder's tuned CQL weight that study holds)."""
+    import schedule_ladder
+
+    assert closed_loop.results_suffix(True, "h1", "highway") == "_quick_highway"
+    assert closed_loop.results_suffix(True, "h2", "highway") == "_quick_highway_h2"
+    assert closed_loop.results_suffix(False, "v2") == "_v2" and closed_loop.results_suffix(False, "v1") == ""
+    assert schedule_ladder.study_results("highway", "h1").name == "closed_loop_quick_highway.json"
+    assert schedule_ladder.study_results("toy", "v2").name == "closed_loop_v2.json"
+
+
 def test_a_figure_that_cannot_be_written_names_its_path(tmp_path):
     import matplotlib.pyplot as plt
 

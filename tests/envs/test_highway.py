@@ -185,9 +185,9 @@ def test_unknown_world_and_a_version_of_another_world_are_one_line(tmp_path):
         parse(TrainConfig, ["--world", "carla"])
     for testbed in ("v1", "v2"):  # the toy world's default too: no flag left at a toy value trains on h1 unsaid
         with pytest.raises(ConfigError, match=rf"testbed '{testbed}' is not a version of world 'highway' \(its "
-                                              r"versions: h1\)"):
+                                              r"versions: h1, h2\)"):
             resolve_config("smoke", algo="pebc", world="highway", testbed=testbed)
-    assert resolve_config("smoke", algo="pebc", world="highway").testbed == "h1"
+    assert resolve_config("smoke", algo="pebc", world="highway").testbed == "h2"
     assert resolve_config("smoke", algo="pebc").testbed == "v2"
     with pytest.raises(DatasetError, match="testbed 'v1' is not a version of world 'highway'"):
         build_dataset(DatasetConfig(world="highway", testbed="v1", out=str(tmp_path / "ds")), verbose=False)

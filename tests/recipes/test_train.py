@@ -170,7 +170,7 @@ def test_the_highway_versions_resolve_without_highway_env():
             "print(resolve_testbed('highway', ''), highway.DEFAULT_HIGHWAY_TESTBED)\n"
             "try:\n    highway.HighwayDrivingEnv\nexcept ImportError:\n    print('the env needs it')\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT).stdout
-    assert out.split() == ["h1", "h1", "the", "env", "needs", "it"]
+    assert out.split() == ["h2", "h2", "the", "env", "needs", "it"]
 
 
 def test_another_worlds_checkpoint_names_both_worlds(dataset, tmp_path, capsys):

@@ -88,6 +88,20 @@ def test_the_own_preset_records_no_driving_fields_and_trains_plain_bc(own_datase
               progress=False)
 
 
+def test_the_own_preset_runs_the_normalised_term_and_the_worlds_keep_the_papers(own_dataset, tmp_path):
+    """A dataset of no world gets the recommended PEBC (normalize_rl, alpha 1; its config says so); the driving
+    worlds' presets keep the paper's alpha 0.1 without normalisation."""
+    import json
+
+    labelled, _, _ = own_dataset
+    cfg = resolve_config("own", algo="pebc", dataset=str(labelled.path), out=str(tmp_path), run_name="p", steps=3)
+    saved = json.loads((train(cfg, progress=False).run_dir / "config.json").read_text())
+    assert (saved["normalize_rl"], saved["alpha"]) == (True, 1.0)
+    for preset in ("toy", "paper", "smoke"):
+        assert (resolve_config(preset).normalize_rl, resolve_config(preset).alpha) == (False, 0.1)
+    assert resolve_config("own", normalize_rl=False, alpha=0.1).alpha == 0.1  # the paper's form, asked for
+
+
 def test_gym_evaluation_is_the_hook_train_takes(tmp_path):
     from torchrl.envs import GymEnv
 

@@ -32,7 +32,7 @@ def test_a_pixel_checkpoint_renders_its_rasters_in_closed_loop(pixel_dataset, tm
     with pytest.raises(ValueError, match="a pixel policy needs rasters, which the highway world does not render"):
         pytest.importorskip("highway_env")
         evaluate(policy, vocabulary=vocabulary, suites=(get_world("highway").build_suite("general", num_scenes=1),),
-                 expected_world="highway", expected_testbed="h1")
+                 expected_world="highway", expected_testbed="h2")
 
 
 @pytest.mark.parametrize("suffix", ["onnx", "pt2"])

@@ -9,7 +9,7 @@ Examples:
     >>> world = get_world("highway")
     >>> suite = world.build_suite("general", num_scenes=1)
     >>> suite.world, suite.testbed.name, tuple(suite.keyframe_poses.shape)
-    ('highway', 'h1', (1, 41, 3))
+    ('highway', 'h2', (1, 41, 3))
 """
 import importlib
 

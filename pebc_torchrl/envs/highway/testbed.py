@@ -80,7 +80,7 @@ HIGHWAY_TESTBEDS: dict[str, HighwayTestbed] = {
     "h1": HighwayTestbed("h1"),
     "h2": HighwayTestbed("h2", lanes=2, density=3.5, other_vehicles="AggressiveVehicle"),
 }
-DEFAULT_HIGHWAY_TESTBED = "h1"
+DEFAULT_HIGHWAY_TESTBED = "h2"
 
 
 def get_highway_testbed(name: str | HighwayTestbed | None = None) -> HighwayTestbed:
