@@ -407,11 +407,13 @@ def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = 
 def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | None = None,
            prefix: str = "benchmarks/results/closed_loop", baseline: dict | None = None,
            calibration: dict | None = None, world_study: tuple | None = None,
-           ladder: tuple[dict, str] | None = None, budgeted: tuple[dict, str] | None = None) -> str:
+           ladder: tuple[dict, str] | None = None, budgeted: tuple[dict, str] | None = None,
+           world_ladders: tuple[tuple[dict, str], ...] = ()) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON;
     ``world_study``: (a study on another world, its prefix, its calibration or None, its sweeps) (:func:`world_lines`);
-    ``budgeted``: the main table rerun at a longer budget (``closed_loop.py --budget``) and its prefix."""
+    ``budgeted``: the main table rerun at a longer budget (``closed_loop.py --budget``) and its prefix;
+    ``world_ladders``: budget ladders on the other world (each with its prefix), set after its study."""
     tables = payload["tables"]
     lines = [BEGIN, "", f"### Closed-loop results on the toy environment (testbed {payload.get('testbed', 'v1')})", "",
              f"Command: `{payload['command']}`; seeds {payload['seeds']} (ablations and tuning "
@@ -474,6 +476,9 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     if world_study is not None:
         study, prefix, calibration_there, sweeps = world_study
         lines += world_lines(study, payload, prefix, calibration_there, sweeps)
+        for world_ladder, ladder_prefix in world_ladders:
+            lines += ladder_lines(world_ladder, ladder_prefix,
+                                  tables=study["tables"] if world_ladder["testbed"] == study.get("testbed") else None)
     if diagnostics is not None:
         lines += ["", "What the trained networks choose on their own datasets' states "
                       f"(`{diagnostics['command']}`, seeds {diagnostics['seeds']}): rare = share of choices that "
@@ -505,13 +510,14 @@ def ladder_lines(ladder: dict, prefix: str, tables: dict | None = None) -> list[
     if found:
         values = "; ".join(f"{row} SRC {_pm(cells['SRC'])} (RC_gen {_pm(cells['RC_gen'])})" for row, cells in found.items())
         order = " > ".join(sorted(found, key=lambda row: -found[row]["SRC"]["mean"]))
-        study = [f"- The same rows in the study above, at its budget (3k updates): {values}; order by SRC: {order}."]
+        study = [f"- The same rows in the study above, at its budget ({ladder['sizes']['steps']:,} updates): {values}; "
+                 f"order by SRC: {order}."]
     return ["", f"### At the paper's schedule: the budget ladder ({ladder['world']}, testbed {ladder['testbed']})", "",
             "Every run above trains the study's budget with the paper's schedule compressed to it (on the toy world "
             "3,000 updates at batch 128, the ramp at full weight after ~920); the paper trains 114,000 at batch 8. "
             "The ladder trains the same rows, data, network and seeds for longer, with the schedule scaled to the "
-            "budget by one rule (tau and ln(rho) over the budget ratio, the cosine over the run) and at the paper's "
-            "literal schedule, and evaluates each run at 10 points of its curve on draw 0 of both suites "
+            "budget by one rule (tau and ln(rho) over the budget ratio, the cosine over the run)"
+            + (" and at the paper's literal schedule" if ladder["world"] == "toy" else "") + ", and evaluates each run at 10 points of its curve on draw 0 of both suites "
             f"([{prefix}.md]({prefix}.md)).", ""] + markdown(ladder).splitlines() + study + \
         ["", f"![learning curves]({prefix}_curves.png)", f"![collapse onset]({prefix}_onset.png)"]
 
@@ -624,6 +630,9 @@ class RenderConfig:
     """that world's calibration sweeps (calibration.py --sweep), rendered with it, those that exist"""
     ladder: str = "benchmarks/results/schedule_ladder_toy.json"
     """benchmarks/schedule_ladder.py's JSON, rendered when it exists (empty: not rendered)"""
+    world_ladders: list[str] = field(default_factory=lambda: ["benchmarks/results/schedule_ladder_highway.json",
+                                                              "benchmarks/results/schedule_ladder_highway_h2.json"])
+    """the budget ladders on the other world, rendered after its study, those that exist"""
     budgeted: str = "benchmarks/results/closed_loop_v2_12k.json"
     """the main table at a longer budget (closed_loop.py --budget), rendered when it exists; README's headline
     reports it then (empty: not rendered)"""
@@ -666,7 +675,8 @@ def main(argv=None) -> int:
                      calibration=json.loads(calibration.read_text()) if args.calibration and calibration.exists()
                      else None,
                      world_study=_world_study(args), ladder=_optional(args.ladder, args.readme),
-                     budgeted=_optional(args.budgeted, args.readme))
+                     budgeted=_optional(args.budgeted, args.readme),
+                     world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))))
     pages = {args.readme: (readme, splice(readme, section))}
     if args.headline:
         page = Path(args.headline).read_text()
