@@ -388,7 +388,8 @@ def main(argv=None) -> dict:
     kept = kept_columns(Path(f"{cfg.out}.json"), size, columns) if cfg.testbeds and not cfg.sweep else {}
     columns = {**kept, **columns}
     header = [f"command: `{command()}`", f"machine: {machine()}", f"sizes: {size}" if columns else "",
-              *(f"column {name} kept from an earlier run: `{c.get('command', '?')}`" for name, c in kept.items()),
+              *(f"column {name} kept from an earlier run" + (f": `{c['command']}`" if "command" in c else "")
+                for name, c in kept.items()),
               f"sweep sizes (every point): {sweep_size}" if sweep else "", f"wall time: {wall:.0f} s"]
     header = [line for line in header if line]
     text = "\n".join(header) + ("\n\n" + table(columns) if columns else "")
@@ -415,7 +416,8 @@ def main(argv=None) -> dict:
 
 def kept_columns(path: Path, size: dict, measured: dict) -> dict:
     """The columns of ``path`` (an earlier run's JSON at the same sizes) that this run did not measure, so that
-    ``--testbeds h2`` adds a column without re-measuring (or losing) the others. Other sizes: none kept."""
+    ``--testbeds h2`` adds a column without re-measuring (or losing) the others; each column records the command
+    that measured it. Other sizes: none kept."""
     if not path.exists():
         return {}
     earlier = json.loads(path.read_text())

@@ -14,7 +14,8 @@ rollout protocol, a start every 3 s up to 15 s, is built for; highway-fast's 30 
 chosen by ``benchmarks/calibration.py --world highway --sweep hround1|hround2|hround3`` on the behaviour policy's
 rollout statistics alone (VAD(0.2) and Random frames per rollout: 11.6 and 7.3, the paper's data 11.3 and 7.6), so
 that its behaviour data ends in collisions and off-road events as often as the paper's (about two in three VAD(0.2)
-rollouts; h1: one in a hundred). No offline RL method was trained on it before the choice.
+rollouts; h1: one in a hundred). No offline RL method was trained on it before the choice; its IL rows were measured
+after it (the imitation planners collide in 94-100% of its general scenes, the paper's 67-73%).
 
 Examples:
     >>> get_highway_testbed("h1").lanes, get_highway_testbed("h1").duration_s
