@@ -351,11 +351,9 @@ def tuning_lines(payload: dict) -> list[str]:
     return lines
 
 
-def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = None,
-                sweeps: tuple[dict, ...] = ()) -> list[str]:
+def world_lines(study: dict, toy: dict, prefix: str) -> list[str]:
     """The study on another world (``study``, e.g. highway-env's) beside the toy world's (``toy``): its tables,
-    its tuning choices, the verdict on each of the paper's findings on both worlds, the world's calibration and
-    the ``sweeps`` (calibration.py's highway sweeps) that seek its next version."""
+    its tuning choices, the verdict on each of the paper's findings on both worlds."""
     world, tables = study.get("world", "?"), study["tables"]
     lines = ["", f"### The same study on a world nobody here wrote: {world} (version {study.get('testbed', '?')})", "",
              f"Command: `{study['command']}`; seeds {study['seeds']} (tuning and options {study['ablation_seeds']}); "
@@ -391,12 +389,21 @@ def world_lines(study: dict, toy: dict, prefix: str, calibration: dict | None = 
         toy_verdict = there.get(finding, "not run")
         same = "-" if "not run" in (verdict, toy_verdict) else "yes" if verdict == toy_verdict else "**no**"
         lines.append(f"| {finding} | {toy_verdict} | {verdict} | {same} | {measured} |")
+    return lines
+
+
+def world_calibration_lines(world: str, calibration: dict | None, sweeps: tuple[dict, ...] = ()) -> list[str]:
+    """The other world's calibration (every version's column) and the ``sweeps`` (calibration.py's highway sweeps)
+    that sought its versions."""
+    lines = []
     if calibration is not None:
-        lines += ["", f"The {world} world's method-independent statistics (its knobs are highway-env's own, fixed "
-                      "before any offline RL method ran on it: this table measures the world, it did not choose it):"]
+        lines += ["", f"The {world} world's method-independent statistics (its knobs are highway-env's own; each "
+                      "version was fixed before any offline RL method ran on it, h1 as highway-fast ships it, h2 by "
+                      "the sweeps below on the rollout lengths alone: the other rows measure the world, they did not "
+                      "choose it):"]
         lines += calibration_lines(calibration)[3:]
     for sweep in sweeps:
-        lines += ["", f"Seeking the next version, sweep {sweep['sweep_round']} of highway-env's knobs and the "
+        lines += ["", f"Seeking a version, sweep {sweep['sweep_round']} of highway-env's knobs and the "
                       f"behaviour data's IL planner, ranked on the rollout statistics (`{sweep['command']}`, sizes "
                       f"{sweep['sizes']}; machine: {sweep['machine']}; paper: VAD(0.2) "
                       f"{sweep['paper']['frames_vad02']:g} frames, Random {sweep['paper']['frames_random']:g}):", ""]
@@ -411,7 +418,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
            world_ladders: tuple[tuple[dict, str], ...] = ()) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON;
-    ``world_study``: (a study on another world, its prefix, its calibration or None, its sweeps) (:func:`world_lines`);
+    ``world_study``: (the studies on another world, each with its prefix; that world's calibration or None; its
+    sweeps) (:func:`world_lines`, :func:`world_calibration_lines`);
     ``budgeted``: the main table rerun at a longer budget (``closed_loop.py --budget``) and its prefix;
     ``world_ladders``: budget ladders on the other world (each with its prefix), set after its study."""
     tables = payload["tables"]
@@ -474,11 +482,13 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     if diagnosis is not None:
         lines += turn_and_stop_lines(diagnosis)
     if world_study is not None:
-        study, prefix, calibration_there, sweeps = world_study
-        lines += world_lines(study, payload, prefix, calibration_there, sweeps)
-        for world_ladder, ladder_prefix in world_ladders:
-            lines += ladder_lines(world_ladder, ladder_prefix,
-                                  tables=study["tables"] if world_ladder["testbed"] == study.get("testbed") else None)
+        studies, calibration_there, sweeps = world_study
+        for study, study_prefix in studies:
+            lines += world_lines(study, payload, study_prefix)
+            for world_ladder, ladder_prefix in world_ladders:
+                if world_ladder["testbed"] == study.get("testbed"):
+                    lines += ladder_lines(world_ladder, ladder_prefix, tables=study["tables"])
+        lines += world_calibration_lines(studies[0][0].get("world", "?"), calibration_there, sweeps)
     if diagnostics is not None:
         lines += ["", "What the trained networks choose on their own datasets' states "
                       f"(`{diagnostics['command']}`, seeds {diagnostics['seeds']}): rare = share of choices that "
@@ -621,8 +631,9 @@ class RenderConfig:
     """a study's JSON on another testbed (e.g. v1's benchmarks/results/closed_loop.json), set side by side"""
     calibration: str = "benchmarks/results/calibration.json"
     """benchmarks/calibration.py's JSON, rendered too when it exists"""
-    world_study: str = "benchmarks/results/closed_loop_quick_highway.json"
-    """the study on another world (benchmarks/closed_loop.py --world highway), set beside, when it exists"""
+    world_study: list[str] = field(default_factory=lambda: ["benchmarks/results/closed_loop_quick_highway.json",
+                                                             "benchmarks/results/closed_loop_quick_highway_h2.json"])
+    """the studies on another world (benchmarks/closed_loop.py --world highway), set beside, those that exist"""
     world_calibration: str = "benchmarks/results/calibration_highway.json"
     """that world's calibration.py JSON, rendered with it when it exists"""
     world_sweeps: list[str] = field(default_factory=lambda: [f"benchmarks/results/calibration_highway_{r}.json"
@@ -632,7 +643,7 @@ class RenderConfig:
     """benchmarks/schedule_ladder.py's JSON, rendered when it exists (empty: not rendered)"""
     world_ladders: list[str] = field(default_factory=lambda: ["benchmarks/results/schedule_ladder_highway.json",
                                                               "benchmarks/results/schedule_ladder_highway_h2.json"])
-    """the budget ladders on the other world, rendered after its study, those that exist"""
+    """the budget ladders on the other world, each rendered after the study of its version, those that exist"""
     budgeted: str = "benchmarks/results/closed_loop_v2_12k.json"
     """the main table at a longer budget (closed_loop.py --budget), rendered when it exists; README's headline
     reports it then (empty: not rendered)"""
@@ -644,13 +655,12 @@ class RenderConfig:
     """only check that the README is up to date"""
 
 
-def _world_study(args) -> tuple[dict, str, dict | None, tuple[dict, ...]] | None:
-    study, calibration = Path(args.world_study), Path(args.world_calibration)
-    if not args.world_study or not study.exists():
+def _world_study(args) -> tuple[list[tuple[dict, str]], dict | None, tuple[dict, ...]] | None:
+    studies = [study for study in (_optional(name, args.readme) for name in args.world_study) if study]
+    if not studies:
         return None
-    prefix = Path(os.path.relpath(study.with_suffix(""), Path(args.readme).parent)).as_posix()
-    return (json.loads(study.read_text()), prefix,
-            json.loads(calibration.read_text()) if args.world_calibration and calibration.exists() else None,
+    calibration = Path(args.world_calibration)
+    return (studies, json.loads(calibration.read_text()) if args.world_calibration and calibration.exists() else None,
             tuple(json.loads(Path(s).read_text()) for s in args.world_sweeps if Path(s).exists()))
 
 
