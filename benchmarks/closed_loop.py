@@ -107,6 +107,7 @@ TABLE4_MIXTURES = ("M4", "M5", "M6", "M3", "M2", "M10")  # Table 4's rows, in it
 CQL_WEIGHTS = (0.1, 1.0, 5.0)
 IQL_GRID = tuple((t, e) for t in (1.0, 3.0, 10.0) for e in (0.7, 0.9))  # (temperature, expectile)
 TUNING = ("tuning_cql", "tuning_iql")  # the tuning part's choices
+OPTION_CHOICES = ("option_normalize_rl", "option_d_max", "option_critic_cql")  # the options part's choices
 PARTS = ("main", "ablations", "tuning", "options", "network", "paper_mixtures")
 OPTIONS = ("normalize_rl", "d_max", "critic_cql", "fix")  # the options part's groups
 ABLATIONS = ("alpha", "reward", "mixture")  # the ablations part's groups (the paper's Tables 2, 3, 4)
@@ -474,7 +475,8 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
     ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes.
     ``tuned_from``: another study's tuning choices ({"tuning_cql": ..., "tuning_iql": ...}), used by the main
-    table's baselines instead of the tuning part."""
+    table's baselines instead of the tuning part, and its option choices (``OPTION_CHOICES``), where it has them:
+    the options part then trains each option at its chosen value only."""
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
     data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor, only_cached)
     data.update({group: data[mixture] for group, mixture in DATA.items() if mixture in data})
@@ -515,19 +517,23 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
                         for w in CQL_WEIGHTS]
             planned += [("tuning_iql", f"temperature={t:g}, expectile={e:g}",
                          job("iql", data["*"], s, iql_temperature=t, iql_expectile=e)) for t, e in IQL_GRID]
+    grids = {"option_normalize_rl": NORMALIZED_ALPHAS, "option_d_max": D_MAX, "option_critic_cql": CRITIC_CQL_WEIGHTS}
+    grids.update({section: (tuned_from[section]["value"],) for section in OPTION_CHOICES
+                  if section in (tuned_from or {})})
     if "options" in parts:
         for s in ablation_seeds:
             if "normalize_rl" in options:
                 planned += [("option_normalize_rl", f"normalize_rl, alpha={a:g}",
-                             job("pebc", data["*"], s, init[s], normalize_rl=True, alpha=a)) for a in NORMALIZED_ALPHAS]
+                             job("pebc", data["*"], s, init[s], normalize_rl=True, alpha=a))
+                            for a in grids["option_normalize_rl"]]
             if "d_max" in options:
                 planned += [("option_d_max", f"d_max={d:g}",
                              job("pebc", relabelled(data["*"], *PAPER_REWARD, cache, d_max=d), s, init[s]))
-                            for d in D_MAX]
+                            for d in grids["option_d_max"]]
             if "critic_cql" in options:
                 planned += [("option_critic_cql", f"critic_cql_weight={w:g}", job("pebc", data["*"], s, init[s],
                                                                                   critic_cql_weight=w))
-                            for w in CRITIC_CQL_WEIGHTS]
+                            for w in grids["option_critic_cql"]]
             if "fix" in options:
                 planned += [("fix_forward_only", label, job("pebc", path, s, init[s])) for label, path in (
                     ("pseudo-expert of 0.1 (may point backwards)",
@@ -552,12 +558,14 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
             table["paper_mixtures"] = dict(sorted(table["paper_mixtures"].items(), key=lambda kv: order[kv[0]]))
 
     chosen = {}
-    for section, values in (("option_normalize_rl", NORMALIZED_ALPHAS), ("option_d_max", D_MAX),
-                            ("option_critic_cql", CRITIC_CQL_WEIGHTS)):
-        if section in sections:
+    for section in OPTION_CHOICES:
+        if section in sections and section in (tuned_from or {}):
+            chosen[section] = tuned_from[section]  # trained at that choice only
+        elif section in sections:
             scores = {label: mean_general_score(runs) for label, runs in sections[section].items()}
             best = max(scores, key=scores.get)
-            chosen[section] = {"label": best, "value": values[list(scores).index(best)], "general_score": scores}
+            chosen[section] = {"label": best, "value": grids[section][list(scores).index(best)],
+                               "general_score": scores}
     if "tuning" in parts:
         for section, values in (("tuning_cql", CQL_WEIGHTS), ("tuning_iql", IQL_GRID)):
             scores = {label: mean_general_score(runs) for label, runs in sections[section].items()}
@@ -718,7 +726,8 @@ class StudyConfig:
     (pixel_mlp_prototype; results suffixed _pixels)"""
     tuned_from: str = ""
     """a study's JSON whose tuning choices (CQL weight, IQL temperature and expectile) the main table's baselines
-    use instead of running the tuning part (e.g. benchmarks/results/closed_loop_v2.json with --budget)"""
+    use instead of running the tuning part (e.g. benchmarks/results/closed_loop_v2.json with --budget); the options
+    part then trains each option at that study's choice only (e.g. alpha 1 for the normalised term)"""
     budget: str = ""
     """the main table's training budget, a budget of the ladder (toy: 3k 12k 48k 114k; highway: 600 3k 12k) with
     the schedule scaled to it as the ladder does; empty: the study's own (3k, 600). The IL starts of PEBC, the
@@ -771,10 +780,12 @@ def main(argv=None) -> dict:
         if "tuning" in args.parts:
             fail("--tuned-from replaces the tuning part: leave 'tuning' out of --parts", 2)
         try:
-            tuned_from = {section: dict(json.loads(Path(args.tuned_from).read_text())["chosen"][section],
-                                        source=args.tuned_from) for section in TUNING}
+            source = json.loads(Path(args.tuned_from).read_text())["chosen"]
+            tuned_from = {section: dict(source[section], source=args.tuned_from) for section in TUNING}
         except (OSError, ValueError, KeyError) as err:
             fail(f"--tuned-from {args.tuned_from}: no tuning choices there ({type(err).__name__}: {err})", 2)
+        tuned_from.update({section: dict(source[section], source=args.tuned_from) for section in OPTION_CHOICES
+                           if section in source})
     if args.budget and budgets[args.budget] != 1:
         size["budget"] = args.budget  # the main rows' configs change; the datasets and every other run stay
     suffix = results_suffix(args.quick, size['testbed'], args.world) \

@@ -345,6 +345,10 @@ def tuning_lines(payload: dict) -> list[str]:
                           ("option_critic_cql", "conservative-critic weight")):
         if section in payload.get("chosen", {}):
             chosen = payload["chosen"][section]
+            if "source" in chosen:  # not tuned here: another study's choice
+                lines += ["", f"The {name}: **{chosen['label']}**, the choice of `{chosen['source']}` (not tuned "
+                              "here)."]
+                continue
             scores = ", ".join(f"{label}: {score:.3f}" for label, score in chosen["general_score"].items())
             lines += ["", f"Tuning of the {name} on the general suite only (score RC_gen (1 - CR_gen)): {scores}; "
                           f"chosen **{chosen['label']}**."]

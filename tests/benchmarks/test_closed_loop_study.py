@@ -83,6 +83,23 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
     assert json.loads((tmp_path / "study.json").read_text())["chosen"]["tuning_cql"]["source"] == str(tmp_path / "tuned.json")
 
 
+def test_tuned_from_trains_each_option_at_the_source_studys_choice(tmp_path):
+    (tmp_path / "tuned.json").write_text(json.dumps({"chosen": {
+        "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1}, "tuning_iql": {"label": "t", "value": [3.0, 0.7]},
+        "option_critic_cql": {"label": "critic_cql_weight=5", "value": 5.0}}}))
+    study_here(tmp_path, "--parts", "main", "--rows", "IL classification (VADv2-like)", "--workers", "1",
+               "--seeds", "0", size=TINY_MAIN)
+    seen = {p.name for p in (tmp_path / "cache" / "results").iterdir()}
+    study_here(tmp_path, "--parts", "options", "--options", "critic_cql", "--workers", "1", "--ablation-seeds", "0",
+               "--tuned-from", str(tmp_path / "tuned.json"), size=TINY_MAIN)
+    new = [json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen]
+    assert [(c["algo"], c["critic_cql_weight"]) for c in new] == [("pebc", 5.0)]
+    payload = json.loads((tmp_path / "study.json").read_text())
+    assert list(payload["tables"]["option_critic_cql"]) == ["critic_cql_weight=5"]
+    assert payload["chosen"]["option_critic_cql"]["source"] == str(tmp_path / "tuned.json")
+    assert "the choice of" in "\n".join(render_results.tuning_lines(payload))
+
+
 @pytest.mark.slow
 def test_the_main_rows_from_pixels(tmp_path):
     """--observation pixels: the datasets hold rasters, the rows train the pixel variant of the toy network (IL
