@@ -87,10 +87,14 @@ PLAN = {
     "highway": [("PEBC*", ("3k", "12k", "600")), ("PEBC* normalised (alpha 1)", ("3k", "12k", "600")),
                 ("DiscreteCQL fixed*", ("3k", "12k", "600")), ("IL classification", ("3k", "12k", "600"))],
 }
+
+
 def study_results(world: str, testbed: str) -> Path:
     """The committed study whose tuned CQL weight the ladder's CQL row uses: the full one on the toy world, the quick
     one on highway (the ladder's data)."""
     return Path(f"benchmarks/results/closed_loop{closed_loop.results_suffix(world != DEFAULT_WORLD, testbed, world)}.json")
+
+
 def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dict[str, Path], init: dict[int, str],
                   tuned_cql: float, points: int, compile: bool = True) -> dict:
     """The run's resolved config (as ``closed_loop._config``: without where it runs), compiled (``torch.compile``:
@@ -222,8 +226,8 @@ class LadderConfig:
     world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
     """the world (toy: the full study's sizes on v2; highway: the quick study's sizes)"""
     testbed: str = choice_field("", testbed_choices)
-    """the testbed version (empty: the world's default, v2 on the toy world, h2 on highway; the ladders on v2 and h1 keep their
-    files' names, another version's get _<version>)"""
+    """the testbed version (empty: the world's default, v2 on the toy world, h2 on highway; the ladders on v2 and
+    h1 keep their files' names, another version's get _<version>)"""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     """training seeds"""
     rows: list[str] | None = None
