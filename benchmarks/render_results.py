@@ -419,13 +419,14 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
            prefix: str = "benchmarks/results/closed_loop", baseline: dict | None = None,
            calibration: dict | None = None, world_study: tuple | None = None,
            ladder: tuple[dict, str] | None = None, budgeted: tuple[dict, str] | None = None,
-           world_ladders: tuple[tuple[dict, str], ...] = ()) -> str:
+           world_ladders: tuple[tuple[dict, str], ...] = (), pixels: tuple[dict, str] | None = None) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON;
     ``world_study``: (the studies on another world, each with its prefix; that world's calibration or None; its
     sweeps) (:func:`world_lines`, :func:`world_calibration_lines`);
     ``budgeted``: the main table rerun at a longer budget (``closed_loop.py --budget``) and its prefix;
-    ``world_ladders``: budget ladders on the other world (each with its prefix), set after its study."""
+    ``world_ladders``: budget ladders on the other world (each with its prefix), set after its study; ``pixels``:
+    the rows trained from the raster (:func:`pixel_lines`) and its prefix."""
     tables = payload["tables"]
     lines = [BEGIN, "", f"### Closed-loop results on the toy environment (testbed {payload.get('testbed', 'v1')})", "",
              f"Command: `{payload['command']}`; seeds {payload['seeds']} (ablations and tuning "
@@ -479,6 +480,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
         lines += ladder_lines(*ladder, tables=tables)
     if budgeted is not None:
         lines += budgeted_lines(*budgeted, study=payload)
+    if pixels is not None:
+        lines += pixel_lines(pixels[0], payload, pixels[1])
     if calibration is not None:
         lines += calibration_lines(calibration)
     if baseline is not None:
@@ -502,6 +505,84 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
         lines += _table(diagnostics["table"], [c for c in ("rare", "plan_ratio", "imitation_err", "q_gap")])
     lines += ["", END]
     return "\n".join(lines)
+
+
+#: the paper's findings that the study from pixels judges again
+PIXEL_FINDINGS = ("(a)", "(e)", "(f)", "(m)")
+PIXEL_OPTIONS = (("option_normalize_rl", "PEBC*, the TD3+BC-normalised RL term"),
+                 ("option_critic_cql", "PEBC*, a conservative critic"))
+
+
+def _ranks(values: list[float]) -> list[float]:
+    order = sorted(range(len(values)), key=values.__getitem__)
+    ranks = [0.0] * len(values)
+    for rank, i in enumerate(order):
+        ranks[i] = float(rank)
+    return ranks
+
+
+def spearman(a: list[float], b: list[float]) -> float:
+    """Spearman's rank correlation of two equally long lists (no ties expected; nan for fewer than 2)."""
+    if len(a) < 2:
+        return float("nan")
+    ra, rb = _ranks(a), _ranks(b)
+    mean = (len(a) - 1) / 2
+    cov = sum((x - mean) * (y - mean) for x, y in zip(ra, rb))
+    var = sum((x - mean) ** 2 for x in ra)
+    return cov / var
+
+
+def pixel_lines(pixels: dict, vector: dict, prefix: str) -> list[str]:
+    """The study's rows trained from the toy world's bird's-eye raster (``closed_loop.py --observation pixels``)
+    beside the same rows from the vector (``vector``, the study at the same budget): their table, each row's SRC
+    and RC_gen from both and the rank correlation, whether PEBC* stops, and findings (a), (e), (f), (m) from both."""
+    tables, base = pixels["tables"], vector["tables"]
+    lines = ["", f"### From pixels: the rows trained on the bird's-eye raster (testbed {pixels.get('testbed', '?')})", "",
+             f"Command: `{pixels['command']}`; seeds {pixels['seeds']} (options {pixels['ablation_seeds']}); machine: "
+             f"{pixels['machine']}, {pixels['workers']} worker processes; git commit `{pixels['commit'][:12]}`; sizes "
+             f"{pixels['sizes']}; {pixels['runs']} runs, {pixels['run_seconds'] / 3600:.1f} h of train + evaluate "
+             f"time in the worker processes; {len(pixels.get('draw_seeds', [0]))} suite draw(s) "
+             f"([{prefix}.md]({prefix}.md)). Every network reads the rasters of the last decisions and the ego's "
+             "speed, acceleration and command, not the agents' vector; the data, rewards, pseudo-expert, budget and "
+             "IL pre-training are the vector study's, and the options are trained at the vector study's choices.", ""]
+    lines += _table(tables.get("main", {}), ("CR_gen", "RC_gen", "CR_safe", "score", "SRC", "JSR", "stopped_hits_gen"))
+    pairs = [(row, tables["main"][row], base["main"][row]) for row in tables.get("main", {}) if row in base.get("main", {})]
+    for section, title in PIXEL_OPTIONS:
+        for label, cells in tables.get(section, {}).items():
+            lines += ["", f"{title} ({label}):", ""] + _table({label: cells}, ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR"))
+            if label in base.get(section, {}):
+                pairs.append((f"PEBC* {label}", cells, base[section][label]))
+    if pairs:
+        lines += ["", "Each row from the vector and from pixels:", "",
+                  "| row | SRC vector | SRC pixels | pixels vs vector | RC_gen vector | RC_gen pixels |",
+                  "|---|---:|---:|---|---:|---:|"]
+        lines += [f"| {row} | {_pm(vec['SRC'])} | {_pm(pix['SRC'])} | {compare(pix['SRC'], vec['SRC'])} | "
+                  f"{_pm(vec['RC_gen'])} | {_pm(pix['RC_gen'])} |" for row, pix, vec in pairs]
+        rho = spearman([vec["SRC"]["mean"] for _, _, vec in pairs], [pix["SRC"]["mean"] for _, pix, _ in pairs])
+        order = lambda k: " > ".join(row for row, *_ in sorted(pairs, key=lambda p: -p[k]["SRC"]["mean"]))  # noqa: E731
+        lines += ["", f"- Order by SRC from the vector: {order(2)}.", f"- From pixels: {order(1)}; Spearman's rho "
+                  f"of the rows' SRC between the two: {rho:.2f} ({len(pairs)} rows)."]
+    main = tables.get("main", {})
+    if "PEBC*" in main and "IL classification (VADv2-like)" in main:
+        start, pebc = main["IL classification (VADv2-like)"], main["PEBC*"]
+        stops = compare(pebc["RC_gen"], start["RC_gen"]) == "clearly below"
+        lines.append(f"- Does PEBC* stop from pixels? {'yes' if stops else 'no'}: RC_gen {_pm(pebc['RC_gen'])} "
+                     f"against its IL start's {_pm(start['RC_gen'])} (from the vector: "
+                     f"{base['main']['PEBC*']['RC_gen']['mean']:.2f} against "
+                     f"{base['main']['IL classification (VADv2-like)']['RC_gen']['mean']:.2f}).")
+    here = {f[:3]: (f, v, m) for f, v, m in findings(tables) if f[:3] in PIXEL_FINDINGS}
+    same_rows = {section: {label: base[section][label] for label in rows if label in base.get(section, {})}
+                 for section, rows in tables.items()}  # the vector's verdicts on the rows trained from pixels only
+    there = {f[:3]: v for f, v, _ in findings(same_rows)}
+    if here:
+        lines += ["", "The paper's findings judged from pixels (the vector's verdicts on the same rows):", "",
+                  "| finding | vector | pixels | same verdict | measured from pixels |", "|---|---|---|---|---|"]
+        for key in PIXEL_FINDINGS:
+            if key in here:
+                finding, verdict, measured = here[key]
+                same = "yes" if there.get(key) == verdict else "**no**" if key in there else "-"
+                lines.append(f"| {finding} | {there.get(key, 'not run')} | {verdict} | {same} | {measured} |")
+    return lines
 
 
 #: the ladder's rows in the study's tables (section, label): their values at the study's budget
@@ -648,6 +729,9 @@ class RenderConfig:
     world_ladders: list[str] = field(default_factory=lambda: ["benchmarks/results/schedule_ladder_highway.json",
                                                               "benchmarks/results/schedule_ladder_highway_h2.json"])
     """the budget ladders on the other world, each rendered after the study of its version, those that exist"""
+    pixels: str = "benchmarks/results/closed_loop_v2_pixels.json"
+    """the rows trained from the raster (closed_loop.py --observation pixels), set beside the study's, when it
+    exists (empty: not rendered)"""
     budgeted: str = "benchmarks/results/closed_loop_v2_12k.json"
     """the main table at a longer budget (closed_loop.py --budget), rendered when it exists; README's headline
     reports it then (empty: not rendered)"""
@@ -690,7 +774,8 @@ def main(argv=None) -> int:
                      else None,
                      world_study=_world_study(args), ladder=_optional(args.ladder, args.readme),
                      budgeted=_optional(args.budgeted, args.readme),
-                     world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))))
+                     world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))),
+                     pixels=_optional(args.pixels, args.readme))
     pages = {args.readme: (readme, splice(readme, section))}
     if args.headline:
         page = Path(args.headline).read_text()

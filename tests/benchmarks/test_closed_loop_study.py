@@ -251,6 +251,30 @@ def test_the_results_page_is_what_the_committed_json_renders():
                                 "--world-calibration", str(results / "calibration_highway.json"), "--check"]) == 0
 
 
+def test_the_rows_from_pixels_are_set_beside_the_vectors():
+    """A pixel study (here the vector study's own tables, options at its choices) renders its table, both SRC
+    columns, rho 1 for an identical ranking, and findings (a), (e), (f), (m) with the same verdicts; a pixel
+    PEBC* that drives where the vector's stopped changes the verdicts it decides."""
+    import copy
+
+    vector = json.loads((ROOT / "benchmarks" / "results" / "closed_loop_v2.json").read_text())
+    pixels = copy.deepcopy(vector)
+    pixels["tables"] = {"main": {r: vector["tables"]["main"][r] for r in (
+        "IL regression (VAD-like)", "IL classification (VADv2-like)", "IL + expert BC*", "PEBC*", "DiscreteCQL fixed*")}}
+    for section in ("option_normalize_rl", "option_critic_cql"):
+        label = vector["chosen"][section]["label"]
+        pixels["tables"][section] = {label: vector["tables"][section][label]}
+    text = "\n".join(render_results.pixel_lines(pixels, vector, "p"))
+    assert "### From pixels" in text and "Spearman's rho of the rows' SRC between the two: 1.00 (7 rows)" in text
+    rows = [line for line in text.splitlines() if line.startswith("| (")]
+    assert [r[:4] for r in rows] == ["| (a", "| (e", "| (f", "| (m"] and all("| yes |" in r for r in rows)
+    assert "Does PEBC* stop from pixels? yes" in text
+    pixels["tables"]["main"]["PEBC*"] = vector["tables"]["main"]["IL + expert BC*"]  # a PEBC* that drives
+    text = "\n".join(render_results.pixel_lines(pixels, vector, "p"))
+    assert "Does PEBC* stop from pixels? no" in text and "**no**" in text
+    assert render_results.spearman([1, 2, 3], [3, 2, 1]) == -1.0
+
+
 def test_the_readme_headline_is_the_studys():
     """README's headline rows are the results page's numbers: the main table at the ladder's settled budget
     (closed_loop.py --budget), its options from the ladder's runs at that budget."""
