@@ -3,7 +3,8 @@
     python benchmarks/calibration.py                      # v1 and v2 side by side (3 IL seeds, 3 suite draws)
     python benchmarks/calibration.py --sweep round2       # and a knob sweep (round1 chose v2, round2 v3)
     python benchmarks/calibration.py --quick              # small sizes (a smoke run, seconds)
-    python benchmarks/calibration.py --world highway      # the highway world's version h1
+    python benchmarks/calibration.py --world highway      # the highway world's versions h1 and h2
+    python benchmarks/calibration.py --world highway --testbeds h2                 # one version's column added
     python benchmarks/calibration.py --world highway --sweep hround1 --workers 2   # h2's first stage: highway-env's knobs
     python benchmarks/calibration.py --world highway --sweep hround2 --workers 2   # its second: the IL planner's updates
 
@@ -29,18 +30,18 @@ the ``sweep`` size (1 IL seed, 1 suite draw, 3 runs per safety template) and sco
 alone; the rule picks the point with the smallest largest relative error (ties: the fewer statistics
 outside 20%, then the first in grid order). ``--workers 2`` measures two points at a time.
 
-``--world highway`` measures the same statistics on the highway world's versions (``HIGHWAY_SIZES``). Its one
+``--world highway`` measures the same statistics on the highway world's versions (``HIGHWAY_SIZES``). Its first
 version, h1, was fixed before any offline RL method was trained on highway: highway-fast's own road and traffic
 (nothing of it tuned), the paper's 2 Hz decisions and ~20 s scenes; the table says how far highway-env's world is
-from the paper's statistics, and no sweep moves it toward them (highway-env's traffic is its authors', not ours).
-h2 is sought with highway-env's own knobs (``HIGHWAY_SWEEPS``: traffic density and count, lanes, the other drivers'
-class) and the behaviour data's IL planner, in stages: ``--sweep hround1`` scores every point on the rollout
-statistics alone (VAD(0.2) and Random frames per rollout; the event shares reported), ``--sweep hround2`` the same
-for hround1's traffic nearest the paper's, denser, with the IL planner trained for fewer updates too (``hround3``:
-denser still); each point at the highway sizes with its own vocabulary (k-means over its train suite: minutes a
-point; each point's statistics are kept under ``<out>_points/`` as it finishes, so the sweep runs in parts and a
-rerun measures only what is missing); the best points then get the IL rows. Results go to ``calibration_highway``
-(``_<sweep>`` for a sweep) unless ``--out`` says otherwise.
+from the paper's statistics. h2 (the default) was sought with highway-env's own knobs (``HIGHWAY_SWEEPS``: traffic
+density and count, lanes, the other drivers' class) and the behaviour data's IL planner, in stages: ``--sweep
+hround1`` scores every point on the rollout statistics alone (VAD(0.2) and Random frames per rollout; the event
+shares reported), ``--sweep hround2`` the same for hround1's traffic nearest the paper's, denser, with the IL
+planner trained for fewer updates too (``hround3``: denser still); each point at the highway sizes with its own
+vocabulary (k-means over its train suite: minutes a point; each point's statistics are kept under
+``<out>_points/`` as it finishes, so the sweep runs in parts and a rerun measures only what is missing).
+hround3's density-3.5 point reached both lengths and became h2, whose IL rows were measured after the choice.
+Results go to ``calibration_highway`` (``_<sweep>`` for a sweep) unless ``--out`` says otherwise.
 """
 from __future__ import annotations
 
