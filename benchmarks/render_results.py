@@ -514,22 +514,18 @@ PIXEL_OPTIONS = (("option_normalize_rl", "PEBC*, the TD3+BC-normalised RL term")
 
 
 def _ranks(values: list[float]) -> list[float]:
-    order = sorted(range(len(values)), key=values.__getitem__)
-    ranks = [0.0] * len(values)
-    for rank, i in enumerate(order):
-        ranks[i] = float(rank)
-    return ranks
+    """Ranks from 0, tied values sharing their mean rank."""
+    return [sum(v < x for v in values) + (sum(v == x for v in values) - 1) / 2 for x in values]
 
 
 def spearman(a: list[float], b: list[float]) -> float:
-    """Spearman's rank correlation of two equally long lists (no ties expected; nan for fewer than 2)."""
-    if len(a) < 2:
-        return float("nan")
+    """Spearman's rank correlation of two equally long lists: Pearson's of their ranks (nan when either is
+    constant or shorter than 2)."""
     ra, rb = _ranks(a), _ranks(b)
-    mean = (len(a) - 1) / 2
-    cov = sum((x - mean) * (y - mean) for x, y in zip(ra, rb))
-    var = sum((x - mean) ** 2 for x in ra)
-    return cov / var
+    ma, mb = sum(ra) / max(len(ra), 1), sum(rb) / max(len(rb), 1)
+    cov = sum((x - ma) * (y - mb) for x, y in zip(ra, rb))
+    var = (sum((x - ma) ** 2 for x in ra) * sum((y - mb) ** 2 for y in rb)) ** 0.5
+    return cov / var if var else float("nan")
 
 
 def pixel_lines(pixels: dict, vector: dict, prefix: str) -> list[str]:
@@ -543,8 +539,9 @@ def pixel_lines(pixels: dict, vector: dict, prefix: str) -> list[str]:
              f"{pixels['sizes']}; {pixels['runs']} runs, {pixels['run_seconds'] / 3600:.1f} h of train + evaluate "
              f"time in the worker processes; {len(pixels.get('draw_seeds', [0]))} suite draw(s) "
              f"([{prefix}.md]({prefix}.md)). Every network reads the rasters of the last decisions and the ego's "
-             "speed, acceleration and command, not the agents' vector; the data, rewards, pseudo-expert, budget and "
-             "IL pre-training are the vector study's, and the options are trained at the vector study's choices.", ""]
+             "speed, acceleration and command, not the agents' vector; the data (the same collection, with its "
+             "rasters), rewards, pseudo-expert and budget are the vector study's, the IL pre-training is redone on "
+             "the rasters, and the options are trained at the vector study's choices.", ""]
     lines += _table(tables.get("main", {}), ("CR_gen", "RC_gen", "CR_safe", "score", "SRC", "JSR", "stopped_hits_gen"))
     pairs = [(row, tables["main"][row], base["main"][row]) for row in tables.get("main", {}) if row in base.get("main", {})]
     for section, title in PIXEL_OPTIONS:

@@ -273,6 +273,8 @@ def test_the_rows_from_pixels_are_set_beside_the_vectors():
     text = "\n".join(render_results.pixel_lines(pixels, vector, "p"))
     assert "Does PEBC* stop from pixels? no" in text and "**no**" in text
     assert render_results.spearman([1, 2, 3], [3, 2, 1]) == -1.0
+    # ties share their mean rank: Pearson's of ranks [0.5, 0.5, 2] and [0, 1, 2]
+    assert render_results.spearman([1, 1, 2], [1, 2, 3]) == pytest.approx(0.75 ** 0.5)
 
 
 def test_the_readme_headline_is_the_studys():
