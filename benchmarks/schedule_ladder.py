@@ -218,6 +218,7 @@ def summarize_ladder(planned, results) -> dict:
     for row, schedules in table.items():
         for name, entry in schedules.items():
             entry["final"] = closed_loop.aggregate({row: entry.pop("runs")})[row]
+        table[row] = dict(sorted(schedules.items(), key=lambda item: (item[1]["steps"], item[0].startswith("paper"))))
     return table
 
 
@@ -296,7 +297,13 @@ def main(argv=None) -> dict:
         results, il_start_rc = _gather(whole, args, size, cache, None, tuned_cql, only_cached=True)
     done = [(p, r) for p, r in zip(planned, results) if r is not None]
     table = summarize_ladder([p for p, _ in done], [r for _, r in done])
-    payload = {"command": command(), "machine": machine(), "world": args.world, "testbed": size["testbed"],
+    previous = Path(f"{args.out}.json")
+    runs_command = command() if not args.only_cached else \
+        json.loads(previous.read_text()).get("runs_command") if previous.exists() else None
+    default_runs = "python benchmarks/schedule_ladder.py" + ("" if args.world == DEFAULT_WORLD else
+                                                             f" --world {args.world} --testbed {size['testbed']}")
+    payload = {"command": command(), "runs_command": runs_command or f"{default_runs} --workers 1",
+               "machine": machine(), "world": args.world, "testbed": size["testbed"],
                "sizes": size, "seeds": args.seeds, "points": args.points, "workers": args.workers,
                "wall_s": time.perf_counter() - start, "planned": len(planned), "done": len(done),
                "tuned_cql_weight": tuned_cql, "paper_schedule": PAPER_SCHEDULE, "il_start_rc": il_start_rc,
@@ -527,7 +534,7 @@ def verdict_lines(payload: dict) -> list[str]:
 
 
 def markdown(payload: dict) -> str:
-    lines = [f"Command: `{payload['command']}` (the runs: `python benchmarks/schedule_ladder.py --workers 2`); "
+    lines = [f"Command: `{payload['command']}` (the runs: `{payload.get('runs_command', '?')}`); "
              f"machine: {payload['machine']}, {payload['workers']} worker(s); sizes {payload['sizes']}; seeds "
              f"{payload['seeds']}; {payload['done']} of {payload['planned']} planned runs done.", "",
              "| row | schedule | updates | seeds | " + " | ".join(COLUMNS) + " | collapsed | guard | min / run |",
