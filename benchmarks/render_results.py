@@ -555,8 +555,10 @@ def pixel_lines(pixels: dict, vector: dict, prefix: str) -> list[str]:
                   "|---|---:|---:|---|---:|---:|"]
         lines += [f"| {row} | {_pm(vec['SRC'])} | {_pm(pix['SRC'])} | {compare(pix['SRC'], vec['SRC'])} | "
                   f"{_pm(vec['RC_gen'])} | {_pm(pix['RC_gen'])} |" for row, pix, vec in pairs]
+        def order(k: int) -> str:
+            return " > ".join(row for row, *_ in sorted(pairs, key=lambda p: -p[k]["SRC"]["mean"]))
+
         rho = spearman([vec["SRC"]["mean"] for _, _, vec in pairs], [pix["SRC"]["mean"] for _, pix, _ in pairs])
-        order = lambda k: " > ".join(row for row, *_ in sorted(pairs, key=lambda p: -p[k]["SRC"]["mean"]))  # noqa: E731
         lines += ["", f"- Order by SRC from the vector: {order(2)}.", f"- From pixels: {order(1)}; Spearman's rho "
                   f"of the rows' SRC between the two: {rho:.2f} ({len(pairs)} rows)."]
     main = tables.get("main", {})

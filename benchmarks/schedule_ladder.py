@@ -271,11 +271,12 @@ def main(argv=None) -> dict:
     planned = plan(args.world, args.rows, args.budgets, args.seeds)
     if not planned:
         fail("nothing to run: no planned (row, schedule) matches --rows and --budgets", 2)
+    study = study_results(args.world, size["testbed"])
     try:
-        tuned_cql = json.loads(study_results(args.world, size["testbed"]).read_text())["chosen"]["tuning_cql"]["value"]
+        tuned_cql = json.loads(study.read_text())["chosen"]["tuning_cql"]["value"]
     except (OSError, KeyError, ValueError) as err:
-        fail(f"{study_results(args.world, size['testbed'])}: no tuned CQL weight for the ladder's CQL row "
-             f"({type(err).__name__}); run that world's study (benchmarks/closed_loop.py) first", 1)
+        fail(f"{study}: no tuned CQL weight for the ladder's CQL row ({type(err).__name__}); run that world's study "
+             "(benchmarks/closed_loop.py) first", 1)
     start = time.perf_counter()
     cache = Path(args.cache)
     with contextlib.ExitStack() as stack:
@@ -298,12 +299,10 @@ def main(argv=None) -> dict:
     done = [(p, r) for p, r in zip(planned, results) if r is not None]
     table = summarize_ladder([p for p, _ in done], [r for _, r in done])
     previous = Path(f"{args.out}.json")
-    runs_command = command() if not args.only_cached else \
-        json.loads(previous.read_text()).get("runs_command") if previous.exists() else None
-    default_runs = "python benchmarks/schedule_ladder.py" + ("" if args.world == DEFAULT_WORLD else
-                                                             f" --world {args.world} --testbed {size['testbed']}")
-    payload = {"command": command(), "runs_command": runs_command or f"{default_runs} --workers 1",
-               "machine": machine(), "world": args.world, "testbed": size["testbed"],
+    earlier = json.loads(previous.read_text()) if args.only_cached and previous.exists() else {}
+    # a summary of cached runs keeps the command that trained them (unrecorded: this one, training)
+    runs_command = earlier.get("runs_command", command().replace(" --only-cached", ""))
+    payload = {"command": command(), "runs_command": runs_command, "machine": machine(), "world": args.world, "testbed": size["testbed"],
                "sizes": size, "seeds": args.seeds, "points": args.points, "workers": args.workers,
                "wall_s": time.perf_counter() - start, "planned": len(planned), "done": len(done),
                "tuned_cql_weight": tuned_cql, "paper_schedule": PAPER_SCHEDULE, "il_start_rc": il_start_rc,
