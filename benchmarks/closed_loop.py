@@ -41,7 +41,9 @@ holds each dataset's reward regime (``OfflineDataset.summary``).
 PEBC keeps the paper's alpha = 0.1 and rewards in the main table (its ablations are reported, not
 used to choose). Every (configuration, seed) run is cached under ``--cache`` by the hash of its
 configuration, so an interrupted study continues where it stopped and a rerun recomputes nothing
-unchanged. ``--workers`` runs train + evaluate jobs in parallel processes of one torch thread each
+unchanged; a copy of each result (its metrics, a few kB) is kept in ``<out>_runs/``, to commit with the JSON,
+so a study longer than a session runs in parts on machines whose caches start empty (the datasets and the IL
+starts are rebuilt identically). ``--workers`` runs train + evaluate jobs in parallel processes of one torch thread each
 (the networks are small: one thread per run, one run per core); ``--executor ray`` sends each run to a
 Ray cluster instead (``--ray-address``; a local instance when empty; ``pip install -e ".[ray]"``), results
 into the same cache (on a cluster, the repository and the cache on a shared file system at the same path).
@@ -318,6 +320,12 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
                    for suites in suite_draws(size)]
     result = {"config": cfg, "metrics": metrics, "checkpoint": str(run_dir / "checkpoint.pt"),
               "seconds": time.perf_counter() - start}
+    write_result(result_file, result)
+    return result
+
+
+def write_result(result_file: Path, result: dict) -> None:
+    """Writes a study result atomically (a temporary file, then a rename)."""
     tmp = result_file.with_suffix(".tmp")
     try:
         result_file.parent.mkdir(parents=True, exist_ok=True)
@@ -327,7 +335,6 @@ def run(spec: dict, size: dict, cache: Path) -> dict:
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
         raise OSError(err.errno, f"{result_file}: cannot write the study result: {err.strerror or err}") from None
-    return result
 
 
 def _ray_job(cwd: str, module: str, name: str, spec: dict, size: dict, cache: str) -> dict:
@@ -416,13 +423,26 @@ def make_executor(stack: contextlib.ExitStack, kind: str, workers: int, ray_addr
 
 
 def run_all(specs: list[dict], size: dict, cache: Path, executor: Executor | None, desc: str,
-            only_cached: bool = False) -> list[dict]:
-    """Results of ``specs`` in order: cached ones read, identical ones run once, the rest on ``executor``."""
+            only_cached: bool = False, keep: Path | None = None, checkpoints: bool = False) -> list[dict]:
+    """Results of ``specs`` in order: cached ones read, identical ones run once, the rest on ``executor``.
+
+    ``keep``: a folder, committed beside the study's JSON, that gets a copy of every result and is read where
+    the cache has none, so that a study runs in parts across machines whose caches start empty (the datasets
+    are rebuilt identically from data seed 0). ``checkpoints``: the results' checkpoints are needed (PEBC's IL
+    starts), so a kept result whose checkpoint is not in this cache is trained again.
+    """
     results: list[dict | None] = [None] * len(specs)
     pending: dict[Path, list[int]] = {}
+
+    def kept(result_file: Path) -> dict | None:
+        result = read_result(keep / result_file.name) if keep is not None else None
+        if result is not None and checkpoints and not Path(result["checkpoint"]).exists():
+            return None
+        return result
+
     for i, spec in enumerate(specs):
         result_file = _result_file(spec, size, cache)
-        cached = read_result(result_file) if result_file not in pending else None
+        cached = (read_result(result_file) or kept(result_file)) if result_file not in pending else None
         if cached is not None:
             results[i] = cached
         else:
@@ -431,20 +451,22 @@ def run_all(specs: list[dict], size: dict, cache: Path, executor: Executor | Non
         raise FileNotFoundError(f"{len(pending)} {desc} of this study are not in {cache}; "
                                 "run benchmarks/closed_loop.py first.")
     with progress_bar(total=len(pending), desc=desc, disable=not pending, log_interval=0) as progress:
+        def done(result_file: Path, result: dict) -> None:
+            for i in pending[result_file]:
+                results[i] = result
+            if keep is not None:
+                write_result(keep / result_file.name, result)
+            progress.update()
+
         if executor is None:
-            for indices in pending.values():
-                result = run(specs[indices[0]], size, cache)
-                for i in indices:
-                    results[i] = result
-                progress.update()
+            for result_file, indices in pending.items():
+                done(result_file, run(specs[indices[0]], size, cache))
         else:
             # the slowest runs (IQL: several network copies per update) first, so no worker idles at the end
-            ordered = sorted(pending.values(), key=lambda indices: specs[indices[0]]["algo"] != "iql")
-            futures = {executor.submit(run, specs[indices[0]], size, cache): indices for indices in ordered}
+            ordered = sorted(pending, key=lambda result_file: specs[pending[result_file][0]]["algo"] != "iql")
+            futures = {executor.submit(run, specs[pending[f][0]], size, cache): f for f in ordered}
             for future in as_completed(futures):
-                for i in futures[future]:
-                    results[i] = future.result()
-                progress.update()
+                done(futures[future], future.result())
     return results  # type: ignore[return-value]
 
 
@@ -471,18 +493,20 @@ def study_mixtures(parts, main_rows, ablations=ABLATIONS, mixtures=TABLE4_MIXTUR
 
 def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
           parts=PARTS, rows: list[str] | None = None, only_cached: bool = False, options=OPTIONS,
-          ablations=ABLATIONS, mixtures=TABLE4_MIXTURES, tuned_from: dict | None = None) -> dict:
+          ablations=ABLATIONS, mixtures=TABLE4_MIXTURES, tuned_from: dict | None = None,
+          keep: Path | None = None) -> dict:
     """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
     ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes.
     ``tuned_from``: another study's tuning choices ({"tuning_cql": ..., "tuning_iql": ...}), used by the main
     table's baselines instead of the tuning part, and its option choices (``OPTION_CHOICES``), where it has them:
-    the options part then trains each option at its chosen value only."""
+    the options part then trains each option at its chosen value only. ``keep``: ``run_all``'s folder of kept
+    results."""
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
     data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor, only_cached)
     data.update({group: data[mixture] for group, mixture in DATA.items() if mixture in data})
     all_seeds = sorted(set(seeds) | (set(ablation_seeds) if set(parts) - {"main"} else set()))
     il = dict(zip(all_seeds, run_all([job("il_cls", data["*"], s) for s in all_seeds], size, cache, executor,
-                                     "IL classifiers", only_cached)))
+                                     "IL classifiers", only_cached, keep, checkpoints=True)))
     init = {seed: result["checkpoint"] for seed, result in il.items()}
     seconds = {r["checkpoint"]: r.get("seconds", float("nan")) for r in il.values()}  # per distinct run
 
@@ -539,7 +563,7 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
                     ("pseudo-expert of 0.1 (may point backwards)",
                      relabelled(data["*"], *PAPER_REWARD, cache, forward_only=False)),
                     ("pseudo-expert never behind the ego (default)", data["*"]))]
-    results = run_all([spec for *_, spec in planned], size, cache, executor, "runs", only_cached)
+    results = run_all([spec for *_, spec in planned], size, cache, executor, "runs", only_cached, keep)
     seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
     sections: dict[str, dict[str, list[dict]]] = {}
     checkpoints: dict[str, dict[str, list[str]]] = {}  # the same layout, for diagnostics of the trained networks
@@ -581,7 +605,7 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
                  "DiscreteIQL*": ("iql", {"iql_temperature": temperature, "iql_expectile": expectile})}
         planned = [(name, job(algo, data["*"], s, **kw, **budget)) for name, *_ in main_rows if name in final
                    for algo, kw in [final[name]] for s in seeds]
-        results = run_all([spec for _, spec in planned], size, cache, executor, "tuned baselines", only_cached)
+        results = run_all([spec for _, spec in planned], size, cache, executor, "tuned baselines", only_cached, keep)
         seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
         for (name, _), result in zip(planned, results):
             record("main", name, result)
@@ -590,11 +614,12 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
                     "DiscreteIQL*": dict(zip(("iql_temperature", "iql_expectile"), chosen["tuning_iql"]["value"]))
                     if "tuning_iql" in chosen else {}}
         il_mlp = dict(zip(ablation_seeds, run_all([job("il_cls", data["*"], s, network="mlp") for s in ablation_seeds],
-                                                  size, cache, executor, "IL classifiers (mlp)", only_cached)))
+                                                  size, cache, executor, "IL classifiers (mlp)", only_cached,
+                                                  keep, checkpoints=True)))
         planned = [(name, job(algo, data["*"], s, il_mlp[s]["checkpoint"] if from_il else "", network="mlp",
                               **tuned_kw.get(name, {})))
                    for name, algo, _, from_il in MAIN if name in NETWORK_ROWS for s in ablation_seeds]
-        results = run_all([spec for _, spec in planned], size, cache, executor, "network ablation", only_cached)
+        results = run_all([spec for _, spec in planned], size, cache, executor, "network ablation", only_cached, keep)
         seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
         for (name, _), result in zip(planned, results):
             record("network", f"{name} (mlp head)", result)
@@ -806,7 +831,7 @@ def main(argv=None) -> dict:
             with _sigterm_as_interrupt():
                 outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows,
                                 options=args.options, ablations=args.ablations, mixtures=args.mixtures,
-                                tuned_from=tuned_from)
+                                tuned_from=tuned_from, keep=Path(f"{args.out}_runs"))
         except (OSError, DatasetError, CheckpointError, ImportError) as err:  # a full disk, a bad file, no simulator
             _interrupt_workers(executor)
             fail(str(err).splitlines()[0] if str(err) else type(err).__name__, 1)

@@ -83,6 +83,23 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
     assert json.loads((tmp_path / "study.json").read_text())["chosen"]["tuning_cql"]["source"] == str(tmp_path / "tuned.json")
 
 
+def test_a_study_continues_from_its_kept_results_on_a_machine_with_an_empty_cache(tmp_path):
+    import shutil
+
+    args = ("--parts", "main", "--workers", "1", "--rows", "PEBC*")
+    study_here(tmp_path, *args, size=TINY_MAIN)
+    table = json.loads((tmp_path / "study.json").read_text())["tables"]["main"]
+    kept = {p.name: json.loads(p.read_text()) for p in (tmp_path / "study_runs").iterdir()}
+    assert sorted(r["config"]["algo"] for r in kept.values()) == ["il_cls", "pebc"]
+    assert kept == {p.name: json.loads(p.read_text()) for p in (tmp_path / "cache" / "results").iterdir()}
+    for folder in ("results", "runs"):  # a new machine: the runs and their checkpoints gone, the datasets rebuilt
+        shutil.rmtree(tmp_path / "cache" / folder)
+    study_here(tmp_path, *args, size=TINY_MAIN)
+    assert json.loads((tmp_path / "study.json").read_text())["tables"]["main"] == table
+    # PEBC's result is read from the kept folder; only its IL start, whose checkpoint it would need, is retrained
+    assert [json.loads(p.read_text())["config"]["algo"] for p in (tmp_path / "cache" / "results").iterdir()] == ["il_cls"]
+
+
 def test_tuned_from_trains_each_option_at_the_source_studys_choice(tmp_path):
     (tmp_path / "tuned.json").write_text(json.dumps({"chosen": {
         "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1}, "tuning_iql": {"label": "t", "value": [3.0, 0.7]},
