@@ -12,6 +12,7 @@ A verdict compares means over seeds; "clearly" means the two 95% intervals do no
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from dataclasses import dataclass, field
@@ -606,9 +607,16 @@ def ladder_lines(ladder: dict, prefix: str, tables: dict | None = None) -> list[
         order = " > ".join(sorted(found, key=lambda row: -found[row]["SRC"]["mean"]))
         study = [f"- The same rows in the study above, at its budget ({ladder['sizes']['steps']:,} updates): {values}; "
                  f"order by SRC: {order}."]
+    from pebc_torchrl.training.config import resolve_config
+
+    steps = ladder["sizes"]["steps"]
+    preset = resolve_config("toy")  # the study's schedule at its budget on either world
+    full = math.log(preset.ramp_max / preset.ramp_init) / math.log(preset.ramp_rho)
+    ramp = (f"the ramp at full weight after ~{full:,.0f}" if full <= steps else
+            f"the ramp at {preset.ramp_init * preset.ramp_rho ** steps / preset.ramp_max:.2f} of its full weight by the end")
     return ["", f"### At the paper's schedule: the budget ladder ({ladder['world']}, testbed {ladder['testbed']})", "",
-            "Every run above trains the study's budget with the paper's schedule compressed to it (on the toy world "
-            "3,000 updates at batch 128, the ramp at full weight after ~920); the paper trains 114,000 at batch 8. "
+            f"Every run above trains the study's budget with the paper's schedule compressed to it ({steps:,} updates "
+            f"at batch {preset.batch_size}, {ramp}); the paper trains 114,000 at batch 8. "
             "The ladder trains the same rows, data, network and seeds for longer, with the schedule scaled to the "
             "budget by one rule (tau and ln(rho) over the budget ratio, the cosine over the run)"
             + (" and at the paper's literal schedule" if ladder["world"] == "toy" else "") + ", and evaluates each run at 10 points of its curve on draw 0 of both suites "
