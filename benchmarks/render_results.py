@@ -793,7 +793,10 @@ def main(argv=None) -> int:
     if args.check:
         stale = [path for path, (old, new) in pages.items() if old != new]
         for path in stale:
-            print(f"{path}: the generated section is not what {args.results} renders; "
+            old, new = pages[path]
+            first = next(n for n, (a, b) in enumerate(zip(old.splitlines() + [""], new.splitlines() + [""])) if a != b)
+            print(f"{path}: the generated section is not what {args.results} renders (from line {first + 1}: "
+                  f"{new.splitlines()[first][:200] if first < len(new.splitlines()) else '(nothing)'!r}); "
                   "run python benchmarks/render_results.py", file=sys.stderr)
         return 1 if stale else 0
     for path, (_, new) in pages.items():
