@@ -452,8 +452,8 @@ def convergence_lines(payload: dict, study_budget: str) -> list[str]:
                      + ("settled for every row run at several budgets." if not unsettled else
                         f"not settled for {', '.join(unsettled)}."))
     base = {row: s[study_budget]["final"]["SRC"]["mean"] for row, s in ladder.items() if study_budget in s}
-    names = sorted({name for s in ladder.values() for name in s} - {study_budget},
-                   key=lambda name: next(s[name]["steps"] for s in ladder.values() if name in s))
+    names = sorted({name for s in ladder.values() for name in s} - {study_budget},  # a set: ties broken by name
+                   key=lambda name: (next(s[name]["steps"] for s in ladder.values() if name in s), name in LITERAL, name))
     changes = []
     for name in names:
         here = {row: s[name]["final"]["SRC"]["mean"] for row, s in ladder.items() if name in s and row in base}
