@@ -218,7 +218,7 @@ def summarize_ladder(planned, results) -> dict:
     for row, schedules in table.items():
         for name, entry in schedules.items():
             entry["final"] = closed_loop.aggregate({row: entry.pop("runs")})[row]
-        table[row] = dict(sorted(schedules.items(), key=lambda item: (item[1]["steps"], item[0].startswith("paper"))))
+        table[row] = dict(sorted(schedules.items(), key=lambda item: _schedule_order(item[0], item[1]["steps"])))
     return table
 
 
@@ -408,6 +408,11 @@ CLAIMS = (("PEBC* collapses (most runs' curves)", "PEBC*", None),
           ("IL classification above PEBC* (intervals apart)", "IL classification", "PEBC*"))
 
 
+def _schedule_order(name: str, steps: int) -> tuple:
+    """Schedules by updates, a literal one after the scaled one of as many updates, then by name (a fixed order)."""
+    return steps, name in LITERAL, name
+
+
 def _by_steps(schedules: dict) -> list[str]:
     return sorted((name for name in schedules if name not in LITERAL), key=lambda name: schedules[name]["steps"])
 
@@ -452,8 +457,8 @@ def convergence_lines(payload: dict, study_budget: str) -> list[str]:
                      + ("settled for every row run at several budgets." if not unsettled else
                         f"not settled for {', '.join(unsettled)}."))
     base = {row: s[study_budget]["final"]["SRC"]["mean"] for row, s in ladder.items() if study_budget in s}
-    names = sorted({name for s in ladder.values() for name in s} - {study_budget},  # a set: ties broken by name
-                   key=lambda name: (next(s[name]["steps"] for s in ladder.values() if name in s), name in LITERAL, name))
+    names = sorted({name for s in ladder.values() for name in s} - {study_budget},
+                   key=lambda name: _schedule_order(name, next(s[name]["steps"] for s in ladder.values() if name in s)))
     changes = []
     for name in names:
         here = {row: s[name]["final"]["SRC"]["mean"] for row, s in ladder.items() if name in s and row in base}
