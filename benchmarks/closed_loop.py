@@ -123,7 +123,7 @@ COLUMNS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon"
            ("CR_stationary", "safety", "CR_stationary"), ("CR_frontal", "safety", "CR_frontal"),
            ("CR_side", "safety", "CR_side"), ("score", "safety", "score"), ("SRC", "summary", "SRC"),
            ("JSR", "summary", "JSR"), ("stopped_hits_gen", "general", "stopped_collision_share"),
-           ("oncoming_hits_gen", "general", "collided_with_oncoming"))
+           ("oncoming_hits_gen", "general", "collided_with_oncoming"), ("off_road_gen", "general", "off_road_rate"))
 COLUMN_KEYS = {column: (suite, key) for column, suite, key in COLUMNS}
 COMPACT = ("CR_gen", "RC_gen", "jerk_lon", "CR_safe", "score", "SRC", "JSR")
 SIZES = {  # 12 sweeps: every mixing ratio of the appendix splits them (5:5:2, 1:1:1:1, ...)

@@ -398,6 +398,67 @@ def world_lines(study: dict, toy: dict, prefix: str) -> list[str]:
     return lines
 
 
+#: a row "stops" when its RC_gen is below this share of IL classification's (the IL start it was trained from)
+STOP_SHARE = 0.5
+VERSION_ROWS = ("IL classification (VADv2-like)", "PEBC*", "DiscreteCQL fixed*")
+
+
+def versions_lines(studies: list[tuple[dict, str]]) -> list[str]:
+    """The world's versions side by side (e.g. highway h1 and h2): what each version's behaviour data holds (the
+    share of the M2 behaviours' rollouts that end in a collision or off the road, events per step), how PEBC*, its
+    tuned normalised option, IL classification and DiscreteCQL drive there, whether PEBC* stops (RC_gen below
+    ``STOP_SHARE`` of IL classification's) or leaves the road (the share of general scenes that end off it), and
+    each of the paper's findings' verdicts on every version."""
+    versions = [study.get("testbed", "?") for study, _ in studies]
+    lines = ["", f"#### The versions side by side: {', '.join(versions)}", "",
+             "What each version's behaviour data holds (the rollouts of the M2 data's behaviours and of the Random "
+             "one) and how the main rows drive there. off_road_gen = share of general scenes that end off the road "
+             "(`-`: not recorded by that study); a row stops when its RC_gen is below "
+             f"{STOP_SHARE:g} of IL classification's.", "",
+             "| version | behaviour | rollouts ending in a collision | ending off the road | events / step |",
+             "|---|---|---:|---:|---:|"]
+    for version, (study, _) in zip(versions, studies):
+        for behaviour, stats in paper_reward_regime(study.get("regime", {})).items():
+            lines.append(f"| {version} | {behaviour} | {stats['collision_rate']:.3f} | {stats['off_road_rate']:.3f} | "
+                         f"{stats['event_rate']:.4f} |")
+    lines += ["", "| version | row | CR_gen | off_road_gen | RC_gen | RC_gen / IL classification's | SRC | JSR |",
+              "|---|---|---:|---:|---:|---:|---:|---:|"]
+    answers = []
+    for version, (study, _) in zip(versions, studies):
+        tables = study["tables"]
+        chosen = study.get("chosen", {}).get("option_normalize_rl", {}).get("label")
+        rows = {row: tables["main"][row] for row in VERSION_ROWS if row in tables.get("main", {})}
+        if chosen in tables.get("option_normalize_rl", {}):
+            rows[f"PEBC* {chosen}"] = tables["option_normalize_rl"][chosen]
+        il = rows.get(VERSION_ROWS[0], {}).get("RC_gen", {}).get("mean")
+        for row, cells in rows.items():
+            share = f"{cells['RC_gen']['mean'] / il:.2f}" if il else "-"
+            lines.append(f"| {version} | {row} | {_pm(cells['CR_gen'])} | "
+                         f"{_pm(cells['off_road_gen']) if 'off_road_gen' in cells else '-'} | {_pm(cells['RC_gen'])} | "
+                         f"{share} | {_pm(cells['SRC'])} | {_pm(cells['JSR'])} |")
+        pebc, data = rows.get("PEBC*"), paper_reward_regime(study.get("regime", {})).get("vad:0.2")
+        if pebc and il and data:
+            stops = pebc["RC_gen"]["mean"] < STOP_SHARE * il
+            off = pebc.get("off_road_gen", {}).get("mean")
+            answers.append(f"on {version}, where {data['collision_rate']:.0%} of the VAD(0.2) rollouts end in a "
+                           f"collision and {data['off_road_rate']:.0%} off the road, PEBC* "
+                           f"{'stops' if stops else 'does not stop'} (RC_gen {pebc['RC_gen']['mean']:.2f}, "
+                           f"{pebc['RC_gen']['mean'] / il:.2f} of IL classification's) and crashes in "
+                           f"{pebc['CR_gen']['mean']:.0%} of the general scenes"
+                           + ("" if off is None else f", {off:.0%} of them ending off the road"))
+    if answers:
+        lines += ["", "Does PEBC* still stop or leave the road when the data shows what an event costs? "
+                  + "; ".join(answers)[0].upper() + "; ".join(answers)[1:] + "."]
+    verdicts = [{finding: verdict for finding, verdict, _ in findings(study["tables"])} for study, _ in studies]
+    lines += ["", "Each of the paper's findings on every version:", "",
+              "| finding | " + " | ".join(versions) + " | same verdict |", "|---|" + "---|" * (len(versions) + 1)]
+    for finding in dict.fromkeys(f for v in verdicts for f in v):
+        cells = [v.get(finding, "not run") for v in verdicts]
+        same = "-" if "not run" in cells else "yes" if len(set(cells)) == 1 else "**no**"
+        lines.append(f"| {finding} | " + " | ".join(cells) + f" | {same} |")
+    return lines
+
+
 def world_calibration_lines(world: str, calibration: dict | None, sweeps: tuple[dict, ...] = ()) -> list[str]:
     """The other world's calibration (every version's column) and the ``sweeps`` (calibration.py's highway sweeps)
     that sought its versions."""
@@ -497,6 +558,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
             for world_ladder, ladder_prefix in world_ladders:
                 if world_ladder["testbed"] == study.get("testbed"):
                     lines += ladder_lines(world_ladder, ladder_prefix, tables=study["tables"])
+        if len(studies) > 1:
+            lines += versions_lines(studies)
         lines += world_calibration_lines(studies[0][0].get("world", "?"), calibration_there, sweeps)
     if diagnostics is not None:
         lines += ["", "What the trained networks choose on their own datasets' states "

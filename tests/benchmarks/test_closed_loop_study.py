@@ -248,6 +248,32 @@ def test_findings_follow_the_numbers():
     assert render_results.compare(cell(0.2), cell(0.2)) == "level with"
 
 
+def test_the_versions_of_a_world_are_set_side_by_side():
+    """Two versions of a world: each one's data events, whether PEBC* stops (RC_gen under half of IL
+    classification's) or leaves the road, and each finding's verdict on both, 'no' where they differ."""
+    def version(name, pebc_rc, off_road, data_collisions):
+        main = {"IL regression (VAD-like)": row(SRC=0.1, JSR=0.1), "IL classification (VADv2-like)": row(RC_gen=0.8),
+                "PEBC*": row(RC_gen=pebc_rc, SRC=0.4, JSR=0.4, CR_gen=0.9), "DiscreteCQL fixed*": row()}
+        if off_road is not None:
+            main["PEBC*"]["off_road_gen"] = cell(off_road)
+        regime = {"h": {"vad:0.2": {"transitions": 100, "rollouts": 10, "collision_rate": data_collisions,
+                                    "off_road_rate": 0.0, "event_rate": 0.05}}}
+        return {"testbed": name, "tables": {"main": main}, "regime": regime}, name
+
+    studies = [version("h1", 0.1, None, 0.01), version("h2", 0.72, 0.45, 0.66)]
+    text = "\n".join(render_results.versions_lines(studies))
+    assert "#### The versions side by side: h1, h2" in text
+    assert "| h2 | vad:0.2 | 0.660 | 0.000 | 0.0500 |" in text
+    assert "On h1, where 1% of the VAD(0.2) rollouts end in a collision and 0% off the road, PEBC* stops " \
+           "(RC_gen 0.10, 0.12 of IL classification's) and crashes in 90% of the general scenes;" in text
+    assert "on h2, where 66% of the VAD(0.2) rollouts end in a collision and 0% off the road, PEBC* does not stop " \
+           "(RC_gen 0.72, 0.90 of IL classification's) and crashes in 90% of the general scenes, 45% of them " \
+           "ending off the road." in text
+    assert "| h1 | PEBC* | 0.90 [0.89, 0.91] | - | 0.10 [0.09, 0.11] | 0.12 |" in text
+    finding_a = next(line for line in text.splitlines() if line.startswith("| (a)"))
+    assert finding_a.endswith("| **no** |")  # h1's PEBC* drives less than IL, h2's does not
+
+
 def test_splice_replaces_only_the_section():
     text = f"intro\n{render_results.BEGIN}\nold\n{render_results.END}\noutro\n"
     new = f"{render_results.BEGIN}\nnew\n{render_results.END}"
@@ -265,6 +291,7 @@ def test_the_results_page_is_what_the_committed_json_renders():
                                 str(results / "calibration.json"), "--readme", str(ROOT / "docs" / "results.md"),
                                 "--headline", str(ROOT / "README.md"),
                                 "--world-study", str(results / "closed_loop_quick_highway.json"),
+                                str(results / "closed_loop_quick_highway_h2.json"),
                                 "--world-calibration", str(results / "calibration_highway.json"), "--check"]) == 0
 
 
