@@ -449,6 +449,17 @@ def versions_lines(studies: list[tuple[dict, str]]) -> list[str]:
     if answers:
         lines += ["", "Does PEBC* still stop or leave the road when the data shows what an event costs? "
                   + "; ".join(answers)[0].upper() + "; ".join(answers)[1:] + "."]
+    flat = []
+    for version, (study, _) in zip(versions, studies):
+        scores = [score for chosen in study.get("chosen", {}).values() for score in chosen.get("general_score", {}).values()]
+        ties = [name.split("_", 1)[1] for name, chosen in study.get("chosen", {}).items()
+                if len(set(chosen.get("general_score", {}).values())) == 1 < len(chosen.get("general_score", {}))]
+        if scores:
+            flat.append(f"on {version} {sum(score < 0.01 for score in scores)} of {len(scores)} candidates score below "
+                        f"0.01" + (f", and the {', '.join(ties)} choice was among equal scores (the first candidate won)" if ties else ""))
+    if flat:
+        lines += ["", "The tuning criterion RC_gen (1 - CR_gen) where a version's general suite is harsh: "
+                  + "; ".join(flat) + "."]
     verdicts = [{finding: verdict for finding, verdict, _ in findings(study["tables"])} for study, _ in studies]
     lines += ["", "Each of the paper's findings on every version:", "",
               "| finding | " + " | ".join(versions) + " | same verdict |", "|---|" + "---|" * (len(versions) + 1)]

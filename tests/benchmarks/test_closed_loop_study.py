@@ -258,7 +258,8 @@ def test_the_versions_of_a_world_are_set_side_by_side():
             main["PEBC*"]["off_road_gen"] = cell(off_road)
         regime = {"h": {"vad:0.2": {"transitions": 100, "rollouts": 10, "collision_rate": data_collisions,
                                     "off_road_rate": 0.0, "event_rate": 0.05}}}
-        return {"testbed": name, "tables": {"main": main}, "regime": regime}, name
+        chosen = {"option_d_max": {"general_score": {"d_max=10": data_collisions, "d_max=30": data_collisions}}}
+        return {"testbed": name, "tables": {"main": main}, "regime": regime, "chosen": chosen}, name
 
     studies = [version("h1", 0.1, None, 0.01), version("h2", 0.72, 0.45, 0.66)]
     text = "\n".join(render_results.versions_lines(studies))
@@ -270,6 +271,7 @@ def test_the_versions_of_a_world_are_set_side_by_side():
            "(RC_gen 0.72, 0.90 of IL classification's) and crashes in 90% of the general scenes, 45% of them " \
            "ending off the road." in text
     assert "| h1 | PEBC* | 0.90 [0.89, 0.91] | - | 0.10 [0.09, 0.11] | 0.12 |" in text
+    assert "on h1 0 of 2 candidates score below 0.01, and the d_max choice was among equal scores" in text
     finding_a = next(line for line in text.splitlines() if line.startswith("| (a)"))
     assert finding_a.endswith("| **no** |")  # h1's PEBC* drives less than IL, h2's does not
 
