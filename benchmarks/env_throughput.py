@@ -97,8 +97,9 @@ def bench_peer(steps: int) -> dict | None:
     return {"section": "peer", "env": "highway-env highway-fast-v0", "batch_size": 1, "decisions_per_s": steps / seconds}
 
 
-def bench_highway(steps: int, rounds: int) -> list[dict]:
-    """Our highway env vs raw highway-fast-v0 (same config), then the evaluation in 1 vs 2 processes."""
+def bench_highway(steps: int, rounds: int, version: str) -> list[dict]:
+    """On highway version ``version``: our highway env vs raw highway-env (the version's config), then the
+    evaluation in 1 vs 2 processes and where its time goes."""
     import gymnasium
     import numpy as np
 
@@ -107,14 +108,15 @@ def bench_highway(steps: int, rounds: int) -> list[dict]:
     from pebc_torchrl.envs.world import get_world
 
     world = get_world("highway")
-    testbed = world.build_suite("general").testbed
-    suite = world.build_suite("general")
-    vocab = world.default_vocabulary()
+    suite = world.build_suite("general", testbed=version)
+    testbed = suite.testbed
+    vocab = world.default_vocabulary(testbed=version)
     raw = gymnasium.make("highway-fast-v0", config={
         "simulation_frequency": sim.SIM_HZ, "policy_frequency": sim.POLICY_HZ, "lanes_count": testbed.lanes,
         "vehicles_count": testbed.vehicles, "vehicles_density": testbed.density, "duration": testbed.duration_s,
         "offroad_terminal": True, "action": {"type": "ContinuousAction"},
-        "observation": {"type": "Kinematics", "vehicles_count": testbed.observed_vehicles + 1, "see_behind": True}})
+        "observation": {"type": "Kinematics", "vehicles_count": testbed.observed_vehicles + 1, "see_behind": True},
+        "other_vehicles_type": f"highway_env.vehicle.behavior.{testbed.other_vehicles}"})
     rng = np.random.default_rng(0)
 
     def time_raw() -> float:
@@ -140,9 +142,10 @@ def bench_highway(steps: int, rounds: int) -> list[dict]:
     for _ in range(rounds):
         raw_rates.append(time_raw())
         our_rates.append(time_ours())
-    rows = [{"section": "highway", "env": "raw highway-fast-v0 (same config)", "decisions_per_s": max(raw_rates)},
-            {"section": "highway", "env": "HighwayDrivingEnv (ours)", "decisions_per_s": max(our_rates),
-             "ratio_to_raw": max(our_rates) / max(raw_rates)}]
+    rows = [{"section": "highway", "testbed": version, "env": "raw highway-fast-v0 (same config)",
+             "decisions_per_s": max(raw_rates)},
+            {"section": "highway", "testbed": version, "env": "HighwayDrivingEnv (ours)",
+             "decisions_per_s": max(our_rates), "ratio_to_raw": max(our_rates) / max(raw_rates)}]
     replay = world.log_replay_policy(suite)
     from pebc_torchrl.envs.highway import env as highway_env_module
 
@@ -150,10 +153,10 @@ def bench_highway(steps: int, rounds: int) -> list[dict]:
         highway_env_module._SNAPSHOTS.clear()  # each timing drives its own experts (forked workers would inherit)
         start = time.perf_counter()
         evaluate(replay, suites=(suite,), world="highway", workers=workers)
-        rows.append({"section": "highway_evaluation", "workers": workers, "episodes": suite.num_scenes,
+        rows.append({"section": "highway_evaluation", "testbed": version, "workers": workers, "episodes": suite.num_scenes,
                      "seconds": time.perf_counter() - start})
     rows[-1]["speedup"] = rows[-2]["seconds"] / rows[-1]["seconds"]
-    rows.append(highway_time_split(replay, suite))
+    rows.append({**highway_time_split(replay, suite), "testbed": version})
     return rows
 
 
@@ -167,10 +170,10 @@ from pebc_torchrl.data.policies import RandomPolicy
 from pebc_torchrl.envs.highway import HighwayDrivingEnv
 from pebc_torchrl.envs.world import get_world
 from pebc_torchrl.evaluation import evaluate
-steps = int(sys.argv[1])
+steps, testbed = int(sys.argv[1]), sys.argv[2]
 world = get_world("highway")
-suite = world.build_suite("general")
-vocab = world.default_vocabulary()
+suite = world.build_suite("general", testbed=testbed)
+vocab = world.default_vocabulary(testbed=testbed)
 env = HighwayDrivingEnv(suite, vocabulary=vocab, batch_size=(1,))
 policy = RandomPolicy(len(vocab))
 td = env.reset()
@@ -184,9 +187,10 @@ print(json.dumps({"decisions_per_s": rate, "evaluation_s": time.perf_counter() -
 """
 
 
-def highway_side_by_side(revision: str, steps: int, rounds: int) -> list[dict]:
-    """This tree's highway env and evaluation beside ``revision``'s (a git worktree), each in a fresh process (one
-    torch thread), in interleaved rounds (the median counts): what this revision changed in the world's speed."""
+def highway_side_by_side(revision: str, steps: int, rounds: int, version: str) -> list[dict]:
+    """This tree's highway env and evaluation on highway version ``version`` beside ``revision``'s (a git
+    worktree), each in a fresh process (one torch thread), in interleaved rounds (the median counts): what this
+    revision changed in the world's speed. [] when ``revision`` has no such version."""
     import json
     import statistics
     import subprocess
@@ -203,14 +207,19 @@ def highway_side_by_side(revision: str, steps: int, rounds: int) -> list[dict]:
         try:
             for _ in range(rounds):
                 for name, tree in (("this tree", root), (revision, other)):
-                    out = subprocess.run([sys.executable, "-c", _HIGHWAY_OTHER, str(steps)], cwd=tree, check=True,
+                    out = subprocess.run([sys.executable, "-c", _HIGHWAY_OTHER, str(steps), version], cwd=tree,
                                          capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(tree)})
+                    if out.returncode:
+                        if name == "this tree":
+                            raise RuntimeError(out.stderr.strip().splitlines()[-1])
+                        print(f"{revision} has no highway version {version}: no side by side there")
+                        return []
                     results[name].append(json.loads(out.stdout.strip().splitlines()[-1]))
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=root, capture_output=True)
     rows = []
     for name, values in results.items():
-        rows.append({"section": "highway_compare", "tree": name, "rounds": rounds, "steps": steps,
+        rows.append({"section": "highway_compare", "testbed": version, "tree": name, "rounds": rounds, "steps": steps,
                      "decisions_per_s": statistics.median(v["decisions_per_s"] for v in values),
                      "evaluation_s": statistics.median(v["evaluation_s"] for v in values)})
     return rows
@@ -259,21 +268,22 @@ def print_tables(rows: list[dict]) -> None:
             print(f"| {r['env']} | - | kinematics | 1 | {r['decisions_per_s']:,.0f} |")
     highway = [r for r in rows if r["section"] == "highway"]
     if highway:
-        print("\n| highway world | decisions/s | ratio to raw |\n|---|---:|---:|")
+        print("\n| highway world | version | decisions/s | ratio to raw |\n|---|---|---:|---:|")
         for r in highway:
             ratio = f"{r['ratio_to_raw']:.2f}" if "ratio_to_raw" in r else "1"
-            print(f"| {r['env']} | {r['decisions_per_s']:,.1f} | {ratio} |")
+            print(f"| {r['env']} | {r.get('testbed', '-')} | {r['decisions_per_s']:,.1f} | {ratio} |")
         for r in rows:
+            version = f"[{r.get('testbed', '-')}] "
             if r["section"] == "highway_evaluation":
                 extra = f" ({r['speedup']:.2f}x one process)" if "speedup" in r else ""
-                print(f"evaluate(log replay) on the highway general suite ({r['episodes']} episodes), "
+                print(f"{version}evaluate(log replay) on the highway general suite ({r['episodes']} episodes), "
                       f"{r['workers']} process(es): {r['seconds']:.1f} s{extra}")
             if r["section"] == "highway_compare":
-                print(f"{r['tree']}: HighwayDrivingEnv {r['decisions_per_s']:.1f} decisions/s, evaluate(log replay) "
+                print(f"{version}{r['tree']}: HighwayDrivingEnv {r['decisions_per_s']:.1f} decisions/s, evaluate(log replay) "
                       f"on the general suite {r['evaluation_s']:.1f} s (median of {r['rounds']} interleaved rounds, "
                       f"fresh processes)")
             if r["section"] == "highway_split":
-                print(f"where the time goes (cProfile of one evaluation, {r['profiled_s']:.1f} s): highway-env's "
+                print(f"{version}where the time goes (cProfile of one evaluation, {r['profiled_s']:.1f} s): highway-env's "
                       f"frames {r['highway_env_share']:.0%}, the adapter {r['adapter_share']:.0%}; the general suite's "
                       f"expert states: {r['expert_states_replay_s']:.1f} s replayed, "
                       f"{1000 * r['expert_states_cached_s']:.0f} ms from the cache")
@@ -300,8 +310,11 @@ class EnvBenchConfig:
     """add the highway world's rows (needs highway-env)"""
     highway_steps: int = bounded(300, ge=1)
     """decisions per highway timing round (3 interleaved rounds)"""
+    highway_testbeds: list[str] = field(default_factory=lambda: ["h1", "h2"])
+    """with --highway: the highway versions, each timed"""
     compare_rev: str = ""
-    """with --highway: a git revision whose highway env and evaluation run beside this tree's (from a worktree)"""
+    """with --highway: a git revision whose highway env and evaluation run beside this tree's (from a worktree), on
+    each version that it has"""
     out: str | None = None
     """write the rows as JSON to this file"""
 
@@ -319,9 +332,10 @@ def main(argv=None) -> list[dict]:
     if peer is not None:
         rows.append(peer)
     if args.highway:
-        rows += bench_highway(args.highway_steps, 3)
-        if args.compare_rev:
-            rows += highway_side_by_side(args.compare_rev, args.highway_steps, 3)
+        for version in args.highway_testbeds:
+            rows += bench_highway(args.highway_steps, 3, version)
+            if args.compare_rev:
+                rows += highway_side_by_side(args.compare_rev, args.highway_steps, 3, version)
     print_tables(rows)
     if args.out:
         write_json(args.out, {"machine": machine(), "command": command(), "rows": rows})
