@@ -58,6 +58,9 @@ def test_runs_log_their_curves_and_a_rerun_trains_nothing(tmp_path):
     assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "ladder_runs").iterdir()} == before
     assert again["ladder"]["PEBC*"]["12k"]["final"] == entry["final"]
     assert (tmp_path / "ladder_curves.png").exists() and (tmp_path / "ladder_onset.png").exists()
+    # a part on another dataset alone still trains its IL start on the * data
+    other = ladder(tmp_path, "--rows", "PEBC†", "--budgets", "3k")
+    assert other["ladder"]["PEBC†"]["3k"]["final"]["SRC"]["n"] == 1 and other["done"] == 3
 
 
 def test_unknown_rows_and_budgets_are_one_line(tmp_path, capsys):
