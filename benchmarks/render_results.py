@@ -417,14 +417,15 @@ def versions_lines(studies: list[tuple[dict, str]]) -> list[str]:
              f"{STOP_SHARE:g} of IL classification's.", "",
              "| version | behaviour | rollouts ending in a collision | ending off the road | events / step |",
              "|---|---|---:|---:|---:|"]
-    for version, (study, _) in zip(versions, studies):
-        for behaviour, stats in paper_reward_regime(study.get("regime", {})).items():
+    regimes = [paper_reward_regime(study.get("regime", {})) for study, _ in studies]
+    for version, regime in zip(versions, regimes):
+        for behaviour, stats in regime.items():
             lines.append(f"| {version} | {behaviour} | {stats['collision_rate']:.3f} | {stats['off_road_rate']:.3f} | "
                          f"{stats['event_rate']:.4f} |")
     lines += ["", "| version | row | CR_gen | off_road_gen | RC_gen | RC_gen / IL classification's | SRC | JSR |",
               "|---|---|---:|---:|---:|---:|---:|---:|"]
     answers = []
-    for version, (study, _) in zip(versions, studies):
+    for version, (study, _), regime in zip(versions, studies, regimes):
         tables = study["tables"]
         chosen = study.get("chosen", {}).get("option_normalize_rl", {}).get("label")
         rows = {row: tables["main"][row] for row in VERSION_ROWS if row in tables.get("main", {})}
@@ -436,7 +437,7 @@ def versions_lines(studies: list[tuple[dict, str]]) -> list[str]:
             lines.append(f"| {version} | {row} | {_pm(cells['CR_gen'])} | "
                          f"{_pm(cells['off_road_gen']) if 'off_road_gen' in cells else '-'} | {_pm(cells['RC_gen'])} | "
                          f"{share} | {_pm(cells['SRC'])} | {_pm(cells['JSR'])} |")
-        pebc, data = rows.get("PEBC*"), paper_reward_regime(study.get("regime", {})).get("vad:0.2")
+        pebc, data = rows.get("PEBC*"), regime.get("vad:0.2")
         if pebc and il and data:
             stops = pebc["RC_gen"]["mean"] < STOP_SHARE * il
             off = pebc.get("off_road_gen", {}).get("mean")
@@ -447,8 +448,9 @@ def versions_lines(studies: list[tuple[dict, str]]) -> list[str]:
                            f"{pebc['CR_gen']['mean']:.0%} of the general scenes"
                            + ("" if off is None else f", {off:.0%} of them ending off the road"))
     if answers:
+        answer = "; ".join(answers)
         lines += ["", "Does PEBC* still stop or leave the road when the data shows what an event costs? "
-                  + "; ".join(answers)[0].upper() + "; ".join(answers)[1:] + "."]
+                  + answer[0].upper() + answer[1:] + "."]
     flat = []
     for version, (study, _) in zip(versions, studies):
         scores = [score for chosen in study.get("chosen", {}).values() for score in chosen.get("general_score", {}).values()]
