@@ -32,8 +32,8 @@ MAIN_COLUMNS = ("CR_gen", "RC_gen", "jerk_lon", "jerk_lat", "CR_safe", "score", 
 IL_ROWS = ("IL regression (VAD-like)", "IL classification (VADv2-like)")
 
 
-def _pm(cell: dict) -> str:
-    return f"{cell['mean']:.2f} [{cell['ci_low']:.2f}, {cell['ci_high']:.2f}]"
+def _pm(cell: dict, digits: int = 2) -> str:
+    return f"{cell['mean']:.{digits}f} [{cell['ci_low']:.{digits}f}, {cell['ci_high']:.{digits}f}]"
 
 
 def _table(rows: dict, columns) -> list[str]:
@@ -104,7 +104,8 @@ def findings(tables: dict) -> list[tuple[str, str, str]]:
     if "PEBC*" in main and baselines:
         parts = [f"PEBC* SRC {compare(main['PEBC*']['SRC'], main[b]['SRC'])} {b} "
                  f"({main['PEBC*']['SRC']['mean']:.3f} vs {main[b]['SRC']['mean']:.3f}), "
-                 f"JSR {compare(main['PEBC*']['JSR'], main[b]['JSR'])} ({main[b]['JSR']['mean']:.3f})"
+                 f"JSR {compare(main['PEBC*']['JSR'], main[b]['JSR'])} "
+                 f"({main['PEBC*']['JSR']['mean']:.3f} vs {main[b]['JSR']['mean']:.3f})"
                  for b in baselines]
         sides = [compare(main["PEBC*"][m], main[b][m]) for b in baselines for m in ("SRC", "JSR")]
         verdict = "PEBC* ahead" if all("above" in c for c in sides) else \
@@ -615,7 +616,8 @@ def pixel_lines(pixels: dict, vector: dict, prefix: str) -> list[str]:
              f"Command: `{pixels['command']}`; seeds {pixels['seeds']} (options {pixels['ablation_seeds']}); machine: "
              f"{pixels['machine']}, {pixels['workers']} worker processes; git commit `{pixels['commit'][:12]}`; sizes "
              f"{pixels['sizes']}; {pixels['runs']} runs, {pixels['run_seconds'] / 3600:.1f} h of train + evaluate "
-             f"time in the worker processes; {len(pixels.get('draw_seeds', [0]))} suite draw(s) "
+             f"time in the worker processes, {pixels['wall_s'] / 3600:.1f} h wall for the invocation that wrote it "
+             f"(data and IL starts included); {len(pixels.get('draw_seeds', [0]))} suite draw(s) "
              f"([{prefix}.md]({prefix}.md)). Every network reads the rasters of the last decisions and the ego's "
              "speed, acceleration and command, not the agents' vector; the data (the same collection, with its "
              "rasters), rewards, pseudo-expert and budget are the vector study's, the IL pre-training is redone on "
@@ -631,7 +633,7 @@ def pixel_lines(pixels: dict, vector: dict, prefix: str) -> list[str]:
         lines += ["", "Each row from the vector and from pixels:", "",
                   "| row | SRC vector | SRC pixels | pixels vs vector | RC_gen vector | RC_gen pixels |",
                   "|---|---:|---:|---|---:|---:|"]
-        lines += [f"| {row} | {_pm(vec['SRC'])} | {_pm(pix['SRC'])} | {compare(pix['SRC'], vec['SRC'])} | "
+        lines += [f"| {row} | {_pm(vec['SRC'], 3)} | {_pm(pix['SRC'], 3)} | {compare(pix['SRC'], vec['SRC'])} | "
                   f"{_pm(vec['RC_gen'])} | {_pm(pix['RC_gen'])} |" for row, pix, vec in pairs]
         def order(k: int) -> str:
             return " > ".join(row for row, *_ in sorted(pairs, key=lambda p: -p[k]["SRC"]["mean"]))
