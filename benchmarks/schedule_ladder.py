@@ -322,7 +322,7 @@ def _gather(planned, args, size: dict, cache: Path, executor, tuned_cql: float, 
     """(the results of ``planned`` in order, None where not cached and ``only_cached``; the IL starts' RC_gen per
     seed): their datasets and IL starts built (or read), then the runs. With ``only_cached``, the rows of a dataset
     that is not in the cache are None."""
-    groups = {group for row, *_ in planned for group in [ROWS[row][1] or "*"]} | {"*"}  # the IL starts train on *
+    groups = {ROWS[row][1] or "*" for row, *_ in planned} | {"*"}  # the IL starts train on *
     if only_cached:
         data = {}
         for group in sorted(groups):
