@@ -39,27 +39,25 @@ hround1`` scores every point on the rollout statistics alone (VAD(0.2) and Rando
 shares reported), ``--sweep hround2`` the same for hround1's traffic nearest the paper's, denser, with the IL
 planner trained for fewer updates too (``hround3``: denser still); each point at the highway sizes with its own
 vocabulary (k-means over its train suite: minutes a point; each point's statistics are kept under
-``<out>_points/`` as it finishes, so the sweep runs in parts and a rerun measures only what is missing).
+``<out>_points.jsonl.gz`` as it finishes, so the sweep runs in parts and a rerun measures only what is missing).
 hround3's density-3.5 point reached both lengths and became h2, whose IL rows were measured after the choice.
 Results go to ``calibration_highway`` (``_<sweep>`` for a sweep) unless ``--out`` says otherwise.
 """
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 import io
-import hashlib
 import itertools
 import json
 import math
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
-from bench_utils import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, write_json
 
 from pebc_torchrl.cli import bounded, choice_field, parse
 from pebc_torchrl.data import expert_states
@@ -69,15 +67,12 @@ from pebc_torchrl.envs.testbed import TESTBEDS, Testbed, get_testbed
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world
 from pebc_torchrl.evaluation import evaluate, summarize
 from pebc_torchrl.progress import progress_bar
+from pebc_torchrl.study.calibration_report import (PAPER, ROLLOUT_STATISTICS, TOLERANCE, highway_sweep_table, score,
+                                                   table)
+from pebc_torchrl.study.executors import make_executor
+from pebc_torchrl.study.store import ResultStore, content_key
 from pebc_torchrl.training import load_policy, resolve_config, train
 
-PAPER = {  # the paper's (and VAD's) figures; percentages as shares
-    "frames_vad02": 11.3, "frames_random": 7.6,
-    "il_vad_CR_gen": 0.672, "il_vad_RC_gen": 0.558, "il_vad_CR_safe": 0.831,
-    "il_vadv2_CR_gen": 0.730, "il_vadv2_RC_gen": 0.341, "il_vadv2_CR_safe": 0.659,
-    "l2_1s": 0.41, "l2_2s": 0.70, "l2_3s": 1.05,
-}
-TOLERANCE = 0.2
 SIZES = {
     "full": dict(scenes=512, il_steps=3000, general=128, safety=20, runs=10, draws=3, seeds=3),
     "quick": dict(scenes=16, il_steps=50, general=8, safety=4, runs=1, draws=1, seeds=1),
@@ -137,7 +132,6 @@ HIGHWAY_SWEEPS = {
     },
 }
 SIZE_KNOBS = ("il_steps",)
-ROLLOUT_STATISTICS = ("frames_vad02", "frames_random")
 
 
 @dataclass(frozen=True)
@@ -292,38 +286,6 @@ def measure_world(world: str, testbed: str, size: dict, workers: int) -> dict:
     return stats
 
 
-def score(stats: dict, keys=tuple(PAPER)) -> dict:
-    """The relative error of each statistic of ``keys`` against the paper's, the largest, those outside 20%."""
-    errors = {key: abs(_mean(stats[key]) - PAPER[key]) / PAPER[key] for key in keys}
-    return {"relative_error": errors, "max_relative_error": max(errors.values()),
-            "outside_tolerance": sorted(k for k, e in errors.items() if e > TOLERANCE)}
-
-
-def _mean(value) -> float:
-    return value["mean"] if isinstance(value, dict) else float(value)
-
-
-def table(columns: dict[str, dict]) -> str:
-    names = list(columns)
-    lines = ["| statistic | paper | " + " | ".join(names) + " |", "|---|---:|" + "---:|" * len(names)]
-    keys = list(PAPER) + ["event_share_vad02", "event_share_random", "il_vad_CR_agents_gen", "il_vad_off_road_gen",
-                          "il_vadv2_CR_agents_gen", "il_vadv2_off_road_gen", "log_speed_p5", "log_speed_p95",
-                          "prototype_reach_3s"]
-    for key in (k for k in keys if all(k in c["stats"] for c in columns.values())):
-        cells = []
-        for name in names:
-            value = columns[name]["stats"][key]
-            cells.append(f"{value['mean']:.3f} [{value['ci_low']:.3f}, {value['ci_high']:.3f}]"
-                         if isinstance(value, dict) else f"{value:.3f}")
-        paper = f"{PAPER[key]:g}" if key in PAPER else "-"
-        lines.append(f"| {key} | {paper} | " + " | ".join(cells) + " |")
-    lines.append("| max relative error | | " + " | ".join(f"{columns[n]['score']['max_relative_error']:.2f}"
-                                                     for n in names) + " |")
-    lines.append("| outside 20% | | " + " | ".join(", ".join(columns[n]["score"]["outside_tolerance"]) or "none"
-                                              for n in names) + " |")
-    return "\n".join(lines)
-
-
 def sweep_points(round: str = "round2") -> list[Testbed]:
     """The points of sweep ``round``: v2 with the round's knobs set to every combination of their values."""
     base, grid = get_testbed("v2"), SWEEPS[round]
@@ -428,54 +390,33 @@ def kept_columns(path: Path, size: dict, measured: dict) -> dict:
 
 
 def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str,
-              cache: Path | None = None) -> list[dict]:
+              kept: Path | None = None) -> list[dict]:
     """``measure_point(point, size)`` of every point in ``workers`` processes of one torch thread (1: in this
     process), in order, with its knobs, ``scorer``'s score and whether this call measured it (``measured``).
-    ``cache``: a folder of one JSON per measured point (keyed by its knobs and ``size``), read instead of measuring
-    and written as each point finishes, so a sweep runs in parts."""
-    def file(point) -> Path | None:
-        key = json.dumps({"knobs": point.knobs(), "size": size}, sort_keys=True, default=str)
-        return cache / f"{hashlib.sha1(key.encode()).hexdigest()[:16]}.json" if cache else None
-
-    stats = {i: json.loads(file(p).read_text())["stats"] for i, p in enumerate(points) if cache and file(p).exists()}
+    ``kept``: the sweep's kept points (a :class:`ResultStore` file keyed by the point's knobs and ``size``), read
+    instead of measuring and written as each point finishes, so a sweep runs in parts."""
+    store = ResultStore(None, kept=kept, required=("stats",)) if kept else None
+    keys = [content_key({"knobs": point.knobs(), "size": size}) for point in points]
+    stats = {i: store.get(key)["stats"] for i, key in enumerate(keys) if store and store.get(key)}
     todo = [i for i in range(len(points)) if i not in stats]
 
     def done(i: int, result: dict) -> None:
         stats[i] = result
-        if cache:
-            cache.mkdir(parents=True, exist_ok=True)
-            write_json(file(points[i]), _finite({"knobs": points[i].knobs(), "size": size, "stats": result}))
+        if store:
+            store.put(keys[i], _finite({"knobs": points[i].knobs(), "size": size, "stats": result}))
         bar.update()
 
-    with progress_bar(total=len(points), initial=len(stats), desc=desc) as bar:
-        if workers == 1 or len(todo) <= 1:  # in this process
+    with progress_bar(total=len(points), initial=len(stats), desc=desc) as bar, contextlib.ExitStack() as stack:
+        executor = make_executor(stack, "local", workers if len(todo) > 1 else 1)
+        if executor is None:
             for i in todo:
                 done(i, measure_point(points[i], size))
         else:
-            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                     initializer=torch.set_num_threads, initargs=(1,)) as pool:
-                futures = {pool.submit(measure_point, points[i], size): i for i in todo}
-                for future in as_completed(futures):
-                    done(futures[future], future.result())
+            futures = {executor.submit(measure_point, points[i], size): i for i in todo}
+            for future in as_completed(futures):
+                done(futures[future], future.result())
     return [{"knobs": point.knobs(), "stats": stats[i], "score": scorer(stats[i]), "measured": i in todo}
             for i, point in enumerate(points)]
-
-
-def highway_sweep_table(payload: dict) -> list[str]:
-    """A highway sweep's points ranked by the rule on the rollout statistics (from its JSON alone)."""
-    sweep, keys = payload["sweep"], list(payload["sweep_grid"])
-    ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"], i))
-    lines = [f"### Highway sweep {payload['sweep_round']} (rollout statistics; ranked by the largest relative error "
-             f"of {', '.join(ROLLOUT_STATISTICS)})", "",
-             "| rank | " + " | ".join(keys) + " | frames VAD(0.2) | frames Random | event share VAD(0.2) | "
-             "event share Random | max rel. error |", "|---:|" + "---|" * len(keys) + "---:|---:|---:|---:|---:|"]
-    for rank, i in enumerate(ranked, 1):
-        s = sweep[i]["stats"]
-        lines.append(f"| {rank} | " + " | ".join(str(sweep[i]["values"][k]) for k in keys) +
-                     f" | {_mean(s['frames_vad02']):.1f} | {_mean(s['frames_random']):.1f} | "
-                     f"{s['event_share_vad02']:.3f} | {s['event_share_random']:.3f} | "
-                     f"{sweep[i]['score']['max_relative_error']:.2f} |")
-    return lines
 
 
 def highway_sweep(cfg, size: dict, start: float) -> dict:
@@ -484,7 +425,7 @@ def highway_sweep(cfg, size: dict, start: float) -> dict:
         raise SystemExit(f"--sweep: unknown highway round {cfg.sweep!r}; choose one of {', '.join(HIGHWAY_SWEEPS)}")
     points, grid = highway_sweep_points(cfg.sweep), HIGHWAY_SWEEPS[cfg.sweep]
     sweep = run_sweep(measure_highway_rollouts, points, size, cfg.workers, score_rollouts, "highway sweep",
-                      cache=Path(f"{cfg.out}_points"))
+                      kept=Path(f"{cfg.out}_points.jsonl.gz"))
     for entry, point in zip(sweep, points):  # every knob's value, those at h1's included (its knobs leave them out)
         entry["values"] = {k: point.value(k) for k in grid}
     measured = sum(point["measured"] for point in sweep)
@@ -493,7 +434,7 @@ def highway_sweep(cfg, size: dict, start: float) -> dict:
                "wall_s": time.perf_counter() - start}
     text = "\n".join([f"command: `{command()}`", f"machine: {machine()}", f"sizes (every point): {size}",
                       f"wall time: {payload['wall_s']:.0f} s (this invocation, which measured {measured} of "
-                      f"{len(sweep)} points; the others were kept in {cfg.out}_points/ by an earlier one)", "",
+                      f"{len(sweep)} points; the others were kept in {cfg.out}_points.jsonl.gz by an earlier one)", "",
                       *highway_sweep_table(payload)])
     print(text)
     write_json(f"{cfg.out}.json", _finite(payload))

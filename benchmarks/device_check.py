@@ -25,7 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from bench_utils import command, m2_dataset, machine, write_json
+from pebc_torchrl.study.data import m2_dataset
+from pebc_torchrl.study.provenance import command, machine, write_json
 
 from pebc_torchrl.cli import parse
 from pebc_torchrl.envs import OBSERVATION_DIM, ToyDrivingEnv, build_suite, default_vocabulary

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import torch
 from tensordict.nn import TensorDictModule
 
-from bench_utils import command, machine, print_header, write_json
+from pebc_torchrl.study.provenance import command, machine, print_header, write_json
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl import MLPActorCritic

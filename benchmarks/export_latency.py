@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-from bench_utils import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, write_json
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.envs import default_vocabulary

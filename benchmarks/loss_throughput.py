@@ -27,7 +27,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torch._dynamo.utils import counters
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
-from bench_utils import print_header, write_json
+from pebc_torchrl.study.provenance import print_header, write_json
 
 from pebc_torchrl.cli import parse
 from pebc_torchrl import (

@@ -38,8 +38,9 @@ from typing import Literal
 
 import numpy as np
 import torch
-from bench_utils import command, machine, write_json
-from closed_loop import COLUMN_KEYS, SIZES
+from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.paper_study import SIZES
+from pebc_torchrl.study.tables import COLUMN_KEYS
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data import OfflineDataset

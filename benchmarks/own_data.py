@@ -21,16 +21,14 @@ the task's discount 0.99 and nothing tuned per task:
 
 Each run's greedy policy is scored by its mean return over ``episodes`` episodes (``gym_evaluation``, reset seeds
 1000 + 100 * seed + i: every row meets the same episodes); the collapse guard's warning, if one fired, is recorded.
-Every run's result is kept under ``<out>_runs/`` by its content (task, noise, row, budget, seed), so the table is
+Every run's result is kept in ``<out>_runs.jsonl.gz`` by its content (task, noise, row, budget, seed), so the table is
 built in parts. Prints the tables, writes ``<out>.json`` / ``<out>.md`` and the tables into docs/own_data.md (between its
 markers).
 """
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import io
-import json
 import statistics
 import tempfile
 import time
@@ -42,12 +40,13 @@ import torch
 from tensordict.nn import TensorDictModule
 from torchrl.envs import GymEnv
 
-from bench_utils import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, write_json
 
 from pebc_torchrl.cli import bounded, fail, parse
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.evaluation import gym_evaluation
 from pebc_torchrl.progress import progress_bar
+from pebc_torchrl.study.store import ResultStore, content_key
 from pebc_torchrl.training import resolve_config, train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -95,16 +94,12 @@ class OwnDataConfig:
     cache: str = "benchmarks/cache/own_data"
     """the datasets (rebuilt identically from seed 0)"""
     out: str = "benchmarks/results/own_data"
-    """prefix of the .json / .md files; each run's result under <out>_runs/ (committed: the table runs in parts,
+    """prefix of the .json / .md files; each run's result in <out>_runs.jsonl.gz (committed: the table runs in parts,
     across sessions and machines)"""
     docs: bool = True
     """write the tables into docs/own_data.md"""
     only_cached: bool = False
     """the tables of the cached runs only (no training)"""
-
-
-def _hash(value) -> str:
-    return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def behaviour(task: str, epsilon: float, generator: torch.Generator) -> TensorDictModule:
@@ -121,7 +116,7 @@ def behaviour(task: str, epsilon: float, generator: torch.Generator) -> TensorDi
 
 def dataset(cfg: OwnDataConfig, task: str, epsilon: float) -> OfflineDataset:
     """The (task, noise) dataset, collected once (seed 0) and cached."""
-    path = Path(cfg.cache) / "data" / _hash({"task": task, "epsilon": epsilon, "transitions": cfg.transitions})
+    path = Path(cfg.cache) / "data" / content_key({"task": task, "epsilon": epsilon, "transitions": cfg.transitions})
     if (path / "metadata.json").exists():
         return OfflineDataset.load(path)
     env = GymEnv(task, categorical_action_encoding=True)
@@ -139,10 +134,10 @@ def run(cfg: OwnDataConfig, task: str, epsilon: float, row: str, steps: int, see
     ``only_cached``."""
     key = {"task": task, "epsilon": epsilon, "row": ROWS[row], "steps": steps, "seed": seed, "gamma": cfg.gamma,
            "transitions": cfg.transitions, "episodes": cfg.episodes}
-    result_file = Path(f"{cfg.out}_runs") / f"{_hash(key)}.json"
-    if result_file.exists():
-        return json.loads(result_file.read_text())
-    if cfg.only_cached:
+    store = ResultStore(None, kept=Path(f"{cfg.out}_runs.jsonl.gz"), required=("key", "return"))
+    kept = store.get(content_key(key))
+    if kept is not None or cfg.only_cached:
+        return kept
         return None
     data = dataset(cfg, task, epsilon)
     start = time.perf_counter()
@@ -158,9 +153,7 @@ def run(cfg: OwnDataConfig, task: str, epsilon: float, row: str, steps: int, see
            "agree_pseudo_expert": result.metrics.get("heldout/agree_pseudo_expert"),
            "updates_per_s": result.metrics.get("train/updates_per_s"), "guard": guard[0] if guard else None,
            "seconds": time.perf_counter() - start}
-    result_file.parent.mkdir(parents=True, exist_ok=True)
-    result_file.with_suffix(".tmp").write_text(json.dumps(out, indent=2))
-    result_file.with_suffix(".tmp").replace(result_file)
+    store.put(content_key(key), out)
     return out
 
 

@@ -28,8 +28,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from bench_utils import command, m2_dataset, machine, write_json
-from closed_loop import COLUMN_KEYS
+from pebc_torchrl.study.data import m2_dataset
+from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.tables import COLUMN_KEYS
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 

@@ -37,7 +37,7 @@ from typing import Literal
 
 import torch
 
-from bench_utils import command, machine, print_header, write_json
+from pebc_torchrl.study.provenance import command, machine, print_header, write_json
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl import ActionVocabulary, PseudoExpert

@@ -6,7 +6,7 @@
 Nothing in the section is typed by hand: the tables, the provenance, the verdict on each of the
 paper's qualitative findings (a)-(e), of the testbed's options and fix (f)-(h) and of the paper's
 behaviour-policy claims (i)-(l) are computed here from the study's JSON (``--results``); the paper's own
-numbers (``paper_reference.py``) are set beside ours.
+numbers (``pebc_torchrl.study.paper``) are set beside ours.
 A verdict compares means over seeds; "clearly" means the two 95% intervals do not overlap.
 """
 from __future__ import annotations
@@ -18,10 +18,10 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from paper_reference import (ABLATION_COLUMNS, NO_COUNTERPART, ONLY_HERE, PAPER_MIXTURES, PERCENT, TABLE1,
+from pebc_torchrl.study.paper import (ABLATION_COLUMNS, NO_COUNTERPART, ONLY_HERE, PAPER_MIXTURES, PERCENT, TABLE1,
                              TABLE1_COLUMNS, TABLE2, TABLE3, TABLE4)
-from calibration import HIGHWAY_SWEEPS, highway_sweep_table
-from closed_loop import paper_reward_regime
+from pebc_torchrl.study.calibration_report import highway_sweep_table
+from pebc_torchrl.study.tables import paper_reward_regime
 from pebc_torchrl.cli import parse
 from pebc_torchrl.training.config import resolve_config
 
@@ -676,7 +676,7 @@ def ladder_lines(ladder: dict, prefix: str, tables: dict | None = None) -> list[
     """The budget ladder (benchmarks/schedule_ladder.py): its table, the verdicts made from it, its figures;
     ``tables``: the study's, whose rows at its own budget (3k updates; the main rows on 5 seeds, the options on
     3) are set beside the ladder's."""
-    from schedule_ladder import markdown
+    from pebc_torchrl.study.ladder_report import markdown
 
     study = []
     found = {row: tables[section][label] for row, (section, label) in LADDER_IN_STUDY.items()
@@ -792,11 +792,11 @@ def splice(readme: str, section: str, begin: str = BEGIN, end: str = END) -> str
 class RenderConfig:
     results: str = "benchmarks/results/closed_loop_v2.json"
     """benchmarks/closed_loop.py's JSON"""
-    diagnostics: str = "benchmarks/results/value_diagnostics.json"
+    diagnostics: str = "benchmarks/results/value_diagnostics_v2.json"
     """benchmarks/value_diagnostics.py's JSON, rendered too when it exists"""
-    turn_and_stop: str = "benchmarks/results/turn_and_stop.json"
+    turn_and_stop: str = "benchmarks/results/turn_and_stop_v2.json"
     """benchmarks/turn_and_stop.py's JSON, rendered too when it exists (empty: not rendered)"""
-    baseline: str = ""
+    baseline: str = "benchmarks/results/closed_loop.json"
     """a study's JSON on another testbed (e.g. v1's benchmarks/results/closed_loop.json), set side by side"""
     calibration: str = "benchmarks/results/calibration.json"
     """benchmarks/calibration.py's JSON, rendered too when it exists"""
@@ -805,8 +805,8 @@ class RenderConfig:
     """the studies on another world (benchmarks/closed_loop.py --world highway), set beside, those that exist"""
     world_calibration: str = "benchmarks/results/calibration_highway.json"
     """that world's calibration.py JSON, rendered with it when it exists"""
-    world_sweeps: list[str] = field(default_factory=lambda: [f"benchmarks/results/calibration_highway_{r}.json"
-                                                             for r in HIGHWAY_SWEEPS])
+    world_sweeps: list[str] = field(default_factory=lambda: sorted(
+        str(path) for path in Path("benchmarks/results").glob("calibration_highway_hround*.json")))
     """that world's calibration sweeps (calibration.py --sweep), rendered with it, those that exist"""
     ladder: str = "benchmarks/results/schedule_ladder_toy.json"
     """benchmarks/schedule_ladder.py's JSON, rendered when it exists (empty: not rendered)"""

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-from bench_utils import command, machine, print_header, write_json
+from pebc_torchrl.study.provenance import command, machine, print_header, write_json
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data.build import DatasetConfig, build_dataset

@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-from bench_utils import command, m2_dataset, machine, write_json
+from pebc_torchrl.study.data import m2_dataset
+from pebc_torchrl.study.provenance import command, machine, write_json
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.training import resolve_config, train

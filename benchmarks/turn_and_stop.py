@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-from bench_utils import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, write_json
 
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
@@ -211,10 +211,10 @@ def plot(results: dict, path: Path) -> None:
 
 def study_checkpoints(cfg: "DiagnosisConfig") -> list[tuple[str, str]]:
     """(name, path) of seed ``cfg.seeds[0]``'s run of each diagnosed row of the cached study (trains nothing)."""
-    import closed_loop
+    from pebc_torchrl.study import paper_study
 
-    size = closed_loop.study_size(cfg.quick, cfg.testbed, cfg.size)
-    outcome = closed_loop.study(cfg.seeds, cfg.seeds[:3], size, Path(cfg.cache), None,
+    size = paper_study.study_size(cfg.quick, cfg.testbed, cfg.size)
+    outcome = paper_study.study(cfg.seeds, cfg.seeds[:3], size, Path(cfg.cache), None,
                                 parts=("main", "tuning", "options"), rows=list(STUDY_ROWS), only_cached=True)
     chosen = outcome["chosen"]
     picks = [("main", row) for row in STUDY_ROWS if row in outcome["checkpoints"].get("main", {})]

@@ -21,9 +21,9 @@ import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import closed_loop
+from pebc_torchrl.study import paper_study
 import torch
-from bench_utils import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, write_json
 
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
@@ -91,10 +91,10 @@ class DiagnosticsConfig:
 
 def main(argv=None) -> dict:
     args = parse(DiagnosticsConfig, argv, description=__doc__)
-    size = closed_loop.study_size(args.quick, args.testbed, args.size)
-    out = args.out or f"benchmarks/results/value_diagnostics{closed_loop.results_suffix(args.quick, args.testbed)}"
+    size = paper_study.study_size(args.quick, args.testbed, args.size)
+    out = args.out or f"benchmarks/results/value_diagnostics{paper_study.results_suffix(args.quick, args.testbed)}"
     try:
-        outcome = closed_loop.study(args.seeds, args.seeds[:3], size, Path(args.cache), None,
+        outcome = paper_study.study(args.seeds, args.seeds[:3], size, Path(args.cache), None,
                                     parts=("main", "tuning"), only_cached=True)
     except FileNotFoundError as err:  # a run or dataset the study has not made: say which, train nothing
         fail(str(err), 1)

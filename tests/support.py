@@ -36,3 +36,20 @@ def run_script(script, *args) -> ScriptRun:
     finally:
         sys.argv = argv
     return ScriptRun(status, out.getvalue(), err.getvalue())
+
+
+BENCHMARKS = __import__("pathlib").Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def load_script(name: str):
+    """A benchmark script as a module, loaded from its file (``benchmarks/`` is not on the import path: a script
+    imports only the package, never another script)."""
+    import importlib.util
+
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses and tyro resolve a class's annotations through its module
+    spec.loader.exec_module(module)
+    return module

@@ -2,6 +2,8 @@
 import pathlib
 import re
 
+from support import load_script
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
 
@@ -53,7 +55,7 @@ def test_the_own_data_page_runs_as_written(capsys):
 def test_the_own_data_page_quotes_the_committed_benchmark():
     import json
 
-    import own_data
+    own_data = load_script("own_data")
 
     payload = json.loads((ROOT / "benchmarks" / "results" / "own_data.json").read_text())
     page = (ROOT / "docs" / "own_data.md").read_text()

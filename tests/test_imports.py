@@ -15,7 +15,7 @@ LAYERS = {
     "pseudo_expert": 3, "demonstrations": 3, "objectives": 3,
     "data": 4, "evaluation": 4,
     "training": 5,
-    "export": 6,
+    "export": 6, "study": 6,
 }
 
 

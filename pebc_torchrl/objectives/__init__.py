@@ -6,7 +6,7 @@ from pebc_torchrl.objectives.baselines import (
 )
 from pebc_torchrl.objectives.fqe import FQELoss, greedy_probabilities
 from pebc_torchrl.objectives.pebc import NonFiniteInputError, PEBCLoss
-from pebc_torchrl.objectives.ramp import ActorWeightRamp, actor_weight
+from pebc_torchrl.objectives.ramp import ActorWeightRamp, actor_weight, full_bc_weight, scale_schedule
 from pebc_torchrl.objectives.soft_update import ForeachSoftUpdate
 
 __all__ = [
@@ -17,7 +17,9 @@ __all__ = [
     "PEBCLoss",
     "WeightedDiscreteCQLLoss",
     "actor_weight",
+    "full_bc_weight",
     "greedy_probabilities",
     "make_discrete_cql_loss",
     "make_discrete_iql_loss",
+    "scale_schedule",
 ]

@@ -15,7 +15,7 @@ import math
 
 import torch
 
-__all__ = ["ActorWeightRamp", "actor_weight"]
+__all__ = ["ActorWeightRamp", "actor_weight", "full_bc_weight", "scale_schedule"]
 
 
 def actor_weight(
@@ -38,6 +38,35 @@ def actor_weight(
     if math.log(w_init) + log_growth >= 0.0:
         return w_base * w_max
     return w_base * w_max * w_init * math.exp(log_growth)
+
+
+def full_bc_weight(alpha: float, *, w_base: float = 10.0, w_max: float = 1.0, ramp: bool = True) -> float:
+    """The BC term's weight when it stands outside the ramp: ``alpha * w_base * w_max``, what the ramp gives it at
+    full weight, from the first update (``alpha`` alone without a ramp). Beyond the paper: only the RL term ramps.
+
+    Examples:
+        >>> full_bc_weight(0.1)
+        1.0
+        >>> full_bc_weight(0.1, ramp=False)
+        0.1
+    """
+    return alpha * (w_base * w_max if ramp else 1.0)
+
+
+def scale_schedule(ratio: float, *, steps: int, tau: float, rho: float) -> dict:
+    """A schedule of ``steps`` updates stretched to ``ratio`` times as many, by one rule: the EMA rate ``tau`` and
+    ``ln(rho)`` divided by ``ratio`` (the cosine decay follows the run), so the target network's time constant and
+    the ramp's share of the run stay what they were. Returns the config overrides ``steps``, ``tau``,
+    ``ramp_rho``.
+
+    Examples:
+        >>> out = scale_schedule(4, steps=3000, tau=5e-3, rho=1.005)
+        >>> out["steps"], out["tau"], round(out["ramp_rho"] ** 4, 12)
+        (12000, 0.00125, 1.005)
+    """
+    if ratio <= 0:
+        raise ValueError(f"scale_schedule: ratio must be > 0, got {ratio}")
+    return {"steps": int(round(steps * ratio)), "tau": tau / ratio, "ramp_rho": math.exp(math.log(rho) / ratio)}
 
 
 class ActorWeightRamp:

@@ -25,6 +25,7 @@ from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.envs.testbed import check_same_testbed
 from pebc_torchrl.envs.world import check_same_world
 from pebc_torchrl.objectives import FQELoss, PEBCLoss, greedy_probabilities, make_discrete_cql_loss, make_discrete_iql_loss
+from pebc_torchrl.objectives.ramp import full_bc_weight
 from pebc_torchrl.training.imitation import ImitationLoss
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -105,8 +106,7 @@ def algorithm_table() -> str:
 
 def _pebc(bc_target: str, rl: bool, alpha: Callable[[TrainConfig], float]):
     def make(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary) -> PEBCLoss:
-        # BC outside the ramp: at the weight the ramp would give it at full weight, from the first update
-        bc_weight = alpha(cfg) * (cfg.ramp_base * cfg.ramp_max if cfg.ramp else 1.0) \
+        bc_weight = full_bc_weight(alpha(cfg), w_base=cfg.ramp_base, w_max=cfg.ramp_max, ramp=cfg.ramp) \
             if rl and cfg.bc_outside_ramp else None
         loss = PEBCLoss(network, alpha=alpha(cfg), bc_target=bc_target,
                         actor_objective=cfg.actor_objective if rl else None, normalize_rl=cfg.normalize_rl and rl,

@@ -9,7 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from support import run_script
+from support import load_script, run_script
+
+from pebc_torchrl.study.store import ResultStore
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -74,7 +76,7 @@ def test_turn_and_stop_diagnosis(tmp_path):
 
 
 def test_calibration_score_and_rule():
-    import calibration
+    calibration = load_script("calibration")
 
     paper = calibration.PAPER
     exact = {key: {"mean": value} for key, value in paper.items()}
@@ -112,7 +114,7 @@ def test_offline_selection_ranks_cached_runs(tiny_dataset, tmp_path):
     import contextlib
     import io
 
-    import offline_selection
+    offline_selection = load_script("offline_selection")
 
     from pebc_torchrl.training import resolve_config, train
 
@@ -150,7 +152,7 @@ def test_the_d3rlpy_layout_keeps_every_transition(tiny_dataset):
     """d3rlpy's rule (its BasicTransitionPicker): an episode ends at a terminal or timeout flag; transition t
     pairs steps t and t + 1, the last step of a terminated episode pairs with a zero observation, and a timed-out
     episode's last step makes none. Under that rule the layout gives back every transition of the dataset."""
-    import peers
+    peers = load_script("peers")
     import torch
 
     from pebc_torchrl.data import OfflineDataset
@@ -192,7 +194,7 @@ def test_device_check_smoke_writes_every_section(tmp_path):
     import contextlib
     import io
 
-    import device_check
+    device_check = load_script("device_check")
 
     with contextlib.redirect_stdout(io.StringIO()):
         payload = device_check.main(["--smoke", "--out", str(tmp_path / "dc.json")])
@@ -233,7 +235,7 @@ def test_pixel_throughput_rows(tmp_path):
 
 def test_the_highway_sweep_varies_highway_envs_knobs_only():
     pytest.importorskip("highway_env")
-    import calibration
+    calibration = load_script("calibration")
 
     from pebc_torchrl.envs.highway.testbed import get_highway_testbed
 
@@ -253,7 +255,7 @@ def test_the_second_highway_sweep_trains_the_behaviour_planner_for_its_updates(m
     """hround2's size knob (the IL planner's updates) reaches the rollout statistics as the size, is in the point's
     knobs (its cache key) and not in its world version."""
     pytest.importorskip("highway_env")
-    import calibration
+    calibration = load_script("calibration")
 
     seen = []
     monkeypatch.setattr(calibration, "rollout_statistics", lambda name, size, work, world, workers: seen.append(
@@ -270,7 +272,7 @@ def test_the_second_highway_sweep_trains_the_behaviour_planner_for_its_updates(m
 
 def test_h2_is_the_sweep_point_that_reached_the_rollout_statistics():
     """h2's knobs are exactly those of hround3's density-3.5 point (its committed rollout statistics are h2's)."""
-    import calibration
+    calibration = load_script("calibration")
 
     from pebc_torchrl.envs.highway.testbed import get_highway_testbed
 
@@ -282,7 +284,7 @@ def test_h2_is_the_sweep_point_that_reached_the_rollout_statistics():
 
 
 def test_a_calibration_column_is_added_without_losing_the_others(tmp_path):
-    import calibration
+    calibration = load_script("calibration")
 
     path = tmp_path / "calib.json"
     size = {"scenes": 16}
@@ -311,25 +313,26 @@ def _never(point, size):
 def test_a_sweep_runs_in_parts_through_its_cache(tmp_path):
     """Each measured point is kept under the cache, keyed by its knobs and the size; a rerun measures only what
     is missing, and a point of another size is measured anew."""
-    import calibration
+    calibration = load_script("calibration")
 
     points, size = [_Point(1.0), _Point(2.0)], {"scenes": 4}
-    first = calibration.run_sweep(_measure, points[:1], size, 1, calibration.score_rollouts, "t", cache=tmp_path)
-    assert first[0]["stats"]["frames_vad02"] == 4.0 and len(list(tmp_path.glob("*.json"))) == 1
-    both = calibration.run_sweep(_measure, points, size, 1, calibration.score_rollouts, "t", cache=tmp_path)
-    assert [r["stats"]["frames_vad02"] for r in both] == [4.0, 8.0] and len(list(tmp_path.glob("*.json"))) == 2
+    kept = tmp_path / "points.jsonl.gz"
+    first = calibration.run_sweep(_measure, points[:1], size, 1, calibration.score_rollouts, "t", kept=kept)
+    assert first[0]["stats"]["frames_vad02"] == 4.0 and len(ResultStore(None, kept).kept_keys()) == 1
+    both = calibration.run_sweep(_measure, points, size, 1, calibration.score_rollouts, "t", kept=kept)
+    assert [r["stats"]["frames_vad02"] for r in both] == [4.0, 8.0] and len(ResultStore(None, kept).kept_keys()) == 2
     assert [r["measured"] for r in both] == [False, True]
-    again = calibration.run_sweep(_never, points, size, 1, calibration.score_rollouts, "t", cache=tmp_path)
+    again = calibration.run_sweep(_never, points, size, 1, calibration.score_rollouts, "t", kept=kept)
     assert [dict(r, measured=True) for r in again] == [dict(r, measured=True) for r in both]
     assert not any(r["measured"] for r in again)
-    other = calibration.run_sweep(_measure, points[:1], {"scenes": 5}, 1, calibration.score_rollouts, "t", cache=tmp_path)
+    other = calibration.run_sweep(_measure, points[:1], {"scenes": 5}, 1, calibration.score_rollouts, "t", kept=kept)
     assert other[0]["stats"]["frames_vad02"] == 5.0
 
 
 def test_the_highway_sweep_table_names_every_knob(tmp_path, monkeypatch):
     """A point at h1's value of a knob added later (other_vehicles) leaves it out of its knobs (h1's cache keys);
     the sweep's table still shows it."""
-    import calibration
+    calibration = load_script("calibration")
 
     def fake(point, size):
         return {"frames_vad02": 11.3, "frames_random": 7.6, "event_share_vad02": 0.1, "event_share_random": 0.4}
@@ -337,7 +340,7 @@ def test_the_highway_sweep_table_names_every_knob(tmp_path, monkeypatch):
     monkeypatch.setattr(calibration, "measure_highway_rollouts", fake)
     cfg = calibration.CalibrationConfig(world="highway", sweep="hround1", out=str(tmp_path / "sweep"))
     payload = calibration.highway_sweep(cfg, {"scenes": 1}, 0.0)
-    assert len(payload["sweep"]) == 24 and len(list((tmp_path / "sweep_points").glob("*.json"))) == 24
+    assert len(payload["sweep"]) == 24 and len(ResultStore(None, tmp_path / "sweep_points.jsonl.gz").kept_keys()) == 24
     text = (tmp_path / "sweep.md").read_text()
     assert "| IDMVehicle |" in text and "| AggressiveVehicle |" in text
     saved = json.loads((tmp_path / "sweep.json").read_text())  # the results page renders it from the JSON alone

@@ -1,4 +1,5 @@
 """The closed-loop study runs end to end on tiny sizes, caches every run, and renders the README section."""
+import gzip
 import json
 import math
 import os
@@ -8,10 +9,13 @@ import sys
 
 import pytest
 
-from support import run_script
+from support import load_script, run_script
 
-import closed_loop  # benchmarks/ is on pytest's pythonpath (setup.cfg)
-import render_results
+from pebc_torchrl.study import paper_study, store
+from pebc_torchrl.study.store import read_result
+
+closed_loop = load_script("closed_loop")
+render_results = load_script("render_results")
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -89,9 +93,9 @@ def test_a_study_continues_from_its_kept_results_on_a_machine_with_an_empty_cach
     args = ("--parts", "main", "--workers", "1", "--rows", "PEBC*")
     study_here(tmp_path, *args, size=TINY_MAIN)
     table = json.loads((tmp_path / "study.json").read_text())["tables"]["main"]
-    kept = {p.name: json.loads(p.read_text()) for p in (tmp_path / "study_runs").iterdir()}
+    kept = {e["key"]: e["result"] for e in map(json.loads, gzip.open(tmp_path / "study_runs.jsonl.gz", "rt"))}
     assert sorted(r["config"]["algo"] for r in kept.values()) == ["il_cls", "pebc"]
-    assert kept == {p.name: json.loads(p.read_text()) for p in (tmp_path / "cache" / "results").iterdir()}
+    assert kept == {p.stem: json.loads(p.read_text()) for p in (tmp_path / "cache" / "results").iterdir()}
     for folder in ("results", "runs"):  # a new machine: the runs and their checkpoints gone, the datasets rebuilt
         shutil.rmtree(tmp_path / "cache" / folder)
     study_here(tmp_path, *args, size=TINY_MAIN)
@@ -162,7 +166,7 @@ def test_whole_study_ablations_tuning_and_figures(tmp_path):
     # network ablation's IL classifier and 4 RL rows with the mlp head
     assert len(results) == 58
     assert len(tables["option_critic_cql"]) == 3
-    assert sorted(tables["network"]) == sorted(f"{row} ({head} head)" for row in closed_loop.NETWORK_ROWS
+    assert sorted(tables["network"]) == sorted(f"{row} ({head} head)" for row in paper_study.NETWORK_ROWS
                                                for head in ("mlp", "prototype"))
     assert tables["network"]["PEBC* (prototype head)"] == tables["main"]["PEBC*"]  # the same seed's run
     mlp = [r for r in results if r["config"]["network"] == "mlp"]
@@ -358,30 +362,30 @@ def test_the_ray_executor_fills_the_same_cache(tmp_path):
 
 
 def test_the_cache_key_holds_the_version_the_testbed_and_the_data(tmp_path, monkeypatch, capsys):
-    size = closed_loop.study_size(True, "v2")
-    spec = closed_loop.job("il_cls", None, 0)
-    key = closed_loop._result_file(spec, size, tmp_path)
-    assert closed_loop._result_file(spec, closed_loop.study_size(True, "v1"), tmp_path) != key
-    monkeypatch.setattr(closed_loop, "__version__", "0.0.0")
-    assert closed_loop._result_file(spec, size, tmp_path) != key  # another version's entry is not reused
+    size = paper_study.study_size(True, "v2")
+    key = paper_study.make_job(size, "il_cls", None, 0).key
+    assert paper_study.make_job(paper_study.study_size(True, "v1"), "il_cls", None, 0).key != key
+    monkeypatch.setattr(store, "RESULTS_VERSION", "0.0.0")
+    assert paper_study.make_job(size, "il_cls", None, 0).key != key  # another version's entry is not reused
     monkeypatch.undo()
     # an unreadable cached result is recomputed, with one line saying so
-    key.parent.mkdir(parents=True)
-    key.write_text('{"config": ')
-    assert closed_loop.read_result(key) is None
-    assert f"warning: {key}: unreadable cached result (JSONDecodeError" in capsys.readouterr().err
-    key.write_text('{"config": {}, "metrics": [], "checkpoint": "c"}')
-    assert closed_loop.read_result(key) == {"config": {}, "metrics": [], "checkpoint": "c"}
+    path = tmp_path / "results" / f"{key}.json"
+    path.parent.mkdir(parents=True)
+    path.write_text('{"config": ')
+    assert read_result(path) is None
+    assert f"warning: {path}: unreadable cached result (JSONDecodeError" in capsys.readouterr().err
+    path.write_text('{"config": {}, "metrics": [], "checkpoint": "c"}')
+    assert read_result(path) == {"config": {}, "metrics": [], "checkpoint": "c"}
 
 
 def test_results_files_keep_their_names_as_the_highway_default_moves():
     """h1's committed files keep their names; another highway version's get its tag, so a rerun on the new default
     never overwrites h1's study (nor the ladder's tuned CQL weight that study holds)."""
-    import schedule_ladder
+    schedule_ladder = load_script("schedule_ladder")
 
-    assert closed_loop.results_suffix(True, "h1", "highway") == "_quick_highway"
-    assert closed_loop.results_suffix(True, "h2", "highway") == "_quick_highway_h2"
-    assert closed_loop.results_suffix(False, "v2") == "_v2" and closed_loop.results_suffix(False, "v1") == ""
+    assert paper_study.results_suffix(True, "h1", "highway") == "_quick_highway"
+    assert paper_study.results_suffix(True, "h2", "highway") == "_quick_highway_h2"
+    assert paper_study.results_suffix(False, "v2") == "_v2" and paper_study.results_suffix(False, "v1") == ""
     assert schedule_ladder.study_results("highway", "h1").name == "closed_loop_quick_highway.json"
     assert schedule_ladder.study_results("toy", "v2").name == "closed_loop_v2.json"
 

@@ -7,8 +7,13 @@ import math
 
 import pytest
 
-import schedule_ladder  # benchmarks/ is on pytest's pythonpath (setup.cfg)
+from support import load_script
+
+from pebc_torchrl.study import ladder_report
+from pebc_torchrl.study.schedules import schedule
 from pebc_torchrl.training import resolve_config
+
+schedule_ladder = load_script("schedule_ladder")
 
 TINY = json.dumps({"scenes": 2, "sweeps": 2, "il_steps": 10, "steps": 10, "runs": 1, "draws": 1, "general": 4})
 
@@ -21,17 +26,17 @@ def ladder(tmp_path, *args):
 
 def test_the_schedules_scale_by_one_rule():
     toy = resolve_config("toy")
-    assert schedule_ladder.schedule("3k", 3000, "toy") == {"steps": 3000}  # the study's own configuration
-    scaled = schedule_ladder.schedule("48k", 3000, "toy")
+    assert schedule("3k", 3000, "toy") == {"steps": 3000}  # the study's own configuration
+    scaled = schedule("48k", 3000, "toy")
     assert scaled["steps"] == 48_000 and scaled["tau"] == pytest.approx(toy.tau / 16)
     # the ramp reaches its full weight at the same share of the run: ln(1 / w_init) / ln(rho) over the steps
     full = lambda rho, steps: math.log(1 / toy.ramp_init) / math.log(rho) / steps  # noqa: E731
     assert full(scaled["ramp_rho"], 48_000) == pytest.approx(full(toy.ramp_rho, 3000))
-    assert schedule_ladder.schedule("12k", 600, "highway")["steps"] == 12_000
-    paper = schedule_ladder.schedule("paper", 3000, "toy")
+    assert schedule("12k", 600, "highway")["steps"] == 12_000
+    paper = schedule("paper", 3000, "toy")
     assert (paper["steps"], paper["batch_size"], paper["lr"], paper["tau"], paper["ramp_init"], paper["ramp_rho"]) == \
         (114_000, 8, 3e-5, 1e-4, 1e-4, 1.0004)
-    assert schedule_ladder.schedule("paper_b128", 3000, "toy")["batch_size"] == 128
+    assert schedule("paper_b128", 3000, "toy")["batch_size"] == 128
 
 
 @pytest.mark.slow
@@ -87,9 +92,9 @@ def test_the_verdicts_count_collapses_against_the_il_start():
                   "12k": {"steps": 40, "final": final(0.55, 0.3),
                           "curves": {"0": curve([0.5, 0.45], [20, 40]), "1": curve([0.2, 0.1], [20, 40])}}},
         "DiscreteCQL fixed*": {"12k": {"steps": 40, "final": final(0.6, 0.4), "curves": {"0": {}}}}}}
-    assert schedule_ladder.collapse_counts(payload, "PEBC*", "paper") == (2, 2, 1.0, 1.0)
-    assert schedule_ladder.collapse_counts(payload, "PEBC*", "12k") == (1, 2, 0.5, 0.5)
-    lines = schedule_ladder.verdict_lines(payload)
+    assert ladder_report.collapse_counts(payload, "PEBC*", "paper") == (2, 2, 1.0, 1.0)
+    assert ladder_report.collapse_counts(payload, "PEBC*", "12k") == (1, 2, 0.5, 0.5)
+    lines = ladder_report.verdict_lines(payload)
     assert "RC_gen 0.100 [0.090, 0.110] against its IL start's 0.600: **it stops**" in lines[0]
     assert "collapsed in 2 of 2 runs" in lines[0]
     assert "12k: 1 of 2 (onset at 50% of the run" in lines[1]
@@ -112,10 +117,10 @@ def test_the_verdict_says_where_each_row_settles_and_which_claims_change():
     payload = {"world": "toy", "il_start_rc": {}, "from_il": ["PEBC*"], "ladder": {
         "PEBC*": {"3k": entry(3, 0.07), "12k": entry(12, 0.30), "48k": entry(48, 0.29), "paper": entry(114, 0.13)},
         "DiscreteCQL fixed*": {"3k": entry(3, 0.37), "12k": entry(12, 0.22), "48k": entry(48, 0.10)}}}
-    assert schedule_ladder.settled_budget(payload["ladder"]["PEBC*"]) == "12k"
-    assert schedule_ladder.settled_budget(payload["ladder"]["DiscreteCQL fixed*"]) is None
-    assert schedule_ladder.settled_budget({"3k": entry(3, 0.5)}) is None
-    lines = schedule_ladder.convergence_lines(payload, "3k")
+    assert ladder_report.settled_budget(payload["ladder"]["PEBC*"]) == "12k"
+    assert ladder_report.settled_budget(payload["ladder"]["DiscreteCQL fixed*"]) is None
+    assert ladder_report.settled_budget({"3k": entry(3, 0.5)}) is None
+    lines = ladder_report.convergence_lines(payload, "3k")
     assert lines[0].startswith("- Where each row's SRC stops moving") and "PEBC*: 12k (3k 0.07, 12k 0.30, 48k 0.29)" \
         in lines[0] and "DiscreteCQL fixed*: not within the budgets run" in lines[0]
     assert lines[1] == "- The study's budget (3k) is not settled for PEBC*, DiscreteCQL fixed*."
