@@ -49,7 +49,7 @@ def _sync(device: str) -> None:
 
 
 def loss_rows(device: str, smoke: bool) -> list[dict]:
-    import loss_throughput
+    from pebc_torchrl.study import loss_timing as loss_throughput
 
     cfg = loss_throughput.Config(num_actions=[16] if smoke else [256, 4096], batch_size=32 if smoke else 256,
                                  rounds=1 if smoke else 3, iters=2 if smoke else 10, devices=[device])
@@ -103,7 +103,7 @@ def pixel_rows(device: str, smoke: bool, work: Path) -> list[dict]:
 def paper_network_rows(device: str, smoke: bool) -> list[dict]:
     """The paper preset's network (the action-query actor-critic at the preset's sizes, K = 4096), PEBC updates
     at the paper's batch 8 and at 256, on synthetic batches (the update's cost does not depend on the data)."""
-    import loss_throughput
+    from pebc_torchrl.study import loss_timing as loss_throughput
 
     num_actions = 16 if smoke else resolve_config("paper").num_actions
     rows = []

@@ -25,13 +25,10 @@ general-suite choice, and both choices' safety-suite results. FQE results are ca
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import io
 import json
 import math
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -40,6 +37,8 @@ import numpy as np
 import torch
 from pebc_torchrl.study.provenance import command, machine, write_json
 from pebc_torchrl.study.paper_study import SIZES
+from pebc_torchrl.study.executors import make_executor
+from pebc_torchrl.study.store import ResultStore, content_key
 from pebc_torchrl.study.tables import COLUMN_KEYS
 
 from pebc_torchrl.cli import bounded, parse
@@ -126,10 +125,6 @@ def _simple_signals(cfg: TrainConfig, checkpoint: str, dataset: OfflineDataset) 
     return out
 
 
-def _worker_init() -> None:
-    torch.set_num_threads(1)  # one run per core
-
-
 def evaluate_run(result_file: str, cfg_: dict) -> dict:
     """One run: its FQE estimate (cached) and simpler signals, beside its closed-loop metrics."""
     result = json.loads(Path(result_file).read_text())
@@ -143,13 +138,11 @@ def evaluate_run(result_file: str, cfg_: dict) -> dict:
                              checkpoint_every=cfg_["fqe_steps"], out=str(cache / "runs"))
     # what the FQE estimate depends on (not where or how it runs: the execution fields, compile and bf16 off)
     skip = {"out", "run_name", "storage_device", "prefetch", "compile", "bf16"}
-    key = hashlib.sha256(json.dumps({k: v for k, v in vars(fqe_cfg).items() if k not in skip},
-                                    sort_keys=True).encode()).hexdigest()[:16]
-    fqe_file = cache / f"{key}.json"
+    key = content_key({k: v for k, v in vars(fqe_cfg).items() if k not in skip})
+    store = ResultStore(cache, required=("initial_value", "td_error"))
     start = time.perf_counter()
-    if fqe_file.exists():
-        fqe = json.loads(fqe_file.read_text())
-    else:
+    fqe = store.get(key)
+    if fqe is None:
         fqe_cfg.run_name = key
         run_dir = cache / "runs" / key
         if run_dir.exists():  # an unfinished FQE run of an earlier call
@@ -158,8 +151,7 @@ def evaluate_run(result_file: str, cfg_: dict) -> dict:
             metrics = train(fqe_cfg, progress=False).metrics
         fqe = {"initial_value": metrics["heldout/initial_value"], "td_error": metrics["heldout/td_error"],
                "seconds": time.perf_counter() - start}
-        fqe_file.parent.mkdir(parents=True, exist_ok=True)
-        fqe_file.write_text(json.dumps(fqe))
+        store.put(key, fqe)
     dataset = OfflineDataset.load(run_cfg.dataset)
     reward = dataset.metadata.get("reward", {})  # the labels FQE's values are in
     row = {"result": Path(result_file).stem, "algo": run_cfg.algo, "seed": run_cfg.seed, "config": result["config"],
@@ -238,11 +230,11 @@ def main(argv=None) -> dict:
     settings = {"cache": cfg.cache, "fqe_steps": cfg.fqe_steps, "fqe_tau": cfg.fqe_tau}
     rows = []
     with contextlib.ExitStack() as stack, progress_bar(total=len(files), desc="runs") as bar:
-        if cfg.workers == 1:  # in this process: a worker's start-up (its imports) costs more than a small run
+        # workers == 1: in this process (a worker's start-up, its imports, costs more than a small run)
+        pool = make_executor(stack, "local", cfg.workers)
+        if pool is None:
             results = (evaluate_run(f, settings) for f in files)
         else:
-            pool = stack.enter_context(ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn"),
-                                                          initializer=_worker_init))
             results = (future.result() for future in [pool.submit(evaluate_run, f, settings) for f in files])
         for row in results:
             rows.append(row)

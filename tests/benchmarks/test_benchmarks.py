@@ -318,9 +318,9 @@ def test_a_sweep_runs_in_parts_through_its_cache(tmp_path):
     points, size = [_Point(1.0), _Point(2.0)], {"scenes": 4}
     kept = tmp_path / "points.jsonl.gz"
     first = calibration.run_sweep(_measure, points[:1], size, 1, calibration.score_rollouts, "t", kept=kept)
-    assert first[0]["stats"]["frames_vad02"] == 4.0 and len(ResultStore(None, kept).kept_keys()) == 1
+    assert first[0]["stats"]["frames_vad02"] == 4.0 and len(ResultStore(None, kept, required=("stats",)).kept_keys()) == 1
     both = calibration.run_sweep(_measure, points, size, 1, calibration.score_rollouts, "t", kept=kept)
-    assert [r["stats"]["frames_vad02"] for r in both] == [4.0, 8.0] and len(ResultStore(None, kept).kept_keys()) == 2
+    assert [r["stats"]["frames_vad02"] for r in both] == [4.0, 8.0] and len(ResultStore(None, kept, required=("stats",)).kept_keys()) == 2
     assert [r["measured"] for r in both] == [False, True]
     again = calibration.run_sweep(_never, points, size, 1, calibration.score_rollouts, "t", kept=kept)
     assert [dict(r, measured=True) for r in again] == [dict(r, measured=True) for r in both]
@@ -340,7 +340,7 @@ def test_the_highway_sweep_table_names_every_knob(tmp_path, monkeypatch):
     monkeypatch.setattr(calibration, "measure_highway_rollouts", fake)
     cfg = calibration.CalibrationConfig(world="highway", sweep="hround1", out=str(tmp_path / "sweep"))
     payload = calibration.highway_sweep(cfg, {"scenes": 1}, 0.0)
-    assert len(payload["sweep"]) == 24 and len(ResultStore(None, tmp_path / "sweep_points.jsonl.gz").kept_keys()) == 24
+    assert len(payload["sweep"]) == 24 and len(ResultStore(None, tmp_path / "sweep_points.jsonl.gz", required=("stats",)).kept_keys()) == 24
     text = (tmp_path / "sweep.md").read_text()
     assert "| IDMVehicle |" in text and "| AggressiveVehicle |" in text
     saved = json.loads((tmp_path / "sweep.json").read_text())  # the results page renders it from the JSON alone

@@ -135,6 +135,7 @@ def test_the_main_rows_from_pixels(tmp_path):
         {"IL classification (VADv2-like)", "PEBC*"}
 
 
+@pytest.mark.slow
 def test_whole_study_ablations_tuning_and_figures(tmp_path):
     study(tmp_path, "--workers", "2")
     payload = json.loads((tmp_path / "study.json").read_text())

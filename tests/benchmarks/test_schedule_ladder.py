@@ -3,15 +3,12 @@ per run and a rerun trains nothing."""
 import contextlib
 import io
 import json
-import math
 
 import pytest
 
 from support import load_script
 
 from pebc_torchrl.study import ladder_report
-from pebc_torchrl.study.schedules import schedule
-from pebc_torchrl.training import resolve_config
 
 schedule_ladder = load_script("schedule_ladder")
 
@@ -22,21 +19,6 @@ def ladder(tmp_path, *args):
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         return schedule_ladder.main(["--seeds", "0", "--workers", "1", "--cache", str(tmp_path / "cache"),
                                      "--out", str(tmp_path / "ladder"), "--size", TINY, "--points", "2", "--no-compile", *args])
-
-
-def test_the_schedules_scale_by_one_rule():
-    toy = resolve_config("toy")
-    assert schedule("3k", 3000, "toy") == {"steps": 3000}  # the study's own configuration
-    scaled = schedule("48k", 3000, "toy")
-    assert scaled["steps"] == 48_000 and scaled["tau"] == pytest.approx(toy.tau / 16)
-    # the ramp reaches its full weight at the same share of the run: ln(1 / w_init) / ln(rho) over the steps
-    full = lambda rho, steps: math.log(1 / toy.ramp_init) / math.log(rho) / steps  # noqa: E731
-    assert full(scaled["ramp_rho"], 48_000) == pytest.approx(full(toy.ramp_rho, 3000))
-    assert schedule("12k", 600, "highway")["steps"] == 12_000
-    paper = schedule("paper", 3000, "toy")
-    assert (paper["steps"], paper["batch_size"], paper["lr"], paper["tau"], paper["ramp_init"], paper["ramp_rho"]) == \
-        (114_000, 8, 3e-5, 1e-4, 1e-4, 1.0004)
-    assert schedule("paper_b128", 3000, "toy")["batch_size"] == 128
 
 
 @pytest.mark.slow

@@ -1,0 +1,51 @@
+"""The runner: stored results are read, identical specs run once, a missing IL checkpoint is retrained, and
+``only_cached`` trains nothing."""
+import pytest
+
+from pebc_torchrl.study import runs
+from pebc_torchrl.study.runs import RunSpec, run_all
+from pebc_torchrl.study.store import ResultStore
+
+
+def spec(key: str, algo: str = "pebc") -> RunSpec:
+    return RunSpec(config={"algo": algo, "seed": 0}, key=key, evaluation={"draws": 1})
+
+
+@pytest.fixture
+def trained(monkeypatch):
+    calls = []
+
+    def fake(spec, cache):
+        calls.append(spec.key)
+        return {"config": spec.config, "metrics": [{"key": spec.key}], "checkpoint": str(cache / f"{spec.key}.pt")}
+
+    monkeypatch.setattr(runs, "train_and_evaluate", fake)
+    return calls
+
+
+def test_identical_specs_run_once_and_stored_ones_not_at_all(tmp_path, trained):
+    store = ResultStore(tmp_path / "results", kept=tmp_path / "kept.jsonl.gz")
+    store.put("a", {"config": {}, "metrics": ["stored"], "checkpoint": ""})
+    results = run_all([spec("a"), spec("b"), spec("b"), spec("c", "iql")], store, tmp_path, None, "runs")
+    assert [r["metrics"] for r in results] == [["stored"], [{"key": "b"}], [{"key": "b"}], [{"key": "c"}]]
+    assert trained == ["c", "b"]  # the slowest (IQL) first
+    assert store.kept_keys() == {"a", "b", "c"}
+    assert run_all([spec("b"), spec("c")], store, tmp_path, None, "runs") == results[2:]
+    assert trained == ["c", "b"]
+
+
+def test_a_result_whose_checkpoint_is_needed_is_retrained_without_it(tmp_path, trained):
+    store = ResultStore(tmp_path / "results", kept=tmp_path / "kept.jsonl.gz")
+    store.put("il", {"config": {}, "metrics": [], "checkpoint": str(tmp_path / "gone.pt")})
+    run_all([spec("il", "il_cls")], store, tmp_path, None, "IL", checkpoints=False)
+    assert trained == []
+    run_all([spec("il", "il_cls")], store, tmp_path, None, "IL", checkpoints=True)
+    assert trained == ["il"]
+
+
+def test_only_cached_trains_nothing_and_says_what_to_run(tmp_path, trained):
+    store = ResultStore(tmp_path / "results")
+    assert run_all([spec("a")], store, tmp_path, None, "runs", only_cached=True) == [None]
+    with pytest.raises(FileNotFoundError, match="1 runs of this study are not in .*; run the study first"):
+        run_all([spec("a")], store, tmp_path, None, "runs", only_cached=True, missing="the study")
+    assert trained == []
