@@ -11,6 +11,9 @@ import pytest
 
 from support import load_script, run_script
 
+from pebc_torchrl.study import findings as study_findings
+from pebc_torchrl.study import results_page
+from pebc_torchrl.study import sections as study_sections
 from pebc_torchrl.study import paper_study, store
 from pebc_torchrl.study.store import read_result
 
@@ -118,7 +121,7 @@ def test_tuned_from_trains_each_option_at_the_source_studys_choice(tmp_path):
     payload = json.loads((tmp_path / "study.json").read_text())
     assert list(payload["tables"]["option_critic_cql"]) == ["critic_cql_weight=5"]
     assert payload["chosen"]["option_critic_cql"]["source"] == str(tmp_path / "tuned.json")
-    assert "the choice of" in "\n".join(render_results.tuning_lines(payload))
+    assert "the choice of" in "\n".join(study_sections.tuning_lines(payload))
 
 
 @pytest.mark.slow
@@ -228,7 +231,7 @@ def row(**means):
 
 
 def verdicts(tables):
-    return {finding[:3]: verdict for finding, verdict, _ in render_results.findings(tables)}
+    return {finding[:3]: verdict for finding, verdict, _ in study_findings.findings(tables)}
 
 
 def test_findings_follow_the_numbers():
@@ -248,9 +251,9 @@ def test_findings_follow_the_numbers():
     main["PEBC*"]["RC_gen"] = cell(0.1)  # safer than IL only by not driving: the verdict says so
     assert verdicts(tables)["(a)"] == "partly reproduces, but with a clearly lower RC_gen than IL"
     assert got["(b)"] == "not resolved (within the intervals)"
-    assert render_results.compare(cell(0.5), cell(0.2)) == "clearly above"
-    assert render_results.compare(cell(0.5), cell(0.49)) == "above"
-    assert render_results.compare(cell(0.2), cell(0.2)) == "level with"
+    assert study_findings.compare(cell(0.5), cell(0.2)) == "clearly above"
+    assert study_findings.compare(cell(0.5), cell(0.49)) == "above"
+    assert study_findings.compare(cell(0.2), cell(0.2)) == "level with"
 
 
 def test_the_versions_of_a_world_are_set_side_by_side():
@@ -267,7 +270,7 @@ def test_the_versions_of_a_world_are_set_side_by_side():
         return {"testbed": name, "tables": {"main": main}, "regime": regime, "chosen": chosen}, name
 
     studies = [version("h1", 0.1, None, 0.01), version("h2", 0.72, 0.45, 0.66)]
-    text = "\n".join(render_results.versions_lines(studies))
+    text = "\n".join(study_sections.versions_lines(studies))
     assert "#### The versions side by side: h1, h2" in text
     assert "| h2 | vad:0.2 | 0.660 | 0.000 | 0.0500 |" in text
     assert "On h1, where 1% of the VAD(0.2) rollouts end in a collision and 0% off the road, PEBC* stops " \
@@ -282,11 +285,11 @@ def test_the_versions_of_a_world_are_set_side_by_side():
 
 
 def test_splice_replaces_only_the_section():
-    text = f"intro\n{render_results.BEGIN}\nold\n{render_results.END}\noutro\n"
-    new = f"{render_results.BEGIN}\nnew\n{render_results.END}"
-    assert render_results.splice(text, new) == f"intro\n{new}\noutro\n"
+    text = f"intro\n{results_page.BEGIN}\nold\n{results_page.END}\noutro\n"
+    new = f"{results_page.BEGIN}\nnew\n{results_page.END}"
+    assert results_page.splice(text, new) == f"intro\n{new}\noutro\n"
     with pytest.raises(ValueError, match="markers"):
-        render_results.splice("no markers", new)
+        results_page.splice("no markers", new)
 
 
 def test_the_results_page_is_what_the_committed_json_renders():
@@ -315,17 +318,17 @@ def test_the_rows_from_pixels_are_set_beside_the_vectors():
     for section in ("option_normalize_rl", "option_critic_cql"):
         label = vector["chosen"][section]["label"]
         pixels["tables"][section] = {label: vector["tables"][section][label]}
-    text = "\n".join(render_results.pixel_lines(pixels, vector, "p"))
+    text = "\n".join(results_page.pixel_lines(pixels, vector, "p"))
     assert "### From pixels" in text and "Spearman's rho of the rows' SRC between the two: 1.00 (7 rows)" in text
     rows = [line for line in text.splitlines() if line.startswith("| (")]
     assert [r[:4] for r in rows] == ["| (a", "| (e", "| (f", "| (m"] and all("| yes |" in r for r in rows)
     assert "Does PEBC* stop from pixels? yes" in text
     pixels["tables"]["main"]["PEBC*"] = vector["tables"]["main"]["IL + expert BC*"]  # a PEBC* that drives
-    text = "\n".join(render_results.pixel_lines(pixels, vector, "p"))
+    text = "\n".join(results_page.pixel_lines(pixels, vector, "p"))
     assert "Does PEBC* stop from pixels? no" in text and "**no**" in text
-    assert render_results.spearman([1, 2, 3], [3, 2, 1]) == -1.0
+    assert study_findings.spearman([1, 2, 3], [3, 2, 1]) == -1.0
     # ties share their mean rank: Pearson's of ranks [0.5, 0.5, 2] and [0, 1, 2]
-    assert render_results.spearman([1, 1, 2], [1, 2, 3]) == pytest.approx(0.75 ** 0.5)
+    assert study_findings.spearman([1, 1, 2], [1, 2, 3]) == pytest.approx(0.75 ** 0.5)
 
 
 def test_the_readme_headline_is_the_studys():
@@ -334,11 +337,11 @@ def test_the_readme_headline_is_the_studys():
     results = ROOT / "benchmarks" / "results"
     payload = json.loads((results / "closed_loop_v2_12k.json").read_text())
     ladder = json.loads((results / "schedule_ladder_toy.json").read_text())
-    text = render_results.headline(payload, ladder)
+    text = results_page.headline(payload, ladder)
     pebc = payload["tables"]["main"]["PEBC*"]
-    assert f"| PEBC* | {render_results._pm(pebc['CR_gen'])} |" in text and "| 37.0 / 34.3 |" in text
+    assert f"| PEBC* | {study_findings.pm(pebc['CR_gen'])} |" in text and "| 37.0 / 34.3 |" in text
     normalised = ladder["ladder"]["PEBC* normalised (alpha 1)"]["12k"]["final"]
-    assert f"normalised RL term (alpha 1) (the ladder, 3 seeds) | {render_results._pm(normalised['CR_gen'])} |" in text
+    assert f"normalised RL term (alpha 1) (the ladder, 3 seeds) | {study_findings.pm(normalised['CR_gen'])} |" in text
     assert "12k updates with the schedule scaled" in text
     assert text in (ROOT / "README.md").read_text()
 
@@ -446,15 +449,15 @@ def test_a_main_table_at_a_longer_budget_is_set_beside_the_studys():
                   for column, cell in cells.items()} for row, cells in study["tables"]["main"].items()}
     budgeted = dict(study, sizes=dict(study["sizes"], budget="12k"), tables={"main": main},
                     chosen={"tuning_cql": {"label": "cql_weight=5", "value": 5.0, "source": "x.json"}})
-    lines = render_results.budgeted_lines(budgeted, "prefix", study)
+    lines = results_page.budgeted_lines(budgeted, "prefix", study)
     assert lines[1] == "### The main table at 12k updates" and "from `x.json`" in lines[3]
     pebc = next(line for line in lines if line.startswith("| PEBC* | ") and "clearly above" in line)
-    assert render_results._pm(study["tables"]["main"]["PEBC*"]["SRC"]) in pebc  # the 3k cell beside
+    assert study_findings.pm(study["tables"]["main"]["PEBC*"]["SRC"]) in pebc  # the 3k cell beside
     assert not any(line.startswith("| IL regression") and "clearly" in line for line in lines)
     cell = lambda m: {"mean": m, "ci_low": m - 0.01, "ci_high": m + 0.01}  # noqa: E731
     final = {c: cell(0.5) for c in ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")}
     ladder = {"ladder": {"PEBC* normalised (alpha 1)": {"12k": {"seeds": [0, 1, 2], "final": final}}}}
-    text = render_results.headline(budgeted, ladder)
+    text = results_page.headline(budgeted, ladder)
     assert "12k updates with the schedule scaled" in text
     assert "| PEBC*, normalised RL term (alpha 1) (the ladder, 3 seeds) | 0.50 [0.49, 0.51] |" in text
     assert "conservative" not in text  # no ladder row at 12k: left out

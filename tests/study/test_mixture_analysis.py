@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from support import load_script
 
+from pebc_torchrl.study import findings as study_findings
 from pebc_torchrl.study import mixture_analysis as paper_compare
 from pebc_torchrl.study import paper_study
 from pebc_torchrl.study.paper import IL_MIXTURE, PAPER_MIXTURES
@@ -59,10 +59,10 @@ def test_noise_widens_the_intervals_and_missing_mixtures_are_refused():
 
 
 def test_the_findings_follow_the_analysis():
-    render_results = load_script("render_results")
+
 
     def verdicts(transform):
-        findings = render_results.mixture_findings(paper_compare.mixture_analysis(study(transform)))
+        findings = study_findings.mixture_findings(paper_compare.mixture_analysis(study(transform)))
         return {finding[:3]: verdict for finding, verdict, _ in findings}
 
     same = verdicts(lambda v: v)
