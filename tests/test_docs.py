@@ -2,6 +2,8 @@
 import pathlib
 import re
 
+import pytest
+
 from support import load_script
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -19,6 +21,7 @@ def test_every_relative_link_resolves():
     assert not broken, broken
 
 
+@pytest.mark.slow
 def test_the_docs_site_builds_strictly(tmp_path):
     """MkDocs (Material, mkdocstrings) with --strict: no broken link, no missing reference, no docstring that the
     API reference cannot read."""

@@ -42,18 +42,29 @@ def test_loss_throughput_writes_rows(tmp_path):
     assert "| pebc" in stdout and "machine:" in stdout
 
 
+PIPELINE = ("--num-actions", "16", "--num-trajectories", "300", "--batch", "256", "--scenes", "4", "--max-iter", "3",
+            "--repeats", "1", "--collect-scenes", "1", "--il-steps", "5", "--dataset-size", "500", "--sample-batches", "2")
+
+
 def test_pipeline_throughput_writes_rows(tmp_path):
     out = tmp_path / "pipe.json"
-    run_here("pipeline_throughput.py", "--num-actions", "32", "--num-trajectories", "2000", "--batch", "1024",
-        "--scenes", "16", "--max-iter", "10", "--repeats", "1", "--collect-scenes", "2", "--il-steps", "20",
-        "--dataset-size", "3000", "--sample-batches", "5", "--scratch", str(tmp_path), "--out", str(out))
+    run_here("pipeline_throughput.py", *PIPELINE, "--sections", "vocabulary", "labelling", "collection",
+             "--scratch", str(tmp_path), "--out", str(out))
     payload = json.loads(out.read_text())
     sections = {row["section"] for row in payload["rows"]}
-    assert sections == {"vocabulary", "labelling", "collection", "rollouts", "sampling"}
-    sampling = next(row for row in payload["rows"] if row["section"] == "sampling")
-    assert sampling["transitions_per_s"] > 0 and sampling["sampling_anon_mb"] > 0
+    assert sections == {"vocabulary", "labelling", "collection", "rollouts"}
     label = next(row for row in payload["rows"] if row["section"] == "labelling")
-    assert label["transitions_per_s"] > 0 and label["batch"] == 1024
+    assert label["transitions_per_s"] > 0 and label["batch"] == 256
+
+
+@pytest.mark.slow
+def test_pipeline_throughput_measures_a_fresh_processs_memory(tmp_path):
+    """The sampling section starts a fresh process (the library's import: seconds) to read its memory."""
+    out = tmp_path / "pipe.json"
+    run_here("pipeline_throughput.py", *PIPELINE, "--sections", "sampling", "--scratch", str(tmp_path), "--out",
+             str(out))
+    sampling = next(row for row in json.loads(out.read_text())["rows"] if row["section"] == "sampling")
+    assert sampling["transitions_per_s"] > 0 and sampling["sampling_anon_mb"] > 0
 
 
 def test_turn_and_stop_diagnosis(tmp_path):

@@ -48,10 +48,21 @@ def stamps(cache):
     return {p.name: p.stat().st_mtime_ns for p in (cache / "results").iterdir()}
 
 
-def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
-    args = ("--parts", "main", "--workers", "1", "--rows", "IL classification (VADv2-like)", "PEBC*")
-    study_here(tmp_path, *args, size=TINY_MAIN)
-    payload = json.loads((tmp_path / "study.json").read_text())
+MAIN_ARGS = ("--parts", "main", "--workers", "1", "--rows", "IL classification (VADv2-like)", "PEBC*")
+
+
+@pytest.fixture(scope="module")
+def main_rows(tmp_path_factory):
+    """The main table's IL classification and PEBC* rows at the tiny sizes, once per module and worker: (its
+    folder, its JSON, its Markdown). The tests that use it add runs to its cache (each names only the ones it
+    added) and overwrite its outputs (each reads the ones it wrote)."""
+    tmp_path = tmp_path_factory.mktemp("main_rows")
+    study_here(tmp_path, *MAIN_ARGS, size=TINY_MAIN)
+    return tmp_path, json.loads((tmp_path / "study.json").read_text()), (tmp_path / "study.md").read_text()
+
+
+def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(main_rows):
+    tmp_path, payload, text = main_rows
     table = payload["tables"]["main"]
     assert set(table) == {"IL classification (VADv2-like)", "PEBC*"}
     cell = table["PEBC*"]["SRC"]
@@ -61,28 +72,35 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(tmp_path):
                   if json.loads(p.read_text())["config"]["algo"] == "pebc")
     assert len(result["metrics"]) == 2 and payload["draw_seeds"] == [0, 1]
     assert cell["mean"] == pytest.approx(sum(m["summary"]["SRC"] for m in result["metrics"]) / 2)
-    assert "git commit:" in (tmp_path / "study.md").read_text()
+    assert "git commit:" in text
     before = stamps(tmp_path / "cache")
-    study_here(tmp_path, *args, size=TINY_MAIN)
+    study_here(tmp_path, *MAIN_ARGS, size=TINY_MAIN)
     assert stamps(tmp_path / "cache") == before
     assert json.loads((tmp_path / "study.json").read_text())["tables"]["main"] == table
 
-    # --budget 12k: the main rows at 4x the updates with the schedule scaled (tau and ln(rho) / 4); PEBC still
-    # starts from the study's IL classifier; nothing cached before is touched
-    study_here(tmp_path, *args, "--budget", "12k", size=TINY_MAIN)
+
+def test_a_longer_budget_scales_the_schedule_and_keeps_the_il_start(main_rows):
+    """--budget 12k: the main rows at 4x the updates with the schedule scaled (tau and ln(rho) / 4); PEBC still
+    starts from the study's IL classifier; nothing cached before is touched."""
+    tmp_path = main_rows[0]
+    before = stamps(tmp_path / "cache")
+    study_here(tmp_path, *MAIN_ARGS, "--budget", "12k", size=TINY_MAIN)
     results = {p.name: json.loads(p.read_text()) for p in (tmp_path / "cache" / "results").iterdir()}
     new = {r["config"]["algo"]: r["config"] for name, r in results.items() if name not in before}
-    old = {r["config"]["algo"]: r for name, r in results.items() if name in before}
+    old = {r["config"]["algo"]: r for name, r in results.items() if name in before and r["config"]["steps"] == 10}
     assert set(new) == {"il_cls", "pebc"} and {c["steps"] for c in new.values()} == {40}
     assert new["pebc"]["tau"] == pytest.approx(old["pebc"]["config"]["tau"] / 4)
     assert math.log(new["pebc"]["ramp_rho"]) == pytest.approx(math.log(old["pebc"]["config"]["ramp_rho"]) / 4)
     assert new["pebc"]["init"] == old["il_cls"]["checkpoint"]
     assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cache" / "results").iterdir() if p.name in before} \
         == before
-    # --tuned-from: the baselines at another study's tuning choices, without the tuning part
+
+
+def test_tuned_from_trains_the_baselines_at_another_studys_choice(main_rows):
+    tmp_path = main_rows[0]
     (tmp_path / "tuned.json").write_text(json.dumps({"chosen": {
         "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1}, "tuning_iql": {"label": "t", "value": [3.0, 0.7]}}}))
-    seen = set(results)
+    seen = set(stamps(tmp_path / "cache"))
     study_here(tmp_path, "--parts", "main", "--workers", "1", "--rows", "DiscreteCQL fixed*", "--budget", "12k",
                "--tuned-from", str(tmp_path / "tuned.json"), size=TINY_MAIN)
     cql = [json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen]
@@ -107,12 +125,11 @@ def test_a_study_continues_from_its_kept_results_on_a_machine_with_an_empty_cach
     assert [json.loads(p.read_text())["config"]["algo"] for p in (tmp_path / "cache" / "results").iterdir()] == ["il_cls"]
 
 
-def test_tuned_from_trains_each_option_at_the_source_studys_choice(tmp_path):
+def test_tuned_from_trains_each_option_at_the_source_studys_choice(main_rows):
+    tmp_path = main_rows[0]
     (tmp_path / "tuned.json").write_text(json.dumps({"chosen": {
         "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1}, "tuning_iql": {"label": "t", "value": [3.0, 0.7]},
         "option_critic_cql": {"label": "critic_cql_weight=5", "value": 5.0}}}))
-    study_here(tmp_path, "--parts", "main", "--rows", "IL classification (VADv2-like)", "--workers", "1",
-               "--seeds", "0", size=TINY_MAIN)
     seen = {p.name for p in (tmp_path / "cache" / "results").iterdir()}
     study_here(tmp_path, "--parts", "options", "--options", "critic_cql", "--workers", "1", "--ablation-seeds", "0",
                "--tuned-from", str(tmp_path / "tuned.json"), size=TINY_MAIN)

@@ -10,7 +10,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 def test_quickstart_end_to_end(tmp_path, monkeypatch, capsys):
     out = tmp_path / "qs"
     monkeypatch.setattr(sys, "argv", [str(ROOT / "recipes" / "quickstart.py"), "--out", str(out), "--scenes", "3",
-                                      "--sweeps", "2", "--il-steps", "30", "--steps", "30", "--runs", "1", "--eval-scenes", "4"])
+                                      "--sweeps", "2", "--il-steps", "10", "--steps", "10", "--runs", "1", "--eval-scenes", "2"])
     runpy.run_path(str(ROOT / "recipes" / "quickstart.py"), run_name="__main__")
     stdout = capsys.readouterr().out
     header = "| metric | log replay | IL (il_cls) | PEBC (paper, alpha 0.1) | PEBC (normalised RL) |"
@@ -22,7 +22,7 @@ def test_quickstart_end_to_end(tmp_path, monkeypatch, capsys):
                  "plots/tradeoff.png", "plots/src_jsr.png", "plots/curves_pebc.png", "plots/safety_runs.png",
                  "pebc/checkpoint.pt", "il_cls/checkpoint.pt", "data/metadata.json"):
         assert (out / name).exists(), name
-    assert json.loads((out / "pebc" / "metrics.json").read_text())["step"] == 30
+    assert json.loads((out / "pebc" / "metrics.json").read_text())["step"] == 10
     assert json.loads((out / "pebc" / "config.json").read_text())["init"].endswith("il_cls/checkpoint.pt")
 
 

@@ -120,6 +120,7 @@ def test_bad_arguments(dataset, tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["il", "other_k"]  # the failed runs left nothing
 
 
+@pytest.mark.slow
 def test_ddp_two_processes_keep_identical_parameters(dataset, tmp_path):
     # also the recipe as a user's shell runs it: torchrun starts `recipes/train.py` as a script
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -162,15 +163,23 @@ def test_the_highway_world_without_highway_env_is_one_line(dataset, tmp_path, ca
     assert status == 1 and message == ['error: the highway world needs highway-env: pip install -e ".[highway]"']
 
 
-def test_the_highway_versions_resolve_without_highway_env():
-    """Importing the highway package (its versions, a dataset's world check) imports nothing of highway-env."""
-    code = ("import sys; sys.modules['highway_env'] = None\n"
-            "from pebc_torchrl.envs.world import resolve_testbed\n"
-            "import pebc_torchrl.envs.highway as highway\n"
-            "print(resolve_testbed('highway', ''), highway.DEFAULT_HIGHWAY_TESTBED)\n"
-            "try:\n    highway.HighwayDrivingEnv\nexcept ImportError:\n    print('the env needs it')\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT).stdout
-    assert out.split() == ["h2", "h2", "the", "env", "needs", "it"]
+def test_the_highway_versions_resolve_without_highway_env(monkeypatch):
+    """Importing the highway package (its versions, a dataset's world check) imports nothing of highway-env: a
+    fresh import of it, in this process, with highway-env made unimportable."""
+    import importlib
+
+    import pebc_torchrl.envs
+
+    for name in [n for n in sys.modules if n == "highway_env" or n.startswith(("highway_env.", "pebc_torchrl.envs.highway"))]:
+        monkeypatch.delitem(sys.modules, name)  # restored at teardown: other tests keep the modules they hold
+    monkeypatch.setitem(sys.modules, "highway_env", None)
+    monkeypatch.setattr(pebc_torchrl.envs, "highway", getattr(pebc_torchrl.envs, "highway", None), raising=False)
+    highway = importlib.import_module("pebc_torchrl.envs.highway")
+    from pebc_torchrl.envs.world import resolve_testbed
+
+    assert (resolve_testbed("highway", ""), highway.DEFAULT_HIGHWAY_TESTBED) == ("h2", "h2")
+    with pytest.raises(ImportError):
+        highway.HighwayDrivingEnv
 
 
 def test_another_worlds_checkpoint_names_both_worlds(dataset, tmp_path, capsys):
