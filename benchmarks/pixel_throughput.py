@@ -31,7 +31,7 @@ from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.envs import build_suite
 from pebc_torchrl.evaluation import run_episodes
 from pebc_torchrl.training import get_algorithm, load_policy, make_network, resolve_config, train
-from pebc_torchrl.training.loop import _data_source
+from pebc_torchrl.training.data_source import data_source
 
 NETWORKS = {"vector": "mlp_prototype", "pixels": "pixel_mlp_prototype"}
 
@@ -83,7 +83,7 @@ def updates_per_s(dataset: str, network: str, batch_size: int, steps: int, work:
 def activation_bytes(dataset: str, network: str, batch_size: int) -> int:
     """Bytes of the tensors autograd saves for the backward of one PEBC update."""
     cfg = resolve_config("toy", algo="pebc", dataset=dataset, network=network, batch_size=batch_size)
-    data = _data_source(cfg, 0)
+    data = data_source(cfg, 0)
     net = make_network(cfg, data.vocabulary, obs_dim=data.obs_dim)
     loss = get_algorithm("pebc").make_loss(cfg, net, data.vocabulary)
     batch = data.buffer.sample()

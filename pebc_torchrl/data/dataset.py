@@ -58,7 +58,7 @@ from pebc_torchrl.data.validation import (
     validate_transitions,
 )
 from pebc_torchrl.envs.events import Event
-from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
+from pebc_torchrl.defaults import DEFAULT_GAMMA
 from pebc_torchrl.pseudo_expert import PseudoExpert, label_rewards
 from pebc_torchrl.vocabulary import ActionVocabulary
 

@@ -34,7 +34,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
+from pebc_torchrl.defaults import DEFAULT_GAMMA
 
 __all__ = ["discounted_returns", "regime_by_behaviour", "reward_regime"]
 

@@ -28,7 +28,8 @@ from torchrl.modules import OneHotCategorical, ProbabilisticActor, QValueModule
 from torchrl.objectives import DiscreteCQLLoss, DiscreteIQLLoss, ValueEstimators
 
 from pebc_torchrl.modules.actor_critic import MLPActorCritic
-from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
+from pebc_torchrl.objectives.batch import check_transitions
+from pebc_torchrl.defaults import DEFAULT_GAMMA
 
 __all__ = ["ACTION_SPACES", "CheckedDiscreteIQLLoss", "WeightedDiscreteCQLLoss", "make_discrete_cql_loss",
            "make_discrete_iql_loss"]
@@ -47,14 +48,9 @@ def _check_batch(loss, tensordict: TensorDictBase) -> None:
     """One line when the batch's actions are not in the loss's encoding, or a flag or the reward has another dtype
     (TorchRL would fail deep inside, on a broadcast or on ``~`` of a float)."""
     name = type(loss).__name__
-    for key in ("done", "terminated"):
-        flag = tensordict.get(("next", getattr(loss.tensor_keys, key)), None)
-        if flag is not None and flag.dtype != torch.bool:
-            raise TypeError(f"{name}: ('next', {getattr(loss.tensor_keys, key)!r}) must be a bool tensor, got "
-                            f"{flag.dtype} (convert it with .bool()).")
-    reward = tensordict.get(("next", loss.tensor_keys.reward), None)
-    if reward is not None and not reward.is_floating_point():
-        raise TypeError(f"{name}: ('next', {loss.tensor_keys.reward!r}) must be a float tensor, got {reward.dtype}.")
+    check_transitions(name, tensordict, {role: getattr(loss.tensor_keys, role) for role in ("reward", "done",
+                                                                                            "terminated")},
+                      required=False)
     action = tensordict.get(loss.tensor_keys.action, None)
     if action is None:
         return

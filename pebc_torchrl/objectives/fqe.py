@@ -21,7 +21,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
-from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
+from pebc_torchrl.defaults import DEFAULT_GAMMA
 
 __all__ = ["FQELoss", "greedy_probabilities"]
 

@@ -58,7 +58,8 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 from torchrl.objectives.value import TD0Estimator, ValueEstimatorBase
 
-from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
+from pebc_torchrl.objectives.batch import check_transitions, get_key
+from pebc_torchrl.defaults import DEFAULT_GAMMA
 
 __all__ = ["NonFiniteInputError", "PEBCLoss"]
 
@@ -369,11 +370,7 @@ class PEBCLoss(LossModule):
 
     # ------------------------------------------------------------------ input checks
     def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
-        value = tensordict.get(key, None)
-        if value is None:
-            raise KeyError(f"PEBCLoss: the batch has no key {key!r} (batch keys: "
-                           f"{sorted(tensordict.keys(True, True), key=str)}).")
-        return value
+        return get_key("PEBCLoss", tensordict, key)
 
     def _get_index(self, tensordict: TensorDictBase, key: NestedKey, batch_shape, num_actions: int) -> torch.Tensor:
         index = self._get(tensordict, key)
@@ -394,19 +391,6 @@ class PEBCLoss(LossModule):
                 f"{(*batch_shape, 1)} (indices) or {(*batch_shape, num_actions)} (one-hot), got {tuple(index.shape)}."
             )
         return index
-
-    def _get_flag(self, tensordict: TensorDictBase, name: str, key: NestedKey, shape) -> torch.Tensor:
-        value = self._get(tensordict, ("next", key))
-        if value.shape != shape:
-            raise ValueError(
-                f"PEBCLoss: ('next', {key!r}) must have shape {tuple(shape)}, got {tuple(value.shape)}."
-            )
-        if name == "reward" and not value.is_floating_point():
-            raise TypeError(f"PEBCLoss: ('next', {key!r}) must be a float tensor, got {value.dtype}.")
-        if name != "reward" and value.dtype != torch.bool:
-            raise TypeError(f"PEBCLoss: ('next', {key!r}) must be a bool tensor, got {value.dtype} (convert it with "
-                            f".bool()).")
-        return value
 
     def _run_network(self, tensordict: TensorDictBase, params: TensorDictBase):
         keys = self.tensor_keys
@@ -457,9 +441,9 @@ class PEBCLoss(LossModule):
         logits, action_value = self._run_network(tensordict, self.network_params)
         batch_shape, num_actions = logits.shape[:-1], logits.shape[-1]
         if self._needs_rl_keys(tensordict):
-            reward = self._get_flag(tensordict, "reward", keys.reward, (*batch_shape, 1))
-            self._get_flag(tensordict, "done", keys.done, (*batch_shape, 1))
-            self._get_flag(tensordict, "terminated", keys.terminated, (*batch_shape, 1))
+            reward = check_transitions("PEBCLoss", tensordict, {"reward": keys.reward, "done": keys.done,
+                                                                "terminated": keys.terminated},
+                                       shape=(*batch_shape, 1))
         else:  # BC only, on a batch of demonstrations: no reward, no next state
             reward = torch.zeros((*batch_shape, 1), device=logits.device)
         indices = {keys.action: self._get_index(tensordict, keys.action, batch_shape, num_actions)}

@@ -19,7 +19,7 @@ import tyro
 
 from pebc_torchrl.cli import ConfigError, bounded, choice_field, validate
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, resolve_testbed, testbed_choices
-from pebc_torchrl.objectives.defaults import DEFAULT_GAMMA
+from pebc_torchrl.defaults import DEFAULT_GAMMA
 from pebc_torchrl.training.algorithms import ALGORITHMS
 
 __all__ = ["PRESETS", "TrainConfig", "resolve_config", "run_fields"]

@@ -8,12 +8,9 @@ with ``resume=<run dir>`` and gives weights bit-identical to an uninterrupted ru
 SIGTERM (a scheduler's preemption) end the update in progress, save a checkpoint at that step and raise
 :class:`TrainingInterrupted` (a second signal aborts at once; the last checkpoint stays whole).
 
-Implementation notes against the paper:
-
-1. The RL actor term is the negative of the paper's (+) term: the loss is minimised.
-2. Exact expectations over the vocabulary by default (``actor_objective="sampled"`` for the paper's form).
-3. ``init`` loads the network weights before the loss exists, so the EMA target starts as a copy.
-4. The ramp scales the whole actor loss (RL + alpha BC); expert BC trains with a constant weight of 1.
+The loss's departures from the paper are listed once, in :mod:`pebc_torchrl.objectives.pebc`. What the loop adds:
+``init`` loads the network weights before the loss exists, so the EMA target starts as a copy of the IL start;
+expert BC trains with a constant weight of 1 (no ramp).
 
 Examples:
     >>> import tempfile
@@ -43,32 +40,26 @@ from typing import Callable
 
 import torch
 import torch.distributed as dist
-from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.record.loggers import get_logger
 
-from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
-from pebc_torchrl.envs import OBSERVATION_DIM
-from pebc_torchrl.envs.testbed import check_same_testbed
-from pebc_torchrl.envs.world import check_same_world, get_world, resolve_testbed
+from pebc_torchrl.data import DatasetError
+from pebc_torchrl.envs.world import get_world, resolve_testbed
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.objectives import ActorWeightRamp, ForeachSoftUpdate, NonFiniteInputError
-from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
 from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.training.algorithms import Algorithm, get_algorithm
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import DRIVING_FIELDS, TrainConfig
-from pebc_torchrl.training.diagnostics import CollapseGuard, collapse_signals, rare_actions
+from pebc_torchrl.training.data_source import TrainingData, data_source
+from pebc_torchrl.training.diagnostics import CollapseGuard, collapse_signals
 from pebc_torchrl.training.greedy import greedy_export
 from pebc_torchrl.training.networks import make_network
+from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
+from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
 from pebc_torchrl.progress import progress_bar, quiet_torchrl
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["RunDirectoryError", "TrainResult", "TrainingInterrupted", "closed_loop_metrics", "train"]
-
-
-class RunDirectoryError(ValueError):
-    """A run directory that would be silently reused (exists without ``resume``) or cannot be resumed."""
+__all__ = ["TrainResult", "TrainingInterrupted", "closed_loop_metrics", "train"]
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -136,35 +127,6 @@ def _distributed() -> tuple[int, int]:
     return (dist.get_rank(), world) if world > 1 else (0, 1)
 
 
-def step_schedules(optimizer, scheduler, updater, ramp) -> None:
-    """After the gradients are final: the optimizer, the LR schedule, the EMA target, the actor-weight ramp."""
-    optimizer.step()
-    scheduler.step()
-    if updater is not None:
-        updater.step()
-    if ramp is not None:
-        ramp.step()
-
-
-def _fused_kernel(params) -> bool:
-    """Whether torch's fused AdamW kernel takes these parameters (floating point, on a CPU or a CUDA device)."""
-    return all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
-
-
-def make_optimizer(params: list[torch.Tensor], cfg: TrainConfig) -> torch.optim.AdamW:
-    """The run's AdamW (``cfg.lr``, ``cfg.weight_decay``), on torch's fused kernel where the parameters allow it:
-    one call per update instead of a Python loop over the tensors (3x faster at ~330k parameters on one CPU core;
-    the same update to float rounding)."""
-    return torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=_fused_kernel(params) or None)
-
-
-def use_fused_kernel(optimizer: torch.optim.Optimizer) -> None:
-    """After ``load_state_dict``, which restores each group's saved kernel choice: the fused kernel again."""
-    for group in optimizer.param_groups:
-        if _fused_kernel(group["params"]):
-            group["fused"], group["foreach"] = True, None
-
-
 def _all_reduce_mean(grads: list[torch.Tensor], world: int) -> None:
     """Averages the gradients over ranks with one collective (one flat bucket)."""
     flat = torch.cat([g.flatten() for g in grads])
@@ -174,126 +136,6 @@ def _all_reduce_mean(grads: list[torch.Tensor], world: int) -> None:
     for g in grads:
         g.copy_(flat[offset:offset + g.numel()].view_as(g))
         offset += g.numel()
-
-
-# ---------------------------------------------------------------------------------------------- data
-@dataclass
-class _Data:
-    """What a run trains and checks on: the vocabulary, the train buffer and its generator, a fixed held-out
-    batch and the first transitions of the held-out rollouts (None without held-out rollouts), the dataset's
-    fingerprint (None for the imitation baselines)."""
-
-    vocabulary: ActionVocabulary
-    buffer: TensorDictReplayBuffer
-    generator: torch.Generator
-    heldout: TensorDict | None = None
-    heldout_initial: TensorDict | None = None
-    fingerprint: str | None = None
-    obs_dim: int = OBSERVATION_DIM
-    world: str | None = None  # the data's world (None: a dataset of your own, which no closed loop can drive)
-    rare: torch.Tensor | None = None  # bool [K]: the train split's rare actions (the collapse signals')
-
-
-def _check_world(cfg: TrainConfig, dataset: OfflineDataset) -> None:
-    """A world's dataset under the config's world and testbed, or a :class:`DatasetError` naming both."""
-    if not cfg.world:
-        raise DatasetError(f"dataset {cfg.dataset} is from world {dataset.world}, but no world was asked for (the own "
-                           f"preset is for a dataset of your own): --preset toy --world {dataset.world} to use it")
-    try:
-        check_same_world(dataset.world, cfg.world, f"dataset {cfg.dataset}")
-        check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
-    except ValueError as err:
-        raise DatasetError(str(err)) from None
-
-
-def _imitation_suite(cfg: TrainConfig, dataset: OfflineDataset | None):
-    """The train suite whose expert logs the imitation baselines learn from: the dataset's own scenes (its
-    ``env_spec``) when one is given, else the world's whole train suite."""
-    if not cfg.world:
-        raise ConfigError(f"--algo {cfg.algo} imitates a world's expert logs: it needs --world (toy, highway)")
-    world = get_world(cfg.world)
-    if dataset is None:
-        return world.build_suite("train", testbed=cfg.testbed)
-    if dataset.world is None:
-        raise DatasetError(f"dataset {cfg.dataset} holds no world's rollouts (a dataset of your own): --algo {cfg.algo} "
-                           f"imitates a world's expert logs; train it without --dataset")
-    _check_world(cfg, dataset)
-    spec = dataset.metadata.get("env_spec", {})
-    return world.build_suite("train", num_scenes=spec.get("num_scenes"), seed=int(spec.get("suite_seed", 0)),
-                             testbed=cfg.testbed)
-
-
-def _data_source(cfg: TrainConfig, rank: int, progress: bool = False) -> _Data:
-    generator = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
-    if not get_algorithm(cfg.algo).needs_dataset:
-        dataset = OfflineDataset.load(cfg.dataset) if cfg.dataset else None
-        vocabulary = dataset.vocabulary if dataset is not None else \
-            get_world(cfg.world).default_vocabulary(cfg.num_actions or 256, testbed=cfg.testbed)
-        pixels = cfg.network.startswith("pixel_") and get_algorithm(cfg.algo).network != "waypoints"
-        states = expert_states(_imitation_suite(cfg, dataset), horizon=vocabulary.horizon,
-                               progress=progress and rank == 0, pixel_stack=cfg.frame_stack if pixels else 0)
-        states["target"] = vocabulary.nearest(states["expert_traj"])
-        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
-                                        generator=generator)
-        buffer.extend(states)
-        return _Data(vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]), world=cfg.world)
-    dataset = OfflineDataset.load(cfg.dataset)
-    if dataset.world is not None:  # a dataset of your own belongs to no world
-        _check_world(cfg, dataset)
-    vocabulary = dataset.vocabulary
-    if cfg.num_actions and cfg.num_actions != len(vocabulary):
-        raise DatasetError(f"{cfg.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
-                           f"K={cfg.num_actions} (--num-actions, or the preset).")
-    if not vocabulary.has_trajectories and cfg.network.removeprefix("pixel_") != "mlp":
-        raise DatasetError(f"{cfg.dataset}: its K={len(vocabulary)} actions have no trajectories (a dataset of plain "
-                           f"discrete actions), which network {cfg.network!r} embeds: train it with network='mlp' "
-                           f"(--network mlp, or pixel_mlp on rasters)")
-    pixel_network = cfg.network.startswith("pixel_")
-    if pixel_network != (dataset.observation_kind == "pixels"):
-        held = "rasters" if dataset.observation_kind == "pixels" else "vectors"
-        raise DatasetError(f"{cfg.dataset}: a dataset of {held}, but network {cfg.network!r} reads "
-                           + ("rasters: build one with --observation pixels" if pixel_network else
-                              "vectors: train it with a pixel network (--network pixel_mlp_prototype)"))
-    transforms = []
-    # the driving reward replaces the dataset's only when asked, or on a world's unlabelled collection (whose stored
-    # reward is the simulator's event cost, meant to be labelled): never a user's own rewards unasked
-    if cfg.relabel or dataset.reward_source == "collection":
-        if cfg.relabel:
-            dataset.require(("scene_id", "ego_pose", ("next", "event")), "--relabel")
-        transforms = [PseudoExpertTransform(dataset.pseudo_expert()),
-                      RewardTransform(vocabulary, w_imitation=cfg.w_imitation, c_collision=cfg.c_event,
-                                      c_off_road=cfg.c_event, c_off_route=cfg.c_event, huber_delta=cfg.huber_delta,
-                                      d_max=cfg.d_max)]
-    elif get_algorithm(cfg.algo).needs_pseudo_expert and "pseudo_expert_action" not in dataset.transitions.keys():
-        relabel = (f", or relabel=True (--relabel) to label it with the {dataset.world} world's pseudo-expert and "
-                   f"reward") if dataset.world is not None else ""
-        raise DatasetError(f"{cfg.dataset}: algo {cfg.algo!r} trains toward pseudo_expert_action, which the dataset "
-                           f"lacks, and its rewards are its own (not relabelled unasked): give the label to "
-                           f"OfflineDataset.from_replay_buffer(..., pseudo_expert_action=...), or train bc, std_bc, "
-                           f"cql or iql{relabel}")
-    if pixel_network:  # the stacks are assembled per batch: each frame is stored once
-        transforms.append(dataset.frame_stack(cfg.frame_stack))
-    train_rows, heldout_rows = dataset.split(cfg.heldout, seed=cfg.seed)
-    buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms,
-                                   device=cfg.storage_device or None, prefetch=cfg.prefetch or None,
-                                   pin_memory=bool(cfg.prefetch) and torch.device(cfg.device).type == "cuda")
-    buffer.set_rng(generator)
-    data = _Data(vocabulary, buffer, generator, fingerprint=dataset.fingerprint,
-                 obs_dim=int(dataset.transitions["observation"].shape[-1]), world=dataset.world,
-                 rare=rare_actions(dataset.transitions["action"][train_rows], len(vocabulary)))
-    if heldout_rows.numel():
-        data.heldout = dataset.transitions[heldout_rows[:2048]]
-        data.heldout_initial = dataset.transitions[first_rows(dataset.transitions["rollout_id"], heldout_rows)]
-        for transform in transforms:
-            data.heldout, data.heldout_initial = transform(data.heldout), transform(data.heldout_initial)
-    return data
-
-
-def first_rows(rollout_id: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-    """The first of ``rows`` (ascending row indices) of every rollout among them: its initial transition (a
-    rollout's rows are in time order; rows of different rollouts interleave)."""
-    ids, inverse = torch.unique(rollout_id[rows], return_inverse=True)
-    return torch.full((len(ids),), len(rollout_id), dtype=rows.dtype).scatter_reduce(0, inverse, rows, "amin")
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
@@ -348,38 +190,6 @@ def closed_loop_metrics(cfg: TrainConfig, policy, vocabulary: ActionVocabulary) 
             for suite, values in result.metrics.items() for k, v in values.items()}
 
 
-# ---------------------------------------------------------------------------------------------- run directory
-def _run_dir(cfg: TrainConfig) -> Path:
-    if cfg.resume:
-        run_dir = Path(cfg.resume)
-        if not (run_dir / "config.json").is_file():
-            raise RunDirectoryError(f"--resume {run_dir}: not a run directory (no config.json)")
-        return run_dir
-    prefix = {"toy": "ToyDriving", "": "Own"}.get(cfg.world, cfg.world.capitalize())
-    run_dir = Path(cfg.out) / (cfg.run_name or f"{prefix}__{cfg.algo}__{cfg.seed}__{int(time.time())}")
-    if run_dir.exists():
-        raise RunDirectoryError(f"run directory {run_dir} exists: choose another --run-name, or continue it "
-                                f"with --resume {run_dir}")
-    return run_dir
-
-
-def _trim_logs(run_dir: Path, step: int) -> None:
-    """Drops the CSV rows logged after ``step`` (the checkpoint a resumed run continues from)."""
-    for path in (run_dir / "logs" / "scalars").rglob("*.csv"):
-        lines = path.read_text().splitlines(keepends=True)
-        kept = [line for line in lines if line.strip() and int(float(line.split(",", 1)[0])) <= step]
-        if len(kept) != len(lines):
-            tmp = path.with_name(path.name + ".tmp")
-            tmp.write_text("".join(kept))
-            os.replace(tmp, path)
-
-
-def _write_json(path: Path, payload: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    os.replace(tmp, path)
-
-
 # ---------------------------------------------------------------------------------------------- the loop
 def train(cfg: TrainConfig, *, progress: bool = True,
           evaluation: Callable[[torch.nn.Module], dict[str, float]] | None = None) -> TrainResult:
@@ -388,7 +198,7 @@ def train(cfg: TrainConfig, *, progress: bool = True,
     ``evaluation(policy) -> {name: value}`` replaces the toy closed loop at ``eval_every`` and at the end
     (``final_eval``): any simulator's, for a dataset of any observation size (the network reads the dataset's).
 
-    Refuses (:class:`RunDirectoryError`) to reuse an existing run directory unless ``cfg.resume``
+    Refuses (:class:`~pebc_torchrl.training.run_files.RunDirectoryError`) to reuse an existing run directory unless ``cfg.resume``
     names it; resuming a finished run changes nothing and returns its saved metrics. A run that
     fails before its first checkpoint leaves no run directory behind. ``progress=False``: nothing printed (no
     bar, no TorchRL INFO line).
@@ -407,7 +217,7 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
         raise ConfigError(str(err)) from None
     rank, world = _distributed()
     device = torch.device(cfg.device)
-    run_dir = _run_dir(cfg)
+    run_dir = run_directory(cfg)
     checkpoint_path = run_dir / "checkpoint.pt"
     state = load_checkpoint(checkpoint_path, device, required=("step", "loss", "optimizer", "scheduler", "rng")) \
         if cfg.resume and checkpoint_path.exists() else None
@@ -419,7 +229,7 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
         return TrainResult(run_dir, int(state["step"]), {k: v for k, v in saved.items() if k != "step"})
 
     # ---- assembly: everything that can fail on bad input happens before the run directory exists
-    data = _data_source(cfg, rank, progress)
+    data = data_source(cfg, rank, progress)
     if cfg.world and data.world is None and evaluation is None and algorithm.closed_loop and \
             (cfg.final_eval or cfg.eval_every):
         raise ConfigError(f"dataset {cfg.dataset} holds no world's rollouts (a dataset of your own): the closed loop "
@@ -467,10 +277,10 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
     created = not run_dir.exists()
     if rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
-        _write_json(run_dir / "config.json", {k: v for k, v in dataclasses.asdict(cfg).items()
+        write_json(run_dir / "config.json", {k: v for k, v in dataclasses.asdict(cfg).items()
                                               if cfg.world or k not in DRIVING_FIELDS})
         if cfg.resume:  # a run killed before its first checkpoint restarts from step 0
-            _trim_logs(run_dir, step)
+            trim_logs(run_dir, step)
     try:
         return _loop(_Run(cfg, algorithm, data, rank, world, device, run_dir, step, loss, acting, policy, updater,
                           ramp, params, optimizer, scheduler, progress, evaluation,
@@ -494,7 +304,7 @@ class _Run:
 
     cfg: TrainConfig
     algorithm: Algorithm
-    data: _Data
+    data: TrainingData
     rank: int
     world: int
     device: torch.device
@@ -667,7 +477,7 @@ def _loop(run: _Run) -> TrainResult:
         metrics["ddp/max_param_diff"] = max(float((g - flat).abs().max()) for g in gathered)
     if rank == 0:
         clean = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in metrics.items()}
-        _write_json(run_dir / "metrics.json", {"step": step, **clean})
+        write_json(run_dir / "metrics.json", {"step": step, **clean})
         if run.progress:
             print(f"run directory: {run_dir} (config.json, checkpoint.pt, metrics.json, logs/)")
     return TrainResult(run_dir, step, metrics)

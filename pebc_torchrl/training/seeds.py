@@ -50,9 +50,11 @@ from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.training.algorithms import get_algorithm
 from pebc_torchrl.training.checkpoint import load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
-from pebc_torchrl.training.loop import (TrainResult, _data_source, _run_dir, _write_json, closed_loop_metrics,
-                                        make_optimizer, step_schedules)
+from pebc_torchrl.training.data_source import data_source
+from pebc_torchrl.training.loop import TrainResult, closed_loop_metrics
+from pebc_torchrl.training.optimization import make_optimizer, step_schedules
 from pebc_torchrl.training.networks import make_network
+from pebc_torchrl.training.run_files import run_directory, write_json
 
 __all__ = ["train_seeds"]
 
@@ -108,12 +110,12 @@ def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> lis
     if algorithm.needs_dataset and not cfg.dataset:
         raise DatasetError(f"--algo {cfg.algo} trains on an offline dataset: pass --dataset DIR")
     device = torch.device(cfg.device)
-    run_dirs = [_run_dir(c) for c in configs]
+    run_dirs = [run_directory(c) for c in configs]
     if len(set(run_dirs)) != len(run_dirs):
         raise ValueError("train_seeds: the configs name the same run directory")
 
     # ---- assembly, per seed: data streams, held-out splits, initial networks
-    sources = [_data_source(c, 0) for c in configs]
+    sources = [data_source(c, 0) for c in configs]
     vocabulary = sources[0].vocabulary
     buffers = [source.buffer for source in sources]
     networks = []
@@ -137,7 +139,7 @@ def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> lis
 
     for c, run_dir in zip(configs, run_dirs):
         run_dir.mkdir(parents=True)
-        _write_json(run_dir / "config.json", dataclasses.asdict(c))
+        write_json(run_dir / "config.json", dataclasses.asdict(c))
     try:
         return _loop(configs, algorithm, device, run_dirs, loss, ensemble, vocabulary, buffers, updater, ramp, params,
                      optimizer, scheduler, progress)
@@ -202,7 +204,7 @@ def _loop(configs, algorithm, device, run_dirs, loss, ensemble, vocabulary, buff
             policy = make_policy(c, network.eval(), vocabulary)  # batched algorithms act with their network
             metrics[index].update(closed_loop_metrics(c, policy, vocabulary))
         clean = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in metrics[index].items()}
-        _write_json(run_dir / "metrics.json", {"step": step, **clean})
+        write_json(run_dir / "metrics.json", {"step": step, **clean})
         print(f"run directory: {run_dir} (config.json, checkpoint.pt, metrics.json, logs/)")
         results.append(TrainResult(Path(run_dir), step, metrics[index]))
     return results

@@ -120,13 +120,13 @@ def test_the_default_update_is_the_plain_one(tiny_dataset, tmp_path):
 
     from pebc_torchrl.objectives import ActorWeightRamp
     from pebc_torchrl.training import get_algorithm, make_network
-    from pebc_torchrl.training.loop import _data_source
+    from pebc_torchrl.training.data_source import data_source
 
     cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=12, final_eval=False, eval_every=0,
                          out=str(tmp_path), run_name="lib")
     with contextlib.redirect_stdout(io.StringIO()):
         run = train(cfg)
-    data = _data_source(cfg, 0)  # the same buffer and generator the run sampled from
+    data = data_source(cfg, 0)  # the same buffer and generator the run sampled from
     network = make_network(cfg, data.vocabulary, obs_dim=data.obs_dim)
     loss = get_algorithm("pebc").make_loss(cfg, network, data.vocabulary)
     updater = SoftUpdate(loss, tau=cfg.tau)
@@ -250,9 +250,9 @@ def test_imitation_learns_the_logs_of_the_datasets_scenes(tiny_dataset, tmp_path
     a dataset of no world has no logs to imitate: one line."""
     from pebc_torchrl.data import OfflineDataset, expert_states
     from pebc_torchrl.envs import build_suite
-    from pebc_torchrl.training.loop import _data_source
+    from pebc_torchrl.training.data_source import data_source
 
-    data = _data_source(config(tiny_dataset, tmp_path, algo="il_cls"), 0)
+    data = data_source(config(tiny_dataset, tmp_path, algo="il_cls"), 0)
     spec = OfflineDataset.load(tiny_dataset).metadata["env_spec"]
     own = expert_states(build_suite("train", num_scenes=spec["num_scenes"], seed=spec["suite_seed"]))
     assert spec["num_scenes"] == 3 and len(data.buffer) == own.shape[0] < expert_states("train").shape[0]
@@ -267,4 +267,4 @@ def test_imitation_learns_the_logs_of_the_datasets_scenes(tiny_dataset, tmp_path
     (mine / "metadata.json").write_text(json.dumps(metadata))
     with pytest.raises(DatasetError, match=r"^dataset .*mine holds no world's rollouts .* --algo il_cls imitates a "
                                            r"world's expert logs; train it without --dataset$"):
-        _data_source(config(mine, tmp_path, algo="il_cls"), 0)
+        data_source(config(mine, tmp_path, algo="il_cls"), 0)

@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.data import DatasetError, OfflineDataset
 from pebc_torchrl.training import resolve_config, train
-from pebc_torchrl.training.loop import _data_source
+from pebc_torchrl.training.data_source import data_source
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def config(dataset, tmp_path, **kw):
 def test_every_algorithm_trains_on_the_users_rewards(own_dataset, tmp_path, algo):
     labelled, _, steps = own_dataset
     cfg = config(labelled, tmp_path, algo=algo, run_name=algo)
-    batch = _data_source(cfg, 0).buffer.sample()  # what the loop samples: the user's rows as they are, not relabelled
+    batch = data_source(cfg, 0).buffer.sample()  # what the loop samples: the user's rows as they are, not relabelled
     rows = labelled.transitions[batch["index"]]
     for key in ("action", "pseudo_expert_action", ("next", "reward")):
         assert torch.equal(batch[key], rows[key]), key
