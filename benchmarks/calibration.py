@@ -241,7 +241,7 @@ def il_statistics(testbed: str, size: dict, work: Path, world: str = DEFAULT_WOR
                                  run_name=f"{algo}_{seed}", testbed=testbed, world=world)
             with _quiet():
                 train(cfg)
-            policy, vocabulary, _ = load_policy(Path(cfg.out) / cfg.run_name / "checkpoint.pt")
+            policy, vocabulary, _ = load_policy(Path(cfg.execution.out) / cfg.execution.run_name / "checkpoint.pt")
             per_draw = [evaluate(policy, vocabulary=vocabulary, suites=suites, world=world, workers=workers).metrics
                         for suites in draws]
             for stat, suite, key in (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"),

@@ -72,7 +72,7 @@ def _train_rate(device: str, work: Path, name: str, **overrides) -> float:
     with contextlib.redirect_stdout(io.StringIO()):
         train(cfg, progress=False)
     _sync(device)
-    return cfg.steps / (time.perf_counter() - start)
+    return cfg.run.steps / (time.perf_counter() - start)
 
 
 def training_rows(device: str, smoke: bool, dataset: str, work: Path) -> list[dict]:
@@ -105,7 +105,7 @@ def paper_network_rows(device: str, smoke: bool) -> list[dict]:
     at the paper's batch 8 and at 256, on synthetic batches (the update's cost does not depend on the data)."""
     from pebc_torchrl.study import loss_timing as loss_throughput
 
-    num_actions = 16 if smoke else resolve_config("paper").num_actions
+    num_actions = 16 if smoke else resolve_config("paper").data.num_actions
     rows = []
     for batch in (8, 256):
         cfg = loss_throughput.Config(num_actions=[num_actions], batch_size=batch, rounds=1 if smoke else 3,
@@ -152,7 +152,7 @@ def seed_rows(device: str, smoke: bool, dataset: str, work: Path) -> list[dict]:
     start = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
         for c in configs:
-            c.run_name = c.run_name.replace("batched", "single")
+            c.execution.run_name = c.execution.run_name.replace("batched", "single")
             train(c, progress=False)
     _sync(device)
     return [{"section": "seed_batching", "seeds": seeds, "steps": steps, "batched_s": batched,

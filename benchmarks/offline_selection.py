@@ -98,27 +98,27 @@ def _simple_signals(cfg: TrainConfig, checkpoint: str, dataset: OfflineDataset) 
     """On the run's held-out rollouts: its own critic's TD error and mean Q at the data's actions, its agreement
     with the pseudo-expert, the behaviour's discounted return from the rollouts' first transitions."""
     if not dataset.labelled:
-        raise ValueError(f"{cfg.dataset}: the offline signals need a labelled dataset (recipes/relabel.py)")
-    _, rows = dataset.split(cfg.heldout, seed=cfg.seed)
+        raise ValueError(f"{cfg.data.dataset}: the offline signals need a labelled dataset (recipes/relabel.py)")
+    _, rows = dataset.split(cfg.data.heldout, seed=cfg.run.seed)
     held = dataset.transitions[rows]
     policy, _, _ = load_policy(checkpoint)
     action = policy(held.select("observation").clone())["action"]
     out = {"agree_pseudo_expert": float((action == held["pseudo_expert_action"]).double().mean()),
            "heldout_td_error": float("nan"), "mean_q": float("nan")}
-    algorithm = get_algorithm(cfg.algo)
+    algorithm = get_algorithm(cfg.run.algo)
     if algorithm.acting_has_critic and algorithm.network == "actor_critic":
         q = policy.module(held.select("observation").clone())["action_value"]
         next_q = policy.module(held["next"].select("observation").clone())["action_value"]
         next_action = policy(held["next"].select("observation").clone())["action"]
         chosen = q.gather(-1, held["action"].unsqueeze(-1)).squeeze(-1)
-        target = held["next", "reward"].squeeze(-1) + cfg.gamma * (~held["next", "terminated"].squeeze(-1)).float() * \
+        target = held["next", "reward"].squeeze(-1) + cfg.loss.gamma * (~held["next", "terminated"].squeeze(-1)).float() * \
             next_q.gather(-1, next_action.unsqueeze(-1)).squeeze(-1)
         out["heldout_td_error"] = float((chosen - target).pow(2).mean())
         out["mean_q"] = float(chosen.mean())
     # the behaviour's return: discounted by the decision within each rollout (one per keyframe)
     _, inverse = torch.unique(held["rollout_id"], return_inverse=True)
     start = torch.full((int(inverse.max()) + 1,), 1 << 30).scatter_reduce(0, inverse, held["frame"], "amin")
-    discount = cfg.gamma ** (held["frame"] - start[inverse]).double()
+    discount = cfg.loss.gamma ** (held["frame"] - start[inverse]).double()
     returns = torch.zeros(len(start), dtype=torch.float64).index_add_(
         0, inverse, held["next", "reward"].squeeze(-1).double() * discount)
     out["behavior_return"] = float(returns.mean())
@@ -128,13 +128,13 @@ def _simple_signals(cfg: TrainConfig, checkpoint: str, dataset: OfflineDataset) 
 def evaluate_run(result_file: str, cfg_: dict) -> dict:
     """One run: its FQE estimate (cached) and simpler signals, beside its closed-loop metrics."""
     result = json.loads(Path(result_file).read_text())
-    run_cfg = TrainConfig(**result["config"])
+    run_cfg = TrainConfig.from_dict(result["config"])
     checkpoint = result["checkpoint"]
     cache = Path(cfg_["cache"]) / "fqe"
-    fqe_cfg = resolve_config("toy", algo="fqe", dataset=run_cfg.dataset, policy=checkpoint, seed=run_cfg.seed,
-                             heldout=run_cfg.heldout, steps=cfg_["fqe_steps"], tau=cfg_["fqe_tau"], gamma=run_cfg.gamma,
-                             w_imitation=run_cfg.w_imitation, c_event=run_cfg.c_event, huber_delta=run_cfg.huber_delta,
-                             d_max=run_cfg.d_max, testbed=run_cfg.testbed, eval_every=0, final_eval=True,
+    fqe_cfg = resolve_config("toy", algo="fqe", dataset=run_cfg.data.dataset, policy=checkpoint, seed=run_cfg.run.seed,
+                             heldout=run_cfg.data.heldout, steps=cfg_["fqe_steps"], tau=cfg_["fqe_tau"], gamma=run_cfg.loss.gamma,
+                             w_imitation=run_cfg.reward.w_imitation, c_event=run_cfg.reward.c_event, huber_delta=run_cfg.reward.huber_delta,
+                             d_max=run_cfg.reward.d_max, testbed=run_cfg.data.testbed, eval_every=0, final_eval=True,
                              checkpoint_every=cfg_["fqe_steps"], out=str(cache / "runs"))
     # what the FQE estimate depends on (not where or how it runs: the execution fields, compile and bf16 off)
     skip = {"out", "run_name", "storage_device", "prefetch", "compile", "bf16"}
@@ -143,18 +143,18 @@ def evaluate_run(result_file: str, cfg_: dict) -> dict:
     start = time.perf_counter()
     fqe = store.get(key)
     if fqe is None:
-        fqe_cfg.run_name = key
+        fqe_cfg.execution.run_name = key
         run_dir = cache / "runs" / key
         if run_dir.exists():  # an unfinished FQE run of an earlier call
-            fqe_cfg.resume = str(run_dir)
+            fqe_cfg.execution.resume = str(run_dir)
         with contextlib.redirect_stdout(io.StringIO()):
             metrics = train(fqe_cfg, progress=False).metrics
         fqe = {"initial_value": metrics["heldout/initial_value"], "td_error": metrics["heldout/td_error"],
                "seconds": time.perf_counter() - start}
         store.put(key, fqe)
-    dataset = OfflineDataset.load(run_cfg.dataset)
+    dataset = OfflineDataset.load(run_cfg.data.dataset)
     reward = dataset.metadata.get("reward", {})  # the labels FQE's values are in
-    row = {"result": Path(result_file).stem, "algo": run_cfg.algo, "seed": run_cfg.seed, "config": result["config"],
+    row = {"result": Path(result_file).stem, "algo": run_cfg.run.algo, "seed": run_cfg.run.seed, "config": result["config"],
            "reward": reward,
            "fqe": fqe["initial_value"], "fqe_td_error": fqe["td_error"], "fqe_seconds": fqe.get("seconds")}
     row.update(_simple_signals(run_cfg, checkpoint, dataset))
@@ -186,7 +186,7 @@ def correlations(rows: list[dict], reps: int) -> dict:
 def tuning_with_fqe(rows: list[dict], study: dict) -> dict:
     """Per tuned group: the general-suite choice (the study's) and FQE's, with both choices' safety results."""
     out = {}
-    default_network = resolve_config("toy").network  # the head ablation's mlp runs are not tuning runs
+    default_network = resolve_config("toy").network.kind  # the head ablation's mlp runs are not tuning runs
     for section, (algo, fields, label_of) in GROUPS.items():
         chosen = study.get("chosen", {}).get(section)
         table = study.get("tables", {}).get(section)

@@ -116,10 +116,10 @@ def _make(name: str, cfg: Config, train_cfg, seed: int):
     import d3rlpy
 
     d3rlpy.seed(seed)
-    encoder = d3rlpy.models.VectorEncoderFactory(hidden_units=[train_cfg.hidden_dim] * 2)
-    common = dict(learning_rate=train_cfg.lr, batch_size=train_cfg.batch_size, encoder_factory=encoder)
+    encoder = d3rlpy.models.VectorEncoderFactory(hidden_units=[train_cfg.network.hidden_dim] * 2)
+    common = dict(learning_rate=train_cfg.optim.lr, batch_size=train_cfg.data.batch_size, encoder_factory=encoder)
     if name == "d3rlpy DiscreteCQL":
-        config = d3rlpy.algos.DiscreteCQLConfig(gamma=train_cfg.gamma, alpha=cfg.cql_alpha,
+        config = d3rlpy.algos.DiscreteCQLConfig(gamma=train_cfg.loss.gamma, alpha=cfg.cql_alpha,
                                                 target_update_interval=cfg.target_update_interval, **common)
     else:
         config = d3rlpy.algos.DiscreteBCConfig(**common)
@@ -182,7 +182,7 @@ def _run(cfg: Config, d3rlpy, work: Path) -> dict:
         timings["d3rlpy DiscreteCQL"].append(cfg.timing_steps / _fit(_make("d3rlpy DiscreteCQL", cfg, train_cfg, r),
                                                                      mdp, cfg.timing_steps))
         for label, network in (("ours DiscreteCQL (mlp head)", "mlp"), ("ours DiscreteCQL (prototype head)",
-                                                                        train_cfg.network)):
+                                                                        train_cfg.network.kind)):
             ours = resolve_config("toy", algo="cql", dataset=cfg.dataset, testbed=dataset.testbed, network=network,
                                   steps=cfg.timing_steps, cql_weight=cfg.cql_alpha, eval_every=0, final_eval=False,
                                   checkpoint_every=cfg.timing_steps, out=str(work / "timing"),

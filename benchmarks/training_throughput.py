@@ -45,7 +45,7 @@ cfg = resolve_config("toy", **json.loads(sys.argv[1]))
 start = time.perf_counter()
 with contextlib.redirect_stdout(io.StringIO()):
     train(cfg, progress=False)
-print(cfg.steps / (time.perf_counter() - start))
+print(cfg.run.steps / (time.perf_counter() - start))
 """
 
 

@@ -119,7 +119,7 @@ def context(path: str, states: int, gamma: float):
 def diagnose(checkpoint: str, states: int, gamma: float, dataset_path: str = "") -> dict:
     """The measures of the module docstring for one checkpoint, on its own dataset (or ``dataset_path``)."""
     policy, vocabulary, cfg = load_policy(checkpoint)
-    dataset, rows, returns = context(dataset_path or cfg.dataset, states, gamma)
+    dataset, rows, returns = context(dataset_path or cfg.data.dataset, states, gamma)
     if not dataset_path:  # its own dataset: the one it was trained on, or an error
         check_dataset(checkpoint, dataset)
     network = policy.module
@@ -138,7 +138,7 @@ def diagnose(checkpoint: str, states: int, gamma: float, dataset_path: str = "")
     best_left = q.masked_fill(~left, -float("inf")).argmax(-1)
     greedy_class = classes[greedy]
     result = {
-        "algo": cfg.algo, "network": cfg.network,
+        "algo": cfg.run.algo, "network": cfg.network.kind,
         "choice_first_decision": {c: float((greedy_class[first] == i).float().mean()) for i, c in enumerate(CLASSES)},
         "choice_all_states": {c: float((greedy_class == i).float().mean()) for i, c in enumerate(CLASSES)},
         "q_vs_pseudo_expert": {

@@ -50,14 +50,14 @@ def _states(path: str, states: int, num_actions: int, checkpoint: str, seed: int
 @torch.no_grad()
 def diagnose(checkpoint: str, states: int) -> dict[str, float]:
     policy, vocabulary, cfg = load_policy(checkpoint)
-    batch, counts, size = _states(cfg.dataset, states, len(vocabulary), checkpoint)
-    if get_algorithm(cfg.algo).acting_key == "waypoints":
+    batch, counts, size = _states(cfg.data.dataset, states, len(vocabulary), checkpoint)
+    if get_algorithm(cfg.run.algo).acting_key == "waypoints":
         greedy = policy(batch.select("observation").clone())["action"]
         values = None
     else:
         out = policy.module(batch.select("observation").clone())
         greedy = out[policy.logits_key].argmax(-1)
-        values = out["action_value"] if get_algorithm(cfg.algo).acting_has_critic else None
+        values = out["action_value"] if get_algorithm(cfg.run.algo).acting_has_critic else None
     prototypes = vocabulary.prototypes
     expert = batch["pseudo_expert_action"].flatten()
     result = {

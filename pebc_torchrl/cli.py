@@ -33,7 +33,7 @@ from typing import Callable, Sequence, TypeVar
 
 import tyro
 
-__all__ = ["ConfigError", "bounded", "choice_field", "fail", "flag", "parse", "validate"]
+__all__ = ["ConfigError", "bounded", "choice_field", "fail", "flag", "option_names", "parse", "validate"]
 
 T = TypeVar("T")
 
@@ -63,15 +63,31 @@ def _describe(ge, gt, le, lt) -> str:
     return " and ".join(parts)
 
 
+def option_names(config_type: type) -> dict[str, str]:
+    """{field name: the option's name on the command line, with underscores} of a config dataclass: the field's own
+    name, or the ``name`` of its ``tyro.conf.arg`` marker."""
+    import typing
+
+    hints = typing.get_type_hints(config_type, include_extras=True)
+    return {f.name: next((m.name for m in getattr(hints[f.name], "__metadata__", ()) if getattr(m, "name", None)),
+                         f.name) for f in dataclasses.fields(config_type)}
+
+
 def validate(cfg) -> list[str]:
-    """Messages for every field of ``cfg`` outside its bounds or choices (empty when all are valid)."""
+    """Messages for every field of ``cfg`` (and of its nested config groups) outside its bounds or choices (empty
+    when all are valid)."""
     errors = []
+    names = option_names(type(cfg))
     for field in dataclasses.fields(cfg):
         value = getattr(cfg, field.name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            errors += validate(value)
+            continue
+        name = names[field.name]
         choices = field.metadata.get("choices")
         if choices is not None and value not in choices():
             named = ", ".join(c if c else '"" (the default)' for c in choices())
-            errors.append(f"{flag(field.name)} must be one of {named}; got {value!r}")
+            errors.append(f"{flag(name)} must be one of {named}; got {value!r}")
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             continue
         bounds = field.metadata.get("bounds", (None, None, None, None))
@@ -84,7 +100,7 @@ def validate(cfg) -> list[str]:
         if bad_number or out_of_range:
             rng = _describe(*bounds)
             what = "a finite number" + (f" {rng}" if rng else "") if isinstance(value, float) and finite else rng
-            errors.append(f"{flag(field.name)} must be {what}, got {value!r}")
+            errors.append(f"{flag(name)} must be {what}, got {value!r}")
     return errors
 
 

@@ -14,20 +14,21 @@ run's saved config does. What the run computes lives in ``pebc_torchrl.training`
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
+import sys
 from pathlib import Path
 
-from pebc_torchrl.cli import fail, parse
+from pebc_torchrl.cli import fail, flag, parse
 from pebc_torchrl.data import DatasetError
 from pebc_torchrl.training import (ALGORITHMS, PRESETS, CheckpointError, ConfigError, RunDirectoryError, TrainConfig,
                                    TrainingInterrupted, TrainResult, get_algorithm, resolve_config, train)
+from pebc_torchrl.training.config import RunOptions
 
 
 def parse_config(argv=None) -> TrainConfig:
     """The config of the command line: the preset's (or the resumed run's) values, then the flags."""
     early = argparse.ArgumentParser(add_help=False)
-    early.add_argument("--preset", default=TrainConfig.preset)
+    early.add_argument("--preset", default=RunOptions.preset)
     early.add_argument("--resume", default="")
     known, _ = early.parse_known_args(argv)
     if known.resume:
@@ -36,15 +37,22 @@ def parse_config(argv=None) -> TrainConfig:
             fail(f"--resume {known.resume}: not a run directory (no config.json)", 2)
         values = json.loads(saved.read_text())
         values.update(resume=known.resume, stop_after=0)  # an interruption is not part of the run's config
-        default = TrainConfig(**values)
+        default = TrainConfig.from_dict(values)
     else:
         if known.preset not in PRESETS:
             fail(f"--preset must be one of {', '.join(PRESETS)}; got {known.preset!r}", 2)
-        default = dataclasses.replace(resolve_config(known.preset), testbed="")  # --world's default, resolved by train()
+        default = resolve_config(known.preset).replace(testbed="")  # --world's default, resolved by train()
     listing = "\n".join(f"  {a.name:<10} {a.description}" for a in ALGORITHMS.values())
     cfg = parse(TrainConfig, argv, default=default, description=f"{__doc__}\nAlgorithms:\n{listing}")
-    if get_algorithm(cfg.algo).needs_dataset and not cfg.dataset:
-        fail(f"--algo {cfg.algo} trains on an offline dataset: pass --dataset DIR", 2)
+    if get_algorithm(cfg.run.algo).needs_dataset and not cfg.data.dataset:
+        fail(f"--algo {cfg.run.algo} trains on an offline dataset: pass --dataset DIR", 2)
+    given = {arg[2:].split("=")[0].removeprefix("no-").replace("-", "_") for arg in (argv if argv is not None else
+                                                                                    sys.argv[1:]) if arg.startswith("--")}
+    ignored = [name for name in cfg.ignored() if name in given]
+    if ignored:
+        readers = {name: [a.name for a in ALGORITHMS.values() if name in a.options] for name in ignored}
+        fail(f"--algo {cfg.run.algo} ignores " + "; ".join(f"{flag(n)} (read by {', '.join(r)})"
+                                                          for n, r in readers.items()), 2)
     return cfg
 
 

@@ -19,8 +19,8 @@ def run_in_process(script, args, monkeypatch, cwd):
 
 def test_validate_names_the_flag_and_the_range():
     assert validate(TrainConfig()) == []
-    assert validate(TrainConfig(gamma=1.0)) == ["--gamma must be a finite number >= 0 and < 1, got 1.0"]
-    assert validate(TrainConfig(batch_size=0, lr=float("inf"))) == [
+    assert validate(TrainConfig.from_dict({"gamma": 1.0})) == ["--gamma must be a finite number >= 0 and < 1, got 1.0"]
+    assert validate(TrainConfig.from_dict({"batch_size": 0, "lr": float("inf")})) == [
         "--batch-size must be >= 1, got 0", "--lr must be a finite number > 0, got inf"]
 
 

@@ -79,14 +79,14 @@ def test_the_readme_loop_is_the_toy_preset():
     def number(pattern):
         return float(re.search(pattern, loop).group(1))
 
-    assert cfg.network == "mlp_prototype" and "prototypes=prototypes" in loop
-    assert number(r"hidden_dim=(\d+)") == cfg.hidden_dim and number(r"alpha=([\d.e-]+)") == cfg.alpha
-    assert number(r"gamma=([\d.e-]+)") == cfg.gamma and number(r"tau=([\d.e-]+)") == cfg.tau
-    assert number(r"w_init=([\d.e-]+)") == cfg.ramp_init and number(r"rho=([\d.e-]+)") == cfg.ramp_rho
-    assert number(r"lr=([\d.e-]+)") == cfg.lr and number(r"weight_decay=([\d.e-]+)") == cfg.weight_decay
-    assert cfg.cosine and number(r"T_max=(\d+)") == number(r"range\((\d+)\)") == cfg.steps
-    assert number(r"replay_buffer\((\d+)\)") == cfg.batch_size and number(r"clip_grad_norm_\(.*?, ([\d.]+)\)") \
-        == cfg.grad_clip
+    assert cfg.network.kind == "mlp_prototype" and "prototypes=prototypes" in loop
+    assert number(r"hidden_dim=(\d+)") == cfg.network.hidden_dim and number(r"alpha=([\d.e-]+)") == cfg.loss.alpha
+    assert number(r"gamma=([\d.e-]+)") == cfg.loss.gamma and number(r"tau=([\d.e-]+)") == cfg.loss.tau
+    assert number(r"w_init=([\d.e-]+)") == cfg.ramp.init and number(r"rho=([\d.e-]+)") == cfg.ramp.rho
+    assert number(r"lr=([\d.e-]+)") == cfg.optim.lr and number(r"weight_decay=([\d.e-]+)") == cfg.optim.weight_decay
+    assert cfg.optim.cosine and number(r"T_max=(\d+)") == number(r"range\((\d+)\)") == cfg.run.steps
+    assert number(r"replay_buffer\((\d+)\)") == cfg.data.batch_size and number(r"clip_grad_norm_\(.*?, ([\d.]+)\)") \
+        == cfg.optim.grad_clip
 
 
 def test_the_release_is_one_number_in_the_package_the_readme_and_the_changelog():

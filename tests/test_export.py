@@ -32,7 +32,7 @@ def checkpoints(tiny_dataset, tmp_path_factory):
                              checkpoint_every=20, network=network, out=str(root), run_name=f"{algo}_{network}")
         with contextlib.redirect_stdout(io.StringIO()):
             train(cfg)
-        out[(algo, network)] = root / cfg.run_name / "checkpoint.pt"
+        out[(algo, network)] = root / cfg.execution.run_name / "checkpoint.pt"
     return out
 
 

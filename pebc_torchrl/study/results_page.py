@@ -202,12 +202,12 @@ def ladder_lines(ladder: dict, prefix: str, tables: dict | None = None) -> list[
                  f"order by SRC: {order}."]
     steps = ladder["sizes"]["steps"]
     preset = resolve_config("toy")  # the study's schedule at its budget on either world
-    full = math.log(preset.ramp_max / preset.ramp_init) / math.log(preset.ramp_rho)
+    full = math.log(preset.ramp.max / preset.ramp.init) / math.log(preset.ramp.rho)
     ramp = (f"the ramp at full weight after ~{full:,.0f}" if full <= steps else
-            f"the ramp at {preset.ramp_init * preset.ramp_rho ** steps / preset.ramp_max:.2f} of its full weight by the end")
+            f"the ramp at {preset.ramp.init * preset.ramp.rho ** steps / preset.ramp.max:.2f} of its full weight by the end")
     return ["", f"### At the paper's schedule: the budget ladder ({ladder['world']}, testbed {ladder['testbed']})", "",
             f"Every run above trains the study's budget with the paper's schedule compressed to it ({steps:,} updates "
-            f"at batch {preset.batch_size}, {ramp}); the paper trains 114,000 at batch 8. "
+            f"at batch {preset.data.batch_size}, {ramp}); the paper trains 114,000 at batch 8. "
             "The ladder trains the same rows, data, network and seeds for longer, with the schedule scaled to the "
             "budget by one rule (tau and ln(rho) over the budget ratio, the cosine over the run)"
             + (" and at the paper's literal schedule" if ladder["world"] == "toy" else "") + ", and evaluates each run at 10 points of its curve on draw 0 of both suites "

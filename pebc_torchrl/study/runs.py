@@ -61,7 +61,7 @@ def run_config(algo: str, data: Path | str | None, seed: int, size: dict, *, ini
     the raster's encoder."""
     overrides = {"steps": size["steps"] if get_algorithm(algo).needs_dataset else size["il_steps"], **overrides}
     if size.get("observation") == "pixels" and get_algorithm(algo).network == "actor_critic":
-        overrides["network"] = "pixel_" + overrides.get("network", resolve_config("toy").network)
+        overrides["network"] = "pixel_" + overrides.get("network", resolve_config("toy").network.kind)
     return run_fields(resolve_config("toy", algo=algo, dataset=str(data or ""), seed=seed, eval_every=0,
                                      final_eval=False, checkpoint_every=overrides["steps"], init=init,
                                      testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD), **overrides))
@@ -126,8 +126,8 @@ def train_and_evaluate(spec: RunSpec, cache: Path) -> dict:
     start = time.perf_counter()
     with open(log, "a") as stream, contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
         resume = str(run_dir) if (run_dir / "config.json").exists() else ""
-        trained = train(TrainConfig(**spec.config, out=str(run_dir.parent), run_name=spec.key, resume=resume,
-                                    snapshots=spec.snapshots), progress=False)
+        trained = train(TrainConfig.from_dict({**spec.config, "out": str(run_dir.parent), "run_name": spec.key,
+                                               "resume": resume, "snapshots": spec.snapshots}), progress=False)
         train_seconds = time.perf_counter() - start
         policy, vocabulary, _ = load_policy(run_dir / "checkpoint.pt")
         metrics = [evaluate(policy, vocabulary=vocabulary, suites=suites, world=world).metrics

@@ -38,4 +38,4 @@ def schedule(name: str, study_steps: int, world: str) -> dict:
     if ratio == 1:
         return {"steps": study_steps}
     toy = resolve_config("toy")
-    return scale_schedule(ratio, steps=study_steps, tau=toy.tau, rho=toy.ramp_rho)
+    return scale_schedule(ratio, steps=study_steps, tau=toy.loss.tau, rho=toy.ramp.rho)

@@ -18,13 +18,12 @@ Examples:
     >>> path = tempfile.mkdtemp() + "/checkpoint.pt"
     >>> save_checkpoint(path, step=0, config=cfg, vocabulary=vocabulary, network=net.state_dict())
     >>> policy, vocab, config = load_policy(path)
-    >>> len(vocab), config.algo, policy.out_keys
+    >>> len(vocab), config.run.algo, policy.out_keys
     (8, 'il_cls', ['action'])
 """
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import os
 import pickle
 import zipfile
@@ -37,7 +36,7 @@ from tensordict.nn import TensorDictModuleBase
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
 from pebc_torchrl.evaluation import GreedyPolicy
 from pebc_torchrl.training.algorithms import get_algorithm
-from pebc_torchrl.training.config import TrainConfig
+from pebc_torchrl.training.config import OPTIONS, TrainConfig
 from pebc_torchrl.training.imitation import SnappedPlanner
 from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.vocabulary import ActionVocabulary
@@ -66,7 +65,7 @@ def save_checkpoint(path: str | os.PathLike, *, step: int, config: TrainConfig, 
                     network: dict, obs_dim: int = OBSERVATION_DIM, **state) -> None:
     """Writes a checkpoint atomically (a temporary file in the same folder, then a rename)."""
     path = Path(path)
-    payload = {"format": CHECKPOINT_FORMAT, "step": step, "config": dataclasses.asdict(config),
+    payload = {"format": CHECKPOINT_FORMAT, "step": step, "config": config.to_dict(),
                "vocabulary": vocabulary.prototypes.detach().cpu().clone(), "vocabulary_dt": float(vocabulary.dt),
                "obs_dim": obs_dim,
                "network": network, **state}
@@ -122,24 +121,24 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLIC
 
 def config_of(state: dict, path: str | os.PathLike = "checkpoint") -> TrainConfig:
     """The :class:`TrainConfig` stored in a checkpoint (unknown or missing fields are named)."""
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    known = set(OPTIONS)
     unknown = set(state["config"]) - known
     if unknown:
         raise CheckpointError(f"{path}: config fields this version does not know: {', '.join(sorted(unknown))}")
     # checkpoints written before testbed versions existed were trained on v1
-    cfg = TrainConfig(**{"testbed": "v1", **state["config"]})
-    if state.get("format") == 2 and (cfg.network != "action_query" or get_algorithm(cfg.algo).network == "waypoints"):
-        cfg.hidden_dim *= 4  # format 2's MLP networks were 4 x hidden_dim wide
+    cfg = TrainConfig.from_dict({"testbed": "v1", **state["config"]})
+    if state.get("format") == 2 and (cfg.network.kind != "action_query" or get_algorithm(cfg.run.algo).network == "waypoints"):
+        cfg.network.hidden_dim *= 4  # format 2's MLP networks were 4 x hidden_dim wide
     return cfg
 
 
 def make_policy(cfg: TrainConfig, acting: TensorDictModuleBase, vocabulary: ActionVocabulary):
     """The greedy policy evaluated in closed loop: argmax of the algorithm's acting head, or snapped waypoints."""
-    key = get_algorithm(cfg.algo).acting_key
+    key = get_algorithm(cfg.run.algo).acting_key
     policy = SnappedPlanner(acting, vocabulary) if key == "waypoints" else GreedyPolicy(acting, logits_key=key)
-    policy.testbed, policy.world = cfg.testbed, cfg.world  # evaluate() refuses suites of another testbed or world
-    if cfg.network.startswith("pixel_"):
-        policy.frame_stack = cfg.frame_stack  # evaluate() renders the rasters and stacks them as the dataset did
+    policy.testbed, policy.world = cfg.data.testbed, cfg.data.world  # evaluate() refuses suites of another testbed or world
+    if cfg.network.kind.startswith("pixel_"):
+        policy.frame_stack = cfg.network.frame_stack  # evaluate() renders the rasters and stacks them as the dataset did
     return policy
 
 

@@ -49,12 +49,12 @@ class TrainingData:
 
 def check_world(cfg: TrainConfig, dataset: OfflineDataset) -> None:
     """A world's dataset under the config's world and testbed, or a :class:`DatasetError` naming both."""
-    if not cfg.world:
-        raise DatasetError(f"dataset {cfg.dataset} is from world {dataset.world}, but no world was asked for (the own "
+    if not cfg.data.world:
+        raise DatasetError(f"dataset {cfg.data.dataset} is from world {dataset.world}, but no world was asked for (the own "
                            f"preset is for a dataset of your own): --preset toy --world {dataset.world} to use it")
     try:
-        check_same_world(dataset.world, cfg.world, f"dataset {cfg.dataset}")
-        check_same_testbed(dataset.testbed, cfg.testbed, f"dataset {cfg.dataset}")
+        check_same_world(dataset.world, cfg.data.world, f"dataset {cfg.data.dataset}")
+        check_same_testbed(dataset.testbed, cfg.data.testbed, f"dataset {cfg.data.dataset}")
     except ValueError as err:
         raise DatasetError(str(err)) from None
 
@@ -62,18 +62,18 @@ def check_world(cfg: TrainConfig, dataset: OfflineDataset) -> None:
 def _imitation_suite(cfg: TrainConfig, dataset: OfflineDataset | None):
     """The train suite whose expert logs the imitation baselines learn from: the dataset's own scenes (its
     ``env_spec``) when one is given, else the world's whole train suite."""
-    if not cfg.world:
-        raise ConfigError(f"--algo {cfg.algo} imitates a world's expert logs: it needs --world (toy, highway)")
-    world = get_world(cfg.world)
+    if not cfg.data.world:
+        raise ConfigError(f"--algo {cfg.run.algo} imitates a world's expert logs: it needs --world (toy, highway)")
+    world = get_world(cfg.data.world)
     if dataset is None:
-        return world.build_suite("train", testbed=cfg.testbed)
+        return world.build_suite("train", testbed=cfg.data.testbed)
     if dataset.world is None:
-        raise DatasetError(f"dataset {cfg.dataset} holds no world's rollouts (a dataset of your own): --algo {cfg.algo} "
+        raise DatasetError(f"dataset {cfg.data.dataset} holds no world's rollouts (a dataset of your own): --algo {cfg.run.algo} "
                            f"imitates a world's expert logs; train it without --dataset")
     check_world(cfg, dataset)
     spec = dataset.metadata.get("env_spec", {})
     return world.build_suite("train", num_scenes=spec.get("num_scenes"), seed=int(spec.get("suite_seed", 0)),
-                             testbed=cfg.testbed)
+                             testbed=cfg.data.testbed)
 
 
 def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> TrainingData:
@@ -81,59 +81,59 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
     the frame stacks of a pixel network), its held-out rows, or the expert states of the imitation baselines; every
     mismatch between the config and the data (world, version, vocabulary, network, labels) a one-line
     :class:`~pebc_torchrl.data.DatasetError` or :class:`~pebc_torchrl.cli.ConfigError`."""
-    generator = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
-    if not get_algorithm(cfg.algo).needs_dataset:
-        dataset = OfflineDataset.load(cfg.dataset) if cfg.dataset else None
+    generator = torch.Generator().manual_seed(cfg.run.seed * 1000 + rank)
+    if not get_algorithm(cfg.run.algo).needs_dataset:
+        dataset = OfflineDataset.load(cfg.data.dataset) if cfg.data.dataset else None
         vocabulary = dataset.vocabulary if dataset is not None else \
-            get_world(cfg.world).default_vocabulary(cfg.num_actions or 256, testbed=cfg.testbed)
-        pixels = cfg.network.startswith("pixel_") and get_algorithm(cfg.algo).network != "waypoints"
+            get_world(cfg.data.world).default_vocabulary(cfg.data.num_actions or 256, testbed=cfg.data.testbed)
+        pixels = cfg.network.kind.startswith("pixel_") and get_algorithm(cfg.run.algo).network != "waypoints"
         states = expert_states(_imitation_suite(cfg, dataset), horizon=vocabulary.horizon,
-                               progress=progress and rank == 0, pixel_stack=cfg.frame_stack if pixels else 0)
+                               progress=progress and rank == 0, pixel_stack=cfg.network.frame_stack if pixels else 0)
         states["target"] = vocabulary.nearest(states["expert_traj"])
-        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.batch_size,
+        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.data.batch_size,
                                         generator=generator)
         buffer.extend(states)
-        return TrainingData(vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]), world=cfg.world)
-    dataset = OfflineDataset.load(cfg.dataset)
+        return TrainingData(vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]), world=cfg.data.world)
+    dataset = OfflineDataset.load(cfg.data.dataset)
     if dataset.world is not None:  # a dataset of your own belongs to no world
         check_world(cfg, dataset)
     vocabulary = dataset.vocabulary
-    if cfg.num_actions and cfg.num_actions != len(vocabulary):
-        raise DatasetError(f"{cfg.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
-                           f"K={cfg.num_actions} (--num-actions, or the preset).")
-    if not vocabulary.has_trajectories and cfg.network.removeprefix("pixel_") != "mlp":
-        raise DatasetError(f"{cfg.dataset}: its K={len(vocabulary)} actions have no trajectories (a dataset of plain "
-                           f"discrete actions), which network {cfg.network!r} embeds: train it with network='mlp' "
+    if cfg.data.num_actions and cfg.data.num_actions != len(vocabulary):
+        raise DatasetError(f"{cfg.data.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
+                           f"K={cfg.data.num_actions} (--num-actions, or the preset).")
+    if not vocabulary.has_trajectories and cfg.network.kind.removeprefix("pixel_") != "mlp":
+        raise DatasetError(f"{cfg.data.dataset}: its K={len(vocabulary)} actions have no trajectories (a dataset of plain "
+                           f"discrete actions), which network {cfg.network.kind!r} embeds: train it with network='mlp' "
                            f"(--network mlp, or pixel_mlp on rasters)")
-    pixel_network = cfg.network.startswith("pixel_")
+    pixel_network = cfg.network.kind.startswith("pixel_")
     if pixel_network != (dataset.observation_kind == "pixels"):
         held = "rasters" if dataset.observation_kind == "pixels" else "vectors"
-        raise DatasetError(f"{cfg.dataset}: a dataset of {held}, but network {cfg.network!r} reads "
+        raise DatasetError(f"{cfg.data.dataset}: a dataset of {held}, but network {cfg.network.kind!r} reads "
                            + ("rasters: build one with --observation pixels" if pixel_network else
                               "vectors: train it with a pixel network (--network pixel_mlp_prototype)"))
     transforms = []
     # the driving reward replaces the dataset's only when asked, or on a world's unlabelled collection (whose stored
     # reward is the simulator's event cost, meant to be labelled): never a user's own rewards unasked
-    if cfg.relabel or dataset.reward_source == "collection":
-        if cfg.relabel:
+    if cfg.reward.relabel or dataset.reward_source == "collection":
+        if cfg.reward.relabel:
             dataset.require(("scene_id", "ego_pose", ("next", "event")), "--relabel")
         transforms = [PseudoExpertTransform(dataset.pseudo_expert()),
-                      RewardTransform(vocabulary, w_imitation=cfg.w_imitation, c_collision=cfg.c_event,
-                                      c_off_road=cfg.c_event, c_off_route=cfg.c_event, huber_delta=cfg.huber_delta,
-                                      d_max=cfg.d_max)]
-    elif get_algorithm(cfg.algo).needs_pseudo_expert and "pseudo_expert_action" not in dataset.transitions.keys():
+                      RewardTransform(vocabulary, w_imitation=cfg.reward.w_imitation, c_collision=cfg.reward.c_event,
+                                      c_off_road=cfg.reward.c_event, c_off_route=cfg.reward.c_event, huber_delta=cfg.reward.huber_delta,
+                                      d_max=cfg.reward.d_max)]
+    elif get_algorithm(cfg.run.algo).needs_pseudo_expert and "pseudo_expert_action" not in dataset.transitions.keys():
         relabel = (f", or relabel=True (--relabel) to label it with the {dataset.world} world's pseudo-expert and "
                    f"reward") if dataset.world is not None else ""
-        raise DatasetError(f"{cfg.dataset}: algo {cfg.algo!r} trains toward pseudo_expert_action, which the dataset "
+        raise DatasetError(f"{cfg.data.dataset}: algo {cfg.run.algo!r} trains toward pseudo_expert_action, which the dataset "
                            f"lacks, and its rewards are its own (not relabelled unasked): give the label to "
                            f"OfflineDataset.from_replay_buffer(..., pseudo_expert_action=...), or train bc, std_bc, "
                            f"cql or iql{relabel}")
     if pixel_network:  # the stacks are assembled per batch: each frame is stored once
-        transforms.append(dataset.frame_stack(cfg.frame_stack))
-    train_rows, heldout_rows = dataset.split(cfg.heldout, seed=cfg.seed)
-    buffer = dataset.replay_buffer(cfg.batch_size, indices=train_rows, transforms=transforms,
-                                   device=cfg.storage_device or None, prefetch=cfg.prefetch or None,
-                                   pin_memory=bool(cfg.prefetch) and torch.device(cfg.device).type == "cuda")
+        transforms.append(dataset.frame_stack(cfg.network.frame_stack))
+    train_rows, heldout_rows = dataset.split(cfg.data.heldout, seed=cfg.run.seed)
+    buffer = dataset.replay_buffer(cfg.data.batch_size, indices=train_rows, transforms=transforms,
+                                   device=cfg.execution.storage_device or None, prefetch=cfg.execution.prefetch or None,
+                                   pin_memory=bool(cfg.execution.prefetch) and torch.device(cfg.run.device).type == "cuda")
     buffer.set_rng(generator)
     data = TrainingData(vocabulary, buffer, generator, fingerprint=dataset.fingerprint,
                  obs_dim=int(dataset.transitions["observation"].shape[-1]), world=dataset.world,

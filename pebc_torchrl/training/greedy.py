@@ -50,17 +50,17 @@ class GreedyExport(nn.Module):
 def greedy_export(checkpoint: str | os.PathLike) -> tuple[GreedyExport, dict]:
     """The :class:`GreedyExport` of a training checkpoint and its metadata (algorithm, testbed, sizes)."""
     policy, vocabulary, cfg = load_policy(checkpoint)
-    key = get_algorithm(cfg.algo).acting_key
+    key = get_algorithm(cfg.run.algo).acting_key
     if key == "waypoints":
         greedy = GreedyExport(policy.planner.module, vocabulary.prototypes, waypoints=True)
     else:
-        pixels = cfg.network.startswith("pixel_")
+        pixels = cfg.network.kind.startswith("pixel_")
         greedy = GreedyExport(policy.module.module, vocabulary.prototypes, head=["logits", "action_value"].index(key),
                               inputs=("pixels", "observation") if pixels else ("observation",),
-                              frame_stack=cfg.frame_stack if pixels else 0)
-    metadata = {"algo": cfg.algo, "testbed": cfg.testbed, "world": cfg.world, "network": cfg.network, "num_actions": len(vocabulary),
+                              frame_stack=cfg.network.frame_stack if pixels else 0)
+    metadata = {"algo": cfg.run.algo, "testbed": cfg.data.testbed, "world": cfg.data.world, "network": cfg.network.kind, "num_actions": len(vocabulary),
                 "horizon": vocabulary.horizon, "obs_dim": obs_dim_of(greedy), "acting_key": key,
-                "checkpoint": str(checkpoint), "dataset": cfg.dataset, "inputs": ",".join(greedy.inputs),
+                "checkpoint": str(checkpoint), "dataset": cfg.data.dataset, "inputs": ",".join(greedy.inputs),
                 "frame_stack": greedy.frame_stack}
     return greedy.eval(), metadata
 

@@ -24,7 +24,6 @@ Examples:
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import math
 import os
@@ -174,18 +173,18 @@ def _collapse_signals(run: "_Run", action: torch.Tensor | None = None) -> dict[s
                             action_value=heads.get("action_value") if algorithm.acting_has_critic else None,
                             rare=data.rare,
                             prototypes=data.vocabulary.prototypes if data.vocabulary.has_trajectories else None,
-                            w_imitation=run.cfg.w_imitation if data.world is not None else None,
+                            w_imitation=run.cfg.reward.w_imitation if data.world is not None else None,
                             actor_weight=None if weight is None else float(weight))
 
 
 def closed_loop_metrics(cfg: TrainConfig, policy, vocabulary: ActionVocabulary) -> dict[str, float]:
     """The closed-loop evaluation hook: ``eval/<suite>/<metric>`` and ``eval/SRC``, ``eval/JSR``."""
-    scenes = cfg.eval_scenes or None
-    world = get_world(cfg.world)
-    suites = [world.build_suite("general", num_scenes=scenes, testbed=cfg.testbed),
-              world.build_suite("safety", num_scenes=scenes, runs=cfg.eval_runs or None,
-                                testbed=cfg.testbed)]
-    result = evaluate(policy, vocabulary=vocabulary, suites=suites, world=cfg.world, workers=cfg.eval_workers)
+    scenes = cfg.eval.scenes or None
+    world = get_world(cfg.data.world)
+    suites = [world.build_suite("general", num_scenes=scenes, testbed=cfg.data.testbed),
+              world.build_suite("safety", num_scenes=scenes, runs=cfg.eval.runs or None,
+                                testbed=cfg.data.testbed)]
+    result = evaluate(policy, vocabulary=vocabulary, suites=suites, world=cfg.data.world, workers=cfg.execution.eval_workers)
     return {f"eval/{suite}/{k}" if suite != "summary" else f"eval/{k}": v
             for suite, values in result.metrics.items() for k, v in values.items()}
 
@@ -198,7 +197,7 @@ def train(cfg: TrainConfig, *, progress: bool = True,
     ``evaluation(policy) -> {name: value}`` replaces the toy closed loop at ``eval_every`` and at the end
     (``final_eval``): any simulator's, for a dataset of any observation size (the network reads the dataset's).
 
-    Refuses (:class:`~pebc_torchrl.training.run_files.RunDirectoryError`) to reuse an existing run directory unless ``cfg.resume``
+    Refuses (:class:`~pebc_torchrl.training.run_files.RunDirectoryError`) to reuse an existing run directory unless ``cfg.execution.resume``
     names it; resuming a finished run changes nothing and returns its saved metrics. A run that
     fails before its first checkpoint leaves no run directory behind. ``progress=False``: nothing printed (no
     bar, no TorchRL INFO line).
@@ -208,20 +207,20 @@ def train(cfg: TrainConfig, *, progress: bool = True,
 
 
 def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
-    algorithm = get_algorithm(cfg.algo)
-    if algorithm.needs_dataset and not cfg.dataset:
-        raise DatasetError(f"--algo {cfg.algo} trains on an offline dataset: pass --dataset DIR")
+    algorithm = get_algorithm(cfg.run.algo)
+    if algorithm.needs_dataset and not cfg.data.dataset:
+        raise DatasetError(f"--algo {cfg.run.algo} trains on an offline dataset: pass --dataset DIR")
     try:  # --world highway with --testbed left at the toy default means the highway world's default
-        cfg = dataclasses.replace(cfg, testbed=resolve_testbed(cfg.world, cfg.testbed))
+        cfg = cfg.replace(testbed=resolve_testbed(cfg.data.world, cfg.data.testbed))
     except ValueError as err:
         raise ConfigError(str(err)) from None
     rank, world = _distributed()
-    device = torch.device(cfg.device)
+    device = torch.device(cfg.run.device)
     run_dir = run_directory(cfg)
     checkpoint_path = run_dir / "checkpoint.pt"
     state = load_checkpoint(checkpoint_path, device, required=("step", "loss", "optimizer", "scheduler", "rng")) \
-        if cfg.resume and checkpoint_path.exists() else None
-    if state is not None and state["step"] >= cfg.steps:
+        if cfg.execution.resume and checkpoint_path.exists() else None
+    if state is not None and state["step"] >= cfg.run.steps:
         metrics_file = run_dir / "metrics.json"
         saved = json.loads(metrics_file.read_text()) if metrics_file.exists() else {"step": state["step"]}
         if rank == 0 and progress:
@@ -230,32 +229,32 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
 
     # ---- assembly: everything that can fail on bad input happens before the run directory exists
     data = data_source(cfg, rank, progress)
-    if cfg.world and data.world is None and evaluation is None and algorithm.closed_loop and \
-            (cfg.final_eval or cfg.eval_every):
-        raise ConfigError(f"dataset {cfg.dataset} holds no world's rollouts (a dataset of your own): the closed loop "
+    if cfg.data.world and data.world is None and evaluation is None and algorithm.closed_loop and \
+            (cfg.eval.final or cfg.eval.every):
+        raise ConfigError(f"dataset {cfg.data.dataset} holds no world's rollouts (a dataset of your own): the closed loop "
                           f"has no simulator to drive; pass evaluation=fn to train(), or final_eval=False and "
                           f"eval_every=0 (--no-final-eval --eval-every 0)")
     vocabulary = data.vocabulary
     if state is not None and state.get("dataset_fingerprint") not in (None, data.fingerprint):
-        raise DatasetError(f"--dataset {cfg.dataset} is not the dataset run {run_dir} was trained on (fingerprint "
+        raise DatasetError(f"--dataset {cfg.data.dataset} is not the dataset run {run_dir} was trained on (fingerprint "
                            f"{data.fingerprint}, the run's {state['dataset_fingerprint']}): restore it, or start a "
                            f"new run")
     network = make_network(cfg, vocabulary, obs_dim=data.obs_dim).to(device)
-    if cfg.init:
-        load_network_weights(network, cfg.init)  # before the loss: the EMA target starts as this copy
+    if cfg.run.init:
+        load_network_weights(network, cfg.run.init)  # before the loss: the EMA target starts as this copy
     evaluated = ()
     if algorithm.evaluates_policy:
-        if not cfg.policy:
-            raise ConfigError(f"--algo {cfg.algo} evaluates a policy: pass --policy CHECKPOINT")
-        evaluated = (greedy_export(cfg.policy),)
+        if not cfg.run.policy:
+            raise ConfigError(f"--algo {cfg.run.algo} evaluates a policy: pass --policy CHECKPOINT")
+        evaluated = (greedy_export(cfg.run.policy),)
     loss = algorithm.make_loss(cfg, network, vocabulary, *evaluated).to(device)
     acting = algorithm.acting(loss, network)
     policy = make_policy(cfg, acting, vocabulary)
-    updater = ForeachSoftUpdate(loss, tau=cfg.tau) if algorithm.has_target else None
+    updater = ForeachSoftUpdate(loss, tau=cfg.loss.tau) if algorithm.has_target else None
     ramp = None
-    if cfg.ramp and algorithm.uses_ramp:
-        ramp = ActorWeightRamp(loss, w_base=cfg.ramp_base, w_max=cfg.ramp_max, w_init=cfg.ramp_init, rho=cfg.ramp_rho,
-                               full_weight_at=cfg.full_weight_at or None)
+    if cfg.ramp.enabled and algorithm.uses_ramp:
+        ramp = ActorWeightRamp(loss, w_base=cfg.ramp.base, w_max=cfg.ramp.max, w_init=cfg.ramp.init, rho=cfg.ramp.rho,
+                               full_weight_at=cfg.ramp.full_weight_at or None)
     params = list(loss.parameters())
     if world > 1:  # every rank starts from rank 0's weights
         for p in params:
@@ -263,7 +262,7 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
         if updater is not None:
             updater.init_()
     optimizer = make_optimizer(params, cfg)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.steps) if cfg.cosine else \
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps) if cfg.optim.cosine else \
         torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
     step = 0
     if state is not None:
@@ -277,9 +276,9 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
     created = not run_dir.exists()
     if rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
-        write_json(run_dir / "config.json", {k: v for k, v in dataclasses.asdict(cfg).items()
-                                              if cfg.world or k not in DRIVING_FIELDS})
-        if cfg.resume:  # a run killed before its first checkpoint restarts from step 0
+        write_json(run_dir / "config.json", {k: v for k, v in cfg.to_dict().items()
+                                              if cfg.data.world or k not in DRIVING_FIELDS})
+        if cfg.execution.resume:  # a run killed before its first checkpoint restarts from step 0
             trim_logs(run_dir, step)
     try:
         return _loop(_Run(cfg, algorithm, data, rank, world, device, run_dir, step, loss, acting, policy, updater,
@@ -290,7 +289,7 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
             shutil.rmtree(run_dir, ignore_errors=True)  # nothing worth keeping: no checkpoint was written
         raise
     finally:
-        if cfg.prefetch:  # its sampling threads would outlive the run (and compete with whatever runs next)
+        if cfg.execution.prefetch:  # its sampling threads would outlive the run (and compete with whatever runs next)
             data.buffer.shutdown()
         if world > 1 and dist.is_initialized():
             dist.destroy_process_group()
@@ -329,7 +328,7 @@ def _loop(run: _Run) -> TrainResult:
     loss, policy, optimizer, scheduler, params = run.loss, run.policy, run.optimizer, run.scheduler, run.params
     step, generator, vocabulary = run.step, data.generator, data.vocabulary
     checkpoint_path = run_dir / "checkpoint.pt"
-    logger = get_logger(cfg.logger, logger_name=str(run_dir), experiment_name="logs") if rank == 0 else None
+    logger = get_logger(cfg.run.logger, logger_name=str(run_dir), experiment_name="logs") if rank == 0 else None
 
     def checkpoint():
         rngs = [_rng_state(generator)]
@@ -342,7 +341,7 @@ def _loop(run: _Run) -> TrainResult:
                             scheduler=scheduler.state_dict(), rng=rngs if world > 1 else rngs[0],
                             dataset_fingerprint=data.fingerprint, obs_dim=data.obs_dim, diag_start=run.diag_start)
 
-    snapshot_steps = {round(i * cfg.steps / cfg.snapshots) for i in range(cfg.snapshots + 1)} if cfg.snapshots \
+    snapshot_steps = {round(i * cfg.run.steps / cfg.execution.snapshots) for i in range(cfg.execution.snapshots + 1)} if cfg.execution.snapshots \
         else set()
 
     def snapshot():
@@ -384,25 +383,25 @@ def _loop(run: _Run) -> TrainResult:
     # Static shapes, and torch.compile's caches cleared first: a process that trains one run after another (a
     # study worker) would otherwise reach dynamo's recompile limit (TorchRL's losses share one forward wrapper,
     # each run a new loss, batch size or class) and silently train eagerly from its ninth run on.
-    if cfg.compile:
+    if cfg.run.compile:
         torch.compiler.reset()
     loss_fn = torch.compile(loss.forward, mode="reduce-overhead" if device.type == "cuda" else None,
-                            dynamic=False) if cfg.compile else loss.forward
-    precision = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
+                            dynamic=False) if cfg.run.compile else loss.forward
+    precision = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if cfg.run.bf16 else contextlib.nullcontext
     metrics: dict[str, float] = {}
-    bar = progress_bar(total=cfg.steps, initial=step, desc=cfg.algo, disable=rank != 0 or not run.progress)
+    bar = progress_bar(total=cfg.run.steps, initial=step, desc=cfg.run.algo, disable=rank != 0 or not run.progress)
     updates_this_run = 0
     snapshot()
     # the collapse guard compares each evaluation's signals with the run's start (kept in the checkpoint, so a
     # resumed run compares with its true start)
     guard = None
-    if rank == 0 and data.heldout is not None and (cfg.eval_every or cfg.final_eval):
+    if rank == 0 and data.heldout is not None and (cfg.eval.every or cfg.eval.final):
         if run.diag_start is None:
             run.diag_start = _collapse_signals(run)
         guard = CollapseGuard(run.diag_start)
     window_start, window_step = time.perf_counter(), step  # updates/s over the updates since the last log
     with contextlib.closing(bar), _StopSignals() as signals:
-        while step < cfg.steps:
+        while step < cfg.run.steps:
             # ---- the update: sample, loss, backward, (all-reduce), clip, step, EMA target, ramp
             batch = data.buffer.sample().to(device, non_blocking=True)
             try:
@@ -422,27 +421,27 @@ def _loop(run: _Run) -> TrainResult:
             total.backward()
             if world > 1:
                 _all_reduce_mean([p.grad for p in params if p.grad is not None], world)
-            if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip, foreach=True)
+            if cfg.optim.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip, foreach=True)
             step_schedules(optimizer, scheduler, run.updater, run.ramp)
             step += 1
             updates_this_run += 1
             bar.update(1)
             received = stop_requested(signals)
-            stopping = bool(received) or step == cfg.steps or (cfg.stop_after and updates_this_run >= cfg.stop_after)
-            if stopping or step % cfg.log_every == 0 or step % cfg.checkpoint_every == 0 or \
-                    (cfg.eval_every and step % cfg.eval_every == 0):
+            stopping = bool(received) or step == cfg.run.steps or (cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after)
+            if stopping or step % cfg.run.log_every == 0 or step % cfg.run.checkpoint_every == 0 or \
+                    (cfg.eval.every and step % cfg.eval.every == 0):
                 check_finite()
             # ---- logging, evaluation, checkpoints
-            log_now = step % cfg.log_every == 0 or step == cfg.steps
+            log_now = step % cfg.run.log_every == 0 or step == cfg.run.steps
             if log_now:
                 metrics = {f"train/{k}": float(v.detach().mean()) for k, v in out.items()}
                 metrics["train/lr"] = scheduler.get_last_lr()[0]
                 metrics["train/updates_per_s"] = (step - window_step) / max(time.perf_counter() - window_start, 1e-9)
                 bar.set_postfix({k.split("/")[1]: f"{v:.3g}" for k, v in metrics.items() if "loss_" in k},
                                 refresh=False)
-            if rank == 0 and ((cfg.eval_every and step % cfg.eval_every == 0) or
-                              (cfg.final_eval and step == cfg.steps)):
+            if rank == 0 and ((cfg.eval.every and step % cfg.eval.every == 0) or
+                              (cfg.eval.final and step == cfg.run.steps)):
                 metrics.update(_diagnostics(run))
                 message = guard.check(step, metrics) if guard is not None else None
                 if message:
@@ -450,20 +449,20 @@ def _loop(run: _Run) -> TrainResult:
                 if run.evaluation is not None:
                     metrics.update({k if k.startswith("eval/") else f"eval/{k}": float(v)
                                     for k, v in run.evaluation(policy).items()})
-                elif algorithm.closed_loop and cfg.world:  # no world, no evaluation given: the diagnostics only
+                elif algorithm.closed_loop and cfg.data.world:  # no world, no evaluation given: the diagnostics only
                     metrics.update(closed_loop_metrics(cfg, policy, vocabulary))
             if logger is not None and log_now:
                 for key, value in metrics.items():
                     logger.log_scalar(key, value, step=step)
-            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            if step % cfg.run.checkpoint_every == 0 or step == cfg.run.steps:
                 checkpoint()
             snapshot()
             if log_now:  # the next window starts after this step's evaluation and checkpoint
                 window_start, window_step = time.perf_counter(), step
-            if cfg.stop_after and updates_this_run >= cfg.stop_after:
+            if cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after:
                 break
-            if received and step < cfg.steps:
-                if step % cfg.checkpoint_every != 0:
+            if received and step < cfg.run.steps:
+                if step % cfg.run.checkpoint_every != 0:
                     checkpoint()
                 bar.close()
                 interrupted = TrainingInterrupted(received, step, run_dir)

@@ -24,24 +24,24 @@ __all__ = ["make_network"]
 
 
 def make_network(cfg: TrainConfig, vocabulary: ActionVocabulary, obs_dim: int = OBSERVATION_DIM) -> TensorDictModule:
-    """The run's network, initialised from ``cfg.seed``: what the algorithm's ``network`` kind asks for."""
+    """The run's network, initialised from ``cfg.run.seed``: what the algorithm's ``network`` kind asks for."""
     from pebc_torchrl.training.algorithms import get_algorithm
 
-    torch.manual_seed(cfg.seed)
-    if get_algorithm(cfg.algo).network == "waypoints":
-        return TensorDictModule(WaypointPlanner(obs_dim, vocabulary.horizon, cfg.hidden_dim),
+    torch.manual_seed(cfg.run.seed)
+    if get_algorithm(cfg.run.algo).network == "waypoints":
+        return TensorDictModule(WaypointPlanner(obs_dim, vocabulary.horizon, cfg.network.hidden_dim),
                                 in_keys=["observation"], out_keys=["waypoints"])
-    kind = cfg.network.removeprefix("pixel_")
-    encoder = PixelEncoder(stack=cfg.frame_stack) if kind != cfg.network else None
+    kind = cfg.network.kind.removeprefix("pixel_")
+    encoder = PixelEncoder(stack=cfg.network.frame_stack) if kind != cfg.network.kind else None
     features = obs_dim + (encoder.out_dim if encoder is not None else 0)  # a pixel head reads both
     if kind in ("mlp", "mlp_prototype"):
-        module = MLPActorCritic(features, len(vocabulary), hidden_dim=cfg.hidden_dim,
+        module = MLPActorCritic(features, len(vocabulary), hidden_dim=cfg.network.hidden_dim,
                                 prototypes=vocabulary.prototypes if kind == "mlp_prototype" else None,
-                                detach_critic_trunk=cfg.detach_critic_trunk)
+                                detach_critic_trunk=cfg.loss.detach_critic_trunk)
     else:
-        module = ActionQueryActorCritic(features, vocabulary.prototypes, embed_dim=cfg.embed_dim,
-                                        hidden_dim=cfg.hidden_dim, num_layers=cfg.num_layers,
-                                        detach_critic_trunk=cfg.detach_critic_trunk)
+        module = ActionQueryActorCritic(features, vocabulary.prototypes, embed_dim=cfg.network.embed_dim,
+                                        hidden_dim=cfg.network.hidden_dim, num_layers=cfg.network.num_layers,
+                                        detach_critic_trunk=cfg.loss.detach_critic_trunk)
     if encoder is not None:
         return TensorDictModule(PixelActorCritic(encoder, module), in_keys=["pixels", "observation"],
                                 out_keys=["logits", "action_value"])

@@ -28,13 +28,13 @@ def run_directory(cfg: TrainConfig) -> Path:
     """The run directory of ``cfg``: ``resume``'s (which must hold a ``config.json``), else a new
     ``out/run_name`` (default ``{world}__{algo}__{seed}__{time}``); an existing one is a :class:`RunDirectoryError`
     (never silently reused)."""
-    if cfg.resume:
-        run_dir = Path(cfg.resume)
+    if cfg.execution.resume:
+        run_dir = Path(cfg.execution.resume)
         if not (run_dir / "config.json").is_file():
             raise RunDirectoryError(f"--resume {run_dir}: not a run directory (no config.json)")
         return run_dir
-    prefix = {"toy": "ToyDriving", "": "Own"}.get(cfg.world, cfg.world.capitalize())
-    run_dir = Path(cfg.out) / (cfg.run_name or f"{prefix}__{cfg.algo}__{cfg.seed}__{int(time.time())}")
+    prefix = {"toy": "ToyDriving", "": "Own"}.get(cfg.data.world, cfg.data.world.capitalize())
+    run_dir = Path(cfg.execution.out) / (cfg.execution.run_name or f"{prefix}__{cfg.run.algo}__{cfg.run.seed}__{int(time.time())}")
     if run_dir.exists():
         raise RunDirectoryError(f"run directory {run_dir} exists: choose another --run-name, or continue it "
                                 f"with --resume {run_dir}")

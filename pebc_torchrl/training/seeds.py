@@ -33,7 +33,6 @@ Examples:
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import math
 import shutil
 from pathlib import Path
@@ -65,25 +64,25 @@ PER_SEED_FIELDS = ("seed", "init", "run_name")
 def _check_configs(configs: Sequence[TrainConfig]) -> None:
     if not configs:
         raise ValueError("train_seeds needs at least one config")
-    common = [{k: v for k, v in dataclasses.asdict(c).items() if k not in PER_SEED_FIELDS} for c in configs]
+    common = [{k: v for k, v in c.to_dict().items() if k not in PER_SEED_FIELDS} for c in configs]
     for cfg, values in zip(configs, common):
         if values != common[0]:
             differing = sorted(k for k in values if values[k] != common[0][k])
             raise ValueError(f"train_seeds: the configs may differ only in {', '.join(PER_SEED_FIELDS)}; "
-                             f"seed {cfg.seed} differs in {', '.join(differing)}")
-    if configs[0].resume:
+                             f"seed {cfg.run.seed} differs in {', '.join(differing)}")
+    if configs[0].execution.resume:
         raise ValueError("train_seeds: a batched run is not resumable (rerun it); --resume trains one seed")
-    reason = get_algorithm(configs[0].algo).seed_batching
+    reason = get_algorithm(configs[0].run.algo).seed_batching
     if reason is not None:
-        raise ValueError(f"--algo {configs[0].algo} does not support seed batching: {reason}; train its seeds one "
+        raise ValueError(f"--algo {configs[0].run.algo} does not support seed batching: {reason}; train its seeds one "
                          f"by one with train()")
-    if configs[0].normalize_rl:
+    if configs[0].loss.normalize_rl:
         raise ValueError("seed batching with --normalize-rl is not supported: the RL scale would pool the seeds' "
                          "batches")
-    if configs[0].network.startswith("pixel_"):
+    if configs[0].network.kind.startswith("pixel_"):
         raise ValueError("seed batching of the pixel networks is not supported (their convolutions are not stacked "
                          "across seeds); train their seeds one by one with train()")
-    if configs[0].network == "action_query":
+    if configs[0].network.kind == "action_query":
         raise ValueError("seed batching of the action-query network is not supported: torch has no vmap rule for "
                          "the attention inside nn.MultiheadAttention on CPU; use the mlp or mlp_prototype network")
 
@@ -106,10 +105,10 @@ def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> lis
     """Trains the seeds of ``configs`` (one configuration) together; one :class:`TrainResult` per seed."""
     _check_configs(configs)
     cfg = configs[0]
-    algorithm = get_algorithm(cfg.algo)
-    if algorithm.needs_dataset and not cfg.dataset:
-        raise DatasetError(f"--algo {cfg.algo} trains on an offline dataset: pass --dataset DIR")
-    device = torch.device(cfg.device)
+    algorithm = get_algorithm(cfg.run.algo)
+    if algorithm.needs_dataset and not cfg.data.dataset:
+        raise DatasetError(f"--algo {cfg.run.algo} trains on an offline dataset: pass --dataset DIR")
+    device = torch.device(cfg.run.device)
     run_dirs = [run_directory(c) for c in configs]
     if len(set(run_dirs)) != len(run_dirs):
         raise ValueError("train_seeds: the configs name the same run directory")
@@ -121,25 +120,25 @@ def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> lis
     networks = []
     for c in configs:
         network = make_network(c, vocabulary)
-        if c.init:
-            load_network_weights(network, c.init)
+        if c.run.init:
+            load_network_weights(network, c.run.init)
         networks.append(network)
     ensemble = TensorDictModule(SeedEnsemble([n.module for n in networks]), in_keys=networks[0].in_keys,
                                 out_keys=networks[0].out_keys).to(device)
     loss = algorithm.make_loss(cfg, ensemble, vocabulary).to(device)
     loss.reduction = "none"  # per-seed losses [S, B]: each seed's mean is its own objective
-    updater = ForeachSoftUpdate(loss, tau=cfg.tau) if algorithm.has_target else None
+    updater = ForeachSoftUpdate(loss, tau=cfg.loss.tau) if algorithm.has_target else None
     ramp = None
-    if cfg.ramp and algorithm.uses_ramp:
-        ramp = ActorWeightRamp(loss, w_base=cfg.ramp_base, w_max=cfg.ramp_max, w_init=cfg.ramp_init, rho=cfg.ramp_rho)
+    if cfg.ramp.enabled and algorithm.uses_ramp:
+        ramp = ActorWeightRamp(loss, w_base=cfg.ramp.base, w_max=cfg.ramp.max, w_init=cfg.ramp.init, rho=cfg.ramp.rho)
     params = list(loss.parameters())
     optimizer = make_optimizer(params, cfg)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.steps) if cfg.cosine else \
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps) if cfg.optim.cosine else \
         torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
 
     for c, run_dir in zip(configs, run_dirs):
         run_dir.mkdir(parents=True)
-        write_json(run_dir / "config.json", dataclasses.asdict(c))
+        write_json(run_dir / "config.json", c.to_dict())
     try:
         return _loop(configs, algorithm, device, run_dirs, loss, ensemble, vocabulary, buffers, updater, ramp, params,
                      optimizer, scheduler, progress)
@@ -153,7 +152,7 @@ def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> lis
 def _loop(configs, algorithm, device, run_dirs, loss, ensemble, vocabulary, buffers, updater, ramp, params, optimizer,
           scheduler, progress) -> list[TrainResult]:
     cfg = configs[0]
-    loggers = [get_logger(cfg.logger, logger_name=str(run_dir), experiment_name="logs") for run_dir in run_dirs]
+    loggers = [get_logger(cfg.run.logger, logger_name=str(run_dir), experiment_name="logs") for run_dir in run_dirs]
 
     def checkpoint(step: int) -> None:
         for index, (c, run_dir) in enumerate(zip(configs, run_dirs)):
@@ -162,9 +161,9 @@ def _loop(configs, algorithm, device, run_dirs, loss, ensemble, vocabulary, buff
 
     step = 0
     metrics: list[dict[str, float]] = [{} for _ in configs]
-    bar = progress_bar(total=cfg.steps, desc=f"{cfg.algo} x{len(configs)} seeds", disable=not progress)
+    bar = progress_bar(total=cfg.run.steps, desc=f"{cfg.run.algo} x{len(configs)} seeds", disable=not progress)
     with contextlib.closing(bar):
-        while step < cfg.steps:
+        while step < cfg.run.steps:
             # ---- the update: one batch per seed, stacked [S, B]; per-seed objectives summed
             batch = torch.stack([buffer.sample() for buffer in buffers]).to(device)
             out = loss(batch)
@@ -172,33 +171,33 @@ def _loop(configs, algorithm, device, run_dirs, loss, ensemble, vocabulary, buff
             for key, values in per_seed.items():
                 bad = (~torch.isfinite(values)).nonzero().flatten().tolist()
                 if bad:
-                    last = "the last checkpoints are in the run directories" if step >= cfg.checkpoint_every \
+                    last = "the last checkpoints are in the run directories" if step >= cfg.run.checkpoint_every \
                         else "no checkpoint yet"
                     raise FloatingPointError(f"non-finite {key} at step {step} for seeds "
-                                             f"{[configs[i].seed for i in bad]}; {last}.")
+                                             f"{[configs[i].run.seed for i in bad]}; {last}.")
             total = sum(values.sum() for values in per_seed.values())
             optimizer.zero_grad(set_to_none=True)
             total.backward()
-            if cfg.grad_clip > 0:
-                _clip_per_seed(params, cfg.grad_clip)
+            if cfg.optim.grad_clip > 0:
+                _clip_per_seed(params, cfg.optim.grad_clip)
             step_schedules(optimizer, scheduler, updater, ramp)
             step += 1
             bar.update(1)
             # ---- logging, checkpoints, per seed
-            if step % cfg.log_every == 0 or step == cfg.steps:
+            if step % cfg.run.log_every == 0 or step == cfg.run.steps:
                 lr = scheduler.get_last_lr()[0]
                 for index, logger in enumerate(loggers):
                     metrics[index] = {f"train/{k}": float(v[index].detach()) for k, v in per_seed.items()}
                     metrics[index]["train/lr"] = lr
                     for key, value in metrics[index].items():
                         logger.log_scalar(key, value, step=step)
-            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            if step % cfg.run.checkpoint_every == 0 or step == cfg.run.steps:
                 checkpoint(step)
-            if cfg.stop_after and step >= cfg.stop_after:
+            if cfg.execution.stop_after and step >= cfg.execution.stop_after:
                 break
     results = []
     for index, (c, run_dir) in enumerate(zip(configs, run_dirs)):
-        if c.final_eval and step == c.steps:
+        if c.eval.final and step == c.run.steps:
             network = make_network(c, vocabulary).to(device)
             network.load_state_dict(_seed_network_state(ensemble, index))
             policy = make_policy(c, network.eval(), vocabulary)  # batched algorithms act with their network

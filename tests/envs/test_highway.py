@@ -170,7 +170,7 @@ def test_a_dataset_or_checkpoint_of_another_world_is_one_line(tiny_dataset, tmp_
     run = train(resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), out=str(tmp_path / "runs"),
                                final_eval=False, steps=2, run_name="toy"), progress=False)
     policy, vocabulary, cfg = load_policy(run.run_dir / "checkpoint.pt")
-    assert (cfg.world, policy.world) == ("toy", "toy")
+    assert (cfg.data.world, policy.world) == ("toy", "toy")
     with pytest.raises(ValueError, match=r"^the policy is from world toy, but world highway was asked for"):
         evaluate(policy, vocabulary=vocabulary, suites=(general,), world="highway")
 
@@ -187,8 +187,8 @@ def test_unknown_world_and_a_version_of_another_world_are_one_line(tmp_path):
         with pytest.raises(ConfigError, match=rf"testbed '{testbed}' is not a version of world 'highway' \(its "
                                               r"versions: h1, h2\)"):
             resolve_config("smoke", algo="pebc", world="highway", testbed=testbed)
-    assert resolve_config("smoke", algo="pebc", world="highway").testbed == "h2"
-    assert resolve_config("smoke", algo="pebc").testbed == "v2"
+    assert resolve_config("smoke", algo="pebc", world="highway").data.testbed == "h2"
+    assert resolve_config("smoke", algo="pebc").data.testbed == "v2"
     with pytest.raises(DatasetError, match="testbed 'v1' is not a version of world 'highway'"):
         build_dataset(DatasetConfig(world="highway", testbed="v1", out=str(tmp_path / "ds")), verbose=False)
     assert not (tmp_path / "ds").exists()  # nothing written

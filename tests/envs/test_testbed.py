@@ -74,7 +74,7 @@ def test_a_dataset_of_another_testbed_is_refused(tmp_path):
     from pebc_torchrl.training import load_policy
 
     policy, vocabulary, cfg = load_policy(run.run_dir / "checkpoint.pt")
-    assert cfg.testbed == "v1"
+    assert cfg.data.testbed == "v1"
     with pytest.raises(ValueError, match="the policy is from testbed v1, but testbed v2"):
         evaluate(policy, vocabulary=vocabulary, suites=(build_suite("general", num_scenes=2),))
     result = evaluate(policy, vocabulary=vocabulary, suites=(build_suite("general", num_scenes=2, testbed="v1"),))
@@ -84,7 +84,7 @@ def test_a_dataset_of_another_testbed_is_refused(tmp_path):
 def test_checkpoints_from_before_versions_are_v1():
     from pebc_torchrl.training.checkpoint import config_of
 
-    assert config_of({"config": {"algo": "pebc"}}).testbed == "v1"
+    assert config_of({"config": {"algo": "pebc"}}).data.testbed == "v1"
 
 
 def test_perception_noise_changes_what_the_ego_sees_and_nothing_else():

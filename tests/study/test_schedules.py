@@ -13,10 +13,10 @@ def test_the_schedules_scale_by_one_rule():
     toy = resolve_config("toy")
     assert schedule("3k", 3000, "toy") == {"steps": 3000}  # the study's own configuration
     scaled = schedule("48k", 3000, "toy")
-    assert scaled["steps"] == 48_000 and scaled["tau"] == pytest.approx(toy.tau / 16)
+    assert scaled["steps"] == 48_000 and scaled["tau"] == pytest.approx(toy.loss.tau / 16)
     # the ramp reaches its full weight at the same share of the run: ln(1 / w_init) / ln(rho) over the steps
-    full = lambda rho, steps: math.log(1 / toy.ramp_init) / math.log(rho) / steps  # noqa: E731
-    assert full(scaled["ramp_rho"], 48_000) == pytest.approx(full(toy.ramp_rho, 3000))
+    full = lambda rho, steps: math.log(1 / toy.ramp.init) / math.log(rho) / steps  # noqa: E731
+    assert full(scaled["ramp_rho"], 48_000) == pytest.approx(full(toy.ramp.rho, 3000))
     assert schedule("12k", 600, "highway")["steps"] == 12_000
     paper = schedule("paper", 3000, "toy")
     assert (paper["steps"], paper["batch_size"], paper["lr"], paper["tau"], paper["ramp_init"], paper["ramp_rho"]) == \
@@ -37,11 +37,11 @@ def test_a_scaled_ramp_is_the_short_ramp_stretched(ratio):
     """At step ratio * t the scaled ramp has the weight the study's ramp has at step t (checked on the ramp itself,
     an independent computation of the weight)."""
     toy = resolve_config("toy")
-    scaled = scale_schedule(ratio, steps=toy.steps, tau=toy.tau, rho=toy.ramp_rho)
+    scaled = scale_schedule(ratio, steps=toy.run.steps, tau=toy.loss.tau, rho=toy.ramp.rho)
     for t in (0, 100, 500, 900, 3000):
-        short = actor_weight(t, w_init=toy.ramp_init, rho=toy.ramp_rho)
-        assert actor_weight(ratio * t, w_init=toy.ramp_init, rho=scaled["ramp_rho"]) == pytest.approx(short)
+        short = actor_weight(t, w_init=toy.ramp.init, rho=toy.ramp.rho)
+        assert actor_weight(ratio * t, w_init=toy.ramp.init, rho=scaled["ramp_rho"]) == pytest.approx(short)
     # the EMA's time constant in updates scales with the budget: (1 - tau)^(1 / tau) is the same decay per run share
-    assert scaled["tau"] * ratio == pytest.approx(toy.tau)
+    assert scaled["tau"] * ratio == pytest.approx(toy.loss.tau)
     with pytest.raises(ValueError, match="ratio must be > 0"):
         scale_schedule(0, steps=1, tau=0.1, rho=1.1)

@@ -52,8 +52,8 @@ def test_a_registered_algorithm_trains_without_other_changes(tiny_dataset, tmp_p
     made = []
 
     def make_loss(cfg, network, vocabulary):
-        made.append(cfg.algo)
-        return original(dataclasses.replace(cfg, alpha=0.0), network, vocabulary)
+        made.append(cfg.run.algo)
+        return original(cfg.replace(alpha=0.0), network, vocabulary)
 
     register_algorithm(dataclasses.replace(variant, make_loss=make_loss))
     try:

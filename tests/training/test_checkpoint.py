@@ -32,7 +32,7 @@ def test_evaluation_is_unchanged_after_the_dataset_is_gone(tiny_dataset, tmp_pat
     shutil.rmtree(dataset)
     assert metrics_of(checkpoint) == before
     _, vocabulary, cfg = load_policy(checkpoint)
-    assert len(vocabulary) == 16 and cfg.algo == algo
+    assert len(vocabulary) == 16 and cfg.run.algo == algo
 
 
 def test_the_checkpoint_holds_the_trained_vocabulary(tiny_dataset, tmp_path):
@@ -103,7 +103,7 @@ def test_a_checkpoint_of_0_3_reads_its_width_as_it_was(tiny_dataset, tmp_path, a
     old = tmp_path / "old.pt"
     torch.save(state, old)
     policy, _, cfg = load_policy(old)
-    assert cfg.hidden_dim == 128 and json.dumps(metrics_of(old)) == json.dumps(metrics_of(checkpoint))
+    assert cfg.network.hidden_dim == 128 and json.dumps(metrics_of(old)) == json.dumps(metrics_of(checkpoint))
     state["format"] = 1
     torch.save(state, old)
     with pytest.raises(CheckpointError, match=r"checkpoint format 1, this version reads 2, 3$"):

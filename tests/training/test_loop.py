@@ -129,16 +129,16 @@ def test_the_default_update_is_the_plain_one(tiny_dataset, tmp_path):
     data = data_source(cfg, 0)  # the same buffer and generator the run sampled from
     network = make_network(cfg, data.vocabulary, obs_dim=data.obs_dim)
     loss = get_algorithm("pebc").make_loss(cfg, network, data.vocabulary)
-    updater = SoftUpdate(loss, tau=cfg.tau)
-    ramp = ActorWeightRamp(loss, w_base=cfg.ramp_base, w_max=cfg.ramp_max, w_init=cfg.ramp_init, rho=cfg.ramp_rho)
+    updater = SoftUpdate(loss, tau=cfg.loss.tau)
+    ramp = ActorWeightRamp(loss, w_base=cfg.ramp.base, w_max=cfg.ramp.max, w_init=cfg.ramp.init, rho=cfg.ramp.rho)
     params = list(loss.parameters())
-    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.steps)
-    for _ in range(cfg.steps):
+    optimizer = torch.optim.AdamW(params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps)
+    for _ in range(cfg.run.steps):
         out = loss(data.buffer.sample())
         optimizer.zero_grad()
         (out["loss_critic"] + out["loss_actor"] + out["loss_bc"]).backward()
-        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
         optimizer.step()
         scheduler.step()
         updater.step()
@@ -215,9 +215,9 @@ def test_full_weight_at_compresses_the_ramp_to_the_run(tiny_dataset, tmp_path):
     with contextlib.redirect_stdout(io.StringIO()):
         run = train(cfg, progress=False)
     state = torch.load(run.run_dir / "checkpoint.pt", weights_only=False)["loss"]
-    assert float(state["actor_weight"]) == pytest.approx(cfg.ramp_base * cfg.ramp_max)
-    rho = cfg.ramp_init ** (-1 / 6)
-    assert actor_weight(5, w_base=cfg.ramp_base, w_init=cfg.ramp_init, rho=rho) < cfg.ramp_base  # not before N
+    assert float(state["actor_weight"]) == pytest.approx(cfg.ramp.base * cfg.ramp.max)
+    rho = cfg.ramp.init ** (-1 / 6)
+    assert actor_weight(5, w_base=cfg.ramp.base, w_init=cfg.ramp.init, rho=rho) < cfg.ramp.base  # not before N
     with pytest.raises(Exception, match="full-weight-at must be >= 0"):
         resolve_config("smoke", full_weight_at=-1)
 
@@ -226,14 +226,13 @@ def test_snapshots_updates_per_s_and_the_guards_start_across_a_resume(tiny_datas
     """``snapshots=2``: the start, halfway and the end, each a checkpoint load_policy reads; the run reports its
     updates/s; a resumed run keeps the collapse signals of its true start."""
     import contextlib
-    import dataclasses
     import io
 
     cfg = config(tiny_dataset, tmp_path, steps=10, snapshots=2, eval_every=5, final_eval=True, stop_after=5)
     with contextlib.redirect_stdout(io.StringIO()):
         train(cfg, evaluation=lambda policy: {})
         start = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["diag_start"]
-        result = train(dataclasses.replace(cfg, stop_after=0, resume=str(tmp_path / "run")), evaluation=lambda policy: {})
+        result = train(cfg.replace(stop_after=0, resume=str(tmp_path / "run")), evaluation=lambda policy: {})
     assert start and set(start) >= {"diag/agree_pseudo_expert", "diag/actor_weight"}
     assert torch.load(result.run_dir / "checkpoint.pt", weights_only=False)["diag_start"] == start
     assert result.metrics["train/updates_per_s"] > 0

@@ -1,6 +1,5 @@
 """train() on a dataset of your own: its rewards as they are, every algorithm, and one line for what cannot run."""
 import contextlib
-import dataclasses
 import io
 
 import pytest
@@ -45,7 +44,7 @@ def test_every_algorithm_trains_on_the_users_rewards(own_dataset, tmp_path, algo
     assert torch.equal(rows["next", "reward"], steps["next", "reward"][batch["index"]])
     calls = []
     with contextlib.redirect_stdout(io.StringIO()):
-        result = train(dataclasses.replace(cfg, final_eval=True), progress=False,
+        result = train(cfg.replace(final_eval=True), progress=False,
                        evaluation=lambda policy: calls.append(1) or {"return": -1.0})
     assert result.step == 4 and calls == [1] and result.metrics["eval/return"] == -1.0
 
@@ -58,10 +57,10 @@ def test_what_cannot_run_is_one_line(own_dataset, tmp_path):
     with pytest.raises(DatasetError, match=r"--relabel needs 'scene_id', 'ego_pose', \('next', 'event'\)"):
         train(config(plain, tmp_path, algo="cql", run_name="b", relabel=True), progress=False)
     with pytest.raises(DatasetError, match=r"network 'mlp_prototype' embeds: train it with network='mlp'"):
-        train(dataclasses.replace(config(labelled, tmp_path, algo="cql", run_name="c"), network="mlp_prototype"),
+        train(config(labelled, tmp_path, algo="cql", run_name="c").replace(network="mlp_prototype"),
               progress=False)
     with pytest.raises(ConfigError, match=r"holds no world's rollouts.*evaluation=fn"):
-        train(dataclasses.replace(config(labelled, tmp_path, algo="cql", run_name="d"), final_eval=True),
+        train(config(labelled, tmp_path, algo="cql", run_name="d").replace(final_eval=True),
               progress=False)
     assert not any(tmp_path.iterdir())  # nothing was written
 
@@ -74,7 +73,7 @@ def test_the_own_preset_records_no_driving_fields_and_trains_plain_bc(own_datase
     labelled, _, _ = own_dataset
     cfg = resolve_config("own", algo="bc", dataset=str(labelled.path), out=str(tmp_path), run_name="bc", steps=30,
                          lr=1e-2)
-    assert (cfg.world, cfg.testbed, cfg.network) == ("", "", "mlp")
+    assert (cfg.data.world, cfg.data.testbed, cfg.network.kind) == ("", "", "mlp")
     result = train(cfg, progress=False)  # no world, no evaluation given: the held-out diagnostics only
     assert capfd.readouterr().out == ""  # progress=False prints nothing, TorchRL's INFO lines included
     saved = json.loads((result.run_dir / "config.json").read_text())
@@ -98,8 +97,8 @@ def test_the_own_preset_runs_the_normalised_term_and_the_worlds_keep_the_papers(
     saved = json.loads((train(cfg, progress=False).run_dir / "config.json").read_text())
     assert (saved["normalize_rl"], saved["alpha"]) == (True, 1.0)
     for preset in ("toy", "paper", "smoke"):
-        assert (resolve_config(preset).normalize_rl, resolve_config(preset).alpha) == (False, 0.1)
-    assert resolve_config("own", normalize_rl=False, alpha=0.1).alpha == 0.1  # the paper's form, asked for
+        assert (resolve_config(preset).loss.normalize_rl, resolve_config(preset).loss.alpha) == (False, 0.1)
+    assert resolve_config("own", normalize_rl=False, alpha=0.1).loss.alpha == 0.1  # the paper's form, asked for
 
 
 def test_gym_evaluation_is_the_hook_train_takes(tmp_path):

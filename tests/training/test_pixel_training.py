@@ -24,7 +24,7 @@ def test_a_pixel_checkpoint_renders_its_rasters_in_closed_loop(pixel_dataset, tm
                          steps=3, final_eval=False, out=str(tmp_path), run_name="bc", hidden_dim=32, frame_stack=3)
     run = train(cfg, progress=False)
     policy, vocabulary, loaded = load_policy(run.run_dir / "checkpoint.pt")
-    assert loaded.frame_stack == 3 and policy.frame_stack == 3
+    assert loaded.network.frame_stack == 3 and policy.frame_stack == 3
     result = evaluate(policy, vocabulary=vocabulary, suites=(build_suite("general", num_scenes=2),))
     assert result.metrics["general"]["episodes"] == 2 and 0 <= result.metrics["general"]["RC"] <= 1
     from pebc_torchrl.envs.world import get_world

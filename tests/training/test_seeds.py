@@ -1,6 +1,5 @@
 """Seed batching: each seed of a batched run equals its single run (PEBC, CQL); what cannot batch says so."""
 import csv
-import dataclasses
 
 import pytest
 import torch
@@ -43,7 +42,7 @@ def test_each_seed_equals_its_single_run(tiny_dataset, tmp_path, algo, keys):
     first, second = (torch.load(r.run_dir / "checkpoint.pt", weights_only=True)["network"] for r in batched[:2])
     assert any(not torch.allclose(first[k], second[k]) for k in first)
     _, vocabulary, cfg = load_policy(batched[1].run_dir / "checkpoint.pt")
-    assert cfg.seed == 1 and len(vocabulary) == 16
+    assert cfg.run.seed == 1 and len(vocabulary) == 16
 
 
 def test_from_per_seed_initialisations(tiny_dataset, tmp_path):
@@ -52,7 +51,7 @@ def test_from_per_seed_initialisations(tiny_dataset, tmp_path):
     per_seed = [resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), out=str(tmp_path), steps=4,
                                final_eval=False, seed=s, init=str(init), run_name=f"pebc{s}")
                 for s, init in zip(SEEDS, inits)]
-    singles = [train(dataclasses.replace(c, run_name=f"one{c.seed}"), progress=False) for c in per_seed]
+    singles = [train(c.replace(run_name=f"one{c.run.seed}"), progress=False) for c in per_seed]
     batched = train_seeds(per_seed, progress=False)
     for single, together in zip(singles, batched):
         a = torch.load(single.run_dir / "checkpoint.pt", weights_only=True)["network"]
