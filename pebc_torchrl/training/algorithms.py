@@ -81,15 +81,17 @@ def _imitation(regression: bool):
 _RL_KEYS = ("loss_critic", "loss_actor", "loss_bc")
 for _algorithm in (
     Algorithm("pebc", _pebc("pseudo_expert", True, lambda cfg: cfg.loss.alpha), _RL_KEYS, uses_ramp=True,
-              needs_pseudo_expert=True, description="RL + BC toward the pseudo-expert action (the paper's method)"),
+              needs_pseudo_expert=True, options=(*_RL, *_REWARD),
+              description="RL + BC toward the pseudo-expert action (the paper's method)"),
     Algorithm("expert_bc", _pebc("pseudo_expert", False, lambda cfg: 1.0), ("loss_bc",), acting_has_critic=False,
               needs_pseudo_expert=True, options=_REWARD, description="BC toward the pseudo-expert action only"),
     Algorithm("bc", _pebc("behavior", False, lambda cfg: 1.0), ("loss_bc",), acting_has_critic=False,
               options=_REWARD, description="BC toward the dataset's own actions only (plain behaviour cloning)"),
     Algorithm("std_bc", _pebc("behavior", True, lambda cfg: cfg.loss.alpha), _RL_KEYS, uses_ramp=True,
-              description="RL + BC toward the dataset action (standard BC)"),
+              options=(*_RL, *_REWARD), description="RL + BC toward the dataset action (standard BC)"),
     Algorithm("cql", _cql(True), ("loss_qvalue", "loss_cql"), acting_key="action_value",
-              options=(*_CRITIC, "cql_weight", *_REWARD), description="TorchRL DiscreteCQL, TD target from the target network (fixed)"),
+              options=(*_CRITIC, "cql_weight", *_REWARD),
+              description="TorchRL DiscreteCQL, TD target from the target network (fixed)"),
     Algorithm("cql_stock", _cql(False), ("loss_qvalue", "loss_cql"), acting_key="action_value",
               options=(*_CRITIC, "cql_weight", *_REWARD), description="TorchRL DiscreteCQL as shipped (TD target from the online network)"),
     # IQL's actor is a copy of the network inside the loss: that copy holds the trained weights
