@@ -219,7 +219,8 @@ def main(argv=None) -> dict:
               f"train + evaluate time in their worker processes"]
     text = markdown(tables, outcome["chosen"], header, outcome["regime"])
     print(text)
-    payload = {"command": command(), "testbed": size["testbed"], "world": args.world, "seeds": args.seeds, "ablation_seeds": ablation_seeds, "machine": machine(),
+    payload = {"command": command(), "testbed": size["testbed"], "world": args.world, "seeds": args.seeds,
+               "ablation_seeds": ablation_seeds, "machine": machine(),
                "workers": args.workers, "commit": commit, "sizes": size, "wall_s": wall, "runs": outcome["runs"],
                "run_seconds": outcome["run_seconds"], "parts": args.parts, "options": args.options,
                "ablations": args.ablations, "mixtures": args.mixtures,
@@ -227,6 +228,8 @@ def main(argv=None) -> dict:
                "chosen": outcome["chosen"], "regime": outcome["regime"], "draw_seeds": list(range(size["draws"]))}
     if analysis is not None:
         payload["paper_mixtures_analysis"] = analysis
+    if getattr(executor, "nodes", None):  # Ray: the runs each node trained (the tables are the same wherever they ran)
+        payload["ray_nodes"] = dict(sorted(executor.nodes.items()))
     write_json(f"{args.out}.json", payload)
     Path(f"{args.out}.md").write_text(text + "\n")
     if args.plots and "main" in tables:

@@ -41,29 +41,35 @@ def init_worker() -> None:
     logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 
-def _ray_job(cwd: str, module: str, name: str, args: tuple) -> object:
+def _ray_job(cwd: str, module: str, name: str, args: tuple) -> tuple[str, object]:
     """One run on a Ray worker, in the driver's working directory (relative cache paths, and so the configs'
-    keys, stay the same)."""
+    keys, stay the same); returns (the node it ran on, its result)."""
     import importlib
+
+    import ray
 
     os.chdir(cwd)
     init_worker()
-    return getattr(importlib.import_module(module), name)(*args)
+    return ray.get_runtime_context().get_node_id(), getattr(importlib.import_module(module), name)(*args)
 
 
 class RayExecutor(Executor):
     """Each ``submit(fn, *args)`` of a module-level function as a Ray task of one CPU on ``ray.init(address)``
-    (a local instance of ``num_cpus`` when ``address`` is empty). On a cluster the repository and the cache must be
-    at the same path on every node (a shared file system, or one machine's nodes)."""
+    (a local instance of ``num_cpus`` when ``address`` is empty). ``nodes`` counts the finished tasks per node id.
+
+    A cluster started with ``ray start`` (a head and workers, each with its ``--num-cpus``) spreads the tasks over
+    its nodes; the repository, its Python environment and the cache must be at the same paths on every node (one
+    machine's nodes, or a shared file system)."""
 
     def __init__(self, address: str = "", num_cpus: int | None = None) -> None:
         import ray
 
         self._ray = ray
         ray.init(address=address or None, num_cpus=None if address else num_cpus, ignore_reinit_error=True,
-                 log_to_driver=False, include_dashboard=False)
+                 log_to_driver=False, **({} if address else {"include_dashboard": False}))
         self._remote = ray.remote(num_cpus=1)(_ray_job)
         self._cwd = str(Path.cwd())
+        self.nodes: dict[str, int] = {}
 
     def submit(self, fn: Callable, /, *args, **kwargs) -> Future:
         if kwargs:
@@ -71,7 +77,19 @@ class RayExecutor(Executor):
         if fn.__module__ == "__main__":
             raise ValueError(f"{fn.__name__} is defined in a script: a Ray worker imports a run function by its "
                              "module, so give it one of the package's")
-        return self._remote.remote(self._cwd, fn.__module__, fn.__name__, args).future()
+        task, out = self._remote.remote(self._cwd, fn.__module__, fn.__name__, args).future(), Future()
+
+        def done(finished: Future) -> None:
+            try:
+                node, result = finished.result()
+            except BaseException as err:  # the task's error, raised where the study reads the result
+                out.set_exception(err)
+                return
+            self.nodes[node] = self.nodes.get(node, 0) + 1
+            out.set_result(result)
+
+        task.add_done_callback(done)
+        return out
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         self._ray.shutdown()

@@ -363,22 +363,58 @@ def test_the_readme_headline_is_the_studys():
     assert text in (ROOT / "README.md").read_text()
 
 
-@pytest.mark.slow
-def test_the_ray_executor_fills_the_same_cache(tmp_path):
-    """Needs the ray extra (pip install -e ".[ray]"): a local Ray instance runs the jobs."""
-    import ray  # noqa: F401  (the extra is installed)
+def _free_port() -> int:
+    import socket
 
-    args = ("--parts", "main", "--rows", "IL classification (VADv2-like)", "PEBC*")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture
+def ray_cluster(tmp_path):
+    """A two-node Ray cluster started as a cluster is, with ``ray start``: a head and a worker node of one CPU each,
+    on this machine (token authentication, its token in a private file); stopped after the test."""
+    pytest.importorskip("ray", reason="the ray extra (pip install -e \".[ray]\")")
+    import secrets
+    import shutil
+
+    ray_cli = shutil.which("ray", path=str(pathlib.Path(sys.executable).parent))
+    token = tmp_path / "ray_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    env = dict(os.environ, RAY_AUTH_TOKEN_PATH=str(token))
+    address = f"127.0.0.1:{_free_port()}"
+    common = ["--node-ip-address", "127.0.0.1", "--num-cpus", "1", "--disable-usage-stats"]
+    try:
+        subprocess.run([ray_cli, "start", "--head", "--port", address.split(":")[1], "--include-dashboard", "false",
+                        *common], env=env, check=True, capture_output=True, timeout=120)
+        subprocess.run([ray_cli, "start", "--address", address, *common], env=env, check=True, capture_output=True,
+                       timeout=120)
+        yield address, env
+    finally:
+        subprocess.run([ray_cli, "stop", "--force"], env=env, capture_output=True, timeout=120)
+
+
+@pytest.mark.slow
+def test_a_ray_cluster_of_two_nodes_runs_the_study_and_fills_the_same_cache(tmp_path, ray_cluster):
+    address, env = ray_cluster
+    args = ("--parts", "main", "--rows", "IL classification (VADv2-like)", "PEBC*", "DiscreteCQL fixed*",
+            "--seeds", "0", "1", "--size", TINY_MAIN)
     (tmp_path / "ray").mkdir()
     (tmp_path / "local").mkdir()
-    study(tmp_path / "ray", *args, "--executor", "ray", "--workers", "2")
-    study(tmp_path / "local", *args, "--workers", "1")
-    tables = {name: json.loads((tmp_path / name / "study.json").read_text())["tables"] for name in ("ray", "local")}
-    assert tables["ray"] == tables["local"]  # the same runs, whoever ran them
-    # as many cached runs, the IL classifier and PEBC* (their keys differ: the dataset paths are in the configs)
-    assert len(stamps(tmp_path / "ray" / "cache")) == len(stamps(tmp_path / "local" / "cache")) == 2
+    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "closed_loop.py"), "--cache", str(tmp_path / "ray" / "cache"),
+                    "--out", str(tmp_path / "ray" / "study"), *args, "--executor", "ray", "--ray-address", address,
+                    "--no-plots"], env=env, check=True, capture_output=True, text=True, timeout=900, cwd=ROOT)
+    study_here(tmp_path / "local", *args, "--workers", "1", "--no-plots")
+    ray_payload, local = (json.loads((tmp_path / name / "study.json").read_text()) for name in ("ray", "local"))
+    assert ray_payload["tables"] == local["tables"]  # the same runs, whoever ran them
+    nodes = ray_payload["ray_nodes"]
+    assert len(nodes) == 2 and sum(nodes.values()) == 6  # 2 IL starts, then PEBC* and CQL on 2 seeds, on both nodes
+    # as many cached runs (their keys differ: the dataset paths are in the configs)
+    assert len(stamps(tmp_path / "ray" / "cache")) == len(stamps(tmp_path / "local" / "cache")) == 6
     before = stamps(tmp_path / "ray" / "cache")
-    study(tmp_path / "ray", *args, "--workers", "1")  # a local rerun over the Ray-filled cache recomputes nothing
+    study_here(tmp_path / "ray", *args, "--workers", "1", "--no-plots")  # a local rerun over the Ray-filled cache
     assert stamps(tmp_path / "ray" / "cache") == before
 
 
