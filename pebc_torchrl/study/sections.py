@@ -4,7 +4,7 @@ Each takes payloads (the studies' JSON) and returns Markdown lines.
 """
 from __future__ import annotations
 
-from pebc_torchrl.study.calibration_report import highway_sweep_table
+from pebc_torchrl.study.calibration import highway_sweep_table
 from pebc_torchrl.study.findings import cell_table, findings, mixture_findings, pm
 from pebc_torchrl.study.paper import (ABLATION_COLUMNS, NO_COUNTERPART, ONLY_HERE, PAPER_MIXTURES, PERCENT, TABLE1,
                                       TABLE1_COLUMNS, TABLE2, TABLE3, TABLE4)

@@ -11,6 +11,7 @@ import pytest
 
 from support import load_script, run_script
 
+from pebc_torchrl.study import calibration as study_calibration
 from pebc_torchrl.study.store import ResultStore
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -105,7 +106,7 @@ def test_calibration_score_and_rule():
             changed = {k for k, v in point.knobs().items() if v != base[k]} - {"name"}
             assert changed <= set(calibration.SWEEPS[round])
         assert any(point.knobs() == dict(base, name=point.name) for point in points)  # v2 is on every grid
-    with calibration.registered(points[0]) as name:
+    with study_calibration.registered(points[0]) as name:
         assert calibration.get_testbed(name) is points[0]
     assert points[0].name not in calibration.TESTBEDS
 
@@ -269,7 +270,7 @@ def test_the_second_highway_sweep_trains_the_behaviour_planner_for_its_updates(m
     calibration = load_script("calibration")
 
     seen = []
-    monkeypatch.setattr(calibration, "rollout_statistics", lambda name, size, work, world, workers: seen.append(
+    monkeypatch.setattr(study_calibration, "rollout_statistics", lambda name, size, work, world, workers: seen.append(
         (name, size["il_steps"], world)) or {})
     points = calibration.highway_sweep_points("hround2")
     assert len(points) == 4 and {p.il_steps for p in points} == {600, 150}
