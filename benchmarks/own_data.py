@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import statistics
 import tempfile
 import time
 import warnings
@@ -40,28 +39,18 @@ import torch
 from tensordict.nn import TensorDictModule
 from torchrl.envs import GymEnv
 
-from pebc_torchrl.study.provenance import command, machine, write_json
-
 from pebc_torchrl.cli import bounded, fail, parse
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.evaluation import gym_evaluation
 from pebc_torchrl.progress import progress_bar
+from pebc_torchrl.study.own_data import BEGIN, END, EXPERTS, behaviour, tables
+from pebc_torchrl.study.provenance import command, machine, write_json
 from pebc_torchrl.study.store import ResultStore, content_key
 from pebc_torchrl.training import resolve_config, train
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs" / "own_data.md"
-BEGIN, END = "<!-- BEGIN own_data (benchmarks/own_data.py writes this table) -->", "<!-- END own_data -->"
 
-#: scripted experts: observation -> action index (the standard heuristics of each task)
-EXPERTS = {
-    # torque along the second joint's angular velocity
-    "Acrobot-v1": (3, lambda obs: torch.where(obs[..., 5] > 0, 2, 0)),
-    # push toward where the pole falls (its angle plus its angular velocity)
-    "CartPole-v1": (2, lambda obs: (obs[..., 2] + obs[..., 3] > 0).long()),
-    # push along the velocity (energy pumping)
-    "MountainCar-v0": (3, lambda obs: torch.where(obs[..., 1] > 0, 2, 0)),
-}
 #: row -> train() overrides
 ROWS = {
     "PEBC (paper: alpha 0.1)": {"algo": "pebc", "normalize_rl": False, "alpha": 0.1},
@@ -100,18 +89,6 @@ class OwnDataConfig:
     """write the tables into docs/own_data.md"""
     only_cached: bool = False
     """the tables of the cached runs only (no training)"""
-
-
-def behaviour(task: str, epsilon: float, generator: torch.Generator) -> TensorDictModule:
-    """The expert with ``epsilon`` uniform random actions; writes the action index and the expert's."""
-    num_actions, expert = EXPERTS[task]
-
-    def act(observation):
-        chosen = expert(observation)
-        noisy = torch.rand(chosen.shape, generator=generator) < epsilon
-        return torch.where(noisy, torch.randint(num_actions, chosen.shape, generator=generator), chosen), chosen
-
-    return TensorDictModule(act, in_keys=["observation"], out_keys=["action", "expert_action"])
 
 
 def dataset(cfg: OwnDataConfig, task: str, epsilon: float) -> OfflineDataset:
@@ -170,38 +147,6 @@ def references(cfg: OwnDataConfig, task: str, epsilon: float) -> dict[str, float
         "random": score(TensorDictModule(lambda o: torch.randint(num_actions, o.shape[:-1], generator=generator),
                                          ["observation"], ["action"]))["return"],
     }
-
-
-def _cell(values: list[float]) -> str:
-    if not values:
-        return "-"
-    spread = statistics.stdev(values) if len(values) > 1 else 0.0
-    return f"{statistics.fmean(values):.1f} ± {spread:.1f}"
-
-
-def tables(payload: dict) -> str:
-    cfg, lines = payload["config"], []
-    for task in cfg["tasks"]:
-        for epsilon in cfg["epsilons"]:
-            name = f"{task} epsilon {epsilon:g}"
-            lines += [f"**{name}** (mean return ± std over seeds; [guard warnings / runs])", "",
-                      "| row | " + " | ".join(f"{b} updates" for b in cfg["budgets"]) + " |",
-                      "|---|" + "---:|" * len(cfg["budgets"])]
-            for row in payload["rows"]:
-                cells = []
-                for budget in cfg["budgets"]:
-                    runs = payload["results"].get(f"{name}|{row}|{budget}", [])
-                    warned = sum(r["guard"] is not None for r in runs)
-                    cells.append(f"{_cell([r['return'] for r in runs])} [{warned}/{len(runs)}]" if runs else "-")
-                lines.append(f"| {row} | " + " | ".join(cells) + " |")
-            for ref, value in payload["references"].get(name, {}).items():
-                lines.append(f"| {ref} (reference) | " + " | ".join(f"{value:.1f}" for _ in cfg["budgets"]) + " |")
-            lines.append("")
-    return "\n".join([
-        f"{cfg['transitions']} transitions per dataset of the scripted expert with epsilon random actions; "
-        f"gamma {cfg['gamma']:g}, the own preset, seeds {cfg['seeds']}, {cfg['episodes']} evaluation episodes per "
-        f"policy; {payload['done']} of {payload['planned']} runs. Command: `{payload['command']}`; machine: "
-        f"{payload['machine']}.", "", *lines]).rstrip()
 
 
 def render_docs(text: str, docs: Path = DOCS) -> None:

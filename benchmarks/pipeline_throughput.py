@@ -37,45 +37,10 @@ from typing import Literal
 
 import torch
 
-from pebc_torchrl.study.provenance import command, machine, print_header, write_json
-
-from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl import ActionVocabulary, PseudoExpert
-
-PAPER_ROLLOUT_LENGTH = {"vad:0.2": 11.3, "random": 7.6}  # frames, the paper's data section
-
-
-def synthetic_logs(num_scenes: int, num_frames: int, seed: int, dt: float = 0.5) -> torch.Tensor:
-    """Keyframe poses [S, F, 3] of smooth drives: speed 6-14 m/s, curvature |kappa| <= 1/40 1/m."""
-    gen = torch.Generator().manual_seed(seed)
-    speed = 6.0 + 8.0 * torch.rand(num_scenes, 1, generator=gen)
-    accel = 0.5 * torch.randn(num_scenes, num_frames, generator=gen).cumsum(1) * dt
-    speed = (speed + accel).clamp(0.0, 16.0)
-    kappa = (0.004 * torch.randn(num_scenes, num_frames, generator=gen).cumsum(1)).clamp(-1 / 40, 1 / 40)
-    heading = (speed * kappa * dt).cumsum(1) + 6.283 * torch.rand(num_scenes, 1, generator=gen)
-    x = (speed * heading.cos() * dt).cumsum(1)
-    y = (speed * heading.sin() * dt).cumsum(1)
-    return torch.stack([x, y, heading], -1)
-
-
-def states_near(logs: torch.Tensor, count: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(scene_id [B], ego_pose [B, 3]): poses between keyframes, +-1 m laterally, +-0.15 rad."""
-    gen = torch.Generator().manual_seed(seed)
-    num_scenes, num_frames, _ = logs.shape
-    scene = torch.randint(num_scenes, (count,), generator=gen)
-    frame = torch.randint(num_frames - 1, (count,), generator=gen)
-    frac = torch.rand(count, 1, generator=gen)
-    pose = torch.lerp(logs[scene, frame], logs[scene, frame + 1], frac)
-    normal = torch.stack([-pose[:, 2].sin(), pose[:, 2].cos()], -1)
-    pose[:, :2] += normal * torch.randn(count, 1, generator=gen).clamp(-2, 2) * 0.5
-    pose[:, 2] += 0.15 * torch.randn(count, generator=gen)
-    return scene, pose
-
-
-def expert_futures(logs: torch.Tensor, count: int, seed: int) -> torch.Tensor:
-    pe = PseudoExpert(logs, torch.full((logs.shape[0],), logs.shape[1]), ActionVocabulary(torch.zeros(1, 6, 2)))
-    scene, pose = states_near(logs, count, seed)
-    return pe(scene, pose).trajectory
+from pebc_torchrl.cli import bounded, parse
+from pebc_torchrl.study.provenance import command, machine, print_header, write_json
+from pebc_torchrl.study.synthetic_data import PAPER_ROLLOUT_LENGTH, expert_futures, states_near, synthetic_logs, tiled
 
 
 def bench_labelling(cfg, logs: torch.Tensor, vocabularies: dict[int, ActionVocabulary]) -> list[dict]:
@@ -158,17 +123,6 @@ def bench_collection(cfg) -> tuple[list[dict], object]:
     return rows, (transitions, suite, vocab)
 
 
-def _tiled(transitions, size: int):
-    repeats = -(-size // transitions.shape[0])
-    rollouts = int(transitions["rollout_id"].max()) + 1
-    parts = []
-    for r in range(repeats):
-        part = transitions.clone()
-        part["rollout_id"] = part["rollout_id"] + r * rollouts
-        parts.append(part)
-    return torch.cat(parts, 0)[:size]
-
-
 MEMORY_CHILD = """
 import json, sys, time
 import torch
@@ -200,7 +154,7 @@ def bench_sampling(cfg, collected) -> list[dict]:
     transitions, suite, vocab = collected
     with tempfile.TemporaryDirectory(dir=cfg.scratch) as tmp:
         path = os.path.join(tmp, "dataset")
-        OfflineDataset.write(path, _tiled(transitions, cfg.dataset_size),
+        OfflineDataset.write(path, tiled(transitions, cfg.dataset_size),
                              expert_logs=(suite.keyframe_poses, suite.num_frames), vocabulary=vocab,
                              metadata={"dataset_id": "benchmark"})
         size_mb = sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(path) for f in fs) / 2**20
@@ -262,7 +216,6 @@ def print_tables(rows: list[dict]) -> None:
             print(f"| sampling {r['batches']} batches | {r['sampling_rss_mb']:.0f} | {r['sampling_anon_mb']:.0f} | "
                   f"{r['sampling_file_mb']:.0f} |")
             print(f"private-memory ratio {r['anon_ratio']:.2f}x, total-RSS ratio {r['rss_ratio']:.2f}x")
-
 
 
 @dataclass
