@@ -45,15 +45,13 @@ from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, testbed_choices
 from pebc_torchrl.study.data import DATA, dataset, datasets
 from pebc_torchrl.study.executors import executor_session
-from pebc_torchrl.study.ladder_report import schedule_order, markdown
+from pebc_torchrl.study.ladder_report import markdown, summarize_ladder
 from pebc_torchrl.study.paper_study import make_job, results_suffix, study_size
 from pebc_torchrl.study.provenance import command, machine, write_json
 from pebc_torchrl.study.runs import RunSpec, diag_start, evaluation_sizes, fingerprint, run_all
 from pebc_torchrl.study.schedules import PAPER_SCHEDULE, schedule
 from pebc_torchrl.study.store import ResultStore, content_key
-from pebc_torchrl.study.tables import aggregate
 from pebc_torchrl.training import resolve_config, run_fields
-from pebc_torchrl.training.diagnostics import CollapseGuard
 
 #: row -> (algo, data group or None, initialised from the IL classifier, overrides); "tuned" is the study's CQL weight
 ROWS = {
@@ -139,37 +137,6 @@ def plan(world: str, rows: list[str] | None, schedules: list[str] | None, seeds:
     """(row, schedule, seed) in running order: each (row, schedule) on every seed before the next."""
     return [(row, name, seed) for row, names in PLAN[world] if not rows or row in rows
             for name in names if not schedules or name in schedules for seed in seeds]
-
-
-def guard_step(result: dict) -> int | None:
-    """The first in-loop evaluation at which today's :class:`CollapseGuard` warns, replayed on the run's curve
-    (None: it never does, or the run has no start signals)."""
-    if not result.get("diag_start"):
-        return None
-    guard, curve = CollapseGuard(result["diag_start"]), result["curve"]
-    for step in sorted(curve.get("eval/general/RC", {}), key=int):
-        if guard.check(int(step), {k: v[step] for k, v in curve.items() if k.startswith("diag/") and step in v}):
-            return int(step)
-    return None
-
-
-def summarize_ladder(planned, results) -> dict:
-    """{row: {schedule: {"final": aggregate of the final metrics, "curve": per-seed curves, "seconds": [...]}}}."""
-    table: dict[str, dict[str, dict]] = {}
-    for (row, name, seed), result in zip(planned, results):
-        entry = table.setdefault(row, {}).setdefault(name, {"runs": [], "curves": {}, "seconds": [], "seeds": []})
-        entry["runs"].append(result["metrics"])
-        entry["curves"][str(seed)] = result["curve"]
-        entry.setdefault("guard", {})[str(seed)] = guard_step(result) if result.get("diag_start") else "no start"
-        entry["seconds"].append(result["seconds"])
-        entry["seeds"].append(seed)
-        entry["steps"] = result["config"]["steps"]
-        entry["updates_per_s"] = entry.get("updates_per_s", []) + [result.get("updates_per_s")]
-    for row, schedules in table.items():
-        for name, entry in schedules.items():
-            entry["final"] = aggregate({row: entry.pop("runs")})[row]
-        table[row] = dict(sorted(schedules.items(), key=lambda item: schedule_order(item[0], item[1]["steps"])))
-    return table
 
 
 @dataclass

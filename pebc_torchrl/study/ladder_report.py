@@ -13,9 +13,11 @@ from __future__ import annotations
 
 from pebc_torchrl.envs.world import DEFAULT_WORLD
 from pebc_torchrl.study.schedules import LADDERS, LITERAL
+from pebc_torchrl.study.tables import aggregate
+from pebc_torchrl.training.diagnostics import CollapseGuard
 
-__all__ = ["CLAIMS", "claim_holds", "collapse_counts", "convergence_lines", "markdown", "schedule_order", "settled_budget",
-           "verdict_lines"]
+__all__ = ["CLAIMS", "claim_holds", "collapse_counts", "convergence_lines", "guard_step", "markdown", "schedule_order",
+           "settled_budget", "summarize_ladder", "verdict_lines"]
 
 COLUMNS = ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")
 
@@ -199,3 +201,33 @@ def markdown(payload: dict) -> str:
     lines += [""] + verdict_lines(payload)
     return "\n".join(lines)
 
+
+def guard_step(result: dict) -> int | None:
+    """The first in-loop evaluation at which today's :class:`CollapseGuard` warns, replayed on the run's curve
+    (None: it never does, or the run has no start signals)."""
+    if not result.get("diag_start"):
+        return None
+    guard, curve = CollapseGuard(result["diag_start"]), result["curve"]
+    for step in sorted(curve.get("eval/general/RC", {}), key=int):
+        if guard.check(int(step), {k: v[step] for k, v in curve.items() if k.startswith("diag/") and step in v}):
+            return int(step)
+    return None
+
+
+def summarize_ladder(planned, results) -> dict:
+    """{row: {schedule: {"final": aggregate of the final metrics, "curve": per-seed curves, "seconds": [...]}}}."""
+    table: dict[str, dict[str, dict]] = {}
+    for (row, name, seed), result in zip(planned, results):
+        entry = table.setdefault(row, {}).setdefault(name, {"runs": [], "curves": {}, "seconds": [], "seeds": []})
+        entry["runs"].append(result["metrics"])
+        entry["curves"][str(seed)] = result["curve"]
+        entry.setdefault("guard", {})[str(seed)] = guard_step(result) if result.get("diag_start") else "no start"
+        entry["seconds"].append(result["seconds"])
+        entry["seeds"].append(seed)
+        entry["steps"] = result["config"]["steps"]
+        entry["updates_per_s"] = entry.get("updates_per_s", []) + [result.get("updates_per_s")]
+    for row, schedules in table.items():
+        for name, entry in schedules.items():
+            entry["final"] = aggregate({row: entry.pop("runs")})[row]
+        table[row] = dict(sorted(schedules.items(), key=lambda item: schedule_order(item[0], item[1]["steps"])))
+    return table

@@ -87,9 +87,9 @@ def test_the_guard_is_replayed_on_a_runs_curve():
     curve = {"eval/general/RC": {"20": 0.5, "40": 0.1},
              "diag/agree_pseudo_expert": {"20": 0.07, "40": 0.02}, "diag/q_gap": {"20": 0.3, "40": 2.0}}
     result = {"curve": curve, "diag_start": {"diag/agree_pseudo_expert": 0.08}}
-    assert schedule_ladder.guard_step(result) == 40
-    assert schedule_ladder.guard_step({**result, "diag_start": {"diag/agree_pseudo_expert": 0.03}}) is None
-    assert schedule_ladder.guard_step({**result, "diag_start": None}) is None
+    assert ladder_report.guard_step(result) == 40
+    assert ladder_report.guard_step({**result, "diag_start": {"diag/agree_pseudo_expert": 0.03}}) is None
+    assert ladder_report.guard_step({**result, "diag_start": None}) is None
 
 
 def test_the_verdict_says_where_each_row_settles_and_which_claims_change():
