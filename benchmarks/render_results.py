@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pebc_torchrl.cli import parse
+from pebc_torchrl.study.provenance import read_json
 from pebc_torchrl.study.results_page import HEADLINE_BEGIN, HEADLINE_END, headline, render, splice
 
 
@@ -41,10 +42,10 @@ class RenderConfig:
     world_sweeps: list[str] = field(default_factory=lambda: sorted(
         str(path) for path in Path("benchmarks/results").glob("calibration_highway_hround*.json")))
     """that world's calibration sweeps (calibration.py --sweep), rendered with it, those that exist"""
-    ladder: str = "benchmarks/results/schedule_ladder_toy.json"
+    ladder: str = "benchmarks/results/schedule_ladder_toy.json.gz"
     """benchmarks/schedule_ladder.py's JSON, rendered when it exists (empty: not rendered)"""
-    world_ladders: list[str] = field(default_factory=lambda: ["benchmarks/results/schedule_ladder_highway.json",
-                                                              "benchmarks/results/schedule_ladder_highway_h2.json"])
+    world_ladders: list[str] = field(default_factory=lambda: ["benchmarks/results/schedule_ladder_highway.json.gz",
+                                                              "benchmarks/results/schedule_ladder_highway_h2.json.gz"])
     """the budget ladders on the other world, each rendered after the study of its version, those that exist"""
     pixels: str = "benchmarks/results/closed_loop_v2_pixels.json"
     """the rows trained from the raster (closed_loop.py --observation pixels), set beside the study's, when it
@@ -74,7 +75,8 @@ def _optional(name: str, readme: str) -> tuple[dict, str] | None:
     path = Path(name)
     if not name or not path.exists():
         return None
-    return json.loads(path.read_text()), Path(os.path.relpath(path.with_suffix(""), Path(readme).parent)).as_posix()
+    prefix = path.with_name(path.name.removesuffix(".gz").removesuffix(".json"))
+    return read_json(path), Path(os.path.relpath(prefix, Path(readme).parent)).as_posix()
 
 
 def main(argv=None) -> int:

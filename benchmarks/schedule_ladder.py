@@ -47,7 +47,7 @@ from pebc_torchrl.study.data import DATA, dataset, datasets
 from pebc_torchrl.study.executors import executor_session
 from pebc_torchrl.study.ladder_report import markdown, summarize_ladder
 from pebc_torchrl.study.paper_study import make_job, results_suffix, study_size
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, read_json, write_json
 from pebc_torchrl.study.runs import RunSpec, diag_start, evaluation_sizes, fingerprint, run_all
 from pebc_torchrl.study.schedules import PAPER_SCHEDULE, schedule
 from pebc_torchrl.study.store import ResultStore, content_key
@@ -165,7 +165,8 @@ class LadderConfig:
     cache: str = "benchmarks/cache/closed_loop"
     """cache of datasets, runs and results, shared with closed_loop.py"""
     out: str | None = None
-    """prefix of the .json/.md/.png files (default benchmarks/results/schedule_ladder_<world>)"""
+    """prefix of the .json.gz/.md/.png files (default benchmarks/results/schedule_ladder_<world>; the summary holds
+    every run's curve: gzipped)"""
     only_cached: bool = False
     """summarise the cached runs only (no training): a ladder in progress"""
     size: str = ""
@@ -208,8 +209,8 @@ def main(argv=None) -> dict:
         results, il_start_rc = _gather(whole, args, size, cache, None, tuned_cql, only_cached=True)
     done = [(p, r) for p, r in zip(planned, results) if r is not None]
     table = summarize_ladder([p for p, _ in done], [r for _, r in done])
-    previous = Path(f"{args.out}.json")
-    earlier = json.loads(previous.read_text()) if args.only_cached and previous.exists() else {}
+    previous = Path(f"{args.out}.json.gz")
+    earlier = read_json(previous) if args.only_cached and previous.exists() else {}
     # a summary of cached runs keeps the command that trained them (unrecorded: this one, training)
     runs_command = earlier.get("runs_command", command().replace(" --only-cached", ""))
     payload = {"command": command(), "runs_command": runs_command, "machine": machine(), "world": args.world, "testbed": size["testbed"],
@@ -217,7 +218,7 @@ def main(argv=None) -> dict:
                "wall_s": time.perf_counter() - start, "planned": len(planned), "done": len(done),
                "tuned_cql_weight": tuned_cql, "paper_schedule": PAPER_SCHEDULE, "il_start_rc": il_start_rc,
                "from_il": [row for row, (_, _, from_il, _) in ROWS.items() if from_il], "ladder": table}
-    write_json(f"{args.out}.json", payload)
+    write_json(f"{args.out}.json.gz", payload)
     text = markdown(payload)
     Path(f"{args.out}.md").write_text(text + "\n")
     print(text)
@@ -255,8 +256,8 @@ def _gather(planned, args, size: dict, cache: Path, executor, tuned_cql: float, 
         # a summary needs no IL checkpoint (the run keys name the start by its seed): the start's RC from the
         # last summary
         init = {s: f"the study's il_cls, seed {s}" for s in seeds}
-        previous = Path(f"{args.out}.json")
-        il_start_rc = json.loads(previous.read_text()).get("il_start_rc", {}) if previous.exists() else {}
+        previous = Path(f"{args.out}.json.gz")
+        il_start_rc = read_json(previous).get("il_start_rc", {}) if previous.exists() else {}
     present = [(row, name, seed) for row, name, seed in planned if (ROWS[row][1] or "*") in data]
     specs = [ladder_spec(ladder_config(row, name, seed, size, data, init, tuned_cql, args.points, args.compile), size,
                          args.points) for row, name, seed in present]

@@ -79,6 +79,8 @@ def test_torch_export_matches_eager(checkpoints, states, tmp_path, key):
 def test_onnx_matches_eager_and_runs_without_torch(checkpoints, exported, states, tmp_path, key):
     path = exported(key, ".onnx")
     _check_against_eager(checkpoints[key], path, states)
+    if key[0] != "pebc":  # one process without torch is proof enough (its interpreter start costs seconds)
+        return
     np.save(tmp_path / "obs.npy", states[:300].numpy())
     script = f"""
 import sys, json

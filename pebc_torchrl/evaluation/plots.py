@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import os
 from pathlib import Path
@@ -28,19 +29,34 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
-__all__ = ["plot_curves", "plot_safety_runs", "plot_tradeoff", "save_figure"]
+__all__ = ["compact_png", "plot_curves", "plot_safety_runs", "plot_tradeoff", "save_figure"]
+
+
+def compact_png(data: bytes) -> bytes:
+    """A PNG of at most 256 colours (the figures' flat colours and their anti-aliasing), losslessly compressed: about
+    a third of matplotlib's RGBA bytes for the same picture."""
+    from PIL import Image
+
+    image = Image.open(io.BytesIO(data)).convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT,
+                                                                 dither=Image.Dither.NONE)
+    out = io.BytesIO()
+    image.save(out, "PNG", optimize=True)
+    return out.getvalue()
 
 
 def save_figure(fig, path: Path) -> Path:
     """Writes ``fig`` to ``path`` atomically (a temporary file, then a rename; creating its folder), closes it
-    and says so. An OS error (a full disk, a read-only folder) is an ``OSError`` naming the path, and the
-    figure that was there is kept."""
+    and says so; a PNG is written with :func:`compact_png`. An OS error (a full disk, a read-only folder) is an
+    ``OSError`` naming the path, and the figure that was there is kept."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.tight_layout()
-        fig.savefig(tmp, dpi=110, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
+        kind = path.suffix.lstrip(".") or "png"
+        buffer = io.BytesIO()
+        fig.savefig(buffer, dpi=110, bbox_inches="tight", format=kind)
+        tmp.write_bytes(compact_png(buffer.getvalue()) if kind == "png" else buffer.getvalue())
         os.replace(tmp, path)
     except OSError as err:
         with contextlib.suppress(OSError):

@@ -6,6 +6,7 @@ Examples:
 """
 from __future__ import annotations
 
+import gzip
 import json
 import os
 import platform
@@ -41,11 +42,29 @@ def print_header() -> None:
     print(f"command: {command()}")
 
 
+#: results JSON up to this size is written indented (read by people), beyond it compact (read by the pages)
+INDENTED_BYTES = 64_000
+
+
 def write_json(path: str, payload) -> None:
-    """Writes ``payload`` to ``path`` through a temporary file and a rename."""
+    """Writes ``payload`` to ``path`` through a temporary file and a rename: indented JSON up to
+    :data:`INDENTED_BYTES`, compact JSON beyond (a study's tables: a third less on disk), and compact JSON gzipped
+    for a ``.json.gz`` path (a summary whose curves would weigh megabytes as text)."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(payload, f, indent=2)
+    compact = json.dumps(payload, separators=(",", ":"))
+    if str(path).endswith(".gz"):
+        data = gzip.compress(compact.encode(), compresslevel=9, mtime=0)
+    else:
+        indented = json.dumps(payload, indent=2)
+        data = (indented if len(indented) <= INDENTED_BYTES else compact).encode()
+    with open(tmp, "wb") as f:
+        f.write(data)
     os.replace(tmp, path)
     print(f"wrote {path}")
+
+
+def read_json(path: str | os.PathLike):
+    """The JSON at ``path`` (``.json`` or ``.json.gz``)."""
+    with (gzip.open(path, "rt") if str(path).endswith(".gz") else open(path)) as f:
+        return json.load(f)

@@ -49,22 +49,25 @@ PIPELINE = ("--num-actions", "16", "--num-trajectories", "300", "--batch", "256"
 
 def test_pipeline_throughput_writes_rows(tmp_path):
     out = tmp_path / "pipe.json"
-    run_here("pipeline_throughput.py", *PIPELINE, "--sections", "vocabulary", "labelling", "collection",
-             "--scratch", str(tmp_path), "--out", str(out))
+    run_here("pipeline_throughput.py", *PIPELINE, "--sections", "vocabulary", "labelling", "--scratch", str(tmp_path),
+             "--out", str(out))
     payload = json.loads(out.read_text())
     sections = {row["section"] for row in payload["rows"]}
-    assert sections == {"vocabulary", "labelling", "collection", "rollouts"}
+    assert sections == {"vocabulary", "labelling"}
     label = next(row for row in payload["rows"] if row["section"] == "labelling")
     assert label["transitions_per_s"] > 0 and label["batch"] == 256
 
 
 @pytest.mark.slow
-def test_pipeline_throughput_measures_a_fresh_processs_memory(tmp_path):
-    """The sampling section starts a fresh process (the library's import: seconds) to read its memory."""
+def test_pipeline_throughput_collects_and_measures_a_fresh_processs_memory(tmp_path):
+    """The collection section trains an IL planner and collects; the sampling section starts a fresh process (the
+    library's import: seconds) to read its memory."""
     out = tmp_path / "pipe.json"
-    run_here("pipeline_throughput.py", *PIPELINE, "--sections", "sampling", "--scratch", str(tmp_path), "--out",
-             str(out))
-    sampling = next(row for row in json.loads(out.read_text())["rows"] if row["section"] == "sampling")
+    run_here("pipeline_throughput.py", *PIPELINE, "--sections", "collection", "sampling", "--scratch", str(tmp_path),
+             "--out", str(out))
+    rows = json.loads(out.read_text())["rows"]
+    assert {row["section"] for row in rows} == {"collection", "rollouts", "sampling"}
+    sampling = next(row for row in rows if row["section"] == "sampling")
     assert sampling["transitions_per_s"] > 0 and sampling["sampling_anon_mb"] > 0
 
 

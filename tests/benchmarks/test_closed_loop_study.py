@@ -15,6 +15,7 @@ from pebc_torchrl.study import findings as study_findings
 from pebc_torchrl.study import results_page
 from pebc_torchrl.study import sections as study_sections
 from pebc_torchrl.study import paper_study, store
+from pebc_torchrl.study.provenance import read_json
 from pebc_torchrl.study.store import read_result
 
 closed_loop = load_script("closed_loop")
@@ -353,7 +354,7 @@ def test_the_readme_headline_is_the_studys():
     (closed_loop.py --budget), its options from the ladder's runs at that budget."""
     results = ROOT / "benchmarks" / "results"
     payload = json.loads((results / "closed_loop_v2_12k.json").read_text())
-    ladder = json.loads((results / "schedule_ladder_toy.json").read_text())
+    ladder = read_json(results / "schedule_ladder_toy.json.gz")
     text = results_page.headline(payload, ladder)
     pebc = payload["tables"]["main"]["PEBC*"]
     assert f"| PEBC* | {study_findings.pm(pebc['CR_gen'])} |" in text and "| 37.0 / 34.3 |" in text
