@@ -24,23 +24,25 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _runtime_nodes(tree: ast.AST):
-    """Every node that can run: all but the bodies of ``if TYPE_CHECKING:`` (type checkers only)."""
+def _nodes(tree: ast.AST, type_checking: bool):
+    """Every node of ``tree``; without ``type_checking``, all but the bodies of ``if TYPE_CHECKING:`` (what runs)."""
     for node in ast.iter_child_nodes(tree):
-        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
+        if not type_checking and isinstance(node, ast.If) and isinstance(node.test, ast.Name) and \
+                node.test.id == "TYPE_CHECKING":
             for child in node.orelse:
                 yield child
-                yield from _runtime_nodes(child)
+                yield from _nodes(child, type_checking)
             continue
         yield node
-        yield from _runtime_nodes(node)
+        yield from _nodes(node, type_checking)
 
 
-def _imports(path: Path) -> set[str]:
+def _imports(path: Path, type_checking: bool = True) -> set[str]:
     """Every ``pebc_torchrl`` module ``path`` imports, wherever the import statement is (``from pebc_torchrl.a
-    import b`` counts as ``pebc_torchrl.a.b`` when that is a module, else as ``pebc_torchrl.a``)."""
+    import b`` counts as ``pebc_torchrl.a.b`` when that is a module, else as ``pebc_torchrl.a``); with
+    ``type_checking``, the imports of type checkers (``if TYPE_CHECKING:``) too: a circle through one is a circle."""
     modules = set()
-    for node in _runtime_nodes(ast.parse(path.read_text())):
+    for node in _nodes(ast.parse(path.read_text()), type_checking):
         if isinstance(node, ast.Import):
             modules |= {alias.name for alias in node.names if alias.name.startswith("pebc_torchrl")}
         elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("pebc_torchrl"):
@@ -94,8 +96,9 @@ def test_no_import_from_a_higher_layer():
     assert upward == []
 
 
-def test_the_walker_sees_function_level_imports(tmp_path):
+def test_the_walker_sees_function_level_and_type_checking_imports(tmp_path):
     source = tmp_path / "m.py"
     source.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import pebc_torchrl.data\n"
                       "def f():\n    from pebc_torchrl.training import train\n    import pebc_torchrl.export\n")
-    assert _imports(source) == {"pebc_torchrl.training", "pebc_torchrl.export"}
+    assert _imports(source, type_checking=False) == {"pebc_torchrl.training", "pebc_torchrl.export"}
+    assert _imports(source) == {"pebc_torchrl.training", "pebc_torchrl.export", "pebc_torchrl.data"}

@@ -4,7 +4,7 @@ import pytest
 
 
 from pebc_torchrl.study import findings as study_findings
-from pebc_torchrl.study import mixture_analysis as paper_compare
+from pebc_torchrl.study import mixture_analysis as analysis
 from pebc_torchrl.study import paper_study
 from pebc_torchrl.study.paper import IL_MIXTURE, PAPER_MIXTURES
 
@@ -19,13 +19,13 @@ def study(transform, seeds=2, draws=3, noise=0.0):
     rng = np.random.default_rng(0)
     runs = {}
     for m, (*_, paper) in PAPER_MIXTURES.items():
-        runs[m] = [[draw({k: transform(paper[k]) + noise * rng.normal() for k in paper_compare.METRICS})
+        runs[m] = [[draw({k: transform(paper[k]) + noise * rng.normal() for k in analysis.METRICS})
                     for _ in range(draws)] for _ in range(seeds)]
     return runs
 
 
 def test_a_study_equal_to_the_paper_agrees_with_it_everywhere():
-    out = paper_compare.mixture_analysis(study(lambda v: v))
+    out = analysis.mixture_analysis(study(lambda v: v))
     for name in ("SRC", "RC_gen", "CR_safe"):
         assert out["spearman"][name]["rho"] == pytest.approx(1.0)
     assert out["tradeoff"]["here"]["rho"] == pytest.approx(out["tradeoff"]["paper"]["rho"])
@@ -40,14 +40,14 @@ def test_a_study_equal_to_the_paper_agrees_with_it_everywhere():
 
 
 def test_a_reversed_study_disagrees_and_the_trend_flips():
-    out = paper_compare.mixture_analysis(study(lambda v: 1.0 - v))
+    out = analysis.mixture_analysis(study(lambda v: 1.0 - v))
     assert out["spearman"]["SRC"]["rho"] == pytest.approx(-1.0)
     assert not out["trend"]["here"]["holds"]
     assert out["beat_il"]["here"]["SRC"] == 1  # only M10 lay below IL: reversed, only M10 lies above
 
 
 def test_noise_widens_the_intervals_and_missing_mixtures_are_refused():
-    out = paper_compare.mixture_analysis(study(lambda v: v, noise=0.3))
+    out = analysis.mixture_analysis(study(lambda v: v, noise=0.3))
     r = out["spearman"]["SRC"]
     assert r["ci_low"] < r["rho"] <= r["ci_high"] and r["ci_high"] - r["ci_low"] > 0.1
     low, high = out["trend"]["here"]["CR_safe_gap_ci"]
@@ -55,14 +55,14 @@ def test_noise_widens_the_intervals_and_missing_mixtures_are_refused():
     runs = study(lambda v: v)
     del runs[IL_MIXTURE]
     with pytest.raises(ValueError, match="M20"):
-        paper_compare.mixture_analysis(runs)
+        analysis.mixture_analysis(runs)
 
 
 def test_the_findings_follow_the_analysis():
 
 
     def verdicts(transform):
-        findings = study_findings.mixture_findings(paper_compare.mixture_analysis(study(transform)))
+        findings = study_findings.mixture_findings(analysis.mixture_analysis(study(transform)))
         return {finding[:3]: verdict for finding, verdict, _ in findings}
 
     same = verdicts(lambda v: v)
