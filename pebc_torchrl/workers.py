@@ -25,7 +25,10 @@ _JOB: dict[str, Any] = {}
 
 
 def _init() -> None:
+    import os
+
     torch.set_num_threads(1)
+    os.environ["PEBC_THREADS"] = "1"
 
 
 def _call(args: tuple) -> Any:

@@ -17,6 +17,7 @@ from typing import Literal
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.envs.world import WORLDS, check_same_world, get_world
 from pebc_torchrl.evaluation import ConstantVelocityPolicy, CorridorBrakePolicy, LogReplayPolicy, evaluate
+from pebc_torchrl.threads import use_threads
 from pebc_torchrl.training import CheckpointError, load_policy
 
 REFERENCE = {"log_replay": LogReplayPolicy, "constant_velocity": ConstantVelocityPolicy,
@@ -43,10 +44,13 @@ class EvaluateConfig:
     """the world (default: the checkpoint's, or toy)"""
     workers: int = bounded(1, ge=1)
     """processes (a world stepped one scene at a time: highway)"""
+    threads: int = bounded(0, ge=0)
+    """torch threads (0: the cores the machine has free)"""
 
 
 def main(argv=None) -> dict:
     cfg = parse(EvaluateConfig, argv, description=__doc__)
+    use_threads(cfg.threads)
     if bool(cfg.checkpoint) == bool(cfg.policy):
         fail("give exactly one of --checkpoint PATH or --policy NAME", 2)
     names = [s.strip() for s in cfg.suites.split(",") if s.strip()]

@@ -14,6 +14,10 @@
 
 A toy stand-in for the paper's photorealistic study: the numbers say how the method behaves here,
 not what it does in NeuroNCAP.
+
+Ctrl-C ends it with one line (exit 130); the same command run again continues from what was finished (the dataset,
+the finished runs; an unfinished run resumes from its last checkpoint). On a busy machine it takes the cores that
+are free (``--threads N`` to choose).
 """
 from __future__ import annotations
 
@@ -27,6 +31,7 @@ from pebc_torchrl.cli import bounded, fail, parse
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.envs import build_suite
 from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
+from pebc_torchrl.threads import use_threads
 from pebc_torchrl.training import load_policy, resolve_config, train
 
 ROWS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon", "general", "jerk_lon"),
@@ -37,7 +42,7 @@ ROWS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon", "
 @dataclass
 class QuickstartConfig:
     out: str = "runs/quickstart"
-    """output folder (must not hold an earlier quickstart's runs)"""
+    """output folder (a folder of an earlier quickstart of the same sizes is continued)"""
     scenes: int = bounded(256, ge=1)
     """train scenes collected"""
     sweeps: int = bounded(4, ge=2)
@@ -54,6 +59,8 @@ class QuickstartConfig:
     """seed of the data, the networks and the suites"""
     option_alpha: float = bounded(1.0, ge=0)
     """alpha of PEBC with the normalised RL term (the full study's choice on the general suite: docs/results.md)"""
+    threads: int = bounded(0, ge=0)
+    """torch threads (0: the cores the machine has free)"""
 
 
 def comparison(evals: dict[str, dict]) -> str:
@@ -104,29 +111,56 @@ def reading(evals: dict[str, dict], study: Path = STUDY) -> str:
     return "\n".join(f"- {line}" for line in lines)
 
 
+def _train(name: str, **values) -> None:
+    """A run of the quickstart: trained, resumed from its last checkpoint, or (finished) left as it is."""
+    run = Path(values["out"]) / name
+    resume = str(run) if (run / "config.json").exists() else ""
+    if resume and json.loads((run / "config.json").read_text()).get("steps") != values["steps"]:
+        fail(f"{run} is a run of {json.loads((run / 'config.json').read_text()).get('steps')} updates, not "
+             f"{values['steps']}: choose another --out", 2)
+    train(resolve_config("toy", run_name=name, resume=resume, **values))
+
+
 def main(argv=None) -> dict[str, dict]:
     cfg = parse(QuickstartConfig, argv, description=__doc__)
     if cfg.sweeps % 2:
         fail(f"--sweeps must be even (half sigma 0.2, half sigma 0.4), got {cfg.sweeps}", 2)
+    try:
+        return _main(cfg, argv)
+    except KeyboardInterrupt as err:  # Ctrl-C (or SIGTERM inside a run): what is finished stays, one line
+        print(f"\ninterrupted; the finished stages are kept in {cfg.out}: run the same command again to continue",
+              file=sys.stderr, flush=True)
+        raise SystemExit(getattr(err, "exit_code", 130)) from None
+
+
+def _main(cfg: QuickstartConfig, argv) -> dict[str, dict]:
     out = Path(cfg.out)
-    if any((out / name).exists() for name in ("data", "il_cls", "pebc", "pebc_normalized")):
-        fail(f"{out} holds an earlier quickstart's outputs (data/, il_cls/, pebc/ ...): choose another --out", 2)
+    print(f"== torch: {use_threads(cfg.threads)}")
     start = time.perf_counter()
 
     print("== 1-3. vocabulary, IL planner, sigma 0.2 + 0.4 dataset, labels")
     data = out / "data"
-    build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=cfg.sweeps, scenes=cfg.scenes,
-                                num_actions=256, il_steps=cfg.il_steps, seed=cfg.seed, out=str(data),
-                                cache=str(out / "cache")))
+    sizes = {"scenes": cfg.scenes, "sweeps": cfg.sweeps, "il_steps": cfg.il_steps, "seed": cfg.seed}
+    if (data / "metadata.json").exists():
+        meta = json.loads((data / "metadata.json").read_text())
+        found = {"scenes": meta.get("env_spec", {}).get("num_scenes"), "sweeps": meta.get("sweeps"),
+                 "il_steps": meta.get("il_steps", cfg.il_steps), "seed": meta.get("seed")}
+        if {k: found[k] for k in ("scenes", "sweeps", "seed")} != {k: sizes[k] for k in ("scenes", "sweeps", "seed")}:
+            fail(f"{out} holds a quickstart of other sizes ({found}): choose another --out, or give its sizes", 2)
+        print(f"{data}: built by an earlier run of this command; kept")
+    else:
+        build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=cfg.sweeps, scenes=cfg.scenes,
+                                    num_actions=256, il_steps=cfg.il_steps, seed=cfg.seed, out=str(data),
+                                    cache=str(out / "cache")))
 
     print("== 4. IL pre-training (il_cls), then PEBC (the paper's, and with the normalised RL term) from it")
     common = dict(dataset=str(data), out=str(out), seed=cfg.seed, eval_every=0, final_eval=False,
-                  checkpoint_every=1000, log_every=50)
-    train(resolve_config("toy", **common, algo="il_cls", steps=cfg.il_steps, run_name="il_cls"))
+                  checkpoint_every=1000, log_every=50, threads=cfg.threads)
+    _train("il_cls", **common, algo="il_cls", steps=cfg.il_steps)
     init = str(out / "il_cls" / "checkpoint.pt")
-    train(resolve_config("toy", **common, algo="pebc", steps=cfg.steps, run_name="pebc", init=init))
-    train(resolve_config("toy", **common, algo="pebc", steps=cfg.steps, run_name="pebc_normalized", init=init,
-                         normalize_rl=True, alpha=cfg.option_alpha))
+    _train("pebc", **common, algo="pebc", steps=cfg.steps, init=init)
+    _train("pebc_normalized", **common, algo="pebc", steps=cfg.steps, init=init, normalize_rl=True,
+           alpha=cfg.option_alpha)
 
     print("== 5. closed-loop evaluation")
     scenes = cfg.eval_scenes or None

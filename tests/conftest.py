@@ -13,6 +13,7 @@ def pytest_configure(config):
         import torch
 
         torch.set_num_threads(1)
+        os.environ["PEBC_THREADS"] = "1"  # train() keeps it
     else:
         # one private on-disk cache per test session, shared by its xdist workers (they inherit the variable):
         # what one worker fits or drives the other reads, and the user's cache is never touched

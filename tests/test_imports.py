@@ -9,7 +9,7 @@ import pebc_torchrl
 PACKAGE = Path(pebc_torchrl.__file__).parent
 # docs/architecture.md's layers, by the package's top-level modules and subpackages
 LAYERS = {
-    "progress": 0, "cli": 0, "workers": 0, "version": 0, "cache": 0, "defaults": 0,
+    "progress": 0, "cli": 0, "workers": 0, "version": 0, "cache": 0, "defaults": 0, "threads": 0,
     "vocabulary": 1,
     "envs": 2, "modules": 2,
     "pseudo_expert": 3, "demonstrations": 3, "objectives": 3,

@@ -31,13 +31,14 @@ __all__ = ["RayExecutor", "executor_session", "init_worker", "interrupt_workers"
 
 
 def init_worker() -> None:
-    """What every worker process does first: one torch thread, TorchRL's INFO lines silenced (they would
-    interleave across workers)."""
+    """What every worker process does first: one torch thread (for ``train()`` too), TorchRL's INFO lines silenced
+    (they would interleave across workers)."""
     import logging
 
     import torch
 
     torch.set_num_threads(1)
+    os.environ["PEBC_THREADS"] = "1"  # train() in this worker keeps one thread
     logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 

@@ -235,6 +235,9 @@ class ExecutionOptions:
     snapshots: int = bounded(0, ge=0)
     """keep this many snapshots of the loss (network, EMA target, ramp) spread evenly over the run, and one of
     the start, under snapshots/step_<N>.pt (learning curves; 0: none)"""
+    threads: int = bounded(0, ge=0)
+    """torch threads (0: the cores the machine has free, or PEBC_THREADS / OMP_NUM_THREADS when set; the small
+    networks gain little from more, and on a busy machine extra threads wait on each other)"""
 
 
 GROUPS: dict[str, type] = {"run": RunOptions, "data": DataOptions, "optim": OptimOptions, "loss": LossOptions,
@@ -253,7 +256,7 @@ _ORDER = ("algo", "dataset", "testbed", "world", "preset", "init", "policy", "ou
           "bc_outside_ramp", "iql_temperature", "iql_expectile", "num_actions", "network", "frame_stack", "embed_dim",
           "hidden_dim", "num_layers", "heldout", "eval_every", "final_eval", "eval_runs", "eval_workers", "eval_scenes",
           "log_every", "checkpoint_every", "logger", "stop_after", "device", "storage_device", "prefetch", "compile",
-          "bf16", "snapshots")
+          "bf16", "snapshots", "threads")
 assert set(_ORDER) == set(OPTIONS) and len(_ORDER) == len(OPTIONS), "every option has one flat name"
 
 

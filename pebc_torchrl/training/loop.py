@@ -56,6 +56,7 @@ from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
 from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
 from pebc_torchrl.progress import progress_bar, quiet_torchrl
+from pebc_torchrl.threads import CpuShareMonitor, use_threads
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["TrainResult", "TrainingInterrupted", "closed_loop_metrics", "train"]
@@ -215,6 +216,7 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
     except ValueError as err:
         raise ConfigError(str(err)) from None
     rank, world = _distributed()
+    threads = use_threads(cfg.execution.threads)
     device = torch.device(cfg.run.device)
     run_dir = run_directory(cfg)
     checkpoint_path = run_dir / "checkpoint.pt"
@@ -281,6 +283,8 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
         if cfg.execution.resume:  # a run killed before its first checkpoint restarts from step 0
             trim_logs(run_dir, step)
     try:
+        if rank == 0 and progress:
+            print(f"{cfg.run.algo} in {run_dir}: {threads}", flush=True)
         return _loop(_Run(cfg, algorithm, data, rank, world, device, run_dir, step, loss, acting, policy, updater,
                           ramp, params, optimizer, scheduler, progress, evaluation,
                           state.get("diag_start") if state is not None else None))
@@ -400,6 +404,7 @@ def _loop(run: _Run) -> TrainResult:
             run.diag_start = _collapse_signals(run)
         guard = CollapseGuard(run.diag_start)
     window_start, window_step = time.perf_counter(), step  # updates/s over the updates since the last log
+    monitor = CpuShareMonitor() if rank == 0 and run.progress else None  # one line when another job crowds this one
     with contextlib.closing(bar), _StopSignals() as signals:
         while step < cfg.run.steps:
             # ---- the update: sample, loss, backward, (all-reduce), clip, step, EMA target, ramp
@@ -435,6 +440,8 @@ def _loop(run: _Run) -> TrainResult:
             # ---- logging, evaluation, checkpoints
             log_now = step % cfg.run.log_every == 0 or step == cfg.run.steps
             if log_now:
+                if monitor is not None:
+                    monitor.check()
                 metrics = {f"train/{k}": float(v.detach().mean()) for k, v in out.items()}
                 metrics["train/lr"] = scheduler.get_last_lr()[0]
                 metrics["train/updates_per_s"] = (step - window_step) / max(time.perf_counter() - window_start, 1e-9)

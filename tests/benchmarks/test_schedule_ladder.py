@@ -9,6 +9,7 @@ import pytest
 from support import load_script
 
 from pebc_torchrl.study import ladder_report
+from pebc_torchrl.study.store import ResultStore
 
 schedule_ladder = load_script("schedule_ladder")
 
@@ -35,14 +36,14 @@ def test_runs_log_their_curves_and_a_rerun_trains_nothing(tmp_path):
     assert steps(curve["diag/actor_weight"]) == [20, 40] and "diag/agree_pseudo_expert" in curve
     assert curve["diag/actor_weight"]["40"] > curve["diag/actor_weight"]["20"]
     assert steps(payload["ladder"]["PEBC*"]["3k"]["curves"]["0"]["eval/SRC"]) == [5, 10]
-    runs = sorted((tmp_path / "ladder_runs").iterdir())
-    assert len(runs) == 2
+    kept = ResultStore(None, tmp_path / "ladder_runs.jsonl.gz")
+    assert len(kept.kept_keys()) == 2
     for run_dir in (tmp_path / "cache" / "ladder_runs").iterdir():  # the start, halfway and the end
         steps = json.loads((run_dir / "config.json").read_text())["steps"]
         assert {p.name for p in (run_dir / "snapshots").iterdir()} == {f"step_{s}.pt" for s in (0, steps // 2, steps)}
-    before = {p.name: p.stat().st_mtime_ns for p in runs}
+    before = (tmp_path / "ladder_runs.jsonl.gz").stat().st_mtime_ns
     again = ladder(tmp_path, "--rows", "PEBC*", "--budgets", "3k")  # another part: the summary keeps the 12k runs
-    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "ladder_runs").iterdir()} == before
+    assert (tmp_path / "ladder_runs.jsonl.gz").stat().st_mtime_ns == before  # nothing trained, nothing rewritten
     assert again["ladder"]["PEBC*"]["12k"]["final"] == entry["final"]
     assert (tmp_path / "ladder_curves.png").exists() and (tmp_path / "ladder_onset.png").exists()
     # a part on another dataset alone still trains its IL start on the * data

@@ -4,15 +4,43 @@ import pathlib
 import runpy
 import sys
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
-def test_quickstart_end_to_end(tmp_path, monkeypatch, capsys):
+QUICK = ("--scenes", "3", "--sweeps", "2", "--il-steps", "10", "--steps", "10", "--runs", "1", "--eval-scenes", "2")
+
+
+def test_quickstart_end_to_end_after_an_interrupt(tmp_path, monkeypatch, capsys):
+    """Ctrl-C during the first PEBC run: one line, exit 130, the dataset and the IL run kept; the same command
+    again continues from them and finishes."""
     out = tmp_path / "qs"
-    monkeypatch.setattr(sys, "argv", [str(ROOT / "recipes" / "quickstart.py"), "--out", str(out), "--scenes", "3",
-                                      "--sweeps", "2", "--il-steps", "10", "--steps", "10", "--runs", "1", "--eval-scenes", "2"])
+    recipe = _recipe()
+    calls = []
+
+    def interrupted_second_run(cfg, **kwargs):
+        calls.append(cfg.execution.run_name)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_train(cfg, **kwargs)
+
+    real_train = recipe.train
+    monkeypatch.setattr(recipe, "train", interrupted_second_run)
+    with pytest.raises(SystemExit) as stop:
+        recipe.main(["--out", str(out), *QUICK])
+    assert stop.value.code == 130 and calls == ["il_cls", "pebc"]
+    err = capsys.readouterr().err  # the progress bars, then the one line (no traceback)
+    assert err.strip().splitlines()[-1] == \
+        f"interrupted; the finished stages are kept in {out}: run the same command again to continue"
+    assert "Traceback" not in err
+    kept = {name: (out / name).stat().st_mtime_ns for name in ("data/metadata.json", "il_cls/checkpoint.pt")}
+
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "recipes" / "quickstart.py"), "--out", str(out), *QUICK])
     runpy.run_path(str(ROOT / "recipes" / "quickstart.py"), run_name="__main__")
     stdout = capsys.readouterr().out
+    assert {name: (out / name).stat().st_mtime_ns for name in kept} == kept  # continued, not redone
+    assert "built by an earlier run of this command; kept" in stdout and "torch thread" in stdout
     header = "| metric | log replay | IL (il_cls) | PEBC (paper, alpha 0.1) | PEBC (normalised RL) |"
     assert "| SRC |" in stdout and header in stdout
     assert "What it reads:" in stdout and "- PEBC (paper, alpha 0.1) " in stdout
@@ -24,6 +52,9 @@ def test_quickstart_end_to_end(tmp_path, monkeypatch, capsys):
         assert (out / name).exists(), name
     assert json.loads((out / "pebc" / "metrics.json").read_text())["step"] == 10
     assert json.loads((out / "pebc" / "config.json").read_text())["init"].endswith("il_cls/checkpoint.pt")
+    with pytest.raises(SystemExit) as stop:  # the folder of another size is not continued
+        recipe.main(["--out", str(out), *QUICK[:-2], "--scenes", "4"])
+    assert stop.value.code == 2 and "holds a quickstart of other sizes" in capsys.readouterr().err
 
 
 def _recipe():

@@ -26,9 +26,9 @@ FIELDS_040 = ["algo", "dataset", "testbed", "world", "preset", "init", "policy",
 
 def test_every_option_has_one_group_and_one_flat_name():
     places = [(group, f.name) for group, cls in GROUPS.items() for f in dataclasses.fields(cls)]
-    assert len(places) == len(set(places)) == len(OPTIONS) == len(FIELDS_040)
-    assert sorted(OPTIONS) == sorted(FIELDS_040)
-    assert list(TrainConfig().to_dict()) == FIELDS_040
+    assert len(places) == len(set(places)) == len(OPTIONS)
+    assert set(FIELDS_040) <= set(OPTIONS) and set(OPTIONS) - set(FIELDS_040) == {"threads"}  # 0.5's one new option
+    assert list(TrainConfig().to_dict())[:len(FIELDS_040)] == FIELDS_040
     assert all(len(dataclasses.fields(cls)) <= 12 for cls in GROUPS.values())  # small groups, as CORL's headers
     cfg = resolve_config("paper", algo="cql", cql_weight=5.0, ramp_rho=1.001, eval_every=7)
     assert (cfg.loss.cql_weight, cfg.ramp.rho, cfg.eval.every, cfg.network.kind) == (5.0, 1.001, 7, "action_query")
@@ -86,7 +86,9 @@ def test_a_run_of_0_4_resumes(tiny_dataset, tmp_path):
                          run_name="old", stop_after=3)
     train(cfg, progress=False)
     saved = json.loads((tmp_path / "old" / "config.json").read_text())
-    assert list(saved) == [f for f in FIELDS_040 if f in saved] and saved["steps"] == 6
+    assert [k for k in saved if k in FIELDS_040] == [f for f in FIELDS_040 if f in saved] and saved["steps"] == 6
+    saved.pop("threads")  # what a 0.4.0 run directory holds
+    (tmp_path / "old" / "config.json").write_text(json.dumps(saved))
     result = run_script(ROOT / "recipes" / "train.py", "--resume", str(tmp_path / "old"))
     assert result.status is None, result.stderr[-2000:]
     assert json.loads((tmp_path / "old" / "metrics.json").read_text())["step"] == 6

@@ -1,0 +1,86 @@
+"""Torch threads that fit the machine, and one line when the process gets much less CPU than its threads ask for.
+
+Torch runs one thread per core by default; on a shared machine those threads wait on each other, and the small
+networks here gain little from a second thread anyway (an IL update: 166 updates/s with two threads on an idle
+2-core machine, 120 with one; beside one busy process, 8.5 with two and 120 with one). So a run takes the cores
+the machine has free: the cores minus the other processes' load (the 1-minute load average), at least one.
+``--threads N`` (``PEBC_THREADS=N``, or ``OMP_NUM_THREADS`` set by hand) decides instead.
+
+Examples:
+    >>> choose_threads(3)
+    (3, '3 torch threads (--threads 3)')
+    >>> monitor = CpuShareMonitor(threads=1)
+    >>> monitor.check() is None  # no time has passed: nothing to say
+    True
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import torch
+
+__all__ = ["CpuShareMonitor", "choose_threads", "use_threads"]
+
+
+def choose_threads(requested: int = 0) -> tuple[int, str]:
+    """(threads, why) for a run: ``requested`` when > 0, else ``PEBC_THREADS`` or ``OMP_NUM_THREADS`` when set, else
+    the cores the machine has free."""
+    if requested > 0:
+        return requested, f"{requested} torch thread{'s' if requested > 1 else ''} (--threads {requested})"
+    for variable in ("PEBC_THREADS", "OMP_NUM_THREADS"):
+        value = os.environ.get(variable, "")
+        if value.isdigit() and int(value) > 0:
+            return int(value), f"{value} torch thread{'s' if int(value) > 1 else ''} ({variable}={value})"
+    cores = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # no load average (Windows): one thread is the safe choice
+        return 1, "1 torch thread (no load average on this system; --threads N to choose)"
+    free = max(1, min(cores, int(cores - load + 0.5)))
+    busy = "" if free == cores else f", the others busy (load {load:.1f})"
+    return free, f"{free} torch thread{'s' if free > 1 else ''} ({cores} cores{busy}; --threads N to choose)"
+
+
+def use_threads(requested: int = 0) -> str:
+    """Sets torch's intra-op threads by :func:`choose_threads`; returns the line that says so."""
+    threads, why = choose_threads(requested)
+    if threads != torch.get_num_threads():
+        torch.set_num_threads(threads)
+    return why
+
+
+class CpuShareMonitor:
+    """Says once (on stderr) when the process gets much less CPU than its ``threads`` ask for, or runs several threads
+    on a machine loaded beyond its cores (spinning threads burn CPU without progress): another job is competing,
+    and fewer threads would run faster beside it. ``check()`` after some work; it looks at the CPU time since it
+    was built (at least ``min_seconds`` of wall time) and returns the line it printed, if any."""
+
+    def __init__(self, threads: int | None = None, *, share: float = 0.5, min_seconds: float = 5.0) -> None:
+        self.threads = threads or torch.get_num_threads()
+        self.share, self.min_seconds = share, min_seconds
+        self._wall, self._cpu = time.perf_counter(), time.process_time()
+        self.said = False
+
+    def check(self) -> str | None:
+        wall = time.perf_counter() - self._wall
+        if self.said or wall < self.min_seconds:
+            return None
+        got = (time.process_time() - self._cpu) / (wall * self.threads)
+        cores = os.cpu_count() or 1
+        try:
+            load = os.getloadavg()[0]
+        except (AttributeError, OSError):
+            load = 0.0
+        crowded = self.threads > 1 and load > cores + 0.5
+        if got >= self.share and not crowded:
+            return None
+        self.said = True
+        fewer = max(1, min(self.threads - 1, int(self.threads * got + 0.5))) if self.threads > 1 else 1
+        why = (f"gets {100 * got:.0f}% of the CPU its {self.threads} torch thread(s) ask for" if got < self.share else
+               f"runs {self.threads} torch threads on {cores} cores loaded to {load:.1f}")
+        line = (f"note: this process {why} (another job is running?); --threads {fewer} (or PEBC_THREADS={fewer}) "
+                f"runs faster beside it")
+        print(line, file=sys.stderr, flush=True)
+        return line
