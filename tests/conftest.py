@@ -95,3 +95,4 @@ def pixel_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("pixels")
     return build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=3, num_actions=16, observation="pixels",
                                        out=str(root / "ds"), cache=str(root / "cache")), verbose=False)
+

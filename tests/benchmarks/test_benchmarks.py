@@ -205,6 +205,7 @@ def test_peers_quick_trains_and_evaluates_d3rlpy(tmp_path):
     assert "| d3rlpy DiscreteCQL |" in result.stdout
 
 
+@pytest.mark.slow
 def test_device_check_smoke_writes_every_section(tmp_path):
     import contextlib
     import io

@@ -35,7 +35,7 @@ def test_a_pixel_checkpoint_renders_its_rasters_in_closed_loop(pixel_dataset, tm
                  expected_world="highway", expected_testbed="h2")
 
 
-@pytest.mark.parametrize("suffix", ["onnx", "pt2"])
+@pytest.mark.parametrize("suffix", [pytest.param("onnx", marks=pytest.mark.slow), "pt2"])
 def test_a_pixel_policy_exports_with_its_two_inputs(pixel_dataset, tiny_dataset, tmp_path, suffix):
     """The file reads the raster stack and the proprioception; onnxruntime / torch.export give the checkpoint's
     actions on the dataset's states, and the exported policy drives the closed loop; without rasters: one line."""
