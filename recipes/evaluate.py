@@ -78,7 +78,10 @@ def main(argv=None) -> dict:
     except (ImportError, ValueError) as err:  # highway-env missing or out of range, another world's checkpoint
         fail(str(err).splitlines()[0], 1)
     print(result.to_markdown())
-    out = cfg.out or (str(Path(cfg.checkpoint).with_name("evaluation.json")) if cfg.checkpoint else "")
+    # a run folder given as --checkpoint is read as its checkpoint.pt (load_policy) and gets the evaluation inside it
+    folder = Path(cfg.checkpoint) if cfg.checkpoint and Path(cfg.checkpoint).is_dir() else None
+    out = cfg.out or (str(folder / "evaluation.json") if folder else
+                      str(Path(cfg.checkpoint).with_name("evaluation.json")) if cfg.checkpoint else "")
     if out:
         result.save(out, suites)
         print(f"wrote {out}")

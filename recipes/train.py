@@ -22,7 +22,7 @@ from pebc_torchrl.cli import fail, flag, parse
 from pebc_torchrl.data import DatasetError
 from pebc_torchrl.training import (ALGORITHMS, PRESETS, CheckpointError, ConfigError, RunDirectoryError, TrainConfig,
                                    TrainingInterrupted, TrainResult, get_algorithm, resolve_config, train)
-from pebc_torchrl.training.config import RunOptions
+from pebc_torchrl.training.config import EXECUTION_OPTIONS, RunOptions
 
 
 def parse_config(argv=None) -> TrainConfig:
@@ -38,6 +38,12 @@ def parse_config(argv=None) -> TrainConfig:
         values = json.loads(saved.read_text())
         values.update(resume=known.resume, stop_after=0)  # an interruption is not part of the run's config
         default = TrainConfig.from_dict(values)
+        resumed = parse(TrainConfig, argv, default=default)
+        changed = [name for name, value in resumed.to_dict().items() if value != default.to_dict()[name]
+                   and name not in EXECUTION_OPTIONS]
+        if changed:
+            fail(f"--resume {known.resume} continues the run as it was configured; "
+                 f"{', '.join(flag(n) for n in changed)} would change it (start a new run instead)", 2)
     else:
         if known.preset not in PRESETS:
             fail(f"--preset must be one of {', '.join(PRESETS)}; got {known.preset!r}", 2)
@@ -59,14 +65,17 @@ def parse_config(argv=None) -> TrainConfig:
 def main(cfg: TrainConfig) -> TrainResult:
     try:
         return train(cfg)
+    except TrainingInterrupted as err:  # the checkpoint is saved and the resume line printed: no traceback
+        raise SystemExit(err.exit_code) from None
+    except KeyboardInterrupt:  # before the first update (loading, checking): nothing was written
+        print("interrupted before training started; nothing was written", file=sys.stderr, flush=True)
+        raise SystemExit(130) from None
     except (ConfigError, RunDirectoryError) as err:
         fail(str(err), 2)
     except (DatasetError, CheckpointError, FloatingPointError) as err:
         fail(str(err), 1)
     except ImportError as err:  # a world's simulator missing or outside its supported range (highway-env)
         fail(str(err).splitlines()[0], 1)
-    except TrainingInterrupted as err:  # the checkpoint is saved and the line printed: no traceback
-        raise SystemExit(err.exit_code) from None
 
 
 if __name__ == "__main__":

@@ -248,6 +248,8 @@ GROUPS: dict[str, type] = {"run": RunOptions, "data": DataOptions, "optim": Opti
 #: flat name -> (group, name in the group), for every option
 OPTIONS: dict[str, tuple[str, str]] = {flat_name: (group, name) for group, cls in GROUPS.items()
                                        for name, flat_name in option_names(cls).items()}
+#: the options of the execution group (where and how a run executes), by flat name
+EXECUTION_OPTIONS = tuple(option_names(ExecutionOptions).values())
 #: the 0.4 order of the flat names (``config.json`` and :meth:`TrainConfig.to_dict` keep it)
 _ORDER = ("algo", "dataset", "testbed", "world", "preset", "init", "policy", "out", "run_name", "resume", "seed",
           "steps", "batch_size", "lr", "weight_decay", "cosine", "grad_clip", "gamma", "alpha", "tau", "actor_objective",
@@ -367,7 +369,7 @@ OPTIONAL_FIELDS = ("policy", "compile", "bf16", "world", "full_weight_at", "rela
 def run_fields(cfg: TrainConfig) -> dict:
     """The config by flat names without its execution group: what a run's result depends on (a study's key)."""
     values = cfg.to_dict()
-    for key in option_names(ExecutionOptions).values():
+    for key in EXECUTION_OPTIONS:
         values.pop(key)
     defaults = TrainConfig().to_dict()
     for key in OPTIONAL_FIELDS:

@@ -198,3 +198,18 @@ def test_another_worlds_checkpoint_names_both_worlds(dataset, tmp_path, capsys):
     with pytest.raises(ValueError, match=r"unknown testbed 'h1' of the toy world; choose one of v1, v2 \(h1 is a "
                                          r"version of world highway: --world highway\)"):
         get_testbed("h1")
+
+
+def test_a_users_slips_with_a_run_folder_get_one_line_or_the_right_file(dataset, tmp_path, capsys):
+    """--resume with a flag that would change the run is refused, naming it; a run folder given to evaluate.py
+    as --checkpoint is read as its checkpoint and its evaluation lands inside that folder, not beside it."""
+    train(dataset, tmp_path, "--algo", "pebc", "--run-name", "a", "--steps", "4")
+    capsys.readouterr()
+    status = in_process("train.py", ["--resume", str(tmp_path / "a"), "--algo", "cql", "--lr", "0.1"])
+    assert status == 2 and capsys.readouterr().err.strip().splitlines() == [
+        f"error: --resume {tmp_path / 'a'} continues the run as it was configured; --algo, --lr would change it "
+        f"(start a new run instead)"]
+    assert in_process("train.py", ["--resume", str(tmp_path / "a"), "--run-name", "ignored-where"]) in (None, 0)
+    assert in_process("evaluate.py", ["--checkpoint", str(tmp_path / "a"), "--runs", "1", "--scenes", "2"]) \
+        in (None, 0)
+    assert (tmp_path / "a" / "evaluation.json").exists() and not (tmp_path / "evaluation.json").exists()
