@@ -48,9 +48,9 @@ from pebc_torchrl.study.executors import executor_session
 from pebc_torchrl.study.ladder_report import markdown, summarize_ladder
 from pebc_torchrl.study.paper_study import make_job, results_suffix, study_size
 from pebc_torchrl.study.provenance import command, machine, read_json, write_json
-from pebc_torchrl.study.runs import RunSpec, diag_start, evaluation_sizes, fingerprint, run_all
+from pebc_torchrl.study.runs import RunSpec, diag_start, ladder_spec, run_all
 from pebc_torchrl.study.schedules import PAPER_SCHEDULE, schedule
-from pebc_torchrl.study.store import ResultStore, content_key
+from pebc_torchrl.study.store import ResultStore
 from pebc_torchrl.training import resolve_config, run_fields
 
 #: row -> (algo, data group or None, initialised from the IL classifier, overrides); "tuned" is the study's CQL weight
@@ -109,28 +109,6 @@ def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dic
         eval_scenes=size.get("general", 0) if size.get("world", DEFAULT_WORLD) == DEFAULT_WORLD else 0,
         checkpoint_every=max(1, steps // points), log_every=max(1, steps // points),
         **values))
-
-
-#: the training code the committed runs come from: bumped when a change alters what a ladder run learns (not at
-#: every release: the runs take hours, and a release that leaves training alone keeps them)
-TRAINING_VERSION = "0.3.0"
-
-
-def result_key(cfg: dict, size: dict, data_fingerprint: str) -> str:
-    """What a run's result depends on: its config without where its inputs lie (the dataset by its content's
-    fingerprint, the IL start by its seed: the study's IL classifier on the same data and sizes), the
-    evaluation sizes and ``TRAINING_VERSION``."""
-    config = dict(cfg, dataset="", init=f"the study's il_cls, seed {cfg['seed']}" if cfg["init"] else "")
-    key = {"ladder": 2, "config": config, "runs": size["runs"], "draws": size["draws"], "training": TRAINING_VERSION,
-           "data": data_fingerprint, **({"general": size["general"]} if "general" in size else {})}
-    return content_key(key)
-
-
-def ladder_spec(cfg: dict, size: dict, points: int) -> RunSpec:
-    """The runner's spec of a ladder run: its learning curve of ``points`` snapshots, its run directory under
-    ``<cache>/ladder_runs``."""
-    return RunSpec(cfg, result_key(cfg, size, fingerprint(cfg["dataset"])), evaluation_sizes(size),
-                   folder="ladder_runs", snapshots=points)
 
 
 def plan(world: str, rows: list[str] | None, schedules: list[str] | None, seeds: list[int]) -> list[tuple[str, str, int]]:

@@ -1,7 +1,7 @@
 """Train PEBC or a baseline on an offline dataset, with closed-loop evaluation and checkpoints.
 
-    python recipes/train.py --algo pebc --dataset data/vad02_04 --preset toy
-    python recipes/train.py --algo pebc --dataset data/vad02_04 --init runs/<il run>/checkpoint.pt
+    python recipes/train.py --algo pebc --dataset runs/quickstart/data --preset toy   # the quickstart's dataset
+    python recipes/train.py --algo pebc --dataset runs/quickstart/data --init runs/quickstart/il_cls
     python recipes/train.py --resume runs/<run>                      # continue an interrupted run
     torchrun --nproc_per_node 2 recipes/train.py --algo pebc ...     # DDP (gloo on CPU, nccl on GPU)
 

@@ -96,3 +96,27 @@ def pixel_dataset(tmp_path_factory):
     return build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=3, num_actions=16, observation="pixels",
                                        out=str(root / "ds"), cache=str(root / "cache")), verbose=False)
 
+
+
+
+def pytest_deselected(items):
+    """Counts the ``slow`` tests left out; an xdist worker writes the count where the controller reads it (the
+    session's cache folder: every worker collects the same tests)."""
+    slow = sum(1 for item in items if item.get_closest_marker("slow"))
+    if slow and os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("PEBC_CACHE"):
+        with open(os.path.join(os.environ["PEBC_CACHE"], "slow_tests_left_out"), "w") as f:
+            f.write(str(slow))
+    _SLOW_LEFT_OUT.append(slow)
+
+
+_SLOW_LEFT_OUT: list[int] = []
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """Says how many ``slow`` tests the run left out and how to run them (the default run deselects them)."""
+    count = sum(_SLOW_LEFT_OUT)
+    shared = os.path.join(os.environ.get("PEBC_CACHE", ""), "slow_tests_left_out")
+    if not count and os.path.exists(shared):
+        count = int(open(shared).read() or 0)
+    if count:
+        terminalreporter.write_line(f"{count} slow tests not run (the long checks): python -m pytest -m slow")

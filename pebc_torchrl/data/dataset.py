@@ -452,7 +452,8 @@ class OfflineDataset:
         """
         path = Path(path)
         if not path.is_dir():
-            raise DatasetError(f"{path}: no dataset directory there.")
+            raise DatasetError(f"{path}: no dataset directory there (build one: python recipes/build_dataset.py --out "
+                               f"{path}; python recipes/quickstart.py writes one to runs/quickstart/data).")
         meta_file = path / "metadata.json"
         if not meta_file.exists():
             raise DatasetError(f"{path}: no metadata.json (an incomplete or interrupted write?).")

@@ -31,7 +31,7 @@ from pebc_torchrl.study import store as _store
 from pebc_torchrl.study.store import ResultStore, content_key
 from pebc_torchrl.training import TrainConfig, get_algorithm, load_policy, resolve_config, run_fields, train
 
-__all__ = ["RunSpec", "fingerprint", "read_curve", "run_all", "run_config", "study_key",
+__all__ = ["LADDER_TRAINING_VERSION", "RunSpec", "fingerprint", "ladder_key", "ladder_spec", "read_curve", "run_all", "run_config", "study_key",
            "suite_draws", "train_and_evaluate"]
 
 @dataclass(frozen=True)
@@ -80,6 +80,28 @@ def study_key(config: dict, size: dict) -> str:
                         "version": _store.RESULTS_VERSION,
                         "data": fingerprint(config["dataset"]),
                         **({"general": size["general"]} if "general" in size else {})})
+
+
+#: the training code the committed ladder runs come from: bumped when a change alters what a ladder run learns (not
+#: at every release: the runs take hours, and a release that leaves training alone keeps them)
+LADDER_TRAINING_VERSION = "0.3.0"
+
+
+def ladder_key(cfg: dict, size: dict, data_fingerprint: str) -> str:
+    """The budget ladder's key of a run: its config without where its inputs lie (the dataset by its content's
+    fingerprint, the IL start by its seed: the study's IL classifier on the same data and sizes), the
+    evaluation sizes and ``LADDER_TRAINING_VERSION``."""
+    config = dict(cfg, dataset="", init=f"the study's il_cls, seed {cfg['seed']}" if cfg["init"] else "")
+    key = {"ladder": 2, "config": config, "runs": size["runs"], "draws": size["draws"], "training": LADDER_TRAINING_VERSION,
+           "data": data_fingerprint, **({"general": size["general"]} if "general" in size else {})}
+    return content_key(key)
+
+
+def ladder_spec(cfg: dict, size: dict, points: int) -> RunSpec:
+    """The runner's spec of a ladder run: its learning curve of ``points`` snapshots, its run directory under
+    ``<cache>/ladder_runs``."""
+    return RunSpec(cfg, ladder_key(cfg, size, fingerprint(cfg["dataset"])), evaluation_sizes(size),
+                   folder="ladder_runs", snapshots=points)
 
 
 def evaluation_sizes(size: dict) -> dict:
