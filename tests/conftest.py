@@ -117,6 +117,7 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
     count = sum(_SLOW_LEFT_OUT)
     shared = os.path.join(os.environ.get("PEBC_CACHE", ""), "slow_tests_left_out")
     if not count and os.path.exists(shared):
-        count = int(open(shared).read() or 0)
+        with open(shared) as f:
+            count = int(f.read() or 0)
     if count:
         terminalreporter.write_line(f"{count} slow tests not run (the long checks): python -m pytest -m slow")
