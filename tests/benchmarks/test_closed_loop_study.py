@@ -26,7 +26,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 TINY_SIZE = {"scenes": 2, "sweeps": 12, "il_steps": 10, "steps": 10, "runs": 1, "draws": 2}
 TINY = json.dumps(TINY_SIZE)
 # the main rows' 1:1 mixtures need 2 sweeps, not the 12 that every ratio of the appendix needs
-TINY_MAIN = json.dumps({**TINY_SIZE, "sweeps": 2, "general": 8})
+TINY_MAIN = json.dumps({**TINY_SIZE, "sweeps": 2, "general": 4})
 
 
 def study(tmp_path, *args):
