@@ -72,6 +72,8 @@ def comparison(evals: dict[str, dict]) -> str:
 
 
 STUDY = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "closed_loop_v2.json"
+#: README's headline: the same study's main table at a longer budget (closed_loop.py --budget 12k)
+HEADLINE_STUDY = STUDY.with_name("closed_loop_v2_12k.json")
 PAPER, OPTION = "PEBC (paper, alpha 0.1)", "PEBC (normalised RL)"
 
 
@@ -88,7 +90,13 @@ def behaviour(name: str, m: dict) -> str:
             f"{m['summary']['JSR']:.2f}).")
 
 
-def reading(evals: dict[str, dict], study: Path = STUDY) -> str:
+def _budget(payload: dict) -> str:
+    """The updates of a study's main table, in words ("3,000 updates", "12k updates")."""
+    sizes = payload.get("sizes", {})
+    return f"{sizes['budget']} updates" if sizes.get("budget") else f"{sizes.get('steps', 0):,} updates"
+
+
+def reading(evals: dict[str, dict], study: Path = STUDY, headline: Path = HEADLINE_STUDY) -> str:
     """What the comparison says, in sentences made from ``evals`` (and the committed full study, when present)."""
     il = evals["IL (il_cls)"]["summary"]
     lines = [behaviour(name, evals[name]) for name in (PAPER, OPTION)]
@@ -98,13 +106,19 @@ def reading(evals: dict[str, dict], study: Path = STUDY) -> str:
     if study.is_file():
         payload = json.loads(study.read_text())
         main_rows, chosen = payload["tables"]["main"], payload.get("chosen", {}).get("option_normalize_rl")
-        full = f"The full study ({payload['command']}, {len(payload['seeds'])} seeds, docs/results.md) measured PEBC* " \
-               f"SRC {main_rows['PEBC*']['SRC']['mean']:.2f} (RC_gen {main_rows['PEBC*']['RC_gen']['mean']:.2f})"
+        full = f"The full study at {_budget(payload)} ({payload['command']}, {len(payload['seeds'])} seeds, " \
+               f"docs/results.md) measured PEBC* SRC {main_rows['PEBC*']['SRC']['mean']:.2f} " \
+               f"(RC_gen {main_rows['PEBC*']['RC_gen']['mean']:.2f})"
         if chosen:
             option = payload["tables"]["option_normalize_rl"][chosen["label"]]
             full += f" and, with the normalised RL term ({chosen['label']}), SRC {option['SRC']['mean']:.2f}"
         lines.append(full + f", against IL classification's {main_rows['IL classification (VADv2-like)']['SRC']['mean']:.2f}"
                             "; these minutes-long runs are smaller (fewer scenes, one seed, one suite draw).")
+        if headline.is_file():  # README's headline numbers, labelled with their budget
+            longer = json.loads(headline.read_text())["tables"]["main"]
+            lines.append(f"README's headline is that study's main table at {_budget(json.loads(headline.read_text()))}: "
+                         f"PEBC* SRC {longer['PEBC*']['SRC']['mean']:.2f}, IL classification "
+                         f"{longer['IL classification (VADv2-like)']['SRC']['mean']:.2f}.")
     lines.append("Next: python benchmarks/closed_loop.py --quick (the paper's tables over seeds, ~15 min); "
                  "python benchmarks/closed_loop.py --world highway --quick (the same study on highway-env); "
                  "docs/results.md (every finding's verdict).")
