@@ -12,7 +12,9 @@ Examples:
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -127,6 +129,31 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
     if cfg.observation == "pixels" and not world.RASTER:
         raise DatasetError(f"--observation pixels: the {world.name} world renders no raster (the toy world does)")
     check_writable(cfg.out, overwrite=cfg.overwrite)  # before minutes of collection, not after
+    with _undone_on_failure(Path(cfg.cache), Path(cfg.out)):
+        return _build(cfg, world, testbed, verbose, start)
+
+
+@contextlib.contextmanager
+def _undone_on_failure(cache: Path, out: Path):
+    """On any failure of the block (a full disk, Ctrl-C, a bad flag found late), removes what it wrote: the IL
+    caches it created under ``cache`` and ``out`` when it was not there before; what was there stays."""
+    cache_existed, out_existed = cache.exists(), out.exists()
+    before = {p for p in cache.rglob("*")} if cache_existed else set()
+    try:
+        yield
+    except BaseException:
+        if cache.exists():
+            for path in sorted(set(cache.rglob("*")) - before, reverse=True):  # files before their folders
+                with contextlib.suppress(OSError):
+                    path.unlink() if not path.is_dir() or path.is_symlink() else path.rmdir()
+            if not cache_existed:
+                shutil.rmtree(cache, ignore_errors=True)
+        if not out_existed:
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def _build(cfg: DatasetConfig, world, testbed: str, verbose: bool, start: float) -> OfflineDataset:
     entries = parse_mixture(cfg.mixture)
     suite = world.build_suite("train", num_scenes=cfg.scenes or None, seed=cfg.seed, testbed=testbed)
     cfg = replace(cfg, scenes=suite.num_scenes)  # the IL caches and the metadata name the number

@@ -121,3 +121,29 @@ def test_the_space_asked_for_is_the_write_and_a_read_only_parent_is_named_so(tmp
     with pytest.raises(DatasetError, match=r"ds: cannot write: .*\(EROFS\); nothing was written$"):
         OfflineDataset.from_replay_buffer(steps, parent / "ds", num_actions=3)
     assert calls == [] and list(parent.iterdir()) == []  # writability before space: no full disk reported
+
+
+def _fail(error):
+    def raise_(*args, **kwargs):
+        raise error
+    return raise_
+
+
+@pytest.mark.parametrize("stage,target,error", [
+    ("the IL planner", "pebc_torchrl.data.build.train_il_planner", KeyboardInterrupt()),
+    ("the collection", "pebc_torchrl.data.build.collect", OSError(errno.ENOSPC, "No space left on device")),
+    ("the labels", "pebc_torchrl.data.dataset.OfflineDataset.label", ValueError("a bad flag found late")),
+])
+def test_a_failed_build_leaves_nothing_it_wrote_and_keeps_what_was_there(tmp_path, monkeypatch, stage, target, error):
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    (cache / "earlier.pt").write_bytes(b"the user's")  # what was there before the build
+    monkeypatch.setattr(target, _fail(error))
+    cfg = DatasetConfig(mixture="vad:0.2=1,random=1", sweeps=2, scenes=2, il_steps=2, num_actions=16,
+                        out=str(tmp_path / "ds"), cache=str(cache))
+    with pytest.raises(type(error)):
+        build_dataset(cfg, verbose=False)
+    assert sorted(p.name for p in cache.rglob("*")) == ["earlier.pt"], stage  # the IL cache it made is gone
+    assert (cache / "earlier.pt").read_bytes() == b"the user's" and not (tmp_path / "ds").exists()
