@@ -25,6 +25,7 @@ def test_every_relative_link_resolves():
 def test_the_docs_site_builds_strictly(tmp_path):
     """MkDocs (Material, mkdocstrings) with --strict: no broken link, no missing reference, no docstring that the
     API reference cannot read."""
+    pytest.importorskip("mkdocs", reason="the docs site needs the docs extra (pip install -e \".[docs]\")")
     import os
     import subprocess
     import sys

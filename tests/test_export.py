@@ -49,6 +49,19 @@ def exported(checkpoints, tmp_path_factory):
     return export
 
 
+def _has_onnx() -> bool:
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None for m in ("onnx", "onnxscript", "onnxruntime"))
+
+
+def needs_onnx():
+    """Skips the test (one line) where the export extra is not installed: ONNX needs onnx, onnxscript and
+    onnxruntime."""
+    for module in ("onnx", "onnxscript", "onnxruntime"):
+        pytest.importorskip(module, reason="ONNX export needs the export extra (pip install -e \".[export]\")")
+
+
 def _check_against_eager(checkpoint, path, states):
     greedy, _ = greedy_export(checkpoint)
     with torch.no_grad():
@@ -77,6 +90,7 @@ def test_torch_export_matches_eager(checkpoints, states, tmp_path, key):
 
 @pytest.mark.parametrize("key", [("pebc", "action_query"), ("il_reg", "mlp")])
 def test_onnx_matches_eager_and_runs_without_torch(checkpoints, exported, states, tmp_path, key):
+    needs_onnx()
     path = exported(key, ".onnx")
     _check_against_eager(checkpoints[key], path, states)
     if key[0] != "pebc":  # one process without torch is proof enough (its interpreter start costs seconds)
@@ -104,7 +118,7 @@ def test_exported_policy_in_closed_loop_gives_the_checkpoints_metrics(checkpoint
     suites = (build_suite("general", num_scenes=6), build_suite("safety", num_scenes=4, runs=1))
     policy, vocabulary, _ = load_policy(checkpoints[key])
     expected = evaluate(policy, vocabulary=vocabulary, suites=suites).metrics
-    for suffix in (".pt2", ".onnx"):
+    for suffix in (".pt2", ".onnx") if _has_onnx() else (".pt2",):
         policy = ExportedPolicy(exported(key, suffix))
         assert evaluate(policy, suites=suites).metrics == expected
     with pytest.raises(ValueError, match="testbed v2, but testbed v1"):
@@ -165,6 +179,7 @@ def test_the_export_recipe_checks_off_the_toy_world(tiny_dataset, tmp_path, caps
     sys.modules["export_recipe_2"] = recipe
     spec.loader.exec_module(recipe)
     capsys.readouterr()
+    needs_onnx()
     report = recipe.main(["--checkpoint", str(run_dir), "--format", "onnx", "--out", str(tmp_path / "p.onnx"),
                           "--check", "50"])
     assert report["check"]["states"] == 50 and report["check"]["equal_actions"] == 1.0
@@ -180,7 +195,7 @@ def test_the_export_recipe_checks_off_the_toy_world(tiny_dataset, tmp_path, caps
 def test_a_discrete_policy_exports_its_action_index_and_acts_in_a_gym_env(tmp_path, suffix):
     """A vocabulary of plain actions (a gymnasium task): no trajectory output; the exported policy's action is the
     index, which TorchRL's GymEnv takes."""
-    pytest.importorskip("onnxruntime") if suffix == "onnx" else None
+    needs_onnx() if suffix == "onnx" else None
     from torchrl.envs import GymEnv
 
     from pebc_torchrl.data import OfflineDataset

@@ -1,6 +1,8 @@
 import pytest
 import torch
 
+pytest.importorskip("minari", reason="Minari I/O needs the minari extra (pip install -e \".[minari]\")")
+
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.data.validation import DatasetError
 

@@ -86,7 +86,7 @@ def test_what_cannot_read_pixels_is_one_line(pixel_dataset, tiny_dataset, tmp_pa
 def test_a_pixel_dataset_goes_to_minari_and_back_with_its_frames(pixel_dataset, tmp_path):
     """Minari holds each decision's raster beside its proprioception (Dict observations, unstacked); reading it
     back stores each raster once again: the same transitions, frames and fingerprint."""
-    import minari
+    minari = pytest.importorskip("minari", reason="Minari I/O needs the minari extra (pip install -e \".[minari]\")")
 
     from pebc_torchrl.data import OfflineDataset
 
