@@ -68,8 +68,12 @@ def test_what_cannot_read_pixels_is_one_line(pixel_dataset, tiny_dataset, tmp_pa
               progress=False)
     with pytest.raises(DatasetError, match=r"a dataset of rasters, but network 'mlp_prototype' reads vectors"):
         train(resolve_config("smoke", dataset=str(pixel_dataset.path), out=str(tmp_path)), progress=False)
-    with pytest.raises(DatasetError, match="renders no raster"):
-        build_dataset(DatasetConfig(world="highway", observation="pixels", out=str(tmp_path / "hw")), verbose=False)
+    import importlib.util
+
+    if importlib.util.find_spec("highway_env") is not None:  # the highway extra: a world without rasters
+        with pytest.raises(DatasetError, match="renders no raster"):
+            build_dataset(DatasetConfig(world="highway", observation="pixels", out=str(tmp_path / "hw")),
+                          verbose=False)
     broken = tmp_path / "broken"
     shutil.copytree(pixel_dataset.path, broken)
     meta = json.loads((broken / "frames" / "meta.json").read_text())
