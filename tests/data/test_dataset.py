@@ -168,3 +168,9 @@ def test_reward_transform_on_the_buffer(write):
     expected = torch.tensor([0.0, -10.0, -3.0, -10.0])[event]
     torch.testing.assert_close(batch["next", "reward"].squeeze(-1), expected)
     assert os.path.exists(ds.path / "labels")
+
+
+def test_a_missing_dataset_says_how_to_build_one(tmp_path):
+    with pytest.raises(DatasetError, match=r"no dataset directory there \(build one: python recipes/build_dataset.py "
+                                           r"--out .*; python recipes/quickstart.py writes one to runs/quickstart/data"):
+        OfflineDataset.load(tmp_path / "data" / "vad02_04")

@@ -57,6 +57,20 @@ def test_quickstart_end_to_end_after_an_interrupt(tmp_path, monkeypatch, capsys)
     assert stop.value.code == 2 and "holds a quickstart of other sizes" in capsys.readouterr().err
 
 
+def test_ctrl_c_during_the_dataset_build_is_one_line(tmp_path, monkeypatch, capsys):
+    recipe = _recipe()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(recipe, "build_dataset", interrupted)
+    with pytest.raises(SystemExit) as stop:
+        recipe.main(["--out", str(tmp_path / "qs"), *QUICK])
+    err = capsys.readouterr().err
+    assert stop.value.code == 130 and "Traceback" not in err and err.strip().splitlines() == [
+        f"interrupted; the finished stages are kept in {tmp_path / 'qs'}: run the same command again to continue"]
+
+
 def _recipe():
     import importlib.util
 
