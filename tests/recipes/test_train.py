@@ -213,3 +213,18 @@ def test_a_users_slips_with_a_run_folder_get_one_line_or_the_right_file(dataset,
     assert in_process("evaluate.py", ["--checkpoint", str(tmp_path / "a"), "--runs", "1", "--scenes", "2"]) \
         in (None, 0)
     assert (tmp_path / "a" / "evaluation.json").exists() and not (tmp_path / "evaluation.json").exists()
+
+
+def test_ctrl_c_before_the_first_update_is_one_line(dataset, tmp_path, monkeypatch, capsys):
+    import pebc_torchrl.training
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pebc_torchrl.training, "train", interrupted)  # what recipes/train.py imports
+    capsys.readouterr()
+    status = in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert status == 130 and "Traceback" not in err
+    assert err.strip().splitlines() == ["interrupted before training started; nothing was written"]
+    assert not any(tmp_path.iterdir())
