@@ -27,7 +27,7 @@ from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.envs.world import DEFAULT_WORLD, get_world
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.progress import progress_bar
-from pebc_torchrl.study import store as _store
+from pebc_torchrl.study import store as _store  # its RESULTS_VERSION read at call time (a test changes it)
 from pebc_torchrl.study.store import ResultStore, content_key
 from pebc_torchrl.training import TrainConfig, get_algorithm, load_policy, resolve_config, run_fields, train
 

@@ -99,7 +99,7 @@ def test_the_reading_is_made_from_the_numbers(tmp_path):
     assert "The full study" not in text  # no committed study: nothing said of it
     study = recipe.reading(evals)  # the committed study's numbers, from its JSON
     payload = json.loads(recipe.STUDY.read_text())
-    assert f"at 3,000 updates (" in study and f"PEBC* SRC {payload['tables']['main']['PEBC*']['SRC']['mean']:.2f}" in study
+    assert "at 3,000 updates (" in study and f"PEBC* SRC {payload['tables']['main']['PEBC*']['SRC']['mean']:.2f}" in study
     headline = json.loads(recipe.HEADLINE_STUDY.read_text())["tables"]["main"]  # README's numbers, labelled
     assert f"README's headline is that study's main table at 12k updates: PEBC* SRC " \
            f"{headline['PEBC*']['SRC']['mean']:.2f}" in study
