@@ -25,10 +25,11 @@ from tensordict.nn import TensorDictModule
 
 from pebc_torchrl.cli import bounded, choice_field
 from pebc_torchrl.data.collect import collect, parse_mixture
-from pebc_torchrl.data.dataset import OfflineDataset, _writes, check_writable
+from pebc_torchrl.data.dataset import OfflineDataset
 from pebc_torchrl.data.pixels import PROPRIO, store_frames_once
-from pebc_torchrl.data.validation import DatasetError
 from pebc_torchrl.data.policies import WaypointPlanner, train_il_classifier, train_il_planner
+from pebc_torchrl.data.storage import _writes, check_writable
+from pebc_torchrl.data.validation import DatasetError
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed, testbed_choices
 from pebc_torchrl.modules import MLPActorCritic
 from pebc_torchrl.vocabulary import ActionVocabulary

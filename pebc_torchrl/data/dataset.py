@@ -20,15 +20,11 @@ checks them, and swaps them in only when they are valid.
 """
 from __future__ import annotations
 
-import errno
-import functools
 import hashlib
 import json
 import math
 import os
-import re
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -41,12 +37,14 @@ from torchrl.data import (
     TensorDictReplayBuffer,
     TensorStorage,
 )
-from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import Compose, Transform
 
 from pebc_torchrl.data import minari_io
 from pebc_torchrl.data.pixels import FrameStack, previous_rows, store_frames_once, validate_frames
-from pebc_torchrl.data.regime import reward_regime
+from pebc_torchrl.data.regime import dataset_summary, summary_table
+from pebc_torchrl.data.samplers import SubsetSampler
+from pebc_torchrl.data.storage import (_fsync_write, _load_memmap, _nbytes, _remove_stale_temporaries, _replace_dir,
+                                      _temporary_dir, _writes, check_space, check_writable, is_dataset, os_error)
 from pebc_torchrl.data.torchrl_transitions import to_dataset_layout
 from pebc_torchrl.data.validation import (
     FORMAT_VERSION,
@@ -57,177 +55,11 @@ from pebc_torchrl.data.validation import (
     validate_counts,
     validate_transitions,
 )
-from pebc_torchrl.envs.events import Event
 from pebc_torchrl.defaults import DEFAULT_GAMMA
 from pebc_torchrl.pseudo_expert import PseudoExpert, label_rewards
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["FORMAT_VERSION", "DatasetError", "OfflineDataset", "SubsetSampler", "check_writable", "is_dataset"]
-
-class SubsetSampler(Sampler):
-    """Uniform sampling with replacement over a fixed subset of storage indices (a data split)."""
-
-    def __init__(self, indices: torch.Tensor) -> None:
-        super().__init__()
-        if indices.numel() == 0:
-            raise ValueError("SubsetSampler needs at least one index.")
-        self.indices = indices.long()
-
-    def sample(self, storage, batch_size: int):
-        position = torch.randint(self.indices.numel(), (batch_size,), generator=self._rng)
-        return self.indices[position], {}
-
-    def _empty(self) -> None:
-        pass
-
-    def dumps(self, path) -> None:
-        pass
-
-    def loads(self, path) -> None:
-        pass
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state_dict: dict) -> None:
-        pass
-
-
-def _fsync_write(path: Path, text: str) -> None:
-    with open(path, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-
-
-_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-")
-
-
-def _temporary_dir(path: Path, kind: str = "tmp") -> Path:
-    """A fresh hidden sibling of ``path``, ``.{name}.{kind}-{pid}-<random>``: the pid says who may remove it."""
-    return Path(tempfile.mkdtemp(prefix=f".{path.name}.{kind}-{os.getpid()}-", dir=path.parent))
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _remove_stale_temporaries(path: Path) -> None:
-    """Removes the temporaries of ``path`` whose writer process is gone (a killed write)."""
-    if not path.parent.is_dir():
-        return
-    for entry in path.parent.iterdir():
-        match = _TEMPORARY.match(entry.name)
-        if match and match["name"] == path.name and entry.is_dir() and not _alive(int(match["pid"])):
-            shutil.rmtree(entry, ignore_errors=True)
-
-
-def is_dataset(path: str | os.PathLike) -> bool:
-    """Whether ``path`` is a dataset directory (it has metadata.json with a format_version and transitions/)."""
-    path = Path(path)
-    try:
-        metadata = json.loads((path / "metadata.json").read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return False
-    return isinstance(metadata, dict) and "format_version" in metadata and (path / "transitions").is_dir()
-
-
-NOTHING_WRITTEN = "nothing was written"
-
-
-def _nothing_written(message: str) -> str:
-    """``message`` ending in the one wording of a refused or failed write (writes are atomic: nothing is left)."""
-    message = re.sub(r"[;.,]?\s*(nothing was (written|changed)|the dataset is unchanged)\.?$", "", message.rstrip())
-    return f"{message.rstrip('.')}; {NOTHING_WRITTEN}"
-
-
-def _writes(fn):
-    """Every :class:`DatasetError` of a write says, in one wording, that nothing was written."""
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except DatasetError as err:
-            raise DatasetError(_nothing_written(str(err))) from None
-
-    return wrapper
-
-
-@_writes
-def check_writable(path: str | os.PathLike, *, overwrite: bool = False) -> None:
-    """Raises :class:`DatasetError` unless a dataset may be written at ``path``: absent, an empty
-    directory, or a dataset (only with ``overwrite``). Call it before expensive work."""
-    path = Path(path)
-    if not path.exists():
-        return
-    if not path.is_dir():
-        raise DatasetError(f"{path}: exists and is not a directory; refusing to replace it")
-    if not any(path.iterdir()):
-        return
-    if not is_dataset(path):
-        raise DatasetError(f"{path}: a non-empty directory that is not a dataset; refusing to replace what "
-                           f"this library did not write (choose an empty or new path: --out)")
-    if not overwrite:
-        raise DatasetError(f"{path}: a dataset exists there; pass overwrite=True (--overwrite) to replace it")
-
-
-BLOCK = 4096  # a file system block: each memory-mapped array rounds up to whole blocks, plus its metadata
-METADATA_BYTES = 64 * 2**10  # metadata.json, the vocabulary, TensorDict's meta.json files
-
-
-def _nbytes(*tds: TensorDictBase) -> int:
-    """What writing ``tds`` as memory maps takes on disk: each array rounded up to whole blocks, one more block of
-    its own metadata each, and the dataset's metadata files."""
-    arrays = [value.numel() * value.element_size() for td in tds for value in td.values(True, True)]
-    return sum(-(-n // BLOCK) * BLOCK + BLOCK for n in arrays) + METADATA_BYTES
-
-
-def check_space(path: Path, nbytes: int) -> None:
-    """Raises :class:`DatasetError` unless the file system of ``path`` has ``nbytes`` free (:func:`_nbytes`): a
-    memory-mapped write past the end of a full disk would kill the process (SIGBUS), not raise. Called once the
-    write's temporary directory exists (a read-only file system is named as such, not as a full one)."""
-    probe = path
-    while not probe.exists():
-        probe = probe.parent
-    free = shutil.disk_usage(probe).free
-    if nbytes > free:
-        raise DatasetError(f"{path}: not enough disk space: the write needs {nbytes / 2**20:.2f} MiB, "
-                           f"{free / 2**20:.2f} MiB are free; nothing was written")
-
-
-def os_error(path: Path, err: OSError) -> DatasetError:
-    """One line naming the path and the cause (ENOSPC, EROFS, EACCES, a quota, ...)."""
-    cause = errno.errorcode.get(err.errno, "") if err.errno else ""
-    return DatasetError(f"{path}: cannot write: {err.strerror or err}{f' ({cause})' if cause else ''}; "
-                        f"nothing was changed")
-
-
-def _replace_dir(tmp: Path, path: Path) -> None:
-    """Moves the finished ``tmp`` directory to ``path``, replacing what was there."""
-    if path.exists():
-        backup = _temporary_dir(path, "old")
-        backup.rmdir()
-        os.rename(path, backup)
-        os.rename(tmp, path)
-        shutil.rmtree(backup, ignore_errors=True)
-    else:
-        os.rename(tmp, path)
-
-
-def _load_memmap(directory: Path) -> TensorDict:
-    if not (directory / "meta.json").exists():
-        raise DatasetError(f"{directory}: missing (no meta.json).")
-    check_memmap_files(directory)
-    try:
-        return TensorDict.load_memmap(directory)
-    except Exception as err:
-        raise DatasetError(f"{directory}: cannot load the memmap ({type(err).__name__}: {err}).") from err
 
 
 class OfflineDataset:
@@ -635,70 +467,10 @@ class OfflineDataset:
 
     # ------------------------------------------------------------------ statistics
     def summary(self, *, gamma: float = DEFAULT_GAMMA, chunk_size: int = 65_536) -> dict[str, dict[str, float]]:
-        """Per behaviour policy: transitions, rollouts, mean rollout length (decisions), event rates per
-        rollout and, for a labelled dataset, its reward regime (:mod:`pebc_torchrl.data.regime`: the
-        imitation share of the discounted return at ``gamma``, quantiles of D, pseudo-expert stop /
-        backwards / extrapolated shares, events per transition)."""
-        self.require(("behavior_id", ("next", "event")), "the per-behaviour summary")
-        names = self.metadata.get("behaviors") or []
-        behavior = self.transitions["behavior_id"]
-        rollout = self.transitions["rollout_id"]
-        event = self.transitions["next", "event"].reshape(-1)
-        done = self.transitions["next", "done"].reshape(-1)
-        out = {}
-        for b in torch.unique(behavior).tolist():
-            mask = behavior == b
-            rollouts = int(torch.unique(rollout[mask]).numel())
-            ends = event[mask & done]
-            name = names[b] if b < len(names) else str(b)
-            out[name] = {
-                "transitions": int(mask.sum()), "rollouts": rollouts,
-                "mean_rollout_length": float(mask.sum()) / max(rollouts, 1),
-                "collision_rate": float((ends == Event.COLLISION).sum()) / max(rollouts, 1),
-                "off_road_rate": float((ends == Event.OFF_ROAD).sum()) / max(rollouts, 1),
-                "off_route_rate": float((ends == Event.OFF_ROUTE).sum()) / max(rollouts, 1),
-            }
-        if self.labelled:
-            weights = {"w_imitation": 0.1, "w_event": 1.0, "c_collision": -10.0, **self.metadata.get("reward", {})}
-            pe = self.pseudo_expert()
-            extrapolated = torch.cat([pe(self.transitions["scene_id"][i:i + chunk_size],
-                                         self.transitions["ego_pose"][i:i + chunk_size]).extrapolated
-                                      for i in range(0, len(self), chunk_size)]) if len(self) else torch.zeros(0)
-            stop = 0 if bool((self.vocabulary.prototypes[0] == 0).all()) else None
-            keys = ["rollout_id", "frame", "behavior_id", "pseudo_expert_action", "pseudo_expert_traj",
-                    ("next", "reward_imitation"), ("next", "reward_event"), ("next", "event")]
-            regime = reward_regime(self.transitions.select(*keys), w_imitation=weights["w_imitation"],
-                                   w_event=weights["w_event"], c_collision=weights["c_collision"], stop_action=stop,
-                                   extrapolated=extrapolated, gamma=gamma, names=names)
-            for name, values in regime.items():
-                out[name].update(values)
-        return out
+        """Per behaviour policy: transitions, rollouts, mean rollout length, event rates per rollout and, labelled,
+        the reward regime (:func:`pebc_torchrl.data.regime.dataset_summary`)."""
+        return dataset_summary(self, gamma=gamma, chunk_size=chunk_size)
 
     def summary_markdown(self) -> str:
-        """:meth:`summary` as a table, with a column per event that the dataset's world has (``World.EVENTS``)."""
-        summary = self.summary()
-        regime = self.labelled
-        events = self._world_events()
-        rows = ["| behaviour | transitions | rollouts | mean length | "
-                + " | ".join(e.replace("_", "-") for e in events) + " |"
-                + (" imitation share | ending cheaper | D p50 / p90 / p99 (m^2) | PE stop | PE backwards | "
-                   "PE extrapolated | events / step |" if regime else ""),
-                "|---|---:|---:|---:|" + "---:|" * len(events) + ("---:|" * 7 if regime else "")]
-        for name, s in summary.items():
-            row = (f"| {name} | {s['transitions']} | {s['rollouts']} | {s['mean_rollout_length']:.2f} | "
-                   + "".join(f"{s[f'{e}_rate']:.3f} | " for e in events)).rstrip()
-            if regime:
-                row += (f" {s['imitation_share']:.3f} | {s['ending_cheaper']:.3f} | {s['d_p50']:.1f} / "
-                        f"{s['d_p90']:.1f} / {s['d_p99']:.1f} | {s['pe_stop']:.3f} | {s['pe_backwards']:.3f} | "
-                        f"{s['pe_extrapolated']:.3f} | {s['event_rate']:.4f} |")
-            rows.append(row)
-        return "\n".join(rows)
-
-    def _world_events(self) -> tuple[str, ...]:
-        # a dataset of no registered world (or of one whose dependencies are missing) shows every event
-        from pebc_torchrl.envs.world import get_world
-
-        try:
-            return get_world(self.world).EVENTS
-        except (ImportError, ValueError):
-            return ("collision", "off_road", "off_route")
+        """:meth:`summary` as a table (:func:`pebc_torchrl.data.regime.summary_table`)."""
+        return summary_table(self)

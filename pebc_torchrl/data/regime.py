@@ -35,8 +35,9 @@ import torch
 from tensordict import TensorDictBase
 
 from pebc_torchrl.defaults import DEFAULT_GAMMA
+from pebc_torchrl.envs.events import Event
 
-__all__ = ["discounted_returns", "regime_by_behaviour", "reward_regime"]
+__all__ = ["dataset_summary", "discounted_returns", "regime_by_behaviour", "reward_regime", "summary_table"]
 
 def discounted_returns(transitions: TensorDictBase, key, *, gamma: float) -> torch.Tensor:
     """Discounted return-to-go of ``key`` [N] or [N, 1] within each rollout (``rollout_id``, ordered by ``frame``)."""
@@ -123,3 +124,73 @@ def regime_by_behaviour(summaries: dict[str, dict[str, dict]]) -> dict[str, dict
         rows[behaviour] = {k: sum(w * float(e[k]) for w, e in zip(weights, entries)) / sum(weights) for k in keys}
         rows[behaviour]["datasets"] = len(entries)
     return dict(sorted(rows.items()))
+
+
+def dataset_summary(dataset, *, gamma: float = DEFAULT_GAMMA, chunk_size: int = 65_536) -> dict[str, dict[str, float]]:
+    """Per behaviour policy of an :class:`~pebc_torchrl.data.OfflineDataset`: transitions, rollouts, mean rollout
+    length (decisions), event rates per rollout and, for a labelled dataset, its reward regime (:func:`reward_regime`:
+    the imitation share of the discounted return at ``gamma``, quantiles of D, pseudo-expert stop /
+    backwards / extrapolated shares, events per transition)."""
+    dataset.require(("behavior_id", ("next", "event")), "the per-behaviour summary")
+    names = dataset.metadata.get("behaviors") or []
+    behavior = dataset.transitions["behavior_id"]
+    rollout = dataset.transitions["rollout_id"]
+    event = dataset.transitions["next", "event"].reshape(-1)
+    done = dataset.transitions["next", "done"].reshape(-1)
+    out = {}
+    for b in torch.unique(behavior).tolist():
+        mask = behavior == b
+        rollouts = int(torch.unique(rollout[mask]).numel())
+        ends = event[mask & done]
+        name = names[b] if b < len(names) else str(b)
+        out[name] = {
+            "transitions": int(mask.sum()), "rollouts": rollouts,
+            "mean_rollout_length": float(mask.sum()) / max(rollouts, 1),
+            "collision_rate": float((ends == Event.COLLISION).sum()) / max(rollouts, 1),
+            "off_road_rate": float((ends == Event.OFF_ROAD).sum()) / max(rollouts, 1),
+            "off_route_rate": float((ends == Event.OFF_ROUTE).sum()) / max(rollouts, 1),
+        }
+    if dataset.labelled:
+        weights = {"w_imitation": 0.1, "w_event": 1.0, "c_collision": -10.0, **dataset.metadata.get("reward", {})}
+        pe = dataset.pseudo_expert()
+        extrapolated = torch.cat([pe(dataset.transitions["scene_id"][i:i + chunk_size],
+                                     dataset.transitions["ego_pose"][i:i + chunk_size]).extrapolated
+                                  for i in range(0, len(dataset), chunk_size)]) if len(dataset) else torch.zeros(0)
+        stop = 0 if bool((dataset.vocabulary.prototypes[0] == 0).all()) else None
+        keys = ["rollout_id", "frame", "behavior_id", "pseudo_expert_action", "pseudo_expert_traj",
+                ("next", "reward_imitation"), ("next", "reward_event"), ("next", "event")]
+        regime = reward_regime(dataset.transitions.select(*keys), w_imitation=weights["w_imitation"],
+                               w_event=weights["w_event"], c_collision=weights["c_collision"], stop_action=stop,
+                               extrapolated=extrapolated, gamma=gamma, names=names)
+        for name, values in regime.items():
+            out[name].update(values)
+    return out
+
+def summary_table(dataset) -> str:
+    """:func:`dataset_summary` as a table, with a column per event that the dataset's world has (``World.EVENTS``)."""
+    summary = dataset_summary(dataset)
+    regime = dataset.labelled
+    events = _world_events(dataset)
+    rows = ["| behaviour | transitions | rollouts | mean length | "
+            + " | ".join(e.replace("_", "-") for e in events) + " |"
+            + (" imitation share | ending cheaper | D p50 / p90 / p99 (m^2) | PE stop | PE backwards | "
+               "PE extrapolated | events / step |" if regime else ""),
+            "|---|---:|---:|---:|" + "---:|" * len(events) + ("---:|" * 7 if regime else "")]
+    for name, s in summary.items():
+        row = (f"| {name} | {s['transitions']} | {s['rollouts']} | {s['mean_rollout_length']:.2f} | "
+               + "".join(f"{s[f'{e}_rate']:.3f} | " for e in events)).rstrip()
+        if regime:
+            row += (f" {s['imitation_share']:.3f} | {s['ending_cheaper']:.3f} | {s['d_p50']:.1f} / "
+                    f"{s['d_p90']:.1f} / {s['d_p99']:.1f} | {s['pe_stop']:.3f} | {s['pe_backwards']:.3f} | "
+                    f"{s['pe_extrapolated']:.3f} | {s['event_rate']:.4f} |")
+        rows.append(row)
+    return "\n".join(rows)
+
+def _world_events(dataset) -> tuple[str, ...]:
+    # a dataset of no registered world (or of one whose dependencies are missing) shows every event
+    from pebc_torchrl.envs.world import get_world
+
+    try:
+        return get_world(dataset.world).EVENTS
+    except (ImportError, ValueError):
+        return ("collision", "off_road", "off_route")

@@ -5,7 +5,8 @@ from pebc_torchrl.objectives.baselines import (
     make_discrete_iql_loss,
 )
 from pebc_torchrl.objectives.fqe import FQELoss, greedy_probabilities
-from pebc_torchrl.objectives.pebc import NonFiniteInputError, PEBCLoss
+from pebc_torchrl.objectives.batch import NonFiniteInputError
+from pebc_torchrl.objectives.pebc import PEBCLoss
 from pebc_torchrl.objectives.ramp import ActorWeightRamp, actor_weight, full_bc_weight, scale_schedule
 from pebc_torchrl.objectives.soft_update import ForeachSoftUpdate
 

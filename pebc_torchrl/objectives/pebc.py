@@ -58,10 +58,10 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 from torchrl.objectives.value import TD0Estimator, ValueEstimatorBase
 
-from pebc_torchrl.objectives.batch import check_transitions, get_key
+from pebc_torchrl.objectives.batch import action_index, check_ranges, check_transitions, get_key
 from pebc_torchrl.defaults import DEFAULT_GAMMA
 
-__all__ = ["NonFiniteInputError", "PEBCLoss"]
+__all__ = ["PEBCLoss"]
 
 _BC_TARGETS = ("pseudo_expert", "behavior", None)
 _ACTOR_OBJECTIVES = ("expected", "sampled", None)
@@ -69,10 +69,6 @@ _TARGET_VALUES = ("expected", "sampled")
 _LOSS_FUNCTIONS = ("l2", "smooth_l1")
 _REDUCTIONS = ("mean", "sum", "none")
 _CHECK_INPUTS = ("first", "always", "never")
-
-
-class NonFiniteInputError(ValueError):
-    """A batch the loss was given holds NaN or infinite values where it needs finite ones."""
 
 
 def _check_choice(name: str, value, choices) -> None:
@@ -372,26 +368,6 @@ class PEBCLoss(LossModule):
     def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
         return get_key("PEBCLoss", tensordict, key)
 
-    def _get_index(self, tensordict: TensorDictBase, key: NestedKey, batch_shape, num_actions: int) -> torch.Tensor:
-        index = self._get(tensordict, key)
-        if num_actions > 1 and index.shape == (*batch_shape, num_actions):
-            # one-hot actions, as TorchRL's GymEnv writes them by default (DQNLoss's "one_hot" action space)
-            if not is_compiling() and self._should_check_values():
-                if not bool(((index != 0).sum(-1) == 1).all()):
-                    raise ValueError(f"PEBCLoss: {key!r} of shape {tuple(index.shape)} is read as one-hot actions, "
-                                     f"but some rows do not hold exactly one non-zero entry.")
-            return index.to(torch.float32).argmax(-1)
-        if index.dtype != torch.long:
-            raise TypeError(f"PEBCLoss: {key!r} must be int64 action indices, got {index.dtype}.")
-        if index.shape == (*batch_shape, 1):
-            index = index.squeeze(-1)
-        if index.shape != batch_shape:
-            raise ValueError(
-                f"PEBCLoss: {key!r} must have shape {tuple(batch_shape)} or "
-                f"{(*batch_shape, 1)} (indices) or {(*batch_shape, num_actions)} (one-hot), got {tuple(index.shape)}."
-            )
-        return index
-
     def _run_network(self, tensordict: TensorDictBase, params: TensorDictBase):
         keys = self.tensor_keys
         for key in self.network.in_keys:
@@ -419,22 +395,6 @@ class PEBCLoss(LossModule):
             return False
         return self.check_inputs == "always" or not self._values_checked
 
-    @staticmethod
-    def _check_ranges(num_actions: int, indices: dict, reward: torch.Tensor) -> None:
-        # One host synchronisation for every range check of the batch.
-        stats = [torch.isfinite(reward).all().to(torch.long)]
-        for index in indices.values():
-            stats += [index.min(), index.max()]
-        stats = torch.stack(stats).tolist()
-        if not stats[0]:
-            raise NonFiniteInputError("PEBCLoss: ('next', reward) holds non-finite values.")
-        for i, key in enumerate(indices):
-            low, high = stats[1 + 2 * i], stats[2 + 2 * i]
-            if low < 0 or high >= num_actions:
-                raise ValueError(
-                    f"PEBCLoss: {key!r} must lie in [0, {num_actions}), found values in [{low}, {high}]."
-                )
-
     def _online(self, tensordict: TensorDictBase) -> _Online:
         """The online network's outputs and the batch's checked action indices."""
         keys = self.tensor_keys
@@ -446,13 +406,14 @@ class PEBCLoss(LossModule):
                                        shape=(*batch_shape, 1))
         else:  # BC only, on a batch of demonstrations: no reward, no next state
             reward = torch.zeros((*batch_shape, 1), device=logits.device)
-        indices = {keys.action: self._get_index(tensordict, keys.action, batch_shape, num_actions)}
+        check = self._should_check_values()
+        indices = {keys.action: action_index("PEBCLoss", tensordict, keys.action, batch_shape, num_actions, check)}
         if self.bc_target == "pseudo_expert":
-            indices[keys.pseudo_expert_action] = self._get_index(
-                tensordict, keys.pseudo_expert_action, batch_shape, num_actions
+            indices[keys.pseudo_expert_action] = action_index(
+                "PEBCLoss", tensordict, keys.pseudo_expert_action, batch_shape, num_actions, check
             )
-        if self._should_check_values():
-            self._check_ranges(num_actions, indices, reward)
+        if check:
+            check_ranges("PEBCLoss", num_actions, indices, reward)
             self._values_checked = True
         action = indices[keys.action]
         return _Online(logits, action_value, logits.log_softmax(-1), action,

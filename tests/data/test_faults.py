@@ -14,6 +14,7 @@ from tensordict import TensorDict
 
 from pebc_torchrl.data import DatasetError, OfflineDataset
 from pebc_torchrl.data import dataset as dataset_module
+from pebc_torchrl.data import storage as storage_module
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -114,7 +115,7 @@ def test_the_space_asked_for_is_the_write_and_a_read_only_parent_is_named_so(tmp
     def read_only(*args, **kwargs):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS))
 
-    monkeypatch.setattr(dataset_module.tempfile, "mkdtemp", read_only)
+    monkeypatch.setattr(storage_module.tempfile, "mkdtemp", read_only)
     done = (torch.arange(300) % 50 == 49).unsqueeze(-1)
     steps["next"] = TensorDict({"observation": torch.zeros(300, 6), "reward": torch.zeros(300, 1), "done": done,
                                 "terminated": done}, [300])
