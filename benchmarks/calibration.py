@@ -53,9 +53,9 @@ from pathlib import Path
 from pebc_torchrl.cli import bounded, choice_field, parse
 from pebc_torchrl.envs.testbed import TESTBEDS, Testbed, get_testbed
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world
-from pebc_torchrl.study.calibration import (PAPER, SIZE_KNOBS, TOLERANCE, HighwayPoint, finite, highway_sweep_table,
-                                            kept_columns, measure, measure_highway_rollouts, measure_world, run_sweep,
-                                            score, score_rollouts, table)
+from pebc_torchrl.study.calibration import (PAPER, SIZE_KNOBS, TOLERANCE, HighwayPoint, highway_sweep_table,
+                                            kept_columns, measure, measure_highway_rollouts, measure_world,
+                                            nan_to_none, run_sweep, score, score_rollouts, table)
 from pebc_torchrl.study.provenance import command, machine, write_json
 
 SIZES = {
@@ -218,7 +218,7 @@ def main(argv=None) -> dict:
                "paper": PAPER,
                "tolerance": TOLERANCE, "testbeds": columns, "sweep_round": cfg.sweep,
                "sweep_grid": {k: list(v) for k, v in grid.items()} if sweep else None, "sweep": sweep}
-    write_json(f"{cfg.out}.json", finite(payload))
+    write_json(f"{cfg.out}.json", nan_to_none(payload))
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return payload
 
@@ -241,7 +241,7 @@ def highway_sweep(cfg, size: dict, start: float) -> dict:
                       f"{len(sweep)} points; the others were kept in {cfg.out}_points.jsonl.gz by an earlier one)", "",
                       *highway_sweep_table(payload)])
     print(text)
-    write_json(f"{cfg.out}.json", finite(payload))
+    write_json(f"{cfg.out}.json", nan_to_none(payload))
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return payload
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
 import math
 import sys
@@ -63,6 +64,7 @@ def _describe(ge, gt, le, lt) -> str:
     return " and ".join(parts)
 
 
+@functools.lru_cache(maxsize=None)
 def option_names(config_type: type) -> dict[str, str]:
     """{field name: the option's name on the command line, with underscores} of a config dataclass: the field's own
     name, or the ``name`` of its ``tyro.conf.arg`` marker."""

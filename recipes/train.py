@@ -38,18 +38,18 @@ def parse_config(argv=None) -> TrainConfig:
         values = json.loads(saved.read_text())
         values.update(resume=known.resume, stop_after=0)  # an interruption is not part of the run's config
         default = TrainConfig.from_dict(values)
-        resumed = parse(TrainConfig, argv, default=default)
-        changed = [name for name, value in resumed.to_dict().items() if value != default.to_dict()[name]
-                   and name not in EXECUTION_OPTIONS]
-        if changed:
-            fail(f"--resume {known.resume} continues the run as it was configured; "
-                 f"{', '.join(flag(n) for n in changed)} would change it (start a new run instead)", 2)
     else:
         if known.preset not in PRESETS:
             fail(f"--preset must be one of {', '.join(PRESETS)}; got {known.preset!r}", 2)
         default = resolve_config(known.preset).replace(testbed="")  # --world's default, resolved by train()
     listing = "\n".join(f"  {a.name:<10} {a.description}" for a in ALGORITHMS.values())
     cfg = parse(TrainConfig, argv, default=default, description=f"{__doc__}\nAlgorithms:\n{listing}")
+    if known.resume:  # a resumed run continues as it was configured
+        configured = default.to_dict()
+        changed = [n for n, v in cfg.to_dict().items() if v != configured[n] and n not in EXECUTION_OPTIONS]
+        if changed:
+            fail(f"--resume {known.resume} continues the run as it was configured; "
+                 f"{', '.join(flag(n) for n in changed)} would change it (start a new run instead)", 2)
     if get_algorithm(cfg.run.algo).needs_dataset and not cfg.data.dataset:
         fail(f"--algo {cfg.run.algo} trains on an offline dataset: pass --dataset DIR", 2)
     given = {arg[2:].split("=")[0].removeprefix("no-").replace("-", "_") for arg in (argv if argv is not None else

@@ -31,9 +31,9 @@ from pebc_torchrl.study.executors import make_executor
 from pebc_torchrl.study.store import ResultStore, content_key
 from pebc_torchrl.training import load_policy, resolve_config, train
 
-__all__ = ["PAPER", "ROLLOUT_STATISTICS", "SIZE_KNOBS", "TOLERANCE", "HighwayPoint", "finite", "highway_sweep_table",
+__all__ = ["PAPER", "ROLLOUT_STATISTICS", "SIZE_KNOBS", "TOLERANCE", "HighwayPoint", "highway_sweep_table",
            "il_statistics", "kept_columns", "log_statistics", "measure", "measure_highway_rollouts", "measure_world",
-           "registered", "rollout_statistics", "run_sweep", "score", "score_rollouts", "table"]
+           "nan_to_none", "registered", "rollout_statistics", "run_sweep", "score", "score_rollouts", "table"]
 
 PAPER = {  # the paper's (and VAD's) figures; percentages as shares
     "frames_vad02": 11.3, "frames_random": 7.6,
@@ -261,7 +261,7 @@ def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str
     def done(i: int, result: dict) -> None:
         stats[i] = result
         if store:
-            store.put(keys[i], finite({"knobs": points[i].knobs(), "size": size, "stats": result}))
+            store.put(keys[i], nan_to_none({"knobs": points[i].knobs(), "size": size, "stats": result}))
         bar.update()
 
     with progress_bar(total=len(points), initial=len(stats), desc=desc) as bar, contextlib.ExitStack() as stack:
@@ -277,11 +277,11 @@ def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str
             for i, point in enumerate(points)]
 
 
-def finite(value):
+def nan_to_none(value):
     """``value`` with every NaN float replaced by None (valid JSON)."""
     if isinstance(value, dict):
-        return {k: finite(v) for k, v in value.items()}
+        return {k: nan_to_none(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [finite(v) for v in value]
+        return [nan_to_none(v) for v in value]
     return None if isinstance(value, float) and math.isnan(value) else value
 

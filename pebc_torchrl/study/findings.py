@@ -163,20 +163,3 @@ def testbed_findings(tables: dict) -> list[tuple[str, str, str]]:
         out.append(("(h) the pseudo-expert never behind the ego, against its 0.1 labels",
                     "SRC " + src.replace("level with", "level"), "; ".join(parts)))
     return out
-
-
-
-
-def _ranks(values: list[float]) -> list[float]:
-    """Ranks from 0, tied values sharing their mean rank."""
-    return [sum(v < x for v in values) + (sum(v == x for v in values) - 1) / 2 for x in values]
-
-
-def spearman(a: list[float], b: list[float]) -> float:
-    """Spearman's rank correlation of two equally long lists: Pearson's of their ranks (nan when either is
-    constant or shorter than 2)."""
-    ra, rb = _ranks(a), _ranks(b)
-    ma, mb = sum(ra) / max(len(ra), 1), sum(rb) / max(len(rb), 1)
-    cov = sum((x - ma) * (y - mb) for x, y in zip(ra, rb))
-    var = (sum((x - ma) ** 2 for x in ra) * sum((y - mb) ** 2 for y in rb)) ** 0.5
-    return cov / var if var else float("nan")

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import math
 
-from pebc_torchrl.study.findings import MAIN_COLUMNS, cell_table, compare, findings, mixture_findings, pm, spearman
+from pebc_torchrl.evaluation import spearman
+from pebc_torchrl.study.findings import MAIN_COLUMNS, cell_table, compare, findings, mixture_findings, pm
 from pebc_torchrl.study.paper import TABLE1
 from pebc_torchrl.study.sections import (calibration_lines, paper_lines, regime_lines, side_by_side_lines,
                                          tuning_lines, turn_and_stop_lines, versions_lines, world_calibration_lines,

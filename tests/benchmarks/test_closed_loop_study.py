@@ -15,6 +15,7 @@ from pebc_torchrl.study import findings as study_findings
 from pebc_torchrl.study import results_page
 from pebc_torchrl.study import sections as study_sections
 from pebc_torchrl.study import paper_study, store
+from pebc_torchrl.evaluation import spearman
 from pebc_torchrl.study.provenance import read_json
 from pebc_torchrl.study.store import read_result
 
@@ -344,9 +345,9 @@ def test_the_rows_from_pixels_are_set_beside_the_vectors():
     pixels["tables"]["main"]["PEBC*"] = vector["tables"]["main"]["IL + expert BC*"]  # a PEBC* that drives
     text = "\n".join(results_page.pixel_lines(pixels, vector, "p"))
     assert "Does PEBC* stop from pixels? no" in text and "**no**" in text
-    assert study_findings.spearman([1, 2, 3], [3, 2, 1]) == -1.0
+    assert spearman([1, 2, 3], [3, 2, 1]) == -1.0
     # ties share their mean rank: Pearson's of ranks [0.5, 0.5, 2] and [0, 1, 2]
-    assert study_findings.spearman([1, 1, 2], [1, 2, 3]) == pytest.approx(0.75 ** 0.5)
+    assert spearman([1, 1, 2], [1, 2, 3]) == pytest.approx(0.75 ** 0.5)
 
 
 def test_the_readme_headline_is_the_studys():
