@@ -29,6 +29,9 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
+from pebc_torchrl.modules.actor_critic import MLPActorCritic
+from pebc_torchrl.modules.stacked import linear_weights, stack_states, stacked_mlp_actor_critic, unstack_state
+
 __all__ = ["SeedEnsemble"]
 
 
@@ -51,11 +54,19 @@ class SeedEnsemble(nn.Module):
         self._skeleton = (copy.deepcopy(modules[0]).to("meta"),)
         self._param_names = names[0]
         self._buffer_names = sorted(dict(modules[0].named_buffers()))
+        self._native = isinstance(modules[0], MLPActorCritic)  # batched products; else torch.vmap
+        transposed = linear_weights(modules[0]) if self._native else set()
+        #: flat attribute name -> (the copies' parameter or buffer name, whether it is stacked transposed)
+        self.layout = {_flat(name): (name, name in transposed) for name in self._param_names + self._buffer_names}
+        if self._native:
+            stacked = stack_states(modules)
+        else:
+            tensors = [{**dict(m.named_parameters()), **dict(m.named_buffers())} for m in modules]
+            stacked = {name: torch.stack([t[name].detach() for t in tensors]) for name in tensors[0]}
         for name in self._param_names:
-            stacked = torch.stack([dict(m.named_parameters())[name].detach() for m in modules])
-            self.register_parameter(_flat(name), nn.Parameter(stacked))
+            self.register_parameter(_flat(name), nn.Parameter(stacked[name]))
         for name in self._buffer_names:
-            self.register_buffer(_flat(name), torch.stack([dict(m.named_buffers())[name] for m in modules]))
+            self.register_buffer(_flat(name), stacked[name])
 
     def _slices(self) -> tuple[dict, dict]:
         return ({name: getattr(self, _flat(name)) for name in self._param_names},
@@ -67,17 +78,20 @@ class SeedEnsemble(nn.Module):
                 raise ValueError(f"SeedEnsemble of {self.num_copies} copies: inputs must have a leading dimension "
                                  f"of {self.num_copies}, got shape {tuple(x.shape)}.")
         skeleton = self._skeleton[0]
+        params, buffers = self._slices()
+        if self._native:
+            return stacked_mlp_actor_critic(skeleton, {**params, **buffers}, *inputs)
 
         def run(params, buffers, *args):
             return functional_call(skeleton, (params, buffers), args)
 
-        params, buffers = self._slices()
         return torch.vmap(run)(params, buffers, *inputs)
 
     def unstack(self, index: int) -> nn.Module:
         """Copy ``index`` as a module of the original architecture (its own tensors, detached)."""
-        params, buffers = self._slices()
-        state = {name: value[index].detach().clone() for name, value in {**params, **buffers}.items()}
+        tensors = {**self._slices()[0], **self._slices()[1]}
+        state = unstack_state(self._skeleton[0], tensors, index) if self._native else \
+            {name: value[index].detach().clone() for name, value in tensors.items()}
         module = copy.deepcopy(self._skeleton[0]).to_empty(device=next(iter(state.values())).device)
         module.load_state_dict(state)
         return module

@@ -26,13 +26,16 @@ import torch
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.envs.world import DEFAULT_WORLD, get_world
 from pebc_torchrl.evaluation import evaluate
+from pebc_torchrl.evaluation.together import evaluate_together
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.study import store as _store  # its RESULTS_VERSION read at call time (a test changes it)
 from pebc_torchrl.study.store import ResultStore, content_key
-from pebc_torchrl.training import TrainConfig, get_algorithm, load_policy, resolve_config, run_fields, train
+from pebc_torchrl.training import (TrainConfig, get_algorithm, load_checkpoint, load_policy, resolve_config, run_fields,
+                                   seed_batching_refusal, train, train_seeds)
+from pebc_torchrl.training.seeds import PER_SEED_FIELDS
 
 __all__ = ["LADDER_TRAINING_VERSION", "RunSpec", "fingerprint", "ladder_key", "ladder_spec", "read_curve", "run_all", "run_config", "study_key",
-           "suite_draws", "train_and_evaluate"]
+           "suite_draws", "train_and_evaluate", "train_and_evaluate_seeds"]
 
 @dataclass(frozen=True)
 class RunSpec:
@@ -147,31 +150,97 @@ def train_and_evaluate(spec: RunSpec, cache: Path) -> dict:
     world = spec.evaluation.get("world", DEFAULT_WORLD)
     start = time.perf_counter()
     with open(log, "a") as stream, contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
-        resume = str(run_dir) if (run_dir / "config.json").exists() else ""
-        trained = train(TrainConfig.from_dict({**spec.config, "out": str(run_dir.parent), "run_name": spec.key,
-                                               "resume": resume, "snapshots": spec.snapshots}), progress=False)
+        trained = train(_spec_config(spec, cache), progress=False)
         train_seconds = time.perf_counter() - start
         policy, vocabulary, _ = load_policy(run_dir / "checkpoint.pt")
         metrics = [evaluate(policy, vocabulary=vocabulary, suites=suites, world=world).metrics
                    for suites in suite_draws(spec.evaluation)]
-    result = {"config": spec.config, "metrics": metrics, "checkpoint": str(run_dir / "checkpoint.pt")}
-    if spec.snapshots:
-        result.update(diag_start=diag_start(run_dir / "checkpoint.pt"), curve=read_curve(run_dir))
-    result["seconds"] = time.perf_counter() - start
-    if spec.snapshots:
-        result.update(train_seconds=train_seconds, updates_per_s=trained.metrics.get("train/updates_per_s"))
+    result = _result(spec, run_dir, metrics, time.perf_counter() - start, train_seconds,
+                     trained.metrics.get("train/updates_per_s"))
     ResultStore(cache / spec.results).put(spec.key, result)
     return result
 
 
+def _spec_config(spec: RunSpec, cache: Path) -> TrainConfig:
+    """The spec's config where it runs: ``<cache>/<folder>/<key>``, resumed when an earlier attempt left it."""
+    run_dir = Path(cache) / spec.folder / spec.key
+    resume = str(run_dir) if (run_dir / "config.json").exists() else ""
+    return TrainConfig.from_dict({**spec.config, "out": str(run_dir.parent), "run_name": spec.key, "resume": resume,
+                                  "snapshots": spec.snapshots})
+
+
+def _checkpoint_step(cfg: TrainConfig) -> int | None:
+    path = Path(cfg.execution.resume) / "checkpoint.pt"
+    return int(load_checkpoint(path, "cpu", required=("step",))["step"]) if cfg.execution.resume and path.exists() \
+        else None
+
+
+def _result(spec: RunSpec, run_dir: Path, metrics: list, seconds: float, train_seconds: float, updates_per_s) -> dict:
+    result = {"config": spec.config, "metrics": metrics, "checkpoint": str(run_dir / "checkpoint.pt")}
+    if spec.snapshots:
+        result.update(diag_start=diag_start(run_dir / "checkpoint.pt"), curve=read_curve(run_dir))
+    result["seconds"] = seconds
+    if spec.snapshots:
+        result.update(train_seconds=train_seconds, updates_per_s=updates_per_s)
+    return result
+
+
+def train_and_evaluate_seeds(specs: list[RunSpec], cache: Path) -> list[dict]:
+    """:func:`train_and_evaluate` of specs that differ only by seed, trained together
+    (:func:`~pebc_torchrl.training.train_seeds`) and evaluated together on every draw; each result is the one
+    its single run would store (``seconds`` and ``train_seconds``: the group's, shared by its S runs, with
+    ``seeds_together``: S). Seeds left at different points by earlier attempts run one by one."""
+    cache = Path(cache)
+    configs = [_spec_config(spec, cache) for spec in specs]
+    if len(specs) == 1 or len({(bool(c.execution.resume), _checkpoint_step(c)) for c in configs}) > 1:
+        return [train_and_evaluate(spec, cache) for spec in specs]
+    log = cache / "logs" / f"{specs[0].folder}_{specs[0].key}_x{len(specs)}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    world = specs[0].evaluation.get("world", DEFAULT_WORLD)
+    start = time.perf_counter()
+    with open(log, "a") as stream, contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
+        trained = train_seeds(configs, progress=False)
+        train_seconds = time.perf_counter() - start
+        loaded = [load_policy(r.run_dir / "checkpoint.pt") for r in trained]
+        per_draw = [evaluate_together([p for p, _, _ in loaded], suites=suites, vocabulary=loaded[0].vocabulary,
+                                      world=world) for suites in suite_draws(specs[0].evaluation)]
+    seconds = time.perf_counter() - start
+    results = []
+    for index, (spec, run) in enumerate(zip(specs, trained)):
+        result = _result(spec, run.run_dir, [draw[index].metrics for draw in per_draw], seconds, train_seconds,
+                         run.metrics.get("train/updates_per_s"))
+        result["seeds_together"] = len(specs)
+        ResultStore(cache / spec.results).put(spec.key, result)
+        results.append(result)
+    return results
+
+
+def _together(specs: list[RunSpec]) -> list[list[int]]:
+    """Indices of ``specs`` grouped into runs that can train together: the same config but for the seed (and its
+    start), the same evaluation and folder, an algorithm that batches seeds; each other spec alone."""
+    groups: dict[str, list[int]] = {}
+    for i, spec in enumerate(specs):
+        cfg = TrainConfig.from_dict(spec.config)
+        if seed_batching_refusal(cfg) is not None:
+            groups[f"alone {i}"] = [i]
+            continue
+        shared = {k: v for k, v in spec.config.items() if k not in PER_SEED_FIELDS}
+        groups.setdefault(content_key({"config": shared, "evaluation": spec.evaluation, "folder": spec.folder,
+                                       "snapshots": spec.snapshots}), []).append(i)
+    return list(groups.values())
+
+
 def run_all(specs: list[RunSpec], store: ResultStore, cache: Path, executor: Executor | None, desc: str, *,
-            only_cached: bool = False, checkpoints: bool = False, missing: str = "") -> list[dict | None]:
+            only_cached: bool = False, checkpoints: bool = False, missing: str = "",
+            batch_seeds: bool = True) -> list[dict | None]:
     """Results of ``specs`` in order: stored ones read, identical ones run once, the rest on ``executor`` (None:
     in this process), the slowest (IQL) first so no worker idles at the end.
 
-    ``checkpoints``: the results' checkpoints are needed (PEBC's IL starts), so a kept result whose checkpoint is
-    not in this cache is trained again. ``only_cached``: nothing runs; a missing result is a
-    ``FileNotFoundError`` (``missing``: what to run first), or None where ``missing`` is empty.
+    ``batch_seeds``: runs that differ only by seed train together (:func:`train_and_evaluate_seeds`); their
+    results and keys stay per seed. ``checkpoints``: the results' checkpoints are needed (PEBC's IL starts), so
+    a kept result whose checkpoint is not in this cache is trained again. ``only_cached``: nothing runs; a
+    missing result is a ``FileNotFoundError`` (``missing``: what to run first), or None where ``missing`` is
+    empty.
     """
     results: list[dict | None] = [None] * len(specs)
     pending: dict[str, list[int]] = {}
@@ -195,11 +264,22 @@ def run_all(specs: list[RunSpec], store: ResultStore, cache: Path, executor: Exe
             progress.update()
 
         ordered = sorted(pending, key=lambda key: specs[pending[key][0]].config["algo"] != "iql")
+        unique = [specs[pending[key][0]] for key in ordered]
+        groups = [[unique[i] for i in group] for group in (_together(unique) if batch_seeds else
+                                                            [[i] for i in range(len(unique))])]
+
+        def run(group: list[RunSpec]) -> list[dict]:
+            return [train_and_evaluate(group[0], cache)] if len(group) == 1 else train_and_evaluate_seeds(group, cache)
+
         if executor is None:
-            for key in ordered:
-                done(key, train_and_evaluate(specs[pending[key][0]], cache))
+            for group in groups:
+                for spec, result in zip(group, run(group)):
+                    done(spec.key, result)
         else:
-            futures = {executor.submit(train_and_evaluate, specs[pending[key][0]], cache): key for key in ordered}
+            futures = {executor.submit(train_and_evaluate_seeds, group, cache) if len(group) > 1 else
+                       executor.submit(train_and_evaluate, group[0], cache): group for group in groups}
             for future in as_completed(futures):
-                done(futures[future], future.result())
+                value = future.result()
+                for spec, result in zip(futures[future], value if isinstance(value, list) else [value]):
+                    done(spec.key, result)
     return results

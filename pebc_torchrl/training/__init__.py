@@ -19,7 +19,7 @@ from pebc_torchrl.training.imitation import ImitationLoss, SnappedPlanner
 from pebc_torchrl.training.loop import TrainingInterrupted, TrainResult, closed_loop_metrics, train
 from pebc_torchrl.training.run_files import RunDirectoryError
 from pebc_torchrl.training.networks import make_network
-from pebc_torchrl.training.seeds import train_seeds
+from pebc_torchrl.training.seeds import seed_batching_refusal, train_seeds
 from pebc_torchrl.progress import progress_bar
 
 __all__ = [
@@ -49,6 +49,7 @@ __all__ = [
     "resolve_config",
     "run_fields",
     "save_checkpoint",
+    "seed_batching_refusal",
     "train",
     "train_seeds",
     "validate",

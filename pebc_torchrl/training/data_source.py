@@ -12,6 +12,7 @@ Examples:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import torch
 from tensordict import TensorDict
@@ -45,6 +46,8 @@ class TrainingData:
     obs_dim: int = OBSERVATION_DIM
     world: str | None = None  # the data's world (None: a dataset of your own, which no closed loop can drive)
     rare: torch.Tensor | None = None  # bool [K]: the train split's rare actions (the collapse signals')
+    rows: torch.Tensor | None = None  # the train split's storage rows (what ``buffer`` samples uniformly)
+    read: Callable[[torch.Tensor], TensorDict] | None = None  # storage rows -> a batch, as ``buffer`` returns it
 
 
 def check_world(cfg: TrainConfig, dataset: OfflineDataset) -> None:
@@ -135,9 +138,17 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
                                    device=cfg.execution.storage_device or None, prefetch=cfg.execution.prefetch or None,
                                    pin_memory=bool(cfg.execution.prefetch) and torch.device(cfg.run.device).type == "cuda")
     buffer.set_rng(generator)
+
+    def read(rows: torch.Tensor) -> TensorDict:
+        batch = dataset.transitions[rows]
+        for transform in transforms:
+            batch = transform(batch)
+        return batch
+
     data = TrainingData(vocabulary, buffer, generator, fingerprint=dataset.fingerprint,
-                 obs_dim=int(dataset.transitions["observation"].shape[-1]), world=dataset.world,
-                 rare=rare_actions(dataset.transitions["action"][train_rows], len(vocabulary)))
+                        obs_dim=int(dataset.transitions["observation"].shape[-1]), world=dataset.world,
+                        rare=rare_actions(dataset.transitions["action"][train_rows], len(vocabulary)),
+                        rows=train_rows, read=read)
     if heldout_rows.numel():
         data.heldout = dataset.transitions[heldout_rows[:2048]]
         data.heldout_initial = dataset.transitions[first_rows(dataset.transitions["rollout_id"], heldout_rows)]

@@ -1,20 +1,29 @@
 """Seed batching: S seeds of one configuration trained as one batched computation.
 
-:func:`train_seeds` takes S configs that differ only in ``seed``, ``init`` and ``run_name`` and
-trains them together: the S networks are one :class:`~pebc_torchrl.modules.SeedEnsemble` (stacked
-parameters under ``torch.vmap``), each update draws one batch per seed from that seed's own
-sampling stream and held-out split and stacks them [S, B], the loss runs once on the stack with
-``reduction="none"``, and the objective is the sum over seeds of each seed's batch mean, so seed
-s's parameters get exactly the gradient of its own run. AdamW, the EMA target and the ramp are
-elementwise, hence per seed; gradient clipping is per seed (each seed's own norm). Each seed gets
-its own run directory with a self-contained checkpoint (:func:`~pebc_torchrl.training.load_policy`
-reads it), its CSV logs of ``train/loss_*`` and ``train/lr``, and its closed-loop evaluation.
+:func:`train_seeds` takes S configs that differ only in ``seed``, ``init``, ``run_name`` and ``resume`` and trains
+them together: the S networks are one :class:`~pebc_torchrl.modules.SeedEnsemble` (stacked parameters), each
+update draws one batch per seed from that seed's own sampling stream and train split (one gather for the S
+batches) and stacks them [S, B], the loss runs once on the stack with ``reduction="none"``, and the objective is
+the sum over seeds of each seed's batch mean, so seed s's parameters get exactly the gradient of its own run.
+AdamW, the EMA target and the ramp are elementwise, hence per seed; gradient clipping is per seed (each seed's
+own norm).
 
-Differences from S single runs: the loss's detached diagnostics (``td_error``, ``entropy``, ...)
-and the held-out diagnostics are not logged (the loss pools them over seeds); a batched run is not
-resumable (a study reruns the job); the ``"sampled"`` actor objective draws from one random stream
-for all seeds, so its runs are not those of single runs (the default ``"expected"`` draws nothing).
-Algorithms whose :attr:`~pebc_torchrl.training.Algorithm.seed_batching` names a reason are refused.
+Each seed's run directory is a single run's: ``config.json``, ``checkpoint.pt`` in :func:`train`'s format (the
+loss, optimiser, schedule and sampling stream of that seed alone: ``train(resume=...)`` continues one seed, and
+``train_seeds`` with every seed's ``resume`` continues them together), ``snapshots/``, ``logs/`` and
+``metrics.json``. At ``eval_every`` and at the end each seed gets what a single run gets: the held-out
+``heldout/`` and ``diag/`` signals, the collapse guard, and the closed-loop evaluation (on the toy world the S
+policies drive one batched world). So a batched run of a seed is that seed's single run, to float rounding.
+
+What differs from S single runs: ``train/`` logs the loss terms, the learning rate and the updates per second,
+not the loss's detached diagnostics (``td_error``, ``entropy``, ...: the loss pools them over the seeds; the
+held-out ones are per seed); the ``"sampled"`` actor objective draws from one random stream for all seeds, so
+its runs are not those of single runs (the default ``"expected"`` draws nothing). Algorithms whose
+:attr:`~pebc_torchrl.training.Algorithm.seed_batching` names a reason are refused, as are the normalised RL term
+(its scale would pool the seeds' batches), the pixel and action-query networks.
+
+Memory: S copies of the network, its EMA target and AdamW's two moments (4 x S x the parameters), and S batches
+in flight: ~16 MB for five seeds of the toy preset's network (0.33M parameters).
 
 Examples:
     >>> import tempfile
@@ -25,40 +34,69 @@ Examples:
     ...                   verbose=False)
     >>> configs = [resolve_config("smoke", algo="pebc", dataset=f"{root}/ds", steps=4, final_eval=False,
     ...                           seed=s, out=root, run_name=f"seed{s}") for s in (0, 1, 2)]
-    >>> results = train_seeds(configs, progress=False)  # doctest: +ELLIPSIS
-    run directory: ...
+    >>> results = train_seeds(configs, progress=False)
     >>> [r.step for r in results], sorted(p.name for p in results[1].run_dir.iterdir())
     ([4, 4, 4], ['checkpoint.pt', 'config.json', 'logs', 'metrics.json'])
 """
 from __future__ import annotations
 
 import contextlib
+import json
 import math
+import random
 import shutil
+import time
+import warnings
 from pathlib import Path
 from typing import Sequence
 
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.record.loggers import get_logger
 
+from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.data import DatasetError
+from pebc_torchrl.envs.world import get_world, resolve_testbed
+from pebc_torchrl.evaluation.together import evaluate_together
 from pebc_torchrl.modules import SeedEnsemble
 from pebc_torchrl.objectives import ActorWeightRamp, ForeachSoftUpdate
-from pebc_torchrl.progress import progress_bar
+from pebc_torchrl.progress import progress_bar, quiet_torchrl
+from pebc_torchrl.threads import use_threads
 from pebc_torchrl.training.algorithms import get_algorithm
-from pebc_torchrl.training.checkpoint import load_network_weights, make_policy, save_checkpoint
+from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
-from pebc_torchrl.training.data_source import data_source
-from pebc_torchrl.training.loop import TrainResult, closed_loop_metrics
-from pebc_torchrl.training.optimization import make_optimizer, step_schedules
+from pebc_torchrl.training.data_source import TrainingData, data_source
+from pebc_torchrl.training.diagnostics import CollapseGuard
+from pebc_torchrl.training.loop import TrainingInterrupted, TrainResult, _collapse_signals, _diagnostics, _Run, \
+    _StopSignals
 from pebc_torchrl.training.networks import make_network
-from pebc_torchrl.training.run_files import run_directory, write_json
+from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
+from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
+from pebc_torchrl.training.seed_state import SeedStates
 
-__all__ = ["train_seeds"]
+__all__ = ["PER_SEED_FIELDS", "seed_batching_refusal", "train_seeds"]
 
 #: fields that may differ between the configs of one batched run
-PER_SEED_FIELDS = ("seed", "init", "run_name")
+PER_SEED_FIELDS = ("seed", "init", "run_name", "resume")
+_RESUME_KEYS = ("step", "loss", "optimizer", "scheduler", "rng")
+
+
+def seed_batching_refusal(cfg: TrainConfig) -> str | None:
+    """Why :func:`train_seeds` cannot train ``cfg``'s seeds together (None: it can)."""
+    reason = get_algorithm(cfg.run.algo).seed_batching
+    if reason is not None:
+        return (f"--algo {cfg.run.algo} does not support seed batching: {reason}; train its seeds one by one with "
+                f"train()")
+    if cfg.loss.normalize_rl:
+        return "seed batching with --normalize-rl is not supported: the RL scale would pool the seeds' batches"
+    if cfg.network.kind.startswith("pixel_"):
+        return ("seed batching of the pixel networks is not supported (their convolutions are not stacked across "
+                "seeds); train their seeds one by one with train()")
+    if cfg.network.kind == "action_query":
+        return ("seed batching of the action-query network is not supported: torch has no vmap rule for the "
+                "attention inside nn.MultiheadAttention on CPU; use the mlp or mlp_prototype network")
+    return None
 
 
 def _check_configs(configs: Sequence[TrainConfig]) -> None:
@@ -70,56 +108,84 @@ def _check_configs(configs: Sequence[TrainConfig]) -> None:
             differing = sorted(k for k in values if values[k] != common[0][k])
             raise ValueError(f"train_seeds: the configs may differ only in {', '.join(PER_SEED_FIELDS)}; "
                              f"seed {cfg.run.seed} differs in {', '.join(differing)}")
-    if configs[0].execution.resume:
-        raise ValueError("train_seeds: a batched run is not resumable (rerun it); --resume trains one seed")
-    reason = get_algorithm(configs[0].run.algo).seed_batching
+    if len({bool(c.execution.resume) for c in configs}) > 1:
+        raise ValueError("train_seeds: resume every seed (each its own run directory) or none")
+    reason = seed_batching_refusal(configs[0])
     if reason is not None:
-        raise ValueError(f"--algo {configs[0].run.algo} does not support seed batching: {reason}; train its seeds one "
-                         f"by one with train()")
-    if configs[0].loss.normalize_rl:
-        raise ValueError("seed batching with --normalize-rl is not supported: the RL scale would pool the seeds' "
-                         "batches")
-    if configs[0].network.kind.startswith("pixel_"):
-        raise ValueError("seed batching of the pixel networks is not supported (their convolutions are not stacked "
-                         "across seeds); train their seeds one by one with train()")
-    if configs[0].network.kind == "action_query":
-        raise ValueError("seed batching of the action-query network is not supported: torch has no vmap rule for "
-                         "the attention inside nn.MultiheadAttention on CPU; use the mlp or mlp_prototype network")
+        raise ValueError(reason)
 
 
 def _clip_per_seed(params: list[torch.Tensor], max_norm: float) -> None:
     """``clip_grad_norm_`` of each seed's slice of the stacked parameters, with torch's formula."""
     grads = [p.grad for p in params if p.grad is not None]
-    norms = torch.stack([g.flatten(1).pow(2).sum(1) for g in grads]).sum(0).sqrt()  # [S]
+    norms = torch.stack([torch.linalg.vector_norm(g.flatten(1), dim=1) for g in grads]).norm(dim=0)  # [S]
     scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
-    for g in grads:
-        g.mul_(scale.view(-1, *([1] * (g.ndim - 1))))
+    torch._foreach_mul_(grads, [scale.view(-1, *([1] * (g.ndim - 1))) for g in grads])
 
 
-def _seed_network_state(ensemble: TensorDictModule, index: int) -> dict:
-    """Seed ``index``'s network as the state dict of a single run's network (``make_network``)."""
-    return {f"module.{k}": v for k, v in ensemble.module.unstack(index).state_dict().items()}
+class _StackedSampler:
+    """One batch per seed, stacked [S, B]: seed s draws its positions from its own generator over its own train
+    rows (what its single run's replay buffer draws), and the S batches are read from the storage in one index."""
+
+    def __init__(self, sources: list[TrainingData], batch_size: int) -> None:
+        self.rows = [source.rows for source in sources]
+        self.generators = [source.generator for source in sources]
+        self.read, self.batch_size = sources[0].read, batch_size
+
+    def sample(self) -> TensorDict:
+        rows = torch.stack([rows[torch.randint(rows.numel(), (self.batch_size,), generator=generator)]
+                            for rows, generator in zip(self.rows, self.generators)])
+        return self.read(rows.flatten()).reshape(*rows.shape)
 
 
 def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> list[TrainResult]:
-    """Trains the seeds of ``configs`` (one configuration) together; one :class:`TrainResult` per seed."""
+    """Trains the seeds of ``configs`` (one configuration) together; one :class:`TrainResult` per seed.
+
+    Resuming (every config's ``resume`` naming its seed's run directory) continues from the seeds' checkpoints,
+    which must be at one step (else train each seed with :func:`train`); a finished set returns its saved metrics.
+    ``progress=False``: nothing printed.
+    """
+    with contextlib.nullcontext() if progress else quiet_torchrl():
+        return _train_seeds(list(configs), progress)
+
+
+def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult]:
     _check_configs(configs)
+    try:
+        configs = [c.replace(testbed=resolve_testbed(c.data.world, c.data.testbed)) for c in configs]
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     cfg = configs[0]
     algorithm = get_algorithm(cfg.run.algo)
     if algorithm.needs_dataset and not cfg.data.dataset:
         raise DatasetError(f"--algo {cfg.run.algo} trains on an offline dataset: pass --dataset DIR")
+    threads = use_threads(cfg.execution.threads)
     device = torch.device(cfg.run.device)
     run_dirs = [run_directory(c) for c in configs]
     if len(set(run_dirs)) != len(run_dirs):
         raise ValueError("train_seeds: the configs name the same run directory")
+    resumed = [load_checkpoint(d / "checkpoint.pt", device, required=_RESUME_KEYS)
+               if c.execution.resume and (d / "checkpoint.pt").exists() else None for c, d in zip(configs, run_dirs)]
+    steps = {None if state is None else int(state["step"]) for state in resumed}
+    if len(steps) > 1:
+        raise ValueError(f"train_seeds: the seeds' checkpoints are at different steps ({sorted(map(str, steps))}); "
+                         f"continue each seed with train(resume=...)")
+    if resumed[0] is not None and resumed[0]["step"] >= cfg.run.steps:
+        results = []
+        for run_dir, state in zip(run_dirs, resumed):
+            saved = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").exists() else {}
+            results.append(TrainResult(run_dir, int(state["step"]), {k: v for k, v in saved.items() if k != "step"}))
+        return results
 
-    # ---- assembly, per seed: data streams, held-out splits, initial networks
+    # ---- assembly, per seed: data streams, held-out splits, initial networks; then the stacked loss
     sources = [data_source(c, 0) for c in configs]
     vocabulary = sources[0].vocabulary
-    buffers = [source.buffer for source in sources]
+    for c, source, state in zip(configs, sources, resumed):
+        if state is not None and state.get("dataset_fingerprint") not in (None, source.fingerprint):
+            raise DatasetError(f"--dataset {c.data.dataset} is not the dataset run {c.execution.resume} was trained on")
     networks = []
     for c in configs:
-        network = make_network(c, vocabulary)
+        network = make_network(c, vocabulary, obs_dim=sources[0].obs_dim)
         if c.run.init:
             load_network_weights(network, c.run.init)
         networks.append(network)
@@ -127,83 +193,217 @@ def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> lis
                                 out_keys=networks[0].out_keys).to(device)
     loss = algorithm.make_loss(cfg, ensemble, vocabulary).to(device)
     loss.reduction = "none"  # per-seed losses [S, B]: each seed's mean is its own objective
+    states = SeedStates(loss, ensemble.module, algorithm.make_loss(cfg, networks[0], vocabulary))
     updater = ForeachSoftUpdate(loss, tau=cfg.loss.tau) if algorithm.has_target else None
     ramp = None
     if cfg.ramp.enabled and algorithm.uses_ramp:
-        ramp = ActorWeightRamp(loss, w_base=cfg.ramp.base, w_max=cfg.ramp.max, w_init=cfg.ramp.init, rho=cfg.ramp.rho)
+        ramp = ActorWeightRamp(loss, w_base=cfg.ramp.base, w_max=cfg.ramp.max, w_init=cfg.ramp.init, rho=cfg.ramp.rho,
+                               full_weight_at=cfg.ramp.full_weight_at or None)
     params = list(loss.parameters())
     optimizer = make_optimizer(params, cfg)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps) if cfg.optim.cosine else \
         torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
+    step = 0
+    if resumed[0] is not None:
+        loss.load_state_dict(states.stack_loss([state["loss"] for state in resumed]))
+        optimizer.load_state_dict(states.stack_optimizer([state["optimizer"] for state in resumed]))
+        use_fused_kernel(optimizer)
+        scheduler.load_state_dict(resumed[0]["scheduler"])
+        for source, state in zip(sources, resumed):
+            source.generator.set_state(state["rng"]["buffer"])
+        torch.set_rng_state(resumed[0]["rng"]["torch"])
+        random.setstate(resumed[0]["rng"]["python"])
+        step = int(resumed[0]["step"])
 
+    created = [not d.exists() for d in run_dirs]
     for c, run_dir in zip(configs, run_dirs):
-        run_dir.mkdir(parents=True)
+        run_dir.mkdir(parents=True, exist_ok=True)
         write_json(run_dir / "config.json", c.to_dict())
+        if c.execution.resume:
+            trim_logs(run_dir, step)
+    batched = _Batched(configs, algorithm, sources, device, run_dirs, step, loss, ensemble, states, updater, ramp,
+                       params, optimizer, scheduler, progress, [s.get("diag_start") if s else None for s in resumed])
     try:
-        return _loop(configs, algorithm, device, run_dirs, loss, ensemble, vocabulary, buffers, updater, ramp, params,
-                     optimizer, scheduler, progress)
+        if progress:
+            print(f"{cfg.run.algo} x{len(configs)} seeds in {run_dirs[0].parent}: {threads}", flush=True)
+        return batched.loop()
     except BaseException:
-        for run_dir in run_dirs:
-            if not (run_dir / "checkpoint.pt").exists():
+        for new, run_dir in zip(created, run_dirs):
+            if new and not (run_dir / "checkpoint.pt").exists():
                 shutil.rmtree(run_dir, ignore_errors=True)
         raise
 
 
-def _loop(configs, algorithm, device, run_dirs, loss, ensemble, vocabulary, buffers, updater, ramp, params, optimizer,
-          scheduler, progress) -> list[TrainResult]:
-    cfg = configs[0]
-    loggers = [get_logger(cfg.run.logger, logger_name=str(run_dir), experiment_name="logs") for run_dir in run_dirs]
+def _suites(cfg: TrainConfig) -> tuple:
+    """The in-loop suites of :func:`~pebc_torchrl.training.closed_loop_metrics`."""
+    world, scenes = get_world(cfg.data.world), cfg.eval.scenes or None
+    return (world.build_suite("general", num_scenes=scenes, testbed=cfg.data.testbed),
+            world.build_suite("safety", num_scenes=scenes, runs=cfg.eval.runs or None, testbed=cfg.data.testbed))
 
-    def checkpoint(step: int) -> None:
-        for index, (c, run_dir) in enumerate(zip(configs, run_dirs)):
-            save_checkpoint(run_dir / "checkpoint.pt", step=step, config=c, vocabulary=vocabulary,
-                            network=_seed_network_state(ensemble, index))
 
-    step = 0
-    metrics: list[dict[str, float]] = [{} for _ in configs]
-    bar = progress_bar(total=cfg.run.steps, desc=f"{cfg.run.algo} x{len(configs)} seeds", disable=not progress)
-    with contextlib.closing(bar):
-        while step < cfg.run.steps:
-            # ---- the update: one batch per seed, stacked [S, B]; per-seed objectives summed
-            batch = torch.stack([buffer.sample() for buffer in buffers]).to(device)
-            out = loss(batch)
-            per_seed = {key: out[key].flatten(1).mean(1) for key in algorithm.loss_keys}  # [S] each
-            for key, values in per_seed.items():
-                bad = (~torch.isfinite(values)).nonzero().flatten().tolist()
-                if bad:
-                    last = "the last checkpoints are in the run directories" if step >= cfg.run.checkpoint_every \
-                        else "no checkpoint yet"
-                    raise FloatingPointError(f"non-finite {key} at step {step} for seeds "
-                                             f"{[configs[i].run.seed for i in bad]}; {last}.")
-            total = sum(values.sum() for values in per_seed.values())
-            optimizer.zero_grad(set_to_none=True)
-            total.backward()
-            if cfg.optim.grad_clip > 0:
-                _clip_per_seed(params, cfg.optim.grad_clip)
-            step_schedules(optimizer, scheduler, updater, ramp)
-            step += 1
-            bar.update(1)
-            # ---- logging, checkpoints, per seed
-            if step % cfg.run.log_every == 0 or step == cfg.run.steps:
-                lr = scheduler.get_last_lr()[0]
-                for index, logger in enumerate(loggers):
-                    metrics[index] = {f"train/{k}": float(v[index].detach()) for k, v in per_seed.items()}
-                    metrics[index]["train/lr"] = lr
-                    for key, value in metrics[index].items():
-                        logger.log_scalar(key, value, step=step)
-            if step % cfg.run.checkpoint_every == 0 or step == cfg.run.steps:
-                checkpoint(step)
-            if cfg.execution.stop_after and step >= cfg.execution.stop_after:
-                break
-    results = []
-    for index, (c, run_dir) in enumerate(zip(configs, run_dirs)):
-        if c.eval.final and step == c.run.steps:
-            network = make_network(c, vocabulary).to(device)
-            network.load_state_dict(_seed_network_state(ensemble, index))
-            policy = make_policy(c, network.eval(), vocabulary)  # batched algorithms act with their network
-            metrics[index].update(closed_loop_metrics(c, policy, vocabulary))
-        clean = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in metrics[index].items()}
-        write_json(run_dir / "metrics.json", {"step": step, **clean})
-        print(f"run directory: {run_dir} (config.json, checkpoint.pt, metrics.json, logs/)")
-        results.append(TrainResult(Path(run_dir), step, metrics[index]))
-    return results
+class _Batched:
+    """The loop of a batched run, and each seed's single-run view of it (checkpoints, evaluations)."""
+
+    def __init__(self, configs, algorithm, sources, device, run_dirs, step, loss, ensemble, states, updater, ramp,
+                 params, optimizer, scheduler, progress, diag_start) -> None:
+        self.configs, self.algorithm, self.sources, self.device = configs, algorithm, sources, device
+        self.run_dirs, self.step, self.loss, self.ensemble, self.states = run_dirs, step, loss, ensemble, states
+        self.updater, self.ramp, self.params, self.optimizer = updater, ramp, params, optimizer
+        self.scheduler, self.progress, self.diag_start = scheduler, progress, diag_start
+        self.vocabulary = sources[0].vocabulary
+
+    # ------------------------------------------------------------------ each seed as a single run
+    def seed_run(self, index: int) -> _Run:
+        """Seed ``index`` as a single run's modules (its network, loss and greedy policy), for its evaluations."""
+        c, source = self.configs[index], self.sources[index]
+        with torch.random.fork_rng():  # make_network seeds the global stream
+            network = make_network(c, self.vocabulary, obs_dim=source.obs_dim).to(self.device)
+        loss = self.algorithm.make_loss(c, network, self.vocabulary).to(self.device)
+        if self.algorithm.has_target:  # its loss knows its target is updated (never stepped: an evaluation); made
+            ForeachSoftUpdate(loss, tau=c.loss.tau)  # before the state is loaded, as it copies the network to the target
+        loss.load_state_dict(self.states.seed_loss(self.loss.state_dict(), index))
+        acting = self.algorithm.acting(loss, network)
+        return _Run(c, self.algorithm, source, 0, 1, self.device, self.run_dirs[index], self.step, loss, acting,
+                    make_policy(c, acting.eval(), self.vocabulary), None, None, [], None, None, False, None,
+                    self.diag_start[index])
+
+    def save(self, index: int, path: Path, *, resumable: bool) -> None:
+        c, source = self.configs[index], self.sources[index]
+        state = {"loss": self.states.seed_loss(self.loss.state_dict(), index)}
+        if resumable:
+            state.update(optimizer=self.states.seed_optimizer(self.optimizer.state_dict(), index),
+                         scheduler=self.scheduler.state_dict(), diag_start=self.diag_start[index],
+                         rng={"torch": torch.get_rng_state(), "buffer": source.generator.get_state(),
+                              "python": random.getstate()})
+        save_checkpoint(path, step=self.step, config=c, vocabulary=self.vocabulary,
+                        network=self.states.seed_network(self.ensemble.module, index),
+                        dataset_fingerprint=source.fingerprint, obs_dim=source.obs_dim, **state)
+
+    def checkpoint(self) -> None:
+        for index, run_dir in enumerate(self.run_dirs):
+            self.save(index, run_dir / "checkpoint.pt", resumable=True)
+
+    def evaluate(self, guards: list[CollapseGuard | None]) -> list[dict[str, float]]:
+        """Each seed's held-out diagnostics, collapse guard and closed-loop evaluation at this step."""
+        runs = [self.seed_run(i) for i in range(len(self.configs))]
+        metrics = [_diagnostics(run) for run in runs]
+        for run, values, guard in zip(runs, metrics, guards):
+            message = guard.check(self.step, values) if guard is not None else None
+            if message:
+                warnings.warn(f"seed {run.cfg.run.seed}: {message}", UserWarning, stacklevel=4)
+        cfg = self.configs[0]
+        if self.algorithm.closed_loop and cfg.data.world:
+            for values, result in zip(metrics, evaluate_together([run.policy for run in runs], suites=_suites(cfg),
+                                                                 vocabulary=self.vocabulary, world=cfg.data.world)):
+                values.update({f"eval/{suite}/{k}" if suite != "summary" else f"eval/{k}": v
+                               for suite, entries in result.metrics.items() for k, v in entries.items()})
+        return metrics
+
+    # ------------------------------------------------------------------ the loop
+    def loop(self) -> list[TrainResult]:
+        cfg, algorithm, configs = self.configs[0], self.algorithm, self.configs
+        loss, optimizer, scheduler, params = self.loss, self.optimizer, self.scheduler, self.params
+        loggers = [get_logger(cfg.run.logger, logger_name=str(d), experiment_name="logs") for d in self.run_dirs]
+        sampler = _StackedSampler(self.sources, cfg.data.batch_size)
+        snapshot_steps = {round(i * cfg.run.steps / cfg.execution.snapshots)
+                          for i in range(cfg.execution.snapshots + 1)} if cfg.execution.snapshots else set()
+
+        def snapshot() -> None:
+            if self.step in snapshot_steps:
+                for index, run_dir in enumerate(self.run_dirs):
+                    (run_dir / "snapshots").mkdir(exist_ok=True)
+                    self.save(index, run_dir / "snapshots" / f"step_{self.step}.pt", resumable=False)
+
+        unchecked: list[tuple[int, torch.Tensor]] = []  # (step, [terms, S] loss values) not yet read on the host
+
+        def check_finite() -> None:
+            if not unchecked:
+                return
+            values = torch.stack([v for _, v in unchecked]).cpu()  # [steps, terms, S]
+            bad = (~torch.isfinite(values)).nonzero()
+            if bad.numel():
+                row, term = int(bad[0, 0]), int(bad[0, 1])
+                seeds = [configs[int(s)].run.seed for s in bad[bad[:, 0] == row][:, 2].unique()]
+                raise FloatingPointError(f"non-finite {algorithm.loss_keys[term]} at step {unchecked[row][0]} for seeds "
+                                         f"{seeds}; the last good checkpoints are in the run directories "
+                                         f"({self.run_dirs[0].parent}).")
+            unchecked.clear()
+
+        if cfg.run.compile:
+            torch.compiler.reset()  # see train(): a worker's ninth compiled loss would silently run eagerly
+        loss_fn = torch.compile(loss.forward, dynamic=False) if cfg.run.compile else loss.forward
+        guards: list[CollapseGuard | None] = [None] * len(configs)
+        if self.sources[0].heldout is not None and (cfg.eval.every or cfg.eval.final):
+            for index in range(len(configs)):
+                if self.diag_start[index] is None:
+                    self.diag_start[index] = _collapse_signals(self.seed_run(index))
+                guards[index] = CollapseGuard(self.diag_start[index])
+        metrics: list[dict[str, float]] = [{} for _ in configs]
+        bar = progress_bar(total=cfg.run.steps, initial=self.step, desc=f"{cfg.run.algo} x{len(configs)} seeds",
+                           disable=not self.progress)
+        window_start, window_step, updates_this_run = time.perf_counter(), self.step, 0
+        snapshot()
+        with contextlib.closing(bar), _StopSignals() as signals:
+            while self.step < cfg.run.steps:
+                # ---- the update: one batch per seed, stacked [S, B]; the per-seed objectives summed
+                batch = sampler.sample().to(self.device, non_blocking=True)
+                out = loss_fn(batch)
+                per_seed = torch.stack([out[key].flatten(1).mean(1) for key in algorithm.loss_keys])  # [terms, S]
+                unchecked.append((self.step, per_seed.detach()))
+                optimizer.zero_grad(set_to_none=True)
+                per_seed.sum().backward()
+                if cfg.optim.grad_clip > 0:
+                    _clip_per_seed(params, cfg.optim.grad_clip)
+                step_schedules(optimizer, scheduler, self.updater, self.ramp)
+                self.step += 1
+                updates_this_run += 1
+                bar.update(1)
+                step = self.step
+                received = signals.received
+                evaluate_now = (cfg.eval.every and step % cfg.eval.every == 0) or (cfg.eval.final and step == cfg.run.steps)
+                log_now = step % cfg.run.log_every == 0 or step == cfg.run.steps
+                stopping = bool(received) or step == cfg.run.steps or \
+                    (cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after)
+                if stopping or log_now or evaluate_now or step % cfg.run.checkpoint_every == 0:
+                    check_finite()
+                # ---- logging, evaluations, checkpoints, per seed
+                if log_now:
+                    rate = (step - window_step) / max(time.perf_counter() - window_start, 1e-9)
+                    values = per_seed.detach().cpu()
+                    lr = scheduler.get_last_lr()[0]
+                    for index in range(len(configs)):
+                        metrics[index] = {f"train/{k}": float(values[t, index]) for t, k in enumerate(algorithm.loss_keys)}
+                        metrics[index].update({"train/lr": lr, "train/updates_per_s": rate})
+                if evaluate_now:
+                    for values, extra in zip(metrics, self.evaluate(guards)):
+                        values.update(extra)
+                if log_now:
+                    for logger, values in zip(loggers, metrics):
+                        for key, value in values.items():
+                            logger.log_scalar(key, value, step=step)
+                if step % cfg.run.checkpoint_every == 0 or step == cfg.run.steps:
+                    self.checkpoint()
+                snapshot()
+                if log_now:
+                    window_start, window_step = time.perf_counter(), step
+                if cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after:
+                    break
+                if received and step < cfg.run.steps:
+                    if step % cfg.run.checkpoint_every != 0:
+                        self.checkpoint()
+                    bar.close()
+                    interrupted = TrainingInterrupted(received, step, self.run_dirs[0])
+                    interrupted.args = (f"interrupted at step {step}; every seed's checkpoint is in its run directory "
+                                        f"under {self.run_dirs[0].parent}: continue them with train_seeds (each "
+                                        f"config's resume naming its directory), or one with "
+                                        f"python recipes/train.py --resume DIR",)
+                    print(interrupted, flush=True)
+                    raise interrupted
+        results = []
+        for run_dir, values in zip(self.run_dirs, metrics):
+            clean = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in values.items()}
+            write_json(run_dir / "metrics.json", {"step": self.step, **clean})
+            if self.progress:
+                print(f"run directory: {run_dir} (config.json, checkpoint.pt, metrics.json, logs/)")
+            results.append(TrainResult(Path(run_dir), self.step, values))
+        return results

@@ -5,6 +5,8 @@ import pytest
 import torch
 
 from pebc_torchrl.training import load_policy, resolve_config, train, train_seeds
+from pebc_torchrl.training.data_source import data_source
+from pebc_torchrl.training.seeds import _StackedSampler
 
 SEEDS = (0, 1, 2)
 
@@ -20,13 +22,16 @@ def losses(run_dir, name):
         return [(int(step), float(value)) for step, value in csv.reader(f)]
 
 
-@pytest.mark.parametrize("algo,keys", [("pebc", ("loss_critic", "loss_actor", "loss_bc")),
-                                       ("cql", ("loss_qvalue", "loss_cql")),
-                                       ("std_bc", ("loss_critic", "loss_actor", "loss_bc"))])
-def test_each_seed_equals_its_single_run(tiny_dataset, tmp_path, algo, keys):
+@pytest.mark.parametrize("algo,keys,batch", [("pebc", ("loss_critic", "loss_actor", "loss_bc"), 32),
+                                             ("pebc", ("loss_critic", "loss_actor", "loss_bc"), 8),
+                                             ("cql", ("loss_qvalue", "loss_cql"), 32),
+                                             ("std_bc", ("loss_critic", "loss_actor", "loss_bc"), 8)])
+def test_each_seed_equals_its_single_run(tiny_dataset, tmp_path, algo, keys, batch):
     # grad_clip small enough to bind, so per-seed clipping is exercised
-    singles = [train(c, progress=False) for c in configs(tiny_dataset, tmp_path, algo, "single", grad_clip=0.5)]
-    batched = train_seeds(configs(tiny_dataset, tmp_path, algo, "batched", grad_clip=0.5), progress=False)
+    singles = [train(c, progress=False) for c in configs(tiny_dataset, tmp_path, algo, "single", grad_clip=0.5,
+                                                           batch_size=batch)]
+    batched = train_seeds(configs(tiny_dataset, tmp_path, algo, "batched", grad_clip=0.5, batch_size=batch),
+                          progress=False)
     for single, together in zip(singles, batched):
         a = torch.load(single.run_dir / "checkpoint.pt", weights_only=True)["network"]
         b = torch.load(together.run_dir / "checkpoint.pt", weights_only=True)["network"]
@@ -73,3 +78,65 @@ def test_what_cannot_batch_says_why(tiny_dataset, tmp_path):
     with pytest.raises(ValueError, match="differs in lr"):
         train_seeds(mixed)
     assert list(tmp_path.iterdir()) == []  # refused before anything was created
+
+
+def network(run_dir, name="checkpoint.pt"):
+    return torch.load(run_dir / name, weights_only=True)["network"]
+
+
+def assert_same_networks(a, b, **tolerance):
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(b[key], a[key], **(tolerance or dict(rtol=1e-4, atol=1e-5)), msg=key)
+
+
+def test_the_stacked_sampler_draws_each_seeds_own_batches(tiny_dataset, tmp_path):
+    cfgs = configs(tiny_dataset, tmp_path, "pebc", "s", batch_size=8)
+    singles, stacked = [data_source(c) for c in cfgs], [data_source(c) for c in cfgs]
+    sampler = _StackedSampler(stacked, 8)
+    for _ in range(3):
+        together = sampler.sample()
+        assert together.batch_size == (3, 8)
+        for s, source in enumerate(singles):
+            alone = source.buffer.sample()
+            for key in ("observation", "action", "pseudo_expert_action", ("next", "reward"), ("next", "done")):
+                assert together[s][key].equal(alone[key]), key
+
+
+def test_a_stopped_batched_run_resumes_together_or_one_seed_alone(tiny_dataset, tmp_path):
+    whole = train_seeds(configs(tiny_dataset, tmp_path, "pebc", "whole"), progress=False)
+    single = train(configs(tiny_dataset, tmp_path, "pebc", "single")[1], progress=False)
+    stopped = train_seeds(configs(tiny_dataset, tmp_path, "pebc", "part", stop_after=6), progress=False)
+    assert [r.step for r in stopped] == [6, 6, 6]
+    saved = torch.load(stopped[1].run_dir / "checkpoint.pt", weights_only=False)
+    assert {"loss", "optimizer", "scheduler", "rng"} <= saved.keys()  # a single run's resumable checkpoint
+    one = configs(tiny_dataset, tmp_path, "pebc", "part")[1].replace(resume=str(stopped[1].run_dir))
+    resumed_alone = train(one.replace(), progress=False)  # seed 1 alone, from the batched checkpoint
+    assert resumed_alone.step == 12
+    assert_same_networks(network(single.run_dir), network(resumed_alone.run_dir))
+    # the three again together, from their step-6 checkpoints (seed 1's was overwritten: restore it)
+    stopped = train_seeds(configs(tiny_dataset, tmp_path, "pebc", "again", stop_after=6), progress=False)
+    again = [c.replace(resume=str(r.run_dir)) for c, r in zip(configs(tiny_dataset, tmp_path, "pebc", "again"),
+                                                              stopped)]
+    resumed = train_seeds(again, progress=False)
+    assert [r.step for r in resumed] == [12, 12, 12]
+    for a, b in zip(whole, resumed):
+        assert_same_networks(network(a.run_dir), network(b.run_dir), rtol=1e-6, atol=1e-7)
+    assert [step for step, _ in losses(resumed[0].run_dir, "loss_critic")] == [3, 6, 9, 12]  # no duplicated rows
+    finished = train_seeds(again, progress=False)  # nothing left to do
+    assert [r.step for r in finished] == [12, 12, 12] and finished[0].metrics.keys() == resumed[0].metrics.keys()
+
+
+def test_each_seed_gets_its_single_runs_evaluations_and_snapshots(tiny_dataset, tmp_path):
+    extra = dict(world="toy", eval_every=6, final_eval=True, eval_scenes=2, eval_runs=1, snapshots=2)
+    cfgs = configs(tiny_dataset, tmp_path, "pebc", "b", **extra)[:2]
+    singles = [train(c.replace(run_name=f"one{c.run.seed}"), progress=False) for c in cfgs]
+    batched = train_seeds(cfgs, progress=False)
+    for single, together in zip(singles, batched):
+        assert sorted(p.name for p in (together.run_dir / "snapshots").iterdir()) == \
+            sorted(p.name for p in (single.run_dir / "snapshots").iterdir())
+        evals = {k: v for k, v in single.metrics.items() if k.startswith(("eval/", "diag/", "heldout/"))}
+        assert any(k.startswith("eval/general/") for k in evals) and any(k.startswith("diag/") for k in evals)
+        assert set(evals) <= set(together.metrics)
+        for key, value in evals.items():
+            assert together.metrics[key] == pytest.approx(value, rel=1e-3, abs=1e-4, nan_ok=True), key
