@@ -108,6 +108,9 @@ class StudyConfig:
     """the behaviour mixtures (M1-M22 of the paper's appendix) of the ablations' mixture group"""
     workers: int = bounded(2, ge=1)
     """parallel runs (1: in this process); with --executor ray on a local instance, its CPUs"""
+    batch_seeds: bool = True
+    """train the seeds of a row together where the algorithm allows (the same results, per seed, to float
+    rounding); --no-batch-seeds: one run at a time"""
     executor: Literal["local", "ray"] = "local"
     """local processes, or Ray tasks (a job per configuration and seed, results into the same cache)"""
     ray_address: str = ""
@@ -173,7 +176,8 @@ def main(argv=None) -> dict:
     with executor_session(args.executor, args.workers, args.ray_address, interrupted=interrupted) as executor:
         outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows,
                         options=args.options, ablations=args.ablations, mixtures=args.mixtures,
-                        tuned_from=tuned_from, keep=Path(f"{args.out}_runs.jsonl.gz"))
+                        tuned_from=tuned_from, keep=Path(f"{args.out}_runs.jsonl.gz"),
+                        batch_seeds=args.batch_seeds)
     tables = {section: aggregate(runs) for section, runs in outcome["sections"].items()}
     analysis = mixture_analysis(outcome["sections"]["paper_mixtures"]) if "paper_mixtures" in tables else None
     commit = git_commit()

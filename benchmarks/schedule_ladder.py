@@ -136,6 +136,9 @@ class LadderConfig:
     """train with torch.compile (part of each run's key)"""
     workers: int = bounded(2, ge=1)
     """parallel runs (1: in this process)"""
+    batch_seeds: bool = True
+    """train a (row, schedule)'s seeds together where the algorithm allows (the same results, per seed, to float
+    rounding); --no-batch-seeds: one run at a time"""
     executor: Literal["local", "ray"] = "local"
     """local processes, or Ray tasks"""
     ray_address: str = ""
@@ -240,18 +243,19 @@ def _gather(planned, args, size: dict, cache: Path, executor, tuned_cql: float, 
     specs = [ladder_spec(ladder_config(row, name, seed, size, data, init, tuned_cql, args.points, args.compile), size,
                          args.points) for row, name, seed in present]
     store = ResultStore(cache / "ladder_runs_results", kept=Path(f"{args.out}_runs.jsonl.gz"))
-    found = dict(zip(present, _run_specs(specs, store, cache, executor, only_cached)))
+    found = dict(zip(present, _run_specs(specs, store, cache, executor, only_cached, args.batch_seeds)))
     return [found.get(entry) for entry in planned], il_start_rc
 
 
-def _run_specs(specs: list[RunSpec], store: ResultStore, cache: Path, executor, only_cached: bool) -> list:
+def _run_specs(specs: list[RunSpec], store: ResultStore, cache: Path, executor, only_cached: bool,
+               batch_seeds: bool = True) -> list:
     """Results in order: stored ones read (those written before they kept their start signals given them), the
     rest run (in plan order) unless ``only_cached`` (then None)."""
     for spec in specs:
         result = store.get(spec.key)
         if result is not None and "diag_start" not in result and Path(result["checkpoint"]).exists():
             store.put(spec.key, dict(result, diag_start=diag_start(Path(result["checkpoint"]))))
-    return run_all(specs, store, cache, executor, "ladder runs", only_cached=only_cached)
+    return run_all(specs, store, cache, executor, "ladder runs", only_cached=only_cached, batch_seeds=batch_seeds)
 
 
 if __name__ == "__main__":

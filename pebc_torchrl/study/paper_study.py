@@ -102,13 +102,14 @@ def study_mixtures(parts, main_rows, ablations=ABLATIONS, mixtures=TABLE4_MIXTUR
 def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
           parts=PARTS, rows: list[str] | None = None, only_cached: bool = False, options=OPTIONS,
           ablations=ABLATIONS, mixtures=TABLE4_MIXTURES, tuned_from: dict | None = None,
-          keep: Path | None = None) -> dict:
+          keep: Path | None = None, batch_seeds: bool = True) -> dict:
     """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
     ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes.
     ``tuned_from``: another study's tuning choices ({"tuning_cql": ..., "tuning_iql": ...}), used by the main
     table's baselines instead of the tuning part, and its option choices (``OPTION_CHOICES``), where it has them:
     the options part then trains each option at its chosen value only. ``keep``: the kept results' file
-    (``<out>_runs.jsonl.gz``, :class:`~pebc_torchrl.study.store.ResultStore`)."""
+    (``<out>_runs.jsonl.gz``, :class:`~pebc_torchrl.study.store.ResultStore`). ``batch_seeds``: the seeds of a
+    row train together where the algorithm allows (:func:`~pebc_torchrl.study.runs.run_all`)."""
     store = ResultStore(Path(cache) / "results", kept=keep)
 
     def job(algo, data, seed, init="", **overrides) -> RunSpec:
@@ -116,7 +117,7 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
 
     def runs(specs, desc, checkpoints=False):
         return run_all(specs, store, cache, executor, desc, only_cached=only_cached, checkpoints=checkpoints,
-                       missing="benchmarks/closed_loop.py")
+                       missing="benchmarks/closed_loop.py", batch_seeds=batch_seeds)
 
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
     data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor, only_cached)
