@@ -39,6 +39,7 @@ from typing import Callable
 
 import torch
 import torch.distributed as dist
+from tensordict import TensorDict
 from torchrl.record.loggers import get_logger
 
 from pebc_torchrl.data import DatasetError
@@ -326,6 +327,16 @@ class _Run:
     diag_start: dict[str, float] | None = None  # the collapse signals before the first update
 
 
+def _sampler(data: TrainingData, cfg: TrainConfig) -> Callable[[], TensorDict]:
+    """The run's batches: the replay buffer's draws, read directly from its storage where nothing else is asked of
+    the buffer (no prefetching thread): the same rows from the same generator, without TorchRL's per-call
+    bookkeeping (~0.6 ms of a ~6 ms update at batch 8 on one CPU thread)."""
+    if data.rows is None or data.read is None or cfg.execution.prefetch:
+        return data.buffer.sample
+    rows, generator, size, read = data.rows, data.generator, cfg.data.batch_size, data.read
+    return lambda: read(rows[torch.randint(rows.numel(), (size,), generator=generator)])
+
+
 def _loop(run: _Run) -> TrainResult:
     cfg, algorithm, data, rank, world, device, run_dir = (run.cfg, run.algorithm, run.data, run.rank, run.world,
                                                           run.device, run.run_dir)
@@ -405,10 +416,11 @@ def _loop(run: _Run) -> TrainResult:
         guard = CollapseGuard(run.diag_start)
     window_start, window_step = time.perf_counter(), step  # updates/s over the updates since the last log
     monitor = CpuShareMonitor() if rank == 0 and run.progress else None  # one line when another job crowds this one
+    sample = _sampler(data, cfg)
     with contextlib.closing(bar), _StopSignals() as signals:
         while step < cfg.run.steps:
             # ---- the update: sample, loss, backward, (all-reduce), clip, step, EMA target, ramp
-            batch = data.buffer.sample().to(device, non_blocking=True)
+            batch = sample().to(device, non_blocking=True)
             try:
                 with precision():
                     out = loss_fn(batch)
