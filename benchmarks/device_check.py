@@ -13,7 +13,8 @@ Rows (each timed on ``--device``, the JSON names the device):
 3. ``paper_network``: the paper preset's network (ActionQueryActorCritic, K = 4096) at the paper's batch 8 and
    at 256, PEBC updates per second (synthetic batches);
 4. ``environment``: decisions per second of the toy environment at batch 256 and 4096;
-5. ``seed_batching``: five seeds trained as one batched computation against five runs one after another.
+5. ``seed_batching``: five seeds at batch 8 and 128 trained as one batched computation against five runs one after
+   another, eager and compiled (on CUDA ``mode="reduce-overhead"``: the batched update under CUDA graphs).
 """
 from __future__ import annotations
 
@@ -140,23 +141,32 @@ def environment_rows(device: str, smoke: bool) -> list[dict]:
 
 
 def seed_rows(device: str, smoke: bool, dataset: str, work: Path) -> list[dict]:
-    seeds, steps = 5, 5 if smoke else 300
-    configs = [resolve_config("smoke" if smoke else "toy", algo="pebc", dataset=dataset, device=device, seed=s,
-                              steps=steps, eval_every=0, final_eval=False, checkpoint_every=steps,
-                              out=str(work / "seeds"), run_name=f"batched_{s}") for s in range(seeds)]
-    start = time.perf_counter()
-    with contextlib.redirect_stdout(io.StringIO()):
-        train_seeds(configs, progress=False)
-    _sync(device)
-    batched = time.perf_counter() - start
-    start = time.perf_counter()
-    with contextlib.redirect_stdout(io.StringIO()):
-        for c in configs:
-            c.execution.run_name = c.execution.run_name.replace("batched", "single")
-            train(c, progress=False)
-    _sync(device)
-    return [{"section": "seed_batching", "seeds": seeds, "steps": steps, "batched_s": batched,
-             "sequential_s": time.perf_counter() - start}]
+    """Five seeds at the paper's batch of 8 (and the toy preset's 128): ``train_seeds`` against five ``train`` runs,
+    eager and compiled (on CUDA ``torch.compile(mode="reduce-overhead")``: the batched update under CUDA graphs);
+    seed-updates per second of each run's last logging window (compilation excluded)."""
+    seeds, steps = (2, 8) if smoke else (5, 400)
+    rows = []
+    for batch in (8,) if smoke else (8, 128):
+        for compiled in (False,) if smoke else (False, True):
+            rates = {}
+            for mode in ("batched", "sequential"):
+                configs = [resolve_config("smoke" if smoke else "toy", algo="pebc", dataset=dataset, device=device,
+                                          seed=s, steps=steps, batch_size=batch, compile=compiled, eval_every=0,
+                                          final_eval=False, checkpoint_every=steps, log_every=max(1, steps // 4),
+                                          out=str(work / "seeds"), run_name=f"{mode}_{batch}_{compiled}_{s}")
+                           for s in range(seeds)]
+                with contextlib.redirect_stdout(io.StringIO()):
+                    if mode == "batched":
+                        rates[mode] = seeds * train_seeds(configs, progress=False)[0].metrics["train/updates_per_s"]
+                    else:
+                        rates[mode] = sum(train(c, progress=False).metrics["train/updates_per_s"]
+                                          for c in configs) / seeds
+                _sync(device)
+            rows.append({"section": "seed_batching", "seeds": seeds, "steps": steps, "batch_size": batch,
+                         "compiled": compiled, "batched_seed_updates_per_s": rates["batched"],
+                         "sequential_seed_updates_per_s": rates["sequential"],
+                         "ratio": rates["batched"] / rates["sequential"]})
+    return rows
 
 
 def main(argv=None) -> dict:

@@ -1,12 +1,12 @@
 """Seed batching: S seeds trained as one batched computation against S sequential single runs.
 
-Each mode trains the same S configurations (the toy preset's PEBC: MLP trunk with trajectory-
-embedding heads, K = 256, batch 128) for ``--steps`` updates on one dataset, through the training
-library (``train_seeds`` against ``train`` called S times: sampling, updates, logging and
-checkpoints included). ``updates_per_s_per_seed`` is S x steps / wall time, the rate at which
-seed-updates are done: a sequential run's is a single run's rate whatever S; batching raises it
-when S copies of the small network cost little more than one. Modes alternate in ``--rounds``
-rounds and the median round counts, so machine noise hits both alike.
+Each mode trains the same S configurations (the toy preset's PEBC: MLP trunk with trajectory-embedding heads,
+K = 256) at each ``--batch-sizes`` for ``--steps`` updates on one dataset, through the training library
+(``train_seeds`` against ``train`` called S times: sampling, updates, logging and checkpoints included), eager and
+compiled (``--compile``). ``seed-updates/s`` is the rate at which seed-updates are done in the run's last logging
+window (``train/updates_per_s``, what a long run sees; x S for a batched run): a sequential run's is a single
+run's rate whatever S. ``wall`` is the whole call's (set-up and, compiled, the compilation included). Modes
+alternate in ``--rounds`` rounds and the median round counts, so machine noise hits them alike.
 
     python benchmarks/seed_batching.py --quick
     python benchmarks/seed_batching.py --out benchmarks/results/seed_batching.json
@@ -22,43 +22,50 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-from pebc_torchrl.study.provenance import command, machine, print_header, write_json
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
+from pebc_torchrl.study.provenance import command, machine, print_header, write_json
 from pebc_torchrl.training import resolve_config, train, train_seeds
+
+MODES = ("sequential", "batched", "sequential compiled", "batched compiled")
 
 
 @dataclass
 class SeedBenchConfig:
-    seeds: list[int] = field(default_factory=lambda: [1, 3, 5, 10])
+    seeds: list[int] = field(default_factory=lambda: [1, 5, 10])
     """numbers of seeds S to time"""
-    steps: int = bounded(300, ge=1)
-    """updates per seed"""
+    batch_sizes: list[int] = field(default_factory=lambda: [8, 128])
+    """batch sizes (8: the paper's; 128: the toy preset's)"""
+    steps: int = bounded(400, ge=8)
+    """updates per seed (four logging windows; the last is the steady rate)"""
     rounds: int = bounded(3, ge=1)
-    """timing rounds (each times both modes); the median counts"""
+    """timing rounds (each times every mode); the median counts"""
+    compile: bool = True
+    """time the compiled modes too"""
     algo: str = "pebc"
     """algorithm (one that supports seed batching)"""
     threads: int = bounded(1, ge=1)
     """torch threads (the study runs one per worker process)"""
     quick: bool = False
-    """S in {1, 3, 5}, 60 updates, one round"""
+    """S in {1, 3}, batch 8, 40 updates, one round, eager only"""
     out: str | None = None
     """write the rows as JSON to this file"""
 
 
-def _time(fn) -> float:
+def _time(fn) -> tuple[float, list]:
     start = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
-        fn()
-    return time.perf_counter() - start
+        results = fn()
+    return time.perf_counter() - start, results
 
 
 def main(argv=None) -> list[dict]:
     cfg = parse(SeedBenchConfig, argv, description=__doc__)
     if cfg.quick:
-        cfg.seeds, cfg.steps, cfg.rounds = [1, 3, 5], 60, 1
+        cfg.seeds, cfg.batch_sizes, cfg.steps, cfg.rounds, cfg.compile = [1, 3], [8], 40, 1, False
     torch.set_num_threads(cfg.threads)
+    modes = MODES if cfg.compile else MODES[:2]
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
         root = Path(scratch)
@@ -66,32 +73,59 @@ def main(argv=None) -> list[dict]:
                       verbose=False)
         runs = 0
 
-        def configs(num_seeds: int):
+        def configs(num_seeds: int, batch_size: int, compiled: bool):
             nonlocal runs
             runs += 1
             return [resolve_config("toy", algo=cfg.algo, dataset=str(root / "ds"), steps=cfg.steps, seed=s,
-                                   final_eval=False, eval_every=0, checkpoint_every=cfg.steps, out=str(root / "runs"),
+                                   batch_size=batch_size, compile=compiled, final_eval=False, eval_every=0,
+                                   checkpoint_every=cfg.steps, log_every=cfg.steps // 4, out=str(root / "runs"),
                                    run_name=f"r{runs}_s{s}") for s in range(num_seeds)]
 
-        for num_seeds in cfg.seeds:
-            samples = {"batched": [], "sequential": []}
-            for _ in range(cfg.rounds):
-                batch = configs(num_seeds)
-                samples["batched"].append(_time(lambda: train_seeds(batch, progress=False)))
-                sequence = configs(num_seeds)
-                samples["sequential"].append(_time(lambda: [train(c, progress=False) for c in sequence]))
-            for mode, seconds in samples.items():
-                wall = statistics.median(seconds)
-                rows.append({"seeds": num_seeds, "mode": mode, "updates_per_s_per_seed": num_seeds * cfg.steps / wall,
-                             "wall_s": wall, "steps": cfg.steps, "algo": cfg.algo, "threads": cfg.threads})
+        def run(mode: str, num_seeds: int, batch_size: int) -> tuple[float, float]:
+            """(wall seed-updates/s, steady seed-updates/s)."""
+            batch = configs(num_seeds, batch_size, mode.endswith("compiled"))
+            if mode.startswith("batched"):
+                wall, results = _time(lambda: train_seeds(batch, progress=False))
+                steady = num_seeds * results[0].metrics["train/updates_per_s"]
+            else:
+                wall, results = _time(lambda: [train(c, progress=False) for c in batch])
+                steady = statistics.mean(r.metrics["train/updates_per_s"] for r in results)
+            return num_seeds * cfg.steps / wall, steady
+
+        for batch_size in cfg.batch_sizes:
+            if cfg.compile:  # the first compilation of each shape, outside the timed rounds
+                for mode in ("sequential compiled", "batched compiled"):
+                    for num_seeds in cfg.seeds:
+                        run(mode, num_seeds if mode.startswith("batched") else 1, batch_size)
+            for num_seeds in cfg.seeds:
+                samples = {mode: [] for mode in modes}
+                for _ in range(cfg.rounds):
+                    for mode in modes:
+                        samples[mode].append(run(mode, num_seeds, batch_size))
+                for mode, values in samples.items():
+                    rows.append({"batch_size": batch_size, "seeds": num_seeds, "mode": mode,
+                                 "seed_updates_per_s": statistics.median(v[1] for v in values),
+                                 "wall_seed_updates_per_s": statistics.median(v[0] for v in values),
+                                 "rounds": [v[1] for v in values], "steps": cfg.steps, "algo": cfg.algo,
+                                 "threads": cfg.threads})
+    rate = {(r["batch_size"], r["seeds"], r["mode"]): r["seed_updates_per_s"] for r in rows}
     print_header()
-    print("| S | batched seed-updates/s | sequential seed-updates/s | batched / sequential |")
-    print("|---:|---:|---:|---:|")
-    for num_seeds in cfg.seeds:
-        batched, sequential = (next(r for r in rows if r["seeds"] == num_seeds and r["mode"] == m)
-                               for m in ("batched", "sequential"))
-        print(f"| {num_seeds} | {batched['updates_per_s_per_seed']:.1f} | {sequential['updates_per_s_per_seed']:.1f} | "
-              f"{batched['updates_per_s_per_seed'] / sequential['updates_per_s_per_seed']:.2f}x |")
+    print(f"PEBC, toy preset, {cfg.steps} updates per seed, {cfg.rounds} rounds, {cfg.threads} torch thread(s); "
+          f"steady seed-updates/s (wall in brackets)\n")
+    wall = {(r["batch_size"], r["seeds"], r["mode"]): r["wall_seed_updates_per_s"] for r in rows}
+    print("| batch | S | " + " | ".join(modes) + " | batched / sequential |" +
+          (" compiled: batched / sequential | batched compiled / sequential |" if cfg.compile else ""))
+    print("|---:|---:|" + "---:|" * (len(modes) + (3 if cfg.compile else 1)))
+    for batch_size in cfg.batch_sizes:
+        for num_seeds in cfg.seeds:
+            key = (batch_size, num_seeds)
+            cells = [f"{rate[(*key, m)]:.0f} ({wall[(*key, m)]:.0f})" for m in modes]
+            ratios = [rate[(*key, "batched")] / rate[(*key, "sequential")]]
+            if cfg.compile:
+                ratios += [rate[(*key, "batched compiled")] / rate[(*key, "sequential compiled")],
+                           rate[(*key, "batched compiled")] / rate[(*key, "sequential")]]
+            print(f"| {batch_size} | {num_seeds} | " + " | ".join(cells) + " | " +
+                  " | ".join(f"{r:.2f}x" for r in ratios) + " |")
     if cfg.out:
         write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
     return rows

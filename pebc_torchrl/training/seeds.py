@@ -331,7 +331,9 @@ class _Batched:
 
         if cfg.run.compile:
             torch.compiler.reset()  # see train(): a worker's ninth compiled loss would silently run eagerly
-        loss_fn = torch.compile(loss.forward, dynamic=False) if cfg.run.compile else loss.forward
+        # on CUDA under CUDA graphs (the whole batched forward and backward replayed as one graph)
+        loss_fn = torch.compile(loss.forward, mode="reduce-overhead" if self.device.type == "cuda" else None,
+                                dynamic=False) if cfg.run.compile else loss.forward
         guards: list[CollapseGuard | None] = [None] * len(configs)
         if self.sources[0].heldout is not None and (cfg.eval.every or cfg.eval.final):
             for index in range(len(configs)):

@@ -49,3 +49,25 @@ def test_only_cached_trains_nothing_and_says_what_to_run(tmp_path, trained):
     with pytest.raises(FileNotFoundError, match="1 runs of this study are not in .*; run the study first"):
         run_all([spec("a")], store, tmp_path, None, "runs", only_cached=True, missing="the study")
     assert trained == []
+
+
+def test_seeds_of_one_config_train_together_and_are_stored_as_their_single_runs(tiny_dataset, tmp_path, monkeypatch):
+    from pebc_torchrl.study.runs import evaluation_sizes, run_config, study_key
+
+    size = {"steps": 6, "il_steps": 6, "runs": 1, "draws": 1, "general": 2, "testbed": "v2"}
+
+    def specs():
+        made = [run_config(algo, tiny_dataset, seed, size, batch_size=8, num_actions=16, network="mlp_prototype")
+                for algo in ("pebc", "il_cls") for seed in (0, 1)]
+        return [RunSpec(config, study_key(config, size), evaluation_sizes(size)) for config in made]
+
+    together = run_all(specs(), ResultStore(tmp_path / "a" / "results"), tmp_path / "a", None, "runs")
+    alone = run_all(specs(), ResultStore(tmp_path / "b" / "results"), tmp_path / "b", None, "runs", batch_seeds=False)
+    assert [r.get("seeds_together") for r in together] == [2, 2, None, None]  # IL classification cannot batch
+    assert all("seeds_together" not in r for r in alone)
+    for a, b in zip(together, alone):
+        assert a["config"] == b["config"] and a["metrics"][0]["general"]["RC"] == \
+            pytest.approx(b["metrics"][0]["general"]["RC"], abs=1e-3)
+    monkeypatch.setattr(runs, "train_seeds", lambda *a, **k: pytest.fail("a stored result was trained again"))
+    again = run_all(specs(), ResultStore(tmp_path / "a" / "results"), tmp_path / "a", None, "runs")
+    assert [r["metrics"] for r in again] == [r["metrics"] for r in together]
