@@ -197,7 +197,14 @@ def markdown(payload: dict) -> str:
     lines.append("\nEach cell: mean over seeds and suite draws of the final checkpoint [95% bootstrap interval]; "
                  "collapsed: runs whose in-loop RC_gen fell below half of their IL start's (rows initialised from IL); "
                  "guard: runs on which train()'s collapse guard, replayed on the curve, warns; "
-                 "minutes: train + in-loop evaluations + the final evaluation, per run, in its worker process.")
+                 "minutes: train + in-loop evaluations + the final evaluation, per run, in its worker process (seeds "
+                 "trained together: each its share of the group's wall time).")
+    groups = {(row, name, together, round(seconds)) for row, schedules in payload["ladder"].items()
+              for name, entry in schedules.items() for together, seconds in entry.get("group_seconds", {}).values()}
+    if groups:
+        lines.append("\nSeeds trained together (`train_seeds`, one process, one torch thread): " + "; ".join(
+            f"{row} at {name}, {together} seeds in {seconds / 60:.1f} min wall" for row, name, together, seconds in
+            sorted(groups)) + ".")
     lines += [""] + verdict_lines(payload)
     return "\n".join(lines)
 
@@ -223,6 +230,8 @@ def summarize_ladder(planned, results) -> dict:
         entry["curves"][str(seed)] = result["curve"]
         entry.setdefault("guard", {})[str(seed)] = guard_step(result) if result.get("diag_start") else "no start"
         entry["seconds"].append(result["seconds"])
+        if "group_seconds" in result:  # seeds trained together: the group's wall time
+            entry.setdefault("group_seconds", {})[str(seed)] = [result["seeds_together"], result["group_seconds"]]
         entry["seeds"].append(seed)
         entry["steps"] = result["config"]["steps"]
         entry["updates_per_s"] = entry.get("updates_per_s", []) + [result.get("updates_per_s")]

@@ -188,8 +188,9 @@ def _result(spec: RunSpec, run_dir: Path, metrics: list, seconds: float, train_s
 def train_and_evaluate_seeds(specs: list[RunSpec], cache: Path) -> list[dict]:
     """:func:`train_and_evaluate` of specs that differ only by seed, trained together
     (:func:`~pebc_torchrl.training.train_seeds`) and evaluated together on every draw; each result is the one
-    its single run would store (``seconds`` and ``train_seconds``: the group's, shared by its S runs, with
-    ``seeds_together``: S). Seeds left at different points by earlier attempts run one by one."""
+    its single run would store, ``seconds`` and ``train_seconds`` its share of the group's (1 / S; so that sums
+    over runs stay core-time), with ``seeds_together`` (S) and ``group_seconds`` (the group's wall time). Seeds left
+    at different points by earlier attempts run one by one."""
     cache = Path(cache)
     configs = [_spec_config(spec, cache) for spec in specs]
     if len(specs) == 1 or len({(bool(c.execution.resume), _checkpoint_step(c)) for c in configs}) > 1:
@@ -207,9 +208,9 @@ def train_and_evaluate_seeds(specs: list[RunSpec], cache: Path) -> list[dict]:
     seconds = time.perf_counter() - start
     results = []
     for index, (spec, run) in enumerate(zip(specs, trained)):
-        result = _result(spec, run.run_dir, [draw[index].metrics for draw in per_draw], seconds, train_seconds,
-                         run.metrics.get("train/updates_per_s"))
-        result["seeds_together"] = len(specs)
+        result = _result(spec, run.run_dir, [draw[index].metrics for draw in per_draw], seconds / len(specs),
+                         train_seconds / len(specs), run.metrics.get("train/updates_per_s"))
+        result.update(seeds_together=len(specs), group_seconds=seconds)
         ResultStore(cache / spec.results).put(spec.key, result)
         results.append(result)
     return results
