@@ -8,8 +8,12 @@ window (``train/updates_per_s``, what a long run sees; x S for a batched run): a
 run's rate whatever S. ``wall`` is the whole call's (set-up and, compiled, the compilation included). Modes
 alternate in ``--rounds`` rounds and the median round counts, so machine noise hits them alike.
 
+``--profile``: instead, where a batched update's time goes: ``torch.profiler``'s operators over each (batch, S) run
+of ``train_seeds`` (eager, and compiled with ``--compile``), milliseconds per update, the heaviest first.
+
     python benchmarks/seed_batching.py --quick
     python benchmarks/seed_batching.py --out benchmarks/results/seed_batching.json
+    python benchmarks/seed_batching.py --profile --batch-sizes 8 --seeds 1 5 10 --out benchmarks/results/seed_batching_profile.json
 """
 from __future__ import annotations
 
@@ -49,6 +53,10 @@ class SeedBenchConfig:
     """torch threads (the study runs one per worker process)"""
     quick: bool = False
     """S in {1, 3}, batch 8, 40 updates, one round, eager only"""
+    profile: bool = False
+    """profile the batched runs instead of timing the modes"""
+    top: int = bounded(12, ge=1)
+    """with --profile: the operators listed per run"""
     out: str | None = None
     """write the rows as JSON to this file"""
 
@@ -92,6 +100,8 @@ def main(argv=None) -> list[dict]:
                 steady = statistics.mean(r.metrics["train/updates_per_s"] for r in results)
             return num_seeds * cfg.steps / wall, steady
 
+        if cfg.profile:
+            return _profile(cfg, configs)
         for batch_size in cfg.batch_sizes:
             if cfg.compile:  # the first compilation of each shape, outside the timed rounds
                 for mode in ("sequential compiled", "batched compiled"):
@@ -126,6 +136,34 @@ def main(argv=None) -> list[dict]:
                            rate[(*key, "batched compiled")] / rate[(*key, "sequential")]]
             print(f"| {batch_size} | {num_seeds} | " + " | ".join(cells) + " | " +
                   " | ".join(f"{r:.2f}x" for r in ratios) + " |")
+    if cfg.out:
+        write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
+    return rows
+
+
+def _profile(cfg: SeedBenchConfig, configs) -> list[dict]:
+    from torch.profiler import ProfilerActivity, profile
+
+    rows = []
+    for batch_size in cfg.batch_sizes:
+        for num_seeds in cfg.seeds:
+            for compiled in (False, True) if cfg.compile else (False,):
+                if compiled:  # compile outside the profile
+                    _time(lambda: train_seeds(configs(num_seeds, batch_size, True), progress=False))
+                batch = configs(num_seeds, batch_size, compiled)
+                with profile(activities=[ProfilerActivity.CPU]) as prof:
+                    _time(lambda: train_seeds(batch, progress=False))
+                events = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
+                total = sum(e.self_cpu_time_total for e in events) / 1e3 / cfg.steps
+                print(f"\nbatch {batch_size}, S = {num_seeds}, {'compiled' if compiled else 'eager'}: "
+                      f"{total:.2f} ms per update (all operators' self time)\n\n| operator | calls / update | "
+                      f"ms / update |\n|---|---:|---:|")
+                for event in events[:cfg.top]:
+                    ms = event.self_cpu_time_total / 1e3 / cfg.steps
+                    print(f"| {event.key[:60]} | {event.count / cfg.steps:.1f} | {ms:.3f} |")
+                    rows.append({"batch_size": batch_size, "seeds": num_seeds, "compiled": compiled,
+                                 "operator": event.key, "calls_per_update": event.count / cfg.steps,
+                                 "ms_per_update": ms, "total_ms_per_update": total})
     if cfg.out:
         write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
     return rows

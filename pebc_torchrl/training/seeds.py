@@ -22,8 +22,10 @@ its runs are not those of single runs (the default ``"expected"`` draws nothing)
 :attr:`~pebc_torchrl.training.Algorithm.seed_batching` names a reason are refused, as are the normalised RL term
 (its scale would pool the seeds' batches), the pixel and action-query networks.
 
-Memory: S copies of the network, its EMA target and AdamW's two moments (4 x S x the parameters), and S batches
-in flight: ~16 MB for five seeds of the toy preset's network (0.33M parameters).
+Memory: S copies of the network, its gradient, its EMA target and AdamW's two moments (5 x S x the parameters:
+7.2 MB a seed for the toy preset's 0.36M parameters), and S batches with their activations (at batch 8 mostly
+the heads' [K, H] trajectory embeddings, ~1.3 MB a seed): ~45 MB for five seeds, where a single run's process
+holds ~9 MB of the same. The dataset is shared.
 
 Examples:
     >>> import tempfile

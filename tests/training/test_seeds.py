@@ -90,8 +90,9 @@ def assert_same_networks(a, b, **tolerance):
         torch.testing.assert_close(b[key], a[key], **(tolerance or dict(rtol=1e-4, atol=1e-5)), msg=key)
 
 
-def test_the_stacked_sampler_draws_each_seeds_own_batches(tiny_dataset, tmp_path):
-    cfgs = configs(tiny_dataset, tmp_path, "pebc", "s", batch_size=8)
+@pytest.mark.parametrize("relabel", [False, True])
+def test_the_stacked_sampler_draws_each_seeds_own_batches(tiny_dataset, tmp_path, relabel):
+    cfgs = configs(tiny_dataset, tmp_path, "pebc", "s", batch_size=8, relabel=relabel)
     singles, stacked = [data_source(c) for c in cfgs], [data_source(c) for c in cfgs]
     sampler = _StackedSampler(stacked, 8)
     for _ in range(3):
