@@ -9,7 +9,8 @@ run's rate whatever S. ``wall`` is the whole call's (set-up and, compiled, the c
 alternate in ``--rounds`` rounds and the median round counts, so machine noise hits them alike.
 
 ``--profile``: instead, where a batched update's time goes: ``torch.profiler``'s operators over each (batch, S) run
-of ``train_seeds`` (eager, and compiled with ``--compile``), milliseconds per update, the heaviest first.
+of ``train_seeds`` (eager, and compiled with ``--compile``; ``## Call CompiledFxGraph`` is the compiled graph's
+own fused kernels), milliseconds per update (set-up included), the heaviest first.
 
     python benchmarks/seed_batching.py --quick
     python benchmarks/seed_batching.py --out benchmarks/results/seed_batching.json
@@ -153,10 +154,12 @@ def _profile(cfg: SeedBenchConfig, configs) -> list[dict]:
                 batch = configs(num_seeds, batch_size, compiled)
                 with profile(activities=[ProfilerActivity.CPU]) as prof:
                     _time(lambda: train_seeds(batch, progress=False))
-                events = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
+                # the compilation (dynamo's own spans) is not the update's
+                events = sorted((e for e in prof.key_averages() if "dynamo_timed" not in e.key),
+                                key=lambda e: -e.self_cpu_time_total)
                 total = sum(e.self_cpu_time_total for e in events) / 1e3 / cfg.steps
                 print(f"\nbatch {batch_size}, S = {num_seeds}, {'compiled' if compiled else 'eager'}: "
-                      f"{total:.2f} ms per update (all operators' self time)\n\n| operator | calls / update | "
+                      f"{total:.2f} ms per update (all operators' self time, compilation excluded)\n\n| operator | calls / update | "
                       f"ms / update |\n|---|---:|---:|")
                 for event in events[:cfg.top]:
                     ms = event.self_cpu_time_total / 1e3 / cfg.steps
