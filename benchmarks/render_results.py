@@ -44,6 +44,9 @@ class RenderConfig:
     """that world's calibration sweeps (calibration.py --sweep), rendered with it, those that exist"""
     ladder: str = "benchmarks/results/schedule_ladder_toy.json.gz"
     """benchmarks/schedule_ladder.py's JSON, rendered when it exists (empty: not rendered)"""
+    more_seeds: str = "benchmarks/results/schedule_ladder_toy_paper5.json.gz"
+    """the ladder's rows rerun on more seeds (schedule_ladder.py --seeds 0 1 2 3 4 --out ...), rendered after it when
+    it exists"""
     world_ladders: list[str] = field(default_factory=lambda: ["benchmarks/results/schedule_ladder_highway.json.gz",
                                                               "benchmarks/results/schedule_ladder_highway_h2.json.gz"])
     """the budget ladders on the other world, each rendered after the study of its version, those that exist"""
@@ -94,7 +97,7 @@ def main(argv=None) -> int:
                      world_study=_world_study(args), ladder=_optional(args.ladder, args.readme),
                      budgeted=_optional(args.budgeted, args.readme),
                      world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))),
-                     pixels=_optional(args.pixels, args.readme))
+                     pixels=_optional(args.pixels, args.readme), more_seeds=_optional(args.more_seeds, args.readme))
     pages = {args.readme: (readme, splice(readme, section))}
     if args.headline:
         page = Path(args.headline).read_text()

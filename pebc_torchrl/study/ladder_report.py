@@ -240,3 +240,37 @@ def summarize_ladder(planned, results) -> dict:
             entry["final"] = aggregate({row: entry.pop("runs")})[row]
         table[row] = dict(sorted(schedules.items(), key=lambda item: schedule_order(item[0], item[1]["steps"])))
     return table
+
+
+def more_seeds_lines(payload: dict, prefix: str, ladder: dict | None = None) -> list[str]:
+    """The ladder's rows rerun on more seeds (``schedule_ladder.py --seeds 0 1 2 3 4 --out <prefix>``, the seeds of a
+    row trained together): each row beside the ladder's own result at the same schedule, whether the verdict on it
+    (collapsed or not, its order against PEBC*) holds, and each group's wall time."""
+    lines = ["", f"#### The paper's schedule on {len(payload['seeds'])} seeds (seeds trained together)", "",
+             f"Command: `{payload['runs_command']}`; machine: {payload['machine']}; the seeds of each row trained as "
+             f"one batched computation in one process (`train_seeds`), the other core busy with the benchmarks of "
+             f"the same session ([{prefix}.md]({prefix}.md)). Cells: mean over seeds and draws "
+             "[95% bootstrap interval]; the ladder's own result (3 seeds, one run at a time) under it.", "",
+             "| row | schedule | seeds | " + " | ".join(COLUMNS) + " | collapsed | guard | wall (min) |",
+             "|---|---|---:|" + "---:|" * (len(COLUMNS) + 3)]
+    verdicts = []
+    for row, schedules in payload["ladder"].items():
+        for name, entry in schedules.items():
+            k, n, _, _ = collapse_counts(payload, row, name)
+            guard = sum(isinstance(step, int) for step in entry.get("guard", {}).values())
+            walls = {round(seconds) for _, seconds in entry.get("group_seconds", {}).values()}
+            wall = ", ".join(f"{w / 60:.1f}" for w in sorted(walls)) or "-"
+            cells = " | ".join(f"{entry['final'][c]['mean']:.3f} [{entry['final'][c]['ci_low']:.3f}, "
+                               f"{entry['final'][c]['ci_high']:.3f}]" for c in COLUMNS)
+            lines.append(f"| {row} | {name} | {len(entry['seeds'])} | {cells} | {k} of {n} | {guard} of {n} | {wall} |")
+            before = (ladder or {}).get("ladder", {}).get(row, {}).get(name)
+            if before is not None:
+                k0, n0, _, _ = collapse_counts(ladder, row, name)
+                lines.append(f"| (the ladder) | {name} | {len(before['seeds'])} | " + " | ".join(
+                    f"{before['final'][c]['mean']:.3f}" for c in COLUMNS) + f" | {k0} of {n0} | | |")
+                same = (k > n / 2) == (k0 > n0 / 2)
+                verdicts.append(f"- {row} at {name}: {'collapses' if k > n / 2 else 'holds'} on {k} of {n} seeds "
+                                f"({k0} of {n0} in the ladder): the ladder's verdict "
+                                f"{'holds' if same else 'changes'}; SRC {entry['final']['SRC']['mean']:.3f} "
+                                f"(ladder {before['final']['SRC']['mean']:.3f}).")
+    return lines + ([""] + verdicts if verdicts else [])

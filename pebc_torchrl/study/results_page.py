@@ -25,14 +25,16 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
            prefix: str = "benchmarks/results/closed_loop", baseline: dict | None = None,
            calibration: dict | None = None, world_study: tuple | None = None,
            ladder: tuple[dict, str] | None = None, budgeted: tuple[dict, str] | None = None,
-           world_ladders: tuple[tuple[dict, str], ...] = (), pixels: tuple[dict, str] | None = None) -> str:
+           world_ladders: tuple[tuple[dict, str], ...] = (), pixels: tuple[dict, str] | None = None,
+           more_seeds: tuple[dict, str] | None = None) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON;
     ``world_study``: (the studies on another world, each with its prefix; that world's calibration or None; its
     sweeps) (:func:`world_lines`, :func:`world_calibration_lines`);
     ``budgeted``: the main table rerun at a longer budget (``closed_loop.py --budget``) and its prefix;
     ``world_ladders``: budget ladders on the other world (each with its prefix), set after its study; ``pixels``:
-    the rows trained from the raster (:func:`pixel_lines`) and its prefix."""
+    the rows trained from the raster (:func:`pixel_lines`) and its prefix; ``more_seeds``: the ladder's rows rerun on
+    more seeds, and its prefix (:func:`~pebc_torchrl.study.ladder_report.more_seeds_lines`)."""
     tables = payload["tables"]
     lines = [BEGIN, "", f"### Closed-loop results on the toy environment (testbed {payload.get('testbed', 'v1')})", "",
              f"Command: `{payload['command']}`; seeds {payload['seeds']} (ablations and tuning "
@@ -84,6 +86,10 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     lines += paper_lines(tables, analysis, prefix)
     if ladder is not None:
         lines += ladder_lines(*ladder, tables=tables)
+    if more_seeds is not None:
+        from pebc_torchrl.study.ladder_report import more_seeds_lines
+
+        lines += more_seeds_lines(*more_seeds, ladder=ladder[0] if ladder else None)
     if budgeted is not None:
         lines += budgeted_lines(*budgeted, study=payload)
     if pixels is not None:
