@@ -35,17 +35,19 @@ VARIANTS = {"default": {}, "compile": {"compile": True}, "compile + prefetch 2":
             "dataset in memory (--storage-device cpu)": {"storage_device": "cpu"}, "prefetch 2": {"prefetch": 2},
             "bf16 autocast": {"bf16": True}}
 ROOT = Path(__file__).resolve().parents[1]
-# what a worktree of another revision runs: the same config, its own train(), the updates per second printed
+# what a worktree of another revision runs: the same config, its own train(), the updates per second printed (only
+# what every revision has: resolve_config's flat overrides)
 _OTHER = """
 import contextlib, io, json, sys, time
 import torch
 torch.set_num_threads(int(sys.argv[2]))
 from pebc_torchrl.training import resolve_config, train
-cfg = resolve_config("toy", **json.loads(sys.argv[1]))
+overrides = json.loads(sys.argv[1])
+cfg = resolve_config("toy", **overrides)
 start = time.perf_counter()
 with contextlib.redirect_stdout(io.StringIO()):
     train(cfg, progress=False)
-print(cfg.run.steps / (time.perf_counter() - start))
+print(overrides["steps"] / (time.perf_counter() - start))
 """
 
 
