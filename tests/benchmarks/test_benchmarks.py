@@ -362,3 +362,16 @@ def test_the_highway_sweep_table_names_every_knob(tmp_path, monkeypatch):
     saved = json.loads((tmp_path / "sweep.json").read_text())  # the results page renders it from the JSON alone
     assert calibration.highway_sweep_table(saved) == calibration.highway_sweep_table(payload)
     assert calibration.highway_sweep_table(saved)[2:] == [line for line in text.splitlines() if line.startswith("|")]
+
+
+@pytest.mark.slow
+def test_seed_batching_rows_and_profile(tmp_path):
+    result = run("seed_batching.py", "--quick", "--out", str(tmp_path / "sb.json"))
+    rows = json.loads((tmp_path / "sb.json").read_text())["rows"]
+    assert {(r["seeds"], r["mode"]) for r in rows} == {(s, m) for s in (1, 3) for m in ("sequential", "batched")}
+    assert all(r["batch_size"] == 8 and r["seed_updates_per_s"] > 0 for r in rows)
+    assert "| 8 | 3 |" in result.stdout
+    run("seed_batching.py", "--quick", "--profile", "--out", str(tmp_path / "p.json"))
+    profile = json.loads((tmp_path / "p.json").read_text())["rows"]
+    assert {r["seeds"] for r in profile} == {1, 3} and all(r["ms_per_update"] >= 0 for r in profile)
+    assert not any("dynamo_timed" in r["operator"] for r in profile)
