@@ -190,7 +190,7 @@ def train_and_evaluate_seeds(specs: list[RunSpec], cache: Path) -> list[dict]:
     (:func:`~pebc_torchrl.training.train_seeds`) and evaluated together on every draw; each result is the one
     its single run would store, ``seconds`` and ``train_seconds`` its share of the group's (1 / S; so that sums
     over runs stay core-time), with ``seeds_together`` (S) and ``group_seconds`` (the group's wall time). Seeds left
-    at different points by earlier attempts run one by one."""
+    at different points by earlier attempts (or a lone spec) run one by one."""
     cache = Path(cache)
     configs = [_spec_config(spec, cache) for spec in specs]
     if len(specs) == 1 or len({(bool(c.execution.resume), _checkpoint_step(c)) for c in configs}) > 1:
@@ -268,19 +268,13 @@ def run_all(specs: list[RunSpec], store: ResultStore, cache: Path, executor: Exe
         unique = [specs[pending[key][0]] for key in ordered]
         groups = [[unique[i] for i in group] for group in (_together(unique) if batch_seeds else
                                                             [[i] for i in range(len(unique))])]
-
-        def run(group: list[RunSpec]) -> list[dict]:
-            return [train_and_evaluate(group[0], cache)] if len(group) == 1 else train_and_evaluate_seeds(group, cache)
-
         if executor is None:
             for group in groups:
-                for spec, result in zip(group, run(group)):
+                for spec, result in zip(group, train_and_evaluate_seeds(group, cache)):
                     done(spec.key, result)
         else:
-            futures = {executor.submit(train_and_evaluate_seeds, group, cache) if len(group) > 1 else
-                       executor.submit(train_and_evaluate, group[0], cache): group for group in groups}
+            futures = {executor.submit(train_and_evaluate_seeds, group, cache): group for group in groups}
             for future in as_completed(futures):
-                value = future.result()
-                for spec, result in zip(futures[future], value if isinstance(value, list) else [value]):
+                for spec, result in zip(futures[future], future.result()):
                     done(spec.key, result)
     return results
