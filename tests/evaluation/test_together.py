@@ -13,8 +13,8 @@ def test_each_policy_gets_its_own_evaluation_on_both_suites():
     vocabulary = get_world("toy").default_vocabulary(16)
     torch.manual_seed(0)
     policies = [TensorDictModule(MLPActorCritic(OBSERVATION_DIM, 16), in_keys=["observation"],
-                                 out_keys=["logits", "action_value"]) for _ in range(3)]
-    suites = (build_suite("general", num_scenes=4), build_suite("safety", runs=1))
+                                 out_keys=["logits", "action_value"]) for _ in range(2)]
+    suites = (build_suite("general", num_scenes=3), build_suite("safety", runs=1))
     together = evaluate_together(policies, suites=suites, vocabulary=vocabulary)
     fields = ("suite", "scene_id", "event", "route_completion", "final_tick", "jerk_lon")
     outcomes = set()

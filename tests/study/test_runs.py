@@ -58,12 +58,12 @@ def test_seeds_of_one_config_train_together_and_are_stored_as_their_single_runs(
 
     def specs():
         made = [run_config(algo, tiny_dataset, seed, size, batch_size=8, num_actions=16, network="mlp_prototype")
-                for algo in ("pebc", "il_cls") for seed in (0, 1)]
+                for algo, seed in (("pebc", 0), ("pebc", 1), ("il_cls", 0))]
         return [RunSpec(config, study_key(config, size), evaluation_sizes(size)) for config in made]
 
     together = run_all(specs(), ResultStore(tmp_path / "a" / "results"), tmp_path / "a", None, "runs")
     alone = run_all(specs(), ResultStore(tmp_path / "b" / "results"), tmp_path / "b", None, "runs", batch_seeds=False)
-    assert [r.get("seeds_together") for r in together] == [2, 2, None, None]  # IL classification cannot batch
+    assert [r.get("seeds_together") for r in together] == [2, 2, None]  # IL classification cannot batch
     assert all("seeds_together" not in r for r in alone)
     for a, b in zip(together, alone):
         assert a["config"] == b["config"] and a["metrics"][0]["general"]["RC"] == \

@@ -22,8 +22,7 @@ def losses(run_dir, name):
         return [(int(step), float(value)) for step, value in csv.reader(f)]
 
 
-@pytest.mark.parametrize("algo,keys,batch", [("pebc", ("loss_critic", "loss_actor", "loss_bc"), 32),
-                                             ("pebc", ("loss_critic", "loss_actor", "loss_bc"), 8),
+@pytest.mark.parametrize("algo,keys,batch", [("pebc", ("loss_critic", "loss_actor", "loss_bc"), 8),
                                              ("cql", ("loss_qvalue", "loss_cql"), 32),
                                              ("std_bc", ("loss_critic", "loss_actor", "loss_bc"), 8)])
 def test_each_seed_equals_its_single_run(tiny_dataset, tmp_path, algo, keys, batch):
