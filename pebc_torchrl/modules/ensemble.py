@@ -50,7 +50,7 @@ class SeedEnsemble(nn.Module):
         if any(n != names[0] for n in names):
             raise ValueError("SeedEnsemble: the modules must share one architecture (the same parameter names).")
         self.num_copies = len(modules)
-        # an unregistered skeleton: functional_call runs it with the stacked slices
+        # an unregistered skeleton on meta: the architecture (functional_call runs it with the stacked slices)
         self._skeleton = (copy.deepcopy(modules[0]).to("meta"),)
         self._param_names = names[0]
         self._buffer_names = sorted(dict(modules[0].named_buffers()))
@@ -89,7 +89,8 @@ class SeedEnsemble(nn.Module):
 
     def unstack(self, index: int) -> nn.Module:
         """Copy ``index`` as a module of the original architecture (its own tensors, detached)."""
-        tensors = {**self._slices()[0], **self._slices()[1]}
+        params, buffers = self._slices()
+        tensors = {**params, **buffers}
         state = unstack_state(self._skeleton[0], tensors, index) if self._native else \
             {name: value[index].detach().clone() for name, value in tensors.items()}
         module = copy.deepcopy(self._skeleton[0]).to_empty(device=next(iter(state.values())).device)
