@@ -16,7 +16,8 @@ from pebc_torchrl.training.checkpoint import (
 from pebc_torchrl.cli import ConfigError, bounded, parse, validate
 from pebc_torchrl.training.config import PRESETS, TrainConfig, resolve_config, run_fields
 from pebc_torchrl.training.imitation import ImitationLoss, SnappedPlanner
-from pebc_torchrl.training.loop import TrainingInterrupted, TrainResult, closed_loop_metrics, train
+from pebc_torchrl.training.loop import TrainResult, closed_loop_metrics, train
+from pebc_torchrl.training.stopping import TrainingInterrupted
 from pebc_torchrl.training.run_files import RunDirectoryError
 from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.training.seeds import seed_batching_refusal, train_seeds

@@ -49,6 +49,10 @@ class TrainingData:
     rows: torch.Tensor | None = None  # the train split's storage rows (what ``buffer`` samples uniformly)
     read: Callable[[torch.Tensor], TensorDict] | None = None  # storage rows -> a batch, as ``buffer`` returns it
 
+    def sample_rows(self, batch_size: int) -> torch.Tensor:
+        """The storage rows of the next batch: what ``buffer.sample()`` draws, from the same generator."""
+        return self.rows[torch.randint(self.rows.numel(), (batch_size,), generator=self.generator)]
+
 
 def check_world(cfg: TrainConfig, dataset: OfflineDataset) -> None:
     """A world's dataset under the config's world and testbed, or a :class:`DatasetError` naming both."""

@@ -29,8 +29,6 @@ import math
 import os
 import random
 import shutil
-import signal
-import threading
 import time
 import warnings
 from dataclasses import dataclass
@@ -56,48 +54,12 @@ from pebc_torchrl.training.greedy import greedy_export
 from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
 from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
+from pebc_torchrl.training.stopping import StopSignals, TrainingInterrupted
 from pebc_torchrl.progress import progress_bar, quiet_torchrl
 from pebc_torchrl.threads import CpuShareMonitor, use_threads
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["TrainResult", "TrainingInterrupted", "closed_loop_metrics", "train"]
-
-
-class TrainingInterrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM stopped a run after a whole update; its checkpoint is at ``step``.
-
-    ``exit_code`` is the shell's convention, 128 + the signal (130 for SIGINT, 143 for SIGTERM).
-    """
-
-    def __init__(self, signum: int, step: int, run_dir: Path) -> None:
-        self.signum, self.step, self.run_dir = signum, step, run_dir
-        self.exit_code = 128 + signum
-        super().__init__(f"interrupted at step {step}; continue with: python recipes/train.py --resume {run_dir}")
-
-
-class _StopSignals:
-    """While active (main thread only): SIGINT and SIGTERM set ``received`` instead of killing the process,
-    so the loop can finish its update and checkpoint; a second signal raises ``KeyboardInterrupt`` at once."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self) -> None:
-        self.received: int | None = None
-        self._previous: dict = {}
-
-    def _handle(self, signum, frame) -> None:
-        if self.received is not None:
-            raise KeyboardInterrupt
-        self.received = signum
-
-    def __enter__(self) -> "_StopSignals":
-        if threading.current_thread() is threading.main_thread():
-            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for s, handler in self._previous.items():
-            signal.signal(s, handler)
 
 
 @dataclass
@@ -333,8 +295,7 @@ def _sampler(data: TrainingData, cfg: TrainConfig) -> Callable[[], TensorDict]:
     bookkeeping (~0.6 ms of a ~6 ms update at batch 8 on one CPU thread)."""
     if data.rows is None or data.read is None or cfg.execution.prefetch:
         return data.buffer.sample
-    rows, generator, size, read = data.rows, data.generator, cfg.data.batch_size, data.read
-    return lambda: read(rows[torch.randint(rows.numel(), (size,), generator=generator)])
+    return lambda: data.read(data.sample_rows(cfg.data.batch_size))
 
 
 def _loop(run: _Run) -> TrainResult:
@@ -367,7 +328,7 @@ def _loop(run: _Run) -> TrainResult:
                             network=run.acting.state_dict(), loss=loss.state_dict(),
                             dataset_fingerprint=data.fingerprint, obs_dim=data.obs_dim)
 
-    def stop_requested(signals: _StopSignals) -> int:
+    def stop_requested(signals: StopSignals) -> int:
         """The signal received (0: none); under DDP rank 0's decides, so every rank stops at the same step."""
         if world == 1:
             return signals.received or 0
@@ -417,7 +378,7 @@ def _loop(run: _Run) -> TrainResult:
     window_start, window_step = time.perf_counter(), step  # updates/s over the updates since the last log
     monitor = CpuShareMonitor() if rank == 0 and run.progress else None  # one line when another job crowds this one
     sample = _sampler(data, cfg)
-    with contextlib.closing(bar), _StopSignals() as signals:
+    with contextlib.closing(bar), StopSignals() as signals:
         while step < cfg.run.steps:
             # ---- the update: sample, loss, backward, (all-reduce), clip, step, EMA target, ramp
             batch = sample().to(device, non_blocking=True)

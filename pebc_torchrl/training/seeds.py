@@ -70,8 +70,8 @@ from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weigh
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.data_source import TrainingData, data_source
 from pebc_torchrl.training.diagnostics import CollapseGuard
-from pebc_torchrl.training.loop import TrainingInterrupted, TrainResult, _collapse_signals, _diagnostics, _Run, \
-    _StopSignals
+from pebc_torchrl.training.loop import TrainResult, _collapse_signals, _diagnostics, _Run
+from pebc_torchrl.training.stopping import StopSignals, TrainingInterrupted
 from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
 from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
@@ -130,14 +130,11 @@ class _StackedSampler:
     rows (what its single run's replay buffer draws), and the S batches are read from the storage in one index."""
 
     def __init__(self, sources: list[TrainingData], batch_size: int) -> None:
-        self.rows = [source.rows for source in sources]
-        self.generators = [source.generator for source in sources]
-        self.read, self.batch_size = sources[0].read, batch_size
+        self.sources, self.batch_size = sources, batch_size
 
     def sample(self) -> TensorDict:
-        rows = torch.stack([rows[torch.randint(rows.numel(), (self.batch_size,), generator=generator)]
-                            for rows, generator in zip(self.rows, self.generators)])
-        return self.read(rows.flatten()).reshape(*rows.shape)
+        rows = torch.stack([source.sample_rows(self.batch_size) for source in self.sources])
+        return self.sources[0].read(rows.flatten()).reshape(*rows.shape)
 
 
 def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> list[TrainResult]:
@@ -347,7 +344,7 @@ class _Batched:
                            disable=not self.progress)
         window_start, window_step, updates_this_run = time.perf_counter(), self.step, 0
         snapshot()
-        with contextlib.closing(bar), _StopSignals() as signals:
+        with contextlib.closing(bar), StopSignals() as signals:
             while self.step < cfg.run.steps:
                 # ---- the update: one batch per seed, stacked [S, B]; the per-seed objectives summed
                 batch = sampler.sample().to(self.device, non_blocking=True)
