@@ -13,7 +13,7 @@ LAYERS = {
     "vocabulary": 1,
     "envs": 2, "modules": 2,
     "pseudo_expert": 3, "demonstrations": 3, "objectives": 3,
-    "data": 4, "evaluation": 4,
+    "data": 4, "evaluation": 4, "exact": 4,
     "training": 5,
     "export": 6, "study": 6,
 }

@@ -2,6 +2,7 @@
 from pebc_torchrl.modules.actor_critic import ActionQueryActorCritic, MLPActorCritic, MLPTokenEncoder
 from pebc_torchrl.modules.ensemble import SeedEnsemble
 from pebc_torchrl.modules.pixels import PixelActorCritic, PixelEncoder
+from pebc_torchrl.modules.tabular import TabularActorCritic
 
 __all__ = ["ActionQueryActorCritic", "MLPActorCritic", "MLPTokenEncoder", "PixelActorCritic", "PixelEncoder",
-           "SeedEnsemble"]
+           "SeedEnsemble", "TabularActorCritic"]

@@ -184,9 +184,10 @@ class NetworkOptions:
     """the network every algorithm trains"""
 
     kind: Annotated[Literal["action_query", "mlp_prototype", "mlp", "pixel_action_query", "pixel_mlp_prototype",
-                            "pixel_mlp"], flat("network")] = "action_query"
-    """action_query (the paper's head), mlp_prototype (MLP trunk, trajectory-embedding heads), mlp, or one of them
-    under a bird's-eye-view CNN encoder (pixel_...: a dataset of rasters)"""
+                            "pixel_mlp", "tabular"], flat("network")] = "action_query"
+    """action_query (the paper's head), mlp_prototype (MLP trunk, trajectory-embedding heads), mlp, one of them
+    under a bird's-eye-view CNN encoder (pixel_...: a dataset of rasters), or tabular (one-hot states of a finite
+    MDP: a logit and a Q per state-action)"""
     frame_stack: int = bounded(2, ge=1)
     """pixel networks: the rasters a state shows, oldest first (the current and the previous decisions')"""
     embed_dim: int = bounded(32, ge=1)

@@ -108,7 +108,7 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
     if cfg.data.num_actions and cfg.data.num_actions != len(vocabulary):
         raise DatasetError(f"{cfg.data.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
                            f"K={cfg.data.num_actions} (--num-actions, or the preset).")
-    if not vocabulary.has_trajectories and cfg.network.kind.removeprefix("pixel_") != "mlp":
+    if not vocabulary.has_trajectories and cfg.network.kind.removeprefix("pixel_") not in ("mlp", "tabular"):
         raise DatasetError(f"{cfg.data.dataset}: its K={len(vocabulary)} actions have no trajectories (a dataset of plain "
                            f"discrete actions), which network {cfg.network.kind!r} embeds: train it with network='mlp' "
                            f"(--network mlp, or pixel_mlp on rasters)")

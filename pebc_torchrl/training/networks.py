@@ -16,7 +16,8 @@ from tensordict.nn import TensorDictModule
 
 from pebc_torchrl.data.policies import WaypointPlanner
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
-from pebc_torchrl.modules import ActionQueryActorCritic, MLPActorCritic, PixelActorCritic, PixelEncoder
+from pebc_torchrl.modules import (ActionQueryActorCritic, MLPActorCritic, PixelActorCritic, PixelEncoder,
+                                  TabularActorCritic)
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.vocabulary import ActionVocabulary
 
@@ -34,7 +35,9 @@ def make_network(cfg: TrainConfig, vocabulary: ActionVocabulary, obs_dim: int = 
     kind = cfg.network.kind.removeprefix("pixel_")
     encoder = PixelEncoder(stack=cfg.network.frame_stack) if kind != cfg.network.kind else None
     features = obs_dim + (encoder.out_dim if encoder is not None else 0)  # a pixel head reads both
-    if kind in ("mlp", "mlp_prototype"):
+    if kind == "tabular":
+        module = TabularActorCritic(obs_dim, len(vocabulary))
+    elif kind in ("mlp", "mlp_prototype"):
         module = MLPActorCritic(features, len(vocabulary), hidden_dim=cfg.network.hidden_dim,
                                 prototypes=vocabulary.prototypes if kind == "mlp_prototype" else None,
                                 detach_critic_trunk=cfg.loss.detach_critic_trunk)
