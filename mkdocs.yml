@@ -47,5 +47,6 @@ nav:
       - Data: api/data.md
       - Environment: api/envs.md
       - Evaluation: api/evaluation.md
+      - Exact answers: api/exact.md
       - Training: api/training.md
       - Export: api/export.md

@@ -56,6 +56,8 @@ class RenderConfig:
     budgeted: str = "benchmarks/results/closed_loop_v2_12k.json"
     """the main table at a longer budget (closed_loop.py --budget), rendered when it exists; README's headline
     reports it then (empty: not rendered)"""
+    exact: str = "benchmarks/results/exact_mdps.json"
+    """benchmarks/exact_mdps.py's JSON (the fixed points on finite MDPs), rendered when it exists"""
     readme: str = "docs/results.md"
     """the page whose results section is replaced"""
     headline: str = "README.md"
@@ -97,7 +99,8 @@ def main(argv=None) -> int:
                      world_study=_world_study(args), ladder=_optional(args.ladder, args.readme),
                      budgeted=_optional(args.budgeted, args.readme),
                      world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))),
-                     pixels=_optional(args.pixels, args.readme), more_seeds=_optional(args.more_seeds, args.readme))
+                     pixels=_optional(args.pixels, args.readme), more_seeds=_optional(args.more_seeds, args.readme),
+                     exact=_optional(args.exact, args.readme))
     pages = {args.readme: (readme, splice(readme, section))}
     if args.headline:
         page = Path(args.headline).read_text()

@@ -375,3 +375,12 @@ def test_seed_batching_rows_and_profile(tmp_path):
     profile = json.loads((tmp_path / "p.json").read_text())["rows"]
     assert {r["seeds"] for r in profile} == {1, 3} and all(r["ms_per_update"] >= 0 for r in profile)
     assert not any("dynamo_timed" in r["operator"] for r in profile)
+
+
+@pytest.mark.slow
+def test_exact_mdps_writes_the_study(tmp_path):
+    out = run_here("exact_mdps.py", "--steps", "20", "--out", str(tmp_path / "exact"))
+    payload = json.loads((tmp_path / "exact.json").read_text())
+    assert set(payload["fixed_points"]) == {"lanes", "slippery_lanes", "random_0"}
+    assert (tmp_path / "exact.png").stat().st_size > 0 and "| row | left | kept |" in (tmp_path / "exact.md").read_text()
+    assert "the RL term earns what imitation cannot" in out
