@@ -1,4 +1,4 @@
-"""Scenes and scenario suites: ``build_suite("train" | "general" | "safety", ...)``.
+"""Scenes and scenario suites: ``build_suite("train" | "general" | "safety" | "hazard", ...)``.
 
 A scene holds a route, N = 9 non-reactive log-replay agents (10 Hz), the expert log of the ego
 (10 Hz, and 2 Hz keyframes for :class:`~pebc_torchrl.PseudoExpert`) and its duration.
@@ -14,6 +14,8 @@ A scene holds a route, N = 9 non-reactive log-replay agents (10 Hz), the expert 
   at 1-7 m/s reaching the ego lane ~4 s after the start (+-0.5..7 m, +-0.5..1 m). Durations 7-12 s,
   meeting time jittered by +-0.5 s. Each run is resampled until the expert log, replayed, hits the
   actor after the 1 s priming (NeuroNCAP's scenarios are built to collide without intervention).
+- ``hazard``: 100 scenes of the same kinds, each its own template: the held-out instances of the hazards that a
+  testbed with ``train_hazard_share`` (``v2h``) inserts into that share of its ``train`` scenes.
 
 On testbeds beyond v1 (:mod:`~pebc_torchrl.envs.testbed`) a regular scene also holds a follower (slot 9, IDM
 behind the expert log), a drifting and wandering expert and, in a share of scenes, a lead standing in the lane;
@@ -46,15 +48,17 @@ from pebc_torchrl.envs.traffic import (
     simulate_follower,
 )
 
-__all__ = ["CATEGORIES", "EGO_LENGTH", "EGO_WIDTH", "REAR_TO_CENTER", "Suite", "build_suite"]
+__all__ = ["CATEGORIES", "EGO_LENGTH", "HAZARD_SUITES", "EGO_WIDTH", "REAR_TO_CENTER", "Suite", "build_suite"]
 
 EGO_LENGTH, EGO_WIDTH = 4.0, 1.85
 REAR_TO_CENTER = 1.35  # metres from the rear axle (the pose's reference point) to the box centre
 KEYFRAME_STRIDE = 5    # ticks per 0.5 s keyframe
 PRIMING_TICKS = 10     # the first 1 s after a start replays the log
 CATEGORIES = ("regular", "stationary", "frontal", "side")
-_SUITE_CODES = {"train": 11, "general": 23, "safety": 37}
-_DEFAULT_SIZE = {"train": 512, "general": 128, "safety": 20}
+_SUITE_CODES = {"train": 11, "general": 23, "safety": 37, "hazard": 41}
+_DEFAULT_SIZE = {"train": 512, "general": 128, "safety": 20, "hazard": 100}
+#: the suites whose scenes carry an inserted actor the expert log hits (the safety metrics and score apply)
+HAZARD_SUITES = ("safety", "hazard")
 
 
 @dataclass(frozen=True)
@@ -201,9 +205,23 @@ def _perception_error(name: str, seed: int, total: int, horizon: int, num_agents
     return torch.tensor(testbed.perception_noise * error, dtype=torch.float32)
 
 
+def _hazard_sample(code: int, seed: int, index: int, attempt: int) -> dict:
+    """A train-style hazard scene: one of the safety suite's kinds (stationary 1/2, frontal and side 1/4 each), its
+    template and jitter drawn from the scene's own streams (no template shared with another scene)."""
+    category = str(np.random.default_rng([code, seed, index, 4003]).choice(["stationary", "frontal", "side"],
+                                                                            p=[0.5, 0.25, 0.25]))
+    params = _safety_params(np.random.default_rng([code, seed, index, 4005]),
+                            np.random.default_rng([code, seed, index, 4007, attempt]), category, index)
+    params.update(template=index, run=0, route_rng=np.random.default_rng([code, seed, index, 4009]))
+    return params
+
+
 def _sample(name: str, seed: int, index: int, attempt: int, num_templates: int, runs: int,
             testbed: Testbed) -> dict:
     code = _SUITE_CODES[name]
+    if name == "hazard" or (name == "train" and testbed.train_hazard_share > 0 and
+                            np.random.default_rng([code, seed, index, 4001]).random() < testbed.train_hazard_share):
+        return _hazard_sample(code, seed, index, attempt)
     if name != "safety":
         rng = np.random.default_rng([code, seed, index, attempt])
         params = _regular_params(rng, 201)
@@ -426,15 +444,17 @@ def _build(name: str, num_scenes: int, runs: int, seed: int, testbed: Testbed) -
     num_frames = (num_ticks - 1) // KEYFRAME_STRIDE + 1
     category = torch.tensor([CATEGORIES.index(p["category"]) for p in params])
     v_ref = torch.full((total,), float("nan"))
-    if name == "safety":
+    hazard = category > 0
+    if hazard.any():  # the log's speed relative to the inserted actor 4 s in
         tick = round(4.0 / DT)
         heading = data["expert_pose"][:, tick, 2]
         v_expert = data["expert_speed"][:, tick, None] * torch.stack([heading.cos(), heading.sin()], -1)
-        v_ref = (v_expert - data["agent_velocity"][:, AgentSlots.INSERTED, tick]).norm(dim=-1)
+        v_ref = torch.where(hazard, (v_expert - data["agent_velocity"][:, AgentSlots.INSERTED, tick]).norm(dim=-1),
+                            v_ref)
     return Suite(
         name=name, seed=seed, testbed=testbed, keyframe_poses=keyframe_poses, num_frames=num_frames, category=category,
         template=torch.tensor([p["template"] for p in params]), run=torch.tensor([p["run"] for p in params]),
-        fixed_command=torch.full((total,), 1 if name == "safety" else -1), v_ref=v_ref,
+        fixed_command=torch.where(hazard, 1, -1), v_ref=v_ref,
         perception_error=_perception_error(name, seed, total, data["expert_pose"].shape[1],
                                            data["agent_pose"].shape[1], testbed), **data,
     )
@@ -447,13 +467,15 @@ def _build_cached(name: str, num_scenes: int, runs: int, seed: int, testbed: Tes
 
 def build_suite(name: str, *, num_scenes: int | None = None, runs: int | None = None, seed: int = 0,
                 testbed: str | Testbed = DEFAULT_TESTBED) -> Suite:
-    """The scenes of suite ``name`` ("train", "general" or "safety"), deterministic for a seed and testbed.
+    """The scenes of suite ``name`` ("train", "general", "safety" or "hazard"), deterministic for a seed and testbed.
 
     ``testbed``: a version name ("v1", "v2") or a :class:`~pebc_torchrl.envs.testbed.Testbed` (a
     calibration sweep's variant); ``suite.testbed`` holds it.
     ``num_scenes`` defaults to 512 (train), 128 (general) or 20 templates (safety, split 10/5/5 as
-    stationary/frontal/side); ``runs`` (safety only, default 10) jittered runs per template. Suites
-    are cached in memory: the returned tensors must not be modified.
+    stationary/frontal/side); ``runs`` (safety only, default 10) jittered runs per template. ``hazard`` (100
+    scenes): held-out instances of the hazards a testbed with ``train_hazard_share`` puts into its train scenes
+    (each its own template; half stationary, a quarter frontal, a quarter side). Suites are cached in memory: the
+    returned tensors must not be modified.
 
     Examples:
         >>> suite = build_suite("safety", num_scenes=4, runs=2)

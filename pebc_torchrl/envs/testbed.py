@@ -16,6 +16,11 @@ A testbed is judged by statistics that no offline RL method touches (behaviour r
   the logged actors with the ones they name). The best point of both sweeps (round 2 widened round 1's
   edges and added ``perception_noise``, which v2 leaves at 0); the statistics it leaves outside 20% are in
   ``benchmarks/results/calibration.md``.
+- ``v2h``: v2 with hazards in 30% of the ``train`` scenes: a stationary, frontal or side actor of the safety suite's
+  kinds (drawn from the train scene's own streams: other seeds and jitter than the safety suite's) that the expert
+  log ignores and hits, so that the pseudo-expert leads into it and the behaviour policies hit it or, by their
+  noise, not. Its other scenes are v2's, draw for draw; the ``hazard`` suite holds held-out instances of the same
+  hazards (:func:`~pebc_torchrl.envs.suites.build_suite`). Not calibrated: a world where the pseudo-expert is wrong.
 
 Examples:
     >>> get_testbed("v1").follower_share, get_testbed("v2").boundary_collisions
@@ -23,11 +28,11 @@ Examples:
     >>> get_testbed("v3")
     Traceback (most recent call last):
     ...
-    ValueError: unknown testbed 'v3' of the toy world; choose one of v1, v2
+    ValueError: unknown testbed 'v3' of the toy world; choose one of v1, v2, v2h
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 __all__ = ["DEFAULT_TESTBED", "TESTBEDS", "Testbed", "check_same_testbed", "get_testbed"]
 
@@ -54,6 +59,8 @@ class Testbed:
             collisions and metrics use the true state): the ego's perceived speed is off by an error of this
             std (m/s) and every agent's perceived position by one of this std (m) per axis, each an AR(1)
             process with a 1 s correlation time (a tracker's error persists); 0: exact perception.
+        train_hazard_share: share of ``train`` scenes that are a hazard scene (an inserted actor the expert log
+            ignores and hits, as in the safety suite); 0: none.
     """
 
     name: str
@@ -66,6 +73,7 @@ class Testbed:
     stopped_lead_share: float = 0.0
     boundary_collisions: bool = False
     perception_noise: float = 0.0
+    train_hazard_share: float = 0.0
 
     @property
     def num_agents(self) -> int:
@@ -82,6 +90,7 @@ TESTBEDS: dict[str, Testbed] = {
     "v2": Testbed("v2", follower_share=1.0, follower_headway=(0.5, 1.0), expert_speed_variation=0.25,
                   expert_lateral_wander=0.3, stopped_lead_share=0.3, boundary_collisions=True),
 }
+TESTBEDS["v2h"] = replace(TESTBEDS["v2"], name="v2h", train_hazard_share=0.3)
 DEFAULT_TESTBED = "v2"
 
 

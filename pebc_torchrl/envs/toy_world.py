@@ -90,7 +90,7 @@ class ToyWorld(World):
     def reference_paths(self, suite: Suite, scene: int) -> dict:
         ticks = int(suite.num_ticks[scene])
         paths = {"expert_log": suite.expert_pose[scene, :ticks:5, :2].tolist()}
-        if suite.name == "safety":
+        if bool(suite.category[scene] > 0):  # a scene with an inserted actor (safety, hazard, v2h train)
             paths["actor"] = suite.agent_pose[scene, AgentSlots.INSERTED, :ticks:5, :2].tolist()
         return paths
 

@@ -16,7 +16,7 @@ from pebc_torchrl.envs.events import EVENT_NAMES
 from pebc_torchrl.envs.suites import CATEGORIES
 from pebc_torchrl.envs.testbed import check_same_testbed
 from pebc_torchrl.envs.world import DEFAULT_WORLD, check_same_world, get_world, resolve_testbed, world_of
-from pebc_torchrl.evaluation.metrics import general_metrics, neuroncap_score, safety_metrics, summary_metrics
+from pebc_torchrl.evaluation.metrics import neuroncap_score, suite_metrics, summary_metrics
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
 from pebc_torchrl.workers import run_jobs
@@ -228,8 +228,7 @@ def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("gen
                              progress=progress)
         result.records += records
         kind = world_of(suite)
-        result.metrics[suite.name] = (safety_metrics(records, partners=kind.PARTNERS) if suite.name == "safety" else
-                                      general_metrics(records, events=kind.EVENTS, partners=kind.PARTNERS))
+        result.metrics[suite.name] = suite_metrics(suite.name, records, events=kind.EVENTS, partners=kind.PARTNERS)
     result.metrics["summary"] = summary_metrics(result.metrics.get("general"), result.metrics.get("safety"))
     if not result.metrics["summary"]:
         del result.metrics["summary"]

@@ -16,7 +16,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from statistics import fmean
 
-__all__ = ["collision_metrics", "crashed", "general_metrics", "neuroncap_score", "safety_metrics", "summary_metrics"]
+__all__ = ["collision_metrics", "crashed", "general_metrics", "neuroncap_score", "safety_metrics", "suite_metrics",
+           "summary_metrics"]
 
 SAFETY_CATEGORIES = ("stationary", "frontal", "side")
 PARTNERS = ("lead", "oncoming", "parked", "inserted", "follower")  # the toy world's (a world's own: World.PARTNERS)
@@ -100,6 +101,16 @@ def safety_metrics(records: list[dict], *, partners: Sequence[str] = PARTNERS) -
         out[f"score_{category}"] = _mean(r["score"] for r in subset)
     out.update(collision_metrics(records, partners))
     return out
+
+
+def suite_metrics(name: str, records: list[dict], *, events: Sequence[str], partners: Sequence[str]) -> dict:
+    """A suite's metrics: the safety metrics on the suites of inserted actors (``safety``; ``hazard``, with its
+    route completion ``RC`` too: an actor avoided by stopping is not a route completed), else the general ones."""
+    if name == "hazard":
+        return {**safety_metrics(records, partners=partners), "RC": _mean(r["route_completion"] for r in records)}
+    if name == "safety":
+        return safety_metrics(records, partners=partners)
+    return general_metrics(records, events=events, partners=partners)
 
 
 def summary_metrics(general: dict | None, safety: dict | None) -> dict[str, float]:

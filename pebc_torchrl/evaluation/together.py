@@ -33,7 +33,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from pebc_torchrl.envs.world import world_of
 from pebc_torchrl.evaluation.closed_loop import EvaluationResult, _as_policy, evaluate, run_episodes
-from pebc_torchrl.evaluation.metrics import general_metrics, safety_metrics, summary_metrics
+from pebc_torchrl.evaluation.metrics import suite_metrics, summary_metrics
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["evaluate_together"]
@@ -74,8 +74,7 @@ def evaluate_together(policies: Sequence, *, suites: Sequence, vocabulary: Actio
         for p, result in enumerate(results):
             part = records[p * n:(p + 1) * n]
             result.records += part
-            result.metrics[suite.name] = (safety_metrics(part, partners=kind.PARTNERS) if suite.name == "safety" else
-                                          general_metrics(part, events=kind.EVENTS, partners=kind.PARTNERS))
+            result.metrics[suite.name] = suite_metrics(suite.name, part, events=kind.EVENTS, partners=kind.PARTNERS)
     for result in results:
         summary = summary_metrics(result.metrics.get("general"), result.metrics.get("safety"))
         if summary:

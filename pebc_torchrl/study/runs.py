@@ -24,6 +24,7 @@ from pathlib import Path
 import torch
 
 from pebc_torchrl.data import OfflineDataset
+from pebc_torchrl.envs.testbed import get_testbed
 from pebc_torchrl.envs.world import DEFAULT_WORLD, get_world
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.evaluation.together import evaluate_together
@@ -113,10 +114,13 @@ def evaluation_sizes(size: dict) -> dict:
 
 
 def suite_draws(size: dict) -> list[tuple]:
-    """The evaluation suites, one (general, safety) pair per draw; draw d is built with suite seed d."""
+    """The evaluation suites, one (general, safety) pair per draw, and the hazard suite on a testbed that puts
+    hazards into its train scenes (held-out instances of them); draw d is built with suite seed d."""
     world = get_world(size.get("world", DEFAULT_WORLD))
+    hazards = world.name == "toy" and get_testbed(size["testbed"]).train_hazard_share > 0
     return [(world.build_suite("general", num_scenes=size.get("general"), seed=d, testbed=size["testbed"]),
-             world.build_suite("safety", runs=size["runs"], seed=d, testbed=size["testbed"]))
+             world.build_suite("safety", runs=size["runs"], seed=d, testbed=size["testbed"]),
+             *([world.build_suite("hazard", seed=d, testbed=size["testbed"])] if hazards else []))
             for d in range(size["draws"])]
 
 

@@ -28,7 +28,8 @@ COLUMNS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon"
            ("CR_stationary", "safety", "CR_stationary"), ("CR_frontal", "safety", "CR_frontal"),
            ("CR_side", "safety", "CR_side"), ("score", "safety", "score"), ("SRC", "summary", "SRC"),
            ("JSR", "summary", "JSR"), ("stopped_hits_gen", "general", "stopped_collision_share"),
-           ("oncoming_hits_gen", "general", "collided_with_oncoming"), ("off_road_gen", "general", "off_road_rate"))
+           ("oncoming_hits_gen", "general", "collided_with_oncoming"), ("off_road_gen", "general", "off_road_rate"),
+           ("CR_haz", "hazard", "CR"), ("RC_haz", "hazard", "RC"), ("score_haz", "hazard", "score"))
 COLUMN_KEYS = {column: (suite, key) for column, suite, key in COLUMNS}
 #: the columns of the smaller tables (ablations, tuning, options)
 COMPACT = ("CR_gen", "RC_gen", "jerk_lon", "CR_safe", "score", "SRC", "JSR")
@@ -53,7 +54,7 @@ def _value(metrics: dict, column: str) -> float | None:
     if column == "general_score":
         return general_score(metrics)
     suite, key = COLUMN_KEYS[column]
-    value = metrics[suite].get(key)
+    value = metrics.get(suite, {}).get(key)  # the hazard suite: testbeds with train hazards only
     return None if value is None or math.isnan(value) else value
 
 

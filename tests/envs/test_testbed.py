@@ -117,3 +117,30 @@ def test_perception_noise_changes_what_the_ego_sees_and_nothing_else():
     assert 0.2 < difference.std().item() < 0.8  # the perceived speed is off by the error (clamped at 0)
     command = OBSERVATION_SLICES["command"]
     assert torch.equal(a["observation"][..., command], b["observation"][..., command])
+
+
+def test_v2h_puts_hazards_the_log_hits_into_a_share_of_the_train_scenes():
+    v2, v2h = build_suite("train", num_scenes=60, testbed="v2"), build_suite("train", num_scenes=60, testbed="v2h")
+    hazard = v2h.category > 0
+    assert 0.15 < hazard.float().mean() < 0.45  # 30% in expectation
+    regular = ~hazard
+    assert torch.equal(v2.expert_pose[regular], v2h.expert_pose[regular])  # v2's scenes, draw for draw
+    assert torch.equal(v2.agent_pose[regular], v2h.agent_pose[regular])
+    overlap = expert_overlaps(vars(v2h))
+    inserted = overlap[:, AgentSlots.INSERTED].any(-1)
+    others = overlap.clone()
+    others[:, AgentSlots.INSERTED] = False
+    assert inserted[hazard].all() and not inserted[regular].any() and not others.any()  # the log hits it alone
+    assert (v2h.fixed_command[hazard] == 1).all() and (v2h.fixed_command[regular] == -1).all()
+    assert torch.isfinite(v2h.v_ref[hazard]).all() and torch.isnan(v2h.v_ref[regular]).all()
+
+
+def test_the_hazard_suite_holds_held_out_instances_of_the_train_hazards():
+    suite = build_suite("hazard", num_scenes=12, testbed="v2h")
+    train = build_suite("train", num_scenes=60, testbed="v2h")
+    assert suite.num_scenes == 12 and (suite.category > 0).all()
+    assert not any(torch.equal(suite.expert_pose[i, :40], train.expert_pose[j, :40])
+                   for i in range(12) for j in range(60))
+    assert expert_overlaps(vars(suite))[:, AgentSlots.INSERTED].any(-1).all()
+    with pytest.raises(ValueError, match="safety suite only"):
+        build_suite("hazard", runs=2)

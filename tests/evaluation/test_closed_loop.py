@@ -96,3 +96,14 @@ def test_progress_counts_every_episode_once(capsys):
     assert lines[-1].startswith("general episodes: 100%") and " 5/5 " in lines[-1]
     evaluate(LogReplayPolicy(), suites=(build_suite("general", num_scenes=2),))
     assert capsys.readouterr().err == ""  # off by default
+
+
+def test_the_hazard_suite_gets_the_safety_metrics_and_its_route_completion():
+    from pebc_torchrl.envs import build_suite
+    from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
+
+    metrics = evaluate(LogReplayPolicy(), suites=(build_suite("hazard", num_scenes=4, testbed="v2h"),)).metrics
+    hazard = metrics["hazard"]
+    assert hazard["CR"] == 1.0 and hazard["episodes"] == 4  # the log hits every hazard: each scene is built so
+    assert 0.0 < hazard["RC"] < 1.0 and "score" in hazard and "CR_stationary" in hazard
+    assert "summary" not in metrics  # SRC and JSR need the general and safety suites

@@ -1,0 +1,66 @@
+"""What a dataset's rollouts do at the hazards of its train scenes (a testbed with ``train_hazard_share``, ``v2h``):
+hit them, swerve around them, or pass without either (braking, or the noise's timing).
+
+A rollout counts when it starts before the log meets the hazard (start frame <= 6, i.e. <= 3 s; the meeting is
+4 +- 0.5 s in): ``hit`` when it ends in a collision, ``swerve`` when it does not and its ego strays more than
+``swerve_m`` from the log's path (across it), ``miss`` otherwise.
+
+Examples:
+    >>> import torch
+    >>> encounter = classify_rollouts(event_end=torch.tensor([1, 0, 0]), lateral=torch.tensor([0.1, 1.8, 0.3]))
+    >>> encounter
+    ['hit', 'swerve', 'miss']
+"""
+from __future__ import annotations
+
+from collections import Counter
+
+import torch
+
+from pebc_torchrl.envs import CATEGORIES, EVENT_CODES, build_suite
+
+__all__ = ["SWERVE_M", "classify_rollouts", "hazard_encounters"]
+
+SWERVE_M = 1.0
+_LAST_START_FRAME = 6
+
+
+def classify_rollouts(*, event_end: torch.Tensor, lateral: torch.Tensor, swerve_m: float = SWERVE_M) -> list[str]:
+    """``event_end`` [R]: each rollout's final event code (1: collision); ``lateral`` [R]: its largest distance across
+    the log's path (m)."""
+    collision = EVENT_CODES["collision"]
+    return ["hit" if int(e) == collision else ("swerve" if float(d) > swerve_m else "miss")
+            for e, d in zip(event_end.tolist(), lateral.tolist())]
+
+
+def hazard_encounters(dataset, *, swerve_m: float = SWERVE_M) -> dict:
+    """{"all": {...}, <behaviour>: {...}, <category>: {...}}: rollouts, and the shares that hit, swerve and miss,
+    over the rollouts of ``dataset`` (an :class:`~pebc_torchrl.data.OfflineDataset` of the toy world) that start
+    before the hazard of a hazard scene."""
+    spec = dataset.metadata["env_spec"]
+    suite = build_suite("train", num_scenes=spec.get("num_scenes") or None, seed=spec.get("suite_seed", 0),
+                        testbed=spec["testbed"])
+    rows = dataset.transitions
+    rollout, scene, frame = rows["rollout_id"], rows["scene_id"].long(), rows["frame"].long()
+    ids, inverse = torch.unique(rollout, return_inverse=True)
+    first = torch.full((len(ids),), len(rollout), dtype=torch.long).scatter_reduce(
+        0, inverse, torch.arange(len(rollout)), "amin")
+    last = torch.zeros(len(ids), dtype=torch.long).scatter_reduce(0, inverse, torch.arange(len(rollout)), "amax")
+    counted = (suite.category[scene[first]] > 0) & (frame[first] <= _LAST_START_FRAME)
+    # across the log's path: the ego's offset from the log's keyframe at the same frame, along the log's normal
+    pose = rows["next", "ego_pose"]
+    log = suite.keyframe_poses[scene, (frame + 1).clamp(max=suite.keyframe_poses.shape[1] - 1)]
+    offset = pose[:, :2] - log[:, :2]
+    across = (offset[:, 1] * log[:, 2].cos() - offset[:, 0] * log[:, 2].sin()).abs()
+    lateral = torch.zeros(len(ids)).scatter_reduce(0, inverse, across.float(), "amax")
+    kinds = classify_rollouts(event_end=rows["next", "event"][last].reshape(-1), lateral=lateral, swerve_m=swerve_m)
+    behaviours = dataset.metadata.get("behaviors", [])
+    behaviour_of = rows["behavior_id"][first].tolist() if "behavior_id" in rows.keys() else [0] * len(ids)
+    groups: dict[str, Counter] = {}
+    for i in counted.nonzero().flatten().tolist():
+        category = CATEGORIES[int(suite.category[scene[first[i]]])]
+        name = behaviours[behaviour_of[i]] if behaviour_of[i] < len(behaviours) else str(behaviour_of[i])
+        for group in ("all", name, category):
+            groups.setdefault(group, Counter())[kinds[i]] += 1
+    return {group: {"rollouts": sum(c.values()), **{k: c[k] / max(sum(c.values()), 1) for k in ("hit", "swerve", "miss")}}
+            for group, c in groups.items()}

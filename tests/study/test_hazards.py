@@ -1,0 +1,43 @@
+"""The hazard world's study pieces: the hazard suite in every evaluation draw, and what the data does at the hazards."""
+import pytest
+import torch
+
+from pebc_torchrl.envs import build_suite
+from pebc_torchrl.study.hazards import classify_rollouts, hazard_encounters
+from pebc_torchrl.study.runs import suite_draws
+
+
+def test_a_testbed_with_train_hazards_is_evaluated_on_the_hazard_suite_too():
+    draws = suite_draws({"draws": 2, "runs": 1, "testbed": "v2h", "general": 2})
+    assert [[s.name for s in draw] for draw in draws] == [["general", "safety", "hazard"]] * 2
+    assert draws[1][2].seed == 1
+    assert [s.name for s in suite_draws({"draws": 1, "runs": 1, "testbed": "v2", "general": 2})[0]] == \
+        ["general", "safety"]
+
+
+def test_rollouts_are_classified_by_their_end_and_their_path():
+    kinds = classify_rollouts(event_end=torch.tensor([1, 2, 0, 0]), lateral=torch.tensor([3.0, 0.2, 1.5, 0.9]))
+    assert kinds == ["hit", "miss", "swerve", "miss"]  # off the road (2) is not a hit of the hazard
+
+
+@pytest.fixture(scope="module")
+def hazard_dataset(tmp_path_factory):
+    from pebc_torchrl.data.build import DatasetConfig, build_dataset
+
+    root = tmp_path_factory.mktemp("hazards")
+    return build_dataset(DatasetConfig(mixture="vad:0.2=1,random=1", sweeps=2, scenes=8, num_actions=16, il_steps=20,
+                                       out=str(root / "ds"), cache=str(root / "cache"), testbed="v2h"), verbose=False)
+
+
+def test_encounters_count_the_rollouts_that_start_before_a_hazard(hazard_dataset):
+    table = hazard_encounters(hazard_dataset)
+    rows = hazard_dataset.transitions
+    hazard = set((build_suite("train", num_scenes=8, testbed="v2h").category > 0).nonzero().flatten().tolist())
+    assert hazard, "the first 8 train scenes of v2h hold no hazard"
+    starts = {}
+    for rollout, scene, frame in zip(rows["rollout_id"].tolist(), rows["scene_id"].tolist(), rows["frame"].tolist()):
+        starts.setdefault(rollout, (scene, frame))
+    expected = sum(1 for scene, frame in starts.values() if scene in hazard and frame <= 6)
+    assert table["all"]["rollouts"] == expected > 0
+    assert abs(table["all"]["hit"] + table["all"]["swerve"] + table["all"]["miss"] - 1) < 1e-9
+    assert table["vad:0.2"]["rollouts"] + table["random"]["rollouts"] == expected
