@@ -111,6 +111,9 @@ class StudyConfig:
     batch_seeds: bool = True
     """train the seeds of a row together where the algorithm allows (the same results, per seed, to float
     rounding); --no-batch-seeds: one run at a time"""
+    options_at_budget: bool = False
+    """the options part on the main table's --seeds at its --budget (rows to set beside it), not on the ablation
+    seeds at the study's budget"""
     executor: Literal["local", "ray"] = "local"
     """local processes, or Ray tasks (a job per configuration and seed, results into the same cache)"""
     ray_address: str = ""
@@ -140,9 +143,13 @@ def main(argv=None) -> dict:
     budgets = LADDERS[args.world]
     if args.budget and args.budget not in budgets:
         fail(f"unknown --budget {args.budget!r}; choose from {list(budgets)} (the {args.world} world's ladder)", 2)
-    if args.budget and set(args.parts) - {"main", "tuning"}:
+    at_budget = {"main", "tuning"} | ({"options"} if args.options_at_budget else set())
+    if args.budget and set(args.parts) - at_budget:
         fail(f"--budget trains the main table's rows at it (the tuning choices read at the study's budget); run "
-             f"{sorted(set(args.parts) - {'main', 'tuning'})} without it: --parts main tuning", 2)
+             f"{sorted(set(args.parts) - at_budget)} without it (--parts main tuning), or the options beside the "
+             f"main rows with --options-at-budget", 2)
+    if args.options_at_budget and "options" not in args.parts:
+        fail("--options-at-budget: the options part is not among --parts", 2)
     tuned_from = None
     if args.tuned_from:
         if "tuning" in args.parts:
@@ -177,7 +184,7 @@ def main(argv=None) -> dict:
         outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows,
                         options=args.options, ablations=args.ablations, mixtures=args.mixtures,
                         tuned_from=tuned_from, keep=Path(f"{args.out}_runs.jsonl.gz"),
-                        batch_seeds=args.batch_seeds)
+                        batch_seeds=args.batch_seeds, options_at_budget=args.options_at_budget)
     tables = {section: aggregate(runs) for section, runs in outcome["sections"].items()}
     analysis = mixture_analysis(outcome["sections"]["paper_mixtures"]) if "paper_mixtures" in tables else None
     commit = git_commit()

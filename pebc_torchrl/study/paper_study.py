@@ -102,14 +102,16 @@ def study_mixtures(parts, main_rows, ablations=ABLATIONS, mixtures=TABLE4_MIXTUR
 def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
           parts=PARTS, rows: list[str] | None = None, only_cached: bool = False, options=OPTIONS,
           ablations=ABLATIONS, mixtures=TABLE4_MIXTURES, tuned_from: dict | None = None,
-          keep: Path | None = None, batch_seeds: bool = True) -> dict:
+          keep: Path | None = None, batch_seeds: bool = True, options_at_budget: bool = False) -> dict:
     """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
     ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes.
     ``tuned_from``: another study's tuning choices ({"tuning_cql": ..., "tuning_iql": ...}), used by the main
     table's baselines instead of the tuning part, and its option choices (``OPTION_CHOICES``), where it has them:
     the options part then trains each option at its chosen value only. ``keep``: the kept results' file
     (``<out>_runs.jsonl.gz``, :class:`~pebc_torchrl.study.store.ResultStore`). ``batch_seeds``: the seeds of a
-    row train together where the algorithm allows (:func:`~pebc_torchrl.study.runs.run_all`)."""
+    row train together where the algorithm allows (:func:`~pebc_torchrl.study.runs.run_all`). ``options_at_budget``:
+    the options part trains on the main table's seeds at its budget (rows to set beside it), not on the ablation
+    seeds at the study's budget."""
     store = ResultStore(Path(cache) / "results", kept=keep)
 
     def job(algo, data, seed, init="", **overrides) -> RunSpec:
@@ -122,7 +124,8 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
     data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor, only_cached)
     data.update({group: data[mixture] for group, mixture in DATA.items() if mixture in data})
-    all_seeds = sorted(set(seeds) | (set(ablation_seeds) if set(parts) - {"main"} else set()))
+    on_main_seeds = {"main"} | ({"options"} if options_at_budget else set())
+    all_seeds = sorted(set(seeds) | (set(ablation_seeds) if set(parts) - on_main_seeds else set()))
     il = dict(zip(all_seeds, runs([job("il_cls", data["*"], s) for s in all_seeds], "IL classifiers",
                                   checkpoints=True)))
     init = {seed: result["checkpoint"] for seed, result in il.items()}
@@ -163,21 +166,22 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     grids.update({section: (tuned_from[section]["value"],) for section in OPTION_CHOICES
                   if section in (tuned_from or {})})
     if "options" in parts:
-        for s in ablation_seeds:
+        at = budget if options_at_budget else {}
+        for s in (seeds if options_at_budget else ablation_seeds):
             if "normalize_rl" in options:
                 planned += [("option_normalize_rl", f"normalize_rl, alpha={a:g}",
-                             job("pebc", data["*"], s, init[s], normalize_rl=True, alpha=a))
+                             job("pebc", data["*"], s, init[s], normalize_rl=True, alpha=a, **at))
                             for a in grids["option_normalize_rl"]]
             if "d_max" in options:
                 planned += [("option_d_max", f"d_max={d:g}",
-                             job("pebc", relabelled(data["*"], *PAPER_REWARD, cache, d_max=d), s, init[s]))
+                             job("pebc", relabelled(data["*"], *PAPER_REWARD, cache, d_max=d), s, init[s], **at))
                             for d in grids["option_d_max"]]
             if "critic_cql" in options:
                 planned += [("option_critic_cql", f"critic_cql_weight={w:g}", job("pebc", data["*"], s, init[s],
-                                                                                  critic_cql_weight=w))
+                                                                                  critic_cql_weight=w, **at))
                             for w in grids["option_critic_cql"]]
             if "fix" in options:
-                planned += [("fix_forward_only", label, job("pebc", path, s, init[s])) for label, path in (
+                planned += [("fix_forward_only", label, job("pebc", path, s, init[s], **at)) for label, path in (
                     ("pseudo-expert of 0.1 (may point backwards)",
                      relabelled(data["*"], *PAPER_REWARD, cache, forward_only=False)),
                     ("pseudo-expert never behind the ego (default)", data["*"]))]

@@ -143,6 +143,22 @@ def test_tuned_from_trains_each_option_at_the_source_studys_choice(main_rows):
     assert "the choice of" in "\n".join(study_sections.tuning_lines(payload))
 
 
+def test_options_at_budget_train_beside_the_main_rows(main_rows):
+    """--options-at-budget: the option on the main table's seeds at its budget, from the study's IL start."""
+    tmp_path = main_rows[0]
+    (tmp_path / "tuned.json").write_text(json.dumps({"chosen": {
+        "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1}, "tuning_iql": {"label": "t", "value": [3.0, 0.7]},
+        "option_normalize_rl": {"label": "normalize_rl, alpha=1", "value": 1.0}}}))
+    seen = {p.name for p in (tmp_path / "cache" / "results").iterdir()}
+    study_here(tmp_path, "--parts", "options", "--options", "normalize_rl", "--options-at-budget", "--budget", "12k",
+               "--workers", "1", "--ablation-seeds", "1", "--tuned-from", str(tmp_path / "tuned.json"),
+               size=TINY_MAIN)
+    new = [json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen]
+    assert [(c["algo"], c["normalize_rl"], c["steps"], c["seed"]) for c in new] == [("pebc", True, 40, 0)]
+    with pytest.raises(SystemExit):
+        study_here(tmp_path, "--parts", "options", "--budget", "12k", size=TINY_MAIN)
+
+
 @pytest.mark.slow
 def test_the_main_rows_from_pixels(tmp_path):
     """--observation pixels: the datasets hold rasters, the rows train the pixel variant of the toy network (IL
