@@ -205,6 +205,8 @@ def main(argv=None) -> dict:
                "chosen": outcome["chosen"], "regime": outcome["regime"], "draw_seeds": list(range(size["draws"]))}
     if analysis is not None:
         payload["paper_mixtures_analysis"] = analysis
+    if outcome["hazard_encounters"] is not None:
+        payload["hazard_encounters"] = outcome["hazard_encounters"]
     if getattr(executor, "nodes", None):  # Ray: the runs each node trained (the tables are the same wherever they ran)
         payload["ray_nodes"] = dict(sorted(executor.nodes.items()))
     write_json(f"{args.out}.json", payload)

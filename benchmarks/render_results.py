@@ -58,6 +58,9 @@ class RenderConfig:
     reports it then (empty: not rendered)"""
     exact: str = "benchmarks/results/exact_mdps.json"
     """benchmarks/exact_mdps.py's JSON (the fixed points on finite MDPs), rendered when it exists"""
+    hazard: str = "benchmarks/results/closed_loop_v2h_12k.json"
+    """the study on the testbed where the pseudo-expert is wrong (closed_loop.py --testbed v2h), rendered when it
+    exists"""
     readme: str = "docs/results.md"
     """the page whose results section is replaced"""
     headline: str = "README.md"
@@ -100,7 +103,7 @@ def main(argv=None) -> int:
                      budgeted=_optional(args.budgeted, args.readme),
                      world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))),
                      pixels=_optional(args.pixels, args.readme), more_seeds=_optional(args.more_seeds, args.readme),
-                     exact=_optional(args.exact, args.readme))
+                     exact=_optional(args.exact, args.readme), hazard=_optional(args.hazard, args.readme))
     pages = {args.readme: (readme, splice(readme, section))}
     if args.headline:
         page = Path(args.headline).read_text()

@@ -64,3 +64,59 @@ def hazard_encounters(dataset, *, swerve_m: float = SWERVE_M) -> dict:
             groups.setdefault(group, Counter())[kinds[i]] += 1
     return {group: {"rollouts": sum(c.values()), **{k: c[k] / max(sum(c.values()), 1) for k in ("hit", "swerve", "miss")}}
             for group, c in groups.items()}
+
+
+#: the hazard study's rows: the main table's and the options' (at the source study's choices), by their page names
+OPTION_ROWS = {"option_normalize_rl": "PEBC normalised (alpha 1)", "option_critic_cql": "PEBC conservative critic (weight 5)"}
+HAZARD_COLUMNS = ("CR_haz", "RC_haz", "score_haz", "CR_safe", "CR_gen", "RC_gen", "SRC")
+BC_ROW = "IL + expert BC*"  # BC toward the pseudo-expert, from the IL classifier: what the RL term is set against
+
+
+def hazard_rows(payload: dict) -> dict[str, dict]:
+    """{row: cells} of a study on a testbed with train hazards: the main rows, then each option at its choice."""
+    tables = payload["tables"]
+    rows = dict(tables.get("main", {}))
+    for section, name in OPTION_ROWS.items():
+        for label, cells in tables.get(section, {}).items():
+            rows[name if len(tables[section]) == 1 else f"PEBC {label}"] = cells
+    return rows
+
+
+def hazard_lines(payload: dict, prefix: str) -> list[str]:
+    """The results page's section of the hazard world: the data's encounters, every row on the held-out hazards,
+    the safety and the general suites, and whether an RL term avoids what BC toward the pseudo-expert drives into."""
+    from pebc_torchrl.study.findings import cell_table, compare, pm
+
+    rows = hazard_rows(payload)
+    sizes = payload["sizes"]
+    lines = [f"### A world where the pseudo-expert is wrong: testbed {payload['testbed']}", "",
+             f"Command: `{payload['command']}`; seeds {payload['seeds']}; machine: {payload['machine']}, "
+             f"{payload['workers']} worker process(es); git commit `{payload['commit'][:12]}`; sizes {sizes}; wall time "
+             f"{payload['wall_s'] / 60:.1f} min. {len(payload.get('draw_seeds', [0]))} suite draws; the hazard suite "
+             f"(CR_haz, RC_haz, score_haz) holds held-out instances of the train scenes' hazards. Full tables: "
+             f"[{prefix}.md]({prefix}.md).", ""]
+    for group, table in (payload.get("hazard_encounters") or {}).items():
+        every = table.get("all", {"rollouts": 0})
+        lines.append(f"- The {group} data's rollouts that start before a hazard ({every['rollouts']}): "
+                     f"{every.get('hit', 0):.0%} hit it, {every.get('swerve', 0):.0%} swerve around it (> "
+                     f"{SWERVE_M:g} m across the log's path), {every.get('miss', 0):.0%} pass without either.")
+    lines += ["", *cell_table(rows, HAZARD_COLUMNS), ""]
+    if BC_ROW in rows:
+        bc = rows[BC_ROW]
+        verdicts = []
+        for name, cells in rows.items():
+            if name == BC_ROW or name.startswith("IL "):
+                continue
+            safer = compare(cells["CR_haz"], bc["CR_haz"])
+            keeps = compare(cells["RC_haz"], bc["RC_haz"])
+            verdicts.append(f"{name}: CR_haz {pm(cells['CR_haz'])}, {safer} BC's; RC_haz {keeps} BC's; RC_gen "
+                            f"{pm(cells['RC_gen'])} ({compare(cells['RC_gen'], bc['RC_gen'])} BC's)")
+        avoided = [name for name, cells in rows.items() if name != BC_ROW and not name.startswith("IL ")
+                   and compare(cells["CR_haz"], bc["CR_haz"]) == "clearly below"
+                   and compare(cells["RC_haz"], bc["RC_haz"]) not in ("clearly below",)
+                   and compare(cells["RC_gen"], bc["RC_gen"]) not in ("clearly below",)]
+        lines.append(f"- **Does an RL term avoid the hazards that BC toward the pseudo-expert drives into, without "
+                     f"losing route completion?** {'Yes: ' + ', '.join(avoided) if avoided else 'No row does'} "
+                     f"(CR_haz clearly below {BC_ROW}'s {pm(bc['CR_haz'])}, RC_haz and RC_gen not clearly below "
+                     f"its). " + "; ".join(verdicts) + ".")
+    return lines

@@ -20,8 +20,10 @@ from concurrent.futures import Executor
 from pathlib import Path
 
 from pebc_torchrl.data import OfflineDataset
+from pebc_torchrl.envs.testbed import get_testbed
 from pebc_torchrl.envs.world import DEFAULT_WORLD, resolve_testbed
 from pebc_torchrl.study.data import DATA, PAPER_REWARD, datasets, relabelled
+from pebc_torchrl.study.hazards import hazard_encounters
 from pebc_torchrl.study.paper import IL_MIXTURE, PAPER_MIXTURE_ALPHA, PAPER_MIXTURES
 from pebc_torchrl.study.runs import RunSpec, evaluation_sizes, run_all, run_config, study_key
 from pebc_torchrl.study.schedules import schedule
@@ -259,5 +261,9 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     # the reward regime of every dataset the study trained on (relabelled copies included)
     regime = {str(path.name): OfflineDataset.load(path).summary() for path in
               sorted({Path(spec.config["dataset"]) for *_, spec in planned if spec.config["dataset"]} | set(data.values()))}
+    # what the data's rollouts do at the train scenes' hazards, on a testbed that has them
+    encounters = {group: hazard_encounters(OfflineDataset.load(data[group])) for group in sorted(DATA) if group in data} \
+        if size.get("world", DEFAULT_WORLD) == DEFAULT_WORLD and get_testbed(size["testbed"]).train_hazard_share > 0 \
+        else None
     return {"sections": sections, "checkpoints": checkpoints, "chosen": chosen, "regime": regime, "runs": len(seconds),
-            "run_seconds": sum(seconds.values())}
+            "run_seconds": sum(seconds.values()), "hazard_encounters": encounters}

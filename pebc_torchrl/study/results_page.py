@@ -12,6 +12,7 @@ import math
 from pebc_torchrl.evaluation import spearman
 from pebc_torchrl.study.findings import MAIN_COLUMNS, cell_table, compare, findings, mixture_findings, pm
 from pebc_torchrl.study.exact_mdps import exact_lines
+from pebc_torchrl.study.hazards import hazard_lines
 from pebc_torchrl.study.paper import TABLE1
 from pebc_torchrl.study.sections import (calibration_lines, paper_lines, regime_lines, side_by_side_lines,
                                          tuning_lines, turn_and_stop_lines, versions_lines, world_calibration_lines,
@@ -27,7 +28,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
            calibration: dict | None = None, world_study: tuple | None = None,
            ladder: tuple[dict, str] | None = None, budgeted: tuple[dict, str] | None = None,
            world_ladders: tuple[tuple[dict, str], ...] = (), pixels: tuple[dict, str] | None = None,
-           more_seeds: tuple[dict, str] | None = None, exact: tuple[dict, str] | None = None) -> str:
+           more_seeds: tuple[dict, str] | None = None, exact: tuple[dict, str] | None = None,
+           hazard: tuple[dict, str] | None = None) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON;
     ``world_study``: (the studies on another world, each with its prefix; that world's calibration or None; its
@@ -36,7 +38,9 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     ``world_ladders``: budget ladders on the other world (each with its prefix), set after its study; ``pixels``:
     the rows trained from the raster (:func:`pixel_lines`) and its prefix; ``more_seeds``: the ladder's rows rerun on
     more seeds, and its prefix (:func:`~pebc_torchrl.study.ladder_report.more_seeds_lines`); ``exact``:
-    ``benchmarks/exact_mdps.py``'s JSON and prefix (:func:`~pebc_torchrl.study.exact_mdps.exact_lines`)."""
+    ``benchmarks/exact_mdps.py``'s JSON and prefix (:func:`~pebc_torchrl.study.exact_mdps.exact_lines`); ``hazard``:
+    the study on the testbed where the pseudo-expert is wrong, and its prefix
+    (:func:`~pebc_torchrl.study.hazards.hazard_lines`)."""
     tables = payload["tables"]
     lines = [BEGIN, "", f"### Closed-loop results on the toy environment (testbed {payload.get('testbed', 'v1')})", "",
              f"Command: `{payload['command']}`; seeds {payload['seeds']} (ablations and tuning "
@@ -121,6 +125,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
         lines += cell_table(diagnostics["table"], [c for c in ("rare", "plan_ratio", "imitation_err", "q_gap")])
     if exact is not None:
         lines += ["", *exact_lines(*exact)]
+    if hazard is not None:
+        lines += ["", *hazard_lines(*hazard)]
     lines += ["", END]
     return "\n".join(lines)
 

@@ -41,3 +41,31 @@ def test_encounters_count_the_rollouts_that_start_before_a_hazard(hazard_dataset
     assert table["all"]["rollouts"] == expected > 0
     assert abs(table["all"]["hit"] + table["all"]["swerve"] + table["all"]["miss"] - 1) < 1e-9
     assert table["vad:0.2"]["rollouts"] + table["random"]["rollouts"] == expected
+
+
+def _cell(mean, half=0.02):
+    return {"mean": mean, "ci_low": mean - half, "ci_high": mean + half, "iqm": mean}
+
+
+def _cells(**means):
+    from pebc_torchrl.study.hazards import HAZARD_COLUMNS
+
+    return {column: _cell(means.get(column, 0.5)) for column in HAZARD_COLUMNS}
+
+
+def test_the_hazard_section_answers_from_the_cells():
+    from pebc_torchrl.study.hazards import hazard_lines
+
+    tables = {"main": {"IL classification (VADv2-like)": _cells(CR_haz=0.9),
+                       "IL + expert BC*": _cells(CR_haz=0.9, RC_haz=0.4, RC_gen=0.6),
+                       "PEBC*": _cells(CR_haz=0.2, RC_haz=0.1, RC_gen=0.1),  # safer by stopping: no
+                       "DiscreteCQL fixed*": _cells(CR_haz=0.5, RC_haz=0.45, RC_gen=0.62)},  # yes
+              "option_normalize_rl": {"normalize_rl, alpha=1": _cells(CR_haz=0.88, RC_haz=0.4, RC_gen=0.6)}}
+    payload = {"testbed": "v2h", "command": "python benchmarks/closed_loop.py --testbed v2h", "seeds": [0, 1],
+               "machine": "test", "workers": 1, "commit": "0" * 40, "sizes": {"steps": 3000}, "wall_s": 60.0,
+               "tables": tables, "hazard_encounters": {"*": {"all": {"rollouts": 10, "hit": 0.9, "swerve": 0.1,
+                                                                      "miss": 0.0}}}}
+    page = "\n".join(hazard_lines(payload, "closed_loop_v2h_12k"))
+    assert "| PEBC normalised (alpha 1) |" in page and "90% hit it, 10% swerve" in page
+    assert "without losing route completion?** Yes: DiscreteCQL fixed* (" in page
+    assert "PEBC*: CR_haz 0.20 [0.18, 0.22], clearly below BC's; RC_haz clearly below BC's" in page
