@@ -20,6 +20,7 @@ from pathlib import Path
 from pebc_torchrl.cli import parse
 from pebc_torchrl.study.provenance import read_json
 from pebc_torchrl.study.results_page import HEADLINE_BEGIN, HEADLINE_END, headline, render, splice
+from pebc_torchrl.study.verdict import worlds
 
 
 @dataclass
@@ -61,6 +62,8 @@ class RenderConfig:
     hazard: str = "benchmarks/results/closed_loop_v2h_12k.json"
     """the study on the testbed where the pseudo-expert is wrong (closed_loop.py --testbed v2h), rendered when it
     exists"""
+    own_data: str = "benchmarks/results/own_data.json"
+    """benchmarks/own_data.py's JSON, read by the cross-world verdict when it exists"""
     readme: str = "docs/results.md"
     """the page whose results section is replaced"""
     headline: str = "README.md"
@@ -87,8 +90,22 @@ def _optional(name: str, readme: str) -> tuple[dict, str] | None:
     return read_json(path), Path(os.path.relpath(prefix, Path(readme).parent)).as_posix()
 
 
+def _verdict(args) -> list[dict]:
+    """The cross-world verdict's rows, from the studies that exist (the main study at its longer budget when there is
+    one, with the ladder's options at it; the hazard world; the highway study of its last version; own data)."""
+    loaded = {name: _optional(path, args.readme) for name, path in (
+        ("exact", args.exact), ("hazard", args.hazard), ("toy", args.budgeted), ("ladder", args.ladder),
+        ("own", args.own_data))}
+    highway = [study for study in (_optional(name, args.readme) for name in args.world_study) if study]
+    toy = loaded["toy"] or (json.loads(Path(args.results).read_text()), "")
+    return worlds(exact=(loaded["exact"] or (None,))[0], hazard=(loaded["hazard"] or (None,))[0], toy=toy[0],
+                  toy_ladder=(loaded["ladder"] or (None,))[0], highway=highway[-1][0] if highway else None,
+                  own=(loaded["own"] or (None,))[0])
+
+
 def main(argv=None) -> int:
     args = parse(RenderConfig, argv, description=__doc__)
+    verdict = _verdict(args)
     readme = Path(args.readme).read_text()
     diagnostics, diagnosis, calibration = Path(args.diagnostics), Path(args.turn_and_stop), Path(args.calibration)
     section = render(json.loads(Path(args.results).read_text()),
@@ -103,13 +120,14 @@ def main(argv=None) -> int:
                      budgeted=_optional(args.budgeted, args.readme),
                      world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))),
                      pixels=_optional(args.pixels, args.readme), more_seeds=_optional(args.more_seeds, args.readme),
-                     exact=_optional(args.exact, args.readme), hazard=_optional(args.hazard, args.readme))
+                     exact=_optional(args.exact, args.readme), hazard=_optional(args.hazard, args.readme),
+                     verdict=verdict)
     pages = {args.readme: (readme, splice(readme, section))}
     if args.headline:
         page = Path(args.headline).read_text()
         budgeted, ladder = _optional(args.budgeted, args.readme), _optional(args.ladder, args.readme)
         reported = budgeted[0] if budgeted else json.loads(Path(args.results).read_text())
-        pages[args.headline] = (page, splice(page, headline(reported, ladder[0] if ladder else None),
+        pages[args.headline] = (page, splice(page, headline(reported, ladder[0] if ladder else None, verdict),
                                              HEADLINE_BEGIN, HEADLINE_END))
     if args.check:
         stale = [path for path, (old, new) in pages.items() if old != new]

@@ -14,6 +14,7 @@ from pebc_torchrl.study.findings import MAIN_COLUMNS, cell_table, compare, findi
 from pebc_torchrl.study.exact_mdps import exact_lines
 from pebc_torchrl.study.hazards import hazard_lines
 from pebc_torchrl.study.paper import TABLE1
+from pebc_torchrl.study.verdict import verdict_lines, verdict_sentences
 from pebc_torchrl.study.sections import (calibration_lines, paper_lines, regime_lines, side_by_side_lines,
                                          tuning_lines, turn_and_stop_lines, versions_lines, world_calibration_lines,
                                          world_lines)
@@ -29,7 +30,7 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
            ladder: tuple[dict, str] | None = None, budgeted: tuple[dict, str] | None = None,
            world_ladders: tuple[tuple[dict, str], ...] = (), pixels: tuple[dict, str] | None = None,
            more_seeds: tuple[dict, str] | None = None, exact: tuple[dict, str] | None = None,
-           hazard: tuple[dict, str] | None = None) -> str:
+           hazard: tuple[dict, str] | None = None, verdict: list[dict] | None = None) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON;
     ``world_study``: (the studies on another world, each with its prefix; that world's calibration or None; its
@@ -40,7 +41,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     more seeds, and its prefix (:func:`~pebc_torchrl.study.ladder_report.more_seeds_lines`); ``exact``:
     ``benchmarks/exact_mdps.py``'s JSON and prefix (:func:`~pebc_torchrl.study.exact_mdps.exact_lines`); ``hazard``:
     the study on the testbed where the pseudo-expert is wrong, and its prefix
-    (:func:`~pebc_torchrl.study.hazards.hazard_lines`)."""
+    (:func:`~pebc_torchrl.study.hazards.hazard_lines`); ``verdict``: the rows of
+    :func:`~pebc_torchrl.study.verdict.worlds`, the section that closes the page."""
     tables = payload["tables"]
     lines = [BEGIN, "", f"### Closed-loop results on the toy environment (testbed {payload.get('testbed', 'v1')})", "",
              f"Command: `{payload['command']}`; seeds {payload['seeds']} (ablations and tuning "
@@ -127,6 +129,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
         lines += ["", *exact_lines(*exact)]
     if hazard is not None:
         lines += ["", *hazard_lines(*hazard)]
+    if verdict:
+        lines += ["", *verdict_lines(verdict)]
     lines += ["", END]
     return "\n".join(lines)
 
@@ -278,11 +282,12 @@ HEADLINE_LADDER_OPTIONS = (("PEBC* normalised (alpha 1)", "PEBC*, normalised RL 
                            ("PEBC* conservative critic (5)", "PEBC*, conservative critic (weight 5)"))
 
 
-def headline(payload: dict, ladder: dict | None = None) -> str:
+def headline(payload: dict, ladder: dict | None = None, verdict: list[dict] | None = None) -> str:
     """README's "Main results": the study's headline rows (IL, expert BC*, PEBC*, the options chosen on the
     general suite, CQL, IQL) with intervals, and the paper's Table 1 SRC / JSR beside, from the same JSON as
     docs/results.md. A main table at a longer budget (``closed_loop.py --budget``) takes its options from the
-    ladder's runs at that budget (``ladder``), which the options part does not train."""
+    ladder's runs at that budget (``ladder``), which the options part does not train. ``verdict``: the cross-world
+    verdict's rows, said first in two sentences."""
     tables, chosen = payload["tables"], payload.get("chosen", {})
     main, budget = tables.get("main", {}), payload["sizes"].get("budget")
     paper = {ours: values for ours, values in TABLE1.values() if ours}
@@ -298,7 +303,7 @@ def headline(payload: dict, ladder: dict | None = None) -> str:
     columns = ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")
     at = (f"{budget} updates with the schedule scaled, where the budget ladder settles; " if budget else
           f"{payload['sizes']['steps']:,} updates; ")
-    lines = [HEADLINE_BEGIN, "",
+    lines = [HEADLINE_BEGIN, "", *([" ".join(verdict_sentences(verdict)), ""] if verdict else []),
              f"`{payload['command']}` (testbed {payload.get('testbed', 'v1')}; {at}seeds {payload['seeds']}, "
              f"{len(payload.get('draw_seeds', [0]))} suite draws; {payload['machine']}): mean [95% stratified "
              f"bootstrap interval]; the paper's Table 1 SRC / JSR (%, NeuroNCAP) beside. Full tables, the findings' "

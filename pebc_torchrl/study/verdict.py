@@ -1,0 +1,157 @@
+"""The verdict across everything measured: where PEBC's RL term beats BC toward the same pseudo-expert and where it
+does not, with the reason measured in each case (the results page's section and README's two sentences).
+
+Each world contributes one row: its criterion, BC toward the pseudo-expert (the RL term off), the best row with an
+RL term (PEBC's forms; DiscreteCQL and IQL, which learn from the reward alone), and how the two stand.
+
+Examples:
+    >>> cell = lambda m: {"mean": m, "ci_low": m - 0.01, "ci_high": m + 0.01}
+    >>> world_row("w", "SRC", {"IL + expert BC*": cell(0.3), "PEBC*": cell(0.5)}, "reason")["verdict"]
+    'the RL term wins'
+"""
+from __future__ import annotations
+
+import statistics
+
+from pebc_torchrl.study.findings import compare
+
+__all__ = ["RL_ROWS", "verdict_lines", "verdict_sentences", "world_row", "worlds"]
+
+BC = "IL + expert BC*"
+#: a win smaller than this (in the criterion's units: SRC, P(goal), a normalised return) is called a small margin
+MARGIN = 0.05
+#: the rows with an RL term, by the name they carry in the studies' tables
+RL_ROWS = ("PEBC*", "PEBC normalised (alpha 1)", "PEBC conservative critic (weight 5)", "DiscreteCQL fixed*",
+           "DiscreteIQL*")
+_OPTIONS = {"option_normalize_rl": "PEBC normalised (alpha 1)", "option_critic_cql": "PEBC conservative critic (weight 5)"}
+_LADDER = {"PEBC* normalised (alpha 1)": "PEBC normalised (alpha 1)",
+           "PEBC* conservative critic (weight 5)": "PEBC conservative critic (weight 5)"}
+
+
+def world_row(world: str, criterion: str, cells: dict[str, dict], reason: str, bc: str = BC) -> dict:
+    """The row of one world: ``cells`` {row: {"mean", "ci_low", "ci_high"}} of the criterion (higher is better)."""
+    rl = {name: cell for name, cell in cells.items() if name != bc}
+    best = max(rl, key=lambda name: rl[name]["mean"])
+    standing, margin = compare(rl[best], cells[bc]), rl[best]["mean"] - cells[bc]["mean"]
+    if standing == "clearly above":
+        verdict = "the RL term wins" if margin >= MARGIN else f"a small margin for the RL term ({margin:+.2f})"
+    else:
+        verdict = "BC wins" if standing == "clearly below" else "neither clearly"
+    return {"world": world, "criterion": criterion, "bc": cells[bc], "best": best, "best_cell": rl[best],
+            "verdict": verdict, "reason": reason}
+
+
+def _study_cells(payload: dict, column: str, ladder: dict | None = None) -> dict[str, dict]:
+    tables = payload["tables"]
+    cells = {name: tables["main"][name][column] for name in (BC, *RL_ROWS) if name in tables["main"]}
+    for section, name in _OPTIONS.items():
+        if len(tables.get(section, {})) == 1 or section in payload.get("chosen", {}):
+            label = payload.get("chosen", {}).get(section, {}).get("label") or next(iter(tables[section]))
+            if label in tables.get(section, {}):
+                cells[name] = tables[section][label][column]
+    budget = payload["sizes"].get("budget")
+    for row, name in _LADDER.items():  # the options at the main table's budget, where only the ladder has them
+        entry = ((ladder or {}).get("ladder", {}).get(row) or {}).get(budget)
+        if name not in cells and entry:
+            cells[name] = entry["final"][column]
+    return cells
+
+
+def _exact_rows(exact: dict) -> list[dict]:
+    rows = []
+    for data, reason in (("every pair", "the fixed point leaves the pseudo-expert in {left:.0%} of its wrong states "
+                                        "and keeps it in {kept:.0%} of the others"),
+                         ("never the last action", "the stop the data never holds keeps Q = 0, above every cost: "
+                                                   "PEBC* stops before the hazard; only the conservative critic "
+                                                   "removes it")):
+        goal = {row: [exact["fixed_points"][m][data][row]["goal"] for m in exact["fixed_points"]]
+                for row in ("expert BC* (no RL term)", "PEBC* (alpha 0.1)", "PEBC normalised (alpha 1)",
+                            "PEBC conservative critic (weight 5)")}
+        cells = {row: {"mean": statistics.fmean(v), "ci_low": min(v), "ci_high": max(v)} for row, v in goal.items()}
+        paper = [exact["fixed_points"][m][data]["PEBC* (alpha 0.1)"] for m in exact["fixed_points"]]
+        rows.append(world_row(f"finite MDPs, {data} in the data", "P(goal), exact (range over the MDPs)", cells,
+                              reason.format(left=statistics.fmean(r["left_wrong"] for r in paper),
+                                            kept=statistics.fmean(r["kept_right"] for r in paper)),
+                              bc="expert BC* (no RL term)"))
+    return rows
+
+
+def _own_data_row(own: dict) -> dict:
+    """Own data: each row's return normalised between random (0) and the scripted expert (1), at the largest budget,
+    averaged over seeds; the cell's range is over the task settings."""
+    budget = max(own["config"]["budgets"])
+    scores: dict[str, list[float]] = {}
+    for name, refs in own["references"].items():
+        expert, random = refs["expert"], refs["random"]
+        for row in own["rows"]:
+            runs = own["results"].get(f"{name}|{row}|{budget}", [])
+            if runs:
+                scores.setdefault(row, []).append(
+                    (statistics.fmean(r["return"] for r in runs) - random) / (expert - random))
+    cells = {("IL + expert BC*" if row == "BC toward the pseudo-expert" else row):
+             {"mean": statistics.fmean(v), "ci_low": min(v), "ci_high": max(v)}
+             for row, v in scores.items() if row != "BC on the dataset's actions"}
+    bc = cells[BC]["mean"]
+    return world_row("own data (Acrobot, CartPole, MountainCar)", f"return, 0 random .. 1 expert, {budget} updates "
+                     "(range over the settings)", cells,
+                     f"the pseudo-expert is the scripted expert itself: BC toward it already scores {bc:.2f} of the "
+                     "way from random to the expert, so there is little for the reward to add")
+
+
+def worlds(exact: dict | None = None, hazard: dict | None = None, toy: dict | None = None,
+           toy_ladder: dict | None = None, highway: dict | None = None, own: dict | None = None) -> list[dict]:
+    """The verdict's rows, from whichever studies are given."""
+    rows = _exact_rows(exact) if exact else []
+    if hazard:
+        data = ((hazard.get("hazard_encounters") or {}).get("*") or {}).get("all", {})
+        safe = {name: {**cell, "mean": 1 - cell["mean"], "ci_low": 1 - cell["ci_high"], "ci_high": 1 - cell["ci_low"]}
+                for name, cell in _study_cells(hazard, "CR_haz").items()}
+        rows.append(world_row(f"toy world {hazard['testbed']}, hazards in 30% of the train scenes", "1 - CR_haz "
+                              "(held-out hazards)", safe,
+                              f"the data's rollouts hit {data.get('hit', float('nan')):.0%} of the hazards they meet: "
+                              "no action in the data avoids one, so the critic can only rate the pseudo-expert's "
+                              "collision below the actions it never saw there"))
+    if toy:
+        rows.append(world_row(f"toy world {toy['testbed']} ({toy['sizes'].get('budget', toy['sizes']['steps'])} "
+                              "updates)", "SRC", _study_cells(toy, "SRC", toy_ladder),
+                              "every train scene is redrawn until its expert log collides with nothing: the "
+                              f"pseudo-expert is safe where the data is (BC's CR_gen "
+                              f"{toy['tables']['main'][BC]['CR_gen']['mean']:.2f}), and PEBC* collapses to the stop"))
+    if highway:
+        rows.append(world_row(f"highway {highway['testbed']}", "SRC", _study_cells(highway, "SRC"),
+                              "the pseudo-expert (its logs' 2-NN blend) keeps a lane at the lead's pace; the "
+                              f"reward's collision cost teaches distance (BC's CR_safe "
+                              f"{highway['tables']['main'][BC]['CR_safe']['mean']:.2f})"))
+    if own:
+        rows.append(_own_data_row(own))
+    return rows
+
+
+def _cell(cell: dict) -> str:
+    return f"{cell['mean']:.2f} [{cell['ci_low']:.2f}, {cell['ci_high']:.2f}]"
+
+
+def verdict_sentences(rows: list[dict]) -> list[str]:
+    """Two sentences: where the RL term earns something, where it does not, and when to turn it on."""
+    wins = [r["world"] for r in rows if r["verdict"] == "the RL term wins"]
+    rest = [r["world"] for r in rows if r["verdict"] != "the RL term wins"]
+    return [f"An RL term (PEBC's, or DiscreteCQL's) beats BC toward the same pseudo-expert by {MARGIN:g} or more where the pseudo-expert is "
+            f"wrong in states whose better actions the data holds ({'; '.join(wins) or 'nowhere measured'}), and by "
+            f"less or not at all where imitating it is already safe or the data holds no better action "
+            f"({'; '.join(rest) or 'nowhere measured'}).",
+            "Turn it on when the pseudo-expert errs where the data shows what else happens, and where the data never "
+            "takes an action the policy can (the stop that driving logs never make) only with the conservative "
+            "critic: otherwise the critic's untouched estimate of that action takes the policy over."]
+
+
+def verdict_lines(rows: list[dict]) -> list[str]:
+    """The results page's section."""
+    lines = ["### The verdict: where the RL term earns its place", "",
+             "Each world's criterion for BC toward the pseudo-expert (the RL term off, from the IL start where the "
+             "study has one) and for the best row with an RL term (PEBC's forms, DiscreteCQL, DiscreteIQL); "
+             "`wins` = intervals apart.", "",
+             "| world | criterion | BC toward the pseudo-expert | best with an RL term | verdict | reason (measured) |",
+             "|---|---|---:|---|---|---|"]
+    lines += [f"| {r['world']} | {r['criterion']} | {_cell(r['bc'])} | {r['best']}: {_cell(r['best_cell'])} | "
+              f"{r['verdict']} | {r['reason']} |" for r in rows]
+    return lines + ["", *(f"- {s}" for s in verdict_sentences(rows)), ""]
