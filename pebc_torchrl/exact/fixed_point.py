@@ -37,7 +37,7 @@ import torch
 
 from pebc_torchrl.exact.mdps import FiniteMDP
 
-__all__ = ["FixedPoint", "Outcomes", "actor_maximiser", "pebc_fixed_point", "policy_outcomes"]
+__all__ = ["FixedPoint", "Outcomes", "actor_maximiser", "pebc_fixed_point", "policy_outcomes", "true_q"]
 
 
 class FixedPoint(NamedTuple):
@@ -174,6 +174,19 @@ def pebc_fixed_point(mdp: FiniteMDP, *, alpha: float = 0.1, counts: torch.Tensor
         pi = (1 - damping) * pi + damping * target
     raise RuntimeError(f"pebc_fixed_point: {mdp.name} did not settle in {max_iterations} iterations "
                        f"(residual {residual:.2e})")
+
+
+def true_q(mdp: FiniteMDP, pi: torch.Tensor) -> torch.Tensor:
+    """Q^pi [S, A] of ``pi`` in the MDP itself, every pair evaluated (what a critic that saw everything would say).
+
+    Examples:
+        >>> from pebc_torchrl.exact import lanes
+        >>> mdp = lanes()
+        >>> keep = torch.nn.functional.one_hot(mdp.pseudo_expert, 3).double()
+        >>> true_q(mdp, keep)[2].tolist()  # just before the hazard: keep crashes, change costs 0.2, stop 0.5 and waits
+        [-5.0, -0.2, -5.0]
+    """
+    return _critic(mdp, pi.double(), ~mdp.terminal.unsqueeze(-1).expand(-1, mdp.num_actions), 0.0)
 
 
 def policy_outcomes(mdp: FiniteMDP, pi: torch.Tensor, horizon: int = 20) -> Outcomes:

@@ -17,7 +17,7 @@ import math
 
 import torch
 
-from pebc_torchrl.exact import MDPS, FiniteMDP, pebc_fixed_point, policy_outcomes, train_tabular
+from pebc_torchrl.exact import MDPS, FiniteMDP, pebc_fixed_point, policy_outcomes, train_tabular, true_q
 from pebc_torchrl.objectives.ramp import full_bc_weight
 
 #: the loss's options, by row name: the fixed point's arguments (``alpha`` None: BC alone, pi = a_E)
@@ -71,7 +71,11 @@ def fixed_point_row(mdp: FiniteMDP, missing: torch.Tensor | None, options: dict)
         pi = torch.nn.functional.one_hot(mdp.pseudo_expert, mdp.num_actions).double()
         return {**_policy_row(mdp, pi), "alpha_effective": math.inf}
     answer = pebc_fixed_point(mdp, counts=mdp.counts(missing), **options)
-    return {**_policy_row(mdp, answer.pi), "alpha_effective": answer.alpha}
+    row = {**_policy_row(mdp, answer.pi), "alpha_effective": answer.alpha}
+    unseen = (mdp.counts(missing) == 0) & ~mdp.terminal.unsqueeze(-1)
+    if unseen.any():  # what the critic says of the pairs the data never holds, and what they are worth
+        row.update(unseen_q=float(answer.q[unseen].mean()), unseen_true_q=float(true_q(mdp, answer.pi)[unseen].mean()))
+    return row
 
 
 def reference_rows(mdp: FiniteMDP) -> dict[str, dict]:
@@ -152,7 +156,9 @@ def findings_lines(payload: dict) -> list[str]:
                  f"state: {thresholds}. At 0.1 the RL term overruns the BC term everywhere the critic sees a gap "
                  f"above 0.1: the actor is the critic's, up to near-ties.")
     stops = "; ".join(f"{name}: P(goal) {fixed[name][offline][paper]['goal']:.2f}, stopped "
-                      f"{fixed[name][offline][paper]['stuck']:.2f} (conservative critic: P(goal) "
+                      f"{fixed[name][offline][paper]['stuck']:.2f}, the unseen stop's Q "
+                      f"{fixed[name][offline][paper]['unseen_q']:.2f} against {fixed[name][offline][paper]['unseen_true_q']:.2f}"
+                      f" under the same policy (conservative critic: P(goal) "
                       f"{fixed[name][offline][conservative]['goal']:.2f})"
                       for name in fixed if "lanes" in name)
     lines.append(f"- **Offline, the unseen stop wins**: with no stop in the data its Q stays at the table's initial "
