@@ -22,7 +22,7 @@ import copy
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential, dispatch
 from torchrl.data import Categorical, OneHot
 from torchrl.modules import OneHotCategorical, ProbabilisticActor, QValueModule
 from torchrl.objectives import DiscreteCQLLoss, DiscreteIQLLoss, ValueEstimators
@@ -100,6 +100,7 @@ class WeightedDiscreteCQLLoss(DiscreteCQLLoss):
         self._bind_target()
         return out
 
+    @dispatch  # TorchRL's keyword call (loss(observation=..., next_reward=...)), which an override must restate
     def forward(self, tensordict: TensorDictBase):
         _check_batch(self, tensordict)
         out = super().forward(tensordict)
@@ -110,6 +111,7 @@ class WeightedDiscreteCQLLoss(DiscreteCQLLoss):
 class CheckedDiscreteIQLLoss(DiscreteIQLLoss):
     """TorchRL's ``DiscreteIQLLoss`` that names a batch whose actions are not in its ``action_space`` encoding."""
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase):
         _check_batch(self, tensordict)
         return super().forward(tensordict)

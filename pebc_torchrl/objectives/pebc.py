@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey, unravel_key
 from torch.compiler import is_compiling
 from torchrl.objectives import LossModule
@@ -504,11 +504,15 @@ class PEBCLoss(LossModule):
         weight = self.actor_weight * self.alpha if self.bc_weight is None else self.bc_weight
         return weight * self._reduce_term(loss, tensordict), {"bc_accuracy": bc_accuracy}
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Computes the PEBC losses and diagnostics for a batch of transitions.
 
         The three terms of :meth:`critic_loss`, :meth:`actor_loss` and :meth:`bc_loss`, sharing
-        one forward pass of the online network.
+        one forward pass of the online network. As TorchRL's losses, it also takes the batch's tensors as keyword
+        arguments named after :attr:`in_keys` (a nested key joined by ``_``: ``next_reward``; ``set_keys`` renames
+        follow) and then returns the entries of :attr:`out_keys` as a tuple, in that order:
+        ``loss_critic, loss_actor, loss_bc, *diagnostics = loss(observation=..., action=..., ...)``.
         """
         online = self._online(tensordict)
         out = {}

@@ -198,3 +198,46 @@ def test_bc_only_trains_on_demonstrations_without_rewards(make_network, make_bat
         rl = td0_loss(network)
         SoftUpdate(rl, tau=0.1)
         rl(demos)
+
+
+def _keywords(loss, batch):
+    """The batch as TorchRL's keyword call names it: each of ``loss.in_keys``, nested parts joined by ``_``."""
+    return {("_".join(key) if isinstance(key, tuple) else key): batch.get(key) for key in loss.in_keys}
+
+
+def test_the_keyword_call_returns_the_tensordict_calls_values(make_network, make_batch):
+    loss = make(make_network)
+    batch = make_batch(8, K)
+    expected = loss(batch.clone())
+    keywords = _keywords(loss, batch)
+    assert set(keywords) == {"observation", "action", "pseudo_expert_action", "next_observation", "next_reward",
+                             "next_done", "next_terminated"}
+    values = loss(**keywords)
+    assert isinstance(values, tuple) and len(values) == len(loss.out_keys)
+    for key, value in zip(loss.out_keys, values):
+        torch.testing.assert_close(value, expected[key])
+
+
+def test_the_keyword_call_follows_set_keys(make_network, make_batch):
+    loss = make(make_network)
+    batch = make_batch(8, K)
+    expected = loss(batch.clone())["loss_critic"]
+    loss.set_keys(reward="cost", pseudo_expert_action="a_E")
+    renamed = batch.clone()
+    renamed.rename_key_(("next", "reward"), ("next", "cost"))
+    renamed.rename_key_("pseudo_expert_action", "a_E")
+    keywords = _keywords(loss, renamed)
+    assert "next_cost" in keywords and "a_E" in keywords and "next_reward" not in keywords
+    torch.testing.assert_close(loss(**keywords)[0], expected)
+
+
+def test_the_baselines_take_the_keyword_call_too(make_network, make_batch):
+    from pebc_torchrl import make_discrete_cql_loss, make_discrete_iql_loss
+
+    batch = make_batch(8, K)
+    for loss in (make_discrete_cql_loss(make_network(K), num_actions=K), make_discrete_iql_loss(make_network(K))):
+        SoftUpdate(loss, tau=0.05)
+        expected = loss(batch.clone())
+        values = loss(**_keywords(loss, batch))
+        for key, value in zip(loss.out_keys, values):
+            torch.testing.assert_close(value, expected[key])
