@@ -55,7 +55,7 @@ from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey, unravel_key
 from torch.compiler import is_compiling
 from torchrl.objectives import LossModule
-from torchrl.objectives.utils import ValueEstimators, distance_loss
+from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
 from torchrl.objectives.value import TD0Estimator, ValueEstimatorBase
 
 from pebc_torchrl.objectives.batch import action_index, check_ranges, check_transitions, get_key
@@ -339,28 +339,40 @@ class PEBCLoss(LossModule):
                       "gamma=...) to choose.", UserWarning, stacklevel=4)
         self.make_value_estimator()
 
-    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """Builds the TD(0) target estimator; ``gamma`` defaults to 0.9 (the paper's).
+    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0, ValueEstimators.TD1, ValueEstimators.TDLambda)
 
-        Only TD(0) is supported: the loss bootstraps a one-step transition with the target
-        network's expected (or sampled) value, which it computes itself and hands to the
-        estimator as ``next_value``.
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
+        """Builds the critic's target estimator; ``gamma`` defaults to 0.9 (the paper's).
+
+        ``ValueEstimators.TD0`` (the default and the paper's): y = r + gamma (1 - d) V'(s'). ``TD1`` and
+        ``TDLambda`` (``lmbda``, TorchRL's default 0.95) read batches of trajectory slices [B, T] (time last, e.g. a
+        ``SliceSampler``'s batch reshaped) and return the discounted or lambda-return along each slice,
+        bootstrapped with the same V'(s') (the target policy's expectation over the vocabulary, computed by the
+        loss and handed to the estimator as ``next_value``) at every step, the slice's last included; it is the
+        behaviour's return, not corrected off-policy. GAE and V-trace raise ``NotImplementedError``: both estimate
+        the advantage of a state-value critic V(s) on the behaviour's trajectories (V-trace with the behaviour's
+        log-probabilities, which a dataset of logs does not hold), and PEBC's critic is Q(s, a).
         """
         if isinstance(value_type, ValueEstimatorBase):
             self._value_estimator = value_type
             self.value_type = type(value_type)
-        else:
-            value_type = self.default_value_estimator if value_type is None else value_type
-            if value_type not in (ValueEstimators.TD0, "td0", "TD0"):
-                raise NotImplementedError(
-                    f"PEBCLoss supports only ValueEstimators.TD0, got {value_type!r}."
-                )
-            hyperparams.setdefault("gamma", DEFAULT_GAMMA)
-            hyperparams.setdefault("value_network", None)
-            if self._default_device is not None:
-                hyperparams.setdefault("device", self._default_device)
-            self._value_estimator = TD0Estimator(**hyperparams)
-            self.value_type = ValueEstimators.TD0
+            self._forward_value_estimator_keys()
+            return self
+        value_type = self.default_value_estimator if value_type is None else value_type
+        if value_type in (ValueEstimators.GAE, ValueEstimators.VTrace, "gae", "GAE", "vtrace", "VTrace"):
+            raise NotImplementedError(
+                f"PEBCLoss does not support {getattr(value_type, 'name', value_type)}: it estimates the advantage "
+                "of a state-value critic V(s) on the behaviour's own trajectories (V-trace also needs the "
+                "behaviour's log-probabilities), and PEBC's critic is Q(s, a); use TD0, TD1 or TDLambda.")
+        hyperparams.setdefault("gamma", DEFAULT_GAMMA)
+        if self._default_device is not None:
+            hyperparams.setdefault("device", self._default_device)
+        if value_type in (ValueEstimators.TDLambda, "td_lambda", "TDLambda"):
+            # torchrl 0.15's vectorised lambda-return fails (IndexError) for lmbda below ~1e-8 and loses precision
+            # below 1e-3 (2.5e-4 at 1e-4): the loop version there
+            hyperparams.setdefault("vectorized", hyperparams.get("lmbda", 0.95) >= 1e-3)
+        dispatch_value_estimator(self, value_type, supported=self.SUPPORTED_VALUE_ESTIMATORS, value_network=None,
+                                 **hyperparams)
         self._forward_value_estimator_keys()
         return self
 
@@ -446,6 +458,10 @@ class PEBCLoss(LossModule):
             else:
                 next_action = _sample_index(next_logits.log_softmax(-1)).unsqueeze(-1)
                 next_value = next_q.gather(-1, next_action)
+            if not isinstance(self.value_estimator, TD0Estimator) and tensordict.ndim < 2:
+                raise ValueError(f"PEBCLoss: the {type(self.value_estimator).__name__} estimator reads trajectory slices [B, T] (time "
+                                 f"last); got a batch of shape {tuple(tensordict.batch_size)}: reshape a SliceSampler's "
+                                 f"batch to [B, T], or use ValueEstimators.TD0 on single transitions")
             target = self.value_estimator.value_estimate(tensordict, next_value=next_value)
         chosen_q = online.action_value.gather(-1, online.action.unsqueeze(-1))
         loss = distance_loss(chosen_q, target, self.loss_function).squeeze(-1)
