@@ -180,10 +180,11 @@ class OfflineDataset:
             expert_logs = (torch.zeros(0, 0, 3), torch.zeros(0, dtype=torch.long))
         path = Path(path)
         check_writable(path, overwrite=overwrite)
+        # the data checked before any folder is made: a refused write leaves nothing behind, not even a parent
+        validate_transitions(transitions, len(vocabulary), int(expert_logs[0].shape[0]), labelled=False,
+                             where=str(path))
         path.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_temporaries(path)
-        validate_transitions(transitions, len(vocabulary), int(expert_logs[0].shape[0]), labelled=False,
-                             where="transitions")
         try:  # writable first: then big enough
             tmp = _temporary_dir(path)
         except OSError as err:
@@ -266,7 +267,7 @@ class OfflineDataset:
             transitions, num_actions = to_dataset_layout(data, num_actions=num_actions,
                                                          pseudo_expert_action=pseudo_expert_action)
         except ValueError as err:
-            raise DatasetError(f"{path}: {err} Nothing was written.") from None
+            raise DatasetError(f"{path}: {err}") from None  # _writes says that nothing was written
         meta = {"dataset_id": Path(path).name, "source": "replay_buffer", "rewards": "user",
                 "env_spec": {"world": None, "action_space": "discrete"}, **(metadata or {})}
         frames = None

@@ -30,10 +30,35 @@ from torchrl.envs import Transform
 
 from pebc_torchrl.envs.observation import PROPRIO, RASTER_SIZE
 
-__all__ = ["FRAME_SHAPE", "PROPRIO", "FrameStack", "Proprioception", "previous_rows", "store_frames_once",
-           "validate_frames"]
+__all__ = ["FRAME_SHAPE", "PROPRIO", "FrameStack", "Proprioception", "as_rasters", "previous_rows",
+           "store_frames_once", "validate_frames"]
 
 FRAME_SHAPE = (3, RASTER_SIZE, RASTER_SIZE)
+
+
+def as_rasters(frames: torch.Tensor, name: str = "pixels") -> torch.Tensor:
+    """RGB frames of any size, channels first [N, 3, H, W] or last [N, H, W, 3] (a gymnasium wrapper's), as the
+    rasters the pixel networks read: uint8 [N, 3, 32, 32], resized by area averaging (each output pixel the mean of
+    the input pixels it covers). A frame that is not uint8 RGB is a one-line error saying what to pass.
+
+    Examples:
+        >>> as_rasters(torch.full((2, 64, 64, 3), 7, dtype=torch.uint8)).shape
+        torch.Size([2, 3, 32, 32])
+        >>> as_rasters(torch.zeros(2, 64, 64))
+        Traceback (most recent call last):
+        ...
+        ValueError: 'pixels' must be uint8 RGB frames [N, 3, H, W] or [N, H, W, 3], got torch.float32 (2, 64, 64)
+    """
+    if frames.dtype != torch.uint8 or frames.ndim != 4 or 3 not in (frames.shape[1], frames.shape[-1]):
+        raise ValueError(f"{name!r} must be uint8 RGB frames [N, 3, H, W] or [N, H, W, 3], got {frames.dtype} "
+                         f"{tuple(frames.shape)}")
+    if frames.shape[1] != 3:  # channels last
+        frames = frames.permute(0, 3, 1, 2)
+    if tuple(frames.shape[1:]) == FRAME_SHAPE:
+        return frames.contiguous()
+    resized = torch.nn.functional.adaptive_avg_pool2d(frames.float(), RASTER_SIZE) if min(frames.shape[2:]) >= \
+        RASTER_SIZE else torch.nn.functional.interpolate(frames.float(), size=RASTER_SIZE, mode="bilinear")
+    return resized.round().clamp(0, 255).to(torch.uint8)
 
 
 def previous_rows(rollout_id: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:

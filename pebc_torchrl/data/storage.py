@@ -74,7 +74,8 @@ NOTHING_WRITTEN = "nothing was written"
 
 def _nothing_written(message: str) -> str:
     """``message`` ending in the one wording of a refused or failed write (writes are atomic: nothing is left)."""
-    message = re.sub(r"[;.,]?\s*(nothing was (written|changed)|the dataset is unchanged)\.?$", "", message.rstrip())
+    message = re.sub(r"[;.,]?\s*(nothing was (written|changed)|the dataset is unchanged)\.?$", "", message.rstrip(),
+                     flags=re.IGNORECASE)
     return f"{message.rstrip('.')}; {NOTHING_WRITTEN}"
 
 

@@ -27,7 +27,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 
-from pebc_torchrl.data.pixels import FRAME_SHAPE
+from pebc_torchrl.data.pixels import as_rasters
 
 __all__ = ["to_dataset_layout"]
 
@@ -70,7 +70,7 @@ def to_dataset_layout(td: TensorDictBase, *, num_actions: int | None = None,
     stored as ``pseudo_expert_action``."""
     if not isinstance(td, TensorDictBase):
         raise TypeError(f"expected a TensorDict of transitions, got {type(td).__name__}.")
-    if td.batch_dims == 0 or td.numel() == 0:
+    if td.batch_dims == 0 or td.batch_size.numel() == 0:  # (TensorDict.numel() is 1 for a batch size [0])
         raise ValueError(f"the transitions must hold at least one row, got batch size {tuple(td.shape)}.")
     dims = td.batch_dims
     # a rollout also ends where a row of a collector's [envs, T] batch does (the next row is another environment)
@@ -122,10 +122,9 @@ def to_dataset_layout(td: TensorDictBase, *, num_actions: int | None = None,
     if "pixels" in keys:
         for key in ("pixels", ("next", "pixels")):
             value = td.get(key, None)
-            if value is None or value.dtype != torch.uint8 or tuple(value.shape[1:]) != FRAME_SHAPE:
-                raise ValueError(f"{key!r} must be uint8 [N, {', '.join(map(str, FRAME_SHAPE))}] rasters, got "
-                                 f"{'none' if value is None else f'{value.dtype} {tuple(value.shape)}'}.")
-            out[key] = value
+            if value is None:
+                raise ValueError(f"{key!r} is missing: a dataset with 'pixels' needs ('next', 'pixels') too.")
+            out[key] = as_rasters(value, name=str(key))  # any size, channels first or last
         order = torch.argsort(out["rollout_id"], stable=True)
         starts = torch.ones(n, dtype=torch.bool)
         starts[1:] = out["rollout_id"][order][1:] != out["rollout_id"][order][:-1]

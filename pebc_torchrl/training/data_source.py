@@ -109,15 +109,17 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
         raise DatasetError(f"{cfg.data.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
                            f"K={cfg.data.num_actions} (--num-actions, or the preset).")
     if not vocabulary.has_trajectories and cfg.network.kind.removeprefix("pixel_") not in ("mlp", "tabular"):
+        fitting = "pixel_mlp" if dataset.observation_kind == "pixels" else "mlp"
         raise DatasetError(f"{cfg.data.dataset}: its K={len(vocabulary)} actions have no trajectories (a dataset of plain "
-                           f"discrete actions), which network {cfg.network.kind!r} embeds: train it with network='mlp' "
-                           f"(--network mlp, or pixel_mlp on rasters)")
+                           f"discrete actions), which network {cfg.network.kind!r} embeds: train it with "
+                           f"network={fitting!r} (--network {fitting})")
     pixel_network = cfg.network.kind.startswith("pixel_")
     if pixel_network != (dataset.observation_kind == "pixels"):
         held = "rasters" if dataset.observation_kind == "pixels" else "vectors"
+        fitting = "pixel_mlp_prototype" if vocabulary.has_trajectories else "pixel_mlp"  # what works on this data
         raise DatasetError(f"{cfg.data.dataset}: a dataset of {held}, but network {cfg.network.kind!r} reads "
                            + ("rasters: build one with --observation pixels" if pixel_network else
-                              "vectors: train it with a pixel network (--network pixel_mlp_prototype)"))
+                              f"vectors: train it with network={fitting!r} (--network {fitting})"))
     transforms = []
     # the driving reward replaces the dataset's only when asked, or on a world's unlabelled collection (whose stored
     # reward is the simulator's event cost, meant to be labelled): never a user's own rewards unasked

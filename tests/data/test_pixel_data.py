@@ -148,6 +148,7 @@ def test_a_torchrl_buffer_of_rasters_becomes_a_pixel_dataset(tmp_path):
     assert torch.equal(batch["pixels"][10, :3], frames[10])  # a rollout's first repeats itself
     train(resolve_config("own", algo="pebc", dataset=str(tmp_path / "ds"), network="pixel_mlp", steps=2,
                          out=str(tmp_path / "runs")), progress=False)
-    with pytest.raises(DatasetError, match=r"'pixels' must be uint8 \[N, 3, 32, 32\] rasters, got torch.float32"):
+    with pytest.raises(DatasetError, match=r"'pixels' must be uint8 RGB frames \[N, 3, H, W\] or \[N, H, W, 3\], got "
+                                           r"torch.float32"):
         OfflineDataset.from_replay_buffer(steps.set("pixels", frames[:-1].float()), tmp_path / "bad", num_actions=3)
     assert not (tmp_path / "bad").exists()

@@ -81,6 +81,6 @@ def test_from_replay_buffer_keeps_the_users_data(tmp_path):
         ds.summary()
     with pytest.raises(DatasetError, match="the replay buffer is empty"):
         OfflineDataset.from_replay_buffer(ReplayBuffer(storage=LazyTensorStorage(4)), tmp_path / "empty")
-    with pytest.raises(DatasetError, match=r"pseudo_expert_action: the transitions have no key 'nope'. Nothing was"):
+    with pytest.raises(DatasetError, match=r"pseudo_expert_action: the transitions have no key 'nope'; nothing was written$"):
         OfflineDataset.from_replay_buffer(buffer, tmp_path / "bad", pseudo_expert_action="nope")
     assert not (tmp_path / "bad").exists() and not (tmp_path / "empty").exists()

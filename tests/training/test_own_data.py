@@ -117,3 +117,54 @@ def test_gym_evaluation_is_the_hook_train_takes(tmp_path):
     assert result.metrics["eval/episode_length"] == result.metrics["eval/return"] > 0  # CartPole: +1 a step
     with pytest.raises(Exception, match="NoSuchEnv|not found|doesn't exist"):
         gym_evaluation("NoSuchEnv-v0")
+
+
+def _image_steps(n=30, layout="hwc", size=64):
+    gen = torch.Generator().manual_seed(1)
+    shape = (n, size, size, 3) if layout == "hwc" else (n, 3, size, size)
+    done = (torch.arange(n).remainder(10) == 9).unsqueeze(-1)
+    frames = torch.randint(256, shape, dtype=torch.uint8, generator=gen)
+    return TensorDict({"observation": torch.zeros(n, 0), "pixels": frames, "action": torch.randint(3, (n,), generator=gen),
+                       "next": {"observation": torch.zeros(n, 0), "pixels": frames.roll(-1, 0),
+                                "reward": -torch.rand(n, 1, generator=gen), "done": done, "terminated": done}}, [n])
+
+
+@pytest.mark.parametrize("layout, size", [("hwc", 64), ("chw", 48), ("hwc", 16)])
+def test_frames_of_any_size_and_layout_become_the_rasters_a_pixel_network_trains_on(tmp_path, layout, size):
+    from pebc_torchrl.data.pixels import as_rasters
+
+    steps = _image_steps(layout=layout, size=size)
+    dataset = OfflineDataset.from_replay_buffer(steps, tmp_path / "ds", num_actions=3, pseudo_expert_action="action")
+    first = steps["pixels"][:1] if layout == "chw" else steps["pixels"][:1].permute(0, 3, 1, 2)
+    if size == 64:  # 2 x 2 blocks averaged: the first output pixel is the mean of the first four
+        torch.testing.assert_close(as_rasters(steps["pixels"][:1])[0, :, 0, 0].float(),
+                                   first[0, :, :2, :2].float().mean((-1, -2)).round(), atol=0, rtol=0)
+    cfg = resolve_config("own", algo="pebc", dataset=str(dataset.path), network="pixel_mlp", steps=3, out=str(tmp_path),
+                         eval_every=0, final_eval=False, batch_size=8)
+    assert train(cfg, progress=False).step == 3
+
+
+def test_image_messages_name_what_to_do(tmp_path):
+    steps = _image_steps()
+    dataset = OfflineDataset.from_replay_buffer(steps, tmp_path / "ds", num_actions=3, pseudo_expert_action="action")
+    with pytest.raises(DatasetError, match=r"but network 'mlp' reads vectors: train it with network='pixel_mlp' "
+                                           r"\(--network pixel_mlp\)$"):
+        train(resolve_config("own", algo="pebc", dataset=str(dataset.path), out=str(tmp_path), final_eval=False),
+              progress=False)
+    with pytest.raises(DatasetError, match=r"network 'pixel_mlp_prototype' embeds: train it with network='pixel_mlp'"):
+        train(resolve_config("own", algo="pebc", dataset=str(dataset.path), out=str(tmp_path), final_eval=False,
+                             network="pixel_mlp_prototype"), progress=False)
+    gray = steps.clone()
+    gray["pixels"] = torch.zeros(30, 64, 64)
+    with pytest.raises(DatasetError, match=r"^\S*bad: 'pixels' must be uint8 RGB frames \[N, 3, H, W\] or \[N, H, W, 3\], "
+                                           r"got torch.float32 \(30, 64, 64\); nothing was written$"):
+        OfflineDataset.from_replay_buffer(gray, tmp_path / "sub" / "bad", num_actions=3, pseudo_expert_action="action")
+    bad_reward = steps.clone()
+    bad_reward["next", "reward"][0] = float("nan")
+    with pytest.raises(DatasetError, match=r"^\S*sub[/\\]bad: \('next', 'reward'\) holds non-finite values; "
+                                           r"nothing was written$"):
+        OfflineDataset.from_replay_buffer(bad_reward, tmp_path / "sub" / "bad", num_actions=3,
+                                          pseudo_expert_action="action")
+    assert not (tmp_path / "sub").exists()  # not even the parent folder
+    with pytest.raises(DatasetError, match=r"at least one row, got batch size \(0,\); nothing was written$"):
+        OfflineDataset.from_replay_buffer(TensorDict({}, [0]), tmp_path / "empty", num_actions=3)
