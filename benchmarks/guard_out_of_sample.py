@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pebc_torchrl.cli import parse
-from pebc_torchrl.study.guard_replay import replay, runs_with_curves
+from pebc_torchrl.study.guard_replay import guard_table, replay, runs_with_curves
 from pebc_torchrl.study.provenance import command, git_commit, machine, read_json, write_json
 
 #: (world, the ladder's prefix, whether its runs set train()'s rule)
@@ -30,10 +30,6 @@ class GuardConfig:
     """prefix of the .json and .md files"""
 
 
-def _cell(value: float) -> str:
-    return "-" if value != value else f"{value:.2f}"
-
-
 def main(argv=None) -> int:
     args = parse(GuardConfig, argv, description=__doc__)
     worlds = {}
@@ -43,16 +39,9 @@ def main(argv=None) -> int:
         runs = runs_with_curves(f"{prefix}_runs.jsonl.gz")
         worlds[world] = {"in_sample": in_sample, "runs": len(runs),
                          "rules": replay(runs, read_json(f"{prefix}.json.gz").get("il_start_rc", {}))}
-    rules = list(next(iter(worlds.values()))["rules"]) if worlds else []
     lines = [f"Command: `{command()}`; machine: {machine()}; git commit `{git_commit()[:12]}`. Recall / false alarms "
              "(collapsed = in-loop RC_gen below half of the IL start's; runs that collapsed, that kept driving).", "",
-             "| world | set the rule | runs (collapsed, kept) | " + " | ".join(rules) + " |",
-             "|---|---|---|" + "---|" * len(rules)]
-    for world, entry in worlds.items():
-        first = entry["rules"][rules[0]]
-        cells = [f"{_cell(r['recall'])} / {_cell(r['false_alarms'])}" for r in entry["rules"].values()]
-        lines.append(f"| {world} | {'yes' if entry['in_sample'] else 'no'} | {entry['runs']} "
-                     f"({first['tp'] + first['fn']}, {first['fp'] + first['tn']}) | " + " | ".join(cells) + " |")
+             *guard_table(worlds)]
     print("\n".join(lines))
     write_json(f"{args.out}.json", {"command": command(), "machine": machine(), "commit": git_commit(),
                                     "worlds": worlds})

@@ -62,6 +62,8 @@ class RenderConfig:
     hazard: str = "benchmarks/results/closed_loop_v2h_12k.json"
     """the study on the testbed where the pseudo-expert is wrong (closed_loop.py --testbed v2h), rendered when it
     exists"""
+    guard: str = "benchmarks/results/guard_out_of_sample.json"
+    """benchmarks/guard_out_of_sample.py's JSON, rendered when it exists"""
     own_data: str = "benchmarks/results/own_data.json"
     """benchmarks/own_data.py's JSON, read by the cross-world verdict when it exists"""
     readme: str = "docs/results.md"
@@ -121,7 +123,7 @@ def main(argv=None) -> int:
                      world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))),
                      pixels=_optional(args.pixels, args.readme), more_seeds=_optional(args.more_seeds, args.readme),
                      exact=_optional(args.exact, args.readme), hazard=_optional(args.hazard, args.readme),
-                     verdict=verdict)
+                     verdict=verdict, guard=_optional(args.guard, args.readme))
     pages = {args.readme: (readme, splice(readme, section))}
     if args.headline:
         page = Path(args.headline).read_text()

@@ -22,7 +22,7 @@ from typing import Callable
 from pebc_torchrl.study.plots import collapse_onset
 from pebc_torchrl.training.diagnostics import CollapseGuard
 
-__all__ = ["RULES", "rates", "replay", "runs_with_curves"]
+__all__ = ["RULES", "guard_lines", "guard_table", "rates", "replay", "runs_with_curves"]
 
 Rule = Callable[[dict, dict], bool]  # (signals at an evaluation, signals at the start) -> warns
 
@@ -83,3 +83,37 @@ def replay(runs: list[dict], il_start_rc: dict[str, float], rules: dict[str, Rul
         recall, false_alarms = rates(counts)
         out[name] = {**counts, "recall": recall, "false_alarms": false_alarms}
     return out
+
+
+def _cell(value: float) -> str:
+    return "-" if value != value else f"{value:.2f}"
+
+
+def guard_table(worlds: dict) -> list[str]:
+    """The Markdown table of ``{world: {"in_sample", "runs", "rules": replay(...)}}``: recall / false alarms."""
+    rules = list(next(iter(worlds.values()))["rules"]) if worlds else []
+    lines = ["| world | set the rule | runs (collapsed, kept) | " + " | ".join(rules) + " |",
+             "|---|---|---|" + "---|" * len(rules)]
+    for world, entry in worlds.items():
+        first = entry["rules"][rules[0]]
+        cells = [f"{_cell(r['recall'])} / {_cell(r['false_alarms'])}" for r in entry["rules"].values()]
+        lines.append(f"| {world} | {'yes' if entry['in_sample'] else 'no'} | {entry['runs']} "
+                     f"({first['tp'] + first['fn']}, {first['fp'] + first['tn']}) | " + " | ".join(cells) + " |")
+    return lines
+
+
+def guard_lines(payload: dict, prefix: str) -> list[str]:
+    """The results page's section: the table and what it says against the targets (recall >= 0.8, false alarms
+    <= 10% on every world)."""
+    worlds = payload["worlds"]
+    guard = next(iter(next(iter(worlds.values()))["rules"]))
+    misses = [world for world, entry in worlds.items()
+              if entry["rules"][guard]["recall"] < 0.8 or entry["rules"][guard]["false_alarms"] > 0.10]
+    return ["### The collapse guard out of sample", "",
+            f"Command: `{payload['command']}`; git commit `{payload['commit'][:12]}` ([{prefix}.md]({prefix}.md)). "
+            "Recall / false alarms of each rule replayed on the ladders' committed curves (collapsed: in-loop RC_gen "
+            "below half of the IL start's).", "", *guard_table(worlds), "",
+            f"- train()'s rule misses the targets (recall >= 0.8, false alarms <= 10%) on: "
+            f"{', '.join(misses) or 'no world'}. On highway h2 no run stopped, and its warnings are the rare-action "
+            "sign's (the data's rare actions are where its PEBC* goes, without stopping); the study from pixels, own "
+            "data and the hazard world have no learning curves yet (their runs evaluate at the end only).", ""]

@@ -12,6 +12,7 @@ import math
 from pebc_torchrl.evaluation import spearman
 from pebc_torchrl.study.findings import MAIN_COLUMNS, cell_table, compare, findings, mixture_findings, pm
 from pebc_torchrl.study.exact_mdps import exact_lines
+from pebc_torchrl.study.guard_replay import guard_lines
 from pebc_torchrl.study.hazards import hazard_lines
 from pebc_torchrl.study.paper import TABLE1
 from pebc_torchrl.study.verdict import verdict_lines, verdict_sentences
@@ -30,7 +31,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
            ladder: tuple[dict, str] | None = None, budgeted: tuple[dict, str] | None = None,
            world_ladders: tuple[tuple[dict, str], ...] = (), pixels: tuple[dict, str] | None = None,
            more_seeds: tuple[dict, str] | None = None, exact: tuple[dict, str] | None = None,
-           hazard: tuple[dict, str] | None = None, verdict: list[dict] | None = None) -> str:
+           hazard: tuple[dict, str] | None = None, verdict: list[dict] | None = None,
+           guard: tuple[dict, str] | None = None) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON;
     ``world_study``: (the studies on another world, each with its prefix; that world's calibration or None; its
@@ -42,7 +44,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     ``benchmarks/exact_mdps.py``'s JSON and prefix (:func:`~pebc_torchrl.study.exact_mdps.exact_lines`); ``hazard``:
     the study on the testbed where the pseudo-expert is wrong, and its prefix
     (:func:`~pebc_torchrl.study.hazards.hazard_lines`); ``verdict``: the rows of
-    :func:`~pebc_torchrl.study.verdict.worlds`, the section that closes the page."""
+    :func:`~pebc_torchrl.study.verdict.worlds`, the section that closes the page; ``guard``:
+    ``benchmarks/guard_out_of_sample.py``'s JSON and prefix (:func:`~pebc_torchrl.study.guard_replay.guard_lines`)."""
     tables = payload["tables"]
     lines = [BEGIN, "", f"### Closed-loop results on the toy environment (testbed {payload.get('testbed', 'v1')})", "",
              f"Command: `{payload['command']}`; seeds {payload['seeds']} (ablations and tuning "
@@ -129,6 +132,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
         lines += ["", *exact_lines(*exact)]
     if hazard is not None:
         lines += ["", *hazard_lines(*hazard)]
+    if guard is not None:
+        lines += ["", *guard_lines(*guard)]
     if verdict:
         lines += ["", *verdict_lines(verdict)]
     lines += ["", END]

@@ -24,3 +24,15 @@ def test_replay_counts_collapses_and_false_alarms():
     assert (guard["tp"], guard["fp"], guard["tn"], guard["recall"], guard["false_alarms"]) == (1, 1, 1, 1.0, 0.5)
     assert (plans["tp"], plans["fp"], plans["false_alarms"]) == (1, 0, 0.0)
     assert math.isnan(replay(runs[1:], {"1": 0.9, "2": 0.9})[next(iter(RULES))]["recall"])  # nothing collapsed
+
+
+def test_the_section_names_the_worlds_that_miss_the_targets():
+    from pebc_torchrl.study.guard_replay import guard_lines
+
+    runs = [_run(0, rc=[0.9, 0.2], agree=[0.1, 0.01], plan=[1.0, 0.3]),
+            _run(1, rc=[0.9, 0.9], agree=[0.1, 0.01], plan=[1.0, 1.0])]
+    worlds = {"good": {"in_sample": True, "runs": 1, "rules": replay(runs[:1], {"0": 0.9})},
+              "noisy": {"in_sample": False, "runs": 2, "rules": replay(runs, {"0": 0.9, "1": 0.9})}}
+    page = "\n".join(guard_lines({"command": "python benchmarks/guard_out_of_sample.py", "commit": "0" * 40,
+                                   "worlds": worlds}, "guard"))
+    assert "| noisy | no | 2 (1, 1) | 1.00 / 1.00 |" in page and "false alarms <= 10%) on: noisy." in page
