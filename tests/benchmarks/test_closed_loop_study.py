@@ -372,7 +372,9 @@ def test_the_readme_headline_is_the_studys():
     results = ROOT / "benchmarks" / "results"
     payload = json.loads((results / "closed_loop_v2_12k.json").read_text())
     ladder = read_json(results / "schedule_ladder_toy.json.gz")
-    text = results_page.headline(payload, ladder)
+    verdict = render_results._verdict(render_results.RenderConfig())  # the cross-world verdict, said first
+    text = results_page.headline(payload, ladder, verdict)
+    assert text.splitlines()[2].startswith("An RL term (PEBC's, or DiscreteCQL's) beats BC toward the same")
     pebc = payload["tables"]["main"]["PEBC*"]
     assert f"| PEBC* | {study_findings.pm(pebc['CR_gen'])} |" in text and "| 37.0 / 34.3 |" in text
     normalised = ladder["ladder"]["PEBC* normalised (alpha 1)"]["12k"]["final"]
