@@ -81,14 +81,15 @@ class FiniteMDP:
         """The non-terminal states' indices."""
         return (~self.terminal).nonzero().squeeze(-1)
 
-    def optimal_q(self, iterations: int = 1000) -> torch.Tensor:
-        """Q* [S, A] of the MDP (value iteration; 0 on terminal states)."""
+    def optimal_q(self, tolerance: float = 1e-12) -> torch.Tensor:
+        """Q* [S, A] of the MDP (value iteration to ``tolerance``; 0 on terminal states)."""
         expected = (self.probabilities * self.rewards).sum(-1)
         value = torch.zeros(self.num_states, dtype=torch.float64)
-        for _ in range(iterations):
+        while True:
             q = expected + self.gamma * self.probabilities @ torch.where(self.terminal, 0.0, value)
-            value = q.max(-1).values
-        return torch.where(self.terminal.unsqueeze(-1), 0.0, q)
+            change, value = (q.max(-1).values - value).abs().max(), q.max(-1).values
+            if change < tolerance:
+                return torch.where(self.terminal.unsqueeze(-1), 0.0, q)
 
     @property
     def wrong_states(self) -> torch.Tensor:

@@ -110,7 +110,7 @@ def ladder_spec(cfg: dict, size: dict, points: int) -> RunSpec:
 
 def evaluation_sizes(size: dict) -> dict:
     """The part of a study size that the closed-loop evaluation reads."""
-    return {k: size[k] for k in ("draws", "runs", "testbed", "world", "general") if k in size}
+    return {k: size[k] for k in ("draws", "runs", "testbed", "world", "general", "hazard") if k in size}
 
 
 def suite_draws(size: dict) -> list[tuple]:
@@ -120,7 +120,8 @@ def suite_draws(size: dict) -> list[tuple]:
     hazards = world.name == "toy" and get_testbed(size["testbed"]).train_hazard_share > 0
     return [(world.build_suite("general", num_scenes=size.get("general"), seed=d, testbed=size["testbed"]),
              world.build_suite("safety", runs=size["runs"], seed=d, testbed=size["testbed"]),
-             *([world.build_suite("hazard", seed=d, testbed=size["testbed"])] if hazards else []))
+             *([world.build_suite("hazard", num_scenes=size.get("hazard"), seed=d, testbed=size["testbed"])]
+               if hazards else []))
             for d in range(size["draws"])]
 
 

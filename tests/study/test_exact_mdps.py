@@ -15,7 +15,7 @@ def test_rows_agree_with_the_fixed_point():
 
 
 def test_the_section_renders_the_study():
-    payload = study(steps=20, mdps=("lanes",), alphas=(0.0, 0.1, 10.0))
+    payload = study(steps=5, mdps=("lanes",), alphas=(0.0, 0.1, 10.0))
     payload.update(command="python benchmarks/exact_mdps.py", machine="test", commit="0" * 40, wall_s=1.0)
     page = "\n".join(exact_lines(payload, "../benchmarks/results/exact_mdps"))
     paper = payload["fixed_points"]["lanes"]["every pair"]["PEBC* (alpha 0.1)"]

@@ -8,9 +8,9 @@ from pebc_torchrl.study.runs import suite_draws
 
 
 def test_a_testbed_with_train_hazards_is_evaluated_on_the_hazard_suite_too():
-    draws = suite_draws({"draws": 2, "runs": 1, "testbed": "v2h", "general": 2})
+    draws = suite_draws({"draws": 2, "runs": 1, "testbed": "v2h", "general": 2, "hazard": 3})
     assert [[s.name for s in draw] for draw in draws] == [["general", "safety", "hazard"]] * 2
-    assert draws[1][2].seed == 1
+    assert draws[1][2].seed == 1 and draws[1][2].num_scenes == 3
     assert [s.name for s in suite_draws({"draws": 1, "runs": 1, "testbed": "v2", "general": 2})[0]] == \
         ["general", "safety"]
 
