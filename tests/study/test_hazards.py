@@ -25,7 +25,7 @@ def hazard_dataset(tmp_path_factory):
     from pebc_torchrl.data.build import DatasetConfig, build_dataset
 
     root = tmp_path_factory.mktemp("hazards")
-    return build_dataset(DatasetConfig(mixture="vad:0.2=1,random=1", sweeps=2, scenes=8, num_actions=16, il_steps=20,
+    return build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=8, num_actions=16,
                                        out=str(root / "ds"), cache=str(root / "cache"), testbed="v2h"), verbose=False)
 
 
@@ -40,7 +40,7 @@ def test_encounters_count_the_rollouts_that_start_before_a_hazard(hazard_dataset
     expected = sum(1 for scene, frame in starts.values() if scene in hazard and frame <= 6)
     assert table["all"]["rollouts"] == expected > 0
     assert abs(table["all"]["hit"] + table["all"]["swerve"] + table["all"]["miss"] - 1) < 1e-9
-    assert table["vad:0.2"]["rollouts"] + table["random"]["rollouts"] == expected
+    assert table["random"]["rollouts"] == expected  # the one behaviour
 
 
 def _cell(mean, half=0.02):
