@@ -57,6 +57,16 @@ def _study_cells(payload: dict, column: str, ladder: dict | None = None) -> dict
     return cells
 
 
+def _data_collisions(payload: dict, group: str = "*") -> float:
+    """The share of the ``group`` data's rollouts that end in a collision (its behaviours' mean, from the study's
+    reward regime)."""
+    behaviours = {part.split("=")[0] for part in payload.get("data", {}).get(group, "").split(",")}
+    for summary in payload.get("regime", {}).values():
+        if set(summary) == behaviours:
+            return statistics.fmean(summary[b]["collision_rate"] for b in behaviours)
+    return float("nan")
+
+
 def _exact_rows(exact: dict) -> list[dict]:
     rows = []
     for data, reason in (("every pair", "the fixed point leaves the pseudo-expert in {left:.0%} of its wrong states "
@@ -114,13 +124,16 @@ def worlds(exact: dict | None = None, hazard: dict | None = None, toy: dict | No
     if toy:
         rows.append(world_row(f"toy world {toy['testbed']} ({toy['sizes'].get('budget', toy['sizes']['steps'])} "
                               "updates)", "SRC", _study_cells(toy, "SRC", toy_ladder),
-                              "every train scene is redrawn until its expert log collides with nothing: the "
-                              f"pseudo-expert is safe where the data is (BC's CR_gen "
-                              f"{toy['tables']['main'][BC]['CR_gen']['mean']:.2f}), and PEBC* collapses to the stop"))
+                              "every train scene is redrawn until its expert log collides with nothing, and "
+                              f"{_data_collisions(toy):.0%} of the data's rollouts end in a collision: imitating the "
+                              f"pseudo-expert is already safe there (BC's CR_gen "
+                              f"{toy['tables']['main'][BC]['CR_gen']['mean']:.2f}); PEBC* stops (RC_gen "
+                              f"{toy['tables']['main']['PEBC*']['RC_gen']['mean']:.2f})"))
     if highway:
         rows.append(world_row(f"highway {highway['testbed']}", "SRC", _study_cells(highway, "SRC"),
-                              "the pseudo-expert (its logs' 2-NN blend) keeps a lane at the lead's pace; the "
-                              f"reward's collision cost teaches distance (BC's CR_safe "
+                              f"{_data_collisions(highway):.0%} of the data's rollouts end in a collision: the data "
+                              "holds what imitation's errors cost, and BC toward the pseudo-expert crashes (its "
+                              f"CR_gen {highway['tables']['main'][BC]['CR_gen']['mean']:.2f}, CR_safe "
                               f"{highway['tables']['main'][BC]['CR_safe']['mean']:.2f})"))
     if own:
         rows.append(_own_data_row(own))
