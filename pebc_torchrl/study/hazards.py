@@ -70,6 +70,7 @@ def hazard_encounters(dataset, *, swerve_m: float = SWERVE_M) -> dict:
 OPTION_ROWS = {"option_normalize_rl": "PEBC normalised (alpha 1)", "option_critic_cql": "PEBC conservative critic (weight 5)"}
 HAZARD_COLUMNS = ("CR_haz", "RC_haz", "score_haz", "CR_safe", "CR_gen", "RC_gen", "SRC")
 BC_ROW = "IL + expert BC*"  # BC toward the pseudo-expert, from the IL classifier: what the RL term is set against
+AVOIDED = 0.05  # a drop in CR_haz smaller than this is no avoidance
 
 
 def hazard_rows(payload: dict) -> dict[str, dict]:
@@ -113,10 +114,11 @@ def hazard_lines(payload: dict, prefix: str) -> list[str]:
                             f"{pm(cells['RC_gen'])} ({compare(cells['RC_gen'], bc['RC_gen'])} BC's)")
         avoided = [name for name, cells in rows.items() if name != BC_ROW and not name.startswith("IL ")
                    and compare(cells["CR_haz"], bc["CR_haz"]) == "clearly below"
+                   and bc["CR_haz"]["mean"] - cells["CR_haz"]["mean"] >= AVOIDED
                    and compare(cells["RC_haz"], bc["RC_haz"]) not in ("clearly below",)
                    and compare(cells["RC_gen"], bc["RC_gen"]) not in ("clearly below",)]
         lines.append(f"- **Does an RL term avoid the hazards that BC toward the pseudo-expert drives into, without "
                      f"losing route completion?** {'Yes: ' + ', '.join(avoided) if avoided else 'No row does'} "
-                     f"(CR_haz clearly below {BC_ROW}'s {pm(bc['CR_haz'])}, RC_haz and RC_gen not clearly below "
-                     f"its). " + "; ".join(verdicts) + ".")
+                     f"(CR_haz at least {AVOIDED:g} and clearly below {BC_ROW}'s {pm(bc['CR_haz'])}, RC_haz and "
+                     f"RC_gen not clearly below its). " + "; ".join(verdicts) + ".")
     return lines

@@ -114,13 +114,14 @@ def worlds(exact: dict | None = None, hazard: dict | None = None, toy: dict | No
     rows = _exact_rows(exact) if exact else []
     if hazard:
         data = ((hazard.get("hazard_encounters") or {}).get("*") or {}).get("all", {})
-        safe = {name: {**cell, "mean": 1 - cell["mean"], "ci_low": 1 - cell["ci_high"], "ci_high": 1 - cell["ci_low"]}
-                for name, cell in _study_cells(hazard, "CR_haz").items()}
-        rows.append(world_row(f"toy world {hazard['testbed']}, hazards in 30% of the train scenes", "1 - CR_haz "
-                              "(held-out hazards)", safe,
-                              f"the data's rollouts hit {data.get('hit', float('nan')):.0%} of the hazards they meet: "
-                              "no action in the data avoids one, so the critic can only rate the pseudo-expert's "
-                              "collision below the actions it never saw there"))
+        main = hazard["tables"]["main"]
+        rows.append(world_row(f"toy world {hazard['testbed']}, hazards in 30% of the train scenes", "RC_haz (route "
+                              "completion in held-out hazard scenes: a crash or a stop ends it short)",
+                              _study_cells(hazard, "RC_haz"),
+                              f"the data's rollouts hit {data.get('hit', float('nan')):.0%} of the hazards they meet: no "
+                              "action in the data avoids one; PEBC* cuts CR_haz from "
+                              f"{main[BC]['CR_haz']['mean']:.2f} to {main['PEBC*']['CR_haz']['mean']:.2f} by stopping "
+                              f"(RC_gen {main['PEBC*']['RC_gen']['mean']:.2f}), no row drives around them"))
     if toy:
         rows.append(world_row(f"toy world {toy['testbed']} ({toy['sizes'].get('budget', toy['sizes']['steps'])} "
                               "updates)", "SRC", _study_cells(toy, "SRC", toy_ladder),

@@ -60,7 +60,7 @@ def test_the_hazard_section_answers_from_the_cells():
                        "IL + expert BC*": _cells(CR_haz=0.9, RC_haz=0.4, RC_gen=0.6),
                        "PEBC*": _cells(CR_haz=0.2, RC_haz=0.1, RC_gen=0.1),  # safer by stopping: no
                        "DiscreteCQL fixed*": _cells(CR_haz=0.5, RC_haz=0.45, RC_gen=0.62)},  # yes
-              "option_normalize_rl": {"normalize_rl, alpha=1": _cells(CR_haz=0.88, RC_haz=0.4, RC_gen=0.6)}}
+              "option_normalize_rl": {"normalize_rl, alpha=1": _cells(CR_haz=0.88, RC_haz=0.4, RC_gen=0.6)}}  # too little
     payload = {"testbed": "v2h", "command": "python benchmarks/closed_loop.py --testbed v2h", "seeds": [0, 1],
                "machine": "test", "workers": 1, "commit": "0" * 40, "sizes": {"steps": 3000}, "wall_s": 60.0,
                "tables": tables, "hazard_encounters": {"*": {"all": {"rollouts": 10, "hit": 0.9, "swerve": 0.1,
