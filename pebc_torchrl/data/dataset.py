@@ -42,7 +42,7 @@ from torchrl.envs import Compose, Transform
 from pebc_torchrl.data import minari_io
 from pebc_torchrl.data.pixels import FrameStack, previous_rows, store_frames_once, validate_frames
 from pebc_torchrl.data.regime import dataset_summary, summary_table
-from pebc_torchrl.data.samplers import SubsetSampler
+from pebc_torchrl.data.samplers import SubsetSampler, SubsetSliceSampler
 from pebc_torchrl.data.storage import (_fsync_write, _load_memmap, _nbytes, _remove_stale_temporaries, _replace_dir,
                                       _temporary_dir, _writes, check_space, check_writable, is_dataset, os_error)
 from pebc_torchrl.data.torchrl_transitions import to_dataset_layout
@@ -336,16 +336,25 @@ class OfflineDataset:
 
     def replay_buffer(self, batch_size: int, *, sampler: str = "random", prefetch: int | None = None,
                       transforms=(), seed: int = 0, indices: torch.Tensor | None = None,
-                      device: str | torch.device | None = None, pin_memory: bool = False) -> TensorDictReplayBuffer:
+                      device: str | torch.device | None = None, pin_memory: bool = False,
+                      slice_len: int | None = None) -> TensorDictReplayBuffer:
         """A ``TensorDictReplayBuffer`` over ``TensorStorage(memmap)``: nothing is loaded into memory, unless
         ``device`` names where the whole dataset is copied to be sampled (e.g. ``"cuda"``).
 
         ``sampler`` is "random" (with replacement) or "without_replacement" (epochs, last partial
         batch dropped); ``indices`` restricts random sampling to a split (see :meth:`split`);
         ``transforms`` run on each sampled batch (e.g. a ``RewardTransform``); ``prefetch`` batches are
-        sampled ahead in a background thread, in pinned host memory with ``pin_memory``.
+        sampled ahead in a background thread, in pinned host memory with ``pin_memory``. ``slice_len``: each batch
+        is ``batch_size / slice_len`` slices of consecutive transitions of one rollout, flat
+        (:class:`~pebc_torchrl.data.samplers.SubsetSliceSampler`; ``batch.view(-1, slice_len)`` is [B, T]).
         """
-        if indices is not None:
+        if slice_len is not None:
+            if sampler != "random":
+                raise ValueError("slice_len works with sampler='random' only.")
+            self.require(("rollout_id",), "slices of rollouts (slice_len)")
+            rows = indices if indices is not None else torch.arange(len(self))
+            chosen = SubsetSliceSampler(self.transitions["rollout_id"], rows, slice_len)
+        elif indices is not None:
             if sampler != "random":
                 raise ValueError("indices (a split) work with sampler='random' only.")
             chosen = SubsetSampler(indices)

@@ -27,13 +27,14 @@ from pebc_torchrl.vocabulary import ActionVocabulary
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.registry import ALGORITHMS, Algorithm, algorithm_table, get_algorithm, register_algorithm
 
-__all__ = ["ALGORITHMS", "Algorithm", "algorithm_table", "get_algorithm", "register_algorithm"]
+__all__ = ["ALGORITHMS", "Algorithm", "algorithm_table", "get_algorithm", "reads_slices", "register_algorithm"]
 
 # which algorithm reads which option (by flat name), declared here once: the options a critic reads, those of
 # PEBCLoss's RL terms and ramp (pebc, std_bc), and the driving reward labelled on the fly (every dataset algorithm)
 _CRITIC = ("gamma", "tau", "detach_critic_trunk")
 _RAMP = ("ramp", "ramp_base", "ramp_max", "ramp_init", "ramp_rho", "full_weight_at")
-_RL = (*_CRITIC, "alpha", "actor_objective", "normalize_rl", "critic_cql_weight", "bc_outside_ramp", *_RAMP)
+_RL = (*_CRITIC, "alpha", "actor_objective", "value_estimator", "lmbda", "slice_len", "normalize_rl",
+       "critic_cql_weight", "bc_outside_ramp", *_RAMP)
 _REWARD = ("relabel", "w_imitation", "c_event", "huber_delta", "d_max")
 
 
@@ -44,22 +45,33 @@ def _pebc(bc_target: str, rl: bool, alpha: Callable[[TrainConfig], float]):
         loss = PEBCLoss(network, alpha=alpha(cfg), bc_target=bc_target,
                         actor_objective=cfg.loss.actor_objective if rl else None, normalize_rl=cfg.loss.normalize_rl and rl,
                         bc_weight=bc_weight, cql_weight=cfg.loss.critic_cql_weight if rl else 0.0)
-        loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
+        estimator = _ESTIMATORS[cfg.loss.value_estimator] if rl else ValueEstimators.TD0
+        loss.make_value_estimator(estimator, gamma=cfg.loss.gamma,
+                                  **({"lmbda": cfg.loss.lmbda} if estimator == ValueEstimators.TDLambda else {}))
         return loss
 
     return make
 
 
+#: --value-estimator's choices
+_ESTIMATORS = {"td0": ValueEstimators.TD0, "td1": ValueEstimators.TD1, "td_lambda": ValueEstimators.TDLambda}
+
+
+def reads_slices(cfg: TrainConfig) -> bool:
+    """Whether ``cfg``'s algorithm trains on trajectory slices [B, T] (its value estimator is td1 or td_lambda)."""
+    return cfg.loss.value_estimator != "td0" and "value_estimator" in get_algorithm(cfg.run.algo).options
+
+
 def _cql(fix_target: bool):
     def make(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary):
-        return make_discrete_cql_loss(network, len(vocabulary), cql_weight=cfg.loss.cql_weight, fix_target=fix_target,
+        return make_discrete_cql_loss(network, len(vocabulary), cql_weight=cfg.baselines.cql_weight, fix_target=fix_target,
                                       gamma=cfg.loss.gamma)
 
     return make
 
 
 def _iql(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary):
-    return make_discrete_iql_loss(network, temperature=cfg.loss.iql_temperature, expectile=cfg.loss.iql_expectile,
+    return make_discrete_iql_loss(network, temperature=cfg.baselines.iql_temperature, expectile=cfg.baselines.iql_expectile,
                                   gamma=cfg.loss.gamma)
 
 

@@ -1,8 +1,8 @@
 """The training config in groups, its presets and its documented ranges.
 
-A :class:`TrainConfig` is nine groups: ``run`` (what trains, for how long, on which device), ``data``, ``optim``,
-``loss``, ``ramp``, ``reward`` (the labels made on the fly), ``network``, ``eval`` and ``execution`` (where and how
-the run executes, not what it computes). Every option keeps one name everywhere else: its flag (``--ramp-base``),
+A :class:`TrainConfig` is ten groups: ``run`` (what trains, for how long, on which device), ``data``, ``optim``,
+``loss`` (PEBC's objective), ``baselines`` (CQL's and IQL's own terms), ``ramp``, ``reward`` (the labels made on
+the fly), ``network``, ``eval`` and ``execution`` (where and how the run executes, not what it computes). Every option keeps one name everywhere else: its flag (``--ramp-base``),
 its key in ``config.json`` and in a study's cache key, and the keyword of :func:`resolve_config` are the *flat
 name* (``ramp_base``), which :data:`OPTIONS` maps to its place (``cfg.ramp.base``). ``--help`` lists the options
 under their groups. Which algorithm reads an option that not every algorithm reads is declared once, in the
@@ -35,7 +35,7 @@ from pebc_torchrl.defaults import DEFAULT_GAMMA
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, resolve_testbed, testbed_choices
 from pebc_torchrl.training.registry import ALGORITHMS, get_algorithm
 
-__all__ = ["OPTIONS", "PRESETS", "DataOptions", "EvalOptions", "ExecutionOptions", "LossOptions", "NetworkOptions",
+__all__ = ["OPTIONS", "PRESETS", "BaselineOptions", "DataOptions", "EvalOptions", "ExecutionOptions", "LossOptions", "NetworkOptions",
            "OptimOptions", "RampOptions", "RewardOptions", "RunOptions", "TrainConfig", "resolve_config", "run_fields"]
 
 
@@ -98,6 +98,9 @@ class DataOptions:
     """share of rollouts held out for offline diagnostics"""
     num_actions: int = bounded(0, ge=0)
     """expected vocabulary size K (0: the dataset's)"""
+    slice_len: int = bounded(8, ge=1)
+    """transitions per trajectory slice, when the value estimator reads slices (td1, td_lambda): a batch is
+    batch_size / slice_len slices of one rollout each"""
 
 
 @dataclass
@@ -116,7 +119,7 @@ class OptimOptions:
 
 @dataclass
 class LossOptions:
-    """the objective: discount, target network, BC weight and each algorithm's own terms"""
+    """PEBC's objective: discount, target network and its value estimator, BC weight, the options beyond the paper"""
 
     gamma: float = bounded(DEFAULT_GAMMA, ge=0, lt=1)
     """discount"""
@@ -136,6 +139,18 @@ class LossOptions:
     detach_critic_trunk: bool = False
     """stop the critic's gradient at the network's shared trunk: the trunk learns from the actor's terms only
     (beyond the paper)"""
+    value_estimator: Literal["td0", "td1", "td_lambda"] = "td0"
+    """the critic's target: td0 (the paper's one-step target, on single transitions), td1 or td_lambda (the
+    discounted or lambda-return along slices of --slice-len consecutive transitions, bootstrapped at every step;
+    pebc and std_bc)"""
+    lmbda: float = bounded(0.95, ge=0, le=1)
+    """lambda of --value-estimator td_lambda"""
+
+
+@dataclass
+class BaselineOptions:
+    """the baselines' own terms (TorchRL's DiscreteCQL and DiscreteIQL)"""
+
     cql_weight: float = bounded(1.0, ge=0)
     """weight of the CQL regulariser"""
     iql_temperature: float = bounded(3.0, gt=0)
@@ -242,7 +257,7 @@ class ExecutionOptions:
 
 
 GROUPS: dict[str, type] = {"run": RunOptions, "data": DataOptions, "optim": OptimOptions, "loss": LossOptions,
-                           "ramp": RampOptions, "reward": RewardOptions, "network": NetworkOptions,
+                           "baselines": BaselineOptions, "ramp": RampOptions, "reward": RewardOptions, "network": NetworkOptions,
                            "eval": EvalOptions, "execution": ExecutionOptions}
 
 
@@ -254,12 +269,13 @@ EXECUTION_OPTIONS = tuple(option_names(ExecutionOptions).values())
 #: the 0.4 order of the flat names (``config.json`` and :meth:`TrainConfig.to_dict` keep it)
 _ORDER = ("algo", "dataset", "testbed", "world", "preset", "init", "policy", "out", "run_name", "resume", "seed",
           "steps", "batch_size", "lr", "weight_decay", "cosine", "grad_clip", "gamma", "alpha", "tau", "actor_objective",
+
           "ramp", "ramp_base", "ramp_max", "ramp_init", "ramp_rho", "full_weight_at", "relabel", "w_imitation",
           "c_event", "huber_delta", "d_max", "normalize_rl", "cql_weight", "critic_cql_weight", "detach_critic_trunk",
           "bc_outside_ramp", "iql_temperature", "iql_expectile", "num_actions", "network", "frame_stack", "embed_dim",
           "hidden_dim", "num_layers", "heldout", "eval_every", "final_eval", "eval_runs", "eval_workers", "eval_scenes",
           "log_every", "checkpoint_every", "logger", "stop_after", "device", "storage_device", "prefetch", "compile",
-          "bf16", "snapshots", "threads")
+          "bf16", "snapshots", "threads", "value_estimator", "lmbda", "slice_len")
 assert set(_ORDER) == set(OPTIONS) and len(_ORDER) == len(OPTIONS), "every option has one flat name"
 
 
@@ -273,6 +289,7 @@ class TrainConfig:
     data: DataOptions = field(default_factory=DataOptions)
     optim: OptimOptions = field(default_factory=OptimOptions)
     loss: LossOptions = field(default_factory=LossOptions)
+    baselines: BaselineOptions = field(default_factory=BaselineOptions)
     ramp: RampOptions = field(default_factory=RampOptions)
     reward: RewardOptions = field(default_factory=RewardOptions)
     network: NetworkOptions = field(default_factory=NetworkOptions)
@@ -364,7 +381,7 @@ def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
 #: Options newer than the study's cache keys: left out of :func:`run_fields` while at their defaults, so a run that
 #: does not use them keeps the key it had before they existed.
 OPTIONAL_FIELDS = ("policy", "compile", "bf16", "world", "full_weight_at", "relabel", "detach_critic_trunk",
-                   "bc_outside_ramp", "frame_stack")
+                   "bc_outside_ramp", "frame_stack", "value_estimator", "lmbda", "slice_len")
 
 
 def run_fields(cfg: TrainConfig) -> dict:

@@ -24,7 +24,8 @@ from pebc_torchrl.envs import OBSERVATION_DIM
 from pebc_torchrl.envs.testbed import check_same_testbed
 from pebc_torchrl.envs.world import check_same_world, get_world
 from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
-from pebc_torchrl.training.algorithms import get_algorithm
+from pebc_torchrl.data.samplers import SubsetSliceSampler
+from pebc_torchrl.training.algorithms import get_algorithm, reads_slices
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.diagnostics import rare_actions
 from pebc_torchrl.vocabulary import ActionVocabulary
@@ -48,9 +49,13 @@ class TrainingData:
     rare: torch.Tensor | None = None  # bool [K]: the train split's rare actions (the collapse signals')
     rows: torch.Tensor | None = None  # the train split's storage rows (what ``buffer`` samples uniformly)
     read: Callable[[torch.Tensor], TensorDict] | None = None  # storage rows -> a batch, as ``buffer`` returns it
+    slices: SubsetSliceSampler | None = None  # the buffer's sampler when the batches are trajectory slices
 
     def sample_rows(self, batch_size: int) -> torch.Tensor:
-        """The storage rows of the next batch: what ``buffer.sample()`` draws, from the same generator."""
+        """The storage rows of the next batch: what ``buffer.sample()`` draws, from the same generator (flat, slice
+        after slice, when the batches are trajectory slices)."""
+        if self.slices is not None:
+            return self.slices.draw(batch_size, self.generator)
         return self.rows[torch.randint(self.rows.numel(), (batch_size,), generator=self.generator)]
 
 
@@ -140,9 +145,21 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
     if pixel_network:  # the stacks are assembled per batch: each frame is stored once
         transforms.append(dataset.frame_stack(cfg.network.frame_stack))
     train_rows, heldout_rows = dataset.split(cfg.data.heldout, seed=cfg.run.seed)
-    buffer = dataset.replay_buffer(cfg.data.batch_size, indices=train_rows, transforms=transforms,
-                                   device=cfg.execution.storage_device or None, prefetch=cfg.execution.prefetch or None,
-                                   pin_memory=bool(cfg.execution.prefetch) and torch.device(cfg.run.device).type == "cuda")
+    slice_len = None
+    if reads_slices(cfg):
+        slice_len = cfg.data.slice_len
+        if cfg.data.batch_size % slice_len:
+            raise ConfigError(f"--value-estimator {cfg.loss.value_estimator} trains on slices of --slice-len "
+                              f"{slice_len} transitions: --batch-size {cfg.data.batch_size} is not a multiple of it")
+    try:
+        buffer = dataset.replay_buffer(cfg.data.batch_size, indices=train_rows, transforms=transforms,
+                                       device=cfg.execution.storage_device or None,
+                                       prefetch=cfg.execution.prefetch or None, slice_len=slice_len,
+                                       pin_memory=bool(cfg.execution.prefetch) and torch.device(cfg.run.device).type == "cuda")
+    except DatasetError:
+        raise
+    except ValueError as err:  # no rollout as long as a slice
+        raise ConfigError(f"{cfg.data.dataset}: --slice-len {slice_len}: {err}") from None
     buffer.set_rng(generator)
 
     def read(rows: torch.Tensor) -> TensorDict:
@@ -154,7 +171,7 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
     data = TrainingData(vocabulary, buffer, generator, fingerprint=dataset.fingerprint,
                         obs_dim=int(dataset.transitions["observation"].shape[-1]), world=dataset.world,
                         rare=rare_actions(dataset.transitions["action"][train_rows], len(vocabulary)),
-                        rows=train_rows, read=read)
+                        rows=train_rows, read=read, slices=buffer.sampler if slice_len else None)
     if heldout_rows.numel():
         data.heldout = dataset.transitions[heldout_rows[:2048]]
         data.heldout_initial = dataset.transitions[first_rows(dataset.transitions["rollout_id"], heldout_rows)]

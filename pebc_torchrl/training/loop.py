@@ -111,7 +111,8 @@ def _diagnostics(run: "_Run") -> dict[str, float]:
     heldout = data.heldout
     if heldout is None:
         return {}
-    out = loss(heldout.clone())
+    # a slice estimator reads [B, T]: the held-out rows as slices of one step, where TD(1) and TD(lambda) are TD(0)
+    out = loss(heldout.clone() if data.slices is None else heldout.unsqueeze(-1))
     metrics = {f"heldout/{k}": float(v.mean()) for k, v in out.items()}
     action = run.policy(heldout.select(*run.policy.in_keys).clone())["action"]
     if "pseudo_expert_action" in heldout.keys():
@@ -292,10 +293,12 @@ class _Run:
 def _sampler(data: TrainingData, cfg: TrainConfig) -> Callable[[], TensorDict]:
     """The run's batches: the replay buffer's draws, read directly from its storage where nothing else is asked of
     the buffer (no prefetching thread): the same rows from the same generator, without TorchRL's per-call
-    bookkeeping (~0.6 ms of a ~6 ms update at batch 8 on one CPU thread)."""
-    if data.rows is None or data.read is None or cfg.execution.prefetch:
-        return data.buffer.sample
-    return lambda: data.read(data.sample_rows(cfg.data.batch_size))
+    bookkeeping (~0.6 ms of a ~6 ms update at batch 8 on one CPU thread); [B, T] slices for a slice estimator."""
+    direct = data.rows is not None and data.read is not None and not cfg.execution.prefetch
+    draw = (lambda: data.read(data.sample_rows(cfg.data.batch_size))) if direct else data.buffer.sample
+    if data.slices is None:
+        return draw
+    return lambda: draw().view(-1, data.slices.slice_len)  # [B, T]: the value estimator's slices
 
 
 def _loop(run: _Run) -> TrainResult:

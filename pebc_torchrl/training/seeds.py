@@ -65,7 +65,7 @@ from pebc_torchrl.modules import SeedEnsemble
 from pebc_torchrl.objectives import ActorWeightRamp, ForeachSoftUpdate
 from pebc_torchrl.progress import progress_bar, quiet_torchrl
 from pebc_torchrl.threads import use_threads
-from pebc_torchrl.training.algorithms import get_algorithm
+from pebc_torchrl.training.algorithms import get_algorithm, reads_slices
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.data_source import TrainingData, data_source
@@ -92,6 +92,9 @@ def seed_batching_refusal(cfg: TrainConfig) -> str | None:
                 f"train()")
     if cfg.loss.normalize_rl:
         return "seed batching with --normalize-rl is not supported: the RL scale would pool the seeds' batches"
+    if reads_slices(cfg):
+        return (f"seed batching with --value-estimator {cfg.loss.value_estimator} is not supported (the batched "
+                f"update reads single transitions); train its seeds one by one with train()")
     if cfg.network.kind.startswith("pixel_"):
         return ("seed batching of the pixel networks is not supported (their convolutions are not stacked across "
                 "seeds); train their seeds one by one with train()")

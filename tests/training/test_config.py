@@ -27,11 +27,12 @@ FIELDS_040 = ["algo", "dataset", "testbed", "world", "preset", "init", "policy",
 def test_every_option_has_one_group_and_one_flat_name():
     places = [(group, f.name) for group, cls in GROUPS.items() for f in dataclasses.fields(cls)]
     assert len(places) == len(set(places)) == len(OPTIONS)
-    assert set(FIELDS_040) <= set(OPTIONS) and set(OPTIONS) - set(FIELDS_040) == {"threads"}  # 0.5's one new option
+    assert set(FIELDS_040) <= set(OPTIONS) and set(OPTIONS) - set(FIELDS_040) == {"threads", "value_estimator", "lmbda",
+                                                                                "slice_len"}  # 0.5's new options
     assert list(TrainConfig().to_dict())[:len(FIELDS_040)] == FIELDS_040
     assert all(len(dataclasses.fields(cls)) <= 12 for cls in GROUPS.values())  # small groups, as CORL's headers
     cfg = resolve_config("paper", algo="cql", cql_weight=5.0, ramp_rho=1.001, eval_every=7)
-    assert (cfg.loss.cql_weight, cfg.ramp.rho, cfg.eval.every, cfg.network.kind) == (5.0, 1.001, 7, "action_query")
+    assert (cfg.baselines.cql_weight, cfg.ramp.rho, cfg.eval.every, cfg.network.kind) == (5.0, 1.001, 7, "action_query")
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg and cfg.replace(lr=1.0).optim.lr == 1.0
 
 
