@@ -159,12 +159,14 @@ class PEBCLoss(LossModule):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from tensordict.nn import TensorDictModule
+        >>> from tensordict.nn import TensorDictModule, TensorDictSequential
+        >>> from torchrl.modules import MLP
         >>> from torchrl.objectives import SoftUpdate, ValueEstimators
-        >>> from pebc_torchrl import ActorWeightRamp, MLPActorCritic, PEBCLoss
+        >>> from pebc_torchrl import ActorWeightRamp, PEBCLoss
         >>> _ = torch.manual_seed(0)
-        >>> net = TensorDictModule(MLPActorCritic(obs_dim=4, num_actions=7),
-        ...                        in_keys=["observation"], out_keys=["logits", "action_value"])
+        >>> net = TensorDictSequential(  # any module that writes both heads: here two MLPs
+        ...     TensorDictModule(MLP(4, 7, num_cells=[32]), ["observation"], ["logits"]),
+        ...     TensorDictModule(MLP(4, 7, num_cells=[32]), ["observation"], ["action_value"]))
         >>> loss = PEBCLoss(net, alpha=0.1)
         >>> loss = loss.make_value_estimator(ValueEstimators.TD0, gamma=0.9)
         >>> updater, ramp = SoftUpdate(loss, tau=1e-4), ActorWeightRamp(loss)

@@ -95,11 +95,11 @@ class ActorWeightRamp:
             ``rho = w_init ** (-1 / full_weight_at)`` (the paper's shape, compressed to the run).
 
     Examples:
-        >>> import torch
-        >>> from tensordict.nn import TensorDictModule
-        >>> from pebc_torchrl import ActorWeightRamp, MLPActorCritic, PEBCLoss
-        >>> net = TensorDictModule(MLPActorCritic(4, 5), in_keys=["observation"],
-        ...                        out_keys=["logits", "action_value"])
+        >>> from tensordict.nn import TensorDictModule, TensorDictSequential
+        >>> from torchrl.modules import MLP
+        >>> from pebc_torchrl import ActorWeightRamp, PEBCLoss
+        >>> net = TensorDictSequential(TensorDictModule(MLP(4, 5, num_cells=[16]), ["observation"], ["logits"]),
+        ...                            TensorDictModule(MLP(4, 5, num_cells=[16]), ["observation"], ["action_value"]))
         >>> loss = PEBCLoss(net)
         >>> ramp = ActorWeightRamp(loss)
         >>> round(ramp.weight, 6), ramp.num_steps
