@@ -114,6 +114,8 @@ class StudyConfig:
     options_at_budget: bool = False
     """the options part on the main table's --seeds at its --budget (rows to set beside it), not on the ablation
     seeds at the study's budget"""
+    ablations_at_budget: bool = False
+    """the ablations part (on the ablation seeds) at the main table's --budget, not at the study's"""
     executor: Literal["local", "ray"] = "local"
     """local processes, or Ray tasks (a job per configuration and seed, results into the same cache)"""
     ray_address: str = ""
@@ -143,13 +145,15 @@ def main(argv=None) -> dict:
     budgets = LADDERS[args.world]
     if args.budget and args.budget not in budgets:
         fail(f"unknown --budget {args.budget!r}; choose from {list(budgets)} (the {args.world} world's ladder)", 2)
-    at_budget = {"main", "tuning"} | ({"options"} if args.options_at_budget else set())
+    at_budget = {"main", "tuning"} | ({"options"} if args.options_at_budget else set()) | \
+        ({"ablations"} if args.ablations_at_budget else set())
     if args.budget and set(args.parts) - at_budget:
         fail(f"--budget trains the main table's rows at it (the tuning choices read at the study's budget); run "
              f"{sorted(set(args.parts) - at_budget)} without it (--parts main tuning), or the options beside the "
              f"main rows with --options-at-budget", 2)
-    if args.options_at_budget and "options" not in args.parts:
-        fail("--options-at-budget: the options part is not among --parts", 2)
+    for part in ("options", "ablations"):
+        if getattr(args, f"{part}_at_budget") and part not in args.parts:
+            fail(f"--{part}-at-budget: the {part} part is not among --parts", 2)
     tuned_from = None
     if args.tuned_from:
         if "tuning" in args.parts:
@@ -184,7 +188,8 @@ def main(argv=None) -> dict:
         outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows,
                         options=args.options, ablations=args.ablations, mixtures=args.mixtures,
                         tuned_from=tuned_from, keep=Path(f"{args.out}_runs.jsonl.gz"),
-                        batch_seeds=args.batch_seeds, options_at_budget=args.options_at_budget)
+                        batch_seeds=args.batch_seeds, options_at_budget=args.options_at_budget,
+                        ablations_at_budget=args.ablations_at_budget)
     tables = {section: aggregate(runs) for section, runs in outcome["sections"].items()}
     analysis = mixture_analysis(outcome["sections"]["paper_mixtures"]) if "paper_mixtures" in tables else None
     commit = git_commit()

@@ -104,7 +104,8 @@ def study_mixtures(parts, main_rows, ablations=ABLATIONS, mixtures=TABLE4_MIXTUR
 def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
           parts=PARTS, rows: list[str] | None = None, only_cached: bool = False, options=OPTIONS,
           ablations=ABLATIONS, mixtures=TABLE4_MIXTURES, tuned_from: dict | None = None,
-          keep: Path | None = None, batch_seeds: bool = True, options_at_budget: bool = False) -> dict:
+          keep: Path | None = None, batch_seeds: bool = True, options_at_budget: bool = False,
+          ablations_at_budget: bool = False) -> dict:
     """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
     ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes.
     ``tuned_from``: another study's tuning choices ({"tuning_cql": ..., "tuning_iql": ...}), used by the main
@@ -113,7 +114,8 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     (``<out>_runs.jsonl.gz``, :class:`~pebc_torchrl.study.store.ResultStore`). ``batch_seeds``: the seeds of a
     row train together where the algorithm allows (:func:`~pebc_torchrl.study.runs.run_all`). ``options_at_budget``:
     the options part trains on the main table's seeds at its budget (rows to set beside it), not on the ablation
-    seeds at the study's budget."""
+    seeds at the study's budget. ``ablations_at_budget``: the ablations part trains at the main table's budget (on
+    the ablation seeds)."""
     store = ResultStore(Path(cache) / "results", kept=keep)
 
     def job(algo, data, seed, init="", **overrides) -> RunSpec:
@@ -142,17 +144,19 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
             planned += [("main", name, job(algo, data[group or "*"], s, init[s] if from_il else "", **budget))
                         for s in seeds]
     if "ablations" in parts:
+        at = budget if ablations_at_budget else {}
         for s in ablation_seeds:
             if "alpha" in ablations:
-                planned += [("alpha", f"alpha={a:g}", job("pebc", data["*"], s, init[s], alpha=a)) for a in ALPHAS]
+                planned += [("alpha", f"alpha={a:g}", job("pebc", data["*"], s, init[s], alpha=a, **at))
+                            for a in ALPHAS]
             # Tables 3 and 4 of the paper train with alpha = 0.2
             if "reward" in ablations:
                 planned += [("reward", f"w_imitation={w:g}, C_event={c:g}",
-                             job("pebc", relabelled(data["*"], w, c, cache), s, init[s], alpha=PAPER_MIXTURE_ALPHA))
-                            for w, c in REWARDS]
+                             job("pebc", relabelled(data["*"], w, c, cache), s, init[s], alpha=PAPER_MIXTURE_ALPHA,
+                                 **at)) for w, c in REWARDS]
             if "mixture" in ablations:
                 planned += [("mixture", f"{m}: {PAPER_MIXTURES[m][0]}",
-                             job("pebc", data[PAPER_MIXTURES[m][1]], s, init[s], alpha=PAPER_MIXTURE_ALPHA))
+                             job("pebc", data[PAPER_MIXTURES[m][1]], s, init[s], alpha=PAPER_MIXTURE_ALPHA, **at))
                             for m in mixtures]
     if "paper_mixtures" in parts:  # the appendix's 22 mixtures (M20, the IL baseline, is recorded below)
         for s in ablation_seeds:

@@ -12,6 +12,7 @@ import pytest
 from support import load_script, run_script
 
 from pebc_torchrl.study import findings as study_findings
+from pebc_torchrl.study import paper_study
 from pebc_torchrl.study import results_page
 from pebc_torchrl.study import sections as study_sections
 from pebc_torchrl.study import paper_study, store
@@ -157,6 +158,22 @@ def test_options_at_budget_train_beside_the_main_rows(main_rows):
     assert [(c["algo"], c["normalize_rl"], c["steps"], c["seed"]) for c in new] == [("pebc", True, 40, 0)]
     with pytest.raises(SystemExit):
         study_here(tmp_path, "--parts", "options", "--budget", "12k", size=TINY_MAIN)
+
+
+def test_ablations_at_budget_train_at_the_main_tables_budget(main_rows, monkeypatch):
+    """--ablations-at-budget: the alpha ablation on the ablation seeds at the main table's budget (two of its
+    alphas here)."""
+    tmp_path = main_rows[0]
+    monkeypatch.setattr(paper_study, "ALPHAS", (0.0, 1.0))
+    seen = {p.name for p in (tmp_path / "cache" / "results").iterdir()}
+    study_here(tmp_path, "--parts", "ablations", "--ablations", "alpha", "--ablations-at-budget", "--budget", "12k",
+               "--workers", "1", "--ablation-seeds", "0", size=TINY_MAIN)
+    new = [json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen]
+    assert sorted((c["algo"], c["alpha"], c["steps"], c["seed"]) for c in new) == [("pebc", 0.0, 40, 0),
+                                                                                  ("pebc", 1.0, 40, 0)]
+    assert list(json.loads((tmp_path / "study.json").read_text())["tables"]["alpha"]) == ["alpha=0", "alpha=1"]
+    with pytest.raises(SystemExit):
+        study_here(tmp_path, "--ablations-at-budget", "--parts", "main", "--budget", "12k", size=TINY_MAIN)
 
 
 @pytest.mark.slow
