@@ -50,6 +50,9 @@ class SeedBenchConfig:
     """time the compiled modes too"""
     algo: str = "pebc"
     """algorithm (one that supports seed batching)"""
+    network: str = "mlp_prototype"
+    """the network (the toy preset's mlp_prototype embeds the K = 256 trajectories in every forward, per seed,
+    whatever the batch; mlp: a plain head of K logits and K Q-values, where the batch's rows are all the work)"""
     threads: int = bounded(1, ge=1)
     """torch threads (the study runs one per worker process)"""
     quick: bool = False
@@ -86,6 +89,7 @@ def main(argv=None) -> list[dict]:
             nonlocal runs
             runs += 1
             return [resolve_config("toy", algo=cfg.algo, dataset=str(root / "ds"), steps=cfg.steps, seed=s,
+                                   network=cfg.network,
                                    batch_size=batch_size, compile=compiled, final_eval=False, eval_every=0,
                                    checkpoint_every=cfg.steps, log_every=cfg.steps // 4, out=str(root / "runs"),
                                    run_name=f"r{runs}_s{s}") for s in range(num_seeds)]
@@ -118,10 +122,11 @@ def main(argv=None) -> list[dict]:
                                  "seed_updates_per_s": statistics.median(v[1] for v in values),
                                  "wall_seed_updates_per_s": statistics.median(v[0] for v in values),
                                  "rounds": [v[1] for v in values], "steps": cfg.steps, "algo": cfg.algo,
+                                 "network": cfg.network,
                                  "threads": cfg.threads})
     rate = {(r["batch_size"], r["seeds"], r["mode"]): r["seed_updates_per_s"] for r in rows}
     print_header()
-    print(f"PEBC, toy preset, {cfg.steps} updates per seed, {cfg.rounds} rounds, {cfg.threads} torch thread(s); "
+    print(f"PEBC, toy preset, network {cfg.network}, {cfg.steps} updates per seed, {cfg.rounds} rounds, {cfg.threads} torch thread(s); "
           f"steady seed-updates/s (wall in brackets)\n")
     wall = {(r["batch_size"], r["seeds"], r["mode"]): r["wall_seed_updates_per_s"] for r in rows}
     print("| batch | S | " + " | ".join(modes) + " | batched / sequential |" +
