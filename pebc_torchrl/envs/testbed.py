@@ -21,6 +21,8 @@ A testbed is judged by statistics that no offline RL method touches (behaviour r
   log ignores and hits, so that the pseudo-expert leads into it and the behaviour policies hit it or, by their
   noise, not. Its other scenes are v2's, draw for draw; the ``hazard`` suite holds held-out instances of the same
   hazards (:func:`~pebc_torchrl.envs.suites.build_suite`). Not calibrated: a world where the pseudo-expert is wrong.
+- ``v2h60``: the same with hazards in 60% of the ``train`` scenes, v2h's among them (a scene's draw below 0.3 is a
+  hazard in both): the share of hazard scenes as the one variable.
 
 Examples:
     >>> get_testbed("v1").follower_share, get_testbed("v2").boundary_collisions
@@ -28,7 +30,7 @@ Examples:
     >>> get_testbed("v3")
     Traceback (most recent call last):
     ...
-    ValueError: unknown testbed 'v3' of the toy world; choose one of v1, v2, v2h
+    ValueError: unknown testbed 'v3' of the toy world; choose one of v1, v2, v2h, v2h60
 """
 from __future__ import annotations
 
@@ -91,6 +93,7 @@ TESTBEDS: dict[str, Testbed] = {
                   expert_lateral_wander=0.3, stopped_lead_share=0.3, boundary_collisions=True),
 }
 TESTBEDS["v2h"] = replace(TESTBEDS["v2"], name="v2h", train_hazard_share=0.3)
+TESTBEDS["v2h60"] = replace(TESTBEDS["v2"], name="v2h60", train_hazard_share=0.6)
 DEFAULT_TESTBED = "v2"
 
 

@@ -135,6 +135,14 @@ def test_v2h_puts_hazards_the_log_hits_into_a_share_of_the_train_scenes():
     assert torch.isfinite(v2h.v_ref[hazard]).all() and torch.isnan(v2h.v_ref[regular]).all()
 
 
+def test_v2h60_holds_v2hs_hazard_scenes_and_as_many_again():
+    v2h, v2h60 = (build_suite("train", num_scenes=60, testbed=t) for t in ("v2h", "v2h60"))
+    hazard, hazard60 = v2h.category > 0, v2h60.category > 0
+    assert (hazard60 | ~hazard).all() and 0.45 < hazard60.float().mean() < 0.75  # a superset, 60% in expectation
+    assert torch.equal(v2h.expert_pose[hazard], v2h60.expert_pose[hazard])  # the same hazard scenes, draw for draw
+    assert torch.equal(v2h.expert_pose[~hazard60], v2h60.expert_pose[~hazard60])
+
+
 def test_the_hazard_suite_holds_held_out_instances_of_the_train_hazards():
     suite = build_suite("hazard", num_scenes=12, testbed="v2h")
     train = build_suite("train", num_scenes=60, testbed="v2h")

@@ -195,7 +195,7 @@ def test_another_worlds_checkpoint_names_both_worlds(dataset, tmp_path, capsys):
                                        f"toy was asked for (--world highway to use it)"]
     from pebc_torchrl.envs.testbed import get_testbed
 
-    with pytest.raises(ValueError, match=r"unknown testbed 'h1' of the toy world; choose one of v1, v2, v2h \(h1 is a "
+    with pytest.raises(ValueError, match=r"unknown testbed 'h1' of the toy world; choose one of v1, v2, v2h, v2h60 \(h1 is a "
                                          r"version of world highway: --world highway\)"):
         get_testbed("h1")
 
