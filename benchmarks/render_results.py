@@ -62,6 +62,9 @@ class RenderConfig:
     hazard: str = "benchmarks/results/closed_loop_v2h_12k.json"
     """the study on the testbed where the pseudo-expert is wrong (closed_loop.py --testbed v2h), rendered when it
     exists"""
+    hazard_shares: list[str] = field(default_factory=lambda: ["benchmarks/results/closed_loop_v2h60_12k.json"])
+    """the same rows on testbeds with other shares of hazard scenes (closed_loop.py --testbed v2h60), set beside
+    the hazard study's where they exist"""
     guard: str = "benchmarks/results/guard_out_of_sample.json"
     """benchmarks/guard_out_of_sample.py's JSON, rendered when it exists"""
     own_data: str = "benchmarks/results/own_data.json"
@@ -90,6 +93,13 @@ def _optional(name: str, readme: str) -> tuple[dict, str] | None:
         return None
     prefix = path.with_name(path.name.removesuffix(".gz").removesuffix(".json"))
     return read_json(path), Path(os.path.relpath(prefix, Path(readme).parent)).as_posix()
+
+
+def _hazard(args) -> tuple | None:
+    """The hazard study's payload and prefix, and the other shares' studies that exist."""
+    study = _optional(args.hazard, args.readme)
+    shares = tuple(filter(None, (_optional(name, args.readme) for name in args.hazard_shares)))
+    return (*study, shares) if study else None
 
 
 def _verdict(args) -> list[dict]:
@@ -122,7 +132,7 @@ def main(argv=None) -> int:
                      budgeted=_optional(args.budgeted, args.readme),
                      world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))),
                      pixels=_optional(args.pixels, args.readme), more_seeds=_optional(args.more_seeds, args.readme),
-                     exact=_optional(args.exact, args.readme), hazard=_optional(args.hazard, args.readme),
+                     exact=_optional(args.exact, args.readme), hazard=_hazard(args),
                      verdict=verdict, guard=_optional(args.guard, args.readme))
     pages = {args.readme: (readme, splice(readme, section))}
     if args.headline:

@@ -19,7 +19,7 @@ import torch
 
 from pebc_torchrl.envs import CATEGORIES, EVENT_CODES, build_suite
 
-__all__ = ["SWERVE_M", "classify_rollouts", "hazard_encounters"]
+__all__ = ["SWERVE_M", "classify_rollouts", "hazard_encounters", "hazard_lines", "share_lines"]
 
 SWERVE_M = 1.0
 _LAST_START_FRAME = 6
@@ -83,9 +83,11 @@ def hazard_rows(payload: dict) -> dict[str, dict]:
     return rows
 
 
-def hazard_lines(payload: dict, prefix: str) -> list[str]:
+def hazard_lines(payload: dict, prefix: str, shares: tuple[tuple[dict, str], ...] = ()) -> list[str]:
     """The results page's section of the hazard world: the data's encounters, every row on the held-out hazards,
-    the safety and the general suites, and whether an RL term avoids what BC toward the pseudo-expert drives into."""
+    the safety and the general suites, whether an RL term avoids what BC toward the pseudo-expert drives into, the
+    alpha sweep (the study's ``alpha`` section, when it has one) and the same rows on other shares of hazard scenes
+    (``shares``: those studies' payloads and prefixes)."""
     from pebc_torchrl.study.findings import cell_table, compare, pm
 
     rows = hazard_rows(payload)
@@ -121,4 +123,41 @@ def hazard_lines(payload: dict, prefix: str) -> list[str]:
                      f"losing route completion?** {'Yes: ' + ', '.join(avoided) if avoided else 'No row does'} "
                      f"(CR_haz at least {AVOIDED:g} and clearly below {BC_ROW}'s {pm(bc['CR_haz'])}, RC_haz and "
                      f"RC_gen not clearly below its). " + "; ".join(verdicts) + ".")
+    alpha = payload["tables"].get("alpha")
+    if alpha:
+        seeds = payload.get("ablation_seeds", payload["seeds"])
+        lines += ["", f"PEBC's alpha (the paper's form, seeds {seeds}, the same budget and IL start; alpha 0 is the RL "
+                      f"term alone):", "", *cell_table({f"PEBC {k}": v for k, v in alpha.items()}, HAZARD_COLUMNS)]
+        if BC_ROW in rows:
+            best = min(alpha, key=lambda k: alpha[k]["CR_haz"]["mean"])
+            lines += ["", f"- The lowest CR_haz is at {best}: {pm(alpha[best]['CR_haz'])} ({compare(alpha[best]['CR_haz'], rows[BC_ROW]['CR_haz'])} "
+                          f"BC's), RC_gen {pm(alpha[best]['RC_gen'])} ({compare(alpha[best]['RC_gen'], rows[BC_ROW]['RC_gen'])} BC's)."]
+    if shares:
+        lines += ["", *share_lines(((payload, prefix), *shares))]
+    return lines
+
+
+def share_lines(studies: tuple[tuple[dict, str], ...]) -> list[str]:
+    """The rows every study of ``studies`` (the same rows on testbeds with other shares of hazard scenes) has, side
+    by side by share, and how far each RL row's CR_haz stands below BC's at each share."""
+    from pebc_torchrl.envs.testbed import get_testbed
+    from pebc_torchrl.study.findings import cell_table, compare, pm
+
+    ordered = sorted(studies, key=lambda s: get_testbed(s[0]["testbed"]).train_hazard_share)
+    tables = [(get_testbed(p["testbed"]).train_hazard_share, p, hazard_rows(p)) for p, _ in ordered]
+    common = [name for name in tables[0][2] if all(name in rows for *_, rows in tables)]
+    lines = ["The share of hazard scenes as the one variable (the same rows; "
+             + "; ".join(f"testbed {p['testbed']}: {share:.0%} of the train scenes, seeds {p['seeds']}, "
+                         f"[{prefix}.md]({prefix}.md)" for (share, p, _), (_, prefix) in zip(tables, ordered)) + "):", ""]
+    lines += cell_table({f"{name}, {share:.0%}": rows[name] for name in common for share, _, rows in tables},
+                        ("CR_haz", "RC_haz", "RC_gen", "SRC"))
+    if BC_ROW in common:
+        gaps = []
+        for name in common:
+            if name == BC_ROW or name.startswith("IL "):
+                continue
+            gaps.append(f"{name}: " + ", ".join(
+                f"{rows[BC_ROW]['CR_haz']['mean'] - rows[name]['CR_haz']['mean']:+.2f} at {share:.0%} "
+                f"({compare(rows[name]['CR_haz'], rows[BC_ROW]['CR_haz'])})" for share, _, rows in tables))
+        lines += ["", "- CR_haz below BC's, by share (BC's minus the row's): " + "; ".join(gaps) + "."]
     return lines

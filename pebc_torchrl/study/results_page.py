@@ -31,7 +31,7 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
            ladder: tuple[dict, str] | None = None, budgeted: tuple[dict, str] | None = None,
            world_ladders: tuple[tuple[dict, str], ...] = (), pixels: tuple[dict, str] | None = None,
            more_seeds: tuple[dict, str] | None = None, exact: tuple[dict, str] | None = None,
-           hazard: tuple[dict, str] | None = None, verdict: list[dict] | None = None,
+           hazard: tuple | None = None, verdict: list[dict] | None = None,
            guard: tuple[dict, str] | None = None) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON;
@@ -42,8 +42,8 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
     the rows trained from the raster (:func:`pixel_lines`) and its prefix; ``more_seeds``: the ladder's rows rerun on
     more seeds, and its prefix (:func:`~pebc_torchrl.study.ladder_report.more_seeds_lines`); ``exact``:
     ``benchmarks/exact_mdps.py``'s JSON and prefix (:func:`~pebc_torchrl.study.exact_mdps.exact_lines`); ``hazard``:
-    the study on the testbed where the pseudo-expert is wrong, and its prefix
-    (:func:`~pebc_torchrl.study.hazards.hazard_lines`); ``verdict``: the rows of
+    the study on the testbed where the pseudo-expert is wrong, its prefix and the same rows at other shares of hazard
+    scenes (:func:`~pebc_torchrl.study.hazards.hazard_lines`); ``verdict``: the rows of
     :func:`~pebc_torchrl.study.verdict.worlds`, the section that closes the page; ``guard``:
     ``benchmarks/guard_out_of_sample.py``'s JSON and prefix (:func:`~pebc_torchrl.study.guard_replay.guard_lines`)."""
     tables = payload["tables"]

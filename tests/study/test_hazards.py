@@ -69,3 +69,22 @@ def test_the_hazard_section_answers_from_the_cells():
     assert "| PEBC normalised (alpha 1) |" in page and "90% hit it, 10% swerve" in page
     assert "without losing route completion?** Yes: DiscreteCQL fixed* (" in page
     assert "PEBC*: CR_haz 0.20 [0.18, 0.22], clearly below BC's; RC_haz clearly below BC's" in page
+
+
+def test_the_alpha_sweep_and_the_shares_of_hazard_scenes_read_from_the_cells():
+    from pebc_torchrl.study.hazards import hazard_lines
+
+    def payload(testbed, bc, pebc, alpha=None):
+        tables = {"main": {"IL + expert BC*": _cells(CR_haz=bc), "PEBC*": _cells(CR_haz=pebc)}}
+        if alpha:
+            tables["alpha"] = {f"alpha={a:g}": _cells(CR_haz=c, RC_gen=0.3) for a, c in alpha.items()}
+        return {"testbed": testbed, "command": "c", "seeds": [0, 1, 2], "machine": "m", "workers": 1,
+                "commit": "0" * 40, "sizes": {}, "wall_s": 60.0, "tables": tables, "ablation_seeds": [0, 1]}
+
+    page = "\n".join(hazard_lines(payload("v2h", 0.9, 0.5, {0.0: 0.4, 0.1: 0.5, 1.0: 0.8}), "a",
+                                  ((payload("v2h60", 0.95, 0.3), "b"),)))
+    assert "| PEBC alpha=0 |" in page and "seeds [0, 1]" in page
+    assert "The lowest CR_haz is at alpha=0: 0.40 [0.38, 0.42] (clearly below BC's)" in page
+    assert "testbed v2h: 30% of the train scenes" in page and "testbed v2h60: 60% of the train scenes" in page
+    assert "| PEBC*, 60% | 0.30 [0.28, 0.32] |" in page
+    assert "PEBC*: +0.40 at 30% (clearly below), +0.65 at 60% (clearly below)" in page
