@@ -15,6 +15,39 @@ def td0_loss(network, **kwargs) -> PEBCLoss:
     return PEBCLoss(network, **kwargs).make_value_estimator(ValueEstimators.TD0, gamma=0.9)
 
 
+def plain_updates(cfg, loss, sample) -> None:
+    """``cfg.run.steps`` updates of a PEBC ``loss`` written out by hand (loss, backward, clipping, AdamW, the cosine
+    schedule, the EMA target, the ramp), each on ``sample()``: what ``train()`` should do update for update."""
+    import torch
+    from torchrl.objectives import SoftUpdate
+
+    from pebc_torchrl.objectives import ActorWeightRamp
+
+    updater = SoftUpdate(loss, tau=cfg.loss.tau)
+    ramp = ActorWeightRamp(loss, w_base=cfg.ramp.base, w_max=cfg.ramp.max, w_init=cfg.ramp.init, rho=cfg.ramp.rho)
+    params = list(loss.parameters())
+    optimizer = torch.optim.AdamW(params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps)
+    for _ in range(cfg.run.steps):
+        out = loss(sample())
+        optimizer.zero_grad()
+        (out["loss_critic"] + out["loss_actor"] + out["loss_bc"]).backward()
+        torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        updater.step()
+        ramp.step()
+
+
+def assert_same_parameters(run_dir, loss) -> None:
+    """The run's saved loss (``checkpoint.pt``) equals ``loss``'s parameters and buffers to float precision."""
+    import torch
+
+    saved = torch.load(run_dir / "checkpoint.pt", weights_only=False)["loss"]
+    for key, value in loss.state_dict().items():
+        assert torch.allclose(saved[key].float(), value.float(), atol=1e-6), key
+
+
 class ScriptRun(NamedTuple):
     status: int | str | None  # the exit status (None: the script returned without sys.exit)
     stdout: str

@@ -141,7 +141,7 @@ def share_lines(studies: tuple[tuple[dict, str], ...]) -> list[str]:
     """The rows every study of ``studies`` (the same rows on testbeds with other shares of hazard scenes) has, side
     by side by share, and how far each RL row's CR_haz stands below BC's at each share."""
     from pebc_torchrl.envs.testbed import get_testbed
-    from pebc_torchrl.study.findings import cell_table, compare, pm
+    from pebc_torchrl.study.findings import cell_table, compare
 
     ordered = sorted(studies, key=lambda s: get_testbed(s[0]["testbed"]).train_hazard_share)
     tables = [(get_testbed(p["testbed"]).train_hazard_share, p, hazard_rows(p)) for p, _ in ordered]

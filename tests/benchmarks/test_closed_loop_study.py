@@ -12,7 +12,6 @@ import pytest
 from support import load_script, run_script
 
 from pebc_torchrl.study import findings as study_findings
-from pebc_torchrl.study import paper_study
 from pebc_torchrl.study import results_page
 from pebc_torchrl.study import sections as study_sections
 from pebc_torchrl.study import paper_study, store

@@ -4,6 +4,8 @@ import csv
 import pytest
 import torch
 
+from support import assert_same_parameters, plain_updates
+
 from pebc_torchrl.data import DatasetError
 from pebc_torchrl.training import RunDirectoryError, load_policy, resolve_config, train
 
@@ -116,9 +118,6 @@ def test_the_default_update_is_the_plain_one(tiny_dataset, tmp_path):
     import contextlib
     import io
 
-    from torchrl.objectives import SoftUpdate
-
-    from pebc_torchrl.objectives import ActorWeightRamp
     from pebc_torchrl.training import get_algorithm, make_network
     from pebc_torchrl.training.data_source import data_source
 
@@ -129,23 +128,8 @@ def test_the_default_update_is_the_plain_one(tiny_dataset, tmp_path):
     data = data_source(cfg, 0)  # the same buffer and generator the run sampled from
     network = make_network(cfg, data.vocabulary, obs_dim=data.obs_dim)
     loss = get_algorithm("pebc").make_loss(cfg, network, data.vocabulary)
-    updater = SoftUpdate(loss, tau=cfg.loss.tau)
-    ramp = ActorWeightRamp(loss, w_base=cfg.ramp.base, w_max=cfg.ramp.max, w_init=cfg.ramp.init, rho=cfg.ramp.rho)
-    params = list(loss.parameters())
-    optimizer = torch.optim.AdamW(params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps)
-    for _ in range(cfg.run.steps):
-        out = loss(data.buffer.sample())
-        optimizer.zero_grad()
-        (out["loss_critic"] + out["loss_actor"] + out["loss_bc"]).backward()
-        torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
-        optimizer.step()
-        scheduler.step()
-        updater.step()
-        ramp.step()
-    saved = _final_parameters(run.run_dir)
-    for key, value in loss.state_dict().items():
-        assert torch.allclose(saved[key].float(), value.float(), atol=1e-6), key
+    plain_updates(cfg, loss, data.buffer.sample)
+    assert_same_parameters(run.run_dir, loss)
 
 
 def test_the_dataset_on_a_device_samples_the_same_batches(tiny_dataset, tmp_path):

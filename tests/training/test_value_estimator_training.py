@@ -5,12 +5,12 @@ import io
 
 import pytest
 import torch
+from support import assert_same_parameters, plain_updates
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from pebc_torchrl import PEBCLoss
 from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.data.samplers import SubsetSliceSampler
-from pebc_torchrl.objectives import ActorWeightRamp
 from pebc_torchrl.training import make_network, resolve_config, seed_batching_refusal, train
 from pebc_torchrl.training.data_source import data_source
 
@@ -50,26 +50,15 @@ def test_the_update_on_slices_is_the_plain_one(tiny_dataset, tmp_path):
     data = data_source(cfg, 0)  # the same buffer and generator the run sampled from
     loss = PEBCLoss(make_network(cfg, data.vocabulary, obs_dim=data.obs_dim), alpha=cfg.loss.alpha)
     loss.make_value_estimator(ValueEstimators.TDLambda, gamma=cfg.loss.gamma, lmbda=0.5)
-    updater = SoftUpdate(loss, tau=cfg.loss.tau)
-    ramp = ActorWeightRamp(loss, w_base=cfg.ramp.base, w_max=cfg.ramp.max, w_init=cfg.ramp.init, rho=cfg.ramp.rho)
-    params = list(loss.parameters())
-    optimizer = torch.optim.AdamW(params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps)
-    for _ in range(cfg.run.steps):
+
+    def sample():
         batch = data.buffer.sample().view(-1, 4)
         assert (batch["rollout_id"] == batch["rollout_id"][:, :1]).all()  # one rollout per slice, in time order
         assert (batch["frame"].diff(dim=1) == 1).all()
-        out = loss(batch)
-        optimizer.zero_grad()
-        (out["loss_critic"] + out["loss_actor"] + out["loss_bc"]).backward()
-        torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
-        optimizer.step()
-        scheduler.step()
-        updater.step()
-        ramp.step()
-    saved = torch.load(run.run_dir / "checkpoint.pt", weights_only=False)["loss"]
-    for key, value in loss.state_dict().items():
-        assert torch.allclose(saved[key].float(), value.float(), atol=1e-6), key
+        return batch
+
+    plain_updates(cfg, loss, sample)
+    assert_same_parameters(run.run_dir, loss)
 
 
 def test_held_out_slices_of_one_step_are_td0(tiny_dataset, make_network):
