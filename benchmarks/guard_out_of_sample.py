@@ -19,7 +19,8 @@ from pebc_torchrl.study.provenance import command, git_commit, machine, read_jso
 LADDERS = (("toy v2", "benchmarks/results/schedule_ladder_toy", True),
            ("toy v2, paper schedule, 5 seeds", "benchmarks/results/schedule_ladder_toy_paper5", False),
            ("highway h1", "benchmarks/results/schedule_ladder_highway", True),
-           ("highway h2", "benchmarks/results/schedule_ladder_highway_h2", False))
+           ("highway h2", "benchmarks/results/schedule_ladder_highway_h2", False),
+           ("toy v2h (hazards)", "benchmarks/results/schedule_ladder_toy_v2h", False))
 
 
 @dataclass
