@@ -109,11 +109,17 @@ def guard_lines(payload: dict, prefix: str) -> list[str]:
     guard = next(iter(next(iter(worlds.values()))["rules"]))
     misses = [world for world, entry in worlds.items()
               if entry["rules"][guard]["recall"] < 0.8 or entry["rules"][guard]["false_alarms"] > 0.10]
+    without = ["the study from pixels", "own data"] + \
+        ([] if any("v2h" in world for world in worlds) else ["the hazard world"])
     return ["### The collapse guard out of sample", "",
             f"Command: `{payload['command']}`; git commit `{payload['commit'][:12]}` ([{prefix}.md]({prefix}.md)). "
             "Recall / false alarms of each rule replayed on the ladders' committed curves (collapsed: in-loop RC_gen "
             "below half of the IL start's).", "", *guard_table(worlds), "",
             f"- train()'s rule misses the targets (recall >= 0.8, false alarms <= 10%) on: "
             f"{', '.join(misses) or 'no world'}. On highway h2 no run stopped, and its warnings are the rare-action "
-            "sign's (the data's rare actions are where its PEBC* goes, without stopping); the study from pixels, own "
-            "data and the hazard world have no learning curves yet (their runs evaluate at the end only).", ""]
+            "sign's (the data's rare actions are where its PEBC* goes, without stopping); "
+            f"{_and(without)} have no learning curves yet (their runs evaluate at the end only).", ""]
+
+
+def _and(names: list[str]) -> str:
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
