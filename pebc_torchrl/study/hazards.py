@@ -130,8 +130,10 @@ def hazard_lines(payload: dict, prefix: str, shares: tuple[tuple[dict, str], ...
                       f"term alone):", "", *cell_table({f"PEBC {k}": v for k, v in alpha.items()}, HAZARD_COLUMNS)]
         if BC_ROW in rows:
             best = min(alpha, key=lambda k: alpha[k]["CR_haz"]["mean"])
-            lines += ["", f"- The lowest CR_haz is at {best}: {pm(alpha[best]['CR_haz'])} ({compare(alpha[best]['CR_haz'], rows[BC_ROW]['CR_haz'])} "
-                          f"BC's), RC_gen {pm(alpha[best]['RC_gen'])} ({compare(alpha[best]['RC_gen'], rows[BC_ROW]['RC_gen'])} BC's)."]
+            cells, bc = alpha[best], rows[BC_ROW]
+            lines += ["", f"- The lowest CR_haz is at {best}: {pm(cells['CR_haz'])} "
+                          f"({compare(cells['CR_haz'], bc['CR_haz'])} BC's), RC_gen {pm(cells['RC_gen'])} "
+                          f"({compare(cells['RC_gen'], bc['RC_gen'])} BC's)."]
     if shares:
         lines += ["", *share_lines(((payload, prefix), *shares))]
     return lines
