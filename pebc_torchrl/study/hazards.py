@@ -131,9 +131,12 @@ def hazard_lines(payload: dict, prefix: str, shares: tuple[tuple[dict, str], ...
         if BC_ROW in rows:
             best = min(alpha, key=lambda k: alpha[k]["CR_haz"]["mean"])
             cells, bc = alpha[best], rows[BC_ROW]
+            both = [k for k, c in alpha.items() if compare(c["CR_haz"], bc["CR_haz"]) == "clearly below"
+                    and compare(c["RC_gen"], bc["RC_gen"]) != "clearly below"]
             lines += ["", f"- The lowest CR_haz is at {best}: {pm(cells['CR_haz'])} "
                           f"({compare(cells['CR_haz'], bc['CR_haz'])} BC's), RC_gen {pm(cells['RC_gen'])} "
-                          f"({compare(cells['RC_gen'], bc['RC_gen'])} BC's)."]
+                          f"({compare(cells['RC_gen'], bc['RC_gen'])} BC's). The alphas that put CR_haz clearly below "
+                          f"BC's without RC_gen clearly below its: {', '.join(both) or 'none'}."]
     if shares:
         lines += ["", *share_lines(((payload, prefix), *shares))]
     return lines

@@ -85,6 +85,7 @@ def test_the_alpha_sweep_and_the_shares_of_hazard_scenes_read_from_the_cells():
                                   ((payload("v2h60", 0.95, 0.3), "b"),)))
     assert "| PEBC alpha=0 |" in page and "seeds [0, 1]" in page
     assert "The lowest CR_haz is at alpha=0: 0.40 [0.38, 0.42] (clearly below BC's)" in page
+    assert "without RC_gen clearly below its: none." in page  # BC's RC_gen is 0.5, theirs 0.3
     assert "testbed v2h: 30% of the train scenes" in page and "testbed v2h60: 60% of the train scenes" in page
     assert "| PEBC*, 60% | 0.30 [0.28, 0.32] |" in page
     assert "PEBC*: +0.40 at 30% (clearly below), +0.65 at 60% (clearly below)" in page
