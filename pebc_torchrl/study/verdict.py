@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import statistics
 
+from pebc_torchrl.envs.testbed import get_testbed
 from pebc_torchrl.study.findings import compare
 
 __all__ = ["RL_ROWS", "verdict_lines", "verdict_sentences", "world_row", "worlds"]
@@ -113,15 +114,20 @@ def worlds(exact: dict | None = None, hazard: dict | None = None, toy: dict | No
     """The verdict's rows, from whichever studies are given."""
     rows = _exact_rows(exact) if exact else []
     if hazard:
-        data = ((hazard.get("hazard_encounters") or {}).get("*") or {}).get("all", {})
+        encounters = hazard.get("hazard_encounters") or {}
+        data = (encounters.get("*") or {}).get("all", {})
         main = hazard["tables"]["main"]
-        rows.append(world_row(f"toy world {hazard['testbed']}, hazards in 30% of the train scenes", "RC_haz (route "
-                              "completion in held-out hazard scenes: a crash or a stop ends it short)",
+        dagger = (encounters.get("†") or {}).get("all")
+        other = (f"; on the † data, whose rollouts swerve around {dagger['swerve']:.0%} of them, PEBC† still hits "
+                 f"{main['PEBC†']['CR_haz']['mean']:.0%}") if dagger and "PEBC†" in main else ""
+        share = get_testbed(hazard["testbed"]).train_hazard_share
+        rows.append(world_row(f"toy world {hazard['testbed']}, hazards in {share:.0%} of the train scenes", "RC_haz "
+                              "(route completion in held-out hazard scenes: a crash or a stop ends it short)",
                               _study_cells(hazard, "RC_haz"),
                               f"the data's rollouts hit {data.get('hit', float('nan')):.0%} of the hazards they meet: no "
                               "action in the data avoids one; PEBC* cuts CR_haz from "
                               f"{main[BC]['CR_haz']['mean']:.2f} to {main['PEBC*']['CR_haz']['mean']:.2f} by stopping "
-                              f"(RC_gen {main['PEBC*']['RC_gen']['mean']:.2f}), no row drives around them"))
+                              f"(RC_gen {main['PEBC*']['RC_gen']['mean']:.2f}), no row drives around them{other}"))
     if toy:
         rows.append(world_row(f"toy world {toy['testbed']} ({toy['sizes'].get('budget', toy['sizes']['steps'])} "
                               "updates)", "SRC", _study_cells(toy, "SRC", toy_ladder),
