@@ -111,6 +111,11 @@ def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dic
         **values))
 
 
+def _reads_tuned(row: str) -> bool:
+    """Whether ``row`` trains at the world's study's tuned CQL weight."""
+    return "tuned" in ROWS[row][3].values()
+
+
 def plan(world: str, rows: list[str] | None, schedules: list[str] | None, seeds: list[int]) -> list[tuple[str, str, int]]:
     """(row, schedule, seed) in running order: each (row, schedule) on every seed before the next."""
     return [(row, name, seed) for row, names in PLAN[world] if not rows or row in rows
@@ -174,8 +179,10 @@ def main(argv=None) -> dict:
     try:
         tuned_cql = json.loads(study.read_text())["chosen"]["tuning_cql"]["value"]
     except (OSError, KeyError, ValueError) as err:
-        fail(f"{study}: no tuned CQL weight for the ladder's CQL row ({type(err).__name__}); run that world's study "
-             "(benchmarks/closed_loop.py) first", 1)
+        if any(_reads_tuned(row) for row, *_ in planned):
+            fail(f"{study}: no tuned CQL weight for the ladder's CQL row ({type(err).__name__}); run that world's "
+                 "study (benchmarks/closed_loop.py) first", 1)
+        tuned_cql = None  # no row of this run reads it; the summary leaves out the rows that would
     start = time.perf_counter()
     cache = Path(args.cache)
     def interrupted() -> str:
@@ -184,7 +191,8 @@ def main(argv=None) -> dict:
 
     with executor_session(args.executor, args.workers, args.ray_address, interrupted=interrupted) as executor:
         results, il_start_rc = _gather(planned, args, size, cache, executor, tuned_cql, args.only_cached)
-    whole = plan(args.world, None, None, args.seeds)
+    whole = [entry for entry in plan(args.world, None, None, args.seeds)
+             if tuned_cql is not None or not _reads_tuned(entry[0])]
     if len(whole) > len(planned):  # a part was run: the summary is still the whole ladder's cached runs
         planned = whole
         results, il_start_rc = _gather(whole, args, size, cache, None, tuned_cql, only_cached=True)

@@ -59,6 +59,13 @@ def test_unknown_rows_and_budgets_are_one_line(tmp_path, capsys):
         assert f"unknown {flag} ['{value}']" in capsys.readouterr().err
 
 
+def test_only_the_cql_row_needs_the_worlds_tuned_weight(tmp_path, capsys):
+    assert schedule_ladder._reads_tuned("DiscreteCQL fixed*") and not schedule_ladder._reads_tuned("PEBC*")
+    with pytest.raises(SystemExit) as exit_:  # v2h60 has no study of its own at the study's budget
+        schedule_ladder.main(["--cache", str(tmp_path), "--testbed", "v2h60", "--rows", "DiscreteCQL fixed*"])
+    assert exit_.value.code == 1 and "no tuned CQL weight for the ladder's CQL row" in capsys.readouterr().err
+
+
 def _cell(mean):
     return {"mean": mean, "ci_low": mean - 0.01, "ci_high": mean + 0.01}
 
