@@ -15,13 +15,15 @@ Examples:
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
+from typing import Iterator
 
 import torch
 
-__all__ = ["CpuShareMonitor", "choose_threads", "use_threads"]
+__all__ = ["CpuShareMonitor", "choose_threads", "fixed_threads", "use_threads"]
 
 
 def choose_threads(requested: int = 0) -> tuple[int, str]:
@@ -49,6 +51,31 @@ def use_threads(requested: int = 0) -> str:
     if threads != torch.get_num_threads():
         torch.set_num_threads(threads)
     return why
+
+
+@contextlib.contextmanager
+def fixed_threads(threads: int) -> Iterator[None]:
+    """``threads`` torch threads inside the block (``train()`` in it too), the caller's after it.
+
+    For what is cached by its inputs and must come out the same on any machine: a float32 sum splits by thread,
+    so a k-means fitted on two threads ends in another local optimum than one fitted on one.
+
+    Examples:
+        >>> with fixed_threads(1):
+        ...     torch.get_num_threads()
+        1
+    """
+    before, variable = torch.get_num_threads(), os.environ.get("PEBC_THREADS")
+    torch.set_num_threads(threads)
+    os.environ["PEBC_THREADS"] = str(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+        if variable is None:
+            os.environ.pop("PEBC_THREADS", None)
+        else:
+            os.environ["PEBC_THREADS"] = variable
 
 
 class CpuShareMonitor:

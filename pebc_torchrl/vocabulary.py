@@ -20,8 +20,12 @@ from typing import Any
 import torch
 
 from pebc_torchrl.progress import progress_bar
+from pebc_torchrl.threads import fixed_threads
 
-__all__ = ["ActionVocabulary"]
+__all__ = ["ActionVocabulary", "FIT_THREADS"]
+
+#: torch threads of every k-means fit, whatever the caller's (see ``ActionVocabulary.fit``)
+FIT_THREADS = 2
 
 FORMAT_NAME = "pebc_torchrl.ActionVocabulary"
 FORMAT_VERSION = 1
@@ -211,7 +215,7 @@ class ActionVocabulary:
         dt: float = 0.5,
         progress: bool = False,
     ) -> "ActionVocabulary":
-        """k-means over ``trajectories`` [N, T, 2]; deterministic for a seed.
+        """k-means over ``trajectories`` [N, T, 2]; the same for a seed on any machine (``FIT_THREADS`` torch threads on CPU).
 
         Args:
             trajectories: expert futures in the ego frame, float [N, T, 2].
@@ -240,19 +244,23 @@ class ActionVocabulary:
         generator = torch.Generator(device=device).manual_seed(seed)
         num_fixed = 1 if stop_prototype else 0
 
-        centres = _kmeans_plus_plus(points, num_actions, num_fixed, generator, progress)
-        threshold = tol * float(points.var(0).mean())
-        iterations = range(iters)
-        if progress:
-            iterations = progress_bar(iterable=iterations, desc=f"k-means K={num_actions}", leave=False)
-        num_iters = 0
-        for num_iters in iterations:
-            assignment, sqdist = _nearest_sqdist(points, centres, centres.pow(2).sum(-1))
-            new_centres = _update_centres(points, assignment, sqdist, centres, num_fixed)
-            shift = float((new_centres - centres).pow(2).sum())
-            centres = new_centres
-            if shift <= threshold:
-                break
+        # a fixed thread count: float32 sums split by thread land in another local optimum with another count (two
+        # threads against one: toy v2's K = 256 prototypes up to 26 m apart), and a vocabulary must not depend on the
+        # machine; two, the count the committed studies' vocabularies were fitted with
+        with fixed_threads(FIT_THREADS):
+            centres = _kmeans_plus_plus(points, num_actions, num_fixed, generator, progress)
+            threshold = tol * float(points.var(0).mean())
+            iterations = range(iters)
+            if progress:
+                iterations = progress_bar(iterable=iterations, desc=f"k-means K={num_actions}", leave=False)
+            num_iters = 0
+            for num_iters in iterations:
+                assignment, sqdist = _nearest_sqdist(points, centres, centres.pow(2).sum(-1))
+                new_centres = _update_centres(points, assignment, sqdist, centres, num_fixed)
+                shift = float((new_centres - centres).pow(2).sum())
+                centres = new_centres
+                if shift <= threshold:
+                    break
         vocab = cls(centres.reshape(num_actions, horizon, 2).cpu(), dt=dt)
         vocab.metadata = {
             "num_actions": num_actions,

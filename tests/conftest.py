@@ -5,6 +5,10 @@ import tempfile
 
 import pytest
 
+# oneDNN's AVX-512 kernels round float32 products otherwise than its AVX2 ones: the bit-for-bit digests
+# (tests/envs/test_toy_regression.py) were taken on AVX2 machines, and they hold on any x86 machine at AVX2
+os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")
+
 OBS_DIM = 5
 
 

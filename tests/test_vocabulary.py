@@ -147,3 +147,18 @@ def test_bad_input():
         vocab.distance(torch.zeros(2), torch.zeros(2))
     with pytest.raises(ValueError, match=r"\[0, 5\)"):
         vocab.distance(torch.tensor([5]), torch.tensor([0]))
+
+
+def test_fit_is_the_same_whatever_the_callers_threads():
+    # two threads split k-means' float32 sums otherwise, and 20,000 futures x K = 256 then end in another optimum
+    futures = torch.randn(20_000, 6, 2, generator=torch.Generator().manual_seed(0)).cumsum(1)
+    before = torch.get_num_threads()
+    fits = []
+    try:
+        for threads in (2, 1):
+            torch.set_num_threads(threads)
+            fits.append(ActionVocabulary.fit(futures, 256, seed=0).prototypes)
+            assert torch.get_num_threads() == threads
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(fits[0], fits[1])

@@ -41,7 +41,7 @@ def fit_cached(futures: torch.Tensor, num_actions: int, seed: int = 0, *, name: 
     """``ActionVocabulary.fit`` on a seeded subset of at most 60,000 of ``futures`` [M, T, 2], cached on disk.
 
     The entry (``$PEBC_CACHE/vocabularies``, see :mod:`pebc_torchrl.cache`) is keyed by the futures' bytes,
-    ``num_actions``, ``seed``, torch's version and thread count and the source of the fitting module: the
+    ``num_actions``, ``seed``, torch's version and the source of the fitting module: the
     vocabulary this process would fit, read back in milliseconds instead of seconds of k-means.
 
     Examples:
@@ -52,10 +52,7 @@ def fit_cached(futures: torch.Tensor, num_actions: int, seed: int = 0, *, name: 
     """
     subset = futures[torch.randperm(futures.shape[0], generator=torch.Generator().manual_seed(seed))[:MAX_FUTURES]]
     digest = hashlib.sha256(subset.contiguous().numpy().tobytes())
-    # torch's thread count is part of the key: k-means over float32 sums partitioned by thread lands in another
-    # local optimum with another count (1 against 2 threads: prototypes up to 26 m apart for the toy v2 K = 256)
-    digest.update(json.dumps({"K": num_actions, "seed": seed, "torch": torch.__version__,
-                              "threads": torch.get_num_threads()}).encode())
+    digest.update(json.dumps({"K": num_actions, "seed": seed, "torch": torch.__version__}).encode())
     digest.update(Path(vocabulary_module.__file__).read_bytes())  # an edit of the fit is a new entry
     path = cache_dir("vocabularies") / f"{name}_K{num_actions}_s{seed}_{digest.hexdigest()[:16]}.pt"
     with locked(path):
