@@ -163,6 +163,8 @@ def share_lines(studies: tuple[tuple[dict, str], ...]) -> list[str]:
                 continue
             gaps.append(f"{name}: " + ", ".join(
                 f"{rows[BC_ROW]['CR_haz']['mean'] - rows[name]['CR_haz']['mean']:+.2f} at {share:.0%} "
-                f"({compare(rows[name]['CR_haz'], rows[BC_ROW]['CR_haz'])})" for share, _, rows in tables))
-        lines += ["", "- CR_haz below BC's, by share (BC's minus the row's): " + "; ".join(gaps) + "."]
+                f"({compare(rows[name]['CR_haz'], rows[BC_ROW]['CR_haz'])}; RC_gen "
+                f"{rows[name]['RC_gen']['mean'] - rows[BC_ROW]['RC_gen']['mean']:+.2f})" for share, _, rows in tables))
+        lines += ["", "- CR_haz below BC's, by share (BC's minus the row's; the row's RC_gen minus BC's beside it: "
+                  "a hazard avoided by stopping costs route completion everywhere): " + "; ".join(gaps) + "."]
     return lines
