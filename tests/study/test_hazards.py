@@ -75,7 +75,7 @@ def test_the_alpha_sweep_and_the_shares_of_hazard_scenes_read_from_the_cells():
     from pebc_torchrl.study.hazards import hazard_lines
 
     def payload(testbed, bc, pebc, alpha=None):
-        tables = {"main": {"IL + expert BC*": _cells(CR_haz=bc), "PEBC*": _cells(CR_haz=pebc)}}
+        tables = {"main": {"IL + expert BC*": _cells(CR_haz=bc), "PEBC*": _cells(CR_haz=pebc, RC_gen=0.2)}}
         if alpha:
             tables["alpha"] = {f"alpha={a:g}": _cells(CR_haz=c, RC_gen=0.3) for a, c in alpha.items()}
         return {"testbed": testbed, "command": "c", "seeds": [0, 1, 2], "machine": "m", "workers": 1,
@@ -88,4 +88,4 @@ def test_the_alpha_sweep_and_the_shares_of_hazard_scenes_read_from_the_cells():
     assert "without RC_gen clearly below its: none." in page  # BC's RC_gen is 0.5, theirs 0.3
     assert "testbed v2h: 30% of the train scenes" in page and "testbed v2h60: 60% of the train scenes" in page
     assert "| PEBC*, 60% | 0.30 [0.28, 0.32] |" in page
-    assert "PEBC*: +0.40 at 30% (clearly below), +0.65 at 60% (clearly below)" in page
+    assert "PEBC*: +0.40 at 30% (clearly below; RC_gen -0.30), +0.65 at 60% (clearly below; RC_gen -0.30)" in page
