@@ -215,7 +215,8 @@ class ActionVocabulary:
         dt: float = 0.5,
         progress: bool = False,
     ) -> "ActionVocabulary":
-        """k-means over ``trajectories`` [N, T, 2]; the same for a seed on any machine (``FIT_THREADS`` torch threads on CPU).
+        """k-means over ``trajectories`` [N, T, 2]; the same for a seed whatever the caller's torch threads (it runs
+        on ``FIT_THREADS`` of them).
 
         Args:
             trajectories: expert futures in the ego frame, float [N, T, 2].

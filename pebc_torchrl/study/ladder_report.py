@@ -171,8 +171,8 @@ def verdict_lines(payload: dict) -> list[str]:
                     alarms, kept = alarms + (step is not None), kept + 1
     if hits or misses or kept:
         lines.append(f"- The collapse guard, replayed on the curves (its rule was set on the curves of the 3-seed toy "
-                     f"v2 and highway h1 ladders; in sample there only): it warns on {hits} of {hits + misses} runs that collapsed ({at_onset} at the "
-                     f"onset's evaluation) and on {alarms} of {kept} that did not.")
+                     f"v2 and highway h1 ladders; in sample there only): it warns on {hits} of {hits + misses} runs "
+                     f"that collapsed ({at_onset} at the onset's evaluation) and on {alarms} of {kept} that did not.")
     study_budget = next(name for name, ratio in LADDERS[payload.get("world", DEFAULT_WORLD)].items() if ratio == 1)
     return lines + convergence_lines(payload, study_budget)
 

@@ -35,7 +35,7 @@ def test_the_cached_fit_is_the_fit_and_a_rerun_reads_it(private_cache, monkeypat
     with pytest.raises(AssertionError, match="refitted"):
         fit_cached(data, 9, 3, name="t")
     threads = torch.get_num_threads()
-    torch.set_num_threads(threads + 1)  # the fit runs on one thread whatever the caller's: the same entry
+    torch.set_num_threads(threads + 1)  # the fit runs on FIT_THREADS whatever the caller's: the same entry
     try:
         assert torch.equal(fit_cached(data, 8, 3, name="t").prototypes, vocab.prototypes)
     finally:
