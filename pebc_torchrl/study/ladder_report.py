@@ -246,11 +246,13 @@ def more_seeds_lines(payload: dict, prefix: str, ladder: dict | None = None) -> 
     """The ladder's rows rerun on more seeds (``schedule_ladder.py --seeds 0 1 2 3 4 --out <prefix>``, the seeds of a
     row trained together): each row beside the ladder's own result at the same schedule, whether the verdict on it
     (collapsed or not, its order against PEBC*) holds, and each group's wall time."""
-    lines = ["", f"#### The paper's schedule on {len(payload['seeds'])} seeds (seeds trained together)", "",
-             f"Command: `{payload['runs_command']}`; machine: {payload['machine']}; the seeds of each row trained as "
-             f"one batched computation in one process (`train_seeds`), the other core busy with the benchmarks of "
-             f"the same session ([{prefix}.md]({prefix}.md)). Cells: mean over seeds and draws "
-             "[95% bootstrap interval]; the ladder's own result (3 seeds, one run at a time) under it.", "",
+    lines = ["", f"#### The paper's schedule on {len(payload['seeds'])} seeds", "",
+             f"Command: `{payload['command']}` (the summary of the kept runs; the last runs: "
+             f"`{payload['runs_command']}`); machine: {payload['machine']}; wall: the seeds of a row trained as one "
+             f"batched computation in one process (`train_seeds`), or, as seeds x minutes, one at a time "
+             f"(`--no-batch-seeds`), the other core busy with the benchmarks of the same session "
+             f"([{prefix}.md]({prefix}.md)). Cells: mean over seeds and draws [95% bootstrap interval]; the "
+             "ladder's own result (3 seeds, one run at a time) under it.", "",
              "| row | schedule | seeds | " + " | ".join(COLUMNS) + " | collapsed | guard | wall (min) |",
              "|---|---|---:|" + "---:|" * (len(COLUMNS) + 3)]
     verdicts = []
@@ -259,7 +261,9 @@ def more_seeds_lines(payload: dict, prefix: str, ladder: dict | None = None) -> 
             k, n, _, _ = collapse_counts(payload, row, name)
             guard = sum(isinstance(step, int) for step in entry.get("guard", {}).values())
             walls = {round(seconds) for _, seconds in entry.get("group_seconds", {}).values()}
-            wall = ", ".join(f"{w / 60:.1f}" for w in sorted(walls)) or "-"
+            singles = [seconds for seconds in entry.get("seconds", []) if seconds] if not walls else []
+            wall = ", ".join(f"{w / 60:.1f}" for w in sorted(walls)) or \
+                (f"{len(singles)} x {sum(singles) / len(singles) / 60:.1f}" if singles else "-")
             cells = " | ".join(f"{entry['final'][c]['mean']:.3f} [{entry['final'][c]['ci_low']:.3f}, "
                                f"{entry['final'][c]['ci_high']:.3f}]" for c in COLUMNS)
             lines.append(f"| {row} | {name} | {len(entry['seeds'])} | {cells} | {k} of {n} | {guard} of {n} | {wall} |")

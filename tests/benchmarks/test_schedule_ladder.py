@@ -118,3 +118,24 @@ def test_the_verdict_says_where_each_row_settles_and_which_claims_change():
     cql = next(line for line in lines if "DiscreteCQL fixed* above PEBC*" in line)
     assert cql.endswith("3k yes, 12k no, 48k no.")
     assert not any("normalised" in line for line in lines)  # a claim on a row not run is left out
+
+
+def test_more_seeds_name_each_rows_wall_and_whether_the_ladders_verdict_holds():
+    curve = lambda rcs: {"eval/general/RC": dict(zip([50, 100], rcs))}  # noqa: E731
+    final = lambda src: {c: _cell(src if c == "SRC" else 0.5) for c in ladder_report.COLUMNS}  # noqa: E731
+    common = {"il_start_rc": {"0": 0.6, "1": 0.6}, "from_il": ["PEBC*"], "machine": "m"}
+    ladder = {**common, "ladder": {"PEBC*": {"paper": {"steps": 100, "seeds": [0, 1], "final": final(0.1),
+                                                       "curves": {"0": curve([0.5, 0.2]), "1": curve([0.5, 0.1])}}}}}
+    payload = {**common, "seeds": [0, 1], "command": "summary", "runs_command": "runs", "ladder": {"PEBC*": {
+        "paper": {"steps": 100, "seeds": [0, 1], "final": final(0.12), "guard": {"0": 100, "1": None},
+                  "curves": {"0": curve([0.5, 0.2]), "1": curve([0.5, 0.55])}, "seconds": [600.0, 660.0],
+                  "group_seconds": {"0": [2, 1260.0], "1": [2, 1260.0]}},
+        "paper_b128": {"steps": 100, "seeds": [0, 1], "final": final(0.2), "guard": {},
+                       "curves": {"0": curve([0.5, 0.2]), "1": curve([0.5, 0.2])}, "seconds": [600.0, 720.0]}}}}
+    lines = ladder_report.more_seeds_lines(payload, "p5", ladder)
+    assert "Command: `summary` (the summary of the kept runs; the last runs: `runs`)" in lines[3]
+    rows = [line for line in lines if line.startswith("| PEBC* |")]
+    assert rows[0].endswith("| 1 of 2 | 1 of 2 | 21.0 |")  # trained together: the group's wall
+    assert rows[1].endswith("| 2 of 2 | 0 of 2 | 2 x 11.0 |")  # one at a time: seeds x a run's minutes
+    assert lines[-1] == ("- PEBC* at paper: holds on 1 of 2 seeds (2 of 2 in the ladder): the ladder's verdict "
+                         "changes; SRC 0.120 (ladder 0.100).")
