@@ -80,7 +80,7 @@ class TestPEBC(LossModuleTestBase):
         net = self._create_mock_actor_critic(device=device)
         loss_fn = PEBCLoss(net)
         if td_est in (ValueEstimators.GAE, ValueEstimators.MAGAE, ValueEstimators.VTrace):
-            with pytest.raises(NotImplementedError):
+            with pytest.raises(NotImplementedError, match="PEBCLoss"):  # a refusal that names the loss
                 loss_fn.make_value_estimator(td_est)
             return
         if td_est is not None:

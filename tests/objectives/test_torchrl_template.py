@@ -67,7 +67,7 @@ def test_dcql(make_network, td_est):
     ``delay_value`` option: PEBC always bootstraps from its EMA target network."""
     loss = _pebc(make_network)
     if td_est in (ValueEstimators.GAE, ValueEstimators.VTrace, ValueEstimators.MAGAE):
-        with pytest.raises(NotImplementedError):
+        with pytest.raises(NotImplementedError, match="PEBCLoss"):  # a refusal that names the loss
             loss.make_value_estimator(td_est)
         return
     if td_est is not None:
