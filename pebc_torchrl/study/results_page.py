@@ -31,7 +31,7 @@ def render(payload: dict, diagnostics: dict | None = None, diagnosis: dict | Non
            ladder: tuple[dict, str] | None = None, budgeted: tuple[dict, str] | None = None,
            world_ladders: tuple[tuple[dict, str], ...] = (), pixels: tuple[dict, str] | None = None,
            more_seeds: tuple[dict, str] | None = None, exact: tuple[dict, str] | None = None,
-           hazard: tuple | None = None, verdict: list[dict] | None = None,
+           hazard: tuple[dict, str, tuple[tuple[dict, str], ...]] | None = None, verdict: list[dict] | None = None,
            guard: tuple[dict, str] | None = None) -> str:
     """The section; ``prefix``: the study's output prefix (its .md and figures), as the README links them;
     ``baseline``: a study on another testbed, set beside this one; ``calibration``: calibration.py's JSON;

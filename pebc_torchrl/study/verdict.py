@@ -124,8 +124,8 @@ def worlds(exact: dict | None = None, hazard: dict | None = None, toy: dict | No
         rows.append(world_row(f"toy world {hazard['testbed']}, hazards in {share:.0%} of the train scenes", "RC_haz "
                               "(route completion in held-out hazard scenes: a crash or a stop ends it short)",
                               _study_cells(hazard, "RC_haz"),
-                              f"the * data's rollouts hit {data.get('hit', float('nan')):.0%} of the hazards they meet: no "
-                              "action in it avoids one; PEBC* cuts CR_haz from "
+                              f"the * data's rollouts hit {data.get('hit', float('nan')):.0%} of the hazards they "
+                              "meet: no action in it avoids one; PEBC* cuts CR_haz from "
                               f"{main[BC]['CR_haz']['mean']:.2f} to {main['PEBC*']['CR_haz']['mean']:.2f} by stopping "
                               f"(RC_gen {main['PEBC*']['RC_gen']['mean']:.2f}), no row drives around them{other}"))
     if toy:

@@ -64,15 +64,15 @@ def reads_slices(cfg: TrainConfig) -> bool:
 
 def _cql(fix_target: bool):
     def make(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary):
-        return make_discrete_cql_loss(network, len(vocabulary), cql_weight=cfg.baselines.cql_weight, fix_target=fix_target,
-                                      gamma=cfg.loss.gamma)
+        return make_discrete_cql_loss(network, len(vocabulary), cql_weight=cfg.baselines.cql_weight,
+                                      fix_target=fix_target, gamma=cfg.loss.gamma)
 
     return make
 
 
 def _iql(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary):
-    return make_discrete_iql_loss(network, temperature=cfg.baselines.iql_temperature, expectile=cfg.baselines.iql_expectile,
-                                  gamma=cfg.loss.gamma)
+    return make_discrete_iql_loss(network, temperature=cfg.baselines.iql_temperature,
+                                  expectile=cfg.baselines.iql_expectile, gamma=cfg.loss.gamma)
 
 
 def _fqe(cfg: TrainConfig, network: TensorDictModule, vocabulary: ActionVocabulary, evaluated) -> FQELoss:

@@ -2,8 +2,8 @@
 
 A :class:`TrainConfig` is ten groups: ``run`` (what trains, for how long, on which device), ``data``, ``optim``,
 ``loss`` (PEBC's objective), ``baselines`` (CQL's and IQL's own terms), ``ramp``, ``reward`` (the labels made on
-the fly), ``network``, ``eval`` and ``execution`` (where and how the run executes, not what it computes). Every option keeps one name everywhere else: its flag (``--ramp-base``),
-its key in ``config.json`` and in a study's cache key, and the keyword of :func:`resolve_config` are the *flat
+the fly), ``network``, ``eval`` and ``execution`` (where and how the run executes, not what it computes). Every
+option keeps one name everywhere else: its flag (``--ramp-base``), its key in ``config.json`` and in a study's cache key, and the keyword of :func:`resolve_config` are the *flat
 name* (``ramp_base``), which :data:`OPTIONS` maps to its place (``cfg.ramp.base``). ``--help`` lists the options
 under their groups. Which algorithm reads an option that not every algorithm reads is declared once, in the
 algorithm registry (:attr:`Algorithm.options`); :meth:`TrainConfig.ignored` names the ones the chosen algorithm
@@ -35,8 +35,8 @@ from pebc_torchrl.defaults import DEFAULT_GAMMA
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, resolve_testbed, testbed_choices
 from pebc_torchrl.training.registry import ALGORITHMS, get_algorithm
 
-__all__ = ["OPTIONS", "PRESETS", "BaselineOptions", "DataOptions", "EvalOptions", "ExecutionOptions", "LossOptions", "NetworkOptions",
-           "OptimOptions", "RampOptions", "RewardOptions", "RunOptions", "TrainConfig", "resolve_config", "run_fields"]
+__all__ = ["OPTIONS", "PRESETS", "BaselineOptions", "DataOptions", "EvalOptions", "ExecutionOptions", "LossOptions",
+           "NetworkOptions", "OptimOptions", "RampOptions", "RewardOptions", "RunOptions", "TrainConfig", "resolve_config", "run_fields"]
 
 
 def _algorithm_names() -> tuple[str, ...]:
@@ -257,8 +257,8 @@ class ExecutionOptions:
 
 
 GROUPS: dict[str, type] = {"run": RunOptions, "data": DataOptions, "optim": OptimOptions, "loss": LossOptions,
-                           "baselines": BaselineOptions, "ramp": RampOptions, "reward": RewardOptions, "network": NetworkOptions,
-                           "eval": EvalOptions, "execution": ExecutionOptions}
+                           "baselines": BaselineOptions, "ramp": RampOptions, "reward": RewardOptions,
+                           "network": NetworkOptions, "eval": EvalOptions, "execution": ExecutionOptions}
 
 
 #: flat name -> (group, name in the group), for every option
@@ -269,7 +269,6 @@ EXECUTION_OPTIONS = tuple(option_names(ExecutionOptions).values())
 #: the 0.4 order of the flat names (``config.json`` and :meth:`TrainConfig.to_dict` keep it)
 _ORDER = ("algo", "dataset", "testbed", "world", "preset", "init", "policy", "out", "run_name", "resume", "seed",
           "steps", "batch_size", "lr", "weight_decay", "cosine", "grad_clip", "gamma", "alpha", "tau", "actor_objective",
-
           "ramp", "ramp_base", "ramp_max", "ramp_init", "ramp_rho", "full_weight_at", "relabel", "w_imitation",
           "c_event", "huber_delta", "d_max", "normalize_rl", "cql_weight", "critic_cql_weight", "detach_critic_trunk",
           "bc_outside_ramp", "iql_temperature", "iql_expectile", "num_actions", "network", "frame_stack", "embed_dim",

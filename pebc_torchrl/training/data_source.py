@@ -20,11 +20,11 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
+from pebc_torchrl.data.samplers import SubsetSliceSampler
 from pebc_torchrl.envs import OBSERVATION_DIM
 from pebc_torchrl.envs.testbed import check_same_testbed
 from pebc_torchrl.envs.world import check_same_world, get_world
 from pebc_torchrl.pseudo_expert import PseudoExpertTransform, RewardTransform
-from pebc_torchrl.data.samplers import SubsetSliceSampler
 from pebc_torchrl.training.algorithms import get_algorithm, reads_slices
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.diagnostics import rare_actions
@@ -152,10 +152,11 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
             raise ConfigError(f"--value-estimator {cfg.loss.value_estimator} trains on slices of --slice-len "
                               f"{slice_len} transitions: --batch-size {cfg.data.batch_size} is not a multiple of it")
     try:
+        pin_memory = bool(cfg.execution.prefetch) and torch.device(cfg.run.device).type == "cuda"
         buffer = dataset.replay_buffer(cfg.data.batch_size, indices=train_rows, transforms=transforms,
                                        device=cfg.execution.storage_device or None,
                                        prefetch=cfg.execution.prefetch or None, slice_len=slice_len,
-                                       pin_memory=bool(cfg.execution.prefetch) and torch.device(cfg.run.device).type == "cuda")
+                                       pin_memory=pin_memory)
     except DatasetError:
         raise
     except ValueError as err:  # no rollout as long as a slice
