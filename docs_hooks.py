@@ -4,6 +4,7 @@
 The Markdown sources stay as they are (their links resolve in the repository, a test checks it); only the
 built site rewrites them.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,8 +20,14 @@ def on_files(files, config):
     files.append(File.generated(config, "CHANGELOG.md", content=(ROOT / "CHANGELOG.md").read_text()))
     for path in sorted((ROOT / RESULTS).glob("*")):
         if path.suffix in (".md", ".png", ".json"):
-            files.append(File(f"{RESULTS}/{path.name}", src_dir=str(ROOT), dest_dir=config["site_dir"],
-                              use_directory_urls=config["use_directory_urls"]))
+            files.append(
+                File(
+                    f"{RESULTS}/{path.name}",
+                    src_dir=str(ROOT),
+                    dest_dir=config["site_dir"],
+                    use_directory_urls=config["use_directory_urls"],
+                )
+            )
     return files
 
 

@@ -7,6 +7,7 @@ Each row is one quickstart at the sizes below, in a fresh process and folder; th
 one-core busy loop this script starts beside it (and stops after). Rows alternate so that machine noise hits
 both modes alike; the table gives each mode's wall time and its ratio to the same mode idle.
 """
+
 from __future__ import annotations
 
 import os
@@ -28,8 +29,22 @@ BUSY = "while True: pass"
 
 @dataclass
 class Config:
-    sizes: list[str] = field(default_factory=lambda: ["--scenes", "16", "--sweeps", "2", "--il-steps", "300",
-                                                      "--steps", "300", "--eval-scenes", "8", "--runs", "1"])
+    sizes: list[str] = field(
+        default_factory=lambda: [
+            "--scenes",
+            "16",
+            "--sweeps",
+            "2",
+            "--il-steps",
+            "300",
+            "--steps",
+            "300",
+            "--eval-scenes",
+            "8",
+            "--runs",
+            "1",
+        ]
+    )
     """the quickstart's flags (smaller than its defaults: minutes, not tens of minutes, when crowded)"""
     rounds: int = bounded(1, ge=1)
     """rounds of the four rows (the median counts)"""
@@ -46,9 +61,20 @@ def quickstart(work: Path, sizes: list[str], threads: int | None, busy: bool) ->
         if busy:
             time.sleep(2.0)  # the load average sees the competitor before the quickstart chooses
         start = time.perf_counter()
-        subprocess.run([sys.executable, str(ROOT / "recipes" / "quickstart.py"), "--out", str(out), *sizes,
-                        *(["--threads", str(threads)] if threads else [])], check=True, capture_output=True,
-                       env=env, cwd=ROOT)
+        subprocess.run(
+            [
+                sys.executable,
+                str(ROOT / "recipes" / "quickstart.py"),
+                "--out",
+                str(out),
+                *sizes,
+                *(["--threads", str(threads)] if threads else []),
+            ],
+            check=True,
+            capture_output=True,
+            env=env,
+            cwd=ROOT,
+        )
         return time.perf_counter() - start
     finally:
         if competitor is not None:
@@ -64,22 +90,30 @@ def main(argv=None) -> list[dict]:
     times: dict[tuple[str, bool], list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         # untimed: what every quickstart reads from $PEBC_CACHE (the vocabulary's k-means) is there before the first row
-        quickstart(Path(tmp), ["--scenes", "2", "--sweeps", "2", "--il-steps", "1", "--steps", "1", "--eval-scenes",
-                               "1", "--runs", "1"], None, False)
+        quickstart(
+            Path(tmp),
+            ["--scenes", "2", "--sweeps", "2", "--il-steps", "1", "--steps", "1", "--eval-scenes", "1", "--runs", "1"],
+            None,
+            False,
+        )
         for _ in range(cfg.rounds):
             for busy in (False, True):
                 for name, threads in modes.items():
                     times.setdefault((name, busy), []).append(quickstart(Path(tmp), cfg.sizes, threads, busy))
-    rows = [{"mode": name, "busy": busy, "seconds": statistics.median(values), "runs": values}
-            for (name, busy), values in times.items()]
+    rows = [
+        {"mode": name, "busy": busy, "seconds": statistics.median(values), "runs": values}
+        for (name, busy), values in times.items()
+    ]
     idle = {r["mode"]: r["seconds"] for r in rows if not r["busy"]}
     for row in rows:
         row["vs_idle"] = row["seconds"] / idle[row["mode"]]
     print(f"machine: {machine()}\ncommand: {command()}\nquickstart flags: {' '.join(cfg.sizes)}\n")
     print("| threads | machine | seconds | vs idle |\n|---|---|---:|---:|")
     for row in rows:
-        print(f"| {row['mode']} | {'one busy process beside' if row['busy'] else 'idle'} | {row['seconds']:.1f} | "
-              f"{row['vs_idle']:.2f}x |")
+        print(
+            f"| {row['mode']} | {'one busy process beside' if row['busy'] else 'idle'} | {row['seconds']:.1f} | "
+            f"{row['vs_idle']:.2f}x |"
+        )
     if cfg.out:
         write_json(cfg.out, {"command": command(), "machine": machine(), "sizes": cfg.sizes, "rows": rows})
     return rows

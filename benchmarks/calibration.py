@@ -43,6 +43,7 @@ vocabulary (k-means over its train suite: minutes a point; each point's statisti
 hround3's density-3.5 point reached both lengths and became h2, whose IL rows were measured after the choice.
 Results go to ``calibration_highway`` (``_<sweep>`` for a sweep) unless ``--out`` says otherwise.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -53,9 +54,22 @@ from pathlib import Path
 from pebc_torchrl.cli import bounded, choice_field, parse
 from pebc_torchrl.envs.testbed import TESTBEDS, Testbed, get_testbed
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world
-from pebc_torchrl.study.calibration import (PAPER, SIZE_KNOBS, TOLERANCE, HighwayPoint, highway_sweep_table,
-                                            kept_columns, measure, measure_highway_rollouts, measure_world,
-                                            nan_to_none, run_sweep, score, score_rollouts, table)
+from pebc_torchrl.study.calibration import (
+    PAPER,
+    SIZE_KNOBS,
+    TOLERANCE,
+    HighwayPoint,
+    highway_sweep_table,
+    kept_columns,
+    measure,
+    measure_highway_rollouts,
+    measure_world,
+    nan_to_none,
+    run_sweep,
+    score,
+    score_rollouts,
+    table,
+)
 from pebc_torchrl.study.provenance import command, machine, write_json
 
 SIZES = {
@@ -117,6 +131,7 @@ HIGHWAY_SWEEPS = {
     },
 }
 
+
 def highway_sweep_points(round: str) -> list[HighwayPoint]:
     """The points of highway sweep ``round``: h1 with the round's knobs set to every combination of their values."""
     from pebc_torchrl.envs.highway.testbed import get_highway_testbed
@@ -136,9 +151,14 @@ def sweep_points(round: str = "round2") -> list[Testbed]:
     """The points of sweep ``round``: v2 with the round's knobs set to every combination of their values."""
     base, grid = get_testbed("v2"), SWEEPS[round]
     keys = list(grid)
-    return [replace(base, name=f"{round}" + "".join(f"_{k}={v}" for k, v in zip(keys, values)).replace(" ", ""),
-                    **dict(zip(keys, values)))
-            for values in itertools.product(*(grid[k] for k in keys))]
+    return [
+        replace(
+            base,
+            name=f"{round}" + "".join(f"_{k}={v}" for k, v in zip(keys, values)).replace(" ", ""),
+            **dict(zip(keys, values)),
+        )
+        for values in itertools.product(*(grid[k] for k in keys))
+    ]
 
 
 @dataclass
@@ -165,8 +185,11 @@ class CalibrationConfig:
 def main(argv=None) -> dict:
     cfg = parse(CalibrationConfig, argv, description=__doc__)
     if not cfg.out:  # never one world's or one stage's results over another's
-        cfg.out = "benchmarks/results/calibration" + ("" if cfg.world == DEFAULT_WORLD else f"_{cfg.world}") + \
-            (f"_{cfg.sweep}" if cfg.sweep and cfg.world != DEFAULT_WORLD else "")
+        cfg.out = (
+            "benchmarks/results/calibration"
+            + ("" if cfg.world == DEFAULT_WORLD else f"_{cfg.world}")
+            + (f"_{cfg.sweep}" if cfg.sweep and cfg.world != DEFAULT_WORLD else "")
+        )
     size = dict((SIZES if cfg.world == DEFAULT_WORLD else HIGHWAY_SIZES)["quick" if cfg.quick else "full"])
     if cfg.seeds:
         size["seeds"] = cfg.seeds
@@ -196,28 +219,54 @@ def main(argv=None) -> dict:
         column.update(command=command(), wall_s=wall)
     kept = kept_columns(Path(f"{cfg.out}.json"), size, columns) if cfg.testbeds and not cfg.sweep else {}
     columns = {**kept, **columns}
-    header = [f"command: `{command()}`", f"machine: {machine()}", f"sizes: {size}" if columns else "",
-              *(f"column {name} kept from an earlier run" + (f": `{c['command']}`" if "command" in c else "")
-                for name, c in kept.items()),
-              f"sweep sizes (every point): {sweep_size}" if sweep else "", f"wall time: {wall:.0f} s"]
+    header = [
+        f"command: `{command()}`",
+        f"machine: {machine()}",
+        f"sizes: {size}" if columns else "",
+        *(
+            f"column {name} kept from an earlier run" + (f": `{c['command']}`" if "command" in c else "")
+            for name, c in kept.items()
+        ),
+        f"sweep sizes (every point): {sweep_size}" if sweep else "",
+        f"wall time: {wall:.0f} s",
+    ]
     header = [line for line in header if line]
     text = "\n".join(header) + ("\n\n" + table(columns) if columns else "")
     if sweep:
-        ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"],
-                                                          len(sweep[i]["score"]["outside_tolerance"]), i))
-        lines = ["", "### Sweep (ranked by the rule: smallest largest relative error)", "",
-                 "| rank | " + " | ".join(grid) + " | max rel. error | outside 20% |",
-                 "|---:|" + "---|" * len(grid) + "---:|---|"]
+        ranked = sorted(
+            range(len(sweep)),
+            key=lambda i: (sweep[i]["score"]["max_relative_error"], len(sweep[i]["score"]["outside_tolerance"]), i),
+        )
+        lines = [
+            "",
+            "### Sweep (ranked by the rule: smallest largest relative error)",
+            "",
+            "| rank | " + " | ".join(grid) + " | max rel. error | outside 20% |",
+            "|---:|" + "---|" * len(grid) + "---:|---|",
+        ]
         for rank, i in enumerate(ranked, 1):
             knobs, s = sweep[i]["knobs"], sweep[i]["score"]
-            lines.append(f"| {rank} | " + " | ".join(str(knobs[k]) for k in grid) +
-                         f" | {s['max_relative_error']:.2f} | {', '.join(s['outside_tolerance']) or 'none'} |")
+            lines.append(
+                f"| {rank} | "
+                + " | ".join(str(knobs[k]) for k in grid)
+                + f" | {s['max_relative_error']:.2f} | {', '.join(s['outside_tolerance']) or 'none'} |"
+            )
         text += "\n" + "\n".join(lines)
     print(text)
-    payload = {"command": command(), "machine": machine(), "world": cfg.world, "sizes": size, "sweep_sizes": sweep_size, "wall_s": wall,
-               "paper": PAPER,
-               "tolerance": TOLERANCE, "testbeds": columns, "sweep_round": cfg.sweep,
-               "sweep_grid": {k: list(v) for k, v in grid.items()} if sweep else None, "sweep": sweep}
+    payload = {
+        "command": command(),
+        "machine": machine(),
+        "world": cfg.world,
+        "sizes": size,
+        "sweep_sizes": sweep_size,
+        "wall_s": wall,
+        "paper": PAPER,
+        "tolerance": TOLERANCE,
+        "testbeds": columns,
+        "sweep_round": cfg.sweep,
+        "sweep_grid": {k: list(v) for k, v in grid.items()} if sweep else None,
+        "sweep": sweep,
+    }
     write_json(f"{cfg.out}.json", nan_to_none(payload))
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return payload
@@ -228,24 +277,44 @@ def highway_sweep(cfg, size: dict, start: float) -> dict:
     if cfg.sweep not in HIGHWAY_SWEEPS:
         raise SystemExit(f"--sweep: unknown highway round {cfg.sweep!r}; choose one of {', '.join(HIGHWAY_SWEEPS)}")
     points, grid = highway_sweep_points(cfg.sweep), HIGHWAY_SWEEPS[cfg.sweep]
-    sweep = run_sweep(measure_highway_rollouts, points, size, cfg.workers, score_rollouts, "highway sweep",
-                      kept=Path(f"{cfg.out}_points.jsonl.gz"))
+    sweep = run_sweep(
+        measure_highway_rollouts,
+        points,
+        size,
+        cfg.workers,
+        score_rollouts,
+        "highway sweep",
+        kept=Path(f"{cfg.out}_points.jsonl.gz"),
+    )
     for entry, point in zip(sweep, points):  # every knob's value, those at h1's included (its knobs leave them out)
         entry["values"] = {k: point.value(k) for k in grid}
     measured = sum(point["measured"] for point in sweep)
-    payload = {"command": command(), "machine": machine(), "world": cfg.world, "sizes": size, "paper": PAPER,
-               "sweep_round": cfg.sweep, "sweep_grid": {k: list(v) for k, v in grid.items()}, "sweep": sweep,
-               "wall_s": time.perf_counter() - start}
-    text = "\n".join([f"command: `{command()}`", f"machine: {machine()}", f"sizes (every point): {size}",
-                      f"wall time: {payload['wall_s']:.0f} s (this invocation, which measured {measured} of "
-                      f"{len(sweep)} points; the others were kept in {cfg.out}_points.jsonl.gz by an earlier one)", "",
-                      *highway_sweep_table(payload)])
+    payload = {
+        "command": command(),
+        "machine": machine(),
+        "world": cfg.world,
+        "sizes": size,
+        "paper": PAPER,
+        "sweep_round": cfg.sweep,
+        "sweep_grid": {k: list(v) for k, v in grid.items()},
+        "sweep": sweep,
+        "wall_s": time.perf_counter() - start,
+    }
+    text = "\n".join(
+        [
+            f"command: `{command()}`",
+            f"machine: {machine()}",
+            f"sizes (every point): {size}",
+            f"wall time: {payload['wall_s']:.0f} s (this invocation, which measured {measured} of "
+            f"{len(sweep)} points; the others were kept in {cfg.out}_points.jsonl.gz by an earlier one)",
+            "",
+            *highway_sweep_table(payload),
+        ]
+    )
     print(text)
     write_json(f"{cfg.out}.json", nan_to_none(payload))
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return payload
-
-
 
 
 if __name__ == "__main__":

@@ -52,6 +52,7 @@ once (data seed 0); seeds vary the training. Each cell: the mean over seeds and 
 percentile-bootstrap interval (seeds resampled within each draw: rliable's stratified bootstrap) and the
 interquartile mean (25% trimmed mean) of the seed x draw values.
 """
+
 from __future__ import annotations
 
 import json
@@ -65,8 +66,19 @@ from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, testbed_choices
 from pebc_torchrl.study.executors import executor_session
 from pebc_torchrl.study.mixture_analysis import mixture_analysis
 from pebc_torchrl.study.paper import PAPER_MIXTURES
-from pebc_torchrl.study.paper_study import (ABLATIONS, DATA, MAIN, OPTION_CHOICES, OPTIONS, PARTS, TABLE4_MIXTURES,
-                                            TUNING, results_suffix, study, study_size)
+from pebc_torchrl.study.paper_study import (
+    ABLATIONS,
+    DATA,
+    MAIN,
+    OPTION_CHOICES,
+    OPTIONS,
+    PARTS,
+    TABLE4_MIXTURES,
+    TUNING,
+    results_suffix,
+    study,
+    study_size,
+)
 from pebc_torchrl.study.provenance import command, git_commit, machine, write_json
 from pebc_torchrl.study.schedules import LADDERS
 from pebc_torchrl.study.study_markdown import markdown
@@ -98,7 +110,8 @@ class StudyConfig:
     the schedule scaled to it as the ladder does; empty: the study's own (3k, 600). The IL starts of PEBC, the
     ablations, the tuning and the options stay at the study's budget; results suffixed _<budget>"""
     parts: list[Literal["main", "ablations", "tuning", "options", "network", "paper_mixtures"]] = field(
-        default_factory=lambda: list(PARTS))
+        default_factory=lambda: list(PARTS)
+    )
     """parts of the study to run"""
     options: list[Literal["normalize_rl", "d_max", "critic_cql", "fix"]] = field(default_factory=lambda: list(OPTIONS))
     """groups of the options part to run"""
@@ -145,12 +158,18 @@ def main(argv=None) -> dict:
     budgets = LADDERS[args.world]
     if args.budget and args.budget not in budgets:
         fail(f"unknown --budget {args.budget!r}; choose from {list(budgets)} (the {args.world} world's ladder)", 2)
-    at_budget = {"main", "tuning"} | ({"options"} if args.options_at_budget else set()) | \
-        ({"ablations"} if args.ablations_at_budget else set())
+    at_budget = (
+        {"main", "tuning"}
+        | ({"options"} if args.options_at_budget else set())
+        | ({"ablations"} if args.ablations_at_budget else set())
+    )
     if args.budget and set(args.parts) - at_budget:
-        fail(f"--budget trains the main table's rows at it (the tuning choices read at the study's budget); run "
-             f"{sorted(set(args.parts) - at_budget)} without it (--parts main tuning), or the options beside the "
-             f"main rows with --options-at-budget", 2)
+        fail(
+            f"--budget trains the main table's rows at it (the tuning choices read at the study's budget); run "
+            f"{sorted(set(args.parts) - at_budget)} without it (--parts main tuning), or the options beside the "
+            f"main rows with --options-at-budget",
+            2,
+        )
     for part in ("options", "ablations"):
         if getattr(args, f"{part}_at_budget") and part not in args.parts:
             fail(f"--{part}-at-budget: the {part} part is not among --parts", 2)
@@ -163,12 +182,16 @@ def main(argv=None) -> dict:
             tuned_from = {section: dict(source[section], source=args.tuned_from) for section in TUNING}
         except (OSError, ValueError, KeyError) as err:
             fail(f"--tuned-from {args.tuned_from}: no tuning choices there ({type(err).__name__}: {err})", 2)
-        tuned_from.update({section: dict(source[section], source=args.tuned_from) for section in OPTION_CHOICES
-                           if section in source})
+        tuned_from.update(
+            {section: dict(source[section], source=args.tuned_from) for section in OPTION_CHOICES if section in source}
+        )
     if args.budget and budgets[args.budget] != 1:
         size["budget"] = args.budget  # the main rows' configs change; the datasets and every other run stay
-    suffix = results_suffix(args.quick, size['testbed'], args.world) \
-        + ("_pixels" if args.observation == "pixels" else "") + (f"_{args.budget}" if "budget" in size else "")
+    suffix = (
+        results_suffix(args.quick, size["testbed"], args.world)
+        + ("_pixels" if args.observation == "pixels" else "")
+        + (f"_{args.budget}" if "budget" in size else "")
+    )
     args.out = args.out or f"benchmarks/results/closed_loop{suffix}"
     ablation_seeds = args.ablation_seeds or args.seeds[:3]
     collected = [m for m, entry in PAPER_MIXTURES.items() if entry[1]]  # M20 is the IL baseline, not a dataset
@@ -179,35 +202,72 @@ def main(argv=None) -> dict:
         fail(f"unknown --rows {sorted(unknown)}; choose from {[name for name, *_ in MAIN]}", 2)
     start = time.perf_counter()
     cache = Path(args.cache)
+
     def interrupted() -> str:
         done = len(list((cache / "results").glob("*.json"))) if (cache / "results").is_dir() else 0
-        return (f"interrupted: {done} whole runs are cached in {cache} (unfinished ones continue from their "
-                f"checkpoints); continue with: {command()}")
+        return (
+            f"interrupted: {done} whole runs are cached in {cache} (unfinished ones continue from their "
+            f"checkpoints); continue with: {command()}"
+        )
 
     with executor_session(args.executor, args.workers, args.ray_address, interrupted=interrupted) as executor:
-        outcome = study(args.seeds, ablation_seeds, size, cache, executor, args.parts, args.rows,
-                        options=args.options, ablations=args.ablations, mixtures=args.mixtures,
-                        tuned_from=tuned_from, keep=Path(f"{args.out}_runs.jsonl.gz"),
-                        batch_seeds=args.batch_seeds, options_at_budget=args.options_at_budget,
-                        ablations_at_budget=args.ablations_at_budget)
+        outcome = study(
+            args.seeds,
+            ablation_seeds,
+            size,
+            cache,
+            executor,
+            args.parts,
+            args.rows,
+            options=args.options,
+            ablations=args.ablations,
+            mixtures=args.mixtures,
+            tuned_from=tuned_from,
+            keep=Path(f"{args.out}_runs.jsonl.gz"),
+            batch_seeds=args.batch_seeds,
+            options_at_budget=args.options_at_budget,
+            ablations_at_budget=args.ablations_at_budget,
+        )
     tables = {section: aggregate(runs) for section, runs in outcome["sections"].items()}
     analysis = mixture_analysis(outcome["sections"]["paper_mixtures"]) if "paper_mixtures" in tables else None
     commit = git_commit()
     wall = time.perf_counter() - start
-    header = [f"command: `{command()}`", f"seeds: main {args.seeds}, ablations and tuning {ablation_seeds}",
-              f"machine: {machine()}, {args.workers} worker process(es)", f"git commit: {commit}",
-              f"sizes: {size}", f"wall time: {wall:.0f} s (this invocation; cached runs cost nothing)",
-              f"runs: {outcome['runs']} distinct (configuration, seed) runs, {outcome['run_seconds']:.0f} s of "
-              f"train + evaluate time in their worker processes"]
+    header = [
+        f"command: `{command()}`",
+        f"seeds: main {args.seeds}, ablations and tuning {ablation_seeds}",
+        f"machine: {machine()}, {args.workers} worker process(es)",
+        f"git commit: {commit}",
+        f"sizes: {size}",
+        f"wall time: {wall:.0f} s (this invocation; cached runs cost nothing)",
+        f"runs: {outcome['runs']} distinct (configuration, seed) runs, {outcome['run_seconds']:.0f} s of "
+        f"train + evaluate time in their worker processes",
+    ]
     text = markdown(tables, outcome["chosen"], header, outcome["regime"])
     print(text)
-    payload = {"command": command(), "testbed": size["testbed"], "world": args.world, "seeds": args.seeds,
-               "ablation_seeds": ablation_seeds, "machine": machine(),
-               "workers": args.workers, "commit": commit, "sizes": size, "wall_s": wall, "runs": outcome["runs"],
-               "run_seconds": outcome["run_seconds"], "parts": args.parts, "options": args.options,
-               "ablations": args.ablations, "mixtures": args.mixtures,
-               "data": DATA, "main_rows": {name: group for name, _, group, _ in MAIN}, "tables": tables,
-               "chosen": outcome["chosen"], "regime": outcome["regime"], "draw_seeds": list(range(size["draws"]))}
+    payload = {
+        "command": command(),
+        "testbed": size["testbed"],
+        "world": args.world,
+        "seeds": args.seeds,
+        "ablation_seeds": ablation_seeds,
+        "machine": machine(),
+        "workers": args.workers,
+        "commit": commit,
+        "sizes": size,
+        "wall_s": wall,
+        "runs": outcome["runs"],
+        "run_seconds": outcome["run_seconds"],
+        "parts": args.parts,
+        "options": args.options,
+        "ablations": args.ablations,
+        "mixtures": args.mixtures,
+        "data": DATA,
+        "main_rows": {name: group for name, _, group, _ in MAIN},
+        "tables": tables,
+        "chosen": outcome["chosen"],
+        "regime": outcome["regime"],
+        "draw_seeds": list(range(size["draws"])),
+    }
     if analysis is not None:
         payload["paper_mixtures_analysis"] = analysis
     if outcome["hazard_encounters"] is not None:

@@ -16,6 +16,7 @@ Rows (each timed on ``--device``, the JSON names the device):
 5. ``seed_batching``: five seeds at batch 8 and 128 trained as one batched computation against five runs one after
    another, eager and compiled (on CUDA ``mode="reduce-overhead"``: the batched update under CUDA graphs).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -26,11 +27,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from pebc_torchrl.study.data import m2_dataset
-from pebc_torchrl.study.provenance import command, machine, write_json
 
 from pebc_torchrl.cli import parse
 from pebc_torchrl.envs import OBSERVATION_DIM, ToyDrivingEnv, build_suite, default_vocabulary
+from pebc_torchrl.study.data import m2_dataset
+from pebc_torchrl.study.provenance import command, machine, write_json
 from pebc_torchrl.training import resolve_config, train, train_seeds
 
 
@@ -52,23 +53,48 @@ def _sync(device: str) -> None:
 def loss_rows(device: str, smoke: bool) -> list[dict]:
     from pebc_torchrl.study import loss_timing as loss_throughput
 
-    cfg = loss_throughput.Config(num_actions=[16] if smoke else [256, 4096], batch_size=32 if smoke else 256,
-                                 rounds=1 if smoke else 3, iters=2 if smoke else 10, devices=[device])
+    cfg = loss_throughput.Config(
+        num_actions=[16] if smoke else [256, 4096],
+        batch_size=32 if smoke else 256,
+        rounds=1 if smoke else 3,
+        iters=2 if smoke else 10,
+        devices=[device],
+    )
     rows = []
     for compiled in (False,) if smoke else (False, True):
         for k in cfg.num_actions:
-            times, errors, _ = loss_throughput.time_side_by_side(["pebc", "dcql_fixed", "dcql_stock"], cfg, k,
-                                                                   cfg.batch_size, device, compiled)
-            rows += [{"section": "loss", "loss": name, "num_actions": k, "compiled": compiled,
-                      "batch_size": cfg.batch_size, "updates_per_s": 1 / seconds} for name, seconds in times.items()]
-            rows += [{"section": "loss", "loss": name, "num_actions": k, "compiled": compiled, "error": err}
-                     for name, err in errors.items()]
+            times, errors, _ = loss_throughput.time_side_by_side(
+                ["pebc", "dcql_fixed", "dcql_stock"], cfg, k, cfg.batch_size, device, compiled
+            )
+            rows += [
+                {
+                    "section": "loss",
+                    "loss": name,
+                    "num_actions": k,
+                    "compiled": compiled,
+                    "batch_size": cfg.batch_size,
+                    "updates_per_s": 1 / seconds,
+                }
+                for name, seconds in times.items()
+            ]
+            rows += [
+                {"section": "loss", "loss": name, "num_actions": k, "compiled": compiled, "error": err}
+                for name, err in errors.items()
+            ]
     return rows
 
 
 def _train_rate(device: str, work: Path, name: str, **overrides) -> float:
-    cfg = resolve_config("smoke" if overrides.pop("smoke") else "toy", algo="pebc", device=device, eval_every=0,
-                         final_eval=False, out=str(work / "runs"), run_name=name, **overrides)
+    cfg = resolve_config(
+        "smoke" if overrides.pop("smoke") else "toy",
+        algo="pebc",
+        device=device,
+        eval_every=0,
+        final_eval=False,
+        out=str(work / "runs"),
+        run_name=name,
+        **overrides,
+    )
     start = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
         train(cfg, progress=False)
@@ -81,9 +107,17 @@ def training_rows(device: str, smoke: bool, dataset: str, work: Path) -> list[di
     variants = [("memmap on the host", {}), (f"on {device}", {"storage_device": device})]
     if not smoke:
         variants.append((f"on {device}, compiled", {"storage_device": device, "compile": True}))
-    return [{"section": "training", "storage": label, "steps": steps, "updates_per_s":
-             _train_rate(device, work, f"train_{i}", smoke=smoke, dataset=dataset, steps=steps,
-                         checkpoint_every=steps, **extra)} for i, (label, extra) in enumerate(variants)]
+    return [
+        {
+            "section": "training",
+            "storage": label,
+            "steps": steps,
+            "updates_per_s": _train_rate(
+                device, work, f"train_{i}", smoke=smoke, dataset=dataset, steps=steps, checkpoint_every=steps, **extra
+            ),
+        }
+        for i, (label, extra) in enumerate(variants)
+    ]
 
 
 def pixel_rows(device: str, smoke: bool, work: Path) -> list[dict]:
@@ -92,13 +126,39 @@ def pixel_rows(device: str, smoke: bool, work: Path) -> list[dict]:
     from pebc_torchrl.data.build import DatasetConfig, build_dataset
 
     path = work / "pixels"
-    build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=2 if smoke else 64, observation="pixels",
-                                num_actions=16 if smoke else 256, out=str(path), cache=str(work / "il")), verbose=False)
+    build_dataset(
+        DatasetConfig(
+            mixture="random=1",
+            sweeps=1,
+            scenes=2 if smoke else 64,
+            observation="pixels",
+            num_actions=16 if smoke else 256,
+            out=str(path),
+            cache=str(work / "il"),
+        ),
+        verbose=False,
+    )
     steps = 4 if smoke else 300
-    return [{"section": "pixels", "batch_size": batch, "steps": steps, "updates_per_s":
-             _train_rate(device, work, f"pixels_{batch}", smoke=smoke, dataset=str(path), network="pixel_mlp_prototype",
-                         batch_size=batch, steps=steps, checkpoint_every=steps, storage_device=device)}
-            for batch in ((8, 32) if smoke else (8, 128))]
+    return [
+        {
+            "section": "pixels",
+            "batch_size": batch,
+            "steps": steps,
+            "updates_per_s": _train_rate(
+                device,
+                work,
+                f"pixels_{batch}",
+                smoke=smoke,
+                dataset=str(path),
+                network="pixel_mlp_prototype",
+                batch_size=batch,
+                steps=steps,
+                checkpoint_every=steps,
+                storage_device=device,
+            ),
+        }
+        for batch in ((8, 32) if smoke else (8, 128))
+    ]
 
 
 def paper_network_rows(device: str, smoke: bool) -> list[dict]:
@@ -109,11 +169,23 @@ def paper_network_rows(device: str, smoke: bool) -> list[dict]:
     num_actions = 16 if smoke else resolve_config("paper").data.num_actions
     rows = []
     for batch in (8, 256):
-        cfg = loss_throughput.Config(num_actions=[num_actions], batch_size=batch, rounds=1 if smoke else 3,
-                                     iters=2 if smoke else 20, devices=[device], obs_dim=OBSERVATION_DIM)
+        cfg = loss_throughput.Config(
+            num_actions=[num_actions],
+            batch_size=batch,
+            rounds=1 if smoke else 3,
+            iters=2 if smoke else 20,
+            devices=[device],
+            obs_dim=OBSERVATION_DIM,
+        )
         times, errors, _ = loss_throughput.time_side_by_side(["pebc"], cfg, num_actions, batch, device, False)
-        rows.append({"section": "paper_network", "batch_size": batch, "num_actions": num_actions,
-                     **({"updates_per_s": 1 / times["pebc"]} if "pebc" in times else {"error": errors.get("pebc")})})
+        rows.append(
+            {
+                "section": "paper_network",
+                "batch_size": batch,
+                "num_actions": num_actions,
+                **({"updates_per_s": 1 / times["pebc"]} if "pebc" in times else {"error": errors.get("pebc")}),
+            }
+        )
     return rows
 
 
@@ -135,8 +207,13 @@ def environment_rows(device: str, smoke: bool) -> list[dict]:
             td["action"] = actions[i + 2]
             _, td = env.step_and_maybe_reset(td)
         _sync(device)
-        rows.append({"section": "environment", "batch_size": batch,
-                     "decisions_per_s": batch * steps / (time.perf_counter() - start)})
+        rows.append(
+            {
+                "section": "environment",
+                "batch_size": batch,
+                "decisions_per_s": batch * steps / (time.perf_counter() - start),
+            }
+        )
     return rows
 
 
@@ -150,22 +227,45 @@ def seed_rows(device: str, smoke: bool, dataset: str, work: Path) -> list[dict]:
         for compiled in (False,) if smoke else (False, True):
             rates = {}
             for mode in ("batched", "sequential"):
-                configs = [resolve_config("smoke" if smoke else "toy", algo="pebc", dataset=dataset, device=device,
-                                          seed=s, steps=steps, batch_size=batch, compile=compiled, eval_every=0,
-                                          final_eval=False, checkpoint_every=steps, log_every=max(1, steps // 4),
-                                          out=str(work / "seeds"), run_name=f"{mode}_{batch}_{compiled}_{s}")
-                           for s in range(seeds)]
+                configs = [
+                    resolve_config(
+                        "smoke" if smoke else "toy",
+                        algo="pebc",
+                        dataset=dataset,
+                        device=device,
+                        seed=s,
+                        steps=steps,
+                        batch_size=batch,
+                        compile=compiled,
+                        eval_every=0,
+                        final_eval=False,
+                        checkpoint_every=steps,
+                        log_every=max(1, steps // 4),
+                        out=str(work / "seeds"),
+                        run_name=f"{mode}_{batch}_{compiled}_{s}",
+                    )
+                    for s in range(seeds)
+                ]
                 with contextlib.redirect_stdout(io.StringIO()):
                     if mode == "batched":
                         rates[mode] = seeds * train_seeds(configs, progress=False)[0].metrics["train/updates_per_s"]
                     else:
-                        rates[mode] = sum(train(c, progress=False).metrics["train/updates_per_s"]
-                                          for c in configs) / seeds
+                        rates[mode] = (
+                            sum(train(c, progress=False).metrics["train/updates_per_s"] for c in configs) / seeds
+                        )
                 _sync(device)
-            rows.append({"section": "seed_batching", "seeds": seeds, "steps": steps, "batch_size": batch,
-                         "compiled": compiled, "batched_seed_updates_per_s": rates["batched"],
-                         "sequential_seed_updates_per_s": rates["sequential"],
-                         "ratio": rates["batched"] / rates["sequential"]})
+            rows.append(
+                {
+                    "section": "seed_batching",
+                    "seeds": seeds,
+                    "steps": steps,
+                    "batch_size": batch,
+                    "compiled": compiled,
+                    "batched_seed_updates_per_s": rates["batched"],
+                    "sequential_seed_updates_per_s": rates["sequential"],
+                    "ratio": rates["batched"] / rates["sequential"],
+                }
+            )
     return rows
 
 
@@ -184,8 +284,15 @@ def main(argv=None) -> dict:
         rows += seed_rows(device, cfg.smoke, dataset, work)
         rows += pixel_rows(device, cfg.smoke, work)
     name = torch.cuda.get_device_name() if device.startswith("cuda") else "cpu"
-    payload = {"command": command(), "machine": machine(), "device": device, "device_name": name,
-               "smoke": cfg.smoke, "wall_s": time.perf_counter() - start, "rows": rows}
+    payload = {
+        "command": command(),
+        "machine": machine(),
+        "device": device,
+        "device_name": name,
+        "smoke": cfg.smoke,
+        "wall_s": time.perf_counter() - start,
+        "rows": rows,
+    }
     print(f"machine: {machine()}\ndevice: {name}\n")
     for row in rows:
         print(" | ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))

@@ -20,6 +20,7 @@ follower slot to every scene).
     python benchmarks/env_throughput.py --quick
     python benchmarks/env_throughput.py --out benchmarks/results/env_throughput.json
 """
+
 from __future__ import annotations
 
 import os
@@ -29,7 +30,6 @@ from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.envs import default_vocabulary
 from pebc_torchrl.study.env_timing import bench_decisions, bench_evaluation, bench_highway, bench_peer
 from pebc_torchrl.study.provenance import command, machine, print_header, write_json
-
 
 # what a worktree of another revision runs: its highway env stepped with random vocabulary actions and its
 # evaluation of log replay on the general suite, in this process's rounds (decisions/s and seconds printed)
@@ -73,13 +73,19 @@ def highway_side_by_side(revision: str, steps: int, rounds: int, version: str) -
     results: dict[str, list[dict]] = {"this tree": [], revision: []}
     with tempfile.TemporaryDirectory() as tmp:
         other = Path(tmp) / "other"
-        subprocess.run(["git", "worktree", "add", "--detach", str(other), revision], cwd=root, check=True,
-                       capture_output=True)
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", str(other), revision], cwd=root, check=True, capture_output=True
+        )
         try:
             for _ in range(rounds):
                 for name, tree in (("this tree", root), (revision, other)):
-                    out = subprocess.run([sys.executable, "-c", _HIGHWAY_OTHER, str(steps), version], cwd=tree,
-                                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(tree)})
+                    out = subprocess.run(
+                        [sys.executable, "-c", _HIGHWAY_OTHER, str(steps), version],
+                        cwd=tree,
+                        capture_output=True,
+                        text=True,
+                        env={**os.environ, "PYTHONPATH": str(tree)},
+                    )
                     if out.returncode:
                         if name == "this tree":
                             raise RuntimeError(out.stderr.strip().splitlines()[-1])
@@ -90,9 +96,17 @@ def highway_side_by_side(revision: str, steps: int, rounds: int, version: str) -
             subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=root, capture_output=True)
     rows = []
     for name, values in results.items():
-        rows.append({"section": "highway_compare", "testbed": version, "tree": name, "rounds": rounds, "steps": steps,
-                     "decisions_per_s": statistics.median(v["decisions_per_s"] for v in values),
-                     "evaluation_s": statistics.median(v["evaluation_s"] for v in values)})
+        rows.append(
+            {
+                "section": "highway_compare",
+                "testbed": version,
+                "tree": name,
+                "rounds": rounds,
+                "steps": steps,
+                "decisions_per_s": statistics.median(v["decisions_per_s"] for v in values),
+                "evaluation_s": statistics.median(v["evaluation_s"] for v in values),
+            }
+        )
     return rows
 
 
@@ -101,8 +115,10 @@ def print_tables(rows: list[dict]) -> None:
     print("\n| env | testbed | observation | batch | decisions/s |\n|---|---|---|---:|---:|")
     for r in rows:
         if r["section"] == "decisions":
-            print(f"| ToyDrivingEnv | {r['testbed']} | {r['observation']} | {r['batch_size']} | "
-                  f"{r['decisions_per_s']:,.0f} |")
+            print(
+                f"| ToyDrivingEnv | {r['testbed']} | {r['observation']} | {r['batch_size']} | "
+                f"{r['decisions_per_s']:,.0f} |"
+            )
         elif r["section"] == "peer":
             print(f"| {r['env']} | - | kinematics | 1 | {r['decisions_per_s']:,.0f} |")
     highway = [r for r in rows if r["section"] == "highway"]
@@ -115,22 +131,30 @@ def print_tables(rows: list[dict]) -> None:
             version = f"[{r.get('testbed', '-')}] "
             if r["section"] == "highway_evaluation":
                 extra = f" ({r['speedup']:.2f}x one process)" if "speedup" in r else ""
-                print(f"{version}evaluate(log replay) on the highway general suite ({r['episodes']} episodes), "
-                      f"{r['workers']} process(es): {r['seconds']:.1f} s{extra}")
+                print(
+                    f"{version}evaluate(log replay) on the highway general suite ({r['episodes']} episodes), "
+                    f"{r['workers']} process(es): {r['seconds']:.1f} s{extra}"
+                )
             if r["section"] == "highway_compare":
-                print(f"{version}{r['tree']}: HighwayDrivingEnv {r['decisions_per_s']:.1f} decisions/s, evaluate(log replay) "
-                      f"on the general suite {r['evaluation_s']:.1f} s (median of {r['rounds']} interleaved rounds, "
-                      f"fresh processes)")
+                print(
+                    f"{version}{r['tree']}: HighwayDrivingEnv {r['decisions_per_s']:.1f} decisions/s, evaluate(log replay) "
+                    f"on the general suite {r['evaluation_s']:.1f} s (median of {r['rounds']} interleaved rounds, "
+                    f"fresh processes)"
+                )
             if r["section"] == "highway_split":
-                print(f"{version}where the time goes (cProfile of one evaluation, {r['profiled_s']:.1f} s): highway-env's "
-                      f"frames {r['highway_env_share']:.0%}, the adapter {r['adapter_share']:.0%}; the general suite's "
-                      f"expert states: {r['expert_states_replay_s']:.1f} s replayed, "
-                      f"{1000 * r['expert_states_cached_s']:.0f} ms from the cache")
+                print(
+                    f"{version}where the time goes (cProfile of one evaluation, {r['profiled_s']:.1f} s): highway-env's "
+                    f"frames {r['highway_env_share']:.0%}, the adapter {r['adapter_share']:.0%}; the general suite's "
+                    f"expert states: {r['expert_states_replay_s']:.1f} s replayed, "
+                    f"{1000 * r['expert_states_cached_s']:.0f} ms from the cache"
+                )
     print()
     for r in rows:
         if r["section"] == "evaluation":
-            print(f"[{r['testbed']}] evaluate({r['policy']}) on general + safety ({r['episodes']} episodes, mean "
-                  f"{r['mean_episode_s']:.1f} s of driving each): {r['seconds']:.2f} s")
+            print(
+                f"[{r['testbed']}] evaluate({r['policy']}) on general + safety ({r['episodes']} episodes, mean "
+                f"{r['mean_episode_s']:.1f} s of driving each): {r['seconds']:.2f} s"
+            )
 
 
 @dataclass

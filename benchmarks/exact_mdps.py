@@ -11,6 +11,7 @@ page renders the JSON (``python benchmarks/render_results.py``).
     python benchmarks/exact_mdps.py
     python benchmarks/exact_mdps.py --steps 300 --out /tmp/exact     # quicker, looser trained rows
 """
+
 from __future__ import annotations
 
 import time

@@ -7,6 +7,7 @@ times every runtime in turn and a runtime's figure is its median round, so machi
     python benchmarks/export_latency.py
     python benchmarks/export_latency.py --quick
 """
+
 from __future__ import annotations
 
 import statistics
@@ -16,12 +17,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-from pebc_torchrl.study.provenance import command, machine, write_json
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.envs import default_vocabulary
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
 from pebc_torchrl.export import ExportedPolicy, GreedyExport, save_export
+from pebc_torchrl.study.provenance import command, machine, write_json
 from pebc_torchrl.training import make_network, resolve_config
 
 
@@ -77,12 +78,28 @@ def main(argv=None) -> list[dict]:
                             times[name].append(_time(fn, x, calls))
                 medians = {name: statistics.median(v) for name, v in times.items()}
                 for name, seconds in medians.items():
-                    rows.append({"network": network, "batch": batch, "runtime": name, "ms_per_call": 1e3 * seconds,
-                                 "states_per_s": batch / seconds, "vs_eager": medians["eager"] / seconds})
-    lines = [f"machine: {machine()}", f"command: `{command()}`", "",
-             "| network | batch | runtime | ms / call | states / s | speed-up vs eager |", "|---|---:|---|---:|---:|---:|"]
-    lines += [f"| {r['network']} | {r['batch']} | {r['runtime']} | {r['ms_per_call']:.3f} | {r['states_per_s']:,.0f} | "
-              f"{r['vs_eager']:.2f}x |" for r in rows]
+                    rows.append(
+                        {
+                            "network": network,
+                            "batch": batch,
+                            "runtime": name,
+                            "ms_per_call": 1e3 * seconds,
+                            "states_per_s": batch / seconds,
+                            "vs_eager": medians["eager"] / seconds,
+                        }
+                    )
+    lines = [
+        f"machine: {machine()}",
+        f"command: `{command()}`",
+        "",
+        "| network | batch | runtime | ms / call | states / s | speed-up vs eager |",
+        "|---|---:|---|---:|---:|---:|",
+    ]
+    lines += [
+        f"| {r['network']} | {r['batch']} | {r['runtime']} | {r['ms_per_call']:.3f} | {r['states_per_s']:,.0f} | "
+        f"{r['vs_eager']:.2f}x |"
+        for r in rows
+    ]
     print("\n".join(lines))
     Path(cfg.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     write_json(cfg.out, {"command": command(), "machine": machine(), "rounds": rounds, "calls": calls, "rows": rows})

@@ -22,6 +22,7 @@ alpha, d_max and critic CQL weight), the value FQE picks (largest mean estimate 
 general-suite choice, and both choices' safety-suite results. FQE results are cached per run (``--cache``'s
 ``fqe/``), so a rerun recomputes nothing.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -34,8 +35,15 @@ from typing import Literal
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.study.executors import make_executor
-from pebc_torchrl.study.offline_selection import (CLOSED_LOOP, SIGNALS, correlations, evaluate_run, finite,
-                                                  paper_reward_rows, tuning_with_fqe)
+from pebc_torchrl.study.offline_selection import (
+    CLOSED_LOOP,
+    SIGNALS,
+    correlations,
+    evaluate_run,
+    finite,
+    paper_reward_rows,
+    tuning_with_fqe,
+)
 from pebc_torchrl.study.paper_study import SIZES
 from pebc_torchrl.study.provenance import command, machine, write_json
 
@@ -74,10 +82,14 @@ def main(argv=None) -> dict:
     for path in sorted((Path(cfg.cache) / "results").glob("*.json")):
         result = json.loads(path.read_text())
         c = result["config"]
-        if c.get("testbed", "v1") == cfg.testbed and c.get("dataset") and c["algo"] not in cfg.skip_algos and \
-                (steps is None or c["steps"] in steps):
+        if (
+            c.get("testbed", "v1") == cfg.testbed
+            and c.get("dataset")
+            and c["algo"] not in cfg.skip_algos
+            and (steps is None or c["steps"] in steps)
+        ):
             files.append(str(path))
-    files = files[:cfg.limit] if cfg.limit else files
+    files = files[: cfg.limit] if cfg.limit else files
     settings = {"cache": cfg.cache, "fqe_steps": cfg.fqe_steps, "fqe_tau": cfg.fqe_tau}
     rows = []
     with contextlib.ExitStack() as stack, progress_bar(total=len(files), desc="runs") as bar:
@@ -91,19 +103,31 @@ def main(argv=None) -> dict:
             rows.append(row)
             bar.update()
     study = json.loads(Path(cfg.study).read_text()) if Path(cfg.study).exists() else {}
-    tables = {"all runs": correlations(rows, cfg.reps), "the paper's reward": correlations(paper_reward_rows(rows),
-                                                                                           cfg.reps)}
+    tables = {
+        "all runs": correlations(rows, cfg.reps),
+        "the paper's reward": correlations(paper_reward_rows(rows), cfg.reps),
+    }
     tuning = tuning_with_fqe(rows, study)
     wall = time.perf_counter() - start
-    lines = [f"command: `{command()}`", f"machine: {machine()}", f"runs: {len(rows)} (testbed {cfg.testbed}, "
-             f"{cfg.size} size); FQE "
-             f"{cfg.fqe_steps} updates, tau {cfg.fqe_tau}; wall time {wall:.0f} s", "",
-             "Spearman's rho over runs [95% bootstrap interval] (CR: lower is better, so a good signal's rho is "
-             "negative there). FQE's values are returns under each run's own reward labels: across the reward "
-             "ablations they are on different scales, so the second table keeps the runs of one reward."]
+    lines = [
+        f"command: `{command()}`",
+        f"machine: {machine()}",
+        f"runs: {len(rows)} (testbed {cfg.testbed}, "
+        f"{cfg.size} size); FQE "
+        f"{cfg.fqe_steps} updates, tau {cfg.fqe_tau}; wall time {wall:.0f} s",
+        "",
+        "Spearman's rho over runs [95% bootstrap interval] (CR: lower is better, so a good signal's rho is "
+        "negative there). FQE's values are returns under each run's own reward labels: across the reward "
+        "ablations they are on different scales, so the second table keeps the runs of one reward.",
+    ]
     for title, table in tables.items():
-        lines += ["", f"{title}:", "", "| signal | " + " | ".join(CLOSED_LOOP) + " |",
-                  "|---|" + "---:|" * len(CLOSED_LOOP)]
+        lines += [
+            "",
+            f"{title}:",
+            "",
+            "| signal | " + " | ".join(CLOSED_LOOP) + " |",
+            "|---|" + "---:|" * len(CLOSED_LOOP),
+        ]
         for signal in SIGNALS:
             cells = []
             for metric in CLOSED_LOOP:
@@ -111,19 +135,33 @@ def main(argv=None) -> dict:
                 cells.append(f"{t['rho']:+.2f} [{t['ci_low']:+.2f}, {t['ci_high']:+.2f}]" if finite(t["rho"]) else "-")
             lines.append(f"| {signal} (n={table[(signal, 'SRC')]['n']}) | " + " | ".join(cells) + " |")
     if tuning:
-        lines += ["", "The study's tuning rule with FQE in place of the general suite", "",
-                  "| group | general-suite choice | FQE choice | CR_safe (general / FQE) | SRC (general / FQE) |",
-                  "|---|---|---|---:|---:|"]
+        lines += [
+            "",
+            "The study's tuning rule with FQE in place of the general suite",
+            "",
+            "| group | general-suite choice | FQE choice | CR_safe (general / FQE) | SRC (general / FQE) |",
+            "|---|---|---|---:|---:|",
+        ]
         for section, t in tuning.items():
             g, f = t["results"][t["by_general"]], t["results"][t["by_fqe"]]
-            lines.append(f"| {section} | {t['by_general']} | {t['by_fqe']} | {g.get('CR_safe', float('nan')):.3f} / "
-                         f"{f.get('CR_safe', float('nan')):.3f} | {g.get('SRC', float('nan')):.3f} / "
-                         f"{f.get('SRC', float('nan')):.3f} |")
+            lines.append(
+                f"| {section} | {t['by_general']} | {t['by_fqe']} | {g.get('CR_safe', float('nan')):.3f} / "
+                f"{f.get('CR_safe', float('nan')):.3f} | {g.get('SRC', float('nan')):.3f} / "
+                f"{f.get('SRC', float('nan')):.3f} |"
+            )
     text = "\n".join(lines)
     print(text)
-    payload = {"command": command(), "machine": machine(), "wall_s": wall, "settings": settings, "rows": rows,
-               "correlations": {title: [{"signal": s, "metric": m, **v} for (s, m), v in table.items()]
-                                for title, table in tables.items()}, "tuning": tuning}
+    payload = {
+        "command": command(),
+        "machine": machine(),
+        "wall_s": wall,
+        "settings": settings,
+        "rows": rows,
+        "correlations": {
+            title: [{"signal": s, "metric": m, **v} for (s, m), v in table.items()] for title, table in tables.items()
+        },
+        "tuning": tuning,
+    }
     payload = json.loads(json.dumps(payload, default=float).replace("NaN", "null"))  # JSON has no NaN
     write_json(f"{cfg.out}.json", payload)
     Path(f"{cfg.out}.md").write_text(text + "\n")

@@ -25,6 +25,7 @@ Every run's result is kept in ``<out>_runs.jsonl.gz`` by its content (task, nois
 built in parts. Prints the tables, writes ``<out>.json`` / ``<out>.md`` and the tables into docs/own_data.md (between its
 markers).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -99,18 +100,31 @@ def dataset(cfg: OwnDataConfig, task: str, epsilon: float) -> OfflineDataset:
     env = GymEnv(task, categorical_action_encoding=True)
     env.set_seed(0)
     with torch.no_grad():
-        steps = env.rollout(cfg.transitions, behaviour(task, epsilon, torch.Generator().manual_seed(0)),
-                            break_when_any_done=False)
-    return OfflineDataset.from_replay_buffer(steps, path, num_actions=EXPERTS[task][0],
-                                             pseudo_expert_action="expert_action",
-                                             metadata={"task": task, "epsilon": epsilon})
+        steps = env.rollout(
+            cfg.transitions, behaviour(task, epsilon, torch.Generator().manual_seed(0)), break_when_any_done=False
+        )
+    return OfflineDataset.from_replay_buffer(
+        steps,
+        path,
+        num_actions=EXPERTS[task][0],
+        pseudo_expert_action="expert_action",
+        metadata={"task": task, "epsilon": epsilon},
+    )
 
 
 def run(cfg: OwnDataConfig, task: str, epsilon: float, row: str, steps: int, seed: int) -> dict | None:
     """One run's result (mean return, the guard's warning), cached by content; None when not cached and
     ``only_cached``."""
-    key = {"task": task, "epsilon": epsilon, "row": ROWS[row], "steps": steps, "seed": seed, "gamma": cfg.gamma,
-           "transitions": cfg.transitions, "episodes": cfg.episodes}
+    key = {
+        "task": task,
+        "epsilon": epsilon,
+        "row": ROWS[row],
+        "steps": steps,
+        "seed": seed,
+        "gamma": cfg.gamma,
+        "transitions": cfg.transitions,
+        "episodes": cfg.episodes,
+    }
     store = ResultStore(None, kept=Path(f"{cfg.out}_runs.jsonl.gz"), required=("key", "return"))
     kept = store.get(content_key(key))
     if kept is not None or cfg.only_cached:
@@ -118,18 +132,28 @@ def run(cfg: OwnDataConfig, task: str, epsilon: float, row: str, steps: int, see
         return None
     data = dataset(cfg, task, epsilon)
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings(record=True) as caught, \
-            contextlib.redirect_stdout(io.StringIO()):
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        warnings.catch_warnings(record=True) as caught,
+        contextlib.redirect_stdout(io.StringIO()),
+    ):
         warnings.simplefilter("always", UserWarning)
-        train_cfg = resolve_config("own", dataset=str(data.path), seed=seed, steps=steps, gamma=cfg.gamma, out=tmp,
-                                   run_name="run", **ROWS[row])
-        result = train(train_cfg, progress=False,
-                       evaluation=gym_evaluation(task, episodes=cfg.episodes, seed=1000 + 100 * seed))
+        train_cfg = resolve_config(
+            "own", dataset=str(data.path), seed=seed, steps=steps, gamma=cfg.gamma, out=tmp, run_name="run", **ROWS[row]
+        )
+        result = train(
+            train_cfg, progress=False, evaluation=gym_evaluation(task, episodes=cfg.episodes, seed=1000 + 100 * seed)
+        )
     guard = [str(w.message) for w in caught if "the actor left the data" in str(w.message)]
-    out = {"key": key, "return": result.metrics["eval/return"], "return_std": result.metrics["eval/return_std"],
-           "agree_pseudo_expert": result.metrics.get("heldout/agree_pseudo_expert"),
-           "updates_per_s": result.metrics.get("train/updates_per_s"), "guard": guard[0] if guard else None,
-           "seconds": time.perf_counter() - start}
+    out = {
+        "key": key,
+        "return": result.metrics["eval/return"],
+        "return_std": result.metrics["eval/return_std"],
+        "agree_pseudo_expert": result.metrics.get("heldout/agree_pseudo_expert"),
+        "updates_per_s": result.metrics.get("train/updates_per_s"),
+        "guard": guard[0] if guard else None,
+        "seconds": time.perf_counter() - start,
+    }
     store.put(content_key(key), out)
     return out
 
@@ -142,10 +166,14 @@ def references(cfg: OwnDataConfig, task: str, epsilon: float) -> dict[str, float
     noisy = behaviour(task, epsilon, generator)
     return {
         "expert": score(TensorDictModule(expert, ["observation"], ["action"]))["return"],
-        f"behaviour (epsilon {epsilon:g})": score(TensorDictModule(lambda o: noisy.module(o)[0], ["observation"],
-                                                                  ["action"]))["return"],
-        "random": score(TensorDictModule(lambda o: torch.randint(num_actions, o.shape[:-1], generator=generator),
-                                         ["observation"], ["action"]))["return"],
+        f"behaviour (epsilon {epsilon:g})": score(
+            TensorDictModule(lambda o: noisy.module(o)[0], ["observation"], ["action"])
+        )["return"],
+        "random": score(
+            TensorDictModule(
+                lambda o: torch.randint(num_actions, o.shape[:-1], generator=generator), ["observation"], ["action"]
+            )
+        )["return"],
     }
 
 
@@ -163,8 +191,14 @@ def main(argv=None) -> dict:
         if unknown:
             fail(f"unknown {flag} {unknown}; choose from {sorted(known)}", 2)
     rows = cfg.rows or list(ROWS)
-    planned = [(t, e, r, b, s) for t in cfg.tasks for e in cfg.epsilons for b in sorted(cfg.budgets) for s in cfg.seeds
-               for r in rows]
+    planned = [
+        (t, e, r, b, s)
+        for t in cfg.tasks
+        for e in cfg.epsilons
+        for b in sorted(cfg.budgets)
+        for s in cfg.seeds
+        for r in rows
+    ]
     start = time.perf_counter()
     results: dict[str, list[dict]] = {}
     done = 0
@@ -176,8 +210,17 @@ def main(argv=None) -> dict:
                 done += 1
                 results.setdefault(f"{task} epsilon {epsilon:g}|{row}|{budget}", []).append(result)
     refs = {f"{t} epsilon {e:g}": references(cfg, t, e) for t in cfg.tasks for e in cfg.epsilons}
-    payload = {"command": command(), "machine": machine(), "config": asdict(cfg), "rows": rows, "results": results,
-               "references": refs, "planned": len(planned), "done": done, "wall_s": time.perf_counter() - start}
+    payload = {
+        "command": command(),
+        "machine": machine(),
+        "config": asdict(cfg),
+        "rows": rows,
+        "results": results,
+        "references": refs,
+        "planned": len(planned),
+        "done": done,
+        "wall_s": time.perf_counter() - start,
+    }
     text = tables(payload)
     print(text)
     write_json(f"{cfg.out}.json", payload)

@@ -14,6 +14,7 @@ the study's tuned one. d3rlpy's DiscreteCQL is DoubleDQN-based with a hard targe
 ``--target-update-interval`` updates (200 = 1 / tau, the study's EMA time constant). Updates per second:
 d3rlpy's fit against our training library (DiscreteCQL, both heads), side by side in interleaved rounds.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -74,8 +75,9 @@ def _make(name: str, cfg: Config, train_cfg, seed: int):
     encoder = d3rlpy.models.VectorEncoderFactory(hidden_units=[train_cfg.network.hidden_dim] * 2)
     common = dict(learning_rate=train_cfg.optim.lr, batch_size=train_cfg.data.batch_size, encoder_factory=encoder)
     if name == "d3rlpy DiscreteCQL":
-        config = d3rlpy.algos.DiscreteCQLConfig(gamma=train_cfg.loss.gamma, alpha=cfg.cql_alpha,
-                                                target_update_interval=cfg.target_update_interval, **common)
+        config = d3rlpy.algos.DiscreteCQLConfig(
+            gamma=train_cfg.loss.gamma, alpha=cfg.cql_alpha, target_update_interval=cfg.target_update_interval, **common
+        )
     else:
         config = d3rlpy.algos.DiscreteBCConfig(**common)
     return config.create(device="cpu:0")
@@ -86,8 +88,14 @@ def _fit(algo, dataset, steps: int) -> float:
 
     start = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
-        algo.fit(dataset, n_steps=steps, n_steps_per_epoch=steps, show_progress=False,
-                 logger_adapter=d3rlpy.logging.NoopAdapterFactory(), save_interval=10**9)
+        algo.fit(
+            dataset,
+            n_steps=steps,
+            n_steps_per_epoch=steps,
+            show_progress=False,
+            logger_adapter=d3rlpy.logging.NoopAdapterFactory(),
+            save_interval=10**9,
+        )
     return time.perf_counter() - start
 
 
@@ -110,14 +118,19 @@ def _run(cfg: Config, d3rlpy, work: Path) -> dict:
         cfg.seeds, cfg.draws, cfg.steps, cfg.timing_steps, cfg.timing_rounds = [0], 1, 20, 10, 1
     dataset = OfflineDataset.load(cfg.dataset)
     arrays = d3rlpy_arrays(dataset)
-    mdp = d3rlpy.dataset.MDPDataset(**arrays, action_space=d3rlpy.ActionSpace.DISCRETE,
-                                    action_size=len(dataset.vocabulary))
+    mdp = d3rlpy.dataset.MDPDataset(
+        **arrays, action_space=d3rlpy.ActionSpace.DISCRETE, action_size=len(dataset.vocabulary)
+    )
     assert mdp.transition_count == len(dataset), (mdp.transition_count, len(dataset))
     train_cfg = resolve_config("toy", algo="cql", dataset=cfg.dataset, testbed=dataset.testbed)
     size = {"general": 8, "safety": 2, "runs": 1} if cfg.quick else {"general": None, "safety": None, "runs": 10}
-    draws = [(build_suite("general", num_scenes=size["general"], seed=d, testbed=dataset.testbed),
-              build_suite("safety", num_scenes=size["safety"], runs=size["runs"], seed=d, testbed=dataset.testbed))
-             for d in range(cfg.draws)]
+    draws = [
+        (
+            build_suite("general", num_scenes=size["general"], seed=d, testbed=dataset.testbed),
+            build_suite("safety", num_scenes=size["safety"], runs=size["runs"], seed=d, testbed=dataset.testbed),
+        )
+        for d in range(cfg.draws)
+    ]
 
     rows: dict[str, dict] = {}
     for name in ("d3rlpy DiscreteCQL", "d3rlpy DiscreteBC"):
@@ -131,17 +144,33 @@ def _run(cfg: Config, d3rlpy, work: Path) -> dict:
         rows[name] = {"runs": per_seed, **{m: summarize(_metric(per_seed, m)) for m in METRICS}}
 
     # updates per second, side by side: d3rlpy's fit against our training library, interleaved rounds
-    timings: dict[str, list[float]] = {"d3rlpy DiscreteCQL": [], "ours DiscreteCQL (mlp head)": [],
-                                       "ours DiscreteCQL (prototype head)": []}
+    timings: dict[str, list[float]] = {
+        "d3rlpy DiscreteCQL": [],
+        "ours DiscreteCQL (mlp head)": [],
+        "ours DiscreteCQL (prototype head)": [],
+    }
     for r in range(cfg.timing_rounds):
-        timings["d3rlpy DiscreteCQL"].append(cfg.timing_steps / _fit(_make("d3rlpy DiscreteCQL", cfg, train_cfg, r),
-                                                                     mdp, cfg.timing_steps))
-        for label, network in (("ours DiscreteCQL (mlp head)", "mlp"), ("ours DiscreteCQL (prototype head)",
-                                                                        train_cfg.network.kind)):
-            ours = resolve_config("toy", algo="cql", dataset=cfg.dataset, testbed=dataset.testbed, network=network,
-                                  steps=cfg.timing_steps, cql_weight=cfg.cql_alpha, eval_every=0, final_eval=False,
-                                  checkpoint_every=cfg.timing_steps, out=str(work / "timing"),
-                                  run_name=f"{network}_{r}_{time.time_ns()}")
+        timings["d3rlpy DiscreteCQL"].append(
+            cfg.timing_steps / _fit(_make("d3rlpy DiscreteCQL", cfg, train_cfg, r), mdp, cfg.timing_steps)
+        )
+        for label, network in (
+            ("ours DiscreteCQL (mlp head)", "mlp"),
+            ("ours DiscreteCQL (prototype head)", train_cfg.network.kind),
+        ):
+            ours = resolve_config(
+                "toy",
+                algo="cql",
+                dataset=cfg.dataset,
+                testbed=dataset.testbed,
+                network=network,
+                steps=cfg.timing_steps,
+                cql_weight=cfg.cql_alpha,
+                eval_every=0,
+                final_eval=False,
+                checkpoint_every=cfg.timing_steps,
+                out=str(work / "timing"),
+                run_name=f"{network}_{r}_{time.time_ns()}",
+            )
             start = time.perf_counter()
             with contextlib.redirect_stdout(io.StringIO()):
                 train(ours, progress=False)
@@ -153,20 +182,39 @@ def _run(cfg: Config, d3rlpy, work: Path) -> dict:
     ours = {label: tables["main"][label] for label in STUDY_ROWS if label in tables.get("main", {})}
     if "DiscreteCQL fixed* (mlp head)" in tables.get("network", {}):
         ours["DiscreteCQL fixed* (mlp head)"] = tables["network"]["DiscreteCQL fixed* (mlp head)"]
-    lines = [f"command: `{command()}`", f"machine: {machine()}",
-             f"dataset: {cfg.dataset} ({len(dataset)} transitions, {dataset.metadata.get('mixture')}, testbed "
-             f"{dataset.testbed}); seeds {cfg.seeds}, {cfg.draws} suite draws, {cfg.steps} updates", "",
-             "| method | " + " | ".join(METRICS) + " |", "|---|" + "---:|" * len(METRICS)]
+    lines = [
+        f"command: `{command()}`",
+        f"machine: {machine()}",
+        f"dataset: {cfg.dataset} ({len(dataset)} transitions, {dataset.metadata.get('mixture')}, testbed "
+        f"{dataset.testbed}); seeds {cfg.seeds}, {cfg.draws} suite draws, {cfg.steps} updates",
+        "",
+        "| method | " + " | ".join(METRICS) + " |",
+        "|---|" + "---:|" * len(METRICS),
+    ]
     for label, row in {**rows, **{f"{k} (study)": v for k, v in ours.items()}}.items():
-        lines.append(f"| {label} | " + " | ".join(f"{row[m]['mean']:.3f} [{row[m]['ci_low']:.3f}, {row[m]['ci_high']:.3f}]"
-                                                   if m in row else "-" for m in METRICS) + " |")
+        lines.append(
+            f"| {label} | "
+            + " | ".join(
+                f"{row[m]['mean']:.3f} [{row[m]['ci_low']:.3f}, {row[m]['ci_high']:.3f}]" if m in row else "-"
+                for m in METRICS
+            )
+            + " |"
+        )
     lines += ["", "| trainer | updates / s (median of rounds) |", "|---|---:|"]
     lines += [f"| {label} | {value:.0f} |" for label, value in speed.items()]
     text = "\n".join(lines)
     print(text)
-    payload = {"command": command(), "machine": machine(), "dataset": cfg.dataset, "d3rlpy": d3rlpy.__version__,
-               "config": {k: getattr(cfg, k) for k in ("seeds", "draws", "steps", "cql_alpha", "target_update_interval")},
-               "rows": rows, "study_rows": ours, "updates_per_second": speed, "timings": timings}
+    payload = {
+        "command": command(),
+        "machine": machine(),
+        "dataset": cfg.dataset,
+        "d3rlpy": d3rlpy.__version__,
+        "config": {k: getattr(cfg, k) for k in ("seeds", "draws", "steps", "cql_alpha", "target_update_interval")},
+        "rows": rows,
+        "study_rows": ours,
+        "updates_per_second": speed,
+        "timings": timings,
+    }
     write_json(f"{cfg.out}.json", payload)
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return payload
@@ -175,6 +223,7 @@ def _run(cfg: Config, d3rlpy, work: Path) -> dict:
 def _metric(per_seed: list[dict], name: str) -> list[list[float]]:
     suite, key = COLUMN_KEYS[name]
     return [[m[suite][key] for m in run["metrics"]] for run in per_seed]
+
 
 if __name__ == "__main__":
     main()

@@ -24,6 +24,7 @@ vocabulary's real input.
     python benchmarks/pipeline_throughput.py --quick
     python benchmarks/pipeline_throughput.py --out benchmarks/results/pipeline_throughput.json
 """
+
 from __future__ import annotations
 
 import json
@@ -56,9 +57,17 @@ def bench_labelling(cfg, logs: torch.Tensor, vocabularies: dict[int, ActionVocab
             pe(scene, pose)
             times.append(time.perf_counter() - start)
         best = min(times)
-        rows.append({"section": "labelling", "num_actions": num_actions, "batch": cfg.batch,
-                     "num_scenes": logs.shape[0], "num_frames": logs.shape[1],
-                     "transitions_per_s": cfg.batch / best, "seconds": best})
+        rows.append(
+            {
+                "section": "labelling",
+                "num_actions": num_actions,
+                "batch": cfg.batch,
+                "num_scenes": logs.shape[0],
+                "num_frames": logs.shape[1],
+                "transitions_per_s": cfg.batch / best,
+                "seconds": best,
+            }
+        )
     return rows
 
 
@@ -72,10 +81,15 @@ def bench_vocabulary(cfg, futures: torch.Tensor) -> tuple[list[dict], dict[int, 
         start = time.perf_counter()
         vocab = ActionVocabulary.fit(futures, num_actions, seed=cfg.seed, iters=cfg.max_iter, stop_prototype=False)
         ours_time = time.perf_counter() - start
-        row = {"section": "vocabulary", "num_actions": num_actions, "num_trajectories": futures.shape[0],
-               "fit_seconds": ours_time, "inertia": vocab.metadata["inertia"],
-               "mean_displacement_m": vocab.metadata["mean_displacement_m"],
-               "lloyd_iterations": vocab.metadata["lloyd_iterations"]}
+        row = {
+            "section": "vocabulary",
+            "num_actions": num_actions,
+            "num_trajectories": futures.shape[0],
+            "fit_seconds": ours_time,
+            "inertia": vocab.metadata["inertia"],
+            "mean_displacement_m": vocab.metadata["mean_displacement_m"],
+            "lloyd_iterations": vocab.metadata["lloyd_iterations"],
+        }
         if KMeans is not None:
             data = futures.flatten(1).numpy()
             start = time.perf_counter()
@@ -83,12 +97,19 @@ def bench_vocabulary(cfg, futures: torch.Tensor) -> tuple[list[dict], dict[int, 
             sk_time = time.perf_counter() - start
             sk_vocab = ActionVocabulary(torch.from_numpy(km.cluster_centers_).float().reshape(num_actions, -1, 2))
             sk_inertia = sk_vocab.fit_quality(futures)["inertia"]  # same float64 evaluation as ours
-            row.update({"sklearn_fit_seconds": sk_time, "sklearn_inertia": sk_inertia,
-                        "sklearn_iterations": int(km.n_iter_),
-                        "inertia_ratio": row["inertia"] / sk_inertia, "time_ratio": ours_time / sk_time})
+            row.update(
+                {
+                    "sklearn_fit_seconds": sk_time,
+                    "sklearn_inertia": sk_inertia,
+                    "sklearn_iterations": int(km.n_iter_),
+                    "inertia_ratio": row["inertia"] / sk_inertia,
+                    "time_ratio": ours_time / sk_time,
+                }
+            )
         rows.append(row)
-        vocabularies[num_actions] = ActionVocabulary.fit(futures, num_actions, seed=cfg.seed, iters=cfg.max_iter) \
-            if cfg.stop_vocab else vocab
+        vocabularies[num_actions] = (
+            ActionVocabulary.fit(futures, num_actions, seed=cfg.seed, iters=cfg.max_iter) if cfg.stop_vocab else vocab
+        )
     return rows, vocabularies
 
 
@@ -104,22 +125,44 @@ def bench_collection(cfg) -> tuple[list[dict], object]:
     entries = parse_mixture(cfg.collect_mixture)
     mixture = ",".join(f"{e.spec}=1" for e in entries)
     start = time.perf_counter()
-    transitions = collect(mixture, sweeps=len(entries), suite=suite, vocabulary=vocab, bases={"vad": planner},
-                          seed=cfg.seed, progress=False)
+    transitions = collect(
+        mixture,
+        sweeps=len(entries),
+        suite=suite,
+        vocabulary=vocab,
+        bases={"vad": planner},
+        seed=cfg.seed,
+        progress=False,
+    )
     seconds = time.perf_counter() - start
-    rows = [{"section": "collection", "transitions": transitions.shape[0], "seconds": seconds,
-             "transitions_per_s": transitions.shape[0] / seconds, "scenes": cfg.collect_scenes,
-             "sweeps": len(entries), "il_train_seconds": il_seconds, "il_steps": cfg.il_steps}]
+    rows = [
+        {
+            "section": "collection",
+            "transitions": transitions.shape[0],
+            "seconds": seconds,
+            "transitions_per_s": transitions.shape[0] / seconds,
+            "scenes": cfg.collect_scenes,
+            "sweeps": len(entries),
+            "il_train_seconds": il_seconds,
+            "il_steps": cfg.il_steps,
+        }
+    ]
     for behavior_id, entry in enumerate(entries):
         mask = transitions["behavior_id"] == behavior_id
         rollouts = torch.unique(transitions["rollout_id"][mask]).numel()
         ends = transitions["next", "event"][mask & transitions["next", "done"].squeeze(-1)]
-        rows.append({"section": "rollouts", "behavior": entry.spec, "rollouts": rollouts,
-                     "mean_rollout_length": float(mask.sum()) / rollouts,
-                     "paper_mean_rollout_length": PAPER_ROLLOUT_LENGTH.get(entry.spec),
-                     "collision_rate": float((ends == 1).sum()) / rollouts,
-                     "off_road_rate": float((ends == 2).sum()) / rollouts,
-                     "off_route_rate": float((ends == 3).sum()) / rollouts})
+        rows.append(
+            {
+                "section": "rollouts",
+                "behavior": entry.spec,
+                "rollouts": rollouts,
+                "mean_rollout_length": float(mask.sum()) / rollouts,
+                "paper_mean_rollout_length": PAPER_ROLLOUT_LENGTH.get(entry.spec),
+                "collision_rate": float((ends == 1).sum()) / rollouts,
+                "off_road_rate": float((ends == 2).sum()) / rollouts,
+                "off_route_rate": float((ends == 3).sum()) / rollouts,
+            }
+        )
     return rows, (transitions, suite, vocab)
 
 
@@ -154,22 +197,41 @@ def bench_sampling(cfg, collected) -> list[dict]:
     transitions, suite, vocab = collected
     with tempfile.TemporaryDirectory(dir=cfg.scratch) as tmp:
         path = os.path.join(tmp, "dataset")
-        OfflineDataset.write(path, tiled(transitions, cfg.dataset_size),
-                             expert_logs=(suite.keyframe_poses, suite.num_frames), vocabulary=vocab,
-                             metadata={"dataset_id": "benchmark"})
+        OfflineDataset.write(
+            path,
+            tiled(transitions, cfg.dataset_size),
+            expert_logs=(suite.keyframe_poses, suite.num_frames),
+            vocabulary=vocab,
+            metadata={"dataset_id": "benchmark"},
+        )
         size_mb = sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(path) for f in fs) / 2**20
 
         # a fresh process (its memory is the point): measured after loading, then after sampling
-        out = subprocess.run([sys.executable, "-c", MEMORY_CHILD, path, str(cfg.sample_batches)],
-                             capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", MEMORY_CHILD, path, str(cfg.sample_batches)],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         measured = json.loads(out.stdout.strip().splitlines()[-1])
         empty, sampling = measured["empty"], measured["sampling"]
-    return [{"section": "sampling", "dataset_transitions": cfg.dataset_size, "dataset_mb": size_mb,
-             "batch_size": 256, "batches": cfg.sample_batches, "transitions_per_s": sampling["transitions_per_s"],
-             "empty_rss_mb": empty["VmRSS"], "empty_anon_mb": empty["RssAnon"],
-             "sampling_rss_mb": sampling["VmRSS"], "sampling_anon_mb": sampling["RssAnon"],
-             "sampling_file_mb": sampling["RssFile"], "anon_ratio": sampling["RssAnon"] / empty["RssAnon"],
-             "rss_ratio": sampling["VmRSS"] / empty["VmRSS"]}]
+    return [
+        {
+            "section": "sampling",
+            "dataset_transitions": cfg.dataset_size,
+            "dataset_mb": size_mb,
+            "batch_size": 256,
+            "batches": cfg.sample_batches,
+            "transitions_per_s": sampling["transitions_per_s"],
+            "empty_rss_mb": empty["VmRSS"],
+            "empty_anon_mb": empty["RssAnon"],
+            "sampling_rss_mb": sampling["VmRSS"],
+            "sampling_anon_mb": sampling["RssAnon"],
+            "sampling_file_mb": sampling["RssFile"],
+            "anon_ratio": sampling["RssAnon"] / empty["RssAnon"],
+            "rss_ratio": sampling["VmRSS"] / empty["VmRSS"],
+        }
+    ]
 
 
 def print_tables(rows: list[dict]) -> None:
@@ -181,47 +243,60 @@ def print_tables(rows: list[dict]) -> None:
         print("|-------|--------|--------|-----------|------------|--------------|-----------------|---------------|")
         for r in vocab_rows:
             sk = "sklearn_inertia" in r
-            print(f"| {r['num_actions']:>5} | {r['num_trajectories']:>6} | {r['fit_seconds']:>6.2f} | "
-                  f"{r['sklearn_fit_seconds'] if sk else float('nan'):>9.2f} | "
-                  f"{r['time_ratio'] if sk else float('nan'):>9.2f}x | {r['inertia']:>12.1f} | "
-                  f"{r['sklearn_inertia'] if sk else float('nan'):>15.1f} | "
-                  f"{r['inertia_ratio'] if sk else float('nan'):>13.4f} |")
+            print(
+                f"| {r['num_actions']:>5} | {r['num_trajectories']:>6} | {r['fit_seconds']:>6.2f} | "
+                f"{r['sklearn_fit_seconds'] if sk else float('nan'):>9.2f} | "
+                f"{r['time_ratio'] if sk else float('nan'):>9.2f}x | {r['inertia']:>12.1f} | "
+                f"{r['sklearn_inertia'] if sk else float('nan'):>15.1f} | "
+                f"{r['inertia_ratio'] if sk else float('nan'):>13.4f} |"
+            )
     label_rows = [r for r in rows if r["section"] == "labelling"]
     if label_rows:
         print("\npseudo-expert labelling (blend + snap to the vocabulary)")
         print("|     K | batch  | scenes x keyframes | transitions/s |")
         print("|-------|--------|--------------------|---------------|")
         for r in label_rows:
-            print(f"| {r['num_actions']:>5} | {r['batch']:>6} | {r['num_scenes']:>8} x {r['num_frames']:<7} | "
-                  f"{r['transitions_per_s']:>13,.0f} |")
+            print(
+                f"| {r['num_actions']:>5} | {r['batch']:>6} | {r['num_scenes']:>8} x {r['num_frames']:<7} | "
+                f"{r['transitions_per_s']:>13,.0f} |"
+            )
     for r in rows:
         if r["section"] == "collection":
-            print(f"\ncollection: {r['transitions']} transitions ({r['sweeps']} sweeps x {r['scenes']} scenes) in "
-                  f"{r['seconds']:.1f} s = {r['transitions_per_s']:,.0f} transitions/s "
-                  f"(IL planner: {r['il_steps']} updates in {r['il_train_seconds']:.1f} s, not included)")
+            print(
+                f"\ncollection: {r['transitions']} transitions ({r['sweeps']} sweeps x {r['scenes']} scenes) in "
+                f"{r['seconds']:.1f} s = {r['transitions_per_s']:,.0f} transitions/s "
+                f"(IL planner: {r['il_steps']} updates in {r['il_train_seconds']:.1f} s, not included)"
+            )
     rollout_rows = [r for r in rows if r["section"] == "rollouts"]
     if rollout_rows:
         print("\n| behaviour | rollouts | mean length (frames) | paper | collision | off-road | off-route |")
         print("|---|---:|---:|---:|---:|---:|---:|")
         for r in rollout_rows:
             paper = "" if r["paper_mean_rollout_length"] is None else f"{r['paper_mean_rollout_length']:.1f}"
-            print(f"| {r['behavior']} | {r['rollouts']} | {r['mean_rollout_length']:.2f} | {paper} | "
-                  f"{r['collision_rate']:.3f} | {r['off_road_rate']:.3f} | {r['off_route_rate']:.3f} |")
+            print(
+                f"| {r['behavior']} | {r['rollouts']} | {r['mean_rollout_length']:.2f} | {paper} | "
+                f"{r['collision_rate']:.3f} | {r['off_road_rate']:.3f} | {r['off_route_rate']:.3f} |"
+            )
     for r in rows:
         if r["section"] == "sampling":
-            print(f"\nsampling a {r['dataset_transitions']:,}-transition memmap dataset ({r['dataset_mb']:.0f} MB), "
-                  f"batch 256: {r['transitions_per_s']:,.0f} transitions/s")
+            print(
+                f"\nsampling a {r['dataset_transitions']:,}-transition memmap dataset ({r['dataset_mb']:.0f} MB), "
+                f"batch 256: {r['transitions_per_s']:,.0f} transitions/s"
+            )
             print("| process | RSS MB | private (anon) MB | file-backed MB |\n|---|---:|---:|---:|")
             print(f"| empty + one batch | {r['empty_rss_mb']:.0f} | {r['empty_anon_mb']:.0f} | |")
-            print(f"| sampling {r['batches']} batches | {r['sampling_rss_mb']:.0f} | {r['sampling_anon_mb']:.0f} | "
-                  f"{r['sampling_file_mb']:.0f} |")
+            print(
+                f"| sampling {r['batches']} batches | {r['sampling_rss_mb']:.0f} | {r['sampling_anon_mb']:.0f} | "
+                f"{r['sampling_file_mb']:.0f} |"
+            )
             print(f"private-memory ratio {r['anon_ratio']:.2f}x, total-RSS ratio {r['rss_ratio']:.2f}x")
 
 
 @dataclass
 class PipelineConfig:
     sections: list[Literal["vocabulary", "labelling", "collection", "sampling"]] = field(
-        default_factory=lambda: ["vocabulary", "labelling", "collection", "sampling"])
+        default_factory=lambda: ["vocabulary", "labelling", "collection", "sampling"]
+    )
     """what to time"""
     collect_mixture: str = "vad:0.2,vad:0.4,random"
     """behaviour mixture of the collection timing"""

@@ -12,6 +12,7 @@ by ``torch.autograd.graph.saved_tensors_hooks``: the same on any device, unlike 
 Decisions/s: the greedy policy of each network with the env in closed loop (the raster rendered and stacked for
 the pixel one), at batch 1 and 256. Prints a table; ``--out`` writes JSON.
 """
+
 from __future__ import annotations
 
 import statistics
@@ -25,8 +26,7 @@ from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.study.provenance import command, machine, write_json
-from pebc_torchrl.study.training_timing import (activation_bytes, bytes_per_transition, decisions_per_s,
-                                                updates_per_s)
+from pebc_torchrl.study.training_timing import activation_bytes, bytes_per_transition, decisions_per_s, updates_per_s
 
 NETWORKS = {"vector": "mlp_prototype", "pixels": "pixel_mlp_prototype"}
 
@@ -53,8 +53,18 @@ def datasets(work: Path, scenes: int, il_steps: int) -> dict[str, str]:
     out = {}
     for kind in NETWORKS:
         path = work / kind
-        build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=2, scenes=scenes, il_steps=il_steps,
-                                    observation=kind, out=str(path), cache=str(work / "il")), verbose=False)
+        build_dataset(
+            DatasetConfig(
+                mixture="vad:0.2=1,vad:0.4=1",
+                sweeps=2,
+                scenes=scenes,
+                il_steps=il_steps,
+                observation=kind,
+                out=str(path),
+                cache=str(work / "il"),
+            ),
+            verbose=False,
+        )
         out[kind] = str(path)
     return out
 
@@ -69,31 +79,58 @@ def main(argv=None) -> list[dict]:
         work = Path(tmp)
         data = datasets(work, cfg.scenes, 50 if cfg.quick else 600)
         for kind, path in data.items():
-            rows.append({"section": "dataset", "observation": kind, "bytes_per_transition": bytes_per_transition(path),
-                         "transitions": len(OfflineDataset.load(path))})
+            rows.append(
+                {
+                    "section": "dataset",
+                    "observation": kind,
+                    "bytes_per_transition": bytes_per_transition(path),
+                    "transitions": len(OfflineDataset.load(path)),
+                }
+            )
         for batch_size in cfg.batch_sizes:
             rates = {kind: [] for kind in NETWORKS}
             for round_ in range(cfg.rounds):
                 for kind, network in NETWORKS.items():
-                    rates[kind].append(updates_per_s(data[kind], network, batch_size, cfg.steps, work,
-                                                     f"{kind}_{batch_size}_{round_}"))
+                    rates[kind].append(
+                        updates_per_s(data[kind], network, batch_size, cfg.steps, work, f"{kind}_{batch_size}_{round_}")
+                    )
             for kind, network in NETWORKS.items():
-                rows.append({"section": "updates", "observation": kind, "network": network, "batch_size": batch_size,
-                             "updates_per_s": statistics.median(rates[kind]),
-                             "activation_bytes": activation_bytes(data[kind], network, batch_size)})
+                rows.append(
+                    {
+                        "section": "updates",
+                        "observation": kind,
+                        "network": network,
+                        "batch_size": batch_size,
+                        "updates_per_s": statistics.median(rates[kind]),
+                        "activation_bytes": activation_bytes(data[kind], network, batch_size),
+                    }
+                )
         for kind in NETWORKS:
             checkpoint = work / f"{kind}_{cfg.batch_sizes[0]}_0" / "checkpoint.pt"
             for batch in (1, 4 if cfg.quick else 256):
-                rows.append({"section": "closed_loop", "observation": kind, "batch": batch,
-                             "decisions_per_s": decisions_per_s(checkpoint, batch, 1 if cfg.quick else 2)})
+                rows.append(
+                    {
+                        "section": "closed_loop",
+                        "observation": kind,
+                        "batch": batch,
+                        "decisions_per_s": decisions_per_s(checkpoint, batch, 1 if cfg.quick else 2),
+                    }
+                )
     print(f"command: `{command()}`; machine: {machine()}; torch threads {cfg.threads}")
-    print("\n| observation | network | batch | updates/s | vs vector | activations of a step (MiB) |\n"
-          "|---|---|---:|---:|---:|---:|")
+    print(
+        "\n| observation | network | batch | updates/s | vs vector | activations of a step (MiB) |\n"
+        "|---|---|---:|---:|---:|---:|"
+    )
     for row in (r for r in rows if r["section"] == "updates"):
-        vector = next(r for r in rows if r["section"] == "updates" and r["observation"] == "vector"
-                      and r["batch_size"] == row["batch_size"])
-        print(f"| {row['observation']} | {row['network']} | {row['batch_size']} | {row['updates_per_s']:.1f} | "
-              f"{row['updates_per_s'] / vector['updates_per_s']:.2f}x | {row['activation_bytes'] / 2**20:.2f} |")
+        vector = next(
+            r
+            for r in rows
+            if r["section"] == "updates" and r["observation"] == "vector" and r["batch_size"] == row["batch_size"]
+        )
+        print(
+            f"| {row['observation']} | {row['network']} | {row['batch_size']} | {row['updates_per_s']:.1f} | "
+            f"{row['updates_per_s'] / vector['updates_per_s']:.2f}x | {row['activation_bytes'] / 2**20:.2f} |"
+        )
     print("\n| observation | closed-loop batch | decisions/s |\n|---|---:|---:|")
     for row in (r for r in rows if r["section"] == "closed_loop"):
         print(f"| {row['observation']} | {row['batch']} | {row['decisions_per_s']:,.0f} |")

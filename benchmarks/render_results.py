@@ -9,6 +9,7 @@ qualitative findings (a)-(e), of the testbed's options and fix (f)-(h) and of th
 (``--results``); the paper's own numbers (``pebc_torchrl.study.paper``) are set beside ours.
 A verdict compares means over seeds; "clearly" means the two 95% intervals do not overlap.
 """
+
 from __future__ import annotations
 
 import json
@@ -35,21 +36,32 @@ class RenderConfig:
     """a study's JSON on another testbed (e.g. v1's benchmarks/results/closed_loop.json), set side by side"""
     calibration: str = "benchmarks/results/calibration.json"
     """benchmarks/calibration.py's JSON, rendered too when it exists"""
-    world_study: list[str] = field(default_factory=lambda: ["benchmarks/results/closed_loop_quick_highway.json",
-                                                             "benchmarks/results/closed_loop_quick_highway_h2.json"])
+    world_study: list[str] = field(
+        default_factory=lambda: [
+            "benchmarks/results/closed_loop_quick_highway.json",
+            "benchmarks/results/closed_loop_quick_highway_h2.json",
+        ]
+    )
     """the studies on another world (benchmarks/closed_loop.py --world highway), set beside, those that exist"""
     world_calibration: str = "benchmarks/results/calibration_highway.json"
     """that world's calibration.py JSON, rendered with it when it exists"""
-    world_sweeps: list[str] = field(default_factory=lambda: sorted(
-        str(path) for path in Path("benchmarks/results").glob("calibration_highway_hround*.json")))
+    world_sweeps: list[str] = field(
+        default_factory=lambda: sorted(
+            str(path) for path in Path("benchmarks/results").glob("calibration_highway_hround*.json")
+        )
+    )
     """that world's calibration sweeps (calibration.py --sweep), rendered with it, those that exist"""
     ladder: str = "benchmarks/results/schedule_ladder_toy.json.gz"
     """benchmarks/schedule_ladder.py's JSON, rendered when it exists (empty: not rendered)"""
     more_seeds: str = "benchmarks/results/schedule_ladder_toy_paper5.json.gz"
     """the ladder's rows rerun on more seeds (schedule_ladder.py --seeds 0 1 2 3 4 --out ...), rendered after it when
     it exists"""
-    world_ladders: list[str] = field(default_factory=lambda: ["benchmarks/results/schedule_ladder_highway.json.gz",
-                                                              "benchmarks/results/schedule_ladder_highway_h2.json.gz"])
+    world_ladders: list[str] = field(
+        default_factory=lambda: [
+            "benchmarks/results/schedule_ladder_highway.json.gz",
+            "benchmarks/results/schedule_ladder_highway_h2.json.gz",
+        ]
+    )
     """the budget ladders on the other world, each rendered after the study of its version, those that exist"""
     pixels: str = "benchmarks/results/closed_loop_v2_pixels.json"
     """the rows trained from the raster (closed_loop.py --observation pixels), set beside the study's, when it
@@ -82,8 +94,11 @@ def _world_study(args) -> tuple[list[tuple[dict, str]], dict | None, tuple[dict,
     if not studies:
         return None
     calibration = Path(args.world_calibration)
-    return (studies, json.loads(calibration.read_text()) if args.world_calibration and calibration.exists() else None,
-            tuple(json.loads(Path(s).read_text()) for s in args.world_sweeps if Path(s).exists()))
+    return (
+        studies,
+        json.loads(calibration.read_text()) if args.world_calibration and calibration.exists() else None,
+        tuple(json.loads(Path(s).read_text()) for s in args.world_sweeps if Path(s).exists()),
+    )
 
 
 def _optional(name: str, readme: str) -> tuple[dict, str] | None:
@@ -105,14 +120,26 @@ def _hazard(args) -> tuple | None:
 def _verdict(args) -> list[dict]:
     """The cross-world verdict's rows, from the studies that exist (the main study at its longer budget when there is
     one, with the ladder's options at it; the hazard world; the highway study of its last version; own data)."""
-    loaded = {name: _optional(path, args.readme) for name, path in (
-        ("exact", args.exact), ("hazard", args.hazard), ("toy", args.budgeted), ("ladder", args.ladder),
-        ("own", args.own_data))}
+    loaded = {
+        name: _optional(path, args.readme)
+        for name, path in (
+            ("exact", args.exact),
+            ("hazard", args.hazard),
+            ("toy", args.budgeted),
+            ("ladder", args.ladder),
+            ("own", args.own_data),
+        )
+    }
     highway = [study for study in (_optional(name, args.readme) for name in args.world_study) if study]
     toy = loaded["toy"] or (json.loads(Path(args.results).read_text()), "")
-    return worlds(exact=(loaded["exact"] or (None,))[0], hazard=(loaded["hazard"] or (None,))[0], toy=toy[0],
-                  toy_ladder=(loaded["ladder"] or (None,))[0], highway=highway[-1][0] if highway else None,
-                  own=(loaded["own"] or (None,))[0])
+    return worlds(
+        exact=(loaded["exact"] or (None,))[0],
+        hazard=(loaded["hazard"] or (None,))[0],
+        toy=toy[0],
+        toy_ladder=(loaded["ladder"] or (None,))[0],
+        highway=highway[-1][0] if highway else None,
+        own=(loaded["own"] or (None,))[0],
+    )
 
 
 def main(argv=None) -> int:
@@ -120,35 +147,44 @@ def main(argv=None) -> int:
     verdict = _verdict(args)
     readme = Path(args.readme).read_text()
     diagnostics, diagnosis, calibration = Path(args.diagnostics), Path(args.turn_and_stop), Path(args.calibration)
-    section = render(json.loads(Path(args.results).read_text()),
-                     json.loads(diagnostics.read_text()) if diagnostics.exists() else None,
-                     json.loads(diagnosis.read_text()) if args.turn_and_stop and diagnosis.exists() else None,
-                     prefix=Path(os.path.relpath(Path(args.results).with_suffix(""), Path(args.readme).parent))
-                     .as_posix(),
-                     baseline=json.loads(Path(args.baseline).read_text()) if args.baseline else None,
-                     calibration=json.loads(calibration.read_text()) if args.calibration and calibration.exists()
-                     else None,
-                     world_study=_world_study(args), ladder=_optional(args.ladder, args.readme),
-                     budgeted=_optional(args.budgeted, args.readme),
-                     world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))),
-                     pixels=_optional(args.pixels, args.readme), more_seeds=_optional(args.more_seeds, args.readme),
-                     exact=_optional(args.exact, args.readme), hazard=_hazard(args),
-                     verdict=verdict, guard=_optional(args.guard, args.readme))
+    section = render(
+        json.loads(Path(args.results).read_text()),
+        json.loads(diagnostics.read_text()) if diagnostics.exists() else None,
+        json.loads(diagnosis.read_text()) if args.turn_and_stop and diagnosis.exists() else None,
+        prefix=Path(os.path.relpath(Path(args.results).with_suffix(""), Path(args.readme).parent)).as_posix(),
+        baseline=json.loads(Path(args.baseline).read_text()) if args.baseline else None,
+        calibration=json.loads(calibration.read_text()) if args.calibration and calibration.exists() else None,
+        world_study=_world_study(args),
+        ladder=_optional(args.ladder, args.readme),
+        budgeted=_optional(args.budgeted, args.readme),
+        world_ladders=tuple(filter(None, (_optional(name, args.readme) for name in args.world_ladders))),
+        pixels=_optional(args.pixels, args.readme),
+        more_seeds=_optional(args.more_seeds, args.readme),
+        exact=_optional(args.exact, args.readme),
+        hazard=_hazard(args),
+        verdict=verdict,
+        guard=_optional(args.guard, args.readme),
+    )
     pages = {args.readme: (readme, splice(readme, section))}
     if args.headline:
         page = Path(args.headline).read_text()
         budgeted, ladder = _optional(args.budgeted, args.readme), _optional(args.ladder, args.readme)
         reported = budgeted[0] if budgeted else json.loads(Path(args.results).read_text())
-        pages[args.headline] = (page, splice(page, headline(reported, ladder[0] if ladder else None, verdict),
-                                             HEADLINE_BEGIN, HEADLINE_END))
+        pages[args.headline] = (
+            page,
+            splice(page, headline(reported, ladder[0] if ladder else None, verdict), HEADLINE_BEGIN, HEADLINE_END),
+        )
     if args.check:
         stale = [path for path, (old, new) in pages.items() if old != new]
         for path in stale:
             old, new = (text.splitlines() + [""] for text in pages[path])
             first = next(n for n, (a, b) in enumerate(zip(old, new)) if a != b)
-            print(f"{path}: the generated section is not what {args.results} renders (from line {first + 1}: "
-                  f"{new[first][:200]!r}); "
-                  "run python benchmarks/render_results.py", file=sys.stderr)
+            print(
+                f"{path}: the generated section is not what {args.results} renders (from line {first + 1}: "
+                f"{new[first][:200]!r}); "
+                "run python benchmarks/render_results.py",
+                file=sys.stderr,
+            )
         return 1 if stale else 0
     for path, (_, new) in pages.items():
         tmp = f"{path}.tmp"

@@ -32,6 +32,7 @@ runs in parts, across sessions and machines, and resumes where it stopped; the d
 run directories live in ``--cache`` (shared with ``closed_loop.py``). ``--workers`` / ``--executor ray`` as in
 ``closed_loop.py``.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -70,20 +71,43 @@ ROWS = {
 #: longer budget together (their order is the question), then the other rows at 3k and 12k, at 48k, and 114k last
 #: (a 48k run at batch 128 took 16-33 min here, two runs sharing the 2 cores)
 PLAN = {
-    "toy": [("PEBC*", ("12k",)), ("PEBC* critic detached", ("12k",)), ("PEBC* BC outside the ramp", ("12k",)),
-            ("PEBC* normalised (alpha 1)", ("12k",)), ("DiscreteCQL fixed*", ("12k",)),
-            ("PEBC*", ("paper",)), ("PEBC* critic detached", ("paper",)), ("PEBC* BC outside the ramp", ("paper",)),
-            ("PEBC* normalised (alpha 1)", ("paper",)), ("DiscreteCQL fixed*", ("paper",)),
-            ("PEBC*", ("48k", "3k")), ("PEBC* normalised (alpha 1)", ("48k", "3k")), ("DiscreteCQL fixed*", ("48k", "3k")),
-            ("PEBC* conservative critic (5)", ("3k", "12k")), ("IL classification", ("3k", "12k")),
-            ("IL + expert BC*", ("3k", "12k")), ("PEBC†", ("3k", "12k")),
-            ("PEBC* conservative critic (5)", ("48k",)), ("IL classification", ("48k",)),
-            ("IL + expert BC*", ("48k",)), ("PEBC†", ("48k",)),
-            ("PEBC*", ("114k",)), ("PEBC* normalised (alpha 1)", ("114k",)), ("DiscreteCQL fixed*", ("114k",)),
-            ("PEBC* conservative critic (5)", ("114k",)), ("IL classification", ("114k",)),
-            ("IL + expert BC*", ("114k",)), ("PEBC†", ("114k",)), ("PEBC*", ("paper_b128",))],
-    "highway": [("PEBC*", ("3k", "12k", "600")), ("PEBC* normalised (alpha 1)", ("3k", "12k", "600")),
-                ("DiscreteCQL fixed*", ("3k", "12k", "600")), ("IL classification", ("3k", "12k", "600"))],
+    "toy": [
+        ("PEBC*", ("12k",)),
+        ("PEBC* critic detached", ("12k",)),
+        ("PEBC* BC outside the ramp", ("12k",)),
+        ("PEBC* normalised (alpha 1)", ("12k",)),
+        ("DiscreteCQL fixed*", ("12k",)),
+        ("PEBC*", ("paper",)),
+        ("PEBC* critic detached", ("paper",)),
+        ("PEBC* BC outside the ramp", ("paper",)),
+        ("PEBC* normalised (alpha 1)", ("paper",)),
+        ("DiscreteCQL fixed*", ("paper",)),
+        ("PEBC*", ("48k", "3k")),
+        ("PEBC* normalised (alpha 1)", ("48k", "3k")),
+        ("DiscreteCQL fixed*", ("48k", "3k")),
+        ("PEBC* conservative critic (5)", ("3k", "12k")),
+        ("IL classification", ("3k", "12k")),
+        ("IL + expert BC*", ("3k", "12k")),
+        ("PEBC†", ("3k", "12k")),
+        ("PEBC* conservative critic (5)", ("48k",)),
+        ("IL classification", ("48k",)),
+        ("IL + expert BC*", ("48k",)),
+        ("PEBC†", ("48k",)),
+        ("PEBC*", ("114k",)),
+        ("PEBC* normalised (alpha 1)", ("114k",)),
+        ("DiscreteCQL fixed*", ("114k",)),
+        ("PEBC* conservative critic (5)", ("114k",)),
+        ("IL classification", ("114k",)),
+        ("IL + expert BC*", ("114k",)),
+        ("PEBC†", ("114k",)),
+        ("PEBC*", ("paper_b128",)),
+    ],
+    "highway": [
+        ("PEBC*", ("3k", "12k", "600")),
+        ("PEBC* normalised (alpha 1)", ("3k", "12k", "600")),
+        ("DiscreteCQL fixed*", ("3k", "12k", "600")),
+        ("IL classification", ("3k", "12k", "600")),
+    ],
 }
 
 
@@ -93,8 +117,17 @@ def study_results(world: str, testbed: str) -> Path:
     return Path(f"benchmarks/results/closed_loop{results_suffix(world != DEFAULT_WORLD, testbed, world)}.json")
 
 
-def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dict[str, Path], init: dict[int, str],
-                  tuned_cql: float, points: int, compile: bool = True) -> dict:
+def ladder_config(
+    row: str,
+    schedule_name: str,
+    seed: int,
+    size: dict,
+    data: dict[str, Path],
+    init: dict[int, str],
+    tuned_cql: float,
+    points: int,
+    compile: bool = True,
+) -> dict:
     """The run's resolved config (as the study's: without where it runs), compiled (``torch.compile``:
     the same update to float rounding, ~1.2-1.4x the updates/s), with its in-loop evaluation on draw 0 every
     1/points of the run (on highway the in-loop suites are its defaults: 24 general scenes, the 10 templates)."""
@@ -102,13 +135,25 @@ def ladder_config(row: str, schedule_name: str, seed: int, size: dict, data: dic
     overrides = {k: tuned_cql if v == "tuned" else v for k, v in overrides.items()}
     values = {**schedule(schedule_name, size["steps"], size.get("world", DEFAULT_WORLD)), **overrides}
     steps = values["steps"]
-    return run_fields(resolve_config(
-        "toy", algo=algo, dataset=str(data[group or "*"]),  # IL reads the * data's vocabulary
-        seed=seed, init=init[seed] if from_il else "", testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD),
-        compile=compile, eval_every=max(1, steps // points), final_eval=True, eval_runs=size["runs"],
-        eval_scenes=size.get("general", 0) if size.get("world", DEFAULT_WORLD) == DEFAULT_WORLD else 0,
-        checkpoint_every=max(1, steps // points), log_every=max(1, steps // points),
-        **values))
+    return run_fields(
+        resolve_config(
+            "toy",
+            algo=algo,
+            dataset=str(data[group or "*"]),  # IL reads the * data's vocabulary
+            seed=seed,
+            init=init[seed] if from_il else "",
+            testbed=size["testbed"],
+            world=size.get("world", DEFAULT_WORLD),
+            compile=compile,
+            eval_every=max(1, steps // points),
+            final_eval=True,
+            eval_runs=size["runs"],
+            eval_scenes=size.get("general", 0) if size.get("world", DEFAULT_WORLD) == DEFAULT_WORLD else 0,
+            checkpoint_every=max(1, steps // points),
+            log_every=max(1, steps // points),
+            **values,
+        )
+    )
 
 
 def _reads_tuned(row: str) -> bool:
@@ -116,10 +161,18 @@ def _reads_tuned(row: str) -> bool:
     return "tuned" in ROWS[row][3].values()
 
 
-def plan(world: str, rows: list[str] | None, schedules: list[str] | None, seeds: list[int]) -> list[tuple[str, str, int]]:
+def plan(
+    world: str, rows: list[str] | None, schedules: list[str] | None, seeds: list[int]
+) -> list[tuple[str, str, int]]:
     """(row, schedule, seed) in running order: each (row, schedule) on every seed before the next."""
-    return [(row, name, seed) for row, names in PLAN[world] if not rows or row in rows
-            for name in names if not schedules or name in schedules for seed in seeds]
+    return [
+        (row, name, seed)
+        for row, names in PLAN[world]
+        if not rows or row in rows
+        for name in names
+        if not schedules or name in schedules
+        for seed in seeds
+    ]
 
 
 @dataclass
@@ -170,8 +223,9 @@ def main(argv=None) -> dict:
         unknown = sorted(set(given or ()) - choices)
         if unknown:
             fail(f"unknown {flag} {unknown}; choose from {sorted(choices)}", 2)
-    args.out = args.out or f"benchmarks/results/schedule_ladder_{args.world}" + \
-        ("" if size["testbed"] in ("v2", "h1") else f"_{size['testbed']}")  # the first ladders keep their names
+    args.out = args.out or f"benchmarks/results/schedule_ladder_{args.world}" + (
+        "" if size["testbed"] in ("v2", "h1") else f"_{size['testbed']}"
+    )  # the first ladders keep their names
     planned = plan(args.world, args.rows, args.budgets, args.seeds)
     if not planned:
         fail("nothing to run: no planned (row, schedule) matches --rows and --budgets", 2)
@@ -180,19 +234,28 @@ def main(argv=None) -> dict:
         tuned_cql = json.loads(study.read_text())["chosen"]["tuning_cql"]["value"]
     except (OSError, KeyError, ValueError) as err:
         if any(_reads_tuned(row) for row, *_ in planned):
-            fail(f"{study}: no tuned CQL weight for the ladder's CQL row ({type(err).__name__}); run that world's "
-                 "study (benchmarks/closed_loop.py) first", 1)
+            fail(
+                f"{study}: no tuned CQL weight for the ladder's CQL row ({type(err).__name__}); run that world's "
+                "study (benchmarks/closed_loop.py) first",
+                1,
+            )
         tuned_cql = None  # no row of this run reads it; the summary leaves out the rows that would
     start = time.perf_counter()
     cache = Path(args.cache)
+
     def interrupted() -> str:
-        return (f"interrupted; the finished runs are kept in {args.out}_runs.jsonl.gz (unfinished ones continue "
-                f"from their checkpoints in {cache}); continue with: {command()}")
+        return (
+            f"interrupted; the finished runs are kept in {args.out}_runs.jsonl.gz (unfinished ones continue "
+            f"from their checkpoints in {cache}); continue with: {command()}"
+        )
 
     with executor_session(args.executor, args.workers, args.ray_address, interrupted=interrupted) as executor:
         results, il_start_rc = _gather(planned, args, size, cache, executor, tuned_cql, args.only_cached)
-    whole = [entry for entry in plan(args.world, None, None, args.seeds)
-             if tuned_cql is not None or not _reads_tuned(entry[0])]
+    whole = [
+        entry
+        for entry in plan(args.world, None, None, args.seeds)
+        if tuned_cql is not None or not _reads_tuned(entry[0])
+    ]
     if len(whole) > len(planned):  # a part was run: the summary is still the whole ladder's cached runs
         planned = whole
         results, il_start_rc = _gather(whole, args, size, cache, None, tuned_cql, only_cached=True)
@@ -202,11 +265,25 @@ def main(argv=None) -> dict:
     earlier = read_json(previous) if args.only_cached and previous.exists() else {}
     # a summary of cached runs keeps the command that trained them (unrecorded: this one, training)
     runs_command = earlier.get("runs_command", command().replace(" --only-cached", ""))
-    payload = {"command": command(), "runs_command": runs_command, "machine": machine(), "world": args.world, "testbed": size["testbed"],
-               "sizes": size, "seeds": args.seeds, "points": args.points, "workers": args.workers,
-               "wall_s": time.perf_counter() - start, "planned": len(planned), "done": len(done),
-               "tuned_cql_weight": tuned_cql, "paper_schedule": PAPER_SCHEDULE, "il_start_rc": il_start_rc,
-               "from_il": [row for row, (_, _, from_il, _) in ROWS.items() if from_il], "ladder": table}
+    payload = {
+        "command": command(),
+        "runs_command": runs_command,
+        "machine": machine(),
+        "world": args.world,
+        "testbed": size["testbed"],
+        "sizes": size,
+        "seeds": args.seeds,
+        "points": args.points,
+        "workers": args.workers,
+        "wall_s": time.perf_counter() - start,
+        "planned": len(planned),
+        "done": len(done),
+        "tuned_cql_weight": tuned_cql,
+        "paper_schedule": PAPER_SCHEDULE,
+        "il_start_rc": il_start_rc,
+        "from_il": [row for row, (_, _, from_il, _) in ROWS.items() if from_il],
+        "ladder": table,
+    }
     write_json(f"{args.out}.json.gz", payload)
     text = markdown(payload)
     Path(f"{args.out}.md").write_text(text + "\n")
@@ -235,8 +312,15 @@ def _gather(planned, args, size: dict, cache: Path, executor, tuned_cql: float, 
         data.update({g: data[DATA[g]] for g in groups})
     seeds = sorted({seed for *_, seed in planned})
     try:
-        il = run_all([make_job(size, "il_cls", data["*"], s) for s in seeds], ResultStore(cache / "results"), cache,
-                     executor, "IL classifiers", only_cached=only_cached, missing="benchmarks/closed_loop.py")
+        il = run_all(
+            [make_job(size, "il_cls", data["*"], s) for s in seeds],
+            ResultStore(cache / "results"),
+            cache,
+            executor,
+            "IL classifiers",
+            only_cached=only_cached,
+            missing="benchmarks/closed_loop.py",
+        )
         init = {s: r["checkpoint"] for s, r in zip(seeds, il)}
         il_start_rc = {str(s): r["metrics"][0]["general"]["RC"] for s, r in zip(seeds, il)}
     except FileNotFoundError:
@@ -248,15 +332,20 @@ def _gather(planned, args, size: dict, cache: Path, executor, tuned_cql: float, 
         previous = Path(f"{args.out}.json.gz")
         il_start_rc = read_json(previous).get("il_start_rc", {}) if previous.exists() else {}
     present = [(row, name, seed) for row, name, seed in planned if (ROWS[row][1] or "*") in data]
-    specs = [ladder_spec(ladder_config(row, name, seed, size, data, init, tuned_cql, args.points, args.compile), size,
-                         args.points) for row, name, seed in present]
+    specs = [
+        ladder_spec(
+            ladder_config(row, name, seed, size, data, init, tuned_cql, args.points, args.compile), size, args.points
+        )
+        for row, name, seed in present
+    ]
     store = ResultStore(cache / "ladder_runs_results", kept=Path(f"{args.out}_runs.jsonl.gz"))
     found = dict(zip(present, _run_specs(specs, store, cache, executor, only_cached, args.batch_seeds)))
     return [found.get(entry) for entry in planned], il_start_rc
 
 
-def _run_specs(specs: list[RunSpec], store: ResultStore, cache: Path, executor, only_cached: bool,
-               batch_seeds: bool = True) -> list:
+def _run_specs(
+    specs: list[RunSpec], store: ResultStore, cache: Path, executor, only_cached: bool, batch_seeds: bool = True
+) -> list:
     """Results in order: stored ones read (those written before they kept their start signals given them), the
     rest run (in plan order) unless ``only_cached`` (then None)."""
     for spec in specs:

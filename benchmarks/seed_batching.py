@@ -16,6 +16,7 @@ own fused kernels), milliseconds per update (set-up included), the heaviest firs
     python benchmarks/seed_batching.py --out benchmarks/results/seed_batching.json
     python benchmarks/seed_batching.py --profile --batch-sizes 8 --seeds 1 5 10 --out benchmarks/results/seed_batching_profile.json
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -81,18 +82,33 @@ def main(argv=None) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
         root = Path(scratch)
-        build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=32, num_actions=256, out=str(root / "ds")),
-                      verbose=False)
+        build_dataset(
+            DatasetConfig(mixture="random=1", sweeps=1, scenes=32, num_actions=256, out=str(root / "ds")), verbose=False
+        )
         runs = 0
 
         def configs(num_seeds: int, batch_size: int, compiled: bool):
             nonlocal runs
             runs += 1
-            return [resolve_config("toy", algo=cfg.algo, dataset=str(root / "ds"), steps=cfg.steps, seed=s,
-                                   network=cfg.network,
-                                   batch_size=batch_size, compile=compiled, final_eval=False, eval_every=0,
-                                   checkpoint_every=cfg.steps, log_every=cfg.steps // 4, out=str(root / "runs"),
-                                   run_name=f"r{runs}_s{s}") for s in range(num_seeds)]
+            return [
+                resolve_config(
+                    "toy",
+                    algo=cfg.algo,
+                    dataset=str(root / "ds"),
+                    steps=cfg.steps,
+                    seed=s,
+                    network=cfg.network,
+                    batch_size=batch_size,
+                    compile=compiled,
+                    final_eval=False,
+                    eval_every=0,
+                    checkpoint_every=cfg.steps,
+                    log_every=cfg.steps // 4,
+                    out=str(root / "runs"),
+                    run_name=f"r{runs}_s{s}",
+                )
+                for s in range(num_seeds)
+            ]
 
         def run(mode: str, num_seeds: int, batch_size: int) -> tuple[float, float]:
             """(wall seed-updates/s, steady seed-updates/s)."""
@@ -118,19 +134,33 @@ def main(argv=None) -> list[dict]:
                     for mode in modes:
                         samples[mode].append(run(mode, num_seeds, batch_size))
                 for mode, values in samples.items():
-                    rows.append({"batch_size": batch_size, "seeds": num_seeds, "mode": mode,
-                                 "seed_updates_per_s": statistics.median(v[1] for v in values),
-                                 "wall_seed_updates_per_s": statistics.median(v[0] for v in values),
-                                 "rounds": [v[1] for v in values], "steps": cfg.steps, "algo": cfg.algo,
-                                 "network": cfg.network,
-                                 "threads": cfg.threads})
+                    rows.append(
+                        {
+                            "batch_size": batch_size,
+                            "seeds": num_seeds,
+                            "mode": mode,
+                            "seed_updates_per_s": statistics.median(v[1] for v in values),
+                            "wall_seed_updates_per_s": statistics.median(v[0] for v in values),
+                            "rounds": [v[1] for v in values],
+                            "steps": cfg.steps,
+                            "algo": cfg.algo,
+                            "network": cfg.network,
+                            "threads": cfg.threads,
+                        }
+                    )
     rate = {(r["batch_size"], r["seeds"], r["mode"]): r["seed_updates_per_s"] for r in rows}
     print_header()
-    print(f"PEBC, toy preset, network {cfg.network}, {cfg.steps} updates per seed, {cfg.rounds} rounds, {cfg.threads} torch thread(s); "
-          f"steady seed-updates/s (wall in brackets)\n")
+    print(
+        f"PEBC, toy preset, network {cfg.network}, {cfg.steps} updates per seed, {cfg.rounds} rounds, {cfg.threads} torch thread(s); "
+        f"steady seed-updates/s (wall in brackets)\n"
+    )
     wall = {(r["batch_size"], r["seeds"], r["mode"]): r["wall_seed_updates_per_s"] for r in rows}
-    print("| batch | S | " + " | ".join(modes) + " | batched / sequential |" +
-          (" compiled: batched / sequential | batched compiled / sequential |" if cfg.compile else ""))
+    print(
+        "| batch | S | "
+        + " | ".join(modes)
+        + " | batched / sequential |"
+        + (" compiled: batched / sequential | batched compiled / sequential |" if cfg.compile else "")
+    )
     print("|---:|---:|" + "---:|" * (len(modes) + (3 if cfg.compile else 1)))
     for batch_size in cfg.batch_sizes:
         for num_seeds in cfg.seeds:
@@ -138,10 +168,17 @@ def main(argv=None) -> list[dict]:
             cells = [f"{rate[(*key, m)]:.0f} ({wall[(*key, m)]:.0f})" for m in modes]
             ratios = [rate[(*key, "batched")] / rate[(*key, "sequential")]]
             if cfg.compile:
-                ratios += [rate[(*key, "batched compiled")] / rate[(*key, "sequential compiled")],
-                           rate[(*key, "batched compiled")] / rate[(*key, "sequential")]]
-            print(f"| {batch_size} | {num_seeds} | " + " | ".join(cells) + " | " +
-                  " | ".join(f"{r:.2f}x" for r in ratios) + " |")
+                ratios += [
+                    rate[(*key, "batched compiled")] / rate[(*key, "sequential compiled")],
+                    rate[(*key, "batched compiled")] / rate[(*key, "sequential")],
+                ]
+            print(
+                f"| {batch_size} | {num_seeds} | "
+                + " | ".join(cells)
+                + " | "
+                + " | ".join(f"{r:.2f}x" for r in ratios)
+                + " |"
+            )
     if cfg.out:
         write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
     return rows
@@ -160,18 +197,30 @@ def _profile(cfg: SeedBenchConfig, configs) -> list[dict]:
                 with profile(activities=[ProfilerActivity.CPU]) as prof:
                     _time(lambda: train_seeds(batch, progress=False))
                 # the compilation (dynamo's own spans) is not the update's
-                events = sorted((e for e in prof.key_averages() if "dynamo_timed" not in e.key),
-                                key=lambda e: -e.self_cpu_time_total)
+                events = sorted(
+                    (e for e in prof.key_averages() if "dynamo_timed" not in e.key),
+                    key=lambda e: -e.self_cpu_time_total,
+                )
                 total = sum(e.self_cpu_time_total for e in events) / 1e3 / cfg.steps
-                print(f"\nbatch {batch_size}, S = {num_seeds}, {'compiled' if compiled else 'eager'}: "
-                      f"{total:.2f} ms per update (all operators' self time, compilation excluded)\n\n| operator | calls / update | "
-                      f"ms / update |\n|---|---:|---:|")
-                for event in events[:cfg.top]:
+                print(
+                    f"\nbatch {batch_size}, S = {num_seeds}, {'compiled' if compiled else 'eager'}: "
+                    f"{total:.2f} ms per update (all operators' self time, compilation excluded)\n\n| operator | calls / update | "
+                    f"ms / update |\n|---|---:|---:|"
+                )
+                for event in events[: cfg.top]:
                     ms = event.self_cpu_time_total / 1e3 / cfg.steps
                     print(f"| {event.key[:60]} | {event.count / cfg.steps:.1f} | {ms:.3f} |")
-                    rows.append({"batch_size": batch_size, "seeds": num_seeds, "compiled": compiled,
-                                 "operator": event.key, "calls_per_update": event.count / cfg.steps,
-                                 "ms_per_update": ms, "total_ms_per_update": total})
+                    rows.append(
+                        {
+                            "batch_size": batch_size,
+                            "seeds": num_seeds,
+                            "compiled": compiled,
+                            "operator": event.key,
+                            "calls_per_update": event.count / cfg.steps,
+                            "ms_per_update": ms,
+                            "total_ms_per_update": total,
+                        }
+                    )
     if cfg.out:
         write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
     return rows

@@ -10,6 +10,7 @@ dataset; the variants run in interleaved rounds (the median round counts), so ma
 warm-up run per batch size, whose wall time (the compilation) is reported apart. ``--compare-rev`` runs the
 default path of another revision from a git worktree, in a subprocess per round, in the same rounds.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -25,15 +26,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-from pebc_torchrl.study.data import m2_dataset
-from pebc_torchrl.study.provenance import command, machine, write_json
 
 from pebc_torchrl.cli import bounded, parse
+from pebc_torchrl.study.data import m2_dataset
+from pebc_torchrl.study.provenance import command, machine, write_json
 from pebc_torchrl.training import resolve_config, train
 
-VARIANTS = {"default": {}, "compile": {"compile": True}, "compile + prefetch 2": {"compile": True, "prefetch": 2},
-            "dataset in memory (--storage-device cpu)": {"storage_device": "cpu"}, "prefetch 2": {"prefetch": 2},
-            "bf16 autocast": {"bf16": True}}
+VARIANTS = {
+    "default": {},
+    "compile": {"compile": True},
+    "compile + prefetch 2": {"compile": True, "prefetch": 2},
+    "dataset in memory (--storage-device cpu)": {"storage_device": "cpu"},
+    "prefetch 2": {"prefetch": 2},
+    "bf16 autocast": {"bf16": True},
+}
 ROOT = Path(__file__).resolve().parents[1]
 # what a worktree of another revision runs: the same config, its own train(), the updates per second printed (only
 # what every revision has: resolve_config's flat overrides)
@@ -72,9 +78,20 @@ class Config:
 def _train(dataset: str, runs: Path, name: str, steps: int, batch_size: int, extra: dict) -> tuple[float, float]:
     """(updates/s of the whole call, the run's steady updates/s)."""
     # four logging windows of equal length: the last one is the steady rate
-    cfg = resolve_config("toy", algo="pebc", dataset=dataset, steps=steps, batch_size=batch_size, eval_every=0,
-                         final_eval=False, checkpoint_every=steps, log_every=max(1, steps // 4), out=str(runs),
-                         run_name=name, **extra)
+    cfg = resolve_config(
+        "toy",
+        algo="pebc",
+        dataset=dataset,
+        steps=steps,
+        batch_size=batch_size,
+        eval_every=0,
+        final_eval=False,
+        checkpoint_every=steps,
+        log_every=max(1, steps // 4),
+        out=str(runs),
+        run_name=name,
+        **extra,
+    )
     start = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
         result = train(cfg, progress=False)
@@ -98,9 +115,16 @@ def guard_cost(dataset: str, repeats: int = 20) -> float:
         start = time.perf_counter()
         with torch.no_grad():
             heads = network(batch.select("observation").clone())
-            collapse_signals(batch, heads["logits"].argmax(-1), logits=heads["logits"],
-                             action_value=heads["action_value"], rare=rare, prototypes=ds.vocabulary.prototypes,
-                             w_imitation=0.1, actor_weight=1.0)
+            collapse_signals(
+                batch,
+                heads["logits"].argmax(-1),
+                logits=heads["logits"],
+                action_value=heads["action_value"],
+                rare=rare,
+                prototypes=ds.vocabulary.prototypes,
+                w_imitation=0.1,
+                actor_weight=1.0,
+            )
         times.append(time.perf_counter() - start)
     return 1e3 * statistics.median(times)
 
@@ -120,8 +144,12 @@ def main(argv=None) -> list[dict]:
         other = None
         if cfg.compare_rev:
             other = work / "other"
-            subprocess.run(["git", "worktree", "add", "--detach", str(other), cfg.compare_rev], cwd=ROOT, check=True,
-                           capture_output=True)
+            subprocess.run(
+                ["git", "worktree", "add", "--detach", str(other), cfg.compare_rev],
+                cwd=ROOT,
+                check=True,
+                capture_output=True,
+            )
         try:
             for b in cfg.batch_sizes:  # the first compilation at this batch size, timed apart
                 start = time.perf_counter()
@@ -134,12 +162,25 @@ def main(argv=None) -> list[dict]:
                         rates[b, name].append(rate)
                         steady[b, name].append(steady_rate)
                     if other is not None:
-                        overrides = {"algo": "pebc", "dataset": dataset, "steps": steps, "batch_size": b,
-                                     "eval_every": 0, "final_eval": False, "checkpoint_every": steps,
-                                     "out": str(work / "runs_other"), "run_name": f"other_{r}_{b}"}
-                        result = subprocess.run([sys.executable, "-c", _OTHER, json.dumps(overrides), str(cfg.threads)],
-                                                cwd=other, check=True, capture_output=True, text=True,
-                                                env={**os.environ, "PYTHONPATH": str(other)})
+                        overrides = {
+                            "algo": "pebc",
+                            "dataset": dataset,
+                            "steps": steps,
+                            "batch_size": b,
+                            "eval_every": 0,
+                            "final_eval": False,
+                            "checkpoint_every": steps,
+                            "out": str(work / "runs_other"),
+                            "run_name": f"other_{r}_{b}",
+                        }
+                        result = subprocess.run(
+                            [sys.executable, "-c", _OTHER, json.dumps(overrides), str(cfg.threads)],
+                            cwd=other,
+                            check=True,
+                            capture_output=True,
+                            text=True,
+                            env={**os.environ, "PYTHONPATH": str(other)},
+                        )
                         rates[b, other_name].append(float(result.stdout.strip().splitlines()[-1]))
             guard_ms = guard_cost(dataset)
         finally:
@@ -148,28 +189,50 @@ def main(argv=None) -> list[dict]:
     rows = []
     for (b, name), values in rates.items():
         median = statistics.median(values)
-        row = {"batch_size": b, "variant": name, "updates_per_s": median, "rounds": values,
-               "steady_updates_per_s": statistics.median(steady[b, name]) if steady[b, name] else None,
-               "vs_default": median / statistics.median(rates[b, "default"])}
+        row = {
+            "batch_size": b,
+            "variant": name,
+            "updates_per_s": median,
+            "rounds": values,
+            "steady_updates_per_s": statistics.median(steady[b, name]) if steady[b, name] else None,
+            "vs_default": median / statistics.median(rates[b, "default"]),
+        }
         if cfg.compare_rev:
             row[f"vs_{cfg.compare_rev}"] = median / statistics.median(rates[b, other_name])
         rows.append(row)
-    print(f"machine: {machine()}\ncommand: `{command()}`\nPEBC, toy preset, {steps} updates per run, {rounds} rounds, "
-          f"{cfg.threads} torch thread(s)\n")
+    print(
+        f"machine: {machine()}\ncommand: `{command()}`\nPEBC, toy preset, {steps} updates per run, {rounds} rounds, "
+        f"{cfg.threads} torch thread(s)\n"
+    )
     versus = f" vs {cfg.compare_rev} |" if cfg.compare_rev else ""
-    print(f"| batch | variant | updates / s | steady updates / s | vs default |{versus}\n"
-          f"|---:|---|---:|---:|---:|{'---:|' if versus else ''}")
+    print(
+        f"| batch | variant | updates / s | steady updates / s | vs default |{versus}\n"
+        f"|---:|---|---:|---:|---:|{'---:|' if versus else ''}"
+    )
     for row in rows:
         steady_cell = f"{row['steady_updates_per_s']:.1f}" if row["steady_updates_per_s"] else "-"
         extra = f" {row[f'vs_{cfg.compare_rev}']:.2f}x |" if cfg.compare_rev else ""
-        print(f"| {row['batch_size']} | {row['variant']} | {row['updates_per_s']:.1f} | {steady_cell} | "
-              f"{row['vs_default']:.2f}x |{extra}")
-    print("\ncompilation (the first compiled run of 20 updates, wall time): " +
-          ", ".join(f"batch {b}: {s:.1f} s" for b, s in compile_s.items()))
+        print(
+            f"| {row['batch_size']} | {row['variant']} | {row['updates_per_s']:.1f} | {steady_cell} | "
+            f"{row['vs_default']:.2f}x |{extra}"
+        )
+    print(
+        "\ncompilation (the first compiled run of 20 updates, wall time): "
+        + ", ".join(f"batch {b}: {s:.1f} s" for b, s in compile_s.items())
+    )
     print(f"collapse signals per evaluation (2,048 held-out states): {guard_ms:.1f} ms")
-    write_json(cfg.out, {"command": command(), "machine": machine(), "steps": steps, "threads": cfg.threads,
-                         "collapse_signals_ms": guard_ms,
-                         "compile_s": {str(b): s for b, s in compile_s.items()}, "rows": rows})
+    write_json(
+        cfg.out,
+        {
+            "command": command(),
+            "machine": machine(),
+            "steps": steps,
+            "threads": cfg.threads,
+            "collapse_signals_ms": guard_ms,
+            "compile_s": {str(b): s for b, s in compile_s.items()},
+            "rows": rows,
+        },
+    )
     return rows
 
 

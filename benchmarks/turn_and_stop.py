@@ -28,6 +28,7 @@ measures, on each dataset's own states:
 Writes ``<out>.json``, ``<out>.md`` and ``<out>_q_by_lateral.png`` (Q over prototypes against their final
 lateral offset at representative states, the data's support as colour).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -75,12 +76,23 @@ def study_checkpoints(cfg: "DiagnosisConfig") -> list[tuple[str, str]]:
     from pebc_torchrl.study import paper_study
 
     size = paper_study.study_size(cfg.quick, cfg.testbed, cfg.size)
-    outcome = paper_study.study(cfg.seeds, cfg.seeds[:3], size, Path(cfg.cache), None,
-                                parts=("main", "tuning", "options"), rows=list(STUDY_ROWS), only_cached=True)
+    outcome = paper_study.study(
+        cfg.seeds,
+        cfg.seeds[:3],
+        size,
+        Path(cfg.cache),
+        None,
+        parts=("main", "tuning", "options"),
+        rows=list(STUDY_ROWS),
+        only_cached=True,
+    )
     chosen = outcome["chosen"]
     picks = [("main", row) for row in STUDY_ROWS if row in outcome["checkpoints"].get("main", {})]
-    picks += [(section, chosen[section]["label"]) for section in ("option_normalize_rl", "option_d_max",
-                                                                  "option_critic_cql") if section in chosen]
+    picks += [
+        (section, chosen[section]["label"])
+        for section in ("option_normalize_rl", "option_d_max", "option_critic_cql")
+        if section in chosen
+    ]
     return [(label, outcome["checkpoints"][section][label][0]) for section, label in picks]
 
 
@@ -108,33 +120,61 @@ def main(argv=None) -> dict:
     plot(results, out.with_name(out.name + "_q_by_lateral.png"))
     for result in results.values():
         result.pop("_plot")
-    lines = [f"command: `{command()}`", f"machine: {machine()}", f"{cfg.states} states of each checkpoint's dataset "
-             f"({', '.join(sorted({r['dataset'] for r in results.values()}))})", ""]
-    lines += ["| checkpoint | greedy at first decision: hard-left / stop / other | Q - Q(a_E): greedy, stop, "
-              "best hard-left, data action | linearity R^2 |", "|---|---|---|---:|"]
+    lines = [
+        f"command: `{command()}`",
+        f"machine: {machine()}",
+        f"{cfg.states} states of each checkpoint's dataset "
+        f"({', '.join(sorted({r['dataset'] for r in results.values()}))})",
+        "",
+    ]
+    lines += [
+        "| checkpoint | greedy at first decision: hard-left / stop / other | Q - Q(a_E): greedy, stop, "
+        "best hard-left, data action | linearity R^2 |",
+        "|---|---|---|---:|",
+    ]
     for name, r in results.items():
         c, g = r["choice_first_decision"], r["q_vs_pseudo_expert"]
-        lines.append(f"| {name} | {c['hard_left']:.2f} / {c['stop']:.2f} / {c['other']:.2f} | {g['greedy']:.2f}, "
-                     f"{g['stop']:.2f}, {g['best_hard_left']:.2f}, {g['data_action']:.2f} | "
-                     f"{r['linearity_r2']:.3f} |")
-    lines += ["", "Q(s, a) above its bound -w_imitation D(a, a_E(s)) (all rewards are <= 0): mean excess (share of "
-              "states above)", "", "| checkpoint | greedy | stop | best hard-left | pseudo-expert |",
-              "|---|---:|---:|---:|---:|"]
+        lines.append(
+            f"| {name} | {c['hard_left']:.2f} / {c['stop']:.2f} / {c['other']:.2f} | {g['greedy']:.2f}, "
+            f"{g['stop']:.2f}, {g['best_hard_left']:.2f}, {g['data_action']:.2f} | "
+            f"{r['linearity_r2']:.3f} |"
+        )
+    lines += [
+        "",
+        "Q(s, a) above its bound -w_imitation D(a, a_E(s)) (all rewards are <= 0): mean excess (share of states above)",
+        "",
+        "| checkpoint | greedy | stop | best hard-left | pseudo-expert |",
+        "|---|---:|---:|---:|---:|",
+    ]
     for name, r in results.items():
         b = r["over_bound"]
-        lines.append(f"| {name} | " + " | ".join(f"{b[k]['mean']:.2f} ({b[k]['share']:.2f})" for k in
-                                                 ("greedy", "stop", "best_hard_left", "pseudo_expert")) + " |")
-    lines += ["", "| checkpoint | data action class | support (where a_E is not the stop) | MC return (imitation + "
-              "event) | Q | Q - MC |", "|---|---|---:|---:|---:|---:|"]
+        lines.append(
+            f"| {name} | "
+            + " | ".join(
+                f"{b[k]['mean']:.2f} ({b[k]['share']:.2f})"
+                for k in ("greedy", "stop", "best_hard_left", "pseudo_expert")
+            )
+            + " |"
+        )
+    lines += [
+        "",
+        "| checkpoint | data action class | support (where a_E is not the stop) | MC return (imitation + "
+        "event) | Q | Q - MC |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
     for name, r in results.items():
         for c, v in r["by_data_action"].items():
-            lines.append(f"| {name} | {c} | {v['support']:.3f} ({v['support_where_expert_drives']:.3f}) | "
-                         f"{v['mc_return']:.2f} ({v['mc_imitation']:.2f} + "
-                         f"{v['mc_event']:.2f}) | {v['q']:.2f} | {v['q_minus_mc']:.2f} |")
+            lines.append(
+                f"| {name} | {c} | {v['support']:.3f} ({v['support_where_expert_drives']:.3f}) | "
+                f"{v['mc_return']:.2f} ({v['mc_imitation']:.2f} + "
+                f"{v['mc_event']:.2f}) | {v['q']:.2f} | {v['q_minus_mc']:.2f} |"
+            )
     text = "\n".join(lines)
     print(text)
-    write_json(f"{cfg.out}.json", {"command": command(), "machine": machine(), "states": cfg.states,
-                                   "gamma": cfg.gamma, "results": results})
+    write_json(
+        f"{cfg.out}.json",
+        {"command": command(), "machine": machine(), "states": cfg.states, "gamma": cfg.gamma, "results": results},
+    )
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return results
 

@@ -15,6 +15,7 @@ states, and reports (means over states, then over seeds):
 - ``q_gap``: Q(s, a_pi) - Q(s, a_data) of the row's critic, for the rows that train one in the acting
   network (standard BC, PEBC, CQL): how far above the dataset's own action the critic ranks its choice.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -51,24 +52,45 @@ def main(argv=None) -> dict:
     size = paper_study.study_size(args.quick, args.testbed, args.size)
     out = args.out or f"benchmarks/results/value_diagnostics{paper_study.results_suffix(args.quick, args.testbed)}"
     try:
-        outcome = paper_study.study(args.seeds, args.seeds[:3], size, Path(args.cache), None,
-                                    parts=("main", "tuning"), only_cached=True)
+        outcome = paper_study.study(
+            args.seeds, args.seeds[:3], size, Path(args.cache), None, parts=("main", "tuning"), only_cached=True
+        )
     except FileNotFoundError as err:  # a run or dataset the study has not made: say which, train nothing
         fail(str(err), 1)
     table = {}
     for label, checkpoints in outcome["checkpoints"]["main"].items():
         per_seed = [diagnose(path, args.states) for path in checkpoints]
         table[label] = {c: summarize([r[c] for r in per_seed]) for c in COLUMNS if c in per_seed[0]}
-    lines = [f"command: `{command()}`", f"machine: {machine()}", f"seeds: {args.seeds}, {args.states} states each",
-             "", "| configuration | " + " | ".join(COLUMNS) + " |", "|---|" + "---:|" * len(COLUMNS)]
+    lines = [
+        f"command: `{command()}`",
+        f"machine: {machine()}",
+        f"seeds: {args.seeds}, {args.states} states each",
+        "",
+        "| configuration | " + " | ".join(COLUMNS) + " |",
+        "|---|" + "---:|" * len(COLUMNS),
+    ]
     for label, cells in table.items():
-        lines.append(f"| {label} | " + " | ".join(
-            f"{cells[c]['mean']:.3f} [{cells[c]['ci_low']:.3f}, {cells[c]['ci_high']:.3f}]" if c in cells else "-"
-            for c in COLUMNS) + " |")
+        lines.append(
+            f"| {label} | "
+            + " | ".join(
+                f"{cells[c]['mean']:.3f} [{cells[c]['ci_low']:.3f}, {cells[c]['ci_high']:.3f}]" if c in cells else "-"
+                for c in COLUMNS
+            )
+            + " |"
+        )
     text = "\n".join(lines)
     print(text)
-    write_json(f"{out}.json", {"command": command(), "machine": machine(), "seeds": args.seeds, "sizes": size,
-                               "states": args.states, "table": table})
+    write_json(
+        f"{out}.json",
+        {
+            "command": command(),
+            "machine": machine(),
+            "seeds": args.seeds,
+            "sizes": size,
+            "states": args.states,
+            "table": table,
+        },
+    )
     Path(f"{out}.md").write_text(text + "\n")
     return table
 

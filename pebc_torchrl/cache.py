@@ -5,12 +5,13 @@ default vocabularies (k-means over the train suite's expert futures). Each entry
 what determines it, so a change of inputs or code is a new entry, never a stale one; a broken entry is
 recomputed, never trusted. Deleting the directory only costs the time to recompute.
 """
+
 from __future__ import annotations
 
 import contextlib
 import os
-from pathlib import Path
 import warnings
+from pathlib import Path
 from typing import Callable, Iterator
 
 import torch
@@ -70,6 +71,9 @@ def cached_tensors(path: Path, compute: Callable[[], dict], what: str) -> dict:
         except (OSError, RuntimeError) as err:  # torch.save reports an unwritable file as a RuntimeError
             with contextlib.suppress(OSError):
                 tmp.unlink(missing_ok=True)
-            warnings.warn(f"cannot cache {what} at {path} ({err}); it is computed again next time (set "
-                          f"PEBC_CACHE to a writable directory)", stacklevel=3)
+            warnings.warn(
+                f"cannot cache {what} at {path} ({err}); it is computed again next time (set "
+                f"PEBC_CACHE to a writable directory)",
+                stacklevel=3,
+            )
         return data

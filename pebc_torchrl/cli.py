@@ -22,6 +22,7 @@ Examples:
     >>> validate(Demo(lr=float("nan")))
     ['--lr must be a finite number > 0, got nan']
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -59,8 +60,11 @@ def flag(name: str) -> str:
 
 
 def _describe(ge, gt, le, lt) -> str:
-    parts = [f"{op} {v:g}" if isinstance(v, float) else f"{op} {v}"
-             for op, v in ((">=", ge), (">", gt), ("<=", le), ("<", lt)) if v is not None]
+    parts = [
+        f"{op} {v:g}" if isinstance(v, float) else f"{op} {v}"
+        for op, v in ((">=", ge), (">", gt), ("<=", le), ("<", lt))
+        if v is not None
+    ]
     return " and ".join(parts)
 
 
@@ -71,8 +75,10 @@ def option_names(config_type: type) -> dict[str, str]:
     import typing
 
     hints = typing.get_type_hints(config_type, include_extras=True)
-    return {f.name: next((m.name for m in getattr(hints[f.name], "__metadata__", ()) if getattr(m, "name", None)),
-                         f.name) for f in dataclasses.fields(config_type)}
+    return {
+        f.name: next((m.name for m in getattr(hints[f.name], "__metadata__", ()) if getattr(m, "name", None)), f.name)
+        for f in dataclasses.fields(config_type)
+    }
 
 
 def validate(cfg) -> list[str]:
@@ -96,9 +102,12 @@ def validate(cfg) -> list[str]:
         finite = field.metadata.get("finite", True)
         ge, gt, le, lt = bounds
         bad_number = finite and isinstance(value, float) and not math.isfinite(value)
-        out_of_range = not bad_number and ((ge is not None and not value >= ge) or (gt is not None and not value > gt)
-                                           or (le is not None and not value <= le)
-                                           or (lt is not None and not value < lt))
+        out_of_range = not bad_number and (
+            (ge is not None and not value >= ge)
+            or (gt is not None and not value > gt)
+            or (le is not None and not value <= le)
+            or (lt is not None and not value < lt)
+        )
         if bad_number or out_of_range:
             rng = _describe(*bounds)
             what = "a finite number" + (f" {rng}" if rng else "") if isinstance(value, float) and finite else rng
@@ -127,8 +136,11 @@ def _rejection(event) -> str:
         return f"{name(event.argument)} must be one of {', '.join(map(str, event.choices))}; got {event.value!r}"
     if isinstance(event, events.BadValue):
         value = f" {event.offending_value!r}" if event.offending_value is not None else ""
-        return f"{name(event.argument)} cannot take the value{value} (see --help)" if value else \
-            f"{name(event.argument)} needs a value (see --help)"
+        return (
+            f"{name(event.argument)} cannot take the value{value} (see --help)"
+            if value
+            else f"{name(event.argument)} needs a value (see --help)"
+        )
     if isinstance(event, events.MissingArgs):
         return "missing " + ", ".join(a.arg.display_name() for a in event.missing_arguments)
     if isinstance(event, events.InstantiationFailure):
@@ -147,8 +159,14 @@ def fail(message: str, status: int = 2) -> None:
     raise SystemExit(status)
 
 
-def parse(config_type: type[T], argv: Sequence[str] | None = None, *, default: T | None = None,
-          description: str | None = None, prog: str | None = None) -> T:
+def parse(
+    config_type: type[T],
+    argv: Sequence[str] | None = None,
+    *,
+    default: T | None = None,
+    description: str | None = None,
+    prog: str | None = None,
+) -> T:
     """Parses ``argv`` into ``config_type`` (starting from ``default``) and validates it.
 
     ``--help`` prints every flag with its docstring and exits 0; a bad or out-of-range value

@@ -13,6 +13,7 @@ Examples:
     >>> labeller(batch)["pseudo_expert_action"].tolist()
     [1, 0, 0]
 """
+
 from __future__ import annotations
 
 import torch
@@ -37,16 +38,25 @@ class NearestDemonstrationLabeller:
         chunk_size: batch rows compared at a time (memory: chunk_size x N distances).
     """
 
-    def __init__(self, states: torch.Tensor, actions: torch.Tensor, *, scale: torch.Tensor | None = None,
-                 in_key: NestedKey = "observation", out_key: NestedKey = "pseudo_expert_action",
-                 chunk_size: int = 4096) -> None:
+    def __init__(
+        self,
+        states: torch.Tensor,
+        actions: torch.Tensor,
+        *,
+        scale: torch.Tensor | None = None,
+        in_key: NestedKey = "observation",
+        out_key: NestedKey = "pseudo_expert_action",
+        chunk_size: int = 4096,
+    ) -> None:
         if states.ndim != 2 or states.shape[0] == 0:
             raise ValueError(f"states must be a non-empty [N, D] tensor, got shape {tuple(states.shape)}.")
         if actions.ndim == 2:
             actions = actions.float().argmax(-1)
         if actions.shape != states.shape[:1] or actions.dtype not in (torch.int64, torch.int32):
-            raise ValueError(f"actions must be int indices of shape [{states.shape[0]}] (or one-hot), got "
-                             f"{actions.dtype} {tuple(actions.shape)}.")
+            raise ValueError(
+                f"actions must be int indices of shape [{states.shape[0]}] (or one-hot), got "
+                f"{actions.dtype} {tuple(actions.shape)}."
+            )
         if not torch.isfinite(states).all():
             raise ValueError("states hold non-finite values.")
         if scale is None:  # a constant feature (no spread) keeps its units
@@ -61,8 +71,11 @@ class NearestDemonstrationLabeller:
         """Indices [B] of the nearest demonstration of each row of ``observation`` [B, D]."""
         query = observation.float() / self.scale.to(observation.device)
         states = self.states.to(observation.device)
-        return torch.cat([torch.cdist(chunk, states).argmin(-1) for chunk in query.split(self.chunk_size)]) \
-            if query.shape[0] else torch.zeros(0, dtype=torch.long, device=observation.device)
+        return (
+            torch.cat([torch.cdist(chunk, states).argmin(-1) for chunk in query.split(self.chunk_size)])
+            if query.shape[0]
+            else torch.zeros(0, dtype=torch.long, device=observation.device)
+        )
 
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         observation = tensordict.get(self.in_key)

@@ -31,6 +31,7 @@ Examples:
     >>> out["action"].shape, out["trajectory"].shape, policy.metadata["algo"]
     (torch.Size([3]), torch.Size([3, 6, 2]), 'pebc')
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -78,8 +79,9 @@ def _replace_atomically(write, path: Path) -> Path:
     return path
 
 
-def save_export(greedy: GreedyExport, path: str | os.PathLike, *, format: str | None = None,
-                metadata: dict | None = None) -> Path:
+def save_export(
+    greedy: GreedyExport, path: str | os.PathLike, *, format: str | None = None, metadata: dict | None = None
+) -> Path:
     """Exports ``greedy`` with a dynamic batch dimension to ``path`` (``format`` from its suffix when None:
     ``.onnx`` -> ONNX, else ``torch.export``). Written to a temporary file, then renamed."""
     path = Path(path)
@@ -89,16 +91,21 @@ def save_export(greedy: GreedyExport, path: str | os.PathLike, *, format: str | 
     metadata = {key: str(value) for key, value in (metadata or {}).items()}
     obs_dim = int(metadata.get("obs_dim", 0)) or obs_dim_of(greedy)
     inputs = getattr(greedy, "inputs", ("observation",))
-    example = tuple(torch.zeros(2, 3 * greedy.frame_stack, RASTER_SIZE, RASTER_SIZE, dtype=torch.uint8)
-                    if name == "pixels" else torch.zeros(2, obs_dim) for name in inputs)
+    example = tuple(
+        torch.zeros(2, 3 * greedy.frame_stack, RASTER_SIZE, RASTER_SIZE, dtype=torch.uint8)
+        if name == "pixels"
+        else torch.zeros(2, obs_dim)
+        for name in inputs
+    )
     batch = torch.export.Dim("batch", min=1)
     dynamic = (tuple({0: batch} for _ in inputs),)  # GreedyExport.forward(*inputs): one varargs tuple
     greedy = greedy.eval()
     if format == "pt2":
         with torch.no_grad():
             program = torch.export.export(greedy, example, dynamic_shapes=dynamic)
-        return _replace_atomically(lambda tmp: torch.export.save(
-            program, tmp, extra_files={_METADATA_FILE: json.dumps(metadata)}), path)
+        return _replace_atomically(
+            lambda tmp: torch.export.save(program, tmp, extra_files={_METADATA_FILE: json.dumps(metadata)}), path
+        )
 
     def write_onnx(tmp: Path) -> None:
         import onnx
@@ -107,16 +114,22 @@ def save_export(greedy: GreedyExport, path: str | os.PathLike, *, format: str | 
             warnings.simplefilter("ignore", FutureWarning)  # the exporter's own use of a deprecated pytree API
             # a pixel policy's two inputs share the batch axis: the exporter says it names it once
             warnings.filterwarnings("ignore", message="# The axis name: batch will not be used")
-            torch.onnx.export(greedy, example, str(tmp), dynamo=True, input_names=list(inputs),
-                              output_names=list(OUTPUT_NAMES[:3 if greedy.trajectories else 2]),
-                              dynamic_shapes=dynamic, verbose=False)
+            torch.onnx.export(
+                greedy,
+                example,
+                str(tmp),
+                dynamo=True,
+                input_names=list(inputs),
+                output_names=list(OUTPUT_NAMES[: 3 if greedy.trajectories else 2]),
+                dynamic_shapes=dynamic,
+                verbose=False,
+            )
         model = onnx.load(str(tmp))
         for key, value in metadata.items():
             model.metadata_props.add(key=key, value=value)
         onnx.save(model, str(tmp))  # one self-contained file (the weights inline)
 
     return _replace_atomically(write_onnx, path)
-
 
 
 def export_checkpoint(checkpoint: str | os.PathLike, out: str | os.PathLike, format: str | None = None) -> Path:
@@ -172,17 +185,23 @@ class ExportedPolicy(TensorDictModuleBase):
         given = {"observation": observation.reshape(-1, observation.shape[-1]).float()}
         if "pixels" in self.in_keys:
             if pixels is None or pixels.dtype != torch.uint8:
-                raise ValueError(f"{self.path} reads uint8 pixels [B, {3 * self.frame_stack}, 32, 32] beside the "
-                                 f"observation, got {None if pixels is None else pixels.dtype}")
+                raise ValueError(
+                    f"{self.path} reads uint8 pixels [B, {3 * self.frame_stack}, 32, 32] beside the "
+                    f"observation, got {None if pixels is None else pixels.dtype}"
+                )
             given["pixels"] = pixels.reshape(-1, *pixels.shape[-3:])
         if self._session is not None:
-            outputs = [torch.from_numpy(x) for x in self._session.run(
-                None, {name: given[name].cpu().numpy() for name in self.in_keys})]
+            outputs = [
+                torch.from_numpy(x)
+                for x in self._session.run(None, {name: given[name].cpu().numpy() for name in self.in_keys})
+            ]
         else:
             with torch.no_grad():
                 outputs = self._program(*(given[name] for name in self.in_keys))
-        return {name: value.reshape((*batch, *value.shape[1:])).to(observation.device)
-                for name, value in zip(OUTPUT_NAMES, outputs)}
+        return {
+            name: value.reshape((*batch, *value.shape[1:])).to(observation.device)
+            for name, value in zip(OUTPUT_NAMES, outputs)
+        }
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         out = self.run(tensordict.get("observation"), tensordict.get("pixels", None))

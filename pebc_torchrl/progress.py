@@ -12,6 +12,7 @@ Examples:
     >>> "\\r" in stream.getvalue(), stream.getvalue().splitlines()[-1].startswith("demo: 100%")
     (False, True)
 """
+
 from __future__ import annotations
 
 import contextlib

@@ -28,6 +28,7 @@ Reward (a labelling step over stored transitions, so ablations need no new rollo
     r_imitation = - mean_t |prototype[a]_t - prototype[a_E(s)]_t|^2
     r_event     = C_collision | C_off_road | C_off_route on the terminating step, else 0
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -50,7 +51,6 @@ __all__ = [
     "imitation_distance",
     "label_rewards",
 ]
-
 
 
 class PseudoExpertOutput(NamedTuple):
@@ -104,15 +104,29 @@ class PseudoExpert:
         (tensor([1]), tensor([2]), tensor([0.5000]))
     """
 
-    def __init__(self, keyframe_poses: torch.Tensor, num_frames: torch.Tensor, vocabulary: ActionVocabulary,
-                 *, dt: float = 0.5, forward_only: bool = True) -> None:
+    def __init__(
+        self,
+        keyframe_poses: torch.Tensor,
+        num_frames: torch.Tensor,
+        vocabulary: ActionVocabulary,
+        *,
+        dt: float = 0.5,
+        forward_only: bool = True,
+    ) -> None:
         if not isinstance(keyframe_poses, torch.Tensor) or keyframe_poses.ndim != 3 or keyframe_poses.shape[-1] != 3:
-            raise ValueError(f"keyframe_poses must be a float tensor [S, F, 3], got "
-                             f"{tuple(getattr(keyframe_poses, 'shape', ()))}.")
+            raise ValueError(
+                f"keyframe_poses must be a float tensor [S, F, 3], got {tuple(getattr(keyframe_poses, 'shape', ()))}."
+            )
         num_scenes, max_frames, _ = keyframe_poses.shape
-        if not isinstance(num_frames, torch.Tensor) or num_frames.shape != (num_scenes,) or num_frames.is_floating_point():
-            raise ValueError(f"num_frames must be an integer tensor of shape [{num_scenes}], got "
-                             f"{tuple(getattr(num_frames, 'shape', ()))} {getattr(num_frames, 'dtype', '')}.")
+        if (
+            not isinstance(num_frames, torch.Tensor)
+            or num_frames.shape != (num_scenes,)
+            or num_frames.is_floating_point()
+        ):
+            raise ValueError(
+                f"num_frames must be an integer tensor of shape [{num_scenes}], got "
+                f"{tuple(getattr(num_frames, 'shape', ()))} {getattr(num_frames, 'dtype', '')}."
+            )
         if (num_frames > max_frames).any() or (num_frames < 0).any():
             raise ValueError(f"num_frames must lie in [0, {max_frames}] (the padded length of keyframe_poses).")
         if abs(dt - vocabulary.dt) > 1e-9:
@@ -136,9 +150,9 @@ class PseudoExpert:
         num_scenes, max_frames, _ = positions.shape
         last = (num_frames - 1).clamp_min(0)
         scene = torch.arange(num_scenes)
-        p_last = positions[scene, last]                                  # [S, 2]
+        p_last = positions[scene, last]  # [S, 2]
         p_prev = positions[scene, (last - 1).clamp_min(0)]
-        velocity = p_last - p_prev                                        # metres per keyframe
+        velocity = p_last - p_prev  # metres per keyframe
         frame = torch.arange(max_frames).view(1, -1, 1) + torch.arange(1, horizon + 1).view(1, 1, -1)  # [1, F, T]
         inside = frame <= last.view(-1, 1, 1)
         gathered = positions[scene.view(-1, 1, 1), frame.clamp(max=max_frames - 1).expand(num_scenes, -1, -1)]
@@ -161,14 +175,17 @@ class PseudoExpert:
         if scene_id.dtype != torch.long:
             raise ValueError(f"scene_id must be int64, got {scene_id.dtype}.")
         if ego_pose.shape != (*scene_id.shape, 3) or not ego_pose.is_floating_point():
-            raise ValueError(f"ego_pose must be float [*B, 3] matching scene_id {tuple(scene_id.shape)}; "
-                             f"got {tuple(ego_pose.shape)} {ego_pose.dtype}.")
+            raise ValueError(
+                f"ego_pose must be float [*B, 3] matching scene_id {tuple(scene_id.shape)}; "
+                f"got {tuple(ego_pose.shape)} {ego_pose.dtype}."
+            )
         if scene_id.numel() == 0:
             return
         low, high = int(scene_id.min()), int(scene_id.max())
         if low < 0 or high >= self.num_scenes:
-            raise ValueError(f"scene_id must lie in [0, {self.num_scenes}) (scenes with an expert log); "
-                             f"found [{low}, {high}].")
+            raise ValueError(
+                f"scene_id must lie in [0, {self.num_scenes}) (scenes with an expert log); found [{low}, {high}]."
+            )
         empty = self.num_frames[scene_id] == 0
         if empty.any():
             raise ValueError(f"scene_id {int(scene_id[empty][0])} has an empty expert log (num_frames = 0).")
@@ -182,10 +199,10 @@ class PseudoExpert:
         scene = scene_id.reshape(-1)
         pose = ego_pose.reshape(-1, 3).to(torch.float32)
         ego_xy = pose[:, :2]
-        positions = self.positions[scene]                                          # [B, F, 2]
+        positions = self.positions[scene]  # [B, F, 2]
         sqdist = (positions - ego_xy.unsqueeze(1)).pow(2).sum(-1)
         sqdist = sqdist.masked_fill(~self.valid[scene], float("inf"))
-        nearest = sqdist.argmin(-1)                                                # [B]
+        nearest = sqdist.argmin(-1)  # [B]
         last = self.num_frames[scene] - 1
         rows = torch.arange(scene.shape[0], device=scene.device)
         before = (nearest - 1).clamp_min(0)
@@ -202,7 +219,7 @@ class PseudoExpert:
         blend = ((ego_xy - p_low) * segment).sum(-1) / length_sq.clamp_min(1e-12)
         blend = torch.where(length_sq > 1e-12, blend, torch.zeros_like(blend)).clamp(0.0, 1.0)
 
-        future_low = self.futures[scene, low]                                      # [B, T, 2]
+        future_low = self.futures[scene, low]  # [B, T, 2]
         future_high = self.futures[scene, high]
         future = torch.lerp(future_low, future_high, blend.view(-1, 1, 1))
         trajectory = world_to_ego(future, pose)
@@ -215,8 +232,9 @@ class PseudoExpert:
             action=action.reshape(batch_shape),
             keyframe=low.reshape(batch_shape),
             blend=blend.reshape(batch_shape),
-            extrapolated=((low + self.horizon > last) | ((blend > 0) & (high + self.horizon > last)))
-            .reshape(batch_shape),
+            extrapolated=((low + self.horizon > last) | ((blend > 0) & (high + self.horizon > last))).reshape(
+                batch_shape
+            ),
         )
 
 
@@ -227,8 +245,14 @@ def _get(td: TensorDictBase, key: NestedKey, who: str) -> torch.Tensor:
     return value
 
 
-def imitation_distance(vocabulary: ActionVocabulary, action: torch.Tensor, expert_action: torch.Tensor, *,
-                       huber_delta: float | None = None, d_max: float | None = None) -> torch.Tensor:
+def imitation_distance(
+    vocabulary: ActionVocabulary,
+    action: torch.Tensor,
+    expert_action: torch.Tensor,
+    *,
+    huber_delta: float | None = None,
+    d_max: float | None = None,
+) -> torch.Tensor:
     """D(a, a_E) (m^2) of :func:`label_rewards`: squared waypoint distance, or its Huber / clipped variants.
 
     Examples:
@@ -251,7 +275,7 @@ def imitation_distance(vocabulary: ActionVocabulary, action: torch.Tensor, exper
             if index.numel() and (index.min() < 0 or index.max() >= len(vocabulary)):
                 raise ValueError(f"imitation_distance: {name} must lie in [0, {len(vocabulary)}).")
         gap = (prototypes[action] - prototypes[expert_action]).norm(dim=-1)
-        distance = torch.where(gap <= huber_delta, gap.pow(2), 2 * huber_delta * gap - huber_delta ** 2).mean(-1)
+        distance = torch.where(gap <= huber_delta, gap.pow(2), 2 * huber_delta * gap - huber_delta**2).mean(-1)
     if d_max is not None:
         if not d_max > 0:
             raise ValueError(f"d_max must be > 0 (m^2), got {d_max!r}.")
@@ -308,10 +332,13 @@ def label_rewards(
     if action.shape == (*batch_shape, 1):
         action = action.squeeze(-1)
     if event.numel() and (int(event.min()) < 0 or int(event.max()) > max(Event)):
-        raise ValueError(f"{who}: ('next', 'event') codes must lie in 0..{int(max(Event))} "
-                         f"({', '.join(EVENT_NAMES)}); found [{int(event.min())}, {int(event.max())}].")
-    r_imitation = -imitation_distance(vocabulary, action, expert_action.reshape(action.shape),
-                                      huber_delta=huber_delta, d_max=d_max)
+        raise ValueError(
+            f"{who}: ('next', 'event') codes must lie in 0..{int(max(Event))} "
+            f"({', '.join(EVENT_NAMES)}); found [{int(event.min())}, {int(event.max())}]."
+        )
+    r_imitation = -imitation_distance(
+        vocabulary, action, expert_action.reshape(action.shape), huber_delta=huber_delta, d_max=d_max
+    )
     costs = torch.zeros(len(Event), device=event.device)
     costs[Event.COLLISION], costs[Event.OFF_ROAD], costs[Event.OFF_ROUTE] = c_collision, c_off_road, c_off_route
     r_event = costs[event]
@@ -342,9 +369,15 @@ class PseudoExpertTransform(Transform):
         (torch.Size([4]), torch.Size([4, 6, 2]))
     """
 
-    def __init__(self, pseudo_expert: PseudoExpert, *, scene_key: NestedKey = "scene_id",
-                 pose_key: NestedKey = "ego_pose", action_key: NestedKey = "pseudo_expert_action",
-                 trajectory_key: NestedKey = "pseudo_expert_traj") -> None:
+    def __init__(
+        self,
+        pseudo_expert: PseudoExpert,
+        *,
+        scene_key: NestedKey = "scene_id",
+        pose_key: NestedKey = "ego_pose",
+        action_key: NestedKey = "pseudo_expert_action",
+        trajectory_key: NestedKey = "pseudo_expert_traj",
+    ) -> None:
         super().__init__(in_keys=[scene_key, pose_key], out_keys=[action_key, trajectory_key])
         self.pseudo_expert = pseudo_expert
 
@@ -401,8 +434,9 @@ class RewardTransform(Transform):
         if unknown:
             raise TypeError(f"RewardTransform: unknown reward weights {sorted(unknown)}; allowed: {sorted(allowed)}.")
         # keys as a step's "next" holds them (a batch of transitions holds them under "next")
-        super().__init__(in_keys=["action", "pseudo_expert_action", "event"],
-                         out_keys=["reward", "reward_imitation", "reward_event"])
+        super().__init__(
+            in_keys=["action", "pseudo_expert_action", "event"], out_keys=["reward", "reward_imitation", "reward_event"]
+        )
         self.vocabulary = vocabulary
         self.weights = weights
 
@@ -435,6 +469,7 @@ class RewardTransform(Transform):
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         for key in self._PARTS:
-            observation_spec[key] = Unbounded(shape=(*observation_spec.shape, 1), dtype=torch.float32,
-                                              device=observation_spec.device)
+            observation_spec[key] = Unbounded(
+                shape=(*observation_spec.shape, 1), dtype=torch.float32, device=observation_spec.device
+            )
         return observation_spec

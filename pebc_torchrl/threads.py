@@ -13,6 +13,7 @@ Examples:
     >>> monitor.check() is None  # no time has passed: nothing to say
     True
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -105,9 +106,14 @@ class CpuShareMonitor:
             return None
         self.said = True
         fewer = max(1, min(self.threads - 1, int(self.threads * got + 0.5))) if self.threads > 1 else 1
-        why = (f"gets {100 * got:.0f}% of the CPU its {self.threads} torch thread(s) ask for" if got < self.share else
-               f"runs {self.threads} torch threads on {cores} cores loaded to {load:.1f}")
-        line = (f"note: this process {why} (another job is running?); --threads {fewer} (or PEBC_THREADS={fewer}) "
-                f"runs faster beside it")
+        why = (
+            f"gets {100 * got:.0f}% of the CPU its {self.threads} torch thread(s) ask for"
+            if got < self.share
+            else f"runs {self.threads} torch threads on {cores} cores loaded to {load:.1f}"
+        )
+        line = (
+            f"note: this process {why} (another job is running?); --threads {fewer} (or PEBC_THREADS={fewer}) "
+            f"runs faster beside it"
+        )
         print(line, file=sys.stderr, flush=True)
         return line

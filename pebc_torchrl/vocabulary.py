@@ -9,6 +9,7 @@ choice of scikit-learn and of Arthur & Vassilvitskii), Lloyd iterations until th
 than ``tol`` times the data variance, empty clusters re-seeded with the points farthest from their
 centres. Distances are computed in row chunks so that N = 1M, K = 4096, T = 6 stays far below 4 GB.
 """
+
 from __future__ import annotations
 
 import json
@@ -38,8 +39,10 @@ _CHUNK_ELEMENTS_DEFAULT = 1 << 24
 
 def _check_trajectories(trajectories: torch.Tensor, name: str, horizon: int | None = None) -> None:
     if not isinstance(trajectories, torch.Tensor) or not trajectories.is_floating_point():
-        raise ValueError(f"{name} must be a float tensor of shape [..., T, 2], got "
-                         f"{type(trajectories).__name__} {getattr(trajectories, 'dtype', '')}.")
+        raise ValueError(
+            f"{name} must be a float tensor of shape [..., T, 2], got "
+            f"{type(trajectories).__name__} {getattr(trajectories, 'dtype', '')}."
+        )
     if trajectories.ndim < 2 or trajectories.shape[-1] != 2:
         raise ValueError(f"{name} must have shape [..., T, 2] (x, y waypoints); got {tuple(trajectories.shape)}.")
     if horizon is not None and trajectories.shape[-2] != horizon:
@@ -63,12 +66,12 @@ def _nearest_sqdist(points: torch.Tensor, centres: torch.Tensor, centre_sqnorm: 
     sqdist = torch.empty(points.shape[0], dtype=points.dtype, device=points.device)
     step = _chunk_rows(points.shape[0], centres.shape[0], points.device)
     for start in range(0, points.shape[0], step):
-        chunk = points[start:start + step]
+        chunk = points[start : start + step]
         # ||c||^2 - 2 x.c, then + ||x||^2 after the min (it does not change the argmin)
         partial = torch.addmm(centre_sqnorm.unsqueeze(0), chunk, centres.T, alpha=-2.0)
         best, arg = partial.min(-1)
-        index[start:start + step] = arg
-        sqdist[start:start + step] = (best + chunk.pow(2).sum(-1)).clamp_min_(0.0)
+        index[start : start + step] = arg
+        sqdist[start : start + step] = (best + chunk.pow(2).sum(-1)).clamp_min_(0.0)
     return index, sqdist
 
 
@@ -132,8 +135,10 @@ class ActionVocabulary:
 
     def _require_trajectories(self, use: str) -> None:
         if not self.has_trajectories:
-            raise ValueError(f"{use} needs a trajectory vocabulary; this one has K={len(self)} actions without "
-                             f"trajectories (ActionVocabulary.discrete).")
+            raise ValueError(
+                f"{use} needs a trajectory vocabulary; this one has K={len(self)} actions without "
+                f"trajectories (ActionVocabulary.discrete)."
+            )
 
     # ------------------------------------------------------------------ basic properties
     def __len__(self) -> int:
@@ -185,8 +190,9 @@ class ActionVocabulary:
             if index.dtype != torch.long:
                 raise ValueError(f"distance: {name} must be int64 action indices, got {index.dtype}.")
             if index.numel() and (index.min() < 0 or index.max() >= len(self)):
-                raise ValueError(f"distance: {name} must lie in [0, {len(self)}), found "
-                                 f"[{int(index.min())}, {int(index.max())}].")
+                raise ValueError(
+                    f"distance: {name} must lie in [0, {len(self)}), found [{int(index.min())}, {int(index.max())}]."
+                )
         prototypes = self.prototypes.to(a.device)
         return (prototypes[a] - prototypes[b]).pow(2).sum(-1).mean(-1)
 
@@ -196,8 +202,11 @@ class ActionVocabulary:
         flat = trajectories.reshape(-1, self.horizon * 2).to(torch.float64)
         centres, centre_sqnorm = self._flat_prototypes(flat.device)
         index, sqdist = _nearest_sqdist(flat, centres, centre_sqnorm)
-        displacement = (trajectories.reshape(-1, self.horizon, 2).to(torch.float64)
-                        - centres[index].reshape(-1, self.horizon, 2)).norm(dim=-1).mean()
+        displacement = (
+            (trajectories.reshape(-1, self.horizon, 2).to(torch.float64) - centres[index].reshape(-1, self.horizon, 2))
+            .norm(dim=-1)
+            .mean()
+        )
         return {"inertia": float(sqdist.sum()), "mean_displacement_m": float(displacement)}
 
     # ------------------------------------------------------------------ fitting
@@ -317,8 +326,9 @@ class ActionVocabulary:
         return cls(payload["prototypes"], dt=float(payload["dt"]), metadata=json.loads(payload["metadata_json"]))
 
 
-def _kmeans_plus_plus(points: torch.Tensor, num_centres: int, num_fixed: int,
-                      generator: torch.Generator, progress: bool) -> torch.Tensor:
+def _kmeans_plus_plus(
+    points: torch.Tensor, num_centres: int, num_fixed: int, generator: torch.Generator, progress: bool
+) -> torch.Tensor:
     """Greedy k-means++: each new centre is the best of ``2 + ln K`` D^2-sampled candidates."""
     num_points, dim = points.shape
     centres = torch.zeros(num_centres, dim, dtype=points.dtype, device=points.device)
@@ -343,8 +353,9 @@ def _kmeans_plus_plus(points: torch.Tensor, num_centres: int, num_fixed: int,
         candidates = torch.multinomial(closest, num_trials, replacement=True, generator=generator)
         cand = points[candidates]  # [L, D]
         # squared distance of every point to each candidate: [L, N]
-        cand_sqdist = (point_sqnorm.unsqueeze(0) - 2.0 * cand @ points.T
-                       + cand.pow(2).sum(-1, keepdim=True)).clamp_min_(0.0)
+        cand_sqdist = (
+            point_sqnorm.unsqueeze(0) - 2.0 * cand @ points.T + cand.pow(2).sum(-1, keepdim=True)
+        ).clamp_min_(0.0)
         new_closest = torch.minimum(closest.unsqueeze(0), cand_sqdist)
         best = int(new_closest.sum(-1).argmin())
         centres[k] = cand[best]
@@ -352,8 +363,9 @@ def _kmeans_plus_plus(points: torch.Tensor, num_centres: int, num_fixed: int,
     return centres
 
 
-def _update_centres(points: torch.Tensor, assignment: torch.Tensor, sqdist: torch.Tensor,
-                    centres: torch.Tensor, num_fixed: int) -> torch.Tensor:
+def _update_centres(
+    points: torch.Tensor, assignment: torch.Tensor, sqdist: torch.Tensor, centres: torch.Tensor, num_fixed: int
+) -> torch.Tensor:
     """Lloyd's mean step; empty clusters take the points farthest from their centres."""
     num_centres = centres.shape[0]
     sums = torch.zeros_like(centres).index_add_(0, assignment, points)

@@ -10,6 +10,7 @@ Examples:
     >>> run_jobs(pow, [(2, 3), (3, 2), (2, 2)], workers=2)
     [8, 9, 4]
 """
+
 from __future__ import annotations
 
 import multiprocessing

@@ -7,6 +7,7 @@ Trains (or loads from ``--cache``) the IL planners the mixture needs, fits (or l
 vocabulary, collects the sweeps, writes the dataset atomically and labels it with the paper's
 reward weights unless ``--no-label``. Prints the per-behaviour summary.
 """
+
 from __future__ import annotations
 
 from pebc_torchrl.cli import fail, parse

@@ -14,6 +14,7 @@
    the run (``ActorWeightRamp(full_weight_at=...)``) and the target network by ``SoftUpdate``;
 4. evaluates the greedy policy, the random policy and the behaviour policy by their mean episode return.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -90,22 +91,29 @@ def main(argv=None) -> dict[str, float]:
     env = GymEnv("CartPole-v1")
     env.set_seed(cfg.seed)
     behaviour = TensorDictModule(Behaviour(cfg.epsilon, generator), in_keys=["observation"], out_keys=["action"])
-    collector = Collector(env, behaviour, frames_per_batch=cfg.transitions, total_frames=cfg.transitions,
-                          auto_register_policy_transforms=False)
+    collector = Collector(
+        env,
+        behaviour,
+        frames_per_batch=cfg.transitions,
+        total_frames=cfg.transitions,
+        auto_register_policy_transforms=False,
+    )
     data = next(iter(collector)).reshape(-1)
     collector.shutdown()
     if cfg.pseudo_expert == "policy":
         data["pseudo_expert_action"] = expert_action(data["observation"])
     else:  # 500 states of the expert's own episodes, labelled with its actions: the nearest one's action
-        demos = TensorDictModule(lambda obs: torch.nn.functional.one_hot(expert_action(obs), 2),
-                                 in_keys=["observation"], out_keys=["action"])
+        demos = TensorDictModule(
+            lambda obs: torch.nn.functional.one_hot(expert_action(obs), 2), in_keys=["observation"], out_keys=["action"]
+        )
         shown = env.rollout(500, demos, break_when_any_done=False)
         NearestDemonstrationLabeller(shown["observation"], shown["action"])(data)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(len(data)), batch_size=256)
     buffer.extend(data)
 
-    network = TensorDictModule(MLPActorCritic(4, 2, hidden_dim=64), in_keys=["observation"],
-                               out_keys=["logits", "action_value"])
+    network = TensorDictModule(
+        MLPActorCritic(4, 2, hidden_dim=64), in_keys=["observation"], out_keys=["logits", "action_value"]
+    )
     loss = PEBCLoss(network, alpha=cfg.alpha)  # one-hot actions are read as their argmax
     loss.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
     updater = SoftUpdate(loss, tau=0.01)
@@ -123,11 +131,12 @@ def main(argv=None) -> dict[str, float]:
         with torch.no_grad():
             return network(TensorDict({"observation": observation}, []))["logits"].argmax(-1)
 
-    results = {"PEBC": mean_return(env, greedy, cfg.episodes),
-               "behaviour": mean_return(env, lambda o: Behaviour(cfg.epsilon, generator)(o).argmax(-1),
-                                        cfg.episodes),
-               "random": mean_return(env, lambda o: torch.randint(2, (), generator=generator), cfg.episodes),
-               "expert": mean_return(env, expert_action, cfg.episodes)}
+    results = {
+        "PEBC": mean_return(env, greedy, cfg.episodes),
+        "behaviour": mean_return(env, lambda o: Behaviour(cfg.epsilon, generator)(o).argmax(-1), cfg.episodes),
+        "random": mean_return(env, lambda o: torch.randint(2, (), generator=generator), cfg.episodes),
+        "expert": mean_return(env, expert_action, cfg.episodes),
+    }
     print("| policy | mean return |\n|---|---:|")
     for name, value in results.items():
         print(f"| {name} | {value:.1f} |")

@@ -8,6 +8,7 @@ A checkpoint carries its vocabulary and network config: the dataset it was train
 Writes ``--out`` (default: ``evaluation.json`` beside the checkpoint) and ``.trajectories.json``
 beside it, for ``recipes/plot.py``'s bird's-eye views.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -20,8 +21,11 @@ from pebc_torchrl.evaluation import ConstantVelocityPolicy, CorridorBrakePolicy,
 from pebc_torchrl.threads import use_threads
 from pebc_torchrl.training import CheckpointError, load_policy
 
-REFERENCE = {"log_replay": LogReplayPolicy, "constant_velocity": ConstantVelocityPolicy,
-             "corridor_brake": CorridorBrakePolicy}
+REFERENCE = {
+    "log_replay": LogReplayPolicy,
+    "constant_velocity": ConstantVelocityPolicy,
+    "corridor_brake": CorridorBrakePolicy,
+}
 
 
 @dataclass
@@ -70,18 +74,27 @@ def main(argv=None) -> dict:
             check_same_world(getattr(policy, "world", "toy"), cfg.world, f"checkpoint {cfg.checkpoint}")
         world = get_world(cfg.world or getattr(policy, "world", "toy"))
         testbed = getattr(policy, "testbed", None) or world.default_version
-        suites = [world.build_suite("general", num_scenes=scenes, seed=cfg.seed, testbed=testbed) if name == "general"
-                  else world.build_suite("safety", num_scenes=scenes, runs=cfg.runs or None, seed=cfg.seed, testbed=testbed)
-                  for name in names]
-        result = evaluate(policy, vocabulary=vocabulary, suites=suites, world=world.name, workers=cfg.workers,
-                          progress=True)
+        suites = [
+            world.build_suite("general", num_scenes=scenes, seed=cfg.seed, testbed=testbed)
+            if name == "general"
+            else world.build_suite("safety", num_scenes=scenes, runs=cfg.runs or None, seed=cfg.seed, testbed=testbed)
+            for name in names
+        ]
+        result = evaluate(
+            policy, vocabulary=vocabulary, suites=suites, world=world.name, workers=cfg.workers, progress=True
+        )
     except (ImportError, ValueError) as err:  # highway-env missing or out of range, another world's checkpoint
         fail(str(err).splitlines()[0], 1)
     print(result.to_markdown())
     # a run folder given as --checkpoint is read as its checkpoint.pt (load_policy) and gets the evaluation inside it
     folder = Path(cfg.checkpoint) if cfg.checkpoint and Path(cfg.checkpoint).is_dir() else None
-    out = cfg.out or (str(folder / "evaluation.json") if folder else
-                      str(Path(cfg.checkpoint).with_name("evaluation.json")) if cfg.checkpoint else "")
+    out = cfg.out or (
+        str(folder / "evaluation.json")
+        if folder
+        else str(Path(cfg.checkpoint).with_name("evaluation.json"))
+        if cfg.checkpoint
+        else ""
+    )
     if out:
         result.save(out, suites)
         print(f"wrote {out}")

@@ -9,6 +9,7 @@ states (largest relative difference of the scores, share of equal actions): of `
 dataset the run trained on, else of the expert logs of the checkpoint's world (the imitation baselines). ONNX
 needs the ``export`` extra (``pip install -e ".[export]"``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -45,8 +46,11 @@ def compare(greedy, exported: ExportedPolicy, states: dict[str, torch.Tensor]) -
         scores, action, *_ = greedy(*(states[name] for name in greedy.inputs))
     out = exported.run(observation, states.get("pixels"))
     scale = scores.abs().amax(-1, keepdim=True).clamp_min(1e-12)
-    return {"states": len(observation), "max_relative_difference": float(((out["scores"] - scores).abs() / scale).max()),
-            "equal_actions": float((out["action"] == action).double().mean())}
+    return {
+        "states": len(observation),
+        "max_relative_difference": float(((out["scores"] - scores).abs() / scale).max()),
+        "equal_actions": float((out["action"] == action).double().mean()),
+    }
 
 
 def check_states(dataset: str, metadata: dict, count: int) -> dict[str, torch.Tensor]:
@@ -70,8 +74,11 @@ def check_states(dataset: str, metadata: dict, count: int) -> dict[str, torch.Te
     else:
         world = get_world(metadata.get("world", "toy"))
         if world.observation_dim != obs_dim:
-            fail(f"--check: the policy reads {obs_dim} observation features and has no dataset to draw states from "
-                 f"(the {world.name} world's are {world.observation_dim}): pass --dataset PATH", 2)
+            fail(
+                f"--check: the policy reads {obs_dim} observation features and has no dataset to draw states from "
+                f"(the {world.name} world's are {world.observation_dim}): pass --dataset PATH",
+                2,
+            )
         suite = world.build_suite("general", testbed=metadata["testbed"])
         observation = expert_states(suite)["observation"][:count]
     if observation.shape[-1] != obs_dim:
@@ -91,7 +98,7 @@ def main(argv=None) -> dict:
     try:
         path = save_export(greedy, out, format=cfg.format, metadata=metadata)
     except ImportError as err:
-        fail(f"--format onnx needs the export extra (pip install -e \".[export]\"): {err}", 1)
+        fail(f'--format onnx needs the export extra (pip install -e ".[export]"): {err}', 1)
     except OSError as err:
         fail(f"cannot write {out}: {err.strerror or err}", 1)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB; {metadata['algo']}, K = {metadata['num_actions']})")
@@ -99,8 +106,10 @@ def main(argv=None) -> dict:
     if cfg.check:
         states = check_states(cfg.dataset or metadata.get("dataset", ""), metadata, cfg.check)
         report["check"] = compare(greedy, ExportedPolicy(path), states)
-        print("check: {states} states, largest relative score difference {max_relative_difference:.2e}, "
-              "equal actions {equal_actions:.4f}".format(**report["check"]))
+        print(
+            "check: {states} states, largest relative score difference {max_relative_difference:.2e}, "
+            "equal actions {equal_actions:.4f}".format(**report["check"])
+        )
     return report
 
 

@@ -8,6 +8,7 @@ Draws: RC_gen against 1 - CR_safe (one point per evaluation), SRC / JSR bars, tr
 each run's CSV logs, and bird's-eye views of safety runs (ego path, expert log, inserted actor).
 Needs matplotlib (``pip install -e ".[plots]"``).
 """
+
 from __future__ import annotations
 
 import json

@@ -19,6 +19,7 @@ Ctrl-C ends it with one line (exit 130); the same command run again continues fr
 the finished runs; an unfinished run resumes from its last checkpoint). On a busy machine it takes the cores that
 are free (``--threads N`` to choose).
 """
+
 from __future__ import annotations
 
 import json
@@ -34,9 +35,16 @@ from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
 from pebc_torchrl.threads import use_threads
 from pebc_torchrl.training import load_policy, resolve_config, train
 
-ROWS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon", "general", "jerk_lon"),
-        ("jerk_lat", "general", "jerk_lat"), ("CR_safe", "safety", "CR"), ("score", "safety", "score"),
-        ("SRC", "summary", "SRC"), ("JSR", "summary", "JSR"))
+ROWS = (
+    ("CR_gen", "general", "CR"),
+    ("RC_gen", "general", "RC"),
+    ("jerk_lon", "general", "jerk_lon"),
+    ("jerk_lat", "general", "jerk_lat"),
+    ("CR_safe", "safety", "CR"),
+    ("score", "safety", "score"),
+    ("SRC", "summary", "SRC"),
+    ("JSR", "summary", "JSR"),
+)
 
 
 @dataclass
@@ -83,11 +91,15 @@ def behaviour(name: str, m: dict) -> str:
     stopped = general.get("stopped_collision_share", float("nan"))
     if general["RC"] < 0.3:
         hit = f", {stopped:.0%} of those with the ego (nearly) stopped: hit from behind" if stopped == stopped else ""
-        return (f"{name} stops: route completion {general['RC']:.2f}, a collision in {general['CR']:.0%} of the general "
-                f"scenes{hit}; it avoids {1 - safety['CR']:.0%} of the safety-critical actors by not reaching them.")
-    return (f"{name} drives: route completion {general['RC']:.2f}, a collision in {general['CR']:.0%} of the general "
-            f"scenes and in {safety['CR']:.0%} of the safety-critical runs (SRC {m['summary']['SRC']:.2f}, JSR "
-            f"{m['summary']['JSR']:.2f}).")
+        return (
+            f"{name} stops: route completion {general['RC']:.2f}, a collision in {general['CR']:.0%} of the general "
+            f"scenes{hit}; it avoids {1 - safety['CR']:.0%} of the safety-critical actors by not reaching them."
+        )
+    return (
+        f"{name} drives: route completion {general['RC']:.2f}, a collision in {general['CR']:.0%} of the general "
+        f"scenes and in {safety['CR']:.0%} of the safety-critical runs (SRC {m['summary']['SRC']:.2f}, JSR "
+        f"{m['summary']['JSR']:.2f})."
+    )
 
 
 def _budget(payload: dict) -> str:
@@ -101,27 +113,37 @@ def reading(evals: dict[str, dict], study: Path = STUDY, headline: Path = HEADLI
     il = evals["IL (il_cls)"]["summary"]
     lines = [behaviour(name, evals[name]) for name in (PAPER, OPTION)]
     best = max((PAPER, OPTION), key=lambda n: evals[n]["summary"]["SRC"])
-    lines.append(f"Against IL (SRC {il['SRC']:.2f}, JSR {il['JSR']:.2f}), {best} scores "
-                 f"SRC {evals[best]['summary']['SRC']:.2f}, JSR {evals[best]['summary']['JSR']:.2f}.")
+    lines.append(
+        f"Against IL (SRC {il['SRC']:.2f}, JSR {il['JSR']:.2f}), {best} scores "
+        f"SRC {evals[best]['summary']['SRC']:.2f}, JSR {evals[best]['summary']['JSR']:.2f}."
+    )
     if study.is_file():
         payload = json.loads(study.read_text())
         main_rows, chosen = payload["tables"]["main"], payload.get("chosen", {}).get("option_normalize_rl")
-        full = f"The full study at {_budget(payload)} ({payload['command']}, {len(payload['seeds'])} seeds, " \
-               f"docs/results.md) measured PEBC* SRC {main_rows['PEBC*']['SRC']['mean']:.2f} " \
-               f"(RC_gen {main_rows['PEBC*']['RC_gen']['mean']:.2f})"
+        full = (
+            f"The full study at {_budget(payload)} ({payload['command']}, {len(payload['seeds'])} seeds, "
+            f"docs/results.md) measured PEBC* SRC {main_rows['PEBC*']['SRC']['mean']:.2f} "
+            f"(RC_gen {main_rows['PEBC*']['RC_gen']['mean']:.2f})"
+        )
         if chosen:
             option = payload["tables"]["option_normalize_rl"][chosen["label"]]
             full += f" and, with the normalised RL term ({chosen['label']}), SRC {option['SRC']['mean']:.2f}"
-        lines.append(full + f", against IL classification's {main_rows['IL classification (VADv2-like)']['SRC']['mean']:.2f}"
-                            "; these minutes-long runs are smaller (fewer scenes, one seed, one suite draw).")
+        lines.append(
+            full + f", against IL classification's {main_rows['IL classification (VADv2-like)']['SRC']['mean']:.2f}"
+            "; these minutes-long runs are smaller (fewer scenes, one seed, one suite draw)."
+        )
         if headline.is_file():  # README's headline numbers, labelled with their budget
             longer = json.loads(headline.read_text())["tables"]["main"]
-            lines.append(f"README's headline is that study's main table at {_budget(json.loads(headline.read_text()))}: "
-                         f"PEBC* SRC {longer['PEBC*']['SRC']['mean']:.2f}, IL classification "
-                         f"{longer['IL classification (VADv2-like)']['SRC']['mean']:.2f}.")
-    lines.append("Next: python benchmarks/closed_loop.py --quick (the paper's tables over seeds, ~15 min); "
-                 "python benchmarks/closed_loop.py --world highway --quick (the same study on highway-env); "
-                 "docs/results.md (every finding's verdict).")
+            lines.append(
+                f"README's headline is that study's main table at {_budget(json.loads(headline.read_text()))}: "
+                f"PEBC* SRC {longer['PEBC*']['SRC']['mean']:.2f}, IL classification "
+                f"{longer['IL classification (VADv2-like)']['SRC']['mean']:.2f}."
+            )
+    lines.append(
+        "Next: python benchmarks/closed_loop.py --quick (the paper's tables over seeds, ~15 min); "
+        "python benchmarks/closed_loop.py --world highway --quick (the same study on highway-env); "
+        "docs/results.md (every finding's verdict)."
+    )
     return "\n".join(f"- {line}" for line in lines)
 
 
@@ -130,8 +152,11 @@ def _train(name: str, **values) -> None:
     run = Path(values["out"]) / name
     resume = str(run) if (run / "config.json").exists() else ""
     if resume and json.loads((run / "config.json").read_text()).get("steps") != values["steps"]:
-        fail(f"{run} is a run of {json.loads((run / 'config.json').read_text()).get('steps')} updates, not "
-             f"{values['steps']}: choose another --out", 2)
+        fail(
+            f"{run} is a run of {json.loads((run / 'config.json').read_text()).get('steps')} updates, not "
+            f"{values['steps']}: choose another --out",
+            2,
+        )
     train(resolve_config("toy", run_name=name, resume=resume, **values))
 
 
@@ -142,8 +167,11 @@ def main(argv=None) -> dict[str, dict]:
     try:
         return _main(cfg, argv)
     except KeyboardInterrupt as err:  # Ctrl-C (or SIGTERM inside a run): what is finished stays, one line
-        print(f"\ninterrupted; the finished stages are kept in {cfg.out}: run the same command again to continue",
-              file=sys.stderr, flush=True)
+        print(
+            f"\ninterrupted; the finished stages are kept in {cfg.out}: run the same command again to continue",
+            file=sys.stderr,
+            flush=True,
+        )
         raise SystemExit(getattr(err, "exit_code", 130)) from None
 
 
@@ -157,29 +185,53 @@ def _main(cfg: QuickstartConfig, argv) -> dict[str, dict]:
     sizes = {"scenes": cfg.scenes, "sweeps": cfg.sweeps, "il_steps": cfg.il_steps, "seed": cfg.seed}
     if (data / "metadata.json").exists():
         meta = json.loads((data / "metadata.json").read_text())
-        found = {"scenes": meta.get("env_spec", {}).get("num_scenes"), "sweeps": meta.get("sweeps"),
-                 "il_steps": meta.get("il_steps", cfg.il_steps), "seed": meta.get("seed")}
+        found = {
+            "scenes": meta.get("env_spec", {}).get("num_scenes"),
+            "sweeps": meta.get("sweeps"),
+            "il_steps": meta.get("il_steps", cfg.il_steps),
+            "seed": meta.get("seed"),
+        }
         if {k: found[k] for k in ("scenes", "sweeps", "seed")} != {k: sizes[k] for k in ("scenes", "sweeps", "seed")}:
             fail(f"{out} holds a quickstart of other sizes ({found}): choose another --out, or give its sizes", 2)
         print(f"{data}: built by an earlier run of this command; kept")
     else:
-        build_dataset(DatasetConfig(mixture="vad:0.2=1,vad:0.4=1", sweeps=cfg.sweeps, scenes=cfg.scenes,
-                                    num_actions=256, il_steps=cfg.il_steps, seed=cfg.seed, out=str(data),
-                                    cache=str(out / "cache")))
+        build_dataset(
+            DatasetConfig(
+                mixture="vad:0.2=1,vad:0.4=1",
+                sweeps=cfg.sweeps,
+                scenes=cfg.scenes,
+                num_actions=256,
+                il_steps=cfg.il_steps,
+                seed=cfg.seed,
+                out=str(data),
+                cache=str(out / "cache"),
+            )
+        )
 
     print("== 4. IL pre-training (il_cls), then PEBC (the paper's, and with the normalised RL term) from it")
-    common = dict(dataset=str(data), out=str(out), seed=cfg.seed, eval_every=0, final_eval=False,
-                  checkpoint_every=1000, log_every=50, threads=cfg.threads)
+    common = dict(
+        dataset=str(data),
+        out=str(out),
+        seed=cfg.seed,
+        eval_every=0,
+        final_eval=False,
+        checkpoint_every=1000,
+        log_every=50,
+        threads=cfg.threads,
+    )
     _train("il_cls", **common, algo="il_cls", steps=cfg.il_steps)
     init = str(out / "il_cls" / "checkpoint.pt")
     _train("pebc", **common, algo="pebc", steps=cfg.steps, init=init)
-    _train("pebc_normalized", **common, algo="pebc", steps=cfg.steps, init=init, normalize_rl=True,
-           alpha=cfg.option_alpha)
+    _train(
+        "pebc_normalized", **common, algo="pebc", steps=cfg.steps, init=init, normalize_rl=True, alpha=cfg.option_alpha
+    )
 
     print("== 5. closed-loop evaluation")
     scenes = cfg.eval_scenes or None
-    suites = [build_suite("general", num_scenes=scenes, seed=cfg.seed),
-              build_suite("safety", num_scenes=scenes, runs=cfg.runs, seed=cfg.seed)]
+    suites = [
+        build_suite("general", num_scenes=scenes, seed=cfg.seed),
+        build_suite("safety", num_scenes=scenes, runs=cfg.runs, seed=cfg.seed),
+    ]
     evals = {}
     for name, run in (("log replay", None), ("IL (il_cls)", "il_cls"), (PAPER, "pebc"), (OPTION, "pebc_normalized")):
         file = {"il_cls": "il", None: "log"}.get(run, run)
@@ -199,10 +251,13 @@ def _main(cfg: QuickstartConfig, argv) -> dict[str, dict]:
     table, text = comparison(evals), reading(evals)
     (out / "comparison.md").write_text(
         f"Command: python recipes/quickstart.py {' '.join(argv if argv is not None else sys.argv[1:])}\n\n{table}\n\n"
-        f"What it reads:\n\n{text}\n")
+        f"What it reads:\n\n{text}\n"
+    )
     print(f"\n{table}\n\nWhat it reads:\n{text}\n")
-    print(f"done in {time.perf_counter() - start:.0f} s. Outputs in {out}/: data/ (dataset), il_cls/, pebc/ and "
-          f"pebc_normalized/ (runs: config, checkpoint, logs), evaluation_*.json, comparison.md, plots/*.png")
+    print(
+        f"done in {time.perf_counter() - start:.0f} s. Outputs in {out}/: data/ (dataset), il_cls/, pebc/ and "
+        f"pebc_normalized/ (runs: config, checkpoint, logs), evaluation_*.json, comparison.md, plots/*.png"
+    )
     return evals
 
 

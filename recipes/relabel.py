@@ -4,6 +4,7 @@
 
 ``--c-event`` sets the three event costs at once; ``--c-collision`` etc. override it per event.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -40,14 +41,24 @@ class RelabelConfig:
 
 def main(argv=None) -> OfflineDataset:
     cfg = parse(RelabelConfig, argv, description=__doc__)
-    costs = {name: cfg.c_event if value is None else value
-             for name, value in (("c_collision", cfg.c_collision), ("c_off_road", cfg.c_off_road),
-                                 ("c_off_route", cfg.c_off_route))}
+    costs = {
+        name: cfg.c_event if value is None else value
+        for name, value in (
+            ("c_collision", cfg.c_collision),
+            ("c_off_road", cfg.c_off_road),
+            ("c_off_route", cfg.c_off_route),
+        )
+    }
     try:
         # the stored labels are not read: they are what is replaced (and may be what is broken)
         dataset = OfflineDataset.load(cfg.path, with_labels=False).label(
-            w_imitation=cfg.w_imitation, w_event=cfg.w_event, huber_delta=cfg.huber_delta, d_max=cfg.d_max,
-            forward_only=cfg.forward_only, **costs)
+            w_imitation=cfg.w_imitation,
+            w_event=cfg.w_event,
+            huber_delta=cfg.huber_delta,
+            d_max=cfg.d_max,
+            forward_only=cfg.forward_only,
+            **costs,
+        )
     except DatasetError as err:
         fail(str(err), 1)
     reward = dataset.transitions["next", "reward"]

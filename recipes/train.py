@@ -11,6 +11,7 @@ with what each trains; all on the same network architecture and the same dataset
 The preset (``--preset``) fills every flag the command line leaves unset; with ``--resume`` the
 run's saved config does. What the run computes lives in ``pebc_torchrl.training``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,8 +21,19 @@ from pathlib import Path
 
 from pebc_torchrl.cli import fail, flag, parse
 from pebc_torchrl.data import DatasetError
-from pebc_torchrl.training import (ALGORITHMS, PRESETS, CheckpointError, ConfigError, RunDirectoryError, TrainConfig,
-                                   TrainingInterrupted, TrainResult, get_algorithm, resolve_config, train)
+from pebc_torchrl.training import (
+    ALGORITHMS,
+    PRESETS,
+    CheckpointError,
+    ConfigError,
+    RunDirectoryError,
+    TrainConfig,
+    TrainingInterrupted,
+    TrainResult,
+    get_algorithm,
+    resolve_config,
+    train,
+)
 from pebc_torchrl.training.config import EXECUTION_OPTIONS, RunOptions
 
 
@@ -48,17 +60,26 @@ def parse_config(argv=None) -> TrainConfig:
         configured = default.to_dict()
         changed = [n for n, v in cfg.to_dict().items() if v != configured[n] and n not in EXECUTION_OPTIONS]
         if changed:
-            fail(f"--resume {known.resume} continues the run as it was configured; "
-                 f"{', '.join(flag(n) for n in changed)} would change it (start a new run instead)", 2)
+            fail(
+                f"--resume {known.resume} continues the run as it was configured; "
+                f"{', '.join(flag(n) for n in changed)} would change it (start a new run instead)",
+                2,
+            )
     if get_algorithm(cfg.run.algo).needs_dataset and not cfg.data.dataset:
         fail(f"--algo {cfg.run.algo} trains on an offline dataset: pass --dataset DIR", 2)
-    given = {arg[2:].split("=")[0].removeprefix("no-").replace("-", "_") for arg in (argv if argv is not None else
-                                                                                    sys.argv[1:]) if arg.startswith("--")}
+    given = {
+        arg[2:].split("=")[0].removeprefix("no-").replace("-", "_")
+        for arg in (argv if argv is not None else sys.argv[1:])
+        if arg.startswith("--")
+    }
     ignored = [name for name in cfg.ignored() if name in given]
     if ignored:
         readers = {name: [a.name for a in ALGORITHMS.values() if name in a.options] for name in ignored}
-        fail(f"--algo {cfg.run.algo} ignores " + "; ".join(f"{flag(n)} (read by {', '.join(r)})"
-                                                          for n, r in readers.items()), 2)
+        fail(
+            f"--algo {cfg.run.algo} ignores "
+            + "; ".join(f"{flag(n)} (read by {', '.join(r)})" for n, r in readers.items()),
+            2,
+        )
     return cfg
 
 

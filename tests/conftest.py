@@ -44,8 +44,9 @@ def make_network(num_actions: int = 7, obs_dim: int = OBS_DIM, seed: int = 0):
     )
 
 
-def make_batch(batch_size: int = 16, num_actions: int = 7, obs_dim: int = OBS_DIM, seed: int = 1,
-               terminated_share: float = 0.3):
+def make_batch(
+    batch_size: int = 16, num_actions: int = 7, obs_dim: int = OBS_DIM, seed: int = 1, terminated_share: float = 0.3
+):
     import torch
     from tensordict import TensorDict
 
@@ -86,8 +87,18 @@ def tiny_dataset(tmp_path_factory):
     from pebc_torchrl.data.build import DatasetConfig, build_dataset
 
     root = tmp_path_factory.mktemp("training_data")
-    build_dataset(DatasetConfig(mixture="vad:0.2=1,random=1", sweeps=2, scenes=3, num_actions=16, il_steps=20,
-                                out=str(root / "ds"), cache=str(root / "cache")), verbose=False)
+    build_dataset(
+        DatasetConfig(
+            mixture="vad:0.2=1,random=1",
+            sweeps=2,
+            scenes=3,
+            num_actions=16,
+            il_steps=20,
+            out=str(root / "ds"),
+            cache=str(root / "cache"),
+        ),
+        verbose=False,
+    )
     return root / "ds"
 
 
@@ -97,10 +108,18 @@ def pixel_dataset(tmp_path_factory):
     from pebc_torchrl.data.build import DatasetConfig, build_dataset
 
     root = tmp_path_factory.mktemp("pixels")
-    return build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=3, num_actions=16, observation="pixels",
-                                       out=str(root / "ds"), cache=str(root / "cache")), verbose=False)
-
-
+    return build_dataset(
+        DatasetConfig(
+            mixture="random=1",
+            sweeps=1,
+            scenes=3,
+            num_actions=16,
+            observation="pixels",
+            out=str(root / "ds"),
+            cache=str(root / "cache"),
+        ),
+        verbose=False,
+    )
 
 
 def pytest_deselected(items):

@@ -1,4 +1,5 @@
 """Helpers the tests import (``from support import ...``); fixtures live in conftest.py."""
+
 import contextlib
 import io
 import runpy

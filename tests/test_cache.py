@@ -1,4 +1,5 @@
 """The on-disk cache: its directory follows $PEBC_CACHE, and its lock excludes a second holder."""
+
 import fcntl
 
 import pytest

@@ -1,4 +1,5 @@
 """The nearest-demonstration labeller against a brute force, and PEBC outside driving (recipes/cartpole.py)."""
+
 import pathlib
 import subprocess
 import sys
@@ -30,10 +31,28 @@ def test_nearest_demonstration_matches_a_brute_force():
 @pytest.mark.slow
 def test_pebc_outside_driving_on_cartpole():
     for labels in ("policy", "nearest"):
-        result = subprocess.run([sys.executable, str(ROOT / "recipes" / "cartpole.py"), "--steps", "1500",
-                                 "--transitions", "2000", "--episodes", "3", "--pseudo-expert", labels],
-                                capture_output=True, text=True, timeout=600, check=True)
-        results = {row.split("|")[1].strip(): float(row.split("|")[2]) for row in result.stdout.splitlines()
-                   if row.startswith("| ") and not row.startswith("| policy")}
+        result = subprocess.run(
+            [
+                sys.executable,
+                str(ROOT / "recipes" / "cartpole.py"),
+                "--steps",
+                "1500",
+                "--transitions",
+                "2000",
+                "--episodes",
+                "3",
+                "--pseudo-expert",
+                labels,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=600,
+            check=True,
+        )
+        results = {
+            row.split("|")[1].strip(): float(row.split("|")[2])
+            for row in result.stdout.splitlines()
+            if row.startswith("| ") and not row.startswith("| policy")
+        }
         # a uniformly random policy returns ~22 on CartPole-v1; the expert 500
         assert results["PEBC"] > 100 and results["random"] < 60, (labels, results)

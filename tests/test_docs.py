@@ -1,9 +1,9 @@
 """Every relative link of the README and the docs resolves to a file of the repository."""
+
 import pathlib
 import re
 
 import pytest
-
 from support import load_script
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -25,13 +25,18 @@ def test_every_relative_link_resolves():
 def test_the_docs_site_builds_strictly(tmp_path):
     """MkDocs (Material, mkdocstrings) with --strict: no broken link, no missing reference, no docstring that the
     API reference cannot read."""
-    pytest.importorskip("mkdocs", reason="the docs site needs the docs extra (pip install -e \".[docs]\")")
+    pytest.importorskip("mkdocs", reason='the docs site needs the docs extra (pip install -e ".[docs]")')
     import os
     import subprocess
     import sys
 
-    result = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
-                            cwd=ROOT, capture_output=True, text=True, env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    result = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     home = (tmp_path / "site" / "index.html").read_text()
     assert "pebc_torchrl" in home and 'href="loss/"' in home  # the README is the home page, its links rewritten
@@ -43,7 +48,7 @@ def test_the_docs_site_builds_strictly(tmp_path):
 def _page_code(page: pathlib.Path, heading: str) -> str:
     """The first ```python block after ``heading`` in ``page``."""
     text = page.read_text()
-    return text[text.index(heading):].split("```python\n", 1)[1].split("```", 1)[0]
+    return text[text.index(heading) :].split("```python\n", 1)[1].split("```", 1)[0]
 
 
 def test_the_own_data_page_runs_as_written(capsys):
@@ -73,8 +78,8 @@ def test_the_readme_loop_is_the_toy_preset():
     from pebc_torchrl.training import resolve_config
 
     text = (ROOT / "README.md").read_text()
-    loop = text[text.index("## Use the loss in your own pipeline"):]
-    loop = loop[loop.index("```python"):loop.index("```\n", loop.index("```python") + 9)]
+    loop = text[text.index("## Use the loss in your own pipeline") :]
+    loop = loop[loop.index("```python") : loop.index("```\n", loop.index("```python") + 9)]
     cfg = resolve_config("toy")
 
     def number(pattern):
@@ -86,8 +91,10 @@ def test_the_readme_loop_is_the_toy_preset():
     assert number(r"w_init=([\d.e-]+)") == cfg.ramp.init and number(r"rho=([\d.e-]+)") == cfg.ramp.rho
     assert number(r"lr=([\d.e-]+)") == cfg.optim.lr and number(r"weight_decay=([\d.e-]+)") == cfg.optim.weight_decay
     assert cfg.optim.cosine and number(r"T_max=(\d+)") == number(r"range\((\d+)\)") == cfg.run.steps
-    assert number(r"replay_buffer\((\d+)\)") == cfg.data.batch_size and number(r"clip_grad_norm_\(.*?, ([\d.]+)\)") \
-        == cfg.optim.grad_clip
+    assert (
+        number(r"replay_buffer\((\d+)\)") == cfg.data.batch_size
+        and number(r"clip_grad_norm_\(.*?, ([\d.]+)\)") == cfg.optim.grad_clip
+    )
 
 
 def test_the_release_is_one_number_in_the_package_the_readme_and_the_changelog():

@@ -28,8 +28,18 @@ def checkpoints(tiny_dataset, tmp_path_factory):
     root = tmp_path_factory.mktemp("export_runs")
     out = {}
     for algo, network in (("pebc", "action_query"), ("pebc", "mlp"), ("cql", "mlp_prototype"), ("il_reg", "mlp")):
-        cfg = resolve_config("smoke", algo=algo, dataset=str(tiny_dataset), steps=20, eval_every=0, final_eval=False,
-                             checkpoint_every=20, network=network, out=str(root), run_name=f"{algo}_{network}")
+        cfg = resolve_config(
+            "smoke",
+            algo=algo,
+            dataset=str(tiny_dataset),
+            steps=20,
+            eval_every=0,
+            final_eval=False,
+            checkpoint_every=20,
+            network=network,
+            out=str(root),
+            run_name=f"{algo}_{network}",
+        )
         with contextlib.redirect_stdout(io.StringIO()):
             train(cfg)
         out[(algo, network)] = root / cfg.execution.run_name / "checkpoint.pt"
@@ -59,7 +69,7 @@ def needs_onnx():
     """Skips the test (one line) where the export extra is not installed: ONNX needs onnx, onnxscript and
     onnxruntime."""
     for module in ("onnx", "onnxscript", "onnxruntime"):
-        pytest.importorskip(module, reason="ONNX export needs the export extra (pip install -e \".[export]\")")
+        pytest.importorskip(module, reason='ONNX export needs the export extra (pip install -e ".[export]")')
 
 
 def _check_against_eager(checkpoint, path, states):
@@ -79,8 +89,9 @@ def _check_against_eager(checkpoint, path, states):
     assert torch.equal(vocabulary.prototypes[td["action"]], out["trajectory"])
 
 
-@pytest.mark.parametrize("key", [("pebc", "action_query"), ("pebc", "mlp"), ("cql", "mlp_prototype"),
-                                 ("il_reg", "mlp")])
+@pytest.mark.parametrize(
+    "key", [("pebc", "action_query"), ("pebc", "mlp"), ("cql", "mlp_prototype"), ("il_reg", "mlp")]
+)
 def test_torch_export_matches_eager(checkpoints, states, tmp_path, key):
     path = export_checkpoint(checkpoints[key], tmp_path / "policy.pt2")
     _check_against_eager(checkpoints[key], path, states)
@@ -101,7 +112,7 @@ import sys, json
 sys.modules["torch"] = None  # importing torch (or pebc_torchrl, which needs it) would fail
 import numpy as np, onnxruntime as ort
 session = ort.InferenceSession({str(path)!r})
-scores, action, trajectory = session.run(None, {{"observation": np.load({str(tmp_path / 'obs.npy')!r})}})
+scores, action, trajectory = session.run(None, {{"observation": np.load({str(tmp_path / "obs.npy")!r})}})
 meta = session.get_modelmeta().custom_metadata_map
 print(json.dumps({{"action": action.tolist(), "shape": list(trajectory.shape), "algo": meta["algo"]}}))
 """
@@ -138,12 +149,24 @@ def test_the_export_recipe_writes_and_checks(checkpoints, tmp_path, capsys):
     import importlib.util
     import pathlib
 
-    spec = importlib.util.spec_from_file_location("export_recipe", pathlib.Path(__file__).parents[1] / "recipes" / "export.py")
+    spec = importlib.util.spec_from_file_location(
+        "export_recipe", pathlib.Path(__file__).parents[1] / "recipes" / "export.py"
+    )
     recipe = importlib.util.module_from_spec(spec)
     sys.modules["export_recipe"] = recipe  # its dataclass looks its module up there
     spec.loader.exec_module(recipe)
-    report = recipe.main(["--checkpoint", str(checkpoints[("pebc", "mlp")]), "--format", "pt2",
-                          "--out", str(tmp_path / "p.pt2"), "--check", "200"])
+    report = recipe.main(
+        [
+            "--checkpoint",
+            str(checkpoints[("pebc", "mlp")]),
+            "--format",
+            "pt2",
+            "--out",
+            str(tmp_path / "p.pt2"),
+            "--check",
+            "200",
+        ]
+    )
     assert report["check"]["states"] == 200 and report["check"]["equal_actions"] == 1.0
     assert report["check"]["max_relative_difference"] < 1e-5 and (tmp_path / "p.pt2").is_file()
     with pytest.raises(SystemExit) as exit_:
@@ -164,24 +187,41 @@ def test_the_export_recipe_checks_off_the_toy_world(tiny_dataset, tmp_path, caps
     from pebc_torchrl.training import resolve_config, train
 
     source = OfflineDataset.load(tiny_dataset)
-    transitions = source.transitions.exclude("pseudo_expert_action", "pseudo_expert_traj", ("next", "reward_imitation"),
-                                             ("next", "reward_event")).clone()
+    transitions = source.transitions.exclude(
+        "pseudo_expert_action", "pseudo_expert_traj", ("next", "reward_imitation"), ("next", "reward_event")
+    ).clone()
     for key in ("observation", ("next", "observation")):
         transitions[key] = transitions[key][:, :6].clone()
-    small = OfflineDataset.write(tmp_path / "small", transitions, expert_logs=(source.keyframe_poses, source.num_frames),
-                                 vocabulary=source.vocabulary, metadata={"mixture": "sliced"}).label()
-    cfg = resolve_config("smoke", algo="pebc", dataset=str(tmp_path / "small"), steps=2, final_eval=False,
-                         out=str(tmp_path / "runs"), run_name="small", testbed=small.testbed)
+    small = OfflineDataset.write(
+        tmp_path / "small",
+        transitions,
+        expert_logs=(source.keyframe_poses, source.num_frames),
+        vocabulary=source.vocabulary,
+        metadata={"mixture": "sliced"},
+    ).label()
+    cfg = resolve_config(
+        "smoke",
+        algo="pebc",
+        dataset=str(tmp_path / "small"),
+        steps=2,
+        final_eval=False,
+        out=str(tmp_path / "runs"),
+        run_name="small",
+        testbed=small.testbed,
+    )
     with contextlib.redirect_stdout(io.StringIO()):
         run_dir = train(cfg, progress=False).run_dir
-    spec = importlib.util.spec_from_file_location("export_recipe_2", pathlib.Path(__file__).parents[1] / "recipes" / "export.py")
+    spec = importlib.util.spec_from_file_location(
+        "export_recipe_2", pathlib.Path(__file__).parents[1] / "recipes" / "export.py"
+    )
     recipe = importlib.util.module_from_spec(spec)
     sys.modules["export_recipe_2"] = recipe
     spec.loader.exec_module(recipe)
     capsys.readouterr()
     needs_onnx()
-    report = recipe.main(["--checkpoint", str(run_dir), "--format", "onnx", "--out", str(tmp_path / "p.onnx"),
-                          "--check", "50"])
+    report = recipe.main(
+        ["--checkpoint", str(run_dir), "--format", "onnx", "--out", str(tmp_path / "p.onnx"), "--check", "50"]
+    )
     assert report["check"]["states"] == 50 and report["check"]["equal_actions"] == 1.0
     assert "torchvision" not in capsys.readouterr().err
     shutil.rmtree(tmp_path / "small")  # no dataset left to draw states from: one line asking for one
@@ -206,8 +246,10 @@ def test_a_discrete_policy_exports_its_action_index_and_acts_in_a_gym_env(tmp_pa
     env.set_seed(0)
     steps = env.rollout(200, break_when_any_done=False)
     data = OfflineDataset.from_replay_buffer(steps, tmp_path / "data", num_actions=2)
-    run = train(resolve_config("own", algo="bc", dataset=str(data.path), out=str(tmp_path), run_name="bc", steps=3),
-                progress=False)
+    run = train(
+        resolve_config("own", algo="bc", dataset=str(data.path), out=str(tmp_path), run_name="bc", steps=3),
+        progress=False,
+    )
     policy = ExportedPolicy(export_checkpoint(run.run_dir / "checkpoint.pt", tmp_path / f"policy.{suffix}"))
     out = policy.run(steps["observation"][:5])
     assert sorted(out) == ["action", "scores"] and policy.action_space == "vocabulary"

@@ -1,6 +1,7 @@
 """Imports run one way down the layers of docs/architecture.md: read from the source, module level and function
 level alike, no module of the package imports (directly or through others) itself, and none imports from a
 higher layer than its own."""
+
 import ast
 from pathlib import Path
 
@@ -9,13 +10,25 @@ import pebc_torchrl
 PACKAGE = Path(pebc_torchrl.__file__).parent
 # docs/architecture.md's layers, by the package's top-level modules and subpackages
 LAYERS = {
-    "progress": 0, "cli": 0, "workers": 0, "version": 0, "cache": 0, "defaults": 0, "threads": 0,
+    "progress": 0,
+    "cli": 0,
+    "workers": 0,
+    "version": 0,
+    "cache": 0,
+    "defaults": 0,
+    "threads": 0,
     "vocabulary": 1,
-    "envs": 2, "modules": 2,
-    "pseudo_expert": 3, "demonstrations": 3, "objectives": 3,
-    "data": 4, "evaluation": 4, "exact": 4,
+    "envs": 2,
+    "modules": 2,
+    "pseudo_expert": 3,
+    "demonstrations": 3,
+    "objectives": 3,
+    "data": 4,
+    "evaluation": 4,
+    "exact": 4,
     "training": 5,
-    "export": 6, "study": 6,
+    "export": 6,
+    "study": 6,
 }
 
 
@@ -27,8 +40,12 @@ def _module_name(path: Path) -> str:
 def _nodes(tree: ast.AST, type_checking: bool):
     """Every node of ``tree``; without ``type_checking``, all but the bodies of ``if TYPE_CHECKING:`` (what runs)."""
     for node in ast.iter_child_nodes(tree):
-        if not type_checking and isinstance(node, ast.If) and isinstance(node.test, ast.Name) and \
-                node.test.id == "TYPE_CHECKING":
+        if (
+            not type_checking
+            and isinstance(node, ast.If)
+            and isinstance(node.test, ast.Name)
+            and node.test.id == "TYPE_CHECKING"
+        ):
             for child in node.orelse:
                 yield child
                 yield from _nodes(child, type_checking)
@@ -74,7 +91,7 @@ def test_no_import_circle():
         state[module] = 1
         for target in sorted(GRAPH.get(module, ())):
             if state.get(target) == 1:
-                circles.append(stack[stack.index(target):] + [target])
+                circles.append(stack[stack.index(target) :] + [target])
             elif target not in state:
                 visit(target, stack + [target])
         state[module] = 2
@@ -91,14 +108,20 @@ def test_no_import_from_a_higher_layer():
     def layer(target: str) -> int:
         return top if target == "pebc_torchrl" else _layer(target)
 
-    upward = [(module, target) for module, targets in GRAPH.items() for target in targets
-              if _layer(module) is not None and layer(target) > _layer(module)]
+    upward = [
+        (module, target)
+        for module, targets in GRAPH.items()
+        for target in targets
+        if _layer(module) is not None and layer(target) > _layer(module)
+    ]
     assert upward == []
 
 
 def test_the_walker_sees_function_level_and_type_checking_imports(tmp_path):
     source = tmp_path / "m.py"
-    source.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import pebc_torchrl.data\n"
-                      "def f():\n    from pebc_torchrl.training import train\n    import pebc_torchrl.export\n")
+    source.write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import pebc_torchrl.data\n"
+        "def f():\n    from pebc_torchrl.training import train\n    import pebc_torchrl.export\n"
+    )
     assert _imports(source, type_checking=False) == {"pebc_torchrl.training", "pebc_torchrl.export"}
     assert _imports(source) == {"pebc_torchrl.training", "pebc_torchrl.export", "pebc_torchrl.data"}

@@ -1,4 +1,5 @@
 """Progress bars in a log file: whole lines, no carriage returns; a terminal still gets tqdm's bar."""
+
 import io
 
 from pebc_torchrl.progress import progress_bar

@@ -1,4 +1,5 @@
 """PseudoExpert on analytic logs, reward labelling and the TorchRL transforms."""
+
 import math
 
 import pytest
@@ -30,7 +31,7 @@ def random_vocab(seed=0, num=64):
 
 def log_future(log, i):
     """Keyframes i+1..i+T (the tests keep i + T inside the log unless said otherwise)."""
-    return log[i + 1:i + 1 + T, :2]
+    return log[i + 1 : i + 1 + T, :2]
 
 
 def run(pe, scene, pose):
@@ -126,8 +127,10 @@ def test_action_is_the_brute_force_nearest_prototype():
     vocab = random_vocab(num=200)
     log = straight_log()
     pe = PseudoExpert(log[None], torch.tensor([20]), vocab)
-    pose = torch.stack([60 * torch.rand(500, generator=gen), torch.randn(500, generator=gen),
-                        0.3 * torch.randn(500, generator=gen)], -1)
+    pose = torch.stack(
+        [60 * torch.rand(500, generator=gen), torch.randn(500, generator=gen), 0.3 * torch.randn(500, generator=gen)],
+        -1,
+    )
     out = pe(torch.zeros(500, dtype=torch.long), pose)
     d = (out.trajectory[:, None] - vocab.prototypes[None]).double().pow(2).sum((-1, -2))
     assert torch.equal(out.action, d.argmin(-1))
@@ -152,17 +155,27 @@ def test_bad_input():
 
 def reward_batch(events, actions=(0, 1, 1, 0), expert=(1, 1, 0, 0)):
     n = len(events)
-    return TensorDict({
-        "action": torch.tensor(actions[:n]),
-        "pseudo_expert_action": torch.tensor(expert[:n]),
-        "next": {"event": torch.tensor(events)[:, None]},
-    }, batch_size=[n])
+    return TensorDict(
+        {
+            "action": torch.tensor(actions[:n]),
+            "pseudo_expert_action": torch.tensor(expert[:n]),
+            "next": {"event": torch.tensor(events)[:, None]},
+        },
+        batch_size=[n],
+    )
 
 
 def test_label_rewards():
     vocab = ActionVocabulary(torch.stack([torch.zeros(T, 2), torch.full((T, 2), 2.0)]))  # distance^2 = 8
-    td = label_rewards(reward_batch([0, 1, 2, 3]), vocab, w_imitation=0.5, w_event=2.0,
-                       c_collision=-1.0, c_off_road=-2.0, c_off_route=-3.0)
+    td = label_rewards(
+        reward_batch([0, 1, 2, 3]),
+        vocab,
+        w_imitation=0.5,
+        w_event=2.0,
+        c_collision=-1.0,
+        c_off_road=-2.0,
+        c_off_route=-3.0,
+    )
     torch.testing.assert_close(td["next", "reward_imitation"], torch.tensor([[-8.0], [0.0], [-8.0], [0.0]]))
     torch.testing.assert_close(td["next", "reward_event"], torch.tensor([[0.0], [-1.0], [-2.0], [-3.0]]))
     torch.testing.assert_close(td["next", "reward"], torch.tensor([[-4.0], [-2.0], [-8.0], [-6.0]]))
@@ -179,12 +192,15 @@ def test_transforms_on_a_replay_buffer():
     pe = PseudoExpert(torch.stack([log, log + 1.0]), torch.tensor([20, 20]), vocab)
     n = 64
     gen = torch.Generator().manual_seed(0)
-    data = TensorDict({
-        "scene_id": torch.randint(2, (n,), generator=gen),
-        "ego_pose": torch.cat([60 * torch.rand(n, 1, generator=gen), torch.randn(n, 2, generator=gen)], -1),
-        "action": torch.randint(len(vocab), (n,), generator=gen),
-        "next": {"event": torch.randint(4, (n, 1), generator=gen)},
-    }, batch_size=[n])
+    data = TensorDict(
+        {
+            "scene_id": torch.randint(2, (n,), generator=gen),
+            "ego_pose": torch.cat([60 * torch.rand(n, 1, generator=gen), torch.randn(n, 2, generator=gen)], -1),
+            "action": torch.randint(len(vocab), (n,), generator=gen),
+            "next": {"event": torch.randint(4, (n, 1), generator=gen)},
+        },
+        batch_size=[n],
+    )
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(n), batch_size=16)
     buffer.append_transform(PseudoExpertTransform(pe))
     buffer.append_transform(RewardTransform(vocab, w_imitation=0.0, c_collision=-7.0))

@@ -1,4 +1,5 @@
 """RewardTransform online, in a TransformedEnv: specs, and the reward equals the offline labelling."""
+
 import torch
 from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs
@@ -15,8 +16,9 @@ def make_env(num_scenes=6):
     vocabulary = default_vocabulary(16)
     env = ToyDrivingEnv(suite, vocabulary=vocabulary, batch_size=(num_scenes,))
     expert = PseudoExpert(suite.keyframe_poses, suite.num_frames, vocabulary)
-    return TransformedEnv(env, Compose(PseudoExpertTransform(expert), RewardTransform(vocabulary, **WEIGHTS))), \
-        vocabulary
+    return TransformedEnv(
+        env, Compose(PseudoExpertTransform(expert), RewardTransform(vocabulary, **WEIGHTS))
+    ), vocabulary
 
 
 def test_specs_hold_the_reward_parts():

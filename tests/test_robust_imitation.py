@@ -1,12 +1,12 @@
 """Robust imitation distances (Huber, clipped) and the normalised RL term against direct computations."""
+
 import pytest
 import torch
+from support import td0_loss
 from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import ActionVocabulary, label_rewards
 from pebc_torchrl.pseudo_expert import imitation_distance
-
-from support import td0_loss
 
 
 def vocabulary():
@@ -18,8 +18,9 @@ def test_huber_and_clip_by_hand():
     a, e = torch.arange(9).repeat(9), torch.arange(9).repeat_interleave(9)
     gaps = (vocab.prototypes[a] - vocab.prototypes[e]).norm(dim=-1)  # [81, 6] metres
     for delta in (0.5, 2.0):
-        by_hand = torch.tensor([sum((g * g if g <= delta else 2 * delta * g - delta * delta) for g in row) / 6
-                                for row in gaps.tolist()])
+        by_hand = torch.tensor(
+            [sum((g * g if g <= delta else 2 * delta * g - delta * delta) for g in row) / 6 for row in gaps.tolist()]
+        )
         torch.testing.assert_close(imitation_distance(vocab, a, e, huber_delta=delta), by_hand)
     squared = gaps.pow(2).mean(-1)
     torch.testing.assert_close(imitation_distance(vocab, a, e), squared)
@@ -33,8 +34,14 @@ def test_label_rewards_uses_the_robust_distance(make_batch):
     from tensordict import TensorDict
 
     vocab = vocabulary()
-    td = TensorDict({"action": torch.arange(9), "pseudo_expert_action": torch.arange(9).flip(0),
-                     "next": {"event": torch.zeros(9, 1, dtype=torch.long)}}, [9])
+    td = TensorDict(
+        {
+            "action": torch.arange(9),
+            "pseudo_expert_action": torch.arange(9).flip(0),
+            "next": {"event": torch.zeros(9, 1, dtype=torch.long)},
+        },
+        [9],
+    )
     label_rewards(td, vocab, w_imitation=0.5, d_max=3.0)
     expected = -0.5 * imitation_distance(vocab, torch.arange(9), torch.arange(9).flip(0), d_max=3.0)
     torch.testing.assert_close(td["next", "reward"].squeeze(-1), expected)

@@ -1,4 +1,5 @@
 """Threads that fit the machine: the free cores by default, an explicit choice wins, and a crowded run says so once."""
+
 import os
 
 import pytest
@@ -33,8 +34,10 @@ def test_a_crowded_run_says_so_once(machine, capsys):
     monitor = threads.CpuShareMonitor(threads=2, min_seconds=0.0, share=0.0)
     machine["value"] = 4.0  # two threads on 2 cores loaded to 4: they wait on each other
     line = monitor.check()
-    assert line == ("note: this process runs 2 torch threads on 2 cores loaded to 4.0 (another job is running?); "
-                    "--threads 1 (or PEBC_THREADS=1) runs faster beside it")
+    assert line == (
+        "note: this process runs 2 torch threads on 2 cores loaded to 4.0 (another job is running?); "
+        "--threads 1 (or PEBC_THREADS=1) runs faster beside it"
+    )
     assert capsys.readouterr().err == line + "\n"
     assert monitor.check() is None  # once
     assert threads.CpuShareMonitor(threads=1, min_seconds=0.0, share=0.0).check() is None  # one thread: nothing

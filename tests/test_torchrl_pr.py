@@ -2,6 +2,7 @@
 (nothing of the package left, the same losses and ramp on the same batch), and its edits to a checkout's
 ``__init__.py`` and docs land once, where TorchRL's layout puts them. (Its tests in TorchRL's layout need a pytorch/rl
 checkout: ``python torchrl_pr/make_pr.py <checkout> --test``, docs/loss.md.)"""
+
 import importlib.util
 import shutil
 import sys
@@ -9,11 +10,11 @@ from pathlib import Path
 
 import pytest
 import torch
+import torchrl.objectives
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 import pebc_torchrl
 from pebc_torchrl.defaults import DEFAULT_GAMMA
-import torchrl.objectives
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,7 +54,9 @@ def test_the_checkouts_files_are_edited_once_in_torchrls_layout(tmp_path):
     (checkout / "test" / "objectives").mkdir(parents=True)
     docs.mkdir(parents=True)
     shutil.copyfile(Path(torchrl.objectives.__file__), objectives / "__init__.py")  # the installed torchrl's
-    (docs / "objectives_offline.rst").write_text("    DiscreteCQLLoss\n    IQLLoss\n    DiscreteIQLLoss\n    TD3BCLoss\n")
+    (docs / "objectives_offline.rst").write_text(
+        "    DiscreteCQLLoss\n    IQLLoss\n    DiscreteIQLLoss\n    TD3BCLoss\n"
+    )
     for _ in range(2):  # a second run changes nothing
         written = make_pr.write_pull_request(checkout)
     init = (objectives / "__init__.py").read_text()
@@ -61,9 +64,16 @@ def test_the_checkouts_files_are_edited_once_in_torchrls_layout(tmp_path):
     assert init.index("torchrl.objectives.pebc import") < init.index("torchrl.objectives.pilco import")
     assert init.count('    "PEBCLoss",') == init.count('    "ActorWeightRamp",') == 1
     assert (docs / "objectives_offline.rst").read_text().splitlines() == [
-        "    DiscreteCQLLoss", "    IQLLoss", "    DiscreteIQLLoss", "    PEBCLoss", "    ActorWeightRamp", "    TD3BCLoss"]
-    assert (checkout / "test" / "objectives" / "test_pebc.py").read_bytes() == \
-        (ROOT / "torchrl_pr" / "test_pebc.py").read_bytes() and len(written) == 4
+        "    DiscreteCQLLoss",
+        "    IQLLoss",
+        "    DiscreteIQLLoss",
+        "    PEBCLoss",
+        "    ActorWeightRamp",
+        "    TD3BCLoss",
+    ]
+    assert (checkout / "test" / "objectives" / "test_pebc.py").read_bytes() == (
+        ROOT / "torchrl_pr" / "test_pebc.py"
+    ).read_bytes() and len(written) == 4
     (docs / "objectives_offline.rst").write_text("Offline RL Methods\n")
     with pytest.raises(make_pr.PullRequestError, match="objectives_offline.rst: no line matches"):
         make_pr.write_pull_request(checkout)

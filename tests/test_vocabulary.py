@@ -1,4 +1,5 @@
 """ActionVocabulary: k-means against analytic clusters and brute force, lookups, persistence, errors."""
+
 import os
 import pickle
 
@@ -62,9 +63,9 @@ def test_empty_clusters_are_reseeded_with_the_farthest_points():
     assignment = torch.tensor([1, 1, 1])
     sqdist = torch.tensor([0.0025, 0.0025, 99.9])
     new = _update_centres(points, assignment, sqdist, centres, num_fixed=1)
-    torch.testing.assert_close(new[0], centres[0])          # the fixed stop prototype stays
+    torch.testing.assert_close(new[0], centres[0])  # the fixed stop prototype stays
     torch.testing.assert_close(new[1], points.mean(0))
-    torch.testing.assert_close(new[2], points[2])           # empty -> the farthest point
+    torch.testing.assert_close(new[2], points[2])  # empty -> the farthest point
 
 
 def test_nearest_and_distance_match_brute_force():
@@ -119,8 +120,16 @@ def test_load_refuses_bad_files(tmp_path):
     with pytest.raises(ValueError, match="not a pebc_torchrl.ActionVocabulary"):
         ActionVocabulary.load(other)
     newer = tmp_path / "newer.pt"
-    torch.save({"format": "pebc_torchrl.ActionVocabulary", "format_version": 99, "prototypes": torch.zeros(2, 6, 2),
-                "dt": 0.5, "metadata_json": "{}"}, newer)
+    torch.save(
+        {
+            "format": "pebc_torchrl.ActionVocabulary",
+            "format_version": 99,
+            "prototypes": torch.zeros(2, 6, 2),
+            "dt": 0.5,
+            "metadata_json": "{}",
+        },
+        newer,
+    )
     with pytest.raises(ValueError, match="newer"):
         ActionVocabulary.load(newer)
     truncated = tmp_path / "truncated.pt"

@@ -24,6 +24,7 @@ copy of the installed package in a temporary folder, with the new module and the
 same way, first on ``PYTHONPATH``; the checkout's own torchrl (which would need its C++ extensions built) is not
 imported.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,15 +48,19 @@ HEADER = """# Copyright (c) Meta Platforms, Inc. and affiliates.
 # LICENSE file in the root directory of this source tree.
 """
 #: (module, the top-level names taken from it): the loss, its input checks, the ramp (not the studies' helpers)
-PIECES = (("batch", ("NonFiniteInputError", "get_key", "check_transitions", "action_index", "check_ranges")),
-          ("ramp", ("actor_weight", "full_bc_weight", "ActorWeightRamp")),
-          ("pebc", None))
+PIECES = (
+    ("batch", ("NonFiniteInputError", "get_key", "check_transitions", "action_index", "check_ranges")),
+    ("ramp", ("actor_weight", "full_bc_weight", "ActorWeightRamp")),
+    ("pebc", None),
+)
 #: the rewrites of the package's names, each expected at least once
-RENAMES = ((":class:`~pebc_torchrl.objectives.ramp.ActorWeightRamp`", ":class:`~torchrl.objectives.ActorWeightRamp`"),
-           (":class:`~pebc_torchrl.PEBCLoss`", ":class:`~torchrl.objectives.PEBCLoss`"),
-           ("from pebc_torchrl import ActorWeightRamp, PEBCLoss", "from torchrl.objectives import ActorWeightRamp, PEBCLoss"),
-           # the package imports TorchRL's from outside; inside torchrl.objectives the class comes from its module
-           ("from torchrl.objectives import LossModule", "from torchrl.objectives.common import LossModule"))
+RENAMES = (
+    (":class:`~pebc_torchrl.objectives.ramp.ActorWeightRamp`", ":class:`~torchrl.objectives.ActorWeightRamp`"),
+    (":class:`~pebc_torchrl.PEBCLoss`", ":class:`~torchrl.objectives.PEBCLoss`"),
+    ("from pebc_torchrl import ActorWeightRamp, PEBCLoss", "from torchrl.objectives import ActorWeightRamp, PEBCLoss"),
+    # the package imports TorchRL's from outside; inside torchrl.objectives the class comes from its module
+    ("from torchrl.objectives import LossModule", "from torchrl.objectives.common import LossModule"),
+)
 
 
 class PullRequestError(RuntimeError):
@@ -69,7 +74,7 @@ def _pieces(name: str, keep: tuple[str, ...] | None) -> tuple[list[str], str]:
     tree, lines = ast.parse(text), text.splitlines()
     imports, body = [], []
     for node in tree.body:
-        segment = "\n".join(lines[node.lineno - 1 - len(getattr(node, "decorator_list", [])):node.end_lineno])
+        segment = "\n".join(lines[node.lineno - 1 - len(getattr(node, "decorator_list", [])) : node.end_lineno])
         if isinstance(node, (ast.Import, ast.ImportFrom)):
             imports.append(segment)
         elif isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and node is tree.body[0]:
@@ -113,14 +118,28 @@ def build_module() -> str:
         imports += [line for line in lines if line not in imports]
         bodies.append(body)
     internal = [line for line in imports if "pebc_torchrl" in line]
-    expected = {"from pebc_torchrl.objectives.batch import action_index, check_ranges, check_transitions, get_key",
-                "from pebc_torchrl.defaults import DEFAULT_GAMMA"}
+    expected = {
+        "from pebc_torchrl.objectives.batch import action_index, check_ranges, check_transitions, get_key",
+        "from pebc_torchrl.defaults import DEFAULT_GAMMA",
+    }
     if set(internal) != expected:
         raise PullRequestError(f"unexpected package imports in the loss's sources: {sorted(set(internal) - expected)}")
-    text = "\n".join([HEADER.rstrip(), f'"""{docstring}"""', _import_block([l for l in imports if l not in internal]),
-                      "", '__all__ = ["ActorWeightRamp", "PEBCLoss"]', "",
-                      "#: the paper's discount (0.5 s decisions: a 5 s horizon); TorchRL's losses default to 0.99",
-                      "DEFAULT_GAMMA = 0.9", "", "", "\n\n\n".join(bodies), ""])
+    text = "\n".join(
+        [
+            HEADER.rstrip(),
+            f'"""{docstring}"""',
+            _import_block([l for l in imports if l not in internal]),
+            "",
+            '__all__ = ["ActorWeightRamp", "PEBCLoss"]',
+            "",
+            "#: the paper's discount (0.5 s decisions: a 5 s horizon); TorchRL's losses default to 0.99",
+            "DEFAULT_GAMMA = 0.9",
+            "",
+            "",
+            "\n\n\n".join(bodies),
+            "",
+        ]
+    )
     for old, new in RENAMES:
         if old not in text:
             raise PullRequestError(f"the loss's sources no longer hold {old!r}: update RENAMES in {__file__}")
@@ -146,8 +165,13 @@ def add_exports(init: Path) -> None:
     """The import and the ``__all__`` entries of ``PEBCLoss`` and ``ActorWeightRamp`` in an objectives
     ``__init__.py`` (TorchRL's import block is alphabetical: before ``pilco``)."""
     text = init.read_text()
-    text = _insert(text, r"^from torchrl\.objectives\.pilco import", "from torchrl.objectives.pebc import ActorWeightRamp, PEBCLoss",
-                   "before", init)
+    text = _insert(
+        text,
+        r"^from torchrl\.objectives\.pilco import",
+        "from torchrl.objectives.pebc import ActorWeightRamp, PEBCLoss",
+        "before",
+        init,
+    )
     text = _insert(text, r'^    "A2CLoss",$', '    "ActorWeightRamp",', "after", init)
     text = _insert(text, r'^    "PPOLoss",$', '    "PEBCLoss",', "before", init)
     init.write_text(text)
@@ -185,34 +209,55 @@ def run_tests(checkout: Path, pytest_args: list[str]) -> int:
         ini = Path(tmp) / "pytest.ini"
         ini.write_text("[pytest]\naddopts = -ra --tb=short\n")
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([tmp, str(tests)])}
-        command = [sys.executable, "-m", "pytest", "-c", str(ini), "--rootdir", str(tests), "--confcutdir", str(tests),
-                   "-p", "no:cacheprovider", "--doctest-modules", str(overlay / "objectives" / "pebc.py"),
-                   str(tests / "test_pebc.py"), *pytest_args]
+        command = [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-c",
+            str(ini),
+            "--rootdir",
+            str(tests),
+            "--confcutdir",
+            str(tests),
+            "-p",
+            "no:cacheprovider",
+            "--doctest-modules",
+            str(overlay / "objectives" / "pebc.py"),
+            str(tests / "test_pebc.py"),
+            *pytest_args,
+        ]
         print("$", " ".join(command), flush=True)
         return subprocess.run(command, env=env, cwd=tmp).returncode
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("checkout", type=Path, help="a pytorch/rl working tree")
     parser.add_argument("--test", action="store_true", help="run the pull request's tests on the installed torchrl")
     parser.add_argument("--patch", type=Path, help="also write the change as a patch (git diff) to this file")
     argv = sys.argv[1:] if argv is None else argv
-    pytest_args = argv[argv.index("--") + 1:] if "--" in argv else []  # after --: pytest's own
-    args = parser.parse_args(argv[:len(argv) - len(pytest_args) - bool(pytest_args or "--" in argv)])
+    pytest_args = argv[argv.index("--") + 1 :] if "--" in argv else []  # after --: pytest's own
+    args = parser.parse_args(argv[: len(argv) - len(pytest_args) - bool(pytest_args or "--" in argv)])
     try:
         written = write_pull_request(args.checkout)
         for path in written:
             print(f"wrote {path}")
         if args.patch:
             subprocess.run(["git", "-C", str(args.checkout), "add", "-N", *map(str, written)], check=True)
-            diff = subprocess.run(["git", "-C", str(args.checkout), "diff", "--", *map(str, written)], check=True,
-                                  capture_output=True, text=True).stdout
+            diff = subprocess.run(
+                ["git", "-C", str(args.checkout), "diff", "--", *map(str, written)],
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout
             tmp = args.patch.with_name(args.patch.name + ".tmp")
             tmp.write_text(diff)
             os.replace(tmp, args.patch)
-            print(f"wrote {args.patch} ({len(diff.splitlines())} lines; git apply {args.patch} in a pytorch/rl checkout)")
+            print(
+                f"wrote {args.patch} ({len(diff.splitlines())} lines; git apply {args.patch} in a pytorch/rl checkout)"
+            )
         return run_tests(args.checkout, pytest_args) if args.test else 0
     except PullRequestError as err:
         print(f"error: {err}", file=sys.stderr)

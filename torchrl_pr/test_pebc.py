@@ -5,17 +5,17 @@
 """Tests of PEBCLoss, in the form of TestDiscreteCQL (test_cql.py): every value estimator, state_dict, the batcher,
 tensordict keys, a tensordict run, the keyword call, reduction, reset_parameters_recursive, and the losses against
 a plain-torch computation of the formulas in torchrl/objectives/pebc.py."""
+
 from __future__ import annotations
 
 import contextlib
 
 import pytest
 import torch
-from _objectives_common import _check_td_steady, LossModuleTestBase
+from _objectives_common import LossModuleTestBase, _check_td_steady
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-
 from torchrl.data.postprocs.postprocs import MultiStep
 from torchrl.objectives import ActorWeightRamp, PEBCLoss
 from torchrl.objectives.utils import SoftUpdate, ValueEstimators
@@ -89,8 +89,9 @@ class TestPEBC(LossModuleTestBase):
         slices = td_est in (ValueEstimators.TD1, ValueEstimators.TDLambda)
         td = self._create_seq_mock_data_pebc(device=device) if slices else self._create_mock_data_pebc(device=device)
         with (
-            pytest.warns(UserWarning, match="make_value_estimator") if td_est is None else contextlib.nullcontext()
-        ), _check_td_steady(td):
+            pytest.warns(UserWarning, match="make_value_estimator") if td_est is None else contextlib.nullcontext(),
+            _check_td_steady(td),
+        ):
             loss = loss_fn(td)
         assert loss_fn.tensor_keys.priority in td.keys(True)
         sum(item for key, item in loss.items() if key.startswith("loss")).backward()

@@ -1,4 +1,5 @@
 """Offline data: behaviour policies, collection by sweeps, on-disk datasets and replay buffers."""
+
 from pebc_torchrl.data.collect import ROLLOUT_START_FRAMES, allocate_sweeps, collect, parse_mixture, run_sweep
 from pebc_torchrl.data.dataset import FORMAT_VERSION, DatasetError, OfflineDataset, check_writable, is_dataset
 from pebc_torchrl.data.policies import (

@@ -10,6 +10,7 @@ Examples:
     >>> dataset.labelled, len(dataset.vocabulary)
     (True, 8)
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -107,8 +108,11 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
     if "vadv2" in kinds:
         path = cache / f"vadv2_s{cfg.scenes}_k{len(vocabulary)}_t{cfg.il_steps}_seed{cfg.seed}{_testbed_tag(cfg)}.pt"
         torch.manual_seed(cfg.seed)
-        network = TensorDictModule(MLPActorCritic(get_world(cfg.world).observation_dim, len(vocabulary), hidden_dim=256),
-                                   in_keys=["observation"], out_keys=["logits", "action_value"])
+        network = TensorDictModule(
+            MLPActorCritic(get_world(cfg.world).observation_dim, len(vocabulary), hidden_dim=256),
+            in_keys=["observation"],
+            out_keys=["logits", "action_value"],
+        )
         if path.exists():
             network.module.load_state_dict(torch.load(path, weights_only=True))
         else:
@@ -158,26 +162,56 @@ def _build(cfg: DatasetConfig, world, testbed: str, verbose: bool, start: float)
     entries = parse_mixture(cfg.mixture)
     suite = world.build_suite("train", num_scenes=cfg.scenes or None, seed=cfg.seed, testbed=testbed)
     cfg = replace(cfg, scenes=suite.num_scenes)  # the IL caches and the metadata name the number
-    vocabulary = ActionVocabulary.load(cfg.vocabulary) if cfg.vocabulary else \
-        world.default_vocabulary(cfg.num_actions, testbed=testbed)
+    vocabulary = (
+        ActionVocabulary.load(cfg.vocabulary)
+        if cfg.vocabulary
+        else world.default_vocabulary(cfg.num_actions, testbed=testbed)
+    )
     bases = il_bases({e.kind for e in entries}, cfg, vocabulary, suite, verbose)
-    transitions = collect(cfg.mixture, sweeps=cfg.sweeps, suite=suite, vocabulary=vocabulary, bases=bases,
-                          seed=cfg.seed, progress=verbose, workers=cfg.workers, pixels=cfg.observation == "pixels")
+    transitions = collect(
+        cfg.mixture,
+        sweeps=cfg.sweeps,
+        suite=suite,
+        vocabulary=vocabulary,
+        bases=bases,
+        seed=cfg.seed,
+        progress=verbose,
+        workers=cfg.workers,
+        pixels=cfg.observation == "pixels",
+    )
     frames = None
     if cfg.observation == "pixels":  # each raster once; the agents' vector is not kept
         transitions, frames = store_frames_once(transitions)
         for key in ("observation", ("next", "observation")):
             transitions[key] = transitions[key][..., PROPRIO].contiguous()
     metadata = {
-        "dataset_id": Path(cfg.out).name, "algorithm_name": cfg.mixture, "mixture": cfg.mixture,
-        "behaviors": [e.spec for e in entries], "sweeps": cfg.sweeps, "seed": cfg.seed,
-        "env_spec": {"id": world.env_id, "suite": "train", "num_scenes": cfg.scenes,
-                     "suite_seed": cfg.seed, "action_space": "vocabulary", "observation": cfg.observation,
-                     "testbed": testbed, **({"world": world.name} if world.name != DEFAULT_WORLD else {})},
+        "dataset_id": Path(cfg.out).name,
+        "algorithm_name": cfg.mixture,
+        "mixture": cfg.mixture,
+        "behaviors": [e.spec for e in entries],
+        "sweeps": cfg.sweeps,
+        "seed": cfg.seed,
+        "env_spec": {
+            "id": world.env_id,
+            "suite": "train",
+            "num_scenes": cfg.scenes,
+            "suite_seed": cfg.seed,
+            "action_space": "vocabulary",
+            "observation": cfg.observation,
+            "testbed": testbed,
+            **({"world": world.name} if world.name != DEFAULT_WORLD else {}),
+        },
         "il_steps": cfg.il_steps,
     }
-    dataset = OfflineDataset.write(cfg.out, transitions, expert_logs=(suite.keyframe_poses, suite.num_frames),
-                                   vocabulary=vocabulary, metadata=metadata, overwrite=cfg.overwrite, frames=frames)
+    dataset = OfflineDataset.write(
+        cfg.out,
+        transitions,
+        expert_logs=(suite.keyframe_poses, suite.num_frames),
+        vocabulary=vocabulary,
+        metadata=metadata,
+        overwrite=cfg.overwrite,
+        frames=frames,
+    )
     if cfg.label:
         dataset = dataset.label()
     if verbose:

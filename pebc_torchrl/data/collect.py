@@ -12,6 +12,7 @@ Each transition carries (TorchRL's layout, one row per transition): ``observatio
 ``ego_pose``, ``reward`` (the simulator's event cost; datasets are relabelled), ``done``,
 ``terminated``, ``truncated`` and ``event``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -37,9 +38,9 @@ NEXT_KEYS = ("observation", "ego_pose", "reward", "done", "terminated", "truncat
 
 @dataclass(frozen=True)
 class MixtureEntry:
-    spec: str      # e.g. "vad:0.2"
-    kind: str      # "vad", "vadv2" or "random"
-    sigma: float   # metres
+    spec: str  # e.g. "vad:0.2"
+    kind: str  # "vad", "vadv2" or "random"
+    sigma: float  # metres
     ratio: Fraction
 
 
@@ -86,12 +87,17 @@ def allocate_sweeps(entries: list[MixtureEntry], sweeps: int) -> list[int]:
         raise ValueError(
             f"cannot split {sweeps} sweeps in the ratios {[str(e.ratio) for e in entries]} "
             f"({', '.join(f'{e.spec}: {float(s):g}' for e, s in zip(entries, shares))}); "
-            f"choose sweeps divisible accordingly.")
+            f"choose sweeps divisible accordingly."
+        )
     return [int(share) for share in shares]
 
 
-def _behaviour(entry: MixtureEntry, bases: dict[str, TensorDictModuleBase], vocabulary: ActionVocabulary,
-               generator: torch.Generator) -> TensorDictModuleBase:
+def _behaviour(
+    entry: MixtureEntry,
+    bases: dict[str, TensorDictModuleBase],
+    vocabulary: ActionVocabulary,
+    generator: torch.Generator,
+) -> TensorDictModuleBase:
     if entry.kind == "random":
         return RandomPolicy(len(vocabulary), generator=generator)
     if entry.kind not in bases:
@@ -100,16 +106,25 @@ def _behaviour(entry: MixtureEntry, bases: dict[str, TensorDictModuleBase], voca
 
 
 @torch.no_grad()
-def run_sweep(policy: TensorDictModuleBase, suite, vocabulary: ActionVocabulary, *,
-              rollout_offset: int, behavior_id: int, scenes: range | None = None, pixels: bool = False) -> TensorDict:
+def run_sweep(
+    policy: TensorDictModuleBase,
+    suite,
+    vocabulary: ActionVocabulary,
+    *,
+    rollout_offset: int,
+    behavior_id: int,
+    scenes: range | None = None,
+    pixels: bool = False,
+) -> TensorDict:
     """One sweep: a rollout from every start frame of every scene (of ``scenes``, default all); returns its
     transitions [M]. Rollout ids count from ``rollout_offset`` in (scene, start frame) order over the suite."""
     starts = [(i, s, f) for i, (s, f) in enumerate(_starts(suite)) if scenes is None or s in scenes]
     scene_ids = torch.tensor([s for _, s, _ in starts])
     frames = torch.tensor([f for _, _, f in starts])
     n = len(starts)
-    env = world_of(suite).make_env(suite, vocabulary=vocabulary, batch_size=(n,),
-                                   **({"observation": "vector+pixels"} if pixels else {}))
+    env = world_of(suite).make_env(
+        suite, vocabulary=vocabulary, batch_size=(n,), **({"observation": "vector+pixels"} if pixels else {})
+    )
     extra = ("pixels", ("next", "pixels")) if pixels else ()
     td = env.reset(TensorDict({"scene_id": scene_ids, "start_frame": frames}, batch_size=[n]))
     rollout_id = rollout_offset + torch.tensor([i for i, _, _ in starts])
@@ -130,13 +145,26 @@ def run_sweep(policy: TensorDictModuleBase, suite, vocabulary: ActionVocabulary,
 
 def _starts(suite) -> list[tuple[int, int]]:
     """(scene, start keyframe) of every rollout of a sweep: each start that leaves a closed-loop step."""
-    return [(s, f) for s in range(suite.num_scenes) for f in ROLLOUT_START_FRAMES
-            if f * 5 + 10 < int(suite.num_ticks[s]) - 1]
+    return [
+        (s, f)
+        for s in range(suite.num_scenes)
+        for f in ROLLOUT_START_FRAMES
+        if f * 5 + 10 < int(suite.num_ticks[s]) - 1
+    ]
 
 
-def collect(mixture: str, *, sweeps: int, suite, vocabulary: ActionVocabulary,
-            bases: dict[str, TensorDictModuleBase], seed: int = 0, progress: bool = True,
-            workers: int = 1, pixels: bool = False) -> TensorDict:
+def collect(
+    mixture: str,
+    *,
+    sweeps: int,
+    suite,
+    vocabulary: ActionVocabulary,
+    bases: dict[str, TensorDictModuleBase],
+    seed: int = 0,
+    progress: bool = True,
+    workers: int = 1,
+    pixels: bool = False,
+) -> TensorDict:
     """All transitions of ``sweeps`` sweeps of ``mixture`` over ``suite`` (deterministic for a seed).
 
     ``bases`` maps a policy kind ("vad", "vadv2") to its base policy (see
@@ -147,8 +175,11 @@ def collect(mixture: str, *, sweeps: int, suite, vocabulary: ActionVocabulary,
     """
     entries = parse_mixture(mixture)
     allocation = allocate_sweeps(entries, sweeps)
-    plan = [(behavior_id, entry) for behavior_id, (entry, count) in enumerate(zip(entries, allocation))
-            for _ in range(count)]
+    plan = [
+        (behavior_id, entry)
+        for behavior_id, (entry, count) in enumerate(zip(entries, allocation))
+        for _ in range(count)
+    ]
     rollouts_per_sweep = suite.num_scenes * len(ROLLOUT_START_FRAMES)
     parts = []
     bar = progress_bar(iterable=plan, desc=f"collect {mixture}", disable=not progress)
@@ -157,16 +188,30 @@ def collect(mixture: str, *, sweeps: int, suite, vocabulary: ActionVocabulary,
         if chunk is None:  # one batched env, one noise stream per sweep
             generator = torch.Generator().manual_seed(seed * 1_000_003 + sweep)
             policy = _behaviour(entry, bases, vocabulary, generator)
-            parts.append(run_sweep(policy, suite, vocabulary, rollout_offset=sweep * rollouts_per_sweep,
-                                   behavior_id=behavior_id, pixels=pixels))
+            parts.append(
+                run_sweep(
+                    policy,
+                    suite,
+                    vocabulary,
+                    rollout_offset=sweep * rollouts_per_sweep,
+                    behavior_id=behavior_id,
+                    pixels=pixels,
+                )
+            )
             continue
 
         def job(first: int, sweep=sweep, behavior_id=behavior_id, entry=entry) -> TensorDict:
             generator = torch.Generator().manual_seed((seed * 1_000_003 + sweep) * 10_007 + first)
             policy = _behaviour(entry, bases, vocabulary, generator)
-            return run_sweep(policy, suite, vocabulary, rollout_offset=sweep * rollouts_per_sweep,
-                             behavior_id=behavior_id, scenes=range(first, min(first + chunk, suite.num_scenes)),
-                             pixels=pixels)
+            return run_sweep(
+                policy,
+                suite,
+                vocabulary,
+                rollout_offset=sweep * rollouts_per_sweep,
+                behavior_id=behavior_id,
+                scenes=range(first, min(first + chunk, suite.num_scenes)),
+                pixels=pixels,
+            )
 
         parts += run_jobs(job, [(first,) for first in range(0, suite.num_scenes, chunk)], workers=workers)
     return torch.cat(parts, 0)

@@ -18,6 +18,7 @@ never replaces what it did not make: the path must be absent, an empty directory
 (replaced only with ``overwrite=True``). Relabelling writes the new labels beside the old ones,
 checks them, and swaps them in only when they are valid.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -43,8 +44,19 @@ from pebc_torchrl.data import minari_io
 from pebc_torchrl.data.pixels import FrameStack, previous_rows, store_frames_once, validate_frames
 from pebc_torchrl.data.regime import dataset_summary, summary_table
 from pebc_torchrl.data.samplers import SubsetSampler, SubsetSliceSampler
-from pebc_torchrl.data.storage import (_fsync_write, _load_memmap, _nbytes, _remove_stale_temporaries, _replace_dir,
-                                      _temporary_dir, _writes, check_space, check_writable, is_dataset, os_error)
+from pebc_torchrl.data.storage import (
+    _fsync_write,
+    _load_memmap,
+    _nbytes,
+    _remove_stale_temporaries,
+    _replace_dir,
+    _temporary_dir,
+    _writes,
+    check_space,
+    check_writable,
+    is_dataset,
+    os_error,
+)
 from pebc_torchrl.data.torchrl_transitions import to_dataset_layout
 from pebc_torchrl.data.validation import (
     FORMAT_VERSION,
@@ -70,8 +82,16 @@ class OfflineDataset:
     rewards, :meth:`summary` for the per-behaviour statistics.
     """
 
-    def __init__(self, path: Path, transitions: TensorDict, keyframe_poses: torch.Tensor, num_frames: torch.Tensor,
-                 vocabulary: ActionVocabulary, metadata: dict[str, Any], frames: torch.Tensor | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        transitions: TensorDict,
+        keyframe_poses: torch.Tensor,
+        num_frames: torch.Tensor,
+        vocabulary: ActionVocabulary,
+        metadata: dict[str, Any],
+        frames: torch.Tensor | None = None,
+    ) -> None:
         self.path, self.transitions, self.vocabulary, self.metadata = path, transitions, vocabulary, metadata
         self.keyframe_poses, self.num_frames = keyframe_poses, num_frames
         #: a pixel dataset's rasters, uint8 [M, 3, 32, 32], each stored once (:mod:`pebc_torchrl.data.pixels`)
@@ -86,17 +106,23 @@ class OfflineDataset:
         """The replay-buffer transform that writes ``pixels`` / ``("next", "pixels")``: stacks of ``stack`` rasters
         (:class:`~pebc_torchrl.data.pixels.FrameStack`); a :class:`DatasetError` on a dataset of vectors."""
         if self.frames is None:
-            raise DatasetError(f"{self.path}: a dataset of vectors holds no rasters (build one with --observation "
-                               f"pixels)")
-        return FrameStack(self.frames, previous_rows=previous_rows(self.transitions["rollout_id"],
-                                                                   self.transitions["frame"]), stack=stack)
+            raise DatasetError(
+                f"{self.path}: a dataset of vectors holds no rasters (build one with --observation pixels)"
+            )
+        return FrameStack(
+            self.frames,
+            previous_rows=previous_rows(self.transitions["rollout_id"], self.transitions["frame"]),
+            stack=stack,
+        )
 
     def __len__(self) -> int:
         return self.transitions.shape[0]
 
     def __repr__(self) -> str:
-        return (f"OfflineDataset({str(self.path)!r}, transitions={len(self)}, K={len(self.vocabulary)}, "
-                f"labelled={self.labelled})")
+        return (
+            f"OfflineDataset({str(self.path)!r}, transitions={len(self)}, K={len(self.vocabulary)}, "
+            f"labelled={self.labelled})"
+        )
 
     @property
     def labelled(self) -> bool:
@@ -121,8 +147,10 @@ class OfflineDataset:
         have = set(self.transitions.keys(True, True))
         missing = [key for key in keys if key not in have]
         if missing:
-            raise DatasetError(f"{self.path}: {use} needs {', '.join(map(repr, missing))}, which the dataset lacks "
-                               f"(a dataset of your own holds the TorchRL transition only)")
+            raise DatasetError(
+                f"{self.path}: {use} needs {', '.join(map(repr, missing))}, which the dataset lacks "
+                f"(a dataset of your own holds the TorchRL transition only)"
+            )
 
     @property
     def fingerprint(self) -> str:
@@ -130,10 +158,16 @@ class OfflineDataset:
         reward weights), every array's key, dtype and shape, and 64 rows spread over it (labels included).
         Cheap (it reads 64 rows); a run records it, and a resumed run refuses a dataset whose fingerprint
         differs."""
-        digest = hashlib.sha256(json.dumps({k: v for k, v in self.metadata.items() if k != "dataset_id"},
-                                           sort_keys=True, default=str).encode())
-        rows = torch.linspace(0, max(len(self) - 1, 0), 64).round().long().unique() if len(self) else \
-            torch.zeros(0, dtype=torch.long)
+        digest = hashlib.sha256(
+            json.dumps(
+                {k: v for k, v in self.metadata.items() if k != "dataset_id"}, sort_keys=True, default=str
+            ).encode()
+        )
+        rows = (
+            torch.linspace(0, max(len(self) - 1, 0), 64).round().long().unique()
+            if len(self)
+            else torch.zeros(0, dtype=torch.long)
+        )
         for tensors in (self.transitions, TensorDict({"poses": self.keyframe_poses, "frames": self.num_frames}, [])):
             for key in sorted(tensors.keys(True, True), key=str):
                 value = tensors.get(key)
@@ -163,9 +197,16 @@ class OfflineDataset:
     # ------------------------------------------------------------------ write
     @staticmethod
     @_writes
-    def write(path: str | os.PathLike, transitions: TensorDictBase, *,
-              expert_logs: tuple[torch.Tensor, torch.Tensor] | None = None, vocabulary: ActionVocabulary,
-              metadata: dict[str, Any], overwrite: bool = False, frames: torch.Tensor | None = None) -> "OfflineDataset":
+    def write(
+        path: str | os.PathLike,
+        transitions: TensorDictBase,
+        *,
+        expert_logs: tuple[torch.Tensor, torch.Tensor] | None = None,
+        vocabulary: ActionVocabulary,
+        metadata: dict[str, Any],
+        overwrite: bool = False,
+        frames: torch.Tensor | None = None,
+    ) -> "OfflineDataset":
         """Writes a dataset atomically to ``path`` and returns it, loaded.
 
         ``path`` must be absent, an empty directory or (with ``overwrite=True``) a dataset, see
@@ -181,8 +222,9 @@ class OfflineDataset:
         path = Path(path)
         check_writable(path, overwrite=overwrite)
         # the data checked before any folder is made: a refused write leaves nothing behind, not even a parent
-        validate_transitions(transitions, len(vocabulary), int(expert_logs[0].shape[0]), labelled=False,
-                             where=str(path))
+        validate_transitions(
+            transitions, len(vocabulary), int(expert_logs[0].shape[0]), labelled=False, where=str(path)
+        )
         path.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_temporaries(path)
         try:  # writable first: then big enough
@@ -190,23 +232,34 @@ class OfflineDataset:
         except OSError as err:
             raise os_error(path, err) from None
         try:
-            check_space(path, _nbytes(transitions, TensorDict({"poses": expert_logs[0], "frames": expert_logs[1]}),
-                                      *([TensorDict({"pixels": frames})] if frames is not None else [])))
+            check_space(
+                path,
+                _nbytes(
+                    transitions,
+                    TensorDict({"poses": expert_logs[0], "frames": expert_logs[1]}),
+                    *([TensorDict({"pixels": frames})] if frames is not None else []),
+                ),
+            )
         except DatasetError:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         try:
             # copy_existing: tensors that are another dataset's memory maps are copied, not moved
             transitions.memmap(tmp / "transitions", copy_existing=True)
-            TensorDict({"keyframe_poses": expert_logs[0].float(), "num_frames": expert_logs[1].long()},
-                       batch_size=[]).memmap(tmp / "expert_logs", copy_existing=True)
+            TensorDict(
+                {"keyframe_poses": expert_logs[0].float(), "num_frames": expert_logs[1].long()}, batch_size=[]
+            ).memmap(tmp / "expert_logs", copy_existing=True)
             vocabulary.save(tmp / "vocabulary.pt")
             if frames is not None:
                 TensorDict({"pixels": frames}, batch_size=[frames.shape[0]]).memmap(tmp / "frames", copy_existing=True)
             meta = dict(metadata)
-            meta.update(format_version=FORMAT_VERSION, total_steps=transitions.shape[0],
-                        total_episodes=int(torch.unique(transitions["rollout_id"]).numel()),
-                        num_actions=len(vocabulary), labelled=False)
+            meta.update(
+                format_version=FORMAT_VERSION,
+                total_steps=transitions.shape[0],
+                total_episodes=int(torch.unique(transitions["rollout_id"]).numel()),
+                num_actions=len(vocabulary),
+                labelled=False,
+            )
             _fsync_write(tmp / "metadata.json", json.dumps(meta, indent=2, sort_keys=True))
             _replace_dir(tmp, path)
         except OSError as err:
@@ -219,9 +272,16 @@ class OfflineDataset:
 
     @staticmethod
     @_writes
-    def from_replay_buffer(source, path: str | os.PathLike, *, num_actions: int | None = None,
-                           pseudo_expert_action=None, vocabulary: ActionVocabulary | None = None,
-                           metadata: dict[str, Any] | None = None, overwrite: bool = False) -> "OfflineDataset":
+    def from_replay_buffer(
+        source,
+        path: str | os.PathLike,
+        *,
+        num_actions: int | None = None,
+        pseudo_expert_action=None,
+        vocabulary: ActionVocabulary | None = None,
+        metadata: dict[str, Any] | None = None,
+        overwrite: bool = False,
+    ) -> "OfflineDataset":
         """Writes any TorchRL transitions as a dataset at ``path``: ``source`` is a replay buffer (its stored
         transitions, in storage order) or a TensorDict (any batch shape).
 
@@ -257,24 +317,37 @@ class OfflineDataset:
                 raise DatasetError(f"{path}: the replay buffer is empty; nothing was written")
             data = source.storage.get(torch.arange(len(source)))
         else:
-            raise TypeError(f"from_replay_buffer: expected a TorchRL replay buffer or a TensorDict, got "
-                            f"{type(source).__name__}.")
+            raise TypeError(
+                f"from_replay_buffer: expected a TorchRL replay buffer or a TensorDict, got {type(source).__name__}."
+            )
         if vocabulary is not None:
             num_actions = num_actions or len(vocabulary)
             if num_actions != len(vocabulary):
                 raise DatasetError(f"{path}: num_actions={num_actions}, but the vocabulary has K={len(vocabulary)}")
         try:
-            transitions, num_actions = to_dataset_layout(data, num_actions=num_actions,
-                                                         pseudo_expert_action=pseudo_expert_action)
+            transitions, num_actions = to_dataset_layout(
+                data, num_actions=num_actions, pseudo_expert_action=pseudo_expert_action
+            )
         except ValueError as err:
             raise DatasetError(f"{path}: {err}") from None  # _writes says that nothing was written
-        meta = {"dataset_id": Path(path).name, "source": "replay_buffer", "rewards": "user",
-                "env_spec": {"world": None, "action_space": "discrete"}, **(metadata or {})}
+        meta = {
+            "dataset_id": Path(path).name,
+            "source": "replay_buffer",
+            "rewards": "user",
+            "env_spec": {"world": None, "action_space": "discrete"},
+            **(metadata or {}),
+        }
         frames = None
         if "pixels" in transitions.keys():  # each raster once (a pixel network trains on it: network="pixel_mlp")
             transitions, frames = store_frames_once(transitions)
-        return OfflineDataset.write(path, transitions, vocabulary=vocabulary or ActionVocabulary.discrete(num_actions),
-                                    metadata=meta, overwrite=overwrite, frames=frames)
+        return OfflineDataset.write(
+            path,
+            transitions,
+            vocabulary=vocabulary or ActionVocabulary.discrete(num_actions),
+            metadata=meta,
+            overwrite=overwrite,
+            frames=frames,
+        )
 
     # ------------------------------------------------------------------ load
     @staticmethod
@@ -285,8 +358,10 @@ class OfflineDataset:
         """
         path = Path(path)
         if not path.is_dir():
-            raise DatasetError(f"{path}: no dataset directory there (build one: python recipes/build_dataset.py --out "
-                               f"{path}; python recipes/quickstart.py writes one to runs/quickstart/data).")
+            raise DatasetError(
+                f"{path}: no dataset directory there (build one: python recipes/build_dataset.py --out "
+                f"{path}; python recipes/quickstart.py writes one to runs/quickstart/data)."
+            )
         meta_file = path / "metadata.json"
         if not meta_file.exists():
             raise DatasetError(f"{path}: no metadata.json (an incomplete or interrupted write?).")
@@ -309,15 +384,30 @@ class OfflineDataset:
             transitions = transitions.clone(False)
             transitions.update(labels)
         elif not metadata["labelled"] and (path / "labels").exists():
-            raise DatasetError(f"{meta_file}: 'labelled' is false, but {path / 'labels'} exists (a relabelling "
-                               f"that did not finish?); relabel the dataset")
-        validate_transitions(transitions, len(vocabulary), int(logs["keyframe_poses"].shape[0]), labelled=labelled,
-                             where=str(path / "transitions"), num_frames=logs["num_frames"])
+            raise DatasetError(
+                f"{meta_file}: 'labelled' is false, but {path / 'labels'} exists (a relabelling "
+                f"that did not finish?); relabel the dataset"
+            )
+        validate_transitions(
+            transitions,
+            len(vocabulary),
+            int(logs["keyframe_poses"].shape[0]),
+            labelled=labelled,
+            where=str(path / "transitions"),
+            num_frames=logs["num_frames"],
+        )
         frames = None
         if (path / "frames").exists():
             frames = _load_memmap(path / "frames").get("pixels", None)
-        dataset = OfflineDataset(path, transitions, logs["keyframe_poses"], logs["num_frames"], vocabulary,
-                                 dict(metadata, labelled=labelled), frames)
+        dataset = OfflineDataset(
+            path,
+            transitions,
+            logs["keyframe_poses"],
+            logs["num_frames"],
+            vocabulary,
+            dict(metadata, labelled=labelled),
+            frames,
+        )
         if (path / "frames").exists():  # the proprioception beside the raster: the toy world's; yours may be any
             validate_frames(frames, transitions, where=str(path / "frames"), proprioception=dataset.world == "toy")
         return dataset
@@ -330,14 +420,23 @@ class OfflineDataset:
         rollouts, inverse = torch.unique(self.transitions["rollout_id"], return_inverse=True)
         order = torch.randperm(rollouts.numel(), generator=torch.Generator().manual_seed(seed))
         heldout = torch.zeros(rollouts.numel(), dtype=torch.bool)
-        heldout[order[:int(round(heldout_fraction * rollouts.numel()))]] = True
+        heldout[order[: int(round(heldout_fraction * rollouts.numel()))]] = True
         rows = heldout[inverse]
         return torch.nonzero(~rows).flatten(), torch.nonzero(rows).flatten()
 
-    def replay_buffer(self, batch_size: int, *, sampler: str = "random", prefetch: int | None = None,
-                      transforms=(), seed: int = 0, indices: torch.Tensor | None = None,
-                      device: str | torch.device | None = None, pin_memory: bool = False,
-                      slice_len: int | None = None) -> TensorDictReplayBuffer:
+    def replay_buffer(
+        self,
+        batch_size: int,
+        *,
+        sampler: str = "random",
+        prefetch: int | None = None,
+        transforms=(),
+        seed: int = 0,
+        indices: torch.Tensor | None = None,
+        device: str | torch.device | None = None,
+        pin_memory: bool = False,
+        slice_len: int | None = None,
+    ) -> TensorDictReplayBuffer:
         """A ``TensorDictReplayBuffer`` over ``TensorStorage(memmap)``: nothing is loaded into memory, unless
         ``device`` names where the whole dataset is copied to be sampled (e.g. ``"cuda"``).
 
@@ -367,8 +466,13 @@ class OfflineDataset:
         transform = Compose(*transforms) if transforms else None
         data = self.transitions if device is None else self.transitions.to(device)
         return TensorDictReplayBuffer(
-            storage=TensorStorage(data), sampler=chosen, writer=ImmutableDatasetWriter(),
-            batch_size=batch_size, prefetch=prefetch, transform=transform, pin_memory=pin_memory,
+            storage=TensorStorage(data),
+            sampler=chosen,
+            writer=ImmutableDatasetWriter(),
+            batch_size=batch_size,
+            prefetch=prefetch,
+            transform=transform,
+            pin_memory=pin_memory,
             generator=torch.Generator().manual_seed(seed),
         )
 
@@ -379,14 +483,21 @@ class OfflineDataset:
         return minari_io.to_minari(self, dataset_id, root, overwrite=overwrite)
 
     @staticmethod
-    def from_minari(dataset_id: str, path: str | os.PathLike, root: str | os.PathLike | None = None, *,
-                    overwrite: bool = False) -> "OfflineDataset":
+    def from_minari(
+        dataset_id: str, path: str | os.PathLike, root: str | os.PathLike | None = None, *, overwrite: bool = False
+    ) -> "OfflineDataset":
         """The local Minari dataset ``dataset_id`` (written by :meth:`to_minari`) as a dataset at ``path``, rows in
         their original order, labels included."""
         contents = minari_io.read_minari(dataset_id, root)
-        dataset = OfflineDataset.write(path, contents.transitions, expert_logs=contents.expert_logs,
-                                       vocabulary=contents.vocabulary, metadata=contents.metadata, overwrite=overwrite,
-                                       frames=contents.frames)
+        dataset = OfflineDataset.write(
+            path,
+            contents.transitions,
+            expert_logs=contents.expert_logs,
+            vocabulary=contents.vocabulary,
+            metadata=contents.metadata,
+            overwrite=overwrite,
+            frames=contents.frames,
+        )
         if contents.labels is None:
             return dataset
         return dataset._write_labels(contents.labels, **contents.label_metadata)
@@ -395,17 +506,30 @@ class OfflineDataset:
     def pseudo_expert(self, *, forward_only: bool = True) -> PseudoExpert:
         """The :class:`~pebc_torchrl.PseudoExpert` of the dataset's expert logs and vocabulary."""
         if not self.keyframe_poses.shape[0] or not self.vocabulary.has_trajectories:
-            raise DatasetError(f"{self.path}: the pseudo-expert needs the expert logs and a trajectory vocabulary, "
-                               f"which the dataset lacks (a dataset of your own: give its pseudo_expert_action to "
-                               f"from_replay_buffer)")
+            raise DatasetError(
+                f"{self.path}: the pseudo-expert needs the expert logs and a trajectory vocabulary, "
+                f"which the dataset lacks (a dataset of your own: give its pseudo_expert_action to "
+                f"from_replay_buffer)"
+            )
         self.require(("scene_id", "ego_pose"), "the pseudo-expert")
-        return PseudoExpert(self.keyframe_poses.clone(), self.num_frames.clone(), self.vocabulary,
-                            forward_only=forward_only)
+        return PseudoExpert(
+            self.keyframe_poses.clone(), self.num_frames.clone(), self.vocabulary, forward_only=forward_only
+        )
 
     @_writes
-    def label(self, *, w_imitation: float = 0.1, w_event: float = 1.0, c_collision: float = -10.0,
-              c_off_road: float = -10.0, c_off_route: float = -10.0, huber_delta: float | None = None,
-              d_max: float | None = None, forward_only: bool = True, chunk_size: int = 65_536) -> "OfflineDataset":
+    def label(
+        self,
+        *,
+        w_imitation: float = 0.1,
+        w_event: float = 1.0,
+        c_collision: float = -10.0,
+        c_off_road: float = -10.0,
+        c_off_route: float = -10.0,
+        huber_delta: float | None = None,
+        d_max: float | None = None,
+        forward_only: bool = True,
+        chunk_size: int = 65_536,
+    ) -> "OfflineDataset":
         """Writes pseudo-expert labels and rewards and returns the reloaded dataset.
 
         ``huber_delta`` / ``d_max``: the robust imitation distances of :func:`~pebc_torchrl.label_rewards`
@@ -416,40 +540,60 @@ class OfflineDataset:
         The weights are checked first (finite numbers); the new labels are written beside the old
         ones, checked (finite rewards, actions in range), and only then swapped in, with the metadata.
         """
-        weights = dict(w_imitation=w_imitation, w_event=w_event, c_collision=c_collision, c_off_road=c_off_road,
-                       c_off_route=c_off_route)
+        weights = dict(
+            w_imitation=w_imitation,
+            w_event=w_event,
+            c_collision=c_collision,
+            c_off_road=c_off_road,
+            c_off_route=c_off_route,
+        )
         for name, value in weights.items():
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise DatasetError(f"{self.path}: reward weight {name} must be a finite number, got {value!r}; "
-                                   f"nothing was written")
+                raise DatasetError(
+                    f"{self.path}: reward weight {name} must be a finite number, got {value!r}; nothing was written"
+                )
         for name, value in (("huber_delta", huber_delta), ("d_max", d_max)):
             if value is None:
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-                raise DatasetError(f"{self.path}: {name} must be a finite number > 0, got {value!r}; nothing was "
-                                   f"written")
+                raise DatasetError(
+                    f"{self.path}: {name} must be a finite number > 0, got {value!r}; nothing was written"
+                )
             weights[name] = value
         weights = {name: float(value) for name, value in weights.items()}
         self.require((("next", "event"),), "labelling rewards")
         pe = self.pseudo_expert(forward_only=forward_only)
         parts = []
         for start in range(0, len(self), chunk_size):
-            rows = self.transitions[start:start + chunk_size]
+            rows = self.transitions[start : start + chunk_size]
             out = pe(rows["scene_id"], rows["ego_pose"])
-            chunk = TensorDict({"pseudo_expert_action": out.action, "pseudo_expert_traj": out.trajectory,
-                                "action": rows["action"], "next": {"event": rows["next", "event"]}},
-                               batch_size=rows.shape)
+            chunk = TensorDict(
+                {
+                    "pseudo_expert_action": out.action,
+                    "pseudo_expert_traj": out.trajectory,
+                    "action": rows["action"],
+                    "next": {"event": rows["next", "event"]},
+                },
+                batch_size=rows.shape,
+            )
             label_rewards(chunk, self.vocabulary, **weights)
             parts.append(chunk.select(*LABEL_KEYS))
-        return self._write_labels(torch.cat(parts, 0), reward=weights, pseudo_expert={"forward_only": bool(forward_only)})
+        return self._write_labels(
+            torch.cat(parts, 0), reward=weights, pseudo_expert={"forward_only": bool(forward_only)}
+        )
 
     def _write_labels(self, labels: TensorDict, **metadata) -> "OfflineDataset":
         """Checks ``labels`` (the LABEL_KEYS, one row per transition), swaps them in with ``metadata`` merged into
         the dataset's, and returns the reloaded dataset."""
         candidate = self.transitions.clone(False)
         candidate.update(labels)
-        validate_transitions(candidate, len(self.vocabulary), int(self.keyframe_poses.shape[0]), labelled=True,
-                             where=f"{self.path}: new labels")
+        validate_transitions(
+            candidate,
+            len(self.vocabulary),
+            int(self.keyframe_poses.shape[0]),
+            labelled=True,
+            where=f"{self.path}: new labels",
+        )
         labels_path = self.path / "labels"
         _remove_stale_temporaries(labels_path)
         try:

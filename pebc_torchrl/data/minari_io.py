@@ -34,6 +34,7 @@ Examples:
     ...     ds.to_minari("pebc/toy-random-v0", root=f"{tmp}/minari")
     ...     back = from_minari("pebc/toy-random-v0", f"{tmp}/back", root=f"{tmp}/minari")
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -47,9 +48,9 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from pebc_torchrl.version import __version__
 from pebc_torchrl.data.pixels import store_frames_once
 from pebc_torchrl.data.validation import LABEL_KEYS, REQUIRED_METADATA, DatasetError
+from pebc_torchrl.version import __version__
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["MinariContents", "minari_replay_buffer", "minari_root", "read_minari", "to_minari"]
@@ -81,15 +82,16 @@ def _datasets_path(path: Path):
 
 def _import_minari():
     try:
-        import minari
         import h5py  # noqa: F401  (minari's HDF5 storage, the format TorchRL reads)
+        import minari
     except ImportError as err:
         raise ImportError(f"Minari export needs the minari extra (pip install 'pebc_torchrl[minari]'): {err}") from None
     return minari
 
 
-def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *, overwrite: bool = False,
-              **minari_fields) -> Path:
+def to_minari(
+    dataset, dataset_id: str, root: str | os.PathLike | None = None, *, overwrite: bool = False, **minari_fields
+) -> Path:
     """Writes ``dataset`` (an :class:`~pebc_torchrl.data.OfflineDataset`) as the local Minari dataset
     ``dataset_id`` under ``root`` (see :func:`minari_root`) and returns its directory.
 
@@ -110,14 +112,25 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
     labelled = dataset.labelled
     order = torch.argsort(td["rollout_id"], stable=True)  # rows of a rollout stay in time order
     _, counts = torch.unique_consecutive(td["rollout_id"][order], return_counts=True)
-    keys = ["observation", "action", "ego_pose", *_STATE_INFOS, ("next", "observation"), ("next", "ego_pose"),
-            ("next", "reward"), ("next", "terminated"), ("next", "truncated"), ("next", "event")]
+    keys = [
+        "observation",
+        "action",
+        "ego_pose",
+        *_STATE_INFOS,
+        ("next", "observation"),
+        ("next", "ego_pose"),
+        ("next", "reward"),
+        ("next", "terminated"),
+        ("next", "truncated"),
+        ("next", "event"),
+    ]
     if labelled:
         keys += list(LABEL_KEYS)
     data = td.select(*keys)[order].to_tensordict()
     # the simulator's reward: a labelled dataset's transitions carry the labelled one, its own file the first
     simulator_reward = (type(dataset).load(dataset.path, with_labels=False).transitions if labelled else td)[
-        "next", "reward"][order].reshape(-1)
+        "next", "reward"
+    ][order].reshape(-1)
     frames = getattr(dataset, "frames", None)
     if frames is not None:  # each decision's raster beside its proprioception
         data["pixel_index"], data["next", "pixel_index"] = td["pixel_index"][order], td["next", "pixel_index"][order]
@@ -143,16 +156,22 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
             infos["pseudo_expert_traj"] = torch.cat([ep["pseudo_expert_traj"], ep["pseudo_expert_traj"][-1:]]).numpy()
             for name, key in _REWARD_PARTS.items():
                 infos[name] = _pad_first(ep[key].reshape(n))
-        episodes.append(EpisodeBuffer(
-            observations=observations,
-            actions=ep["action"].numpy(), rewards=ep["next", "reward"].reshape(n).numpy(),
-            terminations=ep["next", "terminated"].reshape(n).numpy(),
-            truncations=ep["next", "truncated"].reshape(n).numpy(), infos=infos))
+        episodes.append(
+            EpisodeBuffer(
+                observations=observations,
+                actions=ep["action"].numpy(),
+                rewards=ep["next", "reward"].reshape(n).numpy(),
+                terminations=ep["next", "terminated"].reshape(n).numpy(),
+                truncations=ep["next", "truncated"].reshape(n).numpy(),
+                infos=infos,
+            )
+        )
     obs_dim = int(td["observation"].shape[-1])
     observation_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
     if frames is not None:
-        observation_space = gym.spaces.Dict({"observation": observation_space, "pixels": gym.spaces.Box(
-            0, 255, tuple(frames.shape[1:]), np.uint8)})
+        observation_space = gym.spaces.Dict(
+            {"observation": observation_space, "pixels": gym.spaces.Box(0, 255, tuple(frames.shape[1:]), np.uint8)}
+        )
     metadata = {key: value for key, value in dataset.metadata.items()}
     root.mkdir(parents=True, exist_ok=True)
     staging = Path(root / f".{dataset_id.replace('/', '_')}.tmp-{os.getpid()}")
@@ -164,17 +183,29 @@ def to_minari(dataset, dataset_id: str, root: str | os.PathLike | None = None, *
             # missing env spec (the toy env needs the dataset's vocabulary and testbed, kept in pebc_metadata)
             warnings.filterwarnings("ignore", message=".*(is set to None|env_spec is None)", category=UserWarning)
             written = minari.create_dataset_from_buffers(
-                dataset_id, episodes, algorithm_name=str(metadata.get("mixture", "pebc_torchrl")),
+                dataset_id,
+                episodes,
+                algorithm_name=str(metadata.get("mixture", "pebc_torchrl")),
                 observation_space=observation_space,
-                action_space=gym.spaces.Discrete(len(dataset.vocabulary)), data_format="hdf5",
+                action_space=gym.spaces.Discrete(len(dataset.vocabulary)),
+                data_format="hdf5",
                 description=f"pebc_torchrl offline driving dataset ({metadata.get('mixture', '?')}, testbed "
-                            f"{dataset.testbed})", **minari_fields)
-            written.storage.update_metadata({
-                "pebc_metadata": metadata,
-                "pebc_vocabulary": {"prototypes": dataset.vocabulary.prototypes.tolist(), "dt": dataset.vocabulary.dt},
-                "pebc_expert_logs": {"keyframe_poses": dataset.keyframe_poses.tolist(),
-                                     "num_frames": dataset.num_frames.tolist()},
-            })
+                f"{dataset.testbed})",
+                **minari_fields,
+            )
+            written.storage.update_metadata(
+                {
+                    "pebc_metadata": metadata,
+                    "pebc_vocabulary": {
+                        "prototypes": dataset.vocabulary.prototypes.tolist(),
+                        "dt": dataset.vocabulary.dt,
+                    },
+                    "pebc_expert_logs": {
+                        "keyframe_poses": dataset.keyframe_poses.tolist(),
+                        "num_frames": dataset.num_frames.tolist(),
+                    },
+                }
+            )
         if target.exists():
             shutil.rmtree(target)
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -223,8 +254,9 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
         meta = source.storage.metadata
         missing = [k for k in ("pebc_metadata", "pebc_vocabulary", "pebc_expert_logs") if k not in meta]
         if missing:
-            raise DatasetError(f"Minari dataset {dataset_id!r} was not written by to_minari: no {', '.join(missing)} "
-                               f"in its metadata")
+            raise DatasetError(
+                f"Minari dataset {dataset_id!r} was not written by to_minari: no {', '.join(missing)} in its metadata"
+            )
         episodes = list(source.iterate_episodes())
     parts = []
     for ep in episodes:
@@ -235,24 +267,37 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
             pixels = torch.as_tensor(ep.observations["pixels"])
         obs = torch.as_tensor(ep.observations["observation"] if pixels is not None else ep.observations)
         pose = torch.as_tensor(info["ego_pose"])
-        step = {"observation": obs[:-1], "action": torch.as_tensor(ep.actions, dtype=torch.int64), "ego_pose": pose[:-1],
-                "row": torch.as_tensor(info["row"][:-1], dtype=torch.int64),
-                **{key: torch.as_tensor(info[key][:-1], dtype=torch.int64) for key in _STATE_INFOS},
-                "next": {"observation": obs[1:], "ego_pose": pose[1:],
-                         "reward": torch.as_tensor(info["simulator_reward"][1:], dtype=torch.float32).view(n, 1),
-                         "terminated": torch.as_tensor(ep.terminations).view(n, 1),
-                         "truncated": torch.as_tensor(ep.truncations).view(n, 1),
-                         "event": torch.as_tensor(info["event"][1:], dtype=torch.int64)}}
+        step = {
+            "observation": obs[:-1],
+            "action": torch.as_tensor(ep.actions, dtype=torch.int64),
+            "ego_pose": pose[:-1],
+            "row": torch.as_tensor(info["row"][:-1], dtype=torch.int64),
+            **{key: torch.as_tensor(info[key][:-1], dtype=torch.int64) for key in _STATE_INFOS},
+            "next": {
+                "observation": obs[1:],
+                "ego_pose": pose[1:],
+                "reward": torch.as_tensor(info["simulator_reward"][1:], dtype=torch.float32).view(n, 1),
+                "terminated": torch.as_tensor(ep.terminations).view(n, 1),
+                "truncated": torch.as_tensor(ep.truncations).view(n, 1),
+                "event": torch.as_tensor(info["event"][1:], dtype=torch.int64),
+            },
+        }
         step["next"]["done"] = step["next"]["terminated"] | step["next"]["truncated"]
         if pixels is not None:
             step["pixels"], step["next"]["pixels"] = pixels[:-1], pixels[1:]
         labels = None
         if "pseudo_expert_action" in info:
-            labels = {"pseudo_expert_action": torch.as_tensor(info["pseudo_expert_action"][:-1], dtype=torch.int64),
-                      "pseudo_expert_traj": torch.as_tensor(info["pseudo_expert_traj"][:-1], dtype=torch.float32),
-                      "next": {"reward": torch.as_tensor(ep.rewards, dtype=torch.float32).view(n, 1),
-                               **{key[1]: torch.as_tensor(info[name][1:], dtype=torch.float32).view(n, 1)
-                                  for name, key in _REWARD_PARTS.items()}}}
+            labels = {
+                "pseudo_expert_action": torch.as_tensor(info["pseudo_expert_action"][:-1], dtype=torch.int64),
+                "pseudo_expert_traj": torch.as_tensor(info["pseudo_expert_traj"][:-1], dtype=torch.float32),
+                "next": {
+                    "reward": torch.as_tensor(ep.rewards, dtype=torch.float32).view(n, 1),
+                    **{
+                        key[1]: torch.as_tensor(info[name][1:], dtype=torch.float32).view(n, 1)
+                        for name, key in _REWARD_PARTS.items()
+                    },
+                },
+            }
         parts.append((TensorDict(step, batch_size=[n]), None if labels is None else TensorDict(labels, batch_size=[n])))
     steps = torch.cat([p[0] for p in parts])
     order = torch.argsort(steps["row"])
@@ -265,19 +310,32 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
     vocab = meta["pebc_vocabulary"]
     logs = meta["pebc_expert_logs"]
     # what the write and the labelling set again: the required fields, and the labels' own
-    metadata = {k: v for k, v in meta["pebc_metadata"].items()
-                if k not in {*REQUIRED_METADATA, "reward", "pseudo_expert"}}
+    metadata = {
+        k: v for k, v in meta["pebc_metadata"].items() if k not in {*REQUIRED_METADATA, "reward", "pseudo_expert"}
+    }
     labels = None if parts[0][1] is None else torch.cat([p[1] for p in parts])[order]
     return MinariContents(
-        transitions, (torch.tensor(logs["keyframe_poses"], dtype=torch.float32),
-                      torch.tensor(logs["num_frames"], dtype=torch.int64)),
-        ActionVocabulary(torch.tensor(vocab["prototypes"], dtype=torch.float32), dt=float(vocab["dt"])), metadata,
-        labels, {k: meta["pebc_metadata"][k] for k in ("reward", "pseudo_expert") if k in meta["pebc_metadata"]},
-        frames)
+        transitions,
+        (
+            torch.tensor(logs["keyframe_poses"], dtype=torch.float32),
+            torch.tensor(logs["num_frames"], dtype=torch.int64),
+        ),
+        ActionVocabulary(torch.tensor(vocab["prototypes"], dtype=torch.float32), dt=float(vocab["dt"])),
+        metadata,
+        labels,
+        {k: meta["pebc_metadata"][k] for k in ("reward", "pseudo_expert") if k in meta["pebc_metadata"]},
+        frames,
+    )
 
 
-def minari_replay_buffer(dataset_id: str, root: str | os.PathLike | None = None, *, batch_size: int,
-                         torchrl_root: str | os.PathLike, **kwargs):
+def minari_replay_buffer(
+    dataset_id: str,
+    root: str | os.PathLike | None = None,
+    *,
+    batch_size: int,
+    torchrl_root: str | os.PathLike,
+    **kwargs,
+):
     """TorchRL's ``MinariExperienceReplay`` over the local Minari dataset ``dataset_id`` (under ``root``), its
     preprocessed copy written under ``torchrl_root``; ``kwargs`` go to ``MinariExperienceReplay``.
 
@@ -292,27 +350,36 @@ def minari_replay_buffer(dataset_id: str, root: str | os.PathLike | None = None,
     from torchrl.envs import RenameTransform
 
     with _datasets_path(minari_root(root)):
-        buffer = MinariExperienceReplay(dataset_id, batch_size=batch_size, root=str(torchrl_root),
-                                        load_from_local_minari=True, **kwargs)
+        buffer = MinariExperienceReplay(
+            dataset_id, batch_size=batch_size, root=str(torchrl_root), load_from_local_minari=True, **kwargs
+        )
         episodes = sorted(minari.load_dataset(dataset_id).iterate_episodes(), key=lambda ep: ep.id)
     data = buffer._storage._storage
     if ("info", "pseudo_expert_action") in data.keys(True, True):
-        buffer.append_transform(RenameTransform([("info", "pseudo_expert_action")], ["pseudo_expert_action"],
-                                                create_copy=True))
+        buffer.append_transform(
+            RenameTransform([("info", "pseudo_expert_action")], ["pseudo_expert_action"], create_copy=True)
+        )
     first = len(episodes[0].actions)
-    if all(torch.equal(data[key][:first], torch.as_tensor(value[:-1]).to(data[key].dtype))
-           for key, value in _observations(episodes[0].observations).items()):
+    if all(
+        torch.equal(data[key][:first], torch.as_tensor(value[:-1]).to(data[key].dtype))
+        for key, value in _observations(episodes[0].observations).items()
+    ):
         return buffer
     start = 0
     for ep in episodes:
         rows = slice(start, start + len(ep.actions))
         n = len(ep.actions)
         observations = _observations(ep.observations)
-        values = {**{key: value[:-1] for key, value in observations.items()},
-                  **{("next", *((key,) if isinstance(key, str) else key)): value[1:] for key, value in observations.items()},
-                  "action": ep.actions, "episode": np.full(n, ep.id), ("next", "reward"): ep.rewards[:, None],
-                  ("next", "terminated"): ep.terminations[:, None], ("next", "truncated"): ep.truncations[:, None],
-                  ("next", "done"): (ep.terminations | ep.truncations)[:, None]}
+        values = {
+            **{key: value[:-1] for key, value in observations.items()},
+            **{("next", *((key,) if isinstance(key, str) else key)): value[1:] for key, value in observations.items()},
+            "action": ep.actions,
+            "episode": np.full(n, ep.id),
+            ("next", "reward"): ep.rewards[:, None],
+            ("next", "terminated"): ep.terminations[:, None],
+            ("next", "truncated"): ep.truncations[:, None],
+            ("next", "done"): (ep.terminations | ep.truncations)[:, None],
+        }
         for name, value in ep.infos.items():
             values[("info", name)], values[("next", "info", name)] = value[:-1], value[1:]
         for key, value in values.items():

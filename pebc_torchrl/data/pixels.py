@@ -21,6 +21,7 @@ Examples:
     >>> out["pixels"].shape, out["pixels"][:, ::3, 0, 0].tolist(), out["next", "pixels"][:, ::3, 0, 0].tolist()
     (torch.Size([2, 6, 32, 32]), [[0, 1], [1, 2]], [[1, 2], [2, 3]])
 """
+
 from __future__ import annotations
 
 import torch
@@ -30,8 +31,16 @@ from torchrl.envs import Transform
 
 from pebc_torchrl.envs.observation import PROPRIO, RASTER_SIZE
 
-__all__ = ["FRAME_SHAPE", "PROPRIO", "FrameStack", "Proprioception", "as_rasters", "previous_rows",
-           "store_frames_once", "validate_frames"]
+__all__ = [
+    "FRAME_SHAPE",
+    "PROPRIO",
+    "FrameStack",
+    "Proprioception",
+    "as_rasters",
+    "previous_rows",
+    "store_frames_once",
+    "validate_frames",
+]
 
 FRAME_SHAPE = (3, RASTER_SIZE, RASTER_SIZE)
 
@@ -50,14 +59,18 @@ def as_rasters(frames: torch.Tensor, name: str = "pixels") -> torch.Tensor:
         ValueError: 'pixels' must be uint8 RGB frames [N, 3, H, W] or [N, H, W, 3], got torch.float32 (2, 64, 64)
     """
     if frames.dtype != torch.uint8 or frames.ndim != 4 or 3 not in (frames.shape[1], frames.shape[-1]):
-        raise ValueError(f"{name!r} must be uint8 RGB frames [N, 3, H, W] or [N, H, W, 3], got {frames.dtype} "
-                         f"{tuple(frames.shape)}")
+        raise ValueError(
+            f"{name!r} must be uint8 RGB frames [N, 3, H, W] or [N, H, W, 3], got {frames.dtype} {tuple(frames.shape)}"
+        )
     if frames.shape[1] != 3:  # channels last
         frames = frames.permute(0, 3, 1, 2)
     if tuple(frames.shape[1:]) == FRAME_SHAPE:
         return frames.contiguous()
-    resized = torch.nn.functional.adaptive_avg_pool2d(frames.float(), RASTER_SIZE) if min(frames.shape[2:]) >= \
-        RASTER_SIZE else torch.nn.functional.interpolate(frames.float(), size=RASTER_SIZE, mode="bilinear")
+    resized = (
+        torch.nn.functional.adaptive_avg_pool2d(frames.float(), RASTER_SIZE)
+        if min(frames.shape[2:]) >= RASTER_SIZE
+        else torch.nn.functional.interpolate(frames.float(), size=RASTER_SIZE, mode="bilinear")
+    )
     return resized.round().clamp(0, 255).to(torch.uint8)
 
 
@@ -80,8 +93,10 @@ def store_frames_once(transitions: TensorDictBase) -> tuple[TensorDictBase, torc
     for key in ("pixels", ("next", "pixels")):
         value = transitions.get(key, None)
         if value is None or value.dtype != torch.uint8 or tuple(value.shape[1:]) != FRAME_SHAPE:
-            raise ValueError(f"{key!r}: uint8 [N, {', '.join(map(str, FRAME_SHAPE))}] expected, got "
-                             f"{None if value is None else (value.dtype, tuple(value.shape))}")
+            raise ValueError(
+                f"{key!r}: uint8 [N, {', '.join(map(str, FRAME_SHAPE))}] expected, got "
+                f"{None if value is None else (value.dtype, tuple(value.shape))}"
+            )
     n = transitions.shape[0]
     previous = previous_rows(transitions["rollout_id"], transitions["frame"])
     following = torch.full((n,), -1, dtype=torch.long)
@@ -108,8 +123,10 @@ def validate_frames(frames, transitions: TensorDictBase, where: str, *, proprioc
     from pebc_torchrl.data.validation import DatasetError
 
     if frames is None or frames.dtype != torch.uint8 or tuple(frames.shape[1:]) != FRAME_SHAPE:
-        raise DatasetError(f"{where}: 'pixels' must be uint8 [M, {', '.join(map(str, FRAME_SHAPE))}], got "
-                           f"{None if frames is None else (str(frames.dtype), tuple(frames.shape))}")
+        raise DatasetError(
+            f"{where}: 'pixels' must be uint8 [M, {', '.join(map(str, FRAME_SHAPE))}], got "
+            f"{None if frames is None else (str(frames.dtype), tuple(frames.shape))}"
+        )
     for key in ("pixel_index", ("next", "pixel_index")):
         index = transitions.get(key, None)
         if index is None or index.dtype != torch.int64:
@@ -120,8 +137,10 @@ def validate_frames(frames, transitions: TensorDictBase, where: str, *, proprioc
         raise DatasetError(f"{where}: a transition's own frame must be its row (pixel_index[i] == i)")
     width = PROPRIO.stop - PROPRIO.start
     if proprioception and transitions["observation"].shape[-1] != width:
-        raise DatasetError(f"{where}: a pixel dataset's observation is the ego's proprioception ({width} floats), "
-                           f"got {transitions['observation'].shape[-1]}")
+        raise DatasetError(
+            f"{where}: a pixel dataset's observation is the ego's proprioception ({width} floats), "
+            f"got {transitions['observation'].shape[-1]}"
+        )
 
 
 class FrameStack(Transform):
@@ -172,6 +191,7 @@ class Proprioception(Transform):
 
     def transform_observation_spec(self, observation_spec):
         spec = observation_spec["observation"]
-        observation_spec["observation"] = Unbounded(shape=(*spec.shape[:-1], PROPRIO.stop - PROPRIO.start),
-                                                    dtype=spec.dtype, device=spec.device)
+        observation_spec["observation"] = Unbounded(
+            shape=(*spec.shape[:-1], PROPRIO.stop - PROPRIO.start), dtype=spec.dtype, device=spec.device
+        )
         return observation_spec

@@ -10,6 +10,7 @@
 - Spec strings: ``"vad:0.2"`` (regression IL, sigma 0.2), ``"vadv2:0.1"``, ``"random"``, ``"il"``
   (regression IL, no noise), see :func:`parse_policy_spec`.
 """
+
 from __future__ import annotations
 
 import math
@@ -67,8 +68,13 @@ class WaypointPlanner(nn.Module):
     def __init__(self, obs_dim: int = OBSERVATION_DIM, horizon: int = 6, hidden_dim: int = 256) -> None:
         super().__init__()
         self.horizon = horizon
-        self.net = nn.Sequential(nn.Linear(obs_dim, hidden_dim), nn.GELU(), nn.Linear(hidden_dim, hidden_dim),
-                                 nn.GELU(), nn.Linear(hidden_dim, horizon * 2))
+        self.net = nn.Sequential(
+            nn.Linear(obs_dim, hidden_dim),
+            nn.GELU(),
+            nn.Linear(hidden_dim, hidden_dim),
+            nn.GELU(),
+            nn.Linear(hidden_dim, horizon * 2),
+        )
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         return self.net(observation).unflatten(-1, (self.horizon, 2))
@@ -92,8 +98,18 @@ def expert_states(suite="train", *, horizon: int = 6, progress: bool = False, pi
     return world.expert_states(suite, horizon=horizon, **extra)
 
 
-def _fit(module: nn.Module, data: TensorDict, loss_fn, *, steps: int, batch_size: int, lr: float, seed: int,
-         desc: str, progress: bool) -> list[float]:
+def _fit(
+    module: nn.Module,
+    data: TensorDict,
+    loss_fn,
+    *,
+    steps: int,
+    batch_size: int,
+    lr: float,
+    seed: int,
+    desc: str,
+    progress: bool,
+) -> list[float]:
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, steps)
@@ -110,8 +126,16 @@ def _fit(module: nn.Module, data: TensorDict, loss_fn, *, steps: int, batch_size
     return losses
 
 
-def train_il_planner(suite="train", *, steps: int = 3000, batch_size: int = 256, lr: float = 1e-3,
-                     hidden_dim: int = 256, seed: int = 0, progress: bool = False) -> TensorDictModule:
+def train_il_planner(
+    suite="train",
+    *,
+    steps: int = 3000,
+    batch_size: int = 256,
+    lr: float = 1e-3,
+    hidden_dim: int = 256,
+    seed: int = 0,
+    progress: bool = False,
+) -> TensorDictModule:
     """The regression IL planner: MSE on the log's future waypoints at states along the expert logs.
 
     Returns a ``TensorDictModule`` reading ``observation`` and writing ``waypoints`` [*B, T, 2].
@@ -119,15 +143,33 @@ def train_il_planner(suite="train", *, steps: int = 3000, batch_size: int = 256,
     data = expert_states(suite, progress=progress)
     torch.manual_seed(seed)
     planner = WaypointPlanner(data["observation"].shape[-1], data["expert_traj"].shape[-2], hidden_dim)
-    _fit(planner, data, lambda b: (planner(b["observation"]) - b["expert_traj"]).pow(2).mean(),
-         steps=steps, batch_size=batch_size, lr=lr, seed=seed, desc="IL planner (regression)", progress=progress)
+    _fit(
+        planner,
+        data,
+        lambda b: (planner(b["observation"]) - b["expert_traj"]).pow(2).mean(),
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        desc="IL planner (regression)",
+        progress=progress,
+    )
     planner.eval()
     return TensorDictModule(planner, in_keys=["observation"], out_keys=["waypoints"])
 
 
-def train_il_classifier(network: TensorDictModuleBase, vocabulary: ActionVocabulary, suite="train",
-                        *, steps: int = 3000, batch_size: int = 256, lr: float = 1e-3, seed: int = 0,
-                        logits_key: str = "logits", progress: bool = False) -> TensorDictModuleBase:
+def train_il_classifier(
+    network: TensorDictModuleBase,
+    vocabulary: ActionVocabulary,
+    suite="train",
+    *,
+    steps: int = 3000,
+    batch_size: int = 256,
+    lr: float = 1e-3,
+    seed: int = 0,
+    logits_key: str = "logits",
+    progress: bool = False,
+) -> TensorDictModuleBase:
     """Trains ``network`` in place with cross-entropy toward the prototype nearest the log's future."""
     data = expert_states(suite, horizon=vocabulary.horizon, progress=progress)
     data["target"] = vocabulary.nearest(data["expert_traj"])
@@ -137,8 +179,17 @@ def train_il_classifier(network: TensorDictModuleBase, vocabulary: ActionVocabul
         logits = network(batch.select("observation").copy())[logits_key]
         return nn.functional.cross_entropy(logits, batch["target"])
 
-    _fit(network, data, loss_fn, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
-         desc="IL classifier", progress=progress)
+    _fit(
+        network,
+        data,
+        loss_fn,
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        desc="IL classifier",
+        progress=progress,
+    )
     return network
 
 
@@ -160,8 +211,14 @@ class NoisyPolicy(TensorDictModuleBase):
         tensor([1, 1, 1])
     """
 
-    def __init__(self, base: TensorDictModuleBase, vocabulary: ActionVocabulary, sigma: float, *,
-                 generator: torch.Generator | None = None) -> None:
+    def __init__(
+        self,
+        base: TensorDictModuleBase,
+        vocabulary: ActionVocabulary,
+        sigma: float,
+        *,
+        generator: torch.Generator | None = None,
+    ) -> None:
         super().__init__()
         self.base, self.vocabulary, self.sigma = base, vocabulary, float(sigma)
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)

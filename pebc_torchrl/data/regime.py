@@ -29,6 +29,7 @@ Examples:
     >>> returns.tolist()
     [-2.5, -5.0, -10.0]
 """
+
 from __future__ import annotations
 
 import torch
@@ -38,6 +39,7 @@ from pebc_torchrl.defaults import DEFAULT_GAMMA
 from pebc_torchrl.envs.events import Event
 
 __all__ = ["dataset_summary", "discounted_returns", "regime_by_behaviour", "reward_regime", "summary_table"]
+
 
 def discounted_returns(transitions: TensorDictBase, key, *, gamma: float) -> torch.Tensor:
     """Discounted return-to-go of ``key`` [N] or [N, 1] within each rollout (``rollout_id``, ordered by ``frame``)."""
@@ -66,9 +68,17 @@ def _quantile(x: torch.Tensor, q: float) -> float:
 
 
 @torch.no_grad()
-def reward_regime(transitions: TensorDictBase, *, w_imitation: float, w_event: float, c_collision: float,
-                  stop_action: int | None, extrapolated: torch.Tensor, gamma: float = DEFAULT_GAMMA,
-                  names: list[str] | None = None) -> dict[str, dict[str, float]]:
+def reward_regime(
+    transitions: TensorDictBase,
+    *,
+    w_imitation: float,
+    w_event: float,
+    c_collision: float,
+    stop_action: int | None,
+    extrapolated: torch.Tensor,
+    gamma: float = DEFAULT_GAMMA,
+    names: list[str] | None = None,
+) -> dict[str, dict[str, float]]:
     """The regime fields (module docstring) per behaviour of labelled ``transitions``.
 
     ``extrapolated`` (bool [N]) marks the transitions whose pseudo-expert future passes the log end;
@@ -90,7 +100,9 @@ def reward_regime(transitions: TensorDictBase, *, w_imitation: float, w_event: f
         out[name] = {
             "imitation_share": float(g_imitation / (g_imitation + g_event)) if g_imitation + g_event > 0 else 0.0,
             "ending_cheaper": float((imitation[mask] < w_event * c_collision).float().mean()),
-            "d_p50": _quantile(d, 0.5), "d_p90": _quantile(d, 0.9), "d_p99": _quantile(d, 0.99),
+            "d_p50": _quantile(d, 0.5),
+            "d_p90": _quantile(d, 0.9),
+            "d_p99": _quantile(d, 0.99),
             "d_mean": float(d.mean()),
             "pe_stop": float((expert_action[mask] == stop_action).float().mean()) if stop_action is not None else 0.0,
             "pe_backwards": float((final[mask, 0] < 0).float().mean()),
@@ -144,7 +156,8 @@ def dataset_summary(dataset, *, gamma: float = DEFAULT_GAMMA, chunk_size: int = 
         ends = event[mask & done]
         name = names[b] if b < len(names) else str(b)
         out[name] = {
-            "transitions": int(mask.sum()), "rollouts": rollouts,
+            "transitions": int(mask.sum()),
+            "rollouts": rollouts,
             "mean_rollout_length": float(mask.sum()) / max(rollouts, 1),
             "collision_rate": float((ends == Event.COLLISION).sum()) / max(rollouts, 1),
             "off_road_rate": float((ends == Event.OFF_ROAD).sum()) / max(rollouts, 1),
@@ -153,38 +166,76 @@ def dataset_summary(dataset, *, gamma: float = DEFAULT_GAMMA, chunk_size: int = 
     if dataset.labelled:
         weights = {"w_imitation": 0.1, "w_event": 1.0, "c_collision": -10.0, **dataset.metadata.get("reward", {})}
         pe = dataset.pseudo_expert()
-        extrapolated = torch.cat([pe(dataset.transitions["scene_id"][i:i + chunk_size],
-                                     dataset.transitions["ego_pose"][i:i + chunk_size]).extrapolated
-                                  for i in range(0, len(dataset), chunk_size)]) if len(dataset) else torch.zeros(0)
+        extrapolated = (
+            torch.cat(
+                [
+                    pe(
+                        dataset.transitions["scene_id"][i : i + chunk_size],
+                        dataset.transitions["ego_pose"][i : i + chunk_size],
+                    ).extrapolated
+                    for i in range(0, len(dataset), chunk_size)
+                ]
+            )
+            if len(dataset)
+            else torch.zeros(0)
+        )
         stop = 0 if bool((dataset.vocabulary.prototypes[0] == 0).all()) else None
-        keys = ["rollout_id", "frame", "behavior_id", "pseudo_expert_action", "pseudo_expert_traj",
-                ("next", "reward_imitation"), ("next", "reward_event"), ("next", "event")]
-        regime = reward_regime(dataset.transitions.select(*keys), w_imitation=weights["w_imitation"],
-                               w_event=weights["w_event"], c_collision=weights["c_collision"], stop_action=stop,
-                               extrapolated=extrapolated, gamma=gamma, names=names)
+        keys = [
+            "rollout_id",
+            "frame",
+            "behavior_id",
+            "pseudo_expert_action",
+            "pseudo_expert_traj",
+            ("next", "reward_imitation"),
+            ("next", "reward_event"),
+            ("next", "event"),
+        ]
+        regime = reward_regime(
+            dataset.transitions.select(*keys),
+            w_imitation=weights["w_imitation"],
+            w_event=weights["w_event"],
+            c_collision=weights["c_collision"],
+            stop_action=stop,
+            extrapolated=extrapolated,
+            gamma=gamma,
+            names=names,
+        )
         for name, values in regime.items():
             out[name].update(values)
     return out
+
 
 def summary_table(dataset) -> str:
     """:func:`dataset_summary` as a table, with a column per event that the dataset's world has (``World.EVENTS``)."""
     summary = dataset_summary(dataset)
     regime = dataset.labelled
     events = _world_events(dataset)
-    rows = ["| behaviour | transitions | rollouts | mean length | "
-            + " | ".join(e.replace("_", "-") for e in events) + " |"
-            + (" imitation share | ending cheaper | D p50 / p90 / p99 (m^2) | PE stop | PE backwards | "
-               "PE extrapolated | events / step |" if regime else ""),
-            "|---|---:|---:|---:|" + "---:|" * len(events) + ("---:|" * 7 if regime else "")]
+    rows = [
+        "| behaviour | transitions | rollouts | mean length | "
+        + " | ".join(e.replace("_", "-") for e in events)
+        + " |"
+        + (
+            " imitation share | ending cheaper | D p50 / p90 / p99 (m^2) | PE stop | PE backwards | "
+            "PE extrapolated | events / step |"
+            if regime
+            else ""
+        ),
+        "|---|---:|---:|---:|" + "---:|" * len(events) + ("---:|" * 7 if regime else ""),
+    ]
     for name, s in summary.items():
-        row = (f"| {name} | {s['transitions']} | {s['rollouts']} | {s['mean_rollout_length']:.2f} | "
-               + "".join(f"{s[f'{e}_rate']:.3f} | " for e in events)).rstrip()
+        row = (
+            f"| {name} | {s['transitions']} | {s['rollouts']} | {s['mean_rollout_length']:.2f} | "
+            + "".join(f"{s[f'{e}_rate']:.3f} | " for e in events)
+        ).rstrip()
         if regime:
-            row += (f" {s['imitation_share']:.3f} | {s['ending_cheaper']:.3f} | {s['d_p50']:.1f} / "
-                    f"{s['d_p90']:.1f} / {s['d_p99']:.1f} | {s['pe_stop']:.3f} | {s['pe_backwards']:.3f} | "
-                    f"{s['pe_extrapolated']:.3f} | {s['event_rate']:.4f} |")
+            row += (
+                f" {s['imitation_share']:.3f} | {s['ending_cheaper']:.3f} | {s['d_p50']:.1f} / "
+                f"{s['d_p90']:.1f} / {s['d_p99']:.1f} | {s['pe_stop']:.3f} | {s['pe_backwards']:.3f} | "
+                f"{s['pe_extrapolated']:.3f} | {s['event_rate']:.4f} |"
+            )
         rows.append(row)
     return "\n".join(rows)
+
 
 def _world_events(dataset) -> tuple[str, ...]:
     # a dataset of no registered world (or of one whose dependencies are missing) shows every event

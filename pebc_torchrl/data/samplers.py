@@ -18,6 +18,7 @@ Examples:
     >>> sampler.draw(6, torch.Generator().manual_seed(0)).view(-1, 3).shape
     torch.Size([2, 3])
 """
+
 from __future__ import annotations
 
 import torch
@@ -80,12 +81,17 @@ class SubsetSliceSampler(_StatelessSampler):
         ids = rollout_id[order]
         n = order.numel()
         # a window of the ordered rows lies in one rollout when its first and last rows do (rollouts are contiguous)
-        starts = (ids[slice_len - 1:] == ids[:max(n - slice_len + 1, 0)]).nonzero().squeeze(-1) if n >= slice_len \
+        starts = (
+            (ids[slice_len - 1 :] == ids[: max(n - slice_len + 1, 0)]).nonzero().squeeze(-1)
+            if n >= slice_len
             else torch.zeros(0, dtype=torch.long)
+        )
         if starts.numel() == 0:
             longest = int(torch.unique(ids, return_counts=True)[1].max()) if n else 0
-            raise ValueError(f"no rollout of the split has {slice_len} transitions (the longest has {longest}): "
-                             f"use a slice length of at most {longest}")
+            raise ValueError(
+                f"no rollout of the split has {slice_len} transitions (the longest has {longest}): "
+                f"use a slice length of at most {longest}"
+            )
         self.slice_len, self.order, self.starts = slice_len, order, starts
 
     @property
@@ -96,8 +102,10 @@ class SubsetSliceSampler(_StatelessSampler):
     def draw(self, batch_size: int, generator: torch.Generator | None) -> torch.Tensor:
         """The storage rows of ``batch_size / slice_len`` slices, flat."""
         if batch_size % self.slice_len:
-            raise ValueError(f"a batch of {batch_size} transitions is not a whole number of slices of "
-                             f"{self.slice_len}: make the batch size a multiple of the slice length")
+            raise ValueError(
+                f"a batch of {batch_size} transitions is not a whole number of slices of "
+                f"{self.slice_len}: make the batch size a multiple of the slice length"
+            )
         chosen = torch.randint(self.starts.numel(), (batch_size // self.slice_len,), generator=generator)
         return self.order[self.starts[chosen, None] + torch.arange(self.slice_len)].flatten()
 

@@ -8,6 +8,7 @@ Examples:
     >>> is_dataset(Path(tempfile.mkdtemp()))
     False
 """
+
 from __future__ import annotations
 
 import errno
@@ -74,13 +75,18 @@ NOTHING_WRITTEN = "nothing was written"
 
 def _nothing_written(message: str) -> str:
     """``message`` ending in the one wording of a refused or failed write (writes are atomic: nothing is left)."""
-    message = re.sub(r"[;.,]?\s*(nothing was (written|changed)|the dataset is unchanged)\.?$", "", message.rstrip(),
-                     flags=re.IGNORECASE)
+    message = re.sub(
+        r"[;.,]?\s*(nothing was (written|changed)|the dataset is unchanged)\.?$",
+        "",
+        message.rstrip(),
+        flags=re.IGNORECASE,
+    )
     return f"{message.rstrip('.')}; {NOTHING_WRITTEN}"
 
 
 def _writes(fn):
     """Every :class:`DatasetError` of a write says, in one wording, that nothing was written."""
+
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
@@ -103,8 +109,10 @@ def check_writable(path: str | os.PathLike, *, overwrite: bool = False) -> None:
     if not any(path.iterdir()):
         return
     if not is_dataset(path):
-        raise DatasetError(f"{path}: a non-empty directory that is not a dataset; refusing to replace what "
-                           f"this library did not write (choose an empty or new path: --out)")
+        raise DatasetError(
+            f"{path}: a non-empty directory that is not a dataset; refusing to replace what "
+            f"this library did not write (choose an empty or new path: --out)"
+        )
     if not overwrite:
         raise DatasetError(f"{path}: a dataset exists there; pass overwrite=True (--overwrite) to replace it")
 
@@ -129,15 +137,18 @@ def check_space(path: Path, nbytes: int) -> None:
         probe = probe.parent
     free = shutil.disk_usage(probe).free
     if nbytes > free:
-        raise DatasetError(f"{path}: not enough disk space: the write needs {nbytes / 2**20:.2f} MiB, "
-                           f"{free / 2**20:.2f} MiB are free; nothing was written")
+        raise DatasetError(
+            f"{path}: not enough disk space: the write needs {nbytes / 2**20:.2f} MiB, "
+            f"{free / 2**20:.2f} MiB are free; nothing was written"
+        )
 
 
 def os_error(path: Path, err: OSError) -> DatasetError:
     """One line naming the path and the cause (ENOSPC, EROFS, EACCES, a quota, ...)."""
     cause = errno.errorcode.get(err.errno, "") if err.errno else ""
-    return DatasetError(f"{path}: cannot write: {err.strerror or err}{f' ({cause})' if cause else ''}; "
-                        f"nothing was changed")
+    return DatasetError(
+        f"{path}: cannot write: {err.strerror or err}{f' ({cause})' if cause else ''}; nothing was changed"
+    )
 
 
 def _replace_dir(tmp: Path, path: Path) -> None:

@@ -21,6 +21,7 @@ Examples:
     >>> out["action"].tolist(), out["rollout_id"].tolist(), num_actions
     ([0, 2, 1], [0, 0, 1], 3)
 """
+
 from __future__ import annotations
 
 import torch
@@ -38,17 +39,22 @@ def _index_actions(value: torch.Tensor, name: str, n: int, num_actions: int | No
         if num_actions is not None and value.shape[1] != num_actions:
             raise ValueError(f"{name!r} is one-hot over {value.shape[1]} actions, but num_actions={num_actions}.")
         if not bool(((value != 0).sum(-1) == 1).all()):
-            raise ValueError(f"{name!r} of shape {tuple(value.shape)} is read as one-hot actions, but some rows do not "
-                             f"hold exactly one non-zero entry.")
+            raise ValueError(
+                f"{name!r} of shape {tuple(value.shape)} is read as one-hot actions, but some rows do not "
+                f"hold exactly one non-zero entry."
+            )
         return value.to(torch.float32).argmax(-1), int(value.shape[1])
     if value.is_floating_point() or value.dtype == torch.bool:
-        raise ValueError(f"{name!r} must hold integer action indices [N] or one-hot actions [N, K], got "
-                         f"{value.dtype} of shape {tuple(value.shape)}.")
+        raise ValueError(
+            f"{name!r} must hold integer action indices [N] or one-hot actions [N, K], got "
+            f"{value.dtype} of shape {tuple(value.shape)}."
+        )
     if value.ndim == 2 and value.shape[1] == 1:
         value = value.squeeze(-1)
     if value.shape != (n,):
-        raise ValueError(f"{name!r} has shape {tuple(value.shape)}, expected ({n},) or ({n}, 1) indices, or ({n}, K) "
-                         f"one-hot.")
+        raise ValueError(
+            f"{name!r} has shape {tuple(value.shape)}, expected ({n},) or ({n}, 1) indices, or ({n}, K) one-hot."
+        )
     return value.long(), None
 
 
@@ -61,8 +67,9 @@ def _flag(td: TensorDictBase, key: NestedKey, n: int) -> torch.Tensor:
     return value.reshape(n, 1)
 
 
-def to_dataset_layout(td: TensorDictBase, *, num_actions: int | None = None,
-                      pseudo_expert_action: NestedKey | torch.Tensor | None = None) -> tuple[TensorDict, int]:
+def to_dataset_layout(
+    td: TensorDictBase, *, num_actions: int | None = None, pseudo_expert_action: NestedKey | torch.Tensor | None = None
+) -> tuple[TensorDict, int]:
     """``(transitions, K)``: the TorchRL transitions ``td`` (any batch shape: a collector's [envs, T] is flattened
     row-major, so each environment's steps stay in time order) in the dataset layout, and the number of actions
     (``num_actions``, or the one-hot width; index actions without ``num_actions`` are an error: their maximum may
@@ -79,12 +86,20 @@ def to_dataset_layout(td: TensorDictBase, *, num_actions: int | None = None,
     td = td.reshape(-1)
     n = td.shape[0]
     keys = set(td.keys(True, True))
-    required = ["observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
-                ("next", "terminated")]
+    required = [
+        "observation",
+        "action",
+        ("next", "observation"),
+        ("next", "reward"),
+        ("next", "done"),
+        ("next", "terminated"),
+    ]
     missing = [key for key in required if key not in keys]
     if missing:
-        raise ValueError(f"the transitions lack {', '.join(map(repr, missing))} (a TorchRL transition holds "
-                         f"observation, action and under 'next': observation, reward, done, terminated).")
+        raise ValueError(
+            f"the transitions lack {', '.join(map(repr, missing))} (a TorchRL transition holds "
+            f"observation, action and under 'next': observation, reward, done, terminated)."
+        )
     out = {}
     for key in ("observation", ("next", "observation")):
         value = td.get(key)
@@ -92,8 +107,10 @@ def to_dataset_layout(td: TensorDictBase, *, num_actions: int | None = None,
             raise ValueError(f"{key!r} must be a float tensor, got {value.dtype}.")
         out[key] = value.to(torch.float32)
     if out["observation"].shape != out[("next", "observation")].shape:
-        raise ValueError(f"'observation' {tuple(out['observation'].shape)} and ('next', 'observation') "
-                         f"{tuple(out[('next', 'observation')].shape)} differ in shape.")
+        raise ValueError(
+            f"'observation' {tuple(out['observation'].shape)} and ('next', 'observation') "
+            f"{tuple(out[('next', 'observation')].shape)} differ in shape."
+        )
     action, one_hot_k = _index_actions(td.get("action"), "action", n, num_actions)
     num_actions = num_actions or one_hot_k
     if num_actions is None:
@@ -101,8 +118,9 @@ def to_dataset_layout(td: TensorDictBase, *, num_actions: int | None = None,
     out["action"] = action
     reward = td.get(("next", "reward"))
     if not reward.is_floating_point() or reward.shape not in ((n,), (n, 1)):
-        raise ValueError(f"('next', 'reward') must be a float tensor of shape ({n}, 1), got {reward.dtype} "
-                         f"{tuple(reward.shape)}.")
+        raise ValueError(
+            f"('next', 'reward') must be a float tensor of shape ({n}, 1), got {reward.dtype} {tuple(reward.shape)}."
+        )
     out[("next", "reward")] = reward.to(torch.float32).reshape(n, 1)
     done, terminated = _flag(td, ("next", "done"), n), _flag(td, ("next", "terminated"), n)
     if ("next", "truncated") in keys:

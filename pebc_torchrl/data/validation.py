@@ -11,6 +11,7 @@ Examples:
     ...
     pebc_torchrl.data.validation.DatasetError: metadata.json: 'labelled' must be a bool, got 'false' (str)
 """
+
 from __future__ import annotations
 
 import json
@@ -23,42 +24,84 @@ from tensordict import TensorDictBase
 
 from pebc_torchrl.envs.events import EVENT_NAMES, Event
 
-__all__ = ["DRIVING_KEYS", "FORMAT_VERSION", "DatasetError", "check_memmap_files", "read_metadata", "validate_counts",
-           "validate_metadata", "validate_transitions"]
+__all__ = [
+    "DRIVING_KEYS",
+    "FORMAT_VERSION",
+    "DatasetError",
+    "check_memmap_files",
+    "read_metadata",
+    "validate_counts",
+    "validate_metadata",
+    "validate_transitions",
+]
 
 FORMAT_VERSION = 1
 INT_KEYS = ("action", "scene_id", "frame", "rollout_id", "behavior_id")
 #: what every dataset holds: a TorchRL transition (and the rollout it belongs to)
 REQUIRED = {
-    "observation": torch.float32, "action": torch.int64, "rollout_id": torch.int64,
-    ("next", "observation"): torch.float32, ("next", "reward"): torch.float32,
-    ("next", "done"): torch.bool, ("next", "terminated"): torch.bool, ("next", "truncated"): torch.bool,
+    "observation": torch.float32,
+    "action": torch.int64,
+    "rollout_id": torch.int64,
+    ("next", "observation"): torch.float32,
+    ("next", "reward"): torch.float32,
+    ("next", "done"): torch.bool,
+    ("next", "terminated"): torch.bool,
+    ("next", "truncated"): torch.bool,
 }
 #: what a world's collection adds, checked where present and required only by what uses it (pseudo-expert
 #: labelling, the reward regime, the per-behaviour summary)
 DRIVING_KEYS = {
-    "ego_pose": torch.float32, "scene_id": torch.int64, "frame": torch.int64, "behavior_id": torch.int64,
-    ("next", "ego_pose"): torch.float32, ("next", "event"): torch.int64,
+    "ego_pose": torch.float32,
+    "scene_id": torch.int64,
+    "frame": torch.int64,
+    "behavior_id": torch.int64,
+    ("next", "ego_pose"): torch.float32,
+    ("next", "event"): torch.int64,
 }
-TRAILING_SHAPES = {"ego_pose": (3,), ("next", "ego_pose"): (3,), ("next", "reward"): (1,), ("next", "done"): (1,),
-                   ("next", "terminated"): (1,), ("next", "truncated"): (1,)}
-LABEL_KEYS = {"pseudo_expert_action": torch.int64, "pseudo_expert_traj": torch.float32,
-              ("next", "reward"): torch.float32, ("next", "reward_imitation"): torch.float32,
-              ("next", "reward_event"): torch.float32}
+TRAILING_SHAPES = {
+    "ego_pose": (3,),
+    ("next", "ego_pose"): (3,),
+    ("next", "reward"): (1,),
+    ("next", "done"): (1,),
+    ("next", "terminated"): (1,),
+    ("next", "truncated"): (1,),
+}
+LABEL_KEYS = {
+    "pseudo_expert_action": torch.int64,
+    "pseudo_expert_traj": torch.float32,
+    ("next", "reward"): torch.float32,
+    ("next", "reward_imitation"): torch.float32,
+    ("next", "reward_event"): torch.float32,
+}
 
 
 class DatasetError(ValueError):
     """A dataset on disk is missing, incomplete, corrupt or inconsistent; the message says what."""
 
 
-
 #: metadata fields every dataset has (written by ``OfflineDataset.write``), with their types
 REQUIRED_METADATA: dict[str, type | tuple[type, ...]] = {
-    "format_version": int, "total_steps": int, "total_episodes": int, "num_actions": int, "labelled": bool}
+    "format_version": int,
+    "total_steps": int,
+    "total_episodes": int,
+    "num_actions": int,
+    "labelled": bool,
+}
 #: fields that may be present (the recipes write them), with their types
 OPTIONAL_METADATA: dict[str, type | tuple[type, ...]] = {
-    "dataset_id": str, "algorithm_name": str, "mixture": str, "behaviors": list, "sweeps": int, "seed": int,
-    "env_spec": dict, "il_steps": int, "reward": dict, "pseudo_expert": dict, "rewards": str, "source": str}
+    "dataset_id": str,
+    "algorithm_name": str,
+    "mixture": str,
+    "behaviors": list,
+    "sweeps": int,
+    "seed": int,
+    "env_spec": dict,
+    "il_steps": int,
+    "reward": dict,
+    "pseudo_expert": dict,
+    "rewards": str,
+    "source": str,
+}
 
 
 def _type_name(types) -> str:
@@ -78,8 +121,9 @@ def validate_metadata(where: str | Path, metadata: Any) -> None:
             value = metadata[key]
             # bool is an int in Python: a count or version of `true` is refused
             if not isinstance(value, types) or (isinstance(value, bool) and types is not bool):
-                raise DatasetError(f"{where}: {key!r} must be a {_type_name(types)}, got {value!r} "
-                                   f"({type(value).__name__})")
+                raise DatasetError(
+                    f"{where}: {key!r} must be a {_type_name(types)}, got {value!r} ({type(value).__name__})"
+                )
     version = metadata["format_version"]
     if not 1 <= version <= FORMAT_VERSION:
         raise DatasetError(f"{where}: format_version {version} is not one this library reads (1..{FORMAT_VERSION})")
@@ -96,8 +140,11 @@ def validate_metadata(where: str | Path, metadata: Any) -> None:
 def validate_counts(where: str | Path, metadata: dict, transitions: TensorDictBase, num_actions: int) -> None:
     """The metadata's counts against the data."""
     episodes = int(torch.unique(transitions.get("rollout_id")).numel())
-    for key, actual in (("total_steps", transitions.shape[0]), ("total_episodes", episodes),
-                        ("num_actions", num_actions)):
+    for key, actual in (
+        ("total_steps", transitions.shape[0]),
+        ("total_episodes", episodes),
+        ("num_actions", num_actions),
+    ):
         if metadata[key] != actual:
             raise DatasetError(f"{where}: {key!r} is {metadata[key]}, but the data has {actual}")
 
@@ -112,6 +159,7 @@ def read_metadata(path: Path) -> dict:
         raise DatasetError(f"{path}: not valid JSON ({err}).") from None
     validate_metadata(path, metadata)
     return metadata
+
 
 def check_memmap_files(directory: Path) -> None:
     """Every file named in a memmap's meta.json has exactly the bytes its shape needs, and every
@@ -131,9 +179,8 @@ def check_memmap_files(directory: Path) -> None:
                 continue
             file = meta_path.parent / f"{key}.memmap"
             shape = entry["shape"]
-            if list(shape[:len(batch)]) != batch:
-                raise DatasetError(f"{file}: shape {shape} does not start with the batch size {batch} of "
-                                   f"{meta_path}.")
+            if list(shape[: len(batch)]) != batch:
+                raise DatasetError(f"{file}: shape {shape} does not start with the batch size {batch} of {meta_path}.")
             dtype = getattr(torch, str(entry["dtype"]).removeprefix("torch."), None)
             if not isinstance(dtype, torch.dtype):
                 raise DatasetError(f"{meta_path}: {key!r} has an unknown dtype {entry['dtype']!r}.")
@@ -146,12 +193,21 @@ def check_memmap_files(directory: Path) -> None:
             if size < expected:
                 raise DatasetError(f"{file}: truncated memmap file ({size} of {expected} bytes).")
             if size > expected:
-                raise DatasetError(f"{file}: {size} bytes, longer than the {expected} its shape {shape} needs "
-                                   f"(a file from another write?).")
+                raise DatasetError(
+                    f"{file}: {size} bytes, longer than the {expected} its shape {shape} needs "
+                    f"(a file from another write?)."
+                )
 
 
-def validate_transitions(td: TensorDictBase, num_actions: int, num_scenes: int, *, labelled: bool, where: str,
-                          num_frames: torch.Tensor | None = None) -> None:
+def validate_transitions(
+    td: TensorDictBase,
+    num_actions: int,
+    num_scenes: int,
+    *,
+    labelled: bool,
+    where: str,
+    num_frames: torch.Tensor | None = None,
+) -> None:
     keys = set(td.keys(True, True))
     required = dict(REQUIRED)
     if labelled:
@@ -190,13 +246,16 @@ def validate_transitions(td: TensorDictBase, num_actions: int, num_scenes: int, 
         if ("next", "event") in keys:
             event = td.get(("next", "event"))
             if int(event.min()) < 0 or int(event.max()) > max(Event):
-                raise DatasetError(f"{where}: ('next', 'event') codes must lie in 0..{int(max(Event))} "
-                                   f"({', '.join(EVENT_NAMES)}).")
+                raise DatasetError(
+                    f"{where}: ('next', 'event') codes must lie in 0..{int(max(Event))} ({', '.join(EVENT_NAMES)})."
+                )
         if "scene_id" not in keys:
             return
         scene = td.get("scene_id")
         if int(scene.min()) < 0 or int(scene.max()) >= num_scenes:
-            raise DatasetError(f"{where}: scene_id values [{int(scene.min())}, {int(scene.max())}] lack an expert "
-                               f"log (logs for scenes 0..{num_scenes - 1}).")
+            raise DatasetError(
+                f"{where}: scene_id values [{int(scene.min())}, {int(scene.max())}] lack an expert "
+                f"log (logs for scenes 0..{num_scenes - 1})."
+            )
         if num_frames is not None and bool((num_frames[scene] == 0).any()):
             raise DatasetError(f"{where}: a scene_id has an empty expert log.")

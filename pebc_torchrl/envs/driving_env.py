@@ -16,6 +16,7 @@ simulated, < 5 when an event ended the step), ``speed`` (m/s), ``tick`` (10 Hz i
 scene's logs), optionally ``pixels``; ``reward`` is the event
 cost (-10 on a collision, off-road or off-route step, else 0; datasets relabel it).
 """
+
 from __future__ import annotations
 
 import math
@@ -90,9 +91,18 @@ class ToyDrivingEnv(EnvBase):
     batch_locked = True
     OBSERVATION_SLICES = OBSERVATION_SLICES
 
-    def __init__(self, suite: str | Suite = "train", *, vocabulary: ActionVocabulary | None = None,
-                 action_space: str = "vocabulary", batch_size=(), observation: str = "vector",
-                 ego_status: bool = True, device: torch.device | str = "cpu", seed: int = 0) -> None:
+    def __init__(
+        self,
+        suite: str | Suite = "train",
+        *,
+        vocabulary: ActionVocabulary | None = None,
+        action_space: str = "vocabulary",
+        batch_size=(),
+        observation: str = "vector",
+        ego_status: bool = True,
+        device: torch.device | str = "cpu",
+        seed: int = 0,
+    ) -> None:
         if action_space not in ("vocabulary", "waypoints"):
             raise ValueError(f"action_space must be 'vocabulary' or 'waypoints', got {action_space!r}.")
         if observation not in ("vector", "vector+pixels"):
@@ -110,10 +120,12 @@ class ToyDrivingEnv(EnvBase):
         self._ego_length = torch.tensor(EGO_LENGTH, device=self.device)
         self._ego_width = torch.tensor(EGO_WIDTH, device=self.device)
         # half extents of the four corners, counter-clockwise from front-left (see box_corners)
-        self._corner_along = 0.5 * self._ego_length.unsqueeze(-1) * torch.tensor([1.0, -1.0, -1.0, 1.0],
-                                                                                 device=self.device)
-        self._corner_across = 0.5 * self._ego_width.unsqueeze(-1) * torch.tensor([1.0, 1.0, -1.0, -1.0],
-                                                                                device=self.device)
+        self._corner_along = (
+            0.5 * self._ego_length.unsqueeze(-1) * torch.tensor([1.0, -1.0, -1.0, 1.0], device=self.device)
+        )
+        self._corner_across = (
+            0.5 * self._ego_width.unsqueeze(-1) * torch.tensor([1.0, 1.0, -1.0, -1.0], device=self.device)
+        )
         if vocabulary is None:
             from pebc_torchrl.envs.expert import default_vocabulary
 
@@ -145,8 +157,9 @@ class ToyDrivingEnv(EnvBase):
             "tick": Unbounded(shape=shape, dtype=torch.long, device=device),
         }
         if self.pixels:
-            observation["pixels"] = Bounded(0, 255, shape=(*shape, 3, RASTER_SIZE, RASTER_SIZE), dtype=torch.uint8,
-                                            device=device)
+            observation["pixels"] = Bounded(
+                0, 255, shape=(*shape, 3, RASTER_SIZE, RASTER_SIZE), dtype=torch.uint8, device=device
+            )
         self.observation_spec = Composite(observation, shape=shape, device=device)
         if self.action_mode == "vocabulary":
             self.action_spec = Categorical(len(self.vocabulary), shape=shape, dtype=torch.long, device=device)
@@ -154,23 +167,28 @@ class ToyDrivingEnv(EnvBase):
             self.action_spec = Unbounded(shape=(*shape, self.vocabulary.horizon, 2), device=device)
         self.reward_spec = Unbounded(shape=(*shape, 1), device=device)
         flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device)
-        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape,
-                                   device=device)
+        self.done_spec = Composite(
+            done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=device
+        )
 
     def _set_seed(self, seed: int | None) -> None:
         self._generator.manual_seed(0 if seed is None else int(seed))
 
     # ------------------------------------------------------------------ helpers
     def _flat(self, value: torch.Tensor, trailing: int = 0) -> torch.Tensor:
-        return value.reshape((self.num_envs,) + tuple(value.shape[value.ndim - trailing:]))
+        return value.reshape((self.num_envs,) + tuple(value.shape[value.ndim - trailing :]))
 
     def _shaped(self, value: torch.Tensor) -> torch.Tensor:
         return value.reshape(tuple(self.batch_size) + tuple(value.shape[1:]))
 
     def _agents_at(self, scene: torch.Tensor, tick: torch.Tensor):
         tick = tick.clamp(max=self.suite.max_ticks - 1)
-        return (self._agent_pose[scene, tick], self._agent_velocity[scene, tick], self.suite.agent_size[scene],
-                self._agent_present[scene, tick])
+        return (
+            self._agent_pose[scene, tick],
+            self._agent_velocity[scene, tick],
+            self.suite.agent_size[scene],
+            self._agent_present[scene, tick],
+        )
 
     def _locate(self, state: dict) -> None:
         """Route progress, lateral offset and heading error of the ego (box centre), in place."""
@@ -179,29 +197,51 @@ class ToyDrivingEnv(EnvBase):
         centre = pose[:, :2] + REAR_TO_CENTER * torch.stack([cos, sin], -1)
         # the corners as box_corners computes them, with this yaw's cos and sin
         cos, sin = cos.unsqueeze(-1), sin.unsqueeze(-1)
-        corners = torch.stack((centre[:, 0:1] + cos * self._corner_along - sin * self._corner_across,
-                               centre[:, 1:2] + sin * self._corner_along + cos * self._corner_across), -1)
-        points = torch.cat([pose[:, None, :2], centre[:, None], corners], 1)               # [B, 6, 2]
+        corners = torch.stack(
+            (
+                centre[:, 0:1] + cos * self._corner_along - sin * self._corner_across,
+                centre[:, 1:2] + sin * self._corner_along + cos * self._corner_across,
+            ),
+            -1,
+        )
+        points = torch.cat([pose[:, None, :2], centre[:, None], corners], 1)  # [B, 6, 2]
         arc, lateral, heading, index = project_on_route(
-            points, self._route_xy_flat, self._route_heading_flat, self._route_points, state["route_index"],
-            state["scene"] * self._route_points)
+            points,
+            self._route_xy_flat,
+            self._route_heading_flat,
+            self._route_points,
+            state["route_index"],
+            state["scene"] * self._route_points,
+        )
         state["centre"] = centre
         state["route_index"] = index[:, 0]
         state["progress"] = arc[:, 0]
         state["lateral"] = lateral[:, 1]
         state["heading_error"] = wrap_angle(pose[:, 2] - heading[:, 1])
         state["off_road"] = ((lateral[:, 2:] < DRIVABLE[0]) | (lateral[:, 2:] > DRIVABLE[1])).any(-1)
-        state["off_route"] = (state["lateral"].abs() > OFF_ROUTE_LATERAL_M) | \
-                             (state["heading_error"].abs() > math.pi / 2)
+        state["off_route"] = (state["lateral"].abs() > OFF_ROUTE_LATERAL_M) | (
+            state["heading_error"].abs() > math.pi / 2
+        )
 
     def _collides(self, state: dict) -> torch.Tensor:
         """Ego box (centred at ``state["centre"]``, set by ``_locate``) against the agents at the tick."""
         pose, centre, scene = state["pose"], state["centre"], state["scene"]
         tick = state["tick"].clamp(max=self.suite.max_ticks - 1)
-        agent_pose, agent_size, present = self._agent_pose[scene, tick], self.suite.agent_size[scene], \
-            self._agent_present[scene, tick]
-        overlap = boxes_overlap(centre[:, None], pose[:, None, 2], self._ego_length, self._ego_width,
-                                agent_pose[..., :2], agent_pose[..., 2], agent_size[..., 0], agent_size[..., 1])
+        agent_pose, agent_size, present = (
+            self._agent_pose[scene, tick],
+            self.suite.agent_size[scene],
+            self._agent_present[scene, tick],
+        )
+        overlap = boxes_overlap(
+            centre[:, None],
+            pose[:, None, 2],
+            self._ego_length,
+            self._ego_width,
+            agent_pose[..., :2],
+            agent_pose[..., 2],
+            agent_size[..., 0],
+            agent_size[..., 1],
+        )
         return (overlap & present).any(-1)
 
     def _observe_flat(self, state: dict) -> dict[str, torch.Tensor]:
@@ -209,35 +249,58 @@ class ToyDrivingEnv(EnvBase):
         s = self.suite
         scene = state["scene"]
         route_xy = s.route_xy[scene]
-        command = navigation_command(route_xy, state["progress"], state["pose"], state["speed"],
-                                     s.fixed_command[scene])
+        command = navigation_command(route_xy, state["progress"], state["pose"], state["speed"], s.fixed_command[scene])
         agent_pose, agent_velocity, agent_size, present = self._agents_at(scene, state["tick"])
         speed = state["speed"]
         if s.perception_error is not None:  # what a camera stack perceives; the true state drives everything else
             error = s.perception_error[scene, state["tick"].clamp(max=s.max_ticks - 1)]
             speed = (speed + error[:, 0]).clamp_min(0.0)
-            agent_pose = torch.cat([agent_pose[..., :2] + error[:, 1:].view(-1, agent_pose.shape[1], 2),
-                                    agent_pose[..., 2:]], -1)
+            agent_pose = torch.cat(
+                [agent_pose[..., :2] + error[:, 1:].view(-1, agent_pose.shape[1], 2), agent_pose[..., 2:]], -1
+            )
         observation = vector_observation(
-            route_xy=route_xy, progress=state["progress"], lateral=state["lateral"],
-            heading_error=state["heading_error"], pose=state["pose"], speed=speed, accel=state["accel"],
-            yaw_rate=state["yaw_rate"], command=command, agent_pose=agent_pose, agent_velocity=agent_velocity,
-            agent_size=agent_size, agent_present=present, ego_status=self.ego_status)
+            route_xy=route_xy,
+            progress=state["progress"],
+            lateral=state["lateral"],
+            heading_error=state["heading_error"],
+            pose=state["pose"],
+            speed=speed,
+            accel=state["accel"],
+            yaw_rate=state["yaw_rate"],
+            command=command,
+            agent_pose=agent_pose,
+            agent_velocity=agent_velocity,
+            agent_size=agent_size,
+            agent_present=present,
+            ego_status=self.ego_status,
+        )
         out = {
-            "observation": observation, "ego_pose": state["pose"], "scene_id": scene,
-            "frame": state["tick"] // KEYFRAME_STRIDE, "progress": state["progress"], "event": state["event"],
-            "speed": state["speed"], "tick": state["tick"],
+            "observation": observation,
+            "ego_pose": state["pose"],
+            "scene_id": scene,
+            "frame": state["tick"] // KEYFRAME_STRIDE,
+            "progress": state["progress"],
+            "event": state["event"],
+            "speed": state["speed"],
+            "tick": state["tick"],
         }
         if self.pixels:
-            out["pixels"] = raster(route_xy=route_xy, route_heading=s.route_heading[scene], progress=state["progress"],
-                                   pose=state["pose"], agent_pose=agent_pose, agent_size=agent_size,
-                                   agent_present=present)
+            out["pixels"] = raster(
+                route_xy=route_xy,
+                route_heading=s.route_heading[scene],
+                progress=state["progress"],
+                pose=state["pose"],
+                agent_pose=agent_pose,
+                agent_size=agent_size,
+                agent_present=present,
+            )
         return out
 
     def _output(self, observed: dict, accel_log: torch.Tensor, substeps: torch.Tensor) -> TensorDict:
         out = dict(observed, accel=accel_log, substeps=substeps)
-        return TensorDict({key: self._shaped(value) for key, value in out.items()}, batch_size=self.batch_size,
-                          device=self.device)
+        return TensorDict(
+            {key: self._shaped(value) for key, value in out.items()}, batch_size=self.batch_size, device=self.device
+        )
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -261,20 +324,27 @@ class ToyDrivingEnv(EnvBase):
         chosen, frames = (scene, start_frame) if full else (scene[rows], start_frame[rows])
         if chosen.numel():
             if int(chosen.min()) < 0 or int(chosen.max()) >= s.num_scenes:
-                raise ValueError(f"scene_id must lie in [0, {s.num_scenes}) for suite {s.name!r}, "
-                                 f"found [{int(chosen.min())}, {int(chosen.max())}].")
+                raise ValueError(
+                    f"scene_id must lie in [0, {s.num_scenes}) for suite {s.name!r}, "
+                    f"found [{int(chosen.min())}, {int(chosen.max())}]."
+                )
             first_tick = frames * KEYFRAME_STRIDE + PRIMING_TICKS
             too_late = (frames < 0) | (first_tick >= s.num_ticks[chosen] - 1)
             if too_late.any():
                 bad = int(too_late.nonzero()[0, 0])
-                raise ValueError(f"start_frame {int(frames[bad])} leaves no closed-loop step in scene "
-                                 f"{int(chosen[bad])} ({int(s.num_ticks[chosen[bad]])} ticks, 1 s of priming).")
+                raise ValueError(
+                    f"start_frame {int(frames[bad])} leaves no closed-loop step in scene "
+                    f"{int(chosen[bad])} ({int(s.num_ticks[chosen[bad]])} ticks, 1 s of priming)."
+                )
         n_fresh = chosen.shape[0]
         tick = (frames * KEYFRAME_STRIDE + PRIMING_TICKS).clamp(0, s.max_ticks - 2)
         start_tick = (frames * KEYFRAME_STRIDE).clamp(0, s.max_ticks - 1)
         pose = s.expert_pose[chosen, tick]
         fresh = {
-            "scene": chosen, "tick": tick, "pose": pose, "speed": s.expert_speed[chosen, tick],
+            "scene": chosen,
+            "tick": tick,
+            "pose": pose,
+            "speed": s.expert_speed[chosen, tick],
             "accel": s.expert_accel[chosen, tick],
             "yaw_rate": wrap_angle(s.expert_pose[chosen, tick + 1, 2] - pose[:, 2]) / 0.1,
             "route_index": s.expert_progress[chosen, tick].round().long(),
@@ -289,11 +359,14 @@ class ToyDrivingEnv(EnvBase):
         else:
             for key, value in fresh.items():
                 self._state[key] = self._state[key].index_put((rows,), value)
-            observed = {key: value.index_put((rows,), fresh_value) for (key, value), fresh_value in
-                        zip(self._observed.items(), self._observe_flat(fresh).values())}
+            observed = {
+                key: value.index_put((rows,), fresh_value)
+                for (key, value), fresh_value in zip(self._observed.items(), self._observe_flat(fresh).values())
+            }
         self._observed = observed
-        out = self._output(observed, torch.zeros(n, SUBSTEPS, 2, device=device),
-                           torch.zeros(n, dtype=torch.long, device=device))
+        out = self._output(
+            observed, torch.zeros(n, SUBSTEPS, 2, device=device), torch.zeros(n, dtype=torch.long, device=device)
+        )
         flags = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=device)
         out.update({"done": flags, "terminated": flags.clone(), "truncated": flags.clone()})
         return out
@@ -359,10 +432,12 @@ class ToyDrivingEnv(EnvBase):
         self._observed = self._observe_flat(state)
         out = self._output(self._observed, accel_log, substeps)
         reward = torch.where(terminated, EVENT_COST, 0.0).unsqueeze(-1)
-        out.update({
-            "reward": self._shaped(reward),
-            "terminated": self._shaped(terminated.unsqueeze(-1)),
-            "truncated": self._shaped(truncated.unsqueeze(-1)),
-            "done": self._shaped((terminated | truncated).unsqueeze(-1)),
-        })
+        out.update(
+            {
+                "reward": self._shaped(reward),
+                "terminated": self._shaped(terminated.unsqueeze(-1)),
+                "truncated": self._shaped(truncated.unsqueeze(-1)),
+                "done": self._shaped((terminated | truncated).unsqueeze(-1)),
+            }
+        )
         return out

@@ -8,6 +8,7 @@
   each 0.5 s plan segment interpolated between segment midpoints.
 - NeuroNCAP's stop rule: a plan whose last waypoint lies within 1 m of the ego brakes at 6 m/s^2.
 """
+
 from __future__ import annotations
 
 import torch
@@ -30,11 +31,16 @@ class PlanTracker:
     def __init__(self, plan_ego: torch.Tensor, pose: torch.Tensor, dt: float = 0.5) -> None:
         cos, sin = pose[:, 2].cos().unsqueeze(-1), pose[:, 2].sin().unsqueeze(-1)
         origin = torch.zeros_like(plan_ego[:, :1])
-        local = torch.cat([origin, plan_ego], 1)                                      # [B, T+1, 2]
-        world = torch.stack([pose[:, :1] + cos * local[..., 0] - sin * local[..., 1],
-                             pose[:, 1:2] + sin * local[..., 0] + cos * local[..., 1]], -1)
+        local = torch.cat([origin, plan_ego], 1)  # [B, T+1, 2]
+        world = torch.stack(
+            [
+                pose[:, :1] + cos * local[..., 0] - sin * local[..., 1],
+                pose[:, 1:2] + sin * local[..., 0] + cos * local[..., 1],
+            ],
+            -1,
+        )
         segment = world[:, 1:] - world[:, :-1]
-        length = segment.norm(dim=-1)                                                  # [B, T]
+        length = segment.norm(dim=-1)  # [B, T]
         self.world = world
         self.cum_length = torch.cat([torch.zeros_like(length[:, :1]), length.cumsum(-1)], -1)
         self.direction = segment / length.clamp_min(1e-6).unsqueeze(-1)
@@ -77,15 +83,21 @@ class PlanTracker:
         return accel, steer
 
 
-def bicycle_step(pose: torch.Tensor, speed: torch.Tensor, accel: torch.Tensor, steer: torch.Tensor,
-                 dt: float = 0.1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def bicycle_step(
+    pose: torch.Tensor, speed: torch.Tensor, accel: torch.Tensor, steer: torch.Tensor, dt: float = 0.1
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """One tick of the rear-axle kinematic bicycle: (pose, speed, applied accel, yaw rate)."""
     accel = torch.maximum(accel, -speed / dt)  # brake to a stop, never reverse
     new_speed = speed + accel * dt
     mean_speed = 0.5 * (speed + new_speed)
     yaw_rate = mean_speed * torch.tan(steer) / WHEELBASE
     mid_yaw = pose[:, 2] + 0.5 * yaw_rate * dt
-    new_pose = torch.stack([pose[:, 0] + mean_speed * mid_yaw.cos() * dt,
-                            pose[:, 1] + mean_speed * mid_yaw.sin() * dt,
-                            pose[:, 2] + yaw_rate * dt], -1)
+    new_pose = torch.stack(
+        [
+            pose[:, 0] + mean_speed * mid_yaw.cos() * dt,
+            pose[:, 1] + mean_speed * mid_yaw.sin() * dt,
+            pose[:, 2] + yaw_rate * dt,
+        ],
+        -1,
+    )
     return new_pose, new_speed, accel, yaw_rate

@@ -6,6 +6,7 @@ Examples:
     >>> EVENT_CODES["collision"]
     1
 """
+
 from __future__ import annotations
 
 from enum import IntEnum

@@ -1,4 +1,5 @@
 """Expert-log futures and the default action vocabulary fitted on them."""
+
 from __future__ import annotations
 
 import hashlib
@@ -30,9 +31,9 @@ def expert_futures(suite: Suite, horizon: int = 6) -> torch.Tensor:
     pose = suite.expert_pose
     ticks = torch.arange(pose.shape[1])
     offsets = KEYFRAME_STRIDE * torch.arange(1, horizon + 1)
-    future_ticks = ticks.view(-1, 1) + offsets.view(1, -1)                        # [H, T]
-    valid = future_ticks[:, -1].view(1, -1) < suite.num_ticks.view(-1, 1)         # [S, H]
-    future = pose[:, future_ticks.clamp(max=pose.shape[1] - 1), :2]               # [S, H, T, 2]
+    future_ticks = ticks.view(-1, 1) + offsets.view(1, -1)  # [H, T]
+    valid = future_ticks[:, -1].view(1, -1) < suite.num_ticks.view(-1, 1)  # [S, H]
+    future = pose[:, future_ticks.clamp(max=pose.shape[1] - 1), :2]  # [S, H, T, 2]
     local = to_frame(future, pose[:, :, None, :2], pose[:, :, None, 2])
     return local[valid]
 
@@ -65,8 +66,11 @@ def fit_cached(futures: torch.Tensor, num_actions: int, seed: int = 0, *, name: 
         try:
             vocab.save(path)
         except OSError as err:
-            warnings.warn(f"cannot cache the vocabulary at {path} ({err}); it is refitted next time (set "
-                          f"PEBC_CACHE to a writable directory)", stacklevel=2)
+            warnings.warn(
+                f"cannot cache the vocabulary at {path} ({err}); it is refitted next time (set "
+                f"PEBC_CACHE to a writable directory)",
+                stacklevel=2,
+            )
     return vocab
 
 
@@ -82,5 +86,6 @@ def default_vocabulary(num_actions: int = 256, seed: int = 0, testbed: str = DEF
 @lru_cache(maxsize=16)
 def _default_vocabulary(num_actions: int, seed: int, testbed: str) -> ActionVocabulary:
     # one key per vocabulary, however the caller spelled the arguments
-    return fit_cached(expert_futures(build_suite("train", seed=seed, testbed=testbed)), num_actions, seed,
-                      name=f"toy_{testbed}")
+    return fit_cached(
+        expert_futures(build_suite("train", seed=seed, testbed=testbed)), num_actions, seed, name=f"toy_{testbed}"
+    )

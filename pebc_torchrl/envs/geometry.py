@@ -2,6 +2,7 @@
 
 Poses are (x, y, yaw) in metres and radians; the ego frame has x forward and y left.
 """
+
 from __future__ import annotations
 
 import math
@@ -52,8 +53,16 @@ def boxes_overlap(center_a, yaw_a, length_a, width_a, center_b, yaw_b, length_b,
     return on_ua & on_va & on_ub & on_vb
 
 
-def project_on_route(points: torch.Tensor, route_xy: torch.Tensor, route_heading: torch.Tensor, num_points: int,
-                     guess: torch.Tensor, offset: torch.Tensor, back: int = 6, ahead: int = 24):
+def project_on_route(
+    points: torch.Tensor,
+    route_xy: torch.Tensor,
+    route_heading: torch.Tensor,
+    num_points: int,
+    guess: torch.Tensor,
+    offset: torch.Tensor,
+    back: int = 6,
+    ahead: int = 24,
+):
     """Arc length, lateral offset (left positive) and route heading of ``points`` near index ``guess``.
 
     ``points`` [B, P, 2]. The routes of a suite are flattened, ``route_xy`` [S * L, 2] and
@@ -71,12 +80,12 @@ def project_on_route(points: torch.Tensor, route_xy: torch.Tensor, route_heading
         (3.4, 0.5)
     """
     window = (guess.unsqueeze(-1) + torch.arange(-back, ahead + 1, device=guess.device)).clamp(0, num_points - 2)
-    flat = window + offset.unsqueeze(-1)                                                # [B, W]
-    samples = route_xy.index_select(0, flat.flatten()).view(*flat.shape, 2)            # [B, W, 2]
+    flat = window + offset.unsqueeze(-1)  # [B, W]
+    samples = route_xy.index_select(0, flat.flatten()).view(*flat.shape, 2)  # [B, W, 2]
     # per coordinate (a reduction over a trailing dimension of 2 is slow); min's index is argmin's
-    dx = points[..., 0].unsqueeze(2) - samples[..., 0].unsqueeze(1)                    # [B, P, W]
+    dx = points[..., 0].unsqueeze(2) - samples[..., 0].unsqueeze(1)  # [B, P, W]
     dy = points[..., 1].unsqueeze(2) - samples[..., 1].unsqueeze(1)
-    best = (dx * dx + dy * dy).min(-1).indices                                           # [B, P]
+    best = (dx * dx + dy * dy).min(-1).indices  # [B, P]
     index = torch.gather(window, 1, best)
     flat_index = torch.gather(flat, 1, best)
     heading = torch.take(route_heading, flat_index)

@@ -1,8 +1,9 @@
 """A single gymnasium environment over the same simulator core: ``pebc_torchrl/ToyDriving-v0``.
 
-    >>> import gymnasium, pebc_torchrl   # importing pebc_torchrl registers the id
-    >>> env = gymnasium.make("pebc_torchrl/ToyDriving-v0", suite="general")   # doctest: +SKIP
+>>> import gymnasium, pebc_torchrl   # importing pebc_torchrl registers the id
+>>> env = gymnasium.make("pebc_torchrl/ToyDriving-v0", suite="general")   # doctest: +SKIP
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -49,8 +50,14 @@ class ToyDrivingGymEnv(gymnasium.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, suite: str | Suite = "general", *, vocabulary: ActionVocabulary | None = None,
-                 ego_status: bool = True, device: str = "cpu") -> None:
+    def __init__(
+        self,
+        suite: str | Suite = "general",
+        *,
+        vocabulary: ActionVocabulary | None = None,
+        ego_status: bool = True,
+        device: str = "cpu",
+    ) -> None:
         self._core = ToyDrivingEnv(suite, vocabulary=vocabulary, ego_status=ego_status, device=device)
         # Every entry is a metric quantity of the scene around the ego: |value| < 1000 by far.
         self.observation_space = spaces.Box(-OBSERVATION_BOUND, OBSERVATION_BOUND, (OBSERVATION_DIM,), np.float32)
@@ -62,15 +69,25 @@ class ToyDrivingGymEnv(gymnasium.Env):
 
     @staticmethod
     def _info(td: TensorDict) -> dict[str, Any]:
-        return {"scene_id": int(td["scene_id"]), "frame": int(td["frame"]), "progress": float(td["progress"]),
-                "event": int(td["event"]), "ego_pose": td["ego_pose"].cpu().numpy()}
+        return {
+            "scene_id": int(td["scene_id"]),
+            "frame": int(td["frame"]),
+            "progress": float(td["progress"]),
+            "event": int(td["event"]),
+            "ego_pose": td["ego_pose"].cpu().numpy(),
+        }
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
         scene = options.get("scene_id", int(self.np_random.integers(self.suite.num_scenes)))
-        request = TensorDict({"scene_id": torch.tensor(scene, dtype=torch.long),
-                              "start_frame": torch.tensor(options.get("start_frame", 0), dtype=torch.long)}, [])
+        request = TensorDict(
+            {
+                "scene_id": torch.tensor(scene, dtype=torch.long),
+                "start_frame": torch.tensor(options.get("start_frame", 0), dtype=torch.long),
+            },
+            [],
+        )
         td = self._core.reset(request)
         return td["observation"].cpu().numpy().astype(np.float32), self._info(td)
 
@@ -86,9 +103,12 @@ def register() -> None:
     """Registers ``pebc_torchrl/ToyDriving-v0`` and ``pebc_torchrl/Highway-v0`` with gymnasium (idempotent; the
     highway id imports highway-env only when made)."""
     if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="pebc_torchrl.envs.gym_env:ToyDrivingGymEnv",
-                           disable_env_checker=True)
+        gymnasium.register(
+            id=ENV_ID, entry_point="pebc_torchrl.envs.gym_env:ToyDrivingGymEnv", disable_env_checker=True
+        )
     if "pebc_torchrl/Highway-v0" not in gymnasium.registry:
-        gymnasium.register(id="pebc_torchrl/Highway-v0",
-                           entry_point="pebc_torchrl.envs.highway.gym_env:HighwayDrivingGymEnv",
-                           disable_env_checker=True)
+        gymnasium.register(
+            id="pebc_torchrl/Highway-v0",
+            entry_point="pebc_torchrl.envs.highway.gym_env:HighwayDrivingGymEnv",
+            disable_env_checker=True,
+        )

@@ -14,6 +14,7 @@ agents      72     8 agents x [x, y, cos, sin, vx, vy, length, width, present], 
                    within 50 m; absent slots are zeros
 ==========  =====  ===========================================================================
 """
+
 from __future__ import annotations
 
 import torch
@@ -21,8 +22,15 @@ import torch
 from pebc_torchrl.envs.geometry import to_frame
 from pebc_torchrl.envs.roads import DRIVABLE
 
-__all__ = ["COMMANDS", "OBSERVATION_DIM", "OBSERVATION_SLICES", "PROPRIO", "navigation_command", "raster",
-           "vector_observation"]
+__all__ = [
+    "COMMANDS",
+    "OBSERVATION_DIM",
+    "OBSERVATION_SLICES",
+    "PROPRIO",
+    "navigation_command",
+    "raster",
+    "vector_observation",
+]
 
 COMMANDS = ("LEFT", "STRAIGHT", "RIGHT")
 NUM_OBSERVED_AGENTS = 8
@@ -66,8 +74,23 @@ def navigation_command(route_xy, progress, pose, speed, fixed_command) -> torch.
     return torch.where(fixed_command >= 0, fixed_command, command)
 
 
-def vector_observation(*, route_xy, progress, lateral, heading_error, pose, speed, accel, yaw_rate, command,
-                       agent_pose, agent_velocity, agent_size, agent_present, ego_status: bool) -> torch.Tensor:
+def vector_observation(
+    *,
+    route_xy,
+    progress,
+    lateral,
+    heading_error,
+    pose,
+    speed,
+    accel,
+    yaw_rate,
+    command,
+    agent_pose,
+    agent_velocity,
+    agent_size,
+    agent_present,
+    ego_status: bool,
+) -> torch.Tensor:
     """The [B, 100] observation (see the module docstring); agents are [B, N, ...] at the current tick."""
     batch = pose.shape[0]
     status = torch.stack([speed, accel, yaw_rate], -1)
@@ -78,18 +101,28 @@ def vector_observation(*, route_xy, progress, lateral, heading_error, pose, spee
     route = to_frame(route_points(route_xy, ahead), pose[:, None, :2], pose[:, None, 2]).flatten(1)
     lane = torch.stack([lateral, heading_error], -1)
 
-    rel = to_frame(agent_pose[..., :2], pose[:, None, :2], pose[:, None, 2])          # [B, N, 2]
+    rel = to_frame(agent_pose[..., :2], pose[:, None, :2], pose[:, None, 2])  # [B, N, 2]
     distance = rel.norm(dim=-1)
     visible = agent_present & (distance < AGENT_RANGE_M)
     order = torch.where(visible, distance, torch.full_like(distance, float("inf")))
-    nearest = order.topk(NUM_OBSERVED_AGENTS, dim=-1, largest=False).indices           # [B, 8]
+    nearest = order.topk(NUM_OBSERVED_AGENTS, dim=-1, largest=False).indices  # [B, 8]
     rel_yaw = agent_pose[..., 2] - pose[:, None, 2]
     cos, sin = pose[:, None, 2].cos(), pose[:, None, 2].sin()
     vx, vy = agent_velocity[..., 0], agent_velocity[..., 1]
-    features = torch.stack([
-        rel[..., 0], rel[..., 1], rel_yaw.cos(), rel_yaw.sin(), cos * vx + sin * vy, cos * vy - sin * vx,
-        agent_size[..., 0], agent_size[..., 1], torch.ones_like(distance),
-    ], -1) * visible.unsqueeze(-1)
+    features = torch.stack(
+        [
+            rel[..., 0],
+            rel[..., 1],
+            rel_yaw.cos(),
+            rel_yaw.sin(),
+            cos * vx + sin * vy,
+            cos * vy - sin * vx,
+            agent_size[..., 0],
+            agent_size[..., 1],
+            torch.ones_like(distance),
+        ],
+        -1,
+    ) * visible.unsqueeze(-1)
     agents = torch.gather(features, 1, nearest.unsqueeze(-1).expand(-1, -1, AGENT_FEATURES)).reshape(batch, -1)
     return torch.cat([status, command_onehot, route, lane, agents], -1)
 
@@ -97,7 +130,7 @@ def vector_observation(*, route_xy, progress, lateral, heading_error, pose, spee
 def _pixel_centres(device) -> torch.Tensor:
     index = torch.arange(RASTER_SIZE, device=device, dtype=torch.float32) + 0.5
     x = -16.0 + RASTER_RESOLUTION_M * index.flip(0)  # row 0 is the farthest ahead
-    y = 32.0 - RASTER_RESOLUTION_M * index            # column 0 is the leftmost
+    y = 32.0 - RASTER_RESOLUTION_M * index  # column 0 is the leftmost
     grid_x, grid_y = torch.meshgrid(x, y, indexing="ij")
     return torch.stack([grid_x, grid_y], -1).reshape(-1, 2)  # [P, 2] ego frame
 
@@ -116,21 +149,26 @@ def raster(*, route_xy, route_heading, progress, pose, agent_pose, agent_size, a
     batch = pose.shape[0]
     if batch > RASTER_CHUNK:
         inputs = (route_xy, route_heading, progress, pose, agent_pose, agent_size, agent_present)
-        return torch.cat([_raster(*(value[start:start + RASTER_CHUNK] for value in inputs))
-                          for start in range(0, batch, RASTER_CHUNK)])
+        return torch.cat(
+            [
+                _raster(*(value[start : start + RASTER_CHUNK] for value in inputs))
+                for start in range(0, batch, RASTER_CHUNK)
+            ]
+        )
     return _raster(route_xy, route_heading, progress, pose, agent_pose, agent_size, agent_present)
 
 
 def _raster(route_xy, route_heading, progress, pose, agent_pose, agent_size, agent_present) -> torch.Tensor:
     batch = pose.shape[0]
-    pixels = _pixel_centres(pose.device)                                                # [P, 2] ego frame
-    samples_s = (progress.unsqueeze(-1) + torch.arange(-21.0, 67.0, 3.0, device=pose.device))
+    pixels = _pixel_centres(pose.device)  # [P, 2] ego frame
+    samples_s = progress.unsqueeze(-1) + torch.arange(-21.0, 67.0, 3.0, device=pose.device)
     samples_s = samples_s.clamp(0, route_xy.shape[1] - 1)
     samples = to_frame(route_points(route_xy, samples_s), pose[:, None, :2], pose[:, None, 2])  # [B, M, 2]
     heading = torch.gather(route_heading, 1, samples_s.round().long()) - pose[:, None, 2]
     # squared distances pixel-sample as |p|^2 - 2 p.q + |q|^2 (one batched matmul)
-    sqdist = torch.baddbmm(samples.pow(2).sum(-1).unsqueeze(1), pixels.expand(batch, -1, -1),
-                           samples.transpose(1, 2), alpha=-2.0)                          # [B, P, M]
+    sqdist = torch.baddbmm(
+        samples.pow(2).sum(-1).unsqueeze(1), pixels.expand(batch, -1, -1), samples.transpose(1, 2), alpha=-2.0
+    )  # [B, P, M]
     nearest = sqdist.min(-1).indices  # argmin's index (the first minimum), faster
     base = torch.gather(samples, 1, nearest.unsqueeze(-1).expand(-1, -1, 2))
     base_heading = torch.gather(heading, 1, nearest)
@@ -140,11 +178,14 @@ def _raster(route_xy, route_heading, progress, pose, agent_pose, agent_size, age
     near = along.abs() <= 2.0
     drivable = near & (lateral >= DRIVABLE[0]) & (lateral <= DRIVABLE[1])
     on_route = near & (lateral.abs() <= 1.0)
-    agents = to_frame(agent_pose[..., :2], pose[:, None, :2], pose[:, None, 2])          # [B, N, 2]
+    agents = to_frame(agent_pose[..., :2], pose[:, None, :2], pose[:, None, 2])  # [B, N, 2]
     rel_yaw = agent_pose[..., 2] - pose[:, None, 2]
-    a_cos, a_sin = rel_yaw.cos().unsqueeze(1), rel_yaw.sin().unsqueeze(1)                # [B, 1, N]
+    a_cos, a_sin = rel_yaw.cos().unsqueeze(1), rel_yaw.sin().unsqueeze(1)  # [B, 1, N]
     px, py = pixels[None, :, 0, None] - agents[:, None, :, 0], pixels[None, :, 1, None] - agents[:, None, :, 1]
-    inside = ((a_cos * px + a_sin * py).abs() <= 0.5 * agent_size[:, None, :, 0]) & \
-             ((a_cos * py - a_sin * px).abs() <= 0.5 * agent_size[:, None, :, 1]) & agent_present[:, None, :]
+    inside = (
+        ((a_cos * px + a_sin * py).abs() <= 0.5 * agent_size[:, None, :, 0])
+        & ((a_cos * py - a_sin * px).abs() <= 0.5 * agent_size[:, None, :, 1])
+        & agent_present[:, None, :]
+    )
     image = torch.stack([drivable, on_route, inside.any(-1)], 1).to(torch.uint8) * 255
     return image.reshape(batch, 3, RASTER_SIZE, RASTER_SIZE)

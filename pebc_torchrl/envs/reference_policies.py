@@ -4,6 +4,7 @@ Each is a ``TensorDictModuleBase`` that reads the env's output and writes ``acti
 (waypoints in the ego frame, 0.5 s apart). Policies that need the expert log are bound to a suite
 with ``.for_suite(suite)`` (``evaluate`` does this for every suite it runs).
 """
+
 from __future__ import annotations
 
 import torch
@@ -84,8 +85,15 @@ class CorridorBrakePolicy(LogReplayPolicy):
 
     in_keys = ["scene_id", "tick", "ego_pose", "observation", "speed"]
 
-    def __init__(self, suite: Suite | None = None, horizon: int = 6, dt: float = 0.5, half_width: float = 2.5,
-                 min_range: float = 15.0, time_range: float = 2.5) -> None:
+    def __init__(
+        self,
+        suite: Suite | None = None,
+        horizon: int = 6,
+        dt: float = 0.5,
+        half_width: float = 2.5,
+        min_range: float = 15.0,
+        time_range: float = 2.5,
+    ) -> None:
         super().__init__(suite, horizon, dt)
         self.half_width, self.min_range, self.time_range = half_width, min_range, time_range
 

@@ -3,6 +3,7 @@
 Lateral layout (metres, left of the centreline positive; right-hand traffic):
 ego lane [-1.75, 1.75], oncoming lane [1.75, 5.25], shoulder [-4.25, -1.75], drivable [-4.25, 5.25].
 """
+
 from __future__ import annotations
 
 import math
@@ -11,8 +12,13 @@ import numpy as np
 import torch
 
 __all__ = [
-    "DRIVABLE", "EGO_LANE", "ONCOMING_LANE_CENTER", "ROUTE_LENGTH_M", "SHOULDER_CENTER",
-    "frenet_to_world", "make_route",
+    "DRIVABLE",
+    "EGO_LANE",
+    "ONCOMING_LANE_CENTER",
+    "ROUTE_LENGTH_M",
+    "SHOULDER_CENTER",
+    "frenet_to_world",
+    "make_route",
 ]
 
 ROUTE_LENGTH_M = 320
@@ -24,8 +30,9 @@ MAX_CURVATURE = 1 / 60
 SHARP_CURVATURE = (1 / 35, 1 / 25)
 
 
-def make_route(rng: np.random.Generator, *, sharp_turn: bool, length: int = ROUTE_LENGTH_M,
-               mild: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def make_route(
+    rng: np.random.Generator, *, sharp_turn: bool, length: int = ROUTE_LENGTH_M, mild: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(xy [L, 2], heading [L], curvature [L]) of one route, L = ``length`` + 1 samples 1 m apart.
 
     Segments of 30-80 m, each straight with probability 0.4 (so about 40% of the length), else a
@@ -38,11 +45,11 @@ def make_route(rng: np.random.Generator, *, sharp_turn: bool, length: int = ROUT
         seg = int(rng.uniform(30, 80))
         if rng.random() >= 0.4:
             cap = 1 / 150 if mild else MAX_CURVATURE
-            curvature[position:position + seg] = rng.choice([-1, 1]) * rng.uniform(1 / 250, cap)
+            curvature[position : position + seg] = rng.choice([-1, 1]) * rng.uniform(1 / 250, cap)
         position += seg
     if sharp_turn:
         start = int(rng.uniform(60, 200))
-        curvature[start:start + 30] = rng.choice([-1, 1]) * rng.uniform(*SHARP_CURVATURE)
+        curvature[start : start + 30] = rng.choice([-1, 1]) * rng.uniform(*SHARP_CURVATURE)
     heading = rng.uniform(-math.pi, math.pi) + np.concatenate([[0.0], np.cumsum(curvature[:-1])])
     mid = heading + 0.5 * curvature  # midpoint rule per 1 m step
     steps = np.stack([np.cos(mid), np.sin(mid)], -1)
@@ -50,8 +57,9 @@ def make_route(rng: np.random.Generator, *, sharp_turn: bool, length: int = ROUT
     return xy, heading, curvature
 
 
-def frenet_to_world(route_xy: torch.Tensor, route_heading: torch.Tensor, s: torch.Tensor,
-                    d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def frenet_to_world(
+    route_xy: torch.Tensor, route_heading: torch.Tensor, s: torch.Tensor, d: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """World (xy [..., 2], road heading [...]) of arc length ``s`` and lateral offset ``d``.
 
     ``route_xy`` [S, L, 2] and ``route_heading`` [S, L]; ``s`` and ``d`` are [S, ...] (any trailing

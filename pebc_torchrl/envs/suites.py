@@ -25,6 +25,7 @@ Scenes are generated deterministically from (suite, seed, scene index, attempt);
 expert log would collide with the traffic (or, in the safety suite, miss the inserted actor) is
 redrawn.
 """
+
 from __future__ import annotations
 
 import math
@@ -52,8 +53,8 @@ __all__ = ["CATEGORIES", "EGO_LENGTH", "HAZARD_SUITES", "EGO_WIDTH", "REAR_TO_CE
 
 EGO_LENGTH, EGO_WIDTH = 4.0, 1.85
 REAR_TO_CENTER = 1.35  # metres from the rear axle (the pose's reference point) to the box centre
-KEYFRAME_STRIDE = 5    # ticks per 0.5 s keyframe
-PRIMING_TICKS = 10     # the first 1 s after a start replays the log
+KEYFRAME_STRIDE = 5  # ticks per 0.5 s keyframe
+PRIMING_TICKS = 10  # the first 1 s after a start replays the log
 CATEGORIES = ("regular", "stationary", "frontal", "side")
 _SUITE_CODES = {"train": 11, "general": 23, "safety": 37, "hazard": 41}
 _DEFAULT_SIZE = {"train": 512, "general": 128, "safety": 20, "hazard": 100}
@@ -67,29 +68,29 @@ class Suite:
 
     name: str
     seed: int
-    testbed: Testbed               # the testbed version (see :mod:`~pebc_torchrl.envs.testbed`)
-    route_xy: torch.Tensor         # [S, L, 2] ego-lane centreline, 1 m apart (world frame, metres)
-    route_heading: torch.Tensor    # [S, L] radians
+    testbed: Testbed  # the testbed version (see :mod:`~pebc_torchrl.envs.testbed`)
+    route_xy: torch.Tensor  # [S, L, 2] ego-lane centreline, 1 m apart (world frame, metres)
+    route_heading: torch.Tensor  # [S, L] radians
     route_curvature: torch.Tensor  # [S, L] 1/m
-    expert_pose: torch.Tensor      # [S, H, 3] rear-axle (x, y, yaw)
-    expert_speed: torch.Tensor     # [S, H] m/s
-    expert_accel: torch.Tensor     # [S, H] m/s^2
+    expert_pose: torch.Tensor  # [S, H, 3] rear-axle (x, y, yaw)
+    expert_speed: torch.Tensor  # [S, H] m/s
+    expert_accel: torch.Tensor  # [S, H] m/s^2
     expert_progress: torch.Tensor  # [S, H] route arc length of the rear axle, metres
-    agent_pose: torch.Tensor       # [S, N, H, 3] box centres
-    agent_velocity: torch.Tensor   # [S, N, H, 2] world m/s
-    agent_size: torch.Tensor       # [S, N, 2] length, width
-    agent_present: torch.Tensor    # [S, N, H] bool
-    num_ticks: torch.Tensor        # [S] valid ticks (the scene lasts (num_ticks - 1) * 0.1 s)
-    keyframe_poses: torch.Tensor   # [S, F, 3] the expert log at 2 Hz
-    num_frames: torch.Tensor       # [S] valid keyframes
-    category: torch.Tensor         # [S] index into CATEGORIES
-    template: torch.Tensor         # [S] template id (safety) or scene index
-    run: torch.Tensor              # [S] run of the template (safety) or 0
-    fixed_command: torch.Tensor    # [S] -1: command from the route; else the command index
-    v_ref: torch.Tensor            # [S] safety: the log's speed relative to the actor 4 s in (m/s); nan otherwise
+    agent_pose: torch.Tensor  # [S, N, H, 3] box centres
+    agent_velocity: torch.Tensor  # [S, N, H, 2] world m/s
+    agent_size: torch.Tensor  # [S, N, 2] length, width
+    agent_present: torch.Tensor  # [S, N, H] bool
+    num_ticks: torch.Tensor  # [S] valid ticks (the scene lasts (num_ticks - 1) * 0.1 s)
+    keyframe_poses: torch.Tensor  # [S, F, 3] the expert log at 2 Hz
+    num_frames: torch.Tensor  # [S] valid keyframes
+    category: torch.Tensor  # [S] index into CATEGORIES
+    template: torch.Tensor  # [S] template id (safety) or scene index
+    run: torch.Tensor  # [S] run of the template (safety) or 0
+    fixed_command: torch.Tensor  # [S] -1: command from the route; else the command index
+    v_ref: torch.Tensor  # [S] safety: the log's speed relative to the actor 4 s in (m/s); nan otherwise
     perception_error: torch.Tensor | None = None  # [S, H, 1 + 2N]: the perceived ego speed's error, then every
     #                                               agent's (x, y) error; None: exact perception
-    world: ClassVar[str] = "toy"   # the world interface's name of this simulator
+    world: ClassVar[str] = "toy"  # the world interface's name of this simulator
 
     @property
     def num_scenes(self) -> int:
@@ -100,12 +101,20 @@ class Suite:
         return self.expert_pose.shape[1]
 
     def to(self, device) -> "Suite":
-        return Suite(**{f.name: getattr(self, f.name).to(device) if isinstance(getattr(self, f.name), torch.Tensor)
-                        else getattr(self, f.name) for f in fields(self)})
+        return Suite(
+            **{
+                f.name: getattr(self, f.name).to(device)
+                if isinstance(getattr(self, f.name), torch.Tensor)
+                else getattr(self, f.name)
+                for f in fields(self)
+            }
+        )
 
     def __repr__(self) -> str:
-        return (f"Suite(name={self.name!r}, seed={self.seed}, testbed={self.testbed.name!r}, scenes={self.num_scenes}, "
-                f"max_ticks={self.max_ticks})")
+        return (
+            f"Suite(name={self.name!r}, seed={self.seed}, testbed={self.testbed.name!r}, scenes={self.num_scenes}, "
+            f"max_ticks={self.max_ticks})"
+        )
 
 
 def _signed(rng: np.random.Generator, low: float, high: float) -> float:
@@ -123,33 +132,58 @@ def _regular_params(rng: np.random.Generator, num_ticks: int) -> dict:
     else:
         lead_speed = np.where(t < rng.uniform(3, 12), rng.uniform(6, 12), 0.0)
     return {
-        "sharp_turn": rng.random() < 0.3, "mild": False,
-        "desired_speed": rng.uniform(6, 14), "from_rest": rng.random() < 0.25,
-        "lead": True, "lead_gap": rng.uniform(15, 40), "lead_speed": lead_speed,
-        "num_oncoming": int(rng.integers(3, 5)), "num_parked": int(rng.integers(2, 4)),
+        "sharp_turn": rng.random() < 0.3,
+        "mild": False,
+        "desired_speed": rng.uniform(6, 14),
+        "from_rest": rng.random() < 0.25,
+        "lead": True,
+        "lead_gap": rng.uniform(15, 40),
+        "lead_speed": lead_speed,
+        "num_oncoming": int(rng.integers(3, 5)),
+        "num_parked": int(rng.integers(2, 4)),
         "num_ticks": num_ticks,
     }
 
 
-def _safety_params(template_rng: np.random.Generator, run_rng: np.random.Generator, category: str,
-                   template: int) -> dict:
+def _safety_params(
+    template_rng: np.random.Generator, run_rng: np.random.Generator, category: str, template: int
+) -> dict:
     params = {
-        "sharp_turn": False, "mild": True, "desired_speed": template_rng.uniform(8, 14), "from_rest": False,
-        "lead": False, "lead_gap": 0.0, "lead_speed": None,
-        "num_oncoming": int(template_rng.integers(3, 5)), "num_parked": int(template_rng.integers(2, 4)),
+        "sharp_turn": False,
+        "mild": True,
+        "desired_speed": template_rng.uniform(8, 14),
+        "from_rest": False,
+        "lead": False,
+        "lead_gap": 0.0,
+        "lead_speed": None,
+        "num_oncoming": int(template_rng.integers(3, 5)),
+        "num_parked": int(template_rng.integers(2, 4)),
         "num_ticks": int(round(template_rng.uniform(7, 12) / DT)) + 1,
-        "category": category, "meet_time": 4.0 + run_rng.uniform(-0.5, 0.5),
+        "category": category,
+        "meet_time": 4.0 + run_rng.uniform(-0.5, 0.5),
     }
     if category == "stationary":
-        params.update(jitter_s=_signed(run_rng, 5, 10), jitter_d=_signed(run_rng, 0.5, 1.5),
-                      jitter_yaw=_signed(run_rng, 0.5, 1.0), actor_speed=0.0)
+        params.update(
+            jitter_s=_signed(run_rng, 5, 10),
+            jitter_d=_signed(run_rng, 0.5, 1.5),
+            jitter_yaw=_signed(run_rng, 0.5, 1.0),
+            actor_speed=0.0,
+        )
     elif category == "frontal":
-        params.update(jitter_s=_signed(run_rng, 3, 10), jitter_d=_signed(run_rng, 0.5, 1.0),
-                      actor_speed=template_rng.uniform(4, 10))
+        params.update(
+            jitter_s=_signed(run_rng, 3, 10),
+            jitter_d=_signed(run_rng, 0.5, 1.0),
+            actor_speed=template_rng.uniform(4, 10),
+        )
     else:
-        params.update(jitter_s=_signed(run_rng, 0.5, 7), jitter_d=_signed(run_rng, 0.5, 1.0),
-                      actor_speed=template_rng.uniform(1, 7), cut_in=template % 2 == 0,
-                      from_side=float(template_rng.choice([-1.0, 1.0])), cut_in_angle=template_rng.uniform(0.3, 0.6))
+        params.update(
+            jitter_s=_signed(run_rng, 0.5, 7),
+            jitter_d=_signed(run_rng, 0.5, 1.0),
+            actor_speed=template_rng.uniform(1, 7),
+            cut_in=template % 2 == 0,
+            from_side=float(template_rng.choice([-1.0, 1.0])),
+            cut_in_angle=template_rng.uniform(0.3, 0.6),
+        )
     params["num_ticks"] = max(params["num_ticks"], int((params["meet_time"] + 3.0) / DT) + 1)
     return params
 
@@ -164,9 +198,14 @@ def _world_params(testbed: Testbed, rng: np.random.Generator, num_ticks: int) ->
     factor = np.ones(num_ticks)
     # drawn whatever the knobs, so that changing one knob leaves the other draws of a scene as they were
     speed_noise, lateral_noise = rng.standard_normal(num_ticks), rng.standard_normal(ROUTE_LENGTH_M + 1)
-    stopped = {"stopped_lead": bool(rng.random() < testbed.stopped_lead_share), "stopped_gap": rng.uniform(20, 60),
-               "stopped_d": rng.uniform(-0.6, 0.6), "stopped_yaw": float(rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 0.6)),
-               "stopped_until": rng.uniform(4, 12), "stopped_then": rng.uniform(6, 12)}
+    stopped = {
+        "stopped_lead": bool(rng.random() < testbed.stopped_lead_share),
+        "stopped_gap": rng.uniform(20, 60),
+        "stopped_d": rng.uniform(-0.6, 0.6),
+        "stopped_yaw": float(rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 0.6)),
+        "stopped_until": rng.uniform(4, 12),
+        "stopped_then": rng.uniform(6, 12),
+    }
     if testbed.expert_speed_variation > 0:  # OU with stationary std sigma and correlation time tau
         decay = math.exp(-DT / testbed.expert_speed_timescale)
         x = np.empty(num_ticks)
@@ -179,18 +218,27 @@ def _world_params(testbed: Testbed, rng: np.random.Generator, num_ticks: int) ->
         decay = math.exp(-1.0 / testbed.expert_lateral_length)
         lateral[0] = testbed.expert_lateral_wander * lateral_noise[0]
         for k in range(1, len(lateral)):
-            lateral[k] = decay * lateral[k - 1] + testbed.expert_lateral_wander * math.sqrt(1 - decay**2) * \
-                lateral_noise[k]
+            lateral[k] = (
+                decay * lateral[k - 1] + testbed.expert_lateral_wander * math.sqrt(1 - decay**2) * lateral_noise[k]
+            )
         # a driver's path is smooth: a 15 m moving average (the OU path is rough at the metre scale), rescaled
         # to the OU's spread
         smooth = np.convolve(np.pad(lateral, 7, mode="reflect"), np.full(15, 1 / 15), mode="valid")
         lateral = smooth * (lateral.std() / max(smooth.std(), 1e-9))
-    return {"follower": follower, "follower_headway": headway, "follower_gap_factor": gap_factor,
-            "follower_size": size, "desired_factor": factor, "expert_lateral": lateral, **stopped}
+    return {
+        "follower": follower,
+        "follower_headway": headway,
+        "follower_gap_factor": gap_factor,
+        "follower_size": size,
+        "desired_factor": factor,
+        "expert_lateral": lateral,
+        **stopped,
+    }
 
 
-def _perception_error(name: str, seed: int, total: int, horizon: int, num_agents: int,
-                      testbed: Testbed) -> torch.Tensor | None:
+def _perception_error(
+    name: str, seed: int, total: int, horizon: int, num_agents: int, testbed: Testbed
+) -> torch.Tensor | None:
     """[S, H, 1 + 2N] AR(1) errors of stationary std ``testbed.perception_noise`` and 1 s correlation time, from
     their own stream per scene (the scene draws stay as they are)."""
     if testbed.perception_noise <= 0:
@@ -198,7 +246,9 @@ def _perception_error(name: str, seed: int, total: int, horizon: int, num_agents
     decay = math.exp(-DT / 1.0)
     error = np.empty((total, horizon, 1 + 2 * num_agents))
     for i in range(total):
-        noise = np.random.default_rng([_SUITE_CODES[name], seed, i, 2003]).standard_normal((horizon, 1 + 2 * num_agents))
+        noise = np.random.default_rng([_SUITE_CODES[name], seed, i, 2003]).standard_normal(
+            (horizon, 1 + 2 * num_agents)
+        )
         error[i, 0] = noise[0]
         for k in range(1, horizon):
             error[i, k] = decay * error[i, k - 1] + math.sqrt(1 - decay**2) * noise[k]
@@ -208,19 +258,26 @@ def _perception_error(name: str, seed: int, total: int, horizon: int, num_agents
 def _hazard_sample(code: int, seed: int, index: int, attempt: int) -> dict:
     """A train-style hazard scene: one of the safety suite's kinds (stationary 1/2, frontal and side 1/4 each), its
     template and jitter drawn from the scene's own streams (no template shared with another scene)."""
-    category = str(np.random.default_rng([code, seed, index, 4003]).choice(["stationary", "frontal", "side"],
-                                                                            p=[0.5, 0.25, 0.25]))
-    params = _safety_params(np.random.default_rng([code, seed, index, 4005]),
-                            np.random.default_rng([code, seed, index, 4007, attempt]), category, index)
+    category = str(
+        np.random.default_rng([code, seed, index, 4003]).choice(["stationary", "frontal", "side"], p=[0.5, 0.25, 0.25])
+    )
+    params = _safety_params(
+        np.random.default_rng([code, seed, index, 4005]),
+        np.random.default_rng([code, seed, index, 4007, attempt]),
+        category,
+        index,
+    )
     params.update(template=index, run=0, route_rng=np.random.default_rng([code, seed, index, 4009]))
     return params
 
 
-def _sample(name: str, seed: int, index: int, attempt: int, num_templates: int, runs: int,
-            testbed: Testbed) -> dict:
+def _sample(name: str, seed: int, index: int, attempt: int, num_templates: int, runs: int, testbed: Testbed) -> dict:
     code = _SUITE_CODES[name]
-    if name == "hazard" or (name == "train" and testbed.train_hazard_share > 0 and
-                            np.random.default_rng([code, seed, index, 4001]).random() < testbed.train_hazard_share):
+    if name == "hazard" or (
+        name == "train"
+        and testbed.train_hazard_share > 0
+        and np.random.default_rng([code, seed, index, 4001]).random() < testbed.train_hazard_share
+    ):
         return _hazard_sample(code, seed, index, attempt)
     if name != "safety":
         rng = np.random.default_rng([code, seed, index, attempt])
@@ -256,9 +313,13 @@ def _traffic(params: dict, route_length: int) -> dict:
         if all(abs(candidate - other) > 12 for other in parked):
             parked.append(candidate)
     return {
-        "sizes": sizes, "oncoming_s0": oncoming_s0, "oncoming_v": oncoming_v, "parked_s": np.array(parked),
+        "sizes": sizes,
+        "oncoming_s0": oncoming_s0,
+        "oncoming_v": oncoming_v,
+        "parked_s": np.array(parked),
         "parked_d": SHOULDER_CENTER + rng.uniform(-0.2, 0.2, len(AgentSlots.PARKED)),
-        "parked_yaw": rng.uniform(-0.05, 0.05, len(AgentSlots.PARKED)), "speed_factor": rng.uniform(0.8, 1.0),
+        "parked_yaw": rng.uniform(-0.05, 0.05, len(AgentSlots.PARKED)),
+        "speed_factor": rng.uniform(0.8, 1.0),
     }
 
 
@@ -307,14 +368,16 @@ def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
         expert_desired = desired.unsqueeze(-1) * torch.tensor(factor, dtype=torch.float32)
     expert_s0 = torch.full((num_scenes,), 10.0)
     start_limit = torch.minimum(desired, speed_limit[:, 10])
-    factor = torch.tensor([0.0 if p["from_rest"] else (tr["speed_factor"] if p["lead"] else 1.0)
-                           for p, tr in zip(params_list, traffic)], dtype=torch.float32)
+    factor = torch.tensor(
+        [0.0 if p["from_rest"] else (tr["speed_factor"] if p["lead"] else 1.0) for p, tr in zip(params_list, traffic)],
+        dtype=torch.float32,
+    )
     lead_len = torch.tensor([tr["sizes"][AgentSlots.LEAD, 0] for tr in traffic], dtype=torch.float32)
     lead_offset = REAR_TO_CENTER + EGO_LENGTH / 2 + lead_len / 2
     lead_speed = np.zeros((num_scenes, horizon))
     for i, p in enumerate(params_list):
         if p.get("stopped_lead"):  # standing in the lane, then pulling away
-            p["lead_speed"] = np.where(t[:p["num_ticks"]] < p["stopped_until"], 0.0, p["stopped_then"])
+            p["lead_speed"] = np.where(t[: p["num_ticks"]] < p["stopped_until"], 0.0, p["stopped_then"])
             p["lead_gap"] = p["stopped_gap"]
         if p["lead"]:
             profile = p["lead_speed"]
@@ -322,8 +385,14 @@ def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
     lead_present = torch.tensor([p["lead"] for p in params_list])
     gap = torch.tensor([p["lead_gap"] for p in params_list], dtype=torch.float32)
     sim = simulate_expert_and_lead(
-        speed_limit, horizon, expert_s0=expert_s0, expert_v0=start_limit * factor, desired_speed=expert_desired,
-        lead_present=lead_present, lead_s0=expert_s0 + lead_offset + gap, lead_offset=lead_offset,
+        speed_limit,
+        horizon,
+        expert_s0=expert_s0,
+        expert_v0=start_limit * factor,
+        desired_speed=expert_desired,
+        lead_present=lead_present,
+        lead_s0=expert_s0 + lead_offset + gap,
+        lead_offset=lead_offset,
         lead_target_speed=torch.tensor(lead_speed, dtype=torch.float32),
     )
 
@@ -338,11 +407,11 @@ def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
         if p.get("stopped_lead"):
             agent_d[i, AgentSlots.LEAD] = p["stopped_d"]
             heading_offset[i, AgentSlots.LEAD] = p["stopped_yaw"]
-        for k, slot in enumerate(AgentSlots.ONCOMING[:p["num_oncoming"]]):
+        for k, slot in enumerate(AgentSlots.ONCOMING[: p["num_oncoming"]]):
             used[i, slot] = True
             agent_s[i, slot] = float(tr["oncoming_s0"][k]) - float(tr["oncoming_v"][k]) * tt
             agent_d[i, slot] = ONCOMING_LANE_CENTER
-        for k, slot in enumerate(AgentSlots.PARKED[:p["num_parked"]]):
+        for k, slot in enumerate(AgentSlots.PARKED[: p["num_parked"]]):
             used[i, slot] = True
             agent_s[i, slot] = float(tr["parked_s"][k])
             agent_d[i, slot] = float(tr["parked_d"][k])
@@ -361,10 +430,18 @@ def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
         headway = torch.tensor([p.get("follower_headway", 1.5) for p in params_list], dtype=torch.float32)
         offset = torch.tensor(follower_size[:, 0] / 2 + EGO_LENGTH / 2 - REAR_TO_CENTER, dtype=torch.float32)
         gap0 = (IDM().min_gap + sim["v"][:, 0] * headway) * torch.tensor(
-            [p.get("follower_gap_factor", 1.0) for p in params_list], dtype=torch.float32)
-        follower_s = simulate_follower(speed_limit, sim["s"], sim["v"], follower_s0=sim["s"][:, 0] - offset - gap0,
-                                       follower_v0=sim["v"][:, 0], desired_speed=1.2 * desired,
-                                       time_headway=headway, offset=offset)
+            [p.get("follower_gap_factor", 1.0) for p in params_list], dtype=torch.float32
+        )
+        follower_s = simulate_follower(
+            speed_limit,
+            sim["s"],
+            sim["v"],
+            follower_s0=sim["s"][:, 0] - offset - gap0,
+            follower_v0=sim["v"][:, 0],
+            desired_speed=1.2 * desired,
+            time_headway=headway,
+            offset=offset,
+        )
         used[:, AgentSlots.FOLLOWER] = has_follower
         agent_s[:, AgentSlots.FOLLOWER] = follower_s
     agent_pose, agent_velocity = frenet_agent_track(route_xy, route_heading, agent_s, agent_d, heading_offset)
@@ -375,8 +452,9 @@ def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
 
     expert_d = torch.zeros_like(sim["s"])
     if any("expert_lateral" in p for p in params_list):  # the human's offset in the lane, over the distance driven
-        lateral = torch.tensor(np.stack([p.get("expert_lateral", np.zeros(route_length + 1)) for p in params_list]),
-                               dtype=torch.float32)
+        lateral = torch.tensor(
+            np.stack([p.get("expert_lateral", np.zeros(route_length + 1)) for p in params_list]), dtype=torch.float32
+        )
         expert_d = _interpolate(lateral, sim["s"])
     expert_xy, expert_heading = frenet_to_world(route_xy, route_heading, sim["s"], expert_d)
     if any("expert_lateral" in p for p in params_list):  # heading along the offset path: atan(dd/ds)
@@ -385,9 +463,17 @@ def _simulate(params_list: list[dict], testbed: Testbed) -> dict:
     expert_pose = torch.cat([expert_xy, expert_heading.unsqueeze(-1)], -1)
     sizes = torch.tensor(sizes, dtype=torch.float32)
     return {
-        "route_xy": route_xy, "route_heading": route_heading, "route_curvature": route_curvature,
-        "expert_pose": expert_pose, "expert_speed": sim["v"], "expert_accel": sim["a"], "expert_progress": sim["s"],
-        "agent_pose": agent_pose, "agent_velocity": agent_velocity, "agent_size": sizes, "agent_present": present,
+        "route_xy": route_xy,
+        "route_heading": route_heading,
+        "route_curvature": route_curvature,
+        "expert_pose": expert_pose,
+        "expert_speed": sim["v"],
+        "expert_accel": sim["a"],
+        "expert_progress": sim["s"],
+        "agent_pose": agent_pose,
+        "agent_velocity": agent_velocity,
+        "agent_size": sizes,
+        "agent_present": present,
         "num_ticks": num_ticks,
     }
 
@@ -406,8 +492,14 @@ def expert_overlaps(data: dict) -> torch.Tensor:
     centre = pose[..., :2] + REAR_TO_CENTER * torch.stack([pose[..., 2].cos(), pose[..., 2].sin()], -1)
     agents = data["agent_pose"]
     overlap = boxes_overlap(
-        centre.unsqueeze(1), pose[..., 2].unsqueeze(1), torch.tensor(EGO_LENGTH), torch.tensor(EGO_WIDTH),
-        agents[..., :2], agents[..., 2], data["agent_size"][..., 0:1], data["agent_size"][..., 1:2],
+        centre.unsqueeze(1),
+        pose[..., 2].unsqueeze(1),
+        torch.tensor(EGO_LENGTH),
+        torch.tensor(EGO_WIDTH),
+        agents[..., :2],
+        agents[..., 2],
+        data["agent_size"][..., 0:1],
+        data["agent_size"][..., 1:2],
     )
     return overlap & data["agent_present"]
 
@@ -420,7 +512,7 @@ def _scene_is_valid(overlap: torch.Tensor, category: str) -> bool:
     if category == "regular":
         return True
     inserted = overlap[AgentSlots.INSERTED]
-    return bool(inserted[PRIMING_TICKS + 5:].any()) and not bool(inserted[:PRIMING_TICKS + 5].any())
+    return bool(inserted[PRIMING_TICKS + 5 :].any()) and not bool(inserted[: PRIMING_TICKS + 5].any())
 
 
 def _build(name: str, num_scenes: int, runs: int, seed: int, testbed: Testbed) -> Suite:
@@ -449,14 +541,24 @@ def _build(name: str, num_scenes: int, runs: int, seed: int, testbed: Testbed) -
         tick = round(4.0 / DT)
         heading = data["expert_pose"][:, tick, 2]
         v_expert = data["expert_speed"][:, tick, None] * torch.stack([heading.cos(), heading.sin()], -1)
-        v_ref = torch.where(hazard, (v_expert - data["agent_velocity"][:, AgentSlots.INSERTED, tick]).norm(dim=-1),
-                            v_ref)
+        v_ref = torch.where(
+            hazard, (v_expert - data["agent_velocity"][:, AgentSlots.INSERTED, tick]).norm(dim=-1), v_ref
+        )
     return Suite(
-        name=name, seed=seed, testbed=testbed, keyframe_poses=keyframe_poses, num_frames=num_frames, category=category,
-        template=torch.tensor([p["template"] for p in params]), run=torch.tensor([p["run"] for p in params]),
-        fixed_command=torch.where(hazard, 1, -1), v_ref=v_ref,
-        perception_error=_perception_error(name, seed, total, data["expert_pose"].shape[1],
-                                           data["agent_pose"].shape[1], testbed), **data,
+        name=name,
+        seed=seed,
+        testbed=testbed,
+        keyframe_poses=keyframe_poses,
+        num_frames=num_frames,
+        category=category,
+        template=torch.tensor([p["template"] for p in params]),
+        run=torch.tensor([p["run"] for p in params]),
+        fixed_command=torch.where(hazard, 1, -1),
+        v_ref=v_ref,
+        perception_error=_perception_error(
+            name, seed, total, data["expert_pose"].shape[1], data["agent_pose"].shape[1], testbed
+        ),
+        **data,
     )
 
 
@@ -465,8 +567,14 @@ def _build_cached(name: str, num_scenes: int, runs: int, seed: int, testbed: Tes
     return _build(name, num_scenes, runs, seed, testbed)
 
 
-def build_suite(name: str, *, num_scenes: int | None = None, runs: int | None = None, seed: int = 0,
-                testbed: str | Testbed = DEFAULT_TESTBED) -> Suite:
+def build_suite(
+    name: str,
+    *,
+    num_scenes: int | None = None,
+    runs: int | None = None,
+    seed: int = 0,
+    testbed: str | Testbed = DEFAULT_TESTBED,
+) -> Suite:
     """The scenes of suite ``name`` ("train", "general", "safety" or "hazard"), deterministic for a seed and testbed.
 
     ``testbed``: a version name ("v1", "v2") or a :class:`~pebc_torchrl.envs.testbed.Testbed` (a

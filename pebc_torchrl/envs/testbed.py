@@ -32,6 +32,7 @@ Examples:
     ...
     ValueError: unknown testbed 'v3' of the toy world; choose one of v1, v2, v2h, v2h60
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
@@ -89,8 +90,15 @@ class Testbed:
 TESTBEDS: dict[str, Testbed] = {
     "v1": Testbed("v1"),
     # chosen by `python benchmarks/calibration.py` (its sweep and rule are in its docstring and JSON)
-    "v2": Testbed("v2", follower_share=1.0, follower_headway=(0.5, 1.0), expert_speed_variation=0.25,
-                  expert_lateral_wander=0.3, stopped_lead_share=0.3, boundary_collisions=True),
+    "v2": Testbed(
+        "v2",
+        follower_share=1.0,
+        follower_headway=(0.5, 1.0),
+        expert_speed_variation=0.25,
+        expert_lateral_wander=0.3,
+        stopped_lead_share=0.3,
+        boundary_collisions=True,
+    ),
 }
 TESTBEDS["v2h"] = replace(TESTBEDS["v2"], name="v2h", train_hazard_share=0.3)
 TESTBEDS["v2h60"] = replace(TESTBEDS["v2"], name="v2h60", train_hazard_share=0.6)
@@ -107,8 +115,9 @@ def get_testbed(testbed: str | Testbed) -> Testbed:
         from pebc_torchrl.envs.highway.testbed import HIGHWAY_TESTBEDS
 
         other = f" ({testbed} is a version of world highway: --world highway)" if testbed in HIGHWAY_TESTBEDS else ""
-        raise ValueError(f"unknown testbed {testbed!r} of the toy world; choose one of {', '.join(TESTBEDS)}"
-                         f"{other}") from None
+        raise ValueError(
+            f"unknown testbed {testbed!r} of the toy world; choose one of {', '.join(TESTBEDS)}{other}"
+        ) from None
 
 
 def check_same_testbed(found: str, expected: str, what: str) -> None:
@@ -122,5 +131,6 @@ def check_same_testbed(found: str, expected: str, what: str) -> None:
         ValueError: dataset data/ds is from testbed v1, but testbed v2 was asked for (--testbed v1 to use it)
     """
     if found != expected:
-        raise ValueError(f"{what} is from testbed {found}, but testbed {expected} was asked for "
-                         f"(--testbed {found} to use it)")
+        raise ValueError(
+            f"{what} is from testbed {found}, but testbed {expected} was asked for (--testbed {found} to use it)"
+        )

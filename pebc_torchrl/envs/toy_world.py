@@ -8,6 +8,7 @@ Examples:
     >>> suite.world, suite.testbed.name, world.expert_states(suite)["observation"].shape[-1]
     ('toy', 'v2', 100)
 """
+
 from __future__ import annotations
 
 import torch
@@ -45,8 +46,19 @@ def _impact(suite: Suite, scene: int, tick: int, pose: torch.Tensor, speed: floa
     centre = pose[:2] + REAR_TO_CENTER * torch.stack([heading.cos(), heading.sin()])
     agents = suite.agent_pose[scene, :, tick]
     size = suite.agent_size[scene]
-    overlap = boxes_overlap(centre, heading, torch.tensor(EGO_LENGTH), torch.tensor(EGO_WIDTH),
-                            agents[:, :2], agents[:, 2], size[:, 0], size[:, 1]) & suite.agent_present[scene, :, tick]
+    overlap = (
+        boxes_overlap(
+            centre,
+            heading,
+            torch.tensor(EGO_LENGTH),
+            torch.tensor(EGO_WIDTH),
+            agents[:, :2],
+            agents[:, 2],
+            size[:, 0],
+            size[:, 1],
+        )
+        & suite.agent_present[scene, :, tick]
+    )
     if not overlap.any():
         return "none", 0.0
     ego_velocity = speed * torch.stack([heading.cos(), heading.sin()])
@@ -69,10 +81,17 @@ class ToyWorld(World):
     def build_suite(self, name, *, num_scenes=None, runs=None, seed=0, testbed=None) -> Suite:
         return build_suite(name, num_scenes=num_scenes, runs=runs, seed=seed, testbed=testbed or DEFAULT_TESTBED)
 
-    def make_env(self, suite, *, vocabulary, action_space="vocabulary", batch_size=(), device="cpu",
-                 observation="vector") -> ToyDrivingEnv:
-        return ToyDrivingEnv(suite, vocabulary=vocabulary, action_space=action_space, batch_size=batch_size,
-                             device=device, observation=observation)
+    def make_env(
+        self, suite, *, vocabulary, action_space="vocabulary", batch_size=(), device="cpu", observation="vector"
+    ) -> ToyDrivingEnv:
+        return ToyDrivingEnv(
+            suite,
+            vocabulary=vocabulary,
+            action_space=action_space,
+            batch_size=batch_size,
+            device=device,
+            observation=observation,
+        )
 
     def episode_outcome(self, suite: Suite, scene: int, last: TensorDict) -> dict:
         s_start = float(suite.expert_progress[scene, 0])
@@ -82,10 +101,17 @@ class ToyWorld(World):
         collided = event == 1
         # the paper's CR: a collision with an agent or (on testbeds that count it) with the road boundary
         crashed = collided or (event == 2 and suite.testbed.boundary_collisions)
-        partner, v_impact = _impact(suite, scene, int(last["tick"]), last["ego_pose"], float(last["speed"])) \
-            if collided else (None, 0.0)
-        return {"route_completion": min(max(completion, 0.0), 1.0), "crashed": crashed, "collided_with": partner,
-                "v_impact": v_impact}
+        partner, v_impact = (
+            _impact(suite, scene, int(last["tick"]), last["ego_pose"], float(last["speed"]))
+            if collided
+            else (None, 0.0)
+        )
+        return {
+            "route_completion": min(max(completion, 0.0), 1.0),
+            "crashed": crashed,
+            "collided_with": partner,
+            "v_impact": v_impact,
+        }
 
     def reference_paths(self, suite: Suite, scene: int) -> dict:
         ticks = int(suite.num_ticks[scene])
@@ -95,8 +121,9 @@ class ToyWorld(World):
         return paths
 
     @torch.no_grad()
-    def expert_states(self, suite: Suite, *, horizon: int = 6, progress: bool = False,
-                      pixel_stack: int = 0) -> TensorDict:
+    def expert_states(
+        self, suite: Suite, *, horizon: int = 6, progress: bool = False, pixel_stack: int = 0
+    ) -> TensorDict:
         """See :meth:`World.expert_states`; ``pixel_stack`` k > 0: the states as a pixel dataset holds them, the
         rasters of the log's last k keyframes (oldest first, the log's first repeated before it starts) in
         ``pixels`` uint8 [M, 3k, 32, 32] and the proprioception as ``observation``."""
@@ -105,16 +132,25 @@ class ToyWorld(World):
         frames = torch.cat([torch.arange(int(n)) for n in last_start])
 
         def reset(start: torch.Tensor, observation: str = "vector") -> TensorDict:
-            env = ToyDrivingEnv(suite, vocabulary=ActionVocabulary(torch.zeros(1, horizon, 2)),
-                                action_space="waypoints", batch_size=(len(scenes),), observation=observation)
+            env = ToyDrivingEnv(
+                suite,
+                vocabulary=ActionVocabulary(torch.zeros(1, horizon, 2)),
+                action_space="waypoints",
+                batch_size=(len(scenes),),
+                observation=observation,
+            )
             return env.reset(TensorDict({"scene_id": scenes, "start_frame": start}, batch_size=[len(scenes)]))
 
         td = LogReplayPolicy(suite, horizon=horizon)(reset(frames))
-        out = TensorDict({"observation": td["observation"], "expert_traj": td["action"], "scene_id": scenes,
-                          "frame": td["frame"]}, batch_size=[len(scenes)])
+        out = TensorDict(
+            {"observation": td["observation"], "expert_traj": td["action"], "scene_id": scenes, "frame": td["frame"]},
+            batch_size=[len(scenes)],
+        )
         if pixel_stack:
-            rasters = [reset((frames - back).clamp_min(0), "vector+pixels")["pixels"]
-                       for back in range(pixel_stack - 1, -1, -1)]
+            rasters = [
+                reset((frames - back).clamp_min(0), "vector+pixels")["pixels"]
+                for back in range(pixel_stack - 1, -1, -1)
+            ]
             out["pixels"] = torch.cat(rasters, -3)
             out["observation"] = out["observation"][..., PROPRIO].contiguous()
         return out

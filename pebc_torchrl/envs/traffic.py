@@ -6,6 +6,7 @@ Model (IDM) behind the lead car, with a desired speed capped by the curvature ah
 speed profile (cruise, stop-and-go, or brake to a stop), oncoming cars keep their lane and speed,
 parked cars stand on the shoulder.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -25,11 +26,11 @@ CURVE_LOOKAHEAD_M = 40
 class IDM:
     """Intelligent Driver Model parameters (Treiber et al. 2000)."""
 
-    accel_max: float = 1.5       # m/s^2
-    comfort_brake: float = 2.5   # m/s^2
-    time_headway: float = 1.5    # s
-    min_gap: float = 3.0         # m, bumper to bumper at standstill
-    hard_brake: float = 6.0      # m/s^2, the vehicle's limit
+    accel_max: float = 1.5  # m/s^2
+    comfort_brake: float = 2.5  # m/s^2
+    time_headway: float = 1.5  # s
+    min_gap: float = 3.0  # m, bumper to bumper at standstill
+    hard_brake: float = 6.0  # m/s^2, the vehicle's limit
 
 
 class AgentSlots:
@@ -105,9 +106,18 @@ def simulate_expert_and_lead(
     return out
 
 
-def simulate_follower(speed_limit: torch.Tensor, leader_s: torch.Tensor, leader_v: torch.Tensor, *,
-                      follower_s0: torch.Tensor, follower_v0: torch.Tensor, desired_speed: torch.Tensor,
-                      time_headway: torch.Tensor, offset: torch.Tensor, idm: IDM = IDM()) -> torch.Tensor:
+def simulate_follower(
+    speed_limit: torch.Tensor,
+    leader_s: torch.Tensor,
+    leader_v: torch.Tensor,
+    *,
+    follower_s0: torch.Tensor,
+    follower_v0: torch.Tensor,
+    desired_speed: torch.Tensor,
+    time_headway: torch.Tensor,
+    offset: torch.Tensor,
+    idm: IDM = IDM(),
+) -> torch.Tensor:
     """Arc length [S, H] of a vehicle driving IDM behind a logged leader (``leader_s``/``leader_v`` [S, H]).
 
     It reacts to the log only, never to the ego: an ego that stops where the log drove is hit from
@@ -131,8 +141,13 @@ def simulate_follower(speed_limit: torch.Tensor, leader_s: torch.Tensor, leader_
     return out
 
 
-def frenet_agent_track(route_xy: torch.Tensor, route_heading: torch.Tensor, s: torch.Tensor, d: torch.Tensor,
-                       heading_offset: torch.Tensor | float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+def frenet_agent_track(
+    route_xy: torch.Tensor,
+    route_heading: torch.Tensor,
+    s: torch.Tensor,
+    d: torch.Tensor,
+    heading_offset: torch.Tensor | float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Poses [S, N, H, 3] and world velocities [S, N, H, 2] of agents moving along (s, d) tracks [S, N, H].
 
     A moving agent (> 0.5 m/s) faces its direction of motion; a standing one faces the road

@@ -46,6 +46,7 @@ Examples:
     ...
     ValueError: dataset data/ds is from world highway, but world toy was asked for (--world highway to use it)
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -58,8 +59,17 @@ from torchrl.envs import EnvBase
 from pebc_torchrl.envs.testbed import TESTBEDS
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["DEFAULT_WORLD", "World", "WORLDS", "check_same_world", "get_world", "register_world", "resolve_testbed",
-           "testbed_choices", "world_of"]
+__all__ = [
+    "DEFAULT_WORLD",
+    "World",
+    "WORLDS",
+    "check_same_world",
+    "get_world",
+    "register_world",
+    "resolve_testbed",
+    "testbed_choices",
+    "world_of",
+]
 
 DEFAULT_WORLD = "toy"
 
@@ -88,13 +98,27 @@ class World(ABC):
     PARTNERS: ClassVar[tuple[str, ...]] = ("lead", "oncoming", "parked", "inserted", "follower")
 
     @abstractmethod
-    def build_suite(self, name: str, *, num_scenes: int | None = None, runs: int | None = None, seed: int = 0,
-                    testbed: str | None = None) -> Any:
+    def build_suite(
+        self,
+        name: str,
+        *,
+        num_scenes: int | None = None,
+        runs: int | None = None,
+        seed: int = 0,
+        testbed: str | None = None,
+    ) -> Any:
         """The suite ``name`` ("train", "general", "safety") of version ``testbed`` (None: the default)."""
 
     @abstractmethod
-    def make_env(self, suite, *, vocabulary: ActionVocabulary, action_space: str = "vocabulary", batch_size=(),
-                 device: str | torch.device = "cpu") -> EnvBase:
+    def make_env(
+        self,
+        suite,
+        *,
+        vocabulary: ActionVocabulary,
+        action_space: str = "vocabulary",
+        batch_size=(),
+        device: str | torch.device = "cpu",
+    ) -> EnvBase:
         """A TorchRL env over ``suite`` with ``batch_size`` episodes."""
 
     @abstractmethod
@@ -179,7 +203,7 @@ def testbed_choices() -> tuple[str, ...]:
 def _versions(world: str) -> tuple[tuple[str, ...], str]:
     # the version lists are class attributes: no need to build (or import the dependencies of) the world
     if world == "highway":
-        from pebc_torchrl.envs.highway.testbed import HIGHWAY_TESTBEDS, DEFAULT_HIGHWAY_TESTBED
+        from pebc_torchrl.envs.highway.testbed import DEFAULT_HIGHWAY_TESTBED, HIGHWAY_TESTBEDS
 
         return tuple(HIGHWAY_TESTBEDS), DEFAULT_HIGHWAY_TESTBED
     instance = get_world(world)
@@ -189,4 +213,6 @@ def _versions(world: str) -> tuple[tuple[str, ...], str]:
 def check_same_world(found: str, expected: str, what: str) -> None:
     """Raises ``ValueError`` naming both worlds when ``found`` differs from ``expected``."""
     if found != expected:
-        raise ValueError(f"{what} is from world {found}, but world {expected} was asked for (--world {found} to use it)")
+        raise ValueError(
+            f"{what} is from world {found}, but world {expected} was asked for (--world {found} to use it)"
+        )

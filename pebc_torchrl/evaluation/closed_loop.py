@@ -1,4 +1,5 @@
 """Closed-loop evaluation of any policy on the general and safety suites."""
+
 from __future__ import annotations
 
 import json
@@ -22,7 +23,6 @@ from pebc_torchrl.vocabulary import ActionVocabulary
 from pebc_torchrl.workers import run_jobs
 
 __all__ = ["EvaluationResult", "GreedyPolicy", "evaluate", "run_episodes"]
-
 
 
 class GreedyPolicy(TensorDictModuleBase):
@@ -58,13 +58,17 @@ class EvaluationResult:
         lines = []
         for suite, values in self.metrics.items():
             lines.append(f"**{suite}**\n\n| metric | value |\n|---|---|")
-            lines += [f"| {key}{' (share of collisions)' if key.startswith(('collided_with_', 'stopped_')) else ''}"
-                      f" | {'n/a' if math.isnan(value) else f'{value:.4g}'} |" for key, value in values.items()]
+            lines += [
+                f"| {key}{' (share of collisions)' if key.startswith(('collided_with_', 'stopped_')) else ''}"
+                f" | {'n/a' if math.isnan(value) else f'{value:.4g}'} |"
+                for key, value in values.items()
+            ]
             lines.append("")
         return "\n".join(lines)
 
     def to_json(self, path: str | None = None, *, include_records: bool = True) -> str:
         """JSON of the metrics (and the records, without trajectories); NaN (an empty category) is null."""
+
         def clean(value):
             if isinstance(value, dict):
                 return {k: clean(v) for k, v in value.items()}
@@ -113,8 +117,9 @@ def _jerk(accelerations: list[torch.Tensor]) -> tuple[float, float]:
 
 
 @torch.no_grad()
-def run_episodes(policy, suite, *, vocabulary: ActionVocabulary | None, scene_ids: torch.Tensor,
-                 device: str = "cpu") -> list[dict]:
+def run_episodes(
+    policy, suite, *, vocabulary: ActionVocabulary | None, scene_ids: torch.Tensor, device: str = "cpu"
+) -> list[dict]:
     """One episode per scene id (from keyframe 0), all in one batched env; returns the records."""
     policy = _as_policy(policy)
     if hasattr(policy, "for_suite"):
@@ -122,11 +127,13 @@ def run_episodes(policy, suite, *, vocabulary: ActionVocabulary | None, scene_id
     action_space = getattr(policy, "action_space", "vocabulary")
     stack = getattr(policy, "frame_stack", None)  # a pixel policy: the raster's last ``stack`` frames
     if stack and not world_of(suite).RASTER:
-        raise ValueError(f"a pixel policy needs rasters, which the {world_of(suite).name} world does not render "
-                         f"(the toy world does)")
+        raise ValueError(
+            f"a pixel policy needs rasters, which the {world_of(suite).name} world does not render (the toy world does)"
+        )
     extra = {"observation": "vector+pixels"} if stack else {}
-    env = world_of(suite).make_env(suite, vocabulary=vocabulary, action_space=action_space,
-                                   batch_size=(len(scene_ids),), device=device, **extra)
+    env = world_of(suite).make_env(
+        suite, vocabulary=vocabulary, action_space=action_space, batch_size=(len(scene_ids),), device=device, **extra
+    )
     if stack:
         from torchrl.envs import CatFrames, Compose, TransformedEnv
 
@@ -146,7 +153,7 @@ def run_episodes(policy, suite, *, vocabulary: ActionVocabulary | None, scene_id
         accel, substeps = nxt["accel"].cpu(), nxt["substeps"].cpu()
         poses = nxt["ego_pose"].cpu()
         for i in torch.nonzero(~finished).flatten().tolist():
-            accelerations[i].append(accel[i, :int(substeps[i])])
+            accelerations[i].append(accel[i, : int(substeps[i])])
             trajectories[i].append(poses[i].tolist())
             if done[i]:
                 records[i] = _record(suite, int(scene_ids[i]), nxt[i].cpu(), accelerations[i], trajectories[i])
@@ -166,22 +173,47 @@ def _record(suite, scene: int, last: TensorDictBase, accelerations, trajectory) 
     category = CATEGORIES[int(suite.category[scene])]
     collided = event == "collision"
     record = {
-        "suite": suite.name, "testbed": suite.testbed.name, "scene_id": scene, "category": category, "template": int(suite.template[scene]),
-        "run": int(suite.run[scene]), "event": event, "route_completion": outcome["route_completion"],
-        "jerk_lon": jerk_lon, "jerk_lat": jerk_lat, "final_tick": int(last["tick"]), "trajectory": trajectory,
-        "crashed": outcome["crashed"], "collided_with": outcome["collided_with"],
+        "suite": suite.name,
+        "testbed": suite.testbed.name,
+        "scene_id": scene,
+        "category": category,
+        "template": int(suite.template[scene]),
+        "run": int(suite.run[scene]),
+        "event": event,
+        "route_completion": outcome["route_completion"],
+        "jerk_lon": jerk_lon,
+        "jerk_lat": jerk_lat,
+        "final_tick": int(last["tick"]),
+        "trajectory": trajectory,
+        "crashed": outcome["crashed"],
+        "collided_with": outcome["collided_with"],
         "ego_speed_at_impact": float(last["speed"]) if collided else None,
     }
     if category != "regular":
-        record.update(v_impact=outcome["v_impact"], v_ref=float(suite.v_ref[scene]),
-                      score=neuroncap_score(collided, outcome["v_impact"], float(suite.v_ref[scene])))
+        record.update(
+            v_impact=outcome["v_impact"],
+            v_ref=float(suite.v_ref[scene]),
+            score=neuroncap_score(collided, outcome["v_impact"], float(suite.v_ref[scene])),
+        )
     return record
 
 
-def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("general", "safety"), runs: int | None = None,
-             seed: int = 0, batch_size: int = 256, device: str = "cpu", testbed: str | None = None,
-             expected_testbed: str | None = None, world: str | None = None, expected_world: str | None = None,
-             workers: int = 1, progress: bool = False) -> EvaluationResult:
+def evaluate(
+    policy,
+    *,
+    vocabulary: ActionVocabulary | None = None,
+    suites=("general", "safety"),
+    runs: int | None = None,
+    seed: int = 0,
+    batch_size: int = 256,
+    device: str = "cpu",
+    testbed: str | None = None,
+    expected_testbed: str | None = None,
+    world: str | None = None,
+    expected_world: str | None = None,
+    workers: int = 1,
+    progress: bool = False,
+) -> EvaluationResult:
     """Runs ``policy`` once on every scene of each suite and aggregates the paper's metrics.
 
     ``policy`` is a TensorDictModule that writes ``action`` (a prototype index, or waypoints when
@@ -218,14 +250,20 @@ def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("gen
     expected_world = expected_world or getattr(policy, "world", None)
     result = EvaluationResult()
     for entry in suites:
-        suite = entry if not isinstance(entry, str) else named.build_suite(
-            entry, runs=runs if entry == "safety" else None, seed=seed, testbed=resolve_testbed(named.name, testbed))
+        suite = (
+            entry
+            if not isinstance(entry, str)
+            else named.build_suite(
+                entry, runs=runs if entry == "safety" else None, seed=seed, testbed=resolve_testbed(named.name, testbed)
+            )
+        )
         if expected_world is not None:
             check_same_world(expected_world, world_of(suite).name, "the policy")
         if expected_testbed is not None:
             check_same_testbed(expected_testbed, suite.testbed.name, "the policy")
-        records = _run_suite(policy, suite, vocabulary, batch_size=batch_size, device=device, workers=workers,
-                             progress=progress)
+        records = _run_suite(
+            policy, suite, vocabulary, batch_size=batch_size, device=device, workers=workers, progress=progress
+        )
         result.records += records
         kind = world_of(suite)
         result.metrics[suite.name] = suite_metrics(suite.name, records, events=kind.EVENTS, partners=kind.PARTNERS)
@@ -235,16 +273,19 @@ def evaluate(policy, *, vocabulary: ActionVocabulary | None = None, suites=("gen
     return result
 
 
-def _run_suite(policy, suite, vocabulary, *, batch_size: int, device: str, workers: int,
-               progress: bool = False) -> list[dict]:
+def _run_suite(
+    policy, suite, vocabulary, *, batch_size: int, device: str, workers: int, progress: bool = False
+) -> list[dict]:
     """Every scene of ``suite`` in chunks: ``batch_size`` scenes per batched env, or the world's chunk size for a
     world stepped one scene at a time (those chunks in ``workers`` processes)."""
     chunk = world_of(suite).ROLLOUT_CHUNK_SCENES or batch_size
     chunks = torch.arange(suite.num_scenes).split(chunk)
     sizes = iter([len(c) for c in chunks])
     with progress_bar(total=suite.num_scenes, desc=f"{suite.name} episodes", unit="ep", disable=not progress) as bar:
-        parts = run_jobs(lambda i: run_episodes(policy, suite, vocabulary=vocabulary, scene_ids=chunks[i], device=device),
-                         [(i,) for i in range(len(chunks))],
-                         workers=workers if world_of(suite).ROLLOUT_CHUNK_SCENES else 1,
-                         progress=lambda: bar.update(next(sizes)))
+        parts = run_jobs(
+            lambda i: run_episodes(policy, suite, vocabulary=vocabulary, scene_ids=chunks[i], device=device),
+            [(i,) for i in range(len(chunks))],
+            workers=workers if world_of(suite).ROLLOUT_CHUNK_SCENES else 1,
+            progress=lambda: bar.update(next(sizes)),
+        )
     return [record for part in parts for record in part]

@@ -9,6 +9,7 @@ Examples:
     >>> sorted(scores), 5 <= scores["return"] <= 20, scores == gym_evaluation("CartPole-v1", episodes=3, seed=0)(left)
     (['episode_length', 'return', 'return_std'], True, True)
 """
+
 from __future__ import annotations
 
 import statistics
@@ -20,9 +21,16 @@ from tensordict.nn import TensorDictModuleBase
 __all__ = ["gym_evaluation"]
 
 
-def gym_evaluation(env_name: str, *, episodes: int = 10, seed: int = 0, max_steps: int = 1000,
-                   pixels: bool | Callable = False, stack: int = 2,
-                   **env_kwargs) -> Callable[[TensorDictModuleBase], dict[str, float]]:
+def gym_evaluation(
+    env_name: str,
+    *,
+    episodes: int = 10,
+    seed: int = 0,
+    max_steps: int = 1000,
+    pixels: bool | Callable = False,
+    stack: int = 2,
+    **env_kwargs,
+) -> Callable[[TensorDictModuleBase], dict[str, float]]:
     """``evaluate(policy) -> {"return", "return_std", "episode_length"}``: the policy's mean undiscounted return
     (its standard deviation, the mean episode length) over ``episodes`` episodes of TorchRL's
     ``GymEnv(env_name, categorical_action_encoding=True, **env_kwargs)``, episode ``i`` reset with seed
@@ -41,9 +49,15 @@ def gym_evaluation(env_name: str, *, episodes: int = 10, seed: int = 0, max_step
     ``observation`` [1, 0]. Episodes run in gymnasium directly (``gymnasium.make(env_name, **env_kwargs)``).
     """
     if pixels:
-        return _pixel_evaluation(env_name, episodes=episodes, seed=seed, max_steps=max_steps,
-                                 frame=pixels if callable(pixels) else (lambda env, observation: observation),
-                                 stack=stack, **env_kwargs)
+        return _pixel_evaluation(
+            env_name,
+            episodes=episodes,
+            seed=seed,
+            max_steps=max_steps,
+            frame=pixels if callable(pixels) else (lambda env, observation: observation),
+            stack=stack,
+            **env_kwargs,
+        )
     if episodes < 1 or max_steps < 1:
         raise ValueError(f"episodes and max_steps must be >= 1, got {episodes} and {max_steps}")
     from torchrl.envs import GymEnv  # gymnasium is imported when a hook is built, not with the package
@@ -63,14 +77,18 @@ def gym_evaluation(env_name: str, *, episodes: int = 10, seed: int = 0, max_step
                     lengths.append(rollout.shape[0])
         finally:
             env.close()
-        return {"return": statistics.fmean(returns), "return_std": statistics.pstdev(returns),
-                "episode_length": statistics.fmean(lengths)}
+        return {
+            "return": statistics.fmean(returns),
+            "return_std": statistics.pstdev(returns),
+            "episode_length": statistics.fmean(lengths),
+        }
 
     return evaluate
 
 
-def _pixel_evaluation(env_name: str, *, episodes: int, seed: int, max_steps: int, frame: Callable, stack: int,
-                      **env_kwargs) -> Callable[[TensorDictModuleBase], dict[str, float]]:
+def _pixel_evaluation(
+    env_name: str, *, episodes: int, seed: int, max_steps: int, frame: Callable, stack: int, **env_kwargs
+) -> Callable[[TensorDictModuleBase], dict[str, float]]:
     import gymnasium
     from tensordict import TensorDict
 
@@ -94,8 +112,10 @@ def _pixel_evaluation(env_name: str, *, episodes: int, seed: int, max_steps: int
                     frames = [raster(env, observation)] * stack  # the first frame repeated, as in training
                     total, steps = 0.0, 0
                     while steps < max_steps:
-                        td = TensorDict({"pixels": torch.cat(frames, 0).unsqueeze(0),
-                                         "observation": torch.zeros(1, 0)}, batch_size=[1])
+                        td = TensorDict(
+                            {"pixels": torch.cat(frames, 0).unsqueeze(0), "observation": torch.zeros(1, 0)},
+                            batch_size=[1],
+                        )
                         action = int(policy(td)["action"].reshape(-1)[0])
                         observation, reward, terminated, truncated, _ = env.step(action)
                         total, steps = total + float(reward), steps + 1
@@ -106,7 +126,10 @@ def _pixel_evaluation(env_name: str, *, episodes: int, seed: int, max_steps: int
                     lengths.append(steps)
         finally:
             env.close()
-        return {"return": statistics.fmean(returns), "return_std": statistics.pstdev(returns),
-                "episode_length": statistics.fmean(lengths)}
+        return {
+            "return": statistics.fmean(returns),
+            "return_std": statistics.pstdev(returns),
+            "episode_length": statistics.fmean(lengths),
+        }
 
     return evaluate

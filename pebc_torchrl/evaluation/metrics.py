@@ -11,13 +11,21 @@ diagnostics: ``stopped_collision_share`` (share of the collisions where the ego 
 below 0.5 m/s at impact: it was hit rather than hitting) and ``collided_with_<partner>`` (share of the
 collisions with the lead car, an oncoming car, a parked car, or the inserted safety actor).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
 from statistics import fmean
 
-__all__ = ["collision_metrics", "crashed", "general_metrics", "neuroncap_score", "safety_metrics", "suite_metrics",
-           "summary_metrics"]
+__all__ = [
+    "collision_metrics",
+    "crashed",
+    "general_metrics",
+    "neuroncap_score",
+    "safety_metrics",
+    "suite_metrics",
+    "summary_metrics",
+]
 
 SAFETY_CATEGORIES = ("stationary", "frontal", "side")
 PARTNERS = ("lead", "oncoming", "parked", "inserted", "follower")  # the toy world's (a world's own: World.PARTNERS)
@@ -72,8 +80,9 @@ def crashed(record: dict) -> bool:
     return bool(record.get("crashed", record["event"] == "collision"))
 
 
-def general_metrics(records: list[dict], *, events: Sequence[str] = EVENTS,
-                    partners: Sequence[str] = PARTNERS) -> dict[str, float]:
+def general_metrics(
+    records: list[dict], *, events: Sequence[str] = EVENTS, partners: Sequence[str] = PARTNERS
+) -> dict[str, float]:
     """The general suite's metrics; ``events`` / ``partners``: the world's (the ``<event>_rate`` and
     ``collided_with_<partner>`` keys it can have)."""
     return {

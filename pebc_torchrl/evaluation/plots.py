@@ -14,6 +14,7 @@ Examples:
     >>> [p.name for p in paths]
     ['tradeoff.png', 'src_jsr.png']
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -37,8 +38,11 @@ def compact_png(data: bytes) -> bytes:
     a third of matplotlib's RGBA bytes for the same picture."""
     from PIL import Image
 
-    image = Image.open(io.BytesIO(data)).convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT,
-                                                                 dither=Image.Dither.NONE)
+    image = (
+        Image.open(io.BytesIO(data))
+        .convert("RGB")
+        .quantize(256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    )
     out = io.BytesIO()
     image.save(out, "PNG", optimize=True)
     return out.getvalue()
@@ -77,8 +81,13 @@ def plot_tradeoff(evals: dict[str, dict], out: Path) -> list[Path]:
     ax.scatter(rc, safe, s=60)
     for name, x, y in zip(names, rc, safe):
         ax.annotate(name, (x, y), textcoords="offset points", xytext=(5, 5))
-    ax.set(xlabel="RC (general)", ylabel="1 - CR (safety)", xlim=(0, 1.05), ylim=(0, 1.05),
-           title="route completion vs safety")
+    ax.set(
+        xlabel="RC (general)",
+        ylabel="1 - CR (safety)",
+        xlim=(0, 1.05),
+        ylim=(0, 1.05),
+        title="route completion vs safety",
+    )
     ax.grid(alpha=0.3)
     paths = [save_figure(fig, out / "tradeoff.png")]
     fig, ax = plt.subplots(figsize=(max(4, 1.2 * len(names)), 3.5))
@@ -96,8 +105,9 @@ def plot_tradeoff(evals: dict[str, dict], out: Path) -> list[Path]:
 def plot_curves(run: Path, out: Path) -> Path:
     """Training curves: every train/ and eval/ scalar of a run's CSV logs."""
     files = sorted((run / "logs" / "scalars").rglob("*.csv"))
-    keep = [f for f in files if f.parent.name == "train" and f.stem.startswith("loss_")] + \
-           [f for f in files if f.stem in ("SRC", "JSR", "CR", "RC") or f.stem.startswith("agree")]
+    keep = [f for f in files if f.parent.name == "train" and f.stem.startswith("loss_")] + [
+        f for f in files if f.stem in ("SRC", "JSR", "CR", "RC") or f.stem.startswith("agree")
+    ]
     if not keep:
         raise FileNotFoundError(f"{run}: no CSV logs under logs/scalars.")
     columns = 3
@@ -109,7 +119,7 @@ def plot_curves(run: Path, out: Path) -> Path:
         ax.plot(*zip(*points), marker="." if len(points) < 30 else None)
         ax.set_title(str(path.relative_to(run / "logs" / "scalars").with_suffix("")), fontsize=9)
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(keep):]:
+    for ax in list(axes.flat)[len(keep) :]:
         ax.axis("off")
     return save_figure(fig, out / f"curves_{run.name}.png")
 

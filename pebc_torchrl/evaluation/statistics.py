@@ -7,12 +7,19 @@ interval of the statistic over bootstrap replicates of the runs. Scores are [run
 plain bootstrap over seeds) or [runs, strata] (e.g. seeds x suite draws): then each replicate
 resamples the runs independently within each stratum, rliable's stratified bootstrap.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["interquartile_mean", "percentile_bootstrap_ci", "rank_correlation", "resample_runs", "spearman",
-           "summarize"]
+__all__ = [
+    "interquartile_mean",
+    "percentile_bootstrap_ci",
+    "rank_correlation",
+    "resample_runs",
+    "spearman",
+    "summarize",
+]
 
 
 def interquartile_mean(values) -> float:
@@ -28,7 +35,7 @@ def interquartile_mean(values) -> float:
     if x.size == 0:
         return float("nan")
     cut = x.size // 4
-    return float(x[cut:x.size - cut].mean())
+    return float(x[cut : x.size - cut].mean())
 
 
 def resample_runs(scores: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
@@ -40,8 +47,9 @@ def resample_runs(scores: np.ndarray, reps: int, rng: np.random.Generator) -> np
     return np.take_along_axis(np.broadcast_to(scores, (reps,) + scores.shape), index, axis=1)
 
 
-def percentile_bootstrap_ci(scores, statistic=np.mean, *, confidence: float = 0.95, reps: int = 2000,
-                            seed: int = 0) -> tuple[float, float]:
+def percentile_bootstrap_ci(
+    scores, statistic=np.mean, *, confidence: float = 0.95, reps: int = 2000, seed: int = 0
+) -> tuple[float, float]:
     """Percentile interval of ``statistic`` over bootstrap replicates of the runs.
 
     ``scores`` is [runs] or [runs, strata]; with strata, runs are resampled within each stratum
@@ -72,8 +80,13 @@ def summarize(scores, *, reps: int = 2000, seed: int = 0) -> dict[str, float]:
     """Mean, 95% percentile-bootstrap interval of the mean, IQM and run count of [runs] or [runs, strata] scores."""
     x = np.asarray(scores, dtype=np.float64)
     low, high = percentile_bootstrap_ci(x, reps=reps, seed=seed)
-    return {"mean": float(x.mean()) if x.size else float("nan"), "ci_low": low, "ci_high": high,
-            "iqm": interquartile_mean(x), "n": int(x.shape[0]) if x.ndim else 0}
+    return {
+        "mean": float(x.mean()) if x.size else float("nan"),
+        "ci_low": low,
+        "ci_high": high,
+        "iqm": interquartile_mean(x),
+        "n": int(x.shape[0]) if x.ndim else 0,
+    }
 
 
 def _average_ranks(values: np.ndarray) -> np.ndarray:
@@ -82,9 +95,9 @@ def _average_ranks(values: np.ndarray) -> np.ndarray:
     ordered = np.take_along_axis(values, order, -1)
     size = ordered.shape[-1]
     position = np.broadcast_to(np.arange(size), ordered.shape)
-    starts = np.ones(ordered.shape, dtype=bool)             # where a run of equal values begins ...
+    starts = np.ones(ordered.shape, dtype=bool)  # where a run of equal values begins ...
     starts[..., 1:] = ordered[..., 1:] != ordered[..., :-1]
-    ends = np.ones(ordered.shape, dtype=bool)               # ... and where it ends
+    ends = np.ones(ordered.shape, dtype=bool)  # ... and where it ends
     ends[..., :-1] = starts[..., 1:]
     first = np.maximum.accumulate(np.where(starts, position, 0), axis=-1)
     last = np.flip(np.minimum.accumulate(np.flip(np.where(ends, position, size - 1), -1), axis=-1), -1)
@@ -109,8 +122,9 @@ def spearman(x, y) -> float | np.ndarray:
     """
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
     if x.shape != y.shape or x.ndim < 1:
-        raise ValueError(f"spearman needs two vectors (or batches [..., n]) of the same shape, got shapes "
-                         f"{x.shape} and {y.shape}.")
+        raise ValueError(
+            f"spearman needs two vectors (or batches [..., n]) of the same shape, got shapes {x.shape} and {y.shape}."
+        )
     rx, ry = _average_ranks(x) - (x.shape[-1] + 1) / 2, _average_ranks(y) - (y.shape[-1] + 1) / 2
     denominator = np.sqrt((rx * rx).sum(-1) * (ry * ry).sum(-1))
     rho = np.where(denominator > 0, (rx * ry).sum(-1) / np.where(denominator > 0, denominator, 1.0), np.nan)
@@ -145,5 +159,4 @@ def rank_correlation(reference, scores, *, confidence: float = 0.95, reps: int =
     rhos = rhos[~np.isnan(rhos)]
     tail = (1 - confidence) / 2
     low, high = (np.quantile(rhos, tail), np.quantile(rhos, 1 - tail)) if rhos.size else (np.nan, np.nan)
-    return {"rho": spearman(reference, means), "ci_low": float(low), "ci_high": float(high),
-            "n": int(reference.size)}
+    return {"rho": spearman(reference, means), "ci_low": float(low), "ci_high": float(high), "n": int(reference.size)}

@@ -23,6 +23,7 @@ Examples:
     >>> [r["route_completion"] for r in together[1].records] == [r["route_completion"] for r in alone.records]
     True
 """
+
 from __future__ import annotations
 
 from typing import Sequence
@@ -50,29 +51,34 @@ class _Blocks(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.scenes
-        actions = [policy(tensordict[p * n:(p + 1) * n].clone())["action"] for p, policy in enumerate(self.policies)]
+        actions = [policy(tensordict[p * n : (p + 1) * n].clone())["action"] for p, policy in enumerate(self.policies)]
         tensordict.set("action", torch.cat(actions))
         return tensordict
 
 
-def evaluate_together(policies: Sequence, *, suites: Sequence, vocabulary: ActionVocabulary | None = None,
-                      world: str | None = None) -> list[EvaluationResult]:
+def evaluate_together(
+    policies: Sequence, *, suites: Sequence, vocabulary: ActionVocabulary | None = None, world: str | None = None
+) -> list[EvaluationResult]:
     """One :class:`EvaluationResult` per policy, as :func:`evaluate` computes it on the suite objects ``suites``,
     the policies sharing one batched environment per suite."""
     policies = [_as_policy(p) for p in policies]
     batched = all(world_of(s).ROLLOUT_CHUNK_SCENES is None for s in suites) and all(
-        getattr(p, "action_space", "vocabulary") == "vocabulary" and not hasattr(p, "for_suite")
-        and not getattr(p, "frame_stack", None) for p in policies)
+        getattr(p, "action_space", "vocabulary") == "vocabulary"
+        and not hasattr(p, "for_suite")
+        and not getattr(p, "frame_stack", None)
+        for p in policies
+    )
     if not batched or vocabulary is None:
         return [evaluate(p, vocabulary=vocabulary, suites=suites, world=world) for p in policies]
     results = [EvaluationResult() for _ in policies]
     for suite in suites:
         n = suite.num_scenes
-        records = run_episodes(_Blocks(policies, n), suite, vocabulary=vocabulary,
-                               scene_ids=torch.arange(n).repeat(len(policies)))
+        records = run_episodes(
+            _Blocks(policies, n), suite, vocabulary=vocabulary, scene_ids=torch.arange(n).repeat(len(policies))
+        )
         kind = world_of(suite)
         for p, result in enumerate(results):
-            part = records[p * n:(p + 1) * n]
+            part = records[p * n : (p + 1) * n]
             result.records += part
             result.metrics[suite.name] = suite_metrics(suite.name, part, events=kind.EVENTS, partners=kind.PARTNERS)
     for result in results:

@@ -29,6 +29,7 @@ Examples:
     >>> round(answer.pi[2, 0].item(), 4)  # pi(keep | just before the hazard) = alpha / (Q(change) - Q(keep))
     0.0208
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -107,8 +108,9 @@ def _critic(mdp: FiniteMDP, pi: torch.Tensor, seen: torch.Tensor, q_unseen: floa
     return torch.linalg.solve(matrix, right).reshape(pi.shape)
 
 
-def _conservative_critic(mdp: FiniteMDP, pi: torch.Tensor, counts: torch.Tensor, weight: float,
-                         q: torch.Tensor) -> torch.Tensor:
+def _conservative_critic(
+    mdp: FiniteMDP, pi: torch.Tensor, counts: torch.Tensor, weight: float, q: torch.Tensor
+) -> torch.Tensor:
     """The conservative critic's fixed point, -inf on unseen pairs: Newton on the stationarity of its loss in the
     seen Q's, 2 n (Q - r - B Q) + c (n(s) softmax_a Q(s, .) - n) = 0, from ``q`` where it is finite."""
     seen = counts > 0
@@ -125,8 +127,9 @@ def _conservative_critic(mdp: FiniteMDP, pi: torch.Tensor, counts: torch.Tensor,
         p = logits.softmax(-1)  # p[i, j] = softmax over i's state, at j
         sigma = p.diagonal()
         residual = 2 * n * (x - expected - bootstrap @ x) + weight * (per_state * sigma - n)
-        jacobian = 2 * n.unsqueeze(-1) * (torch.eye(len(n), dtype=torch.float64) - bootstrap) + \
-            weight * per_state.unsqueeze(-1) * (torch.diag(sigma) - sigma.unsqueeze(-1) * p)
+        jacobian = 2 * n.unsqueeze(-1) * (
+            torch.eye(len(n), dtype=torch.float64) - bootstrap
+        ) + weight * per_state.unsqueeze(-1) * (torch.diag(sigma) - sigma.unsqueeze(-1) * p)
         step = torch.linalg.solve(jacobian, residual)
         x = x - step
         if step.abs().max() < 1e-13:
@@ -140,9 +143,18 @@ def _conservative_critic(mdp: FiniteMDP, pi: torch.Tensor, counts: torch.Tensor,
     return full
 
 
-def pebc_fixed_point(mdp: FiniteMDP, *, alpha: float = 0.1, counts: torch.Tensor | None = None,
-                     normalize_rl: bool = False, cql_weight: float = 0.0, q_unseen: float = 0.0,
-                     damping: float = 0.5, tolerance: float = 1e-11, max_iterations: int = 5000) -> FixedPoint:
+def pebc_fixed_point(
+    mdp: FiniteMDP,
+    *,
+    alpha: float = 0.1,
+    counts: torch.Tensor | None = None,
+    normalize_rl: bool = False,
+    cql_weight: float = 0.0,
+    q_unseen: float = 0.0,
+    damping: float = 0.5,
+    tolerance: float = 1e-11,
+    max_iterations: int = 5000,
+) -> FixedPoint:
     """PEBC's joint critic-actor fixed point on ``mdp`` trained on a dataset of ``counts`` [S, A] rows per pair
     (default: :meth:`FiniteMDP.counts`, every pair). ``alpha`` is the BC term's weight relative to the RL term (the
     paper's 0.1; with the BC term outside the ramp, its weight over the ramp's full weight); ``q_unseen`` the initial
@@ -152,8 +164,10 @@ def pebc_fixed_point(mdp: FiniteMDP, *, alpha: float = 0.1, counts: torch.Tensor
     seen = counts > 0
     decision = ~mdp.terminal
     if cql_weight > 0 and not seen[decision.nonzero().squeeze(-1), mdp.pseudo_expert[decision]].all():
-        raise ValueError("pebc_fixed_point: with cql_weight > 0 the data must hold every state's pseudo-expert action "
-                         "(the conservative critic drives an unseen one to -inf)")
+        raise ValueError(
+            "pebc_fixed_point: with cql_weight > 0 the data must hold every state's pseudo-expert action "
+            "(the conservative critic drives an unseen one to -inf)"
+        )
     rows = torch.arange(mdp.num_states)
     pi = torch.zeros(mdp.num_states, mdp.num_actions, dtype=torch.float64)
     pi[rows, mdp.pseudo_expert] = 1.0  # from the pseudo-expert, as a run initialised from BC
@@ -172,8 +186,9 @@ def pebc_fixed_point(mdp: FiniteMDP, *, alpha: float = 0.1, counts: torch.Tensor
         if residual < tolerance:
             return FixedPoint(target, q, v, effective, iteration)
         pi = (1 - damping) * pi + damping * target
-    raise RuntimeError(f"pebc_fixed_point: {mdp.name} did not settle in {max_iterations} iterations "
-                       f"(residual {residual:.2e})")
+    raise RuntimeError(
+        f"pebc_fixed_point: {mdp.name} did not settle in {max_iterations} iterations (residual {residual:.2e})"
+    )
 
 
 def true_q(mdp: FiniteMDP, pi: torch.Tensor) -> torch.Tensor:

@@ -21,6 +21,7 @@ Examples:
     >>> batch.batch_size, batch["observation"].shape
     (torch.Size([120]), torch.Size([120, 12]))
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -59,8 +60,10 @@ class FiniteMDP:
     def __post_init__(self) -> None:
         s, a = self.num_states, self.num_actions
         if self.probabilities.shape != (s, a, s) or self.rewards.shape != (s, a, s):
-            raise ValueError(f"FiniteMDP {self.name}: probabilities and rewards must be [S, A, S] = [{s}, {a}, {s}], "
-                             f"got {tuple(self.probabilities.shape)} and {tuple(self.rewards.shape)}")
+            raise ValueError(
+                f"FiniteMDP {self.name}: probabilities and rewards must be [S, A, S] = [{s}, {a}, {s}], "
+                f"got {tuple(self.probabilities.shape)} and {tuple(self.rewards.shape)}"
+            )
         rows = self.probabilities[~self.terminal].sum(-1)
         if not torch.allclose(rows, torch.ones_like(rows)):
             raise ValueError(f"FiniteMDP {self.name}: P(. | s, a) must sum to 1 on every non-terminal state")
@@ -117,8 +120,10 @@ class FiniteMDP:
 
     def _missing(self, missing: torch.Tensor) -> torch.Tensor:
         if missing.shape != (self.num_states, self.num_actions) or missing.dtype != torch.bool:
-            raise ValueError(f"FiniteMDP {self.name}: missing must be a bool mask [S, A] = "
-                             f"[{self.num_states}, {self.num_actions}], got {missing.dtype} {tuple(missing.shape)}")
+            raise ValueError(
+                f"FiniteMDP {self.name}: missing must be a bool mask [S, A] = "
+                f"[{self.num_states}, {self.num_actions}], got {missing.dtype} {tuple(missing.shape)}"
+            )
         return missing
 
     def transitions(self, missing: torch.Tensor | None = None) -> TensorDict:
@@ -132,14 +137,25 @@ class FiniteMDP:
         rows[self.terminal] = 0
         state, action, next_state = torch.repeat_interleave(
             torch.stack(torch.meshgrid(*(torch.arange(n) for n in rows.shape), indexing="ij"), -1).reshape(-1, 3),
-            rows.reshape(-1), dim=0).unbind(-1)
+            rows.reshape(-1),
+            dim=0,
+        ).unbind(-1)
         eye = torch.eye(self.num_states)
         end = self.terminal[next_state].unsqueeze(-1)
-        return TensorDict({
-            "observation": eye[state], "action": action, "pseudo_expert_action": self.pseudo_expert[state],
-            "next": {"observation": eye[next_state], "done": end, "terminated": end.clone(),
-                     "reward": self.rewards[state, action, next_state].float().unsqueeze(-1)},
-        }, batch_size=[len(state)])
+        return TensorDict(
+            {
+                "observation": eye[state],
+                "action": action,
+                "pseudo_expert_action": self.pseudo_expert[state],
+                "next": {
+                    "observation": eye[next_state],
+                    "done": end,
+                    "terminated": end.clone(),
+                    "reward": self.rewards[state, action, next_state].float().unsqueeze(-1),
+                },
+            },
+            batch_size=[len(state)],
+        )
 
 
 def disjoint_union(*mdps: FiniteMDP) -> FiniteMDP:
@@ -158,17 +174,35 @@ def disjoint_union(*mdps: FiniteMDP) -> FiniteMDP:
         probabilities[block, :, block] = m.probabilities
         rewards[block, :, block] = m.rewards
         offset += m.num_states
-    return FiniteMDP("+".join(m.name for m in mdps), probabilities, rewards, torch.cat([m.terminal for m in mdps]),
-                     hazard=torch.cat([m.hazard for m in mdps]), goal=torch.cat([m.goal for m in mdps]),
-                     pseudo_expert=torch.cat([m.pseudo_expert for m in mdps]), start=first.start, gamma=first.gamma,
-                     state_names=tuple(f"{m.name}: {n}" for m in mdps for n in m.state_names),
-                     action_names=tuple("/".join(dict.fromkeys(m.action_names[a] for m in mdps))
-                                        for a in range(first.num_actions)),
-                     description="the disjoint union of " + ", ".join(m.name for m in mdps), copies=first.copies)
+    return FiniteMDP(
+        "+".join(m.name for m in mdps),
+        probabilities,
+        rewards,
+        torch.cat([m.terminal for m in mdps]),
+        hazard=torch.cat([m.hazard for m in mdps]),
+        goal=torch.cat([m.goal for m in mdps]),
+        pseudo_expert=torch.cat([m.pseudo_expert for m in mdps]),
+        start=first.start,
+        gamma=first.gamma,
+        state_names=tuple(f"{m.name}: {n}" for m in mdps for n in m.state_names),
+        action_names=tuple("/".join(dict.fromkeys(m.action_names[a] for m in mdps)) for a in range(first.num_actions)),
+        description="the disjoint union of " + ", ".join(m.name for m in mdps),
+        copies=first.copies,
+    )
 
 
-def _lanes(name: str, change_success: float, description: str, *, columns: int = 6, hazard_column: int = 3,
-           change_cost: float = 0.2, stop_cost: float = 0.5, crash_cost: float = 5.0, gamma: float = 0.9) -> FiniteMDP:
+def _lanes(
+    name: str,
+    change_success: float,
+    description: str,
+    *,
+    columns: int = 6,
+    hazard_column: int = 3,
+    change_cost: float = 0.2,
+    stop_cost: float = 0.5,
+    crash_cost: float = 5.0,
+    gamma: float = 0.9,
+) -> FiniteMDP:
     """Two lanes of ``columns`` cells; column ``columns - 1`` is the goal, (lane 0, ``hazard_column``) a hazard."""
     cells = [(lane, col) for lane in (0, 1) for col in range(columns - 1)]
     names = [f"lane {lane} col {col}" for lane, col in cells] + ["goal", "hazard"]
@@ -194,9 +228,20 @@ def _lanes(name: str, change_success: float, description: str, *, columns: int =
     terminal = torch.zeros(s, dtype=torch.bool)
     terminal[[goal, hazard]] = True
     expert = torch.zeros(s, dtype=torch.long)  # the log keeps its lane, blind to the hazard
-    return FiniteMDP(name, probabilities, rewards, terminal, hazard=torch.arange(s) == hazard,
-                     goal=torch.arange(s) == goal, pseudo_expert=expert, start=index[(0, 0)], gamma=gamma,
-                     state_names=tuple(names), action_names=("keep", "change", "stop"), description=description)
+    return FiniteMDP(
+        name,
+        probabilities,
+        rewards,
+        terminal,
+        hazard=torch.arange(s) == hazard,
+        goal=torch.arange(s) == goal,
+        pseudo_expert=expert,
+        start=index[(0, 0)],
+        gamma=gamma,
+        state_names=tuple(names),
+        action_names=("keep", "change", "stop"),
+        description=description,
+    )
 
 
 def lanes() -> FiniteMDP:
@@ -238,10 +283,20 @@ def random_mdp(seed: int = 0, *, states: int = 8, actions: int = 3, wrong: int =
     terminal = torch.zeros(s, dtype=torch.bool)
     terminal[[goal, hazard]] = True
     names = tuple(f"s{i}" for i in range(states)) + ("goal", "hazard")
-    mdp = FiniteMDP(f"random_{seed}", probabilities, rewards, terminal, hazard=torch.arange(s) == hazard,
-                    goal=torch.arange(s) == goal, pseudo_expert=torch.zeros(s, dtype=torch.long), start=0, gamma=gamma,
-                    state_names=names, action_names=tuple(f"a{a}" for a in range(actions)),
-                    description=f"{states} states, {actions} actions, random stochastic transitions (seed {seed})")
+    mdp = FiniteMDP(
+        f"random_{seed}",
+        probabilities,
+        rewards,
+        terminal,
+        hazard=torch.arange(s) == hazard,
+        goal=torch.arange(s) == goal,
+        pseudo_expert=torch.zeros(s, dtype=torch.long),
+        start=0,
+        gamma=gamma,
+        state_names=names,
+        action_names=tuple(f"a{a}" for a in range(actions)),
+        description=f"{states} states, {actions} actions, random stochastic transitions (seed {seed})",
+    )
     expert = mdp.optimal_q().argmax(-1)
     expert[wrong_states] = risky
     expert[terminal] = 0

@@ -8,6 +8,7 @@ Examples:
     >>> bool((trained.pi.argmax(-1) == pebc_fixed_point(mdp, alpha=0.1).greedy)[~mdp.terminal].all())
     True
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -30,16 +31,28 @@ class Trained(NamedTuple):
     q: torch.Tensor
 
 
-def train_tabular(mdp: FiniteMDP, *, missing: torch.Tensor | None = None, steps: int = 1000, lr: float = 0.1,
-                  tau: float = 0.2, ramp_updates: int = 0, seed: int = 0, **loss_kwargs) -> Trained:
+def train_tabular(
+    mdp: FiniteMDP,
+    *,
+    missing: torch.Tensor | None = None,
+    steps: int = 1000,
+    lr: float = 0.1,
+    tau: float = 0.2,
+    ramp_updates: int = 0,
+    seed: int = 0,
+    **loss_kwargs,
+) -> Trained:
     """``steps`` full-batch updates of :class:`~pebc_torchrl.PEBCLoss` (``loss_kwargs``: ``alpha``, ``normalize_rl``,
     ``cql_weight``, ``bc_weight``, ...) on ``mdp.transitions(missing)``: a :class:`TabularActorCritic` from 0, Adam
     with a cosine decay to 0 (so the last updates settle on the fixed point), the EMA target at rate ``tau``, and
     with ``ramp_updates`` > 0 the actor-weight ramp (w_base 10) reaching full weight at that update (w_actor 1
     without)."""
     torch.manual_seed(seed)
-    network = TensorDictModule(TabularActorCritic(mdp.num_states, mdp.num_actions), in_keys=["observation"],
-                               out_keys=["logits", "action_value"])
+    network = TensorDictModule(
+        TabularActorCritic(mdp.num_states, mdp.num_actions),
+        in_keys=["observation"],
+        out_keys=["logits", "action_value"],
+    )
     loss = PEBCLoss(network, **loss_kwargs).make_value_estimator(ValueEstimators.TD0, gamma=mdp.gamma)
     updater = SoftUpdate(loss, tau=tau)
     ramp = ActorWeightRamp(loss, w_base=10.0, full_weight_at=ramp_updates) if ramp_updates else None

@@ -4,6 +4,7 @@ Both modules map ``observation`` [*B, obs_dim] to ``(logits, action_value)``, ea
 them in a ``TensorDictModule(..., in_keys=["observation"], out_keys=["logits", "action_value"])``
 to use them with :class:`~pebc_torchrl.PEBCLoss` or the baselines.
 """
+
 from __future__ import annotations
 
 import torch
@@ -42,7 +43,9 @@ class MLPTokenEncoder(nn.Module):
     def __init__(self, obs_dim: int, *, num_tokens: int = 4, embed_dim: int = 32, hidden_dim: int = 128) -> None:
         super().__init__()
         self.num_tokens, self.embed_dim = num_tokens, embed_dim
-        self.net = nn.Sequential(_mlp(obs_dim, hidden_dim, num_tokens * embed_dim), nn.LayerNorm(num_tokens * embed_dim))
+        self.net = nn.Sequential(
+            _mlp(obs_dim, hidden_dim, num_tokens * embed_dim), nn.LayerNorm(num_tokens * embed_dim)
+        )
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         return self.net(observation).unflatten(-1, (self.num_tokens, self.embed_dim))
@@ -123,9 +126,11 @@ class ActionQueryActorCritic(nn.Module):
         super().__init__()
         self.detach_critic_trunk = detach_critic_trunk
         if not isinstance(prototypes, torch.Tensor):
-            raise TypeError(f"ActionQueryActorCritic: prototypes must be the vocabulary's trajectories, a float tensor "
-                            f"[K, T, 2], got {type(prototypes).__name__}; a task without trajectories (plain "
-                            f"discrete actions) takes MLPActorCritic(obs_dim, num_actions).")
+            raise TypeError(
+                f"ActionQueryActorCritic: prototypes must be the vocabulary's trajectories, a float tensor "
+                f"[K, T, 2], got {type(prototypes).__name__}; a task without trajectories (plain "
+                f"discrete actions) takes MLPActorCritic(obs_dim, num_actions)."
+            )
         if prototypes.ndim != 3 or prototypes.shape[-1] != 2 or prototypes.shape[1] == 0:
             raise ValueError(f"prototypes must have shape [K, T, 2], got {tuple(prototypes.shape)}.")
         if embed_dim % num_heads:
@@ -133,8 +138,10 @@ class ActionQueryActorCritic(nn.Module):
         num_actions, horizon, _ = prototypes.shape
         self.obs_dim, self.num_actions = obs_dim, num_actions
         self.register_buffer("prototypes", prototypes.detach().float().clone() / trajectory_scale)
-        self.encoder = encoder if encoder is not None else MLPTokenEncoder(
-            obs_dim, num_tokens=num_tokens, embed_dim=embed_dim, hidden_dim=hidden_dim
+        self.encoder = (
+            encoder
+            if encoder is not None
+            else MLPTokenEncoder(obs_dim, num_tokens=num_tokens, embed_dim=embed_dim, hidden_dim=hidden_dim)
         )
         self.action_embedding = nn.Embedding(num_actions, embed_dim)
         nn.init.normal_(self.action_embedding.weight, std=0.02)
@@ -196,9 +203,17 @@ class MLPActorCritic(nn.Module):
 
     OUTPUTS = ("logits", "action_value")
 
-    def __init__(self, obs_dim: int, num_actions: int, *, hidden_dim: int = 64, num_hidden: int = 2,
-                 prototypes: torch.Tensor | None = None, trajectory_scale: float = 10.0,
-                 detach_critic_trunk: bool = False) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        num_actions: int,
+        *,
+        hidden_dim: int = 64,
+        num_hidden: int = 2,
+        prototypes: torch.Tensor | None = None,
+        trajectory_scale: float = 10.0,
+        detach_critic_trunk: bool = False,
+    ) -> None:
         super().__init__()
         self.obs_dim, self.num_actions = obs_dim, num_actions
         self.detach_critic_trunk = detach_critic_trunk
@@ -220,8 +235,10 @@ class MLPActorCritic(nn.Module):
         self.critic_bias = nn.Parameter(torch.zeros(num_actions))
 
     def _head(self, name: str, hidden: torch.Tensor) -> torch.Tensor:
-        head, embedding, bias = {"logits": (self.actor_head, "actor_embedding", "actor_bias"),
-                                 "action_value": (self.critic_head, "critic_embedding", "critic_bias")}[name]
+        head, embedding, bias = {
+            "logits": (self.actor_head, "actor_embedding", "actor_bias"),
+            "action_value": (self.critic_head, "critic_embedding", "critic_bias"),
+        }[name]
         if self.prototypes is None:
             return head(hidden)
         # <u, W2 g + b2> = <u W2, g> + <u, b2>: the product with the embedding's last layer is taken on the
@@ -231,7 +248,7 @@ class MLPActorCritic(nn.Module):
         inner_embedding = self.prototypes
         for layer in inner:
             inner_embedding = layer(inner_embedding)
-        scale = head.out_features ** -0.5
+        scale = head.out_features**-0.5
         shift = (features @ last.bias).unsqueeze(-1) * scale
         return torch.addmm(getattr(self, bias), features @ last.weight, inner_embedding.T, alpha=scale) + shift
 
@@ -240,6 +257,10 @@ class MLPActorCritic(nn.Module):
             raise ValueError(f"MLPActorCritic.outputs must name some of {self.OUTPUTS}, got {self.outputs}.")
         flat, batch_shape = _flatten_batch(observation, self.obs_dim)
         hidden = self.trunk(flat)
-        out = tuple(self._head(name, hidden.detach() if name == "action_value" and self.detach_critic_trunk
-                               else hidden).reshape(*batch_shape, -1) for name in self.outputs)
+        out = tuple(
+            self._head(
+                name, hidden.detach() if name == "action_value" and self.detach_critic_trunk else hidden
+            ).reshape(*batch_shape, -1)
+            for name in self.outputs
+        )
         return out[0] if len(out) == 1 else out

@@ -21,6 +21,7 @@ Examples:
     >>> ensemble.unstack(2).state_dict().keys() == nets[2].state_dict().keys()
     True
 """
+
 from __future__ import annotations
 
 import copy
@@ -69,14 +70,18 @@ class SeedEnsemble(nn.Module):
             self.register_buffer(_flat(name), stacked[name])
 
     def _slices(self) -> tuple[dict, dict]:
-        return ({name: getattr(self, _flat(name)) for name in self._param_names},
-                {name: getattr(self, _flat(name)) for name in self._buffer_names})
+        return (
+            {name: getattr(self, _flat(name)) for name in self._param_names},
+            {name: getattr(self, _flat(name)) for name in self._buffer_names},
+        )
 
     def forward(self, *inputs: torch.Tensor):
         for x in inputs:
             if x.shape[:1] != (self.num_copies,):
-                raise ValueError(f"SeedEnsemble of {self.num_copies} copies: inputs must have a leading dimension "
-                                 f"of {self.num_copies}, got shape {tuple(x.shape)}.")
+                raise ValueError(
+                    f"SeedEnsemble of {self.num_copies} copies: inputs must have a leading dimension "
+                    f"of {self.num_copies}, got shape {tuple(x.shape)}."
+                )
         skeleton = self._skeleton[0]
         params, buffers = self._slices()
         if self._native:
@@ -91,8 +96,11 @@ class SeedEnsemble(nn.Module):
         """Copy ``index`` as a module of the original architecture (its own tensors, detached)."""
         params, buffers = self._slices()
         tensors = {**params, **buffers}
-        state = unstack_state(self._skeleton[0], tensors, index) if self._native else \
-            {name: value[index].detach().clone() for name, value in tensors.items()}
+        state = (
+            unstack_state(self._skeleton[0], tensors, index)
+            if self._native
+            else {name: value[index].detach().clone() for name, value in tensors.items()}
+        )
         module = copy.deepcopy(self._skeleton[0]).to_empty(device=next(iter(state.values())).device)
         module.load_state_dict(state)
         return module

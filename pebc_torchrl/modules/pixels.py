@@ -10,6 +10,7 @@ Examples:
     >>> logits.shape, action_value.shape
     (torch.Size([4, 7]), torch.Size([4, 7]))
 """
+
 from __future__ import annotations
 
 import torch
@@ -26,12 +27,12 @@ class PixelEncoder(nn.Module):
     convolutions, ELU) on the rasters scaled to [0, 1] (the float conversion happens here, on the batch's
     device: a dataset keeps its frames uint8)."""
 
-    def __init__(self, stack: int = 2, channels: tuple[int, ...] = (32, 64, 64),
-                 kernel_sizes: tuple[int, ...] = (5, 3, 3)) -> None:
+    def __init__(
+        self, stack: int = 2, channels: tuple[int, ...] = (32, 64, 64), kernel_sizes: tuple[int, ...] = (5, 3, 3)
+    ) -> None:
         super().__init__()
         self.stack = stack
-        self.net = ConvNet(in_features=3 * stack, num_cells=list(channels), kernel_sizes=list(kernel_sizes),
-                           strides=2)
+        self.net = ConvNet(in_features=3 * stack, num_cells=list(channels), kernel_sizes=list(kernel_sizes), strides=2)
         with torch.no_grad():
             self.out_dim = int(self.net(torch.zeros(1, 3 * stack, RASTER_SIZE, RASTER_SIZE)).shape[-1])
 
@@ -39,8 +40,10 @@ class PixelEncoder(nn.Module):
         if pixels.dtype != torch.uint8:
             raise ValueError(f"pixels must be uint8 rasters, got {pixels.dtype}")
         if tuple(pixels.shape[-3:]) != (3 * self.stack, RASTER_SIZE, RASTER_SIZE):
-            raise ValueError(f"pixels must be [*B, {3 * self.stack}, {RASTER_SIZE}, {RASTER_SIZE}] (a stack of "
-                             f"{self.stack} rasters), got {tuple(pixels.shape)}")
+            raise ValueError(
+                f"pixels must be [*B, {3 * self.stack}, {RASTER_SIZE}, {RASTER_SIZE}] (a stack of "
+                f"{self.stack} rasters), got {tuple(pixels.shape)}"
+            )
         batch = pixels.shape[:-3]
         features = self.net(pixels.reshape(-1, *pixels.shape[-3:]).float() / 255.0)
         return features.reshape(*batch, -1)

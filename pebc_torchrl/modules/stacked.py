@@ -22,6 +22,7 @@ Examples:
     >>> unstack_state(nets[0], tensors, 1)["trunk.0.0.weight"].equal(nets[1].trunk[0][0].weight)
     True
 """
+
 from __future__ import annotations
 
 import torch
@@ -33,8 +34,9 @@ __all__ = ["linear_weights", "stack_states", "stacked_mlp_actor_critic", "unstac
 
 def linear_weights(module: nn.Module) -> set[str]:
     """The names of ``module``'s linear layers' weights (those stacked transposed)."""
-    return {f"{name}.weight" if name else "weight" for name, layer in module.named_modules()
-            if isinstance(layer, nn.Linear)}
+    return {
+        f"{name}.weight" if name else "weight" for name, layer in module.named_modules() if isinstance(layer, nn.Linear)
+    }
 
 
 def stack_states(modules: list[nn.Module]) -> dict[str, torch.Tensor]:
@@ -42,16 +44,21 @@ def stack_states(modules: list[nn.Module]) -> dict[str, torch.Tensor]:
     transposed to [S, in, out]."""
     transposed = linear_weights(modules[0])
     states = [m.state_dict(keep_vars=False) for m in modules]
-    return {name: torch.stack([state[name].detach() for state in states]).transpose(1, 2).contiguous()
-            if name in transposed else torch.stack([state[name].detach() for state in states])
-            for name in states[0]}
+    return {
+        name: torch.stack([state[name].detach() for state in states]).transpose(1, 2).contiguous()
+        if name in transposed
+        else torch.stack([state[name].detach() for state in states])
+        for name in states[0]
+    }
 
 
 def unstack_state(module: nn.Module, tensors: dict[str, torch.Tensor], index: int) -> dict[str, torch.Tensor]:
     """Copy ``index`` of ``tensors`` (:func:`stack_states`' layout) as a state dict of ``module``'s architecture."""
     transposed = linear_weights(module)
-    return {name: (value[index].T if name in transposed else value[index]).detach().clone().contiguous()
-            for name, value in tensors.items()}
+    return {
+        name: (value[index].T if name in transposed else value[index]).detach().clone().contiguous()
+        for name, value in tensors.items()
+    }
 
 
 def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
@@ -73,8 +80,10 @@ def _sequential(layers: nn.Sequential, prefix: str, tensors: dict[str, torch.Ten
 
 
 def _head(module: nn.Module, name: str, tensors: dict[str, torch.Tensor], hidden: torch.Tensor) -> torch.Tensor:
-    head, embedding, bias = {"logits": ("actor_head", "actor_embedding", "actor_bias"),
-                             "action_value": ("critic_head", "critic_embedding", "critic_bias")}[name]
+    head, embedding, bias = {
+        "logits": ("actor_head", "actor_embedding", "actor_bias"),
+        "action_value": ("critic_head", "critic_embedding", "critic_bias"),
+    }[name]
     features = _linear(hidden, tensors[f"{head}.weight"], tensors[f"{head}.bias"])
     if module.prototypes is None:
         return features
@@ -97,6 +106,10 @@ def stacked_mlp_actor_critic(module: nn.Module, tensors: dict[str, torch.Tensor]
         raise ValueError(f"expected an observation [S, *B, {module.obs_dim}], got shape {tuple(observation.shape)}.")
     copies, batch_shape = observation.shape[0], observation.shape[1:-1]
     hidden = _sequential(module.trunk, "trunk", tensors, observation.reshape(copies, -1, module.obs_dim))
-    out = tuple(_head(module, name, tensors, hidden.detach() if name == "action_value" and module.detach_critic_trunk
-                      else hidden).reshape(copies, *batch_shape, -1) for name in module.outputs)
+    out = tuple(
+        _head(
+            module, name, tensors, hidden.detach() if name == "action_value" and module.detach_critic_trunk else hidden
+        ).reshape(copies, *batch_shape, -1)
+        for name in module.outputs
+    )
     return out[0] if len(out) == 1 else out

@@ -1,4 +1,5 @@
 """A tabular actor-critic: one logit and one Q-value per (state, action), read from a one-hot observation."""
+
 from __future__ import annotations
 
 import torch
@@ -28,6 +29,8 @@ class TabularActorCritic(nn.Module):
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if observation.shape[-1] != self.num_states:
-            raise ValueError(f"TabularActorCritic: expected an observation [*B, {self.num_states}], got shape "
-                             f"{tuple(observation.shape)}")
+            raise ValueError(
+                f"TabularActorCritic: expected an observation [*B, {self.num_states}], got shape "
+                f"{tuple(observation.shape)}"
+            )
         return observation @ self.logits, observation @ self.action_value

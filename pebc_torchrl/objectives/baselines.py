@@ -16,6 +16,7 @@ identical data and, through these factories, on the same architecture.
   ``PEBCLoss(net, actor_objective=None)`` (pseudo-expert BC only, no RL term) and
   ``PEBCLoss(net, bc_target="behavior")`` (offline RL with BC toward the dataset action).
 """
+
 from __future__ import annotations
 
 import copy
@@ -27,12 +28,17 @@ from torchrl.data import Categorical, OneHot
 from torchrl.modules import OneHotCategorical, ProbabilisticActor, QValueModule
 from torchrl.objectives import DiscreteCQLLoss, DiscreteIQLLoss, ValueEstimators
 
+from pebc_torchrl.defaults import DEFAULT_GAMMA
 from pebc_torchrl.modules.actor_critic import MLPActorCritic
 from pebc_torchrl.objectives.batch import check_transitions
-from pebc_torchrl.defaults import DEFAULT_GAMMA
 
-__all__ = ["ACTION_SPACES", "CheckedDiscreteIQLLoss", "WeightedDiscreteCQLLoss", "make_discrete_cql_loss",
-           "make_discrete_iql_loss"]
+__all__ = [
+    "ACTION_SPACES",
+    "CheckedDiscreteIQLLoss",
+    "WeightedDiscreteCQLLoss",
+    "make_discrete_cql_loss",
+    "make_discrete_iql_loss",
+]
 
 #: the action encodings of TorchRL's discrete losses that these baselines take: indices [*B] (or [*B, 1]), or
 #: one-hot [*B, K] (TorchRL's ``GymEnv`` default), as :class:`~pebc_torchrl.PEBCLoss` reads both
@@ -41,30 +47,38 @@ ACTION_SPACES = ("categorical", "one_hot")
 
 def _check_action_space(action_space: str) -> None:
     if action_space not in ACTION_SPACES:
-        raise ValueError(f"action_space must be one of {ACTION_SPACES} (index or one-hot actions), got {action_space!r}.")
+        raise ValueError(
+            f"action_space must be one of {ACTION_SPACES} (index or one-hot actions), got {action_space!r}."
+        )
 
 
 def _check_batch(loss, tensordict: TensorDictBase) -> None:
     """One line when the batch's actions are not in the loss's encoding, or a flag or the reward has another dtype
     (TorchRL would fail deep inside, on a broadcast or on ``~`` of a float)."""
     name = type(loss).__name__
-    check_transitions(name, tensordict, {role: getattr(loss.tensor_keys, role) for role in ("reward", "done",
-                                                                                            "terminated")},
-                      required=False)
+    check_transitions(
+        name,
+        tensordict,
+        {role: getattr(loss.tensor_keys, role) for role in ("reward", "done", "terminated")},
+        required=False,
+    )
     action = tensordict.get(loss.tensor_keys.action, None)
     if action is None:
         return
     batch = tuple(tensordict.shape)
     if loss.action_space == "categorical":
         if action.is_floating_point() or tuple(action.shape) not in (batch, (*batch, 1)):
-            raise ValueError(f"{name}: {loss.tensor_keys.action!r} has shape {tuple(action.shape)} and dtype "
-                             f"{action.dtype}; a loss built with action_space='categorical' takes int64 indices of "
-                             f"shape {batch} (one-hot actions: build it with action_space='one_hot').")
+            raise ValueError(
+                f"{name}: {loss.tensor_keys.action!r} has shape {tuple(action.shape)} and dtype "
+                f"{action.dtype}; a loss built with action_space='categorical' takes int64 indices of "
+                f"shape {batch} (one-hot actions: build it with action_space='one_hot')."
+            )
     elif action.ndim != len(batch) + 1 or tuple(action.shape[:-1]) != batch:
-        raise ValueError(f"{name}: {loss.tensor_keys.action!r} has shape {tuple(action.shape)}; a loss built with "
-                         f"action_space='one_hot' takes one-hot actions of shape {(*batch, 'K')} (index actions: "
-                         f"build it with action_space='categorical').")
-
+        raise ValueError(
+            f"{name}: {loss.tensor_keys.action!r} has shape {tuple(action.shape)}; a loss built with "
+            f"action_space='one_hot' takes one-hot actions of shape {(*batch, 'K')} (index actions: "
+            f"build it with action_space='categorical')."
+        )
 
 
 class WeightedDiscreteCQLLoss(DiscreteCQLLoss):
@@ -173,9 +187,11 @@ def make_discrete_cql_loss(
     _check_action_space(action_space)
     value_network = TensorDictSequential(
         network,
-        QValueModule(action_space=action_space,
-                     spec=Categorical(num_actions) if action_space == "categorical" else OneHot(num_actions),
-                     action_value_key="action_value"),
+        QValueModule(
+            action_space=action_space,
+            spec=Categorical(num_actions) if action_space == "categorical" else OneHot(num_actions),
+            action_value_key="action_value",
+        ),
     )
     loss = WeightedDiscreteCQLLoss(
         value_network,
@@ -237,8 +253,9 @@ def make_discrete_iql_loss(
     )
     qvalue_network = _with_key(_copy_serving(network, "action_value"), "action_value", "state_action_value")
     if value_network is None:
-        value_network = _with_key(_copy_serving(network, "action_value"), "action_value", "state_value",
-                                  _MeanOverActions())
+        value_network = _with_key(
+            _copy_serving(network, "action_value"), "action_value", "state_value", _MeanOverActions()
+        )
     loss = CheckedDiscreteIQLLoss(
         actor,
         qvalue_network,

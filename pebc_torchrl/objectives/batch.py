@@ -13,6 +13,7 @@ Examples:
     ...
     TypeError: MyLoss: ('next', 'terminated') must be a bool tensor, got torch.float32 (convert it with .bool()).
 """
+
 from __future__ import annotations
 
 import torch
@@ -30,13 +31,20 @@ def get_key(owner: str, tensordict: TensorDictBase, key: NestedKey) -> torch.Ten
     """``tensordict[key]``, or a ``KeyError`` naming the key and the batch's keys."""
     value = tensordict.get(key, None)
     if value is None:
-        raise KeyError(f"{owner}: the batch has no key {key!r} (batch keys: "
-                       f"{sorted(tensordict.keys(True, True), key=str)}).")
+        raise KeyError(
+            f"{owner}: the batch has no key {key!r} (batch keys: {sorted(tensordict.keys(True, True), key=str)})."
+        )
     return value
 
 
-def check_transitions(owner: str, tensordict: TensorDictBase, keys: dict[str, NestedKey], *,
-                      shape: tuple | torch.Size | None = None, required: bool = True) -> torch.Tensor | None:
+def check_transitions(
+    owner: str,
+    tensordict: TensorDictBase,
+    keys: dict[str, NestedKey],
+    *,
+    shape: tuple | torch.Size | None = None,
+    required: bool = True,
+) -> torch.Tensor | None:
     """Checks ``("next", keys[role])`` for the roles ``reward`` (a float tensor) and ``done`` / ``terminated``
     (bool tensors), each of ``shape`` when given; a missing one is a ``KeyError`` (``required``) or skipped.
     Returns the reward (None when it is absent and not required)."""
@@ -52,21 +60,25 @@ def check_transitions(owner: str, tensordict: TensorDictBase, keys: dict[str, Ne
                 raise TypeError(f"{owner}: ('next', {key!r}) must be a float tensor, got {value.dtype}.")
             reward = value
         elif value.dtype != torch.bool:
-            raise TypeError(f"{owner}: ('next', {key!r}) must be a bool tensor, got {value.dtype} (convert it with "
-                            f".bool()).")
+            raise TypeError(
+                f"{owner}: ('next', {key!r}) must be a bool tensor, got {value.dtype} (convert it with .bool())."
+            )
     return reward
 
 
-def action_index(owner: str, tensordict: TensorDictBase, key: NestedKey, batch_shape, num_actions: int,
-                 check_values: bool) -> torch.Tensor:
+def action_index(
+    owner: str, tensordict: TensorDictBase, key: NestedKey, batch_shape, num_actions: int, check_values: bool
+) -> torch.Tensor:
     """The action indices [*B] at ``key``: int64 [*B] or [*B, 1], or one-hot [*B, K] (TorchRL's ``GymEnv`` default,
     read as its argmax; with ``check_values``, rows that are not one-hot are refused)."""
     index = get_key(owner, tensordict, key)
     if num_actions > 1 and index.shape == (*batch_shape, num_actions):
         # one-hot actions, as TorchRL's GymEnv writes them by default (DQNLoss's "one_hot" action space)
         if check_values and not bool(((index != 0).sum(-1) == 1).all()):
-            raise ValueError(f"{owner}: {key!r} of shape {tuple(index.shape)} is read as one-hot actions, "
-                             f"but some rows do not hold exactly one non-zero entry.")
+            raise ValueError(
+                f"{owner}: {key!r} of shape {tuple(index.shape)} is read as one-hot actions, "
+                f"but some rows do not hold exactly one non-zero entry."
+            )
         return index.to(torch.float32).argmax(-1)
     if index.dtype != torch.long:
         raise TypeError(f"{owner}: {key!r} must be int64 action indices, got {index.dtype}.")

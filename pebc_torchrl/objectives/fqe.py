@@ -8,6 +8,7 @@ and l the squared (or smooth L1) error. The estimate of the policy's value at a 
 V(s) = sum_a pi(a | s) Q(s, a) (:meth:`FQELoss.state_value`); averaged over initial states it estimates
 the policy's expected discounted return, which is what offline model selection ranks runs by.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -26,9 +27,12 @@ from pebc_torchrl.defaults import DEFAULT_GAMMA
 __all__ = ["FQELoss", "greedy_probabilities"]
 
 
-def greedy_probabilities(policy: Callable[[torch.Tensor], tuple], num_actions: int) -> Callable[[torch.Tensor], torch.Tensor]:
+def greedy_probabilities(
+    policy: Callable[[torch.Tensor], tuple], num_actions: int
+) -> Callable[[torch.Tensor], torch.Tensor]:
     """``observation -> one_hot(action)`` of a module returning ``(scores, action, ...)`` (e.g.
     :class:`~pebc_torchrl.export.GreedyExport`): a greedy policy's action probabilities."""
+
     def probabilities(observation: torch.Tensor) -> torch.Tensor:
         return torch.nn.functional.one_hot(policy(observation)[1], num_actions).to(observation.dtype)
 
@@ -95,8 +99,14 @@ class FQELoss(LossModule):
     value_network_params: TensorDictBase
     target_value_network_params: TensorDictBase
 
-    def __init__(self, value_network: TensorDictModuleBase, policy: Callable[[torch.Tensor], torch.Tensor], *,
-                 gamma: float = DEFAULT_GAMMA, loss_function: str = "l2") -> None:
+    def __init__(
+        self,
+        value_network: TensorDictModuleBase,
+        policy: Callable[[torch.Tensor], torch.Tensor],
+        *,
+        gamma: float = DEFAULT_GAMMA,
+        loss_function: str = "l2",
+    ) -> None:
         if not 0 <= gamma < 1:
             raise ValueError(f"FQELoss: gamma must lie in [0, 1), got {gamma}.")
         if loss_function not in ("l2", "smooth_l1"):
@@ -137,8 +147,10 @@ class FQELoss(LossModule):
             action = action.squeeze(-1)
         q = self._q(observation, self.value_network_params)
         if action.dtype not in (torch.int64, torch.int32) or action.shape != q.shape[:-1]:
-            raise ValueError(f"FQELoss: {keys.action!r} must be integer action indices of shape "
-                             f"{tuple(q.shape[:-1])}, got {action.dtype} {tuple(action.shape)}")
+            raise ValueError(
+                f"FQELoss: {keys.action!r} must be integer action indices of shape "
+                f"{tuple(q.shape[:-1])}, got {action.dtype} {tuple(action.shape)}"
+            )
         with torch.no_grad():
             next_q = self._q(next_observation, self.target_value_network_params)
             next_value = (self.policy(next_observation) * next_q).sum(-1)
@@ -152,14 +164,23 @@ class FQELoss(LossModule):
             loss = loss * weight.reshape(loss.shape)
         with torch.no_grad():
             policy_value = (self.policy(observation) * q).sum(-1)
-        return TensorDict({"loss_fqe": loss.mean(), "q_value": chosen.detach().mean(), "target_value": target.mean(),
-                           "policy_value": policy_value.mean(), "td_error": (chosen.detach() - target).pow(2).mean()},
-                          batch_size=[])
+        return TensorDict(
+            {
+                "loss_fqe": loss.mean(),
+                "q_value": chosen.detach().mean(),
+                "target_value": target.mean(),
+                "policy_value": policy_value.mean(),
+                "td_error": (chosen.detach() - target).pow(2).mean(),
+            },
+            batch_size=[],
+        )
 
     def set_keys(self, **kwargs) -> None:
         known = [f.name for f in dataclasses.fields(self._AcceptedKeys)]
         unknown = [k for k in kwargs if k not in known]
         if unknown:
-            raise ValueError(f"FQELoss.set_keys: unknown key name(s) {', '.join(unknown)}; the names are "
-                             f"{', '.join(known)} (the observation is the value network's in_keys)")
+            raise ValueError(
+                f"FQELoss.set_keys: unknown key name(s) {', '.join(unknown)}; the names are "
+                f"{', '.join(known)} (the observation is the value network's in_keys)"
+            )
         super().set_keys(**kwargs)

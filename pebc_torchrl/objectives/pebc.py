@@ -42,6 +42,7 @@ Options beyond the paper (off by default):
   (CQL's penalty, Kumar et al. 2020), which pushes down the values of actions the data does not hold:
   the remedy for an out-of-support overestimate such as a stop the data never shows being punished.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -58,8 +59,8 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
 from torchrl.objectives.value import TD0Estimator, ValueEstimatorBase
 
-from pebc_torchrl.objectives.batch import action_index, check_ranges, check_transitions, get_key
 from pebc_torchrl.defaults import DEFAULT_GAMMA
+from pebc_torchrl.objectives.batch import action_index, check_ranges, check_transitions, get_key
 
 __all__ = ["PEBCLoss"]
 
@@ -294,10 +295,14 @@ class PEBCLoss(LossModule):
         known = [f.name for f in dataclasses.fields(self._AcceptedKeys)]
         unknown = [k for k in kwargs if k not in known]
         if unknown:
-            hint = "; the observation is the network's in_keys: rename it there" if any(
-                k in ("observation", "obs", "pixels") for k in unknown) else ""
-            raise ValueError(f"PEBCLoss.set_keys: unknown key name(s) {', '.join(unknown)}; the names are "
-                             f"{', '.join(known)}{hint}") from None
+            hint = (
+                "; the observation is the network's in_keys: rename it there"
+                if any(k in ("observation", "obs", "pixels") for k in unknown)
+                else ""
+            )
+            raise ValueError(
+                f"PEBCLoss.set_keys: unknown key name(s) {', '.join(unknown)}; the names are {', '.join(known)}{hint}"
+            ) from None
         super().set_keys(**kwargs)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
@@ -336,9 +341,13 @@ class PEBCLoss(LossModule):
     def _default_value_estimator(self) -> None:
         # TorchRL builds the estimator on first use when make_value_estimator was not called: say so once, since
         # TorchRL's losses default to gamma 0.99 and a silent 0.9 would surprise.
-        warnings.warn("PEBCLoss: make_value_estimator() was not called; using TD(0) with gamma=0.9 (the paper's; "
-                      "TorchRL's losses default to 0.99). Call loss.make_value_estimator(ValueEstimators.TD0, "
-                      "gamma=...) to choose.", UserWarning, stacklevel=4)
+        warnings.warn(
+            "PEBCLoss: make_value_estimator() was not called; using TD(0) with gamma=0.9 (the paper's; "
+            "TorchRL's losses default to 0.99). Call loss.make_value_estimator(ValueEstimators.TD0, "
+            "gamma=...) to choose.",
+            UserWarning,
+            stacklevel=4,
+        )
         self.make_value_estimator()
 
     SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0, ValueEstimators.TD1, ValueEstimators.TDLambda)
@@ -365,7 +374,8 @@ class PEBCLoss(LossModule):
             raise NotImplementedError(
                 f"PEBCLoss does not support {getattr(value_type, 'name', value_type)}: it estimates the advantage "
                 "of a state-value critic V(s) on the behaviour's own trajectories (V-trace also needs the "
-                "behaviour's log-probabilities), and PEBC's critic is Q(s, a); use TD0, TD1 or TDLambda.")
+                "behaviour's log-probabilities), and PEBC's critic is Q(s, a); use TD0, TD1 or TDLambda."
+            )
         hyperparams.setdefault("gamma", DEFAULT_GAMMA)
         if self._default_device is not None:
             hyperparams.setdefault("device", self._default_device)
@@ -373,8 +383,9 @@ class PEBCLoss(LossModule):
             # torchrl 0.15's vectorised lambda-return fails (IndexError) for lmbda below ~1e-8 and loses precision
             # below 1e-3 (2.5e-4 at 1e-4): the loop version there
             hyperparams.setdefault("vectorized", hyperparams.get("lmbda", 0.95) >= 1e-3)
-        dispatch_value_estimator(self, value_type, supported=self.SUPPORTED_VALUE_ESTIMATORS, value_network=None,
-                                 **hyperparams)
+        dispatch_value_estimator(
+            self, value_type, supported=self.SUPPORTED_VALUE_ESTIMATORS, value_network=None, **hyperparams
+        )
         self._forward_value_estimator_keys()
         return self
 
@@ -391,9 +402,7 @@ class PEBCLoss(LossModule):
             td = self.network(td)
         for key in (keys.logits, keys.action_value):
             if key not in td.keys(True):
-                raise KeyError(
-                    f"PEBCLoss: the network did not write {key!r}; it writes {self.network.out_keys}."
-                )
+                raise KeyError(f"PEBCLoss: the network did not write {key!r}; it writes {self.network.out_keys}.")
         logits, action_value = td.get(keys.logits), td.get(keys.action_value)
         if logits.shape != action_value.shape or logits.ndim == 0:
             raise ValueError(
@@ -415,9 +424,12 @@ class PEBCLoss(LossModule):
         logits, action_value = self._run_network(tensordict, self.network_params)
         batch_shape, num_actions = logits.shape[:-1], logits.shape[-1]
         if self._needs_rl_keys(tensordict):
-            reward = check_transitions("PEBCLoss", tensordict, {"reward": keys.reward, "done": keys.done,
-                                                                "terminated": keys.terminated},
-                                       shape=(*batch_shape, 1))
+            reward = check_transitions(
+                "PEBCLoss",
+                tensordict,
+                {"reward": keys.reward, "done": keys.done, "terminated": keys.terminated},
+                shape=(*batch_shape, 1),
+            )
         else:  # BC only, on a batch of demonstrations: no reward, no next state
             reward = torch.zeros((*batch_shape, 1), device=logits.device)
         check = self._should_check_values()
@@ -430,8 +442,9 @@ class PEBCLoss(LossModule):
             check_ranges("PEBCLoss", num_actions, indices, reward)
             self._values_checked = True
         action = indices[keys.action]
-        return _Online(logits, action_value, logits.log_softmax(-1), action,
-                       indices.get(keys.pseudo_expert_action, action))
+        return _Online(
+            logits, action_value, logits.log_softmax(-1), action, indices.get(keys.pseudo_expert_action, action)
+        )
 
     def _needs_rl_keys(self, tensordict: TensorDictBase) -> bool:
         """The critic runs unless the loss is BC only (``actor_objective=None``): BC only trains no critic, on
@@ -461,9 +474,11 @@ class PEBCLoss(LossModule):
                 next_action = _sample_index(next_logits.log_softmax(-1)).unsqueeze(-1)
                 next_value = next_q.gather(-1, next_action)
             if not isinstance(self.value_estimator, TD0Estimator) and tensordict.ndim < 2:
-                raise ValueError(f"PEBCLoss: the {type(self.value_estimator).__name__} estimator reads trajectory slices [B, T] (time "
-                                 f"last); got a batch of shape {tuple(tensordict.batch_size)}: reshape a SliceSampler's "
-                                 f"batch to [B, T], or use ValueEstimators.TD0 on single transitions")
+                raise ValueError(
+                    f"PEBCLoss: the {type(self.value_estimator).__name__} estimator reads trajectory slices [B, T] (time "
+                    f"last); got a batch of shape {tuple(tensordict.batch_size)}: reshape a SliceSampler's "
+                    f"batch to [B, T], or use ValueEstimators.TD0 on single transitions"
+                )
             target = self.value_estimator.value_estimate(tensordict, next_value=next_value)
         chosen_q = online.action_value.gather(-1, online.action.unsqueeze(-1))
         loss = distance_loss(chosen_q, target, self.loss_function).squeeze(-1)
@@ -472,8 +487,7 @@ class PEBCLoss(LossModule):
         with torch.no_grad():
             td_error = (chosen_q - target).pow(2)
             tensordict.set(self.tensor_keys.priority, td_error, inplace=True)
-        metadata = {"td_error": td_error.mean(), "q_value": chosen_q.detach().mean(),
-                    "target_value": target.mean()}
+        metadata = {"td_error": td_error.mean(), "q_value": chosen_q.detach().mean(), "target_value": target.mean()}
         return self._reduce_term(loss, tensordict), metadata
 
     def actor_loss(self, tensordict: TensorDictBase, online: _Online | None = None):
@@ -497,13 +511,20 @@ class PEBCLoss(LossModule):
         else:
             loss = torch.zeros(log_pi.shape[:-1], device=log_pi.device)
         if self.normalize_rl:  # the scale weighs the samples as every term does (masks, priority weights)
-            scale = self._reduce_loss(policy_value.abs().squeeze(-1), tensordict, reduction="mean",
-                                      weights=self._maybe_get_priority_weight(tensordict))
+            scale = self._reduce_loss(
+                policy_value.abs().squeeze(-1),
+                tensordict,
+                reduction="mean",
+                weights=self._maybe_get_priority_weight(tensordict),
+            )
             loss = loss / scale.clamp_min(1e-6)
         with torch.no_grad():
             entropy = -(pi * log_pi).sum(-1)
-        metadata = {"policy_value": policy_value.mean(), "entropy": entropy.mean(),
-                    "actor_weight": self.actor_weight.detach().clone()}
+        metadata = {
+            "policy_value": policy_value.mean(),
+            "entropy": entropy.mean(),
+            "actor_weight": self.actor_weight.detach().clone(),
+        }
         return self.actor_weight * self._reduce_term(loss, tensordict), metadata
 
     def bc_loss(self, tensordict: TensorDictBase, online: _Online | None = None):

@@ -9,6 +9,7 @@ usable Q before the policy follows it:
 computed in log space: ``log(w_max) + log(w_init) + t * log(rho)``, clipped at
 ``log(w_max)`` before the exponential.
 """
+
 from __future__ import annotations
 
 import math
@@ -135,9 +136,7 @@ class ActorWeightRamp:
             raise ValueError(f"ActorWeightRamp: w_base must be finite, got {w_base!r}.")
         for buffer in ("actor_weight", "actor_weight_step"):
             if not isinstance(getattr(loss, buffer, None), torch.Tensor):
-                raise TypeError(
-                    f"ActorWeightRamp: the loss {type(loss).__name__} has no '{buffer}' buffer."
-                )
+                raise TypeError(f"ActorWeightRamp: the loss {type(loss).__name__} has no '{buffer}' buffer.")
         self.loss = loss
         self.w_base, self.w_max, self.w_init, self.rho = w_base, w_max, w_init, rho
         # the step count is mirrored on the host, so that step() never reads the device back (no

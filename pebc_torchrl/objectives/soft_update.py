@@ -8,6 +8,7 @@ each nested TensorDict; at a small batch that walk is a visible share of an upda
 and moves them with one ``torch._foreach_lerp_``: the same arithmetic, so the targets are bit for bit
 those of ``SoftUpdate``.
 """
+
 from __future__ import annotations
 
 import torch
@@ -58,21 +59,30 @@ class ForeachSoftUpdate(SoftUpdate):
                     raise RuntimeError("the target parameter is part of a graph.")
                 sources.append(source.get(leaf).data)
                 targets.append(target.get(leaf).data)
-            probes += [(source, target, leaf, source.get(leaf).data_ptr(), target.get(leaf).data_ptr())
-                       for leaf in {leaves[0], leaves[-1]}] if leaves else []
+            probes += (
+                [
+                    (source, target, leaf, source.get(leaf).data_ptr(), target.get(leaf).data_ptr())
+                    for leaf in {leaves[0], leaves[-1]}
+                ]
+                if leaves
+                else []
+            )
         self._probes = tuple(probes)
         return sources, targets
 
     def _current(self) -> bool:
         """Whether the gathered pairs are still the loss's tensors: the first and last leaf of each parameter
         group still hold the storages they held (``.to(...)`` and reassignments replace them all)."""
-        return all(source.get(leaf).data_ptr() == source_ptr and target.get(leaf).data_ptr() == target_ptr
-                   for source, target, leaf, source_ptr, target_ptr in self._probes)
+        return all(
+            source.get(leaf).data_ptr() == source_ptr and target.get(leaf).data_ptr() == target_ptr
+            for source, target, leaf, source_ptr, target_ptr in self._probes
+        )
 
     def step(self) -> None:
         if not self.initialized:
-            raise Exception(f"{type(self).__name__} must be initialized (`{type(self).__name__}.init_()`) before "
-                            f"calling step()")
+            raise Exception(
+                f"{type(self).__name__} must be initialized (`{type(self).__name__}.init_()`) before calling step()"
+            )
         for name in self._target_names:  # as SoftUpdate: lets the loss materialise lazy target parameters
             getattr(self.loss_module, name)
         if self._pairs is None or not self._current():

@@ -9,6 +9,7 @@ A study pins oneDNN to its AVX2 kernels (``ONEDNN_MAX_CPU_ISA``, unless set): th
 there, and the AVX-512 kernels round float32 products otherwise, so on an AVX-512 machine the datasets (their k-means
 vocabulary first) would come out different, and every cached run, keyed by the data's content, would be run again.
 """
+
 import os
 
 os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")  # before the first oneDNN kernel: at import
@@ -18,5 +19,17 @@ from pebc_torchrl.study.runs import RunSpec, run_all, train_and_evaluate
 from pebc_torchrl.study.schedules import LADDERS, PAPER_SCHEDULE, schedule
 from pebc_torchrl.study.store import ResultStore, StoreError, content_key
 
-__all__ = ["LADDERS", "PAPER_SCHEDULE", "RayExecutor", "ResultStore", "RunSpec", "StoreError", "content_key",
-           "executor_session", "make_executor", "run_all", "schedule", "train_and_evaluate"]
+__all__ = [
+    "LADDERS",
+    "PAPER_SCHEDULE",
+    "RayExecutor",
+    "ResultStore",
+    "RunSpec",
+    "StoreError",
+    "content_key",
+    "executor_session",
+    "make_executor",
+    "run_all",
+    "schedule",
+    "train_and_evaluate",
+]

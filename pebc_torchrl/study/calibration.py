@@ -7,6 +7,7 @@ Examples:
     >>> round(score({"frames_vad02": 11.3, "frames_random": 9.12}, ROLLOUT_STATISTICS)["max_relative_error"], 2)
     0.2
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -31,15 +32,40 @@ from pebc_torchrl.study.executors import make_executor
 from pebc_torchrl.study.store import ResultStore, content_key
 from pebc_torchrl.training import load_policy, resolve_config, train
 
-__all__ = ["PAPER", "ROLLOUT_STATISTICS", "SIZE_KNOBS", "TOLERANCE", "HighwayPoint", "highway_sweep_table",
-           "il_statistics", "kept_columns", "log_statistics", "measure", "measure_highway_rollouts", "measure_world",
-           "nan_to_none", "registered", "rollout_statistics", "run_sweep", "score", "score_rollouts", "table"]
+__all__ = [
+    "PAPER",
+    "ROLLOUT_STATISTICS",
+    "SIZE_KNOBS",
+    "TOLERANCE",
+    "HighwayPoint",
+    "highway_sweep_table",
+    "il_statistics",
+    "kept_columns",
+    "log_statistics",
+    "measure",
+    "measure_highway_rollouts",
+    "measure_world",
+    "nan_to_none",
+    "registered",
+    "rollout_statistics",
+    "run_sweep",
+    "score",
+    "score_rollouts",
+    "table",
+]
 
 PAPER = {  # the paper's (and VAD's) figures; percentages as shares
-    "frames_vad02": 11.3, "frames_random": 7.6,
-    "il_vad_CR_gen": 0.672, "il_vad_RC_gen": 0.558, "il_vad_CR_safe": 0.831,
-    "il_vadv2_CR_gen": 0.730, "il_vadv2_RC_gen": 0.341, "il_vadv2_CR_safe": 0.659,
-    "l2_1s": 0.41, "l2_2s": 0.70, "l2_3s": 1.05,
+    "frames_vad02": 11.3,
+    "frames_random": 7.6,
+    "il_vad_CR_gen": 0.672,
+    "il_vad_RC_gen": 0.558,
+    "il_vad_CR_safe": 0.831,
+    "il_vadv2_CR_gen": 0.730,
+    "il_vadv2_RC_gen": 0.341,
+    "il_vadv2_CR_safe": 0.659,
+    "l2_1s": 0.41,
+    "l2_2s": 0.70,
+    "l2_3s": 1.05,
 }
 TOLERANCE = 0.2
 ROLLOUT_STATISTICS = ("frames_vad02", "frames_random")
@@ -70,12 +96,14 @@ class HighwayPoint:
         return self.il_steps if knob in SIZE_KNOBS else getattr(self.testbed, knob)
 
 
-
 def score(stats: dict, keys=tuple(PAPER)) -> dict:
     """The relative error of each statistic of ``keys`` against the paper's, the largest, those outside 20%."""
     errors = {key: abs(_mean(stats[key]) - PAPER[key]) / PAPER[key] for key in keys}
-    return {"relative_error": errors, "max_relative_error": max(errors.values()),
-            "outside_tolerance": sorted(k for k, e in errors.items() if e > TOLERANCE)}
+    return {
+        "relative_error": errors,
+        "max_relative_error": max(errors.values()),
+        "outside_tolerance": sorted(k for k, e in errors.items() if e > TOLERANCE),
+    }
 
 
 def _mean(value) -> float:
@@ -86,21 +114,38 @@ def table(columns: dict[str, dict]) -> str:
     """The calibration table: each statistic, the paper's figure, and each measured version's value."""
     names = list(columns)
     lines = ["| statistic | paper | " + " | ".join(names) + " |", "|---|---:|" + "---:|" * len(names)]
-    keys = list(PAPER) + ["event_share_vad02", "event_share_random", "il_vad_CR_agents_gen", "il_vad_off_road_gen",
-                          "il_vadv2_CR_agents_gen", "il_vadv2_off_road_gen", "log_speed_p5", "log_speed_p95",
-                          "prototype_reach_3s"]
+    keys = list(PAPER) + [
+        "event_share_vad02",
+        "event_share_random",
+        "il_vad_CR_agents_gen",
+        "il_vad_off_road_gen",
+        "il_vadv2_CR_agents_gen",
+        "il_vadv2_off_road_gen",
+        "log_speed_p5",
+        "log_speed_p95",
+        "prototype_reach_3s",
+    ]
     for key in (k for k in keys if all(k in c["stats"] for c in columns.values())):
         cells = []
         for name in names:
             value = columns[name]["stats"][key]
-            cells.append(f"{value['mean']:.3f} [{value['ci_low']:.3f}, {value['ci_high']:.3f}]"
-                         if isinstance(value, dict) else f"{value:.3f}")
+            cells.append(
+                f"{value['mean']:.3f} [{value['ci_low']:.3f}, {value['ci_high']:.3f}]"
+                if isinstance(value, dict)
+                else f"{value:.3f}"
+            )
         paper = f"{PAPER[key]:g}" if key in PAPER else "-"
         lines.append(f"| {key} | {paper} | " + " | ".join(cells) + " |")
-    lines.append("| max relative error | | " + " | ".join(f"{columns[n]['score']['max_relative_error']:.2f}"
-                                                     for n in names) + " |")
-    lines.append("| outside 20% | | " + " | ".join(", ".join(columns[n]["score"]["outside_tolerance"]) or "none"
-                                              for n in names) + " |")
+    lines.append(
+        "| max relative error | | "
+        + " | ".join(f"{columns[n]['score']['max_relative_error']:.2f}" for n in names)
+        + " |"
+    )
+    lines.append(
+        "| outside 20% | | "
+        + " | ".join(", ".join(columns[n]["score"]["outside_tolerance"]) or "none" for n in names)
+        + " |"
+    )
     return "\n".join(lines)
 
 
@@ -108,16 +153,23 @@ def highway_sweep_table(payload: dict) -> list[str]:
     """A highway sweep's points ranked by the rule on the rollout statistics (from its JSON alone)."""
     sweep, keys = payload["sweep"], list(payload["sweep_grid"])
     ranked = sorted(range(len(sweep)), key=lambda i: (sweep[i]["score"]["max_relative_error"], i))
-    lines = [f"### Highway sweep {payload['sweep_round']} (rollout statistics; ranked by the largest relative error "
-             f"of {', '.join(ROLLOUT_STATISTICS)})", "",
-             "| rank | " + " | ".join(keys) + " | frames VAD(0.2) | frames Random | event share VAD(0.2) | "
-             "event share Random | max rel. error |", "|---:|" + "---|" * len(keys) + "---:|---:|---:|---:|---:|"]
+    lines = [
+        f"### Highway sweep {payload['sweep_round']} (rollout statistics; ranked by the largest relative error "
+        f"of {', '.join(ROLLOUT_STATISTICS)})",
+        "",
+        "| rank | " + " | ".join(keys) + " | frames VAD(0.2) | frames Random | event share VAD(0.2) | "
+        "event share Random | max rel. error |",
+        "|---:|" + "---|" * len(keys) + "---:|---:|---:|---:|---:|",
+    ]
     for rank, i in enumerate(ranked, 1):
         s = sweep[i]["stats"]
-        lines.append(f"| {rank} | " + " | ".join(str(sweep[i]["values"][k]) for k in keys) +
-                     f" | {_mean(s['frames_vad02']):.1f} | {_mean(s['frames_random']):.1f} | "
-                     f"{s['event_share_vad02']:.3f} | {s['event_share_random']:.3f} | "
-                     f"{sweep[i]['score']['max_relative_error']:.2f} |")
+        lines.append(
+            f"| {rank} | "
+            + " | ".join(str(sweep[i]["values"][k]) for k in keys)
+            + f" | {_mean(s['frames_vad02']):.1f} | {_mean(s['frames_random']):.1f} | "
+            f"{s['event_share_vad02']:.3f} | {s['event_share_random']:.3f} | "
+            f"{sweep[i]['score']['max_relative_error']:.2f} |"
+        )
     return lines
 
 
@@ -162,13 +214,22 @@ def rollout_statistics(testbed: str, size: dict, work: Path, world: str = DEFAUL
     """Frames per rollout of VAD(0.2) and Random over one sweep each, and the share ending in an event."""
     suite = get_world(world).build_suite("train", num_scenes=size["scenes"], testbed=testbed)
     vocabulary = get_world(world).default_vocabulary(256, testbed=testbed)
-    cfg = DatasetConfig(scenes=size["scenes"], il_steps=size["il_steps"], cache=str(work / "il"), testbed=testbed,
-                        world=world)
+    cfg = DatasetConfig(
+        scenes=size["scenes"], il_steps=size["il_steps"], cache=str(work / "il"), testbed=testbed, world=world
+    )
     bases = il_bases({"vad"}, cfg, vocabulary, suite, verbose=False)
     out = {}
     for spec, key in (("vad:0.2", "vad02"), ("random", "random")):
-        data = collect(f"{spec}=1", sweeps=1, suite=suite, vocabulary=vocabulary, bases=bases, seed=0, progress=False,
-                       workers=workers)
+        data = collect(
+            f"{spec}=1",
+            sweeps=1,
+            suite=suite,
+            vocabulary=vocabulary,
+            bases=bases,
+            seed=0,
+            progress=False,
+            workers=workers,
+        )
         _, frames = torch.unique(data["rollout_id"], return_counts=True)
         out[f"frames_{key}"] = summarize(frames.double().numpy(), reps=500)
         out[f"event_share_{key}"] = float(data["next", "terminated"].sum()) / len(frames)
@@ -179,23 +240,43 @@ def il_statistics(testbed: str, size: dict, work: Path, world: str = DEFAULT_WOR
     """The IL rows (regression, classification) in closed loop, seeds x draws, and the planner's open-loop L2."""
     values: dict[str, list[list[float]]] = {}
     build_suite = get_world(world).build_suite
-    draws = [(build_suite("general", num_scenes=size["general"], seed=d, testbed=testbed),
-              build_suite("safety", num_scenes=size["safety"], runs=size["runs"], seed=d, testbed=testbed))
-             for d in range(size["draws"])]
+    draws = [
+        (
+            build_suite("general", num_scenes=size["general"], seed=d, testbed=testbed),
+            build_suite("safety", num_scenes=size["safety"], runs=size["runs"], seed=d, testbed=testbed),
+        )
+        for d in range(size["draws"])
+    ]
     states = expert_states(draws[0][0])
     for seed in range(size["seeds"]):
         for algo, name in (("il_reg", "il_vad"), ("il_cls", "il_vadv2")):
-            cfg = resolve_config("toy", algo=algo, steps=size["il_steps"], seed=seed, eval_every=0, final_eval=False,
-                                 checkpoint_every=size["il_steps"], out=str(work / "runs"),
-                                 run_name=f"{algo}_{seed}", testbed=testbed, world=world)
+            cfg = resolve_config(
+                "toy",
+                algo=algo,
+                steps=size["il_steps"],
+                seed=seed,
+                eval_every=0,
+                final_eval=False,
+                checkpoint_every=size["il_steps"],
+                out=str(work / "runs"),
+                run_name=f"{algo}_{seed}",
+                testbed=testbed,
+                world=world,
+            )
             with _quiet():
                 train(cfg)
             policy, vocabulary, _ = load_policy(Path(cfg.execution.out) / cfg.execution.run_name / "checkpoint.pt")
-            per_draw = [evaluate(policy, vocabulary=vocabulary, suites=suites, world=world, workers=workers).metrics
-                        for suites in draws]
-            for stat, suite, key in (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"),
-                                     ("CR_safe", "safety", "CR"), ("CR_agents_gen", "general", "CR_agents"),
-                                     ("off_road_gen", "general", "off_road_rate")):
+            per_draw = [
+                evaluate(policy, vocabulary=vocabulary, suites=suites, world=world, workers=workers).metrics
+                for suites in draws
+            ]
+            for stat, suite, key in (
+                ("CR_gen", "general", "CR"),
+                ("RC_gen", "general", "RC"),
+                ("CR_safe", "safety", "CR"),
+                ("CR_agents_gen", "general", "CR_agents"),
+                ("off_road_gen", "general", "off_road_rate"),
+            ):
                 values.setdefault(f"{name}_{stat}", []).append([m[suite][key] for m in per_draw])
             if algo == "il_reg":
                 with torch.no_grad():
@@ -247,8 +328,9 @@ def kept_columns(path: Path, size: dict, measured: dict) -> dict:
     return {name: c for name, c in earlier.get("testbeds", {}).items() if name not in measured}
 
 
-def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str,
-              kept: Path | None = None) -> list[dict]:
+def run_sweep(
+    measure_point, points, size: dict, workers: int, scorer, desc: str, kept: Path | None = None
+) -> list[dict]:
     """``measure_point(point, size)`` of every point in ``workers`` processes of one torch thread (1: in this
     process), in order, with its knobs, ``scorer``'s score and whether this call measured it (``measured``).
     ``kept``: the sweep's kept points (a :class:`ResultStore` file keyed by the point's knobs and ``size``), read
@@ -273,8 +355,10 @@ def run_sweep(measure_point, points, size: dict, workers: int, scorer, desc: str
             futures = {executor.submit(measure_point, points[i], size): i for i in todo}
             for future in as_completed(futures):
                 done(futures[future], future.result())
-    return [{"knobs": point.knobs(), "stats": stats[i], "score": scorer(stats[i]), "measured": i in todo}
-            for i, point in enumerate(points)]
+    return [
+        {"knobs": point.knobs(), "stats": stats[i], "score": scorer(stats[i]), "measured": i in todo}
+        for i, point in enumerate(points)
+    ]
 
 
 def nan_to_none(value):
@@ -284,4 +368,3 @@ def nan_to_none(value):
     if isinstance(value, (list, tuple)):
         return [nan_to_none(v) for v in value]
     return None if isinstance(value, float) and math.isnan(value) else value
-

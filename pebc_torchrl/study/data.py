@@ -9,6 +9,7 @@ Examples:
     >>> DATA["*"]
     'vad:0.2=1,vad:0.4=1'
 """
+
 from __future__ import annotations
 
 import os
@@ -35,29 +36,54 @@ PAPER_REWARD = (0.1, -10.0)
 def dataset(mixture: str, size: dict, cache: Path, only_cached: bool = False, verbose: bool = True) -> Path:
     """The dataset of a behaviour mixture at this study size (``scenes``, ``sweeps``, ``il_steps``, ``testbed`` and,
     where given, ``world`` and ``observation``), collected once (data seed 0) under ``cache``."""
-    spec = {"mixture": mixture, "scenes": size["scenes"], "sweeps": size["sweeps"], "il_steps": size["il_steps"],
-            "testbed": size["testbed"], "version": RESULTS_VERSION, **({"world": size["world"]} if "world" in size else {}),
-            **({"observation": size["observation"]} if "observation" in size else {})}
+    spec = {
+        "mixture": mixture,
+        "scenes": size["scenes"],
+        "sweeps": size["sweeps"],
+        "il_steps": size["il_steps"],
+        "testbed": size["testbed"],
+        "version": RESULTS_VERSION,
+        **({"world": size["world"]} if "world" in size else {}),
+        **({"observation": size["observation"]} if "observation" in size else {}),
+    }
     path = Path(cache) / "data" / content_key(spec)
     if not (path / "metadata.json").exists():
         if only_cached:
-            raise FileNotFoundError(f"{path}: the {mixture} dataset of this study size is not in the cache; "
-                                    "run benchmarks/closed_loop.py first.")
-        build_dataset(DatasetConfig(mixture=spec["mixture"], sweeps=spec["sweeps"], scenes=spec["scenes"],
-                                    il_steps=spec["il_steps"], out=str(path), cache=str(Path(cache) / "il"),
-                                    testbed=spec["testbed"], world=size.get("world", DEFAULT_WORLD),
-                                    observation=size.get("observation", "vector")),
-                      verbose=verbose)
+            raise FileNotFoundError(
+                f"{path}: the {mixture} dataset of this study size is not in the cache; "
+                "run benchmarks/closed_loop.py first."
+            )
+        build_dataset(
+            DatasetConfig(
+                mixture=spec["mixture"],
+                sweeps=spec["sweeps"],
+                scenes=spec["scenes"],
+                il_steps=spec["il_steps"],
+                out=str(path),
+                cache=str(Path(cache) / "il"),
+                testbed=spec["testbed"],
+                world=size.get("world", DEFAULT_WORLD),
+                observation=size.get("observation", "vector"),
+            ),
+            verbose=verbose,
+        )
     return path
 
 
-def datasets(mixtures: set[str], size: dict, cache: Path, executor: Executor | None,
-             only_cached: bool = False) -> dict[str, Path]:
+def datasets(
+    mixtures: set[str], size: dict, cache: Path, executor: Executor | None, only_cached: bool = False
+) -> dict[str, Path]:
     """The datasets of ``mixtures``, on the local worker processes when there are some: first one that trains (and
     caches) the VAD base and one that trains the VADv2 base, side by side, then the rest (they load the bases)."""
     kinds = {m: {entry.kind for entry in parse_mixture(m)} for m in mixtures}
-    firsts = [first for first in (next((m for m in sorted(mixtures) if kinds[m] & {"vad", "vadv2"} == {base}), None)
-                                  for base in ("vad", "vadv2")) if first is not None]
+    firsts = [
+        first
+        for first in (
+            next((m for m in sorted(mixtures) if kinds[m] & {"vad", "vadv2"} == {base}), None)
+            for base in ("vad", "vadv2")
+        )
+        if first is not None
+    ]
     paths = {}
     for batch in (firsts, sorted(mixtures - set(firsts))):
         if isinstance(executor, ProcessPoolExecutor) and not only_cached:
@@ -85,8 +111,9 @@ def relabelled(source: Path, w_imitation: float, c_event: float, cache: Path, **
         work = path.with_name(path.name + ".work")
         shutil.rmtree(work, ignore_errors=True)
         shutil.copytree(source, work)
-        OfflineDataset.load(work, with_labels=False).label(w_imitation=w_imitation, c_collision=c_event,
-                                                           c_off_road=c_event, c_off_route=c_event, **labelling)
+        OfflineDataset.load(work, with_labels=False).label(
+            w_imitation=w_imitation, c_collision=c_event, c_off_road=c_event, c_off_route=c_event, **labelling
+        )
         work.replace(path)
     return path
 
@@ -95,6 +122,10 @@ def m2_dataset(work, *, scenes: int, il_steps: int) -> str:
     """A small labelled VAD(0.2) + VAD(0.4) 1:1 dataset (the study's * mixture, 2 sweeps) under ``work``; its path
     (the throughput benchmarks' data)."""
     out = os.path.join(str(work), "dataset")
-    build_dataset(DatasetConfig(mixture=DATA["*"], sweeps=2, scenes=scenes, il_steps=il_steps, out=out,
-                                cache=os.path.join(str(work), "il")), verbose=False)
+    build_dataset(
+        DatasetConfig(
+            mixture=DATA["*"], sweeps=2, scenes=scenes, il_steps=il_steps, out=out, cache=os.path.join(str(work), "il")
+        ),
+        verbose=False,
+    )
     return out

@@ -3,6 +3,7 @@ highway-env's own env for scale; the highway world's env beside raw highway-env 
 evaluation in one and two processes, and where a decision's time goes (``benchmarks/env_throughput.py``; the
 highway rows need highway-env).
 """
+
 from __future__ import annotations
 
 import time
@@ -29,12 +30,21 @@ def bench_highway(steps: int, rounds: int, version: str) -> list[dict]:
     suite = world.build_suite("general", testbed=version)
     testbed = suite.testbed
     vocab = world.default_vocabulary(testbed=version)
-    raw = gymnasium.make("highway-fast-v0", config={
-        "simulation_frequency": sim.SIM_HZ, "policy_frequency": sim.POLICY_HZ, "lanes_count": testbed.lanes,
-        "vehicles_count": testbed.vehicles, "vehicles_density": testbed.density, "duration": testbed.duration_s,
-        "offroad_terminal": True, "action": {"type": "ContinuousAction"},
-        "observation": {"type": "Kinematics", "vehicles_count": testbed.observed_vehicles + 1, "see_behind": True},
-        "other_vehicles_type": f"highway_env.vehicle.behavior.{testbed.other_vehicles}"})
+    raw = gymnasium.make(
+        "highway-fast-v0",
+        config={
+            "simulation_frequency": sim.SIM_HZ,
+            "policy_frequency": sim.POLICY_HZ,
+            "lanes_count": testbed.lanes,
+            "vehicles_count": testbed.vehicles,
+            "vehicles_density": testbed.density,
+            "duration": testbed.duration_s,
+            "offroad_terminal": True,
+            "action": {"type": "ContinuousAction"},
+            "observation": {"type": "Kinematics", "vehicles_count": testbed.observed_vehicles + 1, "see_behind": True},
+            "other_vehicles_type": f"highway_env.vehicle.behavior.{testbed.other_vehicles}",
+        },
+    )
     rng = np.random.default_rng(0)
 
     def time_raw() -> float:
@@ -60,10 +70,21 @@ def bench_highway(steps: int, rounds: int, version: str) -> list[dict]:
     for _ in range(rounds):
         raw_rates.append(time_raw())
         our_rates.append(time_ours())
-    rows = [{"section": "highway", "testbed": version, "env": "raw highway-fast-v0 (same config)",
-             "decisions_per_s": max(raw_rates)},
-            {"section": "highway", "testbed": version, "env": "HighwayDrivingEnv (ours)",
-             "decisions_per_s": max(our_rates), "ratio_to_raw": max(our_rates) / max(raw_rates)}]
+    rows = [
+        {
+            "section": "highway",
+            "testbed": version,
+            "env": "raw highway-fast-v0 (same config)",
+            "decisions_per_s": max(raw_rates),
+        },
+        {
+            "section": "highway",
+            "testbed": version,
+            "env": "HighwayDrivingEnv (ours)",
+            "decisions_per_s": max(our_rates),
+            "ratio_to_raw": max(our_rates) / max(raw_rates),
+        },
+    ]
     replay = world.log_replay_policy(suite)
     from pebc_torchrl.envs.highway import env as highway_env_module
 
@@ -71,8 +92,15 @@ def bench_highway(steps: int, rounds: int, version: str) -> list[dict]:
         highway_env_module._SNAPSHOTS.clear()  # each timing drives its own experts (forked workers would inherit)
         start = time.perf_counter()
         evaluate(replay, suites=(suite,), world="highway", workers=workers)
-        rows.append({"section": "highway_evaluation", "testbed": version, "workers": workers, "episodes": suite.num_scenes,
-                     "seconds": time.perf_counter() - start})
+        rows.append(
+            {
+                "section": "highway_evaluation",
+                "testbed": version,
+                "workers": workers,
+                "episodes": suite.num_scenes,
+                "seconds": time.perf_counter() - start,
+            }
+        )
     rows[-1]["speedup"] = rows[-2]["seconds"] / rows[-1]["seconds"]
     rows.append({**highway_time_split(replay, suite), "testbed": version})
     return rows
@@ -105,9 +133,15 @@ def highway_time_split(policy, suite) -> dict:
     start = time.perf_counter()
     world.expert_states(suite)
     cached = time.perf_counter() - start
-    return {"section": "highway_split", "episodes": suite.num_scenes, "profiled_s": total,
-            "highway_env_share": traffic / total, "adapter_share": 1 - traffic / total,
-            "expert_states_replay_s": replay, "expert_states_cached_s": cached}
+    return {
+        "section": "highway_split",
+        "episodes": suite.num_scenes,
+        "profiled_s": total,
+        "highway_env_share": traffic / total,
+        "adapter_share": 1 - traffic / total,
+        "expert_states_replay_s": replay,
+        "expert_states_cached_s": cached,
+    }
 
 
 def bench_decisions(batch_sizes, observations, steps: int, vocab, testbed: str) -> list[dict]:
@@ -127,16 +161,25 @@ def bench_decisions(batch_sizes, observations, steps: int, vocab, testbed: str) 
                 td["action"] = actions[i + 2]
                 _, td = env.step_and_maybe_reset(td)
             seconds = time.perf_counter() - start
-            rows.append({"section": "decisions", "testbed": testbed, "observation": observation, "batch_size": batch,
-                         "decisions_per_s": batch * steps / seconds, "steps": steps})
+            rows.append(
+                {
+                    "section": "decisions",
+                    "testbed": testbed,
+                    "observation": observation,
+                    "batch_size": batch,
+                    "decisions_per_s": batch * steps / seconds,
+                    "steps": steps,
+                }
+            )
     return rows
 
 
 def bench_evaluation(vocab, repeats: int, testbed: str) -> list[dict]:
     """An untrained MLP (short episodes: it soon leaves the road) and log replay (full-length episodes)."""
     torch.manual_seed(0)
-    mlp = TensorDictModule(MLPActorCritic(OBSERVATION_DIM, len(vocab)), in_keys=["observation"],
-                           out_keys=["logits", "action_value"])
+    mlp = TensorDictModule(
+        MLPActorCritic(OBSERVATION_DIM, len(vocab)), in_keys=["observation"], out_keys=["logits", "action_value"]
+    )
     build_suite("general", testbed=testbed), build_suite("safety", testbed=testbed)  # warm the suite cache
     rows = []
     for name, policy in (("MLP policy (untrained)", mlp), ("log replay", LogReplayPolicy())):
@@ -147,8 +190,16 @@ def bench_evaluation(vocab, repeats: int, testbed: str) -> list[dict]:
             times.append(time.perf_counter() - start)
         episodes = result.metrics["general"]["episodes"] + result.metrics["safety"]["episodes"]
         driven = sum(0.1 * (r["final_tick"] - 10) for r in result.records)  # closed loop starts at tick 10
-        rows.append({"section": "evaluation", "testbed": testbed, "policy": name, "episodes": episodes, "seconds": min(times),
-                     "mean_episode_s": driven / episodes})
+        rows.append(
+            {
+                "section": "evaluation",
+                "testbed": testbed,
+                "policy": name,
+                "episodes": episodes,
+                "seconds": min(times),
+                "mean_episode_s": driven / episodes,
+            }
+        )
     return rows
 
 
@@ -166,4 +217,9 @@ def bench_peer(steps: int) -> dict | None:
         if terminated or truncated:
             env.reset()
     seconds = time.perf_counter() - start
-    return {"section": "peer", "env": "highway-env highway-fast-v0", "batch_size": 1, "decisions_per_s": steps / seconds}
+    return {
+        "section": "peer",
+        "env": "highway-env highway-fast-v0",
+        "batch_size": 1,
+        "decisions_per_s": steps / seconds,
+    }

@@ -15,6 +15,7 @@ Examples:
     ...     print(executor)
     None
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -26,8 +27,14 @@ from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Callable, Iterator
 
-__all__ = ["RayExecutor", "executor_session", "init_worker", "interrupt_workers", "make_executor",
-           "sigterm_as_interrupt"]
+__all__ = [
+    "RayExecutor",
+    "executor_session",
+    "init_worker",
+    "interrupt_workers",
+    "make_executor",
+    "sigterm_as_interrupt",
+]
 
 
 def init_worker() -> None:
@@ -66,8 +73,13 @@ class RayExecutor(Executor):
         import ray
 
         self._ray = ray
-        ray.init(address=address or None, num_cpus=None if address else num_cpus, ignore_reinit_error=True,
-                 log_to_driver=False, **({} if address else {"include_dashboard": False}))
+        ray.init(
+            address=address or None,
+            num_cpus=None if address else num_cpus,
+            ignore_reinit_error=True,
+            log_to_driver=False,
+            **({} if address else {"include_dashboard": False}),
+        )
         self._remote = ray.remote(num_cpus=1)(_ray_job)
         self._cwd = str(Path.cwd())
         self.nodes: dict[str, int] = {}
@@ -76,8 +88,10 @@ class RayExecutor(Executor):
         if kwargs:
             raise TypeError("RayExecutor.submit takes positional arguments only")
         if fn.__module__ == "__main__":
-            raise ValueError(f"{fn.__name__} is defined in a script: a Ray worker imports a run function by its "
-                             "module, so give it one of the package's")
+            raise ValueError(
+                f"{fn.__name__} is defined in a script: a Ray worker imports a run function by its "
+                "module, so give it one of the package's"
+            )
         task, out = self._remote.remote(self._cwd, fn.__module__, fn.__name__, args).future(), Future()
 
         def done(finished: Future) -> None:
@@ -103,8 +117,10 @@ class _Terminated(KeyboardInterrupt):
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """SIGTERM ends the block as Ctrl-C does (a ``KeyboardInterrupt`` whose ``exit_code`` is 143)."""
+
     def handle(signum, frame):
         raise _Terminated
+
     previous = signal.signal(signal.SIGTERM, handle)
     try:
         yield
@@ -131,8 +147,9 @@ def make_executor(stack: contextlib.ExitStack, kind: str, workers: int, ray_addr
     if kind != "local":
         raise ValueError(f"unknown executor {kind!r}; choose local or ray")
     if workers > 1:
-        return stack.enter_context(ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                                       initializer=init_worker))
+        return stack.enter_context(
+            ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=init_worker)
+        )
     return None
 
 
@@ -142,8 +159,9 @@ def _fail(message: str, code: int) -> None:
 
 
 @contextlib.contextmanager
-def executor_session(kind: str, workers: int, ray_address: str = "", *,
-                     interrupted: Callable[[], str]) -> Iterator[Executor | None]:
+def executor_session(
+    kind: str, workers: int, ray_address: str = "", *, interrupted: Callable[[], str]
+) -> Iterator[Executor | None]:
     """The executor of :func:`make_executor` for the block, and the way a study stops early: on Ctrl-C or SIGTERM
     the workers checkpoint and stop, ``interrupted()`` is printed (what is kept, how to continue) and the process
     exits with 130 (143 for SIGTERM); an ``OSError`` (a full disk), a bad dataset, checkpoint or kept-results file

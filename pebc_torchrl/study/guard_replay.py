@@ -11,6 +11,7 @@ Examples:
     >>> rates(counts)
     (0.8, 0.1)
 """
+
 from __future__ import annotations
 
 import gzip
@@ -38,11 +39,12 @@ def _guard(signals: dict, start: dict) -> bool:
 
 RULES: dict[str, Rule] = {
     "train()'s guard (agreement fell by half, or half of the choices rare; q_gap > 0)": _guard,
-    "agreement fell by half, q_gap > 0 (no rare-action sign)":
-        lambda s, start: s.get("diag/q_gap", 0.0) > 0 and _agreement_fell(s, start),
-    "agreement fell by half, q_gap > 0, plans under 0.7 of the pseudo-expert's":
-        lambda s, start: s.get("diag/q_gap", 0.0) > 0 and _agreement_fell(s, start)
-        and s.get("diag/plan_length_ratio", 0.0) < 0.7,
+    "agreement fell by half, q_gap > 0 (no rare-action sign)": lambda s, start: (
+        s.get("diag/q_gap", 0.0) > 0 and _agreement_fell(s, start)
+    ),
+    "agreement fell by half, q_gap > 0, plans under 0.7 of the pseudo-expert's": lambda s, start: (
+        s.get("diag/q_gap", 0.0) > 0 and _agreement_fell(s, start) and s.get("diag/plan_length_ratio", 0.0) < 0.7
+    ),
 }
 
 
@@ -92,13 +94,17 @@ def _cell(value: float) -> str:
 def guard_table(worlds: dict) -> list[str]:
     """The Markdown table of ``{world: {"in_sample", "runs", "rules": replay(...)}}``: recall / false alarms."""
     rules = list(next(iter(worlds.values()))["rules"]) if worlds else []
-    lines = ["| world | set the rule | runs (collapsed, kept) | " + " | ".join(rules) + " |",
-             "|---|---|---|" + "---|" * len(rules)]
+    lines = [
+        "| world | set the rule | runs (collapsed, kept) | " + " | ".join(rules) + " |",
+        "|---|---|---|" + "---|" * len(rules),
+    ]
     for world, entry in worlds.items():
         first = entry["rules"][rules[0]]
         cells = [f"{_cell(r['recall'])} / {_cell(r['false_alarms'])}" for r in entry["rules"].values()]
-        lines.append(f"| {world} | {'yes' if entry['in_sample'] else 'no'} | {entry['runs']} "
-                     f"({first['tp'] + first['fn']}, {first['fp'] + first['tn']}) | " + " | ".join(cells) + " |")
+        lines.append(
+            f"| {world} | {'yes' if entry['in_sample'] else 'no'} | {entry['runs']} "
+            f"({first['tp'] + first['fn']}, {first['fp'] + first['tn']}) | " + " | ".join(cells) + " |"
+        )
     return lines
 
 
@@ -107,18 +113,29 @@ def guard_lines(payload: dict, prefix: str) -> list[str]:
     <= 10% on every world)."""
     worlds = payload["worlds"]
     guard = next(iter(next(iter(worlds.values()))["rules"]))
-    misses = [world for world, entry in worlds.items()
-              if entry["rules"][guard]["recall"] < 0.8 or entry["rules"][guard]["false_alarms"] > 0.10]
-    without = ["the study from pixels", "own data"] + \
-        ([] if any("v2h" in world for world in worlds) else ["the hazard world"])
-    return ["### The collapse guard out of sample", "",
-            f"Command: `{payload['command']}`; git commit `{payload['commit'][:12]}` ([{prefix}.md]({prefix}.md)). "
-            "Recall / false alarms of each rule replayed on the ladders' committed curves (collapsed: in-loop RC_gen "
-            "below half of the IL start's).", "", *guard_table(worlds), "",
-            f"- train()'s rule misses the targets (recall >= 0.8, false alarms <= 10%) on: "
-            f"{', '.join(misses) or 'no world'}. On highway h2 no run stopped, and its warnings are the rare-action "
-            "sign's (the data's rare actions are where its PEBC* goes, without stopping); "
-            f"{_and(without)} have no learning curves yet (their runs evaluate at the end only).", ""]
+    misses = [
+        world
+        for world, entry in worlds.items()
+        if entry["rules"][guard]["recall"] < 0.8 or entry["rules"][guard]["false_alarms"] > 0.10
+    ]
+    without = ["the study from pixels", "own data"] + (
+        [] if any("v2h" in world for world in worlds) else ["the hazard world"]
+    )
+    return [
+        "### The collapse guard out of sample",
+        "",
+        f"Command: `{payload['command']}`; git commit `{payload['commit'][:12]}` ([{prefix}.md]({prefix}.md)). "
+        "Recall / false alarms of each rule replayed on the ladders' committed curves (collapsed: in-loop RC_gen "
+        "below half of the IL start's).",
+        "",
+        *guard_table(worlds),
+        "",
+        f"- train()'s rule misses the targets (recall >= 0.8, false alarms <= 10%) on: "
+        f"{', '.join(misses) or 'no world'}. On highway h2 no run stopped, and its warnings are the rare-action "
+        "sign's (the data's rare actions are where its PEBC* goes, without stopping); "
+        f"{_and(without)} have no learning curves yet (their runs evaluate at the end only).",
+        "",
+    ]
 
 
 def _and(names: list[str]) -> str:

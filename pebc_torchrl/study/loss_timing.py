@@ -10,6 +10,7 @@ Examples:
     >>> Config(num_actions=[16]).batch_size, LOSSES[0]
     (256, 'pebc')
 """
+
 from __future__ import annotations
 
 import copy
@@ -71,16 +72,20 @@ def make_batches(cfg: Config, num_actions: int, batch_size: int, count: int, dev
     generator = torch.Generator().manual_seed(cfg.seed)
     size = max(4 * batch_size, 1024)
     done = torch.rand(size, 1, generator=generator) < 0.1
-    data = TensorDict({
-        "observation": torch.randn(size, cfg.obs_dim, generator=generator),
-        "action": torch.randint(num_actions, (size,), generator=generator),
-        "pseudo_expert_action": torch.randint(num_actions, (size,), generator=generator),
-        "next": {
+    data = TensorDict(
+        {
             "observation": torch.randn(size, cfg.obs_dim, generator=generator),
-            "reward": -torch.rand(size, 1, generator=generator),
-            "done": done, "terminated": done,
+            "action": torch.randint(num_actions, (size,), generator=generator),
+            "pseudo_expert_action": torch.randint(num_actions, (size,), generator=generator),
+            "next": {
+                "observation": torch.randn(size, cfg.obs_dim, generator=generator),
+                "reward": -torch.rand(size, 1, generator=generator),
+                "done": done,
+                "terminated": done,
+            },
         },
-    }, batch_size=[size])
+        batch_size=[size],
+    )
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(size), batch_size=batch_size)
     buffer.extend(data)
     torch.manual_seed(cfg.seed)
@@ -186,7 +191,8 @@ def network_passes(name: str, cfg: Config, num_actions: int, device: str) -> int
     batch = make_batches(cfg, num_actions, batch_size_for(cfg, num_actions, True), 1, device)[0]
     calls = []
     handle = torch.nn.modules.module.register_module_forward_hook(
-        lambda module, args, out: calls.append(1) if isinstance(module, ActionQueryActorCritic) else None)
+        lambda module, args, out: calls.append(1) if isinstance(module, ActionQueryActorCritic) else None
+    )
     try:
         update(batch)
     finally:
@@ -269,6 +275,6 @@ def time_side_by_side(names, cfg: Config, num_actions: int, batch_size: int, dev
             prepare(name)
         order = list(updates)
         for round_index in range(cfg.rounds):
-            for name in order[round_index % len(order):] + order[:round_index % len(order)]:
+            for name in order[round_index % len(order) :] + order[: round_index % len(order)]:
                 time_round(name)
     return {name: statistics.median(values) for name, values in samples.items()}, errors, graph_breaks

@@ -7,6 +7,7 @@ Examples:
     >>> num_actions, int(expert(torch.tensor([0.0, 0.0, 0.1, 0.0])))
     (2, 1)
 """
+
 from __future__ import annotations
 
 import statistics
@@ -53,9 +54,12 @@ def tables(payload: dict) -> str:
     for task in cfg["tasks"]:
         for epsilon in cfg["epsilons"]:
             name = f"{task} epsilon {epsilon:g}"
-            lines += [f"**{name}** (mean return ± std over seeds; [guard warnings / runs])", "",
-                      "| row | " + " | ".join(f"{b} updates" for b in cfg["budgets"]) + " |",
-                      "|---|" + "---:|" * len(cfg["budgets"])]
+            lines += [
+                f"**{name}** (mean return ± std over seeds; [guard warnings / runs])",
+                "",
+                "| row | " + " | ".join(f"{b} updates" for b in cfg["budgets"]) + " |",
+                "|---|" + "---:|" * len(cfg["budgets"]),
+            ]
             for row in payload["rows"]:
                 cells = []
                 for budget in cfg["budgets"]:
@@ -66,8 +70,13 @@ def tables(payload: dict) -> str:
             for ref, value in payload["references"].get(name, {}).items():
                 lines.append(f"| {ref} (reference) | " + " | ".join(f"{value:.1f}" for _ in cfg["budgets"]) + " |")
             lines.append("")
-    return "\n".join([
-        f"{cfg['transitions']} transitions per dataset of the scripted expert with epsilon random actions; "
-        f"gamma {cfg['gamma']:g}, the own preset, seeds {cfg['seeds']}, {cfg['episodes']} evaluation episodes per "
-        f"policy; {payload['done']} of {payload['planned']} runs. Command: `{payload['command']}`; machine: "
-        f"{payload['machine']}.", "", *lines]).rstrip()
+    return "\n".join(
+        [
+            f"{cfg['transitions']} transitions per dataset of the scripted expert with epsilon random actions; "
+            f"gamma {cfg['gamma']:g}, the own preset, seeds {cfg['seeds']}, {cfg['episodes']} evaluation episodes per "
+            f"policy; {payload['done']} of {payload['planned']} runs. Command: `{payload['command']}`; machine: "
+            f"{payload['machine']}.",
+            "",
+            *lines,
+        ]
+    ).rstrip()

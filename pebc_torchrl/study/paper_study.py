@@ -13,6 +13,7 @@ Examples:
     >>> study_size(True, "v2")["steps"], results_suffix(True, "v2")
     (600, '_quick_v2')
 """
+
 from __future__ import annotations
 
 import json
@@ -73,8 +74,12 @@ def study_size(quick: bool, testbed: str, overrides: str = "", world: str = DEFA
     (JSON, for tests). The toy world's sizes carry no ``world`` (its cache keys stay as they were)."""
     sizes = SIZES if world == DEFAULT_WORLD else HIGHWAY_SIZES
     extra = {} if world == DEFAULT_WORLD else {"world": world}
-    return dict(sizes["quick" if quick else "full"], testbed=resolve_testbed(world, testbed), **extra,
-                **(json.loads(overrides) if overrides else {}))
+    return dict(
+        sizes["quick" if quick else "full"],
+        testbed=resolve_testbed(world, testbed),
+        **extra,
+        **(json.loads(overrides) if overrides else {}),
+    )
 
 
 def results_suffix(quick: bool, testbed: str, world: str = DEFAULT_WORLD) -> str:
@@ -95,17 +100,32 @@ def make_job(size: dict, algo: str, data: Path | str | None, seed: int, init: st
 def study_mixtures(parts, main_rows, ablations=ABLATIONS, mixtures=TABLE4_MIXTURES) -> set[str]:
     """The behaviour mixtures whose datasets the chosen parts train on (the * data always: the IL runs use its
     vocabulary)."""
-    ids = (list(mixtures) if "ablations" in parts and "mixture" in ablations else []) + \
-        (list(PAPER_MIXTURES) if "paper_mixtures" in parts else [])
-    return {DATA[g] for g in {"*"} | {g for _, _, g, _ in main_rows if g}} | \
-        {PAPER_MIXTURES[m][1] for m in ids if PAPER_MIXTURES[m][1]}
+    ids = (list(mixtures) if "ablations" in parts and "mixture" in ablations else []) + (
+        list(PAPER_MIXTURES) if "paper_mixtures" in parts else []
+    )
+    return {DATA[g] for g in {"*"} | {g for _, _, g, _ in main_rows if g}} | {
+        PAPER_MIXTURES[m][1] for m in ids if PAPER_MIXTURES[m][1]
+    }
 
 
-def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, executor: Executor | None,
-          parts=PARTS, rows: list[str] | None = None, only_cached: bool = False, options=OPTIONS,
-          ablations=ABLATIONS, mixtures=TABLE4_MIXTURES, tuned_from: dict | None = None,
-          keep: Path | None = None, batch_seeds: bool = True, options_at_budget: bool = False,
-          ablations_at_budget: bool = False) -> dict:
+def study(
+    seeds: list[int],
+    ablation_seeds: list[int],
+    size: dict,
+    cache: Path,
+    executor: Executor | None,
+    parts=PARTS,
+    rows: list[str] | None = None,
+    only_cached: bool = False,
+    options=OPTIONS,
+    ablations=ABLATIONS,
+    mixtures=TABLE4_MIXTURES,
+    tuned_from: dict | None = None,
+    keep: Path | None = None,
+    batch_seeds: bool = True,
+    options_at_budget: bool = False,
+    ablations_at_budget: bool = False,
+) -> dict:
     """Runs the chosen parts: {section: {label: [per seed: [per suite draw: metrics]]}}, the checkpoints
     ({section: {label: [per seed: path]}}), the tuning choices and the datasets' reward regimes.
     ``tuned_from``: another study's tuning choices ({"tuning_cql": ..., "tuning_iql": ...}), used by the main
@@ -122,16 +142,26 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
         return make_job(size, algo, data, seed, init, **overrides)
 
     def runs(specs, desc, checkpoints=False):
-        return run_all(specs, store, cache, executor, desc, only_cached=only_cached, checkpoints=checkpoints,
-                       missing="benchmarks/closed_loop.py", batch_seeds=batch_seeds)
+        return run_all(
+            specs,
+            store,
+            cache,
+            executor,
+            desc,
+            only_cached=only_cached,
+            checkpoints=checkpoints,
+            missing="benchmarks/closed_loop.py",
+            batch_seeds=batch_seeds,
+        )
 
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
     data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor, only_cached)
     data.update({group: data[mixture] for group, mixture in DATA.items() if mixture in data})
     on_main_seeds = {"main"} | ({"options"} if options_at_budget else set())
     all_seeds = sorted(set(seeds) | (set(ablation_seeds) if set(parts) - on_main_seeds else set()))
-    il = dict(zip(all_seeds, runs([job("il_cls", data["*"], s) for s in all_seeds], "IL classifiers",
-                                  checkpoints=True)))
+    il = dict(
+        zip(all_seeds, runs([job("il_cls", data["*"], s) for s in all_seeds], "IL classifiers", checkpoints=True))
+    )
     init = {seed: result["checkpoint"] for seed, result in il.items()}
     seconds = {r["checkpoint"]: r.get("seconds", float("nan")) for r in il.values()}  # per distinct run
 
@@ -141,56 +171,100 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     budget = schedule(size["budget"], size["steps"], size.get("world", DEFAULT_WORLD)) if "budget" in size else {}
     for name, algo, group, from_il in main_rows:
         if name not in tuned:
-            planned += [("main", name, job(algo, data[group or "*"], s, init[s] if from_il else "", **budget))
-                        for s in seeds]
+            planned += [
+                ("main", name, job(algo, data[group or "*"], s, init[s] if from_il else "", **budget)) for s in seeds
+            ]
     if "ablations" in parts:
         at = budget if ablations_at_budget else {}
         for s in ablation_seeds:
             if "alpha" in ablations:
-                planned += [("alpha", f"alpha={a:g}", job("pebc", data["*"], s, init[s], alpha=a, **at))
-                            for a in ALPHAS]
+                planned += [
+                    ("alpha", f"alpha={a:g}", job("pebc", data["*"], s, init[s], alpha=a, **at)) for a in ALPHAS
+                ]
             # Tables 3 and 4 of the paper train with alpha = 0.2
             if "reward" in ablations:
-                planned += [("reward", f"w_imitation={w:g}, C_event={c:g}",
-                             job("pebc", relabelled(data["*"], w, c, cache), s, init[s], alpha=PAPER_MIXTURE_ALPHA,
-                                 **at)) for w, c in REWARDS]
+                planned += [
+                    (
+                        "reward",
+                        f"w_imitation={w:g}, C_event={c:g}",
+                        job("pebc", relabelled(data["*"], w, c, cache), s, init[s], alpha=PAPER_MIXTURE_ALPHA, **at),
+                    )
+                    for w, c in REWARDS
+                ]
             if "mixture" in ablations:
-                planned += [("mixture", f"{m}: {PAPER_MIXTURES[m][0]}",
-                             job("pebc", data[PAPER_MIXTURES[m][1]], s, init[s], alpha=PAPER_MIXTURE_ALPHA, **at))
-                            for m in mixtures]
+                planned += [
+                    (
+                        "mixture",
+                        f"{m}: {PAPER_MIXTURES[m][0]}",
+                        job("pebc", data[PAPER_MIXTURES[m][1]], s, init[s], alpha=PAPER_MIXTURE_ALPHA, **at),
+                    )
+                    for m in mixtures
+                ]
     if "paper_mixtures" in parts:  # the appendix's 22 mixtures (M20, the IL baseline, is recorded below)
         for s in ablation_seeds:
-            planned += [("paper_mixtures", m, job("pebc", data[mixture], s, init[s], alpha=PAPER_MIXTURE_ALPHA))
-                        for m, (_, mixture, _, _) in PAPER_MIXTURES.items() if mixture]
+            planned += [
+                ("paper_mixtures", m, job("pebc", data[mixture], s, init[s], alpha=PAPER_MIXTURE_ALPHA))
+                for m, (_, mixture, _, _) in PAPER_MIXTURES.items()
+                if mixture
+            ]
     if "tuning" in parts:
         for s in ablation_seeds:
-            planned += [("tuning_cql", f"cql_weight={w:g}", job("cql", data["*"], s, cql_weight=w))
-                        for w in CQL_WEIGHTS]
-            planned += [("tuning_iql", f"temperature={t:g}, expectile={e:g}",
-                         job("iql", data["*"], s, iql_temperature=t, iql_expectile=e)) for t, e in IQL_GRID]
+            planned += [
+                ("tuning_cql", f"cql_weight={w:g}", job("cql", data["*"], s, cql_weight=w)) for w in CQL_WEIGHTS
+            ]
+            planned += [
+                (
+                    "tuning_iql",
+                    f"temperature={t:g}, expectile={e:g}",
+                    job("iql", data["*"], s, iql_temperature=t, iql_expectile=e),
+                )
+                for t, e in IQL_GRID
+            ]
     grids = {"option_normalize_rl": NORMALIZED_ALPHAS, "option_d_max": D_MAX, "option_critic_cql": CRITIC_CQL_WEIGHTS}
-    grids.update({section: (tuned_from[section]["value"],) for section in OPTION_CHOICES
-                  if section in (tuned_from or {})})
+    grids.update(
+        {section: (tuned_from[section]["value"],) for section in OPTION_CHOICES if section in (tuned_from or {})}
+    )
     if "options" in parts:
         at = budget if options_at_budget else {}
-        for s in (seeds if options_at_budget else ablation_seeds):
+        for s in seeds if options_at_budget else ablation_seeds:
             if "normalize_rl" in options:
-                planned += [("option_normalize_rl", f"normalize_rl, alpha={a:g}",
-                             job("pebc", data["*"], s, init[s], normalize_rl=True, alpha=a, **at))
-                            for a in grids["option_normalize_rl"]]
+                planned += [
+                    (
+                        "option_normalize_rl",
+                        f"normalize_rl, alpha={a:g}",
+                        job("pebc", data["*"], s, init[s], normalize_rl=True, alpha=a, **at),
+                    )
+                    for a in grids["option_normalize_rl"]
+                ]
             if "d_max" in options:
-                planned += [("option_d_max", f"d_max={d:g}",
-                             job("pebc", relabelled(data["*"], *PAPER_REWARD, cache, d_max=d), s, init[s], **at))
-                            for d in grids["option_d_max"]]
+                planned += [
+                    (
+                        "option_d_max",
+                        f"d_max={d:g}",
+                        job("pebc", relabelled(data["*"], *PAPER_REWARD, cache, d_max=d), s, init[s], **at),
+                    )
+                    for d in grids["option_d_max"]
+                ]
             if "critic_cql" in options:
-                planned += [("option_critic_cql", f"critic_cql_weight={w:g}", job("pebc", data["*"], s, init[s],
-                                                                                  critic_cql_weight=w, **at))
-                            for w in grids["option_critic_cql"]]
+                planned += [
+                    (
+                        "option_critic_cql",
+                        f"critic_cql_weight={w:g}",
+                        job("pebc", data["*"], s, init[s], critic_cql_weight=w, **at),
+                    )
+                    for w in grids["option_critic_cql"]
+                ]
             if "fix" in options:
-                planned += [("fix_forward_only", label, job("pebc", path, s, init[s], **at)) for label, path in (
-                    ("pseudo-expert of 0.1 (may point backwards)",
-                     relabelled(data["*"], *PAPER_REWARD, cache, forward_only=False)),
-                    ("pseudo-expert never behind the ego (default)", data["*"]))]
+                planned += [
+                    ("fix_forward_only", label, job("pebc", path, s, init[s], **at))
+                    for label, path in (
+                        (
+                            "pseudo-expert of 0.1 (may point backwards)",
+                            relabelled(data["*"], *PAPER_REWARD, cache, forward_only=False),
+                        ),
+                        ("pseudo-expert never behind the ego (default)", data["*"]),
+                    )
+                ]
     results = runs([spec for *_, spec in planned], "runs")
     seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
     sections: dict[str, dict[str, list[dict]]] = {}
@@ -216,8 +290,11 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
         elif section in sections:
             scores = {label: mean_general_score(runs) for label, runs in sections[section].items()}
             best = max(scores, key=scores.get)
-            chosen[section] = {"label": best, "value": grids[section][list(scores).index(best)],
-                               "general_score": scores}
+            chosen[section] = {
+                "label": best,
+                "value": grids[section][list(scores).index(best)],
+                "general_score": scores,
+            }
     if "tuning" in parts:
         for section, values in (("tuning_cql", CQL_WEIGHTS), ("tuning_iql", IQL_GRID)):
             scores = {label: mean_general_score(runs) for label, runs in sections[section].items()}
@@ -228,24 +305,55 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
     if "tuning_cql" in chosen:
         weight = chosen["tuning_cql"]["value"]
         temperature, expectile = chosen["tuning_iql"]["value"]
-        final = {"DiscreteCQL fixed*": ("cql", {"cql_weight": weight}),
-                 "DiscreteCQL stock*": ("cql_stock", {"cql_weight": weight}),
-                 "DiscreteIQL*": ("iql", {"iql_temperature": temperature, "iql_expectile": expectile})}
-        planned = [(name, job(algo, data["*"], s, **kw, **budget)) for name, *_ in main_rows if name in final
-                   for algo, kw in [final[name]] for s in seeds]
+        final = {
+            "DiscreteCQL fixed*": ("cql", {"cql_weight": weight}),
+            "DiscreteCQL stock*": ("cql_stock", {"cql_weight": weight}),
+            "DiscreteIQL*": ("iql", {"iql_temperature": temperature, "iql_expectile": expectile}),
+        }
+        planned = [
+            (name, job(algo, data["*"], s, **kw, **budget))
+            for name, *_ in main_rows
+            if name in final
+            for algo, kw in [final[name]]
+            for s in seeds
+        ]
         results = runs([spec for _, spec in planned], "tuned baselines")
         seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
         for (name, _), result in zip(planned, results):
             record("main", name, result)
     if "network" in parts:  # the RL rows with the plain per-action head (--network mlp)
-        tuned_kw = {"DiscreteCQL fixed*": {"cql_weight": chosen["tuning_cql"]["value"]} if "tuning_cql" in chosen else {},
-                    "DiscreteIQL*": dict(zip(("iql_temperature", "iql_expectile"), chosen["tuning_iql"]["value"]))
-                    if "tuning_iql" in chosen else {}}
-        il_mlp = dict(zip(ablation_seeds, runs([job("il_cls", data["*"], s, network="mlp") for s in ablation_seeds],
-                                               "IL classifiers (mlp)", checkpoints=True)))
-        planned = [(name, job(algo, data["*"], s, il_mlp[s]["checkpoint"] if from_il else "", network="mlp",
-                              **tuned_kw.get(name, {})))
-                   for name, algo, _, from_il in MAIN if name in NETWORK_ROWS for s in ablation_seeds]
+        tuned_kw = {
+            "DiscreteCQL fixed*": {"cql_weight": chosen["tuning_cql"]["value"]} if "tuning_cql" in chosen else {},
+            "DiscreteIQL*": dict(zip(("iql_temperature", "iql_expectile"), chosen["tuning_iql"]["value"]))
+            if "tuning_iql" in chosen
+            else {},
+        }
+        il_mlp = dict(
+            zip(
+                ablation_seeds,
+                runs(
+                    [job("il_cls", data["*"], s, network="mlp") for s in ablation_seeds],
+                    "IL classifiers (mlp)",
+                    checkpoints=True,
+                ),
+            )
+        )
+        planned = [
+            (
+                name,
+                job(
+                    algo,
+                    data["*"],
+                    s,
+                    il_mlp[s]["checkpoint"] if from_il else "",
+                    network="mlp",
+                    **tuned_kw.get(name, {}),
+                ),
+            )
+            for name, algo, _, from_il in MAIN
+            if name in NETWORK_ROWS
+            for s in ablation_seeds
+        ]
         results = runs([spec for _, spec in planned], "network ablation")
         seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
         for (name, _), result in zip(planned, results):
@@ -256,18 +364,33 @@ def study(seeds: list[int], ablation_seeds: list[int], size: dict, cache: Path, 
                     index = seeds.index(s) if s in seeds else None
                     if index is not None:
                         sections.setdefault("network", {}).setdefault(f"{name} (prototype head)", []).append(
-                            sections["main"][name][index])
+                            sections["main"][name][index]
+                        )
                         checkpoints.setdefault("network", {}).setdefault(f"{name} (prototype head)", []).append(
-                            checkpoints["main"][name][index])
+                            checkpoints["main"][name][index]
+                        )
     for table in (sections, checkpoints):  # the table's order, not the order the rows were planned in
         if "main" in table:
             table["main"] = {name: table["main"][name] for name, *_ in MAIN if name in table["main"]}
     # the reward regime of every dataset the study trained on (relabelled copies included)
-    regime = {str(path.name): OfflineDataset.load(path).summary() for path in
-              sorted({Path(spec.config["dataset"]) for *_, spec in planned if spec.config["dataset"]} | set(data.values()))}
+    regime = {
+        str(path.name): OfflineDataset.load(path).summary()
+        for path in sorted(
+            {Path(spec.config["dataset"]) for *_, spec in planned if spec.config["dataset"]} | set(data.values())
+        )
+    }
     # what the data's rollouts do at the train scenes' hazards, on a testbed that has them
-    encounters = {group: hazard_encounters(OfflineDataset.load(data[group])) for group in sorted(DATA) if group in data} \
-        if size.get("world", DEFAULT_WORLD) == DEFAULT_WORLD and get_testbed(size["testbed"]).train_hazard_share > 0 \
+    encounters = (
+        {group: hazard_encounters(OfflineDataset.load(data[group])) for group in sorted(DATA) if group in data}
+        if size.get("world", DEFAULT_WORLD) == DEFAULT_WORLD and get_testbed(size["testbed"]).train_hazard_share > 0
         else None
-    return {"sections": sections, "checkpoints": checkpoints, "chosen": chosen, "regime": regime, "runs": len(seconds),
-            "run_seconds": sum(seconds.values()), "hazard_encounters": encounters}
+    )
+    return {
+        "sections": sections,
+        "checkpoints": checkpoints,
+        "chosen": chosen,
+        "regime": regime,
+        "runs": len(seconds),
+        "run_seconds": sum(seconds.values()),
+        "hazard_encounters": encounters,
+    }

@@ -2,6 +2,7 @@
 a terminal or timeout flag) and a fitted d3rlpy algorithm as a greedy TensorDictModule the closed loop drives
 (``benchmarks/peers.py`` trains both sides on the same data and network width; ``pip install -e ".[benchmark]"``).
 """
+
 from __future__ import annotations
 
 import numpy as np

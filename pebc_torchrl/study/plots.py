@@ -9,6 +9,7 @@
 
     python -m pebc_torchrl.study.plots benchmarks/results/closed_loop.json
 """
+
 from __future__ import annotations
 
 import json
@@ -19,12 +20,15 @@ from pathlib import Path
 from matplotlib import ticker
 
 from pebc_torchrl.evaluation.plots import plt, save_figure  # selects the Agg backend
-
 from pebc_torchrl.study.paper import GROUPS, PAPER_MIXTURES
 
 GROUP_COLOURS = {None: "tab:gray", "*": "tab:blue", "†": "tab:orange", "mixture": "tab:green"}
-GROUP_NAMES = {None: "expert logs only (IL)", "*": "* = VAD σ0.2 + σ0.4", "†": "† = VAD σ0.2 + random",
-               "mixture": "Table 4's mixtures (alpha 0.2)"}
+GROUP_NAMES = {
+    None: "expert logs only (IL)",
+    "*": "* = VAD σ0.2 + σ0.4",
+    "†": "† = VAD σ0.2 + random",
+    "mixture": "Table 4's mixtures (alpha 0.2)",
+}
 MIXTURE_COLOURS = dict(zip(GROUPS, ("tab:blue", "tab:orange", "tab:green", "tab:gray")))
 
 
@@ -42,13 +46,26 @@ def plot_tradeoff(payload: dict, path: Path) -> Path:
     for name, group, cells, marker in points:
         rc, cr = cells["RC_gen"], cells["CR_safe"]
         flipped = {"mean": 1 - cr["mean"], "ci_low": 1 - cr["ci_high"], "ci_high": 1 - cr["ci_low"]}
-        ax.errorbar(rc["mean"], flipped["mean"], xerr=_err(rc), yerr=_err(flipped), fmt=marker, ms=7,
-                    color=GROUP_COLOURS.get(group, "black"), capsize=2,
-                    label=GROUP_NAMES.get(group, group) if group not in seen else None)
+        ax.errorbar(
+            rc["mean"],
+            flipped["mean"],
+            xerr=_err(rc),
+            yerr=_err(flipped),
+            fmt=marker,
+            ms=7,
+            color=GROUP_COLOURS.get(group, "black"),
+            capsize=2,
+            label=GROUP_NAMES.get(group, group) if group not in seen else None,
+        )
         seen.add(group)
         ax.annotate(name, (rc["mean"], flipped["mean"]), textcoords="offset points", xytext=(4, 4), fontsize=7)
-    ax.set(xlabel="RC (general suite)", ylabel="1 - CR (safety suite)", xlim=(0, 1.05), ylim=(0, 1.05),
-           title="route completion vs safety (o: main table, ^: mixture ablation)")
+    ax.set(
+        xlabel="RC (general suite)",
+        ylabel="1 - CR (safety suite)",
+        xlim=(0, 1.05),
+        ylim=(0, 1.05),
+        title="route completion vs safety (o: main table, ^: mixture ablation)",
+    )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, title="data group", title_fontsize=8, loc="lower left")
     return save_figure(fig, path)
@@ -61,9 +78,14 @@ def plot_src_jsr(payload: dict, path: Path) -> Path:
     width = 0.38
     for offset, metric in ((-width / 2, "SRC"), (width / 2, "JSR")):
         cells = [main[n][metric] for n in names]
-        ax.bar([i + offset for i in range(len(names))], [c["mean"] for c in cells], width, label=metric,
-               yerr=[[c["mean"] - c["ci_low"] for c in cells], [c["ci_high"] - c["mean"] for c in cells]],
-               capsize=3)
+        ax.bar(
+            [i + offset for i in range(len(names))],
+            [c["mean"] for c in cells],
+            width,
+            label=metric,
+            yerr=[[c["mean"] - c["ci_low"] for c in cells], [c["ci_high"] - c["mean"] for c in cells]],
+            capsize=3,
+        )
     ax.set_xticks(range(len(names)), names, rotation=25, ha="right", fontsize=8)
     ax.set(ylim=(0, 1), title="SRC = RC_gen (1 - CR_safe), JSR = (1 - CR_gen)(1 - CR_safe); 95% intervals")
     ax.legend()
@@ -74,9 +96,18 @@ def radar_axes(main: dict) -> dict[str, list[float]]:
     """Each row's metrics mapped to [0, 1], larger is better: rates flipped, jerk and score scaled by the rows' max."""
     jerk = max(cells["jerk_lon"]["mean"] for cells in main.values()) or 1.0
     score = max(cells["score"]["mean"] for cells in main.values()) or 1.0
-    return {name: [1 - c["CR_gen"]["mean"], c["RC_gen"]["mean"], 1 - c["jerk_lon"]["mean"] / jerk,
-                   1 - c["CR_safe"]["mean"], c["score"]["mean"] / score, c["SRC"]["mean"], c["JSR"]["mean"]]
-            for name, c in main.items()}
+    return {
+        name: [
+            1 - c["CR_gen"]["mean"],
+            c["RC_gen"]["mean"],
+            1 - c["jerk_lon"]["mean"] / jerk,
+            1 - c["CR_safe"]["mean"],
+            c["score"]["mean"] / score,
+            c["SRC"]["mean"],
+            c["JSR"]["mean"],
+        ]
+        for name, c in main.items()
+    }
 
 
 RADAR_LABELS = ("1 - CR_gen", "RC_gen", "smoothness\n(1 - jerk/max)", "1 - CR_safe", "score / max", "SRC", "JSR")
@@ -114,12 +145,17 @@ def plot_mixtures(payload: dict, path: Path) -> Path:
                 x, y, err = rc["mean"], flipped["mean"], {"xerr": _err(rc), "yerr": _err(flipped), "capsize": 2}
             else:
                 continue
-            ax.errorbar(x, y, fmt="o", ms=6, color=MIXTURE_COLOURS[group], label=group if group not in seen else None,
-                        **err)
+            ax.errorbar(
+                x, y, fmt="o", ms=6, color=MIXTURE_COLOURS[group], label=group if group not in seen else None, **err
+            )
             seen.add(group)
             ax.annotate(m, (x, y), textcoords="offset points", xytext=(3, 3), fontsize=7)
-        ax.set(xlabel="RC (general suite)", title=f"{'the paper (appendix)' if side == 'paper' else 'this testbed'}",
-               xlim=(0, 1.05), ylim=(0, 1.05))
+        ax.set(
+            xlabel="RC (general suite)",
+            title=f"{'the paper (appendix)' if side == 'paper' else 'this testbed'}",
+            xlim=(0, 1.05),
+            ylim=(0, 1.05),
+        )
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("1 - CR (safety suite)")
     axes[0].legend(fontsize=8, title="behaviour data", title_fontsize=8, loc="lower left")
@@ -129,8 +165,11 @@ def plot_mixtures(payload: dict, path: Path) -> Path:
 
 def plot_study(payload: dict, out: str) -> list[Path]:
     """The figures of a study payload, at ``<out>_tradeoff.png`` etc."""
-    paths = [plot_tradeoff(payload, Path(f"{out}_tradeoff.png")), plot_src_jsr(payload, Path(f"{out}_src_jsr.png")),
-             plot_radar(payload, Path(f"{out}_radar.png"))]
+    paths = [
+        plot_tradeoff(payload, Path(f"{out}_tradeoff.png")),
+        plot_src_jsr(payload, Path(f"{out}_src_jsr.png")),
+        plot_radar(payload, Path(f"{out}_radar.png")),
+    ]
     if "paper_mixtures" in payload["tables"]:
         paths.append(plot_mixtures(payload, Path(f"{out}_mixtures.png")))
     return paths
@@ -160,17 +199,31 @@ def plot_ladder_curves(payload: dict, path: Path) -> Path:
     w_actor on a second axis (dotted)."""
     rows = list(payload["ladder"])
     columns = min(3, len(rows))
-    fig, axes = plt.subplots(math.ceil(len(rows) / columns), columns, figsize=(5 * columns, 3.6 * math.ceil(
-        len(rows) / columns)), squeeze=False)
-    colours = dict(zip(sorted({name for schedules in payload["ladder"].values() for name in schedules}),
-                       plt.rcParams["axes.prop_cycle"].by_key()["color"] * 2))
+    fig, axes = plt.subplots(
+        math.ceil(len(rows) / columns),
+        columns,
+        figsize=(5 * columns, 3.6 * math.ceil(len(rows) / columns)),
+        squeeze=False,
+    )
+    colours = dict(
+        zip(
+            sorted({name for schedules in payload["ladder"].values() for name in schedules}),
+            plt.rcParams["axes.prop_cycle"].by_key()["color"] * 2,
+        )
+    )
     for ax, row in zip(axes.flat, rows):
         weight_ax = None
         for name, entry in payload["ladder"][row].items():
             for metric, style in (("eval/SRC", "-"), ("eval/general/RC", "--")):
                 steps, values = mean_curve(entry["curves"], metric)
-                ax.plot(steps, values, style, color=colours[name], marker=".",
-                        label=f"{name} {'SRC' if 'SRC' in metric else 'RC_gen'}")
+                ax.plot(
+                    steps,
+                    values,
+                    style,
+                    color=colours[name],
+                    marker=".",
+                    label=f"{name} {'SRC' if 'SRC' in metric else 'RC_gen'}",
+                )
             steps, weights = mean_curve(entry["curves"], "diag/actor_weight")
             if steps:
                 weight_ax = weight_ax or ax.twinx()
@@ -185,7 +238,7 @@ def plot_ladder_curves(payload: dict, path: Path) -> Path:
         ax.xaxis.set_minor_formatter(ticker.NullFormatter())
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6, loc="best")
-    for ax in list(axes.flat)[len(rows):]:
+    for ax in list(axes.flat)[len(rows) :]:
         ax.axis("off")
     fig.suptitle("learning curves in closed loop (mean over seeds; draw 0 of both suites)")
     return save_figure(fig, path)
@@ -207,7 +260,9 @@ def plot_ladder_onset(payload: dict, path: Path) -> Path:
                 if onset is None:
                     never += 1
                     continue
-                weight = curve.get("diag/actor_weight", {}).get(str(onset), curve.get("diag/actor_weight", {}).get(onset))
+                weight = curve.get("diag/actor_weight", {}).get(
+                    str(onset), curve.get("diag/actor_weight", {}).get(onset)
+                )
                 error = curve.get("heldout/td_error", {}).get(str(onset), curve.get("heldout/td_error", {}).get(onset))
                 points.append((onset / entry["steps"], weight, error))
             if points:
@@ -228,7 +283,10 @@ def plot_ladder_onset(payload: dict, path: Path) -> Path:
 
 def plot_ladder(payload: dict, out: str) -> list[Path]:
     """The ladder's figures: ``<out>_curves.png`` and ``<out>_onset.png``."""
-    return [plot_ladder_curves(payload, Path(f"{out}_curves.png")), plot_ladder_onset(payload, Path(f"{out}_onset.png"))]
+    return [
+        plot_ladder_curves(payload, Path(f"{out}_curves.png")),
+        plot_ladder_onset(payload, Path(f"{out}_onset.png")),
+    ]
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ Examples:
     >>> command().startswith("python ")
     True
 """
+
 from __future__ import annotations
 
 import gzip
@@ -19,8 +20,10 @@ import torch
 def machine() -> str:
     """The machine a table was measured on, in words."""
     gpu = f", {torch.cuda.get_device_name()}" if torch.cuda.is_available() else ""
-    return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
-            f"{torch.get_num_threads()} torch threads{gpu}")
+    return (
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} torch threads{gpu}"
+    )
 
 
 def command() -> str:
@@ -66,5 +69,5 @@ def write_json(path: str, payload) -> None:
 
 def read_json(path: str | os.PathLike):
     """The JSON at ``path`` (``.json`` or ``.json.gz``)."""
-    with (gzip.open(path, "rt") if str(path).endswith(".gz") else open(path)) as f:
+    with gzip.open(path, "rt") if str(path).endswith(".gz") else open(path) as f:
         return json.load(f)

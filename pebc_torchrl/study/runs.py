@@ -11,6 +11,7 @@ Examples:
     >>> spec.folder, spec.snapshots
     ('runs', 0)
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -31,12 +32,34 @@ from pebc_torchrl.evaluation.together import evaluate_together
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.study import store as _store  # its RESULTS_VERSION read at call time (a test changes it)
 from pebc_torchrl.study.store import ResultStore, content_key
-from pebc_torchrl.training import (TrainConfig, get_algorithm, load_checkpoint, load_policy, resolve_config, run_fields,
-                                   seed_batching_refusal, train, train_seeds)
+from pebc_torchrl.training import (
+    TrainConfig,
+    get_algorithm,
+    load_checkpoint,
+    load_policy,
+    resolve_config,
+    run_fields,
+    seed_batching_refusal,
+    train,
+    train_seeds,
+)
 from pebc_torchrl.training.seeds import PER_SEED_FIELDS
 
-__all__ = ["LADDER_TRAINING_VERSION", "RunSpec", "fingerprint", "ladder_key", "ladder_spec", "read_curve", "run_all", "run_config", "study_key",
-           "suite_draws", "train_and_evaluate", "train_and_evaluate_seeds"]
+__all__ = [
+    "LADDER_TRAINING_VERSION",
+    "RunSpec",
+    "fingerprint",
+    "ladder_key",
+    "ladder_spec",
+    "read_curve",
+    "run_all",
+    "run_config",
+    "study_key",
+    "suite_draws",
+    "train_and_evaluate",
+    "train_and_evaluate_seeds",
+]
+
 
 @dataclass(frozen=True)
 class RunSpec:
@@ -66,9 +89,21 @@ def run_config(algo: str, data: Path | str | None, seed: int, size: dict, *, ini
     overrides = {"steps": size["steps"] if get_algorithm(algo).needs_dataset else size["il_steps"], **overrides}
     if size.get("observation") == "pixels" and get_algorithm(algo).network == "actor_critic":
         overrides["network"] = "pixel_" + overrides.get("network", resolve_config("toy").network.kind)
-    return run_fields(resolve_config("toy", algo=algo, dataset=str(data or ""), seed=seed, eval_every=0,
-                                     final_eval=False, checkpoint_every=overrides["steps"], init=init,
-                                     testbed=size["testbed"], world=size.get("world", DEFAULT_WORLD), **overrides))
+    return run_fields(
+        resolve_config(
+            "toy",
+            algo=algo,
+            dataset=str(data or ""),
+            seed=seed,
+            eval_every=0,
+            final_eval=False,
+            checkpoint_every=overrides["steps"],
+            init=init,
+            testbed=size["testbed"],
+            world=size.get("world", DEFAULT_WORLD),
+            **overrides,
+        )
+    )
 
 
 @functools.lru_cache(maxsize=256)
@@ -80,10 +115,16 @@ def fingerprint(data: str) -> str:
 def study_key(config: dict, size: dict) -> str:
     """The closed-loop study's key of a run: its resolved config (the testbed included), the evaluation sizes,
     :data:`~pebc_torchrl.study.store.RESULTS_VERSION` and the dataset's content (a change of any of them is a new key)."""
-    return content_key({"config": config, "runs": size["runs"], "draws": size["draws"],
-                        "version": _store.RESULTS_VERSION,
-                        "data": fingerprint(config["dataset"]),
-                        **({"general": size["general"]} if "general" in size else {})})
+    return content_key(
+        {
+            "config": config,
+            "runs": size["runs"],
+            "draws": size["draws"],
+            "version": _store.RESULTS_VERSION,
+            "data": fingerprint(config["dataset"]),
+            **({"general": size["general"]} if "general" in size else {}),
+        }
+    )
 
 
 #: the training code the committed ladder runs come from: bumped when a change alters what a ladder run learns (not
@@ -96,16 +137,28 @@ def ladder_key(cfg: dict, size: dict, data_fingerprint: str) -> str:
     fingerprint, the IL start by its seed: the study's IL classifier on the same data and sizes), the
     evaluation sizes and ``LADDER_TRAINING_VERSION``."""
     config = dict(cfg, dataset="", init=f"the study's il_cls, seed {cfg['seed']}" if cfg["init"] else "")
-    key = {"ladder": 2, "config": config, "runs": size["runs"], "draws": size["draws"], "training": LADDER_TRAINING_VERSION,
-           "data": data_fingerprint, **({"general": size["general"]} if "general" in size else {})}
+    key = {
+        "ladder": 2,
+        "config": config,
+        "runs": size["runs"],
+        "draws": size["draws"],
+        "training": LADDER_TRAINING_VERSION,
+        "data": data_fingerprint,
+        **({"general": size["general"]} if "general" in size else {}),
+    }
     return content_key(key)
 
 
 def ladder_spec(cfg: dict, size: dict, points: int) -> RunSpec:
     """The runner's spec of a ladder run: its learning curve of ``points`` snapshots, its run directory under
     ``<cache>/ladder_runs``."""
-    return RunSpec(cfg, ladder_key(cfg, size, fingerprint(cfg["dataset"])), evaluation_sizes(size),
-                   folder="ladder_runs", snapshots=points)
+    return RunSpec(
+        cfg,
+        ladder_key(cfg, size, fingerprint(cfg["dataset"])),
+        evaluation_sizes(size),
+        folder="ladder_runs",
+        snapshots=points,
+    )
 
 
 def evaluation_sizes(size: dict) -> dict:
@@ -118,11 +171,18 @@ def suite_draws(size: dict) -> list[tuple]:
     hazards into its train scenes (held-out instances of them); draw d is built with suite seed d."""
     world = get_world(size.get("world", DEFAULT_WORLD))
     hazards = world.name == "toy" and get_testbed(size["testbed"]).train_hazard_share > 0
-    return [(world.build_suite("general", num_scenes=size.get("general"), seed=d, testbed=size["testbed"]),
-             world.build_suite("safety", runs=size["runs"], seed=d, testbed=size["testbed"]),
-             *([world.build_suite("hazard", num_scenes=size.get("hazard"), seed=d, testbed=size["testbed"])]
-               if hazards else []))
-            for d in range(size["draws"])]
+    return [
+        (
+            world.build_suite("general", num_scenes=size.get("general"), seed=d, testbed=size["testbed"]),
+            world.build_suite("safety", runs=size["runs"], seed=d, testbed=size["testbed"]),
+            *(
+                [world.build_suite("hazard", num_scenes=size.get("hazard"), seed=d, testbed=size["testbed"])]
+                if hazards
+                else []
+            ),
+        )
+        for d in range(size["draws"])
+    ]
 
 
 def read_curve(run_dir: Path) -> dict[str, dict[int, float]]:
@@ -140,8 +200,11 @@ def read_curve(run_dir: Path) -> dict[str, dict[int, float]]:
 def diag_start(checkpoint: Path) -> dict | None:
     """The collapse signals a run started from (kept in its checkpoint), or None without the checkpoint."""
     checkpoint = Path(checkpoint)
-    return torch.load(checkpoint, map_location="cpu", weights_only=False).get("diag_start") \
-        if checkpoint.exists() else None
+    return (
+        torch.load(checkpoint, map_location="cpu", weights_only=False).get("diag_start")
+        if checkpoint.exists()
+        else None
+    )
 
 
 def train_and_evaluate(spec: RunSpec, cache: Path) -> dict:
@@ -158,10 +221,13 @@ def train_and_evaluate(spec: RunSpec, cache: Path) -> dict:
         trained = train(_spec_config(spec, cache), progress=False)
         train_seconds = time.perf_counter() - start
         policy, vocabulary, _ = load_policy(run_dir / "checkpoint.pt")
-        metrics = [evaluate(policy, vocabulary=vocabulary, suites=suites, world=world).metrics
-                   for suites in suite_draws(spec.evaluation)]
-    result = _result(spec, run_dir, metrics, time.perf_counter() - start, train_seconds,
-                     trained.metrics.get("train/updates_per_s"))
+        metrics = [
+            evaluate(policy, vocabulary=vocabulary, suites=suites, world=world).metrics
+            for suites in suite_draws(spec.evaluation)
+        ]
+    result = _result(
+        spec, run_dir, metrics, time.perf_counter() - start, train_seconds, trained.metrics.get("train/updates_per_s")
+    )
     ResultStore(cache / spec.results).put(spec.key, result)
     return result
 
@@ -170,14 +236,18 @@ def _spec_config(spec: RunSpec, cache: Path) -> TrainConfig:
     """The spec's config where it runs: ``<cache>/<folder>/<key>``, resumed when an earlier attempt left it."""
     run_dir = Path(cache) / spec.folder / spec.key
     resume = str(run_dir) if (run_dir / "config.json").exists() else ""
-    return TrainConfig.from_dict({**spec.config, "out": str(run_dir.parent), "run_name": spec.key, "resume": resume,
-                                  "snapshots": spec.snapshots})
+    return TrainConfig.from_dict(
+        {**spec.config, "out": str(run_dir.parent), "run_name": spec.key, "resume": resume, "snapshots": spec.snapshots}
+    )
 
 
 def _checkpoint_step(cfg: TrainConfig) -> int | None:
     path = Path(cfg.execution.resume) / "checkpoint.pt"
-    return int(load_checkpoint(path, "cpu", required=("step",))["step"]) if cfg.execution.resume and path.exists() \
+    return (
+        int(load_checkpoint(path, "cpu", required=("step",))["step"])
+        if cfg.execution.resume and path.exists()
         else None
+    )
 
 
 def _result(spec: RunSpec, run_dir: Path, metrics: list, seconds: float, train_seconds: float, updates_per_s) -> dict:
@@ -208,13 +278,21 @@ def train_and_evaluate_seeds(specs: list[RunSpec], cache: Path) -> list[dict]:
         trained = train_seeds(configs, progress=False)
         train_seconds = time.perf_counter() - start
         loaded = [load_policy(r.run_dir / "checkpoint.pt") for r in trained]
-        per_draw = [evaluate_together([p for p, _, _ in loaded], suites=suites, vocabulary=loaded[0].vocabulary,
-                                      world=world) for suites in suite_draws(specs[0].evaluation)]
+        per_draw = [
+            evaluate_together([p for p, _, _ in loaded], suites=suites, vocabulary=loaded[0].vocabulary, world=world)
+            for suites in suite_draws(specs[0].evaluation)
+        ]
     seconds = time.perf_counter() - start
     results = []
     for index, (spec, run) in enumerate(zip(specs, trained)):
-        result = _result(spec, run.run_dir, [draw[index].metrics for draw in per_draw], seconds / len(specs),
-                         train_seconds / len(specs), run.metrics.get("train/updates_per_s"))
+        result = _result(
+            spec,
+            run.run_dir,
+            [draw[index].metrics for draw in per_draw],
+            seconds / len(specs),
+            train_seconds / len(specs),
+            run.metrics.get("train/updates_per_s"),
+        )
         result.update(seeds_together=len(specs), group_seconds=seconds)
         ResultStore(cache / spec.results).put(spec.key, result)
         results.append(result)
@@ -231,14 +309,27 @@ def _together(specs: list[RunSpec]) -> list[list[int]]:
             groups[f"alone {i}"] = [i]
             continue
         shared = {k: v for k, v in spec.config.items() if k not in PER_SEED_FIELDS}
-        groups.setdefault(content_key({"config": shared, "evaluation": spec.evaluation, "folder": spec.folder,
-                                       "snapshots": spec.snapshots}), []).append(i)
+        groups.setdefault(
+            content_key(
+                {"config": shared, "evaluation": spec.evaluation, "folder": spec.folder, "snapshots": spec.snapshots}
+            ),
+            [],
+        ).append(i)
     return list(groups.values())
 
 
-def run_all(specs: list[RunSpec], store: ResultStore, cache: Path, executor: Executor | None, desc: str, *,
-            only_cached: bool = False, checkpoints: bool = False, missing: str = "",
-            batch_seeds: bool = True) -> list[dict | None]:
+def run_all(
+    specs: list[RunSpec],
+    store: ResultStore,
+    cache: Path,
+    executor: Executor | None,
+    desc: str,
+    *,
+    only_cached: bool = False,
+    checkpoints: bool = False,
+    missing: str = "",
+    batch_seeds: bool = True,
+) -> list[dict | None]:
     """Results of ``specs`` in order: stored ones read, identical ones run once, the rest on ``executor`` (None:
     in this process), the slowest (IQL) first so no worker idles at the end.
 
@@ -263,6 +354,7 @@ def run_all(specs: list[RunSpec], store: ResultStore, cache: Path, executor: Exe
             raise FileNotFoundError(f"{len(pending)} {desc} of this study are not in {cache}; run {missing} first.")
         return results
     with progress_bar(total=len(pending), desc=desc, disable=not pending, log_interval=0) as progress:
+
         def done(key: str, result: dict) -> None:
             for i in pending[key]:
                 results[i] = result
@@ -271,8 +363,10 @@ def run_all(specs: list[RunSpec], store: ResultStore, cache: Path, executor: Exe
 
         ordered = sorted(pending, key=lambda key: specs[pending[key][0]].config["algo"] != "iql")
         unique = [specs[pending[key][0]] for key in ordered]
-        groups = [[unique[i] for i in group] for group in (_together(unique) if batch_seeds else
-                                                            [[i] for i in range(len(unique))])]
+        groups = [
+            [unique[i] for i in group]
+            for group in (_together(unique) if batch_seeds else [[i] for i in range(len(unique))])
+        ]
         if executor is None:
             for group in groups:
                 for spec, result in zip(group, train_and_evaluate_seeds(group, cache)):

@@ -11,6 +11,7 @@ Examples:
     >>> schedule("12k", 3000, "toy")["steps"], schedule("paper_b128", 3000, "toy")["batch_size"]
     (12000, 128)
 """
+
 from __future__ import annotations
 
 from pebc_torchrl.objectives.ramp import scale_schedule
@@ -23,8 +24,10 @@ LADDERS = {"toy": {"3k": 1, "12k": 4, "48k": 16, "114k": 38}, "highway": {"600":
 #: the paper's literal schedule, at its batch of 8 and at the study's 128
 LITERAL = ("paper", "paper_b128")
 #: the fields of the paper's preset that make its schedule
-PAPER_SCHEDULE = {name: PRESETS["paper"][name] for name in ("steps", "batch_size", "lr", "cosine", "tau", "ramp_base",
-                                                            "ramp_max", "ramp_init", "ramp_rho")}
+PAPER_SCHEDULE = {
+    name: PRESETS["paper"][name]
+    for name in ("steps", "batch_size", "lr", "cosine", "tau", "ramp_base", "ramp_max", "ramp_init", "ramp_rho")
+}
 
 
 def schedule(name: str, study_steps: int, world: str) -> dict:

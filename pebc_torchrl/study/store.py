@@ -27,6 +27,7 @@ Examples:
     >>> ResultStore(root / "empty", kept=root / "study_runs.jsonl.gz").get(key)["metrics"]  # a new machine
     [0.5]
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -86,8 +87,9 @@ def read_result(path: Path, required: Iterable[str] = ("config", "metrics")) -> 
             raise ValueError("not a study result")
         return result
     except (OSError, ValueError) as err:
-        print(f"warning: {path}: unreadable cached result ({type(err).__name__}: {err}); recomputing it",
-              file=sys.stderr)
+        print(
+            f"warning: {path}: unreadable cached result ({type(err).__name__}: {err}); recomputing it", file=sys.stderr
+        )
         return None
 
 
@@ -102,8 +104,9 @@ class ResultStore:
         required: keys every result has (a result without them is unreadable).
     """
 
-    def __init__(self, cache: Path | str | None, kept: Path | str | None = None,
-                 required: Iterable[str] = ("config", "metrics")) -> None:
+    def __init__(
+        self, cache: Path | str | None, kept: Path | str | None = None, required: Iterable[str] = ("config", "metrics")
+    ) -> None:
         if cache is None and kept is None:
             raise ValueError("a ResultStore needs a cache folder, a kept file or both")
         self.cache = Path(cache) if cache is not None else None
@@ -138,8 +141,10 @@ class ResultStore:
                             raise ValueError(f"line {number} is not a kept result")
                         kept[entry["key"]] = entry["result"]
             except (OSError, EOFError, ValueError) as err:
-                raise StoreError(f"{self.kept}: unreadable kept results ({type(err).__name__}: {err}); restore it "
-                                 "from git (git checkout -- <file>) or move it aside to recompute its runs") from None
+                raise StoreError(
+                    f"{self.kept}: unreadable kept results ({type(err).__name__}: {err}); restore it "
+                    "from git (git checkout -- <file>) or move it aside to recompute its runs"
+                ) from None
         self._kept = kept
         return kept
 
@@ -148,8 +153,10 @@ class ResultStore:
         return set(self._load_kept())
 
     def _write_kept(self) -> None:
-        lines = "".join(json.dumps({"key": key, "result": result}, sort_keys=True, separators=(",", ":")) + "\n"
-                        for key, result in sorted(self._load_kept().items()))
+        lines = "".join(
+            json.dumps({"key": key, "result": result}, sort_keys=True, separators=(",", ":")) + "\n"
+            for key, result in sorted(self._load_kept().items())
+        )
         _atomic_bytes(self.kept, gzip.compress(lines.encode(), compresslevel=9, mtime=0))
 
     # ------------------------------------------------------------------------------------------ results

@@ -5,6 +5,7 @@ Examples:
     >>> TITLES["main"]
     "Main table (the paper's Table 1 on the toy environment)"
 """
+
 from __future__ import annotations
 
 from pebc_torchrl.study.tables import COLUMNS, COMPACT, markdown_table, regime_table
@@ -21,7 +22,7 @@ TITLES = {
     "option_d_max": "Option beyond the paper: imitation distance D clipped at d_max (m^2), chosen on the general suite",
     "fix_forward_only": "Fix: the pseudo-expert never points behind the ego (before / after, PEBC*)",
     "option_critic_cql": "Option beyond the paper: a conservative critic for PEBC* (CQL penalty weight), chosen on the "
-                         "general suite",
+    "general suite",
     "network": "Network ablation: the plain per-action head (--network mlp) beside the trajectory-embedding head",
 }
 
@@ -38,7 +39,9 @@ def markdown(tables: dict, chosen: dict, header: list[str], regime: dict | None 
             lines += markdown_table(table, ("general_score",) + COMPACT, chosen.get(section, {}).get("label"))
         else:
             lines += markdown_table(table, COMPACT)
-    lines.append("\nEach cell: mean over seeds and suite draws [95% percentile-bootstrap interval, seeds resampled "
-                 "within each draw] (interquartile mean, the 25% trimmed mean). "
-                 "general_score = RC_gen (1 - CR_gen), the tuning criterion.")
+    lines.append(
+        "\nEach cell: mean over seeds and suite draws [95% percentile-bootstrap interval, seeds resampled "
+        "within each draw] (interquartile mean, the 25% trimmed mean). "
+        "general_score = RC_gen (1 - CR_gen), the tuning criterion."
+    )
     return "\n".join(lines)

@@ -5,6 +5,7 @@ Examples:
     >>> synthetic_logs(2, 5, seed=0).shape
     torch.Size([2, 5, 3])
 """
+
 from __future__ import annotations
 
 import torch

@@ -12,6 +12,7 @@ Examples:
     >>> _cell({"mean": 0.5, "ci_low": 0.25, "ci_high": 0.75, "iqm": 0.5})
     '0.500 [0.250, 0.750] (0.500)'
 """
+
 from __future__ import annotations
 
 import math
@@ -19,22 +20,52 @@ import math
 from pebc_torchrl.data.regime import regime_by_behaviour
 from pebc_torchrl.evaluation import summarize
 
-__all__ = ["COLUMNS", "COLUMN_KEYS", "COMPACT", "aggregate", "general_score", "markdown_table", "mean_general_score",
-           "paper_reward_regime", "regime_table"]
+__all__ = [
+    "COLUMNS",
+    "COLUMN_KEYS",
+    "COMPACT",
+    "aggregate",
+    "general_score",
+    "markdown_table",
+    "mean_general_score",
+    "paper_reward_regime",
+    "regime_table",
+]
 
 #: (column, suite, metric key) of a study's main table
-COLUMNS = (("CR_gen", "general", "CR"), ("RC_gen", "general", "RC"), ("jerk_lon", "general", "jerk_lon"),
-           ("jerk_lat", "general", "jerk_lat"), ("CR_safe", "safety", "CR"),
-           ("CR_stationary", "safety", "CR_stationary"), ("CR_frontal", "safety", "CR_frontal"),
-           ("CR_side", "safety", "CR_side"), ("score", "safety", "score"), ("SRC", "summary", "SRC"),
-           ("JSR", "summary", "JSR"), ("stopped_hits_gen", "general", "stopped_collision_share"),
-           ("oncoming_hits_gen", "general", "collided_with_oncoming"), ("off_road_gen", "general", "off_road_rate"),
-           ("CR_haz", "hazard", "CR"), ("RC_haz", "hazard", "RC"), ("score_haz", "hazard", "score"))
+COLUMNS = (
+    ("CR_gen", "general", "CR"),
+    ("RC_gen", "general", "RC"),
+    ("jerk_lon", "general", "jerk_lon"),
+    ("jerk_lat", "general", "jerk_lat"),
+    ("CR_safe", "safety", "CR"),
+    ("CR_stationary", "safety", "CR_stationary"),
+    ("CR_frontal", "safety", "CR_frontal"),
+    ("CR_side", "safety", "CR_side"),
+    ("score", "safety", "score"),
+    ("SRC", "summary", "SRC"),
+    ("JSR", "summary", "JSR"),
+    ("stopped_hits_gen", "general", "stopped_collision_share"),
+    ("oncoming_hits_gen", "general", "collided_with_oncoming"),
+    ("off_road_gen", "general", "off_road_rate"),
+    ("CR_haz", "hazard", "CR"),
+    ("RC_haz", "hazard", "RC"),
+    ("score_haz", "hazard", "score"),
+)
 COLUMN_KEYS = {column: (suite, key) for column, suite, key in COLUMNS}
 #: the columns of the smaller tables (ablations, tuning, options)
 COMPACT = ("CR_gen", "RC_gen", "jerk_lon", "CR_safe", "score", "SRC", "JSR")
-REGIME_COLUMNS = ("imitation_share", "ending_cheaper", "d_p50", "d_p90", "d_p99", "pe_stop", "pe_backwards",
-                  "pe_extrapolated", "event_rate")
+REGIME_COLUMNS = (
+    "imitation_share",
+    "ending_cheaper",
+    "d_p50",
+    "d_p90",
+    "d_p99",
+    "pe_stop",
+    "pe_backwards",
+    "pe_extrapolated",
+    "event_rate",
+)
 
 
 def general_score(metrics: dict) -> float:
@@ -67,8 +98,9 @@ def aggregate(runs: dict[str, list[list[dict]]]) -> dict[str, dict[str, dict]]:
         table[label] = {}
         for column in (*COLUMN_KEYS, "jerk", "general_score"):
             values = [[_value(m, column) for m in draws] for draws in per_seed]
-            table[label][column] = dict(summarize([v for v in values if None not in v]),
-                                        draws=len(per_seed[0]) if per_seed else 0)
+            table[label][column] = dict(
+                summarize([v for v in values if None not in v]), draws=len(per_seed[0]) if per_seed else 0
+            )
     return table
 
 
@@ -92,8 +124,10 @@ def paper_reward_regime(regime: dict) -> dict[str, dict[str, float]]:
 
 def regime_table(regime: dict) -> list[str]:
     """The reward regime of each behaviour (``OfflineDataset.summary``, merged over the datasets)."""
-    lines = ["| behaviour | datasets | " + " | ".join(REGIME_COLUMNS) + " |",
-             "|---|---:|" + "---:|" * len(REGIME_COLUMNS)]
+    lines = [
+        "| behaviour | datasets | " + " | ".join(REGIME_COLUMNS) + " |",
+        "|---|---:|" + "---:|" * len(REGIME_COLUMNS),
+    ]
     for behaviour, values in paper_reward_regime(regime).items():
         if "imitation_share" in values:
             cells = " | ".join(f"{values[c]:.3g}" for c in REGIME_COLUMNS)

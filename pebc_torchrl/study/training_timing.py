@@ -2,6 +2,7 @@
 dataset's bytes per transition on disk, and a checkpoint's closed-loop decisions/s (``benchmarks/pixel_throughput.py``
 sets the pixel network beside the vector one with them).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -25,9 +26,20 @@ def bytes_per_transition(path: str) -> float:
 
 
 def updates_per_s(dataset: str, network: str, batch_size: int, steps: int, work: Path, name: str) -> float:
-    cfg = resolve_config("toy", algo="pebc", dataset=dataset, network=network, batch_size=batch_size, steps=steps,
-                         eval_every=0, final_eval=False, checkpoint_every=steps, log_every=steps, out=str(work),
-                         run_name=name)
+    cfg = resolve_config(
+        "toy",
+        algo="pebc",
+        dataset=dataset,
+        network=network,
+        batch_size=batch_size,
+        steps=steps,
+        eval_every=0,
+        final_eval=False,
+        checkpoint_every=steps,
+        log_every=steps,
+        out=str(work),
+        run_name=name,
+    )
     start = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
         train(cfg, progress=False)

@@ -6,6 +6,7 @@ Examples:
     >>> CLASSES
     ('hard_left', 'stop', 'other')
 """
+
 from __future__ import annotations
 
 import functools
@@ -49,12 +50,16 @@ def context(path: str, states: int, gamma: float):
         raise DatasetError(f"{path}: not labelled (its rewards are what the critic is compared with)")
     t = dataset.transitions
     weights = {"w_imitation": 0.1, "w_event": 1.0, **dataset.metadata.get("reward", {})}
-    returns = {"imitation": discounted_returns(t, ("next", "reward_imitation"), gamma=gamma) * weights["w_imitation"],
-               "event": discounted_returns(t, ("next", "reward_event"), gamma=gamma) * weights["w_event"],
-               "total": discounted_returns(t, ("next", "reward"), gamma=gamma), "weights": weights}
+    returns = {
+        "imitation": discounted_returns(t, ("next", "reward_imitation"), gamma=gamma) * weights["w_imitation"],
+        "event": discounted_returns(t, ("next", "reward_event"), gamma=gamma) * weights["w_event"],
+        "total": discounted_returns(t, ("next", "reward"), gamma=gamma),
+        "weights": weights,
+    }
     rollout = t["rollout_id"][:]
     returns["first_frame"] = torch.full((int(rollout.max()) + 1,), 10**9, dtype=torch.long).scatter_reduce(
-        0, rollout, t["frame"][:], reduce="amin")
+        0, rollout, t["frame"][:], reduce="amin"
+    )
     rows = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(0))[:states]
     return dataset, rows, returns
 
@@ -82,7 +87,8 @@ def diagnose(checkpoint: str, states: int, gamma: float, dataset_path: str = "")
     best_left = q.masked_fill(~left, -float("inf")).argmax(-1)
     greedy_class = classes[greedy]
     result = {
-        "algo": cfg.run.algo, "network": cfg.network.kind,
+        "algo": cfg.run.algo,
+        "network": cfg.network.kind,
         "choice_first_decision": {c: float((greedy_class[first] == i).float().mean()) for i, c in enumerate(CLASSES)},
         "choice_all_states": {c: float((greedy_class == i).float().mean()) for i, c in enumerate(CLASSES)},
         "q_vs_pseudo_expert": {
@@ -95,11 +101,22 @@ def diagnose(checkpoint: str, states: int, gamma: float, dataset_path: str = "")
     }
     weights = returns["weights"]
     labelling = {k: weights[k] for k in ("huber_delta", "d_max") if k in weights}  # the labels' own distance
-    bound = lambda index: -weights["w_imitation"] * imitation_distance(vocabulary, index, expert,  # noqa: E731
-                                                                       **labelling)
+    bound = lambda index: (
+        -weights["w_imitation"]
+        * imitation_distance(
+            vocabulary,
+            index,
+            expert,  # noqa: E731
+            **labelling,
+        )
+    )
     result["over_bound"] = {}
-    for label, index in (("greedy", greedy), ("stop", torch.zeros_like(greedy)), ("best_hard_left", best_left),
-                         ("pseudo_expert", expert)):
+    for label, index in (
+        ("greedy", greedy),
+        ("stop", torch.zeros_like(greedy)),
+        ("best_hard_left", best_left),
+        ("pseudo_expert", expert),
+    ):
         excess = pick(index) - bound(index)
         result["over_bound"][label] = {"mean": float(excess.mean()), "share": float((excess > 0).float().mean())}
     # where each class is in the data: the critic's Q against the data's own Monte Carlo return
@@ -123,9 +140,14 @@ def diagnose(checkpoint: str, states: int, gamma: float, dataset_path: str = "")
         }
     counts = torch.bincount(t["action"][:], minlength=len(vocabulary)).float()
     result["dataset"] = str(dataset.path)
-    result["_plot"] = {"q": q[:3].tolist(), "data_action": data_action[:3].tolist(), "expert": expert[:3].tolist(),
-                       "greedy": greedy[:3].tolist(), "lateral": vocabulary.prototypes[:, -1, 1].tolist(),
-                       "counts": counts.tolist()}
+    result["_plot"] = {
+        "q": q[:3].tolist(),
+        "data_action": data_action[:3].tolist(),
+        "expert": expert[:3].tolist(),
+        "greedy": greedy[:3].tolist(),
+        "lateral": vocabulary.prototypes[:, -1, 1].tolist(),
+        "counts": counts.tolist(),
+    }
     return result
 
 
@@ -141,12 +163,19 @@ def plot(results: dict, path: Path) -> None:
             ax = axes[row][col]
             q = torch.tensor(info["q"][col])
             points = ax.scatter(lateral, q, c=(counts + 1).log10(), s=10, cmap="viridis")
-            for key, marker, colour in (("expert", "*", "tab:red"), ("data_action", "s", "tab:orange"),
-                                        ("greedy", "^", "black"), ("stop", "x", "tab:purple")):
+            for key, marker, colour in (
+                ("expert", "*", "tab:red"),
+                ("data_action", "s", "tab:orange"),
+                ("greedy", "^", "black"),
+                ("stop", "x", "tab:purple"),
+            ):
                 k = 0 if key == "stop" else info[key][col]
                 ax.scatter([lateral[k]], [q[k]], marker=marker, s=90, color=colour, label=key)
-            ax.set(title=f"{name}: state {col}", xlabel="prototype final lateral offset (m, left +)",
-                   ylabel="Q(s, prototype)")
+            ax.set(
+                title=f"{name}: state {col}",
+                xlabel="prototype final lateral offset (m, left +)",
+                ylabel="Q(s, prototype)",
+            )
             ax.grid(alpha=0.3)
         axes[row][0].legend(fontsize=7)
         fig.colorbar(points, ax=axes[row][-1], label="log10(1 + data count)")

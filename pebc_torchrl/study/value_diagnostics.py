@@ -6,6 +6,7 @@ Examples:
     >>> COLUMNS
     ('rare', 'plan_ratio', 'imitation_err', 'q_gap')
 """
+
 from __future__ import annotations
 
 import functools

@@ -3,6 +3,9 @@
 A recipe or a user's script calls this package; nothing here parses ``sys.argv`` except
 :func:`~pebc_torchrl.cli.parse`, which the recipes use.
 """
+
+from pebc_torchrl.cli import ConfigError, bounded, parse, validate
+from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.training.algorithms import ALGORITHMS, Algorithm, get_algorithm, register_algorithm
 from pebc_torchrl.training.checkpoint import (
     CHECKPOINT_FORMAT,
@@ -13,15 +16,13 @@ from pebc_torchrl.training.checkpoint import (
     make_policy,
     save_checkpoint,
 )
-from pebc_torchrl.cli import ConfigError, bounded, parse, validate
 from pebc_torchrl.training.config import PRESETS, TrainConfig, resolve_config, run_fields
 from pebc_torchrl.training.imitation import ImitationLoss, SnappedPlanner
 from pebc_torchrl.training.loop import TrainResult, closed_loop_metrics, train
-from pebc_torchrl.training.stopping import TrainingInterrupted
-from pebc_torchrl.training.run_files import RunDirectoryError
 from pebc_torchrl.training.networks import make_network
+from pebc_torchrl.training.run_files import RunDirectoryError
 from pebc_torchrl.training.seeds import seed_batching_refusal, train_seeds
-from pebc_torchrl.progress import progress_bar
+from pebc_torchrl.training.stopping import TrainingInterrupted
 
 __all__ = [
     "ALGORITHMS",

@@ -21,6 +21,7 @@ Examples:
     >>> len(vocab), config.run.algo, policy.out_keys
     (8, 'il_cls', ['action'])
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -41,8 +42,15 @@ from pebc_torchrl.training.imitation import SnappedPlanner
 from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "LoadedPolicy", "load_checkpoint", "load_policy", "make_policy",
-           "save_checkpoint"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CheckpointError",
+    "LoadedPolicy",
+    "load_checkpoint",
+    "load_policy",
+    "make_policy",
+    "save_checkpoint",
+]
 
 CHECKPOINT_FORMAT = 3  # 1: version 0.1's, without the vocabulary; 2: 0.2-0.3's, MLP widths 4 x hidden_dim
 READABLE_FORMATS = (2, 3)
@@ -61,14 +69,28 @@ class LoadedPolicy(NamedTuple):
     config: TrainConfig
 
 
-def save_checkpoint(path: str | os.PathLike, *, step: int, config: TrainConfig, vocabulary: ActionVocabulary,
-                    network: dict, obs_dim: int = OBSERVATION_DIM, **state) -> None:
+def save_checkpoint(
+    path: str | os.PathLike,
+    *,
+    step: int,
+    config: TrainConfig,
+    vocabulary: ActionVocabulary,
+    network: dict,
+    obs_dim: int = OBSERVATION_DIM,
+    **state,
+) -> None:
     """Writes a checkpoint atomically (a temporary file in the same folder, then a rename)."""
     path = Path(path)
-    payload = {"format": CHECKPOINT_FORMAT, "step": step, "config": config.to_dict(),
-               "vocabulary": vocabulary.prototypes.detach().cpu().clone(), "vocabulary_dt": float(vocabulary.dt),
-               "obs_dim": obs_dim,
-               "network": network, **state}
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "step": step,
+        "config": config.to_dict(),
+        "vocabulary": vocabulary.prototypes.detach().cpu().clone(),
+        "vocabulary_dt": float(vocabulary.dt),
+        "obs_dim": obs_dim,
+        "network": network,
+        **state,
+    }
     tmp = path.with_name(path.name + ".tmp")
     try:
         torch.save(payload, tmp)
@@ -77,8 +99,10 @@ def save_checkpoint(path: str | os.PathLike, *, step: int, config: TrainConfig, 
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
         cause = getattr(err, "strerror", None) or str(err).splitlines()[0]
-        raise CheckpointError(f"{path}: cannot write the checkpoint: {cause}; the previous checkpoint "
-                              f"{'is kept' if path.exists() else 'does not exist'}") from None
+        raise CheckpointError(
+            f"{path}: cannot write the checkpoint: {cause}; the previous checkpoint "
+            f"{'is kept' if path.exists() else 'does not exist'}"
+        ) from None
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLICY_KEYS) -> dict:
@@ -87,8 +111,9 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLIC
     path = Path(path)
     if path.is_dir():
         if not (path / "checkpoint.pt").is_file():
-            raise CheckpointError(f"{path}: a directory without a checkpoint.pt (give a run directory or its "
-                                  f"checkpoint file)")
+            raise CheckpointError(
+                f"{path}: a directory without a checkpoint.pt (give a run directory or its checkpoint file)"
+            )
         path = path / "checkpoint.pt"
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
@@ -97,10 +122,13 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLIC
     except pickle.UnpicklingError as err:
         detail = next((line.strip() for line in str(err).splitlines() if "Unsupported" in line), "")
         if "Unsupported global" in detail:
-            raise CheckpointError(f"{path}: refused, it holds objects other than tensors and plain data "
-                                  f"(loading it could run code): {detail}") from None
-        raise CheckpointError(f"{path}: not a readable checkpoint (corrupt or truncated): "
-                              f"{detail or type(err).__name__}") from None
+            raise CheckpointError(
+                f"{path}: refused, it holds objects other than tensors and plain data "
+                f"(loading it could run code): {detail}"
+            ) from None
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint (corrupt or truncated): {detail or type(err).__name__}"
+        ) from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         first = first.split(". ")[0].removesuffix(".")  # PyTorch's zip errors go on for three more sentences
@@ -110,12 +138,19 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu", required=_POLIC
     missing = [key for key in required if key not in state]
     if missing:
         old = "format" in missing and "network" in state and "config" in state
-        hint = (" (a checkpoint of pebc_torchrl 0.1, which did not store its vocabulary: retrain, or rebuild it "
-                "with the dataset it was trained on)") if old else " (not a pebc_torchrl training checkpoint)"
+        hint = (
+            (
+                " (a checkpoint of pebc_torchrl 0.1, which did not store its vocabulary: retrain, or rebuild it "
+                "with the dataset it was trained on)"
+            )
+            if old
+            else " (not a pebc_torchrl training checkpoint)"
+        )
         raise CheckpointError(f"{path}: missing {', '.join(missing)}{hint}")
     if state["format"] not in READABLE_FORMATS:
-        raise CheckpointError(f"{path}: checkpoint format {state['format']!r}, this version reads "
-                              f"{', '.join(map(str, READABLE_FORMATS))}")
+        raise CheckpointError(
+            f"{path}: checkpoint format {state['format']!r}, this version reads {', '.join(map(str, READABLE_FORMATS))}"
+        )
     return state
 
 
@@ -127,7 +162,9 @@ def config_of(state: dict, path: str | os.PathLike = "checkpoint") -> TrainConfi
         raise CheckpointError(f"{path}: config fields this version does not know: {', '.join(sorted(unknown))}")
     # checkpoints written before testbed versions existed were trained on v1
     cfg = TrainConfig.from_dict({"testbed": "v1", **state["config"]})
-    if state.get("format") == 2 and (cfg.network.kind != "action_query" or get_algorithm(cfg.run.algo).network == "waypoints"):
+    if state.get("format") == 2 and (
+        cfg.network.kind != "action_query" or get_algorithm(cfg.run.algo).network == "waypoints"
+    ):
         cfg.network.hidden_dim *= 4  # format 2's MLP networks were 4 x hidden_dim wide
     return cfg
 
@@ -136,17 +173,24 @@ def make_policy(cfg: TrainConfig, acting: TensorDictModuleBase, vocabulary: Acti
     """The greedy policy evaluated in closed loop: argmax of the algorithm's acting head, or snapped waypoints."""
     key = get_algorithm(cfg.run.algo).acting_key
     policy = SnappedPlanner(acting, vocabulary) if key == "waypoints" else GreedyPolicy(acting, logits_key=key)
-    policy.testbed, policy.world = cfg.data.testbed, cfg.data.world  # evaluate() refuses suites of another testbed or world
+    policy.testbed, policy.world = (
+        cfg.data.testbed,
+        cfg.data.world,
+    )  # evaluate() refuses suites of another testbed or world
     if cfg.network.kind.startswith("pixel_"):
-        policy.frame_stack = cfg.network.frame_stack  # evaluate() renders the rasters and stacks them as the dataset did
+        policy.frame_stack = (
+            cfg.network.frame_stack
+        )  # evaluate() renders the rasters and stacks them as the dataset did
     return policy
 
 
 def _state_dict_mismatch(err: RuntimeError) -> str:
     """The first informative line of ``load_state_dict``'s error (which key, which shapes)."""
     lines = [line.strip() for line in str(err).splitlines() if line.strip()]
-    detail = next((line for line in lines if line.startswith(("size mismatch", "Missing key", "Unexpected key"))),
-                  lines[0] if lines else type(err).__name__)
+    detail = next(
+        (line for line in lines if line.startswith(("size mismatch", "Missing key", "Unexpected key"))),
+        lines[0] if lines else type(err).__name__,
+    )
     return detail.rstrip(".")
 
 
@@ -159,8 +203,9 @@ def load_policy(path: str | os.PathLike, map_location="cpu") -> LoadedPolicy:
     try:
         network.load_state_dict(state["network"])
     except RuntimeError as err:
-        raise CheckpointError(f"{path}: its weights do not fit the network its config describes: "
-                              f"{_state_dict_mismatch(err)}") from None
+        raise CheckpointError(
+            f"{path}: its weights do not fit the network its config describes: {_state_dict_mismatch(err)}"
+        ) from None
     return LoadedPolicy(make_policy(cfg, network.eval(), vocabulary), vocabulary, cfg)
 
 
@@ -170,8 +215,10 @@ def check_dataset(checkpoint: str | os.PathLike, dataset) -> None:
     fingerprints existed are not checked)."""
     recorded = load_checkpoint(checkpoint, required=()).get("dataset_fingerprint")
     if recorded is not None and recorded != dataset.fingerprint:
-        raise CheckpointError(f"{checkpoint}: trained on another dataset than {dataset.path} (fingerprint "
-                              f"{recorded}, the dataset's {dataset.fingerprint})")
+        raise CheckpointError(
+            f"{checkpoint}: trained on another dataset than {dataset.path} (fingerprint "
+            f"{recorded}, the dataset's {dataset.fingerprint})"
+        )
 
 
 def load_network_weights(network: torch.nn.Module, path: str | os.PathLike) -> None:
@@ -180,5 +227,6 @@ def load_network_weights(network: torch.nn.Module, path: str | os.PathLike) -> N
     try:
         network.load_state_dict(state["network"])
     except RuntimeError as err:
-        raise CheckpointError(f"{path}: its network does not fit this one (a different K or size?): "
-                              f"{_state_dict_mismatch(err)}") from None
+        raise CheckpointError(
+            f"{path}: its network does not fit this one (a different K or size?): {_state_dict_mismatch(err)}"
+        ) from None

@@ -22,6 +22,7 @@ Examples:
     >>> resolve_config("toy", algo="il_cls", cql_weight=5.0).ignored()
     ['cql_weight']
 """
+
 from __future__ import annotations
 
 import warnings
@@ -35,8 +36,23 @@ from pebc_torchrl.defaults import DEFAULT_GAMMA
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, resolve_testbed, testbed_choices
 from pebc_torchrl.training.registry import ALGORITHMS, get_algorithm
 
-__all__ = ["OPTIONS", "PRESETS", "BaselineOptions", "DataOptions", "EvalOptions", "ExecutionOptions", "LossOptions",
-           "NetworkOptions", "OptimOptions", "RampOptions", "RewardOptions", "RunOptions", "TrainConfig", "resolve_config", "run_fields"]
+__all__ = [
+    "OPTIONS",
+    "PRESETS",
+    "BaselineOptions",
+    "DataOptions",
+    "EvalOptions",
+    "ExecutionOptions",
+    "LossOptions",
+    "NetworkOptions",
+    "OptimOptions",
+    "RampOptions",
+    "RewardOptions",
+    "RunOptions",
+    "TrainConfig",
+    "resolve_config",
+    "run_fields",
+]
 
 
 def _algorithm_names() -> tuple[str, ...]:
@@ -52,8 +68,9 @@ def flat(name: str):
 class RunOptions:
     """what trains, for how long, from which start, on which device"""
 
-    algo: Annotated[str, tyro.conf.arg(help=f"one of {', '.join(ALGORITHMS)} (the algorithm registry)")] = \
-        choice_field("pebc", _algorithm_names)
+    algo: Annotated[str, tyro.conf.arg(help=f"one of {', '.join(ALGORITHMS)} (the algorithm registry)")] = choice_field(
+        "pebc", _algorithm_names
+    )
     preset: Literal["smoke", "toy", "paper", "own"] = "toy"
     """smoke (seconds), toy (minutes on 2 CPU cores), paper (the paper's hyperparameters) or own (a dataset of no
     world: the toy preset's optimisation on the MLP network, the normalised RL term at alpha 1, no driving fields)"""
@@ -198,8 +215,12 @@ class RewardOptions:
 class NetworkOptions:
     """the network every algorithm trains"""
 
-    kind: Annotated[Literal["action_query", "mlp_prototype", "mlp", "pixel_action_query", "pixel_mlp_prototype",
-                            "pixel_mlp", "tabular"], flat("network")] = "action_query"
+    kind: Annotated[
+        Literal[
+            "action_query", "mlp_prototype", "mlp", "pixel_action_query", "pixel_mlp_prototype", "pixel_mlp", "tabular"
+        ],
+        flat("network"),
+    ] = "action_query"
     """action_query (the paper's head), mlp_prototype (MLP trunk, trajectory-embedding heads), mlp, one of them
     under a bird's-eye-view CNN encoder (pixel_...: a dataset of rasters), or tabular (one-hot states of a finite
     MDP: a logit and a Q per state-action)"""
@@ -256,25 +277,94 @@ class ExecutionOptions:
     networks gain little from more, and on a busy machine extra threads wait on each other)"""
 
 
-GROUPS: dict[str, type] = {"run": RunOptions, "data": DataOptions, "optim": OptimOptions, "loss": LossOptions,
-                           "baselines": BaselineOptions, "ramp": RampOptions, "reward": RewardOptions,
-                           "network": NetworkOptions, "eval": EvalOptions, "execution": ExecutionOptions}
+GROUPS: dict[str, type] = {
+    "run": RunOptions,
+    "data": DataOptions,
+    "optim": OptimOptions,
+    "loss": LossOptions,
+    "baselines": BaselineOptions,
+    "ramp": RampOptions,
+    "reward": RewardOptions,
+    "network": NetworkOptions,
+    "eval": EvalOptions,
+    "execution": ExecutionOptions,
+}
 
 
 #: flat name -> (group, name in the group), for every option
-OPTIONS: dict[str, tuple[str, str]] = {flat_name: (group, name) for group, cls in GROUPS.items()
-                                       for name, flat_name in option_names(cls).items()}
+OPTIONS: dict[str, tuple[str, str]] = {
+    flat_name: (group, name) for group, cls in GROUPS.items() for name, flat_name in option_names(cls).items()
+}
 #: the options of the execution group (where and how a run executes), by flat name
 EXECUTION_OPTIONS = tuple(option_names(ExecutionOptions).values())
 #: the 0.4 order of the flat names (``config.json`` and :meth:`TrainConfig.to_dict` keep it)
-_ORDER = ("algo", "dataset", "testbed", "world", "preset", "init", "policy", "out", "run_name", "resume", "seed",
-          "steps", "batch_size", "lr", "weight_decay", "cosine", "grad_clip", "gamma", "alpha", "tau", "actor_objective",
-          "ramp", "ramp_base", "ramp_max", "ramp_init", "ramp_rho", "full_weight_at", "relabel", "w_imitation",
-          "c_event", "huber_delta", "d_max", "normalize_rl", "cql_weight", "critic_cql_weight", "detach_critic_trunk",
-          "bc_outside_ramp", "iql_temperature", "iql_expectile", "num_actions", "network", "frame_stack", "embed_dim",
-          "hidden_dim", "num_layers", "heldout", "eval_every", "final_eval", "eval_runs", "eval_workers", "eval_scenes",
-          "log_every", "checkpoint_every", "logger", "stop_after", "device", "storage_device", "prefetch", "compile",
-          "bf16", "snapshots", "threads", "value_estimator", "lmbda", "slice_len")
+_ORDER = (
+    "algo",
+    "dataset",
+    "testbed",
+    "world",
+    "preset",
+    "init",
+    "policy",
+    "out",
+    "run_name",
+    "resume",
+    "seed",
+    "steps",
+    "batch_size",
+    "lr",
+    "weight_decay",
+    "cosine",
+    "grad_clip",
+    "gamma",
+    "alpha",
+    "tau",
+    "actor_objective",
+    "ramp",
+    "ramp_base",
+    "ramp_max",
+    "ramp_init",
+    "ramp_rho",
+    "full_weight_at",
+    "relabel",
+    "w_imitation",
+    "c_event",
+    "huber_delta",
+    "d_max",
+    "normalize_rl",
+    "cql_weight",
+    "critic_cql_weight",
+    "detach_critic_trunk",
+    "bc_outside_ramp",
+    "iql_temperature",
+    "iql_expectile",
+    "num_actions",
+    "network",
+    "frame_stack",
+    "embed_dim",
+    "hidden_dim",
+    "num_layers",
+    "heldout",
+    "eval_every",
+    "final_eval",
+    "eval_runs",
+    "eval_workers",
+    "eval_scenes",
+    "log_every",
+    "checkpoint_every",
+    "logger",
+    "stop_after",
+    "device",
+    "storage_device",
+    "prefetch",
+    "compile",
+    "bf16",
+    "snapshots",
+    "threads",
+    "value_estimator",
+    "lmbda",
+    "slice_len",
+)
 assert set(_ORDER) == set(OPTIONS) and len(_ORDER) == len(OPTIONS), "every option has one flat name"
 
 
@@ -323,15 +413,19 @@ class TrainConfig:
         defaults = TrainConfig().to_dict()
         specific = {option for a in ALGORITHMS.values() for option in a.options}
         values = self.to_dict()
-        return sorted(name for name in specific - set(algorithm.options)
-                      if values[name] != preset.get(name, defaults[name]))
+        return sorted(
+            name for name in specific - set(algorithm.options) if values[name] != preset.get(name, defaults[name])
+        )
 
     def __getattr__(self, name: str):
         # 0.4's flat attributes (cfg.lr), for this release: cfg.optim.lr
         if name in OPTIONS and name not in GROUPS:
             group, inner = OPTIONS[name]
-            warnings.warn(f"TrainConfig.{name} is TrainConfig.{group}.{inner}; the flat attributes go in 0.6",
-                          DeprecationWarning, stacklevel=2)
+            warnings.warn(
+                f"TrainConfig.{name} is TrainConfig.{group}.{inner}; the flat attributes go in 0.6",
+                DeprecationWarning,
+                stacklevel=2,
+            )
             return getattr(getattr(self, group), inner)
         raise AttributeError(f"TrainConfig has no option {name!r}")
 
@@ -340,25 +434,70 @@ PRESETS: dict[str, dict] = {
     # smoke and toy train an MLP trunk with trajectory-embedding heads: the action-query network
     # costs ~100x more per update, too much for minutes on 2 CPU cores; paper keeps the paper's head.
     # the short presets compress the paper's ramp (full weight after ~23k updates) to ~920 updates
-    "smoke": dict(steps=20, batch_size=32, eval_every=0, eval_runs=1, eval_scenes=2, log_every=5,
-                  checkpoint_every=10, network="mlp_prototype", hidden_dim=128, heldout=0.1, ramp_init=1e-2,
-                  ramp_rho=1.005),
+    "smoke": dict(
+        steps=20,
+        batch_size=32,
+        eval_every=0,
+        eval_runs=1,
+        eval_scenes=2,
+        log_every=5,
+        checkpoint_every=10,
+        network="mlp_prototype",
+        hidden_dim=128,
+        heldout=0.1,
+        ramp_init=1e-2,
+        ramp_rho=1.005,
+    ),
     "toy": dict(network="mlp_prototype", hidden_dim=256, ramp_init=1e-2, ramp_rho=1.005),
     # a dataset of your own (from_replay_buffer): no world, no closed loop (train(cfg, evaluation=fn) evaluates),
     # plain discrete actions
     # a dataset of no world: the RL term normalised (alpha 1), which matched or beat the paper's alpha 0.1 on every
     # task of benchmarks/own_data.py (docs/own_data.md); the driving worlds' presets keep the paper's
-    "own": dict(world="", network="mlp", hidden_dim=256, ramp_init=1e-2, ramp_rho=1.005, eval_every=0,
-                normalize_rl=True, alpha=1.0),
-    "paper": dict(gamma=DEFAULT_GAMMA, alpha=0.1, w_imitation=0.1, c_event=-10.0, lr=3e-5, weight_decay=0.01, cosine=True,
-                  tau=1e-4, ramp_base=10.0, ramp_max=1.0, ramp_init=1e-4, ramp_rho=1.0004, num_actions=4096,
-                  steps=114_000, batch_size=8, eval_every=10_000, eval_runs=10, checkpoint_every=2000),
+    "own": dict(
+        world="",
+        network="mlp",
+        hidden_dim=256,
+        ramp_init=1e-2,
+        ramp_rho=1.005,
+        eval_every=0,
+        normalize_rl=True,
+        alpha=1.0,
+    ),
+    "paper": dict(
+        gamma=DEFAULT_GAMMA,
+        alpha=0.1,
+        w_imitation=0.1,
+        c_event=-10.0,
+        lr=3e-5,
+        weight_decay=0.01,
+        cosine=True,
+        tau=1e-4,
+        ramp_base=10.0,
+        ramp_max=1.0,
+        ramp_init=1e-4,
+        ramp_rho=1.0004,
+        num_actions=4096,
+        steps=114_000,
+        batch_size=8,
+        eval_every=10_000,
+        eval_runs=10,
+        checkpoint_every=2000,
+    ),
 }
 
 #: Options that only a world's run reads (its closed loop, the driving reward labelled on the fly): a run of no world
 #: leaves them out of its config.json
-DRIVING_FIELDS = ("testbed", "relabel", "w_imitation", "c_event", "huber_delta", "d_max", "eval_runs", "eval_workers",
-                  "eval_scenes")
+DRIVING_FIELDS = (
+    "testbed",
+    "relabel",
+    "w_imitation",
+    "c_event",
+    "huber_delta",
+    "d_max",
+    "eval_runs",
+    "eval_workers",
+    "eval_scenes",
+)
 
 
 def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
@@ -379,8 +518,20 @@ def resolve_config(preset: str = "toy", **overrides) -> TrainConfig:
 
 #: Options newer than the study's cache keys: left out of :func:`run_fields` while at their defaults, so a run that
 #: does not use them keeps the key it had before they existed.
-OPTIONAL_FIELDS = ("policy", "compile", "bf16", "world", "full_weight_at", "relabel", "detach_critic_trunk",
-                   "bc_outside_ramp", "frame_stack", "value_estimator", "lmbda", "slice_len")
+OPTIONAL_FIELDS = (
+    "policy",
+    "compile",
+    "bf16",
+    "world",
+    "full_weight_at",
+    "relabel",
+    "detach_critic_trunk",
+    "bc_outside_ramp",
+    "frame_stack",
+    "value_estimator",
+    "lmbda",
+    "slice_len",
+)
 
 
 def run_fields(cfg: TrainConfig) -> dict:

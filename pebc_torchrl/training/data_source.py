@@ -9,6 +9,7 @@ Examples:
     >>> len(data.vocabulary), data.buffer.sample().batch_size
     (16, torch.Size([32]))
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from pebc_torchrl.training.diagnostics import rare_actions
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["TrainingData", "check_world", "data_source", "first_rows"]
+
 
 @dataclass
 class TrainingData:
@@ -62,8 +64,10 @@ class TrainingData:
 def check_world(cfg: TrainConfig, dataset: OfflineDataset) -> None:
     """A world's dataset under the config's world and testbed, or a :class:`DatasetError` naming both."""
     if not cfg.data.world:
-        raise DatasetError(f"dataset {cfg.data.dataset} is from world {dataset.world}, but no world was asked for (the own "
-                           f"preset is for a dataset of your own): --preset toy --world {dataset.world} to use it")
+        raise DatasetError(
+            f"dataset {cfg.data.dataset} is from world {dataset.world}, but no world was asked for (the own "
+            f"preset is for a dataset of your own): --preset toy --world {dataset.world} to use it"
+        )
     try:
         check_same_world(dataset.world, cfg.data.world, f"dataset {cfg.data.dataset}")
         check_same_testbed(dataset.testbed, cfg.data.testbed, f"dataset {cfg.data.dataset}")
@@ -80,12 +84,15 @@ def _imitation_suite(cfg: TrainConfig, dataset: OfflineDataset | None):
     if dataset is None:
         return world.build_suite("train", testbed=cfg.data.testbed)
     if dataset.world is None:
-        raise DatasetError(f"dataset {cfg.data.dataset} holds no world's rollouts (a dataset of your own): --algo {cfg.run.algo} "
-                           f"imitates a world's expert logs; train it without --dataset")
+        raise DatasetError(
+            f"dataset {cfg.data.dataset} holds no world's rollouts (a dataset of your own): --algo {cfg.run.algo} "
+            f"imitates a world's expert logs; train it without --dataset"
+        )
     check_world(cfg, dataset)
     spec = dataset.metadata.get("env_spec", {})
-    return world.build_suite("train", num_scenes=spec.get("num_scenes"), seed=int(spec.get("suite_seed", 0)),
-                             testbed=cfg.data.testbed)
+    return world.build_suite(
+        "train", num_scenes=spec.get("num_scenes"), seed=int(spec.get("suite_seed", 0)), testbed=cfg.data.testbed
+    )
 
 
 def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> TrainingData:
@@ -96,52 +103,84 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
     generator = torch.Generator().manual_seed(cfg.run.seed * 1000 + rank)
     if not get_algorithm(cfg.run.algo).needs_dataset:
         dataset = OfflineDataset.load(cfg.data.dataset) if cfg.data.dataset else None
-        vocabulary = dataset.vocabulary if dataset is not None else \
-            get_world(cfg.data.world).default_vocabulary(cfg.data.num_actions or 256, testbed=cfg.data.testbed)
+        vocabulary = (
+            dataset.vocabulary
+            if dataset is not None
+            else get_world(cfg.data.world).default_vocabulary(cfg.data.num_actions or 256, testbed=cfg.data.testbed)
+        )
         pixels = cfg.network.kind.startswith("pixel_") and get_algorithm(cfg.run.algo).network != "waypoints"
-        states = expert_states(_imitation_suite(cfg, dataset), horizon=vocabulary.horizon,
-                               progress=progress and rank == 0, pixel_stack=cfg.network.frame_stack if pixels else 0)
+        states = expert_states(
+            _imitation_suite(cfg, dataset),
+            horizon=vocabulary.horizon,
+            progress=progress and rank == 0,
+            pixel_stack=cfg.network.frame_stack if pixels else 0,
+        )
         states["target"] = vocabulary.nearest(states["expert_traj"])
-        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.data.batch_size,
-                                        generator=generator)
+        buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(states.shape[0]), batch_size=cfg.data.batch_size, generator=generator
+        )
         buffer.extend(states)
-        return TrainingData(vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]), world=cfg.data.world)
+        return TrainingData(
+            vocabulary, buffer, generator, obs_dim=int(states["observation"].shape[-1]), world=cfg.data.world
+        )
     dataset = OfflineDataset.load(cfg.data.dataset)
     if dataset.world is not None:  # a dataset of your own belongs to no world
         check_world(cfg, dataset)
     vocabulary = dataset.vocabulary
     if cfg.data.num_actions and cfg.data.num_actions != len(vocabulary):
-        raise DatasetError(f"{cfg.data.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
-                           f"K={cfg.data.num_actions} (--num-actions, or the preset).")
+        raise DatasetError(
+            f"{cfg.data.dataset}: vocabulary K={len(vocabulary)}, but the config expects "
+            f"K={cfg.data.num_actions} (--num-actions, or the preset)."
+        )
     if not vocabulary.has_trajectories and cfg.network.kind.removeprefix("pixel_") not in ("mlp", "tabular"):
         fitting = "pixel_mlp" if dataset.observation_kind == "pixels" else "mlp"
-        raise DatasetError(f"{cfg.data.dataset}: its K={len(vocabulary)} actions have no trajectories (a dataset of plain "
-                           f"discrete actions), which network {cfg.network.kind!r} embeds: train it with "
-                           f"network={fitting!r} (--network {fitting})")
+        raise DatasetError(
+            f"{cfg.data.dataset}: its K={len(vocabulary)} actions have no trajectories (a dataset of plain "
+            f"discrete actions), which network {cfg.network.kind!r} embeds: train it with "
+            f"network={fitting!r} (--network {fitting})"
+        )
     pixel_network = cfg.network.kind.startswith("pixel_")
     if pixel_network != (dataset.observation_kind == "pixels"):
         held = "rasters" if dataset.observation_kind == "pixels" else "vectors"
         fitting = "pixel_mlp_prototype" if vocabulary.has_trajectories else "pixel_mlp"  # what works on this data
-        raise DatasetError(f"{cfg.data.dataset}: a dataset of {held}, but network {cfg.network.kind!r} reads "
-                           + ("rasters: build one with --observation pixels" if pixel_network else
-                              f"vectors: train it with network={fitting!r} (--network {fitting})"))
+        raise DatasetError(
+            f"{cfg.data.dataset}: a dataset of {held}, but network {cfg.network.kind!r} reads "
+            + (
+                "rasters: build one with --observation pixels"
+                if pixel_network
+                else f"vectors: train it with network={fitting!r} (--network {fitting})"
+            )
+        )
     transforms = []
     # the driving reward replaces the dataset's only when asked, or on a world's unlabelled collection (whose stored
     # reward is the simulator's event cost, meant to be labelled): never a user's own rewards unasked
     if cfg.reward.relabel or dataset.reward_source == "collection":
         if cfg.reward.relabel:
             dataset.require(("scene_id", "ego_pose", ("next", "event")), "--relabel")
-        transforms = [PseudoExpertTransform(dataset.pseudo_expert()),
-                      RewardTransform(vocabulary, w_imitation=cfg.reward.w_imitation, c_collision=cfg.reward.c_event,
-                                      c_off_road=cfg.reward.c_event, c_off_route=cfg.reward.c_event, huber_delta=cfg.reward.huber_delta,
-                                      d_max=cfg.reward.d_max)]
+        transforms = [
+            PseudoExpertTransform(dataset.pseudo_expert()),
+            RewardTransform(
+                vocabulary,
+                w_imitation=cfg.reward.w_imitation,
+                c_collision=cfg.reward.c_event,
+                c_off_road=cfg.reward.c_event,
+                c_off_route=cfg.reward.c_event,
+                huber_delta=cfg.reward.huber_delta,
+                d_max=cfg.reward.d_max,
+            ),
+        ]
     elif get_algorithm(cfg.run.algo).needs_pseudo_expert and "pseudo_expert_action" not in dataset.transitions.keys():
-        relabel = (f", or relabel=True (--relabel) to label it with the {dataset.world} world's pseudo-expert and "
-                   f"reward") if dataset.world is not None else ""
-        raise DatasetError(f"{cfg.data.dataset}: algo {cfg.run.algo!r} trains toward pseudo_expert_action, which the dataset "
-                           f"lacks, and its rewards are its own (not relabelled unasked): give the label to "
-                           f"OfflineDataset.from_replay_buffer(..., pseudo_expert_action=...), or train bc, std_bc, "
-                           f"cql or iql{relabel}")
+        relabel = (
+            (f", or relabel=True (--relabel) to label it with the {dataset.world} world's pseudo-expert and reward")
+            if dataset.world is not None
+            else ""
+        )
+        raise DatasetError(
+            f"{cfg.data.dataset}: algo {cfg.run.algo!r} trains toward pseudo_expert_action, which the dataset "
+            f"lacks, and its rewards are its own (not relabelled unasked): give the label to "
+            f"OfflineDataset.from_replay_buffer(..., pseudo_expert_action=...), or train bc, std_bc, "
+            f"cql or iql{relabel}"
+        )
     if pixel_network:  # the stacks are assembled per batch: each frame is stored once
         transforms.append(dataset.frame_stack(cfg.network.frame_stack))
     train_rows, heldout_rows = dataset.split(cfg.data.heldout, seed=cfg.run.seed)
@@ -149,14 +188,21 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
     if reads_slices(cfg):
         slice_len = cfg.data.slice_len
         if cfg.data.batch_size % slice_len:
-            raise ConfigError(f"--value-estimator {cfg.loss.value_estimator} trains on slices of --slice-len "
-                              f"{slice_len} transitions: --batch-size {cfg.data.batch_size} is not a multiple of it")
+            raise ConfigError(
+                f"--value-estimator {cfg.loss.value_estimator} trains on slices of --slice-len "
+                f"{slice_len} transitions: --batch-size {cfg.data.batch_size} is not a multiple of it"
+            )
     try:
         pin_memory = bool(cfg.execution.prefetch) and torch.device(cfg.run.device).type == "cuda"
-        buffer = dataset.replay_buffer(cfg.data.batch_size, indices=train_rows, transforms=transforms,
-                                       device=cfg.execution.storage_device or None,
-                                       prefetch=cfg.execution.prefetch or None, slice_len=slice_len,
-                                       pin_memory=pin_memory)
+        buffer = dataset.replay_buffer(
+            cfg.data.batch_size,
+            indices=train_rows,
+            transforms=transforms,
+            device=cfg.execution.storage_device or None,
+            prefetch=cfg.execution.prefetch or None,
+            slice_len=slice_len,
+            pin_memory=pin_memory,
+        )
     except DatasetError:
         raise
     except ValueError as err:  # no rollout as long as a slice
@@ -169,10 +215,18 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
             batch = transform(batch)
         return batch
 
-    data = TrainingData(vocabulary, buffer, generator, fingerprint=dataset.fingerprint,
-                        obs_dim=int(dataset.transitions["observation"].shape[-1]), world=dataset.world,
-                        rare=rare_actions(dataset.transitions["action"][train_rows], len(vocabulary)),
-                        rows=train_rows, read=read, slices=buffer.sampler if slice_len else None)
+    data = TrainingData(
+        vocabulary,
+        buffer,
+        generator,
+        fingerprint=dataset.fingerprint,
+        obs_dim=int(dataset.transitions["observation"].shape[-1]),
+        world=dataset.world,
+        rare=rare_actions(dataset.transitions["action"][train_rows], len(vocabulary)),
+        rows=train_rows,
+        read=read,
+        slices=buffer.sampler if slice_len else None,
+    )
     if heldout_rows.numel():
         data.heldout = dataset.transitions[heldout_rows[:2048]]
         data.heldout_initial = dataset.transitions[first_rows(dataset.transitions["rollout_id"], heldout_rows)]

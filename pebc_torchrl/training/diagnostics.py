@@ -32,6 +32,7 @@ Examples:
     >>> guard.check(3000, {"diag/agree_pseudo_expert": 0.01, "diag/q_gap": 2.0}) is None  # once
     True
 """
+
 from __future__ import annotations
 
 import math
@@ -42,8 +43,10 @@ from tensordict import TensorDictBase
 __all__ = ["ADVICE", "CollapseGuard", "collapse_signals", "rare_actions"]
 
 #: What kept PEBC driving in the committed toy v2 study (docs/results.md), named as train()'s options.
-ADVICE = ("on the toy world the study kept PEBC driving with normalize_rl=True, alpha=1 (--normalize-rl --alpha 1) "
-          "or critic_cql_weight=5 (--critic-cql-weight 5)")
+ADVICE = (
+    "on the toy world the study kept PEBC driving with normalize_rl=True, alpha=1 (--normalize-rl --alpha 1) "
+    "or critic_cql_weight=5 (--critic-cql-weight 5)"
+)
 
 
 def rare_actions(actions: torch.Tensor, num_actions: int, share: float = 0.01) -> torch.Tensor:
@@ -64,10 +67,17 @@ def _path_length(prototypes: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def collapse_signals(batch: TensorDictBase, greedy: torch.Tensor, *, logits: torch.Tensor | None = None,
-                     action_value: torch.Tensor | None = None, rare: torch.Tensor | None = None,
-                     prototypes: torch.Tensor | None = None, w_imitation: float | None = None,
-                     actor_weight: float | None = None) -> dict[str, float]:
+def collapse_signals(
+    batch: TensorDictBase,
+    greedy: torch.Tensor,
+    *,
+    logits: torch.Tensor | None = None,
+    action_value: torch.Tensor | None = None,
+    rare: torch.Tensor | None = None,
+    prototypes: torch.Tensor | None = None,
+    w_imitation: float | None = None,
+    actor_weight: float | None = None,
+) -> dict[str, float]:
     """The module's signals (``diag/<name>``) on a held-out ``batch`` of transitions (``action`` and, where the
     dataset has it, ``pseudo_expert_action``) and the policy's ``greedy`` actions [B]; each signal needs only
     what it reads (a dataset without pseudo-expert labels or trajectories gets the others)."""
@@ -127,14 +137,18 @@ class CollapseGuard:
         if key in self.start and key in signals:
             before, now = self.start[key], signals[key]
             if before >= 0.02 and now < 0.5 * before:
-                seen.append(f"its greedy action is {target} on {now:.1%} of held-out states ({before:.1%} at the "
-                            f"start)")
+                seen.append(
+                    f"its greedy action is {target} on {now:.1%} of held-out states ({before:.1%} at the start)"
+                )
         rare_before, rare_now = self.start.get("diag/rare_share"), signals.get("diag/rare_share")
         if rare_before is not None and rare_now is not None and rare_now >= 0.5 and rare_now >= rare_before + 0.25:
-            seen.append(f"{rare_now:.0%} of its choices are actions the dataset rarely holds ({rare_before:.0%} at "
-                        f"the start)")
+            seen.append(
+                f"{rare_now:.0%} of its choices are actions the dataset rarely holds ({rare_before:.0%} at the start)"
+            )
         if not seen:
             return None
         self.fired = True
-        return (f"train(): at update {step} the actor left the data: {'; '.join(seen)}; the critic rates its choices "
-                f"{q_gap:.2g} above the data's own; {self.advice}")
+        return (
+            f"train(): at update {step} the actor left the data: {'; '.join(seen)}; the critic rates its choices "
+            f"{q_gap:.2g} above the data's own; {self.advice}"
+        )

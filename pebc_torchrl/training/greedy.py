@@ -3,6 +3,7 @@
 What :mod:`pebc_torchrl.export` exports and what ``--algo fqe`` evaluates (see the export module's docstring for
 the outputs).
 """
+
 from __future__ import annotations
 
 import os
@@ -25,8 +26,16 @@ class GreedyExport(nn.Module):
     ``waypoints=True``, a plan [B, T, 2] that is scored by minus its squared distance to every prototype.
     """
 
-    def __init__(self, network: nn.Module, prototypes: torch.Tensor, *, head: int = 0, waypoints: bool = False,
-                 inputs: tuple[str, ...] = ("observation",), frame_stack: int = 0) -> None:
+    def __init__(
+        self,
+        network: nn.Module,
+        prototypes: torch.Tensor,
+        *,
+        head: int = 0,
+        waypoints: bool = False,
+        inputs: tuple[str, ...] = ("observation",),
+        frame_stack: int = 0,
+    ) -> None:
         super().__init__()
         self.network, self.head, self.waypoints = network, head, waypoints
         self.register_buffer("prototypes", prototypes.detach().float().clone())
@@ -55,13 +64,27 @@ def greedy_export(checkpoint: str | os.PathLike) -> tuple[GreedyExport, dict]:
         greedy = GreedyExport(policy.planner.module, vocabulary.prototypes, waypoints=True)
     else:
         pixels = cfg.network.kind.startswith("pixel_")
-        greedy = GreedyExport(policy.module.module, vocabulary.prototypes, head=["logits", "action_value"].index(key),
-                              inputs=("pixels", "observation") if pixels else ("observation",),
-                              frame_stack=cfg.network.frame_stack if pixels else 0)
-    metadata = {"algo": cfg.run.algo, "testbed": cfg.data.testbed, "world": cfg.data.world, "network": cfg.network.kind, "num_actions": len(vocabulary),
-                "horizon": vocabulary.horizon, "obs_dim": obs_dim_of(greedy), "acting_key": key,
-                "checkpoint": str(checkpoint), "dataset": cfg.data.dataset, "inputs": ",".join(greedy.inputs),
-                "frame_stack": greedy.frame_stack}
+        greedy = GreedyExport(
+            policy.module.module,
+            vocabulary.prototypes,
+            head=["logits", "action_value"].index(key),
+            inputs=("pixels", "observation") if pixels else ("observation",),
+            frame_stack=cfg.network.frame_stack if pixels else 0,
+        )
+    metadata = {
+        "algo": cfg.run.algo,
+        "testbed": cfg.data.testbed,
+        "world": cfg.data.world,
+        "network": cfg.network.kind,
+        "num_actions": len(vocabulary),
+        "horizon": vocabulary.horizon,
+        "obs_dim": obs_dim_of(greedy),
+        "acting_key": key,
+        "checkpoint": str(checkpoint),
+        "dataset": cfg.data.dataset,
+        "inputs": ",".join(greedy.inputs),
+        "frame_stack": greedy.frame_stack,
+    }
     return greedy.eval(), metadata
 
 

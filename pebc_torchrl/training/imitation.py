@@ -11,6 +11,7 @@ Examples:
     >>> sorted(ImitationLoss(net, regression=False)(batch).keys())
     ['bc_accuracy', 'loss_il']
 """
+
 from __future__ import annotations
 
 import torch

@@ -21,6 +21,7 @@ Examples:
     >>> result.step, sorted(p.name for p in result.run_dir.iterdir())
     (3, ['checkpoint.pt', 'config.json', 'logs', 'metrics.json'])
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -40,11 +41,13 @@ import torch.distributed as dist
 from tensordict import TensorDict
 from torchrl.record.loggers import get_logger
 
+from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.data import DatasetError
 from pebc_torchrl.envs.world import get_world, resolve_testbed
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.objectives import ActorWeightRamp, ForeachSoftUpdate, NonFiniteInputError
-from pebc_torchrl.cli import ConfigError
+from pebc_torchrl.progress import progress_bar, quiet_torchrl
+from pebc_torchrl.threads import CpuShareMonitor, use_threads
 from pebc_torchrl.training.algorithms import Algorithm, get_algorithm
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import DRIVING_FIELDS, TrainConfig
@@ -55,8 +58,6 @@ from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
 from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
 from pebc_torchrl.training.stopping import StopSignals, TrainingInterrupted
-from pebc_torchrl.progress import progress_bar, quiet_torchrl
-from pebc_torchrl.threads import CpuShareMonitor, use_threads
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["TrainResult", "TrainingInterrupted", "closed_loop_metrics", "train"]
@@ -97,7 +98,7 @@ def _all_reduce_mean(grads: list[torch.Tensor], world: int) -> None:
     flat /= world
     offset = 0
     for g in grads:
-        g.copy_(flat[offset:offset + g.numel()].view_as(g))
+        g.copy_(flat[offset : offset + g.numel()].view_as(g))
         offset += g.numel()
 
 
@@ -134,29 +135,40 @@ def _collapse_signals(run: "_Run", action: torch.Tensor | None = None) -> dict[s
         action = run.policy(heldout.select(*run.policy.in_keys).clone())["action"]
     heads = run.acting(heldout.select(*run.acting.in_keys).clone())
     weight = getattr(run.loss, "actor_weight", None)
-    return collapse_signals(heldout, action, logits=heads.get("logits") if algorithm.acting_key == "logits" else None,
-                            action_value=heads.get("action_value") if algorithm.acting_has_critic else None,
-                            rare=data.rare,
-                            prototypes=data.vocabulary.prototypes if data.vocabulary.has_trajectories else None,
-                            w_imitation=run.cfg.reward.w_imitation if data.world is not None else None,
-                            actor_weight=None if weight is None else float(weight))
+    return collapse_signals(
+        heldout,
+        action,
+        logits=heads.get("logits") if algorithm.acting_key == "logits" else None,
+        action_value=heads.get("action_value") if algorithm.acting_has_critic else None,
+        rare=data.rare,
+        prototypes=data.vocabulary.prototypes if data.vocabulary.has_trajectories else None,
+        w_imitation=run.cfg.reward.w_imitation if data.world is not None else None,
+        actor_weight=None if weight is None else float(weight),
+    )
 
 
 def closed_loop_metrics(cfg: TrainConfig, policy, vocabulary: ActionVocabulary) -> dict[str, float]:
     """The closed-loop evaluation hook: ``eval/<suite>/<metric>`` and ``eval/SRC``, ``eval/JSR``."""
     scenes = cfg.eval.scenes or None
     world = get_world(cfg.data.world)
-    suites = [world.build_suite("general", num_scenes=scenes, testbed=cfg.data.testbed),
-              world.build_suite("safety", num_scenes=scenes, runs=cfg.eval.runs or None,
-                                testbed=cfg.data.testbed)]
-    result = evaluate(policy, vocabulary=vocabulary, suites=suites, world=cfg.data.world, workers=cfg.execution.eval_workers)
-    return {f"eval/{suite}/{k}" if suite != "summary" else f"eval/{k}": v
-            for suite, values in result.metrics.items() for k, v in values.items()}
+    suites = [
+        world.build_suite("general", num_scenes=scenes, testbed=cfg.data.testbed),
+        world.build_suite("safety", num_scenes=scenes, runs=cfg.eval.runs or None, testbed=cfg.data.testbed),
+    ]
+    result = evaluate(
+        policy, vocabulary=vocabulary, suites=suites, world=cfg.data.world, workers=cfg.execution.eval_workers
+    )
+    return {
+        f"eval/{suite}/{k}" if suite != "summary" else f"eval/{k}": v
+        for suite, values in result.metrics.items()
+        for k, v in values.items()
+    }
 
 
 # ---------------------------------------------------------------------------------------------- the loop
-def train(cfg: TrainConfig, *, progress: bool = True,
-          evaluation: Callable[[torch.nn.Module], dict[str, float]] | None = None) -> TrainResult:
+def train(
+    cfg: TrainConfig, *, progress: bool = True, evaluation: Callable[[torch.nn.Module], dict[str, float]] | None = None
+) -> TrainResult:
     """Trains ``cfg`` (a resolved :class:`TrainConfig`) and returns its run directory and last metrics.
 
     ``evaluation(policy) -> {name: value}`` replaces the toy closed loop at ``eval_every`` and at the end
@@ -184,8 +196,11 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
     device = torch.device(cfg.run.device)
     run_dir = run_directory(cfg)
     checkpoint_path = run_dir / "checkpoint.pt"
-    state = load_checkpoint(checkpoint_path, device, required=("step", "loss", "optimizer", "scheduler", "rng")) \
-        if cfg.execution.resume and checkpoint_path.exists() else None
+    state = (
+        load_checkpoint(checkpoint_path, device, required=("step", "loss", "optimizer", "scheduler", "rng"))
+        if cfg.execution.resume and checkpoint_path.exists()
+        else None
+    )
     if state is not None and state["step"] >= cfg.run.steps:
         metrics_file = run_dir / "metrics.json"
         saved = json.loads(metrics_file.read_text()) if metrics_file.exists() else {"step": state["step"]}
@@ -195,16 +210,25 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
 
     # ---- assembly: everything that can fail on bad input happens before the run directory exists
     data = data_source(cfg, rank, progress)
-    if cfg.data.world and data.world is None and evaluation is None and algorithm.closed_loop and \
-            (cfg.eval.final or cfg.eval.every):
-        raise ConfigError(f"dataset {cfg.data.dataset} holds no world's rollouts (a dataset of your own): the closed loop "
-                          f"has no simulator to drive; pass evaluation=fn to train(), or final_eval=False and "
-                          f"eval_every=0 (--no-final-eval --eval-every 0)")
+    if (
+        cfg.data.world
+        and data.world is None
+        and evaluation is None
+        and algorithm.closed_loop
+        and (cfg.eval.final or cfg.eval.every)
+    ):
+        raise ConfigError(
+            f"dataset {cfg.data.dataset} holds no world's rollouts (a dataset of your own): the closed loop "
+            f"has no simulator to drive; pass evaluation=fn to train(), or final_eval=False and "
+            f"eval_every=0 (--no-final-eval --eval-every 0)"
+        )
     vocabulary = data.vocabulary
     if state is not None and state.get("dataset_fingerprint") not in (None, data.fingerprint):
-        raise DatasetError(f"--dataset {cfg.data.dataset} is not the dataset run {run_dir} was trained on (fingerprint "
-                           f"{data.fingerprint}, the run's {state['dataset_fingerprint']}): restore it, or start a "
-                           f"new run")
+        raise DatasetError(
+            f"--dataset {cfg.data.dataset} is not the dataset run {run_dir} was trained on (fingerprint "
+            f"{data.fingerprint}, the run's {state['dataset_fingerprint']}): restore it, or start a "
+            f"new run"
+        )
     network = make_network(cfg, vocabulary, obs_dim=data.obs_dim).to(device)
     if cfg.run.init:
         load_network_weights(network, cfg.run.init)  # before the loss: the EMA target starts as this copy
@@ -219,8 +243,14 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
     updater = ForeachSoftUpdate(loss, tau=cfg.loss.tau) if algorithm.has_target else None
     ramp = None
     if cfg.ramp.enabled and algorithm.uses_ramp:
-        ramp = ActorWeightRamp(loss, w_base=cfg.ramp.base, w_max=cfg.ramp.max, w_init=cfg.ramp.init, rho=cfg.ramp.rho,
-                               full_weight_at=cfg.ramp.full_weight_at or None)
+        ramp = ActorWeightRamp(
+            loss,
+            w_base=cfg.ramp.base,
+            w_max=cfg.ramp.max,
+            w_init=cfg.ramp.init,
+            rho=cfg.ramp.rho,
+            full_weight_at=cfg.ramp.full_weight_at or None,
+        )
     params = list(loss.parameters())
     if world > 1:  # every rank starts from rank 0's weights
         for p in params:
@@ -228,8 +258,11 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
         if updater is not None:
             updater.init_()
     optimizer = make_optimizer(params, cfg)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps) if cfg.optim.cosine else \
-        torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
+    scheduler = (
+        torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps)
+        if cfg.optim.cosine
+        else torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
+    )
     step = 0
     if state is not None:
         loss.load_state_dict(state["loss"])
@@ -242,16 +275,38 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
     created = not run_dir.exists()
     if rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
-        write_json(run_dir / "config.json", {k: v for k, v in cfg.to_dict().items()
-                                              if cfg.data.world or k not in DRIVING_FIELDS})
+        write_json(
+            run_dir / "config.json",
+            {k: v for k, v in cfg.to_dict().items() if cfg.data.world or k not in DRIVING_FIELDS},
+        )
         if cfg.execution.resume:  # a run killed before its first checkpoint restarts from step 0
             trim_logs(run_dir, step)
     try:
         if rank == 0 and progress:
             print(f"{cfg.run.algo} in {run_dir}: {threads}", flush=True)
-        return _loop(_Run(cfg, algorithm, data, rank, world, device, run_dir, step, loss, acting, policy, updater,
-                          ramp, params, optimizer, scheduler, progress, evaluation,
-                          state.get("diag_start") if state is not None else None))
+        return _loop(
+            _Run(
+                cfg,
+                algorithm,
+                data,
+                rank,
+                world,
+                device,
+                run_dir,
+                step,
+                loss,
+                acting,
+                policy,
+                updater,
+                ramp,
+                params,
+                optimizer,
+                scheduler,
+                progress,
+                evaluation,
+                state.get("diag_start") if state is not None else None,
+            )
+        )
     except BaseException:
         if rank == 0 and created and not checkpoint_path.exists():
             shutil.rmtree(run_dir, ignore_errors=True)  # nothing worth keeping: no checkpoint was written
@@ -302,8 +357,15 @@ def _sampler(data: TrainingData, cfg: TrainConfig) -> Callable[[], TensorDict]:
 
 
 def _loop(run: _Run) -> TrainResult:
-    cfg, algorithm, data, rank, world, device, run_dir = (run.cfg, run.algorithm, run.data, run.rank, run.world,
-                                                          run.device, run.run_dir)
+    cfg, algorithm, data, rank, world, device, run_dir = (
+        run.cfg,
+        run.algorithm,
+        run.data,
+        run.rank,
+        run.world,
+        run.device,
+        run.run_dir,
+    )
     loss, policy, optimizer, scheduler, params = run.loss, run.policy, run.optimizer, run.scheduler, run.params
     step, generator, vocabulary = run.step, data.generator, data.vocabulary
     checkpoint_path = run_dir / "checkpoint.pt"
@@ -315,21 +377,41 @@ def _loop(run: _Run) -> TrainResult:
             rngs = [None] * world
             dist.all_gather_object(rngs, _rng_state(generator))
         if rank == 0:
-            save_checkpoint(checkpoint_path, step=step, config=cfg, vocabulary=vocabulary,
-                            network=run.acting.state_dict(), loss=loss.state_dict(), optimizer=optimizer.state_dict(),
-                            scheduler=scheduler.state_dict(), rng=rngs if world > 1 else rngs[0],
-                            dataset_fingerprint=data.fingerprint, obs_dim=data.obs_dim, diag_start=run.diag_start)
+            save_checkpoint(
+                checkpoint_path,
+                step=step,
+                config=cfg,
+                vocabulary=vocabulary,
+                network=run.acting.state_dict(),
+                loss=loss.state_dict(),
+                optimizer=optimizer.state_dict(),
+                scheduler=scheduler.state_dict(),
+                rng=rngs if world > 1 else rngs[0],
+                dataset_fingerprint=data.fingerprint,
+                obs_dim=data.obs_dim,
+                diag_start=run.diag_start,
+            )
 
-    snapshot_steps = {round(i * cfg.run.steps / cfg.execution.snapshots) for i in range(cfg.execution.snapshots + 1)} if cfg.execution.snapshots \
+    snapshot_steps = (
+        {round(i * cfg.run.steps / cfg.execution.snapshots) for i in range(cfg.execution.snapshots + 1)}
+        if cfg.execution.snapshots
         else set()
+    )
 
     def snapshot():
         """The loss (network, EMA target, ramp) at this step, as a checkpoint ``load_policy`` reads."""
         if rank == 0 and step in snapshot_steps:
             (run_dir / "snapshots").mkdir(exist_ok=True)
-            save_checkpoint(run_dir / "snapshots" / f"step_{step}.pt", step=step, config=cfg, vocabulary=vocabulary,
-                            network=run.acting.state_dict(), loss=loss.state_dict(),
-                            dataset_fingerprint=data.fingerprint, obs_dim=data.obs_dim)
+            save_checkpoint(
+                run_dir / "snapshots" / f"step_{step}.pt",
+                step=step,
+                config=cfg,
+                vocabulary=vocabulary,
+                network=run.acting.state_dict(),
+                loss=loss.state_dict(),
+                dataset_fingerprint=data.fingerprint,
+                obs_dim=data.obs_dim,
+            )
 
     def stop_requested(signals: StopSignals) -> int:
         """The signal received (0: none); under DDP rank 0's decides, so every rank stops at the same step."""
@@ -353,7 +435,8 @@ def _loop(run: _Run) -> TrainResult:
             key, value = algorithm.loss_keys[column], float(values[row, column])
             raise FloatingPointError(
                 f"non-finite {key} = {value} at step {unchecked[row][0]}; the last good checkpoint is "
-                f"{checkpoint_path if checkpoint_path.exists() else 'none'}.")
+                f"{checkpoint_path if checkpoint_path.exists() else 'none'}."
+            )
         unchecked.clear()
 
     # the update's loss: compiled (forward and backward; CUDA graphs where the device has them), under bf16.
@@ -364,8 +447,11 @@ def _loop(run: _Run) -> TrainResult:
     # each run a new loss, batch size or class) and silently train eagerly from its ninth run on.
     if cfg.run.compile:
         torch.compiler.reset()
-    loss_fn = torch.compile(loss.forward, mode="reduce-overhead" if device.type == "cuda" else None,
-                            dynamic=False) if cfg.run.compile else loss.forward
+    loss_fn = (
+        torch.compile(loss.forward, mode="reduce-overhead" if device.type == "cuda" else None, dynamic=False)
+        if cfg.run.compile
+        else loss.forward
+    )
     precision = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if cfg.run.bf16 else contextlib.nullcontext
     metrics: dict[str, float] = {}
     bar = progress_bar(total=cfg.run.steps, initial=step, desc=cfg.run.algo, disable=rank != 0 or not run.progress)
@@ -392,7 +478,8 @@ def _loop(run: _Run) -> TrainResult:
                 term = "loss_critic's TD target" if "reward" in str(err) else "the loss"
                 raise FloatingPointError(
                     f"{str(err).rstrip('.')}, in the batch of step {step} (read by {term}); the last good "
-                    f"checkpoint is {checkpoint_path if checkpoint_path.exists() else 'none'}.") from None
+                    f"checkpoint is {checkpoint_path if checkpoint_path.exists() else 'none'}."
+                ) from None
             # the finiteness check stays on the device and is read at the next logging or checkpoint step
             # (no host synchronisation per update): a non-finite loss stops the run at most log_every
             # updates late, and never after a checkpoint that holds its consequences
@@ -409,9 +496,17 @@ def _loop(run: _Run) -> TrainResult:
             updates_this_run += 1
             bar.update(1)
             received = stop_requested(signals)
-            stopping = bool(received) or step == cfg.run.steps or (cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after)
-            if stopping or step % cfg.run.log_every == 0 or step % cfg.run.checkpoint_every == 0 or \
-                    (cfg.eval.every and step % cfg.eval.every == 0):
+            stopping = (
+                bool(received)
+                or step == cfg.run.steps
+                or (cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after)
+            )
+            if (
+                stopping
+                or step % cfg.run.log_every == 0
+                or step % cfg.run.checkpoint_every == 0
+                or (cfg.eval.every and step % cfg.eval.every == 0)
+            ):
                 check_finite()
             # ---- logging, evaluation, checkpoints
             log_now = step % cfg.run.log_every == 0 or step == cfg.run.steps
@@ -421,17 +516,23 @@ def _loop(run: _Run) -> TrainResult:
                 metrics = {f"train/{k}": float(v.detach().mean()) for k, v in out.items()}
                 metrics["train/lr"] = scheduler.get_last_lr()[0]
                 metrics["train/updates_per_s"] = (step - window_step) / max(time.perf_counter() - window_start, 1e-9)
-                bar.set_postfix({k.split("/")[1]: f"{v:.3g}" for k, v in metrics.items() if "loss_" in k},
-                                refresh=False)
-            if rank == 0 and ((cfg.eval.every and step % cfg.eval.every == 0) or
-                              (cfg.eval.final and step == cfg.run.steps)):
+                bar.set_postfix(
+                    {k.split("/")[1]: f"{v:.3g}" for k, v in metrics.items() if "loss_" in k}, refresh=False
+                )
+            if rank == 0 and (
+                (cfg.eval.every and step % cfg.eval.every == 0) or (cfg.eval.final and step == cfg.run.steps)
+            ):
                 metrics.update(_diagnostics(run))
                 message = guard.check(step, metrics) if guard is not None else None
                 if message:
                     warnings.warn(message, UserWarning, stacklevel=3)
                 if run.evaluation is not None:
-                    metrics.update({k if k.startswith("eval/") else f"eval/{k}": float(v)
-                                    for k, v in run.evaluation(policy).items()})
+                    metrics.update(
+                        {
+                            k if k.startswith("eval/") else f"eval/{k}": float(v)
+                            for k, v in run.evaluation(policy).items()
+                        }
+                    )
                 elif algorithm.closed_loop and cfg.data.world:  # no world, no evaluation given: the diagnostics only
                     metrics.update(closed_loop_metrics(cfg, policy, vocabulary))
             if logger is not None and log_now:

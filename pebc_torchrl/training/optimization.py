@@ -9,6 +9,7 @@ Examples:
     >>> optimizer.defaults["lr"], optimizer.defaults["fused"]
     (0.0003, True)
 """
+
 from __future__ import annotations
 
 import torch
@@ -37,7 +38,9 @@ def make_optimizer(params: list[torch.Tensor], cfg: TrainConfig) -> torch.optim.
     """The run's AdamW (``cfg.optim.lr``, ``cfg.optim.weight_decay``), on torch's fused kernel where the parameters allow it:
     one call per update instead of a Python loop over the tensors (3x faster at ~330k parameters on one CPU core;
     the same update to float rounding)."""
-    return torch.optim.AdamW(params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, fused=_fused_kernel(params) or None)
+    return torch.optim.AdamW(
+        params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, fused=_fused_kernel(params) or None
+    )
 
 
 def use_fused_kernel(optimizer: torch.optim.Optimizer) -> None:

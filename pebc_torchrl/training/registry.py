@@ -13,6 +13,7 @@ Examples:
     >>> get_algorithm("cql").acting_key, get_algorithm("il_reg").needs_dataset, get_algorithm("cql").options[:4]
     ('action_value', False, ('gamma', 'tau', 'detach_critic_trunk', 'cql_weight'))
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -91,6 +92,8 @@ def algorithm_table() -> str:
     """The registry as a Markdown table (``--algo``, what it trains, whether it needs a dataset); the docs hold it
     and a test keeps them equal."""
     lines = ["| `--algo` | what it trains | offline dataset |", "|---|---|---|"]
-    lines += [f"| `{a.name}` | {a.description} | {'yes' if a.needs_dataset else 'no (the expert logs)'} |"
-              for a in ALGORITHMS.values()]
+    lines += [
+        f"| `{a.name}` | {a.description} | {'yes' if a.needs_dataset else 'no (the expert logs)'} |"
+        for a in ALGORITHMS.values()
+    ]
     return "\n".join(lines)

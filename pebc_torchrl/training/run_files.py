@@ -8,6 +8,7 @@ Examples:
     >>> run_directory(resolve_config("smoke", out=str(root), run_name="a")).name
     'a'
 """
+
 from __future__ import annotations
 
 import json
@@ -34,10 +35,13 @@ def run_directory(cfg: TrainConfig) -> Path:
             raise RunDirectoryError(f"--resume {run_dir}: not a run directory (no config.json)")
         return run_dir
     prefix = {"toy": "ToyDriving", "": "Own"}.get(cfg.data.world, cfg.data.world.capitalize())
-    run_dir = Path(cfg.execution.out) / (cfg.execution.run_name or f"{prefix}__{cfg.run.algo}__{cfg.run.seed}__{int(time.time())}")
+    run_dir = Path(cfg.execution.out) / (
+        cfg.execution.run_name or f"{prefix}__{cfg.run.algo}__{cfg.run.seed}__{int(time.time())}"
+    )
     if run_dir.exists():
-        raise RunDirectoryError(f"run directory {run_dir} exists: choose another --run-name, or continue it "
-                                f"with --resume {run_dir}")
+        raise RunDirectoryError(
+            f"run directory {run_dir} exists: choose another --run-name, or continue it with --resume {run_dir}"
+        )
     return run_dir
 
 

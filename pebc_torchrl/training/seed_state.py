@@ -21,6 +21,7 @@ Examples:
     >>> one.keys() == PEBCLoss(nets[1]).state_dict().keys()
     True
 """
+
 from __future__ import annotations
 
 import torch
@@ -81,9 +82,12 @@ class SeedStates:
     # ------------------------------------------------------------------ AdamW
     def seed_optimizer(self, state: dict, index: int) -> dict:
         """Copy ``index`` of the batched optimiser's state dict as the single run's optimiser's."""
-        per_param = {self.position[i]: {k: v if k == "step" else self._split(self.batched_names[i], v, index)
-                                        for k, v in entry.items()}
-                     for i, entry in state["state"].items()}
+        per_param = {
+            self.position[i]: {
+                k: v if k == "step" else self._split(self.batched_names[i], v, index) for k, v in entry.items()
+            }
+            for i, entry in state["state"].items()
+        }
         return {"state": per_param, "param_groups": [dict(g) for g in state["param_groups"]]}
 
     def stack_optimizer(self, states: list[dict]) -> dict:
@@ -92,8 +96,9 @@ class SeedStates:
         for i, name in enumerate(self.batched_names):
             entries = [s["state"].get(self.position[i]) for s in states]
             if entries[0] is not None:
-                per_param[i] = {k: entries[0][k] if k == "step" else self._join(name, [e[k] for e in entries])
-                                for k in entries[0]}
+                per_param[i] = {
+                    k: entries[0][k] if k == "step" else self._join(name, [e[k] for e in entries]) for k in entries[0]
+                }
         return {"state": per_param, "param_groups": [dict(g) for g in states[0]["param_groups"]]}
 
     # ------------------------------------------------------------------ the network

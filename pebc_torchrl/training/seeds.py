@@ -40,6 +40,7 @@ Examples:
     >>> [r.step for r in results], sorted(p.name for p in results[1].run_dir.iterdir())
     ([4, 4, 4], ['checkpoint.pt', 'config.json', 'logs', 'metrics.json'])
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -71,11 +72,11 @@ from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.data_source import TrainingData, data_source
 from pebc_torchrl.training.diagnostics import CollapseGuard
 from pebc_torchrl.training.loop import TrainResult, _collapse_signals, _diagnostics, _Run
-from pebc_torchrl.training.stopping import StopSignals, TrainingInterrupted
 from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
 from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
 from pebc_torchrl.training.seed_state import SeedStates
+from pebc_torchrl.training.stopping import StopSignals, TrainingInterrupted
 
 __all__ = ["PER_SEED_FIELDS", "seed_batching_refusal", "train_seeds"]
 
@@ -88,19 +89,26 @@ def seed_batching_refusal(cfg: TrainConfig) -> str | None:
     """Why :func:`train_seeds` cannot train ``cfg``'s seeds together (None: it can)."""
     reason = get_algorithm(cfg.run.algo).seed_batching
     if reason is not None:
-        return (f"--algo {cfg.run.algo} does not support seed batching: {reason}; train its seeds one by one with "
-                f"train()")
+        return (
+            f"--algo {cfg.run.algo} does not support seed batching: {reason}; train its seeds one by one with train()"
+        )
     if cfg.loss.normalize_rl:
         return "seed batching with --normalize-rl is not supported: the RL scale would pool the seeds' batches"
     if reads_slices(cfg):
-        return (f"seed batching with --value-estimator {cfg.loss.value_estimator} is not supported (the batched "
-                f"update reads single transitions); train its seeds one by one with train()")
+        return (
+            f"seed batching with --value-estimator {cfg.loss.value_estimator} is not supported (the batched "
+            f"update reads single transitions); train its seeds one by one with train()"
+        )
     if cfg.network.kind.startswith("pixel_"):
-        return ("seed batching of the pixel networks is not supported (their convolutions are not stacked across "
-                "seeds); train their seeds one by one with train()")
+        return (
+            "seed batching of the pixel networks is not supported (their convolutions are not stacked across "
+            "seeds); train their seeds one by one with train()"
+        )
     if cfg.network.kind == "action_query":
-        return ("seed batching of the action-query network is not supported: torch has no vmap rule for the "
-                "attention inside nn.MultiheadAttention on CPU; use the mlp or mlp_prototype network")
+        return (
+            "seed batching of the action-query network is not supported: torch has no vmap rule for the "
+            "attention inside nn.MultiheadAttention on CPU; use the mlp or mlp_prototype network"
+        )
     return None
 
 
@@ -111,8 +119,10 @@ def _check_configs(configs: Sequence[TrainConfig]) -> None:
     for cfg, values in zip(configs, common):
         if values != common[0]:
             differing = sorted(k for k in values if values[k] != common[0][k])
-            raise ValueError(f"train_seeds: the configs may differ only in {', '.join(PER_SEED_FIELDS)}; "
-                             f"seed {cfg.run.seed} differs in {', '.join(differing)}")
+            raise ValueError(
+                f"train_seeds: the configs may differ only in {', '.join(PER_SEED_FIELDS)}; "
+                f"seed {cfg.run.seed} differs in {', '.join(differing)}"
+            )
     if len({bool(c.execution.resume) for c in configs}) > 1:
         raise ValueError("train_seeds: resume every seed (each its own run directory) or none")
     reason = seed_batching_refusal(configs[0])
@@ -166,12 +176,18 @@ def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult
     run_dirs = [run_directory(c) for c in configs]
     if len(set(run_dirs)) != len(run_dirs):
         raise ValueError("train_seeds: the configs name the same run directory")
-    resumed = [load_checkpoint(d / "checkpoint.pt", device, required=_RESUME_KEYS)
-               if c.execution.resume and (d / "checkpoint.pt").exists() else None for c, d in zip(configs, run_dirs)]
+    resumed = [
+        load_checkpoint(d / "checkpoint.pt", device, required=_RESUME_KEYS)
+        if c.execution.resume and (d / "checkpoint.pt").exists()
+        else None
+        for c, d in zip(configs, run_dirs)
+    ]
     steps = {None if state is None else int(state["step"]) for state in resumed}
     if len(steps) > 1:
-        raise ValueError(f"train_seeds: the seeds' checkpoints are at different steps ({sorted(map(str, steps))}); "
-                         f"continue each seed with train(resume=...)")
+        raise ValueError(
+            f"train_seeds: the seeds' checkpoints are at different steps ({sorted(map(str, steps))}); "
+            f"continue each seed with train(resume=...)"
+        )
     if resumed[0] is not None and resumed[0]["step"] >= cfg.run.steps:
         results = []
         for run_dir, state in zip(run_dirs, resumed):
@@ -191,20 +207,30 @@ def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult
         if c.run.init:
             load_network_weights(network, c.run.init)
         networks.append(network)
-    ensemble = TensorDictModule(SeedEnsemble([n.module for n in networks]), in_keys=networks[0].in_keys,
-                                out_keys=networks[0].out_keys).to(device)
+    ensemble = TensorDictModule(
+        SeedEnsemble([n.module for n in networks]), in_keys=networks[0].in_keys, out_keys=networks[0].out_keys
+    ).to(device)
     loss = algorithm.make_loss(cfg, ensemble, vocabulary).to(device)
     loss.reduction = "none"  # per-seed losses [S, B]: each seed's mean is its own objective
     states = SeedStates(loss, ensemble.module, algorithm.make_loss(cfg, networks[0], vocabulary))
     updater = ForeachSoftUpdate(loss, tau=cfg.loss.tau) if algorithm.has_target else None
     ramp = None
     if cfg.ramp.enabled and algorithm.uses_ramp:
-        ramp = ActorWeightRamp(loss, w_base=cfg.ramp.base, w_max=cfg.ramp.max, w_init=cfg.ramp.init, rho=cfg.ramp.rho,
-                               full_weight_at=cfg.ramp.full_weight_at or None)
+        ramp = ActorWeightRamp(
+            loss,
+            w_base=cfg.ramp.base,
+            w_max=cfg.ramp.max,
+            w_init=cfg.ramp.init,
+            rho=cfg.ramp.rho,
+            full_weight_at=cfg.ramp.full_weight_at or None,
+        )
     params = list(loss.parameters())
     optimizer = make_optimizer(params, cfg)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps) if cfg.optim.cosine else \
-        torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
+    scheduler = (
+        torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps)
+        if cfg.optim.cosine
+        else torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
+    )
     step = 0
     if resumed[0] is not None:
         loss.load_state_dict(states.stack_loss([state["loss"] for state in resumed]))
@@ -223,8 +249,24 @@ def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult
         write_json(run_dir / "config.json", c.to_dict())
         if c.execution.resume:
             trim_logs(run_dir, step)
-    batched = _Batched(configs, algorithm, sources, device, run_dirs, step, loss, ensemble, states, updater, ramp,
-                       params, optimizer, scheduler, progress, [s.get("diag_start") if s else None for s in resumed])
+    batched = _Batched(
+        configs,
+        algorithm,
+        sources,
+        device,
+        run_dirs,
+        step,
+        loss,
+        ensemble,
+        states,
+        updater,
+        ramp,
+        params,
+        optimizer,
+        scheduler,
+        progress,
+        [s.get("diag_start") if s else None for s in resumed],
+    )
     try:
         if progress:
             print(f"{cfg.run.algo} x{len(configs)} seeds in {run_dirs[0].parent}: {threads}", flush=True)
@@ -239,15 +281,34 @@ def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult
 def _suites(cfg: TrainConfig) -> tuple:
     """The in-loop suites of :func:`~pebc_torchrl.training.closed_loop_metrics`."""
     world, scenes = get_world(cfg.data.world), cfg.eval.scenes or None
-    return (world.build_suite("general", num_scenes=scenes, testbed=cfg.data.testbed),
-            world.build_suite("safety", num_scenes=scenes, runs=cfg.eval.runs or None, testbed=cfg.data.testbed))
+    return (
+        world.build_suite("general", num_scenes=scenes, testbed=cfg.data.testbed),
+        world.build_suite("safety", num_scenes=scenes, runs=cfg.eval.runs or None, testbed=cfg.data.testbed),
+    )
 
 
 class _Batched:
     """The loop of a batched run, and each seed's single-run view of it (checkpoints, evaluations)."""
 
-    def __init__(self, configs, algorithm, sources, device, run_dirs, step, loss, ensemble, states, updater, ramp,
-                 params, optimizer, scheduler, progress, diag_start) -> None:
+    def __init__(
+        self,
+        configs,
+        algorithm,
+        sources,
+        device,
+        run_dirs,
+        step,
+        loss,
+        ensemble,
+        states,
+        updater,
+        ramp,
+        params,
+        optimizer,
+        scheduler,
+        progress,
+        diag_start,
+    ) -> None:
         self.configs, self.algorithm, self.sources, self.device = configs, algorithm, sources, device
         self.run_dirs, self.step, self.loss, self.ensemble, self.states = run_dirs, step, loss, ensemble, states
         self.updater, self.ramp, self.params, self.optimizer = updater, ramp, params, optimizer
@@ -262,24 +323,57 @@ class _Batched:
             network = make_network(c, self.vocabulary, obs_dim=source.obs_dim).to(self.device)
         loss = self.algorithm.make_loss(c, network, self.vocabulary).to(self.device)
         if self.algorithm.has_target:  # its loss knows its target is updated (never stepped: an evaluation); made
-            ForeachSoftUpdate(loss, tau=c.loss.tau)  # before the state is loaded, as it copies the network to the target
+            ForeachSoftUpdate(
+                loss, tau=c.loss.tau
+            )  # before the state is loaded, as it copies the network to the target
         loss.load_state_dict(self.states.seed_loss(self.loss.state_dict(), index))
         acting = self.algorithm.acting(loss, network)
-        return _Run(c, self.algorithm, source, 0, 1, self.device, self.run_dirs[index], self.step, loss, acting,
-                    make_policy(c, acting.eval(), self.vocabulary), None, None, [], None, None, False, None,
-                    self.diag_start[index])
+        return _Run(
+            c,
+            self.algorithm,
+            source,
+            0,
+            1,
+            self.device,
+            self.run_dirs[index],
+            self.step,
+            loss,
+            acting,
+            make_policy(c, acting.eval(), self.vocabulary),
+            None,
+            None,
+            [],
+            None,
+            None,
+            False,
+            None,
+            self.diag_start[index],
+        )
 
     def save(self, index: int, path: Path, *, resumable: bool) -> None:
         c, source = self.configs[index], self.sources[index]
         state = {"loss": self.states.seed_loss(self.loss.state_dict(), index)}
         if resumable:
-            state.update(optimizer=self.states.seed_optimizer(self.optimizer.state_dict(), index),
-                         scheduler=self.scheduler.state_dict(), diag_start=self.diag_start[index],
-                         rng={"torch": torch.get_rng_state(), "buffer": source.generator.get_state(),
-                              "python": random.getstate()})
-        save_checkpoint(path, step=self.step, config=c, vocabulary=self.vocabulary,
-                        network=self.states.seed_network(self.ensemble.module, index),
-                        dataset_fingerprint=source.fingerprint, obs_dim=source.obs_dim, **state)
+            state.update(
+                optimizer=self.states.seed_optimizer(self.optimizer.state_dict(), index),
+                scheduler=self.scheduler.state_dict(),
+                diag_start=self.diag_start[index],
+                rng={
+                    "torch": torch.get_rng_state(),
+                    "buffer": source.generator.get_state(),
+                    "python": random.getstate(),
+                },
+            )
+        save_checkpoint(
+            path,
+            step=self.step,
+            config=c,
+            vocabulary=self.vocabulary,
+            network=self.states.seed_network(self.ensemble.module, index),
+            dataset_fingerprint=source.fingerprint,
+            obs_dim=source.obs_dim,
+            **state,
+        )
 
     def checkpoint(self) -> None:
         for index, run_dir in enumerate(self.run_dirs):
@@ -295,10 +389,19 @@ class _Batched:
                 warnings.warn(f"seed {run.cfg.run.seed}: {message}", UserWarning, stacklevel=4)
         cfg = self.configs[0]
         if self.algorithm.closed_loop and cfg.data.world:
-            for values, result in zip(metrics, evaluate_together([run.policy for run in runs], suites=_suites(cfg),
-                                                                 vocabulary=self.vocabulary, world=cfg.data.world)):
-                values.update({f"eval/{suite}/{k}" if suite != "summary" else f"eval/{k}": v
-                               for suite, entries in result.metrics.items() for k, v in entries.items()})
+            for values, result in zip(
+                metrics,
+                evaluate_together(
+                    [run.policy for run in runs], suites=_suites(cfg), vocabulary=self.vocabulary, world=cfg.data.world
+                ),
+            ):
+                values.update(
+                    {
+                        f"eval/{suite}/{k}" if suite != "summary" else f"eval/{k}": v
+                        for suite, entries in result.metrics.items()
+                        for k, v in entries.items()
+                    }
+                )
         return metrics
 
     # ------------------------------------------------------------------ the loop
@@ -307,8 +410,11 @@ class _Batched:
         loss, optimizer, scheduler, params = self.loss, self.optimizer, self.scheduler, self.params
         loggers = [get_logger(cfg.run.logger, logger_name=str(d), experiment_name="logs") for d in self.run_dirs]
         sampler = _StackedSampler(self.sources, cfg.data.batch_size)
-        snapshot_steps = {round(i * cfg.run.steps / cfg.execution.snapshots)
-                          for i in range(cfg.execution.snapshots + 1)} if cfg.execution.snapshots else set()
+        snapshot_steps = (
+            {round(i * cfg.run.steps / cfg.execution.snapshots) for i in range(cfg.execution.snapshots + 1)}
+            if cfg.execution.snapshots
+            else set()
+        )
 
         def snapshot() -> None:
             if self.step in snapshot_steps:
@@ -326,16 +432,21 @@ class _Batched:
             if bad.numel():
                 row, term = int(bad[0, 0]), int(bad[0, 1])
                 seeds = [configs[int(s)].run.seed for s in bad[bad[:, 0] == row][:, 2].unique()]
-                raise FloatingPointError(f"non-finite {algorithm.loss_keys[term]} at step {unchecked[row][0]} for seeds "
-                                         f"{seeds}; the last good checkpoints are in the run directories "
-                                         f"({self.run_dirs[0].parent}).")
+                raise FloatingPointError(
+                    f"non-finite {algorithm.loss_keys[term]} at step {unchecked[row][0]} for seeds "
+                    f"{seeds}; the last good checkpoints are in the run directories "
+                    f"({self.run_dirs[0].parent})."
+                )
             unchecked.clear()
 
         if cfg.run.compile:
             torch.compiler.reset()  # see train(): a worker's ninth compiled loss would silently run eagerly
         # on CUDA under CUDA graphs (the whole batched forward and backward replayed as one graph)
-        loss_fn = torch.compile(loss.forward, mode="reduce-overhead" if self.device.type == "cuda" else None,
-                                dynamic=False) if cfg.run.compile else loss.forward
+        loss_fn = (
+            torch.compile(loss.forward, mode="reduce-overhead" if self.device.type == "cuda" else None, dynamic=False)
+            if cfg.run.compile
+            else loss.forward
+        )
         guards: list[CollapseGuard | None] = [None] * len(configs)
         if self.sources[0].heldout is not None and (cfg.eval.every or cfg.eval.final):
             for index in range(len(configs)):
@@ -343,8 +454,12 @@ class _Batched:
                     self.diag_start[index] = _collapse_signals(self.seed_run(index))
                 guards[index] = CollapseGuard(self.diag_start[index])
         metrics: list[dict[str, float]] = [{} for _ in configs]
-        bar = progress_bar(total=cfg.run.steps, initial=self.step, desc=f"{cfg.run.algo} x{len(configs)} seeds",
-                           disable=not self.progress)
+        bar = progress_bar(
+            total=cfg.run.steps,
+            initial=self.step,
+            desc=f"{cfg.run.algo} x{len(configs)} seeds",
+            disable=not self.progress,
+        )
         window_start, window_step, updates_this_run = time.perf_counter(), self.step, 0
         snapshot()
         with contextlib.closing(bar), StopSignals() as signals:
@@ -364,10 +479,15 @@ class _Batched:
                 bar.update(1)
                 step = self.step
                 received = signals.received
-                evaluate_now = (cfg.eval.every and step % cfg.eval.every == 0) or (cfg.eval.final and step == cfg.run.steps)
+                evaluate_now = (cfg.eval.every and step % cfg.eval.every == 0) or (
+                    cfg.eval.final and step == cfg.run.steps
+                )
                 log_now = step % cfg.run.log_every == 0 or step == cfg.run.steps
-                stopping = bool(received) or step == cfg.run.steps or \
-                    (cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after)
+                stopping = (
+                    bool(received)
+                    or step == cfg.run.steps
+                    or (cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after)
+                )
                 if stopping or log_now or evaluate_now or step % cfg.run.checkpoint_every == 0:
                     check_finite()
                 # ---- logging, evaluations, checkpoints, per seed
@@ -376,7 +496,9 @@ class _Batched:
                     values = per_seed.detach().cpu()
                     lr = scheduler.get_last_lr()[0]
                     for index in range(len(configs)):
-                        metrics[index] = {f"train/{k}": float(values[t, index]) for t, k in enumerate(algorithm.loss_keys)}
+                        metrics[index] = {
+                            f"train/{k}": float(values[t, index]) for t, k in enumerate(algorithm.loss_keys)
+                        }
                         metrics[index].update({"train/lr": lr, "train/updates_per_s": rate})
                 if evaluate_now:
                     for values, extra in zip(metrics, self.evaluate(guards)):
@@ -397,10 +519,12 @@ class _Batched:
                         self.checkpoint()
                     bar.close()
                     interrupted = TrainingInterrupted(received, step, self.run_dirs[0])
-                    interrupted.args = (f"interrupted at step {step}; every seed's checkpoint is in its run directory "
-                                        f"under {self.run_dirs[0].parent}: continue them with train_seeds (each "
-                                        f"config's resume naming its directory), or one with "
-                                        f"python recipes/train.py --resume DIR",)
+                    interrupted.args = (
+                        f"interrupted at step {step}; every seed's checkpoint is in its run directory "
+                        f"under {self.run_dirs[0].parent}: continue them with train_seeds (each "
+                        f"config's resume naming its directory), or one with "
+                        f"python recipes/train.py --resume DIR",
+                    )
                     print(interrupted, flush=True)
                     raise interrupted
         results = []

@@ -7,6 +7,7 @@ Examples:
     >>> TrainingInterrupted(2, 40, Path("runs/a")).exit_code
     130
 """
+
 from __future__ import annotations
 
 import signal

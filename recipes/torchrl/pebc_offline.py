@@ -12,6 +12,7 @@ closure (loss, backward, clipping, AdamW) is compiled with ``--compile`` and, on
 ``train/...`` and ``eval/...``. The defaults are the ``toy`` preset of ``recipes/train.py``, update for update: the
 same network, loss and schedule from the same seed (a test compares their losses).
 """
+
 from __future__ import annotations
 
 import time
@@ -61,10 +62,12 @@ class Config:
 
 def make_replay_buffer(dataset: OfflineDataset, cfg: Config) -> TensorDictReplayBuffer:
     """The dataset's transitions (with their labels) in a memory-mapped TorchRL buffer, sampled with replacement."""
-    buffer = TensorDictReplayBuffer(storage=LazyMemmapStorage(len(dataset), scratch_dir=Path(cfg.out) / "buffer",
-                                                              device=cfg.device),
-                                    sampler=RandomSampler(), batch_size=cfg.batch_size,
-                                    generator=torch.Generator().manual_seed(cfg.seed))
+    buffer = TensorDictReplayBuffer(
+        storage=LazyMemmapStorage(len(dataset), scratch_dir=Path(cfg.out) / "buffer", device=cfg.device),
+        sampler=RandomSampler(),
+        batch_size=cfg.batch_size,
+        generator=torch.Generator().manual_seed(cfg.seed),
+    )
     buffer.extend(dataset.transitions.select(*dataset.transitions.keys(True, True)))
     return buffer
 
@@ -73,9 +76,12 @@ def make_network(dataset: OfflineDataset, cfg: Config) -> TensorDictModule:
     """The MLP actor-critic over the dataset's vocabulary (trajectory-embedding heads when it has trajectories)."""
     torch.manual_seed(cfg.seed)
     vocabulary = dataset.vocabulary
-    module = MLPActorCritic(int(dataset.transitions["observation"].shape[-1]), len(vocabulary),
-                            hidden_dim=cfg.hidden_dim,
-                            prototypes=vocabulary.prototypes if vocabulary.has_trajectories else None)
+    module = MLPActorCritic(
+        int(dataset.transitions["observation"].shape[-1]),
+        len(vocabulary),
+        hidden_dim=cfg.hidden_dim,
+        prototypes=vocabulary.prototypes if vocabulary.has_trajectories else None,
+    )
     network = TensorDictModule(module, in_keys=["observation"], out_keys=["logits", "action_value"])
     if cfg.init:
         state = torch.load(cfg.init, map_location="cpu", weights_only=False)
@@ -105,8 +111,11 @@ def main(cfg: Config) -> dict[str, float]:
         grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.grad_clip)
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
-        return out.select("loss_critic", "loss_actor", "loss_bc", "q_value", "bc_accuracy").detach().set(
-            "grad_norm", grad_norm.detach())
+        return (
+            out.select("loss_critic", "loss_actor", "loss_bc", "q_value", "bc_accuracy")
+            .detach()
+            .set("grad_norm", grad_norm.detach())
+        )
 
     if cfg.compile:
         update = torch.compile(update, mode=None)
@@ -122,22 +131,33 @@ def main(cfg: Config) -> dict[str, float]:
         scheduler.step()
         if step % cfg.log_every == 0 or step == cfg.steps:
             metrics = {f"train/{k}": float(v) for k, v in out.items()}
-            metrics.update({"train/actor_weight": float(loss.actor_weight), "train/lr": scheduler.get_last_lr()[0],
-                            "train/updates_per_s": step / (time.perf_counter() - start)})
+            metrics.update(
+                {
+                    "train/actor_weight": float(loss.actor_weight),
+                    "train/lr": scheduler.get_last_lr()[0],
+                    "train/updates_per_s": step / (time.perf_counter() - start),
+                }
+            )
             for name, value in metrics.items():
                 logger.log_scalar(name, value, step=step)
     if cfg.eval_scenes:
         from pebc_torchrl.envs import build_suite
         from pebc_torchrl.evaluation import evaluate
 
-        result = evaluate(loss.network, vocabulary=dataset.vocabulary,
-                          suites=(build_suite("general", num_scenes=cfg.eval_scenes,
-                                              testbed=dataset.metadata["env_spec"]["testbed"]),))
+        result = evaluate(
+            loss.network,
+            vocabulary=dataset.vocabulary,
+            suites=(
+                build_suite("general", num_scenes=cfg.eval_scenes, testbed=dataset.metadata["env_spec"]["testbed"]),
+            ),
+        )
         for name, value in result.metrics["general"].items():
             metrics[f"eval/general/{name}"] = value
             logger.log_scalar(f"eval/general/{name}", value, step=cfg.steps)
-    torch.save({"network": loss.network.state_dict(), "loss": loss.state_dict(), "config": vars(cfg)},
-               Path(cfg.out) / "checkpoint.pt")
+    torch.save(
+        {"network": loss.network.state_dict(), "loss": loss.state_dict(), "config": vars(cfg)},
+        Path(cfg.out) / "checkpoint.pt",
+    )
     print(" ".join(f"{k}={v:.4g}" for k, v in metrics.items() if isinstance(v, float)))
     return metrics
 

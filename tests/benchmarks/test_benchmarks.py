@@ -1,4 +1,5 @@
 """The benchmark scripts run end to end on tiny sizes and write the JSON they promise."""
+
 import dataclasses
 import json
 import math
@@ -8,7 +9,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from support import load_script, run_script
 
 from pebc_torchrl.study import calibration as study_calibration
@@ -18,8 +18,13 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
 def run(script, *args):
-    return subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args],
-                          capture_output=True, text=True, timeout=300, check=True)
+    return subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / script), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
 
 
 def run_here(script, *args) -> str:
@@ -31,8 +36,22 @@ def run_here(script, *args) -> str:
 
 def test_loss_throughput_writes_rows(tmp_path):
     out = tmp_path / "loss.json"
-    stdout = run_here("loss_throughput.py", "--num-actions", "16", "--batch-size", "8", "--rounds", "1",
-                      "--iters", "1", "--no-compile", "--devices", "cpu", "--out", str(out))
+    stdout = run_here(
+        "loss_throughput.py",
+        "--num-actions",
+        "16",
+        "--batch-size",
+        "8",
+        "--rounds",
+        "1",
+        "--iters",
+        "1",
+        "--no-compile",
+        "--devices",
+        "cpu",
+        "--out",
+        str(out),
+    )
     rows = json.loads(out.read_text())
     assert {row["loss"] for row in rows} == {"pebc", "dcql_fixed", "dcql_stock", "diql"}
     for row in rows:
@@ -43,14 +62,43 @@ def test_loss_throughput_writes_rows(tmp_path):
     assert "| pebc" in stdout and "machine:" in stdout
 
 
-PIPELINE = ("--num-actions", "16", "--num-trajectories", "300", "--batch", "256", "--scenes", "4", "--max-iter", "3",
-            "--repeats", "1", "--collect-scenes", "1", "--il-steps", "5", "--dataset-size", "500", "--sample-batches", "2")
+PIPELINE = (
+    "--num-actions",
+    "16",
+    "--num-trajectories",
+    "300",
+    "--batch",
+    "256",
+    "--scenes",
+    "4",
+    "--max-iter",
+    "3",
+    "--repeats",
+    "1",
+    "--collect-scenes",
+    "1",
+    "--il-steps",
+    "5",
+    "--dataset-size",
+    "500",
+    "--sample-batches",
+    "2",
+)
 
 
 def test_pipeline_throughput_writes_rows(tmp_path):
     out = tmp_path / "pipe.json"
-    run_here("pipeline_throughput.py", *PIPELINE, "--sections", "vocabulary", "labelling", "--scratch", str(tmp_path),
-             "--out", str(out))
+    run_here(
+        "pipeline_throughput.py",
+        *PIPELINE,
+        "--sections",
+        "vocabulary",
+        "labelling",
+        "--scratch",
+        str(tmp_path),
+        "--out",
+        str(out),
+    )
     payload = json.loads(out.read_text())
     sections = {row["section"] for row in payload["rows"]}
     assert sections == {"vocabulary", "labelling"}
@@ -63,8 +111,17 @@ def test_pipeline_throughput_collects_and_measures_a_fresh_processs_memory(tmp_p
     """The collection section trains an IL planner and collects; the sampling section starts a fresh process (the
     library's import: seconds) to read its memory."""
     out = tmp_path / "pipe.json"
-    run_here("pipeline_throughput.py", *PIPELINE, "--sections", "collection", "sampling", "--scratch", str(tmp_path),
-             "--out", str(out))
+    run_here(
+        "pipeline_throughput.py",
+        *PIPELINE,
+        "--sections",
+        "collection",
+        "sampling",
+        "--scratch",
+        str(tmp_path),
+        "--out",
+        str(out),
+    )
     rows = json.loads(out.read_text())["rows"]
     assert {row["section"] for row in rows} == {"collection", "rollouts", "sampling"}
     sampling = next(row for row in rows if row["section"] == "sampling")
@@ -77,11 +134,24 @@ def test_turn_and_stop_diagnosis(tmp_path):
 
     data = tmp_path / "ds"
     build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=2, num_actions=16, out=str(data)), verbose=False)
-    run_dir = train(resolve_config("smoke", algo="pebc", dataset=str(data), steps=3, final_eval=False,
-                                   out=str(tmp_path), run_name="pebc"), progress=False).run_dir
+    run_dir = train(
+        resolve_config(
+            "smoke", algo="pebc", dataset=str(data), steps=3, final_eval=False, out=str(tmp_path), run_name="pebc"
+        ),
+        progress=False,
+    ).run_dir
     out = tmp_path / "diag"
-    stdout = run_here("turn_and_stop.py", "--dataset", str(data), "--checkpoints",
-                      f"PEBC={run_dir / 'checkpoint.pt'}", "--states", "64", "--out", str(out))
+    stdout = run_here(
+        "turn_and_stop.py",
+        "--dataset",
+        str(data),
+        "--checkpoints",
+        f"PEBC={run_dir / 'checkpoint.pt'}",
+        "--states",
+        "64",
+        "--out",
+        str(out),
+    )
     assert "| PEBC |" in stdout
     payload = json.loads((tmp_path / "diag.json").read_text())["results"]["PEBC"]
     assert abs(sum(payload["choice_all_states"].values()) - 1.0) < 1e-6
@@ -95,8 +165,11 @@ def test_calibration_score_and_rule():
 
     paper = calibration.PAPER
     exact = {key: {"mean": value} for key, value in paper.items()}
-    assert calibration.score(exact) == {"relative_error": {k: 0.0 for k in paper}, "max_relative_error": 0.0,
-                                        "outside_tolerance": []}
+    assert calibration.score(exact) == {
+        "relative_error": {k: 0.0 for k in paper},
+        "max_relative_error": 0.0,
+        "outside_tolerance": [],
+    }
     off = dict(exact, frames_vad02={"mean": paper["frames_vad02"] * 1.5}, l2_1s={"mean": paper["l2_1s"] * 0.9})
     scored = calibration.score(off)
     assert scored["max_relative_error"] == pytest.approx(0.5) and scored["outside_tolerance"] == ["frames_vad02"]
@@ -136,19 +209,56 @@ def test_offline_selection_ranks_cached_runs(tiny_dataset, tmp_path):
     cache = tmp_path / "cache"
     (cache / "results").mkdir(parents=True)
     for i, (algo, src) in enumerate((("pebc", 0.2), ("cql", 0.5), ("std_bc", 0.1), ("il_cls", 0.3))):
-        cfg = resolve_config("smoke", algo=algo, dataset=str(tiny_dataset), steps=5, eval_every=0, final_eval=False,
-                             heldout=0.3, out=str(cache / "runs"), run_name=algo)
+        cfg = resolve_config(
+            "smoke",
+            algo=algo,
+            dataset=str(tiny_dataset),
+            steps=5,
+            eval_every=0,
+            final_eval=False,
+            heldout=0.3,
+            out=str(cache / "runs"),
+            run_name=algo,
+        )
         with contextlib.redirect_stdout(io.StringIO()):
             run = train(cfg)
-        metrics = [{"general": {"RC": 0.5 + 0.1 * i, "CR": 0.4}, "safety": {"CR": 0.6 - 0.1 * i},
-                    "summary": {"SRC": src + d, "JSR": src / 2}} for d in (0.0, 0.01, 0.02)]
-        (cache / "results" / f"{algo}.json").write_text(json.dumps(
-            {"config": json.loads((run.run_dir / "config.json").read_text()), "metrics": metrics,
-             "checkpoint": str(run.run_dir / "checkpoint.pt")}))
+        metrics = [
+            {
+                "general": {"RC": 0.5 + 0.1 * i, "CR": 0.4},
+                "safety": {"CR": 0.6 - 0.1 * i},
+                "summary": {"SRC": src + d, "JSR": src / 2},
+            }
+            for d in (0.0, 0.01, 0.02)
+        ]
+        (cache / "results" / f"{algo}.json").write_text(
+            json.dumps(
+                {
+                    "config": json.loads((run.run_dir / "config.json").read_text()),
+                    "metrics": metrics,
+                    "checkpoint": str(run.run_dir / "checkpoint.pt"),
+                }
+            )
+        )
     out = tmp_path / "sel"
     with contextlib.redirect_stdout(io.StringIO()):
-        payload = offline_selection.main(["--cache", str(cache), "--study", str(tmp_path / "none.json"), "--size", "any",
-                                          "--fqe-steps", "20", "--workers", "1", "--reps", "50", "--out", str(out)])
+        payload = offline_selection.main(
+            [
+                "--cache",
+                str(cache),
+                "--study",
+                str(tmp_path / "none.json"),
+                "--size",
+                "any",
+                "--fqe-steps",
+                "20",
+                "--workers",
+                "1",
+                "--reps",
+                "50",
+                "--out",
+                str(out),
+            ]
+        )
     rows = {r["algo"]: r for r in payload["rows"]}
     assert set(rows) == {"pebc", "cql", "std_bc", "il_cls"}
     assert all(math.isfinite(r["fqe"]) and math.isfinite(r["behavior_return"]) for r in rows.values())
@@ -189,7 +299,9 @@ def test_the_d3rlpy_layout_keeps_every_transition(tiny_dataset):
     order = torch.argsort(td["rollout_id"], stable=True)
     for (t, nxt, terminal), row in zip(picked, order.tolist()):
         assert np.array_equal(arrays["observations"][t], td["observation"][row].numpy())
-        assert arrays["actions"][t] == int(td["action"][row]) and arrays["rewards"][t, 0] == float(td["next", "reward"][row])
+        assert arrays["actions"][t] == int(td["action"][row]) and arrays["rewards"][t, 0] == float(
+            td["next", "reward"][row]
+        )
         assert terminal == bool(td["next", "terminated"][row])
         if nxt is not None:
             assert np.array_equal(arrays["observations"][nxt], td["next", "observation"][row].numpy())
@@ -245,8 +357,9 @@ def test_pixel_throughput_rows(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     sizes = {r["observation"]: r["bytes_per_transition"] for r in rows if r["section"] == "dataset"}
     assert 3 * 32 * 32 < sizes["pixels"] < 2 * 3 * 32 * 32 + sizes["vector"]  # each raster once, not twice
-    assert {(r["observation"], r["batch_size"]) for r in rows if r["section"] == "updates"} == \
-        {(o, b) for o in ("vector", "pixels") for b in (8, 128)}
+    assert {(r["observation"], r["batch_size"]) for r in rows if r["section"] == "updates"} == {
+        (o, b) for o in ("vector", "pixels") for b in (8, 128)
+    }
 
 
 def test_the_highway_sweep_varies_highway_envs_knobs_only():
@@ -260,8 +373,9 @@ def test_the_highway_sweep_varies_highway_envs_knobs_only():
     assert len(points) == math.prod(len(v) for v in grid.values()) and len({p.name for p in points}) == len(points)
     h1 = get_highway_testbed("h1").knobs()
     for point in points:  # every other knob is h1's; h1's own knobs (and caches) are unchanged by the new knob
-        assert {k: v for k, v in point.knobs().items() if k not in grid and k != "name"} == \
-            {k: v for k, v in h1.items() if k not in grid and k != "name"}
+        assert {k: v for k, v in point.knobs().items() if k not in grid and k != "name"} == {
+            k: v for k, v in h1.items() if k not in grid and k != "name"
+        }
     assert "other_vehicles" not in h1
     score = calibration.score_rollouts({"frames_vad02": 11.3, "frames_random": 7.6 * 1.5})
     assert score["max_relative_error"] == pytest.approx(0.5) and score["outside_tolerance"] == ["frames_random"]
@@ -274,8 +388,11 @@ def test_the_second_highway_sweep_trains_the_behaviour_planner_for_its_updates(m
     calibration = load_script("calibration")
 
     seen = []
-    monkeypatch.setattr(study_calibration, "rollout_statistics", lambda name, size, work, world, workers: seen.append(
-        (name, size["il_steps"], world)) or {})
+    monkeypatch.setattr(
+        study_calibration,
+        "rollout_statistics",
+        lambda name, size, work, world, workers: seen.append((name, size["il_steps"], world)) or {},
+    )
     points = calibration.highway_sweep_points("hround2")
     assert len(points) == 4 and {p.il_steps for p in points} == {600, 150}
     for point in points:
@@ -334,9 +451,13 @@ def test_a_sweep_runs_in_parts_through_its_cache(tmp_path):
     points, size = [_Point(1.0), _Point(2.0)], {"scenes": 4}
     kept = tmp_path / "points.jsonl.gz"
     first = calibration.run_sweep(_measure, points[:1], size, 1, calibration.score_rollouts, "t", kept=kept)
-    assert first[0]["stats"]["frames_vad02"] == 4.0 and len(ResultStore(None, kept, required=("stats",)).kept_keys()) == 1
+    assert (
+        first[0]["stats"]["frames_vad02"] == 4.0 and len(ResultStore(None, kept, required=("stats",)).kept_keys()) == 1
+    )
     both = calibration.run_sweep(_measure, points, size, 1, calibration.score_rollouts, "t", kept=kept)
-    assert [r["stats"]["frames_vad02"] for r in both] == [4.0, 8.0] and len(ResultStore(None, kept, required=("stats",)).kept_keys()) == 2
+    assert [r["stats"]["frames_vad02"] for r in both] == [4.0, 8.0] and len(
+        ResultStore(None, kept, required=("stats",)).kept_keys()
+    ) == 2
     assert [r["measured"] for r in both] == [False, True]
     again = calibration.run_sweep(_never, points, size, 1, calibration.score_rollouts, "t", kept=kept)
     assert [dict(r, measured=True) for r in again] == [dict(r, measured=True) for r in both]
@@ -356,7 +477,10 @@ def test_the_highway_sweep_table_names_every_knob(tmp_path, monkeypatch):
     monkeypatch.setattr(calibration, "measure_highway_rollouts", fake)
     cfg = calibration.CalibrationConfig(world="highway", sweep="hround1", out=str(tmp_path / "sweep"))
     payload = calibration.highway_sweep(cfg, {"scenes": 1}, 0.0)
-    assert len(payload["sweep"]) == 24 and len(ResultStore(None, tmp_path / "sweep_points.jsonl.gz", required=("stats",)).kept_keys()) == 24
+    assert (
+        len(payload["sweep"]) == 24
+        and len(ResultStore(None, tmp_path / "sweep_points.jsonl.gz", required=("stats",)).kept_keys()) == 24
+    )
     text = (tmp_path / "sweep.md").read_text()
     assert "| IDMVehicle |" in text and "| AggressiveVehicle |" in text
     saved = json.loads((tmp_path / "sweep.json").read_text())  # the results page renders it from the JSON alone
@@ -382,5 +506,7 @@ def test_exact_mdps_writes_the_study(tmp_path):
     out = run_here("exact_mdps.py", "--steps", "20", "--out", str(tmp_path / "exact"))
     payload = json.loads((tmp_path / "exact.json").read_text())
     assert set(payload["fixed_points"]) == {"lanes", "slippery_lanes", "random_0"}
-    assert (tmp_path / "exact.png").stat().st_size > 0 and "| row | left | kept |" in (tmp_path / "exact.md").read_text()
+    assert (tmp_path / "exact.png").stat().st_size > 0 and "| row | left | kept |" in (
+        tmp_path / "exact.md"
+    ).read_text()
     assert "the RL term earns what imitation cannot" in out

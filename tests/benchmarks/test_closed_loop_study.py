@@ -1,4 +1,5 @@
 """The closed-loop study runs end to end on tiny sizes, caches every run, and renders the README section."""
+
 import gzip
 import json
 import math
@@ -8,14 +9,12 @@ import subprocess
 import sys
 
 import pytest
-
 from support import load_script, run_script
 
-from pebc_torchrl.study import findings as study_findings
-from pebc_torchrl.study import results_page
-from pebc_torchrl.study import sections as study_sections
-from pebc_torchrl.study import paper_study, store
 from pebc_torchrl.evaluation import spearman
+from pebc_torchrl.study import findings as study_findings
+from pebc_torchrl.study import paper_study, results_page, store
+from pebc_torchrl.study import sections as study_sections
 from pebc_torchrl.study.provenance import read_json
 from pebc_torchrl.study.store import read_result
 
@@ -31,9 +30,26 @@ TINY_MAIN = json.dumps({**TINY_SIZE, "sweeps": 2, "general": 4})
 
 
 def study(tmp_path, *args):
-    return subprocess.run([sys.executable, str(ROOT / "benchmarks" / "closed_loop.py"), "--seeds", "0",
-                           "--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "study"), "--size", TINY,
-                           *args], capture_output=True, text=True, timeout=600, check=True, cwd=ROOT)
+    return subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "closed_loop.py"),
+            "--seeds",
+            "0",
+            "--cache",
+            str(tmp_path / "cache"),
+            "--out",
+            str(tmp_path / "study"),
+            "--size",
+            TINY,
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+        cwd=ROOT,
+    )
 
 
 def study_here(tmp_path, *args, size=TINY):
@@ -42,8 +58,19 @@ def study_here(tmp_path, *args, size=TINY):
     import io
 
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        return closed_loop.main(["--seeds", "0", "--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "study"),
-                                 "--size", size, *args])
+        return closed_loop.main(
+            [
+                "--seeds",
+                "0",
+                "--cache",
+                str(tmp_path / "cache"),
+                "--out",
+                str(tmp_path / "study"),
+                "--size",
+                size,
+                *args,
+            ]
+        )
 
 
 def stamps(cache):
@@ -70,8 +97,11 @@ def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(main_rows):
     cell = table["PEBC*"]["SRC"]
     assert cell["ci_low"] <= cell["mean"] <= cell["ci_high"] and cell["n"] == 1 and cell["draws"] == 2
     # each run is evaluated on two suite draws (suite seeds 0 and 1): the cell is their mean
-    result = next(json.loads(p.read_text()) for p in (tmp_path / "cache" / "results").iterdir()
-                  if json.loads(p.read_text())["config"]["algo"] == "pebc")
+    result = next(
+        json.loads(p.read_text())
+        for p in (tmp_path / "cache" / "results").iterdir()
+        if json.loads(p.read_text())["config"]["algo"] == "pebc"
+    )
     assert len(result["metrics"]) == 2 and payload["draw_seeds"] == [0, 1]
     assert cell["mean"] == pytest.approx(sum(m["summary"]["SRC"] for m in result["metrics"]) / 2)
     assert "git commit:" in text
@@ -94,20 +124,45 @@ def test_a_longer_budget_scales_the_schedule_and_keeps_the_il_start(main_rows):
     assert new["pebc"]["tau"] == pytest.approx(old["pebc"]["config"]["tau"] / 4)
     assert math.log(new["pebc"]["ramp_rho"]) == pytest.approx(math.log(old["pebc"]["config"]["ramp_rho"]) / 4)
     assert new["pebc"]["init"] == old["il_cls"]["checkpoint"]
-    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cache" / "results").iterdir() if p.name in before} \
-        == before
+    assert {
+        p.name: p.stat().st_mtime_ns for p in (tmp_path / "cache" / "results").iterdir() if p.name in before
+    } == before
 
 
 def test_tuned_from_trains_the_baselines_at_another_studys_choice(main_rows):
     tmp_path = main_rows[0]
-    (tmp_path / "tuned.json").write_text(json.dumps({"chosen": {
-        "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1}, "tuning_iql": {"label": "t", "value": [3.0, 0.7]}}}))
+    (tmp_path / "tuned.json").write_text(
+        json.dumps(
+            {
+                "chosen": {
+                    "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1},
+                    "tuning_iql": {"label": "t", "value": [3.0, 0.7]},
+                }
+            }
+        )
+    )
     seen = set(stamps(tmp_path / "cache"))
-    study_here(tmp_path, "--parts", "main", "--workers", "1", "--rows", "DiscreteCQL fixed*", "--budget", "12k",
-               "--tuned-from", str(tmp_path / "tuned.json"), size=TINY_MAIN)
-    cql = [json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen]
+    study_here(
+        tmp_path,
+        "--parts",
+        "main",
+        "--workers",
+        "1",
+        "--rows",
+        "DiscreteCQL fixed*",
+        "--budget",
+        "12k",
+        "--tuned-from",
+        str(tmp_path / "tuned.json"),
+        size=TINY_MAIN,
+    )
+    cql = [
+        json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen
+    ]
     assert [(c["algo"], c["cql_weight"], c["steps"]) for c in cql] == [("cql", 0.1, 40)]
-    assert json.loads((tmp_path / "study.json").read_text())["chosen"]["tuning_cql"]["source"] == str(tmp_path / "tuned.json")
+    assert json.loads((tmp_path / "study.json").read_text())["chosen"]["tuning_cql"]["source"] == str(
+        tmp_path / "tuned.json"
+    )
 
 
 def test_a_study_continues_from_its_kept_results_on_a_machine_with_an_empty_cache(tmp_path):
@@ -124,18 +179,42 @@ def test_a_study_continues_from_its_kept_results_on_a_machine_with_an_empty_cach
     study_here(tmp_path, *args, size=TINY_MAIN)
     assert json.loads((tmp_path / "study.json").read_text())["tables"]["main"] == table
     # PEBC's result is read from the kept folder; only its IL start, whose checkpoint it would need, is retrained
-    assert [json.loads(p.read_text())["config"]["algo"] for p in (tmp_path / "cache" / "results").iterdir()] == ["il_cls"]
+    assert [json.loads(p.read_text())["config"]["algo"] for p in (tmp_path / "cache" / "results").iterdir()] == [
+        "il_cls"
+    ]
 
 
 def test_tuned_from_trains_each_option_at_the_source_studys_choice(main_rows):
     tmp_path = main_rows[0]
-    (tmp_path / "tuned.json").write_text(json.dumps({"chosen": {
-        "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1}, "tuning_iql": {"label": "t", "value": [3.0, 0.7]},
-        "option_critic_cql": {"label": "critic_cql_weight=5", "value": 5.0}}}))
+    (tmp_path / "tuned.json").write_text(
+        json.dumps(
+            {
+                "chosen": {
+                    "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1},
+                    "tuning_iql": {"label": "t", "value": [3.0, 0.7]},
+                    "option_critic_cql": {"label": "critic_cql_weight=5", "value": 5.0},
+                }
+            }
+        )
+    )
     seen = {p.name for p in (tmp_path / "cache" / "results").iterdir()}
-    study_here(tmp_path, "--parts", "options", "--options", "critic_cql", "--workers", "1", "--ablation-seeds", "0",
-               "--tuned-from", str(tmp_path / "tuned.json"), size=TINY_MAIN)
-    new = [json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen]
+    study_here(
+        tmp_path,
+        "--parts",
+        "options",
+        "--options",
+        "critic_cql",
+        "--workers",
+        "1",
+        "--ablation-seeds",
+        "0",
+        "--tuned-from",
+        str(tmp_path / "tuned.json"),
+        size=TINY_MAIN,
+    )
+    new = [
+        json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen
+    ]
     assert [(c["algo"], c["critic_cql_weight"]) for c in new] == [("pebc", 5.0)]
     payload = json.loads((tmp_path / "study.json").read_text())
     assert list(payload["tables"]["option_critic_cql"]) == ["critic_cql_weight=5"]
@@ -146,14 +225,38 @@ def test_tuned_from_trains_each_option_at_the_source_studys_choice(main_rows):
 def test_options_at_budget_train_beside_the_main_rows(main_rows):
     """--options-at-budget: the option on the main table's seeds at its budget, from the study's IL start."""
     tmp_path = main_rows[0]
-    (tmp_path / "tuned.json").write_text(json.dumps({"chosen": {
-        "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1}, "tuning_iql": {"label": "t", "value": [3.0, 0.7]},
-        "option_normalize_rl": {"label": "normalize_rl, alpha=1", "value": 1.0}}}))
+    (tmp_path / "tuned.json").write_text(
+        json.dumps(
+            {
+                "chosen": {
+                    "tuning_cql": {"label": "cql_weight=0.1", "value": 0.1},
+                    "tuning_iql": {"label": "t", "value": [3.0, 0.7]},
+                    "option_normalize_rl": {"label": "normalize_rl, alpha=1", "value": 1.0},
+                }
+            }
+        )
+    )
     seen = {p.name for p in (tmp_path / "cache" / "results").iterdir()}
-    study_here(tmp_path, "--parts", "options", "--options", "normalize_rl", "--options-at-budget", "--budget", "12k",
-               "--workers", "1", "--ablation-seeds", "1", "--tuned-from", str(tmp_path / "tuned.json"),
-               size=TINY_MAIN)
-    new = [json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen]
+    study_here(
+        tmp_path,
+        "--parts",
+        "options",
+        "--options",
+        "normalize_rl",
+        "--options-at-budget",
+        "--budget",
+        "12k",
+        "--workers",
+        "1",
+        "--ablation-seeds",
+        "1",
+        "--tuned-from",
+        str(tmp_path / "tuned.json"),
+        size=TINY_MAIN,
+    )
+    new = [
+        json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen
+    ]
     assert [(c["algo"], c["normalize_rl"], c["steps"], c["seed"]) for c in new] == [("pebc", True, 40, 0)]
     with pytest.raises(SystemExit):
         study_here(tmp_path, "--parts", "options", "--budget", "12k", size=TINY_MAIN)
@@ -165,11 +268,28 @@ def test_ablations_at_budget_train_at_the_main_tables_budget(main_rows, monkeypa
     tmp_path = main_rows[0]
     monkeypatch.setattr(paper_study, "ALPHAS", (0.0, 1.0))
     seen = {p.name for p in (tmp_path / "cache" / "results").iterdir()}
-    study_here(tmp_path, "--parts", "ablations", "--ablations", "alpha", "--ablations-at-budget", "--budget", "12k",
-               "--workers", "1", "--ablation-seeds", "0", size=TINY_MAIN)
-    new = [json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen]
-    assert sorted((c["algo"], c["alpha"], c["steps"], c["seed"]) for c in new) == [("pebc", 0.0, 40, 0),
-                                                                                  ("pebc", 1.0, 40, 0)]
+    study_here(
+        tmp_path,
+        "--parts",
+        "ablations",
+        "--ablations",
+        "alpha",
+        "--ablations-at-budget",
+        "--budget",
+        "12k",
+        "--workers",
+        "1",
+        "--ablation-seeds",
+        "0",
+        size=TINY_MAIN,
+    )
+    new = [
+        json.loads(p.read_text())["config"] for p in (tmp_path / "cache" / "results").iterdir() if p.name not in seen
+    ]
+    assert sorted((c["algo"], c["alpha"], c["steps"], c["seed"]) for c in new) == [
+        ("pebc", 0.0, 40, 0),
+        ("pebc", 1.0, 40, 0),
+    ]
     assert list(json.loads((tmp_path / "study.json").read_text())["tables"]["alpha"]) == ["alpha=0", "alpha=1"]
     with pytest.raises(SystemExit):
         study_here(tmp_path, "--ablations-at-budget", "--parts", "main", "--budget", "12k", size=TINY_MAIN)
@@ -179,14 +299,29 @@ def test_ablations_at_budget_train_at_the_main_tables_budget(main_rows, monkeypa
 def test_the_main_rows_from_pixels(tmp_path):
     """--observation pixels: the datasets hold rasters, the rows train the pixel variant of the toy network (IL
     pre-trained on the logs' rasters), every key apart from the vector study's."""
-    study_here(tmp_path, "--parts", "main", "--workers", "1", "--observation", "pixels", "--rows",
-               "IL classification (VADv2-like)", "PEBC*", size=TINY_MAIN)
+    study_here(
+        tmp_path,
+        "--parts",
+        "main",
+        "--workers",
+        "1",
+        "--observation",
+        "pixels",
+        "--rows",
+        "IL classification (VADv2-like)",
+        "PEBC*",
+        size=TINY_MAIN,
+    )
     results = [json.loads(p.read_text()) for p in (tmp_path / "cache" / "results").iterdir()]
-    assert {r["config"]["algo"]: r["config"]["network"] for r in results} == \
-        {"il_cls": "pixel_mlp_prototype", "pebc": "pixel_mlp_prototype"}
+    assert {r["config"]["algo"]: r["config"]["network"] for r in results} == {
+        "il_cls": "pixel_mlp_prototype",
+        "pebc": "pixel_mlp_prototype",
+    }
     assert all((pathlib.Path(d) / "frames").is_dir() for d in (tmp_path / "cache" / "data").iterdir())
-    assert set(json.loads((tmp_path / "study.json").read_text())["tables"]["main"]) == \
-        {"IL classification (VADv2-like)", "PEBC*"}
+    assert set(json.loads((tmp_path / "study.json").read_text())["tables"]["main"]) == {
+        "IL classification (VADv2-like)",
+        "PEBC*",
+    }
 
 
 @pytest.mark.slow
@@ -208,8 +343,11 @@ def test_whole_study_ablations_tuning_and_figures(tmp_path):
     results = [json.loads(p.read_text()) for p in (cache / "results").iterdir()]
     # the CQL choice is the best general-suite score of the sweep, recomputed from the cached runs
     # (the network part's CQL row, on the mlp network at the chosen weight, is not a tuning run)
-    scores = {r["config"]["cql_weight"]: sum(m["general"]["RC"] * (1 - m["general"]["CR"]) for m in r["metrics"]) / 2
-              for r in results if r["config"]["algo"] == "cql" and r["config"]["network"] != "mlp"}
+    scores = {
+        r["config"]["cql_weight"]: sum(m["general"]["RC"] * (1 - m["general"]["CR"]) for m in r["metrics"]) / 2
+        for r in results
+        if r["config"]["algo"] == "cql" and r["config"]["network"] != "mlp"
+    }
     assert scores[payload["chosen"]["tuning_cql"]["value"]] == max(scores.values())
     assert payload["chosen"]["tuning_cql"]["general_score"] == {f"cql_weight={w:g}": v for w, v in scores.items()}
     stock = [r["config"]["cql_weight"] for r in results if r["config"]["algo"] == "cql_stock"]
@@ -221,27 +359,47 @@ def test_whole_study_ablations_tuning_and_figures(tmp_path):
     # network ablation's IL classifier and 4 RL rows with the mlp head
     assert len(results) == 58
     assert len(tables["option_critic_cql"]) == 3
-    assert sorted(tables["network"]) == sorted(f"{row} ({head} head)" for row in paper_study.NETWORK_ROWS
-                                               for head in ("mlp", "prototype"))
+    assert sorted(tables["network"]) == sorted(
+        f"{row} ({head} head)" for row in paper_study.NETWORK_ROWS for head in ("mlp", "prototype")
+    )
     assert tables["network"]["PEBC* (prototype head)"] == tables["main"]["PEBC*"]  # the same seed's run
     mlp = [r for r in results if r["config"]["network"] == "mlp"]
     assert len(mlp) == 5 and all(r["config"]["testbed"] == "v2" for r in results)
-    assert list(tables["option_normalize_rl"]) == ["normalize_rl, alpha=0.1", "normalize_rl, alpha=0.4",
-                                                   "normalize_rl, alpha=1"]
+    assert list(tables["option_normalize_rl"]) == [
+        "normalize_rl, alpha=0.1",
+        "normalize_rl, alpha=0.4",
+        "normalize_rl, alpha=1",
+    ]
     assert len(tables["option_d_max"]) == 3 and len(tables["fix_forward_only"]) == 2
     assert payload["chosen"]["option_d_max"]["value"] in (10.0, 30.0, 100.0)
     for behaviours in payload["regime"].values():
         for values in behaviours.values():
             assert 0.0 <= values["imitation_share"] <= 1.0
     # the reward ablation relabels copies; the source dataset keeps the paper's rewards
-    datasets = {p.name: json.loads((p / "metadata.json").read_text()) for p in (cache / "data").iterdir()
-                if (p / "metadata.json").exists()}
+    datasets = {
+        p.name: json.loads((p / "metadata.json").read_text())
+        for p in (cache / "data").iterdir()
+        if (p / "metadata.json").exists()
+    }
     relabelled = [m for name, m in datasets.items() if "__relabel_" in name]
-    found = sorted((m["reward"]["w_imitation"], m["reward"]["c_collision"], m["reward"].get("d_max", 0.0),
-                    m["pseudo_expert"]["forward_only"]) for m in relabelled)
-    assert found == [(0.0, -10.0, 0.0, True), (0.1, -20.0, 0.0, True), (0.1, -10.0, 0.0, False),
-                     (0.1, -10.0, 10.0, True), (0.1, -10.0, 30.0, True), (0.1, -10.0, 100.0, True),
-                     (0.1, -5.0, 0.0, True)]
+    found = sorted(
+        (
+            m["reward"]["w_imitation"],
+            m["reward"]["c_collision"],
+            m["reward"].get("d_max", 0.0),
+            m["pseudo_expert"]["forward_only"],
+        )
+        for m in relabelled
+    )
+    assert found == [
+        (0.0, -10.0, 0.0, True),
+        (0.1, -20.0, 0.0, True),
+        (0.1, -10.0, 0.0, False),
+        (0.1, -10.0, 10.0, True),
+        (0.1, -10.0, 30.0, True),
+        (0.1, -10.0, 100.0, True),
+        (0.1, -5.0, 0.0, True),
+    ]
     assert all(m["reward"]["c_collision"] == -10.0 for name, m in datasets.items() if "__relabel_" not in name)
     for name in ("tradeoff", "src_jsr", "radar"):
         assert (tmp_path / f"study_{name}.png").stat().st_size > 10_000
@@ -261,8 +419,9 @@ def test_whole_study_ablations_tuning_and_figures(tmp_path):
 
 def diagnostics(tmp_path, *args):
     """value_diagnostics.py's ``__main__`` in this process."""
-    return run_script(ROOT / "benchmarks" / "value_diagnostics.py", "--seeds", "0", "--size", TINY, "--states", "64",
-                      *args)
+    return run_script(
+        ROOT / "benchmarks" / "value_diagnostics.py", "--seeds", "0", "--size", TINY, "--states", "64", *args
+    )
 
 
 def test_diagnostics_refuse_to_train(tmp_path):
@@ -286,14 +445,27 @@ def verdicts(tables):
 
 
 def test_findings_follow_the_numbers():
-    main = {"IL regression (VAD-like)": row(SRC=0.1, JSR=0.1), "IL classification (VADv2-like)": row(SRC=0.2, JSR=0.2),
-            "offline RL + standard BC*": row(RC_gen=0.3), "PEBC*": row(SRC=0.4, JSR=0.3, RC_gen=0.8),
-            "DiscreteCQL fixed*": row(SRC=0.3, JSR=0.2), "DiscreteIQL*": row(SRC=0.5, JSR=0.1)}
-    tables = {"main": main, "alpha": {"alpha=0": row(SRC=0.1), "alpha=0.1": row(SRC=0.4)},
-              "mixture": {"M4: VAD(0.2)": row(SRC=0.5), "M2: VAD(0.2) + VAD(0.4) 1:1": row(SRC=0.4)}}
+    main = {
+        "IL regression (VAD-like)": row(SRC=0.1, JSR=0.1),
+        "IL classification (VADv2-like)": row(SRC=0.2, JSR=0.2),
+        "offline RL + standard BC*": row(RC_gen=0.3),
+        "PEBC*": row(SRC=0.4, JSR=0.3, RC_gen=0.8),
+        "DiscreteCQL fixed*": row(SRC=0.3, JSR=0.2),
+        "DiscreteIQL*": row(SRC=0.5, JSR=0.1),
+    }
+    tables = {
+        "main": main,
+        "alpha": {"alpha=0": row(SRC=0.1), "alpha=0.1": row(SRC=0.4)},
+        "mixture": {"M4: VAD(0.2)": row(SRC=0.5), "M2: VAD(0.2) + VAD(0.4) 1:1": row(SRC=0.4)},
+    }
     got = verdicts(tables)
-    assert got == {"(a)": "reproduces", "(b)": "reproduces", "(c)": "reproduces (clearly)", "(d)": "does not reproduce",
-                   "(e)": "mixed"}
+    assert got == {
+        "(a)": "reproduces",
+        "(b)": "reproduces",
+        "(c)": "reproduces (clearly)",
+        "(d)": "does not reproduce",
+        "(e)": "mixed",
+    }
     main["PEBC*"]["SRC"] = cell(0.15)  # between the two IL rows
     tables["alpha"]["alpha=0.1"] = row(SRC=0.1)  # level with alpha = 0
     main["offline RL + standard BC*"]["RC_gen"] = cell(0.79)  # within PEBC's interval
@@ -310,13 +482,27 @@ def test_findings_follow_the_numbers():
 def test_the_versions_of_a_world_are_set_side_by_side():
     """Two versions of a world: each one's data events, whether PEBC* stops (RC_gen under half of IL
     classification's) or leaves the road, and each finding's verdict on both, 'no' where they differ."""
+
     def version(name, pebc_rc, off_road, data_collisions):
-        main = {"IL regression (VAD-like)": row(SRC=0.1, JSR=0.1), "IL classification (VADv2-like)": row(RC_gen=0.8),
-                "PEBC*": row(RC_gen=pebc_rc, SRC=0.4, JSR=0.4, CR_gen=0.9), "DiscreteCQL fixed*": row()}
+        main = {
+            "IL regression (VAD-like)": row(SRC=0.1, JSR=0.1),
+            "IL classification (VADv2-like)": row(RC_gen=0.8),
+            "PEBC*": row(RC_gen=pebc_rc, SRC=0.4, JSR=0.4, CR_gen=0.9),
+            "DiscreteCQL fixed*": row(),
+        }
         if off_road is not None:
             main["PEBC*"]["off_road_gen"] = cell(off_road)
-        regime = {"h": {"vad:0.2": {"transitions": 100, "rollouts": 10, "collision_rate": data_collisions,
-                                    "off_road_rate": 0.0, "event_rate": 0.05}}}
+        regime = {
+            "h": {
+                "vad:0.2": {
+                    "transitions": 100,
+                    "rollouts": 10,
+                    "collision_rate": data_collisions,
+                    "off_road_rate": 0.0,
+                    "event_rate": 0.05,
+                }
+            }
+        }
         chosen = {"option_d_max": {"general_score": {"d_max=10": data_collisions, "d_max=30": data_collisions}}}
         return {"testbed": name, "tables": {"main": main}, "regime": regime, "chosen": chosen}, name
 
@@ -324,11 +510,15 @@ def test_the_versions_of_a_world_are_set_side_by_side():
     text = "\n".join(study_sections.versions_lines(studies))
     assert "#### The versions side by side: h1, h2" in text
     assert "| h2 | vad:0.2 | 0.660 | 0.000 | 0.0500 |" in text
-    assert "On h1, where 1% of the VAD(0.2) rollouts end in a collision and 0% off the road, PEBC* stops " \
-           "(RC_gen 0.10, 0.12 of IL classification's) and crashes in 90% of the general scenes;" in text
-    assert "on h2, where 66% of the VAD(0.2) rollouts end in a collision and 0% off the road, PEBC* does not stop " \
-           "(RC_gen 0.72, 0.90 of IL classification's) and crashes in 90% of the general scenes, 45% of them " \
-           "ending off the road." in text
+    assert (
+        "On h1, where 1% of the VAD(0.2) rollouts end in a collision and 0% off the road, PEBC* stops "
+        "(RC_gen 0.10, 0.12 of IL classification's) and crashes in 90% of the general scenes;" in text
+    )
+    assert (
+        "on h2, where 66% of the VAD(0.2) rollouts end in a collision and 0% off the road, PEBC* does not stop "
+        "(RC_gen 0.72, 0.90 of IL classification's) and crashes in 90% of the general scenes, 45% of them "
+        "ending off the road." in text
+    )
     assert "| h1 | PEBC* | 0.90 [0.89, 0.91] | - | 0.10 [0.09, 0.11] | 0.12 |" in text
     assert "on h1 0 of 2 candidates score below 0.01, and the d_max choice was among equal scores" in text
     finding_a = next(line for line in text.splitlines() if line.startswith("| (a)"))
@@ -345,15 +535,33 @@ def test_splice_replaces_only_the_section():
 
 def test_the_results_page_is_what_the_committed_json_renders():
     results = ROOT / "benchmarks" / "results"
-    assert render_results.main(["--results", str(results / "closed_loop_v2.json"), "--baseline",
-                                str(results / "closed_loop.json"), "--diagnostics",
-                                str(results / "value_diagnostics_v2.json"), "--turn-and-stop",
-                                str(results / "turn_and_stop_v2.json"), "--calibration",
-                                str(results / "calibration.json"), "--readme", str(ROOT / "docs" / "results.md"),
-                                "--headline", str(ROOT / "README.md"),
-                                "--world-study", str(results / "closed_loop_quick_highway.json"),
-                                str(results / "closed_loop_quick_highway_h2.json"),
-                                "--world-calibration", str(results / "calibration_highway.json"), "--check"]) == 0
+    assert (
+        render_results.main(
+            [
+                "--results",
+                str(results / "closed_loop_v2.json"),
+                "--baseline",
+                str(results / "closed_loop.json"),
+                "--diagnostics",
+                str(results / "value_diagnostics_v2.json"),
+                "--turn-and-stop",
+                str(results / "turn_and_stop_v2.json"),
+                "--calibration",
+                str(results / "calibration.json"),
+                "--readme",
+                str(ROOT / "docs" / "results.md"),
+                "--headline",
+                str(ROOT / "README.md"),
+                "--world-study",
+                str(results / "closed_loop_quick_highway.json"),
+                str(results / "closed_loop_quick_highway_h2.json"),
+                "--world-calibration",
+                str(results / "calibration_highway.json"),
+                "--check",
+            ]
+        )
+        == 0
+    )
 
 
 def test_the_rows_from_pixels_are_set_beside_the_vectors():
@@ -364,8 +572,18 @@ def test_the_rows_from_pixels_are_set_beside_the_vectors():
 
     vector = json.loads((ROOT / "benchmarks" / "results" / "closed_loop_v2.json").read_text())
     pixels = copy.deepcopy(vector)
-    pixels["tables"] = {"main": {r: vector["tables"]["main"][r] for r in (
-        "IL regression (VAD-like)", "IL classification (VADv2-like)", "IL + expert BC*", "PEBC*", "DiscreteCQL fixed*")}}
+    pixels["tables"] = {
+        "main": {
+            r: vector["tables"]["main"][r]
+            for r in (
+                "IL regression (VAD-like)",
+                "IL classification (VADv2-like)",
+                "IL + expert BC*",
+                "PEBC*",
+                "DiscreteCQL fixed*",
+            )
+        }
+    }
     for section in ("option_normalize_rl", "option_critic_cql"):
         label = vector["chosen"][section]["label"]
         pixels["tables"][section] = {label: vector["tables"][section][label]}
@@ -379,7 +597,7 @@ def test_the_rows_from_pixels_are_set_beside_the_vectors():
     assert "Does PEBC* stop from pixels? no" in text and "**no**" in text
     assert spearman([1, 2, 3], [3, 2, 1]) == -1.0
     # ties share their mean rank: Pearson's of ranks [0.5, 0.5, 2] and [0, 1, 2]
-    assert spearman([1, 1, 2], [1, 2, 3]) == pytest.approx(0.75 ** 0.5)
+    assert spearman([1, 1, 2], [1, 2, 3]) == pytest.approx(0.75**0.5)
 
 
 def test_the_readme_headline_is_the_studys():
@@ -411,7 +629,7 @@ def _free_port() -> int:
 def ray_cluster(tmp_path):
     """A two-node Ray cluster started as a cluster is, with ``ray start``: a head and a worker node of one CPU each,
     on this machine (token authentication, its token in a private file); stopped after the test."""
-    pytest.importorskip("ray", reason="the ray extra (pip install -e \".[ray]\")")
+    pytest.importorskip("ray", reason='the ray extra (pip install -e ".[ray]")')
     import secrets
     import shutil
 
@@ -423,10 +641,16 @@ def ray_cluster(tmp_path):
     address = f"127.0.0.1:{_free_port()}"
     common = ["--node-ip-address", "127.0.0.1", "--num-cpus", "1", "--disable-usage-stats"]
     try:
-        subprocess.run([ray_cli, "start", "--head", "--port", address.split(":")[1], "--include-dashboard", "false",
-                        *common], env=env, check=True, capture_output=True, timeout=120)
-        subprocess.run([ray_cli, "start", "--address", address, *common], env=env, check=True, capture_output=True,
-                       timeout=120)
+        subprocess.run(
+            [ray_cli, "start", "--head", "--port", address.split(":")[1], "--include-dashboard", "false", *common],
+            env=env,
+            check=True,
+            capture_output=True,
+            timeout=120,
+        )
+        subprocess.run(
+            [ray_cli, "start", "--address", address, *common], env=env, check=True, capture_output=True, timeout=120
+        )
         yield address, env
     finally:
         subprocess.run([ray_cli, "stop", "--force"], env=env, capture_output=True, timeout=120)
@@ -435,13 +659,43 @@ def ray_cluster(tmp_path):
 @pytest.mark.slow
 def test_a_ray_cluster_of_two_nodes_runs_the_study_and_fills_the_same_cache(tmp_path, ray_cluster):
     address, env = ray_cluster
-    args = ("--parts", "main", "--rows", "IL classification (VADv2-like)", "PEBC*", "DiscreteCQL fixed*",
-            "--seeds", "0", "1", "--size", TINY_MAIN)
+    args = (
+        "--parts",
+        "main",
+        "--rows",
+        "IL classification (VADv2-like)",
+        "PEBC*",
+        "DiscreteCQL fixed*",
+        "--seeds",
+        "0",
+        "1",
+        "--size",
+        TINY_MAIN,
+    )
     (tmp_path / "ray").mkdir()
     (tmp_path / "local").mkdir()
-    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "closed_loop.py"), "--cache", str(tmp_path / "ray" / "cache"),
-                    "--out", str(tmp_path / "ray" / "study"), *args, "--executor", "ray", "--ray-address", address,
-                    "--no-plots"], env=env, check=True, capture_output=True, text=True, timeout=900, cwd=ROOT)
+    subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "closed_loop.py"),
+            "--cache",
+            str(tmp_path / "ray" / "cache"),
+            "--out",
+            str(tmp_path / "ray" / "study"),
+            *args,
+            "--executor",
+            "ray",
+            "--ray-address",
+            address,
+            "--no-plots",
+        ],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=ROOT,
+    )
     study_here(tmp_path / "local", *args, "--workers", "1", "--no-plots")
     ray_payload, local = (json.loads((tmp_path / name / "study.json").read_text()) for name in ("ray", "local"))
     assert ray_payload["tables"] == local["tables"]  # the same runs, whoever ran them
@@ -510,9 +764,22 @@ def test_an_interrupted_study_leaves_whole_runs_and_says_how_to_continue(tmp_pat
     import signal
     import time
 
-    args = [sys.executable, str(ROOT / "benchmarks" / "closed_loop.py"), "--seeds", "0", "--cache",
-            str(tmp_path / "cache"), "--out", str(tmp_path / "study"), "--parts", "main", "--workers", "2",
-            "--size", '{"scenes": 2, "sweeps": 12, "il_steps": 10, "steps": 20000, "runs": 1, "draws": 1}']
+    args = [
+        sys.executable,
+        str(ROOT / "benchmarks" / "closed_loop.py"),
+        "--seeds",
+        "0",
+        "--cache",
+        str(tmp_path / "cache"),
+        "--out",
+        str(tmp_path / "study"),
+        "--parts",
+        "main",
+        "--workers",
+        "2",
+        "--size",
+        '{"scenes": 2, "sweeps": 12, "il_steps": 10, "steps": 20000, "runs": 1, "draws": 1}',
+    ]
     process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     runs = tmp_path / "cache" / "runs"
     deadline = time.time() + 300
@@ -532,12 +799,24 @@ def test_a_main_table_at_a_longer_budget_is_set_beside_the_studys():
     findings judged again; README's headline then reports it, its options from the ladder at that budget."""
     results = ROOT / "benchmarks" / "results"
     study = json.loads((results / "closed_loop_v2.json").read_text())
-    main = {row: {column: dict(cell, mean=cell["mean"] + (0.2 if row == "PEBC*" and column == "SRC" else 0.0),
-                               ci_low=cell["ci_low"] + (0.2 if row == "PEBC*" and column == "SRC" else 0.0),
-                               ci_high=cell["ci_high"] + (0.2 if row == "PEBC*" and column == "SRC" else 0.0))
-                  for column, cell in cells.items()} for row, cells in study["tables"]["main"].items()}
-    budgeted = dict(study, sizes=dict(study["sizes"], budget="12k"), tables={"main": main},
-                    chosen={"tuning_cql": {"label": "cql_weight=5", "value": 5.0, "source": "x.json"}})
+    main = {
+        row: {
+            column: dict(
+                cell,
+                mean=cell["mean"] + (0.2 if row == "PEBC*" and column == "SRC" else 0.0),
+                ci_low=cell["ci_low"] + (0.2 if row == "PEBC*" and column == "SRC" else 0.0),
+                ci_high=cell["ci_high"] + (0.2 if row == "PEBC*" and column == "SRC" else 0.0),
+            )
+            for column, cell in cells.items()
+        }
+        for row, cells in study["tables"]["main"].items()
+    }
+    budgeted = dict(
+        study,
+        sizes=dict(study["sizes"], budget="12k"),
+        tables={"main": main},
+        chosen={"tuning_cql": {"label": "cql_weight=5", "value": 5.0, "source": "x.json"}},
+    )
     lines = results_page.budgeted_lines(budgeted, "prefix", study)
     assert lines[1] == "### The main table at 12k updates" and "from `x.json`" in lines[3]
     pebc = next(line for line in lines if line.startswith("| PEBC* | ") and "clearly above" in line)

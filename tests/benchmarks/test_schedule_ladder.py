@@ -1,11 +1,11 @@
 """The budget ladder on tiny sizes: its schedules scale by one rule, each run logs its curve, results are kept
 per run and a rerun trains nothing."""
+
 import contextlib
 import io
 import json
 
 import pytest
-
 from support import load_script
 
 from pebc_torchrl.study import ladder_report
@@ -18,8 +18,24 @@ TINY = json.dumps({"scenes": 2, "sweeps": 2, "il_steps": 10, "steps": 10, "runs"
 
 def ladder(tmp_path, *args):
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        return schedule_ladder.main(["--seeds", "0", "--workers", "1", "--cache", str(tmp_path / "cache"),
-                                     "--out", str(tmp_path / "ladder"), "--size", TINY, "--points", "2", "--no-compile", *args])
+        return schedule_ladder.main(
+            [
+                "--seeds",
+                "0",
+                "--workers",
+                "1",
+                "--cache",
+                str(tmp_path / "cache"),
+                "--out",
+                str(tmp_path / "ladder"),
+                "--size",
+                TINY,
+                "--points",
+                "2",
+                "--no-compile",
+                *args,
+            ]
+        )
 
 
 @pytest.mark.slow
@@ -72,16 +88,39 @@ def _cell(mean):
 
 def test_the_verdicts_count_collapses_against_the_il_start():
     """A run collapses where its in-loop RC_gen first falls below half of its seed's IL start."""
-    curve = lambda rcs, steps: {"eval/general/RC": dict(zip(steps, rcs)),  # noqa: E731
-                                "diag/actor_weight": {s: s / steps[-1] for s in steps}}
-    final = lambda rc, src: {c: _cell(v) for c, v in (("CR_gen", 0.5), ("RC_gen", rc), ("CR_safe", 0.5),  # noqa: E731
-                                                      ("SRC", src), ("JSR", 0.2))}
-    payload = {"il_start_rc": {"0": 0.6, "1": 0.6}, "from_il": ["PEBC*"], "ladder": {
-        "PEBC*": {"paper": {"steps": 100, "final": final(0.1, 0.05),
-                            "curves": {"0": curve([0.5, 0.2], [50, 100]), "1": curve([0.4, 0.25], [50, 100])}},
-                  "12k": {"steps": 40, "final": final(0.55, 0.3),
-                          "curves": {"0": curve([0.5, 0.45], [20, 40]), "1": curve([0.2, 0.1], [20, 40])}}},
-        "DiscreteCQL fixed*": {"12k": {"steps": 40, "final": final(0.6, 0.4), "curves": {"0": {}}}}}}
+    curve = lambda rcs, steps: {
+        "eval/general/RC": dict(zip(steps, rcs)),  # noqa: E731
+        "diag/actor_weight": {s: s / steps[-1] for s in steps},
+    }
+    final = lambda rc, src: {
+        c: _cell(v)
+        for c, v in (
+            ("CR_gen", 0.5),
+            ("RC_gen", rc),
+            ("CR_safe", 0.5),  # noqa: E731
+            ("SRC", src),
+            ("JSR", 0.2),
+        )
+    }
+    payload = {
+        "il_start_rc": {"0": 0.6, "1": 0.6},
+        "from_il": ["PEBC*"],
+        "ladder": {
+            "PEBC*": {
+                "paper": {
+                    "steps": 100,
+                    "final": final(0.1, 0.05),
+                    "curves": {"0": curve([0.5, 0.2], [50, 100]), "1": curve([0.4, 0.25], [50, 100])},
+                },
+                "12k": {
+                    "steps": 40,
+                    "final": final(0.55, 0.3),
+                    "curves": {"0": curve([0.5, 0.45], [20, 40]), "1": curve([0.2, 0.1], [20, 40])},
+                },
+            },
+            "DiscreteCQL fixed*": {"12k": {"steps": 40, "final": final(0.6, 0.4), "curves": {"0": {}}}},
+        },
+    }
     assert ladder_report.collapse_counts(payload, "PEBC*", "paper") == (2, 2, 1.0, 1.0)
     assert ladder_report.collapse_counts(payload, "PEBC*", "12k") == (1, 2, 0.5, 0.5)
     lines = ladder_report.verdict_lines(payload)
@@ -92,8 +131,11 @@ def test_the_verdicts_count_collapses_against_the_il_start():
 
 
 def test_the_guard_is_replayed_on_a_runs_curve():
-    curve = {"eval/general/RC": {"20": 0.5, "40": 0.1},
-             "diag/agree_pseudo_expert": {"20": 0.07, "40": 0.02}, "diag/q_gap": {"20": 0.3, "40": 2.0}}
+    curve = {
+        "eval/general/RC": {"20": 0.5, "40": 0.1},
+        "diag/agree_pseudo_expert": {"20": 0.07, "40": 0.02},
+        "diag/q_gap": {"20": 0.3, "40": 2.0},
+    }
     result = {"curve": curve, "diag_start": {"diag/agree_pseudo_expert": 0.08}}
     assert ladder_report.guard_step(result) == 40
     assert ladder_report.guard_step({**result, "diag_start": {"diag/agree_pseudo_expert": 0.03}}) is None
@@ -104,15 +146,24 @@ def test_the_verdict_says_where_each_row_settles_and_which_claims_change():
     """Settled: the first budget whose SRC stays within SETTLED of every longer one's; a swap: two rows whose SRC
     order differs from the study's budget; a claim: an interval above another (or most runs collapsed)."""
     entry = lambda steps, src: {"steps": steps, "curves": {}, "final": {"SRC": _cell(src)}}  # noqa: E731
-    payload = {"world": "toy", "il_start_rc": {}, "from_il": ["PEBC*"], "ladder": {
-        "PEBC*": {"3k": entry(3, 0.07), "12k": entry(12, 0.30), "48k": entry(48, 0.29), "paper": entry(114, 0.13)},
-        "DiscreteCQL fixed*": {"3k": entry(3, 0.37), "12k": entry(12, 0.22), "48k": entry(48, 0.10)}}}
+    payload = {
+        "world": "toy",
+        "il_start_rc": {},
+        "from_il": ["PEBC*"],
+        "ladder": {
+            "PEBC*": {"3k": entry(3, 0.07), "12k": entry(12, 0.30), "48k": entry(48, 0.29), "paper": entry(114, 0.13)},
+            "DiscreteCQL fixed*": {"3k": entry(3, 0.37), "12k": entry(12, 0.22), "48k": entry(48, 0.10)},
+        },
+    }
     assert ladder_report.settled_budget(payload["ladder"]["PEBC*"]) == "12k"
     assert ladder_report.settled_budget(payload["ladder"]["DiscreteCQL fixed*"]) is None
     assert ladder_report.settled_budget({"3k": entry(3, 0.5)}) is None
     lines = ladder_report.convergence_lines(payload, "3k")
-    assert lines[0].startswith("- Where each row's SRC stops moving") and "PEBC*: 12k (3k 0.07, 12k 0.30, 48k 0.29)" \
-        in lines[0] and "DiscreteCQL fixed*: not within the budgets run" in lines[0]
+    assert (
+        lines[0].startswith("- Where each row's SRC stops moving")
+        and "PEBC*: 12k (3k 0.07, 12k 0.30, 48k 0.29)" in lines[0]
+        and "DiscreteCQL fixed*: not within the budgets run" in lines[0]
+    )
     assert lines[1] == "- The study's budget (3k) is not settled for PEBC*, DiscreteCQL fixed*."
     assert lines[2].endswith("swap: 12k: PEBC* above DiscreteCQL fixed* | 48k: PEBC* above DiscreteCQL fixed*.")
     cql = next(line for line in lines if "DiscreteCQL fixed* above PEBC*" in line)
@@ -124,18 +175,52 @@ def test_more_seeds_name_each_rows_wall_and_whether_the_ladders_verdict_holds():
     curve = lambda rcs: {"eval/general/RC": dict(zip([50, 100], rcs))}  # noqa: E731
     final = lambda src: {c: _cell(src if c == "SRC" else 0.5) for c in ladder_report.COLUMNS}  # noqa: E731
     common = {"il_start_rc": {"0": 0.6, "1": 0.6}, "from_il": ["PEBC*"], "machine": "m"}
-    ladder = {**common, "ladder": {"PEBC*": {"paper": {"steps": 100, "seeds": [0, 1], "final": final(0.1),
-                                                       "curves": {"0": curve([0.5, 0.2]), "1": curve([0.5, 0.1])}}}}}
-    payload = {**common, "seeds": [0, 1], "command": "summary", "runs_command": "runs", "ladder": {"PEBC*": {
-        "paper": {"steps": 100, "seeds": [0, 1], "final": final(0.12), "guard": {"0": 100, "1": None},
-                  "curves": {"0": curve([0.5, 0.2]), "1": curve([0.5, 0.55])}, "seconds": [600.0, 660.0],
-                  "group_seconds": {"0": [2, 1260.0], "1": [2, 1260.0]}},
-        "paper_b128": {"steps": 100, "seeds": [0, 1], "final": final(0.2), "guard": {},
-                       "curves": {"0": curve([0.5, 0.2]), "1": curve([0.5, 0.2])}, "seconds": [600.0, 720.0]}}}}
+    ladder = {
+        **common,
+        "ladder": {
+            "PEBC*": {
+                "paper": {
+                    "steps": 100,
+                    "seeds": [0, 1],
+                    "final": final(0.1),
+                    "curves": {"0": curve([0.5, 0.2]), "1": curve([0.5, 0.1])},
+                }
+            }
+        },
+    }
+    payload = {
+        **common,
+        "seeds": [0, 1],
+        "command": "summary",
+        "runs_command": "runs",
+        "ladder": {
+            "PEBC*": {
+                "paper": {
+                    "steps": 100,
+                    "seeds": [0, 1],
+                    "final": final(0.12),
+                    "guard": {"0": 100, "1": None},
+                    "curves": {"0": curve([0.5, 0.2]), "1": curve([0.5, 0.55])},
+                    "seconds": [600.0, 660.0],
+                    "group_seconds": {"0": [2, 1260.0], "1": [2, 1260.0]},
+                },
+                "paper_b128": {
+                    "steps": 100,
+                    "seeds": [0, 1],
+                    "final": final(0.2),
+                    "guard": {},
+                    "curves": {"0": curve([0.5, 0.2]), "1": curve([0.5, 0.2])},
+                    "seconds": [600.0, 720.0],
+                },
+            }
+        },
+    }
     lines = ladder_report.more_seeds_lines(payload, "p5", ladder)
     assert "Command: `summary` (the summary of the kept runs; the last runs: `runs`)" in lines[3]
     rows = [line for line in lines if line.startswith("| PEBC* |")]
     assert rows[0].endswith("| 1 of 2 | 1 of 2 | 21.0 |")  # trained together: the group's wall
     assert rows[1].endswith("| 2 of 2 | 0 of 2 | 2 x 11.0 |")  # one at a time: seeds x a run's minutes
-    assert lines[-1] == ("- PEBC* at paper: holds on 1 of 2 seeds (2 of 2 in the ladder): the ladder's verdict "
-                         "changes; SRC 0.120 (ladder 0.100).")
+    assert lines[-1] == (
+        "- PEBC* at paper: holds on 1 of 2 seeds (2 of 2 in the ladder): the ladder's verdict "
+        "changes; SRC 0.120 (ladder 0.100)."
+    )

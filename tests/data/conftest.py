@@ -20,6 +20,7 @@ def tiny_vocab(tiny_suite):
 @pytest.fixture(scope="session")
 def log_planner():
     """A deterministic stand-in for a trained planner: straight ahead at the current speed."""
+
     class Straight(torch.nn.Module):
         def forward(self, observation):
             t = 0.5 * torch.arange(1, 7.0)
@@ -31,5 +32,12 @@ def log_planner():
 
 @pytest.fixture(scope="session")
 def tiny_transitions(tiny_suite, tiny_vocab, log_planner):
-    return collect("vad:0.2=1,random=1", sweeps=2, suite=tiny_suite, vocabulary=tiny_vocab,
-                   bases={"vad": log_planner}, seed=0, progress=False)
+    return collect(
+        "vad:0.2=1,random=1",
+        sweeps=2,
+        suite=tiny_suite,
+        vocabulary=tiny_vocab,
+        bases={"vad": log_planner},
+        seed=0,
+        progress=False,
+    )

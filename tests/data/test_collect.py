@@ -1,4 +1,5 @@
 """Mixture parsing, sweep allocation and collection."""
+
 import pytest
 import torch
 
@@ -26,9 +27,22 @@ def test_parse_and_allocate():
 
 def test_transitions_have_the_dataset_keys(tiny_transitions, tiny_vocab):
     td = tiny_transitions
-    expected = {"observation", "action", "ego_pose", "scene_id", "frame", "rollout_id", "behavior_id",
-                ("next", "observation"), ("next", "ego_pose"), ("next", "reward"), ("next", "done"),
-                ("next", "terminated"), ("next", "truncated"), ("next", "event")}
+    expected = {
+        "observation",
+        "action",
+        "ego_pose",
+        "scene_id",
+        "frame",
+        "rollout_id",
+        "behavior_id",
+        ("next", "observation"),
+        ("next", "ego_pose"),
+        ("next", "reward"),
+        ("next", "done"),
+        ("next", "terminated"),
+        ("next", "truncated"),
+        ("next", "event"),
+    }
     assert expected <= set(td.keys(True, True))
     assert td["action"].dtype == torch.long and int(td["action"].max()) < len(tiny_vocab)
     assert td["next", "reward"].shape == (td.shape[0], 1)
@@ -42,19 +56,33 @@ def test_rollouts_are_consecutive_and_end_once(tiny_transitions, tiny_suite):
     for rid in rollouts.tolist()[::7]:
         rows = td[td["rollout_id"] == rid]
         frames = rows["frame"]
-        assert bool((frames.diff() == 1).all())                    # one decision per keyframe
-        assert int(frames[0]) - 2 in ROLLOUT_START_FRAMES          # starts after 1 s of priming
+        assert bool((frames.diff() == 1).all())  # one decision per keyframe
+        assert int(frames[0]) - 2 in ROLLOUT_START_FRAMES  # starts after 1 s of priming
         done = rows["next", "done"].squeeze(-1)
-        assert bool(done[-1]) and not bool(done[:-1].any())        # ends exactly once, at its end
+        assert bool(done[-1]) and not bool(done[:-1].any())  # ends exactly once, at its end
         torch.testing.assert_close(rows["next", "ego_pose"][:-1], rows["ego_pose"][1:])
 
 
 def test_collection_is_deterministic(tiny_transitions, tiny_suite, tiny_vocab, log_planner):
-    again = collect("vad:0.2=1,random=1", sweeps=2, suite=tiny_suite, vocabulary=tiny_vocab,
-                    bases={"vad": log_planner}, seed=0, progress=False)
+    again = collect(
+        "vad:0.2=1,random=1",
+        sweeps=2,
+        suite=tiny_suite,
+        vocabulary=tiny_vocab,
+        bases={"vad": log_planner},
+        seed=0,
+        progress=False,
+    )
     assert torch.equal(again["action"], tiny_transitions["action"])
-    other = collect("vad:0.2=1,random=1", sweeps=2, suite=tiny_suite, vocabulary=tiny_vocab,
-                    bases={"vad": log_planner}, seed=1, progress=False)
+    other = collect(
+        "vad:0.2=1,random=1",
+        sweeps=2,
+        suite=tiny_suite,
+        vocabulary=tiny_vocab,
+        bases={"vad": log_planner},
+        seed=1,
+        progress=False,
+    )
     assert not torch.equal(other["action"][:50], tiny_transitions["action"][:50])
 
 

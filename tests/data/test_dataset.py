@@ -1,4 +1,5 @@
 """OfflineDataset: round trip, every corruption case, atomic writes, replay buffers, labelling."""
+
 import json
 import os
 import shutil
@@ -17,9 +18,15 @@ META = {"dataset_id": "tiny", "algorithm_name": "vad:0.2=1,random=1", "behaviors
 @pytest.fixture
 def write(tmp_path, tiny_transitions, tiny_suite, tiny_vocab):
     def _write(transitions=None, name="ds", overwrite=False):
-        return OfflineDataset.write(tmp_path / name, tiny_transitions if transitions is None else transitions,
-                                    expert_logs=(tiny_suite.keyframe_poses, tiny_suite.num_frames),
-                                    vocabulary=tiny_vocab, metadata=META, overwrite=overwrite)
+        return OfflineDataset.write(
+            tmp_path / name,
+            tiny_transitions if transitions is None else transitions,
+            expert_logs=(tiny_suite.keyframe_poses, tiny_suite.num_frames),
+            vocabulary=tiny_vocab,
+            metadata=META,
+            overwrite=overwrite,
+        )
+
     return _write
 
 
@@ -171,6 +178,9 @@ def test_reward_transform_on_the_buffer(write):
 
 
 def test_a_missing_dataset_says_how_to_build_one(tmp_path):
-    with pytest.raises(DatasetError, match=r"no dataset directory there \(build one: python recipes/build_dataset.py "
-                                           r"--out .*; python recipes/quickstart.py writes one to runs/quickstart/data"):
+    with pytest.raises(
+        DatasetError,
+        match=r"no dataset directory there \(build one: python recipes/build_dataset.py "
+        r"--out .*; python recipes/quickstart.py writes one to runs/quickstart/data",
+    ):
         OfflineDataset.load(tmp_path / "data" / "vad02_04")

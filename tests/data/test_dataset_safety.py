@@ -1,4 +1,5 @@
 """Nothing the user had is lost, nothing wrong loads: --out, relabelling, temporaries, metadata and files."""
+
 import hashlib
 import json
 import os
@@ -19,16 +20,25 @@ META = {"dataset_id": "tiny", "algorithm_name": "vad:0.2=1,random=1", "behaviors
 @pytest.fixture
 def write(tmp_path, tiny_transitions, tiny_suite, tiny_vocab):
     def _write(path=None, overwrite=False, transitions=None):
-        return OfflineDataset.write(path or tmp_path / "ds", tiny_transitions if transitions is None else transitions,
-                                    expert_logs=(tiny_suite.keyframe_poses, tiny_suite.num_frames),
-                                    vocabulary=tiny_vocab, metadata=META, overwrite=overwrite)
+        return OfflineDataset.write(
+            path or tmp_path / "ds",
+            tiny_transitions if transitions is None else transitions,
+            expert_logs=(tiny_suite.keyframe_poses, tiny_suite.num_frames),
+            vocabulary=tiny_vocab,
+            metadata=META,
+            overwrite=overwrite,
+        )
+
     return _write
 
 
 def fingerprint(root: Path) -> dict:
     """Every file under ``root`` with the hash of its bytes."""
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def user_folder(root: Path) -> Path:
@@ -59,8 +69,11 @@ def test_write_refuses_what_it_did_not_make(write, tmp_path):
 def test_an_existing_dataset_is_replaced_only_with_overwrite(write, tmp_path, tiny_transitions):
     first = write()
     before = fingerprint(first.path)
-    with pytest.raises(DatasetError, match=r"a dataset exists there; pass overwrite=True \(--overwrite\) to replace "
-                                           r"it; nothing was written$"):
+    with pytest.raises(
+        DatasetError,
+        match=r"a dataset exists there; pass overwrite=True \(--overwrite\) to replace "
+        r"it; nothing was written$",
+    ):
         write(transitions=tiny_transitions[:100])
     assert fingerprint(first.path) == before
     assert len(write(overwrite=True, transitions=tiny_transitions[:100])) == 100
@@ -84,9 +97,25 @@ def test_build_dataset_never_deletes_a_file_it_did_not_write(tmp_path, monkeypat
     before = fingerprint(tmp_path)
     for extra in ([], ["--overwrite"]):
         for out in (folder, tmp_path):  # a user's folder, and the parent of everything
-            status, err = run_build(monkeypatch, capsys, ["--mixture", "random=1", "--sweeps", "1", "--scenes", "2",
-                                                          "--num-actions", "8", "--out", str(out),
-                                                          "--cache", str(tmp_path / "cache"), *extra])
+            status, err = run_build(
+                monkeypatch,
+                capsys,
+                [
+                    "--mixture",
+                    "random=1",
+                    "--sweeps",
+                    "1",
+                    "--scenes",
+                    "2",
+                    "--num-actions",
+                    "8",
+                    "--out",
+                    str(out),
+                    "--cache",
+                    str(tmp_path / "cache"),
+                    *extra,
+                ],
+            )
             assert status == 1 and "refusing" in err and len(err.strip().splitlines()) == 1
             assert fingerprint(tmp_path) == before
 
@@ -154,18 +183,21 @@ def edit_metadata(ds, **changes):
     path.write_text(json.dumps(meta))
 
 
-@pytest.mark.parametrize("changes,message", [
-    ({"labelled": KeyError}, "missing 'labelled'"),
-    ({"labelled": "false"}, "'labelled' must be a bool, got 'false'"),
-    ({"format_version": -5}, "format_version -5 is not one"),
-    ({"format_version": True}, "'format_version' must be a int, got True"),
-    ({"total_steps": 3}, "'total_steps' is 3, but the data has"),
-    ({"total_episodes": 1}, "'total_episodes' is 1, but the data has"),
-    ({"num_actions": 256}, "'num_actions' is 256, but the data has 24"),
-    ({"sweeps": "two"}, "'sweeps' must be a int"),
-    ({"behaviors": "vad"}, "'behaviors' must be a list"),
-    ({"reward": {"w_imitation": None}}, "reward weight 'w_imitation' must be a finite number"),
-])
+@pytest.mark.parametrize(
+    "changes,message",
+    [
+        ({"labelled": KeyError}, "missing 'labelled'"),
+        ({"labelled": "false"}, "'labelled' must be a bool, got 'false'"),
+        ({"format_version": -5}, "format_version -5 is not one"),
+        ({"format_version": True}, "'format_version' must be a int, got True"),
+        ({"total_steps": 3}, "'total_steps' is 3, but the data has"),
+        ({"total_episodes": 1}, "'total_episodes' is 1, but the data has"),
+        ({"num_actions": 256}, "'num_actions' is 256, but the data has 24"),
+        ({"sweeps": "two"}, "'sweeps' must be a int"),
+        ({"behaviors": "vad"}, "'behaviors' must be a list"),
+        ({"reward": {"w_imitation": None}}, "reward weight 'w_imitation' must be a finite number"),
+    ],
+)
 def test_metadata_fields_are_checked(write, changes, message):
     ds = write()
     edit_metadata(ds, **changes)
@@ -173,10 +205,15 @@ def test_metadata_fields_are_checked(write, changes, message):
         OfflineDataset.load(ds.path)
 
 
-@pytest.mark.parametrize("content,message", [
-    (b"[1, 2]", "must hold a JSON object, got list"), (b"null", "must hold a JSON object, got NoneType"),
-    (b"\xff\xfe{}", "not UTF-8"), (b"{", "not valid JSON"),
-])
+@pytest.mark.parametrize(
+    "content,message",
+    [
+        (b"[1, 2]", "must hold a JSON object, got list"),
+        (b"null", "must hold a JSON object, got NoneType"),
+        (b"\xff\xfe{}", "not UTF-8"),
+        (b"{", "not valid JSON"),
+    ],
+)
 def test_metadata_that_is_not_an_object(write, content, message):
     ds = write()
     (ds.path / "metadata.json").write_bytes(content)

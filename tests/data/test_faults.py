@@ -1,5 +1,6 @@
 """Faults on the write paths: a full disk or another OS error is one line naming the path, nothing half-written
 is left, and what was there before is intact."""
+
 import errno
 import os
 import shutil
@@ -20,21 +21,31 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def write(path, transitions, suite, vocab, **kwargs):
-    return OfflineDataset.write(path, transitions, expert_logs=(suite.keyframe_poses, suite.num_frames),
-                                vocabulary=vocab, metadata={"behaviors": ["vad:0.2", "random"]}, **kwargs)
+    return OfflineDataset.write(
+        path,
+        transitions,
+        expert_logs=(suite.keyframe_poses, suite.num_frames),
+        vocabulary=vocab,
+        metadata={"behaviors": ["vad:0.2", "random"]},
+        **kwargs,
+    )
 
 
 def leftovers(parent: Path) -> list[str]:
     return sorted(p.name for p in parent.iterdir() if p.name.startswith("."))
 
 
-def test_a_write_that_would_fill_the_disk_is_refused_before_it_starts(tiny_transitions, tiny_suite, tiny_vocab,
-                                                                      tmp_path, monkeypatch):
+def test_a_write_that_would_fill_the_disk_is_refused_before_it_starts(
+    tiny_transitions, tiny_suite, tiny_vocab, tmp_path, monkeypatch
+):
     before = write(tmp_path / "ds", tiny_transitions, tiny_suite, tiny_vocab)
     fingerprint = before.fingerprint
     monkeypatch.setattr(dataset_module.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**9, 10**9, 1000))
-    with pytest.raises(DatasetError, match=r"ds: not enough disk space: the write needs .* MiB, 0\.00 MiB are free; "
-                                           r"nothing was written$"):
+    with pytest.raises(
+        DatasetError,
+        match=r"ds: not enough disk space: the write needs .* MiB, 0\.00 MiB are free; "
+        r"nothing was written$",
+    ):
         write(tmp_path / "ds", tiny_transitions, tiny_suite, tiny_vocab, overwrite=True)
     with pytest.raises(DatasetError, match=r"labels: not enough disk space"):
         OfflineDataset.load(tmp_path / "ds").label()
@@ -43,8 +54,9 @@ def test_a_write_that_would_fill_the_disk_is_refused_before_it_starts(tiny_trans
 
 
 @pytest.mark.parametrize("code", [errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EDQUOT])
-def test_an_os_error_during_the_write_is_one_line_and_keeps_the_old_dataset(tiny_transitions, tiny_suite, tiny_vocab,
-                                                                            tmp_path, monkeypatch, code):
+def test_an_os_error_during_the_write_is_one_line_and_keeps_the_old_dataset(
+    tiny_transitions, tiny_suite, tiny_vocab, tmp_path, monkeypatch, code
+):
     fingerprint = write(tmp_path / "ds", tiny_transitions, tiny_suite, tiny_vocab).fingerprint
     real = TensorDict.memmap
 
@@ -75,8 +87,10 @@ def test_a_checkpoint_that_cannot_be_written_keeps_the_previous_one(tmp_path, mo
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(torch, "save", full)
-    with pytest.raises(CheckpointError, match="checkpoint.pt: cannot write the checkpoint: No space left on device; "
-                                              "the previous checkpoint is kept"):
+    with pytest.raises(
+        CheckpointError,
+        match="checkpoint.pt: cannot write the checkpoint: No space left on device; the previous checkpoint is kept",
+    ):
         save_checkpoint(path, step=6, config=cfg, vocabulary=vocab, network={})
     monkeypatch.undo()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]
@@ -90,9 +104,27 @@ def test_building_a_dataset_on_a_full_tmpfs_fails_with_one_line(tmp_path):
     mount.mkdir()
     subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)], check=True)
     try:
-        result = subprocess.run([sys.executable, str(ROOT / "recipes" / "build_dataset.py"), "--mixture", "random=1",
-                                 "--sweeps", "2", "--scenes", "64", "--num-actions", "16", "--out", str(mount / "ds"),
-                                 "--cache", str(tmp_path / "cache")], capture_output=True, text=True, timeout=300)
+        result = subprocess.run(
+            [
+                sys.executable,
+                str(ROOT / "recipes" / "build_dataset.py"),
+                "--mixture",
+                "random=1",
+                "--sweeps",
+                "2",
+                "--scenes",
+                "64",
+                "--num-actions",
+                "16",
+                "--out",
+                str(mount / "ds"),
+                "--cache",
+                str(tmp_path / "cache"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert result.returncode == 1, result.stderr  # not -7 (SIGBUS)
         assert "not enough disk space" in result.stderr and "Traceback" not in result.stderr
         assert list(mount.iterdir()) == []
@@ -109,16 +141,20 @@ def test_the_space_asked_for_is_the_write_and_a_read_only_parent_is_named_so(tmp
     parent = tmp_path / "readonly"
     parent.mkdir()
     calls = []
-    monkeypatch.setattr(dataset_module.shutil, "disk_usage",
-                        lambda path: calls.append(path) or shutil._ntuple_diskusage(10**9, 10**9, 0))
+    monkeypatch.setattr(
+        dataset_module.shutil,
+        "disk_usage",
+        lambda path: calls.append(path) or shutil._ntuple_diskusage(10**9, 10**9, 0),
+    )
 
     def read_only(*args, **kwargs):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS))
 
     monkeypatch.setattr(storage_module.tempfile, "mkdtemp", read_only)
     done = (torch.arange(300) % 50 == 49).unsqueeze(-1)
-    steps["next"] = TensorDict({"observation": torch.zeros(300, 6), "reward": torch.zeros(300, 1), "done": done,
-                                "terminated": done}, [300])
+    steps["next"] = TensorDict(
+        {"observation": torch.zeros(300, 6), "reward": torch.zeros(300, 1), "done": done, "terminated": done}, [300]
+    )
     with pytest.raises(DatasetError, match=r"ds: cannot write: .*\(EROFS\); nothing was written$"):
         OfflineDataset.from_replay_buffer(steps, parent / "ds", num_actions=3)
     assert calls == [] and list(parent.iterdir()) == []  # writability before space: no full disk reported
@@ -127,14 +163,18 @@ def test_the_space_asked_for_is_the_write_and_a_read_only_parent_is_named_so(tmp
 def _fail(error):
     def raise_(*args, **kwargs):
         raise error
+
     return raise_
 
 
-@pytest.mark.parametrize("stage,target,error", [
-    ("the IL planner", "pebc_torchrl.data.build.train_il_planner", KeyboardInterrupt()),
-    ("the collection", "pebc_torchrl.data.build.collect", OSError(errno.ENOSPC, "No space left on device")),
-    ("the labels", "pebc_torchrl.data.dataset.OfflineDataset.label", ValueError("a bad flag found late")),
-])
+@pytest.mark.parametrize(
+    "stage,target,error",
+    [
+        ("the IL planner", "pebc_torchrl.data.build.train_il_planner", KeyboardInterrupt()),
+        ("the collection", "pebc_torchrl.data.build.collect", OSError(errno.ENOSPC, "No space left on device")),
+        ("the labels", "pebc_torchrl.data.dataset.OfflineDataset.label", ValueError("a bad flag found late")),
+    ],
+)
 def test_a_failed_build_leaves_nothing_it_wrote_and_keeps_what_was_there(tmp_path, monkeypatch, stage, target, error):
     from pebc_torchrl.data.build import DatasetConfig, build_dataset
 
@@ -142,8 +182,15 @@ def test_a_failed_build_leaves_nothing_it_wrote_and_keeps_what_was_there(tmp_pat
     cache.mkdir()
     (cache / "earlier.pt").write_bytes(b"the user's")  # what was there before the build
     monkeypatch.setattr(target, _fail(error))
-    cfg = DatasetConfig(mixture="vad:0.2=1,random=1", sweeps=2, scenes=2, il_steps=2, num_actions=16,
-                        out=str(tmp_path / "ds"), cache=str(cache))
+    cfg = DatasetConfig(
+        mixture="vad:0.2=1,random=1",
+        sweeps=2,
+        scenes=2,
+        il_steps=2,
+        num_actions=16,
+        out=str(tmp_path / "ds"),
+        cache=str(cache),
+    )
     with pytest.raises(type(error)):
         build_dataset(cfg, verbose=False)
     assert sorted(p.name for p in cache.rglob("*")) == ["earlier.pt"], stage  # the IL cache it made is gone

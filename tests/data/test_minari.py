@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-pytest.importorskip("minari", reason="Minari I/O needs the minari extra (pip install -e \".[minari]\")")
+pytest.importorskip("minari", reason='Minari I/O needs the minari extra (pip install -e ".[minari]")')
 
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.data.validation import DatasetError
@@ -91,14 +91,17 @@ def test_torchrl_samples_the_export(exported, tmp_path):
     # PEBCLoss reads the buffer's batches as they are (the label copied to the root, where PEBCLoss looks)
     batch = buffer.sample()
     assert torch.equal(batch["pseudo_expert_action"], batch["info", "pseudo_expert_action"])
+    from support import td0_loss
     from tensordict.nn import TensorDictModule
     from torchrl.objectives import SoftUpdate
 
     from pebc_torchrl import MLPActorCritic
-    from support import td0_loss
 
-    network = TensorDictModule(MLPActorCritic(td["observation"].shape[-1], len(dataset.vocabulary)),
-                               in_keys=["observation"], out_keys=["logits", "action_value"])
+    network = TensorDictModule(
+        MLPActorCritic(td["observation"].shape[-1], len(dataset.vocabulary)),
+        in_keys=["observation"],
+        out_keys=["logits", "action_value"],
+    )
     loss = td0_loss(network, check_inputs="always")
     SoftUpdate(loss, tau=0.1)
     out = loss(batch)

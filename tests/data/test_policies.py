@@ -1,4 +1,5 @@
 """Behaviour policies: noise statistics, snapping, random policy, IL training."""
+
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
@@ -30,8 +31,9 @@ def test_noisy_policy_snaps_the_perturbed_plan():
 
 def test_noisy_classifier_perturbs_its_argmax_prototype():
     vocab = ActionVocabulary(torch.stack([torch.zeros(6, 2), torch.ones(6, 2), 5 * torch.ones(6, 2)]))
-    logits = TensorDictModule(lambda obs: torch.tensor([[0.0, 3.0, 1.0]]).expand(obs.shape[0], -1),
-                              ["observation"], ["logits"])
+    logits = TensorDictModule(
+        lambda obs: torch.tensor([[0.0, 3.0, 1.0]]).expand(obs.shape[0], -1), ["observation"], ["logits"]
+    )
     out = NoisyPolicy(logits, vocab, sigma=0.0)(TensorDict({"observation": torch.zeros(5, 2)}, [5]))
     assert out["action"].tolist() == [1] * 5
     # with noise, the argmax prototype (all ones) is perturbed: sigma = 1 m per coordinate moves the plan to
@@ -71,6 +73,12 @@ def test_expert_states_and_il_training(tiny_suite, tiny_vocab):
     net = TensorDictModule(MLPActorCritic(100, len(tiny_vocab)), ["observation"], ["logits", "action_value"])
     train_il_classifier(net, tiny_vocab, tiny_suite, steps=300, seed=0)
     with torch.no_grad():
-        accuracy = (net(states.select("observation").clone())["logits"].argmax(-1)
-                    == tiny_vocab.nearest(states["expert_traj"])).float().mean()
+        accuracy = (
+            (
+                net(states.select("observation").clone())["logits"].argmax(-1)
+                == tiny_vocab.nearest(states["expert_traj"])
+            )
+            .float()
+            .mean()
+        )
     assert float(accuracy) > 0.5

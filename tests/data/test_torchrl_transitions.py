@@ -1,4 +1,5 @@
 """Datasets of your own: any TorchRL transitions in the dataset layout, stored with their own rewards."""
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -15,15 +16,21 @@ def collector_batch(envs=2, steps=6, seed=0):
     gen = torch.Generator().manual_seed(seed)
     done = (torch.arange(steps).remainder(4) == 3).expand(envs, steps).unsqueeze(-1).clone()
     traj = torch.arange(envs)[:, None] * 10 + torch.arange(steps).div(4, rounding_mode="floor")[None]
-    return TensorDict({
-        "observation": torch.randn(envs, steps, 4, generator=gen),
-        "action": torch.nn.functional.one_hot(torch.randint(K, (envs, steps), generator=gen), K),
-        "expert": torch.randint(K, (envs, steps), generator=gen),
-        "collector": {"traj_ids": traj},
-        "next": {"observation": torch.randn(envs, steps, 4, generator=gen),
-                 "reward": -torch.randint(2, (envs, steps, 1), generator=gen).float(),
-                 "done": done, "terminated": done.clone()},
-    }, batch_size=[envs, steps])
+    return TensorDict(
+        {
+            "observation": torch.randn(envs, steps, 4, generator=gen),
+            "action": torch.nn.functional.one_hot(torch.randint(K, (envs, steps), generator=gen), K),
+            "expert": torch.randint(K, (envs, steps), generator=gen),
+            "collector": {"traj_ids": traj},
+            "next": {
+                "observation": torch.randn(envs, steps, 4, generator=gen),
+                "reward": -torch.randint(2, (envs, steps, 1), generator=gen).float(),
+                "done": done,
+                "terminated": done.clone(),
+            },
+        },
+        batch_size=[envs, steps],
+    )
 
 
 def test_the_layout_against_a_row_by_row_reading():
@@ -46,14 +53,19 @@ def test_the_layout_against_a_row_by_row_reading():
     assert flat["rollout_id"].tolist() == [0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 2, 2]
 
 
-@pytest.mark.parametrize("edit,message", [
-    (lambda td: td.exclude(("next", "reward")), r"lack \('next', 'reward'\)"),
-    (lambda td: td.set(("next", "terminated"), td["next", "terminated"].float()),
-     r"\('next', 'terminated'\) must be a bool tensor, got torch.float32"),
-    (lambda td: td.set("action", td["action"].argmax(-1)), "pass num_actions=K"),
-    (lambda td: td.set("action", td["action"] * 2 - 1), "exactly one non-zero"),
-    (lambda td: td.set("observation", td["observation"].long()), "'observation' must be a float tensor"),
-])
+@pytest.mark.parametrize(
+    "edit,message",
+    [
+        (lambda td: td.exclude(("next", "reward")), r"lack \('next', 'reward'\)"),
+        (
+            lambda td: td.set(("next", "terminated"), td["next", "terminated"].float()),
+            r"\('next', 'terminated'\) must be a bool tensor, got torch.float32",
+        ),
+        (lambda td: td.set("action", td["action"].argmax(-1)), "pass num_actions=K"),
+        (lambda td: td.set("action", td["action"] * 2 - 1), "exactly one non-zero"),
+        (lambda td: td.set("observation", td["observation"].long()), "'observation' must be a float tensor"),
+    ],
+)
 def test_bad_transitions_are_one_line(edit, message):
     with pytest.raises(ValueError, match=message):
         to_dataset_layout(edit(collector_batch()))
@@ -81,6 +93,8 @@ def test_from_replay_buffer_keeps_the_users_data(tmp_path):
         ds.summary()
     with pytest.raises(DatasetError, match="the replay buffer is empty"):
         OfflineDataset.from_replay_buffer(ReplayBuffer(storage=LazyTensorStorage(4)), tmp_path / "empty")
-    with pytest.raises(DatasetError, match=r"pseudo_expert_action: the transitions have no key 'nope'; nothing was written$"):
+    with pytest.raises(
+        DatasetError, match=r"pseudo_expert_action: the transitions have no key 'nope'; nothing was written$"
+    ):
         OfflineDataset.from_replay_buffer(buffer, tmp_path / "bad", pseudo_expert_action="nope")
     assert not (tmp_path / "bad").exists() and not (tmp_path / "empty").exists()

@@ -1,4 +1,5 @@
 """ToyDrivingEnv: specs, determinism, resets, dynamics, events and observations."""
+
 import math
 
 import pytest
@@ -22,10 +23,16 @@ def general():
     return build_suite("general", num_scenes=8)
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"batch_size": (4,)}, {}, {"batch_size": (3,), "observation": "vector+pixels"},
-    {"batch_size": (2,), "action_space": "waypoints"}, {"batch_size": (2, 2)},
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"batch_size": (4,)},
+        {},
+        {"batch_size": (3,), "observation": "vector+pixels"},
+        {"batch_size": (2,), "action_space": "waypoints"},
+        {"batch_size": (2, 2)},
+    ],
+)
 def test_check_env_specs(vocab, general, kwargs):
     check_env_specs(ToyDrivingEnv(general, vocabulary=vocab, **kwargs), seed=0)
 
@@ -75,11 +82,20 @@ def test_partial_reset_rows_equal_a_fresh_reset_and_the_others_the_last_step(voc
     torch.manual_seed(0)
     stepped = env.rand_step(td)["next"]
     mask = torch.tensor([True, False, True, False])
-    partial = env._reset(TensorDict({"_reset": mask.unsqueeze(-1), "scene_id": torch.tensor([5, 0, 6, 0]),
-                                     "start_frame": torch.tensor([2, 0, 0, 0])}, [4]))
+    partial = env._reset(
+        TensorDict(
+            {
+                "_reset": mask.unsqueeze(-1),
+                "scene_id": torch.tensor([5, 0, 6, 0]),
+                "start_frame": torch.tensor([2, 0, 0, 0]),
+            },
+            [4],
+        )
+    )
     restarts = TensorDict({"scene_id": torch.tensor([5, 1, 6, 3]), "start_frame": torch.tensor([2, 2, 0, 6])}, [4])
     fresh = ToyDrivingEnv(general, vocabulary=vocab, batch_size=(4,), observation="vector+pixels").reset(
-        restarts.clone())
+        restarts.clone()
+    )
     for key in ("observation", "pixels", "ego_pose", "scene_id", "frame", "progress", "speed", "tick"):
         assert torch.equal(partial[key][mask], fresh[key][mask]), key
         assert torch.equal(partial[key][~mask], stepped[key][~mask]), key
@@ -205,7 +221,7 @@ def test_observation_layout(vocab, general):
         keep = general.agent_present[scene, :, tick] & (local.norm(dim=-1) < 50)
         expected = local[keep][local[keep].norm(dim=-1).argsort()]
         assert int(present[i].sum()) == len(expected)
-        torch.testing.assert_close(agents[i, :len(expected), :2], expected, atol=1e-4, rtol=0)
+        torch.testing.assert_close(agents[i, : len(expected), :2], expected, atol=1e-4, rtol=0)
     blind = ToyDrivingEnv(general, vocabulary=vocab, batch_size=(8,), ego_status=False)
     obs_blind = blind.reset(TensorDict({"scene_id": torch.arange(8)}, [8]))["observation"]
     assert bool((obs_blind[:, :3] == 0).all())
@@ -216,8 +232,9 @@ def test_navigation_command_on_a_sharp_turn(vocab):
     suite = build_suite("general")
     env = ToyDrivingEnv(suite, vocabulary=vocab, batch_size=(suite.num_scenes,))
     td = env.reset(TensorDict({"scene_id": torch.arange(suite.num_scenes)}, [suite.num_scenes]))
-    commands = env.rollout(39, LogReplayAsIndex(suite, vocab), tensordict=td, auto_reset=False,
-                           break_when_any_done=False)["observation"][..., 3:6].argmax(-1)
+    commands = env.rollout(
+        39, LogReplayAsIndex(suite, vocab), tensordict=td, auto_reset=False, break_when_any_done=False
+    )["observation"][..., 3:6].argmax(-1)
     assert {0, 1, 2} <= set(commands.flatten().tolist())  # LEFT, STRAIGHT and RIGHT all occur
 
 
@@ -253,5 +270,5 @@ def test_pixels_show_road_route_and_agents(vocab, general):
     assert pixels.dtype == torch.uint8 and pixels.shape == (4, 3, 32, 32)
     share = (pixels > 0).float().mean(dim=(0, 2, 3))
     assert share[0] > share[1] > 0  # the road is wider than the route
-    assert share[2] > 0            # some agent is in view
+    assert share[2] > 0  # some agent is in view
     assert AgentSlots.NUM == 9

@@ -1,4 +1,5 @@
 """The default vocabulary: fitted once per (K, seed, testbed), read back from the on-disk cache after that."""
+
 import pytest
 import torch
 
@@ -67,5 +68,9 @@ def test_an_unwritable_cache_fits_and_says_so(tmp_path, monkeypatch):
     monkeypatch.setenv("PEBC_CACHE", str(blocker / "cache"))  # a directory inside a file: never writable
     with pytest.warns(UserWarning, match="cannot cache the vocabulary .* PEBC_CACHE"):
         vocab = fit_cached(futures(), 8, name="t")
-    assert torch.equal(vocab.prototypes, ActionVocabulary.fit(futures()[torch.randperm(
-        300, generator=torch.Generator().manual_seed(0))], 8, seed=0).prototypes)
+    assert torch.equal(
+        vocab.prototypes,
+        ActionVocabulary.fit(
+            futures()[torch.randperm(300, generator=torch.Generator().manual_seed(0))], 8, seed=0
+        ).prototypes,
+    )

@@ -1,4 +1,5 @@
 """Geometry against brute force: SAT overlap vs polygon sampling, frames, route projection."""
+
 import math
 
 import torch
@@ -23,8 +24,9 @@ def test_sat_matches_sampled_overlap():
     lb, wb = 2 + 3 * torch.rand(n, generator=gen), 1 + torch.rand(n, generator=gen)
     sat = boxes_overlap(ca, ya, la, wa, cb, yb, lb, wb)
     corners_a, corners_b = box_corners(ca, ya, la, wa), box_corners(cb, yb, lb, wb)
-    grid = torch.stack(torch.meshgrid(torch.linspace(-0.5, 0.5, 41), torch.linspace(-0.5, 0.5, 41),
-                                      indexing="ij"), -1).reshape(-1, 2)
+    grid = torch.stack(
+        torch.meshgrid(torch.linspace(-0.5, 0.5, 41), torch.linspace(-0.5, 0.5, 41), indexing="ij"), -1
+    ).reshape(-1, 2)
     agree = 0
     for i in range(n):
         # dense samples of box a; overlap iff any falls inside b (or the reverse)
@@ -39,8 +41,9 @@ def test_sat_matches_sampled_overlap():
 
 def test_corners_and_frames():
     corners = box_corners(torch.tensor([1.0, 2.0]), torch.tensor(math.pi / 2), torch.tensor(4.0), torch.tensor(2.0))
-    torch.testing.assert_close(corners, torch.tensor([[0.0, 4.0], [0.0, 0.0], [2.0, 0.0], [2.0, 4.0]]),
-                               atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        corners, torch.tensor([[0.0, 4.0], [0.0, 0.0], [2.0, 0.0], [2.0, 4.0]]), atol=1e-6, rtol=0
+    )
     local = to_frame(torch.tensor([[1.0, 3.0]]), torch.tensor([1.0, 2.0]), torch.tensor(math.pi / 2))
     torch.testing.assert_close(local, torch.tensor([[1.0, 0.0]]), atol=1e-6, rtol=0)
     assert float(wrap_angle(torch.tensor(3 * math.pi))) == float(torch.tensor(-math.pi))
@@ -58,7 +61,8 @@ def test_projection_on_a_circle():
     centre = torch.stack([radius * angle.sin(), radius * (1 - angle.cos())], -1)
     normal = torch.stack([-angle.sin(), angle.cos()], -1)
     points = (centre + lateral[:, None] * normal)[None]
-    got_s, got_lat, got_heading, _ = project_on_route(points, route, heading, 200, torch.tensor([95]),
-                                                      torch.tensor([0]), back=30, ahead=40)
+    got_s, got_lat, got_heading, _ = project_on_route(
+        points, route, heading, 200, torch.tensor([95]), torch.tensor([0]), back=30, ahead=40
+    )
     torch.testing.assert_close(got_s[0], arcs, atol=0.05, rtol=0)
     torch.testing.assert_close(got_lat[0], lateral, atol=0.02, rtol=0)

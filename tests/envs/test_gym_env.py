@@ -1,4 +1,5 @@
 """The gymnasium adapter passes gymnasium's own checker and shares the simulator core."""
+
 import gymnasium
 import numpy as np
 import pytest

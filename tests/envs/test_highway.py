@@ -1,4 +1,5 @@
 """The highway world (highway-env) behind the world interface: a few decisions only (the study is a benchmark)."""
+
 import dataclasses
 import math
 
@@ -36,7 +37,7 @@ def test_scenes_are_seeds_reproducible_in_any_order():
     again = sim.expert_drive(SHORT, 100_003, 12)[0]
     assert (first == again).all()
     assert first[-1, 0] > first[0, 0] + 10  # the IDM expert drives on (about 25 m/s)
-    assert (first[:, 2] == 0).all()         # poses carry the lane heading
+    assert (first[:, 2] == 0).all()  # poses carry the lane heading
 
 
 def test_splits_are_disjoint_and_a_seed_outside_its_range_is_named():
@@ -52,8 +53,9 @@ def test_a_suite_is_read_back_from_the_cache_and_an_unwritable_cache_still_build
     built = build_highway_suite.__wrapped__("general", num_scenes=1, testbed=tiny)  # past the in-process cache
     [entry] = (tmp_path / "highway_suites").glob("*.pt")
     monkeypatch.setattr(sim, "expert_drive", None)  # a second build must not drive
-    torch.testing.assert_close(build_highway_suite.__wrapped__("general", num_scenes=1, testbed=tiny).expert_pose,
-                               built.expert_pose)
+    torch.testing.assert_close(
+        build_highway_suite.__wrapped__("general", num_scenes=1, testbed=tiny).expert_pose, built.expert_pose
+    )
     monkeypatch.undo()
     blocker = tmp_path / "a_file"
     blocker.write_text("")
@@ -88,7 +90,7 @@ def test_expert_log_is_what_the_env_replays(general):
     td = env.reset(TensorDict({"scene_id": torch.tensor([0]), "start_frame": torch.tensor([1])}, [1]))
     assert td["tick"].tolist() == [15] and td["frame"].tolist() == [3]
     torch.testing.assert_close(td["ego_pose"][0], general.expert_pose[0, 15])
-    torch.testing.assert_close(general.keyframe_poses[0, :general.num_frames[0]], general.expert_pose[0, ::5])
+    torch.testing.assert_close(general.keyframe_poses[0, : general.num_frames[0]], general.expert_pose[0, ::5])
     states = get_world("highway").expert_states(general)
     assert states["observation"].shape == (int(general.num_frames[0]) - 8, get_world("highway").observation_dim)
 
@@ -132,8 +134,11 @@ def test_pseudo_expert_reads_the_highway_logs(general):
 
 def test_highway_env_version_outside_the_range_is_one_line(monkeypatch):
     monkeypatch.setattr(sim, "version", lambda name: "1.9.3")
-    with pytest.raises(ImportError, match=r"^highway-env 1.9.3 is installed, but the highway world supports >= 1.12, "
-                                          r"< 1.13 \(pip install 'highway-env>=1.12,<1.13'\)$"):
+    with pytest.raises(
+        ImportError,
+        match=r"^highway-env 1.9.3 is installed, but the highway world supports >= 1.12, "
+        r"< 1.13 \(pip install 'highway-env>=1.12,<1.13'\)$",
+    ):
         sim.check_highway_env()
 
 
@@ -141,7 +146,7 @@ def test_observation_sees_vehicles_behind(general):
     road = sim.make_scenario(SHORT, int(general.scene_seed[0]))
     ego = road.vehicle
     sim.insert_actor(road, ego.position + [-10.0, 4.0], 0.0, ego.speed - 5.0)
-    agents = sim.observe(road, SHORT)[sim.EGO_FEATURES:].reshape(-1, sim.AGENT_FEATURES)
+    agents = sim.observe(road, SHORT)[sim.EGO_FEATURES :].reshape(-1, sim.AGENT_FEATURES)
     present = agents[agents[:, 0] > 0]
     behind = [row for row in present if abs(row[1] + 0.2) < 1e-5]
     assert len(behind) == 1 and abs(behind[0][2] - 0.5) < 1e-5 and abs(behind[0][3] + 0.25) < 1e-5
@@ -162,13 +167,27 @@ def test_a_dataset_or_checkpoint_of_another_world_is_one_line(tiny_dataset, tmp_
     metadata = json.loads((data / "metadata.json").read_text())
     metadata["env_spec"]["world"] = "highway"
     (data / "metadata.json").write_text(json.dumps(metadata))
-    with pytest.raises(DatasetError, match=r"^dataset .* is from world highway, but world toy was asked for "
-                                           r"\(--world highway to use it\)$"):
-        train(resolve_config("smoke", algo="pebc", dataset=str(data), out=str(tmp_path), final_eval=False),
-              progress=False)
+    with pytest.raises(
+        DatasetError,
+        match=r"^dataset .* is from world highway, but world toy was asked for "
+        r"\(--world highway to use it\)$",
+    ):
+        train(
+            resolve_config("smoke", algo="pebc", dataset=str(data), out=str(tmp_path), final_eval=False), progress=False
+        )
     assert not (tmp_path / "runs").exists()
-    run = train(resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), out=str(tmp_path / "runs"),
-                               final_eval=False, steps=2, run_name="toy"), progress=False)
+    run = train(
+        resolve_config(
+            "smoke",
+            algo="pebc",
+            dataset=str(tiny_dataset),
+            out=str(tmp_path / "runs"),
+            final_eval=False,
+            steps=2,
+            run_name="toy",
+        ),
+        progress=False,
+    )
     policy, vocabulary, cfg = load_policy(run.run_dir / "checkpoint.pt")
     assert (cfg.data.world, policy.world) == ("toy", "toy")
     with pytest.raises(ValueError, match=r"^the policy is from world toy, but world highway was asked for"):
@@ -184,8 +203,11 @@ def test_unknown_world_and_a_version_of_another_world_are_one_line(tmp_path):
     with pytest.raises(SystemExit):
         parse(TrainConfig, ["--world", "carla"])
     for testbed in ("v1", "v2"):  # the toy world's default too: no flag left at a toy value trains on h1 unsaid
-        with pytest.raises(ConfigError, match=rf"testbed '{testbed}' is not a version of world 'highway' \(its "
-                                              r"versions: h1, h2\)"):
+        with pytest.raises(
+            ConfigError,
+            match=rf"testbed '{testbed}' is not a version of world 'highway' \(its "
+            r"versions: h1, h2\)",
+        ):
             resolve_config("smoke", algo="pebc", world="highway", testbed=testbed)
     assert resolve_config("smoke", algo="pebc", world="highway").data.testbed == "h2"
     assert resolve_config("smoke", algo="pebc").data.testbed == "v2"
@@ -209,9 +231,19 @@ def test_an_interrupted_highway_collection_leaves_no_dataset(tmp_path, monkeypat
     monkeypatch.setattr(build, "collect", interrupted)
     monkeypatch.setitem(HIGHWAY_TESTBEDS, SHORT.name, SHORT)
     with pytest.raises(KeyboardInterrupt):
-        build_dataset(DatasetConfig(world="highway", testbed=SHORT.name, mixture="random=1", sweeps=1, scenes=1,
-                                    vocabulary=str(vocabulary),
-                                    out=str(tmp_path / "ds"), cache=str(tmp_path / "cache")), verbose=False)
+        build_dataset(
+            DatasetConfig(
+                world="highway",
+                testbed=SHORT.name,
+                mixture="random=1",
+                sweeps=1,
+                scenes=1,
+                vocabulary=str(vocabulary),
+                out=str(tmp_path / "ds"),
+                cache=str(tmp_path / "cache"),
+            ),
+            verbose=False,
+        )
     assert calls == ["highway"] and not (tmp_path / "ds").exists()
 
 
@@ -224,8 +256,9 @@ def test_the_gymnasium_id_steps_renders_and_shows_its_highway_env(general):
 
     from pebc_torchrl.envs.highway import HighwayDrivingGymEnv
 
-    env = gymnasium.make("pebc_torchrl/Highway-v0", suite=general, vocabulary=_cruise_vocabulary(),
-                         render_mode="rgb_array")
+    env = gymnasium.make(
+        "pebc_torchrl/Highway-v0", suite=general, vocabulary=_cruise_vocabulary(), render_mode="rgb_array"
+    )
     observation, info = env.reset(seed=0, options={"scene_id": 0})
     assert observation.shape == env.observation_space.shape and observation.dtype == np.float32
     assert info["frame"] == 2 and isinstance(env.unwrapped.highway_env, HighwayEnvFast)  # after 1 s of priming
@@ -255,14 +288,23 @@ def test_the_metrics_and_tables_have_only_the_worlds_events_and_partners(general
     if result.metrics["general"]["CR_agents"] == 0:  # no collision: no share
         assert "| collided_with_lead (share of collisions) | n/a |" in result.to_markdown()
     transitions = collect("random=1", sweeps=1, suite=general, vocabulary=_cruise_vocabulary(), bases={}, seed=0)
-    dataset = OfflineDataset.write(tmp_path / "ds", transitions, vocabulary=_cruise_vocabulary(),
-                                   expert_logs=(general.keyframe_poses, general.num_frames),
-                                   metadata={"mixture": "random=1", "behaviors": ["random"],
-                                             "env_spec": {"world": "highway", "testbed": general.testbed.name}})
+    dataset = OfflineDataset.write(
+        tmp_path / "ds",
+        transitions,
+        vocabulary=_cruise_vocabulary(),
+        expert_logs=(general.keyframe_poses, general.num_frames),
+        metadata={
+            "mixture": "random=1",
+            "behaviors": ["random"],
+            "env_spec": {"world": "highway", "testbed": general.testbed.name},
+        },
+    )
     header = dataset.summary_markdown().splitlines()[0]
     assert get_world("highway").EVENTS == ("collision", "off_road")
-    assert header.startswith("| behaviour | transitions | rollouts | mean length | collision | off-road |") \
+    assert (
+        header.startswith("| behaviour | transitions | rollouts | mean length | collision | off-road |")
         and "off-route" not in header
+    )
 
 
 def test_the_expert_states_are_replayed_once_and_read_back_the_same(general, monkeypatch, tmp_path):

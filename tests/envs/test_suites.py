@@ -1,4 +1,5 @@
 """Scenes and suites: determinism, layout, and properties of the expert logs."""
+
 import pytest
 import torch
 
@@ -74,7 +75,7 @@ def test_safety_suite():
     assert float(seconds.min()) >= 6.9 and float(seconds.max()) <= 12.0 + 1e-6
     overlap = expert_overlaps(suite.__dict__)
     inserted = overlap[:, AgentSlots.INSERTED]
-    assert bool(inserted[:, PRIMING_TICKS:].any(-1).all())         # the log hits the actor in every run
+    assert bool(inserted[:, PRIMING_TICKS:].any(-1).all())  # the log hits the actor in every run
     others = overlap.clone()
     others[:, AgentSlots.INSERTED] = False
     assert not others.any()

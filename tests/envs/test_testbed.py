@@ -1,12 +1,13 @@
 """Testbed versions: the knobs' effects on the scenes, and the version checks of datasets, checkpoints and runs."""
+
 import dataclasses
 
 import pytest
 import torch
 
 from pebc_torchrl.envs import build_suite
-from pebc_torchrl.envs.suites import expert_overlaps
 from pebc_torchrl.envs import testbed as testbeds
+from pebc_torchrl.envs.suites import expert_overlaps
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS, check_same_testbed, get_testbed
 from pebc_torchrl.envs.traffic import AgentSlots
 
@@ -24,7 +25,7 @@ def _lateral(suite):
     """The expert's signed offset from the route (left positive), per tick."""
     pose = suite.expert_pose[..., :2]
     route = suite.route_xy
-    d = torch.cdist(pose, route)                      # [S, H, L]
+    d = torch.cdist(pose, route)  # [S, H, L]
     nearest = d.argmin(-1)
     base = torch.gather(route, 1, nearest.unsqueeze(-1).expand(-1, -1, 2))
     heading = torch.gather(suite.route_heading, 1, nearest)
@@ -34,8 +35,10 @@ def _lateral(suite):
 
 def test_the_expert_wanders_in_its_lane_and_faces_where_it_drives():
     wander = dataclasses.replace(get_testbed("v1"), name="wander-test", expert_lateral_wander=0.3)
-    v1, wandering = build_suite("general", num_scenes=16, testbed="v1"), build_suite("general", num_scenes=16,
-                                                                                       testbed=wander)
+    v1, wandering = (
+        build_suite("general", num_scenes=16, testbed="v1"),
+        build_suite("general", num_scenes=16, testbed=wander),
+    )
     assert _lateral(v1).abs().max() < 0.05
     offset = _lateral(wandering)
     assert 0.15 < float(offset.std()) < 0.45 and float(offset.abs().max()) < 1.5
@@ -52,9 +55,9 @@ def test_lead_vehicles_standing_in_the_lane_pull_away_and_the_expert_waits():
     knobs = dataclasses.replace(get_testbed("v1"), name="stopped-test", stopped_lead_share=1.0)
     suite = build_suite("general", num_scenes=16, testbed=knobs)
     lead_speed = suite.agent_velocity[:, AgentSlots.LEAD].norm(dim=-1)
-    assert bool((lead_speed[:, 5] < 0.1).all())          # standing at the start
-    assert bool((lead_speed[:, -1] > 1.0).all())         # gone after 4-12 s
-    assert not expert_overlaps(suite.__dict__).any()     # the expert waits behind it
+    assert bool((lead_speed[:, 5] < 0.1).all())  # standing at the start
+    assert bool((lead_speed[:, -1] > 1.0).all())  # gone after 4-12 s
+    assert not expert_overlaps(suite.__dict__).any()  # the expert waits behind it
 
 
 def test_a_dataset_of_another_testbed_is_refused(tmp_path):
@@ -63,13 +66,29 @@ def test_a_dataset_of_another_testbed_is_refused(tmp_path):
     from pebc_torchrl.training import resolve_config, train
 
     data = tmp_path / "ds"
-    dataset = build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=2, num_actions=8, out=str(data),
-                                          cache=str(tmp_path / "cache"), testbed="v1"), verbose=False)
+    dataset = build_dataset(
+        DatasetConfig(
+            mixture="random=1",
+            sweeps=1,
+            scenes=2,
+            num_actions=8,
+            out=str(data),
+            cache=str(tmp_path / "cache"),
+            testbed="v1",
+        ),
+        verbose=False,
+    )
     assert dataset.testbed == "v1"
     with pytest.raises(DatasetError, match=r"is from testbed v1, but testbed v2 was asked for"):
-        train(resolve_config("smoke", algo="pebc", dataset=str(data), out=str(tmp_path), final_eval=False), progress=False)
-    run = train(resolve_config("smoke", algo="pebc", dataset=str(data), out=str(tmp_path), final_eval=False,
-                               testbed="v1", run_name="v1run"), progress=False)
+        train(
+            resolve_config("smoke", algo="pebc", dataset=str(data), out=str(tmp_path), final_eval=False), progress=False
+        )
+    run = train(
+        resolve_config(
+            "smoke", algo="pebc", dataset=str(data), out=str(tmp_path), final_eval=False, testbed="v1", run_name="v1run"
+        ),
+        progress=False,
+    )
     from pebc_torchrl.evaluation import evaluate
     from pebc_torchrl.training import load_policy
 
@@ -88,9 +107,9 @@ def test_checkpoints_from_before_versions_are_v1():
 
 
 def test_perception_noise_changes_what_the_ego_sees_and_nothing_else():
-    from pebc_torchrl.envs.reference_policies import LogReplayPolicy
     from pebc_torchrl.envs import ToyDrivingEnv
     from pebc_torchrl.envs.observation import OBSERVATION_SLICES
+    from pebc_torchrl.envs.reference_policies import LogReplayPolicy
     from pebc_torchrl.vocabulary import ActionVocabulary
 
     noisy = dataclasses.replace(get_testbed("v2"), name="noisy", perception_noise=0.5)
@@ -107,11 +126,14 @@ def test_perception_noise_changes_what_the_ego_sees_and_nothing_else():
 
     rollouts = {}
     for suite in (exact, perceived):
-        env = ToyDrivingEnv(suite, vocabulary=ActionVocabulary(torch.zeros(1, 6, 2)), action_space="waypoints",
-                            batch_size=(6,))
+        env = ToyDrivingEnv(
+            suite, vocabulary=ActionVocabulary(torch.zeros(1, 6, 2)), action_space="waypoints", batch_size=(6,)
+        )
         rollouts[suite.testbed.name] = env.rollout(30, LogReplayPolicy(suite), break_when_any_done=False)
     a, b = rollouts["v2"], rollouts["noisy"]
-    assert torch.equal(a["next", "ego_pose"], b["next", "ego_pose"]) and torch.equal(a["next", "done"], b["next", "done"])
+    assert torch.equal(a["next", "ego_pose"], b["next", "ego_pose"]) and torch.equal(
+        a["next", "done"], b["next", "done"]
+    )
     speed = OBSERVATION_SLICES["ego_status"].start
     difference = b["observation"][..., speed] - a["observation"][..., speed]
     assert 0.2 < difference.std().item() < 0.8  # the perceived speed is off by the error (clamped at 0)
@@ -147,8 +169,9 @@ def test_the_hazard_suite_holds_held_out_instances_of_the_train_hazards():
     suite = build_suite("hazard", num_scenes=12, testbed="v2h")
     train = build_suite("train", num_scenes=60, testbed="v2h")
     assert suite.num_scenes == 12 and (suite.category > 0).all()
-    assert not any(torch.equal(suite.expert_pose[i, :40], train.expert_pose[j, :40])
-                   for i in range(12) for j in range(60))
+    assert not any(
+        torch.equal(suite.expert_pose[i, :40], train.expert_pose[j, :40]) for i in range(12) for j in range(60)
+    )
     assert expert_overlaps(vars(suite))[:, AgentSlots.INSERTED].any(-1).all()
     with pytest.raises(ValueError, match="safety suite only"):
         build_suite("hazard", runs=2)

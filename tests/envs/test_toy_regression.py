@@ -6,6 +6,7 @@ changes them. The three training digests were recomputed once since, when the up
 rounding but not bit for bit (0.4: the trajectory heads' product reassociated, AdamW on its fused kernel;
 tests/training/test_loop.py compares that update with the plain one).
 """
+
 import hashlib
 import json
 
@@ -18,9 +19,16 @@ from pebc_torchrl.envs import build_suite
 from pebc_torchrl.evaluation import LogReplayPolicy, evaluate
 from pebc_torchrl.training import resolve_config, train
 
-EXPECTED = {"suite_train": "cf1411c0904a2a3f", "suite_general": "0a463cbb70a93a36", "suite_safety": "26aac078d511db33",
-            "dataset": "4625d5f7fec2844d", "log_replay": "812dd207811c697f", "pebc": "aaedc3b8a0582ac6",
-            "cql": "f0f58191c8909e30", "iql": "79584d83ac9836cc"}
+EXPECTED = {
+    "suite_train": "cf1411c0904a2a3f",
+    "suite_general": "0a463cbb70a93a36",
+    "suite_safety": "26aac078d511db33",
+    "dataset": "4625d5f7fec2844d",
+    "log_replay": "812dd207811c697f",
+    "pebc": "aaedc3b8a0582ac6",
+    "cql": "f0f58191c8909e30",
+    "iql": "79584d83ac9836cc",
+}
 
 
 def _digest(tensors) -> str:
@@ -39,8 +47,12 @@ def suite_digest(name: str) -> str:
 
 def dataset_digest(path) -> str:
     dataset = OfflineDataset.load(path)
-    return _digest({"/".join(k) if isinstance(k, tuple) else k: v for k, v in
-                    dataset.transitions.items(include_nested=True, leaves_only=True)})
+    return _digest(
+        {
+            "/".join(k) if isinstance(k, tuple) else k: v
+            for k, v in dataset.transitions.items(include_nested=True, leaves_only=True)
+        }
+    )
 
 
 def log_replay_digest() -> str:
@@ -49,8 +61,9 @@ def log_replay_digest() -> str:
 
 
 def weights_digest(algo: str, dataset, root) -> str:
-    cfg = resolve_config("smoke", algo=algo, dataset=str(dataset), steps=60, out=f"{root}/runs", run_name=algo,
-                         final_eval=False)
+    cfg = resolve_config(
+        "smoke", algo=algo, dataset=str(dataset), steps=60, out=f"{root}/runs", run_name=algo, final_eval=False
+    )
     result = train(cfg, progress=False)
     return _digest(dict(torch.load(result.run_dir / "checkpoint.pt", weights_only=False)["network"]))
 
@@ -74,8 +87,18 @@ if __name__ == "__main__":  # prints the digests of this checkout (how EXPECTED 
     import tempfile
 
     root = tempfile.mkdtemp()
-    build_dataset(DatasetConfig(mixture="vad:0.2=1,random=1", sweeps=2, scenes=3, num_actions=16, il_steps=20,
-                                out=f"{root}/ds", cache=f"{root}/cache"), verbose=False)  # conftest's tiny_dataset
+    build_dataset(
+        DatasetConfig(
+            mixture="vad:0.2=1,random=1",
+            sweeps=2,
+            scenes=3,
+            num_actions=16,
+            il_steps=20,
+            out=f"{root}/ds",
+            cache=f"{root}/cache",
+        ),
+        verbose=False,
+    )  # conftest's tiny_dataset
     out = {f"suite_{name}": suite_digest(name) for name in ("train", "general", "safety")}
     out.update(dataset=dataset_digest(f"{root}/ds"), log_replay=log_replay_digest())
     out.update({algo: weights_digest(algo, f"{root}/ds", root) for algo in ("pebc", "cql", "iql")})

@@ -1,4 +1,5 @@
 """Closed-loop evaluation: the simulator's sanity properties, metrics against hand computations."""
+
 import json
 
 import pytest
@@ -79,8 +80,11 @@ def test_metrics_by_hand():
 def test_a_logits_network_is_taken_greedily_and_results_serialise(tmp_path):
     vocab = ActionVocabulary(torch.randn(12, 6, 2, generator=torch.Generator().manual_seed(0)).cumsum(1))
     net = TensorDictModule(MLPActorCritic(100, 12), in_keys=["observation"], out_keys=["logits", "action_value"])
-    result = evaluate(net, vocabulary=vocab, suites=(build_suite("general", num_scenes=3),
-                                                     build_suite("safety", num_scenes=2, runs=1)))
+    result = evaluate(
+        net,
+        vocabulary=vocab,
+        suites=(build_suite("general", num_scenes=3), build_suite("safety", num_scenes=2, runs=1)),
+    )
     assert len(result.records) == 5
     assert set(result.metrics) == {"general", "safety", "summary"}
     path = tmp_path / "eval.json"

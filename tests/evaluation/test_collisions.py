@@ -1,4 +1,5 @@
 """Collision diagnostics: who the ego hit, how fast it was going; on constructed policies and the suites' sanity."""
+
 import math
 
 import pytest

@@ -1,5 +1,6 @@
 """An image task of one's own (a tiny gymnasium env: 48 x 48 HWC frames, three actions, a scripted expert) through
 from_replay_buffer, train() and the gymnasium evaluator."""
+
 import gymnasium
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ class BrightColumn(gymnasium.Env):
 
     def _frame(self):
         image = np.zeros((48, 48, 3), np.uint8)
-        image[:, 16 * self.column:16 * (self.column + 1)] = 255
+        image[:, 16 * self.column : 16 * (self.column + 1)] = 255
         return image
 
     def reset(self, *, seed=None, options=None):
@@ -70,20 +71,46 @@ def test_an_image_task_trains_and_evaluates_end_to_end(tmp_path):
         expert = env.column
         action = expert if rng.random() > 0.3 else int(rng.integers(3))
         following, reward, terminated, truncated, _ = env.step(action)
-        for key, value in (("pixels", observation), ("next_pixels", following), ("action", action),
-                           ("expert", expert), ("reward", reward), ("done", terminated or truncated)):
+        for key, value in (
+            ("pixels", observation),
+            ("next_pixels", following),
+            ("action", action),
+            ("expert", expert),
+            ("reward", reward),
+            ("done", terminated or truncated),
+        ):
             rows[key].append(value)
         observation = env.reset()[0] if terminated or truncated else following
     n = len(rows["action"])
     done = torch.tensor(rows["done"]).unsqueeze(-1)
-    steps = TensorDict({"pixels": torch.as_tensor(np.stack(rows["pixels"])), "observation": torch.zeros(n, 0),
-                        "action": torch.tensor(rows["action"]),
-                        "next": {"pixels": torch.as_tensor(np.stack(rows["next_pixels"])),
-                                 "observation": torch.zeros(n, 0), "reward": torch.tensor(rows["reward"]).unsqueeze(-1),
-                                 "done": done, "terminated": torch.zeros_like(done)}}, [n])
-    dataset = OfflineDataset.from_replay_buffer(steps, tmp_path / "ds", num_actions=3,
-                                                pseudo_expert_action=torch.tensor(rows["expert"]))
-    cfg = resolve_config("own", algo="pebc", dataset=str(dataset.path), network="pixel_mlp", steps=6, batch_size=16,
-                         gamma=0.9, out=str(tmp_path), eval_every=0)
+    steps = TensorDict(
+        {
+            "pixels": torch.as_tensor(np.stack(rows["pixels"])),
+            "observation": torch.zeros(n, 0),
+            "action": torch.tensor(rows["action"]),
+            "next": {
+                "pixels": torch.as_tensor(np.stack(rows["next_pixels"])),
+                "observation": torch.zeros(n, 0),
+                "reward": torch.tensor(rows["reward"]).unsqueeze(-1),
+                "done": done,
+                "terminated": torch.zeros_like(done),
+            },
+        },
+        [n],
+    )
+    dataset = OfflineDataset.from_replay_buffer(
+        steps, tmp_path / "ds", num_actions=3, pseudo_expert_action=torch.tensor(rows["expert"])
+    )
+    cfg = resolve_config(
+        "own",
+        algo="pebc",
+        dataset=str(dataset.path),
+        network="pixel_mlp",
+        steps=6,
+        batch_size=16,
+        gamma=0.9,
+        out=str(tmp_path),
+        eval_every=0,
+    )
     result = train(cfg, progress=False, evaluation=gym_evaluation(ENV_ID, episodes=2, pixels=True))
     assert result.metrics["eval/episode_length"] == 8.0 and 0.0 <= result.metrics["eval/return"] <= 8.0

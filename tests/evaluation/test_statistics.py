@@ -1,16 +1,22 @@
 """Seed statistics against direct computations."""
+
 import numpy as np
 import pytest
 
-from pebc_torchrl.evaluation.statistics import (interquartile_mean, percentile_bootstrap_ci, rank_correlation, spearman,
-                                                summarize)
+from pebc_torchrl.evaluation.statistics import (
+    interquartile_mean,
+    percentile_bootstrap_ci,
+    rank_correlation,
+    spearman,
+    summarize,
+)
 
 
 def trimmed_mean_by_hand(values, proportion=0.25):
     """scipy.stats.trim_mean's definition, written out: drop int(proportion * n) sorted values at each end."""
     ordered = sorted(values)
     cut = int(proportion * len(ordered))
-    kept = ordered[cut:len(ordered) - cut]
+    kept = ordered[cut : len(ordered) - cut]
     return sum(kept) / len(kept)
 
 
@@ -56,8 +62,10 @@ def test_stratification_resamples_within_strata():
 
 def brute_force_spearman(x, y):
     """Pearson correlation of ranks counted by hand: 1 + (# smaller) + (# equal others) / 2."""
+
     def ranks(v):
         return [1 + sum(w < u for w in v) + 0.5 * (sum(w == u for w in v) - 1) for u in v]
+
     return float(np.corrcoef(ranks(list(x)), ranks(list(y)))[0, 1])
 
 
@@ -126,7 +134,13 @@ def test_percentile_bootstrap_agrees_with_scipy():
 
     x = np.random.default_rng(5).exponential(size=60)
     low, high = percentile_bootstrap_ci(x, reps=20000, seed=1)
-    ref = stats.bootstrap((x,), np.mean, n_resamples=20000, method="percentile", confidence_level=0.95,
-                          random_state=np.random.default_rng(2)).confidence_interval
+    ref = stats.bootstrap(
+        (x,),
+        np.mean,
+        n_resamples=20000,
+        method="percentile",
+        confidence_level=0.95,
+        random_state=np.random.default_rng(2),
+    ).confidence_interval
     width = ref.high - ref.low
     assert abs(low - ref.low) < 0.05 * width and abs(high - ref.high) < 0.05 * width

@@ -1,5 +1,6 @@
 """PEBC's exact fixed point: its actor maximiser against a brute force, its conditions against PEBCLoss's own
 gradients, and PEBCLoss trained (a plain loop, and train()) against it on three MDPs."""
+
 import itertools
 
 import pytest
@@ -8,8 +9,15 @@ from tensordict.nn import TensorDictModule
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from pebc_torchrl import PEBCLoss
-from pebc_torchrl.exact import (MDPS, actor_maximiser, disjoint_union, lanes, pebc_fixed_point, policy_outcomes,
-                                train_tabular)
+from pebc_torchrl.exact import (
+    MDPS,
+    actor_maximiser,
+    disjoint_union,
+    lanes,
+    pebc_fixed_point,
+    policy_outcomes,
+    train_tabular,
+)
 from pebc_torchrl.modules import TabularActorCritic
 
 UNION = disjoint_union(*(make() for make in MDPS.values()))  # the three MDPs in one table, trained at once
@@ -48,8 +56,9 @@ def _loss_at(mdp, answer, **kwargs):
     return loss, table
 
 
-@pytest.mark.parametrize("options", [dict(alpha=0.1), dict(alpha=1.0, normalize_rl=True),
-                                     dict(alpha=0.1, cql_weight=5.0), dict(alpha=0.0)])
+@pytest.mark.parametrize(
+    "options", [dict(alpha=0.1), dict(alpha=1.0, normalize_rl=True), dict(alpha=0.1, cql_weight=5.0), dict(alpha=0.0)]
+)
 def test_pebc_loss_is_stationary_at_the_fixed_point(options):
     """The derivation against the code: at the computed fixed point PEBCLoss's own gradients vanish (the target
     network equal to the online one), in the logits of every state and in Q on every pair of the data."""
@@ -112,14 +121,32 @@ def test_train_matches_the_fixed_point_with_bc_outside_the_ramp(tmp_path):
     from pebc_torchrl.training import resolve_config, train
 
     mdp = lanes()
-    dataset = OfflineDataset.from_replay_buffer(mdp.transitions(), tmp_path / "ds", num_actions=mdp.num_actions,
-                                                pseudo_expert_action="pseudo_expert_action")
-    cfg = resolve_config("own", algo="pebc", dataset=str(dataset.path), network="tabular", alpha=0.1,
-                         normalize_rl=False, bc_outside_ramp=True, full_weight_at=200, gamma=mdp.gamma, lr=0.1,
-                         weight_decay=0.0, tau=0.2, steps=500, batch_size=len(dataset), heldout=0.0, out=str(tmp_path),
-                         log_every=250, checkpoint_every=500)
+    dataset = OfflineDataset.from_replay_buffer(
+        mdp.transitions(), tmp_path / "ds", num_actions=mdp.num_actions, pseudo_expert_action="pseudo_expert_action"
+    )
+    cfg = resolve_config(
+        "own",
+        algo="pebc",
+        dataset=str(dataset.path),
+        network="tabular",
+        alpha=0.1,
+        normalize_rl=False,
+        bc_outside_ramp=True,
+        full_weight_at=200,
+        gamma=mdp.gamma,
+        lr=0.1,
+        weight_decay=0.0,
+        tau=0.2,
+        steps=500,
+        batch_size=len(dataset),
+        heldout=0.0,
+        out=str(tmp_path),
+        log_every=250,
+        checkpoint_every=500,
+    )
     result = train(cfg, progress=False)
     table = torch.load(result.run_dir / "checkpoint.pt", weights_only=False)["network"]
-    trained = type(train_tabular(mdp, steps=1))(table["module.logits"].double().softmax(-1),
-                                                table["module.action_value"].double())
+    trained = type(train_tabular(mdp, steps=1))(
+        table["module.logits"].double().softmax(-1), table["module.action_value"].double()
+    )
     _check(trained, pebc_fixed_point(mdp, alpha=0.1), mdp, 0.02, 0.02)

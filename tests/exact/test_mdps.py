@@ -1,5 +1,6 @@
 """The finite MDPs and their datasets: the data's empirical MDP is the MDP, the pseudo-expert is wrong where it
 should be, and bad input is refused."""
+
 import pytest
 import torch
 
@@ -13,7 +14,9 @@ def test_the_dataset_is_the_mdp(name):
     state = batch["observation"].argmax(-1)
     next_state = batch["next", "observation"].argmax(-1)
     counts = torch.zeros(mdp.num_states, mdp.num_actions, mdp.num_states, dtype=torch.float64)
-    counts.index_put_((state, batch["action"], next_state), torch.ones(len(state), dtype=torch.float64), accumulate=True)
+    counts.index_put_(
+        (state, batch["action"], next_state), torch.ones(len(state), dtype=torch.float64), accumulate=True
+    )
     decision = ~mdp.terminal
     assert torch.equal(counts.sum(-1), mdp.counts().double())
     assert torch.allclose(counts[decision] / mdp.copies, mdp.probabilities[decision])
@@ -35,8 +38,11 @@ def test_the_pseudo_expert_is_wrong_where_the_hazard_is():
     mdp = lanes()
     assert [mdp.state_names[s] for s in mdp.wrong_states] == ["lane 0 col 2"]  # just before the hazard
     # a lane change that fails one time in four: the best plan changes lane before the last column
-    assert [mdp.state_names[s] for s in slippery_lanes().wrong_states] == ["lane 0 col 0", "lane 0 col 1",
-                                                                             "lane 0 col 2"]
+    assert [mdp.state_names[s] for s in slippery_lanes().wrong_states] == [
+        "lane 0 col 0",
+        "lane 0 col 1",
+        "lane 0 col 2",
+    ]
     assert len(random_mdp(0).wrong_states) == 2
 
 

@@ -1,13 +1,13 @@
 """ActionQueryActorCritic and MLPActorCritic: shapes, batch shapes, K=4096, custom encoders, gradients."""
+
 import pytest
 import torch
+from support import td0_loss
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import ActionQueryActorCritic, MLPActorCritic
-
-from support import td0_loss
 
 
 @pytest.mark.parametrize("num_actions", [256, 4096])
@@ -60,12 +60,14 @@ def test_custom_encoder():
         def forward(self, obs):  # only the first 8 observation entries reach the heads
             return obs[..., :8].unflatten(-1, (2, 4))
 
-    net = ActionQueryActorCritic(obs_dim=12, prototypes=torch.randn(32, 6, 2), embed_dim=4, num_heads=1,
-                                 encoder=Tokens())
+    net = ActionQueryActorCritic(
+        obs_dim=12, prototypes=torch.randn(32, 6, 2), embed_dim=4, num_heads=1, encoder=Tokens()
+    )
     logits, q = net(torch.randn(5, 12))
     assert logits.shape == q.shape == (5, 32)
-    net = ActionQueryActorCritic(obs_dim=12, prototypes=torch.randn(32, 6, 2), embed_dim=4, num_heads=1,
-                                 encoder=FirstTwoTokens())
+    net = ActionQueryActorCritic(
+        obs_dim=12, prototypes=torch.randn(32, 6, 2), embed_dim=4, num_heads=1, encoder=FirstTwoTokens()
+    )
     obs = torch.randn(5, 12, requires_grad=True)
     logits, q = net(obs)
     (grad,) = torch.autograd.grad(logits.sum() + q.sum(), obs)
@@ -81,10 +83,13 @@ def test_bad_arguments():
         MLPActorCritic(4, 3)(torch.randn(2, 5))
 
 
-@pytest.mark.parametrize("make", [
-    lambda: ActionQueryActorCritic(obs_dim=5, prototypes=torch.randn(9, 6, 2)),
-    lambda: MLPActorCritic(obs_dim=5, num_actions=9),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: ActionQueryActorCritic(obs_dim=5, prototypes=torch.randn(9, 6, 2)),
+        lambda: MLPActorCritic(obs_dim=5, num_actions=9),
+    ],
+)
 def test_trains_with_pebc_loss(make, make_batch):
     torch.manual_seed(0)
     net = TensorDictModule(make(), in_keys=["observation"], out_keys=["logits", "action_value"])
@@ -121,7 +126,9 @@ def test_mlp_outputs_selects_heads_bit_for_bit(prototypes):
 
 
 def test_action_query_network_without_prototypes_is_one_line():
-    with pytest.raises(TypeError, match=r"prototypes must be .* got NoneType; .* MLPActorCritic\(obs_dim, num_actions\)"):
+    with pytest.raises(
+        TypeError, match=r"prototypes must be .* got NoneType; .* MLPActorCritic\(obs_dim, num_actions\)"
+    ):
         ActionQueryActorCritic(obs_dim=6, prototypes=None)
     with pytest.raises(ValueError, match=r"prototypes must have shape \[K, T, 2\], got \(4, 0, 2\)"):
         ActionQueryActorCritic(obs_dim=6, prototypes=torch.zeros(4, 0, 2))
@@ -137,8 +144,10 @@ def test_trajectory_heads_are_the_dot_product_of_their_docstring():
             p.normal_(std=0.3)  # biases non-zero too, so the shift term is exercised
     observation = torch.randn(4, 5)
     hidden = net.trunk(observation)
-    literal = [net.actor_head(hidden) @ net.actor_embedding(net.prototypes).T / 16 ** 0.5 + net.actor_bias,
-               net.critic_head(hidden) @ net.critic_embedding(net.prototypes).T / 16 ** 0.5 + net.critic_bias]
+    literal = [
+        net.actor_head(hidden) @ net.actor_embedding(net.prototypes).T / 16**0.5 + net.actor_bias,
+        net.critic_head(hidden) @ net.critic_embedding(net.prototypes).T / 16**0.5 + net.critic_bias,
+    ]
     for got, want in zip(net(observation), literal):
         assert torch.allclose(got, want, rtol=1e-5, atol=1e-4)
     # and its gradients are the literal form's
@@ -150,17 +159,23 @@ def test_trajectory_heads_are_the_dot_product_of_their_docstring():
             out = net(observation)
         else:
             hidden = net.trunk(observation)
-            out = (net.actor_head(hidden) @ net.actor_embedding(net.prototypes).T / 4 + net.actor_bias,
-                   net.critic_head(hidden) @ net.critic_embedding(net.prototypes).T / 4 + net.critic_bias)
+            out = (
+                net.actor_head(hidden) @ net.actor_embedding(net.prototypes).T / 4 + net.actor_bias,
+                net.critic_head(hidden) @ net.critic_embedding(net.prototypes).T / 4 + net.critic_bias,
+            )
         ((out[0] * weights[0]).sum() + (out[1] * weights[1]).sum()).backward()
         grads.append([p.grad.clone() for p in net.parameters()])
     for got, want in zip(*grads):
         assert torch.allclose(got, want, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("make", [
-    lambda detach: MLPActorCritic(5, 7, hidden_dim=8, prototypes=torch.randn(7, 6, 2), detach_critic_trunk=detach),
-    lambda detach: ActionQueryActorCritic(5, torch.randn(7, 6, 2), detach_critic_trunk=detach)])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda detach: MLPActorCritic(5, 7, hidden_dim=8, prototypes=torch.randn(7, 6, 2), detach_critic_trunk=detach),
+        lambda detach: ActionQueryActorCritic(5, torch.randn(7, 6, 2), detach_critic_trunk=detach),
+    ],
+)
 def test_detached_critic_trunk_changes_the_gradient_only(make):
     """The critic's gradient stops at the shared body: its loss reaches none of the trunk's (encoder's)
     parameters, the same values as the shared network, and the actor's gradient unchanged."""
@@ -177,8 +192,9 @@ def test_detached_critic_trunk_changes_the_gradient_only(make):
         for head, out in (("critic", q), ("actor", logits)):
             net.zero_grad()
             out.square().sum().backward(retain_graph=True)
-            grads[name, head] = {k: None if p.grad is None else p.grad.clone()
-                                 for k, p in net.named_parameters() if k.startswith(body)}
+            grads[name, head] = {
+                k: None if p.grad is None else p.grad.clone() for k, p in net.named_parameters() if k.startswith(body)
+            }
     assert all(torch.equal(a, b) for a, b in zip(grads["shared", "values"], grads["detached", "values"]))
     assert all(g is None or not g.any() for g in grads["detached", "critic"].values())
     assert any(g is not None and g.abs().sum() > 0 for g in grads["shared", "critic"].values())

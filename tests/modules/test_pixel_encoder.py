@@ -1,4 +1,5 @@
 """The bird's-eye-view encoder: uint8 in, the float conversion inside, a wrong raster named."""
+
 import pytest
 import torch
 
@@ -15,5 +16,7 @@ def test_the_encoder_reads_uint8_stacks_and_names_anything_else():
     assert logits.shape == value.shape == (3, 5)
     with pytest.raises(ValueError, match="pixels must be uint8 rasters, got torch.float32"):
         encoder(pixels.float())
-    with pytest.raises(ValueError, match=r"pixels must be \[\*B, 6, 32, 32\] \(a stack of 2 rasters\), got \(3, 3, 32, 32\)"):
+    with pytest.raises(
+        ValueError, match=r"pixels must be \[\*B, 6, 32, 32\] \(a stack of 2 rasters\), got \(3, 3, 32, 32\)"
+    ):
         encoder(pixels[:, :3])

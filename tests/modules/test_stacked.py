@@ -1,4 +1,5 @@
 """The stacked MLP actor-critic: each copy's outputs and gradients are its own network's."""
+
 import pytest
 import torch
 
@@ -12,8 +13,10 @@ def networks(copies=3, **kwargs):
     return [MLPActorCritic(6, 5, hidden_dim=16, **kwargs) for _ in range(copies)]
 
 
-@pytest.mark.parametrize("kwargs", [{"prototypes": torch.randn(5, 4, 2)}, {},
-                                    {"prototypes": torch.randn(5, 4, 2), "detach_critic_trunk": True}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"prototypes": torch.randn(5, 4, 2)}, {}, {"prototypes": torch.randn(5, 4, 2), "detach_critic_trunk": True}],
+)
 def test_each_copy_computes_its_network_forward_and_backward(kwargs):
     nets = networks(**kwargs)
     ensemble = SeedEnsemble(nets)

@@ -1,11 +1,11 @@
 """Baselines: the DiscreteCQL target bug and its fix, IQL on the same batches, BC configurations."""
+
 import pytest
 import torch
+from support import td0_loss
 from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import make_discrete_cql_loss, make_discrete_iql_loss
-
-from support import td0_loss
 
 K = 7
 
@@ -71,8 +71,11 @@ def test_iql_runs_on_the_same_batch(make_network, make_batch):
     out = loss(make_batch(16, K))
     total = out["loss_actor"] + out["loss_qvalue"] + out["loss_value"]
     total.backward()
-    used_heads = {"actor_network_params": "actor_head", "qvalue_network_params": "critic_head",
-                  "value_network_params": "critic_head"}
+    used_heads = {
+        "actor_network_params": "actor_head",
+        "qvalue_network_params": "critic_head",
+        "value_network_params": "critic_head",
+    }
     for name, param in loss.named_parameters():
         network, head = name.split(".")[0], name.split(".")[-2]
         if head.endswith("_head") and head != used_heads[network]:
@@ -122,6 +125,7 @@ def test_bc_baselines_are_pebc_configurations(make_network, make_batch):
 def test_one_hot_actions_give_the_index_losses(make_network, make_batch, algo):
     """action_space="one_hot" on one-hot actions computes what "categorical" computes on their indices (the batches
     PEBCLoss takes, both encodings); a batch in the other encoding is one line."""
+
     def build(action_space):
         torch.manual_seed(3)  # TorchRL re-initialises IQL's Q ensemble from the global stream
         network = make_network(K)

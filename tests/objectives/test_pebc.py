@@ -1,16 +1,16 @@
 """PEBCLoss against a plain-torch reference, target-network use, masking, gradients, errors, learning."""
+
 import copy
 import itertools
 import warnings
 
 import pytest
 import torch
+from support import td0_loss
 from tensordict import TensorDict
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from pebc_torchrl import ActorWeightRamp, PEBCLoss
-
-from support import td0_loss
 
 GAMMA = 0.9
 K = 7
@@ -76,16 +76,20 @@ def grads(loss_value, params):
 # the Monte Carlo checks of the sampled forms (seconds each) run in the default suite for the pseudo-expert BC target;
 # with the other BC targets they run under -m slow: the sampled terms are the same code whatever the BC target, and
 # those targets' BC terms are checked exactly by their expected-form cases
-COMBOS = [pytest.param(*combo, marks=[pytest.mark.slow] if combo[0] != "pseudo_expert" and "sampled" in combo[1:]
-                       else []) for combo in itertools.product(("pseudo_expert", "behavior", None),
-                                                              ("expected", "sampled", None), ("expected", "sampled"))]
+COMBOS = [
+    pytest.param(*combo, marks=[pytest.mark.slow] if combo[0] != "pseudo_expert" and "sampled" in combo[1:] else [])
+    for combo in itertools.product(
+        ("pseudo_expert", "behavior", None), ("expected", "sampled", None), ("expected", "sampled")
+    )
+]
 
 
 @pytest.mark.parametrize("bc_target,actor_objective,target_value", COMBOS)
 def test_matches_plain_torch_reference(make_network, make_batch, bc_target, actor_objective, target_value):
     network = make_network(K)
-    loss, _ = make_loss(network, alpha=0.3, bc_target=bc_target, actor_objective=actor_objective,
-                        target_value=target_value)
+    loss, _ = make_loss(
+        network, alpha=0.3, bc_target=bc_target, actor_objective=actor_objective, target_value=target_value
+    )
     perturb_(loss.target_network_params)  # online and target differ, so using the wrong one shows
     with torch.no_grad():
         perturb_(loss.network_params, scale=0.2, seed=7)  # larger Q and logits: a more sensitive check
@@ -97,8 +101,9 @@ def test_matches_plain_torch_reference(make_network, make_batch, bc_target, acto
     params = list(loss.network_params.flatten_keys(".").values())
 
     batch = make_batch(16, K)
-    expected = reference_losses(online, target_module, batch, alpha=0.3, bc_target=bc_target,
-                                actor_objective=actor_objective, weight=2.5)
+    expected = reference_losses(
+        online, target_module, batch, alpha=0.3, bc_target=bc_target, actor_objective=actor_objective, weight=2.5
+    )
     sampled = "sampled" in (actor_objective, target_value)
     if sampled:
         # Monte Carlo: the batch repeated M times; the mean over copies estimates the expectation.
@@ -357,11 +362,19 @@ def test_learns_best_action_of_a_bandit(make_network, actor_objective):
     obs = torch.ones(64, 5)
     for _ in range(300):
         action = torch.randint(K, (64,))
-        batch = TensorDict({
-            "observation": obs, "action": action,
-            "next": {"observation": obs, "reward": rewards[action][:, None],
-                     "terminated": torch.ones(64, 1, dtype=torch.bool), "done": torch.ones(64, 1, dtype=torch.bool)},
-        }, batch_size=[64])
+        batch = TensorDict(
+            {
+                "observation": obs,
+                "action": action,
+                "next": {
+                    "observation": obs,
+                    "reward": rewards[action][:, None],
+                    "terminated": torch.ones(64, 1, dtype=torch.bool),
+                    "done": torch.ones(64, 1, dtype=torch.bool),
+                },
+            },
+            batch_size=[64],
+        )
         out = loss(batch)
         optim.zero_grad()
         (out["loss_critic"] + out["loss_actor"] + out["loss_bc"]).backward()
@@ -383,8 +396,9 @@ def test_conservative_critic_matches_a_plain_torch_reference(make_network, make_
     batch = make_batch(16, K)
     out, base = loss(batch.clone()), plain(batch.clone())
     logits, q = network.module(batch["observation"])
-    penalty = torch.stack([torch.log(torch.exp(q[i]).sum()) - q[i, int(batch["action"][i])]
-                           for i in range(batch.shape[0])]).mean()
+    penalty = torch.stack(
+        [torch.log(torch.exp(q[i]).sum()) - q[i, int(batch["action"][i])] for i in range(batch.shape[0])]
+    ).mean()
     torch.testing.assert_close(out["loss_critic"], base["loss_critic"] + 2.0 * penalty, rtol=1e-5, atol=1e-6)
     for key in ("loss_actor", "loss_bc"):  # only the critic term changes
         torch.testing.assert_close(out[key], base[key])

@@ -1,11 +1,11 @@
 """PEBCLoss on TorchRL's loss conventions: weighted and masked reduction, per-term methods, input checks, compile."""
+
 import pytest
 import torch
+from support import td0_loss
 from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import PEBCLoss
-
-from support import td0_loss
 
 K = 7
 TERMS = ("loss_critic", "loss_actor", "loss_bc")
@@ -53,16 +53,18 @@ def test_terms_alone_equal_forward(make_network, make_batch):
     loss = make(make_network, alpha=0.3)
     batch = make_batch(10, K)
     out = loss(batch.clone())
-    for name, term in (("loss_critic", loss.critic_loss), ("loss_actor", loss.actor_loss),
-                       ("loss_bc", loss.bc_loss)):
+    for name, term in (("loss_critic", loss.critic_loss), ("loss_actor", loss.actor_loss), ("loss_bc", loss.bc_loss)):
         value, metadata = term(batch.clone())
         torch.testing.assert_close(value, out[name])
         for key, meta in metadata.items():
             torch.testing.assert_close(meta, out[key])
     # separate optimisers: the actor term alone reaches the actor head, not the critic head
     value, _ = loss.actor_loss(batch.clone())
-    grads = torch.autograd.grad(value, [loss.network_params["module", "actor_head", "weight"],
-                                        loss.network_params["module", "critic_head", "weight"]], allow_unused=True)
+    grads = torch.autograd.grad(
+        value,
+        [loss.network_params["module", "actor_head", "weight"], loss.network_params["module", "critic_head", "weight"]],
+        allow_unused=True,
+    )
     assert grads[0] is not None and grads[0].abs().sum() > 0 and grads[1] is None
 
 
@@ -174,8 +176,14 @@ def test_bc_only_trains_no_critic(make_network, make_batch):
     module = network.module
     logits = module(batch["observation"])[0]
     reference = torch.nn.functional.cross_entropy(logits, batch["pseudo_expert_action"])
-    expected = dict(zip(params, torch.autograd.grad(reference, [module.get_parameter(n.removeprefix("module."))
-                                                                 for n in params], allow_unused=True)))
+    expected = dict(
+        zip(
+            params,
+            torch.autograd.grad(
+                reference, [module.get_parameter(n.removeprefix("module.")) for n in params], allow_unused=True
+            ),
+        )
+    )
     for name in params:
         if "critic_head" in name:
             assert got[name] is None, name
@@ -210,8 +218,15 @@ def test_the_keyword_call_returns_the_tensordict_calls_values(make_network, make
     batch = make_batch(8, K)
     expected = loss(batch.clone())
     keywords = _keywords(loss, batch)
-    assert set(keywords) == {"observation", "action", "pseudo_expert_action", "next_observation", "next_reward",
-                             "next_done", "next_terminated"}
+    assert set(keywords) == {
+        "observation",
+        "action",
+        "pseudo_expert_action",
+        "next_observation",
+        "next_reward",
+        "next_done",
+        "next_terminated",
+    }
     values = loss(**keywords)
     assert isinstance(values, tuple) and len(values) == len(loss.out_keys)
     for key, value in zip(loss.out_keys, values):

@@ -1,14 +1,14 @@
 """ActorWeightRamp against the formula of its docstring, evaluated independently with numpy in float128/longdouble."""
+
 import math
 
 import numpy as np
 import pytest
+from support import td0_loss
+from torchrl.objectives import SoftUpdate
 
 from pebc_torchrl import ActorWeightRamp
 from pebc_torchrl.objectives.ramp import actor_weight
-from torchrl.objectives import SoftUpdate
-
-from support import td0_loss
 
 
 def formula(t, w_base=10.0, w_max=1.0, w_init=1e-4, rho=1.0004):

@@ -1,4 +1,5 @@
 """ForeachSoftUpdate against TorchRL's SoftUpdate: the same targets, bit for bit, also after the loss moved."""
+
 import pytest
 import torch
 from tensordict.nn import TensorDictModule
@@ -10,8 +11,11 @@ from pebc_torchrl.objectives import ForeachSoftUpdate
 
 def _loss():
     torch.manual_seed(0)
-    net = TensorDictModule(MLPActorCritic(6, 5, hidden_dim=8, prototypes=torch.randn(5, 6, 2)),
-                           in_keys=["observation"], out_keys=["logits", "action_value"])
+    net = TensorDictModule(
+        MLPActorCritic(6, 5, hidden_dim=8, prototypes=torch.randn(5, 6, 2)),
+        in_keys=["observation"],
+        out_keys=["logits", "action_value"],
+    )
     return PEBCLoss(net)
 
 

@@ -8,6 +8,7 @@ the estimator), ``test_dcql_tensordict_run`` (renamed keys), ``test_dcql_notenso
 ``test_dcql_reduction``. Each test below names the one it follows and says where PEBC differs and why; the checks
 are written here (TorchRL's test helpers are not part of its wheel).
 """
+
 import contextlib
 
 import pytest
@@ -19,22 +20,38 @@ from torchrl.objectives import SoftUpdate, ValueEstimators
 from pebc_torchrl import PEBCLoss, make_discrete_cql_loss, make_discrete_iql_loss
 
 K, OBS, B, T = 4, 3, 4, 5
-DEFAULT_KEYS = {"action": "action", "pseudo_expert_action": "pseudo_expert_action", "reward": "reward",
-                "done": "done", "terminated": "terminated", "logits": "logits", "action_value": "action_value",
-                "priority": "td_error", "priority_weight": "priority_weight"}
+DEFAULT_KEYS = {
+    "action": "action",
+    "pseudo_expert_action": "pseudo_expert_action",
+    "reward": "reward",
+    "done": "done",
+    "terminated": "terminated",
+    "logits": "logits",
+    "action_value": "action_value",
+    "priority": "td_error",
+    "priority_weight": "priority_weight",
+}
 
 
 def _data(shape=(B,), keys=None, seed=0):
     keys = {**DEFAULT_KEYS, **(keys or {})}
     g = torch.Generator().manual_seed(seed)
     done = torch.zeros(*shape, 1, dtype=torch.bool)
-    return TensorDict({"observation": torch.randn(*shape, OBS, generator=g),
-                       keys["action"]: torch.randint(K, shape, generator=g),
-                       keys["pseudo_expert_action"]: torch.randint(K, shape, generator=g),
-                       "next": {"observation": torch.randn(*shape, OBS, generator=g),
-                                keys["reward"]: torch.randn(*shape, 1, generator=g), keys["done"]: done,
-                                keys["terminated"]: done.clone()}}, list(shape),
-                      names=[None] * (len(shape) - 1) + ["time"] if len(shape) > 1 else None)
+    return TensorDict(
+        {
+            "observation": torch.randn(*shape, OBS, generator=g),
+            keys["action"]: torch.randint(K, shape, generator=g),
+            keys["pseudo_expert_action"]: torch.randint(K, shape, generator=g),
+            "next": {
+                "observation": torch.randn(*shape, OBS, generator=g),
+                keys["reward"]: torch.randn(*shape, 1, generator=g),
+                keys["done"]: done,
+                keys["terminated"]: done.clone(),
+            },
+        },
+        list(shape),
+        names=[None] * (len(shape) - 1) + ["time"] if len(shape) > 1 else None,
+    )
 
 
 def _pebc(make_network, **kwargs):
@@ -56,8 +73,7 @@ def test_reset_parameters_recursive(make_network):
     loss.reset_parameters_recursive()
     for name in ("network_params", "target_network_params"):
         new, old = getattr(loss, name), online if name == "network_params" else target
-        assert any(not torch.equal(a, b) for a, b in zip(new.values(True, True), old.values(True, True))
-                   if a.ndim > 1)
+        assert any(not torch.equal(a, b) for a, b in zip(new.values(True, True), old.values(True, True)) if a.ndim > 1)
 
 
 @pytest.mark.parametrize("td_est", [*ValueEstimators, None])
@@ -142,8 +158,9 @@ def test_dcql_tensordict_run(make_network, td_est):
     assert "priority_test" in batch.keys()
 
 
-@pytest.mark.parametrize("reward_key, done_key, terminated_key", [("reward", "done", "terminated"),
-                                                                    ("reward2", "done2", "terminated2")])
+@pytest.mark.parametrize(
+    "reward_key, done_key, terminated_key", [("reward", "done", "terminated"), ("reward2", "done2", "terminated2")]
+)
 def test_dcql_notensordict(make_network, reward_key, done_key, terminated_key):
     """TorchRL: test_dcql_notensordict: the keyword call returns the TensorDict call's losses (the observation key
     is the network's in_keys here, not a loss key: it is renamed on the network)."""

@@ -1,6 +1,7 @@
 """PEBCLoss's value estimators: TD0, TD1 and TD(lambda) over trajectory slices [B, T] against a hand-written return
 (bootstrapped with the target policy's expectation over the vocabulary), lambda 0 and 1 against TD0 and TD1, and the
 estimators it refuses."""
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -15,11 +16,20 @@ def _slices():
     g = torch.Generator().manual_seed(0)
     done = torch.zeros(B, T, 1, dtype=torch.bool)
     done[0, 2] = done[1, T - 1] = True  # an episode ends inside a slice, and at one's end
-    return TensorDict({"observation": torch.randn(B, T, OBS, generator=g), "action": torch.randint(K, (B, T), generator=g),
-                       "pseudo_expert_action": torch.randint(K, (B, T), generator=g),
-                       "next": {"observation": torch.randn(B, T, OBS, generator=g),
-                                "reward": torch.randn(B, T, 1, generator=g), "done": done,
-                                "terminated": done.clone()}}, [B, T])
+    return TensorDict(
+        {
+            "observation": torch.randn(B, T, OBS, generator=g),
+            "action": torch.randint(K, (B, T), generator=g),
+            "pseudo_expert_action": torch.randint(K, (B, T), generator=g),
+            "next": {
+                "observation": torch.randn(B, T, OBS, generator=g),
+                "reward": torch.randn(B, T, 1, generator=g),
+                "done": done,
+                "terminated": done.clone(),
+            },
+        },
+        [B, T],
+    )
 
 
 def _targets(make_network, value_type, **kwargs):
@@ -48,8 +58,9 @@ def _lambda_return(batch, value, lmbda):
     return target
 
 
-@pytest.mark.parametrize("value_type, lmbda", [(ValueEstimators.TD0, 0.0), (ValueEstimators.TD1, 1.0),
-                                               (ValueEstimators.TDLambda, 0.7)])
+@pytest.mark.parametrize(
+    "value_type, lmbda", [(ValueEstimators.TD0, 0.0), (ValueEstimators.TD1, 1.0), (ValueEstimators.TDLambda, 0.7)]
+)
 def test_targets_are_the_hand_written_lambda_return(make_network, value_type, lmbda):
     kwargs = {"lmbda": lmbda} if value_type == ValueEstimators.TDLambda else {}
     q, per_sample, value, batch = _targets(make_network, value_type, **kwargs)
@@ -59,8 +70,9 @@ def test_targets_are_the_hand_written_lambda_return(make_network, value_type, lm
 
 def test_lambda_zero_is_td0_and_lambda_one_is_td1(make_network):
     for lmbda, other in ((0.0, ValueEstimators.TD0), (1.0, ValueEstimators.TD1)):
-        torch.testing.assert_close(_targets(make_network, ValueEstimators.TDLambda, lmbda=lmbda)[1],
-                                   _targets(make_network, other)[1])
+        torch.testing.assert_close(
+            _targets(make_network, ValueEstimators.TDLambda, lmbda=lmbda)[1], _targets(make_network, other)[1]
+        )
 
 
 def test_refused_estimators_and_flat_batches_say_why(make_network):

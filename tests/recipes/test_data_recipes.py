@@ -1,11 +1,12 @@
 """build_dataset.py and relabel.py run (their __main__, in this process) with a tiny budget and leave a valid
 dataset."""
+
 import pathlib
 
 import torch
+from support import run_script
 
 from pebc_torchrl.data import OfflineDataset
-from support import run_script
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -18,8 +19,23 @@ def run(script, *args):
 
 def test_build_and_relabel(tmp_path):
     out = tmp_path / "ds"
-    result = run("build_dataset.py", "--mixture", "vad:0.2=1,random=1", "--sweeps", "2", "--scenes", "3",
-                 "--num-actions", "16", "--il-steps", "20", "--out", str(out), "--cache", str(tmp_path / "cache"))
+    result = run(
+        "build_dataset.py",
+        "--mixture",
+        "vad:0.2=1,random=1",
+        "--sweeps",
+        "2",
+        "--scenes",
+        "3",
+        "--num-actions",
+        "16",
+        "--il-steps",
+        "20",
+        "--out",
+        str(out),
+        "--cache",
+        str(tmp_path / "cache"),
+    )
     assert "| vad:0.2 |" in result.stdout and "| random |" in result.stdout
     ds = OfflineDataset.load(out)
     assert ds.labelled and len(ds.vocabulary) == 16 and ds.metadata["sweeps"] == 2

@@ -1,4 +1,5 @@
 """The README's main job runs end to end (its __main__, in this process; tiny budget) and writes what it promises."""
+
 import json
 import pathlib
 import runpy
@@ -31,8 +32,10 @@ def test_quickstart_end_to_end_after_an_interrupt(tmp_path, monkeypatch, capsys)
         recipe.main(["--out", str(out), *QUICK])
     assert stop.value.code == 130 and calls == ["il_cls", "pebc"]
     err = capsys.readouterr().err  # the progress bars, then the one line (no traceback)
-    assert err.strip().splitlines()[-1] == \
-        f"interrupted; the finished stages are kept in {out}: run the same command again to continue"
+    assert (
+        err.strip().splitlines()[-1]
+        == f"interrupted; the finished stages are kept in {out}: run the same command again to continue"
+    )
     assert "Traceback" not in err
     kept = {name: (out / name).stat().st_mtime_ns for name in ("data/metadata.json", "il_cls/checkpoint.pt")}
 
@@ -45,10 +48,21 @@ def test_quickstart_end_to_end_after_an_interrupt(tmp_path, monkeypatch, capsys)
     assert "| SRC |" in stdout and header in stdout
     assert "What it reads:" in stdout and "- PEBC (paper, alpha 0.1) " in stdout
     assert "What it reads:" in (out / "comparison.md").read_text()
-    for name in ("comparison.md", "evaluation_pebc.json", "evaluation_il.json", "evaluation_log.json",
-                 "evaluation_pebc_normalized.json", "pebc_normalized/checkpoint.pt",
-                 "plots/tradeoff.png", "plots/src_jsr.png", "plots/curves_pebc.png", "plots/safety_runs.png",
-                 "pebc/checkpoint.pt", "il_cls/checkpoint.pt", "data/metadata.json"):
+    for name in (
+        "comparison.md",
+        "evaluation_pebc.json",
+        "evaluation_il.json",
+        "evaluation_log.json",
+        "evaluation_pebc_normalized.json",
+        "pebc_normalized/checkpoint.pt",
+        "plots/tradeoff.png",
+        "plots/src_jsr.png",
+        "plots/curves_pebc.png",
+        "plots/safety_runs.png",
+        "pebc/checkpoint.pt",
+        "il_cls/checkpoint.pt",
+        "data/metadata.json",
+    ):
         assert (out / name).exists(), name
     assert json.loads((out / "pebc" / "metrics.json").read_text())["step"] == 10
     assert json.loads((out / "pebc" / "config.json").read_text())["init"].endswith("il_cls/checkpoint.pt")
@@ -67,8 +81,12 @@ def test_ctrl_c_during_the_dataset_build_is_one_line(tmp_path, monkeypatch, caps
     with pytest.raises(SystemExit) as stop:
         recipe.main(["--out", str(tmp_path / "qs"), *QUICK])
     err = capsys.readouterr().err
-    assert stop.value.code == 130 and "Traceback" not in err and err.strip().splitlines() == [
-        f"interrupted; the finished stages are kept in {tmp_path / 'qs'}: run the same command again to continue"]
+    assert (
+        stop.value.code == 130
+        and "Traceback" not in err
+        and err.strip().splitlines()
+        == [f"interrupted; the finished stages are kept in {tmp_path / 'qs'}: run the same command again to continue"]
+    )
 
 
 def _recipe():
@@ -85,21 +103,35 @@ def test_the_reading_is_made_from_the_numbers(tmp_path):
     recipe = _recipe()
 
     def metrics(rc, cr, cr_safe, stopped=float("nan")):
-        return {"general": {"RC": rc, "CR": cr, "stopped_collision_share": stopped}, "safety": {"CR": cr_safe},
-                "summary": {"SRC": rc * (1 - cr_safe), "JSR": (1 - cr) * (1 - cr_safe)}}
+        return {
+            "general": {"RC": rc, "CR": cr, "stopped_collision_share": stopped},
+            "safety": {"CR": cr_safe},
+            "summary": {"SRC": rc * (1 - cr_safe), "JSR": (1 - cr) * (1 - cr_safe)},
+        }
 
-    evals = {"IL (il_cls)": metrics(0.6, 0.8, 0.85), recipe.PAPER: metrics(0.09, 1.0, 0.2, 0.95),
-             recipe.OPTION: metrics(0.8, 0.4, 0.25)}
+    evals = {
+        "IL (il_cls)": metrics(0.6, 0.8, 0.85),
+        recipe.PAPER: metrics(0.09, 1.0, 0.2, 0.95),
+        recipe.OPTION: metrics(0.8, 0.4, 0.25),
+    }
     text = recipe.reading(evals, study=tmp_path / "no_study.json")
-    assert ("- PEBC (paper, alpha 0.1) stops: route completion 0.09, a collision in 100% of the general scenes, 95% "
-            "of those with the ego (nearly) stopped: hit from behind") in text
-    assert "- PEBC (normalised RL) drives: route completion 0.80, a collision in 40% of the general scenes and in " \
-           "25% of the safety-critical runs (SRC 0.60, JSR 0.45)." in text
+    assert (
+        "- PEBC (paper, alpha 0.1) stops: route completion 0.09, a collision in 100% of the general scenes, 95% "
+        "of those with the ego (nearly) stopped: hit from behind"
+    ) in text
+    assert (
+        "- PEBC (normalised RL) drives: route completion 0.80, a collision in 40% of the general scenes and in "
+        "25% of the safety-critical runs (SRC 0.60, JSR 0.45)." in text
+    )
     assert "Against IL (SRC 0.09, JSR 0.03), PEBC (normalised RL) scores SRC 0.60" in text
     assert "The full study" not in text  # no committed study: nothing said of it
     study = recipe.reading(evals)  # the committed study's numbers, from its JSON
     payload = json.loads(recipe.STUDY.read_text())
-    assert "at 3,000 updates (" in study and f"PEBC* SRC {payload['tables']['main']['PEBC*']['SRC']['mean']:.2f}" in study
+    assert (
+        "at 3,000 updates (" in study and f"PEBC* SRC {payload['tables']['main']['PEBC*']['SRC']['mean']:.2f}" in study
+    )
     headline = json.loads(recipe.HEADLINE_STUDY.read_text())["tables"]["main"]  # README's numbers, labelled
-    assert f"README's headline is that study's main table at 12k updates: PEBC* SRC " \
-           f"{headline['PEBC*']['SRC']['mean']:.2f}" in study
+    assert (
+        f"README's headline is that study's main table at 12k updates: PEBC* SRC "
+        f"{headline['PEBC*']['SRC']['mean']:.2f}" in study
+    )

@@ -1,5 +1,6 @@
 """recipes/torchrl/pebc_offline.py, the reference script in TorchRL's form: it trains and logs, and its loss is
 train()'s for the same seed and data."""
+
 import csv
 import importlib.util
 import pathlib
@@ -26,11 +27,15 @@ def _script():
 
 def test_the_script_trains_logs_and_saves(tiny_dataset, tmp_path):
     script = _script()
-    metrics = script.main(script.Config(dataset=str(tiny_dataset), steps=4, batch_size=8, log_every=2,
-                                        hidden_dim=32, out=str(tmp_path / "run")))
+    metrics = script.main(
+        script.Config(
+            dataset=str(tiny_dataset), steps=4, batch_size=8, log_every=2, hidden_dim=32, out=str(tmp_path / "run")
+        )
+    )
     assert metrics["train/actor_weight"] > 0 and torch.isfinite(torch.tensor(metrics["train/loss_critic"]))
-    rows = list(csv.reader((tmp_path / "run" / "pebc" / "scalars" / "train" / "loss_critic.csv").read_text()
-                           .splitlines()))
+    rows = list(
+        csv.reader((tmp_path / "run" / "pebc" / "scalars" / "train" / "loss_critic.csv").read_text().splitlines())
+    )
     assert [int(float(r[0])) for r in rows] == [2, 4]
     assert (tmp_path / "run" / "checkpoint.pt").exists()
 
@@ -51,5 +56,9 @@ def test_its_loss_is_trains_for_the_same_seed_and_data(tiny_dataset, tmp_path):
     a, b = ours(batch.clone()), theirs(batch.clone())
     for key in ("loss_critic", "loss_actor", "loss_bc", "actor_weight"):
         torch.testing.assert_close(a[key], b[key])
-    assert (config.lr, config.tau, config.batch_size, config.grad_clip) == \
-        (cfg.optim.lr, cfg.loss.tau, cfg.data.batch_size, cfg.optim.grad_clip)
+    assert (config.lr, config.tau, config.batch_size, config.grad_clip) == (
+        cfg.optim.lr,
+        cfg.loss.tau,
+        cfg.data.batch_size,
+        cfg.optim.grad_clip,
+    )

@@ -1,5 +1,6 @@
 """train.py / evaluate.py / plot.py in the smoke preset (in this process; as a subprocess under torchrun, which
 also runs the script as a user's shell does); resume, the non-finite guard, errors."""
+
 import json
 import os
 import pathlib
@@ -8,7 +9,6 @@ import sys
 
 import pytest
 import torch
-
 from support import run_script
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -38,8 +38,10 @@ def train(dataset, out, *args, check=True):
 
 @pytest.mark.parametrize("algo", ["pebc", "expert_bc", "std_bc", "cql", "cql_stock", "iql", "il_cls", "il_reg"])
 def test_every_algorithm_runs_in_the_smoke_preset(dataset, tmp_path, algo, capsys):
-    status = in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path),
-                                     "--algo", algo, "--run-name", algo])
+    status = in_process(
+        "train.py",
+        ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo", algo, "--run-name", algo],
+    )
     assert status in (None, 0), capsys.readouterr().err
     run_dir = tmp_path / algo
     metrics = json.loads((run_dir / "metrics.json").read_text())
@@ -66,8 +68,21 @@ def test_resume_gives_the_uninterrupted_result(dataset, tmp_path):
 
 
 def test_non_finite_loss_stops_with_the_step_and_term(dataset, tmp_path, capsys):
-    train(dataset, tmp_path, "--algo", "pebc", "--run-name", "nan", "--steps", "20", "--checkpoint-every", "5",
-          "--stop-after", "10", "--no-final-eval")
+    train(
+        dataset,
+        tmp_path,
+        "--algo",
+        "pebc",
+        "--run-name",
+        "nan",
+        "--steps",
+        "20",
+        "--checkpoint-every",
+        "5",
+        "--stop-after",
+        "10",
+        "--no-final-eval",
+    )
     path = tmp_path / "nan" / "checkpoint.pt"
     state = torch.load(path, weights_only=False)
     key = next(k for k in state["loss"] if k.startswith("network_params") and k.endswith("critic_bias"))
@@ -85,14 +100,27 @@ def test_evaluate_and_plot(dataset, tmp_path, capsys):
     train(dataset, tmp_path, "--algo", "pebc", "--run-name", "pebc")
     out = tmp_path / "eval.json"
     capsys.readouterr()
-    assert in_process("evaluate.py", ["--checkpoint", str(tmp_path / "pebc" / "checkpoint.pt"), "--runs", "1",
-                                      "--scenes", "2", "--out", str(out)]) in (None, 0)
+    assert in_process(
+        "evaluate.py",
+        ["--checkpoint", str(tmp_path / "pebc" / "checkpoint.pt"), "--runs", "1", "--scenes", "2", "--out", str(out)],
+    ) in (None, 0)
     assert "| SRC |" in capsys.readouterr().out
     metrics = json.loads(out.read_text())["metrics"]
     assert metrics["general"]["episodes"] == 2 and metrics["safety"]["episodes"] == 2
     plots = tmp_path / "plots"
-    assert in_process("plot.py", ["--evals", f"PEBC={out}", "--runs", str(tmp_path / "pebc"), "--trajectories",
-                                  str(out.with_suffix(".trajectories.json")), "--out", str(plots)]) in (None, 0)
+    assert in_process(
+        "plot.py",
+        [
+            "--evals",
+            f"PEBC={out}",
+            "--runs",
+            str(tmp_path / "pebc"),
+            "--trajectories",
+            str(out.with_suffix(".trajectories.json")),
+            "--out",
+            str(plots),
+        ],
+    ) in (None, 0)
     for name in ("tradeoff.png", "src_jsr.png", "curves_pebc.png", "safety_runs.png"):
         assert (plots / name).stat().st_size > 1000
 
@@ -105,18 +133,61 @@ def test_bad_arguments(dataset, tmp_path, capsys):
         return message
 
     assert "--algo must be one of" in error("--algo", "dqn", "--dataset", str(dataset))
-    assert "no dataset directory" in error("--algo", "pebc", "--dataset", str(tmp_path / "nope"), "--preset", "smoke",
-                                           "--out", str(tmp_path))
-    assert "K=16" in error("--algo", "pebc", "--dataset", str(dataset), "--preset", "smoke", "--num-actions", "32",
-                           "--out", str(tmp_path))
-    in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo",
-                            "il_cls", "--run-name", "il", "--steps", "2", "--no-final-eval"])
+    assert "no dataset directory" in error(
+        "--algo", "pebc", "--dataset", str(tmp_path / "nope"), "--preset", "smoke", "--out", str(tmp_path)
+    )
+    assert "K=16" in error(
+        "--algo", "pebc", "--dataset", str(dataset), "--preset", "smoke", "--num-actions", "32", "--out", str(tmp_path)
+    )
+    in_process(
+        "train.py",
+        [
+            "--dataset",
+            str(dataset),
+            "--preset",
+            "smoke",
+            "--out",
+            str(tmp_path),
+            "--algo",
+            "il_cls",
+            "--run-name",
+            "il",
+            "--steps",
+            "2",
+            "--no-final-eval",
+        ],
+    )
     other = tmp_path / "other_k"
-    in_process("build_dataset.py", ["--mixture", "random=1", "--sweeps", "1", "--scenes", "2", "--num-actions", "24",
-                                    "--out", str(other), "--cache", str(tmp_path / "cache")])
+    in_process(
+        "build_dataset.py",
+        [
+            "--mixture",
+            "random=1",
+            "--sweeps",
+            "1",
+            "--scenes",
+            "2",
+            "--num-actions",
+            "24",
+            "--out",
+            str(other),
+            "--cache",
+            str(tmp_path / "cache"),
+        ],
+    )
     capsys.readouterr()  # the progress of the two good runs
-    assert "does not fit" in error("--dataset", str(other), "--preset", "smoke", "--out", str(tmp_path), "--algo",
-                                   "pebc", "--init", str(tmp_path / "il" / "checkpoint.pt"))
+    assert "does not fit" in error(
+        "--dataset",
+        str(other),
+        "--preset",
+        "smoke",
+        "--out",
+        str(tmp_path),
+        "--algo",
+        "pebc",
+        "--init",
+        str(tmp_path / "il" / "checkpoint.pt"),
+    )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["il", "other_k"]  # the failed runs left nothing
 
 
@@ -125,10 +196,36 @@ def test_ddp_two_processes_keep_identical_parameters(dataset, tmp_path):
     # also the recipe as a user's shell runs it: torchrun starts `recipes/train.py` as a script
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     result = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
-         "--master_port", "29533", str(RECIPES / "train.py"), "--algo", "pebc", "--dataset", str(dataset),
-         "--preset", "smoke", "--steps", "6", "--no-final-eval", "--out", str(tmp_path), "--run-name", "ddp"],
-        capture_output=True, text=True, timeout=600, env=env)
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            "2",
+            "--master_addr",
+            "127.0.0.1",
+            "--master_port",
+            "29533",
+            str(RECIPES / "train.py"),
+            "--algo",
+            "pebc",
+            "--dataset",
+            str(dataset),
+            "--preset",
+            "smoke",
+            "--steps",
+            "6",
+            "--no-final-eval",
+            "--out",
+            str(tmp_path),
+            "--run-name",
+            "ddp",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.count("run directory:") == 1  # rank 0 reports, rank 1 does not
     metrics = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
@@ -136,13 +233,33 @@ def test_ddp_two_processes_keep_identical_parameters(dataset, tmp_path):
 
 
 def test_a_corrupt_checkpoint_is_a_one_line_error(dataset, tmp_path, capsys):
-    in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo", "pebc",
-                            "--run-name", "cut", "--steps", "20", "--stop-after", "10", "--no-final-eval"])
+    in_process(
+        "train.py",
+        [
+            "--dataset",
+            str(dataset),
+            "--preset",
+            "smoke",
+            "--out",
+            str(tmp_path),
+            "--algo",
+            "pebc",
+            "--run-name",
+            "cut",
+            "--steps",
+            "20",
+            "--stop-after",
+            "10",
+            "--no-final-eval",
+        ],
+    )
     checkpoint = tmp_path / "cut" / "checkpoint.pt"
     checkpoint.write_bytes(checkpoint.read_bytes()[:2000])
     capsys.readouterr()
-    for script, args in (("train.py", ["--resume", str(tmp_path / "cut")]),
-                         ("evaluate.py", ["--checkpoint", str(checkpoint), "--scenes", "1", "--runs", "1"])):
+    for script, args in (
+        ("train.py", ["--resume", str(tmp_path / "cut")]),
+        ("evaluate.py", ["--checkpoint", str(checkpoint), "--scenes", "1", "--runs", "1"]),
+    ):
         assert in_process(script, args) == 1
         message = capsys.readouterr().err.strip()
         assert message.startswith("error: ") and "corrupt or truncated" in message and "\n" not in message
@@ -157,8 +274,10 @@ def test_the_highway_world_without_highway_env_is_one_line(dataset, tmp_path, ca
 
     monkeypatch.setitem(world.WORLDS, "highway", missing)
     monkeypatch.setattr(world, "_INSTANCES", {})
-    status = in_process("train.py", ["--world", "highway", "--algo", "il_cls", "--preset", "smoke", "--steps", "2",
-                                     "--out", str(tmp_path)])
+    status = in_process(
+        "train.py",
+        ["--world", "highway", "--algo", "il_cls", "--preset", "smoke", "--steps", "2", "--out", str(tmp_path)],
+    )
     message = capsys.readouterr().err.strip().splitlines()
     assert status == 1 and message == ['error: the highway world needs highway-env: pip install -e ".[highway]"']
 
@@ -170,7 +289,9 @@ def test_the_highway_versions_resolve_without_highway_env(monkeypatch):
 
     import pebc_torchrl.envs
 
-    for name in [n for n in sys.modules if n == "highway_env" or n.startswith(("highway_env.", "pebc_torchrl.envs.highway"))]:
+    for name in [
+        n for n in sys.modules if n == "highway_env" or n.startswith(("highway_env.", "pebc_torchrl.envs.highway"))
+    ]:
         monkeypatch.delitem(sys.modules, name)  # restored at teardown: other tests keep the modules they hold
     monkeypatch.setitem(sys.modules, "highway_env", None)
     monkeypatch.setattr(pebc_torchrl.envs, "highway", getattr(pebc_torchrl.envs, "highway", None), raising=False)
@@ -183,20 +304,41 @@ def test_the_highway_versions_resolve_without_highway_env(monkeypatch):
 
 
 def test_another_worlds_checkpoint_names_both_worlds(dataset, tmp_path, capsys):
-    in_process("train.py", ["--dataset", str(dataset), "--preset", "smoke", "--out", str(tmp_path), "--algo", "il_cls",
-                            "--run-name", "il", "--steps", "2", "--no-final-eval"])
+    in_process(
+        "train.py",
+        [
+            "--dataset",
+            str(dataset),
+            "--preset",
+            "smoke",
+            "--out",
+            str(tmp_path),
+            "--algo",
+            "il_cls",
+            "--run-name",
+            "il",
+            "--steps",
+            "2",
+            "--no-final-eval",
+        ],
+    )
     state = torch.load(tmp_path / "il" / "checkpoint.pt", weights_only=False)
     state["config"].update(world="highway", testbed="h1")  # as a highway run's checkpoint records it
     torch.save(state, tmp_path / "highway.pt")
     capsys.readouterr()
     status = in_process("evaluate.py", ["--checkpoint", str(tmp_path / "highway.pt"), "--world", "toy"])
     message = capsys.readouterr().err.strip().splitlines()
-    assert status == 1 and message == [f"error: checkpoint {tmp_path / 'highway.pt'} is from world highway, but world "
-                                       f"toy was asked for (--world highway to use it)"]
+    assert status == 1 and message == [
+        f"error: checkpoint {tmp_path / 'highway.pt'} is from world highway, but world "
+        f"toy was asked for (--world highway to use it)"
+    ]
     from pebc_torchrl.envs.testbed import get_testbed
 
-    with pytest.raises(ValueError, match=r"unknown testbed 'h1' of the toy world; choose one of v1, v2, v2h, v2h60 \(h1 is a "
-                                         r"version of world highway: --world highway\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"unknown testbed 'h1' of the toy world; choose one of v1, v2, v2h, v2h60 \(h1 is a "
+        r"version of world highway: --world highway\)",
+    ):
         get_testbed("h1")
 
 
@@ -208,10 +350,10 @@ def test_a_users_slips_with_a_run_folder_get_one_line_or_the_right_file(dataset,
     status = in_process("train.py", ["--resume", str(tmp_path / "a"), "--algo", "cql", "--lr", "0.1"])
     assert status == 2 and capsys.readouterr().err.strip().splitlines() == [
         f"error: --resume {tmp_path / 'a'} continues the run as it was configured; --algo, --lr would change it "
-        f"(start a new run instead)"]
+        f"(start a new run instead)"
+    ]
     assert in_process("train.py", ["--resume", str(tmp_path / "a"), "--run-name", "ignored-where"]) in (None, 0)
-    assert in_process("evaluate.py", ["--checkpoint", str(tmp_path / "a"), "--runs", "1", "--scenes", "2"]) \
-        in (None, 0)
+    assert in_process("evaluate.py", ["--checkpoint", str(tmp_path / "a"), "--runs", "1", "--scenes", "2"]) in (None, 0)
     assert (tmp_path / "a" / "evaluation.json").exists() and not (tmp_path / "evaluation.json").exists()
 
 

@@ -1,4 +1,5 @@
 """The exact-MDP study's tables and section: what the page says is what the fixed points say."""
+
 import math
 
 from pebc_torchrl.exact import lanes, pebc_fixed_point, policy_outcomes

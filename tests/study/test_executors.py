@@ -1,5 +1,6 @@
 """How a study stops: Ctrl-C and SIGTERM end it in one line with the exit code a shell expects, a full disk or a
 bad file is one line and exit 1, and a run function of a script is refused by Ray's executor."""
+
 import os
 import signal
 

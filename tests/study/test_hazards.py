@@ -1,4 +1,5 @@
 """The hazard world's study pieces: the hazard suite in every evaluation draw, and what the data does at the hazards."""
+
 import pytest
 import torch
 
@@ -11,8 +12,10 @@ def test_a_testbed_with_train_hazards_is_evaluated_on_the_hazard_suite_too():
     draws = suite_draws({"draws": 2, "runs": 1, "testbed": "v2h", "general": 2, "hazard": 3})
     assert [[s.name for s in draw] for draw in draws] == [["general", "safety", "hazard"]] * 2
     assert draws[1][2].seed == 1 and draws[1][2].num_scenes == 3
-    assert [s.name for s in suite_draws({"draws": 1, "runs": 1, "testbed": "v2", "general": 2})[0]] == \
-        ["general", "safety"]
+    assert [s.name for s in suite_draws({"draws": 1, "runs": 1, "testbed": "v2", "general": 2})[0]] == [
+        "general",
+        "safety",
+    ]
 
 
 def test_rollouts_are_classified_by_their_end_and_their_path():
@@ -25,8 +28,18 @@ def hazard_dataset(tmp_path_factory):
     from pebc_torchrl.data.build import DatasetConfig, build_dataset
 
     root = tmp_path_factory.mktemp("hazards")
-    return build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=8, num_actions=16,
-                                       out=str(root / "ds"), cache=str(root / "cache"), testbed="v2h"), verbose=False)
+    return build_dataset(
+        DatasetConfig(
+            mixture="random=1",
+            sweeps=1,
+            scenes=8,
+            num_actions=16,
+            out=str(root / "ds"),
+            cache=str(root / "cache"),
+            testbed="v2h",
+        ),
+        verbose=False,
+    )
 
 
 def test_encounters_count_the_rollouts_that_start_before_a_hazard(hazard_dataset):
@@ -56,15 +69,27 @@ def _cells(**means):
 def test_the_hazard_section_answers_from_the_cells():
     from pebc_torchrl.study.hazards import hazard_lines
 
-    tables = {"main": {"IL classification (VADv2-like)": _cells(CR_haz=0.9),
-                       "IL + expert BC*": _cells(CR_haz=0.9, RC_haz=0.4, RC_gen=0.6),
-                       "PEBC*": _cells(CR_haz=0.2, RC_haz=0.1, RC_gen=0.1),  # safer by stopping: no
-                       "DiscreteCQL fixed*": _cells(CR_haz=0.5, RC_haz=0.45, RC_gen=0.62)},  # yes
-              "option_normalize_rl": {"normalize_rl, alpha=1": _cells(CR_haz=0.88, RC_haz=0.4, RC_gen=0.6)}}  # too little
-    payload = {"testbed": "v2h", "command": "python benchmarks/closed_loop.py --testbed v2h", "seeds": [0, 1],
-               "machine": "test", "workers": 1, "commit": "0" * 40, "sizes": {"steps": 3000}, "wall_s": 60.0,
-               "tables": tables, "hazard_encounters": {"*": {"all": {"rollouts": 10, "hit": 0.9, "swerve": 0.1,
-                                                                      "miss": 0.0}}}}
+    tables = {
+        "main": {
+            "IL classification (VADv2-like)": _cells(CR_haz=0.9),
+            "IL + expert BC*": _cells(CR_haz=0.9, RC_haz=0.4, RC_gen=0.6),
+            "PEBC*": _cells(CR_haz=0.2, RC_haz=0.1, RC_gen=0.1),  # safer by stopping: no
+            "DiscreteCQL fixed*": _cells(CR_haz=0.5, RC_haz=0.45, RC_gen=0.62),
+        },  # yes
+        "option_normalize_rl": {"normalize_rl, alpha=1": _cells(CR_haz=0.88, RC_haz=0.4, RC_gen=0.6)},
+    }  # too little
+    payload = {
+        "testbed": "v2h",
+        "command": "python benchmarks/closed_loop.py --testbed v2h",
+        "seeds": [0, 1],
+        "machine": "test",
+        "workers": 1,
+        "commit": "0" * 40,
+        "sizes": {"steps": 3000},
+        "wall_s": 60.0,
+        "tables": tables,
+        "hazard_encounters": {"*": {"all": {"rollouts": 10, "hit": 0.9, "swerve": 0.1, "miss": 0.0}}},
+    }
     page = "\n".join(hazard_lines(payload, "closed_loop_v2h_12k"))
     assert "| PEBC normalised (alpha 1) |" in page and "90% hit it, 10% swerve" in page
     assert "without losing route completion?** Yes: DiscreteCQL fixed* (" in page
@@ -78,11 +103,24 @@ def test_the_alpha_sweep_and_the_shares_of_hazard_scenes_read_from_the_cells():
         tables = {"main": {"IL + expert BC*": _cells(CR_haz=bc), "PEBC*": _cells(CR_haz=pebc, RC_gen=0.2)}}
         if alpha:
             tables["alpha"] = {f"alpha={a:g}": _cells(CR_haz=c, RC_gen=0.3) for a, c in alpha.items()}
-        return {"testbed": testbed, "command": "c", "seeds": [0, 1, 2], "machine": "m", "workers": 1,
-                "commit": "0" * 40, "sizes": {}, "wall_s": 60.0, "tables": tables, "ablation_seeds": [0, 1]}
+        return {
+            "testbed": testbed,
+            "command": "c",
+            "seeds": [0, 1, 2],
+            "machine": "m",
+            "workers": 1,
+            "commit": "0" * 40,
+            "sizes": {},
+            "wall_s": 60.0,
+            "tables": tables,
+            "ablation_seeds": [0, 1],
+        }
 
-    page = "\n".join(hazard_lines(payload("v2h", 0.9, 0.5, {0.0: 0.4, 0.1: 0.5, 1.0: 0.8}), "a",
-                                  ((payload("v2h60", 0.95, 0.3), "b"),)))
+    page = "\n".join(
+        hazard_lines(
+            payload("v2h", 0.9, 0.5, {0.0: 0.4, 0.1: 0.5, 1.0: 0.8}), "a", ((payload("v2h60", 0.95, 0.3), "b"),)
+        )
+    )
     assert "| PEBC alpha=0 |" in page and "seeds [0, 1]" in page
     assert "The lowest CR_haz is at alpha=0: 0.40 [0.38, 0.42] (clearly below BC's)" in page
     assert "without RC_gen clearly below its: none." in page  # BC's RC_gen is 0.5, theirs 0.3

@@ -1,7 +1,7 @@
 """The behaviour-policy analysis against constructed studies whose answers are known."""
+
 import numpy as np
 import pytest
-
 
 from pebc_torchrl.study import findings as study_findings
 from pebc_torchrl.study import mixture_analysis as analysis
@@ -11,16 +11,21 @@ from pebc_torchrl.study.paper import IL_MIXTURE, PAPER_MIXTURES
 
 def draw(values: dict) -> dict:
     """One suite draw's metrics with the given SRC, JSR, RC_gen and CR_safe."""
-    return {"summary": {"SRC": values["SRC"], "JSR": values["JSR"]}, "general": {"RC": values["RC_gen"]},
-            "safety": {"CR": values["CR_safe"]}}
+    return {
+        "summary": {"SRC": values["SRC"], "JSR": values["JSR"]},
+        "general": {"RC": values["RC_gen"]},
+        "safety": {"CR": values["CR_safe"]},
+    }
 
 
 def study(transform, seeds=2, draws=3, noise=0.0):
     rng = np.random.default_rng(0)
     runs = {}
     for m, (*_, paper) in PAPER_MIXTURES.items():
-        runs[m] = [[draw({k: transform(paper[k]) + noise * rng.normal() for k in analysis.METRICS})
-                    for _ in range(draws)] for _ in range(seeds)]
+        runs[m] = [
+            [draw({k: transform(paper[k]) + noise * rng.normal() for k in analysis.METRICS}) for _ in range(draws)]
+            for _ in range(seeds)
+        ]
     return runs
 
 
@@ -36,7 +41,8 @@ def test_a_study_equal_to_the_paper_agrees_with_it_everywhere():
     # the group means, by hand
     vad_only = [m for m, entry in PAPER_MIXTURES.items() if entry[2] == "VAD only"]
     assert out["groups"]["paper"]["VAD only"]["RC_gen"] == pytest.approx(
-        np.mean([PAPER_MIXTURES[m][3]["RC_gen"] for m in vad_only]))
+        np.mean([PAPER_MIXTURES[m][3]["RC_gen"] for m in vad_only])
+    )
 
 
 def test_a_reversed_study_disagrees_and_the_trend_flips():
@@ -59,7 +65,6 @@ def test_noise_widens_the_intervals_and_missing_mixtures_are_refused():
 
 
 def test_the_findings_follow_the_analysis():
-
 
     def verdicts(transform):
         findings = study_findings.mixture_findings(analysis.mixture_analysis(study(transform)))

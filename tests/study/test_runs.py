@@ -1,5 +1,6 @@
 """The runner: stored results are read, identical specs run once, a missing IL checkpoint is retrained, and
 ``only_cached`` trains nothing."""
+
 import pytest
 
 from pebc_torchrl.study import runs
@@ -57,8 +58,10 @@ def test_seeds_of_one_config_train_together_and_are_stored_as_their_single_runs(
     size = {"steps": 6, "il_steps": 6, "runs": 1, "draws": 1, "general": 2, "testbed": "v2"}
 
     def specs():
-        made = [run_config(algo, tiny_dataset, seed, size, batch_size=8, num_actions=16, network="mlp_prototype")
-                for algo, seed in (("pebc", 0), ("pebc", 1), ("il_cls", 0))]
+        made = [
+            run_config(algo, tiny_dataset, seed, size, batch_size=8, num_actions=16, network="mlp_prototype")
+            for algo, seed in (("pebc", 0), ("pebc", 1), ("il_cls", 0))
+        ]
         return [RunSpec(config, study_key(config, size), evaluation_sizes(size)) for config in made]
 
     together = run_all(specs(), ResultStore(tmp_path / "a" / "results"), tmp_path / "a", None, "runs")
@@ -66,8 +69,9 @@ def test_seeds_of_one_config_train_together_and_are_stored_as_their_single_runs(
     assert [r.get("seeds_together") for r in together] == [2, 2, None]  # IL classification cannot batch
     assert all("seeds_together" not in r for r in alone)
     for a, b in zip(together, alone):
-        assert a["config"] == b["config"] and a["metrics"][0]["general"]["RC"] == \
-            pytest.approx(b["metrics"][0]["general"]["RC"], abs=1e-3)
+        assert a["config"] == b["config"] and a["metrics"][0]["general"]["RC"] == pytest.approx(
+            b["metrics"][0]["general"]["RC"], abs=1e-3
+        )
     monkeypatch.setattr(runs, "train_seeds", lambda *a, **k: pytest.fail("a stored result was trained again"))
     again = run_all(specs(), ResultStore(tmp_path / "a" / "results"), tmp_path / "a", None, "runs")
     assert [r["metrics"] for r in again] == [r["metrics"] for r in together]

@@ -1,5 +1,6 @@
 """The budgets scale the schedule by one rule, the paper's schedule is its preset's, and a run's ramp reaches its
 full weight at the same share of the run at every budget."""
+
 import math
 
 import pytest
@@ -19,8 +20,14 @@ def test_the_schedules_scale_by_one_rule():
     assert full(scaled["ramp_rho"], 48_000) == pytest.approx(full(toy.ramp.rho, 3000))
     assert schedule("12k", 600, "highway")["steps"] == 12_000
     paper = schedule("paper", 3000, "toy")
-    assert (paper["steps"], paper["batch_size"], paper["lr"], paper["tau"], paper["ramp_init"], paper["ramp_rho"]) == \
-        (114_000, 8, 3e-5, 1e-4, 1e-4, 1.0004)
+    assert (paper["steps"], paper["batch_size"], paper["lr"], paper["tau"], paper["ramp_init"], paper["ramp_rho"]) == (
+        114_000,
+        8,
+        3e-5,
+        1e-4,
+        1e-4,
+        1.0004,
+    )
     assert schedule("paper_b128", 3000, "toy")["batch_size"] == 128
     with pytest.raises(ValueError, match="unknown budget '7k'"):
         schedule("7k", 3000, "toy")
@@ -28,8 +35,17 @@ def test_the_schedules_scale_by_one_rule():
 
 def test_the_papers_schedule_is_its_preset():
     assert PAPER_SCHEDULE == {k: PRESETS["paper"][k] for k in PAPER_SCHEDULE}
-    assert set(PAPER_SCHEDULE) == {"steps", "batch_size", "lr", "cosine", "tau", "ramp_base", "ramp_max",
-                                   "ramp_init", "ramp_rho"}
+    assert set(PAPER_SCHEDULE) == {
+        "steps",
+        "batch_size",
+        "lr",
+        "cosine",
+        "tau",
+        "ramp_base",
+        "ramp_max",
+        "ramp_init",
+        "ramp_rho",
+    }
 
 
 @pytest.mark.parametrize("ratio", sorted(set(LADDERS["toy"].values())))

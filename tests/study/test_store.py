@@ -1,5 +1,6 @@
 """The result store: one key per content, the cache first, the kept file where the cache has nothing, the 0.4
 folder layout read, and bad files named."""
+
 import gzip
 import json
 

@@ -1,4 +1,5 @@
 """The algorithm registry: one entry per --algo, used by the config and the loop."""
+
 import dataclasses
 
 import pytest
@@ -9,20 +10,28 @@ from pebc_torchrl.training import ALGORITHMS, get_algorithm, register_algorithm,
 
 
 def test_every_algorithm_declares_keys_its_loss_writes(tiny_dataset, tmp_path):
-    from pebc_torchrl.data import OfflineDataset
-    from pebc_torchrl.training import make_network
-    from pebc_torchrl.training.greedy import greedy_export
-
     import contextlib
     import io
 
-    from pebc_torchrl.training import train
+    from pebc_torchrl.data import OfflineDataset
+    from pebc_torchrl.training import make_network, train
+    from pebc_torchrl.training.greedy import greedy_export
 
     dataset = OfflineDataset.load(tiny_dataset)
     batch = dataset.transitions[:8].clone()
     with contextlib.redirect_stdout(io.StringIO()):  # a policy for FQE to evaluate
-        evaluated = train(resolve_config("smoke", algo="expert_bc", dataset=str(tiny_dataset), steps=2,
-                                         final_eval=False, eval_every=0, out=str(tmp_path), run_name="evaluated"))
+        evaluated = train(
+            resolve_config(
+                "smoke",
+                algo="expert_bc",
+                dataset=str(tiny_dataset),
+                steps=2,
+                final_eval=False,
+                eval_every=0,
+                out=str(tmp_path),
+                run_name="evaluated",
+            )
+        )
     for name, algorithm in ALGORITHMS.items():
         if not algorithm.needs_dataset:
             continue
@@ -57,8 +66,15 @@ def test_a_registered_algorithm_trains_without_other_changes(tiny_dataset, tmp_p
 
     register_algorithm(dataclasses.replace(variant, make_loss=make_loss))
     try:
-        cfg = resolve_config("smoke", algo="pebc_no_bc", dataset=str(tiny_dataset), out=str(tmp_path), steps=3,
-                             final_eval=False, run_name="custom")
+        cfg = resolve_config(
+            "smoke",
+            algo="pebc_no_bc",
+            dataset=str(tiny_dataset),
+            out=str(tmp_path),
+            steps=3,
+            final_eval=False,
+            run_name="custom",
+        )
         result = train(cfg, progress=False)
         assert result.step == 3 and made == ["pebc_no_bc"] and result.metrics["train/loss_bc"] == 0.0
     finally:

@@ -1,4 +1,5 @@
 """Self-contained checkpoints: evaluation without the dataset, and one-line errors for bad files."""
+
 import json
 import pickle
 import shutil
@@ -12,8 +13,16 @@ from pebc_torchrl.training import CheckpointError, load_policy, resolve_config, 
 
 
 def smoke(dataset, tmp_path, algo, **overrides):
-    cfg = resolve_config("smoke", algo=algo, dataset=str(dataset), out=str(tmp_path), run_name=algo, steps=6,
-                         final_eval=False, **overrides)
+    cfg = resolve_config(
+        "smoke",
+        algo=algo,
+        dataset=str(dataset),
+        out=str(tmp_path),
+        run_name=algo,
+        steps=6,
+        final_eval=False,
+        **overrides,
+    )
     return train(cfg, progress=False).run_dir / "checkpoint.pt"
 
 
@@ -63,8 +72,9 @@ def test_bad_files_get_one_line_errors(tiny_dataset, tmp_path):
     assert load_policy(good.parent).config == load_policy(good).config  # a run directory names its checkpoint
     assert "a directory without a checkpoint.pt" in error_of(tmp_path)
     noise = tmp_path / "noise.pt"
-    noise.write_bytes(torch.randint(0, 256, (5000,), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
-                      .numpy().tobytes())
+    noise.write_bytes(
+        torch.randint(0, 256, (5000,), dtype=torch.uint8, generator=torch.Generator().manual_seed(0)).numpy().tobytes()
+    )
     assert "corrupt or truncated" in error_of(noise)
     old = tmp_path / "old.pt"  # version 0.1 stored no vocabulary and no format
     torch.save({k: v for k, v in state.items() if k not in ("format", "vocabulary", "vocabulary_dt")}, old)

@@ -1,4 +1,5 @@
 """Faults during training: SIGINT / SIGTERM save the step they arrive at, and the run resumes bit for bit."""
+
 import os
 import pathlib
 import signal
@@ -9,15 +10,22 @@ import time
 import pytest
 import torch
 
-from pebc_torchrl.training import TrainingInterrupted, load_checkpoint, resolve_config, train
-from pebc_torchrl.training import loop
+from pebc_torchrl.training import TrainingInterrupted, load_checkpoint, loop, resolve_config, train
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
 def config(dataset, out, run_name, **overrides):
-    values = dict(algo="pebc", dataset=str(dataset), out=str(out), run_name=run_name, steps=40, checkpoint_every=1000,
-                  log_every=1, final_eval=False)
+    values = dict(
+        algo="pebc",
+        dataset=str(dataset),
+        out=str(out),
+        run_name=run_name,
+        steps=40,
+        checkpoint_every=1000,
+        log_every=1,
+        final_eval=False,
+    )
     return resolve_config("smoke", **{**values, **overrides})
 
 
@@ -26,8 +34,9 @@ def weights(run_dir):
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_saves_its_step_and_the_resumed_run_is_bit_identical(tiny_dataset, tmp_path, monkeypatch, capsys,
-                                                                        signum):
+def test_a_signal_saves_its_step_and_the_resumed_run_is_bit_identical(
+    tiny_dataset, tmp_path, monkeypatch, capsys, signum
+):
     full = train(config(tiny_dataset, tmp_path, "full"), progress=False)
     calls = {"n": 0}
     real = loop.step_schedules
@@ -56,9 +65,25 @@ def test_a_signal_saves_its_step_and_the_resumed_run_is_bit_identical(tiny_datas
 
 @pytest.mark.slow
 def test_sigterm_to_the_recipe_exits_143_with_a_checkpoint(tiny_dataset, tmp_path):
-    args = [sys.executable, str(ROOT / "recipes" / "train.py"), "--preset", "smoke", "--algo", "pebc", "--dataset",
-            str(tiny_dataset), "--out", str(tmp_path), "--run-name", "run", "--steps", "200000",
-            "--checkpoint-every", "100000", "--no-final-eval"]
+    args = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        "--preset",
+        "smoke",
+        "--algo",
+        "pebc",
+        "--dataset",
+        str(tiny_dataset),
+        "--out",
+        str(tmp_path),
+        "--run-name",
+        "run",
+        "--steps",
+        "200000",
+        "--checkpoint-every",
+        "100000",
+        "--no-final-eval",
+    ]
     process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     logs = tmp_path / "run" / "logs"
     deadline = time.time() + 120
@@ -84,8 +109,18 @@ def test_resuming_on_a_dataset_swapped_under_the_run_is_refused(tiny_dataset, tm
     train(config(data, tmp_path, "run", stop_after=10, checkpoint_every=5), progress=False)
     fingerprint = OfflineDataset.load(data).fingerprint
     assert weights(tmp_path / "run")["dataset_fingerprint"] == fingerprint
-    other = build_dataset(DatasetConfig(mixture="random=1", sweeps=1, scenes=3, num_actions=16, out=str(data),
-                                        cache=str(tmp_path / "cache"), overwrite=True), verbose=False)
+    other = build_dataset(
+        DatasetConfig(
+            mixture="random=1",
+            sweeps=1,
+            scenes=3,
+            num_actions=16,
+            out=str(data),
+            cache=str(tmp_path / "cache"),
+            overwrite=True,
+        ),
+        verbose=False,
+    )
     assert other.fingerprint != fingerprint
     with pytest.raises(DatasetError, match=r"is not the dataset run .* was trained on \(fingerprint"):
         train(config(data, tmp_path, "run", resume=str(tmp_path / "run")), progress=False)

@@ -1,9 +1,9 @@
 """The training loop's run directory: never silently reused, a finished run is kept, logs hold each step once."""
+
 import csv
 
 import pytest
 import torch
-
 from support import assert_same_parameters, plain_updates
 
 from pebc_torchrl.data import DatasetError
@@ -11,8 +11,16 @@ from pebc_torchrl.training import RunDirectoryError, load_policy, resolve_config
 
 
 def config(dataset, out, **overrides):
-    values = dict(algo="pebc", dataset=str(dataset), out=str(out), run_name="run", steps=20, checkpoint_every=5,
-                  log_every=1, final_eval=False)
+    values = dict(
+        algo="pebc",
+        dataset=str(dataset),
+        out=str(out),
+        run_name="run",
+        steps=20,
+        checkpoint_every=5,
+        log_every=1,
+        final_eval=False,
+    )
     return resolve_config("smoke", **{**values, **overrides})
 
 
@@ -47,8 +55,10 @@ def test_logs_after_a_resume_hold_each_step_once(tiny_dataset, tmp_path):
     assert logged_steps(cut) == list(range(1, 13))  # logged to 12, checkpointed at 10
     train(config(tiny_dataset, tmp_path, run_name="cut", resume=str(cut)), progress=False)
     assert logged_steps(cut) == logged_steps(full) == list(range(1, 21))
-    with open(full / "logs" / "scalars" / "train" / "loss_critic.csv") as f, \
-            open(cut / "logs" / "scalars" / "train" / "loss_critic.csv") as g:
+    with (
+        open(full / "logs" / "scalars" / "train" / "loss_critic.csv") as f,
+        open(cut / "logs" / "scalars" / "train" / "loss_critic.csv") as g,
+    ):
         assert f.read() == g.read()  # the same values, too: the resumed run is the uninterrupted one
 
 
@@ -62,8 +72,9 @@ def test_a_failed_run_leaves_no_run_directory(tiny_dataset, tmp_path):
     key = next(k for k in state["network"] if k.endswith("critic_bias"))
     state["network"][key] = torch.full_like(state["network"][key], float("inf"))
     torch.save(state, init / "diverged.pt")
-    with pytest.raises(FloatingPointError, match="non-finite loss_critic .* at step 0; the last good checkpoint is "
-                                                 "none"):
+    with pytest.raises(
+        FloatingPointError, match="non-finite loss_critic .* at step 0; the last good checkpoint is none"
+    ):
         train(config(tiny_dataset, tmp_path, init=str(init / "diverged.pt")), progress=False)
     assert not (tmp_path / "run").exists()
 
@@ -83,12 +94,18 @@ def test_any_observation_size_and_any_evaluation(tiny_dataset, tmp_path):
     from pebc_torchrl.data import OfflineDataset
 
     source = OfflineDataset.load(tiny_dataset)
-    transitions = source.transitions.exclude("pseudo_expert_action", "pseudo_expert_traj", ("next", "reward_imitation"),
-                                             ("next", "reward_event")).clone()
+    transitions = source.transitions.exclude(
+        "pseudo_expert_action", "pseudo_expert_traj", ("next", "reward_imitation"), ("next", "reward_event")
+    ).clone()
     transitions["observation"] = transitions["observation"][:, :10].clone()
     transitions["next", "observation"] = transitions["next", "observation"][:, :10].clone()
-    small = OfflineDataset.write(tmp_path / "small", transitions, expert_logs=(source.keyframe_poses, source.num_frames),
-                                 vocabulary=source.vocabulary, metadata={"mixture": "sliced"}).label()
+    small = OfflineDataset.write(
+        tmp_path / "small",
+        transitions,
+        expert_logs=(source.keyframe_poses, source.num_frames),
+        vocabulary=source.vocabulary,
+        metadata={"mixture": "sliced"},
+    ).label()
     calls = []
 
     def evaluation(policy):
@@ -98,8 +115,16 @@ def test_any_observation_size_and_any_evaluation(tiny_dataset, tmp_path):
         calls.append(action)
         return {"custom": float(action.float().mean()), "eval/already_prefixed": 1.0}
 
-    cfg = resolve_config("smoke", algo="pebc", dataset=str(tmp_path / "small"), steps=4, eval_every=2,
-                         out=str(tmp_path / "runs"), run_name="small", testbed=small.testbed)
+    cfg = resolve_config(
+        "smoke",
+        algo="pebc",
+        dataset=str(tmp_path / "small"),
+        steps=4,
+        eval_every=2,
+        out=str(tmp_path / "runs"),
+        run_name="small",
+        testbed=small.testbed,
+    )
     with contextlib.redirect_stdout(io.StringIO()):
         result = train(cfg, evaluation=evaluation)
     assert len(calls) == 2 and result.metrics["eval/custom"] == float(calls[-1].float().mean())
@@ -121,8 +146,16 @@ def test_the_default_update_is_the_plain_one(tiny_dataset, tmp_path):
     from pebc_torchrl.training import get_algorithm, make_network
     from pebc_torchrl.training.data_source import data_source
 
-    cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=12, final_eval=False, eval_every=0,
-                         out=str(tmp_path), run_name="lib")
+    cfg = resolve_config(
+        "smoke",
+        algo="pebc",
+        dataset=str(tiny_dataset),
+        steps=12,
+        final_eval=False,
+        eval_every=0,
+        out=str(tmp_path),
+        run_name="lib",
+    )
     with contextlib.redirect_stdout(io.StringIO()):
         run = train(cfg)
     data = data_source(cfg, 0)  # the same buffer and generator the run sampled from
@@ -138,8 +171,18 @@ def test_the_dataset_on_a_device_samples_the_same_batches(tiny_dataset, tmp_path
 
     runs = {}
     for name, storage in (("memmap", ""), ("in_memory", "cpu")):
-        cfg = resolve_config("smoke", algo="cql", dataset=str(tiny_dataset), steps=6, final_eval=False, eval_every=0,
-                             out=str(tmp_path), run_name=name, storage_device=storage, prefetch=2 if storage else 0)
+        cfg = resolve_config(
+            "smoke",
+            algo="cql",
+            dataset=str(tiny_dataset),
+            steps=6,
+            final_eval=False,
+            eval_every=0,
+            out=str(tmp_path),
+            run_name=name,
+            storage_device=storage,
+            prefetch=2 if storage else 0,
+        )
         with contextlib.redirect_stdout(io.StringIO()):
             runs[name] = _final_parameters(train(cfg).run_dir)
     for key, value in runs["memmap"].items():
@@ -152,8 +195,17 @@ def test_prefetch_threads_end_with_the_run(tiny_dataset, tmp_path):
     import threading
 
     before = threading.active_count()
-    cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=4, final_eval=False, eval_every=0,
-                         out=str(tmp_path), run_name="prefetch", prefetch=3)
+    cfg = resolve_config(
+        "smoke",
+        algo="pebc",
+        dataset=str(tiny_dataset),
+        steps=4,
+        final_eval=False,
+        eval_every=0,
+        out=str(tmp_path),
+        run_name="prefetch",
+        prefetch=3,
+    )
     with contextlib.redirect_stdout(io.StringIO()):
         train(cfg)
     assert threading.active_count() == before
@@ -164,8 +216,18 @@ def test_bf16_autocast_trains(tiny_dataset, tmp_path):
     import io
     import math
 
-    cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=5, final_eval=False, eval_every=0,
-                         out=str(tmp_path), run_name="bf16", bf16=True, log_every=5)
+    cfg = resolve_config(
+        "smoke",
+        algo="pebc",
+        dataset=str(tiny_dataset),
+        steps=5,
+        final_eval=False,
+        eval_every=0,
+        out=str(tmp_path),
+        run_name="bf16",
+        bf16=True,
+        log_every=5,
+    )
     with contextlib.redirect_stdout(io.StringIO()):
         metrics = train(cfg).metrics
     assert all(math.isfinite(metrics[f"train/{k}"]) for k in ("loss_critic", "loss_actor", "loss_bc"))
@@ -178,8 +240,17 @@ def test_compiled_update_matches_eager(tiny_dataset, tmp_path):
 
     runs = {}
     for compiled in (False, True):
-        cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=6, final_eval=False, eval_every=0,
-                             out=str(tmp_path), run_name=f"compile_{compiled}", compile=compiled)
+        cfg = resolve_config(
+            "smoke",
+            algo="pebc",
+            dataset=str(tiny_dataset),
+            steps=6,
+            final_eval=False,
+            eval_every=0,
+            out=str(tmp_path),
+            run_name=f"compile_{compiled}",
+            compile=compiled,
+        )
         with contextlib.redirect_stdout(io.StringIO()):
             runs[compiled] = _final_parameters(train(cfg).run_dir)
     for key, value in runs[False].items():
@@ -194,8 +265,18 @@ def test_full_weight_at_compresses_the_ramp_to_the_run(tiny_dataset, tmp_path):
 
     from pebc_torchrl.objectives import actor_weight
 
-    cfg = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), steps=8, log_every=1, final_eval=False,
-                         eval_every=0, full_weight_at=6, out=str(tmp_path), run_name="ramp")
+    cfg = resolve_config(
+        "smoke",
+        algo="pebc",
+        dataset=str(tiny_dataset),
+        steps=8,
+        log_every=1,
+        final_eval=False,
+        eval_every=0,
+        full_weight_at=6,
+        out=str(tmp_path),
+        run_name="ramp",
+    )
     with contextlib.redirect_stdout(io.StringIO()):
         run = train(cfg, progress=False)
     state = torch.load(run.run_dir / "checkpoint.pt", weights_only=False)["loss"]
@@ -248,6 +329,9 @@ def test_imitation_learns_the_logs_of_the_datasets_scenes(tiny_dataset, tmp_path
     metadata = json.loads((mine / "metadata.json").read_text())
     metadata["env_spec"]["world"] = None  # as a dataset of your own records it
     (mine / "metadata.json").write_text(json.dumps(metadata))
-    with pytest.raises(DatasetError, match=r"^dataset .*mine holds no world's rollouts .* --algo il_cls imitates a "
-                                           r"world's expert logs; train it without --dataset$"):
+    with pytest.raises(
+        DatasetError,
+        match=r"^dataset .*mine holds no world's rollouts .* --algo il_cls imitates a "
+        r"world's expert logs; train it without --dataset$",
+    ):
         data_source(config(mine, tmp_path, algo="il_cls"), 0)

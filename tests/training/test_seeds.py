@@ -1,4 +1,5 @@
 """Seed batching: each seed of a batched run equals its single run (PEBC, CQL); what cannot batch says so."""
+
 import csv
 
 import pytest
@@ -12,8 +13,12 @@ SEEDS = (0, 1, 2)
 
 
 def configs(dataset, out, algo, prefix, **overrides):
-    values = {**dict(algo=algo, dataset=str(dataset), out=str(out), steps=12, checkpoint_every=6, log_every=3,
-                     final_eval=False), **overrides}
+    values = {
+        **dict(
+            algo=algo, dataset=str(dataset), out=str(out), steps=12, checkpoint_every=6, log_every=3, final_eval=False
+        ),
+        **overrides,
+    }
     return [resolve_config("smoke", seed=s, run_name=f"{prefix}{s}", **values) for s in SEEDS]
 
 
@@ -22,15 +27,23 @@ def losses(run_dir, name):
         return [(int(step), float(value)) for step, value in csv.reader(f)]
 
 
-@pytest.mark.parametrize("algo,keys,batch", [("pebc", ("loss_critic", "loss_actor", "loss_bc"), 8),
-                                             ("cql", ("loss_qvalue", "loss_cql"), 32),
-                                             ("std_bc", ("loss_critic", "loss_actor", "loss_bc"), 8)])
+@pytest.mark.parametrize(
+    "algo,keys,batch",
+    [
+        ("pebc", ("loss_critic", "loss_actor", "loss_bc"), 8),
+        ("cql", ("loss_qvalue", "loss_cql"), 32),
+        ("std_bc", ("loss_critic", "loss_actor", "loss_bc"), 8),
+    ],
+)
 def test_each_seed_equals_its_single_run(tiny_dataset, tmp_path, algo, keys, batch):
     # grad_clip small enough to bind, so per-seed clipping is exercised
-    singles = [train(c, progress=False) for c in configs(tiny_dataset, tmp_path, algo, "single", grad_clip=0.5,
-                                                           batch_size=batch)]
-    batched = train_seeds(configs(tiny_dataset, tmp_path, algo, "batched", grad_clip=0.5, batch_size=batch),
-                          progress=False)
+    singles = [
+        train(c, progress=False)
+        for c in configs(tiny_dataset, tmp_path, algo, "single", grad_clip=0.5, batch_size=batch)
+    ]
+    batched = train_seeds(
+        configs(tiny_dataset, tmp_path, algo, "batched", grad_clip=0.5, batch_size=batch), progress=False
+    )
     for single, together in zip(singles, batched):
         a = torch.load(single.run_dir / "checkpoint.pt", weights_only=True)["network"]
         b = torch.load(together.run_dir / "checkpoint.pt", weights_only=True)["network"]
@@ -50,11 +63,24 @@ def test_each_seed_equals_its_single_run(tiny_dataset, tmp_path, algo, keys, bat
 
 
 def test_from_per_seed_initialisations(tiny_dataset, tmp_path):
-    inits = [train(c, progress=False).run_dir / "checkpoint.pt"
-             for c in configs(tiny_dataset, tmp_path, "il_cls", "il", steps=3)]
-    per_seed = [resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), out=str(tmp_path), steps=4,
-                               final_eval=False, seed=s, init=str(init), run_name=f"pebc{s}")
-                for s, init in zip(SEEDS, inits)]
+    inits = [
+        train(c, progress=False).run_dir / "checkpoint.pt"
+        for c in configs(tiny_dataset, tmp_path, "il_cls", "il", steps=3)
+    ]
+    per_seed = [
+        resolve_config(
+            "smoke",
+            algo="pebc",
+            dataset=str(tiny_dataset),
+            out=str(tmp_path),
+            steps=4,
+            final_eval=False,
+            seed=s,
+            init=str(init),
+            run_name=f"pebc{s}",
+        )
+        for s, init in zip(SEEDS, inits)
+    ]
     singles = [train(c.replace(run_name=f"one{c.run.seed}"), progress=False) for c in per_seed]
     batched = train_seeds(per_seed, progress=False)
     for single, together in zip(singles, batched):
@@ -72,8 +98,19 @@ def test_what_cannot_batch_says_why(tiny_dataset, tmp_path):
     with pytest.raises(ValueError, match="action-query network"):
         train_seeds(configs(tiny_dataset, tmp_path, "pebc", "aq", network="action_query"))
     mixed = configs(tiny_dataset, tmp_path, "pebc", "mixed")
-    mixed[1] = resolve_config("smoke", algo="pebc", dataset=str(tiny_dataset), out=str(tmp_path), seed=1,
-                              run_name="mixed1", steps=12, checkpoint_every=6, log_every=3, final_eval=False, lr=1e-3)
+    mixed[1] = resolve_config(
+        "smoke",
+        algo="pebc",
+        dataset=str(tiny_dataset),
+        out=str(tmp_path),
+        seed=1,
+        run_name="mixed1",
+        steps=12,
+        checkpoint_every=6,
+        log_every=3,
+        final_eval=False,
+        lr=1e-3,
+    )
     with pytest.raises(ValueError, match="differs in lr"):
         train_seeds(mixed)
     assert list(tmp_path.iterdir()) == []  # refused before anything was created
@@ -116,8 +153,9 @@ def test_a_stopped_batched_run_resumes_together_or_one_seed_alone(tiny_dataset, 
     assert_same_networks(network(single.run_dir), network(resumed_alone.run_dir))
     # the three again together, from their step-6 checkpoints (seed 1's was overwritten: restore it)
     stopped = train_seeds(configs(tiny_dataset, tmp_path, "pebc", "again", stop_after=6), progress=False)
-    again = [c.replace(resume=str(r.run_dir)) for c, r in zip(configs(tiny_dataset, tmp_path, "pebc", "again"),
-                                                              stopped)]
+    again = [
+        c.replace(resume=str(r.run_dir)) for c, r in zip(configs(tiny_dataset, tmp_path, "pebc", "again"), stopped)
+    ]
     resumed = train_seeds(again, progress=False)
     assert [r.step for r in resumed] == [12, 12, 12]
     for a, b in zip(whole, resumed):
@@ -133,8 +171,9 @@ def test_each_seed_gets_its_single_runs_evaluations_and_snapshots(tiny_dataset, 
     singles = [train(c.replace(run_name=f"one{c.run.seed}"), progress=False) for c in cfgs]
     batched = train_seeds(cfgs, progress=False)
     for single, together in zip(singles, batched):
-        assert sorted(p.name for p in (together.run_dir / "snapshots").iterdir()) == \
-            sorted(p.name for p in (single.run_dir / "snapshots").iterdir())
+        assert sorted(p.name for p in (together.run_dir / "snapshots").iterdir()) == sorted(
+            p.name for p in (single.run_dir / "snapshots").iterdir()
+        )
         evals = {k: v for k, v in single.metrics.items() if k.startswith(("eval/", "diag/", "heldout/"))}
         assert any(k.startswith("eval/general/") for k in evals) and any(k.startswith("diag/") for k in evals)
         assert set(evals) <= set(together.metrics)

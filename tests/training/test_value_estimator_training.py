@@ -1,5 +1,6 @@
 """train() with the TD(1) and TD(lambda) critic targets: trajectory slices cut from the train split (against a
 brute-force enumeration), the run's update against a hand-written loop on the same slices, and what it refuses."""
+
 import contextlib
 import io
 
@@ -23,7 +24,7 @@ def test_slices_are_every_run_of_consecutive_transitions_of_one_rollout_in_the_s
     expected = set()
     for rollout in (0, 2, 3, 5):
         rows = (rollout_id == rollout).nonzero().squeeze(-1).tolist()  # the rollout's rows in time order
-        expected |= {tuple(rows[i:i + 4]) for i in range(len(rows) - 3)}
+        expected |= {tuple(rows[i : i + 4]) for i in range(len(rows) - 3)}
     assert set(map(tuple, sampler.windows.tolist())) == expected and len(expected) == sampler.windows.shape[0]
     drawn = sampler.draw(40, torch.Generator().manual_seed(1)).view(-1, 4)
     assert set(map(tuple, drawn.tolist())) <= expected
@@ -34,8 +35,19 @@ def test_slices_are_every_run_of_consecutive_transitions_of_one_rollout_in_the_s
 
 
 def _config(dataset, tmp_path, **overrides):
-    values = dict(algo="pebc", dataset=str(dataset), steps=6, final_eval=False, eval_every=0, out=str(tmp_path),
-                  run_name="run", value_estimator="td_lambda", lmbda=0.5, slice_len=4, batch_size=16)
+    values = dict(
+        algo="pebc",
+        dataset=str(dataset),
+        steps=6,
+        final_eval=False,
+        eval_every=0,
+        out=str(tmp_path),
+        run_name="run",
+        value_estimator="td_lambda",
+        lmbda=0.5,
+        slice_len=4,
+        batch_size=16,
+    )
     return resolve_config("smoke", **{**values, **overrides})
 
 

@@ -11,15 +11,27 @@ Examples:
     >>> suite.world, suite.testbed.name, tuple(suite.keyframe_poses.shape)
     ('highway', 'h2', (1, 41, 3))
 """
+
 import importlib
 
 from pebc_torchrl.envs.highway.testbed import DEFAULT_HIGHWAY_TESTBED, HIGHWAY_TESTBEDS, HighwayTestbed
 
-__all__ = ["DEFAULT_HIGHWAY_TESTBED", "HIGHWAY_TESTBEDS", "HighwayDrivingEnv", "HighwayDrivingGymEnv", "HighwaySuite",
-           "HighwayTestbed", "build_highway_suite"]
+__all__ = [
+    "DEFAULT_HIGHWAY_TESTBED",
+    "HIGHWAY_TESTBEDS",
+    "HighwayDrivingEnv",
+    "HighwayDrivingGymEnv",
+    "HighwaySuite",
+    "HighwayTestbed",
+    "build_highway_suite",
+]
 
-_LAZY = {"HighwayDrivingEnv": "env", "HighwayDrivingGymEnv": "gym_env", "HighwaySuite": "suites",
-         "build_highway_suite": "suites"}
+_LAZY = {
+    "HighwayDrivingEnv": "env",
+    "HighwayDrivingGymEnv": "gym_env",
+    "HighwaySuite": "suites",
+    "build_highway_suite": "suites",
+}
 
 
 def __getattr__(name: str):  # the names whose modules need highway-env, imported on first use (PEP 562)

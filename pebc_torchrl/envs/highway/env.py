@@ -23,6 +23,7 @@ Examples:
     >>> td["next", "frame"].tolist(), td["next", "substeps"].tolist()
     ([3], [5])
 """
+
 from __future__ import annotations
 
 import copy
@@ -56,8 +57,13 @@ def _snapshots(suite: HighwaySuite, scene: int, ticks: set[int]) -> dict[int, si
     key = (suite.name, suite.seed, suite.testbed.name, int(suite.scene_seed[scene]))
     have = _SNAPSHOTS.get(key, {})
     if not ticks <= have.keys():
-        _, _, snaps = sim.expert_drive(suite.testbed, int(suite.scene_seed[scene]), max(ticks) + 1,
-                                       clear_ahead=suite.name == "safety", snapshot_ticks=tuple(sorted(ticks)))
+        _, _, snaps = sim.expert_drive(
+            suite.testbed,
+            int(suite.scene_seed[scene]),
+            max(ticks) + 1,
+            clear_ahead=suite.name == "safety",
+            snapshot_ticks=tuple(sorted(ticks)),
+        )
         _SNAPSHOTS[key] = have = {**have, **snaps}
         while len(_SNAPSHOTS) > _SNAPSHOT_SCENES:
             _SNAPSHOTS.popitem(last=False)
@@ -80,8 +86,15 @@ class HighwayDrivingEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, suite: HighwaySuite, *, vocabulary: ActionVocabulary, action_space: str = "vocabulary",
-                 batch_size=(), device="cpu") -> None:
+    def __init__(
+        self,
+        suite: HighwaySuite,
+        *,
+        vocabulary: ActionVocabulary,
+        action_space: str = "vocabulary",
+        batch_size=(),
+        device="cpu",
+    ) -> None:
         if action_space not in ("vocabulary", "waypoints"):
             raise ValueError(f"action_space must be 'vocabulary' or 'waypoints', got {action_space!r}.")
         super().__init__(device=device, batch_size=torch.Size(batch_size))
@@ -99,20 +112,33 @@ class HighwayDrivingEnv(EnvBase):
         self.observation_spec = Composite(
             observation=Unbounded(shape=(*shape, self.obs_dim), device=device),
             ego_pose=Unbounded(shape=(*shape, 3), device=device),
-            scene_id=Unbounded(shape=shape, **long), frame=Unbounded(shape=shape, **long),
-            tick=Unbounded(shape=shape, **long), progress=Unbounded(shape=shape, device=device),
-            speed=Unbounded(shape=shape, device=device), event=Unbounded(shape=shape, **long),
-            accel=Unbounded(shape=(*shape, SUBSTEPS, 2), device=device), substeps=Unbounded(shape=shape, **long),
-            partner=Unbounded(shape=shape, **long), impact_speed=Unbounded(shape=shape, device=device),
-            shape=shape, device=device)
+            scene_id=Unbounded(shape=shape, **long),
+            frame=Unbounded(shape=shape, **long),
+            tick=Unbounded(shape=shape, **long),
+            progress=Unbounded(shape=shape, device=device),
+            speed=Unbounded(shape=shape, device=device),
+            event=Unbounded(shape=shape, **long),
+            accel=Unbounded(shape=(*shape, SUBSTEPS, 2), device=device),
+            substeps=Unbounded(shape=shape, **long),
+            partner=Unbounded(shape=shape, **long),
+            impact_speed=Unbounded(shape=shape, device=device),
+            shape=shape,
+            device=device,
+        )
         horizon = self.vocabulary.horizon
-        self.action_spec = Categorical(len(self.vocabulary), shape=shape, device=device) \
-            if self.action_mode == "vocabulary" else Unbounded(shape=(*shape, horizon, 2), device=device)
+        self.action_spec = (
+            Categorical(len(self.vocabulary), shape=shape, device=device)
+            if self.action_mode == "vocabulary"
+            else Unbounded(shape=(*shape, horizon, 2), device=device)
+        )
         self.reward_spec = Unbounded(shape=(*shape, 1), device=device)
-        self.done_spec = Composite(done=Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device),
-                                   terminated=Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device),
-                                   truncated=Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device),
-                                   shape=shape, device=device)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device),
+            terminated=Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device),
+            truncated=Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device),
+            shape=shape,
+            device=device,
+        )
 
     @property
     def highway_envs(self) -> list:
@@ -131,8 +157,11 @@ class HighwayDrivingEnv(EnvBase):
         if tensordict is not None and tensordict.get("_reset", None) is not None and self._slots:
             mask = tensordict.get("_reset").reshape(n).cpu()
         scene = tensordict.get("scene_id", None) if tensordict is not None else None
-        scene = torch.randint(suite.num_scenes, (n,), generator=self._generator) if scene is None else \
-            scene.reshape(n).cpu().long()
+        scene = (
+            torch.randint(suite.num_scenes, (n,), generator=self._generator)
+            if scene is None
+            else scene.reshape(n).cpu().long()
+        )
         start = tensordict.get("start_frame", None) if tensordict is not None else None
         start = torch.zeros(n, dtype=torch.long) if start is None else start.reshape(n).cpu().long()
         if not self._slots:
@@ -147,18 +176,30 @@ class HighwayDrivingEnv(EnvBase):
                 raise ValueError(f"scene_id must lie in [0, {suite.num_scenes}) for suite {suite.name!r}, found {s}.")
             tick = f * 5 + PRIMING_TICKS
             if f < 0 or tick >= int(suite.num_ticks[s]) - 1:
-                raise ValueError(f"start_frame {f} leaves no closed-loop step in scene {s} "
-                                 f"({int(suite.num_ticks[s])} ticks, 1 s of priming).")
+                raise ValueError(
+                    f"start_frame {f} leaves no closed-loop step in scene {s} "
+                    f"({int(suite.num_ticks[s])} ticks, 1 s of priming)."
+                )
             road = copy.deepcopy(_snapshots(suite, s, wanted[s])[tick])
             actor = suite.actor[s]
             if not math.isnan(float(actor[0])):
                 # the actor at 1 s, moved on to this start (it drives straight at constant speed)
                 x, y, heading, speed = actor.tolist()
                 dt = (tick - PRIMING_TICKS) / sim.SIM_HZ
-                sim.insert_actor(road, (x + speed * math.cos(heading) * dt, y + speed * math.sin(heading) * dt),
-                                 heading, speed)
-            self._slots[i] = {"env": road, "scene": s, "tick": tick, "event": 0, "finished": False,
-                              "accel": np.zeros((SUBSTEPS, 2)), "substeps": 0, "partner": -1, "impact_speed": 0.0}
+                sim.insert_actor(
+                    road, (x + speed * math.cos(heading) * dt, y + speed * math.sin(heading) * dt), heading, speed
+                )
+            self._slots[i] = {
+                "env": road,
+                "scene": s,
+                "tick": tick,
+                "event": 0,
+                "finished": False,
+                "accel": np.zeros((SUBSTEPS, 2)),
+                "substeps": 0,
+                "partner": -1,
+                "impact_speed": 0.0,
+            }
         out = self._output()
         flags = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         out.update({"done": flags, "terminated": flags.clone(), "truncated": flags.clone()})
@@ -166,14 +207,17 @@ class HighwayDrivingEnv(EnvBase):
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action").reshape(self.num_envs, *tensordict.get("action").shape[len(self.batch_size):])
+        action = tensordict.get("action").reshape(
+            self.num_envs, *tensordict.get("action").shape[len(self.batch_size) :]
+        )
         action = action.detach().cpu()
         if self.action_mode == "vocabulary":
             if action.is_floating_point() or action.ndim != 1:
                 raise ValueError(f"action must be int64 indices [*B], got {tuple(action.shape)} {action.dtype}.")
             if action.numel() and (int(action.min()) < 0 or int(action.max()) >= len(self.vocabulary)):
-                raise ValueError(f"action must lie in [0, {len(self.vocabulary)}), found "
-                                 f"[{int(action.min())}, {int(action.max())}].")
+                raise ValueError(
+                    f"action must lie in [0, {len(self.vocabulary)}), found [{int(action.min())}, {int(action.max())}]."
+                )
             plans = self._prototypes[action.numpy()]
         else:
             plans = action.double().numpy()
@@ -200,15 +244,20 @@ class HighwayDrivingEnv(EnvBase):
                     break
         out = self._output()
         terminated = torch.tensor([bool(s["event"]) for s in self._slots])
-        truncated = torch.tensor([not s["event"] and s["tick"] >= int(self.suite.num_ticks[s["scene"]]) - 1
-                                  for s in self._slots])
+        truncated = torch.tensor(
+            [not s["event"] and s["tick"] >= int(self.suite.num_ticks[s["scene"]]) - 1 for s in self._slots]
+        )
         for slot, done in zip(self._slots, (terminated | truncated).tolist()):
             slot["finished"] = slot["finished"] or done
         shape = (*self.batch_size, 1)
-        out.update({"reward": torch.where(terminated, EVENT_COST, 0.0).reshape(shape).to(self.device),
-                    "terminated": terminated.reshape(shape).to(self.device),
-                    "truncated": truncated.reshape(shape).to(self.device),
-                    "done": (terminated | truncated).reshape(shape).to(self.device)})
+        out.update(
+            {
+                "reward": torch.where(terminated, EVENT_COST, 0.0).reshape(shape).to(self.device),
+                "terminated": terminated.reshape(shape).to(self.device),
+                "truncated": truncated.reshape(shape).to(self.device),
+                "done": (terminated | truncated).reshape(shape).to(self.device),
+            }
+        )
         return out
 
     def _output(self) -> TensorDict:
@@ -228,5 +277,8 @@ class HighwayDrivingEnv(EnvBase):
             "partner": torch.tensor([s["partner"] for s in self._slots]),
             "impact_speed": torch.tensor([s["impact_speed"] for s in self._slots], dtype=torch.float32),
         }
-        return TensorDict({k: v.reshape(*self.batch_size, *v.shape[1:]) for k, v in data.items()},
-                          batch_size=self.batch_size, device=self.device)
+        return TensorDict(
+            {k: v.reshape(*self.batch_size, *v.shape[1:]) for k, v in data.items()},
+            batch_size=self.batch_size,
+            device=self.device,
+        )

@@ -1,11 +1,12 @@
 """``pebc_torchrl/Highway-v0``: a highway scene suite as one gymnasium environment over the action vocabulary.
 
-    >>> import gymnasium, pebc_torchrl   # importing pebc_torchrl registers the id (highway-env loads on make)
-    >>> env = gymnasium.make("pebc_torchrl/Highway-v0", suite="general", render_mode="rgb_array")  # doctest: +SKIP
-    >>> obs, info = env.reset(seed=0)                                                               # doctest: +SKIP
-    >>> frame = env.render()         # uint8 [H, W, 3], highway-env's own top view             # doctest: +SKIP
-    >>> env.unwrapped.highway_env    # the episode's highway-env environment (road, vehicles, config) # doctest: +SKIP
+>>> import gymnasium, pebc_torchrl   # importing pebc_torchrl registers the id (highway-env loads on make)
+>>> env = gymnasium.make("pebc_torchrl/Highway-v0", suite="general", render_mode="rgb_array")  # doctest: +SKIP
+>>> obs, info = env.reset(seed=0)                                                               # doctest: +SKIP
+>>> frame = env.render()         # uint8 [H, W, 3], highway-env's own top view             # doctest: +SKIP
+>>> env.unwrapped.highway_env    # the episode's highway-env environment (road, vehicles, config) # doctest: +SKIP
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -43,9 +44,17 @@ class HighwayDrivingGymEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
-    def __init__(self, suite: str | HighwaySuite = "general", *, num_scenes: int | None = None,
-                 runs: int | None = None, seed: int = 0, testbed: str = DEFAULT_HIGHWAY_TESTBED,
-                 vocabulary: ActionVocabulary | None = None, render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        suite: str | HighwaySuite = "general",
+        *,
+        num_scenes: int | None = None,
+        runs: int | None = None,
+        seed: int = 0,
+        testbed: str = DEFAULT_HIGHWAY_TESTBED,
+        vocabulary: ActionVocabulary | None = None,
+        render_mode: str | None = None,
+    ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}.")
         if isinstance(suite, str):
@@ -76,17 +85,27 @@ class HighwayDrivingGymEnv(gymnasium.Env):
 
     @staticmethod
     def _observation_info(td: TensorDict) -> tuple[np.ndarray, dict[str, Any]]:
-        info = {"scene_id": int(td["scene_id"][0]), "frame": int(td["frame"][0]), "event": int(td["event"][0]),
-                "progress": float(td["progress"][0]), "speed": float(td["speed"][0]),
-                "ego_pose": td["ego_pose"][0].cpu().numpy()}
+        info = {
+            "scene_id": int(td["scene_id"][0]),
+            "frame": int(td["frame"][0]),
+            "event": int(td["event"][0]),
+            "progress": float(td["progress"][0]),
+            "speed": float(td["speed"][0]),
+            "ego_pose": td["ego_pose"][0].cpu().numpy(),
+        }
         return td["observation"][0].cpu().numpy().astype(np.float32), info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
         scene = options.get("scene_id", int(self.np_random.integers(self.suite.num_scenes)))
-        request = TensorDict({"scene_id": torch.tensor([scene], dtype=torch.long),
-                              "start_frame": torch.tensor([options.get("start_frame", 0)], dtype=torch.long)}, [1])
+        request = TensorDict(
+            {
+                "scene_id": torch.tensor([scene], dtype=torch.long),
+                "start_frame": torch.tensor([options.get("start_frame", 0)], dtype=torch.long),
+            },
+            [1],
+        )
         return self._observation_info(self._core.reset(request))
 
     def step(self, action):

@@ -6,6 +6,7 @@ x along the straight road, y across it (lanes 4 m apart, y = 0 the first lane's 
 **lane** heading (0 on the straight road), not the vehicle's: the pseudo-expert, the vocabulary and the plans
 all live in the lane frame, so a lane change (the vehicle turns by up to ~18 degrees) does not rotate them.
 """
+
 from __future__ import annotations
 
 import copy
@@ -39,11 +40,13 @@ def check_highway_env() -> str:
     try:
         found = version("highway-env")
     except PackageNotFoundError:
-        raise ImportError("the highway world needs highway-env: pip install -e \".[highway]\"") from None
+        raise ImportError('the highway world needs highway-env: pip install -e ".[highway]"') from None
     low, high = SUPPORTED_VERSIONS
     if not _release(low) <= _release(found) < _release(high):
-        raise ImportError(f"highway-env {found} is installed, but the highway world supports >= {low}, < {high} "
-                          f"(pip install 'highway-env>={low},<{high}')")
+        raise ImportError(
+            f"highway-env {found} is installed, but the highway world supports >= {low}, < {high} "
+            f"(pip install 'highway-env>={low},<{high}')"
+        )
     return found
 
 
@@ -83,15 +86,16 @@ class PlanVehicle(IDMVehicle):
             self.action = self._track()
         # what the ego applies this frame (jerk is measured on it)
         self.applied_accel = float(self.action["acceleration"]) if self.action else 0.0
-        self.applied_lateral = self.speed ** 2 * math.tan(float(self.action.get("steering", 0.0))) / self.LENGTH \
-            if self.action else 0.0
+        self.applied_lateral = (
+            self.speed**2 * math.tan(float(self.action.get("steering", 0.0))) / self.LENGTH if self.action else 0.0
+        )
 
     def step(self, dt: float) -> None:
         super().step(dt)
         self.plan_elapsed += dt
 
     def _track(self) -> dict:
-        path = np.vstack([self.plan_origin, self.plan])                      # [T + 1, 2]
+        path = np.vstack([self.plan_origin, self.plan])  # [T + 1, 2]
         segment = np.diff(path, axis=0)
         length = np.linalg.norm(segment, axis=1)
         arc = np.concatenate([[0.0], np.cumsum(length)])
@@ -102,7 +106,7 @@ class PlanVehicle(IDMVehicle):
         t_ahead = self.plan_elapsed + 0.5
         target = float(np.interp(t_ahead, 0.5 * np.arange(len(path)), arc, right=arc[-1]))
         horizon = 0.5
-        accel = 2.0 * (target - here - self.speed * horizon) / horizon ** 2
+        accel = 2.0 * (target - here - self.speed * horizon) / horizon**2
         accel = float(np.clip(accel, MAX_BRAKE, MAX_ACCEL))
         accel = max(accel, -self.speed * SIM_HZ)  # never reverse
         lookahead = max(6.0, self.speed * 1.0)
@@ -114,14 +118,16 @@ class PlanVehicle(IDMVehicle):
         # highway-env's bicycle: heading rate = v sin(beta) / (L / 2), beta = atan(tan(delta) / 2)
         sin_beta = float(np.clip(curvature * self.LENGTH / 2, -0.99, 0.99))
         steering = math.atan(2.0 * math.tan(math.asin(sin_beta)))
-        return {"acceleration": accel, "steering": float(np.clip(steering, -self.MAX_STEERING_ANGLE,
-                                                                   self.MAX_STEERING_ANGLE))}
+        return {
+            "acceleration": accel,
+            "steering": float(np.clip(steering, -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE)),
+        }
 
 
 def _project(path: np.ndarray, arc: np.ndarray, point: np.ndarray) -> float:
     """Arc length of the point of ``path`` nearest ``point``."""
     start, delta = path[:-1], np.diff(path, axis=0)
-    norm2 = np.maximum((delta ** 2).sum(1), 1e-9)
+    norm2 = np.maximum((delta**2).sum(1), 1e-9)
     lam = np.clip(((point - start) * delta).sum(1) / norm2, 0.0, 1.0)
     nearest = start + lam[:, None] * delta
     i = int(np.argmin(((nearest - point) ** 2).sum(1)))
@@ -131,8 +137,9 @@ def _project(path: np.ndarray, arc: np.ndarray, point: np.ndarray) -> float:
 def _point_at(path, arc, segment, length, s: float) -> np.ndarray:
     """The path's point at arc length ``s`` (past its end: straight on along the last segment)."""
     if s >= arc[-1]:
-        last = next((segment[i] / length[i] for i in range(len(length) - 1, -1, -1) if length[i] > 1e-6),
-                    np.array([1.0, 0.0]))
+        last = next(
+            (segment[i] / length[i] for i in range(len(length) - 1, -1, -1) if length[i] > 1e-6), np.array([1.0, 0.0])
+        )
         return path[-1] + (s - arc[-1]) * last
     i = int(np.searchsorted(arc, s, side="right") - 1)
     i = min(max(i, 0), len(length) - 1)
@@ -154,19 +161,31 @@ class ScenarioEnv(HighwayEnvFast):
         self.controlled_vehicles[0] = expert
         if self.clear_ahead_m > 0:
             lane = expert.lane_index[2]
-            self.road.vehicles = [v for v in self.road.vehicles if v is expert or v.lane_index[2] != lane
-                                  or not 0 < v.position[0] - expert.position[0] < self.clear_ahead_m]
+            self.road.vehicles = [
+                v
+                for v in self.road.vehicles
+                if v is expert
+                or v.lane_index[2] != lane
+                or not 0 < v.position[0] - expert.position[0] < self.clear_ahead_m
+            ]
 
 
 def make_scenario(testbed: HighwayTestbed, seed: int, *, clear_ahead: bool = False) -> ScenarioEnv:
     """Scene ``seed`` at its start (highway-env's ``reset(seed=seed)``: the same scene in any order)."""
-    env = ScenarioEnv(config={
-        "simulation_frequency": SIM_HZ, "policy_frequency": POLICY_HZ, "lanes_count": testbed.lanes,
-        "vehicles_count": testbed.vehicles, "vehicles_density": testbed.density, "duration": testbed.duration_s,
-        "offroad_terminal": True, "action": {"type": "ContinuousAction"},
-        "observation": {"type": "Kinematics", "vehicles_count": testbed.observed_vehicles + 1, "see_behind": True},
-        "other_vehicles_type": f"highway_env.vehicle.behavior.{testbed.other_vehicles}",
-    })
+    env = ScenarioEnv(
+        config={
+            "simulation_frequency": SIM_HZ,
+            "policy_frequency": POLICY_HZ,
+            "lanes_count": testbed.lanes,
+            "vehicles_count": testbed.vehicles,
+            "vehicles_density": testbed.density,
+            "duration": testbed.duration_s,
+            "offroad_terminal": True,
+            "action": {"type": "ContinuousAction"},
+            "observation": {"type": "Kinematics", "vehicles_count": testbed.observed_vehicles + 1, "see_behind": True},
+            "other_vehicles_type": f"highway_env.vehicle.behavior.{testbed.other_vehicles}",
+        }
+    )
     env.clear_ahead_m = testbed.safety_clear_ahead_m if clear_ahead else 0.0
     env.reset(seed=int(seed))
     return env
@@ -186,8 +205,9 @@ def ego_state(env: ScenarioEnv) -> tuple[np.ndarray, float]:
     return np.array([ego.position[0], ego.position[1], 0.0]), float(ego.speed * math.cos(ego.heading))
 
 
-def expert_drive(testbed: HighwayTestbed, seed: int, ticks: int, *, clear_ahead: bool = False,
-                 snapshot_ticks: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray, dict]:
+def expert_drive(
+    testbed: HighwayTestbed, seed: int, ticks: int, *, clear_ahead: bool = False, snapshot_ticks: tuple[int, ...] = ()
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """The expert log of scene ``seed``: the ego driven by highway-env's IDM + MOBIL for ``ticks`` frames.
 
     Returns (poses [ticks, 3], speeds [ticks], {tick: a copy of the env at that tick}).
@@ -229,22 +249,35 @@ def observe(env: ScenarioEnv, testbed: HighwayTestbed) -> np.ndarray:
     low_edge = ego.position[1] + LANE_WIDTH / 2
     high_edge = road_width - LANE_WIDTH / 2 - ego.position[1]
     out = np.zeros(observation_dim(testbed), dtype=np.float32)
-    out[:EGO_FEATURES] = (velocity[0] / 30, velocity[1] / 5, math.cos(ego.heading), math.sin(ego.heading),
-                          ego.position[1] / road_width, (ego.position[1] - lane_centre) / 2, low_edge / 4,
-                          high_edge / 4)
+    out[:EGO_FEATURES] = (
+        velocity[0] / 30,
+        velocity[1] / 5,
+        math.cos(ego.heading),
+        math.sin(ego.heading),
+        ego.position[1] / road_width,
+        (ego.position[1] - lane_centre) / 2,
+        low_edge / 4,
+        high_edge / 4,
+    )
     others = [v for v in env.road.vehicles if v is not ego]
     if not others:
         return out
     positions = np.array([v.position for v in others])
     distance = np.linalg.norm(positions - ego.position, axis=1)
     order = [i for i in np.argsort(distance, kind="stable") if distance[i] <= testbed.perception_range_m]
-    for row, i in enumerate(order[:testbed.observed_vehicles]):
+    for row, i in enumerate(order[: testbed.observed_vehicles]):
         v = others[i]
         dv = v.velocity - velocity
         start = EGO_FEATURES + row * AGENT_FEATURES
-        out[start:start + AGENT_FEATURES] = (1.0, (v.position[0] - ego.position[0]) / 50,
-                                             (v.position[1] - ego.position[1]) / 8, dv[0] / 20, dv[1] / 5,
-                                             math.cos(v.heading), math.sin(v.heading))
+        out[start : start + AGENT_FEATURES] = (
+            1.0,
+            (v.position[0] - ego.position[0]) / 50,
+            (v.position[1] - ego.position[1]) / 8,
+            dv[0] / 20,
+            dv[1] / 5,
+            math.cos(v.heading),
+            math.sin(v.heading),
+        )
     return out
 
 

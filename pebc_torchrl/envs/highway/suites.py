@@ -16,6 +16,7 @@ log), non-reactive; the traffic reacts to it as to any vehicle.
 Suites are cached on disk (:mod:`pebc_torchrl.cache`: ``$PEBC_CACHE`` or ``~/.cache/pebc_torchrl``), keyed by
 the testbed's knobs, the split, seed, sizes and highway-env's version: the expert drives cost ~1.5 s per scene.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -38,9 +39,9 @@ __all__ = ["DEFAULT_SIZES", "HighwaySuite", "build_highway_suite", "scene_seeds"
 
 DEFAULT_SIZES = {"train": 48, "general": 24}
 DEFAULT_RUNS = 2
-SUITE_BLOCK = 10_000      # scene seeds per suite seed
+SUITE_BLOCK = 10_000  # scene seeds per suite seed
 PRIMING_TICKS = 10
-SAFETY_EXTRA_S = 4.0      # a safety scene lasts the meeting time + this
+SAFETY_EXTRA_S = 4.0  # a safety scene lasts the meeting time + this
 MAX_ATTEMPTS = 12
 
 
@@ -51,17 +52,17 @@ class HighwaySuite:
     name: str
     seed: int
     testbed: HighwayTestbed
-    scene_seed: torch.Tensor       # [S] highway-env seed of each scene
-    expert_pose: torch.Tensor      # [S, H, 3] (x, y, lane heading = 0)
-    expert_speed: torch.Tensor     # [S, H] m/s along the road
-    num_ticks: torch.Tensor        # [S]
-    keyframe_poses: torch.Tensor   # [S, F, 3]
-    num_frames: torch.Tensor       # [S]
-    category: torch.Tensor         # [S] index into CATEGORIES
-    template: torch.Tensor         # [S]
-    run: torch.Tensor              # [S]
-    v_ref: torch.Tensor            # [S] m/s (safety: the log's speed relative to the actor at the meeting); nan
-    actor: torch.Tensor            # [S, 4] the inserted actor at 1 s: x, y, heading (rad), speed (m/s); nan: none
+    scene_seed: torch.Tensor  # [S] highway-env seed of each scene
+    expert_pose: torch.Tensor  # [S, H, 3] (x, y, lane heading = 0)
+    expert_speed: torch.Tensor  # [S, H] m/s along the road
+    num_ticks: torch.Tensor  # [S]
+    keyframe_poses: torch.Tensor  # [S, F, 3]
+    num_frames: torch.Tensor  # [S]
+    category: torch.Tensor  # [S] index into CATEGORIES
+    template: torch.Tensor  # [S]
+    run: torch.Tensor  # [S]
+    v_ref: torch.Tensor  # [S] m/s (safety: the log's speed relative to the actor at the meeting); nan
+    actor: torch.Tensor  # [S, 4] the inserted actor at 1 s: x, y, heading (rad), speed (m/s); nan: none
     world: ClassVar[str] = "highway"
 
     @property
@@ -84,8 +85,10 @@ class HighwaySuite:
         return [[x + speed * math.cos(heading) * k / 10, y + speed * math.sin(heading) * k / 10] for k in steps]
 
     def __repr__(self) -> str:
-        return (f"HighwaySuite(name={self.name!r}, seed={self.seed}, testbed={self.testbed.name!r}, "
-                f"scenes={self.num_scenes}, max_ticks={self.max_ticks})")
+        return (
+            f"HighwaySuite(name={self.name!r}, seed={self.seed}, testbed={self.testbed.name!r}, "
+            f"scenes={self.num_scenes}, max_ticks={self.max_ticks})"
+        )
 
 
 def scene_seeds(name: str, seed: int, count: int) -> list[int]:
@@ -93,14 +96,22 @@ def scene_seeds(name: str, seed: int, count: int) -> list[int]:
     if name not in SPLIT_SEEDS:
         raise ValueError(f"unknown suite {name!r}; choose one of {', '.join(SPLIT_SEEDS)}")
     if seed < 0 or count < 0 or (seed + 1) * SUITE_BLOCK > SPLIT_SIZE or count > SUITE_BLOCK:
-        raise ValueError(f"suite {name!r} seed {seed} with {count} scenes leaves the split's seed range "
-                         f"[{SPLIT_SEEDS[name]}, {SPLIT_SEEDS[name] + SPLIT_SIZE}): seeds 0-{SPLIT_SIZE // SUITE_BLOCK - 1},"
-                         f" at most {SUITE_BLOCK} scenes")
+        raise ValueError(
+            f"suite {name!r} seed {seed} with {count} scenes leaves the split's seed range "
+            f"[{SPLIT_SEEDS[name]}, {SPLIT_SEEDS[name] + SPLIT_SIZE}): seeds 0-{SPLIT_SIZE // SUITE_BLOCK - 1},"
+            f" at most {SUITE_BLOCK} scenes"
+        )
     return [SPLIT_SEEDS[name] + seed * SUITE_BLOCK + i for i in range(count)]
 
 
-def _actor_at_meeting(rng: np.random.Generator, category: str, poses: np.ndarray, speeds: np.ndarray,
-                      meet_tick: int, testbed: HighwayTestbed) -> tuple[np.ndarray, float]:
+def _actor_at_meeting(
+    rng: np.random.Generator,
+    category: str,
+    poses: np.ndarray,
+    speeds: np.ndarray,
+    meet_tick: int,
+    testbed: HighwayTestbed,
+) -> tuple[np.ndarray, float]:
     """The actor's state at 1 s (x, y, heading, speed) and v_ref, for a meeting at ``meet_tick``."""
     x_meet, y_meet = poses[meet_tick, 0], poses[meet_tick, 1]
     lane_y = round(y_meet / 4.0) * 4.0
@@ -134,8 +145,9 @@ def _replay_hits_actor(testbed: HighwayTestbed, seed: int, poses: np.ndarray, ac
     """Whether replaying the expert log (tracking its keyframes) from 1 s on hits the inserted actor."""
     from pebc_torchrl.envs.highway import sim
 
-    _, _, snapshots = sim.expert_drive(testbed, seed, PRIMING_TICKS + 1, clear_ahead=True,
-                                       snapshot_ticks=(PRIMING_TICKS,))
+    _, _, snapshots = sim.expert_drive(
+        testbed, seed, PRIMING_TICKS + 1, clear_ahead=True, snapshot_ticks=(PRIMING_TICKS,)
+    )
     env = snapshots[PRIMING_TICKS]
     sim.insert_actor(env, actor[:2], actor[2], actor[3])
     ticks = poses.shape[0]
@@ -163,8 +175,18 @@ def _categories(testbed: HighwayTestbed) -> list[str]:
 
 
 def _cache_path(name: str, seed: int, count: int, runs: int, testbed: HighwayTestbed) -> Path:
-    key = json.dumps({"knobs": testbed.knobs(), "name": name, "seed": seed, "count": count, "runs": runs,
-                      "highway_env": version("highway-env"), "format": 1}, sort_keys=True)
+    key = json.dumps(
+        {
+            "knobs": testbed.knobs(),
+            "name": name,
+            "seed": seed,
+            "count": count,
+            "runs": runs,
+            "highway_env": version("highway-env"),
+            "format": 1,
+        },
+        sort_keys=True,
+    )
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]
     return cache_dir("highway_suites") / f"{testbed.name}_{name}_s{seed}_{digest}.pt"
 
@@ -177,8 +199,18 @@ def _generate(name: str, seed: int, count: int, runs: int, testbed: HighwayTestb
         ticks = int(round(testbed.duration_s * 10)) + 1
         for scene, scene_seed in enumerate(scene_seeds(name, seed, count)):
             poses, speeds, _ = sim.expert_drive(testbed, scene_seed, ticks)
-            rows.append(dict(seed=scene_seed, poses=poses, speeds=speeds, category=0, template=scene, run=0,
-                             v_ref=math.nan, actor=np.full(4, math.nan)))
+            rows.append(
+                dict(
+                    seed=scene_seed,
+                    poses=poses,
+                    speeds=speeds,
+                    category=0,
+                    template=scene,
+                    run=0,
+                    v_ref=math.nan,
+                    actor=np.full(4, math.nan),
+                )
+            )
     else:
         categories = _categories(testbed)[:count]
         template_seeds = scene_seeds("safety", seed, len(categories) * MAX_ATTEMPTS)
@@ -196,9 +228,18 @@ def _generate(name: str, seed: int, count: int, runs: int, testbed: HighwayTestb
                         meet_tick = int(round((meet_s + rng.uniform(-0.5, 0.5)) * 10))
                         actor, v_ref = _actor_at_meeting(rng, category, poses, speeds, meet_tick, testbed)
                         if _replay_hits_actor(testbed, scene_seed, poses, actor):
-                            found.append(dict(seed=scene_seed, poses=poses, speeds=speeds,
-                                              category=CATEGORIES.index(category), template=template, run=run,
-                                              v_ref=v_ref, actor=actor))
+                            found.append(
+                                dict(
+                                    seed=scene_seed,
+                                    poses=poses,
+                                    speeds=speeds,
+                                    category=CATEGORIES.index(category),
+                                    template=template,
+                                    run=run,
+                                    v_ref=v_ref,
+                                    actor=actor,
+                                )
+                            )
                             break
                     else:
                         break
@@ -206,8 +247,10 @@ def _generate(name: str, seed: int, count: int, runs: int, testbed: HighwayTestb
                     rows += found
                     break
             else:
-                raise RuntimeError(f"safety template {template} ({category}): no scene whose replayed log meets "
-                                   f"the actor in {MAX_ATTEMPTS} tries")
+                raise RuntimeError(
+                    f"safety template {template} ({category}): no scene whose replayed log meets "
+                    f"the actor in {MAX_ATTEMPTS} tries"
+                )
     max_ticks = max(r["poses"].shape[0] for r in rows)
     pose = np.zeros((len(rows), max_ticks, 3))
     speed = np.zeros((len(rows), max_ticks))
@@ -217,11 +260,14 @@ def _generate(name: str, seed: int, count: int, runs: int, testbed: HighwayTestb
         pose[i, n:], speed[i, n:] = r["poses"][-1], r["speeds"][-1]
     num_ticks = torch.tensor([r["poses"].shape[0] for r in rows])
     return {
-        "scene_seed": torch.tensor([r["seed"] for r in rows]), "expert_pose": torch.tensor(pose, dtype=torch.float32),
-        "expert_speed": torch.tensor(speed, dtype=torch.float32), "num_ticks": num_ticks,
+        "scene_seed": torch.tensor([r["seed"] for r in rows]),
+        "expert_pose": torch.tensor(pose, dtype=torch.float32),
+        "expert_speed": torch.tensor(speed, dtype=torch.float32),
+        "num_ticks": num_ticks,
         "keyframe_poses": torch.tensor(pose[:, ::5].copy(), dtype=torch.float32),
         "num_frames": (num_ticks - 1) // 5 + 1,
-        "category": torch.tensor([r["category"] for r in rows]), "template": torch.tensor([r["template"] for r in rows]),
+        "category": torch.tensor([r["category"] for r in rows]),
+        "template": torch.tensor([r["template"] for r in rows]),
         "run": torch.tensor([r["run"] for r in rows]),
         "v_ref": torch.tensor([r["v_ref"] for r in rows], dtype=torch.float32),
         "actor": torch.tensor(np.stack([r["actor"] for r in rows]), dtype=torch.float32),
@@ -229,8 +275,14 @@ def _generate(name: str, seed: int, count: int, runs: int, testbed: HighwayTestb
 
 
 @lru_cache(maxsize=16)
-def build_highway_suite(name: str = "train", *, num_scenes: int | None = None, runs: int | None = None,
-                        seed: int = 0, testbed: str | HighwayTestbed | None = None) -> HighwaySuite:
+def build_highway_suite(
+    name: str = "train",
+    *,
+    num_scenes: int | None = None,
+    runs: int | None = None,
+    seed: int = 0,
+    testbed: str | HighwayTestbed | None = None,
+) -> HighwaySuite:
     """The highway suite ``name`` (see the module docstring). ``num_scenes``: scenes (train, general) or templates
     (safety, its first ``num_scenes`` templates), default 48 / 24 / all 10; ``runs``: runs per safety template
     (default 2)."""
@@ -249,6 +301,7 @@ def build_highway_suite(name: str = "train", *, num_scenes: int | None = None, r
         if count < 1:
             raise ValueError(f"a suite needs >= 1 scene, got {count}")
     scene_seeds(name, seed, count)  # the range check, before minutes of driving
-    data = cached_tensors(_cache_path(name, seed, count, runs, testbed),
-                          lambda: _generate(name, seed, count, runs, testbed), "the suite")
+    data = cached_tensors(
+        _cache_path(name, seed, count, runs, testbed), lambda: _generate(name, seed, count, runs, testbed), "the suite"
+    )
     return HighwaySuite(name=name, seed=seed, testbed=testbed, **data)

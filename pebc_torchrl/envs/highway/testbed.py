@@ -23,12 +23,19 @@ Examples:
     >>> h2 = get_highway_testbed("h2"); h2.lanes, h2.density, h2.other_vehicles
     (2, 3.5, 'AggressiveVehicle')
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-__all__ = ["DEFAULT_HIGHWAY_TESTBED", "HIGHWAY_TESTBEDS", "HighwayTestbed", "SPLIT_SEEDS", "SUPPORTED_VERSIONS",
-           "get_highway_testbed"]
+__all__ = [
+    "DEFAULT_HIGHWAY_TESTBED",
+    "HIGHWAY_TESTBEDS",
+    "HighwayTestbed",
+    "SPLIT_SEEDS",
+    "SUPPORTED_VERSIONS",
+    "get_highway_testbed",
+]
 
 #: the highway-env releases this adapter is tested with: [low, high)
 SUPPORTED_VERSIONS = ("1.12", "1.13")

@@ -4,6 +4,7 @@ The worked example of a world of someone else's: suites of highway-env seeds wit
 MOBIL driver (:mod:`~pebc_torchrl.envs.highway.suites`), an env that follows vocabulary trajectories with a
 tracking controller (:mod:`~pebc_torchrl.envs.highway.env`), and the metric inputs read from its last step.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -44,17 +45,21 @@ class HighwayWorld(World):
         return build_highway_suite(name, num_scenes=num_scenes, runs=runs, seed=seed, testbed=testbed)
 
     def make_env(self, suite, *, vocabulary, action_space="vocabulary", batch_size=(), device="cpu"):
-        return HighwayDrivingEnv(suite, vocabulary=vocabulary, action_space=action_space, batch_size=batch_size,
-                                 device=device)
+        return HighwayDrivingEnv(
+            suite, vocabulary=vocabulary, action_space=action_space, batch_size=batch_size, device=device
+        )
 
     def episode_outcome(self, suite: HighwaySuite, scene: int, last: TensorDict) -> dict:
         x_start = float(suite.expert_pose[scene, 0, 0])
         x_end = float(suite.expert_pose[scene, int(suite.num_ticks[scene]) - 1, 0])
         completion = (float(last["progress"]) - x_start) / max(x_end - x_start, 1e-6)
         partner = int(last["partner"])
-        return {"route_completion": min(max(completion, 0.0), 1.0), "crashed": int(last["event"]) in (1, 2),
-                "collided_with": sim.PARTNERS[partner] if partner >= 0 else None,
-                "v_impact": float(last["impact_speed"])}
+        return {
+            "route_completion": min(max(completion, 0.0), 1.0),
+            "crashed": int(last["event"]) in (1, 2),
+            "collided_with": sim.PARTNERS[partner] if partner >= 0 else None,
+            "v_impact": float(last["impact_speed"]),
+        }
 
     def reference_paths(self, suite: HighwaySuite, scene: int) -> dict:
         ticks = int(suite.num_ticks[scene])
@@ -68,10 +73,21 @@ class HighwayWorld(World):
 
     def expert_states(self, suite: HighwaySuite, *, horizon: int = 6, progress: bool = False) -> TensorDict:
         """Replays each log in highway-env (~1 s a scene), once: cached by the suite's scenes (``$PEBC_CACHE``)."""
-        key = json.dumps({"knobs": suite.testbed.knobs(), "name": suite.name, "seeds": suite.scene_seed.tolist(),
-                          "horizon": horizon, "highway_env": version("highway-env"), "format": 1}, sort_keys=True)
-        path = cache_dir("highway_expert_states") / \
-            f"{suite.testbed.name}_{suite.name}_{hashlib.sha256(key.encode()).hexdigest()[:12]}.pt"
+        key = json.dumps(
+            {
+                "knobs": suite.testbed.knobs(),
+                "name": suite.name,
+                "seeds": suite.scene_seed.tolist(),
+                "horizon": horizon,
+                "highway_env": version("highway-env"),
+                "format": 1,
+            },
+            sort_keys=True,
+        )
+        path = (
+            cache_dir("highway_expert_states")
+            / f"{suite.testbed.name}_{suite.name}_{hashlib.sha256(key.encode()).hexdigest()[:12]}.pt"
+        )
         data = cached_tensors(path, lambda: self._replay_logs(suite, horizon, progress).to_dict(), "the expert states")
         return TensorDict(data, batch_size=[len(data["scene_id"])])
 
@@ -79,8 +95,12 @@ class HighwayWorld(World):
     def _replay_logs(self, suite: HighwaySuite, horizon: int, progress: bool) -> TensorDict:
         observations, futures, scenes, frames = [], [], [], []
         # highway-env replays each log (~1 s a scene): worth a bar
-        for scene in progress_bar(iterable=range(suite.num_scenes), desc=f"expert states ({suite.name} suite)",
-                                  unit="scene", disable=not progress):
+        for scene in progress_bar(
+            iterable=range(suite.num_scenes),
+            desc=f"expert states ({suite.name} suite)",
+            unit="scene",
+            disable=not progress,
+        ):
             num_frames = int(suite.num_frames[scene])
             if num_frames - 8 <= 0:
                 continue
@@ -94,9 +114,15 @@ class HighwayWorld(World):
                     scenes.append(scene)
                     frames.append(tick // 5)
                 sim.advance(road)
-        return TensorDict({"observation": torch.stack(observations), "expert_traj": torch.stack(futures),
-                           "scene_id": torch.tensor(scenes), "frame": torch.tensor(frames)},
-                          batch_size=[len(scenes)])
+        return TensorDict(
+            {
+                "observation": torch.stack(observations),
+                "expert_traj": torch.stack(futures),
+                "scene_id": torch.tensor(scenes),
+                "frame": torch.tensor(frames),
+            },
+            batch_size=[len(scenes)],
+        )
 
     def default_vocabulary(self, num_actions=256, seed=0, testbed=None) -> ActionVocabulary:
         return _default_vocabulary(num_actions, seed, get_highway_testbed(testbed))
@@ -104,5 +130,9 @@ class HighwayWorld(World):
 
 @lru_cache(maxsize=16)
 def _default_vocabulary(num_actions: int, seed: int, testbed: HighwayTestbed) -> ActionVocabulary:
-    return fit_cached(expert_futures(build_highway_suite("train", seed=seed, testbed=testbed)), num_actions, seed,
-                      name=f"highway_{testbed.name}")
+    return fit_cached(
+        expert_futures(build_highway_suite("train", seed=seed, testbed=testbed)),
+        num_actions,
+        seed,
+        name=f"highway_{testbed.name}",
+    )
