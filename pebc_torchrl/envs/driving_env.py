@@ -388,7 +388,7 @@ class ToyDrivingEnv(EnvBase):
 
     def _simulate(self, plan: torch.Tensor, state: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """The decision's physics ticks, in place on ``state``: (accel log [n, 5, 2], ticks simulated [n])."""
-        s, n = self.suite, self.num_envs
+        s, n = self.suite, state["pose"].shape[0]
         tracker = PlanTracker(plan, state["pose"])
         alive = ~state["finished"]
         accel_log = torch.zeros(n, SUBSTEPS, 2, device=self.device)
@@ -418,16 +418,59 @@ class ToyDrivingEnv(EnvBase):
             alive = alive & (state["event"] == Event.NONE) & (state["tick"] < last_tick)
         return accel_log, substeps
 
+    # ------------------------------------------------------------------ planning
+    def snapshot(self) -> dict[str, torch.Tensor]:
+        """A copy of the simulator's state, one row per environment: what :meth:`advance` branches from."""
+        if self._state is None:
+            raise RuntimeError("ToyDrivingEnv.snapshot() called before reset().")
+        return {key: value.clone() for key, value in self._state.items()}
+
+    def advance(
+        self, snapshot: dict[str, torch.Tensor], action: torch.Tensor
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+        """One decision from the states of ``snapshot`` (any number of rows n, e.g. rows of :meth:`snapshot`
+        repeated): ``(next snapshot, event int64 [n], done bool [n])``, computed as :meth:`step` would, without
+        observing and without touching the environment's own state (the world replays its logs, so a state and an
+        action determine the next state: a planner searches the vocabulary this way).
+
+        Examples:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> from pebc_torchrl.envs import ToyDrivingEnv, build_suite
+            >>> env = ToyDrivingEnv(build_suite("general", num_scenes=1), batch_size=(1,))
+            >>> td = env.reset(TensorDict(scene_id=torch.tensor([0]), batch_size=[1]))
+            >>> rows = {key: value.repeat_interleave(2, 0) for key, value in env.snapshot().items()}
+            >>> after, event, done = env.advance(rows, torch.tensor([0, 0]))
+            >>> bool(torch.equal(after["pose"][0], after["pose"][1])), after["tick"].tolist(), done.tolist()
+            (True, [15, 15], [False, False])
+        """
+        state = {key: value.clone() for key, value in snapshot.items()}
+        index = action.reshape(-1).to(self.device)
+        if index.shape[0] != state["pose"].shape[0] or index.dtype != torch.long:
+            raise ValueError(
+                f"advance: action must be int64 of shape [{state['pose'].shape[0]}] (one per row of the snapshot), "
+                f"got {index.dtype} {tuple(action.shape)}."
+            )
+        if index.numel() and (int(index.min()) < 0 or int(index.max()) >= len(self.vocabulary)):
+            raise ValueError(f"advance: action must lie in [0, {len(self.vocabulary)}).")
+        self._simulate(self.vocabulary.prototypes[index], state)
+        terminated = state["event"] != Event.NONE
+        state["finished"] = state["finished"] | terminated | self._truncated(state, terminated)
+        return state, state["event"].clone(), state["finished"].clone()
+
+    def _truncated(self, state: dict, terminated: torch.Tensor) -> torch.Tensor:
+        route_end = self.suite.route_xy.shape[1] - 12
+        at_end = state["tick"] >= self.suite.num_ticks[state["scene"]] - 1
+        return ~terminated & (at_end | (state["progress"] > route_end))
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self._state is None:
             raise RuntimeError("ToyDrivingEnv.step() called before reset().")
         plan = self._plans(tensordict.get("action"))
         state = self._state
-        s = self.suite
         accel_log, substeps = self._simulate(plan, state)
         terminated = state["event"] != Event.NONE
-        route_end = s.route_xy.shape[1] - 12
-        truncated = ~terminated & ((state["tick"] >= s.num_ticks[state["scene"]] - 1) | (state["progress"] > route_end))
+        truncated = self._truncated(state, terminated)
         state["finished"] = state["finished"] | terminated | truncated
         self._observed = self._observe_flat(state)
         out = self._output(self._observed, accel_log, substeps)

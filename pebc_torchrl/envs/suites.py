@@ -49,7 +49,16 @@ from pebc_torchrl.envs.traffic import (
     simulate_follower,
 )
 
-__all__ = ["CATEGORIES", "EGO_LENGTH", "HAZARD_SUITES", "EGO_WIDTH", "REAR_TO_CENTER", "Suite", "build_suite"]
+__all__ = [
+    "CATEGORIES",
+    "EGO_LENGTH",
+    "HAZARD_SUITES",
+    "EGO_WIDTH",
+    "REAR_TO_CENTER",
+    "Suite",
+    "build_suite",
+    "hazard_meeting_ticks",
+]
 
 EGO_LENGTH, EGO_WIDTH = 4.0, 1.85
 REAR_TO_CENTER = 1.35  # metres from the rear axle (the pose's reference point) to the box centre
@@ -502,6 +511,22 @@ def expert_overlaps(data: dict) -> torch.Tensor:
         data["agent_size"][..., 1:2],
     )
     return overlap & data["agent_present"]
+
+
+def hazard_meeting_ticks(suite: Suite) -> torch.Tensor:
+    """int64 [S]: the first tick (10 Hz) at which the expert log's box overlaps the inserted actor, -1 in a scene
+    without one (the hazard suites and a hazard testbed's train scenes are built so that the log hits it)."""
+    overlap = expert_overlaps(
+        {
+            "expert_pose": suite.expert_pose,
+            "agent_pose": suite.agent_pose,
+            "agent_size": suite.agent_size,
+            "agent_present": suite.agent_present,
+        }
+    )[:, AgentSlots.INSERTED]
+    overlap = overlap & (torch.arange(overlap.shape[1]) < suite.num_ticks.unsqueeze(-1))
+    first = torch.where(overlap.any(-1), overlap.float().argmax(-1), -1)
+    return torch.where(suite.category > 0, first, -1)
 
 
 def _scene_is_valid(overlap: torch.Tensor, category: str) -> bool:

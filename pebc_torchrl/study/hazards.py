@@ -1,76 +1,127 @@
-"""What a dataset's rollouts do at the hazards of its train scenes (a testbed with ``train_hazard_share``, ``v2h``):
-hit them, swerve around them, or pass without either (braking, or the noise's timing).
+"""What a dataset's rollouts do at the hazards of its train scenes (a testbed with ``train_hazard_share``, ``v2h``),
+and what each outcome returns.
 
-A rollout counts when it starts before the log meets the hazard (start frame <= 6, i.e. <= 3 s; the meeting is
-4 +- 0.5 s in): ``hit`` when it ends in a collision, ``swerve`` when it does not and its ego strays more than
-``swerve_m`` from the log's path (across it), ``miss`` otherwise.
+A rollout is an encounter when it is in a hazard scene and its first decision comes at least ``LEAD_S`` (1.5 s)
+before the log meets the hazard (:func:`~pebc_torchrl.envs.suites.hazard_meeting_ticks`: 3.3-4.7 s into the scene),
+so that it has time to avoid it; in the toy data that is the start at the scene's beginning (first decision at 1 s),
+one rollout per hazard scene and sweep; the next start (3 s, first decision at 4 s) meets the hazard at once.
+Each encounter ends one way (:func:`classify_rollouts`):
+
+- ``hit``: in a collision;
+- ``other_event``: off the road or off the route (an event, -10, as a hit is);
+- ``clean``: without an event, and past the point where the log met the hazard (the ego's last position ahead of the
+  log's there, along the log's heading): alive, on road, on route, past the hazard;
+- ``stopped``: without an event, short of that point (it waited, or the scene ended first).
+
+Beside each outcome's share, its rollouts' mean discounted return from their first decision under the dataset's
+labelled reward (gamma 0.9): what the data tells a critic each outcome is worth.
 
 Examples:
     >>> import torch
-    >>> encounter = classify_rollouts(event_end=torch.tensor([1, 0, 0]), lateral=torch.tensor([0.1, 1.8, 0.3]))
-    >>> encounter
-    ['hit', 'swerve', 'miss']
+    >>> classify_rollouts(event_end=torch.tensor([1, 2, 0, 0]), passed=torch.tensor([True, True, True, False]))
+    ['hit', 'other_event', 'clean', 'stopped']
 """
 
 from __future__ import annotations
 
-from collections import Counter
-
 import torch
 
 from pebc_torchrl.envs import CATEGORIES, EVENT_CODES, build_suite
+from pebc_torchrl.envs.suites import KEYFRAME_STRIDE, hazard_meeting_ticks
 
-__all__ = ["SWERVE_M", "classify_rollouts", "hazard_encounters", "hazard_lines", "share_lines"]
+__all__ = [
+    "LEAD_S",
+    "OUTCOMES",
+    "classify_rollouts",
+    "encounter_line",
+    "encounter_rows",
+    "hazard_encounters",
+    "hazard_lines",
+    "share_lines",
+]
 
-SWERVE_M = 1.0
-_LAST_START_FRAME = 6
+LEAD_S = 1.5
+OUTCOMES = ("clean", "hit", "other_event", "stopped")
+ENCOUNTER_GAMMA = 0.9
 
 
-def classify_rollouts(*, event_end: torch.Tensor, lateral: torch.Tensor, swerve_m: float = SWERVE_M) -> list[str]:
-    """``event_end`` [R]: each rollout's final event code (1: collision); ``lateral`` [R]: its largest distance across
-    the log's path (m)."""
+def classify_rollouts(*, event_end: torch.Tensor, passed: torch.Tensor) -> list[str]:
+    """``event_end`` [R]: each rollout's final event code; ``passed`` [R]: whether it ended past the log's meeting
+    point. One of :data:`OUTCOMES` per rollout (see the module docstring)."""
     collision = EVENT_CODES["collision"]
     return [
-        "hit" if int(e) == collision else ("swerve" if float(d) > swerve_m else "miss")
-        for e, d in zip(event_end.tolist(), lateral.tolist())
+        "hit" if e == collision else "other_event" if e else ("clean" if p else "stopped")
+        for e, p in zip(event_end.tolist(), passed.tolist(), strict=True)
     ]
 
 
-def hazard_encounters(dataset, *, swerve_m: float = SWERVE_M) -> dict:
-    """{"all": {...}, <behaviour>: {...}, <category>: {...}}: rollouts, and the shares that hit, swerve and miss,
-    over the rollouts of ``dataset`` (an :class:`~pebc_torchrl.data.OfflineDataset` of the toy world) that start
-    before the hazard of a hazard scene."""
+def encounter_rows(transitions, suite, *, gamma: float = ENCOUNTER_GAMMA) -> dict[str, torch.Tensor]:
+    """The encounters among the rollouts of ``transitions`` (a toy dataset's rows over ``suite``, its train suite):
+    ``rollout_id`` [E], ``scene`` [E], ``behavior_id`` [E], ``outcome`` [E] (an index into :data:`OUTCOMES`),
+    ``return`` [E] (discounted, from the first decision, under the stored ``("next", "reward")`` where present) and
+    ``first_row`` [E] (the row of each encounter's first decision)."""
+    rollout, scene, frame = transitions["rollout_id"], transitions["scene_id"].long(), transitions["frame"].long()
+    ids, inverse = torch.unique(rollout, return_inverse=True)
+    position = torch.arange(len(rollout))
+    first = torch.full((len(ids),), len(rollout), dtype=torch.long).scatter_reduce(0, inverse, position, "amin")
+    last = torch.zeros(len(ids), dtype=torch.long).scatter_reduce(0, inverse, position, "amax")
+    # the last row of a rollout is its latest frame: rows of a rollout are stored in time order
+    meeting = hazard_meeting_ticks(suite)[scene[first]]
+    counted = (meeting >= 0) & (meeting - KEYFRAME_STRIDE * frame[first] >= round(LEAD_S * 10))
+    # past the log's meeting point: the last pose ahead of the log's pose there, along the log's heading
+    meet_frame = (meeting.clamp(min=0) / KEYFRAME_STRIDE).round().long().clamp(max=suite.keyframe_poses.shape[1] - 1)
+    log = suite.keyframe_poses[scene[first], meet_frame]
+    end = transitions["next", "ego_pose"][last]
+    ahead = (end[:, 0] - log[:, 0]) * log[:, 2].cos() + (end[:, 1] - log[:, 1]) * log[:, 2].sin()
+    event_end = transitions["next", "event"][last].reshape(-1)
+    outcome = torch.tensor(
+        [OUTCOMES.index(k) for k in classify_rollouts(event_end=event_end, passed=ahead >= 0)], dtype=torch.long
+    )
+    if ("next", "reward") in transitions.keys(include_nested=True):
+        step = frame - frame[first][inverse]
+        weighted = transitions["next", "reward"].reshape(-1).double() * gamma ** step.double()
+        returns = torch.zeros(len(ids), dtype=torch.float64).index_add(0, inverse, weighted).float()
+    else:
+        returns = torch.full((len(ids),), float("nan"))
+    behaviour = transitions["behavior_id"][first] if "behavior_id" in transitions.keys() else torch.zeros_like(ids)
+    keep = counted.nonzero().flatten()
+    return {
+        "rollout_id": ids[keep],
+        "scene": scene[first][keep],
+        "behavior_id": behaviour[keep],
+        "outcome": outcome[keep],
+        "return": returns[keep],
+        "first_row": first[keep],
+    }
+
+
+def hazard_encounters(dataset) -> dict:
+    """{"all": {...}, <behaviour>: {...}, <category>: {...}}: each group's encounters (``rollouts``), the share of
+    each outcome of :data:`OUTCOMES` and its mean discounted return (``return_<outcome>``, None where the group has
+    none), over the encounters of ``dataset`` (an :class:`~pebc_torchrl.data.OfflineDataset` of the toy world)."""
     spec = dataset.metadata["env_spec"]
     suite = build_suite(
         "train", num_scenes=spec.get("num_scenes") or None, seed=spec.get("suite_seed", 0), testbed=spec["testbed"]
     )
-    rows = dataset.transitions
-    rollout, scene, frame = rows["rollout_id"], rows["scene_id"].long(), rows["frame"].long()
-    ids, inverse = torch.unique(rollout, return_inverse=True)
-    first = torch.full((len(ids),), len(rollout), dtype=torch.long).scatter_reduce(
-        0, inverse, torch.arange(len(rollout)), "amin"
-    )
-    last = torch.zeros(len(ids), dtype=torch.long).scatter_reduce(0, inverse, torch.arange(len(rollout)), "amax")
-    counted = (suite.category[scene[first]] > 0) & (frame[first] <= _LAST_START_FRAME)
-    # across the log's path: the ego's offset from the log's keyframe at the same frame, along the log's normal
-    pose = rows["next", "ego_pose"]
-    log = suite.keyframe_poses[scene, (frame + 1).clamp(max=suite.keyframe_poses.shape[1] - 1)]
-    offset = pose[:, :2] - log[:, :2]
-    across = (offset[:, 1] * log[:, 2].cos() - offset[:, 0] * log[:, 2].sin()).abs()
-    lateral = torch.zeros(len(ids)).scatter_reduce(0, inverse, across.float(), "amax")
-    kinds = classify_rollouts(event_end=rows["next", "event"][last].reshape(-1), lateral=lateral, swerve_m=swerve_m)
+    rows = encounter_rows(dataset.transitions, suite)
     behaviours = dataset.metadata.get("behaviors", [])
-    behaviour_of = rows["behavior_id"][first].tolist() if "behavior_id" in rows.keys() else [0] * len(ids)
-    groups: dict[str, Counter] = {}
-    for i in counted.nonzero().flatten().tolist():
-        category = CATEGORIES[int(suite.category[scene[first[i]]])]
-        name = behaviours[behaviour_of[i]] if behaviour_of[i] < len(behaviours) else str(behaviour_of[i])
-        for group in ("all", name, category):
-            groups.setdefault(group, Counter())[kinds[i]] += 1
-    return {
-        group: {"rollouts": sum(c.values()), **{k: c[k] / max(sum(c.values()), 1) for k in ("hit", "swerve", "miss")}}
-        for group, c in groups.items()
+    names = [behaviours[b] if b < len(behaviours) else str(b) for b in rows["behavior_id"].tolist()]
+    groups = {
+        "all": torch.ones(len(names), dtype=torch.bool),
+        **{n: torch.tensor([m == n for m in names], dtype=torch.bool) for n in dict.fromkeys(names)},
+        **{c: suite.category[rows["scene"]] == i for i, c in enumerate(CATEGORIES) if i},
     }
+    table = {}
+    for group, mask in groups.items():
+        if not mask.any():
+            continue
+        cells: dict = {"rollouts": int(mask.sum())}
+        for i, outcome in enumerate(OUTCOMES):
+            members = mask & (rows["outcome"] == i)
+            cells[outcome] = float(members.sum()) / int(mask.sum())
+            cells[f"return_{outcome}"] = float(rows["return"][members].mean()) if members.any() else None
+        table[group] = cells
+    return table
 
 
 #: the hazard study's rows: the main table's and the options' (at the source study's choices), by their page names
@@ -81,6 +132,42 @@ OPTION_ROWS = {
 HAZARD_COLUMNS = ("CR_haz", "RC_haz", "score_haz", "CR_safe", "CR_gen", "RC_gen", "SRC")
 BC_ROW = "IL + expert BC*"  # BC toward the pseudo-expert, from the IL classifier: what the RL term is set against
 AVOIDED = 0.05  # a drop in CR_haz smaller than this is no avoidance
+
+
+def encounter_line(cells: dict) -> str:
+    """One group's encounters in words: how many, each outcome's share and mean discounted return.
+
+    Examples:
+        >>> line = encounter_line({"rollouts": 10, "clean": 0.1, "return_clean": -2.0, "hit": 0.9, "return_hit": -6.5,
+        ...                        "other_event": 0.0, "return_other_event": None, "stopped": 0.0,
+        ...                        "return_stopped": None})
+        >>> line.split(": ")[0]
+        '10 rollouts reach a hazard (first decision >= 1.5 s before the log meets it)'
+        >>> for part in line.split(": ", 1)[1].split(", "):
+        ...     print(part)
+        10% pass it cleanly (mean return -2.00)
+        90% hit it (-6.50)
+        0% end off the road or route
+        0% stop short of it
+    """
+
+    def part(outcome: str, words: str) -> str:
+        value = cells.get(f"return_{outcome}")
+        shown = "" if value is None else (f" (mean return {value:.2f})" if outcome == "clean" else f" ({value:.2f})")
+        return f"{cells.get(outcome, 0):.0%} {words}{shown}"
+
+    return (
+        f"{cells['rollouts']} rollouts reach a hazard (first decision >= {LEAD_S:g} s before the log meets it): "
+        + ", ".join(
+            part(o, w)
+            for o, w in (
+                ("clean", "pass it cleanly"),
+                ("hit", "hit it"),
+                ("other_event", "end off the road or route"),
+                ("stopped", "stop short of it"),
+            )
+        )
+    )
 
 
 def hazard_rows(payload: dict) -> dict[str, dict]:
@@ -113,12 +200,7 @@ def hazard_lines(payload: dict, prefix: str, shares: tuple[tuple[dict, str], ...
         "",
     ]
     for group, table in (payload.get("hazard_encounters") or {}).items():
-        every = table.get("all", {"rollouts": 0})
-        lines.append(
-            f"- The {group} data's rollouts that start before a hazard ({every['rollouts']}): "
-            f"{every.get('hit', 0):.0%} hit it, {every.get('swerve', 0):.0%} swerve around it (> "
-            f"{SWERVE_M:g} m across the log's path), {every.get('miss', 0):.0%} pass without either."
-        )
+        lines.append(f"- The {group} data's encounters: {encounter_line(table['all'])}.")
     lines += ["", *cell_table(rows, HAZARD_COLUMNS), ""]
     if BC_ROW in rows:
         bc = rows[BC_ROW]

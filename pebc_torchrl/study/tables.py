@@ -51,6 +51,9 @@ COLUMNS = (
     ("CR_haz", "hazard", "CR"),
     ("RC_haz", "hazard", "RC"),
     ("score_haz", "hazard", "score"),
+    ("CR_haz_stationary", "hazard", "CR_stationary"),
+    ("CR_haz_frontal", "hazard", "CR_frontal"),
+    ("CR_haz_side", "hazard", "CR_side"),
 )
 COLUMN_KEYS = {column: (suite, key) for column, suite, key in COLUMNS}
 #: the columns of the smaller tables (ablations, tuning, options)

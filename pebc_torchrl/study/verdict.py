@@ -176,7 +176,7 @@ def worlds(
         dagger = (encounters.get("†") or {}).get("all")
         other = (
             (
-                f"; on the † data, whose rollouts swerve around {dagger['swerve']:.0%} of them, PEBC† still hits "
+                f"; on the † data, whose rollouts pass {dagger['clean']:.0%} of them cleanly, PEBC† still hits "
                 f"{main['PEBC†']['CR_haz']['mean']:.0%}"
             )
             if dagger and "PEBC†" in main

@@ -2,9 +2,11 @@
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from pebc_torchrl.envs import build_suite
-from pebc_torchrl.study.hazards import classify_rollouts, hazard_encounters
+from pebc_torchrl.envs.suites import hazard_meeting_ticks
+from pebc_torchrl.study.hazards import OUTCOMES, classify_rollouts, encounter_rows, hazard_encounters
 from pebc_torchrl.study.runs import suite_draws
 
 
@@ -18,9 +20,60 @@ def test_a_testbed_with_train_hazards_is_evaluated_on_the_hazard_suite_too():
     ]
 
 
-def test_rollouts_are_classified_by_their_end_and_their_path():
-    kinds = classify_rollouts(event_end=torch.tensor([1, 2, 0, 0]), lateral=torch.tensor([3.0, 0.2, 1.5, 0.9]))
-    assert kinds == ["hit", "miss", "swerve", "miss"]  # off the road (2) is not a hit of the hazard
+def test_rollouts_are_classified_by_their_end_and_where_it_lies():
+    kinds = classify_rollouts(
+        event_end=torch.tensor([1, 2, 3, 0, 0]), passed=torch.tensor([True, True, False, True, False])
+    )
+    assert kinds == ["hit", "other_event", "other_event", "clean", "stopped"]  # off the road is no hit
+
+
+def _rollout(rollout, scene, first_frame, rewards, event, end_pose, behaviour=0):
+    n = len(rewards)
+    events = torch.zeros(n, dtype=torch.long)
+    events[-1] = event
+    poses = torch.zeros(n, 3)
+    poses[-1] = end_pose
+    return TensorDict(
+        {
+            "rollout_id": torch.full((n,), rollout),
+            "scene_id": torch.full((n,), scene),
+            "frame": first_frame + torch.arange(n),
+            "behavior_id": torch.full((n,), behaviour),
+            "next": {"reward": torch.tensor(rewards).unsqueeze(-1), "event": events.unsqueeze(-1), "ego_pose": poses},
+        },
+        batch_size=[n],
+    )
+
+
+def test_encounters_are_the_rollouts_with_time_to_avoid_and_their_returns_are_discounted_from_the_first_decision():
+    suite = build_suite("train", num_scenes=16, testbed="v2h")
+    meeting = hazard_meeting_ticks(suite)
+    hazard, regular = int((meeting >= 0).nonzero()[0]), int((meeting < 0).nonzero()[0])
+    meet = suite.keyframe_poses[hazard, round(int(meeting[hazard]) / 5)]
+    heading = torch.stack([meet[2].cos(), meet[2].sin()])
+    ahead = torch.cat([meet[:2] + 3.0 * heading, meet[2:]])
+    behind = torch.cat([meet[:2] - 3.0 * heading, meet[2:]])
+    rows = torch.cat(
+        [
+            _rollout(0, hazard, 2, [-0.1, -0.2, -10.0], 1, ahead),  # hit
+            _rollout(1, hazard, 2, [-0.5, -0.5, -0.5, -0.5], 0, ahead),  # clean
+            _rollout(2, hazard, 2, [-3.0, -3.0], 0, behind),  # stopped
+            _rollout(3, hazard, 2, [-1.0, -10.0], 2, ahead),  # off the road
+            _rollout(4, hazard, 8, [-10.0], 1, ahead),  # starts at the meeting: no encounter
+            _rollout(5, regular, 2, [-10.0], 1, ahead),  # no hazard
+        ]
+    )
+    out = encounter_rows(rows, suite)
+    assert out["rollout_id"].tolist() == [0, 1, 2, 3]
+    assert [OUTCOMES[i] for i in out["outcome"].tolist()] == ["hit", "clean", "stopped", "other_event"]
+    expected = [
+        -0.1 - 0.9 * 0.2 - 0.81 * 10,
+        -0.5 * (1 + 0.9 + 0.81 + 0.729),
+        -3.0 * 1.9,
+        -1.0 - 9.0,
+    ]
+    assert torch.allclose(out["return"], torch.tensor(expected), atol=1e-5)
+    assert out["first_row"].tolist() == [0, 3, 7, 9]
 
 
 @pytest.fixture(scope="module")
@@ -42,18 +95,16 @@ def hazard_dataset(tmp_path_factory):
     )
 
 
-def test_encounters_count_the_rollouts_that_start_before_a_hazard(hazard_dataset):
+def test_a_datasets_encounter_table_sums_to_its_encounters(hazard_dataset):
     table = hazard_encounters(hazard_dataset)
-    rows = hazard_dataset.transitions
-    hazard = set((build_suite("train", num_scenes=8, testbed="v2h").category > 0).nonzero().flatten().tolist())
-    assert hazard, "the first 8 train scenes of v2h hold no hazard"
-    starts = {}
-    for rollout, scene, frame in zip(rows["rollout_id"].tolist(), rows["scene_id"].tolist(), rows["frame"].tolist()):
-        starts.setdefault(rollout, (scene, frame))
-    expected = sum(1 for scene, frame in starts.values() if scene in hazard and frame <= 6)
-    assert table["all"]["rollouts"] == expected > 0
-    assert abs(table["all"]["hit"] + table["all"]["swerve"] + table["all"]["miss"] - 1) < 1e-9
+    suite = build_suite("train", num_scenes=8, testbed="v2h")
+    expected = len(encounter_rows(hazard_dataset.transitions, suite)["rollout_id"])
+    # one start per hazard scene leaves time to avoid (the scene's first): one encounter per hazard scene and sweep
+    assert table["all"]["rollouts"] == expected == int((suite.category > 0).sum()) > 0
+    assert abs(sum(table["all"][o] for o in OUTCOMES) - 1) < 1e-9
     assert table["random"]["rollouts"] == expected  # the one behaviour
+    for outcome in OUTCOMES:
+        assert (table["all"][f"return_{outcome}"] is None) == (table["all"][outcome] == 0)
 
 
 def _cell(mean, half=0.02):
@@ -88,10 +139,12 @@ def test_the_hazard_section_answers_from_the_cells():
         "sizes": {"steps": 3000},
         "wall_s": 60.0,
         "tables": tables,
-        "hazard_encounters": {"*": {"all": {"rollouts": 10, "hit": 0.9, "swerve": 0.1, "miss": 0.0}}},
+        "hazard_encounters": {
+            "*": {"all": {"rollouts": 10, "hit": 0.9, "clean": 0.1, "other_event": 0.0, "stopped": 0.0}}
+        },
     }
     page = "\n".join(hazard_lines(payload, "closed_loop_v2h_12k"))
-    assert "| PEBC normalised (alpha 1) |" in page and "90% hit it, 10% swerve" in page
+    assert "| PEBC normalised (alpha 1) |" in page and "10% pass it cleanly, 90% hit it" in page
     assert "without losing route completion?** Yes: DiscreteCQL fixed* (" in page
     assert "PEBC*: CR_haz 0.20 [0.18, 0.22], clearly below BC's; RC_haz clearly below BC's" in page
 
