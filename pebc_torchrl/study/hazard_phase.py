@@ -98,7 +98,7 @@ def phase_study(
     data = {share_label(s): with_avoidance(source[DATA["†"]], s, plans, cache) for s in shares}
     il = runs([make_job(size, "il_cls", source[DATA["*"]], s) for s in seeds], "IL classifiers", checkpoints=True)
     init = {seed: result["checkpoint"] for seed, result in zip(seeds, il, strict=True)}
-    budget = schedule(size["budget"], size["steps"]) if "budget" in size else {}
+    budget = schedule(size["budget"], size["steps"], "toy") if "budget" in size else {}
     options = tuned_options(chosen)
     planned = [
         (
@@ -116,14 +116,45 @@ def phase_study(
     for (label, name, _), result in zip(planned, results, strict=True):
         sections.setdefault(label, {}).setdefault(name, []).append(result["metrics"])
         checkpoints.setdefault(label, {}).setdefault(name, []).append(result["checkpoint"])
+    gaps = _gaps(planned, results, plans, cache, keep)
     loaded = {label: OfflineDataset.load(path) for label, path in data.items()}
     seconds = {r["checkpoint"]: r.get("seconds", float("nan")) for r in [*il, *results]}
     return {
         "sections": sections,
         "checkpoints": checkpoints,
         "data": {label: str(path) for label, path in data.items()},
+        "q_gap": gaps,
         "encounters": {label: hazard_encounters(ds) for label, ds in loaded.items()},
         "regime": {Path(path).name: ds.summary() for path, ds in zip(data.values(), loaded.values(), strict=True)},
         "runs": len(seconds),
         "run_seconds": sum(seconds.values()),
     }
+
+
+def _gaps(planned, results, plans: dict, cache: Path, keep: Path | None) -> dict[str, dict[str, list]]:
+    """{share label: {row: [per seed: q_gap summary]}} of the runs whose checkpoint is here or whose summary is kept
+    (``<keep>`` with ``_qgap`` for ``_runs``): the critic and the actor at the plans' decision states (one set of
+    states: every dataset of the diagram shares its train suite and vocabulary)."""
+    from pebc_torchrl.envs import build_suite
+    from pebc_torchrl.study.q_gap import decision_states, network_of, q_gap
+
+    store = ResultStore(Path(cache) / "q_gap", kept=Path(str(keep).replace("_runs", "_qgap")) if keep else None)
+    states = None
+    gaps: dict[str, dict[str, list]] = {}
+    for (label, name, spec), result in zip(planned, results, strict=True):
+        if ROWS[name][0] == "expert_bc":
+            continue  # no critic
+        found = store.get(spec.key)
+        if found is None and Path(result["checkpoint"]).exists():
+            if states is None:
+                data = OfflineDataset.load(spec.config["dataset"])
+                env_spec = data.metadata["env_spec"]
+                suite = build_suite(
+                    "train", num_scenes=env_spec["num_scenes"], seed=env_spec["suite_seed"], testbed=env_spec["testbed"]
+                )
+                states = decision_states(suite, data.vocabulary, plans)
+            found = {"gap": q_gap(network_of(result["checkpoint"]), states)}
+            store.put(spec.key, found)
+        if found is not None:
+            gaps.setdefault(label, {}).setdefault(name, []).append(found["gap"])
+    return gaps

@@ -86,11 +86,12 @@ def plan_returns(
     *,
     rows: int = 1,
     start_frame: int = 0,
-    reward: PlanReward = PlanReward(),
+    reward: PlanReward | None = None,
 ) -> dict[str, torch.Tensor]:
     """Closed-loop plans from one start: ``choose(state, expert_action, decision)`` -> int64 [rows] picks each row's
     action. Returns ``return`` [rows] (discounted), ``event`` [rows] (how each ended), ``progress`` [rows] (route
-    arc length at the end, m) and ``actions`` [rows, n]."""
+    arc length at the end, m) and ``actions`` [rows, n]. ``reward``: the paper's by default."""
+    reward = reward or PlanReward()
     state = _reset(env, scene, start_frame, rows)
     total, discount = torch.zeros(rows), torch.ones(rows)
     done = torch.zeros(rows, dtype=torch.bool)
@@ -223,7 +224,7 @@ def best_plans(
     scenes: list[int] | None = None,
     *,
     start_frame: int = 0,
-    reward: PlanReward = PlanReward(),
+    reward: PlanReward | None = None,
     beam: int = 3,
     lateral_band: float = 0.5,
     speed_cell: float = 1.0,
@@ -245,6 +246,7 @@ def best_plans(
         >>> row["category"], row["log_event"], row["avoid"] > row["log"]
         ('frontal', 'collision', True)
     """
+    reward = reward or PlanReward()
     meeting = hazard_meeting_ticks(suite)
     scenes = (meeting >= 0).nonzero().flatten().tolist() if scenes is None else list(scenes)
     expert = PseudoExpert(suite.keyframe_poses, suite.num_frames, vocabulary)
