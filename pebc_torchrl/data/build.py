@@ -24,12 +24,13 @@ from typing import Literal
 import torch
 from tensordict.nn import TensorDictModule
 
+from pebc_torchrl.cache import locked
 from pebc_torchrl.cli import bounded, choice_field
 from pebc_torchrl.data.collect import collect, parse_mixture
 from pebc_torchrl.data.dataset import OfflineDataset
 from pebc_torchrl.data.pixels import PROPRIO, store_frames_once
 from pebc_torchrl.data.policies import WaypointPlanner, train_il_classifier, train_il_planner
-from pebc_torchrl.data.storage import _writes, check_writable
+from pebc_torchrl.data.storage import _writes, check_writable, is_dataset
 from pebc_torchrl.data.validation import DatasetError
 from pebc_torchrl.envs.world import DEFAULT_WORLD, WORLDS, get_world, resolve_testbed, testbed_choices
 from pebc_torchrl.modules import MLPActorCritic
@@ -76,11 +77,14 @@ class DatasetConfig:
     and the ego's proprioception: speed, acceleration, yaw rate, command; no agents' vector)"""
 
 
-def _save(state: dict, path: Path) -> None:
-    """Atomically: a reader (another process building a dataset) never loads a half-written base."""
+def _save(state: dict, path: Path, created: list[Path] | None = None) -> None:
+    """Atomically: a reader (another process building a dataset) never loads a half-written base. ``created``:
+    the writer's list of what it wrote (its undo on failure)."""
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     torch.save(state, tmp)
     os.replace(tmp, path)
+    if created is not None:
+        created.append(path)
 
 
 def _testbed_tag(cfg: DatasetConfig) -> str:
@@ -90,8 +94,17 @@ def _testbed_tag(cfg: DatasetConfig) -> str:
     return "" if testbed == "v1" else f"_{testbed}"  # v1's cached bases keep their names
 
 
-def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, suite, verbose: bool = True) -> dict:
-    """The IL base policies the mixture needs, trained once and cached by (kind, scenes, K, steps, seed)."""
+def il_bases(
+    kinds: set[str],
+    cfg: DatasetConfig,
+    vocabulary: ActionVocabulary,
+    suite,
+    verbose: bool = True,
+    created: list[Path] | None = None,
+) -> dict:
+    """The IL base policies the mixture needs, trained once and cached by (kind, scenes, K, steps, seed); each
+    entry under its lock (:func:`~pebc_torchrl.cache.locked`), so that two builds at once train it once (the
+    second waits, then reads it). ``created``: where the cache files this call wrote are listed."""
     bases = {}
     cache = Path(cfg.cache)
     if kinds & {"vad", "vadv2"}:
@@ -99,12 +112,13 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
     if "vad" in kinds:
         path = cache / f"vad_s{cfg.scenes}_t{cfg.il_steps}_seed{cfg.seed}{_testbed_tag(cfg)}.pt"
         planner = WaypointPlanner(get_world(cfg.world).observation_dim)
-        if path.exists():
-            planner.load_state_dict(torch.load(path, weights_only=True))
-            bases["vad"] = TensorDictModule(planner.eval(), in_keys=["observation"], out_keys=["waypoints"])
-        else:
-            bases["vad"] = train_il_planner(suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
-            _save(bases["vad"].module.state_dict(), path)
+        with locked(path):
+            if path.exists():
+                planner.load_state_dict(torch.load(path, weights_only=True))
+                bases["vad"] = TensorDictModule(planner.eval(), in_keys=["observation"], out_keys=["waypoints"])
+            else:
+                bases["vad"] = train_il_planner(suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
+                _save(bases["vad"].module.state_dict(), path, created)
     if "vadv2" in kinds:
         path = cache / f"vadv2_s{cfg.scenes}_k{len(vocabulary)}_t{cfg.il_steps}_seed{cfg.seed}{_testbed_tag(cfg)}.pt"
         torch.manual_seed(cfg.seed)
@@ -113,11 +127,12 @@ def il_bases(kinds: set[str], cfg: DatasetConfig, vocabulary: ActionVocabulary, 
             in_keys=["observation"],
             out_keys=["logits", "action_value"],
         )
-        if path.exists():
-            network.module.load_state_dict(torch.load(path, weights_only=True))
-        else:
-            train_il_classifier(network, vocabulary, suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
-            _save(network.module.state_dict(), path)
+        with locked(path):
+            if path.exists():
+                network.module.load_state_dict(torch.load(path, weights_only=True))
+            else:
+                train_il_classifier(network, vocabulary, suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
+                _save(network.module.state_dict(), path, created)
         bases["vadv2"] = network.eval()
     return bases
 
@@ -134,31 +149,34 @@ def build_dataset(cfg: DatasetConfig, *, verbose: bool = True) -> OfflineDataset
     if cfg.observation == "pixels" and not world.RASTER:
         raise DatasetError(f"--observation pixels: the {world.name} world renders no raster (the toy world does)")
     check_writable(cfg.out, overwrite=cfg.overwrite)  # before minutes of collection, not after
-    with _undone_on_failure(Path(cfg.cache), Path(cfg.out)):
-        return _build(cfg, world, testbed, verbose, start)
-
-
-@contextlib.contextmanager
-def _undone_on_failure(cache: Path, out: Path):
-    """On any failure of the block (a full disk, Ctrl-C, a bad flag found late), removes what it wrote: the IL
-    caches it created under ``cache`` and ``out`` when it was not there before; what was there stays."""
-    cache_existed, out_existed = cache.exists(), out.exists()
-    before = {p for p in cache.rglob("*")} if cache_existed else set()
+    ours = not is_dataset(cfg.out)
+    created: list[Path] = []
     try:
-        yield
-    except BaseException:
-        if cache.exists():
-            for path in sorted(set(cache.rglob("*")) - before, reverse=True):  # files before their folders
-                with contextlib.suppress(OSError):
-                    path.unlink() if not path.is_dir() or path.is_symlink() else path.rmdir()
-            if not cache_existed:
-                shutil.rmtree(cache, ignore_errors=True)
-        if not out_existed:
-            shutil.rmtree(out, ignore_errors=True)
+        with _undone_on_failure(created):
+            return _build(cfg, world, testbed, verbose, start, created)
+    except DatasetError:
+        if ours and is_dataset(cfg.out) and Path(cfg.out) not in created:  # the race's loser
+            raise DatasetError(
+                f"{cfg.out}: another build wrote a dataset there while this one ran; it is kept"
+            ) from None
         raise
 
 
-def _build(cfg: DatasetConfig, world, testbed: str, verbose: bool, start: float) -> OfflineDataset:
+@contextlib.contextmanager
+def _undone_on_failure(created: list[Path]):
+    """On any failure of the block (a full disk, Ctrl-C, a bad flag found late), removes what the block itself
+    wrote, as listed in ``created`` (its IL cache files; the dataset, once its own write put it in place), newest
+    first; nothing another writer made meanwhile (a dataset another build put at the same path, its IL caches)."""
+    try:
+        yield
+    except BaseException:
+        for path in reversed(created):
+            with contextlib.suppress(OSError):
+                shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
+        raise
+
+
+def _build(cfg: DatasetConfig, world, testbed: str, verbose: bool, start: float, created: list[Path]) -> OfflineDataset:
     entries = parse_mixture(cfg.mixture)
     suite = world.build_suite("train", num_scenes=cfg.scenes or None, seed=cfg.seed, testbed=testbed)
     cfg = replace(cfg, scenes=suite.num_scenes)  # the IL caches and the metadata name the number
@@ -167,7 +185,7 @@ def _build(cfg: DatasetConfig, world, testbed: str, verbose: bool, start: float)
         if cfg.vocabulary
         else world.default_vocabulary(cfg.num_actions, testbed=testbed)
     )
-    bases = il_bases({e.kind for e in entries}, cfg, vocabulary, suite, verbose)
+    bases = il_bases({e.kind for e in entries}, cfg, vocabulary, suite, verbose, created)
     transitions = collect(
         cfg.mixture,
         sweeps=cfg.sweeps,
@@ -212,6 +230,8 @@ def _build(cfg: DatasetConfig, world, testbed: str, verbose: bool, start: float)
         overwrite=cfg.overwrite,
         frames=frames,
     )
+    if not cfg.overwrite:  # this build's own now: a failure from here on removes it (an overwrite keeps it)
+        created.append(Path(cfg.out))
     if cfg.label:
         dataset = dataset.label()
     if verbose:

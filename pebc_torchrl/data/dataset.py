@@ -261,7 +261,7 @@ class OfflineDataset:
                 labelled=False,
             )
             _fsync_write(tmp / "metadata.json", json.dumps(meta, indent=2, sort_keys=True))
-            _replace_dir(tmp, path)
+            _replace_dir(tmp, path, overwrite=overwrite)
         except OSError as err:
             shutil.rmtree(tmp, ignore_errors=True)
             raise os_error(path, err) from None

@@ -151,8 +151,21 @@ def os_error(path: Path, err: OSError) -> DatasetError:
     )
 
 
-def _replace_dir(tmp: Path, path: Path) -> None:
-    """Moves the finished ``tmp`` directory to ``path``, replacing what was there."""
+def _replace_dir(tmp: Path, path: Path, *, overwrite: bool = True) -> None:
+    """Moves the finished ``tmp`` directory to ``path``, replacing what was there; without ``overwrite`` only an
+    absent or empty ``path`` (the rename itself refuses a filled one: a writer that finished meanwhile keeps its
+    dataset, this one raises :class:`DatasetError`)."""
+    if not overwrite:
+        try:
+            os.rename(tmp, path)
+        except OSError as err:
+            if err.errno in (errno.ENOTEMPTY, errno.EEXIST, errno.ENOTDIR):
+                raise DatasetError(
+                    f"{path}: another writer put {'a dataset' if is_dataset(path) else 'files'} there while this "
+                    f"one ran; what it wrote is kept"
+                ) from None
+            raise
+        return
     if path.exists():
         backup = _temporary_dir(path, "old")
         backup.rmdir()

@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 import uuid
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -193,5 +194,80 @@ def test_a_failed_build_leaves_nothing_it_wrote_and_keeps_what_was_there(tmp_pat
     )
     with pytest.raises(type(error)):
         build_dataset(cfg, verbose=False)
-    assert sorted(p.name for p in cache.rglob("*")) == ["earlier.pt"], stage  # the IL cache it made is gone
+    # the IL cache it made is gone (a lock file stays: another build may be waiting on it)
+    assert sorted(p.name for p in cache.rglob("*") if p.suffix != ".lock") == ["earlier.pt"], stage
     assert (cache / "earlier.pt").read_bytes() == b"the user's" and not (tmp_path / "ds").exists()
+
+
+def _tiny(tmp_path, seed, mixture="random=1", **kw):
+    from pebc_torchrl.data.build import DatasetConfig
+
+    return DatasetConfig(
+        mixture=mixture,
+        sweeps=1,
+        scenes=2,
+        il_steps=2,
+        num_actions=8,
+        out=str(tmp_path / "ds"),
+        cache=str(tmp_path / "cache"),
+        seed=seed,
+        **kw,
+    )
+
+
+@pytest.mark.parametrize("interrupt", [False, True])
+def test_two_builds_into_one_folder_leave_the_winners_dataset(tmp_path, monkeypatch, interrupt):
+    """Build 2 collects while build 1 runs from start to end and writes the folder (the race, made deterministic):
+    build 2 says another build wrote it and removes nothing of build 1's; a Ctrl-C in build 2 instead, the same."""
+    import pebc_torchrl.data.build as build
+    from pebc_torchrl.data import OfflineDataset
+
+    real_collect = build.collect
+    calls = []
+
+    def collect_while_another_builds(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:  # build 2's collection: build 1 runs whole meanwhile
+            build.build_dataset(_tiny(tmp_path, seed=1), verbose=False)
+            if interrupt:
+                raise KeyboardInterrupt("Ctrl-C in build 2")
+        return real_collect(*args, **kwargs)
+
+    monkeypatch.setattr(build, "collect", collect_while_another_builds)
+    if interrupt:
+        with pytest.raises(KeyboardInterrupt):
+            build.build_dataset(_tiny(tmp_path, seed=2), verbose=False)
+    else:
+        with pytest.raises(DatasetError, match="another build wrote a dataset there while this one ran; it is kept"):
+            build.build_dataset(_tiny(tmp_path, seed=2), verbose=False)
+    winner = OfflineDataset.load(tmp_path / "ds")
+    assert winner.metadata["seed"] == 1 and winner.labelled and len(winner) > 0
+
+
+@pytest.mark.parametrize("error", [ValueError("a bad flag found late"), KeyboardInterrupt()])
+def test_a_failed_build_keeps_the_il_caches_another_build_wrote_meanwhile(tmp_path, monkeypatch, error):
+    import pebc_torchrl.data.build as build
+
+    real_planner = build.train_il_planner
+
+    def planner_then_another_build(*args, **kwargs):
+        planner = real_planner(*args, **kwargs)
+        # while this build trains, another one (another out, the VADv2 base) fills the shared IL cache
+        other = _tiny(tmp_path, seed=0, mixture="vadv2:0.1=1")
+        build.build_dataset(replace(other, out=str(tmp_path / "other")), verbose=False)
+        return planner
+
+    monkeypatch.setattr(build, "train_il_planner", planner_then_another_build)
+    real_label = build.OfflineDataset.label
+
+    def label_or_fail(self, **kwargs):  # this build fails late, after both IL bases are cached
+        if Path(self.path).name == "ds":
+            raise error
+        return real_label(self, **kwargs)
+
+    monkeypatch.setattr(build.OfflineDataset, "label", label_or_fail)
+    with pytest.raises(type(error)):
+        build.build_dataset(_tiny(tmp_path, seed=0, mixture="vad:0.2=1"), verbose=False)
+    cached = sorted(p.name for p in (tmp_path / "cache").iterdir() if p.suffix == ".pt")
+    assert len(cached) == 1 and cached[0].startswith("vadv2_"), cached  # its own VAD base removed, the other's kept
+    assert not (tmp_path / "ds").exists() and (tmp_path / "other" / "metadata.json").exists()
