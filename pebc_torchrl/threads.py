@@ -17,6 +17,8 @@ Examples:
 from __future__ import annotations
 
 import contextlib
+import functools
+import math
 import os
 import sys
 import time
@@ -24,7 +26,41 @@ from typing import Iterator
 
 import torch
 
-__all__ = ["CpuShareMonitor", "choose_threads", "fixed_threads", "use_threads"]
+__all__ = ["CpuShareMonitor", "choose_threads", "fixed_threads", "own_load", "restores_threads", "use_threads"]
+
+LOAD_TIMESCALE_S = 60.0  # the 1-minute load average: an exponential average with this time constant
+
+
+def _cpu_seconds() -> float:
+    times = os.times()
+    return times.user + times.system + times.children_user + times.children_system
+
+
+_SAMPLES: list[tuple[float, float]] = [(time.monotonic(), _cpu_seconds())]  # (wall, CPU seconds) of this process
+
+
+def own_load(samples: list[tuple[float, float]] | None = None, now: tuple[float, float] | None = None) -> float:
+    """This process's share of the 1-minute load average: its CPU rate over each interval between ``samples``
+    ((wall s, CPU s) pairs, the first at import) and ``now`` (default: the clock and ``os.times()``), each decayed
+    as the load average decays it, sum_i r_i (exp(-(t - t_(i+1)) / 60) - exp(-(t - t_i) / 60)).
+
+    Examples:
+        >>> round(own_load([(0.0, 0.0)], now=(60.0, 120.0)), 3)  # two cores busy for a minute: 2 (1 - 1/e)
+        1.264
+        >>> round(own_load([(0.0, 0.0), (60.0, 0.0)], now=(120.0, 60.0)), 3)  # idle, then one core for a minute
+        0.632
+    """
+    history = list(_SAMPLES if samples is None else samples)
+    t, cpu = now if now is not None else (time.monotonic(), _cpu_seconds())
+    if samples is None:
+        _SAMPLES.append((t, cpu))
+    history.append((t, cpu))
+    load = 0.0
+    for (t0, c0), (t1, c1) in zip(history, history[1:]):
+        if t1 > t0:
+            rate = max(0.0, (c1 - c0) / (t1 - t0))
+            load += rate * (math.exp(-(t - t1) / LOAD_TIMESCALE_S) - math.exp(-(t - t0) / LOAD_TIMESCALE_S))
+    return load
 
 
 def choose_threads(requested: int = 0) -> tuple[int, str]:
@@ -41,9 +77,26 @@ def choose_threads(requested: int = 0) -> tuple[int, str]:
         load = os.getloadavg()[0]
     except (AttributeError, OSError):  # no load average (Windows): one thread is the safe choice
         return 1, "1 torch thread (no load average on this system; --threads N to choose)"
-    free = max(1, min(cores, int(cores - load + 0.5)))
-    busy = "" if free == cores else f", the others busy (load {load:.1f})"
+    others = max(0.0, load - own_load())
+    free = max(1, min(cores, int(cores - others + 0.5)))
+    busy = "" if free == cores else f", the others busy (load {others:.1f} besides this process's own)"
     return free, f"{free} torch thread{'s' if free > 1 else ''} ({cores} cores{busy}; --threads N to choose)"
+
+
+def restores_threads(fn):
+    """``fn`` leaves the caller's torch thread count as it found it (a library call that chooses its threads by
+    :func:`use_threads` must not change its caller's process: float sums depend on the thread count)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        before = torch.get_num_threads()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            if torch.get_num_threads() != before:
+                torch.set_num_threads(before)
+
+    return wrapper
 
 
 def use_threads(requested: int = 0) -> str:

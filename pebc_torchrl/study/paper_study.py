@@ -266,6 +266,7 @@ def study(
                     )
                 ]
     results = runs([spec for *_, spec in planned], "runs")
+    trained = {spec.config["dataset"] for *_, spec in planned}  # every dataset a run trains on, for the regime
     seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
     sections: dict[str, dict[str, list[dict]]] = {}
     checkpoints: dict[str, dict[str, list[str]]] = {}  # the same layout, for diagnostics of the trained networks
@@ -318,6 +319,7 @@ def study(
             for s in seeds
         ]
         results = runs([spec for _, spec in planned], "tuned baselines")
+        trained |= {spec.config["dataset"] for _, spec in planned}
         seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
         for (name, _), result in zip(planned, results):
             record("main", name, result)
@@ -355,6 +357,7 @@ def study(
             for s in ablation_seeds
         ]
         results = runs([spec for _, spec in planned], "network ablation")
+        trained |= {spec.config["dataset"] for _, spec in planned}
         seconds.update({r["checkpoint"]: r.get("seconds", float("nan")) for r in results})
         for (name, _), result in zip(planned, results):
             record("network", f"{name} (mlp head)", result)
@@ -375,9 +378,7 @@ def study(
     # the reward regime of every dataset the study trained on (relabelled copies included)
     regime = {
         str(path.name): OfflineDataset.load(path).summary()
-        for path in sorted(
-            {Path(spec.config["dataset"]) for *_, spec in planned if spec.config["dataset"]} | set(data.values())
-        )
+        for path in sorted({Path(d) for d in trained if d} | set(data.values()))
     }
     # what the data's rollouts do at the train scenes' hazards, on a testbed that has them
     encounters = (
@@ -390,6 +391,7 @@ def study(
         "checkpoints": checkpoints,
         "chosen": chosen,
         "regime": regime,
+        "trained_on": sorted(Path(d).name for d in trained if d),
         "runs": len(seconds),
         "run_seconds": sum(seconds.values()),
         "hazard_encounters": encounters,

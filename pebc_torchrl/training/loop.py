@@ -47,7 +47,7 @@ from pebc_torchrl.envs.world import get_world, resolve_testbed
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.objectives import ActorWeightRamp, ForeachSoftUpdate, NonFiniteInputError
 from pebc_torchrl.progress import progress_bar, quiet_torchrl
-from pebc_torchrl.threads import CpuShareMonitor, use_threads
+from pebc_torchrl.threads import CpuShareMonitor, restores_threads, use_threads
 from pebc_torchrl.training.algorithms import Algorithm, get_algorithm
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import DRIVING_FIELDS, TrainConfig
@@ -166,6 +166,7 @@ def closed_loop_metrics(cfg: TrainConfig, policy, vocabulary: ActionVocabulary) 
 
 
 # ---------------------------------------------------------------------------------------------- the loop
+@restores_threads
 def train(
     cfg: TrainConfig, *, progress: bool = True, evaluation: Callable[[torch.nn.Module], dict[str, float]] | None = None
 ) -> TrainResult:

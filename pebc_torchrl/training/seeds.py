@@ -65,7 +65,7 @@ from pebc_torchrl.evaluation.together import evaluate_together
 from pebc_torchrl.modules import SeedEnsemble
 from pebc_torchrl.objectives import ActorWeightRamp, ForeachSoftUpdate
 from pebc_torchrl.progress import progress_bar, quiet_torchrl
-from pebc_torchrl.threads import use_threads
+from pebc_torchrl.threads import restores_threads, use_threads
 from pebc_torchrl.training.algorithms import get_algorithm, reads_slices
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
@@ -150,6 +150,7 @@ class _StackedSampler:
         return self.sources[0].read(rows.flatten()).reshape(*rows.shape)
 
 
+@restores_threads
 def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> list[TrainResult]:
     """Trains the seeds of ``configs`` (one configuration) together; one :class:`TrainResult` per seed.
 

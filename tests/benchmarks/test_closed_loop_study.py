@@ -829,3 +829,26 @@ def test_a_main_table_at_a_longer_budget_is_set_beside_the_studys():
     assert "12k updates with the schedule scaled" in text
     assert "| PEBC*, normalised RL term (alpha 1) (the ladder, 3 seeds) | 0.50 [0.49, 0.51] |" in text
     assert "conservative" not in text  # no ladder row at 12k: left out
+
+
+def test_the_regime_lists_every_dataset_the_study_trains_on(main_rows, monkeypatch):
+    """The reward ablation trains on relabelled copies; the tuned baselines (another list of runs, planned after
+    it) must not hide them from the regime."""
+    tmp_path = main_rows[0]
+    monkeypatch.setattr(paper_study, "REWARDS", ((0.0, -10.0),))
+    (tmp_path / "tuned.json").write_text(
+        json.dumps(
+            {"chosen": {"tuning_cql": {"label": "w", "value": 0.1}, "tuning_iql": {"label": "t", "value": [3.0, 0.7]}}}
+        )
+    )
+    args = ("--parts", "main", "ablations", "--ablations", "reward", "--ablation-seeds", "0", "--workers", "1")
+    study_here(tmp_path, *args, "--rows", "PEBC*", "--tuned-from", str(tmp_path / "tuned.json"), size=TINY_MAIN)
+    payload = json.loads((tmp_path / "study.json").read_text())
+    relabelled = [name for name in payload["regime"] if "__relabel_" in name]
+    assert len(relabelled) == 1  # the one reward of the ablation
+    trained = {
+        pathlib.Path(r["config"]["dataset"]).name
+        for r in map(json.loads, map(pathlib.Path.read_text, (tmp_path / "cache" / "results").iterdir()))
+        if r["config"]["dataset"]
+    }
+    assert trained <= set(payload["regime"])

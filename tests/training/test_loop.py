@@ -335,3 +335,14 @@ def test_imitation_learns_the_logs_of_the_datasets_scenes(tiny_dataset, tmp_path
         r"world's expert logs; train it without --dataset$",
     ):
         data_source(config(mine, tmp_path, algo="il_cls"), 0)
+
+
+def test_train_leaves_the_callers_thread_count_as_it_found_it(tiny_dataset, tmp_path):
+    before = torch.get_num_threads()
+    wanted = 2 if before != 2 else 1
+    try:
+        torch.set_num_threads(wanted)
+        train(config(tiny_dataset, tmp_path, steps=2, threads=3), progress=False)  # it runs on 3
+        assert torch.get_num_threads() == wanted
+    finally:
+        torch.set_num_threads(before)
