@@ -36,7 +36,7 @@ class BestPlansConfig:
     c_collision: float | None = None
     """a collision's cost when it differs from the paper's -10 (a relabelled slice)"""
     out: str = "benchmarks/results/best_plans_v2h"
-    """prefix of the .json and .md files"""
+    """prefix of the .json.gz and .md files"""
 
 
 def main(argv=None) -> int:
@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_json(f"{out}.json", payload)
+    write_json(f"{out}.json.gz", payload)
     lines = plan_lines(payload)
     tmp = out.with_name(out.name + ".md.tmp")
     tmp.write_text("\n".join(lines) + "\n")

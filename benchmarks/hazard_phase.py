@@ -37,7 +37,7 @@ class PhaseConfig:
     """training seeds of every cell"""
     budget: str = "12k"
     """the updates of every RL run (the toy ladder's budget names)"""
-    plans: str = "benchmarks/results/best_plans_v2h.json"
+    plans: str = "benchmarks/results/best_plans_v2h.json.gz"
     """benchmarks/best_plans.py's JSON: the avoiding plans"""
     tuned_from: str = "benchmarks/results/closed_loop_v2.json"
     """the study whose tuning choices the baselines and the conservative critic use"""
@@ -48,7 +48,7 @@ class PhaseConfig:
     cache: str = "benchmarks/cache/closed_loop"
     """the study's cache (datasets, IL starts, runs)"""
     out: str = "benchmarks/results/hazard_phase_v2h"
-    """prefix of the .json (and the kept runs' .jsonl.gz)"""
+    """prefix of the .json.gz (and the kept runs' .jsonl.gz)"""
 
 
 def main(argv=None) -> dict:
@@ -98,14 +98,14 @@ def main(argv=None) -> dict:
         "regime": outcome["regime"],
         "draw_seeds": list(range(size["draws"])),
     }
-    write_json(f"{args.out}.json", payload)
+    write_json(f"{args.out}.json.gz", payload)
     for label, table in payload["tables"].items():
         for row, cells in table.items():
             print(
                 f"{label:>4} {row:<28} CR_haz {cells['CR_haz']['mean']:.2f} RC_haz {cells['RC_haz']['mean']:.2f} "
                 f"RC_gen {cells['RC_gen']['mean']:.2f} SRC {cells['SRC']['mean']:.3f}"
             )
-    print(f"wrote {args.out}.json ({payload['wall_s'] / 60:.1f} min)")
+    print(f"wrote {args.out}.json.gz ({payload['wall_s'] / 60:.1f} min)")
     return payload
 
 

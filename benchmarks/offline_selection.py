@@ -69,7 +69,7 @@ class Config:
     reps: int = bounded(2000, ge=1)
     """bootstrap replicates of each rank correlation"""
     out: str = "benchmarks/results/offline_selection"
-    """prefix of the .json and .md files"""
+    """prefix of the .json.gz and .md files"""
     skip_algos: list[str] = field(default_factory=list)
     """algorithms left out"""
 
@@ -163,7 +163,7 @@ def main(argv=None) -> dict:
         "tuning": tuning,
     }
     payload = json.loads(json.dumps(payload, default=float).replace("NaN", "null"))  # JSON has no NaN
-    write_json(f"{cfg.out}.json", payload)
+    write_json(f"{cfg.out}.json.gz", payload)  # a table per run: compact, nothing renders it from the JSON
     Path(f"{cfg.out}.md").write_text(text + "\n")
     return payload
 

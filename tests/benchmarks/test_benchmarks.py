@@ -510,3 +510,11 @@ def test_exact_mdps_writes_the_study(tmp_path):
         tmp_path / "exact.md"
     ).read_text()
     assert "the RL term earns what imitation cannot" in out
+
+
+def test_the_committed_results_stay_within_5_mib():
+    results = pathlib.Path(__file__).resolve().parents[2] / "benchmarks" / "results"
+    total = sum(p.stat().st_size for p in results.rglob("*") if p.is_file())
+    assert total <= 5 * 2**20, (
+        f"benchmarks/results holds {total / 2**20:.2f} MiB (compress or prune what nothing renders)"
+    )
