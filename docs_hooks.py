@@ -1,5 +1,5 @@
-"""MkDocs hooks: the README is the site's home page (the CHANGELOG a page beside it), and the results files the docs link to
-(``../benchmarks/results/...``, paths that work on the repository as well) are published beside them.
+"""MkDocs hooks: the README is the site's home page (the CHANGELOG a page beside it), and the results files the docs
+link to (``../benchmarks/results/...``, paths that work on the repository as well) are published beside them.
 
 The Markdown sources stay as they are (their links resolve in the repository, a test checks it); only the
 built site rewrites them.

@@ -22,7 +22,7 @@ from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.envs import build_suite
 from pebc_torchrl.envs.expert import default_vocabulary
 from pebc_torchrl.study.plan_search import PlanReward, best_plans, plan_lines, plan_table
-from pebc_torchrl.study.provenance import command, git_commit, machine, print_header, write_json
+from pebc_torchrl.study.provenance import command, git_commit, machine, pin_kernels, print_header, write_json
 
 
 @dataclass
@@ -76,4 +76,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     raise SystemExit(main())

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pebc_torchrl.cli import bounded, parse
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 BUSY = "while True: pass"
@@ -120,4 +120,5 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -5,8 +5,8 @@
     python benchmarks/calibration.py --quick              # small sizes (a smoke run, seconds)
     python benchmarks/calibration.py --world highway      # the highway world's versions h1 and h2
     python benchmarks/calibration.py --world highway --testbeds h2                 # one version's column added
-    python benchmarks/calibration.py --world highway --sweep hround1 --workers 2   # h2's first stage: highway-env's knobs
-    python benchmarks/calibration.py --world highway --sweep hround2 --workers 2   # its second: the IL planner's updates
+    python benchmarks/calibration.py --world highway --sweep hround1 --workers 2   # h2's stage 1: highway-env's knobs
+    python benchmarks/calibration.py --world highway --sweep hround2 --workers 2   # stage 2: the IL planner's updates
 
 Statistics (none touches an offline RL method; this script never trains one):
 
@@ -70,7 +70,7 @@ from pebc_torchrl.study.calibration import (
     score_rollouts,
     table,
 )
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 
 SIZES = {
     "full": dict(scenes=512, il_steps=3000, general=128, safety=20, runs=10, draws=3, seeds=3),
@@ -318,4 +318,5 @@ def highway_sweep(cfg, size: dict, start: float) -> dict:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -28,8 +28,8 @@ Parts (``--parts``):
 - ``paper_mixtures``: the appendix's 22 behaviour mixtures M1-M22 exactly as it lists them (VAD / VADv2
   at sigma 0.1, 0.2, 0.4 and Random, its mixing ratios over 12 sweeps; alpha 0.2, w_imitation 0.1,
   C_event -10), PEBC on each from the IL classifier, on the ablation seeds; M20 ("IL") is the IL
-  classification baseline itself. The JSON adds ``paper_mixtures_analysis`` (``pebc_torchrl.study.mixture_analysis``): rank
-  correlations with the paper's per-mixture numbers, the RC_gen / safety trade-off and the group trend.
+  classification baseline itself. The JSON adds ``paper_mixtures_analysis`` (``pebc_torchrl.study.mixture_analysis``):
+  rank correlations with the paper's per-mixture numbers, the RC_gen / safety trade-off and the group trend.
 
 ``--testbed`` (default: the calibrated v2) names the testbed version the datasets are collected on and
 the runs are evaluated on; it is part of every cache key, so one ``--cache`` holds both versions.
@@ -79,7 +79,7 @@ from pebc_torchrl.study.paper_study import (
     study,
     study_size,
 )
-from pebc_torchrl.study.provenance import command, git_commit, machine, write_json
+from pebc_torchrl.study.provenance import command, git_commit, machine, pin_kernels, write_json
 from pebc_torchrl.study.schedules import LADDERS
 from pebc_torchrl.study.study_markdown import markdown
 from pebc_torchrl.study.tables import aggregate
@@ -94,8 +94,8 @@ class StudyConfig:
     quick: bool = False
     """the quick sizes (<= 15 min on 2 CPU cores) instead of the full study"""
     testbed: str = choice_field("", testbed_choices)
-    """the testbed version (toy: v1, the testbed of 0.2, or v2, calibrated; highway: h1, or h2, calibrated; empty: the world's
-    default), part of every cache key"""
+    """the testbed version (toy: v1, the testbed of 0.2, or v2, calibrated; highway: h1, or h2, calibrated; empty: the
+    world's default), part of every cache key"""
     world: str = choice_field(DEFAULT_WORLD, lambda: tuple(WORLDS))
     """the world (toy, highway), part of every cache key"""
     observation: Literal["vector", "pixels"] = "vector"
@@ -284,4 +284,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -31,7 +31,7 @@ import torch
 from pebc_torchrl.cli import parse
 from pebc_torchrl.envs import OBSERVATION_DIM, ToyDrivingEnv, build_suite, default_vocabulary
 from pebc_torchrl.study.data import m2_dataset
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 from pebc_torchrl.training import resolve_config, train, train_seeds
 
 
@@ -301,4 +301,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

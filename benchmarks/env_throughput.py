@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.envs import default_vocabulary
 from pebc_torchrl.study.env_timing import bench_decisions, bench_evaluation, bench_highway, bench_peer
-from pebc_torchrl.study.provenance import command, machine, print_header, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, print_header, write_json
 
 # what a worktree of another revision runs: its highway env stepped with random vocabulary actions and its
 # evaluation of log replay on the general suite, in this process's rounds (decisions/s and seconds printed)
@@ -137,13 +137,15 @@ def print_tables(rows: list[dict]) -> None:
                 )
             if r["section"] == "highway_compare":
                 print(
-                    f"{version}{r['tree']}: HighwayDrivingEnv {r['decisions_per_s']:.1f} decisions/s, evaluate(log replay) "
+                    f"{version}{r['tree']}: HighwayDrivingEnv {r['decisions_per_s']:.1f} decisions/s, "
+                    f"evaluate(log replay) "
                     f"on the general suite {r['evaluation_s']:.1f} s (median of {r['rounds']} interleaved rounds, "
                     f"fresh processes)"
                 )
             if r["section"] == "highway_split":
                 print(
-                    f"{version}where the time goes (cProfile of one evaluation, {r['profiled_s']:.1f} s): highway-env's "
+                    f"{version}where the time goes (cProfile of one evaluation, {r['profiled_s']:.1f} s): "
+                    f"highway-env's "
                     f"frames {r['highway_env_share']:.0%}, the adapter {r['adapter_share']:.0%}; the general suite's "
                     f"expert states: {r['expert_states_replay_s']:.1f} s replayed, "
                     f"{1000 * r['expert_states_cached_s']:.0f} ms from the cache"
@@ -206,4 +208,5 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -22,7 +22,7 @@ import torch
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.study.exact_mdps import exact_lines, findings_lines, plot_sweep, study
-from pebc_torchrl.study.provenance import command, git_commit, machine, print_header, write_json
+from pebc_torchrl.study.provenance import command, git_commit, machine, pin_kernels, print_header, write_json
 
 
 @dataclass
@@ -54,4 +54,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     raise SystemExit(main())

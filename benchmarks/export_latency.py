@@ -22,7 +22,7 @@ from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.envs import default_vocabulary
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
 from pebc_torchrl.export import ExportedPolicy, GreedyExport, save_export
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 from pebc_torchrl.training import make_network, resolve_config
 
 
@@ -61,12 +61,7 @@ def main(argv=None) -> list[dict]:
             pt2 = ExportedPolicy(save_export(greedy, Path(tmp) / f"{network}.pt2"))
             ort = ExportedPolicy(save_export(greedy, Path(tmp) / f"{network}.onnx"))
             compiled = torch.compile(greedy)
-            runtimes = {
-                "eager": lambda x: greedy(x),
-                "compiled": lambda x: compiled(x),
-                "torch.export": lambda x: pt2.run(x),
-                "onnxruntime": lambda x: ort.run(x),
-            }
+            runtimes = {"eager": greedy, "compiled": compiled, "torch.export": pt2.run, "onnxruntime": ort.run}
             for batch in cfg.batch_sizes:
                 x = torch.randn(batch, OBSERVATION_DIM)
                 with torch.no_grad():
@@ -107,4 +102,5 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from pebc_torchrl.cli import parse
 from pebc_torchrl.study.guard_replay import guard_table, replay, runs_with_curves
-from pebc_torchrl.study.provenance import command, git_commit, machine, read_json, write_json
+from pebc_torchrl.study.provenance import command, git_commit, machine, pin_kernels, read_json, write_json
 
 #: (world, the ladder's prefix, whether its runs set train()'s rule)
 LADDERS = (
@@ -61,4 +61,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     raise SystemExit(main())

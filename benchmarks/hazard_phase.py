@@ -23,7 +23,7 @@ from pebc_torchrl.study.executors import executor_session
 from pebc_torchrl.study.hazard_phase import ROWS, SHARES, phase_study
 from pebc_torchrl.study.paper_study import study_size
 from pebc_torchrl.study.plan_search import avoiding_plans
-from pebc_torchrl.study.provenance import command, git_commit, machine, print_header, read_json, write_json
+from pebc_torchrl.study.provenance import command, git_commit, machine, pin_kernels, print_header, read_json, write_json
 from pebc_torchrl.study.tables import aggregate
 
 
@@ -110,4 +110,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -25,7 +25,7 @@ from pebc_torchrl.study.loss_timing import (
     time_loss_only,
     time_side_by_side,
 )
-from pebc_torchrl.study.provenance import print_header, write_json
+from pebc_torchrl.study.provenance import pin_kernels, print_header, write_json
 
 
 def parse_config(argv=None) -> Config:
@@ -127,5 +127,6 @@ def print_table(rows: list[dict], notes: list[str]) -> None:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     config = parse_config()
     main(config, quick=config.quick)

@@ -45,7 +45,7 @@ from pebc_torchrl.study.offline_selection import (
     tuning_with_fqe,
 )
 from pebc_torchrl.study.paper_study import SIZES
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 
 
 @dataclass
@@ -169,4 +169,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

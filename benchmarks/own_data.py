@@ -22,8 +22,8 @@ the task's discount 0.99 and nothing tuned per task:
 Each run's greedy policy is scored by its mean return over ``episodes`` episodes (``gym_evaluation``, reset seeds
 1000 + 100 * seed + i: every row meets the same episodes); the collapse guard's warning, if one fired, is recorded.
 Every run's result is kept in ``<out>_runs.jsonl.gz`` by its content (task, noise, row, budget, seed), so the table is
-built in parts. Prints the tables, writes ``<out>.json`` / ``<out>.md`` and the tables into docs/own_data.md (between its
-markers).
+built in parts. Prints the tables, writes ``<out>.json`` / ``<out>.md`` and the tables into docs/own_data.md (between
+its markers).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.evaluation import gym_evaluation
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.study.own_data import BEGIN, END, EXPERTS, behaviour, tables
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 from pebc_torchrl.study.store import ResultStore, content_key
 from pebc_torchrl.training import resolve_config, train
 
@@ -231,4 +231,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

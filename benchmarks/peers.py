@@ -34,7 +34,7 @@ from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.evaluation.statistics import summarize
 from pebc_torchrl.study.data import m2_dataset
 from pebc_torchrl.study.peers import D3rlpyPolicy, d3rlpy_arrays
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 from pebc_torchrl.study.tables import COLUMN_KEYS
 from pebc_torchrl.training import resolve_config, train
 
@@ -226,4 +226,5 @@ def _metric(per_seed: list[dict], name: str) -> list[list[float]]:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -40,7 +40,7 @@ import torch
 
 from pebc_torchrl import ActionVocabulary, PseudoExpert
 from pebc_torchrl.cli import bounded, parse
-from pebc_torchrl.study.provenance import command, machine, print_header, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, print_header, write_json
 from pebc_torchrl.study.synthetic_data import PAPER_ROLLOUT_LENGTH, expert_futures, states_near, synthetic_logs, tiled
 
 
@@ -364,4 +364,5 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

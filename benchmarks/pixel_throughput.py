@@ -25,7 +25,7 @@ import torch
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 from pebc_torchrl.study.training_timing import activation_bytes, bytes_per_transition, decisions_per_s, updates_per_s
 
 NETWORKS = {"vector": "mlp_prototype", "pixels": "pixel_mlp_prototype"}
@@ -143,4 +143,5 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pebc_torchrl.cli import parse
-from pebc_torchrl.study.provenance import read_json
+from pebc_torchrl.study.provenance import pin_kernels, read_json
 from pebc_torchrl.study.results_page import HEADLINE_BEGIN, HEADLINE_END, headline, render, splice
 from pebc_torchrl.study.verdict import worlds
 
@@ -195,4 +195,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     sys.exit(main())

@@ -1,7 +1,7 @@
 """The budget ladder: the study's rows trained for longer, with closed-loop learning curves.
 
     python benchmarks/schedule_ladder.py --workers 2                          # toy v2, the main study's data
-    python benchmarks/schedule_ladder.py --world highway --workers 2          # highway h2 (or --testbed h1), the quick study's data
+    python benchmarks/schedule_ladder.py --world highway --workers 2          # highway h2 (or --testbed h1)
     python benchmarks/schedule_ladder.py --rows "PEBC*" --budgets 12k paper   # a part of it
     python benchmarks/render_results.py                                       # docs/results.md from its JSON
 
@@ -48,7 +48,7 @@ from pebc_torchrl.study.data import DATA, dataset, datasets
 from pebc_torchrl.study.executors import executor_session
 from pebc_torchrl.study.ladder_report import markdown, summarize_ladder
 from pebc_torchrl.study.paper_study import make_job, results_suffix, study_size
-from pebc_torchrl.study.provenance import command, machine, read_json, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, read_json, write_json
 from pebc_torchrl.study.runs import RunSpec, diag_start, ladder_spec, run_all
 from pebc_torchrl.study.schedules import PAPER_SCHEDULE, schedule
 from pebc_torchrl.study.store import ResultStore
@@ -356,4 +356,5 @@ def _run_specs(
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

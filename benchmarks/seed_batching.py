@@ -14,7 +14,8 @@ own fused kernels), milliseconds per update (set-up included), the heaviest firs
 
     python benchmarks/seed_batching.py --quick
     python benchmarks/seed_batching.py --out benchmarks/results/seed_batching.json
-    python benchmarks/seed_batching.py --profile --batch-sizes 8 --seeds 1 5 10 --out benchmarks/results/seed_batching_profile.json
+    python benchmarks/seed_batching.py --profile --batch-sizes 8 --seeds 1 5 10 \\
+        --out benchmarks/results/seed_batching_profile.json
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import torch
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
-from pebc_torchrl.study.provenance import command, machine, print_header, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, print_header, write_json
 from pebc_torchrl.training import resolve_config, train, train_seeds
 
 MODES = ("sequential", "batched", "sequential compiled", "batched compiled")
@@ -151,7 +152,8 @@ def main(argv=None) -> list[dict]:
     rate = {(r["batch_size"], r["seeds"], r["mode"]): r["seed_updates_per_s"] for r in rows}
     print_header()
     print(
-        f"PEBC, toy preset, network {cfg.network}, {cfg.steps} updates per seed, {cfg.rounds} rounds, {cfg.threads} torch thread(s); "
+        f"PEBC, toy preset, network {cfg.network}, {cfg.steps} updates per seed, {cfg.rounds} rounds, "
+        f"{cfg.threads} torch thread(s); "
         f"steady seed-updates/s (wall in brackets)\n"
     )
     wall = {(r["batch_size"], r["seeds"], r["mode"]): r["wall_seed_updates_per_s"] for r in rows}
@@ -192,10 +194,11 @@ def _profile(cfg: SeedBenchConfig, configs) -> list[dict]:
         for num_seeds in cfg.seeds:
             for compiled in (False, True) if cfg.compile else (False,):
                 if compiled:  # compile outside the profile
-                    _time(lambda: train_seeds(configs(num_seeds, batch_size, True), progress=False))
+                    warm = configs(num_seeds, batch_size, True)
+                    _time(lambda warm=warm: train_seeds(warm, progress=False))
                 batch = configs(num_seeds, batch_size, compiled)
                 with profile(activities=[ProfilerActivity.CPU]) as prof:
-                    _time(lambda: train_seeds(batch, progress=False))
+                    _time(lambda batch=batch: train_seeds(batch, progress=False))
                 # the compilation (dynamo's own spans) is not the update's
                 events = sorted(
                     (e for e in prof.key_averages() if "dynamo_timed" not in e.key),
@@ -204,7 +207,8 @@ def _profile(cfg: SeedBenchConfig, configs) -> list[dict]:
                 total = sum(e.self_cpu_time_total for e in events) / 1e3 / cfg.steps
                 print(
                     f"\nbatch {batch_size}, S = {num_seeds}, {'compiled' if compiled else 'eager'}: "
-                    f"{total:.2f} ms per update (all operators' self time, compilation excluded)\n\n| operator | calls / update | "
+                    f"{total:.2f} ms per update (all operators' self time, compilation excluded)\n\n"
+                    f"| operator | calls / update | "
                     f"ms / update |\n|---|---:|---:|"
                 )
                 for event in events[: cfg.top]:
@@ -227,4 +231,5 @@ def _profile(cfg: SeedBenchConfig, configs) -> list[dict]:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -29,7 +29,7 @@ import torch
 
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.study.data import m2_dataset
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 from pebc_torchrl.training import resolve_config, train
 
 VARIANTS = {
@@ -237,4 +237,5 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

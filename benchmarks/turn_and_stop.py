@@ -37,7 +37,7 @@ from pathlib import Path
 from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.data import DatasetError
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 from pebc_torchrl.study.turn_and_stop import diagnose, plot
 from pebc_torchrl.training import CheckpointError
 
@@ -71,7 +71,7 @@ class DiagnosisConfig:
     """prefix of the .json / .md / .png files"""
 
 
-def study_checkpoints(cfg: "DiagnosisConfig") -> list[tuple[str, str]]:
+def study_checkpoints(cfg: DiagnosisConfig) -> list[tuple[str, str]]:
     """(name, path) of seed ``cfg.seeds[0]``'s run of each diagnosed row of the cached study (trains nothing)."""
     from pebc_torchrl.study import paper_study
 
@@ -180,4 +180,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -25,7 +25,7 @@ from pebc_torchrl.cli import bounded, choice_field, fail, parse
 from pebc_torchrl.envs.testbed import DEFAULT_TESTBED, TESTBEDS
 from pebc_torchrl.evaluation import summarize
 from pebc_torchrl.study import paper_study
-from pebc_torchrl.study.provenance import command, machine, write_json
+from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 from pebc_torchrl.study.value_diagnostics import COLUMNS, diagnose
 
 
@@ -96,4 +96,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    pin_kernels()
     main()

@@ -18,7 +18,7 @@ from pebc_torchrl.pseudo_expert import (
     RewardTransform,
     label_rewards,
 )
-from pebc_torchrl.version import __version__
+from pebc_torchrl.version import __version__ as __version__
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = [

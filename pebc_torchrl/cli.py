@@ -31,7 +31,8 @@ import functools
 import io
 import math
 import sys
-from typing import Callable, Sequence, TypeVar
+from collections.abc import Callable, Sequence
+from typing import TypeVar
 
 import tyro
 
@@ -68,7 +69,7 @@ def _describe(ge, gt, le, lt) -> str:
     return " and ".join(parts)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def option_names(config_type: type) -> dict[str, str]:
     """{field name: the option's name on the command line, with underscores} of a config dataclass: the field's own
     name, or the ``name`` of its ``tyro.conf.arg`` marker."""

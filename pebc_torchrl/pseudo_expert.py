@@ -164,7 +164,7 @@ class PseudoExpert:
     def num_scenes(self) -> int:
         return self.positions.shape[0]
 
-    def to(self, device: torch.device | str) -> "PseudoExpert":
+    def to(self, device: torch.device | str) -> PseudoExpert:
         """The tables moved to ``device`` (in place); returns self."""
         for name in ("positions", "valid", "futures", "num_frames"):
             setattr(self, name, getattr(self, name).to(device))

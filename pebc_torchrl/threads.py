@@ -22,7 +22,7 @@ import math
 import os
 import sys
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 import torch
 

@@ -114,7 +114,7 @@ class ActionVocabulary:
         self._cache: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
 
     @classmethod
-    def discrete(cls, num_actions: int) -> "ActionVocabulary":
+    def discrete(cls, num_actions: int) -> ActionVocabulary:
         """``num_actions`` actions without trajectories (T = 0): the action set of a plain discrete task (a dataset
         of your own, :meth:`~pebc_torchrl.data.OfflineDataset.from_replay_buffer`). What needs trajectories (the
         pseudo-expert, :meth:`nearest`, the trajectory-embedding networks) refuses it in one line.
@@ -154,7 +154,7 @@ class ActionVocabulary:
         """T, the waypoints per prototype."""
         return self.prototypes.shape[1]
 
-    def to(self, device: torch.device | str) -> "ActionVocabulary":
+    def to(self, device: torch.device | str) -> ActionVocabulary:
         """A copy on ``device``."""
         return ActionVocabulary(self.prototypes.to(device), dt=self.dt, metadata=self.metadata)
 
@@ -223,7 +223,7 @@ class ActionVocabulary:
         tol: float = 1e-4,
         dt: float = 0.5,
         progress: bool = False,
-    ) -> "ActionVocabulary":
+    ) -> ActionVocabulary:
         """k-means over ``trajectories`` [N, T, 2]; the same for a seed whatever the caller's torch threads (it runs
         on ``FIT_THREADS`` of them).
 
@@ -264,7 +264,7 @@ class ActionVocabulary:
             if progress:
                 iterations = progress_bar(iterable=iterations, desc=f"k-means K={num_actions}", leave=False)
             num_iters = 0
-            for num_iters in iterations:
+            for num_iters in iterations:  # noqa: B007 (the count of iterations run is read after the loop)
                 assignment, sqdist = _nearest_sqdist(points, centres, centres.pow(2).sum(-1))
                 new_centres = _update_centres(points, assignment, sqdist, centres, num_fixed)
                 shift = float((new_centres - centres).pow(2).sum())
@@ -309,7 +309,7 @@ class ActionVocabulary:
             raise
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "ActionVocabulary":
+    def load(cls, path: str | os.PathLike) -> ActionVocabulary:
         """Reads a vocabulary written by :meth:`save`; never unpickles arbitrary objects."""
         path = os.fspath(path)
         try:

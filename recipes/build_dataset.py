@@ -1,6 +1,6 @@
 """Collect an offline dataset in the paper's protocol and write it to disk.
 
-    python recipes/build_dataset.py --mixture "vad:0.2=1,vad:0.4=1" --sweeps 12 --scenes 512 --seed 0 --out data/vad02_04
+    python recipes/build_dataset.py --mixture "vad:0.2=1,vad:0.4=1" --sweeps 12 --scenes 512 --out data/vad02_04
     python recipes/build_dataset.py --world highway --scenes 16 --sweeps 2 --workers 2 --out data/highway_m2
 
 Trains (or loads from ``--cache``) the IL planners the mixture needs, fits (or loads) the action

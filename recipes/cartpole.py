@@ -119,7 +119,7 @@ def main(argv=None) -> dict[str, float]:
     updater = SoftUpdate(loss, tau=0.01)
     ramp = ActorWeightRamp(loss, full_weight_at=cfg.steps // 2)  # the defaults of the README and TrainConfig
     optim = torch.optim.Adam(loss.parameters(), lr=1e-3)
-    for step in range(cfg.steps):
+    for _step in range(cfg.steps):
         out = loss(buffer.sample())
         (out["loss_critic"] + out["loss_actor"] + out["loss_bc"]).backward()
         optim.step()

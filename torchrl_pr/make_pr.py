@@ -19,10 +19,10 @@ Usage::
     python torchrl_pr/make_pr.py /tmp/rl --test -- -k formulas    # pytest's options after --
     python torchrl_pr/make_pr.py /tmp/rl --patch pebc.patch       # and save it as a patch (git apply pebc.patch)
 
-``--test`` runs ``test/objectives/test_pebc.py`` from the checkout, and the module's docstring examples, against the torchrl installed here (0.15): a
-copy of the installed package in a temporary folder, with the new module and the ``__init__`` entries added the
-same way, first on ``PYTHONPATH``; the checkout's own torchrl (which would need its C++ extensions built) is not
-imported.
+``--test`` runs ``test/objectives/test_pebc.py`` from the checkout, and the module's docstring examples, against the
+torchrl installed here (0.15): a copy of the installed package in a temporary folder, with the new module and the
+``__init__`` entries added the same way, first on ``PYTHONPATH``; the checkout's own torchrl (which would need its C++
+extensions built) is not imported.
 """
 
 from __future__ import annotations
@@ -128,7 +128,7 @@ def build_module() -> str:
         [
             HEADER.rstrip(),
             f'"""{docstring}"""',
-            _import_block([l for l in imports if l not in internal]),
+            _import_block([line for line in imports if line not in internal]),
             "",
             '__all__ = ["ActorWeightRamp", "PEBCLoss"]',
             "",
@@ -152,7 +152,7 @@ def build_module() -> str:
 
 def _insert(text: str, anchor: str, line: str, where: str, path: Path) -> str:
     """``text`` with ``line`` before or after the line matching ``anchor`` (unchanged when already there)."""
-    if line.strip() in (l.strip() for l in text.splitlines()):
+    if line.strip() in (existing.strip() for existing in text.splitlines()):
         return text
     match = re.search(anchor, text, flags=re.M)
     if match is None:

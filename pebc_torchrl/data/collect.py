@@ -200,7 +200,7 @@ def collect(
             )
             continue
 
-        def job(first: int, sweep=sweep, behavior_id=behavior_id, entry=entry) -> TensorDict:
+        def job(first: int, sweep=sweep, behavior_id=behavior_id, entry=entry, chunk=chunk) -> TensorDict:
             generator = torch.Generator().manual_seed((seed * 1_000_003 + sweep) * 10_007 + first)
             policy = _behaviour(entry, bases, vocabulary, generator)
             return run_sweep(

@@ -102,7 +102,7 @@ class OfflineDataset:
         """``"pixels"`` (rasters in :attr:`frames`, ``observation`` the ego's proprioception) or ``"vector"``."""
         return "pixels" if self.frames is not None else "vector"
 
-    def frame_stack(self, stack: int) -> "Transform":
+    def frame_stack(self, stack: int) -> Transform:
         """The replay-buffer transform that writes ``pixels`` / ``("next", "pixels")``: stacks of ``stack`` rasters
         (:class:`~pebc_torchrl.data.pixels.FrameStack`); a :class:`DatasetError` on a dataset of vectors."""
         if self.frames is None:
@@ -206,7 +206,7 @@ class OfflineDataset:
         metadata: dict[str, Any],
         overwrite: bool = False,
         frames: torch.Tensor | None = None,
-    ) -> "OfflineDataset":
+    ) -> OfflineDataset:
         """Writes a dataset atomically to ``path`` and returns it, loaded.
 
         ``path`` must be absent, an empty directory or (with ``overwrite=True``) a dataset, see
@@ -281,7 +281,7 @@ class OfflineDataset:
         vocabulary: ActionVocabulary | None = None,
         metadata: dict[str, Any] | None = None,
         overwrite: bool = False,
-    ) -> "OfflineDataset":
+    ) -> OfflineDataset:
         """Writes any TorchRL transitions as a dataset at ``path``: ``source`` is a replay buffer (its stored
         transitions, in storage order) or a TensorDict (any batch shape).
 
@@ -351,7 +351,7 @@ class OfflineDataset:
 
     # ------------------------------------------------------------------ load
     @staticmethod
-    def load(path: str | os.PathLike, *, with_labels: bool = True) -> "OfflineDataset":
+    def load(path: str | os.PathLike, *, with_labels: bool = True) -> OfflineDataset:
         """Loads and validates a dataset; raises :class:`DatasetError` naming any problem.
 
         ``with_labels=False`` skips the stored labels (to relabel a dataset whose labels are broken).
@@ -485,7 +485,7 @@ class OfflineDataset:
     @staticmethod
     def from_minari(
         dataset_id: str, path: str | os.PathLike, root: str | os.PathLike | None = None, *, overwrite: bool = False
-    ) -> "OfflineDataset":
+    ) -> OfflineDataset:
         """The local Minari dataset ``dataset_id`` (written by :meth:`to_minari`) as a dataset at ``path``, rows in
         their original order, labels included."""
         contents = minari_io.read_minari(dataset_id, root)
@@ -529,7 +529,7 @@ class OfflineDataset:
         d_max: float | None = None,
         forward_only: bool = True,
         chunk_size: int = 65_536,
-    ) -> "OfflineDataset":
+    ) -> OfflineDataset:
         """Writes pseudo-expert labels and rewards and returns the reloaded dataset.
 
         ``huber_delta`` / ``d_max``: the robust imitation distances of :func:`~pebc_torchrl.label_rewards`
@@ -582,7 +582,7 @@ class OfflineDataset:
             torch.cat(parts, 0), reward=weights, pseudo_expert={"forward_only": bool(forward_only)}
         )
 
-    def _write_labels(self, labels: TensorDict, **metadata) -> "OfflineDataset":
+    def _write_labels(self, labels: TensorDict, **metadata) -> OfflineDataset:
         """Checks ``labels`` (the LABEL_KEYS, one row per transition), swaps them in with ``metadata`` merged into
         the dataset's, and returns the reloaded dataset."""
         candidate = self.transitions.clone(False)

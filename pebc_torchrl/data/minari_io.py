@@ -172,7 +172,7 @@ def to_minari(
         observation_space = gym.spaces.Dict(
             {"observation": observation_space, "pixels": gym.spaces.Box(0, 255, tuple(frames.shape[1:]), np.uint8)}
         )
-    metadata = {key: value for key, value in dataset.metadata.items()}
+    metadata = dict(dataset.metadata.items())
     root.mkdir(parents=True, exist_ok=True)
     staging = Path(root / f".{dataset_id.replace('/', '_')}.tmp-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)

@@ -26,7 +26,7 @@ class _WaypointPolicy(TensorDictModuleBase):
         super().__init__()
         self.horizon, self.dt = horizon, dt
 
-    def for_suite(self, suite: Suite) -> "_WaypointPolicy":
+    def for_suite(self, suite: Suite) -> _WaypointPolicy:
         return self
 
 
@@ -49,7 +49,7 @@ class LogReplayPolicy(_WaypointPolicy):
         super().__init__(horizon, dt)
         self.suite = suite
 
-    def for_suite(self, suite: Suite) -> "LogReplayPolicy":
+    def for_suite(self, suite: Suite) -> LogReplayPolicy:
         return LogReplayPolicy(suite, self.horizon, self.dt)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -97,7 +97,7 @@ class CorridorBrakePolicy(LogReplayPolicy):
         super().__init__(suite, horizon, dt)
         self.half_width, self.min_range, self.time_range = half_width, min_range, time_range
 
-    def for_suite(self, suite: Suite) -> "CorridorBrakePolicy":
+    def for_suite(self, suite: Suite) -> CorridorBrakePolicy:
         return CorridorBrakePolicy(suite, self.horizon, self.dt, self.half_width, self.min_range, self.time_range)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -109,7 +109,7 @@ class Suite:
     def max_ticks(self) -> int:
         return self.expert_pose.shape[1]
 
-    def to(self, device) -> "Suite":
+    def to(self, device) -> Suite:
         return Suite(
             **{
                 f.name: getattr(self, f.name).to(device)

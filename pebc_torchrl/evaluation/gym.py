@@ -13,7 +13,7 @@ Examples:
 from __future__ import annotations
 
 import statistics
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from tensordict.nn import TensorDictModuleBase

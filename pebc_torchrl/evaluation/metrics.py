@@ -1,8 +1,8 @@
 """The paper's closed-loop metrics, from per-episode records.
 
 General suite: CR (share of episodes ending in a collision: with an agent or, on testbeds that count it
-as the paper does, with the road boundary, i.e. leaving the drivable area; ``CR_agents``: agents only), RC (mean route completion,
-RC = clip((s_end - s_start) / (s_log_end - s_start), 0, 1)), mean |longitudinal| and |lateral| jerk
+as the paper does, with the road boundary, i.e. leaving the drivable area; ``CR_agents``: agents only), RC (mean route
+completion, RC = clip((s_end - s_start) / (s_log_end - s_start), 0, 1)), mean |longitudinal| and |lateral| jerk
 (m/s^3, from the applied 10 Hz accelerations), off-road and off-route rates.
 Safety suite: CR overall and per category, NeuroNCAP score (5 without collision, else
 4 * max(0, 1 - v_impact / v_ref)), overall and per category.

@@ -2,7 +2,8 @@
 
 RC_gen against 1 - CR_safe (one point per evaluation), SRC / JSR bars, training curves of a run's
 CSV logs, and bird's-eye views of safety runs (ego path, expert log, inserted actor). Needs
-matplotlib (``pip install -e ".[plots]"``); importing this module selects its Agg backend.
+matplotlib (``pip install -e ".[plots]"``). Importing it leaves matplotlib's backend as it is (a notebook keeps
+its inline plots; a machine without a display gets matplotlib's own fallback, Agg); every figure is closed once saved.
 
 Examples:
     >>> import tempfile
@@ -24,11 +25,8 @@ import json
 import os
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import torch  # noqa: E402
+import matplotlib.pyplot as plt
+import torch
 
 __all__ = ["compact_png", "plot_curves", "plot_safety_runs", "plot_tradeoff", "save_figure"]
 

@@ -258,8 +258,9 @@ def slippery_lanes() -> FiniteMDP:
 
 def random_mdp(seed: int = 0, *, states: int = 8, actions: int = 3, wrong: int = 2, gamma: float = 0.9) -> FiniteMDP:
     """``states`` decision states, a goal and a hazard; each (s, a) goes to 4 next states drawn uniformly among the
-    decision states and the goal (so P is a multiple of 1/4), at a cost in [0, 1], and 5 for the hazard. The pseudo-expert is the optimal action (value
-    iteration) except in ``wrong`` states, where it is the action likeliest to enter the hazard (made >= 1/2)."""
+    decision states and the goal (so P is a multiple of 1/4), at a cost in [0, 1], and 5 for the hazard. The
+    pseudo-expert is the optimal action (value iteration) except in ``wrong`` states, where it is the action likeliest
+    to enter the hazard (made >= 1/2)."""
     generator = torch.Generator().manual_seed(seed)
     s = states + 2
     goal, hazard = states, states + 1

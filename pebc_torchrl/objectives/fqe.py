@@ -12,8 +12,8 @@ the policy's expected discounted return, which is what offline model selection r
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -59,12 +59,14 @@ class FQELoss(LossModule):
         >>> from tensordict.nn import TensorDictModule
         >>> from torchrl.objectives import SoftUpdate
         >>> q = TensorDictModule(torch.nn.Linear(4, 3), in_keys=["observation"], out_keys=["action_value"])
-        >>> always_first = lambda obs: torch.nn.functional.one_hot(torch.zeros(obs.shape[:-1], dtype=torch.long), 3).float()
+        >>> def always_first(obs):
+        ...     return torch.nn.functional.one_hot(torch.zeros(obs.shape[:-1], dtype=torch.long), 3).float()
         >>> loss = FQELoss(q, always_first, gamma=0.9)
         >>> updater = SoftUpdate(loss, tau=0.01)
         >>> batch = TensorDict({"observation": torch.randn(8, 4), "action": torch.randint(3, (8,)),
         ...     "next": {"observation": torch.randn(8, 4), "reward": torch.randn(8, 1),
-        ...              "terminated": torch.zeros(8, 1, dtype=torch.bool), "done": torch.zeros(8, 1, dtype=torch.bool)}},
+        ...              "terminated": torch.zeros(8, 1, dtype=torch.bool),
+        ...              "done": torch.zeros(8, 1, dtype=torch.bool)}},
         ...     batch_size=[8])
         >>> out = loss(batch)
         >>> out["loss_fqe"].backward(); updater.step()

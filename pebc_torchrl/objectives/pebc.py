@@ -154,8 +154,8 @@ class PEBCLoss(LossModule):
     pseudo-expert action, or the dataset action when ``bc_target`` is not "pseudo_expert") and
     ``policy_value`` (mean sum_a pi Q). ``loss_bc`` is the weighted term: its cross-entropy, to read against
     ln K, is ``loss_bc / (actor_weight * alpha)``; a ``bc_accuracy`` of 0 beside a moderate ``loss_bc`` early in the
-    ramp is a greedy action elsewhere on every state (e.g. a policy that stops). The per-sample squared TD error [*B, 1] is also written
-    into the input batch under the ``priority`` key (as TorchRL's Q losses write it).
+    ramp is a greedy action elsewhere on every state (e.g. a policy that stops). The per-sample squared TD error [*B, 1]
+    is also written into the input batch under the ``priority`` key (as TorchRL's Q losses write it).
 
     Examples:
         >>> import torch
@@ -475,7 +475,8 @@ class PEBCLoss(LossModule):
                 next_value = next_q.gather(-1, next_action)
             if not isinstance(self.value_estimator, TD0Estimator) and tensordict.ndim < 2:
                 raise ValueError(
-                    f"PEBCLoss: the {type(self.value_estimator).__name__} estimator reads trajectory slices [B, T] (time "
+                    f"PEBCLoss: the {type(self.value_estimator).__name__} estimator reads trajectory slices [B, T] "
+                    f"(time "
                     f"last); got a batch of shape {tuple(tensordict.batch_size)}: reshape a SliceSampler's "
                     f"batch to [B, T], or use ValueEstimators.TD0 on single transitions"
                 )

@@ -5,14 +5,9 @@ tables, and the paper's own study and numbers.
 The benchmarks in ``benchmarks/`` are thin scripts over this package: which rows, grids and tables a study has,
 and its flags.
 
-A study pins oneDNN to its AVX2 kernels (``ONEDNN_MAX_CPU_ISA``, unless set): the committed studies were computed
-there, and the AVX-512 kernels round float32 products otherwise, so on an AVX-512 machine the datasets (their k-means
-vocabulary first) would come out different, and every cached run, keyed by the data's content, would be run again.
+Importing it changes nothing in the process; the benchmark scripts call
+:func:`~pebc_torchrl.study.provenance.pin_kernels` before they compute (the committed studies' oneDNN kernels).
 """
-
-import os
-
-os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")  # before the first oneDNN kernel: at import
 
 from pebc_torchrl.study.executors import RayExecutor, executor_session, make_executor
 from pebc_torchrl.study.runs import RunSpec, run_all, train_and_evaluate

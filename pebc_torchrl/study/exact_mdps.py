@@ -299,9 +299,6 @@ def exact_lines(payload: dict, prefix: str, full: bool = False) -> list[str]:
 
 def plot_sweep(payload: dict, path) -> None:
     """P(goal) and P(hazard) of the fixed point against alpha: a panel per MDP and dataset, a line per form."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from pebc_torchrl.evaluation.plots import save_figure

@@ -17,8 +17,8 @@ from __future__ import annotations
 import gzip
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from pebc_torchrl.study.plots import collapse_onset
 from pebc_torchrl.training.diagnostics import CollapseGuard

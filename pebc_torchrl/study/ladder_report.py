@@ -35,7 +35,8 @@ COLUMNS = ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")
 
 def collapse_counts(payload: dict, row: str, name: str) -> tuple[int, int, float | None, float | None]:
     """(runs whose curve collapsed, runs, the median onset as a share of the run, the median w_actor there): a
-    collapse is RC_gen below half of the seed's IL start on the in-loop draw (``pebc_torchrl.study.plots.collapse_onset``)."""
+    collapse is RC_gen below half of the seed's IL start on the in-loop draw
+    (``pebc_torchrl.study.plots.collapse_onset``)."""
     from pebc_torchrl.study.plots import collapse_onset
 
     entry = payload["ladder"][row][name]
@@ -317,7 +318,7 @@ def summarize_ladder(planned, results) -> dict:
         entry["steps"] = result["config"]["steps"]
         entry["updates_per_s"] = entry.get("updates_per_s", []) + [result.get("updates_per_s")]
     for row, schedules in table.items():
-        for name, entry in schedules.items():
+        for entry in schedules.values():
             entry["final"] = aggregate({row: entry.pop("runs")})[row]
         table[row] = dict(sorted(schedules.items(), key=lambda item: schedule_order(item[0], item[1]["steps"])))
     return table

@@ -1,5 +1,5 @@
-"""The peers' side of a comparison with d3rlpy: a dataset in d3rlpy's flat arrays (its transition rule: an episode ends at
-a terminal or timeout flag) and a fitted d3rlpy algorithm as a greedy TensorDictModule the closed loop drives
+"""The peers' side of a comparison with d3rlpy: a dataset in d3rlpy's flat arrays (its transition rule: an episode ends
+at a terminal or timeout flag) and a fitted d3rlpy algorithm as a greedy TensorDictModule the closed loop drives
 (``benchmarks/peers.py`` trains both sides on the same data and network width; ``pip install -e ".[benchmark]"``).
 """
 

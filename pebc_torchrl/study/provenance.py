@@ -17,6 +17,17 @@ import sys
 import torch
 
 
+def pin_kernels() -> None:
+    """Pins oneDNN to its AVX2 kernels (``ONEDNN_MAX_CPU_ISA``, unless set), before the first oneDNN kernel runs.
+
+    The committed studies were computed there, and the AVX-512 kernels round float32 products otherwise, so on an
+    AVX-512 machine the datasets (their k-means vocabulary first) would come out different, and every cached run,
+    keyed by the data's content, would be run again. The benchmark scripts call it first thing; a library import
+    does not (it would change its caller's process), and child processes inherit it.
+    """
+    os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")
+
+
 def machine() -> str:
     """The machine a table was measured on, in words."""
     gpu = f", {torch.cuda.get_device_name()}" if torch.cuda.is_available() else ""

@@ -179,12 +179,13 @@ def render(
             "",
             "What the trained networks choose on their own datasets' states "
             f"(`{diagnostics['command']}`, seeds {diagnostics['seeds']}): rare = share of choices that "
-            "make up < 1/(10K) of the dataset's actions; plan_ratio = plan length over the pseudo-expert's; imitation_err = "
+            "make up < 1/(10K) of the dataset's actions; plan_ratio = plan length over the pseudo-expert's; "
+            "imitation_err = "
             "mean squared waypoint distance to the pseudo-expert (m^2); q_gap = Q(s, choice) - "
             "Q(s, dataset action).",
             "",
         ]
-        lines += cell_table(diagnostics["table"], [c for c in ("rare", "plan_ratio", "imitation_err", "q_gap")])
+        lines += cell_table(diagnostics["table"], ["rare", "plan_ratio", "imitation_err", "q_gap"])
     if exact is not None:
         lines += ["", *exact_lines(*exact)]
     if hazard is not None:
@@ -333,7 +334,8 @@ def ladder_lines(ladder: dict, prefix: str, tables: dict | None = None) -> list[
     ramp = (
         f"the ramp at full weight after ~{full:,.0f}"
         if full <= steps
-        else f"the ramp at {preset.ramp.init * preset.ramp.rho**steps / preset.ramp.max:.2f} of its full weight by the end"
+        else f"the ramp at {preset.ramp.init * preset.ramp.rho**steps / preset.ramp.max:.2f} of its full weight by "
+        "the end"
     )
     return (
         [
@@ -393,8 +395,8 @@ def budgeted_lines(budgeted: dict, prefix: str, study: dict) -> list[str]:
             for row in rows
         ]
     here, there = (
-        dict((f[:3], (v, m)) for f, v, m in findings({"main": main})),
-        dict((f[:3], v) for f, v, _ in findings({"main": base})),
+        {f[:3]: (v, m) for f, v, m in findings({"main": main})},
+        {f[:3]: v for f, v, _ in findings({"main": base})},
     )
     if here:
         lines += [

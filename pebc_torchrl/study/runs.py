@@ -114,7 +114,8 @@ def fingerprint(data: str) -> str:
 
 def study_key(config: dict, size: dict) -> str:
     """The closed-loop study's key of a run: its resolved config (the testbed included), the evaluation sizes,
-    :data:`~pebc_torchrl.study.store.RESULTS_VERSION` and the dataset's content (a change of any of them is a new key)."""
+    :data:`~pebc_torchrl.study.store.RESULTS_VERSION` and the dataset's content (a change of any of them is a new
+    key)."""
     return content_key(
         {
             "config": config,

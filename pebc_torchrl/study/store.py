@@ -36,8 +36,8 @@ import hashlib
 import json
 import os
 import sys
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 __all__ = ["RESULTS_VERSION", "ResultStore", "StoreError", "content_key", "read_result", "write_result"]
 

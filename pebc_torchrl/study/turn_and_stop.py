@@ -42,7 +42,7 @@ def _r2(values: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
     return (1 - residual / total).float()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def context(path: str, states: int, gamma: float):
     """(dataset, sampled rows, its returns-to-go and first frames): shared by the checkpoints trained on it."""
     dataset = OfflineDataset.load(path)
@@ -101,15 +101,15 @@ def diagnose(checkpoint: str, states: int, gamma: float, dataset_path: str = "")
     }
     weights = returns["weights"]
     labelling = {k: weights[k] for k in ("huber_delta", "d_max") if k in weights}  # the labels' own distance
-    bound = lambda index: (
-        -weights["w_imitation"]
-        * imitation_distance(
+
+    def bound(index):
+        return -weights["w_imitation"] * imitation_distance(
             vocabulary,
             index,
             expert,  # noqa: E731
             **labelling,
         )
-    )
+
     result["over_bound"] = {}
     for label, index in (
         ("greedy", greedy),

@@ -20,7 +20,7 @@ from pebc_torchrl.training.checkpoint import check_dataset
 COLUMNS = ("rare", "plan_ratio", "imitation_err", "q_gap")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _states(path: str, states: int, num_actions: int, checkpoint: str, seed: int = 0):
     """(a fixed sample of a dataset's transitions, its action counts, its size), after checking that the
     checkpoint was trained on this dataset."""

@@ -233,7 +233,8 @@ def verdict_sentences(rows: list[dict]) -> list[str]:
     wins = [r["world"] for r in rows if r["verdict"] == "the RL term wins"]
     rest = [r["world"] for r in rows if r["verdict"] != "the RL term wins"]
     return [
-        f"An RL term (PEBC's, or DiscreteCQL's) beats BC toward the same pseudo-expert by {MARGIN:g} or more where the pseudo-expert is "
+        f"An RL term (PEBC's, or DiscreteCQL's) beats BC toward the same pseudo-expert by {MARGIN:g} or more where "
+        f"the pseudo-expert is "
         f"wrong in states whose better actions the data holds ({'; '.join(wins) or 'nowhere measured'}), and by "
         f"less or not at all where imitating it is already safe or the data holds no better action "
         f"({'; '.join(rest) or 'nowhere measured'}).",

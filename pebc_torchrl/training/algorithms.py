@@ -12,7 +12,7 @@ Examples:
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import ValueEstimators

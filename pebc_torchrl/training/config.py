@@ -3,11 +3,11 @@
 A :class:`TrainConfig` is ten groups: ``run`` (what trains, for how long, on which device), ``data``, ``optim``,
 ``loss`` (PEBC's objective), ``baselines`` (CQL's and IQL's own terms), ``ramp``, ``reward`` (the labels made on
 the fly), ``network``, ``eval`` and ``execution`` (where and how the run executes, not what it computes). Every
-option keeps one name everywhere else: its flag (``--ramp-base``), its key in ``config.json`` and in a study's cache key, and the keyword of :func:`resolve_config` are the *flat
-name* (``ramp_base``), which :data:`OPTIONS` maps to its place (``cfg.ramp.base``). ``--help`` lists the options
-under their groups. Which algorithm reads an option that not every algorithm reads is declared once, in the
-algorithm registry (:attr:`Algorithm.options`); :meth:`TrainConfig.ignored` names the ones the chosen algorithm
-would ignore.
+option keeps one name everywhere else: its flag (``--ramp-base``), its key in ``config.json`` and in a study's cache
+key, and the keyword of :func:`resolve_config` are the *flat name* (``ramp_base``), which :data:`OPTIONS` maps to its
+place (``cfg.ramp.base``). ``--help`` lists the options under their groups. Which algorithm reads an option that not
+every algorithm reads is declared once, in the algorithm registry (:attr:`Algorithm.options`);
+:meth:`TrainConfig.ignored` names the ones the chosen algorithm would ignore.
 
 Examples:
     >>> cfg = resolve_config("smoke", algo="pebc", dataset="data/ds")
@@ -386,7 +386,7 @@ class TrainConfig:
     execution: ExecutionOptions = field(default_factory=ExecutionOptions)
 
     @classmethod
-    def from_dict(cls, values: dict) -> "TrainConfig":
+    def from_dict(cls, values: dict) -> TrainConfig:
         """The config of flat names (``config.json``, a study's key, a 0.4 run's config); an unknown name is a
         :class:`ConfigError` naming it."""
         unknown = sorted(set(values) - set(OPTIONS))
@@ -402,7 +402,7 @@ class TrainConfig:
         """{flat name: value}, in the order of 0.4's ``config.json``."""
         return {name: getattr(getattr(self, OPTIONS[name][0]), OPTIONS[name][1]) for name in _ORDER}
 
-    def replace(self, **values) -> "TrainConfig":
+    def replace(self, **values) -> TrainConfig:
         """A copy with the options of these flat names changed."""
         return TrainConfig.from_dict({**self.to_dict(), **values})
 

@@ -26,9 +26,15 @@ Examples:
     >>> guard = CollapseGuard({"diag/agree_pseudo_expert": 0.08, "diag/rare_share": 0.02})
     >>> guard.check(1000, {"diag/agree_pseudo_expert": 0.07, "diag/rare_share": 0.03, "diag/q_gap": 0.4}) is None
     True
-    >>> print(guard.check(2000, {"diag/agree_pseudo_expert": 0.02, "diag/rare_share": 0.9, "diag/q_gap": 1.5}))
-    ... # doctest: +ELLIPSIS
-    train(): at update 2000 the actor left the data: its greedy action is the pseudo-expert's on 2.0% of held-out states (8.0% at the start); 90% of its choices are actions the dataset rarely holds (2% at the start); the critic rates its choices 1.5 above the data's own; ...
+    >>> import re
+    >>> message = guard.check(2000, {"diag/agree_pseudo_expert": 0.02, "diag/rare_share": 0.9, "diag/q_gap": 1.5})
+    >>> for part in re.split(r"[:;] ", message)[:5]:
+    ...     print(part)
+    train()
+    at update 2000 the actor left the data
+    its greedy action is the pseudo-expert's on 2.0% of held-out states (8.0% at the start)
+    90% of its choices are actions the dataset rarely holds (2% at the start)
+    the critic rates its choices 1.5 above the data's own
     >>> guard.check(3000, {"diag/agree_pseudo_expert": 0.01, "diag/q_gap": 2.0}) is None  # once
     True
 """

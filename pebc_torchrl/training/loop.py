@@ -32,9 +32,9 @@ import random
 import shutil
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import torch
 import torch.distributed as dist
@@ -104,7 +104,7 @@ def _all_reduce_mean(grads: list[torch.Tensor], world: int) -> None:
 
 # ---------------------------------------------------------------------------------------------- evaluation
 @torch.no_grad()
-def _diagnostics(run: "_Run") -> dict[str, float]:
+def _diagnostics(run: _Run) -> dict[str, float]:
     """Offline diagnostics on held-out rollouts: the loss's own detached outputs, action agreement, the collapse
     signals (``diag/...``, :mod:`pebc_torchrl.training.diagnostics`) and, for a loss that estimates a policy's
     value (``state_value``), its mean over the rollouts' initial states."""
@@ -125,7 +125,7 @@ def _diagnostics(run: "_Run") -> dict[str, float]:
 
 
 @torch.no_grad()
-def _collapse_signals(run: "_Run", action: torch.Tensor | None = None) -> dict[str, float]:
+def _collapse_signals(run: _Run, action: torch.Tensor | None = None) -> dict[str, float]:
     """``diag/...`` on the held-out states (the greedy ``action`` computed when not given), for the algorithms whose
     greedy policy acts over the vocabulary."""
     algorithm, data, heldout = run.algorithm, run.data, run.data.heldout
@@ -175,8 +175,8 @@ def train(
     ``evaluation(policy) -> {name: value}`` replaces the toy closed loop at ``eval_every`` and at the end
     (``final_eval``): any simulator's, for a dataset of any observation size (the network reads the dataset's).
 
-    Refuses (:class:`~pebc_torchrl.training.run_files.RunDirectoryError`) to reuse an existing run directory unless ``cfg.execution.resume``
-    names it; resuming a finished run changes nothing and returns its saved metrics. A run that
+    Refuses (:class:`~pebc_torchrl.training.run_files.RunDirectoryError`) to reuse an existing run directory unless
+    ``cfg.execution.resume`` names it; resuming a finished run changes nothing and returns its saved metrics. A run that
     fails before its first checkpoint leaves no run directory behind. ``progress=False``: nothing printed (no
     bar, no TorchRL INFO line).
     """

@@ -35,9 +35,9 @@ def _fused_kernel(params) -> bool:
 
 
 def make_optimizer(params: list[torch.Tensor], cfg: TrainConfig) -> torch.optim.AdamW:
-    """The run's AdamW (``cfg.optim.lr``, ``cfg.optim.weight_decay``), on torch's fused kernel where the parameters allow it:
-    one call per update instead of a Python loop over the tensors (3x faster at ~330k parameters on one CPU core;
-    the same update to float rounding)."""
+    """The run's AdamW (``cfg.optim.lr``, ``cfg.optim.weight_decay``), on torch's fused kernel where the parameters
+    allow it: one call per update instead of a Python loop over the tensors (3x faster at ~330k parameters on one CPU
+    core; the same update to float rounding)."""
     return torch.optim.AdamW(
         params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, fused=_fused_kernel(params) or None
     )

@@ -166,7 +166,7 @@ def test_calibration_score_and_rule():
     paper = calibration.PAPER
     exact = {key: {"mean": value} for key, value in paper.items()}
     assert calibration.score(exact) == {
-        "relative_error": {k: 0.0 for k in paper},
+        "relative_error": dict.fromkeys(paper, 0.0),
         "max_relative_error": 0.0,
         "outside_tolerance": [],
     }

@@ -88,20 +88,25 @@ def _cell(mean):
 
 def test_the_verdicts_count_collapses_against_the_il_start():
     """A run collapses where its in-loop RC_gen first falls below half of its seed's IL start."""
-    curve = lambda rcs, steps: {
-        "eval/general/RC": dict(zip(steps, rcs)),  # noqa: E731
-        "diag/actor_weight": {s: s / steps[-1] for s in steps},
-    }
-    final = lambda rc, src: {
-        c: _cell(v)
-        for c, v in (
-            ("CR_gen", 0.5),
-            ("RC_gen", rc),
-            ("CR_safe", 0.5),  # noqa: E731
-            ("SRC", src),
-            ("JSR", 0.2),
-        )
-    }
+
+    def curve(rcs, steps):
+        return {
+            "eval/general/RC": dict(zip(steps, rcs)),  # noqa: E731
+            "diag/actor_weight": {s: s / steps[-1] for s in steps},
+        }
+
+    def final(rc, src):
+        return {
+            c: _cell(v)
+            for c, v in (
+                ("CR_gen", 0.5),
+                ("RC_gen", rc),
+                ("CR_safe", 0.5),  # noqa: E731
+                ("SRC", src),
+                ("JSR", 0.2),
+            )
+        }
+
     payload = {
         "il_start_rc": {"0": 0.6, "1": 0.6},
         "from_il": ["PEBC*"],

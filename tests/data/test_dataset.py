@@ -82,7 +82,7 @@ def test_writing_bad_transitions_is_refused(write, tiny_transitions, tmp_path):
 def test_loading_corrupted_datasets(write, tiny_transitions):
     ds = write()
     # a valid dataset whose stored arrays are then corrupted on disk
-    for name, td, message in corrupt_cases(tiny_transitions):
+    for _name, td, message in corrupt_cases(tiny_transitions):
         shutil.rmtree(ds.path / "transitions")  # a fresh memmap: a narrower dtype would leave the old bytes
         td.memmap(ds.path / "transitions")
         with pytest.raises(DatasetError, match=message):

@@ -1,12 +1,12 @@
 """PEBCLoss (and the baselines this project wraps) through pytorch/rl's tests of DiscreteCQLLoss, one for one.
 
-pytorch/rl's ``test/objectives/test_cql.py::TestDiscreteCQL`` checks, for torchrl 0.15: ``test_reset_parameters_recursive``,
-``test_dcql`` (every value estimator, the input left as it was but for the priority, every parameter's gradient,
-the target network apart from the online one), ``test_dcql_state_dict``, ``test_dcql_batcher`` (``MultiStep``:
-n = 1 the same losses, n > 1 others), ``test_dcql_tensordict_keys`` (the default keys; ``set_keys`` forwarded to
-the estimator), ``test_dcql_tensordict_run`` (renamed keys), ``test_dcql_notensordict`` (the keyword call) and
-``test_dcql_reduction``. Each test below names the one it follows and says where PEBC differs and why; the checks
-are written here (TorchRL's test helpers are not part of its wheel).
+pytorch/rl's ``test/objectives/test_cql.py::TestDiscreteCQL`` checks, for torchrl 0.15:
+``test_reset_parameters_recursive``, ``test_dcql`` (every value estimator, the input left as it was but for the
+priority, every parameter's gradient, the target network apart from the online one), ``test_dcql_state_dict``,
+``test_dcql_batcher`` (``MultiStep``: n = 1 the same losses, n > 1 others), ``test_dcql_tensordict_keys`` (the default
+keys; ``set_keys`` forwarded to the estimator), ``test_dcql_tensordict_run`` (renamed keys), ``test_dcql_notensordict``
+(the keyword call) and ``test_dcql_reduction``. Each test below names the one it follows and says where PEBC differs and
+why; the checks are written here (TorchRL's test helpers are not part of its wheel).
 """
 
 import contextlib

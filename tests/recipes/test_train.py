@@ -300,7 +300,7 @@ def test_the_highway_versions_resolve_without_highway_env(monkeypatch):
 
     assert (resolve_testbed("highway", ""), highway.DEFAULT_HIGHWAY_TESTBED) == ("h2", "h2")
     with pytest.raises(ImportError):
-        highway.HighwayDrivingEnv
+        _ = highway.HighwayDrivingEnv
 
 
 def test_another_worlds_checkpoint_names_both_worlds(dataset, tmp_path, capsys):

@@ -46,7 +46,7 @@ def test_resuming_a_finished_run_changes_nothing(tiny_dataset, tmp_path):
     before = snapshot(result.run_dir)
     again = train(config(tiny_dataset, tmp_path, resume=str(result.run_dir)), progress=False)
     assert snapshot(result.run_dir) == before
-    assert again.step == 20 and again.metrics == {k: v for k, v in result.metrics.items()}
+    assert again.step == 20 and again.metrics == dict(result.metrics.items())
 
 
 def test_logs_after_a_resume_hold_each_step_once(tiny_dataset, tmp_path):

@@ -73,7 +73,7 @@ class HighwaySuite:
     def max_ticks(self) -> int:
         return int(self.expert_pose.shape[1])
 
-    def to(self, device) -> "HighwaySuite":
+    def to(self, device) -> HighwaySuite:
         return self  # simulated on the CPU by highway-env
 
     def actor_path(self, scene: int) -> list[list[float]] | None:

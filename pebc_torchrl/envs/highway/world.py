@@ -20,7 +20,12 @@ from pebc_torchrl.envs.expert import expert_futures, fit_cached
 from pebc_torchrl.envs.highway import sim
 from pebc_torchrl.envs.highway.env import HighwayDrivingEnv
 from pebc_torchrl.envs.highway.suites import DEFAULT_RUNS, PRIMING_TICKS, HighwaySuite, build_highway_suite
-from pebc_torchrl.envs.highway.testbed import DEFAULT_HIGHWAY_TESTBED, HIGHWAY_TESTBEDS, get_highway_testbed
+from pebc_torchrl.envs.highway.testbed import (
+    DEFAULT_HIGHWAY_TESTBED,
+    HIGHWAY_TESTBEDS,
+    HighwayTestbed,
+    get_highway_testbed,
+)
 from pebc_torchrl.envs.world import World
 from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.vocabulary import ActionVocabulary
