@@ -428,7 +428,7 @@ class RewardTransform(Transform):
         tensor([[-5.]])
     """
 
-    def __init__(self, vocabulary: ActionVocabulary, **weights: float) -> None:
+    def __init__(self, vocabulary: ActionVocabulary, **weights: float | None) -> None:
         allowed = {"w_imitation", "w_event", "c_collision", "c_off_road", "c_off_route", "huber_delta", "d_max"}
         unknown = set(weights) - allowed
         if unknown:

@@ -1,3 +1,3 @@
-"""The package version (one place: setup.cfg reads the same number)."""
+"""The package version (one place: pyproject.toml reads the same number)."""
 
-__version__ = "0.4.0"
+__version__ = "0.5.0"

@@ -32,5 +32,10 @@ def main(argv=None):
         fail(str(err).splitlines()[0], 1)
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``pebc-build-dataset`` console script: the command line of ``sys.argv``."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

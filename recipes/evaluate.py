@@ -101,5 +101,10 @@ def main(argv=None) -> dict:
     return result.metrics
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``pebc-evaluate`` console script: the command line of ``sys.argv``."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

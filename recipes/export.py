@@ -113,5 +113,10 @@ def main(argv=None) -> dict:
     return report
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``pebc-export`` console script: the command line of ``sys.argv``."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -56,5 +56,10 @@ def main(argv=None) -> list[Path]:
     return paths
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``pebc-plot`` console script: the command line of ``sys.argv``."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

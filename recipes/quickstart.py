@@ -261,5 +261,10 @@ def _main(cfg: QuickstartConfig, argv) -> dict[str, dict]:
     return evals
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``pebc-quickstart`` console script: the command line of ``sys.argv``."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -69,5 +69,10 @@ def main(argv=None) -> OfflineDataset:
     return dataset
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``pebc-relabel`` console script: the command line of ``sys.argv``."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

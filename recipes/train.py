@@ -99,5 +99,10 @@ def main(cfg: TrainConfig) -> TrainResult:
         fail(str(err).splitlines()[0], 1)
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``pebc-train`` console script: the command line of ``sys.argv``."""
     main(parse_config())
+
+
+if __name__ == "__main__":
+    cli()

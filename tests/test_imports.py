@@ -29,6 +29,7 @@ LAYERS = {
     "training": 5,
     "export": 6,
     "study": 6,
+    "__main__": 7,  # the console jobs: the recipes over every layer
 }
 
 

@@ -47,7 +47,50 @@ def test_the_generated_module_is_the_package_loss(tmp_path, make_network, make_b
         torch.testing.assert_close(outs[0][key], outs[1][key])
 
 
+def _checkout(tmp_path: Path) -> Path:
+    """A pytorch/rl checkout's files the pull request edits (the installed torchrl's objectives ``__init__``)."""
+    checkout = tmp_path / "rl"
+    objectives, docs = checkout / "torchrl" / "objectives", checkout / "docs" / "source" / "reference"
+    objectives.mkdir(parents=True)
+    (checkout / "test" / "objectives").mkdir(parents=True)
+    docs.mkdir(parents=True)
+    shutil.copyfile(Path(torchrl.objectives.__file__), objectives / "__init__.py")
+    (docs / "objectives_offline.rst").write_text(
+        "    DiscreteCQLLoss\n    IQLLoss\n    DiscreteIQLLoss\n    TD3BCLoss\n"
+    )
+    return checkout
+
+
+def test_the_new_files_pass_torchrls_pre_commit_hooks(tmp_path):
+    """ufmt (black 22.3.0, usort 1.0.3), flake8 (bugbear, comprehensions, print) and pydocstyle, at TorchRL's pins,
+    with the flake8 and pydocstyle sections of TorchRL's setup.cfg."""
+    for tool in ("ufmt", "flake8", "pydocstyle"):
+        pytest.importorskip(tool, reason="TorchRL's hooks: pip install -e '.[pr]'")
+    checkout = _checkout(tmp_path)
+    written = make_pr.write_pull_request(checkout)
+    assert make_pr.check_hooks(checkout, [written[0], written[-1]]) == []
+    # and a file they refuse is reported, not passed
+    bad = checkout / "torchrl" / "objectives" / "bad.py"
+    bad.write_text("def f( x ):\n  return x\n")
+    findings = make_pr.check_hooks(checkout, [bad])
+    assert [f.split(":")[0] for f in findings] == ["ufmt", "flake8", "pydocstyle"]
+
+
+def test_the_description_follows_torchrls_template_and_reads_the_benchmarks():
+    text = make_pr.pull_request_description()
+    headings = [line for line in text.splitlines() if line.startswith("## ")]
+    assert headings == [
+        "## Description",
+        "## Motivation and Context",
+        "## Types of changes",
+        "## Implemented Tasks",
+        "## Checklist",
+    ]
+    assert "| PEBCLoss | " in text and "| DiscreteCQLLoss | " in text and "| PEBC* | " in text
+
+
 def test_the_checkouts_files_are_edited_once_in_torchrls_layout(tmp_path):
+    pytest.importorskip("ufmt", reason="the new files are formatted by TorchRL's hooks: pip install -e '.[pr]'")
     checkout = tmp_path / "rl"
     objectives, docs = checkout / "torchrl" / "objectives", checkout / "docs" / "source" / "reference"
     objectives.mkdir(parents=True)

@@ -63,6 +63,34 @@ RENAMES = (
 )
 
 
+#: TorchRL's pre-commit hooks for the new files, at the versions its .pre-commit-config.yaml pins (the ``pr`` extra)
+HOOKS = (
+    "ufmt==2.8.0",
+    "black==22.3.0",
+    "usort==1.0.3",
+    "libcst==1.0.1",
+    "flake8==6.1.0",
+    "flake8-bugbear==22.10.27",
+    "flake8-comprehensions==3.10.1",
+    "flake8-print==4.0.1",
+    "pydocstyle==6.3.0",
+)
+#: the flake8 and pydocstyle sections of TorchRL's setup.cfg, for a checkout without one (a test's)
+TORCHRL_SETUP_CFG = """[flake8]
+max-line-length = 79
+ignore = E203, E402, W503, W504, E501, E231
+per-file-ignores =
+    __init__.py: F401, F403, F405
+    test_*.py: F841, E731, E266
+extend-select = B901, C401, C408, C409
+
+[pydocstyle]
+match = .*\\.py
+convention = google
+add-ignore = D100, D104, D105, D107, D102
+"""
+
+
 class PullRequestError(RuntimeError):
     """A source or a checkout the script cannot rewrite as it expects (the message names the line or the file)."""
 
@@ -177,8 +205,46 @@ def add_exports(init: Path) -> None:
     init.write_text(text)
 
 
+def _tool(module: str, *args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    if importlib.util.find_spec(module) is None:
+        raise PullRequestError(
+            f"{module} is not installed: TorchRL's pre-commit hooks run at its pinned versions "
+            f"(pip install -e '.[pr]': {' '.join(HOOKS)})"
+        )
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, cwd=cwd)
+
+
+def format_files(paths: list[Path]) -> None:
+    """Formats new files as TorchRL's ufmt hook does (usort, then black, at TorchRL's pinned versions)."""
+    out = _tool("ufmt", "format", *map(str, paths))
+    if out.returncode != 0:
+        raise PullRequestError(f"ufmt could not format {[str(p) for p in paths]}: {out.stderr.strip()[-500:]}")
+
+
+def check_hooks(checkout: Path, paths: list[Path]) -> list[str]:
+    """The findings of TorchRL's ufmt (check), flake8 and pydocstyle hooks on ``paths``, with the checkout's
+    setup.cfg (TorchRL's own sections where it has none); empty when they pass."""
+    config = checkout / "setup.cfg"
+    if not config.exists():
+        config = Path(tempfile.mkdtemp(prefix="torchrl_cfg_")) / "setup.cfg"
+        config.write_text(TORCHRL_SETUP_CFG)
+    files = [str(p) for p in paths]
+    library = [str(p) for p in paths if "torchrl" in p.relative_to(checkout).parts[:1]]  # pydocstyle: torchrl/
+    findings = []
+    for name, args in (
+        ("ufmt", ("check", *files)),
+        ("flake8", (f"--config={config}", *files)),
+        ("pydocstyle", (f"--config={config}", *library)),
+    ):
+        out = _tool(name, *args, cwd=checkout)
+        if out.returncode != 0:
+            findings.append(f"{name}: {(out.stdout + out.stderr).strip()}")
+    return findings
+
+
 def write_pull_request(checkout: Path) -> list[Path]:
-    """Writes the change into ``checkout`` (a pytorch/rl working tree); returns the files it wrote."""
+    """Writes the change into ``checkout`` (a pytorch/rl working tree), the new files formatted as TorchRL's hooks
+    want them; returns the files it wrote."""
     objectives = checkout / "torchrl" / "objectives"
     if not (objectives / "__init__.py").exists():
         raise PullRequestError(f"{checkout}: not a pytorch/rl checkout (no torchrl/objectives/__init__.py)")
@@ -190,7 +256,101 @@ def write_pull_request(checkout: Path) -> list[Path]:
     docs.write_text(_insert(text, r"^    PEBCLoss$", "    ActorWeightRamp", "after", docs))
     test = checkout / "test" / "objectives" / "test_pebc.py"
     shutil.copyfile(HERE / "test_pebc.py", test)
+    format_files([module, test])
     return [module, objectives / "__init__.py", docs, test]
+
+
+def pull_request_description(results: Path = ROOT / "benchmarks" / "results") -> str:
+    """The pull request's text in TorchRL's template (.github/PULL_REQUEST_TEMPLATE.md), its numbers read from this
+    project's committed benchmarks: the loss's speed beside DiscreteCQL's and DiscreteIQL's, and the closed-loop
+    study's rows."""
+    import json
+
+    speed = [r for r in json.loads((results / "loss_throughput.json").read_text()) if not r["compiled"]]
+    pebc = next(r for r in speed if r["loss"] == "pebc")
+    rows = [r for r in speed if r["batch_size"] == pebc["batch_size"] and r["num_actions"] == pebc["num_actions"]]
+    names = {
+        "pebc": "PEBCLoss",
+        "dcql_fixed": "DiscreteCQLLoss (target fixed)",
+        "dcql_stock": "DiscreteCQLLoss",
+        "diql": "DiscreteIQLLoss",
+    }
+    speed_lines = [
+        f"| {names.get(r['loss'], r['loss'])} | {r['updates_per_s']:.1f} | {r['ratio_to_pebc']:.2f} |" for r in rows
+    ]
+    study = json.loads((results / "closed_loop_v2.json").read_text())
+    main = study["tables"]["main"]
+    study_lines = [
+        f"| {name} | {main[name]['SRC']['mean']:.3f} | {main[name]['RC_gen']['mean']:.3f} | "
+        f"{main[name]['CR_safe']['mean']:.3f} |"
+        for name in ("IL + expert BC*", "PEBC*", "PEBC†", "DiscreteCQL fixed*", "DiscreteIQL*")
+        if name in main
+    ]
+    return "\n".join(
+        [
+            "## Description",
+            "",
+            "Adds `PEBCLoss` and `ActorWeightRamp` (`torchrl/objectives/pebc.py`): the offline actor-critic loss of "
+            "*Pseudo-Expert Regularized Offline RL for End-to-End Autonomous Driving* (Noguchi & Yamamoto, CVPR 2026 "
+            "Findings, arXiv 2512.18662) for a discrete action vocabulary: a TD critic against an EMA target network, "
+            "an off-policy policy-gradient actor (exact over the vocabulary, or the paper's sampled form), behaviour "
+            "cloning toward a pseudo-expert action (or the dataset's), and the paper's exponential actor-weight ramp, "
+            "as a `SoftUpdate`-like stepper whose state lives in the loss's buffers.",
+            "",
+            "API: `PEBCLoss(network, *, alpha=0.1, bc_target='pseudo_expert', actor_objective='expected', ...)`, with "
+            "`network` one `TensorDictModule` writing `logits` and `action_value` [*B, K]; keys through "
+            "`_AcceptedKeys` and `set_keys`; `make_value_estimator` (TD0, TD1, TD(lambda); GAE and V-trace refused: "
+            "the critic is Q(s, a)); `loss_critic`, `loss_actor`, `loss_bc` and detached diagnostics; priority "
+            "weights and loss masks through `_reduce_loss`. Docs: the offline losses' autosummary.",
+            "",
+            "## Motivation and Context",
+            "",
+            "The paper's code is not public; this is the loss of the first public implementation (pebc_torchrl), "
+            "where it is tested against exact solutions of small MDPs and benchmarked in closed loop against "
+            "TorchRL's DiscreteCQLLoss and DiscreteIQLLoss on the same data and network.",
+            "",
+            "- [ ] I have raised an issue to propose this change ([required](CONTRIBUTING.md) for new features and bug "
+            "fixes)",
+            "",
+            "## Types of changes",
+            "",
+            "- [ ] Bug fix (non-breaking change which fixes an issue)",
+            "- [x] New feature (non-breaking change which adds core functionality)",
+            "- [ ] Breaking change (fix or feature that would cause existing functionality to change)",
+            "- [x] Documentation (update in the documentation)",
+            "- [ ] Example (update in the folder of examples)",
+            "",
+            "## Implemented Tasks",
+            "",
+            "- [x] `torchrl/objectives/pebc.py`: `PEBCLoss`, `ActorWeightRamp`; exported from `torchrl.objectives`",
+            "- [x] `test/objectives/test_pebc.py`: TorchRL's loss mechanics (`LossModuleTestBase`), every value "
+            "estimator, gradient isolation of each term, the target network used, the formulas against a plain-torch "
+            "reference, weighted reduction",
+            "- [x] `docs/source/reference/objectives_offline.rst`",
+            "",
+            "Benchmark against DiscreteCQL (pebc_torchrl's `benchmarks/loss_throughput.py`, one CPU thread, "
+            f"K = {pebc['num_actions']}, batch {pebc['batch_size']}, updates/s, eager):",
+            "",
+            "| loss | updates/s | ratio to PEBCLoss |",
+            "|---|---|---|",
+            *speed_lines,
+            "",
+            f"Closed loop (pebc_torchrl's toy driving world, `{study['command']}`, seeds {study['seeds']}; SRC = "
+            "RC_gen (1 - CR_safe), the paper's summary):",
+            "",
+            "| row | SRC | RC_gen | CR_safe |",
+            "|---|---|---|---|",
+            *study_lines,
+            "",
+            "## Checklist",
+            "",
+            "- [ ] I have read the [CONTRIBUTION](CONTRIBUTING.md) guide (**required**)",
+            "- [x] My change requires a change to the documentation.",
+            "- [x] I have updated the tests accordingly (*required for a bug fix or a new feature*).",
+            "- [x] I have updated the documentation accordingly.",
+            "",
+        ]
+    )
 
 
 def run_tests(checkout: Path, pytest_args: list[str]) -> int:
@@ -237,6 +397,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("checkout", type=Path, help="a pytorch/rl working tree")
     parser.add_argument("--test", action="store_true", help="run the pull request's tests on the installed torchrl")
     parser.add_argument("--patch", type=Path, help="also write the change as a patch (git diff) to this file")
+    parser.add_argument("--description", type=Path, help="also write the pull request's description to this file")
     argv = sys.argv[1:] if argv is None else argv
     pytest_args = argv[argv.index("--") + 1 :] if "--" in argv else []  # after --: pytest's own
     args = parser.parse_args(argv[: len(argv) - len(pytest_args) - bool(pytest_args or "--" in argv)])
@@ -244,6 +405,14 @@ def main(argv: list[str] | None = None) -> int:
         written = write_pull_request(args.checkout)
         for path in written:
             print(f"wrote {path}")
+        findings = check_hooks(args.checkout, [written[0], written[-1]])
+        if findings:
+            raise PullRequestError("TorchRL's pre-commit hooks refuse the new files:\n" + "\n".join(findings))
+        print("TorchRL's ufmt, flake8 and pydocstyle hooks pass on the new files")
+        if args.description:
+            description = pull_request_description()
+            args.description.write_text(description)
+            print(f"wrote {args.description}")
         if args.patch:
             subprocess.run(["git", "-C", str(args.checkout), "add", "-N", *map(str, written)], check=True)
             diff = subprocess.run(

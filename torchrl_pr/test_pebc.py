@@ -12,7 +12,7 @@ import contextlib
 
 import pytest
 import torch
-from _objectives_common import LossModuleTestBase, _check_td_steady
+from _objectives_common import _check_td_steady, LossModuleTestBase
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
@@ -36,14 +36,22 @@ class TestPEBC(LossModuleTestBase):
         "priority_weight": "priority_weight",
     }
 
-    def _create_mock_actor_critic(self, obs_dim=3, action_dim=4, device="cpu", observation_key="observation"):
+    def _create_mock_actor_critic(
+        self, obs_dim=3, action_dim=4, device="cpu", observation_key="observation"
+    ):
         # any module that writes both heads; here a linear actor and a linear critic
         return TensorDictSequential(
-            TensorDictModule(nn.Linear(obs_dim, action_dim), [observation_key], ["logits"]),
-            TensorDictModule(nn.Linear(obs_dim, action_dim), [observation_key], ["action_value"]),
+            TensorDictModule(
+                nn.Linear(obs_dim, action_dim), [observation_key], ["logits"]
+            ),
+            TensorDictModule(
+                nn.Linear(obs_dim, action_dim), [observation_key], ["action_value"]
+            ),
         ).to(device)
 
-    def _create_mock_data_pebc(self, batch=(2,), obs_dim=3, action_dim=4, device="cpu", keys=None):
+    def _create_mock_data_pebc(
+        self, batch=(2,), obs_dim=3, action_dim=4, device="cpu", keys=None
+    ):
         keys = {**self.default_keys, **(keys or {})}
         done = torch.zeros(*batch, 1, dtype=torch.bool)
         return TensorDict(
@@ -79,17 +87,29 @@ class TestPEBC(LossModuleTestBase):
         torch.manual_seed(self.seed)
         net = self._create_mock_actor_critic(device=device)
         loss_fn = PEBCLoss(net)
-        if td_est in (ValueEstimators.GAE, ValueEstimators.MAGAE, ValueEstimators.VTrace):
-            with pytest.raises(NotImplementedError, match="PEBCLoss"):  # a refusal that names the loss
+        if td_est in (
+            ValueEstimators.GAE,
+            ValueEstimators.MAGAE,
+            ValueEstimators.VTrace,
+        ):
+            with pytest.raises(
+                NotImplementedError, match="PEBCLoss"
+            ):  # a refusal that names the loss
                 loss_fn.make_value_estimator(td_est)
             return
         if td_est is not None:
             loss_fn.make_value_estimator(td_est)
         SoftUpdate(loss_fn, eps=0.5)
         slices = td_est in (ValueEstimators.TD1, ValueEstimators.TDLambda)
-        td = self._create_seq_mock_data_pebc(device=device) if slices else self._create_mock_data_pebc(device=device)
+        td = (
+            self._create_seq_mock_data_pebc(device=device)
+            if slices
+            else self._create_mock_data_pebc(device=device)
+        )
         with (
-            pytest.warns(UserWarning, match="make_value_estimator") if td_est is None else contextlib.nullcontext(),
+            pytest.warns(UserWarning, match="make_value_estimator")
+            if td_est is None
+            else contextlib.nullcontext(),
             _check_td_steady(td),
         ):
             loss = loss_fn(td)
@@ -114,7 +134,10 @@ class TestPEBC(LossModuleTestBase):
         ramp.step(100)
         loss_fn2 = PEBCLoss(self._create_mock_actor_critic(device=device))
         loss_fn2.load_state_dict(loss_fn.state_dict())
-        assert loss_fn2.actor_weight == loss_fn.actor_weight and loss_fn2.actor_weight_step == 100
+        assert (
+            loss_fn2.actor_weight == loss_fn.actor_weight
+            and loss_fn2.actor_weight_step == 100
+        )
 
     @pytest.mark.parametrize("n", range(1, 4))
     @pytest.mark.parametrize("device", get_default_devices())
@@ -129,11 +152,16 @@ class TestPEBC(LossModuleTestBase):
             loss_ms = loss_fn(ms_td)
         with torch.no_grad():
             loss = loss_fn(td)
-        same = all(torch.allclose(loss[k], loss_ms[k], atol=1e-5) for k in ("loss_critic", "loss_actor", "loss_bc"))
+        same = all(
+            torch.allclose(loss[k], loss_ms[k], atol=1e-5)
+            for k in ("loss_critic", "loss_actor", "loss_bc")
+        )
         assert same == (n == 1)
         sum(item for key, item in loss_ms.items() if key.startswith("loss_")).backward()
 
-    @pytest.mark.parametrize("td_est", [ValueEstimators.TD1, ValueEstimators.TD0, ValueEstimators.TDLambda])
+    @pytest.mark.parametrize(
+        "td_est", [ValueEstimators.TD1, ValueEstimators.TD0, ValueEstimators.TDLambda]
+    )
     def test_pebc_tensordict_keys(self, td_est):
         loss_fn = PEBCLoss(self._create_mock_actor_critic())
         self.tensordict_keys_test(loss_fn, default_keys=self.default_keys)
@@ -144,10 +172,16 @@ class TestPEBC(LossModuleTestBase):
         }
         self.set_advantage_keys_through_loss_test(loss_fn, td_est, key_mapping)
 
-    @pytest.mark.parametrize("td_est", [ValueEstimators.TD1, ValueEstimators.TD0, ValueEstimators.TDLambda])
+    @pytest.mark.parametrize(
+        "td_est", [ValueEstimators.TD1, ValueEstimators.TD0, ValueEstimators.TDLambda]
+    )
     def test_pebc_tensordict_run(self, td_est):
         torch.manual_seed(self.seed)
-        tensor_keys = {"action": "action_test", "pseudo_expert_action": "a_E", "priority": "priority_test"}
+        tensor_keys = {
+            "action": "action_test",
+            "pseudo_expert_action": "a_E",
+            "priority": "priority_test",
+        }
         loss_fn = PEBCLoss(self._create_mock_actor_critic())
         loss_fn.set_keys(**tensor_keys)
         loss_fn.make_value_estimator(td_est)
@@ -161,7 +195,9 @@ class TestPEBC(LossModuleTestBase):
     @pytest.mark.parametrize("reward_key", ["reward", "reward2"])
     @pytest.mark.parametrize("done_key", ["done", "done2"])
     @pytest.mark.parametrize("terminated_key", ["terminated", "terminated2"])
-    def test_pebc_notensordict(self, observation_key, reward_key, done_key, terminated_key):
+    def test_pebc_notensordict(
+        self, observation_key, reward_key, done_key, terminated_key
+    ):
         loss = PEBCLoss(self._create_mock_actor_critic(observation_key=observation_key))
         loss.make_value_estimator(ValueEstimators.TD0)
         SoftUpdate(loss, eps=0.5)
@@ -176,8 +212,17 @@ class TestPEBC(LossModuleTestBase):
             "pseudo_expert_action": torch.randint(4, (2,)),
         }
         # "pseudo_expert_action" holds underscores: the batch is built by hand, not by unflatten_keys("_")
-        td = TensorDict({k: v for k, v in kwargs.items() if not k.startswith("next_")}, [2])
-        td["next"] = TensorDict({k.removeprefix("next_"): v for k, v in kwargs.items() if k.startswith("next_")}, [2])
+        td = TensorDict(
+            {k: v for k, v in kwargs.items() if not k.startswith("next_")}, [2]
+        )
+        td["next"] = TensorDict(
+            {
+                k.removeprefix("next_"): v
+                for k, v in kwargs.items()
+                if k.startswith("next_")
+            },
+            [2],
+        )
         loss_val = loss(**kwargs)
         loss_val_td = loss(td)
         for key, value in zip(loss.out_keys, loss_val):
@@ -192,7 +237,9 @@ class TestPEBC(LossModuleTestBase):
         td = self._create_mock_data_pebc()
         loss = loss_fn(td)
         for key in ("loss_critic", "loss_actor", "loss_bc"):
-            assert loss[key].shape == (td.shape if reduction == "none" else torch.Size([]))
+            assert loss[key].shape == (
+                td.shape if reduction == "none" else torch.Size([])
+            )
 
     @pytest.mark.parametrize("alpha", [0.1, 2.0])
     def test_pebc_formulas(self, alpha, gamma=0.9):
@@ -201,7 +248,9 @@ class TestPEBC(LossModuleTestBase):
         # weight); L_bc = -log pi(a_E|s); both actor terms scaled by the actor weight
         torch.manual_seed(self.seed)
         net = self._create_mock_actor_critic()
-        loss_fn = PEBCLoss(net, alpha=alpha).make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+        loss_fn = PEBCLoss(net, alpha=alpha).make_value_estimator(
+            ValueEstimators.TD0, gamma=gamma
+        )
         SoftUpdate(loss_fn, eps=0.5)
         ActorWeightRamp(loss_fn).step(1000)
         td = self._create_mock_data_pebc(batch=(8,))
@@ -209,15 +258,24 @@ class TestPEBC(LossModuleTestBase):
         td["next", "done"][:2] = True
         out = loss_fn(td.clone())
         with torch.no_grad():
-            heads, nxt = net(td.select("observation").clone()), net(td["next"].select("observation").clone())
+            heads, nxt = net(td.select("observation").clone()), net(
+                td["next"].select("observation").clone()
+            )
             value = (nxt["logits"].softmax(-1) * nxt["action_value"]).sum(-1)
-            y = td["next", "reward"].squeeze(-1) + gamma * (~td["next", "terminated"]).squeeze(-1).float() * value
+            y = (
+                td["next", "reward"].squeeze(-1)
+                + gamma * (~td["next", "terminated"]).squeeze(-1).float() * value
+            )
             q = heads["action_value"].gather(-1, td["action"].unsqueeze(-1)).squeeze(-1)
             pi = heads["logits"].softmax(-1)
-            advantage = heads["action_value"] - (pi * heads["action_value"]).sum(-1, keepdim=True)
+            advantage = heads["action_value"] - (pi * heads["action_value"]).sum(
+                -1, keepdim=True
+            )
             log_pi = heads["logits"].log_softmax(-1)
             weight = float(loss_fn.actor_weight)
             torch.testing.assert_close(out["loss_critic"], (q - y).pow(2).mean())
-            torch.testing.assert_close(out["loss_actor"], weight * -(pi * advantage * log_pi).sum(-1).mean())
+            torch.testing.assert_close(
+                out["loss_actor"], weight * -(pi * advantage * log_pi).sum(-1).mean()
+            )
             bc = -log_pi.gather(-1, td["pseudo_expert_action"].unsqueeze(-1)).mean()
             torch.testing.assert_close(out["loss_bc"], weight * alpha * bc)

@@ -19,7 +19,7 @@ import shutil
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -118,21 +118,18 @@ def il_bases(
                 bases["vad"] = TensorDictModule(planner.eval(), in_keys=["observation"], out_keys=["waypoints"])
             else:
                 bases["vad"] = train_il_planner(suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
-                _save(bases["vad"].module.state_dict(), path, created)
+                _save(cast(torch.nn.Module, bases["vad"].module).state_dict(), path, created)
     if "vadv2" in kinds:
         path = cache / f"vadv2_s{cfg.scenes}_k{len(vocabulary)}_t{cfg.il_steps}_seed{cfg.seed}{_testbed_tag(cfg)}.pt"
         torch.manual_seed(cfg.seed)
-        network = TensorDictModule(
-            MLPActorCritic(get_world(cfg.world).observation_dim, len(vocabulary), hidden_dim=256),
-            in_keys=["observation"],
-            out_keys=["logits", "action_value"],
-        )
+        classifier = MLPActorCritic(get_world(cfg.world).observation_dim, len(vocabulary), hidden_dim=256)
+        network = TensorDictModule(classifier, in_keys=["observation"], out_keys=["logits", "action_value"])
         with locked(path):
             if path.exists():
-                network.module.load_state_dict(torch.load(path, weights_only=True))
+                classifier.load_state_dict(torch.load(path, weights_only=True))
             else:
                 train_il_classifier(network, vocabulary, suite, steps=cfg.il_steps, seed=cfg.seed, progress=verbose)
-                _save(network.module.state_dict(), path, created)
+                _save(classifier.state_dict(), path, created)
         bases["vadv2"] = network.eval()
     return bases
 

@@ -140,7 +140,7 @@ def run_sweep(
         if not alive.any():
             break
         td = step_mdp(td)
-    return torch.cat(chunks, 0)
+    return TensorDict.cat(chunks, 0)
 
 
 def _starts(suite) -> list[tuple[int, int]]:
@@ -214,4 +214,4 @@ def collect(
             )
 
         parts += run_jobs(job, [(first,) for first in range(0, suite.num_scenes, chunk)], workers=workers)
-    return torch.cat(parts, 0)
+    return TensorDict.cat(parts, 0)

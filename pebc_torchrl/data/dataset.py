@@ -27,7 +27,7 @@ import math
 import os
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -540,7 +540,7 @@ class OfflineDataset:
         The weights are checked first (finite numbers); the new labels are written beside the old
         ones, checked (finite rewards, actions in range), and only then swapped in, with the metadata.
         """
-        weights = dict(
+        weights: dict[str, Any] = dict(
             w_imitation=w_imitation,
             w_event=w_event,
             c_collision=c_collision,
@@ -577,9 +577,9 @@ class OfflineDataset:
                 batch_size=rows.shape,
             )
             label_rewards(chunk, self.vocabulary, **weights)
-            parts.append(chunk.select(*LABEL_KEYS))
+            parts.append(chunk.select(*cast(list[Any], list(LABEL_KEYS))))
         return self._write_labels(
-            torch.cat(parts, 0), reward=weights, pseudo_expert={"forward_only": bool(forward_only)}
+            TensorDict.cat(parts, 0), reward=weights, pseudo_expert={"forward_only": bool(forward_only)}
         )
 
     def _write_labels(self, labels: TensorDict, **metadata) -> OfflineDataset:

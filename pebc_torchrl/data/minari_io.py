@@ -42,7 +42,7 @@ import os
 import shutil
 import warnings
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -138,7 +138,7 @@ def to_minari(
     for rows in torch.arange(len(order)).split(counts.tolist()):
         ep = data[rows]
         n = len(rows)
-        observations = torch.cat([ep["observation"], ep["next", "observation"][-1:]]).numpy()
+        observations: Any = torch.cat([ep["observation"], ep["next", "observation"][-1:]]).numpy()
         if frames is not None:
             index = torch.cat([ep["pixel_index"], ep["next", "pixel_index"][-1:]])
             observations = {"observation": observations, "pixels": frames[index].numpy()}
@@ -167,7 +167,7 @@ def to_minari(
             )
         )
     obs_dim = int(td["observation"].shape[-1])
-    observation_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+    observation_space: gym.Space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
     if frames is not None:
         observation_space = gym.spaces.Dict(
             {"observation": observation_space, "pixels": gym.spaces.Box(0, 255, tuple(frames.shape[1:]), np.uint8)}
@@ -267,7 +267,7 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
             pixels = torch.as_tensor(ep.observations["pixels"])
         obs = torch.as_tensor(ep.observations["observation"] if pixels is not None else ep.observations)
         pose = torch.as_tensor(info["ego_pose"])
-        step = {
+        step: dict = {
             "observation": obs[:-1],
             "action": torch.as_tensor(ep.actions, dtype=torch.int64),
             "ego_pose": pose[:-1],
@@ -285,7 +285,7 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
         step["next"]["done"] = step["next"]["terminated"] | step["next"]["truncated"]
         if pixels is not None:
             step["pixels"], step["next"]["pixels"] = pixels[:-1], pixels[1:]
-        labels = None
+        labels: dict | None = None
         if "pseudo_expert_action" in info:
             labels = {
                 "pseudo_expert_action": torch.as_tensor(info["pseudo_expert_action"][:-1], dtype=torch.int64),
@@ -299,7 +299,7 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
                 },
             }
         parts.append((TensorDict(step, batch_size=[n]), None if labels is None else TensorDict(labels, batch_size=[n])))
-    steps = torch.cat([p[0] for p in parts])
+    steps = TensorDict.cat([p[0] for p in parts])
     order = torch.argsort(steps["row"])
     if not torch.equal(steps["row"][order], torch.arange(len(order))):
         raise DatasetError(f"Minari dataset {dataset_id!r}: its 'row' infos are not a permutation of the rows")
@@ -313,7 +313,7 @@ def read_minari(dataset_id: str, root: str | os.PathLike | None = None) -> Minar
     metadata = {
         k: v for k, v in meta["pebc_metadata"].items() if k not in {*REQUIRED_METADATA, "reward", "pseudo_expert"}
     }
-    labels = None if parts[0][1] is None else torch.cat([p[1] for p in parts])[order]
+    labels = None if parts[0][1] is None else TensorDict.cat([p[1] for p in parts if p[1] is not None])[order]
     return MinariContents(
         transitions,
         (

@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -90,7 +91,8 @@ def expert_states(suite="train", *, horizon: int = 6, progress: bool = False, pi
     """
     suite = build_suite(suite) if isinstance(suite, str) else suite
     world = world_of(suite)
-    extra = {"progress": True} if progress else {}  # a world of a user's own may predate these arguments
+    # a world of a user's own may predate these arguments
+    extra: dict[str, Any] = {"progress": True} if progress else {}
     if pixel_stack:
         if not world.RASTER:
             raise ValueError(f"the {world.name} world renders no raster: its expert states have no pixels")

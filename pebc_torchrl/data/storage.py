@@ -124,7 +124,7 @@ METADATA_BYTES = 64 * 2**10  # metadata.json, the vocabulary, TensorDict's meta.
 def _nbytes(*tds: TensorDictBase) -> int:
     """What writing ``tds`` as memory maps takes on disk: each array rounded up to whole blocks, one more block of
     its own metadata each, and the dataset's metadata files."""
-    arrays = [value.numel() * value.element_size() for td in tds for value in td.values(True, True)]
+    arrays = [value.numel() * value.element_size() for td in tds for value in td.values(True, True)]  # type: ignore[union-attr]
     return sum(-(-n // BLOCK) * BLOCK + BLOCK for n in arrays) + METADATA_BYTES
 
 

@@ -45,9 +45,12 @@ def check_transitions(
     shape: tuple | torch.Size | None = None,
     required: bool = True,
 ) -> torch.Tensor | None:
-    """Checks ``("next", keys[role])`` for the roles ``reward`` (a float tensor) and ``done`` / ``terminated``
-    (bool tensors), each of ``shape`` when given; a missing one is a ``KeyError`` (``required``) or skipped.
-    Returns the reward (None when it is absent and not required)."""
+    """Checks the transition keys of a batch and returns its reward.
+
+    ``("next", keys[role])`` for the roles ``reward`` (a float tensor) and ``done`` / ``terminated`` (bool tensors),
+    each of ``shape`` when given; a missing one is a ``KeyError`` (``required``) or skipped. Returns the reward (None
+    when it is absent and not required).
+    """
     reward = None
     for role, key in keys.items():
         value = get_key(owner, tensordict, ("next", key)) if required else tensordict.get(("next", key), None)
@@ -69,8 +72,11 @@ def check_transitions(
 def action_index(
     owner: str, tensordict: TensorDictBase, key: NestedKey, batch_shape, num_actions: int, check_values: bool
 ) -> torch.Tensor:
-    """The action indices [*B] at ``key``: int64 [*B] or [*B, 1], or one-hot [*B, K] (TorchRL's ``GymEnv`` default,
-    read as its argmax; with ``check_values``, rows that are not one-hot are refused)."""
+    """Returns the action indices [*B] at ``key``.
+
+    The stored actions are int64 [*B] or [*B, 1], or one-hot [*B, K] (TorchRL's ``GymEnv`` default, read as its
+    argmax; with ``check_values``, rows that are not one-hot are refused).
+    """
     index = get_key(owner, tensordict, key)
     if num_actions > 1 and index.shape == (*batch_shape, num_actions):
         # one-hot actions, as TorchRL's GymEnv writes them by default (DQNLoss's "one_hot" action space)

@@ -271,7 +271,7 @@ class PEBCLoss(LossModule):
             raise ValueError(f"PEBCLoss: bc_weight must be None or a number >= 0, got {bc_weight!r}.")
         if not (isinstance(cql_weight, (int, float)) and cql_weight >= 0):
             raise ValueError(f"PEBCLoss: cql_weight must be a number >= 0, got {cql_weight!r}.")
-        self._in_keys = None
+        self._in_keys: list | None = None
         super().__init__()
         self.alpha = float(alpha)
         self.bc_target = bc_target
@@ -290,8 +290,11 @@ class PEBCLoss(LossModule):
 
     # ------------------------------------------------------------------ keys and value estimator
     def set_keys(self, **kwargs) -> None:
-        """Renames batch keys (``_AcceptedKeys``); the observation is not among them: it is the network's
-        ``in_keys`` (e.g. ``TensorDictModule(net, in_keys=["obs"], ...)``)."""
+        """Renames batch keys (``_AcceptedKeys``).
+
+        The observation is not among them: it is the network's ``in_keys`` (e.g.
+        ``TensorDictModule(net, in_keys=["obs"], ...)``).
+        """
         known = [f.name for f in dataclasses.fields(self._AcceptedKeys)]
         unknown = [k for k in kwargs if k not in known]
         if unknown:
@@ -423,14 +426,17 @@ class PEBCLoss(LossModule):
         keys = self.tensor_keys
         logits, action_value = self._run_network(tensordict, self.network_params)
         batch_shape, num_actions = logits.shape[:-1], logits.shape[-1]
-        if self._needs_rl_keys(tensordict):
-            reward = check_transitions(
+        reward = (
+            check_transitions(
                 "PEBCLoss",
                 tensordict,
                 {"reward": keys.reward, "done": keys.done, "terminated": keys.terminated},
                 shape=(*batch_shape, 1),
             )
-        else:  # BC only, on a batch of demonstrations: no reward, no next state
+            if self._needs_rl_keys(tensordict)
+            else None
+        )
+        if reward is None:  # BC only, on a batch of demonstrations: no reward, no next state
             reward = torch.zeros((*batch_shape, 1), device=logits.device)
         check = self._should_check_values()
         indices = {keys.action: action_index("PEBCLoss", tensordict, keys.action, batch_shape, num_actions, check)}
@@ -447,8 +453,10 @@ class PEBCLoss(LossModule):
         )
 
     def _needs_rl_keys(self, tensordict: TensorDictBase) -> bool:
-        """The critic runs unless the loss is BC only (``actor_objective=None``): BC only trains no critic, on
-        demonstrations with or without rewards."""
+        """Whether the critic runs: always, unless the loss is BC only (``actor_objective=None``).
+
+        BC only trains no critic, on demonstrations with or without rewards.
+        """
         return self.actor_objective is not None
 
     def _reduce_term(self, loss: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
@@ -458,8 +466,9 @@ class PEBCLoss(LossModule):
 
     # ------------------------------------------------------------------ the terms
     def critic_loss(self, tensordict: TensorDictBase, online: _Online | None = None):
-        """``(loss_critic, metadata)``: the TD loss (Q(s, a) - y)^2 against the target network
-        (+ the CQL penalty when ``cql_weight > 0``).
+        """Returns ``(loss_critic, metadata)``, the TD loss against the target network.
+
+        The loss is (Q(s, a) - y)^2 (+ the CQL penalty when ``cql_weight > 0``).
 
         Writes the per-sample squared TD error [*B, 1] into ``tensordict`` under the ``priority``
         key, as TorchRL's Q losses do. Metadata: ``td_error``, ``q_value``, ``target_value``.
@@ -467,7 +476,7 @@ class PEBCLoss(LossModule):
         online = self._online(tensordict) if online is None else online
         # ---- critic: y = r + gamma (1 - d) V'(s') with the target network
         with torch.no_grad():
-            next_logits, next_q = self._run_network(self._get(tensordict, "next"), self.target_network_params)
+            next_logits, next_q = self._run_network(tensordict.get("next"), self.target_network_params)
             if self.target_value == "expected":
                 next_value = (next_logits.softmax(-1) * next_q).sum(-1, keepdim=True)
             else:
@@ -529,8 +538,9 @@ class PEBCLoss(LossModule):
         return self.actor_weight * self._reduce_term(loss, tensordict), metadata
 
     def bc_loss(self, tensordict: TensorDictBase, online: _Online | None = None):
-        """``(loss_bc, metadata)``: w_actor * alpha * L_bc (``bc_weight * L_bc`` when given), cross-entropy toward
-        the BC target.
+        """Returns ``(loss_bc, metadata)``, the cross-entropy toward the BC target.
+
+        The loss is w_actor * alpha * L_bc (``bc_weight * L_bc`` when given).
 
         Zero (without gradient) when ``bc_target=None``. Metadata: ``bc_accuracy``.
         """
@@ -556,7 +566,7 @@ class PEBCLoss(LossModule):
         """
         online = self._online(tensordict)
         out = {}
-        metadata = {}
+        metadata: dict[str, torch.Tensor] = {}
         terms = (("loss_critic", self.critic_loss), ("loss_actor", self.actor_loss), ("loss_bc", self.bc_loss))
         for name, term in terms:
             if name == "loss_critic" and not self._needs_rl_keys(tensordict):

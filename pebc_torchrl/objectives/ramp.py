@@ -42,8 +42,10 @@ def actor_weight(
 
 
 def full_bc_weight(alpha: float, *, w_base: float = 10.0, w_max: float = 1.0, ramp: bool = True) -> float:
-    """The BC term's weight when it stands outside the ramp: ``alpha * w_base * w_max``, what the ramp gives it at
-    full weight, from the first update (``alpha`` alone without a ramp). Beyond the paper: only the RL term ramps.
+    """Returns the BC term's weight when it stands outside the ramp.
+
+    That is ``alpha * w_base * w_max``, what the ramp gives it at full weight, from the first update (``alpha`` alone
+    without a ramp). Beyond the paper: only the RL term ramps.
 
     Examples:
         >>> full_bc_weight(0.1)
@@ -145,7 +147,7 @@ class ActorWeightRamp:
         loss.register_load_state_dict_post_hook(lambda module, keys: self._sync())
 
     def _sync(self) -> None:
-        self._steps = int(self.loss.actor_weight_step)
+        self._steps = int(self._buffer("actor_weight_step"))
         self._write()
 
     @property
@@ -166,12 +168,15 @@ class ActorWeightRamp:
         """Advance the ramp by ``num_steps`` updates and write the new weight into the loss."""
         if num_steps < 0:
             raise ValueError(f"ActorWeightRamp.step: num_steps must be >= 0, got {num_steps}.")
-        self.loss.actor_weight_step.add_(num_steps)
+        self._buffer("actor_weight_step").add_(num_steps)
         self._steps += num_steps
         self._write()
 
     def _write(self) -> None:
-        self.loss.actor_weight.fill_(self.weight)
+        self._buffer("actor_weight").fill_(self.weight)
+
+    def _buffer(self, name: str) -> torch.Tensor:
+        return self.loss.get_buffer(name)
 
     def __repr__(self) -> str:
         return (

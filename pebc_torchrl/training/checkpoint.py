@@ -29,10 +29,10 @@ import os
 import pickle
 import zipfile
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple, cast
 
 import torch
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 
 from pebc_torchrl.envs.observation import OBSERVATION_DIM
 from pebc_torchrl.evaluation import GreedyPolicy
@@ -172,15 +172,15 @@ def config_of(state: dict, path: str | os.PathLike = "checkpoint") -> TrainConfi
 def make_policy(cfg: TrainConfig, acting: TensorDictModuleBase, vocabulary: ActionVocabulary):
     """The greedy policy evaluated in closed loop: argmax of the algorithm's acting head, or snapped waypoints."""
     key = get_algorithm(cfg.run.algo).acting_key
-    policy = SnappedPlanner(acting, vocabulary) if key == "waypoints" else GreedyPolicy(acting, logits_key=key)
-    policy.testbed, policy.world = (
-        cfg.data.testbed,
-        cfg.data.world,
-    )  # evaluate() refuses suites of another testbed or world
+    policy: Any = (
+        SnappedPlanner(cast(TensorDictModule, acting), vocabulary)
+        if key == "waypoints"
+        else GreedyPolicy(acting, logits_key=key)
+    )
+    # evaluate() refuses suites of another testbed or world, and renders and stacks rasters as the dataset did
+    policy.testbed, policy.world = cfg.data.testbed, cfg.data.world
     if cfg.network.kind.startswith("pixel_"):
-        policy.frame_stack = (
-            cfg.network.frame_stack
-        )  # evaluate() renders the rasters and stacks them as the dataset did
+        policy.frame_stack = cfg.network.frame_stack
     return policy
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import Transform
 
 from pebc_torchrl.cli import ConfigError
 from pebc_torchrl.data import DatasetError, OfflineDataset, expert_states
@@ -58,6 +59,8 @@ class TrainingData:
         after slice, when the batches are trajectory slices)."""
         if self.slices is not None:
             return self.slices.draw(batch_size, self.generator)
+        if self.rows is None:
+            raise ValueError("TrainingData.sample_rows: no train rows (a buffer of its own samples itself)")
         return self.rows[torch.randint(self.rows.numel(), (batch_size,), generator=self.generator)]
 
 
@@ -69,8 +72,8 @@ def check_world(cfg: TrainConfig, dataset: OfflineDataset) -> None:
             f"preset is for a dataset of your own): --preset toy --world {dataset.world} to use it"
         )
     try:
-        check_same_world(dataset.world, cfg.data.world, f"dataset {cfg.data.dataset}")
-        check_same_testbed(dataset.testbed, cfg.data.testbed, f"dataset {cfg.data.dataset}")
+        check_same_world(str(dataset.world), cfg.data.world, f"dataset {cfg.data.dataset}")
+        check_same_testbed(str(dataset.testbed), cfg.data.testbed, f"dataset {cfg.data.dataset}")
     except ValueError as err:
         raise DatasetError(str(err)) from None
 
@@ -151,7 +154,7 @@ def data_source(cfg: TrainConfig, rank: int = 0, progress: bool = False) -> Trai
                 else f"vectors: train it with network={fitting!r} (--network {fitting})"
             )
         )
-    transforms = []
+    transforms: list[Transform] = []
     # the driving reward replaces the dataset's only when asked, or on a world's unlabelled collection (whose stored
     # reward is the simulator's event cost, meant to be labelled): never a user's own rewards unasked
     if cfg.reward.relabel or dataset.reward_source == "collection":

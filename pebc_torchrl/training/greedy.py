@@ -7,6 +7,7 @@ the outputs).
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import torch
 from torch import nn
@@ -25,6 +26,9 @@ class GreedyExport(nn.Module):
     ``network`` returns a tuple (``head`` picks the acting entry: 0 logits, 1 action_value) or, with
     ``waypoints=True``, a plan [B, T, 2] that is scored by minus its squared distance to every prototype.
     """
+
+    network: nn.Module
+    prototypes: torch.Tensor
 
     def __init__(
         self,
@@ -58,7 +62,8 @@ class GreedyExport(nn.Module):
 
 def greedy_export(checkpoint: str | os.PathLike) -> tuple[GreedyExport, dict]:
     """The :class:`GreedyExport` of a training checkpoint and its metadata (algorithm, testbed, sizes)."""
-    policy, vocabulary, cfg = load_policy(checkpoint)
+    loaded, vocabulary, cfg = load_policy(checkpoint)
+    policy: Any = loaded  # a GreedyPolicy (its module) or a SnappedPlanner (its planner)
     key = get_algorithm(cfg.run.algo).acting_key
     if key == "waypoints":
         greedy = GreedyExport(policy.planner.module, vocabulary.prototypes, waypoints=True)

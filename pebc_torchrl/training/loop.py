@@ -35,10 +35,12 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 import torch.distributed as dist
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
 from torchrl.record.loggers import get_logger
 
 from pebc_torchrl.cli import ConfigError
@@ -119,7 +121,7 @@ def _diagnostics(run: _Run) -> dict[str, float]:
     if "pseudo_expert_action" in heldout.keys():
         metrics["heldout/agree_pseudo_expert"] = float((action == heldout["pseudo_expert_action"]).float().mean())
     metrics["heldout/agree_behavior"] = float((action == heldout["action"]).float().mean())
-    if hasattr(loss, "state_value"):
+    if hasattr(loss, "state_value") and data.heldout_initial is not None:
         metrics["heldout/initial_value"] = float(loss.state_value(data.heldout_initial["observation"]).mean())
     return {**metrics, **_collapse_signals(run, action)}
 
@@ -233,7 +235,7 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
     network = make_network(cfg, vocabulary, obs_dim=data.obs_dim).to(device)
     if cfg.run.init:
         load_network_weights(network, cfg.run.init)  # before the loss: the EMA target starts as this copy
-    evaluated = ()
+    evaluated: tuple = ()
     if algorithm.evaluates_policy:
         if not cfg.run.policy:
             raise ConfigError(f"--algo {cfg.run.algo} evaluates a policy: pass --policy CHECKPOINT")
@@ -333,14 +335,14 @@ class _Run:
     device: torch.device
     run_dir: Path
     step: int
-    loss: torch.nn.Module
-    acting: torch.nn.Module
-    policy: torch.nn.Module
+    loss: Any  # a LossModule (its terms and diagnostics are per algorithm)
+    acting: TensorDictModuleBase
+    policy: TensorDictModuleBase
     updater: ForeachSoftUpdate | None
     ramp: ActorWeightRamp | None
     params: list
-    optimizer: torch.optim.Optimizer
-    scheduler: torch.optim.lr_scheduler.LRScheduler
+    optimizer: torch.optim.Optimizer | None  # None: a seed's view inside train_seeds (the optimiser is shared)
+    scheduler: torch.optim.lr_scheduler.LRScheduler | None
     progress: bool
     evaluation: Callable[[torch.nn.Module], dict[str, float]] | None = None
     diag_start: dict[str, float] | None = None  # the collapse signals before the first update
@@ -351,10 +353,12 @@ def _sampler(data: TrainingData, cfg: TrainConfig) -> Callable[[], TensorDict]:
     the buffer (no prefetching thread): the same rows from the same generator, without TorchRL's per-call
     bookkeeping (~0.6 ms of a ~6 ms update at batch 8 on one CPU thread); [B, T] slices for a slice estimator."""
     direct = data.rows is not None and data.read is not None and not cfg.execution.prefetch
-    draw = (lambda: data.read(data.sample_rows(cfg.data.batch_size))) if direct else data.buffer.sample
+    read = data.read
+    draw = (lambda: read(data.sample_rows(cfg.data.batch_size))) if read is not None and direct else data.buffer.sample
     if data.slices is None:
         return draw
-    return lambda: draw().view(-1, data.slices.slice_len)  # [B, T]: the value estimator's slices
+    slice_len = data.slices.slice_len
+    return lambda: draw().view(-1, slice_len)  # [B, T]: the value estimator's slices
 
 
 def _loop(run: _Run) -> TrainResult:
@@ -368,6 +372,7 @@ def _loop(run: _Run) -> TrainResult:
         run.run_dir,
     )
     loss, policy, optimizer, scheduler, params = run.loss, run.policy, run.optimizer, run.scheduler, run.params
+    assert optimizer is not None and scheduler is not None  # a run of train() has its own
     step, generator, vocabulary = run.step, data.generator, data.vocabulary
     checkpoint_path = run_dir / "checkpoint.pt"
     logger = get_logger(cfg.run.logger, logger_name=str(run_dir), experiment_name="logs") if rank == 0 else None
@@ -485,7 +490,10 @@ def _loop(run: _Run) -> TrainResult:
             # (no host synchronisation per update): a non-finite loss stops the run at most log_every
             # updates late, and never after a checkpoint that holds its consequences
             unchecked.append((step, torch.stack([out[key].detach().float().mean() for key in algorithm.loss_keys])))
-            total = sum(out[key] for key in algorithm.loss_keys)
+            first, *rest = algorithm.loss_keys
+            total = out[first]
+            for key in rest:  # the same sum, in the same order, as Python's sum() over the terms
+                total = total + out[key]
             optimizer.zero_grad(set_to_none=True)
             total.backward()
             if world > 1:
@@ -515,7 +523,7 @@ def _loop(run: _Run) -> TrainResult:
                 if monitor is not None:
                     monitor.check()
                 metrics = {f"train/{k}": float(v.detach().mean()) for k, v in out.items()}
-                metrics["train/lr"] = scheduler.get_last_lr()[0]
+                metrics["train/lr"] = float(scheduler.get_last_lr()[0])
                 metrics["train/updates_per_s"] = (step - window_step) / max(time.perf_counter() - window_start, 1e-9)
                 bar.set_postfix(
                     {k.split("/")[1]: f"{v:.3g}" for k, v in metrics.items() if "loss_" in k}, refresh=False

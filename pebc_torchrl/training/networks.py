@@ -44,6 +44,7 @@ def make_network(cfg: TrainConfig, vocabulary: ActionVocabulary, obs_dim: int = 
     kind = cfg.network.kind.removeprefix("pixel_")
     encoder = PixelEncoder(stack=cfg.network.frame_stack) if kind != cfg.network.kind else None
     features = obs_dim + (encoder.out_dim if encoder is not None else 0)  # a pixel head reads both
+    module: torch.nn.Module
     if kind == "tabular":
         module = TabularActorCritic(obs_dim, len(vocabulary))
     elif kind in ("mlp", "mlp_prototype"):

@@ -12,6 +12,8 @@ Examples:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 
 from pebc_torchrl.training.config import TrainConfig
@@ -34,7 +36,7 @@ def _fused_kernel(params) -> bool:
     return all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
 
 
-def make_optimizer(params: list[torch.Tensor], cfg: TrainConfig) -> torch.optim.AdamW:
+def make_optimizer(params: Sequence[torch.Tensor], cfg: TrainConfig) -> torch.optim.AdamW:
     """The run's AdamW (``cfg.optim.lr``, ``cfg.optim.weight_decay``), on torch's fused kernel where the parameters
     allow it: one call per update instead of a Python loop over the tensors (3x faster at ~330k parameters on one CPU
     core; the same update to float rounding)."""

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -55,7 +55,7 @@ class Algorithm:
     name: str
     make_loss: Callable[..., torch.nn.Module]
     loss_keys: tuple[str, ...]
-    acting: Callable[[torch.nn.Module, TensorDictModule], TensorDictModule] = lambda loss, network: network
+    acting: Callable[[Any, TensorDictModule], TensorDictModule] = lambda loss, network: network
     acting_key: str = "logits"
     has_target: bool = True
     uses_ramp: bool = False

@@ -52,6 +52,7 @@ import time
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, cast
 
 import torch
 from tensordict import TensorDict
@@ -147,7 +148,10 @@ class _StackedSampler:
 
     def sample(self) -> TensorDict:
         rows = torch.stack([source.sample_rows(self.batch_size) for source in self.sources])
-        return self.sources[0].read(rows.flatten()).reshape(*rows.shape)
+        read = self.sources[0].read
+        if read is None:
+            raise ValueError("_StackedSampler: the seeds' data has no direct read of its storage")
+        return read(rows.flatten()).reshape(*rows.shape)
 
 
 @restores_threads
@@ -192,6 +196,7 @@ def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult
     if resumed[0] is not None and resumed[0]["step"] >= cfg.run.steps:
         results = []
         for run_dir, state in zip(run_dirs, resumed):
+            assert state is not None  # every seed resumes, or none (checked above)
             saved = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").exists() else {}
             results.append(TrainResult(run_dir, int(state["step"]), {k: v for k, v in saved.items() if k != "step"}))
         return results
@@ -208,12 +213,11 @@ def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult
         if c.run.init:
             load_network_weights(network, c.run.init)
         networks.append(network)
-    ensemble = TensorDictModule(
-        SeedEnsemble([n.module for n in networks]), in_keys=networks[0].in_keys, out_keys=networks[0].out_keys
-    ).to(device)
-    loss = algorithm.make_loss(cfg, ensemble, vocabulary).to(device)
+    members = SeedEnsemble([cast(torch.nn.Module, n.module) for n in networks])
+    ensemble = TensorDictModule(members, in_keys=networks[0].in_keys, out_keys=networks[0].out_keys).to(device)
+    loss: Any = algorithm.make_loss(cfg, ensemble, vocabulary).to(device)
     loss.reduction = "none"  # per-seed losses [S, B]: each seed's mean is its own objective
-    states = SeedStates(loss, ensemble.module, algorithm.make_loss(cfg, networks[0], vocabulary))
+    states = SeedStates(loss, members, algorithm.make_loss(cfg, networks[0], vocabulary))
     updater = ForeachSoftUpdate(loss, tau=cfg.loss.tau) if algorithm.has_target else None
     ramp = None
     if cfg.ramp.enabled and algorithm.uses_ramp:
@@ -234,15 +238,17 @@ def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult
     )
     step = 0
     if resumed[0] is not None:
-        loss.load_state_dict(states.stack_loss([state["loss"] for state in resumed]))
-        optimizer.load_state_dict(states.stack_optimizer([state["optimizer"] for state in resumed]))
+        states_in = [state for state in resumed if state is not None]  # all of them (checked above)
+        first = states_in[0]
+        loss.load_state_dict(states.stack_loss([state["loss"] for state in states_in]))
+        optimizer.load_state_dict(states.stack_optimizer([state["optimizer"] for state in states_in]))
         use_fused_kernel(optimizer)
-        scheduler.load_state_dict(resumed[0]["scheduler"])
-        for source, state in zip(sources, resumed):
+        scheduler.load_state_dict(first["scheduler"])
+        for source, state in zip(sources, states_in):
             source.generator.set_state(state["rng"]["buffer"])
-        torch.set_rng_state(resumed[0]["rng"]["torch"])
-        random.setstate(resumed[0]["rng"]["python"])
-        step = int(resumed[0]["step"])
+        torch.set_rng_state(first["rng"]["torch"])
+        random.setstate(first["rng"]["python"])
+        step = int(first["step"])
 
     created = [not d.exists() for d in run_dirs]
     for c, run_dir in zip(configs, run_dirs):
@@ -494,11 +500,11 @@ class _Batched:
                 # ---- logging, evaluations, checkpoints, per seed
                 if log_now:
                     rate = (step - window_step) / max(time.perf_counter() - window_start, 1e-9)
-                    values = per_seed.detach().cpu()
-                    lr = scheduler.get_last_lr()[0]
+                    losses_now = per_seed.detach().cpu()
+                    lr = float(scheduler.get_last_lr()[0])
                     for index in range(len(configs)):
                         metrics[index] = {
-                            f"train/{k}": float(values[t, index]) for t, k in enumerate(algorithm.loss_keys)
+                            f"train/{k}": float(losses_now[t, index]) for t, k in enumerate(algorithm.loss_keys)
                         }
                         metrics[index].update({"train/lr": lr, "train/updates_per_s": rate})
                 if evaluate_now:
