@@ -5,11 +5,14 @@ from TorchRL's pieces and ``PEBCLoss`` only.
     python recipes/torchrl/pebc_offline.py --dataset runs/quickstart/data --init runs/quickstart/il_cls/checkpoint.pt
     python recipes/torchrl/pebc_offline.py --dataset ... --compile --device cuda         # compiled, CUDA graphs
 
-The dataset on disk is read into a ``TensorDictReplayBuffer`` over ``LazyMemmapStorage``; the loss is ``PEBCLoss``
-with TD(0) at gamma 0.9, the EMA target ``SoftUpdate``, the actor-weight ramp ``ActorWeightRamp``; one ``update``
-closure (loss, backward, clipping, AdamW) is compiled with ``--compile`` and, on CUDA, captured by TorchRL's
-``CudaGraphModule``; metrics go through ``torchrl.record.loggers`` (CSV; TensorBoard or W&B when installed) as
-``train/...`` and ``eval/...``. The defaults are the ``toy`` preset of ``recipes/train.py``, update for update: the
+The dataset is sampled where it lies on disk: a ``TensorDictReplayBuffer`` over ``TensorStorage`` of its memory maps
+(nothing copied; batches moved to ``--device``); the loss is ``PEBCLoss`` with TD(0) at gamma 0.9, the EMA target
+``SoftUpdate``, the actor-weight ramp ``ActorWeightRamp``; the gradient step (loss, backward, clipping) is one
+closure, compiled with ``--compile`` and, on CUDA, captured by tensordict's ``CudaGraphModule``; AdamW steps outside
+it, so that the cosine schedule's learning rate, which changes every update, neither recompiles the closure nor is
+frozen into a graph. Metrics go through ``torchrl.record.loggers`` (CSV; TensorBoard or W&B when installed) as
+``train/...`` and ``eval/...``, under a run name of its own (``pebc__<seed>__<time>``), so a rerun never appends to
+an earlier run's files. The defaults are the ``toy`` preset of ``recipes/train.py``, update for update: the
 same network, loss and schedule from the same seed (a test compares their losses).
 """
 
@@ -21,14 +24,15 @@ from pathlib import Path
 from typing import Literal
 
 import torch
-from tensordict.nn import TensorDictModule
-from torchrl.data import LazyMemmapStorage, RandomSampler, TensorDictReplayBuffer
+from tensordict.nn import CudaGraphModule, TensorDictModule
+from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorStorage
 from torchrl.objectives import SoftUpdate, ValueEstimators
 from torchrl.record.loggers import get_logger
 
 from pebc_torchrl import ActorWeightRamp, MLPActorCritic, PEBCLoss
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data import OfflineDataset
+from pebc_torchrl.progress import progress_bar
 
 
 @dataclass
@@ -61,15 +65,13 @@ class Config:
 
 
 def make_replay_buffer(dataset: OfflineDataset, cfg: Config) -> TensorDictReplayBuffer:
-    """The dataset's transitions (with their labels) in a memory-mapped TorchRL buffer, sampled with replacement."""
-    buffer = TensorDictReplayBuffer(
-        storage=LazyMemmapStorage(len(dataset), scratch_dir=Path(cfg.out) / "buffer", device=cfg.device),
+    """The dataset's transitions (with their labels) as they lie on disk, sampled with replacement."""
+    return TensorDictReplayBuffer(
+        storage=TensorStorage(dataset.transitions),  # the memory maps themselves: nothing is copied
         sampler=RandomSampler(),
         batch_size=cfg.batch_size,
         generator=torch.Generator().manual_seed(cfg.seed),
     )
-    buffer.extend(dataset.transitions.select(*dataset.transitions.keys(True, True)))
-    return buffer
 
 
 def make_network(dataset: OfflineDataset, cfg: Config) -> TensorDictModule:
@@ -84,7 +86,7 @@ def make_network(dataset: OfflineDataset, cfg: Config) -> TensorDictModule:
     )
     network = TensorDictModule(module, in_keys=["observation"], out_keys=["logits", "action_value"])
     if cfg.init:
-        state = torch.load(cfg.init, map_location="cpu", weights_only=False)
+        state = torch.load(cfg.init, map_location="cpu", weights_only=True)
         network.load_state_dict(state.get("network", state))
     return network.to(cfg.device)
 
@@ -94,7 +96,7 @@ def make_loss(network: TensorDictModule, cfg: Config) -> PEBCLoss:
     return loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
 
 
-def main(cfg: Config) -> dict[str, float]:
+def main(cfg: Config) -> dict:
     dataset = OfflineDataset.load(cfg.dataset)
     buffer = make_replay_buffer(dataset, cfg)
     loss = make_loss(make_network(dataset, cfg), cfg).to(cfg.device)
@@ -102,15 +104,14 @@ def main(cfg: Config) -> dict[str, float]:
     ramp = ActorWeightRamp(loss, w_init=cfg.ramp_init, rho=cfg.ramp_rho)
     optimizer = torch.optim.AdamW(loss.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.steps)
-    logger = get_logger(cfg.logger, logger_name=cfg.out, experiment_name="pebc")
+    run_name = f"pebc__{cfg.seed}__{int(time.time())}"  # CleanRL's {algo}__{seed}__{time}: one folder per run
+    logger = get_logger(cfg.logger, logger_name=cfg.out, experiment_name=run_name)
 
-    def update(batch):
+    def gradients(batch):
         out = loss(batch)
         total = out["loss_critic"] + out["loss_actor"] + out["loss_bc"]
         total.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.grad_clip)
-        optimizer.step()
-        optimizer.zero_grad(set_to_none=True)
         return (
             out.select("loss_critic", "loss_actor", "loss_bc", "q_value", "bc_accuracy")
             .detach()
@@ -118,14 +119,15 @@ def main(cfg: Config) -> dict[str, float]:
         )
 
     if cfg.compile:
-        update = torch.compile(update, mode=None)
+        gradients = torch.compile(gradients, mode=None)
         if torch.device(cfg.device).type == "cuda":
-            from torchrl.modules import CudaGraphModule
-
-            update = CudaGraphModule(update, warmup=10, in_keys=[], out_keys=[])
+            gradients = CudaGraphModule(gradients, warmup=10, in_keys=[], out_keys=[])
+    device = torch.device(cfg.device)
     start, metrics = time.perf_counter(), {}
-    for step in range(1, cfg.steps + 1):
-        out = update(buffer.sample())
+    for step in progress_bar(iterable=range(1, cfg.steps + 1), desc="PEBC"):
+        out = gradients(buffer.sample().to(device))
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
         target_updater.step()
         ramp.step()
         scheduler.step()
@@ -154,11 +156,14 @@ def main(cfg: Config) -> dict[str, float]:
         for name, value in result.metrics["general"].items():
             metrics[f"eval/general/{name}"] = value
             logger.log_scalar(f"eval/general/{name}", value, step=cfg.steps)
-    torch.save(
-        {"network": loss.network.state_dict(), "loss": loss.state_dict(), "config": vars(cfg)},
-        Path(cfg.out) / "checkpoint.pt",
-    )
+    path = Path(cfg.out) / run_name / "checkpoint.pt"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"network": loss.network.state_dict(), "loss": loss.state_dict(), "config": vars(cfg)}, tmp)
+    tmp.replace(path)  # atomic: an interrupted save leaves no half-written checkpoint
+    metrics["checkpoint"] = str(path)
     print(" ".join(f"{k}={v:.4g}" for k, v in metrics.items() if isinstance(v, float)))
+    print(f"wrote {path}")
     return metrics
 
 

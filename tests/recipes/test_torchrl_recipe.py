@@ -6,6 +6,7 @@ import importlib.util
 import pathlib
 import sys
 
+import pytest
 import torch
 from torchrl.objectives import SoftUpdate
 
@@ -25,19 +26,43 @@ def _script():
     return sys.modules["pebc_offline"]
 
 
-def test_the_script_trains_logs_and_saves(tiny_dataset, tmp_path):
+def _run(tiny_dataset, out, **overrides):
     script = _script()
-    metrics = script.main(
-        script.Config(
-            dataset=str(tiny_dataset), steps=4, batch_size=8, log_every=2, hidden_dim=32, out=str(tmp_path / "run")
-        )
-    )
-    assert metrics["train/actor_weight"] > 0 and torch.isfinite(torch.tensor(metrics["train/loss_critic"]))
-    rows = list(
-        csv.reader((tmp_path / "run" / "pebc" / "scalars" / "train" / "loss_critic.csv").read_text().splitlines())
-    )
-    assert [int(float(r[0])) for r in rows] == [2, 4]
-    assert (tmp_path / "run" / "checkpoint.pt").exists()
+    values = dict(dataset=str(tiny_dataset), steps=4, batch_size=8, log_every=2, hidden_dim=32, out=str(out))
+    return script.main(script.Config(**{**values, **overrides}))
+
+
+def test_the_script_trains_logs_and_saves_each_run_apart(tiny_dataset, tmp_path, monkeypatch):
+    before = {p.name for p in tiny_dataset.rglob("*")}
+    clock = iter([1000.0 + i for i in range(10_000)])
+    monkeypatch.setattr(_script().time, "time", lambda: next(clock))  # two runs a second apart
+    runs = [_run(tiny_dataset, tmp_path / "run") for _ in range(2)]
+    for metrics in runs:
+        assert metrics["train/actor_weight"] > 0 and torch.isfinite(torch.tensor(metrics["train/loss_critic"]))
+        folder = pathlib.Path(metrics["checkpoint"]).parent
+        rows = list(csv.reader((folder / "scalars" / "train" / "loss_critic.csv").read_text().splitlines()))
+        assert [int(float(r[0])) for r in rows] == [2, 4]  # its own log, not appended to the other run's
+        state = torch.load(metrics["checkpoint"], weights_only=True)
+        assert set(state) == {"network", "loss", "config"}
+    assert len({pathlib.Path(m["checkpoint"]).parent for m in runs}) == 2
+    assert not any((tmp_path / "run").rglob("buffer"))  # the dataset is sampled in place, not copied
+    assert {p.name for p in tiny_dataset.rglob("*")} == before
+
+
+@pytest.mark.slow  # torch.compile's first compilation: about a minute on two CPU cores
+# dynamo reads the .grad of the loss's functional (non-leaf) parameter views while tracing: its warning, not ours
+@pytest.mark.filterwarnings("ignore:The .grad attribute of a Tensor that is not a leaf Tensor:UserWarning")
+def test_the_compiled_gradient_step_is_the_eager_one_on_cpu(tiny_dataset, tmp_path):
+    eager = _run(tiny_dataset, tmp_path / "eager", steps=3, log_every=3)
+    compiled = _run(tiny_dataset, tmp_path / "compiled", steps=3, log_every=3, compile=True)
+    for key in ("train/loss_critic", "train/loss_actor", "train/loss_bc"):
+        torch.testing.assert_close(torch.tensor(compiled[key]), torch.tensor(eager[key]), rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA graph path needs a CUDA device")
+def test_the_cuda_graph_path_trains(tiny_dataset, tmp_path):
+    metrics = _run(tiny_dataset, tmp_path / "cuda", steps=20, log_every=20, compile=True, device="cuda")
+    assert torch.isfinite(torch.tensor(metrics["train/loss_critic"]))
 
 
 def test_its_loss_is_trains_for_the_same_seed_and_data(tiny_dataset, tmp_path):
