@@ -64,6 +64,20 @@ class TrainingData:
         return self.rows[torch.randint(self.rows.numel(), (batch_size,), generator=self.generator)]
 
 
+def network_for_the_data(cfg: TrainConfig) -> TrainConfig:
+    """``cfg``, its network the pixel one when the ``own`` preset's vector network meets a dataset of rasters (the
+    preset is for a dataset of your own, whatever it holds); any other config as it is."""
+    from pebc_torchrl.training.config import PRESETS
+
+    if cfg.run.preset != "own" or cfg.network.kind != PRESETS["own"]["network"] or not cfg.data.dataset:
+        return cfg
+    try:
+        dataset = OfflineDataset.load(cfg.data.dataset)
+    except DatasetError:
+        return cfg  # data_source says what is wrong with it
+    return cfg.replace(network="pixel_" + cfg.network.kind) if dataset.observation_kind == "pixels" else cfg
+
+
 def check_world(cfg: TrainConfig, dataset: OfflineDataset) -> None:
     """A world's dataset under the config's world and testbed, or a :class:`DatasetError` naming both."""
     if not cfg.data.world:

@@ -53,7 +53,7 @@ from pebc_torchrl.threads import CpuShareMonitor, restores_threads, use_threads
 from pebc_torchrl.training.algorithms import Algorithm, get_algorithm
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import DRIVING_FIELDS, TrainConfig
-from pebc_torchrl.training.data_source import TrainingData, data_source
+from pebc_torchrl.training.data_source import TrainingData, data_source, network_for_the_data
 from pebc_torchrl.training.diagnostics import CollapseGuard, collapse_signals
 from pebc_torchrl.training.greedy import greedy_export
 from pebc_torchrl.training.networks import make_network
@@ -194,6 +194,7 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
         cfg = cfg.replace(testbed=resolve_testbed(cfg.data.world, cfg.data.testbed))
     except ValueError as err:
         raise ConfigError(str(err)) from None
+    cfg = network_for_the_data(cfg)
     rank, world = _distributed()
     threads = use_threads(cfg.execution.threads)
     device = torch.device(cfg.run.device)

@@ -70,7 +70,7 @@ from pebc_torchrl.threads import restores_threads, use_threads
 from pebc_torchrl.training.algorithms import get_algorithm, reads_slices
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
-from pebc_torchrl.training.data_source import TrainingData, data_source
+from pebc_torchrl.training.data_source import TrainingData, data_source, network_for_the_data
 from pebc_torchrl.training.diagnostics import CollapseGuard
 from pebc_torchrl.training.loop import TrainResult, _collapse_signals, _diagnostics, _Run
 from pebc_torchrl.training.networks import make_network
@@ -169,7 +169,9 @@ def train_seeds(configs: Sequence[TrainConfig], *, progress: bool = True) -> lis
 def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult]:
     _check_configs(configs)
     try:
-        configs = [c.replace(testbed=resolve_testbed(c.data.world, c.data.testbed)) for c in configs]
+        configs = [
+            network_for_the_data(c.replace(testbed=resolve_testbed(c.data.world, c.data.testbed))) for c in configs
+        ]
     except ValueError as err:
         raise ConfigError(str(err)) from None
     cfg = configs[0]

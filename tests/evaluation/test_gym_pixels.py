@@ -1,6 +1,8 @@
 """An image task of one's own (a tiny gymnasium env: 48 x 48 HWC frames, three actions, a scripted expert) through
 from_replay_buffer, train() and the gymnasium evaluator."""
 
+import json
+
 import gymnasium
 import numpy as np
 import pytest
@@ -104,13 +106,14 @@ def test_an_image_task_trains_and_evaluates_end_to_end(tmp_path):
     cfg = resolve_config(
         "own",
         algo="pebc",
-        dataset=str(dataset.path),
-        network="pixel_mlp",
+        dataset=str(dataset.path),  # the own preset's network: the pixel one, since the data holds rasters
         steps=6,
         batch_size=16,
         gamma=0.9,
         out=str(tmp_path),
         eval_every=0,
     )
+    assert cfg.network.kind == "mlp"
     result = train(cfg, progress=False, evaluation=gym_evaluation(ENV_ID, episodes=2, pixels=True))
     assert result.metrics["eval/episode_length"] == 8.0 and 0.0 <= result.metrics["eval/return"] <= 8.0
+    assert json.loads((result.run_dir / "config.json").read_text())["network"] == "pixel_mlp"

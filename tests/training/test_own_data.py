@@ -195,11 +195,13 @@ def test_image_messages_name_what_to_do(tmp_path):
     dataset = OfflineDataset.from_replay_buffer(steps, tmp_path / "ds", num_actions=3, pseudo_expert_action="action")
     with pytest.raises(
         DatasetError,
-        match=r"but network 'mlp' reads vectors: train it with network='pixel_mlp' "
+        match=r"but network 'tabular' reads vectors: train it with network='pixel_mlp' "
         r"\(--network pixel_mlp\)$",
-    ):
+    ):  # (the own preset's own network becomes the pixel one on rasters: tests/evaluation/test_gym_pixels.py)
         train(
-            resolve_config("own", algo="pebc", dataset=str(dataset.path), out=str(tmp_path), final_eval=False),
+            resolve_config(
+                "own", algo="pebc", dataset=str(dataset.path), out=str(tmp_path), final_eval=False, network="tabular"
+            ),
             progress=False,
         )
     with pytest.raises(DatasetError, match=r"network 'pixel_mlp_prototype' embeds: train it with network='pixel_mlp'"):
