@@ -59,7 +59,7 @@ from pebc_torchrl.training.greedy import greedy_export
 from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
 from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
-from pebc_torchrl.training.stopping import StopSignals, TrainingInterrupted
+from pebc_torchrl.training.stopping import StopOnSignal, TrainingInterrupted, received
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["TrainResult", "TrainingInterrupted", "closed_loop_metrics", "train"]
@@ -420,11 +420,11 @@ def _loop(run: _Run) -> TrainResult:
                 obs_dim=data.obs_dim,
             )
 
-    def stop_requested(signals: StopSignals) -> int:
+    def stop_requested(signals: StopOnSignal) -> int:
         """The signal received (0: none); under DDP rank 0's decides, so every rank stops at the same step."""
         if world == 1:
-            return signals.received or 0
-        flag = torch.tensor([signals.received or 0 if rank == 0 else 0], device=device)
+            return received(signals)
+        flag = torch.tensor([received(signals) if rank == 0 else 0], device=device)
         dist.broadcast(flag, 0)
         return int(flag)
 
@@ -474,7 +474,7 @@ def _loop(run: _Run) -> TrainResult:
     window_start, window_step = time.perf_counter(), step  # updates/s over the updates since the last log
     monitor = CpuShareMonitor() if rank == 0 and run.progress else None  # one line when another job crowds this one
     sample = _sampler(data, cfg)
-    with contextlib.closing(bar), StopSignals() as signals:
+    with contextlib.closing(bar), StopOnSignal() as signals:
         while step < cfg.run.steps:
             # ---- the update: sample, loss, backward, (all-reduce), clip, step, EMA target, ramp
             batch = sample().to(device, non_blocking=True)
@@ -505,9 +505,9 @@ def _loop(run: _Run) -> TrainResult:
             step += 1
             updates_this_run += 1
             bar.update(1)
-            received = stop_requested(signals)
+            signum = stop_requested(signals)
             stopping = (
-                bool(received)
+                bool(signum)
                 or step == cfg.run.steps
                 or (cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after)
             )
@@ -555,11 +555,11 @@ def _loop(run: _Run) -> TrainResult:
                 window_start, window_step = time.perf_counter(), step
             if cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after:
                 break
-            if received and step < cfg.run.steps:
+            if signum and step < cfg.run.steps:
                 if step % cfg.run.checkpoint_every != 0:
                     checkpoint()
                 bar.close()
-                interrupted = TrainingInterrupted(received, step, run_dir)
+                interrupted = TrainingInterrupted(signum, step, run_dir)
                 if rank == 0:
                     print(interrupted, flush=True)
                 raise interrupted

@@ -77,7 +77,7 @@ from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
 from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
 from pebc_torchrl.training.seed_state import SeedStates
-from pebc_torchrl.training.stopping import StopSignals, TrainingInterrupted
+from pebc_torchrl.training.stopping import StopOnSignal, TrainingInterrupted, received
 
 __all__ = ["PER_SEED_FIELDS", "seed_batching_refusal", "train_seeds"]
 
@@ -471,7 +471,7 @@ class _Batched:
         )
         window_start, window_step, updates_this_run = time.perf_counter(), self.step, 0
         snapshot()
-        with contextlib.closing(bar), StopSignals() as signals:
+        with contextlib.closing(bar), StopOnSignal() as signals:
             while self.step < cfg.run.steps:
                 # ---- the update: one batch per seed, stacked [S, B]; the per-seed objectives summed
                 batch = sampler.sample().to(self.device, non_blocking=True)
@@ -487,13 +487,13 @@ class _Batched:
                 updates_this_run += 1
                 bar.update(1)
                 step = self.step
-                received = signals.received
+                signum = received(signals)
                 evaluate_now = (cfg.eval.every and step % cfg.eval.every == 0) or (
                     cfg.eval.final and step == cfg.run.steps
                 )
                 log_now = step % cfg.run.log_every == 0 or step == cfg.run.steps
                 stopping = (
-                    bool(received)
+                    bool(signum)
                     or step == cfg.run.steps
                     or (cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after)
                 )
@@ -523,11 +523,11 @@ class _Batched:
                     window_start, window_step = time.perf_counter(), step
                 if cfg.execution.stop_after and updates_this_run >= cfg.execution.stop_after:
                     break
-                if received and step < cfg.run.steps:
+                if signum and step < cfg.run.steps:
                     if step % cfg.run.checkpoint_every != 0:
                         self.checkpoint()
                     bar.close()
-                    interrupted = TrainingInterrupted(received, step, self.run_dirs[0])
+                    interrupted = TrainingInterrupted(signum, step, self.run_dirs[0])
                     interrupted.args = (
                         f"interrupted at step {step}; every seed's checkpoint is in its run directory "
                         f"under {self.run_dirs[0].parent}: continue them with train_seeds (each "

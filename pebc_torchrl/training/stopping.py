@@ -1,6 +1,7 @@
 """Stopping a run on a signal: SIGINT (Ctrl-C) or SIGTERM (a scheduler's preemption) ends the update in progress;
 the loop then checkpoints and raises :class:`TrainingInterrupted` (:func:`~pebc_torchrl.training.train` and
-:func:`~pebc_torchrl.training.train_seeds` alike).
+:func:`~pebc_torchrl.training.train_seeds` alike). The signals are caught by TorchRL's
+:class:`torchrl.checkpoint.StopOnSignal` (a second signal interrupts at once).
 
 Examples:
     >>> from pathlib import Path
@@ -11,10 +12,11 @@ Examples:
 from __future__ import annotations
 
 import signal
-import threading
 from pathlib import Path
 
-__all__ = ["StopSignals", "TrainingInterrupted"]
+from torchrl.checkpoint import StopOnSignal
+
+__all__ = ["StopOnSignal", "TrainingInterrupted", "received"]
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -29,26 +31,6 @@ class TrainingInterrupted(KeyboardInterrupt):
         super().__init__(f"interrupted at step {step}; continue with: python recipes/train.py --resume {run_dir}")
 
 
-class StopSignals:
-    """While active (main thread only): SIGINT and SIGTERM set ``received`` instead of killing the process,
-    so the loop can finish its update and checkpoint; a second signal raises ``KeyboardInterrupt`` at once."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self) -> None:
-        self.received: int | None = None
-        self._previous: dict = {}
-
-    def _handle(self, signum, frame) -> None:
-        if self.received is not None:
-            raise KeyboardInterrupt
-        self.received = signum
-
-    def __enter__(self) -> StopSignals:
-        if threading.current_thread() is threading.main_thread():
-            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for s, handler in self._previous.items():
-            signal.signal(s, handler)
+def received(stop: StopOnSignal) -> int:
+    """The number of the signal a :class:`torchrl.checkpoint.StopOnSignal` received (0: none)."""
+    return signal.Signals[stop.signal_name].value if stop.signal_name is not None else 0
