@@ -289,6 +289,21 @@ def plot_ladder(payload: dict, out: str) -> list[Path]:
     ]
 
 
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pebc_torchrl.study.plots [STUDY.json]``: the study's figures beside its JSON."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m pebc_torchrl.study.plots", description=__doc__.split("\n\n")[0])
+    parser.add_argument("study", nargs="?", default="benchmarks/results/closed_loop.json", help="a study's JSON")
+    source = Path(parser.parse_args(argv).study)
+    try:
+        payload = json.loads(source.read_text())
+    except (OSError, ValueError) as err:
+        print(f"error: {source}: {type(err).__name__}: {err}", file=sys.stderr)
+        return 2
+    plot_study(payload, str(source.with_suffix("")))
+    return 0
+
+
 if __name__ == "__main__":
-    source = Path(sys.argv[1] if len(sys.argv) > 1 else "benchmarks/results/closed_loop.json")
-    plot_study(json.loads(source.read_text()), str(source.with_suffix("")))
+    raise SystemExit(main())
