@@ -22,6 +22,7 @@ are free (``--threads N`` to choose).
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import sys
 import time
@@ -178,6 +179,9 @@ def main(argv=None) -> dict[str, dict]:
 def _main(cfg: QuickstartConfig, argv) -> dict[str, dict]:
     out = Path(cfg.out)
     print(f"== torch: {use_threads(cfg.threads)}")
+    plotting = importlib.util.find_spec("matplotlib") is not None  # said now, not after minutes of training
+    if not plotting:
+        print("== plots: none (matplotlib is not installed: pip install matplotlib, or the package's [plots] extra)")
     start = time.perf_counter()
 
     print("== 1-3. vocabulary, IL planner, sigma 0.2 + 0.4 dataset, labels")
@@ -242,12 +246,13 @@ def _main(cfg: QuickstartConfig, argv) -> dict[str, dict]:
         result = evaluate(policy, vocabulary=vocabulary, suites=suites)
         result.save(out / f"evaluation_{file}.json", suites)
         evals[name] = result.metrics
-    from pebc_torchrl.evaluation.plots import plot_curves, plot_safety_runs, plot_tradeoff
+    if plotting:
+        from pebc_torchrl.evaluation.plots import plot_curves, plot_safety_runs, plot_tradeoff
 
-    plots = out / "plots"
-    plot_tradeoff(evals, plots)
-    plot_curves(out / "pebc", plots)
-    plot_safety_runs(out / "evaluation_pebc.trajectories.json", plots)
+        plots = out / "plots"
+        plot_tradeoff(evals, plots)
+        plot_curves(out / "pebc", plots)
+        plot_safety_runs(out / "evaluation_pebc.trajectories.json", plots)
     table, text = comparison(evals), reading(evals)
     (out / "comparison.md").write_text(
         f"Command: python recipes/quickstart.py {' '.join(argv if argv is not None else sys.argv[1:])}\n\n{table}\n\n"
@@ -256,7 +261,8 @@ def _main(cfg: QuickstartConfig, argv) -> dict[str, dict]:
     print(f"\n{table}\n\nWhat it reads:\n{text}\n")
     print(
         f"done in {time.perf_counter() - start:.0f} s. Outputs in {out}/: data/ (dataset), il_cls/, pebc/ and "
-        f"pebc_normalized/ (runs: config, checkpoint, logs), evaluation_*.json, comparison.md, plots/*.png"
+        f"pebc_normalized/ (runs: config, checkpoint, logs), evaluation_*.json, comparison.md"
+        + (", plots/*.png" if plotting else "")
     )
     return evals
 

@@ -135,3 +135,16 @@ def test_the_reading_is_made_from_the_numbers(tmp_path):
         f"README's headline is that study's main table at 12k updates: PEBC* SRC "
         f"{headline['PEBC*']['SRC']['mean']:.2f}" in study
     )
+
+
+def test_without_matplotlib_it_says_so_before_training(tmp_path, monkeypatch, capsys):
+    recipe = _recipe()
+    real = recipe.importlib.util.find_spec
+    monkeypatch.setattr(
+        recipe.importlib.util, "find_spec", lambda name, *a: None if name == "matplotlib" else real(name, *a)
+    )
+    monkeypatch.setattr(recipe, "build_dataset", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(SystemExit):
+        recipe.main(["--out", str(tmp_path / "qs"), *QUICK])
+    out = capsys.readouterr().out
+    assert "== plots: none (matplotlib is not installed" in out.splitlines()[1]  # before the first stage
