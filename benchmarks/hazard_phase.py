@@ -22,6 +22,7 @@ from pebc_torchrl.cli import bounded, fail, parse
 from pebc_torchrl.study.executors import executor_session
 from pebc_torchrl.study.hazard_phase import ROWS, SHARES, phase_study
 from pebc_torchrl.study.paper_study import study_size
+from pebc_torchrl.study.phase_report import phase_lines, plot_phase
 from pebc_torchrl.study.plan_search import avoiding_plans
 from pebc_torchrl.study.provenance import command, git_commit, machine, pin_kernels, print_header, read_json, write_json
 from pebc_torchrl.study.tables import aggregate
@@ -39,6 +40,8 @@ class PhaseConfig:
     """the updates of every RL run (the toy ladder's budget names)"""
     plans: str = "benchmarks/results/best_plans_v2h.json.gz"
     """benchmarks/best_plans.py's JSON: the avoiding plans"""
+    slices: list[str] = field(default_factory=lambda: ["benchmarks/results/best_plans_v2h_c30.json.gz"])
+    """other rewards' best-plan tables, set beside the plans' (the collision cost of -30)"""
     tuned_from: str = "benchmarks/results/closed_loop_v2.json"
     """the study whose tuning choices the baselines and the conservative critic use"""
     workers: int = bounded(2, ge=1)
@@ -95,10 +98,17 @@ def main(argv=None) -> dict:
         "run_seconds": outcome["run_seconds"],
         "tables": {label: aggregate(section) for label, section in outcome["sections"].items()},
         "encounters": outcome["encounters"],
+        "q_gap": outcome["q_gap"],
         "regime": outcome["regime"],
         "draw_seeds": list(range(size["draws"])),
     }
     write_json(f"{args.out}.json.gz", payload)
+    plot_phase(payload, Path(f"{args.out}.png"))
+    plans_payloads = tuple(read_json(p) for p in (args.plans, *args.slices) if Path(p).exists())
+    lines = phase_lines(payload, Path(args.out).name, plans_payloads)
+    tmp = Path(f"{args.out}.md.tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(f"{args.out}.md")
     for label, table in payload["tables"].items():
         for row, cells in table.items():
             print(

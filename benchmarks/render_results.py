@@ -74,6 +74,15 @@ class RenderConfig:
     hazard: str = "benchmarks/results/closed_loop_v2h_12k.json"
     """the study on the testbed where the pseudo-expert is wrong (closed_loop.py --testbed v2h), rendered when it
     exists"""
+    phase: str = "benchmarks/results/hazard_phase_v2h.json.gz"
+    """the hazard world's phase diagram (benchmarks/hazard_phase.py), set after the hazard study where it exists"""
+    plans: list[str] = field(
+        default_factory=lambda: [
+            "benchmarks/results/best_plans_v2h.json.gz",
+            "benchmarks/results/best_plans_v2h_c30.json.gz",
+        ]
+    )
+    """the best-plan tables (benchmarks/best_plans.py) the phase diagram's section opens with"""
     hazard_shares: list[str] = field(default_factory=lambda: ["benchmarks/results/closed_loop_v2h60_12k.json"])
     """the same rows on testbeds with other shares of hazard scenes (closed_loop.py --testbed v2h60), set beside
     the hazard study's where they exist"""
@@ -115,6 +124,13 @@ def _hazard(args) -> tuple | None:
     study = _optional(args.hazard, args.readme)
     shares = tuple(filter(None, (_optional(name, args.readme) for name in args.hazard_shares)))
     return (*study, shares) if study else None
+
+
+def _phase(args) -> tuple | None:
+    """The phase diagram's payload and prefix, and the best-plan tables that exist."""
+    phase = _optional(args.phase, args.readme)
+    plans = tuple(read_json(p) for p in args.plans if Path(p).exists())
+    return (*phase, plans) if phase else None
 
 
 def _verdict(args) -> list[dict]:
@@ -162,6 +178,7 @@ def main(argv=None) -> int:
         more_seeds=_optional(args.more_seeds, args.readme),
         exact=_optional(args.exact, args.readme),
         hazard=_hazard(args),
+        phase=_phase(args),
         verdict=verdict,
         guard=_optional(args.guard, args.readme),
     )
