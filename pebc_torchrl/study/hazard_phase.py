@@ -78,7 +78,8 @@ def phase_study(
     """Runs the cells (row x share) on ``seeds``: {"sections": {share label: {row: [per seed: [per draw: metrics]]}},
     "checkpoints": the same layout of checkpoint paths, "data": {share label: dataset path}, "encounters":
     {share label: the dataset's encounter table}, "regime": every dataset's reward regime, "runs", "run_seconds"}.
-    ``plans``: {scene: an avoiding plan} (``benchmarks/best_plans.py``); ``chosen``: the tuned study's choices."""
+    ``plans``: {scene: an avoiding plan} (``benchmarks/best_plans.py``); ``chosen``: the tuned study's choices.
+    ``only_cached``: nothing runs; the cells whose runs are all cached or kept are reported, the others left out."""
     store = ResultStore(Path(cache) / "results", kept=keep)
 
     def runs(specs, desc, checkpoints=False):
@@ -89,8 +90,8 @@ def phase_study(
             executor,
             desc,
             only_cached=only_cached,
-            checkpoints=checkpoints,
-            missing="benchmarks/hazard_phase.py",
+            checkpoints=checkpoints and not only_cached,  # a summary needs the IL starts' paths, not their files
+            missing="",  # a cell not run yet: None (only_cached reports the cells that exist)
             batch_seeds=batch_seeds,
         )
 
@@ -114,11 +115,16 @@ def phase_study(
     sections: dict[str, dict[str, list]] = {}
     checkpoints: dict[str, dict[str, list]] = {}
     for (label, name, _), result in zip(planned, results, strict=True):
+        if result is None:
+            continue
         sections.setdefault(label, {}).setdefault(name, []).append(result["metrics"])
         checkpoints.setdefault(label, {}).setdefault(name, []).append(result["checkpoint"])
+    # a cell is reported on all its seeds or not at all
+    for label in list(sections):
+        sections[label] = {name: runs for name, runs in sections[label].items() if len(runs) == len(seeds)}
     gaps = _gaps(planned, results, plans, cache, keep)
     loaded = {label: OfflineDataset.load(path) for label, path in data.items()}
-    seconds = {r["checkpoint"]: r.get("seconds", float("nan")) for r in [*il, *results]}
+    seconds = {r["checkpoint"]: r.get("seconds", float("nan")) for r in [*il, *results] if r is not None}
     return {
         "sections": sections,
         "checkpoints": checkpoints,
@@ -142,8 +148,8 @@ def _gaps(planned, results, plans: dict, cache: Path, keep: Path | None) -> dict
     states = None
     gaps: dict[str, dict[str, list]] = {}
     for (label, name, spec), result in zip(planned, results, strict=True):
-        if ROWS[name][0] == "expert_bc":
-            continue  # no critic
+        if ROWS[name][0] == "expert_bc" or result is None:
+            continue  # no critic, or not run yet
         found = store.get(spec.key)
         if found is None and Path(result["checkpoint"]).exists():
             if states is None:
