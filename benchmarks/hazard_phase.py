@@ -46,6 +46,8 @@ class PhaseConfig:
     """the study whose tuning choices the baselines and the conservative critic use"""
     workers: int = bounded(2, ge=1)
     """local worker processes (one torch thread each)"""
+    c_collision: float | None = None
+    """the slice whose data costs a collision this much instead of the paper's -10 (its own --out)"""
     only_cached: bool = False
     """report the cached cells only; run nothing"""
     cache: str = "benchmarks/cache/closed_loop"
@@ -82,6 +84,7 @@ def main(argv=None) -> dict:
             executor=ex,
             keep=Path(f"{args.out}_runs.jsonl.gz"),
             only_cached=args.only_cached,
+            c_collision=args.c_collision,
         )
     payload = {
         "command": command(),
@@ -90,6 +93,7 @@ def main(argv=None) -> dict:
         "commit": git_commit(),
         "sizes": size,
         "seeds": args.seeds,
+        "c_collision": args.c_collision,
         "rows": args.rows,
         "shares": sorted(args.shares),
         "plans": args.plans,

@@ -101,7 +101,8 @@ def datasets(
 def relabelled(source: Path, w_imitation: float, c_event: float, cache: Path, **labelling) -> Path:
     """A copy of ``source`` with its rewards relabelled (no new rollouts); the source is untouched.
 
-    ``labelling``: further arguments of ``OfflineDataset.label`` (``d_max``, ``huber_delta``, ``forward_only``).
+    ``labelling``: further arguments of ``OfflineDataset.label`` (``d_max``, ``huber_delta``, ``forward_only``, or
+    ``c_collision`` for a collision cost of its own).
     """
     if (w_imitation, c_event) == PAPER_REWARD and not labelling:
         return source
@@ -111,9 +112,8 @@ def relabelled(source: Path, w_imitation: float, c_event: float, cache: Path, **
         work = path.with_name(path.name + ".work")
         shutil.rmtree(work, ignore_errors=True)
         shutil.copytree(source, work)
-        OfflineDataset.load(work, with_labels=False).label(
-            w_imitation=w_imitation, c_collision=c_event, c_off_road=c_event, c_off_route=c_event, **labelling
-        )
+        weights = {"w_imitation": w_imitation, "c_collision": c_event, "c_off_road": c_event, "c_off_route": c_event}
+        OfflineDataset.load(work, with_labels=False).label(**{**weights, **labelling})
         work.replace(path)
     return path
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.study.avoidance import with_avoidance
-from pebc_torchrl.study.data import DATA, datasets
+from pebc_torchrl.study.data import DATA, PAPER_REWARD, datasets, relabelled
 from pebc_torchrl.study.hazards import hazard_encounters
 from pebc_torchrl.study.paper_study import make_job
 from pebc_torchrl.study.runs import run_all
@@ -74,12 +74,14 @@ def phase_study(
     keep: Path | None = None,
     only_cached: bool = False,
     batch_seeds: bool = True,
+    c_collision: float | None = None,
 ) -> dict:
     """Runs the cells (row x share) on ``seeds``: {"sections": {share label: {row: [per seed: [per draw: metrics]]}},
     "checkpoints": the same layout of checkpoint paths, "data": {share label: dataset path}, "encounters":
     {share label: the dataset's encounter table}, "regime": every dataset's reward regime, "runs", "run_seconds"}.
     ``plans``: {scene: an avoiding plan} (``benchmarks/best_plans.py``); ``chosen``: the tuned study's choices.
-    ``only_cached``: nothing runs; the cells whose runs are all cached or kept are reported, the others left out."""
+    ``only_cached``: nothing runs; the cells whose runs are all cached or kept are reported, the others left out.
+    ``c_collision``: the slice whose datasets cost a collision this much (the others' events -10)."""
     store = ResultStore(Path(cache) / "results", kept=keep)
 
     def runs(specs, desc, checkpoints=False):
@@ -97,6 +99,8 @@ def phase_study(
 
     source = datasets({DATA["*"], DATA["†"]}, size, cache, executor, only_cached)
     data = {share_label(s): with_avoidance(source[DATA["†"]], s, plans, cache) for s in shares}
+    if c_collision is not None:  # the slice: the same data, a collision relabelled to cost c_collision
+        data = {label: relabelled(path, *PAPER_REWARD, cache, c_collision=c_collision) for label, path in data.items()}
     il = runs([make_job(size, "il_cls", source[DATA["*"]], s) for s in seeds], "IL classifiers", checkpoints=True)
     init = {seed: result["checkpoint"] for seed, result in zip(seeds, il, strict=True)}
     budget = schedule(size["budget"], size["steps"], "toy") if "budget" in size else {}

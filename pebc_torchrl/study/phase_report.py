@@ -148,8 +148,10 @@ def phase_lines(payload: dict, prefix: str, plans: tuple[dict, ...] = ()) -> lis
     from pebc_torchrl.study.findings import cell_table
 
     sizes = payload["sizes"]
+    slice_ = payload.get("c_collision")
+    title = "the hazard world's phase diagram" + (f", a collision costing {slice_:g}" if slice_ is not None else "")
     lines = [
-        "### Where imitation fails, with data that can show it: the hazard world's phase diagram",
+        f"### Where imitation fails, with data that can show it: {title}",
         "",
         f"Command: `{payload['command']}`; seeds {payload['seeds']}; {len(payload['draw_seeds'])} suite draws; "
         f"machine: {payload['machine']}, {payload['workers']} worker process(es); git commit "
