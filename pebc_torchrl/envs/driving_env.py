@@ -458,6 +458,12 @@ class ToyDrivingEnv(EnvBase):
         state["finished"] = state["finished"] | terminated | self._truncated(state, terminated)
         return state, state["event"].clone(), state["finished"].clone()
 
+    def observe(self, snapshot: dict[str, torch.Tensor]) -> TensorDict:
+        """What the ego sees in each row of ``snapshot`` (``observation``, ``ego_pose``, ``scene_id``, ``frame``, ...:
+        the keys of a step's output, batch [n]), for a policy that acts on states :meth:`advance` reached."""
+        observed = self._observe_flat(snapshot)
+        return TensorDict(observed, batch_size=[snapshot["pose"].shape[0]], device=self.device)
+
     def _truncated(self, state: dict, terminated: torch.Tensor) -> torch.Tensor:
         route_end = self.suite.route_xy.shape[1] - 12
         at_end = state["tick"] >= self.suite.num_ticks[state["scene"]] - 1

@@ -146,7 +146,8 @@ def _gaps(planned, results, plans: dict, cache: Path, keep: Path | None) -> dict
     (``<keep>`` with ``_qgap`` for ``_runs``): the critic and the actor at the plans' decision states (one set of
     states: every dataset of the diagram shares its train suite and vocabulary)."""
     from pebc_torchrl.envs import build_suite
-    from pebc_torchrl.study.q_gap import decision_states, network_of, q_gap
+    from pebc_torchrl.study.q_gap import decision_states, network_of, policy_returns, q_gap
+    from pebc_torchrl.training import load_policy
 
     store = ResultStore(Path(cache) / "q_gap", kept=Path(str(keep).replace("_runs", "_qgap")) if keep else None)
     states = None
@@ -155,15 +156,18 @@ def _gaps(planned, results, plans: dict, cache: Path, keep: Path | None) -> dict
         if ROWS[name][0] == "expert_bc" or result is None:
             continue  # no critic, or not run yet
         found = store.get(spec.key)
-        if found is None and Path(result["checkpoint"]).exists():
+        stale = found is None or "gap_mc_pi" not in found["gap"]  # an entry of before the policy's own returns
+        if stale and Path(result["checkpoint"]).exists():
             if states is None:
                 data = OfflineDataset.load(spec.config["dataset"])
                 env_spec = data.metadata["env_spec"]
                 suite = build_suite(
                     "train", num_scenes=env_spec["num_scenes"], seed=env_spec["suite_seed"], testbed=env_spec["testbed"]
                 )
-                states = decision_states(suite, data.vocabulary, plans)
-            found = {"gap": q_gap(network_of(result["checkpoint"]), states)}
+                vocabulary, states = data.vocabulary, decision_states(suite, data.vocabulary, plans)
+            with_pi = states.clone()
+            with_pi.update(policy_returns(load_policy(result["checkpoint"]).policy, states, suite, vocabulary))
+            found = {"gap": q_gap(network_of(result["checkpoint"]), with_pi)}
             store.put(spec.key, found)
         if found is not None:
             gaps.setdefault(label, {}).setdefault(name, []).append(found["gap"])

@@ -58,20 +58,28 @@ def _gap_lines(payload: dict) -> list[str]:
         return []
     lines = [
         "At the plans' decision states before the hazard (where the avoiding plan's action differs from the "
-        "pseudo-expert's; the world's exact returns of both beside the trained networks'): gap_Q = Q(avoid) - "
-        "Q(pseudo-expert), gap_MC = G(avoid) - G(pseudo-expert), the share of states where each prefers avoiding, and "
-        "the policy's mass on the avoiding action (over the seeds):",
+        "pseudo-expert's; the world's exact returns beside the trained networks'): gap_Q = Q(avoid) - "
+        "Q(pseudo-expert); gap_MC = G(avoid) - G(pseudo-expert) when each is followed by its own plan (the avoiding "
+        "plan, the pseudo-expert); gap_MC_pi the same when each is followed by the trained greedy policy (what a TD "
+        "critic of that policy estimates); the share of states where each prefers avoiding; the policy's mass on "
+        "each action (means over the seeds):",
         "",
-        "| row | share | gap_Q | gap_MC | Q prefers avoiding | MC prefers avoiding | sign agrees | pi(avoid) | "
-        "pi(pseudo-expert) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| row | share | gap_Q | gap_MC | gap_MC_pi | Q prefers avoiding | MC | MC_pi | Q agrees with MC_pi | "
+        "pi(avoid) | pi(pseudo-expert) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for label, rows in gaps.items():
         for row, runs in rows.items():
             mean = {k: sum(r[k] for r in runs) / len(runs) for k in runs[0] if isinstance(runs[0][k], float)}
+            pi_part = (
+                f"{mean['gap_mc_pi']:+.2f} | {mean['q_prefers_avoid']:.0%} | {mean['mc_prefers_avoid']:.0%} | "
+                f"{mean['mc_pi_prefers_avoid']:.0%} | {mean['sign_agrees_pi']:.0%} | "
+                if "gap_mc_pi" in mean
+                else f"- | {mean['q_prefers_avoid']:.0%} | {mean['mc_prefers_avoid']:.0%} | - | - | "
+            )
             lines.append(
-                f"| {row} | {label} | {mean['gap_q']:+.2f} | {mean['gap_mc']:+.2f} | {mean['q_prefers_avoid']:.0%} | "
-                f"{mean['mc_prefers_avoid']:.0%} | {mean['sign_agrees']:.0%} | "
+                f"| {row} | {label} | {mean['gap_q']:+.2f} | {mean['gap_mc']:+.2f} | "
+                + pi_part
                 + (f"{mean['pi_avoid']:.3f} | {mean['pi_expert']:.3f} |" if "pi_avoid" in mean else "- | - |")
             )
     return lines
@@ -120,7 +128,25 @@ def _verdict(payload: dict) -> list[str]:
         q_pref = sum(r["q_prefers_avoid"] for r in runs) / len(runs)
         mc_pref = sum(r["mc_prefers_avoid"] for r in runs) / len(runs)
         pi = [r.get("pi_avoid_where_q_prefers") for r in runs if r.get("pi_avoid_where_q_prefers") is not None]
-        if q_pref < 0.5 <= mc_pref:
+        with_pi = [r for r in runs if "gap_mc_pi" in r]
+        pi_pref = sum(r["mc_pi_prefers_avoid"] for r in with_pi) / len(with_pi) if with_pi else None
+        agrees = sum(r["sign_agrees_pi"] for r in with_pi) / len(with_pi) if with_pi else None
+        if pi_pref is not None and agrees is not None and agrees >= 0.6 and pi_pref < 0.5 <= mc_pref:
+            gap_pi = sum(r["gap_mc_pi"] for r in with_pi) / len(with_pi)
+            why = (
+                f"the critic is right about its own policy and the policy never takes the whole plan: one avoiding "
+                f"step followed by the trained policy is worth less than the pseudo-expert's action at "
+                f"{1 - pi_pref:.0%} of the decision states (gap_MC_pi {gap_pi:+.2f}; Q agrees in sign at "
+                f"{agrees:.0%}), while the avoiding plan followed through is worth more at {mc_pref:.0%} "
+                f"(gap_MC {gap_mc:+.2f}): avoiding pays only if the policy changes at several states at once, which "
+                f"one step of policy improvement on this critic does not do"
+            )
+        elif pi_pref is not None and q_pref < 0.5 <= pi_pref:
+            why = (
+                f"the critic is wrong about its own policy: it prefers avoiding at {q_pref:.0%} of the decision "
+                f"states, the policy's own returns at {pi_pref:.0%}"
+            )
+        elif q_pref < 0.5 <= mc_pref:
             why = (
                 f"the critic is wrong: it prefers avoiding at {q_pref:.0%} of the decision states where the world's "
                 f"returns do at {mc_pref:.0%} (gap_Q {gap_q:+.2f} against gap_MC {gap_mc:+.2f})"

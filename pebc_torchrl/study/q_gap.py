@@ -8,8 +8,12 @@ pseudo-expert from s (it drives into the hazard). A trained network's view (:fun
 
     gap_Q(s) = Q(s, a_avoid) - Q(s, a_E)        gap_MC(s) = G_avoid(s) - G_E(s)
 
-and its policy's pi(a_avoid | s), pi(a_E | s). A critic that is wrong has sign(gap_Q) != sign(gap_MC); an actor
-that ignores a right critic puts little mass on a_avoid where gap_Q > 0.
+and its policy's pi(a_avoid | s), pi(a_E | s). gap_MC is the worth of the whole plan; a TD critic estimates the
+value of its own policy, Q^pi, whose reference is gap_MC_pi = G(a_avoid, then pi) - G(a_E, then pi), computed the
+same way by rolling the trained greedy policy out in the world (:func:`policy_returns`). A critic that is wrong has
+sign(gap_Q) != sign(gap_MC_pi); a critic right about a policy that returns to the log after one swerving step has
+gap_Q < 0 < gap_MC (avoiding is worth it only if the policy keeps avoiding); an actor that ignores a right critic
+puts little mass on a_avoid where gap_Q > 0.
 
 Examples:
     >>> import torch
@@ -36,7 +40,7 @@ from pebc_torchrl.pseudo_expert import PseudoExpert
 from pebc_torchrl.study.plan_search import PlanReward
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["decision_states", "gap_summary", "network_of", "q_gap"]
+__all__ = ["decision_states", "gap_summary", "network_of", "policy_returns", "q_gap"]
 
 
 @torch.no_grad()
@@ -122,11 +126,49 @@ def decision_states(
                         "expert_action": record["expert_action"][rows],
                         "return_avoid": to_go[rows, d],
                         "return_expert": _follow_expert(env, expert, state, reward),
+                        "snapshot": TensorDict(state, batch_size=[len(rows)]),
                     },
                     batch_size=[len(rows)],
                 )
             )
     return torch.cat(chosen, 0)
+
+
+@torch.no_grad()
+def policy_returns(
+    policy: TensorDictModuleBase,
+    states: TensorDict,
+    suite: Suite,
+    vocabulary: ActionVocabulary,
+    *,
+    reward: PlanReward | None = None,
+) -> dict[str, torch.Tensor]:
+    """The discounted returns of taking the avoiding action, and of taking the pseudo-expert's, at each of ``states``
+    (:func:`decision_states`, their ``snapshot``) and then following ``policy`` (a greedy TensorDict policy reading
+    ``observation``, writing ``action``) to the episode's end: what a TD critic of that policy estimates, Q^pi.
+    Returns ``return_avoid_pi`` and ``return_expert_pi`` [M]."""
+    reward = reward or PlanReward()
+    n = len(states)
+    env = ToyDrivingEnv(suite, vocabulary=vocabulary, batch_size=(1,))
+    expert = PseudoExpert(suite.keyframe_poses, suite.num_frames, vocabulary)
+    snapshot = {key: value.repeat(2, *([1] * (value.ndim - 1))) for key, value in states["snapshot"].items()}
+    first = torch.cat([states["avoid_action"], states["expert_action"]])
+    total, discount = torch.zeros(2 * n), 1.0
+    done = snapshot["finished"].clone()
+    for decision in range(suite.max_ticks // KEYFRAME_STRIDE + 2):
+        if bool(done.all()):
+            break
+        a_e = expert(snapshot["scene"], snapshot["pose"]).action
+        if decision == 0:
+            action = first
+        else:
+            action = policy(env.observe(snapshot).select("observation"))["action"].reshape(-1)
+        snapshot, event, finished = env.advance(snapshot, action)
+        step = reward.step_reward(distance=vocabulary.distance(action, a_e), event=event)
+        total = total + torch.where(done, 0.0, discount * step)
+        discount *= reward.gamma
+        done = done | finished
+    return {"return_avoid_pi": total[:n], "return_expert_pi": total[n:]}
 
 
 def gap_summary(states: TensorDict, outputs: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -145,6 +187,13 @@ def gap_summary(states: TensorDict, outputs: dict[str, torch.Tensor]) -> dict[st
         "q_prefers_avoid": float((gap_q > 0).float().mean()),
         "mc_prefers_avoid": float((gap_mc > 0).float().mean()),
     }
+    if "return_avoid_pi" in states.keys():
+        gap_pi = states["return_avoid_pi"] - states["return_expert_pi"]
+        out.update(
+            gap_mc_pi=float(gap_pi.mean()),
+            mc_pi_prefers_avoid=float((gap_pi > 0).float().mean()),
+            sign_agrees_pi=float(((gap_q > 0) == (gap_pi > 0)).float().mean()),
+        )
     if "logits" in outputs:
         pi = outputs["logits"].softmax(-1)
         pi_avoid, pi_expert = pi.gather(-1, avoid).squeeze(-1), pi.gather(-1, expert).squeeze(-1)

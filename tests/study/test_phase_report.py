@@ -14,8 +14,9 @@ def _cells(cr, rc_gen, src=0.3):
     return {"CR_haz": _cell(cr), "RC_haz": _cell(0.4), "RC_gen": _cell(rc_gen), "SRC": _cell(src)}
 
 
-def _gap(q_pref, mc_pref, pi):
+def _gap(q_pref, mc_pref, pi, **policy):
     return {
+        **policy,
         "states": 10,
         "gap_q": q_pref - 0.5,
         "gap_mc": 1.0,

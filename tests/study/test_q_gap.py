@@ -63,3 +63,30 @@ def test_the_gap_of_a_network_is_read_at_the_plans_and_the_pseudo_experts_action
     pi = (states["observation"] @ logit_weights).softmax(-1)
     assert abs(out["pi_avoid"] - float((pi[0, 2] + pi[1, 0] + pi[2, 1]) / 3)) < 1e-6
     assert abs(out["pi_avoid_where_q_prefers"] - float(pi[0, 2])) < 1e-6
+
+
+def test_the_policys_own_returns_are_those_of_a_plan_that_continues_with_it():
+    from pebc_torchrl import PseudoExpert
+    from pebc_torchrl.envs import ToyDrivingEnv
+    from pebc_torchrl.study.plan_search import plan_returns
+    from pebc_torchrl.study.q_gap import policy_returns
+
+    suite, vocabulary = build_suite("hazard", num_scenes=2), _vocabulary()
+    plans = {0: [2, 2, 2, 1, 1, 1, 1, 1], 1: [2, 0, 0, 1]}
+    states = decision_states(suite, vocabulary, plans)
+    straight = TensorDictModule(lambda obs: torch.ones(obs.shape[0], dtype=torch.long), ["observation"], ["action"])
+    out = policy_returns(straight, states, suite, vocabulary)
+    first = (states["decision"] == 0).nonzero().flatten().tolist()
+    assert first, "no decision state at the first decision"
+    env = ToyDrivingEnv(suite, vocabulary=vocabulary, batch_size=(1,))
+    expert = PseudoExpert(suite.keyframe_poses, suite.num_frames, vocabulary)
+    for row in first:  # from the start: the plan's (or the pseudo-expert's) first action, then straight ahead
+        scene = int(states["scene"][row])
+        for key, action in (("return_avoid_pi", states["avoid_action"][row]), ("return_expert_pi", None)):
+            a0 = states["expert_action"][row] if action is None else action
+
+            def choose(state, expert_action, decision, a0=a0):
+                return a0.reshape(1) if decision == 0 else torch.ones(1, dtype=torch.long)
+
+            expected = plan_returns(env, expert, scene, choose)["return"][0]
+            assert torch.allclose(out[key][row], expected, atol=1e-5), (key, row)
