@@ -40,6 +40,7 @@ def _payload():
             "IL + expert BC": _cells(0.95, 0.6),
             "PEBC (alpha 0.1)": _cells(0.7, 0.58),
             "DiscreteCQL": _cells(0.5, 0.2),
+            "PEBC (alpha 0)": _cells(0.94, 0.6),
         },
     }
     encounter = {
@@ -61,12 +62,18 @@ def _payload():
         "sizes": {"testbed": "v2h", "budget": "12k", "steps": 3000},
         "seeds": [0, 1, 2],
         "draw_seeds": [0, 1, 2],
-        "rows": ["IL + expert BC", "PEBC (alpha 0.1)", "DiscreteCQL"],
+        "rows": ["IL + expert BC", "PEBC (alpha 0.1)", "DiscreteCQL", "PEBC (alpha 0)"],
         "runs": 6,
         "run_seconds": 3600.0,
         "tables": tables,
         "encounters": {"0%": {"all": encounter}, "10%": {"all": encounter}},
-        "q_gap": {"10%": {"PEBC (alpha 0.1)": [_gap(0.8, 0.8, 0.4)], "DiscreteCQL": [_gap(0.2, 0.8, 0.0)]}},
+        "q_gap": {
+            "10%": {
+                "PEBC (alpha 0.1)": [_gap(0.8, 0.8, 0.4)],
+                "DiscreteCQL": [_gap(0.2, 0.8, 0.0)],
+                "PEBC (alpha 0)": [_gap(0.2, 0.8, 0.0, gap_mc_pi=-1.0, mc_pi_prefers_avoid=0.1, sign_agrees_pi=0.9)],
+            }
+        },
     }
 
 
@@ -77,6 +84,7 @@ def test_the_verdict_names_the_first_share_a_row_avoids_from_and_why_the_others_
     page = "\n".join(phase_lines(payload, "hazard_phase_v2h"))
     assert "beat BC toward the pseudo-expert?** Yes: PEBC (alpha 0.1) from 10% of clean avoidance (" in page
     assert "- DiscreteCQL at 10%: the critic is wrong: it prefers avoiding at 20% of the decision states" in page
+    assert "- PEBC (alpha 0) at 10%: the critic is right about its own policy and the policy never takes" in page
     assert "| PEBC (alpha 0.1), 10% | 0.70 [0.68, 0.72] |" in page and "![phase diagram](hazard_phase_v2h.png)" in page
     assert "- 10% replaced: 10 rollouts reach a hazard" in page
 
