@@ -149,7 +149,8 @@ def _gaps(planned, results, plans: dict, cache: Path, keep: Path | None) -> dict
     from pebc_torchrl.study.q_gap import decision_states, network_of, policy_returns, q_gap
     from pebc_torchrl.training import load_policy
 
-    store = ResultStore(Path(cache) / "q_gap", kept=Path(str(keep).replace("_runs", "_qgap")) if keep else None)
+    kept = Path(str(keep).replace("_runs", "_qgap")) if keep else None
+    store = ResultStore(Path(cache) / "q_gap", kept=kept, required=("gap",))
     states = None
     gaps: dict[str, dict[str, list]] = {}
     for (label, name, spec), result in zip(planned, results, strict=True):
