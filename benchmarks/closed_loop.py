@@ -274,7 +274,8 @@ def main(argv=None) -> dict:
         payload["hazard_encounters"] = outcome["hazard_encounters"]
     if getattr(executor, "nodes", None):  # Ray: the runs each node trained (the tables are the same wherever they ran)
         payload["ray_nodes"] = dict(sorted(executor.nodes.items()))
-    write_json(f"{args.out}.json", payload)
+    # a study kept gzipped (an old one that nothing renders: the results stay within 5 MiB) stays gzipped
+    write_json(f"{args.out}.json.gz" if Path(f"{args.out}.json.gz").exists() else f"{args.out}.json", payload)
     Path(f"{args.out}.md").write_text(text + "\n")
     if args.plots and "main" in tables:
         from pebc_torchrl.study.plots import plot_study
