@@ -33,6 +33,7 @@ from pebc_torchrl.data.collect import NEXT_KEYS, ROOT_KEYS
 from pebc_torchrl.envs import ToyDrivingEnv, build_suite
 from pebc_torchrl.pseudo_expert import PseudoExpert
 from pebc_torchrl.study.hazards import encounter_rows
+from pebc_torchrl.study.plan_search import plan_rows
 from pebc_torchrl.study.store import RESULTS_VERSION, content_key
 
 __all__ = ["AVOID_BEHAVIOUR", "replaced_count", "replay_plans", "with_avoidance"]
@@ -63,10 +64,8 @@ def replay_plans(
     n = len(scenes)
     env = ToyDrivingEnv(suite, vocabulary=vocabulary, batch_size=(n,))
     expert = PseudoExpert(suite.keyframe_poses, suite.num_frames, vocabulary)
-    width = max(len(plans[int(s)]) for s in scenes)
-    table = torch.full((n, width), -1, dtype=torch.long)
-    for i, s in enumerate(scenes.tolist()):
-        table[i, : len(plans[s])] = torch.tensor(plans[s])
+    table = plan_rows(plans, scenes)
+    width = table.shape[1]
     td = env.reset(TensorDict(scene_id=scenes, start_frame=start_frames, batch_size=[n]))
     alive = torch.ones(n, dtype=torch.bool)
     chunks = []

@@ -41,7 +41,16 @@ from pebc_torchrl.progress import progress_bar
 from pebc_torchrl.pseudo_expert import PseudoExpert
 from pebc_torchrl.vocabulary import ActionVocabulary
 
-__all__ = ["PlanReward", "SWERVE_M", "avoiding_plans", "best_plans", "plan_lines", "plan_returns", "plan_table"]
+__all__ = [
+    "PlanReward",
+    "SWERVE_M",
+    "avoiding_plans",
+    "best_plans",
+    "plan_rows",
+    "plan_lines",
+    "plan_returns",
+    "plan_table",
+]
 
 SWERVE_M = (2.0, 2.75, 3.5)  # the scripted swerve's amplitudes (m across the log's path)
 _RAMP_S = 1.5  # the scripted swerve's ramp in and out, seconds
@@ -283,6 +292,20 @@ def best_plans(
             }
         )
     return out
+
+
+def plan_rows(plans: dict[int, list[int]], scenes: torch.Tensor) -> torch.Tensor:
+    """int64 [n, longest plan]: ``plans[scene]`` of each of ``scenes`` in a row, padded with -1.
+
+    Examples:
+        >>> plan_rows({3: [1, 2], 5: [4]}, torch.tensor([5, 3]))
+        tensor([[ 4, -1],
+                [ 1,  2]])
+    """
+    table = torch.full((len(scenes), max(len(plans[int(s)]) for s in scenes)), -1, dtype=torch.long)
+    for i, s in enumerate(scenes.tolist()):
+        table[i, : len(plans[s])] = torch.tensor(plans[s])
+    return table
 
 
 def avoiding_plans(rows: list[dict]) -> dict[int, list[int]]:

@@ -37,7 +37,7 @@ from torchrl.envs.utils import step_mdp
 from pebc_torchrl.envs import ToyDrivingEnv
 from pebc_torchrl.envs.suites import KEYFRAME_STRIDE, Suite, hazard_meeting_ticks
 from pebc_torchrl.pseudo_expert import PseudoExpert
-from pebc_torchrl.study.plan_search import PlanReward
+from pebc_torchrl.study.plan_search import PlanReward, plan_rows
 from pebc_torchrl.vocabulary import ActionVocabulary
 
 __all__ = ["decision_states", "gap_summary", "network_of", "policy_returns", "q_gap"]
@@ -73,10 +73,8 @@ def decision_states(
     env = ToyDrivingEnv(suite, vocabulary=vocabulary, batch_size=(n,))
     expert = PseudoExpert(suite.keyframe_poses, suite.num_frames, vocabulary)
     meeting = hazard_meeting_ticks(suite)[scenes]
-    width = max(len(plans[int(s)]) for s in scenes)
-    table = torch.full((n, width), -1, dtype=torch.long)
-    for i, s in enumerate(scenes.tolist()):
-        table[i, : len(plans[s])] = torch.tensor(plans[s])
+    table = plan_rows(plans, scenes)
+    width = table.shape[1]
     td = env.reset(TensorDict(scene_id=scenes, start_frame=torch.zeros(n, dtype=torch.long), batch_size=[n]))
     alive = torch.ones(n, dtype=torch.bool)
     records, rewards = [], []
