@@ -74,8 +74,14 @@ class RenderConfig:
     hazard: str = "benchmarks/results/closed_loop_v2h_12k.json"
     """the study on the testbed where the pseudo-expert is wrong (closed_loop.py --testbed v2h), rendered when it
     exists"""
-    phase: str = "benchmarks/results/hazard_phase_v2h.json.gz"
-    """the hazard world's phase diagram (benchmarks/hazard_phase.py), set after the hazard study where it exists"""
+    phase: list[str] = field(
+        default_factory=lambda: [
+            "benchmarks/results/hazard_phase_v2h.json.gz",
+            "benchmarks/results/hazard_phase_v2h_c30.json.gz",
+        ]
+    )
+    """the hazard world's phase diagrams (benchmarks/hazard_phase.py; the paper's reward, then a relabelled slice),
+    set after the hazard study where they exist"""
     plans: list[str] = field(
         default_factory=lambda: [
             "benchmarks/results/best_plans_v2h.json.gz",
@@ -126,11 +132,11 @@ def _hazard(args) -> tuple | None:
     return (*study, shares) if study else None
 
 
-def _phase(args) -> tuple | None:
-    """The phase diagram's payload and prefix, and the best-plan tables that exist."""
-    phase = _optional(args.phase, args.readme)
+def _phase(args) -> tuple:
+    """The phase diagrams' payloads and prefixes that exist; the first opens with the best-plan tables."""
+    found = [diagram for diagram in (_optional(name, args.readme) for name in args.phase) if diagram]
     plans = tuple(read_json(p) for p in args.plans if Path(p).exists())
-    return (*phase, plans) if phase else None
+    return tuple((*diagram, plans if i == 0 else ()) for i, diagram in enumerate(found))
 
 
 def _verdict(args) -> list[dict]:

@@ -50,7 +50,7 @@ def render(
     more_seeds: tuple[dict, str] | None = None,
     exact: tuple[dict, str] | None = None,
     hazard: tuple[dict, str, tuple[tuple[dict, str], ...]] | None = None,
-    phase: tuple[dict, str, tuple[dict, ...]] | None = None,
+    phase: tuple[tuple[dict, str, tuple[dict, ...]], ...] = (),
     verdict: list[dict] | None = None,
     guard: tuple[dict, str] | None = None,
 ) -> str:
@@ -64,8 +64,9 @@ def render(
     more seeds, and its prefix (:func:`~pebc_torchrl.study.ladder_report.more_seeds_lines`); ``exact``:
     ``benchmarks/exact_mdps.py``'s JSON and prefix (:func:`~pebc_torchrl.study.exact_mdps.exact_lines`); ``hazard``:
     the study on the testbed where the pseudo-expert is wrong, its prefix and the same rows at other shares of hazard
-    scenes (:func:`~pebc_torchrl.study.hazards.hazard_lines`); ``phase``: the hazard world's phase diagram, its
-    prefix and the best-plan tables (:func:`~pebc_torchrl.study.phase_report.phase_lines`); ``verdict``: the rows of
+    scenes (:func:`~pebc_torchrl.study.hazards.hazard_lines`); ``phase``: the hazard world's phase diagrams (the
+    paper's reward, then its relabelled slices), each with its prefix and the best-plan tables it opens with
+    (:func:`~pebc_torchrl.study.phase_report.phase_lines`); ``verdict``: the rows of
     :func:`~pebc_torchrl.study.verdict.worlds`, the section that closes the page; ``guard``:
     ``benchmarks/guard_out_of_sample.py``'s JSON and prefix (:func:`~pebc_torchrl.study.guard_replay.guard_lines`)."""
     tables = payload["tables"]
@@ -193,8 +194,8 @@ def render(
         lines += ["", *exact_lines(*exact)]
     if hazard is not None:
         lines += ["", *hazard_lines(*hazard)]
-    if phase is not None:
-        lines += ["", *phase_lines(*phase)]
+    for diagram in phase:
+        lines += ["", *phase_lines(*diagram)]
     if guard is not None:
         lines += ["", *guard_lines(*guard)]
     if verdict:
