@@ -11,8 +11,8 @@ for exactly over plans a_0 .. a_n. Three plans per scene, each from the rollout 
 
 - **log**: follow the pseudo-expert (a_t = a_E(s_t)): D = 0 until the log's hazard is hit.
 - **scripted**: the pseudo-expert's trajectory shifted across the lane by a swerve profile (``SWERVE_M``
-  metres to one side, ramped in 1.5 s before the log meets the hazard and out after it), snapped to the
-  vocabulary; both sides, three amplitudes, the best clean one kept.
+  metres to one side, in full from 1.5 s before the log meets the hazard to 1.5 s after, ramped in and out over
+  1.5 s on either side), snapped to the vocabulary; both sides, three amplitudes, the best clean one kept.
 - **search**: a beam search over all K prototypes at every decision to the episode's end (the scene's end is
   at most 22 decisions away). The beam keeps, for each cell of (lateral offset, speed), the best return so far,
   and the ``beam`` best cells of each lateral band: a swerve costs imitation reward before the hazard pays it back,
