@@ -17,6 +17,7 @@ Examples:
 from __future__ import annotations
 
 from concurrent.futures import Executor
+from dataclasses import asdict
 from pathlib import Path
 
 from pebc_torchrl.data import OfflineDataset
@@ -24,6 +25,7 @@ from pebc_torchrl.study.avoidance import with_avoidance
 from pebc_torchrl.study.data import DATA, PAPER_REWARD, datasets, relabelled
 from pebc_torchrl.study.hazards import hazard_encounters
 from pebc_torchrl.study.paper_study import make_job
+from pebc_torchrl.study.plan_search import PlanReward
 from pebc_torchrl.study.runs import run_all
 from pebc_torchrl.study.schedules import schedule
 from pebc_torchrl.study.store import ResultStore
@@ -126,7 +128,7 @@ def phase_study(
     # a cell is reported on all its seeds or not at all
     for label in list(sections):
         sections[label] = {name: runs for name, runs in sections[label].items() if len(runs) == len(seeds)}
-    gaps = _gaps(planned, results, plans, cache, keep)
+    gaps = _gaps(planned, results, plans, cache, keep, PlanReward(c_collision=c_collision))
     loaded = {label: OfflineDataset.load(path) for label, path in data.items()}
     seconds = {r["checkpoint"]: r.get("seconds", float("nan")) for r in [*il, *results] if r is not None}
     return {
@@ -141,7 +143,9 @@ def phase_study(
     }
 
 
-def _gaps(planned, results, plans: dict, cache: Path, keep: Path | None) -> dict[str, dict[str, list]]:
+def _gaps(
+    planned, results, plans: dict, cache: Path, keep: Path | None, reward: PlanReward
+) -> dict[str, dict[str, list]]:
     """{share label: {row: [per seed: q_gap summary]}} of the runs whose checkpoint is here or whose summary is kept
     (``<keep>`` with ``_qgap`` for ``_runs``): the critic and the actor at the plans' decision states (one set of
     states: every dataset of the diagram shares its train suite and vocabulary)."""
@@ -157,7 +161,8 @@ def _gaps(planned, results, plans: dict, cache: Path, keep: Path | None) -> dict
         if ROWS[name][0] == "expert_bc" or result is None:
             continue  # no critic, or not run yet
         found = store.get(spec.key)
-        stale = found is None or "gap_mc_pi" not in found["gap"]  # an entry of before the policy's own returns
+        # an entry of before the policy's own returns, or of another reward, is computed again
+        stale = found is None or "gap_mc_pi" not in found["gap"] or found.get("reward") != asdict(reward)
         if stale and Path(result["checkpoint"]).exists():
             if states is None:
                 data = OfflineDataset.load(spec.config["dataset"])
@@ -165,10 +170,11 @@ def _gaps(planned, results, plans: dict, cache: Path, keep: Path | None) -> dict
                 suite = build_suite(
                     "train", num_scenes=env_spec["num_scenes"], seed=env_spec["suite_seed"], testbed=env_spec["testbed"]
                 )
-                vocabulary, states = data.vocabulary, decision_states(suite, data.vocabulary, plans)
+                vocabulary, states = data.vocabulary, decision_states(suite, data.vocabulary, plans, reward=reward)
             with_pi = states.clone()
-            with_pi.update(policy_returns(load_policy(result["checkpoint"]).policy, states, suite, vocabulary))
-            found = {"gap": q_gap(network_of(result["checkpoint"]), with_pi)}
+            policy = load_policy(result["checkpoint"]).policy
+            with_pi.update(policy_returns(policy, states, suite, vocabulary, reward=reward))
+            found = {"gap": q_gap(network_of(result["checkpoint"]), with_pi), "reward": asdict(reward)}
             store.put(spec.key, found)
         if found is not None:
             gaps.setdefault(label, {}).setdefault(name, []).append(found["gap"])
