@@ -4,6 +4,8 @@ backend."""
 import subprocess
 import sys
 
+import pytest
+
 CHECK = """
 import os
 import matplotlib
@@ -19,6 +21,7 @@ print("unchanged")
 """
 
 
+@pytest.mark.slow  # a fresh interpreter importing torch, torchrl and the package: ~5 s (.ci/run runs it)
 def test_importing_the_package_leaves_the_environment_threads_and_backend_as_they_were():
     env = {k: v for k, v in __import__("os").environ.items() if k != "ONEDNN_MAX_CPU_ISA"}
     out = subprocess.run([sys.executable, "-c", CHECK], capture_output=True, text=True, env=env, timeout=120)

@@ -61,6 +61,7 @@ def _checkout(tmp_path: Path) -> Path:
     return checkout
 
 
+@pytest.mark.slow  # TorchRL's formatters and linters in subprocesses: ~6 s (.ci/run runs it)
 def test_the_new_files_pass_torchrls_pre_commit_hooks(tmp_path):
     """ufmt (black 22.3.0, usort 1.0.3), flake8 (bugbear, comprehensions, print) and pydocstyle, at TorchRL's pins,
     with the flake8 and pydocstyle sections of TorchRL's setup.cfg."""
@@ -89,17 +90,11 @@ def test_the_description_follows_torchrls_template_and_reads_the_benchmarks():
     assert "| PEBCLoss | " in text and "| DiscreteCQLLoss | " in text and "| PEBC* | " in text
 
 
+@pytest.mark.slow  # ufmt formats the new files at each of the two writes: ~7 s (.ci/run runs it)
 def test_the_checkouts_files_are_edited_once_in_torchrls_layout(tmp_path):
     pytest.importorskip("ufmt", reason="the new files are formatted by TorchRL's hooks: pip install -e '.[pr]'")
-    checkout = tmp_path / "rl"
+    checkout = _checkout(tmp_path)
     objectives, docs = checkout / "torchrl" / "objectives", checkout / "docs" / "source" / "reference"
-    objectives.mkdir(parents=True)
-    (checkout / "test" / "objectives").mkdir(parents=True)
-    docs.mkdir(parents=True)
-    shutil.copyfile(Path(torchrl.objectives.__file__), objectives / "__init__.py")  # the installed torchrl's
-    (docs / "objectives_offline.rst").write_text(
-        "    DiscreteCQLLoss\n    IQLLoss\n    DiscreteIQLLoss\n    TD3BCLoss\n"
-    )
     for _ in range(2):  # a second run changes nothing
         written = make_pr.write_pull_request(checkout)
     init = (objectives / "__init__.py").read_text()
