@@ -127,7 +127,7 @@ def phase_study(
         checkpoints.setdefault(label, {}).setdefault(name, []).append(result["checkpoint"])
     # a cell is reported on all its seeds or not at all
     for label in list(sections):
-        sections[label] = {name: runs for name, runs in sections[label].items() if len(runs) == len(seeds)}
+        sections[label] = {name: per_seed for name, per_seed in sections[label].items() if len(per_seed) == len(seeds)}
     gaps = _gaps(planned, results, plans, cache, keep, PlanReward(c_collision=c_collision))
     loaded = {label: OfflineDataset.load(path) for label, path in data.items()}
     seconds = {r["checkpoint"]: r.get("seconds", float("nan")) for r in [*il, *results] if r is not None}
