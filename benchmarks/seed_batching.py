@@ -1,12 +1,23 @@
-"""Seed batching: S seeds trained as one batched computation against S sequential single runs.
+"""Seed batching: S seeds trained as one batched computation against S sequential single runs, and against the
+bound: one seed at batch S x B, the same rows of arithmetic in one network.
 
 Each mode trains the same S configurations (the toy preset's PEBC: MLP trunk with trajectory-embedding heads,
 K = 256) at each ``--batch-sizes`` for ``--steps`` updates on one dataset, through the training library
 (``train_seeds`` against ``train`` called S times: sampling, updates, logging and checkpoints included), eager and
 compiled (``--compile``). ``seed-updates/s`` is the rate at which seed-updates are done in the run's last logging
 window (``train/updates_per_s``, what a long run sees; x S for a batched run): a sequential run's is a single
-run's rate whatever S. ``wall`` is the whole call's (set-up and, compiled, the compilation included). Modes
-alternate in ``--rounds`` rounds and the median round counts, so machine noise hits them alike.
+run's rate whatever S. ``wall`` is the whole call's (set-up and, compiled, the compilation included). The bound
+(``bound``, ``bound compiled``) trains one seed at batch S x B with ``train``: what S seeds would cost if their
+rows were one network's; ``batched / bound`` is the time of one batched update (every seed a step) over the time
+of one bound update. Modes alternate in ``--rounds`` rounds and the median round counts, so machine noise hits
+them alike.
+
+``--phases``: where an update's time goes, the batched run of S seeds at batch B beside the bound, phase by phase
+(sampling and the gather, the loss's forward with both network calls, zero_grad and backward, clipping, AdamW and
+the LR schedule, the EMA target, the ramp), each timed around the library's own parts (``train_seeds``' and
+``train``'s) for ``--steps`` updates after a warm-up, in alternating rounds, the median counting; ``loop`` is the
+rest of a whole ``train_seeds`` / ``train`` update (its steady rate, the same round) beyond the phases' sum:
+progress bar, finiteness bookkeeping, logging.
 
 ``--profile``: instead, where a batched update's time goes: ``torch.profiler``'s operators over each (batch, S) run
 of ``train_seeds`` (eager, and compiled with ``--compile``; ``## Call CompiledFxGraph`` is the compiled graph's
@@ -16,6 +27,8 @@ own fused kernels), milliseconds per update (set-up included), the heaviest firs
     python benchmarks/seed_batching.py --out benchmarks/results/seed_batching.json
     python benchmarks/seed_batching.py --profile --batch-sizes 8 --seeds 1 5 10 \\
         --out benchmarks/results/seed_batching_profile.json
+    python benchmarks/seed_batching.py --phases --batch-sizes 8 --seeds 5 10 \\
+        --out benchmarks/results/seed_batching_phases.json
 """
 
 from __future__ import annotations
@@ -25,6 +38,7 @@ import io
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,8 +48,10 @@ from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.study.provenance import command, machine, pin_kernels, print_header, write_json
 from pebc_torchrl.training import resolve_config, train, train_seeds
+from pebc_torchrl.training.seeds import update_parts
 
-MODES = ("sequential", "batched", "sequential compiled", "batched compiled")
+MODES = ("sequential", "batched", "bound", "sequential compiled", "batched compiled", "bound compiled")
+PHASES = ("sample", "forward", "backward", "clip", "optimizer", "target", "ramp")
 
 
 @dataclass
@@ -61,6 +77,8 @@ class SeedBenchConfig:
     """S in {1, 3}, batch 8, 40 updates, one round, eager only"""
     profile: bool = False
     """profile the batched runs instead of timing the modes"""
+    phases: bool = False
+    """time the batched update's phases beside the bound's instead of timing the modes"""
     top: int = bounded(12, ge=1)
     """with --profile: the operators listed per run"""
     out: str | None = None
@@ -79,7 +97,7 @@ def main(argv=None) -> list[dict]:
     if cfg.quick:
         cfg.seeds, cfg.batch_sizes, cfg.steps, cfg.rounds, cfg.compile = [1, 3], [8], 40, 1, False
     torch.set_num_threads(cfg.threads)
-    modes = MODES if cfg.compile else MODES[:2]
+    modes = MODES if cfg.compile else tuple(m for m in MODES if not m.endswith("compiled"))
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
         root = Path(scratch)
@@ -101,6 +119,7 @@ def main(argv=None) -> list[dict]:
                     network=cfg.network,
                     batch_size=batch_size,
                     compile=compiled,
+                    threads=cfg.threads,
                     final_eval=False,
                     eval_every=0,
                     checkpoint_every=cfg.steps,
@@ -112,25 +131,29 @@ def main(argv=None) -> list[dict]:
             ]
 
         def run(mode: str, num_seeds: int, batch_size: int) -> tuple[float, float]:
-            """(wall seed-updates/s, steady seed-updates/s)."""
-            batch = configs(num_seeds, batch_size, mode.endswith("compiled"))
+            """(wall seed-updates/s, steady seed-updates/s); the bound's seed-update is one of batch S x B."""
+            compiled = mode.endswith("compiled")
+            if mode.startswith("bound"):
+                batch = configs(1, batch_size * num_seeds, compiled)
+            else:
+                batch = configs(num_seeds, batch_size, compiled)
             if mode.startswith("batched"):
                 wall, results = _time(lambda: train_seeds(batch, progress=False))
-                steady = num_seeds * results[0].metrics["train/updates_per_s"]
-            else:
-                wall, results = _time(lambda: [train(c, progress=False) for c in batch])
-                steady = statistics.mean(r.metrics["train/updates_per_s"] for r in results)
-            return num_seeds * cfg.steps / wall, steady
+                return num_seeds * cfg.steps / wall, num_seeds * results[0].metrics["train/updates_per_s"]
+            wall, results = _time(lambda: [train(c, progress=False) for c in batch])
+            return len(batch) * cfg.steps / wall, statistics.mean(r.metrics["train/updates_per_s"] for r in results)
 
         if cfg.profile:
             return _profile(cfg, configs)
+        if cfg.phases:
+            return _phases(cfg, configs)
         for batch_size in cfg.batch_sizes:
             if cfg.compile:  # the first compilation of each shape, outside the timed rounds
-                for mode in ("sequential compiled", "batched compiled"):
+                for mode in ("sequential compiled", "batched compiled", "bound compiled"):
                     for num_seeds in cfg.seeds:
-                        run(mode, num_seeds if mode.startswith("batched") else 1, batch_size)
+                        run(mode, 1 if mode.startswith("sequential") else num_seeds, batch_size)
             for num_seeds in cfg.seeds:
-                samples = {mode: [] for mode in modes}
+                samples: dict[str, list] = {mode: [] for mode in modes}
                 for _ in range(cfg.rounds):
                     for mode in modes:
                         samples[mode].append(run(mode, num_seeds, batch_size))
@@ -149,41 +172,144 @@ def main(argv=None) -> list[dict]:
                             "threads": cfg.threads,
                         }
                     )
-    rate = {(r["batch_size"], r["seeds"], r["mode"]): r["seed_updates_per_s"] for r in rows}
     print_header()
     print(
         f"PEBC, toy preset, network {cfg.network}, {cfg.steps} updates per seed, {cfg.rounds} rounds, "
-        f"{cfg.threads} torch thread(s); "
-        f"steady seed-updates/s (wall in brackets)\n"
+        f"{cfg.threads} torch thread(s); ms per update of all S seeds (the bound: one update at batch S x B), "
+        f"steady (wall in brackets)\n"
     )
-    wall = {(r["batch_size"], r["seeds"], r["mode"]): r["wall_seed_updates_per_s"] for r in rows}
-    print(
-        "| batch | S | "
-        + " | ".join(modes)
-        + " | batched / sequential |"
-        + (" compiled: batched / sequential | batched compiled / sequential |" if cfg.compile else "")
-    )
-    print("|---:|---:|" + "---:|" * (len(modes) + (3 if cfg.compile else 1)))
-    for batch_size in cfg.batch_sizes:
-        for num_seeds in cfg.seeds:
-            key = (batch_size, num_seeds)
-            cells = [f"{rate[(*key, m)]:.0f} ({wall[(*key, m)]:.0f})" for m in modes]
-            ratios = [rate[(*key, "batched")] / rate[(*key, "sequential")]]
-            if cfg.compile:
-                ratios += [
-                    rate[(*key, "batched compiled")] / rate[(*key, "sequential compiled")],
-                    rate[(*key, "batched compiled")] / rate[(*key, "sequential")],
-                ]
-            print(
-                f"| {batch_size} | {num_seeds} | "
-                + " | ".join(cells)
-                + " | "
-                + " | ".join(f"{r:.2f}x" for r in ratios)
-                + " |"
-            )
+    for line in table(rows):
+        print(line)
     if cfg.out:
         write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
     return rows
+
+
+def update_ms(row: dict, *, wall: bool = False) -> float:
+    """Milliseconds for every seed of ``row`` to take one update (the bound: its one update at batch S x B)."""
+    rate = row["wall_seed_updates_per_s" if wall else "seed_updates_per_s"]
+    return 1e3 * (1 if row["mode"].startswith("bound") else row["seeds"]) / rate
+
+
+def table(rows: list[dict]) -> list[str]:
+    """The markdown table of :func:`main`'s rows: per (batch, S), each mode's update time and the ratios."""
+    modes = list(dict.fromkeys(r["mode"] for r in rows))
+    by = {(r["batch_size"], r["seeds"], r["mode"]): r for r in rows}
+    ratios = [("batched / bound", "batched", "bound"), ("sequential / batched", "sequential", "batched")]
+    if "batched compiled" in modes:
+        ratios += [
+            ("compiled: batched / bound", "batched compiled", "bound compiled"),
+            ("batched compiled / bound", "batched compiled", "bound"),
+        ]
+    lines = [
+        "| batch | S | " + " | ".join(f"{m} (ms)" for m in modes) + " | " + " | ".join(r[0] for r in ratios) + " |",
+        "|---:|---:|" + "---:|" * (len(modes) + len(ratios)),
+    ]
+    for batch_size, num_seeds in dict.fromkeys((r["batch_size"], r["seeds"]) for r in rows):
+        key = (batch_size, num_seeds)
+        cells = [f"{update_ms(by[(*key, m)]):.2f} ({update_ms(by[(*key, m)], wall=True):.2f})" for m in modes]
+        values = [update_ms(by[(*key, a)]) / update_ms(by[(*key, b)]) for _, a, b in ratios]
+        ratio_cells = " | ".join(f"{v:.2f}x" for v in values)
+        lines.append(f"| {batch_size} | {num_seeds} | " + " | ".join(cells) + f" | {ratio_cells} |")
+    return lines
+
+
+def _phases(cfg: SeedBenchConfig, configs) -> list[dict]:
+    """Each phase's milliseconds per update: S seeds batched at batch B beside one seed at batch S x B."""
+    rows = []
+    for batch_size in cfg.batch_sizes:
+        for num_seeds in cfg.seeds:
+            shapes = {"batched": (num_seeds, batch_size), "bound": (1, batch_size * num_seeds)}
+            timers = {side: phase_timer(configs(*shape, False)) for side, shape in shapes.items()}
+            samples: dict[str, list[dict[str, float]]] = {side: [] for side in shapes}
+            for _ in range(cfg.rounds):
+                for side, timer in timers.items():
+                    times = timer(cfg.steps)
+                    batch = configs(*shapes[side], False)
+                    with contextlib.redirect_stdout(io.StringIO()):
+                        result = (
+                            [train(*batch, progress=False)] if len(batch) == 1 else train_seeds(batch, progress=False)
+                        )
+                    times["update"] = 1e3 / result[0].metrics["train/updates_per_s"]
+                    times["loop"] = times["update"] - sum(times[p] for p in PHASES)
+                    samples[side].append(times)
+            for side, values in samples.items():
+                rows.append(
+                    {
+                        "batch_size": batch_size,
+                        "seeds": num_seeds,
+                        "side": side,
+                        "rows_per_network": batch_size if side == "batched" else batch_size * num_seeds,
+                        **{k: statistics.median(v[k] for v in values) for k in (*PHASES, "loop", "update")},
+                        "steps": cfg.steps,
+                        "network": cfg.network,
+                        "threads": cfg.threads,
+                    }
+                )
+    print_header()
+    print(
+        f"PEBC, toy preset, network {cfg.network}, {cfg.threads} torch thread(s), {cfg.steps} timed updates a "
+        f"round, {cfg.rounds} rounds (median): ms per update\n"
+    )
+    for line in phase_table(rows):
+        print(line)
+    if cfg.out:
+        write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
+    return rows
+
+
+def phase_table(rows: list[dict]) -> list[str]:
+    """The markdown table of :func:`_phases`' rows: a column per side and (batch, S), a row per phase."""
+    columns = [(r["batch_size"], r["seeds"], r["side"]) for r in rows]
+    by = dict(zip(columns, rows))
+    head = [
+        f"batched: S = {s}, batch {b}" if side == "batched" else f"bound: 1, batch {b * s}" for b, s, side in columns
+    ]
+    lines = ["| phase | " + " | ".join(head) + " |", "|---|" + "---:|" * len(columns)]
+    for phase in (*PHASES, "loop", "update"):
+        lines.append(f"| {phase} | " + " | ".join(f"{by[c][phase]:.2f}" for c in columns) + " |")
+    return lines
+
+
+def phase_timer(configs: list) -> Callable[[int], dict[str, float]]:
+    """A function timing ``steps`` updates of ``configs``' run (batched when there are several), phase by phase,
+    on the parts ``train_seeds`` and ``train`` build (:func:`~pebc_torchrl.training.seeds.update_parts`)."""
+    parts = update_parts(configs)
+    clock = time.perf_counter
+
+    def update(times: dict[str, float] | None) -> None:
+        t0 = clock()
+        batch = parts.sample()
+        t1 = clock()
+        objective = parts.objective(parts.loss_fn(batch))
+        t2 = clock()
+        parts.optimizer.zero_grad(set_to_none=True)
+        objective.backward()
+        t3 = clock()
+        parts.clip()
+        t4 = clock()
+        parts.optimizer.step()
+        parts.scheduler.step()
+        t5 = clock()
+        if parts.updater is not None:
+            parts.updater.step()
+        t6 = clock()
+        if parts.ramp is not None:
+            parts.ramp.step()
+        t7 = clock()
+        if times is not None:
+            for phase, start, end in zip(PHASES, (t0, t1, t2, t3, t4, t5, t6), (t1, t2, t3, t4, t5, t6, t7)):
+                times[phase] += end - start
+
+    def timed(steps: int) -> dict[str, float]:
+        for _ in range(max(steps // 10, 5)):
+            update(None)
+        times = dict.fromkeys(PHASES, 0.0)
+        for _ in range(steps):
+            update(times)
+        return {phase: 1e3 * value / steps for phase, value in times.items()}
+
+    return timed
 
 
 def _profile(cfg: SeedBenchConfig, configs) -> list[dict]:

@@ -31,7 +31,7 @@ from torch import nn
 from torch.func import functional_call
 
 from pebc_torchrl.modules.actor_critic import MLPActorCritic
-from pebc_torchrl.modules.stacked import linear_weights, stack_states, stacked_mlp_actor_critic, unstack_state
+from pebc_torchrl.modules.stacked import stack_states, stacked_mlp_actor_critic, transposed_weights, unstack_state
 
 __all__ = ["SeedEnsemble"]
 
@@ -56,7 +56,7 @@ class SeedEnsemble(nn.Module):
         self._param_names = names[0]
         self._buffer_names = sorted(dict(modules[0].named_buffers()))
         self._native = isinstance(modules[0], MLPActorCritic)  # batched products; else torch.vmap
-        transposed = linear_weights(modules[0]) if self._native else set()
+        transposed = transposed_weights(modules[0]) if self._native else set()
         #: flat attribute name -> (the copies' parameter or buffer name, whether it is stacked transposed)
         self.layout = {_flat(name): (name, name in transposed) for name in self._param_names + self._buffer_names}
         if self._native:

@@ -2,13 +2,18 @@
 
 :func:`stacked_mlp_actor_critic` computes what :class:`~pebc_torchrl.modules.MLPActorCritic` computes, for S
 copies at once: ``tensors`` maps each parameter and buffer name of the module to its S copies stacked [S, ...]
-(:func:`stack_states`; a linear layer's weight transposed, [S, in, out]), the observation is [S, *B, obs_dim]
-and copy s reads only its own slice. Every linear layer is one ``torch.baddbmm`` over the S copies, so the whole
-forward is a handful of batched kernels with static shapes (no ``torch.vmap``): cheaper in eager mode than the
-vmapped per-copy forward, and traceable by ``torch.compile``. The weights are kept [S, in, out] because
-``x @ W`` then has a contiguous gradient for W (``x @ W^T`` gives a transposed one, which autograd copies into
-every parameter's ``.grad`` on every update): at batch 8 on one CPU thread, a 256-wide layer's forward and
-backward for S = 5 copies cost 3.3x one copy's this way, 5x with the copy.
+(:func:`stack_states`), the observation is [S, *B, obs_dim] and copy s reads only its own slice. Every linear
+layer is one batched product over the S copies, so the whole forward is a handful of batched kernels with static
+shapes (no ``torch.vmap``): cheaper in eager mode than the vmapped per-copy forward, and traceable by
+``torch.compile``.
+
+The layout is chosen for the CPU's batched products at small batches, where every [S, 256, 256] operand costs
+more than the batch's rows: each product is ``rows @ W`` with W contiguous in the forward, so that the backward's
+products are ``rows @ W^T`` and ``rows^T @ rows``, and every gradient comes out contiguous (a transposed one is
+copied by autograd into ``.grad``, or slows the elementwise GELU backward ~10x). ``torch.bmm(W, rows^T)``, the
+other orientation, costs ~2.5x at batch 8. So the batch-side layers (trunk, heads) keep their weights transposed,
+[S, in, out] (:func:`transposed_weights`), and the trajectory embeddings run transposed on the prototypes, their
+weights in torch's [S, out, in]: g^T = W1 P^T, scores = (u W2) g^T.
 
 Examples:
     >>> import torch
@@ -29,20 +34,25 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["linear_weights", "stack_states", "stacked_mlp_actor_critic", "unstack_state"]
+__all__ = ["stack_states", "stacked_mlp_actor_critic", "transposed_weights", "unstack_state"]
 
 
-def linear_weights(module: nn.Module) -> set[str]:
-    """The names of ``module``'s linear layers' weights (those stacked transposed)."""
+_EMBEDDINGS = ("actor_embedding", "critic_embedding")
+
+
+def transposed_weights(module: nn.Module) -> set[str]:
+    """The names of the weights stacked transposed, [S, in, out]: the linear layers' but the trajectory embeddings'."""
     return {
-        f"{name}.weight" if name else "weight" for name, layer in module.named_modules() if isinstance(layer, nn.Linear)
+        f"{name}.weight" if name else "weight"
+        for name, layer in module.named_modules()
+        if isinstance(layer, nn.Linear) and name.partition(".")[0] not in _EMBEDDINGS
     }
 
 
 def stack_states(modules: list[nn.Module]) -> dict[str, torch.Tensor]:
-    """The parameters and buffers of ``modules`` (one architecture) stacked [S, ...], detached; linear weights
-    transposed to [S, in, out]."""
-    transposed = linear_weights(modules[0])
+    """The parameters and buffers of ``modules`` (one architecture) stacked [S, ...], detached; the weights of
+    :func:`transposed_weights` as [S, in, out]."""
+    transposed = transposed_weights(modules[0])
     states = [m.state_dict(keep_vars=False) for m in modules]
     return {
         name: torch.stack([state[name].detach() for state in states]).transpose(1, 2).contiguous()
@@ -54,7 +64,7 @@ def stack_states(modules: list[nn.Module]) -> dict[str, torch.Tensor]:
 
 def unstack_state(module: nn.Module, tensors: dict[str, torch.Tensor], index: int) -> dict[str, torch.Tensor]:
     """Copy ``index`` of ``tensors`` (:func:`stack_states`' layout) as a state dict of ``module``'s architecture."""
-    transposed = linear_weights(module)
+    transposed = transposed_weights(module)
     return {
         name: (value[index].T if name in transposed else value[index]).detach().clone().contiguous()
         for name, value in tensors.items()
@@ -87,16 +97,24 @@ def _head(module: nn.Module, name: str, tensors: dict[str, torch.Tensor], hidden
     features = _linear(hidden, tensors[f"{head}.weight"], tensors[f"{head}.bias"])
     if module.prototypes is None:
         return features
-    # the single network's order of products (see MLPActorCritic._head): <u W2, g> + <u, b2>, g the embedding's
-    # inner layers on the prototypes
+    # the single network's <u W2, g> + <u, b2> (see MLPActorCritic._head), g = the embedding's inner layers on the
+    # prototypes, computed as g^T [S, H, K] (see the module's docstring for why)
     layers = getattr(module, embedding)
-    last = str(len(layers) - 1)
-    inner = _sequential(layers[:-1], embedding, tensors, tensors["prototypes"])  # [S, K, H]
-    scale = getattr(module, head).out_features ** -0.5
-    shift = torch.bmm(features, tensors[f"{embedding}.{last}.bias"].unsqueeze(-1)) * scale  # [S, N, 1]
-    # features @ W2 with W2 kept as W2^T [S, in, out]: (W2^T features^T)^T, whose gradient is again [S, in, out]
-    projected = torch.bmm(tensors[f"{embedding}.{last}.weight"], features.transpose(1, 2)).transpose(1, 2)
-    return torch.baddbmm(tensors[bias].unsqueeze(1), projected, inner.transpose(1, 2), alpha=scale) + shift
+    inner_t = tensors["prototypes"].transpose(1, 2)  # [S, P, K]
+    for index, layer in list(layers.named_children())[:-1]:
+        if isinstance(layer, nn.Linear):
+            key = f"{embedding}.{index}"
+            inner_t = torch.baddbmm(tensors[f"{key}.bias"].unsqueeze(-1), tensors[f"{key}.weight"], inner_t)
+        elif isinstance(layer, nn.GELU):
+            inner_t = F.gelu(inner_t, approximate=layer.approximate)
+        else:
+            raise TypeError(f"stacked forward: no rule for layer {embedding}.{index} ({type(layer).__name__})")
+    last = f"{embedding}.{len(layers) - 1}"
+    # the scale on u ([S, N, H]), not as the product's alpha, which autograd would apply to [S, H, K] again
+    scaled = features * getattr(module, head).out_features ** -0.5
+    shift = torch.bmm(scaled, tensors[f"{last}.bias"].unsqueeze(-1))  # [S, N, 1]
+    projected = torch.bmm(scaled, tensors[f"{last}.weight"])  # u W2, W2 [S, out, in]
+    return torch.baddbmm(tensors[bias].unsqueeze(1), projected, inner_t) + shift
 
 
 def stacked_mlp_actor_critic(module: nn.Module, tensors: dict[str, torch.Tensor], observation: torch.Tensor):

@@ -32,7 +32,7 @@ import random
 import shutil
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -57,7 +57,7 @@ from pebc_torchrl.training.data_source import TrainingData, data_source, network
 from pebc_torchrl.training.diagnostics import CollapseGuard, collapse_signals
 from pebc_torchrl.training.greedy import greedy_export
 from pebc_torchrl.training.networks import make_network
-from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
+from pebc_torchrl.training.optimization import make_optimisation, step_schedules, use_fused_kernel
 from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
 from pebc_torchrl.training.stopping import StopOnSignal, TrainingInterrupted, received
 from pebc_torchrl.vocabulary import ActionVocabulary
@@ -244,29 +244,12 @@ def _train(cfg: TrainConfig, progress: bool, evaluation) -> TrainResult:
     loss = algorithm.make_loss(cfg, network, vocabulary, *evaluated).to(device)
     acting = algorithm.acting(loss, network)
     policy = make_policy(cfg, acting, vocabulary)
-    updater = ForeachSoftUpdate(loss, tau=cfg.loss.tau) if algorithm.has_target else None
-    ramp = None
-    if cfg.ramp.enabled and algorithm.uses_ramp:
-        ramp = ActorWeightRamp(
-            loss,
-            w_base=cfg.ramp.base,
-            w_max=cfg.ramp.max,
-            w_init=cfg.ramp.init,
-            rho=cfg.ramp.rho,
-            full_weight_at=cfg.ramp.full_weight_at or None,
-        )
-    params = list(loss.parameters())
+    params, optimizer, scheduler, updater, ramp = make_optimisation(cfg, algorithm, loss)
     if world > 1:  # every rank starts from rank 0's weights
         for p in params:
             dist.broadcast(p.data, 0)
         if updater is not None:
             updater.init_()
-    optimizer = make_optimizer(params, cfg)
-    scheduler = (
-        torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps)
-        if cfg.optim.cosine
-        else torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
-    )
     step = 0
     if state is not None:
         loss.load_state_dict(state["loss"])
@@ -360,6 +343,15 @@ def _sampler(data: TrainingData, cfg: TrainConfig) -> Callable[[], TensorDict]:
         return draw
     slice_len = data.slices.slice_len
     return lambda: draw().view(-1, slice_len)  # [B, T]: the value estimator's slices
+
+
+def objective(out: TensorDict, keys: Sequence[str]) -> torch.Tensor:
+    """The update's objective: the sum of the loss's terms ``keys``, in that order (as Python's ``sum()``)."""
+    first, *rest = keys
+    total = out[first]
+    for key in rest:
+        total = total + out[key]
+    return total
 
 
 def _loop(run: _Run) -> TrainResult:
@@ -491,10 +483,7 @@ def _loop(run: _Run) -> TrainResult:
             # (no host synchronisation per update): a non-finite loss stops the run at most log_every
             # updates late, and never after a checkpoint that holds its consequences
             unchecked.append((step, torch.stack([out[key].detach().float().mean() for key in algorithm.loss_keys])))
-            first, *rest = algorithm.loss_keys
-            total = out[first]
-            for key in rest:  # the same sum, in the same order, as Python's sum() over the terms
-                total = total + out[key]
+            total = objective(out, algorithm.loss_keys)
             optimizer.zero_grad(set_to_none=True)
             total.backward()
             if world > 1:

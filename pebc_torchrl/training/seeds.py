@@ -50,9 +50,9 @@ import random
 import shutil
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 import torch
 from tensordict import TensorDict
@@ -67,19 +67,19 @@ from pebc_torchrl.modules import SeedEnsemble
 from pebc_torchrl.objectives import ActorWeightRamp, ForeachSoftUpdate
 from pebc_torchrl.progress import progress_bar, quiet_torchrl
 from pebc_torchrl.threads import restores_threads, use_threads
-from pebc_torchrl.training.algorithms import get_algorithm, reads_slices
+from pebc_torchrl.training.algorithms import Algorithm, get_algorithm, reads_slices
 from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weights, make_policy, save_checkpoint
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.data_source import TrainingData, data_source, network_for_the_data
 from pebc_torchrl.training.diagnostics import CollapseGuard
-from pebc_torchrl.training.loop import TrainResult, _collapse_signals, _diagnostics, _Run
+from pebc_torchrl.training.loop import TrainResult, _collapse_signals, _diagnostics, _Run, _sampler, objective
 from pebc_torchrl.training.networks import make_network
-from pebc_torchrl.training.optimization import make_optimizer, step_schedules, use_fused_kernel
+from pebc_torchrl.training.optimization import make_optimisation, step_schedules, use_fused_kernel
 from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
 from pebc_torchrl.training.seed_state import SeedStates
 from pebc_torchrl.training.stopping import StopOnSignal, TrainingInterrupted, received
 
-__all__ = ["PER_SEED_FIELDS", "seed_batching_refusal", "train_seeds"]
+__all__ = ["PER_SEED_FIELDS", "UpdateParts", "per_seed_terms", "seed_batching_refusal", "train_seeds", "update_parts"]
 
 #: fields that may differ between the configs of one batched run
 PER_SEED_FIELDS = ("seed", "init", "run_name", "resume")
@@ -131,7 +131,7 @@ def _check_configs(configs: Sequence[TrainConfig]) -> None:
         raise ValueError(reason)
 
 
-def _clip_per_seed(params: list[torch.Tensor], max_norm: float) -> None:
+def _clip_per_seed(params: Sequence[torch.Tensor], max_norm: float) -> None:
     """``clip_grad_norm_`` of each seed's slice of the stacked parameters, with torch's formula."""
     grads = [p.grad for p in params if p.grad is not None]
     norms = torch.stack([torch.linalg.vector_norm(g.flatten(1), dim=1) for g in grads]).norm(dim=0)  # [S]
@@ -152,6 +152,78 @@ class _StackedSampler:
         if read is None:
             raise ValueError("_StackedSampler: the seeds' data has no direct read of its storage")
         return read(rows.flatten()).reshape(*rows.shape)
+
+
+def _batched_loss(
+    configs: list[TrainConfig], algorithm: Algorithm, sources: list[TrainingData], device: torch.device
+) -> tuple[TensorDictModule, Any, SeedStates]:
+    """The seeds' networks (each config's ``init`` loaded) as one :class:`SeedEnsemble` module, the algorithm's loss
+    on it with per-seed losses (``reduction="none"``: [S, B]), and the state conversions to single runs'."""
+    cfg = configs[0]
+    networks = []
+    for c in configs:
+        network = make_network(c, sources[0].vocabulary, obs_dim=sources[0].obs_dim)
+        if c.run.init:
+            load_network_weights(network, c.run.init)
+        networks.append(network)
+    members = SeedEnsemble([cast(torch.nn.Module, n.module) for n in networks])
+    ensemble = TensorDictModule(members, in_keys=networks[0].in_keys, out_keys=networks[0].out_keys).to(device)
+    loss: Any = algorithm.make_loss(cfg, ensemble, sources[0].vocabulary).to(device)
+    loss.reduction = "none"  # per-seed losses [S, B]: each seed's mean is its own objective
+    return ensemble, loss, SeedStates(loss, members, algorithm.make_loss(cfg, networks[0], sources[0].vocabulary))
+
+
+def per_seed_terms(out: TensorDict, keys: Sequence[str]) -> torch.Tensor:
+    """The batched loss's terms ``keys``, each seed's batch mean: [terms, S]; their sum is the update's objective."""
+    return torch.stack([out[key].flatten(1).mean(1) for key in keys])
+
+
+class UpdateParts(NamedTuple):
+    """One update's parts, as :func:`train_seeds` (several configs) or :func:`~pebc_torchrl.training.train` (one)
+    builds them, in the order an update calls them: ``objective(loss_fn(sample()))``, ``backward``, ``clip()``,
+    ``optimizer``, ``scheduler``, ``updater``, ``ramp`` (for timing an update phase by phase)."""
+
+    sample: Callable[[], TensorDict]
+    loss_fn: Callable[[TensorDict], TensorDict]
+    objective: Callable[[TensorDict], torch.Tensor]
+    clip: Callable[[], None]
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    updater: ForeachSoftUpdate | None
+    ramp: ActorWeightRamp | None
+
+
+def update_parts(configs: Sequence[TrainConfig]) -> UpdateParts:
+    """The parts of an update of ``configs``' run: its seeds batched when there are several (one configuration, as
+    :func:`train_seeds` takes), a single run's otherwise; eager, on the configs' device, nothing written."""
+    configs = list(configs)
+    _check_configs(configs)
+    configs = [network_for_the_data(c) for c in configs]
+    cfg, algorithm, device = configs[0], get_algorithm(configs[0].run.algo), torch.device(configs[0].run.device)
+    keys = algorithm.loss_keys
+    sources = [data_source(c, 0) for c in configs]
+    single = len(configs) == 1
+    if single:
+        network = make_network(cfg, sources[0].vocabulary, obs_dim=sources[0].obs_dim).to(device)
+        loss: Any = algorithm.make_loss(cfg, network, sources[0].vocabulary).to(device)
+        draw = _sampler(sources[0], cfg)
+    else:
+        _, loss, _ = _batched_loss(configs, algorithm, sources, device)
+        draw = _StackedSampler(sources, cfg.data.batch_size).sample
+    params, optimizer, scheduler, updater, ramp = make_optimisation(cfg, algorithm, loss)
+
+    def combine(out: TensorDict) -> torch.Tensor:
+        return objective(out, keys) if single else per_seed_terms(out, keys).sum()
+
+    def clip() -> None:
+        if cfg.optim.grad_clip > 0 and single:
+            torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip, foreach=True)
+        elif cfg.optim.grad_clip > 0:
+            _clip_per_seed(params, cfg.optim.grad_clip)
+
+    return UpdateParts(
+        lambda: draw().to(device, non_blocking=True), loss.forward, combine, clip, optimizer, scheduler, updater, ramp
+    )
 
 
 @restores_threads
@@ -205,39 +277,11 @@ def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult
 
     # ---- assembly, per seed: data streams, held-out splits, initial networks; then the stacked loss
     sources = [data_source(c, 0) for c in configs]
-    vocabulary = sources[0].vocabulary
     for c, source, state in zip(configs, sources, resumed):
         if state is not None and state.get("dataset_fingerprint") not in (None, source.fingerprint):
             raise DatasetError(f"--dataset {c.data.dataset} is not the dataset run {c.execution.resume} was trained on")
-    networks = []
-    for c in configs:
-        network = make_network(c, vocabulary, obs_dim=sources[0].obs_dim)
-        if c.run.init:
-            load_network_weights(network, c.run.init)
-        networks.append(network)
-    members = SeedEnsemble([cast(torch.nn.Module, n.module) for n in networks])
-    ensemble = TensorDictModule(members, in_keys=networks[0].in_keys, out_keys=networks[0].out_keys).to(device)
-    loss: Any = algorithm.make_loss(cfg, ensemble, vocabulary).to(device)
-    loss.reduction = "none"  # per-seed losses [S, B]: each seed's mean is its own objective
-    states = SeedStates(loss, members, algorithm.make_loss(cfg, networks[0], vocabulary))
-    updater = ForeachSoftUpdate(loss, tau=cfg.loss.tau) if algorithm.has_target else None
-    ramp = None
-    if cfg.ramp.enabled and algorithm.uses_ramp:
-        ramp = ActorWeightRamp(
-            loss,
-            w_base=cfg.ramp.base,
-            w_max=cfg.ramp.max,
-            w_init=cfg.ramp.init,
-            rho=cfg.ramp.rho,
-            full_weight_at=cfg.ramp.full_weight_at or None,
-        )
-    params = list(loss.parameters())
-    optimizer = make_optimizer(params, cfg)
-    scheduler = (
-        torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, cfg.run.steps)
-        if cfg.optim.cosine
-        else torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
-    )
+    ensemble, loss, states = _batched_loss(configs, algorithm, sources, device)
+    params, optimizer, scheduler, updater, ramp = make_optimisation(cfg, algorithm, loss)
     step = 0
     if resumed[0] is not None:
         states_in = [state for state in resumed if state is not None]  # all of them (checked above)
@@ -476,7 +520,7 @@ class _Batched:
                 # ---- the update: one batch per seed, stacked [S, B]; the per-seed objectives summed
                 batch = sampler.sample().to(self.device, non_blocking=True)
                 out = loss_fn(batch)
-                per_seed = torch.stack([out[key].flatten(1).mean(1) for key in algorithm.loss_keys])  # [terms, S]
+                per_seed = per_seed_terms(out, algorithm.loss_keys)  # [terms, S]
                 unchecked.append((self.step, per_seed.detach()))
                 optimizer.zero_grad(set_to_none=True)
                 per_seed.sum().backward()

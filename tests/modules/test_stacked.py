@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from pebc_torchrl import MLPActorCritic
 from pebc_torchrl.modules import SeedEnsemble
@@ -51,10 +52,24 @@ def test_outputs_subset_and_bad_shapes():
     assert all(state[k].equal(v) for k, v in nets[1].state_dict().items())
 
 
-def test_linear_weights_are_stacked_transposed_and_contiguous_gradients():
+def test_batch_side_weights_are_stacked_transposed_and_every_gradient_is_contiguous():
     ensemble = SeedEnsemble(networks(prototypes=torch.randn(5, 4, 2)))
     weight = ensemble.trunk__0__0__weight
     assert weight.shape == (3, 6, 16) and ensemble.layout["trunk__0__0__weight"] == ("trunk.0.0.weight", True)
+    # the trajectory embeddings run on the prototypes' side, in torch's [out, in]
+    assert ensemble.layout["actor_embedding__0__weight"] == ("actor_embedding.0.weight", False)
+    assert ensemble.actor_embedding__0__weight.shape == (3, 16, 8)
     logits, q = ensemble(torch.randn(3, 8, 6))
-    (logits.sum() + q.sum()).backward()
+    elementwise = []  # the backward's elementwise ops: a strided operand there costs ~10x on a CPU
+
+    class Record(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            if func in (torch.ops.aten.gelu_backward.default, torch.ops.aten.mul.Tensor, torch.ops.aten.mul.Scalar):
+                elementwise.extend(a for a in args if isinstance(a, torch.Tensor) and a.ndim == 3)
+            return func(*args, **(kwargs or {}))
+
+    with Record():
+        torch.autograd.backward([logits, q], [torch.randn_like(logits), torch.randn_like(q)])
+    assert any(t.shape == (3, 16, 5) for t in elementwise)  # the embeddings' GELU backward, [S, H, K]
+    assert all(t.is_contiguous() for t in elementwise)
     assert all(p.grad.is_contiguous() for p in ensemble.parameters())

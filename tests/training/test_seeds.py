@@ -7,7 +7,7 @@ import torch
 
 from pebc_torchrl.training import load_policy, resolve_config, train, train_seeds
 from pebc_torchrl.training.data_source import data_source
-from pebc_torchrl.training.seeds import _StackedSampler
+from pebc_torchrl.training.seeds import _StackedSampler, update_parts
 
 SEEDS = (0, 1, 2)
 
@@ -179,3 +179,34 @@ def test_each_seed_gets_its_single_runs_evaluations_and_snapshots(tiny_dataset, 
         assert set(evals) <= set(together.metrics)
         for key, value in evals.items():
             assert together.metrics[key] == pytest.approx(value, rel=1e-3, abs=1e-4, nan_ok=True), key
+
+
+@pytest.mark.parametrize("copies", [1, 2])
+def test_update_parts_are_the_runs_own(tiny_dataset, tmp_path, copies):
+    """One update through ``update_parts`` (what the phase benchmark times) is the update of train / train_seeds."""
+    runs = configs(tiny_dataset, tmp_path, "pebc", "run", steps=1, batch_size=8, grad_clip=0.5)[:copies]
+    results = [train(runs[0], progress=False)] if copies == 1 else train_seeds(runs, progress=False)
+    parts = update_parts(
+        configs(tiny_dataset, tmp_path, "pebc", "parts", steps=1, batch_size=8, grad_clip=0.5)[:copies]
+    )
+    parts.optimizer.zero_grad(set_to_none=True)
+    parts.objective(parts.loss_fn(parts.sample())).backward()
+    parts.clip()
+    parts.optimizer.step()
+    parts.scheduler.step()
+    parts.updater.step()
+    parts.ramp.step()
+    weights = [p.detach() for p in parts.optimizer.param_groups[0]["params"]]
+    # the checkpoints' networks, each seed's parameters (not the prototypes, a buffer); the batched parameters are
+    # the seeds' stacked in another layout, so the values are compared as sorted multisets
+    trained = [
+        [
+            v
+            for k, v in torch.load(r.run_dir / "checkpoint.pt", weights_only=True)["network"].items()
+            if "prototypes" not in k
+        ]
+        for r in results
+    ]
+    assert sum(w.numel() for w in weights) == sum(t.numel() for seed in trained for t in seed)
+    flat = lambda tensors: torch.sort(torch.cat([t.flatten() for t in tensors])).values  # noqa: E731
+    torch.testing.assert_close(flat(weights), flat([t for seed in trained for t in seed]), rtol=1e-5, atol=1e-6)
