@@ -15,9 +15,10 @@ them alike.
 ``--phases``: where an update's time goes, the batched run of S seeds at batch B beside the bound, phase by phase
 (sampling and the gather, the loss's forward with both network calls, zero_grad and backward, clipping, AdamW and
 the LR schedule, the EMA target, the ramp), each timed around the library's own parts (``train_seeds``' and
-``train``'s) for ``--steps`` updates after a warm-up, in alternating rounds, the median counting; ``loop`` is the
-rest of a whole ``train_seeds`` / ``train`` update (its steady rate, the same round) beyond the phases' sum:
-progress bar, finiteness bookkeeping, logging.
+``train``'s) for ``--steps`` updates after a warm-up, in alternating rounds, the median counting; beside the
+phases' sum, ``update`` is a whole ``train_seeds`` / ``train`` update in the same round (its run's steady rate:
+the phases and the loop's bookkeeping, progress bar and logging). A third side, one seed alone at batch B, shows
+what each seed brings whatever the batch. S = 1 has no batched side and is left out.
 
 ``--profile``: instead, where a batched update's time goes: ``torch.profiler``'s operators over each (batch, S) run
 of ``train_seeds`` (eager, and compiled with ``--compile``; ``## Call CompiledFxGraph`` is the compiled graph's
@@ -218,8 +219,13 @@ def _phases(cfg: SeedBenchConfig, configs) -> list[dict]:
     """Each phase's milliseconds per update: S seeds batched at batch B beside one seed at batch S x B."""
     rows = []
     for batch_size in cfg.batch_sizes:
-        for num_seeds in cfg.seeds:
-            shapes = {"batched": (num_seeds, batch_size), "bound": (1, batch_size * num_seeds)}
+        for num_seeds in [s for s in cfg.seeds if s > 1]:
+            # (networks, batch per network): the batched run, the bound, and one seed alone at the batched batch
+            shapes = {
+                "batched": (num_seeds, batch_size),
+                "bound": (1, batch_size * num_seeds),
+                "one seed": (1, batch_size),
+            }
             timers = {side: phase_timer(configs(*shape, False)) for side, shape in shapes.items()}
             samples: dict[str, list[dict[str, float]]] = {side: [] for side in shapes}
             for _ in range(cfg.rounds):
@@ -231,7 +237,7 @@ def _phases(cfg: SeedBenchConfig, configs) -> list[dict]:
                             [train(*batch, progress=False)] if len(batch) == 1 else train_seeds(batch, progress=False)
                         )
                     times["update"] = 1e3 / result[0].metrics["train/updates_per_s"]
-                    times["loop"] = times["update"] - sum(times[p] for p in PHASES)
+                    times["phases"] = sum(times[p] for p in PHASES)
                     samples[side].append(times)
             for side, values in samples.items():
                 rows.append(
@@ -239,8 +245,9 @@ def _phases(cfg: SeedBenchConfig, configs) -> list[dict]:
                         "batch_size": batch_size,
                         "seeds": num_seeds,
                         "side": side,
-                        "rows_per_network": batch_size if side == "batched" else batch_size * num_seeds,
-                        **{k: statistics.median(v[k] for v in values) for k in (*PHASES, "loop", "update")},
+                        "networks": shapes[side][0],
+                        "rows_per_network": shapes[side][1],
+                        **{k: statistics.median(v[k] for v in values) for k in (*PHASES, "phases", "update")},
                         "steps": cfg.steps,
                         "network": cfg.network,
                         "threads": cfg.threads,
@@ -259,14 +266,12 @@ def _phases(cfg: SeedBenchConfig, configs) -> list[dict]:
 
 
 def phase_table(rows: list[dict]) -> list[str]:
-    """The markdown table of :func:`_phases`' rows: a column per side and (batch, S), a row per phase."""
+    """The markdown table of :func:`_phases`' rows: a column per side (networks x batch) and S, a row per phase."""
     columns = [(r["batch_size"], r["seeds"], r["side"]) for r in rows]
     by = dict(zip(columns, rows))
-    head = [
-        f"batched: S = {s}, batch {b}" if side == "batched" else f"bound: 1, batch {b * s}" for b, s, side in columns
-    ]
+    head = [f"{side}: {by[c]['networks']} x batch {by[c]['rows_per_network']}" for c in columns for side in c[2:]]
     lines = ["| phase | " + " | ".join(head) + " |", "|---|" + "---:|" * len(columns)]
-    for phase in (*PHASES, "loop", "update"):
+    for phase in (*PHASES, "phases", "update"):
         lines.append(f"| {phase} | " + " | ".join(f"{by[c][phase]:.2f}" for c in columns) + " |")
     return lines
 

@@ -492,9 +492,23 @@ def test_the_highway_sweep_table_names_every_knob(tmp_path, monkeypatch):
 def test_seed_batching_rows_and_profile(tmp_path):
     result = run("seed_batching.py", "--quick", "--out", str(tmp_path / "sb.json"))
     rows = json.loads((tmp_path / "sb.json").read_text())["rows"]
-    assert {(r["seeds"], r["mode"]) for r in rows} == {(s, m) for s in (1, 3) for m in ("sequential", "batched")}
+    modes = ("sequential", "batched", "bound")
+    assert {(r["seeds"], r["mode"]) for r in rows} == {(s, m) for s in (1, 3) for m in modes}
     assert all(r["batch_size"] == 8 and r["seed_updates_per_s"] > 0 for r in rows)
     assert "| 8 | 3 |" in result.stdout
+    # the table's ratio is the rows' own: time of a batched update (all S seeds) over one bound update (batch 24)
+    batched, bound = (next(r for r in rows if r["seeds"] == 3 and r["mode"] == m) for m in ("batched", "bound"))
+    ratio = (3 / batched["seed_updates_per_s"]) / (1 / bound["seed_updates_per_s"])
+    assert f"{ratio:.2f}x" in next(line for line in result.stdout.splitlines() if line.startswith("| 8 | 3 |"))
+    run("seed_batching.py", "--quick", "--phases", "--out", str(tmp_path / "ph.json"))
+    phases = json.loads((tmp_path / "ph.json").read_text())["rows"]
+    assert [(r["side"], r["networks"], r["rows_per_network"]) for r in phases] == [
+        ("batched", 3, 8),
+        ("bound", 1, 24),
+        ("one seed", 1, 8),
+    ]
+    phase_names = load_script("seed_batching").PHASES
+    assert all(r["phases"] == pytest.approx(sum(r[p] for p in phase_names)) for r in phases)
     run("seed_batching.py", "--quick", "--profile", "--out", str(tmp_path / "p.json"))
     profile = json.loads((tmp_path / "p.json").read_text())["rows"]
     assert {r["seeds"] for r in profile} == {1, 3} and all(r["ms_per_update"] >= 0 for r in profile)
