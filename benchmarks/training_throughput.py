@@ -30,6 +30,7 @@ import torch
 from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.study.data import m2_dataset
 from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
+from pebc_torchrl.threads import fixed_threads
 from pebc_torchrl.training import resolve_config, train
 
 VARIANTS = {
@@ -131,7 +132,12 @@ def guard_cost(dataset: str, repeats: int = 20) -> float:
 
 def main(argv=None) -> list[dict]:
     cfg = parse(Config, argv, description=__doc__)
-    torch.set_num_threads(cfg.threads)
+    # every train() here and in the other revision's process at --threads (train() would choose by the load)
+    with fixed_threads(cfg.threads):
+        return _main(cfg)
+
+
+def _main(cfg: Config) -> list[dict]:
     steps, rounds = (20, 1) if cfg.quick else (cfg.steps - cfg.steps % 4 or cfg.steps, cfg.rounds)
     other_name = f"default at {cfg.compare_rev}"
     names = list(VARIANTS) + ([other_name] if cfg.compare_rev else [])

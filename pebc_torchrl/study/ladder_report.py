@@ -280,7 +280,7 @@ def markdown(payload: dict) -> str:
     }
     if groups:
         lines.append(
-            "\nSeeds trained together (`train_seeds`, one process, one torch thread): "
+            "\nSeeds trained together (`train_seeds`, one process, the machine line's threads): "
             + "; ".join(
                 f"{row} at {name}, {together} seeds in {seconds / 60:.1f} min wall"
                 for row, name, together, seconds in sorted(groups)
