@@ -197,15 +197,18 @@ def update_parts(configs: Sequence[TrainConfig]) -> UpdateParts:
     """The parts of an update of ``configs``' run: its seeds batched when there are several (one configuration, as
     :func:`train_seeds` takes), a single run's otherwise; eager, on the configs' device, nothing written."""
     configs = list(configs)
-    _check_configs(configs)
+    if len(configs) != 1:
+        _check_configs(configs)
     configs = [network_for_the_data(c) for c in configs]
     cfg, algorithm, device = configs[0], get_algorithm(configs[0].run.algo), torch.device(configs[0].run.device)
     keys = algorithm.loss_keys
     sources = [data_source(c, 0) for c in configs]
     single = len(configs) == 1
     if single:
-        network = make_network(cfg, sources[0].vocabulary, obs_dim=sources[0].obs_dim).to(device)
-        loss: Any = algorithm.make_loss(cfg, network, sources[0].vocabulary).to(device)
+        network = make_network(cfg, sources[0].vocabulary, obs_dim=sources[0].obs_dim)
+        if cfg.run.init:
+            load_network_weights(network, cfg.run.init)
+        loss: Any = algorithm.make_loss(cfg, network.to(device), sources[0].vocabulary).to(device)
         draw = _sampler(sources[0], cfg)
     else:
         _, loss, _ = _batched_loss(configs, algorithm, sources, device)
