@@ -75,11 +75,13 @@ from pebc_torchrl.study.paper_study import (
     PARTS,
     TABLE4_MIXTURES,
     TUNING,
+    dataset_regime,
     results_suffix,
     study,
+    study_datasets,
     study_size,
 )
-from pebc_torchrl.study.provenance import command, git_commit, machine, pin_kernels, write_json
+from pebc_torchrl.study.provenance import command, git_commit, machine, pin_kernels, read_json, write_json
 from pebc_torchrl.study.schedules import LADDERS
 from pebc_torchrl.study.study_markdown import markdown
 from pebc_torchrl.study.tables import aggregate
@@ -143,6 +145,9 @@ class StudyConfig:
     """draw the study's figures"""
     size: str = ""
     """JSON overrides of the study sizes (for tests)"""
+    regime_only: bool = False
+    """rebuild the datasets the study at --out trains on (its parts, options, ablations and mixtures, from its
+    JSON; nothing trained) and rewrite its JSON's and markdown's reward regime"""
 
 
 def main(argv=None) -> dict:
@@ -202,6 +207,8 @@ def main(argv=None) -> dict:
         fail(f"unknown --rows {sorted(unknown)}; choose from {[name for name, *_ in MAIN]}", 2)
     start = time.perf_counter()
     cache = Path(args.cache)
+    if args.regime_only:
+        return _rewrite_regime(args, size, tuned_from, cache)
 
     def interrupted() -> str:
         done = len(list((cache / "results").glob("*.json"))) if (cache / "results").is_dir() else 0
@@ -232,18 +239,6 @@ def main(argv=None) -> dict:
     analysis = mixture_analysis(outcome["sections"]["paper_mixtures"]) if "paper_mixtures" in tables else None
     commit = git_commit()
     wall = time.perf_counter() - start
-    header = [
-        f"command: `{command()}`",
-        f"seeds: main {args.seeds}, ablations and tuning {ablation_seeds}",
-        f"machine: {machine()}, {args.workers} worker process(es)",
-        f"git commit: {commit}",
-        f"sizes: {size}",
-        f"wall time: {wall:.0f} s (this invocation; cached runs cost nothing)",
-        f"runs: {outcome['runs']} distinct (configuration, seed) runs, {outcome['run_seconds']:.0f} s of "
-        f"train + evaluate time in their worker processes",
-    ]
-    text = markdown(tables, outcome["chosen"], header, outcome["regime"])
-    print(text)
     payload = {
         "command": command(),
         "testbed": size["testbed"],
@@ -274,6 +269,8 @@ def main(argv=None) -> dict:
         payload["hazard_encounters"] = outcome["hazard_encounters"]
     if getattr(executor, "nodes", None):  # Ray: the runs each node trained (the tables are the same wherever they ran)
         payload["ray_nodes"] = dict(sorted(executor.nodes.items()))
+    text = markdown(tables, outcome["chosen"], _header(payload), outcome["regime"])
+    print(text)
     # a study kept gzipped (an old one that nothing renders: the results stay within 5 MiB) stays gzipped
     write_json(f"{args.out}.json.gz" if Path(f"{args.out}.json.gz").exists() else f"{args.out}.json", payload)
     Path(f"{args.out}.md").write_text(text + "\n")
@@ -281,6 +278,49 @@ def main(argv=None) -> dict:
         from pebc_torchrl.study.plots import plot_study
 
         plot_study(payload, args.out)
+    return payload
+
+
+def _header(payload: dict) -> list[str]:
+    """The markdown's header lines, from the study's JSON."""
+    return [
+        f"command: `{payload['command']}`",
+        f"seeds: main {payload['seeds']}, ablations and tuning {payload['ablation_seeds']}",
+        f"machine: {payload['machine']}, {payload['workers']} worker process(es)",
+        f"git commit: {payload['commit']}",
+        f"sizes: {payload['sizes']}",
+        f"wall time: {payload['wall_s']:.0f} s (this invocation; cached runs cost nothing)",
+        f"runs: {payload['runs']} distinct (configuration, seed) runs, {payload['run_seconds']:.0f} s of "
+        f"train + evaluate time in their worker processes",
+    ] + ([f"regime: `{payload['regime_command']}`"] if "regime_command" in payload else [])
+
+
+def _rewrite_regime(args: StudyConfig, size: dict, tuned_from: dict | None, cache: Path) -> dict:
+    """--regime-only: the datasets of the study at ``args.out`` built (nothing trained); their regime written into
+    its JSON and markdown."""
+    path = next((p for p in (Path(f"{args.out}.json.gz"), Path(f"{args.out}.json")) if p.exists()), None)
+    if path is None:
+        fail(f"--regime-only rewrites a study's regime: no {args.out}.json; run the study first", 2)
+    payload = read_json(path)
+    if payload.get("sizes") != size:
+        fail(f"--regime-only: {path} was run at sizes {payload.get('sizes')}, not these ({size})", 2)
+    with executor_session(args.executor, args.workers, args.ray_address, interrupted=lambda: "interrupted") as executor:
+        paths = study_datasets(
+            size,
+            cache,
+            executor,
+            payload.get("parts", args.parts),
+            args.rows or list(payload["tables"].get("main", {})) or None,  # the rows it trained
+            payload.get("options", args.options),
+            payload.get("ablations", args.ablations),
+            payload.get("mixtures", args.mixtures),
+            tuned_from,
+        )
+    payload.update(regime=dataset_regime(paths), regime_command=command())
+    write_json(path, payload)
+    text = markdown(payload["tables"], payload["chosen"], _header(payload), payload["regime"])
+    Path(f"{args.out}.md").write_text(text + "\n")
+    print(f"{path}: the regime of {len(paths)} datasets written (and {args.out}.md)")
     return payload
 
 

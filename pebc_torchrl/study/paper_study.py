@@ -108,6 +108,50 @@ def study_mixtures(parts, main_rows, ablations=ABLATIONS, mixtures=TABLE4_MIXTUR
     }
 
 
+def relabelled_copies(
+    source: Path, cache: Path, parts=PARTS, options=OPTIONS, ablations=ABLATIONS, d_max=D_MAX
+) -> dict[tuple, Path]:
+    """The relabelled copies of the * data (``source``) that the chosen parts train on, built (cached) here, by
+    what they change: ``("reward", w, c)`` (Table 3), ``("d_max", d)`` (the clipped imitation term),
+    ``("forward_only", False)`` (the pseudo-expert that may point backwards)."""
+    copies: dict[tuple, Path] = {}
+    if "ablations" in parts and "reward" in ablations:
+        copies.update({("reward", w, c): relabelled(source, w, c, cache) for w, c in REWARDS})
+    if "options" in parts and "d_max" in options:
+        copies.update({("d_max", d): relabelled(source, *PAPER_REWARD, cache, d_max=d) for d in d_max})
+    if "options" in parts and "fix" in options:
+        copies[("forward_only", False)] = relabelled(source, *PAPER_REWARD, cache, forward_only=False)
+    return copies
+
+
+def dataset_regime(paths) -> dict[str, dict]:
+    """{dataset folder name: its reward regime (``OfflineDataset.summary``)} of every path, in name order."""
+    return {str(path.name): OfflineDataset.load(path).summary() for path in sorted({Path(p) for p in paths if p})}
+
+
+def study_datasets(
+    size: dict,
+    cache: Path,
+    executor: Executor | None,
+    parts=PARTS,
+    rows: list[str] | None = None,
+    options=OPTIONS,
+    ablations=ABLATIONS,
+    mixtures=TABLE4_MIXTURES,
+    tuned_from: dict | None = None,
+) -> list[Path]:
+    """Every dataset :func:`study` with these arguments trains on (its behaviour mixtures and their relabelled
+    copies), built or read from ``cache``, nothing trained: what its regime lists."""
+    main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
+    data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor)
+    copies = relabelled_copies(data[DATA["*"]], cache, parts, options, ablations, _d_max_grid(tuned_from))
+    return sorted(set(data.values()) | set(copies.values()))
+
+
+def _d_max_grid(tuned_from: dict | None) -> tuple[float, ...]:
+    return (tuned_from["option_d_max"]["value"],) if "option_d_max" in (tuned_from or {}) else D_MAX
+
+
 def study(
     seeds: list[int],
     ablation_seeds: list[int],
@@ -157,6 +201,7 @@ def study(
     main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
     data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor, only_cached)
     data.update({group: data[mixture] for group, mixture in DATA.items() if mixture in data})
+    copies = relabelled_copies(data["*"], cache, parts, options, ablations, _d_max_grid(tuned_from))
     on_main_seeds = {"main"} | ({"options"} if options_at_budget else set())
     all_seeds = sorted(set(seeds) | (set(ablation_seeds) if set(parts) - on_main_seeds else set()))
     il = dict(
@@ -187,7 +232,7 @@ def study(
                     (
                         "reward",
                         f"w_imitation={w:g}, C_event={c:g}",
-                        job("pebc", relabelled(data["*"], w, c, cache), s, init[s], alpha=PAPER_MIXTURE_ALPHA, **at),
+                        job("pebc", copies["reward", w, c], s, init[s], alpha=PAPER_MIXTURE_ALPHA, **at),
                     )
                     for w, c in REWARDS
                 ]
@@ -241,7 +286,7 @@ def study(
                     (
                         "option_d_max",
                         f"d_max={d:g}",
-                        job("pebc", relabelled(data["*"], *PAPER_REWARD, cache, d_max=d), s, init[s], **at),
+                        job("pebc", copies["d_max", d], s, init[s], **at),
                     )
                     for d in grids["option_d_max"]
                 ]
@@ -258,10 +303,7 @@ def study(
                 planned += [
                     ("fix_forward_only", label, job("pebc", path, s, init[s], **at))
                     for label, path in (
-                        (
-                            "pseudo-expert of 0.1 (may point backwards)",
-                            relabelled(data["*"], *PAPER_REWARD, cache, forward_only=False),
-                        ),
+                        ("pseudo-expert of 0.1 (may point backwards)", copies["forward_only", False]),
                         ("pseudo-expert never behind the ego (default)", data["*"]),
                     )
                 ]
@@ -376,10 +418,7 @@ def study(
         if "main" in table:
             table["main"] = {name: table["main"][name] for name, *_ in MAIN if name in table["main"]}
     # the reward regime of every dataset the study trained on (relabelled copies included)
-    regime = {
-        str(path.name): OfflineDataset.load(path).summary()
-        for path in sorted({Path(d) for d in trained if d} | set(data.values()))
-    }
+    regime = dataset_regime({Path(d) for d in trained if d} | set(data.values()))
     # what the data's rollouts do at the train scenes' hazards, on a testbed that has them
     encounters = (
         {group: hazard_encounters(OfflineDataset.load(data[group])) for group in sorted(DATA) if group in data}

@@ -1,6 +1,8 @@
 """The closed-loop study runs end to end on tiny sizes, caches every run, and renders the README section."""
 
+import contextlib
 import gzip
+import io
 import json
 import math
 import os
@@ -88,6 +90,23 @@ def main_rows(tmp_path_factory):
     tmp_path = tmp_path_factory.mktemp("main_rows")
     study_here(tmp_path, *MAIN_ARGS, size=TINY_MAIN)
     return tmp_path, json.loads((tmp_path / "study.json").read_text()), (tmp_path / "study.md").read_text()
+
+
+def test_regime_only_rewrites_the_regime_and_trains_nothing(main_rows):
+    folder = main_rows[0]
+    out = ["--cache", str(folder / "cache"), "--out", str(folder / "regime")]
+    with contextlib.redirect_stdout(io.StringIO()):
+        closed_loop.main(["--seeds", "0", "--size", TINY_MAIN, *out, *MAIN_ARGS])  # cached: nothing trains
+        payload = json.loads((folder / "regime.json").read_text())
+        before = stamps(folder / "cache")
+        (folder / "regime.json").write_text(json.dumps(dict(payload, regime={})))  # what 0.4's summary lost
+        closed_loop.main(["--seeds", "0", "--size", TINY_MAIN, *out, "--regime-only", "--workers", "1"])
+    rewritten = json.loads((folder / "regime.json").read_text())
+    assert stamps(folder / "cache") == before and rewritten["regime"] == payload["regime"]
+    assert rewritten["tables"] == payload["tables"] and "regime_command" in rewritten
+    assert "regime: `" in (folder / "regime.md").read_text()
+    with pytest.raises(SystemExit):  # another size's study is not this one
+        closed_loop.main(["--seeds", "0", "--size", TINY, *out, "--regime-only", "--workers", "1"])
 
 
 def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(main_rows):
@@ -401,9 +420,16 @@ def test_whole_study_ablations_tuning_and_figures(tmp_path):
         (0.1, -5.0, 0.0, True),
     ]
     assert all(m["reward"]["c_collision"] == -10.0 for name, m in datasets.items() if "__relabel_" not in name)
+    # every dataset a run trained on is in the regime, relabelled copies included, and --regime-only (datasets
+    # rebuilt from the study's own arguments, nothing trained) writes the same regime
+    trained = {pathlib.Path(r["config"]["dataset"]).name for r in results if r["config"].get("dataset")}
+    assert trained <= set(payload["regime"]) and sum("__relabel_" in name for name in payload["regime"]) == 7
+    before = stamps(cache)
+    study(tmp_path, "--regime-only", "--workers", "2")
+    assert stamps(cache) == before
+    assert json.loads((tmp_path / "study.json").read_text())["regime"] == payload["regime"]
     for name in ("tradeoff", "src_jsr", "radar"):
         assert (tmp_path / f"study_{name}.png").stat().st_size > 10_000
-    before = stamps(cache)
     study(tmp_path, "--workers", "2", "--no-plots")
     assert stamps(cache) == before
     # the diagnostics read the cached networks and train nothing
