@@ -161,6 +161,7 @@ def _verdict(args) -> list[dict]:
         toy_ladder=(loaded["ladder"] or (None,))[0],
         highway=highway[-1][0] if highway else None,
         own=(loaded["own"] or (None,))[0],
+        phase=((_optional(args.phase[0], args.readme) or (None,))[0] if args.phase else None),
     )
 
 

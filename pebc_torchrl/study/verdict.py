@@ -16,6 +16,8 @@ import statistics
 
 from pebc_torchrl.envs.testbed import get_testbed
 from pebc_torchrl.study.findings import compare
+from pebc_torchrl.study.phase_report import BC_ROW as BC_ROW_PHASE
+from pebc_torchrl.study.phase_report import first_avoiding_share
 
 __all__ = ["RL_ROWS", "verdict_lines", "verdict_sentences", "world_row", "worlds"]
 
@@ -166,8 +168,10 @@ def worlds(
     toy_ladder: dict | None = None,
     highway: dict | None = None,
     own: dict | None = None,
+    phase: dict | None = None,
 ) -> list[dict]:
-    """The verdict's rows, from whichever studies are given."""
+    """The verdict's rows, from whichever studies are given (``phase``: the hazard world's phase diagram,
+    ``benchmarks/hazard_phase.py``'s JSON, read into the hazard world's reason)."""
     rows = _exact_rows(exact) if exact else []
     if hazard:
         encounters = hazard.get("hazard_encounters") or {}
@@ -191,7 +195,8 @@ def worlds(
                 f"the * data's rollouts hit {data.get('hit', float('nan')):.0%} of the hazards they "
                 "meet: no action in it avoids one; PEBC* cuts CR_haz from "
                 f"{main[BC]['CR_haz']['mean']:.2f} to {main['PEBC*']['CR_haz']['mean']:.2f} by stopping "
-                f"(RC_gen {main['PEBC*']['RC_gen']['mean']:.2f}), no row drives around them{other}",
+                f"(RC_gen {main['PEBC*']['RC_gen']['mean']:.2f}), no row drives around them{other}"
+                + (_phase_reason(phase) if phase else ""),
             )
         )
     if toy:
@@ -224,6 +229,22 @@ def worlds(
     return rows
 
 
+def _phase_reason(phase: dict) -> str:
+    """The phase diagram's answer, for the hazard world's reason: at which shares of clean avoidance in the data
+    an RL row avoids (none, where none does)."""
+    tables = phase["tables"]
+    rows = sorted({row for cells in tables.values() for row in cells} - {BC_ROW_PHASE})
+    found = {row: first_avoiding_share(tables, row) for row in rows}
+    avoiding = {row: share for row, share in found.items() if share is not None}
+    if avoiding:
+        return "; with clean avoidance in the data: " + ", ".join(f"{r} avoids from {s}" for r, s in avoiding.items())
+    return (
+        f"; with {', '.join(tables)} of the † data's encounters replaced by clean avoidance, no RL row avoids "
+        "either: one avoiding step followed by the trained policy is worth less than the pseudo-expert's action, "
+        "so policy improvement never starts the several-step swerve"
+    )
+
+
 def _cell(cell: dict) -> str:
     return f"{cell['mean']:.2f} [{cell['ci_low']:.2f}, {cell['ci_high']:.2f}]"
 
@@ -236,7 +257,8 @@ def verdict_sentences(rows: list[dict]) -> list[str]:
         f"An RL term (PEBC's, or DiscreteCQL's) beats BC toward the same pseudo-expert by {MARGIN:g} or more where "
         f"the pseudo-expert is "
         f"wrong in states whose better actions the data holds ({'; '.join(wins) or 'nowhere measured'}), and by "
-        f"less or not at all where imitating it is already safe or the data holds no better action "
+        f"less or not at all where imitating it is already safe, the data holds no better action, or the better "
+        f"action is a plan of several steps that one step of policy improvement does not start "
         f"({'; '.join(rest) or 'nowhere measured'}).",
         "Turn it on when the pseudo-expert errs where the data shows what else happens, and where the data never "
         "takes an action the policy can (the stop that driving logs never make) only with the conservative "
