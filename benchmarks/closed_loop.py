@@ -146,8 +146,9 @@ class StudyConfig:
     size: str = ""
     """JSON overrides of the study sizes (for tests)"""
     regime_only: bool = False
-    """rebuild the datasets the study at --out trains on (its parts, options, ablations and mixtures, from its
-    JSON; nothing trained) and rewrite its JSON's and markdown's reward regime"""
+    """rebuild the datasets the study at --out trains on (its parts, options, ablations, mixtures and rows, from its
+    JSON; nothing trained) and rewrite its JSON's reward regime; refused where this version builds other datasets
+    than those the study recorded"""
 
 
 def main(argv=None) -> dict:
@@ -292,12 +293,13 @@ def _header(payload: dict) -> list[str]:
         f"wall time: {payload['wall_s']:.0f} s (this invocation; cached runs cost nothing)",
         f"runs: {payload['runs']} distinct (configuration, seed) runs, {payload['run_seconds']:.0f} s of "
         f"train + evaluate time in their worker processes",
-    ] + ([f"regime: `{payload['regime_command']}`"] if "regime_command" in payload else [])
+    ]
 
 
 def _rewrite_regime(args: StudyConfig, size: dict, tuned_from: dict | None, cache: Path) -> dict:
-    """--regime-only: the datasets of the study at ``args.out`` built (nothing trained); their regime written into
-    its JSON and markdown."""
+    """--regime-only: the datasets of the study at ``args.out`` built (nothing trained) and their regime written
+    into its JSON, provided they are the datasets it recorded (content keys): the markdown's table, over the
+    paper's reward's datasets, is then unchanged."""
     path = next((p for p in (Path(f"{args.out}.json.gz"), Path(f"{args.out}.json")) if p.exists()), None)
     if path is None:
         fail(f"--regime-only rewrites a study's regime: no {args.out}.json; run the study first", 2)
@@ -316,11 +318,17 @@ def _rewrite_regime(args: StudyConfig, size: dict, tuned_from: dict | None, cach
             payload.get("mixtures", args.mixtures),
             tuned_from,
         )
+    missing = sorted(set(payload.get("regime", {})) - {p.name for p in paths})
+    if missing:
+        fail(
+            f"--regime-only: the datasets this version builds are not the ones {path} recorded ({len(missing)} of "
+            f"its {len(payload['regime'])}, e.g. {missing[0]}, are not among them: the world or the collection "
+            f"changed since it ran); its regime can only come from running the study again",
+            1,
+        )
     payload.update(regime=dataset_regime(paths), regime_command=command())
     write_json(path, payload)
-    text = markdown(payload["tables"], payload["chosen"], _header(payload), payload["regime"])
-    Path(f"{args.out}.md").write_text(text + "\n")
-    print(f"{path}: the regime of {len(paths)} datasets written (and {args.out}.md)")
+    print(f"{path}: the regime of {len(paths)} datasets written")
     return payload
 
 

@@ -95,18 +95,25 @@ def main_rows(tmp_path_factory):
 def test_regime_only_rewrites_the_regime_and_trains_nothing(main_rows):
     folder = main_rows[0]
     out = ["--cache", str(folder / "cache"), "--out", str(folder / "regime")]
-    with contextlib.redirect_stdout(io.StringIO()):
+
+    def regime_only(regime, size=TINY_MAIN):
+        (folder / "regime.json").write_text(json.dumps(dict(payload, regime=regime)))
+        closed_loop.main(["--seeds", "0", "--size", size, *out, "--regime-only", "--workers", "1"])
+        return json.loads((folder / "regime.json").read_text())
+
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         closed_loop.main(["--seeds", "0", "--size", TINY_MAIN, *out, *MAIN_ARGS])  # cached: nothing trains
         payload = json.loads((folder / "regime.json").read_text())
         before = stamps(folder / "cache")
-        (folder / "regime.json").write_text(json.dumps(dict(payload, regime={})))  # what 0.4's summary lost
-        closed_loop.main(["--seeds", "0", "--size", TINY_MAIN, *out, "--regime-only", "--workers", "1"])
-    rewritten = json.loads((folder / "regime.json").read_text())
-    assert stamps(folder / "cache") == before and rewritten["regime"] == payload["regime"]
-    assert rewritten["tables"] == payload["tables"] and "regime_command" in rewritten
-    assert "regime: `" in (folder / "regime.md").read_text()
-    with pytest.raises(SystemExit):  # another size's study is not this one
-        closed_loop.main(["--seeds", "0", "--size", TINY, *out, "--regime-only", "--workers", "1"])
+        first, *rest = payload["regime"]
+        rewritten = regime_only({name: payload["regime"][name] for name in rest})  # 0.4's summary lost one
+        assert stamps(folder / "cache") == before and rewritten["regime"] == payload["regime"]
+        assert rewritten["tables"] == payload["tables"] and "regime_command" in rewritten
+        with pytest.raises(SystemExit):  # a study of other sizes is not this one
+            regime_only(payload["regime"], size=TINY)
+        with pytest.raises(SystemExit) as refused:  # nor one whose datasets this version does not build
+            regime_only({**payload["regime"], "0123456789abcdef": {}})
+    assert refused.value.code == 1
 
 
 def test_main_rows_are_cached_and_a_rerun_recomputes_nothing(main_rows):
