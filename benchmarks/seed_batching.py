@@ -173,13 +173,20 @@ def main(argv=None) -> list[dict]:
                             "threads": cfg.threads,
                         }
                     )
-    print_header()
-    print(
-        f"PEBC, toy preset, network {cfg.network}, {cfg.steps} updates per seed, {cfg.rounds} rounds, "
-        f"{cfg.threads} torch thread(s); ms per update of all S seeds (the bound: one update at batch S x B), "
-        f"steady (wall in brackets)\n"
+    return _report(
+        cfg,
+        f"{cfg.steps} updates per seed, {cfg.rounds} rounds, {cfg.threads} torch thread(s); ms per update of all S "
+        f"seeds (the bound: one update at batch S x B), steady (wall in brackets)",
+        table(rows),
+        rows,
     )
-    for line in table(rows):
+
+
+def _report(cfg: SeedBenchConfig, title: str, lines: list[str], rows: list[dict]) -> list[dict]:
+    """Prints the header, ``title`` and the table ``lines``; writes ``rows`` to ``--out``."""
+    print_header()
+    print(f"PEBC, toy preset, network {cfg.network}, {title}\n")
+    for line in lines:
         print(line)
     if cfg.out:
         write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
@@ -253,16 +260,13 @@ def _phases(cfg: SeedBenchConfig, configs) -> list[dict]:
                         "threads": cfg.threads,
                     }
                 )
-    print_header()
-    print(
-        f"PEBC, toy preset, network {cfg.network}, {cfg.threads} torch thread(s), {cfg.steps} timed updates a "
-        f"round, {cfg.rounds} rounds (median): ms per update\n"
+    return _report(
+        cfg,
+        f"{cfg.threads} torch thread(s), {cfg.steps} timed updates a round, {cfg.rounds} rounds (median): ms per "
+        f"update",
+        phase_table(rows),
+        rows,
     )
-    for line in phase_table(rows):
-        print(line)
-    if cfg.out:
-        write_json(cfg.out, {"machine": machine(), "command": command(), "rows": rows})
-    return rows
 
 
 def phase_table(rows: list[dict]) -> list[str]:
