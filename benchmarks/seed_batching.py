@@ -49,7 +49,7 @@ from pebc_torchrl.cli import bounded, parse
 from pebc_torchrl.data.build import DatasetConfig, build_dataset
 from pebc_torchrl.study.provenance import command, machine, pin_kernels, print_header, write_json
 from pebc_torchrl.training import resolve_config, train, train_seeds
-from pebc_torchrl.training.seeds import update_parts
+from pebc_torchrl.training.update_parts import update_parts
 
 MODES = ("sequential", "batched", "bound", "sequential compiled", "batched compiled", "bound compiled")
 PHASES = ("sample", "forward", "backward", "clip", "optimizer", "target", "ramp")
@@ -282,7 +282,7 @@ def phase_table(rows: list[dict]) -> list[str]:
 
 def phase_timer(configs: list) -> Callable[[int], dict[str, float]]:
     """A function timing ``steps`` updates of ``configs``' run (batched when there are several), phase by phase,
-    on the parts ``train_seeds`` and ``train`` build (:func:`~pebc_torchrl.training.seeds.update_parts`)."""
+    on the parts ``train_seeds`` and ``train`` build (:func:`~pebc_torchrl.training.update_parts.update_parts`)."""
     parts = update_parts(configs)
     clock = time.perf_counter
 

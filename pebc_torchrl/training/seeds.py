@@ -50,9 +50,9 @@ import random
 import shutil
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NamedTuple, cast
+from typing import Any, cast
 
 import torch
 from tensordict import TensorDict
@@ -64,7 +64,7 @@ from pebc_torchrl.data import DatasetError
 from pebc_torchrl.envs.world import get_world, resolve_testbed
 from pebc_torchrl.evaluation.together import evaluate_together
 from pebc_torchrl.modules import SeedEnsemble
-from pebc_torchrl.objectives import ActorWeightRamp, ForeachSoftUpdate
+from pebc_torchrl.objectives import ForeachSoftUpdate
 from pebc_torchrl.progress import progress_bar, quiet_torchrl
 from pebc_torchrl.threads import restores_threads, use_threads
 from pebc_torchrl.training.algorithms import Algorithm, get_algorithm, reads_slices
@@ -72,14 +72,14 @@ from pebc_torchrl.training.checkpoint import load_checkpoint, load_network_weigh
 from pebc_torchrl.training.config import TrainConfig
 from pebc_torchrl.training.data_source import TrainingData, data_source, network_for_the_data
 from pebc_torchrl.training.diagnostics import CollapseGuard
-from pebc_torchrl.training.loop import TrainResult, _collapse_signals, _diagnostics, _Run, _sampler, objective
+from pebc_torchrl.training.loop import TrainResult, _collapse_signals, _diagnostics, _Run
 from pebc_torchrl.training.networks import make_network
 from pebc_torchrl.training.optimization import make_optimisation, step_schedules, use_fused_kernel
 from pebc_torchrl.training.run_files import run_directory, trim_logs, write_json
 from pebc_torchrl.training.seed_state import SeedStates
 from pebc_torchrl.training.stopping import StopOnSignal, TrainingInterrupted, received
 
-__all__ = ["PER_SEED_FIELDS", "UpdateParts", "per_seed_terms", "seed_batching_refusal", "train_seeds", "update_parts"]
+__all__ = ["PER_SEED_FIELDS", "per_seed_terms", "seed_batching_refusal", "train_seeds"]
 
 #: fields that may differ between the configs of one batched run
 PER_SEED_FIELDS = ("seed", "init", "run_name", "resume")
@@ -176,57 +176,6 @@ def _batched_loss(
 def per_seed_terms(out: TensorDict, keys: Sequence[str]) -> torch.Tensor:
     """The batched loss's terms ``keys``, each seed's batch mean: [terms, S]; their sum is the update's objective."""
     return torch.stack([out[key].flatten(1).mean(1) for key in keys])
-
-
-class UpdateParts(NamedTuple):
-    """One update's parts, as :func:`train_seeds` (several configs) or :func:`~pebc_torchrl.training.train` (one)
-    builds them, in the order an update calls them: ``objective(loss_fn(sample()))``, ``backward``, ``clip()``,
-    ``optimizer``, ``scheduler``, ``updater``, ``ramp`` (for timing an update phase by phase)."""
-
-    sample: Callable[[], TensorDict]
-    loss_fn: Callable[[TensorDict], TensorDict]
-    objective: Callable[[TensorDict], torch.Tensor]
-    clip: Callable[[], None]
-    optimizer: torch.optim.Optimizer
-    scheduler: torch.optim.lr_scheduler.LRScheduler
-    updater: ForeachSoftUpdate | None
-    ramp: ActorWeightRamp | None
-
-
-def update_parts(configs: Sequence[TrainConfig]) -> UpdateParts:
-    """The parts of an update of ``configs``' run: its seeds batched when there are several (one configuration, as
-    :func:`train_seeds` takes), a single run's otherwise; eager, on the configs' device, nothing written."""
-    configs = list(configs)
-    if len(configs) != 1:
-        _check_configs(configs)
-    configs = [network_for_the_data(c) for c in configs]
-    cfg, algorithm, device = configs[0], get_algorithm(configs[0].run.algo), torch.device(configs[0].run.device)
-    keys = algorithm.loss_keys
-    sources = [data_source(c, 0) for c in configs]
-    single = len(configs) == 1
-    if single:
-        network = make_network(cfg, sources[0].vocabulary, obs_dim=sources[0].obs_dim)
-        if cfg.run.init:
-            load_network_weights(network, cfg.run.init)
-        loss: Any = algorithm.make_loss(cfg, network.to(device), sources[0].vocabulary).to(device)
-        draw = _sampler(sources[0], cfg)
-    else:
-        _, loss, _ = _batched_loss(configs, algorithm, sources, device)
-        draw = _StackedSampler(sources, cfg.data.batch_size).sample
-    params, optimizer, scheduler, updater, ramp = make_optimisation(cfg, algorithm, loss)
-
-    def combine(out: TensorDict) -> torch.Tensor:
-        return objective(out, keys) if single else per_seed_terms(out, keys).sum()
-
-    def clip() -> None:
-        if cfg.optim.grad_clip > 0 and single:
-            torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip, foreach=True)
-        elif cfg.optim.grad_clip > 0:
-            _clip_per_seed(params, cfg.optim.grad_clip)
-
-    return UpdateParts(
-        lambda: draw().to(device, non_blocking=True), loss.forward, combine, clip, optimizer, scheduler, updater, ramp
-    )
 
 
 @restores_threads

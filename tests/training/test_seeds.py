@@ -7,7 +7,8 @@ import torch
 
 from pebc_torchrl.training import load_policy, resolve_config, train, train_seeds
 from pebc_torchrl.training.data_source import data_source
-from pebc_torchrl.training.seeds import _StackedSampler, update_parts
+from pebc_torchrl.training.seeds import _StackedSampler
+from pebc_torchrl.training.update_parts import update_parts
 
 SEEDS = (0, 1, 2)
 
