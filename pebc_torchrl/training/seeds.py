@@ -44,6 +44,7 @@ Examples:
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import random
@@ -255,22 +256,22 @@ def _train_seeds(configs: list[TrainConfig], progress: bool) -> list[TrainResult
         if c.execution.resume:
             trim_logs(run_dir, step)
     batched = _Batched(
-        configs,
-        algorithm,
-        sources,
-        device,
-        run_dirs,
-        step,
-        loss,
-        ensemble,
-        states,
-        updater,
-        ramp,
-        params,
-        optimizer,
-        scheduler,
-        progress,
-        [s.get("diag_start") if s else None for s in resumed],
+        configs=configs,
+        algorithm=algorithm,
+        sources=sources,
+        device=device,
+        run_dirs=run_dirs,
+        step=step,
+        loss=loss,
+        ensemble=ensemble,
+        states=states,
+        updater=updater,
+        ramp=ramp,
+        params=params,
+        optimizer=optimizer,
+        scheduler=scheduler,
+        progress=progress,
+        diag_start=[s.get("diag_start") if s else None for s in resumed],
     )
     try:
         if progress:
@@ -292,33 +293,29 @@ def _suites(cfg: TrainConfig) -> tuple:
     )
 
 
+@dataclasses.dataclass(eq=False)
 class _Batched:
     """The loop of a batched run, and each seed's single-run view of it (checkpoints, evaluations)."""
 
-    def __init__(
-        self,
-        configs,
-        algorithm,
-        sources,
-        device,
-        run_dirs,
-        step,
-        loss,
-        ensemble,
-        states,
-        updater,
-        ramp,
-        params,
-        optimizer,
-        scheduler,
-        progress,
-        diag_start,
-    ) -> None:
-        self.configs, self.algorithm, self.sources, self.device = configs, algorithm, sources, device
-        self.run_dirs, self.step, self.loss, self.ensemble, self.states = run_dirs, step, loss, ensemble, states
-        self.updater, self.ramp, self.params, self.optimizer = updater, ramp, params, optimizer
-        self.scheduler, self.progress, self.diag_start = scheduler, progress, diag_start
-        self.vocabulary = sources[0].vocabulary
+    configs: list[TrainConfig]
+    algorithm: Algorithm
+    sources: list[TrainingData]
+    device: torch.device
+    run_dirs: Sequence[Path]
+    step: int
+    loss: Any
+    ensemble: TensorDictModule  # wraps the SeedEnsemble
+    states: SeedStates
+    updater: Any
+    ramp: Any
+    params: Any
+    optimizer: Any
+    scheduler: Any
+    progress: bool
+    diag_start: list
+
+    def __post_init__(self) -> None:
+        self.vocabulary = self.sources[0].vocabulary
 
     # ------------------------------------------------------------------ each seed as a single run
     def seed_run(self, index: int) -> _Run:
@@ -334,25 +331,25 @@ class _Batched:
         loss.load_state_dict(self.states.seed_loss(self.loss.state_dict(), index))
         acting = self.algorithm.acting(loss, network)
         return _Run(
-            c,
-            self.algorithm,
-            source,
-            0,
-            1,
-            self.device,
-            self.run_dirs[index],
-            self.step,
-            loss,
-            acting,
-            make_policy(c, acting.eval(), self.vocabulary),
-            None,
-            None,
-            [],
-            None,
-            None,
-            False,
-            None,
-            self.diag_start[index],
+            cfg=c,
+            algorithm=self.algorithm,
+            data=source,
+            rank=0,
+            world=1,
+            device=self.device,
+            run_dir=self.run_dirs[index],
+            step=self.step,
+            loss=loss,
+            acting=acting,
+            policy=make_policy(c, acting.eval(), self.vocabulary),
+            updater=None,
+            ramp=None,
+            params=[],
+            optimizer=None,  # the optimiser is shared by the seeds
+            scheduler=None,
+            progress=False,
+            evaluation=None,
+            diag_start=self.diag_start[index],
         )
 
     def save(self, index: int, path: Path, *, resumable: bool) -> None:
@@ -374,7 +371,7 @@ class _Batched:
             step=self.step,
             config=c,
             vocabulary=self.vocabulary,
-            network=self.states.seed_network(self.ensemble.module, index),
+            network=self.states.seed_network(cast(SeedEnsemble, self.ensemble.module), index),
             dataset_fingerprint=source.fingerprint,
             obs_dim=source.obs_dim,
             **state,
