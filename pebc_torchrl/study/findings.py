@@ -51,6 +51,17 @@ def compare(a: dict, b: dict) -> str:
     return f"clearly {side}" if disjoint else side
 
 
+def same_verdict(*verdicts: str) -> bool:
+    """Whether ``verdicts`` say the same: every "not resolved" (a tie, or within the intervals) is one verdict.
+
+    >>> same_verdict("tied, not resolved", "not resolved (within the intervals)")
+    True
+    >>> same_verdict("reproduces", "tied, not resolved")
+    False
+    """
+    return len({"not resolved" if "not resolved" in v else v for v in verdicts}) == 1
+
+
 def findings(tables: dict) -> list[tuple[str, str, str]]:
     """(finding, verdict, what was measured) for the paper's findings (a)-(e) that the tables cover."""
     main, out = tables.get("main", {}), []
@@ -110,15 +121,19 @@ def findings(tables: dict) -> list[tuple[str, str, str]]:
         winners = [label for label in rows if abs(rows[label]["SRC"]["mean"] - extreme) < TIE]
         pick = " = ".join(label.split(" (")[0] for label in winners)
         measured = ", ".join(f"{label.split(' (')[0]}: {rows[label]['SRC']['mean']:.3f}" for label in rows)
+        side = "below" if worst_or_best is min else "above"
         verdict = (
-            "does not reproduce"
+            (  # another row must lie clearly beyond it: one nearer than the intervals is noise, not a verdict
+                "does not reproduce"
+                if any(compare(rows[label]["SRC"], rows[target]["SRC"]) == f"clearly {side}" for label in winners)
+                else "not resolved (within the intervals)"
+            )
             if target not in winners
             else "tied, not resolved"
             if len(winners) > 1
             else "reproduces"
         )
         if verdict == "reproduces":  # and is it outside every other row's interval?
-            side = "below" if worst_or_best is min else "above"
             clear = all(
                 compare(rows[target]["SRC"], rows[label]["SRC"]) == f"clearly {side}"
                 for label in rows

@@ -12,7 +12,7 @@ import math
 
 from pebc_torchrl.evaluation import spearman
 from pebc_torchrl.study.exact_mdps import exact_lines
-from pebc_torchrl.study.findings import MAIN_COLUMNS, cell_table, compare, findings, mixture_findings, pm
+from pebc_torchrl.study.findings import MAIN_COLUMNS, cell_table, compare, findings, mixture_findings, pm, same_verdict
 from pebc_torchrl.study.guard_replay import guard_lines
 from pebc_torchrl.study.hazards import hazard_lines
 from pebc_torchrl.study.paper import TABLE1
@@ -296,7 +296,7 @@ def pixel_lines(pixels: dict, vector: dict, prefix: str) -> list[str]:
         for key in PIXEL_FINDINGS:
             if key in here:
                 finding, verdict, measured = here[key]
-                same = "yes" if there.get(key) == verdict else "**no**" if key in there else "-"
+                same = "-" if key not in there else "yes" if same_verdict(there[key], verdict) else "**no**"
                 lines.append(f"| {finding} | {there.get(key, 'not run')} | {verdict} | {same} | {measured} |")
     return lines
 

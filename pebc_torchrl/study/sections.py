@@ -6,7 +6,7 @@ Each takes payloads (the studies' JSON) and returns Markdown lines.
 from __future__ import annotations
 
 from pebc_torchrl.study.calibration import highway_sweep_table
-from pebc_torchrl.study.findings import cell_table, findings, mixture_findings, pm
+from pebc_torchrl.study.findings import cell_table, findings, mixture_findings, pm, same_verdict
 from pebc_torchrl.study.paper import (
     ABLATION_COLUMNS,
     NO_COUNTERPART,
@@ -324,7 +324,7 @@ def world_lines(study: dict, toy: dict, prefix: str) -> list[str]:
     for finding in dict.fromkeys([*here, *there]):
         verdict, measured = here.get(finding, ("not run", ""))
         toy_verdict = there.get(finding, "not run")
-        same = "-" if "not run" in (verdict, toy_verdict) else "yes" if verdict == toy_verdict else "**no**"
+        same = "-" if "not run" in (verdict, toy_verdict) else "yes" if same_verdict(verdict, toy_verdict) else "**no**"
         lines.append(f"| {finding} | {toy_verdict} | {verdict} | {same} | {measured} |")
     return lines
 
@@ -438,7 +438,7 @@ def versions_lines(studies: list[tuple[dict, str]]) -> list[str]:
     ]
     for finding in dict.fromkeys(f for v in verdicts for f in v):
         cells = [v.get(finding, "not run") for v in verdicts]
-        same = "-" if "not run" in cells else "yes" if len(set(cells)) == 1 else "**no**"
+        same = "-" if "not run" in cells else "yes" if same_verdict(*cells) else "**no**"
         lines.append(f"| {finding} | " + " | ".join(cells) + f" | {same} |")
     return lines
 

@@ -507,6 +507,11 @@ def test_findings_follow_the_numbers():
     main["PEBC*"]["RC_gen"] = cell(0.1)  # safer than IL only by not driving: the verdict says so
     assert verdicts(tables)["(a)"] == "partly reproduces, but with a clearly lower RC_gen than IL"
     assert got["(b)"] == "not resolved (within the intervals)"
+    # another alpha lower than alpha = 0 by less than the intervals: no verdict either way; clearly lower: one
+    tables["alpha"]["alpha=0.1"] = row(SRC=0.095)
+    assert verdicts(tables)["(c)"] == "not resolved (within the intervals)"
+    tables["alpha"]["alpha=0.1"] = row(SRC=0.05)
+    assert verdicts(tables)["(c)"] == "does not reproduce"
     assert study_findings.compare(cell(0.5), cell(0.2)) == "clearly above"
     assert study_findings.compare(cell(0.5), cell(0.49)) == "above"
     assert study_findings.compare(cell(0.2), cell(0.2)) == "level with"
