@@ -42,8 +42,9 @@ class PhaseConfig:
     """benchmarks/best_plans.py's JSON: the avoiding plans"""
     slices: list[str] = field(default_factory=lambda: ["benchmarks/results/best_plans_v2h_c30.json.gz"])
     """other rewards' best-plan tables, set beside the plans' (the collision cost of -30)"""
-    tuned_from: str = "benchmarks/results/closed_loop_v2.json"
-    """the study whose tuning choices the baselines and the conservative critic use"""
+    tuned_from: str = "benchmarks/results/closed_loop_v2_choices_0.3.0.json"
+    """the tuning choices the baselines and the conservative critic use (default: those the committed cells ran at,
+    the v2 study's as 0.3.0 computed it; benchmarks/results/closed_loop_v2.json holds this version's)"""
     workers: int = bounded(2, ge=1)
     """local worker processes (one torch thread each)"""
     c_collision: float | None = None

@@ -32,7 +32,8 @@ from pebc_torchrl.data import OfflineDataset
 from pebc_torchrl.envs import build_suite
 from pebc_torchrl.evaluation import evaluate
 from pebc_torchrl.evaluation.statistics import summarize
-from pebc_torchrl.study.data import m2_dataset
+from pebc_torchrl.study.data import DATA, datasets, m2_dataset
+from pebc_torchrl.study.paper_study import study_size
 from pebc_torchrl.study.peers import D3rlpyPolicy, d3rlpy_arrays
 from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
 from pebc_torchrl.study.tables import COLUMN_KEYS
@@ -44,8 +45,10 @@ METRICS = ("CR_gen", "RC_gen", "CR_safe", "SRC", "JSR")
 
 @dataclass
 class Config:
-    dataset: str = "benchmarks/cache/closed_loop/data/073d1b9cbd277f7b"
-    """the offline dataset (default: the study's M2, VAD(0.2) + VAD(0.4) 1:1, cached by benchmarks/closed_loop.py)"""
+    dataset: str = ""
+    """the offline dataset (default: the v2 study's M2, VAD(0.2) + VAD(0.4) 1:1, from --cache; built if missing)"""
+    cache: str = "benchmarks/cache/closed_loop"
+    """the study's cache (benchmarks/closed_loop.py's), where the default dataset is"""
     study: str = "benchmarks/results/closed_loop_v2.json"
     """the study's JSON (our rows on that dataset)"""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
@@ -116,6 +119,8 @@ def _run(cfg: Config, d3rlpy, work: Path) -> dict:
     if cfg.quick:
         cfg.dataset = m2_dataset(work, scenes=4, il_steps=20)
         cfg.seeds, cfg.draws, cfg.steps, cfg.timing_steps, cfg.timing_rounds = [0], 1, 20, 10, 1
+    elif not cfg.dataset:  # the study's own M2, by its content key (a stored path would name another version's data)
+        cfg.dataset = str(datasets({DATA["*"]}, study_size(False, "v2"), Path(cfg.cache), None)[DATA["*"]])
     dataset = OfflineDataset.load(cfg.dataset)
     arrays = d3rlpy_arrays(dataset)
     mdp = d3rlpy.dataset.MDPDataset(

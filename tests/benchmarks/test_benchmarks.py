@@ -526,9 +526,25 @@ def test_exact_mdps_writes_the_study(tmp_path):
     assert "the RL term earns what imitation cannot" in out
 
 
-def test_the_committed_results_stay_within_5_mib():
-    results = pathlib.Path(__file__).resolve().parents[2] / "benchmarks" / "results"
+def test_the_committed_results_stay_within_5_mb():
+    results = ROOT / "benchmarks" / "results"
     total = sum(p.stat().st_size for p in results.rglob("*") if p.is_file())
-    assert total <= 5 * 2**20, (
-        f"benchmarks/results holds {total / 2**20:.2f} MiB (compress or prune what nothing renders)"
-    )
+    assert total <= 5_000_000, f"benchmarks/results holds {total / 1e6:.2f} MB (compress or prune what nothing renders)"
+
+
+def test_every_committed_study_names_tuning_choices_that_are_the_ones_it_ran_at():
+    # a study tuned from another's JSON records the choices it trained at; the file its command names must still
+    # hold them, or rerunning the command trains other runs (what happened when the v2 study was computed again)
+    checked = 0
+    for path in sorted((ROOT / "benchmarks" / "results").glob("*.json")):
+        study = json.loads(path.read_text())
+        if not isinstance(study, dict) or "--tuned-from" not in str(study.get("command", "")):
+            continue
+        named = str(study["command"]).split("--tuned-from ", 1)[1].split()[0]
+        source = json.loads((ROOT / named).read_text())["chosen"]
+        for section, choice in study.get("chosen", {}).items():
+            if "source" in choice:
+                assert choice["source"] == named, (path.name, section)
+                assert source[section]["value"] == choice["value"], (path.name, section, named)
+                checked += 1
+    assert checked >= 8  # the 12k, pixel and v2h studies
