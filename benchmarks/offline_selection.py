@@ -1,11 +1,12 @@
 """Offline model selection: does FQE (or a simpler offline signal) rank the study's runs as the closed loop does?
 
-    python benchmarks/offline_selection.py                     # every run of the study's cache (v2, full size)
+    python benchmarks/offline_selection.py                     # every run of the v2 study (full size)
     python benchmarks/offline_selection.py --size quick --fqe-steps 600 --out benchmarks/results/offline_selection_quick
     python benchmarks/offline_selection.py --limit 6 --fqe-steps 50 --out /tmp/sel   # a smoke run
 
-For every run cached by ``benchmarks/closed_loop.py`` (``--cache``), with the run's own dataset, seed and
-held-out split (whole rollouts the run never trained on):
+For every run of the study (``--study``: the runs its ``<study>_runs.jsonl.gz`` keeps, read from ``--cache``; without
+that file, every run cached there of ``--testbed`` and ``--size``), with the run's own dataset, seed and held-out split
+(whole rollouts the run never trained on):
 
 - ``fqe``: fitted Q evaluation of the run's greedy policy (``--algo fqe --policy CHECKPOINT`` of the training
   library: the toy preset's network, ``--fqe-steps`` updates, the run's reward labels and gamma), its estimate
@@ -46,6 +47,7 @@ from pebc_torchrl.study.offline_selection import (
 )
 from pebc_torchrl.study.paper_study import SIZES
 from pebc_torchrl.study.provenance import command, machine, pin_kernels, write_json
+from pebc_torchrl.study.store import ResultStore
 
 
 @dataclass
@@ -78,8 +80,13 @@ def main(argv=None) -> dict:
     cfg = parse(Config, argv, description=__doc__)
     start = time.perf_counter()
     steps = None if cfg.size == "any" else (SIZES[cfg.size]["steps"], SIZES[cfg.size]["il_steps"])
+    # the study's own runs where it keeps them (<study>_runs.jsonl.gz): the cache also holds other studies' runs
+    kept = Path(cfg.study).with_name(Path(cfg.study).stem + "_runs.jsonl.gz")
+    ours = ResultStore(None, kept=kept).kept_keys() if kept.exists() else None
     files = []
     for path in sorted((Path(cfg.cache) / "results").glob("*.json")):
+        if ours is not None and path.stem not in ours:
+            continue
         result = json.loads(path.read_text())
         c = result["config"]
         if (

@@ -271,6 +271,15 @@ def test_offline_selection_ranks_cached_runs(tiny_dataset, tmp_path):
     assert "| fqe (n=4) |" in (tmp_path / "sel.md").read_text()
     cached = sorted((cache / "fqe").glob("*.json"))
     assert len(cached) == 4  # a rerun reads these instead of training again
+    # a study that keeps its runs: only those, whatever else the cache holds
+    kept = ResultStore(None, kept=tmp_path / "study_runs.jsonl.gz")
+    for algo in ("pebc", "cql", "il_cls"):
+        kept.put(algo, json.loads((cache / "results" / f"{algo}.json").read_text()))
+    (tmp_path / "study.json").write_text("{}")
+    args = ["--cache", str(cache), "--study", str(tmp_path / "study.json"), "--size", "any", "--fqe-steps", "20"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        payload = offline_selection.main([*args, "--workers", "1", "--reps", "50", "--out", str(out)])
+    assert {r["algo"] for r in payload["rows"]} == {"pebc", "cql", "il_cls"}
 
 
 def test_the_d3rlpy_layout_keeps_every_transition(tiny_dataset):
