@@ -125,7 +125,7 @@ def findings(tables: dict) -> list[tuple[str, str, str]]:
         verdict = (
             (  # another row must lie clearly beyond it: one nearer than the intervals is noise, not a verdict
                 "does not reproduce"
-                if any(compare(rows[label]["SRC"], rows[target]["SRC"]) == f"clearly {side}" for label in winners)
+                if any(compare(rows[label]["SRC"], rows[target]["SRC"]) == f"clearly {side}" for label in rows)
                 else "not resolved (within the intervals)"
             )
             if target not in winners
