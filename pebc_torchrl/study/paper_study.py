@@ -142,10 +142,15 @@ def study_datasets(
 ) -> list[Path]:
     """Every dataset :func:`study` with these arguments trains on (its behaviour mixtures and their relabelled
     copies), built or read from ``cache``, nothing trained: what its regime lists."""
-    main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
+    main_rows = _main_rows(parts, rows)
     data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor)
     copies = relabelled_copies(data[DATA["*"]], cache, parts, options, ablations, _d_max_grid(tuned_from))
     return sorted(set(data.values()) | set(copies.values()))
+
+
+def _main_rows(parts, rows: list[str] | None) -> list[tuple]:
+    """The main table's entries the study trains (``rows``; every one when empty), none without its main part."""
+    return [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
 
 
 def _d_max_grid(tuned_from: dict | None) -> tuple[float, ...]:
@@ -198,7 +203,7 @@ def study(
             batch_seeds=batch_seeds,
         )
 
-    main_rows = [entry for entry in MAIN if not rows or entry[0] in rows] if "main" in parts else []
+    main_rows = _main_rows(parts, rows)
     data = datasets(study_mixtures(parts, main_rows, ablations, mixtures), size, cache, executor, only_cached)
     data.update({group: data[mixture] for group, mixture in DATA.items() if mixture in data})
     copies = relabelled_copies(data["*"], cache, parts, options, ablations, _d_max_grid(tuned_from))
